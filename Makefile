@@ -1,0 +1,41 @@
+# pinnbot: `make demo` runs the main job, `make test` the tests. Both build .venv when missing.
+PY      := .venv/bin/python
+VENV    := .venv/.built
+PYTEST_TIMEOUT ?= 600
+
+.PHONY: demo test test-fast up bench soak docs clean
+
+$(VENV): requirements.txt
+	python3 -m venv .venv
+	.venv/bin/pip install --quiet --upgrade pip
+	.venv/bin/pip install --quiet -r requirements.txt
+	touch $(VENV)
+
+# The embedded stack, the RPA pipeline against it, out/demo/summary.json; exit 0 only if all passed.
+demo: $(VENV)
+	$(PY) -m services.orchestrator.demo
+
+# Every test tier (pure core, transport on loopback, real processes) and the RPA acceptance run.
+test: $(VENV)
+	$(PY) -m pytest -q --timeout=$(PYTEST_TIMEOUT) tests
+
+# The pure-core tier alone: seconds, no processes.
+test-fast: $(VENV)
+	$(PY) -m pytest -q -m "not e2e" tests
+
+# Zenoh router on tcp/127.0.0.1:7447, the four services and the gateway, until Ctrl-C.
+up: $(VENV)
+	$(PY) -m services.orchestrator.launcher
+
+bench: $(VENV)
+	$(PY) -m bench
+
+soak: $(VENV)
+	$(PY) -m bench.soak
+
+docs: $(VENV)
+	mkdir -p out/docs
+	$(PY) -m robot.libdoc rpa/PinnbotLibrary.py out/docs/PinnbotLibrary.html
+
+clean:
+	rm -rf out .pytest_cache

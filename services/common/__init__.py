@@ -1,0 +1,1 @@
+"""What every pinnbot service shares: Zenoh settings and session, key expressions, messages."""

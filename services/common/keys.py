@@ -1,0 +1,70 @@
+"""Every Zenoh key expression pinnbot uses, in one place.
+
+The README's wiring table lists who publishes and who subscribes to each. Functions take the ids
+that vary (robot, service, instance, job) so that no other module formats a key by hand.
+"""
+
+ROOT = "pinnbot"
+DEFAULT_ROBOT = "arm0"
+
+
+def joint_states(robot: str) -> str:
+    """sim_robot → all: `JointState` publications (≥ 100 Hz)."""
+    return f"{ROOT}/robots/{robot}/joint_states"
+
+
+def camera_image(robot: str) -> str:
+    """sim_robot → perception: raw image bytes, `ImageHeader` JSON as the attachment."""
+    return f"{ROOT}/robots/{robot}/camera/image"
+
+
+def detections(robot: str) -> str:
+    """perception → orchestrator: `Detection` publications, one per image."""
+    return f"{ROOT}/robots/{robot}/detections"
+
+
+def joint_targets(robot: str) -> str:
+    """orchestrator → sim_robot: `JointTarget` publications."""
+    return f"{ROOT}/robots/{robot}/joint_targets"
+
+
+def scene(robot: str, verb: str = "**") -> str:
+    """sim_robot queryable: `scene/place`, `scene/list`, `scene/remove`, `scene/state`."""
+    return f"{ROOT}/robots/{robot}/scene/{verb}"
+
+
+def robot_scene_any() -> str:
+    return f"{ROOT}/robots/*/scene/**"
+
+
+PINN_IK = f"{ROOT}/pinn/ik"
+"""pinn queryable: `IKRequest` → `IKResponse`."""
+
+
+def pinn_jobs(verb: str = "**") -> str:
+    """pinn queryable: `jobs/submit`, `jobs/status`, `jobs/cancel`."""
+    return f"{ROOT}/pinn/jobs/{verb}"
+
+
+def pinn_job_progress(job_id: str = "*") -> str:
+    """pinn → orchestrator: `JobProgress` publications for one job (or all with `*`)."""
+    return f"{ROOT}/pinn/jobs/progress/{job_id}"
+
+
+def pinn_models(verb: str = "**") -> str:
+    """pinn queryable: `models/list`, `models/deploy`."""
+    return f"{ROOT}/pinn/models/{verb}"
+
+
+def alive(service: str = "*", instance: str = "*") -> str:
+    """Liveliness token of every running service."""
+    return f"{ROOT}/alive/{service}/{instance}"
+
+
+def stats(service: str = "*", instance: str = "*") -> str:
+    """Queryable of every service: its `ServiceStats` (dropped messages, counters, latencies)."""
+    return f"{ROOT}/stats/{service}/{instance}"
+
+
+SERVICES = ("sim_robot", "perception", "pinn", "orchestrator")
+"""The services whose liveliness tokens make the stack ready."""

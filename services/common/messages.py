@@ -1,0 +1,269 @@
+"""Pydantic models of every message on the bus. JSON on the wire, SI units.
+
+Field names mirror ROS 2 messages where one fits (`sensor_msgs/JointState`). Every stream message
+carries `stamp` (seconds, `time.time()` of the producer) and a `trace_id` that is carried from
+the camera image to the joint target, so that each stage's latency can be measured.
+
+Numbers are validated finite (`FiniteFloat`): a NaN that reaches the kinematics is a bug, so it is
+rejected at the edge with a message that names the field.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError("must be a finite number")
+    return value
+
+
+FiniteFloat = Annotated[float, AfterValidator(_finite)]
+Point2 = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
+Joints = Annotated[list[FiniteFloat], Field(min_length=1, max_length=16)]
+Identifier = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+
+MAX_BATCH = 65_536
+
+
+class Message(BaseModel):
+    model_config = ConfigDict(extra="ignore", frozen=False)
+
+
+# ---------------------------------------------------------------- robot streams
+
+
+class JointState(Message):
+    """sensor_msgs/JointState, plus the robot id and the end-effector position (world, m)."""
+
+    stamp: FiniteFloat
+    robot: Identifier
+    name: list[str]
+    position: Joints
+    velocity: list[FiniteFloat] = []
+    effort: list[FiniteFloat] = []
+    end_effector: list[FiniteFloat] = []
+    holding: bool = False
+    """True while the command watchdog holds position because no target came in time."""
+
+
+class CameraIntrinsics(Message):
+    """Pinhole model; the camera looks straight down at the table from `height` metres."""
+
+    width: int = Field(gt=0, le=4096)
+    height_px: int = Field(gt=0, le=4096)
+    fx: FiniteFloat = Field(gt=0)
+    fy: FiniteFloat = Field(gt=0)
+    cx: FiniteFloat
+    cy: FiniteFloat
+    depth: FiniteFloat = Field(gt=0)
+    """Distance from the camera to the table plane (m)."""
+
+
+class ImageHeader(Message):
+    """Attachment of a camera image publication; the payload is raw `rgb8` bytes, row-major."""
+
+    stamp: FiniteFloat
+    """When the render finished."""
+    render_started: FiniteFloat
+    trace_id: Identifier
+    robot: Identifier
+    encoding: Literal["rgb8"] = "rgb8"
+    intrinsics: CameraIntrinsics
+    joint_position: Joints
+    """The joint state the image was rendered at."""
+
+
+class DetectedObject(Message):
+    position: Point2
+    """(x, y) in the camera frame, metres (x along the last link, y to its left)."""
+    pixel: Point2
+    """Subpixel centroid (u, v)."""
+    area_px: FiniteFloat = Field(ge=0)
+    partial: bool = False
+    """The blob touches the image border, so its centroid is biased."""
+
+
+class Detection(Message):
+    """One per image; `objects` is empty when nothing is seen, largest first otherwise."""
+
+    stamp: FiniteFloat
+    """The image's stamp (render finished)."""
+    render_started: FiniteFloat
+    received: FiniteFloat
+    """When perception got the image."""
+    detected: FiniteFloat
+    """When perception finished."""
+    trace_id: Identifier
+    robot: Identifier
+    joint_position: Joints
+    objects: list[DetectedObject] = []
+
+
+class JointTarget(Message):
+    stamp: FiniteFloat
+    """When the orchestrator published it."""
+    trace_id: Identifier
+    robot: Identifier
+    position: Joints
+    model_id: str = ""
+    image_stamp: FiniteFloat = 0.0
+    """The stamp of the image the target came from (0 for a target not from the camera)."""
+
+
+# ---------------------------------------------------------------- scene (sim ground truth)
+
+
+class SceneObject(Message):
+    object_id: Identifier
+    position: Point2
+    """World (x, y) on the table, metres."""
+
+
+class PlaceObjectRequest(Message):
+    position: Point2
+    object_id: Identifier | None = None
+
+
+class RemoveObjectRequest(Message):
+    object_id: Identifier
+
+
+class SceneState(Message):
+    robot: Identifier
+    joint_positions: Joints
+    end_effector: Point2
+    objects: list[SceneObject] = []
+    link_lengths: list[FiniteFloat] = []
+
+
+# ---------------------------------------------------------------- IK
+
+
+class IKRequest(Message):
+    """World targets, or camera-frame targets seen from `joint_positions` (paper eq. 9–10)."""
+
+    robot: Identifier = "arm0"
+    targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
+    relative_targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
+    joint_positions: Joints | None = None
+    """The current pose: the frame of relative targets, and the elbow branch to stay near."""
+    model_id: Identifier | None = None
+    trace_id: str = ""
+
+
+class IKResponse(Message):
+    ok: bool = True
+    error: str = ""
+    model_id: str = ""
+    joint_positions: list[list[float]] = []
+    reachable: list[bool] = []
+    position_error_m: list[float] = []
+    """Error of the served (refined) answer against the (nearest reachable) target."""
+    raw_position_error_m: list[float] = []
+    """Error of the network's own answer before refinement."""
+    world_targets: list[list[float]] = []
+    elapsed_ms: float = 0.0
+
+
+# ---------------------------------------------------------------- training jobs and models
+
+
+class RobotSpec(Message):
+    kind: Literal["planar2r"] = "planar2r"
+    link_lengths: Annotated[list[Annotated[FiniteFloat, Field(gt=0.01, le=10.0)]], Field(min_length=2, max_length=2)] = [0.5, 0.4]
+
+
+class LineDataset(Message):
+    kind: Literal["line"] = "line"
+    slope: FiniteFloat = Field(default=0.5, ge=-100, le=100)
+    intercept: FiniteFloat = Field(default=0.2, ge=-100, le=100)
+    x_min: FiniteFloat = Field(default=-0.3, ge=-100, le=100)
+    x_max: FiniteFloat = Field(default=0.6, ge=-100, le=100)
+    n_train: int = Field(default=30, ge=2, le=100_000)
+    n_eval: int = Field(default=100, ge=2, le=100_000)
+    train_fraction: FiniteFloat = Field(default=0.6, gt=0, le=1)
+    """The first part of the line (by x) that carries labels; the rest is the untrained part."""
+
+
+class WorkspaceDataset(Message):
+    kind: Literal["workspace"] = "workspace"
+    n_train: int = Field(default=20_000, ge=2, le=1_000_000)
+    n_eval: int = Field(default=2_000, ge=2, le=100_000)
+
+
+class TrainConfig(Message):
+    robot: RobotSpec = RobotSpec()
+    dataset: Annotated[LineDataset | WorkspaceDataset, Field(discriminator="kind")] = WorkspaceDataset()
+    physics_weight: FiniteFloat = Field(default=0.6, ge=0, le=1000)
+    epochs: int = Field(default=2_000, ge=1, le=100_000)
+    learning_rate: FiniteFloat = Field(default=3e-3, gt=0, le=1)
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    hidden: int = Field(default=64, ge=4, le=1024)
+    layers: int = Field(default=3, ge=1, le=8)
+
+
+class JobSubmit(Message):
+    job_id: Identifier
+    robot_id: Identifier = "arm0"
+    config: TrainConfig
+    deploy: bool = False
+
+
+JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+class JobProgress(Message):
+    job_id: Identifier
+    status: JobStatus
+    progress: FiniteFloat = 0.0
+    epoch: int = 0
+    loss: float | None = None
+    metrics: dict[str, float] = {}
+    model_id: str | None = None
+    error: str | None = None
+    plots: list[str] = []
+    """File names of the job's plots, in the model's folder."""
+    stamp: FiniteFloat = 0.0
+
+
+class JobQuery(Message):
+    job_id: Identifier
+
+
+class DeployRequest(Message):
+    model_id: Identifier
+    robot_id: Identifier = "arm0"
+
+
+class ModelInfo(Message):
+    model_id: str
+    robot: RobotSpec
+    config: dict = {}
+    metrics: dict[str, float] = {}
+    created: float = 0.0
+    deployed: bool = False
+
+
+class ModelList(Message):
+    models: list[ModelInfo] = []
+    deployed: dict[str, str] = {}
+    """robot id → model id."""
+
+
+# ---------------------------------------------------------------- service stats
+
+
+class ServiceStats(Message):
+    service: str
+    instance: str
+    stamp: FiniteFloat
+    dropped: dict[str, int] = {}
+    """Messages dropped as malformed, by key kind."""
+    counters: dict[str, int] = {}
+    latency_ms: dict[str, list[float]] = {}
+    """Recent per-stage latency samples (ms), newest last, bounded."""

@@ -1,0 +1,97 @@
+"""What every service node does besides its own work: a liveliness token, a stats queryable,
+dropped-message counters, bounded latency samples, and a stop path on SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections import Counter, deque
+
+import zenoh
+
+from services.common import keys
+from services.common.codec import DropCounter, encode
+from services.common.messages import ServiceStats
+
+log = logging.getLogger(__name__)
+
+LATENCY_SAMPLES = 4096
+
+
+class ServiceRuntime:
+    """Declares `pinnbot/alive/<service>/<instance>` and `pinnbot/stats/<service>/<instance>`.
+
+    Use as a context manager inside the session's: the token and queryable are undeclared before
+    the session closes.
+    """
+
+    def __init__(self, session: zenoh.Session, service: str, instance: str = "0") -> None:
+        self.session = session
+        self.service = service
+        self.instance = instance
+        self.drops = DropCounter()
+        self._lock = threading.Lock()
+        self._counters: Counter[str] = Counter()
+        self._latency: dict[str, deque[float]] = {}
+        self._token: zenoh.LivelinessToken | None = None
+        self._stats_queryable: zenoh.Queryable | None = None
+
+    def __enter__(self) -> "ServiceRuntime":
+        self._stats_queryable = self.session.declare_queryable(keys.stats(self.service, self.instance), self._on_stats)
+        self._token = self.session.liveliness().declare_token(keys.alive(self.service, self.instance))
+        log.info("%s/%s alive", self.service, self.instance)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for entity in (self._token, self._stats_queryable):
+            if entity is not None:
+                try:
+                    entity.undeclare()
+                except Exception:  # noqa: BLE001 - session may already be closing
+                    pass
+        self._token = self._stats_queryable = None
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counters[name] += n
+
+    def record_latency(self, stage: str, ms: float) -> None:
+        with self._lock:
+            self._latency.setdefault(stage, deque(maxlen=LATENCY_SAMPLES)).append(ms)
+
+    def stats(self) -> ServiceStats:
+        with self._lock:
+            return ServiceStats(
+                service=self.service,
+                instance=self.instance,
+                stamp=time.time(),
+                dropped=self.drops.snapshot(),
+                counters=dict(self._counters),
+                latency_ms={k: list(v) for k, v in self._latency.items()},
+            )
+
+    def _on_stats(self, query: zenoh.Query) -> None:
+        try:
+            query.reply(query.key_expr, encode(self.stats()))
+        except Exception as exc:  # noqa: BLE001
+            log.warning("stats reply failed: %s", exc)
+
+
+def stop_event_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM, so that `main` leaves its loop and closes the session."""
+    stop = threading.Event()
+
+    def _handler(signum: int, _frame: object) -> None:
+        log.info("signal %s: stopping", signum)
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _handler)
+    return stop
+
+
+def configure_logging(level: str = "INFO") -> None:
+    logging.basicConfig(level=level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")

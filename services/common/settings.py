@@ -1,0 +1,40 @@
+"""The bus settings every service shares. Each service's `config.py` subclasses `ServiceSettings`
+with its own env prefix; the Zenoh fields keep one name everywhere (`PINNBOT_ZENOH_*`), so that
+docker-compose and the embedded launcher set the bus once for all services.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import AliasChoices, Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+def _zenoh(name: str) -> AliasChoices:
+    # The field name (for code and tests) or the shared env var (for deployments).
+    return AliasChoices(name, f"PINNBOT_{name.upper()}")
+
+
+class ServiceSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="PINNBOT_", extra="ignore", populate_by_name=True)
+
+    zenoh_mode: Literal["client", "peer", "router"] = Field("client", validation_alias=_zenoh("zenoh_mode"))
+    zenoh_connect: Annotated[list[str], NoDecode] = Field(
+        default_factory=lambda: [DEFAULT_ROUTER], validation_alias=_zenoh("zenoh_connect")
+    )
+    """Endpoints to connect to, comma-separated in the environment."""
+    zenoh_listen: Annotated[list[str], NoDecode] = Field(default_factory=list, validation_alias=_zenoh("zenoh_listen"))
+    zenoh_multicast: bool = Field(False, validation_alias=_zenoh("zenoh_multicast"))
+    """Multicast scouting; off by default (containers and CI carry no multicast)."""
+    instance: str = Field("0", validation_alias=AliasChoices("instance", "PINNBOT_INSTANCE"))
+    log_level: str = Field("INFO", validation_alias=AliasChoices("log_level", "PINNBOT_LOG_LEVEL"))
+
+    @field_validator("zenoh_connect", "zenoh_listen", mode="before")
+    @classmethod
+    def _split_endpoints(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [part.strip() for part in value.split(",") if part.strip()]
+        return value
