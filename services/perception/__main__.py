@@ -1,0 +1,37 @@
+"""`python -m services.perception`: camera images → detections until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+import cv2
+from pydantic import ValidationError
+
+from services.common.bus import open_session
+from services.common.codec import validation_summary
+from services.common.runtime import configure_logging, stop_event_on_signals
+from services.perception.config import PerceptionSettings
+from services.perception.node import run
+
+log = logging.getLogger("services.perception")
+
+
+def main() -> int:
+    try:
+        settings = PerceptionSettings()
+    except ValidationError as exc:
+        print(f"perception: bad settings (PINNBOT_PERCEPTION_*): {validation_summary(exc, limit=10)}", file=sys.stderr)
+        return 2
+    configure_logging(settings.log_level)
+    # One small image at a time: OpenCV's thread pool would only contend for the shared cores.
+    cv2.setNumThreads(1)
+    stop = stop_event_on_signals()
+    with open_session(settings) as session:
+        run(settings, session, stop)
+    log.info("perception stopped")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The simulated arm: PyBullet world, arm description, PID controller, camera, Zenoh node."""

@@ -1,0 +1,196 @@
+"""The sim_robot node: wires Zenoh keys to an `ArmWorld`.
+
+    joint_targets(robot)  → the controller's target (malformed, wrong-length or non-finite ones are
+                            dropped and counted; a target for another robot is ignored)
+    joint_states(robot)   ← JointState at `joint_state_rate_hz`
+    camera_image(robot)   ← raw rgb8 bytes + ImageHeader attachment at `camera_rate_hz`
+    scene(robot, place|list|state|remove)  queryables on the scene's ground truth
+
+The simulation runs in the calling thread, paced to the wall clock when `realtime` (sim time then
+tracks wall time, which the watchdog and the publication rates are counted in). Zenoh callbacks
+only hand a target over or take the world's lock for a scene query.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+
+import zenoh
+from pydantic import ValidationError
+
+from services.common import keys
+from services.common.codec import decode, encode, to_bytes, validation_summary
+from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest
+from services.common.runtime import ServiceRuntime
+from services.sim_robot.arm import JOINT_NAMES
+from services.sim_robot.config import SimRobotSettings
+from services.sim_robot.world import ArmWorld, SceneError
+
+log = logging.getLogger(__name__)
+
+SERVICE = "sim_robot"
+MAX_LAG_S = 0.25
+"""A loop further behind the wall clock than this (a stalled machine) skips ahead instead of
+running the backlog at full speed."""
+SCENE_VERBS = ("place", "list", "state", "remove")
+
+
+class SimRobotNode:
+    def __init__(self, settings: SimRobotSettings, session: zenoh.Session, world: ArmWorld, runtime: ServiceRuntime) -> None:
+        self.settings = settings
+        self.session = session
+        self.world = world
+        self.runtime = runtime
+        self.robot = settings.robot_id
+        self.lock = threading.Lock()
+        """Guards the world: the loop steps it, scene queries change it."""
+        self._pending_target: list[float] | None = None
+        self._pending_lock = threading.Lock()
+
+    # ------------------------------------------------------------ callbacks (Zenoh threads)
+
+    def on_joint_target(self, sample: zenoh.Sample) -> None:
+        received = time.time()
+        target = decode(JointTarget, sample.payload, "joint_targets", self.runtime.drops)
+        if target is None:
+            return
+        if target.robot != self.robot:
+            self.runtime.count("joint_targets_other_robot")
+            return
+        if len(target.position) != len(JOINT_NAMES):
+            reason = f"position: expected {len(JOINT_NAMES)} joint values, got {len(target.position)}"
+            self.runtime.drops.drop("joint_targets", reason)
+            return
+        with self._pending_lock:
+            self._pending_target = list(target.position)
+        self.runtime.count("joint_targets")
+        self.runtime.record_latency("joint_target_transit", (received - target.stamp) * 1000.0)
+
+    def on_scene(self, verb: str, query: zenoh.Query) -> None:
+        try:
+            reply = self._scene(verb, to_bytes(query.payload))
+            query.reply(query.key_expr, reply)
+        except SceneError as exc:
+            self._reply_error(query, str(exc), exc.field, exc.status)
+        except _BadRequest as exc:
+            self.runtime.drops.drop(f"scene_{verb}", str(exc))
+            self._reply_error(query, str(exc), exc.field, 422)
+        except Exception as exc:  # noqa: BLE001 - a callback must never raise
+            log.exception("scene %s failed", verb)
+            self._reply_error(query, f"{type(exc).__name__}: {exc}", "", 500)
+
+    def _scene(self, verb: str, payload: bytes) -> bytes:
+        if verb == "place":
+            request = _parse(PlaceObjectRequest, payload)
+            with self.lock:
+                placed = self.world.place_object(request.position, request.object_id)
+            self.runtime.count("objects_placed")
+            return encode(placed)
+        if verb == "remove":
+            request = _parse(RemoveObjectRequest, payload)
+            with self.lock:
+                removed = self.world.remove_object(request.object_id)
+            self.runtime.count("objects_removed")
+            return encode(removed)
+        with self.lock:  # list, state
+            return encode(self.world.scene_state())
+
+    @staticmethod
+    def _reply_error(query: zenoh.Query, message: str, field: str, status: int) -> None:
+        try:
+            query.reply_err(json.dumps({"error": message, "field": field, "status": status}).encode())
+        except Exception as exc:  # noqa: BLE001
+            log.warning("scene error reply failed: %s", exc)
+
+    # ------------------------------------------------------------ the loop (calling thread)
+
+    def run(self, stop: threading.Event) -> None:
+        s, world = self.settings, self.world
+        js_pub = self.session.declare_publisher(keys.joint_states(self.robot))
+        image_pub = self.session.declare_publisher(keys.camera_image(self.robot))
+        subscriber = self.session.declare_subscriber(keys.joint_targets(self.robot), self.on_joint_target)
+        queryables = [
+            self.session.declare_queryable(keys.scene(self.robot, verb), lambda q, verb=verb: self.on_scene(verb, q))
+            for verb in SCENE_VERBS
+        ]
+        log.info(
+            "sim_robot %s running: joint states %g Hz, camera %g Hz %dx%d",
+            self.robot, s.joint_state_rate_hz, s.camera_rate_hz, s.image_width, s.image_height,
+        )
+        try:
+            self._loop(stop, js_pub, image_pub)
+        finally:
+            for entity in (subscriber, *queryables, js_pub, image_pub):
+                try:
+                    entity.undeclare()
+                except Exception:  # noqa: BLE001 - the session may be closing
+                    pass
+
+    def _loop(self, stop: threading.Event, js_pub: zenoh.Publisher, image_pub: zenoh.Publisher) -> None:
+        s, world, dt = self.settings, self.world, self.world.dt
+        js_period = 1.0 / s.joint_state_rate_hz
+        camera_period = 1.0 / s.camera_rate_hz if s.camera_rate_hz > 0 else None
+        next_js = world.sim_time
+        next_image = world.sim_time
+        start_wall, start_sim = time.monotonic(), world.sim_time
+        was_holding = world.holding
+        while not stop.is_set():
+            if s.realtime:
+                lag = (time.monotonic() - start_wall) - (world.sim_time - start_sim)
+                if lag < 0:
+                    stop.wait(-lag)
+                    continue
+                if lag > MAX_LAG_S:
+                    self.runtime.count("realtime_skips")
+                    start_wall = time.monotonic() - (world.sim_time - start_sim)
+            self._apply_pending_target()
+            with self.lock:
+                world.step(1)
+                holding = world.holding
+            if holding and not was_holding:
+                self.runtime.count("watchdog_holds")
+            was_holding = holding
+            if world.sim_time >= next_js - 1e-9:
+                next_js = max(next_js + js_period, world.sim_time - js_period)
+                with self.lock:
+                    state = world.joint_state()
+                js_pub.put(encode(state))
+                self.runtime.count("joint_states")
+            if camera_period is not None and world.sim_time >= next_image - 1e-9:
+                next_image = max(next_image + camera_period, world.sim_time - camera_period)
+                with self.lock:
+                    rgb, header = world.render()
+                image_pub.put(rgb.tobytes(), attachment=encode(header))
+                self.runtime.count("images")
+                self.runtime.record_latency("render", world.last_render_ms)
+
+    def _apply_pending_target(self) -> None:
+        with self._pending_lock:
+            target, self._pending_target = self._pending_target, None
+        if target is not None:
+            with self.lock:
+                self.world.set_target(target)
+
+
+class _BadRequest(ValueError):
+    def __init__(self, message: str, field: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+def _parse(model, payload: bytes):
+    try:
+        return model.model_validate_json(payload or b"{}")
+    except ValidationError as exc:
+        errors = exc.errors(include_input=False)
+        field = ".".join(str(p) for p in errors[0]["loc"]) if errors and errors[0]["loc"] else "body"
+        raise _BadRequest(validation_summary(exc), field) from None
+
+
+def run(settings: SimRobotSettings, session: zenoh.Session, stop: threading.Event) -> None:
+    """The node until `stop` is set: world, liveliness and stats, publications, subscriptions."""
+    with ArmWorld(settings) as world, ServiceRuntime(session, SERVICE, settings.instance) as runtime:
+        SimRobotNode(settings, session, world, runtime).run(stop)

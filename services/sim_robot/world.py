@@ -1,0 +1,352 @@
+"""The simulated world, pure (no Zenoh): the arm on its PyBullet multibody, the PID controller, the
+command watchdog, the end-effector camera and the objects on the table.
+
+One `BulletClient(DIRECT)` per `ArmWorld`; never PyBullet's module-level connection. Not
+thread-safe: callers that share a world between threads hold their own lock.
+
+    with ArmWorld(SimRobotSettings(watchdog_s=0)) as world:   # watchdog off for open-loop use
+        world.set_target([0.3, 1.2])
+        world.step(400)                      # 1 s at dt = 1/400 s
+        world.place_object([0.6, 0.3])
+        rgb, header = world.render()         # ImageHeader with intrinsics and the joint state
+
+The watchdog counts sim time: with `watchdog_s` > 0 the arm holds where it is once no target has
+been set for that long, so a caller stepping long after one `set_target` turns it off (0).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import tempfile
+import time
+import uuid
+from collections.abc import Sequence
+
+import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+from services.common.messages import ImageHeader, JointState, SceneObject, SceneState
+from services.kinematics.planar2r import Planar2R
+from services.sim_robot.arm import CAMERA_LINK, JOINT_NAMES, PRISMATIC_JOINT, ArmGeometry, arm_urdf
+from services.sim_robot.camera import Camera, CameraSpec
+from services.sim_robot.config import SimRobotSettings
+from services.sim_robot.pid import JointPID, PIDGains
+
+OBJECT_COLOR = (1.0, 0.0, 0.0, 1.0)
+"""Pure red: the colour perception segments by default."""
+OBJECT_THICKNESS = 0.0002
+"""The discs are sunk halfway into the table, their top 0.1 mm above it, so that the camera sees
+them on the table plane at `depth` (a 1 mm thick disc measurably biased the back-projection)."""
+TABLE_COLOR = (0.78, 0.78, 0.76, 1.0)
+TABLE_THICKNESS = 0.02
+
+
+class SceneError(ValueError):
+    """A scene request that cannot be honoured; `field` names the offending input, `status` is HTTP-like."""
+
+    def __init__(self, message: str, field: str, status: int = 422) -> None:
+        super().__init__(message)
+        self.field = field
+        self.status = status
+
+
+class ArmWorld:
+    """The arm, its controller, its camera and the objects on the table, stepped at a fixed dt."""
+
+    def __init__(self, settings: SimRobotSettings | None = None) -> None:
+        self.settings = settings if settings is not None else SimRobotSettings()
+        s = self.settings
+        self.robot_id = s.robot_id
+        self.arm = Planar2R(s.link_lengths[0], s.link_lengths[1], tuple(tuple(lim) for lim in s.joint_limits))
+        self.geometry = ArmGeometry(
+            arm=self.arm,
+            camera_height=s.camera_height_m,
+            max_velocity=tuple(s.max_velocity),
+            max_effort=tuple(s.max_effort),
+        )
+        self.dt = s.sim_dt
+        self.sim_time = 0.0
+        self.watchdog_s = s.watchdog_s
+        self._lower = np.array([lim[0] for lim in s.joint_limits])
+        self._upper = np.array([lim[1] for lim in s.joint_limits])
+        self.pid = JointPID(
+            PIDGains(
+                kp=tuple(s.kp),
+                ki=tuple(s.ki),
+                kd=tuple(s.kd),
+                max_velocity=tuple(s.max_velocity),
+                max_acceleration=tuple(s.max_acceleration),
+                max_effort=tuple(s.max_effort),
+            ),
+            self._lower,
+            self._upper,
+        )
+        self._last_target_time = -math.inf
+        self._holding = True
+        self._objects: dict[str, tuple[int, tuple[float, float]]] = {}
+        self._object_ids = itertools.count(1)
+        self._image_counter = itertools.count(1)
+        self._trace_prefix = f"{s.robot_id}-{uuid.uuid4().hex[:8]}"
+        self.last_render_ms = 0.0
+        self.use_feedforward = s.feedforward
+
+        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        try:
+            self._build()
+        except Exception:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------ set-up and tear-down
+
+    def _build(self) -> None:
+        c = self.client
+        c.setGravity(0, 0, -9.81)
+        c.setTimeStep(self.dt)
+        half = self.settings.table_half_size_m
+        table_visual = c.createVisualShape(
+            c.GEOM_BOX, halfExtents=[half, half, TABLE_THICKNESS / 2], rgbaColor=list(TABLE_COLOR)
+        )
+        self.table_id = c.createMultiBody(
+            baseMass=0, baseVisualShapeIndex=table_visual, basePosition=[0, 0, -TABLE_THICKNESS / 2]
+        )
+        self._disc_visual = c.createVisualShape(
+            c.GEOM_CYLINDER, radius=self.settings.object_radius_m, length=OBJECT_THICKNESS, rgbaColor=list(OBJECT_COLOR)
+        )
+        # loadURDF wants a file; the description lives only as long as the load.
+        with tempfile.TemporaryDirectory(prefix="pinnbot_arm_") as tmp:
+            path = os.path.join(tmp, "arm.urdf")
+            with open(path, "w") as f:
+                f.write(arm_urdf(self.geometry))
+            self.body = c.loadURDF(
+                path,
+                basePosition=[0, 0, self.geometry.link_plane_height],
+                useFixedBase=True,
+                flags=c.URDF_USE_INERTIA_FROM_FILE,
+            )
+        names = {c.getJointInfo(self.body, j)[1].decode(): j for j in range(c.getNumJoints(self.body))}
+        links = {c.getJointInfo(self.body, j)[12].decode(): j for j in range(c.getNumJoints(self.body))}
+        self.joint_indices = [names[n] for n in JOINT_NAMES]
+        self.prismatic_index = names[PRISMATIC_JOINT]
+        self.camera_link = links[CAMERA_LINK]
+        for j in range(-1, c.getNumJoints(self.body)):
+            # No hidden damping: the PID alone decides how the joints move.
+            c.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
+        # The default velocity motors would fight the torque commands: switch them off.
+        c.setJointMotorControlArray(
+            self.body, self.joint_indices, c.VELOCITY_CONTROL, targetVelocities=[0.0, 0.0], forces=[0.0, 0.0]
+        )
+        # The paper's prismatic joint is held at 0 by a stiff position motor and otherwise ignored.
+        c.setJointMotorControl2(self.body, self.prismatic_index, c.POSITION_CONTROL, targetPosition=0.0, force=200.0)
+        self.camera = Camera(
+            c,
+            CameraSpec(
+                width=self.settings.image_width,
+                height=self.settings.image_height,
+                fov_deg=self.settings.fov_deg,
+                depth=self.settings.camera_height_m,
+            ),
+        )
+        self.intrinsics = self.camera.spec.intrinsics()
+        self.reset_joints(self.settings.initial_joint_positions)
+
+    def close(self) -> None:
+        client = getattr(self, "client", None)
+        if client is not None:
+            try:
+                client.disconnect()
+            except pybullet.error:
+                pass
+            self.client = None
+
+    def __enter__(self) -> "ArmWorld":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ joints and control
+
+    def reset_joints(self, q: Sequence[float]) -> None:
+        """Teleport the arm to q at rest and hold it there (tests and benchmarks start from a pose)."""
+        q = self._checked_joints(q, "position")
+        q = np.clip(q, self._lower, self._upper)
+        for index, value in zip(self.joint_indices, q):
+            self.client.resetJointState(self.body, index, float(value), 0.0)
+        self.client.resetJointState(self.body, self.prismatic_index, 0.0, 0.0)
+        self.pid.reset(q)
+
+    def set_target(self, q: Sequence[float]) -> np.ndarray:
+        """Track the joint target q (2 finite angles, rad); answers the resolved in-limits target."""
+        q = self._checked_joints(q, "position")
+        self._last_target_time = self.sim_time
+        if self._holding:
+            self._holding = False
+        return self.pid.set_target(q, self.joint_positions())
+
+    def hold(self) -> None:
+        """Stop where the arm is: the watchdog's action when targets stop coming."""
+        self.pid.reset(self.joint_positions())
+        self._holding = True
+
+    @property
+    def holding(self) -> bool:
+        """True while the watchdog holds position (also before the first target)."""
+        return self._holding
+
+    @property
+    def target(self) -> np.ndarray:
+        return self.pid.target.copy()
+
+    def step(self, n: int = 1) -> None:
+        """Advance the simulation n steps of dt, running the controller and the watchdog each step."""
+        c = self.client
+        for _ in range(n):
+            if (
+                not self._holding
+                and self.watchdog_s > 0
+                and self.sim_time - self._last_target_time > self.watchdog_s
+            ):
+                self.hold()
+            states = c.getJointStates(self.body, self.joint_indices)
+            q = np.array([s[0] for s in states])
+            q_dot = np.array([s[1] for s in states])
+            effort = self.pid.update(q, q_dot, self.dt, self._feedforward if self.use_feedforward else None)
+            c.setJointMotorControlArray(self.body, self.joint_indices, c.TORQUE_CONTROL, forces=effort.tolist())
+            c.stepSimulation()
+            self.sim_time += self.dt
+
+    def _feedforward(self, r: np.ndarray, r_dot: np.ndarray, r_ddot: np.ndarray) -> np.ndarray:
+        """Inverse dynamics of the reference motion (the prismatic joint at rest at 0)."""
+        tau = self.client.calculateInverseDynamics(
+            self.body,
+            [float(r[0]), float(r[1]), 0.0],
+            [float(r_dot[0]), float(r_dot[1]), 0.0],
+            [float(r_ddot[0]), float(r_ddot[1]), 0.0],
+        )
+        return np.array(tau[:2])
+
+    def step_until_settled(self, tolerance_m: float = 1e-3, timeout_s: float = 2.0) -> float | None:
+        """Step until the end effector is within `tolerance_m` of the target's forward kinematics
+        and the joints are at rest (|q̇| < 0.01 rad/s); the sim time that took, or None on timeout."""
+        goal = self.arm.fk(self.target)
+        started = self.sim_time
+        while self.sim_time - started < timeout_s:
+            self.step()
+            if np.linalg.norm(self.end_effector() - goal) <= tolerance_m and np.all(np.abs(self.joint_velocities()) < 0.01):
+                return self.sim_time - started
+        return None
+
+    def joint_positions(self) -> np.ndarray:
+        return np.array([s[0] for s in self.client.getJointStates(self.body, self.joint_indices)])
+
+    def joint_velocities(self) -> np.ndarray:
+        return np.array([s[1] for s in self.client.getJointStates(self.body, self.joint_indices)])
+
+    def joint_efforts(self) -> np.ndarray:
+        """The torques applied during the last step (N·m)."""
+        return self.pid.last_effort.copy()
+
+    def prismatic_position(self) -> float:
+        return float(self.client.getJointState(self.body, self.prismatic_index)[0])
+
+    def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """(eye xyz, 3×3 rotation whose columns are the camera frame's x, y, z axes), world frame."""
+        state = self.client.getLinkState(self.body, self.camera_link, computeForwardKinematics=True)
+        eye = np.array(state[4])
+        rotation = np.array(self.client.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+        return eye, rotation
+
+    def end_effector(self) -> np.ndarray:
+        """World (x, y) of the end effector (the camera eye), from the simulated links."""
+        return self.camera_pose()[0][:2].copy()
+
+    def joint_state(self, stamp: float | None = None) -> JointState:
+        states = self.client.getJointStates(self.body, self.joint_indices)
+        return JointState(
+            stamp=time.time() if stamp is None else stamp,
+            robot=self.robot_id,
+            name=list(JOINT_NAMES),
+            position=[s[0] for s in states],
+            velocity=[s[1] for s in states],
+            effort=self.pid.last_effort.tolist(),
+            end_effector=self.end_effector().tolist(),
+            holding=self._holding,
+        )
+
+    # ------------------------------------------------------------ camera
+
+    def render(self) -> tuple[np.ndarray, ImageHeader]:
+        """(rgb H×W×3 uint8, ImageHeader with render stamps, a unique trace_id, the intrinsics and
+        the joint positions the image was rendered at)."""
+        q = self.joint_positions()
+        eye, rotation = self.camera_pose()
+        rgb, started, finished = self.camera.render(eye, rotation)
+        self.last_render_ms = (finished - started) * 1000.0
+        header = ImageHeader(
+            stamp=finished,
+            render_started=started,
+            trace_id=f"{self._trace_prefix}-{next(self._image_counter)}",
+            robot=self.robot_id,
+            intrinsics=self.intrinsics,
+            joint_position=q.tolist(),
+        )
+        return rgb, header
+
+    # ------------------------------------------------------------ scene
+
+    def place_object(self, position: Sequence[float], object_id: str | None = None) -> SceneObject:
+        """Put a red disc on the table at world (x, y); answers it with its id."""
+        x, y = (float(v) for v in position)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise SceneError("position must be finite", "position")
+        half = self.settings.table_half_size_m
+        if abs(x) > half or abs(y) > half:
+            raise SceneError(f"position ({x:g}, {y:g}) is off the table (|x|, |y| ≤ {half:g} m)", "position")
+        if object_id is None:
+            object_id = f"obj{next(self._object_ids)}"
+            while object_id in self._objects:
+                object_id = f"obj{next(self._object_ids)}"
+        elif object_id in self._objects:
+            raise SceneError(f"object_id {object_id} already exists", "object_id", status=409)
+        if len(self._objects) >= self.settings.max_objects:
+            limit = self.settings.max_objects
+            raise SceneError(f"the scene already holds the maximum of {limit} objects", "position", status=409)
+        body = self.client.createMultiBody(baseMass=0, baseVisualShapeIndex=self._disc_visual, basePosition=[x, y, 0.0])
+        self._objects[object_id] = (body, (x, y))
+        return SceneObject(object_id=object_id, position=[x, y])
+
+    def remove_object(self, object_id: str) -> SceneObject:
+        if object_id not in self._objects:
+            raise SceneError(f"unknown object_id {object_id}", "object_id", status=404)
+        body, (x, y) = self._objects.pop(object_id)
+        self.client.removeBody(body)
+        return SceneObject(object_id=object_id, position=[x, y])
+
+    def objects(self) -> list[SceneObject]:
+        return [SceneObject(object_id=k, position=[x, y]) for k, (_, (x, y)) in self._objects.items()]
+
+    def scene_state(self) -> SceneState:
+        return SceneState(
+            robot=self.robot_id,
+            joint_positions=self.joint_positions().tolist(),
+            end_effector=self.end_effector().tolist(),
+            objects=self.objects(),
+            link_lengths=list(self.arm.link_lengths),
+        )
+
+    # ------------------------------------------------------------ helpers
+
+    def _checked_joints(self, q: Sequence[float], field: str) -> np.ndarray:
+        try:
+            arr = np.asarray(q, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{field}: not a list of numbers ({exc})") from None
+        if arr.size != len(JOINT_NAMES):
+            raise ValueError(f"{field}: expected {len(JOINT_NAMES)} joint values, got {arr.size}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{field}: joint values must be finite")
+        return arr

@@ -1,0 +1,95 @@
+"""Pure tier: colour segmentation and subpixel centroids on synthetic images."""
+
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from services.perception.config import PerceptionSettings
+from services.perception.locator import ColourRange, Locator, image_from_bytes
+
+TABLE = (198, 198, 194)
+
+
+def image(width: int = 128, height: int = 128) -> np.ndarray:
+    return np.full((height, width, 3), TABLE, np.uint8)
+
+
+def disc(img: np.ndarray, centre: tuple[float, float], radius: float, colour=(200, 0, 0)) -> None:
+    # Drawn at 1/16 pixel precision, so the true centroid is known to subpixel accuracy.
+    shift = 4
+    cv2.circle(img, (round(centre[0] * 16), round(centre[1] * 16)), round(radius * 16), colour, -1, lineType=cv2.LINE_8, shift=shift)
+
+
+def test_no_object_gives_an_empty_list():
+    assert Locator().locate(image()) == []
+    grey_and_blue = image()
+    disc(grey_and_blue, (60, 60), 8, colour=(0, 0, 200))
+    assert Locator().locate(grey_and_blue) == []
+
+
+def test_two_objects_are_both_reported_largest_first_with_subpixel_centroids():
+    img = image()
+    disc(img, (30.25, 40.5), 5)
+    disc(img, (90.75, 80.125), 9)
+    blobs = Locator().locate(img)
+    assert len(blobs) == 2
+    assert blobs[0].area_px > blobs[1].area_px
+    assert blobs[0].pixel == pytest.approx((90.75, 80.125), abs=0.15)
+    assert blobs[1].pixel == pytest.approx((30.25, 40.5), abs=0.15)
+    assert not blobs[0].partial and not blobs[1].partial
+    assert blobs[0].area_px == pytest.approx(np.pi * 81, rel=0.1)
+
+
+def test_partly_visible_object_is_reported_as_partial():
+    img = image()
+    disc(img, (2.0, 64.0), 7)  # cut by the left border
+    disc(img, (64.0, 64.0), 7)
+    blobs = Locator().locate(img)
+    assert [b.partial for b in blobs] == [False, True]
+    assert blobs[1].pixel[0] > 2.0  # the visible part's centroid lies inside the image
+
+
+def test_both_ends_of_the_red_hue_range_are_found_and_specks_are_ignored():
+    img = image()
+    disc(img, (30, 30), 6, colour=(220, 0, 30))  # hue ≈ 176 (magenta side of red)
+    disc(img, (90, 90), 6, colour=(220, 30, 0))  # hue ≈ 4
+    img[5, 100] = (255, 0, 0)  # one stray red pixel
+    blobs = Locator(min_area_px=4).locate(img)
+    assert len(blobs) == 2
+
+
+def test_settings_make_the_colour_range_and_reject_bad_bounds():
+    s = PerceptionSettings(hue_ranges=[[100, 130]], saturation_min=80)
+    assert s.colour_range() == ColourRange(hue_ranges=((100, 130),), saturation_min=80, value_min=60)
+    img = image()
+    disc(img, (64, 64), 8, colour=(0, 0, 200))  # blue: hue 120
+    assert len(Locator(s.colour_range()).locate(img)) == 1
+    with pytest.raises(ValueError, match="hue_ranges"):
+        PerceptionSettings(hue_ranges=[[130, 100]])
+    with pytest.raises(ValueError, match="hue_ranges"):
+        PerceptionSettings(hue_ranges=[[0, 200]])
+
+
+def test_image_from_bytes_checks_the_byte_count():
+    raw = image(16, 8).tobytes()
+    assert image_from_bytes(raw, 16, 8).shape == (8, 16, 3)
+    with pytest.raises(ValueError, match="expected 384"):
+        image_from_bytes(raw[:-1], 16, 8)
+    with pytest.raises(ValueError, match="image: expected H×W×3 uint8"):
+        Locator().locate(np.zeros((8, 8), np.uint8))
+
+
+def test_locating_in_a_128x128_image_takes_well_under_a_millisecond():
+    img = image()
+    disc(img, (40, 90), 7)
+    locator = Locator()
+    locator.locate(img)
+    n = 300
+    started = time.perf_counter()
+    for _ in range(n):
+        locator.locate(img)
+    per_image_ms = (time.perf_counter() - started) / n * 1000
+    print(f"locate 128x128: {per_image_ms * 1000:.0f} µs")
+    assert per_image_ms < 0.5

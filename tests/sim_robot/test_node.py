@@ -1,0 +1,192 @@
+"""Transport tier: the sim_robot node on a loopback router (real Zenoh, real PyBullet)."""
+
+import json
+import math
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from services.common import keys
+from services.common.bus import open_session
+from services.common.codec import encode
+from services.common.messages import ImageHeader, JointState, JointTarget, SceneObject, SceneState
+from services.sim_robot.config import SimRobotSettings
+from services.sim_robot.node import run
+from tests.conftest import wait_until
+
+pytestmark = pytest.mark.transport
+
+
+@pytest.fixture
+def sim_node(client_settings):
+    """The node in a thread with its own session and stop event; yields its settings."""
+    settings = SimRobotSettings(**{**client_settings.model_dump(), "instance": "t", "camera_rate_hz": 10.0})
+    stop = threading.Event()
+    node_session = open_session(settings)
+    thread = threading.Thread(target=run, args=(settings, node_session, stop), daemon=True)
+    thread.start()
+    try:
+        yield settings
+    finally:
+        stop.set()
+        thread.join(10)
+        node_session.close()
+        assert not thread.is_alive()
+
+
+def collect(session, key: str):
+    got: list = []
+    sub = session.declare_subscriber(key, lambda s: got.append((time.monotonic(), s.payload.to_bytes(), s.attachment)))
+    return got, sub
+
+
+def query(session, key: str, payload: bytes | None = None):
+    """(ok payload or None, error payload or None) of the single reply."""
+    for _ in range(40):
+        replies = list(session.get(key, payload=payload, timeout=0.5))
+        if replies:
+            reply = replies[0]
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes(), None
+            return None, reply.err.payload.to_bytes()
+        time.sleep(0.05)  # the queryable is not declared yet
+    raise AssertionError(f"no reply on {key}")
+
+
+def stats(session, instance: str = "t") -> dict:
+    body, err = query(session, keys.stats("sim_robot", instance))
+    assert err is None
+    return json.loads(body)
+
+
+def target(position, robot: str = "arm0") -> bytes:
+    return encode(JointTarget(stamp=time.time(), trace_id="t1", robot=robot, position=position))
+
+
+def test_joint_states_arrive_at_100_hz_or_more(session, sim_node):
+    got, sub = collect(session, keys.joint_states("arm0"))
+    wait_until(lambda: len(got) > 5, timeout=10, what="joint states")
+    start = len(got)
+    time.sleep(1.0)
+    window = got[start:]
+    sub.undeclare()
+    rate = (len(window) - 1) / (window[-1][0] - window[0][0])
+    print(f"joint states: {rate:.0f} Hz")
+    assert rate >= 100
+    state = JointState.model_validate_json(window[-1][1])
+    assert state.robot == "arm0" and state.name == ["joint1", "joint2"] and len(state.end_effector) == 2
+    assert state.holding  # no target has come yet
+    assert state.position == pytest.approx([0.0, 1.0], abs=1e-3)
+
+
+def test_camera_images_carry_their_header(session, sim_node):
+    got, sub = collect(session, keys.camera_image("arm0"))
+    wait_until(lambda: len(got) >= 2, timeout=10, what="camera images")
+    sub.undeclare()
+    _, raw, attachment = got[-1]
+    header = ImageHeader.model_validate_json(attachment.to_bytes())
+    assert len(raw) == header.intrinsics.width * header.intrinsics.height_px * 3 == 128 * 128 * 3
+    assert header.intrinsics.depth == pytest.approx(0.3) and header.render_started <= header.stamp
+    assert ImageHeader.model_validate_json(got[-2][2].to_bytes()).trace_id != header.trace_id
+
+
+def test_scene_place_list_remove_and_errors(session, sim_node):
+    body, err = query(session, keys.scene("arm0", "place"), b'{"position": [0.6, 0.3]}')
+    assert err is None
+    placed = SceneObject.model_validate_json(body)
+    assert placed.position == [0.6, 0.3]
+    body, _ = query(session, keys.scene("arm0", "list"))
+    assert [o.object_id for o in SceneState.model_validate_json(body).objects] == [placed.object_id]
+    body, _ = query(session, keys.scene("arm0", "state"))
+    state = SceneState.model_validate_json(body)
+    assert state.objects[0].position == [0.6, 0.3] and len(state.end_effector) == 2
+    body, err = query(session, keys.scene("arm0", "remove"), json.dumps({"object_id": placed.object_id}).encode())
+    assert err is None and SceneObject.model_validate_json(body).object_id == placed.object_id
+    _, err = query(session, keys.scene("arm0", "remove"), json.dumps({"object_id": placed.object_id}).encode())
+    error = json.loads(err)
+    assert error["status"] == 404 and error["field"] == "object_id" and "unknown object_id" in error["error"]
+    _, err = query(session, keys.scene("arm0", "place"), b'{"position": [0.6, NaN]}')
+    assert json.loads(err)["field"].startswith("position") and json.loads(err)["status"] == 422
+    _, err = query(session, keys.scene("arm0", "place"), b'{"position": [9.0, 0.0]}')
+    assert json.loads(err)["field"] == "position" and "off the table" in json.loads(err)["error"]
+    body, _ = query(session, keys.scene("arm0", "list"))
+    assert SceneState.model_validate_json(body).objects == []
+    assert stats(session)["dropped"] == {"scene_place": 1}
+
+
+def test_a_joint_target_moves_the_arm(session, sim_node):
+    got, sub = collect(session, keys.joint_states("arm0"))
+    goal = [0.8, -0.6]
+
+    def arrived():
+        session.put(keys.joint_targets("arm0"), target(goal))  # a stream of targets, as the loop sends
+        if not got:
+            return False
+        state = JointState.model_validate_json(got[-1][1])
+        return not state.holding and np.allclose(state.position, goal, atol=1e-3) and state
+
+    state = wait_until(arrived, timeout=10, interval=0.05, what="the arm at its target")
+    sub.undeclare()
+    planar_fk = [0.5 * math.cos(0.8) + 0.4 * math.cos(0.2), 0.5 * math.sin(0.8) + 0.4 * math.sin(0.2)]
+    assert state.end_effector == pytest.approx(planar_fk, abs=1e-3)
+
+
+def test_malformed_and_foreign_targets_are_dropped_and_counted_and_the_node_keeps_running(session, sim_node):
+    # A first counted target proves the route is up, so that no bad one below is lost in transit.
+    wait_until(
+        lambda: session.put(keys.joint_targets("arm0"), target([0.0, 1.0])) or stats(session)["counters"].get("joint_targets"),
+        interval=0.05,
+        what="a first target",
+    )
+    time.sleep(0.3)  # the warm-up targets still in flight arrive
+    before = stats(session)["counters"]["joint_targets"]
+    bad = [
+        b"{not json",
+        b'{"stamp": 1, "trace_id": "x", "robot": "arm0", "position": [0.1, NaN]}',
+        target([0.1, 0.2, 0.3]),  # wrong length
+        b'{"stamp": 1, "trace_id": "x", "robot": "arm0"}',  # no position
+    ]
+    for payload in bad:
+        session.put(keys.joint_targets("arm0"), payload)
+    session.put(keys.joint_targets("arm0"), target([2.0, 0.0], robot="arm1"))
+    counted = wait_until(
+        lambda: (s := stats(session))["dropped"].get("joint_targets") == 4 and s["counters"].get("joint_targets_other_robot") == 1 and s,
+        timeout=5,
+        what="drops counted",
+    )
+    assert counted["counters"]["joint_targets"] == before
+    # Still alive and still obeying valid targets.
+    got, sub = collect(session, keys.joint_states("arm0"))
+    wait_until(
+        lambda: session.put(keys.joint_targets("arm0"), target([0.2, 1.2]))
+        or (got and np.allclose(JointState.model_validate_json(got[-1][1]).position, [0.2, 1.2], atol=1e-3)),
+        timeout=10,
+        interval=0.05,
+        what="a valid target after the bad ones",
+    )
+    sub.undeclare()
+
+
+@pytest.mark.e2e
+def test_the_real_process_publishes_and_stops_cleanly_on_sigterm(session, router_endpoint, processes):
+    proc = processes(
+        "services.sim_robot",
+        env={"PINNBOT_ZENOH_CONNECT": router_endpoint, "PINNBOT_SIM_ROBOT_ID": "arm7", "PINNBOT_SIM_CAMERA_RATE_HZ": "5"},
+    )
+    got, sub = collect(session, keys.joint_states("arm7"))
+    wait_until(lambda: len(got) > 20, timeout=20, what=f"joint states from the process; log:\n{proc.log()}")
+    start = len(got)
+    time.sleep(1.0)
+    window = got[start:]
+    rate = (len(window) - 1) / (window[-1][0] - window[0][0])
+    print(f"joint states from the process: {rate:.0f} Hz")
+    assert rate >= 100
+    alive = [str(r.ok.key_expr) for r in session.liveliness().get(keys.alive("sim_robot"), timeout=2.0) if r.ok]
+    assert alive == ["pinnbot/alive/sim_robot/0"]
+    proc.signal(signal.SIGTERM)
+    proc.proc.wait(10)
+    assert proc.proc.returncode == 0, proc.log()
+    sub.undeclare()
