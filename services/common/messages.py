@@ -188,12 +188,18 @@ class LineDataset(Message):
     n_eval: int = Field(default=100, ge=2, le=100_000)
     train_fraction: FiniteFloat = Field(default=0.6, gt=0, le=1)
     """The first part of the line (by x) that carries labels; the rest is the untrained part."""
+    n_collocation: int = Field(default=128, ge=0, le=1_000_000)
+    """Unlabelled points for the physics loss, drawn along and around the whole line (a band of
+    ±`collocation_band` m across it, 5 % beyond each end), never at the evaluation points."""
+    collocation_band: FiniteFloat = Field(default=0.02, ge=0, le=10)
 
 
 class WorkspaceDataset(Message):
     kind: Literal["workspace"] = "workspace"
     n_train: int = Field(default=20_000, ge=2, le=1_000_000)
     n_eval: int = Field(default=2_000, ge=2, le=100_000)
+    n_collocation: int = Field(default=0, ge=0, le=1_000_000)
+    """Extra unlabelled targets for the physics loss, drawn like the training targets."""
 
 
 class TrainConfig(Message):

@@ -3,6 +3,23 @@
 The same functions run on numpy arrays and on torch tensors (batched, differentiable), as in
 `planar2r`. Only the chain from the root link to the chosen tip link is kept; fixed joints on it
 are folded into the following joint's origin. Poses are 4×4 homogeneous matrices (metres).
+
+`SerialChain.fk` / `jacobian` are the reference (4×4 matrix products per joint). `ZChain` is the
+same chain rewritten so that every joint turns about (or slides along) its own frame's z axis,
+with the constant transforms folded into one per joint and applied column by column with zero
+factors skipped: elementwise array ops only. On 8192 configurations with 1 torch thread its
+forward + backward pass (the PINN's physics loss) took 16–26 ms against 60–80 ms for the
+reference, and in numpy FK / Jacobian of 10,000 took 4 / 8 ms against 18 / 36 ms; it is the base
+of the numpy batch IK.
+
+Agreement with PyBullet (tests/kinematics/test_urdf.py, tests/kinematics/test_spatial_ik.py):
+the Jacobian matches `calculateJacobian` to 1e-12. `getLinkState`'s `worldLinkFramePosition`
+(index 4) matches only to ~1e-7: PyBullet's client (`b3GetLinkState`) composes it from the
+centre-of-mass frame and the inverse local inertial frame with Bullet3Common's `b3Transform`,
+whose scalar is float unless built with B3_USE_DOUBLE_PRECISION. Its double
+precision parts — `linkWorldPosition`/`linkWorldOrientation` (indices 0, 1, the inertial frame)
+composed with the inverse of `localInertialFramePosition`/`Orientation` (2, 3) in float64 —
+match our tip pose to ~1e-15.
 """
 
 from __future__ import annotations
@@ -131,6 +148,10 @@ class SerialChain:
                 cols.append(_cat(xp, [_cross(xp, z, p_tip - p), z]))
         return stack(xp, cols, axis=-1)
 
+    def zform(self) -> "ZChain":
+        """The same chain in z-form (fast elementwise FK and Jacobian; see `ZChain`)."""
+        return ZChain.of(self)
+
     def within_limits(self, q, tol: float = 1e-12):
         return np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=-1)
 
@@ -235,6 +256,131 @@ def load_chain(urdf: str | Path, tip: str, name: str | None = None) -> SerialCha
     if not joints:
         raise ValueError(f"no moving joint between {root!r} and {tip!r}")
     return SerialChain(name=name or Path(urdf).stem, root=root, tip=tip, joints=tuple(joints), tip_offset=pending)
+
+
+def _axis_basis(axis: np.ndarray) -> np.ndarray:
+    """A rotation B whose third column is `axis`: the joint then moves about its frame's z."""
+    a = axis / np.linalg.norm(axis)
+    if np.allclose(a, [0.0, 0.0, 1.0], atol=1e-15):
+        return np.eye(3)
+    if np.allclose(a, [0.0, 0.0, -1.0], atol=1e-15):
+        return np.diag([1.0, -1.0, -1.0])
+    helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, a)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(a, x), a])
+
+
+def _snap(m: np.ndarray) -> np.ndarray:
+    """rpy of ±π/2 leaves cos = 6e-17 and 1 − 1e-16 in the matrices: make them the exact 0 and
+    ±1 they stand for, so the folded code skips them (a change far below 1e-15 in any pose)."""
+    m = m.copy()
+    m[np.abs(m) < 1e-15] = 0.0
+    for v in (1.0, -1.0):
+        m[np.abs(m - v) < 4e-16] = v
+    return m
+
+
+@dataclass(frozen=True)
+class ZChain:
+    """The chain with every joint moving along or about its frame's z axis.
+
+    Frame i is turned by a constant rotation B_i (third column = the joint axis); B_{i−1}ᵀ is
+    folded into the next origin and into the tip offset, so joint positions, joint axes in the
+    world and the tip pose are those of the URDF chain (only the joint frames' x, y differ)."""
+
+    origins: tuple[np.ndarray, ...]  # 4×4 each: frame i−1 (z-form) → frame i at q = 0
+    prismatic: tuple[bool, ...]
+    tip: np.ndarray  # 4×4: last frame (z-form) → tip link
+
+    @classmethod
+    def of(cls, chain: SerialChain) -> "ZChain":
+        origins = []
+        prev = np.eye(4)
+        for joint in chain.joints:
+            b = np.eye(4)
+            b[:3, :3] = _axis_basis(joint.axis)
+            origins.append(_snap(prev.T @ joint.origin @ b))  # prev is a rotation: inverse = transpose
+            prev = b
+        return cls(tuple(origins), tuple(j.kind == "prismatic" for j in chain.joints), _snap(prev.T @ chain.tip_offset))
+
+    @property
+    def dof(self) -> int:
+        return len(self.origins)
+
+    def frames(self, q):
+        """Tip position (..., 3), tip rotation columns [x, y, z] (each (..., 3)), and per joint
+        its position and world axis (lists of (..., 3)), for q (..., dof), numpy or torch."""
+        xp = namespace(q)
+        zero = q[..., 0:1] * 0.0
+        one = zero + 1.0
+        cols = [_cat(xp, [one, zero, zero]), _cat(xp, [zero, one, zero]), _cat(xp, [zero, zero, one])]
+        pos = _cat(xp, [zero, zero, zero])
+        joint_pos, joint_axis = [], []
+        for i, (origin, prismatic) in enumerate(zip(self.origins, self.prismatic)):
+            pos, cols = _apply_constant(pos, cols, origin)
+            axis = cols[2]
+            qi = q[..., i : i + 1]
+            if prismatic:
+                pos = pos + axis * qi
+            else:
+                c, s = xp.cos(qi), xp.sin(qi)
+                x, y = cols[0], cols[1]
+                cols = [x * c + y * s, y * c - x * s, axis]
+            joint_pos.append(pos)
+            joint_axis.append(axis)
+        pos, cols = _apply_constant(pos, cols, self.tip)
+        return pos, cols, joint_pos, joint_axis
+
+    def fk_parts(self, q):
+        """Tip position (..., 3) and rotation (..., 3, 3)."""
+        pos, cols, _, _ = self.frames(q)
+        return pos, stack(namespace(q), cols, axis=-1)
+
+    def fk(self, q):
+        """Tip pose (..., 4, 4), as `SerialChain.fk`."""
+        xp = namespace(q)
+        pos, rot = self.fk_parts(q)
+        top = _cat(xp, [rot, pos[..., None]])
+        bottom = _cat(xp, [pos * 0.0, pos[..., :1] * 0.0 + 1.0])[..., None, :]
+        return _cat2(xp, top, bottom)
+
+    def jacobian(self, q):
+        """Geometric Jacobian (..., 6, dof), as `SerialChain.jacobian`."""
+        xp = namespace(q)
+        pos, _, joint_pos, joint_axis = self.frames(q)
+        cols = []
+        for i in range(self.dof):
+            z = joint_axis[i]
+            if self.prismatic[i]:
+                cols.append(_cat(xp, [z, z * 0.0]))
+            else:
+                cols.append(_cat(xp, [_cross(xp, z, pos - joint_pos[i]), z]))
+        return stack(xp, cols, axis=-1)
+
+
+def _apply_constant(pos, cols, t: np.ndarray):
+    """(R, p) · t for a constant 4×4 t, column by column, zero factors skipped."""
+    new_cols = []
+    for j in range(3):
+        new_cols.append(_lincomb(cols, t[:3, j]))
+    shift = _lincomb(cols, t[:3, 3])
+    return (pos if shift is None else pos + shift), [c if c is not None else cols[0] * 0.0 for c in new_cols]
+
+
+def _lincomb(cols, coef):
+    out = None
+    for k in range(3):
+        c = float(coef[k])
+        if c == 0.0:
+            continue
+        term = cols[k] if c == 1.0 else (-cols[k] if c == -1.0 else cols[k] * c)
+        out = term if out is None else out + term
+    return out
+
+
+def _cat2(xp, top, bottom):
+    return np.concatenate([top, bottom], -2) if xp is np else xp.cat([top, bottom], dim=-2)
 
 
 def bundled_chain(name: str) -> SerialChain:

@@ -1,0 +1,470 @@
+"""Spatial-arm IK: the PINN + damped least squares against other solvers, on the same poses.
+
+    python -m bench.ik_spatial [--n 10000] [--arms kuka_iiwa franka_panda] [--json FILE]
+
+For each arm (PyBullet's bundled kuka_iiwa and franka_panda URDFs): N reachable poses, the FK of
+configurations drawn uniformly within the joint limits. Every solver starts from the mid-limit
+pose. A pose counts as solved when the returned joints are within the limits and put the tip
+within 1e-5 m and 1e-5 rad of it, measured by the reference FK (`SerialChain.fk`, which agrees
+with PyBullet's double-precision link state to ~1e-15). Times are per pose, wall clock, failures
+included; "batch" is one call on all N poses (network inference included).
+
+Solvers:
+- `pinn+dls`: the spatial PINN's seeds refined by DLS within limits (`SpatialSolver.solve`,
+  lean single-pose path), and `pinn+dls batch` (`SpatialSolver.solve_batch`, vectorised).
+- `dls (mid seed)`: the same DLS without the network: from the mid-limit pose, then random
+  restarts — what the network's seeds are worth.
+- `pinn raw`: the network alone (the head its score ranks first), unrefined.
+- PyBullet `calculateInverseKinematics` (joints reset to mid-limit before each call; default
+  20 iterations, and 1000 iterations at residual 1e-10), ikpy (`inverse_kinematics_frame`,
+  orientation_mode "all") and the Robotics Toolbox's `ik_LM` (tol = ½·(1e-5)², joint_limits)
+  when they import; they are not project dependencies: the bench looks for them in
+  `--benchdeps` (a `pip install --target` folder, appended to sys.path here only).
+
+The trained seed model is cached under `--models-dir` (out/, never committed) and reused when
+its chain and training config match; `--retrain` forces a new one. Writes the JSON and
+`bench/results/ik_spatial.md`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+TOL = 1e-5
+REFERENCES = {
+    "kuka_iiwa": "TRAC-IK: 99.84 % in 0.31 ms (published)",
+    "franka_panda": "TRAC-IK: 99.70 % in 0.38 ms; IKFlow ≈ 6.8 mm unrefined (published)",
+}
+TARGETS = {"solve_rate": 0.999, "median_ms": 0.3, "batch_10k_s": 0.5}
+
+
+# ---------------------------------------------------------------------------- helpers
+
+
+def rotation_to_quaternion(r: np.ndarray) -> list[float]:
+    """(x, y, z, w), PyBullet's order."""
+    t = np.trace(r)
+    if t > 0:
+        s = math.sqrt(t + 1.0) * 2
+        return [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s]
+    i = int(np.argmax(np.diag(r)))
+    if i == 0:
+        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
+        return [0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s]
+    if i == 1:
+        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
+        return [(r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s]
+    s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
+    return [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s]
+
+
+def urdf_joint_path(urdf: Path, tip: str) -> list[tuple[str, str]]:
+    """(joint name, type) from the root link to `tip`, fixed joints included."""
+    robot = ET.parse(str(urdf)).getroot()
+    by_child = {j.find("child").get("link"): j for j in robot.findall("joint")}
+    path, link = [], tip
+    while link in by_child:
+        j = by_child[link]
+        path.append((j.get("name"), j.get("type")))
+        link = j.find("parent").get("link")
+    return path[::-1]
+
+
+def summarise(chain, targets, q, times_s, extra: dict | None = None) -> dict:
+    from services.kinematics.spatial_ik import pose_error_norms
+
+    q = np.asarray(q, dtype=float)
+    pos, rot = pose_error_norms(targets, chain.fk(q))
+    inside = chain.within_limits(q)
+    ok = inside & (pos <= TOL) & (rot <= TOL)
+    times_ms = np.asarray(times_s, dtype=float) * 1e3
+    out = {
+        "n": int(len(targets)),
+        "solve_rate": float(ok.mean()),
+        "within_limits": float(inside.mean()),
+        "median_ms": float(np.median(times_ms)) if times_ms.size else None,
+        "mean_ms": float(np.mean(times_ms)) if times_ms.size else None,
+        "p99_ms": float(np.percentile(times_ms, 99)) if times_ms.size else None,
+        "position_error_median_m": float(np.median(pos)),
+        "position_error_mean_m": float(np.mean(pos)),
+        "position_error_max_solved_m": float(pos[ok].max()) if ok.any() else None,
+        "orientation_error_median_rad": float(np.median(rot)),
+        "orientation_error_mean_rad": float(np.mean(rot)),
+        "orientation_error_max_solved_rad": float(rot[ok].max()) if ok.any() else None,
+    }
+    out.update(extra or {})
+    return out
+
+
+# ---------------------------------------------------------------------------- our solvers
+
+
+def seed_model(arm: str, models_dir: Path, budget_s: float, retrain: bool, log):
+    from services.pinn.spatial import SpatialTrainConfig, load_spatial, save_spatial, train_spatial
+
+    config = SpatialTrainConfig(arm=arm, steps=100_000, time_budget_s=budget_s)
+    folder = models_dir / f"{arm}-full-h{config.hidden}x{config.layers}-k{config.heads}-s{config.seed}-t{int(budget_s)}"
+    if folder.exists() and not retrain:
+        try:
+            model, meta = load_spatial(folder)
+            if meta.get("config") == asdict(config):
+                log(f"  seed model: cached {folder}")
+                return model, meta["metrics"], True
+        except ValueError as exc:
+            log(f"  cached model unusable ({exc}); retraining")
+    log(f"  training the seed model ({budget_s:.0f} s budget, 1 thread)")
+    result = train_spatial(config)
+    save_spatial(result.model, folder, config, result.metrics)
+    return result.model, result.metrics, False
+
+
+def run_ours(model, targets, rng_seed: int, log) -> dict:
+    import torch
+
+    from services.kinematics.spatial_ik import SpatialIK, pose_error_norms
+    from services.pinn.spatial import SpatialSolver
+
+    torch.set_num_threads(1)
+    chain = model.chain
+    mid = chain.mid_pose()
+    solver = SpatialSolver(model)
+    out = {}
+
+    # warm-up: first calls pay for allocations and caches, not for the algorithm
+    for t in targets[:50]:
+        solver.solve(t, mid, rng=np.random.default_rng(0))
+
+    rng = np.random.default_rng(rng_seed)
+    qs, times, attempts = [], [], []
+    for t in targets:
+        start = time.perf_counter()
+        s = solver.solve(t, mid, rng=rng)
+        times.append(time.perf_counter() - start)
+        qs.append(s.q)
+        attempts.append(s.attempts)
+    attempts = np.array(attempts)
+    out["pinn+dls"] = summarise(chain, targets, np.stack(qs), times, {"first_seed_solved": float(np.mean(attempts == 1)), "max_attempts": int(attempts.max())})
+    log(f"  pinn+dls: {out['pinn+dls']['solve_rate']:.4%}, median {out['pinn+dls']['median_ms']:.3f} ms")
+
+    solver.solve_batch(targets[:200], rng=np.random.default_rng(0))  # warm-up
+    start = time.perf_counter()
+    batch = solver.solve_batch(targets, rng=np.random.default_rng(rng_seed))
+    elapsed = time.perf_counter() - start
+    out["pinn+dls batch"] = summarise(chain, targets, batch.q, [], {"batch_s": elapsed, "per_pose_ms": elapsed / len(targets) * 1e3, "rounds": batch.stats["solved_by_round"]})
+    log(f"  pinn+dls batch: {out['pinn+dls batch']['solve_rate']:.4%} in {elapsed:.3f} s")
+
+    start = time.perf_counter()
+    seeds, score = model.seeds(targets)
+    seed_s = time.perf_counter() - start
+    rows = np.arange(len(targets))
+    ranked = np.argmin(score, axis=1)
+    pos, rot = pose_error_norms(targets[:, None], chain.fk(seeds))
+    cost = pos**2 + rot**2
+    best = np.argmin(cost, axis=1)
+    out["pinn raw"] = summarise(
+        chain,
+        targets,
+        seeds[rows, ranked],
+        [],
+        {
+            "batch_s": seed_s,
+            "best_head_position_error_median_m": float(np.median(pos[rows, best])),
+            "best_head_orientation_error_median_rad": float(np.median(rot[rows, best])),
+            "heads": int(seeds.shape[1]),
+        },
+    )
+
+    ik = SpatialIK(chain)
+    rng = np.random.default_rng(rng_seed)
+    qs, times = [], []
+    for t in targets:
+        start = time.perf_counter()
+        s = ik.solve(t, [mid], mid, rng=rng)
+        times.append(time.perf_counter() - start)
+        qs.append(s.q)
+    out["dls (mid seed)"] = summarise(chain, targets, np.stack(qs), times)
+    log(f"  dls (mid seed): {out['dls (mid seed)']['solve_rate']:.4%}, median {out['dls (mid seed)']['median_ms']:.3f} ms")
+    return out
+
+
+# ---------------------------------------------------------------------------- other solvers
+
+
+def run_pybullet(arm: str, chain, targets, log) -> dict:
+    import pybullet
+    from pybullet_utils.bullet_client import BulletClient
+
+    from services.kinematics.urdf import bundled_urdf_path
+
+    out = {}
+    bc = BulletClient(connection_mode=pybullet.DIRECT)
+    try:
+        body = bc.loadURDF(str(bundled_urdf_path(arm)), useFixedBase=True)
+        info = [bc.getJointInfo(body, j) for j in range(bc.getNumJoints(body))]
+        link_index = {i[12].decode(): i[0] for i in info}
+        movable = [i[0] for i in info if i[2] != pybullet.JOINT_FIXED]
+        names = [info[m][1].decode() for m in movable]
+        cols = [names.index(n) for n in chain.joint_names]
+        mid_full = [0.5 * (info[m][8] + info[m][9]) for m in movable]
+        tip = link_index[chain.tip]
+        # currentPositions= is not used: with it PyBullet 3.2.7 returns off-target answers (~0.1 m
+        # on the iiwa even when started at the solution); the joint state is reset instead.
+        for label, kwargs in (("pybullet (20 it)", {}), ("pybullet (1000 it)", {"maxNumIterations": 1000, "residualThreshold": 1e-10})):
+            qs, times = [], []
+            for t in targets:
+                for m, v in zip(movable, mid_full):
+                    bc.resetJointState(body, m, v)
+                position, orientation = list(t[:3, 3]), rotation_to_quaternion(t[:3, :3])
+                start = time.perf_counter()
+                q = bc.calculateInverseKinematics(body, tip, position, orientation, **kwargs)
+                times.append(time.perf_counter() - start)
+                qs.append(np.asarray(q)[cols])
+            out[label] = summarise(chain, targets, np.stack(qs), times)
+            log(f"  {label}: {out[label]['solve_rate']:.4%}, median {out[label]['median_ms']:.3f} ms")
+    finally:
+        bc.disconnect()
+    return out
+
+
+def _import_benchdeps(benchdeps: Path | None, module: str):
+    """Import `module`, from the venv or else from `benchdeps` (appended to sys.path, so the
+    venv's own numpy and friends keep precedence)."""
+    import importlib
+
+    try:
+        return importlib.import_module(module), "venv"
+    except ImportError:
+        pass
+    if benchdeps is not None and benchdeps.is_dir() and str(benchdeps) not in sys.path:
+        sys.path.append(str(benchdeps))
+    return importlib.import_module(module), str(benchdeps)
+
+
+def run_ikpy(arm: str, chain, targets, benchdeps, log) -> dict:
+    import warnings
+
+    from services.kinematics.urdf import bundled_urdf_path
+
+    try:
+        _import_benchdeps(benchdeps, "ikpy")
+        import ikpy
+        import ikpy.chain
+    except Exception as exc:  # a missing or broken optional solver is reported, not fatal
+        return {"ikpy": {"installed": False, "error": repr(exc)}}
+    path = urdf_joint_path(bundled_urdf_path(arm), chain.tip)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        full = ikpy.chain.Chain.from_urdf_file(str(bundled_urdf_path(arm)), base_elements=[chain.root], name=arm)
+        links = full.links[: 1 + len(path)]
+        if [link.name for link in links[1:]] != [name for name, _ in path]:
+            return {"ikpy": {"installed": True, "error": f"ikpy's chain {[link.name for link in links]} does not follow {path}"}}
+        mask = [False] + [kind != "fixed" for _, kind in path]
+        ik_chain = ikpy.chain.Chain(links, active_links_mask=mask, name=arm)
+    active = [i for i, m in enumerate(mask) if m]
+    initial = np.zeros(len(links))
+    initial[active] = chain.mid_pose()
+    qs, times = [], []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for t in targets:
+            start = time.perf_counter()
+            full_q = ik_chain.inverse_kinematics_frame(t, initial_position=initial, orientation_mode="all")
+            times.append(time.perf_counter() - start)
+            qs.append(np.asarray(full_q)[active])
+    result = summarise(chain, targets, np.stack(qs), times, {"installed": True, "version": getattr(ikpy, "__version__", "?")})
+    log(f"  ikpy: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms (n={len(targets)})")
+    return {"ikpy": result}
+
+
+def run_rtb(arm: str, chain, targets, benchdeps, log) -> dict:
+    import warnings
+
+    from services.kinematics.urdf import bundled_urdf_path
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rtb, _ = _import_benchdeps(benchdeps, "roboticstoolbox")
+    except Exception as exc:  # a missing or broken optional solver is reported, not fatal
+        return {"rtb ik_LM": {"installed": False, "error": repr(exc)}}
+    # The toolbox's URDF loader resolves mesh packages through xacro and fails on the Panda's
+    # relative mesh paths; meshes do not change kinematics, so load a copy without them.
+    tree = ET.parse(str(bundled_urdf_path(arm)))
+    for link in tree.getroot().findall("link"):
+        for tag in ("visual", "collision"):
+            for element in link.findall(tag):
+                link.remove(element)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"{arm}.urdf"
+        tree.write(str(path))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            robot = rtb.Robot.URDF(str(path))
+    mid = chain.mid_pose()
+    qs, times = [], []
+    tol = 0.5 * TOL * TOL  # its tol bounds ½|e|² of the 6-vector error
+    for t in targets:
+        start = time.perf_counter()
+        sol = robot.ik_LM(t, end=chain.tip, q0=mid, ilimit=30, slimit=100, tol=tol, joint_limits=True)
+        times.append(time.perf_counter() - start)
+        qs.append(np.asarray(sol[0], dtype=float)[: chain.dof])
+    result = summarise(chain, targets, np.stack(qs), times, {"installed": True, "version": rtb.__version__})
+    log(f"  rtb ik_LM: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms")
+    return {"rtb ik_LM": result}
+
+
+# ---------------------------------------------------------------------------- report
+
+
+def markdown(report: dict) -> str:
+    env = report["environment"]
+    lines = [
+        "# Spatial-arm IK (`python -m bench.ik_spatial`)",
+        "",
+        f"{report['n']:,} reachable poses per arm (FK of configurations uniform within the joint limits, seed {report['seed']}), "
+        f"every solver started at the mid-limit pose. Solved = within the joint limits and within {TOL:g} m and {TOL:g} rad, "
+        "checked with the reference FK. Times are wall clock per pose, failures included.",
+        "",
+        f"Machine: {env['cpu']}, {env['cores']} cores shared with other work (load average {env['load_before']} before, "
+        f"{env['load_after']} after); Python {env['python']}, numpy {env['numpy']}, torch {env['torch']} (1 thread).",
+        "",
+        f"Targets: solve rate ≥ {TARGETS['solve_rate']:.1%}, median ≤ {TARGETS['median_ms']} ms per pose, "
+        f"a batch of 10,000 in ≤ {TARGETS['batch_10k_s']} s.",
+        "",
+    ]
+    for arm, r in report["arms"].items():
+        seed = r["seed_model"]
+        lines += [
+            f"## {arm}",
+            "",
+            f"Seed model: {seed['architecture']}; trained {seed['metrics'].get('train_time_s', float('nan')):.0f} s "
+            f"({int(seed['metrics'].get('steps', 0))} steps){' (cached)' if seed['cached'] else ''}. Reference: {REFERENCES[arm]}.",
+            "",
+            "| solver | n | solved | median ms | mean ms | p99 ms | batch s | pos err median (m) | rot err median (rad) | within limits |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for name, s in r["solvers"].items():
+            if not s.get("installed", True) or "solve_rate" not in s:
+                lines.append(f"| {name} | – | not run: {s.get('error', 'not installed')} | | | | | | | |")
+                continue
+
+            def f(v, fmt):
+                return "–" if v is None else format(v, fmt)
+
+            lines.append(
+                f"| {name} | {s['n']:,} | {s['solve_rate']:.2%} | {f(s['median_ms'], '.3f')} | {f(s['mean_ms'], '.3f')} | "
+                f"{f(s['p99_ms'], '.3f')} | {f(s.get('batch_s'), '.3f')} | {s['position_error_median_m']:.2e} | "
+                f"{s['orientation_error_median_rad']:.2e} | {s['within_limits']:.2%} |"
+            )
+        raw = r["solvers"]["pinn raw"]
+        lines += [
+            "",
+            f"Raw network (unrefined, the head ranked first by its score): position error median "
+            f"{raw['position_error_median_m'] * 1e3:.1f} mm (mean {raw['position_error_mean_m'] * 1e3:.1f} mm), orientation "
+            f"{raw['orientation_error_median_rad']:.3f} rad; best of its {raw['heads']} heads in hindsight "
+            f"{raw['best_head_position_error_median_m'] * 1e3:.1f} mm / {raw['best_head_orientation_error_median_rad']:.3f} rad.",
+            f"First network seed solved {r['solvers']['pinn+dls']['first_seed_solved']:.2%} of poses; batch rounds: "
+            f"{r['solvers']['pinn+dls batch']['rounds']}.",
+            "",
+        ]
+    lines += ["Optional solvers: " + "; ".join(f"{k}: {v}" for k, v in report["optional_solvers"].items()), ""]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--arms", nargs="+", default=["kuka_iiwa", "franka_panda"])
+    parser.add_argument("--n", type=int, default=10_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, default=RESULTS / "ik_spatial.json")
+    parser.add_argument("--md", type=Path, default=RESULTS / "ik_spatial.md")
+    parser.add_argument("--models-dir", type=Path, default=Path("out/models/spatial"))
+    parser.add_argument("--train-budget", type=float, default=150.0, help="seconds of seed-model training per arm")
+    parser.add_argument("--retrain", action="store_true")
+    parser.add_argument("--benchdeps", type=Path, default=Path("/tmp/benchdeps"), help="pip --target folder with ikpy / roboticstoolbox-python")
+    parser.add_argument("--pybullet-n", type=int, default=None, help="poses for PyBullet (default: all)")
+    parser.add_argument("--rtb-n", type=int, default=None, help="poses for the Robotics Toolbox (default: all)")
+    parser.add_argument("--ikpy-n", type=int, default=500, help="poses for ikpy (tens of ms each; the first of the same poses)")
+    parser.add_argument("--no-compare", action="store_true", help="only our solvers")
+    args = parser.parse_args(argv)
+
+    import numpy
+    import torch
+
+    from services.kinematics.urdf import bundled_chain
+
+    def log(msg: str) -> None:
+        print(msg, flush=True)
+
+    report = {
+        "n": args.n,
+        "seed": args.seed,
+        "tolerance": TOL,
+        "targets": TARGETS,
+        "environment": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+            "numpy": numpy.__version__,
+            "torch": torch.__version__,
+            "load_before": [round(v, 2) for v in os.getloadavg()],
+        },
+        "arms": {},
+        "optional_solvers": {},
+    }
+    try:
+        with open("/proc/cpuinfo") as f:
+            model_names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        if model_names:
+            report["environment"]["cpu"] = model_names[0]
+    except OSError:
+        pass
+    for arm in args.arms:
+        log(f"== {arm}")
+        chain = bundled_chain(arm)
+        rng = np.random.default_rng(args.seed)
+        targets = chain.fk(rng.uniform(chain.lower, chain.upper, (args.n, chain.dof)))
+        model, metrics, cached = seed_model(arm, args.models_dir, args.train_budget, args.retrain, log)
+        solvers = run_ours(model, targets, args.seed + 1, log)
+        if not args.no_compare:
+            solvers.update(run_pybullet(arm, chain, targets[: args.pybullet_n], log))
+            solvers.update(run_rtb(arm, chain, targets[: args.rtb_n], args.benchdeps, log))
+            solvers.update(run_ikpy(arm, chain, targets[: args.ikpy_n], args.benchdeps, log))
+        report["arms"][arm] = {
+            "seed_model": {"architecture": model.architecture(), "metrics": metrics, "cached": cached},
+            "solvers": solvers,
+        }
+        for name in ("ikpy", "rtb ik_LM"):
+            if name in solvers:
+                s = solvers[name]
+                report["optional_solvers"][name] = "installed" + (f" {s['version']}" if "version" in s else "") if s.get("installed") else f"not available ({s.get('error')})"
+    report["environment"]["load_after"] = [round(v, 2) for v in os.getloadavg()]
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(report, indent=2))
+    args.md.write_text(markdown(report))
+    log(f"wrote {args.json} and {args.md}")
+    return 0
+
+
+if __name__ == "__main__":
+    rc = main()
+    if "roboticstoolbox" in sys.modules:
+        # Its nanobind extensions print a page of "leaked instance" warnings at interpreter
+        # shutdown (module-level objects outlive the module); everything is written by now.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    sys.exit(rc)

@@ -1,0 +1,364 @@
+"""The closed loop's latency, reach and footprint, beside the paper's Table 1 latencies.
+
+    python -m bench.loop --json bench/results/loop.json [--placements 10]
+
+Runs the embedded stack (router + four services as processes, free loopback ports, a fresh data
+dir), places objects one after another in the camera's view, and measures:
+
+- per-stage latency p50/p99 of the loop (the orchestrator's tracker, from the trace stamps);
+- the IK query round trip over Zenoh from this process (client via the router, and as a peer
+  talking to the pinn service directly, which is how the orchestrator reaches it);
+- for each placement, the settled end-effector error and the time to settle (within 1 mm);
+- the resident memory of the whole stack (sum of RSS of its processes and their children);
+- that only the pinn process (and its training worker) mapped libtorch.
+
+Writes the JSON and `bench/results/loop.md`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.common import keys
+from services.common.bus import open_session
+from services.common.messages import JointState, SceneObject, SceneState, ServiceStats
+from services.common.settings import ServiceSettings
+from services.kinematics.planar2r import Planar2R
+from services.orchestrator.latency import percentile
+from services.orchestrator.stack import EmbeddedStack
+
+RESULTS = Path(__file__).resolve().parent / "results"
+ARM = Planar2R()
+SETTLE_TOL_M = 0.001
+SETTLE_HOLD_S = 0.2
+"""Settled = within SETTLE_TOL_M for this long without leaving."""
+OBSERVE_S = 2.5
+
+PAPER_MS = {
+    "detection": 25.0,
+    "bridge": 12.0,
+    "ik": 2.0,
+    "publish": 1.5,
+    "end_to_end": 40.5,
+}
+TARGETS = {"end_to_end_p50_ms": 3.0, "end_to_end_p99_ms": 10.0, "ik_rtt_p50_ms": 0.5, "rss_gib": 1.5, "settle_error_m": 0.001, "settle_time_s": 1.0}
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ---------------------------------------------------------------- /proc
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    try:
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            text = (task / "children").read_text().split()
+            out.extend(int(c) for c in text)
+    except OSError:
+        pass
+    return out
+
+
+def _tree(pid: int) -> list[int]:
+    pids, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        pids.append(p)
+        todo.extend(_children(p))
+    return pids
+
+
+def _rss_bytes(pid: int) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def _maps_torch(pid: int) -> bool:
+    try:
+        return "libtorch" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+def footprint(stack: EmbeddedStack) -> dict:
+    per_service = {}
+    torch_in = []
+    for name, pid in stack.pids.items():
+        tree = _tree(pid)
+        per_service[name] = sum(_rss_bytes(p) for p in tree)
+        if any(_maps_torch(p) for p in tree):
+            torch_in.append(name)
+    total = sum(per_service.values())
+    return {
+        "rss_mib": {k: round(v / 2**20, 1) for k, v in per_service.items()},
+        "rss_total_gib": round(total / 2**30, 3),
+        "torch_loaded_in": sorted(torch_in),
+        "only_pinn_has_torch": torch_in == ["pinn"],
+    }
+
+
+# ---------------------------------------------------------------- the bus
+
+
+def _ask(session, key: str, body: dict | None = None, timeout: float = 5.0) -> bytes:
+    for reply in session.get(key, payload=json.dumps(body or {}).encode(), timeout=timeout):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+        raise RuntimeError(f"{key}: {reply.err.payload.to_bytes()!r}")
+    raise RuntimeError(f"no reply on {key}")
+
+
+class _States:
+    def __init__(self, session) -> None:
+        self._lock = threading.Lock()
+        self.history: list[tuple[float, np.ndarray]] = []
+        self._sub = session.declare_subscriber(keys.joint_states("arm0"), self._on)
+
+    def _on(self, sample) -> None:
+        s = JointState.model_validate_json(sample.payload.to_bytes())
+        with self._lock:
+            self.history.append((time.time(), np.asarray(s.position)))
+            del self.history[:-5000]
+
+    def since(self, t: float) -> list[tuple[float, np.ndarray]]:
+        with self._lock:
+            return [h for h in self.history if h[0] >= t]
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def ik_rtt(session, n: int) -> dict:
+    payload = json.dumps({"targets": [[0.45, 0.35]], "joint_positions": [0.3, 0.9]}).encode()
+    import zenoh
+
+    querier = session.declare_querier(keys.PINN_IK, timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE)
+    times = []
+    for i in range(n + 50):
+        t0 = time.perf_counter()
+        for reply in querier.get(payload=payload):
+            assert reply.ok is not None and b'"ok":true' in reply.ok.payload.to_bytes()
+            break
+        if i >= 50:  # warm-up
+            times.append((time.perf_counter() - t0) * 1e3)
+    querier.undeclare()
+    times.sort()
+    return {"p50_ms": percentile(times, 0.5), "p99_ms": percentile(times, 0.99), "n": n}
+
+
+def place_and_settle(session, states: _States, rng: np.random.Generator) -> dict:
+    scene = SceneState.model_validate_json(_ask(session, keys.scene("arm0", "state")))
+    q = np.asarray(scene.joint_positions)
+    for _ in range(100):
+        radius, angle = rng.uniform(0.04, 0.12), rng.uniform(-math.pi, math.pi)
+        relative = np.array([radius * math.cos(angle), radius * math.sin(angle)])
+        world = ARM.camera_to_world(relative, q)
+        r = float(np.hypot(*world))
+        if ARM.r_min + 0.05 < r < ARM.r_max - 0.03:
+            break
+    obj = SceneObject.model_validate_json(_ask(session, keys.scene("arm0", "place"), {"position": world.tolist()}))
+    t0 = time.time()
+    time.sleep(OBSERVE_S)
+    samples = states.since(t0)
+    _ask(session, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
+    target = np.asarray(obj.position)
+    times = np.array([t - t0 for t, _ in samples])
+    errors = np.array([float(np.linalg.norm(ARM.fk(p) - target)) for _, p in samples])
+    settle = None
+    for i in range(len(times)):
+        window = (times >= times[i]) & (times <= times[i] + SETTLE_HOLD_S)
+        if times[-1] >= times[i] + SETTLE_HOLD_S and np.all(errors[window] <= SETTLE_TOL_M):
+            settle = float(times[i])
+            break
+    tail = errors[times >= OBSERVE_S - 0.3]
+    return {
+        "object": obj.position,
+        "relative": relative.tolist(),
+        "initial_error_m": float(errors[0]) if len(errors) else None,
+        "settled_error_m": float(np.median(tail)) if len(tail) else None,
+        "settled_error_max_m": float(np.max(tail)) if len(tail) else None,
+        "settle_time_s": settle,
+    }
+
+
+def stage_table(orchestrator: ServiceStats) -> dict:
+    out = {}
+    for stage, samples in orchestrator.latency_ms.items():
+        values = sorted(samples)
+        out[stage] = {"p50_ms": percentile(values, 0.5), "p99_ms": percentile(values, 0.99), "count": len(values)}
+    return out
+
+
+def run(placements: int, seed: int, rtt_n: int) -> dict:
+    rng = np.random.default_rng(seed)
+    with tempfile.TemporaryDirectory(prefix="pinnbot-bench-") as tmp:
+        stack = EmbeddedStack(router_port=_free_port(), http_port=_free_port(), data_dir=Path(tmp) / "data", log_dir=Path(tmp) / "logs")
+        with stack:
+            t_start = time.monotonic()
+            stack.wait_ready(timeout=180)
+            ready_s = time.monotonic() - t_start
+            client_settings = ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
+            with open_session(client_settings) as session:
+                states = _States(session)
+                time.sleep(0.5)
+                place_and_settle(session, states, rng)  # warm-up (first detections, caches)
+                _ask(session, keys.stats("orchestrator", "0"))
+                runs = [place_and_settle(session, states, rng) for _ in range(placements)]
+                orchestrator = ServiceStats.model_validate_json(_ask(session, keys.stats("orchestrator", "0")))
+                sim = ServiceStats.model_validate_json(_ask(session, keys.stats("sim_robot", "0")))
+                pinn = ServiceStats.model_validate_json(_ask(session, keys.stats("pinn", "0")))
+                rtt_client = ik_rtt(session, rtt_n)
+                states.close()
+            peer_settings = ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
+            with open_session(peer_settings) as peer:
+                time.sleep(1.0)  # the direct link to pinn comes up through gossip
+                rtt_peer = ik_rtt(peer, rtt_n)
+            mem = footprint(stack)
+    stages = stage_table(orchestrator)
+    for name, stat in (("joint_target_transit", sim), ("ik_solve", pinn)):
+        values = sorted(stat.latency_ms.get(name, []))
+        if values:
+            stages[name] = {"p50_ms": percentile(values, 0.5), "p99_ms": percentile(values, 0.99), "count": len(values)}
+    settled = [r for r in runs if r["settle_time_s"] is not None]
+    return {
+        "bench": "loop",
+        "stamp": time.time(),
+        "machine": {"cpus": __import__("os").cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "stack_ready_s": round(ready_s, 2),
+        "placements": runs,
+        "settled": f"{len(settled)}/{len(runs)}",
+        "settle_time_s_max": max((r["settle_time_s"] for r in settled), default=None),
+        "settled_error_m_max": max((r["settled_error_m"] for r in runs if r["settled_error_m"] is not None), default=None),
+        "stages": stages,
+        "ik_rtt_client_via_router": rtt_client,
+        "ik_rtt_peer_direct": rtt_peer,
+        "memory": mem,
+        "targets": TARGETS,
+        "paper_ms": PAPER_MS,
+        "counters": {"orchestrator": orchestrator.counters, "sim_robot": {k: v for k, v in sim.counters.items() if k != "joint_states"}},
+    }
+
+
+def _fmt(x: float | None, digits: int = 2) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def markdown(result: dict) -> str:
+    st = result["stages"]
+
+    def cell(stage: str, key: str) -> str:
+        return _fmt(st.get(stage, {}).get(key))
+
+    bridge = [s for s in ("detection_transport", "queue") if s in st]
+    rows = [
+        ("render (sim camera)", "render", "–"),
+        ("image transport (sim → perception)", "image_transport", "–"),
+        ("object detection (perception)", "detection", f"{PAPER_MS['detection']:g}"),
+        ("bridge: detection → orchestrator", "detection_transport", f"{PAPER_MS['bridge']:g} (RPA bridge, Python → ROS)"),
+        ("orchestrator queue", "queue", "–"),
+        ("IK query (Zenoh round trip + PINN solve)", "ik", f"{PAPER_MS['ik']:g} (PINN inference)"),
+        ("  of which solve inside pinn", "ik_solve", "–"),
+        ("publish joint target", "publish", f"{PAPER_MS['publish']:g} (ROS publish to servo)"),
+        ("joint target transit (orchestrator → sim)", "joint_target_transit", "–"),
+        ("**end to end (image → joint target)**", "end_to_end", f"**{PAPER_MS['end_to_end']:g}**"),
+    ]
+    lines = [
+        "# Closed-loop latency, reach and footprint (`python -m bench.loop`)",
+        "",
+        f"Embedded stack: Zenoh router + sim_robot + perception + pinn + orchestrator as processes on "
+        f"{result['machine']['cpus']} cores (Python {result['machine']['python']}); services are Zenoh peers "
+        f"(direct links, routed discovery). Stack ready after {result['stack_ready_s']} s (includes training the default model).",
+        "",
+        "## Per-stage latency (ms) beside the paper's Table 1",
+        "",
+        "| stage | pinnbot p50 | pinnbot p99 | samples | paper |",
+        "|---|---:|---:|---:|---|",
+    ]
+    for label, stage, paper in rows:
+        count = st.get(stage, {}).get("count", "–")
+        lines.append(f"| {label} | {cell(stage, 'p50_ms')} | {cell(stage, 'p99_ms')} | {count} | {paper} |")
+    e2e = st.get("end_to_end", {})
+    c, p = result["ik_rtt_client_via_router"], result["ik_rtt_peer_direct"]
+    mem = result["memory"]
+    ok = lambda cond: "✅" if cond else "❌"  # noqa: E731
+    settle_max = result["settle_time_s_max"]
+    err_max = result["settled_error_m_max"]
+    lines += [
+        "",
+        "End to end runs from the image stamp (render finished) to the joint target put on the bus; the render "
+        "itself is listed apart. The paper's stages are matched by role: its detection is a CNN (ours is a colour "
+        "blob locator on a 128×128 image), its 12 ms bridge is Robot Framework → ROS in the real-time path (ours is "
+        "a Zenoh publication; Robot Framework supervises outside the loop).",
+        "",
+        "## Targets",
+        "",
+        "| quantity | measured | target | |",
+        "|---|---:|---:|---|",
+        f"| end to end p50 | {_fmt(e2e.get('p50_ms'))} ms | ≤ {TARGETS['end_to_end_p50_ms']:g} ms | {ok((e2e.get('p50_ms') or 1e9) <= TARGETS['end_to_end_p50_ms'])} |",
+        f"| end to end p99 | {_fmt(e2e.get('p99_ms'))} ms | ≤ {TARGETS['end_to_end_p99_ms']:g} ms | {ok((e2e.get('p99_ms') or 1e9) <= TARGETS['end_to_end_p99_ms'])} |",
+        f"| IK query RTT p50, peer (direct, as the loop) | {_fmt(p['p50_ms'], 3)} ms (p99 {_fmt(p['p99_ms'], 3)}) | ≤ {TARGETS['ik_rtt_p50_ms']:g} ms | {ok(p['p50_ms'] <= TARGETS['ik_rtt_p50_ms'])} |",
+        f"| IK query RTT p50, client via the router | {_fmt(c['p50_ms'], 3)} ms (p99 {_fmt(c['p99_ms'], 3)}) | – | |",
+        f"| resident memory of the stack | {mem['rss_total_gib']:.3f} GiB | ≤ {TARGETS['rss_gib']:g} GiB | {ok(mem['rss_total_gib'] <= TARGETS['rss_gib'])} |",
+        f"| torch loaded only in pinn | {', '.join(mem['torch_loaded_in']) or 'none'} | pinn | {ok(mem['only_pinn_has_torch'])} |",
+        f"| placements settled within 1 mm | {result['settled']} | all | {ok(result['settled'].split('/')[0] == result['settled'].split('/')[1])} |",
+        f"| time to settle (max) | {_fmt(settle_max)} s | ≤ {TARGETS['settle_time_s']:g} s | {ok(settle_max is not None and settle_max <= TARGETS['settle_time_s'])} |",
+        f"| settled end-effector error (max of medians) | {_fmt(err_max * 1e3 if err_max is not None else None, 3)} mm | ≤ 1 mm | {ok(err_max is not None and err_max <= TARGETS['settle_error_m'])} |",
+        "",
+        "RSS by process (MiB, children included): " + ", ".join(f"{k} {v}" for k, v in mem["rss_mib"].items()),
+        "",
+        "## Placements",
+        "",
+        "| # | object (m) | seen at (camera, m) | initial error (mm) | settled error (mm) | time to settle (s) |",
+        "|---:|---|---|---:|---:|---:|",
+    ]
+    for i, r in enumerate(result["placements"], 1):
+        obj = ", ".join(f"{v:.3f}" for v in r["object"])
+        rel = ", ".join(f"{v:.3f}" for v in r["relative"])
+        init = r["initial_error_m"] * 1e3 if r["initial_error_m"] is not None else None
+        sett = r["settled_error_m"] * 1e3 if r["settled_error_m"] is not None else None
+        lines.append(f"| {i} | ({obj}) | ({rel}) | {_fmt(init, 1)} | {_fmt(sett, 3)} | {_fmt(r['settle_time_s'])} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", type=Path, default=RESULTS / "loop.json")
+    parser.add_argument("--md", type=Path, default=RESULTS / "loop.md")
+    parser.add_argument("--placements", type=int, default=10)
+    parser.add_argument("--rtt-queries", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    result = run(args.placements, args.seed, args.rtt_queries)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(result, indent=2))
+    args.md.parent.mkdir(parents=True, exist_ok=True)
+    args.md.write_text(markdown(result))
+    print(markdown(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,119 @@
+# pinnbot in containers: the Eclipse Zenoh router and the four services, one image for all four.
+#
+#   PINNBOT_API_TOKEN=<a secret> docker compose up --build
+#   robot --rpa --outputdir out/rpa --variable API_TOKEN:<the secret> rpa/pipeline.robot
+#
+# The gateway listens on 0.0.0.0 inside its container (so that the published port reaches it),
+# which it refuses to do without PINNBOT_API_TOKEN; on the host it is published on 127.0.0.1 only.
+# Containers carry no UDP multicast: every service connects to the router by name.
+# The env names are the settings fields of services/*/config.py (tests/test_compose.py checks).
+
+x-bus-env: &bus-env
+  PINNBOT_ZENOH_MODE: client
+  PINNBOT_ZENOH_CONNECT: tcp/zenoh:7447
+  PINNBOT_ZENOH_MULTICAST: "false"
+  PINNBOT_LOG_LEVEL: ${PINNBOT_LOG_LEVEL:-INFO}
+
+x-service: &service
+  build: .
+  image: pinnbot:latest
+  init: true
+  restart: unless-stopped
+  stop_grace_period: 15s
+  depends_on:
+    zenoh:
+      condition: service_healthy
+
+# A service is healthy while its liveliness token (pinnbot/alive/<service>/<instance>) is on the bus.
+x-liveliness: &liveliness
+  interval: 10s
+  timeout: 8s
+  retries: 6
+  start_period: 30s
+
+services:
+  zenoh:
+    # Keep the tag at the eclipse-zenoh version pinned in requirements.txt.
+    image: eclipse/zenoh:${ZENOH_VERSION:-1.10.2}
+    init: true
+    restart: unless-stopped
+    command: ["--rest-http-port=8000"]
+    ports:
+      - "127.0.0.1:7447:7447"   # tools on the host (bench, zenoh clients) reach the bus here
+      - "127.0.0.1:8000:8000"   # the router's REST/admin API: never beyond localhost
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/*/router"]
+      interval: 5s
+      timeout: 3s
+      retries: 12
+      start_period: 5s
+
+  pinn:
+    <<: *service
+    command: ["python", "-m", "services.pinn"]
+    environment:
+      <<: *bus-env
+      PINNBOT_DATA_DIR: /data
+      PINNBOT_PINN_BOOTSTRAP: "true"
+      PINNBOT_PINN_INFERENCE_THREADS: "1"
+    volumes:
+      - pinnbot-data:/data
+    healthcheck:
+      <<: *liveliness
+      # The first start trains the default model before the service declares itself alive.
+      start_period: 120s
+      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('pinn'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+
+  sim_robot:
+    <<: *service
+    command: ["python", "-m", "services.sim_robot"]
+    environment:
+      <<: *bus-env
+      PINNBOT_SIM_ROBOT_ID: arm0
+    healthcheck:
+      <<: *liveliness
+      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('sim_robot'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+
+  perception:
+    <<: *service
+    command: ["python", "-m", "services.perception"]
+    environment:
+      <<: *bus-env
+      PINNBOT_PERCEPTION_ROBOT_ID: arm0
+    healthcheck:
+      <<: *liveliness
+      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('perception'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+
+  orchestrator:
+    <<: *service
+    command: ["python", "-m", "services.orchestrator"]
+    environment:
+      <<: *bus-env
+      PINNBOT_DATA_DIR: /data
+      PINNBOT_ORCHESTRATOR_ROBOTS: arm0
+      PINNBOT_ORCHESTRATOR_HTTP_HOST: 0.0.0.0
+      PINNBOT_ORCHESTRATOR_HTTP_PORT: "8080"
+      PINNBOT_API_TOKEN: ${PINNBOT_API_TOKEN:?set PINNBOT_API_TOKEN, the gateway listens beyond loopback only with a token}
+    volumes:
+      - pinnbot-data:/data
+    ports:
+      - "127.0.0.1:8080:8080"
+    depends_on:
+      zenoh:
+        condition: service_healthy
+      pinn:
+        condition: service_healthy
+      sim_robot:
+        condition: service_healthy
+      perception:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/healthz', timeout=3)"]
+      interval: 10s
+      timeout: 5s
+      retries: 6
+      start_period: 20s
+
+volumes:
+  # The model registry (<data_dir>/models/) and the job store (<data_dir>/jobs.sqlite).
+  pinnbot-data:

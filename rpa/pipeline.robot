@@ -1,0 +1,113 @@
+*** Settings ***
+Documentation       pinnbot's automated workflow, the paper's "assistant" run end to end:
+...                 train a PINN from a few inputs (link lengths, the line, epochs, λ), check its
+...                 metrics against the paper, deploy it, then place objects one after another and
+...                 verify that the closed loop (camera → perception → PINN IK → joints) brings the
+...                 end effector onto each. The per-stage latency and the training plots go into
+...                 the log; ``${SUMMARY_PATH}`` gets the summary.
+...
+...                 Run against a stack started by ``make up`` or ``docker compose up``:
+...                 ``robot --rpa --outputdir out/rpa rpa/pipeline.robot``; change an input with
+...                 ``--variable EPOCHS:2000`` or a file with ``--variablefile rpa/inputs/paper.yaml``.
+Library             PinnbotLibrary.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
+Suite Setup         Wait Until Gateway Is Ready    timeout=${READY_TIMEOUT}
+Suite Teardown      Write Summary    ${SUMMARY_PATH}    robot_id=${ROBOT_ID}
+
+
+*** Variables ***
+# The gateway. The token is needed when the gateway was started with PINNBOT_API_TOKEN.
+${BASE_URL}             http://127.0.0.1:8080
+${API_TOKEN}            ${EMPTY}
+${ROBOT_ID}             arm0
+
+# The assistant's inputs: the arm's link lengths (m), the line y = SLOPE·x + INTERCEPT for x in
+# [X_MIN, X_MAX] (m), the training set, epochs and the physics weight λ. Defaults: the paper's
+# (LEARNING_RATE empty: the pinn service's default).
+${L1}                   0.5
+${L2}                   0.4
+${DATASET}              line
+${SLOPE}                0.5
+${INTERCEPT}            0.2
+${X_MIN}                -0.3
+${X_MAX}                0.6
+${N_TRAIN}              30
+${N_EVAL}               100
+${EPOCHS}               10000
+${LAMBDA}               0.6
+${LEARNING_RATE}        ${NONE}
+${SEED}                 0
+
+# What the trained model must reach on the untrained part of the line (the paper's PINN:
+# accuracy 96.2 %, RMSE 0.85°).
+${MIN_ACCURACY_PCT}     96.2
+${MAX_RMSE_DEG}         0.85
+
+# The objects: PLACEMENTS of them, equidistant along the line (POSITION_MARGIN in from each end),
+# one after another; each is reached when the end effector is within TOLERANCE (m) of it and
+# stays there for HOLD. The loop sees only what the end-effector camera sees (about ±0.17 m
+# around it on the table), so wherever two stops are more than MAX_STEP (m) apart, waypoint
+# objects are placed between them.
+${PLACEMENTS}           10
+${POSITION_MARGIN}      0.0
+${MAX_STEP}             0.12
+${TOLERANCE}            0.002
+${HOLD}                 0.25 s
+${REACH_TIMEOUT}        30 s
+
+${READY_TIMEOUT}        3 min
+${TRAIN_TIMEOUT}        10 min
+${DEMO_DIR}             out/demo
+${SUMMARY_PATH}         ${DEMO_DIR}/summary.json
+
+
+*** Tasks ***
+Train A Model From The Assistant's Inputs
+    [Documentation]    Submits the training job and follows its progress into the log.
+    ${job_id}=    Start Training
+    ...    l1=${L1}    l2=${L2}    dataset=${DATASET}
+    ...    slope=${SLOPE}    intercept=${INTERCEPT}    x_min=${X_MIN}    x_max=${X_MAX}
+    ...    n_train=${N_TRAIN}    n_eval=${N_EVAL}
+    ...    epochs=${EPOCHS}    physics_weight=${LAMBDA}    learning_rate=${LEARNING_RATE}    seed=${SEED}
+    ...    robot_id=${ROBOT_ID}
+    ${job}=    Wait Until Training Finishes    ${job_id}    timeout=${TRAIN_TIMEOUT}
+    Should Be Equal    ${job}[status]    succeeded
+
+Check The Model Against The Paper
+    [Documentation]    The untrained part of the line must meet the paper's accuracy and RMSE.
+    Metric Should Be At Least    accuracy_pct    ${MIN_ACCURACY_PCT}
+    Metric Should Be At Most    rmse_deg    ${MAX_RMSE_DEG}
+    Log Training Plots    save_dir=${DEMO_DIR}
+
+Deploy The Model
+    [Documentation]    From here on the trained model serves the loop and /infer.
+    Deploy Model    robot_id=${ROBOT_ID}
+    Deployed Model Should Be    robot_id=${ROBOT_ID}
+
+Reach Objects One After Another
+    [Documentation]    Every placement is tried; the task fails if any object was not reached.
+    @{positions}=    Positions Along Line    ${PLACEMENTS}
+    ...    slope=${SLOPE}    intercept=${INTERCEPT}    x_min=${X_MIN}    x_max=${X_MAX}
+    ...    margin=${POSITION_MARGIN}
+    @{route}=    Route From End Effector    ${positions}    max_step=${MAX_STEP}    robot_id=${ROBOT_ID}
+    FOR    ${position}    IN    @{route}
+        Run Keyword And Continue On Failure    Reach Object At    ${position}
+    END
+    All Placed Objects Should Be Reached    minimum=${PLACEMENTS}
+
+Report The Loop's Latency
+    [Documentation]    Per-stage p50/p99 (ms) of the loop, as a table and a chart.
+    ${latency}=    Log Latency Table    robot_id=${ROBOT_ID}    save_dir=${DEMO_DIR}
+    Latency Should Include Stage    end_to_end    ${latency}
+
+
+*** Keywords ***
+Reach Object At
+    [Documentation]    Places an object, waits until the arm reaches it, and removes it again.
+    [Arguments]    ${position}
+    ${object_id}=    Place Object    ${position}    robot_id=${ROBOT_ID}
+    TRY
+        Wait Until Arm Reaches Object    ${object_id}
+        ...    tolerance=${TOLERANCE}    timeout=${REACH_TIMEOUT}    hold=${HOLD}    robot_id=${ROBOT_ID}
+    FINALLY
+        Remove Object    ${object_id}    robot_id=${ROBOT_ID}
+    END

@@ -1,0 +1,1 @@
+"""One module per noun, each an `APIRouter(prefix=..., tags=[...])`."""

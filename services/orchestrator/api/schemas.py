@@ -1,0 +1,270 @@
+"""Request and response bodies of the HTTP gateway, named by role.
+
+Requests reuse the bus messages' bounded types (`services/common/messages.py`) and forbid unknown
+fields, so that a typo is a 422 naming it rather than a silently ignored setting. Ids in paths and
+bodies match `ID_PATTERN` (letters, digits, `_`, `.`, `-`; starting with a letter or digit), so an
+id can never be a path such as `..` or `/etc`.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from services.common.messages import (
+    MAX_BATCH,
+    Detection,
+    FiniteFloat,
+    Joints,
+    LineDataset,
+    Point2,
+    RobotSpec,
+    TrainConfig,
+    WorkspaceDataset,
+)
+
+ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+PLOT_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}\.(png|svg)$"
+
+Id = Annotated[str, Field(min_length=1, max_length=64, pattern=ID_PATTERN)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# ---------------------------------------------------------------- training
+
+
+class RobotSpecIn(RobotSpec):
+    model_config = ConfigDict(extra="forbid")
+
+
+class LineDatasetIn(LineDataset):
+    model_config = ConfigDict(extra="forbid")
+
+    @model_validator(mode="after")
+    def _x_range(self) -> "LineDatasetIn":
+        if not self.x_min < self.x_max:
+            raise ValueError(f"x_max ({self.x_max}) must be greater than x_min ({self.x_min})")
+        return self
+
+
+class WorkspaceDatasetIn(WorkspaceDataset):
+    model_config = ConfigDict(extra="forbid")
+
+
+class TrainRequest(TrainConfig):
+    """A training job: the `TrainConfig` of the bus, plus the robot it is for and whether to
+    deploy the model when the job succeeds."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "robot": {"kind": "planar2r", "link_lengths": [0.5, 0.4]},
+                    "dataset": {"kind": "line", "slope": 0.5, "intercept": 0.2, "x_min": -0.3, "x_max": 0.6,
+                                "n_train": 30, "n_eval": 100},
+                    "physics_weight": 0.6,
+                    "epochs": 2000,
+                    "learning_rate": 0.003,
+                    "seed": 0,
+                    "deploy": False,
+                }
+            ]
+        },
+    )
+
+    robot: RobotSpecIn = RobotSpecIn()
+    dataset: Annotated[LineDatasetIn | WorkspaceDatasetIn, Field(discriminator="kind")] = WorkspaceDatasetIn()
+    robot_id: Id = "arm0"
+    deploy: bool = False
+
+    def config(self) -> TrainConfig:
+        return TrainConfig.model_validate(self.model_dump(exclude={"robot_id", "deploy"}))
+
+
+JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+class TrainJobPublic(BaseModel):
+    job_id: str
+    robot_id: str
+    status: JobStatusName
+    progress: float = Field(description="0..1")
+    epoch: int
+    loss: float | None = None
+    metrics: dict[str, float] = Field(
+        default={}, description="RMSE, accuracy and position errors (m) of the trained model, as the pinn service reports them"
+    )
+    model_id: str | None = None
+    error: str | None = None
+    plots: list[str] = Field(default=[], description="URLs of the job's plots (`GET /models/{model_id}/plots/{name}`)")
+    created: float
+    updated: float
+    config: dict = Field(default={}, description="The training request as accepted")
+
+
+class TrainJobList(BaseModel):
+    jobs: list[TrainJobPublic]
+    count: int
+
+
+# ---------------------------------------------------------------- inference
+
+
+class InferRequest(_Strict):
+    """One form of target: `target` (world), `relative_target` (camera frame seen from
+    `joint_positions`), or a batch `targets` / `relative_targets` (at most 65,536)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{"target": [0.5, 0.3]}, {"targets": [[0.5, 0.3], [0.2, 0.6]]}]},
+    )
+
+    robot_id: Id = "arm0"
+    target: Point2 | None = None
+    relative_target: Point2 | None = None
+    targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
+    relative_targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
+    joint_positions: Joints | None = None
+    """The current pose: the frame of relative targets, and the elbow branch to stay near."""
+    model_id: Id | None = None
+
+    @model_validator(mode="after")
+    def _one_form(self) -> "InferRequest":
+        given = [n for n in ("target", "relative_target", "targets", "relative_targets") if getattr(self, n) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                "give exactly one of target, relative_target, targets, relative_targets"
+                + (f" (got {', '.join(given)})" if given else "")
+            )
+        if given[0].startswith("relative") and self.joint_positions is None:
+            raise ValueError(f"joint_positions is required with {given[0]}")
+        return self
+
+    @property
+    def batch(self) -> bool:
+        return self.targets is not None or self.relative_targets is not None
+
+
+class InferResponse(BaseModel):
+    """The answer to a single target."""
+
+    joint_positions: list[float]
+    reachable: bool
+    position_error_m: float = Field(description="Error of the served (refined) answer against the (nearest reachable) target")
+    raw_position_error_m: float | None = Field(None, description="Error of the network's own answer before refinement")
+    world_target: list[float] | None = None
+    model_id: str
+    elapsed_ms: float = Field(description="Gateway round trip (Zenoh query and solve)")
+    solve_ms: float | None = Field(None, description="Time the pinn service spent")
+
+
+class InferBatchResponse(BaseModel):
+    """The answer to a batch, in the order of the targets."""
+
+    joint_positions: list[list[float]]
+    reachable: list[bool]
+    position_error_m: list[float]
+    raw_position_error_m: list[float] = []
+    world_targets: list[list[float]] = []
+    model_id: str
+    elapsed_ms: float
+    solve_ms: float | None = None
+    count: int
+
+
+# ---------------------------------------------------------------- models
+
+
+class ModelPublic(BaseModel):
+    model_id: str
+    robot: RobotSpec
+    config: dict = {}
+    metrics: dict[str, float] = {}
+    created: float = 0.0
+    deployed: bool = False
+
+
+class ModelListPublic(BaseModel):
+    models: list[ModelPublic]
+    deployed: dict[str, str] = Field(default={}, description="robot id → the model that serves /infer and the loop")
+
+
+# ---------------------------------------------------------------- robots
+
+
+class ObjectPlaceRequest(_Strict):
+    position: Point2
+    """World (x, y) on the table, metres."""
+    object_id: Id | None = None
+
+
+class SceneObjectPublic(BaseModel):
+    object_id: str
+    position: list[float]
+
+
+class RobotStatePublic(BaseModel):
+    robot_id: str
+    joint_positions: list[float]
+    end_effector: list[float]
+    objects: list[SceneObjectPublic] = Field(default=[], description="Sim ground truth, world frame (m)")
+    link_lengths: list[float] = []
+    last_detection: Detection | None = None
+
+
+class StageLatency(BaseModel):
+    p50: float | None = Field(description="ms; null before any sample")
+    p99: float | None
+    count: int
+
+
+class RobotLatencyPublic(BaseModel):
+    robot_id: str
+    stages: dict[str, StageLatency] = Field(description="Per-stage latency of the loop (ms), recent samples")
+
+
+# ---------------------------------------------------------------- health
+
+
+class HealthPublic(BaseModel):
+    status: Literal["ok"] = "ok"
+
+
+class ReadinessPublic(BaseModel):
+    ready: bool
+    missing: list[str] = Field(description="What keeps the stack from being ready; empty when ready")
+    services: dict[str, bool] = {}
+
+
+class ErrorPublic(BaseModel):
+    detail: str | list[dict]
+    field: str | None = None
+    message: str | None = None
+
+
+__all__ = [
+    "ID_PATTERN",
+    "PLOT_NAME_PATTERN",
+    "FiniteFloat",
+    "ErrorPublic",
+    "HealthPublic",
+    "InferBatchResponse",
+    "InferRequest",
+    "InferResponse",
+    "ModelListPublic",
+    "ModelPublic",
+    "ObjectPlaceRequest",
+    "ReadinessPublic",
+    "RobotLatencyPublic",
+    "RobotStatePublic",
+    "SceneObjectPublic",
+    "StageLatency",
+    "TrainJobList",
+    "TrainJobPublic",
+    "TrainRequest",
+]

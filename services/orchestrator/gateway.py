@@ -1,0 +1,452 @@
+"""The Zenoh client side of the HTTP gateway: every call the routes make to the other services,
+the job tracker that keeps the job store truthful, readiness and the stats of every service.
+
+Calls are blocking (a Zenoh query with a timeout); the routes call them from sync handlers, which
+FastAPI runs in its thread pool.
+
+Job tracking: progress publications of every job are merged into the store as they arrive, and a
+reconciler asks the pinn service about every job the store still holds as queued or running — at
+start and then every `reconcile_interval_s`. A job pinn does not know (its worker vanished, e.g.
+pinn restarted) is failed with that reason at once; a job pinn cannot be asked about is failed once
+pinn has been unreachable for `job_grace_s`; a job pinn still runs is tracked again. The same pass
+picks up a final status whose publication was lost while the gateway was down.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import zenoh
+from pydantic import BaseModel, ValidationError
+
+from services.common import keys
+from services.common.codec import DropCounter, decode, encode, to_bytes, validation_summary
+from services.common.messages import (
+    DeployRequest,
+    IKRequest,
+    IKResponse,
+    JobProgress,
+    JobQuery,
+    JobSubmit,
+    ModelList,
+    PlaceObjectRequest,
+    RemoveObjectRequest,
+    SceneObject,
+    SceneState,
+    ServiceStats,
+)
+from services.orchestrator.jobstore import JobRecord, JobStore
+
+log = logging.getLogger(__name__)
+
+
+CANCEL_EXTRA_TIMEOUT_S = 6.0
+"""pinn answers a cancel once the worker has stopped, after up to its `cancel_grace_s` (3 s) + 1 s."""
+
+
+class ServiceUnavailable(Exception):
+    """No service answered the query in time."""
+
+    def __init__(self, service: str, what: str, timeout_s: float) -> None:
+        super().__init__(f"the {service} service did not answer {what} within {timeout_s:g} s")
+        self.service = service
+
+
+class RemoteError(Exception):
+    """A service answered with an error (`{"error", "field", "status"}` JSON, or plain text)."""
+
+    def __init__(self, service: str, message: str, field: str | None = None, status: int | None = None) -> None:
+        super().__init__(message)
+        self.service = service
+        self.message = message
+        self.field = field
+        self.status = status
+
+    @classmethod
+    def from_payload(cls, service: str, payload: bytes) -> "RemoteError":
+        try:
+            body = json.loads(payload)
+        except ValueError:
+            body = None
+        if not isinstance(body, dict):
+            return cls(service, payload.decode(errors="replace")[:500] or "error")
+        status = body.get("status")
+        return cls(
+            service,
+            str(body.get("error") or body.get("detail") or "error")[:500],
+            field=str(body["field"]) if body.get("field") else None,
+            status=status if isinstance(status, int) else None,
+        )
+
+
+@dataclass
+class GatewayOptions:
+    robots: tuple[str, ...] = (keys.DEFAULT_ROBOT,)
+    ik_timeout_s: float = 2.0
+    query_timeout_s: float = 3.0
+    """Jobs, models, scene, stats."""
+    job_grace_s: float = 30.0
+    """How long the pinn service may be unreachable before its running jobs are failed."""
+    reconcile_interval_s: float = 2.0
+    readiness_debounce_s: float = 3.0
+    """A liveliness token that vanished this recently still counts (tokens flap on router restarts)."""
+    services: tuple[str, ...] = keys.SERVICES
+
+
+@dataclass
+class _Presence:
+    alive: set[str] = field(default_factory=set)
+    gone_at: dict[str, float] = field(default_factory=dict)
+
+
+class Gateway:
+    """Use as a context manager inside the session's: subscriptions are undeclared on exit."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        store: JobStore,
+        options: GatewayOptions | None = None,
+        drops: DropCounter | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.session = session
+        self.store = store
+        self.options = options or GatewayOptions()
+        self.drops = drops or DropCounter()
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._presence: dict[str, _Presence] = {}
+        self._submitting: set[str] = set()
+        self._unreachable_since: float | None = None
+        self._adopted = False
+        self._stop = threading.Event()
+        self._reconciler: threading.Thread | None = None
+        self._progress_sub = None
+        self._liveliness_sub = None
+        self.started_at = clock()
+
+    # ------------------------------------------------------------ lifecycle
+
+    def start(self) -> "Gateway":
+        self._liveliness_sub = self.session.liveliness().declare_subscriber(
+            keys.alive(), self._on_liveliness, history=True
+        )
+        self._progress_sub = self.session.declare_subscriber(keys.pinn_job_progress("*"), self._on_progress)
+        self._reconciler = threading.Thread(target=self._reconcile_forever, name="job-reconciler", daemon=True)
+        self._reconciler.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._reconciler is not None:
+            self._reconciler.join(timeout=self.options.query_timeout_s + 2)
+            self._reconciler = None
+        for sub in (self._progress_sub, self._liveliness_sub):
+            if sub is not None:
+                try:
+                    sub.undeclare()
+                except Exception:  # noqa: BLE001 - the session may already be closing
+                    pass
+        self._progress_sub = self._liveliness_sub = None
+
+    def __enter__(self) -> "Gateway":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------ queries
+
+    def _query(self, service: str, key: str, message: BaseModel | dict | None, timeout_s: float) -> bytes:
+        """The payload of the first answer; `RemoteError` for an error answer, `ServiceUnavailable` for none."""
+        if isinstance(message, BaseModel):
+            payload = encode(message)
+        elif message is None:
+            payload = None
+        else:
+            payload = json.dumps(message).encode()
+        try:
+            replies = self.session.get(key, payload=payload, timeout=timeout_s)
+            for reply in replies:
+                if reply.ok is not None:
+                    return to_bytes(reply.ok.payload)
+                raise RemoteError.from_payload(service, to_bytes(reply.err.payload))
+        except (RemoteError, ServiceUnavailable):
+            raise
+        except Exception as exc:  # noqa: BLE001 - a closed or broken session means "not reachable"
+            log.warning("query %s failed: %s", key, exc)
+        raise ServiceUnavailable(service, key, timeout_s)
+
+    def _decode(self, service: str, model: type[BaseModel], raw: bytes, kind: str):
+        try:
+            return model.model_validate_json(raw)
+        except ValidationError as exc:
+            self.drops.drop(kind, validation_summary(exc))
+            raise RemoteError(service, f"malformed {kind} answer: {validation_summary(exc)}") from exc
+
+    # IK ------------------------------------------------------------------
+
+    def ik(self, request: IKRequest, timeout_s: float | None = None) -> IKResponse:
+        n = len(request.targets or request.relative_targets or [])
+        # A full batch of 65,536 targets takes the pinn service a while longer than one target.
+        timeout = timeout_s if timeout_s is not None else self.options.ik_timeout_s + n / 20_000
+        raw = self._query("pinn", keys.PINN_IK, request, timeout)
+        return self._decode("pinn", IKResponse, raw, "ik_response")
+
+    # jobs ----------------------------------------------------------------
+
+    def submit_job(self, submit: JobSubmit) -> JobProgress:
+        with self._lock:
+            self._submitting.add(submit.job_id)
+        try:
+            raw = self._query("pinn", keys.pinn_jobs("submit"), submit, self.options.query_timeout_s)
+            progress = self._decode("pinn", JobProgress, raw, "job_progress")
+            self.store.apply(progress)
+            return progress
+        finally:
+            with self._lock:
+                self._submitting.discard(submit.job_id)
+
+    def job_status(self, job_id: str) -> JobProgress | None:
+        """What pinn says about the job; None if pinn does not know it."""
+        try:
+            raw = self._query("pinn", keys.pinn_jobs("status"), JobQuery(job_id=job_id), self.options.query_timeout_s)
+        except RemoteError as exc:
+            if exc.status == 404:
+                return None
+            raise
+        return self._decode("pinn", JobProgress, raw, "job_progress")
+
+    def cancel_job(self, job_id: str) -> JobProgress | None:
+        """Cancel; pinn answers once the worker has stopped (within its grace period of seconds)."""
+        try:
+            raw = self._query(
+                "pinn", keys.pinn_jobs("cancel"), JobQuery(job_id=job_id),
+                self.options.query_timeout_s + CANCEL_EXTRA_TIMEOUT_S,
+            )
+        except RemoteError as exc:
+            if exc.status == 404:
+                return None
+            raise
+        progress = self._decode("pinn", JobProgress, raw, "job_progress")
+        self.store.apply(progress)
+        return progress
+
+    def pinn_jobs(self) -> list[JobProgress]:
+        raw = self._query("pinn", keys.pinn_jobs("list"), None, self.options.query_timeout_s)
+        try:
+            items = json.loads(raw)
+            if isinstance(items, dict):
+                items = items.get("jobs", [])
+            return [JobProgress.model_validate(item) for item in items]
+        except (ValueError, ValidationError, TypeError) as exc:
+            self.drops.drop("job_list", str(exc)[:200])
+            raise RemoteError("pinn", "malformed job list answer") from exc
+
+    def _on_progress(self, sample: zenoh.Sample) -> None:
+        progress = decode(JobProgress, sample.payload, "job_progress", self.drops)
+        if progress is None:
+            return
+        try:
+            # A job pinn runs that the gateway never accepted (its first-start default model) is
+            # recorded too, so that GET /train lists every job.
+            self.store.apply(progress, robot_id=self.options.robots[0], adopt=True)
+        except Exception as exc:  # noqa: BLE001 - a callback must never raise
+            log.warning("could not record progress of %s: %s", progress.job_id, exc)
+
+    def adopt_pinn_jobs(self) -> int:
+        """Record the jobs pinn knows and the store does not (its first-start default model, jobs
+        accepted while this gateway was down); how many were recorded."""
+        known = self.pinn_jobs()
+        adopted = 0
+        for progress in known:
+            if self.store.get(progress.job_id) is None:
+                if self.store.apply(progress, robot_id=self.options.robots[0], adopt=True) is not None:
+                    adopted += 1
+        return adopted
+
+    def reconcile_once(self) -> list[JobRecord]:
+        """One pass over the store's unfinished jobs (see the module doc); the jobs it changed."""
+        changed: list[JobRecord] = []
+        if not self._adopted:
+            try:
+                self.adopt_pinn_jobs()
+                self._adopted = True
+            except (ServiceUnavailable, RemoteError):
+                pass
+        active = self.store.active()
+        if not active:
+            self._unreachable_since = None
+            return changed
+        with self._lock:
+            submitting = set(self._submitting)
+        # A job recorded a moment ago may not have reached pinn yet (the route records it, then
+        # submits it): pinn not knowing it proves nothing until a submit could have answered.
+        young = time.time() - (self.options.query_timeout_s + 1.0)
+        submitting |= {job.job_id for job in active if job.created > young}
+        reachable = asked = False
+        now = self._clock()
+        for job in active:
+            if job.job_id in submitting:
+                continue
+            asked = True
+            try:
+                progress = self.job_status(job.job_id)
+            except ServiceUnavailable:
+                continue
+            except RemoteError as exc:
+                log.warning("status of %s: %s", job.job_id, exc)
+                reachable = True
+                continue
+            reachable = True
+            if progress is None:
+                record = self.store.mark_failed(
+                    job.job_id,
+                    "the pinn service no longer knows this job: its worker vanished (pinn restarted?)",
+                )
+            else:
+                record = self.store.apply(progress)
+            if record is not None and record.status != job.status:
+                changed.append(record)
+        if reachable or not asked:
+            if reachable:
+                self._unreachable_since = None
+            return changed
+        if self._unreachable_since is None:
+            self._unreachable_since = now
+        waited = now - self._unreachable_since
+        if waited >= self.options.job_grace_s:
+            reason = f"the pinn service was unreachable for {waited:.0f} s (grace period {self.options.job_grace_s:g} s)"
+            for job in active:
+                if job.job_id in submitting:
+                    continue
+                record = self.store.mark_failed(job.job_id, reason)
+                if record is not None:
+                    changed.append(record)
+            self._unreachable_since = None
+        return changed
+
+    def _reconcile_forever(self) -> None:
+        while not self._stop.is_set():
+            try:
+                for record in self.reconcile_once():
+                    log.info("job %s is now %s%s", record.job_id, record.status, f": {record.error}" if record.error else "")
+            except Exception as exc:  # noqa: BLE001 - keep tracking whatever happens
+                log.warning("job reconciliation failed: %s", exc)
+            self._stop.wait(self.options.reconcile_interval_s)
+
+    # models --------------------------------------------------------------
+
+    def list_models(self) -> ModelList:
+        raw = self._query("pinn", keys.pinn_models("list"), None, self.options.query_timeout_s)
+        return self._decode("pinn", ModelList, raw, "model_list")
+
+    def deploy_model(self, model_id: str, robot_id: str) -> ModelList:
+        raw = self._query(
+            "pinn", keys.pinn_models("deploy"), DeployRequest(model_id=model_id, robot_id=robot_id),
+            self.options.query_timeout_s,
+        )
+        return self._decode("pinn", ModelList, raw, "model_list")
+
+    def model_plot(self, model_id: str, name: str) -> bytes:
+        return self._query(
+            "pinn", keys.pinn_models("plot"), {"model_id": model_id, "name": name}, self.options.query_timeout_s
+        )
+
+    # scene ---------------------------------------------------------------
+
+    def scene_state(self, robot: str) -> SceneState:
+        raw = self._query("sim_robot", keys.scene(robot, "state"), None, self.options.query_timeout_s)
+        return self._decode("sim_robot", SceneState, raw, "scene_state")
+
+    def place_object(self, robot: str, request: PlaceObjectRequest) -> SceneObject:
+        raw = self._query("sim_robot", keys.scene(robot, "place"), request, self.options.query_timeout_s)
+        return self._decode("sim_robot", SceneObject, raw, "scene_object")
+
+    def remove_object(self, robot: str, object_id: str) -> SceneObject:
+        raw = self._query(
+            "sim_robot", keys.scene(robot, "remove"), RemoveObjectRequest(object_id=object_id),
+            self.options.query_timeout_s,
+        )
+        return self._decode("sim_robot", SceneObject, raw, "scene_object")
+
+    # readiness -----------------------------------------------------------
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        if len(parts) < 4:
+            return
+        service, instance = parts[2], "/".join(parts[3:])
+        with self._lock:
+            presence = self._presence.setdefault(service, _Presence())
+            if sample.kind == zenoh.SampleKind.PUT:
+                presence.alive.add(instance)
+                presence.gone_at.pop(instance, None)
+            else:
+                presence.alive.discard(instance)
+                presence.gone_at[instance] = self._clock()
+
+    def services_alive(self) -> dict[str, bool]:
+        """Each expected service → whether a token of it is present (or vanished within the debounce)."""
+        now = self._clock()
+        out = {}
+        with self._lock:
+            for service in self.options.services:
+                p = self._presence.get(service)
+                out[service] = bool(p) and (
+                    bool(p.alive) or any(now - t < self.options.readiness_debounce_s for t in p.gone_at.values())
+                )
+        return out
+
+    def zenoh_connected(self) -> bool:
+        try:
+            if self.session.is_closed():
+                return False
+            return bool(list(self.session.info.routers_zid()) or list(self.session.info.peers_zid()))
+        except Exception:  # noqa: BLE001
+            return False
+
+    def readiness(self) -> list[str]:
+        """What keeps the stack from being ready; empty when it is ready."""
+        missing: list[str] = []
+        if not self.zenoh_connected():
+            missing.append("zenoh: not connected to a router or peer")
+        for service, alive in self.services_alive().items():
+            if not alive:
+                missing.append(f"service {service}: no liveliness token")
+        try:
+            deployed = self.list_models().deployed
+        except (ServiceUnavailable, RemoteError) as exc:
+            missing.append(f"model: cannot list models ({exc})")
+        else:
+            for robot in self.options.robots:
+                if not deployed.get(robot):
+                    missing.append(f"model: none deployed for robot {robot}")
+        return missing
+
+    # stats ---------------------------------------------------------------
+
+    def service_stats(self, timeout_s: float = 1.0) -> list[ServiceStats]:
+        """`ServiceStats` of every service that answers, one per (service, instance)."""
+        out: dict[tuple[str, str], ServiceStats] = {}
+        try:
+            # Each service replies on the query's own (wildcard) key: without consolidation NONE
+            # those replies would be merged into one.
+            replies: Iterable = self.session.get(
+                keys.stats(), timeout=timeout_s, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE
+            )
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                stats = decode(ServiceStats, reply.ok.payload, "service_stats", self.drops)
+                if stats is not None:
+                    out[(stats.service, stats.instance)] = stats
+        except Exception as exc:  # noqa: BLE001
+            log.warning("stats query failed: %s", exc)
+        return list(out.values())

@@ -1,0 +1,76 @@
+"""Per-stage latency of the loop: bounded samples per stage, p50/p99 on demand.
+
+The stages follow one camera image through the loop (stamps from `ImageHeader`/`Detection`):
+
+| stage | from → to |
+|---|---|
+| render | render started → image stamp (render finished) |
+| image_transport | image stamp → perception received it |
+| detection | perception received → detection done |
+| detection_transport | detection done → the orchestrator received it |
+| queue | the orchestrator received it → the loop took it up |
+| ik | IK query sent → answer received (Zenoh round trip + solve) |
+| publish | answer received → joint target put on the bus |
+| end_to_end | image stamp → joint target put on the bus |
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+
+STAGES = ("render", "image_transport", "detection", "detection_transport", "queue", "ik", "publish", "end_to_end")
+
+DEFAULT_SAMPLES = 4096
+
+
+def percentile(sorted_values: list[float], q: float) -> float:
+    """The q-quantile (0..1) of sorted values, linear between the two nearest ranks."""
+    if not sorted_values:
+        return math.nan
+    pos = q * (len(sorted_values) - 1)
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(sorted_values) - 1)
+    return sorted_values[lo] + (sorted_values[hi] - sorted_values[lo]) * (pos - lo)
+
+
+class LatencyTracker:
+    """Thread-safe bounded latency samples (milliseconds) by stage."""
+
+    def __init__(self, max_samples: int = DEFAULT_SAMPLES) -> None:
+        self._max = max_samples
+        self._lock = threading.Lock()
+        self._samples: dict[str, deque[float]] = {}
+        self._counts: dict[str, int] = {}
+
+    def record(self, stage: str, ms: float) -> None:
+        if not math.isfinite(ms):
+            return
+        with self._lock:
+            self._samples.setdefault(stage, deque(maxlen=self._max)).append(ms)
+            self._counts[stage] = self._counts.get(stage, 0) + 1
+
+    def samples(self, stage: str) -> list[float]:
+        with self._lock:
+            return list(self._samples.get(stage, ()))
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """{stage: {"p50", "p99", "count"}} in ms over the recent samples; count is the total seen."""
+        with self._lock:
+            snapshot = {stage: sorted(v) for stage, v in self._samples.items()}
+            counts = dict(self._counts)
+        order = [s for s in STAGES if s in snapshot] + sorted(s for s in snapshot if s not in STAGES)
+        return {
+            stage: {
+                "p50": percentile(snapshot[stage], 0.50),
+                "p99": percentile(snapshot[stage], 0.99),
+                "count": counts[stage],
+            }
+            for stage in order
+        }
+
+    def reset(self) -> None:
+        with self._lock:
+            self._samples.clear()
+            self._counts.clear()

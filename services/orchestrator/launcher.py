@@ -1,0 +1,88 @@
+"""`make up` = `python -m services.orchestrator.launcher`: the embedded stack in the foreground.
+
+A Zenoh router on tcp/127.0.0.1:7447, the four services and the gateway on
+http://127.0.0.1:8080, until Ctrl-C (or SIGTERM); then everything is stopped and the exit code
+is 0. Start order does not matter: each service's session connects in the background and keeps
+retrying until the router is up.
+
+`--router-only` runs just the router (this is how `EmbeddedStack` starts its router process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from services.common.bus import open_session
+from services.common.runtime import configure_logging, stop_event_on_signals
+from services.common.settings import ServiceSettings
+from services.orchestrator.stack import EmbeddedStack, StackError
+
+log = logging.getLogger("services.orchestrator.launcher")
+
+
+def run_router(listen: list[str], stop) -> int:
+    settings = ServiceSettings(zenoh_mode="router", zenoh_listen=listen, zenoh_connect=[])
+    with open_session(settings):
+        log.info("zenoh router listening on %s", ", ".join(listen))
+        stop.wait()
+    return 0
+
+
+def run_stack(args: argparse.Namespace, stop) -> int:
+    stack = EmbeddedStack(
+        router_port=args.router_port,
+        http_port=args.http_port,
+        data_dir=args.data_dir,
+        log_dir=args.log_dir,
+        inherit_output=args.log_dir is None,
+    )
+    with stack:
+        started = time.monotonic()
+        ready = False
+        died_reported: set[str] = set()
+        while not stop.wait(0.5):
+            if not ready:
+                try:
+                    ready = not stack.missing()
+                except Exception as exc:  # noqa: BLE001 - the router may still be starting
+                    log.debug("not ready yet: %s", exc)
+                if ready:
+                    log.info(
+                        "ready after %.1f s: router %s, gateway %s (Ctrl-C stops)",
+                        time.monotonic() - started, stack.router_endpoint, stack.base_url,
+                    )
+            for name in ("router", *stack.services):
+                if not stack.alive(name) and name not in died_reported:
+                    died_reported.add(name)
+                    log.error("%s exited with code %s", name, stack.returncode(name))
+        log.info("stopping the stack")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--router-only", action="store_true", help="run only the Zenoh router")
+    parser.add_argument("--router-port", type=int, default=7447)
+    parser.add_argument("--listen", action="append", help="router listen endpoint (default tcp/127.0.0.1:<router-port>)")
+    parser.add_argument("--http-port", type=int, default=8080)
+    parser.add_argument("--data-dir", type=Path, default=Path("out/data"))
+    parser.add_argument("--log-dir", type=Path, default=None, help="service logs to files here (default: this terminal)")
+    parser.add_argument("--log-level", default="INFO")
+    args = parser.parse_args(argv)
+    configure_logging(args.log_level)
+    stop = stop_event_on_signals()
+    if args.router_only:
+        return run_router(args.listen or [f"tcp/127.0.0.1:{args.router_port}"], stop)
+    try:
+        return run_stack(args, stop)
+    except StackError as exc:
+        log.error("%s", exc)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,196 @@
+"""The control loop's core: one detection in, at most one joint target out. No transport here.
+
+For a detection with at least one object, the loop takes the largest object, converts its
+camera-frame position to the world frame with the joint state the image was rendered at
+(paper eq. 9–10, `Planar2R.camera_to_world`), asks the IK service for the joints reaching it
+(world `targets`, with the image-time joints as the elbow branch to stay near), and publishes a
+`JointTarget` carrying the image's trace id and stamp.
+
+The world conversion is done here rather than in the pinn service so that the loop knows the
+world target it acts on (the gateway shows it) and the IK request stays the plain world form.
+
+A detection is not acted on when it sees nothing (the sim's watchdog then holds the arm), when
+its image is older than `stale_after_s`, or when it is not newer than the last one acted on.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from services.common.messages import Detection, IKRequest, IKResponse, JointTarget
+from services.kinematics.planar2r import Planar2R
+
+log = logging.getLogger(__name__)
+
+
+class Outcome(str, Enum):
+    PUBLISHED = "published"
+    NO_OBJECT = "no_object"
+    STALE = "stale"
+    OUT_OF_ORDER = "out_of_order"
+    INVALID = "invalid"
+    IK_UNAVAILABLE = "ik_unavailable"
+    IK_ERROR = "ik_error"
+
+
+@dataclass(frozen=True)
+class Step:
+    """What the loop did with one detection."""
+
+    outcome: Outcome
+    world_target: tuple[float, float] | None = None
+    target: JointTarget | None = None
+    reason: str = ""
+
+
+IKCall = Callable[[IKRequest], IKResponse | None]
+"""Sends an IK request; None when no answer came in time."""
+Publish = Callable[[JointTarget], None]
+Record = Callable[[str, float], None]
+"""(stage, milliseconds)."""
+
+
+def _ms(seconds: float) -> float:
+    return seconds * 1e3
+
+
+class ControlLoop:
+    """Turns detections of one or more robots into joint targets (thread-safe per call)."""
+
+    def __init__(
+        self,
+        arm: Planar2R,
+        ik: IKCall,
+        publish: Publish,
+        record: Record,
+        stale_after_s: float = 0.5,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.arm = arm
+        self._ik = ik
+        self._publish = publish
+        self._record = record
+        self.stale_after_s = stale_after_s
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._last_acted_stamp: dict[str, float] = {}
+        self._last_detection: dict[str, Detection] = {}
+        self._last_target: dict[str, JointTarget] = {}
+        self._last_world: dict[str, tuple[float, float]] = {}
+
+    # ------------------------------------------------------------ what the gateway reads
+
+    def last_detection(self, robot: str) -> Detection | None:
+        with self._lock:
+            return self._last_detection.get(robot)
+
+    def last_target(self, robot: str) -> JointTarget | None:
+        with self._lock:
+            return self._last_target.get(robot)
+
+    def last_world_target(self, robot: str) -> tuple[float, float] | None:
+        with self._lock:
+            return self._last_world.get(robot)
+
+    # ------------------------------------------------------------ one detection
+
+    def handle(self, detection: Detection, received: float, taken: float | None = None) -> Step:
+        """Act on `detection`, which this process received at `received` (`time.time()`), with a
+        blocking IK call: `begin`, the `ik` port, `finish`.
+
+        `taken` is when the loop took it up (after waiting in the node's queue), default now.
+        """
+        pending = self.begin(detection, received, taken)
+        if isinstance(pending, Step):
+            return pending
+        return self.finish(pending, self._ik(pending.request))
+
+    def begin(self, detection: Detection, received: float, taken: float | None = None) -> "Pending | Step":
+        """The IK request to send for `detection` (a `Pending`), or the `Step` that skips it.
+
+        The node may send the request asynchronously and call `finish` from the reply.
+        """
+        taken = self._clock() if taken is None else taken
+        robot = detection.robot
+        with self._lock:
+            self._last_detection[robot] = detection
+            last_stamp = self._last_acted_stamp.get(robot, float("-inf"))
+
+        # The upstream stages are measured on every image, seen objects or not.
+        self._record("render", _ms(detection.stamp - detection.render_started))
+        self._record("image_transport", _ms(detection.received - detection.stamp))
+        self._record("detection", _ms(detection.detected - detection.received))
+        self._record("detection_transport", _ms(received - detection.detected))
+        self._record("queue", _ms(taken - received))
+        if not detection.objects:
+            return Step(Outcome.NO_OBJECT)
+        if len(detection.joint_position) != 2:
+            return Step(Outcome.INVALID, reason=f"joint_position: the planar 2R arm has 2 joints, got {len(detection.joint_position)}")
+        age = taken - detection.stamp
+        if age > self.stale_after_s:
+            return Step(Outcome.STALE, reason=f"image is {age:.3f} s old (limit {self.stale_after_s} s)")
+        if detection.stamp <= last_stamp:
+            return Step(Outcome.OUT_OF_ORDER, reason="not newer than the last detection acted on")
+
+        q = np.asarray(detection.joint_position, dtype=float)
+        seen = np.asarray(detection.objects[0].position, dtype=float)
+        world = self.arm.camera_to_world(seen, q)
+        world_target = (float(world[0]), float(world[1]))
+        request = IKRequest(
+            robot=robot,
+            targets=[list(world_target)],
+            joint_positions=detection.joint_position,
+            trace_id=detection.trace_id,
+        )
+        return Pending(detection, world_target, request, time.perf_counter())
+
+    def finish(self, pending: "Pending", answer: IKResponse | None) -> Step:
+        """Publish the joint target of an IK answer (None: none came in time)."""
+        t_answer = time.perf_counter()
+        detection, world_target = pending.detection, pending.world_target
+        robot = detection.robot
+        if answer is None:
+            return Step(Outcome.IK_UNAVAILABLE, world_target, reason="no IK answer in time")
+        if not answer.ok or not answer.joint_positions:
+            return Step(Outcome.IK_ERROR, world_target, reason=answer.error or "empty IK answer")
+        self._record("ik", _ms(t_answer - pending.sent))
+        with self._lock:
+            if detection.stamp <= self._last_acted_stamp.get(robot, float("-inf")):
+                # A newer detection was answered first: this answer is already out of date.
+                return Step(Outcome.OUT_OF_ORDER, world_target, reason="a newer detection was acted on first")
+            self._last_acted_stamp[robot] = detection.stamp
+        target = JointTarget(
+            stamp=self._clock(),
+            trace_id=detection.trace_id,
+            robot=robot,
+            position=answer.joint_positions[0],
+            model_id=answer.model_id,
+            image_stamp=detection.stamp,
+        )
+        self._publish(target)
+        t_done = time.perf_counter()
+        published = self._clock()
+        self._record("publish", _ms(t_done - t_answer))
+        self._record("end_to_end", _ms(published - detection.stamp))
+        with self._lock:
+            self._last_target[robot] = target
+            self._last_world[robot] = world_target
+        return Step(Outcome.PUBLISHED, world_target, target)
+
+
+@dataclass(frozen=True)
+class Pending:
+    """A detection whose IK request is on its way."""
+
+    detection: Detection
+    world_target: tuple[float, float]
+    request: IKRequest
+    sent: float
+    """`time.perf_counter()` when the request was made."""

@@ -1,0 +1,218 @@
+"""Zenoh wiring of the control loop: detections in, IK queries out, joint targets out.
+
+The loop runs on Zenoh's own threads, with no Python thread in between: the detection callback
+(declared `indirect=False`, so it runs on the thread that received the sample) decodes the
+detection, lets the core decide (`ControlLoop.begin`) and sends the IK query without waiting;
+the reply callback (also direct) lets the core publish the joint target (`ControlLoop.finish`).
+On a two-core box every hand-over between threads costs a wake-up (0.1–0.5 ms when the machine
+is busy), which is most of the loop's budget. Nothing here blocks: decoding and the core's work
+take tens of microseconds, `put` does not wait (congestion control: drop).
+
+At most `MAX_IN_FLIGHT` IK queries are outstanding; a detection that arrives beyond that is
+skipped (counted as `detections_superseded`): a newer image will follow within a frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import zenoh
+
+from services.common import keys
+from services.common.codec import decode
+from services.common.messages import Detection, IKRequest, IKResponse, JointTarget
+from services.common.runtime import ServiceRuntime
+from services.kinematics.planar2r import Planar2R
+from services.orchestrator.config import OrchestratorSettings
+from services.orchestrator.latency import LatencyTracker
+from services.orchestrator.loop import ControlLoop, Outcome, Pending, Step
+
+log = logging.getLogger(__name__)
+
+
+MAX_IN_FLIGHT = 4
+
+
+class LoopNode:
+    """The orchestrator's loop on the bus. Use as a context manager inside the session's.
+
+    What the gateway reads: `last_detection(robot)`, `last_target(robot)`,
+    `last_world_target(robot)`, `latency_summary()`, `tracker`, `robots`.
+    """
+
+    def __init__(self, session: zenoh.Session, runtime: ServiceRuntime, settings: OrchestratorSettings) -> None:
+        self.session = session
+        self.runtime = runtime
+        self.settings = settings
+        self.robots = list(settings.robots)
+        self.tracker = LatencyTracker()
+        self.core = ControlLoop(
+            Planar2R(*settings.link_lengths),
+            ik=self._ik,
+            publish=self._publish,
+            record=self._record,
+            stale_after_s=settings.stale_detection_s,
+        )
+        self._querier: zenoh.Querier | None = None
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._lock = threading.Lock()
+        self._in_flight = 0
+        self._drained = threading.Condition(self._lock)
+        self._ik_errors_logged = 0
+
+    # ------------------------------------------------------------ lifecycle
+
+    def __enter__(self) -> "LoopNode":
+        self._querier = self.session.declare_querier(
+            keys.PINN_IK,
+            timeout=self.settings.ik_timeout_s,
+            # No consolidation: the answer is handed over as soon as it arrives.
+            consolidation=zenoh.ConsolidationMode.NONE,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+            express=True,
+        )
+        for robot in self.robots:
+            self._publishers[robot] = self.session.declare_publisher(
+                keys.joint_targets(robot), express=True, priority=zenoh.Priority.INTERACTIVE_HIGH
+            )
+        for robot in self.robots:
+            handler = zenoh.handlers.Callback(self._on_detection, indirect=False)
+            self._subscribers.append(self.session.declare_subscriber(keys.detections(robot), handler))
+        log.info("loop running for %s (IK timeout %.3f s, stale after %.3f s)", self.robots, self.settings.ik_timeout_s, self.settings.stale_detection_s)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for sub in self._subscribers:
+            _undeclare(sub)
+        self._subscribers.clear()
+        with self._drained:  # let the queries on their way end (answer or timeout)
+            self._drained.wait_for(lambda: self._in_flight == 0, timeout=self.settings.ik_timeout_s + 1.0)
+        for pub in self._publishers.values():
+            _undeclare(pub)
+        self._publishers.clear()
+        if self._querier is not None:
+            _undeclare(self._querier)
+            self._querier = None
+
+    # ------------------------------------------------------------ what the gateway reads
+
+    def last_detection(self, robot: str) -> Detection | None:
+        return self.core.last_detection(robot)
+
+    def last_target(self, robot: str) -> JointTarget | None:
+        return self.core.last_target(robot)
+
+    def last_world_target(self, robot: str) -> tuple[float, float] | None:
+        return self.core.last_world_target(robot)
+
+    def latency_summary(self) -> dict[str, dict[str, float]]:
+        return self.tracker.summary()
+
+    # ------------------------------------------------------------ callbacks (Zenoh threads; never block)
+
+    def _on_detection(self, sample: zenoh.Sample) -> None:
+        try:
+            received = time.time()
+            detection = decode(Detection, sample.payload, "detections", self.runtime.drops)
+            if detection is None:
+                return
+            if detection.robot not in self._publishers:
+                self.runtime.drops.drop("detections", f"robot: {detection.robot!r} is not one of {self.robots}")
+                return
+            self.runtime.count("detections")
+            pending = self.core.begin(detection, received)
+            if isinstance(pending, Step):
+                self._account(pending)
+                return
+            self._send(pending)
+        except Exception:  # noqa: BLE001 - a callback never raises
+            log.exception("detection callback failed")
+            self.runtime.count("loop_errors")
+
+    def _send(self, pending: Pending) -> None:
+        querier = self._querier
+        with self._lock:
+            if querier is None or self._in_flight >= MAX_IN_FLIGHT:
+                self.runtime.count("detections_superseded")
+                return
+            self._in_flight += 1
+        done = threading.Lock()  # first reply or the end of the query, whichever comes first
+
+        def finish(answer: IKResponse | None) -> None:
+            if done.acquire(blocking=False):
+                try:
+                    self._account(self.core.finish(pending, answer))
+                except Exception:  # noqa: BLE001
+                    log.exception("IK reply handling failed")
+                    self.runtime.count("loop_errors")
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            finish(self._parse_reply(reply))
+
+        def on_end() -> None:
+            finish(None)  # no answer came before the query ended (timeout, no queryable)
+            with self._drained:
+                self._in_flight -= 1
+                self._drained.notify_all()
+
+        try:
+            querier.get(
+                zenoh.handlers.Callback(on_reply, on_end, indirect=False),
+                payload=pending.request.model_dump_json(exclude_none=True).encode(),
+            )
+        except Exception:
+            with self._drained:
+                self._in_flight -= 1
+                self._drained.notify_all()
+            raise
+
+    def _account(self, step: Step) -> None:
+        self.runtime.count(f"loop_{step.outcome.value}")
+        if step.outcome is Outcome.INVALID:
+            self.runtime.drops.drop("detections", step.reason)
+        elif step.outcome in (Outcome.IK_ERROR, Outcome.IK_UNAVAILABLE):
+            self._ik_errors_logged += 1
+            if self._ik_errors_logged == 1 or self._ik_errors_logged % 100 == 0:
+                log.warning("no joint target (%s, %d so far): %s", step.outcome.value, self._ik_errors_logged, step.reason)
+
+    # ------------------------------------------------------------ the loop's ports
+
+    def _record(self, stage: str, ms: float) -> None:
+        self.tracker.record(stage, ms)
+        self.runtime.record_latency(stage, ms)
+
+    def _parse_reply(self, reply: zenoh.Reply) -> IKResponse:
+        if reply.ok is not None:
+            try:
+                return IKResponse.model_validate_json(reply.ok.payload.to_bytes())
+            except Exception as exc:  # noqa: BLE001
+                self.runtime.count("ik_bad_replies")
+                return IKResponse(ok=False, error=f"unreadable IK answer: {exc}")
+        return IKResponse(ok=False, error=f"IK error reply: {reply.err.payload.to_bytes()[:200]!r}")
+
+    def _ik(self, request: IKRequest) -> IKResponse | None:
+        """The blocking form (`ControlLoop.handle`), for callers outside the Zenoh callbacks."""
+        querier = self._querier
+        if querier is None:
+            return None
+        for reply in querier.get(payload=request.model_dump_json(exclude_none=True).encode()):
+            return self._parse_reply(reply)
+        return None
+
+    def _publish(self, target: JointTarget) -> None:
+        publisher = self._publishers[target.robot]
+        publisher.put(target.model_dump_json().encode())
+        self.runtime.count("joint_targets")
+
+
+def _undeclare(entity: object) -> None:
+    try:
+        entity.undeclare()
+    except Exception:  # noqa: BLE001 - the session may already be closing
+        pass

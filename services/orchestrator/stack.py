@@ -1,0 +1,315 @@
+"""The embedded stack: a Zenoh router and the four services as processes on this machine.
+
+    with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=tmp) as stack:
+        stack.wait_ready(timeout=90)
+        ... stack.base_url, stack.router_endpoint, stack.pids, stack.kill("pinn"), stack.restart("pinn")
+
+The router is a Python Zenoh session in router mode in its own process
+(`python -m services.orchestrator.launcher --router-only`), so that a fault test can kill and
+restart it like any service. Each service is `python -m services.<name>` in its own process group
+(`start_new_session=True`); `stop()` sends SIGTERM to every group, then SIGKILL to those still
+alive after the grace period, the router last so that the services can close their sessions.
+
+The services run as Zenoh peers that connect to the router and listen on a loopback port of
+their own: the router tells each about the others, and they then talk directly, which halves the
+loop's per-hop latency against routing every message through the router (clients). Sessions that
+tests or tools open against `router_endpoint` still work in client mode.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+from services.common import keys
+
+log = logging.getLogger(__name__)
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+SERVICES = ("pinn", "sim_robot", "perception", "orchestrator")
+"""Start order: pinn first, it is the slowest to be ready (torch, and the first model)."""
+ROUTER = "router"
+
+
+class StackError(RuntimeError):
+    """A process of the stack died, or the stack did not become ready in time."""
+
+
+class _Process:
+    def __init__(self, name: str, cmd: list[str], env: dict[str, str], log_path: Path | None) -> None:
+        self.name = name
+        self.cmd = cmd
+        self.env = env
+        self.log_path = log_path
+        self.proc: subprocess.Popen | None = None
+        self._log = None
+
+    def start(self) -> None:
+        if self.log_path is not None:
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
+            self._log = open(self.log_path, "ab")
+        out = self._log if self._log is not None else None
+        self.proc = subprocess.Popen(
+            self.cmd,
+            cwd=PROJECT_ROOT,
+            env=self.env,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT if out is not None else None,
+            start_new_session=True,
+        )
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None else None
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def wait(self, timeout: float) -> bool:
+        """True if the process has ended within `timeout`."""
+        if self.proc is None:
+            return True
+        try:
+            self.proc.wait(timeout)
+            return True
+        except subprocess.TimeoutExpired:
+            return False
+
+    def close_log(self) -> None:
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    def tail(self, chars: int = 4000) -> str:
+        if self.log_path is None:
+            return ""
+        try:
+            return self.log_path.read_text(errors="replace")[-chars:]
+        except OSError:
+            return ""
+
+
+class EmbeddedStack:
+    """Router + sim_robot + perception + pinn + orchestrator (with the gateway) as processes."""
+
+    def __init__(
+        self,
+        router_port: int = 7447,
+        http_port: int = 8080,
+        data_dir: Path = Path("out/data"),
+        env: dict[str, str] | None = None,
+        log_dir: Path | None = None,
+        *,
+        inherit_output: bool = False,
+        zenoh_mode: str = "peer",
+        robot: str = keys.DEFAULT_ROBOT,
+        services: tuple[str, ...] = SERVICES,
+        stop_grace_s: float = 10.0,
+        python: str = sys.executable,
+    ) -> None:
+        self.router_port = router_port
+        self.http_port = http_port
+        self.data_dir = Path(data_dir).resolve()
+        self.log_dir = None if inherit_output else Path(log_dir or self.data_dir.parent / "logs").resolve()
+        self.robot = robot
+        self.services = tuple(services)
+        self.stop_grace_s = stop_grace_s
+        self.router_endpoint = f"tcp/127.0.0.1:{router_port}"
+        self.base_url = f"http://127.0.0.1:{http_port}"
+        # The caller's PINNBOT_* settings reach the services (e.g. PINNBOT_API_TOKEN); the bus,
+        # the data dir and the port are the stack's own.
+        base_env = dict(os.environ)
+        base_env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PROJECT_ROOT), os.environ.get("PYTHONPATH", "")) if p)
+        base_env["PYTHONUNBUFFERED"] = "1"
+        for own in ("PINNBOT_ZENOH_MODE", "PINNBOT_ZENOH_CONNECT", "PINNBOT_ZENOH_LISTEN"):
+            base_env.pop(own, None)
+        service_env = {
+            **base_env,
+            "PINNBOT_ZENOH_MODE": zenoh_mode,
+            "PINNBOT_ZENOH_CONNECT": self.router_endpoint,
+            "PINNBOT_DATA_DIR": str(self.data_dir),
+            "PINNBOT_ORCHESTRATOR_HTTP_PORT": str(http_port),
+        }
+        if zenoh_mode == "peer":
+            # Peers listen too, on a loopback port of their own, so that the others reach them directly.
+            service_env["PINNBOT_ZENOH_LISTEN"] = "tcp/127.0.0.1:0"
+        service_env.update(env or {})
+        self._processes: dict[str, _Process] = {
+            ROUTER: _Process(
+                ROUTER,
+                [python, "-m", "services.orchestrator.launcher", "--router-only", "--router-port", str(router_port)],
+                base_env,
+                self._log_path(ROUTER),
+            )
+        }
+        for name in self.services:
+            self._processes[name] = _Process(name, [python, "-m", f"services.{name}"], dict(service_env), self._log_path(name))
+        self._session = None
+        self._started = False
+
+    def _log_path(self, name: str) -> Path | None:
+        return None if self.log_dir is None else self.log_dir / f"{name}.log"
+
+    # ------------------------------------------------------------ lifecycle
+
+    def __enter__(self) -> "EmbeddedStack":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def start(self, router_last: bool = False) -> "EmbeddedStack":
+        """Start every process; `router_last` starts the services first (they wait for it)."""
+        if self._started:
+            return self
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self._started = True
+        order = [p for n, p in self._processes.items() if n != ROUTER]
+        order = [*order, self._processes[ROUTER]] if router_last else [self._processes[ROUTER], *order]
+        try:
+            for process in order:
+                process.start()
+        except Exception:
+            self.stop()
+            raise
+        log.info("embedded stack starting: router %s, gateway %s, data %s", self.router_endpoint, self.base_url, self.data_dir)
+        return self
+
+    def stop(self) -> None:
+        """SIGTERM every service group, SIGKILL those alive after the grace period; the router last."""
+        if self._session is not None:
+            try:
+                self._session.close()
+            except Exception:  # noqa: BLE001
+                pass
+            self._session = None
+        services = [p for name, p in self._processes.items() if name != ROUTER]
+        self._stop_all(services)
+        self._stop_all([self._processes[ROUTER]])
+        self._started = False
+
+    def _stop_all(self, processes: list[_Process]) -> None:
+        for p in processes:
+            p.signal(signal.SIGTERM)
+        deadline = time.monotonic() + self.stop_grace_s
+        for p in processes:
+            if not p.wait(max(0.0, deadline - time.monotonic())):
+                log.warning("%s did not stop within %.0f s of SIGTERM: SIGKILL", p.name, self.stop_grace_s)
+                p.signal(signal.SIGKILL)
+                p.wait(5.0)
+            p.close_log()
+
+    # ------------------------------------------------------------ faults
+
+    @property
+    def pids(self) -> dict[str, int]:
+        return {name: p.pid for name, p in self._processes.items() if p.alive()}
+
+    def returncode(self, name: str) -> int | None:
+        proc = self._processes[name].proc
+        return None if proc is None else proc.poll()
+
+    def alive(self, name: str) -> bool:
+        return self._processes[name].alive()
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        """Send `sig` to the process group of `name` ("router" or a service)."""
+        self._processes[name].signal(sig)
+
+    def restart(self, name: str, sig: int = signal.SIGTERM) -> None:
+        """Stop `name` (with `sig`, then SIGKILL after the grace period) and start it again."""
+        process = self._processes[name]
+        if process.alive():
+            process.signal(sig)
+            if not process.wait(self.stop_grace_s):
+                process.signal(signal.SIGKILL)
+                process.wait(5.0)
+        process.close_log()
+        process.start()
+
+    def log(self, name: str, chars: int = 4000) -> str:
+        return self._processes[name].tail(chars)
+
+    def logs(self, chars: int = 2000) -> str:
+        return "\n".join(f"----- {name}\n{p.tail(chars)}" for name, p in self._processes.items())
+
+    # ------------------------------------------------------------ readiness
+
+    @property
+    def session(self):
+        """A client session of the stack's own (for readiness checks and tools), opened lazily."""
+        if self._session is None:
+            from services.common.bus import open_session
+            from services.common.settings import ServiceSettings
+
+            self._session = open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[self.router_endpoint]))
+        return self._session
+
+    def check_alive(self) -> None:
+        for name, p in self._processes.items():
+            if p.proc is not None and not p.alive():
+                raise StackError(f"{name} exited with code {p.proc.returncode}\n{p.tail()}")
+
+    def missing(self) -> list[str]:
+        """What keeps the stack from being ready (empty when ready)."""
+        session = self.session
+        present = set()
+        for reply in session.liveliness().get(keys.alive(), timeout=1.0):
+            if reply.ok is not None:
+                parts = str(reply.ok.key_expr).split("/")
+                if len(parts) >= 3:
+                    present.add(parts[2])
+        missing = [f"{name} liveliness" for name in self.services if name not in present]
+        if "pinn" in present:
+            deployed = None
+            for reply in session.get(keys.pinn_models("list"), timeout=2.0):
+                if reply.ok is not None:
+                    try:
+                        deployed = json.loads(reply.ok.payload.to_bytes()).get("deployed", {}).get(self.robot)
+                    except (ValueError, AttributeError):
+                        pass
+            if not deployed:
+                missing.append(f"a model deployed for {self.robot}")
+        if "orchestrator" in self.services and "orchestrator" in present and _gateway_expected():
+            try:
+                with urllib.request.urlopen(f"{self.base_url}/healthz", timeout=1.0) as response:
+                    if response.status != 200:
+                        missing.append(f"gateway /healthz ({response.status})")
+            except (urllib.error.URLError, OSError) as exc:
+                missing.append(f"gateway /healthz ({exc})")
+        return missing
+
+    def wait_ready(self, timeout: float = 120.0, interval: float = 0.25) -> None:
+        """Until every service's liveliness token is present and a model is deployed for the robot
+        (and the gateway answers /healthz when there is one); StackError on a death or timeout."""
+        deadline = time.monotonic() + timeout
+        missing: list[str] = ["everything"]
+        while time.monotonic() < deadline:
+            self.check_alive()
+            missing = self.missing()
+            if not missing:
+                log.info("embedded stack ready")
+                return
+            time.sleep(interval)
+        raise StackError(f"stack not ready after {timeout:.0f} s; missing: {', '.join(missing)}\n{self.logs()}")
+
+
+def _gateway_expected() -> bool:
+    return (PROJECT_ROOT / "services" / "orchestrator" / "api" / "__init__.py").exists()

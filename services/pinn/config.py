@@ -1,0 +1,39 @@
+"""Settings of the pinn service (env prefix `PINNBOT_PINN_`; `data_dir` also `PINNBOT_DATA_DIR`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import AliasChoices, Field
+from pydantic_settings import SettingsConfigDict
+
+from services.common.settings import ServiceSettings
+
+
+def _alias(name: str, *shared: str) -> AliasChoices:
+    return AliasChoices(name, f"PINNBOT_PINN_{name.upper()}", *shared)
+
+
+class PinnSettings(ServiceSettings):
+    model_config = SettingsConfigDict(env_prefix="PINNBOT_PINN_", extra="ignore", populate_by_name=True)
+
+    data_dir: Path = Field(Path("out/data"), validation_alias=_alias("data_dir", "PINNBOT_DATA_DIR"))
+    """The model registry lives in `<data_dir>/models/`."""
+
+    default_robot: str = Field("arm0", validation_alias=_alias("default_robot"))
+    bootstrap: bool = Field(True, validation_alias=_alias("bootstrap"))
+    """Train and deploy a default model for `default_robot` when none is deployed at start."""
+    bootstrap_epochs: int = Field(100, ge=1, le=100_000, validation_alias=_alias("bootstrap_epochs"))
+    bootstrap_n_train: int = Field(1000, ge=2, le=1_000_000, validation_alias=_alias("bootstrap_n_train"))
+    """The default model is small and quick: the hybrid solver refines its answers anyway."""
+    bootstrap_polish: str = Field("lbfgs", pattern="^(auto|lm|lbfgs|none)$", validation_alias=_alias("bootstrap_polish"))
+
+    inference_threads: int = Field(1, ge=1, le=64, validation_alias=_alias("inference_threads"))
+    """torch intra-op threads for IK answers (2 cores shared by five processes)."""
+    train_threads: int = Field(1, ge=1, le=64, validation_alias=_alias("train_threads"))
+    train_nice: int = Field(10, ge=0, le=19, validation_alias=_alias("train_nice"))
+    """Niceness of the training worker, so that the real-time loop keeps its core while a job runs."""
+    cancel_grace_s: float = Field(3.0, gt=0, le=60, validation_alias=_alias("cancel_grace_s"))
+    """How long a cancelled worker may take to stop between epochs before it is killed."""
+    max_jobs_kept: int = Field(1000, ge=1, validation_alias=_alias("max_jobs_kept"))
+    """Finished jobs remembered for `status`/`list`; the oldest finished are forgotten first."""

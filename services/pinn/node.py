@@ -1,0 +1,479 @@
+"""The pinn service on the bus: the IK queryable, the model registry and the training jobs.
+
+- `PINN_IK`: `IKRequest` → `IKResponse`, always a normal reply. A request that does not validate
+  (or names neither `targets` nor `relative_targets`, ...) answers `ok: false` with an `error`
+  naming the field and is counted as dropped (`ik`). An unknown `model_id` answers `ok: false`
+  naming it; before any model is deployed, `ok: false` "no model deployed".
+- `pinn_models("list" | "deploy" | "plot")`: the registry. Deploy is hot: the model is loaded
+  before the switch, and the next IK answer comes from it.
+- `pinn_jobs("submit" | "status" | "cancel" | "list")`: training jobs, run one at a time in a
+  worker process (`services.pinn.jobs`), with `JobProgress` publications on
+  `pinn_job_progress(job_id)`.
+
+On start, when no model is deployed for the default robot, a small default model is trained and
+deployed, so that the stack is ready with no manual step.
+
+Errors of the registry and job verbs are `query.reply_err` with `{"error", "field", "status"}`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import threading
+import time
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import zenoh
+from pydantic import BaseModel, ValidationError
+
+from services.common import keys
+from services.common.codec import MAX_JSON_BYTES, encode, to_bytes, validation_summary
+from services.common.messages import (
+    DeployRequest,
+    IKRequest,
+    IKResponse,
+    JobProgress,
+    JobQuery,
+    JobSubmit,
+    ModelList,
+    TrainConfig,
+    WorkspaceDataset,
+)
+from services.common.runtime import ServiceRuntime
+from services.pinn.config import PinnSettings
+from services.pinn.jobs import JobExists, JobRunner
+
+log = logging.getLogger(__name__)
+
+PLOT_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}\.png$")
+INLINE_IK_BYTES = 16 * 1024
+"""IK requests up to this size (a few hundred targets) are solved on the receiving Zenoh thread."""
+SOLVER_CACHE = 8
+"""Models kept loaded: the deployed ones plus a few asked for by `model_id`."""
+
+
+class BadRequest(ValueError):
+    def __init__(self, message: str, field: str = "body", status: int = 422) -> None:
+        super().__init__(message)
+        self.field = field
+        self.status = status
+
+
+def _error_payload(message: str, field: str | None, status: int) -> bytes:
+    return json.dumps({"error": message, "field": field, "status": status}).encode()
+
+
+def _field_of(exc: ValidationError) -> str:
+    errors = exc.errors(include_input=False)
+    if not errors:
+        return "body"
+    return ".".join(str(p) for p in errors[0]["loc"]) or "body"
+
+
+def registry_root(data_dir: Path) -> Path:
+    return Path(data_dir) / "models"
+
+
+class PinnNode:
+    """Use as a context manager inside the session's and the runtime's."""
+
+    def __init__(self, session: zenoh.Session, runtime: ServiceRuntime, settings: PinnSettings) -> None:
+        # torch only here, in the pinn service.
+        import torch
+
+        from services.pinn.registry import Registry
+
+        torch.set_num_threads(settings.inference_threads)
+        self.session = session
+        self.runtime = runtime
+        self.settings = settings
+        self.registry = Registry(registry_root(settings.data_dir))
+        self._lock = threading.RLock()
+        self._solvers: OrderedDict[str, object] = OrderedDict()
+        self._solve_lock = threading.Lock()
+        self._deployed: dict[str, str] = {}
+        self._looked_up: dict[str, float] = {}
+        self._queryables: list[zenoh.Queryable] = []
+        self._batch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-batch")
+        self.jobs = JobRunner(
+            registry_root(settings.data_dir),
+            publish=self._publish_progress,
+            on_trained=self._on_trained,
+            threads=settings.train_threads,
+            nice=settings.train_nice,
+            cancel_grace_s=settings.cancel_grace_s,
+            max_jobs_kept=settings.max_jobs_kept,
+        )
+        self.bootstrap_job: str | None = None
+
+    # ------------------------------------------------------------ lifecycle
+
+    def __enter__(self) -> "PinnNode":
+        self._load_deployed(self.settings.default_robot)
+        self.jobs.__enter__()
+        self._queryables.append(
+            self.session.declare_queryable(keys.PINN_IK, zenoh.handlers.Callback(self._on_ik, indirect=False))
+        )
+        routes = {
+            keys.pinn_models("list"): self._wrap(self._models_list),
+            keys.pinn_models("deploy"): self._wrap(self._models_deploy),
+            keys.pinn_models("plot"): self._on_plot,
+            keys.pinn_jobs("submit"): self._wrap(self._jobs_submit),
+            keys.pinn_jobs("status"): self._wrap(self._jobs_status),
+            keys.pinn_jobs("cancel"): self._on_cancel,
+            keys.pinn_jobs("list"): self._wrap(self._jobs_list),
+        }
+        for key, callback in routes.items():
+            self._queryables.append(self.session.declare_queryable(key, callback))
+        if self.settings.bootstrap and self.deployed(self.settings.default_robot) is None:
+            self._bootstrap()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for q in self._queryables:
+            try:
+                q.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        self._queryables.clear()
+        self._batch_pool.shutdown(wait=True, cancel_futures=True)
+        self.jobs.close()
+
+    # ------------------------------------------------------------ models
+
+    def deployed(self, robot: str) -> str | None:
+        with self._lock:
+            if robot in self._deployed:
+                return self._deployed[robot]
+            # Not deployed yet: look at the registry again at most once a second, not per query.
+            now = time.monotonic()
+            if now - self._looked_up.get(robot, -1e9) < 1.0:
+                return None
+            self._looked_up[robot] = now
+            self._load_deployed(robot)
+            return self._deployed.get(robot)
+
+    def _load_deployed(self, robot: str) -> None:
+        model_id = self.registry.deployed(robot)
+        if model_id is None:
+            return
+        try:
+            self._solver(model_id)
+        except Exception as exc:  # noqa: BLE001 - a broken model on disk must not stop the service
+            log.error("deployed model %s of %s cannot be loaded: %s", model_id, robot, exc)
+            return
+        with self._lock:
+            self._deployed[robot] = model_id
+        log.info("serving %s for %s", model_id, robot)
+
+    def _solver(self, model_id: str):
+        """The loaded solver of `model_id` (KeyError/ValueError from the registry if it cannot be)."""
+        with self._lock:
+            solver = self._solvers.get(model_id)
+            if solver is not None:
+                self._solvers.move_to_end(model_id)
+                return solver
+        from services.pinn.solver import HybridSolver
+
+        solver = HybridSolver(self.registry.load(model_id))
+        with self._lock:
+            self._solvers[model_id] = solver
+            pinned = set(self._deployed.values())
+            while len(self._solvers) > SOLVER_CACHE:
+                victim = next((m for m in self._solvers if m not in pinned and m != model_id), None)
+                if victim is None:
+                    break
+                del self._solvers[victim]
+        return solver
+
+    def deploy(self, robot_id: str, model_id: str) -> None:
+        """Load, then switch: IK answers move to `model_id` with no gap."""
+        try:
+            self._solver(model_id)
+        except (KeyError, FileNotFoundError) as exc:
+            raise BadRequest(f"unknown model_id {model_id!r}", "model_id", 404) from exc
+        except ValueError as exc:
+            raise BadRequest(f"model {model_id!r} cannot be loaded: {exc}", "model_id", 422) from exc
+        self.registry.deploy(robot_id, model_id)
+        with self._lock:
+            self._deployed[robot_id] = model_id
+        self.runtime.count("deploys")
+        log.info("deployed %s for %s", model_id, robot_id)
+
+    def model_list(self) -> ModelList:
+        infos = self.registry.list()
+        # The table on disk, with what this node serves on top (the same, unless a deploy failed
+        # halfway or another process changed the table).
+        deployed = {**self.registry.deployments()}
+        with self._lock:
+            deployed.update(self._deployed)
+        serving = set(deployed.values())
+        models = [info.model_copy(update={"deployed": info.model_id in serving}) for info in infos]
+        return ModelList(models=models, deployed=deployed)
+
+    def _on_trained(self, submit: JobSubmit, model_id: str) -> None:
+        if submit.deploy:
+            self.deploy(submit.robot_id, model_id)
+
+    def _bootstrap(self) -> None:
+        robot = self.settings.default_robot
+        job_id = f"bootstrap-{robot}-{int(time.time())}"
+        config = TrainConfig(
+            dataset=WorkspaceDataset(n_train=self.settings.bootstrap_n_train, n_eval=500),
+            epochs=self.settings.bootstrap_epochs,
+        )
+        # Not niced: until it is done there is no loop to keep real-time. L-BFGS polish: the
+        # quickest here, and the hybrid solver refines the network's answers anyway.
+        self.jobs.submit(JobSubmit(job_id=job_id, robot_id=robot, config=config, deploy=True), nice=0, polish=self.settings.bootstrap_polish)
+        self.bootstrap_job = job_id
+        log.info("no model deployed for %s: training the default one (job %s)", robot, job_id)
+
+    # ------------------------------------------------------------ IK
+
+    def solve(self, request: IKRequest) -> IKResponse:
+        """The answer to one request; BadRequest for a malformed one (the caller counts it)."""
+        started = time.perf_counter()
+        if request.targets is not None and request.relative_targets is not None:
+            raise BadRequest("give either targets or relative_targets, not both", "targets")
+        if request.targets is None and request.relative_targets is None:
+            raise BadRequest("targets or relative_targets is required", "targets")
+        current = None
+        if request.joint_positions is not None:
+            if len(request.joint_positions) != 2:
+                raise BadRequest(f"the planar 2R arm has 2 joints, got {len(request.joint_positions)}", "joint_positions")
+            current = np.asarray(request.joint_positions, dtype=float)
+        if request.relative_targets is not None and current is None:
+            raise BadRequest("relative_targets need the joint_positions they were seen from", "joint_positions")
+
+        if request.model_id is not None:
+            model_id = request.model_id
+            try:
+                solver = self._solver(model_id)
+            except (KeyError, FileNotFoundError, ValueError):
+                return IKResponse(ok=False, error=f"unknown model_id {model_id!r}", model_id=model_id)
+        else:
+            model_id = self.deployed(request.robot)
+            if model_id is None:
+                return IKResponse(ok=False, error=f"no model deployed for robot {request.robot!r}")
+            solver = self._solver(model_id)
+
+        try:
+            with self._solve_lock:
+                if request.relative_targets is not None:
+                    result = solver.solve_relative(np.asarray(request.relative_targets, dtype=float), current)
+                else:
+                    result = solver.solve(np.asarray(request.targets, dtype=float), current)
+        except ValueError as exc:  # the solver's own checks ("targets: ...", "current: ...")
+            where = str(exc).split(":", 1)[0]
+            field = {"current": "joint_positions", "relative": "relative_targets"}.get(where, "targets")
+            raise BadRequest(str(exc), field) from exc
+        return IKResponse.model_construct(
+            ok=True,
+            error="",
+            model_id=model_id,
+            joint_positions=np.asarray(result.joint_positions, dtype=float).tolist(),
+            reachable=np.asarray(result.reachable, dtype=bool).tolist(),
+            position_error_m=np.asarray(result.position_error_m, dtype=float).tolist(),
+            raw_position_error_m=np.asarray(result.raw_position_error_m, dtype=float).tolist(),
+            world_targets=np.asarray(result.world_targets, dtype=float).tolist(),
+            elapsed_ms=(time.perf_counter() - started) * 1e3,
+        )
+
+    def _on_ik(self, query: zenoh.Query) -> None:
+        """Runs on the Zenoh thread that received the query (declared `indirect=False`): a small
+        request is answered right here (tens of microseconds, no hand-over to another thread);
+        a big batch goes to the batch thread, so that it does not hold up the network thread."""
+        try:
+            raw = to_bytes(query.payload)
+        except Exception:  # noqa: BLE001
+            raw = b"\xff"  # unreadable: answered as malformed below
+        if len(raw) <= INLINE_IK_BYTES:
+            self._reply_ik(query, raw)
+            return
+        try:
+            self._batch_pool.submit(self._reply_ik, query, raw, True)
+        except RuntimeError:  # the pool is shut down: the node is stopping
+            pass
+
+    def _reply_ik(self, query: zenoh.Query, raw: bytes, drop: bool = False) -> None:
+        try:
+            response = self._answer_ik(raw)
+            # express: sent at once, not held back to batch with other messages.
+            query.reply(query.key_expr, response.model_dump_json().encode(), express=True, priority=zenoh.Priority.INTERACTIVE_HIGH)
+        except Exception as exc:  # noqa: BLE001 - a callback never raises
+            log.exception("IK reply failed")
+            try:
+                query.reply(query.key_expr, encode(IKResponse(ok=False, error=f"internal error: {type(exc).__name__}")))
+            except Exception:  # noqa: BLE001
+                pass
+        finally:
+            if drop:  # replied from another thread: end the query now
+                try:
+                    query.drop()
+                except Exception:  # noqa: BLE001
+                    pass
+
+    def _answer_ik(self, raw: bytes) -> IKResponse:
+        self.runtime.count("ik_requests")
+        try:
+            if len(raw) > MAX_JSON_BYTES:
+                raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body")
+            request = IKRequest.model_validate_json(raw)
+            response = self.solve(request)
+        except ValidationError as exc:
+            reason = validation_summary(exc)
+            self.runtime.drops.drop("ik", reason)
+            return IKResponse(ok=False, error=reason)
+        except BadRequest as exc:
+            reason = f"{exc.field}: {exc}"
+            self.runtime.drops.drop("ik", reason)
+            return IKResponse(ok=False, error=reason)
+        if response.ok:
+            self.runtime.count("ik_targets", len(response.joint_positions))
+            self.runtime.record_latency("ik_solve", response.elapsed_ms)
+        else:
+            self.runtime.count("ik_refused")
+        return response
+
+    # ------------------------------------------------------------ registry and job verbs
+
+    def _wrap(self, handler):
+        """A queryable callback: `handler(payload bytes) -> bytes`, errors as reply_err JSON."""
+
+        def callback(query: zenoh.Query) -> None:
+            try:
+                body = handler(to_bytes(query.payload))
+                query.reply(query.key_expr, body)
+            except BadRequest as exc:
+                query.reply_err(_error_payload(str(exc), exc.field, exc.status))
+            except Exception as exc:  # noqa: BLE001 - a callback never raises
+                log.exception("%s failed", query.key_expr)
+                try:
+                    query.reply_err(_error_payload(f"internal error: {type(exc).__name__}: {exc}", None, 500))
+                except Exception:  # noqa: BLE001
+                    pass
+
+        return callback
+
+    def _parse(self, model: type[BaseModel], raw: bytes, kind: str):
+        if len(raw) > MAX_JSON_BYTES:
+            self.runtime.drops.drop(kind, "oversized payload")
+            raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body", 413)
+        try:
+            return model.model_validate_json(raw or b"{}")
+        except ValidationError as exc:
+            reason = validation_summary(exc)
+            self.runtime.drops.drop(kind, reason)
+            raise BadRequest(reason, _field_of(exc)) from exc
+
+    def _models_list(self, raw: bytes) -> bytes:
+        return encode(self.model_list())
+
+    def _models_deploy(self, raw: bytes) -> bytes:
+        request = self._parse(DeployRequest, raw, "models")
+        self.deploy(request.robot_id, request.model_id)
+        return encode(self.model_list())
+
+    def _on_plot(self, query: zenoh.Query) -> None:
+        try:
+            try:
+                body = json.loads(to_bytes(query.payload) or b"{}")
+            except ValueError as exc:
+                raise BadRequest(f"not JSON: {exc}", "body") from exc
+            if not isinstance(body, dict):
+                raise BadRequest("expected {\"model_id\", \"name\"}", "body")
+            model_id, name = body.get("model_id"), body.get("name")
+            if not isinstance(model_id, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", model_id) or model_id.strip(".") == "":
+                raise BadRequest("model_id must be a model id", "model_id")
+            if not isinstance(name, str) or not PLOT_NAME.fullmatch(name):
+                raise BadRequest("name must be a plot file name like loss.png", "name")
+            try:
+                path = Path(self.registry.plot_path(model_id, name))
+                data = path.read_bytes()
+            except (KeyError, FileNotFoundError, IsADirectoryError, ValueError) as exc:
+                raise BadRequest(f"no plot {name!r} for model {model_id!r}", "name", 404) from exc
+            query.reply(query.key_expr, data)
+        except BadRequest as exc:
+            query.reply_err(_error_payload(str(exc), exc.field, exc.status))
+        except Exception as exc:  # noqa: BLE001
+            log.exception("plot failed")
+            query.reply_err(_error_payload(f"internal error: {type(exc).__name__}", None, 500))
+
+    def _jobs_submit(self, raw: bytes) -> bytes:
+        request = self._parse(JobSubmit, raw, "jobs")
+        try:
+            return encode(self.jobs.submit(request))
+        except JobExists as exc:
+            raise BadRequest(str(exc), "job_id", 409) from exc
+
+    def _job_query(self, raw: bytes) -> JobQuery:
+        return self._parse(JobQuery, raw, "jobs")
+
+    def _jobs_status(self, raw: bytes) -> bytes:
+        job_id = self._job_query(raw).job_id
+        try:
+            return encode(self.jobs.status(job_id))
+        except KeyError as exc:
+            raise BadRequest(f"unknown job_id {job_id!r}", "job_id", 404) from exc
+
+    def _jobs_list(self, raw: bytes) -> bytes:
+        return json.dumps([p.model_dump(mode="json") for p in self.jobs.list()]).encode()
+
+    def _on_cancel(self, query: zenoh.Query) -> None:
+        """Cancel, and answer once the job has ended (from a thread: a Zenoh callback must not
+        wait), or as it is after the grace period."""
+        try:
+            job_id = self._job_query(to_bytes(query.payload)).job_id
+            self.jobs.cancel(job_id)
+        except BadRequest as exc:
+            query.reply_err(_error_payload(str(exc), exc.field, exc.status))
+            return
+        except KeyError:
+            query.reply_err(_error_payload(f"unknown job_id {job_id!r}", "job_id", 404))
+            return
+
+        def answer() -> None:
+            try:
+                progress = self.jobs.wait(job_id, self.settings.cancel_grace_s + 1.0)
+                query.reply(query.key_expr, encode(progress))
+            except Exception as exc:  # noqa: BLE001
+                log.warning("cancel reply failed: %s", exc)
+            finally:
+                try:
+                    query.drop()
+                except Exception:  # noqa: BLE001
+                    pass
+
+        threading.Thread(target=answer, name=f"cancel-{job_id}", daemon=True).start()
+
+    def _publish_progress(self, progress: JobProgress) -> None:
+        self.session.put(keys.pinn_job_progress(progress.job_id), encode(progress))
+        if progress.status in ("succeeded", "failed", "cancelled"):
+            self.runtime.count(f"jobs_{progress.status}")
+            log.info("job %s %s%s", progress.job_id, progress.status, f": {progress.error}" if progress.error else "")
+
+
+def run(settings: PinnSettings, stop: threading.Event) -> int:
+    from services.common.bus import open_session
+
+    with open_session(settings) as session:
+        with ServiceRuntime(session, "pinn", settings.instance) as runtime, PinnNode(session, runtime, settings):
+            stop.wait()
+    return 0
+
+
+def main() -> int:
+    from services.common.runtime import configure_logging, stop_event_on_signals
+
+    settings = PinnSettings()
+    configure_logging(settings.log_level)
+    stop = stop_event_on_signals()
+    return run(settings, stop)

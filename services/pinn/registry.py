@@ -1,0 +1,274 @@
+"""The model registry: one folder per model under `root`, and which model each robot serves.
+
+    <root>/<model_id>/model.safetensors   the weights (safetensors: parsing runs no code)
+    <root>/<model_id>/model.json          geometry, architecture, training config, metrics,
+                                          sha256 and shapes of the weights
+    <root>/<model_id>/<plot>.png          the training plots
+    <root>/deployments.json               robot id → model id
+
+Every write goes to a temporary name first and lands with `os.replace`, so a reader (or a crash)
+never sees half a model or half a deployment table. Model ids are generated here
+(`m-<UTC time>-<random hex>`) and validated on every call: an id is never used as a raw path.
+Loading checks the weights against the JSON (hash, tensor names, shapes, dtypes) and refuses a
+file that does not match it.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import os
+import re
+import secrets
+import shutil
+import threading
+import time
+from pathlib import Path
+
+import torch
+from safetensors.torch import load as load_safetensors
+from safetensors.torch import save as save_safetensors
+
+from services.common.messages import ModelInfo, RobotSpec, TrainConfig
+from services.kinematics.planar2r import Planar2R
+from services.pinn.model import PinnIK
+
+FORMAT = "pinnbot-pinn-ik/1"
+WEIGHTS = "model.safetensors"
+META = "model.json"
+DEPLOYMENTS = "deployments.json"
+MODEL_ID = re.compile(r"^m-\d{8}T\d{12}Z-[0-9a-f]{8}$")
+ROBOT_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+PLOT_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}\.png$")
+_DTYPES = {torch.float64: "F64", torch.float32: "F32"}
+
+
+def new_model_id() -> str:
+    now = dt.datetime.now(dt.timezone.utc)
+    return f"m-{now:%Y%m%dT%H%M%S%f}Z-{secrets.token_hex(4)}"
+
+
+def validate_model_id(model_id: object) -> str:
+    if not isinstance(model_id, str) or not MODEL_ID.match(model_id):
+        raise KeyError(f"model_id: not a model id: {model_id!r}")
+    return model_id
+
+
+def validate_robot_id(robot_id: object) -> str:
+    if not isinstance(robot_id, str) or not ROBOT_ID.match(robot_id):
+        raise ValueError(f"robot_id: must match {ROBOT_ID.pattern}, got {robot_id!r}")
+    return robot_id
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def model_from_meta(meta: dict) -> PinnIK:
+    """An untrained model of the architecture and geometry `meta` describes (ValueError if bad)."""
+    try:
+        arm_meta = meta["arm"]
+        arch = meta["architecture"]
+        limits = tuple(tuple(float(v) for v in pair) for pair in arm_meta["joint_limits"])
+        arm = Planar2R(float(arm_meta["l1"]), float(arm_meta["l2"]), limits)  # type: ignore[arg-type]
+        if arch.get("kind") != "pinn_ik_mlp":
+            raise ValueError(f"architecture.kind {arch.get('kind')!r} unknown")
+        return PinnIK(
+            arm,
+            hidden=int(arch["hidden"]),
+            layers=int(arch["layers"]),
+            activation=str(arch["activation"]),
+            branches=tuple(int(b) for b in arch["branches"]),
+            features=str(arch["features"]),
+        )
+    except (KeyError, TypeError, IndexError) as exc:
+        raise ValueError(f"model.json: malformed ({exc!r})") from exc
+
+
+class Registry:
+    def __init__(self, root: Path | str) -> None:
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------ save
+
+    def save(
+        self,
+        result_or_model,
+        config: TrainConfig,
+        metrics: dict[str, float],
+        plots: dict[str, bytes] | None = None,
+    ) -> str:
+        """Store a model (or a `TrainResult`, whose plots are taken unless `plots` is given)."""
+        model: PinnIK = getattr(result_or_model, "model", result_or_model)
+        if not isinstance(model, PinnIK):
+            raise TypeError(f"expected a PinnIK or a TrainResult, got {type(result_or_model).__name__}")
+        if plots is None:
+            plots = dict(getattr(result_or_model, "plots", {}) or {})
+        for name in plots:
+            if not PLOT_NAME.match(name):
+                raise ValueError(f"plots: bad plot file name {name!r}")
+        tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+        weights = save_safetensors(tensors)
+        model_id = new_model_id()
+        arm = model.arm
+        meta = {
+            "format": FORMAT,
+            "model_id": model_id,
+            "created": time.time(),
+            "robot": RobotSpec(link_lengths=[arm.l1, arm.l2]).model_dump(mode="json"),
+            "arm": {"kind": "planar2r", "l1": arm.l1, "l2": arm.l2, "joint_limits": [list(p) for p in arm.joint_limits]},
+            "architecture": model.architecture(),
+            "config": config.model_dump(mode="json"),
+            "metrics": {k: float(v) for k, v in metrics.items()},
+            "plots": sorted(plots),
+            "weights": {
+                "file": WEIGHTS,
+                "sha256": _sha256(weights),
+                "tensors": {k: {"shape": list(v.shape), "dtype": _DTYPES[v.dtype]} for k, v in tensors.items()},
+            },
+        }
+        tmp = self.root / f".tmp-{model_id}"
+        tmp.mkdir()
+        try:
+            _write_bytes(tmp / WEIGHTS, weights)
+            for name, png in plots.items():
+                _write_bytes(tmp / name, png)
+            _write_bytes(tmp / META, json.dumps(meta, indent=2, sort_keys=True).encode())
+            os.replace(tmp, self.root / model_id)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return model_id
+
+    # ------------------------------------------------------------ read
+
+    def _dir(self, model_id: str) -> Path:
+        path = self.root / validate_model_id(model_id)
+        if not (path / META).is_file():
+            raise KeyError(f"model_id: unknown model {model_id!r}")
+        return path
+
+    def metadata(self, model_id: str) -> dict:
+        """The model's JSON (KeyError unknown id, ValueError unreadable)."""
+        path = self._dir(model_id) / META
+        try:
+            meta = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"model {model_id}: model.json unreadable ({exc})") from exc
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise ValueError(f"model {model_id}: model.json is not a {FORMAT} file")
+        if meta.get("model_id") != model_id:
+            raise ValueError(f"model {model_id}: model.json names another model ({meta.get('model_id')!r})")
+        return meta
+
+    def load(self, model_id: str) -> PinnIK:
+        meta = self.metadata(model_id)
+        weights_path = self._dir(model_id) / WEIGHTS
+        try:
+            data = weights_path.read_bytes()
+        except OSError as exc:
+            raise ValueError(f"model {model_id}: weights unreadable ({exc})") from exc
+        expected = meta.get("weights", {})
+        if _sha256(data) != expected.get("sha256"):
+            raise ValueError(f"model {model_id}: {WEIGHTS} does not match the sha256 in {META}")
+        try:
+            tensors = load_safetensors(data)
+        except Exception as exc:  # safetensors raises its own error types on a malformed header
+            raise ValueError(f"model {model_id}: {WEIGHTS} is not a safetensors file ({exc})") from exc
+        model = model_from_meta(meta)
+        want = model.state_dict()
+        declared = expected.get("tensors", {})
+        if set(tensors) != set(want) or set(declared) != set(want):
+            raise ValueError(
+                f"model {model_id}: tensor names {sorted(tensors)} do not match the architecture {sorted(want)}"
+            )
+        for name, ref in want.items():
+            got = tensors[name]
+            if tuple(got.shape) != tuple(ref.shape) or list(got.shape) != list(declared[name].get("shape", [])):
+                raise ValueError(f"model {model_id}: tensor {name} has shape {tuple(got.shape)}, expected {tuple(ref.shape)}")
+            if got.dtype != ref.dtype or declared[name].get("dtype") != _DTYPES.get(ref.dtype):
+                raise ValueError(f"model {model_id}: tensor {name} has dtype {got.dtype}, expected {ref.dtype}")
+            if not torch.isfinite(got).all():
+                raise ValueError(f"model {model_id}: tensor {name} holds non-finite values")
+        model.load_state_dict(tensors, strict=True)
+        model.eval()
+        model.model_id = model_id
+        return model
+
+    def info(self, model_id: str) -> ModelInfo:
+        meta = self.metadata(model_id)
+        deployed = set(self._deployments().values())
+        return ModelInfo(
+            model_id=model_id,
+            robot=RobotSpec.model_validate(meta["robot"]),
+            config=meta.get("config", {}),
+            metrics={k: float(v) for k, v in meta.get("metrics", {}).items()},
+            created=float(meta.get("created", 0.0)),
+            deployed=model_id in deployed,
+        )
+
+    def list(self) -> list[ModelInfo]:
+        """Every readable model, newest first (unreadable folders are skipped)."""
+        out = []
+        for path in self.root.iterdir():
+            if not MODEL_ID.match(path.name):
+                continue
+            try:
+                out.append(self.info(path.name))
+            except (KeyError, ValueError):
+                continue
+        out.sort(key=lambda m: (m.created, m.model_id), reverse=True)
+        return out
+
+    def plot_path(self, model_id: str, name: str) -> Path:
+        meta = self.metadata(model_id)
+        if not isinstance(name, str) or not PLOT_NAME.match(name) or name not in meta.get("plots", []):
+            raise KeyError(f"name: model {model_id} has no plot {name!r}")
+        path = self._dir(model_id) / name
+        if not path.is_file():
+            raise KeyError(f"name: model {model_id} has no plot {name!r}")
+        return path
+
+    # ------------------------------------------------------------ deployments
+
+    def _deployments(self) -> dict[str, str]:
+        path = self.root / DEPLOYMENTS
+        try:
+            table = json.loads(path.read_text())
+        except FileNotFoundError:
+            return {}
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            return {}
+        if not isinstance(table, dict):
+            return {}
+        return {k: v for k, v in table.items() if isinstance(k, str) and isinstance(v, str) and MODEL_ID.match(v)}
+
+    def deployments(self) -> dict[str, str]:
+        """robot id → model id."""
+        return self._deployments()
+
+    def deploy(self, robot_id: str, model_id: str) -> None:
+        validate_robot_id(robot_id)
+        self._dir(model_id)
+        with self._lock:
+            table = self._deployments()
+            table[robot_id] = model_id
+            tmp = self.root / f".{DEPLOYMENTS}.{secrets.token_hex(4)}.tmp"
+            try:
+                _write_bytes(tmp, json.dumps(table, indent=2, sort_keys=True).encode())
+                os.replace(tmp, self.root / DEPLOYMENTS)
+            finally:
+                tmp.unlink(missing_ok=True)
+
+    def deployed(self, robot_id: str) -> str | None:
+        return self._deployments().get(robot_id)

@@ -1,0 +1,416 @@
+"""The serving path: network seed → a few DLS steps → the elbow branch nearest the current pose.
+
+The network's answer is close (≈0.01–1°) but not exact; a handful of damped-least-squares steps
+from it converge quadratically to the exact joint angles, so the served answer is exact (to
+`tol`, ≤ 1e-6 m always: see below) while the network supplies the starting point. The mirror
+solution (`Planar2R.other_branch`) reaches the same point, so whichever branch is nearer the
+current pose is served, whichever the network took.
+
+Near the singular radii (r → l1 + l2, r → |l1 − l2|) DLS converges more slowly; a target the
+steps leave farther than `ACCEPT_TOL_M` from its goal gets the closed-form answer on the same
+branch instead (counted in `SolveResult.fallback`; bench/results/ik_speed.md measures how often:
+≤ 0.02 % of random targets), so no reachable target is ever served worse than 1e-7 m. An
+unreachable target is answered for the nearest reachable point, with `reachable` false.
+
+Speed: the network runs on weights copied out of the torch module once. A single target runs in
+plain Python floats and a numpy mat-vec per layer (no torch call, no array per DLS step): ≈20 µs.
+A batch runs the products through `torch.addmm` and everything else in numpy (see
+`NumpyMLP.forward` for why). Callers hold torch to one intra-op thread
+(`torch.set_num_threads(1)`; the node, the CLI and the benchmarks do): the deployment box has
+2 cores shared by five processes, and extra threads only spin there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.kinematics.planar2r import Planar2R, wrap_angle
+from services.pinn.model import PinnIK
+
+ACCEPT_TOL_M = 1e-7
+"""A refined answer farther than this from its (nearest reachable) target is replaced by the
+closed-form one on the same branch."""
+DAMPING = 1e-6
+"""DLS floor damping λ for refinement (m)."""
+SINGULAR_DAMPING = 1e-4
+"""λ_max near singular poses as a share of the reach: the same law as `dls_step` (λ grows as
+|det J| falls below 5 % of l1·l2), but 500× lighter, because a refinement starts next to the
+answer: the heavy damping that keeps a far start safe stalls convergence at the boundary
+(measured: 70 % of near-boundary targets still > 1e-7 m after 8 steps with `dls_step`'s 0.05,
+none with 1e-4). A step that raises the error is undone and that target's damping raised."""
+REJECT_DAMPING = 1e-6
+"""λ² (as a share of reach²) added after a rejected step, ×10 per further rejection."""
+BATCH_CHUNK = 8192
+"""Rows per network forward in a batch: keeps the activations in cache."""
+TAU = 2.0 * math.pi
+
+
+@dataclass
+class SolveResult:
+    joint_positions: np.ndarray
+    """(N, 2) radians in [−π, π)."""
+    reachable: np.ndarray
+    """(N,) bool: the target was in the workspace; if not, the answer is for the nearest point."""
+    position_error_m: np.ndarray
+    """(N,) |FK(answer) − (nearest reachable) target|."""
+    raw_position_error_m: np.ndarray
+    """(N,) the same for the network's own answer, before refinement."""
+    world_targets: np.ndarray
+    """(N, 2) the targets in the world frame, as asked (not clamped)."""
+    fallback: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    """(N,) the closed-form answer replaced the refined one (see the module docstring)."""
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % TAU - math.pi
+
+
+class NumpyMLP:
+    """The network's weights as arrays, for a forward pass outside autograd and nn.Module."""
+
+    def __init__(self, model: PinnIK) -> None:
+        layers = model.linear_layers()
+        self.weights = [l.weight.detach().cpu().double().numpy().copy() for l in layers]
+        self.biases = [l.bias.detach().cpu().double().numpy().copy() for l in layers]
+        self.weights_t32 = [w.T.astype(np.float32).copy() for w in self.weights]
+        self.biases32 = [b.astype(np.float32) for b in self.biases]
+        self.activation = model.activation
+        self.polar = model.input_features == "polar"
+        # The elbow input is ±1: fold it into the first layer's bias, one per branch.
+        w0, b0 = self.weights[0], self.biases[0]
+        self.first_bias = {1: b0 + w0[:, -1], -1: b0 - w0[:, -1]}
+        self.first_w = [w0[:, i].copy() for i in range(w0.shape[1] - 1)]
+        self._torch_weights: tuple[list, list] | None = None
+
+    def _act(self, x: np.ndarray) -> np.ndarray:
+        """The activation, in place."""
+        if self.activation == "tanh":
+            return np.tanh(x, out=x)
+        sig = 1.0 / (1.0 + np.exp(-x))
+        np.multiply(x, sig, out=x)
+        return x
+
+    def forward_one(self, features: tuple[float, ...], elbow: int) -> np.ndarray:
+        h = self.first_bias[elbow] + self.first_w[0] * features[0]
+        for w, f in zip(self.first_w[1:], features[1:]):
+            h += w * f
+        h = self._act(h)
+        for w, b in zip(self.weights[1:-1], self.biases[1:-1]):
+            h = self._act(w @ h + b)
+        return self.weights[-1] @ h + self.biases[-1]
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        """Heads (N, 4) for features (N, n_in), in float32 (the refinement absorbs the ~1e-7
+        rounding; float32 halves the products and the activations).
+
+        The matrix products go through torch (`addmm`, as many intra-op threads as the caller
+        gave torch: the services give it one) rather than numpy, whose OpenBLAS starts its own
+        threads per call and, on a box whose cores are busy, waits for them: measured 25 ms
+        instead of 0.2 ms per 8192 × 32 × 32 product under load. The activations stay in numpy
+        (torch's tanh kernel is 2–5× slower than numpy's here), on the same memory.
+        """
+        import torch
+
+        out = np.empty((x.shape[0], 4), dtype=np.float32)
+        x32 = np.ascontiguousarray(x, dtype=np.float32)
+        with torch.no_grad():
+            for s in range(0, x.shape[0], BATCH_CHUNK):
+                h = torch.from_numpy(x32[s : s + BATCH_CHUNK])
+                for w, b in zip(self._wt[:-1], self._bt[:-1]):
+                    h = torch.addmm(b, h, w)
+                    self._act(h.numpy())
+                torch.addmm(self._bt[-1], h, self._wt[-1], out=torch.from_numpy(out[s : s + BATCH_CHUNK]))
+        return out.astype(np.float64)
+
+    @property
+    def _wt(self) -> list:
+        if self._torch_weights is None:
+            import torch
+
+            self._torch_weights = (
+                [torch.from_numpy(w) for w in self.weights_t32],
+                [torch.from_numpy(b) for b in self.biases32],
+            )
+        return self._torch_weights[0]
+
+    @property
+    def _bt(self) -> list:
+        self._wt  # noqa: B018  (builds both)
+        return self._torch_weights[1]
+
+
+class HybridSolver:
+    def __init__(self, model: PinnIK, refine_steps: int = 8, tol: float = 1e-9) -> None:
+        if refine_steps < 0:
+            raise ValueError(f"refine_steps must be ≥ 0, got {refine_steps}")
+        if not (tol > 0 and math.isfinite(tol)):
+            raise ValueError(f"tol must be positive, got {tol}")
+        self.model = model
+        self.arm: Planar2R = model.arm
+        self.refine_steps = int(refine_steps)
+        self.tol = float(tol)
+        self.model_id: str = str(getattr(model, "model_id", "") or "")
+        self.mlp = NumpyMLP(model)
+        self.branches = tuple(model.branches)
+        arm = self.arm
+        self._l1, self._l2 = arm.l1, arm.l2
+        self._rmin, self._rmax = arm.r_min, arm.r_max
+        # the singularity-dependent damping (see SINGULAR_DAMPING)
+        self._w0 = 0.05 * arm.l1 * arm.l2
+        self._lam_max2 = (SINGULAR_DAMPING * arm.r_max) ** 2
+        self._reject2 = REJECT_DAMPING * arm.r_max**2
+
+    # ------------------------------------------------------------ public
+
+    def solve(self, targets: np.ndarray, current: np.ndarray | None = None) -> SolveResult:
+        """IK for world targets (N, 2); `current` (2,) or (N, 2) picks the branch (None: the network's)."""
+        t = np.asarray(targets, dtype=float)
+        if t.ndim == 1 and t.shape == (2,):
+            t = t[None, :]
+        if t.ndim != 2 or t.shape[1] != 2 or t.shape[0] == 0:
+            raise ValueError(f"targets: expected shape (N, 2), got {np.shape(targets)}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError("targets: must be finite numbers")
+        cur = None
+        if current is not None:
+            cur = np.asarray(current, dtype=float)
+            if cur.shape not in ((2,), (t.shape[0], 2)) or not np.all(np.isfinite(cur)):
+                raise ValueError(f"current: expected finite (2,) or ({t.shape[0]}, 2), got shape {cur.shape}")
+        if t.shape[0] == 1:
+            return self._solve_one(float(t[0, 0]), float(t[0, 1]), None if cur is None else cur.reshape(-1, 2)[0])
+        return self._solve_batch(t, cur)
+
+    def solve_relative(self, relative: np.ndarray, current: np.ndarray) -> SolveResult:
+        """IK for targets seen at `relative` (N, 2) in the camera frame at pose `current` (eq. 9–10)."""
+        rel = np.asarray(relative, dtype=float)
+        if rel.ndim == 1 and rel.shape == (2,):
+            rel = rel[None, :]
+        if rel.ndim != 2 or rel.shape[1] != 2 or rel.shape[0] == 0 or not np.all(np.isfinite(rel)):
+            raise ValueError(f"relative: expected finite (N, 2), got shape {np.shape(relative)}")
+        cur = np.asarray(current, dtype=float)
+        if cur.shape not in ((2,), (rel.shape[0], 2)) or not np.all(np.isfinite(cur)):
+            raise ValueError(f"current: expected finite (2,) or ({rel.shape[0]}, 2), got shape {cur.shape}")
+        world = self.arm.camera_to_world(rel, np.broadcast_to(cur, rel.shape))
+        return self.solve(world, cur)
+
+    # ------------------------------------------------------------ one target, plain floats
+
+    def _elbow_for(self, q2_current: float | None) -> int:
+        if q2_current is None or len(self.branches) == 1:
+            return self.branches[0]
+        return 1 if _wrap(q2_current) >= 0 else -1
+
+    def _solve_one(self, x: float, y: float, cur: np.ndarray | None) -> SolveResult:
+        l1, l2 = self._l1, self._l2
+        r = math.hypot(x, y)
+        reachable = (self._rmin - 1e-12) <= r <= (self._rmax + 1e-12)
+        gx, gy = x, y
+        if not reachable or r > self._rmax or r < self._rmin:
+            rc = min(max(r, self._rmin), self._rmax)
+            if r > 1e-15:
+                gx, gy = x / r * rc, y / r * rc
+            else:
+                gx, gy = rc, 0.0
+            r = rc
+        c1 = c2 = None
+        if cur is not None:
+            c1, c2 = float(cur[0]), float(cur[1])
+        elbow = self._elbow_for(c2)
+        # network seed
+        phi = math.atan2(gy, gx)
+        if self.mlp.polar:
+            feats = ((2.0 * r - self._rmin - self._rmax) / (self._rmax - self._rmin),)
+        else:
+            feats = (gx / self._rmax, gy / self._rmax)
+        h = self.mlp.forward_one(feats, elbow)
+        q1 = math.atan2(h[1], h[0]) + (phi if self.mlp.polar else 0.0)
+        q2 = math.atan2(h[3], h[2])
+        ex = gx - (l1 * math.cos(q1) + l2 * math.cos(q1 + q2))
+        ey = gy - (l1 * math.sin(q1) + l2 * math.sin(q1 + q2))
+        raw_err = err = math.hypot(ex, ey)
+        # DLS refinement (see SINGULAR_DAMPING)
+        extra = 0.0
+        for _ in range(self.refine_steps):
+            if err <= self.tol:
+                break
+            s1, co1 = math.sin(q1), math.cos(q1)
+            s12, c12 = math.sin(q1 + q2), math.cos(q1 + q2)
+            j12, j22 = -l2 * s12, l2 * c12
+            j11, j21 = -l1 * s1 + j12, l1 * co1 + j22
+            w = abs(j11 * j22 - j12 * j21)
+            lam2 = DAMPING * DAMPING + extra + (self._lam_max2 * (1.0 - w / self._w0) ** 2 if w < self._w0 else 0.0)
+            a11 = j11 * j11 + j12 * j12 + lam2
+            a12 = j11 * j21 + j12 * j22
+            a22 = j21 * j21 + j22 * j22 + lam2
+            det = a11 * a22 - a12 * a12
+            y0 = (a22 * ex - a12 * ey) / det
+            y1 = (a11 * ey - a12 * ex) / det
+            n1, n2 = q1 + j11 * y0 + j21 * y1, q2 + j12 * y0 + j22 * y1
+            nx = gx - (l1 * math.cos(n1) + l2 * math.cos(n1 + n2))
+            ny = gy - (l1 * math.sin(n1) + l2 * math.sin(n1 + n2))
+            n_err = math.hypot(nx, ny)
+            if n_err < err:
+                q1, q2, ex, ey, err = n1, n2, nx, ny, n_err
+            else:
+                extra = max(10.0 * extra, self._reject2)
+        q1, q2 = _wrap(q1), _wrap(q2)
+        fallback = not (err <= ACCEPT_TOL_M)
+        if fallback:
+            q1, q2, err = self._closed_form_one(gx, gy, 1 if q2 >= 0 else -1)
+        if c1 is not None:
+            shift = 2.0 * math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
+            m1, m2 = _wrap(q1 + shift), _wrap(-q2)
+            if _wrap(m1 - c1) ** 2 + _wrap(m2 - c2) ** 2 < _wrap(q1 - c1) ** 2 + _wrap(q2 - c2) ** 2:
+                q1, q2 = m1, m2
+                err = math.hypot(gx - (l1 * math.cos(q1) + l2 * math.cos(q1 + q2)), gy - (l1 * math.sin(q1) + l2 * math.sin(q1 + q2)))
+        return SolveResult(
+            joint_positions=np.array([[q1, q2]]),
+            reachable=np.array([reachable]),
+            position_error_m=np.array([err]),
+            raw_position_error_m=np.array([raw_err]),
+            world_targets=np.array([[x, y]]),
+            fallback=np.array([fallback]),
+        )
+
+    def _closed_form_one(self, x: float, y: float, elbow: int) -> tuple[float, float, float]:
+        l1, l2 = self._l1, self._l2
+        c = max(-1.0, min(1.0, (x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)))
+        q2 = elbow * math.acos(c)
+        q1 = _wrap(math.atan2(y, x) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2)))
+        err = math.hypot(x - (l1 * math.cos(q1) + l2 * math.cos(q1 + q2)), y - (l1 * math.sin(q1) + l2 * math.sin(q1 + q2)))
+        return q1, _wrap(q2), err
+
+    # ------------------------------------------------------------ a batch, vectorised
+
+    def network_seed(self, goal: np.ndarray, elbow: np.ndarray) -> np.ndarray:
+        """The network's joint angles (N, 2) for reachable world targets on the given branches."""
+        r = np.hypot(goal[:, 0], goal[:, 1])
+        return self._seed(goal[:, 0], goal[:, 1], r, elbow)
+
+    def _seed(self, gx: np.ndarray, gy: np.ndarray, r: np.ndarray, elbow: np.ndarray) -> np.ndarray:
+        if self.mlp.polar:
+            feats = np.stack([(2.0 * r - self._rmin - self._rmax) / (self._rmax - self._rmin), elbow], -1)
+        else:
+            feats = np.stack([gx / self._rmax, gy / self._rmax, elbow], -1)
+        h = self.mlp.forward(feats)
+        q1 = np.arctan2(h[:, 1], h[:, 0])
+        if self.mlp.polar:
+            q1 += np.arctan2(gy, gx)
+        return np.stack([q1, np.arctan2(h[:, 3], h[:, 2])], -1)
+
+    def _refine(self, q: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """DLS steps (see SINGULAR_DAMPING) until every target is within `tol` or the steps run
+        out; answers the angles, the error, and the network's (raw) error."""
+        l1, l2 = self._l1, self._l2
+        q1, q2 = q[:, 0].copy(), q[:, 1].copy()
+
+        def trig(a1: np.ndarray, a2: np.ndarray):
+            a12 = a1 + a2
+            return np.sin(a1), np.cos(a1), np.sin(a12), np.cos(a12)
+
+        def error(tx, ty, s1, c1, s12, c12):
+            # squared errors while iterating (no sqrt per step); square roots at the end
+            ex = tx - (l1 * c1 + l2 * c12)
+            ey = ty - (l1 * s1 + l2 * s12)
+            return ex, ey, ex * ex + ey * ey
+
+        s1, c1, s12, c12 = trig(q1, q2)
+        ex, ey, err = error(gx, gy, s1, c1, s12, c12)
+        raw_err = np.sqrt(err)
+        tol2 = self.tol * self.tol
+        # Work on the targets still above tol, compacted (a few steps finish almost all).
+        idx = np.flatnonzero(err > tol2)
+        extra = np.zeros(idx.size)
+        a1, a2 = q1[idx], q2[idx]
+        ts1, tc1, ts12, tc12 = s1[idx], c1[idx], s12[idx], c12[idx]
+        tex, tey, terr, tgx, tgy = ex[idx], ey[idx], err[idx], gx[idx], gy[idx]
+        for _ in range(self.refine_steps):
+            if idx.size == 0:
+                break
+            j12, j22 = -l2 * ts12, l2 * tc12
+            j11, j21 = -l1 * ts1 + j12, l1 * tc1 + j22
+            w = np.abs(j11 * j22 - j12 * j21)
+            lam2 = (DAMPING * DAMPING) + extra
+            near = w < self._w0
+            if near.any():
+                lam2 = lam2 + np.where(near, self._lam_max2 * (1.0 - w / self._w0) ** 2, 0.0)
+            a11 = j11 * j11 + j12 * j12 + lam2
+            a12 = j11 * j21 + j12 * j22
+            a22 = j21 * j21 + j22 * j22 + lam2
+            det = a11 * a22 - a12 * a12
+            y0 = (a22 * tex - a12 * tey) / det
+            y1 = (a11 * tey - a12 * tex) / det
+            n1 = a1 + (j11 * y0 + j21 * y1)
+            n2 = a2 + (j12 * y0 + j22 * y1)
+            ns1, nc1, ns12, nc12 = trig(n1, n2)
+            nex, ney, nerr = error(tgx, tgy, ns1, nc1, ns12, nc12)
+            better = nerr < terr
+            if better.all():
+                a1, a2, ts1, tc1, ts12, tc12, tex, tey, terr = n1, n2, ns1, nc1, ns12, nc12, nex, ney, nerr
+            else:
+                a1, a2 = np.where(better, n1, a1), np.where(better, n2, a2)
+                ts1, tc1 = np.where(better, ns1, ts1), np.where(better, nc1, tc1)
+                ts12, tc12 = np.where(better, ns12, ts12), np.where(better, nc12, tc12)
+                tex, tey, terr = np.where(better, nex, tex), np.where(better, ney, tey), np.where(better, nerr, terr)
+                extra = np.where(better, extra, np.maximum(10.0 * extra, self._reject2))
+            done = terr <= tol2
+            if done.any():
+                d = idx[done]
+                q1[d], q2[d], err[d] = a1[done], a2[done], terr[done]
+                keep = ~done
+                idx, extra = idx[keep], extra[keep]
+                a1, a2, ts1, tc1, ts12, tc12 = a1[keep], a2[keep], ts1[keep], tc1[keep], ts12[keep], tc12[keep]
+                tex, tey, terr, tgx, tgy = tex[keep], tey[keep], terr[keep], tgx[keep], tgy[keep]
+        if idx.size:
+            q1[idx], q2[idx], err[idx] = a1, a2, terr
+        return np.stack([q1, q2], -1), np.sqrt(err), raw_err
+
+    def _solve_batch(self, t: np.ndarray, cur: np.ndarray | None) -> SolveResult:
+        arm = self.arm
+        n = t.shape[0]
+        r = np.hypot(t[:, 0], t[:, 1])
+        reachable = (r >= self._rmin - 1e-12) & (r <= self._rmax + 1e-12)
+        rc = np.clip(r, self._rmin, self._rmax)
+        gx, gy = t[:, 0], t[:, 1]
+        moved = rc != r
+        if moved.any():
+            # the nearest reachable point, as `Planar2R.nearest_reachable` (origin → +x)
+            safe = r > 1e-15
+            scale = np.where(safe, rc / np.where(safe, r, 1.0), 0.0)
+            gx = np.where(safe, gx * scale, rc)
+            gy = gy * scale
+        if cur is None or len(self.branches) == 1:
+            elbow = np.full(n, float(self.branches[0]))
+        else:
+            c2 = np.broadcast_to(cur, (n, 2))[:, 1]
+            elbow = np.where(wrap_angle(c2) >= 0, 1.0, -1.0)
+        q0 = self._seed(gx, gy, rc, elbow)
+        q, err, raw_err = self._refine(q0, gx, gy)
+        q = wrap_angle(q)
+        fallback = ~(err <= ACCEPT_TOL_M)
+        goal = None
+        if fallback.any():
+            goal = np.stack([gx, gy], -1)
+            fb = np.flatnonzero(fallback)
+            branch = np.where(q[fb, 1] >= 0, 1.0, -1.0)
+            q[fb] = arm.ik_analytic(goal[fb], branch)
+            err[fb] = np.linalg.norm(arm.fk(q[fb]) - goal[fb], axis=-1)
+        if cur is not None:
+            c = np.broadcast_to(cur, (n, 2))
+            mirror = arm.other_branch(q)
+            swap = np.sum(wrap_angle(mirror - c) ** 2, axis=-1) < np.sum(wrap_angle(q - c) ** 2, axis=-1)
+            if swap.any():
+                goal = np.stack([gx, gy], -1) if goal is None else goal
+                q[swap] = mirror[swap]
+                err[swap] = np.linalg.norm(arm.fk(q[swap]) - goal[swap], axis=-1)
+        return SolveResult(
+            joint_positions=q,
+            reachable=reachable,
+            position_error_m=err,
+            raw_position_error_m=raw_err,
+            world_targets=t.copy(),
+            fallback=fallback,
+        )

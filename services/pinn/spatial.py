@@ -1,0 +1,507 @@
+"""The spatial PINN: full-pose (or position-only) IK seeds for a URDF arm, and the hybrid solve.
+
+The network maps a target pose — tip position scaled by the arm's reach and the nine entries of
+its rotation matrix — to K candidate joint configurations (K heads), each mapped into the joint
+limits by q = mid + half_range · tanh(·), and to a score per head (its predicted log physics loss).
+
+Training is self-supervised, the PINN way: no joint labels. Each step samples configurations
+uniformly within the limits, takes their poses by forward kinematics (`ZChain`, the URDF chain's
+elementwise form) as targets, and minimises the physics loss — the pose error of FK(network(pose))
+against the pose, with autograd through the same FK. A redundant arm has a whole family of
+solutions per pose; a single regression head would average them into none. So the loss is
+winner-takes-all over the heads (relaxed: the others keep a small weight so none is left
+untrained), letting each head settle on its own branch. The score head learns each head's loss,
+so the solver can try the most promising heads first without running FK on all of them.
+
+The hybrid solve (`SpatialSolver`) is the PINN's seeds refined by damped least squares within
+the joint limits (`services.kinematics.spatial_ik`): heads in order of their score, with the
+current pose first when it is already closer; then restarts from the remaining heads and
+uniformly random configurations. The single-pose path runs the network in numpy (`NumpySeeder`:
+a 3-layer MLP costs ~20 µs there, against ~100 µs of torch call overhead); the batch path runs it
+in torch.
+
+Saving: `save_spatial` / `load_spatial` write and read one folder with `model.safetensors` and
+`model.json` (chain description, architecture, training config, metrics, the weights' sha256,
+names, shapes and dtypes); loading refuses weights that do not match the JSON or a chain that
+differs from the one the model was trained on. The planar registry (`registry.py`) is untouched.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load as load_safetensors
+from safetensors.torch import save as save_safetensors
+from torch import Tensor, nn
+
+from services.kinematics.spatial_ik import BatchIKSolution, DLSOptions, IKSolution, SpatialIK, as_pose, pose_flat
+from services.kinematics.urdf import SerialChain, ZChain, bundled_chain
+
+FORMAT = "pinnbot-spatial-pinn/1"
+ARCH_KIND = "spatial_pinn_mlp"
+WEIGHTS = "model.safetensors"
+META = "model.json"
+_DTYPES = {torch.float32: "F32", torch.float64: "F64"}
+
+
+def chain_fingerprint(chain: SerialChain) -> str:
+    """sha256 over what the model depends on: joint kinds, origins, axes, limits and the tip."""
+    h = hashlib.sha256()
+    for j in chain.joints:
+        h.update(j.kind.encode())
+        h.update(np.round(j.origin, 12).tobytes())
+        h.update(np.round(j.axis, 12).tobytes())
+        h.update(np.round([j.lower, j.upper], 12).tobytes())
+    h.update(np.round(chain.tip_offset, 12).tobytes())
+    return h.hexdigest()
+
+
+def chain_reach(chain: SerialChain) -> float:
+    """An upper bound on |tip − base| (m): the sum of the constant offsets along the chain."""
+    return float(sum(np.linalg.norm(j.origin[:3, 3]) for j in chain.joints) + np.linalg.norm(chain.tip_offset[:3, 3]))
+
+
+class _Tanh(nn.Module):
+    """tanh as 2·σ(2x) − 1: the same function, faster than torch.tanh on this CPU."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return 2.0 * torch.sigmoid(2.0 * x) - 1.0
+
+
+# ---------------------------------------------------------------------------- the network
+
+
+class SpatialPinn(nn.Module):
+    """Joint seeds (N, K, dof) and head scores (N, K) for target poses (N, 4, 4)."""
+
+    def __init__(
+        self,
+        chain: SerialChain,
+        hidden: int = 256,
+        layers: int = 3,
+        heads: int = 8,
+        position_only: bool = False,
+    ) -> None:
+        super().__init__()
+        if hidden < 1 or layers < 1 or heads < 1:
+            raise ValueError(f"hidden, layers and heads must be ≥ 1, got {hidden}, {layers}, {heads}")
+        self.chain = chain
+        self.zchain = ZChain.of(chain)
+        self.hidden, self.layers, self.n_heads = int(hidden), int(layers), int(heads)
+        self.position_only = bool(position_only)
+        self.reach = chain_reach(chain)
+        self.dof = chain.dof
+        dims = [self.n_inputs] + [self.hidden] * self.layers
+        blocks: list[nn.Module] = []
+        for d_in, d_out in zip(dims[:-1], dims[1:]):
+            blocks += [nn.Linear(d_in, d_out), nn.SiLU()]
+        self.trunk = nn.Sequential(*blocks)
+        self.joints = nn.Linear(self.hidden, self.n_heads * self.dof)
+        self.score = nn.Linear(self.hidden, self.n_heads)
+        self.register_buffer("mid", torch.tensor(chain.mid_pose(), dtype=torch.float32), persistent=False)
+        self.register_buffer("half_range", torch.tensor(0.5 * (chain.upper - chain.lower), dtype=torch.float32), persistent=False)
+        self.squash = _Tanh()
+        self.model_id: str | None = None
+
+    @property
+    def n_inputs(self) -> int:
+        return 3 if self.position_only else 12
+
+    def architecture(self) -> dict:
+        return {
+            "kind": ARCH_KIND,
+            "hidden": self.hidden,
+            "layers": self.layers,
+            "heads": self.n_heads,
+            "position_only": self.position_only,
+            "activation": "silu",
+            "inputs": self.n_inputs,
+            "dtype": "float32",
+        }
+
+    def features(self, pos: Tensor, rot: Tensor | None) -> Tensor:
+        x = pos / self.reach
+        if self.position_only:
+            return x
+        return torch.cat([x, rot.reshape(*rot.shape[:-2], 9)], dim=-1)
+
+    def forward(self, pos: Tensor, rot: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """q (N, K, dof) within the limits and predicted log loss (N, K), from tip position (N, 3)
+        and rotation (N, 3, 3)."""
+        h = self.trunk(self.features(pos, rot))
+        raw = self.joints(h).reshape(*h.shape[:-1], self.n_heads, self.dof)
+        return self.mid + self.half_range * self.squash(raw), self.score(h)
+
+    @torch.no_grad()
+    def seeds(self, targets) -> tuple[np.ndarray, np.ndarray]:
+        """numpy in and out: seeds (N, K, dof) float64 and scores (N, K) for poses (N, 4, 4)."""
+        t = torch.as_tensor(np.asarray(targets), dtype=torch.float32)
+        q, score = self(t[..., :3, 3], t[..., :3, :3])
+        return q.double().numpy(), score.double().numpy()
+
+    def numpy_seeder(self) -> "NumpySeeder":
+        return NumpySeeder(self)
+
+
+class NumpySeeder:
+    """The network's forward pass for ONE pose in numpy (the lean single-pose path).
+
+    float32 (the weights' own precision): a 256×256 matrix-vector product is memory bound here,
+    and half the bytes is nearly half the time; the seeds' last digits do not matter."""
+
+    def __init__(self, model: SpatialPinn) -> None:
+        linears = [m for m in model.trunk if isinstance(m, nn.Linear)]
+        f32 = np.float32
+        self.weights = [(m.weight.detach().numpy().astype(f32), m.bias.detach().numpy().astype(f32)) for m in linears]
+        # joints and score heads as one product
+        self.w_out = np.concatenate([model.joints.weight.detach().numpy(), model.score.weight.detach().numpy()]).astype(f32)
+        self.b_out = np.concatenate([model.joints.bias.detach().numpy(), model.score.bias.detach().numpy()]).astype(f32)
+        self.mid = model.chain.mid_pose().astype(float)
+        self.half = 0.5 * (model.chain.upper - model.chain.lower)
+        self.lower, self.upper = model.chain.lower.astype(float), model.chain.upper.astype(float)
+        self.reach = model.reach
+        self.position_only = model.position_only
+        self.heads, self.dof = model.n_heads, model.dof
+        self._x = np.empty(model.n_inputs, dtype=f32)
+
+    def __call__(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Seeds (K, dof) float64 and scores (K,) for one pose (4, 4)."""
+        x = self._x
+        x[:3] = target[:3, 3]
+        x[:3] /= self.reach
+        if not self.position_only:
+            x[3:] = target[:3, :3].ravel()
+        for w, b in self.weights:
+            z = w @ x
+            z += b
+            x = z / (1.0 + np.exp(-z))
+        out = self.w_out @ x
+        out += self.b_out
+        k = self.heads * self.dof
+        raw = out[:k].reshape(self.heads, self.dof).astype(float)
+        q = self.mid + self.half * np.tanh(raw)
+        # tanh of a huge argument is exactly ±1: keep the seed inside the limits regardless
+        return np.clip(q, self.lower, self.upper), out[k:].astype(float)
+
+
+# ---------------------------------------------------------------------------- physics loss
+
+
+def pose_loss(zchain: ZChain, q: Tensor, pos: Tensor, rot: Tensor | None, orientation_weight: float = 0.5) -> Tensor:
+    """Physics loss per candidate: |FK_p(q) − p*|² + w · |FK_R(q) − R*|²_F  (m², ~rad²).
+
+    q (N, K, dof), pos (N, 3), rot (N, 3, 3) → (N, K). |ΔR|²_F = 4(1 − cos θ) ≈ 2θ², so the
+    default weight ½ makes one radian of orientation cost about what one metre of position does.
+    Autograd runs through the chain's forward kinematics."""
+    p, r = zchain.fk_parts(q)
+    loss = (p - pos[:, None, :]).pow(2).sum(-1)
+    if rot is not None:
+        loss = loss + orientation_weight * (r - rot[:, None, :, :]).pow(2).sum((-1, -2))
+    return loss
+
+
+def wta_loss(per_head: Tensor, others_weight: float) -> Tensor:
+    """Relaxed winner-takes-all: the best head's loss, plus `others_weight` × the mean of all."""
+    best = per_head.min(dim=-1).values
+    return best.mean() + others_weight * per_head.mean()
+
+
+# ---------------------------------------------------------------------------- training
+
+
+@dataclass
+class SpatialTrainConfig:
+    arm: str = "kuka_iiwa"
+    position_only: bool = False
+    hidden: int = 256
+    layers: int = 3
+    heads: int = 8
+    steps: int = 3000
+    batch: int = 2048
+    learning_rate: float = 2e-3
+    final_learning_rate: float = 2e-5
+    others_weight: float = 0.05
+    orientation_weight: float = 0.5
+    score_weight: float = 0.1
+    seed: int = 0
+    time_budget_s: float | None = None  # stop early (cosine schedule shortened accordingly)
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("hidden", "layers", "heads", "steps", "batch", "threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)!r}")
+        for name in ("learning_rate", "final_learning_rate"):
+            if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+
+
+@dataclass
+class SpatialTrainResult:
+    model: SpatialPinn
+    config: SpatialTrainConfig
+    metrics: dict[str, float]
+    loss_history: list[float] = field(default_factory=list)
+
+
+def sample_poses(zchain: ZChain, lower: np.ndarray, upper: np.ndarray, n: int, gen: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+    """Configurations uniform within the limits and their tip poses (float32): q, pos, rot."""
+    lo = torch.as_tensor(lower, dtype=torch.float32)
+    hi = torch.as_tensor(upper, dtype=torch.float32)
+    q = lo + (hi - lo) * torch.rand(n, len(lower), generator=gen)
+    with torch.no_grad():
+        pos, rot = zchain.fk_parts(q)
+    return q, pos, rot
+
+
+def train_spatial(
+    config: SpatialTrainConfig,
+    chain: SerialChain | None = None,
+    progress: Callable[[int, int, float], bool | None] | None = None,
+    progress_every: int = 100,
+) -> SpatialTrainResult:
+    """Self-supervised training on poses sampled from the joint space (see the module docstring).
+
+    `progress(step, steps, loss)` is called every `progress_every` steps; returning False stops."""
+    chain = chain or bundled_chain(config.arm)
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    try:
+        torch.manual_seed(config.seed)
+        gen = torch.Generator().manual_seed(config.seed)
+        model = SpatialPinn(chain, config.hidden, config.layers, config.heads, config.position_only)
+        zchain = model.zchain
+        opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+        history: list[float] = []
+        started = time.perf_counter()
+        step = 0
+        lr0, lr1 = config.learning_rate, config.final_learning_rate
+        while step < config.steps:
+            elapsed = time.perf_counter() - started
+            frac = step / config.steps
+            if config.time_budget_s:
+                frac = max(frac, elapsed / config.time_budget_s)
+                if frac >= 1.0:
+                    break
+            for g in opt.param_groups:
+                g["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * frac))
+            _, pos, rot = sample_poses(zchain, chain.lower, chain.upper, config.batch, gen)
+            q, score = model(pos, None if config.position_only else rot)
+            per_head = pose_loss(zchain, q, pos, None if config.position_only else rot, config.orientation_weight)
+            physics = wta_loss(per_head, config.others_weight)
+            score_loss = (score - torch.log(per_head.detach() + 1e-8)).pow(2).mean()
+            loss = physics + config.score_weight * score_loss
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            value = float(physics.detach())
+            history.append(value)
+            step += 1
+            if progress is not None and (step % progress_every == 0) and progress(step, config.steps, value) is False:
+                break
+        model.eval()
+        train_time = time.perf_counter() - started
+        metrics = evaluate_seeds(model, n=2000, seed=config.seed + 1)
+        metrics.update({"train_time_s": train_time, "steps": float(step), "final_physics_loss": float(np.mean(history[-50:]))})
+        return SpatialTrainResult(model, config, metrics, history)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def evaluate_seeds(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str, float]:
+    """Raw (unrefined) network error on fresh poses from the joint space: of the head the score
+    ranks first, and of the best head in hindsight (m, rad)."""
+    from services.kinematics.spatial_ik import pose_error_norms
+
+    rng = np.random.default_rng(seed)
+    chain = model.chain
+    q = rng.uniform(chain.lower, chain.upper, (n, chain.dof))
+    targets = model.zchain.fk(q)
+    seeds, score = model.seeds(targets)
+    pos_err, rot_err = pose_error_norms(targets[:, None], model.zchain.fk(seeds))
+    cost = pos_err**2 + (0.0 if model.position_only else 1.0) * rot_err**2
+    ranked = np.argmax(-score, axis=1)
+    best = np.argmin(cost, axis=1)
+    rows = np.arange(n)
+    out = {
+        "raw_position_error_median_m": float(np.median(pos_err[rows, ranked])),
+        "raw_position_error_mean_m": float(np.mean(pos_err[rows, ranked])),
+        "raw_best_head_position_error_median_m": float(np.median(pos_err[rows, best])),
+        "score_picks_best_head": float(np.mean(ranked == best)),
+    }
+    if not model.position_only:
+        out["raw_orientation_error_median_rad"] = float(np.median(rot_err[rows, ranked]))
+        out["raw_orientation_error_mean_rad"] = float(np.mean(rot_err[rows, ranked]))
+        out["raw_best_head_orientation_error_median_rad"] = float(np.median(rot_err[rows, best]))
+    return out
+
+
+# ---------------------------------------------------------------------------- save / load
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _chain_meta(chain: SerialChain) -> dict:
+    return {
+        "name": chain.name,
+        "root": chain.root,
+        "tip": chain.tip,
+        "dof": chain.dof,
+        "joint_names": chain.joint_names,
+        "lower": [float(v) for v in chain.lower],
+        "upper": [float(v) for v in chain.upper],
+        "fingerprint": chain_fingerprint(chain),
+    }
+
+
+def save_spatial(model: SpatialPinn, directory: Path | str, config: SpatialTrainConfig | None = None, metrics: dict | None = None) -> Path:
+    """Write `model.safetensors` + `model.json` into `directory` (created); the JSON last, so a
+    folder with a JSON always has the weights it describes."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    weights = save_safetensors(tensors)
+    meta = {
+        "format": FORMAT,
+        "created": time.time(),
+        "chain": _chain_meta(model.chain),
+        "architecture": model.architecture(),
+        "config": asdict(config) if config is not None else None,
+        "metrics": {k: float(v) for k, v in (metrics or {}).items()},
+        "weights": {
+            "file": WEIGHTS,
+            "sha256": _sha256(weights),
+            "tensors": {k: {"shape": list(v.shape), "dtype": _DTYPES[v.dtype]} for k, v in tensors.items()},
+        },
+    }
+    _write_atomic(directory / WEIGHTS, weights)
+    _write_atomic(directory / META, json.dumps(meta, indent=2, sort_keys=True).encode())
+    return directory
+
+
+def load_spatial(directory: Path | str, chain: SerialChain | None = None) -> tuple[SpatialPinn, dict]:
+    """The model in `directory` and its JSON; ValueError when anything does not match (weights
+    hash, tensor names, shapes, dtypes, non-finite values, or a chain other than the saved one)."""
+    directory = Path(directory)
+    try:
+        meta = json.loads((directory / META).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{directory}: {META} unreadable ({exc})") from exc
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ValueError(f"{directory}: {META} is not a {FORMAT} file")
+    try:
+        data = (directory / WEIGHTS).read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{directory}: weights unreadable ({exc})") from exc
+    expected = meta.get("weights") or {}
+    if _sha256(data) != expected.get("sha256"):
+        raise ValueError(f"{directory}: {WEIGHTS} does not match the sha256 in {META}")
+    try:
+        chain_meta, arch = meta["chain"], meta["architecture"]
+        if arch.get("kind") != ARCH_KIND:
+            raise ValueError(f"{directory}: architecture.kind {arch.get('kind')!r} unknown")
+        chain = chain or bundled_chain(chain_meta["name"])
+        if chain_fingerprint(chain) != chain_meta["fingerprint"]:
+            raise ValueError(f"{directory}: the model was trained on another chain than {chain.name!r}")
+        model = SpatialPinn(chain, int(arch["hidden"]), int(arch["layers"]), int(arch["heads"]), bool(arch["position_only"]))
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
+    try:
+        tensors = load_safetensors(data)
+    except Exception as exc:  # safetensors raises its own error types on a malformed header
+        raise ValueError(f"{directory}: {WEIGHTS} is not a safetensors file ({exc})") from exc
+    want = model.state_dict()
+    declared = expected.get("tensors") or {}
+    if set(tensors) != set(want) or set(declared) != set(want):
+        raise ValueError(f"{directory}: tensor names {sorted(tensors)} do not match the architecture {sorted(want)}")
+    for name, ref in want.items():
+        got = tensors[name]
+        if tuple(got.shape) != tuple(ref.shape) or list(got.shape) != list(declared[name].get("shape", [])):
+            raise ValueError(f"{directory}: tensor {name} has shape {tuple(got.shape)}, expected {tuple(ref.shape)}")
+        if got.dtype != ref.dtype or declared[name].get("dtype") != _DTYPES.get(ref.dtype):
+            raise ValueError(f"{directory}: tensor {name} has dtype {got.dtype}, expected {ref.dtype}")
+        if not torch.isfinite(got).all():
+            raise ValueError(f"{directory}: tensor {name} holds non-finite values")
+    model.load_state_dict(tensors, strict=True)
+    model.eval()
+    return model, meta
+
+
+# ---------------------------------------------------------------------------- the hybrid solve
+
+
+class SpatialSolver:
+    """PINN seeds refined by damped least squares within the joint limits."""
+
+    def __init__(self, model: SpatialPinn, options: DLSOptions | None = None) -> None:
+        opts = options or DLSOptions(position_only=model.position_only)
+        if opts.position_only != model.position_only:
+            raise ValueError("options.position_only must match the model's position_only")
+        self.model = model
+        self.ik = SpatialIK(model.chain, opts)
+        self.seeder = model.numpy_seeder()
+
+    def candidates(self, target: np.ndarray, q_current=None, flat: tuple | None = None) -> list[np.ndarray]:
+        """Seeds in the order to try: heads by score (lowest predicted loss first); the current
+        pose goes first when its actual loss is below the best head's predicted one."""
+        seeds, score = self.seeder(target)
+        order = np.argsort(score)
+        out = [seeds[k] for k in order]
+        if q_current is not None:
+            current = self.ik.clamp(q_current)
+            cost = self.ik.flat_cost(flat if flat is not None else pose_flat(target), current.tolist())
+            if math.log(cost + 1e-12) < score[order[0]]:
+                out.insert(0, current)
+        return out
+
+    def solve(
+        self,
+        target,
+        q_current=None,
+        *,
+        restarts: int = 20,
+        solutions: int = 1,
+        rng: np.random.Generator | None = None,
+    ) -> IKSolution:
+        """Joints for one pose (4, 4): network seeds, then random restarts (see `SpatialIK.solve`).
+        With `solutions` > 1 the first that many converged solutions are collected and the one
+        nearest `q_current` is returned."""
+        target = as_pose(target)
+        flat = pose_flat(target)
+        seeds = self.candidates(target, q_current, flat)
+        return self.ik.solve_checked(target, flat, seeds, q_current, restarts=restarts, solutions=solutions, rng=rng)
+
+    def solve_batch(
+        self,
+        targets,
+        q_current=None,
+        *,
+        restarts: int = 20,
+        rng: np.random.Generator | None = None,
+    ) -> BatchIKSolution:
+        """Joints for many poses (N, 4, 4): every head's seed in score order, then random restarts."""
+        targets = np.asarray(targets, dtype=float)
+        seeds, score = self.model.seeds(targets)
+        order = np.argsort(score, axis=1)
+        ordered = np.take_along_axis(seeds, order[:, :, None], axis=1)
+        return self.ik.solve_batch(targets, ordered, restarts=restarts, rng=rng)

@@ -1,0 +1,139 @@
+"""Pure core of the control loop and the latency tracker: no transport."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget
+from services.kinematics.planar2r import Planar2R
+from services.orchestrator.latency import LatencyTracker, percentile
+from services.orchestrator.loop import ControlLoop, Outcome
+
+NOW = 1000.0
+
+
+def detection(stamp: float = NOW - 0.010, objects: list[list[float]] | None = None, q=(0.3, 0.8), trace="t1") -> Detection:
+    objs = [[0.05, -0.02]] if objects is None else objects
+    return Detection(
+        stamp=stamp,
+        render_started=stamp - 0.002,
+        received=stamp + 0.0003,
+        detected=stamp + 0.0011,
+        trace_id=trace,
+        robot="arm0",
+        joint_position=list(q),
+        objects=[DetectedObject(position=o, pixel=[10.0, 20.0], area_px=50.0) for o in objs],
+    )
+
+
+class FakeIK:
+    """The pinn service's side: answers the analytic IK for the requested world target."""
+
+    def __init__(self, arm: Planar2R, answer: str = "ok") -> None:
+        self.arm = arm
+        self.answer = answer
+        self.requests: list[IKRequest] = []
+
+    def __call__(self, request: IKRequest) -> IKResponse | None:
+        self.requests.append(request)
+        if self.answer == "none":
+            return None
+        if self.answer == "error":
+            return IKResponse(ok=False, error="no model deployed for robot 'arm0'")
+        q = self.arm.ik_analytic(np.asarray(request.targets[0]))
+        return IKResponse(model_id="m1", joint_positions=[q.tolist()], reachable=[True])
+
+
+@pytest.fixture
+def rig():
+    arm = Planar2R()
+    ik = FakeIK(arm)
+    published: list[JointTarget] = []
+    tracker = LatencyTracker()
+    clock = {"t": NOW}
+    loop = ControlLoop(arm, ik, published.append, tracker.record, stale_after_s=0.5, clock=lambda: clock["t"])
+    return arm, ik, published, tracker, loop, clock
+
+
+def test_a_seen_object_becomes_a_joint_target_reaching_its_world_position(rig):
+    arm, ik, published, tracker, loop, _ = rig
+    det = detection()
+    step = loop.handle(det, received=NOW - 0.008)
+    assert step.outcome is Outcome.PUBLISHED
+    # eq. 9–10 with the joints at image time
+    expected_world = arm.camera_to_world(np.array([0.05, -0.02]), np.array([0.3, 0.8]))
+    assert np.allclose(step.world_target, expected_world)
+    (request,) = ik.requests
+    assert np.allclose(request.targets[0], expected_world)
+    assert request.joint_positions == [0.3, 0.8] and request.trace_id == "t1"
+    (target,) = published
+    assert target.trace_id == "t1" and target.image_stamp == det.stamp and target.model_id == "m1"
+    assert np.allclose(arm.fk(np.array(target.position)), expected_world, atol=1e-9)
+    assert loop.last_target("arm0") == target and loop.last_detection("arm0") == det
+
+
+def test_latency_of_every_stage_is_recorded_from_the_trace_stamps(rig):
+    *_, tracker, loop, _ = rig
+    loop.handle(detection(), received=NOW - 0.008, taken=NOW - 0.007)
+    summary = tracker.summary()
+    assert list(summary) == ["render", "image_transport", "detection", "detection_transport", "queue", "ik", "publish", "end_to_end"]
+    assert summary["render"]["p50"] == pytest.approx(2.0)
+    assert summary["image_transport"]["p50"] == pytest.approx(0.3)
+    assert summary["detection"]["p50"] == pytest.approx(0.8)
+    assert summary["detection_transport"]["p50"] == pytest.approx(10 - 8 - 1.1)
+    assert summary["queue"]["p50"] == pytest.approx(1.0)
+    # The clock is frozen at NOW: image stamp → publish is 10 ms.
+    assert summary["end_to_end"]["p50"] == pytest.approx(10.0)
+    assert all(v["count"] == 1 for v in summary.values())
+
+
+def test_nothing_seen_does_nothing(rig):
+    _, ik, published, tracker, loop, _ = rig
+    step = loop.handle(detection(objects=[]), received=NOW)
+    assert step.outcome is Outcome.NO_OBJECT and not ik.requests and not published
+    assert "end_to_end" not in tracker.summary()
+
+
+def test_a_stale_detection_is_skipped(rig):
+    _, ik, published, _, loop, _ = rig
+    step = loop.handle(detection(stamp=NOW - 0.6), received=NOW)
+    assert step.outcome is Outcome.STALE and not ik.requests and not published
+
+
+def test_a_detection_older_than_the_last_acted_on_is_skipped(rig):
+    _, ik, published, _, loop, _ = rig
+    assert loop.handle(detection(stamp=NOW - 0.01, trace="new"), received=NOW).outcome is Outcome.PUBLISHED
+    step = loop.handle(detection(stamp=NOW - 0.02, trace="old"), received=NOW)
+    assert step.outcome is Outcome.OUT_OF_ORDER and [t.trace_id for t in published] == ["new"]
+
+
+def test_no_ik_answer_publishes_nothing(rig):
+    arm, _, published, _, _, _ = rig
+    for answer, outcome in (("none", Outcome.IK_UNAVAILABLE), ("error", Outcome.IK_ERROR)):
+        loop = ControlLoop(arm, FakeIK(arm, answer), published.append, lambda *_: None, clock=lambda: NOW)
+        step = loop.handle(detection(), received=NOW)
+        assert step.outcome is outcome and not published
+    assert "no model deployed" in step.reason
+
+
+def test_a_detection_with_the_wrong_joint_count_is_invalid(rig):
+    _, ik, published, _, loop, _ = rig
+    step = loop.handle(detection(q=(0.1, 0.2, 0.3)), received=NOW)
+    assert step.outcome is Outcome.INVALID and "joint_position" in step.reason and not ik.requests
+
+
+def test_latency_tracker_percentiles_counts_and_bounds():
+    tracker = LatencyTracker(max_samples=100)
+    for ms in range(1, 101):
+        tracker.record("ik", float(ms))
+    tracker.record("ik", math.nan)  # never a sample
+    s = tracker.summary()["ik"]
+    assert s["p50"] == pytest.approx(50.5) and s["p99"] == pytest.approx(99.01) and s["count"] == 100
+    for _ in range(100):
+        tracker.record("ik", 1000.0)
+    s = tracker.summary()["ik"]
+    assert s["p50"] == 1000.0 and s["count"] == 200 and len(tracker.samples("ik")) == 100
+    assert math.isnan(percentile([], 0.5))

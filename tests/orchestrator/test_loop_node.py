@@ -1,0 +1,103 @@
+"""Transport tier: the loop node on a loopback router, with a stand-in for the pinn service's IK
+queryable (the far side of the boundary; the real one is in tests/pinn and tests/test_e2e_loop)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from services.common import keys
+from services.common.bus import open_session
+from services.common.codec import encode
+from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget
+from services.common.runtime import ServiceRuntime
+from services.kinematics.planar2r import Planar2R
+from services.orchestrator.config import OrchestratorSettings
+from services.orchestrator.node import LoopNode
+from tests.conftest import wait_until
+
+pytestmark = pytest.mark.transport
+
+ARM = Planar2R()
+
+
+def make_detection(trace: str, objects=([0.04, 0.01],), stamp: float | None = None) -> Detection:
+    stamp = time.time() if stamp is None else stamp
+    return Detection(
+        stamp=stamp, render_started=stamp - 0.001, received=stamp, detected=stamp, trace_id=trace,
+        robot="arm0", joint_position=[0.2, 0.9],
+        objects=[DetectedObject(position=list(o), pixel=[1.0, 1.0], area_px=10.0) for o in objects],
+    )
+
+
+@pytest.fixture
+def rig(session, router_endpoint):
+    """A loop node in its own session, a fake IK queryable, and a collector of joint targets."""
+    def answer(query):
+        request = IKRequest.model_validate_json(query.payload.to_bytes())
+        q = ARM.ik_analytic(np.asarray(request.targets[0]))
+        query.reply(query.key_expr, encode(IKResponse(model_id="fake", joint_positions=[q.tolist()], reachable=[True])))
+
+    ik = session.declare_queryable(keys.PINN_IK, answer)
+    targets: list[JointTarget] = []
+    sub = session.declare_subscriber(keys.joint_targets("arm0"), lambda s: targets.append(JointTarget.model_validate_json(s.payload.to_bytes())))
+    settings = OrchestratorSettings(zenoh_connect=[router_endpoint], ik_timeout_s=1.0, stale_detection_s=0.5)
+    with open_session(settings) as node_session, ServiceRuntime(node_session, "orchestrator") as runtime, LoopNode(node_session, runtime, settings) as loop:
+        yield loop, runtime, targets
+    sub.undeclare()
+    ik.undeclare()
+
+
+def test_no_ik_answer_in_time_publishes_nothing_and_is_counted(session, router_endpoint):
+    targets: list[bytes] = []
+    sub = session.declare_subscriber(keys.joint_targets("arm0"), lambda s: targets.append(s.payload.to_bytes()))
+    settings = OrchestratorSettings(zenoh_connect=[router_endpoint], ik_timeout_s=0.2)
+    with open_session(settings) as node_session, ServiceRuntime(node_session, "orchestrator") as runtime, LoopNode(node_session, runtime, settings):
+        wait_until(
+            lambda: session.put(keys.detections("arm0"), encode(make_detection("lonely"))) or runtime.stats().counters.get("loop_ik_unavailable"),
+            timeout=5, what="an IK timeout",
+        )
+    sub.undeclare()
+    assert not targets
+
+
+def test_detections_become_joint_targets_over_zenoh(rig, session):
+    loop, runtime, targets = rig
+    det = make_detection("trace-1")
+    wait_until(lambda: session.put(keys.detections("arm0"), encode(det)) or targets, timeout=5, what="a joint target")
+    target = targets[0]
+    assert target.trace_id == "trace-1" and target.image_stamp == det.stamp and target.model_id == "fake"
+    world = ARM.camera_to_world(np.array(det.objects[0].position), np.array(det.joint_position))
+    assert np.allclose(ARM.fk(np.array(target.position)), world, atol=1e-9)
+    assert np.allclose(loop.last_world_target("arm0"), world)
+    summary = loop.latency_summary()
+    assert {"ik", "publish", "end_to_end", "detection_transport"} <= set(summary)
+    assert summary["end_to_end"]["count"] >= 1 and summary["ik"]["p50"] > 0
+    assert runtime.stats().latency_ms["end_to_end"]
+
+
+def test_malformed_detections_are_dropped_and_counted_while_the_loop_keeps_going(rig, session):
+    loop, runtime, targets = rig
+    wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("warm"))) or targets, timeout=5, what="warm-up")
+    session.put(keys.detections("arm0"), b"{not json")
+    session.put(keys.detections("arm0"), b'{"stamp": 1.0}')
+    wait_until(lambda: runtime.drops.snapshot().get("detections", 0) >= 2, timeout=5, what="drops counted")
+    n = len(targets)
+    session.put(keys.detections("arm0"), encode(make_detection("after")))
+    wait_until(lambda: any(t.trace_id == "after" for t in targets[n:]), timeout=5, what="a target after the bad ones")
+
+
+def test_empty_and_stale_detections_publish_nothing(rig, session):
+    loop, runtime, targets = rig
+    wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("warm"))) or targets, timeout=5, what="warm-up")
+    time.sleep(0.3)  # the answers to the other warm-up detections
+    n = len(targets)
+    session.put(keys.detections("arm0"), encode(make_detection("empty", objects=())))
+    wait_until(lambda: runtime.stats().counters.get("loop_no_object", 0) >= 1, timeout=5, what="empty counted")
+    session.put(keys.detections("arm0"), encode(make_detection("stale", stamp=time.time() - 5)))
+    wait_until(lambda: runtime.stats().counters.get("loop_stale", 0) >= 1, timeout=5, what="stale counted")
+    assert loop.last_detection("arm0").trace_id == "stale"
+    time.sleep(0.1)
+    assert len(targets) == n

@@ -1,0 +1,154 @@
+"""The spatial PINN: physics loss through the URDF chain's FK, training, save/load, hybrid solve."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from services.kinematics.spatial_ik import pose_error_norms
+from services.kinematics.urdf import bundled_chain
+from services.pinn.spatial import (
+    SpatialPinn,
+    SpatialSolver,
+    SpatialTrainConfig,
+    load_spatial,
+    pose_loss,
+    sample_poses,
+    save_spatial,
+    train_spatial,
+    wta_loss,
+)
+
+
+@pytest.fixture(scope="module")
+def iiwa():
+    return bundled_chain("kuka_iiwa")
+
+
+@pytest.fixture(scope="module")
+def small_model(iiwa):
+    torch.manual_seed(0)
+    return SpatialPinn(iiwa, hidden=32, layers=2, heads=3)
+
+
+def test_training_steps_lower_the_physics_loss(iiwa):
+    """Autograd runs through the chain's FK: a few Adam steps on fixed poses lower the loss."""
+    torch.manual_seed(1)
+    model = SpatialPinn(iiwa, hidden=32, layers=2, heads=2)
+    _, pos, rot = sample_poses(model.zchain, iiwa.lower, iiwa.upper, 256, torch.Generator().manual_seed(2))
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+
+    def loss():
+        q, _ = model(pos, rot)
+        return wta_loss(pose_loss(model.zchain, q, pos, rot), 0.05)
+
+    before = loss().item()
+    for _ in range(40):
+        opt.zero_grad()
+        value = loss()
+        value.backward()
+        opt.step()
+    grads = [p.grad for p in model.trunk.parameters()]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert loss().item() < 0.8 * before
+
+
+def test_physics_loss_is_zero_at_the_true_configuration(iiwa):
+    z = iiwa.zform()
+    q, pos, rot = sample_poses(z, iiwa.lower, iiwa.upper, 16, torch.Generator().manual_seed(3))
+    per_head = pose_loss(z, q[:, None, :], pos, rot)
+    assert per_head.shape == (16, 1) and float(per_head.max()) < 1e-10
+    assert float(pose_loss(z, (q + 0.1)[:, None, :], pos, rot).min()) > 1e-4
+
+
+def test_outputs_stay_inside_joint_limits_and_numpy_matches_torch(iiwa, small_model):
+    targets = iiwa.fk(np.random.default_rng(4).uniform(iiwa.lower, iiwa.upper, (20, iiwa.dof)))
+    seeds, score = small_model.seeds(targets)
+    assert seeds.shape == (20, 3, iiwa.dof) and score.shape == (20, 3)
+    assert np.all(seeds >= iiwa.lower) and np.all(seeds <= iiwa.upper)
+    seeder = small_model.numpy_seeder()
+    for t, s, sc in zip(targets, seeds, score):
+        ns, nsc = seeder(t)
+        assert np.allclose(ns, s, atol=1e-4) and np.allclose(nsc, sc, atol=1e-4)
+
+
+def test_train_spatial_runs_and_reports_raw_error(iiwa):
+    cfg = SpatialTrainConfig(arm="kuka_iiwa", hidden=32, layers=2, heads=2, steps=30, batch=128, seed=3)
+    result = train_spatial(cfg)
+    m = result.metrics
+    assert m["steps"] == 30 and len(result.loss_history) == 30
+    for key in ("raw_position_error_median_m", "raw_orientation_error_median_rad", "train_time_s"):
+        assert np.isfinite(m[key])
+    assert np.mean(result.loss_history[-5:]) < np.mean(result.loss_history[:5])
+    assert torch.get_num_threads() >= 1
+    stopped = train_spatial(cfg, progress=lambda step, steps, loss: step < 10, progress_every=5)
+    assert stopped.metrics["steps"] == 10
+
+
+def test_position_only_model_takes_positions(iiwa):
+    model = SpatialPinn(iiwa, hidden=16, layers=1, heads=2, position_only=True)
+    q, score = model(torch.zeros(4, 3))
+    assert q.shape == (4, 2, 7) and score.shape == (4, 2)
+    assert model.numpy_seeder()(np.eye(4))[0].shape == (2, 7)
+
+
+def test_save_load_round_trip_and_tampering(tmp_path, iiwa, small_model):
+    folder = save_spatial(small_model, tmp_path / "m", SpatialTrainConfig(hidden=32, layers=2, heads=3), {"x": 1.0})
+    loaded, meta = load_spatial(folder)
+    assert meta["chain"]["name"] == "kuka_iiwa" and meta["metrics"] == {"x": 1.0}
+    targets = iiwa.fk(np.random.default_rng(6).uniform(iiwa.lower, iiwa.upper, (5, 7)))
+    assert np.array_equal(loaded.seeds(targets)[0], small_model.seeds(targets)[0])
+
+    weights = folder / "model.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-3] ^= 0x01
+    weights.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="sha256"):
+        load_spatial(folder)
+
+    folder = save_spatial(small_model, tmp_path / "m2")
+    meta = json.loads((folder / "model.json").read_text())
+    meta["architecture"]["hidden"] = 64
+    (folder / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="shape"):
+        load_spatial(folder)
+
+    folder = save_spatial(small_model, tmp_path / "m3")
+    with pytest.raises(ValueError, match="another chain"):
+        load_spatial(folder, chain=bundled_chain("franka_panda"))
+    (folder / "model.json").write_text("{not json")
+    with pytest.raises(ValueError, match="unreadable"):
+        load_spatial(folder)
+
+
+def test_hybrid_solve_refines_network_seeds_within_limits(iiwa, small_model):
+    """Even an untrained network's seeds, refined by DLS with restarts, solve reachable poses."""
+    solver = SpatialSolver(small_model)
+    rng = np.random.default_rng(7)
+    q_true = rng.uniform(iiwa.lower, iiwa.upper, (30, 7))
+    targets = iiwa.fk(q_true)
+    mid = iiwa.mid_pose()
+    sols = [solver.solve(t, mid, rng=rng) for t in targets]
+    ok = np.array([s.ok for s in sols])
+    q = np.stack([s.q for s in sols])
+    assert ok.mean() >= 0.95
+    assert np.all(q >= iiwa.lower) and np.all(q <= iiwa.upper)
+    p, r = pose_error_norms(targets[ok], iiwa.fk(q[ok]))
+    assert p.max() <= 1e-5 and r.max() <= 1e-5
+    batch = solver.solve_batch(targets, rng=rng)
+    assert batch.solve_rate >= 0.95 and np.all(batch.position_error[batch.ok] <= 1e-5)
+
+
+def test_current_pose_first_when_it_already_reaches_the_target(iiwa, small_model):
+    """The solution nearest the current pose: when the current pose (nearly) reaches the target,
+    it is the first seed, and the answer stays next to it rather than at a network branch."""
+    solver = SpatialSolver(small_model)
+    q_now = np.array([0.3, -0.5, 0.8, 1.1, -0.4, 0.7, 0.1])
+    target = iiwa.fk(q_now + 0.003)
+    cands = solver.candidates(target, q_now)
+    assert np.allclose(cands[0], q_now)
+    s = solver.solve(target, q_now, restarts=0)
+    assert s.ok and s.attempts == 1 and np.linalg.norm(s.q - q_now) < 0.05
+    far = solver.candidates(iiwa.fk(-q_now), q_now)
+    assert len(far) == small_model.n_heads  # not worth trying: its error exceeds the network's

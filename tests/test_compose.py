@@ -1,0 +1,304 @@
+"""docker-compose.yml and the Dockerfile, checked without a Docker engine.
+
+The file must parse; every service must run a module that exists (`python -m services.X`); every
+environment variable it sets must be a settings field of that service (env prefix + field name,
+or a validation alias such as the shared `PINNBOT_ZENOH_*`) and must actually set that field;
+ports stay on loopback; the gateway needs a token; health checks gate `depends_on`. The liveliness
+health check is run for real against a Zenoh router on loopback.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import os
+import re
+import shlex
+import subprocess
+import sys
+
+import pytest
+import yaml
+from pydantic import AliasChoices, AliasPath
+from pydantic_settings import BaseSettings
+
+from services.common.settings import ServiceSettings
+from tests.conftest import ROOT
+
+COMPOSE = ROOT / "docker-compose.yml"
+DOCKERFILE = ROOT / "Dockerfile"
+SERVICES = ("pinn", "sim_robot", "perception", "orchestrator")
+TOKEN = "test-token-not-a-secret"
+
+_VAR = re.compile(r"\$\$|\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?[-?])([^}]*))?\}|\$([A-Za-z_][A-Za-z0-9_]*)")
+
+
+class MissingVariable(Exception):
+    pass
+
+
+def interpolate(value: object, env: dict[str, str]) -> object:
+    """Compose's variable substitution: `${X}`, `${X:-default}`, `${X-default}`, `${X:?error}`, `$$`."""
+    if isinstance(value, dict):
+        return {k: interpolate(v, env) for k, v in value.items()}
+    if isinstance(value, list):
+        return [interpolate(v, env) for v in value]
+    if not isinstance(value, str):
+        return value
+
+    def substitute(m: re.Match) -> str:
+        if m.group(0) == "$$":
+            return "$"
+        name = m.group(1) or m.group(4)
+        op, arg = m.group(2), m.group(3) or ""
+        present = name in env and (env[name] != "" or op not in (":-", ":?"))
+        if op in (":-", "-"):
+            return env[name] if present else arg
+        if op in (":?", "?"):
+            if not present:
+                raise MissingVariable(f"{name}: {arg}")
+            return env[name]
+        return env.get(name, "")
+
+    return _VAR.sub(substitute, value)
+
+
+def raw_compose() -> dict:
+    return yaml.safe_load(COMPOSE.read_text())
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict:
+    return interpolate(raw_compose(), {"PINNBOT_API_TOKEN": TOKEN})
+
+
+def python_module(command: list[str]) -> str:
+    assert command[:2] == ["python", "-m"], f"command {command} is not `python -m <module>`"
+    return command[2]
+
+
+def settings_class(module: str) -> type[ServiceSettings]:
+    """The one `ServiceSettings` subclass defined in `<module>.config`."""
+    config = importlib.import_module(f"{module}.config")
+    classes = [
+        c for _, c in inspect.getmembers(config, inspect.isclass)
+        if issubclass(c, ServiceSettings) and c is not ServiceSettings and c.__module__ == config.__name__
+    ]
+    assert len(classes) == 1, f"{module}.config should define one settings class, has {classes}"
+    return classes[0]
+
+
+def env_names(cls: type[BaseSettings]) -> dict[str, str]:
+    """Upper-cased environment variable name → field name, as pydantic-settings reads them."""
+    prefix = cls.model_config.get("env_prefix", "")
+    names: dict[str, str] = {}
+    for field_name, info in cls.model_fields.items():
+        alias = info.validation_alias
+        if alias is None:
+            candidates = [info.alias] if info.alias else [prefix + field_name]
+        elif isinstance(alias, str):
+            candidates = [alias]
+        elif isinstance(alias, AliasChoices):
+            candidates = [c for c in alias.choices if isinstance(c, str)]
+        elif isinstance(alias, AliasPath):
+            candidates = []
+        else:
+            candidates = []
+        for candidate in candidates:
+            names[candidate.upper()] = field_name
+    return names
+
+
+def service_env(compose: dict, name: str) -> dict[str, str]:
+    env = compose["services"][name].get("environment") or {}
+    if isinstance(env, list):
+        env = dict(item.split("=", 1) for item in env)
+    return {k: str(v) for k, v in env.items()}
+
+
+@pytest.fixture
+def clean_env(monkeypatch):
+    for key in list(os.environ):
+        if key.startswith("PINNBOT_"):
+            monkeypatch.delenv(key)
+    return monkeypatch
+
+
+# ---------------------------------------------------------------- the file
+
+
+def test_compose_names_the_router_and_the_four_services(compose):
+    assert set(compose["services"]) == {"zenoh", *SERVICES}
+    assert compose["services"]["zenoh"]["image"].startswith("eclipse/zenoh:")
+
+
+def test_the_zenoh_image_matches_the_pinned_python_binding(compose):
+    pins = dict(line.split("==", 1) for line in (ROOT / "requirements.txt").read_text().splitlines()
+                if "==" in line and not line.startswith("#"))
+    assert compose["services"]["zenoh"]["image"] == f"eclipse/zenoh:{pins['eclipse-zenoh'].strip()}"
+
+
+@pytest.mark.parametrize("name", SERVICES)
+def test_each_service_runs_an_importable_module_from_the_one_image(compose, name):
+    service = compose["services"][name]
+    module = python_module(service["command"])
+    assert module == f"services.{name}"
+    assert importlib.util.find_spec(module) is not None, f"{module} does not exist"
+    assert importlib.util.find_spec(f"{module}.__main__") is not None, f"`python -m {module}` has no __main__"
+    assert service["build"] == "." and service["image"] == "pinnbot:latest"
+
+
+@pytest.mark.parametrize("name", SERVICES)
+def test_env_names_are_fields_of_the_services_settings(compose, name):
+    cls = settings_class(f"services.{name}")
+    known = env_names(cls)
+    env = service_env(compose, name)
+    unknown = sorted(k for k in env if k.upper() not in known)
+    assert not unknown, f"{name}: {unknown} are not settings of {cls.__name__} (known: {sorted(known)})"
+    for shared in ("PINNBOT_ZENOH_MODE", "PINNBOT_ZENOH_CONNECT"):
+        assert shared in env, f"{name} must set {shared} (no multicast in containers)"
+    assert env["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
+
+
+@pytest.mark.parametrize("name", SERVICES)
+def test_each_env_value_sets_its_field(compose, name, clean_env):
+    cls = settings_class(f"services.{name}")
+    known = env_names(cls)
+    for key, raw in service_env(compose, name).items():
+        field_name = known[key.upper()]
+        clean_env.setenv(key, raw)
+        from_env = getattr(cls(), field_name)
+        clean_env.delenv(key)
+        assert from_env == getattr(cls(**{field_name: raw}), field_name), f"{name}: {key}={raw!r} did not set {field_name}"
+    # All of them together validate (e.g. a gateway on 0.0.0.0 with a token).
+    for key, raw in service_env(compose, name).items():
+        clean_env.setenv(key, raw)
+    cls()
+
+
+# ---------------------------------------------------------------- exposure
+
+
+def test_nothing_is_published_beyond_loopback(compose):
+    published = {}
+    for name, service in compose["services"].items():
+        for port in service.get("ports", []):
+            assert isinstance(port, str) and port.startswith("127.0.0.1:"), f"{name} publishes {port!r} beyond localhost"
+            published[name] = published.get(name, []) + [port]
+    assert "127.0.0.1:8080:8080" in published["orchestrator"]
+    assert all(not p.endswith(":8000") or p == "127.0.0.1:8000:8000" for p in published.get("zenoh", []))
+
+
+def test_the_gateway_listens_on_all_interfaces_only_with_a_token(compose):
+    env = service_env(compose, "orchestrator")
+    assert env["PINNBOT_ORCHESTRATOR_HTTP_HOST"] == "0.0.0.0"
+    assert env["PINNBOT_API_TOKEN"] == TOKEN
+    with pytest.raises(MissingVariable, match="PINNBOT_API_TOKEN"):
+        interpolate(raw_compose(), {})
+    with pytest.raises(MissingVariable, match="PINNBOT_API_TOKEN"):
+        interpolate(raw_compose(), {"PINNBOT_API_TOKEN": ""})
+
+
+def test_the_registry_and_job_store_live_on_a_volume(compose):
+    assert "pinnbot-data" in compose["volumes"]
+    for name in ("pinn", "orchestrator"):
+        env = service_env(compose, name)
+        mounts = compose["services"][name]["volumes"]
+        assert f"pinnbot-data:{env['PINNBOT_DATA_DIR']}" in mounts
+
+
+# ---------------------------------------------------------------- health and start order
+
+
+def test_every_container_has_a_health_check_and_waits_for_healthy_dependencies(compose):
+    for name, service in compose["services"].items():
+        assert service.get("healthcheck", {}).get("test"), f"{name} has no health check"
+        for dependency, condition in (service.get("depends_on") or {}).items():
+            assert condition == {"condition": "service_healthy"}, f"{name} → {dependency}: {condition}"
+    for name in SERVICES:
+        assert "zenoh" in compose["services"][name]["depends_on"]
+    assert set(compose["services"]["orchestrator"]["depends_on"]) == {"zenoh", "pinn", "sim_robot", "perception"}
+
+
+def _health_code(compose: dict, name: str) -> str:
+    test = compose["services"][name]["healthcheck"]["test"]
+    assert test[:3] == ["CMD", "python", "-c"], test
+    return test[3]
+
+
+@pytest.mark.parametrize("name", ("pinn", "sim_robot", "perception"))
+def test_liveliness_checks_ask_for_their_own_service(compose, name):
+    code = _health_code(compose, name)
+    compile(code, f"{name}-healthcheck", "exec")
+    assert f"keys.alive('{name}')" in code
+
+
+@pytest.mark.transport
+def test_the_liveliness_check_passes_only_while_the_token_is_there(compose, router_endpoint, session):
+    from services.common import keys
+
+    code = _health_code(compose, "pinn")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PINNBOT_")}
+    env.update(PYTHONPATH=str(ROOT), PINNBOT_ZENOH_MODE="client", PINNBOT_ZENOH_CONNECT=router_endpoint)
+
+    def check() -> int:
+        return subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, timeout=30, capture_output=True).returncode
+
+    assert check() == 1
+    token = session.liveliness().declare_token(keys.alive("pinn", "0"))
+    try:
+        assert check() == 0
+    finally:
+        token.undeclare()
+
+
+# ---------------------------------------------------------------- the image
+
+
+def test_the_dockerfile_builds_the_services_from_requirements():
+    lines = [line.strip() for line in DOCKERFILE.read_text().splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    assert lines[0] == "FROM python:3.11-slim"
+    text = " ".join(lines)
+    assert re.search(r"pip install[^;]*-r requirements\.txt", text)
+    copied = [shlex.split(line)[1:-1] for line in lines if line.startswith("COPY ")]
+    assert ["services"] in copied and ["requirements.txt"] in copied
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    assert ".venv" in ignored and "out" in ignored
+
+
+# ---------------------------------------------------------------- the README says the same
+
+
+def _readme() -> str:
+    return (ROOT / "README.md").read_text()
+
+
+@pytest.mark.parametrize("module", ["services.common.settings", *(f"services.{name}.config" for name in SERVICES)])
+def test_the_readme_configuration_table_lists_every_setting(module):
+    readme = _readme()
+    cls = ServiceSettings if module == "services.common.settings" else settings_class(module.rsplit(".", 1)[0])
+    missing = sorted(env for env in env_names(cls) if env.startswith("PINNBOT_") and f"`{env}`" not in readme)
+    assert not missing, f"README.md lacks {missing}"
+    rows = [line for line in readme.splitlines() if line.startswith("| `PINNBOT_")]
+    for env, field_name in env_names(cls).items():
+        default = cls.model_fields[field_name].get_default(call_default_factory=True)
+        row = next((r for r in rows if r.startswith(f"| `{env}` |")), None)
+        if row is None or isinstance(default, bool) or not isinstance(default, (int, float, str)):
+            continue  # lists, paths, secrets: written for people, checked by presence above
+        cell = row.split("|")[3].strip().strip("`")
+        assert cell == (f"{default:g}" if isinstance(default, float) else str(default)), f"{env}: README default {cell!r}, code {default!r}"
+
+
+def test_the_readme_lists_every_gateway_route():
+    routes = importlib.import_module("services.orchestrator.api.routes")
+    readme = _readme()
+    listed = 0
+    for info in __import__("pkgutil").iter_modules(routes.__path__):
+        module = importlib.import_module(f"{routes.__name__}.{info.name}")
+        router = getattr(module, "router", None)
+        for route in getattr(router, "routes", []):
+            for method in sorted(getattr(route, "methods", ()) - {"HEAD", "OPTIONS"}):
+                assert f"`{method} {route.path}`" in readme, f"README.md lacks the route {method} {route.path}"
+                listed += 1
+    assert listed >= 15

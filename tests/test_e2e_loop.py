@@ -1,0 +1,168 @@
+"""End to end: the real stack (router, sim_robot, perception, pinn, orchestrator) as processes on
+free loopback ports with a tmp data dir. An object placed in the camera's view is reached; a
+malformed payload on every subscribed key is dropped and counted while the loop keeps running;
+the watchdog holds the arm once targets stop; everything stops.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from services.common import keys
+from services.common.bus import open_session
+from services.common.messages import JointState, SceneObject, SceneState, ServiceStats
+from services.common.settings import ServiceSettings
+from services.kinematics.planar2r import Planar2R
+from services.orchestrator.stack import EmbeddedStack
+from tests.conftest import free_port, wait_until
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
+
+ARM = Planar2R()
+REACH_TOL_M = 0.002
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    env = {"PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60", "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500"}
+    s = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=env)
+    with s:
+        s.wait_ready(timeout=90)
+        pids = dict(s.pids)
+        yield s
+    for name, pid in pids.items():
+        assert not os.path.exists(f"/proc/{pid}") or _is_zombie(pid), f"{name} (pid {pid}) still running after stop"
+
+
+def _is_zombie(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+@pytest.fixture(scope="module")
+def bus(stack):
+    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
+        yield session
+
+
+class JointStates:
+    """The newest joint states of arm0."""
+
+    def __init__(self, session) -> None:
+        self.latest: JointState | None = None
+        self.history: list[JointState] = []
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(keys.joint_states("arm0"), self._on)
+
+    def _on(self, sample) -> None:
+        state = JointState.model_validate_json(sample.payload.to_bytes())
+        with self._lock:
+            self.latest = state
+            self.history.append(state)
+            del self.history[:-2000]
+
+    def since(self, t: float) -> list[JointState]:
+        with self._lock:
+            return [s for s in self.history if s.stamp >= t]
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+@pytest.fixture(scope="module")
+def states(bus):
+    js = JointStates(bus)
+    wait_until(lambda: js.latest, timeout=10, what="joint states")
+    yield js
+    js.close()
+
+
+def ask(bus, key: str, body: dict | None = None, timeout: float = 5.0) -> bytes:
+    for reply in bus.get(key, payload=json.dumps(body or {}).encode(), timeout=timeout):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+        raise AssertionError(f"{key}: {reply.err.payload.to_bytes()!r}")
+    raise AssertionError(f"no reply on {key}")
+
+
+def stats(bus, service: str) -> ServiceStats:
+    return ServiceStats.model_validate_json(ask(bus, keys.stats(service, "0")))
+
+
+def ee_error(state: JointState, target) -> float:
+    return float(np.linalg.norm(ARM.fk(np.asarray(state.position)) - np.asarray(target)))
+
+
+def place_in_view(bus, relative=(0.06, 0.04)) -> SceneObject:
+    """An object at `relative` (camera frame) from the arm's current pose."""
+    scene = SceneState.model_validate_json(ask(bus, keys.scene("arm0", "state")))
+    world = ARM.camera_to_world(np.asarray(relative), np.asarray(scene.joint_positions))
+    return SceneObject.model_validate_json(ask(bus, keys.scene("arm0", "place"), {"position": world.tolist()}))
+
+
+def remove(bus, obj: SceneObject) -> None:
+    ask(bus, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
+
+
+def test_the_arm_reaches_an_object_placed_in_view(bus, states):
+    obj = place_in_view(bus)
+    try:
+        t0 = time.time()
+        wait_until(lambda: ee_error(states.latest, obj.position) < REACH_TOL_M, timeout=10, what="the end effector within 2 mm")
+        reached_s = time.time() - t0
+        assert reached_s < 10
+        orch = stats(bus, "orchestrator")
+        assert orch.counters.get("joint_targets", 0) > 0 and orch.latency_ms.get("end_to_end")
+        # And it stays there (the loop keeps it centred).
+        time.sleep(0.3)
+        assert ee_error(states.latest, obj.position) < REACH_TOL_M
+    finally:
+        remove(bus, obj)
+
+
+def _dropped(bus, service: str) -> int:
+    return sum(stats(bus, service).dropped.values())
+
+
+def test_malformed_payloads_are_dropped_and_counted_while_the_loop_keeps_running(bus, states):
+    before = {s: _dropped(bus, s) for s in keys.SERVICES}
+    bus.put(keys.detections("arm0"), b"{not a detection")
+    bus.put(keys.joint_targets("arm0"), b'{"stamp": "soon", "position": [NaN]}')
+    bus.put(keys.camera_image("arm0"), b"\x00" * 17, attachment=b"{no header")
+    replies = [r.ok for r in bus.get(keys.PINN_IK, payload=b'{"targets": [[1e999, 0]]}', timeout=5) if r.ok is not None]
+    assert replies and json.loads(replies[0].payload.to_bytes())["ok"] is False
+    for service in keys.SERVICES:
+        wait_until(lambda: _dropped(bus, service) > before[service], timeout=5, what=f"{service} counting the drop")
+    # Still a closed loop: a new object is reached.
+    obj = place_in_view(bus, relative=(-0.05, 0.05))
+    try:
+        wait_until(lambda: ee_error(states.latest, obj.position) < REACH_TOL_M, timeout=10, what="reaching after the bad messages")
+    finally:
+        remove(bus, obj)
+    alive = {str(r.ok.key_expr).split("/")[2] for r in bus.liveliness().get(keys.alive(), timeout=2) if r.ok}
+    assert alive >= set(keys.SERVICES)
+
+
+def test_the_watchdog_holds_the_arm_when_targets_stop(bus, states):
+    obj = place_in_view(bus, relative=(0.05, -0.03))
+    wait_until(lambda: ee_error(states.latest, obj.position) < REACH_TOL_M, timeout=10, what="reaching")
+    assert not states.latest.holding
+    remove(bus, obj)  # nothing in view: perception sees nothing, the loop publishes nothing
+    t_removed = time.time()
+    held = wait_until(lambda: states.latest.holding and states.latest, timeout=5, what="the watchdog to hold")
+    assert held.stamp - t_removed < 2.0
+    q_held = np.asarray(held.position)
+    time.sleep(0.5)
+    drift = max(float(np.max(np.abs(np.asarray(s.position) - q_held))) for s in states.since(held.stamp))
+    assert drift < 1e-3 and states.latest.holding
