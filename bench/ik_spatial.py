@@ -115,8 +115,8 @@ def summarise(chain, targets, q, times_s, extra: dict | None = None) -> dict:
 def seed_model(arm: str, models_dir: Path, budget_s: float, retrain: bool, log):
     from services.pinn.spatial import SpatialTrainConfig, load_spatial, save_spatial, train_spatial
 
-    config = SpatialTrainConfig(arm=arm, steps=100_000, time_budget_s=budget_s)
-    folder = models_dir / f"{arm}-full-h{config.hidden}x{config.layers}-k{config.heads}-s{config.seed}-t{int(budget_s)}"
+    config = SpatialTrainConfig(arm=arm, time_budget_s=budget_s)
+    folder = models_dir / f"{arm}-full-h{config.hidden}x{config.layers}-k{config.heads}-n{config.steps}-s{config.seed}"
     if folder.exists() and not retrain:
         try:
             model, meta = load_spatial(folder)
@@ -347,11 +347,14 @@ def markdown(report: dict) -> str:
     ]
     for arm, r in report["arms"].items():
         seed = r["seed_model"]
+        arch = seed["architecture"]
         lines += [
             f"## {arm}",
             "",
-            f"Seed model: {seed['architecture']}; trained {seed['metrics'].get('train_time_s', float('nan')):.0f} s "
-            f"({int(seed['metrics'].get('steps', 0))} steps){' (cached)' if seed['cached'] else ''}. Reference: {REFERENCES[arm]}.",
+            f"Seed model: MLP {arch['layers']}×{arch['hidden']} ({arch['activation']}), {arch['heads']} heads, "
+            f"{'position only' if arch['position_only'] else 'full pose'}; trained self-supervised (FK physics loss) for "
+            f"{seed['metrics'].get('train_time_s', float('nan')):.0f} s, {int(seed['metrics'].get('steps', 0))} steps, 1 thread"
+            f"{' (cached model)' if seed['cached'] else ''}. Reference: {REFERENCES[arm]}.",
             "",
             "| solver | n | solved | median ms | mean ms | p99 ms | batch s | pos err median (m) | rot err median (rad) | within limits |",
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
@@ -392,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=RESULTS / "ik_spatial.json")
     parser.add_argument("--md", type=Path, default=RESULTS / "ik_spatial.md")
     parser.add_argument("--models-dir", type=Path, default=Path("out/models/spatial"))
-    parser.add_argument("--train-budget", type=float, default=150.0, help="seconds of seed-model training per arm")
+    parser.add_argument("--train-budget", type=float, default=170.0, help="cap on seed-model training per arm (s); it stops at its step count before")
     parser.add_argument("--retrain", action="store_true")
     parser.add_argument("--benchdeps", type=Path, default=Path("/tmp/benchdeps"), help="pip --target folder with ikpy / roboticstoolbox-python")
     parser.add_argument("--pybullet-n", type=int, default=None, help="poses for PyBullet (default: all)")

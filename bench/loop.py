@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import tempfile
@@ -213,6 +214,7 @@ def stage_table(orchestrator: ServiceStats) -> dict:
 
 def run(placements: int, seed: int, rtt_n: int) -> dict:
     rng = np.random.default_rng(seed)
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="pinnbot-bench-") as tmp:
         stack = EmbeddedStack(router_port=_free_port(), http_port=_free_port(), data_dir=Path(tmp) / "data", log_dir=Path(tmp) / "logs")
         with stack:
@@ -245,7 +247,12 @@ def run(placements: int, seed: int, rtt_n: int) -> dict:
     return {
         "bench": "loop",
         "stamp": time.time(),
-        "machine": {"cpus": __import__("os").cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+            "load_average_1min": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
+        },
         "stack_ready_s": round(ready_s, 2),
         "placements": runs,
         "settled": f"{len(settled)}/{len(runs)}",
@@ -289,7 +296,9 @@ def markdown(result: dict) -> str:
         "",
         f"Embedded stack: Zenoh router + sim_robot + perception + pinn + orchestrator as processes on "
         f"{result['machine']['cpus']} cores (Python {result['machine']['python']}); services are Zenoh peers "
-        f"(direct links, routed discovery). Stack ready after {result['stack_ready_s']} s (includes training the default model).",
+        f"(direct links, routed discovery). Stack ready after {result['stack_ready_s']} s (includes training the default model). "
+        f"1-minute load average before/after the run: {result['machine']['load_average_1min'][0]} / {result['machine']['load_average_1min'][1]} "
+        "(the box is shared: other processes' load shows in the tails).",
         "",
         "## Per-stage latency (ms) beside the paper's Table 1",
         "",
@@ -327,6 +336,11 @@ def markdown(result: dict) -> str:
         f"| settled end-effector error (max of medians) | {_fmt(err_max * 1e3 if err_max is not None else None, 3)} mm | ≤ 1 mm | {ok(err_max is not None and err_max <= TARGETS['settle_error_m'])} |",
         "",
         "RSS by process (MiB, children included): " + ", ".join(f"{k} {v}" for k, v in mem["rss_mib"].items()),
+        "",
+        "The IK round trip is measured twice: back to back from this process (a warm path: the target "
+        "above), and inside the loop (the `ik` stage), where one query comes per camera frame (30 Hz) and "
+        "both processes wake from idle for it — on this box that wake-up costs about as much again as the "
+        "round trip itself.",
         "",
         "## Placements",
         "",

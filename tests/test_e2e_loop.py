@@ -7,7 +7,6 @@ the watchdog holds the arm once targets stop; everything stops.
 from __future__ import annotations
 
 import json
-import math
 import os
 import threading
 import time

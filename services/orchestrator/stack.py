@@ -254,12 +254,21 @@ class EmbeddedStack:
 
     @property
     def session(self):
-        """A client session of the stack's own (for readiness checks and tools), opened lazily."""
+        """A client session of the stack's own (for readiness checks and tools), opened lazily.
+
+        Unlike the services' sessions it gives up after 2 s when the router is unreachable
+        (zenoh.ZError), so that `wait_ready` can report a router that never came up.
+        """
         if self._session is None:
-            from services.common.bus import open_session
+            import zenoh
+
+            from services.common.bus import zenoh_config
             from services.common.settings import ServiceSettings
 
-            self._session = open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[self.router_endpoint]))
+            conf = zenoh_config(ServiceSettings(zenoh_mode="client", zenoh_connect=[self.router_endpoint]))
+            conf.insert_json5("connect/timeout_ms", "2000")
+            conf.insert_json5("connect/exit_on_failure", "true")
+            self._session = zenoh.open(conf)
         return self._session
 
     def check_alive(self) -> None:
@@ -303,7 +312,10 @@ class EmbeddedStack:
         missing: list[str] = ["everything"]
         while time.monotonic() < deadline:
             self.check_alive()
-            missing = self.missing()
+            try:
+                missing = self.missing()
+            except Exception as exc:  # noqa: BLE001 - zenoh.ZError: the router is not reachable yet
+                missing = [f"the router at {self.router_endpoint} ({exc})"]
             if not missing:
                 log.info("embedded stack ready")
                 return

@@ -65,8 +65,12 @@ class PerceptionNode:
             self.runtime.drops.drop(KIND, f"{type(exc).__name__}: {exc}")
 
     def run(self, stop: threading.Event) -> None:
-        self.publisher = self.session.declare_publisher(keys.detections(self.robot))
-        subscriber = self.session.declare_subscriber(keys.camera_image(self.robot), self.on_image)
+        # express: a detection is latency-critical and small, so it goes out unbatched.
+        self.publisher = self.session.declare_publisher(keys.detections(self.robot), express=True)
+        # indirect=False: the callback runs on Zenoh's receiving thread, with no hand-off to another.
+        subscriber = self.session.declare_subscriber(
+            keys.camera_image(self.robot), zenoh.handlers.Callback(self.on_image, indirect=False)
+        )
         log.info("perception %s running", self.robot)
         try:
             stop.wait()

@@ -99,11 +99,12 @@ class PinnIK(nn.Module):
     def activation_fn(self, z: Tensor) -> Tensor:
         return self.net[1](z)
 
-    def activation_grad(self, a: Tensor) -> Tensor:
-        """d act/dz at the point whose activation is `a` (tanh: 1 − a²; SiLU needs z: see below)."""
+    def activation_grad(self, z: Tensor, a: Tensor) -> Tensor:
+        """d act/dz at pre-activation z, whose activation is a."""
         if self.activation == "tanh":
             return 1.0 - a * a
-        raise NotImplementedError("activation_grad: only tanh keeps z recoverable from a")
+        sig = torch.sigmoid(z)
+        return sig * (1.0 + z * (1.0 - sig))
 
     def linear_layers(self) -> list[nn.Linear]:
         return [m for m in self.net if isinstance(m, nn.Linear)]

@@ -95,7 +95,6 @@ class PinnNode:
         self.registry = Registry(registry_root(settings.data_dir))
         self._lock = threading.RLock()
         self._solvers: OrderedDict[str, object] = OrderedDict()
-        self._solve_lock = threading.Lock()
         self._deployed: dict[str, str] = {}
         self._looked_up: dict[str, float] = {}
         self._queryables: list[zenoh.Queryable] = []
@@ -266,11 +265,12 @@ class PinnNode:
             solver = self._solver(model_id)
 
         try:
-            with self._solve_lock:
-                if request.relative_targets is not None:
-                    result = solver.solve_relative(np.asarray(request.relative_targets, dtype=float), current)
-                else:
-                    result = solver.solve(np.asarray(request.targets, dtype=float), current)
+            # No lock: a solve only reads the solver's weights, and a small request must not
+            # wait behind a big batch on the other thread.
+            if request.relative_targets is not None:
+                result = solver.solve_relative(np.asarray(request.relative_targets, dtype=float), current)
+            else:
+                result = solver.solve(np.asarray(request.targets, dtype=float), current)
         except ValueError as exc:  # the solver's own checks ("targets: ...", "current: ...")
             where = str(exc).split(":", 1)[0]
             field = {"current": "joint_positions", "relative": "relative_targets"}.get(where, "targets")
@@ -455,8 +455,12 @@ class PinnNode:
         threading.Thread(target=answer, name=f"cancel-{job_id}", daemon=True).start()
 
     def _publish_progress(self, progress: JobProgress) -> None:
-        self.session.put(keys.pinn_job_progress(progress.job_id), encode(progress))
-        if progress.status in ("succeeded", "failed", "cancelled"):
+        final = progress.status in ("succeeded", "failed", "cancelled")
+        # Intermediate progress may be dropped under congestion (the next one supersedes it); the
+        # final publication may not, or a subscriber would wait for an end that never comes.
+        congestion = zenoh.CongestionControl.BLOCK if final else zenoh.CongestionControl.DROP
+        self.session.put(keys.pinn_job_progress(progress.job_id), encode(progress), congestion_control=congestion)
+        if final:
             self.runtime.count(f"jobs_{progress.status}")
             log.info("job %s %s%s", progress.job_id, progress.status, f": {progress.error}" if progress.error else "")
 

@@ -15,10 +15,10 @@ so the solver can try the most promising heads first without running FK on all o
 
 The hybrid solve (`SpatialSolver`) is the PINN's seeds refined by damped least squares within
 the joint limits (`services.kinematics.spatial_ik`): heads in order of their score, with the
-current pose first when it is already closer; then restarts from the remaining heads and
-uniformly random configurations. The single-pose path runs the network in numpy (`NumpySeeder`:
-a 3-layer MLP costs ~20 µs there, against ~100 µs of torch call overhead); the batch path runs it
-in torch.
+current pose first when its error is already below the best head's predicted one (else last);
+then restarts from uniformly random configurations. The single-pose path runs the network in
+numpy (`NumpySeeder`, float32: measured at about a fifth of torch's per-call time for one pose);
+the batch path runs it in torch.
 
 Saving: `save_spatial` / `load_spatial` write and read one folder with `model.safetensors` and
 `model.json` (chain description, architecture, training config, metrics, the weights' sha256,
@@ -225,9 +225,12 @@ class SpatialTrainConfig:
     hidden: int = 256
     layers: int = 3
     heads: int = 8
-    steps: int = 3000
-    batch: int = 2048
-    learning_rate: float = 2e-3
+    steps: int = 5000
+    batch: int = 1024
+    # Tried on the iiwa (raw error after training, same steps): lr 2e-3 → 4e-3 → 8e-3 lowered it
+    # (9.5 → 5.4 → 4.9 cm); 1.6e-2 raised it again (5.8 cm); batch 2048 lost more to fewer steps
+    # than it gained; 128-wide layers were cheaper but worse (6.5 cm).
+    learning_rate: float = 8e-3
     final_learning_rate: float = 2e-5
     others_weight: float = 0.05
     orientation_weight: float = 0.5
@@ -463,15 +466,14 @@ class SpatialSolver:
 
     def candidates(self, target: np.ndarray, q_current=None, flat: tuple | None = None) -> list[np.ndarray]:
         """Seeds in the order to try: heads by score (lowest predicted loss first); the current
-        pose goes first when its actual loss is below the best head's predicted one."""
+        pose first when its actual loss is below the best head's predicted one, else last."""
         seeds, score = self.seeder(target)
         order = np.argsort(score)
         out = [seeds[k] for k in order]
         if q_current is not None:
             current = self.ik.clamp(q_current)
             cost = self.ik.flat_cost(flat if flat is not None else pose_flat(target), current.tolist())
-            if math.log(cost + 1e-12) < score[order[0]]:
-                out.insert(0, current)
+            out.insert(0 if math.log(cost + 1e-12) < score[order[0]] else len(out), current)
         return out
 
     def solve(
@@ -479,11 +481,11 @@ class SpatialSolver:
         target,
         q_current=None,
         *,
-        restarts: int = 20,
+        restarts: int = 48,
         solutions: int = 1,
         rng: np.random.Generator | None = None,
     ) -> IKSolution:
-        """Joints for one pose (4, 4): network seeds, then random restarts (see `SpatialIK.solve`).
+        """Joints for one pose (4, 4): the `candidates`, then random restarts (`SpatialIK.solve`).
         With `solutions` > 1 the first that many converged solutions are collected and the one
         nearest `q_current` is returned."""
         target = as_pose(target)
@@ -496,12 +498,27 @@ class SpatialSolver:
         targets,
         q_current=None,
         *,
-        restarts: int = 20,
+        restarts: int = 128,
         rng: np.random.Generator | None = None,
     ) -> BatchIKSolution:
-        """Joints for many poses (N, 4, 4): every head's seed in score order, then random restarts."""
+        """Joints for many poses (N, 4, 4): seeds ordered as in `candidates` (the current pose,
+        (dof,) or (N, dof), first where it is already closer, else last), then random restarts."""
         targets = np.asarray(targets, dtype=float)
+        if targets.ndim != 3 or targets.shape[1:] != (4, 4):
+            raise ValueError(f"targets: expected (N, 4, 4), got shape {targets.shape}")
+        if not np.all(np.isfinite(targets)):
+            raise ValueError("targets: poses hold non-finite values")
         seeds, score = self.model.seeds(targets)
         order = np.argsort(score, axis=1)
         ordered = np.take_along_axis(seeds, order[:, :, None], axis=1)
+        if q_current is not None:
+            n = len(targets)
+            current = self.ik.clamp(np.broadcast_to(np.asarray(q_current, dtype=float), (n, self.ik.dof)))
+            e, _, _ = self.ik._batch_error(targets, self.ik.fk_batch(current))
+            first = np.log(np.einsum("ni,ni->n", e, e) + 1e-12) < np.take_along_axis(score, order[:, :1], axis=1)[:, 0]
+            ordered = np.where(
+                first[:, None, None],
+                np.concatenate([current[:, None], ordered], axis=1),
+                np.concatenate([ordered, current[:, None]], axis=1),
+            )
         return self.ik.solve_batch(targets, ordered, restarts=restarts, rng=rng)

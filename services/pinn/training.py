@@ -138,11 +138,12 @@ class _Problem:
         linears = model.linear_layers()
         with torch.no_grad():
             a = self.features
-            acts, hidden = [a], []
+            acts, pre = [a], []
             for lin in linears[:-1]:
-                a = model.activation_fn(a @ lin.weight.T + lin.bias)
+                z = a @ lin.weight.T + lin.bias
+                a = model.activation_fn(z)
                 acts.append(a)
-                hidden.append(a)
+                pre.append(z)
             out = a @ linears[-1].weight.T + linears[-1].bias
         out = out.detach().requires_grad_(with_jacobian)
         q = model.angles_from_heads(out, self.x)
@@ -157,19 +158,23 @@ class _Problem:
         for k, comp in enumerate(components):
             (d_out,) = torch.autograd.grad(comp.sum(), out, retain_graph=k < len(components) - 1)
             rows = slice(0, n) if comp.shape[0] == n else slice(0, self.n_physics)
-            blocks.append(_mlp_param_jacobian(model, linears, [t[rows] for t in acts], [t[rows] for t in hidden], d_out[rows]))
+            with torch.no_grad():
+                blocks.append(_mlp_param_jacobian(model, linears, [t[rows] for t in acts], [t[rows] for t in pre], d_out[rows]))
         return r, torch.cat(blocks)
 
 
-def _mlp_param_jacobian(model: PinnIK, linears: list, acts: list, hidden: list, d_out: torch.Tensor) -> torch.Tensor:
-    """Per-sample ∂(d_out · heads)/∂θ, (N, P): back-propagation kept per sample."""
+def _mlp_param_jacobian(model: PinnIK, linears: list, acts: list, pre: list, d_out: torch.Tensor) -> torch.Tensor:
+    """Per-sample ∂(d_out · heads)/∂θ, (N, P): back-propagation kept per sample.
+
+    `acts` are the layer inputs (features, then each hidden activation), `pre` the hidden
+    pre-activations."""
     n = d_out.shape[0]
     delta = d_out
     pieces: list[tuple[torch.Tensor, torch.Tensor]] = []
     for i in range(len(linears) - 1, -1, -1):
         pieces.append(((delta[:, :, None] * acts[i][:, None, :]).reshape(n, -1), delta))
         if i > 0:
-            delta = (delta @ linears[i].weight) * model.activation_grad(hidden[i - 1])
+            delta = (delta @ linears[i].weight) * model.activation_grad(pre[i - 1], acts[i])
     return torch.cat([t for pair in reversed(pieces) for t in pair], 1)
 
 

@@ -110,7 +110,8 @@ class SimRobotNode:
     def run(self, stop: threading.Event) -> None:
         s, world = self.settings, self.world
         js_pub = self.session.declare_publisher(keys.joint_states(self.robot))
-        image_pub = self.session.declare_publisher(keys.camera_image(self.robot))
+        # express: sent at once rather than batched, since each image starts a loop cycle.
+        image_pub = self.session.declare_publisher(keys.camera_image(self.robot), express=True)
         subscriber = self.session.declare_subscriber(keys.joint_targets(self.robot), self.on_joint_target)
         queryables = [
             self.session.declare_queryable(keys.scene(self.robot, verb), lambda q, verb=verb: self.on_scene(verb, q))

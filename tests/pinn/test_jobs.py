@@ -139,7 +139,7 @@ def test_cancel_stops_the_running_job_and_the_queue_moves_on(node, session):
         body, err = query(session, keys.pinn_jobs("cancel"), {"job_id": "job-long"}, timeout=10)
         assert err is None and JobProgress.model_validate_json(body).status == "cancelled"
         assert time.monotonic() - t0 < 5
-        assert progress.final("job-long").status == "cancelled"
+        assert wait_until(lambda: progress.final("job-long"), timeout=5, what="the final publication").status == "cancelled"
         assert pinn.deployed("arm0") == first_model  # a cancelled job deploys nothing
 
         # The queue moves on to the next job (and skips the cancelled one).

@@ -17,8 +17,7 @@ import pytest
 
 from services.common import keys
 from services.common.bus import open_session
-from services.common.codec import encode
-from services.common.messages import IKRequest, IKResponse, ModelList, TrainConfig, WorkspaceDataset
+from services.common.messages import IKResponse, ModelList, TrainConfig, WorkspaceDataset
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.pinn.config import PinnSettings
@@ -114,6 +113,18 @@ def test_ik_single_batch_and_relative_targets(node, session):
 
     far = ik(session, {"targets": [[2.0, 0.0]]})
     assert far.ok and far.reachable == [False]
+
+
+def test_the_largest_batch_is_answered_and_a_larger_one_refused(node, session):
+    from services.common.messages import MAX_BATCH
+
+    wait_for_ik(session)
+    a = np.linspace(-np.pi, np.pi, MAX_BATCH, endpoint=False)
+    targets = np.round(np.stack([0.6 * np.cos(a), 0.6 * np.sin(a)], -1), 6).tolist()
+    answer = ik(session, {"targets": targets}, timeout=60)
+    assert answer.ok and len(answer.joint_positions) == MAX_BATCH and max(answer.position_error_m) < 1e-6
+    refused = ik(session, {"targets": targets + [[0.5, 0.0]]}, timeout=60)
+    assert not refused.ok and "targets" in refused.error
 
 
 @pytest.mark.parametrize(

@@ -151,4 +151,7 @@ def test_current_pose_first_when_it_already_reaches_the_target(iiwa, small_model
     s = solver.solve(target, q_now, restarts=0)
     assert s.ok and s.attempts == 1 and np.linalg.norm(s.q - q_now) < 0.05
     far = solver.candidates(iiwa.fk(-q_now), q_now)
-    assert len(far) == small_model.n_heads  # not worth trying: its error exceeds the network's
+    # its error exceeds the network's prediction: tried after every head
+    assert len(far) == small_model.n_heads + 1 and np.allclose(far[-1], q_now) and not np.allclose(far[0], q_now)
+    batch = solver.solve_batch(np.stack([target, iiwa.fk(-q_now)]), q_now, restarts=4, rng=np.random.default_rng(0))
+    assert batch.ok[0] and batch.attempts[0] == 1 and np.linalg.norm(batch.q[0] - q_now) < 0.05

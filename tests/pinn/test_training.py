@@ -164,3 +164,29 @@ def test_progress_returning_false_cancels() -> None:
     with pytest.raises(TrainingCancelled):
         train(cfg, stop_at_20, progress_every=5, make_plots=False)
     assert calls == [5, 10, 15, 20]
+
+
+@pytest.mark.parametrize("activation", ["tanh", "silu"])
+def test_the_levenberg_marquardt_jacobian_matches_finite_differences(activation: str) -> None:
+    from services.pinn.training import _Problem, arm_of, build_model
+
+    cfg = TrainConfig(dataset=LineDataset(n_collocation=8, n_train=5), hidden=5, layers=2)
+    arm = arm_of(cfg)
+    model = build_model(cfg, arm, (1,), activation)
+    problem = _Problem(model, datasets.build(cfg.dataset, arm, 0), cfg.physics_weight)
+    r, jac = problem.residuals_and_jacobian()
+    assert float(r @ r) == pytest.approx(float(problem.loss().total.detach()), rel=1e-12)
+    h = 1e-6
+    columns = []
+    for p in model.parameters():
+        for i in range(p.numel()):
+            with torch.no_grad():
+                p.view(-1)[i] += h
+            up, _ = problem.residuals_and_jacobian(with_jacobian=False)
+            with torch.no_grad():
+                p.view(-1)[i] -= 2 * h
+            down, _ = problem.residuals_and_jacobian(with_jacobian=False)
+            with torch.no_grad():
+                p.view(-1)[i] += h
+            columns.append((up - down) / (2 * h))
+    np.testing.assert_allclose(jac.numpy(), torch.stack(columns, 1).numpy(), atol=1e-8)
