@@ -18,6 +18,7 @@ from services.common.messages import (
     FiniteFloat,
     Joints,
     LineDataset,
+    ModelInfo,
     Point2,
     RobotSpec,
     TrainConfig,
@@ -180,13 +181,8 @@ class InferBatchResponse(BaseModel):
 # ---------------------------------------------------------------- models
 
 
-class ModelPublic(BaseModel):
-    model_id: str
-    robot: RobotSpec
-    config: dict = {}
-    metrics: dict[str, float] = {}
-    created: float = 0.0
-    deployed: bool = False
+class ModelPublic(ModelInfo):
+    """A registry entry as the gateway shows it: the bus message as it is."""
 
 
 class ModelListPublic(BaseModel):
