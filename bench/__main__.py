@@ -13,6 +13,7 @@ BENCHMARKS = [
     ("bench.paper", ["--json", str(RESULTS / "paper.json")]),
     ("bench.ik_speed", ["--json", str(RESULTS / "ik_speed.json")]),
     ("bench.loop", ["--json", str(RESULTS / "loop.json")]),
+    ("bench.ik_spatial", []),
 ]
 
 

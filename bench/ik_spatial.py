@@ -11,7 +11,9 @@ included; "batch" is one call on all N poses (network inference included).
 
 Solvers:
 - `pinn+dls`: the spatial PINN's seeds refined by DLS within limits (`SpatialSolver.solve`,
-  lean single-pose path), and `pinn+dls batch` (`SpatialSolver.solve_batch`, vectorised).
+  lean single-pose path), and `pinn+dls batch` (`SpatialSolver.solve_batch`, vectorised). Seed
+  order: the network's best-scored head; if that fails, nearest-pose configurations from a
+  20,000-sample library of the joint space; then the other heads; then random restarts.
 - `dls (mid seed)`: the same DLS without the network: from the mid-limit pose, then random
   restarts — what the network's seeds are worth.
 - `pinn raw`: the network alone (the head its score ranks first), unrefined.
@@ -28,10 +30,17 @@ its chain and training config match; `--retrain` forces a new one. Writes the JS
 
 from __future__ import annotations
 
+import os
+
+# numpy's OpenBLAS would start a thread per core for the library search and the seeder's
+# products; on this shared 2-core box those threads spin against the other processes (the
+# library lookup for 950 poses took 0.02 s single-threaded and 0.07–0.24 s threaded). One
+# thread, like torch's. Set before numpy loads OpenBLAS; an explicit setting is kept.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import json
 import math
-import os
 import platform
 import sys
 import tempfile
@@ -92,7 +101,7 @@ def summarise(chain, targets, q, times_s, extra: dict | None = None) -> dict:
     ok = inside & (pos <= TOL) & (rot <= TOL)
     times_ms = np.asarray(times_s, dtype=float) * 1e3
     out = {
-        "n": int(len(targets)),
+        "n": len(targets),
         "solve_rate": float(ok.mean()),
         "within_limits": float(inside.mean()),
         "median_ms": float(np.median(times_ms)) if times_ms.size else None,
@@ -116,7 +125,10 @@ def seed_model(arm: str, models_dir: Path, budget_s: float, retrain: bool, log):
     from services.pinn.spatial import SpatialTrainConfig, load_spatial, save_spatial, train_spatial
 
     config = SpatialTrainConfig(arm=arm, time_budget_s=budget_s)
-    folder = models_dir / f"{arm}-full-h{config.hidden}x{config.layers}-k{config.heads}-n{config.steps}-s{config.seed}"
+    folder = (
+        models_dir
+        / f"{arm}-full-h{config.hidden}x{config.layers}-k{config.heads}-n{config.steps}-s{config.seed}"
+    )
     if folder.exists() and not retrain:
         try:
             model, meta = load_spatial(folder)
@@ -131,7 +143,7 @@ def seed_model(arm: str, models_dir: Path, budget_s: float, retrain: bool, log):
     return result.model, result.metrics, False
 
 
-def run_ours(model, targets, rng_seed: int, log) -> dict:
+def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
     import torch
 
     from services.kinematics.spatial_ik import SpatialIK, pose_error_norms
@@ -142,6 +154,14 @@ def run_ours(model, targets, rng_seed: int, log) -> dict:
     mid = chain.mid_pose()
     solver = SpatialSolver(model)
     out = {}
+    # The seed library must not hold the answers: it draws from its own random stream.
+    overlap = len(
+        {row.tobytes() for row in solver.library.q} & {row.tobytes() for row in configurations}
+    )
+    if overlap:
+        raise RuntimeError(
+            f"the seed library holds {overlap} of the benchmark's own configurations"
+        )
 
     # warm-up: first calls pay for allocations and caches, not for the algorithm
     for t in targets[:50]:
@@ -156,15 +176,39 @@ def run_ours(model, targets, rng_seed: int, log) -> dict:
         qs.append(s.q)
         attempts.append(s.attempts)
     attempts = np.array(attempts)
-    out["pinn+dls"] = summarise(chain, targets, np.stack(qs), times, {"first_seed_solved": float(np.mean(attempts == 1)), "max_attempts": int(attempts.max())})
-    log(f"  pinn+dls: {out['pinn+dls']['solve_rate']:.4%}, median {out['pinn+dls']['median_ms']:.3f} ms")
+    out["pinn+dls"] = summarise(
+        chain,
+        targets,
+        np.stack(qs),
+        times,
+        {"first_seed_solved": float(np.mean(attempts == 1)), "max_attempts": int(attempts.max())},
+    )
+    log(
+        f"  pinn+dls: {out['pinn+dls']['solve_rate']:.4%}, median {out['pinn+dls']['median_ms']:.3f} ms"
+    )
 
     solver.solve_batch(targets[:200], rng=np.random.default_rng(0))  # warm-up
-    start = time.perf_counter()
-    batch = solver.solve_batch(targets, rng=np.random.default_rng(rng_seed))
-    elapsed = time.perf_counter() - start
-    out["pinn+dls batch"] = summarise(chain, targets, batch.q, [], {"batch_s": elapsed, "per_pose_ms": elapsed / len(targets) * 1e3, "rounds": batch.stats["solved_by_round"]})
-    log(f"  pinn+dls batch: {out['pinn+dls batch']['solve_rate']:.4%} in {elapsed:.3f} s")
+    runs = []
+    for _ in range(3):  # the first call after the warm-up, and two more: the median is reported
+        start = time.perf_counter()
+        batch = solver.solve_batch(targets, rng=np.random.default_rng(rng_seed))
+        runs.append(time.perf_counter() - start)
+    elapsed = float(np.median(runs))
+    out["pinn+dls batch"] = summarise(
+        chain,
+        targets,
+        batch.q,
+        [],
+        {
+            "batch_s": elapsed,
+            "batch_runs_s": runs,
+            "per_pose_ms": elapsed / len(targets) * 1e3,
+            "rounds": batch.stats["solved_by_round"],
+        },
+    )
+    log(
+        f"  pinn+dls batch: {out['pinn+dls batch']['solve_rate']:.4%} in {elapsed:.3f} s (runs {', '.join(f'{r:.3f}' for r in runs)})"
+    )
 
     start = time.perf_counter()
     seeds, score = model.seeds(targets)
@@ -196,7 +240,30 @@ def run_ours(model, targets, rng_seed: int, log) -> dict:
         times.append(time.perf_counter() - start)
         qs.append(s.q)
     out["dls (mid seed)"] = summarise(chain, targets, np.stack(qs), times)
-    log(f"  dls (mid seed): {out['dls (mid seed)']['solve_rate']:.4%}, median {out['dls (mid seed)']['median_ms']:.3f} ms")
+    log(
+        f"  dls (mid seed): {out['dls (mid seed)']['solve_rate']:.4%}, median {out['dls (mid seed)']['median_ms']:.3f} ms"
+    )
+
+    # The library alone (no network): its nearest-pose seeds first, for every pose.
+    library = solver.library
+    rng = np.random.default_rng(rng_seed)
+    qs, times, attempts = [], [], []
+    for t in targets:
+        start = time.perf_counter()
+        s = ik.solve(t, library.nearest(t[None], solver.library_seeds)[0], mid, rng=rng)
+        times.append(time.perf_counter() - start)
+        qs.append(s.q)
+        attempts.append(s.attempts)
+    out["library+dls (no network)"] = summarise(
+        chain,
+        targets,
+        np.stack(qs),
+        times,
+        {"first_seed_solved": float(np.mean(np.array(attempts) == 1))},
+    )
+    log(
+        f"  library+dls: {out['library+dls (no network)']['solve_rate']:.4%}, median {out['library+dls (no network)']['median_ms']:.3f} ms"
+    )
     return out
 
 
@@ -222,7 +289,10 @@ def run_pybullet(arm: str, chain, targets, log) -> dict:
         tip = link_index[chain.tip]
         # currentPositions= is not used: with it PyBullet 3.2.7 returns off-target answers (~0.1 m
         # on the iiwa even when started at the solution); the joint state is reset instead.
-        for label, kwargs in (("pybullet (20 it)", {}), ("pybullet (1000 it)", {"maxNumIterations": 1000, "residualThreshold": 1e-10})):
+        for label, kwargs in (
+            ("pybullet (20 it)", {}),
+            ("pybullet (1000 it)", {"maxNumIterations": 1000, "residualThreshold": 1e-10}),
+        ):
             qs, times = [], []
             for t in targets:
                 for m, v in zip(movable, mid_full):
@@ -233,7 +303,9 @@ def run_pybullet(arm: str, chain, targets, log) -> dict:
                 times.append(time.perf_counter() - start)
                 qs.append(np.asarray(q)[cols])
             out[label] = summarise(chain, targets, np.stack(qs), times)
-            log(f"  {label}: {out[label]['solve_rate']:.4%}, median {out[label]['median_ms']:.3f} ms")
+            log(
+                f"  {label}: {out[label]['solve_rate']:.4%}, median {out[label]['median_ms']:.3f} ms"
+            )
     finally:
         bc.disconnect()
     return out
@@ -262,15 +334,22 @@ def run_ikpy(arm: str, chain, targets, benchdeps, log) -> dict:
         _import_benchdeps(benchdeps, "ikpy")
         import ikpy
         import ikpy.chain
-    except Exception as exc:  # a missing or broken optional solver is reported, not fatal
+    except Exception as exc:  # noqa: BLE001 - a missing or broken optional solver is reported, not fatal
         return {"ikpy": {"installed": False, "error": repr(exc)}}
     path = urdf_joint_path(bundled_urdf_path(arm), chain.tip)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        full = ikpy.chain.Chain.from_urdf_file(str(bundled_urdf_path(arm)), base_elements=[chain.root], name=arm)
+        full = ikpy.chain.Chain.from_urdf_file(
+            str(bundled_urdf_path(arm)), base_elements=[chain.root], name=arm
+        )
         links = full.links[: 1 + len(path)]
         if [link.name for link in links[1:]] != [name for name, _ in path]:
-            return {"ikpy": {"installed": True, "error": f"ikpy's chain {[link.name for link in links]} does not follow {path}"}}
+            return {
+                "ikpy": {
+                    "installed": True,
+                    "error": f"ikpy's chain {[link.name for link in links]} does not follow {path}",
+                }
+            }
         mask = [False] + [kind != "fixed" for _, kind in path]
         ik_chain = ikpy.chain.Chain(links, active_links_mask=mask, name=arm)
     active = [i for i, m in enumerate(mask) if m]
@@ -281,11 +360,21 @@ def run_ikpy(arm: str, chain, targets, benchdeps, log) -> dict:
         warnings.simplefilter("ignore")
         for t in targets:
             start = time.perf_counter()
-            full_q = ik_chain.inverse_kinematics_frame(t, initial_position=initial, orientation_mode="all")
+            full_q = ik_chain.inverse_kinematics_frame(
+                t, initial_position=initial, orientation_mode="all"
+            )
             times.append(time.perf_counter() - start)
             qs.append(np.asarray(full_q)[active])
-    result = summarise(chain, targets, np.stack(qs), times, {"installed": True, "version": getattr(ikpy, "__version__", "?")})
-    log(f"  ikpy: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms (n={len(targets)})")
+    result = summarise(
+        chain,
+        targets,
+        np.stack(qs),
+        times,
+        {"installed": True, "version": getattr(ikpy, "__version__", "?")},
+    )
+    log(
+        f"  ikpy: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms (n={len(targets)})"
+    )
     return {"ikpy": result}
 
 
@@ -298,7 +387,7 @@ def run_rtb(arm: str, chain, targets, benchdeps, log) -> dict:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             rtb, _ = _import_benchdeps(benchdeps, "roboticstoolbox")
-    except Exception as exc:  # a missing or broken optional solver is reported, not fatal
+    except Exception as exc:  # noqa: BLE001 - a missing or broken optional solver is reported, not fatal
         return {"rtb ik_LM": {"installed": False, "error": repr(exc)}}
     # The toolbox's URDF loader resolves mesh packages through xacro and fails on the Panda's
     # relative mesh paths; meshes do not change kinematics, so load a copy without them.
@@ -318,10 +407,14 @@ def run_rtb(arm: str, chain, targets, benchdeps, log) -> dict:
     tol = 0.5 * TOL * TOL  # its tol bounds ½|e|² of the 6-vector error
     for t in targets:
         start = time.perf_counter()
-        sol = robot.ik_LM(t, end=chain.tip, q0=mid, ilimit=30, slimit=100, tol=tol, joint_limits=True)
+        sol = robot.ik_LM(
+            t, end=chain.tip, q0=mid, ilimit=30, slimit=100, tol=tol, joint_limits=True
+        )
         times.append(time.perf_counter() - start)
         qs.append(np.asarray(sol[0], dtype=float)[: chain.dof])
-    result = summarise(chain, targets, np.stack(qs), times, {"installed": True, "version": rtb.__version__})
+    result = summarise(
+        chain, targets, np.stack(qs), times, {"installed": True, "version": rtb.__version__}
+    )
     log(f"  rtb ik_LM: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms")
     return {"rtb ik_LM": result}
 
@@ -339,7 +432,8 @@ def markdown(report: dict) -> str:
         "checked with the reference FK. Times are wall clock per pose, failures included.",
         "",
         f"Machine: {env['cpu']}, {env['cores']} cores shared with other work (load average {env['load_before']} before, "
-        f"{env['load_after']} after); Python {env['python']}, numpy {env['numpy']}, torch {env['torch']} (1 thread).",
+        f"{env['load_after']} after); Python {env['python']}, numpy {env['numpy']} (OpenBLAS threads: {env.get('openblas_threads')}), "
+        f"torch {env['torch']} (1 thread).",
         "",
         f"Targets: solve rate ≥ {TARGETS['solve_rate']:.1%}, median ≤ {TARGETS['median_ms']} ms per pose, "
         f"a batch of 10,000 in ≤ {TARGETS['batch_10k_s']} s.",
@@ -361,7 +455,9 @@ def markdown(report: dict) -> str:
         ]
         for name, s in r["solvers"].items():
             if not s.get("installed", True) or "solve_rate" not in s:
-                lines.append(f"| {name} | – | not run: {s.get('error', 'not installed')} | | | | | | | |")
+                lines.append(
+                    f"| {name} | – | not run: {s.get('error', 'not installed')} | | | | | | | |"
+                )
                 continue
 
             def f(v, fmt):
@@ -379,11 +475,35 @@ def markdown(report: dict) -> str:
             f"{raw['position_error_median_m'] * 1e3:.1f} mm (mean {raw['position_error_mean_m'] * 1e3:.1f} mm), orientation "
             f"{raw['orientation_error_median_rad']:.3f} rad; best of its {raw['heads']} heads in hindsight "
             f"{raw['best_head_position_error_median_m'] * 1e3:.1f} mm / {raw['best_head_orientation_error_median_rad']:.3f} rad.",
-            f"First network seed solved {r['solvers']['pinn+dls']['first_seed_solved']:.2%} of poses; batch rounds: "
-            f"{r['solvers']['pinn+dls batch']['rounds']}.",
+            f"First network seed solved {r['solvers']['pinn+dls']['first_seed_solved']:.2%} of poses (single-pose path); "
+            f"the library's first nearest-pose seed alone {r['solvers']['library+dls (no network)']['first_seed_solved']:.2%}. "
+            f"Batch rounds, poses solved in each (seedK: network head K by score, moreK: library seed K, randomK: restart K): "
+            f"{r['solvers']['pinn+dls batch']['rounds']}; batch runs {', '.join(f'{v:.3f}' for v in r['solvers']['pinn+dls batch']['batch_runs_s'])} s.",
             "",
         ]
-    lines += ["Optional solvers: " + "; ".join(f"{k}: {v}" for k, v in report["optional_solvers"].items()), ""]
+    lines += [
+        "Optional solvers: "
+        + "; ".join(f"{k}: {v}" for k, v in report["optional_solvers"].items()),
+        "",
+        "Notes:",
+        (
+            "- Times move with the load of this shared box: across whole runs on the same code the "
+            "batch median took 0.18–0.32 s (iiwa) and 0.35–0.88 s (Panda), the single-pose median "
+            "0.12–0.18 ms; compare solvers within one run."
+        ),
+        (
+            "- The seed library draws its 20,000 configurations from its own random stream; the run "
+            "checks that it holds none of the benchmark's configurations."
+        ),
+        (
+            "- PyBullet: called after resetting the joints to mid-limit (its `currentPositions=` "
+            "argument gave off-target answers here); it targets the link frame; it does not keep to "
+            "the joint limits unless given null-space limits, which made it slower and less "
+            "accurate here."
+        ),
+        "- ikpy runs on the first poses only (tens of ms each), the same poses as the others' first.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -395,12 +515,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=RESULTS / "ik_spatial.json")
     parser.add_argument("--md", type=Path, default=RESULTS / "ik_spatial.md")
     parser.add_argument("--models-dir", type=Path, default=Path("out/models/spatial"))
-    parser.add_argument("--train-budget", type=float, default=170.0, help="cap on seed-model training per arm (s); it stops at its step count before")
+    parser.add_argument(
+        "--train-budget",
+        type=float,
+        default=170.0,
+        help="cap on seed-model training per arm (s); it stops at its step count before",
+    )
     parser.add_argument("--retrain", action="store_true")
-    parser.add_argument("--benchdeps", type=Path, default=Path("/tmp/benchdeps"), help="pip --target folder with ikpy / roboticstoolbox-python")
-    parser.add_argument("--pybullet-n", type=int, default=None, help="poses for PyBullet (default: all)")
-    parser.add_argument("--rtb-n", type=int, default=None, help="poses for the Robotics Toolbox (default: all)")
-    parser.add_argument("--ikpy-n", type=int, default=500, help="poses for ikpy (tens of ms each; the first of the same poses)")
+    parser.add_argument(
+        "--benchdeps",
+        type=Path,
+        default=Path("/tmp/benchdeps"),
+        help="pip --target folder with ikpy / roboticstoolbox-python",
+    )
+    parser.add_argument(
+        "--pybullet-n", type=int, default=None, help="poses for PyBullet (default: all)"
+    )
+    parser.add_argument(
+        "--rtb-n", type=int, default=None, help="poses for the Robotics Toolbox (default: all)"
+    )
+    parser.add_argument(
+        "--ikpy-n",
+        type=int,
+        default=500,
+        help="poses for ikpy (tens of ms each; the first of the same poses)",
+    )
     parser.add_argument("--no-compare", action="store_true", help="only our solvers")
     args = parser.parse_args(argv)
 
@@ -423,6 +562,7 @@ def main(argv: list[str] | None = None) -> int:
             "python": platform.python_version(),
             "numpy": numpy.__version__,
             "torch": torch.__version__,
+            "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
             "load_before": [round(v, 2) for v in os.getloadavg()],
         },
         "arms": {},
@@ -430,7 +570,9 @@ def main(argv: list[str] | None = None) -> int:
     }
     try:
         with open("/proc/cpuinfo") as f:
-            model_names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+            model_names = [
+                line.split(":", 1)[1].strip() for line in f if line.startswith("model name")
+            ]
         if model_names:
             report["environment"]["cpu"] = model_names[0]
     except OSError:
@@ -439,21 +581,32 @@ def main(argv: list[str] | None = None) -> int:
         log(f"== {arm}")
         chain = bundled_chain(arm)
         rng = np.random.default_rng(args.seed)
-        targets = chain.fk(rng.uniform(chain.lower, chain.upper, (args.n, chain.dof)))
-        model, metrics, cached = seed_model(arm, args.models_dir, args.train_budget, args.retrain, log)
-        solvers = run_ours(model, targets, args.seed + 1, log)
+        configurations = rng.uniform(chain.lower, chain.upper, (args.n, chain.dof))
+        targets = chain.fk(configurations)
+        model, metrics, cached = seed_model(
+            arm, args.models_dir, args.train_budget, args.retrain, log
+        )
+        solvers = run_ours(model, targets, configurations, args.seed + 1, log)
         if not args.no_compare:
             solvers.update(run_pybullet(arm, chain, targets[: args.pybullet_n], log))
             solvers.update(run_rtb(arm, chain, targets[: args.rtb_n], args.benchdeps, log))
             solvers.update(run_ikpy(arm, chain, targets[: args.ikpy_n], args.benchdeps, log))
         report["arms"][arm] = {
-            "seed_model": {"architecture": model.architecture(), "metrics": metrics, "cached": cached},
+            "seed_model": {
+                "architecture": model.architecture(),
+                "metrics": metrics,
+                "cached": cached,
+            },
             "solvers": solvers,
         }
         for name in ("ikpy", "rtb ik_LM"):
             if name in solvers:
                 s = solvers[name]
-                report["optional_solvers"][name] = "installed" + (f" {s['version']}" if "version" in s else "") if s.get("installed") else f"not available ({s.get('error')})"
+                report["optional_solvers"][name] = (
+                    "installed" + (f" {s['version']}" if "version" in s else "")
+                    if s.get("installed")
+                    else f"not available ({s.get('error')})"
+                )
     report["environment"]["load_after"] = [round(v, 2) for v in os.getloadavg()]
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2))

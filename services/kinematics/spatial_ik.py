@@ -35,14 +35,15 @@ import numpy as np
 
 from services.kinematics.urdf import SerialChain, ZChain
 
-
 # ---------------------------------------------------------------------------- pose error
 
 
 def rotation_log(rot) -> np.ndarray:
     """Rotation vectors (..., 3) of rotation matrices (..., 3, 3): axis · angle, angle in [0, π]."""
     r = np.asarray(rot, dtype=float)
-    v = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    v = np.stack(
+        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
+    )
     cos_t = np.clip((r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1.0) * 0.5, -1.0, 1.0)
     sin_t = 0.5 * np.linalg.norm(v, axis=-1)
     theta = np.arctan2(sin_t, cos_t)
@@ -75,7 +76,9 @@ def pose_error(target, current) -> np.ndarray:
     t = np.asarray(target, dtype=float)
     c = np.asarray(current, dtype=float)
     dp = t[..., :3, 3] - c[..., :3, 3]
-    return np.concatenate([dp, rotation_log(t[..., :3, :3] @ np.swapaxes(c[..., :3, :3], -1, -2))], -1)
+    return np.concatenate(
+        [dp, rotation_log(t[..., :3, :3] @ np.swapaxes(c[..., :3, :3], -1, -2))], -1
+    )
 
 
 def pose_error_norms(target, current) -> tuple[np.ndarray, np.ndarray]:
@@ -95,7 +98,11 @@ def _rotvec_scalar(r00, r01, r02, r10, r11, r12, r20, r21, r22):
     elif theta < math.pi - 1e-4:
         k = theta / (2.0 * sin_t)
     else:
-        w = _log_near_pi(np.array([[[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]]), np.array([theta]), np.array([[vx, vy, vz]]))[0]
+        w = _log_near_pi(
+            np.array([[[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]]),
+            np.array([theta]),
+            np.array([[vx, vy, vz]]),
+        )[0]
         return float(w[0]), float(w[1]), float(w[2])
     return k * vx, k * vy, k * vz
 
@@ -161,8 +168,17 @@ def _emit_chain(em: _Emitter, z: ZChain, jacobian: bool, m: int):
 
     def compose(rot, pos, t):
         # (rot, pos) · t for a constant 4×4 t
-        new_rot = [[em.var(em.add(*(em.mul(rot[i][k], float(t[k, j])) for k in range(3)))) for j in range(3)] for i in range(3)]
-        new_pos = [em.var(em.add(pos[i], *(em.mul(rot[i][k], float(t[k, 3])) for k in range(3)))) for i in range(3)]
+        new_rot = [
+            [
+                em.var(em.add(*(em.mul(rot[i][k], float(t[k, j])) for k in range(3))))
+                for j in range(3)
+            ]
+            for i in range(3)
+        ]
+        new_pos = [
+            em.var(em.add(pos[i], *(em.mul(rot[i][k], float(t[k, 3])) for k in range(3))))
+            for i in range(3)
+        ]
         return new_rot, new_pos
 
     for i, (origin, prismatic) in enumerate(zip(z.origins, z.prismatic)):
@@ -244,11 +260,21 @@ def _compile(z: ZChain, m: int, lower, upper, max_step: float):
 
     em = _Emitter()
     pos, rot, _ = _emit_chain(em, z, jacobian=False, m=m)
-    source += [f"def fk({qargs}):", *em.lines, f"    return ({', '.join(map(str, pos + rot))},)", ""]
+    source += [
+        f"def fk({qargs}):",
+        *em.lines,
+        f"    return ({', '.join(map(str, pos + rot))},)",
+        "",
+    ]
 
     em = _Emitter()
     pos, rot, jac = _emit_chain(em, z, jacobian=True, m=m)
-    source += [f"def fk_jac({qargs}):", *em.lines, f"    return ({', '.join(map(str, pos + rot))},), ({', '.join(map(str, jac))},)", ""]
+    source += [
+        f"def fk_jac({qargs}):",
+        *em.lines,
+        f"    return ({', '.join(map(str, pos + rot))},), ({', '.join(map(str, jac))},)",
+        "",
+    ]
 
     em = _Emitter()
     jnames = ", ".join(f"j{r}_{c}" for r in range(m) for c in range(n))
@@ -280,7 +306,8 @@ def _compile(z: ZChain, m: int, lower, upper, max_step: float):
         "",
     ]
     namespace = {"cos": math.cos, "sin": math.sin, "sqrt": math.sqrt}
-    exec(compile("\n".join(source), f"<spatial_ik m={m} n={n}>", "exec"), namespace)  # noqa: S102 - our own generated code
+    # our own generated source (numbers from the URDF, formatted with repr), compiled once
+    exec(compile("\n".join(source), f"<spatial_ik m={m} n={n}>", "exec"), namespace)  # noqa: S102
     return namespace["fk"], namespace["fk_jac"], namespace["solve"], namespace["advance"]
 
 
@@ -380,6 +407,57 @@ def spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack(x, -1)
 
 
+class SeedLibrary:
+    """Configurations drawn uniformly within the limits, with their tip poses: the configurations
+    whose poses are nearest a target are seeds for it (restarts that already sit near a
+    solution, unlike random ones). Distance |Δp|² + w·|ΔR|²_F (≈ |Δp|² + 2w·θ²), brute force."""
+
+    CHUNK = 64
+
+    # Its own random stream: a library drawn from the same stream as an evaluation's targets
+    # would hold their exact answers (seed 0 is what benchmarks and tests reach for first).
+    DEFAULT_SEED = 0x5EED_11B
+
+    def __init__(
+        self,
+        ik: SpatialIK,
+        size: int = 20_000,
+        seed: int = DEFAULT_SEED,
+        orientation_weight: float = 0.5,
+    ) -> None:
+        if size < 1:
+            raise ValueError(f"size must be ≥ 1, got {size!r}")
+        self.position_only = ik.rows == 3
+        self.weight = math.sqrt(orientation_weight)
+        self.q = np.random.default_rng(seed).uniform(ik.lower, ik.upper, (size, ik.dof))
+        # float32: distances only rank candidates, and half the bytes is faster to scan
+        self.features = self._features(ik.fk_batch(self.q)).astype(np.float32)
+        self.norms = np.einsum("ni,ni->n", self.features, self.features)
+
+    def _features(self, poses: np.ndarray) -> np.ndarray:
+        if self.position_only:
+            return np.ascontiguousarray(poses[:, :3, 3])
+        return np.concatenate(
+            [poses[:, :3, 3], self.weight * poses[:, :3, :3].reshape(-1, 9)], axis=1
+        )
+
+    def nearest(self, targets: np.ndarray, k: int = 4) -> np.ndarray:
+        """(M, k, dof): the k library configurations nearest each target (M, 4, 4), nearest first."""
+        f = self._features(np.asarray(targets, dtype=float).reshape(-1, 4, 4)).astype(np.float32)
+        k = min(k, len(self.q))
+        idx = np.empty((len(f), k), dtype=np.intp)
+        for start in range(0, len(f), self.CHUNK):  # bounded distance matrices (≤ 5 MB)
+            d = f[start : start + self.CHUNK] @ self.features.T
+            d *= -2.0
+            d += self.norms  # + |f|², the same for a whole row
+            rows = np.arange(len(d))
+            # k passes of argmin: for small k ~50× faster than np.argpartition here
+            for j in range(k):
+                idx[start + rows, j] = best = np.argmin(d, axis=1)
+                d[rows, best] = np.inf
+        return self.q[idx]
+
+
 def pose_flat(target: np.ndarray) -> tuple:
     """(px, py, pz, r00, r01, …, r22): a 4×4 pose as the single-pose path's float tuple."""
     return (*target[:3, 3].tolist(), *target[:3, :3].ravel().tolist())
@@ -406,7 +484,11 @@ class SpatialIK:
         self.zchain = ZChain.of(chain)
         self.rows = 3 if self.options.position_only else 6
         self._fk, self._fk_jac, self._solve, self._advance = _compile(
-            self.zchain, self.rows, [float(v) for v in self.lower], [float(v) for v in self.upper], self.options.max_step
+            self.zchain,
+            self.rows,
+            [float(v) for v in self.lower],
+            [float(v) for v in self.upper],
+            self.options.max_step,
         )
         self._lo = [float(v) for v in self.lower]
         self._hi = [float(v) for v in self.upper]
@@ -414,7 +496,14 @@ class SpatialIK:
         # The batch's later rounds hold the hard poses, whose attempts mostly fail: there an
         # attempt is cut shorter (a batched iteration waits for its slowest row) and more random
         # restarts run instead (Panda, 10,000 poses: 0.55 → 0.40 s at the same solve rate).
-        self.restart_options = replace(self.options, max_iterations=min(self.options.max_iterations, 15), stall_resets=0)
+        self.restart_options = replace(
+            self.options, max_iterations=min(self.options.max_iterations, 15), stall_resets=0
+        )
+        # ... and its first round stops crawling attempts sooner too (Panda: 91 % solved either way)
+        self.first_batch_options = replace(
+            self.options, max_iterations=min(self.options.max_iterations, 25)
+        )
+        self.batch_projections = 1  # one pass: further passes cost more rows of work than they save
 
     # ------------------------------------------------------------ forward kinematics
 
@@ -450,7 +539,11 @@ class SpatialIK:
             a10 * r00 + a11 * r01 + a12 * r02, a10 * r10 + a11 * r11 + a12 * r12, a10 * r20 + a11 * r21 + a12 * r22,
             a20 * r00 + a21 * r01 + a22 * r02, a20 * r10 + a21 * r11 + a22 * r12, a20 * r20 + a21 * r21 + a22 * r22,
         )  # fmt: skip
-        return (ex, ey, ez, wx, wy, wz), math.sqrt(ex * ex + ey * ey + ez * ez), math.sqrt(wx * wx + wy * wy + wz * wz)
+        return (
+            (ex, ey, ez, wx, wy, wz),
+            math.sqrt(ex * ex + ey * ey + ez * ez),
+            math.sqrt(wx * wx + wy * wy + wz * wz),
+        )
 
     def _refine(self, target_flat, q0):
         """One LM attempt from q0 (a list, clamped here): (q, ok, pos_err, rot_err, iterations)."""
@@ -472,7 +565,9 @@ class SpatialIK:
                 return q, True, ep, er, iterations
             if iterations >= opt.max_iterations:
                 return q, False, ep, er, iterations
-            if lam > opt.damping_max or (iterations - since > window and cost > ratio * history[iterations - 1 - window]):
+            if lam > opt.damping_max or (
+                iterations - since > window and cost > ratio * history[iterations - 1 - window]
+            ):
                 if not resets:
                     return q, False, ep, er, iterations
                 resets, since, lam = resets - 1, iterations - 1, opt.damping
@@ -487,7 +582,9 @@ class SpatialIK:
                 jl = list(jac)
                 e_rest = list(e)
                 for _ in range(self.projections):
-                    blocked = [i for i in range(n) if i not in shift and not lo[i] <= q[i] + dq[i] <= hi[i]]
+                    blocked = [
+                        i for i in range(n) if i not in shift and not lo[i] <= q[i] + dq[i] <= hi[i]
+                    ]
                     if not blocked:
                         break
                     for i in blocked:
@@ -517,13 +614,18 @@ class SpatialIK:
     def seed_cost(self, target, q) -> float:
         """|e|² of the pose error at q (clamped), the quantity the steps lower (m² + rad²)."""
         target = as_pose(target)
-        return self.flat_cost(pose_flat(target), [min(max(float(v), lo), hi) for v, lo, hi in zip(q, self._lo, self._hi)])
+        return self.flat_cost(
+            pose_flat(target),
+            [min(max(float(v), lo), hi) for v, lo, hi in zip(q, self._lo, self._hi)],
+        )
 
     def refine(self, target, q0) -> IKSolution:
         """One attempt from `q0` (clamped into the limits first)."""
         target = as_pose(target)
         q, ok, ep, er, it = self._refine(pose_flat(target), [float(v) for v in q0])
-        return IKSolution(np.array(q), ok, ep, self._orientation_error(target, q) if self.rows == 3 else er, it, 1)
+        return IKSolution(
+            np.array(q), ok, ep, self._orientation_error(target, q) if self.rows == 3 else er, it, 1
+        )
 
     def _orientation_error(self, target, q) -> float:
         return float(pose_error_norms(target, self.fk(q))[1])
@@ -545,9 +647,19 @@ class SpatialIK:
         rad) to `q_current` (the first converged one when `q_current` is None). When none
         converges, the attempt with the lowest error is returned with `ok` False."""
         target = as_pose(target)
-        return self.solve_checked(target, pose_flat(target), seeds, q_current, restarts=restarts, solutions=solutions, rng=rng)
+        return self.solve_checked(
+            target,
+            pose_flat(target),
+            seeds,
+            q_current,
+            restarts=restarts,
+            solutions=solutions,
+            rng=rng,
+        )
 
-    def solve_checked(self, target, flat, seeds, q_current, *, restarts: int, solutions: int, rng) -> IKSolution:
+    def solve_checked(
+        self, target, flat, seeds, q_current, *, restarts: int, solutions: int, rng
+    ) -> IKSolution:
         """`solve` for a target already validated, with its `pose_flat` (callers that also use
         the flat form, like the PINN's hybrid solve, skip a second validation)."""
         current = None if q_current is None else [float(v) for v in q_current]
@@ -573,7 +685,9 @@ class SpatialIK:
                 best = (q, ep, er)
         if found:
             if current is not None and len(found) > 1:
-                q, ep, er = min(found, key=lambda f: sum((a - b) ** 2 for a, b in zip(f[0], current)))
+                q, ep, er = min(
+                    found, key=lambda f: sum((a - b) ** 2 for a, b in zip(f[0], current))
+                )
             else:
                 q, ep, er = found[0]
             ok = True
@@ -633,24 +747,30 @@ class SpatialIK:
 
     def _batch_step(self, jac, e, lam, q):
         """The LM step for each row, limit-blocked columns dropped, clamped into the limits."""
-        jt = np.swapaxes(jac, 1, 2)
         eye = np.eye(self.rows)
-        dq = (jt @ spd_solve(jac @ jt + lam[:, None, None] * eye, e)[:, :, None])[:, :, 0]
+        dq = np.einsum(
+            "nrj,nr->nj", jac, spd_solve(jac @ np.swapaxes(jac, 1, 2) + lam[:, None, None] * eye, e)
+        )
         cand = q + dq
         blocked = (cand < self.lower) | (cand > self.upper)
         # as in `_refine`: blocked joints go to their limit, the others solve for the rest
         fixed = np.zeros_like(blocked)
-        for _ in range(self.projections):
+        for _ in range(self.batch_projections):
             rows = np.flatnonzero(blocked.any(axis=1))
             if not rows.size:
                 break
             fixed[rows] |= blocked[rows]
             b = fixed[rows]
-            shift = np.where(b, np.clip(q[rows] + dq[rows], self.lower, self.upper) - q[rows], 0.0)
-            e_rest = e[rows] - (jac[rows] @ shift[:, :, None])[:, :, 0]
-            jb = jac[rows] * ~b[:, None, :]
-            jbt = np.swapaxes(jb, 1, 2)
-            free = (jbt @ spd_solve(jb @ jbt + lam[rows, None, None] * eye, e_rest)[:, :, None])[:, :, 0]
+            jr = jac[rows]
+            shift = np.where(b, np.clip(cand[rows], self.lower, self.upper) - q[rows], 0.0)
+            e_rest = e[rows] - np.einsum("nij,nj->ni", jr, shift)
+            jb = jr * ~b[:, None, :]
+            # (J M)(J M)ᵀ = (J M) Jᵀ for a 0/1 diagonal M
+            free = np.einsum(
+                "nrj,nr->nj",
+                jb,
+                spd_solve(jb @ np.swapaxes(jr, 1, 2) + lam[rows, None, None] * eye, e_rest),
+            )
             dq[rows] = np.where(b, shift, free)
             cand = q + dq
             blocked = ((cand < self.lower) | (cand > self.upper)) & ~fixed
@@ -698,7 +818,9 @@ class SpatialIK:
             stalled = lam[active] > opt.damping_max
             if iterations > window:
                 old = history[iterations - 1 - window, active]
-                stalled |= (iterations - since[active] > window) & (cost[active] > opt.stall_ratio * old)
+                stalled |= (iterations - since[active] > window) & (
+                    cost[active] > opt.stall_ratio * old
+                )
             give_up = stalled & (resets[active] == 0)
             reset = active[stalled & ~give_up]
             resets[reset] -= 1
@@ -716,6 +838,8 @@ class SpatialIK:
         width: int = 4,
         row_budget: int = 1024,
         rng: np.random.Generator | None = None,
+        more_seeds=None,
+        more_seeds_at: int | None = None,
     ) -> BatchIKSolution:
         """Joints for many poses (N, 4, 4).
 
@@ -726,7 +850,12 @@ class SpatialIK:
         per pose (random ones) and as many more as keep it within `row_budget` attempts: a batched
         iteration costs about the same for a few rows as for a few thousand, so the last hard
         poses get many restarts in one round rather than one round each. Of the attempts of one
-        round the first converged in order is kept, so preference holds within a round too."""
+        round the first converged in order is kept, so preference holds within a round too.
+
+        `more_seeds(indices) -> (len(indices), K2, dof)`, when given, is asked once, when the
+        first `more_seeds_at` seeds (default: all) have been tried, for further seeds of the poses
+        still unsolved, tried next (e.g. `SeedLibrary.nearest`: worth computing only for the few
+        hard poses)."""
         targets = np.asarray(targets, dtype=float)
         if targets.ndim != 3 or targets.shape[1:] != (4, 4):
             raise ValueError(f"targets: expected (N, 4, 4), got shape {targets.shape}")
@@ -750,11 +879,31 @@ class SpatialIK:
         attempts = np.zeros(n, dtype=int)
         iterations = 0
         k_seeds = seeds.shape[1]
+        labels = [f"seed{k}" for k in range(k_seeds)]  # names of the seed columns, for the stats
         next_seed, tried_random = 0, 0
         solved_by: dict[str, int] = {}
         while True:
             todo = np.flatnonzero(~ok)
-            if not todo.size or (next_seed >= k_seeds and tried_random >= restarts):
+            if not todo.size:
+                break
+            if more_seeds is not None and next_seed >= min(
+                k_seeds, k_seeds if more_seeds_at is None else more_seeds_at
+            ):
+                extra = np.asarray(more_seeds(todo), dtype=float)
+                more_seeds = None
+                if extra.ndim != 3 or extra.shape[0] != todo.size or extra.shape[2] != self.dof:
+                    raise ValueError(
+                        f"more_seeds: expected ({todo.size}, K, {self.dof}), got {extra.shape}"
+                    )
+                k2 = extra.shape[1]
+                grown = np.empty((n, k_seeds + k2, self.dof))
+                grown[:, :next_seed] = seeds[:, :next_seed]
+                grown[:, next_seed : next_seed + k2] = self.chain.mid_pose()  # solved poses: unused
+                grown[todo, next_seed : next_seed + k2] = extra
+                grown[:, next_seed + k2 :] = seeds[:, next_seed:]
+                seeds, k_seeds = grown, grown.shape[1]
+                labels[next_seed:next_seed] = [f"more{j}" for j in range(k2)]
+            if next_seed >= k_seeds and tried_random >= restarts:
                 break
             fits = max(1, row_budget // todo.size)
             if next_seed < k_seeds:
@@ -768,7 +917,9 @@ class SpatialIK:
                 start = generator.uniform(self.lower, self.upper, (todo.size, w, self.dof))
                 tried_random += w
             qk, okk, epk, erk, it = self._batch_refine(
-                np.repeat(targets[todo], w, axis=0), start.reshape(-1, self.dof), self.options if k == 0 and kind == "seed" else self.restart_options
+                np.repeat(targets[todo], w, axis=0),
+                start.reshape(-1, self.dof),
+                self.first_batch_options if k == 0 and kind == "seed" else self.restart_options,
             )
             iterations += it
             qk, okk = qk.reshape(todo.size, w, self.dof), okk.reshape(todo.size, w)
@@ -781,7 +932,11 @@ class SpatialIK:
             better = okk | (epk + erk < ep[todo] + er[todo])
             idx = todo[better]
             q[idx], ok[idx], ep[idx], er[idx] = qk[better], okk[better], epk[better], erk[better]
-            solved_by[f"{kind}{k}" + (f"-{k + w - 1}" if w > 1 else "")] = int(okk.sum())
+            if kind == "seed":
+                name = labels[k] + (f"..{labels[k + w - 1]}" if w > 1 else "")
+            else:
+                name = f"random{k}" + (f"..{k + w - 1}" if w > 1 else "")
+            solved_by[name] = int(okk.sum())
         if self.rows == 3:
             er = pose_error_norms(targets, self.fk_batch(q))[1]
         return BatchIKSolution(q, ok, ep, er, attempts, iterations, {"solved_by_round": solved_by})

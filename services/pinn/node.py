@@ -384,8 +384,11 @@ class PinnNode:
 
     def _on_plot(self, query: zenoh.Query) -> None:
         try:
+            raw = to_bytes(query.payload) or b"{}"
+            if len(raw) > MAX_JSON_BYTES:
+                raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body", 413)
             try:
-                body = json.loads(to_bytes(query.payload) or b"{}")
+                body = json.loads(raw)
             except ValueError as exc:
                 raise BadRequest(f"not JSON: {exc}", "body") from exc
             if not isinstance(body, dict):
@@ -402,6 +405,8 @@ class PinnNode:
                 raise BadRequest(f"no plot {name!r} for model {model_id!r}", "name", 404) from exc
             query.reply(query.key_expr, data)
         except BadRequest as exc:
+            if exc.status != 404:  # a well-formed ask for a missing plot is not a malformed message
+                self.runtime.drops.drop("models", f"{exc.field}: {exc}")
             query.reply_err(_error_payload(str(exc), exc.field, exc.status))
         except Exception as exc:  # noqa: BLE001
             log.exception("plot failed")

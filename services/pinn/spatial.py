@@ -14,9 +14,14 @@ untrained), letting each head settle on its own branch. The score head learns ea
 so the solver can try the most promising heads first without running FK on all of them.
 
 The hybrid solve (`SpatialSolver`) is the PINN's seeds refined by damped least squares within
-the joint limits (`services.kinematics.spatial_ik`): heads in order of their score, with the
-current pose first when its error is already below the best head's predicted one (else last);
-then restarts from uniformly random configurations. The single-pose path runs the network in
+the joint limits (`services.kinematics.spatial_ik`): the head its score ranks first (the current
+pose before it when the current pose's error is already below the head's predicted one, else
+after all heads); when that fails — a hard pose, near limits or singularities: 9 % of Panda
+poses, 1.5 % of iiwa ones — the configurations of the nearest poses in a `SeedLibrary` (20,000
+configurations sampled from the joint space, the training distribution; its first seed solved
+59 % of those Panda poses, where the second head solved 37 %); then the other heads; then
+uniformly random configurations. As a first seed the library is worse than the network (first
+attempt solved 78 % / 92 % of Panda / iiwa poses, the network's head 91 % / 98 %). The single-pose path runs the network in
 numpy (`NumpySeeder`, float32: measured at about a fifth of torch's per-call time for one pose);
 the batch path runs it in torch.
 
@@ -43,7 +48,16 @@ from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 from torch import Tensor, nn
 
-from services.kinematics.spatial_ik import BatchIKSolution, DLSOptions, IKSolution, SpatialIK, as_pose, pose_flat
+from services.kinematics.spatial_ik import (
+    BatchIKSolution,
+    DLSOptions,
+    IKSolution,
+    SeedLibrary,
+    SpatialIK,
+    as_pose,
+    pose_error_norms,
+    pose_flat,
+)
 from services.kinematics.urdf import SerialChain, ZChain, bundled_chain
 
 FORMAT = "pinnbot-spatial-pinn/1"
@@ -67,7 +81,10 @@ def chain_fingerprint(chain: SerialChain) -> str:
 
 def chain_reach(chain: SerialChain) -> float:
     """An upper bound on |tip − base| (m): the sum of the constant offsets along the chain."""
-    return float(sum(np.linalg.norm(j.origin[:3, 3]) for j in chain.joints) + np.linalg.norm(chain.tip_offset[:3, 3]))
+    return float(
+        sum(np.linalg.norm(j.origin[:3, 3]) for j in chain.joints)
+        + np.linalg.norm(chain.tip_offset[:3, 3])
+    )
 
 
 class _Tanh(nn.Module):
@@ -93,7 +110,9 @@ class SpatialPinn(nn.Module):
     ) -> None:
         super().__init__()
         if hidden < 1 or layers < 1 or heads < 1:
-            raise ValueError(f"hidden, layers and heads must be ≥ 1, got {hidden}, {layers}, {heads}")
+            raise ValueError(
+                f"hidden, layers and heads must be ≥ 1, got {hidden}, {layers}, {heads}"
+            )
         self.chain = chain
         self.zchain = ZChain.of(chain)
         self.hidden, self.layers, self.n_heads = int(hidden), int(layers), int(heads)
@@ -107,8 +126,14 @@ class SpatialPinn(nn.Module):
         self.trunk = nn.Sequential(*blocks)
         self.joints = nn.Linear(self.hidden, self.n_heads * self.dof)
         self.score = nn.Linear(self.hidden, self.n_heads)
-        self.register_buffer("mid", torch.tensor(chain.mid_pose(), dtype=torch.float32), persistent=False)
-        self.register_buffer("half_range", torch.tensor(0.5 * (chain.upper - chain.lower), dtype=torch.float32), persistent=False)
+        self.register_buffer(
+            "mid", torch.tensor(chain.mid_pose(), dtype=torch.float32), persistent=False
+        )
+        self.register_buffer(
+            "half_range",
+            torch.tensor(0.5 * (chain.upper - chain.lower), dtype=torch.float32),
+            persistent=False,
+        )
         self.squash = _Tanh()
         self.model_id: str | None = None
 
@@ -148,7 +173,7 @@ class SpatialPinn(nn.Module):
         q, score = self(t[..., :3, 3], t[..., :3, :3])
         return q.double().numpy(), score.double().numpy()
 
-    def numpy_seeder(self) -> "NumpySeeder":
+    def numpy_seeder(self) -> NumpySeeder:
         return NumpySeeder(self)
 
 
@@ -161,10 +186,17 @@ class NumpySeeder:
     def __init__(self, model: SpatialPinn) -> None:
         linears = [m for m in model.trunk if isinstance(m, nn.Linear)]
         f32 = np.float32
-        self.weights = [(m.weight.detach().numpy().astype(f32), m.bias.detach().numpy().astype(f32)) for m in linears]
+        self.weights = [
+            (m.weight.detach().numpy().astype(f32), m.bias.detach().numpy().astype(f32))
+            for m in linears
+        ]
         # joints and score heads as one product
-        self.w_out = np.concatenate([model.joints.weight.detach().numpy(), model.score.weight.detach().numpy()]).astype(f32)
-        self.b_out = np.concatenate([model.joints.bias.detach().numpy(), model.score.bias.detach().numpy()]).astype(f32)
+        self.w_out = np.concatenate(
+            [model.joints.weight.detach().numpy(), model.score.weight.detach().numpy()]
+        ).astype(f32)
+        self.b_out = np.concatenate(
+            [model.joints.bias.detach().numpy(), model.score.bias.detach().numpy()]
+        ).astype(f32)
         self.mid = model.chain.mid_pose().astype(float)
         self.half = 0.5 * (model.chain.upper - model.chain.lower)
         self.lower, self.upper = model.chain.lower.astype(float), model.chain.upper.astype(float)
@@ -196,7 +228,9 @@ class NumpySeeder:
 # ---------------------------------------------------------------------------- physics loss
 
 
-def pose_loss(zchain: ZChain, q: Tensor, pos: Tensor, rot: Tensor | None, orientation_weight: float = 0.5) -> Tensor:
+def pose_loss(
+    zchain: ZChain, q: Tensor, pos: Tensor, rot: Tensor | None, orientation_weight: float = 0.5
+) -> Tensor:
     """Physics loss per candidate: |FK_p(q) − p*|² + w · |FK_R(q) − R*|²_F  (m², ~rad²).
 
     q (N, K, dof), pos (N, 3), rot (N, 3, 3) → (N, K). |ΔR|²_F = 4(1 − cos θ) ≈ 2θ², so the
@@ -256,7 +290,9 @@ class SpatialTrainResult:
     loss_history: list[float] = field(default_factory=list)
 
 
-def sample_poses(zchain: ZChain, lower: np.ndarray, upper: np.ndarray, n: int, gen: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+def sample_poses(
+    zchain: ZChain, lower: np.ndarray, upper: np.ndarray, n: int, gen: torch.Generator
+) -> tuple[Tensor, Tensor, Tensor]:
     """Configurations uniform within the limits and their tip poses (float32): q, pos, rot."""
     lo = torch.as_tensor(lower, dtype=torch.float32)
     hi = torch.as_tensor(upper, dtype=torch.float32)
@@ -299,7 +335,9 @@ def train_spatial(
                 g["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * frac))
             _, pos, rot = sample_poses(zchain, chain.lower, chain.upper, config.batch, gen)
             q, score = model(pos, None if config.position_only else rot)
-            per_head = pose_loss(zchain, q, pos, None if config.position_only else rot, config.orientation_weight)
+            per_head = pose_loss(
+                zchain, q, pos, None if config.position_only else rot, config.orientation_weight
+            )
             physics = wta_loss(per_head, config.others_weight)
             score_loss = (score - torch.log(per_head.detach() + 1e-8)).pow(2).mean()
             loss = physics + config.score_weight * score_loss
@@ -309,12 +347,22 @@ def train_spatial(
             value = float(physics.detach())
             history.append(value)
             step += 1
-            if progress is not None and (step % progress_every == 0) and progress(step, config.steps, value) is False:
+            if (
+                progress is not None
+                and (step % progress_every == 0)
+                and progress(step, config.steps, value) is False
+            ):
                 break
         model.eval()
         train_time = time.perf_counter() - started
         metrics = evaluate_seeds(model, n=2000, seed=config.seed + 1)
-        metrics.update({"train_time_s": train_time, "steps": float(step), "final_physics_loss": float(np.mean(history[-50:]))})
+        metrics.update(
+            {
+                "train_time_s": train_time,
+                "steps": float(step),
+                "final_physics_loss": float(np.mean(history[-50:])),
+            }
+        )
         return SpatialTrainResult(model, config, metrics, history)
     finally:
         torch.set_num_threads(previous_threads)
@@ -323,8 +371,6 @@ def train_spatial(
 def evaluate_seeds(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str, float]:
     """Raw (unrefined) network error on fresh poses from the joint space: of the head the score
     ranks first, and of the best head in hindsight (m, rad)."""
-    from services.kinematics.spatial_ik import pose_error_norms
-
     rng = np.random.default_rng(seed)
     chain = model.chain
     q = rng.uniform(chain.lower, chain.upper, (n, chain.dof))
@@ -377,7 +423,12 @@ def _chain_meta(chain: SerialChain) -> dict:
     }
 
 
-def save_spatial(model: SpatialPinn, directory: Path | str, config: SpatialTrainConfig | None = None, metrics: dict | None = None) -> Path:
+def save_spatial(
+    model: SpatialPinn,
+    directory: Path | str,
+    config: SpatialTrainConfig | None = None,
+    metrics: dict | None = None,
+) -> Path:
     """Write `model.safetensors` + `model.json` into `directory` (created); the JSON last, so a
     folder with a JSON always has the weights it describes."""
     directory = Path(directory)
@@ -394,7 +445,9 @@ def save_spatial(model: SpatialPinn, directory: Path | str, config: SpatialTrain
         "weights": {
             "file": WEIGHTS,
             "sha256": _sha256(weights),
-            "tensors": {k: {"shape": list(v.shape), "dtype": _DTYPES[v.dtype]} for k, v in tensors.items()},
+            "tensors": {
+                k: {"shape": list(v.shape), "dtype": _DTYPES[v.dtype]} for k, v in tensors.items()
+            },
         },
     }
     _write_atomic(directory / WEIGHTS, weights)
@@ -402,7 +455,9 @@ def save_spatial(model: SpatialPinn, directory: Path | str, config: SpatialTrain
     return directory
 
 
-def load_spatial(directory: Path | str, chain: SerialChain | None = None) -> tuple[SpatialPinn, dict]:
+def load_spatial(
+    directory: Path | str, chain: SerialChain | None = None
+) -> tuple[SpatialPinn, dict]:
     """The model in `directory` and its JSON; ValueError when anything does not match (weights
     hash, tensor names, shapes, dtypes, non-finite values, or a chain other than the saved one)."""
     directory = Path(directory)
@@ -425,8 +480,16 @@ def load_spatial(directory: Path | str, chain: SerialChain | None = None) -> tup
             raise ValueError(f"{directory}: architecture.kind {arch.get('kind')!r} unknown")
         chain = chain or bundled_chain(chain_meta["name"])
         if chain_fingerprint(chain) != chain_meta["fingerprint"]:
-            raise ValueError(f"{directory}: the model was trained on another chain than {chain.name!r}")
-        model = SpatialPinn(chain, int(arch["hidden"]), int(arch["layers"]), int(arch["heads"]), bool(arch["position_only"]))
+            raise ValueError(
+                f"{directory}: the model was trained on another chain than {chain.name!r}"
+            )
+        model = SpatialPinn(
+            chain,
+            int(arch["hidden"]),
+            int(arch["layers"]),
+            int(arch["heads"]),
+            bool(arch["position_only"]),
+        )
     except (KeyError, TypeError) as exc:
         raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
     try:
@@ -436,13 +499,21 @@ def load_spatial(directory: Path | str, chain: SerialChain | None = None) -> tup
     want = model.state_dict()
     declared = expected.get("tensors") or {}
     if set(tensors) != set(want) or set(declared) != set(want):
-        raise ValueError(f"{directory}: tensor names {sorted(tensors)} do not match the architecture {sorted(want)}")
+        raise ValueError(
+            f"{directory}: tensor names {sorted(tensors)} do not match the architecture {sorted(want)}"
+        )
     for name, ref in want.items():
         got = tensors[name]
-        if tuple(got.shape) != tuple(ref.shape) or list(got.shape) != list(declared[name].get("shape", [])):
-            raise ValueError(f"{directory}: tensor {name} has shape {tuple(got.shape)}, expected {tuple(ref.shape)}")
+        if tuple(got.shape) != tuple(ref.shape) or list(got.shape) != list(
+            declared[name].get("shape", [])
+        ):
+            raise ValueError(
+                f"{directory}: tensor {name} has shape {tuple(got.shape)}, expected {tuple(ref.shape)}"
+            )
         if got.dtype != ref.dtype or declared[name].get("dtype") != _DTYPES.get(ref.dtype):
-            raise ValueError(f"{directory}: tensor {name} has dtype {got.dtype}, expected {ref.dtype}")
+            raise ValueError(
+                f"{directory}: tensor {name} has dtype {got.dtype}, expected {ref.dtype}"
+            )
         if not torch.isfinite(got).all():
             raise ValueError(f"{directory}: tensor {name} holds non-finite values")
     model.load_state_dict(tensors, strict=True)
@@ -456,25 +527,45 @@ def load_spatial(directory: Path | str, chain: SerialChain | None = None) -> tup
 class SpatialSolver:
     """PINN seeds refined by damped least squares within the joint limits."""
 
-    def __init__(self, model: SpatialPinn, options: DLSOptions | None = None) -> None:
+    def __init__(
+        self,
+        model: SpatialPinn,
+        options: DLSOptions | None = None,
+        library_size: int = 20_000,
+        library_seeds: int = 4,
+        library_after: int = 1,
+    ) -> None:
         opts = options or DLSOptions(position_only=model.position_only)
         if opts.position_only != model.position_only:
             raise ValueError("options.position_only must match the model's position_only")
         self.model = model
         self.ik = SpatialIK(model.chain, opts)
         self.seeder = model.numpy_seeder()
+        self.library = SeedLibrary(self.ik, library_size) if library_size else None
+        self.library_seeds = library_seeds
+        self.library_after = library_after
 
-    def candidates(self, target: np.ndarray, q_current=None, flat: tuple | None = None) -> list[np.ndarray]:
-        """Seeds in the order to try: heads by score (lowest predicted loss first); the current
-        pose first when its actual loss is below the best head's predicted one, else last."""
+    def candidates(
+        self, target: np.ndarray, q_current=None, flat: tuple | None = None
+    ) -> list[np.ndarray]:
+        """The network's seeds in the order to try: heads by score (lowest predicted loss first);
+        the current pose first when its actual loss is below the best head's predicted one, else
+        last."""
+        return self._candidates(target, q_current, flat)[0]
+
+    def _candidates(self, target, q_current, flat) -> tuple[list[np.ndarray], bool]:
         seeds, score = self.seeder(target)
         order = np.argsort(score)
         out = [seeds[k] for k in order]
+        current_first = False
         if q_current is not None:
             current = self.ik.clamp(q_current)
-            cost = self.ik.flat_cost(flat if flat is not None else pose_flat(target), current.tolist())
-            out.insert(0 if math.log(cost + 1e-12) < score[order[0]] else len(out), current)
-        return out
+            cost = self.ik.flat_cost(
+                flat if flat is not None else pose_flat(target), current.tolist()
+            )
+            current_first = math.log(cost + 1e-12) < score[order[0]]
+            out.insert(0 if current_first else len(out), current)
+        return out, current_first
 
     def solve(
         self,
@@ -485,13 +576,24 @@ class SpatialSolver:
         solutions: int = 1,
         rng: np.random.Generator | None = None,
     ) -> IKSolution:
-        """Joints for one pose (4, 4): the `candidates`, then random restarts (`SpatialIK.solve`).
-        With `solutions` > 1 the first that many converged solutions are collected and the one
-        nearest `q_current` is returned."""
+        """Joints for one pose (4, 4): the `candidates`, with the library's nearest-pose seeds
+        after the first `library_after` network seeds (and after the current pose when it leads),
+        then random restarts (`SpatialIK.solve`). With `solutions` > 1 the first that many
+        converged solutions are collected and the one nearest `q_current` is returned."""
         target = as_pose(target)
         flat = pose_flat(target)
-        seeds = self.candidates(target, q_current, flat)
-        return self.ik.solve_checked(target, flat, seeds, q_current, restarts=restarts, solutions=solutions, rng=rng)
+        seeds, current_first = self._candidates(target, q_current, flat)
+        after = self.library_after + int(current_first)
+
+        def then_library():
+            yield from seeds[:after]
+            if self.library is not None:  # reached only when those seeds failed: a hard pose
+                yield from self.library.nearest(target[None], self.library_seeds)[0]
+            yield from seeds[after:]
+
+        return self.ik.solve_checked(
+            target, flat, then_library(), q_current, restarts=restarts, solutions=solutions, rng=rng
+        )
 
     def solve_batch(
         self,
@@ -501,8 +603,10 @@ class SpatialSolver:
         restarts: int = 128,
         rng: np.random.Generator | None = None,
     ) -> BatchIKSolution:
-        """Joints for many poses (N, 4, 4): seeds ordered as in `candidates` (the current pose,
-        (dof,) or (N, dof), first where it is already closer, else last), then random restarts."""
+        """Joints for many poses (N, 4, 4): seeds ordered as in `solve` (the current pose, (dof,)
+        or (N, dof), first where it is already closer, else last; the library's seeds computed
+        only for the poses the first seeds left unsolved), then random restarts. The network runs
+        in torch here: the caller sets torch's threads (the pinn service and the bench use 1)."""
         targets = np.asarray(targets, dtype=float)
         if targets.ndim != 3 or targets.shape[1:] != (4, 4):
             raise ValueError(f"targets: expected (N, 4, 4), got shape {targets.shape}")
@@ -513,12 +617,29 @@ class SpatialSolver:
         ordered = np.take_along_axis(seeds, order[:, :, None], axis=1)
         if q_current is not None:
             n = len(targets)
-            current = self.ik.clamp(np.broadcast_to(np.asarray(q_current, dtype=float), (n, self.ik.dof)))
+            current = self.ik.clamp(
+                np.broadcast_to(np.asarray(q_current, dtype=float), (n, self.ik.dof))
+            )
             e, _, _ = self.ik._batch_error(targets, self.ik.fk_batch(current))
-            first = np.log(np.einsum("ni,ni->n", e, e) + 1e-12) < np.take_along_axis(score, order[:, :1], axis=1)[:, 0]
+            first = (
+                np.log(np.einsum("ni,ni->n", e, e) + 1e-12)
+                < np.take_along_axis(score, order[:, :1], axis=1)[:, 0]
+            )
             ordered = np.where(
                 first[:, None, None],
                 np.concatenate([current[:, None], ordered], axis=1),
                 np.concatenate([ordered, current[:, None]], axis=1),
             )
-        return self.ik.solve_batch(targets, ordered, restarts=restarts, rng=rng)
+        more, after = None, self.library_after
+        if q_current is not None and first.any():
+            after += 1
+        if self.library is not None:
+            library, k = self.library, self.library_seeds
+
+            def more(indices):
+                # as many as the batch will try in one round (see SpatialIK.solve_batch)
+                return library.nearest(targets[indices], max(1, min(k, 1024 // len(indices))))
+
+        return self.ik.solve_batch(
+            targets, ordered, restarts=restarts, rng=rng, more_seeds=more, more_seeds_at=after
+        )

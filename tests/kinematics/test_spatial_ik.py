@@ -14,6 +14,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from services.kinematics.spatial_ik import (
     DLSOptions,
+    SeedLibrary,
     SpatialIK,
     pose_error,
     pose_error_norms,
@@ -71,7 +72,9 @@ def test_fk_agrees_with_pybullet_to_1e9(name):
             reference = pose(rot, np.array(state[0]) - rot @ np.array(state[2]))
             for ours in (chain.fk(q), zchain.fk(q), ik.fk(q), zchain.fk(torch.tensor(q)).numpy()):
                 worst = max(worst, float(np.abs(ours - reference).max()))
-            worst_single = max(worst_single, float(np.abs(chain.fk(q)[:3, 3] - np.array(state[4])).max()))
+            worst_single = max(
+                worst_single, float(np.abs(chain.fk(q)[:3, 3] - np.array(state[4])).max())
+            )
         assert worst < 1e-9
         # the note in urdf.py: index 4 is PyBullet's single-precision composition
         assert 1e-9 < worst_single < 1e-6
@@ -100,7 +103,12 @@ def test_zform_matches_reference_fk_and_jacobian_batched(name):
 
 
 def test_rotation_log_gives_axis_times_angle():
-    for axis, angle in [([1, 0, 0], 0.3), ([0, 1, 1], 2.0), ([1, -2, 0.5], math.pi - 1e-3), ([0, 0, 1], 1e-9)]:
+    for axis, angle in [
+        ([1, 0, 0], 0.3),
+        ([0, 1, 1], 2.0),
+        ([1, -2, 0.5], math.pi - 1e-3),
+        ([0, 0, 1], 1e-9),
+    ]:
         a = np.asarray(axis, float) / np.linalg.norm(axis)
         assert np.allclose(rotation_log(axis_angle(a, angle)), a * angle, atol=1e-9)
     # at π the sign of the axis is arbitrary; the angle is not
@@ -116,7 +124,9 @@ def test_pose_error_is_world_frame_translation_and_rotation_vector():
     target = pose(delta @ rot, [0.31, -0.2, 0.47])
     e = pose_error(target, current)
     assert np.allclose(e[:3], [0.01, 0.0, -0.03], atol=1e-15)
-    assert np.allclose(e[3:], np.array([0.3, 0.4, -0.5]) / np.linalg.norm([0.3, 0.4, -0.5]) * 0.25, atol=1e-12)
+    assert np.allclose(
+        e[3:], np.array([0.3, 0.4, -0.5]) / np.linalg.norm([0.3, 0.4, -0.5]) * 0.25, atol=1e-12
+    )
     p, r = pose_error_norms(np.stack([target, current]), current)
     assert np.allclose(p, [math.hypot(0.01, 0.03), 0.0]) and np.allclose(r, [0.25, 0.0], atol=1e-12)
 
@@ -130,16 +140,22 @@ def test_scalar_error_matches_vectorised(solver):
         e, ep, er = solver._error(flat, solver._fk(*qi))
         ref = pose_error(t, chain.fk(qi))
         assert np.allclose(e, ref, atol=1e-12)
-        assert abs(ep - np.linalg.norm(ref[:3])) < 1e-12 and abs(er - np.linalg.norm(ref[3:])) < 1e-12
+        assert (
+            abs(ep - np.linalg.norm(ref[:3])) < 1e-12 and abs(er - np.linalg.norm(ref[3:])) < 1e-12
+        )
 
 
 # ---------------------------------------------------------------------------- solving
 
 
 def _check(chain, targets, q, ok, tol=1e-5):
-    assert np.all(q >= chain.lower) and np.all(q <= chain.upper), "a solution leaves the joint limits"
+    assert np.all(q >= chain.lower) and np.all(q <= chain.upper), (
+        "a solution leaves the joint limits"
+    )
     p, r = pose_error_norms(targets[ok], chain.fk(q[ok]))
-    assert p.max() <= tol * 1.0001 and r.max() <= tol * 1.0001, "ok is claimed for a pose off by more than tol"
+    assert p.max() <= tol * 1.0001 and r.max() <= tol * 1.0001, (
+        "ok is claimed for a pose off by more than tol"
+    )
 
 
 def test_dls_converges_within_limits_single_pose(solver):
@@ -166,7 +182,9 @@ def test_dls_converges_within_limits_batch(solver):
     assert result.solve_rate >= 0.99
     _check(chain, targets, result.q, result.ok)
     p, r = pose_error_norms(targets, chain.fk(result.q))
-    assert np.allclose(result.position_error, p, atol=1e-12) and np.allclose(result.orientation_error, r, atol=1e-12)
+    assert np.allclose(result.position_error, p, atol=1e-12) and np.allclose(
+        result.orientation_error, r, atol=1e-12
+    )
 
 
 def test_unreachable_pose_fails_inside_limits(solver):
@@ -236,3 +254,93 @@ def test_bad_input_names_the_field(solver):
         solver.solve_batch(np.broadcast_to(np.eye(4), (2, 4, 4)), np.zeros((3, 1, solver.dof)))
     with pytest.raises(ValueError, match="tol_position"):
         DLSOptions(tol_position=0.0)
+
+
+def test_seed_library_returns_the_nearest_configurations_first():
+    chain = bundled_chain("franka_panda")
+    ik = SpatialIK(chain)
+    library = SeedLibrary(ik, size=2000, seed=3)
+    target = chain.fk(library.q[17])
+    near = library.nearest(target[None], 3)
+    assert near.shape == (1, 3, chain.dof) and np.array_equal(near[0, 0], library.q[17])
+    p, r = pose_error_norms(target, chain.fk(near[0]))
+    cost = p**2 + 2 * 0.5 * (2 - 2 * np.cos(r))  # |Δp|² + ½|ΔR|²_F, the library's metric
+    assert np.all(np.diff(cost) >= -1e-12)
+    assert np.all(chain.within_limits(library.q))
+    # its default stream is not the one evaluations draw their targets from first
+    default = SeedLibrary(ik, size=50)
+    assert not np.allclose(
+        default.q[0], np.random.default_rng(0).uniform(chain.lower, chain.upper, chain.dof)
+    )
+
+
+def test_more_seeds_are_asked_once_for_the_unsolved_poses_only():
+    chain = bundled_chain("kuka_iiwa")
+    ik = SpatialIK(
+        chain, DLSOptions(max_iterations=1)
+    )  # an attempt that cannot converge unless it starts there
+    ik.restart_options = ik.options
+    rng = np.random.default_rng(9)
+    q_true = rng.uniform(chain.lower, chain.upper, (6, chain.dof))
+    targets = chain.fk(q_true)
+    seeds = rng.uniform(chain.lower, chain.upper, (6, 2, chain.dof))
+    seeds[:3, 0] = q_true[:3]  # the first three are solved by their first seed
+    calls = []
+
+    def more(indices):
+        calls.append(indices.copy())
+        return q_true[indices][:, None, :]
+
+    result = ik.solve_batch(targets, seeds, restarts=0, rng=rng, more_seeds=more, more_seeds_at=1)
+    assert result.ok.all()
+    assert len(calls) == 1 and list(calls[0]) == [3, 4, 5]
+    assert list(result.attempts) == [
+        1,
+        1,
+        1,
+        2,
+        2,
+        2,
+    ]  # the library seed came before the second seed
+
+
+def test_zform_and_generated_code_handle_any_axis_and_prismatic_joints(tmp_path):
+    """The bundled arms turn about z only; a chain with x, −y, −z, oblique and prismatic axes and
+    rpy offsets must come out the same from the z-form and the generated single-pose code."""
+    joints = [
+        ("revolute", "1 0 0", "0.1 0 0.2", "0.3 -0.2 0.1"),
+        ("revolute", "0 -1 0", "0 0.15 0", "1.5707963267949 0 0"),
+        ("prismatic", "0 0 1", "0.05 0 0.1", "0 0 0"),
+        ("revolute", "0 0 -1", "0 0 0.3", "0 3.14159265358979 0"),
+        ("revolute", "0.3 0.4 0.5", "0.1 0.1 0.1", "0.2 0.1 -0.4"),
+    ]
+    parts = ['<robot name="odd"><link name="l0"/>']
+    for i, (kind, axis, xyz, rpy) in enumerate(joints):
+        parts.append(f'<link name="l{i + 1}"/>')
+        parts.append(
+            f'<joint name="j{i}" type="{kind}"><parent link="l{i}"/><child link="l{i + 1}"/>'
+            f'<origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="{axis}"/><limit lower="-1" upper="1"/></joint>'
+        )
+    parts.append(
+        '<link name="tip"/><joint name="fixed_tip" type="fixed"><parent link="l5"/><child link="tip"/>'
+        '<origin xyz="0 0 0.12" rpy="0.1 0.2 0.3"/></joint></robot>'
+    )
+    path = tmp_path / "odd.urdf"
+    path.write_text("".join(parts))
+    from services.kinematics.urdf import load_chain
+
+    chain = load_chain(path, "tip")
+    z = chain.zform()
+    ik = SpatialIK(chain)
+    q = np.random.default_rng(14).uniform(chain.lower, chain.upper, (20, chain.dof))
+    assert np.abs(z.fk(q) - chain.fk(q)).max() < 1e-13
+    assert np.abs(z.jacobian(q) - chain.jacobian(q)).max() < 1e-13
+    for qi in q[:5]:
+        assert np.abs(ik.fk(qi) - chain.fk(qi)).max() < 1e-13
+        _, jac = ik._fk_jac(*qi)
+        assert np.abs(np.reshape(jac, (6, chain.dof)) - chain.jacobian(qi)).max() < 1e-13
+    # and it solves: a 5-joint chain reaches the position of reachable poses
+    pos_ik = SpatialIK(chain, DLSOptions(position_only=True))
+    rng = np.random.default_rng(15)
+    targets = chain.fk(rng.uniform(chain.lower, chain.upper, (20, chain.dof)))
+    assert np.mean([pos_ik.solve(t, [chain.mid_pose()], rng=rng).ok for t in targets]) >= 0.95

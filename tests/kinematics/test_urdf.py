@@ -43,7 +43,7 @@ def test_fk_agrees_with_pybullet(arm):
         state = bc.getLinkState(body, link_index[chain.tip], computeForwardKinematics=True)
         pose = chain.fk(q)
         rot = np.array(bc.getMatrixFromQuaternion(state[5])).reshape(3, 3)
-        # getLinkState passes link frames through single precision: ~1e-7 is its resolution.
+        # getLinkState's worldLinkFrame (index 4) passes through single precision: ~1e-7 is its resolution.
         assert np.abs(pose[:3, 3] - np.array(state[4])).max() < 1e-6
         assert np.abs(pose[:3, :3] - rot).max() < 1e-6
 

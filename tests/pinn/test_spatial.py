@@ -36,7 +36,9 @@ def test_training_steps_lower_the_physics_loss(iiwa):
     """Autograd runs through the chain's FK: a few Adam steps on fixed poses lower the loss."""
     torch.manual_seed(1)
     model = SpatialPinn(iiwa, hidden=32, layers=2, heads=2)
-    _, pos, rot = sample_poses(model.zchain, iiwa.lower, iiwa.upper, 256, torch.Generator().manual_seed(2))
+    _, pos, rot = sample_poses(
+        model.zchain, iiwa.lower, iiwa.upper, 256, torch.Generator().manual_seed(2)
+    )
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
 
     def loss():
@@ -74,7 +76,9 @@ def test_outputs_stay_inside_joint_limits_and_numpy_matches_torch(iiwa, small_mo
 
 
 def test_train_spatial_runs_and_reports_raw_error(iiwa):
-    cfg = SpatialTrainConfig(arm="kuka_iiwa", hidden=32, layers=2, heads=2, steps=30, batch=128, seed=3)
+    cfg = SpatialTrainConfig(
+        arm="kuka_iiwa", hidden=32, layers=2, heads=2, steps=30, batch=128, seed=3
+    )
     result = train_spatial(cfg)
     m = result.metrics
     assert m["steps"] == 30 and len(result.loss_history) == 30
@@ -91,10 +95,20 @@ def test_position_only_model_takes_positions(iiwa):
     q, score = model(torch.zeros(4, 3))
     assert q.shape == (4, 2, 7) and score.shape == (4, 2)
     assert model.numpy_seeder()(np.eye(4))[0].shape == (2, 7)
+    solver = SpatialSolver(model, library_size=500)
+    rng = np.random.default_rng(10)
+    targets = iiwa.fk(rng.uniform(iiwa.lower, iiwa.upper, (10, 7)))
+    single = [solver.solve(t, rng=rng) for t in targets]
+    batch = solver.solve_batch(targets, rng=rng)
+    assert all(s.ok for s in single) and batch.ok.all()
+    p, _ = pose_error_norms(targets, iiwa.fk(batch.q))
+    assert p.max() <= 1e-5
 
 
 def test_save_load_round_trip_and_tampering(tmp_path, iiwa, small_model):
-    folder = save_spatial(small_model, tmp_path / "m", SpatialTrainConfig(hidden=32, layers=2, heads=3), {"x": 1.0})
+    folder = save_spatial(
+        small_model, tmp_path / "m", SpatialTrainConfig(hidden=32, layers=2, heads=3), {"x": 1.0}
+    )
     loaded, meta = load_spatial(folder)
     assert meta["chain"]["name"] == "kuka_iiwa" and meta["metrics"] == {"x": 1.0}
     targets = iiwa.fk(np.random.default_rng(6).uniform(iiwa.lower, iiwa.upper, (5, 7)))
@@ -138,6 +152,15 @@ def test_hybrid_solve_refines_network_seeds_within_limits(iiwa, small_model):
     assert p.max() <= 1e-5 and r.max() <= 1e-5
     batch = solver.solve_batch(targets, rng=rng)
     assert batch.solve_rate >= 0.95 and np.all(batch.position_error[batch.ok] <= 1e-5)
+    # the untrained network's first seed rarely converges: the library's nearest-pose seeds,
+    # tried next, solve most poses at once
+    assert (
+        set(batch.stats["solved_by_round"]) >= {"seed0"}
+        and sum(batch.stats["solved_by_round"].values()) == batch.ok.sum()
+    )
+    no_library = SpatialSolver(small_model, library_size=0)
+    assert no_library.library is None
+    assert no_library.solve(targets[0], mid, rng=rng).ok
 
 
 def test_current_pose_first_when_it_already_reaches_the_target(iiwa, small_model):
@@ -152,6 +175,12 @@ def test_current_pose_first_when_it_already_reaches_the_target(iiwa, small_model
     assert s.ok and s.attempts == 1 and np.linalg.norm(s.q - q_now) < 0.05
     far = solver.candidates(iiwa.fk(-q_now), q_now)
     # its error exceeds the network's prediction: tried after every head
-    assert len(far) == small_model.n_heads + 1 and np.allclose(far[-1], q_now) and not np.allclose(far[0], q_now)
-    batch = solver.solve_batch(np.stack([target, iiwa.fk(-q_now)]), q_now, restarts=4, rng=np.random.default_rng(0))
+    assert (
+        len(far) == small_model.n_heads + 1
+        and np.allclose(far[-1], q_now)
+        and not np.allclose(far[0], q_now)
+    )
+    batch = solver.solve_batch(
+        np.stack([target, iiwa.fk(-q_now)]), q_now, restarts=4, rng=np.random.default_rng(0)
+    )
     assert batch.ok[0] and batch.attempts[0] == 1 and np.linalg.norm(batch.q[0] - q_now) < 0.05

@@ -1,0 +1,274 @@
+"""Soak: the embedded stack under sustained load.
+
+    python -m bench.soak [--seconds 60] [--http-seconds 30] [--clients 50] [--rate 1000]
+
+Runs the embedded stack (router + four services as processes, free loopback ports, a fresh data
+dir) and, with an object in the camera's view so that the closed loop runs the whole time:
+
+1. IK queries over Zenoh (`PINN_IK`) from this process at `--rate` Hz for `--seconds`: round-trip
+   p50/p99, errors, the rate achieved (a query is sent when its slot is due; a late one is not
+   made up for, so the achieved rate says whether 1 kHz held);
+2. `--clients` concurrent HTTP clients on `POST /infer` for `--http-seconds`: request count,
+   error count (non-200 or transport error), p50/p99; and the loop's per-stage latency from
+   `GET /robots/arm0/latency` read after that load;
+3. that every service is still alive, with the same pid, at the end.
+
+Writes `bench/results/soak.json` and `bench/results/soak.md`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import socket
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.common import keys
+from services.common.bus import open_session
+from services.common.messages import SceneObject, SceneState
+from services.common.settings import ServiceSettings
+from services.kinematics.planar2r import Planar2R
+from services.orchestrator.stack import EmbeddedStack
+
+RESULTS = Path(__file__).resolve().parent / "results"
+ARM = Planar2R()
+STACK_ENV = {"PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60", "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500", "PINNBOT_PINN_TRAIN_NICE": "0"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _pcts(samples_ms: list[float]) -> dict[str, float | int | None]:
+    if not samples_ms:
+        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
+    a = np.asarray(samples_ms)
+    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "count": int(a.size)}
+
+
+def _ask(session, key: str, body: dict, timeout: float = 5.0) -> bytes:
+    for reply in session.get(key, payload=json.dumps(body).encode(), timeout=timeout):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+        raise RuntimeError(f"{key}: {reply.err.payload.to_bytes()!r}")
+    raise RuntimeError(f"no reply on {key}")
+
+
+def place_in_view(session, relative=(0.06, 0.04)) -> SceneObject:
+    scene = SceneState.model_validate_json(_ask(session, keys.scene("arm0", "state"), {}))
+    world = ARM.camera_to_world(np.asarray(relative), np.asarray(scene.joint_positions))
+    return SceneObject.model_validate_json(_ask(session, keys.scene("arm0", "place"), {"position": world.tolist()}))
+
+
+def soak_ik(session, seconds: float, rate_hz: float) -> dict:
+    """IK queries at `rate_hz` for `seconds`, one at a time (each one's slot is 1/rate)."""
+    rng = np.random.default_rng(0)
+    period = 1.0 / rate_hz
+    rtts: list[float] = []
+    errors = 0
+    start = time.perf_counter()
+    next_t = start
+    end = start + seconds
+    while True:
+        now = time.perf_counter()
+        if now >= end:
+            break
+        if now < next_t:
+            time.sleep(max(0.0, next_t - now - 0.0002))
+            while time.perf_counter() < next_t:
+                pass
+        # A slot that passed while the previous query was out is skipped, not made up for.
+        next_t = max(next_t + period, time.perf_counter() - period)
+        target = [float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.1, 0.5))]
+        payload = json.dumps({"robot": "arm0", "targets": [target]}).encode()
+        t0 = time.perf_counter()
+        ok = False
+        try:
+            for reply in session.get(keys.PINN_IK, payload=payload, timeout=1.0):
+                ok = reply.ok is not None and json.loads(reply.ok.payload.to_bytes()).get("ok") is True
+        except Exception:  # noqa: BLE001 - counted
+            ok = False
+        if ok:
+            rtts.append((time.perf_counter() - t0) * 1e3)
+        else:
+            errors += 1
+    elapsed = time.perf_counter() - start
+    return {"seconds": elapsed, "target_rate_hz": rate_hz, "achieved_rate_hz": (len(rtts) + errors) / elapsed, "errors": errors, **_pcts(rtts)}
+
+
+def soak_http(base_url: str, seconds: float, clients: int) -> dict:
+    import httpx
+
+    lock = threading.Lock()
+    latencies: list[float] = []
+    errors: dict[str, int] = {}
+    stop_at = time.perf_counter() + seconds
+
+    def worker(i: int) -> None:
+        rng = np.random.default_rng(i)
+        with httpx.Client(base_url=base_url, timeout=10.0) as client:
+            while time.perf_counter() < stop_at:
+                body = {"target": [float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.1, 0.5))]}
+                t0 = time.perf_counter()
+                try:
+                    r = client.post("/infer", json=body)
+                    err = None if r.status_code == 200 else f"http {r.status_code}"
+                except httpx.HTTPError as exc:
+                    err = type(exc).__name__
+                dt = (time.perf_counter() - t0) * 1e3
+                with lock:
+                    if err is None:
+                        latencies.append(dt)
+                    else:
+                        errors[err] = errors.get(err, 0) + 1
+
+    threads = [threading.Thread(target=worker, args=(i,), daemon=True) for i in range(clients)]
+    t_start = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(seconds + 30)
+    elapsed = time.perf_counter() - t_start
+    n = len(latencies) + sum(errors.values())
+    return {
+        "seconds": elapsed,
+        "clients": clients,
+        "requests": n,
+        "throughput_rps": n / elapsed,
+        "errors": sum(errors.values()),
+        "error_kinds": errors,
+        **_pcts(latencies),
+    }
+
+
+class TargetLatency:
+    """Image stamp → joint target received by this process (ms), for targets seen while recording.
+
+    Independent of the gateway's ring of recent samples, so that it covers the load phase only;
+    it includes one more transport hop (orchestrator → here) than the gateway's end_to_end."""
+
+    def __init__(self, session) -> None:
+        self.samples: list[float] = []
+        self.recording = False
+        self._sub = session.declare_subscriber(keys.joint_targets("arm0"), self._on)
+
+    def _on(self, sample) -> None:
+        if not self.recording:
+            return
+        received = time.time()
+        try:
+            image_stamp = float(json.loads(sample.payload.to_bytes()).get("image_stamp", 0.0))
+        except (ValueError, TypeError, AttributeError):
+            return
+        if image_stamp > 0:
+            self.samples.append((received - image_stamp) * 1e3)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def loop_latency(base_url: str) -> dict:
+    import httpx
+
+    r = httpx.get(f"{base_url}/robots/arm0/latency", timeout=10)
+    r.raise_for_status()
+    return r.json().get("stages", {})
+
+
+def write_markdown(result: dict, path: Path) -> None:
+    ik, http, loop = result["ik"], result["http"], result["loop_latency_under_http_load"]
+
+    def f(v) -> str:
+        return "n/a" if v is None else f"{v:.2f}"
+
+    lines = [
+        "# Soak",
+        "",
+        f"{result['machine']}; {result['date']}",
+        "",
+        f"## IK over Zenoh at {ik['target_rate_hz']:.0f} Hz for {ik['seconds']:.0f} s",
+        "",
+        "| achieved rate (Hz) | queries | errors | p50 (ms) | p99 (ms) | max (ms) |",
+        "|---|---|---|---|---|---|",
+        f"| {ik['achieved_rate_hz']:.0f} | {ik['count'] + ik['errors']} | {ik['errors']} | {f(ik['p50_ms'])} | {f(ik['p99_ms'])} | {f(ik['max_ms'])} |",
+        "",
+        f"## POST /infer, {http['clients']} concurrent clients for {http['seconds']:.0f} s",
+        "",
+        "| requests | req/s | errors | p50 (ms) | p99 (ms) | max (ms) |",
+        "|---|---|---|---|---|---|",
+        f"| {http['requests']} | {http['throughput_rps']:.0f} | {http['errors']} | {f(http['p50_ms'])} | {f(http['p99_ms'])} | {f(http['max_ms'])} |",
+        "",
+        "The loop during that load, image stamp → joint target received by the soak process "
+        f"(one hop more than the gateway's end_to_end): p50 {f(http['loop_end_to_end_observed']['p50_ms'])} ms, "
+        f"p99 {f(http['loop_end_to_end_observed']['p99_ms'])} ms over {http['loop_end_to_end_observed']['count']} targets.",
+        "",
+        "## The loop's latency read after that load (GET /robots/arm0/latency)",
+        "",
+        "The gateway keeps a ring of the most recent samples per stage, so these span the IK phase too.",
+        "",
+        "| stage | p50 (ms) | p99 (ms) | count |",
+        "|---|---|---|---|",
+        *[f"| {stage} | {f(s.get('p50'))} | {f(s.get('p99'))} | {s.get('count')} |" for stage, s in loop.items()],
+        "",
+        f"Services alive with unchanged pids at the end: {result['services_survived']}",
+        "",
+    ]
+    path.write_text("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="duration of the IK soak (s)")
+    parser.add_argument("--rate", type=float, default=1000.0, help="IK query rate (Hz)")
+    parser.add_argument("--http-seconds", type=float, default=30.0, help="duration of the HTTP soak (s)")
+    parser.add_argument("--clients", type=int, default=50, help="concurrent HTTP clients on /infer")
+    parser.add_argument("--json", type=Path, default=RESULTS / "soak.json")
+    args = parser.parse_args(argv)
+
+    with tempfile.TemporaryDirectory(prefix="pinnbot-soak-") as tmp:
+        root = Path(tmp)
+        with EmbeddedStack(router_port=_free_port(), http_port=_free_port(), data_dir=root / "data", log_dir=root / "logs", env=STACK_ENV) as stack:
+            stack.wait_ready(timeout=240)
+            pids = dict(stack.pids)
+            with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
+                place_in_view(session)  # the loop runs during both phases
+                print(f"IK over Zenoh at {args.rate:.0f} Hz for {args.seconds:.0f} s ...", flush=True)
+                ik = soak_ik(session, args.seconds, args.rate)
+                print(json.dumps(ik), flush=True)
+                print(f"{args.clients} HTTP clients on /infer for {args.http_seconds:.0f} s ...", flush=True)
+                targets = TargetLatency(session)
+                targets.recording = True
+                http = soak_http(stack.base_url, args.http_seconds, args.clients)
+                targets.recording = False
+                targets.close()
+                http["loop_end_to_end_observed"] = _pcts(targets.samples)
+                print(json.dumps(http), flush=True)
+                loop = loop_latency(stack.base_url)
+                print(json.dumps({"loop": loop}), flush=True)
+            survived = dict(stack.pids) == pids
+    result = {
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
+        "ik": ik,
+        "http": http,
+        "loop_latency_under_http_load": loop,
+        "services_survived": survived,
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(result, indent=2))
+    write_markdown(result, args.json.with_suffix(".md"))
+    print(f"wrote {args.json} and {args.json.with_suffix('.md')}")
+    return 0 if survived else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,387 @@
+"""Fault suite, first slice: the real embedded stack (router + four services as processes on free
+loopback ports, a tmp data dir), one stack for the module.
+
+- SIGKILL of each service while the loop tracks an object, then a restart of that service alone:
+  /readyz names it while it is gone, the loop reaches a newly placed object again within a bound
+  (the measured recovery time is printed), and no other process was restarted.
+- SIGKILL and restart of the router: every service reconnects by itself.
+- Hostile payloads on every subscribed key and queryable: every service lives, the drop counters
+  rise, and the loop still reaches an object.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import threading
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from services.common import keys
+from services.common.bus import open_session
+from services.common.messages import CameraIntrinsics, ImageHeader, JointState, SceneObject, SceneState, ServiceStats
+from services.common.settings import ServiceSettings
+from services.kinematics.planar2r import Planar2R
+from services.orchestrator.stack import EmbeddedStack
+from tests.conftest import free_port, wait_until
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
+
+ARM = Planar2R()
+REACH_TOL_M = 0.002
+MID_REACH_M = 0.65
+RECOVERY_GOAL_S = 5.0
+RECOVERY_BOUND_S = 45.0
+"""Generous: pinn's restart imports torch and loads the model on a loaded 2-core box."""
+STACK_ENV = {
+    "PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60",
+    "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500",
+    "PINNBOT_PINN_TRAIN_NICE": "0",
+    "PINNBOT_ORCHESTRATOR_READY_DEBOUNCE_S": "0.5",
+}
+RECOVERY: dict[str, float] = {}
+TINY_JOB = {"dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}, "epochs": 40, "hidden": 16, "layers": 2, "deploy": False}
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    # Reuse a registry trained by an earlier module of the session when there is one (read only).
+    seed = tmp_path_factory.getbasetemp() / "pinn-registry-seed"
+    root = tmp_path_factory.mktemp("faults")
+    data = root / "data"
+    if (seed / "deployments.json").exists():
+        shutil.copytree(seed, data / "models")
+    s = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=root / "logs", env=STACK_ENV)
+    try:
+        s.start()
+        s.wait_ready(timeout=180)
+        yield s
+    finally:
+        s.stop()
+        if RECOVERY:
+            print("\nrecovery times (restart → reach within 2 mm):", {k: round(v, 2) for k, v in RECOVERY.items()})
+
+
+@pytest.fixture(scope="module")
+def bus(stack):
+    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
+        yield session
+
+
+@pytest.fixture(scope="module")
+def api(stack):
+    with httpx.Client(base_url=stack.base_url, timeout=10) as client:
+        wait_until(lambda: _status(client, "/readyz") == 200, timeout=60, interval=0.2, what="/readyz 200")
+        yield client
+
+
+class JointStates:
+    """The newest joint states of arm0 (survives restarts of sim_robot: a subscriber, not a link)."""
+
+    def __init__(self, session) -> None:
+        self.latest: JointState | None = None
+        self.history: list[JointState] = []
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(keys.joint_states("arm0"), self._on)
+
+    def _on(self, sample) -> None:
+        try:
+            state = JointState.model_validate_json(sample.payload.to_bytes())
+        except ValueError:
+            return  # our own hostile test payloads never go here, but be safe
+        with self._lock:
+            self.latest = state
+            self.history.append(state)
+            del self.history[:-3000]
+
+    def since(self, t: float) -> list[JointState]:
+        with self._lock:
+            return [s for s in self.history if s.stamp >= t]
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+@pytest.fixture(scope="module")
+def states(bus):
+    js = JointStates(bus)
+    wait_until(lambda: js.latest, timeout=15, what="joint states")
+    yield js
+    js.close()
+
+
+def _status(client: httpx.Client, path: str) -> int:
+    try:
+        return client.get(path).status_code
+    except httpx.HTTPError:
+        return 0
+
+
+def _readyz(client: httpx.Client) -> tuple[int, list[str]]:
+    try:
+        r = client.get("/readyz")
+        return r.status_code, r.json().get("missing", [])
+    except (httpx.HTTPError, ValueError):
+        return 0, []
+
+
+def ask(bus, key: str, body: dict | None = None, timeout: float = 5.0) -> bytes:
+    for reply in bus.get(key, payload=json.dumps(body or {}).encode(), timeout=timeout):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+        raise AssertionError(f"{key}: {reply.err.payload.to_bytes()!r}")
+    raise AssertionError(f"no reply on {key}")
+
+
+def try_ask(bus, key: str, body: dict | None = None, timeout: float = 2.0) -> bytes | None:
+    try:
+        return ask(bus, key, body, timeout)
+    except Exception:  # noqa: BLE001 - not there (yet): the caller polls
+        return None
+
+
+def stats(bus, service: str) -> ServiceStats:
+    return ServiceStats.model_validate_json(ask(bus, keys.stats(service, "0")))
+
+
+def alive_services(bus) -> set[str]:
+    return {str(r.ok.key_expr).split("/")[2] for r in bus.liveliness().get(keys.alive(), timeout=2) if r.ok}
+
+
+def ee_error(state: JointState | None, target) -> float:
+    if state is None:
+        return math.inf
+    return float(np.linalg.norm(ARM.fk(np.asarray(state.position)) - np.asarray(target)))
+
+
+def place_in_view(bus, relative=(0.06, 0.04), timeout: float = 2.0) -> SceneObject | None:
+    """An object at `relative` (camera frame) from the arm's current pose; None if sim is not there."""
+    raw = try_ask(bus, keys.scene("arm0", "state"), timeout=timeout)
+    if raw is None:
+        return None
+    scene = SceneState.model_validate_json(raw)
+    for o in scene.objects:  # one object in view at a time
+        try_ask(bus, keys.scene("arm0", "remove"), {"object_id": o.object_id})
+    # Of the four mirror images of `relative`, the one nearest mid-reach: placements relative to
+    # the current pose would otherwise walk the arm out to the edge of its workspace (0.9 m).
+    q = np.asarray(scene.joint_positions)
+    x, y = relative
+    candidates = [ARM.camera_to_world(np.asarray(c), q) for c in ((x, y), (-x, y), (x, -y), (-x, -y))]
+    world = min(candidates, key=lambda w: abs(float(np.linalg.norm(w)) - MID_REACH_M))
+    raw = try_ask(bus, keys.scene("arm0", "place"), {"position": world.tolist()}, timeout=timeout)
+    return None if raw is None else SceneObject.model_validate_json(raw)
+
+
+def remove(bus, obj: SceneObject | None) -> None:
+    if obj is not None:
+        try_ask(bus, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
+
+
+def reach_new_object(bus, states, relative, timeout: float, what: str) -> SceneObject:
+    """Place an object in view (retrying until sim answers) and wait until the arm is on it."""
+    deadline = time.monotonic() + timeout
+    obj = wait_until(lambda: place_in_view(bus, relative), timeout=timeout, interval=0.2, what=f"placing an object ({what})")
+    remaining = max(1.0, deadline - time.monotonic())
+    wait_until(lambda: ee_error(states.latest, obj.position) < REACH_TOL_M, timeout=remaining, interval=0.02, what=f"reach within 2 mm ({what})")
+    return obj
+
+
+# ---------------------------------------------------------------- 1: SIGKILL of each service
+
+
+@pytest.mark.parametrize("name", ["perception", "pinn", "sim_robot", "orchestrator"])
+def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, states, name):
+    obj = reach_new_object(bus, states, (0.06, 0.04), timeout=20, what="before the kill")
+    remove(bus, obj)
+    others_before = {n: pid for n, pid in stack.pids.items() if n != name}
+    jobs_before = None
+    if name == "orchestrator":
+        # A job in the store, so that "the job list is intact" has something to lose.
+        submitted = api.post("/train", json=TINY_JOB)
+        assert submitted.status_code == 202, submitted.text
+        jobs_before = api.get("/train").json()["jobs"]
+        assert submitted.json()["job_id"] in [j["job_id"] for j in jobs_before]
+
+    # While it tracks an object: SIGKILL.
+    tracking = place_in_view(bus, (0.05, -0.03))
+    assert tracking is not None
+    start_error = ee_error(states.latest, tracking.position)
+    wait_until(lambda: ee_error(states.latest, tracking.position) < 0.8 * start_error, timeout=10, what="the arm moving to the object")
+    stack.kill(name, signal.SIGKILL)
+    wait_until(lambda: not stack.alive(name), timeout=10, what=f"{name} to die")
+    assert stack.returncode(name) == -signal.SIGKILL
+
+    if name != "orchestrator":
+        status, missing = wait_until(
+            lambda: (r := _readyz(api))[0] == 503 and any(name in m for m in r[1]) and r,
+            timeout=20,
+            interval=0.1,
+            what=f"/readyz 503 naming {name}",
+        )
+        assert status == 503 and any(name in m for m in missing), missing
+    else:
+        wait_until(lambda: _status(api, "/healthz") == 0, timeout=10, what="the gateway to be gone")
+    remove(bus, tracking)
+
+    t_restart = time.monotonic()
+    stack.restart(name)
+    obj = reach_new_object(bus, states, (-0.05, 0.05), timeout=RECOVERY_BOUND_S + 15, what=f"after restarting {name}")
+    recovery_s = time.monotonic() - t_restart
+    RECOVERY[name] = recovery_s
+    print(f"\n{name}: restart → reach {recovery_s:.2f} s (goal {RECOVERY_GOAL_S} s)")
+    remove(bus, obj)
+    assert recovery_s < RECOVERY_BOUND_S
+
+    # Ready again, and nobody else was restarted.
+    wait_until(lambda: _readyz(api)[0] == 200, timeout=30, interval=0.2, what=f"/readyz 200 after restarting {name}")
+    assert {n: pid for n, pid in stack.pids.items() if n != name} == others_before
+    assert alive_services(bus) >= set(keys.SERVICES)
+    if name == "orchestrator":
+        jobs_after = api.get("/train").json()["jobs"]
+        assert [j["job_id"] for j in jobs_after] == [j["job_id"] for j in jobs_before]
+
+
+# ---------------------------------------------------------------- 2: the router
+
+
+@pytest.fixture(scope="module")
+def peer_states(stack):
+    """Joint states seen by a peer session: it talks to sim_robot directly once the router has
+    introduced them, so it still hears the sim while the router is down."""
+    settings = ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
+    with open_session(settings) as session:
+        js = JointStates(session)
+        wait_until(lambda: js.latest, timeout=15, what="joint states (peer)")
+        yield js
+        js.close()
+
+
+def test_a_router_restart_is_survived_by_every_service(stack, bus, api, states, peer_states):
+    tracked = reach_new_object(bus, states, (0.06, 0.04), timeout=20, what="before the router kill")
+    services_before = {n: pid for n, pid in stack.pids.items() if n != "router"}
+    stack.kill("router", signal.SIGKILL)
+    wait_until(lambda: not stack.alive("router"), timeout=10, what="the router to die")
+    t_down = time.time()
+    time.sleep(1.5)  # the router stays down for a while (the fault itself, not a correctness wait)
+    # The services are peers that also talk directly: none of them may die of a missing router.
+    assert all(stack.alive(n) for n in services_before), stack.logs()
+    t_restart = time.monotonic()
+    t_restart_wall = time.time()
+    stack.restart("router")
+    wait_until(lambda: _readyz(api)[0] == 200, timeout=40, interval=0.2, what="/readyz 200 after the router restart")
+    wait_until(lambda: alive_services(bus) >= set(keys.SERVICES), timeout=30, interval=0.3, what="every liveliness token back")
+    remove(bus, tracked)
+    obj = reach_new_object(bus, states, (-0.04, -0.05), timeout=40, what="after the router restart")
+    recovery_s = time.monotonic() - t_restart
+    RECOVERY["router"] = recovery_s
+    remove(bus, obj)
+    # While the router was down the sim kept publishing (to the peer that knew it) and the arm
+    # stayed on the object it tracked: it did not run off toward a stale target.
+    seen_by_client = [s for s in states.since(t_down) if s.stamp < t_restart_wall]
+    seen_by_peer = [s for s in peer_states.since(t_down) if s.stamp < t_restart_wall]
+    worst_mm = max((ee_error(s, tracked.position) * 1e3 for s in seen_by_peer), default=math.nan)
+    print(
+        f"\nrouter: restart → reach {recovery_s:.2f} s; while down: client got {len(seen_by_client)} joint states, "
+        f"peer got {len(seen_by_peer)} ({sum(s.holding for s in seen_by_peer)} holding), worst distance to the tracked object {worst_mm:.2f} mm"
+    )
+    assert len(seen_by_peer) >= 50
+    assert worst_mm < 5.0
+    assert {n: pid for n, pid in stack.pids.items() if n != "router"} == services_before
+    # With nothing in view after the restart the watchdog holds the arm still.
+    held = wait_until(lambda: states.latest.holding and states.latest, timeout=10, what="the watchdog to hold")
+    time.sleep(0.3)
+    q = np.asarray(held.position)
+    assert max(float(np.max(np.abs(np.asarray(s.position) - q))) for s in states.since(held.stamp)) < 1e-3
+
+
+# ---------------------------------------------------------------- 3: hostile payloads
+
+HUGE_JSON = b'{"objects": "' + b"a" * 9_000_000 + b'", "targets": [[0.5, 0.3]]}'  # ~9 MB
+HOSTILE = [
+    os.urandom(256),
+    b"\xff\xfe\x00garbage",
+    b"",
+    b"null",
+    b"[]",
+    b'{"stamp": NaN, "position": [NaN, Infinity]}',
+    b'{"stamp": "soon", "position": "up", "objects": 7, "targets": {"a": 1}}',
+    b'{"targets": [[1e999, 0]], "robot": 5}',
+    HUGE_JSON,
+]
+
+
+EXPECTED_DROP_KINDS = {
+    "sim_robot": ("joint_targets", "scene_place", "scene_remove"),
+    "perception": ("camera_image",),
+    "pinn": ("ik", "jobs", "models"),
+    "orchestrator": ("detections",),
+}
+
+
+def test_hostile_payloads_on_every_key_are_dropped_and_counted(stack, bus, api, states):
+    assert len(HUGE_JSON) > 8_000_000
+    pids_before = dict(stack.pids)
+    before = {s: stats(bus, s).dropped for s in keys.SERVICES}
+    obj = place_in_view(bus, (0.05, 0.05))  # the loop is tracking while it is attacked
+    # A valid header for a 4×4 image: every hostile payload has the wrong size for it.
+    header = ImageHeader(
+        stamp=time.time(),
+        render_started=time.time(),
+        trace_id="hostile",
+        robot="arm0",
+        intrinsics=CameraIntrinsics(width=4, height_px=4, fx=100.0, fy=100.0, cx=2.0, cy=2.0, depth=0.3),
+        joint_position=[0.0, 0.0],
+    ).model_dump_json().encode()
+    queryables = [
+        keys.PINN_IK,
+        keys.scene("arm0", "place"),
+        keys.scene("arm0", "list"),
+        keys.scene("arm0", "state"),
+        keys.scene("arm0", "remove"),
+        keys.pinn_jobs("submit"),
+        keys.pinn_jobs("status"),
+        keys.pinn_jobs("cancel"),
+        keys.pinn_jobs("list"),
+        keys.pinn_models("deploy"),
+        keys.pinn_models("plot"),
+    ]
+    for payload in HOSTILE:
+        bus.put(keys.detections("arm0"), payload)
+        bus.put(keys.joint_targets("arm0"), payload)
+        bus.put(keys.camera_image("arm0"), payload)  # no attachment
+        bus.put(keys.camera_image("arm0"), payload, attachment=payload[:4096] or b"{")
+        bus.put(keys.camera_image("arm0"), payload, attachment=header)  # wrong size for the header
+        for key in queryables:
+            for reply in bus.get(key, payload=payload, timeout=5):
+                pass  # any answer (ok or err) is fine; not answering is not, see below
+    # Every service is alive and counted drops.
+    # Every service counted drops under the kind of each key it serves (some huge puts may be
+    # shed by the transport under congestion, so "rose", not "rose by exactly n").
+    for service, kinds in EXPECTED_DROP_KINDS.items():
+        for kind in kinds:
+            wait_until(
+                lambda: stats(bus, service).dropped.get(kind, 0) > before[service].get(kind, 0),
+                timeout=10,
+                interval=0.2,
+                what=f"{service} counting drops of {kind}",
+            )
+    print("\ndropped after the hostile payloads:", {s: stats(bus, s).dropped for s in keys.SERVICES})
+    assert all(stack.alive(n) for n in pids_before), stack.logs()
+    assert dict(stack.pids) == pids_before
+    assert alive_services(bus) >= set(keys.SERVICES)
+    # The queryables still answer a good request after the bad ones.
+    assert json.loads(ask(bus, keys.PINN_IK, {"targets": [[0.5, 0.3]]}))["ok"] is True
+    assert json.loads(ask(bus, keys.pinn_models("list"))).get("deployed", {}).get("arm0")
+    remove(bus, obj)
+    # And the loop still reaches an object.
+    obj = reach_new_object(bus, states, (-0.06, 0.03), timeout=20, what="after the hostile payloads")
+    remove(bus, obj)
+    assert _readyz(api)[0] == 200
+    metrics = api.get("/metrics")
+    assert metrics.status_code == 200 and "dropped" in metrics.text
