@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import threading
 import time
 
 import numpy as np
@@ -16,10 +15,11 @@ import pytest
 
 from services.common import keys
 from services.common.bus import open_session
-from services.common.messages import JointState, SceneObject, SceneState, ServiceStats
+from services.common.messages import JointState, SceneObject, SceneState
 from services.common.settings import ServiceSettings
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.stack import EmbeddedStack
+from tests.bus_helpers import JointStates, ask, stats
 from tests.conftest import free_port, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
@@ -55,48 +55,12 @@ def bus(stack):
         yield session
 
 
-class JointStates:
-    """The newest joint states of arm0."""
-
-    def __init__(self, session) -> None:
-        self.latest: JointState | None = None
-        self.history: list[JointState] = []
-        self._lock = threading.Lock()
-        self._sub = session.declare_subscriber(keys.joint_states("arm0"), self._on)
-
-    def _on(self, sample) -> None:
-        state = JointState.model_validate_json(sample.payload.to_bytes())
-        with self._lock:
-            self.latest = state
-            self.history.append(state)
-            del self.history[:-2000]
-
-    def since(self, t: float) -> list[JointState]:
-        with self._lock:
-            return [s for s in self.history if s.stamp >= t]
-
-    def close(self) -> None:
-        self._sub.undeclare()
-
-
 @pytest.fixture(scope="module")
 def states(bus):
     js = JointStates(bus)
     wait_until(lambda: js.latest, timeout=10, what="joint states")
     yield js
     js.close()
-
-
-def ask(bus, key: str, body: dict | None = None, timeout: float = 5.0) -> bytes:
-    for reply in bus.get(key, payload=json.dumps(body or {}).encode(), timeout=timeout):
-        if reply.ok is not None:
-            return reply.ok.payload.to_bytes()
-        raise AssertionError(f"{key}: {reply.err.payload.to_bytes()!r}")
-    raise AssertionError(f"no reply on {key}")
-
-
-def stats(bus, service: str) -> ServiceStats:
-    return ServiceStats.model_validate_json(ask(bus, keys.stats(service, "0")))
 
 
 def ee_error(state: JointState, target) -> float:

@@ -16,7 +16,6 @@ import math
 import os
 import shutil
 import signal
-import threading
 import time
 
 import httpx
@@ -25,10 +24,11 @@ import pytest
 
 from services.common import keys
 from services.common.bus import open_session
-from services.common.messages import CameraIntrinsics, ImageHeader, JointState, SceneObject, SceneState, ServiceStats
+from services.common.messages import CameraIntrinsics, ImageHeader, JointState, SceneObject, SceneState
 from services.common.settings import ServiceSettings
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.stack import EmbeddedStack
+from tests.bus_helpers import JointStates, ask, stats
 from tests.conftest import free_port, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
@@ -81,33 +81,6 @@ def api(stack):
         yield client
 
 
-class JointStates:
-    """The newest joint states of arm0 (survives restarts of sim_robot: a subscriber, not a link)."""
-
-    def __init__(self, session) -> None:
-        self.latest: JointState | None = None
-        self.history: list[JointState] = []
-        self._lock = threading.Lock()
-        self._sub = session.declare_subscriber(keys.joint_states("arm0"), self._on)
-
-    def _on(self, sample) -> None:
-        try:
-            state = JointState.model_validate_json(sample.payload.to_bytes())
-        except ValueError:
-            return  # our own hostile test payloads never go here, but be safe
-        with self._lock:
-            self.latest = state
-            self.history.append(state)
-            del self.history[:-3000]
-
-    def since(self, t: float) -> list[JointState]:
-        with self._lock:
-            return [s for s in self.history if s.stamp >= t]
-
-    def close(self) -> None:
-        self._sub.undeclare()
-
-
 @pytest.fixture(scope="module")
 def states(bus):
     js = JointStates(bus)
@@ -131,23 +104,11 @@ def _readyz(client: httpx.Client) -> tuple[int, list[str]]:
         return 0, []
 
 
-def ask(bus, key: str, body: dict | None = None, timeout: float = 5.0) -> bytes:
-    for reply in bus.get(key, payload=json.dumps(body or {}).encode(), timeout=timeout):
-        if reply.ok is not None:
-            return reply.ok.payload.to_bytes()
-        raise AssertionError(f"{key}: {reply.err.payload.to_bytes()!r}")
-    raise AssertionError(f"no reply on {key}")
-
-
 def try_ask(bus, key: str, body: dict | None = None, timeout: float = 2.0) -> bytes | None:
     try:
         return ask(bus, key, body, timeout)
     except Exception:  # noqa: BLE001 - not there (yet): the caller polls
         return None
-
-
-def stats(bus, service: str) -> ServiceStats:
-    return ServiceStats.model_validate_json(ask(bus, keys.stats(service, "0")))
 
 
 def alive_services(bus) -> set[str]:
