@@ -131,3 +131,24 @@ def processes(tmp_path: Path) -> Iterator[callable]:
     finally:
         for p in reversed(started):
             p.stop()
+
+
+# ---------------------------------------------------------------- a module's embedded stack
+
+
+@pytest.fixture(scope="module")
+def bus(stack):
+    """A client session on the router of the module's `stack` fixture (an EmbeddedStack)."""
+    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
+        yield session
+
+
+@pytest.fixture(scope="module")
+def states(bus):
+    """Every JointState the stack's sim publishes (`tests.bus_helpers.JointStates`)."""
+    from tests.bus_helpers import JointStates
+
+    js = JointStates(bus)
+    wait_until(lambda: js.latest, timeout=10, what="joint states")
+    yield js
+    js.close()

@@ -14,12 +14,10 @@ import numpy as np
 import pytest
 
 from services.common import keys
-from services.common.bus import open_session
 from services.common.messages import JointState, SceneObject, SceneState
-from services.common.settings import ServiceSettings
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.stack import EmbeddedStack
-from tests.bus_helpers import JointStates, ask, stats
+from tests.bus_helpers import ask, stats
 from tests.conftest import free_port, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
@@ -47,20 +45,6 @@ def _is_zombie(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] == "Z"
     except OSError:
         return True
-
-
-@pytest.fixture(scope="module")
-def bus(stack):
-    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
-        yield session
-
-
-@pytest.fixture(scope="module")
-def states(bus):
-    js = JointStates(bus)
-    wait_until(lambda: js.latest, timeout=10, what="joint states")
-    yield js
-    js.close()
 
 
 def ee_error(state: JointState, target) -> float:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Discriminator, Field, Tag, TypeAdapter, field_validator
 
 
 def _finite(value: float) -> float:
@@ -26,6 +26,12 @@ FiniteFloat = Annotated[float, AfterValidator(_finite)]
 Point2 = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
 Joints = Annotated[list[FiniteFloat], Field(min_length=1, max_length=16)]
 Identifier = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+Point3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+Quaternion = Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]
+ArmName = Literal["planar2r", "kuka_iiwa", "franka_panda"]
+"""The arms pinnbot knows: the paper's planar 2R (built from its link lengths) and the spatial
+arms bundled with PyBullet (their URDF)."""
+SpatialArmName = Literal["kuka_iiwa", "franka_panda"]
 
 MAX_BATCH = 65_536
 
@@ -76,6 +82,8 @@ class ImageHeader(Message):
     intrinsics: CameraIntrinsics
     joint_position: Joints
     """The joint state the image was rendered at."""
+    arm: ArmName = "planar2r"
+    """Whose kinematics turn the camera frame into the world (`services.kinematics.tool_camera`)."""
 
 
 class DetectedObject(Message):
@@ -102,6 +110,11 @@ class Detection(Message):
     robot: Identifier
     joint_position: Joints
     objects: list[DetectedObject] = []
+    arm: ArmName = "planar2r"
+    """Copied from the image header."""
+    depth: FiniteFloat = 0.0
+    """The intrinsics' depth the positions were back-projected to (m): with the camera's pose it
+    fixes each object's viewing ray (0 in messages from before this field)."""
 
 
 class JointTarget(Message):
@@ -144,14 +157,35 @@ class SceneState(Message):
 # ---------------------------------------------------------------- IK
 
 
+class Pose(Message):
+    """A tool pose for a spatial arm (geometry_msgs/Pose): world position (m) and orientation as
+    a unit quaternion (x, y, z, w). Without `orientation` only the position is solved for."""
+
+    position: Point3
+    orientation: Quaternion | None = None
+
+    @field_validator("orientation")
+    @classmethod
+    def _unit(cls, q: list[float] | None) -> list[float] | None:
+        if q is None:
+            return q
+        norm = math.sqrt(sum(v * v for v in q))
+        if not 0.5 < norm < 2.0:
+            raise ValueError(f"must be a unit quaternion (x, y, z, w), its norm is {norm:.3g}")
+        return [v / norm for v in q]
+
+
 class IKRequest(Message):
-    """World targets, or camera-frame targets seen from `joint_positions` (paper eq. 9–10)."""
+    """World targets, or camera-frame targets seen from `joint_positions` (paper eq. 9–10), for
+    the planar arm; `poses` for a spatial arm."""
 
     robot: Identifier = "arm0"
     targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
     relative_targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
+    poses: Annotated[list[Pose], Field(min_length=1, max_length=MAX_BATCH)] | None = None
     joint_positions: Joints | None = None
-    """The current pose: the frame of relative targets, and the elbow branch to stay near."""
+    """The current pose: the frame of relative targets, and the elbow branch (planar) or the
+    solution (spatial) to stay near."""
     model_id: Identifier | None = None
     trace_id: str = ""
 
@@ -166,6 +200,8 @@ class IKResponse(Message):
     """Error of the served (refined) answer against the (nearest reachable) target."""
     raw_position_error_m: list[float] = []
     """Error of the network's own answer before refinement."""
+    orientation_error_rad: list[float] = []
+    """Spatial arms: orientation error of the served answer (measured also for position-only)."""
     world_targets: list[list[float]] = []
     elapsed_ms: float = 0.0
 
@@ -173,9 +209,45 @@ class IKResponse(Message):
 # ---------------------------------------------------------------- training jobs and models
 
 
-class RobotSpec(Message):
+class Planar2RSpec(Message):
     kind: Literal["planar2r"] = "planar2r"
     link_lengths: Annotated[list[Annotated[FiniteFloat, Field(gt=0.01, le=10.0)]], Field(min_length=2, max_length=2)] = [0.5, 0.4]
+
+
+class UrdfSpec(Message):
+    """A spatial arm from its bundled URDF; the PINN learns full-pose IK (or position only)."""
+
+    kind: Literal["urdf"] = "urdf"
+    name: SpatialArmName = "kuka_iiwa"
+    position_only: bool = False
+
+
+def robot_kind(value: object) -> str:
+    # A spec without `kind` is the planar arm (the only kind before spatial arms came).
+    if isinstance(value, dict):
+        return value.get("kind", "planar2r")
+    return getattr(value, "kind", "planar2r")
+
+
+RobotSpec = Annotated[
+    Annotated[Planar2RSpec, Tag("planar2r")] | Annotated[UrdfSpec, Tag("urdf")],
+    Discriminator(robot_kind),
+]
+ROBOT_SPEC = TypeAdapter(RobotSpec)
+
+
+class SpatialTraining(Message):
+    """Network and schedule of a spatial PINN (`services.pinn.spatial.SpatialTrainConfig`); used
+    when `robot.kind` is `urdf`, where `dataset`, `epochs`, `hidden` and `layers` do not apply."""
+
+    hidden: int = Field(default=256, ge=8, le=1024)
+    layers: int = Field(default=3, ge=1, le=8)
+    heads: int = Field(default=8, ge=1, le=32)
+    steps: int = Field(default=5000, ge=1, le=200_000)
+    batch: int = Field(default=1024, ge=16, le=16_384)
+    learning_rate: FiniteFloat = Field(default=8e-3, gt=0, le=1)
+    time_budget_s: FiniteFloat | None = Field(default=None, gt=0, le=86_400)
+    """Stop after this long (the learning-rate schedule shortened to fit)."""
 
 
 class LineDataset(Message):
@@ -203,7 +275,7 @@ class WorkspaceDataset(Message):
 
 
 class TrainConfig(Message):
-    robot: RobotSpec = RobotSpec()
+    robot: RobotSpec = Planar2RSpec()
     dataset: Annotated[LineDataset | WorkspaceDataset, Field(discriminator="kind")] = WorkspaceDataset()
     physics_weight: FiniteFloat = Field(default=0.6, ge=0, le=1000)
     epochs: int = Field(default=2_000, ge=1, le=100_000)
@@ -212,6 +284,7 @@ class TrainConfig(Message):
     hidden: int = Field(default=32, ge=4, le=1024)
     """Width of each hidden layer: 2 × 32 serves a 65,536 batch at ≥ 1 M/s here (3 × 64: 0.6 M/s)."""
     layers: int = Field(default=2, ge=1, le=8)
+    spatial: SpatialTraining = SpatialTraining()
 
 
 class JobSubmit(Message):

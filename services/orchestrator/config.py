@@ -34,6 +34,8 @@ class OrchestratorSettings(ServiceSettings):
     """How long the loop waits for the pinn service's IK answer before skipping the detection."""
     stale_detection_s: float = Field(0.5, gt=0, le=60, validation_alias=_alias("stale_detection_s"))
     """A detection whose image is older than this is not acted on: the arm has moved since."""
+    spatial_camera_height_m: float = Field(0.35, gt=0.05, le=1.5, validation_alias=_alias("spatial_camera_height_m"))
+    """Spatial arms: how high above an object the loop puts the camera eye (looking down)."""
 
     # ---------------------------------------------------------------- the gateway
     http_host: str = Field("127.0.0.1", validation_alias=_alias("http_host"))

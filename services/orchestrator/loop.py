@@ -9,6 +9,12 @@ camera-frame position to the world frame with the joint state the image was rend
 The world conversion is done here rather than in the pinn service so that the loop knows the
 world target it acts on (the gateway shows it) and the IK request stays the plain world form.
 
+A spatial arm (the detection's `arm` names it) is the same loop in 3-D: the object's viewing ray
+from the camera's pose at image time (forward kinematics of the image-time joints,
+`services.kinematics.tool_camera`) meets the table at the world target; the IK request is the tool
+pose that puts the camera `camera_height_m` straight above it, looking down, turned as it is now
+(the smallest wrist motion), with the image-time joints as the solution to stay near.
+
 A detection is not acted on when it sees nothing (the sim's watchdog then holds the arm), when
 its image is older than `stale_after_s`, or when it is not newer than the last one acted on.
 """
@@ -24,8 +30,10 @@ from enum import Enum
 
 import numpy as np
 
-from services.common.messages import Detection, IKRequest, IKResponse, JointTarget
+from services.common.messages import Detection, IKRequest, IKResponse, JointTarget, Pose
+from services.kinematics import tool_camera
 from services.kinematics.planar2r import Planar2R
+from services.kinematics.rotations import matrix_quaternion
 
 log = logging.getLogger(__name__)
 
@@ -72,8 +80,11 @@ class ControlLoop:
         record: Record,
         stale_after_s: float = 0.5,
         clock: Callable[[], float] = time.time,
+        camera_height_m: float = 0.35,
     ) -> None:
         self.arm = arm
+        self.camera_height_m = camera_height_m
+        """Spatial arms: the camera eye's height above the table when it is over the object."""
         self._ik = ik
         self._publish = publish
         self._record = record
@@ -131,7 +142,7 @@ class ControlLoop:
         self._record("queue", _ms(taken - received))
         if not detection.objects:
             return Step(Outcome.NO_OBJECT)
-        if len(detection.joint_position) != 2:
+        if detection.arm == "planar2r" and len(detection.joint_position) != 2:
             return Step(Outcome.INVALID, reason=f"joint_position: the planar 2R arm has 2 joints, got {len(detection.joint_position)}")
         age = taken - detection.stamp
         if age > self.stale_after_s:
@@ -141,15 +152,38 @@ class ControlLoop:
 
         q = np.asarray(detection.joint_position, dtype=float)
         seen = np.asarray(detection.objects[0].position, dtype=float)
-        world = self.arm.camera_to_world(seen, q)
-        world_target = (float(world[0]), float(world[1]))
-        request = IKRequest(
-            robot=robot,
-            targets=[list(world_target)],
-            joint_positions=detection.joint_position,
-            trace_id=detection.trace_id,
-        )
+        if detection.arm == "planar2r":
+            world = self.arm.camera_to_world(seen, q)
+            world_target = (float(world[0]), float(world[1]))
+            request = IKRequest(
+                robot=robot,
+                targets=[list(world_target)],
+                joint_positions=detection.joint_position,
+                trace_id=detection.trace_id,
+            )
+        else:
+            try:
+                world_target, pose = self._spatial_goal(detection.arm, q, seen, detection.depth)
+            except ValueError as exc:
+                return Step(Outcome.INVALID, reason=str(exc))
+            request = IKRequest(
+                robot=robot, poses=[pose], joint_positions=detection.joint_position, trace_id=detection.trace_id
+            )
         return Pending(detection, world_target, request, time.perf_counter())
+
+    def _spatial_goal(self, arm: str, q: np.ndarray, seen: np.ndarray, depth: float) -> tuple[tuple[float, float], Pose]:
+        """(the object's world (x, y), the tool pose that puts the camera above it)."""
+        if not depth > 0:
+            raise ValueError("depth: a spatial arm's detection needs the depth it was back-projected to")
+        dof = tool_camera.arm_chain(arm).dof
+        if len(q) != dof:
+            raise ValueError(f"joint_position: the {arm} arm has {dof} joints, got {len(q)}")
+        eye, rotation = tool_camera.camera_pose(arm, q)
+        world = tool_camera.table_point(eye, rotation, seen, depth)
+        goal_eye = np.array([world[0], world[1], world[2] + self.camera_height_m])
+        tip = tool_camera.tip_pose_for_camera(arm, goal_eye, tool_camera.camera_yaw(rotation))
+        pose = Pose.model_construct(position=tip[:3, 3].tolist(), orientation=matrix_quaternion(tip[:3, :3]))
+        return (float(world[0]), float(world[1])), pose
 
     def finish(self, pending: "Pending", answer: IKResponse | None) -> Step:
         """Publish the joint target of an IK answer (None: none came in time)."""

@@ -54,6 +54,7 @@ class LoopNode:
             publish=self._publish,
             record=self._record,
             stale_after_s=settings.stale_detection_s,
+            camera_height_m=settings.spatial_camera_height_m,
         )
         self._querier: zenoh.Querier | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}

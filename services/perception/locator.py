@@ -127,4 +127,6 @@ def detect(rgb: np.ndarray, header: ImageHeader, locator: Locator, received: flo
         robot=header.robot,
         joint_position=header.joint_position,
         objects=objects,
+        arm=header.arm,
+        depth=header.intrinsics.depth,
     )

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from services.common.messages import LineDataset, RobotSpec, TrainConfig, WorkspaceDataset
+from services.common.messages import LineDataset, Planar2RSpec, TrainConfig, WorkspaceDataset
 
 
 def _data_dir_default() -> str:
@@ -34,7 +34,7 @@ def _parser() -> argparse.ArgumentParser:
     line, ws = LineDataset(), WorkspaceDataset()
     cfg = TrainConfig()
     t = sub.add_parser("train", help="train a model and store it in the registry")
-    t.add_argument("--link-lengths", nargs=2, type=float, metavar=("L1", "L2"), default=list(RobotSpec().link_lengths), help="metres (default %(default)s)")
+    t.add_argument("--link-lengths", nargs=2, type=float, metavar=("L1", "L2"), default=list(Planar2RSpec().link_lengths), help="metres (default %(default)s)")
     t.add_argument("--dataset", choices=["line", "workspace"], default="line", help="default %(default)s (the paper's)")
     g = t.add_argument_group("line dataset (y = slope·x + intercept)")
     g.add_argument("--slope", type=float, default=line.slope)
@@ -78,7 +78,7 @@ def _train_config(a: argparse.Namespace) -> TrainConfig:
     else:
         dataset = WorkspaceDataset(**extra)
     return TrainConfig(
-        robot=RobotSpec(link_lengths=a.link_lengths),
+        robot=Planar2RSpec(link_lengths=a.link_lengths),
         dataset=dataset,
         physics_weight=a.physics_weight,
         epochs=a.epochs,

@@ -7,6 +7,7 @@ from pathlib import Path
 from pydantic import AliasChoices, Field
 from pydantic_settings import SettingsConfigDict
 
+from services.common.messages import ArmName
 from services.common.settings import ServiceSettings
 
 
@@ -21,11 +22,16 @@ class PinnSettings(ServiceSettings):
     """The model registry lives in `<data_dir>/models/`."""
 
     default_robot: str = Field("arm0", validation_alias=_alias("default_robot"))
+    arm: ArmName = Field("planar2r", validation_alias=_alias("arm", "PINNBOT_ARM"))
+    """The default robot's arm (shared with sim_robot as `PINNBOT_ARM`): what the bootstrap model
+    is trained for."""
     bootstrap: bool = Field(True, validation_alias=_alias("bootstrap"))
     """Train and deploy a default model for `default_robot` when none is deployed at start."""
     bootstrap_epochs: int = Field(100, ge=1, le=100_000, validation_alias=_alias("bootstrap_epochs"))
     bootstrap_n_train: int = Field(1000, ge=2, le=1_000_000, validation_alias=_alias("bootstrap_n_train"))
     """The default model is small and quick: the hybrid solver refines its answers anyway."""
+    bootstrap_spatial_s: float = Field(60.0, gt=0, le=3600, validation_alias=_alias("bootstrap_spatial_s"))
+    """Training time of a spatial arm's default model (its answers are refined by DLS anyway)."""
     bootstrap_polish: str = Field("lbfgs", pattern="^(auto|lm|lbfgs|none)$", validation_alias=_alias("bootstrap_polish"))
 
     inference_threads: int = Field(1, ge=1, le=64, validation_alias=_alias("inference_threads"))

@@ -413,6 +413,8 @@ def worker_main(argv: list[str] | None = None) -> int:
             emit(event="progress", epoch=p.epoch, epochs=p.epochs, loss=p.loss, data_loss=p.data_loss, physics_loss=p.physics_loss)
         return not cancelled.is_set()
 
+    if submit.config.robot.kind == "urdf":
+        return _train_spatial(submit, args.registry, args.threads, emit, cancelled)
     try:
         # Called every step (cheap: the losses are computed anyway), so a cancel lands within one.
         options = {"polish": args.polish} if args.polish and "polish" in inspect.signature(train).parameters else {}
@@ -424,17 +426,76 @@ def worker_main(argv: list[str] | None = None) -> int:
         logging.exception("training %s failed", submit.job_id)
         emit(event="failed", error=f"{type(exc).__name__}: {exc}")
         return 1
+
+    def save() -> tuple[str, dict, list[str]]:
+        model_id = Registry(args.registry).save(result, submit.config, result.metrics, result.plots)
+        return model_id, result.metrics, list(result.plots)
+
+    return _store(submit, emit, cancelled, save)
+
+
+def _store(submit: JobSubmit, emit, cancelled: threading.Event, save) -> int:
+    """After the training: report the cancel, or `save()` (→ model id, metrics, plot names) and
+    report the saved model."""
     if cancelled.is_set():
         emit(event="cancelled")
         return 0
     try:
-        model_id = Registry(args.registry).save(result, submit.config, result.metrics, result.plots)
+        model_id, metrics, plot_names = save()
     except Exception as exc:  # noqa: BLE001
         logging.exception("saving %s failed", submit.job_id)
         emit(event="failed", error=f"could not save the model: {type(exc).__name__}: {exc}")
         return 1
-    emit(event="succeeded", model_id=model_id, metrics=_finite_metrics(result.metrics), plots=sorted(result.plots))
+    emit(event="succeeded", model_id=model_id, metrics=_finite_metrics(metrics), plots=sorted(plot_names))
     return 0
+
+
+def spatial_training_config(config, threads: int = 1):
+    """The `spatial.SpatialTrainConfig` of a job's `TrainConfig` for a URDF arm."""
+    from services.pinn.spatial import SpatialTrainConfig
+
+    options = config.spatial
+    return SpatialTrainConfig(
+        arm=config.robot.name,
+        position_only=config.robot.position_only,
+        hidden=options.hidden,
+        layers=options.layers,
+        heads=options.heads,
+        steps=options.steps,
+        batch=options.batch,
+        learning_rate=options.learning_rate,
+        seed=config.seed,
+        time_budget_s=options.time_budget_s,
+        threads=max(1, threads),
+    )
+
+
+def _train_spatial(submit: JobSubmit, registry_root: Path, threads: int, emit, cancelled: threading.Event) -> int:
+    """The worker's job for a URDF arm: self-supervised spatial PINN training, then the registry."""
+    try:
+        from services.pinn import plots
+        from services.pinn.registry import Registry
+        from services.pinn.spatial import train_spatial
+
+        config = spatial_training_config(submit.config, threads)
+        throttle = _Throttle()
+
+        def progress(step: int, steps: int, loss: float) -> bool:
+            if throttle.due(step, steps):
+                emit(event="progress", epoch=step, epochs=steps, loss=loss)
+            return not cancelled.is_set()
+
+        result = train_spatial(config, progress=progress, progress_every=1)
+    except Exception as exc:  # noqa: BLE001
+        logging.exception("training %s failed", submit.job_id)
+        emit(event="failed", error=f"{type(exc).__name__}: {exc}")
+        return 1
+
+    def save() -> tuple[str, dict, list[str]]:
+        figures = {plots.LOSS_PNG: plots.spatial_loss_png(result.loss_history, config.arm, config.position_only)}
+        return Registry(registry_root).save_spatial(result, submit.config, figures), result.metrics, list(figures)
+
+    return _store(submit, emit, cancelled, save)
 
 
 if __name__ == "__main__":

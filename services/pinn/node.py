@@ -41,7 +41,9 @@ from services.common.messages import (
     JobQuery,
     JobSubmit,
     ModelList,
+    SpatialTraining,
     TrainConfig,
+    UrdfSpec,
     WorkspaceDataset,
 )
 from services.common.runtime import ServiceRuntime
@@ -180,9 +182,12 @@ class PinnNode:
             if solver is not None:
                 self._solvers.move_to_end(model_id)
                 return solver
+        from services.pinn.model import PinnIK
         from services.pinn.solver import HybridSolver
+        from services.pinn.spatial import SpatialSolver
 
-        solver = HybridSolver(self.registry.load(model_id))
+        model = self.registry.load(model_id)
+        solver = HybridSolver(model) if isinstance(model, PinnIK) else SpatialSolver(model)
         with self._lock:
             self._solvers[model_id] = solver
             pinned = set(self._deployed.values())
@@ -223,12 +228,17 @@ class PinnNode:
             self.deploy(submit.robot_id, model_id)
 
     def _bootstrap(self) -> None:
-        robot = self.settings.default_robot
+        robot, s = self.settings.default_robot, self.settings
         job_id = f"bootstrap-{robot}-{int(time.time())}"
-        config = TrainConfig(
-            dataset=WorkspaceDataset(n_train=self.settings.bootstrap_n_train, n_eval=500),
-            epochs=self.settings.bootstrap_epochs,
-        )
+        if s.arm == "planar2r":
+            config = TrainConfig(
+                dataset=WorkspaceDataset(n_train=s.bootstrap_n_train, n_eval=500),
+                epochs=s.bootstrap_epochs,
+            )
+        else:
+            # A spatial network trained for a short time is a rough seed; the DLS refinement
+            # (and, in the loop, the current pose as the first seed) makes the answers exact.
+            config = TrainConfig(robot=UrdfSpec(name=s.arm), spatial=SpatialTraining(time_budget_s=s.bootstrap_spatial_s))
         # Not niced: until it is done there is no loop to keep real-time. L-BFGS polish: the
         # quickest here, and the hybrid solver refines the network's answers anyway.
         self.jobs.submit(JobSubmit(job_id=job_id, robot_id=robot, config=config, deploy=True), nice=0, polish=self.settings.bootstrap_polish)
@@ -237,9 +247,24 @@ class PinnNode:
 
     # ------------------------------------------------------------ IK
 
+    def _model_for(self, request: IKRequest) -> tuple[str | None, object | None, IKResponse | None]:
+        """(model id, its solver, None) or (.., None, the refusal) for the request's model."""
+        if request.model_id is not None:
+            model_id = request.model_id
+            try:
+                return model_id, self._solver(model_id), None
+            except (KeyError, FileNotFoundError, ValueError):
+                return model_id, None, IKResponse(ok=False, error=f"unknown model_id {model_id!r}", model_id=model_id)
+        model_id = self.deployed(request.robot)
+        if model_id is None:
+            return None, None, IKResponse(ok=False, error=f"no model deployed for robot {request.robot!r}")
+        return model_id, self._solver(model_id), None
+
     def solve(self, request: IKRequest) -> IKResponse:
         """The answer to one request; BadRequest for a malformed one (the caller counts it)."""
         started = time.perf_counter()
+        if request.poses is not None:
+            return self._solve_poses(request, started)
         if request.targets is not None and request.relative_targets is not None:
             raise BadRequest("give either targets or relative_targets, not both", "targets")
         if request.targets is None and request.relative_targets is None:
@@ -252,17 +277,11 @@ class PinnNode:
         if request.relative_targets is not None and current is None:
             raise BadRequest("relative_targets need the joint_positions they were seen from", "joint_positions")
 
-        if request.model_id is not None:
-            model_id = request.model_id
-            try:
-                solver = self._solver(model_id)
-            except (KeyError, FileNotFoundError, ValueError):
-                return IKResponse(ok=False, error=f"unknown model_id {model_id!r}", model_id=model_id)
-        else:
-            model_id = self.deployed(request.robot)
-            if model_id is None:
-                return IKResponse(ok=False, error=f"no model deployed for robot {request.robot!r}")
-            solver = self._solver(model_id)
+        model_id, solver, refusal = self._model_for(request)
+        if refusal is not None:
+            return refusal
+        if not hasattr(solver, "solve_relative"):
+            raise BadRequest(f"model {model_id} is for a spatial arm: give poses, not (x, y) targets", "poses")
 
         try:
             # No lock: a solve only reads the solver's weights, and a small request must not
@@ -284,6 +303,33 @@ class PinnNode:
             position_error_m=np.asarray(result.position_error_m, dtype=float).tolist(),
             raw_position_error_m=np.asarray(result.raw_position_error_m, dtype=float).tolist(),
             world_targets=np.asarray(result.world_targets, dtype=float).tolist(),
+            elapsed_ms=(time.perf_counter() - started) * 1e3,
+        )
+
+    def _solve_poses(self, request: IKRequest, started: float) -> IKResponse:
+        from services.pinn.pose_ik import PoseRequestError, solve_poses
+
+        if request.targets is not None or request.relative_targets is not None:
+            raise BadRequest("give poses, or targets / relative_targets, not both", "poses")
+        model_id, solver, refusal = self._model_for(request)
+        if refusal is not None:
+            return refusal
+        if hasattr(solver, "solve_relative"):
+            raise BadRequest(f"model {model_id} is for the planar 2R arm: give (x, y) targets, not poses", "targets")
+        try:
+            answer = solve_poses(solver, request.poses, request.joint_positions)
+        except PoseRequestError as exc:
+            raise BadRequest(str(exc), exc.field) from exc
+        return IKResponse.model_construct(
+            ok=True,
+            error="",
+            model_id=model_id,
+            joint_positions=answer.joint_positions.tolist(),
+            reachable=answer.solved.tolist(),
+            position_error_m=answer.position_error_m.tolist(),
+            orientation_error_rad=answer.orientation_error_rad.tolist(),
+            raw_position_error_m=[],
+            world_targets=[list(p.position) for p in request.poses],
             elapsed_ms=(time.perf_counter() - started) * 1e3,
         )
 

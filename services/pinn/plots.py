@@ -91,3 +91,17 @@ def predicted_png(result: TrainResult, config: TrainConfig) -> bytes:
 
 def training_plots(result: TrainResult, config: TrainConfig) -> dict[str, bytes]:
     return {LOSS_PNG: loss_png(result, config), PREDICTED_PNG: predicted_png(result, config)}
+
+
+def spatial_loss_png(history: list[float], name: str, position_only: bool) -> bytes:
+    """The spatial PINN's physics loss (its winner-takes-all pose error) per training step."""
+    Figure = _figure()
+    fig = Figure(figsize=(6.4, 4.0), layout="constrained")
+    ax = fig.add_subplot()
+    ax.semilogy(np.arange(1, len(history) + 1), history, lw=1.0)
+    ax.set_xlabel("step")
+    ax.set_ylabel("physics loss (pose error of FK(network(pose)))")
+    what = "position" if position_only else "full pose"
+    ax.set_title(f"{name} {what} PINN, final {history[-1]:.3g}" if history else name)
+    ax.grid(True, which="both", alpha=0.3)
+    return _png(fig)

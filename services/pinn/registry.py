@@ -30,11 +30,14 @@ import torch
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
-from services.common.messages import ModelInfo, RobotSpec, TrainConfig
+from services.common.messages import ROBOT_SPEC, ModelInfo, Planar2RSpec, TrainConfig, UrdfSpec
 from services.kinematics.planar2r import Planar2R
+from services.pinn import spatial
 from services.pinn.model import PinnIK
 
 FORMAT = "pinnbot-pinn-ik/1"
+"""A planar 2R model; spatial-arm models are `spatial.FORMAT` folders with the same two files."""
+FORMATS = (FORMAT, spatial.FORMAT)
 WEIGHTS = "model.safetensors"
 META = "model.json"
 DEPLOYMENTS = "deployments.json"
@@ -125,7 +128,7 @@ class Registry:
             "format": FORMAT,
             "model_id": model_id,
             "created": time.time(),
-            "robot": RobotSpec(link_lengths=[arm.l1, arm.l2]).model_dump(mode="json"),
+            "robot": Planar2RSpec(link_lengths=[arm.l1, arm.l2]).model_dump(mode="json"),
             "arm": {"kind": "planar2r", "l1": arm.l1, "l2": arm.l2, "joint_limits": [list(p) for p in arm.joint_limits]},
             "architecture": model.architecture(),
             "config": config.model_dump(mode="json"),
@@ -141,14 +144,50 @@ class Registry:
         tmp.mkdir()
         try:
             _write_bytes(tmp / WEIGHTS, weights)
-            for name, png in plots.items():
-                _write_bytes(tmp / name, png)
-            _write_bytes(tmp / META, json.dumps(meta, indent=2, sort_keys=True).encode())
-            os.replace(tmp, self.root / model_id)
+            self._land(tmp, model_id, meta, plots)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         return model_id
+
+    def save_spatial(
+        self,
+        result: "spatial.SpatialTrainResult",
+        config: TrainConfig,
+        plots: dict[str, bytes] | None = None,
+    ) -> str:
+        """Store a trained spatial PINN: `spatial.save_spatial`'s folder (its JSON checked on
+        load: weights hash, chain fingerprint), with the registry's fields added to the JSON."""
+        plots = dict(plots or {})
+        model_id = new_model_id()
+        tmp = self.root / f".tmp-{model_id}"
+        tmp.mkdir()
+        try:
+            spatial.save_spatial(result.model, tmp, result.config, result.metrics)
+            meta = json.loads((tmp / META).read_text())
+            meta["spatial_config"] = meta.pop("config")
+            meta.update(
+                model_id=model_id,
+                robot=UrdfSpec(name=result.model.chain.name, position_only=result.model.position_only).model_dump(mode="json"),
+                config=config.model_dump(mode="json"),
+            )
+            self._land(tmp, model_id, meta, plots)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return model_id
+
+    def _land(self, tmp: Path, model_id: str, meta: dict, plots: dict[str, bytes]) -> None:
+        """Plots, then the JSON (last: a folder with a JSON has everything it names), then the
+        folder's rename to its id: a reader never sees a half-written model."""
+        for name in plots:
+            if not PLOT_NAME.match(name):
+                raise ValueError(f"plots: bad plot file name {name!r}")
+        for name, png in plots.items():
+            _write_bytes(tmp / name, png)
+        meta["plots"] = sorted(plots)
+        _write_bytes(tmp / META, json.dumps(meta, indent=2, sort_keys=True).encode())
+        os.replace(tmp, self.root / model_id)
 
     # ------------------------------------------------------------ read
 
@@ -165,14 +204,18 @@ class Registry:
             meta = json.loads(path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise ValueError(f"model {model_id}: model.json unreadable ({exc})") from exc
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise ValueError(f"model {model_id}: model.json is not a {FORMAT} file")
+        if not isinstance(meta, dict) or meta.get("format") not in FORMATS:
+            raise ValueError(f"model {model_id}: model.json is not a {' or '.join(FORMATS)} file")
         if meta.get("model_id") != model_id:
             raise ValueError(f"model {model_id}: model.json names another model ({meta.get('model_id')!r})")
         return meta
 
-    def load(self, model_id: str) -> PinnIK:
+    def load(self, model_id: str) -> "PinnIK | spatial.SpatialPinn":
         meta = self.metadata(model_id)
+        if meta["format"] == spatial.FORMAT:
+            model, _ = spatial.load_spatial(self._dir(model_id))
+            model.model_id = model_id
+            return model
         weights_path = self._dir(model_id) / WEIGHTS
         try:
             data = weights_path.read_bytes()
@@ -210,7 +253,7 @@ class Registry:
         deployed = set(self._deployments().values())
         return ModelInfo(
             model_id=model_id,
-            robot=RobotSpec.model_validate(meta["robot"]),
+            robot=ROBOT_SPEC.validate_python(meta["robot"]),
             config=meta.get("config", {}),
             metrics={k: float(v) for k, v in meta.get("metrics", {}).items()},
             created=float(meta.get("created", 0.0)),

@@ -71,6 +71,8 @@ class TrainResult:
 
 
 def arm_of(config: TrainConfig) -> Planar2R:
+    if config.robot.kind != "planar2r":
+        raise ValueError(f"robot.kind: train() is for the planar 2R arm; {config.robot.kind!r} arms train with spatial_training_config")
     l1, l2 = config.robot.link_lengths
     return Planar2R(float(l1), float(l2))
 

@@ -1,14 +1,20 @@
-"""Settings of the simulated arm (env prefix `PINNBOT_SIM_`; lists as JSON, e.g. `[0.5, 0.4]`)."""
+"""Settings of the simulated arm (env prefix `PINNBOT_SIM_`; lists as JSON, e.g. `[0.5, 0.4]`).
+
+`arm` picks the robot: the paper's planar 2R (`planar2r`, built from `link_lengths`,
+`joint_limits`, `initial_joint_positions`, `camera_height_m` and the PID fields below) or a spatial
+arm bundled with PyBullet (`kuka_iiwa`, `franka_panda`: its URDF's joints and limits, per-arm gains
+in `services.sim_robot.spatial_world`, and the `spatial_*` fields). The camera, timing, watchdog,
+feedforward and table fields apply to every arm."""
 
 from __future__ import annotations
 
 import math
 from typing import Annotated
 
-from pydantic import Field, model_validator
+from pydantic import AliasChoices, Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
-from services.common.messages import FiniteFloat, Identifier
+from services.common.messages import ArmName, FiniteFloat, Identifier
 from services.common.settings import ServiceSettings
 
 PerJoint = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
@@ -20,6 +26,8 @@ class SimRobotSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="PINNBOT_SIM_", extra="ignore", populate_by_name=True)
 
     robot_id: Identifier = "arm0"
+    arm: ArmName = Field("planar2r", validation_alias=AliasChoices("arm", "PINNBOT_SIM_ARM", "PINNBOT_ARM"))
+    """Which arm to simulate (shared with pinn as `PINNBOT_ARM`): `planar2r`, `kuka_iiwa` or `franka_panda`."""
     link_lengths: Annotated[list[LinkLength], Field(min_length=2, max_length=2)] = [0.5, 0.4]
     joint_limits: Annotated[list[PerJoint], Field(min_length=2, max_length=2)] = [[-math.pi, math.pi], [-math.pi, math.pi]]
     """[[lower, upper] of θ1, [lower, upper] of θ2] (rad)."""
@@ -63,6 +71,14 @@ class SimRobotSettings(ServiceSettings):
     """Objects must lie on the table: |x|, |y| ≤ this."""
     max_objects: int = Field(64, ge=1, le=1024)
 
+    spatial_initial_joint_positions: list[FiniteFloat] = []
+    """A spatial arm's start pose (rad, one per joint); empty: its ready pose, the tool straight
+    down with the camera eye 0.35 m above the table, 0.55 m out along world x."""
+    spatial_object_reach_m: Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)] = [0.4, 0.75]
+    """[nearest, farthest] distance from a spatial arm's base (m) at which objects may be placed:
+    where both arms can hold the camera straight above them 0.35 m up, at any heading (the
+    iiwa's elbow limit rules out nearer, the Panda's reach farther)."""
+
     @model_validator(mode="after")
     def _check(self) -> "SimRobotSettings":
         for j, (lo, hi) in enumerate(self.joint_limits):
@@ -74,6 +90,16 @@ class SimRobotSettings(ServiceSettings):
         for name in ("max_velocity", "max_acceleration", "max_effort"):
             if any(v <= 0 for v in getattr(self, name)):
                 raise ValueError(f"{name}: limits must be > 0")
+        near, far = self.spatial_object_reach_m
+        if not 0.0 <= near < far:
+            raise ValueError(f"spatial_object_reach_m: need 0 ≤ nearest < farthest, got [{near}, {far}]")
+        if self.arm != "planar2r" and self.spatial_initial_joint_positions:
+            from services.kinematics.tool_camera import arm_chain  # parses the URDF: only when needed
+
+            chain = arm_chain(self.arm)
+            q = self.spatial_initial_joint_positions
+            if len(q) != chain.dof:
+                raise ValueError(f"spatial_initial_joint_positions: {self.arm} has {chain.dof} joints, got {len(q)} values")
         if self.joint_state_rate_hz > 1.0 / self.sim_dt + 1e-9:
             raise ValueError(
                 f"joint_state_rate_hz: {self.joint_state_rate_hz} Hz exceeds the step rate "

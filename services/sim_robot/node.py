@@ -1,4 +1,4 @@
-"""The sim_robot node: wires Zenoh keys to an `ArmWorld`.
+"""The sim_robot node: wires Zenoh keys to the world `settings.arm` names (`world_for`).
 
     joint_targets(robot)  → the controller's target (malformed, wrong-length or non-finite ones are
                             dropped and counted; a target for another robot is ignored)
@@ -25,9 +25,9 @@ from services.common import keys
 from services.common.codec import decode, encode, to_bytes, validation_summary
 from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest
 from services.common.runtime import ServiceRuntime
-from services.sim_robot.arm import JOINT_NAMES
 from services.sim_robot.config import SimRobotSettings
-from services.sim_robot.world import ArmWorld, SceneError
+from services.sim_robot.spatial_world import world_for
+from services.sim_robot.world import SceneError, TableWorld
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,7 @@ SCENE_VERBS = ("place", "list", "state", "remove")
 
 
 class SimRobotNode:
-    def __init__(self, settings: SimRobotSettings, session: zenoh.Session, world: ArmWorld, runtime: ServiceRuntime) -> None:
+    def __init__(self, settings: SimRobotSettings, session: zenoh.Session, world: TableWorld, runtime: ServiceRuntime) -> None:
         self.settings = settings
         self.session = session
         self.world = world
@@ -60,8 +60,8 @@ class SimRobotNode:
         if target.robot != self.robot:
             self.runtime.count("joint_targets_other_robot")
             return
-        if len(target.position) != len(JOINT_NAMES):
-            reason = f"position: expected {len(JOINT_NAMES)} joint values, got {len(target.position)}"
+        if len(target.position) != self.world.dof:
+            reason = f"position: expected {self.world.dof} joint values, got {len(target.position)}"
             self.runtime.drops.drop("joint_targets", reason)
             return
         with self._pending_lock:
@@ -118,8 +118,8 @@ class SimRobotNode:
             for verb in SCENE_VERBS
         ]
         log.info(
-            "sim_robot %s running: joint states %g Hz, camera %g Hz %dx%d",
-            self.robot, s.joint_state_rate_hz, s.camera_rate_hz, s.image_width, s.image_height,
+            "sim_robot %s (%s) running: joint states %g Hz, camera %g Hz %dx%d",
+            self.robot, s.arm, s.joint_state_rate_hz, s.camera_rate_hz, s.image_width, s.image_height,
         )
         try:
             self._loop(stop, js_pub, image_pub)
@@ -193,5 +193,5 @@ def _parse(model, payload: bytes):
 
 def run(settings: SimRobotSettings, session: zenoh.Session, stop: threading.Event) -> None:
     """The node until `stop` is set: world, liveliness and stats, publications, subscriptions."""
-    with ArmWorld(settings) as world, ServiceRuntime(session, SERVICE, settings.instance) as runtime:
+    with world_for(settings) as world, ServiceRuntime(session, SERVICE, settings.instance) as runtime:
         SimRobotNode(settings, session, world, runtime).run(stop)

@@ -2,6 +2,9 @@
 
     τ = Kp·e + Ki·∫e dt + Kd·ė,   e = r − q
 
+(or, for an arm whose joints are strongly coupled, τ = M(q)·(Kp·e + Ki·∫e dt + Kd·ė) with the
+joint-space mass matrix M: see `JointPID.update`'s `inertia`).
+
 It does not chase a new target with a step: a setpoint shaper moves the reference r toward the
 target along a velocity- and acceleration-limited profile, and the PID tracks r (so ė = ṙ − q̇ is
 known without differentiating a noisy signal). An optional feedforward (the world passes the arm's
@@ -28,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 Feedforward = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+Inertia = Callable[[np.ndarray], np.ndarray]
 
 TAU = 2.0 * math.pi
 _LIMIT_EPS = 1e-9
@@ -163,37 +167,65 @@ class JointPID:
         self.target = resolve_target(target, q, self.lower, self.upper)
         return self.target
 
-    def update(self, q: np.ndarray, q_dot: np.ndarray, dt: float, feedforward: Feedforward | None = None) -> np.ndarray:
+    def update(
+        self,
+        q: np.ndarray,
+        q_dot: np.ndarray,
+        dt: float,
+        feedforward: Feedforward | None = None,
+        inertia: Inertia | None = None,
+    ) -> np.ndarray:
         """Torques for this step; `feedforward(r, ṙ, r̈)`, when given, adds the torque the
-        reference motion needs by the arm's model (inverse dynamics), so the PID only corrects."""
+        reference motion needs by the arm's model (inverse dynamics), so the PID only corrects.
+
+        `inertia(q)`, when given, is the arm's joint-space mass matrix at q: the PID's output is
+        then a joint acceleration, turned into torques by it (computed-torque control), and the
+        gains are per unit of inertia (1/s², 1/s³, 1/s). Every joint then responds alike whatever
+        its coupling with the others: per-joint torque gains on a 7-joint arm excite the nearly
+        massless relative motion of two joints whose axes line up (the iiwa's 1 and 3 at q2 = 0),
+        which an explicit step of a few ms cannot damp."""
         r, r_dot = self.shaper.update(self.target, dt)
         ff = feedforward(r, r_dot, self.shaper.r_ddot) if feedforward is not None else np.zeros_like(r)
         g = self.gains
-        effort, integral = [], []
-        for j in range(r.size):
-            kp, ki, kd, limit = g.kp[j], g.ki[j], g.kd[j], g.max_effort[j]
-            e = float(r[j]) - float(q[j])
-            e_dot = float(r_dot[j]) - float(q_dot[j])
-            i = float(self.integral[j])
-            unsaturated = float(ff[j]) + kp * e + ki * i + kd * e_dot
-            saturated = abs(unsaturated) >= limit
+        n = r.size
+        e = [float(r[j]) - float(q[j]) for j in range(n)]
+        e_dot = [float(r_dot[j]) - float(q_dot[j]) for j in range(n)]
+        weight = None if inertia is None else np.asarray(inertia(q), dtype=float)
+
+        def output(integral: list[float]) -> list[float]:
+            pid = [g.kp[j] * e[j] + g.ki[j] * integral[j] + g.kd[j] * e_dot[j] for j in range(n)]
+            if weight is not None:
+                pid = (weight @ np.array(pid)).tolist()
+            return [float(ff[j]) + pid[j] for j in range(n)]
+
+        previous = [float(v) for v in self.integral]
+        unsaturated = output(previous)
+        integral = []
+        for j in range(n):
+            ki, limit = g.ki[j], g.max_effort[j]
+            i = previous[j]
+            saturated = abs(unsaturated[j]) >= limit
             # Anti-windup: integrate only once the reference has arrived and the error is small
             # (the lag while it moves is the PD's job and would wind the integral up), and only
             # while the output has room or the error pulls it back out of saturation.
-            settling = r_dot[j] == 0.0 and abs(e) < g.integral_zone
-            if settling and (not saturated or e * unsaturated < 0.0):
-                i += e * dt
+            settling = r_dot[j] == 0.0 and abs(e[j]) < g.integral_zone
+            if settling and (not saturated or e[j] * unsaturated[j] < 0.0):
+                i += e[j] * dt
             if ki > 0:
-                bound = g.integral_effort_fraction * limit / ki
+                # the integral term's torque is bounded; weighted, by the joint's own inertia
+                scale = 1.0 if weight is None else float(weight[j, j])
+                bound = g.integral_effort_fraction * limit / (ki * scale)
                 i = min(max(i, -bound), bound)
             else:
                 i = 0.0
-            u = float(ff[j]) + kp * e + ki * i + kd * e_dot
+            integral.append(i)
+        effort = []
+        for j, u in enumerate(output(integral)):
             v = float(q_dot[j])
             if abs(v) > g.max_velocity[j] and u * v > 0.0:
                 u = 0.0  # already too fast: no torque that would speed the joint up further
+            limit = g.max_effort[j]
             effort.append(min(max(u, -limit), limit))
-            integral.append(i)
         self.integral = np.array(integral)
         self.last_effort = np.array(effort)
         return self.last_effort

@@ -1,8 +1,11 @@
 """The simulated world, pure (no Zenoh): the arm on its PyBullet multibody, the PID controller, the
 command watchdog, the end-effector camera and the objects on the table.
 
-One `BulletClient(DIRECT)` per `ArmWorld`; never PyBullet's module-level connection. Not
-thread-safe: callers that share a world between threads hold their own lock.
+`TableWorld` holds what every arm shares; `ArmWorld` is the paper's planar arm, and
+`services.sim_robot.spatial_world.SpatialArmWorld` the spatial arms bundled with PyBullet
+(`world_for(settings)` there picks by `settings.arm`). One `BulletClient(DIRECT)` per world;
+never PyBullet's module-level connection. Not thread-safe: callers that share a world between
+threads hold their own lock.
 
     with ArmWorld(SimRobotSettings(watchdog_s=0)) as world:   # watchdog off for open-loop use
         world.set_target([0.3, 1.2])
@@ -28,7 +31,7 @@ import numpy as np
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
-from services.common.messages import ImageHeader, JointState, SceneObject, SceneState
+from services.common.messages import CameraIntrinsics, ImageHeader, JointState, SceneObject, SceneState
 from services.kinematics.planar2r import Planar2R
 from services.sim_robot.arm import CAMERA_LINK, JOINT_NAMES, PRISMATIC_JOINT, ArmGeometry, arm_urdf
 from services.sim_robot.camera import Camera, CameraSpec
@@ -53,37 +56,32 @@ class SceneError(ValueError):
         self.status = status
 
 
-class ArmWorld:
-    """The arm, its controller, its camera and the objects on the table, stepped at a fixed dt."""
+class TableWorld:
+    """What every simulated arm shares: its BulletClient, the table and the discs on it, the PID
+    with its watchdog stepped at a fixed dt, the end-effector camera and the scene's ground truth.
 
-    def __init__(self, settings: SimRobotSettings | None = None) -> None:
-        self.settings = settings if settings is not None else SimRobotSettings()
-        s = self.settings
+    A subclass loads its arm in `_load_arm` and says where its camera and end effector are; it
+    sets `body`, `joint_indices` (the controlled joints, in `joint_names` order), `camera_link`
+    with `camera_in_link` (the camera frame's 4×4 pose in that link's frame), `camera` (a
+    `Camera`) and `passive` (joint index → (position, force) of the other movable joints, held
+    by position motors)."""
+
+    joint_names: tuple[str, ...] = ()
+    arm_name: str = "planar2r"
+    computed_torque: bool = False
+    """Weight the PID's output by the joint-space mass matrix (see `JointPID.update`)."""
+
+    def __init__(self, settings: SimRobotSettings, gains: PIDGains, lower: Sequence[float], upper: Sequence[float]) -> None:
+        self.settings = settings
+        s = settings
         self.robot_id = s.robot_id
-        self.arm = Planar2R(s.link_lengths[0], s.link_lengths[1], tuple(tuple(lim) for lim in s.joint_limits))
-        self.geometry = ArmGeometry(
-            arm=self.arm,
-            camera_height=s.camera_height_m,
-            max_velocity=tuple(s.max_velocity),
-            max_effort=tuple(s.max_effort),
-        )
+        self.dof = gains.n_joints
         self.dt = s.sim_dt
         self.sim_time = 0.0
         self.watchdog_s = s.watchdog_s
-        self._lower = np.array([lim[0] for lim in s.joint_limits])
-        self._upper = np.array([lim[1] for lim in s.joint_limits])
-        self.pid = JointPID(
-            PIDGains(
-                kp=tuple(s.kp),
-                ki=tuple(s.ki),
-                kd=tuple(s.kd),
-                max_velocity=tuple(s.max_velocity),
-                max_acceleration=tuple(s.max_acceleration),
-                max_effort=tuple(s.max_effort),
-            ),
-            self._lower,
-            self._upper,
-        )
+        self._lower = np.asarray(lower, dtype=float)
+        self._upper = np.asarray(upper, dtype=float)
+        self.pid = JointPID(gains, self._lower, self._upper)
         self._last_target_time = -math.inf
         self._holding = True
         self._objects: dict[str, tuple[int, tuple[float, float]]] = {}
@@ -92,6 +90,8 @@ class ArmWorld:
         self._trace_prefix = f"{s.robot_id}-{uuid.uuid4().hex[:8]}"
         self.last_render_ms = 0.0
         self.use_feedforward = s.feedforward
+        self.passive: dict[int, tuple[float, float]] = {}
+        self.camera_in_link = np.eye(4)
 
         self.client = BulletClient(connection_mode=pybullet.DIRECT)
         try:
@@ -116,42 +116,30 @@ class ArmWorld:
         self._disc_visual = c.createVisualShape(
             c.GEOM_CYLINDER, radius=self.settings.object_radius_m, length=OBJECT_THICKNESS, rgbaColor=list(OBJECT_COLOR)
         )
-        # loadURDF wants a file; the description lives only as long as the load.
-        with tempfile.TemporaryDirectory(prefix="pinnbot_arm_") as tmp:
-            path = os.path.join(tmp, "arm.urdf")
-            with open(path, "w") as f:
-                f.write(arm_urdf(self.geometry))
-            self.body = c.loadURDF(
-                path,
-                basePosition=[0, 0, self.geometry.link_plane_height],
-                useFixedBase=True,
-                flags=c.URDF_USE_INERTIA_FROM_FILE,
-            )
-        names = {c.getJointInfo(self.body, j)[1].decode(): j for j in range(c.getNumJoints(self.body))}
-        links = {c.getJointInfo(self.body, j)[12].decode(): j for j in range(c.getNumJoints(self.body))}
-        self.joint_indices = [names[n] for n in JOINT_NAMES]
-        self.prismatic_index = names[PRISMATIC_JOINT]
-        self.camera_link = links[CAMERA_LINK]
+        self._load_arm()
         for j in range(-1, c.getNumJoints(self.body)):
             # No hidden damping: the PID alone decides how the joints move.
             c.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
         # The default velocity motors would fight the torque commands: switch them off.
         c.setJointMotorControlArray(
-            self.body, self.joint_indices, c.VELOCITY_CONTROL, targetVelocities=[0.0, 0.0], forces=[0.0, 0.0]
+            self.body, self.joint_indices, c.VELOCITY_CONTROL, targetVelocities=[0.0] * self.dof, forces=[0.0] * self.dof
         )
-        # The paper's prismatic joint is held at 0 by a stiff position motor and otherwise ignored.
-        c.setJointMotorControl2(self.body, self.prismatic_index, c.POSITION_CONTROL, targetPosition=0.0, force=200.0)
-        self.camera = Camera(
-            c,
-            CameraSpec(
-                width=self.settings.image_width,
-                height=self.settings.image_height,
-                fov_deg=self.settings.fov_deg,
-                depth=self.settings.camera_height_m,
-            ),
-        )
+        for index, (position, force) in self.passive.items():
+            c.setJointMotorControl2(self.body, index, c.POSITION_CONTROL, targetPosition=position, force=force)
+        # Inverse dynamics takes every movable joint, in the body's order.
+        self._movable = [
+            j for j in range(c.getNumJoints(self.body)) if c.getJointInfo(self.body, j)[2] != c.JOINT_FIXED
+        ]
+        self._controlled_slots = [self._movable.index(j) for j in self.joint_indices]
+        self._rest = [self.passive.get(j, (0.0, 0.0))[0] for j in self._movable]
         self.intrinsics = self.camera.spec.intrinsics()
-        self.reset_joints(self.settings.initial_joint_positions)
+        self.reset_joints(self._initial_joint_positions())
+
+    def _load_arm(self) -> None:
+        raise NotImplementedError
+
+    def _initial_joint_positions(self) -> Sequence[float]:
+        raise NotImplementedError
 
     def close(self) -> None:
         client = getattr(self, "client", None)
@@ -162,7 +150,7 @@ class ArmWorld:
                 pass
             self.client = None
 
-    def __enter__(self) -> "ArmWorld":
+    def __enter__(self):
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -176,11 +164,12 @@ class ArmWorld:
         q = np.clip(q, self._lower, self._upper)
         for index, value in zip(self.joint_indices, q):
             self.client.resetJointState(self.body, index, float(value), 0.0)
-        self.client.resetJointState(self.body, self.prismatic_index, 0.0, 0.0)
+        for index, (position, _) in self.passive.items():
+            self.client.resetJointState(self.body, index, position, 0.0)
         self.pid.reset(q)
 
     def set_target(self, q: Sequence[float]) -> np.ndarray:
-        """Track the joint target q (2 finite angles, rad); answers the resolved in-limits target."""
+        """Track the joint target q (`dof` finite angles, rad); answers the resolved in-limits target."""
         q = self._checked_joints(q, "position")
         self._last_target_time = self.sim_time
         if self._holding:
@@ -214,29 +203,54 @@ class ArmWorld:
             states = c.getJointStates(self.body, self.joint_indices)
             q = np.array([s[0] for s in states])
             q_dot = np.array([s[1] for s in states])
-            effort = self.pid.update(q, q_dot, self.dt, self._feedforward if self.use_feedforward else None)
+            effort = self.pid.update(
+                q,
+                q_dot,
+                self.dt,
+                self._feedforward if self.use_feedforward else None,
+                self._mass_matrix if self.computed_torque else None,
+            )
             c.setJointMotorControlArray(self.body, self.joint_indices, c.TORQUE_CONTROL, forces=effort.tolist())
             c.stepSimulation()
             self.sim_time += self.dt
 
+    def _all_movable(self, q: np.ndarray) -> list[float]:
+        """Values for every movable joint: q at the controlled ones, the held positions elsewhere."""
+        values = list(self._rest)
+        for j, slot in enumerate(self._controlled_slots):
+            values[slot] = float(q[j])
+        return values
+
     def _feedforward(self, r: np.ndarray, r_dot: np.ndarray, r_ddot: np.ndarray) -> np.ndarray:
-        """Inverse dynamics of the reference motion (the prismatic joint at rest at 0)."""
-        tau = self.client.calculateInverseDynamics(
-            self.body,
-            [float(r[0]), float(r[1]), 0.0],
-            [float(r_dot[0]), float(r_dot[1]), 0.0],
-            [float(r_ddot[0]), float(r_ddot[1]), 0.0],
-        )
-        return np.array(tau[:2])
+        """Inverse dynamics of the reference motion, the passive joints at rest where they are held."""
+        rest = [0.0] * len(self._rest)
+        velocity, acceleration = list(rest), list(rest)
+        for j, slot in enumerate(self._controlled_slots):
+            velocity[slot], acceleration[slot] = float(r_dot[j]), float(r_ddot[j])
+        tau = self.client.calculateInverseDynamics(self.body, self._all_movable(r), velocity, acceleration)
+        return np.array([tau[slot] for slot in self._controlled_slots])
+
+    def _mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """The controlled joints' block of the joint-space mass matrix at q."""
+        full = np.array(self.client.calculateMassMatrix(self.body, self._all_movable(q)))
+        return full[np.ix_(self._controlled_slots, self._controlled_slots)]
+
+    def kinematic_eye(self, q: np.ndarray) -> np.ndarray:
+        """Where the kinematics put the end effector at joints q, as `measured_eye` measures it."""
+        raise NotImplementedError
+
+    def measured_eye(self) -> np.ndarray:
+        """The end effector in the simulation, in the coordinates `step_until_settled` compares."""
+        raise NotImplementedError
 
     def step_until_settled(self, tolerance_m: float = 1e-3, timeout_s: float = 2.0) -> float | None:
         """Step until the end effector is within `tolerance_m` of the target's forward kinematics
         and the joints are at rest (|q̇| < 0.01 rad/s); the sim time that took, or None on timeout."""
-        goal = self.arm.fk(self.target)
+        goal = self.kinematic_eye(self.target)
         started = self.sim_time
         while self.sim_time - started < timeout_s:
             self.step()
-            if np.linalg.norm(self.end_effector() - goal) <= tolerance_m and np.all(np.abs(self.joint_velocities()) < 0.01):
+            if np.linalg.norm(self.measured_eye() - goal) <= tolerance_m and np.all(np.abs(self.joint_velocities()) < 0.01):
                 return self.sim_time - started
         return None
 
@@ -250,34 +264,38 @@ class ArmWorld:
         """The torques applied during the last step (N·m)."""
         return self.pid.last_effort.copy()
 
-    def prismatic_position(self) -> float:
-        return float(self.client.getJointState(self.body, self.prismatic_index)[0])
-
     def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """(eye xyz, 3×3 rotation whose columns are the camera frame's x, y, z axes), world frame."""
         state = self.client.getLinkState(self.body, self.camera_link, computeForwardKinematics=True)
-        eye = np.array(state[4])
-        rotation = np.array(self.client.getMatrixFromQuaternion(state[5])).reshape(3, 3)
-        return eye, rotation
+        link_position = np.array(state[4])
+        link_rotation = np.array(self.client.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+        rotation = link_rotation @ self.camera_in_link[:3, :3]
+        return link_position + link_rotation @ self.camera_in_link[:3, 3], rotation
 
     def end_effector(self) -> np.ndarray:
         """World (x, y) of the end effector (the camera eye), from the simulated links."""
         return self.camera_pose()[0][:2].copy()
+
+    def _joint_state_end_effector(self) -> np.ndarray:
+        return self.end_effector()
 
     def joint_state(self, stamp: float | None = None) -> JointState:
         states = self.client.getJointStates(self.body, self.joint_indices)
         return JointState(
             stamp=time.time() if stamp is None else stamp,
             robot=self.robot_id,
-            name=list(JOINT_NAMES),
+            name=list(self.joint_names),
             position=[s[0] for s in states],
             velocity=[s[1] for s in states],
             effort=self.pid.last_effort.tolist(),
-            end_effector=self.end_effector().tolist(),
+            end_effector=self._joint_state_end_effector().tolist(),
             holding=self._holding,
         )
 
     # ------------------------------------------------------------ camera
+
+    def _intrinsics_at(self, eye: np.ndarray, rotation: np.ndarray) -> CameraIntrinsics:
+        return self.intrinsics
 
     def render(self) -> tuple[np.ndarray, ImageHeader]:
         """(rgb H×W×3 uint8, ImageHeader with render stamps, a unique trace_id, the intrinsics and
@@ -291,12 +309,16 @@ class ArmWorld:
             render_started=started,
             trace_id=f"{self._trace_prefix}-{next(self._image_counter)}",
             robot=self.robot_id,
-            intrinsics=self.intrinsics,
+            intrinsics=self._intrinsics_at(eye, rotation),
             joint_position=q.tolist(),
+            arm=self.arm_name,
         )
         return rgb, header
 
     # ------------------------------------------------------------ scene
+
+    def _check_placement(self, x: float, y: float) -> None:
+        """Raise SceneError when (x, y) is no place for an object (beyond the table's reach checks)."""
 
     def place_object(self, position: Sequence[float], object_id: str | None = None) -> SceneObject:
         """Put a red disc on the table at world (x, y); answers it with its id."""
@@ -306,6 +328,7 @@ class ArmWorld:
         half = self.settings.table_half_size_m
         if abs(x) > half or abs(y) > half:
             raise SceneError(f"position ({x:g}, {y:g}) is off the table (|x|, |y| ≤ {half:g} m)", "position")
+        self._check_placement(x, y)
         if object_id is None:
             object_id = f"obj{next(self._object_ids)}"
             while object_id in self._objects:
@@ -329,13 +352,16 @@ class ArmWorld:
     def objects(self) -> list[SceneObject]:
         return [SceneObject(object_id=k, position=[x, y]) for k, (_, (x, y)) in self._objects.items()]
 
+    def _link_lengths(self) -> list[float]:
+        return []
+
     def scene_state(self) -> SceneState:
         return SceneState(
             robot=self.robot_id,
             joint_positions=self.joint_positions().tolist(),
             end_effector=self.end_effector().tolist(),
             objects=self.objects(),
-            link_lengths=list(self.arm.link_lengths),
+            link_lengths=self._link_lengths(),
         )
 
     # ------------------------------------------------------------ helpers
@@ -345,8 +371,80 @@ class ArmWorld:
             arr = np.asarray(q, dtype=float).reshape(-1)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{field}: not a list of numbers ({exc})") from None
-        if arr.size != len(JOINT_NAMES):
-            raise ValueError(f"{field}: expected {len(JOINT_NAMES)} joint values, got {arr.size}")
+        if arr.size != self.dof:
+            raise ValueError(f"{field}: expected {self.dof} joint values, got {arr.size}")
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{field}: joint values must be finite")
         return arr
+
+
+class ArmWorld(TableWorld):
+    """The paper's planar arm (built from the settings' geometry), its controller, its camera and
+    the objects on the table, stepped at a fixed dt."""
+
+    joint_names = JOINT_NAMES
+    arm_name = "planar2r"
+
+    def __init__(self, settings: SimRobotSettings | None = None) -> None:
+        s = settings if settings is not None else SimRobotSettings()
+        self.arm = Planar2R(s.link_lengths[0], s.link_lengths[1], tuple(tuple(lim) for lim in s.joint_limits))
+        self.geometry = ArmGeometry(
+            arm=self.arm,
+            camera_height=s.camera_height_m,
+            max_velocity=tuple(s.max_velocity),
+            max_effort=tuple(s.max_effort),
+        )
+        gains = PIDGains(
+            kp=tuple(s.kp),
+            ki=tuple(s.ki),
+            kd=tuple(s.kd),
+            max_velocity=tuple(s.max_velocity),
+            max_acceleration=tuple(s.max_acceleration),
+            max_effort=tuple(s.max_effort),
+        )
+        super().__init__(s, gains, [lim[0] for lim in s.joint_limits], [lim[1] for lim in s.joint_limits])
+
+    def _load_arm(self) -> None:
+        c = self.client
+        # loadURDF wants a file; the description lives only as long as the load.
+        with tempfile.TemporaryDirectory(prefix="pinnbot_arm_") as tmp:
+            path = os.path.join(tmp, "arm.urdf")
+            with open(path, "w") as f:
+                f.write(arm_urdf(self.geometry))
+            self.body = c.loadURDF(
+                path,
+                basePosition=[0, 0, self.geometry.link_plane_height],
+                useFixedBase=True,
+                flags=c.URDF_USE_INERTIA_FROM_FILE,
+            )
+        names = {c.getJointInfo(self.body, j)[1].decode(): j for j in range(c.getNumJoints(self.body))}
+        links = {c.getJointInfo(self.body, j)[12].decode(): j for j in range(c.getNumJoints(self.body))}
+        self.joint_indices = [names[n] for n in JOINT_NAMES]
+        self.prismatic_index = names[PRISMATIC_JOINT]
+        self.camera_link = links[CAMERA_LINK]
+        # The paper's prismatic joint is held at 0 by a stiff position motor and otherwise ignored.
+        self.passive = {self.prismatic_index: (0.0, 200.0)}
+        self.camera = Camera(
+            c,
+            CameraSpec(
+                width=self.settings.image_width,
+                height=self.settings.image_height,
+                fov_deg=self.settings.fov_deg,
+                depth=self.settings.camera_height_m,
+            ),
+        )
+
+    def _initial_joint_positions(self) -> Sequence[float]:
+        return self.settings.initial_joint_positions
+
+    def prismatic_position(self) -> float:
+        return float(self.client.getJointState(self.body, self.prismatic_index)[0])
+
+    def kinematic_eye(self, q: np.ndarray) -> np.ndarray:
+        return self.arm.fk(np.asarray(q, dtype=float))
+
+    def measured_eye(self) -> np.ndarray:
+        return self.end_effector()
+
+    def _link_lengths(self) -> list[float]:
+        return list(self.arm.link_lengths)

@@ -21,7 +21,7 @@ from services.common.messages import (
     JobSubmit,
     ModelInfo,
     ModelList,
-    RobotSpec,
+    Planar2RSpec,
     TrainConfig,
 )
 from services.common.runtime import ServiceRuntime
@@ -43,7 +43,7 @@ class StandInPinn:
         self.epoch_s = epoch_s
         self.jobs: dict[str, JobProgress] = {}
         self.cancelled: set[str] = set()
-        self.models = ModelList(models=[ModelInfo(model_id="m0", robot=RobotSpec())], deployed={"arm0": "m0"})
+        self.models = ModelList(models=[ModelInfo(model_id="m0", robot=Planar2RSpec())], deployed={"arm0": "m0"})
         self._entities = []
 
     def __enter__(self):

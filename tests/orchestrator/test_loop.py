@@ -137,3 +137,57 @@ def test_latency_tracker_percentiles_counts_and_bounds():
     s = tracker.summary()["ik"]
     assert s["p50"] == 1000.0 and s["count"] == 200 and len(tracker.samples("ik")) == 100
     assert math.isnan(percentile([], 0.5))
+
+
+# ---------------------------------------------------------------- spatial arms
+
+
+@pytest.mark.parametrize("arm_name", ["kuka_iiwa", "franka_panda"])
+def test_a_spatial_arm_gets_the_tool_pose_that_puts_its_camera_over_the_object(rig, arm_name):
+    from services.kinematics import tool_camera
+    from services.kinematics.rotations import quaternion_matrix
+    from services.kinematics.spatial_ik import SpatialIK
+
+    _, ik, published, _, loop, _ = rig
+    chain = tool_camera.arm_chain(arm_name)
+    solver = SpatialIK(chain)
+    # A pose with the camera 0.4 m up, looking straight down, turned by 0.3 rad.
+    start = tool_camera.tip_pose_for_camera(arm_name, [0.5, 0.1, 0.4], 0.3)
+    q0 = solver.solve(start, [chain.mid_pose()], rng=np.random.default_rng(0)).q
+    eye, rotation = tool_camera.camera_pose(arm_name, q0)
+    depth = tool_camera.camera_depth(eye, rotation)
+    seen = np.array([0.04, -0.03])
+    det = detection(q=q0.tolist()).model_copy(update={"arm": arm_name, "depth": depth})
+    det.objects[0].position = seen.tolist()
+
+    def answer(request: IKRequest) -> IKResponse:
+        ik.requests.append(request)
+        pose = request.poses[0]
+        goal = np.eye(4)
+        goal[:3, :3], goal[:3, 3] = quaternion_matrix(pose.orientation), pose.position
+        q = solver.solve(goal, [np.asarray(request.joint_positions)]).q
+        return IKResponse(model_id="m1", joint_positions=[q.tolist()], reachable=[True])
+
+    loop._ik = answer
+    step = loop.handle(det, received=NOW - 0.008)
+    assert step.outcome is Outcome.PUBLISHED, step.reason
+    world = tool_camera.table_point(eye, rotation, seen, depth)
+    assert np.allclose(step.world_target, world[:2]) and abs(world[2]) < 1e-12
+    (request,) = ik.requests
+    assert request.targets is None and request.joint_positions == q0.tolist()
+    # Reaching the requested pose puts the camera eye 0.35 m straight above the object,
+    # looking down, turned as it was (the smallest wrist motion).
+    new_eye, new_rotation = tool_camera.camera_pose(arm_name, np.asarray(published[-1].position))
+    assert np.allclose(new_eye, [world[0], world[1], 0.35], atol=1e-5)
+    assert np.allclose(new_rotation[:, 2], [0, 0, 1], atol=1e-5)
+    assert abs(tool_camera.camera_yaw(new_rotation) - tool_camera.camera_yaw(rotation)) < 1e-5
+
+
+def test_a_spatial_detection_without_its_depth_or_with_the_wrong_joints_is_invalid(rig):
+    _, ik, published, _, loop, _ = rig
+    q7 = [0.0, 0.5, 0.0, -1.2, 0.0, 1.4, 0.0]
+    for update, field in (({"depth": 0.0}, "depth"), ({"depth": 0.4, "joint_position": q7[:6]}, "joint_position")):
+        det = detection(q=q7).model_copy(update={"arm": "kuka_iiwa", **update})
+        step = loop.handle(det, received=NOW - 0.008)
+        assert step.outcome is Outcome.INVALID and step.reason.startswith(field)
+    assert not ik.requests and not published

@@ -5,6 +5,7 @@ import math
 import signal
 import threading
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -13,17 +14,19 @@ from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
 from services.common.messages import ImageHeader, JointState, JointTarget, SceneObject, SceneState
+from services.kinematics import tool_camera
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.node import run
+from services.sim_robot.spatial_world import TUNING
 from tests.conftest import wait_until
 
 pytestmark = pytest.mark.transport
 
 
-@pytest.fixture
-def sim_node(client_settings):
+@contextmanager
+def node_running(client_settings, **overrides):
     """The node in a thread with its own session and stop event; yields its settings."""
-    settings = SimRobotSettings(**{**client_settings.model_dump(), "instance": "t", "camera_rate_hz": 10.0})
+    settings = SimRobotSettings(**{**client_settings.model_dump(), "instance": "t", "camera_rate_hz": 10.0, **overrides})
     stop = threading.Event()
     node_session = open_session(settings)
     thread = threading.Thread(target=run, args=(settings, node_session, stop), daemon=True)
@@ -35,6 +38,12 @@ def sim_node(client_settings):
         thread.join(10)
         node_session.close()
         assert not thread.is_alive()
+
+
+@pytest.fixture
+def sim_node(client_settings):
+    with node_running(client_settings) as settings:
+        yield settings
 
 
 def collect(session, key: str):
@@ -168,6 +177,34 @@ def test_malformed_and_foreign_targets_are_dropped_and_counted_and_the_node_keep
         what="a valid target after the bad ones",
     )
     sub.undeclare()
+
+
+def test_a_7_joint_target_moves_the_iiwa_and_a_planar_one_is_dropped(session, client_settings):
+    with node_running(client_settings, arm="kuka_iiwa"):
+        states, states_sub = collect(session, keys.joint_states("arm0"))
+        images, images_sub = collect(session, keys.camera_image("arm0"))
+        goal = (np.array(TUNING["kuka_iiwa"].ready_pose) + np.array([0.4, -0.3, 0.5, 0.4, -0.5, 0.3, 0.6])).tolist()
+
+        def arrived():
+            session.put(keys.joint_targets("arm0"), target(goal))
+            if not states:
+                return False
+            state = JointState.model_validate_json(states[-1][1])
+            return not state.holding and np.allclose(state.position, goal, atol=1e-3) and state
+
+        state = wait_until(arrived, timeout=15, interval=0.05, what="the iiwa at its target")
+        assert state.name == tool_camera.arm_chain("kuka_iiwa").joint_names
+        eye, _ = tool_camera.camera_pose("kuka_iiwa", goal)
+        assert state.end_effector == pytest.approx(eye.tolist(), abs=2e-3)  # the camera eye, xyz
+
+        wait_until(lambda: len(images) >= 1, timeout=5, what="a camera image")
+        header = ImageHeader.model_validate_json(images[-1][2].to_bytes())
+        assert header.arm == "kuka_iiwa" and len(header.joint_position) == 7 and header.intrinsics.depth > 0
+
+        session.put(keys.joint_targets("arm0"), target([0.1, 0.2]))  # the planar arm's length
+        wait_until(lambda: stats(session)["dropped"].get("joint_targets") == 1, timeout=5, what="the 2-joint target dropped")
+        states_sub.undeclare()
+        images_sub.undeclare()
 
 
 @pytest.mark.e2e

@@ -24,21 +24,23 @@ def world():
         yield w
 
 
-def settle_time(world: ArmWorld, q0, target, duration: float = 1.5, tol: float = 1e-3) -> tuple[float, dict]:
+def settle_time(world, q0, target, duration: float = 1.5, tol: float = 1e-3) -> tuple[float, dict]:
+    """When the end effector was last farther than `tol` from the target's forward kinematics
+    (any world: planar or spatial), and the run's errors and peaks."""
     world.reset_joints(q0)
     world.set_target(target)
-    goal = world.arm.fk(np.array(target, float))
+    goal = world.kinematic_eye(np.array(target, float))
     n = round(duration / world.dt)
     errors = np.empty(n)
-    peak_velocity, peak_effort = np.zeros(2), np.zeros(2)
+    peak_velocity, peak_effort = np.zeros(world.dof), np.zeros(world.dof)
     for i in range(n):
         world.step()
-        errors[i] = np.linalg.norm(world.end_effector() - goal)
+        errors[i] = np.linalg.norm(world.measured_eye() - goal)
         peak_velocity = np.maximum(peak_velocity, np.abs(world.joint_velocities()))
         peak_effort = np.maximum(peak_effort, np.abs(world.joint_efforts()))
     outside = np.flatnonzero(errors > tol)
     settled = (outside[-1] + 1) * world.dt if outside.size else 0.0
-    return settled, {"final_error": errors[-1], "peak_velocity": peak_velocity, "peak_effort": peak_effort}
+    return settled, {"final_error": errors[-1], "errors": errors, "peak_velocity": peak_velocity, "peak_effort": peak_effort}
 
 
 @pytest.mark.parametrize("q0,target", STEPS)

@@ -86,10 +86,16 @@ def validation_errors(errors) -> list[dict]:
     return out
 
 
+UNION_TAGS = {"robot": {"planar2r", "urdf"}}
+"""Tags pydantic puts in an error's location after a tagged union's field: `robot.link_lengths`
+is what the client sent, not `robot.planar2r.link_lengths`."""
+
+
 def _field_of(loc: list) -> str:
     parts = [str(p) for p in loc]
     if parts and parts[0] in ("body", "query", "path", "header"):
         parts = parts[1:]
+    parts = [p for i, p in enumerate(parts) if not (i and p in UNION_TAGS.get(parts[i - 1], ()))]
     return ".".join(parts) or "body"
 
 

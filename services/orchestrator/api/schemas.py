@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
 from services.common.messages import (
     MAX_BATCH,
@@ -19,10 +19,14 @@ from services.common.messages import (
     Joints,
     LineDataset,
     ModelInfo,
+    Planar2RSpec,
     Point2,
-    RobotSpec,
+    Pose,
+    SpatialTraining,
     TrainConfig,
+    UrdfSpec,
     WorkspaceDataset,
+    robot_kind,
 )
 
 ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
@@ -38,7 +42,19 @@ class _Strict(BaseModel):
 # ---------------------------------------------------------------- training
 
 
-class RobotSpecIn(RobotSpec):
+class Planar2RSpecIn(Planar2RSpec):
+    model_config = ConfigDict(extra="forbid")
+
+
+class UrdfSpecIn(UrdfSpec):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SpatialTrainingIn(SpatialTraining):
+    model_config = ConfigDict(extra="forbid")
+
+
+class PoseIn(Pose):
     model_config = ConfigDict(extra="forbid")
 
 
@@ -78,7 +94,10 @@ class TrainRequest(TrainConfig):
         },
     )
 
-    robot: RobotSpecIn = RobotSpecIn()
+    robot: Annotated[
+        Annotated[Planar2RSpecIn, Tag("planar2r")] | Annotated[UrdfSpecIn, Tag("urdf")], Discriminator(robot_kind)
+    ] = Planar2RSpecIn()
+    spatial: SpatialTrainingIn = SpatialTrainingIn()
     dataset: Annotated[LineDatasetIn | WorkspaceDatasetIn, Field(discriminator="kind")] = WorkspaceDatasetIn()
     robot_id: Id = "arm0"
     deploy: bool = False
@@ -116,13 +135,24 @@ class TrainJobList(BaseModel):
 # ---------------------------------------------------------------- inference
 
 
+TARGET_FORMS = ("target", "relative_target", "targets", "relative_targets", "pose", "poses")
+
+
 class InferRequest(_Strict):
-    """One form of target: `target` (world), `relative_target` (camera frame seen from
-    `joint_positions`), or a batch `targets` / `relative_targets` (at most 65,536)."""
+    """One form of target: for the planar arm `target` (world), `relative_target` (camera frame
+    seen from `joint_positions`), or a batch `targets` / `relative_targets`; for a spatial arm
+    `pose` or a batch `poses` (position in m, orientation a unit quaternion x, y, z, w). Batches
+    hold at most 65,536."""
 
     model_config = ConfigDict(
         extra="forbid",
-        json_schema_extra={"examples": [{"target": [0.5, 0.3]}, {"targets": [[0.5, 0.3], [0.2, 0.6]]}]},
+        json_schema_extra={
+            "examples": [
+                {"target": [0.5, 0.3]},
+                {"targets": [[0.5, 0.3], [0.2, 0.6]]},
+                {"robot_id": "arm0", "pose": {"position": [0.55, 0.0, 0.4], "orientation": [1, 0, 0, 0]}},
+            ]
+        },
     )
 
     robot_id: Id = "arm0"
@@ -130,17 +160,19 @@ class InferRequest(_Strict):
     relative_target: Point2 | None = None
     targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
     relative_targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
+    pose: PoseIn | None = None
+    poses: Annotated[list[PoseIn], Field(min_length=1, max_length=MAX_BATCH)] | None = None
     joint_positions: Joints | None = None
-    """The current pose: the frame of relative targets, and the elbow branch to stay near."""
+    """The current pose: the frame of relative targets, and the elbow branch (planar) or the
+    solution (spatial) to stay near."""
     model_id: Id | None = None
 
     @model_validator(mode="after")
     def _one_form(self) -> "InferRequest":
-        given = [n for n in ("target", "relative_target", "targets", "relative_targets") if getattr(self, n) is not None]
+        given = [n for n in TARGET_FORMS if getattr(self, n) is not None]
         if len(given) != 1:
             raise ValueError(
-                "give exactly one of target, relative_target, targets, relative_targets"
-                + (f" (got {', '.join(given)})" if given else "")
+                f"give exactly one of {', '.join(TARGET_FORMS)}" + (f" (got {', '.join(given)})" if given else "")
             )
         if given[0].startswith("relative") and self.joint_positions is None:
             raise ValueError(f"joint_positions is required with {given[0]}")
@@ -148,7 +180,7 @@ class InferRequest(_Strict):
 
     @property
     def batch(self) -> bool:
-        return self.targets is not None or self.relative_targets is not None
+        return self.targets is not None or self.relative_targets is not None or self.poses is not None
 
 
 class InferResponse(BaseModel):
@@ -157,7 +189,8 @@ class InferResponse(BaseModel):
     joint_positions: list[float]
     reachable: bool
     position_error_m: float = Field(description="Error of the served (refined) answer against the (nearest reachable) target")
-    raw_position_error_m: float | None = Field(None, description="Error of the network's own answer before refinement")
+    raw_position_error_m: float | None = Field(None, description="Error of the network's own answer before refinement (planar arm)")
+    orientation_error_rad: float | None = Field(None, description="Orientation error of the served answer (spatial arms)")
     world_target: list[float] | None = None
     model_id: str
     elapsed_ms: float = Field(description="Gateway round trip (Zenoh query and solve)")
@@ -171,6 +204,7 @@ class InferBatchResponse(BaseModel):
     reachable: list[bool]
     position_error_m: list[float]
     raw_position_error_m: list[float] = []
+    orientation_error_rad: list[float] = []
     world_targets: list[list[float]] = []
     model_id: str
     elapsed_ms: float

@@ -36,7 +36,7 @@ def get_metrics(request: Request):
     response_model=InferResponse | InferBatchResponse,
     dependencies=[Authorized],
     responses=responses(401, 404, 413, 422, 502, 503),
-    summary="Joint positions reaching a target (world or camera frame), or a batch of targets",
+    summary="Joint positions reaching a target (world or camera frame, or a spatial arm's tool pose), or a batch",
 )
 def create_inference(
     body: InferRequest,
@@ -53,11 +53,12 @@ def create_inference(
         relative_targets=body.relative_targets
         if body.relative_targets is not None
         else ([body.relative_target] if body.relative_target is not None else None),
+        poses=body.poses if body.poses is not None else ([body.pose] if body.pose is not None else None),
         joint_positions=body.joint_positions,
         model_id=body.model_id,
         trace_id=f"http-{time.time_ns()}",
     )
-    n = len(request.targets or request.relative_targets or [])
+    n = len(request.targets or request.relative_targets or request.poses or [])
     started = time.perf_counter()
     answer = gateway.ik(request)
     elapsed_ms = (time.perf_counter() - started) * 1e3
@@ -76,6 +77,7 @@ def create_inference(
             reachable=answer.reachable,
             position_error_m=answer.position_error_m,
             raw_position_error_m=answer.raw_position_error_m,
+            orientation_error_rad=answer.orientation_error_rad,
             world_targets=answer.world_targets,
             model_id=answer.model_id,
             elapsed_ms=elapsed_ms,
@@ -88,6 +90,7 @@ def create_inference(
         reachable=answer.reachable[0],
         position_error_m=answer.position_error_m[0],
         raw_position_error_m=answer.raw_position_error_m[0] if answer.raw_position_error_m else None,
+        orientation_error_rad=answer.orientation_error_rad[0] if answer.orientation_error_rad else None,
         world_target=answer.world_targets[0] if answer.world_targets else None,
         model_id=answer.model_id,
         elapsed_ms=elapsed_ms,

@@ -1,0 +1,76 @@
+"""IK for tool poses of a spatial arm, as the pinn service serves it: `Pose` messages in, joint
+configurations and their errors out, through a `SpatialSolver` (PINN seeds refined by damped
+least squares within the joint limits). No Zenoh here.
+
+A few poses are solved one by one (the single-pose path: numpy network, about 0.1–0.2 ms each);
+more go through the vectorised batch path. Both prefer the solution nearest the current joints
+when given: the current pose is tried first where it is already closer than the network's
+best guess (a loop's next target is usually a small move).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.common.messages import Pose
+from services.kinematics.rotations import quaternion_matrix
+
+SINGLE_POSE_LIMIT = 8
+"""Up to this many poses are solved one by one; more as one batch."""
+
+
+class PoseRequestError(ValueError):
+    """A request the solver cannot take; `field` names the input."""
+
+    def __init__(self, message: str, field: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+def pose_matrices(poses: Sequence[Pose], position_only: bool) -> np.ndarray:
+    """(N, 4, 4) homogeneous poses; a full-pose model needs every orientation."""
+    out = np.tile(np.eye(4), (len(poses), 1, 1))
+    for i, pose in enumerate(poses):
+        out[i, :3, 3] = pose.position
+        if pose.orientation is not None:
+            out[i, :3, :3] = quaternion_matrix(pose.orientation)
+        elif not position_only:
+            raise PoseRequestError(
+                "this model solves full poses: give the orientation (a unit quaternion x, y, z, w)",
+                f"poses.{i}.orientation",
+            )
+    return out
+
+
+@dataclass
+class PoseAnswer:
+    joint_positions: np.ndarray  # (N, dof), within the joint limits
+    solved: np.ndarray  # (N,) bool: within the solver's tolerance
+    position_error_m: np.ndarray  # (N,)
+    orientation_error_rad: np.ndarray  # (N,)
+
+
+def solve_poses(solver, poses: Sequence[Pose], current: Sequence[float] | None = None) -> PoseAnswer:
+    """Joints for each pose with `solver` (a `services.pinn.spatial.SpatialSolver`)."""
+    dof = solver.ik.dof
+    q_current = None
+    if current is not None:
+        if len(current) != dof:
+            raise PoseRequestError(f"the {solver.model.chain.name} arm has {dof} joints, got {len(current)}", "joint_positions")
+        q_current = np.asarray(current, dtype=float)
+    targets = pose_matrices(poses, solver.model.position_only)
+    if len(targets) <= SINGLE_POSE_LIMIT:
+        # One seeded random generator per request: an answer does not depend on earlier ones.
+        rng = np.random.default_rng(0)
+        answers = [solver.solve(t, q_current, rng=rng) for t in targets]
+        return PoseAnswer(
+            np.array([a.q for a in answers]),
+            np.array([a.ok for a in answers]),
+            np.array([a.position_error for a in answers]),
+            np.array([a.orientation_error for a in answers]),
+        )
+    batch = solver.solve_batch(targets, q_current, rng=np.random.default_rng(0))
+    return PoseAnswer(batch.q, batch.ok, batch.position_error, batch.orientation_error)

@@ -1,0 +1,157 @@
+"""Pure tier: the spatial arms' tool camera (numpy only)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from services.kinematics import tool_camera as tc
+from services.kinematics.spatial_ik import SpatialIK
+from services.kinematics.urdf import BUNDLED
+
+ARMS = sorted(BUNDLED)
+
+
+def rotation_about(axis, angle: float) -> np.ndarray:
+    """Rodrigues: rotation by `angle` about the unit vector `axis`."""
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+def looking_down_rotation(yaw: float) -> np.ndarray:
+    return tc.looking_down([0, 0, 1], yaw)[:3, :3]
+
+
+def test_every_bundled_arm_has_a_camera_mount_on_its_tool_axis():
+    assert set(tc.CAMERA_IN_TIP) == set(BUNDLED)
+    for arm, mount in tc.CAMERA_IN_TIP.items():
+        r = mount[:3, :3]
+        assert r @ r.T == pytest.approx(np.eye(3), abs=1e-15) and np.linalg.det(r) == pytest.approx(1.0)
+        assert mount[3] == pytest.approx([0, 0, 0, 1])
+        # The camera looks along the tool (its −z is the tip's +z) from a few cm beyond the tip.
+        assert -r[:, 2] == pytest.approx([0, 0, 1], abs=1e-15)
+        assert mount[:3, 3] == pytest.approx([0, 0, tc.CAMERA_OFFSET_M[arm]])
+        assert 0.03 < tc.CAMERA_OFFSET_M[arm] < 0.2
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_tip_pose_for_camera_composed_with_the_mount_is_the_camera_looking_down(arm):
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        eye, yaw = rng.uniform([-0.8, -0.8, 0.1], [0.8, 0.8, 0.8]), rng.uniform(-math.pi, math.pi)
+        camera = tc.tip_pose_for_camera(arm, eye, yaw) @ tc.CAMERA_IN_TIP[arm]
+        assert camera[:3, 3] == pytest.approx(eye, abs=1e-12)
+        assert camera[:3, 2] == pytest.approx([0, 0, 1], abs=1e-12)  # camera z = world +z: looking down
+        assert tc.camera_yaw(camera[:3, :3]) == pytest.approx(yaw, abs=1e-12)
+        assert tc.camera_depth(eye, camera[:3, :3]) == pytest.approx(eye[2], abs=1e-12)
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_tip_pose_for_camera_then_ik_then_camera_pose_round_trips(arm):
+    ik = SpatialIK(tc.arm_chain(arm))
+    rng = np.random.default_rng(2)
+    for eye, yaw in (([0.55, 0.0, 0.35], 0.0), ([0.3, 0.45, 0.35], 1.2), ([-0.2, -0.5, 0.45], -2.5)):
+        solution = ik.solve(tc.tip_pose_for_camera(arm, eye, yaw), rng=rng)
+        assert solution.ok, (arm, eye, yaw, solution.position_error)
+        got_eye, rotation = tc.camera_pose(arm, solution.q)
+        assert got_eye == pytest.approx(eye, abs=1e-4)
+        assert rotation[:, 2] == pytest.approx([0, 0, 1], abs=1e-4)
+        assert tc.camera_yaw(rotation) == pytest.approx(yaw, abs=1e-4)
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_camera_pose_is_the_chains_tip_composed_with_the_mount(arm):
+    chain = tc.arm_chain(arm)
+    q = np.random.default_rng(3).uniform(chain.lower, chain.upper)
+    eye, rotation = tc.camera_pose(arm, q)
+    tip = chain.fk(q)
+    assert eye == pytest.approx(tip[:3, :3] @ tc.CAMERA_IN_TIP[arm][:3, 3] + tip[:3, 3], abs=1e-15)
+    assert rotation == pytest.approx(tip[:3, :3] @ tc.CAMERA_IN_TIP[arm][:3, :3], abs=1e-15)
+    # The eye sits on the tool axis, the offset beyond the tip.
+    assert np.linalg.norm(eye - tip[:3, 3]) == pytest.approx(tc.CAMERA_OFFSET_M[arm])
+    assert np.dot(eye - tip[:3, 3], tip[:3, 2]) == pytest.approx(tc.CAMERA_OFFSET_M[arm])
+
+
+def test_table_point_looking_straight_down_is_eye_plus_r_times_the_point():
+    eye = np.array([0.4, -0.2, 0.35])
+    rotation = looking_down_rotation(0.7)
+    for xy in ([0.0, 0.0], [0.05, -0.03], [-0.1, 0.12]):
+        expected = eye + rotation @ np.array([xy[0], xy[1], -0.35])
+        assert tc.table_point(eye, rotation, xy, 0.35) == pytest.approx(expected, abs=1e-15)
+    # The camera x axis is the heading: a point ahead of the camera lies along it.
+    ahead = tc.table_point(eye, rotation, [0.1, 0.0], 0.35)
+    assert ahead[:2] - eye[:2] == pytest.approx([0.1 * math.cos(0.7), 0.1 * math.sin(0.7)])
+
+
+def test_table_point_inverts_projecting_a_table_point_into_a_tilted_camera():
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        table_z = rng.uniform(-0.1, 0.1)
+        tilt = rotation_about(rng.normal(size=3), rng.uniform(0, 0.6))
+        rotation = tilt @ looking_down_rotation(rng.uniform(-math.pi, math.pi))
+        eye = np.array([*rng.uniform(-0.5, 0.5, 2), table_z + rng.uniform(0.2, 0.8)])
+        depth = tc.camera_depth(eye, rotation, table_z)
+        # a table point near the optical axis, as a pinhole camera sees it at that depth
+        point = tc.table_point(eye, rotation, [0.0, 0.0], depth, table_z) + np.array([*rng.uniform(-0.1, 0.1, 2), 0.0])
+        in_camera = rotation.T @ (point - eye)
+        assert in_camera[2] < 0  # in front of the camera
+        seen = in_camera[:2] * depth / -in_camera[2]
+        assert tc.table_point(eye, rotation, seen, depth, table_z) == pytest.approx(point, abs=1e-12)
+        # Any depth names the same viewing ray.
+        assert tc.table_point(eye, rotation, seen * 2.0, depth * 2.0, table_z) == pytest.approx(point, abs=1e-12)
+
+
+def test_camera_depth_is_along_the_optical_axis():
+    eye = np.array([0.1, 0.2, 0.5])
+    for angle in (0.0, 0.3, 1.0):
+        rotation = rotation_about([1, 0, 0], angle) @ looking_down_rotation(0.0)
+        assert tc.camera_depth(eye, rotation) == pytest.approx(0.5 / math.cos(angle))
+        assert tc.camera_depth(eye, rotation, table_z=0.1) == pytest.approx(0.4 / math.cos(angle))
+
+
+def test_rays_that_miss_the_table_and_bad_inputs_raise_naming_the_field():
+    down = looking_down_rotation(0.0)
+    up = rotation_about([1, 0, 0], math.pi) @ down  # looking at the sky
+    sideways = rotation_about([0, 1, 0], math.pi / 2) @ down  # optical axis horizontal
+    eye = np.array([0.5, 0.0, 0.3])
+    with pytest.raises(ValueError, match="rotation: the optical axis"):
+        tc.camera_depth(eye, up)
+    with pytest.raises(ValueError, match="rotation: the optical axis"):
+        tc.camera_depth(eye, sideways)
+    with pytest.raises(ValueError, match="point_cam: the viewing ray"):
+        tc.table_point(eye, up, [0.0, 0.0], 0.3)
+    # Tilted 1.2 rad, rays below the horizon meet the table, those above it do not.
+    tilted = rotation_about([0, 1, 0], 1.2) @ down
+    far = tc.camera_depth(eye, tilted)
+    assert tc.table_point(eye, tilted, [2.0, 0.0], far)[2] == 0.0
+    with pytest.raises(ValueError, match="point_cam: the viewing ray"):
+        tc.table_point(eye, tilted, [-2.0, 0.0], far)
+    with pytest.raises(ValueError, match="eye: .* not above the table"):
+        tc.table_point([0.5, 0.0, -0.1], down, [0.0, 0.0], 0.3)
+    with pytest.raises(ValueError, match="eye: .* not above the table"):
+        tc.camera_depth([0.5, 0.0, 0.0], down)
+    with pytest.raises(ValueError, match="depth"):
+        tc.table_point(eye, down, [0.0, 0.0], 0.0)
+    with pytest.raises(ValueError, match="depth"):
+        tc.table_point(eye, down, [0.0, 0.0], float("nan"))
+    with pytest.raises(ValueError, match="point_cam"):
+        tc.table_point(eye, down, [0.0, 0.0, 0.0], 0.3)
+    with pytest.raises(ValueError, match="point_cam"):
+        tc.table_point(eye, down, [0.0, float("inf")], 0.3)
+    with pytest.raises(ValueError, match="eye"):
+        tc.table_point([0.5, 0.0], down, [0.0, 0.0], 0.3)
+    with pytest.raises(ValueError, match="rotation"):
+        tc.table_point(eye, np.eye(2), [0.0, 0.0], 0.3)
+    with pytest.raises(ValueError, match="rotation: the camera x axis is vertical"):
+        tc.camera_yaw(rotation_about([0, 1, 0], math.pi / 2) @ down)
+    with pytest.raises(ValueError, match="arm"):
+        tc.tip_pose_for_camera("planar2r", eye, 0.0)
+    with pytest.raises(ValueError, match="arm"):
+        tc.camera_pose("ur5", np.zeros(6))
+    with pytest.raises(ValueError, match="q: kuka_iiwa has 7 joints, got 6"):
+        tc.camera_pose("kuka_iiwa", np.zeros(6))
+    with pytest.raises(ValueError, match="q: joint values must be finite"):
+        tc.camera_pose("franka_panda", [0.0] * 6 + [float("nan")])
+    with pytest.raises(ValueError, match="yaw"):
+        tc.tip_pose_for_camera("kuka_iiwa", eye, float("nan"))
