@@ -1,6 +1,7 @@
 """The closed loop's latency, reach and footprint, beside the paper's Table 1 latencies.
 
     python -m bench.loop --json bench/results/loop.json [--placements 10]
+    python -m bench.loop --arm kuka_iiwa        # or franka_panda: bench/results/loop_<arm>.{json,md}
 
 Runs the embedded stack (router + four services as processes, free loopback ports, a fresh data
 dir), places objects one after another in the camera's view, and measures:
@@ -8,7 +9,8 @@ dir), places objects one after another in the camera's view, and measures:
 - per-stage latency p50/p99 of the loop (the orchestrator's tracker, from the trace stamps);
 - the IK query round trip over Zenoh from this process (client via the router, and as a peer
   talking to the pinn service directly, which is how the orchestrator reaches it);
-- for each placement, the settled end-effector error and the time to settle (within 1 mm);
+- for each placement, the settled end-effector error and the time to settle (within 1 mm); for a
+  spatial arm the end effector is the camera eye, brought over the object (its horizontal error);
 - the resident memory of the whole stack (sum of RSS of its processes and their children);
 - that only the pinn process (and its training worker) mapped libtorch.
 
@@ -34,7 +36,9 @@ from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import JointState, SceneObject, SceneState, ServiceStats
 from services.common.settings import ServiceSettings
+from services.kinematics import tool_camera
 from services.kinematics.planar2r import Planar2R
+from services.kinematics.rotations import matrix_quaternion
 from services.orchestrator.latency import percentile
 from services.orchestrator.stack import EmbeddedStack
 
@@ -53,6 +57,41 @@ PAPER_MS = {
     "end_to_end": 40.5,
 }
 TARGETS = {"end_to_end_p50_ms": 3.0, "end_to_end_p99_ms": 10.0, "ik_rtt_p50_ms": 0.5, "rss_gib": 1.5, "settle_error_m": 0.001, "settle_time_s": 1.0}
+
+
+class ArmView:
+    """What the bench needs of an arm: where its end effector is over the table, where a
+    camera-frame point lies on the table, where objects may go, and a typical IK request."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.spatial = name != "planar2r"
+
+    def eye_xy(self, q: np.ndarray) -> np.ndarray:
+        if not self.spatial:
+            return ARM.fk(q)
+        return tool_camera.camera_pose(self.name, q)[0][:2]
+
+    def world_of(self, relative: np.ndarray, q: np.ndarray) -> np.ndarray:
+        if not self.spatial:
+            return ARM.camera_to_world(relative, q)
+        eye, rotation = tool_camera.camera_pose(self.name, q)
+        return tool_camera.table_point(eye, rotation, relative, tool_camera.camera_depth(eye, rotation))[:2]
+
+    def placeable(self, world: np.ndarray) -> bool:
+        r = float(np.hypot(*world))
+        if not self.spatial:
+            return ARM.r_min + 0.05 < r < ARM.r_max - 0.03
+        return 0.42 < r < 0.73  # inside sim_robot's default reach band for spatial arms
+
+    def ik_payload(self, q_ready: np.ndarray | None) -> bytes:
+        if not self.spatial:
+            return json.dumps({"targets": [[0.45, 0.35]], "joint_positions": [0.3, 0.9]}).encode()
+        chain = tool_camera.arm_chain(self.name)
+        goal = tool_camera.tip_pose_for_camera(self.name, [0.5, 0.1, 0.35], 0.2)
+        pose = {"position": goal[:3, 3].tolist(), "orientation": matrix_quaternion(goal[:3, :3])}
+        q = chain.mid_pose() if q_ready is None else q_ready
+        return json.dumps({"poses": [pose], "joint_positions": np.asarray(q).tolist()}).encode()
 
 
 def _free_port() -> int:
@@ -151,8 +190,7 @@ class _States:
         self._sub.undeclare()
 
 
-def ik_rtt(session, n: int) -> dict:
-    payload = json.dumps({"targets": [[0.45, 0.35]], "joint_positions": [0.3, 0.9]}).encode()
+def ik_rtt(session, n: int, payload: bytes) -> dict:
     import zenoh
 
     querier = session.declare_querier(keys.PINN_IK, timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE)
@@ -169,15 +207,14 @@ def ik_rtt(session, n: int) -> dict:
     return {"p50_ms": percentile(times, 0.5), "p99_ms": percentile(times, 0.99), "n": n}
 
 
-def place_and_settle(session, states: _States, rng: np.random.Generator) -> dict:
+def place_and_settle(session, states: _States, rng: np.random.Generator, arm: ArmView) -> dict:
     scene = SceneState.model_validate_json(_ask(session, keys.scene("arm0", "state")))
     q = np.asarray(scene.joint_positions)
     for _ in range(100):
         radius, angle = rng.uniform(0.04, 0.12), rng.uniform(-math.pi, math.pi)
         relative = np.array([radius * math.cos(angle), radius * math.sin(angle)])
-        world = ARM.camera_to_world(relative, q)
-        r = float(np.hypot(*world))
-        if ARM.r_min + 0.05 < r < ARM.r_max - 0.03:
+        world = arm.world_of(relative, q)
+        if arm.placeable(world):
             break
     obj = SceneObject.model_validate_json(_ask(session, keys.scene("arm0", "place"), {"position": world.tolist()}))
     t0 = time.time()
@@ -186,7 +223,7 @@ def place_and_settle(session, states: _States, rng: np.random.Generator) -> dict
     _ask(session, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
     target = np.asarray(obj.position)
     times = np.array([t - t0 for t, _ in samples])
-    errors = np.array([float(np.linalg.norm(ARM.fk(p) - target)) for _, p in samples])
+    errors = np.array([float(np.linalg.norm(arm.eye_xy(p) - target)) for _, p in samples])
     settle = None
     for i in range(len(times)):
         window = (times >= times[i]) & (times <= times[i] + SETTLE_HOLD_S)
@@ -212,11 +249,15 @@ def stage_table(orchestrator: ServiceStats) -> dict:
     return out
 
 
-def run(placements: int, seed: int, rtt_n: int) -> dict:
+def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> dict:
     rng = np.random.default_rng(seed)
+    arm = ArmView(arm_name)
     load_before = os.getloadavg()
+    env = {"PINNBOT_ARM": arm_name}
     with tempfile.TemporaryDirectory(prefix="pinnbot-bench-") as tmp:
-        stack = EmbeddedStack(router_port=_free_port(), http_port=_free_port(), data_dir=Path(tmp) / "data", log_dir=Path(tmp) / "logs")
+        stack = EmbeddedStack(
+            router_port=_free_port(), http_port=_free_port(), data_dir=Path(tmp) / "data", log_dir=Path(tmp) / "logs", env=env
+        )
         with stack:
             t_start = time.monotonic()
             stack.wait_ready(timeout=180)
@@ -225,18 +266,20 @@ def run(placements: int, seed: int, rtt_n: int) -> dict:
             with open_session(client_settings) as session:
                 states = _States(session)
                 time.sleep(0.5)
-                place_and_settle(session, states, rng)  # warm-up (first detections, caches)
+                ready = np.asarray(SceneState.model_validate_json(_ask(session, keys.scene("arm0", "state"))).joint_positions)
+                payload = arm.ik_payload(ready)
+                place_and_settle(session, states, rng, arm)  # warm-up (first detections, caches)
                 _ask(session, keys.stats("orchestrator", "0"))
-                runs = [place_and_settle(session, states, rng) for _ in range(placements)]
+                runs = [place_and_settle(session, states, rng, arm) for _ in range(placements)]
                 orchestrator = ServiceStats.model_validate_json(_ask(session, keys.stats("orchestrator", "0")))
                 sim = ServiceStats.model_validate_json(_ask(session, keys.stats("sim_robot", "0")))
                 pinn = ServiceStats.model_validate_json(_ask(session, keys.stats("pinn", "0")))
-                rtt_client = ik_rtt(session, rtt_n)
+                rtt_client = ik_rtt(session, rtt_n, payload)
                 states.close()
             peer_settings = ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
             with open_session(peer_settings) as peer:
                 time.sleep(1.0)  # the direct link to pinn comes up through gossip
-                rtt_peer = ik_rtt(peer, rtt_n)
+                rtt_peer = ik_rtt(peer, rtt_n, payload)
             mem = footprint(stack)
     stages = stage_table(orchestrator)
     for name, stat in (("joint_target_transit", sim), ("ik_solve", pinn)):
@@ -246,6 +289,7 @@ def run(placements: int, seed: int, rtt_n: int) -> dict:
     settled = [r for r in runs if r["settle_time_s"] is not None]
     return {
         "bench": "loop",
+        "arm": arm_name,
         "stamp": time.time(),
         "machine": {
             "cpus": os.cpu_count(),
@@ -278,7 +322,6 @@ def markdown(result: dict) -> str:
     def cell(stage: str, key: str) -> str:
         return _fmt(st.get(stage, {}).get(key))
 
-    bridge = [s for s in ("detection_transport", "queue") if s in st]
     rows = [
         ("render (sim camera)", "render", "–"),
         ("image transport (sim → perception)", "image_transport", "–"),
@@ -291,8 +334,18 @@ def markdown(result: dict) -> str:
         ("joint target transit (orchestrator → sim)", "joint_target_transit", "–"),
         ("**end to end (image → joint target)**", "end_to_end", f"**{PAPER_MS['end_to_end']:g}**"),
     ]
+    arm = result.get("arm", "planar2r")
+    command = "python -m bench.loop" + ("" if arm == "planar2r" else f" --arm {arm}")
+    what = (
+        "the paper's planar 2R arm"
+        if arm == "planar2r"
+        else f"the spatial arm `{arm}` (7 joints; the end effector is the camera eye, brought over each object looking down, "
+        "its error measured horizontally; IK requests are full tool poses)"
+    )
     lines = [
-        "# Closed-loop latency, reach and footprint (`python -m bench.loop`)",
+        f"# Closed-loop latency, reach and footprint (`{command}`)",
+        "",
+        f"Arm: {what}.",
         "",
         f"Embedded stack: Zenoh router + sim_robot + perception + pinn + orchestrator as processes on "
         f"{result['machine']['cpus']} cores (Python {result['machine']['python']}); services are Zenoh peers "
@@ -359,13 +412,17 @@ def markdown(result: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", type=Path, default=RESULTS / "loop.json")
-    parser.add_argument("--md", type=Path, default=RESULTS / "loop.md")
+    parser.add_argument("--arm", choices=("planar2r", "kuka_iiwa", "franka_panda"), default="planar2r")
+    parser.add_argument("--json", type=Path, default=None, help="default bench/results/loop[_<arm>].json")
+    parser.add_argument("--md", type=Path, default=None, help="default bench/results/loop[_<arm>].md")
     parser.add_argument("--placements", type=int, default=10)
     parser.add_argument("--rtt-queries", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    result = run(args.placements, args.seed, args.rtt_queries)
+    stem = "loop" if args.arm == "planar2r" else f"loop_{args.arm}"
+    args.json = args.json or RESULTS / f"{stem}.json"
+    args.md = args.md or RESULTS / f"{stem}.md"
+    result = run(args.placements, args.seed, args.rtt_queries, args.arm)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2))
     args.md.parent.mkdir(parents=True, exist_ok=True)

@@ -194,6 +194,11 @@ class ControlLoop:
             return Step(Outcome.IK_UNAVAILABLE, world_target, reason="no IK answer in time")
         if not answer.ok or not answer.joint_positions:
             return Step(Outcome.IK_ERROR, world_target, reason=answer.error or "empty IK answer")
+        if pending.request.poses is not None and not answer.reachable[0]:
+            # A spatial answer that missed the pose is the solver's best effort, which may hold the
+            # tool anywhere; the arm stays on its last target instead. (The planar arm's
+            # unreachable answer is the nearest reachable point: still worth moving to.)
+            return Step(Outcome.IK_ERROR, world_target, reason="the pose was not reached")
         self._record("ik", _ms(t_answer - pending.sent))
         with self._lock:
             if detection.stamp <= self._last_acted_stamp.get(robot, float("-inf")):

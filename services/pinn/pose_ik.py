@@ -2,10 +2,10 @@
 configurations and their errors out, through a `SpatialSolver` (PINN seeds refined by damped
 least squares within the joint limits). No Zenoh here.
 
-A few poses are solved one by one (the single-pose path: numpy network, about 0.1–0.2 ms each);
-more go through the vectorised batch path. Both prefer the solution nearest the current joints
-when given: the current pose is tried first where it is already closer than the network's
-best guess (a loop's next target is usually a small move).
+A few poses are solved one by one (the single-pose path: numpy network, about 0.1–0.2 ms each),
+each first from the current joints when given (a loop's next target is a small move: the answer
+must stay on the arm's current branch); more go through the vectorised batch path, where the
+current joints are tried first only where they are already closer than the network's best guess.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def solve_poses(solver, poses: Sequence[Pose], current: Sequence[float] | None =
     if len(targets) <= SINGLE_POSE_LIMIT:
         # One seeded random generator per request: an answer does not depend on earlier ones.
         rng = np.random.default_rng(0)
-        answers = [solver.solve(t, q_current, rng=rng) for t in targets]
+        answers = [_solve_near(solver, t, q_current, rng) for t in targets]
         return PoseAnswer(
             np.array([a.q for a in answers]),
             np.array([a.ok for a in answers]),
@@ -74,3 +74,16 @@ def solve_poses(solver, poses: Sequence[Pose], current: Sequence[float] | None =
         )
     batch = solver.solve_batch(targets, q_current, rng=np.random.default_rng(0))
     return PoseAnswer(batch.q, batch.ok, batch.position_error, batch.orientation_error)
+
+
+def _solve_near(solver, target: np.ndarray, q_current: np.ndarray | None, rng: np.random.Generator):
+    """One pose, starting from the current joints when given: a redundant arm has a family of
+    solutions per pose, and damped least squares from where the arm is finds one near it (small
+    steps of least norm), where a network head may pick another branch of the family and send
+    the arm through a large joint-space motion for a small move of the tool. Only when that
+    attempt fails do the network's seeds come in (`SpatialSolver.solve`)."""
+    if q_current is not None:
+        first = solver.ik.refine(target, q_current)
+        if first.ok:
+            return first
+    return solver.solve(target, q_current, rng=rng)

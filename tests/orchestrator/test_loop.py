@@ -191,3 +191,16 @@ def test_a_spatial_detection_without_its_depth_or_with_the_wrong_joints_is_inval
         step = loop.handle(det, received=NOW - 0.008)
         assert step.outcome is Outcome.INVALID and step.reason.startswith(field)
     assert not ik.requests and not published
+
+
+def test_a_spatial_answer_that_missed_the_pose_moves_nothing(rig):
+    from services.kinematics import tool_camera
+
+    _, _, published, _, loop, _ = rig
+    q0 = [0.0, 0.539, 0.0, -1.613, 0.0, 0.990, 0.0]
+    eye, rotation = tool_camera.camera_pose("kuka_iiwa", q0)
+    det = detection(q=q0).model_copy(update={"arm": "kuka_iiwa", "depth": tool_camera.camera_depth(eye, rotation)})
+    loop._ik = lambda request: IKResponse(model_id="m1", joint_positions=[[0.3] * 7], reachable=[False])
+    step = loop.handle(det, received=NOW - 0.008)
+    assert step.outcome is Outcome.IK_ERROR and "not reached" in step.reason
+    assert not published

@@ -103,6 +103,23 @@ def test_solve_poses_stays_at_the_current_joints_when_they_already_reach_the_pos
         assert np.abs(answer.joint_positions[0] - q_i).max() < 1e-4
 
 
+def test_a_small_tool_move_is_a_small_joint_move_on_the_current_branch():
+    from services.kinematics import tool_camera
+    from services.pinn.pose_ik import solve_poses
+    from services.pinn.spatial import SpatialSolver
+
+    solver = SpatialSolver(_tiny_spatial().model, library_size=0)
+    chain = solver.model.chain
+    start = solver.ik.solve(tool_camera.tip_pose_for_camera("kuka_iiwa", [0.55, 0.0, 0.35], 0.0), [chain.mid_pose()]).q
+    for dx, dy in ((0.03, 0.0), (0.0, -0.04), (-0.05, 0.05)):
+        goal = tool_camera.tip_pose_for_camera("kuka_iiwa", [0.55 + dx, dy, 0.35], 0.0)
+        pose = Pose(position=goal[:3, 3].tolist(), orientation=matrix_quaternion(goal[:3, :3]))
+        answer = solve_poses(solver, [pose], current=start)
+        assert answer.solved[0]
+        # A few centimetres of tool motion: no joint swings to another branch of the redundancy.
+        assert np.abs(answer.joint_positions[0] - start).max() < 0.25
+
+
 @pytest.mark.parametrize(
     "poses, current, field",
     [
