@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import threading
+import time
+from contextlib import contextmanager
 
 from services.common import keys
 from services.common.messages import JointState, ServiceStats
@@ -48,3 +52,194 @@ def ask(bus, key: str, body: dict | None = None, timeout: float = 5.0) -> bytes:
 
 def stats(bus, service: str) -> ServiceStats:
     return ServiceStats.model_validate_json(ask(bus, keys.stats(service, "0")))
+
+
+# ---------------------------------------------------------------- the fault tiers' common parts
+
+
+class JointTargets:
+    """The valid JointTargets of arm0 seen on the bus (hostile payloads some test publishes on
+    the same key are not counted), with the wall time each arrived."""
+
+    def __init__(self, session) -> None:
+        from services.common.messages import JointTarget
+
+        self._model = JointTarget
+        self.arrivals: list[float] = []
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(keys.joint_targets("arm0"), self._on)
+
+    def _on(self, sample) -> None:
+        try:
+            self._model.model_validate_json(sample.payload.to_bytes())
+        except ValueError:
+            return
+        now = time.time()
+        with self._lock:
+            self.arrivals.append(now)
+            del self.arrivals[:-20_000]
+
+    def count_between(self, t0: float, t1: float) -> int:
+        with self._lock:
+            return sum(1 for t in self.arrivals if t0 <= t < t1)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def try_ask(bus, key: str, body: dict | None = None, timeout: float = 2.0) -> bytes | None:
+    try:
+        return ask(bus, key, body, timeout)
+    except Exception:  # noqa: BLE001 - not there (yet): the caller polls
+        return None
+
+
+def alive_services(bus) -> set[str]:
+    return {str(r.ok.key_expr).split("/")[2] for r in bus.liveliness().get(keys.alive(), timeout=2) if r.ok}
+
+
+def http_status(client, path: str) -> int:
+    import httpx
+
+    try:
+        return client.get(path).status_code
+    except httpx.HTTPError:
+        return 0
+
+
+def readyz(client) -> tuple[int, list[str]]:
+    import httpx
+
+    try:
+        r = client.get("/readyz")
+        return r.status_code, r.json().get("missing", [])
+    except (httpx.HTTPError, ValueError):
+        return 0, []
+
+
+def ee_error(state, target) -> float:
+    import math
+
+    import numpy as np
+
+    from services.kinematics.planar2r import Planar2R
+
+    if state is None:
+        return math.inf
+    return float(np.linalg.norm(Planar2R().fk(np.asarray(state.position)) - np.asarray(target)))
+
+
+MID_REACH_M = 0.65
+REACH_TOL_M = 0.002
+
+
+def place_in_view(bus, relative=(0.06, 0.04), timeout: float = 2.0):
+    """An object at `relative` (camera frame) from the arm's current pose, alone in the scene;
+    None if sim does not answer."""
+    import numpy as np
+
+    from services.common.messages import SceneObject, SceneState
+    from services.kinematics.planar2r import Planar2R
+
+    raw = try_ask(bus, keys.scene("arm0", "state"), timeout=timeout)
+    if raw is None:
+        return None
+    scene = SceneState.model_validate_json(raw)
+    for o in scene.objects:  # one object in view at a time
+        try_ask(bus, keys.scene("arm0", "remove"), {"object_id": o.object_id})
+    # Of the four mirror images of `relative`, the one nearest mid-reach: placements relative to
+    # the current pose would otherwise walk the arm out to the edge of its workspace (0.9 m).
+    arm = Planar2R()
+    q = np.asarray(scene.joint_positions)
+    x, y = relative
+    candidates = [arm.camera_to_world(np.asarray(c), q) for c in ((x, y), (-x, y), (x, -y), (-x, -y))]
+    world = min(candidates, key=lambda w: abs(float(np.linalg.norm(w)) - MID_REACH_M))
+    raw = try_ask(bus, keys.scene("arm0", "place"), {"position": world.tolist()}, timeout=timeout)
+    return None if raw is None else SceneObject.model_validate_json(raw)
+
+
+def remove(bus, obj) -> None:
+    if obj is not None:
+        try_ask(bus, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
+
+
+def reach_new_object(bus, states: JointStates, relative, timeout: float, what: str):
+    """Place an object in view (retrying until sim answers) and wait until the arm is on it."""
+    from tests.conftest import wait_until
+
+    deadline = time.monotonic() + timeout
+    obj = wait_until(lambda: place_in_view(bus, relative), timeout=timeout, interval=0.2, what=f"placing an object ({what})")
+    remaining = max(1.0, deadline - time.monotonic())
+    wait_until(lambda: ee_error(states.latest, obj.position) < REACH_TOL_M, timeout=remaining, interval=0.02, what=f"reach within 2 mm ({what})")
+    return obj
+
+
+@contextmanager
+def fault_stack(tmp_path_factory, name: str, env: dict[str, str], ready_timeout: float = 180):
+    """An EmbeddedStack on free ports with a fresh data dir (and logs beside it). It starts from
+    the registry an earlier module of the session left as `pinn-registry-seed` when there is one
+    (copied: read only), and leaves its own as that seed otherwise, so that only the first stack
+    of a session trains pinn's default model."""
+    from services.orchestrator.stack import EmbeddedStack
+    from tests.conftest import free_port
+
+    seed = tmp_path_factory.getbasetemp() / "pinn-registry-seed"
+    root = tmp_path_factory.mktemp(name)
+    data = root / "data"
+    if (seed / "deployments.json").exists():
+        shutil.copytree(seed, data / "models")
+    stack = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=root / "logs", env=env)
+    try:
+        stack.start()
+        stack.wait_ready(timeout=ready_timeout)
+        if not seed.exists() and (data / "models" / "deployments.json").exists():
+            partial = seed.with_name(f"{seed.name}.{name}.partial")
+            shutil.copytree(data / "models", partial, ignore=shutil.ignore_patterns(".tmp-*"))
+            try:
+                partial.rename(seed)
+            except OSError:
+                shutil.rmtree(partial, ignore_errors=True)
+        yield stack
+    finally:
+        stack.stop()
+
+
+def proc_alive(pid: int) -> bool:
+    """True if `pid` runs (a zombie does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def processes_in_groups(pgids: set[int]) -> dict[int, int]:
+    """Live processes (pid → pgid) whose process group is one of `pgids`, read from /proc."""
+    out = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[-1].split()
+        except OSError:
+            continue
+        state, pgid = fields[0], int(fields[3])
+        if state != "Z" and pgid in pgids:
+            out[int(entry)] = pgid
+    return out
+
+
+def children_of(pid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[-1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(entry))
+    return out

@@ -1,7 +1,7 @@
-"""End to end with a spatial arm: the real stack with the KUKA iiwa (`PINNBOT_ARM=kuka_iiwa`) —
-sim_robot runs the 7-DOF arm with its end-effector camera, pinn bootstraps a full-pose PINN for
-it, and the closed loop brings the camera over each object placed in its view, tool pointing down.
-The gateway trains and serves `{"kind": "urdf"}` models over HTTP.
+"""End to end with a spatial arm: the real stack with the KUKA iiwa and then the Franka Panda
+(`PINNBOT_ARM=<arm>`) — sim_robot runs the 7-DOF arm with its end-effector camera, pinn
+bootstraps a full-pose PINN for it, and the closed loop brings the camera over each object placed
+in its view, tool pointing down. The gateway trains and serves `{"kind": "urdf"}` models over HTTP.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from tests.conftest import free_port, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 
-ARM = "kuka_iiwa"
 REACH_TOL_M = 0.002
 CAMERA_HEIGHT_M = 0.35
 TINY_PANDA_JOB = {
@@ -31,12 +30,16 @@ TINY_PANDA_JOB = {
 }
 
 
+@pytest.fixture(scope="module", params=["kuka_iiwa", "franka_panda"])
+def arm(request) -> str:
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory):
-    root = tmp_path_factory.mktemp("e2e-spatial")
+def stack(tmp_path_factory, arm):
+    root = tmp_path_factory.mktemp(f"e2e-{arm}")
     env = {
-        "PINNBOT_SIM_ARM": ARM,
-        "PINNBOT_PINN_ARM": ARM,
+        "PINNBOT_ARM": arm,
         "PINNBOT_PINN_BOOTSTRAP_SPATIAL_S": "8",
         "PINNBOT_PINN_TRAIN_NICE": "0",
         "PINNBOT_ORCHESTRATOR_SPATIAL_CAMERA_HEIGHT_M": str(CAMERA_HEIGHT_M),
@@ -47,16 +50,16 @@ def stack(tmp_path_factory):
         yield s
 
 
-def eye_error(state: JointState, target) -> float:
+def eye_error(arm: str, state: JointState, target) -> float:
     """Horizontal distance (m) of the camera eye from a table point."""
-    eye, _ = tool_camera.camera_pose(ARM, np.asarray(state.position))
+    eye, _ = tool_camera.camera_pose(arm, np.asarray(state.position))
     return float(np.linalg.norm(eye[:2] - np.asarray(target)))
 
 
-def place_in_view(bus, seen=(0.05, -0.04)) -> SceneObject:
+def place_in_view(bus, arm: str, seen=(0.05, -0.04)) -> SceneObject:
     """An object where the camera, as it is now, sees camera-frame (x, y) = `seen` on the table."""
     scene = SceneState.model_validate_json(ask(bus, keys.scene("arm0", "state")))
-    eye, rotation = tool_camera.camera_pose(ARM, np.asarray(scene.joint_positions))
+    eye, rotation = tool_camera.camera_pose(arm, np.asarray(scene.joint_positions))
     world = tool_camera.table_point(eye, rotation, np.asarray(seen), tool_camera.camera_depth(eye, rotation))
     return SceneObject.model_validate_json(ask(bus, keys.scene("arm0", "place"), {"position": world[:2].tolist()}))
 
@@ -65,21 +68,21 @@ def remove(bus, obj: SceneObject) -> None:
     ask(bus, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
 
 
-def test_the_spatial_arm_brings_its_camera_over_each_object_tool_down(bus, states):
+def test_the_spatial_arm_brings_its_camera_over_each_object_tool_down(arm, bus, states):
     assert len(states.latest.position) == 7
     for seen in ((0.05, -0.04), (-0.06, 0.03)):
-        obj = place_in_view(bus, seen)
+        obj = place_in_view(bus, arm, seen)
         try:
             t0 = time.time()
-            wait_until(lambda: eye_error(states.latest, obj.position) < REACH_TOL_M, timeout=15, what="the camera over the object")
+            wait_until(lambda: eye_error(arm, states.latest, obj.position) < REACH_TOL_M, timeout=15, what="the camera over the object")
             reached_s = time.time() - t0
             time.sleep(0.3)  # and it stays there, looking straight down from the loop's height
             q = np.asarray(states.latest.position)
-            eye, rotation = tool_camera.camera_pose(ARM, q)
-            assert eye_error(states.latest, obj.position) < REACH_TOL_M
+            eye, rotation = tool_camera.camera_pose(arm, q)
+            assert eye_error(arm, states.latest, obj.position) < REACH_TOL_M
             assert abs(eye[2] - CAMERA_HEIGHT_M) < 0.005
             assert rotation[2, 2] > np.cos(np.radians(1.0))
-            chain = tool_camera.arm_chain(ARM)
+            chain = tool_camera.arm_chain(arm)
             assert chain.within_limits(q, tol=1e-3)
             assert reached_s < 15
         finally:
@@ -93,10 +96,12 @@ def _pose_of(chain, q) -> dict:
     return {"position": tip[:3, 3].tolist(), "orientation": matrix_quaternion(tip[:3, :3])}
 
 
-def test_the_gateway_trains_and_serves_urdf_arms(stack):
+def test_the_gateway_trains_and_serves_urdf_arms(arm, stack):
+    if arm != "kuka_iiwa":
+        pytest.skip("the HTTP half runs once, on the iiwa stack")
     with httpx.Client(base_url=stack.base_url, timeout=30) as api:
         # The deployed (bootstrap) iiwa model answers a pose for arm0.
-        iiwa = tool_camera.arm_chain(ARM)
+        iiwa = tool_camera.arm_chain(arm)
         q = iiwa.mid_pose() + 0.3
         answer = api.post("/infer", json={"pose": _pose_of(iiwa, q), "joint_positions": iiwa.mid_pose().tolist()})
         assert answer.status_code == 200, answer.text

@@ -45,6 +45,10 @@ from services.orchestrator.jobstore import JobRecord, JobStore
 log = logging.getLogger(__name__)
 
 
+ZENOH_TIMEOUT_REPLY = b"Timeout"
+"""The error reply Zenoh itself delivers when a matching queryable did not answer within the
+query's timeout: the service is unavailable (503), not an error of the service (502)."""
+
 CANCEL_EXTRA_TIMEOUT_S = 6.0
 """pinn answers a cancel once the worker has stopped, after up to its `cancel_grace_s` (3 s) + 1 s."""
 
@@ -176,7 +180,10 @@ class Gateway:
             for reply in replies:
                 if reply.ok is not None:
                     return to_bytes(reply.ok.payload)
-                raise RemoteError.from_payload(service, to_bytes(reply.err.payload))
+                error = to_bytes(reply.err.payload)
+                if error == ZENOH_TIMEOUT_REPLY:
+                    break  # a queryable matched but did not answer in time (e.g. a frozen process)
+                raise RemoteError.from_payload(service, error)
         except (RemoteError, ServiceUnavailable):
             raise
         except Exception as exc:  # noqa: BLE001 - a closed or broken session means "not reachable"

@@ -24,6 +24,7 @@ import logging
 import math
 import os
 import queue
+import shutil
 import signal
 import subprocess
 import sys
@@ -40,6 +41,9 @@ log = logging.getLogger(__name__)
 
 TERMINAL = frozenset({"succeeded", "failed", "cancelled"})
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
+STALE_TMP_S = 10.0
+"""A registry `.tmp-*` folder untouched this long belongs to no save in progress (a save takes
+well under a second): it is what a worker killed mid-save left behind, and is removed."""
 
 
 class JobExists(ValueError):
@@ -112,6 +116,7 @@ class JobRunner:
     # ------------------------------------------------------------ lifecycle
 
     def __enter__(self) -> "JobRunner":
+        self.sweep_leftovers()
         self._thread.start()
         return self
 
@@ -196,6 +201,28 @@ class JobRunner:
         with self._lock:
             return self._running_id is not None or not self._queue.empty()
 
+    def sweep_leftovers(self, written_since: float | None = None) -> list[str]:
+        """Remove the registry's `.tmp-*` folders that no save is writing: those untouched for
+        `STALE_TMP_S`, and those touched since `written_since` (the start of a worker that died
+        without a result: it was the only writer then). The names removed."""
+        removed = []
+        now = time.time()
+        try:
+            candidates = [p for p in self.registry_root.iterdir() if p.name.startswith(".tmp-") and p.is_dir()]
+        except OSError:
+            return removed
+        for path in candidates:
+            try:
+                mtime = path.stat().st_mtime
+            except OSError:
+                continue
+            if now - mtime >= STALE_TMP_S or (written_since is not None and mtime >= written_since):
+                shutil.rmtree(path, ignore_errors=True)
+                removed.append(path.name)
+        if removed:
+            log.warning("removed %d half-written model folder(s) left by a killed worker: %s", len(removed), removed)
+        return removed
+
     # ------------------------------------------------------------ internals
 
     def _forget_old(self) -> None:
@@ -271,6 +298,7 @@ class JobRunner:
         with self._lock:
             if job.cancel_requested or self._closed:
                 return
+            spawned_at = time.time() - 1.0  # mtime granularity
             proc = self._spawn(self._nice if job.nice is None else job.nice, job.polish)
             self._proc, self._running_id = proc, submit.job_id
         final: dict = {}
@@ -307,6 +335,8 @@ class JobRunner:
                     pass
 
         kind = final.get("event")
+        # A worker that ended without a result may have died mid-save; its folder never landed.
+        self.sweep_leftovers(written_since=None if kind in TERMINAL else spawned_at)
         if kind == "succeeded" and final.get("model_id"):
             model_id = str(final["model_id"])
             changes = {
