@@ -1,6 +1,7 @@
 # pinnbot in containers: the Eclipse Zenoh router and the four services, one image for all four.
 #
 #   PINNBOT_API_TOKEN=<a secret> docker compose up --build
+#   PINNBOT_ARM=kuka_iiwa PINNBOT_API_TOKEN=<a secret> docker compose up   # a spatial arm
 #   robot --rpa --outputdir out/rpa --variable API_TOKEN:<the secret> rpa/pipeline.robot
 #
 # The gateway listens on 0.0.0.0 inside its container (so that the published port reaches it),
@@ -55,6 +56,7 @@ services:
       <<: *bus-env
       PINNBOT_DATA_DIR: /data
       PINNBOT_PINN_BOOTSTRAP: "true"
+      PINNBOT_ARM: ${PINNBOT_ARM:-planar2r}
       PINNBOT_PINN_INFERENCE_THREADS: "1"
     volumes:
       - pinnbot-data:/data
@@ -70,6 +72,7 @@ services:
     environment:
       <<: *bus-env
       PINNBOT_SIM_ROBOT_ID: arm0
+      PINNBOT_ARM: ${PINNBOT_ARM:-planar2r}
     healthcheck:
       <<: *liveliness
       test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('sim_robot'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]

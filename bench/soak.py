@@ -5,9 +5,9 @@
 Runs the embedded stack (router + four services as processes, free loopback ports, a fresh data
 dir) and, with an object in the camera's view so that the closed loop runs the whole time:
 
-1. IK queries over Zenoh (`PINN_IK`) from this process at `--rate` Hz for `--seconds`: round-trip
-   p50/p99, errors, the rate achieved (a query is sent when its slot is due; a late one is not
-   made up for, so the achieved rate says whether 1 kHz held);
+1. IK queries over Zenoh (`PINN_IK`) from this process at `--rate` Hz for `--seconds`, open loop
+   (each sent when its slot is due, answered or not the earlier ones): round-trip p50/p99,
+   errors, the rate achieved and the most queries in flight at once;
 2. `--clients` concurrent HTTP clients on `POST /infer` for `--http-seconds`: request count,
    error count (non-200 or transport error), p50/p99; and the loop's per-stage latency from
    `GET /robots/arm0/latency` read after that load;
@@ -70,11 +70,42 @@ def place_in_view(session, relative=(0.06, 0.04)) -> SceneObject:
 
 
 def soak_ik(session, seconds: float, rate_hz: float) -> dict:
-    """IK queries at `rate_hz` for `seconds`, one at a time (each one's slot is 1/rate)."""
+    """IK queries at `rate_hz` for `seconds`, open loop: each is sent when its slot is due,
+    whether or not earlier ones have been answered (a load generator that waits for each answer
+    sends less when the service slows down, and so hides the slowdown); every round trip is
+    timed from its own send, and a query with no good answer within 1 s is an error."""
+    import zenoh
+
     rng = np.random.default_rng(0)
     period = 1.0 / rate_hz
+    querier = session.declare_querier(keys.PINN_IK, timeout=1.0, consolidation=zenoh.ConsolidationMode.NONE)
+    lock = threading.Lock()
     rtts: list[float] = []
-    errors = 0
+    counts = {"sent": 0, "errors": 0, "in_flight": 0, "max_in_flight": 0}
+
+    def send(payload: bytes) -> None:
+        t0 = time.perf_counter()
+        answered = []
+
+        def on_reply(reply) -> None:
+            ok = reply.ok is not None and b'"ok":true' in reply.ok.payload.to_bytes()
+            if ok and not answered:
+                answered.append(True)
+                with lock:
+                    rtts.append((time.perf_counter() - t0) * 1e3)
+
+        def on_end() -> None:
+            with lock:
+                counts["in_flight"] -= 1
+                if not answered:
+                    counts["errors"] += 1
+
+        with lock:
+            counts["sent"] += 1
+            counts["in_flight"] += 1
+            counts["max_in_flight"] = max(counts["max_in_flight"], counts["in_flight"])
+        querier.get(zenoh.handlers.Callback(on_reply, on_end), payload=payload)
+
     start = time.perf_counter()
     next_t = start
     end = start + seconds
@@ -86,23 +117,24 @@ def soak_ik(session, seconds: float, rate_hz: float) -> dict:
             time.sleep(max(0.0, next_t - now - 0.0002))
             while time.perf_counter() < next_t:
                 pass
-        # A slot that passed while the previous query was out is skipped, not made up for.
+        # A slot that passed while this thread was held up is skipped, not made up for.
         next_t = max(next_t + period, time.perf_counter() - period)
         target = [float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.1, 0.5))]
-        payload = json.dumps({"robot": "arm0", "targets": [target]}).encode()
-        t0 = time.perf_counter()
-        ok = False
-        try:
-            for reply in session.get(keys.PINN_IK, payload=payload, timeout=1.0):
-                ok = reply.ok is not None and json.loads(reply.ok.payload.to_bytes()).get("ok") is True
-        except Exception:  # noqa: BLE001 - counted
-            ok = False
-        if ok:
-            rtts.append((time.perf_counter() - t0) * 1e3)
-        else:
-            errors += 1
+        send(json.dumps({"robot": "arm0", "targets": [target]}).encode())
     elapsed = time.perf_counter() - start
-    return {"seconds": elapsed, "target_rate_hz": rate_hz, "achieved_rate_hz": (len(rtts) + errors) / elapsed, "errors": errors, **_pcts(rtts)}
+    deadline = time.perf_counter() + 2.0
+    while counts["in_flight"] and time.perf_counter() < deadline:
+        time.sleep(0.05)
+    querier.undeclare()
+    with lock:
+        return {
+            "seconds": elapsed,
+            "target_rate_hz": rate_hz,
+            "achieved_rate_hz": counts["sent"] / elapsed,
+            "errors": counts["errors"],
+            "max_in_flight": counts["max_in_flight"],
+            **_pcts(sorted(rtts)),
+        }
 
 
 def soak_http(base_url: str, seconds: float, clients: int) -> dict:
@@ -197,9 +229,9 @@ def write_markdown(result: dict, path: Path) -> None:
         "",
         f"## IK over Zenoh at {ik['target_rate_hz']:.0f} Hz for {ik['seconds']:.0f} s",
         "",
-        "| achieved rate (Hz) | queries | errors | p50 (ms) | p99 (ms) | max (ms) |",
-        "|---|---|---|---|---|---|",
-        f"| {ik['achieved_rate_hz']:.0f} | {ik['count'] + ik['errors']} | {ik['errors']} | {f(ik['p50_ms'])} | {f(ik['p99_ms'])} | {f(ik['max_ms'])} |",
+        "| achieved rate (Hz) | queries | errors | most in flight | p50 (ms) | p99 (ms) | max (ms) |",
+        "|---|---|---|---|---|---|---|",
+        f"| {ik['achieved_rate_hz']:.0f} | {ik['count'] + ik['errors']} | {ik['errors']} | {ik.get('max_in_flight', 1)} | {f(ik['p50_ms'])} | {f(ik['p99_ms'])} | {f(ik['max_ms'])} |",
         "",
         f"## POST /infer, {http['clients']} concurrent clients for {http['seconds']:.0f} s",
         "",

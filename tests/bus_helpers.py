@@ -5,12 +5,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import statistics
 import threading
 import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 from services.common import keys
 from services.common.messages import JointState, ServiceStats
+from services.common.settings import ServiceSettings
 
 
 class JointStates:
@@ -85,6 +88,29 @@ class JointTargets:
 
     def close(self) -> None:
         self._sub.undeclare()
+
+
+def stack_session_settings(stack, mode: str = "client") -> ServiceSettings:
+    """Settings for a session on `stack`'s router: a client, or a peer ("peer"), which talks to the
+    services directly once the router has introduced them and so still hears them while it is down."""
+    if mode == "peer":
+        return ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
+    return ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
+
+
+SMALL_HOSTILE = [
+    os.urandom(256),
+    b"\xff\xfe\x00garbage",
+    b"",
+    b"null",
+    b"[]",
+    b'{"stamp": NaN, "position": [NaN, Infinity]}',
+    b'{"stamp": "soon", "position": "up", "objects": 7, "targets": {"a": 1}}',
+    b'{"targets": [[1e999, 0]], "robot": 5}',
+]
+"""Payloads no service may accept on any key: bytes, bad UTF-8, empty, JSON of the wrong type, NaN."""
+HUGE_JSON = b'{"objects": "' + b"a" * 9_000_000 + b'", "targets": [[0.5, 0.3]]}'
+"""~9 MB of JSON that is almost a message."""
 
 
 def try_ask(bus, key: str, body: dict | None = None, timeout: float = 2.0) -> bytes | None:
@@ -174,12 +200,28 @@ def reach_new_object(bus, states: JointStates, relative, timeout: float, what: s
     return obj
 
 
+FAULT_STACK_ENV = {
+    "PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60",
+    "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500",
+    "PINNBOT_ORCHESTRATOR_READY_DEBOUNCE_S": "0.5",
+}
+"""What every fault tier's stack runs with: a quick first model, /readyz flips within 0.5 s."""
+
+
 @contextmanager
-def fault_stack(tmp_path_factory, name: str, env: dict[str, str], ready_timeout: float = 180):
+def fault_stack(
+    tmp_path_factory,
+    name: str,
+    env: dict[str, str],
+    ready_timeout: float = 180,
+    times: dict[str, list[float]] | None = None,
+    times_title: str = "times (s)",
+):
     """An EmbeddedStack on free ports with a fresh data dir (and logs beside it). It starts from
     the registry an earlier module of the session left as `pinn-registry-seed` when there is one
     (copied: read only), and leaves its own as that seed otherwise, so that only the first stack
-    of a session trains pinn's default model."""
+    of a session trains pinn's default model. On the way out it prints the median of each list
+    in `times` (what the module's tests measured), whatever happened."""
     from services.orchestrator.stack import EmbeddedStack
     from tests.conftest import free_port
 
@@ -202,44 +244,36 @@ def fault_stack(tmp_path_factory, name: str, env: dict[str, str], ready_timeout:
         yield stack
     finally:
         stack.stop()
+        if times:
+            print(f"\n{times_title}:", {k: f"median {statistics.median(v):.2f} of {[round(x, 2) for x in v]}" for k, v in times.items()})
+
+
+def _stat_fields(pid: int | str) -> list[str] | None:
+    """The fields of /proc/<pid>/stat after the command name (state first); None if it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[-1].split()
+    except OSError:
+        return None
+
+
+def _live_processes() -> Iterator[tuple[int, list[str]]]:
+    """(pid, stat fields) of every process running now (zombies left out), read from /proc."""
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and (fields := _stat_fields(entry)) is not None and fields[0] != "Z":
+            yield int(entry), fields
 
 
 def proc_alive(pid: int) -> bool:
     """True if `pid` runs (a zombie does not)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[-1].split()[0] != "Z"
-    except OSError:
-        return False
+    fields = _stat_fields(pid)
+    return fields is not None and fields[0] != "Z"
 
 
 def processes_in_groups(pgids: set[int]) -> dict[int, int]:
     """Live processes (pid → pgid) whose process group is one of `pgids`, read from /proc."""
-    out = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as f:
-                fields = f.read().rsplit(")", 1)[-1].split()
-        except OSError:
-            continue
-        state, pgid = fields[0], int(fields[3])
-        if state != "Z" and pgid in pgids:
-            out[int(entry)] = pgid
-    return out
+    return {pid: int(fields[3]) for pid, fields in _live_processes() if int(fields[3]) in pgids}
 
 
 def children_of(pid: int) -> list[int]:
-    out = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as f:
-                fields = f.read().rsplit(")", 1)[-1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid and fields[0] != "Z":
-            out.append(int(entry))
-    return out
+    return [child for child, fields in _live_processes() if int(fields[1]) == pid]

@@ -134,21 +134,39 @@ def processes(tmp_path: Path) -> Iterator[callable]:
 
 
 # ---------------------------------------------------------------- a module's embedded stack
+# Module-scoped fixtures on the module's `stack` fixture (an EmbeddedStack). A module tunes them
+# with optional constants: BUS_MODE ("client", the default, or "peer": see
+# `tests.bus_helpers.stack_session_settings`), JOINT_STATES_TIMEOUT_S (default 10) and
+# HTTP_TIMEOUT_S (the `api` client's timeout, default 15).
 
 
 @pytest.fixture(scope="module")
-def bus(stack):
-    """A client session on the router of the module's `stack` fixture (an EmbeddedStack)."""
-    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
+def bus(request, stack):
+    """A session on the router of the module's `stack` (a client unless the module's BUS_MODE says)."""
+    from tests.bus_helpers import stack_session_settings
+
+    with open_session(stack_session_settings(stack, getattr(request.module, "BUS_MODE", "client"))) as session:
         yield session
 
 
 @pytest.fixture(scope="module")
-def states(bus):
+def states(request, bus):
     """Every JointState the stack's sim publishes (`tests.bus_helpers.JointStates`)."""
     from tests.bus_helpers import JointStates
 
     js = JointStates(bus)
-    wait_until(lambda: js.latest, timeout=10, what="joint states")
+    wait_until(lambda: js.latest, timeout=getattr(request.module, "JOINT_STATES_TIMEOUT_S", 10), what="joint states")
     yield js
     js.close()
+
+
+@pytest.fixture(scope="module")
+def api(request, stack):
+    """An HTTP client on the stack's gateway, once /readyz answers 200."""
+    import httpx
+
+    from tests.bus_helpers import http_status
+
+    with httpx.Client(base_url=stack.base_url, timeout=getattr(request.module, "HTTP_TIMEOUT_S", 15)) as client:
+        wait_until(lambda: http_status(client, "/readyz") == 200, timeout=60, interval=0.2, what="/readyz 200")
+        yield client

@@ -7,23 +7,21 @@ the watchdog holds the arm once targets stop; everything stops.
 from __future__ import annotations
 
 import json
-import os
 import time
 
 import numpy as np
 import pytest
 
 from services.common import keys
-from services.common.messages import JointState, SceneObject, SceneState
+from services.common.messages import SceneObject, SceneState
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.stack import EmbeddedStack
-from tests.bus_helpers import ask, stats
+from tests.bus_helpers import REACH_TOL_M, alive_services, ask, ee_error, proc_alive, stats
 from tests.conftest import free_port, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
 
 ARM = Planar2R()
-REACH_TOL_M = 0.002
 
 
 @pytest.fixture(scope="module")
@@ -36,19 +34,7 @@ def stack(tmp_path_factory):
         pids = dict(s.pids)
         yield s
     for name, pid in pids.items():
-        assert not os.path.exists(f"/proc/{pid}") or _is_zombie(pid), f"{name} (pid {pid}) still running after stop"
-
-
-def _is_zombie(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] == "Z"
-    except OSError:
-        return True
-
-
-def ee_error(state: JointState, target) -> float:
-    return float(np.linalg.norm(ARM.fk(np.asarray(state.position)) - np.asarray(target)))
+        assert not proc_alive(pid), f"{name} (pid {pid}) still running after stop"
 
 
 def place_in_view(bus, relative=(0.06, 0.04)) -> SceneObject:
@@ -97,8 +83,7 @@ def test_malformed_payloads_are_dropped_and_counted_while_the_loop_keeps_running
         wait_until(lambda: ee_error(states.latest, obj.position) < REACH_TOL_M, timeout=10, what="reaching after the bad messages")
     finally:
         remove(bus, obj)
-    alive = {str(r.ok.key_expr).split("/")[2] for r in bus.liveliness().get(keys.alive(), timeout=2) if r.ok}
-    assert alive >= set(keys.SERVICES)
+    assert alive_services(bus) >= set(keys.SERVICES)
 
 
 def test_the_watchdog_holds_the_arm_when_targets_stop(bus, states):

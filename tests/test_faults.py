@@ -13,144 +13,51 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import signal
 import time
 
-import httpx
 import numpy as np
 import pytest
 
 from services.common import keys
 from services.common.bus import open_session
-from services.common.messages import CameraIntrinsics, ImageHeader, JointState, SceneObject, SceneState
-from services.common.settings import ServiceSettings
-from services.kinematics.planar2r import Planar2R
-from services.orchestrator.stack import EmbeddedStack
-from tests.bus_helpers import JointStates, ask, stats
-from tests.conftest import free_port, wait_until
+from services.common.messages import CameraIntrinsics, ImageHeader
+from tests.bus_helpers import (
+    FAULT_STACK_ENV,
+    HUGE_JSON,
+    SMALL_HOSTILE,
+    JointStates,
+    alive_services,
+    ask,
+    ee_error,
+    fault_stack,
+    http_status,
+    place_in_view,
+    reach_new_object,
+    readyz,
+    remove,
+    stack_session_settings,
+    stats,
+)
+from tests.conftest import wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 
-ARM = Planar2R()
-REACH_TOL_M = 0.002
-MID_REACH_M = 0.65
 RECOVERY_GOAL_S = 5.0
 RECOVERY_BOUND_S = 45.0
 """Generous: pinn's restart imports torch and loads the model on a loaded 2-core box."""
-STACK_ENV = {
-    "PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60",
-    "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500",
-    "PINNBOT_PINN_TRAIN_NICE": "0",
-    "PINNBOT_ORCHESTRATOR_READY_DEBOUNCE_S": "0.5",
-}
-RECOVERY: dict[str, float] = {}
+STACK_ENV = {**FAULT_STACK_ENV, "PINNBOT_PINN_TRAIN_NICE": "0"}
+JOINT_STATES_TIMEOUT_S = 15
+HTTP_TIMEOUT_S = 10
+"""For conftest's `states` and `api` fixtures."""
+RECOVERY: dict[str, list[float]] = {}
 TINY_JOB = {"dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}, "epochs": 40, "hidden": 16, "layers": 2, "deploy": False}
 
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    # Reuse a registry trained by an earlier module of the session when there is one (read only).
-    seed = tmp_path_factory.getbasetemp() / "pinn-registry-seed"
-    root = tmp_path_factory.mktemp("faults")
-    data = root / "data"
-    if (seed / "deployments.json").exists():
-        shutil.copytree(seed, data / "models")
-    s = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=root / "logs", env=STACK_ENV)
-    try:
-        s.start()
-        s.wait_ready(timeout=180)
+    with fault_stack(tmp_path_factory, "faults", STACK_ENV, times=RECOVERY, times_title="recovery times (restart → reach within 2 mm, s)") as s:
         yield s
-    finally:
-        s.stop()
-        if RECOVERY:
-            print("\nrecovery times (restart → reach within 2 mm):", {k: round(v, 2) for k, v in RECOVERY.items()})
-
-
-@pytest.fixture(scope="module")
-def bus(stack):
-    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
-        yield session
-
-
-@pytest.fixture(scope="module")
-def api(stack):
-    with httpx.Client(base_url=stack.base_url, timeout=10) as client:
-        wait_until(lambda: _status(client, "/readyz") == 200, timeout=60, interval=0.2, what="/readyz 200")
-        yield client
-
-
-@pytest.fixture(scope="module")
-def states(bus):
-    js = JointStates(bus)
-    wait_until(lambda: js.latest, timeout=15, what="joint states")
-    yield js
-    js.close()
-
-
-def _status(client: httpx.Client, path: str) -> int:
-    try:
-        return client.get(path).status_code
-    except httpx.HTTPError:
-        return 0
-
-
-def _readyz(client: httpx.Client) -> tuple[int, list[str]]:
-    try:
-        r = client.get("/readyz")
-        return r.status_code, r.json().get("missing", [])
-    except (httpx.HTTPError, ValueError):
-        return 0, []
-
-
-def try_ask(bus, key: str, body: dict | None = None, timeout: float = 2.0) -> bytes | None:
-    try:
-        return ask(bus, key, body, timeout)
-    except Exception:  # noqa: BLE001 - not there (yet): the caller polls
-        return None
-
-
-def alive_services(bus) -> set[str]:
-    return {str(r.ok.key_expr).split("/")[2] for r in bus.liveliness().get(keys.alive(), timeout=2) if r.ok}
-
-
-def ee_error(state: JointState | None, target) -> float:
-    if state is None:
-        return math.inf
-    return float(np.linalg.norm(ARM.fk(np.asarray(state.position)) - np.asarray(target)))
-
-
-def place_in_view(bus, relative=(0.06, 0.04), timeout: float = 2.0) -> SceneObject | None:
-    """An object at `relative` (camera frame) from the arm's current pose; None if sim is not there."""
-    raw = try_ask(bus, keys.scene("arm0", "state"), timeout=timeout)
-    if raw is None:
-        return None
-    scene = SceneState.model_validate_json(raw)
-    for o in scene.objects:  # one object in view at a time
-        try_ask(bus, keys.scene("arm0", "remove"), {"object_id": o.object_id})
-    # Of the four mirror images of `relative`, the one nearest mid-reach: placements relative to
-    # the current pose would otherwise walk the arm out to the edge of its workspace (0.9 m).
-    q = np.asarray(scene.joint_positions)
-    x, y = relative
-    candidates = [ARM.camera_to_world(np.asarray(c), q) for c in ((x, y), (-x, y), (x, -y), (-x, -y))]
-    world = min(candidates, key=lambda w: abs(float(np.linalg.norm(w)) - MID_REACH_M))
-    raw = try_ask(bus, keys.scene("arm0", "place"), {"position": world.tolist()}, timeout=timeout)
-    return None if raw is None else SceneObject.model_validate_json(raw)
-
-
-def remove(bus, obj: SceneObject | None) -> None:
-    if obj is not None:
-        try_ask(bus, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
-
-
-def reach_new_object(bus, states, relative, timeout: float, what: str) -> SceneObject:
-    """Place an object in view (retrying until sim answers) and wait until the arm is on it."""
-    deadline = time.monotonic() + timeout
-    obj = wait_until(lambda: place_in_view(bus, relative), timeout=timeout, interval=0.2, what=f"placing an object ({what})")
-    remaining = max(1.0, deadline - time.monotonic())
-    wait_until(lambda: ee_error(states.latest, obj.position) < REACH_TOL_M, timeout=remaining, interval=0.02, what=f"reach within 2 mm ({what})")
-    return obj
 
 
 # ---------------------------------------------------------------- 1: SIGKILL of each service
@@ -180,27 +87,27 @@ def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, s
 
     if name != "orchestrator":
         status, missing = wait_until(
-            lambda: (r := _readyz(api))[0] == 503 and any(name in m for m in r[1]) and r,
+            lambda: (r := readyz(api))[0] == 503 and any(name in m for m in r[1]) and r,
             timeout=20,
             interval=0.1,
             what=f"/readyz 503 naming {name}",
         )
         assert status == 503 and any(name in m for m in missing), missing
     else:
-        wait_until(lambda: _status(api, "/healthz") == 0, timeout=10, what="the gateway to be gone")
+        wait_until(lambda: http_status(api, "/healthz") == 0, timeout=10, what="the gateway to be gone")
     remove(bus, tracking)
 
     t_restart = time.monotonic()
     stack.restart(name)
     obj = reach_new_object(bus, states, (-0.05, 0.05), timeout=RECOVERY_BOUND_S + 15, what=f"after restarting {name}")
     recovery_s = time.monotonic() - t_restart
-    RECOVERY[name] = recovery_s
+    RECOVERY.setdefault(name, []).append(recovery_s)
     print(f"\n{name}: restart → reach {recovery_s:.2f} s (goal {RECOVERY_GOAL_S} s)")
     remove(bus, obj)
     assert recovery_s < RECOVERY_BOUND_S
 
     # Ready again, and nobody else was restarted.
-    wait_until(lambda: _readyz(api)[0] == 200, timeout=30, interval=0.2, what=f"/readyz 200 after restarting {name}")
+    wait_until(lambda: readyz(api)[0] == 200, timeout=30, interval=0.2, what=f"/readyz 200 after restarting {name}")
     assert {n: pid for n, pid in stack.pids.items() if n != name} == others_before
     assert alive_services(bus) >= set(keys.SERVICES)
     if name == "orchestrator":
@@ -215,8 +122,7 @@ def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, s
 def peer_states(stack):
     """Joint states seen by a peer session: it talks to sim_robot directly once the router has
     introduced them, so it still hears the sim while the router is down."""
-    settings = ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
-    with open_session(settings) as session:
+    with open_session(stack_session_settings(stack, "peer")) as session:
         js = JointStates(session)
         wait_until(lambda: js.latest, timeout=15, what="joint states (peer)")
         yield js
@@ -235,12 +141,12 @@ def test_a_router_restart_is_survived_by_every_service(stack, bus, api, states, 
     t_restart = time.monotonic()
     t_restart_wall = time.time()
     stack.restart("router")
-    wait_until(lambda: _readyz(api)[0] == 200, timeout=40, interval=0.2, what="/readyz 200 after the router restart")
+    wait_until(lambda: readyz(api)[0] == 200, timeout=40, interval=0.2, what="/readyz 200 after the router restart")
     wait_until(lambda: alive_services(bus) >= set(keys.SERVICES), timeout=30, interval=0.3, what="every liveliness token back")
     remove(bus, tracked)
     obj = reach_new_object(bus, states, (-0.04, -0.05), timeout=40, what="after the router restart")
     recovery_s = time.monotonic() - t_restart
-    RECOVERY["router"] = recovery_s
+    RECOVERY.setdefault("router", []).append(recovery_s)
     remove(bus, obj)
     # While the router was down the sim kept publishing (to the peer that knew it) and the arm
     # stayed on the object it tracked: it did not run off toward a stale target.
@@ -263,18 +169,7 @@ def test_a_router_restart_is_survived_by_every_service(stack, bus, api, states, 
 
 # ---------------------------------------------------------------- 3: hostile payloads
 
-HUGE_JSON = b'{"objects": "' + b"a" * 9_000_000 + b'", "targets": [[0.5, 0.3]]}'  # ~9 MB
-HOSTILE = [
-    os.urandom(256),
-    b"\xff\xfe\x00garbage",
-    b"",
-    b"null",
-    b"[]",
-    b'{"stamp": NaN, "position": [NaN, Infinity]}',
-    b'{"stamp": "soon", "position": "up", "objects": 7, "targets": {"a": 1}}',
-    b'{"targets": [[1e999, 0]], "robot": 5}',
-    HUGE_JSON,
-]
+HOSTILE = [*SMALL_HOSTILE, HUGE_JSON]
 
 
 EXPECTED_DROP_KINDS = {
@@ -343,6 +238,6 @@ def test_hostile_payloads_on_every_key_are_dropped_and_counted(stack, bus, api, 
     # And the loop still reaches an object.
     obj = reach_new_object(bus, states, (-0.06, 0.03), timeout=20, what="after the hostile payloads")
     remove(bus, obj)
-    assert _readyz(api)[0] == 200
+    assert readyz(api)[0] == 200
     metrics = api.get("/metrics")
     assert metrics.status_code == 200 and "dropped" in metrics.text

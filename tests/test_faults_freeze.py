@@ -17,25 +17,25 @@ them, so it still sees them while the router is down).
 from __future__ import annotations
 
 import math
-import os
 import re
 import signal
-import statistics
 import threading
 import time
+from contextlib import contextmanager
 
-import httpx
 import numpy as np
 import pytest
 
 from services.common import keys
-from services.common.bus import open_session
-from services.common.settings import ServiceSettings
 from tests.bus_helpers import (
+    FAULT_STACK_ENV,
+    HUGE_JSON,
+    SMALL_HOSTILE,
     JointStates,
     JointTargets,
     alive_services,
     ee_error,
+    fault_stack,
     http_status,
     processes_in_groups,
     proc_alive,
@@ -44,7 +44,6 @@ from tests.bus_helpers import (
     remove,
     stats,
 )
-from tests.bus_helpers import fault_stack
 from tests.conftest import wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
@@ -52,11 +51,9 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 WATCHDOG_S = 0.5
 """sim_robot's default `watchdog_s`."""
 HOLD_MARGIN_S = 0.5
-STACK_ENV = {
-    "PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60",
-    "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500",
-    "PINNBOT_ORCHESTRATOR_READY_DEBOUNCE_S": "0.5",
-}
+BUS_MODE = "peer"
+JOINT_STATES_TIMEOUT_S = 15
+"""For conftest's `bus` and `states` fixtures."""
 GATEWAY_QUERY_TIMEOUT_S = 3.0
 INFER_TIMEOUT_S = 5.0
 TIMES: dict[str, list[float]] = {}
@@ -64,32 +61,8 @@ TIMES: dict[str, list[float]] = {}
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    with fault_stack(tmp_path_factory, "faults_freeze", STACK_ENV) as s:
+    with fault_stack(tmp_path_factory, "faults_freeze", FAULT_STACK_ENV, times=TIMES, times_title="freeze/restart times (s)") as s:
         yield s
-    if TIMES:
-        print("\nfreeze/restart times (s):", {k: f"median {statistics.median(v):.2f} of {[round(x, 2) for x in v]}" for k, v in TIMES.items()})
-
-
-@pytest.fixture(scope="module")
-def bus(stack):
-    settings = ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
-    with open_session(settings) as session:
-        yield session
-
-
-@pytest.fixture(scope="module")
-def api(stack):
-    with httpx.Client(base_url=stack.base_url, timeout=15) as client:
-        wait_until(lambda: http_status(client, "/readyz") == 200, timeout=60, interval=0.2, what="/readyz 200")
-        yield client
-
-
-@pytest.fixture(scope="module")
-def states(bus):
-    js = JointStates(bus)
-    wait_until(lambda: js.latest, timeout=15, what="joint states")
-    yield js
-    js.close()
 
 
 @pytest.fixture(scope="module")
@@ -118,6 +91,26 @@ def _assert_holding_still(states: JointStates, since_wall: float, what: str) -> 
     assert max(float(np.max(np.abs(np.asarray(s.position) - q))) for s in later) < 1e-3
 
 
+@contextmanager
+def _frozen(stack, name: str):
+    """`name` stopped with SIGSTOP for the block (the wall time it stopped is the value), then SIGCONT."""
+    stack.kill(name, signal.SIGSTOP)
+    try:
+        yield time.time()
+    finally:
+        stack.kill(name, signal.SIGCONT)
+
+
+def _reach_after_sigcont(bus, api, states, name: str, tracked) -> None:
+    """Once `name` is thawed: a newly placed object is reached (the time is kept) and /readyz says 200."""
+    t_cont = time.monotonic()
+    remove(bus, tracked)
+    obj = reach_new_object(bus, states, (-0.05, 0.05), timeout=30, what=f"after SIGCONT of {name}")
+    TIMES.setdefault(f"{name} SIGCONT → reach", []).append(time.monotonic() - t_cont)
+    remove(bus, obj)
+    wait_until(lambda: readyz(api)[0] == 200, timeout=30, interval=0.2, what="/readyz 200 after SIGCONT")
+
+
 def _dropped_in_metrics(api) -> dict[str, float]:
     """Dropped messages per service, as /metrics shows them."""
     out: dict[str, float] = {}
@@ -131,17 +124,6 @@ def _dropped_in_metrics(api) -> dict[str, float]:
 
 # ---------------------------------------------------------------- 1: the loop keeps its rate
 
-SMALL_HOSTILE = [
-    os.urandom(256),
-    b"\xff\xfe\x00garbage",
-    b"",
-    b"null",
-    b"[]",
-    b'{"stamp": NaN, "position": [NaN, Infinity]}',
-    b'{"stamp": "soon", "position": "up", "objects": 7, "targets": {"a": 1}}',
-    b'{"targets": [[1e999, 0]], "robot": 5}',
-]
-HUGE_JSON = b'{"objects": "' + b"a" * 9_000_000 + b'", "targets": [[0.5, 0.3]]}'
 QUERYABLES = [
     keys.PINN_IK,
     keys.scene("arm0", "place"),
@@ -239,12 +221,8 @@ def test_with_the_router_down_the_loop_goes_on_peer_to_peer_and_the_watchdog_hol
         status, _ = readyz(api)  # the gateway is a peer too: it still sees everything
         print(f"\nrouter down: {n_targets} joint targets peer to peer, /readyz {status}")
 
-        stack.kill("orchestrator", signal.SIGSTOP)
-        t_stop = time.time()
-        try:
+        with _frozen(stack, "orchestrator") as t_stop:
             _assert_holding_still(states, t_stop, "router down, no more targets")
-        finally:
-            stack.kill("orchestrator", signal.SIGCONT)
     finally:
         t_restart = time.monotonic()
         stack.restart("router")
@@ -263,9 +241,7 @@ def test_with_the_router_down_the_loop_goes_on_peer_to_peer_and_the_watchdog_hol
 def test_a_frozen_pinn_stops_the_targets_and_the_gateway_answers_503(stack, bus, api, states, targets):
     obj = reach_new_object(bus, states, (0.06, 0.04), timeout=30, what="before freezing pinn")
     orch_before = stats(bus, "orchestrator").counters
-    stack.kill("pinn", signal.SIGSTOP)
-    t_stop = time.time()
-    try:
+    with _frozen(stack, "pinn") as t_stop:
         # The loop's IK queries time out: no joint target, and the watchdog holds the arm.
         _assert_holding_still(states, t_stop, "pinn frozen")
         settle = t_stop + 0.25 + 0.1  # the loop's ik_timeout_s: a query sent just before may still be answered
@@ -287,22 +263,13 @@ def test_a_frozen_pinn_stops_the_targets_and_the_gateway_answers_503(stack, bus,
         assert infer.status_code in (503, 504), infer.text
         assert "pinn" in infer.json()["detail"] and infer_s < INFER_TIMEOUT_S + 2.0
         print(f"\npinn frozen: /readyz {status} in {readyz_s:.2f} s {missing}; /infer {infer.status_code} in {infer_s:.2f} s: {infer.json()}")
-    finally:
-        stack.kill("pinn", signal.SIGCONT)
-    t_cont = time.monotonic()
-    remove(bus, obj)
-    obj = reach_new_object(bus, states, (-0.05, 0.05), timeout=30, what="after SIGCONT of pinn")
-    TIMES.setdefault("pinn SIGCONT → reach", []).append(time.monotonic() - t_cont)
-    remove(bus, obj)
-    wait_until(lambda: readyz(api)[0] == 200, timeout=30, interval=0.2, what="/readyz 200 after SIGCONT")
+    _reach_after_sigcont(bus, api, states, "pinn", obj)
     assert api.post("/infer", json={"target": [0.5, 0.3]}).status_code == 200
 
 
 def test_a_frozen_sim_is_reported_and_the_loop_resumes(stack, bus, api, states, targets):
     obj = reach_new_object(bus, states, (0.06, 0.04), timeout=30, what="before freezing sim_robot")
-    stack.kill("sim_robot", signal.SIGSTOP)
-    t_stop = time.time()
-    try:
+    with _frozen(stack, "sim_robot") as t_stop:
         time.sleep(0.5)
         assert not states.since(t_stop + 0.1), "joint states from a frozen sim"
         # Its liveliness token stays while the session's lease runs (Zenoh's default 10 s), then
@@ -316,14 +283,7 @@ def test_a_frozen_sim_is_reported_and_the_loop_resumes(stack, bus, api, states, 
         print(f"\nsim frozen: /readyz {status} after {reported_s:.1f} s: {missing}")
         TIMES.setdefault("sim SIGSTOP → /readyz names it", []).append(reported_s)
         assert time.monotonic() - t < 20
-    finally:
-        stack.kill("sim_robot", signal.SIGCONT)
-    t_cont = time.monotonic()
-    remove(bus, obj)
-    obj = reach_new_object(bus, states, (-0.05, 0.05), timeout=30, what="after SIGCONT of sim_robot")
-    TIMES.setdefault("sim SIGCONT → reach", []).append(time.monotonic() - t_cont)
-    remove(bus, obj)
-    wait_until(lambda: readyz(api)[0] == 200, timeout=30, interval=0.2, what="/readyz 200 after SIGCONT")
+    _reach_after_sigcont(bus, api, states, "sim_robot", obj)
 
 
 # ---------------------------------------------------------------- 4: restarts in a row

@@ -16,7 +16,6 @@ import hashlib
 import json
 import os
 import signal
-import statistics
 import time
 from pathlib import Path
 
@@ -24,21 +23,13 @@ import httpx
 import pytest
 
 from services.common import keys
-from services.common.bus import open_session
 from services.common.messages import JobProgress
-from services.common.settings import ServiceSettings
-from tests.bus_helpers import ask, children_of, fault_stack, http_status, proc_alive
+from tests.bus_helpers import FAULT_STACK_ENV, ask, children_of, fault_stack, http_status, proc_alive
 from tests.conftest import wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 
-STACK_ENV = {
-    "PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60",
-    "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500",
-    "PINNBOT_PINN_TRAIN_NICE": "0",
-    "PINNBOT_ORCHESTRATOR_READY_DEBOUNCE_S": "0.5",
-    "PINNBOT_ORCHESTRATOR_JOB_POLL_S": "0.5",
-}
+STACK_ENV = {**FAULT_STACK_ENV, "PINNBOT_PINN_TRAIN_NICE": "0", "PINNBOT_ORCHESTRATOR_JOB_POLL_S": "0.5"}
 LINE = {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}
 LONG_JOB = {"dataset": LINE, "epochs": 6000, "hidden": 16, "layers": 2, "deploy": False}
 """About 5–15 s of training here: long enough to be running across a gateway restart."""
@@ -48,23 +39,8 @@ TIMES: dict[str, list[float]] = {}
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    with fault_stack(tmp_path_factory, "faults_jobs", STACK_ENV) as s:
+    with fault_stack(tmp_path_factory, "faults_jobs", STACK_ENV, times=TIMES, times_title="job fault times (s)") as s:
         yield s
-    if TIMES:
-        print("\njob fault times (s):", {k: f"median {statistics.median(vs):.2f} of {[round(v, 2) for v in vs]}" for k, vs in TIMES.items()})
-
-
-@pytest.fixture(scope="module")
-def bus(stack):
-    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
-        yield session
-
-
-@pytest.fixture(scope="module")
-def api(stack):
-    with httpx.Client(base_url=stack.base_url, timeout=15) as client:
-        wait_until(lambda: http_status(client, "/readyz") == 200, timeout=60, interval=0.2, what="/readyz 200")
-        yield client
 
 
 def _job(api, job_id: str) -> dict | None:

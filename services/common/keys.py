@@ -41,12 +41,6 @@ PINN_IK = f"{ROOT}/pinn/ik"
 """pinn queryable: `IKRequest` → `IKResponse`."""
 
 
-def pinn_ik_ahead(robot: str) -> str:
-    """pinn → orchestrator: `IKAhead`, the answer to the IK request a detection will cause,
-    published as soon as pinn has the detection (`services.pinn.prefetch`)."""
-    return f"{ROOT}/pinn/ik_ahead/{robot}"
-
-
 def pinn_jobs(verb: str = "**") -> str:
     """pinn queryable: `jobs/submit`, `jobs/status`, `jobs/cancel`."""
     return f"{ROOT}/pinn/jobs/{verb}"

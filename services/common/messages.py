@@ -189,17 +189,6 @@ class IKRequest(Message):
     model_id: Identifier | None = None
     trace_id: str = ""
 
-    def question(self) -> tuple:
-        """What makes two requests the same question (the trace id aside), hashable."""
-        return (
-            self.robot,
-            None if self.targets is None else tuple(tuple(t) for t in self.targets),
-            None if self.relative_targets is None else tuple(tuple(t) for t in self.relative_targets),
-            None if self.poses is None else tuple((tuple(p.position), p.orientation and tuple(p.orientation)) for p in self.poses),
-            None if self.joint_positions is None else tuple(self.joint_positions),
-            self.model_id,
-        )
-
 
 class IKResponse(Message):
     ok: bool = True
@@ -215,14 +204,6 @@ class IKResponse(Message):
     """Spatial arms: orientation error of the served answer (measured also for position-only)."""
     world_targets: list[list[float]] = []
     elapsed_ms: float = 0.0
-
-
-class IKAhead(Message):
-    """pinn's answer to the request a detection will cause, published before it is asked: the
-    orchestrator uses it when `request` is the very question it was about to ask."""
-
-    request: IKRequest
-    response: IKResponse
 
 
 # ---------------------------------------------------------------- training jobs and models

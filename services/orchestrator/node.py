@@ -10,12 +10,6 @@ take tens of microseconds, `put` does not wait (congestion control: drop).
 
 At most `MAX_IN_FLIGHT` IK queries are outstanding; a detection that arrives beyond that is
 skipped (counted as `detections_superseded`): a newer image will follow within a frame.
-
-The pinn service also gets each detection and publishes the answer to the request it will cause
-(`IKAhead`, see `services.pinn.prefetch`). The loop takes the first of that answer and its
-query's reply, and only an answer to the very question it asked (`IKRequest.question`): the
-query is always sent, so nothing depends on the answer ahead arriving. It usually comes first
-(one hop instead of the query's two); counted as `ik_ahead_used`.
 """
 
 from __future__ import annotations
@@ -23,13 +17,12 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import OrderedDict
 
 import zenoh
 
 from services.common import keys
 from services.common.codec import decode
-from services.common.messages import Detection, IKAhead, IKRequest, IKResponse, JointTarget
+from services.common.messages import Detection, IKRequest, IKResponse, JointTarget
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.config import OrchestratorSettings
@@ -40,8 +33,6 @@ log = logging.getLogger(__name__)
 
 
 MAX_IN_FLIGHT = 4
-EARLY_ANSWERS = 16
-"""Answers ahead kept for detections this node has not taken up yet (it got them first)."""
 
 
 class LoopNode:
@@ -72,10 +63,6 @@ class LoopNode:
         self._in_flight = 0
         self._drained = threading.Condition(self._lock)
         self._ik_errors_logged = 0
-        # (robot, trace id) → (the question asked, its finish) while the query is out; answers
-        # ahead that came before their detection was taken up.
-        self._awaiting: dict[tuple[str, str], tuple[tuple, object]] = {}
-        self._early: OrderedDict[tuple[str, str], IKAhead] = OrderedDict()
 
     # ------------------------------------------------------------ lifecycle
 
@@ -95,8 +82,6 @@ class LoopNode:
         for robot in self.robots:
             handler = zenoh.handlers.Callback(self._on_detection, indirect=False)
             self._subscribers.append(self.session.declare_subscriber(keys.detections(robot), handler))
-            ahead = zenoh.handlers.Callback(self._on_ahead, indirect=False)
-            self._subscribers.append(self.session.declare_subscriber(keys.pinn_ik_ahead(robot), ahead))
         log.info("loop running for %s (IK timeout %.3f s, stale after %.3f s)", self.robots, self.settings.ik_timeout_s, self.settings.stale_detection_s)
         return self
 
@@ -153,31 +138,20 @@ class LoopNode:
 
     def _send(self, pending: Pending) -> None:
         querier = self._querier
-        key = (pending.request.robot, pending.request.trace_id)
-        question = pending.request.question()
-        with self._lock:
-            early = self._early.pop(key, None)
-        if early is not None and early.request.question() == question:
-            self.runtime.count("ik_ahead_used")
-            self._account(self.core.finish(pending, early.response))
-            return
         with self._lock:
             if querier is None or self._in_flight >= MAX_IN_FLIGHT:
                 self.runtime.count("detections_superseded")
                 return
             self._in_flight += 1
-        done = threading.Lock()  # the first answer (ahead, reply, or the end of the query)
+        done = threading.Lock()  # first reply or the end of the query, whichever comes first
 
-        def finish(answer: IKResponse | None) -> bool:
-            """True if this answer was the first (and acted on)."""
-            if not done.acquire(blocking=False):
-                return False
-            try:
-                self._account(self.core.finish(pending, answer))
-            except Exception:  # noqa: BLE001
-                log.exception("IK reply handling failed")
-                self.runtime.count("loop_errors")
-            return True
+        def finish(answer: IKResponse | None) -> None:
+            if done.acquire(blocking=False):
+                try:
+                    self._account(self.core.finish(pending, answer))
+                except Exception:  # noqa: BLE001
+                    log.exception("IK reply handling failed")
+                    self.runtime.count("loop_errors")
 
         def on_reply(reply: zenoh.Reply) -> None:
             finish(self._parse_reply(reply))
@@ -186,11 +160,7 @@ class LoopNode:
             finish(None)  # no answer came before the query ended (timeout, no queryable)
             with self._drained:
                 self._in_flight -= 1
-                self._awaiting.pop(key, None)
                 self._drained.notify_all()
-
-        with self._lock:
-            self._awaiting[key] = (question, finish)
 
         try:
             querier.get(
@@ -202,28 +172,6 @@ class LoopNode:
                 self._in_flight -= 1
                 self._drained.notify_all()
             raise
-
-    def _on_ahead(self, sample: zenoh.Sample) -> None:
-        """pinn's answer ahead: finishes the query out for the same question, or waits for its
-        detection to be taken up."""
-        try:
-            ahead = decode(IKAhead, sample.payload, "ik_ahead", self.runtime.drops)
-            if ahead is None:
-                return
-            key = (ahead.request.robot, ahead.request.trace_id)
-            with self._lock:
-                awaiting = self._awaiting.get(key)
-                if awaiting is None:
-                    self._early[key] = ahead
-                    while len(self._early) > EARLY_ANSWERS:
-                        self._early.popitem(last=False)
-                    return
-            question, finish = awaiting
-            if question == ahead.request.question() and finish(ahead.response):
-                self.runtime.count("ik_ahead_used")
-        except Exception:  # noqa: BLE001 - a callback never raises
-            log.exception("answer-ahead callback failed")
-            self.runtime.count("loop_errors")
 
     def _account(self, step: Step) -> None:
         self.runtime.count(f"loop_{step.outcome.value}")

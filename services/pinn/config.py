@@ -34,9 +34,6 @@ class PinnSettings(ServiceSettings):
     """Training time of a spatial arm's default model (its answers are refined by DLS anyway)."""
     bootstrap_polish: str = Field("lbfgs", pattern="^(auto|lm|lbfgs|none)$", validation_alias=_alias("bootstrap_polish"))
 
-    prefetch: bool = Field(True, validation_alias=_alias("prefetch"))
-    """Solve each detection's IK request as the detection arrives, before the loop asks
-    (`services.pinn.prefetch`)."""
     inference_threads: int = Field(1, ge=1, le=64, validation_alias=_alias("inference_threads"))
     """torch intra-op threads for IK answers (2 cores shared by five processes)."""
     train_threads: int = Field(1, ge=1, le=64, validation_alias=_alias("train_threads"))

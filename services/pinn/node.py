@@ -32,11 +32,9 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from services.common import keys
-from services.common.codec import MAX_JSON_BYTES, decode, encode, to_bytes, validation_summary
+from services.common.codec import MAX_JSON_BYTES, encode, to_bytes, validation_summary
 from services.common.messages import (
     DeployRequest,
-    Detection,
-    IKAhead,
     IKRequest,
     IKResponse,
     JobProgress,
@@ -51,15 +49,12 @@ from services.common.messages import (
 from services.common.runtime import ServiceRuntime
 from services.pinn.config import PinnSettings
 from services.pinn.jobs import JobExists, JobRunner
-from services.pinn.prefetch import PrefetchCache, fingerprint
 
 log = logging.getLogger(__name__)
 
 PLOT_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}\.png$")
 INLINE_IK_BYTES = 16 * 1024
 """IK requests up to this size (a few hundred targets) are solved on the receiving Zenoh thread."""
-PREFETCH_WAIT_S = 0.002
-"""How long an IK query waits for the answer being computed ahead for it (then it solves)."""
 SOLVER_CACHE = 8
 """Models kept loaded: the deployed ones plus a few asked for by `model_id`."""
 
@@ -116,8 +111,6 @@ class PinnNode:
             max_jobs_kept=settings.max_jobs_kept,
         )
         self.bootstrap_job: str | None = None
-        self.prefetch = PrefetchCache() if settings.prefetch else None
-        self._subscribers: list[zenoh.Subscriber] = []
 
     # ------------------------------------------------------------ lifecycle
 
@@ -138,9 +131,6 @@ class PinnNode:
         }
         for key, callback in routes.items():
             self._queryables.append(self.session.declare_queryable(key, callback))
-        if self.prefetch is not None:
-            handler = zenoh.handlers.Callback(self._on_detection, indirect=False)
-            self._subscribers.append(self.session.declare_subscriber(keys.detections("*"), handler))
         if self.settings.bootstrap and self.deployed(self.settings.default_robot) is None:
             self._bootstrap()
         return self
@@ -149,13 +139,12 @@ class PinnNode:
         self.close()
 
     def close(self) -> None:
-        for q in (*self._subscribers, *self._queryables):
+        for q in self._queryables:
             try:
                 q.undeclare()
             except Exception:  # noqa: BLE001
                 pass
         self._queryables.clear()
-        self._subscribers.clear()
         self._batch_pool.shutdown(wait=True, cancel_futures=True)
         self.jobs.close()
 
@@ -384,7 +373,7 @@ class PinnNode:
             if len(raw) > MAX_JSON_BYTES:
                 raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body")
             request = IKRequest.model_validate_json(raw)
-            response = self._prefetched(request) or self.solve(request)
+            response = self.solve(request)
         except ValidationError as exc:
             reason = validation_summary(exc)
             self.runtime.drops.drop("ik", reason)
@@ -399,62 +388,6 @@ class PinnNode:
         else:
             self.runtime.count("ik_refused")
         return response
-
-    # ------------------------------------------------------------ answers ahead (services.pinn.prefetch)
-
-    def _on_detection(self, sample: zenoh.Sample) -> None:
-        """Solve the request the loop will send for this detection (the same world target as
-        `ControlLoop.begin`: the largest object by eq. 9–10 at the image-time joints), publish
-        the answer and keep it for the query."""
-        try:
-            detection = decode(Detection, sample.payload, "detections", self.runtime.drops)
-            if detection is None or not detection.objects or detection.arm != "planar2r" or len(detection.joint_position) != 2:
-                return
-            model_id = self.deployed(detection.robot)
-            if model_id is None or not self.prefetch.begin((detection.robot, detection.trace_id)):
-                return
-            key = (detection.robot, detection.trace_id)
-            response = None
-            try:
-                solver = self._solver(model_id)
-                if hasattr(solver, "solve_relative"):
-                    seen = np.asarray(detection.objects[0].position, dtype=float)
-                    world = solver.arm.camera_to_world(seen, np.asarray(detection.joint_position, dtype=float))
-                    request = IKRequest.model_construct(
-                        robot=detection.robot,
-                        targets=[[float(world[0]), float(world[1])]],
-                        relative_targets=None,
-                        poses=None,
-                        joint_positions=detection.joint_position,
-                        model_id=None,
-                        trace_id=detection.trace_id,
-                    )
-                    response = self.solve(request)
-            finally:
-                fp = fingerprint(request, model_id) if response is not None else None
-                self.prefetch.put(key, fp, response)
-            if response is not None and response.ok:
-                ahead = IKAhead.model_construct(request=request, response=response)
-                self.session.put(
-                    keys.pinn_ik_ahead(detection.robot),
-                    ahead.model_dump_json(exclude_none=True).encode(),
-                    express=True,
-                    priority=zenoh.Priority.INTERACTIVE_HIGH,
-                )
-                self.runtime.count("ik_ahead_published")
-        except Exception:  # noqa: BLE001 - a callback never raises; the query is then solved as usual
-            log.exception("prefetch failed")
-
-    def _prefetched(self, request: IKRequest) -> IKResponse | None:
-        if self.prefetch is None or not request.trace_id or request.targets is None:
-            return None
-        model_id = request.model_id or self.deployed(request.robot)
-        if model_id is None:
-            return None
-        answer = self.prefetch.take((request.robot, request.trace_id), fingerprint(request, model_id), PREFETCH_WAIT_S)
-        if answer is not None:
-            self.runtime.count("ik_prefetched")
-        return answer
 
     # ------------------------------------------------------------ registry and job verbs
 

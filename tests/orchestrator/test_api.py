@@ -9,12 +9,10 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import signal
 import socket
 import threading
 import time
-from collections.abc import Iterator
 from contextlib import contextmanager
 
 import httpx
@@ -25,7 +23,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from services.common.bus import open_session
 from services.orchestrator.api import InsecureBindError, begin_shutdown, check_bind, create_app
 from services.orchestrator.config import OrchestratorSettings
-from services.orchestrator.stack import EmbeddedStack
+from tests.bus_helpers import fault_stack
 from tests.conftest import free_port, wait_until
 
 pytestmark = pytest.mark.e2e
@@ -45,22 +43,10 @@ TINY_JOB = {"dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocat
 LONG_JOB = {"dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}, "epochs": 100_000}
 
 
-@contextmanager
-def module_stack(tmp_path_factory, name: str, env: dict[str, str]) -> Iterator[EmbeddedStack]:
-    """An embedded stack on free ports with a fresh data dir. The first one of the session trains
-    pinn's default model; its registry is kept and given to later stacks, so that they start
-    with a deployed model instead of training one again."""
-    seed = tmp_path_factory.getbasetemp() / "pinn-registry-seed"
-    data = tmp_path_factory.mktemp(name) / "data"
-    if (seed / "deployments.json").exists():
-        shutil.copytree(seed, data / "models")
-    with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, env=env) as st:
-        st.wait_ready(timeout=240)
-        if not seed.exists() and (data / "models" / "deployments.json").exists():
-            partial = seed.with_name(seed.name + ".partial")
-            shutil.copytree(data / "models", partial)
-            partial.rename(seed)
-        yield st
+def module_stack(tmp_path_factory, name: str, env: dict[str, str]):
+    """An embedded stack on free ports with a fresh data dir, seeded from (or seeding) the session's
+    registry of pinn's default model (`tests.bus_helpers.fault_stack`), given a slow first start."""
+    return fault_stack(tmp_path_factory, name, env, ready_timeout=240)
 
 
 @pytest.fixture(scope="module")

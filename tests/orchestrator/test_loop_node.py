@@ -11,7 +11,7 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import DetectedObject, Detection, IKAhead, IKRequest, IKResponse, JointTarget
+from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.config import OrchestratorSettings
@@ -44,10 +44,12 @@ def rig(session, router_endpoint):
     targets: list[JointTarget] = []
     sub = session.declare_subscriber(keys.joint_targets("arm0"), lambda s: targets.append(JointTarget.model_validate_json(s.payload.to_bytes())))
     settings = OrchestratorSettings(zenoh_connect=[router_endpoint], ik_timeout_s=1.0, stale_detection_s=0.5)
-    with open_session(settings) as node_session, ServiceRuntime(node_session, "orchestrator") as runtime, LoopNode(node_session, runtime, settings) as loop:
-        yield loop, runtime, targets
-    sub.undeclare()
-    ik.undeclare()
+    try:
+        with open_session(settings) as node_session, ServiceRuntime(node_session, "orchestrator") as runtime, LoopNode(node_session, runtime, settings) as loop:
+            yield loop, runtime, targets
+    finally:
+        sub.undeclare()
+        ik.undeclare()
 
 
 def test_no_ik_answer_in_time_publishes_nothing_and_is_counted(session, router_endpoint):
@@ -101,62 +103,3 @@ def test_empty_and_stale_detections_publish_nothing(rig, session):
     assert loop.last_detection("arm0").trace_id == "stale"
     time.sleep(0.1)
     assert len(targets) == n
-
-
-# ---------------------------------------------------------------- answers ahead (IKAhead)
-
-
-@pytest.fixture
-def slow_rig(session, router_endpoint):
-    """As `rig`, but the IK queryable takes 0.6 s to answer: an answer ahead wins if it is used."""
-    def answer(query):
-        request = IKRequest.model_validate_json(query.payload.to_bytes())
-        time.sleep(0.6)
-        q = ARM.ik_analytic(np.asarray(request.targets[0]))
-        query.reply(query.key_expr, encode(IKResponse(model_id="queried", joint_positions=[q.tolist()], reachable=[True])))
-
-    ik = session.declare_queryable(keys.PINN_IK, answer)
-    targets: list[JointTarget] = []
-    sub = session.declare_subscriber(keys.joint_targets("arm0"), lambda s: targets.append(JointTarget.model_validate_json(s.payload.to_bytes())))
-    settings = OrchestratorSettings(zenoh_connect=[router_endpoint], ik_timeout_s=2.0, stale_detection_s=5.0)
-    with open_session(settings) as node_session, ServiceRuntime(node_session, "orchestrator") as runtime, LoopNode(node_session, runtime, settings) as loop:
-        time.sleep(0.3)  # the node's subscriptions reach the router
-        yield loop, runtime, targets
-    sub.undeclare()
-    ik.undeclare()
-
-
-def _ahead_for(det: Detection, targets=None) -> IKAhead:
-    """pinn's answer ahead for `det`: the loop's own request (or one for other `targets`)."""
-    world = ARM.camera_to_world(np.asarray(det.objects[0].position), np.asarray(det.joint_position))
-    asked = [[float(world[0]), float(world[1])]] if targets is None else targets
-    request = IKRequest(robot="arm0", targets=asked, joint_positions=det.joint_position, trace_id=det.trace_id)
-    q = ARM.ik_analytic(np.asarray(asked[0]))
-    return IKAhead(request=request, response=IKResponse(model_id="ahead", joint_positions=[q.tolist()], reachable=[True]))
-
-
-@pytest.mark.parametrize("ahead_first", [True, False], ids=["ahead-before-detection", "ahead-while-querying"])
-def test_an_answer_ahead_to_the_same_question_is_used_before_the_querys_reply(slow_rig, session, ahead_first):
-    loop, runtime, targets = slow_rig
-    det = make_detection(f"ahead-{ahead_first}")
-    ahead = _ahead_for(det)
-    first, second = (ahead, det) if ahead_first else (det, ahead)
-    for message in (first, second):
-        key = keys.pinn_ik_ahead("arm0") if message is ahead else keys.detections("arm0")
-        session.put(key, encode(message))
-        time.sleep(0.1)
-    target = wait_until(lambda: targets and targets[0], timeout=0.4, what="the joint target from the answer ahead")
-    assert target.model_id == "ahead" and target.trace_id == det.trace_id
-    time.sleep(0.8)  # the query's reply comes later and is not acted on again
-    assert len(targets) == 1 and runtime.stats().counters.get("ik_ahead_used") == 1
-
-
-def test_an_answer_ahead_to_another_question_is_ignored(slow_rig, session):
-    loop, runtime, targets = slow_rig
-    det = make_detection("ahead-other")
-    session.put(keys.detections("arm0"), encode(det))
-    time.sleep(0.1)
-    session.put(keys.pinn_ik_ahead("arm0"), encode(_ahead_for(det, targets=[[0.3, 0.5]])))
-    target = wait_until(lambda: targets and targets[0], timeout=3, what="the joint target from the query")
-    assert target.model_id == "queried"
-    assert "ik_ahead_used" not in runtime.stats().counters

@@ -10,7 +10,6 @@ from __future__ import annotations
 import functools
 import json
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -224,68 +223,3 @@ def test_first_start_with_an_empty_registry_trains_and_deploys_a_default_model(t
         assert answer.model_id == pinn.deployed("arm0") and pinn.jobs.status(pinn.bootstrap_job).status == "succeeded"
         listing = ModelList.model_validate_json(query(session, keys.pinn_models("list"))[0])
         assert listing.deployed == {"arm0": answer.model_id}
-
-
-# ---------------------------------------------------------------- answers computed ahead
-
-
-def test_prefetch_cache_serves_only_the_identical_request_once():
-    from services.common.messages import IKRequest
-    from services.pinn.prefetch import PrefetchCache, fingerprint
-
-    cache = PrefetchCache(capacity=2)
-    asked = IKRequest(robot="arm0", targets=[[0.5, 0.3]], joint_positions=[0.1, 0.9], trace_id="t1")
-    answer = IKResponse(model_id="m1", joint_positions=[[0.2, 0.3]], reachable=[True])
-    assert cache.begin(("arm0", "t1")) and not cache.begin(("arm0", "t1"))
-    cache.put(("arm0", "t1"), fingerprint(asked, "m1"), answer)
-    other = asked.model_copy(update={"targets": [[0.5, 0.3000001]]})
-    assert cache.take(("arm0", "t1"), fingerprint(other, "m1"), 0.0) is None  # not the same question
-    cache.begin(("arm0", "t2"))
-    cache.put(("arm0", "t2"), fingerprint(asked, "m1"), answer)
-    assert cache.take(("arm0", "t2"), fingerprint(asked, "m2"), 0.0) is None  # another model
-    cache.begin(("arm0", "t3"))
-    cache.put(("arm0", "t3"), fingerprint(asked, "m1"), answer)
-    assert cache.take(("arm0", "t3"), fingerprint(asked, "m1"), 0.0) is answer
-    assert cache.take(("arm0", "t3"), fingerprint(asked, "m1"), 0.0) is None  # served once
-    # Bounded: the oldest claims go first; an unknown or unfinished key is a miss after the wait.
-    for i in range(5):
-        cache.begin(("arm0", f"x{i}"))
-    assert len(cache._entries) == 2
-    assert cache.take(("arm0", "x4"), fingerprint(asked, "m1"), 0.01) is None
-
-
-def test_a_detection_is_solved_ahead_published_and_the_loops_identical_query_gets_that_answer(node, session):
-    from services.common.messages import DetectedObject, Detection, IKAhead, IKRequest
-
-    pinn, runtime, ids = node
-    wait_for_ik(session)
-    q = [0.3, 1.1]
-    seen = [0.04, -0.03]
-    stamp = 1000.0
-    detection = Detection(
-        stamp=stamp, render_started=stamp, received=stamp, detected=stamp, trace_id="trace-ahead-1",
-        robot="arm0", joint_position=q, objects=[DetectedObject(position=seen, pixel=[60.0, 70.0], area_px=40.0)],
-    )
-    published: list[IKAhead] = []
-    sub = session.declare_subscriber(keys.pinn_ik_ahead("arm0"), lambda s: published.append(IKAhead.model_validate_json(s.payload.to_bytes())))
-    time.sleep(0.2)  # the subscription reaches the router
-    session.put(keys.detections("arm0"), detection.model_dump_json().encode())
-    world = ARM.camera_to_world(np.asarray(seen), np.asarray(q))
-    # The loop's request, exactly as ControlLoop.begin builds it.
-    request = IKRequest(robot="arm0", targets=[[float(world[0]), float(world[1])]], joint_positions=q, trace_id="trace-ahead-1")
-    before = runtime._counters.get("ik_prefetched", 0)
-    ahead = wait_until(lambda: published and published[0], timeout=5, what="the answer ahead")
-    sub.undeclare()
-    # Published for the loop: the very question it will ask, answered.
-    assert ahead.request.question() == request.question() and ahead.request.trace_id == "trace-ahead-1"
-    assert np.allclose(ARM.fk(np.asarray(ahead.response.joint_positions[0])), world, atol=1e-9)
-    answer = ik(session, request.model_dump_json(exclude_none=True).encode())
-    assert answer.ok and runtime._counters.get("ik_prefetched", 0) == before + 1
-    assert np.allclose(ARM.fk(np.asarray(answer.joint_positions[0])), world, atol=1e-9)
-    # Another question under the same trace id is solved for what it asks.
-    session.put(keys.detections("arm0"), detection.model_copy(update={"trace_id": "trace-ahead-2"}).model_dump_json().encode())
-    wait_until(lambda: ("arm0", "trace-ahead-2") in pinn.prefetch._entries, timeout=5, what="the second detection")  # noqa: SLF001
-    moved = request.model_copy(update={"targets": [[0.45, 0.35]], "trace_id": "trace-ahead-2"})
-    other = ik(session, moved.model_dump_json(exclude_none=True).encode())
-    assert other.ok and runtime._counters.get("ik_prefetched", 0) == before + 1
-    assert np.allclose(ARM.fk(np.asarray(other.joint_positions[0])), [0.45, 0.35], atol=1e-9)
