@@ -487,9 +487,10 @@ def markdown(report: dict) -> str:
         "",
         "Notes:",
         (
-            "- Times move with the load of this shared box: across whole runs on the same code the "
-            "batch median took 0.18–0.32 s (iiwa) and 0.35–0.88 s (Panda), the single-pose median "
-            "0.12–0.18 ms; compare solvers within one run."
+            "- Times move with the load of this shared box (observed 2026-12-12, two whole runs: batch "
+            "median 0.19–0.22 s iiwa and 0.38–0.43 s Panda, single-pose median 0.13–0.16 ms; "
+            "earlier runs, before the seed library's one-product search, saw the Panda batch at "
+            "0.35–0.88 s); compare solvers within one run."
         ),
         (
             "- The seed library draws its 20,000 configurations from its own random stream; the run "

@@ -241,6 +241,38 @@ def place_and_settle(session, states: _States, rng: np.random.Generator, arm: Ar
     }
 
 
+def wake_penalty(samples: int = 60) -> dict:
+    """The served single-target solve (pinn's in-process work per loop frame), back to back and
+    after sleeping as long as a service sleeps between camera frames: on a VM whose vCPUs are
+    descheduled when idle, the same work runs much slower right after a sleep, and every stage
+    of the loop pays that on each frame."""
+    import torch
+
+    from services.common.messages import TrainConfig, WorkspaceDataset
+    from services.pinn.solver import HybridSolver
+    from services.pinn.training import train
+
+    torch.set_num_threads(1)
+    config = TrainConfig(dataset=WorkspaceDataset(n_train=300, n_eval=50), epochs=20)
+    solver = HybridSolver(train(config, make_plots=False, polish_iterations=5).model)
+    target, current = np.array([[0.5, 0.3]]), np.array([0.3, 0.9])
+
+    def solve_us() -> float:
+        t0 = time.perf_counter()
+        solver.solve(target, current)
+        return (time.perf_counter() - t0) * 1e6
+
+    back_to_back = [solve_us() for _ in range(300)][50:]
+    out = {"back_to_back_us": float(np.median(back_to_back))}
+    for gap_ms in (1, 5, 33):
+        after = []
+        for _ in range(samples):
+            time.sleep(gap_ms / 1e3)
+            after.append(solve_us())
+        out[f"after_{gap_ms}ms_sleep_us"] = float(np.median(after))
+    return out
+
+
 def stage_table(orchestrator: ServiceStats) -> dict:
     out = {}
     for stage, samples in orchestrator.latency_ms.items():
@@ -281,6 +313,7 @@ def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> d
                 time.sleep(1.0)  # the direct link to pinn comes up through gossip
                 rtt_peer = ik_rtt(peer, rtt_n, payload)
             mem = footprint(stack)
+    wake = wake_penalty() if arm_name == "planar2r" else None
     stages = stage_table(orchestrator)
     for name, stat in (("joint_target_transit", sim), ("ik_solve", pinn)):
         values = sorted(stat.latency_ms.get(name, []))
@@ -306,6 +339,7 @@ def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> d
         "ik_rtt_client_via_router": rtt_client,
         "ik_rtt_peer_direct": rtt_peer,
         "memory": mem,
+        "wake_penalty": wake,
         "targets": TARGETS,
         "paper_ms": PAPER_MS,
         "counters": {"orchestrator": orchestrator.counters, "sim_robot": {k: v for k, v in sim.counters.items() if k != "joint_states"}},
@@ -395,6 +429,18 @@ def markdown(result: dict) -> str:
         "both processes wake from idle for it — on this box that wake-up costs about as much again as the "
         "round trip itself.",
         "",
+    ]
+    wake = result.get("wake_penalty")
+    if wake:
+        lines += [
+            "Why every stage costs more in the loop than back to back: the served single-target solve in this "
+            f"process took a median {wake['back_to_back_us']:.0f} µs back to back, {wake['after_1ms_sleep_us']:.0f} µs "
+            f"after a 1 ms sleep, {wake['after_5ms_sleep_us']:.0f} µs after 5 ms and {wake['after_33ms_sleep_us']:.0f} µs "
+            "after 33 ms (one camera frame): the same instructions, run by a process that has just woken on a VM "
+            "whose idle vCPUs the host deschedules. Each service of the loop sleeps a frame between images.",
+            "",
+        ]
+    lines += [
         "## Placements",
         "",
         "| # | object (m) | seen at (camera, m) | initial error (mm) | settled error (mm) | time to settle (s) |",

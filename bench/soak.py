@@ -6,8 +6,8 @@ Runs the embedded stack (router + four services as processes, free loopback port
 dir) and, with an object in the camera's view so that the closed loop runs the whole time:
 
 1. IK queries over Zenoh (`PINN_IK`) from this process at `--rate` Hz for `--seconds`, open loop
-   (each sent when its slot is due, answered or not the earlier ones): round-trip p50/p99,
-   errors, the rate achieved and the most queries in flight at once;
+   (one per slot, answered or not the earlier ones, each timed from its slot): round-trip
+   p50/p99, errors, the rate achieved and the most queries in flight at once;
 2. `--clients` concurrent HTTP clients on `POST /infer` for `--http-seconds`: request count,
    error count (non-200 or transport error), p50/p99; and the loop's per-stage latency from
    `GET /robots/arm0/latency` read after that load;
@@ -70,10 +70,12 @@ def place_in_view(session, relative=(0.06, 0.04)) -> SceneObject:
 
 
 def soak_ik(session, seconds: float, rate_hz: float) -> dict:
-    """IK queries at `rate_hz` for `seconds`, open loop: each is sent when its slot is due,
-    whether or not earlier ones have been answered (a load generator that waits for each answer
-    sends less when the service slows down, and so hides the slowdown); every round trip is
-    timed from its own send, and a query with no good answer within 1 s is an error."""
+    """IK queries at `rate_hz` for `seconds`, open loop: one per slot of 1/rate, whether or not
+    earlier ones have been answered (a load generator that waits for each answer sends less when
+    the service slows down, and so hides the slowdown). A slot this thread reached late is sent
+    at once, and every round trip is timed from its slot, not from when it went out, so the
+    generator's own lateness counts as latency rather than vanishing (no coordinated omission).
+    A query with no good answer within 1 s is an error."""
     import zenoh
 
     rng = np.random.default_rng(0)
@@ -83,8 +85,7 @@ def soak_ik(session, seconds: float, rate_hz: float) -> dict:
     rtts: list[float] = []
     counts = {"sent": 0, "errors": 0, "in_flight": 0, "max_in_flight": 0}
 
-    def send(payload: bytes) -> None:
-        t0 = time.perf_counter()
+    def send(payload: bytes, t0: float) -> None:
         answered = []
 
         def on_reply(reply) -> None:
@@ -114,13 +115,12 @@ def soak_ik(session, seconds: float, rate_hz: float) -> dict:
         if now >= end:
             break
         if now < next_t:
-            time.sleep(max(0.0, next_t - now - 0.0002))
-            while time.perf_counter() < next_t:
-                pass
-        # A slot that passed while this thread was held up is skipped, not made up for.
-        next_t = max(next_t + period, time.perf_counter() - period)
+            # Sleep, never spin: a spinning thread holds the GIL, and the reply callbacks that
+            # time the answers would wait for it (up to the 5 ms switch interval).
+            time.sleep(next_t - now)
+        slot, next_t = next_t, next_t + period
         target = [float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.1, 0.5))]
-        send(json.dumps({"robot": "arm0", "targets": [target]}).encode())
+        send(json.dumps({"robot": "arm0", "targets": [target]}).encode(), slot)
     elapsed = time.perf_counter() - start
     deadline = time.perf_counter() + 2.0
     while counts["in_flight"] and time.perf_counter() < deadline:

@@ -433,6 +433,9 @@ class SeedLibrary:
         # float32: distances only rank candidates, and half the bytes is faster to scan
         self.features = self._features(ik.fk_batch(self.q)).astype(np.float32)
         self.norms = np.einsum("ni,ni->n", self.features, self.features)
+        # |f − g|² − |f|² = −2 f·g + |g|²: one matrix product with [f, 1] gives every row's
+        # ranking, with no further passes over the distance matrix before the argmin.
+        self._ranking = np.ascontiguousarray(np.concatenate([-2.0 * self.features, self.norms[:, None]], axis=1).T)
 
     def _features(self, poses: np.ndarray) -> np.ndarray:
         if self.position_only:
@@ -444,12 +447,11 @@ class SeedLibrary:
     def nearest(self, targets: np.ndarray, k: int = 4) -> np.ndarray:
         """(M, k, dof): the k library configurations nearest each target (M, 4, 4), nearest first."""
         f = self._features(np.asarray(targets, dtype=float).reshape(-1, 4, 4)).astype(np.float32)
+        f = np.concatenate([f, np.ones((len(f), 1), np.float32)], axis=1)
         k = min(k, len(self.q))
         idx = np.empty((len(f), k), dtype=np.intp)
         for start in range(0, len(f), self.CHUNK):  # bounded distance matrices (≤ 5 MB)
-            d = f[start : start + self.CHUNK] @ self.features.T
-            d *= -2.0
-            d += self.norms  # + |f|², the same for a whole row
+            d = f[start : start + self.CHUNK] @ self._ranking
             rows = np.arange(len(d))
             # k passes of argmin: for small k ~50× faster than np.argpartition here
             for j in range(k):
