@@ -363,7 +363,7 @@ def markdown(r: dict) -> str:
         "## Definitions",
         "",
         f"- **Accuracy**: {s['accuracy_definition']}. The paper does not define its own.",
-        f"- **RMSE**: over both joints and all untrained-part points, wrap-safe, in degrees, against analytic IK on the elbow-up branch (the labels' branch).",
+        "- **RMSE**: over both joints and all untrained-part points, wrap-safe, in degrees, against analytic IK on the elbow-up branch (the labels' branch).",
         f"- **Noise**: {s['noise']}. Units: the paper's σ = 0.5 has no unit; its arm and line are table-top sized, "
         "so its units are taken as cm (σ = 0.5 m would exceed the arm; 0.5 mm would be below a pixel's footprint).",
         f"- **Iterative Jacobian**: {s['jacobian']}. Deterministic, hence no std.",
@@ -409,7 +409,7 @@ def markdown(r: dict) -> str:
         "",
         "The Jacobian method is given the raw target (beyond reach it cannot converge); DLS is given the nearest reachable point.",
         "",
-        f"Plots (seed 0 PINN): `paper_loss.png` (fig. 7), `paper_predicted_vs_actual.png` (fig. 8).",
+        "Plots (seed 0 PINN): `paper_loss.png` (fig. 7), `paper_predicted_vs_actual.png` (fig. 8).",
         "",
     ]
     return "\n".join(lines)

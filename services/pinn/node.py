@@ -3,7 +3,9 @@
 - `PINN_IK`: `IKRequest` → `IKResponse`, always a normal reply. A request that does not validate
   (or names neither `targets` nor `relative_targets`, ...) answers `ok: false` with an `error`
   naming the field and is counted as dropped (`ik`). An unknown `model_id` answers `ok: false`
-  naming it; before any model is deployed, `ok: false` "no model deployed".
+  naming it; before any model is deployed, `ok: false` "no model deployed". A planar model
+  answers (x, y) `targets` / `relative_targets`, a spatial one `poses` (`services.pinn.pose_ik`);
+  the other kind of target is refused naming the field.
 - `pinn_models("list" | "deploy" | "plot")`: the registry. Deploy is hot: the model is loaded
   before the switch, and the next IK answer comes from it.
 - `pinn_jobs("submit" | "status" | "cancel" | "list")`: training jobs, run one at a time in a
@@ -11,7 +13,8 @@
   `pinn_job_progress(job_id)`.
 
 On start, when no model is deployed for the default robot, a small default model is trained and
-deployed, so that the stack is ready with no manual step.
+deployed for its arm (`arm`, shared as `PINNBOT_ARM`), so that the stack is ready with no manual
+step.
 
 Errors of the registry and job verbs are `query.reply_err` with `{"error", "field", "status"}`.
 """
@@ -131,9 +134,25 @@ class PinnNode:
         }
         for key, callback in routes.items():
             self._queryables.append(self.session.declare_queryable(key, callback))
-        if self.settings.bootstrap and self.deployed(self.settings.default_robot) is None:
+        if self.settings.bootstrap and not self._serves_its_arm(self.settings.default_robot):
             self._bootstrap()
         return self
+
+    def _serves_its_arm(self, robot: str) -> bool:
+        """A model is deployed for `robot` and it is for the configured arm (a data dir kept
+        from a run with another `PINNBOT_ARM` holds a model the loop could not use)."""
+        model_id = self.deployed(robot)
+        if model_id is None:
+            return False
+        try:
+            spec = self.registry.info(model_id).robot
+        except (KeyError, ValueError):
+            return False
+        arm = spec.name if spec.kind == "urdf" else "planar2r"
+        if arm != self.settings.arm:
+            log.warning("the model deployed for %s (%s) is for %s, not %s: training one for %s", robot, model_id, arm, self.settings.arm, self.settings.arm)
+            return False
+        return True
 
     def __exit__(self, *exc: object) -> None:
         self.close()

@@ -108,7 +108,7 @@ class SimRobotNode:
     # ------------------------------------------------------------ the loop (calling thread)
 
     def run(self, stop: threading.Event) -> None:
-        s, world = self.settings, self.world
+        s = self.settings
         js_pub = self.session.declare_publisher(keys.joint_states(self.robot))
         # express: sent at once rather than batched, since each image starts a loop cycle.
         image_pub = self.session.declare_publisher(keys.camera_image(self.robot), express=True)
@@ -131,7 +131,7 @@ class SimRobotNode:
                     pass
 
     def _loop(self, stop: threading.Event, js_pub: zenoh.Publisher, image_pub: zenoh.Publisher) -> None:
-        s, world, dt = self.settings, self.world, self.world.dt
+        s, world = self.settings, self.world
         js_period = 1.0 / s.joint_state_rate_hz
         camera_period = 1.0 / s.camera_rate_hz if s.camera_rate_hz > 0 else None
         next_js = world.sim_time

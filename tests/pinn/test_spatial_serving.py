@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import functools
 import json
-import time
 
 import numpy as np
 import pytest
 
 from services.common import keys
 from services.common.bus import open_session
-from services.common.messages import JobProgress, JobSubmit, Pose, SpatialTraining, TrainConfig, UrdfSpec
+from services.common.messages import JobSubmit, Pose, SpatialTraining, TrainConfig, UrdfSpec
 from services.common.runtime import ServiceRuntime
 from services.kinematics.rotations import matrix_quaternion
 from services.pinn.config import PinnSettings
@@ -190,3 +189,23 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
         kinds = {m["model_id"]: m["robot"]["kind"] for m in listing["models"]}
         assert kinds == {planar: "planar2r", final.model_id: "urdf"}
         assert listing["deployed"] == {"arm0": planar, "arm1": final.model_id}
+
+
+@pytest.mark.transport
+def test_a_deployed_model_for_another_arm_is_replaced_by_a_bootstrap_for_this_one(tmp_path, router_endpoint):
+    from services.pinn.registry import Registry
+
+    (planar,) = tiny_model_ids(registry_root(tmp_path), 1)
+    Registry(registry_root(tmp_path)).deploy("arm0", planar)
+    settings = PinnSettings(
+        zenoh_connect=[router_endpoint], data_dir=tmp_path, arm="kuka_iiwa", bootstrap=True, bootstrap_spatial_s=2, train_nice=0
+    )
+    with open_session(settings) as s, ServiceRuntime(s, "pinn") as runtime, PinnNode(s, runtime, settings) as pinn:
+        assert pinn.bootstrap_job is not None
+        final = wait_until(
+            lambda: (p := pinn.jobs.status(pinn.bootstrap_job)).status in ("succeeded", "failed") and p, timeout=60, what="the bootstrap"
+        )
+        assert final.status == "succeeded", final.error
+        deployed = pinn.deployed("arm0")
+        assert deployed == final.model_id != planar
+        assert pinn.registry.info(deployed).robot == UrdfSpec(name="kuka_iiwa")
