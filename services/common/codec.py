@@ -79,6 +79,12 @@ def decode(model: type[M], payload: object, kind: str, drops: DropCounter, max_b
         return None
 
 
+def error_field(exc: ValidationError) -> str:
+    """The dotted location of the first error (`targets.0.1`), or `body` for the whole input."""
+    errors = exc.errors(include_input=False)
+    return ".".join(str(p) for p in errors[0]["loc"]) if errors and errors[0]["loc"] else "body"
+
+
 def validation_summary(exc: ValidationError, limit: int = 3) -> str:
     """`field.path: message; ...` without echoing the (possibly huge or hostile) input."""
     parts = []

@@ -6,15 +6,22 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 import threading
 import time
 from collections import Counter, deque
+from typing import TypeVar
 
 import zenoh
 
 from services.common import keys
-from services.common.codec import DropCounter, encode
+from pydantic import ValidationError
+from pydantic_settings import BaseSettings
+
+from services.common.codec import DropCounter, encode, validation_summary
 from services.common.messages import ServiceStats
+
+S = TypeVar("S", bound=BaseSettings)
 
 log = logging.getLogger(__name__)
 
@@ -91,6 +98,17 @@ def stop_event_on_signals() -> threading.Event:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _handler)
     return stop
+
+
+def load_settings(cls: type[S], service: str) -> S:
+    """`cls()` from the environment; bad settings end the process with exit code 2 and one line
+    on stderr naming each bad field (not a traceback)."""
+    try:
+        return cls()
+    except ValidationError as exc:
+        prefix = cls.model_config.get("env_prefix", "PINNBOT_")
+        print(f"{service}: bad settings ({prefix}*): {validation_summary(exc, limit=10)}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def configure_logging(level: str = "INFO") -> None:

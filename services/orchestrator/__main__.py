@@ -14,7 +14,7 @@ import sys
 import threading
 
 from services.common.bus import open_session
-from services.common.runtime import ServiceRuntime, configure_logging, stop_event_on_signals
+from services.common.runtime import ServiceRuntime, configure_logging, load_settings, stop_event_on_signals
 from services.orchestrator.config import OrchestratorSettings
 from services.orchestrator.node import LoopNode
 
@@ -82,7 +82,7 @@ def run(settings: OrchestratorSettings, stop: threading.Event) -> int:
 
 
 def main() -> int:
-    settings = OrchestratorSettings()
+    settings = load_settings(OrchestratorSettings, "orchestrator")
     configure_logging(settings.log_level)
     stop = stop_event_on_signals()
     return run(settings, stop)

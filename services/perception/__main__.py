@@ -6,11 +6,8 @@ import logging
 import sys
 
 import cv2
-from pydantic import ValidationError
-
 from services.common.bus import open_session
-from services.common.codec import validation_summary
-from services.common.runtime import configure_logging, stop_event_on_signals
+from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.perception.config import PerceptionSettings
 from services.perception.node import run
 
@@ -18,11 +15,7 @@ log = logging.getLogger("services.perception")
 
 
 def main() -> int:
-    try:
-        settings = PerceptionSettings()
-    except ValidationError as exc:
-        print(f"perception: bad settings (PINNBOT_PERCEPTION_*): {validation_summary(exc, limit=10)}", file=sys.stderr)
-        return 2
+    settings = load_settings(PerceptionSettings, "perception")
     configure_logging(settings.log_level)
     # One small image at a time: OpenCV's thread pool would only contend for the shared cores.
     cv2.setNumThreads(1)

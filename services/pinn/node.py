@@ -35,7 +35,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from services.common import keys
-from services.common.codec import MAX_JSON_BYTES, encode, to_bytes, validation_summary
+from services.common.codec import MAX_JSON_BYTES, encode, error_field, to_bytes, validation_summary
 from services.common.messages import (
     DeployRequest,
     IKRequest,
@@ -71,13 +71,6 @@ class BadRequest(ValueError):
 
 def _error_payload(message: str, field: str | None, status: int) -> bytes:
     return json.dumps({"error": message, "field": field, "status": status}).encode()
-
-
-def _field_of(exc: ValidationError) -> str:
-    errors = exc.errors(include_input=False)
-    if not errors:
-        return "body"
-    return ".".join(str(p) for p in errors[0]["loc"]) or "body"
 
 
 def registry_root(data_dir: Path) -> Path:
@@ -437,7 +430,7 @@ class PinnNode:
         except ValidationError as exc:
             reason = validation_summary(exc)
             self.runtime.drops.drop(kind, reason)
-            raise BadRequest(reason, _field_of(exc)) from exc
+            raise BadRequest(reason, error_field(exc)) from exc
 
     def _models_list(self, raw: bytes) -> bytes:
         return encode(self.model_list())
@@ -545,9 +538,9 @@ def run(settings: PinnSettings, stop: threading.Event) -> int:
 
 
 def main() -> int:
-    from services.common.runtime import configure_logging, stop_event_on_signals
+    from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 
-    settings = PinnSettings()
+    settings = load_settings(PinnSettings, "pinn")
     configure_logging(settings.log_level)
     stop = stop_event_on_signals()
     return run(settings, stop)

@@ -5,11 +5,8 @@ from __future__ import annotations
 import logging
 import sys
 
-from pydantic import ValidationError
-
 from services.common.bus import open_session
-from services.common.codec import validation_summary
-from services.common.runtime import configure_logging, stop_event_on_signals
+from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.node import run
 
@@ -17,11 +14,7 @@ log = logging.getLogger("services.sim_robot")
 
 
 def main() -> int:
-    try:
-        settings = SimRobotSettings()
-    except ValidationError as exc:
-        print(f"sim_robot: bad settings (PINNBOT_SIM_*): {validation_summary(exc, limit=10)}", file=sys.stderr)
-        return 2
+    settings = load_settings(SimRobotSettings, "sim_robot")
     configure_logging(settings.log_level)
     stop = stop_event_on_signals()
     with open_session(settings) as session:

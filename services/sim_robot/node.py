@@ -22,7 +22,7 @@ import zenoh
 from pydantic import ValidationError
 
 from services.common import keys
-from services.common.codec import decode, encode, to_bytes, validation_summary
+from services.common.codec import decode, encode, to_bytes, error_field, validation_summary
 from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest
 from services.common.runtime import ServiceRuntime
 from services.sim_robot.config import SimRobotSettings
@@ -186,9 +186,7 @@ def _parse(model, payload: bytes):
     try:
         return model.model_validate_json(payload or b"{}")
     except ValidationError as exc:
-        errors = exc.errors(include_input=False)
-        field = ".".join(str(p) for p in errors[0]["loc"]) if errors and errors[0]["loc"] else "body"
-        raise _BadRequest(validation_summary(exc), field) from None
+        raise _BadRequest(validation_summary(exc), error_field(exc)) from None
 
 
 def run(settings: SimRobotSettings, session: zenoh.Session, stop: threading.Event) -> None:

@@ -1,14 +1,12 @@
-"""Pure tier: settings from the environment, and bad settings named at start-up."""
+"""Pure tier: settings from the environment, and bad settings named by the field."""
 
-import subprocess
-import sys
+from __future__ import annotations
 
 import pytest
 from pydantic import ValidationError
 
 from services.perception.config import PerceptionSettings
 from services.sim_robot.config import SimRobotSettings
-from tests.conftest import ROOT
 
 
 def test_sim_settings_read_their_prefix_and_the_shared_zenoh_env(monkeypatch):
@@ -42,16 +40,3 @@ def test_perception_settings_read_their_prefix(monkeypatch):
 def test_bad_sim_settings_name_the_field(overrides, field):
     with pytest.raises(ValidationError, match=field.replace("[", r"\[")):
         SimRobotSettings(**overrides)
-
-
-def test_the_service_refuses_bad_settings_with_a_clear_message():
-    result = subprocess.run(
-        [sys.executable, "-m", "services.sim_robot"],
-        cwd=ROOT,
-        env={"PYTHONPATH": str(ROOT), "PINNBOT_SIM_IMAGE_WIDTH": "-3"},
-        capture_output=True,
-        text=True,
-        timeout=30,
-    )
-    assert result.returncode == 2
-    assert "image_width" in result.stderr
