@@ -86,4 +86,5 @@ def _solve_near(solver, target: np.ndarray, q_current: np.ndarray | None, rng: n
         first = solver.ik.refine(target, q_current)
         if first.ok:
             return first
-    return solver.solve(target, q_current, rng=rng)
+    # Without the current joints: they were just tried, and `solve` would try them again.
+    return solver.solve(target, None, rng=rng)

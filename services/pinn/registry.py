@@ -117,9 +117,6 @@ class Registry:
             raise TypeError(f"expected a PinnIK or a TrainResult, got {type(result_or_model).__name__}")
         if plots is None:
             plots = dict(getattr(result_or_model, "plots", {}) or {})
-        for name in plots:
-            if not PLOT_NAME.match(name):
-                raise ValueError(f"plots: bad plot file name {name!r}")
         tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
         weights = save_safetensors(tensors)
         model_id = new_model_id()

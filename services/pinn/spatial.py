@@ -48,6 +48,7 @@ from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 from torch import Tensor, nn
 
+from services.common.messages import SpatialTraining
 from services.kinematics.spatial_ik import (
     BatchIKSolution,
     DLSOptions,
@@ -252,19 +253,23 @@ def wta_loss(per_head: Tensor, others_weight: float) -> Tensor:
 # ---------------------------------------------------------------------------- training
 
 
+_BUS_DEFAULTS = SpatialTraining()
+"""The defaults a training job over the bus gets (`TrainConfig.spatial`): the same here."""
+
+
 @dataclass
 class SpatialTrainConfig:
     arm: str = "kuka_iiwa"
     position_only: bool = False
-    hidden: int = 256
-    layers: int = 3
-    heads: int = 8
-    steps: int = 5000
-    batch: int = 1024
+    hidden: int = _BUS_DEFAULTS.hidden
+    layers: int = _BUS_DEFAULTS.layers
+    heads: int = _BUS_DEFAULTS.heads
+    steps: int = _BUS_DEFAULTS.steps
+    batch: int = _BUS_DEFAULTS.batch
     # Tried on the iiwa (raw error after training, same steps): lr 2e-3 → 4e-3 → 8e-3 lowered it
     # (9.5 → 5.4 → 4.9 cm); 1.6e-2 raised it again (5.8 cm); batch 2048 lost more to fewer steps
     # than it gained; 128-wide layers were cheaper but worse (6.5 cm).
-    learning_rate: float = 8e-3
+    learning_rate: float = _BUS_DEFAULTS.learning_rate
     final_learning_rate: float = 2e-5
     others_weight: float = 0.05
     orientation_weight: float = 0.5
@@ -630,16 +635,20 @@ class SpatialSolver:
                 np.concatenate([current[:, None], ordered], axis=1),
                 np.concatenate([ordered, current[:, None]], axis=1),
             )
-        more, after = None, self.library_after
+        after = self.library_after
         if q_current is not None and first.any():
             after += 1
-        if self.library is not None:
-            library, k = self.library, self.library_seeds
+        library, k = self.library, self.library_seeds
 
-            def more(indices):
-                # as many as the batch will try in one round (see SpatialIK.solve_batch)
-                return library.nearest(targets[indices], max(1, min(k, 1024 // len(indices))))
+        def library_seeds(indices):
+            # as many as the batch will try in one round (see SpatialIK.solve_batch)
+            return library.nearest(targets[indices], max(1, min(k, 1024 // len(indices))))
 
         return self.ik.solve_batch(
-            targets, ordered, restarts=restarts, rng=rng, more_seeds=more, more_seeds_at=after
+            targets,
+            ordered,
+            restarts=restarts,
+            rng=rng,
+            more_seeds=library_seeds if library is not None else None,
+            more_seeds_at=after,
         )
