@@ -7,9 +7,10 @@ them, so it still sees them while the router is down).
 - The router down: the loop goes on peer to peer (a new object is reached during the outage), and
   when joint targets stop coming the watchdog holds the arm within watchdog_s + margin.
 - SIGSTOP of pinn: IK queries time out, no joint targets, the watchdog holds, /readyz and
-  POST /infer answer (503) within their timeouts; SIGCONT: the loop reaches a new object.
+  POST /infer answer (503) within their timeouts; SIGCONT: pinn restarts in place (it was stopped
+  past its stall limit) and the loop reaches a new object.
 - SIGSTOP of sim_robot: no joint states; /readyz names it once its liveliness lease expires;
-  SIGCONT: the loop reaches a new object.
+  SIGCONT: sim_robot restarts in place and the loop reaches a new object.
 - Five SIGKILL + restarts of perception in a row: the loop resumes after each; no process of the
   stack leaks; the orchestrator's stats are sane.
 """
@@ -101,9 +102,16 @@ def _frozen(stack, name: str):
         stack.kill(name, signal.SIGCONT)
 
 
-def _reach_after_sigcont(bus, api, states, name: str, tracked) -> None:
-    """Once `name` is thawed: a newly placed object is reached (the time is kept) and /readyz says 200."""
+def _reach_after_sigcont(stack, bus, api, states, name: str, tracked) -> None:
+    """Once `name` is thawed: it restarts in place, a newly placed object is reached (the time is
+    kept) and /readyz says 200."""
     t_cont = time.monotonic()
+    # Frozen past its stall limit (5 s), the service closes and starts over under the same pid
+    # (services/common/stall.py): its peers have dropped it, and a Zenoh session thawed after
+    # that does not always get its peer links back (the loop stayed broken without this).
+    pid = stack.pids[name]
+    wait_until(lambda: "restarting in place" in stack.log(name, 20000), timeout=10, what=f"{name} restarting in place")
+    assert stack.pids[name] == pid and stack.alive(name)
     remove(bus, tracked)
     obj = reach_new_object(bus, states, (-0.05, 0.05), timeout=30, what=f"after SIGCONT of {name}")
     TIMES.setdefault(f"{name} SIGCONT → reach", []).append(time.monotonic() - t_cont)
@@ -263,7 +271,7 @@ def test_a_frozen_pinn_stops_the_targets_and_the_gateway_answers_503(stack, bus,
         assert infer.status_code in (503, 504), infer.text
         assert "pinn" in infer.json()["detail"] and infer_s < INFER_TIMEOUT_S + 2.0
         print(f"\npinn frozen: /readyz {status} in {readyz_s:.2f} s {missing}; /infer {infer.status_code} in {infer_s:.2f} s: {infer.json()}")
-    _reach_after_sigcont(bus, api, states, "pinn", obj)
+    _reach_after_sigcont(stack, bus, api, states, "pinn", obj)
     assert api.post("/infer", json={"target": [0.5, 0.3]}).status_code == 200
 
 
@@ -283,7 +291,7 @@ def test_a_frozen_sim_is_reported_and_the_loop_resumes(stack, bus, api, states, 
         print(f"\nsim frozen: /readyz {status} after {reported_s:.1f} s: {missing}")
         TIMES.setdefault("sim SIGSTOP → /readyz names it", []).append(reported_s)
         assert time.monotonic() - t < 20
-    _reach_after_sigcont(bus, api, states, "sim_robot", obj)
+    _reach_after_sigcont(stack, bus, api, states, "sim_robot", obj)
 
 
 # ---------------------------------------------------------------- 4: restarts in a row

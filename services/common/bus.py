@@ -27,6 +27,16 @@ def zenoh_config(settings: ServiceSettings) -> zenoh.Config:
     if settings.zenoh_listen:
         conf.insert_json5("listen/endpoints", json.dumps(settings.zenoh_listen))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.zenoh_multicast))
+    # Of two peers that learn of each other (from the router's gossip, or by multicast), only the
+    # one with the greater Zenoh id dials. With Zenoh's default ("always") both dial and their one
+    # transport carries two links, and when one side expires the other while a link survives, the
+    # redial is merged into the stale transport without the declarations being sent again: the
+    # pair stays split for good (eclipse-zenoh/zenoh#2806; seen here as IK queries from the
+    # orchestrator timing out after pinn was frozen, until a restart). The router is always
+    # dialled. What this does not cover, a process thawed after its peers dropped it, is
+    # services/common/stall.py's.
+    for scouting in ("gossip", "multicast"):
+        conf.insert_json5(f"scouting/{scouting}/autoconnect_strategy", '{ peer: { to_router: "always", to_peer: "greater-zid" } }')
     return conf
 
 

@@ -31,6 +31,9 @@ class ServiceSettings(BaseSettings):
     """Multicast scouting; off by default (containers and CI carry no multicast)."""
     instance: str = Field("0", validation_alias=AliasChoices("instance", "PINNBOT_INSTANCE"))
     log_level: str = Field("INFO", validation_alias=AliasChoices("log_level", "PINNBOT_LOG_LEVEL"))
+    stall_restart_s: float = Field(5.0, ge=0, le=60, validation_alias=AliasChoices("stall_restart_s", "PINNBOT_STALL_RESTART_S"))
+    """A process stopped this long restarts itself in place (`services/common/stall.py`); 0: never.
+    Under the 7.5 s after which Zenoh peers (10 s lease, keep-alive every 2.5 s) may drop it."""
 
     @field_validator("zenoh_connect", "zenoh_listen", mode="before")
     @classmethod

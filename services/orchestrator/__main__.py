@@ -15,6 +15,7 @@ import threading
 
 from services.common.bus import open_session
 from services.common.runtime import ServiceRuntime, configure_logging, load_settings, stop_event_on_signals
+from services.common.stall import StallWatch
 from services.orchestrator.config import OrchestratorSettings
 from services.orchestrator.node import LoopNode
 
@@ -85,7 +86,10 @@ def main() -> int:
     settings = load_settings(OrchestratorSettings, "orchestrator")
     configure_logging(settings.log_level)
     stop = stop_event_on_signals()
-    return run(settings, stop)
+    stall = StallWatch(settings.stall_restart_s, stop, name="orchestrator").start()
+    code = run(settings, stop)
+    stall.restart_if_stalled()
+    return code
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ import sys
 import cv2
 from services.common.bus import open_session
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
+from services.common.stall import StallWatch
 from services.perception.config import PerceptionSettings
 from services.perception.node import run
 
@@ -20,9 +21,11 @@ def main() -> int:
     # One small image at a time: OpenCV's thread pool would only contend for the shared cores.
     cv2.setNumThreads(1)
     stop = stop_event_on_signals()
+    stall = StallWatch(settings.stall_restart_s, stop, name="perception").start()
     with open_session(settings) as session:
         run(settings, session, stop)
     log.info("perception stopped")
+    stall.restart_if_stalled()
     return 0
 
 

@@ -539,8 +539,12 @@ def run(settings: PinnSettings, stop: threading.Event) -> int:
 
 def main() -> int:
     from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
+    from services.common.stall import StallWatch
 
     settings = load_settings(PinnSettings, "pinn")
     configure_logging(settings.log_level)
     stop = stop_event_on_signals()
-    return run(settings, stop)
+    stall = StallWatch(settings.stall_restart_s, stop, name="pinn").start()
+    code = run(settings, stop)
+    stall.restart_if_stalled()
+    return code

@@ -7,6 +7,7 @@ import sys
 
 from services.common.bus import open_session
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
+from services.common.stall import StallWatch
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.node import run
 
@@ -17,9 +18,11 @@ def main() -> int:
     settings = load_settings(SimRobotSettings, "sim_robot")
     configure_logging(settings.log_level)
     stop = stop_event_on_signals()
+    stall = StallWatch(settings.stall_restart_s, stop, name="sim_robot").start()
     with open_session(settings) as session:
         run(settings, session, stop)
     log.info("sim_robot stopped")
+    stall.restart_if_stalled()
     return 0
 
 
