@@ -10,14 +10,15 @@ for as long as we watched, while a new session reached pinn at once (eclipse-zen
 the same family). A restart heals it: a new session that every peer meets afresh
 (`python -m bench.rejoin`: 12 of 12 freezes, against 7 of 8 without the restart).
 
-So each service runs a `StallWatch`: a thread that ticks every `tick_s` and, when one tick comes
-`limit_s` or more after the one before while the process used almost no CPU in between (stopped,
-not merely busy: a C call that keeps the GIL, loading a URDF, also delays the tick, but its CPU
-time runs with the clock), sets the service's stop event (the service closes as on
-SIGTERM) and then replaces the process with a fresh run of the same command line (`os.execv`:
-same pid, same process group, same environment). If the orderly close has not finished within
-`grace_s`, the thread execs on its own. The limit sits under the 7.5 s at which peers may start
-dropping this process and far above any pause a working process has (tens of milliseconds).
+So each service runs inside a `StallWatch` (`with StallWatch(limit_s, stop): ...`): a thread
+that ticks every `tick_s` and, when one tick comes `limit_s` or more after the one before while
+the process used almost no CPU in between (stopped, not merely busy: a C call that keeps the GIL,
+loading a URDF, also delays the tick, but its CPU time runs with the clock), sets the service's
+stop event (the service closes as on SIGTERM) and, on leaving the `with` block, replaces the
+process with a fresh run of the same command line (`os.execv`: same pid, same process group,
+same environment). If the orderly close has not finished within `grace_s`, the thread execs on
+its own. The limit sits under the 7.5 s at which peers may start dropping this process and far
+above any pause a working process has (tens of milliseconds).
 """
 
 from __future__ import annotations
@@ -73,6 +74,13 @@ class StallWatch:
         return False
 
     # ------------------------------------------------------------ the thread and the restart
+
+    def __enter__(self) -> "StallWatch":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        # Also when the service's close raised: a stalled process restarts rather than exits.
+        self.restart_if_stalled()
 
     def start(self) -> "StallWatch":
         if self.limit_s > 0:

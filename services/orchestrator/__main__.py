@@ -86,10 +86,8 @@ def main() -> int:
     settings = load_settings(OrchestratorSettings, "orchestrator")
     configure_logging(settings.log_level)
     stop = stop_event_on_signals()
-    stall = StallWatch(settings.stall_restart_s, stop, name="orchestrator").start()
-    code = run(settings, stop)
-    stall.restart_if_stalled()
-    return code
+    with StallWatch(settings.stall_restart_s, stop, name="orchestrator"):
+        return run(settings, stop)
 
 
 if __name__ == "__main__":

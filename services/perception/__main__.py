@@ -21,11 +21,9 @@ def main() -> int:
     # One small image at a time: OpenCV's thread pool would only contend for the shared cores.
     cv2.setNumThreads(1)
     stop = stop_event_on_signals()
-    stall = StallWatch(settings.stall_restart_s, stop, name="perception").start()
-    with open_session(settings) as session:
+    with StallWatch(settings.stall_restart_s, stop, name="perception"), open_session(settings) as session:
         run(settings, session, stop)
     log.info("perception stopped")
-    stall.restart_if_stalled()
     return 0
 
 

@@ -544,7 +544,5 @@ def main() -> int:
     settings = load_settings(PinnSettings, "pinn")
     configure_logging(settings.log_level)
     stop = stop_event_on_signals()
-    stall = StallWatch(settings.stall_restart_s, stop, name="pinn").start()
-    code = run(settings, stop)
-    stall.restart_if_stalled()
-    return code
+    with StallWatch(settings.stall_restart_s, stop, name="pinn"):
+        return run(settings, stop)

@@ -18,11 +18,9 @@ def main() -> int:
     settings = load_settings(SimRobotSettings, "sim_robot")
     configure_logging(settings.log_level)
     stop = stop_event_on_signals()
-    stall = StallWatch(settings.stall_restart_s, stop, name="sim_robot").start()
-    with open_session(settings) as session:
+    with StallWatch(settings.stall_restart_s, stop, name="sim_robot"), open_session(settings) as session:
         run(settings, session, stop)
     log.info("sim_robot stopped")
-    stall.restart_if_stalled()
     return 0
 
 

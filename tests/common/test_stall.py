@@ -66,17 +66,16 @@ def test_a_limit_of_zero_never_fires_and_starts_no_thread():
     watch.restart_if_stalled()  # no stall: returns
 
 
-# The child: one line per run with its pid, then it waits for its stop event and, when the watch
-# set it, restarts in place.
+# The child, shaped like a service's main: one line per run with its pid, then it waits for its
+# stop event; the watch sets it after a stall, and leaving the block restarts the process.
 CHILD = """
-import os, sys, threading, time
+import os, threading
 from services.common.stall import StallWatch
 stop = threading.Event()
-watch = StallWatch(1.0, stop, tick_s=0.05, grace_s=5.0, name="child").start()
-print("run", os.getpid(), flush=True)
-stop.wait()
-print("closed", os.getpid(), flush=True)
-watch.restart_if_stalled()
+with StallWatch(1.0, stop, tick_s=0.05, grace_s=5.0, name="child"):
+    print("run", os.getpid(), flush=True)
+    stop.wait()
+    print("closed", os.getpid(), flush=True)
 """
 
 
