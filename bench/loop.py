@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.common import ask, free_port
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import JointState, SceneObject, SceneState, ServiceStats
@@ -94,14 +95,6 @@ class ArmView:
         return json.dumps({"poses": [pose], "joint_positions": np.asarray(q).tolist()}).encode()
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 # ---------------------------------------------------------------- /proc
 
 
@@ -162,14 +155,6 @@ def footprint(stack: EmbeddedStack) -> dict:
 # ---------------------------------------------------------------- the bus
 
 
-def _ask(session, key: str, body: dict | None = None, timeout: float = 5.0) -> bytes:
-    for reply in session.get(key, payload=json.dumps(body or {}).encode(), timeout=timeout):
-        if reply.ok is not None:
-            return reply.ok.payload.to_bytes()
-        raise RuntimeError(f"{key}: {reply.err.payload.to_bytes()!r}")
-    raise RuntimeError(f"no reply on {key}")
-
-
 class _States:
     def __init__(self, session) -> None:
         self._lock = threading.Lock()
@@ -208,7 +193,7 @@ def ik_rtt(session, n: int, payload: bytes) -> dict:
 
 
 def place_and_settle(session, states: _States, rng: np.random.Generator, arm: ArmView) -> dict:
-    scene = SceneState.model_validate_json(_ask(session, keys.scene("arm0", "state")))
+    scene = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state")))
     q = np.asarray(scene.joint_positions)
     for _ in range(100):
         radius, angle = rng.uniform(0.04, 0.12), rng.uniform(-math.pi, math.pi)
@@ -216,11 +201,11 @@ def place_and_settle(session, states: _States, rng: np.random.Generator, arm: Ar
         world = arm.world_of(relative, q)
         if arm.placeable(world):
             break
-    obj = SceneObject.model_validate_json(_ask(session, keys.scene("arm0", "place"), {"position": world.tolist()}))
+    obj = SceneObject.model_validate_json(ask(session, keys.scene("arm0", "place"), {"position": world.tolist()}))
     t0 = time.time()
     time.sleep(OBSERVE_S)
     samples = states.since(t0)
-    _ask(session, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
+    ask(session, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
     target = np.asarray(obj.position)
     times = np.array([t - t0 for t, _ in samples])
     errors = np.array([float(np.linalg.norm(arm.eye_xy(p) - target)) for _, p in samples])
@@ -288,7 +273,7 @@ def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> d
     env = {"PINNBOT_ARM": arm_name}
     with tempfile.TemporaryDirectory(prefix="pinnbot-bench-") as tmp:
         stack = EmbeddedStack(
-            router_port=_free_port(), http_port=_free_port(), data_dir=Path(tmp) / "data", log_dir=Path(tmp) / "logs", env=env
+            router_port=free_port(), http_port=free_port(), data_dir=Path(tmp) / "data", log_dir=Path(tmp) / "logs", env=env
         )
         with stack:
             t_start = time.monotonic()
@@ -298,14 +283,14 @@ def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> d
             with open_session(client_settings) as session:
                 states = _States(session)
                 time.sleep(0.5)
-                ready = np.asarray(SceneState.model_validate_json(_ask(session, keys.scene("arm0", "state"))).joint_positions)
+                ready = np.asarray(SceneState.model_validate_json(ask(session, keys.scene("arm0", "state"))).joint_positions)
                 payload = arm.ik_payload(ready)
                 place_and_settle(session, states, rng, arm)  # warm-up (first detections, caches)
-                _ask(session, keys.stats("orchestrator", "0"))
+                ask(session, keys.stats("orchestrator", "0"))
                 runs = [place_and_settle(session, states, rng, arm) for _ in range(placements)]
-                orchestrator = ServiceStats.model_validate_json(_ask(session, keys.stats("orchestrator", "0")))
-                sim = ServiceStats.model_validate_json(_ask(session, keys.stats("sim_robot", "0")))
-                pinn = ServiceStats.model_validate_json(_ask(session, keys.stats("pinn", "0")))
+                orchestrator = ServiceStats.model_validate_json(ask(session, keys.stats("orchestrator", "0")))
+                sim = ServiceStats.model_validate_json(ask(session, keys.stats("sim_robot", "0")))
+                pinn = ServiceStats.model_validate_json(ask(session, keys.stats("pinn", "0")))
                 rtt_client = ik_rtt(session, rtt_n, payload)
                 states.close()
             peer_settings = ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])

@@ -26,7 +26,8 @@ import threading
 import time
 from pathlib import Path
 
-from bench.soak import STACK_ENV, _free_port, place_in_view
+from bench.common import free_port
+from bench.soak import STACK_ENV, place_in_view
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import SceneState
@@ -135,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory(prefix="pinnbot-rejoin-") as tmp:
         root = Path(tmp)
-        with EmbeddedStack(router_port=_free_port(), http_port=_free_port(), data_dir=root / "data", log_dir=root / "logs", env=env) as stack:
+        with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=env) as stack:
             stack.wait_ready(timeout=240)
             peer = ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
             with open_session(peer) as session:

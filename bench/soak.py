@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import socket
 import sys
 import tempfile
 import threading
@@ -30,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.common import ask, free_port
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import SceneObject, SceneState
@@ -42,12 +42,6 @@ ARM = Planar2R()
 STACK_ENV = {"PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60", "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500", "PINNBOT_PINN_TRAIN_NICE": "0"}
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _pcts(samples_ms: list[float]) -> dict[str, float | int | None]:
     if not samples_ms:
         return {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
@@ -55,18 +49,10 @@ def _pcts(samples_ms: list[float]) -> dict[str, float | int | None]:
     return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "count": int(a.size)}
 
 
-def _ask(session, key: str, body: dict, timeout: float = 5.0) -> bytes:
-    for reply in session.get(key, payload=json.dumps(body).encode(), timeout=timeout):
-        if reply.ok is not None:
-            return reply.ok.payload.to_bytes()
-        raise RuntimeError(f"{key}: {reply.err.payload.to_bytes()!r}")
-    raise RuntimeError(f"no reply on {key}")
-
-
 def place_in_view(session, relative=(0.06, 0.04)) -> SceneObject:
-    scene = SceneState.model_validate_json(_ask(session, keys.scene("arm0", "state"), {}))
+    scene = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state"), {}))
     world = ARM.camera_to_world(np.asarray(relative), np.asarray(scene.joint_positions))
-    return SceneObject.model_validate_json(_ask(session, keys.scene("arm0", "place"), {"position": world.tolist()}))
+    return SceneObject.model_validate_json(ask(session, keys.scene("arm0", "place"), {"position": world.tolist()}))
 
 
 def soak_ik(session, seconds: float, rate_hz: float) -> dict:
@@ -268,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory(prefix="pinnbot-soak-") as tmp:
         root = Path(tmp)
-        with EmbeddedStack(router_port=_free_port(), http_port=_free_port(), data_dir=root / "data", log_dir=root / "logs", env=STACK_ENV) as stack:
+        with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=STACK_ENV) as stack:
             stack.wait_ready(timeout=240)
             pids = dict(stack.pids)
             with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
