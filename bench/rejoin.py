@@ -104,8 +104,8 @@ def write_markdown(result: dict, path: Path) -> None:
     lines = [
         "# Rejoin after a freeze (`python -m bench.rejoin`)",
         "",
-        f"{result['date']} on {result['machine']}; {result['cycles']} cycles, each: router killed and "
-        f"restarted{'' if result['router_restart'] else ' (off)'}, then every service in turn SIGSTOPped "
+        f"{result['date']} on {result['machine']}; {result['cycles']} cycles, each: "
+        f"{'router killed and restarted, then ' if result['router_restart'] else ''}every service in turn SIGSTOPped "
         f"{result['freeze_s']:g} s and resumed; `PINNBOT_STALL_RESTART_S={result['stall_restart_s']:g}`.",
         "",
         "| service | recovered | time to a running loop (s), per cycle | median (s) |",
