@@ -1,5 +1,5 @@
-# One image for the four pinnbot services; the command picks the service:
-#   python -m services.pinn | services.sim_robot | services.perception | services.orchestrator
+# One image for the five pinnbot services; the command picks the service:
+#   python -m services.pinn | services.sim_robot | services.perception | services.orchestrator | services.gateway
 # docker-compose.yml builds it once and runs each service from it.
 FROM python:3.11-slim
 
@@ -31,4 +31,4 @@ USER pinnbot
 ENV PINNBOT_DATA_DIR=/data
 VOLUME ["/data"]
 
-CMD ["python", "-m", "services.orchestrator"]
+CMD ["python", "-m", "services.gateway"]

@@ -13,7 +13,7 @@ $(VENV): requirements.txt
 
 # The embedded stack, the RPA pipeline against it, out/demo/summary.json; exit 0 only if all passed.
 demo: $(VENV)
-	$(PY) -m services.orchestrator.demo
+	$(PY) -m services.stack.demo
 
 # Every test tier (pure core, transport on loopback, real processes) and the RPA acceptance run.
 test: $(VENV)
@@ -23,9 +23,9 @@ test: $(VENV)
 test-fast: $(VENV)
 	$(PY) -m pytest -q -m "not e2e" tests
 
-# Zenoh router on tcp/127.0.0.1:7447, the four services and the gateway, until Ctrl-C.
+# Zenoh router on tcp/127.0.0.1:7447, the five services (gateway on :8080), until Ctrl-C.
 up: $(VENV)
-	$(PY) -m services.orchestrator.launcher
+	$(PY) -m services.stack
 
 bench: $(VENV)
 	$(PY) -m bench

@@ -1,4 +1,4 @@
-# pinnbot in containers: the Eclipse Zenoh router and the four services, one image for all four.
+# pinnbot in containers: the Eclipse Zenoh router and the five services, one image for all five.
 #
 #   PINNBOT_API_TOKEN=<a secret> docker compose up --build
 #   PINNBOT_ARM=kuka_iiwa PINNBOT_API_TOKEN=<a secret> docker compose up   # a spatial arm
@@ -92,10 +92,20 @@ services:
     command: ["python", "-m", "services.orchestrator"]
     environment:
       <<: *bus-env
-      PINNBOT_DATA_DIR: /data
       PINNBOT_ORCHESTRATOR_ROBOTS: arm0
-      PINNBOT_ORCHESTRATOR_HTTP_HOST: 0.0.0.0
-      PINNBOT_ORCHESTRATOR_HTTP_PORT: "8080"
+    healthcheck:
+      <<: *liveliness
+      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('orchestrator'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+
+  gateway:
+    <<: *service
+    command: ["python", "-m", "services.gateway"]
+    environment:
+      <<: *bus-env
+      PINNBOT_DATA_DIR: /data
+      PINNBOT_GATEWAY_ROBOTS: arm0
+      PINNBOT_GATEWAY_HTTP_HOST: 0.0.0.0
+      PINNBOT_GATEWAY_HTTP_PORT: "8080"
       PINNBOT_API_TOKEN: ${PINNBOT_API_TOKEN:?set PINNBOT_API_TOKEN, the gateway listens beyond loopback only with a token}
     volumes:
       - pinnbot-data:/data
@@ -109,6 +119,8 @@ services:
       sim_robot:
         condition: service_healthy
       perception:
+        condition: service_healthy
+      orchestrator:
         condition: service_healthy
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/healthz', timeout=3)"]

@@ -41,7 +41,7 @@ from services.kinematics import tool_camera
 from services.kinematics.planar2r import Planar2R
 from services.kinematics.rotations import matrix_quaternion
 from services.orchestrator.latency import percentile
-from services.orchestrator.stack import EmbeddedStack
+from services.stack.stack import EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ARM = Planar2R()

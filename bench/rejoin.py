@@ -32,7 +32,7 @@ from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import SceneState
 from services.common.settings import ServiceSettings
-from services.orchestrator.stack import SERVICES, EmbeddedStack
+from services.stack.stack import SERVICES, EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
 STEADY_S = 2.0

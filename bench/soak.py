@@ -1,17 +1,19 @@
 """Soak: the embedded stack under sustained load.
 
-    python -m bench.soak [--seconds 60] [--http-seconds 30] [--clients 50] [--rate 1000]
+    python -m bench.soak [--idle-seconds 10] [--seconds 60] [--http-seconds 30] [--clients 50] [--rate 1000]
 
-Runs the embedded stack (router + four services as processes, free loopback ports, a fresh data
+Runs the embedded stack (router + five services as processes, free loopback ports, a fresh data
 dir) and, with an object in the camera's view so that the closed loop runs the whole time:
 
-1. IK queries over Zenoh (`PINN_IK`) from this process at `--rate` Hz for `--seconds`, open loop
+1. the loop idle for `--idle-seconds`: its per-stage latency over that window
+   (`GET /robots/arm0/latency?window_s=...`);
+2. IK queries over Zenoh (`PINN_IK`) from this process at `--rate` Hz for `--seconds`, open loop
    (one per slot, answered or not the earlier ones, each timed from its slot): round-trip
    p50/p99, errors, the rate achieved and the most queries in flight at once;
-2. `--clients` concurrent HTTP clients on `POST /infer` for `--http-seconds`: request count,
-   error count (non-200 or transport error), p50/p99; and the loop's per-stage latency from
-   `GET /robots/arm0/latency` read after that load;
-3. that every service is still alive, with the same pid, at the end.
+3. `--clients` concurrent HTTP clients for `--http-seconds`, half on `GET /robots/arm0/state`,
+   half on single-target `POST /infer` (`bench.http_load`, a process of its own at nice 10):
+   requests, errors, p50/p99 per route; and the loop's per-stage latency over that window;
+4. that every service is still alive, with the same pid, at the end.
 
 Writes `bench/results/soak.json` and `bench/results/soak.md`.
 """
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import subprocess
 import sys
 import tempfile
 import threading
@@ -35,7 +38,7 @@ from services.common.bus import open_session
 from services.common.messages import SceneObject, SceneState
 from services.common.settings import ServiceSettings
 from services.kinematics.planar2r import Planar2R
-from services.orchestrator.stack import EmbeddedStack
+from services.stack.stack import EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ARM = Planar2R()
@@ -123,49 +126,14 @@ def soak_ik(session, seconds: float, rate_hz: float) -> dict:
         }
 
 
-def soak_http(base_url: str, seconds: float, clients: int) -> dict:
-    import httpx
-
-    lock = threading.Lock()
-    latencies: list[float] = []
-    errors: dict[str, int] = {}
-    stop_at = time.perf_counter() + seconds
-
-    def worker(i: int) -> None:
-        rng = np.random.default_rng(i)
-        with httpx.Client(base_url=base_url, timeout=10.0) as client:
-            while time.perf_counter() < stop_at:
-                body = {"target": [float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.1, 0.5))]}
-                t0 = time.perf_counter()
-                try:
-                    r = client.post("/infer", json=body)
-                    err = None if r.status_code == 200 else f"http {r.status_code}"
-                except httpx.HTTPError as exc:
-                    err = type(exc).__name__
-                dt = (time.perf_counter() - t0) * 1e3
-                with lock:
-                    if err is None:
-                        latencies.append(dt)
-                    else:
-                        errors[err] = errors.get(err, 0) + 1
-
-    threads = [threading.Thread(target=worker, args=(i,), daemon=True) for i in range(clients)]
-    t_start = time.perf_counter()
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(seconds + 30)
-    elapsed = time.perf_counter() - t_start
-    n = len(latencies) + sum(errors.values())
-    return {
-        "seconds": elapsed,
-        "clients": clients,
-        "requests": n,
-        "throughput_rps": n / elapsed,
-        "errors": sum(errors.values()),
-        "error_kinds": errors,
-        **_pcts(latencies),
-    }
+def soak_http(base_url: str, seconds: float, clients: int, nice: int) -> dict:
+    """`bench.http_load` in a process of its own, at `nice`: its JSON result."""
+    out = subprocess.run(
+        [sys.executable, "-m", "bench.http_load", "--base-url", base_url, "--clients", str(clients),
+         "--seconds", str(seconds), "--nice", str(nice)],
+        cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=seconds + 120, check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 class TargetLatency:
@@ -194,16 +162,28 @@ class TargetLatency:
         self._sub.undeclare()
 
 
-def loop_latency(base_url: str) -> dict:
+def loop_latency(base_url: str, window_s: float | None = None) -> dict:
     import httpx
 
-    r = httpx.get(f"{base_url}/robots/arm0/latency", timeout=10)
+    params = {"window_s": window_s} if window_s else None
+    r = httpx.get(f"{base_url}/robots/arm0/latency", params=params, timeout=10)
     r.raise_for_status()
     return r.json().get("stages", {})
 
 
+def _stage_rows(idle: dict, loaded: dict) -> list[str]:
+    def f(v) -> str:
+        return "n/a" if v is None else f"{v:.2f}"
+
+    rows = []
+    for stage in dict.fromkeys([*idle, *loaded]):
+        a, b = idle.get(stage, {}), loaded.get(stage, {})
+        rows.append(f"| {stage} | {f(a.get('p50'))} | {f(a.get('p99'))} | {f(b.get('p50'))} | {f(b.get('p99'))} | {a.get('count', 0)} / {b.get('count', 0)} |")
+    return rows
+
+
 def write_markdown(result: dict, path: Path) -> None:
-    ik, http, loop = result["ik"], result["http"], result["loop_latency_under_http_load"]
+    ik, http = result["ik"], result["http"]
 
     def f(v) -> str:
         return "n/a" if v is None else f"{v:.2f}"
@@ -219,36 +199,59 @@ def write_markdown(result: dict, path: Path) -> None:
         "|---|---|---|---|---|---|---|",
         f"| {ik['achieved_rate_hz']:.0f} | {ik['count'] + ik['errors']} | {ik['errors']} | {ik.get('max_in_flight', 1)} | {f(ik['p50_ms'])} | {f(ik['p99_ms'])} | {f(ik['max_ms'])} |",
         "",
-        f"## POST /infer, {http['clients']} concurrent clients for {http['seconds']:.0f} s",
+        f"## HTTP: {http['clients']} concurrent clients for {http['seconds']:.0f} s (half GET /robots/arm0/state, half POST /infer; the load generator at nice {result['load_nice']})",
         "",
-        "| requests | req/s | errors | p50 (ms) | p99 (ms) | max (ms) |",
+        f"{http['requests']} requests, {http['throughput_rps']:.0f} req/s, {http['errors']} errors {http['error_kinds'] or ''}",
+        "",
+        "| route | requests | p50 (ms) | p99 (ms) | max (ms) |",
+        "|---|---|---|---|---|",
+        *[f"| {route} | {r['count']} | {f(r['p50_ms'])} | {f(r['p99_ms'])} | {f(r['max_ms'])} |" for route, r in http["routes"].items()],
+        "",
+        "## The loop: idle against under that HTTP load (its own per-stage latency, `GET /robots/arm0/latency?window_s=`)",
+        "",
+        f"Idle: the {result['idle_seconds']:.0f} s before any load; loaded: the {http['seconds']:.0f} s of the HTTP load. "
+        "Image stamp → joint target received by the soak process during the load (one hop more than "
+        f"end_to_end): p50 {f(http['loop_end_to_end_observed']['p50_ms'])} ms, p99 {f(http['loop_end_to_end_observed']['p99_ms'])} ms "
+        f"over {http['loop_end_to_end_observed']['count']} targets.",
+        "",
+        "| stage | idle p50 (ms) | idle p99 (ms) | loaded p50 (ms) | loaded p99 (ms) | samples idle / loaded |",
         "|---|---|---|---|---|---|",
-        f"| {http['requests']} | {http['throughput_rps']:.0f} | {http['errors']} | {f(http['p50_ms'])} | {f(http['p99_ms'])} | {f(http['max_ms'])} |",
+        *_stage_rows(result["loop_idle"], result["loop_under_http_load"]),
         "",
-        "The loop during that load, image stamp → joint target received by the soak process "
-        f"(one hop more than the gateway's end_to_end): p50 {f(http['loop_end_to_end_observed']['p50_ms'])} ms, "
-        f"p99 {f(http['loop_end_to_end_observed']['p99_ms'])} ms over {http['loop_end_to_end_observed']['count']} targets.",
-        "",
-        "## The loop's latency read after that load (GET /robots/arm0/latency)",
-        "",
-        "The gateway keeps a ring of the most recent samples per stage, so these span the IK phase too.",
-        "",
-        "| stage | p50 (ms) | p99 (ms) | count |",
-        "|---|---|---|---|",
-        *[f"| {stage} | {f(s.get('p50'))} | {f(s.get('p99'))} | {s.get('count')} |" for stage, s in loop.items()],
-        "",
-        f"Services alive with unchanged pids at the end: {result['services_survived']}",
+        f"Services alive with unchanged pids at the end: {result['services_survived']}; "
+        f"resident memory of the stack: {result['stack_rss_gib']:.2f} GiB",
         "",
     ]
     path.write_text("\n".join(lines))
 
 
+def stack_rss_gib(pids: dict[str, int]) -> float:
+    """Resident memory of the stack's processes and their children (the training worker), GiB."""
+    total, seen, todo = 0, set(), list(pids.values())
+    while todo:
+        pid = todo.pop()
+        if pid in seen:
+            continue
+        seen.add(pid)
+        try:
+            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    total += int(line.split()[1]) * 1024
+            for task in Path(f"/proc/{pid}/task").iterdir():
+                todo.extend(int(c) for c in (task / "children").read_text().split())
+        except OSError:
+            continue
+    return total / 2**30
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=60.0, help="duration of the IK soak (s)")
+    parser.add_argument("--idle-seconds", type=float, default=10.0, help="the loop alone before any load (s)")
+    parser.add_argument("--seconds", type=float, default=60.0, help="duration of the IK soak (s); 0 skips it")
     parser.add_argument("--rate", type=float, default=1000.0, help="IK query rate (Hz)")
     parser.add_argument("--http-seconds", type=float, default=30.0, help="duration of the HTTP soak (s)")
-    parser.add_argument("--clients", type=int, default=50, help="concurrent HTTP clients on /infer")
+    parser.add_argument("--clients", type=int, default=50, help="concurrent HTTP clients")
+    parser.add_argument("--load-nice", type=int, default=10, help="niceness of the HTTP load generator")
     parser.add_argument("--json", type=Path, default=RESULTS / "soak.json")
     args = parser.parse_args(argv)
 
@@ -258,27 +261,39 @@ def main(argv: list[str] | None = None) -> int:
             stack.wait_ready(timeout=240)
             pids = dict(stack.pids)
             with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
-                place_in_view(session)  # the loop runs during both phases
-                print(f"IK over Zenoh at {args.rate:.0f} Hz for {args.seconds:.0f} s ...", flush=True)
-                ik = soak_ik(session, args.seconds, args.rate)
-                print(json.dumps(ik), flush=True)
-                print(f"{args.clients} HTTP clients on /infer for {args.http_seconds:.0f} s ...", flush=True)
+                place_in_view(session)  # the loop runs during every phase
+                time.sleep(2.0)  # the arm settles over it
+                print(f"the loop idle for {args.idle_seconds:.0f} s ...", flush=True)
+                time.sleep(args.idle_seconds)
+                idle = loop_latency(stack.base_url, args.idle_seconds)
+                rss = stack_rss_gib(pids)
+                ik = {"seconds": 0.0, "target_rate_hz": args.rate, "achieved_rate_hz": 0.0, "errors": 0, **_pcts([])}
+                if args.seconds > 0:
+                    print(f"IK over Zenoh at {args.rate:.0f} Hz for {args.seconds:.0f} s ...", flush=True)
+                    ik = soak_ik(session, args.seconds, args.rate)
+                    print(json.dumps(ik), flush=True)
+                    time.sleep(1.0)
+                print(f"{args.clients} HTTP clients for {args.http_seconds:.0f} s ...", flush=True)
                 targets = TargetLatency(session)
                 targets.recording = True
-                http = soak_http(stack.base_url, args.http_seconds, args.clients)
+                http = soak_http(stack.base_url, args.http_seconds, args.clients, args.load_nice)
                 targets.recording = False
                 targets.close()
+                loaded = loop_latency(stack.base_url, http["seconds"])
                 http["loop_end_to_end_observed"] = _pcts(targets.samples)
                 print(json.dumps(http), flush=True)
-                loop = loop_latency(stack.base_url)
-                print(json.dumps({"loop": loop}), flush=True)
+                print(json.dumps({"idle": idle.get("end_to_end"), "loaded": loaded.get("end_to_end")}), flush=True)
             survived = dict(stack.pids) == pids
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
+        "idle_seconds": args.idle_seconds,
+        "load_nice": args.load_nice,
         "ik": ik,
         "http": http,
-        "loop_latency_under_http_load": loop,
+        "loop_idle": idle,
+        "loop_under_http_load": loaded,
+        "stack_rss_gib": rss,
         "services_survived": survived,
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)

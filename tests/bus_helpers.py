@@ -203,7 +203,7 @@ def reach_new_object(bus, states: JointStates, relative, timeout: float, what: s
 FAULT_STACK_ENV = {
     "PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60",
     "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500",
-    "PINNBOT_ORCHESTRATOR_READY_DEBOUNCE_S": "0.5",
+    "PINNBOT_GATEWAY_READY_DEBOUNCE_S": "0.5",
 }
 """What every fault tier's stack runs with: a quick first model, /readyz flips within 0.5 s."""
 
@@ -222,7 +222,7 @@ def fault_stack(
     (copied: read only), and leaves its own as that seed otherwise, so that only the first stack
     of a session trains pinn's default model. On the way out it prints the median of each list
     in `times` (what the module's tests measured), whatever happened."""
-    from services.orchestrator.stack import EmbeddedStack
+    from services.stack.stack import EmbeddedStack
     from tests.conftest import free_port
 
     seed = tmp_path_factory.getbasetemp() / "pinn-registry-seed"

@@ -28,7 +28,7 @@ from tests.conftest import ROOT
 
 COMPOSE = ROOT / "docker-compose.yml"
 DOCKERFILE = ROOT / "Dockerfile"
-SERVICES = ("pinn", "sim_robot", "perception", "orchestrator")
+SERVICES = ("pinn", "sim_robot", "perception", "orchestrator", "gateway")
 TOKEN = "test-token-not-a-secret"
 
 _VAR = re.compile(r"\$\$|\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?[-?])([^}]*))?\}|\$([A-Za-z_][A-Za-z0-9_]*)")
@@ -165,16 +165,15 @@ def test_env_names_are_fields_of_the_services_settings(compose, name):
 def test_each_env_value_sets_its_field(compose, name, clean_env):
     cls = settings_class(f"services.{name}")
     known = env_names(cls)
-    for key, raw in service_env(compose, name).items():
+    env = service_env(compose, name)
+    # All of them together (a gateway on 0.0.0.0 validates only beside its token) ...
+    for key, raw in env.items():
+        clean_env.setenv(key, raw)
+    from_env = cls()
+    # ... and each one set its own field: what the field holds is what the raw value gives.
+    for key, raw in env.items():
         field_name = known[key.upper()]
-        clean_env.setenv(key, raw)
-        from_env = getattr(cls(), field_name)
-        clean_env.delenv(key)
-        assert from_env == getattr(cls(**{field_name: raw}), field_name), f"{name}: {key}={raw!r} did not set {field_name}"
-    # All of them together validate (e.g. a gateway on 0.0.0.0 with a token).
-    for key, raw in service_env(compose, name).items():
-        clean_env.setenv(key, raw)
-    cls()
+        assert getattr(from_env, field_name) == getattr(cls(**{field_name: raw}), field_name), f"{name}: {key}={raw!r} did not set {field_name}"
 
 
 # ---------------------------------------------------------------- exposure
@@ -186,13 +185,14 @@ def test_nothing_is_published_beyond_loopback(compose):
         for port in service.get("ports", []):
             assert isinstance(port, str) and port.startswith("127.0.0.1:"), f"{name} publishes {port!r} beyond localhost"
             published[name] = published.get(name, []) + [port]
-    assert "127.0.0.1:8080:8080" in published["orchestrator"]
+    assert "127.0.0.1:8080:8080" in published["gateway"]
+    assert "orchestrator" not in published, "the loop has no HTTP port"
     assert all(not p.endswith(":8000") or p == "127.0.0.1:8000:8000" for p in published.get("zenoh", []))
 
 
 def test_the_gateway_listens_on_all_interfaces_only_with_a_token(compose):
-    env = service_env(compose, "orchestrator")
-    assert env["PINNBOT_ORCHESTRATOR_HTTP_HOST"] == "0.0.0.0"
+    env = service_env(compose, "gateway")
+    assert env["PINNBOT_GATEWAY_HTTP_HOST"] == "0.0.0.0"
     assert env["PINNBOT_API_TOKEN"] == TOKEN
     with pytest.raises(MissingVariable, match="PINNBOT_API_TOKEN"):
         interpolate(raw_compose(), {})
@@ -202,7 +202,7 @@ def test_the_gateway_listens_on_all_interfaces_only_with_a_token(compose):
 
 def test_the_registry_and_job_store_live_on_a_volume(compose):
     assert "pinnbot-data" in compose["volumes"]
-    for name in ("pinn", "orchestrator"):
+    for name in ("pinn", "gateway"):
         env = service_env(compose, name)
         mounts = compose["services"][name]["volumes"]
         assert f"pinnbot-data:{env['PINNBOT_DATA_DIR']}" in mounts
@@ -218,7 +218,7 @@ def test_every_container_has_a_health_check_and_waits_for_healthy_dependencies(c
             assert condition == {"condition": "service_healthy"}, f"{name} → {dependency}: {condition}"
     for name in SERVICES:
         assert "zenoh" in compose["services"][name]["depends_on"]
-    assert set(compose["services"]["orchestrator"]["depends_on"]) == {"zenoh", "pinn", "sim_robot", "perception"}
+    assert set(compose["services"]["gateway"]["depends_on"]) == {"zenoh", "pinn", "sim_robot", "perception", "orchestrator"}
 
 
 def _health_code(compose: dict, name: str) -> str:
@@ -227,7 +227,7 @@ def _health_code(compose: dict, name: str) -> str:
     return test[3]
 
 
-@pytest.mark.parametrize("name", ("pinn", "sim_robot", "perception"))
+@pytest.mark.parametrize("name", ("pinn", "sim_robot", "perception", "orchestrator"))
 def test_liveliness_checks_ask_for_their_own_service(compose, name):
     code = _health_code(compose, name)
     compile(code, f"{name}-healthcheck", "exec")
@@ -291,7 +291,7 @@ def test_the_readme_configuration_table_lists_every_setting(module):
 
 
 def test_the_readme_lists_every_gateway_route():
-    routes = importlib.import_module("services.orchestrator.api.routes")
+    routes = importlib.import_module("services.gateway.api.routes")
     readme = _readme()
     listed = 0
     for info in __import__("pkgutil").iter_modules(routes.__path__):

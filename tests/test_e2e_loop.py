@@ -15,7 +15,7 @@ import pytest
 from services.common import keys
 from services.common.messages import SceneObject, SceneState
 from services.kinematics.planar2r import Planar2R
-from services.orchestrator.stack import EmbeddedStack
+from services.stack.stack import EmbeddedStack
 from tests.bus_helpers import REACH_TOL_M, alive_services, ask, ee_error, proc_alive, stats
 from tests.conftest import free_port, wait_until
 

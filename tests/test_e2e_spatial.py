@@ -16,7 +16,7 @@ from services.common import keys
 from services.common.messages import JointState, SceneObject, SceneState
 from services.kinematics import tool_camera
 from services.kinematics.rotations import matrix_quaternion
-from services.orchestrator.stack import EmbeddedStack
+from services.stack.stack import EmbeddedStack
 from tests.bus_helpers import ask, stats
 from tests.conftest import free_port, wait_until
 
@@ -43,7 +43,7 @@ def stack(tmp_path_factory, arm):
         "PINNBOT_PINN_BOOTSTRAP_SPATIAL_S": "8",
         "PINNBOT_PINN_TRAIN_NICE": "0",
         "PINNBOT_ORCHESTRATOR_SPATIAL_CAMERA_HEIGHT_M": str(CAMERA_HEIGHT_M),
-        "PINNBOT_ORCHESTRATOR_JOB_POLL_S": "0.5",
+        "PINNBOT_GATEWAY_JOB_POLL_S": "0.5",
     }
     with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=env) as s:
         s.wait_ready(timeout=150)

@@ -1,9 +1,10 @@
-"""Fault suite, first slice: the real embedded stack (router + four services as processes on free
+"""Fault suite, first slice: the real embedded stack (router + five services as processes on free
 loopback ports, a tmp data dir), one stack for the module.
 
 - SIGKILL of each service while the loop tracks an object, then a restart of that service alone:
-  /readyz names it while it is gone, the loop reaches a newly placed object again within a bound
-  (the measured recovery time is printed), and no other process was restarted.
+  /readyz names it while it is gone (the gateway's own death: the loop reaches the object in view
+  without it), the loop reaches a newly placed object again within a bound (the measured recovery
+  time is printed), and no other process was restarted.
 - SIGKILL and restart of the router: every service reconnects by itself.
 - Hostile payloads on every subscribed key and queryable: every service lives, the drop counters
   rise, and the loop still reaches an object.
@@ -63,13 +64,13 @@ def stack(tmp_path_factory):
 # ---------------------------------------------------------------- 1: SIGKILL of each service
 
 
-@pytest.mark.parametrize("name", ["perception", "pinn", "sim_robot", "orchestrator"])
+@pytest.mark.parametrize("name", ["perception", "pinn", "sim_robot", "orchestrator", "gateway"])
 def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, states, name):
     obj = reach_new_object(bus, states, (0.06, 0.04), timeout=20, what="before the kill")
     remove(bus, obj)
     others_before = {n: pid for n, pid in stack.pids.items() if n != name}
     jobs_before = None
-    if name == "orchestrator":
+    if name == "gateway":
         # A job in the store, so that "the job list is intact" has something to lose.
         submitted = api.post("/train", json=TINY_JOB)
         assert submitted.status_code == 202, submitted.text
@@ -85,7 +86,7 @@ def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, s
     wait_until(lambda: not stack.alive(name), timeout=10, what=f"{name} to die")
     assert stack.returncode(name) == -signal.SIGKILL
 
-    if name != "orchestrator":
+    if name != "gateway":
         status, missing = wait_until(
             lambda: (r := readyz(api))[0] == 503 and any(name in m for m in r[1]) and r,
             timeout=20,
@@ -95,6 +96,8 @@ def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, s
         assert status == 503 and any(name in m for m in missing), missing
     else:
         wait_until(lambda: http_status(api, "/healthz") == 0, timeout=10, what="the gateway to be gone")
+        # The loop needs no gateway: the object in view is reached while it is gone.
+        wait_until(lambda: ee_error(states.latest, tracking.position) < 0.002, timeout=15, what="reached without the gateway")
     remove(bus, tracking)
 
     t_restart = time.monotonic()
@@ -110,9 +113,12 @@ def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, s
     wait_until(lambda: readyz(api)[0] == 200, timeout=30, interval=0.2, what=f"/readyz 200 after restarting {name}")
     assert {n: pid for n, pid in stack.pids.items() if n != name} == others_before
     assert alive_services(bus) >= set(keys.SERVICES)
-    if name == "orchestrator":
+    if name == "gateway":
+        # The restarted gateway serves the same job list (SQLite) and the loop's state (over the bus).
         jobs_after = api.get("/train").json()["jobs"]
         assert [j["job_id"] for j in jobs_after] == [j["job_id"] for j in jobs_before]
+        state = api.get("/robots/arm0/state").json()
+        assert state["loop_available"] and state["last_target"] is not None and state["outcomes"]["published"] > 0
 
 
 # ---------------------------------------------------------------- 2: the router
@@ -176,7 +182,7 @@ EXPECTED_DROP_KINDS = {
     "sim_robot": ("joint_targets", "scene_place", "scene_remove"),
     "perception": ("camera_image",),
     "pinn": ("ik", "jobs", "models"),
-    "orchestrator": ("detections",),
+    "orchestrator": ("detections", "loop_latency"),
 }
 
 
@@ -196,6 +202,9 @@ def test_hostile_payloads_on_every_key_are_dropped_and_counted(stack, bus, api, 
     ).model_dump_json().encode()
     queryables = [
         keys.PINN_IK,
+        keys.PINN_IK_API,
+        keys.loop("arm0", "latency"),
+        keys.loop("arm0", "state"),
         keys.scene("arm0", "place"),
         keys.scene("arm0", "list"),
         keys.scene("arm0", "state"),
@@ -233,6 +242,8 @@ def test_hostile_payloads_on_every_key_are_dropped_and_counted(stack, bus, api, 
     assert alive_services(bus) >= set(keys.SERVICES)
     # The queryables still answer a good request after the bad ones.
     assert json.loads(ask(bus, keys.PINN_IK, {"targets": [[0.5, 0.3]]}))["ok"] is True
+    assert json.loads(ask(bus, keys.PINN_IK_API, {"targets": [[0.5, 0.3]]}))["ok"] is True
+    assert json.loads(ask(bus, keys.loop("arm0", "state")))["robot"] == "arm0"
     assert json.loads(ask(bus, keys.pinn_models("list"))).get("deployed", {}).get("arm0")
     remove(bus, obj)
     # And the loop still reaches an object.

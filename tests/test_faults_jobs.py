@@ -1,7 +1,7 @@
-"""Fault suite, training jobs: the real embedded stack (router + four services as processes,
+"""Fault suite, training jobs: the real embedded stack (router + five services as processes,
 real uvicorn), one stack for the module.
 
-- SIGKILL of the gateway (the orchestrator process) while a `POST /train` job runs, restarted at
+- SIGKILL of the gateway while a `POST /train` job runs, restarted at
   once or only after the job ended: `GET /train/{id}` turns truthful (what pinn's own job list
   says), the job ends succeeded with its model, every job listed before is still listed, no model
   folder is half-written, and the model deployed before is still the one deployed and serving IK.
@@ -29,7 +29,7 @@ from tests.conftest import wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 
-STACK_ENV = {**FAULT_STACK_ENV, "PINNBOT_PINN_TRAIN_NICE": "0", "PINNBOT_ORCHESTRATOR_JOB_POLL_S": "0.5"}
+STACK_ENV = {**FAULT_STACK_ENV, "PINNBOT_PINN_TRAIN_NICE": "0", "PINNBOT_GATEWAY_JOB_POLL_S": "0.5"}
 LINE = {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}
 LONG_JOB = {"dataset": LINE, "epochs": 6000, "hidden": 16, "layers": 2, "deploy": False}
 """About 5–15 s of training here: long enough to be running across a gateway restart."""
@@ -105,8 +105,8 @@ def test_gateway_killed_mid_job_comes_back_with_every_job_truthful(stack, bus, a
     listed_before = {j["job_id"]: j for j in api.get("/train").json()["jobs"]}
     job_id, running = _start_long_job(api, bus)
 
-    stack.kill("orchestrator", signal.SIGKILL)
-    wait_until(lambda: not stack.alive("orchestrator"), timeout=10, what="the gateway to die")
+    stack.kill("gateway", signal.SIGKILL)
+    wait_until(lambda: not stack.alive("gateway"), timeout=10, what="the gateway to die")
     wait_until(lambda: http_status(api, "/healthz") == 0, timeout=10, what="HTTP to be gone")
     # The worker runs in pinn, not in the gateway: the job goes on without it.
     wait_until(lambda: _pinn_jobs(bus)[job_id].epoch > running["epoch"], timeout=10, what="pinn's job moving on")
@@ -115,7 +115,7 @@ def test_gateway_killed_mid_job_comes_back_with_every_job_truthful(stack, bus, a
         wait_until(lambda: _pinn_jobs(bus)[job_id].status in TERMINAL, timeout=120, interval=0.2, what="pinn's job to end")
 
     t_restart = time.monotonic()
-    stack.restart("orchestrator")
+    stack.restart("gateway")
     wait_until(lambda: http_status(api, "/healthz") == 200, timeout=30, interval=0.05, what="the gateway back")
 
     def truthful() -> bool:

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import zenoh
 
@@ -45,3 +48,47 @@ def open_session(settings: ServiceSettings) -> zenoh.Session:
     zenoh.try_init_log_from_env()
     log.info("zenoh %s connect=%s listen=%s", settings.zenoh_mode, settings.zenoh_connect, settings.zenoh_listen)
     return zenoh.open(zenoh_config(settings))
+
+
+@contextmanager
+def session_unless_stopped(settings: ServiceSettings, stop: threading.Event) -> Iterator[zenoh.Session | None]:
+    """The open session, or None when `stop` was set before it opened.
+
+    A client waits in `zenoh.open` until its router answers (`connect/timeout_ms: -1`), which may
+    be for ever; SIGTERM must stop the service all the same. So the session opens on a thread of
+    its own while this one waits for either; a session that opens after the stop is closed at once.
+    """
+    opened: list[zenoh.Session] = []
+    failed: list[BaseException] = []
+    lock = threading.Lock()
+    abandoned = False
+    done = threading.Event()
+
+    def _open() -> None:
+        try:
+            session = open_session(settings)
+        except BaseException as exc:  # noqa: BLE001 - re-raised on the caller's thread
+            failed.append(exc)
+            done.set()
+            return
+        with lock:
+            if abandoned:
+                session.close()
+                return
+            opened.append(session)
+        done.set()
+
+    threading.Thread(target=_open, name="zenoh-open", daemon=True).start()
+    while not done.wait(0.05):
+        if stop.is_set():
+            with lock:
+                abandoned = not opened
+            if abandoned:
+                log.info("stopped while connecting to %s", settings.zenoh_connect)
+                yield None
+                return
+            break
+    if failed:
+        raise failed[0]
+    with opened[0] as session:
+        yield session

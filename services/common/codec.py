@@ -85,10 +85,13 @@ def error_field(exc: ValidationError) -> str:
     return ".".join(str(p) for p in errors[0]["loc"]) if errors and errors[0]["loc"] else "body"
 
 
-def validation_summary(exc: ValidationError, limit: int = 3) -> str:
-    """`field.path: message; ...` without echoing the (possibly huge or hostile) input."""
+def validation_summary(exc: ValidationError, limit: int = 3, whole: str = "body") -> str:
+    """`field.path: message; ...` without echoing the (possibly huge or hostile) input; an error of
+    the whole object (no field path) is named `whole`, or only by its message where that already
+    starts with the field it is about."""
     parts = []
     for error in exc.errors(include_input=False)[:limit]:
-        where = ".".join(str(p) for p in error["loc"]) or "body"
-        parts.append(f"{where}: {error['msg']}")
+        where = ".".join(str(p) for p in error["loc"])
+        message = error["msg"].removeprefix("Value error, ")
+        parts.append(f"{where}: {message}" if where else message if ": " in message else f"{whole}: {message}")
     return "; ".join(parts)

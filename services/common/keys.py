@@ -37,8 +37,18 @@ def robot_scene_any() -> str:
     return f"{ROOT}/robots/*/scene/**"
 
 
+def loop(robot: str, verb: str) -> str:
+    """orchestrator queryable, read by the gateway: `loop/latency` (`LoopLatencyQuery` →
+    `LoopLatency`), `loop/state` (→ `LoopState`)."""
+    return f"{ROOT}/robots/{robot}/loop/{verb}"
+
+
 PINN_IK = f"{ROOT}/pinn/ik"
-"""pinn queryable: `IKRequest` → `IKResponse`."""
+"""pinn queryable for the control loop: `IKRequest` → `IKResponse`, answered on the receiving thread."""
+
+PINN_IK_API = f"{ROOT}/pinn/ik_api"
+"""pinn queryable for everything else (the gateway's `POST /infer`): the same messages, answered
+on a worker thread of its own, so that an HTTP batch never holds up the loop's queries."""
 
 
 def pinn_jobs(verb: str = "**") -> str:
@@ -67,4 +77,4 @@ def stats(service: str = "*", instance: str = "*") -> str:
 
 
 SERVICES = ("sim_robot", "perception", "pinn", "orchestrator")
-"""The services whose liveliness tokens make the stack ready."""
+"""The services whose liveliness tokens make the stack ready (the gateway, which asks, is not one)."""

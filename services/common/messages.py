@@ -347,3 +347,39 @@ class ServiceStats(Message):
     counters: dict[str, int] = {}
     latency_ms: dict[str, list[float]] = {}
     """Recent per-stage latency samples (ms), newest last, bounded."""
+
+
+# ---------------------------------------------------------------- the loop, as the gateway reads it
+
+
+class StageLatency(Message):
+    p50: float
+    p99: float
+    count: int
+    """Samples in the window (all the tracker keeps when no window was asked for)."""
+
+
+class LoopLatencyQuery(Message):
+    window_s: FiniteFloat | None = Field(None, gt=0, le=3600)
+    """Only the samples of the last `window_s` seconds; None: every sample the loop keeps."""
+
+
+class LoopLatency(Message):
+    """`loop/latency` answer: the loop's per-stage latency (ms) for one robot."""
+
+    robot: Identifier
+    stamp: FiniteFloat
+    window_s: float | None = None
+    stages: dict[str, StageLatency] = {}
+
+
+class LoopState(Message):
+    """`loop/state` answer: what the loop last saw and did for one robot."""
+
+    robot: Identifier
+    stamp: FiniteFloat
+    last_detection: Detection | None = None
+    last_target: JointTarget | None = None
+    last_world_target: Point2 | None = None
+    outcomes: dict[str, int] = {}
+    """How many detections ended in each `Outcome` (published, no_object, stale, ...)."""

@@ -13,9 +13,24 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
 
+def env_alias(prefix: str, name: str, *shared: str) -> AliasChoices:
+    """The env names a field reads: the service's own (`<prefix><NAME>`), then the shared ones.
+
+    Only `PINNBOT_`-prefixed names: a stray `HTTP_PORT` or `DATA_DIR` in a shell must not
+    reconfigure a service. Code and tests still pass the field name (`populate_by_name`).
+    """
+    return AliasChoices(f"{prefix}{name.upper()}", *shared)
+
+
+def split_commas(value: object) -> object:
+    """A list setting from the environment is comma-separated (`arm0,arm1`); other values pass."""
+    if isinstance(value, str):
+        return [part.strip() for part in value.split(",") if part.strip()]
+    return value
+
+
 def _zenoh(name: str) -> AliasChoices:
-    # The field name (for code and tests) or the shared env var (for deployments).
-    return AliasChoices(name, f"PINNBOT_{name.upper()}")
+    return env_alias("PINNBOT_", name)
 
 
 class ServiceSettings(BaseSettings):
@@ -29,15 +44,10 @@ class ServiceSettings(BaseSettings):
     zenoh_listen: Annotated[list[str], NoDecode] = Field(default_factory=list, validation_alias=_zenoh("zenoh_listen"))
     zenoh_multicast: bool = Field(False, validation_alias=_zenoh("zenoh_multicast"))
     """Multicast scouting; off by default (containers and CI carry no multicast)."""
-    instance: str = Field("0", validation_alias=AliasChoices("instance", "PINNBOT_INSTANCE"))
-    log_level: str = Field("INFO", validation_alias=AliasChoices("log_level", "PINNBOT_LOG_LEVEL"))
-    stall_restart_s: float = Field(5.0, ge=0, le=60, validation_alias=AliasChoices("stall_restart_s", "PINNBOT_STALL_RESTART_S"))
+    instance: str = Field("0", validation_alias=_zenoh("instance"))
+    log_level: str = Field("INFO", validation_alias=_zenoh("log_level"))
+    stall_restart_s: float = Field(5.0, ge=0, le=60, validation_alias=_zenoh("stall_restart_s"))
     """A process stopped this long restarts itself in place (`services/common/stall.py`); 0: never.
     Under the 7.5 s after which Zenoh peers (10 s lease, keep-alive every 2.5 s) may drop it."""
 
-    @field_validator("zenoh_connect", "zenoh_listen", mode="before")
-    @classmethod
-    def _split_endpoints(cls, value: object) -> object:
-        if isinstance(value, str):
-            return [part.strip() for part in value.split(",") if part.strip()]
-        return value
+    _split_endpoints = field_validator("zenoh_connect", "zenoh_listen", mode="before")(split_commas)

@@ -1,3 +1,3 @@
-"""The orchestrator: the control loop (detections → IK → joint targets), per-stage latency, the
-HTTP gateway (`api/`), the job store, and the launcher of the embedded stack.
+"""The orchestrator: the control loop only (detections → IK → joint targets), its per-stage
+latency, and the `loop/latency` and `loop/state` queryables through which the gateway sees it.
 """

@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections import deque
+from collections.abc import Callable
 
 STAGES = ("render", "image_transport", "detection", "detection_transport", "queue", "ik", "publish", "end_to_end")
 
@@ -36,31 +38,37 @@ def percentile(sorted_values: list[float], q: float) -> float:
 
 
 class LatencyTracker:
-    """Thread-safe bounded latency samples (milliseconds) by stage."""
+    """Thread-safe bounded latency samples (milliseconds) by stage, each with the time it was taken."""
 
-    def __init__(self, max_samples: int = DEFAULT_SAMPLES) -> None:
+    def __init__(self, max_samples: int = DEFAULT_SAMPLES, clock: Callable[[], float] = time.monotonic) -> None:
         self._max = max_samples
+        self._clock = clock
         self._lock = threading.Lock()
-        self._samples: dict[str, deque[float]] = {}
+        self._samples: dict[str, deque[tuple[float, float]]] = {}
         self._counts: dict[str, int] = {}
 
     def record(self, stage: str, ms: float) -> None:
         if not math.isfinite(ms):
             return
+        now = self._clock()
         with self._lock:
-            self._samples.setdefault(stage, deque(maxlen=self._max)).append(ms)
+            self._samples.setdefault(stage, deque(maxlen=self._max)).append((now, ms))
             self._counts[stage] = self._counts.get(stage, 0) + 1
 
-    def samples(self, stage: str) -> list[float]:
+    def samples(self, stage: str, window_s: float | None = None) -> list[float]:
+        """The stage's samples, oldest first; only those of the last `window_s` seconds if given."""
+        since = -math.inf if window_s is None else self._clock() - window_s
         with self._lock:
-            return list(self._samples.get(stage, ()))
+            return [ms for t, ms in self._samples.get(stage, ()) if t >= since]
 
-    def summary(self) -> dict[str, dict[str, float]]:
-        """{stage: {"p50", "p99", "count"}} in ms over the recent samples; count is the total seen."""
+    def summary(self, window_s: float | None = None) -> dict[str, dict[str, float]]:
+        """{stage: {"p50", "p99", "count"}} in ms. Without a window: over the samples kept, and
+        count is the total ever seen; with one: over the last `window_s` seconds, count in it."""
+        since = -math.inf if window_s is None else self._clock() - window_s
         with self._lock:
-            snapshot = {stage: sorted(v) for stage, v in self._samples.items()}
-            counts = dict(self._counts)
-        order = [s for s in STAGES if s in snapshot] + sorted(s for s in snapshot if s not in STAGES)
+            snapshot = {stage: sorted(ms for t, ms in v if t >= since) for stage, v in self._samples.items()}
+            counts = dict(self._counts) if window_s is None else {k: len(v) for k, v in snapshot.items()}
+        order = [s for s in STAGES if snapshot.get(s)] + sorted(s for s in snapshot if s not in STAGES and snapshot[s])
         return {
             stage: {
                 "p50": percentile(snapshot[stage], 0.50),

@@ -61,8 +61,8 @@ class Step:
 IKCall = Callable[[IKRequest], IKResponse | None]
 """Sends an IK request; None when no answer came in time."""
 Publish = Callable[[JointTarget], None]
-Record = Callable[[str, float], None]
-"""(stage, milliseconds)."""
+Record = Callable[[str, str, float], None]
+"""(robot, stage, milliseconds)."""
 
 
 def _ms(seconds: float) -> float:
@@ -96,7 +96,7 @@ class ControlLoop:
         self._last_target: dict[str, JointTarget] = {}
         self._last_world: dict[str, tuple[float, float]] = {}
 
-    # ------------------------------------------------------------ what the gateway reads
+    # ------------------------------------------------------------ what the gateway reads (over loop/state)
 
     def last_detection(self, robot: str) -> Detection | None:
         with self._lock:
@@ -135,11 +135,11 @@ class ControlLoop:
             last_stamp = self._last_acted_stamp.get(robot, float("-inf"))
 
         # The upstream stages are measured on every image, seen objects or not.
-        self._record("render", _ms(detection.stamp - detection.render_started))
-        self._record("image_transport", _ms(detection.received - detection.stamp))
-        self._record("detection", _ms(detection.detected - detection.received))
-        self._record("detection_transport", _ms(received - detection.detected))
-        self._record("queue", _ms(taken - received))
+        self._record(robot, "render", _ms(detection.stamp - detection.render_started))
+        self._record(robot, "image_transport", _ms(detection.received - detection.stamp))
+        self._record(robot, "detection", _ms(detection.detected - detection.received))
+        self._record(robot, "detection_transport", _ms(received - detection.detected))
+        self._record(robot, "queue", _ms(taken - received))
         if not detection.objects:
             return Step(Outcome.NO_OBJECT)
         if detection.arm == "planar2r" and len(detection.joint_position) != 2:
@@ -199,7 +199,7 @@ class ControlLoop:
             # tool anywhere; the arm stays on its last target instead. (The planar arm's
             # unreachable answer is the nearest reachable point: still worth moving to.)
             return Step(Outcome.IK_ERROR, world_target, reason="the pose was not reached")
-        self._record("ik", _ms(t_answer - pending.sent))
+        self._record(robot, "ik", _ms(t_answer - pending.sent))
         with self._lock:
             if detection.stamp <= self._last_acted_stamp.get(robot, float("-inf")):
                 # A newer detection was answered first: this answer is already out of date.
@@ -216,8 +216,8 @@ class ControlLoop:
         self._publish(target)
         t_done = time.perf_counter()
         published = self._clock()
-        self._record("publish", _ms(t_done - t_answer))
-        self._record("end_to_end", _ms(published - detection.stamp))
+        self._record(robot, "publish", _ms(t_done - t_answer))
+        self._record(robot, "end_to_end", _ms(published - detection.stamp))
         with self._lock:
             self._last_target[robot] = target
             self._last_world[robot] = world_target

@@ -10,19 +10,37 @@ take tens of microseconds, `put` does not wait (congestion control: drop).
 
 At most `MAX_IN_FLIGHT` IK queries are outstanding; a detection that arrives beyond that is
 skipped (counted as `detections_superseded`): a newer image will follow within a frame.
+
+What the gateway shows about the loop it asks over the bus, never in process:
+`loop(robot, "latency")` answers the per-stage latency (`LoopLatencyQuery` → `LoopLatency`, over
+the last `window_s` seconds if asked), `loop(robot, "state")` the last detection, target and
+outcome counters (`LoopState`). Both are answered from a worker thread of their own
+(`indirect=True`), off the threads that carry detections and IK answers.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
+from collections import Counter
 
 import zenoh
+from pydantic import ValidationError
 
 from services.common import keys
-from services.common.codec import decode
-from services.common.messages import Detection, IKRequest, IKResponse, JointTarget
+from services.common.codec import decode, encode, to_bytes, validation_summary
+from services.common.messages import (
+    Detection,
+    IKRequest,
+    IKResponse,
+    JointTarget,
+    LoopLatency,
+    LoopLatencyQuery,
+    LoopState,
+    StageLatency,
+)
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.config import OrchestratorSettings
@@ -36,18 +54,15 @@ MAX_IN_FLIGHT = 4
 
 
 class LoopNode:
-    """The orchestrator's loop on the bus. Use as a context manager inside the session's.
-
-    What the gateway reads: `last_detection(robot)`, `last_target(robot)`,
-    `last_world_target(robot)`, `latency_summary()`, `tracker`, `robots`.
-    """
+    """The orchestrator's loop on the bus. Use as a context manager inside the session's."""
 
     def __init__(self, session: zenoh.Session, runtime: ServiceRuntime, settings: OrchestratorSettings) -> None:
         self.session = session
         self.runtime = runtime
         self.settings = settings
         self.robots = list(settings.robots)
-        self.tracker = LatencyTracker()
+        self.trackers = {robot: LatencyTracker() for robot in self.robots}
+        self._outcomes: dict[str, Counter[str]] = {robot: Counter() for robot in self.robots}
         self.core = ControlLoop(
             Planar2R(*settings.link_lengths),
             ik=self._ik,
@@ -59,6 +74,7 @@ class LoopNode:
         self._querier: zenoh.Querier | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
+        self._queryables: list[zenoh.Queryable] = []
         self._lock = threading.Lock()
         self._in_flight = 0
         self._drained = threading.Condition(self._lock)
@@ -82,6 +98,11 @@ class LoopNode:
         for robot in self.robots:
             handler = zenoh.handlers.Callback(self._on_detection, indirect=False)
             self._subscribers.append(self.session.declare_subscriber(keys.detections(robot), handler))
+        for robot in self.robots:
+            for verb, answer in (("latency", self._latency_answer), ("state", self._state_answer)):
+                self._queryables.append(
+                    self.session.declare_queryable(keys.loop(robot, verb), self._queryable(robot, verb, answer))
+                )
         log.info("loop running for %s (IK timeout %.3f s, stale after %.3f s)", self.robots, self.settings.ik_timeout_s, self.settings.stale_detection_s)
         return self
 
@@ -89,8 +110,9 @@ class LoopNode:
         self.close()
 
     def close(self) -> None:
-        for sub in self._subscribers:
-            _undeclare(sub)
+        for entity in (*self._queryables, *self._subscribers):
+            _undeclare(entity)
+        self._queryables.clear()
         self._subscribers.clear()
         with self._drained:  # let the queries on their way end (answer or timeout)
             self._drained.wait_for(lambda: self._in_flight == 0, timeout=self.settings.ik_timeout_s + 1.0)
@@ -101,19 +123,51 @@ class LoopNode:
             _undeclare(self._querier)
             self._querier = None
 
-    # ------------------------------------------------------------ what the gateway reads
+    # ------------------------------------------------------------ what the gateway asks (loop/latency, loop/state)
 
-    def last_detection(self, robot: str) -> Detection | None:
-        return self.core.last_detection(robot)
+    def latency(self, robot: str, window_s: float | None = None) -> LoopLatency:
+        summary = self.trackers[robot].summary(window_s)
+        return LoopLatency(
+            robot=robot, stamp=time.time(), window_s=window_s,
+            stages={stage: StageLatency(**values) for stage, values in summary.items()},
+        )
 
-    def last_target(self, robot: str) -> JointTarget | None:
-        return self.core.last_target(robot)
+    def state(self, robot: str) -> LoopState:
+        world = self.core.last_world_target(robot)
+        with self._lock:
+            outcomes = dict(self._outcomes[robot])
+        return LoopState(
+            robot=robot,
+            stamp=time.time(),
+            last_detection=self.core.last_detection(robot),
+            last_target=self.core.last_target(robot),
+            last_world_target=list(world) if world is not None else None,
+            outcomes=outcomes,
+        )
 
-    def last_world_target(self, robot: str) -> tuple[float, float] | None:
-        return self.core.last_world_target(robot)
+    def _latency_answer(self, robot: str, raw: bytes) -> bytes:
+        query = LoopLatencyQuery.model_validate_json(raw) if raw.strip() else LoopLatencyQuery()
+        return encode(self.latency(robot, query.window_s))
 
-    def latency_summary(self) -> dict[str, dict[str, float]]:
-        return self.tracker.summary()
+    def _state_answer(self, robot: str, raw: bytes) -> bytes:
+        return encode(self.state(robot))
+
+    def _queryable(self, robot: str, verb: str, answer):
+        """A queryable callback: a bad query is answered with an error naming the field, and counted."""
+
+        def callback(query: zenoh.Query) -> None:
+            try:
+                raw = to_bytes(query.payload) if query.payload is not None else b""
+                query.reply(query.key_expr, answer(robot, raw))
+            except ValidationError as exc:
+                reason = validation_summary(exc)
+                self.runtime.drops.drop(f"loop_{verb}", reason)
+                _reply_err(query, reason, 422)
+            except Exception as exc:  # noqa: BLE001 - a callback never raises
+                log.exception("loop/%s query failed", verb)
+                _reply_err(query, f"internal error: {type(exc).__name__}", 500)
+
+        return callback
 
     # ------------------------------------------------------------ callbacks (Zenoh threads; never block)
 
@@ -129,7 +183,7 @@ class LoopNode:
             self.runtime.count("detections")
             pending = self.core.begin(detection, received)
             if isinstance(pending, Step):
-                self._account(pending)
+                self._account(detection.robot, pending)
                 return
             self._send(pending)
         except Exception:  # noqa: BLE001 - a callback never raises
@@ -148,7 +202,7 @@ class LoopNode:
         def finish(answer: IKResponse | None) -> None:
             if done.acquire(blocking=False):
                 try:
-                    self._account(self.core.finish(pending, answer))
+                    self._account(pending.detection.robot, self.core.finish(pending, answer))
                 except Exception:  # noqa: BLE001
                     log.exception("IK reply handling failed")
                     self.runtime.count("loop_errors")
@@ -173,8 +227,10 @@ class LoopNode:
                 self._drained.notify_all()
             raise
 
-    def _account(self, step: Step) -> None:
+    def _account(self, robot: str, step: Step) -> None:
         self.runtime.count(f"loop_{step.outcome.value}")
+        with self._lock:
+            self._outcomes[robot][step.outcome.value] += 1
         if step.outcome is Outcome.INVALID:
             self.runtime.drops.drop("detections", step.reason)
         elif step.outcome in (Outcome.IK_ERROR, Outcome.IK_UNAVAILABLE):
@@ -184,8 +240,8 @@ class LoopNode:
 
     # ------------------------------------------------------------ the loop's ports
 
-    def _record(self, stage: str, ms: float) -> None:
-        self.tracker.record(stage, ms)
+    def _record(self, robot: str, stage: str, ms: float) -> None:
+        self.trackers[robot].record(stage, ms)
         self.runtime.record_latency(stage, ms)
 
     def _parse_reply(self, reply: zenoh.Reply) -> IKResponse | None:
@@ -214,6 +270,13 @@ class LoopNode:
         publisher = self._publishers[target.robot]
         publisher.put(target.model_dump_json().encode())
         self.runtime.count("joint_targets")
+
+
+def _reply_err(query: zenoh.Query, message: str, status: int) -> None:
+    try:
+        query.reply_err(json.dumps({"error": message, "status": status}).encode())
+    except Exception:  # noqa: BLE001 - the query may have timed out meanwhile
+        pass
 
 
 def _undeclare(entity: object) -> None:

@@ -6,7 +6,7 @@ import logging
 import sys
 
 import cv2
-from services.common.bus import open_session
+from services.common.bus import session_unless_stopped
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
 from services.perception.config import PerceptionSettings
@@ -21,8 +21,9 @@ def main() -> int:
     # One small image at a time: OpenCV's thread pool would only contend for the shared cores.
     cv2.setNumThreads(1)
     stop = stop_event_on_signals()
-    with StallWatch(settings.stall_restart_s, stop, name="perception"), open_session(settings) as session:
-        run(settings, session, stop)
+    with StallWatch(settings.stall_restart_s, stop, name="perception"), session_unless_stopped(settings, stop) as session:
+        if session is not None:
+            run(settings, session, stop)
     log.info("perception stopped")
     return 0
 

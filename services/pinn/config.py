@@ -8,11 +8,11 @@ from pydantic import AliasChoices, Field
 from pydantic_settings import SettingsConfigDict
 
 from services.common.messages import ArmName
-from services.common.settings import ServiceSettings
+from services.common.settings import ServiceSettings, env_alias
 
 
 def _alias(name: str, *shared: str) -> AliasChoices:
-    return AliasChoices(name, f"PINNBOT_PINN_{name.upper()}", *shared)
+    return env_alias("PINNBOT_PINN_", name, *shared)
 
 
 class PinnSettings(ServiceSettings):

@@ -1,6 +1,9 @@
 """The pinn service on the bus: the IK queryable, the model registry and the training jobs.
 
-- `PINN_IK`: `IKRequest` → `IKResponse`, always a normal reply. A request that does not validate
+- `PINN_IK` (the control loop's) and `PINN_IK_API` (everyone else's: the gateway's `POST /infer`):
+  `IKRequest` → `IKResponse`, always a normal reply. A loop query is answered on the Zenoh thread
+  that received it; an API query always on the API worker thread, so that an HTTP batch of
+  65,536 targets never stands between the loop and its answer. A request that does not validate
   (or names neither `targets` nor `relative_targets`, ...) answers `ok: false` with an `error`
   naming the field and is counted as dropped (`ik`). An unknown `model_id` answers `ok: false`
   naming it; before any model is deployed, `ok: false` "no model deployed". A planar model
@@ -97,6 +100,7 @@ class PinnNode:
         self._looked_up: dict[str, float] = {}
         self._queryables: list[zenoh.Queryable] = []
         self._batch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-batch")
+        self._api_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-api")
         self.jobs = JobRunner(
             registry_root(settings.data_dir),
             publish=self._publish_progress,
@@ -115,6 +119,9 @@ class PinnNode:
         self.jobs.__enter__()
         self._queryables.append(
             self.session.declare_queryable(keys.PINN_IK, zenoh.handlers.Callback(self._on_ik, indirect=False))
+        )
+        self._queryables.append(
+            self.session.declare_queryable(keys.PINN_IK_API, zenoh.handlers.Callback(self._on_ik_api, indirect=False))
         )
         routes = {
             keys.pinn_models("list"): self._wrap(self._models_list),
@@ -158,6 +165,7 @@ class PinnNode:
                 pass
         self._queryables.clear()
         self._batch_pool.shutdown(wait=True, cancel_futures=True)
+        self._api_pool.shutdown(wait=True, cancel_futures=True)
         self.jobs.close()
 
     # ------------------------------------------------------------ models
@@ -361,6 +369,17 @@ class PinnNode:
         except RuntimeError:  # the pool is shut down: the node is stopping
             pass
 
+    def _on_ik_api(self, query: zenoh.Query) -> None:
+        """API queries wait their turn on the API thread, whatever their size."""
+        try:
+            raw = to_bytes(query.payload)
+        except Exception:  # noqa: BLE001
+            raw = b"\xff"
+        try:
+            self._api_pool.submit(self._reply_ik, query, raw, True)
+        except RuntimeError:  # the pool is shut down: the node is stopping
+            pass
+
     def _reply_ik(self, query: zenoh.Query, raw: bytes, drop: bool = False) -> None:
         try:
             response = self._answer_ik(raw)
@@ -529,9 +548,11 @@ class PinnNode:
 
 
 def run(settings: PinnSettings, stop: threading.Event) -> int:
-    from services.common.bus import open_session
+    from services.common.bus import session_unless_stopped
 
-    with open_session(settings) as session:
+    with session_unless_stopped(settings, stop) as session:
+        if session is None:
+            return 0
         with ServiceRuntime(session, "pinn", settings.instance) as runtime, PinnNode(session, runtime, settings):
             stop.wait()
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import sys
 
-from services.common.bus import open_session
+from services.common.bus import session_unless_stopped
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
 from services.sim_robot.config import SimRobotSettings
@@ -18,8 +18,9 @@ def main() -> int:
     settings = load_settings(SimRobotSettings, "sim_robot")
     configure_logging(settings.log_level)
     stop = stop_event_on_signals()
-    with StallWatch(settings.stall_restart_s, stop, name="sim_robot"), open_session(settings) as session:
-        run(settings, session, stop)
+    with StallWatch(settings.stall_restart_s, stop, name="sim_robot"), session_unless_stopped(settings, stop) as session:
+        if session is not None:
+            run(settings, session, stop)
     log.info("sim_robot stopped")
     return 0
 

@@ -26,7 +26,7 @@ class SimRobotSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="PINNBOT_SIM_", extra="ignore", populate_by_name=True)
 
     robot_id: Identifier = "arm0"
-    arm: ArmName = Field("planar2r", validation_alias=AliasChoices("arm", "PINNBOT_SIM_ARM", "PINNBOT_ARM"))
+    arm: ArmName = Field("planar2r", validation_alias=AliasChoices("PINNBOT_SIM_ARM", "PINNBOT_ARM"))
     """Which arm to simulate (shared with pinn as `PINNBOT_ARM`): `planar2r`, `kuka_iiwa` or `franka_panda`."""
     link_lengths: Annotated[list[LinkLength], Field(min_length=2, max_length=2)] = [0.5, 0.4]
     joint_limits: Annotated[list[PerJoint], Field(min_length=2, max_length=2)] = [[-math.pi, math.pi], [-math.pi, math.pi]]

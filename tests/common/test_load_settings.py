@@ -18,7 +18,8 @@ ROOT = Path(__file__).resolve().parents[2]
         ("sim_robot", "PINNBOT_SIM_IMAGE_WIDTH", "image_width"),
         ("perception", "PINNBOT_PERCEPTION_MIN_AREA_PX", "min_area_px"),
         ("pinn", "PINNBOT_PINN_TRAIN_THREADS", "train_threads"),
-        ("orchestrator", "PINNBOT_ORCHESTRATOR_HTTP_PORT", "http_port"),
+        ("orchestrator", "PINNBOT_ORCHESTRATOR_STALE_DETECTION_S", "stale_detection_s"),
+        ("gateway", "PINNBOT_GATEWAY_HTTP_PORT", "http_port"),
     ],
 )
 def test_every_service_refuses_bad_settings_with_a_clear_message(service, env, field):
@@ -32,5 +33,6 @@ def test_every_service_refuses_bad_settings_with_a_clear_message(service, env, f
         timeout=60,
     )
     assert result.returncode == 2, result.stderr
-    assert f"{service}: bad settings" in result.stderr and field in result.stderr
+    # The line names the env var the user set (the field's own name where it has no alias).
+    assert f"{service}: bad settings" in result.stderr and (env in result.stderr or field in result.stderr)
     assert "Traceback" not in result.stderr

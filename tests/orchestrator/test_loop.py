@@ -54,7 +54,7 @@ def rig():
     published: list[JointTarget] = []
     tracker = LatencyTracker()
     clock = {"t": NOW}
-    loop = ControlLoop(arm, ik, published.append, tracker.record, stale_after_s=0.5, clock=lambda: clock["t"])
+    loop = ControlLoop(arm, ik, published.append, lambda robot, stage, ms: tracker.record(stage, ms), stale_after_s=0.5, clock=lambda: clock["t"])
     return arm, ik, published, tracker, loop, clock
 
 

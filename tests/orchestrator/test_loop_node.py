@@ -11,7 +11,7 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget
+from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget, LoopLatency, LoopState
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.config import OrchestratorSettings
@@ -73,11 +73,39 @@ def test_detections_become_joint_targets_over_zenoh(rig, session):
     assert target.trace_id == "trace-1" and target.image_stamp == det.stamp and target.model_id == "fake"
     world = ARM.camera_to_world(np.array(det.objects[0].position), np.array(det.joint_position))
     assert np.allclose(ARM.fk(np.array(target.position)), world, atol=1e-9)
-    assert np.allclose(loop.last_world_target("arm0"), world)
-    summary = loop.latency_summary()
-    assert {"ik", "publish", "end_to_end", "detection_transport"} <= set(summary)
-    assert summary["end_to_end"]["count"] >= 1 and summary["ik"]["p50"] > 0
+    state = ask(session, keys.loop("arm0", "state"), LoopState)
+    assert np.allclose(state.last_world_target, world)
+    assert state.last_target.trace_id == "trace-1" and state.outcomes["published"] >= 1
+    stages = ask(session, keys.loop("arm0", "latency"), LoopLatency).stages
+    assert {"ik", "publish", "end_to_end", "detection_transport"} <= set(stages)
+    assert stages["end_to_end"].count >= 1 and stages["ik"].p50 > 0
     assert runtime.stats().latency_ms["end_to_end"]
+
+
+def ask(session, key: str, model, payload: bytes | None = None):
+    """The answer of the loop's queryable at `key`, decoded; AssertionError on an error reply."""
+    for reply in session.get(key, payload=payload, timeout=2.0):
+        assert reply.ok is not None, reply.err.payload.to_bytes()
+        return model.model_validate_json(reply.ok.payload.to_bytes())
+    raise AssertionError(f"no answer on {key}")
+
+
+def test_latency_queryable_answers_over_a_window_and_refuses_a_bad_one(rig, session):
+    loop, runtime, targets = rig
+    wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("w1"))) or targets, timeout=5, what="a target")
+    all_time = ask(session, keys.loop("arm0", "latency"), LoopLatency)
+    assert all_time.window_s is None and all_time.stages["end_to_end"].count >= 1
+    time.sleep(0.6)  # nothing new for longer than the window
+    recent = ask(session, keys.loop("arm0", "latency"), LoopLatency, b'{"window_s": 0.3}')
+    assert recent.window_s == 0.3 and "end_to_end" not in recent.stages
+    n = len(targets)
+    wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("w2"))) or len(targets) > n, timeout=5, what="another target")
+    recent = ask(session, keys.loop("arm0", "latency"), LoopLatency, b'{"window_s": 0.3}')
+    assert 1 <= recent.stages["end_to_end"].count < all_time.stages["end_to_end"].count + 5
+    replies = list(session.get(keys.loop("arm0", "latency"), payload=b'{"window_s": -1}', timeout=2.0))
+    assert replies and replies[0].err is not None and b"window_s" in replies[0].err.payload.to_bytes()
+    assert runtime.drops.snapshot().get("loop_latency") == 1
+    assert ask(session, keys.loop("arm0", "state"), LoopState).robot == "arm0"  # still serving
 
 
 def test_malformed_detections_are_dropped_and_counted_while_the_loop_keeps_going(rig, session):
@@ -100,6 +128,7 @@ def test_empty_and_stale_detections_publish_nothing(rig, session):
     wait_until(lambda: runtime.stats().counters.get("loop_no_object", 0) >= 1, timeout=5, what="empty counted")
     session.put(keys.detections("arm0"), encode(make_detection("stale", stamp=time.time() - 5)))
     wait_until(lambda: runtime.stats().counters.get("loop_stale", 0) >= 1, timeout=5, what="stale counted")
-    assert loop.last_detection("arm0").trace_id == "stale"
+    state = ask(session, keys.loop("arm0", "state"), LoopState)
+    assert state.last_detection.trace_id == "stale" and state.outcomes["stale"] >= 1 and state.outcomes["no_object"] >= 1
     time.sleep(0.1)
     assert len(targets) == n

@@ -13,6 +13,7 @@ import threading
 from pathlib import Path
 
 import numpy as np
+import zenoh
 import pytest
 
 from services.common import keys
@@ -68,9 +69,9 @@ def node(trained_dir, router_endpoint):
         yield pinn, runtime, ids
 
 
-def ik(session, request: dict | bytes, timeout: float = 5.0) -> IKResponse:
+def ik(session, request: dict | bytes, timeout: float = 5.0, key: str = keys.PINN_IK) -> IKResponse:
     payload = request if isinstance(request, bytes) else json.dumps(request).encode()
-    replies = [r.ok for r in session.get(keys.PINN_IK, payload=payload, timeout=timeout) if r.ok is not None]
+    replies = [r.ok for r in session.get(key, payload=payload, timeout=timeout) if r.ok is not None]
     assert replies, "no IK reply"
     return IKResponse.model_validate_json(replies[0].payload.to_bytes())
 
@@ -113,6 +114,33 @@ def test_ik_single_batch_and_relative_targets(node, session):
 
     far = ik(session, {"targets": [[2.0, 0.0]]})
     assert far.ok and far.reachable == [False]
+
+
+def test_an_api_batch_does_not_hold_up_the_loops_queries(node, session):
+    """The gateway's `/infer` asks `PINN_IK_API`, answered on a thread of its own: while a full
+    batch is being solved there, the loop's single queries on `PINN_IK` are answered first."""
+    from services.common.messages import MAX_BATCH
+
+    pinn, runtime, ids = node
+    wait_for_ik(session)
+    assert ik(session, {"targets": [[0.5, 0.3]]}, key=keys.PINN_IK_API).ok
+    rng = np.random.default_rng(3)
+    r = rng.uniform(0.15, 0.85, MAX_BATCH)
+    a = rng.uniform(-np.pi, np.pi, MAX_BATCH)
+    batch = json.dumps({"targets": np.stack([r * np.cos(a), r * np.sin(a)], -1).tolist()}).encode()
+    order: list[str] = []
+    batch_done = threading.Event()
+
+    def on_batch(reply) -> None:
+        order.append("batch")
+        batch_done.set()
+
+    session.get(keys.PINN_IK_API, zenoh.handlers.Callback(on_batch), payload=batch, timeout=60)
+    for _ in range(5):
+        assert ik(session, {"targets": [[0.4, 0.2]]}).ok
+        order.append("loop")
+    assert batch_done.wait(60), "the batch was answered"
+    assert order[:5] == ["loop"] * 5, order
 
 
 def test_the_largest_batch_is_answered_and_a_larger_one_refused(node, session):

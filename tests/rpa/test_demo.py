@@ -6,7 +6,7 @@ import socket
 import sys
 from pathlib import Path
 
-from services.orchestrator import demo
+from services.stack import demo
 
 
 def test_robot_command_runs_the_pipeline_of_this_python_against_the_stack():

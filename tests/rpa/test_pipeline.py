@@ -1,6 +1,6 @@
 """The RPA acceptance run: the real `robot` on `rpa/pipeline.robot` against the real embedded stack.
 
-It goes through `make demo`'s own entry point (`services.orchestrator.demo.main`) with every
+It goes through `make demo`'s own entry point (`services.stack.demo.main`) with every
 output under a temporary folder: an `EmbeddedStack` on free ports with a fresh data dir, then the
 pipeline as a `python -m robot` subprocess with small epochs and a few placements on a short
 stretch of the paper's line. Checked: the exit code (every task passed), the summary the
@@ -15,7 +15,7 @@ import json
 
 import pytest
 
-from services.orchestrator import demo
+from services.stack import demo
 from tests.conftest import free_port
 
 PLACEMENTS = 3

@@ -15,7 +15,7 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.settings import ServiceSettings
-from services.orchestrator.stack import EmbeddedStack
+from services.stack.stack import EmbeddedStack
 from tests.conftest import free_port, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
@@ -68,7 +68,7 @@ def test_make_up_runs_the_stack_until_ctrl_c_and_exits_0(processes, bootstrapped
     root = bootstrapped["root"]
     router_port, http_port = free_port(), free_port()
     launcher = processes(
-        "services.orchestrator.launcher",
+        "services.stack",
         env=TINY_BOOTSTRAP,
         args=["--router-port", str(router_port), "--http-port", str(http_port), "--data-dir", str(root / "data"), "--log-dir", str(root / "logs")],
     )
@@ -77,7 +77,7 @@ def test_make_up_runs_the_stack_until_ctrl_c_and_exits_0(processes, bootstrapped
         wait_until(lambda: not launcher.alive() or _ready(session, f"http://127.0.0.1:{http_port}"), timeout=120, interval=0.5, what="the stack")
         assert launcher.alive(), launcher.log()
         children = _descendants(launcher.pid)
-        assert len(children) >= 5  # the router and the four services
+        assert len(children) >= 6  # the router and the five services
     launcher.signal(signal.SIGINT)  # what Ctrl-C sends to the foreground process
     assert launcher.proc.wait(30) == 0, launcher.log()
     wait_until(lambda: all(_gone(pid) for pid in children), timeout=10, what="every process of the stack to end")

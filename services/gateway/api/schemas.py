@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_val
 from services.common.messages import (
     MAX_BATCH,
     Detection,
+    JointTarget,
     FiniteFloat,
     Joints,
     LineDataset,
@@ -245,6 +246,10 @@ class RobotStatePublic(BaseModel):
     objects: list[SceneObjectPublic] = Field(default=[], description="Sim ground truth, world frame (m)")
     link_lengths: list[float] = []
     last_detection: Detection | None = None
+    last_target: JointTarget | None = Field(None, description="The loop's last joint target for this robot")
+    last_world_target: list[float] | None = Field(None, description="The world (x, y) the loop last acted on (m)")
+    outcomes: dict[str, int] = Field(default={}, description="How many detections ended in each outcome of the loop")
+    loop_available: bool = Field(True, description="False when the loop did not answer: the loop fields are then empty")
 
 
 class StageLatency(BaseModel):
@@ -255,6 +260,7 @@ class StageLatency(BaseModel):
 
 class RobotLatencyPublic(BaseModel):
     robot_id: str
+    window_s: float | None = Field(None, description="Over the last window_s seconds; null: every sample the loop keeps")
     stages: dict[str, StageLatency] = Field(description="Per-stage latency of the loop (ms), recent samples")
 
 

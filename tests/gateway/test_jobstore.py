@@ -8,7 +8,7 @@ import threading
 import pytest
 
 from services.common.messages import JobProgress
-from services.orchestrator.jobstore import JobStore
+from services.gateway.jobstore import JobStore
 
 
 def progress(job_id: str, status: str = "running", epoch: int = 0, p: float = 0.0, **kw) -> JobProgress:

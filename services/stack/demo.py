@@ -1,6 +1,6 @@
-"""`make demo` = `python -m services.orchestrator.demo`: the whole pinnbot story in one command.
+"""`make demo` = `python -m services.stack.demo`: the whole pinnbot story in one command.
 
-Starts the embedded stack (a Zenoh router, the four services, the gateway) with a fresh data
+Starts the embedded stack (a Zenoh router and the five services, the gateway among them) with a fresh data
 dir under `out/demo/`, runs the RPA pipeline `rpa/pipeline.robot` against it as a subprocess of
 this Python (`python -m robot --rpa --outputdir out/rpa ...`), prints a short summary from
 `out/demo/summary.json` (objects reached, final errors, the model's metrics, per-stage latency)
@@ -8,7 +8,7 @@ and where the report is, stops the stack, and exits non-zero if any task failed.
 
 The gateway and router take their usual ports (8080, 7447) when free, free ones otherwise, so a
 `make up` already running does not stop the demo. Extra `--variable NAME:VALUE` options go to
-Robot Framework, e.g. `python -m services.orchestrator.demo --variable EPOCHS:2000`.
+Robot Framework, e.g. `python -m services.stack.demo --variable EPOCHS:2000`.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from services.orchestrator.stack import PROJECT_ROOT, EmbeddedStack, StackError
+from services.stack.stack import PROJECT_ROOT, EmbeddedStack, StackError
 
 PIPELINE = PROJECT_ROOT / "rpa" / "pipeline.robot"
 DEFAULT_ROUTER_PORT = 7447

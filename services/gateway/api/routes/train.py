@@ -19,11 +19,12 @@ from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
 from services.common.messages import JobSubmit
-from services.orchestrator.api.deps import Authorized, GatewayDep, JobIdPath, OptionsDep, StoreDep
-from services.orchestrator.api.errors import ApiError, field_error, responses
-from services.orchestrator.api.schemas import PLOT_NAME_PATTERN, JobStatusName, TrainJobList, TrainJobPublic, TrainRequest
-from services.orchestrator.gateway import RemoteError, ServiceUnavailable
-from services.orchestrator.jobstore import JobRecord, JobStore
+from services.gateway.api.deps import Authorized, BusDep, JobIdPath, SettingsDep, StoreDep
+from services.gateway.api.errors import ApiError, field_error, responses
+from services.gateway.api.schemas import PLOT_NAME_PATTERN, JobStatusName, TrainJobList, TrainJobPublic, TrainRequest
+from services.gateway.bus_client import RemoteError, ServiceUnavailable
+from services.gateway.config import GatewaySettings
+from services.gateway.jobstore import JobRecord, JobStore
 
 router = APIRouter(prefix="/train", tags=["train"])
 
@@ -63,17 +64,17 @@ def _job_or_404(store: JobStore, job_id: str) -> JobRecord:
     return record
 
 
-def _check_limits(body: TrainRequest, options) -> None:
-    if body.robot_id not in options.robots:
-        raise field_error("robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(options.robots)})")
-    if body.epochs > options.max_epochs:
-        raise field_error("epochs", f"must be at most {options.max_epochs} on this gateway", "less_than_equal")
+def _check_limits(body: TrainRequest, settings: GatewaySettings) -> None:
+    if body.robot_id not in settings.robots:
+        raise field_error("robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(settings.robots)})")
+    if body.epochs > settings.max_epochs:
+        raise field_error("epochs", f"must be at most {settings.max_epochs} on this gateway", "less_than_equal")
     dataset = body.dataset
     points = dataset.n_train + dataset.n_eval + getattr(dataset, "n_collocation", 0)
-    if points > options.max_train_points:
+    if points > settings.max_train_points:
         raise field_error(
             "dataset.n_train",
-            f"n_train + n_eval + n_collocation = {points} exceeds {options.max_train_points} on this gateway",
+            f"n_train + n_eval + n_collocation = {points} exceeds {settings.max_train_points} on this gateway",
             "less_than_equal",
         )
 
@@ -86,8 +87,8 @@ def _check_limits(body: TrainRequest, options) -> None:
     responses=responses(401, 413, 422, 429, 503),
     summary="Start a training job in the pinn service",
 )
-def create_train_job(body: TrainRequest, response: Response, gateway: GatewayDep, store: StoreDep, options: OptionsDep) -> TrainJobPublic:
-    _check_limits(body, options)
+def create_train_job(body: TrainRequest, response: Response, bus: BusDep, store: StoreDep, settings: SettingsDep) -> TrainJobPublic:
+    _check_limits(body, settings)
     if len(store.active()) >= MAX_ACTIVE_JOBS:
         raise ApiError(429, f"{MAX_ACTIVE_JOBS} jobs are unfinished already; cancel one or wait", field="body")
     job_id = f"job-{uuid.uuid4().hex[:20]}"
@@ -95,7 +96,7 @@ def create_train_job(body: TrainRequest, response: Response, gateway: GatewayDep
     store.create(job_id, body.robot_id, {**config.model_dump(mode="json"), "deploy": body.deploy})
     submit = JobSubmit(job_id=job_id, robot_id=body.robot_id, config=config, deploy=body.deploy)
     try:
-        gateway.submit_job(submit)
+        bus.submit_job(submit)
     except ServiceUnavailable as exc:
         store.mark_failed(job_id, f"not started: {exc}")
         raise
@@ -128,11 +129,11 @@ def read_train_job(job_id: JobIdPath, store: StoreDep) -> TrainJobPublic:
     responses=responses(401, 404, 409, 422, 503),
     summary="Cancel a queued or running job",
 )
-def cancel_train_job(job_id: JobIdPath, gateway: GatewayDep, store: StoreDep) -> TrainJobPublic:
+def cancel_train_job(job_id: JobIdPath, bus: BusDep, store: StoreDep) -> TrainJobPublic:
     record = _job_or_404(store, job_id)
     if record.terminal:
         raise ApiError(409, f"job {job_id} has already {record.status}", field="job_id")
-    if gateway.cancel_job(job_id) is None:
+    if bus.cancel_job(job_id) is None:
         store.mark_failed(job_id, "the pinn service no longer knows this job: its worker vanished (pinn restarted?)")
     return job_public(_job_or_404(store, job_id))
 

@@ -25,8 +25,9 @@ from services.common.messages import (
     TrainConfig,
 )
 from services.common.runtime import ServiceRuntime
-from services.orchestrator.gateway import Gateway, GatewayOptions, RemoteError, ServiceUnavailable
-from services.orchestrator.jobstore import JobStore
+from services.gateway.bus_client import BusClient, RemoteError, ServiceUnavailable
+from services.gateway.config import GatewaySettings
+from services.gateway.jobstore import JobStore
 from tests.conftest import wait_until
 
 pytestmark = pytest.mark.transport
@@ -54,7 +55,7 @@ class StandInPinn:
             q(keys.pinn_jobs("cancel"), self._cancel),
             q(keys.pinn_models("list"), lambda query: query.reply(query.key_expr, encode(self.models))),
             q(keys.pinn_models("deploy"), self._deploy),
-            q(keys.PINN_IK, self._ik),
+            q(keys.PINN_IK_API, self._ik),
             q(keys.pinn_jobs("list"), lambda query: query.reply(
                 query.key_expr, json.dumps([j.model_dump(mode="json") for j in self.jobs.values()]).encode())),
             q(keys.pinn_models("plot"), self._plot),
@@ -144,13 +145,13 @@ def pinn_session(client_settings):
         yield s
 
 
-def _gateway(session, store, **options) -> Gateway:
-    opts = dict(reconcile_interval_s=0.1, job_grace_s=1.0, query_timeout_s=0.5, readiness_debounce_s=0.5)
-    opts.update(options)
-    return Gateway(session, store, GatewayOptions(**opts))
+def _gateway(session, store, **fields) -> BusClient:
+    values = dict(job_poll_s=0.1, job_grace_s=1.0, bus_timeout_s=0.5, ready_debounce_s=0.5)
+    values.update(fields)
+    return BusClient(session, store, GatewaySettings(**values))
 
 
-def _reachable(gw: Gateway) -> None:
+def _reachable(gw: BusClient) -> None:
     """Until the stand-in's queryables have propagated through the router."""
 
     def answered() -> bool:
@@ -210,7 +211,7 @@ def test_unreachable_pinn_fails_jobs_only_after_the_grace_period(session, store)
 
 
 def test_readiness_names_what_is_missing_and_debounces_flaps(session, client_settings, pinn_session, store):
-    with _gateway(session, store, readiness_debounce_s=0.6) as gw:
+    with _gateway(session, store, ready_debounce_s=0.6) as gw:
         missing = gw.readiness()
         assert any("service pinn" in m for m in missing) and any(m.startswith("model:") for m in missing)
         with StandInPinn(pinn_session) as pinn, open_session(client_settings) as others:

@@ -1,5 +1,6 @@
-"""The Zenoh client side of the HTTP gateway: every call the routes make to the other services,
-the job tracker that keeps the job store truthful, readiness and the stats of every service.
+"""The gateway's bus client: every call the routes make to the other services (pinn, sim_robot,
+the loop), the job tracker that keeps the job store truthful, readiness and the stats of every
+service. The gateway shares no process with any of them: this is its only way in.
 
 Calls are blocking (a Zenoh query with a timeout); the routes call them from sync handlers, which
 FastAPI runs in its thread pool.
@@ -33,6 +34,9 @@ from services.common.messages import (
     JobProgress,
     JobQuery,
     JobSubmit,
+    LoopLatency,
+    LoopLatencyQuery,
+    LoopState,
     ModelList,
     PlaceObjectRequest,
     RemoveObjectRequest,
@@ -40,7 +44,8 @@ from services.common.messages import (
     SceneState,
     ServiceStats,
 )
-from services.orchestrator.jobstore import JobRecord, JobStore
+from services.gateway.config import GatewaySettings
+from services.gateway.jobstore import JobRecord, JobStore
 
 log = logging.getLogger(__name__)
 
@@ -89,39 +94,25 @@ class RemoteError(Exception):
 
 
 @dataclass
-class GatewayOptions:
-    robots: tuple[str, ...] = (keys.DEFAULT_ROBOT,)
-    ik_timeout_s: float = 2.0
-    query_timeout_s: float = 3.0
-    """Jobs, models, scene, stats."""
-    job_grace_s: float = 30.0
-    """How long the pinn service may be unreachable before its running jobs are failed."""
-    reconcile_interval_s: float = 2.0
-    readiness_debounce_s: float = 3.0
-    """A liveliness token that vanished this recently still counts (tokens flap on router restarts)."""
-    services: tuple[str, ...] = keys.SERVICES
-
-
-@dataclass
 class _Presence:
     alive: set[str] = field(default_factory=set)
     gone_at: dict[str, float] = field(default_factory=dict)
 
 
-class Gateway:
+class BusClient:
     """Use as a context manager inside the session's: subscriptions are undeclared on exit."""
 
     def __init__(
         self,
         session: zenoh.Session,
         store: JobStore,
-        options: GatewayOptions | None = None,
+        settings: GatewaySettings | None = None,
         drops: DropCounter | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.session = session
         self.store = store
-        self.options = options or GatewayOptions()
+        self.settings = settings or GatewaySettings()
         self.drops = drops or DropCounter()
         self._clock = clock
         self._lock = threading.Lock()
@@ -137,7 +128,7 @@ class Gateway:
 
     # ------------------------------------------------------------ lifecycle
 
-    def start(self) -> "Gateway":
+    def start(self) -> "BusClient":
         self._liveliness_sub = self.session.liveliness().declare_subscriber(
             keys.alive(), self._on_liveliness, history=True
         )
@@ -149,7 +140,7 @@ class Gateway:
     def stop(self) -> None:
         self._stop.set()
         if self._reconciler is not None:
-            self._reconciler.join(timeout=self.options.query_timeout_s + 2)
+            self._reconciler.join(timeout=self.settings.bus_timeout_s + 2)
             self._reconciler = None
         for sub in (self._progress_sub, self._liveliness_sub):
             if sub is not None:
@@ -159,7 +150,7 @@ class Gateway:
                     pass
         self._progress_sub = self._liveliness_sub = None
 
-    def __enter__(self) -> "Gateway":
+    def __enter__(self) -> "BusClient":
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -202,8 +193,8 @@ class Gateway:
     def ik(self, request: IKRequest, timeout_s: float | None = None) -> IKResponse:
         n = len(request.targets or request.relative_targets or [])
         # A full batch of 65,536 targets takes the pinn service a while longer than one target.
-        timeout = timeout_s if timeout_s is not None else self.options.ik_timeout_s + n / 20_000
-        raw = self._query("pinn", keys.PINN_IK, request, timeout)
+        timeout = timeout_s if timeout_s is not None else self.settings.infer_timeout_s + n / 20_000
+        raw = self._query("pinn", keys.PINN_IK_API, request, timeout)
         return self._decode("pinn", IKResponse, raw, "ik_response")
 
     # jobs ----------------------------------------------------------------
@@ -212,7 +203,7 @@ class Gateway:
         with self._lock:
             self._submitting.add(submit.job_id)
         try:
-            raw = self._query("pinn", keys.pinn_jobs("submit"), submit, self.options.query_timeout_s)
+            raw = self._query("pinn", keys.pinn_jobs("submit"), submit, self.settings.bus_timeout_s)
             progress = self._decode("pinn", JobProgress, raw, "job_progress")
             self.store.apply(progress)
             return progress
@@ -223,7 +214,7 @@ class Gateway:
     def job_status(self, job_id: str) -> JobProgress | None:
         """What pinn says about the job; None if pinn does not know it."""
         try:
-            raw = self._query("pinn", keys.pinn_jobs("status"), JobQuery(job_id=job_id), self.options.query_timeout_s)
+            raw = self._query("pinn", keys.pinn_jobs("status"), JobQuery(job_id=job_id), self.settings.bus_timeout_s)
         except RemoteError as exc:
             if exc.status == 404:
                 return None
@@ -235,7 +226,7 @@ class Gateway:
         try:
             raw = self._query(
                 "pinn", keys.pinn_jobs("cancel"), JobQuery(job_id=job_id),
-                self.options.query_timeout_s + CANCEL_EXTRA_TIMEOUT_S,
+                self.settings.bus_timeout_s + CANCEL_EXTRA_TIMEOUT_S,
             )
         except RemoteError as exc:
             if exc.status == 404:
@@ -246,7 +237,7 @@ class Gateway:
         return progress
 
     def pinn_jobs(self) -> list[JobProgress]:
-        raw = self._query("pinn", keys.pinn_jobs("list"), None, self.options.query_timeout_s)
+        raw = self._query("pinn", keys.pinn_jobs("list"), None, self.settings.bus_timeout_s)
         try:
             items = json.loads(raw)
             if isinstance(items, dict):
@@ -263,7 +254,7 @@ class Gateway:
         try:
             # A job pinn runs that the gateway never accepted (its first-start default model) is
             # recorded too, so that GET /train lists every job.
-            self.store.apply(progress, robot_id=self.options.robots[0], adopt=True)
+            self.store.apply(progress, robot_id=self.settings.robots[0], adopt=True)
         except Exception as exc:  # noqa: BLE001 - a callback must never raise
             log.warning("could not record progress of %s: %s", progress.job_id, exc)
 
@@ -274,7 +265,7 @@ class Gateway:
         adopted = 0
         for progress in known:
             if self.store.get(progress.job_id) is None:
-                if self.store.apply(progress, robot_id=self.options.robots[0], adopt=True) is not None:
+                if self.store.apply(progress, robot_id=self.settings.robots[0], adopt=True) is not None:
                     adopted += 1
         return adopted
 
@@ -295,7 +286,7 @@ class Gateway:
             submitting = set(self._submitting)
         # A job recorded a moment ago may not have reached pinn yet (the route records it, then
         # submits it): pinn not knowing it proves nothing until a submit could have answered.
-        young = time.time() - (self.options.query_timeout_s + 1.0)
+        young = time.time() - (self.settings.bus_timeout_s + 1.0)
         submitting |= {job.job_id for job in active if job.created > young}
         reachable = asked = False
         now = self._clock()
@@ -328,8 +319,8 @@ class Gateway:
         if self._unreachable_since is None:
             self._unreachable_since = now
         waited = now - self._unreachable_since
-        if waited >= self.options.job_grace_s:
-            reason = f"the pinn service was unreachable for {waited:.0f} s (grace period {self.options.job_grace_s:g} s)"
+        if waited >= self.settings.job_grace_s:
+            reason = f"the pinn service was unreachable for {waited:.0f} s (grace period {self.settings.job_grace_s:g} s)"
             for job in active:
                 if job.job_id in submitting:
                     continue
@@ -346,42 +337,54 @@ class Gateway:
                     log.info("job %s is now %s%s", record.job_id, record.status, f": {record.error}" if record.error else "")
             except Exception as exc:  # noqa: BLE001 - keep tracking whatever happens
                 log.warning("job reconciliation failed: %s", exc)
-            self._stop.wait(self.options.reconcile_interval_s)
+            self._stop.wait(self.settings.job_poll_s)
 
     # models --------------------------------------------------------------
 
     def list_models(self) -> ModelList:
-        raw = self._query("pinn", keys.pinn_models("list"), None, self.options.query_timeout_s)
+        raw = self._query("pinn", keys.pinn_models("list"), None, self.settings.bus_timeout_s)
         return self._decode("pinn", ModelList, raw, "model_list")
 
     def deploy_model(self, model_id: str, robot_id: str) -> ModelList:
         raw = self._query(
             "pinn", keys.pinn_models("deploy"), DeployRequest(model_id=model_id, robot_id=robot_id),
-            self.options.query_timeout_s,
+            self.settings.bus_timeout_s,
         )
         return self._decode("pinn", ModelList, raw, "model_list")
 
     def model_plot(self, model_id: str, name: str) -> bytes:
         return self._query(
-            "pinn", keys.pinn_models("plot"), {"model_id": model_id, "name": name}, self.options.query_timeout_s
+            "pinn", keys.pinn_models("plot"), {"model_id": model_id, "name": name}, self.settings.bus_timeout_s
         )
 
     # scene ---------------------------------------------------------------
 
     def scene_state(self, robot: str) -> SceneState:
-        raw = self._query("sim_robot", keys.scene(robot, "state"), None, self.options.query_timeout_s)
+        raw = self._query("sim_robot", keys.scene(robot, "state"), None, self.settings.bus_timeout_s)
         return self._decode("sim_robot", SceneState, raw, "scene_state")
 
     def place_object(self, robot: str, request: PlaceObjectRequest) -> SceneObject:
-        raw = self._query("sim_robot", keys.scene(robot, "place"), request, self.options.query_timeout_s)
+        raw = self._query("sim_robot", keys.scene(robot, "place"), request, self.settings.bus_timeout_s)
         return self._decode("sim_robot", SceneObject, raw, "scene_object")
 
     def remove_object(self, robot: str, object_id: str) -> SceneObject:
         raw = self._query(
             "sim_robot", keys.scene(robot, "remove"), RemoveObjectRequest(object_id=object_id),
-            self.options.query_timeout_s,
+            self.settings.bus_timeout_s,
         )
         return self._decode("sim_robot", SceneObject, raw, "scene_object")
+
+    # the loop --------------------------------------------------------------
+
+    def loop_latency(self, robot: str, window_s: float | None = None) -> LoopLatency:
+        raw = self._query(
+            "orchestrator", keys.loop(robot, "latency"), LoopLatencyQuery(window_s=window_s), self.settings.bus_timeout_s
+        )
+        return self._decode("orchestrator", LoopLatency, raw, "loop_latency")
+
+    def loop_state(self, robot: str) -> LoopState:
+        raw = self._query("orchestrator", keys.loop(robot, "state"), None, self.settings.bus_timeout_s)
+        return self._decode("orchestrator", LoopState, raw, "loop_state")
 
     # readiness -----------------------------------------------------------
 
@@ -404,10 +407,10 @@ class Gateway:
         now = self._clock()
         out = {}
         with self._lock:
-            for service in self.options.services:
+            for service in keys.SERVICES:
                 p = self._presence.get(service)
                 out[service] = bool(p) and (
-                    bool(p.alive) or any(now - t < self.options.readiness_debounce_s for t in p.gone_at.values())
+                    bool(p.alive) or any(now - t < self.settings.ready_debounce_s for t in p.gone_at.values())
                 )
         return out
 
@@ -432,7 +435,7 @@ class Gateway:
         except (ServiceUnavailable, RemoteError) as exc:
             missing.append(f"model: cannot list models ({exc})")
         else:
-            for robot in self.options.robots:
+            for robot in self.settings.robots:
                 if not deployed.get(robot):
                     missing.append(f"model: none deployed for robot {robot}")
         return missing

@@ -6,10 +6,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 
-from services.orchestrator.api.deps import Authorized, GatewayDep, ModelIdPath, OptionsDep, PlotNamePath
-from services.orchestrator.api.errors import ApiError, responses
-from services.orchestrator.api.schemas import ID_PATTERN, ModelListPublic, ModelPublic
-from services.orchestrator.gateway import RemoteError
+from services.gateway.api.deps import Authorized, BusDep, ModelIdPath, SettingsDep, PlotNamePath
+from services.gateway.api.errors import ApiError, responses
+from services.gateway.api.schemas import ID_PATTERN, ModelListPublic, ModelPublic
+from services.gateway.bus_client import RemoteError
 
 router = APIRouter(prefix="/models", tags=["models"])
 
@@ -24,8 +24,8 @@ def _public(models) -> ModelListPublic:
 
 
 @router.get("", response_model=ModelListPublic, responses=responses(502, 503), summary="The registry and what is deployed")
-def list_models(gateway: GatewayDep) -> ModelListPublic:
-    return _public(gateway.list_models())
+def list_models(bus: BusDep) -> ModelListPublic:
+    return _public(bus.list_models())
 
 
 @router.post(
@@ -37,14 +37,14 @@ def list_models(gateway: GatewayDep) -> ModelListPublic:
 )
 def deploy_model(
     model_id: ModelIdPath,
-    gateway: GatewayDep,
-    options: OptionsDep,
+    bus: BusDep,
+    settings: SettingsDep,
     robot_id: Annotated[str, Query(min_length=1, max_length=64, pattern=ID_PATTERN)] = "arm0",
 ) -> ModelListPublic:
-    if robot_id not in options.robots:
-        raise ApiError(422, f"unknown robot_id {robot_id!r} (known: {', '.join(options.robots)})", field="robot_id")
+    if robot_id not in settings.robots:
+        raise ApiError(422, f"unknown robot_id {robot_id!r} (known: {', '.join(settings.robots)})", field="robot_id")
     try:
-        return _public(gateway.deploy_model(model_id, robot_id))
+        return _public(bus.deploy_model(model_id, robot_id))
     except RemoteError as exc:
         if exc.status == 404:
             raise ApiError(404, f"unknown model_id {model_id!r}", field="model_id") from exc
@@ -57,9 +57,9 @@ def deploy_model(
     responses={200: {"content": {"image/png": {}, "image/svg+xml": {}}, "description": "The plot"}, **responses(404, 422, 502, 503)},
     summary="A plot of a model (training curves, line tracking, workspace errors)",
 )
-def read_model_plot(model_id: ModelIdPath, name: PlotNamePath, gateway: GatewayDep) -> Response:
+def read_model_plot(model_id: ModelIdPath, name: PlotNamePath, bus: BusDep) -> Response:
     try:
-        image = gateway.model_plot(model_id, name)
+        image = bus.model_plot(model_id, name)
     except RemoteError as exc:
         if exc.status == 404:
             raise ApiError(404, f"no plot {name!r} for model {model_id!r}", field="name") from exc

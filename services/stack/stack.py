@@ -1,11 +1,11 @@
-"""The embedded stack: a Zenoh router and the four services as processes on this machine.
+"""The embedded stack: a Zenoh router and the five services as processes on this machine.
 
     with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=tmp) as stack:
         stack.wait_ready(timeout=90)
         ... stack.base_url, stack.router_endpoint, stack.pids, stack.kill("pinn"), stack.restart("pinn")
 
 The router is a Python Zenoh session in router mode in its own process
-(`python -m services.orchestrator.launcher --router-only`), so that a fault test can kill and
+(`python -m services.stack --router-only`), so that a fault test can kill and
 restart it like any service. Each service is `python -m services.<name>` in its own process group
 (`start_new_session=True`); `stop()` sends SIGTERM to every group, then SIGKILL to those still
 alive after the grace period, the router last so that the services can close their sessions.
@@ -34,7 +34,7 @@ from services.common import keys
 log = logging.getLogger(__name__)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
-SERVICES = ("pinn", "sim_robot", "perception", "orchestrator")
+SERVICES = ("pinn", "sim_robot", "perception", "orchestrator", "gateway")
 """Start order: pinn first, it is the slowest to be ready (torch, and the first model)."""
 ROUTER = "router"
 
@@ -106,7 +106,7 @@ class _Process:
 
 
 class EmbeddedStack:
-    """Router + sim_robot + perception + pinn + orchestrator (with the gateway) as processes."""
+    """Router + pinn + sim_robot + perception + orchestrator + gateway as processes."""
 
     def __init__(
         self,
@@ -144,7 +144,7 @@ class EmbeddedStack:
             "PINNBOT_ZENOH_MODE": zenoh_mode,
             "PINNBOT_ZENOH_CONNECT": self.router_endpoint,
             "PINNBOT_DATA_DIR": str(self.data_dir),
-            "PINNBOT_ORCHESTRATOR_HTTP_PORT": str(http_port),
+            "PINNBOT_GATEWAY_HTTP_PORT": str(http_port),
         }
         if zenoh_mode == "peer":
             # Peers listen too, on a loopback port of their own, so that the others reach them directly.
@@ -153,7 +153,7 @@ class EmbeddedStack:
         self._processes: dict[str, _Process] = {
             ROUTER: _Process(
                 ROUTER,
-                [python, "-m", "services.orchestrator.launcher", "--router-only", "--router-port", str(router_port)],
+                [python, "-m", "services.stack", "--router-only", "--router-port", str(router_port)],
                 base_env,
                 self._log_path(ROUTER),
             )
@@ -296,7 +296,7 @@ class EmbeddedStack:
                         pass
             if not deployed:
                 missing.append(f"a model deployed for {self.robot}")
-        if "orchestrator" in self.services and "orchestrator" in present and _gateway_expected():
+        if "gateway" in self.services and "gateway" in present:
             try:
                 with urllib.request.urlopen(f"{self.base_url}/healthz", timeout=1.0) as response:
                     if response.status != 200:
@@ -322,6 +322,3 @@ class EmbeddedStack:
             time.sleep(interval)
         raise StackError(f"stack not ready after {timeout:.0f} s; missing: {', '.join(missing)}\n{self.logs()}")
 
-
-def _gateway_expected() -> bool:
-    return (PROJECT_ROOT / "services" / "orchestrator" / "api" / "__init__.py").exists()

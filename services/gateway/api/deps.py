@@ -1,67 +1,50 @@
-"""Dependencies of the routes, as `Annotated` aliases: the gateway, the job store, the loop, the
-API options, the bearer-token check of mutating routes and validated path ids."""
+"""Dependencies of the routes, as `Annotated` aliases: the bus client, the job store, the
+gateway's settings, the bearer-token check of mutating routes and validated path ids."""
 
 from __future__ import annotations
 
 import hmac
-from dataclasses import dataclass, field
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import Depends, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from services.orchestrator.api.errors import ApiError
-from services.orchestrator.api.schemas import ID_PATTERN, PLOT_NAME_PATTERN
-from services.orchestrator.gateway import Gateway
-from services.orchestrator.jobstore import JobStore
+from services.gateway.api.errors import ApiError
+from services.gateway.api.schemas import ID_PATTERN, PLOT_NAME_PATTERN
+from services.gateway.bus_client import BusClient
+from services.gateway.config import GatewaySettings
+from services.gateway.jobstore import JobStore
 
 
-@dataclass
-class ApiOptions:
-    """What the routes need from the settings (read once, in `create_app`)."""
-
-    robots: tuple[str, ...] = ("arm0",)
-    api_token: str | None = None
-    max_body_bytes: int = 4 * 1024 * 1024
-    max_epochs: int = 100_000
-    max_train_points: int = 2_000_000
-    extra: dict[str, Any] = field(default_factory=dict)
-
-
-def get_gateway(request: Request) -> Gateway:
-    return request.app.state.gateway
+def get_bus(request: Request) -> BusClient:
+    return request.app.state.bus
 
 
 def get_store(request: Request) -> JobStore:
     return request.app.state.store
 
 
-def get_options(request: Request) -> ApiOptions:
-    return request.app.state.options
+def get_settings(request: Request) -> GatewaySettings:
+    return request.app.state.settings
 
 
-def get_loop(request: Request) -> Any:
-    """H3's control loop (`last_detection(robot)`, `latency_summary()`), or None without one."""
-    return request.app.state.loop
-
-
-GatewayDep = Annotated[Gateway, Depends(get_gateway)]
+BusDep = Annotated[BusClient, Depends(get_bus)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
-OptionsDep = Annotated[ApiOptions, Depends(get_options)]
-LoopDep = Annotated[Any, Depends(get_loop)]
+SettingsDep = Annotated[GatewaySettings, Depends(get_settings)]
 
 _bearer = HTTPBearer(auto_error=False, description="Required on POST and DELETE routes when PINNBOT_API_TOKEN is set")
 
 
 def require_token(
-    options: OptionsDep,
+    settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
     """With a token configured, the request must carry `Authorization: Bearer <token>`."""
-    if not options.api_token:
+    token = settings.token
+    if not token:
         return
     given = credentials.credentials if credentials is not None and credentials.scheme.lower() == "bearer" else ""
-    if not hmac.compare_digest(given.encode(), options.api_token.encode()):
+    if not hmac.compare_digest(given.encode(), token.encode()):
         raise ApiError(
             401,
             "missing or wrong bearer token (Authorization: Bearer <PINNBOT_API_TOKEN>)",
@@ -84,9 +67,9 @@ RobotIdPath = Annotated[
 ]
 
 
-def known_robot(robot_id: RobotIdPath, options: OptionsDep) -> str:
-    if robot_id not in options.robots:
-        raise ApiError(404, f"unknown robot_id {robot_id!r} (known: {', '.join(options.robots)})", field="robot_id")
+def known_robot(robot_id: RobotIdPath, settings: SettingsDep) -> str:
+    if robot_id not in settings.robots:
+        raise ApiError(404, f"unknown robot_id {robot_id!r} (known: {', '.join(settings.robots)})", field="robot_id")
     return robot_id
 
 

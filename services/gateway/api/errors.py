@@ -18,7 +18,7 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from services.orchestrator.gateway import RemoteError, ServiceUnavailable
+from services.gateway.bus_client import RemoteError, ServiceUnavailable
 
 log = logging.getLogger(__name__)
 
@@ -222,6 +222,6 @@ _DESCRIPTIONS = {
 
 def responses(*codes: int) -> dict[int | str, dict]:
     """OpenAPI `responses=` for the error codes a route may answer."""
-    from services.orchestrator.api.schemas import ErrorPublic
+    from services.gateway.api.schemas import ErrorPublic
 
     return {code: {"model": ErrorPublic, "description": _DESCRIPTIONS[code]} for code in codes}

@@ -9,9 +9,9 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Request, Response
 
 from services.common.messages import IKRequest
-from services.orchestrator.api.deps import Authorized, GatewayDep, OptionsDep
-from services.orchestrator.api.errors import ApiError, field_error, responses
-from services.orchestrator.api.schemas import InferBatchResponse, InferRequest, InferResponse
+from services.gateway.api.deps import Authorized, BusDep, SettingsDep
+from services.gateway.api.errors import ApiError, field_error, responses
+from services.gateway.api.schemas import InferBatchResponse, InferRequest, InferResponse
 
 router = APIRouter(prefix="/infer", tags=["infer"])
 
@@ -40,12 +40,12 @@ def get_metrics(request: Request):
 )
 def create_inference(
     body: InferRequest,
-    gateway: GatewayDep,
-    options: OptionsDep,
+    bus: BusDep,
+    settings: SettingsDep,
     metrics: Annotated[object, Depends(get_metrics)],
 ) -> InferResponse | Response:
-    if body.robot_id not in options.robots:
-        raise field_error("robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(options.robots)})")
+    if body.robot_id not in settings.robots:
+        raise field_error("robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(settings.robots)})")
     # Built without validating again: every field comes from the validated body.
     request = IKRequest.model_construct(
         robot=body.robot_id,
@@ -60,7 +60,7 @@ def create_inference(
     )
     n = len(request.targets or request.relative_targets or request.poses or [])
     started = time.perf_counter()
-    answer = gateway.ik(request)
+    answer = bus.ik(request)
     elapsed_ms = (time.perf_counter() - started) * 1e3
     metrics.ik_calls.inc()
     metrics.ik_targets.inc(n)

@@ -1,6 +1,6 @@
-"""`make up` = `python -m services.orchestrator.launcher`: the embedded stack in the foreground.
+"""`make up` = `python -m services.stack`: the embedded stack in the foreground.
 
-A Zenoh router on tcp/127.0.0.1:7447, the four services and the gateway on
+A Zenoh router on tcp/127.0.0.1:7447, the five services (the gateway among them) on
 http://127.0.0.1:8080, until Ctrl-C (or SIGTERM); then everything is stopped and the exit code
 is 0. Start order does not matter: each service's session connects in the background and keeps
 retrying until the router is up.
@@ -19,9 +19,9 @@ from pathlib import Path
 from services.common.bus import open_session
 from services.common.runtime import configure_logging, stop_event_on_signals
 from services.common.settings import ServiceSettings
-from services.orchestrator.stack import EmbeddedStack, StackError
+from services.stack.stack import EmbeddedStack, StackError
 
-log = logging.getLogger("services.orchestrator.launcher")
+log = logging.getLogger("services.stack")
 
 
 def run_router(listen: list[str], stop) -> int:

@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
-from services.orchestrator.api.deps import GatewayDep
-from services.orchestrator.api.schemas import HealthPublic, ReadinessPublic
+from services.gateway.api.deps import BusDep
+from services.gateway.api.schemas import HealthPublic, ReadinessPublic
 
 router = APIRouter(tags=["health"])
 
@@ -22,7 +22,7 @@ async def read_health() -> HealthPublic:
     responses={503: {"model": ReadinessPublic, "description": "Not ready; `missing` names what is missing"}},
     summary="200 when Zenoh is connected, every service is alive and a model is deployed",
 )
-def read_readiness(gateway: GatewayDep) -> JSONResponse:
-    missing = gateway.readiness()
-    body = ReadinessPublic(ready=not missing, missing=missing, services=gateway.services_alive())
+def read_readiness(bus: BusDep) -> JSONResponse:
+    missing = bus.readiness()
+    body = ReadinessPublic(ready=not missing, missing=missing, services=bus.services_alive())
     return JSONResponse(status_code=200 if not missing else 503, content=body.model_dump())

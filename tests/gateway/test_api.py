@@ -1,8 +1,8 @@
-"""End to end: the HTTP gateway on a real uvicorn server inside the orchestrator process, with the
-real router, pinn, sim_robot and perception behind it (one embedded stack for the module).
+"""End to end: the HTTP gateway, its own process on a real uvicorn server, with the real router,
+pinn, sim_robot, perception and orchestrator behind it (one embedded stack for the module).
 
-The fault tests (restarts of the orchestrator and of pinn, a service gone for /readyz) come last,
-in file order, so that the others see a quiet stack.
+The fault tests (restarts of the gateway, pinn and the orchestrator, a service gone for /readyz)
+come last, in file order, so that the others see a quiet stack.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import uvicorn
 from prometheus_client.parser import text_string_to_metric_families
 
 from services.common.bus import open_session
-from services.orchestrator.api import InsecureBindError, begin_shutdown, check_bind, create_app
-from services.orchestrator.config import OrchestratorSettings
+from services.gateway.api import begin_shutdown, create_app
+from services.gateway.config import GatewaySettings
 from tests.bus_helpers import fault_stack
 from tests.conftest import free_port, wait_until
 
@@ -34,10 +34,10 @@ STACK_ENV = {
     "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "100",
     # Not niced: on a busy 2-core machine a niced worker starves and the stack's first model takes minutes.
     "PINNBOT_PINN_TRAIN_NICE": "0",
-    "PINNBOT_ORCHESTRATOR_JOB_POLL_S": "0.5",
+    "PINNBOT_GATEWAY_JOB_POLL_S": "0.5",
     # Longer than a restart of pinn takes, so that the restart test sees pinn's own answer.
-    "PINNBOT_ORCHESTRATOR_JOB_GRACE_S": "30",
-    "PINNBOT_ORCHESTRATOR_READY_DEBOUNCE_S": "1",
+    "PINNBOT_GATEWAY_JOB_GRACE_S": "30",
+    "PINNBOT_GATEWAY_READY_DEBOUNCE_S": "1",
 }
 TINY_JOB = {"dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}, "epochs": 40, "hidden": 16, "layers": 2}
 LONG_JOB = {"dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}, "epochs": 100_000}
@@ -248,6 +248,11 @@ def test_robot_state_objects_and_latency(api):
     latency = api.get("/robots/arm0/latency").json()["stages"]
     assert latency and all(s["count"] > 0 for s in latency.values())
     assert latency["render"]["p50"] > 0 and latency["render"]["p99"] >= latency["render"]["p50"]
+    windowed = api.get("/robots/arm0/latency", params={"window_s": 2}).json()
+    assert windowed["window_s"] == 2 and 0 < windowed["stages"]["render"]["count"] < latency["render"]["count"]
+    refused = api.get("/robots/arm0/latency", params={"window_s": -1})
+    assert refused.status_code == 422 and refused.json()["field"] == "window_s"
+    assert body["loop_available"] is True and body["outcomes"].get("no_object", 0) >= 0
 
 
 def test_metrics_are_prometheus_text(api):
@@ -372,36 +377,16 @@ def test_ids_that_look_like_paths_are_refused(api, path):
 # ---------------------------------------------------------------- security
 
 
-def test_bind_beyond_loopback_needs_a_token(stack, processes):
-    with pytest.raises(InsecureBindError):
-        check_bind("0.0.0.0", None)
-    with pytest.raises(InsecureBindError):
-        check_bind("192.168.1.10", "")
-    check_bind("0.0.0.0", "s3cret")
-    check_bind("127.0.0.1", None)
-    check_bind("::1", None)
-    port = free_port()
-    proc = processes(
-        "services.orchestrator",
-        env={"PINNBOT_ZENOH_CONNECT": stack.router_endpoint, "PINNBOT_ORCHESTRATOR_HTTP_HOST": "0.0.0.0",
-             "PINNBOT_ORCHESTRATOR_HTTP_PORT": str(port), "PINNBOT_INSTANCE": "refused"},
-    )
-    proc.proc.wait(30)
-    assert proc.proc.returncode not in (0, None), proc.log()
-    with socket.socket() as s:
-        assert s.connect_ex(("127.0.0.1", port)) != 0, "nothing listens on the refused port"
-
-
 @contextmanager
 def inprocess_gateway(stack, tmp_path, **fields):
     """A second gateway app on its own uvicorn server (a thread here) and job store, in front of
     the same stack: (client, app, server thread)."""
-    settings = OrchestratorSettings(
+    settings = GatewaySettings(
         zenoh_mode="client", zenoh_connect=[stack.router_endpoint], http_port=free_port(), data_dir=tmp_path / "data",
         **fields,
     )
     with open_session(settings) as session:
-        app = create_app(settings, session, None, None)
+        app = create_app(settings, session)
         server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=settings.http_port, log_level="warning", lifespan="on"))
         thread = threading.Thread(target=server.run, daemon=True)
         thread.start()
@@ -465,7 +450,7 @@ def test_gateway_restart_mid_job_keeps_every_job_truthful(api, stack, trained):
     before = {j["job_id"]: j["status"] for j in api.get("/train").json()["jobs"]}
     job_id = api.post("/train", json=LONG_JOB).json()["job_id"]
     running = _wait_job(api, job_id, lambda j: j["status"] == "running" and j["epoch"] > 0, what="running")
-    stack.restart("orchestrator", sig=signal.SIGKILL)  # no chance to say goodbye
+    stack.restart("gateway", sig=signal.SIGKILL)  # no chance to say goodbye
     wait_until(lambda: _status(api, "/healthz") == 200, timeout=60, interval=0.2, what="gateway back")
     after = {j["job_id"]: j["status"] for j in api.get("/train").json()["jobs"]}
     assert set(before) | {job_id} <= set(after)
@@ -495,3 +480,19 @@ def test_readyz_names_the_missing_service_then_recovers(api, stack):
     assert missing == ["service perception: no liveliness token"]
     stack.restart("perception")
     wait_until(lambda: _status(api, "/readyz") == 200, timeout=60, interval=0.2, what="ready again")
+
+
+def test_orchestrator_killed_the_gateway_stays_up_names_it_and_recovers(api, stack):
+    gateway_pid = stack.pids["gateway"]
+    stack.kill("orchestrator", signal.SIGKILL)
+    missing = wait_until(
+        lambda: (r := api.get("/readyz")).status_code == 503 and r.json()["missing"], timeout=20, what="503"
+    )
+    assert missing == ["service orchestrator: no liveliness token"]
+    state = api.get("/robots/arm0/state")
+    assert state.status_code == 200 and state.json()["loop_available"] is False and state.json()["last_target"] is None
+    assert api.get("/robots/arm0/latency").status_code == 503
+    assert api.get("/healthz").status_code == 200 and stack.pids["gateway"] == gateway_pid
+    stack.restart("orchestrator")
+    wait_until(lambda: _status(api, "/readyz") == 200, timeout=60, interval=0.2, what="ready again")
+    wait_until(lambda: api.get("/robots/arm0/state").json()["loop_available"], timeout=20, what="the loop answers again")

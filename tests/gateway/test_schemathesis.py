@@ -18,7 +18,7 @@ from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error, response_schema_conformance
 
 from tests.conftest import wait_until
-from tests.orchestrator.test_api import module_stack
+from tests.gateway.test_api import module_stack
 
 pytestmark = pytest.mark.e2e
 
@@ -27,8 +27,8 @@ STACK_ENV = {
     "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "100",
     # Not niced: on a busy 2-core machine a niced worker starves and the stack's first model takes minutes.
     "PINNBOT_PINN_TRAIN_NICE": "0",
-    "PINNBOT_ORCHESTRATOR_MAX_EPOCHS": "5",
-    "PINNBOT_ORCHESTRATOR_MAX_TRAIN_POINTS": "2000",
+    "PINNBOT_GATEWAY_MAX_EPOCHS": "5",
+    "PINNBOT_GATEWAY_MAX_TRAIN_POINTS": "2000",
 }
 EXAMPLES = {GenerationMode.POSITIVE: 40, GenerationMode.NEGATIVE: 40}
 EXAMPLES_TRAIN = 10

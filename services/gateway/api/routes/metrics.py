@@ -2,9 +2,9 @@
 kind, jobs by status. One `CollectorRegistry` per app, so that two apps in one process (tests)
 never share or collide.
 
-The stack's numbers are collected at scrape time from every service's `stats` queryable (and the
-loop, when the app has one). A service keeps a bounded window of recent latency samples, so the
-histograms describe that window rather than all time.
+The stack's numbers are collected at scrape time from every service's `stats` queryable and the
+loop's `loop/latency` queryable of each robot. A service keeps a bounded window of recent latency
+samples, so the histograms describe that window rather than all time.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, g
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily
 from prometheus_client.registry import Collector
 
-from services.orchestrator.gateway import Gateway
-from services.orchestrator.jobstore import JobStore
+from services.gateway.bus_client import BusClient, RemoteError, ServiceUnavailable
+from services.gateway.jobstore import JobStore
 
 log = logging.getLogger(__name__)
 
@@ -40,20 +40,11 @@ def _histogram(samples_ms: list[float]) -> tuple[list[tuple[str, float]], float]
     return buckets, sum(seconds)
 
 
-def _loop_tracker(loop):
-    """The loop's `LatencyTracker` (samples per stage), when it exposes one."""
-    for name in ("latency", "tracker", "latency_tracker"):
-        tracker = getattr(loop, name, None)
-        if tracker is not None and hasattr(tracker, "samples") and hasattr(tracker, "summary"):
-            return tracker
-    return None
-
-
 class StackCollector(Collector):
-    def __init__(self, gateway: Gateway, store: JobStore, loop=None) -> None:
-        self.gateway = gateway
+    def __init__(self, bus: BusClient, store: JobStore, robots: list[str]) -> None:
+        self.bus = bus
         self.store = store
-        self.loop = loop
+        self.robots = list(robots)
 
     def describe(self):
         return []  # names vary with the stack; collected at scrape time only
@@ -65,7 +56,7 @@ class StackCollector(Collector):
             log.warning("metrics collection failed: %s", exc)
 
     def _collect(self):
-        stats = self.gateway.service_stats()
+        stats = self.bus.service_stats()
         latency = HistogramMetricFamily(
             "pinnbot_stage_latency_seconds", "Latency per stage over each service's recent samples", labels=["service", "stage"]
         )
@@ -74,39 +65,34 @@ class StackCollector(Collector):
         )
         events = CounterMetricFamily("pinnbot_service_events", "Counters each service reports", labels=["service", "instance", "name"])
         ik_calls = CounterMetricFamily("pinnbot_ik_calls", "IK calls served, per service", labels=["service", "instance"])
-        seen_stages: set[tuple[str, str]] = set()
         for s in stats:
             for stage, samples in sorted(s.latency_ms.items()):
                 buckets, total = _histogram(samples)
                 latency.add_metric([s.service, stage], buckets, total)
-                seen_stages.add((s.service, stage))
             for kind, n in sorted(s.dropped.items()):
                 dropped.add_metric([s.service, s.instance, kind], float(n))
             for name, n in sorted(s.counters.items()):
                 events.add_metric([s.service, s.instance, name], float(n))
                 if name in IK_COUNTER_NAMES:
                     ik_calls.add_metric([s.service, s.instance], float(n))
-        tracker = _loop_tracker(self.loop)
-        if tracker is not None:
-            for stage in tracker.summary():
-                if ("orchestrator", stage) not in seen_stages:
-                    buckets, total = _histogram(tracker.samples(stage))
-                    latency.add_metric(["orchestrator", stage], buckets, total)
         yield latency
         yield dropped
         yield events
         yield ik_calls
 
-        if self.loop is not None and hasattr(self.loop, "latency_summary"):
-            quantiles = GaugeMetricFamily(
-                "pinnbot_loop_latency_quantile_seconds", "The loop's per-stage latency quantiles", labels=["stage", "quantile"]
-            )
-            for stage, summary in (self.loop.latency_summary() or {}).items():
-                for q in ("p50", "p99"):
-                    value = summary.get(q)
-                    if isinstance(value, (int, float)) and math.isfinite(value):
-                        quantiles.add_metric([stage, "0." + q[1:]], value / 1e3)
-            yield quantiles
+        quantiles = GaugeMetricFamily(
+            "pinnbot_loop_latency_quantile_seconds", "The loop's per-stage latency quantiles", labels=["robot", "stage", "quantile"]
+        )
+        for robot in self.robots:
+            try:
+                stages = self.bus.loop_latency(robot).stages
+            except (ServiceUnavailable, RemoteError):
+                continue  # the loop is down: its quantiles are absent, `pinnbot_service_up` says why
+            for stage, summary in stages.items():
+                for name, value in (("0.5", summary.p50), ("0.99", summary.p99)):
+                    if math.isfinite(value):
+                        quantiles.add_metric([robot, stage, name], value / 1e3)
+        yield quantiles
 
         jobs = GaugeMetricFamily("pinnbot_jobs", "Training jobs in the job store, by status", labels=["status"])
         for status, n in self.store.counts_by_status().items():
@@ -114,7 +100,7 @@ class StackCollector(Collector):
         yield jobs
 
         up = GaugeMetricFamily("pinnbot_service_up", "1 while the service's liveliness token is present", labels=["service"])
-        for service, alive in self.gateway.services_alive().items():
+        for service, alive in self.bus.services_alive().items():
             up.add_metric([service], 1.0 if alive else 0.0)
         yield up
 
@@ -122,12 +108,12 @@ class StackCollector(Collector):
 class ApiMetrics:
     """The app's registry: the gateway's own counters and the stack collector."""
 
-    def __init__(self, gateway: Gateway, store: JobStore, loop=None) -> None:
+    def __init__(self, bus: BusClient, store: JobStore, robots: list[str]) -> None:
         self.registry = CollectorRegistry(auto_describe=False)
         self.ik_calls = Counter("pinnbot_gateway_ik_calls", "POST /infer calls answered by pinn", registry=self.registry)
         self.ik_targets = Counter("pinnbot_gateway_ik_targets", "Targets in POST /infer calls", registry=self.registry)
         self.ik_rejected = Counter("pinnbot_gateway_ik_rejected", "POST /infer calls pinn refused", registry=self.registry)
-        self.registry.register(StackCollector(gateway, store, loop))
+        self.registry.register(StackCollector(bus, store, robots))
 
     def render(self) -> bytes:
         return generate_latest(self.registry)

@@ -1,0 +1,96 @@
+"""HTTP load on the gateway: `--clients` concurrent clients for `--seconds`, half of them reading
+`GET /robots/<robot>/state`, half sending single-target `POST /infer`.
+
+    python -m bench.http_load --base-url http://127.0.0.1:8080 [--clients 50] [--seconds 30] [--nice 10]
+
+Prints one JSON object: requests, errors (non-2xx or transport error, by kind), throughput and
+p50/p99 per route. `bench.soak` runs it as a process of its own at nice 10: real clients sit on
+other machines, and on this 2-core box they must not be what starves the loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+
+
+def _pcts(samples_ms: list[float]) -> dict[str, float | int | None]:
+    if not samples_ms:
+        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
+    a = np.asarray(samples_ms)
+    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "count": int(a.size)}
+
+
+def run(base_url: str, seconds: float, clients: int, robot: str = "arm0", token: str | None = None) -> dict:
+    import httpx
+
+    lock = threading.Lock()
+    latencies: dict[str, list[float]] = {"state": [], "infer": []}
+    errors: dict[str, int] = {}
+    stop_at = time.perf_counter() + seconds
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+
+    def worker(i: int) -> None:
+        rng = np.random.default_rng(i)
+        route = "infer" if i % 2 else "state"
+        with httpx.Client(base_url=base_url, timeout=10.0, headers=headers) as client:
+            while time.perf_counter() < stop_at:
+                t0 = time.perf_counter()
+                try:
+                    if route == "infer":
+                        body = {"robot_id": robot, "target": [float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.1, 0.5))]}
+                        r = client.post("/infer", json=body)
+                    else:
+                        r = client.get(f"/robots/{robot}/state")
+                    err = None if r.status_code == 200 else f"{route}: http {r.status_code}"
+                except httpx.HTTPError as exc:
+                    err = f"{route}: {type(exc).__name__}"
+                dt = (time.perf_counter() - t0) * 1e3
+                with lock:
+                    if err is None:
+                        latencies[route].append(dt)
+                    else:
+                        errors[err] = errors.get(err, 0) + 1
+
+    threads = [threading.Thread(target=worker, args=(i,), daemon=True) for i in range(clients)]
+    t_start = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(seconds + 30)
+    elapsed = time.perf_counter() - t_start
+    n = sum(len(v) for v in latencies.values()) + sum(errors.values())
+    return {
+        "seconds": elapsed,
+        "clients": clients,
+        "requests": n,
+        "throughput_rps": n / elapsed,
+        "errors": sum(errors.values()),
+        "error_kinds": errors,
+        "routes": {route: _pcts(v) for route, v in latencies.items()},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--base-url", required=True)
+    parser.add_argument("--clients", type=int, default=50)
+    parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--robot", default="arm0")
+    parser.add_argument("--nice", type=int, default=10, help="the load generator's own niceness")
+    args = parser.parse_args(argv)
+    if args.nice > os.nice(0):
+        os.nice(args.nice - os.nice(0))
+    result = run(args.base_url, args.seconds, args.clients, args.robot, os.environ.get("PINNBOT_API_TOKEN"))
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

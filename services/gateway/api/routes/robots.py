@@ -1,0 +1,102 @@
+"""A robot's state (sim ground truth and the loop's last detection), its scene, its loop latency."""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response
+
+from services.common.messages import PlaceObjectRequest
+from services.gateway.api.deps import Authorized, BusDep, KnownRobot, ObjectIdPath
+from services.gateway.api.errors import responses
+from services.gateway.bus_client import RemoteError, ServiceUnavailable
+from services.gateway.api.schemas import (
+    ObjectPlaceRequest,
+    RobotLatencyPublic,
+    RobotStatePublic,
+    SceneObjectPublic,
+    StageLatency,
+)
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(prefix="/robots", tags=["robots"])
+
+
+@router.get("/{robot_id}/state", response_model=RobotStatePublic, responses=responses(404, 422, 502, 503))
+def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
+    """The scene comes from sim_robot (its errors are the route's); the loop's part from the
+    orchestrator, and is left empty (`loop_available: false`) while the loop does not answer."""
+    scene = bus.scene_state(robot_id)
+    try:
+        loop = bus.loop_state(robot_id)
+    except (ServiceUnavailable, RemoteError) as exc:
+        log.debug("loop state of %s: %s", robot_id, exc)
+        loop = None
+    return RobotStatePublic(
+        robot_id=robot_id,
+        joint_positions=scene.joint_positions,
+        end_effector=scene.end_effector,
+        objects=[SceneObjectPublic(object_id=o.object_id, position=o.position) for o in scene.objects],
+        link_lengths=scene.link_lengths,
+        last_detection=loop.last_detection if loop else None,
+        last_target=loop.last_target if loop else None,
+        last_world_target=loop.last_world_target if loop else None,
+        outcomes=loop.outcomes if loop else {},
+        loop_available=loop is not None,
+    )
+
+
+@router.post(
+    "/{robot_id}/objects",
+    status_code=201,
+    response_model=SceneObjectPublic,
+    dependencies=[Authorized],
+    responses=responses(401, 404, 409, 413, 422, 502, 503),
+    summary="Place an object on the simulated table (world x, y in m)",
+)
+def create_robot_object(robot_id: KnownRobot, body: ObjectPlaceRequest, bus: BusDep, response: Response) -> SceneObjectPublic:
+    placed = bus.place_object(robot_id, PlaceObjectRequest(position=body.position, object_id=body.object_id))
+    response.headers["Location"] = f"/robots/{robot_id}/objects/{placed.object_id}"
+    return SceneObjectPublic(object_id=placed.object_id, position=placed.position)
+
+
+@router.delete(
+    "/{robot_id}/objects/{object_id}",
+    response_model=SceneObjectPublic,
+    dependencies=[Authorized],
+    responses=responses(401, 404, 422, 502, 503),
+    summary="Remove an object from the simulated table; answers the removed object",
+)
+def delete_robot_object(robot_id: KnownRobot, object_id: ObjectIdPath, bus: BusDep) -> SceneObjectPublic:
+    removed = bus.remove_object(robot_id, object_id)
+    return SceneObjectPublic(object_id=removed.object_id, position=removed.position)
+
+
+def _ms_or_none(value: object) -> float | None:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) else None
+
+
+@router.get(
+    "/{robot_id}/latency",
+    response_model=RobotLatencyPublic,
+    responses=responses(404, 422, 502, 503),
+    summary="Per-stage latency of the control loop (ms): p50, p99 and sample count, optionally over the last window_s seconds",
+)
+def read_robot_latency(
+    robot_id: KnownRobot,
+    bus: BusDep,
+    window_s: Annotated[float | None, Query(gt=0, le=3600, description="Only the last window_s seconds (s)")] = None,
+) -> RobotLatencyPublic:
+    latency = bus.loop_latency(robot_id, window_s)
+    stages = {
+        stage: StageLatency(p50=_ms_or_none(s.p50), p99=_ms_or_none(s.p99), count=s.count)
+        for stage, s in latency.stages.items()
+    }
+    return RobotLatencyPublic(robot_id=robot_id, window_s=latency.window_s, stages=stages)

@@ -1,0 +1,90 @@
+"""Settings of the gateway (env prefix `PINNBOT_GATEWAY_`; `api_token` and `data_dir` also read the
+names shared with the other services, `PINNBOT_API_TOKEN` and `PINNBOT_DATA_DIR`).
+
+The app gets this object as it is (`create_app(settings, ...)`): each default lives here once, and
+a field keeps its name from the env var to its use.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import AliasChoices, Field, SecretStr, field_validator, model_validator
+from pydantic_settings import NoDecode, SettingsConfigDict
+
+from services.common.messages import Identifier
+from services.common.settings import ServiceSettings, env_alias, split_commas
+
+PREFIX = "PINNBOT_GATEWAY_"
+
+
+def _alias(name: str, *shared: str) -> AliasChoices:
+    return env_alias(PREFIX, name, *shared)
+
+
+def is_loopback(host: str) -> bool:
+    if host.strip().lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip().strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+class GatewaySettings(ServiceSettings):
+    model_config = SettingsConfigDict(env_prefix=PREFIX, extra="ignore", populate_by_name=True)
+
+    robots: Annotated[list[Identifier], NoDecode] = Field(default_factory=lambda: ["arm0"], validation_alias=_alias("robots"))
+    """The robots the gateway serves (comma-separated in env)."""
+    http_host: str = Field("127.0.0.1", min_length=1, validation_alias=_alias("http_host"))
+    """Where the HTTP server listens; beyond loopback only with `api_token`."""
+    http_port: int = Field(8080, ge=0, le=65535, validation_alias=_alias("http_port"))
+    api_token: SecretStr | None = Field(None, validation_alias=_alias("api_token", "PINNBOT_API_TOKEN"))
+    """With a token, every mutating route needs `Authorization: Bearer <token>`."""
+    data_dir: Path = Field(Path("out/data"), validation_alias=_alias("data_dir", "PINNBOT_DATA_DIR"))
+    """The job store is `<data_dir>/jobs.sqlite`."""
+    nice: int = Field(5, ge=0, le=19, validation_alias=_alias("nice"))
+    """The gateway's CPU niceness: the loop's processes come first when the cores are busy."""
+    max_body_bytes: int = Field(4 * 1024 * 1024, gt=0, le=256 * 1024 * 1024, validation_alias=_alias("max_body_bytes"))
+    """Larger request bodies get 413."""
+    max_epochs: int = Field(100_000, ge=1, le=100_000, validation_alias=_alias("max_epochs"))
+    """`POST /train` refuses more epochs than this (the schemathesis run sets 5)."""
+    max_train_points: int = Field(2_000_000, ge=4, le=3_000_000, validation_alias=_alias("max_train_points"))
+    """`POST /train` refuses a dataset whose n_train + n_eval + n_collocation exceeds this."""
+    infer_timeout_s: float = Field(5.0, gt=0, le=120, validation_alias=_alias("infer_timeout_s"))
+    """How long `POST /infer` waits for the pinn service (plus 50 µs per batch target)."""
+    bus_timeout_s: float = Field(3.0, gt=0, le=60, validation_alias=_alias("bus_timeout_s"))
+    """How long the gateway waits for pinn, sim_robot and the loop on jobs, models, scene and state."""
+    job_grace_s: float = Field(30.0, ge=0, le=3600, validation_alias=_alias("job_grace_s"))
+    """A job is failed once the pinn service has been unreachable this long."""
+    job_poll_s: float = Field(2.0, gt=0, le=600, validation_alias=_alias("job_poll_s"))
+    """How often the gateway asks pinn about unfinished jobs (catches vanished workers, lost updates)."""
+    ready_debounce_s: float = Field(3.0, ge=0, le=60, validation_alias=_alias("ready_debounce_s"))
+    """A liveliness token gone for less than this still counts as present for /readyz."""
+
+    _split_list = field_validator("robots", mode="before")(split_commas)
+
+    @field_validator("robots")
+    @classmethod
+    def _some_robot(cls, value: list[str]) -> list[str]:
+        if not value:
+            raise ValueError("at least one robot id")
+        return value
+
+    @model_validator(mode="after")
+    def _token_beyond_loopback(self) -> "GatewaySettings":
+        # An empty token counts as none: `PINNBOT_API_TOKEN=` in a compose file must not open the API.
+        if self.api_token is not None and not self.api_token.get_secret_value():
+            self.api_token = None
+        if not is_loopback(self.http_host) and self.api_token is None:
+            raise ValueError(
+                f"api_token: required to listen on {self.http_host!r} (beyond loopback); set PINNBOT_API_TOKEN "
+                "(then POST/DELETE need 'Authorization: Bearer <token>') or listen on 127.0.0.1"
+            )
+        return self
+
+    @property
+    def token(self) -> str | None:
+        return self.api_token.get_secret_value() if self.api_token is not None else None
