@@ -33,6 +33,11 @@ def scene(robot: str, verb: str = "**") -> str:
     return f"{ROOT}/robots/{robot}/scene/{verb}"
 
 
+def description(robot: str = "*") -> str:
+    """sim_robot queryable: its `RobotDescription` (all robots' with `*`)."""
+    return f"{ROOT}/robots/{robot}/description"
+
+
 def robot_scene_any() -> str:
     return f"{ROOT}/robots/*/scene/**"
 

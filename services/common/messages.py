@@ -383,3 +383,23 @@ class LoopState(Message):
     last_world_target: Point2 | None = None
     outcomes: dict[str, int] = {}
     """How many detections ended in each `Outcome` (published, no_object, stale, ...)."""
+
+
+# ---------------------------------------------------------------- robot descriptions
+
+
+class RobotDescription(Message):
+    """`description` answer of each sim_robot (ROS's `robot_description`, in brief): what a model
+    must fit to drive this robot, and what the loop needs to turn its camera into the world."""
+
+    robot: Identifier
+    arm: ArmName
+    link_lengths: list[FiniteFloat] = []
+    """Planar arms: l1, l2 (m). Empty for a URDF arm (its geometry is its URDF, named by `arm`)."""
+    joint_names: list[str]
+    joint_limits: list[Point2]
+    """[lower, upper] per joint (rad)."""
+    base_position: Point3 = [0.0, 0.0, 0.0]
+    """Where the arm's base stands in the world (m)."""
+    camera: CameraIntrinsics | None = None
+    """The end-effector camera's intrinsics at the arm's start pose."""
