@@ -196,7 +196,12 @@ def reach_new_object(bus, states: JointStates, relative, timeout: float, what: s
     deadline = time.monotonic() + timeout
     obj = wait_until(lambda: place_in_view(bus, relative), timeout=timeout, interval=0.2, what=f"placing an object ({what})")
     remaining = max(1.0, deadline - time.monotonic())
-    wait_until(lambda: ee_error(states.latest, obj.position) < REACH_TOL_M, timeout=remaining, interval=0.02, what=f"reach within 2 mm ({what})")
+    try:
+        wait_until(lambda: ee_error(states.latest, obj.position) < REACH_TOL_M, timeout=remaining, interval=0.02, what=f"reach within 2 mm ({what})")
+    except AssertionError as exc:
+        # What the loop thought meanwhile, for the failure's message.
+        loop = try_ask(bus, keys.loop("arm0", "state"))
+        raise AssertionError(f"{exc}; object {obj.object_id} at {obj.position}; the loop: {loop[:3000] if loop else 'no answer'}") from None
     return obj
 
 

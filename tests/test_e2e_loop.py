@@ -98,3 +98,50 @@ def test_the_watchdog_holds_the_arm_when_targets_stop(bus, states):
     time.sleep(0.5)
     drift = max(float(np.max(np.abs(np.asarray(s.position) - q_held))) for s in states.since(held.stamp))
     assert drift < 1e-3 and states.latest.holding
+
+
+def _visits(states, objects, until_count: int, timeout: float) -> list[str]:
+    """The objects the end effector came within 2 mm of, in order (each stay counted once)."""
+    visits: list[str] = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and len(set(visits)) < until_count:
+        state = states.latest
+        near = [o.object_id for o in objects if ee_error(state, o.position) < REACH_TOL_M]
+        if near and (not visits or visits[-1] != near[0]):
+            visits.append(near[0])
+        time.sleep(0.01)
+    return visits
+
+
+def test_five_objects_in_view_are_reached_one_after_another_with_no_return(bus, states):
+    from services.common.messages import LoopState
+
+    before = LoopState.model_validate_json(ask(bus, keys.loop("arm0", "state"))).reached
+    # 5 cm apart (the objects are 4 cm wide): all five in view from wherever the arm is among them.
+    objects = [place_in_view(bus, relative=r) for r in ((0.0, 0.0), (0.05, 0.0), (0.0, 0.05), (-0.05, 0.0), (0.0, -0.05))]
+    try:
+        visits = _visits(states, objects, until_count=5, timeout=40)
+        assert sorted(visits) == sorted(o.object_id for o in objects), visits
+        time.sleep(1.0)  # nothing left: the arm stays where it is
+        assert len(_visits(states, objects, until_count=6, timeout=1.0)) <= 1
+        state = LoopState.model_validate_json(ask(bus, keys.loop("arm0", "state")))
+        assert state.reached - before >= 5 and state.goal.status == "done"
+    finally:
+        for o in objects:
+            remove(bus, o)
+
+
+def test_a_chosen_object_is_reached_before_the_nearest(bus, states):
+    from services.common.messages import LoopState
+
+    # The last test's objects were taken away: the loop forgets them once it has seen them gone.
+    wait_until(lambda: not LoopState.model_validate_json(ask(bus, keys.loop("arm0", "state"))).done, timeout=5, what="done markers cleared")
+    near = place_in_view(bus, relative=(0.03, 0.0))
+    chosen = place_in_view(bus, relative=(-0.06, 0.02))
+    try:
+        ask(bus, keys.loop("arm0", "goal"), {"position": chosen.position, "object_id": chosen.object_id})
+        visits = _visits(states, [near, chosen], until_count=2, timeout=30)
+        assert visits[:2] == [chosen.object_id, near.object_id], visits
+    finally:
+        remove(bus, near)
+        remove(bus, chosen)

@@ -38,13 +38,18 @@ def description(robot: str = "*") -> str:
     return f"{ROOT}/robots/{robot}/description"
 
 
+def scene_events(robot: str) -> str:
+    """sim_robot → orchestrator: `SceneEvent` publications (an object placed or taken away)."""
+    return f"{ROOT}/robots/{robot}/scene_events"
+
+
 def robot_scene_any() -> str:
     return f"{ROOT}/robots/*/scene/**"
 
 
 def loop(robot: str, verb: str) -> str:
     """orchestrator queryable, read by the gateway: `loop/latency` (`LoopLatencyQuery` →
-    `LoopLatency`), `loop/state` (→ `LoopState`)."""
+    `LoopLatency`), `loop/state` (→ `LoopState`), `loop/goal` (`GoalRequest` → `LoopState`)."""
     return f"{ROOT}/robots/{robot}/loop/{verb}"
 
 

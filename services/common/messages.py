@@ -373,8 +373,28 @@ class LoopLatency(Message):
     stages: dict[str, StageLatency] = {}
 
 
+class GoalStatus(Message):
+    """The object the loop goes for (world, m)."""
+
+    position: Point2
+    status: Literal["approaching", "holding", "done"]
+    """Holding: within the reach tolerance, for less than the hold time so far; done: held, and
+    still the goal because no other object is in view."""
+    since: FiniteFloat
+    requested: bool = False
+    """Chosen through `loop/goal` (`POST /robots/{id}/goal`) rather than nearest first."""
+    object_id: Identifier | None = None
+
+
+class GoalRequest(Message):
+    """`loop/goal` query: go for the object at `position` next; no position: back to nearest first."""
+
+    position: Point2 | None = None
+    object_id: Identifier | None = None
+
+
 class LoopState(Message):
-    """`loop/state` answer: what the loop last saw and did for one robot."""
+    """`loop/state` answer (and `loop/goal`'s): what the loop last saw and did for one robot."""
 
     robot: Identifier
     stamp: FiniteFloat
@@ -383,6 +403,13 @@ class LoopState(Message):
     last_world_target: Point2 | None = None
     outcomes: dict[str, int] = {}
     """How many detections ended in each `Outcome` (published, no_object, stale, ...)."""
+    goal: GoalStatus | None = None
+    done: list[Point2] = []
+    """Where the loop has reached and held an object (forgotten once the camera sees it gone)."""
+    unreachable: list[Point2] = []
+    """Objects the IK called unreachable, skipped."""
+    reached: int = 0
+    skipped: int = 0
 
 
 # ---------------------------------------------------------------- robot descriptions
@@ -403,3 +430,15 @@ class RobotDescription(Message):
     """Where the arm's base stands in the world (m)."""
     camera: CameraIntrinsics | None = None
     """The end-effector camera's intrinsics at the arm's start pose."""
+
+
+class SceneEvent(Message):
+    """`scene_events` publication: the world model says an object was placed or taken away, so
+    that the loop forgets it had reached something there (its camera cannot tell a new object
+    placed where an old one stood from the old one)."""
+
+    stamp: FiniteFloat
+    robot: Identifier
+    event: Literal["placed", "removed"]
+    object_id: Identifier
+    position: Point2

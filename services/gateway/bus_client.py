@@ -29,6 +29,7 @@ from services.common import keys
 from services.common.codec import DropCounter, decode, encode, to_bytes, validation_summary
 from services.common.messages import (
     DeployRequest,
+    GoalRequest,
     IKRequest,
     IKResponse,
     JobProgress,
@@ -44,6 +45,7 @@ from services.common.messages import (
     SceneState,
     ServiceStats,
 )
+from services.gateway.cache import TtlCache
 from services.gateway.config import GatewaySettings
 from services.gateway.jobstore import JobRecord, JobStore
 
@@ -125,6 +127,7 @@ class BusClient:
         self._progress_sub = None
         self._liveliness_sub = None
         self.started_at = clock()
+        self._reads: TtlCache = TtlCache(self.settings.read_cache_s)
 
     # ------------------------------------------------------------ lifecycle
 
@@ -359,19 +362,29 @@ class BusClient:
 
     # scene ---------------------------------------------------------------
 
-    def scene_state(self, robot: str) -> SceneState:
+    def scene_state(self, robot: str, cached: bool = False) -> SceneState:
+        """The scene; `cached`: at most `read_cache_s` old (the read routes), so that HTTP load
+        never becomes query load on the sim."""
+        if cached:
+            return self._reads.get(("scene", robot), lambda: self.scene_state(robot))
         raw = self._query("sim_robot", keys.scene(robot, "state"), None, self.settings.bus_timeout_s)
         return self._decode("sim_robot", SceneState, raw, "scene_state")
 
     def place_object(self, robot: str, request: PlaceObjectRequest) -> SceneObject:
-        raw = self._query("sim_robot", keys.scene(robot, "place"), request, self.settings.bus_timeout_s)
+        try:
+            raw = self._query("sim_robot", keys.scene(robot, "place"), request, self.settings.bus_timeout_s)
+        finally:
+            self._reads.invalidate(("scene", robot))
         return self._decode("sim_robot", SceneObject, raw, "scene_object")
 
     def remove_object(self, robot: str, object_id: str) -> SceneObject:
-        raw = self._query(
-            "sim_robot", keys.scene(robot, "remove"), RemoveObjectRequest(object_id=object_id),
-            self.settings.bus_timeout_s,
-        )
+        try:
+            raw = self._query(
+                "sim_robot", keys.scene(robot, "remove"), RemoveObjectRequest(object_id=object_id),
+                self.settings.bus_timeout_s,
+            )
+        finally:
+            self._reads.invalidate(("scene", robot))
         return self._decode("sim_robot", SceneObject, raw, "scene_object")
 
     # the loop --------------------------------------------------------------
@@ -382,7 +395,19 @@ class BusClient:
         )
         return self._decode("orchestrator", LoopLatency, raw, "loop_latency")
 
-    def loop_state(self, robot: str) -> LoopState:
+    def loop_goal(self, robot: str, position: list[float] | None, object_id: str | None) -> LoopState:
+        try:
+            raw = self._query(
+                "orchestrator", keys.loop(robot, "goal"), GoalRequest(position=position, object_id=object_id),
+                self.settings.bus_timeout_s,
+            )
+        finally:
+            self._reads.invalidate(("loop", robot))
+        return self._decode("orchestrator", LoopState, raw, "loop_state")
+
+    def loop_state(self, robot: str, cached: bool = False) -> LoopState:
+        if cached:
+            return self._reads.get(("loop", robot), lambda: self.loop_state(robot))
         raw = self._query("orchestrator", keys.loop(robot, "state"), None, self.settings.bus_timeout_s)
         return self._decode("orchestrator", LoopState, raw, "loop_state")
 

@@ -57,6 +57,9 @@ class GatewaySettings(ServiceSettings):
     """How long `POST /infer` waits for the pinn service (plus 50 µs per batch target)."""
     bus_timeout_s: float = Field(3.0, gt=0, le=60, validation_alias=_alias("bus_timeout_s"))
     """How long the gateway waits for pinn, sim_robot and the loop on jobs, models, scene and state."""
+    read_cache_s: float = Field(0.05, ge=0, le=10, validation_alias=_alias("read_cache_s"))
+    """`GET /robots/{id}/state` is served from reads of sim_robot and the loop at most this old, so
+    that HTTP load never becomes query load on the loop's processes; 0: ask every time."""
     job_grace_s: float = Field(30.0, ge=0, le=3600, validation_alias=_alias("job_grace_s"))
     """A job is failed once the pinn service has been unreachable this long."""
     job_poll_s: float = Field(2.0, gt=0, le=600, validation_alias=_alias("job_poll_s"))

@@ -19,22 +19,17 @@ class OrchestratorSettings(ServiceSettings):
 
     robots: Annotated[list[str], NoDecode] = Field(default_factory=lambda: ["arm0"], validation_alias=_alias("robots"))
     """The robots whose detections the loop turns into joint targets (comma-separated in env)."""
-    link_lengths: Annotated[list[float], NoDecode] = Field(
-        default_factory=lambda: [0.5, 0.4], validation_alias=_alias("link_lengths")
-    )
-    """Geometry of the robots' arm, for the camera → world conversion (eq. 9–10)."""
     ik_timeout_s: float = Field(0.25, gt=0, le=30, validation_alias=_alias("ik_timeout_s"))
     """How long the loop waits for the pinn service's IK answer before skipping the detection."""
     stale_detection_s: float = Field(0.5, gt=0, le=60, validation_alias=_alias("stale_detection_s"))
     """A detection whose image is older than this is not acted on: the arm has moved since."""
     spatial_camera_height_m: float = Field(0.35, gt=0.05, le=1.5, validation_alias=_alias("spatial_camera_height_m"))
     """Spatial arms: how high above an object the loop puts the camera eye (looking down)."""
+    reach_tolerance_m: float = Field(0.002, gt=0, le=0.1, validation_alias=_alias("reach_tolerance_m"))
+    """An object counts as reached once the camera's view centre stays this close to it ..."""
+    hold_s: float = Field(0.25, ge=0, le=60, validation_alias=_alias("hold_s"))
+    """... for this long; then the loop goes for the next object (nearest first)."""
+    goal_gate_m: float = Field(0.015, gt=0, le=0.5, validation_alias=_alias("goal_gate_m"))
+    """A detection within this of the goal is the goal from frame to frame (objects closer are one)."""
 
-    _split_list = field_validator("robots", "link_lengths", mode="before")(split_commas)
-
-    @field_validator("link_lengths")
-    @classmethod
-    def _two_links(cls, value: list[float]) -> list[float]:
-        if len(value) != 2 or not all(v > 0 for v in value):
-            raise ValueError("link_lengths must be two positive lengths (m)")
-        return value
+    _split_list = field_validator("robots", mode="before")(split_commas)

@@ -1,10 +1,12 @@
 """The control loop's core: one detection in, at most one joint target out. No transport here.
 
-For a detection with at least one object, the loop takes the largest object, converts its
-camera-frame position to the world frame with the joint state the image was rendered at
-(paper eq. 9–10, `Planar2R.camera_to_world`), asks the IK service for the joints reaching it
-(world `targets`, with the image-time joints as the elbow branch to stay near), and publishes a
-`JointTarget` carrying the image's trace id and stamp.
+For a detection, the loop converts every seen object's camera-frame position to the world frame
+with the joint state the image was rendered at (paper eq. 9–10, `Planar2R.camera_to_world`, with
+the robot's own link lengths from its `RobotDescription`), lets the robot's `GoalSelector` choose
+the object to go for (it keeps its goal until reached, held, lost or unreachable: see `goals.py`),
+asks the IK service for the joints reaching it (world `targets`, with the image-time joints as
+the elbow branch to stay near), and publishes a `JointTarget` carrying the image's trace id and
+stamp.
 
 The world conversion is done here rather than in the pinn service so that the loop knows the
 world target it acts on (the gateway shows it) and the IK request stays the plain world form.
@@ -15,8 +17,10 @@ from the camera's pose at image time (forward kinematics of the image-time joint
 pose that puts the camera `camera_height_m` straight above it, looking down, turned as it is now
 (the smallest wrist motion), with the image-time joints as the solution to stay near.
 
-A detection is not acted on when it sees nothing (the sim's watchdog then holds the arm), when
-its image is older than `stale_after_s`, or when it is not newer than the last one acted on.
+A detection is not acted on when it leaves nothing to go for (nothing seen, or every object seen
+already done: the sim's watchdog then holds the arm), when its image is older than
+`stale_after_s`, when it is not newer than the last one acted on, or while the robot's description
+(its geometry) is not known yet.
 """
 
 from __future__ import annotations
@@ -30,10 +34,11 @@ from enum import Enum
 
 import numpy as np
 
-from services.common.messages import Detection, IKRequest, IKResponse, JointTarget, Pose
+from services.common.messages import Detection, IKRequest, IKResponse, JointTarget, Pose, RobotDescription
 from services.kinematics import tool_camera
 from services.kinematics.planar2r import Planar2R
 from services.kinematics.rotations import matrix_quaternion
+from services.orchestrator.goals import GoalSelector, GoalSettings, GoalSnapshot
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +46,10 @@ log = logging.getLogger(__name__)
 class Outcome(str, Enum):
     PUBLISHED = "published"
     NO_OBJECT = "no_object"
+    NO_GOAL = "no_goal"
+    """Objects in view, but every one is done or unreachable."""
+    UNDESCRIBED = "undescribed"
+    """The robot's description (geometry) has not been read yet."""
     STALE = "stale"
     OUT_OF_ORDER = "out_of_order"
     INVALID = "invalid"
@@ -58,6 +67,8 @@ class Step:
     reason: str = ""
 
 
+Describe = Callable[[str], RobotDescription | None]
+"""The robot's description, None while it is not known."""
 IKCall = Callable[[IKRequest], IKResponse | None]
 """Sends an IK request; None when no answer came in time."""
 Publish = Callable[[JointTarget], None]
@@ -74,15 +85,19 @@ class ControlLoop:
 
     def __init__(
         self,
-        arm: Planar2R,
+        describe: Describe,
         ik: IKCall,
         publish: Publish,
         record: Record,
         stale_after_s: float = 0.5,
         clock: Callable[[], float] = time.time,
         camera_height_m: float = 0.35,
+        goals: GoalSettings | None = None,
     ) -> None:
-        self.arm = arm
+        self._describe = describe
+        self._planar: dict[tuple[float, ...], Planar2R] = {}
+        self.goal_settings = goals or GoalSettings()
+        self._selectors: dict[str, GoalSelector] = {}
         self.camera_height_m = camera_height_m
         """Spatial arms: the camera eye's height above the table when it is over the object."""
         self._ik = ik
@@ -109,6 +124,41 @@ class ControlLoop:
     def last_world_target(self, robot: str) -> tuple[float, float] | None:
         with self._lock:
             return self._last_world.get(robot)
+
+    def goals(self, robot: str) -> GoalSnapshot:
+        with self._lock:
+            return self._selector(robot).snapshot()
+
+    def request_goal(self, robot: str, position: tuple[float, float] | None, object_id: str | None = None) -> GoalSnapshot:
+        """Go for the object at `position` next (`None`: back to nearest first)."""
+        with self._lock:
+            selector = self._selector(robot)
+            if position is None:
+                selector.clear_request()
+            else:
+                selector.request(position, object_id, self._clock())
+            return selector.snapshot()
+
+    def object_removed(self, robot: str, position: tuple[float, float]) -> None:
+        with self._lock:
+            self._selector(robot).forget_near(position)
+
+    def _selector(self, robot: str) -> GoalSelector:
+        selector = self._selectors.get(robot)
+        if selector is None:
+            selector = self._selectors[robot] = GoalSelector(self.goal_settings)
+        return selector
+
+    def planar_arm(self, robot: str) -> Planar2R | None:
+        """The robot's planar 2R model from its description (None: not described, or not planar)."""
+        description = self._describe(robot)
+        if description is None or description.arm != "planar2r" or len(description.link_lengths) != 2:
+            return None
+        key = tuple(description.link_lengths)
+        arm = self._planar.get(key)
+        if arm is None:
+            arm = self._planar[key] = Planar2R(*key)
+        return arm
 
     # ------------------------------------------------------------ one detection
 
@@ -140,8 +190,6 @@ class ControlLoop:
         self._record(robot, "detection", _ms(detection.detected - detection.received))
         self._record(robot, "detection_transport", _ms(received - detection.detected))
         self._record(robot, "queue", _ms(taken - received))
-        if not detection.objects:
-            return Step(Outcome.NO_OBJECT)
         if detection.arm == "planar2r" and len(detection.joint_position) != 2:
             return Step(Outcome.INVALID, reason=f"joint_position: the planar 2R arm has 2 joints, got {len(detection.joint_position)}")
         age = taken - detection.stamp
@@ -151,39 +199,63 @@ class ControlLoop:
             return Step(Outcome.OUT_OF_ORDER, reason="not newer than the last detection acted on")
 
         q = np.asarray(detection.joint_position, dtype=float)
-        seen = np.asarray(detection.objects[0].position, dtype=float)
-        if detection.arm == "planar2r":
-            world = self.arm.camera_to_world(seen, q)
-            world_target = (float(world[0]), float(world[1]))
-            request = IKRequest(
-                robot=robot,
-                targets=[list(world_target)],
-                joint_positions=detection.joint_position,
-                trace_id=detection.trace_id,
-            )
-        else:
-            try:
-                world_target, pose = self._spatial_goal(detection.arm, q, seen, detection.depth)
-            except ValueError as exc:
-                return Step(Outcome.INVALID, reason=str(exc))
-            request = IKRequest(
-                robot=robot, poses=[pose], joint_positions=detection.joint_position, trace_id=detection.trace_id
-            )
-        return Pending(detection, world_target, request, time.perf_counter())
+        seen = [np.asarray(o.position, dtype=float) for o in detection.objects]
+        try:
+            objects, view_center, to_request = self._world(detection, q, seen)
+        except ValueError as exc:
+            return Step(Outcome.INVALID, reason=str(exc))
+        except LookupError as exc:
+            return Step(Outcome.UNDESCRIBED, reason=str(exc))
+        # Also with nothing in view: the selector then learns that an object it had done is gone.
+        with self._lock:
+            selector = self._selector(robot)
+            world_target = selector.choose(objects, view_center, detection.stamp)
+            requested = selector.goal is not None and selector.goal.requested
+        if not detection.objects and not requested:
+            # Nothing in view: the goal stays chosen, but nothing moves until it is seen again
+            # (a chosen goal is driven toward all the same: it may lie outside the view).
+            return Step(Outcome.NO_OBJECT)
+        if world_target is None:
+            return Step(Outcome.NO_GOAL)
+        return Pending(detection, world_target, to_request(world_target), time.perf_counter())
 
-    def _spatial_goal(self, arm: str, q: np.ndarray, seen: np.ndarray, depth: float) -> tuple[tuple[float, float], Pose]:
-        """(the object's world (x, y), the tool pose that puts the camera above it)."""
-        if not depth > 0:
+    def _world(self, detection: Detection, q: np.ndarray, seen: list[np.ndarray]):
+        """(each object's world (x, y), the point the camera looks at, world target → IK request).
+
+        ValueError for a detection that does not fit its arm; LookupError while the robot is not described."""
+        robot = detection.robot
+        if detection.arm == "planar2r":
+            arm = self.planar_arm(robot)
+            if arm is None:
+                raise LookupError(f"no planar description of robot {robot!r} yet")
+            objects = [tuple(float(v) for v in arm.camera_to_world(p, q)) for p in seen]
+            view = tuple(float(v) for v in arm.camera_to_world(np.zeros(2), q))
+
+            def planar_request(target: tuple[float, float]) -> IKRequest:
+                return IKRequest(robot=robot, targets=[list(target)], joint_positions=detection.joint_position, trace_id=detection.trace_id)
+
+            return objects, view, planar_request
+        if not detection.depth > 0:
             raise ValueError("depth: a spatial arm's detection needs the depth it was back-projected to")
-        dof = tool_camera.arm_chain(arm).dof
+        dof = tool_camera.arm_chain(detection.arm).dof
         if len(q) != dof:
-            raise ValueError(f"joint_position: the {arm} arm has {dof} joints, got {len(q)}")
-        eye, rotation = tool_camera.camera_pose(arm, q)
-        world = tool_camera.table_point(eye, rotation, seen, depth)
+            raise ValueError(f"joint_position: the {detection.arm} arm has {dof} joints, got {len(q)}")
+        eye, rotation = tool_camera.camera_pose(detection.arm, q)
+        objects = [tuple(float(v) for v in tool_camera.table_point(eye, rotation, p, detection.depth)[:2]) for p in seen]
+        view = tuple(float(v) for v in tool_camera.table_point(eye, rotation, np.zeros(2), detection.depth)[:2])
+        table_z = float(tool_camera.table_point(eye, rotation, np.zeros(2), detection.depth)[2])
+
+        def spatial_request(target: tuple[float, float]) -> IKRequest:
+            pose = self._camera_over(detection.arm, rotation, np.array([target[0], target[1], table_z]))
+            return IKRequest(robot=robot, poses=[pose], joint_positions=detection.joint_position, trace_id=detection.trace_id)
+
+        return objects, view, spatial_request
+
+    def _camera_over(self, arm: str, rotation: np.ndarray, world: np.ndarray) -> Pose:
+        """The tool pose that puts the camera `camera_height_m` straight above `world`, turned as it is now."""
         goal_eye = np.array([world[0], world[1], world[2] + self.camera_height_m])
         tip = tool_camera.tip_pose_for_camera(arm, goal_eye, tool_camera.camera_yaw(rotation))
-        pose = Pose.model_construct(position=tip[:3, 3].tolist(), orientation=matrix_quaternion(tip[:3, :3]))
-        return (float(world[0]), float(world[1])), pose
+        return Pose.model_construct(position=tip[:3, 3].tolist(), orientation=matrix_quaternion(tip[:3, :3]))
 
     def finish(self, pending: "Pending", answer: IKResponse | None) -> Step:
         """Publish the joint target of an IK answer (None: none came in time)."""
@@ -194,10 +266,14 @@ class ControlLoop:
             return Step(Outcome.IK_UNAVAILABLE, world_target, reason="no IK answer in time")
         if not answer.ok or not answer.joint_positions:
             return Step(Outcome.IK_ERROR, world_target, reason=answer.error or "empty IK answer")
-        if pending.request.poses is not None and not answer.reachable[0]:
+        reachable = bool(answer.reachable[0]) if answer.reachable else True
+        with self._lock:
+            self._selector(robot).report_reachable(world_target, reachable)
+        if pending.request.poses is not None and not reachable:
             # A spatial answer that missed the pose is the solver's best effort, which may hold the
             # tool anywhere; the arm stays on its last target instead. (The planar arm's
-            # unreachable answer is the nearest reachable point: still worth moving to.)
+            # unreachable answer is the nearest reachable point: still worth moving to, until the
+            # selector gives the goal up.)
             return Step(Outcome.IK_ERROR, world_target, reason="the pose was not reached")
         self._record(robot, "ik", _ms(t_answer - pending.sent))
         with self._lock:

@@ -13,9 +13,14 @@ skipped (counted as `detections_superseded`): a newer image will follow within a
 
 What the gateway shows about the loop it asks over the bus, never in process:
 `loop(robot, "latency")` answers the per-stage latency (`LoopLatencyQuery` → `LoopLatency`, over
-the last `window_s` seconds if asked), `loop(robot, "state")` the last detection, target and
-outcome counters (`LoopState`). Both are answered from a worker thread of their own
-(`indirect=True`), off the threads that carry detections and IK answers.
+the last `window_s` seconds if asked), `loop(robot, "state")` the last detection, target, goal and
+outcome counters (`LoopState`), `loop(robot, "goal")` takes a chosen goal (`GoalRequest`). They
+are answered from a worker thread of their own (`indirect=True`), off the threads that carry
+detections and IK answers.
+
+Each robot's geometry comes from its `RobotDescription` (`keys.description(robot)`, answered by its
+sim_robot): a thread asks for the descriptions it lacks every `DESCRIBE_EVERY_S` and refreshes the
+known ones every `REDESCRIBE_EVERY_S` (a sim_robot may come back as another arm).
 """
 
 from __future__ import annotations
@@ -33,17 +38,21 @@ from services.common import keys
 from services.common.codec import decode, encode, to_bytes, validation_summary
 from services.common.messages import (
     Detection,
+    GoalRequest,
+    GoalStatus,
     IKRequest,
     IKResponse,
     JointTarget,
     LoopLatency,
     LoopLatencyQuery,
     LoopState,
+    RobotDescription,
+    SceneEvent,
     StageLatency,
 )
 from services.common.runtime import ServiceRuntime
-from services.kinematics.planar2r import Planar2R
 from services.orchestrator.config import OrchestratorSettings
+from services.orchestrator.goals import GoalSettings
 from services.orchestrator.latency import LatencyTracker
 from services.orchestrator.loop import ControlLoop, Outcome, Pending, Step
 
@@ -51,6 +60,8 @@ log = logging.getLogger(__name__)
 
 
 MAX_IN_FLIGHT = 4
+DESCRIBE_EVERY_S = 0.5
+REDESCRIBE_EVERY_S = 5.0
 
 
 class LoopNode:
@@ -63,13 +74,20 @@ class LoopNode:
         self.robots = list(settings.robots)
         self.trackers = {robot: LatencyTracker() for robot in self.robots}
         self._outcomes: dict[str, Counter[str]] = {robot: Counter() for robot in self.robots}
+        self._descriptions: dict[str, RobotDescription] = {}
+        self._described = threading.Event()
+        self._stopping = threading.Event()
+        self._describer: threading.Thread | None = None
         self.core = ControlLoop(
-            Planar2R(*settings.link_lengths),
+            self._descriptions.get,
             ik=self._ik,
             publish=self._publish,
             record=self._record,
             stale_after_s=settings.stale_detection_s,
             camera_height_m=settings.spatial_camera_height_m,
+            goals=GoalSettings(
+                reach_tolerance_m=settings.reach_tolerance_m, hold_s=settings.hold_s, gate_m=settings.goal_gate_m,
+            ),
         )
         self._querier: zenoh.Querier | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -99,10 +117,14 @@ class LoopNode:
             handler = zenoh.handlers.Callback(self._on_detection, indirect=False)
             self._subscribers.append(self.session.declare_subscriber(keys.detections(robot), handler))
         for robot in self.robots:
-            for verb, answer in (("latency", self._latency_answer), ("state", self._state_answer)):
+            self._subscribers.append(self.session.declare_subscriber(keys.scene_events(robot), self._on_scene_event))
+        for robot in self.robots:
+            for verb, answer in (("latency", self._latency_answer), ("state", self._state_answer), ("goal", self._goal_answer)):
                 self._queryables.append(
                     self.session.declare_queryable(keys.loop(robot, verb), self._queryable(robot, verb, answer))
                 )
+        self._describer = threading.Thread(target=self._describe_forever, name="describer", daemon=True)
+        self._describer.start()
         log.info("loop running for %s (IK timeout %.3f s, stale after %.3f s)", self.robots, self.settings.ik_timeout_s, self.settings.stale_detection_s)
         return self
 
@@ -110,6 +132,10 @@ class LoopNode:
         self.close()
 
     def close(self) -> None:
+        self._stopping.set()
+        if self._describer is not None:
+            self._describer.join(timeout=3.0)
+            self._describer = None
         for entity in (*self._queryables, *self._subscribers):
             _undeclare(entity)
         self._queryables.clear()
@@ -134,8 +160,10 @@ class LoopNode:
 
     def state(self, robot: str) -> LoopState:
         world = self.core.last_world_target(robot)
+        goals = self.core.goals(robot)
         with self._lock:
             outcomes = dict(self._outcomes[robot])
+        goal = goals.goal
         return LoopState(
             robot=robot,
             stamp=time.time(),
@@ -143,7 +171,57 @@ class LoopNode:
             last_target=self.core.last_target(robot),
             last_world_target=list(world) if world is not None else None,
             outcomes=outcomes,
+            goal=None if goal is None else GoalStatus(
+                position=list(goal.position), status=goal.status, since=goal.since,
+                requested=goal.requested, object_id=goal.object_id,
+            ),
+            done=[list(p) for p in goals.done],
+            unreachable=[list(p) for p in goals.unreachable],
+            reached=goals.reached,
+            skipped=goals.skipped,
         )
+
+    def description(self, robot: str) -> RobotDescription | None:
+        return self._descriptions.get(robot)
+
+    def _goal_answer(self, robot: str, raw: bytes) -> bytes:
+        request = GoalRequest.model_validate_json(raw or b"{}")
+        position = None if request.position is None else (request.position[0], request.position[1])
+        self.core.request_goal(robot, position, request.object_id)
+        log.info("goal of %s: %s", robot, "nearest first" if position is None else f"{request.object_id or ''} at {position}")
+        return encode(self.state(robot))
+
+    # ------------------------------------------------------------ descriptions (a thread of its own)
+
+    def _describe_forever(self) -> None:
+        last_refresh = 0.0
+        while not self._stopping.is_set():
+            missing = [r for r in self.robots if r not in self._descriptions]
+            refresh = time.monotonic() - last_refresh >= REDESCRIBE_EVERY_S
+            for robot in self.robots if refresh else missing:
+                description = self._ask_description(robot)
+                if description is not None:
+                    if self._descriptions.get(robot) != description:
+                        log.info("robot %s: %s %s", robot, description.arm, description.link_lengths or "")
+                    self._descriptions[robot] = description
+            if refresh:
+                last_refresh = time.monotonic()
+            if all(r in self._descriptions for r in self.robots):
+                self._described.set()
+            self._stopping.wait(DESCRIBE_EVERY_S)
+
+    def _ask_description(self, robot: str) -> RobotDescription | None:
+        try:
+            for reply in self.session.get(keys.description(robot), timeout=1.0):
+                if reply.ok is not None:
+                    return decode(RobotDescription, reply.ok.payload, "description", self.runtime.drops)
+        except Exception as exc:  # noqa: BLE001 - a closing session, an absent robot
+            log.debug("description of %s: %s", robot, exc)
+        return None
+
+    def wait_described(self, timeout: float) -> bool:
+        """Every robot's description is known (for tests and tools)."""
+        return self._described.wait(timeout)
 
     def _latency_answer(self, robot: str, raw: bytes) -> bytes:
         query = LoopLatencyQuery.model_validate_json(raw) if raw.strip() else LoopLatencyQuery()
@@ -189,6 +267,13 @@ class LoopNode:
         except Exception:  # noqa: BLE001 - a callback never raises
             log.exception("detection callback failed")
             self.runtime.count("loop_errors")
+
+    def _on_scene_event(self, sample: zenoh.Sample) -> None:
+        event = decode(SceneEvent, sample.payload, "scene_events", self.runtime.drops)
+        if event is None or event.robot not in self._publishers:
+            return
+        if event.event == "removed":
+            self.core.object_removed(event.robot, (event.position[0], event.position[1]))
 
     def _send(self, pending: Pending) -> None:
         querier = self._querier

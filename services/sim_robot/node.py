@@ -5,6 +5,8 @@
     joint_states(robot)   ← JointState at `joint_state_rate_hz`
     camera_image(robot)   ← raw rgb8 bytes + ImageHeader attachment at `camera_rate_hz`
     scene(robot, place|list|state|remove)  queryables on the scene's ground truth
+    description(robot)    → its `RobotDescription` (arm, geometry, joint limits, camera)
+    scene_events(robot)   ← `SceneEvent` when an object is placed or removed
 
 The simulation runs in the calling thread, paced to the wall clock when `realtime` (sim time then
 tracks wall time, which the watchdog and the publication rates are counted in). Zenoh callbacks
@@ -23,9 +25,10 @@ from pydantic import ValidationError
 
 from services.common import keys
 from services.common.codec import decode, encode, to_bytes, error_field, validation_summary
-from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest
+from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest, SceneEvent
 from services.common.runtime import ServiceRuntime
 from services.sim_robot.config import SimRobotSettings
+from services.sim_robot.description import describe
 from services.sim_robot.spatial_world import world_for
 from services.sim_robot.world import SceneError, TableWorld
 
@@ -88,15 +91,31 @@ class SimRobotNode:
             with self.lock:
                 placed = self.world.place_object(request.position, request.object_id)
             self.runtime.count("objects_placed")
+            self._scene_event("placed", placed.object_id, placed.position)
             return encode(placed)
         if verb == "remove":
             request = _parse(RemoveObjectRequest, payload)
             with self.lock:
                 removed = self.world.remove_object(request.object_id)
             self.runtime.count("objects_removed")
+            self._scene_event("removed", removed.object_id, removed.position)
             return encode(removed)
         with self.lock:  # list, state
             return encode(self.world.scene_state())
+
+    def _scene_event(self, event: str, object_id: str, position) -> None:
+        message = SceneEvent(stamp=time.time(), robot=self.robot, event=event, object_id=object_id, position=list(position))
+        try:
+            self.session.put(keys.scene_events(self.robot), encode(message))
+        except Exception as exc:  # noqa: BLE001 - the scene changed all the same
+            log.warning("scene event not published: %s", exc)
+
+    @staticmethod
+    def _reply(query: zenoh.Query, payload: bytes) -> None:
+        try:
+            query.reply(query.key_expr, payload)
+        except Exception as exc:  # noqa: BLE001 - the query may have timed out meanwhile
+            log.warning("reply failed: %s", exc)
 
     @staticmethod
     def _reply_error(query: zenoh.Query, message: str, field: str, status: int) -> None:
@@ -117,6 +136,8 @@ class SimRobotNode:
             self.session.declare_queryable(keys.scene(self.robot, verb), lambda q, verb=verb: self.on_scene(verb, q))
             for verb in SCENE_VERBS
         ]
+        description = encode(describe(s, self.world))
+        queryables.append(self.session.declare_queryable(keys.description(self.robot), lambda q: self._reply(q, description)))
         log.info(
             "sim_robot %s (%s) running: joint states %g Hz, camera %g Hz %dx%d",
             self.robot, s.arm, s.joint_state_rate_hz, s.camera_rate_hz, s.image_width, s.image_height,

@@ -257,6 +257,11 @@ class TableWorld:
     def joint_positions(self) -> np.ndarray:
         return np.array([s[0] for s in self.client.getJointStates(self.body, self.joint_indices)])
 
+    @property
+    def joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) of the controlled joints (rad)."""
+        return self._lower.copy(), self._upper.copy()
+
     def joint_velocities(self) -> np.ndarray:
         return np.array([s[1] for s in self.client.getJointStates(self.body, self.joint_indices)])
 

@@ -255,6 +255,24 @@ def test_robot_state_objects_and_latency(api):
     assert body["loop_available"] is True and body["outcomes"].get("no_object", 0) >= 0
 
 
+def test_a_chosen_goal_is_taken_by_the_loop_and_shown_in_the_state(api):
+    placed = api.post("/robots/arm0/objects", json={"position": [0.45, 0.35]}).json()
+    try:
+        chosen = api.post("/robots/arm0/goal", json={"object_id": placed["object_id"]})
+        assert chosen.status_code == 200, chosen.text
+        goal = chosen.json()["goal"]
+        assert goal["requested"] and goal["object_id"] == placed["object_id"]
+        assert goal["position"] == pytest.approx(placed["position"])
+        missing = api.post("/robots/arm0/goal", json={"object_id": "no-such-object"})
+        assert missing.status_code == 404 and missing.json()["field"] == "object_id"
+        bad = api.post("/robots/arm0/goal", json={"object_id": "a b"})
+        assert bad.status_code == 422 and bad.json()["field"] == "object_id"
+        cleared = api.delete("/robots/arm0/goal")
+        assert cleared.status_code == 200 and not (cleared.json()["goal"] or {}).get("requested")
+    finally:
+        api.delete(f"/robots/arm0/objects/{placed['object_id']}")
+
+
 def test_metrics_are_prometheus_text(api):
     api.post("/infer", json={"target": [0.5, 0.3]})
     answer = api.get("/metrics")

@@ -7,12 +7,23 @@ import math
 import numpy as np
 import pytest
 
-from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget
+from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget, RobotDescription
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.latency import LatencyTracker, percentile
 from services.orchestrator.loop import ControlLoop, Outcome
 
 NOW = 1000.0
+
+
+def description(link_lengths=(0.5, 0.4), robot="arm0") -> RobotDescription:
+    return RobotDescription(
+        robot=robot, arm="planar2r", link_lengths=list(link_lengths), joint_names=["joint1", "joint2"],
+        joint_limits=[[-math.pi, math.pi], [-math.pi, math.pi]],
+    )
+
+
+def describe_default(robot: str) -> RobotDescription:
+    return description(robot=robot)
 
 
 def detection(stamp: float = NOW - 0.010, objects: list[list[float]] | None = None, q=(0.3, 0.8), trace="t1") -> Detection:
@@ -54,7 +65,7 @@ def rig():
     published: list[JointTarget] = []
     tracker = LatencyTracker()
     clock = {"t": NOW}
-    loop = ControlLoop(arm, ik, published.append, lambda robot, stage, ms: tracker.record(stage, ms), stale_after_s=0.5, clock=lambda: clock["t"])
+    loop = ControlLoop(describe_default, ik, published.append, lambda robot, stage, ms: tracker.record(stage, ms), stale_after_s=0.5, clock=lambda: clock["t"])
     return arm, ik, published, tracker, loop, clock
 
 
@@ -113,10 +124,32 @@ def test_a_detection_older_than_the_last_acted_on_is_skipped(rig):
 def test_no_ik_answer_publishes_nothing(rig):
     arm, _, published, _, _, _ = rig
     for answer, outcome in (("none", Outcome.IK_UNAVAILABLE), ("error", Outcome.IK_ERROR)):
-        loop = ControlLoop(arm, FakeIK(arm, answer), published.append, lambda *_: None, clock=lambda: NOW)
+        loop = ControlLoop(describe_default, FakeIK(arm, answer), published.append, lambda *_: None, clock=lambda: NOW)
         step = loop.handle(detection(), received=NOW)
         assert step.outcome is outcome and not published
     assert "no model deployed" in step.reason
+
+
+def test_each_robot_is_converted_with_its_own_geometry_and_waits_for_its_description():
+    arms = {"arm0": Planar2R(0.5, 0.4), "arm1": Planar2R(0.3, 0.25)}
+    known = {"arm0": description((0.5, 0.4))}
+    requests: list[IKRequest] = []
+
+    def ik(request: IKRequest) -> IKResponse:
+        requests.append(request)
+        q = arms[request.robot].ik_analytic(np.asarray(request.targets[0]))
+        return IKResponse(model_id="m", joint_positions=[q.tolist()], reachable=[True])
+
+    loop = ControlLoop(known.get, ik, lambda target: None, lambda *_: None, clock=lambda: NOW)
+    other = detection().model_copy(update={"robot": "arm1"})
+    assert loop.handle(other, received=NOW).outcome is Outcome.UNDESCRIBED and not requests
+    known["arm1"] = description((0.3, 0.25), "arm1")
+    for det in (detection(), other):
+        step = loop.handle(det, received=NOW)
+        assert step.outcome is Outcome.PUBLISHED
+        expected = arms[det.robot].camera_to_world(np.array([0.05, -0.02]), np.array([0.3, 0.8]))
+        assert np.allclose(step.world_target, expected)
+    assert not np.allclose(requests[0].targets[0], requests[1].targets[0])
 
 
 def test_a_detection_with_the_wrong_joint_count_is_invalid(rig):

@@ -11,7 +11,7 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget, LoopLatency, LoopState
+from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget, LoopLatency, LoopState, RobotDescription
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.config import OrchestratorSettings
@@ -21,6 +21,10 @@ from tests.conftest import wait_until
 pytestmark = pytest.mark.transport
 
 ARM = Planar2R()
+DESCRIPTION = RobotDescription(
+    robot="arm0", arm="planar2r", link_lengths=[0.5, 0.4], joint_names=["joint1", "joint2"],
+    joint_limits=[[-np.pi, np.pi], [-np.pi, np.pi]],
+)
 
 
 def make_detection(trace: str, objects=([0.04, 0.01],), stamp: float | None = None) -> Detection:
@@ -41,27 +45,33 @@ def rig(session, router_endpoint):
         query.reply(query.key_expr, encode(IKResponse(model_id="fake", joint_positions=[q.tolist()], reachable=[True])))
 
     ik = session.declare_queryable(keys.PINN_IK, answer)
+    described = session.declare_queryable(keys.description("arm0"), lambda q: q.reply(q.key_expr, encode(DESCRIPTION)))
     targets: list[JointTarget] = []
     sub = session.declare_subscriber(keys.joint_targets("arm0"), lambda s: targets.append(JointTarget.model_validate_json(s.payload.to_bytes())))
     settings = OrchestratorSettings(zenoh_connect=[router_endpoint], ik_timeout_s=1.0, stale_detection_s=0.5)
     try:
         with open_session(settings) as node_session, ServiceRuntime(node_session, "orchestrator") as runtime, LoopNode(node_session, runtime, settings) as loop:
+            assert loop.wait_described(5.0), "the loop read arm0's description"
             yield loop, runtime, targets
     finally:
         sub.undeclare()
         ik.undeclare()
+        described.undeclare()
 
 
 def test_no_ik_answer_in_time_publishes_nothing_and_is_counted(session, router_endpoint):
     targets: list[bytes] = []
     sub = session.declare_subscriber(keys.joint_targets("arm0"), lambda s: targets.append(s.payload.to_bytes()))
+    described = session.declare_queryable(keys.description("arm0"), lambda q: q.reply(q.key_expr, encode(DESCRIPTION)))
     settings = OrchestratorSettings(zenoh_connect=[router_endpoint], ik_timeout_s=0.2)
-    with open_session(settings) as node_session, ServiceRuntime(node_session, "orchestrator") as runtime, LoopNode(node_session, runtime, settings):
+    with open_session(settings) as node_session, ServiceRuntime(node_session, "orchestrator") as runtime, LoopNode(node_session, runtime, settings) as loop:
+        assert loop.wait_described(5.0)
         wait_until(
             lambda: session.put(keys.detections("arm0"), encode(make_detection("lonely"))) or runtime.stats().counters.get("loop_ik_unavailable"),
             timeout=5, what="an IK timeout",
         )
     sub.undeclare()
+    described.undeclare()
     assert not targets
 
 

@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_val
 from services.common.messages import (
     MAX_BATCH,
     Detection,
+    GoalStatus,
     JointTarget,
     FiniteFloat,
     Joints,
@@ -249,7 +250,14 @@ class RobotStatePublic(BaseModel):
     last_target: JointTarget | None = Field(None, description="The loop's last joint target for this robot")
     last_world_target: list[float] | None = Field(None, description="The world (x, y) the loop last acted on (m)")
     outcomes: dict[str, int] = Field(default={}, description="How many detections ended in each outcome of the loop")
+    goal: GoalStatus | None = Field(None, description="The object the loop goes for (world, m), and whether it holds it yet")
+    done: list[list[float]] = Field(default=[], description="Where the loop reached and held an object")
+    unreachable: list[list[float]] = Field(default=[], description="Objects the IK called unreachable, skipped")
     loop_available: bool = Field(True, description="False when the loop did not answer: the loop fields are then empty")
+
+
+class GoalChooseRequest(_Strict):
+    object_id: Id = Field(description="An object on the robot's table (GET /robots/{robot_id}/state)")
 
 
 class StageLatency(BaseModel):

@@ -10,9 +10,10 @@ from fastapi import APIRouter, Query, Response
 
 from services.common.messages import PlaceObjectRequest
 from services.gateway.api.deps import Authorized, BusDep, KnownRobot, ObjectIdPath
-from services.gateway.api.errors import responses
+from services.gateway.api.errors import ApiError, responses
 from services.gateway.bus_client import RemoteError, ServiceUnavailable
 from services.gateway.api.schemas import (
+    GoalChooseRequest,
     ObjectPlaceRequest,
     RobotLatencyPublic,
     RobotStatePublic,
@@ -29,9 +30,9 @@ router = APIRouter(prefix="/robots", tags=["robots"])
 def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
     """The scene comes from sim_robot (its errors are the route's); the loop's part from the
     orchestrator, and is left empty (`loop_available: false`) while the loop does not answer."""
-    scene = bus.scene_state(robot_id)
+    scene = bus.scene_state(robot_id, cached=True)
     try:
-        loop = bus.loop_state(robot_id)
+        loop = bus.loop_state(robot_id, cached=True)
     except (ServiceUnavailable, RemoteError) as exc:
         log.debug("loop state of %s: %s", robot_id, exc)
         loop = None
@@ -45,6 +46,9 @@ def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
         last_target=loop.last_target if loop else None,
         last_world_target=loop.last_world_target if loop else None,
         outcomes=loop.outcomes if loop else {},
+        goal=loop.goal if loop else None,
+        done=loop.done if loop else [],
+        unreachable=loop.unreachable if loop else [],
         loop_available=loop is not None,
     )
 
@@ -100,3 +104,31 @@ def read_robot_latency(
         for stage, s in latency.stages.items()
     }
     return RobotLatencyPublic(robot_id=robot_id, window_s=latency.window_s, stages=stages)
+
+
+@router.post(
+    "/{robot_id}/goal",
+    response_model=RobotStatePublic,
+    dependencies=[Authorized],
+    responses=responses(401, 404, 422, 502, 503),
+    summary="Go for this object next (instead of the nearest first); answers the robot's state with the new goal",
+)
+def create_robot_goal(robot_id: KnownRobot, body: GoalChooseRequest, bus: BusDep) -> RobotStatePublic:
+    scene = bus.scene_state(robot_id)
+    placed = next((o for o in scene.objects if o.object_id == body.object_id), None)
+    if placed is None:
+        raise ApiError(404, f"no object {body.object_id!r} on {robot_id}'s table", field="object_id")
+    bus.loop_goal(robot_id, list(placed.position), placed.object_id)
+    return read_robot_state(robot_id, bus)
+
+
+@router.delete(
+    "/{robot_id}/goal",
+    response_model=RobotStatePublic,
+    dependencies=[Authorized],
+    responses=responses(401, 404, 422, 502, 503),
+    summary="Drop the chosen goal: back to the nearest object first",
+)
+def delete_robot_goal(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
+    bus.loop_goal(robot_id, None, None)
+    return read_robot_state(robot_id, bus)
