@@ -1,0 +1,66 @@
+"""Settings of the ROS 2 bridge (env prefix `PINNBOT_ROS2_BRIDGE_`; lists as JSON or comma-separated).
+
+The bridge joins the same Zenoh network as a ROS 2 system running `rmw_zenoh_cpp` (both connect
+to one router; `PINNBOT_ZENOH_CONNECT`) and speaks ROS 2's wire format for the `distro` in
+`domain_id` (`ROS_DOMAIN_ID` is read too).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import AliasChoices, Field, field_validator
+from pydantic_settings import NoDecode, SettingsConfigDict
+
+from services.common.messages import ArmName, Identifier
+from services.common.settings import ServiceSettings
+from services.ros2_bridge.wire import Distro
+
+RosName = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")]
+"""A ROS topic or node name (letters, digits, underscores between slashes)."""
+
+
+class Ros2BridgeSettings(ServiceSettings):
+    model_config = SettingsConfigDict(env_prefix="PINNBOT_ROS2_BRIDGE_", extra="ignore", populate_by_name=True)
+
+    distro: Distro = "jazzy"
+    """Whose type hashes go into the keys: `jazzy`, `kilted`, or `humble` (no hashes)."""
+    domain_id: int = Field(0, ge=0, le=232, validation_alias=AliasChoices("domain_id", "PINNBOT_ROS2_BRIDGE_DOMAIN_ID", "ROS_DOMAIN_ID"))
+    node_name: Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)] = "pinnbot_bridge"
+    namespace: Annotated[str, Field(pattern=r"^/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$")] = "/"
+    robots: Annotated[list[Identifier], NoDecode] = ["arm0"]
+    """pinnbot's robots shown to ROS: joint states, camera, detections, joint targets, IK goals."""
+    arm: ArmName = Field("planar2r", validation_alias=AliasChoices("arm", "PINNBOT_ROS2_BRIDGE_ARM", "PINNBOT_ARM"))
+    """The arm the IK goals are for (`PINNBOT_ARM`, as pinn and sim_robot read it)."""
+    ik_timeout_s: float = Field(1.0, gt=0, le=30)
+
+    ros_robot: Identifier | None = None
+    """A robot that only ROS drives, in place of sim_robot (off when unset): its joint states come
+    from `ros_joint_states_topic`, its camera from `/<ros_robot>/camera/{image_raw,camera_info}`,
+    and pinnbot's joint targets for it go to `/<ros_controller>/commands`."""
+    ros_joint_states_topic: RosName = "/joint_states"
+    ros_controller: RosName = "forward_position_controller"
+    """A ros2_control forward position controller (std_msgs/Float64MultiArray commands)."""
+    ros_joint_names: Annotated[list[str], NoDecode] = []
+    """The controller's joints in its order; joint states are reordered to it (empty: as received)."""
+    ros_camera_depth_m: float = Field(0.3, gt=0.01, le=10)
+    """The ROS camera's distance to the table plane (CameraInfo does not carry it)."""
+
+    @field_validator("robots", "ros_joint_names", mode="before")
+    @classmethod
+    def _split_names(cls, value: object) -> object:
+        if isinstance(value, str):
+            text = value.strip()
+            if text.startswith("["):
+                import json
+
+                return json.loads(text)
+            return [part.strip() for part in text.split(",") if part.strip()]
+        return value
+
+    @field_validator("robots")
+    @classmethod
+    def _unique(cls, value: list[str]) -> list[str]:
+        if len(set(value)) != len(value):
+            raise ValueError("robot ids must be unique")
+        return value

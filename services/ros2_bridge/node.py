@@ -1,0 +1,339 @@
+"""The bridge node: pinnbot's keys on one side, rmw_zenoh's on the other, on one Zenoh session.
+
+    pinnbot → ROS   joint_states(r)  → /r/joint_states        sensor_msgs/JointState
+                    camera_image(r)  → /r/camera/image_raw    sensor_msgs/Image (rgb8)
+                    detections(r)    → /r/detections          geometry_msgs/PointStamped (per object)
+                    joint_targets(r) → /r/joint_trajectory    trajectory_msgs/JointTrajectory (1 point)
+    ROS → pinnbot   /r/ik_goal PoseStamped → pinnbot/pinn/ik → /r/ik_solution JointState
+    ROS robot       ros_joint_states_topic → joint_states(R); /R/camera/image_raw + camera_info →
+                    camera_image(R); joint_targets(R) → /<controller>/commands Float64MultiArray
+
+Every ROS endpoint has its rmw_zenoh liveliness token (and the node its own), so `ros2 node list`
+and `ros2 topic list` show them. A sample that does not decode (bad CDR, bad JSON, wrong sizes) is
+dropped and counted under its key's kind in the service stats; callbacks never raise.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from services.common import keys
+from services.common.codec import decode, encode, to_bytes
+from services.common.messages import Detection, ImageHeader, IKResponse, JointState, JointTarget
+from services.common.runtime import ServiceRuntime
+from services.ros2_bridge import convert, ros_keys
+from services.ros2_bridge.config import Ros2BridgeSettings
+from services.ros2_bridge.core import RosRobot, ik_request
+from services.ros2_bridge.wire import (
+    CAMERA_INFO,
+    FLOAT64_MULTI_ARRAY,
+    IMAGE,
+    JOINT_STATE,
+    JOINT_TRAJECTORY,
+    POINT_STAMPED,
+    POSE_STAMPED,
+    Attachment,
+    Codec,
+    WireError,
+    gid_for,
+)
+
+log = logging.getLogger(__name__)
+
+SERVICE = "ros2_bridge"
+IK_QUEUE = 8
+
+
+class RosPublisher:
+    """One ROS publisher: its data key, its MP token, sequence numbers and GID for the attachment."""
+
+    def __init__(self, session: zenoh.Session, codec: Codec, key: str, token: str, express: bool = False) -> None:
+        self.codec = codec
+        self.key = key
+        self.gid = gid_for(token)
+        self._seq = 0
+        self._lock = threading.Lock()
+        self._pub = session.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_CDR, express=express)
+        self._token = session.liveliness().declare_token(token)
+
+    def put(self, message: Any) -> None:
+        payload = self.codec.serialize(message)
+        with self._lock:
+            self._seq += 1
+            seq = self._seq
+        self._pub.put(payload, attachment=Attachment(seq, time.time_ns(), self.gid).encode())
+
+    def undeclare(self) -> None:
+        for entity in (self._token, self._pub):
+            _undeclare(entity)
+
+
+class Ros2Bridge:
+    def __init__(self, settings: Ros2BridgeSettings, session: zenoh.Session, runtime: ServiceRuntime) -> None:
+        self.s = settings
+        self.session = session
+        self.runtime = runtime
+        self.codec = Codec(settings.distro)
+        self.zid = str(session.info.zid())
+        self._entity_id = 0
+        self._entities: list[Any] = []
+        self._joint_names: dict[str, list[str]] = {}
+        self._current: dict[str, list[float]] = {}
+        self.ros_robot = RosRobot(settings.ros_robot, settings.arm) if settings.ros_robot else None
+        self._ik_queue: queue.Queue = queue.Queue(maxsize=IK_QUEUE)
+        self._ik_thread: threading.Thread | None = None
+        self._querier: zenoh.Querier | None = None
+        self._stop = threading.Event()
+
+    # ------------------------------------------------------------ the ROS graph
+
+    def _next_entity(self) -> int:
+        self._entity_id += 1
+        return self._entity_id
+
+    def _token(self, kind: str, topic: str, type_name: str, qos: str) -> str:
+        s = self.s
+        return ros_keys.endpoint_token(
+            s.domain_id, self.zid, 0, self._next_entity(), kind, s.node_name, topic, type_name,
+            self.codec.type_hash(type_name), qos, namespace=s.namespace,
+        )
+
+    def _key(self, topic: str, type_name: str) -> str:
+        return ros_keys.topic_key(self.s.domain_id, topic, type_name, self.codec.type_hash(type_name))
+
+    def ros_publisher(self, topic: str, type_name: str, qos: str = ros_keys.QOS_DEFAULT, express: bool = False) -> RosPublisher:
+        topic = ros_keys.fully_qualified(self.s.namespace, topic)
+        pub = RosPublisher(self.session, self.codec, self._key(topic, type_name), self._token(ros_keys.PUBLISHER, topic, type_name, qos), express)
+        self._entities.append(pub)
+        return pub
+
+    def ros_subscriber(self, topic: str, type_name: str, kind: str, handler: Callable[[Any], None]) -> None:
+        """Subscribe to a ROS topic; `handler` gets the deserialized message. Bad CDR and any
+        error of the handler are dropped and counted under `kind`."""
+        topic = ros_keys.fully_qualified(self.s.namespace, topic)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                message = self.codec.deserialize(to_bytes(sample.payload), type_name)
+                handler(message)
+            except (WireError, ValueError) as exc:
+                self.runtime.drops.drop(kind, str(exc))
+            except Exception as exc:  # noqa: BLE001 - a callback must never raise
+                self.runtime.drops.drop(kind, f"{type(exc).__name__}: {exc}")
+
+        self._entities.append(self.session.declare_subscriber(self._key(topic, type_name), zenoh.handlers.Callback(on_sample, indirect=False)))
+        self._entities.append(self.session.liveliness().declare_token(self._token(ros_keys.SUBSCRIPTION, topic, type_name, ros_keys.QOS_DEFAULT)))
+
+    def pinnbot_subscriber(self, key: str, handler: Callable[[zenoh.Sample], None], kind: str) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                handler(sample)
+            except Exception as exc:  # noqa: BLE001 - a callback must never raise
+                self.runtime.drops.drop(kind, f"{type(exc).__name__}: {exc}")
+
+        self._entities.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False)))
+
+    # ------------------------------------------------------------ lifecycle
+
+    def start(self) -> "Ros2Bridge":
+        s = self.s
+        self._entities.append(self.session.liveliness().declare_token(ros_keys.node_token(s.domain_id, self.zid, 0, s.node_name, s.namespace)))
+        self._querier = self.session.declare_querier(keys.PINN_IK, timeout=s.ik_timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
+        for robot in s.robots:
+            self._bridge_out(robot, ros_driven=robot == s.ros_robot)
+        if s.ros_robot:
+            self._bridge_ros_robot(s.ros_robot)
+        self._ik_thread = threading.Thread(target=self._ik_worker, name="ik-goals", daemon=True)
+        self._ik_thread.start()
+        log.info("ros2_bridge %s (domain %d, %s) for %s%s", s.node_name, s.domain_id, s.distro, s.robots, f", ROS robot {s.ros_robot}" if s.ros_robot else "")
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._ik_thread is not None:
+            self._ik_thread.join(timeout=self.s.ik_timeout_s + 1.0)
+        for entity in reversed(self._entities):
+            _undeclare(entity)
+        self._entities.clear()
+        _undeclare(self._querier)
+        self._querier = None
+
+    def __enter__(self) -> "Ros2Bridge":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ pinnbot → ROS
+
+    def _bridge_out(self, robot: str, ros_driven: bool) -> None:
+        if not ros_driven:  # a ROS-driven robot's joint states and camera are ROS's already
+            js_pub = self.ros_publisher(ros_keys.joint_states(robot), JOINT_STATE, express=True)
+            self.pinnbot_subscriber(keys.joint_states(robot), lambda sample: self._on_joint_state(robot, js_pub, sample), "joint_states")
+            image_pub = self.ros_publisher(ros_keys.camera_image(robot), IMAGE, ros_keys.QOS_SENSOR_DATA, express=True)
+            self.pinnbot_subscriber(keys.camera_image(robot), lambda sample: self._on_image(robot, image_pub, sample), "camera_image")
+        det_pub = self.ros_publisher(ros_keys.detections(robot), POINT_STAMPED)
+        self.pinnbot_subscriber(keys.detections(robot), lambda sample: self._on_detection(det_pub, sample), "detections")
+        traj_pub = self.ros_publisher(ros_keys.joint_trajectory(robot), JOINT_TRAJECTORY)
+        self.pinnbot_subscriber(keys.joint_targets(robot), lambda sample: self._on_target(robot, traj_pub, sample), "joint_targets")
+        solution_pub = self.ros_publisher(ros_keys.ik_solution(robot), JOINT_STATE)
+        self.ros_subscriber(ros_keys.ik_goal(robot), POSE_STAMPED, "ik_goal", lambda goal: self._on_ik_goal(robot, solution_pub, goal))
+
+    def _on_joint_state(self, robot: str, pub: RosPublisher, sample: zenoh.Sample) -> None:
+        state = decode(JointState, sample.payload, "joint_states", self.runtime.drops)
+        if state is None:
+            return
+        if state.robot != robot:
+            self.runtime.count("joint_states_other_robot")
+            return
+        self._joint_names[robot] = list(state.name)
+        self._current[robot] = list(state.position)
+        pub.put(convert.joint_state(self.codec, state))
+        self.runtime.count("joint_states")
+
+    def _on_image(self, robot: str, pub: RosPublisher, sample: zenoh.Sample) -> None:
+        if sample.attachment is None:
+            self.runtime.drops.drop("camera_image", "no ImageHeader attachment")
+            return
+        header = decode(ImageHeader, sample.attachment, "camera_image", self.runtime.drops)
+        if header is None:
+            return
+        i = header.intrinsics
+        try:
+            message = convert.image(self.codec, to_bytes(sample.payload), i.width, i.height_px, header.stamp, f"{robot}_camera")
+        except WireError as exc:
+            self.runtime.drops.drop("camera_image", str(exc))
+            return
+        pub.put(message)
+        self.runtime.count("images")
+
+    def _on_detection(self, pub: RosPublisher, sample: zenoh.Sample) -> None:
+        detection = decode(Detection, sample.payload, "detections", self.runtime.drops)
+        if detection is None:
+            return
+        for point in convert.detection_points(self.codec, detection):
+            pub.put(point)
+        self.runtime.count("detections")
+
+    def _on_target(self, robot: str, pub: RosPublisher, sample: zenoh.Sample) -> None:
+        target = decode(JointTarget, sample.payload, "joint_targets", self.runtime.drops)
+        if target is None:
+            return
+        pub.put(convert.joint_trajectory(self.codec, target, self._names(robot)))
+        self.runtime.count("joint_trajectories")
+
+    def _names(self, robot: str) -> list[str]:
+        if self.ros_robot is not None and robot == self.ros_robot.robot:
+            latest = self.ros_robot.latest
+            return list(latest.name) if latest else []
+        return self._joint_names.get(robot, [])
+
+    # ------------------------------------------------------------ IK goals (a worker thread)
+
+    def _on_ik_goal(self, robot: str, pub: RosPublisher, goal: Any) -> None:
+        pose = convert.from_pose_stamped(goal)
+        try:
+            self._ik_queue.put_nowait((robot, pub, pose, convert.seconds(goal.header.stamp)))
+        except queue.Full:
+            self.runtime.count("ik_goals_busy")
+
+    def _ik_worker(self) -> None:
+        while not self._stop.is_set():
+            try:
+                robot, pub, pose, stamp = self._ik_queue.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:
+                self._solve(robot, pub, pose, stamp)
+            except Exception as exc:  # noqa: BLE001 - one bad goal must not end the worker
+                self.runtime.drops.drop("ik_goal", f"{type(exc).__name__}: {exc}")
+
+    def _solve(self, robot: str, pub: RosPublisher, pose: Any, stamp: float) -> None:
+        current = self._current_joints(robot)
+        request = ik_request(robot, self.s.arm, pose, current, trace_id=f"ros-ik-{robot}")
+        t0 = time.perf_counter()
+        response = None
+        for reply in self._querier.get(payload=encode(request)):
+            if reply.ok is not None:
+                response = IKResponse.model_validate_json(to_bytes(reply.ok.payload))
+            break
+        if response is None or not response.ok or not response.joint_positions:
+            self.runtime.count("ik_failed")
+            log.warning("IK goal for %s not solved: %s", robot, response.error if response else "no answer")
+            return
+        self.runtime.record_latency("ik_goal", (time.perf_counter() - t0) * 1e3)
+        pub.put(convert.ik_solution(self.codec, stamp, robot, self._names(robot), response.joint_positions[0]))
+        self.runtime.count("ik_solutions")
+
+    def _current_joints(self, robot: str) -> list[float] | None:
+        if self.ros_robot is not None and robot == self.ros_robot.robot:
+            latest = self.ros_robot.latest
+            return list(latest.position) if latest else None
+        return self._current.get(robot)
+
+    # ------------------------------------------------------------ a robot only ROS drives
+
+    def _bridge_ros_robot(self, robot: str) -> None:
+        s = self.s
+        js_pub = self.session.declare_publisher(keys.joint_states(robot))
+        image_pub = self.session.declare_publisher(keys.camera_image(robot), express=True)
+        self._entities += [js_pub, image_pub]
+        commands = self.ros_publisher(ros_keys.controller_commands(s.ros_controller), FLOAT64_MULTI_ARRAY, express=True)
+
+        def on_state(message: Any) -> None:
+            state = convert.from_joint_state(message, robot, s.ros_joint_names)
+            self.ros_robot.add_state(state)
+            js_pub.put(encode(state))
+            self.runtime.count("ros_joint_states")
+
+        def on_camera_info(message: Any) -> None:
+            self.ros_robot.intrinsics = convert.intrinsics_from_camera_info(message, s.ros_camera_depth_m)
+
+        def on_image(message: Any) -> None:
+            image = convert.from_image(message)
+            header = self.ros_robot.image_header(image.stamp)
+            if header is None:
+                self.runtime.count("ros_images_before_state_or_info")
+                return
+            if (image.width, image.height) != (header.intrinsics.width, header.intrinsics.height_px):
+                raise WireError(f"image {image.width}x{image.height} does not match its CameraInfo")
+            image_pub.put(image.rgb, attachment=encode(header))
+            self.runtime.count("ros_images")
+
+        def on_target(sample: zenoh.Sample) -> None:
+            target = decode(JointTarget, sample.payload, "joint_targets", self.runtime.drops)
+            if target is None:
+                return
+            latest = self.ros_robot.latest
+            if latest is not None and len(latest.position) != len(target.position):
+                self.runtime.drops.drop("joint_targets", f"position: the ROS robot has {len(latest.position)} joints, got {len(target.position)}")
+                return
+            commands.put(convert.float64_array(self.codec, target.position))
+            self.runtime.count("ros_commands")
+
+        self.ros_subscriber(s.ros_joint_states_topic, JOINT_STATE, "ros_joint_states", on_state)
+        self.ros_subscriber(ros_keys.camera_info(robot), CAMERA_INFO, "ros_camera_info", on_camera_info)
+        self.ros_subscriber(ros_keys.camera_image(robot), IMAGE, "ros_camera_image", on_image)
+        self.pinnbot_subscriber(keys.joint_targets(robot), on_target, "joint_targets")
+
+
+def _undeclare(entity: Any) -> None:
+    if entity is None:
+        return
+    try:
+        entity.undeclare()
+    except Exception:  # noqa: BLE001 - the session may be closing
+        pass
+
+
+def run(settings: Ros2BridgeSettings, session: zenoh.Session, stop: threading.Event) -> None:
+    """The bridge until `stop` is set."""
+    with ServiceRuntime(session, SERVICE, settings.instance) as runtime, Ros2Bridge(settings, session, runtime):
+        stop.wait()
