@@ -145,6 +145,6 @@ def test_ik_goal_answered_on_ik_solution(bridge, session) -> None:
     goal = CODEC.serialize(convert.pose_stamped(CODEC, Pose(position=[0.5, 0.3, 0.0]), 3.0, "world"))
     payload, _ = keep_putting(session, key("/arm0/ik_goal", "geometry_msgs/msg/PoseStamped"), goal, solutions)
     solution = CODEC.deserialize(payload, "sensor_msgs/msg/JointState")
-    assert np.allclose(arm.fk(solution.position), [0.5, 0.3], atol=1e-9)
+    assert np.allclose(arm.fk(np.asarray(solution.position)), [0.5, 0.3], atol=1e-9)
     assert solution.header.stamp.sec == 3
     queryable.undeclare()

@@ -1,0 +1,102 @@
+"""A ROS 2 peer built only on zenoh-ros2-sdk (the independent rmw_zenoh implementation), run as
+its own process by the end-to-end tests. It reads message definitions from `--msgs` (a folder of
+`<package>/msg/<Name>.msg` files the test writes), never from Git, and computes type hashes
+itself from them.
+
+    python tests/ros2_bridge/sdk_peer.py echo --router 127.0.0.1:PORT --msgs DIR --topic /arm0/joint_states --type sensor_msgs/msg/JointState --count 3
+    python tests/ros2_bridge/sdk_peer.py goal --router 127.0.0.1:PORT --msgs DIR --robot arm0 --x 0.5 --y 0.3
+
+Each message received is printed as one JSON line; exit 0 when all came, 1 on timeout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import time
+
+
+def _fields(msg) -> dict:
+    out = {"sec": msg.header.stamp.sec, "nanosec": msg.header.stamp.nanosec}
+    for name in ("name", "position", "velocity", "effort"):
+        if hasattr(msg, name):
+            value = getattr(msg, name)
+            out[name] = [float(v) for v in value] if name != "name" else list(value)
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("mode", choices=("echo", "goal"))
+    parser.add_argument("--router", required=True)
+    parser.add_argument("--msgs", required=True)
+    parser.add_argument("--topic", default="/arm0/joint_states")
+    parser.add_argument("--type", default="sensor_msgs/msg/JointState")
+    parser.add_argument("--count", type=int, default=3)
+    parser.add_argument("--robot", default="arm0")
+    parser.add_argument("--x", type=float, default=0.5)
+    parser.add_argument("--y", type=float, default=0.3)
+    parser.add_argument("--timeout", type=float, default=20.0)
+    args = parser.parse_args()
+
+    from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber
+    from zenoh_ros2_sdk.message_registry import get_registry
+
+    get_registry(args.msgs)  # the definitions handed over explicitly: the first call sets the folder
+    ip, port = args.router.rsplit(":", 1)
+    got: queue.Queue = queue.Queue()
+    deadline = time.monotonic() + args.timeout
+
+    if args.mode == "echo":
+        sub = ROS2Subscriber(args.topic, args.type, got.put, router_ip=ip, router_port=int(port), node_name="sdk_echo")
+        print(json.dumps({"ready": True, "type_hash": sub.type_hash}), flush=True)
+        n = 0
+        while n < args.count and time.monotonic() < deadline:
+            try:
+                msg = got.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            print(json.dumps(_fields(msg)), flush=True)
+            n += 1
+        sub.close()
+        return 0 if n >= args.count else 1
+
+    sub = ROS2Subscriber(f"/{args.robot}/ik_solution", "sensor_msgs/msg/JointState", got.put, router_ip=ip, router_port=int(port), node_name="sdk_ik_client")
+    pub = ROS2Publisher(f"/{args.robot}/ik_goal", "geometry_msgs/msg/PoseStamped", router_ip=ip, router_port=int(port), node_name="sdk_ik_client")
+    T = pub.session_mgr.store.types
+    stamp = T["builtin_interfaces/msg/Time"](sec=42, nanosec=7)
+    header = T["std_msgs/msg/Header"](stamp=stamp, frame_id="world")
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=args.x, y=args.y, z=0.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+    )
+    print(json.dumps({"ready": True, "type_hash": pub.type_hash}), flush=True)
+    ok = False
+    while time.monotonic() < deadline:
+        pub.publish(header=header, pose=pose)  # again until answered: discovery takes a moment
+        try:
+            msg = got.get(timeout=0.3)
+        except queue.Empty:
+            continue
+        print(json.dumps(_fields(msg)), flush=True)
+        ok = True
+        break
+    pub.close()
+    sub.close()
+    return 0 if ok else 1
+
+
+def _run() -> int:
+    try:
+        return main()
+    finally:
+        from zenoh_ros2_sdk import ZenohSession
+
+        if ZenohSession._instance is not None:  # an open session keeps the process alive
+            ZenohSession._instance.close()
+
+
+if __name__ == "__main__":
+    sys.exit(_run())
