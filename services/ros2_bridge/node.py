@@ -187,6 +187,7 @@ class Ros2Bridge:
         self.ros_subscriber(ros_keys.ik_goal(robot), POSE_STAMPED, "ik_goal", lambda goal: self._on_ik_goal(robot, solution_pub, goal))
 
     def _on_joint_state(self, robot: str, pub: RosPublisher, sample: zenoh.Sample) -> None:
+        t0 = time.perf_counter()
         state = decode(JointState, sample.payload, "joint_states", self.runtime.drops)
         if state is None:
             return
@@ -197,6 +198,8 @@ class Ros2Bridge:
         self._current[robot] = list(state.position)
         pub.put(convert.joint_state(self.codec, state))
         self.runtime.count("joint_states")
+        # The bridge's own share of the pinnbot → ROS latency (decode, convert, serialize, put).
+        self.runtime.record_latency("joint_state_bridge", (time.perf_counter() - t0) * 1e3)
 
     def _on_image(self, robot: str, pub: RosPublisher, sample: zenoh.Sample) -> None:
         if sample.attachment is None:

@@ -24,7 +24,7 @@ from services.common.messages import IKRequest, IKResponse, JointState
 from services.kinematics.planar2r import Planar2R
 from services.ros2_bridge.wire import Codec
 from tests.conftest import wait_until
-from tests.ros2_bridge.msgdefs import write_msg_files
+from services.ros2_bridge.msgdefs import write_msg_files
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 

@@ -1,6 +1,11 @@
-"""Message definitions for zenoh-ros2-sdk, written from rosbags' Jazzy type store: one
-`<package>/msg/<Name>.msg` file per type and dependency, so that the SDK (which would fetch them
-from Git) reads them locally and computes the type hashes on its own."""
+"""The bridged types' message definitions as `.msg` files, written from rosbags' type store: one
+`<package>/msg/<Name>.msg` file per type and dependency. For ROS-side tools without a ROS
+install that want the definitions as files, e.g. zenoh-ros2-sdk, which would fetch them from Git
+(`get_registry(folder)` before its first publisher or subscriber); it then computes the type
+hashes from them on its own.
+
+    python -m services.ros2_bridge.msgdefs DIR
+"""
 
 from __future__ import annotations
 
@@ -20,8 +25,8 @@ TYPES = (
 SEPARATOR = "=" * 80 + "\n"
 
 
-def write_msg_files(root: Path, types: tuple[str, ...] = TYPES) -> Path:
-    store = get_typestore(Stores.ROS2_JAZZY)
+def write_msg_files(root: Path, types: tuple[str, ...] = TYPES, distro: Stores = Stores.ROS2_JAZZY) -> Path:
+    store = get_typestore(distro)
     for type_name in types:
         text = store.generate_msgdef(type_name, ros_version=2)[0]
         own, *deps = text.split(SEPARATOR)
@@ -38,3 +43,9 @@ def _write(root: Path, type_name: str, text: str) -> None:
     folder = root / package / "msg"
     folder.mkdir(parents=True, exist_ok=True)
     (folder / f"{name}.msg").write_text(text)
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(write_msg_files(Path(sys.argv[1] if len(sys.argv) > 1 else "msgs")))
