@@ -2,6 +2,7 @@
 
     pinnbot → ROS   joint_states(r)  → /r/joint_states        sensor_msgs/JointState
                     camera_image(r)  → /r/camera/image_raw    sensor_msgs/Image (rgb8)
+                                       /r/camera/camera_info  sensor_msgs/CameraInfo (its intrinsics)
                     detections(r)    → /r/detections          geometry_msgs/PointStamped (per object)
                     joint_targets(r) → /r/joint_trajectory    trajectory_msgs/JointTrajectory (1 point)
     ROS → pinnbot   /r/ik_goal PoseStamped → pinnbot/pinn/ik → /r/ik_solution JointState
@@ -178,7 +179,8 @@ class Ros2Bridge:
             js_pub = self.ros_publisher(ros_keys.joint_states(robot), JOINT_STATE, express=True)
             self.pinnbot_subscriber(keys.joint_states(robot), lambda sample: self._on_joint_state(robot, js_pub, sample), "joint_states")
             image_pub = self.ros_publisher(ros_keys.camera_image(robot), IMAGE, ros_keys.QOS_SENSOR_DATA, express=True)
-            self.pinnbot_subscriber(keys.camera_image(robot), lambda sample: self._on_image(robot, image_pub, sample), "camera_image")
+            info_pub = self.ros_publisher(ros_keys.camera_info(robot), CAMERA_INFO, ros_keys.QOS_SENSOR_DATA)
+            self.pinnbot_subscriber(keys.camera_image(robot), lambda sample: self._on_image(robot, image_pub, info_pub, sample), "camera_image")
         det_pub = self.ros_publisher(ros_keys.detections(robot), POINT_STAMPED)
         self.pinnbot_subscriber(keys.detections(robot), lambda sample: self._on_detection(det_pub, sample), "detections")
         traj_pub = self.ros_publisher(ros_keys.joint_trajectory(robot), JOINT_TRAJECTORY)
@@ -201,7 +203,7 @@ class Ros2Bridge:
         # The bridge's own share of the pinnbot → ROS latency (decode, convert, serialize, put).
         self.runtime.record_latency("joint_state_bridge", (time.perf_counter() - t0) * 1e3)
 
-    def _on_image(self, robot: str, pub: RosPublisher, sample: zenoh.Sample) -> None:
+    def _on_image(self, robot: str, pub: RosPublisher, info_pub: RosPublisher, sample: zenoh.Sample) -> None:
         if sample.attachment is None:
             self.runtime.drops.drop("camera_image", "no ImageHeader attachment")
             return
@@ -214,6 +216,7 @@ class Ros2Bridge:
         except WireError as exc:
             self.runtime.drops.drop("camera_image", str(exc))
             return
+        info_pub.put(convert.camera_info(self.codec, i, header.stamp, f"{robot}_camera"))
         pub.put(message)
         self.runtime.count("images")
 

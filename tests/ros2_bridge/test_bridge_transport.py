@@ -14,7 +14,7 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import CameraIntrinsics, IKRequest, IKResponse, ImageHeader, JointState, JointTarget, Pose, ServiceStats
+from services.common.messages import CameraIntrinsics, DetectedObject, Detection, IKRequest, IKResponse, ImageHeader, JointState, JointTarget, Pose, ServiceStats
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.ros2_bridge import convert, ros_keys
@@ -148,3 +148,29 @@ def test_ik_goal_answered_on_ik_solution(bridge, session) -> None:
     assert np.allclose(arm.fk(np.asarray(solution.position)), [0.5, 0.3], atol=1e-9)
     assert solution.header.stamp.sec == 3
     queryable.undeclare()
+
+
+def test_pinnbot_camera_and_detections_on_ros_keys(bridge, session) -> None:
+    intrinsics = CameraIntrinsics(width=4, height_px=2, fx=3.0, fy=3.0, cx=2.0, cy=1.0, depth=0.3)
+    header = ImageHeader(stamp=7.5, render_started=7.49, trace_id="i1", robot="arm0", intrinsics=intrinsics, joint_position=[0.0, 1.0])
+    images = collect(session, key("/arm0/camera/image_raw", "sensor_msgs/msg/Image"))
+    infos = collect(session, key("/arm0/camera/camera_info", "sensor_msgs/msg/CameraInfo"))
+    rgb = bytes(range(24))
+    payload, _ = keep_putting(session, keys.camera_image("arm0"), rgb, images, attachment=encode(header))
+    image = CODEC.deserialize(payload, "sensor_msgs/msg/Image")
+    assert (image.width, image.height, image.encoding, bytes(image.data)) == (4, 2, "rgb8", rgb)
+    info = CODEC.deserialize(infos.get(timeout=2)[0], "sensor_msgs/msg/CameraInfo")
+    assert info.k.tolist() == [3.0, 0.0, 2.0, 0.0, 3.0, 1.0, 0.0, 0.0, 1.0]
+    # An image whose size is not its header's is dropped, not forwarded.
+    session.put(keys.camera_image("arm0"), rgb[:-3], attachment=encode(header))
+
+    points = collect(session, key("/arm0/detections", "geometry_msgs/msg/PointStamped"))
+    detection = Detection(
+        stamp=7.5, render_started=7.49, received=7.5, detected=7.51, trace_id="i1", robot="arm0", joint_position=[0.0, 1.0],
+        objects=[DetectedObject(position=[0.02, 0.01], pixel=[1, 1], area_px=3)], depth=0.3,
+    )
+    payload, _ = keep_putting(session, keys.detections("arm0"), encode(detection), points)
+    point = CODEC.deserialize(payload, "geometry_msgs/msg/PointStamped").point
+    assert (point.x, point.y, point.z) == (0.02, 0.01, 0.3)
+    stats = lambda: ServiceStats.model_validate_json(next(iter(session.get(keys.stats("ros2_bridge", "0"), timeout=2))).ok.payload.to_bytes())
+    wait_until(lambda: stats().dropped.get("camera_image", 0) == 1, what="the bad image counted")
