@@ -143,3 +143,10 @@ def test_sdk_goal_is_answered_with_an_ik_solution(bridge, router_endpoint, msgs,
     assert asked and asked[0].targets == [[0.5, 0.3]]
     assert np.allclose(arm.fk(np.asarray(solution["position"])), [0.5, 0.3], atol=1e-9)
     assert (solution["sec"], solution["nanosec"]) == (42, 7)  # the goal's stamp, carried over
+
+
+def test_bad_settings_end_the_process_naming_the_field() -> None:
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(HERE.parents[1]), "PINNBOT_ROS2_BRIDGE_DOMAIN_ID": "999"}
+    done = subprocess.run([sys.executable, "-m", "services.ros2_bridge"], env=env, capture_output=True, text=True, timeout=60, cwd=HERE.parents[1])
+    assert done.returncode == 2
+    assert "domain_id" in done.stderr and "Traceback" not in done.stderr
