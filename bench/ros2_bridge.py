@@ -38,7 +38,7 @@ from services.common.codec import encode
 from services.common.messages import JointState, ServiceStats
 from services.common.settings import ServiceSettings
 from services.orchestrator.latency import percentile
-from services.orchestrator.stack import PROJECT_ROOT, EmbeddedStack
+from services.stack.stack import PROJECT_ROOT, EmbeddedStack
 from services.ros2_bridge import ros_keys
 from services.ros2_bridge.wire import JOINT_STATE, Codec
 

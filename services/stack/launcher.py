@@ -1,7 +1,7 @@
 """`make up` = `python -m services.stack`: the embedded stack in the foreground.
 
 A Zenoh router on tcp/127.0.0.1:7447, the five services (the gateway among them) on
-http://127.0.0.1:8080, until Ctrl-C (or SIGTERM); then everything is stopped and the exit code
+http://127.0.0.1:8080 (and the ROS 2 bridge with `PINNBOT_ROS2_BRIDGE=true`), until Ctrl-C (or SIGTERM); then everything is stopped and the exit code
 is 0. Start order does not matter: each service's session connects in the background and keeps
 retrying until the router is up.
 
@@ -19,7 +19,7 @@ from pathlib import Path
 from services.common.bus import open_session
 from services.common.runtime import configure_logging, stop_event_on_signals
 from services.common.settings import ServiceSettings
-from services.stack.stack import EmbeddedStack, StackError
+from services.stack.stack import EmbeddedStack, StackError, services_from_env
 
 log = logging.getLogger("services.stack")
 
@@ -39,6 +39,7 @@ def run_stack(args: argparse.Namespace, stop) -> int:
         data_dir=args.data_dir,
         log_dir=args.log_dir,
         inherit_output=args.log_dir is None,
+        services=services_from_env(),  # PINNBOT_ROS2_BRIDGE=true adds the ROS 2 bridge
     )
     with stack:
         started = time.monotonic()

@@ -37,10 +37,28 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 SERVICES = ("pinn", "sim_robot", "perception", "orchestrator", "gateway")
 """Start order: pinn first, it is the slowest to be ready (torch, and the first model)."""
 ROUTER = "router"
+OPTIONAL = {"ros2_bridge": "PINNBOT_ROS2_BRIDGE"}
+"""Services the stack runs only when their switch is on: `PINNBOT_ROS2_BRIDGE=true make up`
+adds the ROS 2 bridge (`services/ros2_bridge`)."""
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("", "0", "false", "no", "off")
 
 
 class StackError(RuntimeError):
     """A process of the stack died, or the stack did not become ready in time."""
+
+
+def services_from_env(env: dict[str, str] | None = None) -> tuple[str, ...]:
+    """The default services, then each optional one whose switch (`OPTIONAL`) is on in `env`;
+    StackError naming the variable for a value that is neither on nor off."""
+    env = os.environ if env is None else env
+    chosen = list(SERVICES)
+    for service, variable in OPTIONAL.items():
+        value = env.get(variable, "").strip().lower()
+        if value not in _TRUE + _FALSE:
+            raise StackError(f"{variable}: expected true or false, got {env[variable]!r}")
+        if value in _TRUE:
+            chosen.append(service)
+    return tuple(chosen)
 
 
 class _Process:
