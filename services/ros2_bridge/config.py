@@ -12,7 +12,7 @@ from typing import Annotated
 from pydantic import AliasChoices, Field, field_validator
 from pydantic_settings import NoDecode, SettingsConfigDict
 
-from services.common.messages import ArmName, Identifier
+from services.common.messages import ArmName, Identifier, Point2
 from services.common.settings import ServiceSettings
 from services.ros2_bridge.wire import Distro
 
@@ -45,6 +45,10 @@ class Ros2BridgeSettings(ServiceSettings):
     """The controller's joints in its order; joint states are reordered to it (empty: as received)."""
     ros_camera_depth_m: float = Field(0.3, gt=0.01, le=10)
     """The ROS camera's distance to the table plane (CameraInfo does not carry it)."""
+    ros_link_lengths: Annotated[list[Annotated[float, Field(gt=0.01, le=10.0)]], Field(min_length=2, max_length=2)] = [0.5, 0.4]
+    """The ROS robot's link lengths (m) in its `description`, when `arm` is `planar2r`."""
+    ros_joint_limits: list[Point2] = []
+    """[lower, upper] (rad) per joint in its `description`; empty: ±π for each."""
 
     @field_validator("robots", "ros_joint_names", mode="before")
     @classmethod

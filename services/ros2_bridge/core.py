@@ -6,10 +6,11 @@ becomes. No zenoh here.
 from __future__ import annotations
 
 import bisect
+import math
 import threading
 from collections import deque
 
-from services.common.messages import ArmName, CameraIntrinsics, ImageHeader, IKRequest, JointState, Pose
+from services.common.messages import ArmName, CameraIntrinsics, ImageHeader, IKRequest, JointState, Pose, RobotDescription
 
 HISTORY = 512
 """Joint states kept to find the one an image was taken at (2.5 s at 200 Hz)."""
@@ -75,3 +76,23 @@ def ik_request(robot: str, arm: ArmName, pose: Pose, current: list[float] | None
     if arm == "planar2r":
         return IKRequest(robot=robot, targets=[pose.position[:2]], joint_positions=current, trace_id=trace_id)
     return IKRequest(robot=robot, poses=[pose], joint_positions=current, trace_id=trace_id)
+
+
+def ros_robot_description(
+    robot: RosRobot, link_lengths: list[float], joint_limits: list[list[float]]
+) -> RobotDescription | None:
+    """What sim_robot answers on `description`, for the ROS robot: its joints as its joint states
+    name them (None before the first), limits as set (±π when not), its camera as CameraInfo says."""
+    latest = robot.latest
+    if latest is None:
+        return None
+    n = len(latest.name)
+    limits = joint_limits if len(joint_limits) == n else [[-math.pi, math.pi]] * n
+    return RobotDescription(
+        robot=robot.robot,
+        arm=robot.arm,
+        link_lengths=list(link_lengths) if robot.arm == "planar2r" else [],
+        joint_names=list(latest.name),
+        joint_limits=limits,
+        camera=robot.intrinsics,
+    )

@@ -7,7 +7,8 @@
                     joint_targets(r) → /r/joint_trajectory    trajectory_msgs/JointTrajectory (1 point)
     ROS → pinnbot   /r/ik_goal PoseStamped → pinnbot/pinn/ik → /r/ik_solution JointState
     ROS robot       ros_joint_states_topic → joint_states(R); /R/camera/image_raw + camera_info →
-                    camera_image(R); joint_targets(R) → /<controller>/commands Float64MultiArray
+                    camera_image(R); joint_targets(R) → /<controller>/commands Float64MultiArray;
+                    description(R) answered as sim_robot answers it
 
 Every ROS endpoint has its rmw_zenoh liveliness token (and the node its own), so `ros2 node list`
 and `ros2 topic list` show them. A sample that does not decode (bad CDR, bad JSON, wrong sizes) is
@@ -31,7 +32,7 @@ from services.common.messages import Detection, ImageHeader, IKResponse, JointSt
 from services.common.runtime import ServiceRuntime
 from services.ros2_bridge import convert, ros_keys
 from services.ros2_bridge.config import Ros2BridgeSettings
-from services.ros2_bridge.core import RosRobot, ik_request
+from services.ros2_bridge.core import RosRobot, ik_request, ros_robot_description
 from services.ros2_bridge.wire import (
     CAMERA_INFO,
     FLOAT64_MULTI_ARRAY,
@@ -324,6 +325,17 @@ class Ros2Bridge:
             commands.put(convert.float64_array(self.codec, target.position))
             self.runtime.count("ros_commands")
 
+        def on_description(query: zenoh.Query) -> None:
+            try:
+                described = ros_robot_description(self.ros_robot, s.ros_link_lengths, s.ros_joint_limits)
+                if described is None:
+                    query.reply_err(b'{"error": "no joint state from the ROS robot yet", "field": "", "status": 503}')
+                else:
+                    query.reply(query.key_expr, encode(described))
+            except Exception as exc:  # noqa: BLE001 - a callback must never raise
+                log.warning("description reply failed: %s", exc)
+
+        self._entities.append(self.session.declare_queryable(keys.description(robot), on_description))
         self.ros_subscriber(s.ros_joint_states_topic, JOINT_STATE, "ros_joint_states", on_state)
         self.ros_subscriber(ros_keys.camera_info(robot), CAMERA_INFO, "ros_camera_info", on_camera_info)
         self.ros_subscriber(ros_keys.camera_image(robot), IMAGE, "ros_camera_image", on_image)

@@ -14,7 +14,7 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import CameraIntrinsics, DetectedObject, Detection, IKRequest, IKResponse, ImageHeader, JointState, JointTarget, Pose, ServiceStats
+from services.common.messages import CameraIntrinsics, DetectedObject, Detection, IKRequest, IKResponse, ImageHeader, JointState, JointTarget, Pose, RobotDescription, ServiceStats
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.ros2_bridge import convert, ros_keys
@@ -103,6 +103,10 @@ def test_a_ros_robot_in_place_of_sim_robot(bridge, session) -> None:
     payload, _ = keep_putting(session, key("/joint_states", "sensor_msgs/msg/JointState"), _ros_joint_state(10.0, ["elbow", "shoulder"], [1.0, 0.5]), states)
     state = JointState.model_validate_json(payload)
     assert (state.robot, state.name, state.position, state.stamp) == ("arm1", ["shoulder", "elbow"], [0.5, 1.0], 10.0)
+
+    # sim_robot's description contract, answered for the ROS robot from what ROS told.
+    described = RobotDescription.model_validate_json(next(iter(session.get(keys.description("arm1"), timeout=2))).ok.payload.to_bytes())
+    assert (described.robot, described.arm, described.joint_names, described.link_lengths) == ("arm1", "planar2r", ["shoulder", "elbow"], [0.5, 0.4])
 
     commands = collect(session, key("/forward_position_controller/commands", "std_msgs/msg/Float64MultiArray"))
     target = JointTarget(stamp=time.time(), trace_id="t1", robot="arm1", position=[0.7, -0.2])

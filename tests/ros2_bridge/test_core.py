@@ -8,7 +8,7 @@ from pydantic import ValidationError
 
 from services.common.messages import CameraIntrinsics, JointState, Pose
 from services.ros2_bridge.config import Ros2BridgeSettings
-from services.ros2_bridge.core import RosRobot, ik_request
+from services.ros2_bridge.core import RosRobot, ik_request, ros_robot_description
 
 
 def _state(stamp: float, q: float) -> JointState:
@@ -60,3 +60,12 @@ def test_bad_settings_name_the_field(field: str, value: object) -> None:
     with pytest.raises(ValidationError) as info:
         Ros2BridgeSettings(**{field: value})
     assert field in str(info.value)
+
+
+def test_description_of_the_ros_robot() -> None:
+    robot = RosRobot("arm1", "planar2r")
+    assert ros_robot_description(robot, [0.5, 0.4], []) is None
+    robot.add_state(_state(1.0, 0.0))
+    d = ros_robot_description(robot, [0.6, 0.3], [[-1.0, 1.0], [-2.0, 2.0]])
+    assert (d.joint_names, d.link_lengths, d.joint_limits, d.camera) == (["a", "b"], [0.6, 0.3], [[-1.0, 1.0], [-2.0, 2.0]], None)
+    assert ros_robot_description(robot, [0.6, 0.3], [[-1.0, 1.0]]).joint_limits[1][1] > 3.14  # wrong count: ±π
