@@ -15,10 +15,11 @@ from fastapi import FastAPI
 
 from services.common.codec import DropCounter
 from services.gateway.api.errors import BodySizeLimit, SafeJSONResponse, install_error_handlers
-from services.gateway.api.routes import health, infer, metrics, models, robots, train
+from services.gateway.api.routes import console, health, infer, live, metrics, models, robots, train
 from services.gateway.bus_client import BusClient
 from services.gateway.config import GatewaySettings
 from services.gateway.jobstore import JobStore
+from services.gateway.live.feeds import LiveFeeds, scene_snapshot
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +27,7 @@ __all__ = ["begin_shutdown", "create_app"]
 
 
 def begin_shutdown(app: FastAPI) -> None:
-    """End the open SSE streams, so that uvicorn's graceful shutdown need not wait for the jobs
+    """End the open SSE and MJPEG streams, so that uvicorn's graceful shutdown need not wait for the jobs
     they follow to finish. Call before `server.should_exit = True`."""
     app.state.stopping.set()
 
@@ -41,6 +42,9 @@ def create_app(settings: GatewaySettings, session: zenoh.Session, drops: DropCou
     """
     store = JobStore(settings.data_dir / "jobs.sqlite")
     bus = BusClient(session, store, settings, drops=drops)
+    feeds = LiveFeeds(session, list(settings.robots), lambda robot: scene_snapshot(bus, robot), bus.drops,
+                      scale=settings.console_camera_scale, jpeg_quality=settings.console_jpeg_quality,
+                      scene_hz=settings.console_scene_hz)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI):
@@ -50,6 +54,7 @@ def create_app(settings: GatewaySettings, session: zenoh.Session, drops: DropCou
             yield
         finally:
             app.state.stopping.set()
+            feeds.close()
             bus.stop()
             store.close()
 
@@ -67,10 +72,11 @@ def create_app(settings: GatewaySettings, session: zenoh.Session, drops: DropCou
     app.state.settings = settings
     app.state.store = store
     app.state.bus = bus
+    app.state.live = feeds
     app.state.stopping = threading.Event()
     app.state.metrics = metrics.ApiMetrics(bus, store, settings.robots)
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
-    for module in (health, train, infer, models, robots, metrics):
+    for module in (health, train, infer, models, robots, metrics, console, live):
         app.include_router(module.router)
     return app
