@@ -35,7 +35,7 @@ soak: $(VENV)
 
 docs: $(VENV)
 	mkdir -p out/docs
-	$(PY) -m robot.libdoc rpa/PinnbotLibrary.py out/docs/PinnbotLibrary.html
+	$(PY) -m robot.libdoc rpa/PinnbotLibrary/ out/docs/PinnbotLibrary.html
 
 clean:
 	rm -rf out .pytest_cache

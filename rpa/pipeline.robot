@@ -9,7 +9,7 @@ Documentation       pinnbot's automated workflow, the paper's "assistant" run en
 ...                 Run against a stack started by ``make up`` or ``docker compose up``:
 ...                 ``robot --rpa --outputdir out/rpa rpa/pipeline.robot``; change an input with
 ...                 ``--variable EPOCHS:2000`` or a file with ``--variablefile rpa/inputs/paper.yaml``.
-Library             PinnbotLibrary.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
+Library             PinnbotLibrary/    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Suite Setup         Wait Until Gateway Is Ready    timeout=${READY_TIMEOUT}
 Suite Teardown      Write Summary    ${SUMMARY_PATH}    robot_id=${ROBOT_ID}
 

@@ -18,7 +18,9 @@ import pytest
 from tests.conftest import ROOT, free_port
 from tests.rpa.fake_gateway import Script, make_app, serve
 
-spec = importlib.util.spec_from_file_location("PinnbotLibrary", ROOT / "rpa" / "PinnbotLibrary.py")
+# The package as Robot Framework imports it (`Library    PinnbotLibrary/`): by path, under its own name.
+spec = importlib.util.spec_from_file_location("PinnbotLibrary", ROOT / "rpa" / "PinnbotLibrary" / "__init__.py",
+                                              submodule_search_locations=[str(ROOT / "rpa" / "PinnbotLibrary")])
 lib_module = importlib.util.module_from_spec(spec)
 sys.modules["PinnbotLibrary"] = lib_module
 spec.loader.exec_module(lib_module)
@@ -343,3 +345,20 @@ def test_waiting_for_the_arm_fails_with_the_gateways_answer_when_it_stays_unavai
     with pytest.raises(AssertionError, match="no state after .*503.*sim_robot unreachable"):
         library.wait_until_arm_reaches_object(object_id, timeout=0.3)
     assert library._run.placements[-1]["reached"] is False
+
+
+def test_the_components_share_one_context_and_two_libraries_share_nothing():
+    one, two = PinnbotLibrary("http://127.0.0.1:1"), PinnbotLibrary("http://127.0.0.1:2")
+    try:
+        components = one.keywords  # robotlibcore: keyword name → the bound method of its component
+        owners = {method.__self__ for method in components.values()}
+        assert len(owners) == len(lib_module.COMPONENTS)
+        assert {id(c.ctx) for c in owners} == {id(one._ctx)}
+        assert all(c._run is one._run and c._gateway is one._gateway for c in owners)
+        one.keywords["Place Object"].__self__._run.objects["o1"] = [0.1, 0.2]
+        assert two._run.objects == {} and two._gateway.base_url == "http://127.0.0.1:2"
+        for cls in lib_module.COMPONENTS:
+            assert not {"_run", "_gateway", "ctx"} & set(vars(cls)), cls  # nothing on the class
+    finally:
+        one.close()
+        two.close()

@@ -1,0 +1,50 @@
+"""Keywords: is the gateway there and ready."""
+
+from __future__ import annotations
+
+import time
+from datetime import timedelta
+
+import httpx
+from robot.api import logger
+from robot.api.deco import keyword
+
+from .client import json_or_text
+from .context import Component
+from .geometry import seconds
+
+JOB_POLL_INTERVAL_S = 0.5
+
+
+class GatewayKeywords(Component):
+    @keyword("Wait Until Gateway Is Ready")
+    def wait_until_gateway_is_ready(self, timeout: timedelta = timedelta(minutes=2)) -> dict:
+        """Polls `GET /readyz` until it answers 200 and returns its body.
+
+        Ready means: Zenoh connected, every service's liveliness token present and a model
+        deployed. While it answers 503 the body (what is missing) goes into the log each time it
+        changes; a refused connection counts as not ready yet. Fails after ``timeout`` with the
+        last answer.
+        """
+        deadline = time.monotonic() + seconds(timeout)
+        last = None
+        while True:
+            try:
+                response = self._gateway.client.get("/readyz", timeout=5.0)
+                answer = f"{response.status_code} {response.text[:500]}"
+                if response.status_code == 200:
+                    logger.info(f"gateway ready: {response.text[:500]}")
+                    return json_or_text(response)
+            except httpx.HTTPError as exc:
+                answer = f"{type(exc).__name__}: {exc}"
+            if answer != last:
+                logger.info(f"not ready yet: {answer}")
+                last = answer
+            if time.monotonic() > deadline:
+                raise AssertionError(f"gateway {self._gateway.base_url} not ready after {seconds(timeout):g} s: {last}")
+            time.sleep(JOB_POLL_INTERVAL_S)
+
+    @keyword("Gateway Should Be Alive")
+    def gateway_should_be_alive(self) -> None:
+        """Fails unless `GET /healthz` answers 200."""
+        self._gateway.request("GET", "/healthz")
