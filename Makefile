@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 VENV    := .venv/.built
 PYTEST_TIMEOUT ?= 600
 
-.PHONY: demo test test-fast up bench soak docs clean
+.PHONY: demo test test-fast up bench soak docs clean browser-deps
 
 $(VENV): requirements.txt
 	python3 -m venv .venv
@@ -15,8 +15,9 @@ $(VENV): requirements.txt
 demo: $(VENV)
 	$(PY) -m services.stack.demo
 
-# Every test tier (pure core, transport on loopback, real processes) and the RPA acceptance run.
-test: $(VENV)
+# Every test tier (pure core, transport on loopback, real processes), the RPA acceptance run and
+# the browser tier (rpa/console.robot in headless Chromium).
+test: $(VENV) browser-deps
 	$(PY) -m pytest -q --timeout=$(PYTEST_TIMEOUT) tests
 
 # The pure-core tier alone: seconds, no processes.
@@ -36,6 +37,13 @@ soak: $(VENV)
 docs: $(VENV)
 	mkdir -p out/docs
 	$(PY) -m robot.libdoc rpa/PinnbotLibrary/ out/docs/PinnbotLibrary.html
+
+# Debian's chromium and chromium-driver for the browser tier; nothing to do when both are there.
+browser-deps:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then :; else \
+		echo "installing chromium and chromium-driver (apt)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver; \
+	fi
 
 clean:
 	rm -rf out .pytest_cache

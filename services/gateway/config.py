@@ -66,7 +66,7 @@ class GatewaySettings(ServiceSettings):
     console_camera_scale: int = Field(4, ge=1, le=8, validation_alias=_alias("console_camera_scale"))
     """The console's camera stream shows each camera pixel as this many pixels a side."""
     console_jpeg_quality: int = Field(80, ge=10, le=100, validation_alias=_alias("console_jpeg_quality"))
-    console_events_hz: float = Field(25.0, ge=1, le=100, validation_alias=_alias("console_events_hz"))
+    console_events_hz: float = Field(30.0, ge=1, le=100, validation_alias=_alias("console_events_hz"))
     """Top-view updates a second on `GET /robots/{robot_id}/events` (of the 200 Hz joint states)."""
     console_scene_hz: float = Field(2.0, ge=0.1, le=20, validation_alias=_alias("console_scene_hz"))
     """How often the console's top view asks sim_robot and the loop for the objects and the target."""
