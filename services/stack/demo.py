@@ -119,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             stack.wait_ready(timeout=args.ready_timeout)
             print(f"stack ready after {time.monotonic() - started:.1f} s; running {PIPELINE.relative_to(PROJECT_ROOT)}",
                   flush=True)
+            print(f"web console {stack.base_url}/ (watch the run live)", flush=True)
             rc = subprocess.call(robot_command(stack.base_url, rpa_dir, demo_dir, args.variable), cwd=PROJECT_ROOT)
             print("stopping the stack", flush=True)
     except StackError as exc:

@@ -52,8 +52,8 @@ def run_stack(args: argparse.Namespace, stop) -> int:
                     log.debug("not ready yet: %s", exc)
                 if ready:
                     log.info(
-                        "ready after %.1f s: router %s, gateway %s (Ctrl-C stops)",
-                        time.monotonic() - started, stack.router_endpoint, stack.base_url,
+                        "ready after %.1f s: router %s, gateway %s, web console %s/ (Ctrl-C stops)",
+                        time.monotonic() - started, stack.router_endpoint, stack.base_url, stack.base_url,
                     )
             for name in ("router", *stack.services):
                 if not stack.alive(name) and name not in died_reported:

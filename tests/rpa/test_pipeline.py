@@ -37,7 +37,8 @@ def test_the_pipeline_trains_deploys_and_reaches_every_object(tmp_path, capfd):
         "READY_TIMEOUT:60 s",
         "TRAIN_TIMEOUT:90 s",
     ]
-    args = ["--out", str(tmp_path), "--router-port", str(free_port()), "--http-port", str(free_port()),
+    http_port = free_port()
+    args = ["--out", str(tmp_path), "--router-port", str(free_port()), "--http-port", str(http_port),
             "--ready-timeout", "90"]
     for variable in variables:
         args += ["--variable", variable]
@@ -69,3 +70,4 @@ def test_the_pipeline_trains_deploys_and_reaches_every_object(tmp_path, capfd):
     assert f"objects    {summary['reached']} of {summary['placements']} reached" in printed
     assert "end_to_end" in printed and str(rpa_dir / "report.html") in printed
     assert "\nPASS in " in printed
+    assert f"web console http://127.0.0.1:{http_port}/" in printed

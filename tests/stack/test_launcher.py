@@ -78,6 +78,8 @@ def test_make_up_runs_the_stack_until_ctrl_c_and_exits_0(processes, bootstrapped
         assert launcher.alive(), launcher.log()
         children = _descendants(launcher.pid)
         assert len(children) >= 6  # the router and the five services
+        wait_until(lambda: f"web console http://127.0.0.1:{http_port}/" in launcher.log(), timeout=10,
+                   interval=0.2, what="the console's address printed")
     launcher.signal(signal.SIGINT)  # what Ctrl-C sends to the foreground process
     assert launcher.proc.wait(30) == 0, launcher.log()
     wait_until(lambda: all(_gone(pid) for pid in children), timeout=10, what="every process of the stack to end")

@@ -384,4 +384,13 @@ async function start() {
   document.body.dataset.ready = "true";
 }
 
+// Leaving the page ends its streams at once: a browser holds at most six connections to one host,
+// and a page kept in its back/forward cache would otherwise keep two of them open.
+window.addEventListener("pagehide", () => {
+  if (app.camera) app.camera.abort();
+  for (const source of [app.events, app.jobEvents]) if (source) source.close();
+  app.camera = app.events = app.jobEvents = null;
+});
+window.addEventListener("pageshow", (e) => { if (e.persisted) selectRobot(app.robot); });
+
 start();
