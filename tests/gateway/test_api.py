@@ -7,6 +7,7 @@ come last, in file order, so that the others see a quiet stack.
 
 from __future__ import annotations
 
+import http.client
 import json
 import math
 import signal
@@ -369,9 +370,16 @@ def test_unknown_ids_get_404_naming_the_id(api, method, path, field):
              "/models/m/plots/model.safetensors"]
 )
 def test_ids_that_look_like_paths_are_refused(api, path):
-    answer = api.get(path)
-    assert answer.status_code in (404, 422), answer.text
-    assert answer.status_code != 200
+    # As sent, unresolved: httpx would resolve "/train/.." to "/" (RFC 3986), the web console.
+    host, port = api.base_url.host, api.base_url.port
+    connection = http.client.HTTPConnection(host, port, timeout=10)
+    try:
+        connection.request("GET", path)
+        answer = connection.getresponse()
+        body = answer.read().decode(errors="replace")
+    finally:
+        connection.close()
+    assert answer.status in (404, 422), body
 
 
 # ---------------------------------------------------------------- security
