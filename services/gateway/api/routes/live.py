@@ -69,7 +69,7 @@ async def _top_view_events(feed: RobotFeed, stopping: threading.Event, state_hz:
                     last_stamp = view["stamp"]
                     yield _sse("state", view)
                     sent = True
-            if scene_gate.due() and feed.scene():
+            if scene_gate.due():
                 yield _sse("scene", feed.scene())
                 sent = True
             now = asyncio.get_running_loop().time()
