@@ -65,6 +65,20 @@ class ConsoleKeywords(Component):
                 raise ConsoleError(f"the console did not show {what} within {seconds(timeout):g} s")
             time.sleep(POLL_S)
 
+    def _click(self, selector: str, what: str, timeout: timedelta | float = 10.0) -> None:
+        """Clicks the element at `selector`, finding it again if the page re-rendered it between
+        the find and the click (the objects and models tables are redrawn as the state changes)."""
+        from selenium.common.exceptions import NoSuchElementException, StaleElementReferenceException
+
+        def attempt() -> bool:
+            try:
+                self._driver.find_element("css selector", selector).click()
+                return True
+            except (StaleElementReferenceException, NoSuchElementException):
+                return False
+
+        self._wait(what, attempt, timeout)
+
     @keyword("Open Console")
     def open_console(self, url: str | None = None, api_token: str | None = None) -> float:
         """Opens the console (``url``, default the gateway's ``/``) in headless Chromium; returns
@@ -175,7 +189,7 @@ class ConsoleKeywords(Component):
     @keyword("Remove Object From Console")
     def remove_object_from_console(self, object_id: str, timeout: timedelta = timedelta(seconds=10)) -> None:
         """Clicks the object's remove button and waits until the page no longer lists it."""
-        self._driver.find_element("css selector", f"#objects tr[data-object-id='{object_id}'] button.remove").click()
+        self._click(f"#objects tr[data-object-id='{object_id}'] button.remove", f"object {object_id}'s remove button", timeout)
         self._wait(f"object {object_id} gone", lambda: object_id not in self._object_ids(), timeout)
 
     @keyword("Fill Training Form")
@@ -192,7 +206,7 @@ class ConsoleKeywords(Component):
         """Fills the training form with ``fields``, starts the job from the page, and returns its id."""
         previous = self._js("return window.pinnbot.job && window.pinnbot.job.job_id")
         self.fill_training_form(**fields)
-        self._driver.find_element("css selector", "#train-start").click()
+        self._click("#train-start", "the train button", timeout)
         job_id = self._wait("a new job", lambda: (j := self._js("return window.pinnbot.job && window.pinnbot.job.job_id"))
                             and j != previous and j, timeout)
         self._run.job = {"job_id": job_id}
@@ -242,7 +256,7 @@ class ConsoleKeywords(Component):
             raise ConsoleError("no model to deploy: no job of this run has finished with one")
         button = f"#models tr[data-model-id='{model_id}'] button.deploy"
         self._wait(f"model {model_id} listed", lambda: self._js("return document.querySelector(arguments[0]) !== null", button), timeout)
-        self._driver.find_element("css selector", button).click()
+        self._click(button, f"model {model_id}'s deploy button", timeout)
         self._wait(f"model {model_id} deployed", lambda: self._js(
             "return document.querySelector(`#models tr[data-model-id='${arguments[0]}'][data-deployed='true']`) !== null",
             model_id), timeout)

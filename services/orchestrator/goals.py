@@ -18,6 +18,9 @@ Every detection brings the world (x, y) of each object in view and the point the
 - follows a chosen goal (`request(position)`, from `POST /robots/{id}/goal`) before any other:
   toward its position even before the camera sees it, then tracked like any goal.
 
+A new world (`choose(..., world=...)` changes: sim_robot started again, its scene empty) forgets
+everything remembered.
+
 It never switches between objects frame to frame: the goal changes only when it is reached, lost,
 unreachable or replaced by a request.
 """
@@ -106,6 +109,7 @@ class GoalSelector:
         self._unreachable: list[_Marker] = []
         self.reached = 0
         self.skipped = 0
+        self._world: str | None = None
 
     # ------------------------------------------------------------ requests
 
@@ -132,9 +136,16 @@ class GoalSelector:
 
     # ------------------------------------------------------------ one detection
 
-    def choose(self, objects: list[Point], view_center: Point, now: float) -> Point | None:
-        """The world target to act on for this detection, or None (nothing to go for)."""
+    def choose(self, objects: list[Point], view_center: Point, now: float, world: str | None = None) -> Point | None:
+        """The world target to act on for this detection, or None (nothing to go for). `world`
+        names the scene the detection comes from; when it changes, nothing remembered holds."""
         s = self.settings
+        if world is not None and world != self._world:
+            if self._world is not None:
+                self._done.clear()
+                self._unreachable.clear()
+                self.goal = None
+            self._world = world
         self._forget_cleared(self._done, objects, view_center, now)
         self._forget_cleared(self._unreachable, objects, view_center, now)
         if self.goal is not None:

@@ -209,7 +209,7 @@ class ControlLoop:
         # Also with nothing in view: the selector then learns that an object it had done is gone.
         with self._lock:
             selector = self._selector(robot)
-            world_target = selector.choose(objects, view_center, detection.stamp)
+            world_target = selector.choose(objects, view_center, detection.stamp, world=_world_of(detection))
             requested = selector.goal is not None and selector.goal.requested
         if not detection.objects and not requested:
             # Nothing in view: the goal stays chosen, but nothing moves until it is seen again
@@ -298,6 +298,12 @@ class ControlLoop:
             self._last_target[robot] = target
             self._last_world[robot] = world_target
         return Step(Outcome.PUBLISHED, world_target, target)
+
+
+def _world_of(detection: Detection) -> str:
+    """The sim session an image comes from: its trace id is `<robot>-<session>-<n>`, the session
+    drawn anew each time sim_robot starts (a new, empty scene)."""
+    return detection.trace_id.rsplit("-", 1)[0]
 
 
 @dataclass(frozen=True)

@@ -122,3 +122,15 @@ def test_an_object_the_world_model_says_was_taken_away_is_forgotten_at_once():
     selector.forget_near(spot)
     again = (0.021, 0.001)
     assert selector.choose([again], view, t) == again and selector.snapshot().goal.status != "done"
+
+
+def test_a_new_world_forgets_everything_remembered():
+    selector = GoalSelector()
+    spot = (0.02, 0.0)
+    chosen = []
+    for i in range(40):
+        chosen.append(selector.choose([spot], spot if i > 3 else (0.0, 0.0), i * DT, world="arm0-aaaa"))
+    assert selector.snapshot().done == [spot]
+    # sim_robot started again: an object at the same spot is a new one.
+    assert selector.choose([spot], spot, 2.0, world="arm0-bbbb") == spot
+    assert selector.snapshot().done == [] and selector.snapshot().goal.status != "done"
