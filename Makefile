@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 VENV    := .venv/.built
 PYTEST_TIMEOUT ?= 600
 
-.PHONY: demo test test-fast up bench soak docs clean
+.PHONY: demo test test-fast up bench bench-deps soak docs clean
 
 $(VENV): requirements.txt
 	python3 -m venv .venv
@@ -27,7 +27,15 @@ test-fast: $(VENV)
 up: $(VENV)
 	$(PY) -m services.orchestrator.launcher
 
-bench: $(VENV)
+# The peer solvers the spatial IK bench compares against (bench/requirements.txt, pinned).
+BENCH_DEPS := .venv/.bench-deps
+$(BENCH_DEPS): $(VENV) bench/requirements.txt
+	.venv/bin/pip install --quiet -r bench/requirements.txt
+	touch $(BENCH_DEPS)
+
+bench-deps: $(BENCH_DEPS)
+
+bench: $(BENCH_DEPS)
 	$(PY) -m bench
 
 soak: $(VENV)

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from services.kinematics import ik_kernel
 from services.kinematics.urdf import SerialChain, ZChain
 
 # ---------------------------------------------------------------------------- pose error
@@ -465,6 +466,13 @@ def pose_flat(target: np.ndarray) -> tuple:
     return (*target[:3, 3].tolist(), *target[:3, :3].ravel().tolist())
 
 
+def _pose_of(flat12) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, 3] = flat12[:3]
+    out[:3, :3] = np.reshape(flat12[3:], (3, 3))
+    return out
+
+
 def as_pose(target) -> np.ndarray:
     t = np.asarray(target, dtype=float)
     if t.shape != (4, 4):
@@ -494,6 +502,10 @@ class SpatialIK:
         )
         self._lo = [float(v) for v in self.lower]
         self._hi = [float(v) for v in self.upper]
+        # The compiled attempt (`ik_kernel`), when numba imports: same algorithm, ~10× faster.
+        self.compiled = ik_kernel.AVAILABLE
+        self._arrays = ik_kernel.chain_arrays(self.zchain)
+        self._kopt: dict = {}
         self.projections = 3  # passes of the limit projection per step
         # The batch's later rounds hold the hard poses, whose attempts mostly fail: there an
         # attempt is cut shorter (a batched iteration waits for its slowest row) and more random
@@ -547,8 +559,28 @@ class SpatialIK:
             math.sqrt(wx * wx + wy * wy + wz * wz),
         )
 
+    def _kernel_options(self, opt: DLSOptions, projections: int) -> np.ndarray:
+        key = (opt, projections)
+        vec = self._kopt.get(key)
+        if vec is None:
+            vec = self._kopt[key] = ik_kernel.option_vector(opt, projections)
+        return vec
+
     def _refine(self, target_flat, q0):
         """One LM attempt from q0 (a list, clamped here): (q, ok, pos_err, rot_err, iterations)."""
+        if self.compiled:
+            q = np.empty(self.dof)
+            o, p, t = self._arrays
+            ok, ep, er, it = ik_kernel.refine(
+                o, p, t, self.lower, self.upper, np.asarray(target_flat, dtype=float),
+                np.asarray(q0, dtype=float), self._kernel_options(self.options, self.projections),
+                self.rows, q,
+            )  # fmt: skip
+            return q, ok, ep, er, it
+        return self._refine_python(target_flat, q0)
+
+    def _refine_python(self, target_flat, q0):
+        """`_refine` in the generated straight-line Python (no numba)."""
         opt = self.options
         lo, hi = self._lo, self._hi
         n = self.dof
@@ -612,6 +644,19 @@ class SpatialIK:
             else:
                 lam *= opt.damping_up
             history.append(cost)
+
+    def first_converged(self, target12: np.ndarray, seeds: np.ndarray) -> IKSolution:
+        """Attempts (compiled) from `seeds` (K, dof) in order until one converges, for a target in
+        `ik_kernel.flat_targets` form; the lowest-error attempt with `ok` False if none does."""
+        q = np.empty(self.dof)
+        o, p, t = self._arrays
+        attempts, ok, ep, er, it = ik_kernel.first_converged(
+            o, p, t, self.lower, self.upper, target12, np.ascontiguousarray(seeds, dtype=float),
+            self._kernel_options(self.options, self.projections), self.rows, q,
+        )  # fmt: skip
+        if self.rows == 3:
+            er = self._orientation_error(_pose_of(target12), q)
+        return IKSolution(q, bool(ok), ep, er, it, attempts)
 
     def seed_cost(self, target, q) -> float:
         """|e|² of the pose error at q (clamped), the quantity the steps lower (m² + rad²)."""
@@ -787,6 +832,16 @@ class SpatialIK:
         stalled or exhausted rows leave). Returns q, ok, pos_err, rot_err, batched iterations."""
         opt = opt or self.options
         n = len(targets)
+        if self.compiled:
+            o, p, t = self._arrays
+            q = np.empty((n, self.dof))
+            ok, ep, er = np.empty(n, dtype=bool), np.empty(n), np.empty(n)
+            total = ik_kernel.refine_many(
+                o, p, t, self.lower, self.upper, ik_kernel.flat_targets(targets),
+                np.ascontiguousarray(q0, dtype=float),
+                self._kernel_options(opt, self.projections), self.rows, q, ok, ep, er,
+            )  # fmt: skip
+            return q, ok, ep, er, total
         q = self.clamp(q0)
         pose, jac = self._batch_fk_jac(q)
         e, ep, er = self._batch_error(targets, pose)

@@ -49,6 +49,7 @@ from safetensors.torch import save as save_safetensors
 from torch import Tensor, nn
 
 from services.common.messages import SpatialTraining
+from services.kinematics import ik_kernel
 from services.kinematics.spatial_ik import (
     BatchIKSolution,
     DLSOptions,
@@ -205,6 +206,18 @@ class NumpySeeder:
         self.position_only = model.position_only
         self.heads, self.dof = model.n_heads, model.dof
         self._x = np.empty(model.n_inputs, dtype=f32)
+        self._out = np.empty(len(self.b_out), dtype=f32)
+        # the trunk packed for the compiled pass: first layer, then the square ones stacked
+        self.compiled = ik_kernel.AVAILABLE and len(self.weights) > 0
+        if self.compiled:
+            hid = self.weights[0][0].shape[0]
+            rest = self.weights[1:]
+            self._packed = (
+                np.ascontiguousarray(self.weights[0][0]), np.ascontiguousarray(self.weights[0][1]),
+                np.ascontiguousarray(np.stack([w for w, _ in rest]) if rest else np.zeros((0, hid, hid), f32)),
+                np.ascontiguousarray(np.stack([b for _, b in rest]) if rest else np.zeros((0, hid), f32)),
+                np.ascontiguousarray(self.w_out), np.ascontiguousarray(self.b_out),
+            )  # fmt: skip
 
     def __call__(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Seeds (K, dof) float64 and scores (K,) for one pose (4, 4)."""
@@ -213,12 +226,19 @@ class NumpySeeder:
         x[:3] /= self.reach
         if not self.position_only:
             x[3:] = target[:3, :3].ravel()
-        for w, b in self.weights:
-            z = w @ x
-            z += b
-            x = z / (1.0 + np.exp(-z))
-        out = self.w_out @ x
-        out += self.b_out
+        if self.compiled:
+            out = self._out
+            ik_kernel.mlp_silu(x, *self._packed, out)
+            q = np.empty((self.heads, self.dof))
+            ik_kernel.squash_heads(out, self.heads, self.mid, self.half, self.lower, self.upper, q)
+            return q, out[self.heads * self.dof :].astype(float)
+        else:
+            for w, b in self.weights:
+                z = w @ x
+                z += b
+                x = z / (1.0 + np.exp(-z))
+            out = self.w_out @ x
+            out += self.b_out
         k = self.heads * self.dof
         raw = out[:k].reshape(self.heads, self.dof).astype(float)
         q = self.mid + self.half * np.tanh(raw)
@@ -586,6 +606,8 @@ class SpatialSolver:
         then random restarts (`SpatialIK.solve`). With `solutions` > 1 the first that many
         converged solutions are collected and the one nearest `q_current` is returned."""
         target = as_pose(target)
+        if solutions == 1 and self.ik.compiled:
+            return self._solve_compiled(target, q_current, restarts, rng)
         flat = pose_flat(target)
         seeds, current_first = self._candidates(target, q_current, flat)
         after = self.library_after + int(current_first)
@@ -599,6 +621,45 @@ class SpatialSolver:
         return self.ik.solve_checked(
             target, flat, then_library(), q_current, restarts=restarts, solutions=solutions, rng=rng
         )
+
+    def _solve_compiled(self, target, q_current, restarts, rng) -> IKSolution:
+        """`solve` for one solution with the compiled kernels: the first seeds (the current pose
+        when it leads, the best-scored head) in one call; the rest only for a pose they miss."""
+        ik = self.ik
+        t12 = ik_kernel.flat_targets(target[None])[0]
+        seeds, score = self.seeder(target)
+        order = np.argsort(score)
+        ordered = seeds[order]
+        current_first = False
+        if q_current is not None:
+            current = ik.clamp(q_current)
+            o, p, t = ik._arrays
+            cost = ik_kernel.cost_at(o, p, t, ik.lower, ik.upper, t12, current, ik.rows)
+            current_first = math.log(cost + 1e-12) < score[order[0]]
+            ordered = (
+                np.concatenate([current[None], ordered])
+                if current_first
+                else np.concatenate([ordered, current[None]])
+            )
+        after = self.library_after + int(current_first)
+        first = ik.first_converged(t12, ordered[:after])
+        if first.ok or (self.library is None and after >= len(ordered) and not restarts):
+            return first
+        # a hard pose: the library's nearest-pose seeds, the other heads, then random restarts
+        rest = list(ordered[after:])
+        if self.library is not None:
+            rest = list(self.library.nearest(target[None], self.library_seeds)[0]) + rest
+        more = ik.solve_checked(
+            target, pose_flat(target), rest, q_current, restarts=restarts, solutions=1, rng=rng
+        )
+        more.iterations += first.iterations
+        more.attempts += first.attempts
+        if not more.ok and first.position_error + first.orientation_error < (
+            more.position_error + more.orientation_error
+        ):
+            first.iterations, first.attempts = more.iterations, more.attempts
+            return first
+        return more
 
     def solve_batch(
         self,

@@ -1,0 +1,407 @@
+"""The damped-least-squares attempt compiled with numba: one pose, or many in one call.
+
+The same algorithm as `SpatialIK._refine` (see `spatial_ik`'s docstring: LM on the world-frame
+pose error, limit projection, step cap, stall window with one λ reset), over the chain's z-form
+(`ZChain`: constant origins, each joint about or along its frame's z axis) given as arrays. A
+compiled attempt costs about a microsecond per iteration where the generated straight-line
+Python costs tens: with the network's seeds a pose takes 2–5 iterations, so the Python-level
+call overhead, not the arithmetic, is what is left (profiled on the iiwa: 0.11 ms of a 0.16 ms
+solve was in `_fk_jac`, `_solve` and `_error`).
+
+`AVAILABLE` is False when numba does not import; `SpatialIK` then keeps its generated code.
+The first call of each function compiles it (a few seconds; cached on disk next to this file by
+numba's `cache=True`, so later processes load it).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:  # numba is a pinned dependency; the generated-Python path remains for a venv without it
+    from numba import njit
+
+    AVAILABLE = True
+except ImportError:  # pragma: no cover - exercised only without numba
+    AVAILABLE = False
+
+    def njit(*args, **kwargs):
+        def wrap(f):
+            return f
+
+        return wrap(args[0]) if args and callable(args[0]) else wrap
+
+
+# Option vector layout (floats, so one array crosses the call boundary instead of ten scalars).
+TOL_P, TOL_R, MAX_IT, LAM0, LAM_MIN, LAM_MAX, LAM_UP, LAM_DOWN, WINDOW, RATIO, RESETS, MAX_STEP, PROJ = range(13)
+
+
+def option_vector(opt, projections: int = 3) -> np.ndarray:
+    """`DLSOptions` as the kernel's float vector."""
+    return np.array(
+        [
+            opt.tol_position, opt.tol_orientation, opt.max_iterations, opt.damping,
+            opt.damping_min, opt.damping_max, opt.damping_up, opt.damping_down,
+            opt.stall_window, opt.stall_ratio, opt.stall_resets, opt.max_step, projections,
+        ],
+        dtype=np.float64,
+    )  # fmt: skip
+
+
+def chain_arrays(zchain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(origins (n, 4, 4), prismatic (n,) bool, tip (4, 4)) of a `ZChain`."""
+    return (
+        np.ascontiguousarray(np.stack(zchain.origins), dtype=np.float64),
+        np.array(zchain.prismatic, dtype=np.bool_),
+        np.ascontiguousarray(zchain.tip, dtype=np.float64),
+    )
+
+
+@njit(cache=True, fastmath=False)
+def fk_jac(origins, prismatic, tip, q, pose, jac, rows):
+    """Tip pose into `pose` (12: p, R row-major) and the Jacobian's `rows` rows into jac (6, n)."""
+    n = q.shape[0]
+    r = np.eye(3)
+    p = np.zeros(3)
+    jp = np.empty((n, 3))
+    ja = np.empty((n, 3))
+    nr = np.empty((3, 3))
+    for i in range(n):
+        o = origins[i]
+        for a in range(3):
+            p[a] = p[a] + r[a, 0] * o[0, 3] + r[a, 1] * o[1, 3] + r[a, 2] * o[2, 3]
+        for a in range(3):
+            for b in range(3):
+                nr[a, b] = r[a, 0] * o[0, b] + r[a, 1] * o[1, b] + r[a, 2] * o[2, b]
+        r[:, :] = nr
+        if prismatic[i]:
+            for a in range(3):
+                p[a] += r[a, 2] * q[i]
+        else:
+            c, s = math.cos(q[i]), math.sin(q[i])
+            for a in range(3):
+                x, y = r[a, 0], r[a, 1]
+                r[a, 0] = x * c + y * s
+                r[a, 1] = y * c - x * s
+        for a in range(3):
+            jp[i, a] = p[a]
+            ja[i, a] = r[a, 2]
+    for a in range(3):
+        p[a] = p[a] + r[a, 0] * tip[0, 3] + r[a, 1] * tip[1, 3] + r[a, 2] * tip[2, 3]
+    for a in range(3):
+        for b in range(3):
+            nr[a, b] = r[a, 0] * tip[0, b] + r[a, 1] * tip[1, b] + r[a, 2] * tip[2, b]
+    for a in range(3):
+        pose[a] = p[a]
+        for b in range(3):
+            pose[3 + 3 * a + b] = nr[a, b]
+    if rows == 0:
+        return
+    for i in range(n):
+        ax, ay, az = ja[i, 0], ja[i, 1], ja[i, 2]
+        if prismatic[i]:
+            jac[0, i], jac[1, i], jac[2, i] = ax, ay, az
+            if rows == 6:
+                jac[3, i], jac[4, i], jac[5, i] = 0.0, 0.0, 0.0
+            continue
+        dx, dy, dz = p[0] - jp[i, 0], p[1] - jp[i, 1], p[2] - jp[i, 2]
+        jac[0, i] = ay * dz - az * dy
+        jac[1, i] = az * dx - ax * dz
+        jac[2, i] = ax * dy - ay * dx
+        if rows == 6:
+            jac[3, i], jac[4, i], jac[5, i] = ax, ay, az
+
+
+@njit(cache=True)
+def pose_err(target, pose, rows, e):
+    """e (rows) = (p* − p, log(R* Rᵀ)); returns (|Δp|, |Δθ|)."""
+    e[0] = target[0] - pose[0]
+    e[1] = target[1] - pose[1]
+    e[2] = target[2] - pose[2]
+    ep = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    if rows == 3:
+        return ep, 0.0
+    m = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):  # (R* Rᵀ)[a, b] = Σ_k R*[a, k] R[b, k]
+            m[a, b] = (
+                target[3 + 3 * a] * pose[3 + 3 * b]
+                + target[4 + 3 * a] * pose[4 + 3 * b]
+                + target[5 + 3 * a] * pose[5 + 3 * b]
+            )
+    vx, vy, vz = m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]
+    sin_t = 0.5 * math.sqrt(vx * vx + vy * vy + vz * vz)
+    cos_t = min(max(0.5 * (m[0, 0] + m[1, 1] + m[2, 2] - 1.0), -1.0), 1.0)
+    theta = math.atan2(sin_t, cos_t)
+    if theta < 1e-6:
+        k = 0.5 + theta * theta / 12.0
+        e[3], e[4], e[5] = k * vx, k * vy, k * vz
+    elif theta < math.pi - 1e-4:
+        k = theta / (2.0 * sin_t)
+        e[3], e[4], e[5] = k * vx, k * vy, k * vz
+    else:
+        # near π: the axis from the symmetric part (R + Rᵀ)/2 − cos θ·I = (1 − cos θ)·a aᵀ
+        best, col = -1e300, 0
+        for a in range(3):
+            d = m[a, a] - cos_t
+            if d > best:
+                best, col = d, a
+        ax = np.empty(3)
+        for a in range(3):
+            ax[a] = 0.5 * (m[a, col] + m[col, a]) - (cos_t if a == col else 0.0)
+        nrm = math.sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
+        sign = -1.0 if ax[0] * vx + ax[1] * vy + ax[2] * vz < 0 else 1.0
+        for a in range(3):
+            e[3 + a] = sign * theta * ax[a] / nrm
+    return ep, math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
+
+
+@njit(cache=True)
+def dls_step(jac, e, lam, rows, n, dq):
+    """dq = Jᵀ (J Jᵀ + λ I)⁻¹ e, by Cholesky of the rows × rows matrix."""
+    a = np.empty((rows, rows))
+    for i in range(rows):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(n):
+                s += jac[i, k] * jac[j, k]
+            a[i, j] = s
+        a[i, i] += lam
+    low = np.zeros((rows, rows))
+    for j in range(rows):
+        s = a[j, j]
+        for k in range(j):
+            s -= low[j, k] * low[j, k]
+        d = math.sqrt(s) if s > 0 else 1e-300
+        low[j, j] = d
+        for i in range(j + 1, rows):
+            s = a[i, j]
+            for k in range(j):
+                s -= low[i, k] * low[j, k]
+            low[i, j] = s / d
+    y = np.empty(rows)
+    for i in range(rows):
+        s = e[i]
+        for k in range(i):
+            s -= low[i, k] * y[k]
+        y[i] = s / low[i, i]
+    x = np.empty(rows)
+    for i in range(rows - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, rows):
+            s -= low[k, i] * x[k]
+        x[i] = s / low[i, i]
+    for c in range(n):
+        s = 0.0
+        for r in range(rows):
+            s += jac[r, c] * x[r]
+        dq[c] = s
+
+
+@njit(cache=True)
+def refine(origins, prismatic, tip, lower, upper, target, q0, opt, rows, q_out):
+    """One LM attempt from q0 into q_out; returns (ok, pos_err, rot_err, iterations)."""
+    n = q0.shape[0]
+    tol_p, tol_r, max_it = opt[TOL_P], opt[TOL_R], int(opt[MAX_IT])
+    window, ratio, max_step2 = int(opt[WINDOW]), opt[RATIO], opt[MAX_STEP] * opt[MAX_STEP]
+    projections = int(opt[PROJ])
+    q = np.empty(n)
+    for i in range(n):
+        q[i] = min(max(q0[i], lower[i]), upper[i])
+    pose = np.empty(12)
+    jac = np.empty((6, n))
+    e = np.empty(6)
+    fk_jac(origins, prismatic, tip, q, pose, jac, rows)
+    ep, er = pose_err(target, pose, rows, e)
+    cost = 0.0
+    for r in range(rows):
+        cost += e[r] * e[r]
+    lam = opt[LAM0]
+    iterations = 1
+    history = np.empty(max_it + 1)
+    history[0] = cost
+    resets, since = int(opt[RESETS]), 0
+    dq = np.empty(n)
+    cand = np.empty(n)
+    c_pose = np.empty(12)
+    c_jac = np.empty((6, n))
+    c_e = np.empty(6)
+    jl = np.empty((6, n))
+    e_rest = np.empty(6)
+    fixed = np.zeros(n, dtype=np.bool_)
+    shift = np.zeros(n)
+    ok = False
+    while True:
+        if ep <= tol_p and er <= tol_r:
+            ok = True
+            break
+        if iterations >= max_it:
+            break
+        if lam > opt[LAM_MAX] or (
+            iterations - since > window and cost > ratio * history[iterations - 1 - window]
+        ):
+            if resets == 0:
+                break
+            resets -= 1
+            since = iterations - 1
+            lam = opt[LAM0]
+        dls_step(jac, e, lam, rows, n, dq)
+        outside = False
+        for i in range(n):
+            v = q[i] + dq[i]
+            if v < lower[i] or v > upper[i]:
+                outside = True
+        if outside:
+            # blocked joints go to their limit, the others solve again for the error that leaves
+            for i in range(n):
+                fixed[i] = False
+            jl[:rows, :] = jac[:rows, :]
+            e_rest[:rows] = e[:rows]
+            for _ in range(projections):
+                any_blocked = False
+                for i in range(n):
+                    if fixed[i]:
+                        continue
+                    v = q[i] + dq[i]
+                    if v < lower[i] or v > upper[i]:
+                        any_blocked = True
+                        fixed[i] = True
+                        d = min(max(v, lower[i]), upper[i]) - q[i]
+                        shift[i] = d
+                        for r in range(rows):
+                            e_rest[r] -= jl[r, i] * d
+                            jl[r, i] = 0.0
+                if not any_blocked:
+                    break
+                dls_step(jl, e_rest, lam, rows, n, dq)
+                for i in range(n):
+                    if fixed[i]:
+                        dq[i] = shift[i]
+        s = 0.0
+        for i in range(n):
+            s += dq[i] * dq[i]
+        k = math.sqrt(max_step2 / s) if s > max_step2 else 1.0
+        for i in range(n):
+            cand[i] = min(max(q[i] + k * dq[i], lower[i]), upper[i])
+        fk_jac(origins, prismatic, tip, cand, c_pose, c_jac, rows)
+        iterations += 1
+        c_ep, c_er = pose_err(target, c_pose, rows, c_e)
+        c_cost = 0.0
+        for r in range(rows):
+            c_cost += c_e[r] * c_e[r]
+        if c_cost < cost:
+            q[:] = cand
+            jac[:rows, :] = c_jac[:rows, :]
+            e[:rows] = c_e[:rows]
+            ep, er, cost = c_ep, c_er, c_cost
+            lam = max(lam * opt[LAM_DOWN], opt[LAM_MIN])
+        else:
+            lam *= opt[LAM_UP]
+        history[iterations - 1] = cost
+    q_out[:] = q
+    return ok, ep, er, iterations
+
+
+@njit(cache=True)
+def refine_many(origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er):
+    """`refine` for every row of targets (N, 12) and q0 (N, n); returns the iterations summed."""
+    total = 0
+    for i in range(targets.shape[0]):
+        o, p, r, it = refine(origins, prismatic, tip, lower, upper, targets[i], q0[i], opt, rows, q_out[i])
+        ok[i], ep[i], er[i] = o, p, r
+        total += it
+    return total
+
+
+@njit(cache=True)
+def fk_many(origins, prismatic, tip, q, poses):
+    """Tip poses (N, 12) of configurations (N, n)."""
+    jac = np.empty((6, q.shape[1]))
+    for i in range(q.shape[0]):
+        fk_jac(origins, prismatic, tip, q[i], poses[i], jac, 0)
+
+
+def flat_targets(targets: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) poses as (N, 12): position, then the rotation row-major (the kernels' layout)."""
+    t = np.asarray(targets, dtype=np.float64)
+    out = np.empty((len(t), 12))
+    out[:, :3] = t[:, :3, 3]
+    out[:, 3:] = t[:, :3, :3].reshape(-1, 9)
+    return out
+
+
+@njit(cache=True, fastmath=True)
+def mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out):
+    """out = W_out · h + b_out, h the SiLU MLP trunk of x (w0 (h, in), ws (L−1, h, h)): one
+    pose's network pass in one call (float32; numpy's per-operation overhead was most of it)."""
+    hdim = w0.shape[0]
+    h = np.empty(hdim, dtype=np.float32)
+    g = np.empty(hdim, dtype=np.float32)
+    for i in range(hdim):
+        s = b0[i]
+        for k in range(x.shape[0]):
+            s += w0[i, k] * x[k]
+        h[i] = s / (1.0 + math.exp(-s))
+    for layer in range(ws.shape[0]):
+        w = ws[layer]
+        for i in range(hdim):
+            s = bs[layer, i]
+            for k in range(hdim):
+                s += w[i, k] * h[k]
+            g[i] = s / (1.0 + math.exp(-s))
+        h, g = g, h
+    for i in range(w_out.shape[0]):
+        s = b_out[i]
+        for k in range(hdim):
+            s += w_out[i, k] * h[k]
+        out[i] = s
+
+
+@njit(cache=True)
+def squash_heads(out, heads, mid, half, lower, upper, q_out):
+    """Head outputs (heads·n raw values first in `out`) into the limits: mid + half · tanh(·),
+    clipped (tanh of a huge argument is exactly ±1), as float64 (heads, n)."""
+    n = mid.shape[0]
+    for k in range(heads):
+        for i in range(n):
+            v = mid[i] + half[i] * math.tanh(out[k * n + i])
+            q_out[k, i] = min(max(v, lower[i]), upper[i])
+
+
+@njit(cache=True)
+def cost_at(origins, prismatic, tip, lower, upper, target, q, rows):
+    """|e|² of the pose error at q clamped into the limits."""
+    n = q.shape[0]
+    qc = np.empty(n)
+    for i in range(n):
+        qc[i] = min(max(q[i], lower[i]), upper[i])
+    pose = np.empty(12)
+    jac = np.empty((6, n))
+    e = np.empty(6)
+    fk_jac(origins, prismatic, tip, qc, pose, jac, 0)
+    pose_err(target, pose, rows, e)
+    c = 0.0
+    for r in range(rows):
+        c += e[r] * e[r]
+    return c
+
+
+@njit(cache=True)
+def first_converged(origins, prismatic, tip, lower, upper, target, seeds, opt, rows, q_out):
+    """Attempts from the rows of `seeds` in order until one converges. Returns (attempts, ok,
+    pos_err, rot_err, iterations): q_out holds the converged joints, else the lowest-error ones."""
+    n = seeds.shape[1]
+    q = np.empty(n)
+    best, b_ep, b_er = 1e300, 0.0, 0.0
+    iterations = 0
+    for k in range(seeds.shape[0]):
+        ok, ep, er, it = refine(origins, prismatic, tip, lower, upper, target, seeds[k], opt, rows, q)
+        iterations += it
+        if ok:
+            q_out[:] = q
+            return k + 1, True, ep, er, iterations
+        if ep + er < best:
+            best, b_ep, b_er = ep + er, ep, er
+            q_out[:] = q
+    return seeds.shape[0], False, b_ep, b_er, iterations
