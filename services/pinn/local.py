@@ -10,10 +10,10 @@ e = (p* − p, log(R* Rᵀ)) from the current tip pose, scaled by the domain's s
 physics the network builds on — one damped least-squares step dq₀ = Jᵀ(J Jᵀ + λI)⁻¹ e from the
 current joints (the chain's analytic Jacobian, batched in torch). The network outputs the
 correction: q = clamp(q₀ + dq₀ + s · MLP(·)). Trained self-supervised with the FK physics loss
-(pose error of FK(q) against the target, autograd through the chain), no joint labels. A plain
-MLP without the dq₀ input reached 3–4 mm median here in the same budget (measured on the Panda,
-see the README), against 1 mm wanted: learning J⁺ over the whole joint space to 2 % is much
-of the work the step does exactly.
+(pose error of FK(q) against the target, autograd through the chain), no joint labels. Measured on the
+Panda, 120 s of training each (shared 2-core box): with dq₀ 1.2 mm median raw error (the step
+alone: 1.7 mm); a plain MLP without it 19.6 mm: learning J⁺ over the whole joint space to a few
+per cent is much of what the step does exactly.
 
 Training samples: q₀ uniform within the limits, then a target by moving the joints a small random
 amount (scaled so that the tool moves at most `LOCAL_MOVE_M` and turns at most `LOCAL_TURN_RAD`).

@@ -41,7 +41,14 @@ def elbow_of(q: Tensor) -> Tensor:
 class PinnIK(nn.Module):
     """Joint angles (N, 2) for targets (N, 2); see the module docstring."""
 
+    kind = "planar"  # services.pinn.models.PLANAR
     arm: Planar2R
+
+    def solver(self):
+        """The solver serving this model (`services.pinn.models.ArmModel`)."""
+        from services.pinn.solver import HybridSolver
+
+        return HybridSolver(self)
 
     def __init__(
         self,

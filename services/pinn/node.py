@@ -50,6 +50,7 @@ from services.common.messages import (
     WorkspaceDataset,
 )
 from services.common.runtime import ServiceRuntime
+from services.pinn import models
 from services.pinn.config import PinnSettings
 from services.pinn.jobs import JobExists, JobRunner
 
@@ -141,7 +142,7 @@ class PinnNode:
             spec = self.registry.info(model_id).robot
         except (KeyError, ValueError):
             return False
-        arm = spec.name if spec.kind == "urdf" else "planar2r"
+        arm = models.arm_of_spec(spec)
         if arm != self.settings.arm:
             log.warning("the model deployed for %s (%s) is for %s, not %s: training one for %s", robot, model_id, arm, self.settings.arm, self.settings.arm)
             return False
@@ -194,12 +195,7 @@ class PinnNode:
             if solver is not None:
                 self._solvers.move_to_end(model_id)
                 return solver
-        from services.pinn.model import PinnIK
-        from services.pinn.solver import HybridSolver
-        from services.pinn.spatial import SpatialSolver
-
-        model = self.registry.load(model_id)
-        solver = HybridSolver(model) if isinstance(model, PinnIK) else SpatialSolver(model)
+        solver = self.registry.load(model_id).solver()
         with self._lock:
             self._solvers[model_id] = solver
             pinned = set(self._deployed.values())
@@ -242,7 +238,7 @@ class PinnNode:
     def _bootstrap(self) -> None:
         robot, s = self.settings.default_robot, self.settings
         job_id = f"bootstrap-{robot}-{int(time.time())}"
-        if s.arm == "planar2r":
+        if models.arm_kind(s.arm) == models.PLANAR:
             config = TrainConfig(
                 dataset=WorkspaceDataset(n_train=s.bootstrap_n_train, n_eval=500),
                 epochs=s.bootstrap_epochs,
@@ -292,7 +288,7 @@ class PinnNode:
         model_id, solver, refusal = self._model_for(request)
         if refusal is not None:
             return refusal
-        if not hasattr(solver, "solve_relative"):
+        if solver.kind != models.PLANAR:
             raise BadRequest(f"model {model_id} is for a spatial arm: give poses, not (x, y) targets", "poses")
 
         try:
@@ -326,7 +322,7 @@ class PinnNode:
         model_id, solver, refusal = self._model_for(request)
         if refusal is not None:
             return refusal
-        if hasattr(solver, "solve_relative"):
+        if solver.kind != models.SPATIAL:
             raise BadRequest(f"model {model_id} is for the planar 2R arm: give (x, y) targets, not poses", "targets")
         try:
             answer = solve_poses(solver, request.poses, request.joint_positions)

@@ -16,7 +16,6 @@ file that does not match it.
 from __future__ import annotations
 
 import datetime as dt
-import hashlib
 import json
 import os
 import re
@@ -26,25 +25,21 @@ import threading
 import time
 from pathlib import Path
 
-import torch
-from safetensors.torch import load as load_safetensors
-from safetensors.torch import save as save_safetensors
-
 from services.common.messages import ROBOT_SPEC, ModelInfo, Planar2RSpec, TrainConfig, UrdfSpec
 from services.kinematics.planar2r import Planar2R
-from services.pinn import spatial
+from services.pinn import checkpoint, models, spatial
+from services.pinn.checkpoint import write_bytes as _write_bytes
 from services.pinn.model import PinnIK
 
 FORMAT = "pinnbot-pinn-ik/1"
 """A planar 2R model; spatial-arm models are `spatial.FORMAT` folders with the same two files."""
 FORMATS = (FORMAT, spatial.FORMAT)
-WEIGHTS = "model.safetensors"
-META = "model.json"
+WEIGHTS = checkpoint.WEIGHTS
+META = checkpoint.META
 DEPLOYMENTS = "deployments.json"
 MODEL_ID = re.compile(r"^m-\d{8}T\d{12}Z-[0-9a-f]{8}$")
 ROBOT_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 PLOT_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}\.png$")
-_DTYPES = {torch.float64: "F64", torch.float32: "F32"}
 
 
 def new_model_id() -> str:
@@ -62,17 +57,6 @@ def validate_robot_id(robot_id: object) -> str:
     if not isinstance(robot_id, str) or not ROBOT_ID.match(robot_id):
         raise ValueError(f"robot_id: must match {ROBOT_ID.pattern}, got {robot_id!r}")
     return robot_id
-
-
-def _write_bytes(path: Path, data: bytes) -> None:
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
 
 
 def model_from_meta(meta: dict) -> PinnIK:
@@ -96,6 +80,21 @@ def model_from_meta(meta: dict) -> PinnIK:
         raise ValueError(f"model.json: malformed ({exc!r})") from exc
 
 
+def _load_planar(directory: Path, meta: dict) -> PinnIK:
+    where = f"model {directory.name}"
+    model = model_from_meta(meta)
+    checkpoint.unpack(checkpoint.read_weights(directory, where), meta.get("weights", {}), model, where)
+    return model
+
+
+def _load_spatial(directory: Path, meta: dict) -> "spatial.SpatialPinn":
+    return spatial.load_spatial(directory)[0]
+
+
+LOADERS = {FORMAT: _load_planar, spatial.FORMAT: _load_spatial}
+"""model.json format → the loader of its weights (both check them with `checkpoint.unpack`)."""
+
+
 class Registry:
     def __init__(self, root: Path | str) -> None:
         self.root = Path(root)
@@ -117,8 +116,7 @@ class Registry:
             raise TypeError(f"expected a PinnIK or a TrainResult, got {type(result_or_model).__name__}")
         if plots is None:
             plots = dict(getattr(result_or_model, "plots", {}) or {})
-        tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-        weights = save_safetensors(tensors)
+        weights, block = checkpoint.pack(model)
         model_id = new_model_id()
         arm = model.arm
         meta = {
@@ -131,11 +129,7 @@ class Registry:
             "config": config.model_dump(mode="json"),
             "metrics": {k: float(v) for k, v in metrics.items()},
             "plots": sorted(plots),
-            "weights": {
-                "file": WEIGHTS,
-                "sha256": _sha256(weights),
-                "tensors": {k: {"shape": list(v.shape), "dtype": _DTYPES[v.dtype]} for k, v in tensors.items()},
-            },
+            "weights": block,
         }
         tmp = self.root / f".tmp-{model_id}"
         tmp.mkdir()
@@ -207,41 +201,10 @@ class Registry:
             raise ValueError(f"model {model_id}: model.json names another model ({meta.get('model_id')!r})")
         return meta
 
-    def load(self, model_id: str) -> "PinnIK | spatial.SpatialPinn":
+    def load(self, model_id: str) -> "models.ArmModel":
+        """The model (`PinnIK` or `spatial.SpatialPinn`), by its JSON's format (`LOADERS`)."""
         meta = self.metadata(model_id)
-        if meta["format"] == spatial.FORMAT:
-            model, _ = spatial.load_spatial(self._dir(model_id))
-            model.model_id = model_id
-            return model
-        weights_path = self._dir(model_id) / WEIGHTS
-        try:
-            data = weights_path.read_bytes()
-        except OSError as exc:
-            raise ValueError(f"model {model_id}: weights unreadable ({exc})") from exc
-        expected = meta.get("weights", {})
-        if _sha256(data) != expected.get("sha256"):
-            raise ValueError(f"model {model_id}: {WEIGHTS} does not match the sha256 in {META}")
-        try:
-            tensors = load_safetensors(data)
-        except Exception as exc:  # safetensors raises its own error types on a malformed header
-            raise ValueError(f"model {model_id}: {WEIGHTS} is not a safetensors file ({exc})") from exc
-        model = model_from_meta(meta)
-        want = model.state_dict()
-        declared = expected.get("tensors", {})
-        if set(tensors) != set(want) or set(declared) != set(want):
-            raise ValueError(
-                f"model {model_id}: tensor names {sorted(tensors)} do not match the architecture {sorted(want)}"
-            )
-        for name, ref in want.items():
-            got = tensors[name]
-            if tuple(got.shape) != tuple(ref.shape) or list(got.shape) != list(declared[name].get("shape", [])):
-                raise ValueError(f"model {model_id}: tensor {name} has shape {tuple(got.shape)}, expected {tuple(ref.shape)}")
-            if got.dtype != ref.dtype or declared[name].get("dtype") != _DTYPES.get(ref.dtype):
-                raise ValueError(f"model {model_id}: tensor {name} has dtype {got.dtype}, expected {ref.dtype}")
-            if not torch.isfinite(got).all():
-                raise ValueError(f"model {model_id}: tensor {name} holds non-finite values")
-        model.load_state_dict(tensors, strict=True)
-        model.eval()
+        model = LOADERS[meta["format"]](self._dir(model_id), meta)
         model.model_id = model_id
         return model
 

@@ -143,6 +143,8 @@ class NumpyMLP:
 
 
 class HybridSolver:
+    kind = "planar"  # services.pinn.models.PLANAR
+
     def __init__(self, model: PinnIK, refine_steps: int = 8, tol: float = 1e-9) -> None:
         if refine_steps < 0:
             raise ValueError(f"refine_steps must be ≥ 0, got {refine_steps}")

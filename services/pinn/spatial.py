@@ -36,7 +36,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -44,12 +43,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load as load_safetensors
-from safetensors.torch import save as save_safetensors
 from torch import Tensor, nn
 
 from services.common.messages import SpatialTraining
 from services.kinematics import ik_kernel
+from services.pinn import checkpoint
 from services.kinematics.spatial_ik import (
     BatchIKSolution,
     DLSOptions,
@@ -64,9 +62,8 @@ from services.kinematics.urdf import SerialChain, ZChain, bundled_chain
 
 FORMAT = "pinnbot-spatial-pinn/1"
 ARCH_KIND = "spatial_pinn_mlp"
-WEIGHTS = "model.safetensors"
-META = "model.json"
-_DTYPES = {torch.float32: "F32", torch.float64: "F64"}
+WEIGHTS = checkpoint.WEIGHTS
+META = checkpoint.META
 
 
 def chain_fingerprint(chain: SerialChain) -> str:
@@ -101,6 +98,8 @@ class _Tanh(nn.Module):
 
 class SpatialPinn(nn.Module):
     """Joint seeds (N, K, dof) and head scores (N, K) for target poses (N, 4, 4)."""
+
+    kind = "spatial"  # services.pinn.models.SPATIAL
 
     def __init__(
         self,
@@ -177,6 +176,10 @@ class SpatialPinn(nn.Module):
 
     def numpy_seeder(self) -> NumpySeeder:
         return NumpySeeder(self)
+
+    def solver(self) -> SpatialSolver:
+        """The solver serving this model (`services.pinn.models.ArmModel`)."""
+        return SpatialSolver(self)
 
 
 class NumpySeeder:
@@ -422,19 +425,6 @@ def evaluate_seeds(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str
 # ---------------------------------------------------------------------------- save / load
 
 
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _chain_meta(chain: SerialChain) -> dict:
     return {
         "name": chain.name,
@@ -458,8 +448,7 @@ def save_spatial(
     folder with a JSON always has the weights it describes."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    weights = save_safetensors(tensors)
+    weights, block = checkpoint.pack(model)
     meta = {
         "format": FORMAT,
         "created": time.time(),
@@ -467,16 +456,10 @@ def save_spatial(
         "architecture": model.architecture(),
         "config": asdict(config) if config is not None else None,
         "metrics": {k: float(v) for k, v in (metrics or {}).items()},
-        "weights": {
-            "file": WEIGHTS,
-            "sha256": _sha256(weights),
-            "tensors": {
-                k: {"shape": list(v.shape), "dtype": _DTYPES[v.dtype]} for k, v in tensors.items()
-            },
-        },
+        "weights": block,
     }
-    _write_atomic(directory / WEIGHTS, weights)
-    _write_atomic(directory / META, json.dumps(meta, indent=2, sort_keys=True).encode())
+    checkpoint.write_atomic(directory / WEIGHTS, weights)
+    checkpoint.write_atomic(directory / META, json.dumps(meta, indent=2, sort_keys=True).encode())
     return directory
 
 
@@ -492,12 +475,8 @@ def load_spatial(
         raise ValueError(f"{directory}: {META} unreadable ({exc})") from exc
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ValueError(f"{directory}: {META} is not a {FORMAT} file")
-    try:
-        data = (directory / WEIGHTS).read_bytes()
-    except OSError as exc:
-        raise ValueError(f"{directory}: weights unreadable ({exc})") from exc
-    expected = meta.get("weights") or {}
-    if _sha256(data) != expected.get("sha256"):
+    data = checkpoint.read_weights(directory, str(directory))
+    if checkpoint.sha256(data) != (meta.get("weights") or {}).get("sha256"):
         raise ValueError(f"{directory}: {WEIGHTS} does not match the sha256 in {META}")
     try:
         chain_meta, arch = meta["chain"], meta["architecture"]
@@ -517,32 +496,7 @@ def load_spatial(
         )
     except (KeyError, TypeError) as exc:
         raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
-    try:
-        tensors = load_safetensors(data)
-    except Exception as exc:  # safetensors raises its own error types on a malformed header
-        raise ValueError(f"{directory}: {WEIGHTS} is not a safetensors file ({exc})") from exc
-    want = model.state_dict()
-    declared = expected.get("tensors") or {}
-    if set(tensors) != set(want) or set(declared) != set(want):
-        raise ValueError(
-            f"{directory}: tensor names {sorted(tensors)} do not match the architecture {sorted(want)}"
-        )
-    for name, ref in want.items():
-        got = tensors[name]
-        if tuple(got.shape) != tuple(ref.shape) or list(got.shape) != list(
-            declared[name].get("shape", [])
-        ):
-            raise ValueError(
-                f"{directory}: tensor {name} has shape {tuple(got.shape)}, expected {tuple(ref.shape)}"
-            )
-        if got.dtype != ref.dtype or declared[name].get("dtype") != _DTYPES.get(ref.dtype):
-            raise ValueError(
-                f"{directory}: tensor {name} has dtype {got.dtype}, expected {ref.dtype}"
-            )
-        if not torch.isfinite(got).all():
-            raise ValueError(f"{directory}: tensor {name} holds non-finite values")
-    model.load_state_dict(tensors, strict=True)
-    model.eval()
+    checkpoint.unpack(data, meta.get("weights"), model, str(directory))
     return model, meta
 
 
@@ -551,6 +505,8 @@ def load_spatial(
 
 class SpatialSolver:
     """PINN seeds refined by damped least squares within the joint limits."""
+
+    kind = "spatial"  # services.pinn.models.SPATIAL
 
     def __init__(
         self,
@@ -564,6 +520,7 @@ class SpatialSolver:
         if opts.position_only != model.position_only:
             raise ValueError("options.position_only must match the model's position_only")
         self.model = model
+        self.model_id: str = str(model.model_id or "")
         self.ik = SpatialIK(model.chain, opts)
         self.seeder = model.numpy_seeder()
         self.library = SeedLibrary(self.ik, library_size) if library_size else None
