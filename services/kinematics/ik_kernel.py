@@ -322,6 +322,20 @@ def fk_many(origins, prismatic, tip, q, poses):
         fk_jac(origins, prismatic, tip, q[i], poses[i], jac, 0)
 
 
+def pack_mlp(trunk_linears, out_weight, out_bias) -> tuple:
+    """(w0, b0, ws, bs, w_out, b_out) float32 for `mlp_silu`, from (weight, bias) numpy pairs."""
+    f32 = np.float32
+    w0, b0 = trunk_linears[0]
+    hid = w0.shape[0]
+    rest = trunk_linears[1:]
+    return (
+        np.ascontiguousarray(w0, f32), np.ascontiguousarray(b0, f32),
+        np.ascontiguousarray(np.stack([w for w, _ in rest]) if rest else np.zeros((0, hid, hid)), f32),
+        np.ascontiguousarray(np.stack([b for _, b in rest]) if rest else np.zeros((0, hid)), f32),
+        np.ascontiguousarray(out_weight, f32), np.ascontiguousarray(out_bias, f32),
+    )  # fmt: skip
+
+
 def flat_targets(targets: np.ndarray) -> np.ndarray:
     """(N, 4, 4) poses as (N, 12): position, then the rotation row-major (the kernels' layout)."""
     t = np.asarray(targets, dtype=np.float64)
@@ -370,8 +384,8 @@ def squash_heads(out, heads, mid, half, lower, upper, q_out):
 
 
 @njit(cache=True)
-def cost_at(origins, prismatic, tip, lower, upper, target, q, rows):
-    """|e|² of the pose error at q clamped into the limits."""
+def errors_at(origins, prismatic, tip, lower, upper, target, q, rows):
+    """(|e|², |Δp|, |Δθ|) of the pose error at q clamped into the limits."""
     n = q.shape[0]
     qc = np.empty(n)
     for i in range(n):
@@ -380,11 +394,11 @@ def cost_at(origins, prismatic, tip, lower, upper, target, q, rows):
     jac = np.empty((6, n))
     e = np.empty(6)
     fk_jac(origins, prismatic, tip, qc, pose, jac, 0)
-    pose_err(target, pose, rows, e)
+    ep, er = pose_err(target, pose, rows, e)
     c = 0.0
     for r in range(rows):
         c += e[r] * e[r]
-    return c
+    return c, ep, er
 
 
 @njit(cache=True)
@@ -405,3 +419,33 @@ def first_converged(origins, prismatic, tip, lower, upper, target, seeds, opt, r
             best, b_ep, b_er = ep + er, ep, er
             q_out[:] = q
     return seeds.shape[0], False, b_ep, b_er, iterations
+
+
+@njit(cache=True)
+def local_seed(origins, prismatic, tip, lower, upper, mid, half, target, q0, damping, e_scale,
+               corr_scale, w0, b0, ws, bs, w_out, b_out, q_out):  # fmt: skip
+    """The local-mode network (`services.pinn.local.LocalPinn`) for one pose: the damped step
+    from q0, the MLP's correction on [scaled q0, sin, cos, scaled pose error, step], clipped."""
+    n = q0.shape[0]
+    q = np.empty(n)
+    for i in range(n):
+        q[i] = min(max(q0[i], lower[i]), upper[i])
+    pose = np.empty(12)
+    jac = np.empty((6, n))
+    e = np.empty(6)
+    fk_jac(origins, prismatic, tip, q, pose, jac, 6)
+    pose_err(target, pose, 6, e)
+    dq = np.empty(n)
+    dls_step(jac, e, damping, 6, n, dq)
+    x = np.empty(4 * n + 6, dtype=np.float32)
+    for i in range(n):
+        x[i] = (q[i] - mid[i]) / half[i]
+        x[n + i] = math.sin(q[i])
+        x[2 * n + i] = math.cos(q[i])
+        x[3 * n + 6 + i] = dq[i]
+    for r in range(6):
+        x[3 * n + r] = e[r] * e_scale[r]
+    out = np.empty(n, dtype=np.float32)
+    mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out)
+    for i in range(n):
+        q_out[i] = min(max(q[i] + dq[i] + corr_scale * out[i], lower[i]), upper[i])

@@ -83,8 +83,6 @@ def _solve_near(solver, target: np.ndarray, q_current: np.ndarray | None, rng: n
     the arm through a large joint-space motion for a small move of the tool. Only when that
     attempt fails do the network's seeds come in (`SpatialSolver.solve`)."""
     if q_current is not None:
-        first = solver.ik.refine(target, q_current)
-        if first.ok:
-            return first
-    # Without the current joints: they were just tried, and `solve` would try them again.
+        # the local mode's answer, then the current joints, then the global path
+        return solver.solve_near(target, q_current, rng=rng)
     return solver.solve(target, None, rng=rng)

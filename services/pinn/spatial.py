@@ -48,6 +48,8 @@ from torch import Tensor, nn
 from services.common.messages import SpatialTraining
 from services.kinematics import ik_kernel
 from services.pinn import checkpoint
+from services.pinn.local import ARCH_KIND as LOCAL_KIND
+from services.pinn.local import STEP_DAMPING, LocalPinn, LocalTrainConfig, train_local
 from services.kinematics.spatial_ik import (
     BatchIKSolution,
     DLSOptions,
@@ -137,6 +139,8 @@ class SpatialPinn(nn.Module):
         )
         self.squash = _Tanh()
         self.model_id: str | None = None
+        # the local mode (current joints + nearby pose → joints), when trained: saved with it
+        self.local: LocalPinn | None = None
 
     @property
     def n_inputs(self) -> int:
@@ -152,6 +156,7 @@ class SpatialPinn(nn.Module):
             "activation": "silu",
             "inputs": self.n_inputs,
             "dtype": "float32",
+            "local": self.local.architecture() if self.local is not None else None,
         }
 
     def features(self, pos: Tensor, rot: Tensor | None) -> Tensor:
@@ -211,16 +216,9 @@ class NumpySeeder:
         self._x = np.empty(model.n_inputs, dtype=f32)
         self._out = np.empty(len(self.b_out), dtype=f32)
         # the trunk packed for the compiled pass: first layer, then the square ones stacked
-        self.compiled = ik_kernel.AVAILABLE and len(self.weights) > 0
+        self.compiled = ik_kernel.AVAILABLE
         if self.compiled:
-            hid = self.weights[0][0].shape[0]
-            rest = self.weights[1:]
-            self._packed = (
-                np.ascontiguousarray(self.weights[0][0]), np.ascontiguousarray(self.weights[0][1]),
-                np.ascontiguousarray(np.stack([w for w, _ in rest]) if rest else np.zeros((0, hid, hid), f32)),
-                np.ascontiguousarray(np.stack([b for _, b in rest]) if rest else np.zeros((0, hid), f32)),
-                np.ascontiguousarray(self.w_out), np.ascontiguousarray(self.b_out),
-            )  # fmt: skip
+            self._packed = ik_kernel.pack_mlp(self.weights, self.w_out, self.b_out)
 
     def __call__(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Seeds (K, dof) float64 and scores (K,) for one pose (4, 4)."""
@@ -247,6 +245,45 @@ class NumpySeeder:
         q = self.mid + self.half * np.tanh(raw)
         # tanh of a huge argument is exactly ±1: keep the seed inside the limits regardless
         return np.clip(q, self.lower, self.upper), out[k:].astype(float)
+
+
+class LocalSeeder:
+    """The local mode for ONE pose, compiled (`ik_kernel.local_seed`); torch without numba."""
+
+    def __init__(self, local: LocalPinn) -> None:
+        self.model = local
+        ik_chain = local.chain
+        self.arrays = ik_kernel.chain_arrays(local.zchain)
+        self.lower, self.upper = ik_chain.lower.astype(float), ik_chain.upper.astype(float)
+        self.mid = 0.5 * (self.lower + self.upper)
+        self.half = 0.5 * (self.upper - self.lower)
+        self.e_scale = local.e_scale.double().numpy()
+        self.compiled = ik_kernel.AVAILABLE and local.use_step
+        linears = [m for m in local.trunk if isinstance(m, nn.Linear)]
+        self.packed = ik_kernel.pack_mlp(
+            [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears],
+            local.out.weight.detach().numpy(),
+            local.out.bias.detach().numpy(),
+        )
+
+    def __call__(self, target12: np.ndarray, q0) -> np.ndarray:
+        q0 = np.asarray(q0, dtype=float)
+        if not self.compiled:
+            return self.model.predict(q0[None], _pose12(target12)[None])[0]
+        q = np.empty(len(q0))
+        o, p, t = self.arrays
+        ik_kernel.local_seed(
+            o, p, t, self.lower, self.upper, self.mid, self.half, target12, q0, STEP_DAMPING,
+            self.e_scale, self.model.correction_scale, *self.packed, q,
+        )  # fmt: skip
+        return q
+
+
+def _pose12(t12: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, 3] = t12[:3]
+    out[:3, :3] = np.reshape(t12[3:], (3, 3))
+    return out
 
 
 # ---------------------------------------------------------------------------- physics loss
@@ -300,6 +337,13 @@ class SpatialTrainConfig:
     seed: int = 0
     time_budget_s: float | None = None  # stop early (cosine schedule shortened accordingly)
     threads: int = 1
+    # The local mode, trained after the global one (full-pose models only): its share of
+    # time_budget_s when that is set, else local_steps steps (default: as many as `steps`).
+    local: bool = True
+    local_hidden: int = 256
+    local_layers: int = 3
+    local_steps: int | None = None
+    local_share: float = 0.25
 
     def __post_init__(self) -> None:
         for name in ("hidden", "layers", "heads", "steps", "batch", "threads"):
@@ -336,64 +380,78 @@ def train_spatial(
     progress: Callable[[int, int, float], bool | None] | None = None,
     progress_every: int = 100,
 ) -> SpatialTrainResult:
-    """Self-supervised training on poses sampled from the joint space (see the module docstring).
+    """Self-supervised training on poses sampled from the joint space (see the module docstring),
+    then, for a full-pose model with `config.local`, the local mode (`services.pinn.local`).
 
-    `progress(step, steps, loss)` is called every `progress_every` steps; returning False stops."""
+    `progress(step, steps, loss)` is called every `progress_every` steps (of each phase);
+    returning False stops (the local mode is then not trained)."""
     chain = chain or bundled_chain(config.arm)
+    with_local = config.local and not config.position_only
+    budget = config.time_budget_s
+    global_budget = budget * (1.0 - config.local_share) if budget and with_local else budget
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(config.threads)
     try:
         torch.manual_seed(config.seed)
-        gen = torch.Generator().manual_seed(config.seed)
         model = SpatialPinn(chain, config.hidden, config.layers, config.heads, config.position_only)
-        zchain = model.zchain
-        opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
-        history: list[float] = []
         started = time.perf_counter()
-        step = 0
-        lr0, lr1 = config.learning_rate, config.final_learning_rate
-        while step < config.steps:
-            elapsed = time.perf_counter() - started
-            frac = step / config.steps
-            if config.time_budget_s:
-                frac = max(frac, elapsed / config.time_budget_s)
-                if frac >= 1.0:
-                    break
-            for g in opt.param_groups:
-                g["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * frac))
-            _, pos, rot = sample_poses(zchain, chain.lower, chain.upper, config.batch, gen)
-            q, score = model(pos, None if config.position_only else rot)
-            per_head = pose_loss(
-                zchain, q, pos, None if config.position_only else rot, config.orientation_weight
-            )
-            physics = wta_loss(per_head, config.others_weight)
-            score_loss = (score - torch.log(per_head.detach() + 1e-8)).pow(2).mean()
-            loss = physics + config.score_weight * score_loss
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            value = float(physics.detach())
-            history.append(value)
-            step += 1
-            if (
-                progress is not None
-                and (step % progress_every == 0)
-                and progress(step, config.steps, value) is False
-            ):
-                break
+        history, stopped = _train_global(model, config, global_budget, progress, progress_every)
         model.eval()
         train_time = time.perf_counter() - started
         metrics = evaluate_seeds(model, n=2000, seed=config.seed + 1)
         metrics.update(
             {
                 "train_time_s": train_time,
-                "steps": float(step),
+                "steps": float(len(history)),
                 "final_physics_loss": float(np.mean(history[-50:])),
             }
         )
+        if with_local and not stopped:
+            local_config = LocalTrainConfig(
+                hidden=config.local_hidden, layers=config.local_layers,
+                steps=config.local_steps if config.local_steps is not None else config.steps,
+                seed=config.seed, threads=config.threads,
+                time_budget_s=budget * config.local_share if budget else None,
+            )  # fmt: skip
+            local = train_local(local_config, chain, progress, progress_every)
+            model.local = local.model
+            metrics.update(local.metrics)
         return SpatialTrainResult(model, config, metrics, history)
     finally:
         torch.set_num_threads(previous_threads)
+
+
+def _train_global(model: SpatialPinn, config: SpatialTrainConfig, budget, progress, every):
+    """The global mode's steps: (loss history, whether `progress` stopped them)."""
+    chain, zchain = model.chain, model.zchain
+    gen = torch.Generator().manual_seed(config.seed)
+    opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    history: list[float] = []
+    started = time.perf_counter()
+    lr0, lr1 = config.learning_rate, config.final_learning_rate
+    rot_of = (lambda r: None) if config.position_only else (lambda r: r)
+    while len(history) < config.steps:
+        frac = len(history) / config.steps
+        if budget:
+            frac = max(frac, (time.perf_counter() - started) / budget)
+            if frac >= 1.0:
+                break
+        for g in opt.param_groups:
+            g["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * frac))
+        _, pos, rot = sample_poses(zchain, chain.lower, chain.upper, config.batch, gen)
+        q, score = model(pos, rot_of(rot))
+        per_head = pose_loss(zchain, q, pos, rot_of(rot), config.orientation_weight)
+        physics = wta_loss(per_head, config.others_weight)
+        score_loss = (score - torch.log(per_head.detach() + 1e-8)).pow(2).mean()
+        loss = physics + config.score_weight * score_loss
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        history.append(float(physics.detach()))
+        step = len(history)
+        if progress is not None and step % every == 0 and progress(step, config.steps, history[-1]) is False:
+            return history, True
+    return history, False
 
 
 def evaluate_seeds(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str, float]:
@@ -494,6 +552,11 @@ def load_spatial(
             int(arch["heads"]),
             bool(arch["position_only"]),
         )
+        local = arch.get("local")
+        if local:
+            if local.get("kind") != LOCAL_KIND:
+                raise ValueError(f"{directory}: architecture.local.kind {local.get('kind')!r} unknown")
+            model.local = LocalPinn(chain, int(local["hidden"]), int(local["layers"]), bool(local["use_step"]))
     except (KeyError, TypeError) as exc:
         raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
     checkpoint.unpack(data, meta.get("weights"), model, str(directory))
@@ -526,6 +589,42 @@ class SpatialSolver:
         self.library = SeedLibrary(self.ik, library_size) if library_size else None
         self.library_seeds = library_seeds
         self.library_after = library_after
+        self.local = LocalSeeder(model.local) if model.local is not None else None
+
+    def local_seed(self, target: np.ndarray, q_current) -> np.ndarray | None:
+        """The local mode's joints for one pose (4, 4) from the current joints, if it has one."""
+        if self.local is None:
+            return None
+        return self.local(ik_kernel.flat_targets(np.asarray(target, dtype=float)[None])[0], q_current)
+
+    def solve_near(self, target, q_current, *, restarts: int = 48, rng=None) -> IKSolution:
+        """Joints for one pose from the current joints (the loop's and `/infer`'s question): the
+        local mode's answer first, then the current joints themselves, each refined; only when
+        both fail the global path (`solve`, without the current joints: tried already). Near
+        the current configuration the answer stays on the arm's branch."""
+        target = as_pose(target)
+        q0 = self.ik.clamp(q_current)
+        if q0.shape != (self.ik.dof,):
+            raise ValueError(f"current: expected {self.ik.dof} joints, got shape {q0.shape}")
+        t12 = ik_kernel.flat_targets(target[None])[0]
+        seeds = [q0]
+        if self.local is not None:
+            # where the arm already is the pose, it stays (the network's answer would move it
+            # by up to its own error, within tolerance but off the current joints)
+            o, p, t = self.ik._arrays
+            _, ep, er = ik_kernel.errors_at(o, p, t, self.ik.lower, self.ik.upper, t12, q0, 6)
+            if not (ep <= self.ik.options.tol_position and er <= self.ik.options.tol_orientation):
+                seeds = [self.local(t12, q0), q0]
+        if self.ik.compiled:
+            first = self.ik.first_converged(t12, np.stack(seeds))
+        else:
+            first = self.ik.solve_checked(target, pose_flat(target), seeds, None, restarts=0, solutions=1, rng=rng)
+        if first.ok:
+            return first
+        more = self.solve(target, None, restarts=restarts, rng=rng)
+        more.iterations += first.iterations
+        more.attempts += first.attempts
+        return more
 
     def candidates(
         self, target: np.ndarray, q_current=None, flat: tuple | None = None
@@ -591,7 +690,7 @@ class SpatialSolver:
         if q_current is not None:
             current = ik.clamp(q_current)
             o, p, t = ik._arrays
-            cost = ik_kernel.cost_at(o, p, t, ik.lower, ik.upper, t12, current, ik.rows)
+            cost = ik_kernel.errors_at(o, p, t, ik.lower, ik.upper, t12, current, ik.rows)[0]
             current_first = math.log(cost + 1e-12) < score[order[0]]
             ordered = (
                 np.concatenate([current[None], ordered])
@@ -618,6 +717,29 @@ class SpatialSolver:
             return first
         return more
 
+    def _batch_seeds(self, targets: np.ndarray, q_current) -> tuple[np.ndarray, int]:
+        """(seeds (N, K, dof) in order, how many come before the library's), as `solve_batch`
+        tries them."""
+        seeds, score = self.model.seeds(targets)
+        order = np.argsort(score, axis=1)
+        ordered = np.take_along_axis(seeds, order[:, :, None], axis=1)
+        if q_current is None:
+            return ordered, self.library_after
+        n = len(targets)
+        current = self.ik.clamp(np.broadcast_to(np.asarray(q_current, dtype=float), (n, self.ik.dof)))
+        if self.model.local is not None:
+            # current joints given: the local mode's answer, then the current joints, lead
+            local = self.model.local.predict(current, targets)
+            return np.concatenate([local[:, None], current[:, None], ordered], axis=1), self.library_after + 2
+        e, _, _ = self.ik._batch_error(targets, self.ik.fk_batch(current))
+        first = np.log(np.einsum("ni,ni->n", e, e) + 1e-12) < np.take_along_axis(score, order[:, :1], axis=1)[:, 0]
+        ordered = np.where(
+            first[:, None, None],
+            np.concatenate([current[:, None], ordered], axis=1),
+            np.concatenate([ordered, current[:, None]], axis=1),
+        )
+        return ordered, self.library_after + int(first.any())
+
     def solve_batch(
         self,
         targets,
@@ -635,27 +757,7 @@ class SpatialSolver:
             raise ValueError(f"targets: expected (N, 4, 4), got shape {targets.shape}")
         if not np.all(np.isfinite(targets)):
             raise ValueError("targets: poses hold non-finite values")
-        seeds, score = self.model.seeds(targets)
-        order = np.argsort(score, axis=1)
-        ordered = np.take_along_axis(seeds, order[:, :, None], axis=1)
-        if q_current is not None:
-            n = len(targets)
-            current = self.ik.clamp(
-                np.broadcast_to(np.asarray(q_current, dtype=float), (n, self.ik.dof))
-            )
-            e, _, _ = self.ik._batch_error(targets, self.ik.fk_batch(current))
-            first = (
-                np.log(np.einsum("ni,ni->n", e, e) + 1e-12)
-                < np.take_along_axis(score, order[:, :1], axis=1)[:, 0]
-            )
-            ordered = np.where(
-                first[:, None, None],
-                np.concatenate([current[:, None], ordered], axis=1),
-                np.concatenate([ordered, current[:, None]], axis=1),
-            )
-        after = self.library_after
-        if q_current is not None and first.any():
-            after += 1
+        ordered, after = self._batch_seeds(targets, q_current)
         library, k = self.library, self.library_seeds
 
         def library_seeds(indices):
