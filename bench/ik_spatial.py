@@ -53,11 +53,17 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TOL = 1e-5
+LOCAL_MOVE_M, LOCAL_TURN_RAD = 0.05, 0.2  # as services.pinn.local (imported late: torch)
 REFERENCES = {
     "kuka_iiwa": "TRAC-IK: 99.84 % in 0.31 ms (published)",
     "franka_panda": "TRAC-IK: 99.70 % in 0.38 ms; IKFlow ≈ 6.8 mm unrefined (published)",
 }
 TARGETS = {"solve_rate": 0.999, "median_ms": 0.3, "batch_10k_s": 0.5}
+# The seed model the bench trains (or reuses from --models-dir): time-bound (the step count is
+# only a cap); a third of the budget goes to the local mode. 192 wide, not 256 or 384: one pose's
+# pass over the weights is memory-bound and was most of a solve's time once the refinement was
+# compiled (Panda, one pose: 384×4 with 16 heads 80 µs, 128×3 with 8 heads 21 µs, loaded box).
+SEED_MODEL = {"hidden": 192, "layers": 3, "heads": 12, "steps": 200_000, "local_share": 1 / 3}
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -92,6 +98,13 @@ def urdf_joint_path(urdf: Path, tip: str) -> list[tuple[str, str]]:
     return path[::-1]
 
 
+def _version(module: str) -> str | None:
+    try:
+        return __import__(module).__version__
+    except ImportError:
+        return None
+
+
 def summarise(chain, targets, q, times_s, extra: dict | None = None) -> dict:
     from services.kinematics.spatial_ik import pose_error_norms
 
@@ -124,10 +137,10 @@ def summarise(chain, targets, q, times_s, extra: dict | None = None) -> dict:
 def seed_model(arm: str, models_dir: Path, budget_s: float, retrain: bool, log):
     from services.pinn.spatial import SpatialTrainConfig, load_spatial, save_spatial, train_spatial
 
-    config = SpatialTrainConfig(arm=arm, time_budget_s=budget_s)
+    config = SpatialTrainConfig(arm=arm, time_budget_s=budget_s, **SEED_MODEL)
     folder = (
         models_dir
-        / f"{arm}-full-h{config.hidden}x{config.layers}-k{config.heads}-n{config.steps}-s{config.seed}"
+        / f"{arm}-full-h{config.hidden}x{config.layers}-k{config.heads}-w{int(config.wrist)}-l{int(config.local)}-b{budget_s:.0f}-s{config.seed}"
     )
     if folder.exists() and not retrain:
         try:
@@ -141,6 +154,76 @@ def seed_model(arm: str, models_dir: Path, budget_s: float, retrain: bool, log):
     result = train_spatial(config)
     save_spatial(result.model, folder, config, result.metrics)
     return result.model, result.metrics, False
+
+
+def library_solve(ik, library, target, k: int, mid, rng):
+    """The seed library alone: its k nearest-pose seeds through the same compiled refinement as
+    the network's (one call), then random restarts."""
+    from services.kinematics.ik_kernel import flat_targets
+
+    first = ik.first_converged(flat_targets(target[None])[0], library.nearest(target[None], k)[0])
+    if first.ok:
+        return first
+    more = ik.solve(target, (), mid, rng=rng)
+    more.attempts += first.attempts
+    return more
+
+
+def run_local(model, q0s, targets, rng_seed: int, log) -> dict:
+    """The local mode's question (current joints + a pose ≤ 5 cm / 0.2 rad away): the network
+    alone, the network + refinement (single pose and batch), and DLS from the current joints."""
+    from services.kinematics.spatial_ik import SpatialIK
+    from services.pinn.spatial import SpatialSolver
+
+    chain = model.chain
+    solver = SpatialSolver(model)
+    out = {}
+    for t, q0 in zip(targets[:50], q0s[:50]):  # warm-up
+        solver.solve_near(t, q0, rng=np.random.default_rng(0))
+    rng = np.random.default_rng(rng_seed)
+    qs, times, attempts = [], [], []
+    for t, q0 in zip(targets, q0s):
+        start = time.perf_counter()
+        s = solver.solve_near(t, q0, rng=rng)
+        times.append(time.perf_counter() - start)
+        qs.append(s.q)
+        attempts.append(s.attempts)
+    out["pinn local+dls"] = summarise(
+        chain, targets, np.stack(qs), times, {"first_seed_solved": float(np.mean(np.array(attempts) == 1))}
+    )
+    log(f"  local pinn+dls: {out['pinn local+dls']['solve_rate']:.4%}, median {out['pinn local+dls']['median_ms']:.3f} ms")
+    runs = []
+    for _ in range(3):
+        start = time.perf_counter()
+        batch = solver.solve_batch(targets, q0s, rng=np.random.default_rng(rng_seed))
+        runs.append(time.perf_counter() - start)
+    out["pinn local+dls batch"] = summarise(
+        chain, targets, batch.q, [], {"batch_s": float(np.median(runs)), "batch_runs_s": runs}
+    )
+    start = time.perf_counter()
+    raw = model.local.predict(q0s, targets)
+    out["pinn local raw"] = summarise(chain, targets, raw, [], {"batch_s": time.perf_counter() - start})
+    start_pos, start_rot = pose_errors(chain, targets, q0s)
+    out["pinn local raw"].update(
+        {"move_median_m": float(np.median(start_pos)), "turn_median_rad": float(np.median(start_rot))}
+    )
+    ik = SpatialIK(chain)
+    rng = np.random.default_rng(rng_seed)
+    qs, times = [], []
+    for t, q0 in zip(targets, q0s):
+        start = time.perf_counter()
+        s = ik.solve(t, [q0], q0, rng=rng)
+        times.append(time.perf_counter() - start)
+        qs.append(s.q)
+    out["dls (from current)"] = summarise(chain, targets, np.stack(qs), times)
+    log(f"  local dls from current: {out['dls (from current)']['solve_rate']:.4%}, median {out['dls (from current)']['median_ms']:.3f} ms")
+    return out
+
+
+def pose_errors(chain, targets, q):
+    from services.kinematics.spatial_ik import pose_error_norms
+
+    return pose_error_norms(targets, chain.fk(np.asarray(q, dtype=float)))
 
 
 def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
@@ -218,6 +301,11 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
     pos, rot = pose_error_norms(targets[:, None], chain.fk(seeds))
     cost = pos**2 + rot**2
     best = np.argmin(cost, axis=1)
+    per_head = {
+        "per_head_position_error_median_m": [float(v) for v in np.median(pos, axis=0)],
+        "per_head_orientation_error_median_rad": [float(v) for v in np.median(rot, axis=0)],
+        "per_head_picked": [float(v) for v in np.bincount(ranked, minlength=seeds.shape[1]) / len(ranked)],
+    }
     out["pinn raw"] = summarise(
         chain,
         targets,
@@ -228,6 +316,7 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
             "best_head_position_error_median_m": float(np.median(pos[rows, best])),
             "best_head_orientation_error_median_rad": float(np.median(rot[rows, best])),
             "heads": int(seeds.shape[1]),
+            **per_head,
         },
     )
 
@@ -250,7 +339,7 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
     qs, times, attempts = [], [], []
     for t in targets:
         start = time.perf_counter()
-        s = ik.solve(t, library.nearest(t[None], solver.library_seeds)[0], mid, rng=rng)
+        s = library_solve(ik, library, t, solver.library_seeds, mid, rng)
         times.append(time.perf_counter() - start)
         qs.append(s.q)
         attempts.append(s.attempts)
@@ -378,7 +467,8 @@ def run_ikpy(arm: str, chain, targets, benchdeps, log) -> dict:
     return {"ikpy": result}
 
 
-def run_rtb(arm: str, chain, targets, benchdeps, log) -> dict:
+def run_rtb(arm: str, chain, targets, benchdeps, log, q0s=None, label: str = "rtb ik_LM") -> dict:
+    """The Robotics Toolbox's ik_LM from the mid-limit pose, or from `q0s` (N, dof) per pose."""
     import warnings
 
     from services.kinematics.urdf import bundled_urdf_path
@@ -402,24 +492,128 @@ def run_rtb(arm: str, chain, targets, benchdeps, log) -> dict:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             robot = rtb.Robot.URDF(str(path))
-    mid = chain.mid_pose()
+    starts = np.broadcast_to(chain.mid_pose(), (len(targets), chain.dof)) if q0s is None else q0s
     qs, times = [], []
     tol = 0.5 * TOL * TOL  # its tol bounds ½|e|² of the 6-vector error
-    for t in targets:
+    for t, q0 in zip(targets, starts):
         start = time.perf_counter()
         sol = robot.ik_LM(
-            t, end=chain.tip, q0=mid, ilimit=30, slimit=100, tol=tol, joint_limits=True
+            t, end=chain.tip, q0=np.array(q0), ilimit=30, slimit=100, tol=tol, joint_limits=True
         )
         times.append(time.perf_counter() - start)
         qs.append(np.asarray(sol[0], dtype=float)[: chain.dof])
     result = summarise(
         chain, targets, np.stack(qs), times, {"installed": True, "version": rtb.__version__}
     )
-    log(f"  rtb ik_LM: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms")
-    return {"rtb ik_LM": result}
+    log(f"  {label}: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms")
+    return {label: result}
 
 
 # ---------------------------------------------------------------------------- report
+
+
+HEADER = (
+    "| solver | n | solved | median ms | mean ms | p99 ms | batch s | pos err median (m) | rot err median (rad) | within limits |",
+    "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+)
+
+
+def _f(v, fmt):
+    return "–" if v is None else format(v, fmt)
+
+
+def table(solvers: dict) -> list[str]:
+    lines = list(HEADER)
+    for name, s in solvers.items():
+        if not s.get("installed", True) or "solve_rate" not in s:
+            lines.append(f"| {name} | – | not run: {s.get('error', 'not installed')} | | | | | | | |")
+            continue
+        label = f"{name} ({s['version']})" if "version" in s else name
+        lines.append(
+            f"| {label} | {s['n']:,} | {s['solve_rate']:.2%} | {_f(s['median_ms'], '.3f')} | {_f(s['mean_ms'], '.3f')} | "
+            f"{_f(s['p99_ms'], '.3f')} | {_f(s.get('batch_s'), '.3f')} | {s['position_error_median_m']:.2e} | "
+            f"{s['orientation_error_median_rad']:.2e} | {s['within_limits']:.2%} |"
+        )
+    return lines
+
+
+def target_checks(r: dict) -> list[tuple[str, bool | None, str]]:
+    """(target, met, the numbers) for one arm, from the issue's list."""
+    sv, local = r["solvers"], r.get("local", {}).get("solvers", {})
+    ours, lib, lm = sv["pinn+dls"], sv["library+dls (no network)"], sv.get("rtb ik_LM", {})
+    raw, batch = sv["pinn raw"], sv["pinn+dls batch"]
+    out = [
+        ("solved ≥ 99.9 % (single pose, batch)", min(ours["solve_rate"], batch["solve_rate"]) >= 0.999,
+         f"{ours['solve_rate']:.2%}, {batch['solve_rate']:.2%}"),
+        ("pinn+dls median ≤ 0.8 × ik_LM's", None if "median_ms" not in lm else ours["median_ms"] <= 0.8 * lm["median_ms"],
+         f"{ours['median_ms']:.3f} vs {lm.get('median_ms', float('nan')):.3f} ms (×{ours['median_ms'] / lm['median_ms'] if lm.get('median_ms') else float('nan'):.2f})"),
+        ("pinn+dls ≥ 1.5 × faster than library+dls", lib["median_ms"] >= 1.5 * ours["median_ms"],
+         f"{lib['median_ms']:.3f} vs {ours['median_ms']:.3f} ms (×{lib['median_ms'] / ours['median_ms']:.2f})"),
+        ("raw global ≤ 10 mm and ≤ 0.05 rad (median, head the score picks)",
+         raw["position_error_median_m"] <= 0.010 and raw["orientation_error_median_rad"] <= 0.05,
+         f"{raw['position_error_median_m'] * 1e3:.1f} mm, {raw['orientation_error_median_rad']:.3f} rad"),
+        ("batch of 10,000 ≤ 0.3 s", batch["batch_s"] <= 0.3 if batch["n"] >= 10_000 else None, f"{batch['batch_s']:.3f} s for {batch['n']:,}"),
+    ]  # fmt: skip
+    if "pinn local raw" in local:
+        lr = local["pinn local raw"]
+        out.append(("raw local ≤ 1 mm (median)", lr["position_error_median_m"] <= 0.001,
+                    f"{lr['position_error_median_m'] * 1e3:.2f} mm, {lr['orientation_error_median_rad']:.4f} rad"))  # fmt: skip
+    return out
+
+
+def arm_section(arm: str, r: dict) -> list[str]:
+    seed, sv = r["seed_model"], r["solvers"]
+    arch, met = seed["architecture"], seed["metrics"]
+    raw = sv["pinn raw"]
+    lines = [
+        f"## {arm}",
+        "",
+        f"Seed model: MLP {arch['layers']}×{arch['hidden']} ({arch['activation']}), {arch['heads']} heads, "
+        f"{'position only' if arch['position_only'] else 'full pose'}{', wrist input' if arch.get('wrist') else ''}; "
+        f"trained self-supervised (FK physics loss) for {met.get('train_time_s', float('nan')):.0f} s, {int(met.get('steps', 0))} steps"
+        + (f", then its local mode for {met['local_train_time_s']:.0f} s, {int(met['local_steps'])} steps" if "local_train_time_s" in met else "")
+        + f", 1 thread{' (cached model)' if seed['cached'] else ''}. Reference: {REFERENCES[arm]}.",
+        "",
+        *table(sv),
+        "",
+        f"Raw network (unrefined, the head ranked first by its score): position error median "
+        f"{raw['position_error_median_m'] * 1e3:.1f} mm (mean {raw['position_error_mean_m'] * 1e3:.1f} mm), orientation "
+        f"{raw['orientation_error_median_rad']:.3f} rad; best of its {raw['heads']} heads in hindsight "
+        f"{raw['best_head_position_error_median_m'] * 1e3:.1f} mm / {raw['best_head_orientation_error_median_rad']:.3f} rad. "
+        "Per head (median mm / rad, share of poses the score picks it): "
+        + ", ".join(
+            f"{k}: {p * 1e3:.0f} / {o:.2f} ({w:.0%})"
+            for k, (p, o, w) in enumerate(zip(raw["per_head_position_error_median_m"], raw["per_head_orientation_error_median_rad"], raw["per_head_picked"]))
+        )
+        + ".",
+        f"First network seed solved {sv['pinn+dls']['first_seed_solved']:.2%} of poses (single-pose path); "
+        f"the library's first nearest-pose seeds {sv['library+dls (no network)']['first_seed_solved']:.2%}. "
+        f"Batch rounds, poses solved in each (seedK: network head K by score, moreK: library seed K, randomK: restart K): "
+        f"{sv['pinn+dls batch']['rounds']}; batch runs {', '.join(f'{v:.3f}' for v in sv['pinn+dls batch']['batch_runs_s'])} s.",
+        "",
+    ]  # fmt: skip
+    if "local" in r:
+        loc = r["local"]["solvers"]
+        lr = loc["pinn local raw"]
+        lines += [
+            f"### {arm}: local mode (current joints + a pose ≤ {LOCAL_MOVE_M * 100:.0f} cm / {LOCAL_TURN_RAD} rad away)",
+            "",
+            f"{lr['n']:,} problems: current joints uniform within the limits, the target a small joint move away "
+            f"(tool move median {lr['move_median_m'] * 1e3:.1f} mm, turn {lr['turn_median_rad']:.3f} rad). "
+            "Each solver starts at the current joints.",
+            "",
+            *table(loc),
+            "",
+            f"Raw local network: {lr['position_error_median_m'] * 1e3:.2f} mm / {lr['orientation_error_median_rad']:.4f} rad median; "
+            f"the damped step it is given as an input, alone: {met.get('local_step_only_position_error_median_m', float('nan')) * 1e3:.2f} mm "
+            f"(training-time evaluation, 2000 problems).",
+            "",
+        ]  # fmt: skip
+    lines += ["Targets (issue 17):", ""]
+    for name, ok, numbers in target_checks(r):
+        mark = "not measured" if ok is None else ("met" if ok else "**missed**")
+        lines.append(f"- {name}: {mark} ({numbers})")
+    return lines + [""]
 
 
 def markdown(report: dict) -> str:
@@ -433,68 +627,21 @@ def markdown(report: dict) -> str:
         "",
         f"Machine: {env['cpu']}, {env['cores']} cores shared with other work (load average {env['load_before']} before, "
         f"{env['load_after']} after); Python {env['python']}, numpy {env['numpy']} (OpenBLAS threads: {env.get('openblas_threads')}), "
-        f"torch {env['torch']} (1 thread).",
-        "",
-        f"Targets: solve rate ≥ {TARGETS['solve_rate']:.1%}, median ≤ {TARGETS['median_ms']} ms per pose, "
-        f"a batch of 10,000 in ≤ {TARGETS['batch_10k_s']} s.",
+        f"torch {env['torch']} (1 thread), numba {env.get('numba')}.",
         "",
     ]
     for arm, r in report["arms"].items():
-        seed = r["seed_model"]
-        arch = seed["architecture"]
-        lines += [
-            f"## {arm}",
-            "",
-            f"Seed model: MLP {arch['layers']}×{arch['hidden']} ({arch['activation']}), {arch['heads']} heads, "
-            f"{'position only' if arch['position_only'] else 'full pose'}; trained self-supervised (FK physics loss) for "
-            f"{seed['metrics'].get('train_time_s', float('nan')):.0f} s, {int(seed['metrics'].get('steps', 0))} steps, 1 thread"
-            f"{' (cached model)' if seed['cached'] else ''}. Reference: {REFERENCES[arm]}.",
-            "",
-            "| solver | n | solved | median ms | mean ms | p99 ms | batch s | pos err median (m) | rot err median (rad) | within limits |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-        ]
-        for name, s in r["solvers"].items():
-            if not s.get("installed", True) or "solve_rate" not in s:
-                lines.append(
-                    f"| {name} | – | not run: {s.get('error', 'not installed')} | | | | | | | |"
-                )
-                continue
-
-            def f(v, fmt):
-                return "–" if v is None else format(v, fmt)
-
-            lines.append(
-                f"| {name} | {s['n']:,} | {s['solve_rate']:.2%} | {f(s['median_ms'], '.3f')} | {f(s['mean_ms'], '.3f')} | "
-                f"{f(s['p99_ms'], '.3f')} | {f(s.get('batch_s'), '.3f')} | {s['position_error_median_m']:.2e} | "
-                f"{s['orientation_error_median_rad']:.2e} | {s['within_limits']:.2%} |"
-            )
-        raw = r["solvers"]["pinn raw"]
-        lines += [
-            "",
-            f"Raw network (unrefined, the head ranked first by its score): position error median "
-            f"{raw['position_error_median_m'] * 1e3:.1f} mm (mean {raw['position_error_mean_m'] * 1e3:.1f} mm), orientation "
-            f"{raw['orientation_error_median_rad']:.3f} rad; best of its {raw['heads']} heads in hindsight "
-            f"{raw['best_head_position_error_median_m'] * 1e3:.1f} mm / {raw['best_head_orientation_error_median_rad']:.3f} rad.",
-            f"First network seed solved {r['solvers']['pinn+dls']['first_seed_solved']:.2%} of poses (single-pose path); "
-            f"the library's first nearest-pose seed alone {r['solvers']['library+dls (no network)']['first_seed_solved']:.2%}. "
-            f"Batch rounds, poses solved in each (seedK: network head K by score, moreK: library seed K, randomK: restart K): "
-            f"{r['solvers']['pinn+dls batch']['rounds']}; batch runs {', '.join(f'{v:.3f}' for v in r['solvers']['pinn+dls batch']['batch_runs_s'])} s.",
-            "",
-        ]
+        lines += arm_section(arm, r)
     lines += [
-        "Optional solvers: "
+        "Peer solvers (bench/requirements.txt, `make bench-deps`): "
         + "; ".join(f"{k}: {v}" for k, v in report["optional_solvers"].items()),
         "",
         "Notes:",
-        (
-            "- Times move with the load of this shared box (observed 2026-12-12, two whole runs: batch "
-            "median 0.19–0.22 s iiwa and 0.38–0.43 s Panda, single-pose median 0.13–0.16 ms; "
-            "earlier runs, before the seed library's one-product search, saw the Panda batch at "
-            "0.35–0.88 s); compare solvers within one run."
-        ),
+        "- Times move with the load of this shared box; compare solvers within one run.",
         (
             "- The seed library draws its 20,000 configurations from its own random stream; the run "
-            "checks that it holds none of the benchmark's configurations."
+            "checks that it holds none of the benchmark's configurations. `library+dls` uses the "
+            "same compiled refinement as `pinn+dls`: the difference is the seeds and their cost."
         ),
         (
             "- PyBullet: called after resetting the joints to mid-limit (its `currentPositions=` "
@@ -519,8 +666,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--train-budget",
         type=float,
-        default=170.0,
-        help="cap on seed-model training per arm (s); it stops at its step count before",
+        default=900.0,
+        help="seed-model training per arm (s): global mode, then the local mode",
     )
     parser.add_argument("--retrain", action="store_true")
     parser.add_argument(
@@ -542,6 +689,7 @@ def main(argv: list[str] | None = None) -> int:
         help="poses for ikpy (tens of ms each; the first of the same poses)",
     )
     parser.add_argument("--no-compare", action="store_true", help="only our solvers")
+    parser.add_argument("--no-local", action="store_true", help="skip the local-mode problems")
     args = parser.parse_args(argv)
 
     import numpy
@@ -563,6 +711,7 @@ def main(argv: list[str] | None = None) -> int:
             "python": platform.python_version(),
             "numpy": numpy.__version__,
             "torch": torch.__version__,
+            "numba": _version("numba"),
             "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
             "load_before": [round(v, 2) for v in os.getloadavg()],
         },
@@ -600,6 +749,16 @@ def main(argv: list[str] | None = None) -> int:
             },
             "solvers": solvers,
         }
+        if model.local is not None and not args.no_local:
+            from services.pinn.local import local_problems
+
+            q0s, local_targets = local_problems(chain, args.n, args.seed + 7)
+            local = run_local(model, q0s, local_targets, args.seed + 1, log)
+            if not args.no_compare:
+                local.update(
+                    run_rtb(arm, chain, local_targets[: args.rtb_n], args.benchdeps, log, q0s, "rtb ik_LM (from current)")
+                )
+            report["arms"][arm]["local"] = {"seed": args.seed + 7, "solvers": local}
         for name in ("ikpy", "rtb ik_LM"):
             if name in solvers:
                 s = solvers[name]

@@ -322,20 +322,6 @@ def fk_many(origins, prismatic, tip, q, poses):
         fk_jac(origins, prismatic, tip, q[i], poses[i], jac, 0)
 
 
-def pack_mlp(trunk_linears, out_weight, out_bias) -> tuple:
-    """(w0, b0, ws, bs, w_out, b_out) float32 for `mlp_silu`, from (weight, bias) numpy pairs."""
-    f32 = np.float32
-    w0, b0 = trunk_linears[0]
-    hid = w0.shape[0]
-    rest = trunk_linears[1:]
-    return (
-        np.ascontiguousarray(w0, f32), np.ascontiguousarray(b0, f32),
-        np.ascontiguousarray(np.stack([w for w, _ in rest]) if rest else np.zeros((0, hid, hid)), f32),
-        np.ascontiguousarray(np.stack([b for _, b in rest]) if rest else np.zeros((0, hid)), f32),
-        np.ascontiguousarray(out_weight, f32), np.ascontiguousarray(out_bias, f32),
-    )  # fmt: skip
-
-
 def flat_targets(targets: np.ndarray) -> np.ndarray:
     """(N, 4, 4) poses as (N, 12): position, then the rotation row-major (the kernels' layout)."""
     t = np.asarray(targets, dtype=np.float64)
@@ -343,44 +329,6 @@ def flat_targets(targets: np.ndarray) -> np.ndarray:
     out[:, :3] = t[:, :3, 3]
     out[:, 3:] = t[:, :3, :3].reshape(-1, 9)
     return out
-
-
-@njit(cache=True, fastmath=True)
-def mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out):
-    """out = W_out · h + b_out, h the SiLU MLP trunk of x (w0 (h, in), ws (L−1, h, h)): one
-    pose's network pass in one call (float32; numpy's per-operation overhead was most of it)."""
-    hdim = w0.shape[0]
-    h = np.empty(hdim, dtype=np.float32)
-    g = np.empty(hdim, dtype=np.float32)
-    for i in range(hdim):
-        s = b0[i]
-        for k in range(x.shape[0]):
-            s += w0[i, k] * x[k]
-        h[i] = s / (1.0 + math.exp(-s))
-    for layer in range(ws.shape[0]):
-        w = ws[layer]
-        for i in range(hdim):
-            s = bs[layer, i]
-            for k in range(hdim):
-                s += w[i, k] * h[k]
-            g[i] = s / (1.0 + math.exp(-s))
-        h, g = g, h
-    for i in range(w_out.shape[0]):
-        s = b_out[i]
-        for k in range(hdim):
-            s += w_out[i, k] * h[k]
-        out[i] = s
-
-
-@njit(cache=True)
-def squash_heads(out, heads, mid, half, lower, upper, q_out):
-    """Head outputs (heads·n raw values first in `out`) into the limits: mid + half · tanh(·),
-    clipped (tanh of a huge argument is exactly ±1), as float64 (heads, n)."""
-    n = mid.shape[0]
-    for k in range(heads):
-        for i in range(n):
-            v = mid[i] + half[i] * math.tanh(out[k * n + i])
-            q_out[k, i] = min(max(v, lower[i]), upper[i])
 
 
 @njit(cache=True)
@@ -419,33 +367,3 @@ def first_converged(origins, prismatic, tip, lower, upper, target, seeds, opt, r
             best, b_ep, b_er = ep + er, ep, er
             q_out[:] = q
     return seeds.shape[0], False, b_ep, b_er, iterations
-
-
-@njit(cache=True)
-def local_seed(origins, prismatic, tip, lower, upper, mid, half, target, q0, damping, e_scale,
-               corr_scale, w0, b0, ws, bs, w_out, b_out, q_out):  # fmt: skip
-    """The local-mode network (`services.pinn.local.LocalPinn`) for one pose: the damped step
-    from q0, the MLP's correction on [scaled q0, sin, cos, scaled pose error, step], clipped."""
-    n = q0.shape[0]
-    q = np.empty(n)
-    for i in range(n):
-        q[i] = min(max(q0[i], lower[i]), upper[i])
-    pose = np.empty(12)
-    jac = np.empty((6, n))
-    e = np.empty(6)
-    fk_jac(origins, prismatic, tip, q, pose, jac, 6)
-    pose_err(target, pose, 6, e)
-    dq = np.empty(n)
-    dls_step(jac, e, damping, 6, n, dq)
-    x = np.empty(4 * n + 6, dtype=np.float32)
-    for i in range(n):
-        x[i] = (q[i] - mid[i]) / half[i]
-        x[n + i] = math.sin(q[i])
-        x[2 * n + i] = math.cos(q[i])
-        x[3 * n + 6 + i] = dq[i]
-    for r in range(6):
-        x[3 * n + r] = e[r] * e_scale[r]
-    out = np.empty(n, dtype=np.float32)
-    mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out)
-    for i in range(n):
-        q_out[i] = min(max(q[i] + dq[i] + corr_scale * out[i], lower[i]), upper[i])

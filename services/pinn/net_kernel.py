@@ -1,0 +1,150 @@
+"""The spatial PINN's forward passes for ONE pose, compiled with numba (`ik_kernel`'s `njit`).
+
+For one pose numpy's per-operation overhead, not the arithmetic, was most of the network's time
+(a 3×256 pass: ~38 µs in numpy, ~14 µs here, loaded box). `seed_and_solve` runs the whole common
+case of a single-pose solve (network, head order, first attempts) in one call.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.kinematics.ik_kernel import dls_step, errors_at, first_converged, fk_jac, njit, pose_err
+
+
+def pack_mlp(trunk_linears, out_weight, out_bias) -> tuple:
+    """(w0, b0, ws, bs, w_out, b_out) float32 for `mlp_silu`, from (weight, bias) numpy pairs."""
+    f32 = np.float32
+    w0, b0 = trunk_linears[0]
+    hid = w0.shape[0]
+    rest = trunk_linears[1:]
+    return (
+        np.ascontiguousarray(w0, f32), np.ascontiguousarray(b0, f32),
+        np.ascontiguousarray(np.stack([w for w, _ in rest]) if rest else np.zeros((0, hid, hid)), f32),
+        np.ascontiguousarray(np.stack([b for _, b in rest]) if rest else np.zeros((0, hid)), f32),
+        np.ascontiguousarray(out_weight, f32), np.ascontiguousarray(out_bias, f32),
+    )  # fmt: skip
+
+
+@njit(cache=True, fastmath=True)
+def mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out):
+    """out = W_out · h + b_out, h the SiLU MLP trunk of x (w0 (h, in), ws (L−1, h, h)): one
+    pose's network pass in one call (float32; numpy's per-operation overhead was most of it)."""
+    hdim = w0.shape[0]
+    h = np.empty(hdim, dtype=np.float32)
+    g = np.empty(hdim, dtype=np.float32)
+    for i in range(hdim):
+        s = b0[i]
+        for k in range(x.shape[0]):
+            s += w0[i, k] * x[k]
+        h[i] = s / (1.0 + math.exp(-s))
+    for layer in range(ws.shape[0]):
+        w = ws[layer]
+        for i in range(hdim):
+            s = bs[layer, i]
+            for k in range(hdim):
+                s += w[i, k] * h[k]
+            g[i] = s / (1.0 + math.exp(-s))
+        h, g = g, h
+    for i in range(w_out.shape[0]):
+        s = b_out[i]
+        for k in range(hdim):
+            s += w_out[i, k] * h[k]
+        out[i] = s
+
+
+@njit(cache=True)
+def squash_heads(out, heads, mid, half, lower, upper, q_out):
+    """Head outputs (heads·n raw values first in `out`) into the limits: mid + half · tanh(·),
+    clipped (tanh of a huge argument is exactly ±1), as float64 (heads, n)."""
+    n = mid.shape[0]
+    for k in range(heads):
+        for i in range(n):
+            v = mid[i] + half[i] * math.tanh(out[k * n + i])
+            q_out[k, i] = min(max(v, lower[i]), upper[i])
+
+
+@njit(cache=True)
+def seed_and_solve(origins, prismatic, tip, lower, upper, target, reach, position_only,
+                   w0, b0, ws, bs, w_out, b_out, wrist, wrist_offset, heads, mid, half, q_cur, has_current,
+                   opt, rows, first_n, ordered, q_out):  # fmt: skip
+    """The single-pose solve's common case in one call: the global network's heads for the
+    target (`mlp_silu`, `squash_heads`), ordered by score (lowest predicted loss first) with the
+    current joints before them when their error is already below the best head's prediction,
+    else after them, into `ordered` (heads (+1), n); then attempts from the first `first_n`
+    (+1 when the current joints lead). Returns (attempts, ok, pos_err, rot_err, iterations,
+    seeds ordered, current first)."""
+    n = mid.shape[0]
+    x = np.empty(w0.shape[1], dtype=np.float32)
+    for a in range(3):
+        x[a] = target[a] / reach
+    if not position_only:
+        for a in range(9):
+            x[3 + a] = target[3 + a]
+    if wrist:  # p − R·c
+        for a in range(3):
+            s = target[a]
+            for b in range(3):
+                s -= target[3 + 3 * a + b] * wrist_offset[b]
+            x[12 + a] = s / reach
+    out = np.empty(w_out.shape[0], dtype=np.float32)
+    mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out)
+    raw = np.empty((heads, n))
+    squash_heads(out, heads, mid, half, lower, upper, raw)
+    score = np.empty(heads)
+    for k in range(heads):
+        score[k] = out[heads * n + k]
+    order = np.argsort(score)
+    lead = False
+    if has_current:
+        cost, _, _ = errors_at(origins, prismatic, tip, lower, upper, target, q_cur, rows)
+        lead = math.log(cost + 1e-12) < score[order[0]]
+    m = 0
+    if lead:
+        for i in range(n):
+            ordered[0, i] = min(max(q_cur[i], lower[i]), upper[i])
+        m = 1
+    for k in range(heads):
+        ordered[m + k, :] = raw[order[k]]
+    m += heads
+    if has_current and not lead:
+        for i in range(n):
+            ordered[m, i] = min(max(q_cur[i], lower[i]), upper[i])
+        m += 1
+    k_first = min(first_n + (1 if lead else 0), m)
+    attempts, ok, ep, er, it = first_converged(
+        origins, prismatic, tip, lower, upper, target, ordered[:k_first], opt, rows, q_out
+    )
+    return attempts, ok, ep, er, it, m, lead
+
+
+@njit(cache=True)
+def local_seed(origins, prismatic, tip, lower, upper, mid, half, target, q0, damping, e_scale,
+               corr_scale, w0, b0, ws, bs, w_out, b_out, q_out):  # fmt: skip
+    """The local-mode network (`services.pinn.local.LocalPinn`) for one pose: the damped step
+    from q0, the MLP's correction on [scaled q0, sin, cos, scaled pose error, step], clipped."""
+    n = q0.shape[0]
+    q = np.empty(n)
+    for i in range(n):
+        q[i] = min(max(q0[i], lower[i]), upper[i])
+    pose = np.empty(12)
+    jac = np.empty((6, n))
+    e = np.empty(6)
+    fk_jac(origins, prismatic, tip, q, pose, jac, 6)
+    pose_err(target, pose, 6, e)
+    dq = np.empty(n)
+    dls_step(jac, e, damping, 6, n, dq)
+    x = np.empty(4 * n + 6, dtype=np.float32)
+    for i in range(n):
+        x[i] = (q[i] - mid[i]) / half[i]
+        x[n + i] = math.sin(q[i])
+        x[2 * n + i] = math.cos(q[i])
+        x[3 * n + 6 + i] = dq[i]
+    for r in range(6):
+        x[3 * n + r] = e[r] * e_scale[r]
+    out = np.empty(n, dtype=np.float32)
+    mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out)
+    for i in range(n):
+        q_out[i] = min(max(q[i] + dq[i] + corr_scale * out[i], lower[i]), upper[i])

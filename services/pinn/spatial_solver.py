@@ -1,0 +1,277 @@
+"""The hybrid solve: the spatial PINN's seeds refined by damped least squares within the limits.
+
+Seed order (`SpatialSolver.solve`): the head its score ranks first (the current pose before it
+when the current pose's error is already below the head's predicted one, else after all heads);
+when that fails — a hard pose, near limits or singularities — the configurations of the nearest
+poses in a `SeedLibrary` (20,000 configurations sampled from the joint space); then the other
+heads; then uniformly random configurations. With the current joints (`solve_near`, the loop's
+question) the local mode's answer leads, then the current joints. The single-pose path runs the
+networks and the first attempts compiled (`net_kernel`); the batch path runs the networks in
+torch and the attempts compiled (`ik_kernel.refine_many`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from torch import nn
+
+from services.kinematics import ik_kernel
+from services.kinematics.spatial_ik import (
+    BatchIKSolution,
+    DLSOptions,
+    IKSolution,
+    SeedLibrary,
+    SpatialIK,
+    as_pose,
+    pose_flat,
+)
+from services.pinn import net_kernel
+from services.pinn.local import STEP_DAMPING, LocalPinn
+
+
+class LocalSeeder:
+    """The local mode for ONE pose, compiled (`ik_kernel.local_seed`); torch without numba."""
+
+    def __init__(self, local: LocalPinn) -> None:
+        self.model = local
+        ik_chain = local.chain
+        self.arrays = ik_kernel.chain_arrays(local.zchain)
+        self.lower, self.upper = ik_chain.lower.astype(float), ik_chain.upper.astype(float)
+        self.mid = 0.5 * (self.lower + self.upper)
+        self.half = 0.5 * (self.upper - self.lower)
+        self.e_scale = local.e_scale.double().numpy()
+        self.compiled = ik_kernel.AVAILABLE and local.use_step
+        linears = [m for m in local.trunk if isinstance(m, nn.Linear)]
+        self.packed = net_kernel.pack_mlp(
+            [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears],
+            local.out.weight.detach().numpy(),
+            local.out.bias.detach().numpy(),
+        )
+
+    def __call__(self, target12: np.ndarray, q0) -> np.ndarray:
+        q0 = np.asarray(q0, dtype=float)
+        if not self.compiled:
+            return self.model.predict(q0[None], _pose12(target12)[None])[0]
+        q = np.empty(len(q0))
+        o, p, t = self.arrays
+        net_kernel.local_seed(
+            o, p, t, self.lower, self.upper, self.mid, self.half, target12, q0, STEP_DAMPING,
+            self.e_scale, self.model.correction_scale, *self.packed, q,
+        )  # fmt: skip
+        return q
+
+
+def _pose12(t12: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, 3] = t12[:3]
+    out[:3, :3] = np.reshape(t12[3:], (3, 3))
+    return out
+
+
+class SpatialSolver:
+    """PINN seeds refined by damped least squares within the joint limits."""
+
+    kind = "spatial"  # services.pinn.models.SPATIAL
+
+    def __init__(
+        self,
+        model: SpatialPinn,
+        options: DLSOptions | None = None,
+        library_size: int = 20_000,
+        library_seeds: int = 4,
+        library_after: int = 1,
+    ) -> None:
+        opts = options or DLSOptions(position_only=model.position_only)
+        if opts.position_only != model.position_only:
+            raise ValueError("options.position_only must match the model's position_only")
+        self.model = model
+        self.model_id: str = str(model.model_id or "")
+        self.ik = SpatialIK(model.chain, opts)
+        self.seeder = model.numpy_seeder()
+        self.library = SeedLibrary(self.ik, library_size) if library_size else None
+        self.library_seeds = library_seeds
+        self.library_after = library_after
+        self.local = LocalSeeder(model.local) if model.local is not None else None
+
+    def local_seed(self, target: np.ndarray, q_current) -> np.ndarray | None:
+        """The local mode's joints for one pose (4, 4) from the current joints, if it has one."""
+        if self.local is None:
+            return None
+        return self.local(ik_kernel.flat_targets(np.asarray(target, dtype=float)[None])[0], q_current)
+
+    def solve_near(self, target, q_current, *, restarts: int = 48, rng=None) -> IKSolution:
+        """Joints for one pose from the current joints (the loop's and `/infer`'s question): the
+        local mode's answer first, then the current joints themselves, each refined; only when
+        both fail the global path (`solve`, without the current joints: tried already). Near
+        the current configuration the answer stays on the arm's branch."""
+        target = as_pose(target)
+        q0 = self.ik.clamp(q_current)
+        if q0.shape != (self.ik.dof,):
+            raise ValueError(f"current: expected {self.ik.dof} joints, got shape {q0.shape}")
+        t12 = ik_kernel.flat_targets(target[None])[0]
+        seeds = [q0]
+        if self.local is not None:
+            # where the arm already is the pose, it stays (the network's answer would move it
+            # by up to its own error, within tolerance but off the current joints)
+            o, p, t = self.ik._arrays
+            _, ep, er = ik_kernel.errors_at(o, p, t, self.ik.lower, self.ik.upper, t12, q0, 6)
+            if not (ep <= self.ik.options.tol_position and er <= self.ik.options.tol_orientation):
+                seeds = [self.local(t12, q0), q0]
+        if self.ik.compiled:
+            first = self.ik.first_converged(t12, np.stack(seeds))
+        else:
+            first = self.ik.solve_checked(target, pose_flat(target), seeds, None, restarts=0, solutions=1, rng=rng)
+        if first.ok:
+            return first
+        more = self.solve(target, None, restarts=restarts, rng=rng)
+        more.iterations += first.iterations
+        more.attempts += first.attempts
+        return more
+
+    def candidates(
+        self, target: np.ndarray, q_current=None, flat: tuple | None = None
+    ) -> list[np.ndarray]:
+        """The network's seeds in the order to try: heads by score (lowest predicted loss first);
+        the current pose first when its actual loss is below the best head's predicted one, else
+        last."""
+        return self._candidates(target, q_current, flat)[0]
+
+    def _candidates(self, target, q_current, flat) -> tuple[list[np.ndarray], bool]:
+        seeds, score = self.seeder(target)
+        order = np.argsort(score)
+        out = [seeds[k] for k in order]
+        current_first = False
+        if q_current is not None:
+            current = self.ik.clamp(q_current)
+            cost = self.ik.flat_cost(
+                flat if flat is not None else pose_flat(target), current.tolist()
+            )
+            current_first = math.log(cost + 1e-12) < score[order[0]]
+            out.insert(0 if current_first else len(out), current)
+        return out, current_first
+
+    def solve(
+        self,
+        target,
+        q_current=None,
+        *,
+        restarts: int = 48,
+        solutions: int = 1,
+        rng: np.random.Generator | None = None,
+    ) -> IKSolution:
+        """Joints for one pose (4, 4): the `candidates`, with the library's nearest-pose seeds
+        after the first `library_after` network seeds (and after the current pose when it leads),
+        then random restarts (`SpatialIK.solve`). With `solutions` > 1 the first that many
+        converged solutions are collected and the one nearest `q_current` is returned."""
+        target = as_pose(target)
+        if solutions == 1 and self.ik.compiled:
+            return self._solve_compiled(target, q_current, restarts, rng)
+        flat = pose_flat(target)
+        seeds, current_first = self._candidates(target, q_current, flat)
+        after = self.library_after + int(current_first)
+
+        def then_library():
+            yield from seeds[:after]
+            if self.library is not None:  # reached only when those seeds failed: a hard pose
+                yield from self.library.nearest(target[None], self.library_seeds)[0]
+            yield from seeds[after:]
+
+        return self.ik.solve_checked(
+            target, flat, then_library(), q_current, restarts=restarts, solutions=solutions, rng=rng
+        )
+
+    def _solve_compiled(self, target, q_current, restarts, rng) -> IKSolution:
+        """`solve` for one solution with the compiled kernels: the first seeds (the current pose
+        when it leads, the best-scored head) in one call; the rest only for a pose they miss."""
+        ik, sd = self.ik, self.seeder
+        t12 = ik_kernel.flat_targets(target[None])[0]
+        has_current = q_current is not None
+        q_cur = np.asarray(q_current, dtype=float) if has_current else sd.mid
+        ordered = np.empty((sd.heads + 1, ik.dof))
+        q = np.empty(ik.dof)
+        o, p, t = ik._arrays
+        attempts, ok, ep, er, it, m, lead = net_kernel.seed_and_solve(
+            o, p, t, ik.lower, ik.upper, t12, sd.reach, sd.position_only, *sd._packed,
+            sd.wrist, sd.wrist_offset, sd.heads, sd.mid, sd.half, q_cur, has_current,
+            ik._kernel_options(ik.options, ik.projections), ik.rows, self.library_after, ordered, q,
+        )  # fmt: skip
+        if ik.rows == 3:
+            er = ik._orientation_error(target, q)
+        first = IKSolution(q, bool(ok), ep, er, it, attempts)
+        after = self.library_after + int(lead)
+        ordered = ordered[:m]
+        if first.ok or (self.library is None and after >= len(ordered) and not restarts):
+            return first
+        # a hard pose: the library's nearest-pose seeds, the other heads, then random restarts
+        rest = list(ordered[after:])
+        if self.library is not None:
+            rest = list(self.library.nearest(target[None], self.library_seeds)[0]) + rest
+        more = ik.solve_checked(
+            target, pose_flat(target), rest, q_current, restarts=restarts, solutions=1, rng=rng
+        )
+        more.iterations += first.iterations
+        more.attempts += first.attempts
+        if not more.ok and first.position_error + first.orientation_error < (
+            more.position_error + more.orientation_error
+        ):
+            first.iterations, first.attempts = more.iterations, more.attempts
+            return first
+        return more
+
+    def _batch_seeds(self, targets: np.ndarray, q_current) -> tuple[np.ndarray, int]:
+        """(seeds (N, K, dof) in order, how many come before the library's), as `solve_batch`
+        tries them."""
+        seeds, score = self.model.seeds(targets)
+        order = np.argsort(score, axis=1)
+        ordered = np.take_along_axis(seeds, order[:, :, None], axis=1)
+        if q_current is None:
+            return ordered, self.library_after
+        n = len(targets)
+        current = self.ik.clamp(np.broadcast_to(np.asarray(q_current, dtype=float), (n, self.ik.dof)))
+        if self.model.local is not None:
+            # current joints given: the local mode's answer, then the current joints, lead
+            local = self.model.local.predict(current, targets)
+            return np.concatenate([local[:, None], current[:, None], ordered], axis=1), self.library_after + 2
+        e, _, _ = self.ik._batch_error(targets, self.ik.fk_batch(current))
+        first = np.log(np.einsum("ni,ni->n", e, e) + 1e-12) < np.take_along_axis(score, order[:, :1], axis=1)[:, 0]
+        ordered = np.where(
+            first[:, None, None],
+            np.concatenate([current[:, None], ordered], axis=1),
+            np.concatenate([ordered, current[:, None]], axis=1),
+        )
+        return ordered, self.library_after + int(first.any())
+
+    def solve_batch(
+        self,
+        targets,
+        q_current=None,
+        *,
+        restarts: int = 128,
+        rng: np.random.Generator | None = None,
+    ) -> BatchIKSolution:
+        """Joints for many poses (N, 4, 4): seeds ordered as in `solve` (the current pose, (dof,)
+        or (N, dof), first where it is already closer, else last; the library's seeds computed
+        only for the poses the first seeds left unsolved), then random restarts. The network runs
+        in torch here: the caller sets torch's threads (the pinn service and the bench use 1)."""
+        targets = np.asarray(targets, dtype=float)
+        if targets.ndim != 3 or targets.shape[1:] != (4, 4):
+            raise ValueError(f"targets: expected (N, 4, 4), got shape {targets.shape}")
+        if not np.all(np.isfinite(targets)):
+            raise ValueError("targets: poses hold non-finite values")
+        ordered, after = self._batch_seeds(targets, q_current)
+        library, k = self.library, self.library_seeds
+
+        def library_seeds(indices):
+            # as many as the batch will try in one round (see SpatialIK.solve_batch)
+            return library.nearest(targets[indices], max(1, min(k, 1024 // len(indices))))
+
+        return self.ik.solve_batch(
+            targets,
+            ordered,
+            restarts=restarts,
+            rng=rng,
+            more_seeds=library_seeds if library is not None else None,
+            more_seeds_at=after,
+        )

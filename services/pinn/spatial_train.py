@@ -1,0 +1,220 @@
+"""Training the spatial PINN: self-supervised, the FK physics loss, no joint labels.
+
+Each step samples configurations uniformly within the limits, takes their poses by forward
+kinematics (`ZChain`) as targets, and minimises the pose error of FK(network(pose)) against the
+pose, with autograd through the same FK. Winner-takes-all over the heads (relaxed: the others
+keep a small weight), so each head settles on its own branch of the redundant arm's solutions;
+the score head learns each head's log loss. Then, for a full-pose model, the local mode
+(`services.pinn.local`) in the rest of the budget.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from services.common.messages import SpatialTraining
+from services.kinematics.spatial_ik import pose_error_norms
+from services.kinematics.urdf import SerialChain, ZChain, bundled_chain
+from services.pinn.local import LocalTrainConfig, train_local
+from services.pinn.spatial import SpatialPinn
+
+
+def pose_loss(
+    zchain: ZChain, q: Tensor, pos: Tensor, rot: Tensor | None, orientation_weight: float = 0.5
+) -> Tensor:
+    """Physics loss per candidate: |FK_p(q) − p*|² + w · |FK_R(q) − R*|²_F  (m², ~rad²).
+
+    q (N, K, dof), pos (N, 3), rot (N, 3, 3) → (N, K). |ΔR|²_F = 4(1 − cos θ) ≈ 2θ², so the
+    default weight ½ makes one radian of orientation cost about what one metre of position does.
+    Autograd runs through the chain's forward kinematics."""
+    p, r = zchain.fk_parts(q)
+    loss = (p - pos[:, None, :]).pow(2).sum(-1)
+    if rot is not None:
+        loss = loss + orientation_weight * (r - rot[:, None, :, :]).pow(2).sum((-1, -2))
+    return loss
+
+
+def wta_loss(per_head: Tensor, others_weight: float) -> Tensor:
+    """Relaxed winner-takes-all: the best head's loss, plus `others_weight` × the mean of all."""
+    best = per_head.min(dim=-1).values
+    return best.mean() + others_weight * per_head.mean()
+
+
+# ---------------------------------------------------------------------------- training
+
+
+_BUS_DEFAULTS = SpatialTraining()
+"""The defaults a training job over the bus gets (`TrainConfig.spatial`): the same here."""
+
+
+@dataclass
+class SpatialTrainConfig:
+    arm: str = "kuka_iiwa"
+    position_only: bool = False
+    hidden: int = _BUS_DEFAULTS.hidden
+    layers: int = _BUS_DEFAULTS.layers
+    heads: int = _BUS_DEFAULTS.heads
+    steps: int = _BUS_DEFAULTS.steps
+    batch: int = _BUS_DEFAULTS.batch
+    # Tried on the iiwa (raw error after training, same steps): lr 2e-3 → 4e-3 → 8e-3 lowered it
+    # (9.5 → 5.4 → 4.9 cm); 1.6e-2 raised it again (5.8 cm); batch 2048 lost more to fewer steps
+    # than it gained; 128-wide layers were cheaper but worse (6.5 cm).
+    learning_rate: float = _BUS_DEFAULTS.learning_rate
+    final_learning_rate: float = 2e-5
+    others_weight: float = 0.05
+    orientation_weight: float = 0.5
+    score_weight: float = 0.1
+    seed: int = 0
+    time_budget_s: float | None = None  # stop early (cosine schedule shortened accordingly)
+    threads: int = 1
+    # The local mode, trained after the global one (full-pose models only): its share of
+    # time_budget_s when that is set, else local_steps steps (default: as many as `steps`).
+    wrist: bool = True
+    local: bool = True
+    local_hidden: int = 256
+    local_layers: int = 3
+    local_steps: int | None = None
+    local_share: float = 0.25
+
+    def __post_init__(self) -> None:
+        for name in ("hidden", "layers", "heads", "steps", "batch", "threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)!r}")
+        for name in ("learning_rate", "final_learning_rate"):
+            if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+
+
+@dataclass
+class SpatialTrainResult:
+    model: SpatialPinn
+    config: SpatialTrainConfig
+    metrics: dict[str, float]
+    loss_history: list[float] = field(default_factory=list)
+
+
+def sample_poses(
+    zchain: ZChain, lower: np.ndarray, upper: np.ndarray, n: int, gen: torch.Generator
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Configurations uniform within the limits and their tip poses (float32): q, pos, rot."""
+    lo = torch.as_tensor(lower, dtype=torch.float32)
+    hi = torch.as_tensor(upper, dtype=torch.float32)
+    q = lo + (hi - lo) * torch.rand(n, len(lower), generator=gen)
+    with torch.no_grad():
+        pos, rot = zchain.fk_parts(q)
+    return q, pos, rot
+
+
+def train_spatial(
+    config: SpatialTrainConfig,
+    chain: SerialChain | None = None,
+    progress: Callable[[int, int, float], bool | None] | None = None,
+    progress_every: int = 100,
+) -> SpatialTrainResult:
+    """Self-supervised training on poses sampled from the joint space (see the module docstring),
+    then, for a full-pose model with `config.local`, the local mode (`services.pinn.local`).
+
+    `progress(step, steps, loss)` is called every `progress_every` steps (of each phase);
+    returning False stops (the local mode is then not trained)."""
+    chain = chain or bundled_chain(config.arm)
+    with_local = config.local and not config.position_only
+    budget = config.time_budget_s
+    global_budget = budget * (1.0 - config.local_share) if budget and with_local else budget
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    try:
+        torch.manual_seed(config.seed)
+        model = SpatialPinn(
+            chain, config.hidden, config.layers, config.heads, config.position_only, config.wrist
+        )
+        started = time.perf_counter()
+        history, stopped = _train_global(model, config, global_budget, progress, progress_every)
+        model.eval()
+        train_time = time.perf_counter() - started
+        metrics = evaluate_seeds(model, n=2000, seed=config.seed + 1)
+        metrics.update(
+            {
+                "train_time_s": train_time,
+                "steps": float(len(history)),
+                "final_physics_loss": float(np.mean(history[-50:])),
+            }
+        )
+        if with_local and not stopped:
+            local_config = LocalTrainConfig(
+                hidden=config.local_hidden, layers=config.local_layers,
+                steps=config.local_steps if config.local_steps is not None else config.steps,
+                seed=config.seed, threads=config.threads,
+                time_budget_s=budget * config.local_share if budget else None,
+            )  # fmt: skip
+            local = train_local(local_config, chain, progress, progress_every)
+            model.local = local.model
+            metrics.update(local.metrics)
+        return SpatialTrainResult(model, config, metrics, history)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _train_global(model: SpatialPinn, config: SpatialTrainConfig, budget, progress, every):
+    """The global mode's steps: (loss history, whether `progress` stopped them)."""
+    chain, zchain = model.chain, model.zchain
+    gen = torch.Generator().manual_seed(config.seed)
+    opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    history: list[float] = []
+    started = time.perf_counter()
+    lr0, lr1 = config.learning_rate, config.final_learning_rate
+    rot_of = (lambda r: None) if config.position_only else (lambda r: r)
+    while len(history) < config.steps:
+        frac = len(history) / config.steps
+        if budget:
+            frac = max(frac, (time.perf_counter() - started) / budget)
+            if frac >= 1.0:
+                break
+        for g in opt.param_groups:
+            g["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * frac))
+        _, pos, rot = sample_poses(zchain, chain.lower, chain.upper, config.batch, gen)
+        q, score = model(pos, rot_of(rot))
+        per_head = pose_loss(zchain, q, pos, rot_of(rot), config.orientation_weight)
+        physics = wta_loss(per_head, config.others_weight)
+        score_loss = (score - torch.log(per_head.detach() + 1e-8)).pow(2).mean()
+        loss = physics + config.score_weight * score_loss
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        history.append(float(physics.detach()))
+        step = len(history)
+        if progress is not None and step % every == 0 and progress(step, config.steps, history[-1]) is False:
+            return history, True
+    return history, False
+
+
+def evaluate_seeds(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str, float]:
+    """Raw (unrefined) network error on fresh poses from the joint space: of the head the score
+    ranks first, and of the best head in hindsight (m, rad)."""
+    rng = np.random.default_rng(seed)
+    chain = model.chain
+    q = rng.uniform(chain.lower, chain.upper, (n, chain.dof))
+    targets = model.zchain.fk(q)
+    seeds, score = model.seeds(targets)
+    pos_err, rot_err = pose_error_norms(targets[:, None], model.zchain.fk(seeds))
+    cost = pos_err**2 + (0.0 if model.position_only else 1.0) * rot_err**2
+    ranked = np.argmax(-score, axis=1)
+    best = np.argmin(cost, axis=1)
+    rows = np.arange(n)
+    out = {
+        "raw_position_error_median_m": float(np.median(pos_err[rows, ranked])),
+        "raw_position_error_mean_m": float(np.mean(pos_err[rows, ranked])),
+        "raw_best_head_position_error_median_m": float(np.median(pos_err[rows, best])),
+        "score_picks_best_head": float(np.mean(ranked == best)),
+    }
+    if not model.position_only:
+        out["raw_orientation_error_median_rad"] = float(np.median(rot_err[rows, ranked]))
+        out["raw_orientation_error_mean_rad"] = float(np.mean(rot_err[rows, ranked]))
+        out["raw_best_head_orientation_error_median_rad"] = float(np.median(rot_err[rows, best]))
+    return out
