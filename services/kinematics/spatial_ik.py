@@ -190,6 +190,10 @@ class SpatialIK:
             math.sqrt(wx * wx + wy * wy + wz * wz),
         )
 
+    def _refine_python_reference(self, target_flat, q0):
+        """The generated-Python attempt, whatever `compiled` says (the kernels' reference)."""
+        return dls_numpy.refine_python(self, target_flat, q0)
+
     def _kernel_options(self, opt: DLSOptions, projections: int) -> np.ndarray:
         key = (opt, projections)
         vec = self._kopt.get(key)

@@ -135,11 +135,12 @@ def sample_local(chain: SerialChain, zchain: ZChain, n: int, gen: torch.Generato
         d = d / d.norm(dim=-1, keepdim=True) * 0.4 * torch.rand(n, 1, generator=gen)
         q1 = torch.maximum(torch.minimum(q0 + d, hi), lo)
         p0, r0 = zchain.fk_parts(q0)
-        p1, r1 = zchain.fk_parts(q1)
-        move = (p1 - p0).norm(dim=-1) / LOCAL_MOVE_M
-        turn = rotvec_torch(r1 @ r0.transpose(-1, -2)).norm(dim=-1) / LOCAL_TURN_RAD
-        over = torch.maximum(move, turn).clamp_min(1.0)
-        q1 = q0 + (q1 - q0) / over[:, None]  # nearly linear at this scale: back inside the domain
+        for _ in range(3):  # nearly linear at this scale: each pass brings the move back inside
+            p1, r1 = zchain.fk_parts(q1)
+            move = (p1 - p0).norm(dim=-1) / LOCAL_MOVE_M
+            turn = rotvec_torch(r1 @ r0.transpose(-1, -2)).norm(dim=-1) / LOCAL_TURN_RAD
+            over = torch.maximum(move, turn)
+            q1 = q0 + (q1 - q0) / (over * 1.01).clamp_min(1.0)[:, None]  # 1 % margin: float32
         p1, r1 = zchain.fk_parts(q1)
     return q0, p1, r1, q1
 

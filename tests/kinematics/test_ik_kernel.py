@@ -1,0 +1,74 @@
+"""The compiled DLS attempt (`ik_kernel`) against the generated-Python one it replaced, and the
+no-numba fallback still solving: the same algorithm must give the same answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.kinematics import ik_kernel
+from services.kinematics.spatial_ik import DLSOptions, SpatialIK, pose_error_norms, pose_flat
+from services.kinematics.urdf import bundled_chain
+
+ARMS = ["kuka_iiwa", "franka_panda"]
+
+
+def problems(chain, n: int, seed: int, spread: float):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(chain.lower, chain.upper, (n, chain.dof))
+    q0 = np.clip(q + rng.normal(0.0, spread, q.shape), chain.lower, chain.upper)
+    return chain.fk(q), q0
+
+
+@pytest.mark.parametrize("arm", ARMS)
+@pytest.mark.parametrize("position_only", [False, True])
+def test_the_compiled_attempt_takes_the_steps_of_the_generated_python_one(arm, position_only):
+    chain = bundled_chain(arm)
+    ik = SpatialIK(chain, DLSOptions(position_only=position_only))
+    assert ik.compiled
+    targets, q0 = problems(chain, 150, seed=3, spread=0.5)
+    same = 0
+    for t, s in zip(targets, q0):
+        flat = pose_flat(t)
+        q, ok, ep, er, it = ik._refine(flat, list(s))
+        q_py, ok_py, ep_py, er_py, it_py = ik._refine_python_reference(flat, list(s))
+        same += ok == ok_py and it == it_py and np.allclose(q, q_py, atol=1e-9)
+    # floating-point order differs (a loop here, unrolled code there): identical on nearly all
+    assert same >= 147
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_many_attempts_in_one_call_agree_with_one_by_one_and_reach_the_poses(arm):
+    chain = bundled_chain(arm)
+    ik = SpatialIK(chain)
+    targets, q0 = problems(chain, 200, seed=5, spread=0.3)
+    q, ok, ep, er, total = ik._batch_refine(targets, q0)
+    single = [ik.refine(t, s) for t, s in zip(targets, q0)]
+    assert np.array_equal(ok, [s.ok for s in single])
+    assert np.allclose(q, [s.q for s in single], atol=1e-12)
+    assert total == sum(s.iterations for s in single)
+    assert ok.mean() > 0.9
+    pos, rot = pose_error_norms(targets[ok], chain.fk(q[ok]))  # the reference FK
+    assert pos.max() <= 1e-5 and rot.max() <= 1e-5 and chain.within_limits(q).all()
+
+
+def test_without_numba_the_fallback_solves_the_same_poses():
+    chain = bundled_chain("franka_panda")
+    targets, _ = problems(chain, 60, seed=9, spread=0.0)
+    compiled = SpatialIK(chain).solve_batch(targets, rng=np.random.default_rng(1))
+    ik = SpatialIK(chain)
+    ik.compiled = False  # what a venv without numba runs
+    fallback = ik.solve_batch(targets, rng=np.random.default_rng(1))
+    assert compiled.ok.all() and fallback.ok.all()
+    single = [ik.solve(t, [chain.mid_pose()], rng=np.random.default_rng(2)) for t in targets[:10]]
+    assert all(s.ok for s in single)
+
+
+def test_the_kernel_fk_is_the_reference_fk():
+    chain = bundled_chain("kuka_iiwa")
+    q = np.random.default_rng(0).uniform(chain.lower, chain.upper, (50, chain.dof))
+    poses = np.empty((50, 12))
+    ik_kernel.fk_many(*ik_kernel.chain_arrays(SpatialIK(chain).zchain), q, poses)
+    ref = chain.fk(q)
+    assert np.abs(poses[:, :3] - ref[:, :3, 3]).max() < 1e-12
+    assert np.abs(poses[:, 3:] - ref[:, :3, :3].reshape(-1, 9)).max() < 1e-12
