@@ -58,15 +58,27 @@ def chain_arrays(zchain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     )
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True)
 def fk_jac(origins, prismatic, tip, q, pose, jac, rows):
     """Tip pose into `pose` (12: p, R row-major) and the Jacobian's `rows` rows into jac (6, n)."""
     n = q.shape[0]
-    r = np.eye(3)
-    p = np.zeros(3)
-    jp = np.empty((n, 3))
-    ja = np.empty((n, 3))
-    nr = np.empty((3, 3))
+    fk_jac_ws(origins, prismatic, tip, q, pose, jac, rows, np.empty((2 * n + 7, 3)))
+
+
+@njit(cache=True, fastmath=False)
+def fk_jac_ws(origins, prismatic, tip, q, pose, jac, rows, ws):
+    """`fk_jac` in the caller's workspace ws (2n + 7, 3): an attempt allocates once, not per
+    iteration (numba's small allocations cost about what an iteration's arithmetic does)."""
+    n = q.shape[0]
+    r = ws[0:3]
+    nr = ws[3:6]
+    p = ws[6]
+    jp = ws[7 : 7 + n]
+    ja = ws[7 + n : 7 + 2 * n]
+    for a in range(3):
+        for b in range(3):
+            r[a, b] = 1.0 if a == b else 0.0
+        p[a] = 0.0
     for i in range(n):
         o = origins[i]
         for a in range(3):
@@ -116,13 +128,18 @@ def fk_jac(origins, prismatic, tip, q, pose, jac, rows):
 @njit(cache=True)
 def pose_err(target, pose, rows, e):
     """e (rows) = (p* − p, log(R* Rᵀ)); returns (|Δp|, |Δθ|)."""
+    return pose_err_ws(target, pose, rows, e, np.empty((3, 3)))
+
+
+@njit(cache=True)
+def pose_err_ws(target, pose, rows, e, m):
+    """`pose_err` with the 3×3 workspace m."""
     e[0] = target[0] - pose[0]
     e[1] = target[1] - pose[1]
     e[2] = target[2] - pose[2]
     ep = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
     if rows == 3:
         return ep, 0.0
-    m = np.empty((3, 3))
     for a in range(3):
         for b in range(3):  # (R* Rᵀ)[a, b] = Σ_k R*[a, k] R[b, k]
             m[a, b] = (
@@ -160,7 +177,16 @@ def pose_err(target, pose, rows, e):
 @njit(cache=True)
 def dls_step(jac, e, lam, rows, n, dq):
     """dq = Jᵀ (J Jᵀ + λ I)⁻¹ e, by Cholesky of the rows × rows matrix."""
-    a = np.empty((rows, rows))
+    dls_step_ws(jac, e, lam, rows, n, dq, np.empty((2 * rows + 2, rows)))
+
+
+@njit(cache=True)
+def dls_step_ws(jac, e, lam, rows, n, dq, ws):
+    """`dls_step` in the workspace ws (2·rows + 2, rows)."""
+    a = ws[0:rows]
+    low = ws[rows : 2 * rows]
+    y = ws[2 * rows]
+    x = ws[2 * rows + 1]
     for i in range(rows):
         for j in range(i + 1):
             s = 0.0
@@ -168,7 +194,6 @@ def dls_step(jac, e, lam, rows, n, dq):
                 s += jac[i, k] * jac[j, k]
             a[i, j] = s
         a[i, i] += lam
-    low = np.zeros((rows, rows))
     for j in range(rows):
         s = a[j, j]
         for k in range(j):
@@ -180,13 +205,11 @@ def dls_step(jac, e, lam, rows, n, dq):
             for k in range(j):
                 s -= low[i, k] * low[j, k]
             low[i, j] = s / d
-    y = np.empty(rows)
     for i in range(rows):
         s = e[i]
         for k in range(i):
             s -= low[i, k] * y[k]
         y[i] = s / low[i, i]
-    x = np.empty(rows)
     for i in range(rows - 1, -1, -1):
         s = y[i]
         for k in range(i + 1, rows):
@@ -212,8 +235,9 @@ def refine(origins, prismatic, tip, lower, upper, target, q0, opt, rows, q_out):
     pose = np.empty(12)
     jac = np.empty((6, n))
     e = np.empty(6)
-    fk_jac(origins, prismatic, tip, q, pose, jac, rows)
-    ep, er = pose_err(target, pose, rows, e)
+    w_fk0 = np.empty((2 * n + 7, 3))
+    fk_jac_ws(origins, prismatic, tip, q, pose, jac, rows, w_fk0)
+    ep, er = pose_err_ws(target, pose, rows, e, np.empty((3, 3)))
     cost = 0.0
     for r in range(rows):
         cost += e[r] * e[r]
@@ -231,6 +255,9 @@ def refine(origins, prismatic, tip, lower, upper, target, q0, opt, rows, q_out):
     e_rest = np.empty(6)
     fixed = np.zeros(n, dtype=np.bool_)
     shift = np.zeros(n)
+    w_fk = np.empty((2 * n + 7, 3))
+    w_err = np.empty((3, 3))
+    w_dls = np.empty((2 * rows + 2, rows))
     ok = False
     while True:
         if ep <= tol_p and er <= tol_r:
@@ -246,7 +273,7 @@ def refine(origins, prismatic, tip, lower, upper, target, q0, opt, rows, q_out):
             resets -= 1
             since = iterations - 1
             lam = opt[LAM0]
-        dls_step(jac, e, lam, rows, n, dq)
+        dls_step_ws(jac, e, lam, rows, n, dq, w_dls)
         outside = False
         for i in range(n):
             v = q[i] + dq[i]
@@ -274,7 +301,7 @@ def refine(origins, prismatic, tip, lower, upper, target, q0, opt, rows, q_out):
                             jl[r, i] = 0.0
                 if not any_blocked:
                     break
-                dls_step(jl, e_rest, lam, rows, n, dq)
+                dls_step_ws(jl, e_rest, lam, rows, n, dq, w_dls)
                 for i in range(n):
                     if fixed[i]:
                         dq[i] = shift[i]
@@ -284,9 +311,9 @@ def refine(origins, prismatic, tip, lower, upper, target, q0, opt, rows, q_out):
         k = math.sqrt(max_step2 / s) if s > max_step2 else 1.0
         for i in range(n):
             cand[i] = min(max(q[i] + k * dq[i], lower[i]), upper[i])
-        fk_jac(origins, prismatic, tip, cand, c_pose, c_jac, rows)
+        fk_jac_ws(origins, prismatic, tip, cand, c_pose, c_jac, rows, w_fk)
         iterations += 1
-        c_ep, c_er = pose_err(target, c_pose, rows, c_e)
+        c_ep, c_er = pose_err_ws(target, c_pose, rows, c_e, w_err)
         c_cost = 0.0
         for r in range(rows):
             c_cost += c_e[r] * c_e[r]
