@@ -347,3 +347,59 @@ class ServiceStats(Message):
     counters: dict[str, int] = {}
     latency_ms: dict[str, list[float]] = {}
     """Recent per-stage latency samples (ms), newest last, bounded."""
+
+
+# ---------------------------------------------------------------- the loop, as the gateway reads it
+
+
+class StageLatency(Message):
+    p50: float
+    p99: float
+    count: int
+    """Samples in the window (all the tracker keeps when no window was asked for)."""
+
+
+class LoopLatencyQuery(Message):
+    window_s: FiniteFloat | None = Field(None, gt=0, le=3600)
+    """Only the samples of the last `window_s` seconds; None: every sample the loop keeps."""
+
+
+class LoopLatency(Message):
+    """`loop/latency` answer: the loop's per-stage latency (ms) for one robot."""
+
+    robot: Identifier
+    stamp: FiniteFloat
+    window_s: float | None = None
+    stages: dict[str, StageLatency] = {}
+
+
+class LoopState(Message):
+    """`loop/state` answer: what the loop last saw and did for one robot."""
+
+    robot: Identifier
+    stamp: FiniteFloat
+    last_detection: Detection | None = None
+    last_target: JointTarget | None = None
+    last_world_target: Point2 | None = None
+    outcomes: dict[str, int] = {}
+    """How many detections ended in each `Outcome` (published, no_object, stale, ...)."""
+
+
+# ---------------------------------------------------------------- robot descriptions
+
+
+class RobotDescription(Message):
+    """`description` answer of each sim_robot (ROS's `robot_description`, in brief): what a model
+    must fit to drive this robot, and what the loop needs to turn its camera into the world."""
+
+    robot: Identifier
+    arm: ArmName
+    link_lengths: list[FiniteFloat] = []
+    """Planar arms: l1, l2 (m). Empty for a URDF arm (its geometry is its URDF, named by `arm`)."""
+    joint_names: list[str]
+    joint_limits: list[Point2]
+    """[lower, upper] per joint (rad)."""
+    base_position: Point3 = [0.0, 0.0, 0.0]
+    """Where the arm's base stands in the world (m)."""
+    camera: CameraIntrinsics | None = None
+    """The end-effector camera's intrinsics at the arm's start pose."""
