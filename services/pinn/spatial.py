@@ -1,34 +1,22 @@
 """The spatial PINN: full-pose (or position-only) IK seeds for a URDF arm, and the hybrid solve.
 
-The network maps a target pose — tip position scaled by the arm's reach and the nine entries of
-its rotation matrix — to K candidate joint configurations (K heads), each mapped into the joint
-limits by q = mid + half_range · tanh(·), and to a score per head (its predicted log physics loss).
+The global mode maps a target pose — tip position scaled by the arm's reach, the nine entries of
+its rotation matrix and the last joint's position (which does not move with the last joint) — to
+K candidate joint configurations (K heads), each mapped into the joint limits by
+q = mid + half_range · tanh(·), and to a score per head (its predicted log physics loss). A
+redundant arm has a whole family of solutions per pose; a single regression head would average
+them into none, so training is winner-takes-all over the heads (`spatial_train`). The local mode
+(`local.LocalPinn`, attribute `local`, optional) answers from the current joints.
 
-Training is self-supervised, the PINN way: no joint labels. Each step samples configurations
-uniformly within the limits, takes their poses by forward kinematics (`ZChain`, the URDF chain's
-elementwise form) as targets, and minimises the physics loss — the pose error of FK(network(pose))
-against the pose, with autograd through the same FK. A redundant arm has a whole family of
-solutions per pose; a single regression head would average them into none. So the loss is
-winner-takes-all over the heads (relaxed: the others keep a small weight so none is left
-untrained), letting each head settle on its own branch. The score head learns each head's loss,
-so the solver can try the most promising heads first without running FK on all of them.
-
-The hybrid solve (`SpatialSolver`) is the PINN's seeds refined by damped least squares within
-the joint limits (`services.kinematics.spatial_ik`): the head its score ranks first (the current
-pose before it when the current pose's error is already below the head's predicted one, else
-after all heads); when that fails — a hard pose, near limits or singularities: 9 % of Panda
-poses, 1.5 % of iiwa ones — the configurations of the nearest poses in a `SeedLibrary` (20,000
-configurations sampled from the joint space, the training distribution; its first seed solved
-59 % of those Panda poses, where the second head solved 37 %); then the other heads; then
-uniformly random configurations. As a first seed the library is worse than the network (first
-attempt solved 78 % / 92 % of Panda / iiwa poses, the network's head 91 % / 98 %). The single-pose path runs the network in
-numpy (`NumpySeeder`, float32: measured at about a fifth of torch's per-call time for one pose);
-the batch path runs it in torch.
+The hybrid solve is `spatial_solver.SpatialSolver`; training is `spatial_train`; both are
+importable from here. The single-pose path runs the network compiled (`NumpySeeder` →
+`net_kernel`, float32), or in numpy without numba; the batch path runs it in torch.
 
 Saving: `save_spatial` / `load_spatial` write and read one folder with `model.safetensors` and
-`model.json` (chain description, architecture, training config, metrics, the weights' sha256,
-names, shapes and dtypes); loading refuses weights that do not match the JSON or a chain that
-differs from the one the model was trained on. The planar registry (`registry.py`) is untouched.
+`model.json` (chain description, architecture with the local mode's, training config, metrics,
+the weights' block of `checkpoint.pack`); loading refuses weights that do not match the JSON
+(`checkpoint.unpack`) or a chain that differs from the one the model was trained on. Models saved
+before the wrist input or the local mode existed load as they were.
 """
 
 from __future__ import annotations
