@@ -94,6 +94,19 @@ class SpatialSolver:
         self.library_seeds = library_seeds
         self.library_after = library_after
         self.local = LocalSeeder(model.local) if model.local is not None else None
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run every compiled path once, here at load, not in the first request: numba compiles
+        a kernel on its first call (tens of seconds in a fresh clone on this box, cached on disk
+        after that; loading the cache ~1–2 s a process). A no-op without numba."""
+        if not self.ik.compiled:
+            return
+        mid = self.model.chain.mid_pose()
+        target = self.ik.fk(self.ik.clamp(mid + 0.05))  # not at mid: solve_near runs its network
+        self.solve(target, mid, restarts=0, rng=np.random.default_rng(0))
+        self.solve_near(target, mid, restarts=0, rng=np.random.default_rng(0))
+        self.ik.solve_batch(target[None], mid[None], restarts=0)
 
     def local_seed(self, target: np.ndarray, q_current) -> np.ndarray | None:
         """The local mode's joints for one pose (4, 4) from the current joints, if it has one."""
