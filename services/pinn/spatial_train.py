@@ -135,7 +135,14 @@ def train_spatial(
             chain, config.hidden, config.layers, config.heads, config.position_only, config.wrist
         )
         started = time.perf_counter()
-        history, stopped = _train_global(model, config, global_budget, progress, progress_every)
+        local_steps = config.local_steps if config.local_steps is not None else config.steps
+        # one progress scale over both phases (a job's progress never goes back)
+        total = config.steps + (local_steps if with_local else 0)
+        global_progress = local_progress = None
+        if progress is not None:
+            global_progress = lambda s, _n, loss: progress(s, total, loss)  # noqa: E731
+            local_progress = lambda s, _n, loss: progress(config.steps + s, total, loss)  # noqa: E731
+        history, stopped = _train_global(model, config, global_budget, global_progress, progress_every)
         model.eval()
         train_time = time.perf_counter() - started
         metrics = evaluate_seeds(model, n=2000, seed=config.seed + 1)
@@ -148,12 +155,11 @@ def train_spatial(
         )
         if with_local and not stopped:
             local_config = LocalTrainConfig(
-                hidden=config.local_hidden, layers=config.local_layers,
-                steps=config.local_steps if config.local_steps is not None else config.steps,
+                hidden=config.local_hidden, layers=config.local_layers, steps=local_steps,
                 seed=config.seed, threads=config.threads,
                 time_budget_s=budget * config.local_share if budget else None,
             )  # fmt: skip
-            local = train_local(local_config, chain, progress, progress_every)
+            local = train_local(local_config, chain, local_progress, progress_every)
             model.local = local.model
             metrics.update(local.metrics)
         return SpatialTrainResult(model, config, metrics, history)

@@ -83,3 +83,13 @@ def test_save_and_load_keep_the_local_mode_and_refuse_a_mismatched_one(tmp_path)
     (folder / "model.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="local"):
         load_spatial(folder)
+
+
+def test_progress_runs_once_over_both_phases_and_a_stop_skips_the_local_mode():
+    seen = []
+    config = SpatialTrainConfig(arm="kuka_iiwa", hidden=16, layers=1, heads=2, steps=30, batch=64, local_steps=20)
+    result = train_spatial(config, progress=lambda s, n, _loss: seen.append(s / n), progress_every=1)
+    assert len(seen) == 50 and seen == sorted(seen) and seen[-1] == 1.0
+    assert result.model.local is not None
+    stopped = train_spatial(config, progress=lambda s, _n, _loss: s < 10, progress_every=1)
+    assert stopped.model.local is None and stopped.metrics["steps"] == 10
