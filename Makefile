@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 VENV    := .venv/.built
 PYTEST_TIMEOUT ?= 600
 
-.PHONY: demo test test-fast up bench soak docs clean browser-deps
+.PHONY: demo test test-fast up bench bench-deps soak docs clean browser-deps
 
 $(VENV): requirements.txt
 	python3 -m venv .venv
@@ -28,7 +28,15 @@ test-fast: $(VENV)
 up: $(VENV)
 	$(PY) -m services.stack
 
-bench: $(VENV)
+# The peer solvers the spatial IK bench compares against (bench/requirements.txt, pinned).
+BENCH_DEPS := .venv/.bench-deps
+$(BENCH_DEPS): $(VENV) bench/requirements.txt
+	.venv/bin/pip install --quiet -r bench/requirements.txt
+	touch $(BENCH_DEPS)
+
+bench-deps: $(BENCH_DEPS)
+
+bench: $(BENCH_DEPS)
 	$(PY) -m bench
 
 soak: $(VENV)

@@ -1,71 +1,47 @@
 """The spatial PINN: full-pose (or position-only) IK seeds for a URDF arm, and the hybrid solve.
 
-The network maps a target pose — tip position scaled by the arm's reach and the nine entries of
-its rotation matrix — to K candidate joint configurations (K heads), each mapped into the joint
-limits by q = mid + half_range · tanh(·), and to a score per head (its predicted log physics loss).
+The global mode maps a target pose — tip position scaled by the arm's reach, the nine entries of
+its rotation matrix and the last joint's position (which does not move with the last joint) — to
+K candidate joint configurations (K heads), each mapped into the joint limits by
+q = mid + half_range · tanh(·), and to a score per head (its predicted log physics loss). A
+redundant arm has a whole family of solutions per pose; a single regression head would average
+them into none, so training is winner-takes-all over the heads (`spatial_train`). The local mode
+(`local.LocalPinn`, attribute `local`, optional) answers from the current joints.
 
-Training is self-supervised, the PINN way: no joint labels. Each step samples configurations
-uniformly within the limits, takes their poses by forward kinematics (`ZChain`, the URDF chain's
-elementwise form) as targets, and minimises the physics loss — the pose error of FK(network(pose))
-against the pose, with autograd through the same FK. A redundant arm has a whole family of
-solutions per pose; a single regression head would average them into none. So the loss is
-winner-takes-all over the heads (relaxed: the others keep a small weight so none is left
-untrained), letting each head settle on its own branch. The score head learns each head's loss,
-so the solver can try the most promising heads first without running FK on all of them.
-
-The hybrid solve (`SpatialSolver`) is the PINN's seeds refined by damped least squares within
-the joint limits (`services.kinematics.spatial_ik`): the head its score ranks first (the current
-pose before it when the current pose's error is already below the head's predicted one, else
-after all heads); when that fails — a hard pose, near limits or singularities: 9 % of Panda
-poses, 1.5 % of iiwa ones — the configurations of the nearest poses in a `SeedLibrary` (20,000
-configurations sampled from the joint space, the training distribution; its first seed solved
-59 % of those Panda poses, where the second head solved 37 %); then the other heads; then
-uniformly random configurations. As a first seed the library is worse than the network (first
-attempt solved 78 % / 92 % of Panda / iiwa poses, the network's head 91 % / 98 %). The single-pose path runs the network in
-numpy (`NumpySeeder`, float32: measured at about a fifth of torch's per-call time for one pose);
-the batch path runs it in torch.
+The hybrid solve is `spatial_solver.SpatialSolver`; training is `spatial_train`; both are
+importable from here. The single-pose path runs the network compiled (`NumpySeeder` →
+`net_kernel`, float32), or in numpy without numba; the batch path runs it in torch.
 
 Saving: `save_spatial` / `load_spatial` write and read one folder with `model.safetensors` and
-`model.json` (chain description, architecture, training config, metrics, the weights' sha256,
-names, shapes and dtypes); loading refuses weights that do not match the JSON or a chain that
-differs from the one the model was trained on. The planar registry (`registry.py`) is untouched.
+`model.json` (chain description, architecture with the local mode's, training config, metrics,
+the weights' block of `checkpoint.pack`); loading refuses weights that do not match the JSON
+(`checkpoint.unpack`) or a chain that differs from the one the model was trained on. Models saved
+before the wrist input or the local mode existed load as they were.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import math
-import os
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load as load_safetensors
-from safetensors.torch import save as save_safetensors
 from torch import Tensor, nn
 
-from services.common.messages import SpatialTraining
-from services.kinematics.spatial_ik import (
-    BatchIKSolution,
-    DLSOptions,
-    IKSolution,
-    SeedLibrary,
-    SpatialIK,
-    as_pose,
-    pose_error_norms,
-    pose_flat,
-)
+from services.kinematics import ik_kernel
 from services.kinematics.urdf import SerialChain, ZChain, bundled_chain
+from services.pinn import checkpoint, net_kernel
+from services.pinn.local import ARCH_KIND as LOCAL_KIND
+from services.pinn.local import LocalPinn
 
 FORMAT = "pinnbot-spatial-pinn/1"
 ARCH_KIND = "spatial_pinn_mlp"
-WEIGHTS = "model.safetensors"
-META = "model.json"
-_DTYPES = {torch.float32: "F32", torch.float64: "F64"}
+WEIGHTS = checkpoint.WEIGHTS
+META = checkpoint.META
+
 
 
 def chain_fingerprint(chain: SerialChain) -> str:
@@ -101,6 +77,8 @@ class _Tanh(nn.Module):
 class SpatialPinn(nn.Module):
     """Joint seeds (N, K, dof) and head scores (N, K) for target poses (N, 4, 4)."""
 
+    kind = "spatial"  # services.pinn.models.SPATIAL
+
     def __init__(
         self,
         chain: SerialChain,
@@ -108,6 +86,7 @@ class SpatialPinn(nn.Module):
         layers: int = 3,
         heads: int = 8,
         position_only: bool = False,
+        wrist: bool = True,
     ) -> None:
         super().__init__()
         if hidden < 1 or layers < 1 or heads < 1:
@@ -118,6 +97,11 @@ class SpatialPinn(nn.Module):
         self.zchain = ZChain.of(chain)
         self.hidden, self.layers, self.n_heads = int(hidden), int(layers), int(heads)
         self.position_only = bool(position_only)
+        # A further input, the last joint's position p − R·c (c constant in the tip frame): it
+        # does not move with the last joint, so the first joints' answer depends on it alone.
+        self.wrist = bool(wrist) and not self.position_only
+        tip = self.zchain_tip = ZChain.of(chain).tip
+        self.wrist_offset = tip[:3, :3].T @ tip[:3, 3]
         self.reach = chain_reach(chain)
         self.dof = chain.dof
         dims = [self.n_inputs] + [self.hidden] * self.layers
@@ -137,10 +121,12 @@ class SpatialPinn(nn.Module):
         )
         self.squash = _Tanh()
         self.model_id: str | None = None
+        # the local mode (current joints + nearby pose → joints), when trained: saved with it
+        self.local: LocalPinn | None = None
 
     @property
     def n_inputs(self) -> int:
-        return 3 if self.position_only else 12
+        return 3 if self.position_only else (15 if self.wrist else 12)
 
     def architecture(self) -> dict:
         return {
@@ -151,14 +137,20 @@ class SpatialPinn(nn.Module):
             "position_only": self.position_only,
             "activation": "silu",
             "inputs": self.n_inputs,
+            "wrist": self.wrist,
             "dtype": "float32",
+            "local": self.local.architecture() if self.local is not None else None,
         }
 
     def features(self, pos: Tensor, rot: Tensor | None) -> Tensor:
         x = pos / self.reach
         if self.position_only:
             return x
-        return torch.cat([x, rot.reshape(*rot.shape[:-2], 9)], dim=-1)
+        parts = [x, rot.reshape(*rot.shape[:-2], 9)]
+        if self.wrist:
+            c = torch.as_tensor(self.wrist_offset, dtype=pos.dtype)
+            parts.append((pos - (rot @ c)) / self.reach)
+        return torch.cat(parts, dim=-1)
 
     def forward(self, pos: Tensor, rot: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """q (N, K, dof) within the limits and predicted log loss (N, K), from tip position (N, 3)
@@ -176,6 +168,10 @@ class SpatialPinn(nn.Module):
 
     def numpy_seeder(self) -> NumpySeeder:
         return NumpySeeder(self)
+
+    def solver(self) -> SpatialSolver:
+        """The solver serving this model (`services.pinn.models.ArmModel`)."""
+        return SpatialSolver(self)
 
 
 class NumpySeeder:
@@ -202,9 +198,15 @@ class NumpySeeder:
         self.half = 0.5 * (model.chain.upper - model.chain.lower)
         self.lower, self.upper = model.chain.lower.astype(float), model.chain.upper.astype(float)
         self.reach = model.reach
+        self.wrist, self.wrist_offset = model.wrist, model.wrist_offset.astype(float)
         self.position_only = model.position_only
         self.heads, self.dof = model.n_heads, model.dof
         self._x = np.empty(model.n_inputs, dtype=f32)
+        self._out = np.empty(len(self.b_out), dtype=f32)
+        # the trunk packed for the compiled pass: first layer, then the square ones stacked
+        self.compiled = ik_kernel.AVAILABLE
+        if self.compiled:
+            self._packed = net_kernel.pack_mlp(self.weights, self.w_out, self.b_out)
 
     def __call__(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Seeds (K, dof) float64 and scores (K,) for one pose (4, 4)."""
@@ -212,13 +214,22 @@ class NumpySeeder:
         x[:3] = target[:3, 3]
         x[:3] /= self.reach
         if not self.position_only:
-            x[3:] = target[:3, :3].ravel()
-        for w, b in self.weights:
-            z = w @ x
-            z += b
-            x = z / (1.0 + np.exp(-z))
-        out = self.w_out @ x
-        out += self.b_out
+            x[3:12] = target[:3, :3].ravel()
+            if self.wrist:
+                x[12:] = (target[:3, 3] - target[:3, :3] @ self.wrist_offset) / self.reach
+        if self.compiled:
+            out = self._out
+            net_kernel.mlp_silu(x, *self._packed, out)
+            q = np.empty((self.heads, self.dof))
+            net_kernel.squash_heads(out, self.heads, self.mid, self.half, self.lower, self.upper, q)
+            return q, out[self.heads * self.dof :].astype(float)
+        else:
+            for w, b in self.weights:
+                z = w @ x
+                z += b
+                x = z / (1.0 + np.exp(-z))
+            out = self.w_out @ x
+            out += self.b_out
         k = self.heads * self.dof
         raw = out[:k].reshape(self.heads, self.dof).astype(float)
         q = self.mid + self.half * np.tanh(raw)
@@ -226,193 +237,7 @@ class NumpySeeder:
         return np.clip(q, self.lower, self.upper), out[k:].astype(float)
 
 
-# ---------------------------------------------------------------------------- physics loss
-
-
-def pose_loss(
-    zchain: ZChain, q: Tensor, pos: Tensor, rot: Tensor | None, orientation_weight: float = 0.5
-) -> Tensor:
-    """Physics loss per candidate: |FK_p(q) − p*|² + w · |FK_R(q) − R*|²_F  (m², ~rad²).
-
-    q (N, K, dof), pos (N, 3), rot (N, 3, 3) → (N, K). |ΔR|²_F = 4(1 − cos θ) ≈ 2θ², so the
-    default weight ½ makes one radian of orientation cost about what one metre of position does.
-    Autograd runs through the chain's forward kinematics."""
-    p, r = zchain.fk_parts(q)
-    loss = (p - pos[:, None, :]).pow(2).sum(-1)
-    if rot is not None:
-        loss = loss + orientation_weight * (r - rot[:, None, :, :]).pow(2).sum((-1, -2))
-    return loss
-
-
-def wta_loss(per_head: Tensor, others_weight: float) -> Tensor:
-    """Relaxed winner-takes-all: the best head's loss, plus `others_weight` × the mean of all."""
-    best = per_head.min(dim=-1).values
-    return best.mean() + others_weight * per_head.mean()
-
-
-# ---------------------------------------------------------------------------- training
-
-
-_BUS_DEFAULTS = SpatialTraining()
-"""The defaults a training job over the bus gets (`TrainConfig.spatial`): the same here."""
-
-
-@dataclass
-class SpatialTrainConfig:
-    arm: str = "kuka_iiwa"
-    position_only: bool = False
-    hidden: int = _BUS_DEFAULTS.hidden
-    layers: int = _BUS_DEFAULTS.layers
-    heads: int = _BUS_DEFAULTS.heads
-    steps: int = _BUS_DEFAULTS.steps
-    batch: int = _BUS_DEFAULTS.batch
-    # Tried on the iiwa (raw error after training, same steps): lr 2e-3 → 4e-3 → 8e-3 lowered it
-    # (9.5 → 5.4 → 4.9 cm); 1.6e-2 raised it again (5.8 cm); batch 2048 lost more to fewer steps
-    # than it gained; 128-wide layers were cheaper but worse (6.5 cm).
-    learning_rate: float = _BUS_DEFAULTS.learning_rate
-    final_learning_rate: float = 2e-5
-    others_weight: float = 0.05
-    orientation_weight: float = 0.5
-    score_weight: float = 0.1
-    seed: int = 0
-    time_budget_s: float | None = None  # stop early (cosine schedule shortened accordingly)
-    threads: int = 1
-
-    def __post_init__(self) -> None:
-        for name in ("hidden", "layers", "heads", "steps", "batch", "threads"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)!r}")
-        for name in ("learning_rate", "final_learning_rate"):
-            if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
-
-
-@dataclass
-class SpatialTrainResult:
-    model: SpatialPinn
-    config: SpatialTrainConfig
-    metrics: dict[str, float]
-    loss_history: list[float] = field(default_factory=list)
-
-
-def sample_poses(
-    zchain: ZChain, lower: np.ndarray, upper: np.ndarray, n: int, gen: torch.Generator
-) -> tuple[Tensor, Tensor, Tensor]:
-    """Configurations uniform within the limits and their tip poses (float32): q, pos, rot."""
-    lo = torch.as_tensor(lower, dtype=torch.float32)
-    hi = torch.as_tensor(upper, dtype=torch.float32)
-    q = lo + (hi - lo) * torch.rand(n, len(lower), generator=gen)
-    with torch.no_grad():
-        pos, rot = zchain.fk_parts(q)
-    return q, pos, rot
-
-
-def train_spatial(
-    config: SpatialTrainConfig,
-    chain: SerialChain | None = None,
-    progress: Callable[[int, int, float], bool | None] | None = None,
-    progress_every: int = 100,
-) -> SpatialTrainResult:
-    """Self-supervised training on poses sampled from the joint space (see the module docstring).
-
-    `progress(step, steps, loss)` is called every `progress_every` steps; returning False stops."""
-    chain = chain or bundled_chain(config.arm)
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(config.threads)
-    try:
-        torch.manual_seed(config.seed)
-        gen = torch.Generator().manual_seed(config.seed)
-        model = SpatialPinn(chain, config.hidden, config.layers, config.heads, config.position_only)
-        zchain = model.zchain
-        opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
-        history: list[float] = []
-        started = time.perf_counter()
-        step = 0
-        lr0, lr1 = config.learning_rate, config.final_learning_rate
-        while step < config.steps:
-            elapsed = time.perf_counter() - started
-            frac = step / config.steps
-            if config.time_budget_s:
-                frac = max(frac, elapsed / config.time_budget_s)
-                if frac >= 1.0:
-                    break
-            for g in opt.param_groups:
-                g["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * frac))
-            _, pos, rot = sample_poses(zchain, chain.lower, chain.upper, config.batch, gen)
-            q, score = model(pos, None if config.position_only else rot)
-            per_head = pose_loss(
-                zchain, q, pos, None if config.position_only else rot, config.orientation_weight
-            )
-            physics = wta_loss(per_head, config.others_weight)
-            score_loss = (score - torch.log(per_head.detach() + 1e-8)).pow(2).mean()
-            loss = physics + config.score_weight * score_loss
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            value = float(physics.detach())
-            history.append(value)
-            step += 1
-            if (
-                progress is not None
-                and (step % progress_every == 0)
-                and progress(step, config.steps, value) is False
-            ):
-                break
-        model.eval()
-        train_time = time.perf_counter() - started
-        metrics = evaluate_seeds(model, n=2000, seed=config.seed + 1)
-        metrics.update(
-            {
-                "train_time_s": train_time,
-                "steps": float(step),
-                "final_physics_loss": float(np.mean(history[-50:])),
-            }
-        )
-        return SpatialTrainResult(model, config, metrics, history)
-    finally:
-        torch.set_num_threads(previous_threads)
-
-
-def evaluate_seeds(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str, float]:
-    """Raw (unrefined) network error on fresh poses from the joint space: of the head the score
-    ranks first, and of the best head in hindsight (m, rad)."""
-    rng = np.random.default_rng(seed)
-    chain = model.chain
-    q = rng.uniform(chain.lower, chain.upper, (n, chain.dof))
-    targets = model.zchain.fk(q)
-    seeds, score = model.seeds(targets)
-    pos_err, rot_err = pose_error_norms(targets[:, None], model.zchain.fk(seeds))
-    cost = pos_err**2 + (0.0 if model.position_only else 1.0) * rot_err**2
-    ranked = np.argmax(-score, axis=1)
-    best = np.argmin(cost, axis=1)
-    rows = np.arange(n)
-    out = {
-        "raw_position_error_median_m": float(np.median(pos_err[rows, ranked])),
-        "raw_position_error_mean_m": float(np.mean(pos_err[rows, ranked])),
-        "raw_best_head_position_error_median_m": float(np.median(pos_err[rows, best])),
-        "score_picks_best_head": float(np.mean(ranked == best)),
-    }
-    if not model.position_only:
-        out["raw_orientation_error_median_rad"] = float(np.median(rot_err[rows, ranked]))
-        out["raw_orientation_error_mean_rad"] = float(np.mean(rot_err[rows, ranked]))
-        out["raw_best_head_orientation_error_median_rad"] = float(np.median(rot_err[rows, best]))
-    return out
-
-
 # ---------------------------------------------------------------------------- save / load
-
-
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _chain_meta(chain: SerialChain) -> dict:
@@ -438,8 +263,7 @@ def save_spatial(
     folder with a JSON always has the weights it describes."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    weights = save_safetensors(tensors)
+    weights, block = checkpoint.pack(model)
     meta = {
         "format": FORMAT,
         "created": time.time(),
@@ -447,16 +271,10 @@ def save_spatial(
         "architecture": model.architecture(),
         "config": asdict(config) if config is not None else None,
         "metrics": {k: float(v) for k, v in (metrics or {}).items()},
-        "weights": {
-            "file": WEIGHTS,
-            "sha256": _sha256(weights),
-            "tensors": {
-                k: {"shape": list(v.shape), "dtype": _DTYPES[v.dtype]} for k, v in tensors.items()
-            },
-        },
+        "weights": block,
     }
-    _write_atomic(directory / WEIGHTS, weights)
-    _write_atomic(directory / META, json.dumps(meta, indent=2, sort_keys=True).encode())
+    checkpoint.write_atomic(directory / WEIGHTS, weights)
+    checkpoint.write_atomic(directory / META, json.dumps(meta, indent=2, sort_keys=True).encode())
     return directory
 
 
@@ -472,12 +290,8 @@ def load_spatial(
         raise ValueError(f"{directory}: {META} unreadable ({exc})") from exc
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ValueError(f"{directory}: {META} is not a {FORMAT} file")
-    try:
-        data = (directory / WEIGHTS).read_bytes()
-    except OSError as exc:
-        raise ValueError(f"{directory}: weights unreadable ({exc})") from exc
-    expected = meta.get("weights") or {}
-    if _sha256(data) != expected.get("sha256"):
+    data = checkpoint.read_weights(directory, str(directory))
+    if checkpoint.sha256(data) != (meta.get("weights") or {}).get("sha256"):
         raise ValueError(f"{directory}: {WEIGHTS} does not match the sha256 in {META}")
     try:
         chain_meta, arch = meta["chain"], meta["architecture"]
@@ -494,161 +308,28 @@ def load_spatial(
             int(arch["layers"]),
             int(arch["heads"]),
             bool(arch["position_only"]),
+            bool(arch.get("wrist", False)),  # models saved before the input existed lack it
         )
+        local = arch.get("local")
+        if local:
+            if local.get("kind") != LOCAL_KIND:
+                raise ValueError(f"{directory}: architecture.local.kind {local.get('kind')!r} unknown")
+            model.local = LocalPinn(chain, int(local["hidden"]), int(local["layers"]), bool(local["use_step"]))
     except (KeyError, TypeError) as exc:
         raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
-    try:
-        tensors = load_safetensors(data)
-    except Exception as exc:  # safetensors raises its own error types on a malformed header
-        raise ValueError(f"{directory}: {WEIGHTS} is not a safetensors file ({exc})") from exc
-    want = model.state_dict()
-    declared = expected.get("tensors") or {}
-    if set(tensors) != set(want) or set(declared) != set(want):
-        raise ValueError(
-            f"{directory}: tensor names {sorted(tensors)} do not match the architecture {sorted(want)}"
-        )
-    for name, ref in want.items():
-        got = tensors[name]
-        if tuple(got.shape) != tuple(ref.shape) or list(got.shape) != list(
-            declared[name].get("shape", [])
-        ):
-            raise ValueError(
-                f"{directory}: tensor {name} has shape {tuple(got.shape)}, expected {tuple(ref.shape)}"
-            )
-        if got.dtype != ref.dtype or declared[name].get("dtype") != _DTYPES.get(ref.dtype):
-            raise ValueError(
-                f"{directory}: tensor {name} has dtype {got.dtype}, expected {ref.dtype}"
-            )
-        if not torch.isfinite(got).all():
-            raise ValueError(f"{directory}: tensor {name} holds non-finite values")
-    model.load_state_dict(tensors, strict=True)
-    model.eval()
+    checkpoint.unpack(data, meta.get("weights"), model, str(directory))
     return model, meta
 
 
-# ---------------------------------------------------------------------------- the hybrid solve
-
-
-class SpatialSolver:
-    """PINN seeds refined by damped least squares within the joint limits."""
-
-    def __init__(
-        self,
-        model: SpatialPinn,
-        options: DLSOptions | None = None,
-        library_size: int = 20_000,
-        library_seeds: int = 4,
-        library_after: int = 1,
-    ) -> None:
-        opts = options or DLSOptions(position_only=model.position_only)
-        if opts.position_only != model.position_only:
-            raise ValueError("options.position_only must match the model's position_only")
-        self.model = model
-        self.ik = SpatialIK(model.chain, opts)
-        self.seeder = model.numpy_seeder()
-        self.library = SeedLibrary(self.ik, library_size) if library_size else None
-        self.library_seeds = library_seeds
-        self.library_after = library_after
-
-    def candidates(
-        self, target: np.ndarray, q_current=None, flat: tuple | None = None
-    ) -> list[np.ndarray]:
-        """The network's seeds in the order to try: heads by score (lowest predicted loss first);
-        the current pose first when its actual loss is below the best head's predicted one, else
-        last."""
-        return self._candidates(target, q_current, flat)[0]
-
-    def _candidates(self, target, q_current, flat) -> tuple[list[np.ndarray], bool]:
-        seeds, score = self.seeder(target)
-        order = np.argsort(score)
-        out = [seeds[k] for k in order]
-        current_first = False
-        if q_current is not None:
-            current = self.ik.clamp(q_current)
-            cost = self.ik.flat_cost(
-                flat if flat is not None else pose_flat(target), current.tolist()
-            )
-            current_first = math.log(cost + 1e-12) < score[order[0]]
-            out.insert(0 if current_first else len(out), current)
-        return out, current_first
-
-    def solve(
-        self,
-        target,
-        q_current=None,
-        *,
-        restarts: int = 48,
-        solutions: int = 1,
-        rng: np.random.Generator | None = None,
-    ) -> IKSolution:
-        """Joints for one pose (4, 4): the `candidates`, with the library's nearest-pose seeds
-        after the first `library_after` network seeds (and after the current pose when it leads),
-        then random restarts (`SpatialIK.solve`). With `solutions` > 1 the first that many
-        converged solutions are collected and the one nearest `q_current` is returned."""
-        target = as_pose(target)
-        flat = pose_flat(target)
-        seeds, current_first = self._candidates(target, q_current, flat)
-        after = self.library_after + int(current_first)
-
-        def then_library():
-            yield from seeds[:after]
-            if self.library is not None:  # reached only when those seeds failed: a hard pose
-                yield from self.library.nearest(target[None], self.library_seeds)[0]
-            yield from seeds[after:]
-
-        return self.ik.solve_checked(
-            target, flat, then_library(), q_current, restarts=restarts, solutions=solutions, rng=rng
-        )
-
-    def solve_batch(
-        self,
-        targets,
-        q_current=None,
-        *,
-        restarts: int = 128,
-        rng: np.random.Generator | None = None,
-    ) -> BatchIKSolution:
-        """Joints for many poses (N, 4, 4): seeds ordered as in `solve` (the current pose, (dof,)
-        or (N, dof), first where it is already closer, else last; the library's seeds computed
-        only for the poses the first seeds left unsolved), then random restarts. The network runs
-        in torch here: the caller sets torch's threads (the pinn service and the bench use 1)."""
-        targets = np.asarray(targets, dtype=float)
-        if targets.ndim != 3 or targets.shape[1:] != (4, 4):
-            raise ValueError(f"targets: expected (N, 4, 4), got shape {targets.shape}")
-        if not np.all(np.isfinite(targets)):
-            raise ValueError("targets: poses hold non-finite values")
-        seeds, score = self.model.seeds(targets)
-        order = np.argsort(score, axis=1)
-        ordered = np.take_along_axis(seeds, order[:, :, None], axis=1)
-        if q_current is not None:
-            n = len(targets)
-            current = self.ik.clamp(
-                np.broadcast_to(np.asarray(q_current, dtype=float), (n, self.ik.dof))
-            )
-            e, _, _ = self.ik._batch_error(targets, self.ik.fk_batch(current))
-            first = (
-                np.log(np.einsum("ni,ni->n", e, e) + 1e-12)
-                < np.take_along_axis(score, order[:, :1], axis=1)[:, 0]
-            )
-            ordered = np.where(
-                first[:, None, None],
-                np.concatenate([current[:, None], ordered], axis=1),
-                np.concatenate([ordered, current[:, None]], axis=1),
-            )
-        after = self.library_after
-        if q_current is not None and first.any():
-            after += 1
-        library, k = self.library, self.library_seeds
-
-        def library_seeds(indices):
-            # as many as the batch will try in one round (see SpatialIK.solve_batch)
-            return library.nearest(targets[indices], max(1, min(k, 1024 // len(indices))))
-
-        return self.ik.solve_batch(
-            targets,
-            ordered,
-            restarts=restarts,
-            rng=rng,
-            more_seeds=library_seeds if library is not None else None,
-            more_seeds_at=after,
-        )
+# Training and the solver live in their own modules; their names stay importable from here. Imported
+# last: both import SpatialPinn from this module.
+from services.pinn.spatial_solver import LocalSeeder, SpatialSolver  # noqa: E402, F401
+from services.pinn.spatial_train import (  # noqa: E402, F401
+    SpatialTrainConfig,
+    SpatialTrainResult,
+    evaluate_seeds,
+    pose_loss,
+    sample_poses,
+    train_spatial,
+    wta_loss,
+)
