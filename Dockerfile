@@ -1,25 +1,52 @@
-# One image for the four pinnbot services; the command picks the service:
+# One image for every pinnbot process; the command picks it:
 #   python -m services.pinn | services.sim_robot | services.perception | services.orchestrator
-# docker-compose.yml builds it once and runs each service from it.
-FROM python:3.11-slim
+#   | services.orchestrator.launcher --router-only (the Python Zenoh router, offline override)
+# docker-compose.yml builds it once (one tag) and runs each service from it.
+#
+# Standard path: python:3.11-slim from Docker Hub, packages from PyPI, torch's CPU wheel from
+# PyTorch's public CPU index. Offline path (`make compose-up`, deploy/build.sh): BASE_IMAGE is a
+# Debian bookworm image made with debootstrap, PIP_INDEX_ARGS names the host's wheel store
+# served on loopback, deploy/ca-certificates/ holds the host's extra CA certificates.
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
 
 ENV PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_DEFAULT_TIMEOUT=60 \
+    VIRTUAL_ENV=/opt/venv \
+    PATH=/opt/venv/bin:$PATH
 
-# requirements.txt pins torch==2.13.0; from PyPI alone pip picks the CUDA build (several GB).
-# Pass the CPU wheel index of PyTorch as TORCH_INDEX_URL to get the CPU build instead:
-#   docker compose build --build-arg TORCH_INDEX_URL=<that index URL>
-ARG TORCH_INDEX_URL=""
+# requirements.txt pins torch==2.13.0: from PyPI alone pip would take the CUDA build (several GB);
+# the CPU index offers 2.13.0+cpu, which pip prefers (a local version sorts above the plain one).
+ARG PIP_INDEX_ARGS="--extra-index-url https://download.pytorch.org/whl/cpu"
 
 WORKDIR /app
 COPY requirements.txt ./
-RUN if [ -n "$TORCH_INDEX_URL" ]; then \
-        pip install --extra-index-url "$TORCH_INDEX_URL" -r requirements.txt; \
-    else \
-        pip install -r requirements.txt; \
-    fi
+# Certificates of a TLS-intercepting proxy, if the build needs them: trusted for this step only
+# (bind-mounted, never in a layer). The directory is empty in git.
+# The image runs the services, not the tests: the requirements from `# test tools` on are left out.
+# Left out of the installed packages as well (about 0.4 GB): torch's C++ headers, test binaries
+# and protoc (the services import torch, they compile nothing), pip itself, and PyPI's data of
+# pybullet beyond the two arms services/kinematics/urdf.py loads (BUNDLED).
+RUN --mount=type=bind,source=deploy/ca-certificates,target=/tmp/extra-ca \
+    set -eu; \
+    extra=$(ls /tmp/extra-ca/*.crt 2>/dev/null || true); \
+    for f in $extra; do cp "$f" /usr/local/share/ca-certificates/; done; \
+    [ -z "$extra" ] || update-ca-certificates >/dev/null; \
+    python3 -m venv "$VIRTUAL_ENV"; \
+    sed '/^# test tools/,$d' requirements.txt > /tmp/requirements.txt; \
+    pip install --cert /etc/ssl/certs/ca-certificates.crt $PIP_INDEX_ARGS -r /tmp/requirements.txt; \
+    python -c "import torch, sys; sys.exit('a CUDA torch was installed' if torch.version.cuda else 0)"; \
+    site=$(python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])"); \
+    rm -rf "$site/torch/include" "$site/torch/test" /tmp/requirements.txt; \
+    find "$site/torch/bin" -mindepth 1 ! -name torch_shm_manager -exec rm -rf {} +; \
+    find "$site/pybullet_data" -mindepth 1 -maxdepth 1 ! -name kuka_iiwa ! -name franka_panda \
+        ! -name __init__.py ! -name __pycache__ -exec rm -rf {} +; \
+    pip uninstall --quiet --yes pip; \
+    for f in $extra; do rm -f "/usr/local/share/ca-certificates/${f##*/}"; done; \
+    [ -z "$extra" ] || update-ca-certificates --fresh >/dev/null
 
 COPY pyproject.toml README.md ./
 COPY services ./services

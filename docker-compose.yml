@@ -40,8 +40,8 @@ services:
     restart: unless-stopped
     command: ["--rest-http-port=8000"]
     ports:
-      - "127.0.0.1:7447:7447"   # tools on the host (bench, zenoh clients) reach the bus here
-      - "127.0.0.1:8000:8000"   # the router's REST/admin API: never beyond localhost
+      - "127.0.0.1:${PINNBOT_HOST_ROUTER_PORT:-7447}:7447"   # tools on the host (bench, zenoh clients) reach the bus here
+      - "127.0.0.1:${PINNBOT_HOST_REST_PORT:-8000}:8000"     # the router's REST/admin API: never beyond localhost
     healthcheck:
       test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/*/router"]
       interval: 5s
@@ -100,7 +100,7 @@ services:
     volumes:
       - pinnbot-data:/data
     ports:
-      - "127.0.0.1:8080:8080"
+      - "127.0.0.1:${PINNBOT_HOST_GATEWAY_PORT:-8080}:8080"
     depends_on:
       zenoh:
         condition: service_healthy

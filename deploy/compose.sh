@@ -1,0 +1,89 @@
+#!/usr/bin/env bash
+# The compose stack on this machine, with or without an image registry.
+#
+#   deploy/compose.sh build          the base image if needed, then ONE project image (pinnbot:latest)
+#   deploy/compose.sh up             build, then `docker compose up -d --wait` (every service healthy)
+#   deploy/compose.sh down           stop the stack, keep the data volume
+#   deploy/compose.sh clean          stop it, remove its volumes and the images
+#   deploy/compose.sh files          the compose file arguments it uses (-f ... -f ...)
+#
+# With python:3.11-slim at hand (a registry answers) it is the standard `docker compose` of
+# docker-compose.yml. Without, the base is Debian's (deploy/base-image.sh), pip resolves from the
+# host's wheel stores served on loopback (deploy/wheelhouse.py, build on the host network), and
+# docker-compose.offline.yml runs the router from the project image.
+# Env: COMPOSE_PROJECT_NAME (default pinnbot), PINNBOT_API_TOKEN (required by `up`),
+# PINNBOT_HOST_{GATEWAY,ROUTER,REST}_PORT (published on 127.0.0.1; defaults 8080, 7447, 8000).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+IMAGE=${PINNBOT_IMAGE:-pinnbot:latest}
+STANDARD=${PINNBOT_STANDARD_BASE:-python:3.11-slim}
+export COMPOSE_PROJECT_NAME=${COMPOSE_PROJECT_NAME:-pinnbot}
+say() { echo "compose: $*" >&2; }
+
+offline() { ! docker image inspect "$STANDARD" >/dev/null 2>&1; }
+
+files() {
+    if offline; then echo "-f docker-compose.yml -f docker-compose.offline.yml"; else echo "-f docker-compose.yml"; fi
+}
+
+# Stops the wheel server and empties the certificate directory, whatever happened to the build.
+WHEELHOUSE_PID=""
+cleanup_build() {
+    if [ -n "$WHEELHOUSE_PID" ]; then kill "$WHEELHOUSE_PID" 2>/dev/null || true; wait "$WHEELHOUSE_PID" 2>/dev/null || true; fi
+    find deploy/ca-certificates -name '*.crt' -delete
+}
+
+build() {
+    local base started args=()
+    started=$(date +%s)
+    base=$(deploy/base-image.sh)
+    # The build trusts what the host trusts beyond Debian's bundle (a TLS-intercepting proxy's CA).
+    find deploy/ca-certificates -name '*.crt' -delete
+    cp /usr/local/share/ca-certificates/*.crt deploy/ca-certificates/ 2>/dev/null || true
+    trap cleanup_build EXIT
+    args=(--build-arg "BASE_IMAGE=$base")
+    if [ "$base" != "$STANDARD" ]; then
+        local out
+        out=$(mktemp)
+        python3 deploy/wheelhouse.py >"$out" &
+        WHEELHOUSE_PID=$!
+        for _ in $(seq 1 50); do [ -s "$out" ] && break; sleep 0.1; done
+        args+=(--build-arg "PIP_INDEX_ARGS=$(cat "$out")")
+        rm -f "$out"
+        say "offline build: base $base, wheels from the host's stores (wheel server pid $WHEELHOUSE_PID)"
+    fi
+    # One build (of the pinn service), one tag; `up --no-build` runs every service from that tag.
+    # Compose builds with its own BuildKit client: no buildx plugin needed.
+    # shellcheck disable=SC2046
+    COMPOSE_BAKE=false PINNBOT_API_TOKEN=${PINNBOT_API_TOKEN:-unused} docker compose $(files) --progress plain build "${args[@]}" pinn \
+        >"${BUILD_LOG:-/dev/stderr}" 2>&1 \
+        || { [ -n "${BUILD_LOG:-}" ] && tail -30 "$BUILD_LOG" >&2; return 1; }
+    cleanup_build
+    trap - EXIT
+    say "built $IMAGE in $(( $(date +%s) - started )) s ($(docker image inspect -f '{{.Size}}' "$IMAGE" | awk '{printf "%.2f GB", $1/1e9}'))"
+}
+
+up() {
+    : "${PINNBOT_API_TOKEN:?set PINNBOT_API_TOKEN, the gateway listens beyond loopback only with a token}"
+    build
+    local started
+    started=$(date +%s)
+    # shellcheck disable=SC2046
+    docker compose $(files) up -d --no-build --wait --wait-timeout "${PINNBOT_WAIT_S:-300}"
+    say "stack healthy in $(( $(date +%s) - started )) s (project $COMPOSE_PROJECT_NAME)"
+}
+
+case "${1:-}" in
+    build) build ;;
+    up) up ;;
+    # shellcheck disable=SC2046
+    down) PINNBOT_API_TOKEN=${PINNBOT_API_TOKEN:-unused} docker compose $(files) down ;;
+    clean)
+        # shellcheck disable=SC2046
+        PINNBOT_API_TOKEN=${PINNBOT_API_TOKEN:-unused} docker compose $(files) down --volumes --remove-orphans
+        docker image rm -f "$IMAGE" >/dev/null 2>&1 || true
+        if [ -n "${PINNBOT_CLEAN_BASE:-1}" ]; then docker image rm -f "${PINNBOT_DEBIAN_BASE:-pinnbot-base:bookworm}" >/dev/null 2>&1 || true; fi ;;
+    files) files ;;
+    *) sed -n '2,15p' "$0" >&2; exit 2 ;;
+esac

@@ -1,0 +1,48 @@
+# The air-gapped override: no registry, so the router runs from the project image too.
+#
+#   make compose-up     (deploy/compose.sh up: base image, one project image, this override)
+#
+# The router is the Python one that `make up` and the embedded stack use
+# (`python -m services.orchestrator.launcher --router-only`); it has no REST plugin, so only the
+# bus port is published, and its health check opens a Zenoh session to it (no wget in the image).
+services:
+  zenoh:
+    image: pinnbot:latest
+    pull_policy: never
+    command: ["python", "-m", "services.orchestrator.launcher", "--router-only", "--listen", "tcp/0.0.0.0:7447"]
+    ports: !override
+      - "127.0.0.1:${PINNBOT_HOST_ROUTER_PORT:-7447}:7447"
+    healthcheck:
+      # Healthy when a client session reaches the router within 2 s and sees its zid.
+      test:
+        - CMD
+        - python
+        - -c
+        - |
+          import sys, zenoh
+          conf = zenoh.Config()
+          for key, value in (("mode", '"client"'), ("connect/endpoints", '["tcp/127.0.0.1:7447"]'),
+                             ("connect/timeout_ms", "2000"), ("scouting/multicast/enabled", "false")):
+              conf.insert_json5(key, value)
+          try:
+              session = zenoh.open(conf)
+          except Exception:
+              sys.exit(1)
+          ok = bool(list(session.info.routers_zid()))
+          session.close()
+          sys.exit(0 if ok else 1)
+      interval: 5s
+      timeout: 8s
+      retries: 12
+      start_period: 5s
+  pinn:
+    pull_policy: never
+    build:
+      # The build reaches the host's wheel server on 127.0.0.1 (deploy/wheelhouse.py).
+      network: host
+  sim_robot:
+    pull_policy: never
+  perception:
+    pull_policy: never
+  orchestrator:
+    pull_policy: never
