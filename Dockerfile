@@ -1,11 +1,11 @@
 # One image for every pinnbot process; the command picks it:
 #   python -m services.pinn | services.sim_robot | services.perception | services.orchestrator
-#   | services.orchestrator.launcher --router-only (the Python Zenoh router, offline override)
+#   | services.gateway | services.stack --router-only (the Python Zenoh router, offline override)
 # docker-compose.yml builds it once (one tag) and runs each service from it.
 #
 # Standard path: python:3.11-slim from Docker Hub, packages from PyPI, torch's CPU wheel from
-# PyTorch's public CPU index. Offline path (`make compose-up`, deploy/build.sh): BASE_IMAGE is a
-# Debian bookworm image made with debootstrap, PIP_INDEX_ARGS names the host's wheel store
+# PyTorch's public CPU index. Offline path (`make compose-up`, deploy/compose.sh): BASE_IMAGE is
+# a Debian bookworm image made with debootstrap, PIP_INDEX_ARGS names the host's wheel stores
 # served on loopback, deploy/ca-certificates/ holds the host's extra CA certificates.
 ARG BASE_IMAGE=python:3.11-slim
 FROM ${BASE_IMAGE}
@@ -58,4 +58,4 @@ USER pinnbot
 ENV PINNBOT_DATA_DIR=/data
 VOLUME ["/data"]
 
-CMD ["python", "-m", "services.orchestrator"]
+CMD ["python", "-m", "services.gateway"]
