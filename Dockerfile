@@ -20,6 +20,8 @@ ENV PYTHONUNBUFFERED=1 \
 
 # requirements.txt pins torch==2.13.0: from PyPI alone pip would take the CUDA build (several GB);
 # the CPU index offers 2.13.0+cpu, which pip prefers (a local version sorts above the plain one).
+# The offline build replaces these arguments by the build secret `pip_index` (its loopback port
+# changes with every build; a secret, unlike an ARG, does not invalidate the layer cache).
 ARG PIP_INDEX_ARGS="--extra-index-url https://download.pytorch.org/whl/cpu"
 
 WORKDIR /app
@@ -29,15 +31,18 @@ COPY requirements.txt ./
 # The image runs the services, not the tests: the requirements from `# test tools` on are left out.
 # Left out of the installed packages as well (about 0.4 GB): torch's C++ headers, test binaries
 # and protoc (the services import torch, they compile nothing), pip itself, and PyPI's data of
-# pybullet beyond the two arms services/kinematics/urdf.py loads (BUNDLED).
+# pybullet beyond the two arms services/kinematics/urdf.py loads (BUNDLED). The bytecode is
+# compiled once on every core after the install (pip compiles file by file, on one).
 RUN --mount=type=bind,source=deploy/ca-certificates,target=/tmp/extra-ca \
+    --mount=type=secret,id=pip_index,required=false \
     set -eu; \
+    index=$(cat /run/secrets/pip_index 2>/dev/null || echo "$PIP_INDEX_ARGS"); \
     extra=$(ls /tmp/extra-ca/*.crt 2>/dev/null || true); \
     for f in $extra; do cp "$f" /usr/local/share/ca-certificates/; done; \
     [ -z "$extra" ] || update-ca-certificates >/dev/null; \
     python3 -m venv "$VIRTUAL_ENV"; \
     sed '/^# test tools/,$d' requirements.txt > /tmp/requirements.txt; \
-    pip install --cert /etc/ssl/certs/ca-certificates.crt $PIP_INDEX_ARGS -r /tmp/requirements.txt; \
+    pip install --no-compile --cert /etc/ssl/certs/ca-certificates.crt $index -r /tmp/requirements.txt; \
     python -c "import torch, sys; sys.exit('a CUDA torch was installed' if torch.version.cuda else 0)"; \
     site=$(python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])"); \
     rm -rf "$site/torch/include" "$site/torch/test" /tmp/requirements.txt; \
@@ -45,6 +50,7 @@ RUN --mount=type=bind,source=deploy/ca-certificates,target=/tmp/extra-ca \
     find "$site/pybullet_data" -mindepth 1 -maxdepth 1 ! -name kuka_iiwa ! -name franka_panda \
         ! -name __init__.py ! -name __pycache__ -exec rm -rf {} +; \
     pip uninstall --quiet --yes pip; \
+    python -m compileall -q -j 0 "$site" >/dev/null; \
     for f in $extra; do rm -f "/usr/local/share/ca-certificates/${f##*/}"; done; \
     [ -z "$extra" ] || update-ca-certificates --fresh >/dev/null
 
@@ -52,10 +58,11 @@ COPY pyproject.toml README.md ./
 COPY services ./services
 COPY rpa ./rpa
 
-# The services run unprivileged; the model registry and the job store live in /data, a volume.
+# The services run unprivileged; the model registry and the job store live in /data, where
+# compose mounts the named volume (no VOLUME here: it would give every other container an
+# anonymous volume that outlives it).
 RUN useradd --create-home --uid 1000 pinnbot && mkdir -p /data && chown pinnbot /data
 USER pinnbot
 ENV PINNBOT_DATA_DIR=/data
-VOLUME ["/data"]
 
 CMD ["python", "-m", "services.gateway"]

@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 VENV    := .venv/.built
 PYTEST_TIMEOUT ?= 600
 
-.PHONY: demo test test-fast up bench soak docs clean
+.PHONY: demo test test-fast up bench soak docs clean engine compose-up compose-down compose-clean test-compose
 
 $(VENV): requirements.txt
 	python3 -m venv .venv
@@ -26,6 +26,27 @@ test-fast: $(VENV)
 # Zenoh router on tcp/127.0.0.1:7447, the five services (gateway on :8080), until Ctrl-C.
 up: $(VENV)
 	$(PY) -m services.stack
+
+# Containers (README "Containers"): a Docker engine and Compose v2 installed and started if missing
+# (deploy/engine.sh), the image built offline when no registry answers (deploy/compose.sh).
+engine:
+	deploy/engine.sh up >/dev/null
+
+# The stack in containers, every service healthy; needs PINNBOT_API_TOKEN. Down keeps the volume.
+compose-up: engine
+	deploy/compose.sh up
+
+compose-down:
+	deploy/compose.sh down
+
+# Down, and the volumes and images gone too.
+compose-clean:
+	deploy/compose.sh clean
+
+# The container tier (tests/compose): build, up, the pipeline and the fault checks against the
+# containers, then its project removed; stops the engine again if it started it.
+test-compose: $(VENV)
+	PINNBOT_COMPOSE_TIER=1 deploy/engine.sh run -- $(PY) -m pytest -q --timeout=1200 -p no:cacheprovider tests/compose
 
 bench: $(VENV)
 	$(PY) -m bench

@@ -3,13 +3,13 @@
 #   make compose-up     (deploy/compose.sh up: base image, one project image, this override)
 #
 # The router is the Python one that `make up` and the embedded stack use
-# (`python -m services.orchestrator.launcher --router-only`); it has no REST plugin, so only the
+# (`python -m services.stack --router-only`); it has no REST plugin, so only the
 # bus port is published, and its health check opens a Zenoh session to it (no wget in the image).
 services:
   zenoh:
     image: pinnbot:latest
     pull_policy: never
-    command: ["python", "-m", "services.orchestrator.launcher", "--router-only", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["python", "-m", "services.stack", "--router-only", "--listen", "tcp/0.0.0.0:7447"]
     ports: !override
       - "127.0.0.1:${PINNBOT_HOST_ROUTER_PORT:-7447}:7447"
     healthcheck:
@@ -31,18 +31,24 @@ services:
           ok = bool(list(session.info.routers_zid()))
           session.close()
           sys.exit(0 if ok else 1)
-      interval: 5s
+      interval: 3s
       timeout: 8s
-      retries: 12
+      retries: 20
       start_period: 5s
   pinn:
     pull_policy: never
     build:
-      # The build reaches the host's wheel server on 127.0.0.1 (deploy/wheelhouse.py).
+      # The build reaches the host's wheel server on 127.0.0.1 (deploy/wheelhouse.py); where it
+      # is comes as a secret, so that a new port does not invalidate the layer cache.
       network: host
+      secrets: [pip_index]
   sim_robot:
     pull_policy: never
   perception:
     pull_policy: never
   orchestrator:
     pull_policy: never
+
+secrets:
+  pip_index:
+    environment: PINNBOT_PIP_INDEX_ARGS

@@ -19,7 +19,9 @@ x-service: &service
   build: .
   image: pinnbot:latest
   init: true
-  restart: unless-stopped
+  # `always`, not `unless-stopped`: Docker counts a `docker kill` (or an OOM kill by hand) as a
+  # manual stop, after which `unless-stopped` leaves the container down. `down`/`stop` still stop it.
+  restart: always
   stop_grace_period: 15s
   depends_on:
     zenoh:
@@ -27,7 +29,7 @@ x-service: &service
 
 # A service is healthy while its liveliness token (pinnbot/alive/<service>/<instance>) is on the bus.
 x-liveliness: &liveliness
-  interval: 10s
+  interval: 5s
   timeout: 8s
   retries: 6
   start_period: 30s
@@ -37,16 +39,16 @@ services:
     # Keep the tag at the eclipse-zenoh version pinned in requirements.txt.
     image: eclipse/zenoh:${ZENOH_VERSION:-1.10.2}
     init: true
-    restart: unless-stopped
+    restart: always
     command: ["--rest-http-port=8000"]
     ports:
       - "127.0.0.1:${PINNBOT_HOST_ROUTER_PORT:-7447}:7447"   # tools on the host (bench, zenoh clients) reach the bus here
       - "127.0.0.1:${PINNBOT_HOST_REST_PORT:-8000}:8000"     # the router's REST/admin API: never beyond localhost
     healthcheck:
       test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/*/router"]
-      interval: 5s
+      interval: 3s
       timeout: 3s
-      retries: 12
+      retries: 20
       start_period: 5s
 
   pinn:
@@ -124,9 +126,9 @@ services:
         condition: service_healthy
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/healthz', timeout=3)"]
-      interval: 10s
+      interval: 3s
       timeout: 5s
-      retries: 6
+      retries: 20
       start_period: 20s
 
 volumes:

@@ -35,8 +35,9 @@ cleanup_build() {
 }
 
 build() {
-    local base started args=()
+    local base started previous args=()
     started=$(date +%s)
+    previous=$(docker image inspect -f '{{.Id}}' "$IMAGE" 2>/dev/null || true)
     base=$(deploy/base-image.sh)
     # The build trusts what the host trusts beyond Debian's bundle (a TLS-intercepting proxy's CA).
     find deploy/ca-certificates -name '*.crt' -delete
@@ -49,7 +50,7 @@ build() {
         python3 deploy/wheelhouse.py >"$out" &
         WHEELHOUSE_PID=$!
         for _ in $(seq 1 50); do [ -s "$out" ] && break; sleep 0.1; done
-        args+=(--build-arg "PIP_INDEX_ARGS=$(cat "$out")")
+        PINNBOT_PIP_INDEX_ARGS=$(cat "$out"); export PINNBOT_PIP_INDEX_ARGS
         rm -f "$out"
         say "offline build: base $base, wheels from the host's stores (wheel server pid $WHEELHOUSE_PID)"
     fi
@@ -61,6 +62,10 @@ build() {
         || { [ -n "${BUILD_LOG:-}" ] && tail -30 "$BUILD_LOG" >&2; return 1; }
     cleanup_build
     trap - EXIT
+    # The tag moved: the image it named is removed unless a container still runs it.
+    if [ -n "$previous" ] && [ "$previous" != "$(docker image inspect -f '{{.Id}}' "$IMAGE")" ]; then
+        docker image rm "$previous" >/dev/null 2>&1 || true
+    fi
     say "built $IMAGE in $(( $(date +%s) - started )) s ($(docker image inspect -f '{{.Size}}' "$IMAGE" | awk '{printf "%.2f GB", $1/1e9}'))"
 }
 

@@ -24,7 +24,7 @@ from pydantic import AliasChoices, AliasPath
 from pydantic_settings import BaseSettings
 
 from services.common.settings import ServiceSettings
-from tests.conftest import ROOT
+from tests.conftest import ROOT, free_port
 
 COMPOSE = ROOT / "docker-compose.yml"
 DOCKERFILE = ROOT / "Dockerfile"
@@ -221,6 +221,12 @@ def test_every_container_has_a_health_check_and_waits_for_healthy_dependencies(c
     assert set(compose["services"]["gateway"]["depends_on"]) == {"zenoh", "pinn", "sim_robot", "perception", "orchestrator"}
 
 
+def test_a_killed_container_is_restarted(compose):
+    # `unless-stopped` would leave a `docker kill`ed container down (Docker counts it as a manual stop).
+    for name, service in compose["services"].items():
+        assert service.get("restart") == "always", f"{name}: restart {service.get('restart')!r}"
+
+
 def _health_code(compose: dict, name: str) -> str:
     test = compose["services"][name]["healthcheck"]["test"]
     assert test[:3] == ["CMD", "python", "-c"], test
@@ -258,13 +264,83 @@ def test_the_liveliness_check_passes_only_while_the_token_is_there(compose, rout
 
 def test_the_dockerfile_builds_the_services_from_requirements():
     lines = [line.strip() for line in DOCKERFILE.read_text().splitlines() if line.strip() and not line.lstrip().startswith("#")]
-    assert lines[0] == "FROM python:3.11-slim"
+    # The standard base by default; the offline build passes its Debian image as BASE_IMAGE.
+    assert lines[:2] == ["ARG BASE_IMAGE=python:3.11-slim", "FROM ${BASE_IMAGE}"]
     text = " ".join(lines)
-    assert re.search(r"pip install[^;]*-r requirements\.txt", text)
+    assert re.search(r"sed '/\^# test tools/,\$d' requirements\.txt > /tmp/requirements\.txt", text)
+    assert re.search(r"pip install[^;]*-r /tmp/requirements\.txt", text)
     copied = [shlex.split(line)[1:-1] for line in lines if line.startswith("COPY ")]
     assert ["services"] in copied and ["requirements.txt"] in copied
     ignored = (ROOT / ".dockerignore").read_text().split()
     assert ".venv" in ignored and "out" in ignored
+
+
+def test_the_image_gets_the_cpu_torch_by_default_and_checks_it():
+    text = DOCKERFILE.read_text()
+    assert 'ARG PIP_INDEX_ARGS="--extra-index-url https://download.pytorch.org/whl/cpu"' in text
+    assert "torch.version.cuda" in text  # the build fails on a CUDA torch
+
+
+def test_the_build_certificates_are_mounted_never_copied_nor_committed():
+    text = DOCKERFILE.read_text()
+    assert "--mount=type=bind,source=deploy/ca-certificates" in text
+    assert not re.search(r"^\s*(COPY|ADD)\s.*ca-certificates", text, re.M)
+    assert "deploy/ca-certificates/*.crt" in (ROOT / ".gitignore").read_text().split()
+    tracked = subprocess.run(["git", "ls-files", "deploy/ca-certificates"], cwd=ROOT, capture_output=True, text=True).stdout.split()
+    assert not [f for f in tracked if f.endswith(".crt")]
+
+
+def test_the_published_host_ports_come_from_the_environment():
+    env = {"PINNBOT_API_TOKEN": TOKEN, "PINNBOT_HOST_GATEWAY_PORT": "18080", "PINNBOT_HOST_ROUTER_PORT": "17447",
+           "PINNBOT_HOST_REST_PORT": "18000"}
+    services = interpolate(raw_compose(), env)["services"]
+    assert services["gateway"]["ports"] == ["127.0.0.1:18080:8080"]
+    assert services["zenoh"]["ports"] == ["127.0.0.1:17447:7447", "127.0.0.1:18000:8000"]
+
+
+# ---------------------------------------------------------------- the offline override
+
+OFFLINE = ROOT / "docker-compose.offline.yml"
+
+
+class _ComposeLoader(yaml.SafeLoader):
+    """YAML with compose's merge tags (`!override`, `!reset`)."""
+
+
+_ComposeLoader.add_constructor("!override", lambda loader, node: loader.construct_sequence(node))
+_ComposeLoader.add_constructor("!reset", lambda loader, node: None)
+
+
+@pytest.fixture(scope="module")
+def offline() -> dict:
+    return interpolate(yaml.load(OFFLINE.read_text(), Loader=_ComposeLoader), {})
+
+
+def test_the_offline_router_runs_the_python_router_from_the_project_image(offline):
+    router = offline["services"]["zenoh"]
+    assert router["image"] == "pinnbot:latest" and router["pull_policy"] == "never"
+    command = router["command"]
+    assert python_module(command) == "services.stack" and "--router-only" in command
+    assert command[command.index("--listen") + 1] == "tcp/0.0.0.0:7447"
+    assert router["ports"] == ["127.0.0.1:7447:7447"]  # no REST plugin in the Python router
+    assert set(offline["services"]) <= {"zenoh", *SERVICES}
+    assert all(s.get("pull_policy") == "never" for s in offline["services"].values())
+    assert "wget" not in " ".join(router["healthcheck"]["test"])
+
+
+@pytest.mark.transport
+def test_the_offline_router_check_passes_only_while_a_router_listens(offline, router_endpoint):
+    code = offline["services"]["zenoh"]["healthcheck"]["test"][3]
+    port = router_endpoint.rsplit(":", 1)[1]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PINNBOT_")}
+
+    def check(where: str) -> int:
+        return subprocess.run([sys.executable, "-c", code.replace("tcp/127.0.0.1:7447", where)], env=env, cwd=ROOT,
+                              timeout=30, capture_output=True).returncode
+
+    assert "tcp/127.0.0.1:7447" in code
+    assert check(f"tcp/127.0.0.1:{port}") == 0
+    assert check(f"tcp/127.0.0.1:{free_port()}") == 1
 
 
 # ---------------------------------------------------------------- the README says the same

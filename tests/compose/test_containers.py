@@ -1,0 +1,209 @@
+"""The stack in containers, for real: `make test-compose` (deploy/engine.sh starts an engine if none).
+
+One compose project of its own (`-p pbtest-<pid>`, free host ports, a random token): the image is
+built by `deploy/compose.sh` (offline when no registry answers), `up --wait` brings every service
+to healthy, then against the containers: the RPA pipeline with the token, mutating routes without
+it, the port bindings, a killed pinn container brought back by its restart policy, and the trained
+model surviving `down` + `up`. The teardown removes the project's containers, network and volume
+(the image stays, as the build cache of the next run). Timings go to out/compose/timings.json.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.conftest import ROOT, free_port
+
+pytestmark = [pytest.mark.compose, pytest.mark.e2e]
+
+OUT = ROOT / "out" / "compose"
+SERVICES = ("zenoh", "pinn", "sim_robot", "perception", "orchestrator", "gateway")
+PLACEMENTS = 3
+EPOCHS = 300
+
+
+class Stack:
+    def __init__(self) -> None:
+        self.project = f"pbtest-{os.getpid()}"
+        self.token = secrets.token_urlsafe(16)
+        self.gateway_port, self.router_port, self.rest_port = free_port(), free_port(), free_port()
+        self.env = {
+            **os.environ,
+            "COMPOSE_PROJECT_NAME": self.project,
+            "PINNBOT_API_TOKEN": self.token,
+            "PINNBOT_HOST_GATEWAY_PORT": str(self.gateway_port),
+            "PINNBOT_HOST_ROUTER_PORT": str(self.router_port),
+            "PINNBOT_HOST_REST_PORT": str(self.rest_port),
+            "BUILD_LOG": str(OUT / "build.log"),
+        }
+        self.base_url = f"http://127.0.0.1:{self.gateway_port}"
+        self.files = self.run(["deploy/compose.sh", "files"]).stdout.split()
+        self.timings: dict[str, float] = {}
+        self.shared: dict[str, object] = {}
+
+    def run(self, args: list[str], timeout: float = 600, check: bool = True) -> subprocess.CompletedProcess:
+        done = subprocess.run(args, cwd=ROOT, env=self.env, capture_output=True, text=True, timeout=timeout)
+        if check and done.returncode != 0:
+            raise AssertionError(f"{args} exited {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+        return done
+
+    def compose(self, *args: str, timeout: float = 600, check: bool = True) -> subprocess.CompletedProcess:
+        return self.run(["docker", "compose", *self.files, *args], timeout=timeout, check=check)
+
+    def container(self, service: str) -> dict:
+        cid = self.compose("ps", "-a", "-q", service).stdout.strip()
+        assert cid, f"no container for {service}"
+        return json.loads(self.run(["docker", "inspect", cid]).stdout)[0]
+
+    def up_until_ready(self) -> float:
+        """`up -d --wait`, then seconds from `up` until /readyz answers 200."""
+        started = time.monotonic()
+        self.compose("up", "-d", "--no-build", "--wait", "--wait-timeout", "240", timeout=300)
+        wait_ready(self.base_url, 60)
+        return time.monotonic() - started
+
+    def get(self, path: str, **kw) -> httpx.Response:
+        return httpx.get(self.base_url + path, timeout=10, **kw)
+
+    @property
+    def auth(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"}
+
+
+def wait_ready(base_url: str, timeout_s: float) -> None:
+    deadline, last = time.monotonic() + timeout_s, None
+    while time.monotonic() < deadline:
+        try:
+            last = httpx.get(base_url + "/readyz", timeout=3)
+            if last.status_code == 200:
+                return
+        except httpx.HTTPError as exc:
+            last = exc
+        time.sleep(0.5)
+    raise AssertionError(f"/readyz not 200 within {timeout_s} s: {getattr(last, 'text', last)}")
+
+
+@pytest.fixture(scope="module")
+def stack():
+    OUT.mkdir(parents=True, exist_ok=True)
+    s = Stack()
+    try:
+        started = time.monotonic()
+        s.run(["deploy/compose.sh", "build"], timeout=900)
+        s.timings["build_s"] = time.monotonic() - started
+        s.timings["up_to_ready_s"] = s.up_until_ready()
+        yield s
+    finally:
+        logs = s.compose("logs", "--no-color", "--tail", "200", check=False, timeout=60)
+        (OUT / "stack.log").write_text(logs.stdout + logs.stderr)
+        s.compose("down", "--volumes", "--remove-orphans", "--timeout", "20", check=False, timeout=120)
+        (OUT / "timings.json").write_text(json.dumps(s.timings, indent=2) + "\n")
+        print(f"\ncompose tier timings: {json.dumps({k: round(v, 2) for k, v in s.timings.items()})}")
+
+
+# ---------------------------------------------------------------- in order: one stack for all
+
+
+def test_every_service_is_healthy_and_runs_from_the_one_image(stack):
+    images = set()
+    for service in SERVICES:
+        info = stack.container(service)
+        assert info["State"]["Status"] == "running", (service, info["State"])
+        assert info["State"]["Health"]["Status"] == "healthy", (service, info["State"]["Health"]["Log"][-1:])
+        images.add(info["Image"])
+    expected = json.loads(stack.run(["docker", "image", "inspect", "pinnbot:latest"]).stdout)[0]["Id"]
+    offline = "docker-compose.offline.yml" in stack.files
+    project_images = {stack.container(s)["Image"] for s in SERVICES if offline or s != "zenoh"}
+    assert project_images == {expected}, "every project service runs the pinnbot:latest image"
+    # The issue's target is 60 s; recorded (timings.json), not asserted: it moves with the box's load.
+    assert stack.timings["up_to_ready_s"] <= 240, stack.timings
+
+
+def test_the_pipeline_passes_against_the_containers(stack, tmp_path):
+    variables = [f"BASE_URL:{stack.base_url}", f"API_TOKEN:{stack.token}", f"EPOCHS:{EPOCHS}",
+                 f"PLACEMENTS:{PLACEMENTS}", "X_MIN:0.3", "X_MAX:0.5", "REACH_TIMEOUT:20 s",
+                 "READY_TIMEOUT:60 s", "TRAIN_TIMEOUT:120 s", f"DEMO_DIR:{tmp_path / 'demo'}",
+                 f"SUMMARY_PATH:{tmp_path / 'demo' / 'summary.json'}"]
+    args = [sys.executable, "-m", "robot", "--rpa", "--outputdir", str(OUT / "rpa"), "--console", "dotted"]
+    for variable in variables:
+        args += ["--variable", variable]
+    started = time.monotonic()
+    done = stack.run([*args, "rpa/pipeline.robot"], timeout=400, check=False)
+    stack.timings["pipeline_s"] = time.monotonic() - started
+    assert done.returncode == 0, f"{done.stdout[-4000:]}\n{done.stderr[-2000:]}"
+    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert summary["job_status"] == "succeeded" and summary["reached"] >= PLACEMENTS
+    assert summary["deployed_model"] == summary["model_id"]
+    stack.shared["model_id"] = summary["model_id"]
+    latency = stack.get("/robots/arm0/latency").json()["stages"]["end_to_end"]
+    assert latency["count"] > 0
+    stack.timings["end_to_end_p50_ms"] = latency["p50"]
+    stack.timings["end_to_end_p99_ms"] = latency["p99"]
+
+
+@pytest.mark.parametrize(("method", "path", "body"), [
+    ("POST", "/train", {"epochs": 5}),
+    ("POST", "/models/any/deploy?robot_id=arm0", None),
+    ("POST", "/robots/arm0/objects", {"position": [0.4, 0.4]}),
+    ("DELETE", "/robots/arm0/objects/any", None),
+    ("DELETE", "/train/any", None),
+])
+def test_mutating_routes_without_the_token_get_401(stack, method, path, body):
+    r = httpx.request(method, stack.base_url + path, json=body, timeout=10)
+    assert r.status_code == 401, (method, path, r.status_code, r.text)
+    wrong = httpx.request(method, stack.base_url + path, json=body, timeout=10,
+                          headers={"Authorization": "Bearer not-the-token"})
+    assert wrong.status_code == 401, (method, path, wrong.status_code)
+
+
+def test_only_the_gateway_and_the_router_are_published_and_on_loopback_only(stack):
+    published = {}
+    for service in SERVICES:
+        ports = stack.container(service)["NetworkSettings"]["Ports"] or {}
+        bindings = [b for spec in ports.values() if spec for b in spec]
+        if bindings:
+            published[service] = bindings
+        for binding in bindings:
+            assert binding["HostIp"] == "127.0.0.1", (service, binding)
+    assert set(published) == {"gateway", "zenoh"}, published
+    assert {b["HostPort"] for b in published["gateway"]} == {str(stack.gateway_port)}
+    assert str(stack.router_port) in {b["HostPort"] for b in published["zenoh"]}
+
+
+def test_a_killed_pinn_container_is_restarted_and_ready_within_30_s(stack):
+    before = stack.container("pinn")
+    killed = time.monotonic()
+    stack.run(["docker", "kill", before["Id"]])
+    deadline = killed + 30
+    while time.monotonic() < deadline:
+        now = stack.container("pinn")
+        if now["RestartCount"] > before["RestartCount"] and now["State"]["Running"]:
+            break
+        time.sleep(0.5)
+    else:
+        pytest.fail(f"pinn not restarted within 30 s: {stack.container('pinn')['State']}")
+    assert now["State"]["Pid"] != before["State"]["Pid"]
+    wait_ready(stack.base_url, deadline - time.monotonic())
+    stack.timings["kill_to_ready_s"] = time.monotonic() - killed
+    r = httpx.post(stack.base_url + "/infer", json={"target": [0.4, 0.35]}, timeout=10)
+    assert r.status_code == 200, r.text
+
+
+def test_the_trained_model_survives_down_and_up(stack):
+    model_id = stack.shared.get("model_id")
+    assert model_id, "the pipeline test did not record its model"
+    stack.compose("down", "--timeout", "20", timeout=120)
+    assert not stack.compose("ps", "-q").stdout.strip()
+    stack.timings["restart_up_to_ready_s"] = stack.up_until_ready()
+    models = stack.get("/models").json()
+    assert model_id in {m["model_id"] for m in models["models"]}, models
+    assert models["deployed"].get("arm0") == model_id, models["deployed"]
