@@ -50,7 +50,8 @@ RUN --mount=type=bind,source=deploy/ca-certificates,target=/tmp/extra-ca \
     find "$site/pybullet_data" -mindepth 1 -maxdepth 1 ! -name kuka_iiwa ! -name franka_panda \
         ! -name __init__.py ! -name __pycache__ -exec rm -rf {} +; \
     pip uninstall --quiet --yes pip; \
-    python -m compileall -q -j 0 "$site" >/dev/null; \
+    # Exit 1 when a file does not compile (a few packages ship such test data; pip skips them too).
+    python -m compileall -q -j 0 "$site" >/dev/null || true; \
     for f in $extra; do rm -f "/usr/local/share/ca-certificates/${f##*/}"; done; \
     [ -z "$extra" ] || update-ca-certificates --fresh >/dev/null
 
@@ -64,5 +65,7 @@ COPY rpa ./rpa
 RUN useradd --create-home --uid 1000 pinnbot && mkdir -p /data && chown pinnbot /data
 USER pinnbot
 ENV PINNBOT_DATA_DIR=/data
+# matplotlib's font cache, built once here instead of at every container's first plot.
+RUN python -c "import matplotlib.font_manager"
 
 CMD ["python", "-m", "services.gateway"]

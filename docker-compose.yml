@@ -29,7 +29,8 @@ x-service: &service
 
 # A service is healthy while its liveliness token (pinnbot/alive/<service>/<instance>) is on the bus.
 x-liveliness: &liveliness
-  interval: 5s
+  # Each check is a Python process with a Zenoh session (about 0.4 s of CPU): every 10 s, not more.
+  interval: 10s
   timeout: 8s
   retries: 6
   start_period: 30s

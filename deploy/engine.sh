@@ -62,6 +62,11 @@ ours_running() {
 start_dockerd() {
     if [ "$(id -u)" != 0 ]; then say "starting dockerd needs root"; return 1; fi
     mkdir -p "$STATE"
+    # A dockerd killed without its shutdown leaves its pid file; dockerd refuses to start while
+    # that pid lives (as another process, after a reboot or pid reuse).
+    local stale
+    stale=$(cat /var/run/docker.pid 2>/dev/null || true)
+    if [ -n "$stale" ] && [ "$(cat /proc/"$stale"/comm 2>/dev/null)" != dockerd ]; then rm -f /var/run/docker.pid; fi
     say "starting dockerd (log $LOG)"
     # setsid execs dockerd in place (a script's background job leads no process group), so $! is
     # dockerd's pid; its own session keeps a Ctrl-C of the caller from taking it down.
