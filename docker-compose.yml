@@ -19,9 +19,9 @@ x-service: &service
   build: .
   image: pinnbot:latest
   init: true
-  # `always`, not `unless-stopped`: Docker counts a `docker kill` (or an OOM kill by hand) as a
-  # manual stop, after which `unless-stopped` leaves the container down. `down`/`stop` still stop it.
-  restart: always
+  # A crashed or OOM-killed service comes back (tests/compose). `docker kill` is a manual stop to
+  # the engine: after it no policy restarts the container, `docker compose up -d` does.
+  restart: unless-stopped
   stop_grace_period: 15s
   depends_on:
     zenoh:
@@ -40,7 +40,7 @@ services:
     # Keep the tag at the eclipse-zenoh version pinned in requirements.txt.
     image: eclipse/zenoh:${ZENOH_VERSION:-1.10.2}
     init: true
-    restart: always
+    restart: unless-stopped
     command: ["--rest-http-port=8000"]
     ports:
       - "127.0.0.1:${PINNBOT_HOST_ROUTER_PORT:-7447}:7447"   # tools on the host (bench, zenoh clients) reach the bus here

@@ -180,10 +180,14 @@ def test_only_the_gateway_and_the_router_are_published_and_on_loopback_only(stac
     assert str(stack.router_port) in {b["HostPort"] for b in published["zenoh"]}
 
 
-def test_a_killed_pinn_container_is_restarted_and_ready_within_30_s(stack):
+def test_a_crashed_pinn_container_is_restarted_and_ready_within_30_s(stack):
+    """SIGKILL to every process of the container but its init, as a crash or the OOM killer does.
+
+    Not `docker kill`: the engine counts that as a manual stop, after which no restart policy
+    applies (Debian's Docker 20.10 here, with `always` and `on-failure` alike)."""
     before = stack.container("pinn")
     killed = time.monotonic()
-    stack.run(["docker", "kill", before["Id"]])
+    stack.run(["docker", "exec", before["Id"], "sh", "-c", "kill -KILL -1"], check=False)
     deadline = killed + 30
     while time.monotonic() < deadline:
         now = stack.container("pinn")
@@ -194,8 +198,8 @@ def test_a_killed_pinn_container_is_restarted_and_ready_within_30_s(stack):
         pytest.fail(f"pinn not restarted within 30 s: {stack.container('pinn')['State']}")
     assert now["State"]["Pid"] != before["State"]["Pid"]
     wait_ready(stack.base_url, deadline - time.monotonic())
-    stack.timings["kill_to_ready_s"] = time.monotonic() - killed
-    r = httpx.post(stack.base_url + "/infer", json={"target": [0.4, 0.35]}, timeout=10)
+    stack.timings["crash_to_ready_s"] = time.monotonic() - killed
+    r = httpx.post(stack.base_url + "/infer", json={"target": [0.4, 0.35]}, headers=stack.auth, timeout=10)
     assert r.status_code == 200, r.text
 
 
