@@ -52,6 +52,11 @@ build() {
         for _ in $(seq 1 50); do [ -s "$out" ] && break; sleep 0.1; done
         PINNBOT_PIP_INDEX_ARGS=$(cat "$out"); export PINNBOT_PIP_INDEX_ARGS
         rm -f "$out"
+        # Without the host's stores pip would take torch from PyPI: the CUDA build, several GB.
+        case "$PINNBOT_PIP_INDEX_ARGS" in
+            *--find-links*|*--extra-index-url*) ;;
+            *) say "no local wheel store in the host's pip configuration (pip config list)"; return 1 ;;
+        esac
         say "offline build: base $base, wheels from the host's stores (wheel server pid $WHEELHOUSE_PID)"
     fi
     # One build (of the pinn service), one tag; `up --no-build` runs every service from that tag.
