@@ -19,6 +19,8 @@ x-service: &service
   build: .
   image: pinnbot:latest
   init: true
+  # A crashed or OOM-killed service comes back (tests/compose). `docker kill` is a manual stop to
+  # the engine: after it no policy restarts the container, `docker compose up -d` does.
   restart: unless-stopped
   stop_grace_period: 15s
   depends_on:
@@ -27,6 +29,7 @@ x-service: &service
 
 # A service is healthy while its liveliness token (pinnbot/alive/<service>/<instance>) is on the bus.
 x-liveliness: &liveliness
+  # Each check is a Python process with a Zenoh session (about 0.4 s of CPU): every 10 s, not more.
   interval: 10s
   timeout: 8s
   retries: 6
@@ -40,13 +43,13 @@ services:
     restart: unless-stopped
     command: ["--rest-http-port=8000"]
     ports:
-      - "127.0.0.1:7447:7447"   # tools on the host (bench, zenoh clients) reach the bus here
-      - "127.0.0.1:8000:8000"   # the router's REST/admin API: never beyond localhost
+      - "127.0.0.1:${PINNBOT_HOST_ROUTER_PORT:-7447}:7447"   # tools on the host (bench, zenoh clients) reach the bus here
+      - "127.0.0.1:${PINNBOT_HOST_REST_PORT:-8000}:8000"     # the router's REST/admin API: never beyond localhost
     healthcheck:
       test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/*/router"]
-      interval: 5s
+      interval: 3s
       timeout: 3s
-      retries: 12
+      retries: 20
       start_period: 5s
 
   pinn:
@@ -110,7 +113,7 @@ services:
     volumes:
       - pinnbot-data:/data
     ports:
-      - "127.0.0.1:8080:8080"
+      - "127.0.0.1:${PINNBOT_HOST_GATEWAY_PORT:-8080}:8080"
     depends_on:
       zenoh:
         condition: service_healthy
@@ -124,9 +127,9 @@ services:
         condition: service_healthy
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/healthz', timeout=3)"]
-      interval: 10s
+      interval: 3s
       timeout: 5s
-      retries: 6
+      retries: 20
       start_period: 20s
 
 volumes:
