@@ -131,15 +131,51 @@ class JointTarget(Message):
 # ---------------------------------------------------------------- scene (sim ground truth)
 
 
+ObjectShape = Literal["sphere", "cube", "cylinder"]
+"""What an object on the table is (`services.sim_robot.scene` says how each is built)."""
+UnitFloat = Annotated[float, AfterValidator(_finite), Field(ge=0.0, le=1.0)]
+Color = Annotated[list[UnitFloat], Field(min_length=3, max_length=3)]
+"""[r, g, b], each 0..1."""
+DEFAULT_OBJECT_COLOR = [1.0, 0.0, 0.0]
+"""Pure red: the colour perception's blob locator segments by default."""
+TableTexture = Literal["plain", "checker", "stripes", "noise", "wood"]
+
+
 class SceneObject(Message):
     object_id: Identifier
     position: Point2
     """World (x, y) on the table, metres."""
+    shape: ObjectShape = "sphere"
+    color: Color = DEFAULT_OBJECT_COLOR
 
 
 class PlaceObjectRequest(Message):
     position: Point2
     object_id: Identifier | None = None
+    shape: ObjectShape = "sphere"
+    color: Color = DEFAULT_OBJECT_COLOR
+
+
+class SceneAppearance(Message):
+    """The light the camera renders with and the table's texture (scene verb `appearance`: an
+    empty query answers the current one, a JSON body replaces the fields it names)."""
+
+    light_direction: Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)] = [0.0, 0.0, 1.0]
+    """Towards the light, world frame (normalised by the renderer); must not be zero."""
+    light_intensity: FiniteFloat = Field(0.3, ge=0.0, le=2.0)
+    """Diffuse coefficient: how much the surfaces facing the light brighten."""
+    light_ambient: FiniteFloat = Field(0.7, ge=0.0, le=2.0)
+    """Ambient coefficient: the light every surface gets."""
+    table_texture: TableTexture = "plain"
+    texture_seed: int = Field(0, ge=0, le=2**31 - 1)
+    """Seed of the texture's pattern (noise, wood) and colours (every pattern but plain)."""
+
+    @field_validator("light_direction")
+    @classmethod
+    def _nonzero(cls, value: list[float]) -> list[float]:
+        if math.hypot(*value) < 1e-6:
+            raise ValueError("must not be the zero vector")
+        return value
 
 
 class RemoveObjectRequest(Message):
@@ -152,6 +188,7 @@ class SceneState(Message):
     end_effector: Point2
     objects: list[SceneObject] = []
     link_lengths: list[FiniteFloat] = []
+    appearance: SceneAppearance = SceneAppearance()
 
 
 # ---------------------------------------------------------------- IK

@@ -23,6 +23,14 @@ import numpy as np
 
 from services.common.messages import CameraIntrinsics
 
+DEFAULT_LIGHT = {
+    # Flat, bright light from above and no specular highlight, so that colours stay saturated and
+    # a disc's colour is the same wherever it is in the image (SceneAppearance's defaults).
+    "lightDirection": [0.0, 0.0, 1.0],
+    "lightAmbientCoeff": 0.7,
+    "lightDiffuseCoeff": 0.3,
+    "lightSpecularCoeff": 0.0,
+}
 NEAR_M = 0.01
 """Render near plane: closer than the tool's bottom (CAMERA_CLEARANCE) is clipped."""
 
@@ -69,8 +77,9 @@ class Camera:
             cameraEyePosition=eye.tolist(), cameraTargetPosition=(eye + forward).tolist(), cameraUpVector=up.tolist()
         )
 
-    def render(self, eye: np.ndarray, rotation: np.ndarray) -> tuple[np.ndarray, float, float]:
-        """(rgb H×W×3 uint8, render_started, render_finished) — stamps are `time.time()`."""
+    def render(self, eye: np.ndarray, rotation: np.ndarray, light: dict | None = None) -> tuple[np.ndarray, float, float]:
+        """(rgb H×W×3 uint8, render_started, render_finished) — stamps are `time.time()`.
+        `light`: getCameraImage's light arguments (`services.sim_robot.scene.light_kwargs`)."""
         started = time.time()
         _, _, rgba, _, _ = self.client.getCameraImage(
             self.spec.width,
@@ -80,12 +89,7 @@ class Camera:
             renderer=self.renderer,
             flags=self.flags,
             shadow=0,
-            # Flat, bright light from above and no specular highlight, so that colours stay
-            # saturated and a disc's colour is the same wherever it is in the image.
-            lightDirection=[0.0, 0.0, 1.0],
-            lightAmbientCoeff=0.7,
-            lightDiffuseCoeff=0.3,
-            lightSpecularCoeff=0.0,
+            **(light or DEFAULT_LIGHT),
         )
         rgb = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(self.spec.height, self.spec.width, 4)[:, :, :3])
         return rgb, started, time.time()

@@ -14,7 +14,7 @@ from typing import Annotated
 from pydantic import AliasChoices, Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
-from services.common.messages import ArmName, FiniteFloat, Identifier
+from services.common.messages import ArmName, FiniteFloat, Identifier, SceneAppearance, TableTexture
 from services.common.settings import ServiceSettings
 
 PerJoint = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
@@ -70,6 +70,14 @@ class SimRobotSettings(ServiceSettings):
     table_half_size_m: float = Field(1.2, gt=0.1, le=10.0)
     """Objects must lie on the table: |x|, |y| ≤ this."""
     max_objects: int = Field(64, ge=1, le=1024)
+    light_direction: Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)] = [0.0, 0.0, 1.0]
+    """Towards the light (world frame); with the two below, the scene's initial `SceneAppearance`."""
+    light_intensity: float = Field(0.3, ge=0.0, le=2.0)
+    """Diffuse light coefficient."""
+    light_ambient: float = Field(0.7, ge=0.0, le=2.0)
+    """Ambient light coefficient."""
+    table_texture: TableTexture = "plain"
+    texture_seed: int = Field(0, ge=0, le=2**31 - 1)
 
     spatial_initial_joint_positions: list[FiniteFloat] = []
     """A spatial arm's start pose (rad, one per joint); empty: its ready pose, the tool straight
@@ -100,9 +108,19 @@ class SimRobotSettings(ServiceSettings):
             q = self.spatial_initial_joint_positions
             if len(q) != chain.dof:
                 raise ValueError(f"spatial_initial_joint_positions: {self.arm} has {chain.dof} joints, got {len(q)} values")
+        self.appearance()  # a zero light direction is refused here, at start
         if self.joint_state_rate_hz > 1.0 / self.sim_dt + 1e-9:
             raise ValueError(
                 f"joint_state_rate_hz: {self.joint_state_rate_hz} Hz exceeds the step rate "
                 f"1/sim_dt = {1 / self.sim_dt:g} Hz"
             )
         return self
+
+    def appearance(self) -> SceneAppearance:
+        return SceneAppearance(
+            light_direction=self.light_direction,
+            light_intensity=self.light_intensity,
+            light_ambient=self.light_ambient,
+            table_texture=self.table_texture,
+            texture_seed=self.texture_seed,
+        )

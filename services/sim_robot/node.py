@@ -4,7 +4,7 @@
                             dropped and counted; a target for another robot is ignored)
     joint_states(robot)   ← JointState at `joint_state_rate_hz`
     camera_image(robot)   ← raw rgb8 bytes + ImageHeader attachment at `camera_rate_hz`
-    scene(robot, place|list|state|remove)  queryables on the scene's ground truth
+    scene(robot, place|list|state|remove|appearance)  queryables on the scene's ground truth (and light)
 
 The simulation runs in the calling thread, paced to the wall clock when `realtime` (sim time then
 tracks wall time, which the watchdog and the publication rates are counted in). Zenoh callbacks
@@ -23,7 +23,7 @@ from pydantic import ValidationError
 
 from services.common import keys
 from services.common.codec import decode, encode, to_bytes, error_field, validation_summary
-from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest
+from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest, SceneAppearance
 from services.common.runtime import ServiceRuntime
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.spatial_world import world_for
@@ -35,7 +35,7 @@ SERVICE = "sim_robot"
 MAX_LAG_S = 0.25
 """A loop further behind the wall clock than this (a stalled machine) skips ahead instead of
 running the backlog at full speed."""
-SCENE_VERBS = ("place", "list", "state", "remove")
+SCENE_VERBS = ("place", "list", "state", "remove", "appearance")
 
 
 class SimRobotNode:
@@ -86,7 +86,7 @@ class SimRobotNode:
         if verb == "place":
             request = _parse(PlaceObjectRequest, payload)
             with self.lock:
-                placed = self.world.place_object(request.position, request.object_id)
+                placed = self.world.place_object(request.position, request.object_id, request.shape, request.color)
             self.runtime.count("objects_placed")
             return encode(placed)
         if verb == "remove":
@@ -95,6 +95,16 @@ class SimRobotNode:
                 removed = self.world.remove_object(request.object_id)
             self.runtime.count("objects_removed")
             return encode(removed)
+        if verb == "appearance":
+            with self.lock:
+                if not payload.strip():
+                    return encode(self.world.appearance)
+                # The fields the body names replace the current ones; the others stay.
+                current = self.world.appearance.model_dump()
+                update = _parse(SceneAppearance, payload).model_dump(exclude_unset=True)
+                changed = self.world.set_appearance(SceneAppearance.model_validate({**current, **update}))
+            self.runtime.count("appearance_changed")
+            return encode(changed)
         with self.lock:  # list, state
             return encode(self.world.scene_state())
 

@@ -31,33 +31,26 @@ import numpy as np
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
-from services.common.messages import CameraIntrinsics, ImageHeader, JointState, SceneObject, SceneState
+from services.common.messages import (
+    CameraIntrinsics,
+    ImageHeader,
+    JointState,
+    SceneObject,
+    SceneState,
+)
 from services.kinematics.planar2r import Planar2R
 from services.sim_robot.arm import CAMERA_LINK, JOINT_NAMES, PRISMATIC_JOINT, ArmGeometry, arm_urdf
 from services.sim_robot.camera import Camera, CameraSpec
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.pid import JointPID, PIDGains
+from services.sim_robot.scene import SceneError, TableScene, TextureBank, light_kwargs  # noqa: F401 - SceneError re-exported
 
-OBJECT_COLOR = (1.0, 0.0, 0.0, 1.0)
-"""Pure red: the colour perception segments by default."""
-OBJECT_THICKNESS = 0.0002
-"""The discs are sunk halfway into the table, their top 0.1 mm above it, so that the camera sees
-them on the table plane at `depth` (a 1 mm thick disc measurably biased the back-projection)."""
 TABLE_COLOR = (0.78, 0.78, 0.76, 1.0)
 TABLE_THICKNESS = 0.02
 
 
-class SceneError(ValueError):
-    """A scene request that cannot be honoured; `field` names the offending input, `status` is HTTP-like."""
-
-    def __init__(self, message: str, field: str, status: int = 422) -> None:
-        super().__init__(message)
-        self.field = field
-        self.status = status
-
-
-class TableWorld:
-    """What every simulated arm shares: its BulletClient, the table and the discs on it, the PID
+class TableWorld(TableScene):
+    """What every simulated arm shares: its BulletClient, the table and the objects on it, the PID
     with its watchdog stepped at a fixed dt, the end-effector camera and the scene's ground truth.
 
     A subclass loads its arm in `_load_arm` and says where its camera and end effector are; it
@@ -84,7 +77,10 @@ class TableWorld:
         self.pid = JointPID(gains, self._lower, self._upper)
         self._last_target_time = -math.inf
         self._holding = True
-        self._objects: dict[str, tuple[int, tuple[float, float]]] = {}
+        self._objects: dict[str, tuple[int, SceneObject]] = {}
+        self._visuals: dict[tuple[str, tuple[float, ...]], tuple[int, list[float], list[float]]] = {}
+        self.appearance = s.appearance()
+        self._light = light_kwargs(self.appearance)
         self._object_ids = itertools.count(1)
         self._image_counter = itertools.count(1)
         self._trace_prefix = f"{s.robot_id}-{uuid.uuid4().hex[:8]}"
@@ -113,9 +109,9 @@ class TableWorld:
         self.table_id = c.createMultiBody(
             baseMass=0, baseVisualShapeIndex=table_visual, basePosition=[0, 0, -TABLE_THICKNESS / 2]
         )
-        self._disc_visual = c.createVisualShape(
-            c.GEOM_CYLINDER, radius=self.settings.object_radius_m, length=OBJECT_THICKNESS, rgbaColor=list(OBJECT_COLOR)
-        )
+        self._textures = TextureBank(c)
+        if self.appearance.table_texture != "plain":
+            self.set_appearance(self.appearance)
         self._load_arm()
         for j in range(-1, c.getNumJoints(self.body)):
             # No hidden damping: the PID alone decides how the joints move.
@@ -144,6 +140,8 @@ class TableWorld:
     def close(self) -> None:
         client = getattr(self, "client", None)
         if client is not None:
+            if hasattr(self, "_textures"):
+                self._textures.close()
             try:
                 client.disconnect()
             except pybullet.error:
@@ -302,7 +300,7 @@ class TableWorld:
         the joint positions the image was rendered at)."""
         q = self.joint_positions()
         eye, rotation = self.camera_pose()
-        rgb, started, finished = self.camera.render(eye, rotation)
+        rgb, started, finished = self.camera.render(eye, rotation, self._light)
         self.last_render_ms = (finished - started) * 1000.0
         header = ImageHeader(
             stamp=finished,
@@ -317,41 +315,6 @@ class TableWorld:
 
     # ------------------------------------------------------------ scene
 
-    def _check_placement(self, x: float, y: float) -> None:
-        """Raise SceneError when (x, y) is no place for an object (beyond the table's reach checks)."""
-
-    def place_object(self, position: Sequence[float], object_id: str | None = None) -> SceneObject:
-        """Put a red disc on the table at world (x, y); answers it with its id."""
-        x, y = (float(v) for v in position)
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise SceneError("position must be finite", "position")
-        half = self.settings.table_half_size_m
-        if abs(x) > half or abs(y) > half:
-            raise SceneError(f"position ({x:g}, {y:g}) is off the table (|x|, |y| ≤ {half:g} m)", "position")
-        self._check_placement(x, y)
-        if object_id is None:
-            object_id = f"obj{next(self._object_ids)}"
-            while object_id in self._objects:
-                object_id = f"obj{next(self._object_ids)}"
-        elif object_id in self._objects:
-            raise SceneError(f"object_id {object_id} already exists", "object_id", status=409)
-        if len(self._objects) >= self.settings.max_objects:
-            limit = self.settings.max_objects
-            raise SceneError(f"the scene already holds the maximum of {limit} objects", "position", status=409)
-        body = self.client.createMultiBody(baseMass=0, baseVisualShapeIndex=self._disc_visual, basePosition=[x, y, 0.0])
-        self._objects[object_id] = (body, (x, y))
-        return SceneObject(object_id=object_id, position=[x, y])
-
-    def remove_object(self, object_id: str) -> SceneObject:
-        if object_id not in self._objects:
-            raise SceneError(f"unknown object_id {object_id}", "object_id", status=404)
-        body, (x, y) = self._objects.pop(object_id)
-        self.client.removeBody(body)
-        return SceneObject(object_id=object_id, position=[x, y])
-
-    def objects(self) -> list[SceneObject]:
-        return [SceneObject(object_id=k, position=[x, y]) for k, (_, (x, y)) in self._objects.items()]
-
     def _link_lengths(self) -> list[float]:
         return []
 
@@ -362,6 +325,7 @@ class TableWorld:
             end_effector=self.end_effector().tolist(),
             objects=self.objects(),
             link_lengths=self._link_lengths(),
+            appearance=self.appearance,
         )
 
     # ------------------------------------------------------------ helpers

@@ -13,7 +13,7 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import ImageHeader, JointState, JointTarget, SceneObject, SceneState
+from services.common.messages import ImageHeader, JointState, JointTarget, SceneAppearance, SceneObject, SceneState
 from services.kinematics import tool_camera
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.node import run
@@ -227,3 +227,22 @@ def test_the_real_process_publishes_and_stops_cleanly_on_sigterm(session, router
     proc.proc.wait(10)
     assert proc.proc.returncode == 0, proc.log()
     sub.undeclare()
+
+
+def test_scene_shape_colour_and_appearance_over_the_bus(session, sim_node):
+    body, err = query(session, keys.scene("arm0", "place"), b'{"position": [0.6, 0.3], "shape": "cube", "color": [0, 0, 1]}')
+    assert err is None
+    placed = SceneObject.model_validate_json(body)
+    assert placed.shape == "cube" and placed.color == [0.0, 0.0, 1.0]
+    _, err = query(session, keys.scene("arm0", "place"), b'{"position": [0.6, 0.3], "color": [0, 2, 1]}')
+    assert json.loads(err)["field"].startswith("color") and json.loads(err)["status"] == 422
+    body, err = query(session, keys.scene("arm0", "appearance"))
+    assert err is None and SceneAppearance.model_validate_json(body) == SceneAppearance()
+    body, err = query(session, keys.scene("arm0", "appearance"), b'{"light_ambient": 0.4, "table_texture": "wood"}')
+    changed = SceneAppearance.model_validate_json(body)
+    assert changed.light_ambient == 0.4 and changed.table_texture == "wood" and changed.light_intensity == 0.3
+    _, err = query(session, keys.scene("arm0", "appearance"), b'{"light_direction": [0, 0, 0]}')
+    assert json.loads(err)["field"].startswith("light_direction")
+    body, _ = query(session, keys.scene("arm0", "state"))
+    state = SceneState.model_validate_json(body)
+    assert state.appearance == changed and state.objects[0].shape == "cube"
