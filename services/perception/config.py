@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from pathlib import Path
+from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import AliasChoices, Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
-from services.common.messages import Identifier
+from services.common.messages import Identifier, ObjectShape
 from services.common.settings import ServiceSettings
 from services.perception.locator import ColourRange
 
@@ -18,6 +19,22 @@ class PerceptionSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="PINNBOT_PERCEPTION_", extra="ignore", populate_by_name=True)
 
     robot_id: Identifier = "arm0"
+    locator: Literal["blob", "cnn"] = "blob"
+    """`blob`: the colour threshold below; `cnn`: the learned locator stored under
+    `<data_dir>/locators/` (`python -m services.perception train` makes it)."""
+    target_shape: ObjectShape = "sphere"
+    """The shape the CNN is trained to find (the other shapes are distractors)."""
+    data_dir: Path = Field(Path("out/data"), validation_alias=AliasChoices("data_dir", "PINNBOT_PERCEPTION_DATA_DIR", "PINNBOT_DATA_DIR"))
+    """Where the stored locators are (`<data_dir>/locators/`), as the PINN models are."""
+    locator_dir: Path | None = None
+    """Another folder of stored locators than `<data_dir>/locators/` (e.g. a trained one shared by
+    stacks with their own data dirs: tests, benchmarks)."""
+    cnn_threshold: float = Field(0.5, gt=0, lt=1)
+    """The CNN's presence score at which it reports the target."""
+    cnn_runtime: Literal["onnxruntime", "torch"] = "onnxruntime"
+    """onnxruntime ran the network 2-3× faster than torch on this CPU (bench.perception)."""
+    object_radius_m: float = Field(0.02, gt=0.002, le=0.2)
+    """The objects' radius (sim_robot's `object_radius_m`): the CNN's nominal area and partial flag."""
     hue_ranges: Annotated[list[HueRange], Field(min_length=1, max_length=8)] = [[0, 10], [170, 179]]
     """OpenCV hue bounds (0..179) of the object colour, JSON in the environment; red wraps, so two."""
     saturation_min: int = Field(120, ge=0, le=255)
@@ -39,3 +56,7 @@ class PerceptionSettings(ServiceSettings):
             saturation_min=self.saturation_min,
             value_min=self.value_min,
         )
+
+    def locators(self) -> Path:
+        """The folder the CNN locators are stored in."""
+        return self.locator_dir if self.locator_dir is not None else self.data_dir / "locators"

@@ -26,12 +26,12 @@ KIND = "camera_image"
 
 
 class PerceptionNode:
-    def __init__(self, settings: PerceptionSettings, session: zenoh.Session, runtime: ServiceRuntime) -> None:
+    def __init__(self, settings: PerceptionSettings, session: zenoh.Session, runtime: ServiceRuntime, locator=None) -> None:
         self.settings = settings
         self.session = session
         self.runtime = runtime
         self.robot = settings.robot_id
-        self.locator = Locator(settings.colour_range(), settings.min_area_px)
+        self.locator = locator if locator is not None else locator_for(settings)
         self.publisher: zenoh.Publisher | None = None
 
     def on_image(self, sample: zenoh.Sample) -> None:
@@ -83,7 +83,21 @@ class PerceptionNode:
             self.publisher = None
 
 
-def run(settings: PerceptionSettings, session: zenoh.Session, stop: threading.Event) -> None:
+def locator_for(settings: PerceptionSettings):
+    """The locator `settings.locator` names; for `cnn` the current stored one (LookupError when
+    none is stored, ValueError when it does not match its JSON)."""
+    if settings.locator == "blob":
+        return Locator(settings.colour_range(), settings.min_area_px)
+    from services.perception.cnn_locator import CnnLocator  # torch and onnxruntime: only when needed
+    return CnnLocator(
+        settings.locators(),
+        threshold=settings.cnn_threshold,
+        object_radius_m=settings.object_radius_m,
+        runtime=settings.cnn_runtime,
+    )
+
+
+def run(settings: PerceptionSettings, session: zenoh.Session, stop: threading.Event, locator=None) -> None:
     """The node until `stop` is set."""
     with ServiceRuntime(session, SERVICE, settings.instance) as runtime:
-        PerceptionNode(settings, session, runtime).run(stop)
+        PerceptionNode(settings, session, runtime, locator).run(stop)

@@ -1,0 +1,76 @@
+"""The CNN locator at run time: a stored network (`store`) on onnxruntime, one thread, answering
+the same `Blob`s as the colour locator, so that `locator.detect` and the Detection stay as they are.
+
+`runtime="torch"` runs the network in torch instead (one thread; `bench.perception` compares them).
+The CNN answers at most one object, the target: `area_px` is its nominal disc area at the camera's
+depth, `partial` says its centre lies within one object radius of the image border.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from services.perception.cnn import read_out
+from services.perception.locator import Blob
+from services.perception import store
+
+
+class CnnLocator:
+    def __init__(
+        self,
+        root: Path,
+        threshold: float = 0.5,
+        object_radius_m: float = 0.02,
+        runtime: str = "onnxruntime",
+        locator_id: str | None = None,
+    ) -> None:
+        model, self.meta, onnx = store.load(Path(root), locator_id)
+        self.locator_id = self.meta["locator_id"]
+        self.threshold = threshold
+        # The training camera's scale (every planar camera looks from the same depth).
+        k = self.meta.get("intrinsics", {"fx": 110.85, "depth": 0.3})
+        self.radius_px = object_radius_m * k["fx"] / k["depth"]
+        self.runtime = runtime
+        if runtime == "onnxruntime":
+            import onnxruntime
+
+            options = onnxruntime.SessionOptions()
+            # One small image at a time: a thread pool would only contend for the shared cores.
+            options.intra_op_num_threads = 1
+            options.inter_op_num_threads = 1
+            options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
+            self._session = onnxruntime.InferenceSession(onnx, options, providers=["CPUExecutionProvider"])
+            self._run = lambda batch: self._session.run(None, {"image": batch})[0]
+        elif runtime == "torch":
+            import torch
+
+            torch.set_num_threads(1)
+            self._model = model
+
+            def run(batch: np.ndarray) -> np.ndarray:
+                with torch.inference_mode():
+                    return self._model(torch.from_numpy(batch)).numpy()
+
+            self._run = run
+        else:
+            raise ValueError(f"runtime: onnxruntime or torch, not {runtime!r}")
+
+    def maps(self, rgb: np.ndarray) -> np.ndarray:
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"image: expected H×W×3 uint8, got {rgb.shape} {rgb.dtype}")
+        return self._run(np.ascontiguousarray(rgb)[None])[0]
+
+    def locate(self, rgb: np.ndarray) -> list[Blob]:
+        """The target, or nothing when the network's presence is below `threshold`."""
+        reading = read_out(self.maps(rgb))
+        if reading.presence < self.threshold:
+            return []
+        u, v = reading.pixel
+        height, width = rgb.shape[:2]
+        r = self.radius_px
+        partial = min(u + 0.5, v + 0.5, width - 0.5 - u, height - 0.5 - v) < r
+        bbox = (int(math.floor(u - r)), int(math.floor(v - r)), int(math.ceil(2 * r)), int(math.ceil(2 * r)))
+        return [Blob(pixel=(u, v), area_px=math.pi * r * r, partial=bool(partial), bbox=bbox)]

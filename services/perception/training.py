@@ -1,0 +1,158 @@
+"""Training the CNN locator on a rendered set (`services.perception.dataset`), pure torch.
+
+Loss: CenterNet's focal loss on the heatmap plus L1 on the offsets over the 3×3 cells around the
+true one. AdamW, one-cycle learning rate, a wall-clock budget: training stops at `max_seconds`
+(the schedule is laid out for the epochs that fit, estimated from the first batches).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from services.perception.cnn import LocatorNet, focal_loss, read_out_batch, targets
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LocatorTraining:
+    epochs: int = 12
+    batch: int = 64
+    lr: float = 4e-3
+    weight_decay: float = 1e-4
+    offset_weight: float = 1.0
+    max_seconds: float = 480.0
+    threads: int = 2
+    seed: int = 0
+    widths: tuple[int, ...] = (12, 24, 24, 32, 32, 24)
+    crop: int = 64
+    """Train on crops of this side (a multiple of 4; 0: whole images): the network is fully
+    convolutional, and a 64-pixel crop costs a quarter of a 128-pixel image."""
+    crop_on_target: float = 0.85
+    """How often a crop of an image with its target in view is placed around the target."""
+
+
+def evaluate(model: LocatorNet, images, pixels, visible, threshold: float = 0.5, batch: int = 256) -> dict[str, float]:
+    """Detection rate, false positives and pixel error (median, p95) over a labelled set."""
+    model.eval()
+    found, presence = [], []
+    with torch.inference_mode():
+        for a in range(0, len(images), batch):
+            p, s = read_out_batch(model(torch.from_numpy(np.ascontiguousarray(images[a : a + batch]))))
+            found.append(p.numpy())
+            presence.append(s.numpy())
+    found, presence = np.concatenate(found), np.concatenate(presence)
+    said = presence >= threshold
+    error = np.linalg.norm(found - pixels, axis=1)
+    hits = said & visible & (error <= 4.0)
+    result = {
+        "detection_rate": float(hits.sum() / max(visible.sum(), 1)),
+        "false_positive_rate": float((said & ~(visible & (error <= 4.0))).sum() / max(len(images), 1)),
+    }
+    if hits.any():
+        result["px_error_median"] = float(np.median(error[hits]))
+        result["px_error_p95"] = float(np.percentile(error[hits], 95))
+    return result
+
+
+def train(
+    images,
+    pixels: np.ndarray,
+    visible: np.ndarray,
+    config: LocatorTraining = LocatorTraining(),
+    progress: Callable[[float, dict], None] | None = None,
+) -> tuple[LocatorNet, dict]:
+    """A trained network and its history (loss per epoch, seconds)."""
+    torch.manual_seed(config.seed)
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    rng = np.random.default_rng(config.seed)
+    model = LocatorNet(config.widths)
+    n = len(images)
+    steps_per_epoch = max(n // config.batch, 1)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    started = time.perf_counter()
+    history: dict = {"loss": [], "epochs": 0}
+    scheduler = None
+    total_steps = config.epochs * steps_per_epoch
+    step = 0
+    try:
+        for epoch in range(config.epochs):
+            model.train()
+            order = rng.permutation(n)
+            losses = []
+            for b in range(steps_per_epoch):
+                index = np.sort(order[b * config.batch : (b + 1) * config.batch])
+                loss = _step(model, optimiser, images, pixels, visible, index, config, rng)
+                losses.append(loss)
+                step += 1
+                if step == 20 and scheduler is None:
+                    # The schedule spans the steps that fit in the budget, measured on the first 20.
+                    per_step = (time.perf_counter() - started) / step
+                    total_steps = min(total_steps, int(config.max_seconds / per_step))
+                    scheduler = torch.optim.lr_scheduler.OneCycleLR(
+                        optimiser, max_lr=config.lr, total_steps=max(total_steps - step, 1) + 1, pct_start=0.15
+                    )
+                elif scheduler is not None and step < total_steps:
+                    scheduler.step()
+                if step >= total_steps:
+                    break
+            history["loss"].append(float(np.mean(losses)))
+            history["epochs"] = epoch + 1
+            elapsed = time.perf_counter() - started
+            log.info("epoch %d: loss %.4f, %.0f s", epoch + 1, history["loss"][-1], elapsed)
+            if progress is not None:
+                progress(min(step / max(total_steps, 1), 1.0), {"epoch": epoch + 1, "loss": history["loss"][-1]})
+            if step >= total_steps:
+                break
+    finally:
+        torch.set_num_threads(previous_threads)
+    history["seconds"] = time.perf_counter() - started
+    history["steps"] = step
+    history["config"] = asdict(config)
+    model.eval()
+    return model, history
+
+
+def crops(images, pixels, visible, index, size: int, on_target: float, rng: np.random.Generator):
+    """(images, pixels, visible) of one crop of side `size` per sample, at multiples of the
+    network's stride so that cells stay aligned; `on_target` of them hold the visible target."""
+    height, width = images.shape[1:3]
+    if not size or size >= min(height, width):
+        return np.ascontiguousarray(images[index]), pixels[index], visible[index]
+    out = np.empty((len(index), size, size, 3), np.uint8)
+    px = pixels[index] - 0.0
+    seen = np.zeros(len(index), bool)
+    for k, i in enumerate(index):
+        limits = []
+        for axis, extent in ((0, width), (1, height)):
+            lo, hi = 0, (extent - size) // 4
+            if visible[i] and rng.random() < on_target:
+                c = pixels[i, axis]
+                lo, hi = max(lo, int(np.ceil((c + 0.5 - size) / 4))), min(hi, int(np.floor((c + 0.5) / 4)))
+            limits.append(4 * int(rng.integers(lo, max(hi, lo) + 1)))
+        ox, oy = limits
+        out[k] = images[i, oy : oy + size, ox : ox + size]
+        px[k] -= (ox, oy)
+        seen[k] = visible[i] and -0.5 <= px[k, 0] <= size - 0.5 and -0.5 <= px[k, 1] <= size - 0.5
+    return out, px, seen
+
+
+def _step(model, optimiser, images, pixels, visible, index, config: LocatorTraining, rng) -> float:
+    batch, px, seen = crops(images, pixels, visible, index, config.crop, config.crop_on_target, rng)
+    heat, offsets, mask = targets(px, seen, (batch.shape[1] // 4, batch.shape[2] // 4))
+    out = model(torch.from_numpy(batch))
+    heat_t, offsets_t, mask_t = torch.from_numpy(heat), torch.from_numpy(offsets), torch.from_numpy(mask)
+    loss = focal_loss(out[:, 0], heat_t)
+    l1 = (torch.abs(out[:, 1:] - offsets_t).sum(dim=1) * mask_t).sum() / mask_t.sum().clamp(min=1.0)
+    loss = loss + config.offset_weight * l1
+    optimiser.zero_grad(set_to_none=True)
+    loss.backward()
+    optimiser.step()
+    return float(loss.detach())

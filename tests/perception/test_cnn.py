@@ -1,0 +1,94 @@
+"""The CNN locator's pieces: readout, training targets, storage checked on load, the runtimes,
+and the service's exit when no locator is stored."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from services.perception import store
+from services.perception.cnn import STRIDE, LocatorNet, read_out, read_out_batch, targets
+from services.perception.cnn_locator import CnnLocator
+from tests.conftest import ROOT
+
+
+def test_readout_is_the_peak_cell_plus_its_offset():
+    maps = np.full((3, 32, 32), -8.0, np.float32)
+    maps[1:] = 0.0
+    maps[0, 10, 20], maps[1, 10, 20], maps[2, 10, 20] = 3.0, 0.25, -0.4
+    reading = read_out(maps)
+    assert reading.pixel == pytest.approx((STRIDE * 20.25 + 1.5, STRIDE * 9.6 + 1.5))
+    assert reading.presence == pytest.approx(1 / (1 + np.exp(-3.0)))
+    pixels, presence = read_out_batch(torch.from_numpy(maps[None]))
+    assert pixels[0].tolist() == pytest.approx(reading.pixel) and float(presence[0]) == pytest.approx(reading.presence)
+
+
+def test_targets_read_out_to_the_true_pixel_from_any_of_the_3x3_cells():
+    pixel = np.array([[50.3, 77.9]])
+    heat, offsets, mask = targets(pixel, np.array([True]), (32, 32))
+    i, j = np.unravel_index(np.argmax(heat[0]), heat[0].shape)
+    assert heat[0, i, j] == 1.0 and mask[0].sum() == 9
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            maps = np.full((3, 32, 32), -5.0, np.float32)
+            maps[0, i + di, j + dj] = 5.0
+            maps[1:, :, :] = offsets[0]
+            assert read_out(maps).pixel == pytest.approx(tuple(pixel[0]), abs=1e-4)
+    empty, _, no_mask = targets(pixel, np.array([False]), (32, 32))
+    assert empty.max() == 0.0 and no_mask.sum() == 0
+
+
+def stored(tmp_path):
+    torch.manual_seed(0)
+    model = LocatorNet().eval()
+    root = tmp_path / "locators"
+    locator_id = store.save(root, model, {"intrinsics": {"fx": 110.85, "depth": 0.3}}, 128)
+    return root, locator_id, model
+
+
+def test_a_stored_locator_loads_and_both_runtimes_answer_the_same(tmp_path):
+    root, locator_id, model = stored(tmp_path)
+    assert store.current(root) == locator_id
+    loaded, meta, _ = store.load(root)
+    image = np.random.default_rng(0).integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    with torch.inference_mode():
+        want = model(torch.from_numpy(image[None])).numpy()[0]
+        assert np.allclose(loaded(torch.from_numpy(image[None])).numpy()[0], want, atol=1e-5)
+    onnx, torch_rt = CnnLocator(root), CnnLocator(root, runtime="torch")
+    assert np.allclose(onnx.maps(image), want, atol=1e-3) and np.allclose(torch_rt.maps(image), want, atol=1e-5)
+    assert meta["image_size"] == 128 and onnx.locator_id == locator_id
+
+
+@pytest.mark.parametrize("victim", ["model.safetensors", "model.onnx"])
+def test_a_tampered_locator_is_refused(tmp_path, victim):
+    root, locator_id, _ = stored(tmp_path)
+    path = root / locator_id / victim
+    data = bytearray(path.read_bytes())
+    data[-10] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="sha256"):
+        store.load(root)
+
+
+def test_no_stored_locator_is_a_lookup_error_naming_the_train_command(tmp_path):
+    with pytest.raises(LookupError, match="python -m services.perception train"):
+        store.current(tmp_path / "locators")
+    (tmp_path / "locators").mkdir()
+    (tmp_path / "locators" / "current.json").write_text(json.dumps({"locator_id": "../../etc"}))
+    with pytest.raises(ValueError):
+        store.current(tmp_path / "locators")
+
+
+@pytest.mark.e2e
+def test_the_service_with_cnn_and_no_stored_locator_exits_2_with_one_line(tmp_path):
+    env = {**os.environ, "PINNBOT_PERCEPTION_LOCATOR": "cnn", "PINNBOT_DATA_DIR": str(tmp_path), "PYTHONPATH": str(ROOT)}
+    done = subprocess.run(
+        [sys.executable, "-m", "services.perception"], env=env, capture_output=True, text=True, timeout=60, cwd=ROOT
+    )
+    assert done.returncode == 2
+    lines = [line for line in done.stderr.splitlines() if line.strip() and not line.startswith(("argv", "pybullet"))]
+    assert len(lines) == 1 and "python -m services.perception train" in lines[0], done.stderr
