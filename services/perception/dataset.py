@@ -11,6 +11,7 @@ lies inside the image. Reproducible: sample i depends only on (seed, i).
 
 A `scenario` narrows the variety, for held-out benchmark sets (`bench.perception`):
     mixed        everything at random (training)
+    objects      mixed on the plain table in today's light (a quick training set for tests)
     plain        today's scene: a red target sphere on the plain table, today's light
     light        the plain scene under another light (direction, intensity, ambient)
     distractors  the plain light and table, 2-4 distractors of other shapes in every colour
@@ -41,7 +42,7 @@ from services.sim_robot.scene import object_visual
 from services.sim_robot.world import ArmWorld
 
 SHAPES: tuple[ObjectShape, ...] = ("sphere", "cube", "cylinder")
-SCENARIOS = ("mixed", "plain", "light", "distractors", "texture", "partial", "absent")
+SCENARIOS = ("mixed", "objects", "plain", "light", "distractors", "texture", "partial", "absent")
 TEXTURES = ("checker", "stripes", "noise", "wood")
 POOL = 4
 """Bodies of each shape kept in the world and moved into view as needed (creating and removing
@@ -58,7 +59,7 @@ class DatasetConfig:
     seed: int = 0
     scenario: str = "mixed"
     target_shape: ObjectShape = "sphere"
-    texture_seeds: tuple[int, int] = (0, 8)
+    texture_seeds: tuple[int, int] = (0, 48)
     """[first, last) seeds of the table textures; held-out sets use others than training's."""
     image_size: int = 128
 
@@ -108,11 +109,12 @@ class SceneSampler:
         """(target colour or None, [(shape, colour)] distractors, appearance, target offset mode)."""
         s = self.config.scenario
         red = [1.0, 0.0, 0.0]
-        if s == "mixed":
+        if s in ("mixed", "objects"):
             present = rng.random() < 0.85
             n_distractors = int(rng.integers(0, 5))
             colour = self._colour(rng) if rng.random() < 0.8 else red
-            appearance = self._appearance(rng, light=rng.random() < 0.6, texture=rng.random() < 0.5)
+            varied = s == "mixed"
+            appearance = self._appearance(rng, light=varied and rng.random() < 0.6, texture=varied and rng.random() < 0.5)
             mode = "partial" if rng.random() < 0.15 else "inside"
         else:
             present = s != "absent"

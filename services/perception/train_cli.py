@@ -26,7 +26,7 @@ def training_set(config: dataset.DatasetConfig, cache: Path) -> Path:
     path = cache / f"train-{config.target_shape}-n{config.n}-s{config.seed}"
     try:
         done = json.loads((path / "config.json").read_text())
-        if all(done.get(k) == v for k, v in asdict(config).items() if k != "texture_seeds"):
+        if all(done.get(k) == (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()):
             return path
     except (OSError, ValueError):
         pass

@@ -1,13 +1,14 @@
 """Training the CNN locator on a rendered set (`services.perception.dataset`), pure torch.
 
 Loss: CenterNet's focal loss on the heatmap plus L1 on the offsets over the 3×3 cells around the
-true one. AdamW, one-cycle learning rate, a wall-clock budget: training stops at `max_seconds`
-(the schedule is laid out for the epochs that fit, estimated from the first batches).
+true one. AdamW; the learning rate warms up and falls on a cosine over the budget, counted in steps
+(`epochs`) or wall-clock seconds (`max_seconds`), whichever runs out first.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -36,6 +37,13 @@ class LocatorTraining:
     convolutional, and a 64-pixel crop costs a quarter of a 128-pixel image."""
     crop_on_target: float = 0.85
     """How often a crop of an image with its target in view is placed around the target."""
+
+
+def _learning_rate(peak: float, fraction: float, warmup: float = 0.05) -> float:
+    if fraction < warmup:
+        return peak * (0.1 + 0.9 * fraction / warmup)
+    t = (fraction - warmup) / (1.0 - warmup)
+    return peak * (0.02 + 0.98 * 0.5 * (1.0 + math.cos(math.pi * min(t, 1.0))))
 
 
 def evaluate(model: LocatorNet, images, pixels, visible, threshold: float = 0.5, batch: int = 256) -> dict[str, float]:
@@ -79,7 +87,6 @@ def train(
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     started = time.perf_counter()
     history: dict = {"loss": [], "epochs": 0}
-    scheduler = None
     total_steps = config.epochs * steps_per_epoch
     step = 0
     try:
@@ -88,28 +95,25 @@ def train(
             order = rng.permutation(n)
             losses = []
             for b in range(steps_per_epoch):
-                index = np.sort(order[b * config.batch : (b + 1) * config.batch])
-                loss = _step(model, optimiser, images, pixels, visible, index, config, rng)
-                losses.append(loss)
-                step += 1
-                if step == 20 and scheduler is None:
-                    # The schedule spans the steps that fit in the budget, measured on the first 20.
-                    per_step = (time.perf_counter() - started) / step
-                    total_steps = min(total_steps, int(config.max_seconds / per_step))
-                    scheduler = torch.optim.lr_scheduler.OneCycleLR(
-                        optimiser, max_lr=config.lr, total_steps=max(total_steps - step, 1) + 1, pct_start=0.15
-                    )
-                elif scheduler is not None and step < total_steps:
-                    scheduler.step()
-                if step >= total_steps:
+                # The schedule runs on the budget's clock: warm up, then cosine down to 2 %, whether
+                # the steps come fast (an idle machine) or slow (a shared one).
+                fraction = max(step / total_steps, (time.perf_counter() - started) / config.max_seconds)
+                if fraction >= 1.0:
                     break
-            history["loss"].append(float(np.mean(losses)))
-            history["epochs"] = epoch + 1
+                for group in optimiser.param_groups:
+                    group["lr"] = _learning_rate(config.lr, fraction)
+                index = np.sort(order[b * config.batch : (b + 1) * config.batch])
+                losses.append(_step(model, optimiser, images, pixels, visible, index, config, rng))
+                step += 1
+            if losses:
+                history["loss"].append(float(np.mean(losses)))
+                history["epochs"] = epoch + 1
             elapsed = time.perf_counter() - started
-            log.info("epoch %d: loss %.4f, %.0f s", epoch + 1, history["loss"][-1], elapsed)
+            log.info("epoch %d: loss %.4f, %d steps, %.0f s", epoch + 1, history["loss"][-1] if losses else float("nan"), step, elapsed)
+            done = max(step / total_steps, elapsed / config.max_seconds)
             if progress is not None:
-                progress(min(step / max(total_steps, 1), 1.0), {"epoch": epoch + 1, "loss": history["loss"][-1]})
-            if step >= total_steps:
+                progress(min(done, 1.0), {"epoch": epoch + 1, "loss": history["loss"][-1] if losses else None})
+            if done >= 1.0:
                 break
     finally:
         torch.set_num_threads(previous_threads)
