@@ -10,7 +10,7 @@ import logging
 import sys
 
 import cv2
-from services.common.bus import open_session
+from services.common.bus import session_unless_stopped
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
 from services.perception.config import PerceptionSettings
@@ -38,8 +38,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"perception: the stored CNN locator is unusable: {exc}", file=sys.stderr)
         return 2
     stop = stop_event_on_signals()
-    with StallWatch(settings.stall_restart_s, stop, name="perception"), open_session(settings) as session:
-        run(settings, session, stop, locator)
+    with StallWatch(settings.stall_restart_s, stop, name="perception"), session_unless_stopped(settings, stop) as session:
+        if session is not None:
+            run(settings, session, stop, locator)
     log.info("perception stopped")
     return 0
 
