@@ -95,7 +95,8 @@ class TextureBank:
 
     def load(self, image: np.ndarray) -> int:
         path = os.path.join(self._dir.name, f"t{len(self._ids)}_{id(image)}.png")
-        cv2.imwrite(path, cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR))
+        # Uncompressed: a 1024² texture compresses for 0.1 s and loads no faster for it.
+        cv2.imwrite(path, cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 0])
         try:
             return self.client.loadTexture(path)
         finally:

@@ -245,6 +245,11 @@ def test_robot_state_objects_and_latency(api):
     assert object_id not in {o["object_id"] for o in api.get("/robots/arm0/state").json()["objects"]}
     gone = api.delete(f"/robots/arm0/objects/{object_id}")
     assert gone.status_code == 404 and gone.json()["field"] == "object_id"
+    cube = api.post("/robots/arm0/objects", json={"position": [0.9, 0.5], "shape": "cube", "color": [0, 0, 1]})
+    assert cube.status_code == 201 and cube.json()["shape"] == "cube" and cube.json()["color"] == [0, 0, 1]
+    listed = {o["object_id"]: o for o in api.get("/robots/arm0/state").json()["objects"]}
+    assert listed[cube.json()["object_id"]]["shape"] == "cube"
+    assert api.delete(f"/robots/arm0/objects/{cube.json()['object_id']}").json()["color"] == [0, 0, 1]
     latency = api.get("/robots/arm0/latency").json()["stages"]
     assert latency and all(s["count"] > 0 for s in latency.values())
     assert latency["render"]["p50"] > 0 and latency["render"]["p99"] >= latency["render"]["p50"]
@@ -307,6 +312,8 @@ def test_metrics_are_prometheus_text(api):
         ("/robots/arm0/objects", b'{"position": [0.5, 1e400]}', "position.1"),  # 1e400 parses as inf
         ("/infer", b'{"target": [0.5,', "body"),  # not JSON
         ("/robots/arm0/objects", {"position": [0.5, 0.2], "object_id": "../x"}, "object_id"),
+        ("/robots/arm0/objects", {"position": [0.5, 0.2], "shape": "cone"}, "shape"),
+        ("/robots/arm0/objects", {"position": [0.5, 0.2], "color": [0, 1.5, 0]}, "color.1"),
     ],
 )
 def test_invalid_bodies_get_422_naming_the_field(api, path, body, field):

@@ -52,10 +52,10 @@ def collect(session, key: str):
     return got, sub
 
 
-def query(session, key: str, payload: bytes | None = None):
+def query(session, key: str, payload: bytes | None = None, timeout: float = 0.5):
     """(ok payload or None, error payload or None) of the single reply."""
     for _ in range(40):
-        replies = list(session.get(key, payload=payload, timeout=0.5))
+        replies = list(session.get(key, payload=payload, timeout=timeout))
         if replies:
             reply = replies[0]
             if reply.ok is not None:
@@ -238,7 +238,9 @@ def test_scene_shape_colour_and_appearance_over_the_bus(session, sim_node):
     assert json.loads(err)["field"].startswith("color") and json.loads(err)["status"] == 422
     body, err = query(session, keys.scene("arm0", "appearance"))
     assert err is None and SceneAppearance.model_validate_json(body) == SceneAppearance()
-    body, err = query(session, keys.scene("arm0", "appearance"), b'{"light_ambient": 0.4, "table_texture": "wood"}')
+    # A new texture is drawn and loaded in the query (0.1-0.3 s here): more than the default wait.
+    body, err = query(session, keys.scene("arm0", "appearance"), b'{"light_ambient": 0.4, "table_texture": "wood"}', timeout=5.0)
+    assert err is None, err
     changed = SceneAppearance.model_validate_json(body)
     assert changed.light_ambient == 0.4 and changed.table_texture == "wood" and changed.light_intensity == 0.3
     _, err = query(session, keys.scene("arm0", "appearance"), b'{"light_direction": [0, 0, 0]}')

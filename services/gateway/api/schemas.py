@@ -13,6 +13,9 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
 from services.common.messages import (
+    DEFAULT_OBJECT_COLOR,
+    Color,
+    ObjectShape,
     MAX_BATCH,
     Detection,
     JointTarget,
@@ -232,11 +235,15 @@ class ObjectPlaceRequest(_Strict):
     position: Point2
     """World (x, y) on the table, metres."""
     object_id: Id | None = None
+    shape: ObjectShape = Field("sphere", description="sphere, cube or cylinder; perception's target is PINNBOT_PERCEPTION_TARGET_SHAPE")
+    color: Color = Field(DEFAULT_OBJECT_COLOR, description="[r, g, b], each 0..1")
 
 
 class SceneObjectPublic(BaseModel):
     object_id: str
     position: list[float]
+    shape: ObjectShape = "sphere"
+    color: list[float] = DEFAULT_OBJECT_COLOR
 
 
 class RobotStatePublic(BaseModel):

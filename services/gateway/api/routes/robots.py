@@ -39,7 +39,7 @@ def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
         robot_id=robot_id,
         joint_positions=scene.joint_positions,
         end_effector=scene.end_effector,
-        objects=[SceneObjectPublic(object_id=o.object_id, position=o.position) for o in scene.objects],
+        objects=[SceneObjectPublic(**o.model_dump()) for o in scene.objects],
         link_lengths=scene.link_lengths,
         last_detection=loop.last_detection if loop else None,
         last_target=loop.last_target if loop else None,
@@ -58,9 +58,9 @@ def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
     summary="Place an object on the simulated table (world x, y in m)",
 )
 def create_robot_object(robot_id: KnownRobot, body: ObjectPlaceRequest, bus: BusDep, response: Response) -> SceneObjectPublic:
-    placed = bus.place_object(robot_id, PlaceObjectRequest(position=body.position, object_id=body.object_id))
+    placed = bus.place_object(robot_id, PlaceObjectRequest(**body.model_dump()))
     response.headers["Location"] = f"/robots/{robot_id}/objects/{placed.object_id}"
-    return SceneObjectPublic(object_id=placed.object_id, position=placed.position)
+    return SceneObjectPublic(**placed.model_dump())
 
 
 @router.delete(
@@ -72,7 +72,7 @@ def create_robot_object(robot_id: KnownRobot, body: ObjectPlaceRequest, bus: Bus
 )
 def delete_robot_object(robot_id: KnownRobot, object_id: ObjectIdPath, bus: BusDep) -> SceneObjectPublic:
     removed = bus.remove_object(robot_id, object_id)
-    return SceneObjectPublic(object_id=removed.object_id, position=removed.position)
+    return SceneObjectPublic(**removed.model_dump())
 
 
 def _ms_or_none(value: object) -> float | None:
