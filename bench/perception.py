@@ -108,6 +108,7 @@ def run(n: int, seed: int, locators_dir: Path) -> dict:
         frame = generate(DatasetConfig(n=1, seed=seed))[0][0]
         results["cnn_runtime"] = {runtime: _latency(loc, frame) for runtime, loc in cnn.items()}
         results["cnn_locator_id"] = cnn["onnxruntime"].locator_id
+        results["cnn_threshold"] = cnn["onnxruntime"].threshold
         results["cnn_training"] = {
             "seconds": cnn["onnxruntime"].meta.get("training", {}).get("seconds"),
             "steps": cnn["onnxruntime"].meta.get("training", {}).get("steps"),
@@ -159,7 +160,10 @@ def markdown(results: dict) -> str:
         lines += ["", "CNN inference on one 128×128 frame, one thread:", ""]
         for runtime, t in results["cnn_runtime"].items():
             lines.append(f"- {runtime}: median {t['median_ms']:.3f} ms, p99 {t['p99_ms']:.3f} ms")
-        lines.append(f"\nServed: onnxruntime. Locator `{results['cnn_locator_id']}`, training {results['cnn_training']}.")
+        lines.append(
+            f"\nServed: onnxruntime. Locator `{results['cnn_locator_id']}` (presence threshold "
+            f"{results['cnn_threshold']:.3f}), training {results['cnn_training']}."
+        )
     return "\n".join(lines) + "\n"
 
 

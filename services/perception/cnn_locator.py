@@ -22,14 +22,14 @@ class CnnLocator:
     def __init__(
         self,
         root: Path,
-        threshold: float = 0.5,
+        threshold: float | None = None,
         object_radius_m: float = 0.02,
         runtime: str = "onnxruntime",
         locator_id: str | None = None,
     ) -> None:
         model, self.meta, onnx = store.load(Path(root), locator_id)
         self.locator_id = self.meta["locator_id"]
-        self.threshold = threshold
+        self.threshold = threshold if threshold is not None else float(self.meta.get("threshold", 0.5))
         # The training camera's scale (every planar camera looks from the same depth).
         k = self.meta.get("intrinsics", {"fx": 110.85, "depth": 0.3})
         self.radius_px = object_radius_m * k["fx"] / k["depth"]

@@ -59,7 +59,7 @@ class DatasetConfig:
     seed: int = 0
     scenario: str = "mixed"
     target_shape: ObjectShape = "sphere"
-    texture_seeds: tuple[int, int] = (0, 48)
+    texture_seeds: tuple[int, int] = (0, 8)
     """[first, last) seeds of the table textures; held-out sets use others than training's."""
     image_size: int = 128
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from services.perception import dataset, store
 from services.perception.config import PerceptionSettings
-from services.perception.training import LocatorTraining, evaluate, train
+from services.perception.training import LocatorTraining, calibrate, evaluate, train
 
 
 def training_set(config: dataset.DatasetConfig, cache: Path) -> Path:
@@ -42,9 +42,9 @@ def main(argv: list[str], settings: PerceptionSettings) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--seconds", type=float, default=480.0, help="training budget (wall clock)")
     parser.add_argument("--epochs", type=int, default=40)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (2 at most); on a loaded machine 2 ran 4× slower than 1")
     parser.add_argument("--cache", type=Path, default=Path("out/perception"))
-    parser.add_argument("--val", type=int, default=1000, help="held-out images to check the result on")
+    parser.add_argument("--val", type=int, default=2000, help="held-out images: half set the presence threshold, half check it")
     args = parser.parse_args(argv)
     if os.nice(0) < 10:
         os.nice(10 - os.nice(0))
@@ -60,13 +60,17 @@ def main(argv: list[str], settings: PerceptionSettings) -> int:
     model, history = train(images, pixels, visible, config, progress)
     held_out = dataset.DatasetConfig(n=args.val, seed=args.seed + 1_000_003, target_shape=shape, texture_seeds=(100, 108))
     val_images, val_pixels, val_visible, _ = dataset.generate(held_out)
-    metrics = evaluate(model, val_images, val_pixels, val_visible)
+    # The presence threshold is set on half of the held-out set and checked on the other half.
+    half = len(val_images) // 2
+    threshold = calibrate(model, val_images[:half], val_pixels[:half], val_visible[:half])
+    metrics = {"threshold": threshold, **evaluate(model, val_images[half:], val_pixels[half:], val_visible[half:], threshold)}
     meta = {
         "target_shape": shape,
         "intrinsics": intrinsics,
         "dataset": str(path),
         "training": history,
         "metrics": metrics,
+        "threshold": metrics["threshold"],
     }
     locator_id = store.save(settings.locators(), model, meta, int(images.shape[1]))
     print(json.dumps({"locator_id": locator_id, "root": str(settings.locators()), "seconds": round(history["seconds"], 1), **metrics}))

@@ -29,7 +29,8 @@ class LocatorTraining:
     weight_decay: float = 1e-4
     offset_weight: float = 1.0
     max_seconds: float = 480.0
-    threads: int = 2
+    threads: int = 1
+    """One: on the shared 2 cores, two threads waited on each other (a step took 4× longer)."""
     seed: int = 0
     widths: tuple[int, ...] = (12, 24, 24, 32, 32, 24)
     crop: int = 64
@@ -46,8 +47,8 @@ def _learning_rate(peak: float, fraction: float, warmup: float = 0.05) -> float:
     return peak * (0.02 + 0.98 * 0.5 * (1.0 + math.cos(math.pi * min(t, 1.0))))
 
 
-def evaluate(model: LocatorNet, images, pixels, visible, threshold: float = 0.5, batch: int = 256) -> dict[str, float]:
-    """Detection rate, false positives and pixel error (median, p95) over a labelled set."""
+def readings(model: LocatorNet, images, batch: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """(pixels N×2, presence N) the network reads out of a set of images."""
     model.eval()
     found, presence = [], []
     with torch.inference_mode():
@@ -55,7 +56,23 @@ def evaluate(model: LocatorNet, images, pixels, visible, threshold: float = 0.5,
             p, s = read_out_batch(model(torch.from_numpy(np.ascontiguousarray(images[a : a + batch]))))
             found.append(p.numpy())
             presence.append(s.numpy())
-    found, presence = np.concatenate(found), np.concatenate(presence)
+    return np.concatenate(found), np.concatenate(presence)
+
+
+def calibrate(model: LocatorNet, images, pixels, visible, max_false: float = 0.005) -> float:
+    """The lowest presence threshold (0.5 at least) at which at most `max_false` of the images
+    get a false report (a target where none is, or in the wrong place)."""
+    found, presence = readings(model, images)
+    right = visible & (np.linalg.norm(found - pixels, axis=1) <= 4.0)
+    for threshold in np.arange(0.5, 0.96, 0.025):
+        if np.mean((presence >= threshold) & ~right) <= max_false:
+            return float(threshold)
+    return 0.95
+
+
+def evaluate(model: LocatorNet, images, pixels, visible, threshold: float = 0.5) -> dict[str, float]:
+    """Detection rate, false positives and pixel error (median, p95) over a labelled set."""
+    found, presence = readings(model, images)
     said = presence >= threshold
     error = np.linalg.norm(found - pixels, axis=1)
     hits = said & visible & (error <= 4.0)
