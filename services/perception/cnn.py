@@ -14,16 +14,11 @@ onnxruntime (one thread), which ran the same network 2–3× faster than torch o
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 from torch import nn
 
-STRIDE = 4
-CELL_CENTRE = 1.5
-"""Pixel-index coordinate of cell 0's centre (pixels 0..3)."""
+from services.perception.readout import CELL_CENTRE, STRIDE, Reading, read_out  # noqa: F401 - one import place
 
 
 def _conv(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
@@ -60,25 +55,6 @@ class LocatorNet(nn.Module):
         coarse = self.c5(self.c4(fine))
         up = nn.functional.interpolate(self.lateral(coarse), scale_factor=2.0, mode="nearest")
         return self.head(self.fuse(up + fine))
-
-
-@dataclass(frozen=True)
-class Reading:
-    pixel: tuple[float, float]
-    """(u, v) pixel-index coordinates."""
-    presence: float
-    """0..1: how sure the network is that the target is in view."""
-
-
-def read_out(maps: np.ndarray) -> Reading:
-    """The peak of one 3×h×w output as a pixel and a presence score."""
-    logits = maps[0]
-    i, j = np.unravel_index(int(np.argmax(logits)), logits.shape)
-    peak = float(logits[i, j])
-    presence = 1.0 / (1.0 + math.exp(-peak)) if peak > -60 else 0.0
-    u = STRIDE * (j + float(maps[1, i, j])) + CELL_CENTRE
-    v = STRIDE * (i + float(maps[2, i, j])) + CELL_CENTRE
-    return Reading(pixel=(u, v), presence=presence)
 
 
 def read_out_batch(maps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

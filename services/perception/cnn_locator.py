@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from services.perception.cnn import read_out
-from services.perception.locator import Blob
 from services.perception import store
+from services.perception.locator import Blob
+from services.perception.readout import read_out
 
 
 class CnnLocator:
@@ -27,7 +27,10 @@ class CnnLocator:
         runtime: str = "onnxruntime",
         locator_id: str | None = None,
     ) -> None:
-        model, self.meta, onnx = store.load(Path(root), locator_id)
+        if runtime == "torch":
+            model, self.meta, onnx = store.load(Path(root), locator_id)
+        else:  # no torch in the process
+            self.meta, _, onnx = store.verified(Path(root), locator_id)
         self.locator_id = self.meta["locator_id"]
         self.threshold = threshold if threshold is not None else float(self.meta.get("threshold", 0.5))
         # The training camera's scale (every planar camera looks from the same depth).

@@ -8,26 +8,29 @@
     <root>/current.json                     {"locator_id": ...}
 
 The checkpoint helpers (atomic writes, hashes, ids) are the PINN registry's. Loading checks both
-files against the JSON and refuses any that does not match it.
+files against the JSON and refuses any that does not match it. `verified` does so without torch
+(the served runtime, onnxruntime, needs none: perception then maps no libtorch); `save` and
+`load` (the torch network) import it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import re
 import shutil
 import time
 from pathlib import Path
 
-import torch
-from safetensors.torch import load as load_safetensors
-from safetensors.torch import save as save_safetensors
-
-from services.perception.cnn import LocatorNet
-from services.pinn.registry import _DTYPES, META, WEIGHTS, _sha256, _write_bytes, new_model_id, validate_model_id
+import numpy as np
 
 FORMAT = "pinnbot-cnn-locator/1"
+WEIGHTS = "model.safetensors"
+META = "model.json"
 ONNX = "model.onnx"
+LOCATOR_ID = re.compile(r"^m-\d{8}T\d{12}Z-[0-9a-f]{8}$")
+"""The PINN registry's model ids (`services.pinn.registry.new_model_id` makes them)."""
 CURRENT = "current.json"
 TRAIN_COMMAND = "python -m services.perception train"
 
@@ -36,9 +39,17 @@ class NoLocator(LookupError):
     """No locator is stored where perception looks."""
 
 
-def export_onnx(model: LocatorNet, size: int) -> bytes:
+def validate_locator_id(locator_id: object) -> str:
+    if not isinstance(locator_id, str) or not LOCATOR_ID.match(locator_id):
+        raise ValueError(f"locator_id: not a locator id: {locator_id!r}")
+    return locator_id
+
+
+def export_onnx(model, size: int) -> bytes:
     """The network as ONNX bytes (opset 17), input `image` 1×size×size×3 uint8."""
     import io
+
+    import torch
 
     buffer = io.BytesIO()
     example = torch.zeros((1, size, size, 3), dtype=torch.uint8)
@@ -49,8 +60,12 @@ def export_onnx(model: LocatorNet, size: int) -> bytes:
     return buffer.getvalue()
 
 
-def save(root: Path, model: LocatorNet, meta: dict, image_size: int, make_current: bool = True) -> str:
-    """Store a trained locator; answers its id (an id like the PINN models')."""
+def save(root: Path, model, meta: dict, image_size: int, make_current: bool = True) -> str:
+    """Store a trained locator (a `cnn.LocatorNet`); answers its id (an id like the PINN models')."""
+    from safetensors.torch import save as save_safetensors
+
+    from services.pinn.registry import _DTYPES, _sha256, _write_bytes, new_model_id
+
     root.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     weights = save_safetensors(tensors)
@@ -93,40 +108,63 @@ def current(root: Path) -> str:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise NoLocator(f"no CNN locator stored in {root}: run `{TRAIN_COMMAND}`") from exc
     try:
-        return validate_model_id(locator_id)
-    except KeyError as exc:
+        return validate_locator_id(locator_id)
+    except ValueError as exc:
         raise ValueError(f"{root / CURRENT}: {exc}") from None
 
 
-def load(root: Path, locator_id: str | None = None) -> tuple[LocatorNet, dict, bytes]:
-    """(torch network, its JSON, its checked ONNX bytes); ValueError on any mismatch."""
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def verified(root: Path, locator_id: str | None = None) -> tuple[dict, bytes, bytes]:
+    """(JSON, weights bytes, ONNX bytes) of a stored locator, both files checked against the
+    JSON (hashes; the weights' tensor names, shapes and finiteness); ValueError on a mismatch."""
+    from safetensors.numpy import load as load_numpy
+
     locator_id = locator_id or current(root)
-    folder = root / validate_model_id(locator_id)
+    folder = root / validate_locator_id(locator_id)
     try:
         meta = json.loads((folder / META).read_text())
         weights, onnx = (folder / WEIGHTS).read_bytes(), (folder / ONNX).read_bytes()
     except (OSError, ValueError) as exc:
         raise ValueError(f"locator {locator_id}: unreadable ({exc})") from exc
-    if meta.get("format") != FORMAT or meta.get("locator_id") != locator_id:
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("locator_id") != locator_id:
         raise ValueError(f"locator {locator_id}: {META} is not a {FORMAT} file for this id")
     if _sha256(weights) != meta["weights"]["sha256"]:
         raise ValueError(f"locator {locator_id}: {WEIGHTS} does not match the sha256 in {META}")
     if _sha256(onnx) != meta["onnx"]["sha256"]:
         raise ValueError(f"locator {locator_id}: {ONNX} does not match the sha256 in {META}")
     try:
-        tensors = load_safetensors(weights)
-        model = LocatorNet(tuple(meta["architecture"]["widths"]))
+        arrays = load_numpy(weights)
     except Exception as exc:  # safetensors raises its own error types on a malformed header
-        raise ValueError(f"locator {locator_id}: weights or architecture unreadable ({exc})") from exc
-    want = model.state_dict()
+        raise ValueError(f"locator {locator_id}: {WEIGHTS} is not a safetensors file ({exc})") from exc
     declared = meta["weights"]["tensors"]
-    if set(tensors) != set(want) or set(declared) != set(want):
-        raise ValueError(f"locator {locator_id}: tensor names do not match the architecture")
-    for name, ref in want.items():
-        if tuple(tensors[name].shape) != tuple(ref.shape) or list(declared[name]["shape"]) != list(ref.shape):
-            raise ValueError(f"locator {locator_id}: tensor {name} has shape {tuple(tensors[name].shape)}")
-        if tensors[name].dtype.is_floating_point and not torch.isfinite(tensors[name]).all():
+    if set(arrays) != set(declared):
+        raise ValueError(f"locator {locator_id}: tensor names do not match {META}")
+    for name, array in arrays.items():
+        if list(array.shape) != list(declared[name]["shape"]):
+            raise ValueError(f"locator {locator_id}: tensor {name} has shape {array.shape}, {META} says {declared[name]['shape']}")
+        if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
             raise ValueError(f"locator {locator_id}: tensor {name} holds non-finite values")
+    return meta, weights, onnx
+
+
+def load(root: Path, locator_id: str | None = None):
+    """(torch `cnn.LocatorNet`, its JSON, its checked ONNX bytes); ValueError on any mismatch."""
+    from safetensors.torch import load as load_safetensors
+
+    from services.perception.cnn import LocatorNet
+
+    meta, weights, onnx = verified(root, locator_id)
+    try:
+        model = LocatorNet(tuple(meta["architecture"]["widths"]))
+    except Exception as exc:
+        raise ValueError(f"locator {meta['locator_id']}: architecture unreadable ({exc})") from exc
+    tensors = load_safetensors(weights)
+    want = model.state_dict()
+    if set(tensors) != set(want) or any(tuple(tensors[k].shape) != tuple(v.shape) for k, v in want.items()):
+        raise ValueError(f"locator {meta['locator_id']}: the weights do not fit the architecture")
     model.load_state_dict(tensors, strict=True)
     model.eval()
     return model, meta, onnx
