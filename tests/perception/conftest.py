@@ -1,7 +1,7 @@
 """A trained CNN locator for the tests that need one, made once per session.
 
 Trained here on a small rendered set (the plain table and light, a sphere of any colour among
-cubes and cylinders of any colour: what the loop tests place) in about 800 steps, so that CI
+cubes and cylinders of any colour: what the loop tests place) in about 610 steps, so that CI
 needs nothing stored. `PINNBOT_TEST_LOCATOR_DIR` names a folder of stored locators to use instead
 (e.g. `out/data/locators` after `python -m services.perception train`).
 """
@@ -18,9 +18,9 @@ from services.perception import store
 from services.perception.dataset import DatasetConfig, generate, intrinsics_for
 from services.perception.training import LocatorTraining, evaluate, train
 
-QUICK_SET = DatasetConfig(n=1500, seed=11, scenario="objects")
-QUICK_TRAINING = LocatorTraining(epochs=35, max_seconds=150.0, seed=11)
-"""35 epochs of 23 batches: about 800 steps, 30-40 s on an idle 2-core machine; the wall-clock
+QUICK_SET = DatasetConfig(n=1200, seed=11, scenario="objects")
+QUICK_TRAINING = LocatorTraining(epochs=34, max_seconds=120.0, seed=11)
+"""34 epochs of 18 batches: about 610 steps, 25-30 s on an idle 2-core machine; the wall-clock
 cap only stops a starved run (on a loaded one the steps, not the seconds, make the locator)."""
 
 
