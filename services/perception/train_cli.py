@@ -42,6 +42,7 @@ def main(argv: list[str], settings: PerceptionSettings) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--seconds", type=float, default=480.0, help="training budget (wall clock)")
     parser.add_argument("--epochs", type=int, default=40)
+    parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (2 at most); on a loaded machine 2 ran 4× slower than 1")
     parser.add_argument("--cache", type=Path, default=Path("out/perception"))
     parser.add_argument("--val", type=int, default=2000, help="held-out images: half set the presence threshold, half check it")
@@ -52,7 +53,9 @@ def main(argv: list[str], settings: PerceptionSettings) -> int:
     path = args.dataset or training_set(dataset.DatasetConfig(n=args.n, seed=args.seed, target_shape=shape), args.cache)
     images, pixels, visible, _, intrinsics = dataset.load(path)
     images = np.ascontiguousarray(images)  # in memory: the batches are random rows
-    config = LocatorTraining(epochs=args.epochs, max_seconds=args.seconds, threads=min(args.threads, 2), seed=args.seed)
+    config = LocatorTraining(
+        epochs=args.epochs, batch=args.batch, max_seconds=args.seconds, threads=min(args.threads, 2), seed=args.seed
+    )
 
     def progress(fraction: float, info: dict) -> None:
         print(json.dumps({"progress": round(fraction, 3), **info}), flush=True)
