@@ -1,1 +1,1 @@
-"""Perception: locates coloured objects in camera images and back-projects them to metric camera-frame (x, y)."""
+"""Perception: finds the target object in camera images (a colour blob or a CNN) and back-projects it to metric camera-frame (x, y)."""
