@@ -24,11 +24,11 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class LocatorTraining:
     epochs: int = 12
-    batch: int = 64
+    batch: int = 32
     lr: float = 4e-3
     weight_decay: float = 1e-4
     offset_weight: float = 1.0
-    max_seconds: float = 480.0
+    max_seconds: float = 540.0
     threads: int = 1
     """One: on the shared 2 cores, two threads waited on each other (a step took 4× longer)."""
     seed: int = 0

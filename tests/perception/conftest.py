@@ -19,7 +19,7 @@ from services.perception.dataset import DatasetConfig, generate, intrinsics_for
 from services.perception.training import LocatorTraining, evaluate, train
 
 QUICK_SET = DatasetConfig(n=1200, seed=11, scenario="objects")
-QUICK_TRAINING = LocatorTraining(epochs=34, max_seconds=120.0, seed=11)
+QUICK_TRAINING = LocatorTraining(epochs=34, batch=64, max_seconds=120.0, seed=11)
 """34 epochs of 18 batches: about 610 steps, 25-30 s on an idle 2-core machine; the wall-clock
 cap only stops a starved run (on a loaded one the steps, not the seconds, make the locator)."""
 
