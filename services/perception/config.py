@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import AliasChoices, Field, field_validator
+from pydantic import Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.common.messages import Identifier, ObjectShape
-from services.common.settings import ServiceSettings
+from services.common.settings import ServiceSettings, env_alias
 from services.perception.locator import ColourRange
 
 HueRange = Annotated[list[Annotated[int, Field(ge=0, le=179)]], Field(min_length=2, max_length=2)]
@@ -24,7 +24,7 @@ class PerceptionSettings(ServiceSettings):
     `<data_dir>/locators/` (`python -m services.perception train` makes it)."""
     target_shape: ObjectShape = "sphere"
     """The shape the CNN is trained to find (the other shapes are distractors)."""
-    data_dir: Path = Field(Path("out/data"), validation_alias=AliasChoices("data_dir", "PINNBOT_PERCEPTION_DATA_DIR", "PINNBOT_DATA_DIR"))
+    data_dir: Path = Field(Path("out/data"), validation_alias=env_alias("PINNBOT_PERCEPTION_", "data_dir", "PINNBOT_DATA_DIR"))
     """Where the stored locators are (`<data_dir>/locators/`), as the PINN models are."""
     locator_dir: Path | None = None
     """Another folder of stored locators than `<data_dir>/locators/` (e.g. a trained one shared by
