@@ -4,7 +4,7 @@
                             dropped and counted; a target for another robot is ignored)
     joint_states(robot)   ← JointState at `joint_state_rate_hz`
     camera_image(robot)   ← raw rgb8 bytes + ImageHeader attachment at `camera_rate_hz`
-    scene(robot, place|list|state|remove)  queryables on the scene's ground truth
+    scene(robot, place|list|state|remove|appearance)  queryables on the scene's ground truth (and light)
     description(robot)    → its `RobotDescription` (arm, geometry, joint limits, camera)
     scene_events(robot)   ← `SceneEvent` when an object is placed or removed
 
@@ -25,7 +25,7 @@ from pydantic import ValidationError
 
 from services.common import keys
 from services.common.codec import decode, encode, to_bytes, error_field, validation_summary
-from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest, SceneEvent
+from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest, SceneAppearance, SceneEvent
 from services.common.runtime import ServiceRuntime
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.description import describe
@@ -38,7 +38,7 @@ SERVICE = "sim_robot"
 MAX_LAG_S = 0.25
 """A loop further behind the wall clock than this (a stalled machine) skips ahead instead of
 running the backlog at full speed."""
-SCENE_VERBS = ("place", "list", "state", "remove")
+SCENE_VERBS = ("place", "list", "state", "remove", "appearance")
 
 
 class SimRobotNode:
@@ -89,7 +89,7 @@ class SimRobotNode:
         if verb == "place":
             request = _parse(PlaceObjectRequest, payload)
             with self.lock:
-                placed = self.world.place_object(request.position, request.object_id)
+                placed = self.world.place_object(request.position, request.object_id, request.shape, request.color)
             self.runtime.count("objects_placed")
             self._scene_event("placed", placed.object_id, placed.position)
             return encode(placed)
@@ -100,6 +100,16 @@ class SimRobotNode:
             self.runtime.count("objects_removed")
             self._scene_event("removed", removed.object_id, removed.position)
             return encode(removed)
+        if verb == "appearance":
+            with self.lock:
+                if not payload.strip():
+                    return encode(self.world.appearance)
+                # The fields the body names replace the current ones; the others stay.
+                current = self.world.appearance.model_dump()
+                update = _parse(SceneAppearance, payload).model_dump(exclude_unset=True)
+                changed = self.world.set_appearance(SceneAppearance.model_validate({**current, **update}))
+            self.runtime.count("appearance_changed")
+            return encode(changed)
         with self.lock:  # list, state
             return encode(self.world.scene_state())
 

@@ -13,7 +13,7 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import ImageHeader, JointState, JointTarget, SceneObject, SceneState
+from services.common.messages import ImageHeader, JointState, JointTarget, SceneAppearance, SceneObject, SceneState
 from services.kinematics import tool_camera
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.node import run
@@ -52,10 +52,10 @@ def collect(session, key: str):
     return got, sub
 
 
-def query(session, key: str, payload: bytes | None = None):
+def query(session, key: str, payload: bytes | None = None, timeout: float = 0.5):
     """(ok payload or None, error payload or None) of the single reply."""
     for _ in range(40):
-        replies = list(session.get(key, payload=payload, timeout=0.5))
+        replies = list(session.get(key, payload=payload, timeout=timeout))
         if replies:
             reply = replies[0]
             if reply.ok is not None:
@@ -227,3 +227,24 @@ def test_the_real_process_publishes_and_stops_cleanly_on_sigterm(session, router
     proc.proc.wait(10)
     assert proc.proc.returncode == 0, proc.log()
     sub.undeclare()
+
+
+def test_scene_shape_colour_and_appearance_over_the_bus(session, sim_node):
+    body, err = query(session, keys.scene("arm0", "place"), b'{"position": [0.6, 0.3], "shape": "cube", "color": [0, 0, 1]}')
+    assert err is None
+    placed = SceneObject.model_validate_json(body)
+    assert placed.shape == "cube" and placed.color == [0.0, 0.0, 1.0]
+    _, err = query(session, keys.scene("arm0", "place"), b'{"position": [0.6, 0.3], "color": [0, 2, 1]}')
+    assert json.loads(err)["field"].startswith("color") and json.loads(err)["status"] == 422
+    body, err = query(session, keys.scene("arm0", "appearance"))
+    assert err is None and SceneAppearance.model_validate_json(body) == SceneAppearance()
+    # A new texture is drawn and loaded in the query (0.1-0.3 s here): more than the default wait.
+    body, err = query(session, keys.scene("arm0", "appearance"), b'{"light_ambient": 0.4, "table_texture": "wood"}', timeout=5.0)
+    assert err is None, err
+    changed = SceneAppearance.model_validate_json(body)
+    assert changed.light_ambient == 0.4 and changed.table_texture == "wood" and changed.light_intensity == 0.3
+    _, err = query(session, keys.scene("arm0", "appearance"), b'{"light_direction": [0, 0, 0]}')
+    assert json.loads(err)["field"].startswith("light_direction")
+    body, _ = query(session, keys.scene("arm0", "state"))
+    state = SceneState.model_validate_json(body)
+    assert state.appearance == changed and state.objects[0].shape == "cube"
