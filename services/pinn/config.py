@@ -33,6 +33,8 @@ class PinnSettings(ServiceSettings):
     bootstrap_spatial_s: float = Field(60.0, gt=0, le=3600, validation_alias=_alias("bootstrap_spatial_s"))
     """Training time of a spatial arm's default model (its answers are refined by DLS anyway)."""
     bootstrap_polish: str = Field("lbfgs", pattern="^(auto|lm|lbfgs|none)$", validation_alias=_alias("bootstrap_polish"))
+    fleet_poll_s: float = Field(2.0, gt=0, le=600, validation_alias=_alias("fleet_poll_s"))
+    """How often pinn asks the sim_robots for their descriptions (deploy checks, per-robot bootstrap)."""
 
     inference_threads: int = Field(1, ge=1, le=64, validation_alias=_alias("inference_threads"))
     """torch intra-op threads for IK answers (2 cores shared by five processes)."""

@@ -15,9 +15,12 @@
   worker process (`services.pinn.jobs`), with `JobProgress` publications on
   `pinn_job_progress(job_id)`.
 
-On start, when no model is deployed for the default robot, a small default model is trained and
-deployed for its arm (`arm`, shared as `PINNBOT_ARM`), so that the stack is ready with no manual
-step.
+Robots describe themselves (`keys.description`, asked by `services.pinn.fleet` at start and every
+`fleet_poll_s`): a deploy of a model that does not fit the robot's description is refused (409
+naming the difference, nothing changed), and every described robot that lacks a fitting model gets
+one, a fitting model of the registry or a small one trained for its geometry. When the default
+robot has not described itself at start, a small default model is trained and deployed for its arm
+(`arm`, shared as `PINNBOT_ARM`) as before, so that the stack is ready with no manual step.
 
 Errors of the registry and job verbs are `query.reply_err` with `{"error", "field", "status"}`.
 """
@@ -47,13 +50,13 @@ from services.common.messages import (
     JobQuery,
     JobSubmit,
     ModelList,
-    SpatialTraining,
-    TrainConfig,
+    Planar2RSpec,
     UrdfSpec,
-    WorkspaceDataset,
 )
 from services.common.runtime import ServiceRuntime
+from services.common.robots import misfit
 from services.pinn.config import PinnSettings
+from services.pinn.fleet import DescriptionWatcher, FleetBootstrap, bootstrap_config
 from services.pinn.jobs import JobExists, JobRunner
 
 log = logging.getLogger(__name__)
@@ -111,6 +114,11 @@ class PinnNode:
             max_jobs_kept=settings.max_jobs_kept,
         )
         self.bootstrap_job: str | None = None
+        self.fleet = FleetBootstrap(self)
+        self.descriptions = DescriptionWatcher(
+            session, self.fleet.round if settings.bootstrap else lambda known: None,
+            interval_s=settings.fleet_poll_s, drops=runtime.drops,
+        )
 
     # ------------------------------------------------------------ lifecycle
 
@@ -134,8 +142,12 @@ class PinnNode:
         }
         for key, callback in routes.items():
             self._queryables.append(self.session.declare_queryable(key, callback))
-        if self.settings.bootstrap and not self._serves_its_arm(self.settings.default_robot):
-            self._bootstrap()
+        known = self.descriptions.poll()
+        if self.settings.bootstrap:
+            self.fleet.round(known)
+            if self.settings.default_robot not in known and not self._serves_its_arm(self.settings.default_robot):
+                self._bootstrap()
+        self.descriptions.start()
         return self
 
     def _serves_its_arm(self, robot: str) -> bool:
@@ -164,6 +176,7 @@ class PinnNode:
             except Exception:  # noqa: BLE001
                 pass
         self._queryables.clear()
+        self.descriptions.stop()
         self._batch_pool.shutdown(wait=True, cancel_futures=True)
         self._api_pool.shutdown(wait=True, cancel_futures=True)
         self.jobs.close()
@@ -219,7 +232,18 @@ class PinnNode:
         return solver
 
     def deploy(self, robot_id: str, model_id: str) -> None:
-        """Load, then switch: IK answers move to `model_id` with no gap."""
+        """Check the fit, load, then switch: IK answers move to `model_id` with no gap."""
+        description = self.descriptions.get(robot_id)
+        if description is not None:
+            try:
+                why = misfit(self.registry.info(model_id).robot, description)
+            except (KeyError, FileNotFoundError) as exc:
+                raise BadRequest(f"unknown model_id {model_id!r}", "model_id", 404) from exc
+            except ValueError as exc:
+                raise BadRequest(f"model {model_id!r} cannot be loaded: {exc}", "model_id", 422) from exc
+            if why is not None:
+                self.runtime.count("deploys_refused")
+                raise BadRequest(f"model {model_id} does not fit robot {robot_id}: {why}", "model_id", 409)
         try:
             self._solver(model_id)
         except (KeyError, FileNotFoundError) as exc:
@@ -247,23 +271,29 @@ class PinnNode:
         if submit.deploy:
             self.deploy(submit.robot_id, model_id)
 
-    def _bootstrap(self) -> None:
-        robot, s = self.settings.default_robot, self.settings
-        job_id = f"bootstrap-{robot}-{int(time.time())}"
-        if s.arm == "planar2r":
-            config = TrainConfig(
-                dataset=WorkspaceDataset(n_train=s.bootstrap_n_train, n_eval=500),
-                epochs=s.bootstrap_epochs,
-            )
-        else:
-            # A spatial network trained for a short time is a rough seed; the DLS refinement
-            # (and, in the loop, the current pose as the first seed) makes the answers exact.
-            config = TrainConfig(robot=UrdfSpec(name=s.arm), spatial=SpatialTraining(time_budget_s=s.bootstrap_spatial_s))
+    def job_active(self, job_id: str) -> bool:
+        try:
+            return self.jobs.status(job_id).status in ("queued", "running")
+        except KeyError:
+            return False
+
+    def train(self, robot: str, spec) -> str:
+        """Train and deploy the default model for `robot` of `spec` (the fleet bootstrap's)."""
+        return self._bootstrap(robot, spec)
+
+    def _bootstrap(self, robot: str | None = None, spec=None) -> str:
+        s = self.settings
+        robot = robot or s.default_robot
+        if spec is None:
+            spec = Planar2RSpec() if s.arm == "planar2r" else UrdfSpec(name=s.arm)
+        job_id = f"bootstrap-{robot}-{time.time_ns() // 1_000_000}"
+        config = bootstrap_config(spec, s.bootstrap_n_train, s.bootstrap_epochs, s.bootstrap_spatial_s)
         # Not niced: until it is done there is no loop to keep real-time. L-BFGS polish: the
         # quickest here, and the hybrid solver refines the network's answers anyway.
         self.jobs.submit(JobSubmit(job_id=job_id, robot_id=robot, config=config, deploy=True), nice=0, polish=self.settings.bootstrap_polish)
         self.bootstrap_job = job_id
         log.info("no model deployed for %s: training the default one (job %s)", robot, job_id)
+        return job_id
 
     # ------------------------------------------------------------ IK
 

@@ -5,6 +5,7 @@
     joint_states(robot)   ← JointState at `joint_state_rate_hz`
     camera_image(robot)   ← raw rgb8 bytes + ImageHeader attachment at `camera_rate_hz`
     scene(robot, place|list|state|remove)  queryables on the scene's ground truth
+    description(robot)    queryable: its `RobotDescription` (built once at start, `describe`)
 
 The simulation runs in the calling thread, paced to the wall clock when `realtime` (sim time then
 tracks wall time, which the watchdog and the publication rates are counted in). Zenoh callbacks
@@ -26,6 +27,7 @@ from services.common.codec import decode, encode, to_bytes, error_field, validat
 from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest
 from services.common.runtime import ServiceRuntime
 from services.sim_robot.config import SimRobotSettings
+from services.sim_robot.description import describe
 from services.sim_robot.spatial_world import world_for
 from services.sim_robot.world import SceneError, TableWorld
 
@@ -49,6 +51,8 @@ class SimRobotNode:
         """Guards the world: the loop steps it, scene queries change it."""
         self._pending_target: list[float] | None = None
         self._pending_lock = threading.Lock()
+        self.description = encode(describe(world))
+        """Built before the first step: the camera's intrinsics are the start pose's."""
 
     # ------------------------------------------------------------ callbacks (Zenoh threads)
 
@@ -81,6 +85,14 @@ class SimRobotNode:
         except Exception as exc:  # noqa: BLE001 - a callback must never raise
             log.exception("scene %s failed", verb)
             self._reply_error(query, f"{type(exc).__name__}: {exc}", "", 500)
+
+    def on_description(self, query: zenoh.Query) -> None:
+        try:
+            # Replied on the robot's own key, so that a `*` query gets each robot's answer apart.
+            query.reply(keys.description(self.robot), self.description)
+            self.runtime.count("descriptions")
+        except Exception as exc:  # noqa: BLE001 - a callback must never raise
+            log.warning("description reply failed: %s", exc)
 
     def _scene(self, verb: str, payload: bytes) -> bytes:
         if verb == "place":
@@ -117,6 +129,7 @@ class SimRobotNode:
             self.session.declare_queryable(keys.scene(self.robot, verb), lambda q, verb=verb: self.on_scene(verb, q))
             for verb in SCENE_VERBS
         ]
+        queryables.append(self.session.declare_queryable(keys.description(self.robot), self.on_description))
         log.info(
             "sim_robot %s (%s) running: joint states %g Hz, camera %g Hz %dx%d",
             self.robot, s.arm, s.joint_state_rate_hz, s.camera_rate_hz, s.image_width, s.image_height,
