@@ -40,10 +40,12 @@ from services.common.messages import (
     ModelList,
     PlaceObjectRequest,
     RemoveObjectRequest,
+    RobotDescription,
     SceneObject,
     SceneState,
     ServiceStats,
 )
+from services.common.robots import misfit
 from services.gateway.config import GatewaySettings
 from services.gateway.jobstore import JobRecord, JobStore
 
@@ -56,6 +58,22 @@ query's timeout: the service is unavailable (503), not an error of the service (
 
 CANCEL_EXTRA_TIMEOUT_S = 6.0
 """pinn answers a cancel once the worker has stopped, after up to its `cancel_grace_s` (3 s) + 1 s."""
+
+
+DESCRIPTION_TIMEOUT_S = 0.5
+"""How long the gateway waits for the sim_robots' descriptions (each answers in well under 1 ms;
+a frozen one must not hold /readyz up for long)."""
+
+
+@dataclass
+class RobotFit:
+    """One robot as the gateway sees it: its description (None until its sim_robot answered),
+    the model deployed for it and, when it lacks a fitting one, why (`problem`)."""
+
+    robot: str
+    description: RobotDescription | None
+    model_id: str | None
+    problem: str | None
 
 
 class ServiceUnavailable(Exception):
@@ -117,6 +135,7 @@ class BusClient:
         self._clock = clock
         self._lock = threading.Lock()
         self._presence: dict[str, _Presence] = {}
+        self._descriptions: dict[str, RobotDescription] = {}
         self._submitting: set[str] = set()
         self._unreachable_since: float | None = None
         self._adopted = False
@@ -386,6 +405,58 @@ class BusClient:
         raw = self._query("orchestrator", keys.loop(robot, "state"), None, self.settings.bus_timeout_s)
         return self._decode("orchestrator", LoopState, raw, "loop_state")
 
+    # robot descriptions ------------------------------------------------------
+
+    def descriptions(self, timeout_s: float = DESCRIPTION_TIMEOUT_S) -> dict[str, RobotDescription]:
+        """robot → description of every sim_robot that answers now (`keys.description("*")`)."""
+        out: dict[str, RobotDescription] = {}
+        try:
+            # Each sim_robot replies on its own key: without consolidation NONE they would merge.
+            replies = self.session.get(
+                keys.description("*"), timeout=timeout_s,
+                target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+            )
+            for reply in replies:
+                if reply.ok is not None:
+                    d = decode(RobotDescription, reply.ok.payload, "description", self.drops)
+                    if d is not None:
+                        out[d.robot] = d
+        except Exception as exc:  # noqa: BLE001 - a closed session: nobody answers
+            log.warning("description query failed: %s", exc)
+        with self._lock:
+            self._descriptions.update(out)
+        return out
+
+    def description(self, robot: str) -> RobotDescription | None:
+        """The robot's description, or the last one heard while its sim_robot does not answer."""
+        answered = self.descriptions().get(robot)
+        if answered is not None:
+            return answered
+        with self._lock:
+            return self._descriptions.get(robot)
+
+    def fleet(self, models: ModelList | None) -> list[RobotFit]:
+        """Every robot the gateway serves and every one that describes itself, with whether the
+        model deployed for it fits (`models` None: pinn could not be asked)."""
+        answered = self.descriptions()
+        with self._lock:
+            known = dict(self._descriptions)
+        robots = list(self.settings.robots) + sorted(r for r in answered if r not in self.settings.robots)
+        infos = {m.model_id: m for m in models.models} if models is not None else {}
+        out = []
+        for robot in robots:
+            description = known.get(robot)
+            model_id = models.deployed.get(robot) if models is not None else None
+            problem = None
+            if models is not None and not model_id:
+                problem = f"none deployed for robot {robot}"
+            elif model_id in infos and description is not None:
+                why = misfit(infos[model_id].robot, description)
+                if why is not None:
+                    problem = f"{model_id} deployed for robot {robot} does not fit it: {why}"
+            out.append(RobotFit(robot, description, model_id or None, problem))
+        return out
+
     # readiness -----------------------------------------------------------
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
@@ -431,13 +502,11 @@ class BusClient:
             if not alive:
                 missing.append(f"service {service}: no liveliness token")
         try:
-            deployed = self.list_models().deployed
+            models = self.list_models()
         except (ServiceUnavailable, RemoteError) as exc:
             missing.append(f"model: cannot list models ({exc})")
         else:
-            for robot in self.settings.robots:
-                if not deployed.get(robot):
-                    missing.append(f"model: none deployed for robot {robot}")
+            missing.extend(f"model: {fit.problem}" for fit in self.fleet(models) if fit.problem)
         return missing
 
     # stats ---------------------------------------------------------------

@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
 from services.common.messages import (
+    RobotDescription,
     MAX_BATCH,
     Detection,
     JointTarget,
@@ -250,6 +251,18 @@ class RobotStatePublic(BaseModel):
     last_world_target: list[float] | None = Field(None, description="The world (x, y) the loop last acted on (m)")
     outcomes: dict[str, int] = Field(default={}, description="How many detections ended in each outcome of the loop")
     loop_available: bool = Field(True, description="False when the loop did not answer: the loop fields are then empty")
+
+
+class RobotPublic(BaseModel):
+    robot_id: str
+    description: RobotDescription | None = Field(None, description="What its sim_robot says it is; null until it answered")
+    model_id: str | None = Field(None, description="The model deployed for it")
+    model_fits: bool | None = Field(None, description="Whether that model fits its description; null when unknown")
+    problem: str | None = Field(None, description="Why it lacks a fitting model, when it does")
+
+
+class RobotListPublic(BaseModel):
+    robots: list[RobotPublic]
 
 
 class StageLatency(BaseModel):

@@ -1,4 +1,5 @@
-"""A robot's state (sim ground truth and the loop's last detection), its scene, its loop latency."""
+"""The robots (their descriptions and models); a robot's state (sim ground truth and the loop's
+last detection), its scene, its loop latency."""
 
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ from services.gateway.bus_client import RemoteError, ServiceUnavailable
 from services.gateway.api.schemas import (
     ObjectPlaceRequest,
     RobotLatencyPublic,
+    RobotListPublic,
+    RobotPublic,
     RobotStatePublic,
     SceneObjectPublic,
     StageLatency,
@@ -23,6 +26,24 @@ from services.gateway.api.schemas import (
 log = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/robots", tags=["robots"])
+
+
+@router.get("", response_model=RobotListPublic, summary="The robots served and described, each with its description and model")
+def list_robots(bus: BusDep) -> RobotListPublic:
+    """Every robot of PINNBOT_GATEWAY_ROBOTS and every one whose sim_robot describes itself; the
+    model fields are null while pinn does not answer."""
+    try:
+        models = bus.list_models()
+    except (ServiceUnavailable, RemoteError) as exc:
+        log.debug("models for GET /robots: %s", exc)
+        models = None
+    return RobotListPublic(robots=[
+        RobotPublic(
+            robot_id=fit.robot, description=fit.description, model_id=fit.model_id, problem=fit.problem,
+            model_fits=None if models is None or fit.model_id is None or fit.description is None else fit.problem is None,
+        )
+        for fit in bus.fleet(models)
+    ])
 
 
 @router.get("/{robot_id}/state", response_model=RobotStatePublic, responses=responses(404, 422, 502, 503))
