@@ -24,8 +24,9 @@ test-fast: $(VENV)
 	$(PY) -m pytest -q -m "not e2e" tests
 
 # Zenoh router on tcp/127.0.0.1:7447, the five services (gateway on :8080), until Ctrl-C.
+# Several robots: make up ROBOTS="arm0=planar2r arm1=planar2r:0.3,0.25 arm2=kuka_iiwa"
 up: $(VENV)
-	$(PY) -m services.stack
+	$(PY) -m services.stack $(foreach r,$(ROBOTS),--robot $(r))
 
 bench: $(VENV)
 	$(PY) -m bench

@@ -5,6 +5,10 @@ http://127.0.0.1:8080, until Ctrl-C (or SIGTERM); then everything is stopped and
 is 0. Start order does not matter: each service's session connects in the background and keeps
 retrying until the router is up.
 
+Several robots: `make up ROBOTS="arm0=planar2r arm1=planar2r:0.3,0.25 arm2=kuka_iiwa"`, which is
+`--robot arm0=planar2r --robot arm1=planar2r:0.3,0.25 --robot arm2=kuka_iiwa` here: a sim_robot and
+a perception per robot, one orchestrator, pinn and gateway for all (`services.stack.robots`).
+
 `--router-only` runs just the router (this is how `EmbeddedStack` starts its router process).
 """
 
@@ -19,6 +23,7 @@ from pathlib import Path
 from services.common.bus import open_session
 from services.common.runtime import configure_logging, stop_event_on_signals
 from services.common.settings import ServiceSettings
+from services.stack.robots import parse_robots
 from services.stack.stack import EmbeddedStack, StackError
 
 log = logging.getLogger("services.stack")
@@ -39,6 +44,7 @@ def run_stack(args: argparse.Namespace, stop) -> int:
         data_dir=args.data_dir,
         log_dir=args.log_dir,
         inherit_output=args.log_dir is None,
+        robots=args.robots or None,
     )
     with stack:
         started = time.monotonic()
@@ -55,7 +61,7 @@ def run_stack(args: argparse.Namespace, stop) -> int:
                         "ready after %.1f s: router %s, gateway %s (Ctrl-C stops)",
                         time.monotonic() - started, stack.router_endpoint, stack.base_url,
                     )
-            for name in ("router", *stack.services):
+            for name in stack.process_names:
                 if not stack.alive(name) and name not in died_reported:
                     died_reported.add(name)
                     log.error("%s exited with code %s", name, stack.returncode(name))
@@ -72,7 +78,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data-dir", type=Path, default=Path("out/data"))
     parser.add_argument("--log-dir", type=Path, default=None, help="service logs to files here (default: this terminal)")
     parser.add_argument("--log-level", default="INFO")
+    parser.add_argument(
+        "--robot", action="append", default=[], metavar="ID=ARM[:L1,L2]",
+        help="a robot of the stack (repeat for several), e.g. arm1=planar2r:0.3,0.25 or arm2=kuka_iiwa; "
+        "default: one robot, arm0, of PINNBOT_ARM",
+    )
     args = parser.parse_args(argv)
+    try:
+        args.robots = parse_robots(args.robot)
+    except ValueError as exc:
+        parser.error(str(exc))
     configure_logging(args.log_level)
     stop = stop_event_on_signals()
     if args.router_only:

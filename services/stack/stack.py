@@ -14,11 +14,16 @@ The services run as Zenoh peers that connect to the router and listen on a loopb
 their own: the router tells each about the others, and they then talk directly, which halves the
 loop's per-hop latency against routing every message through the router (clients). Sessions that
 tests or tools open against `router_endpoint` still work in client mode.
+
+Several robots: `EmbeddedStack(robots=parse_robots(["arm0=planar2r", "arm1=planar2r:0.3,0.25"]))`
+runs a sim_robot and a perception per robot (processes `sim_robot.arm1`, `perception.arm1`, see
+`services.stack.robots`) and one orchestrator, pinn and gateway for all; `kill("sim_robot")` and
+the other plain names then mean the first robot's. Without `robots`, one robot as before, its
+processes named `sim_robot` and `perception`.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import signal
@@ -30,6 +35,7 @@ import urllib.request
 from pathlib import Path
 
 from services.common import keys
+from services.stack.robots import PER_ROBOT, RobotSpec, process_name, robot_env, robots_env
 
 log = logging.getLogger(__name__)
 
@@ -122,12 +128,14 @@ class EmbeddedStack:
         services: tuple[str, ...] = SERVICES,
         stop_grace_s: float = 10.0,
         python: str = sys.executable,
+        robots: list[RobotSpec] | None = None,
     ) -> None:
         self.router_port = router_port
         self.http_port = http_port
         self.data_dir = Path(data_dir).resolve()
         self.log_dir = None if inherit_output else Path(log_dir or self.data_dir.parent / "logs").resolve()
-        self.robot = robot
+        self.robots = list(robots) if robots else None
+        self.robot = self.robots[0].robot_id if self.robots else robot
         self.services = tuple(services)
         self.stop_grace_s = stop_grace_s
         self.router_endpoint = f"tcp/127.0.0.1:{router_port}"
@@ -159,9 +167,28 @@ class EmbeddedStack:
             )
         }
         for name in self.services:
-            self._processes[name] = _Process(name, [python, "-m", f"services.{name}"], dict(service_env), self._log_path(name))
+            cmd = [python, "-m", f"services.{name}"]
+            if not self.robots:
+                self._processes[name] = _Process(name, cmd, dict(service_env), self._log_path(name))
+            elif name in PER_ROBOT:
+                for r in self.robots:
+                    pname = process_name(name, r.robot_id)
+                    self._processes[pname] = _Process(pname, cmd, {**service_env, **robot_env(r)}, self._log_path(pname))
+            else:
+                self._processes[name] = _Process(name, cmd, {**service_env, **robots_env(self.robots)}, self._log_path(name))
         self._session = None
         self._started = False
+
+    def _proc(self, name: str) -> _Process:
+        """The process `name`; a per-robot service's plain name is the first robot's."""
+        if name not in self._processes and name in PER_ROBOT and self.robots:
+            name = process_name(name, self.robot)
+        return self._processes[name]
+
+    @property
+    def process_names(self) -> list[str]:
+        """Every process of the stack, the router first."""
+        return list(self._processes)
 
     def _log_path(self, name: str) -> Path | None:
         return None if self.log_dir is None else self.log_dir / f"{name}.log"
@@ -223,19 +250,19 @@ class EmbeddedStack:
         return {name: p.pid for name, p in self._processes.items() if p.alive()}
 
     def returncode(self, name: str) -> int | None:
-        proc = self._processes[name].proc
+        proc = self._proc(name).proc
         return None if proc is None else proc.poll()
 
     def alive(self, name: str) -> bool:
-        return self._processes[name].alive()
+        return self._proc(name).alive()
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
         """Send `sig` to the process group of `name` ("router" or a service)."""
-        self._processes[name].signal(sig)
+        self._proc(name).signal(sig)
 
     def restart(self, name: str, sig: int = signal.SIGTERM) -> None:
         """Stop `name` (with `sig`, then SIGKILL after the grace period) and start it again."""
-        process = self._processes[name]
+        process = self._proc(name)
         if process.alive():
             process.signal(sig)
             if not process.wait(self.stop_grace_s):
@@ -245,7 +272,7 @@ class EmbeddedStack:
         process.start()
 
     def log(self, name: str, chars: int = 4000) -> str:
-        return self._processes[name].tail(chars)
+        return self._proc(name).tail(chars)
 
     def logs(self, chars: int = 2000) -> str:
         return "\n".join(f"----- {name}\n{p.tail(chars)}" for name, p in self._processes.items())
@@ -279,23 +306,21 @@ class EmbeddedStack:
     def missing(self) -> list[str]:
         """What keeps the stack from being ready (empty when ready)."""
         session = self.session
-        present = set()
+        present, instances = set(), set()
         for reply in session.liveliness().get(keys.alive(), timeout=1.0):
             if reply.ok is not None:
                 parts = str(reply.ok.key_expr).split("/")
-                if len(parts) >= 3:
+                if len(parts) >= 4:
                     present.add(parts[2])
+                    instances.add((parts[2], "/".join(parts[3:])))
         missing = [f"{name} liveliness" for name in self.services if name not in present]
+        if self.robots:
+            missing += [
+                f"{process_name(name, r.robot_id)} liveliness" for name in self.services if name in PER_ROBOT
+                for r in self.robots if name in present and (name, r.robot_id) not in instances
+            ]
         if "pinn" in present:
-            deployed = None
-            for reply in session.get(keys.pinn_models("list"), timeout=2.0):
-                if reply.ok is not None:
-                    try:
-                        deployed = json.loads(reply.ok.payload.to_bytes()).get("deployed", {}).get(self.robot)
-                    except (ValueError, AttributeError):
-                        pass
-            if not deployed:
-                missing.append(f"a model deployed for {self.robot}")
+            missing += self._models_missing(session)
         if "gateway" in self.services and "gateway" in present:
             try:
                 with urllib.request.urlopen(f"{self.base_url}/healthz", timeout=1.0) as response:
@@ -303,6 +328,42 @@ class EmbeddedStack:
                         missing.append(f"gateway /healthz ({response.status})")
             except (urllib.error.URLError, OSError) as exc:
                 missing.append(f"gateway /healthz ({exc})")
+        return missing
+
+    def _models_missing(self, session) -> list[str]:
+        """Each robot without a deployed model, or (several robots) without one that fits it."""
+        import zenoh
+
+        from services.common.messages import ModelList, RobotDescription
+        from services.common.robots import misfit
+
+        listing = ModelList()
+        for reply in session.get(keys.pinn_models("list"), timeout=2.0):
+            if reply.ok is not None:
+                try:
+                    listing = ModelList.model_validate_json(reply.ok.payload.to_bytes())
+                except ValueError:
+                    pass
+        robots = [r.robot_id for r in self.robots] if self.robots else [self.robot]
+        descriptions = {}
+        if self.robots:
+            for reply in session.get(keys.description("*"), timeout=1.0, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE):
+                if reply.ok is not None:
+                    try:
+                        d = RobotDescription.model_validate_json(reply.ok.payload.to_bytes())
+                        descriptions[d.robot] = d
+                    except ValueError:
+                        pass
+        infos = {m.model_id: m for m in listing.models}
+        missing = []
+        for robot in robots:
+            model_id = listing.deployed.get(robot)
+            if not model_id:
+                missing.append(f"a model deployed for {robot}")
+            elif self.robots and (robot not in descriptions or model_id not in infos):
+                missing.append(f"the description of {robot} and its model")
+            elif self.robots and misfit(infos[model_id].robot, descriptions[robot]) is not None:
+                missing.append(f"a model that fits {robot}")
         return missing
 
     def wait_ready(self, timeout: float = 120.0, interval: float = 0.25) -> None:

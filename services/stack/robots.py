@@ -1,0 +1,101 @@
+"""The robots of a stack, as `make up ROBOTS="arm0=planar2r arm1=planar2r:0.3,0.25 arm2=kuka_iiwa"`
+(or the launcher's repeated `--robot ID=ARM[:L1,L2]`) names them. Pure: parsing and the
+per-robot environment of each process, no processes.
+
+Each robot gets a sim_robot and a perception of its own (`PINNBOT_SIM_ROBOT_ID`,
+`PINNBOT_PERCEPTION_ROBOT_ID`, `PINNBOT_SIM_ARM`, `PINNBOT_SIM_LINK_LENGTHS`, and the robot id as
+`PINNBOT_INSTANCE`, so that their liveliness and stats keys do not collide); the orchestrator,
+pinn and the gateway serve them all (`robots_env`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import get_args
+
+from services.common.messages import ArmName
+
+ARMS = get_args(ArmName)
+ROBOT_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+PER_ROBOT = ("sim_robot", "perception")
+"""The services a stack runs once per robot."""
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    robot_id: str
+    arm: str = "planar2r"
+    link_lengths: tuple[float, float] | None = None
+    """Planar arms only; None: sim_robot's default (0.5 + 0.4 m)."""
+
+    def __str__(self) -> str:
+        tail = f":{','.join(f'{v:g}' for v in self.link_lengths)}" if self.link_lengths else ""
+        return f"{self.robot_id}={self.arm}{tail}"
+
+
+def parse_robot(text: str) -> RobotSpec:
+    """`ID=ARM[:L1,L2]` → RobotSpec; ValueError naming what is wrong."""
+    item = text.strip()
+    robot_id, sep, rest = item.partition("=")
+    if not sep:
+        raise ValueError(f"robot {item!r}: expected ID=ARM[:L1,L2], e.g. arm1=planar2r:0.3,0.25")
+    if not ROBOT_ID.match(robot_id):
+        raise ValueError(f"robot {item!r}: id {robot_id!r} must be 1-64 of A-Z a-z 0-9 _ . -")
+    arm, colon, lengths = rest.partition(":")
+    if arm not in ARMS:
+        raise ValueError(f"robot {item!r}: unknown arm {arm!r}; known: {', '.join(ARMS)}")
+    if not colon:
+        return RobotSpec(robot_id, arm)
+    if arm != "planar2r":
+        raise ValueError(f"robot {item!r}: link lengths are for planar2r only; {arm} is its URDF")
+    try:
+        values = tuple(float(v) for v in lengths.split(","))
+    except ValueError:
+        raise ValueError(f"robot {item!r}: link lengths {lengths!r} must be two numbers (m), e.g. 0.3,0.25") from None
+    if len(values) != 2 or not all(math.isfinite(v) and 0.01 < v <= 10.0 for v in values):
+        raise ValueError(f"robot {item!r}: link lengths {lengths!r} must be two lengths in (0.01, 10] m")
+    return RobotSpec(robot_id, arm, values)  # type: ignore[arg-type]
+
+
+def parse_robots(items: Iterable[str]) -> list[RobotSpec]:
+    """Each item one robot, or several separated by spaces (`ROBOTS="a=planar2r b=kuka_iiwa"`)."""
+    robots = [parse_robot(word) for item in items for word in item.split()]
+    seen: set[str] = set()
+    for robot in robots:
+        if robot.robot_id in seen:
+            raise ValueError(f"robot {robot.robot_id!r} is given twice")
+        seen.add(robot.robot_id)
+    return robots
+
+
+def robot_env(robot: RobotSpec) -> dict[str, str]:
+    """The environment of one robot's sim_robot and perception."""
+    env = {
+        "PINNBOT_SIM_ROBOT_ID": robot.robot_id,
+        "PINNBOT_PERCEPTION_ROBOT_ID": robot.robot_id,
+        "PINNBOT_SIM_ARM": robot.arm,
+        "PINNBOT_INSTANCE": robot.robot_id,
+    }
+    if robot.link_lengths is not None:
+        env["PINNBOT_SIM_LINK_LENGTHS"] = json.dumps(list(robot.link_lengths))
+    return env
+
+
+def robots_env(robots: list[RobotSpec]) -> dict[str, str]:
+    """The environment of the shared services: every robot for the loop and the gateway; pinn's
+    default robot (its first-start model when no description is there yet) is the first."""
+    ids = ",".join(r.robot_id for r in robots)
+    return {
+        "PINNBOT_ORCHESTRATOR_ROBOTS": ids,
+        "PINNBOT_GATEWAY_ROBOTS": ids,
+        "PINNBOT_PINN_DEFAULT_ROBOT": robots[0].robot_id,
+        "PINNBOT_PINN_ARM": robots[0].arm,
+    }
+
+
+def process_name(service: str, robot: str) -> str:
+    return f"{service}.{robot}"
