@@ -32,8 +32,8 @@ def list_models(bus: BusDep) -> ModelListPublic:
     "/{model_id}/deploy",
     response_model=ModelListPublic,
     dependencies=[Authorized],
-    responses=responses(401, 404, 422, 502, 503),
-    summary="Serve this model for a robot's /infer answers and loop, without a restart",
+    responses=responses(401, 404, 409, 422, 502, 503),
+    summary="Serve this model for a robot's /infer answers and loop, without a restart; 409 if it does not fit the robot's description",
 )
 def deploy_model(
     model_id: ModelIdPath,

@@ -1,0 +1,116 @@
+"""End to end: two robots of different geometries in one embedded stack (arm0 0.5 + 0.4 m, arm1
+0.3 + 0.25 m): each describes itself, pinn bootstraps a model for each geometry, /readyz is 200
+only then, GET /robots lists both, a deploy of arm0's model to arm1 is refused (409, nothing
+changed), and each arm reaches an object placed in its camera's view.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from services.common import keys
+from services.common.bus import open_session
+from services.common.messages import JointState, SceneState
+from services.common.settings import ServiceSettings
+from services.kinematics.planar2r import Planar2R
+from services.orchestrator.config import OrchestratorSettings
+from services.stack.robots import parse_robots
+from services.stack.stack import EmbeddedStack
+from tests.bus_helpers import REACH_TOL_M, ask
+from tests.conftest import free_port, wait_until
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(200)]
+
+ROBOTS = {"arm0": Planar2R(0.5, 0.4), "arm1": Planar2R(0.3, 0.25)}
+ENV = {"PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60", "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500", "PINNBOT_PINN_TRAIN_NICE": "0",
+       "PINNBOT_PINN_FLEET_POLL_S": "0.5"}
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    root = tmp_path_factory.mktemp("fleet")
+    robots = parse_robots(["arm0=planar2r arm1=planar2r:0.3,0.25"])
+    s = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs",
+                      env=ENV, robots=robots)
+    with s:
+        s.wait_ready(timeout=150)
+        yield s
+
+
+@pytest.fixture(scope="module")
+def api(stack):
+    with httpx.Client(base_url=stack.base_url, timeout=30) as client:
+        wait_until(lambda: client.get("/readyz").status_code == 200, timeout=30, interval=0.3, what="/readyz 200")
+        yield client
+
+
+@pytest.fixture(scope="module")
+def bus(stack):
+    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
+        yield session
+
+
+def test_each_robot_is_described_and_served_by_a_model_of_its_geometry(api):
+    robots = {r["robot_id"]: r for r in api.get("/robots").json()["robots"]}
+    assert set(robots) == {"arm0", "arm1"}
+    assert robots["arm1"]["description"]["link_lengths"] == [0.3, 0.25]
+    assert all(r["model_fits"] for r in robots.values()), robots
+    models = api.get("/models").json()
+    specs = {m["model_id"]: m["robot"]["link_lengths"] for m in models["models"]}
+    assert specs[models["deployed"]["arm0"]] == [0.5, 0.4] and specs[models["deployed"]["arm1"]] == [0.3, 0.25]
+    # arm0's model for arm1: refused, naming the difference, and nothing changes.
+    refused = api.post(f"/models/{models['deployed']['arm0']}/deploy", params={"robot_id": "arm1"})
+    assert refused.status_code == 409 and "link_lengths[0]" in refused.json()["detail"], refused.text
+    assert api.get("/models").json() == models
+    assert api.get("/readyz").status_code == 200
+
+
+def _reach(bus, robot: str, relative) -> float:
+    """Place an object at `relative` (camera frame) of `robot`'s arm; seconds until its end
+    effector (sim ground truth) settles within REACH_TOL_M of it."""
+    arm = ROBOTS[robot]
+    latest: list[JointState] = []
+    sub = bus.declare_subscriber(keys.joint_states(robot), lambda s: latest.append(JointState.model_validate_json(s.payload.to_bytes())))
+    try:
+        scene = SceneState.model_validate_json(ask(bus, keys.scene(robot, "state")))
+        world = arm.camera_to_world(np.asarray(relative), np.asarray(scene.joint_positions))
+        obj = ask(bus, keys.scene(robot, "place"), {"position": world.tolist()})
+        t0 = time.monotonic()
+        wait_until(
+            lambda: latest and np.linalg.norm(np.asarray(latest[-1].end_effector[:2]) - world) < REACH_TOL_M,
+            timeout=20, what=f"{robot} within {REACH_TOL_M * 1e3:g} mm of its object",
+        )
+        ask(bus, keys.scene(robot, "remove"), {"object_id": json.loads(obj)["object_id"]})
+        return time.monotonic() - t0
+    finally:
+        sub.undeclare()
+
+
+@pytest.mark.skipif(
+    "link_lengths" in OrchestratorSettings.model_fields,
+    reason="needs the loop's per-robot geometry from the descriptions (issue 14, the lead's part): until then the "
+    "orchestrator solves every robot's camera with PINNBOT_ORCHESTRATOR_LINK_LENGTHS, and arm1 (0.3 + 0.25 m) misses",
+)
+def test_both_arms_reach_objects_at_once(bus, api):
+    times: dict[str, float] = {}
+    errors: list[BaseException] = []
+
+    def run(robot: str, relative) -> None:
+        try:
+            times[robot] = _reach(bus, robot, relative)
+        except BaseException as exc:  # noqa: BLE001 - reported by the main thread
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run, args=("arm0", (0.06, 0.04))), threading.Thread(target=run, args=("arm1", (0.05, -0.03)))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert not errors, errors
+    assert set(times) == {"arm0", "arm1"}
