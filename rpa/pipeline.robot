@@ -9,8 +9,11 @@ Documentation       pinnbot's automated workflow, the paper's "assistant" run en
 ...                 Run against a stack started by ``make up`` or ``docker compose up``:
 ...                 ``robot --rpa --outputdir out/rpa rpa/pipeline.robot``; change an input with
 ...                 ``--variable EPOCHS:2000`` or a file with ``--variablefile rpa/inputs/paper.yaml``.
+...                 Another robot of the stack: ``--variable ROBOT_ID:arm1`` (its link lengths then come
+...                 from its description, ``GET /robots``, unless L1 and L2 are given).
 Library             PinnbotLibrary.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
-Suite Setup         Wait Until Gateway Is Ready    timeout=${READY_TIMEOUT}
+Library             FleetKeywords.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
+Suite Setup         Prepare The Run
 Suite Teardown      Write Summary    ${SUMMARY_PATH}    robot_id=${ROBOT_ID}
 
 
@@ -20,11 +23,11 @@ ${BASE_URL}             http://127.0.0.1:8080
 ${API_TOKEN}            ${EMPTY}
 ${ROBOT_ID}             arm0
 
-# The assistant's inputs: the arm's link lengths (m), the line y = SLOPE·x + INTERCEPT for x in
+# The assistant's inputs: the arm's link lengths (m; empty: the robot's own, from its description), the line y = SLOPE·x + INTERCEPT for x in
 # [X_MIN, X_MAX] (m), the training set, epochs and the physics weight λ. Defaults: the paper's
 # (LEARNING_RATE empty: the pinn service's default).
-${L1}                   0.5
-${L2}                   0.4
+${L1}                   ${EMPTY}
+${L2}                   ${EMPTY}
 ${DATASET}              line
 ${SLOPE}                0.5
 ${INTERCEPT}            0.2
@@ -101,6 +104,13 @@ Report The Loop's Latency
 
 
 *** Keywords ***
+Prepare The Run
+    [Documentation]    Waits for the gateway; L1 and L2 left empty become the robot's own link lengths.
+    Wait Until Gateway Is Ready    timeout=${READY_TIMEOUT}
+    ${lengths}=    Link Lengths Of Robot    ${ROBOT_ID}    ${L1}    ${L2}
+    Set Suite Variable    ${L1}    ${lengths}[0]
+    Set Suite Variable    ${L2}    ${lengths}[1]
+
 Reach Object At
     [Documentation]    Places an object, waits until the arm reaches it, and removes it again.
     [Arguments]    ${position}

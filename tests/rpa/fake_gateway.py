@@ -37,6 +37,12 @@ def tiny_png() -> bytes:
     return buf.getvalue()
 
 
+def describe(robot: str, link_lengths: list[float] | None, arm: str = "planar2r") -> dict:
+    """A robot description as sim_robot answers it (the fields the keywords read)."""
+    return {"robot": robot, "arm": arm, "link_lengths": link_lengths or [], "joint_names": ["joint1", "joint2"],
+            "joint_limits": [[-math.pi, math.pi], [-math.pi, math.pi]], "base_position": [0.0, 0.0, 0.0]}
+
+
 @dataclass
 class Script:
     not_ready_for: int = 0
@@ -51,6 +57,8 @@ class Script:
     """When set, mutating routes need `Authorization: Bearer <token>`."""
     state_unavailable_for: int = 0
     """The first this many state reads answer 503 (sim_robot unreachable)."""
+    robots: dict = field(default_factory=lambda: {"arm0": describe("arm0", [0.5, 0.4])})
+    """robot id → its description, for `GET /robots` (and the robots a deploy may name)."""
 
 
 @dataclass
@@ -64,6 +72,9 @@ class FakeState:
     removed: list = field(default_factory=list)
     ee: list = field(default_factory=lambda: [0.9, 0.0])
     deployed: str = "default-model"
+    """arm0's model."""
+    deployments: dict = field(default_factory=dict)
+    """Every robot's model, arm0's included."""
     state_reads: int = 0
     auth_seen: list = field(default_factory=list)
 
@@ -148,15 +159,21 @@ def make_app(script: Script) -> tuple[FastAPI, FakeState]:
 
     @app.get("/models")
     def models() -> dict:
-        return {"models": [], "deployed": {"arm0": st.deployed}}
+        return {"models": [], "deployed": {"arm0": st.deployed, **st.deployments}}
 
     @app.post("/models/{model_id}/deploy")
     def deploy(model_id: str, robot_id: str = "arm0", authorization: str | None = Header(None)) -> dict:
         check_token(authorization)
-        if robot_id != "arm0":
+        if robot_id not in script.robots:
             raise HTTPException(422, f"unknown robot_id {robot_id!r}")
-        st.deployed = model_id
-        return {"models": [], "deployed": {"arm0": model_id}}
+        if robot_id == "arm0":
+            st.deployed = model_id
+        st.deployments[robot_id] = model_id
+        return {"models": [], "deployed": {"arm0": st.deployed, **st.deployments}}
+
+    @app.get("/robots")
+    def robots() -> dict:
+        return {"robots": [{"robot_id": r, "description": d, "model_id": st.deployments.get(r)} for r, d in script.robots.items()]}
 
     @app.get("/robots/{robot_id}/state")
     def state(robot_id: str):
