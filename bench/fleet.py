@@ -82,9 +82,18 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
-def process_cpu(stack: EmbeddedStack) -> dict[str, float]:
-    """process name → CPU seconds of it and its children so far."""
-    return {name: sum(_cpu_s(p) for p in _tree(pid)) for name, pid in stack.pids.items()}
+def process_cpu(stack: EmbeddedStack) -> dict[str, dict[int, float]]:
+    """process name → {pid: CPU seconds so far} of it and its children (pinn's training worker)."""
+    return {name: {p: _cpu_s(p) for p in _tree(pid)} for name, pid in stack.pids.items()}
+
+
+def cpu_between(before: dict[str, dict[int, float]], after: dict[str, dict[int, float]], window_s: float) -> dict[str, float]:
+    """process name → cores used over the window: each pid alive at the end, from its start value
+    (0 for a pid born in the window; a child that ended in it is not counted)."""
+    return {
+        name: sum(t - before.get(name, {}).get(pid, 0.0) for pid, t in pids.items()) / window_s
+        for name, pids in after.items()
+    }
 
 
 def machine_busy() -> tuple[float, float]:
@@ -204,7 +213,7 @@ def run_size(n: int, n_objects: int, geometries: list[tuple[float, float]], seed
                 a.close()
         if seed_registry is not None and not (seed_registry / "deployments.json").exists():
             shutil.copytree(data / "models", seed_registry, ignore=shutil.ignore_patterns(".tmp-*"))
-    cpu = {name: (cpu1.get(name, 0.0) - cpu0.get(name, 0.0)) / window for name in cpu1}
+    cpu = cpu_between(cpu0, cpu1, window)
     busy = (machine1[0] - machine0[0]) / max(1.0, machine1[1] - machine0[1]) * (os.cpu_count() or 1)
     per_robot = {}
     for r in robots:

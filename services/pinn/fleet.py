@@ -182,8 +182,9 @@ class DescriptionWatcher:
 class FleetBootstrap:
     """Runs `plan` on each round of descriptions with the node's registry and jobs.
 
-    `node` gives `model_list()`, `deploy(robot, model_id)`, `train(robot, spec) -> job_id` and
-    `job_active(job_id)`; the node's own locks make these safe from the watcher's thread."""
+    `node` gives `model_list()`, `deploy(robot, model_id)`, `train(robot, spec) -> job_id` (which
+    calls `track`) and `job_active(job_id)`; the node's own locks make these safe from the
+    watcher's thread."""
 
     def __init__(self, node) -> None:
         self.node = node
@@ -191,6 +192,15 @@ class FleetBootstrap:
         self._training: dict[str, tuple[str, Planar2RSpec | UrdfSpec]] = {}
         """job id → (robot, spec) of the bootstrap trainings submitted and not yet seen ended."""
         self._reported: dict[str, str] = {}
+
+    def track(self, job_id: str, robot: str, spec: Planar2RSpec | UrdfSpec) -> None:
+        """A bootstrap training submitted for `robot` (by a round, or by the node's first start)."""
+        with self._lock:
+            self._training[job_id] = (robot, spec)
+
+    def untrack(self, job_id: str) -> None:
+        with self._lock:
+            self._training.pop(job_id, None)
 
     def training(self) -> dict[str, Planar2RSpec | UrdfSpec]:
         with self._lock:
@@ -214,8 +224,6 @@ class FleetBootstrap:
             self.node.deploy(action.robot, action.model_id)
         elif isinstance(action, Train):
             job_id = self.node.train(action.robot, action.spec)
-            with self._lock:
-                self._training[job_id] = (action.robot, action.spec)
             log.info("robot %s lacks a fitting model: training one for %s (job %s)", action.robot, action.spec, job_id)
         elif self._reported.get(action.robot) != action.reason:
             self._reported[action.robot] = action.reason

@@ -272,10 +272,11 @@ class PinnNode:
             self.deploy(submit.robot_id, model_id)
 
     def job_active(self, job_id: str) -> bool:
+        """Not seen ended (a job being submitted is not known to the runner yet)."""
         try:
             return self.jobs.status(job_id).status in ("queued", "running")
         except KeyError:
-            return False
+            return True
 
     def train(self, robot: str, spec) -> str:
         """Train and deploy the default model for `robot` of `spec` (the fleet bootstrap's)."""
@@ -290,7 +291,12 @@ class PinnNode:
         config = bootstrap_config(spec, s.bootstrap_n_train, s.bootstrap_epochs, s.bootstrap_spatial_s)
         # Not niced: until it is done there is no loop to keep real-time. L-BFGS polish: the
         # quickest here, and the hybrid solver refines the network's answers anyway.
-        self.jobs.submit(JobSubmit(job_id=job_id, robot_id=robot, config=config, deploy=True), nice=0, polish=self.settings.bootstrap_polish)
+        self.fleet.track(job_id, robot, spec)  # before the submit: a round on the watcher's thread must see it
+        try:
+            self.jobs.submit(JobSubmit(job_id=job_id, robot_id=robot, config=config, deploy=True), nice=0, polish=self.settings.bootstrap_polish)
+        except Exception:
+            self.fleet.untrack(job_id)
+            raise
         self.bootstrap_job = job_id
         log.info("no model deployed for %s: training the default one (job %s)", robot, job_id)
         return job_id

@@ -70,6 +70,10 @@ def test_get_robots_lists_descriptions_and_models(tmp_path, client_settings, pin
                     r = client.get("/robots")
                     return r.status_code == 200 and len([x for x in r.json()["robots"] if x["description"]]) == 2 and r.json()
                 body = wait_until(listing, timeout=15, what="GET /robots with both descriptions")
+                # A described robot beyond the gateway's own is served; one nobody describes is not.
+                state = client.get("/robots/arm1/state")
+                assert state.status_code == 200 and state.json()["link_lengths"] == [0.3, 0.25], state.text
+                assert client.get("/robots/arm9/state").status_code == 404
         finally:
             server.should_exit = True
             thread.join(10)

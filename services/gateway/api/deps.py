@@ -67,8 +67,9 @@ RobotIdPath = Annotated[
 ]
 
 
-def known_robot(robot_id: RobotIdPath, settings: SettingsDep) -> str:
-    if robot_id not in settings.robots:
+def known_robot(robot_id: RobotIdPath, settings: SettingsDep, bus: BusDep) -> str:
+    # A robot beyond PINNBOT_GATEWAY_ROBOTS is known once its sim_robot describes itself.
+    if robot_id not in settings.robots and bus.description(robot_id) is None:
         raise ApiError(404, f"unknown robot_id {robot_id!r} (known: {', '.join(settings.robots)})", field="robot_id")
     return robot_id
 

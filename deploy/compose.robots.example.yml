@@ -1,0 +1,39 @@
+# A second robot for docker-compose.yml: its own sim_robot and perception, the loop and the gateway
+# serving both (pinn serves every robot without a setting: it reads their descriptions).
+#
+#   PINNBOT_API_TOKEN=<a secret> docker compose -f docker-compose.yml -f deploy/compose.robots.example.yml up
+#
+# Copy the two services per further robot (a new id, PINNBOT_INSTANCE = the id, so that the
+# liveliness and stats keys do not collide) and add the id to both ROBOTS lists. The
+# `make up ROBOTS="..."` launcher does the same for the embedded stack (services/stack/robots.py).
+
+services:
+  sim_robot_arm1:
+    extends:
+      file: docker-compose.yml   # paths of an override file are the first file's folder's
+      service: sim_robot
+    environment:
+      PINNBOT_SIM_ROBOT_ID: arm1
+      PINNBOT_INSTANCE: arm1
+      PINNBOT_ARM: planar2r
+      PINNBOT_SIM_LINK_LENGTHS: "[0.3, 0.25]"
+    healthcheck:
+      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('sim_robot', 'arm1'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+
+  perception_arm1:
+    extends:
+      file: docker-compose.yml   # paths of an override file are the first file's folder's
+      service: perception
+    environment:
+      PINNBOT_PERCEPTION_ROBOT_ID: arm1
+      PINNBOT_INSTANCE: arm1
+    healthcheck:
+      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('perception', 'arm1'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+
+  orchestrator:
+    environment:
+      PINNBOT_ORCHESTRATOR_ROBOTS: arm0,arm1
+
+  gateway:
+    environment:
+      PINNBOT_GATEWAY_ROBOTS: arm0,arm1

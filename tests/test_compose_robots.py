@@ -1,0 +1,67 @@
+"""deploy/compose.robots.example.yml, the documented pattern for a second robot in compose: it
+parses, its env names set the settings they are meant to, and the loop and the gateway serve
+every robot the file adds. Checked without a Docker engine (and with `docker compose config`
+where the CLI is installed)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+
+import pytest
+import yaml
+
+from services.common.settings import ServiceSettings
+from services.gateway.config import GatewaySettings
+from services.orchestrator.config import OrchestratorSettings
+from services.perception.config import PerceptionSettings
+from services.sim_robot.config import SimRobotSettings
+from tests.conftest import ROOT
+
+EXAMPLE = ROOT / "deploy" / "compose.robots.example.yml"
+
+
+@pytest.fixture
+def example() -> dict:
+    return yaml.safe_load(EXAMPLE.read_text())
+
+
+def _load(cls: type[ServiceSettings], env: dict, monkeypatch) -> ServiceSettings:
+    for key in [k for k in os.environ if k.startswith("PINNBOT_")]:
+        monkeypatch.delenv(key)
+    for key, value in env.items():
+        monkeypatch.setenv(key, str(value))
+    return cls()
+
+
+def test_the_second_robot_gets_its_own_sim_and_perception(example, monkeypatch):
+    services = example["services"]
+    sim = _load(SimRobotSettings, services["sim_robot_arm1"]["environment"], monkeypatch)
+    assert (sim.robot_id, sim.instance, sim.arm, sim.link_lengths) == ("arm1", "arm1", "planar2r", [0.3, 0.25])
+    perception = _load(PerceptionSettings, services["perception_arm1"]["environment"], monkeypatch)
+    assert (perception.robot_id, perception.instance) == ("arm1", "arm1")
+    assert services["sim_robot_arm1"]["extends"]["service"] == "sim_robot"
+    assert "'sim_robot', 'arm1'" in " ".join(services["sim_robot_arm1"]["healthcheck"]["test"])
+
+
+def test_the_loop_and_the_gateway_serve_both_robots(example, monkeypatch):
+    services = example["services"]
+    assert _load(OrchestratorSettings, services["orchestrator"]["environment"], monkeypatch).robots == ["arm0", "arm1"]
+    assert _load(GatewaySettings, services["gateway"]["environment"], monkeypatch).robots == ["arm0", "arm1"]
+
+
+@pytest.mark.skipif(shutil.which("docker") is None, reason="no docker CLI")
+def test_docker_compose_merges_it_with_the_base_file():
+    env = {**os.environ, "PINNBOT_API_TOKEN": "test-token-not-a-secret"}
+    result = subprocess.run(["docker", "compose", "-f", "docker-compose.yml", "-f", str(EXAMPLE), "config", "--format", "json"],
+                            cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    if result.returncode != 0 and "compose" in result.stderr and "is not a docker command" in result.stderr:
+        pytest.skip("no docker compose plugin")
+    assert result.returncode == 0, result.stderr
+    import json
+
+    merged = json.loads(result.stdout)["services"]
+    assert merged["sim_robot_arm1"]["command"] == ["python", "-m", "services.sim_robot"]
+    assert merged["sim_robot_arm1"]["environment"]["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
+    assert merged["gateway"]["environment"]["PINNBOT_GATEWAY_ROBOTS"] == "arm0,arm1"
