@@ -1,6 +1,6 @@
 """N robots in one stack: per-robot latency, reach and CPU, and where this machine runs out.
 
-    python -m bench.fleet                       # N = 1, 2, 4, 8 planar arms, 4 objects each
+    python -m bench.fleet                       # N = 1, 2, 4, 8, 12, 16 planar arms, 4 objects each
     python -m bench.fleet --sizes 1,4 --objects 3 --geometries "0.5,0.4 0.4,0.35"
 
 For each N, an embedded stack with N planar arms (`EmbeddedStack(robots=...)`: a sim_robot and a
@@ -38,7 +38,7 @@ import numpy as np
 from bench.common import ask, free_port
 from services.common import keys
 from services.common.bus import open_session
-from services.common.messages import JointState, SceneObject, SceneState
+from services.common.messages import JointState, SceneObject, SceneState, ServiceStats
 from services.common.settings import ServiceSettings
 from services.kinematics.planar2r import Planar2R
 from services.stack.robots import RobotSpec
@@ -53,6 +53,8 @@ DWELL_S = 2.0
 """Each object stays this long at least (the loop keeps centring it), so that every robot's loop
 contributes ~60 frames per object to its latency window."""
 P50_FACTOR = 2.0
+CAMERA_HZ = 30.0
+"""sim_robot's default camera rate: each image starts one loop cycle."""
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 SHARED = ("orchestrator", "pinn", "gateway", "router")
 
@@ -94,6 +96,11 @@ def cpu_between(before: dict[str, dict[int, float]], after: dict[str, dict[int, 
         name: sum(t - before.get(name, {}).get(pid, 0.0) for pid, t in pids.items()) / window_s
         for name, pids in after.items()
     }
+
+
+def sim_counters(session, robots: list[RobotSpec]) -> dict[str, dict[str, int]]:
+    """robot → its sim_robot's counters (joint_states, images, realtime_skips, ...)."""
+    return {r.robot_id: ServiceStats.model_validate_json(ask(session, keys.stats("sim_robot", r.robot_id))).counters for r in robots}
 
 
 def machine_busy() -> tuple[float, float]:
@@ -199,6 +206,7 @@ def run_size(n: int, n_objects: int, geometries: list[tuple[float, float]], seed
             described = {r["robot_id"]: r["description"] for r in api.get("/robots").json()["robots"]}
             arms = [_Arm(session, r.robot_id, Planar2R(*described[r.robot_id]["link_lengths"])) for r in robots]
             time.sleep(1.0)  # the loop's first frames (warm caches) out of the window
+            sim0 = sim_counters(session, robots)
             cpu0, machine0, t0 = process_cpu(stack), machine_busy(), time.monotonic()
             placements: dict[str, list[dict]] = {}
             threads = [threading.Thread(target=drive, args=(session, a, n_objects, 1000 + i, placements)) for i, a in enumerate(arms)]
@@ -208,6 +216,7 @@ def run_size(n: int, n_objects: int, geometries: list[tuple[float, float]], seed
                 t.join()
             window = time.monotonic() - t0
             cpu1, machine1 = process_cpu(stack), machine_busy()
+            sim1 = sim_counters(session, robots)
             latency = {a.robot: api.get(f"/robots/{a.robot}/latency", params={"window_s": round(window + 1, 1)}).json() for a in arms}
             for a in arms:
                 a.close()
@@ -219,6 +228,7 @@ def run_size(n: int, n_objects: int, geometries: list[tuple[float, float]], seed
     for r in robots:
         runs = placements.get(r.robot_id, [])
         e2e = latency[r.robot_id].get("stages", {}).get("end_to_end", {})
+        rate = {k: (sim1[r.robot_id].get(k, 0) - sim0[r.robot_id].get(k, 0)) for k in ("joint_states", "images", "realtime_skips")}
         per_robot[r.robot_id] = {
             "link_lengths": list(r.link_lengths),
             "end_to_end_p50_ms": e2e.get("p50"),
@@ -227,6 +237,11 @@ def run_size(n: int, n_objects: int, geometries: list[tuple[float, float]], seed
             "reached": sum(1 for p in runs if p.get("settle_time_s") is not None),
             "objects": n_objects,
             "settle_time_s_max": max((p["settle_time_s"] for p in runs if p.get("settle_time_s") is not None), default=None),
+            # sim_robot keeps wall-clock time at 200 Hz joint states and 30 Hz images while it gets
+            # the CPU it needs; a starved one falls behind and skips ahead (realtime_skips).
+            "joint_state_hz": round(rate["joint_states"] / window, 1),
+            "camera_hz": round(rate["images"] / window, 1),
+            "realtime_skips": rate["realtime_skips"],
             "cpu_cores": round(cpu.get(f"sim_robot.{r.robot_id}", 0.0) + cpu.get(f"perception.{r.robot_id}", 0.0), 3),
             "cpu_sim_robot": round(cpu.get(f"sim_robot.{r.robot_id}", 0.0), 3),
             "cpu_perception": round(cpu.get(f"perception.{r.robot_id}", 0.0), 3),
@@ -262,12 +277,23 @@ def verdict(sizes: list[dict]) -> dict:
             reasons.append(f"{missed} of {sum(r['objects'] for r in s['robots'].values())} objects not settled within 1 mm in {OBJECT_TIMEOUT_S:g} s")
         if ratio is None or ratio > P50_FACTOR:
             reasons.append(f"worst end_to_end p50 {worst if worst is None else round(worst, 2)} ms = {ratio if ratio is None else round(ratio, 2)} × N = 1's")
+        cams = [r.get("camera_hz") for r in s["robots"].values() if r.get("camera_hz") is not None]
+        if cams and min(cams) < 0.9 * CAMERA_HZ:
+            reasons.append(f"a sim_robot fell behind real time (camera {min(cams):g} Hz of {CAMERA_HZ:g})")
         if s["cpu_machine_busy_cores"] >= 0.9 * cores:
             reasons.append(f"the machine was {s['cpu_machine_busy_cores']:.2f} of {cores} cores busy")
         rows.append({"n": s["n"], "ok": ok, "worst_p50_ratio": None if ratio is None else round(ratio, 2), "all_reached": all_reached, "reasons": reasons})
         if not ok and first_fail is None:
             first_fail = s["n"]
-    return {"base_p50_ms": round(base_p50, 3), "rows": rows, "first_failing_n": first_fail}
+    # The stack's own CPU against N (least squares): what each robot adds, and where the stack
+    # alone would fill the machine's cores.
+    ns = np.array([s["n"] for s in sizes], dtype=float)
+    stack_cpu = np.array([s["cpu_stack_cores"] for s in sizes])
+    slope, intercept = np.polyfit(ns, stack_cpu, 1) if len(ns) >= 2 else (float("nan"), float("nan"))
+    full_at = (cores - intercept) / slope if slope > 0 else None
+    return {"base_p50_ms": round(base_p50, 3), "rows": rows, "first_failing_n": first_fail,
+            "stack_cores_per_robot": round(float(slope), 3), "stack_cores_fixed": round(float(intercept), 3),
+            "stack_fills_cores_at_n": None if full_at is None else round(float(full_at), 1)}
 
 
 def run(sizes: list[int], n_objects: int, geometries: list[tuple[float, float]]) -> dict:
@@ -315,8 +341,8 @@ def markdown(result: dict) -> str:
         "",
         f"Target: {result['target']}.",
         "",
-        "| N | ready (s) | end_to_end p50 median / worst (ms) | worst p99 (ms) | worst p50 / N=1 | reached | CPU per robot (cores) | orchestrator | pinn | stack | machine busy | |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| N | ready (s) | end_to_end p50 median / worst (ms) | worst p99 (ms) | worst p50 / N=1 | reached | slowest camera (Hz) | CPU per robot (cores) | orchestrator | pinn | stack | machine busy | |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for s, row in zip(result["sizes"], v["rows"]):
         robots = s["robots"].values()
@@ -325,9 +351,10 @@ def markdown(result: dict) -> str:
         reached = sum(r["reached"] for r in robots)
         total = sum(r["objects"] for r in robots)
         cpu = float(np.median([r["cpu_cores"] for r in robots]))
+        cams = [r.get("camera_hz") for r in robots if r.get("camera_hz") is not None]
         lines.append(
             f"| {s['n']} | {s['ready_s']} | {_f(float(np.median(p50)) if p50 else None)} / {_f(max(p50) if p50 else None)} | "
-            f"{_f(max(p99) if p99 else None)} | {_f(row['worst_p50_ratio'])} | {reached}/{total} | {cpu:.2f} | "
+            f"{_f(max(p99) if p99 else None)} | {_f(row['worst_p50_ratio'])} | {reached}/{total} | {_f(min(cams) if cams else None, 1)} | {cpu:.2f} | "
             f"{s['cpu_shared_cores']['orchestrator']:.2f} | {s['cpu_shared_cores']['pinn']:.2f} | {s['cpu_stack_cores']:.2f} | "
             f"{s['cpu_machine_busy_cores']:.2f} | {'✅' if row['ok'] else '❌ ' + '; '.join(row['reasons'])} |"
         )
@@ -336,19 +363,22 @@ def markdown(result: dict) -> str:
         "CPU per robot is its own sim_robot + perception (utime + stime over the window); orchestrator and pinn serve "
         "every robot. 'machine busy' is /proc/stat over the same window, everyone's processes included.",
         "",
-        f"First N that misses the target: {v['first_failing_n'] or 'none of those run'}.",
+        f"First N that misses the target: {v['first_failing_n'] or 'none of those run'}. The stack's own CPU grows by "
+        f"{v['stack_cores_per_robot']:.3f} cores per robot (fit over N; {v['stack_cores_fixed']:.2f} fixed): by itself it "
+        f"would fill the {m['cpus']} cores at N ≈ {v['stack_fills_cores_at_n']}.",
         "",
         "## Per robot",
         "",
-        "| N | robot | link lengths (m) | end_to_end p50 / p99 (ms) | samples | reached | slowest settle (s) | CPU sim / perception (cores) |",
-        "|---:|---|---|---:|---:|---:|---:|---:|",
+        "| N | robot | link lengths (m) | end_to_end p50 / p99 (ms) | samples | reached | slowest settle (s) | CPU sim / perception (cores) | joint states / camera (Hz) | realtime skips |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for s in result["sizes"]:
         for robot, r in s["robots"].items():
             lines.append(
                 f"| {s['n']} | {robot} | {'+'.join(f'{x:g}' for x in r['link_lengths'])} | {_f(r['end_to_end_p50_ms'])} / "
                 f"{_f(r['end_to_end_p99_ms'])} | {r['end_to_end_count']} | {r['reached']}/{r['objects']} | "
-                f"{_f(r['settle_time_s_max'])} | {r['cpu_sim_robot']:.2f} / {r['cpu_perception']:.2f} |"
+                f"{_f(r['settle_time_s_max'])} | {r['cpu_sim_robot']:.2f} / {r['cpu_perception']:.2f} | "
+                f"{r.get('joint_state_hz', '–')} / {r.get('camera_hz', '–')} | {r.get('realtime_skips', '–')} |"
             )
     lines.append("")
     return "\n".join(lines)
@@ -364,7 +394,7 @@ def _geometries(text: str) -> list[tuple[float, float]]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", default="1,2,4,8", help="robot counts, comma-separated")
+    parser.add_argument("--sizes", default="1,2,4,8,12,16", help="robot counts, comma-separated")
     parser.add_argument("--objects", type=int, default=4, help="objects per robot, one after another")
     parser.add_argument("--geometries", default="0.5,0.4", help='link lengths the robots cycle through, e.g. "0.5,0.4 0.4,0.35"')
     parser.add_argument("--json", type=Path, default=RESULTS / "fleet.json")
