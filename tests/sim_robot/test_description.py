@@ -11,6 +11,7 @@ from services.kinematics import tool_camera
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.description import describe
 from services.sim_robot.spatial_world import world_for
+from tests.conftest import wait_until
 from tests.sim_robot.test_node import node_running
 
 
@@ -42,15 +43,15 @@ def test_spatial_description_names_its_urdf_with_the_urdf_limits():
 @pytest.mark.transport
 def test_node_answers_its_description_also_to_a_wildcard_query(session, client_settings):
     with node_running(client_settings, robot_id="arm7", link_lengths=[0.45, 0.35]):
-        got: list[RobotDescription] = []
-        for _ in range(40):
+        def answers() -> list[RobotDescription]:
             replies = session.get(
                 keys.description("*"), timeout=1.0,
                 target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
             )
-            got = [RobotDescription.model_validate_json(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
-            if got:
-                break
+            return [RobotDescription.model_validate_json(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+
+        # Until the node has built its world and declared the queryable.
+        got = wait_until(answers, timeout=30, interval=0.1, what="the description")
         assert [d.robot for d in got] == ["arm7"]
         assert got[0].link_lengths == [0.45, 0.35]
         assert got[0].joint_limits == [[-math.pi, math.pi], [-math.pi, math.pi]]
