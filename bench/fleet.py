@@ -285,10 +285,13 @@ def verdict(sizes: list[dict]) -> dict:
         rows.append({"n": s["n"], "ok": ok, "worst_p50_ratio": None if ratio is None else round(ratio, 2), "all_reached": all_reached, "reasons": reasons})
         if not ok and first_fail is None:
             first_fail = s["n"]
-    # The stack's own CPU against N (least squares): what each robot adds, and where the stack
+    # The stack's own CPU against N (least squares) over the sizes whose sim_robots all kept real
+    # time (a starved stack uses less than it needs): what each robot adds, and where the stack
     # alone would fill the machine's cores.
-    ns = np.array([s["n"] for s in sizes], dtype=float)
-    stack_cpu = np.array([s["cpu_stack_cores"] for s in sizes])
+    fed = [s for s in sizes if all((r.get("camera_hz") or 0) >= 0.9 * CAMERA_HZ for r in s["robots"].values())]
+    fed = fed if len(fed) >= 2 else sizes
+    ns = np.array([s["n"] for s in fed], dtype=float)
+    stack_cpu = np.array([s["cpu_stack_cores"] for s in fed])
     slope, intercept = np.polyfit(ns, stack_cpu, 1) if len(ns) >= 2 else (float("nan"), float("nan"))
     full_at = (cores - intercept) / slope if slope > 0 else None
     return {"base_p50_ms": round(base_p50, 3), "rows": rows, "first_failing_n": first_fail,
@@ -364,7 +367,8 @@ def markdown(result: dict) -> str:
         "every robot. 'machine busy' is /proc/stat over the same window, everyone's processes included.",
         "",
         f"First N that misses the target: {v['first_failing_n'] or 'none of those run'}. The stack's own CPU grows by "
-        f"{v['stack_cores_per_robot']:.3f} cores per robot (fit over N; {v['stack_cores_fixed']:.2f} fixed): by itself it "
+        f"{v['stack_cores_per_robot']:.3f} cores per robot (fit over the N whose sim_robots all kept real time; "
+        f"{v['stack_cores_fixed']:.2f} fixed): by itself it "
         f"would fill the {m['cpus']} cores at N ≈ {v['stack_fills_cores_at_n']}.",
         "",
         "## Per robot",
