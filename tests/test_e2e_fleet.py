@@ -1,7 +1,9 @@
 """End to end: two robots of different geometries in one embedded stack (arm0 0.5 + 0.4 m, arm1
-0.3 + 0.25 m): each describes itself, pinn bootstraps a model for each geometry, /readyz is 200
-only then, GET /robots lists both, a deploy of arm0's model to arm1 is refused (409, nothing
-changed), and each arm reaches an object placed in its camera's view.
+0.3 + 0.25 m): each describes itself, pinn deploys the registry's model of each one's geometry
+(the registry is seeded with a tiny model per geometry and nothing deployed: training one per
+geometry is `tests/pinn/test_fleet.py`'s), /readyz is 200 only then, GET /robots lists both, a
+deploy of arm0's model to arm1 is refused (409, nothing changed), and each arm reaches an object
+placed in its camera's view.
 """
 
 from __future__ import annotations
@@ -28,13 +30,27 @@ from tests.conftest import free_port, wait_until
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(200)]
 
 ROBOTS = {"arm0": Planar2R(0.5, 0.4), "arm1": Planar2R(0.3, 0.25)}
-ENV = {"PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60", "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500", "PINNBOT_PINN_TRAIN_NICE": "0",
-       "PINNBOT_PINN_FLEET_POLL_S": "0.5"}
+ENV = {"PINNBOT_PINN_FLEET_POLL_S": "0.5"}
+
+
+def _seed_registry(root) -> None:
+    """A tiny model for each robot's geometry, none deployed (the hybrid solver refines its answers)."""
+    from services.common.messages import Planar2RSpec, TrainConfig, WorkspaceDataset
+    from services.pinn.registry import Registry
+    from services.pinn.training import train
+
+    registry = Registry(root)
+    for arm in ROBOTS.values():
+        config = TrainConfig(robot=Planar2RSpec(link_lengths=list(arm.link_lengths)),
+                             dataset=WorkspaceDataset(n_train=256, n_eval=64), epochs=30, hidden=16, layers=2)
+        result = train(config, make_plots=False, polish_iterations=10)
+        registry.save(result, config, result.metrics, {})
 
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     root = tmp_path_factory.mktemp("fleet")
+    _seed_registry(root / "data" / "models")
     robots = parse_robots(["arm0=planar2r arm1=planar2r:0.3,0.25"])
     s = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs",
                       env=ENV, robots=robots)
