@@ -7,7 +7,7 @@ Documentation       The train → deploy → reach flow of ``pipeline.robot`` fo
 ...                 and skipped (its model is trained with ``{kind: urdf}``, outside this flow).
 ...
 ...                 ``robot --rpa --outputdir out/rpa-fleet rpa/fleet.robot`` against ``make up ROBOTS="..."``.
-Library             PinnbotLibrary.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
+Library             PinnbotLibrary/    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Library             FleetKeywords.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Suite Setup         Wait Until Gateway Is Ready    timeout=${READY_TIMEOUT}
 

@@ -11,7 +11,7 @@ Documentation       pinnbot's automated workflow, the paper's "assistant" run en
 ...                 ``--variable EPOCHS:2000`` or a file with ``--variablefile rpa/inputs/paper.yaml``.
 ...                 Another robot of the stack: ``--variable ROBOT_ID:arm1`` (its link lengths then come
 ...                 from its description, ``GET /robots``, unless L1 and L2 are given).
-Library             PinnbotLibrary.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
+Library             PinnbotLibrary/    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Library             FleetKeywords.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Suite Setup         Prepare The Run
 Suite Teardown      Write Summary    ${SUMMARY_PATH}    robot_id=${ROBOT_ID}

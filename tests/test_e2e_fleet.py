@@ -21,7 +21,6 @@ from services.common.bus import open_session
 from services.common.messages import JointState, SceneState
 from services.common.settings import ServiceSettings
 from services.kinematics.planar2r import Planar2R
-from services.orchestrator.config import OrchestratorSettings
 from services.stack.robots import parse_robots
 from services.stack.stack import EmbeddedStack
 from tests.bus_helpers import REACH_TOL_M, ask
@@ -108,11 +107,6 @@ def _reach(bus, robot: str, relative) -> float:
         sub.undeclare()
 
 
-@pytest.mark.skipif(
-    "link_lengths" in OrchestratorSettings.model_fields,
-    reason="needs the loop's per-robot geometry from the descriptions (issue 14, the lead's part): until then the "
-    "orchestrator solves every robot's camera with PINNBOT_ORCHESTRATOR_LINK_LENGTHS, and arm1 (0.3 + 0.25 m) misses",
-)
 def test_both_arms_reach_objects_at_once(bus, api):
     times: dict[str, float] = {}
     errors: list[BaseException] = []

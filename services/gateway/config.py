@@ -57,12 +57,22 @@ class GatewaySettings(ServiceSettings):
     """How long `POST /infer` waits for the pinn service (plus 50 µs per batch target)."""
     bus_timeout_s: float = Field(3.0, gt=0, le=60, validation_alias=_alias("bus_timeout_s"))
     """How long the gateway waits for pinn, sim_robot and the loop on jobs, models, scene and state."""
+    read_cache_s: float = Field(0.05, ge=0, le=10, validation_alias=_alias("read_cache_s"))
+    """`GET /robots/{id}/state` is served from reads of sim_robot and the loop at most this old, so
+    that HTTP load never becomes query load on the loop's processes; 0: ask every time."""
     job_grace_s: float = Field(30.0, ge=0, le=3600, validation_alias=_alias("job_grace_s"))
     """A job is failed once the pinn service has been unreachable this long."""
     job_poll_s: float = Field(2.0, gt=0, le=600, validation_alias=_alias("job_poll_s"))
     """How often the gateway asks pinn about unfinished jobs (catches vanished workers, lost updates)."""
     ready_debounce_s: float = Field(3.0, ge=0, le=60, validation_alias=_alias("ready_debounce_s"))
     """A liveliness token gone for less than this still counts as present for /readyz."""
+    console_camera_scale: int = Field(4, ge=1, le=8, validation_alias=_alias("console_camera_scale"))
+    """The console's camera stream shows each camera pixel as this many pixels a side."""
+    console_jpeg_quality: int = Field(80, ge=10, le=100, validation_alias=_alias("console_jpeg_quality"))
+    console_events_hz: float = Field(30.0, ge=1, le=100, validation_alias=_alias("console_events_hz"))
+    """Top-view updates a second on `GET /robots/{robot_id}/events` (of the 200 Hz joint states)."""
+    console_scene_hz: float = Field(2.0, ge=0.1, le=20, validation_alias=_alias("console_scene_hz"))
+    """How often the console's top view asks sim_robot and the loop for the objects and the target."""
 
     _split_list = field_validator("robots", mode="before")(split_commas)
 

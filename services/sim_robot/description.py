@@ -1,29 +1,22 @@
-"""The sim_robot's `RobotDescription`, built from its world (pure: no Zenoh).
-
-What a model must fit to drive this robot (its arm kind, link lengths for the planar arm or the
-URDF's name, the joints and their limits) and what the loop needs to turn its camera into the
-world (base position, camera intrinsics). The joints and limits are the world's own (the ones its
-PID clamps targets to), not a copy of the settings, so the description cannot drift from the arm.
-"""
+"""The simulated robot's `RobotDescription`: what a model must fit to drive it (arm, geometry,
+joint limits) and what the loop needs to turn its camera into the world. Pure: from the settings
+and the world, no transport."""
 
 from __future__ import annotations
 
 from services.common.messages import RobotDescription
+from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.world import TableWorld
 
 
-def describe(world: TableWorld) -> RobotDescription:
-    """The description of `world`'s arm; the camera's intrinsics at its current (start) pose."""
-    eye, rotation = world.camera_pose()
-    base = world.client.getBasePositionAndOrientation(world.body)[0]
+def describe(settings: SimRobotSettings, world: TableWorld) -> RobotDescription:
+    lower, upper = world.joint_limits
     return RobotDescription(
-        robot=world.robot_id,
-        arm=world.arm_name,
-        link_lengths=world._link_lengths(),
+        robot=settings.robot_id,
+        arm=settings.arm,
+        link_lengths=list(settings.link_lengths) if settings.arm == "planar2r" else [],
         joint_names=list(world.joint_names),
-        joint_limits=[[float(lo), float(hi)] for lo, hi in zip(world._lower, world._upper)],
-        # The planar arm's base is lifted to its link plane; the description gives where it
-        # stands on the table.
-        base_position=[float(base[0]), float(base[1]), 0.0 if world.arm_name == "planar2r" else float(base[2])],
-        camera=world._intrinsics_at(eye, rotation),
+        joint_limits=[[float(lo), float(hi)] for lo, hi in zip(lower, upper)],
+        base_position=[0.0, 0.0, 0.0],
+        camera=world.intrinsics,
     )

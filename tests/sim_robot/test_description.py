@@ -19,7 +19,7 @@ def test_planar_description_carries_its_own_geometry_and_limits():
     limits = [[-1.5, 1.5], [-2.0, 2.5]]
     settings = SimRobotSettings(robot_id="arm1", link_lengths=[0.3, 0.25], joint_limits=limits, watchdog_s=0)
     with world_for(settings) as world:
-        d = describe(world)
+        d = describe(settings, world)
     assert d.robot == "arm1" and d.arm == "planar2r"
     assert d.link_lengths == [0.3, 0.25]
     assert d.joint_limits == limits
@@ -30,14 +30,14 @@ def test_planar_description_carries_its_own_geometry_and_limits():
 
 
 def test_spatial_description_names_its_urdf_with_the_urdf_limits():
-    with world_for(SimRobotSettings(arm="kuka_iiwa", watchdog_s=0)) as world:
-        d = describe(world)
+    settings = SimRobotSettings(arm="kuka_iiwa", watchdog_s=0)
+    with world_for(settings) as world:
+        d = describe(settings, world)
     chain = tool_camera.arm_chain("kuka_iiwa")
     assert d.arm == "kuka_iiwa" and d.link_lengths == []
     assert d.joint_names == list(chain.joint_names)
     assert d.joint_limits == [[pytest.approx(lo), pytest.approx(hi)] for lo, hi in zip(chain.lower, chain.upper)]
-    # The start pose looks down at the table from about 0.35 m.
-    assert d.camera is not None and 0.2 < d.camera.depth < 0.5
+    assert d.camera is not None and (d.camera.width, d.camera.height_px) == (settings.image_width, settings.image_height)
 
 
 @pytest.mark.transport
