@@ -55,6 +55,7 @@ from services.common.messages import (
 )
 from services.common.runtime import ServiceRuntime
 from services.common.robots import misfit
+from services.pinn import models
 from services.pinn.config import PinnSettings
 from services.pinn.fleet import DescriptionWatcher, FleetBootstrap, bootstrap_config
 from services.pinn.jobs import JobExists, JobRunner
@@ -160,7 +161,7 @@ class PinnNode:
             spec = self.registry.info(model_id).robot
         except (KeyError, ValueError):
             return False
-        arm = spec.name if spec.kind == "urdf" else "planar2r"
+        arm = models.arm_of_spec(spec)
         if arm != self.settings.arm:
             log.warning("the model deployed for %s (%s) is for %s, not %s: training one for %s", robot, model_id, arm, self.settings.arm, self.settings.arm)
             return False
@@ -215,12 +216,7 @@ class PinnNode:
             if solver is not None:
                 self._solvers.move_to_end(model_id)
                 return solver
-        from services.pinn.model import PinnIK
-        from services.pinn.solver import HybridSolver
-        from services.pinn.spatial import SpatialSolver
-
-        model = self.registry.load(model_id)
-        solver = HybridSolver(model) if isinstance(model, PinnIK) else SpatialSolver(model)
+        solver = self.registry.load(model_id).solver()
         with self._lock:
             self._solvers[model_id] = solver
             pinned = set(self._deployed.values())
@@ -286,7 +282,7 @@ class PinnNode:
         s = self.settings
         robot = robot or s.default_robot
         if spec is None:
-            spec = Planar2RSpec() if s.arm == "planar2r" else UrdfSpec(name=s.arm)
+            spec = Planar2RSpec() if models.arm_kind(s.arm) == models.PLANAR else UrdfSpec(name=s.arm)
         job_id = f"bootstrap-{robot}-{time.time_ns() // 1_000_000}"
         config = bootstrap_config(spec, s.bootstrap_n_train, s.bootstrap_epochs, s.bootstrap_spatial_s)
         # Not niced: until it is done there is no loop to keep real-time. L-BFGS polish: the
@@ -336,7 +332,7 @@ class PinnNode:
         model_id, solver, refusal = self._model_for(request)
         if refusal is not None:
             return refusal
-        if not hasattr(solver, "solve_relative"):
+        if solver.kind != models.PLANAR:
             raise BadRequest(f"model {model_id} is for a spatial arm: give poses, not (x, y) targets", "poses")
 
         try:
@@ -370,7 +366,7 @@ class PinnNode:
         model_id, solver, refusal = self._model_for(request)
         if refusal is not None:
             return refusal
-        if hasattr(solver, "solve_relative"):
+        if solver.kind != models.SPATIAL:
             raise BadRequest(f"model {model_id} is for the planar 2R arm: give (x, y) targets, not poses", "targets")
         try:
             answer = solve_poses(solver, request.poses, request.joint_positions)
