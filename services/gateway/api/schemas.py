@@ -16,6 +16,7 @@ from services.common.messages import (
     DEFAULT_OBJECT_COLOR,
     Color,
     ObjectShape,
+    RobotDescription,
     MAX_BATCH,
     Detection,
     GoalStatus,
@@ -261,6 +262,18 @@ class RobotStatePublic(BaseModel):
     done: list[list[float]] = Field(default=[], description="Where the loop reached and held an object")
     unreachable: list[list[float]] = Field(default=[], description="Objects the IK called unreachable, skipped")
     loop_available: bool = Field(True, description="False when the loop did not answer: the loop fields are then empty")
+
+
+class RobotPublic(BaseModel):
+    robot_id: str
+    description: RobotDescription | None = Field(None, description="What its sim_robot says it is; null until it answered")
+    model_id: str | None = Field(None, description="The model deployed for it")
+    model_fits: bool | None = Field(None, description="Whether that model fits its description; null when unknown")
+    problem: str | None = Field(None, description="Why it lacks a fitting model, when it does")
+
+
+class RobotListPublic(BaseModel):
+    robots: list[RobotPublic]
 
 
 class GoalChooseRequest(_Strict):
