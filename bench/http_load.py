@@ -84,9 +84,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--robot", default="arm0")
     parser.add_argument("--nice", type=int, default=10, help="the load generator's own niceness")
+    parser.add_argument("--idle-class", action="store_true",
+                        help="run under SCHED_IDLE: only on CPU the rest of the machine leaves over")
     args = parser.parse_args(argv)
     if args.nice > os.nice(0):
         os.nice(args.nice - os.nice(0))
+    if args.idle_class:
+        # Real clients sit on other machines; here 50 client threads at any nice level still
+        # outweigh the loop's handful in the scheduler (weights add up per thread).
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     result = run(args.base_url, args.seconds, args.clients, args.robot, os.environ.get("PINNBOT_API_TOKEN"))
     print(json.dumps(result))
     return 0

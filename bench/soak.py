@@ -126,11 +126,11 @@ def soak_ik(session, seconds: float, rate_hz: float) -> dict:
         }
 
 
-def soak_http(base_url: str, seconds: float, clients: int, nice: int) -> dict:
-    """`bench.http_load` in a process of its own, at `nice`: its JSON result."""
+def soak_http(base_url: str, seconds: float, clients: int, nice: int, idle_class: bool = False) -> dict:
+    """`bench.http_load` in a process of its own, at `nice` (and SCHED_IDLE if asked): its JSON result."""
     out = subprocess.run(
         [sys.executable, "-m", "bench.http_load", "--base-url", base_url, "--clients", str(clients),
-         "--seconds", str(seconds), "--nice", str(nice)],
+         "--seconds", str(seconds), "--nice", str(nice), *(["--idle-class"] if idle_class else [])],
         cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=seconds + 120, check=True,
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -252,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--http-seconds", type=float, default=30.0, help="duration of the HTTP soak (s)")
     parser.add_argument("--clients", type=int, default=50, help="concurrent HTTP clients")
     parser.add_argument("--load-nice", type=int, default=10, help="niceness of the HTTP load generator")
+    parser.add_argument("--load-idle-class", action="store_true", help="run the HTTP load generator under SCHED_IDLE")
     parser.add_argument("--json", type=Path, default=RESULTS / "soak.json")
     args = parser.parse_args(argv)
 
@@ -276,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{args.clients} HTTP clients for {args.http_seconds:.0f} s ...", flush=True)
                 targets = TargetLatency(session)
                 targets.recording = True
-                http = soak_http(stack.base_url, args.http_seconds, args.clients, args.load_nice)
+                http = soak_http(stack.base_url, args.http_seconds, args.clients, args.load_nice, args.load_idle_class)
                 targets.recording = False
                 targets.close()
                 loaded = loop_latency(stack.base_url, http["seconds"])
@@ -289,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
         "idle_seconds": args.idle_seconds,
         "load_nice": args.load_nice,
+        "load_idle_class": args.load_idle_class,
         "ik": ik,
         "http": http,
         "loop_idle": idle,

@@ -64,7 +64,8 @@ def save(root: Path, model, meta: dict, image_size: int, make_current: bool = Tr
     """Store a trained locator (a `cnn.LocatorNet`); answers its id (an id like the PINN models')."""
     from safetensors.torch import save as save_safetensors
 
-    from services.pinn.registry import _DTYPES, _sha256, _write_bytes, new_model_id
+    from services.pinn.checkpoint import DTYPES, sha256, write_bytes
+    from services.pinn.registry import new_model_id
 
     root.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
@@ -80,23 +81,23 @@ def save(root: Path, model, meta: dict, image_size: int, make_current: bool = Tr
         "image_size": image_size,
         "weights": {
             "file": WEIGHTS,
-            "sha256": _sha256(weights),
-            "tensors": {k: {"shape": list(v.shape), "dtype": _DTYPES.get(v.dtype, str(v.dtype))} for k, v in tensors.items()},
+            "sha256": sha256(weights),
+            "tensors": {k: {"shape": list(v.shape), "dtype": DTYPES.get(v.dtype, str(v.dtype))} for k, v in tensors.items()},
         },
-        "onnx": {"file": ONNX, "sha256": _sha256(onnx)},
+        "onnx": {"file": ONNX, "sha256": sha256(onnx)},
     }
     tmp = root / f".tmp-{locator_id}"
     tmp.mkdir()
     try:
-        _write_bytes(tmp / WEIGHTS, weights)
-        _write_bytes(tmp / ONNX, onnx)
-        _write_bytes(tmp / META, json.dumps(full, indent=2, sort_keys=True).encode())
+        write_bytes(tmp / WEIGHTS, weights)
+        write_bytes(tmp / ONNX, onnx)
+        write_bytes(tmp / META, json.dumps(full, indent=2, sort_keys=True).encode())
         os.replace(tmp, root / locator_id)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     if make_current:
-        _write_bytes(root / f".{CURRENT}.tmp", json.dumps({"locator_id": locator_id}).encode())
+        write_bytes(root / f".{CURRENT}.tmp", json.dumps({"locator_id": locator_id}).encode())
         os.replace(root / f".{CURRENT}.tmp", root / CURRENT)
     return locator_id
 
