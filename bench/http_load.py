@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from services.common.priority import lower_priority
+
 
 def _pcts(samples_ms: list[float]) -> dict[str, float | int | None]:
     if not samples_ms:
@@ -87,8 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--idle-class", action="store_true",
                         help="run under SCHED_IDLE: only on CPU the rest of the machine leaves over")
     args = parser.parse_args(argv)
-    if args.nice > os.nice(0):
-        os.nice(args.nice - os.nice(0))
+    lower_priority(args.nice)
     if args.idle_class:
         # Real clients sit on other machines; here 50 client threads at any nice level still
         # outweigh the loop's handful in the scheduler (weights add up per thread).

@@ -132,6 +132,7 @@ def soak_http(base_url: str, seconds: float, clients: int, nice: int, idle_class
         [sys.executable, "-m", "bench.http_load", "--base-url", base_url, "--clients", str(clients),
          "--seconds", str(seconds), "--nice", str(nice), *(["--idle-class"] if idle_class else [])],
         cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=seconds + 120, check=True,
+        start_new_session=True,  # a scheduling group of its own, whose nice it lowers (services/common/priority.py)
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
 

@@ -9,13 +9,13 @@ the server, the runtime and the session are closed in that order.
 from __future__ import annotations
 
 import logging
-import os
 import sys
 import threading
 
 import uvicorn
 
 from services.common.bus import session_unless_stopped
+from services.common.priority import lower_priority
 from services.common.runtime import ServiceRuntime, configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
 from services.gateway.api import begin_shutdown, create_app
@@ -62,9 +62,9 @@ def run(settings: GatewaySettings, stop: threading.Event) -> int:
 def main() -> int:
     settings = load_settings(GatewaySettings, "gateway")
     configure_logging(settings.log_level)
-    # Relative to what the process has: a stall restart (exec in place) must not nice it again.
-    if settings.nice > os.nice(0):
-        os.nice(settings.nice - os.nice(0))
+    # Relative to what the process has (a stall restart, exec in place, must not nice it again),
+    # and for its whole scheduling group (services/common/priority.py says why).
+    lower_priority(settings.nice)
     stop = stop_event_on_signals()
     with StallWatch(settings.stall_restart_s, stop, name="gateway"):
         return run(settings, stop)
