@@ -20,12 +20,16 @@ AUTOGROUP = Path("/proc/self/autogroup")
 
 
 def lower_priority(nice: int) -> None:
-    """Nice this process to at least `nice`, and its autogroup too where the kernel has them."""
+    """Nice this process to at least `nice`, and its autogroup too where the kernel has them and
+    the group is this process's own (it leads its session, as under the embedded stack): a group
+    shared with a terminal's shell is left alone."""
     if nice <= 0:
         return
     current = os.nice(0)
     if nice > current:
         os.nice(nice - current)
+    if os.getsid(0) != os.getpid():
+        return
     try:
         if AUTOGROUP.exists():
             AUTOGROUP.write_text(str(nice))

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -88,3 +89,20 @@ def test_sigterm_stops_a_service_still_connecting_to_an_absent_router(service, t
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(5)
+
+
+@pytest.mark.parametrize("own_session", [True, False], ids=["own session", "shared session"])
+def test_lower_priority_nices_the_process_and_only_its_own_autogroup(own_session):
+    code = (
+        "import os; from services.common.priority import lower_priority; lower_priority(7); "
+        "print(os.nice(0)); print(open('/proc/self/autogroup').read().split()[-1])"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, env={"PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+        timeout=30, start_new_session=own_session,
+    )
+    assert out.returncode == 0, out.stderr
+    nice, group_nice = out.stdout.split()
+    assert nice == "7"
+    if Path("/proc/self/autogroup").exists():
+        assert group_nice == ("7" if own_session else Path("/proc/self/autogroup").read_text().split()[-1])
