@@ -1,8 +1,11 @@
-"""What the stack benchmarks share: a free loopback port, and the first answer of a Zenoh query."""
+"""What the stack benchmarks share: a free loopback port, the first answer of a Zenoh query,
+latency percentiles, and the description of the machine a run was on."""
 
 from __future__ import annotations
 
 import json
+import os
+import platform
 import socket
 
 
@@ -19,3 +22,23 @@ def ask(session, key: str, body: dict | None = None, timeout: float = 5.0) -> by
             return reply.ok.payload.to_bytes()
         raise RuntimeError(f"{key}: {reply.err.payload.to_bytes()!r}")
     raise RuntimeError(f"no reply on {key}")
+
+
+def pcts(samples_ms: list[float]) -> dict[str, float | int | None]:
+    """p50, p99 and max (ms) and the count of latency samples; None values for none."""
+    import numpy as np
+
+    if not samples_ms:
+        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
+    a = np.asarray(samples_ms)
+    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "count": int(a.size)}
+
+
+def machine(load_before: tuple[float, ...]) -> dict:
+    """The machine a run was on, with its 1-minute load average before and after the run."""
+    return {
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "load_average_1min": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
+    }

@@ -19,14 +19,8 @@ import time
 
 import numpy as np
 
+from bench.common import pcts
 from services.common.priority import lower_priority
-
-
-def _pcts(samples_ms: list[float]) -> dict[str, float | int | None]:
-    if not samples_ms:
-        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
-    a = np.asarray(samples_ms)
-    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "count": int(a.size)}
 
 
 def run(base_url: str, seconds: float, clients: int, robot: str = "arm0", token: str | None = None) -> dict:
@@ -75,7 +69,7 @@ def run(base_url: str, seconds: float, clients: int, robot: str = "arm0", token:
         "throughput_rps": n / elapsed,
         "errors": sum(errors.values()),
         "error_kinds": errors,
-        "routes": {route: _pcts(v) for route, v in latencies.items()},
+        "routes": {route: pcts(v) for route, v in latencies.items()},
     }
 
 

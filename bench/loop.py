@@ -23,7 +23,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import tempfile
 import threading
@@ -32,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import ask, free_port
+from bench.common import ask, free_port, machine
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import JointState, SceneObject, SceneState, ServiceStats
@@ -309,12 +308,7 @@ def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> d
         "bench": "loop",
         "arm": arm_name,
         "stamp": time.time(),
-        "machine": {
-            "cpus": os.cpu_count(),
-            "python": platform.python_version(),
-            "platform": platform.platform(),
-            "load_average_1min": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
-        },
+        "machine": machine(load_before),
         "stack_ready_s": round(ready_s, 2),
         "placements": runs,
         "settled": f"{len(settled)}/{len(runs)}",

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -31,7 +30,7 @@ from pathlib import Path
 
 import zenoh
 
-from bench.common import ask, free_port
+from bench.common import ask, free_port, machine
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
@@ -129,12 +128,7 @@ def run(samples: int, placements: int, seed: int) -> dict:
     return {
         "bench": "ros2_bridge",
         "stamp": time.time(),
-        "machine": {
-            "cpus": os.cpu_count(),
-            "python": platform.python_version(),
-            "platform": platform.platform(),
-            "load_average_1min": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
-        },
+        "machine": machine(load_before),
         "stack_ready_s": round(ready_s, 2),
         "joint_state_latency": latency,
         "ros_arm": reach,

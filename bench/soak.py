@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import ask, free_port
+from bench.common import ask, free_port, pcts
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import SceneObject, SceneState
@@ -43,13 +43,6 @@ from services.stack.stack import EmbeddedStack
 RESULTS = Path(__file__).resolve().parent / "results"
 ARM = Planar2R()
 STACK_ENV = {"PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60", "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500", "PINNBOT_PINN_TRAIN_NICE": "0"}
-
-
-def _pcts(samples_ms: list[float]) -> dict[str, float | int | None]:
-    if not samples_ms:
-        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
-    a = np.asarray(samples_ms)
-    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "count": int(a.size)}
 
 
 def place_in_view(session, relative=(0.06, 0.04)) -> SceneObject:
@@ -122,7 +115,7 @@ def soak_ik(session, seconds: float, rate_hz: float) -> dict:
             "achieved_rate_hz": counts["sent"] / elapsed,
             "errors": counts["errors"],
             "max_in_flight": counts["max_in_flight"],
-            **_pcts(sorted(rtts)),
+            **pcts(sorted(rtts)),
         }
 
 
@@ -269,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(args.idle_seconds)
                 idle = loop_latency(stack.base_url, args.idle_seconds)
                 rss = stack_rss_gib(pids)
-                ik = {"seconds": 0.0, "target_rate_hz": args.rate, "achieved_rate_hz": 0.0, "errors": 0, **_pcts([])}
+                ik = {"seconds": 0.0, "target_rate_hz": args.rate, "achieved_rate_hz": 0.0, "errors": 0, **pcts([])}
                 if args.seconds > 0:
                     print(f"IK over Zenoh at {args.rate:.0f} Hz for {args.seconds:.0f} s ...", flush=True)
                     ik = soak_ik(session, args.seconds, args.rate)
@@ -282,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
                 targets.recording = False
                 targets.close()
                 loaded = loop_latency(stack.base_url, http["seconds"])
-                http["loop_end_to_end_observed"] = _pcts(targets.samples)
+                http["loop_end_to_end_observed"] = pcts(targets.samples)
                 print(json.dumps(http), flush=True)
                 print(json.dumps({"idle": idle.get("end_to_end"), "loaded": loaded.get("end_to_end")}), flush=True)
             survived = dict(stack.pids) == pids

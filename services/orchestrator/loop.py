@@ -242,8 +242,8 @@ class ControlLoop:
             raise ValueError(f"joint_position: the {detection.arm} arm has {dof} joints, got {len(q)}")
         eye, rotation = tool_camera.camera_pose(detection.arm, q)
         objects = [tuple(float(v) for v in tool_camera.table_point(eye, rotation, p, detection.depth)[:2]) for p in seen]
-        view = tuple(float(v) for v in tool_camera.table_point(eye, rotation, np.zeros(2), detection.depth)[:2])
-        table_z = float(tool_camera.table_point(eye, rotation, np.zeros(2), detection.depth)[2])
+        under_camera = tool_camera.table_point(eye, rotation, np.zeros(2), detection.depth)
+        view, table_z = (float(under_camera[0]), float(under_camera[1])), float(under_camera[2])
 
         def spatial_request(target: tuple[float, float]) -> IKRequest:
             pose = self._camera_over(detection.arm, rotation, np.array([target[0], target[1], table_z]))

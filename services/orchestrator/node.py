@@ -181,9 +181,6 @@ class LoopNode:
             skipped=goals.skipped,
         )
 
-    def description(self, robot: str) -> RobotDescription | None:
-        return self._descriptions.get(robot)
-
     def _goal_answer(self, robot: str, raw: bytes) -> bytes:
         request = GoalRequest.model_validate_json(raw or b"{}")
         position = None if request.position is None else (request.position[0], request.position[1])
