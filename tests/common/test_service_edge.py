@@ -91,18 +91,28 @@ def test_sigterm_stops_a_service_still_connecting_to_an_absent_router(service, t
             proc.wait(5)
 
 
+def _autogroup_nice(text: str) -> str:
+    # "/autogroup-<id> nice <n>" for a process in an autogroup; empty for one in the root group
+    # (a CI runner started outside any session of its own reads nothing here)
+    return text.split()[-1] if text.strip() else "root"
+
+
 @pytest.mark.parametrize("own_session", [True, False], ids=["own session", "shared session"])
 def test_lower_priority_nices_the_process_and_only_its_own_autogroup(own_session):
     code = (
         "import os; from services.common.priority import lower_priority; lower_priority(7); "
-        "print(os.nice(0)); print(open('/proc/self/autogroup').read().split()[-1])"
+        "print(os.nice(0)); print(open('/proc/self/autogroup').read() or '-')"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=ROOT, env={"PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
         timeout=30, start_new_session=own_session,
     )
     assert out.returncode == 0, out.stderr
-    nice, group_nice = out.stdout.split()
+    nice, _, group = out.stdout.partition("\n")
     assert nice == "7"
     if Path("/proc/self/autogroup").exists():
-        assert group_nice == ("7" if own_session else Path("/proc/self/autogroup").read_text().split()[-1])
+        group_nice = _autogroup_nice(group.strip().strip("-"))
+        # a session leader gets an autogroup of its own and nices it; a child sharing the test's
+        # session leaves the shared group (or the root group) as the test sees it
+        expected = "7" if own_session else _autogroup_nice(Path("/proc/self/autogroup").read_text())
+        assert group_nice == expected
