@@ -48,7 +48,7 @@ compose-clean:
 # The container tier (tests/compose): build, up, the pipeline and the fault checks against the
 # containers, then its project removed; stops the engine again if it started it.
 test-compose: $(VENV)
-	PINNBOT_COMPOSE_TIER=1 deploy/engine.sh run -- $(PY) -m pytest -q --timeout=1200 -p no:cacheprovider tests/compose
+	PINNBOT_COMPOSE_TIER=1 deploy/engine.sh run -- $(PY) -m pytest -q --timeout=1200 -p no:cacheprovider tests/compose tests/test_compose_robots.py
 
 # The peer solvers the spatial IK bench compares against (bench/requirements.txt, pinned).
 BENCH_DEPS := .venv/.bench-deps

@@ -51,13 +51,19 @@ def test_the_loop_and_the_gateway_serve_both_robots(example, monkeypatch):
     assert _load(GatewaySettings, services["gateway"]["environment"], monkeypatch).robots == ["arm0", "arm1"]
 
 
-@pytest.mark.skipif(shutil.which("docker") is None, reason="no docker CLI")
+def _compose_plugin() -> bool:
+    # a docker CLI without the Compose v2 plugin answers `docker compose -f` with "unknown
+    # shorthand flag", not "not a docker command": ask the plugin for its version instead
+    if shutil.which("docker") is None:
+        return False
+    return subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=30).returncode == 0
+
+
+@pytest.mark.skipif(not _compose_plugin(), reason="no docker compose plugin (the container tier installs it)")
 def test_docker_compose_merges_it_with_the_base_file():
     env = {**os.environ, "PINNBOT_API_TOKEN": "test-token-not-a-secret"}
     result = subprocess.run(["docker", "compose", "-f", "docker-compose.yml", "-f", str(EXAMPLE), "config", "--format", "json"],
                             cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
-    if result.returncode != 0 and "compose" in result.stderr and "is not a docker command" in result.stderr:
-        pytest.skip("no docker compose plugin")
     assert result.returncode == 0, result.stderr
     import json
 
