@@ -26,8 +26,10 @@ test-fast: $(VENV)
 
 # Zenoh router on tcp/127.0.0.1:7447, the five services (gateway on :8080), until Ctrl-C.
 # Several robots: make up ROBOTS="arm0=planar2r arm1=planar2r:0.3,0.25 arm2=kuka_iiwa"
+# Several pinn processes: make up PINN_REPLICAS=2
+PINN_REPLICAS ?= 1
 up: $(VENV)
-	$(PY) -m services.stack $(foreach r,$(ROBOTS),--robot $(r))
+	$(PY) -m services.stack $(foreach r,$(ROBOTS),--robot $(r)) --pinn-replicas $(PINN_REPLICAS)
 
 # Containers (README "Containers"): a Docker engine and Compose v2 installed and started if missing
 # (deploy/engine.sh), the image built offline when no registry answers (deploy/compose.sh).
@@ -48,7 +50,7 @@ compose-clean:
 # The container tier (tests/compose): build, up, the pipeline and the fault checks against the
 # containers, then its project removed; stops the engine again if it started it.
 test-compose: $(VENV)
-	PINNBOT_COMPOSE_TIER=1 deploy/engine.sh run -- $(PY) -m pytest -q --timeout=1200 -p no:cacheprovider tests/compose tests/test_compose_robots.py
+	PINNBOT_COMPOSE_TIER=1 deploy/engine.sh run -- $(PY) -m pytest -q --timeout=1200 -p no:cacheprovider tests/compose tests/test_compose_robots.py tests/test_compose_replicas.py
 
 # The peer solvers the spatial IK bench compares against (bench/requirements.txt, pinned).
 BENCH_DEPS := .venv/.bench-deps

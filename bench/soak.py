@@ -1,6 +1,7 @@
 """Soak: the embedded stack under sustained load.
 
     python -m bench.soak [--idle-seconds 10] [--seconds 60] [--http-seconds 30] [--clients 50] [--rate 1000]
+    python -m bench.soak --pinn-replicas 2 --json bench/results/soak-2-replicas.json   # the API off the loop's replica
 
 Runs the embedded stack (router + five services as processes, free loopback ports, a fresh data
 dir) and, with an object in the camera's view so that the closed loop runs the whole time:
@@ -185,7 +186,7 @@ def write_markdown(result: dict, path: Path) -> None:
     lines = [
         "# Soak",
         "",
-        f"{result['machine']}; {result['date']}",
+        f"{result['machine']}; {result['date']}; pinn replicas: {result.get('pinn_replicas', 1)}",
         "",
         f"## IK over Zenoh at {ik['target_rate_hz']:.0f} Hz for {ik['seconds']:.0f} s",
         "",
@@ -247,12 +248,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clients", type=int, default=50, help="concurrent HTTP clients")
     parser.add_argument("--load-nice", type=int, default=10, help="niceness of the HTTP load generator")
     parser.add_argument("--load-idle-class", action="store_true", help="run the HTTP load generator under SCHED_IDLE")
+    parser.add_argument("--pinn-replicas", type=int, default=1, help="pinn processes (2: the API's IK off the loop's replica)")
     parser.add_argument("--json", type=Path, default=RESULTS / "soak.json")
     args = parser.parse_args(argv)
 
     with tempfile.TemporaryDirectory(prefix="pinnbot-soak-") as tmp:
         root = Path(tmp)
-        with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=STACK_ENV) as stack:
+        with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=STACK_ENV,
+                           pinn_replicas=args.pinn_replicas) as stack:
             stack.wait_ready(timeout=240)
             pids = dict(stack.pids)
             with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
@@ -285,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
         "idle_seconds": args.idle_seconds,
         "load_nice": args.load_nice,
         "load_idle_class": args.load_idle_class,
+        "pinn_replicas": args.pinn_replicas,
         "ik": ik,
         "http": http,
         "loop_idle": idle,

@@ -221,6 +221,7 @@ def fault_stack(
     ready_timeout: float = 180,
     times: dict[str, list[float]] | None = None,
     times_title: str = "times (s)",
+    pinn_replicas: int = 1,
 ):
     """An EmbeddedStack on free ports with a fresh data dir (and logs beside it). It starts from
     the registry an earlier module of the session left as `pinn-registry-seed` when there is one
@@ -235,7 +236,8 @@ def fault_stack(
     data = root / "data"
     if (seed / "deployments.json").exists():
         shutil.copytree(seed, data / "models")
-    stack = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=root / "logs", env=env)
+    stack = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=root / "logs", env=env,
+                          pinn_replicas=pinn_replicas)
     try:
         stack.start()
         stack.wait_ready(timeout=ready_timeout)

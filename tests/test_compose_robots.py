@@ -59,15 +59,20 @@ def _compose_plugin() -> bool:
     return subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=30).returncode == 0
 
 
-@pytest.mark.skipif(not _compose_plugin(), reason="no docker compose plugin (the container tier installs it)")
-def test_docker_compose_merges_it_with_the_base_file():
-    env = {**os.environ, "PINNBOT_API_TOKEN": "test-token-not-a-secret"}
-    result = subprocess.run(["docker", "compose", "-f", "docker-compose.yml", "-f", str(EXAMPLE), "config", "--format", "json"],
-                            cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0, result.stderr
+def merged_services(override) -> dict:
+    """`docker compose config` of docker-compose.yml with `override` on top: service → its config."""
     import json
 
-    merged = json.loads(result.stdout)["services"]
+    env = {**os.environ, "PINNBOT_API_TOKEN": "test-token-not-a-secret"}
+    result = subprocess.run(["docker", "compose", "-f", "docker-compose.yml", "-f", str(override), "config", "--format", "json"],
+                            cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)["services"]
+
+
+@pytest.mark.skipif(not _compose_plugin(), reason="no docker compose plugin (the container tier installs it)")
+def test_docker_compose_merges_it_with_the_base_file():
+    merged = merged_services(EXAMPLE)
     assert merged["sim_robot_arm1"]["command"] == ["python", "-m", "services.sim_robot"]
     assert merged["sim_robot_arm1"]["environment"]["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
     assert merged["gateway"]["environment"]["PINNBOT_GATEWAY_ROBOTS"] == "arm0,arm1"

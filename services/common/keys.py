@@ -61,6 +61,23 @@ PINN_IK_API = f"{ROOT}/pinn/ik_api"
 on a worker thread of its own, so that an HTTP batch never holds up the loop's queries."""
 
 
+def pinn_replica(instance: str, key: str) -> str:
+    """The same pinn queryable as `key` (one of the `pinnbot/pinn/...` keys above or below), on
+    one replica only: `pinnbot/pinn/replicas/<instance>/<rest>`. A client that chooses its
+    replica (the loop: each robot's home replica; the gateway: the replica with fewest robots at
+    home) asks here; the shared key is answered by one replica of Zenoh's choosing."""
+    prefix = f"{ROOT}/pinn/"
+    if not key.startswith(prefix):
+        raise ValueError(f"not a pinn key: {key}")
+    return f"{ROOT}/pinn/replicas/{instance}/{key[len(prefix):]}"
+
+
+def pinn_deployments(robot: str = "*") -> str:
+    """pinn → every pinn replica: `DeploymentNotice` publications, one per deploy, so that a
+    deployment reaches every replica at once (they share one registry)."""
+    return f"{ROOT}/pinn/deployments/{robot}"
+
+
 def pinn_jobs(verb: str = "**") -> str:
     """pinn queryable: `jobs/submit`, `jobs/status`, `jobs/cancel`."""
     return f"{ROOT}/pinn/jobs/{verb}"

@@ -241,6 +241,8 @@ class IKResponse(Message):
     """Spatial arms: orientation error of the served answer (measured also for position-only)."""
     world_targets: list[list[float]] = []
     elapsed_ms: float = 0.0
+    replica: str = ""
+    """The instance of the pinn replica that answered."""
 
 
 # ---------------------------------------------------------------- training jobs and models
@@ -357,6 +359,15 @@ class DeployRequest(Message):
     robot_id: Identifier = "arm0"
 
 
+class DeploymentNotice(Message):
+    """A pinn replica deployed `model_id` for `robot_id` (in the shared registry): every other
+    replica serves it from now on."""
+
+    robot_id: Identifier
+    model_id: Identifier
+    replica: str = ""
+
+
 class ModelInfo(Message):
     model_id: str
     robot: RobotSpec
@@ -447,6 +458,8 @@ class LoopState(Message):
     """Objects the IK called unreachable, skipped."""
     reached: int = 0
     skipped: int = 0
+    ik_replica: str | None = None
+    """The pinn replica the loop asks for this robot's IK (None: the shared key)."""
 
 
 # ---------------------------------------------------------------- robot descriptions

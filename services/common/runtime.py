@@ -35,8 +35,11 @@ class ServiceRuntime:
     the session closes.
     """
 
-    def __init__(self, session: zenoh.Session, service: str, instance: str = "0") -> None:
+    def __init__(self, session: zenoh.Session, service: str, instance: str = "0", announce: bool = True) -> None:
+        """`announce=False`: the liveliness token waits for `announce()`, for a service whose
+        clients pick it by its token and must find its queryables declared (a pinn replica)."""
         self.session = session
+        self._announce_on_enter = announce
         self.service = service
         self.instance = instance
         self.drops = DropCounter()
@@ -48,9 +51,15 @@ class ServiceRuntime:
 
     def __enter__(self) -> "ServiceRuntime":
         self._stats_queryable = self.session.declare_queryable(keys.stats(self.service, self.instance), self._on_stats)
-        self._token = self.session.liveliness().declare_token(keys.alive(self.service, self.instance))
-        log.info("%s/%s alive", self.service, self.instance)
+        if self._announce_on_enter:
+            self.announce()
         return self
+
+    def announce(self) -> None:
+        """Declare the liveliness token (once)."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(keys.alive(self.service, self.instance))
+            log.info("%s/%s alive", self.service, self.instance)
 
     def __exit__(self, *exc: object) -> None:
         for entity in (self._token, self._stats_queryable):

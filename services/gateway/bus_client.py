@@ -11,6 +11,13 @@ start and then every `reconcile_interval_s`. A job pinn does not know (its worke
 pinn restarted) is failed with that reason at once; a job pinn cannot be asked about is failed once
 pinn has been unreachable for `job_grace_s`; a job pinn still runs is tracked again. The same pass
 picks up a final status whose publication was lost while the gateway was down.
+
+pinn replicas: `POST /infer` and new training jobs go to a replica with the fewest robots at home
+(`services.common.replicas.ApiTurns`, over the replicas whose liveliness tokens are present), so
+that API work stays off the loop's replica when there are two; a job's status, cancel and the job
+list ask every replica (only the one running a job knows it). With no replica token seen, the
+shared keys are asked. `/readyz` stays 200 with fewer replicas than `pinn_replicas` alive, and
+says the stack is degraded.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from services.common import keys
+from services.common.replicas import ApiTurns
 from services.common.codec import DropCounter, decode, encode, to_bytes, validation_summary
 from services.common.messages import (
     DeployRequest,
@@ -147,6 +155,7 @@ class BusClient:
         self._liveliness_sub = None
         self.started_at = clock()
         self._reads: TtlCache = TtlCache(self.settings.read_cache_s)
+        self._api_turns = ApiTurns(self.settings.robots)
 
     # ------------------------------------------------------------ lifecycle
 
@@ -203,6 +212,42 @@ class BusClient:
             log.warning("query %s failed: %s", key, exc)
         raise ServiceUnavailable(service, key, timeout_s)
 
+    def _query_every(self, service: str, key: str, message: BaseModel, timeout_s: float) -> bytes | None:
+        """Ask every queryable on `key` (every pinn replica): the first answer; None when every
+        one that answered said 404; `RemoteError` for another error; `ServiceUnavailable` for no
+        answer at all."""
+        errors: list[RemoteError] = []
+        try:
+            replies = self.session.get(
+                key, payload=encode(message), timeout=timeout_s,
+                target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+            )
+            for reply in replies:
+                if reply.ok is not None:
+                    return to_bytes(reply.ok.payload)
+                error = to_bytes(reply.err.payload)
+                if error != ZENOH_TIMEOUT_REPLY:
+                    errors.append(RemoteError.from_payload(service, error))
+        except Exception as exc:  # noqa: BLE001 - a closed or broken session means "not reachable"
+            log.warning("query %s failed: %s", key, exc)
+        if not errors:
+            raise ServiceUnavailable(service, key, timeout_s)
+        other = next((e for e in errors if e.status != 404), None)
+        if other is not None:
+            raise other
+        return None
+
+    def pinn_replicas(self) -> list[str]:
+        """The instances of the pinn replicas whose liveliness tokens are present."""
+        with self._lock:
+            presence = self._presence.get("pinn")
+            return sorted(presence.alive) if presence is not None else []
+
+    def _api_key(self, key: str) -> str:
+        """`key` on the replica whose turn it is for API work, or the shared key if none is known."""
+        instance = self._api_turns.next(self.pinn_replicas())
+        return key if instance is None else keys.pinn_replica(instance, key)
+
     def _decode(self, service: str, model: type[BaseModel], raw: bytes, kind: str):
         try:
             return model.model_validate_json(raw)
@@ -216,7 +261,7 @@ class BusClient:
         n = len(request.targets or request.relative_targets or [])
         # A full batch of 65,536 targets takes the pinn service a while longer than one target.
         timeout = timeout_s if timeout_s is not None else self.settings.infer_timeout_s + n / 20_000
-        raw = self._query("pinn", keys.PINN_IK_API, request, timeout)
+        raw = self._query("pinn", self._api_key(keys.PINN_IK_API), request, timeout)
         return self._decode("pinn", IKResponse, raw, "ik_response")
 
     # jobs ----------------------------------------------------------------
@@ -225,7 +270,7 @@ class BusClient:
         with self._lock:
             self._submitting.add(submit.job_id)
         try:
-            raw = self._query("pinn", keys.pinn_jobs("submit"), submit, self.settings.bus_timeout_s)
+            raw = self._query("pinn", self._api_key(keys.pinn_jobs("submit")), submit, self.settings.bus_timeout_s)
             progress = self._decode("pinn", JobProgress, raw, "job_progress")
             self.store.apply(progress)
             return progress
@@ -234,40 +279,51 @@ class BusClient:
                 self._submitting.discard(submit.job_id)
 
     def job_status(self, job_id: str) -> JobProgress | None:
-        """What pinn says about the job; None if pinn does not know it."""
-        try:
-            raw = self._query("pinn", keys.pinn_jobs("status"), JobQuery(job_id=job_id), self.settings.bus_timeout_s)
-        except RemoteError as exc:
-            if exc.status == 404:
-                return None
-            raise
+        """What pinn says about the job; None if no pinn replica knows it."""
+        raw = self._query_every("pinn", keys.pinn_jobs("status"), JobQuery(job_id=job_id), self.settings.bus_timeout_s)
+        if raw is None:
+            return None
         return self._decode("pinn", JobProgress, raw, "job_progress")
 
     def cancel_job(self, job_id: str) -> JobProgress | None:
         """Cancel; pinn answers once the worker has stopped (within its grace period of seconds)."""
-        try:
-            raw = self._query(
-                "pinn", keys.pinn_jobs("cancel"), JobQuery(job_id=job_id),
-                self.settings.bus_timeout_s + CANCEL_EXTRA_TIMEOUT_S,
-            )
-        except RemoteError as exc:
-            if exc.status == 404:
-                return None
-            raise
+        raw = self._query_every(
+            "pinn", keys.pinn_jobs("cancel"), JobQuery(job_id=job_id),
+            self.settings.bus_timeout_s + CANCEL_EXTRA_TIMEOUT_S,
+        )
+        if raw is None:
+            return None
         progress = self._decode("pinn", JobProgress, raw, "job_progress")
         self.store.apply(progress)
         return progress
 
     def pinn_jobs(self) -> list[JobProgress]:
-        raw = self._query("pinn", keys.pinn_jobs("list"), None, self.settings.bus_timeout_s)
+        """The jobs every pinn replica knows, merged (each job runs on one replica)."""
+        timeout = self.settings.bus_timeout_s
+        answers: list[bytes] = []
         try:
-            items = json.loads(raw)
-            if isinstance(items, dict):
-                items = items.get("jobs", [])
-            return [JobProgress.model_validate(item) for item in items]
-        except (ValueError, ValidationError, TypeError) as exc:
-            self.drops.drop("job_list", str(exc)[:200])
-            raise RemoteError("pinn", "malformed job list answer") from exc
+            replies = self.session.get(
+                keys.pinn_jobs("list"), timeout=timeout,
+                target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+            )
+            answers = [to_bytes(reply.ok.payload) for reply in replies if reply.ok is not None]
+        except Exception as exc:  # noqa: BLE001 - a closed or broken session means "not reachable"
+            log.warning("query %s failed: %s", keys.pinn_jobs("list"), exc)
+        if not answers:
+            raise ServiceUnavailable("pinn", keys.pinn_jobs("list"), timeout)
+        jobs: dict[str, JobProgress] = {}
+        for raw in answers:
+            try:
+                items = json.loads(raw)
+                if isinstance(items, dict):
+                    items = items.get("jobs", [])
+                for item in items:
+                    progress = JobProgress.model_validate(item)
+                    jobs[progress.job_id] = progress
+            except (ValueError, ValidationError, TypeError) as exc:
+                self.drops.drop("job_list", str(exc)[:200])
+                raise RemoteError("pinn", "malformed job list answer") from exc
+        return list(jobs.values())
 
     def _on_progress(self, sample: zenoh.Sample) -> None:
         progress = decode(JobProgress, sample.payload, "job_progress", self.drops)
@@ -328,7 +384,7 @@ class BusClient:
             if progress is None:
                 record = self.store.mark_failed(
                     job.job_id,
-                    "the pinn service no longer knows this job: its worker vanished (pinn restarted?)",
+                    "no pinn replica knows this job: the replica running it stopped or restarted, and its worker vanished with it",
                 )
             else:
                 record = self.store.apply(progress)
@@ -509,6 +565,14 @@ class BusClient:
                     bool(p.alive) or any(now - t < self.settings.ready_debounce_s for t in p.gone_at.values())
                 )
         return out
+
+    def degraded(self) -> list[str]:
+        """What the stack runs short of while still ready (a pinn replica gone)."""
+        alive = self.pinn_replicas()
+        expected = self.settings.pinn_replicas
+        if 0 < len(alive) < expected:
+            return [f"pinn: {len(alive)} of {expected} replicas alive ({', '.join(alive)})"]
+        return []
 
     def zenoh_connected(self) -> bool:
         try:

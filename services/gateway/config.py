@@ -38,6 +38,9 @@ class GatewaySettings(ServiceSettings):
 
     robots: Annotated[list[Identifier], NoDecode] = Field(default_factory=lambda: ["arm0"], validation_alias=_alias("robots"))
     """The robots the gateway serves (comma-separated in env)."""
+    pinn_replicas: int = Field(1, ge=1, le=64, validation_alias=_alias("pinn_replicas"))
+    """How many pinn replicas the stack runs: with fewer alive (at least one), `/readyz` stays 200
+    and names the stack degraded."""
     http_host: str = Field("127.0.0.1", min_length=1, validation_alias=_alias("http_host"))
     """Where the HTTP server listens; beyond loopback only with `api_token`."""
     http_port: int = Field(8080, ge=0, le=65535, validation_alias=_alias("http_port"))

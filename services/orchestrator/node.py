@@ -21,6 +21,12 @@ detections and IK answers.
 Each robot's geometry comes from its `RobotDescription` (`keys.description(robot)`, answered by its
 sim_robot): a thread asks for the descriptions it lacks every `DESCRIBE_EVERY_S` and refreshes the
 known ones every `REDESCRIBE_EVERY_S` (a sim_robot may come back as another arm).
+
+With several pinn replicas, each robot's IK queries go to its home replica
+(`services.common.replicas.home` over the replicas whose liveliness tokens are present): when that
+replica dies its token goes, the robot's next query goes to the next replica, and the query that
+was on its way ends unanswered (one IK miss, the next frame is answered). With no replica token
+seen (yet), the shared key `keys.PINN_IK` is asked, which one replica of Zenoh's choosing answers.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from collections import Counter
 import zenoh
 from pydantic import ValidationError
 
-from services.common import keys
+from services.common import keys, replicas
 from services.common.codec import decode, encode, to_bytes, validation_summary
 from services.common.messages import (
     Detection,
@@ -50,6 +56,7 @@ from services.common.messages import (
     SceneEvent,
     StageLatency,
 )
+from services.common.presence import Presence
 from services.common.runtime import ServiceRuntime
 from services.orchestrator.config import OrchestratorSettings
 from services.orchestrator.goals import GoalSettings
@@ -90,6 +97,11 @@ class LoopNode:
             ),
         )
         self._querier: zenoh.Querier | None = None
+        """On the shared key: used while no replica is known."""
+        self._replica_queriers: dict[str, zenoh.Querier] = {}
+        self._homes: dict[str, str] = {}
+        """robot → the instance of its home pinn replica (recomputed when a replica comes or goes)."""
+        self._pinns = Presence(session, "pinn", self._on_replicas)
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
         self._queryables: list[zenoh.Queryable] = []
@@ -100,15 +112,19 @@ class LoopNode:
 
     # ------------------------------------------------------------ lifecycle
 
-    def __enter__(self) -> "LoopNode":
-        self._querier = self.session.declare_querier(
-            keys.PINN_IK,
+    def _declare_ik_querier(self, key: str) -> zenoh.Querier:
+        return self.session.declare_querier(
+            key,
             timeout=self.settings.ik_timeout_s,
             # No consolidation: the answer is handed over as soon as it arrives.
             consolidation=zenoh.ConsolidationMode.NONE,
             priority=zenoh.Priority.INTERACTIVE_HIGH,
             express=True,
         )
+
+    def __enter__(self) -> "LoopNode":
+        self._querier = self._declare_ik_querier(keys.PINN_IK)
+        self._pinns.__enter__()
         for robot in self.robots:
             self._publishers[robot] = self.session.declare_publisher(
                 keys.joint_targets(robot), express=True, priority=zenoh.Priority.INTERACTIVE_HIGH
@@ -140,6 +156,7 @@ class LoopNode:
             _undeclare(entity)
         self._queryables.clear()
         self._subscribers.clear()
+        self._pinns.__exit__()
         with self._drained:  # let the queries on their way end (answer or timeout)
             self._drained.wait_for(lambda: self._in_flight == 0, timeout=self.settings.ik_timeout_s + 1.0)
         for pub in self._publishers.values():
@@ -148,6 +165,40 @@ class LoopNode:
         if self._querier is not None:
             _undeclare(self._querier)
             self._querier = None
+        with self._lock:
+            queriers, self._replica_queriers = list(self._replica_queriers.values()), {}
+        for querier in queriers:
+            _undeclare(querier)
+
+    # ------------------------------------------------------------ pinn replicas
+
+    def _on_replicas(self, alive: list[str]) -> None:
+        homes = {robot: replicas.home(robot, alive) for robot in self.robots}
+        with self._lock:
+            self._homes = {robot: instance for robot, instance in homes.items() if instance is not None}
+        log.info("IK homes: %s", self._homes or "none (the shared key)")
+
+    def home_replica(self, robot: str) -> str | None:
+        with self._lock:
+            return self._homes.get(robot)
+
+    def _querier_for(self, robot: str) -> zenoh.Querier | None:
+        """The querier on the robot's home replica (declared the first time it is needed), else
+        the shared key's."""
+        with self._lock:
+            instance = self._homes.get(robot)
+            if instance is None:
+                return self._querier
+            querier = self._replica_queriers.get(instance)
+        if querier is None:
+            querier = self._declare_ik_querier(keys.pinn_replica(instance, keys.PINN_IK))
+            with self._lock:
+                # Two threads may have declared one at once: keep the first, drop the other.
+                kept = self._replica_queriers.setdefault(instance, querier)
+            if kept is not querier:
+                _undeclare(querier)
+            querier = kept
+        return querier
 
     # ------------------------------------------------------------ what the gateway asks (loop/latency, loop/state)
 
@@ -179,6 +230,7 @@ class LoopNode:
             unreachable=[list(p) for p in goals.unreachable],
             reached=goals.reached,
             skipped=goals.skipped,
+            ik_replica=self.home_replica(robot),
         )
 
     def _goal_answer(self, robot: str, raw: bytes) -> bytes:
@@ -273,7 +325,7 @@ class LoopNode:
             self.core.object_removed(event.robot, (event.position[0], event.position[1]))
 
     def _send(self, pending: Pending) -> None:
-        querier = self._querier
+        querier = self._querier_for(pending.detection.robot) if self._querier is not None else None
         with self._lock:
             if querier is None or self._in_flight >= MAX_IN_FLIGHT:
                 self.runtime.count("detections_superseded")
@@ -341,7 +393,7 @@ class LoopNode:
 
     def _ik(self, request: IKRequest) -> IKResponse | None:
         """The blocking form (`ControlLoop.handle`), for callers outside the Zenoh callbacks."""
-        querier = self._querier
+        querier = self._querier_for(request.robot) if self._querier is not None else None
         if querier is None:
             return None
         for reply in querier.get(payload=request.model_dump_json(exclude_none=True).encode()):

@@ -201,12 +201,16 @@ class JobRunner:
         with self._lock:
             return self._running_id is not None or not self._queue.empty()
 
-    def sweep_leftovers(self, written_since: float | None = None) -> list[str]:
+    def sweep_leftovers(self, dead_writer: int | None = None) -> list[str]:
         """Remove the registry's `.tmp-*` folders that no save is writing: those untouched for
-        `STALE_TMP_S`, and those touched since `written_since` (the start of a worker that died
-        without a result: it was the only writer then). The names removed."""
+        `STALE_TMP_S`, and those of `dead_writer` (the pid of a worker of ours that died without
+        a result). Another replica's worker may be writing its own right now: its folders are
+        named after it (`registry.tmp_prefix`) and kept. The names removed."""
+        from services.pinn.registry import tmp_prefix
+
         removed = []
         now = time.time()
+        mine = tmp_prefix(dead_writer) if dead_writer is not None else None
         try:
             candidates = [p for p in self.registry_root.iterdir() if p.name.startswith(".tmp-") and p.is_dir()]
         except OSError:
@@ -216,7 +220,7 @@ class JobRunner:
                 mtime = path.stat().st_mtime
             except OSError:
                 continue
-            if now - mtime >= STALE_TMP_S or (written_since is not None and mtime >= written_since):
+            if now - mtime >= STALE_TMP_S or (mine is not None and path.name.startswith(mine)):
                 shutil.rmtree(path, ignore_errors=True)
                 removed.append(path.name)
         if removed:
@@ -298,7 +302,6 @@ class JobRunner:
         with self._lock:
             if job.cancel_requested or self._closed:
                 return
-            spawned_at = time.time() - 1.0  # mtime granularity
             proc = self._spawn(self._nice if job.nice is None else job.nice, job.polish)
             self._proc, self._running_id = proc, submit.job_id
         final: dict = {}
@@ -336,7 +339,7 @@ class JobRunner:
 
         kind = final.get("event")
         # A worker that ended without a result may have died mid-save; its folder never landed.
-        self.sweep_leftovers(written_since=None if kind in TERMINAL else spawned_at)
+        self.sweep_leftovers(dead_writer=None if kind in TERMINAL else proc.pid)
         if kind == "succeeded" and final.get("model_id"):
             model_id = str(final["model_id"])
             changes = {

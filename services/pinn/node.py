@@ -23,6 +23,17 @@ robot has not described itself at start, a small default model is trained and de
 (`arm`, shared as `PINNBOT_ARM`) as before, so that the stack is ready with no manual step.
 
 Errors of the registry and job verbs are `query.reply_err` with `{"error", "field", "status"}`.
+
+Replicas (several pinn processes on one shared data directory, each with its own `instance`):
+every queryable above is declared on its shared key, `complete` (so that Zenoh's default query
+target hands a query to one replica), and on the replica's own key (`keys.pinn_replica`), where
+clients that choose their replica ask (`services.common.replicas`). The liveliness token is
+declared last, once everything is served: a client that picks a replica by its token finds it
+answering. A deploy lands in the shared table and is published (`keys.pinn_deployments`): every
+other replica loads the model and serves it from then on; each fleet round also re-reads the table,
+for a replica that missed a publication. Only the replica holding the bootstrap lease
+(`services.pinn.lease`) trains and deploys for robots that lack a model. A training job runs on the
+replica it was submitted to; the gateway asks every replica for its status.
 """
 
 from __future__ import annotations
@@ -41,8 +52,9 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from services.common import keys
-from services.common.codec import MAX_JSON_BYTES, encode, error_field, to_bytes, validation_summary
+from services.common.codec import MAX_JSON_BYTES, decode, encode, error_field, to_bytes, validation_summary
 from services.common.messages import (
+    DeploymentNotice,
     DeployRequest,
     IKRequest,
     IKResponse,
@@ -59,6 +71,7 @@ from services.pinn import models
 from services.pinn.config import PinnSettings
 from services.pinn.fleet import DescriptionWatcher, FleetBootstrap, bootstrap_config
 from services.pinn.jobs import JobExists, JobRunner
+from services.pinn.lease import FileLease
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +110,9 @@ class PinnNode:
         self.session = session
         self.runtime = runtime
         self.settings = settings
+        self.instance = runtime.instance
         self.registry = Registry(registry_root(settings.data_dir))
+        self.lease = FileLease(Path(settings.data_dir) / "bootstrap.lock")
         self._lock = threading.RLock()
         self._solvers: OrderedDict[str, object] = OrderedDict()
         self._deployed: dict[str, str] = {}
@@ -105,6 +120,8 @@ class PinnNode:
         self._queryables: list[zenoh.Queryable] = []
         self._batch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-batch")
         self._api_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-api")
+        self._sync_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="deploy-sync")
+        self._deployment_sub: zenoh.Subscriber | None = None
         self.jobs = JobRunner(
             registry_root(settings.data_dir),
             publish=self._publish_progress,
@@ -117,22 +134,20 @@ class PinnNode:
         self.bootstrap_job: str | None = None
         self.fleet = FleetBootstrap(self)
         self.descriptions = DescriptionWatcher(
-            session, self.fleet.round if settings.bootstrap else lambda known: None,
-            interval_s=settings.fleet_poll_s, drops=runtime.drops,
+            session, self._fleet_round, interval_s=settings.fleet_poll_s, drops=runtime.drops,
         )
 
     # ------------------------------------------------------------ lifecycle
 
     def __enter__(self) -> "PinnNode":
-        self._load_deployed(self.settings.default_robot)
+        for robot in sorted({self.settings.default_robot, *self.registry.deployments()}):
+            self._load_deployed(robot)
         self.jobs.__enter__()
-        self._queryables.append(
-            self.session.declare_queryable(keys.PINN_IK, zenoh.handlers.Callback(self._on_ik, indirect=False))
-        )
-        self._queryables.append(
-            self.session.declare_queryable(keys.PINN_IK_API, zenoh.handlers.Callback(self._on_ik_api, indirect=False))
-        )
+        self._deployment_sub = self.session.declare_subscriber(keys.pinn_deployments("*"), self._on_deployment_notice)
         routes = {
+            # Answered on the Zenoh thread that received the query (`indirect=False`).
+            keys.PINN_IK: lambda: zenoh.handlers.Callback(self._on_ik, indirect=False),
+            keys.PINN_IK_API: lambda: zenoh.handlers.Callback(self._on_ik_api, indirect=False),
             keys.pinn_models("list"): self._wrap(self._models_list),
             keys.pinn_models("deploy"): self._wrap(self._models_deploy),
             keys.pinn_models("plot"): self._on_plot,
@@ -141,15 +156,25 @@ class PinnNode:
             keys.pinn_jobs("cancel"): self._on_cancel,
             keys.pinn_jobs("list"): self._wrap(self._jobs_list),
         }
-        for key, callback in routes.items():
-            self._queryables.append(self.session.declare_queryable(key, callback))
+        for key, handler in routes.items():
+            for served_key in (key, keys.pinn_replica(self.instance, key)):
+                callback = handler() if key in (keys.PINN_IK, keys.PINN_IK_API) else handler
+                self._queryables.append(self.session.declare_queryable(served_key, callback, complete=True))
         known = self.descriptions.poll()
-        if self.settings.bootstrap:
+        if self.settings.bootstrap and self.lease.try_acquire():
             self.fleet.round(known)
             if self.settings.default_robot not in known and not self._serves_its_arm(self.settings.default_robot):
                 self._bootstrap()
         self.descriptions.start()
+        self.runtime.announce()  # last: whoever picks this replica by its token finds it serving
         return self
+
+    def _fleet_round(self, known) -> None:
+        """Each round of descriptions (the watcher's thread): follow the shared deployment table,
+        and, on the replica holding the bootstrap lease, give every robot a fitting model."""
+        self._sync_deployments()
+        if self.settings.bootstrap and self.lease.try_acquire():
+            self.fleet.round(known)
 
     def _serves_its_arm(self, robot: str) -> bool:
         """A model is deployed for `robot` and it is for the configured arm (a data dir kept
@@ -177,10 +202,18 @@ class PinnNode:
             except Exception:  # noqa: BLE001
                 pass
         self._queryables.clear()
+        if self._deployment_sub is not None:
+            try:
+                self._deployment_sub.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+            self._deployment_sub = None
         self.descriptions.stop()
         self._batch_pool.shutdown(wait=True, cancel_futures=True)
         self._api_pool.shutdown(wait=True, cancel_futures=True)
+        self._sync_pool.shutdown(wait=True, cancel_futures=True)
         self.jobs.close()
+        self.lease.release()
 
     # ------------------------------------------------------------ models
 
@@ -251,6 +284,40 @@ class PinnNode:
             self._deployed[robot_id] = model_id
         self.runtime.count("deploys")
         log.info("deployed %s for %s", model_id, robot_id)
+        # Final, so never dropped under congestion: a replica that misses it serves the old model
+        # until its next fleet round re-reads the table.
+        notice = DeploymentNotice(robot_id=robot_id, model_id=model_id, replica=self.instance)
+        self.session.put(keys.pinn_deployments(robot_id), encode(notice), congestion_control=zenoh.CongestionControl.BLOCK)
+
+    # ------------------------------------------------------------ the other replicas' deployments
+
+    def _on_deployment_notice(self, sample: zenoh.Sample) -> None:
+        notice = decode(DeploymentNotice, sample.payload, "deployments", self.runtime.drops)
+        if notice is None or notice.replica == self.instance:
+            return
+        try:  # loading takes milliseconds: not on the Zenoh thread
+            self._sync_pool.submit(self._adopt, notice.robot_id, notice.model_id)
+        except RuntimeError:  # the pool is shut down: the node is stopping
+            pass
+
+    def _adopt(self, robot: str, model_id: str) -> None:
+        """Serve `model_id` for `robot`, deployed by another replica (loaded before the switch)."""
+        with self._lock:
+            if self._deployed.get(robot) == model_id:
+                return
+        try:
+            self._solver(model_id)
+        except Exception as exc:  # noqa: BLE001 - a model this replica cannot load: keep the old one
+            log.error("model %s deployed for %s by another replica cannot be loaded here: %s", model_id, robot, exc)
+            return
+        with self._lock:
+            self._deployed[robot] = model_id
+        self.runtime.count("deploys_followed")
+        log.info("serving %s for %s (deployed by another replica)", model_id, robot)
+
+    def _sync_deployments(self) -> None:
+        for robot, model_id in self.registry.deployments().items():
+            self._adopt(robot, model_id)
 
     def model_list(self) -> ModelList:
         infos = self.registry.list()
@@ -356,6 +423,7 @@ class PinnNode:
             raw_position_error_m=np.asarray(result.raw_position_error_m, dtype=float).tolist(),
             world_targets=np.asarray(result.world_targets, dtype=float).tolist(),
             elapsed_ms=(time.perf_counter() - started) * 1e3,
+            replica=self.instance,
         )
 
     def _solve_poses(self, request: IKRequest, started: float) -> IKResponse:
@@ -383,6 +451,7 @@ class PinnNode:
             raw_position_error_m=[],
             world_targets=[list(p.position) for p in request.poses],
             elapsed_ms=(time.perf_counter() - started) * 1e3,
+            replica=self.instance,
         )
 
     def _on_ik(self, query: zenoh.Query) -> None:
@@ -585,7 +654,7 @@ def run(settings: PinnSettings, stop: threading.Event) -> int:
     with session_unless_stopped(settings, stop) as session:
         if session is None:
             return 0
-        with ServiceRuntime(session, "pinn", settings.instance) as runtime, PinnNode(session, runtime, settings):
+        with ServiceRuntime(session, "pinn", settings.instance, announce=False) as runtime, PinnNode(session, runtime, settings):
             stop.wait()
     return 0
 

@@ -7,7 +7,10 @@
     <root>/deployments.json               robot id → model id
 
 Every write goes to a temporary name first and lands with `os.replace`, so a reader (or a crash)
-never sees half a model or half a deployment table. Model ids are generated here
+never sees half a model or half a deployment table. Several pinn replicas may share one registry:
+a model being written is `.tmp-<host>-<pid>-<model_id>` (`tmp_prefix(pid)` names a writer's, so
+that a replica sweeps only what its own dead worker left), and the deployment table's
+read-modify-write holds an exclusive `flock` on `.deployments.lock`. Model ids are generated here
 (`m-<UTC time>-<random hex>`) and validated on every call: an id is never used as a raw path.
 Loading checks the weights against the JSON (hash, tensor names, shapes, dtypes) and refuses a
 file that does not match it.
@@ -16,11 +19,13 @@ file that does not match it.
 from __future__ import annotations
 
 import datetime as dt
+import fcntl
 import json
 import os
 import re
 import secrets
 import shutil
+import socket
 import threading
 import time
 from pathlib import Path
@@ -40,6 +45,11 @@ DEPLOYMENTS = "deployments.json"
 MODEL_ID = re.compile(r"^m-\d{8}T\d{12}Z-[0-9a-f]{8}$")
 ROBOT_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 PLOT_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}\.png$")
+
+
+def tmp_prefix(pid: int | None = None) -> str:
+    """The name prefix of the folders a process (this one by default) is writing."""
+    return f".tmp-{socket.gethostname()}-{os.getpid() if pid is None else pid}-"
 
 
 def new_model_id() -> str:
@@ -131,7 +141,7 @@ class Registry:
             "plots": sorted(plots),
             "weights": block,
         }
-        tmp = self.root / f".tmp-{model_id}"
+        tmp = self.root / f"{tmp_prefix()}{model_id}"
         tmp.mkdir()
         try:
             _write_bytes(tmp / WEIGHTS, weights)
@@ -151,7 +161,7 @@ class Registry:
         load: weights hash, chain fingerprint), with the registry's fields added to the JSON."""
         plots = dict(plots or {})
         model_id = new_model_id()
-        tmp = self.root / f".tmp-{model_id}"
+        tmp = self.root / f"{tmp_prefix()}{model_id}"
         tmp.mkdir()
         try:
             spatial.save_spatial(result.model, tmp, result.config, result.metrics)
@@ -263,7 +273,8 @@ class Registry:
     def deploy(self, robot_id: str, model_id: str) -> None:
         validate_robot_id(robot_id)
         self._dir(model_id)
-        with self._lock:
+        with self._lock, open(self.root / ".deployments.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # other replicas on this registry; released on close
             table = self._deployments()
             table[robot_id] = model_id
             tmp = self.root / f".{DEPLOYMENTS}.{secrets.token_hex(4)}.tmp"

@@ -5,6 +5,9 @@ http://127.0.0.1:8080 (and the ROS 2 bridge with `PINNBOT_ROS2_BRIDGE=true`), un
 is 0. Start order does not matter: each service's session connects in the background and keeps
 retrying until the router is up.
 
+Several pinn replicas: `make up PINN_REPLICAS=2` (`--pinn-replicas 2`): pinn (instance 0) and
+pinn-1 (instance 1) on the one data dir (`services.common.replicas` says who asks which).
+
 Several robots: `make up ROBOTS="arm0=planar2r arm1=planar2r:0.3,0.25 arm2=kuka_iiwa"`, which is
 `--robot arm0=planar2r --robot arm1=planar2r:0.3,0.25 --robot arm2=kuka_iiwa` here: a sim_robot and
 a perception per robot, one orchestrator, pinn and gateway for all (`services.stack.robots`).
@@ -46,6 +49,7 @@ def run_stack(args: argparse.Namespace, stop) -> int:
         inherit_output=args.log_dir is None,
         services=services_from_env(),  # PINNBOT_ROS2_BRIDGE=true adds the ROS 2 bridge
         robots=args.robots or None,
+        pinn_replicas=args.pinn_replicas,
     )
     with stack:
         started = time.monotonic()
@@ -84,7 +88,13 @@ def main(argv: list[str] | None = None) -> int:
         help="a robot of the stack (repeat for several), e.g. arm1=planar2r:0.3,0.25 or arm2=kuka_iiwa; "
         "default: one robot, arm0, of PINNBOT_ARM",
     )
+    parser.add_argument(
+        "--pinn-replicas", type=int, default=1, metavar="N",
+        help="pinn processes sharing the data dir (default 1); the loop and the gateway spread over them",
+    )
     args = parser.parse_args(argv)
+    if args.pinn_replicas < 1:
+        parser.error("--pinn-replicas: at least 1")
     try:
         args.robots = parse_robots(args.robot)
     except ValueError as exc:

@@ -147,7 +147,10 @@ class EmbeddedStack:
         stop_grace_s: float = 10.0,
         python: str = sys.executable,
         robots: list[RobotSpec] | None = None,
+        pinn_replicas: int = 1,
     ) -> None:
+        if pinn_replicas < 1:
+            raise ValueError(f"pinn_replicas: at least 1, got {pinn_replicas}")
         self.router_port = router_port
         self.http_port = http_port
         self.data_dir = Path(data_dir).resolve()
@@ -155,6 +158,7 @@ class EmbeddedStack:
         self.robots = list(robots) if robots else None
         self.robot = self.robots[0].robot_id if self.robots else robot
         self.services = tuple(services)
+        self.pinn_replicas = pinn_replicas if "pinn" in self.services else 0
         self.stop_grace_s = stop_grace_s
         self.router_endpoint = f"tcp/127.0.0.1:{router_port}"
         self.base_url = f"http://127.0.0.1:{http_port}"
@@ -171,6 +175,7 @@ class EmbeddedStack:
             "PINNBOT_ZENOH_CONNECT": self.router_endpoint,
             "PINNBOT_DATA_DIR": str(self.data_dir),
             "PINNBOT_GATEWAY_HTTP_PORT": str(http_port),
+            "PINNBOT_GATEWAY_PINN_REPLICAS": str(pinn_replicas),
         }
         if zenoh_mode == "peer":
             # Peers listen too, on a loopback port of their own, so that the others reach them directly.
@@ -194,6 +199,12 @@ class EmbeddedStack:
                     self._processes[pname] = _Process(pname, cmd, {**service_env, **robot_env(r)}, self._log_path(pname))
             else:
                 self._processes[name] = _Process(name, cmd, {**service_env, **robots_env(self.robots)}, self._log_path(name))
+            if name == "pinn":
+                # More replicas of pinn on the same data dir: `pinn-1`, ... (instances 1, ...).
+                first = self._processes["pinn"]
+                for i in range(1, pinn_replicas):
+                    pname = f"pinn-{i}"
+                    self._processes[pname] = _Process(pname, cmd, {**first.env, "PINNBOT_INSTANCE": str(i)}, self._log_path(pname))
         self._session = None
         self._started = False
 
@@ -337,6 +348,8 @@ class EmbeddedStack:
                 f"{process_name(name, r.robot_id)} liveliness" for name in self.services if name in PER_ROBOT
                 for r in self.robots if name in present and (name, r.robot_id) not in instances
             ]
+        if self.pinn_replicas > 1:
+            missing += [f"pinn replica {i} liveliness" for i in range(self.pinn_replicas) if ("pinn", str(i)) not in instances]
         if "pinn" in present:
             missing += self._models_missing(session)
         if "gateway" in self.services and "gateway" in present:

@@ -201,6 +201,7 @@ class InferResponse(BaseModel):
     model_id: str
     elapsed_ms: float = Field(description="Gateway round trip (Zenoh query and solve)")
     solve_ms: float | None = Field(None, description="Time the pinn service spent")
+    replica: str | None = Field(None, description="The pinn replica that answered")
 
 
 class InferBatchResponse(BaseModel):
@@ -215,6 +216,7 @@ class InferBatchResponse(BaseModel):
     model_id: str
     elapsed_ms: float
     solve_ms: float | None = None
+    replica: str | None = None
     count: int
 
 
@@ -261,6 +263,7 @@ class RobotStatePublic(BaseModel):
     goal: GoalStatus | None = Field(None, description="The object the loop goes for (world, m), and whether it holds it yet")
     done: list[list[float]] = Field(default=[], description="Where the loop reached and held an object")
     unreachable: list[list[float]] = Field(default=[], description="Objects the IK called unreachable, skipped")
+    ik_replica: str | None = Field(None, description="The pinn replica the loop asks for this robot's IK")
     loop_available: bool = Field(True, description="False when the loop did not answer: the loop fields are then empty")
 
 
@@ -303,6 +306,8 @@ class ReadinessPublic(BaseModel):
     ready: bool
     missing: list[str] = Field(description="What keeps the stack from being ready; empty when ready")
     services: dict[str, bool] = {}
+    degraded: list[str] = Field([], description="What the stack runs short of while ready (a pinn replica gone)")
+    replicas: dict[str, list[str]] = Field({}, description="service → the instances alive (pinn's replicas)")
 
 
 class ErrorPublic(BaseModel):

@@ -24,5 +24,8 @@ async def read_health() -> HealthPublic:
 )
 def read_readiness(bus: BusDep) -> JSONResponse:
     missing = bus.readiness()
-    body = ReadinessPublic(ready=not missing, missing=missing, services=bus.services_alive())
+    body = ReadinessPublic(
+        ready=not missing, missing=missing, services=bus.services_alive(),
+        degraded=bus.degraded(), replicas={"pinn": bus.pinn_replicas()},
+    )
     return JSONResponse(status_code=200 if not missing else 503, content=body.model_dump())

@@ -82,6 +82,7 @@ def create_inference(
             model_id=answer.model_id,
             elapsed_ms=elapsed_ms,
             solve_ms=answer.elapsed_ms,
+            replica=answer.replica or None,
             count=n,
         )
         return Response(content=batch.model_dump_json(), media_type="application/json")
@@ -95,4 +96,5 @@ def create_inference(
         model_id=answer.model_id,
         elapsed_ms=elapsed_ms,
         solve_ms=answer.elapsed_ms,
+        replica=answer.replica or None,
     )

@@ -1,0 +1,273 @@
+"""pinn replicas: failover in a running loop, and IK throughput over Zenoh with one and two replicas.
+
+    python -m bench.replicas                          # both parts
+    python -m bench.replicas --placements 20 --kill-at 10 --seconds 8
+
+Failover (issue 15): an embedded stack with two pinn replicas; objects are placed one after another
+in arm0's view (the next once the last is settled on within 1 mm for 0.2 s, or after 8 s); before
+placement `--kill-at` the loop's replica (its home, `GET /robots/arm0/state` `ik_replica`) is
+SIGKILLed. Counted: objects reached, the loop's IK misses (`ik_unavailable` + `ik_error`
+outcomes), `/readyz` after the kill (200 and degraded, or not).
+
+Throughput: a stack of the router and pinn replicas only (the model the failover stack trained),
+loaded open-loop by two generator processes of `--threads` threads each, every thread sending IK
+queries back to back for `--seconds`: to the one replica; to two replicas in turn (their own keys,
+as the gateway does); and to the shared key with two replicas (Zenoh's choice: one replica takes
+everything). With 1 target and with 64 targets per query. Reported: answered queries/s, the ratio
+of two replicas to one, and the cores each process used (2 cores in all: where they run out).
+Writes bench/results/replicas.{json,md}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from bench.common import ask, free_port, machine
+from bench.fleet import _Arm, cpu_between, place_one, process_cpu
+from services.common import keys
+from services.common.bus import open_session
+from services.common.messages import LoopState
+from services.common.settings import ServiceSettings
+from services.kinematics.planar2r import Planar2R
+from services.stack.stack import EmbeddedStack
+
+RESULTS = Path(__file__).resolve().parent / "results"
+STACK_ENV = {
+    "PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60",
+    "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500",
+    "PINNBOT_GATEWAY_READY_DEBOUNCE_S": "0.5",
+}
+MISSES = ("ik_unavailable", "ik_error")
+BATCHES = (1, 64)
+
+
+def process_of(instance: str) -> str:
+    return "pinn" if instance == "0" else f"pinn-{instance}"
+
+
+def loop_state(session) -> LoopState:
+    return LoopState.model_validate_json(ask(session, keys.loop("arm0", "state")))
+
+
+# ---------------------------------------------------------------- failover
+
+
+def failover(workdir: Path, placements: int, kill_at: int, seed: int) -> dict:
+    data = workdir / "data"
+    with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=workdir / "logs",
+                       env=STACK_ENV, pinn_replicas=2) as stack:
+        stack.wait_ready(timeout=240)
+        with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
+            arm = _Arm(session, "arm0", Planar2R())
+            deadline = time.monotonic() + 10
+            while (home := loop_state(session).ik_replica) is None and time.monotonic() < deadline:
+                time.sleep(0.1)
+            before = loop_state(session).outcomes
+            rng = np.random.default_rng(seed)
+            objects, ready_after_kill, killed_at = [], None, None
+            for i in range(placements):
+                if i == kill_at and home is not None:
+                    stack.kill(process_of(home), signal.SIGKILL)
+                    killed_at = time.monotonic()
+                objects.append(place_one(session, arm, rng))
+                if killed_at is not None and ready_after_kill is None:
+                    r = httpx.get(f"{stack.base_url}/readyz", timeout=10)
+                    ready_after_kill = {"status": r.status_code, "degraded": r.json().get("degraded"), "missing": r.json().get("missing")}
+            after = loop_state(session)
+            arm.close()
+    reached = sum(1 for o in objects if o.get("settle_time_s") is not None)
+    return {
+        "placements": placements,
+        "killed_before_placement": kill_at,
+        "killed_replica": home,
+        "home_after": after.ik_replica,
+        "reached": reached,
+        "lost": placements - reached,
+        "ik_misses": sum(after.outcomes.get(m, 0) - before.get(m, 0) for m in MISSES),
+        "readyz_after_kill": ready_after_kill,
+        "objects": objects,
+    }
+
+
+# ---------------------------------------------------------------- throughput
+
+
+def load_worker(endpoint: str, targets_keys: list[str], seconds: float, threads: int, batch: int) -> dict:
+    """One generator process: `threads` threads sending IK queries back to back."""
+    payload = json.dumps({"robot": "arm0", "targets": [[0.5, 0.3]] * batch}).encode()
+    counts = [[0, 0] for _ in range(threads)]
+    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[endpoint])) as session:
+        start = threading.Barrier(threads + 1)
+        stop_at = [0.0]
+
+        def run(i: int) -> None:
+            start.wait()
+            n = i
+            while time.monotonic() < stop_at[0]:
+                key = targets_keys[n % len(targets_keys)]
+                n += 1
+                ok = any(r.ok is not None for r in session.get(key, payload=payload, timeout=2.0))
+                counts[i][0 if ok else 1] += 1
+
+        workers = [threading.Thread(target=run, args=(i,)) for i in range(threads)]
+        for w in workers:
+            w.start()
+        stop_at[0] = time.monotonic() + seconds
+        start.wait()
+        for w in workers:
+            w.join()
+    return {"answered": sum(c[0] for c in counts), "failed": sum(c[1] for c in counts)}
+
+
+def load(stack: EmbeddedStack, key_list: list[str], seconds: float, threads: int, batch: int, generators: int = 2) -> dict:
+    cmd = [sys.executable, "-m", "bench.replicas", "--load-worker", stack.router_endpoint, ",".join(key_list),
+           str(seconds), str(threads), str(batch)]
+    cpu_before = process_cpu(stack)
+    t0 = time.monotonic()
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True) for _ in range(generators)]
+    try:
+        outs = [json.loads(p.communicate(timeout=seconds + 60)[0].strip().splitlines()[-1]) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(5)
+    window = time.monotonic() - t0
+    cores = cpu_between(cpu_before, process_cpu(stack), window)
+    answered = sum(o["answered"] for o in outs)
+    return {
+        "queries_per_s": answered / seconds,
+        "targets_per_s": answered * batch / seconds,
+        "failed": sum(o["failed"] for o in outs),
+        "cores": {name: round(c, 2) for name, c in cores.items()},
+    }
+
+
+def hop_latency(stack: EmbeddedStack, n: int = 2000) -> dict:
+    """Sequential single-target IK round trips: as a client (every query through the router) and
+    as a peer (straight to pinn's own listener, learnt from the router's gossip): the difference
+    is what one router hop costs here."""
+    from bench.common import pcts
+
+    payload = json.dumps({"robot": "arm0", "targets": [[0.5, 0.3]]}).encode()
+    out = {}
+    for mode in ("client", "peer"):
+        settings = ServiceSettings(zenoh_mode=mode, zenoh_connect=[stack.router_endpoint],
+                                   zenoh_listen=["tcp/127.0.0.1:0"] if mode == "peer" else [])
+        with open_session(settings) as session:
+            time.sleep(1.0)  # the peer's direct link to pinn
+            samples = []
+            for _ in range(n):
+                t0 = time.perf_counter()
+                any(r.ok is not None for r in session.get(keys.PINN_IK, payload=payload, timeout=2.0))
+                samples.append((time.perf_counter() - t0) * 1e3)
+        out[mode] = pcts(samples[n // 10:])  # the first tenth warms up
+    return out
+
+
+def throughput(data: Path, workdir: Path, seconds: float, threads: int) -> dict:
+    out: dict[str, dict] = {}
+    for replicas in (1, 2):
+        with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=workdir / f"logs-{replicas}",
+                           env={**STACK_ENV, "PINNBOT_PINN_BOOTSTRAP": "false"}, services=("pinn",), pinn_replicas=replicas) as stack:
+            stack.wait_ready(timeout=120)
+            if replicas == 1:
+                out["hops"] = hop_latency(stack)
+            own = [keys.pinn_replica(str(i), keys.PINN_IK) for i in range(replicas)]
+            modes = {f"{replicas} replica{'s' if replicas > 1 else ''}, own keys in turn": own}
+            if replicas > 1:
+                modes["2 replicas, the shared key"] = [keys.PINN_IK]
+            for mode, key_list in modes.items():
+                for batch in BATCHES:
+                    print(f"{mode}, {batch} target(s)/query ...", flush=True)
+                    out[f"{mode} | {batch}"] = {"mode": mode, "batch": batch, **load(stack, key_list, seconds, threads, batch)}
+    return out
+
+
+# ---------------------------------------------------------------- report
+
+
+def markdown(result: dict) -> str:
+    lines = ["# pinn replicas", "", f"`python -m bench.replicas` on {result['date']}; {json.dumps(result['machine'])}", ""]
+    f = result.get("failover")
+    if f:
+        lines += [
+            "## Failover (the loop's replica SIGKILLed)", "",
+            "| placements | killed before | killed replica | reached | lost | IK misses | /readyz after the kill |",
+            "|---|---|---|---|---|---|---|",
+            f"| {f['placements']} | {f['killed_before_placement']} | {f['killed_replica']} | {f['reached']} | {f['lost']} | "
+            f"{f['ik_misses']} | {f['readyz_after_kill']['status'] if f['readyz_after_kill'] else '–'} "
+            f"{f['readyz_after_kill']['degraded'] if f['readyz_after_kill'] else ''} |",
+            "",
+        ]
+    t = result.get("throughput")
+    if t:
+        lines += ["## IK throughput over Zenoh (2 generator processes, back-to-back queries)", "",
+                  "| mode | targets/query | queries/s | targets/s | failed | cores used (pinn, pinn-1, router) |", "|---|---|---|---|---|---|"]
+        for row in (r for k, r in t.items() if k != "hops"):
+            c = row["cores"]
+            lines.append(f"| {row['mode']} | {row['batch']} | {row['queries_per_s']:.0f} | {row['targets_per_s']:.0f} | {row['failed']} | "
+                         f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f} |")
+        for batch in BATCHES:
+            one = t.get(f"1 replica, own keys in turn | {batch}")
+            two = t.get(f"2 replicas, own keys in turn | {batch}")
+            if one and two and one["queries_per_s"]:
+                lines.append(f"\n{batch} target(s)/query: two replicas / one = **{two['queries_per_s'] / one['queries_per_s']:.2f}×**")
+        hops = t.get("hops")
+        if hops:
+            lines += ["", "## One router hop (sequential single-target IK round trips, one replica)", "",
+                      "| session | p50 (ms) | p99 (ms) |", "|---|---|---|",
+                      f"| client (through the router) | {hops['client']['p50_ms']:.3f} | {hops['client']['p99_ms']:.3f} |",
+                      f"| peer (straight to pinn) | {hops['peer']['p50_ms']:.3f} | {hops['peer']['p99_ms']:.3f} |"]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--load-worker":
+        endpoint, key_list, seconds, threads, batch = sys.argv[2:7]
+        print(json.dumps(load_worker(endpoint, key_list.split(","), float(seconds), int(threads), int(batch))))
+        return 0
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--placements", type=int, default=20)
+    parser.add_argument("--kill-at", type=int, default=10)
+    parser.add_argument("--seconds", type=float, default=8.0, help="each throughput measurement (s)")
+    parser.add_argument("--threads", type=int, default=4, help="threads per generator process")
+    parser.add_argument("--seed", type=int, default=15)
+    parser.add_argument("--skip-throughput", action="store_true")
+    parser.add_argument("--json", type=Path, default=RESULTS / "replicas.json")
+    args = parser.parse_args(argv)
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="pinnbot-replicas-") as tmp:
+        root = Path(tmp)
+        result: dict = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        print(f"failover: {args.placements} placements, the loop's replica killed before placement {args.kill_at} ...", flush=True)
+        result["failover"] = failover(root / "failover", args.placements, args.kill_at, args.seed)
+        print(json.dumps({k: v for k, v in result["failover"].items() if k != "objects"}), flush=True)
+        if not args.skip_throughput:
+            data = root / "throughput-data"
+            shutil.copytree(root / "failover" / "data" / "models", data / "models", ignore=shutil.ignore_patterns(".tmp-*"))
+            result["throughput"] = throughput(data, root / "throughput", args.seconds, args.threads)
+    result["machine"] = machine(load_before)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(result, indent=2))
+    args.json.with_suffix(".md").write_text(markdown(result))
+    print(markdown(result))
+    f = result["failover"]
+    return 0 if f["lost"] == 0 and f["ik_misses"] <= 1 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
