@@ -10,17 +10,21 @@ Several robots: `make up ROBOTS="arm0=planar2r arm1=planar2r:0.3,0.25 arm2=kuka_
 a perception per robot, one orchestrator, pinn and gateway for all (`services.stack.robots`).
 
 `--router-only` runs just the router (this is how `EmbeddedStack` starts its router process).
+A router links to other routers with `--connect tcp/<host>:<port>` (repeatable; retried for ever
+in the background, so either side may start first), and `--config deploy/zenoh/robot-host.json5`
+starts from a Zenoh configuration file, which `--listen`/`--connect` then override: see the
+README's "Two hosts".
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import time
 from pathlib import Path
 
-from services.common.bus import open_session
 from services.common.runtime import configure_logging, stop_event_on_signals
 from services.common.settings import ServiceSettings
 from services.stack.robots import parse_robots
@@ -29,10 +33,36 @@ from services.stack.stack import EmbeddedStack, StackError, services_from_env
 log = logging.getLogger("services.stack")
 
 
-def run_router(listen: list[str], stop) -> int:
-    settings = ServiceSettings(zenoh_mode="router", zenoh_listen=listen, zenoh_connect=[])
-    with open_session(settings):
-        log.info("zenoh router listening on %s", ", ".join(listen))
+def router_config(listen: list[str] | None, connect: list[str] | None, config_file: Path | None = None):
+    """A router's Zenoh configuration: the file's (mode forced to router) or the project's defaults
+    (`services.common.bus.zenoh_config`, multicast scouting off), then the given listen and
+    connect endpoints over it. Routers it connects to are retried for ever and never end it."""
+    import zenoh
+
+    from services.common.bus import zenoh_config
+
+    if config_file is not None:
+        conf = zenoh.Config.from_file(str(config_file))
+        conf.insert_json5("mode", '"router"')
+    else:
+        conf = zenoh_config(ServiceSettings(zenoh_mode="router", zenoh_listen=listen or [], zenoh_connect=[]))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if connect or config_file is not None:
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/exit_on_failure", "false")
+    return conf
+
+
+def run_router(listen: list[str] | None, stop, connect: list[str] | None = None, config_file: Path | None = None) -> int:
+    import zenoh
+
+    zenoh.try_init_log_from_env()
+    with zenoh.open(router_config(listen, connect, config_file)):
+        log.info("zenoh router listening on %s, linked to %s%s", ", ".join(listen or ["(the config's)"]),
+                 ", ".join(connect or []) or "no other router", f", config {config_file}" if config_file else "")
         stop.wait()
     return 0
 
@@ -75,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--router-only", action="store_true", help="run only the Zenoh router")
     parser.add_argument("--router-port", type=int, default=7447)
     parser.add_argument("--listen", action="append", help="router listen endpoint (default tcp/127.0.0.1:<router-port>)")
+    parser.add_argument("--connect", action="append", help="--router-only: another router to link to (repeatable)")
+    parser.add_argument("--config", type=Path, default=None, help="--router-only: a Zenoh JSON5 configuration to start from")
     parser.add_argument("--http-port", type=int, default=8080)
     parser.add_argument("--data-dir", type=Path, default=Path("out/data"))
     parser.add_argument("--log-dir", type=Path, default=None, help="service logs to files here (default: this terminal)")
@@ -92,7 +124,10 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(args.log_level)
     stop = stop_event_on_signals()
     if args.router_only:
-        return run_router(args.listen or [f"tcp/127.0.0.1:{args.router_port}"], stop)
+        listen = args.listen or (None if args.config else [f"tcp/127.0.0.1:{args.router_port}"])
+        return run_router(listen, stop, connect=args.connect, config_file=args.config)
+    if args.connect or args.config:
+        parser.error("--connect and --config go with --router-only")
     try:
         return run_stack(args, stop)
     except StackError as exc:
