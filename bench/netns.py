@@ -194,7 +194,7 @@ class Hosts:
     def _wait_for_line(process: NsProcess, line: str, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if line in process.tail().splitlines():
+            if any(got.startswith(line) for got in process.tail().splitlines()):
                 return
             if not process.alive():
                 break

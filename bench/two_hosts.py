@@ -15,7 +15,8 @@ no targets cross) with the object in view, and the loop must come back by itself
 returns, and reach that object and the next one.
 
 First the same placements run on one host (one namespace, one router, no delay) for the
-one-host p50. Prints the table; exit 0 only when every object was reached and the outage
+one-host p50; `--rounds N` alternates the two layouts N times and reports the medians across
+rounds (a shared box's load drifts between two runs). Prints the table; exit 0 only when every object was reached and the outage
 behaved. Everything it set up (processes by process group, namespaces, links) is removed on
 every exit, Ctrl-C and SIGTERM included. Namespace names carry the pid; the ports are the
 namespaces' own, so runs do not collide.
@@ -39,7 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench.netns import PROJECT_ROOT, Hosts, Link, NsProcess, entered, namespaces_permitted
-from bench.two_hosts_calc import RELATIVES, ee_error, failures, first_reached, hold_verdict, place_target, resume_verdict, table
+from bench.two_hosts_calc import RELATIVES, combine, ee_error, failures, first_reached, hold_verdict, place_target, resume_verdict, table
 
 log = logging.getLogger("bench.two_hosts")
 
@@ -286,6 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loss", type=float, default=0.005, help="frame loss each way (0.005 = 0.5 %%)")
     parser.add_argument("--cut-s", type=float, default=3.0, help="how long the link is cut (0: no cut)")
     parser.add_argument("--link", choices=("auto", "netem", "wire"), default="auto", help="netem needs sch_netem in the kernel")
+    parser.add_argument("--rounds", type=int, default=1, help="one host then two hosts, this many times (medians across rounds)")
     parser.add_argument("--no-one-host", action="store_true", help="skip the one-host run")
     parser.add_argument("--ready-timeout", type=float, default=180.0)
     parser.add_argument("--reach-timeout", type=float, default=15.0)
@@ -297,31 +299,37 @@ def main(argv: list[str] | None = None) -> int:
     if reason:
         print(f"bench.two_hosts: {reason}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    # Both end the run through the same `finally`s (a shell's background job starts with SIGINT ignored).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     # The gateway listens beyond loopback on the compute host, which it does only with a token.
     token = os.environ.get("PINNBOT_API_TOKEN") or secrets.token_hex(16)
     extra = {"PINNBOT_API_TOKEN": token}
     run_dir = args.out / f"pb{os.getpid()}"
     data_dir = run_dir / "data"  # shared by both runs: the second finds the bootstrapped model
-    one, two, link_info = None, None, {}
+    ones, twos, link_info = [], [], {}
     try:
-        if not args.no_one_host:
-            with Hosts(prefix=f"pb{os.getpid()}o", log_dir=run_dir / "one_host") as hosts:
-                one = run_site(hosts, lambda h: start_one_host(h, data_dir, extra, token), args.placements, args.ready_timeout, args.reach_timeout, None)
-        with Hosts(prefix=f"pb{os.getpid()}", log_dir=run_dir / "two_hosts") as hosts:
-            start = lambda h: start_two_hosts(h, data_dir, args.delay_ms, args.loss, args.link, extra, token)  # noqa: E731
-            two = run_site(hosts, start, args.placements, args.ready_timeout, args.reach_timeout, args.cut_s)
-            link_info = {"kind": hosts.links[0].kind, "delay_ms": args.delay_ms, "loss": args.loss}
+        for i in range(args.rounds):
+            if not args.no_one_host:
+                with Hosts(prefix=f"pb{os.getpid()}o", log_dir=run_dir / f"one_host.{i}") as hosts:
+                    ones.append(run_site(hosts, lambda h: start_one_host(h, data_dir, extra, token), args.placements,
+                                         args.ready_timeout, args.reach_timeout, None))
+            with Hosts(prefix=f"pb{os.getpid()}", log_dir=run_dir / f"two_hosts.{i}") as hosts:
+                start = lambda h: start_two_hosts(h, data_dir, args.delay_ms, args.loss, args.link, extra, token)  # noqa: E731
+                twos.append(run_site(hosts, start, args.placements, args.ready_timeout, args.reach_timeout, args.cut_s))
+                link_info = {"kind": hosts.links[0].kind, "delay_ms": args.delay_ms, "loss": args.loss}
     except KeyboardInterrupt:
         print("interrupted: everything set up was removed", file=sys.stderr)
         return 130
     except RuntimeError as exc:
         print(f"bench.two_hosts failed: {exc}", file=sys.stderr)
         return 1
+    one, two = combine(ones), combine(twos)
     print(table(one, two, link_info))
     problems = failures(one, two)
     if args.json:
-        args.json.write_text(json.dumps({"one_host": one, "two_hosts": two, "link": link_info, "failures": problems}, indent=2))
+        args.json.write_text(json.dumps({"one_host": one, "two_hosts": two, "rounds": {"one_host": ones, "two_hosts": twos},
+                                         "link": link_info, "failures": problems}, indent=2))
     for problem in problems:
         print(f"FAIL: {problem}")
     print(f"logs {run_dir}")

@@ -74,19 +74,32 @@ def latency_budget_ms(one_host_p50_ms: float, delay_ms: float) -> float:
     return one_host_p50_ms + 2 * delay_ms + 1.0
 
 
+def combine(runs: list[dict]) -> dict:
+    """Rounds of one layout as one: objects summed, the median across rounds of each round's
+    end_to_end p50 and p99 (each round's own are kept), the outages in round order."""
+    if not runs:
+        return {}
+    stat = {k: [r["end_to_end"].get(k) for r in runs if r["end_to_end"].get(k) is not None] for k in ("p50", "p99")}
+    return {
+        "placed": sum(r["placed"] for r in runs), "reached": sum(r["reached"] for r in runs), "rounds": len(runs),
+        "end_to_end": {k: float(np.median(v)) if v else None for k, v in stat.items()},
+        "round_p50s": stat["p50"], "outages": [r["outage"] for r in runs if r.get("outage")],
+    }
+
+
 def failures(one: dict, two: dict) -> list[str]:
     """What makes the run fail (the exit code): an object not reached on either layout, an arm that
-    did not hold through the cut, a loop that did not come back to reach the next objects."""
+    did not hold through a cut, a loop that did not come back to reach its object after one.
+    `one`, `two`: `combine`d rounds."""
     out = []
     for name, run in (("one host", one), ("two hosts", two)):
         if run and run["reached"] < run["placed"]:
             out.append(f"{name}: {run['reached']} of {run['placed']} objects reached")
-    outage = (two or {}).get("outage")
-    if outage is not None:
+    for i, outage in enumerate((two or {}).get("outages", []), 1):
         if not outage["hold"]["held"]:
-            out.append(f"the arm did not hold through the cut: {outage['hold']}")
+            out.append(f"cut {i}: the arm did not hold through it: {outage['hold']}")
         if outage["resume"]["reached_after_s"] is None:
-            out.append("the loop did not reach its object after the link returned")
+            out.append(f"cut {i}: the loop did not reach its object after the link returned")
     return out
 
 
@@ -99,24 +112,26 @@ def _s(value: float | None) -> str:
 
 
 def table(one: dict | None, two: dict, link: dict) -> str:
-    """The lines `python -m bench.two_hosts` prints."""
-    lines = [f"link: {link['kind']}, {link['delay_ms']:g} ms one way, {link['loss'] * 100:g} % loss per frame each way",
-             "                        one host  two hosts"]
+    """The lines `python -m bench.two_hosts` prints; `one`, `two`: `combine`d rounds."""
     one = one or {}
+    rounds = two.get("rounds", 1)
+    median = f" (median of {rounds} rounds' p50 and p99; one host and two hosts alternate)" if rounds > 1 else ""
+    lines = [f"link: {link['kind']}, {link['delay_ms']:g} ms one way, {link['loss'] * 100:g} % loss per frame each way{median}",
+             "                        one host  two hosts"]
     lines.append(f"objects reached      {one.get('reached', '–'):>4}/{one.get('placed', '–'):<4} {two['reached']:>4}/{two['placed']:<4}")
     for stat in ("p50", "p99"):
         lines.append(f"end_to_end {stat} (ms)  {_ms(one.get('end_to_end', {}).get(stat))}  {_ms(two['end_to_end'].get(stat))}")
+    if rounds > 1:
+        per_round = lambda run: ", ".join(f"{v:.2f}" for v in run.get("round_p50s", [])) or "–"  # noqa: E731
+        lines.append(f"p50 per round (ms)    one host {per_round(one)}; two hosts {per_round(two)}")
     if one.get("end_to_end", {}).get("p50") is not None and two["end_to_end"].get("p50") is not None:
         budget = latency_budget_ms(one["end_to_end"]["p50"], link["delay_ms"])
         verdict = "within" if two["end_to_end"]["p50"] <= budget else "OVER"
         lines.append(f"two-host p50 budget   one-host p50 + 2 x {link['delay_ms']:g} ms + 1 ms = {budget:.2f} ms: {verdict}")
-    outage = two.get("outage")
-    if outage:
+    for outage in two.get("outages", []):
         hold, resume = outage["hold"], outage["resume"]
         drift = "–" if hold["drift_rad"] is None else f"{hold['drift_rad'] * 1e3:.3f} mrad"
-        lines.append(f"outage {outage['cut_s']:g} s            hold {'yes' if hold['held'] else 'NO'} (watchdog after {_s(hold['hold_after_s'])},"
-                     f" drift {drift}); driven again {_s(resume['resumed_after_s'])} and reached"
-                     f" {_s(resume['reached_after_s'])} after the link returned")
-        lines.append(f"                      end effector {outage['error_at_cut_m'] * 1e3:.1f} mm from the object at the cut,"
-                     f" {outage['error_at_mend_m'] * 1e3:.1f} mm when the link returned")
+        lines.append(f"outage {outage['cut_s']:g} s          hold {'yes' if hold['held'] else 'NO'} (holding {_s(hold['hold_after_s'])} after the cut,"
+                     f" drift {drift}, {outage['error_at_mend_m'] * 1e3:.0f} mm from the new object);"
+                     f" driven again {_s(resume['resumed_after_s'])}, reached {_s(resume['reached_after_s'])} after the link returned")
     return "\n".join(lines)

@@ -79,6 +79,17 @@ def open_tap(netns: str, name: str) -> int:
     return fd
 
 
+def realtime() -> str:
+    """Run this process under SCHED_FIFO where permitted: a cable does not wait for a CPU, and netem
+    delays in the kernel's softirq, ahead of every task; a user-space wire woken late on a loaded
+    box would add the run queue's wait to the link's delay. It sleeps in poll() between frames."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        return "SCHED_FIFO"
+    except (OSError, AttributeError) as exc:
+        return f"normal scheduling: {exc}"
+
+
 def run(wire: Wire, fd_a: int, fd_b: int, stop: list[bool]) -> None:
     other = {fd_a: fd_b, fd_b: fd_a}
     poller = select.poll()
@@ -133,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     fd_a, fd_b = open_tap(*args.a), open_tap(*args.b)
-    print("ready", flush=True)
+    print(f"ready ({realtime()})", flush=True)
     try:
         run(wire, fd_a, fd_b, stop)
     finally:

@@ -8,7 +8,7 @@ import random
 import numpy as np
 
 from bench.two_hosts_calc import (
-    ARM, MID_REACH_M, failures, first_reached, hold_verdict, latency_budget_ms, place_target, resume_verdict, table,
+    ARM, MID_REACH_M, combine, failures, first_reached, hold_verdict, latency_budget_ms, place_target, resume_verdict, table,
 )
 from bench.wire import Wire
 
@@ -73,10 +73,18 @@ def _run(reached, placed, p50=5.0):
 def test_failures_name_an_unreached_object_and_a_bad_outage():
     ok_outage = {"cut_s": 3.0, "hold": {"held": True, "hold_after_s": 0.0, "drift_rad": 0.0}, "resume": {"resumed_after_s": 1.0, "reached_after_s": 1.1},
                  "error_at_cut_m": 0.07, "error_at_mend_m": 0.07}
-    assert failures(_run(5, 5), {**_run(7, 7), "outage": ok_outage}) == []
-    assert failures(_run(4, 5), _run(7, 7)) == ["one host: 4 of 5 objects reached"]
+    assert failures(combine([_run(5, 5)]), combine([{**_run(7, 7), "outage": ok_outage}])) == []
+    assert failures(combine([_run(5, 5), _run(4, 5)]), combine([_run(7, 7)])) == ["one host: 9 of 10 objects reached"]
     bad = {**ok_outage, "hold": {"held": False}, "resume": {"resumed_after_s": None, "reached_after_s": None}}
-    assert len(failures(_run(5, 5), {**_run(7, 7), "outage": bad})) == 2
-    lines = table(_run(5, 5, 3.8), {**_run(7, 7, 6.2), "outage": ok_outage}, {"kind": "wire", "delay_ms": 1.0, "loss": 0.005})
+    assert len(failures(combine([_run(5, 5)]), combine([{**_run(7, 7), "outage": ok_outage}, {**_run(7, 7), "outage": bad}]))) == 2
+    lines = table(combine([_run(5, 5, 3.8)]), combine([{**_run(7, 7, 6.2), "outage": ok_outage}]), {"kind": "wire", "delay_ms": 1.0, "loss": 0.005})
     assert "6.80 ms: within" in lines and "hold yes" in lines and "7/7" in lines
     assert latency_budget_ms(3.8, 1.0) == 6.8
+
+
+def test_rounds_combine_into_sums_and_medians():
+    both = combine([_run(5, 5, 3.0), _run(4, 5, 9.0), _run(5, 5, 4.0)])
+    assert (both["placed"], both["reached"], both["rounds"]) == (15, 14, 3)
+    assert both["end_to_end"]["p50"] == 4.0 and both["round_p50s"] == [3.0, 9.0, 4.0]
+    assert "p50 per round (ms)    one host 3.00, 9.00, 4.00" in table(both, both, {"kind": "wire", "delay_ms": 1.0, "loss": 0.005})
+    assert combine([]) == {}
