@@ -220,8 +220,10 @@ def run_placements(site: Site, count: int, timeout: float) -> dict:
         time.sleep(0.3)  # the loop sees the table empty before the next one
     window = max(1.0, time.time() - started)
     status, latency = site.http("GET", f"/robots/arm0/latency?window_s={window:.1f}")
-    e2e = (latency or {}).get("stages", {}).get("end_to_end", {}) if status == 200 else {}
-    return {"placed": count, "reached": reached, "reach_s": times, "end_to_end": {k: e2e.get(k) for k in ("p50", "p99", "count")}}
+    stages = (latency or {}).get("stages", {}) if status == 200 else {}
+    e2e = stages.get("end_to_end", {})
+    return {"placed": count, "reached": reached, "reach_s": times, "end_to_end": {k: e2e.get(k) for k in ("p50", "p99", "count")},
+            "stage_p50_ms": {stage: v.get("p50") for stage, v in stages.items()}}
 
 
 def _error_at(states: list[dict], t: float, obj: dict) -> float:

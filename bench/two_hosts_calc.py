@@ -84,6 +84,8 @@ def combine(runs: list[dict]) -> dict:
         "placed": sum(r["placed"] for r in runs), "reached": sum(r["reached"] for r in runs), "rounds": len(runs),
         "end_to_end": {k: float(np.median(v)) if v else None for k, v in stat.items()},
         "round_p50s": stat["p50"], "outages": [r["outage"] for r in runs if r.get("outage")],
+        "stage_p50_ms": {stage: float(np.median([r["stage_p50_ms"][stage] for r in runs if (r.get("stage_p50_ms") or {}).get(stage) is not None]))
+                         for stage in sorted({st for r in runs for st, v in (r.get("stage_p50_ms") or {}).items() if v is not None})},
     }
 
 
@@ -121,6 +123,9 @@ def table(one: dict | None, two: dict, link: dict) -> str:
     lines.append(f"objects reached      {one.get('reached', '–'):>4}/{one.get('placed', '–'):<4} {two['reached']:>4}/{two['placed']:<4}")
     for stat in ("p50", "p99"):
         lines.append(f"end_to_end {stat} (ms)  {_ms(one.get('end_to_end', {}).get(stat))}  {_ms(two['end_to_end'].get(stat))}")
+    crossing = "detection_transport"  # perception (robot side) to the orchestrator (compute side): the stage that crosses
+    if crossing in two.get("stage_p50_ms", {}):
+        lines.append(f"{crossing} p50 {_ms(one.get('stage_p50_ms', {}).get(crossing))}  {_ms(two['stage_p50_ms'][crossing])}")
     if rounds > 1:
         per_round = lambda run: ", ".join(f"{v:.2f}" for v in run.get("round_p50s", [])) or "–"  # noqa: E731
         lines.append(f"p50 per round (ms)    one host {per_round(one)}; two hosts {per_round(two)}")
