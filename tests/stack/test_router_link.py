@@ -48,7 +48,7 @@ def test_the_deploy_configs_link_the_two_routers(processes):
     _linked(processes, ["--config", str(DEPLOY / "robot-host.json5")], ["--config", str(DEPLOY / "compute-host.json5")], compute_first=False)
 
 
-def test_connect_without_router_only_is_refused(processes):
+def test_connect_without_router_only_is_refused():
     from services.stack.launcher import main
 
     with pytest.raises(SystemExit) as exc:
