@@ -24,6 +24,7 @@ import argparse
 import json
 import os
 import shutil
+import resource
 import signal
 import subprocess
 import sys
@@ -51,7 +52,8 @@ STACK_ENV = {
     "PINNBOT_GATEWAY_READY_DEBOUNCE_S": "0.5",
 }
 MISSES = ("ik_unavailable", "ik_error")
-BATCHES = (1, 64)
+BATCHES = (1, 64, 1024)
+"""Targets per query: at 1024 the solve, not the generator or the router, is most of the CPU."""
 
 
 def process_of(instance: str) -> str:
@@ -129,7 +131,8 @@ def load_worker(endpoint: str, targets_keys: list[str], seconds: float, threads:
         start.wait()
         for w in workers:
             w.join()
-    return {"answered": sum(c[0] for c in counts), "failed": sum(c[1] for c in counts)}
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return {"answered": sum(c[0] for c in counts), "failed": sum(c[1] for c in counts), "cpu_s": usage.ru_utime + usage.ru_stime}
 
 
 def load(stack: EmbeddedStack, key_list: list[str], seconds: float, threads: int, batch: int, generators: int = 2) -> dict:
@@ -147,6 +150,7 @@ def load(stack: EmbeddedStack, key_list: list[str], seconds: float, threads: int
                 p.wait(5)
     window = time.monotonic() - t0
     cores = cpu_between(cpu_before, process_cpu(stack), window)
+    cores["generators"] = sum(o["cpu_s"] for o in outs) / window
     answered = sum(o["answered"] for o in outs)
     return {
         "queries_per_s": answered / seconds,
@@ -181,8 +185,10 @@ def hop_latency(stack: EmbeddedStack, n: int = 2000) -> dict:
 def throughput(data: Path, workdir: Path, seconds: float, threads: int) -> dict:
     out: dict[str, dict] = {}
     for replicas in (1, 2):
+        # The first stack trains pinn's default model when the data dir has none (--skip-failover).
+        bootstrap = "true" if not (data / "models" / "deployments.json").exists() else "false"
         with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=workdir / f"logs-{replicas}",
-                           env={**STACK_ENV, "PINNBOT_PINN_BOOTSTRAP": "false"}, services=("pinn",), pinn_replicas=replicas) as stack:
+                           env={**STACK_ENV, "PINNBOT_PINN_BOOTSTRAP": bootstrap}, services=("pinn",), pinn_replicas=replicas) as stack:
             stack.wait_ready(timeout=120)
             if replicas == 1:
                 out["hops"] = hop_latency(stack)
@@ -216,11 +222,11 @@ def markdown(result: dict) -> str:
     t = result.get("throughput")
     if t:
         lines += ["## IK throughput over Zenoh (2 generator processes, back-to-back queries)", "",
-                  "| mode | targets/query | queries/s | targets/s | failed | cores used (pinn, pinn-1, router) |", "|---|---|---|---|---|---|"]
+                  "| mode | targets/query | queries/s | targets/s | failed | cores used (pinn, pinn-1, router, generators) |", "|---|---|---|---|---|---|"]
         for row in (r for k, r in t.items() if k != "hops"):
             c = row["cores"]
             lines.append(f"| {row['mode']} | {row['batch']} | {row['queries_per_s']:.0f} | {row['targets_per_s']:.0f} | {row['failed']} | "
-                         f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f} |")
+                         f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f}, {c.get('generators', 0):.2f} |")
         for batch in BATCHES:
             one = t.get(f"1 replica, own keys in turn | {batch}")
             two = t.get(f"2 replicas, own keys in turn | {batch}")
@@ -247,26 +253,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=4, help="threads per generator process")
     parser.add_argument("--seed", type=int, default=15)
     parser.add_argument("--skip-throughput", action="store_true")
+    parser.add_argument("--skip-failover", action="store_true")
     parser.add_argument("--json", type=Path, default=RESULTS / "replicas.json")
     args = parser.parse_args(argv)
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="pinnbot-replicas-") as tmp:
         root = Path(tmp)
         result: dict = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-        print(f"failover: {args.placements} placements, the loop's replica killed before placement {args.kill_at} ...", flush=True)
-        result["failover"] = failover(root / "failover", args.placements, args.kill_at, args.seed)
-        print(json.dumps({k: v for k, v in result["failover"].items() if k != "objects"}), flush=True)
+        if not args.skip_failover:
+            print(f"failover: {args.placements} placements, the loop's replica killed before placement {args.kill_at} ...", flush=True)
+            result["failover"] = failover(root / "failover", args.placements, args.kill_at, args.seed)
+            print(json.dumps({k: v for k, v in result["failover"].items() if k != "objects"}), flush=True)
         if not args.skip_throughput:
             data = root / "throughput-data"
-            shutil.copytree(root / "failover" / "data" / "models", data / "models", ignore=shutil.ignore_patterns(".tmp-*"))
+            if not args.skip_failover:
+                shutil.copytree(root / "failover" / "data" / "models", data / "models", ignore=shutil.ignore_patterns(".tmp-*"))
             result["throughput"] = throughput(data, root / "throughput", args.seconds, args.threads)
     result["machine"] = machine(load_before)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2))
     args.json.with_suffix(".md").write_text(markdown(result))
     print(markdown(result))
-    f = result["failover"]
-    return 0 if f["lost"] == 0 and f["ik_misses"] <= 1 else 1
+    f = result.get("failover")
+    return 0 if f is None or (f["lost"] == 0 and f["ik_misses"] <= 1) else 1
 
 
 if __name__ == "__main__":

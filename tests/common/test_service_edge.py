@@ -109,7 +109,7 @@ def test_lower_priority_nices_the_process_and_only_its_own_autogroup(own_session
     )
     assert out.returncode == 0, out.stderr
     nice, _, group = out.stdout.partition("\n")
-    assert nice == "7"
+    assert int(nice) == max(7, os.nice(0))  # at least 7; a suite run under `nice` starts higher
     if Path("/proc/self/autogroup").exists():
         group_nice = _autogroup_nice(group.strip().strip("-"))
         # a session leader gets an autogroup of its own and nices it; a child sharing the test's
