@@ -264,7 +264,13 @@ def test_the_liveliness_check_passes_only_while_the_token_is_there(compose, rout
 def test_the_dockerfile_builds_the_services_from_requirements():
     lines = [line.strip() for line in DOCKERFILE.read_text().splitlines() if line.strip() and not line.lstrip().startswith("#")]
     # The standard base by default; the offline build passes its Debian image as BASE_IMAGE.
-    assert lines[:2] == ["ARG BASE_IMAGE=python:3.11-slim", "FROM ${BASE_IMAGE}"]
+    assert lines[0] == "ARG BASE_IMAGE=python:3.11-slim"
+    # Two stages on that base: the venv is installed and slimmed in `build` (with binutils), the
+    # image gets the venv alone from it.
+    assert [line for line in lines if line.startswith("FROM ")] == ["FROM ${BASE_IMAGE} AS build", "FROM ${BASE_IMAGE}"]
+    final = lines[lines.index("FROM ${BASE_IMAGE}"):]
+    assert [line for line in final if "--from=" in line] == ["COPY --from=build /opt/venv /opt/venv"]
+    assert not [line for line in final if "apt-get" in line or "binutils" in line]
     text = " ".join(lines)
     assert re.search(r"sed '/\^# test tools/,\$d' requirements\.txt > /tmp/requirements\.txt", text)
     assert re.search(r"pip install[^;]*-r /tmp/requirements\.txt", text)

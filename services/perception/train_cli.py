@@ -9,8 +9,10 @@ nice 10 with at most `--threads` torch threads: the machine's cores are shared.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
+import sys
 from dataclasses import asdict
 from pathlib import Path
 
@@ -47,6 +49,12 @@ def main(argv: list[str], settings: PerceptionSettings) -> int:
     parser.add_argument("--cache", type=Path, default=Path("out/perception"))
     parser.add_argument("--val", type=int, default=2000, help="held-out images: half set the presence threshold, half check it")
     args = parser.parse_args(argv)
+    # The export at the end needs the onnx package, which the container image leaves out (an
+    # offline tool, requirements.txt): say so now, not after minutes of training.
+    if importlib.util.find_spec("onnx") is None:
+        print("python -m services.perception train: needs the onnx package (pip install onnx==1.23.2, "
+              "see requirements.txt) to export the locator", file=sys.stderr)
+        return 2
     if os.nice(0) < 10:
         os.nice(10 - os.nice(0))
     shape = settings.target_shape

@@ -92,3 +92,16 @@ def test_the_service_with_cnn_and_no_stored_locator_exits_2_with_one_line(tmp_pa
     assert done.returncode == 2
     lines = [line for line in done.stderr.splitlines() if line.strip() and not line.startswith(("argv", "pybullet"))]
     assert len(lines) == 1 and "python -m services.perception train" in lines[0], done.stderr
+
+
+def test_train_without_onnx_exits_2_before_rendering_anything(tmp_path, monkeypatch, capsys):
+    # The container image leaves onnx out (requirements.txt: an offline tool): the export at the
+    # end of a training would fail, so the command stops first, naming the package.
+    from services.perception import train_cli
+    from services.perception.config import PerceptionSettings
+
+    monkeypatch.setitem(sys.modules, "onnx", None)
+    cache = tmp_path / "cache"
+    assert train_cli.main(["--cache", str(cache), "--n", "10"], PerceptionSettings(data_dir=tmp_path)) == 2
+    assert "onnx" in capsys.readouterr().err
+    assert not cache.exists() and not (tmp_path / "locators").exists()
