@@ -6,12 +6,16 @@
 #
 # The gateway listens on 0.0.0.0 inside its container (so that the published port reaches it),
 # which it refuses to do without PINNBOT_API_TOKEN; on the host it is published on 127.0.0.1 only.
-# Containers carry no UDP multicast: every service connects to the router by name.
+# Containers carry no UDP multicast: every service connects to the router by name, as a peer that
+# listens on a port of its own (in its container's network namespace); the router tells each peer
+# where the others listen and the loop's messages then go from container to container directly, as
+# in the embedded stack (through the router they took 0.2-0.7 ms more per hop here: README, Docker).
 # The env names are the settings fields of services/*/config.py (tests/test_compose.py checks).
 
 x-bus-env: &bus-env
-  PINNBOT_ZENOH_MODE: client
+  PINNBOT_ZENOH_MODE: peer
   PINNBOT_ZENOH_CONNECT: tcp/zenoh:7447
+  PINNBOT_ZENOH_LISTEN: tcp/0.0.0.0:0
   PINNBOT_ZENOH_MULTICAST: "false"
   PINNBOT_LOG_LEVEL: ${PINNBOT_LOG_LEVEL:-INFO}
 
@@ -28,8 +32,10 @@ x-service: &service
       condition: service_healthy
 
 # A service is healthy while its liveliness token (pinnbot/alive/<service>/<instance>) is on the bus.
+# The check asks as a client (a peer would join the mesh for a second), at nice 19: in its
+# container's CPU group it yields to the service it checks.
 x-liveliness: &liveliness
-  # Each check is a Python process with a Zenoh session (about 0.4 s of CPU): every 10 s, not more.
+  # Each check is a Python process with a Zenoh session (about 0.3 s of CPU): every 10 s, not more.
   interval: 10s
   timeout: 8s
   retries: 6
@@ -67,7 +73,7 @@ services:
       <<: *liveliness
       # The first start trains the default model before the service declares itself alive.
       start_period: 120s
-      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('pinn'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('pinn'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
 
   sim_robot:
     <<: *service
@@ -78,7 +84,7 @@ services:
       PINNBOT_ARM: ${PINNBOT_ARM:-planar2r}
     healthcheck:
       <<: *liveliness
-      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('sim_robot'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('sim_robot'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
 
   perception:
     <<: *service
@@ -88,7 +94,7 @@ services:
       PINNBOT_PERCEPTION_ROBOT_ID: arm0
     healthcheck:
       <<: *liveliness
-      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('perception'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('perception'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
 
   orchestrator:
     <<: *service
@@ -98,11 +104,14 @@ services:
       PINNBOT_ORCHESTRATOR_ROBOTS: arm0
     healthcheck:
       <<: *liveliness
-      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('orchestrator'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('orchestrator'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
 
   gateway:
     <<: *service
     command: ["python", "-m", "services.gateway"]
+    # The weight of nice 5 (335 against 1024), which the gateway sets itself (PINNBOT_GATEWAY_NICE):
+    # a nice ranks a process within its container's CPU group only, this ranks the container.
+    cpu_shares: 335
     environment:
       <<: *bus-env
       PINNBOT_DATA_DIR: /data
@@ -126,7 +135,7 @@ services:
       orchestrator:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/healthz', timeout=3)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/healthz', timeout=3)"]
       interval: 3s
       timeout: 5s
       retries: 20

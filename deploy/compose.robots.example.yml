@@ -18,7 +18,7 @@ services:
       PINNBOT_ARM: planar2r
       PINNBOT_SIM_LINK_LENGTHS: "[0.3, 0.25]"
     healthcheck:
-      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('sim_robot', 'arm1'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('sim_robot', 'arm1'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
 
   perception_arm1:
     extends:
@@ -28,7 +28,7 @@ services:
       PINNBOT_PERCEPTION_ROBOT_ID: arm1
       PINNBOT_INSTANCE: arm1
     healthcheck:
-      test: ["CMD", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings()); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('perception', 'arm1'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('perception', 'arm1'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
 
   orchestrator:
     environment:

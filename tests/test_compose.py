@@ -228,8 +228,30 @@ def test_a_crashed_container_is_restarted(compose):
 
 def _health_code(compose: dict, name: str) -> str:
     test = compose["services"][name]["healthcheck"]["test"]
-    assert test[:3] == ["CMD", "python", "-c"], test
-    return test[3]
+    # At nice 19: the check yields to the service in their container's CPU group.
+    assert test[:6] == ["CMD", "nice", "-n", "19", "python", "-c"], test
+    return test[6]
+
+
+def test_the_services_are_peers_that_reach_each_other_directly(compose):
+    # As in the embedded stack: each listens in its own container, the router tells the others.
+    for name in SERVICES:
+        env = service_env(compose, name)
+        assert env["PINNBOT_ZENOH_MODE"] == "peer", name
+        assert env["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
+        assert env["PINNBOT_ZENOH_LISTEN"] == "tcp/0.0.0.0:0"
+
+
+@pytest.mark.parametrize("name", ("pinn", "sim_robot", "perception", "orchestrator"))
+def test_liveliness_checks_ask_as_clients_not_as_peers(compose, name):
+    # The service's env makes a session a listening peer; the check's must not join the mesh.
+    assert "ServiceSettings(zenoh_mode='client', zenoh_listen=[])" in _health_code(compose, name)
+
+
+def test_the_gateway_container_weighs_as_its_nice(compose):
+    # nice 5 has the kernel weight 335 of nice 0's 1024; a nice ranks only within the container.
+    assert compose["services"]["gateway"]["cpu_shares"] == 335
+    assert all("cpu_shares" not in compose["services"][name] for name in SERVICES if name != "gateway")
 
 
 @pytest.mark.parametrize("name", ("pinn", "sim_robot", "perception", "orchestrator"))
@@ -245,7 +267,9 @@ def test_the_liveliness_check_passes_only_while_the_token_is_there(compose, rout
 
     code = _health_code(compose, "pinn")
     env = {k: v for k, v in os.environ.items() if not k.startswith("PINNBOT_")}
-    env.update(PYTHONPATH=str(ROOT), PINNBOT_ZENOH_MODE="client", PINNBOT_ZENOH_CONNECT=router_endpoint)
+    # The container's env (a listening peer): the check makes its own session a client.
+    env.update(PYTHONPATH=str(ROOT), PINNBOT_ZENOH_MODE="peer", PINNBOT_ZENOH_LISTEN="tcp/127.0.0.1:0",
+               PINNBOT_ZENOH_CONNECT=router_endpoint)
 
     def check() -> int:
         return subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, timeout=30, capture_output=True).returncode

@@ -145,7 +145,10 @@ def test_the_pipeline_passes_against_the_containers(stack, tmp_path):
     assert summary["job_status"] == "succeeded" and summary["reached"] >= PLACEMENTS
     assert summary["deployed_model"] == summary["model_id"]
     stack.shared["model_id"] = summary["model_id"]
-    latency = stack.get("/robots/arm0/latency").json()["stages"]["end_to_end"]
+    stages = stack.get("/robots/arm0/latency").json()["stages"]
+    # Every stage's numbers beside the timings: where the containers add time to the loop.
+    (OUT / "latency.json").write_text(json.dumps(stages, indent=2) + "\n")
+    latency = stages["end_to_end"]
     assert latency["count"] > 0
     stack.timings["end_to_end_p50_ms"] = latency["p50"]
     stack.timings["end_to_end_p99_ms"] = latency["p99"]
