@@ -9,7 +9,7 @@
 # Containers carry no UDP multicast: every service connects to the router by name, as a peer that
 # listens on a port of its own (in its container's network namespace); the router tells each peer
 # where the others listen and the loop's messages then go from container to container directly, as
-# in the embedded stack (through the router they took 0.2-0.7 ms more per hop here: README, Docker).
+# in the embedded stack (through the router a stage took up to 0.8 ms more here: README, Docker).
 # The env names are the settings fields of services/*/config.py (tests/test_compose.py checks).
 
 x-bus-env: &bus-env
