@@ -32,12 +32,13 @@ WORKDIR /app
 COPY requirements.txt ./
 # Certificates of a TLS-intercepting proxy, if the build needs them: trusted for this step only
 # (bind-mounted, never in a layer). The directory is empty in git.
-# The image runs the services, not the tests: the requirements from `# test tools` on are left out.
+# The image runs the services, not the tests: the requirements from `# test tools` on (the test and
+# offline tools: onnx for the CNN export, zenoh-ros2-sdk for the ROS 2 tests) are left out.
 # Left out of the installed packages as well (about 0.4 GB): torch's C++ headers, test binaries
 # and protoc (the services import torch, they compile nothing), pip itself, PyPI's data of
 # pybullet beyond the two arms services/kinematics/urdf.py loads (BUNDLED), and pybullet's gym
 # environments (pybullet_envs, imported by nothing here). deploy/slim_venv.py then strips the
-# symbol tables of the shared objects that ship them (about 0.25 GB: pybullet, libtorch, llvmlite).
+# symbol tables of the shared objects that ship them (319 MB: pybullet, libtorch, llvmlite).
 # The bytecode is compiled once on every core after the install (pip compiles file by file, on
 # one), except for sympy, mpmath and networkx (about 65 MB of .pyc): torch needs them only for
 # torch.compile and the ONNX exporter, which no service runs; an import of them would compile
