@@ -46,6 +46,9 @@ class ServiceSettings(BaseSettings):
     """Multicast scouting; off by default (containers and CI carry no multicast)."""
     instance: str = Field("0", validation_alias=_zenoh("instance"))
     log_level: str = Field("INFO", validation_alias=_zenoh("log_level"))
+    realtime_priority: int = Field(0, ge=0, le=99, validation_alias=_zenoh("realtime_priority"))
+    """SCHED_FIFO priority of the control loop's services (sim_robot, perception, orchestrator,
+    pinn); 0: the normal scheduler (`services/common/priority.py` `realtime`)."""
     stall_restart_s: float = Field(5.0, ge=0, le=60, validation_alias=_zenoh("stall_restart_s"))
     """A process stopped this long restarts itself in place (`services/common/stall.py`); 0: never.
     Under the 7.5 s after which Zenoh peers (10 s lease, keep-alive every 2.5 s) may drop it."""

@@ -12,6 +12,7 @@ import sys
 import threading
 
 from services.common.bus import session_unless_stopped
+from services.common.priority import realtime
 from services.common.runtime import ServiceRuntime, configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
 from services.orchestrator.config import OrchestratorSettings
@@ -32,6 +33,7 @@ def run(settings: OrchestratorSettings, stop: threading.Event) -> int:
 def main() -> int:
     settings = load_settings(OrchestratorSettings, "orchestrator")
     configure_logging(settings.log_level)
+    realtime(settings.realtime_priority)  # before the session: its threads inherit it
     stop = stop_event_on_signals()
     with StallWatch(settings.stall_restart_s, stop, name="orchestrator"):
         return run(settings, stop)

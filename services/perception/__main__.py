@@ -11,6 +11,7 @@ import sys
 
 import cv2
 from services.common.bus import session_unless_stopped
+from services.common.priority import realtime
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
 from services.perception.config import PerceptionSettings
@@ -27,6 +28,7 @@ def main(argv: list[str] | None = None) -> int:
         from services.perception.train_cli import main as train_main
 
         return train_main(argv[1:], settings)
+    realtime(settings.realtime_priority)  # before the session: its threads inherit it
     # One small image at a time: OpenCV's thread pool would only contend for the shared cores.
     cv2.setNumThreads(1)
     try:

@@ -407,6 +407,9 @@ def worker_main(argv: list[str] | None = None) -> int:
         events.write(json.dumps(event) + "\n")
         events.flush()
 
+    # A real-time pinn's child inherits SCHED_FIFO: training must never preempt the loop.
+    if os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     if args.nice:
         try:
             os.nice(args.nice)

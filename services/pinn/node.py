@@ -65,6 +65,7 @@ from services.common.messages import (
     Planar2RSpec,
     UrdfSpec,
 )
+from services.common.priority import normal_thread
 from services.common.runtime import ServiceRuntime
 from services.common.robots import misfit
 from services.pinn import models
@@ -118,8 +119,10 @@ class PinnNode:
         self._deployed: dict[str, str] = {}
         self._looked_up: dict[str, float] = {}
         self._queryables: list[zenoh.Queryable] = []
-        self._batch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-batch")
-        self._api_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-api")
+        # Under a real-time pinn (PINNBOT_REALTIME_PRIORITY) only the loop's queries, answered on
+        # Zenoh's threads, keep the priority: batches and the API's work do not preempt the loop.
+        self._batch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-batch", initializer=normal_thread)
+        self._api_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-api", initializer=normal_thread)
         self._sync_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="deploy-sync")
         self._deployment_sub: zenoh.Subscriber | None = None
         self.jobs = JobRunner(
@@ -660,11 +663,13 @@ def run(settings: PinnSettings, stop: threading.Event) -> int:
 
 
 def main() -> int:
+    from services.common.priority import realtime
     from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
     from services.common.stall import StallWatch
 
     settings = load_settings(PinnSettings, "pinn")
     configure_logging(settings.log_level)
+    realtime(settings.realtime_priority)  # the loop's IK; the API and batch threads go back to normal
     stop = stop_event_on_signals()
     with StallWatch(settings.stall_restart_s, stop, name="pinn"):
         return run(settings, stop)

@@ -6,6 +6,7 @@ import logging
 import sys
 
 from services.common.bus import session_unless_stopped
+from services.common.priority import realtime
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
 from services.sim_robot.config import SimRobotSettings
@@ -17,6 +18,9 @@ log = logging.getLogger("services.sim_robot")
 def main() -> int:
     settings = load_settings(SimRobotSettings, "sim_robot")
     configure_logging(settings.log_level)
+    # Before the session: its threads inherit it. Only a sim paced to the wall clock: an unpaced
+    # one steps as fast as it can and would hold a core at real-time priority.
+    realtime(settings.realtime_priority if settings.realtime else 0)
     stop = stop_event_on_signals()
     with StallWatch(settings.stall_restart_s, stop, name="sim_robot"), session_unless_stopped(settings, stop) as session:
         if session is not None:

@@ -43,6 +43,10 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 SERVICES = ("pinn", "sim_robot", "perception", "orchestrator", "gateway")
 """Start order: pinn first, it is the slowest to be ready (torch, and the first model)."""
 ROUTER = "router"
+LOOP_REALTIME_PRIORITY = 10
+"""SCHED_FIFO priority of sim_robot, perception, orchestrator and pinn in the embedded stack:
+measured (`bench.soak`), it takes the loop's end_to_end p99 under 50 HTTP clients from ~30 ms to
+~5 ms on two cores; low among real-time priorities (the kernel's own threads run above 50)."""
 OPTIONAL = {"ros2_bridge": "PINNBOT_ROS2_BRIDGE"}
 """Services the stack runs only when their switch is on: `PINNBOT_ROS2_BRIDGE=true make up`
 adds the ROS 2 bridge (`services/ros2_bridge`)."""
@@ -177,6 +181,9 @@ class EmbeddedStack:
             "PINNBOT_GATEWAY_HTTP_PORT": str(http_port),
             "PINNBOT_GATEWAY_PINN_REPLICAS": str(pinn_replicas),
         }
+        # The loop's services under SCHED_FIFO (services/common/priority.py says why), unless the
+        # caller's environment says otherwise; without the privilege they run normal, with a warning.
+        service_env.setdefault("PINNBOT_REALTIME_PRIORITY", str(LOOP_REALTIME_PRIORITY))
         if zenoh_mode == "peer":
             # Peers listen too, on a loopback port of their own, so that the others reach them directly.
             service_env["PINNBOT_ZENOH_LISTEN"] = "tcp/127.0.0.1:0"

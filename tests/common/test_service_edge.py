@@ -116,3 +116,24 @@ def test_lower_priority_nices_the_process_and_only_its_own_autogroup(own_session
         # session leaves the shared group (or the root group) as the test sees it
         expected = "7" if own_session else _autogroup_nice(Path("/proc/self/autogroup").read_text())
         assert group_nice == expected
+
+
+def test_realtime_covers_later_threads_but_not_a_normal_thread():
+    code = "\n".join([
+        "import os, subprocess, sys, threading",
+        "from services.common.priority import normal_thread, realtime",
+        "print(realtime(5))",
+        "seen = {}",
+        "t = threading.Thread(target=lambda: seen.update(later=os.sched_getscheduler(0))); t.start(); t.join()",
+        "def worker():",
+        "    normal_thread(5)",
+        "    seen.update(normal=os.sched_getscheduler(0), nice=os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))",
+        "t = threading.Thread(target=worker); t.start(); t.join()",
+        "print(os.sched_getscheduler(0) == os.SCHED_FIFO, seen['later'] == os.SCHED_FIFO, seen['normal'] == os.SCHED_OTHER, seen['nice'])",
+    ])
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={"PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    permitted, checks = out.stdout.splitlines()
+    if permitted == "False":
+        pytest.skip("SCHED_FIFO not permitted here (no root or CAP_SYS_NICE)")
+    assert checks.split() == ["True", "True", "True", "5"], out.stdout
