@@ -131,7 +131,9 @@ class GoalSelector:
         self._done = [m for m in self._done if _distance(m.position, position) > gate]
         self._unreachable = [m for m in self._unreachable if _distance(m.position, position) > gate]
         goal = self.goal
-        if goal is not None and goal.done_at is not None and _distance(goal.position, position) <= gate:
+        # Also a goal still being held: it would otherwise be counted reached once hold_s is up
+        # (the view centre stays where it was) and leave a marker for an object that is gone.
+        if goal is not None and _distance(goal.position, position) <= gate:
             self.goal = None
 
     # ------------------------------------------------------------ one detection

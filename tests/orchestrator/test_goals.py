@@ -124,6 +124,16 @@ def test_an_object_the_world_model_says_was_taken_away_is_forgotten_at_once():
     assert selector.choose([again], view, t) == again and selector.snapshot().goal.status != "done"
 
 
+def test_an_object_taken_away_while_it_is_held_is_not_counted_reached():
+    selector = GoalSelector(GoalSettings(hold_s=1.0))
+    spot = (0.02, 0.0)
+    _, view, t = run_arm(selector, [spot], frames=5)  # over it, holding, not yet reached
+    assert selector.snapshot().goal is not None and selector.snapshot().done == []
+    selector.forget_near(spot)
+    _, _, t = run_arm(selector, [], view=view, frames=60, t0=t)  # longer than hold_s, nothing seen
+    assert selector.snapshot().done == [] and selector.reached == 0
+
+
 def test_a_new_world_forgets_everything_remembered():
     selector = GoalSelector()
     spot = (0.02, 0.0)
