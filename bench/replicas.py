@@ -43,7 +43,7 @@ from services.common.bus import open_session
 from services.common.messages import LoopState
 from services.common.settings import ServiceSettings
 from services.kinematics.planar2r import Planar2R
-from services.stack.stack import EmbeddedStack
+from services.stack.stack import EmbeddedStack, pinn_process
 
 RESULTS = Path(__file__).resolve().parent / "results"
 STACK_ENV = {
@@ -54,10 +54,6 @@ STACK_ENV = {
 MISSES = ("ik_unavailable", "ik_error")
 BATCHES = (1, 64, 1024)
 """Targets per query: at 1024 the solve, not the generator or the router, is most of the CPU."""
-
-
-def process_of(instance: str) -> str:
-    return "pinn" if instance == "0" else f"pinn-{instance}"
 
 
 def loop_state(session) -> LoopState:
@@ -82,7 +78,7 @@ def failover(workdir: Path, placements: int, kill_at: int, seed: int) -> dict:
             objects, ready_after_kill, killed_at = [], None, None
             for i in range(placements):
                 if i == kill_at and home is not None:
-                    stack.kill(process_of(home), signal.SIGKILL)
+                    stack.kill(pinn_process(home), signal.SIGKILL)
                     killed_at = time.monotonic()
                 objects.append(place_one(session, arm, rng))
                 if killed_at is not None and ready_after_kill is None:
@@ -161,10 +157,10 @@ def load(stack: EmbeddedStack, key_list: list[str], seconds: float, threads: int
 
 
 def hop_latency(stack: EmbeddedStack, n: int = 2000) -> dict:
-    """Sequential single-target IK round trips: as a client (every query through the router) and
-    as a peer (straight to pinn's own listener, learnt from the router's gossip): the difference
-    is what one router hop costs here."""
-    from bench.common import pcts
+    """Sequential single-target IK round trips (`bench.loop.ik_rtt`): as a client (every query
+    through the router) and as a peer (straight to pinn's own listener, learnt from the router's
+    gossip): the difference is what one router hop costs here."""
+    from bench.loop import ik_rtt
 
     payload = json.dumps({"robot": "arm0", "targets": [[0.5, 0.3]]}).encode()
     out = {}
@@ -173,12 +169,7 @@ def hop_latency(stack: EmbeddedStack, n: int = 2000) -> dict:
                                    zenoh_listen=["tcp/127.0.0.1:0"] if mode == "peer" else [])
         with open_session(settings) as session:
             time.sleep(1.0)  # the peer's direct link to pinn
-            samples = []
-            for _ in range(n):
-                t0 = time.perf_counter()
-                any(r.ok is not None for r in session.get(keys.PINN_IK, payload=payload, timeout=2.0))
-                samples.append((time.perf_counter() - t0) * 1e3)
-        out[mode] = pcts(samples[n // 10:])  # the first tenth warms up
+            out[mode] = ik_rtt(session, n, payload)
     return out
 
 

@@ -17,6 +17,7 @@ import pytest
 
 from services.common import keys
 from services.common.messages import IKResponse
+from services.stack.stack import pinn_process
 from tests.bus_helpers import FAULT_STACK_ENV, fault_stack, reach_new_object, try_ask
 from tests.conftest import wait_until
 
@@ -34,10 +35,6 @@ MISSES = ("ik_unavailable", "ik_error")
 def stack(tmp_path_factory):
     with fault_stack(tmp_path_factory, "replicas", ENV, pinn_replicas=2) as s:
         yield s
-
-
-def process_of(instance: str) -> str:
-    return "pinn" if instance == "0" else f"pinn-{instance}"
 
 
 def loop_home(api) -> str:
@@ -81,7 +78,7 @@ def test_sigkill_of_the_loops_replica_mid_run_loses_no_object(api, stack, bus, s
     reached = 0
     for i, relative in enumerate(PLACEMENTS):
         if i == len(PLACEMENTS) // 2:
-            stack.kill(process_of(home), signal.SIGKILL)
+            stack.kill(pinn_process(home), signal.SIGKILL)
             killed_at = time.monotonic()
         reach_new_object(bus, states, relative, timeout=20, what=f"placement {i}")
         reached += 1
@@ -95,7 +92,7 @@ def test_sigkill_of_the_loops_replica_mid_run_loses_no_object(api, stack, bus, s
     print(f"\nloop's replica killed: next {len(PLACEMENTS) - len(PLACEMENTS) // 2} objects reached, "
           f"{misses(api) - misses_before} IK miss(es), {time.monotonic() - killed_at:.1f} s")
 
-    stack.restart(process_of(home))
+    stack.restart(pinn_process(home))
     wait_until(lambda: api.get("/readyz").json()["degraded"] == [], timeout=90, interval=0.3, what="the replica to join again")
     assert loop_home(api) == home  # the same live set, the same home
     reach_new_object(bus, states, (0.05, -0.04), timeout=20, what="after the rejoin")
@@ -115,9 +112,9 @@ def test_a_job_whose_replica_dies_is_failed_with_the_reason(api, stack, bus, sta
     wait_job(api, job_id, lambda j: j["status"] == "running")
     (runner,) = replicas_knowing(bus, job_id)
     assert runner != loop_home(api)  # training stays off the loop's replica
-    stack.kill(process_of(runner), signal.SIGKILL)
+    stack.kill(pinn_process(runner), signal.SIGKILL)
     failed = wait_job(api, job_id, lambda j: j["status"] != "running", timeout=30)
     assert failed["status"] == "failed" and "vanished" in failed["error"], failed
     reach_new_object(bus, states, (0.06, 0.04), timeout=20, what="while the job's replica is down")
-    stack.restart(process_of(runner))
+    stack.restart(pinn_process(runner))
     wait_until(lambda: api.get("/readyz").json()["degraded"] == [], timeout=90, interval=0.3, what="the replica to join again")

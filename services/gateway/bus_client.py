@@ -26,7 +26,7 @@ import json
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import zenoh
@@ -212,24 +212,33 @@ class BusClient:
             log.warning("query %s failed: %s", key, exc)
         raise ServiceUnavailable(service, key, timeout_s)
 
+    def _every_reply(self, key: str, payload: bytes | None, timeout_s: float) -> Iterator[tuple[bool, bytes]]:
+        """(ok, payload) of each reply of every queryable on `key` (every pinn replica, every
+        sim_robot, every service), as they come; nothing more once the session fails. Without
+        consolidation NONE the replies on one (wildcard) key would be merged into one."""
+        try:
+            replies = self.session.get(
+                key, payload=payload, timeout=timeout_s,
+                target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+            )
+            for reply in replies:
+                if reply.ok is not None:
+                    yield True, to_bytes(reply.ok.payload)
+                else:
+                    yield False, to_bytes(reply.err.payload)
+        except Exception as exc:  # noqa: BLE001 - a closed or broken session: nobody answers
+            log.warning("query %s failed: %s", key, exc)
+
     def _query_every(self, service: str, key: str, message: BaseModel, timeout_s: float) -> bytes | None:
         """Ask every queryable on `key` (every pinn replica): the first answer; None when every
         one that answered said 404; `RemoteError` for another error; `ServiceUnavailable` for no
         answer at all."""
         errors: list[RemoteError] = []
-        try:
-            replies = self.session.get(
-                key, payload=encode(message), timeout=timeout_s,
-                target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
-            )
-            for reply in replies:
-                if reply.ok is not None:
-                    return to_bytes(reply.ok.payload)
-                error = to_bytes(reply.err.payload)
-                if error != ZENOH_TIMEOUT_REPLY:
-                    errors.append(RemoteError.from_payload(service, error))
-        except Exception as exc:  # noqa: BLE001 - a closed or broken session means "not reachable"
-            log.warning("query %s failed: %s", key, exc)
+        for ok, raw in self._every_reply(key, encode(message), timeout_s):
+            if ok:
+                return raw
+            if raw != ZENOH_TIMEOUT_REPLY:
+                errors.append(RemoteError.from_payload(service, raw))
         if not errors:
             raise ServiceUnavailable(service, key, timeout_s)
         other = next((e for e in errors if e.status != 404), None)
@@ -300,15 +309,7 @@ class BusClient:
     def pinn_jobs(self) -> list[JobProgress]:
         """The jobs every pinn replica knows, merged (each job runs on one replica)."""
         timeout = self.settings.bus_timeout_s
-        answers: list[bytes] = []
-        try:
-            replies = self.session.get(
-                keys.pinn_jobs("list"), timeout=timeout,
-                target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
-            )
-            answers = [to_bytes(reply.ok.payload) for reply in replies if reply.ok is not None]
-        except Exception as exc:  # noqa: BLE001 - a closed or broken session means "not reachable"
-            log.warning("query %s failed: %s", keys.pinn_jobs("list"), exc)
+        answers = [raw for ok, raw in self._every_reply(keys.pinn_jobs("list"), None, timeout) if ok]
         if not answers:
             raise ServiceUnavailable("pinn", keys.pinn_jobs("list"), timeout)
         jobs: dict[str, JobProgress] = {}
@@ -491,19 +492,10 @@ class BusClient:
     def descriptions(self, timeout_s: float = DESCRIPTION_TIMEOUT_S) -> dict[str, RobotDescription]:
         """robot → description of every sim_robot that answers now (`keys.description("*")`)."""
         out: dict[str, RobotDescription] = {}
-        try:
-            # Each sim_robot replies on its own key: without consolidation NONE they would merge.
-            replies = self.session.get(
-                keys.description("*"), timeout=timeout_s,
-                target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
-            )
-            for reply in replies:
-                if reply.ok is not None:
-                    d = decode(RobotDescription, reply.ok.payload, "description", self.drops)
-                    if d is not None:
-                        out[d.robot] = d
-        except Exception as exc:  # noqa: BLE001 - a closed session: nobody answers
-            log.warning("description query failed: %s", exc)
+        for ok, raw in self._every_reply(keys.description("*"), None, timeout_s):
+            d = decode(RobotDescription, raw, "description", self.drops) if ok else None
+            if d is not None:
+                out[d.robot] = d
         with self._lock:
             self._descriptions.update(out)
         return out
@@ -603,18 +595,8 @@ class BusClient:
     def service_stats(self, timeout_s: float = 1.0) -> list[ServiceStats]:
         """`ServiceStats` of every service that answers, one per (service, instance)."""
         out: dict[tuple[str, str], ServiceStats] = {}
-        try:
-            # Each service replies on the query's own (wildcard) key: without consolidation NONE
-            # those replies would be merged into one.
-            replies: Iterable = self.session.get(
-                keys.stats(), timeout=timeout_s, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE
-            )
-            for reply in replies:
-                if reply.ok is None:
-                    continue
-                stats = decode(ServiceStats, reply.ok.payload, "service_stats", self.drops)
-                if stats is not None:
-                    out[(stats.service, stats.instance)] = stats
-        except Exception as exc:  # noqa: BLE001
-            log.warning("stats query failed: %s", exc)
+        for ok, raw in self._every_reply(keys.stats(), None, timeout_s):
+            stats = decode(ServiceStats, raw, "service_stats", self.drops) if ok else None
+            if stats is not None:
+                out[(stats.service, stats.instance)] = stats
         return list(out.values())

@@ -53,6 +53,11 @@ adds the ROS 2 bridge (`services/ros2_bridge`)."""
 _TRUE, _FALSE = ("1", "true", "yes", "on"), ("", "0", "false", "no", "off")
 
 
+def pinn_process(instance: str) -> str:
+    """The stack's process name of the pinn replica `instance` (`pinn`, `pinn-1`, ...)."""
+    return "pinn" if instance == "0" else f"pinn-{instance}"
+
+
 class StackError(RuntimeError):
     """A process of the stack died, or the stack did not become ready in time."""
 
@@ -210,7 +215,7 @@ class EmbeddedStack:
                 # More replicas of pinn on the same data dir: `pinn-1`, ... (instances 1, ...).
                 first = self._processes["pinn"]
                 for i in range(1, pinn_replicas):
-                    pname = f"pinn-{i}"
+                    pname = pinn_process(str(i))
                     self._processes[pname] = _Process(pname, cmd, {**first.env, "PINNBOT_INSTANCE": str(i)}, self._log_path(pname))
         self._session = None
         self._started = False
