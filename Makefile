@@ -50,7 +50,7 @@ compose-clean:
 # The container tier (tests/compose): build, up, the pipeline and the fault checks against the
 # containers, then its project removed; stops the engine again if it started it.
 test-compose: $(VENV)
-	PINNBOT_COMPOSE_TIER=1 deploy/engine.sh run -- $(PY) -m pytest -q --timeout=1200 -p no:cacheprovider tests/compose tests/test_compose_robots.py tests/test_compose_replicas.py
+	PINNBOT_COMPOSE_TIER=1 deploy/engine.sh run -- $(PY) -m pytest -q --timeout=1200 -p no:cacheprovider tests/compose tests/test_compose_robots.py tests/test_compose_replicas.py tests/test_compose_two_hosts.py
 
 # The peer solvers the spatial IK bench compares against (bench/requirements.txt, pinned).
 BENCH_DEPS := .venv/.bench-deps

@@ -12,7 +12,8 @@
 # host's wheel stores served on loopback (deploy/wheelhouse.py, build on the host network), and
 # docker-compose.offline.yml runs the router from the project image.
 # Env: COMPOSE_PROJECT_NAME (default pinnbot), PINNBOT_API_TOKEN (required by `up`),
-# PINNBOT_HOST_{GATEWAY,ROUTER,REST}_PORT (published on 127.0.0.1; defaults 8080, 7447, 8000).
+# PINNBOT_HOST_{GATEWAY,ROUTER,REST}_PORT (published on 127.0.0.1; defaults 8080, 7447, 8000),
+# PINNBOT_HOST_SIDE (robot or compute: one host of two, with PINNBOT_ROBOT_HOST_ADDR; README "Two hosts").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -24,8 +25,21 @@ say() { echo "compose: $*" >&2; }
 offline() { ! docker image inspect "$STANDARD" >/dev/null 2>&1; }
 
 files() {
-    if offline; then echo "-f docker-compose.yml -f docker-compose.offline.yml"; else echo "-f docker-compose.yml"; fi
+    local f="-f docker-compose.yml"
+    if offline; then f="$f -f docker-compose.offline.yml"; fi
+    # One side of the two-host pattern (README "Two hosts"): its services, its router's configuration.
+    case "${PINNBOT_HOST_SIDE:-}" in
+        "") ;;
+        robot|compute)
+            f="$f -f deploy/compose.${PINNBOT_HOST_SIDE}-host.yml"
+            if offline; then f="$f -f deploy/compose.host-router.offline.yml"; fi ;;
+    esac
+    echo "$f"
 }
+case "${PINNBOT_HOST_SIDE:-}" in
+    ""|robot|compute) ;;
+    *) say "PINNBOT_HOST_SIDE: robot or compute (one side of two hosts), not '$PINNBOT_HOST_SIDE'"; exit 2 ;;
+esac
 
 # Stops the wheel server and empties the certificate directory, whatever happened to the build.
 WHEELHOUSE_PID=""

@@ -75,3 +75,25 @@ def test_docker_compose_merges_each_side_with_the_base_file(side):
     else:
         assert zenoh["extra_hosts"] == ["robot-host=192.0.2.10"]
         assert merged["gateway"]["environment"]["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
+
+
+@pytest.mark.parametrize("side", SIDES)
+def test_compose_sh_adds_the_sides_file_and_without_a_registry_the_router_that_loads_its_config(side):
+    env = {**os.environ, "PINNBOT_HOST_SIDE": side}
+    files = subprocess.run(["deploy/compose.sh", "files"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert files.returncode == 0, files.stderr
+    args = files.stdout.split()
+    assert args[:2] == ["-f", "docker-compose.yml"] and f"deploy/compose.{side}-host.yml" in args
+    if "docker-compose.offline.yml" in args:
+        # After the offline override and the side's file: its router command is the last word.
+        assert args[-1] == "deploy/compose.host-router.offline.yml"
+        assert args.index("docker-compose.offline.yml") < args.index(f"deploy/compose.{side}-host.yml")
+        router = yaml.safe_load((DEPLOY / "compose.host-router.offline.yml").read_text())["services"]["zenoh"]
+        assert router["command"][-2:] == ["--config", _side(side)["zenoh"]["volumes"][0].split(":")[1]]
+
+
+def test_compose_sh_refuses_an_unknown_side_naming_the_variable():
+    env = {**os.environ, "PINNBOT_HOST_SIDE": "both"}
+    done = subprocess.run(["deploy/compose.sh", "files"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "PINNBOT_HOST_SIDE" in done.stderr and "both" in done.stderr

@@ -32,9 +32,11 @@ EPOCHS = 300
 
 
 class Stack:
-    def __init__(self) -> None:
-        self.project = f"pbtest-{os.getpid()}"
-        self.token = secrets.token_urlsafe(16)
+    """One compose project: `extra_env` picks what deploy/compose.sh puts in it (a host side)."""
+
+    def __init__(self, project: str = "pbtest", token: str | None = None, extra_env: dict[str, str] | None = None) -> None:
+        self.project = f"{project}-{os.getpid()}"
+        self.token = token or secrets.token_urlsafe(16)
         self.gateway_port, self.router_port, self.rest_port = free_port(), free_port(), free_port()
         self.env = {
             **os.environ,
@@ -44,6 +46,7 @@ class Stack:
             "PINNBOT_HOST_ROUTER_PORT": str(self.router_port),
             "PINNBOT_HOST_REST_PORT": str(self.rest_port),
             "BUILD_LOG": str(OUT / "build.log"),
+            **(extra_env or {}),
         }
         self.base_url = f"http://127.0.0.1:{self.gateway_port}"
         self.files = self.run(["deploy/compose.sh", "files"]).stdout.split()
