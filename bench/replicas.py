@@ -9,12 +9,15 @@ placement `--kill-at` the loop's replica (its home, `GET /robots/arm0/state` `ik
 SIGKILLed. Counted: objects reached, the loop's IK misses (`ik_unavailable` + `ik_error`
 outcomes), `/readyz` after the kill (200 and degraded, or not).
 
-Throughput: a stack of the router and pinn replicas only (the model the failover stack trained),
-loaded open-loop by two generator processes of `--threads` threads each, every thread sending IK
+Throughput: a stack of the router and pinn replicas only (the model the failover stack trained).
+Closed loop first: two generator processes of `--threads` threads each, every thread sending IK
 queries back to back for `--seconds`: to the one replica; to two replicas in turn (their own keys,
 as the gateway does); and to the shared key with two replicas (Zenoh's choice: one replica takes
-everything). With 1 target and with 64 targets per query. Reported: answered queries/s, the ratio
-of two replicas to one, and the cores each process used (2 cores in all: where they run out).
+everything). Then open loop (`bench.ik_load`, the issue's measure): queries offered on a clock at
+rising rates (multiples of one replica's closed-loop rate) to one replica and to two in turn; a
+stack's capacity is the highest rate it answers whole with no standing queue (`bench.ik_load`). With 1, 64 and
+1024 targets per query. Reported: both, the ratio of two replicas to one, and the cores each
+process used (2 cores in all: where they run out).
 Writes bench/results/replicas.{json,md}.
 """
 
@@ -38,6 +41,7 @@ import numpy as np
 
 from bench.common import ask, free_port, machine
 from bench.fleet import _Arm, cpu_between, place_one, process_cpu
+from bench.ik_load import CAPACITY_ANSWERED, CAPACITY_P50_MS, CAPACITY_SENT, offer
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import LoopState
@@ -54,6 +58,9 @@ STACK_ENV = {
 MISSES = ("ik_unavailable", "ik_error")
 BATCHES = (1, 64, 1024)
 """Targets per query: at 1024 the solve, not the generator or the router, is most of the CPU."""
+LADDER = (0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5)
+"""Open-loop offers, as multiples of one replica's closed-loop rate at the same batch."""
+OPEN_SECONDS = 4.0
 
 
 def loop_state(session) -> LoopState:
@@ -173,8 +180,29 @@ def hop_latency(stack: EmbeddedStack, n: int = 2000) -> dict:
     return out
 
 
+def sweep(stack: EmbeddedStack, key_list: list[str], base_per_s: float, batch: int, seconds: float) -> dict:
+    """Open-loop offers (`bench.ik_load`) at `LADDER` × `base_per_s`, up to two rates past capacity;
+    the capacity is the highest rate answered whole and in time, with the cores each process used."""
+    steps = []
+    for factor in LADDER:
+        before, t0 = process_cpu(stack), time.monotonic()
+        step = offer(stack.router_endpoint, key_list, seconds, base_per_s * factor, batch)
+        cores = cpu_between(before, process_cpu(stack), time.monotonic() - t0)
+        step["cores"] = {**{name: round(c, 2) for name, c in cores.items()}, "generators": round(step.pop("generator_cores"), 2)}
+        steps.append(step)
+        print(f"  offered {step['offered_per_s']:.0f}/s: answered {step['answered_per_s']:.0f}/s "
+              f"({step['answered_share']:.1%}), p99 {step['latency']['p99_ms'] or 0:.1f} ms", flush=True)
+        if len(steps) >= 2 and not any(s["within_capacity"] for s in steps[-2:]):
+            break
+    within = [s for s in steps if s["within_capacity"]]
+    return {"steps": steps, "capacity_per_s": max((s["offered_per_s"] for s in within), default=0.0)}
+
+
 def throughput(data: Path, workdir: Path, seconds: float, threads: int) -> dict:
-    out: dict[str, dict] = {}
+    """Closed loop first (`threads` × 2 queries in flight, back to back): its one-replica rate is the
+    base of the open-loop ladder that both stacks are then offered."""
+    out: dict[str, dict] = {"closed": {}, "open": {}}
+    base: dict[int, float] = {}
     for replicas in (1, 2):
         # The first stack trains pinn's default model when the data dir has none (--skip-failover).
         bootstrap = "true" if not (data / "models" / "deployments.json").exists() else "false"
@@ -189,8 +217,14 @@ def throughput(data: Path, workdir: Path, seconds: float, threads: int) -> dict:
                 modes["2 replicas, the shared key"] = [keys.PINN_IK]
             for mode, key_list in modes.items():
                 for batch in BATCHES:
-                    print(f"{mode}, {batch} target(s)/query ...", flush=True)
-                    out[f"{mode} | {batch}"] = {"mode": mode, "batch": batch, **load(stack, key_list, seconds, threads, batch)}
+                    print(f"closed loop: {mode}, {batch} target(s)/query ...", flush=True)
+                    row = {"mode": mode, "batch": batch, **load(stack, key_list, seconds, threads, batch)}
+                    out["closed"][f"{mode} | {batch}"] = row
+                    base.setdefault(batch, row["queries_per_s"])
+            for batch in BATCHES:
+                print(f"open loop: {replicas} replica(s), own keys in turn, {batch} target(s)/query ...", flush=True)
+                out["open"][f"{replicas} | {batch}"] = {"replicas": replicas, "batch": batch,
+                                                        **sweep(stack, own, base[batch], batch, OPEN_SECONDS)}
     return out
 
 
@@ -212,17 +246,39 @@ def markdown(result: dict) -> str:
         ]
     t = result.get("throughput")
     if t:
-        lines += ["## IK throughput over Zenoh (2 generator processes, back-to-back queries)", "",
+        lines += ["## IK throughput over Zenoh, open loop (`bench.ik_load`: 2 generator processes, queries on a clock)", "",
+                  f"Within capacity: ≥ {CAPACITY_SENT:.0%} of the offered rate sent on time, ≥ {CAPACITY_ANSWERED:.0%} of it answered, "
+                  f"median latency ≤ {CAPACITY_P50_MS:.0f} ms (past capacity a queue builds). "
+                  "Rates are multiples of one replica's closed-loop rate at the same batch.", ""]
+        for batch in BATCHES:
+            one, two = t["open"].get(f"1 | {batch}"), t["open"].get(f"2 | {batch}")
+            if not (one and two):
+                continue
+            lines += [f"### {batch} target(s) per query", "",
+                      "| offered /s | replicas | sent /s | answered /s | answered | p50 / p99 ms | cores (pinn, pinn-1, router, generators) |",
+                      "|---|---|---|---|---|---|---|"]
+            for sweep_ in (one, two):
+                for st in sweep_["steps"]:
+                    c, lat = st["cores"], st["latency"]
+                    latency = f"{lat['p50_ms']:.1f} / {lat['p99_ms']:.1f}" if lat["p50_ms"] is not None else "–"
+                    mark = "" if st["within_capacity"] else " (over)"
+                    lines.append(f"| {st['offered_per_s']:.0f} | {sweep_['replicas']} | {st['sent_per_s']:.0f} | {st['answered_per_s']:.0f} | "
+                                 f"{st['answered_share']:.1%}{mark} | {latency} | "
+                                 f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f}, {c.get('generators', 0):.2f} |")
+            ratio = two["capacity_per_s"] / one["capacity_per_s"] if one["capacity_per_s"] else float("nan")
+            lines += ["", f"Capacity: one replica {one['capacity_per_s']:.0f} queries/s, two {two['capacity_per_s']:.0f}: "
+                          f"two / one = **{ratio:.2f}×**", ""]
+        lines += ["## IK throughput over Zenoh, closed loop (2 generator processes, back-to-back queries)", "",
                   "| mode | targets/query | queries/s | targets/s | failed | cores used (pinn, pinn-1, router, generators) |", "|---|---|---|---|---|---|"]
-        for row in (r for k, r in t.items() if k != "hops"):
+        for row in t["closed"].values():
             c = row["cores"]
             lines.append(f"| {row['mode']} | {row['batch']} | {row['queries_per_s']:.0f} | {row['targets_per_s']:.0f} | {row['failed']} | "
                          f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f}, {c.get('generators', 0):.2f} |")
         for batch in BATCHES:
-            one = t.get(f"1 replica, own keys in turn | {batch}")
-            two = t.get(f"2 replicas, own keys in turn | {batch}")
+            one = t["closed"].get(f"1 replica, own keys in turn | {batch}")
+            two = t["closed"].get(f"2 replicas, own keys in turn | {batch}")
             if one and two and one["queries_per_s"]:
-                lines.append(f"\n{batch} target(s)/query: two replicas / one = **{two['queries_per_s'] / one['queries_per_s']:.2f}×**")
+                lines.append(f"\n{batch} target(s)/query, closed loop: two replicas / one = {two['queries_per_s'] / one['queries_per_s']:.2f}×")
         hops = t.get("hops")
         if hops:
             lines += ["", "## One router hop (sequential single-target IK round trips, one replica)", "",
@@ -241,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--placements", type=int, default=20)
     parser.add_argument("--kill-at", type=int, default=10)
     parser.add_argument("--seconds", type=float, default=8.0, help="each throughput measurement (s)")
-    parser.add_argument("--threads", type=int, default=4, help="threads per generator process")
+    parser.add_argument("--threads", type=int, default=16, help="threads per generator process")
     parser.add_argument("--seed", type=int, default=15)
     parser.add_argument("--skip-throughput", action="store_true")
     parser.add_argument("--skip-failover", action="store_true")

@@ -39,6 +39,7 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.common import machine
 from bench.netns import PROJECT_ROOT, Hosts, Link, NsProcess, entered, namespaces_permitted
 from bench.two_hosts_calc import RELATIVES, combine, ee_error, failures, first_reached, hold_verdict, place_target, resume_verdict, table
 
@@ -294,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ready-timeout", type=float, default=180.0)
     parser.add_argument("--reach-timeout", type=float, default=15.0)
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "out" / "two_hosts", help="logs and data of the run")
-    parser.add_argument("--json", type=Path, default=None, help="write the results here too")
+    parser.add_argument("--json", type=Path, default=None, help="write the results here too (and the table beside it, .md)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     reason = namespaces_permitted()
@@ -307,6 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     # The gateway listens beyond loopback on the compute host, which it does only with a token.
     token = os.environ.get("PINNBOT_API_TOKEN") or secrets.token_hex(16)
     extra = {"PINNBOT_API_TOKEN": token}
+    load_before = os.getloadavg()
     run_dir = args.out / f"pb{os.getpid()}"
     data_dir = run_dir / "data"  # shared by both runs: the second finds the bootstrapped model
     ones, twos, link_info = [], [], {}
@@ -331,7 +333,11 @@ def main(argv: list[str] | None = None) -> int:
     problems = failures(one, two)
     if args.json:
         args.json.write_text(json.dumps({"one_host": one, "two_hosts": two, "rounds": {"one_host": ones, "two_hosts": twos},
-                                         "link": link_info, "failures": problems}, indent=2))
+                                         "link": link_info, "failures": problems,
+                                         "machine": machine(load_before)}, indent=2))
+        args.json.with_suffix(".md").write_text(
+            f"# Two hosts (`python -m bench.two_hosts --rounds {args.rounds}`)\n\n{json.dumps(machine(load_before))}\n\n```\n{table(one, two, link_info)}\n```\n"
+            + "".join(f"\nFAIL: {problem}\n" for problem in problems))
     for problem in problems:
         print(f"FAIL: {problem}")
     print(f"logs {run_dir}")
