@@ -24,6 +24,9 @@ robot has not described itself at start, a small default model is trained and de
 
 Errors of the registry and job verbs are `query.reply_err` with `{"error", "field", "status"}`.
 
+What it computes lives beside it, without Zenoh: `services.pinn.ik_requests` (one IK request to
+its answer) and `services.pinn.serving` (which model serves each robot, the loaded solvers).
+
 Replicas (several pinn processes on one shared data directory, each with its own `instance`):
 every queryable above is declared on its shared key, `complete` (so that Zenoh's default query
 target hands a query to one replica), and on the replica's own key (`keys.pinn_replica`), where
@@ -43,11 +46,9 @@ import logging
 import re
 import threading
 import time
-from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import numpy as np
 import zenoh
 from pydantic import BaseModel, ValidationError
 
@@ -68,28 +69,19 @@ from services.common.messages import (
 from services.common.priority import normal_thread
 from services.common.runtime import ServiceRuntime
 from services.common.robots import misfit
-from services.pinn import models
+from services.pinn import ik_requests, models
 from services.pinn.config import PinnSettings
 from services.pinn.fleet import DescriptionWatcher, FleetBootstrap, bootstrap_config
+from services.pinn.ik_requests import BadRequest
 from services.pinn.jobs import JobExists, JobRunner
 from services.pinn.lease import FileLease
+from services.pinn.serving import ServedModels
 
 log = logging.getLogger(__name__)
 
 PLOT_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}\.png$")
 INLINE_IK_BYTES = 16 * 1024
 """IK requests up to this size (a few hundred targets) are solved on the receiving Zenoh thread."""
-SOLVER_CACHE = 8
-"""Models kept loaded: the deployed ones plus a few asked for by `model_id`."""
-
-
-class BadRequest(ValueError):
-    def __init__(self, message: str, field: str = "body", status: int = 422) -> None:
-        super().__init__(message)
-        self.field = field
-        self.status = status
-
-
 def _error_payload(message: str, field: str | None, status: int) -> bytes:
     return json.dumps({"error": message, "field": field, "status": status}).encode()
 
@@ -114,10 +106,7 @@ class PinnNode:
         self.instance = runtime.instance
         self.registry = Registry(registry_root(settings.data_dir))
         self.lease = FileLease(Path(settings.data_dir) / "bootstrap.lock")
-        self._lock = threading.RLock()
-        self._solvers: OrderedDict[str, object] = OrderedDict()
-        self._deployed: dict[str, str] = {}
-        self._looked_up: dict[str, float] = {}
+        self.served = ServedModels(self.registry)
         self._queryables: list[zenoh.Queryable] = []
         # Under a real-time pinn (PINNBOT_REALTIME_PRIORITY) only the loop's queries, answered on
         # Zenoh's threads, keep the priority: batches and the API's work do not preempt the loop.
@@ -144,7 +133,7 @@ class PinnNode:
 
     def __enter__(self) -> "PinnNode":
         for robot in sorted({self.settings.default_robot, *self.registry.deployments()}):
-            self._load_deployed(robot)
+            self.served.load_deployed(robot)
         self.jobs.__enter__()
         self._deployment_sub = self.session.declare_subscriber(keys.pinn_deployments("*"), self._on_deployment_notice)
         routes = {
@@ -221,47 +210,7 @@ class PinnNode:
     # ------------------------------------------------------------ models
 
     def deployed(self, robot: str) -> str | None:
-        with self._lock:
-            if robot in self._deployed:
-                return self._deployed[robot]
-            # Not deployed yet: look at the registry again at most once a second, not per query.
-            now = time.monotonic()
-            if now - self._looked_up.get(robot, -1e9) < 1.0:
-                return None
-            self._looked_up[robot] = now
-            self._load_deployed(robot)
-            return self._deployed.get(robot)
-
-    def _load_deployed(self, robot: str) -> None:
-        model_id = self.registry.deployed(robot)
-        if model_id is None:
-            return
-        try:
-            self._solver(model_id)
-        except Exception as exc:  # noqa: BLE001 - a broken model on disk must not stop the service
-            log.error("deployed model %s of %s cannot be loaded: %s", model_id, robot, exc)
-            return
-        with self._lock:
-            self._deployed[robot] = model_id
-        log.info("serving %s for %s", model_id, robot)
-
-    def _solver(self, model_id: str):
-        """The loaded solver of `model_id` (KeyError/ValueError from the registry if it cannot be)."""
-        with self._lock:
-            solver = self._solvers.get(model_id)
-            if solver is not None:
-                self._solvers.move_to_end(model_id)
-                return solver
-        solver = self.registry.load(model_id).solver()
-        with self._lock:
-            self._solvers[model_id] = solver
-            pinned = set(self._deployed.values())
-            while len(self._solvers) > SOLVER_CACHE:
-                victim = next((m for m in self._solvers if m not in pinned and m != model_id), None)
-                if victim is None:
-                    break
-                del self._solvers[victim]
-        return solver
+        return self.served.deployed(robot)
 
     def deploy(self, robot_id: str, model_id: str) -> None:
         """Check the fit, load, then switch: IK answers move to `model_id` with no gap."""
@@ -277,14 +226,13 @@ class PinnNode:
                 self.runtime.count("deploys_refused")
                 raise BadRequest(f"model {model_id} does not fit robot {robot_id}: {why}", "model_id", 409)
         try:
-            self._solver(model_id)
+            self.served.solver(model_id)
         except (KeyError, FileNotFoundError) as exc:
             raise BadRequest(f"unknown model_id {model_id!r}", "model_id", 404) from exc
         except ValueError as exc:
             raise BadRequest(f"model {model_id!r} cannot be loaded: {exc}", "model_id", 422) from exc
         self.registry.deploy(robot_id, model_id)
-        with self._lock:
-            self._deployed[robot_id] = model_id
+        self.served.switch(robot_id, model_id)
         self.runtime.count("deploys")
         log.info("deployed %s for %s", model_id, robot_id)
         # Final, so never dropped under congestion: a replica that misses it serves the old model
@@ -304,31 +252,19 @@ class PinnNode:
             pass
 
     def _adopt(self, robot: str, model_id: str) -> None:
-        """Serve `model_id` for `robot`, deployed by another replica (loaded before the switch)."""
-        with self._lock:
-            if self._deployed.get(robot) == model_id:
-                return
-        try:
-            self._solver(model_id)
-        except Exception as exc:  # noqa: BLE001 - a model this replica cannot load: keep the old one
-            log.error("model %s deployed for %s by another replica cannot be loaded here: %s", model_id, robot, exc)
-            return
-        with self._lock:
-            self._deployed[robot] = model_id
-        self.runtime.count("deploys_followed")
-        log.info("serving %s for %s (deployed by another replica)", model_id, robot)
+        if self.served.adopt(robot, model_id):
+            self.runtime.count("deploys_followed")
 
     def _sync_deployments(self) -> None:
-        for robot, model_id in self.registry.deployments().items():
-            self._adopt(robot, model_id)
+        followed = self.served.follow_table()
+        if followed:
+            self.runtime.count("deploys_followed", followed)
 
     def model_list(self) -> ModelList:
         infos = self.registry.list()
         # The table on disk, with what this node serves on top (the same, unless a deploy failed
         # halfway or another process changed the table).
-        deployed = {**self.registry.deployments()}
-        with self._lock:
-            deployed.update(self._deployed)
+        deployed = {**self.registry.deployments(), **self.served.serving()}
         serving = set(deployed.values())
         models = [info.model_copy(update={"deployed": info.model_id in serving}) for info in infos]
         return ModelList(models=models, deployed=deployed)
@@ -368,94 +304,6 @@ class PinnNode:
         return job_id
 
     # ------------------------------------------------------------ IK
-
-    def _model_for(self, request: IKRequest) -> tuple[str | None, object | None, IKResponse | None]:
-        """(model id, its solver, None) or (.., None, the refusal) for the request's model."""
-        if request.model_id is not None:
-            model_id = request.model_id
-            try:
-                return model_id, self._solver(model_id), None
-            except (KeyError, FileNotFoundError, ValueError):
-                return model_id, None, IKResponse(ok=False, error=f"unknown model_id {model_id!r}", model_id=model_id)
-        model_id = self.deployed(request.robot)
-        if model_id is None:
-            return None, None, IKResponse(ok=False, error=f"no model deployed for robot {request.robot!r}")
-        return model_id, self._solver(model_id), None
-
-    def solve(self, request: IKRequest) -> IKResponse:
-        """The answer to one request; BadRequest for a malformed one (the caller counts it)."""
-        started = time.perf_counter()
-        if request.poses is not None:
-            return self._solve_poses(request, started)
-        if request.targets is not None and request.relative_targets is not None:
-            raise BadRequest("give either targets or relative_targets, not both", "targets")
-        if request.targets is None and request.relative_targets is None:
-            raise BadRequest("targets or relative_targets is required", "targets")
-        current = None
-        if request.joint_positions is not None:
-            if len(request.joint_positions) != 2:
-                raise BadRequest(f"the planar 2R arm has 2 joints, got {len(request.joint_positions)}", "joint_positions")
-            current = np.asarray(request.joint_positions, dtype=float)
-        if request.relative_targets is not None and current is None:
-            raise BadRequest("relative_targets need the joint_positions they were seen from", "joint_positions")
-
-        model_id, solver, refusal = self._model_for(request)
-        if refusal is not None:
-            return refusal
-        if solver.kind != models.PLANAR:
-            raise BadRequest(f"model {model_id} is for a spatial arm: give poses, not (x, y) targets", "poses")
-
-        try:
-            # No lock: a solve only reads the solver's weights, and a small request must not
-            # wait behind a big batch on the other thread.
-            if request.relative_targets is not None:
-                result = solver.solve_relative(np.asarray(request.relative_targets, dtype=float), current)
-            else:
-                result = solver.solve(np.asarray(request.targets, dtype=float), current)
-        except ValueError as exc:  # the solver's own checks ("targets: ...", "current: ...")
-            where = str(exc).split(":", 1)[0]
-            field = {"current": "joint_positions", "relative": "relative_targets"}.get(where, "targets")
-            raise BadRequest(str(exc), field) from exc
-        return IKResponse.model_construct(
-            ok=True,
-            error="",
-            model_id=model_id,
-            joint_positions=np.asarray(result.joint_positions, dtype=float).tolist(),
-            reachable=np.asarray(result.reachable, dtype=bool).tolist(),
-            position_error_m=np.asarray(result.position_error_m, dtype=float).tolist(),
-            raw_position_error_m=np.asarray(result.raw_position_error_m, dtype=float).tolist(),
-            world_targets=np.asarray(result.world_targets, dtype=float).tolist(),
-            elapsed_ms=(time.perf_counter() - started) * 1e3,
-            replica=self.instance,
-        )
-
-    def _solve_poses(self, request: IKRequest, started: float) -> IKResponse:
-        from services.pinn.pose_ik import PoseRequestError, solve_poses
-
-        if request.targets is not None or request.relative_targets is not None:
-            raise BadRequest("give poses, or targets / relative_targets, not both", "poses")
-        model_id, solver, refusal = self._model_for(request)
-        if refusal is not None:
-            return refusal
-        if solver.kind != models.SPATIAL:
-            raise BadRequest(f"model {model_id} is for the planar 2R arm: give (x, y) targets, not poses", "targets")
-        try:
-            answer = solve_poses(solver, request.poses, request.joint_positions)
-        except PoseRequestError as exc:
-            raise BadRequest(str(exc), exc.field) from exc
-        return IKResponse.model_construct(
-            ok=True,
-            error="",
-            model_id=model_id,
-            joint_positions=answer.joint_positions.tolist(),
-            reachable=answer.solved.tolist(),
-            position_error_m=answer.position_error_m.tolist(),
-            orientation_error_rad=answer.orientation_error_rad.tolist(),
-            raw_position_error_m=[],
-            world_targets=[list(p.position) for p in request.poses],
-            elapsed_ms=(time.perf_counter() - started) * 1e3,
-            replica=self.instance,
-        )
 
     def _on_ik(self, query: zenoh.Query) -> None:
         """Runs on the Zenoh thread that received the query (declared `indirect=False`): a small
@@ -508,7 +356,7 @@ class PinnNode:
             if len(raw) > MAX_JSON_BYTES:
                 raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body")
             request = IKRequest.model_validate_json(raw)
-            response = self.solve(request)
+            response = ik_requests.answer(request, self.served, self.instance)
         except ValidationError as exc:
             reason = validation_summary(exc)
             self.runtime.drops.drop("ik", reason)

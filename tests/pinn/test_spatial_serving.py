@@ -162,7 +162,7 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
         assert pinn.deployed("arm1") == final.model_id and pinn.deployed("arm0") == planar
         assert "raw_position_error_median_m" in final.metrics and final.plots == ["loss.png"]
 
-        chain = pinn._solver(final.model_id).model.chain
+        chain = pinn.served.solver(final.model_id).model.chain
         q, poses = reachable_poses(chain, 3, seed=7)
         request = {"robot": "arm1", "poses": [p.model_dump() for p in poses], "joint_positions": chain.mid_pose().tolist()}
         answer = ik(session, request)
