@@ -38,6 +38,21 @@ def model_for(request: IKRequest, served) -> tuple[str | None, object | None, IK
     return model_id, served.solver(model_id), None
 
 
+WRONG_KIND = {
+    models.PLANAR: ("is for a spatial arm: give poses, not (x, y) targets", "poses"),
+    models.SPATIAL: ("is for the planar 2R arm: give (x, y) targets, not poses", "targets"),
+}
+"""What a request for one kind of arm is told when its model is of the other: (message, field)."""
+
+
+def _model_of_kind(request: IKRequest, served, kind: str) -> tuple[str | None, object | None, IKResponse | None]:
+    model_id, solver, refusal = model_for(request, served)
+    if refusal is None and solver.kind != kind:
+        message, field = WRONG_KIND[kind]
+        raise BadRequest(f"model {model_id} {message}", field)
+    return model_id, solver, refusal
+
+
 def answer(request: IKRequest, served, instance: str) -> IKResponse:
     """The answer to one request (`served`: a `services.pinn.serving.ServedModels`); BadRequest
     for a malformed one."""
@@ -56,11 +71,9 @@ def answer(request: IKRequest, served, instance: str) -> IKResponse:
     if request.relative_targets is not None and current is None:
         raise BadRequest("relative_targets need the joint_positions they were seen from", "joint_positions")
 
-    model_id, solver, refusal = model_for(request, served)
+    model_id, solver, refusal = _model_of_kind(request, served, models.PLANAR)
     if refusal is not None:
         return refusal
-    if solver.kind != models.PLANAR:
-        raise BadRequest(f"model {model_id} is for a spatial arm: give poses, not (x, y) targets", "poses")
 
     try:
         # No lock: a solve only reads the solver's weights, and a small request must not
@@ -92,11 +105,9 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float) -> 
 
     if request.targets is not None or request.relative_targets is not None:
         raise BadRequest("give poses, or targets / relative_targets, not both", "poses")
-    model_id, solver, refusal = model_for(request, served)
+    model_id, solver, refusal = _model_of_kind(request, served, models.SPATIAL)
     if refusal is not None:
         return refusal
-    if solver.kind != models.SPATIAL:
-        raise BadRequest(f"model {model_id} is for the planar 2R arm: give (x, y) targets, not poses", "targets")
     try:
         result = solve_poses(solver, request.poses, request.joint_positions)
     except PoseRequestError as exc:
