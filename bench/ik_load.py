@@ -14,6 +14,7 @@ JSON line of counts and latencies.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import resource
@@ -73,6 +74,10 @@ def worker(endpoint: str, key_list: list[str], seconds: float, rate: float, targ
 
     with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[endpoint])) as session:
         time.sleep(0.3)  # the session's routes
+        # The generator's own start-up heap out of the collector's full passes, as the services'
+        # (services.common.heap): a 50-100 ms pause here would be counted as the server's latency.
+        gc.collect()
+        gc.freeze()
         t0 = time.monotonic()
         n_total = int(seconds * rate)
         for i in range(n_total):

@@ -145,3 +145,10 @@ def test_a_chosen_object_is_reached_before_the_nearest(bus, states):
     finally:
         remove(bus, near)
         remove(bus, chosen)
+
+
+def test_every_service_process_froze_its_start_up_heap(bus, states):
+    """services.common.heap: each service's main() opts in and its node freezes once set up, so
+    that a full garbage collection never walks the start-up objects in the middle of the loop."""
+    for service in ("sim_robot", "perception", "pinn", "orchestrator", "gateway"):
+        assert stats(bus, service).counters.get("heap_frozen_objects", 0) > 10_000, service

@@ -55,6 +55,15 @@ class ServiceRuntime:
             self.announce()
         return self
 
+    def freeze_startup_heap(self) -> None:
+        """Once the service is set up: its start-up objects out of the collector's full passes
+        (`services.common.heap`); how many is in its stats (`heap_frozen_objects`)."""
+        from services.common.heap import freeze_startup_heap
+
+        frozen = freeze_startup_heap()
+        if frozen is not None:
+            self.count("heap_frozen_objects", frozen)
+
     def announce(self) -> None:
         """Declare the liveliness token (once)."""
         if self._token is None:

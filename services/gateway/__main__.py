@@ -18,6 +18,7 @@ from services.common.bus import session_unless_stopped
 from services.common.priority import lower_priority
 from services.common.runtime import ServiceRuntime, configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
+from services.common.heap import freeze_when_started
 from services.gateway.api import begin_shutdown, create_app
 from services.gateway.config import GatewaySettings
 
@@ -28,6 +29,7 @@ SERVER_STOP_S = 10.0
 
 def serve(settings: GatewaySettings, session, runtime: ServiceRuntime, stop: threading.Event) -> int:
     app = create_app(settings, session, drops=runtime.drops)
+    runtime.freeze_startup_heap()
     server = uvicorn.Server(
         uvicorn.Config(
             app, host=settings.http_host, port=settings.http_port, log_level=settings.log_level.lower(),
@@ -62,6 +64,7 @@ def run(settings: GatewaySettings, stop: threading.Event) -> int:
 def main() -> int:
     settings = load_settings(GatewaySettings, "gateway")
     configure_logging(settings.log_level)
+    freeze_when_started()  # the node freezes its start-up heap once set up (services.common.heap)
     # Relative to what the process has (a stall restart, exec in place, must not nice it again),
     # and for its whole scheduling group (services/common/priority.py says why).
     lower_priority(settings.nice)

@@ -15,6 +15,7 @@ from services.common.bus import session_unless_stopped
 from services.common.priority import realtime
 from services.common.runtime import ServiceRuntime, configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
+from services.common.heap import freeze_when_started
 from services.orchestrator.config import OrchestratorSettings
 from services.orchestrator.node import LoopNode
 
@@ -26,6 +27,7 @@ def run(settings: OrchestratorSettings, stop: threading.Event) -> int:
         if session is None:
             return 0
         with ServiceRuntime(session, "orchestrator", settings.instance) as runtime, LoopNode(session, runtime, settings):
+            runtime.freeze_startup_heap()
             stop.wait()
     return 0
 
@@ -33,6 +35,7 @@ def run(settings: OrchestratorSettings, stop: threading.Event) -> int:
 def main() -> int:
     settings = load_settings(OrchestratorSettings, "orchestrator")
     configure_logging(settings.log_level)
+    freeze_when_started()  # the node freezes its start-up heap once set up (services.common.heap)
     realtime(settings.realtime_priority)  # before the session: its threads inherit it
     stop = stop_event_on_signals()
     with StallWatch(settings.stall_restart_s, stop, name="orchestrator"):

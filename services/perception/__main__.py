@@ -14,6 +14,7 @@ from services.common.bus import session_unless_stopped
 from services.common.priority import realtime
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
+from services.common.heap import freeze_when_started
 from services.perception.config import PerceptionSettings
 from services.perception.node import locator_for, run
 
@@ -24,6 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     settings = load_settings(PerceptionSettings, "perception")
     configure_logging(settings.log_level)
+    freeze_when_started()  # the node freezes its start-up heap once set up (services.common.heap)
     if argv[:1] == ["train"]:
         from services.perception.train_cli import main as train_main
 

@@ -72,6 +72,7 @@ class PerceptionNode:
             keys.camera_image(self.robot), zenoh.handlers.Callback(self.on_image, indirect=False)
         )
         log.info("perception %s running", self.robot)
+        self.runtime.freeze_startup_heap()
         try:
             stop.wait()
         finally:

@@ -506,6 +506,7 @@ def run(settings: PinnSettings, stop: threading.Event) -> int:
         if session is None:
             return 0
         with ServiceRuntime(session, "pinn", settings.instance, announce=False) as runtime, PinnNode(session, runtime, settings):
+            runtime.freeze_startup_heap()
             stop.wait()
     return 0
 
@@ -514,9 +515,11 @@ def main() -> int:
     from services.common.priority import realtime
     from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
     from services.common.stall import StallWatch
+    from services.common.heap import freeze_when_started
 
     settings = load_settings(PinnSettings, "pinn")
     configure_logging(settings.log_level)
+    freeze_when_started()  # the node freezes its start-up heap once set up (services.common.heap)
     realtime(settings.realtime_priority)  # the loop's IK; the API and batch threads go back to normal
     stop = stop_event_on_signals()
     with StallWatch(settings.stall_restart_s, stop, name="pinn"):

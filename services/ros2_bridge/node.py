@@ -354,4 +354,5 @@ def _undeclare(entity: Any) -> None:
 def run(settings: Ros2BridgeSettings, session: zenoh.Session, stop: threading.Event) -> None:
     """The bridge until `stop` is set."""
     with ServiceRuntime(session, SERVICE, settings.instance) as runtime, Ros2Bridge(settings, session, runtime):
+        runtime.freeze_startup_heap()
         stop.wait()

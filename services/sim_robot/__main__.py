@@ -9,6 +9,7 @@ from services.common.bus import session_unless_stopped
 from services.common.priority import realtime
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
+from services.common.heap import freeze_when_started
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.node import run
 
@@ -18,6 +19,7 @@ log = logging.getLogger("services.sim_robot")
 def main() -> int:
     settings = load_settings(SimRobotSettings, "sim_robot")
     configure_logging(settings.log_level)
+    freeze_when_started()  # the node freezes its start-up heap once set up (services.common.heap)
     # Before the session: its threads inherit it. Only a sim paced to the wall clock: an unpaced
     # one steps as fast as it can and would hold a core at real-time priority.
     realtime(settings.realtime_priority if settings.realtime else 0)

@@ -152,6 +152,7 @@ class SimRobotNode:
             "sim_robot %s (%s) running: joint states %g Hz, camera %g Hz %dx%d",
             self.robot, s.arm, s.joint_state_rate_hz, s.camera_rate_hz, s.image_width, s.image_height,
         )
+        self.runtime.freeze_startup_heap()
         try:
             self._loop(stop, js_pub, image_pub)
         finally:
