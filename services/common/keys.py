@@ -93,6 +93,16 @@ def pinn_models(verb: str = "**") -> str:
     return f"{ROOT}/pinn/models/{verb}"
 
 
+PERCEPTION_LOCATORS = f"{ROOT}/perception/locators"
+"""pinn → every perception: `LocatorNotice` publications, one per locator job that made its
+locator current; a perception with `locator=cnn` loads it and serves it from then on."""
+
+
+def perception_locator(robot: str) -> str:
+    """perception queryable: its `LocatorState` (the locator it serves)."""
+    return f"{ROOT}/robots/{robot}/perception/locator"
+
+
 def alive(service: str = "*", instance: str = "*") -> str:
     """Liveliness token of every running service."""
     return f"{ROOT}/alive/{service}/{instance}"

@@ -326,11 +326,55 @@ class TrainConfig(Message):
     spatial: SpatialTraining = SpatialTraining()
 
 
+class LocatorTrainConfig(Message):
+    """A CNN object locator to train (`POST /train` with `locator`, `python -m services.perception
+    train`): render a set of `n_images` (or reuse the cached one), train for `seconds`, set the
+    presence threshold on held-out images of each scene kind, store it under `<data_dir>/locators/`."""
+
+    kind: Literal["cnn"] = "cnn"
+    target_shape: ObjectShape = "sphere"
+    scenario: Literal["mixed", "objects"] = "mixed"
+    """`mixed`: every variety (light, textures, distractors); `objects`: the plain table and light
+    with distractors (quick)."""
+    n_images: int = Field(24_000, ge=64, le=50_000)
+    """At most 50 000 (2.5 GB of images in memory)."""
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    seconds: FiniteFloat = Field(540.0, gt=0, le=3600)
+    """The training's wall-clock budget (rendering and calibration come on top)."""
+    epochs: int = Field(40, ge=1, le=10_000)
+    batch: int = Field(32, ge=4, le=512)
+    n_calibration: int = Field(400, ge=20, le=5_000)
+    """Held-out images per scene kind that set the presence threshold."""
+    n_check: int = Field(1_000, ge=20, le=20_000)
+    """Held-out images of the training's scenario that the stored metrics come from."""
+
+
 class JobSubmit(Message):
     job_id: Identifier
     robot_id: Identifier = "arm0"
     config: TrainConfig
     deploy: bool = False
+    locator: LocatorTrainConfig | None = None
+    """A CNN locator job instead of a PINN one (`config` is then unused); `deploy` makes it the
+    current locator, which every perception with `locator=cnn` then serves."""
+
+
+class LocatorNotice(Message):
+    """pinn → every perception: a trained locator was made current (`<data_dir>/locators/`)."""
+
+    locator_id: Identifier
+    job_id: str = ""
+
+
+class LocatorState(Message):
+    """perception's `locator` queryable: what it finds objects with."""
+
+    robot: Identifier
+    kind: Literal["blob", "cnn"]
+    locator_id: str | None = None
+    threshold: float | None = None
+    reloads: int = 0
+    """Locators taken up since start (notices)."""
 
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]

@@ -29,6 +29,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -38,7 +39,7 @@ from services.common.messages import ObjectShape, SceneAppearance
 from services.perception.camera_model import back_project, project
 from services.sim_robot.camera import CameraSpec
 from services.sim_robot.config import SimRobotSettings
-from services.sim_robot.scene import object_visual
+from services.sim_robot.scene import object_visual, texture_colours
 from services.sim_robot.world import ArmWorld
 
 SHAPES: tuple[ObjectShape, ...] = ("sphere", "cube", "cylinder")
@@ -51,6 +52,8 @@ AWAY = [50.0, 50.0, -5.0]
 """Where an unused body waits: far off the table, out of every view."""
 PALETTE = np.array([[1, 0, 0], [0, 0, 1], [0, 1, 0], [1, 1, 0], [1, 0, 1], [0, 1, 1], [1, 0.5, 0], [1, 1, 1], [0.1, 0.1, 0.1]])
 """Saturated colours drawn half the time (the rest are any RGB)."""
+PROGRESS_EVERY = 50
+"""Images between two calls of `generate`'s progress callback (about 0.6 s)."""
 
 
 @dataclass(frozen=True)
@@ -59,8 +62,15 @@ class DatasetConfig:
     seed: int = 0
     scenario: str = "mixed"
     target_shape: ObjectShape = "sphere"
-    texture_seeds: tuple[int, int] = (0, 8)
-    """[first, last) seeds of the table textures; held-out sets use others than training's."""
+    texture_seeds: tuple[int, int] = (0, 48)
+    """[first, last) seeds of the table textures; held-out sets use others than training's
+    (`bench.perception` 100-116, the training command's calibration 200-216). 8 seeds (4 × 8
+    textures) left the CNN at 94.8 % on unseen textures; 48 give it 192 to learn from."""
+    textured: float = 0.6
+    """`mixed`: how often the table is textured."""
+    camouflaged: float = 0.35
+    """`mixed`, textured table: how often the target takes one of the texture's own colours (the
+    hard case: a red sphere on a red-and-white checker of about its size)."""
     image_size: int = 128
 
 
@@ -114,7 +124,10 @@ class SceneSampler:
             n_distractors = int(rng.integers(0, 5))
             colour = self._colour(rng) if rng.random() < 0.8 else red
             varied = s == "mixed"
-            appearance = self._appearance(rng, light=varied and rng.random() < 0.6, texture=varied and rng.random() < 0.5)
+            appearance = self._appearance(rng, light=varied and rng.random() < 0.6, texture=varied and rng.random() < self.config.textured)
+            if appearance.table_texture != "plain" and rng.random() < self.config.camouflaged:
+                own = texture_colours(appearance.texture_seed)[int(rng.integers(2))]
+                colour = np.clip(own + rng.normal(0.0, 0.05, 3), 0.0, 1.0).tolist()
             mode = "partial" if rng.random() < 0.15 else "inside"
         else:
             present = s != "absent"
@@ -203,8 +216,14 @@ class SceneSampler:
         return rgb, pixel, visible, target
 
 
-def generate(config: DatasetConfig, start: int = 0, stop: int | None = None):
-    """(images N×H×W×3 uint8, pixel N×2, visible N, position N×2) of samples [start, stop)."""
+class RenderingCancelled(Exception):
+    """`generate`'s progress callback answered False."""
+
+
+def generate(config: DatasetConfig, start: int = 0, stop: int | None = None, progress: Callable[[int, int], bool | None] | None = None):
+    """(images N×H×W×3 uint8, pixel N×2, visible N, position N×2) of samples [start, stop).
+    `progress(done, total)` is called every `PROGRESS_EVERY` images; False stops the rendering
+    (RenderingCancelled)."""
     stop = config.n if stop is None else stop
     sampler = SceneSampler(config)
     size = config.image_size
@@ -213,6 +232,8 @@ def generate(config: DatasetConfig, start: int = 0, stop: int | None = None):
     try:
         for j, i in enumerate(range(start, stop)):
             images[j], pixels[j], visible[j], positions[j] = sampler.render(i)
+            if progress is not None and (j + 1) % PROGRESS_EVERY == 0 and progress(j + 1, stop - start) is False:
+                raise RenderingCancelled(f"cancelled after {j + 1} images")
     finally:
         sampler.close()
     return images, pixels, visible, positions
@@ -222,12 +243,13 @@ def _chunk(args):
     return generate(*args)
 
 
-def write(config: DatasetConfig, out: Path, workers: int = 1) -> dict:
-    """Render the set into `out` (images.npy, labels.npz, config.json); answers the summary."""
+def write(config: DatasetConfig, out: Path, workers: int = 1, progress: Callable[[int, int], bool | None] | None = None) -> dict:
+    """Render the set into `out` (images.npy, labels.npz, config.json); answers the summary.
+    `progress`: as `generate`'s (one worker only)."""
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     if workers <= 1:
-        parts = [generate(config)]
+        parts = [generate(config, progress=progress)]
     else:
         import multiprocessing
 

@@ -2,6 +2,11 @@
 
 An image whose ImageHeader attachment is missing or malformed, or whose byte count does not match
 the header's size, is dropped and counted under `camera_image`; the node keeps running.
+
+With the CNN locator, a `LocatorNotice` (`keys.PERCEPTION_LOCATORS`: a locator job made a new
+locator current) is loaded on a thread of its own and then served from the next image on, with
+no restart; one that cannot be loaded is dropped and counted under `locators`, and the old one
+stays. `keys.perception_locator(robot)` answers the `LocatorState` (which locator is served).
 """
 
 from __future__ import annotations
@@ -9,12 +14,13 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import zenoh
 
 from services.common import keys
 from services.common.codec import decode, encode, to_bytes
-from services.common.messages import ImageHeader
+from services.common.messages import ImageHeader, LocatorNotice, LocatorState
 from services.common.runtime import ServiceRuntime
 from services.perception.config import PerceptionSettings
 from services.perception.locator import Locator, detect, image_from_bytes
@@ -33,6 +39,8 @@ class PerceptionNode:
         self.robot = settings.robot_id
         self.locator = locator if locator is not None else locator_for(settings)
         self.publisher: zenoh.Publisher | None = None
+        self.reloads = 0
+        self._loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="locator-load")
 
     def on_image(self, sample: zenoh.Sample) -> None:
         received = time.time()
@@ -64,6 +72,43 @@ class PerceptionNode:
         except Exception as exc:  # noqa: BLE001 - a callback must never raise
             self.runtime.drops.drop(KIND, f"{type(exc).__name__}: {exc}")
 
+    def on_locator_notice(self, sample: zenoh.Sample) -> None:
+        notice = decode(LocatorNotice, sample.payload, "locators", self.runtime.drops)
+        if notice is not None and self.settings.locator == "cnn":
+            # Loading takes tens of milliseconds: not on the thread that delivers the images.
+            self._loader.submit(self.reload, notice.locator_id)
+
+    def reload(self, locator_id: str) -> bool:
+        """Serve the stored locator `locator_id` from the next image on; False (counted) when it
+        cannot be loaded, and the current one stays."""
+        try:
+            fresh = locator_for(self.settings, locator_id)
+        except Exception as exc:  # noqa: BLE001 - a bad locator must not stop the node
+            self.runtime.drops.drop("locators", f"locator {locator_id}: {type(exc).__name__}: {exc}")
+            log.error("cannot serve locator %s: %s", locator_id, exc)
+            return False
+        self.locator = fresh  # one assignment: each image reads the attribute once
+        self.reloads += 1
+        self.runtime.count("locator_reloads")
+        log.info("perception %s now serves locator %s", self.robot, locator_id)
+        return True
+
+    def state(self) -> LocatorState:
+        locator = self.locator
+        return LocatorState(
+            robot=self.robot,
+            kind=self.settings.locator,
+            locator_id=getattr(locator, "locator_id", None),
+            threshold=getattr(locator, "threshold", None),
+            reloads=self.reloads,
+        )
+
+    def _on_state(self, query: zenoh.Query) -> None:
+        try:
+            query.reply(query.key_expr, encode(self.state()))
+        except Exception as exc:  # noqa: BLE001
+            log.warning("locator state reply failed: %s", exc)
+
     def run(self, stop: threading.Event) -> None:
         # express: a detection is latency-critical and small, so it goes out unbatched.
         self.publisher = self.session.declare_publisher(keys.detections(self.robot), express=True)
@@ -71,11 +116,14 @@ class PerceptionNode:
         subscriber = self.session.declare_subscriber(
             keys.camera_image(self.robot), zenoh.handlers.Callback(self.on_image, indirect=False)
         )
+        notices = self.session.declare_subscriber(keys.PERCEPTION_LOCATORS, self.on_locator_notice)
+        queryable = self.session.declare_queryable(keys.perception_locator(self.robot), self._on_state)
         log.info("perception %s running", self.robot)
         try:
             stop.wait()
         finally:
-            for entity in (subscriber, self.publisher):
+            self._loader.shutdown(wait=False, cancel_futures=True)
+            for entity in (subscriber, notices, queryable, self.publisher):
                 try:
                     entity.undeclare()
                 except Exception:  # noqa: BLE001 - the session may be closing
@@ -83,9 +131,9 @@ class PerceptionNode:
             self.publisher = None
 
 
-def locator_for(settings: PerceptionSettings):
-    """The locator `settings.locator` names; for `cnn` the current stored one (LookupError when
-    none is stored, ValueError when it does not match its JSON)."""
+def locator_for(settings: PerceptionSettings, locator_id: str | None = None):
+    """The locator `settings.locator` names; for `cnn` the stored one `locator_id` (default: the
+    current one; LookupError when none is stored, ValueError when it does not match its JSON)."""
     if settings.locator == "blob":
         return Locator(settings.colour_range(), settings.min_area_px)
     from services.perception.cnn_locator import CnnLocator  # torch and onnxruntime: only when needed
@@ -94,6 +142,7 @@ def locator_for(settings: PerceptionSettings):
         threshold=settings.cnn_threshold,
         object_radius_m=settings.object_radius_m,
         runtime=settings.cnn_runtime,
+        locator_id=locator_id,
     )
 
 

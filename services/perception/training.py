@@ -20,6 +20,13 @@ from services.perception.cnn import LocatorNet, focal_loss, read_out_batch, targ
 
 log = logging.getLogger(__name__)
 
+PROGRESS_EVERY_S = 0.5
+"""`train` reports (and so can be cancelled) at least this often, not only at each epoch's end."""
+
+
+class TrainingCancelled(Exception):
+    """The progress callback answered False: the caller asked the training to stop."""
+
 
 @dataclass(frozen=True)
 class LocatorTraining:
@@ -59,15 +66,30 @@ def readings(model: LocatorNet, images, batch: int = 256) -> tuple[np.ndarray, n
     return np.concatenate(found), np.concatenate(presence)
 
 
+THRESHOLDS = np.round(np.arange(0.3, 0.9501, 0.0125), 4)
+"""The presence thresholds `calibrate` tries, lowest first."""
+
+
 def calibrate(model: LocatorNet, images, pixels, visible, max_false: float = 0.005) -> float:
-    """The lowest presence threshold (0.5 at least) at which at most `max_false` of the images
-    get a false report (a target where none is, or in the wrong place)."""
-    found, presence = readings(model, images)
-    right = visible & (np.linalg.norm(found - pixels, axis=1) <= 4.0)
-    for threshold in np.arange(0.5, 0.96, 0.025):
-        if np.mean((presence >= threshold) & ~right) <= max_false:
-            return float(threshold)
-    return 0.95
+    """The lowest presence threshold at which at most `max_false` of the images get a false
+    report (a target where none is, or in the wrong place)."""
+    return calibrate_sets(model, {"all": (images, pixels, visible)}, max_false)
+
+
+def calibrate_sets(model: LocatorNet, sets: dict, max_false: float = 0.005) -> float:
+    """The lowest presence threshold at which every set of `sets` (name → images, pixels,
+    visible) has at most `max_false` false reports. One mixed set would let the easy scenes'
+    margin hide a hard one's false reports (or its misses), so each scene kind gets the bound."""
+    lowest = float(THRESHOLDS[0])
+    for images, pixels, visible in sets.values():
+        found, presence = readings(model, images)
+        right = visible & (np.linalg.norm(found - pixels, axis=1) <= 4.0)
+        ok = [np.mean((presence >= t) & ~right) <= max_false for t in THRESHOLDS]
+        # The lowest threshold from which on the bound holds (false reports fall as it rises).
+        bad = [i for i, good in enumerate(ok) if not good]
+        index = bad[-1] + 1 if bad else 0
+        lowest = max(lowest, float(THRESHOLDS[index]) if index < len(THRESHOLDS) else 0.95)
+    return lowest
 
 
 def evaluate(model: LocatorNet, images, pixels, visible, threshold: float = 0.5) -> dict[str, float]:
@@ -91,9 +113,11 @@ def train(
     pixels: np.ndarray,
     visible: np.ndarray,
     config: LocatorTraining = LocatorTraining(),
-    progress: Callable[[float, dict], None] | None = None,
+    progress: Callable[[float, dict], bool | None] | None = None,
 ) -> tuple[LocatorNet, dict]:
-    """A trained network and its history (loss per epoch, seconds)."""
+    """A trained network and its history (loss per epoch, seconds). `progress(fraction, info)` is
+    called at each epoch's end and at least every `PROGRESS_EVERY_S`; when it answers False the
+    training stops with TrainingCancelled."""
     torch.manual_seed(config.seed)
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(config.threads)
@@ -106,6 +130,7 @@ def train(
     history: dict = {"loss": [], "epochs": 0}
     total_steps = config.epochs * steps_per_epoch
     step = 0
+    reported = started
     try:
         for epoch in range(config.epochs):
             model.train()
@@ -122,6 +147,9 @@ def train(
                 index = np.sort(order[b * config.batch : (b + 1) * config.batch])
                 losses.append(_step(model, optimiser, images, pixels, visible, index, config, rng))
                 step += 1
+                if progress is not None and time.perf_counter() - reported >= PROGRESS_EVERY_S:
+                    reported = time.perf_counter()
+                    _report(progress, fraction, {"epoch": epoch + 1, "step": step, "loss": float(np.mean(losses))})
             if losses:
                 history["loss"].append(float(np.mean(losses)))
                 history["epochs"] = epoch + 1
@@ -129,7 +157,8 @@ def train(
             log.info("epoch %d: loss %.4f, %d steps, %.0f s", epoch + 1, history["loss"][-1] if losses else float("nan"), step, elapsed)
             done = max(step / total_steps, elapsed / config.max_seconds)
             if progress is not None:
-                progress(min(done, 1.0), {"epoch": epoch + 1, "loss": history["loss"][-1] if losses else None})
+                reported = time.perf_counter()
+                _report(progress, min(done, 1.0), {"epoch": epoch + 1, "step": step, "loss": history["loss"][-1] if losses else None})
             if done >= 1.0:
                 break
     finally:
@@ -139,6 +168,11 @@ def train(
     history["config"] = asdict(config)
     model.eval()
     return model, history
+
+
+def _report(progress: Callable[[float, dict], bool | None], fraction: float, info: dict) -> None:
+    if progress(fraction, info) is False:
+        raise TrainingCancelled(f"cancelled after {info['step']} steps")
 
 
 def crops(images, pixels, visible, index, size: int, on_target: float, rng: np.random.Generator):

@@ -6,6 +6,7 @@ niced, uses one torch thread, trains with `services.pinn.training.train`, saves 
 the `Registry` (atomic) and writes one JSON event per line on its stdout:
 
     {"event": "progress", "epoch", "epochs", "loss", "data_loss", "physics_loss"}
+    {"event": "progress", "progress", "epoch", "loss", "phase"}   (a locator job: its own 0..1)
     {"event": "succeeded", "model_id", "metrics", "plots"}  |  {"event": "failed", "error"}
     {"event": "cancelled"}
 
@@ -13,6 +14,10 @@ The parent writes the `JobSubmit` as the first line of the child's stdin, and `c
 line; the child then stops at its next progress report (every 1 % of the epochs). A child that
 does not stop within the grace period is killed. A child whose parent
 dies sees its stdin close and stops the same way.
+
+A job with `locator` trains a CNN object locator instead (`services.perception.locator_job`:
+render, train, calibrate) and stores it under `locator_root` (`<data_dir>/locators/`); its
+`model_id` is the locator's id.
 """
 
 from __future__ import annotations
@@ -96,8 +101,11 @@ class JobRunner:
         cancel_grace_s: float = 3.0,
         max_jobs_kept: int = 1000,
         python: str = sys.executable,
+        locator_root: Path | None = None,
     ) -> None:
         self.registry_root = Path(registry_root)
+        self.locator_root = Path(locator_root) if locator_root is not None else self.registry_root.parent / "locators"
+        """Where locator jobs store their locators (perception's `<data_dir>/locators/`)."""
         self._publish = publish
         self._on_trained = on_trained
         self._threads = threads
@@ -289,6 +297,7 @@ class JobRunner:
             "--registry", str(self.registry_root),
             "--threads", str(self._threads),
             "--nice", str(nice),
+            "--locators", str(self.locator_root),
         ]
         if polish:
             cmd += ["--polish", polish]
@@ -321,7 +330,10 @@ class JobRunner:
                     epoch = int(event.get("epoch") or 0)
                     loss = event.get("loss")
                     loss = float(loss) if isinstance(loss, (int, float)) and math.isfinite(loss) else None
-                    self._update(job, status="running", epoch=epoch, progress=min(1.0, epoch / epochs), loss=loss)
+                    fraction = event.get("progress")
+                    if not (isinstance(fraction, (int, float)) and math.isfinite(fraction)):
+                        fraction = epoch / epochs
+                    self._update(job, status="running", epoch=epoch, progress=min(1.0, max(0.0, float(fraction))), loss=loss)
                 elif kind in TERMINAL:
                     final = event
         except (BrokenPipeError, OSError) as exc:
@@ -391,6 +403,7 @@ def worker_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--nice", type=int, default=10)
     parser.add_argument("--polish", choices=("auto", "lm", "lbfgs", "none"), default=None)
+    parser.add_argument("--locators", type=Path, default=None, help="where a locator job stores its locator")
     args = parser.parse_args(argv)
 
     # stdout is the event channel: keep library prints off it.
@@ -431,6 +444,8 @@ def worker_main(argv: list[str] | None = None) -> int:
         cancelled.set()  # stdin closed: the parent is gone
 
     threading.Thread(target=watch_stdin, daemon=True).start()
+    if submit.locator is not None:
+        return _train_locator(submit, args.locators or args.registry.parent / "locators", args.threads, emit, cancelled)
 
     try:
         import torch
@@ -532,6 +547,46 @@ def _train_spatial(submit: JobSubmit, registry_root: Path, threads: int, emit, c
         return Registry(registry_root).save_spatial(result, submit.config, figures), result.metrics, list(figures)
 
     return _store(submit, emit, cancelled, save)
+
+
+def _train_locator(submit: JobSubmit, root: Path, threads: int, emit, cancelled: threading.Event) -> int:
+    """The worker's job for a CNN locator: `locator_job.run`, stored under `root` (current when
+    the job deploys). The rendered training set is cached beside it (`<root>/../locator_sets`)."""
+    try:
+        import torch
+
+        torch.set_num_threads(max(1, threads))
+        from services.perception import locator_job
+    except Exception as exc:  # noqa: BLE001
+        emit(event="failed", error=f"cannot load the locator trainer: {type(exc).__name__}: {exc}")
+        return 1
+
+    shown = {"fraction": -1.0, "at": 0.0, "phase": None}
+
+    def progress(fraction: float, info: dict) -> bool:
+        # Asked every half second (so that a cancel lands within one); reported at each percent,
+        # each phase's start, and every 2 s between them.
+        now = time.monotonic()
+        if fraction >= shown["fraction"] + 0.01 or now - shown["at"] >= 2.0 or info.get("phase") != shown["phase"]:
+            shown.update(fraction=fraction, at=now, phase=info.get("phase"))
+            loss = info.get("loss")
+            emit(event="progress", progress=fraction, epoch=int(info.get("step") or info.get("images") or 0),
+                 loss=loss if isinstance(loss, float) else None, phase=info.get("phase"))
+        return not cancelled.is_set()
+
+    try:
+        locator_id, metrics = locator_job.run(
+            submit.locator, root, root.parent / "locator_sets", make_current=submit.deploy, threads=threads, progress=progress
+        )
+    except Exception as exc:  # noqa: BLE001
+        if cancelled.is_set():
+            emit(event="cancelled")
+            return 0
+        logging.exception("locator job %s failed", submit.job_id)
+        emit(event="failed", error=f"{type(exc).__name__}: {exc}")
+        return 1
+    emit(event="succeeded", model_id=locator_id, metrics=_finite_metrics(metrics), plots=[])
+    return 0
 
 
 if __name__ == "__main__":

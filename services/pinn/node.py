@@ -61,6 +61,7 @@ from services.common.messages import (
     JobProgress,
     JobQuery,
     JobSubmit,
+    LocatorNotice,
     ModelList,
     Planar2RSpec,
     UrdfSpec,
@@ -334,6 +335,13 @@ class PinnNode:
         return ModelList(models=models, deployed=deployed)
 
     def _on_trained(self, submit: JobSubmit, model_id: str) -> None:
+        if submit.locator is not None:
+            # The worker made it current (`<data_dir>/locators/current.json`): tell perception.
+            if submit.deploy:
+                notice = LocatorNotice(locator_id=model_id, job_id=submit.job_id)
+                self.session.put(keys.PERCEPTION_LOCATORS, encode(notice), congestion_control=zenoh.CongestionControl.BLOCK)
+                self.runtime.count("locators_deployed")
+            return
         if submit.deploy:
             self.deploy(submit.robot_id, model_id)
 

@@ -50,13 +50,20 @@ def object_visual(client, shape: ObjectShape, radius: float, color: Sequence[flo
     raise ValueError(f"shape: unknown shape {shape!r}")
 
 
+def texture_colours(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The two colours (rgb, 0..1) a non-plain texture of `seed` is made of."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0.0, 1.0, 3), rng.uniform(0.0, 1.0, 3)
+
+
 def texture_image(kind: TableTexture, seed: int, size: int = TEXTURE_PX) -> np.ndarray:
     """A size×size×3 uint8 texture; `plain` is the table's grey."""
-    rng = np.random.default_rng(seed)
     base = np.full((size, size, 3), (199, 199, 194), np.uint8)
     if kind == "plain":
         return base
-    a, b = (rng.uniform(0.0, 1.0, 3) * 255).astype(np.uint8), (rng.uniform(0.0, 1.0, 3) * 255).astype(np.uint8)
+    rng = np.random.default_rng(seed)
+    a, b = ((c * 255).astype(np.uint8) for c in texture_colours(seed))
+    rng.uniform(0.0, 1.0, 6)  # the colours' draws: the pattern's come after them
     yy, xx = np.mgrid[0:size, 0:size]
     if kind == "checker":
         cell = int(rng.integers(2, 16))

@@ -1,17 +1,25 @@
 """End to end with the CNN locator: the real stack with `PINNBOT_PERCEPTION_LOCATOR=cnn` (the
-session's quickly trained locator, `conftest.cnn_locators`) reaches a red sphere placed in view,
-and with a red cube beside a blue sphere it reaches the sphere: the target is a shape, not a colour.
+session's quickly trained locator, `conftest.cnn_locators`, copied into the stack's
+`<data_dir>/locators/`) reaches a red sphere placed in view, and with a red cube beside a blue
+sphere it reaches the sphere: the target is a shape, not a colour. Last, a locator trained through
+the gateway (`POST /train` with `locator`, on the real uvicorn server) is taken up by the running
+perception.
 """
 
 from __future__ import annotations
 
+import shutil
+import time
+
+import httpx
 import numpy as np
 import pytest
 
 from services.common import keys
-from services.common.messages import SceneObject, SceneState
+from services.common.messages import LocatorState, SceneObject, SceneState
 from services.kinematics.planar2r import Planar2R
 from services.stack.stack import EmbeddedStack
+from services.perception import store
 from tests.bus_helpers import REACH_TOL_M, ask, ee_error, proc_alive, stats
 from tests.conftest import free_port, wait_until
 
@@ -27,8 +35,9 @@ def stack(tmp_path_factory, cnn_locators):
         "PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60",
         "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500",
         "PINNBOT_PERCEPTION_LOCATOR": "cnn",
-        "PINNBOT_PERCEPTION_LOCATOR_DIR": str(cnn_locators),
     }
+    # Where pinn's locator jobs store theirs too (the last test trains one).
+    shutil.copytree(cnn_locators, root / "data" / "locators")
     s = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=env)
     with s:
         s.wait_ready(timeout=90)
@@ -67,3 +76,34 @@ def test_with_a_red_cube_beside_a_blue_sphere_the_arm_reaches_the_sphere(bus, st
         assert ee_error(states.latest, cube.position) > 0.05
     finally:
         remove(bus, cube, sphere)
+
+
+TINY_LOCATOR_JOB = {"locator": {"kind": "cnn", "scenario": "objects", "n_images": 400, "seconds": 15, "n_calibration": 30, "n_check": 50}}
+
+
+def test_a_locator_trained_through_post_train_is_served_by_the_running_perception(stack, bus):
+    def served() -> LocatorState:
+        return LocatorState.model_validate_json(ask(bus, keys.perception_locator("arm0")))
+
+    before = served()
+    assert before.kind == "cnn" and before.locator_id == store.current(stack.data_dir / "locators")
+    with httpx.Client(base_url=stack.base_url, timeout=30) as api:
+        created = api.post("/train", json=TINY_LOCATOR_JOB)
+        assert created.status_code == 202, created.text
+        job = created.json()
+        assert job["config"] == {"locator": {**job["config"]["locator"], **TINY_LOCATOR_JOB["locator"]}, "deploy": True}
+        seen = []
+        deadline = time.monotonic() + 120
+        while job["status"] not in ("succeeded", "failed", "cancelled") and time.monotonic() < deadline:
+            time.sleep(0.25)
+            job = api.get(f"/train/{job['job_id']}").json()
+            seen.append(job["progress"])
+    assert job["status"] == "succeeded", job
+    assert job["progress"] == 1.0 and seen == sorted(seen) and len(set(seen)) >= 5
+    assert job["model_id"] != before.locator_id and "threshold" in job["metrics"]
+    assert store.current(stack.data_dir / "locators") == job["model_id"]
+    after = wait_until(lambda: (s := served()).locator_id == job["model_id"] and s, timeout=10, what="the new locator served")
+    assert after.reloads == before.reloads + 1 and after.threshold == job["metrics"]["threshold"]
+    # Served: the next detections come from it (perception keeps answering every image).
+    count = stats(bus, "perception").counters.get("detections", 0)
+    wait_until(lambda: stats(bus, "perception").counters.get("detections", 0) > count + 10, timeout=10, what="detections")

@@ -29,6 +29,7 @@ from services.common.messages import (
     Point2,
     Pose,
     SpatialTraining,
+    LocatorTrainConfig,
     TrainConfig,
     UrdfSpec,
     WorkspaceDataset,
@@ -78,9 +79,14 @@ class WorkspaceDatasetIn(WorkspaceDataset):
     model_config = ConfigDict(extra="forbid")
 
 
+class LocatorTrainIn(LocatorTrainConfig):
+    model_config = ConfigDict(extra="forbid")
+
+
 class TrainRequest(TrainConfig):
     """A training job: the `TrainConfig` of the bus, plus the robot it is for and whether to
-    deploy the model when the job succeeds."""
+    deploy the model when the job succeeds. With `locator` instead, a CNN object locator job
+    (no PINN field then), whose `deploy` (default true) makes it the locator perception serves."""
 
     model_config = ConfigDict(
         extra="forbid",
@@ -95,7 +101,8 @@ class TrainRequest(TrainConfig):
                     "learning_rate": 0.003,
                     "seed": 0,
                     "deploy": False,
-                }
+                },
+                {"locator": {"kind": "cnn", "n_images": 24000, "seconds": 540}},
             ]
         },
     )
@@ -107,9 +114,19 @@ class TrainRequest(TrainConfig):
     dataset: Annotated[LineDatasetIn | WorkspaceDatasetIn, Field(discriminator="kind")] = WorkspaceDatasetIn()
     robot_id: Id = "arm0"
     deploy: bool = False
+    locator: LocatorTrainIn | None = None
 
     def config(self) -> TrainConfig:
-        return TrainConfig.model_validate(self.model_dump(exclude={"robot_id", "deploy"}))
+        return TrainConfig.model_validate(self.model_dump(exclude={"robot_id", "deploy", "locator"}))
+
+    def pinn_fields_set(self) -> list[str]:
+        """The PINN training fields the client gave (none may come with `locator`)."""
+        return sorted(self.model_fields_set - {"robot_id", "deploy", "locator"})
+
+    def deploys(self) -> bool:
+        """`deploy` as given; unset: a locator job deploys (no other route makes a locator
+        current), a PINN job does not (`POST /models/{id}/deploy` does)."""
+        return self.deploy if "deploy" in self.model_fields_set else self.locator is not None
 
 
 JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]

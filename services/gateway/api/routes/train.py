@@ -1,6 +1,7 @@
 """Training jobs: submit, inspect, follow (Server-Sent Events), cancel, list.
 
-The pinn service runs the job; the gateway records it in the job store first (so that a crash
+The pinn service runs the job (a PINN, or with `locator` a CNN object locator: the same queue,
+progress, cancel and records); the gateway records it in the job store first (so that a crash
 between the two leaves a job the reconciler can judge), then submits it.
 """
 
@@ -18,7 +19,7 @@ import anyio
 from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
-from services.common.messages import JobSubmit
+from services.common.messages import JobSubmit, LocatorTrainConfig
 from services.gateway.api.deps import Authorized, BusDep, JobIdPath, SettingsDep, StoreDep
 from services.gateway.api.errors import ApiError, field_error, responses
 from services.gateway.api.schemas import PLOT_NAME_PATTERN, JobStatusName, TrainJobList, TrainJobPublic, TrainRequest
@@ -67,6 +68,11 @@ def _job_or_404(store: JobStore, job_id: str) -> JobRecord:
 def _check_limits(body: TrainRequest, settings: GatewaySettings) -> None:
     if body.robot_id not in settings.robots:
         raise field_error("robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(settings.robots)})")
+    if body.locator is not None:
+        if body.pinn_fields_set():
+            field = body.pinn_fields_set()[0]
+            raise field_error(field, f"a locator job takes no PINN training fields ({', '.join(body.pinn_fields_set())})", "extra_forbidden")
+        return
     if body.epochs > settings.max_epochs:
         raise field_error("epochs", f"must be at most {settings.max_epochs} on this gateway", "less_than_equal")
     dataset = body.dataset
@@ -85,7 +91,7 @@ def _check_limits(body: TrainRequest, settings: GatewaySettings) -> None:
     response_model=TrainJobPublic,
     dependencies=[Authorized],
     responses=responses(401, 413, 422, 429, 503),
-    summary="Start a training job in the pinn service",
+    summary="Start a training job in the pinn service (a PINN, or with `locator` a CNN object locator)",
 )
 def create_train_job(body: TrainRequest, response: Response, bus: BusDep, store: StoreDep, settings: SettingsDep) -> TrainJobPublic:
     _check_limits(body, settings)
@@ -93,8 +99,14 @@ def create_train_job(body: TrainRequest, response: Response, bus: BusDep, store:
         raise ApiError(429, f"{MAX_ACTIVE_JOBS} jobs are unfinished already; cancel one or wait", field="body")
     job_id = f"job-{uuid.uuid4().hex[:20]}"
     config = body.config()
-    store.create(job_id, body.robot_id, {**config.model_dump(mode="json"), "deploy": body.deploy})
-    submit = JobSubmit(job_id=job_id, robot_id=body.robot_id, config=config, deploy=body.deploy)
+    deploy = body.deploys()
+    if body.locator is not None:
+        locator = LocatorTrainConfig.model_validate(body.locator.model_dump())
+        request = {"locator": locator.model_dump(mode="json"), "deploy": deploy}
+    else:
+        locator, request = None, {**config.model_dump(mode="json"), "deploy": deploy}
+    store.create(job_id, body.robot_id, request)
+    submit = JobSubmit(job_id=job_id, robot_id=body.robot_id, config=config, deploy=deploy, locator=locator)
     try:
         bus.submit_job(submit)
     except ServiceUnavailable as exc:
