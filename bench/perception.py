@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
+import os
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from bench.common import machine
 from services.common.messages import CameraIntrinsics
 from services.perception.camera_model import back_project
 from services.perception.cnn_locator import CnnLocator
@@ -87,6 +88,7 @@ def score(locate, images, pixels, visible, positions, k: CameraIntrinsics) -> di
 
 def run(n: int, seed: int, locators_dir: Path) -> dict:
     cv2.setNumThreads(1)
+    load_before = os.getloadavg()
     k = intrinsics_for(DatasetConfig())
     locators = {"blob": Locator().locate}
     cnn = {}
@@ -113,7 +115,7 @@ def run(n: int, seed: int, locators_dir: Path) -> dict:
             "seconds": cnn["onnxruntime"].meta.get("training", {}).get("seconds"),
             "steps": cnn["onnxruntime"].meta.get("training", {}).get("steps"),
         }
-    results["machine"] = f"{platform.processor() or platform.machine()}, shared by other engineers' jobs while measured"
+    results["machine"] = machine(load_before)
     return results
 
 
@@ -128,6 +130,13 @@ def _latency(locator: CnnLocator, frame: np.ndarray, repeats: int = 500) -> dict
     return {"median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99))}
 
 
+def _machine(m) -> str:
+    if isinstance(m, str):  # results written before the load average was recorded
+        return m
+    before, after = m["load_average_1min"]
+    return f"{m['cpus']} cores, {m['platform']}; 1-minute load average before/after: {before} / {after}"
+
+
 def _pct(value) -> str:
     return "–" if value is None else f"{100 * value:.1f} %"
 
@@ -140,7 +149,7 @@ def markdown(results: dict) -> str:
     lines = [
         "# Object locators: colour blob vs CNN (`python -m bench.perception`)",
         "",
-        f"{results['n_per_set']} rendered images per set, seed {results['seed']}; {results['machine']}.",
+        f"{results['n_per_set']} rendered images per set, seed {results['seed']}; {_machine(results['machine'])}.",
         "",
         "| set | locator | detection | false pos. | px error median / p95 | mm error median / p95 | latency median / p99 (ms) | target (CNN) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",

@@ -31,7 +31,8 @@ class PerceptionSettings(ServiceSettings):
     stacks with their own data dirs: tests, benchmarks)."""
     cnn_threshold: float | None = Field(None, gt=0, lt=1)
     """The CNN's presence score at which it reports the target; unset: the stored locator's own
-    (set by the training command on held-out images, for at most 0.5 % false reports)."""
+    (set by the training on held-out images of each scene kind, for at most 0.5 % false
+    reports in each)."""
     cnn_runtime: Literal["onnxruntime", "torch"] = "onnxruntime"
     """onnxruntime ran the network 2-3× faster than torch on this CPU (bench.perception)."""
     object_radius_m: float = Field(0.02, gt=0.002, le=0.2)

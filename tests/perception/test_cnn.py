@@ -105,3 +105,31 @@ def test_train_without_onnx_exits_2_before_rendering_anything(tmp_path, monkeypa
     assert train_cli.main(["--cache", str(cache), "--n", "10"], PerceptionSettings(data_dir=tmp_path)) == 2
     assert "onnx" in capsys.readouterr().err
     assert not cache.exists() and not (tmp_path / "locators").exists()
+
+
+def test_the_threshold_is_the_lowest_at_which_every_scene_kind_keeps_its_false_reports(monkeypatch):
+    # Two held-out sets: on "easy" every report is right; on "hard" 3 of 100 false reports score
+    # 0.6, 0.7 and 0.8. At ≤ 1 % false per set only a threshold above 0.7 leaves "hard" one.
+    from services.perception import training
+
+    truth = np.zeros((100, 2))
+    easy = (np.full(100, 0.9), np.ones(100, bool))
+    hard_presence = np.full(100, 0.2)
+    hard_presence[:3] = (0.6, 0.7, 0.8)
+    hard = (hard_presence, np.zeros(100, bool))  # nothing in view: any report is false
+    sets = {"easy": ("easy", truth, easy[1]), "hard": ("hard", truth, hard[1])}
+    monkeypatch.setattr(training, "readings", lambda model, images: (truth, easy[0] if images == "easy" else hard[0]))
+    threshold = training.calibrate_sets(None, sets, max_false=0.01)
+    assert 0.7 < threshold <= 0.7125
+    assert training.calibrate_sets(None, {"easy": sets["easy"]}, max_false=0.01) == training.THRESHOLDS[0]
+    # No threshold of the grid keeps a set that bad: the highest the grid allows.
+    monkeypatch.setattr(training, "readings", lambda model, images: (truth, np.full(100, 0.99)))
+    assert training.calibrate_sets(None, {"hard": sets["hard"]}, max_false=0.01) == 0.95
+
+
+def test_a_camouflaged_texture_colour_is_one_the_texture_is_made_of():
+    from services.sim_robot.scene import texture_colours, texture_image
+
+    image = texture_image("checker", 5, size=64)
+    a, b = texture_colours(5)
+    assert {tuple(c) for c in image.reshape(-1, 3)} == {tuple((a * 255).astype(np.uint8)), tuple((b * 255).astype(np.uint8))}
