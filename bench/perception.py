@@ -12,7 +12,8 @@ Sets (`services.perception.dataset` scenarios, seeds and table textures none of 
 
 Per locator and set: detection rate (the target reported within 4 px of its true pixel, over the
 images where it is in view), false positives (something else reported: a wrong place, or a target
-where none is, over all images), pixel error median/p95 of the detections, metric error after
+where none is, over all images; of the first object a locator answers, and of any object it
+answers: the loop goes for the nearest of them), pixel error median/p95 of the detections, metric error after
 back-projection to the table (mm), and latency per frame (median, p99; one thread). For the CNN
 both runtimes are timed (onnxruntime, torch) and the served one is named.
 """
@@ -50,12 +51,13 @@ TARGETS = {
 
 def score(locate, images, pixels, visible, positions, k: CameraIntrinsics) -> dict:
     """One locator on one set: rates, errors, latency."""
-    found, latency = [], []
-    for image in images:
+    found, latency, any_wrong = [], [], 0
+    for image, p, seen in zip(images, pixels, visible):
         started = time.perf_counter()
         blobs = locate(image)
         latency.append((time.perf_counter() - started) * 1000.0)
         found.append(blobs[0].pixel if blobs else None)
+        any_wrong += any(not (seen and np.hypot(b.pixel[0] - p[0], b.pixel[1] - p[1]) <= HIT_PX) for b in blobs)
     hits, false, px_err, mm_err = 0, 0, [], []
     for f, p, seen, xy in zip(found, pixels, visible, positions):
         if f is None:
@@ -73,6 +75,7 @@ def score(locate, images, pixels, visible, positions, k: CameraIntrinsics) -> di
         "in_view": n_visible,
         "detection_rate": hits / n_visible if n_visible else None,
         "false_positive_rate": false / len(images),
+        "any_false_rate": any_wrong / len(images),
         "latency_ms_median": float(np.median(latency)),
         "latency_ms_p99": float(np.percentile(latency, 99)),
     }
@@ -151,7 +154,7 @@ def markdown(results: dict) -> str:
         "",
         f"{results['n_per_set']} rendered images per set, seed {results['seed']}; {_machine(results['machine'])}.",
         "",
-        "| set | locator | detection | false pos. | px error median / p95 | mm error median / p95 | latency median / p99 (ms) | target (CNN) |",
+        "| set | locator | detection | false pos. (first / any object) | px error median / p95 | mm error median / p95 | latency median / p99 (ms) | target (CNN) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for letter, entry in results["sets"].items():
@@ -160,7 +163,8 @@ def markdown(results: dict) -> str:
                 continue
             r = entry[name]
             lines.append(
-                f"| ({letter}) {entry['scenario']} | {name} | {_pct(r['detection_rate'])} | {_pct(r['false_positive_rate'])} | "
+                f"| ({letter}) {entry['scenario']} | {name} | {_pct(r['detection_rate'])} | "
+                f"{_pct(r['false_positive_rate'])} / {_pct(r.get('any_false_rate'))} | "
                 f"{_num(r.get('px_error_median'))} / {_num(r.get('px_error_p95'))} | "
                 f"{_num(r.get('mm_error_median'))} / {_num(r.get('mm_error_p95'))} | "
                 f"{r['latency_ms_median']:.3f} / {r['latency_ms_p99']:.3f} | {entry['target'] if name == 'cnn' else ''} |"

@@ -2,8 +2,9 @@
 the same `Blob`s as the colour locator, so that `locator.detect` and the Detection stay as they are.
 
 `runtime="torch"` runs the network in torch instead (one thread; `bench.perception` compares them).
-The CNN answers at most one object, the target: `area_px` is its nominal disc area at the camera's
-depth, `partial` says its centre lies within one object radius of the image border.
+The CNN answers every target in view (one per heatmap peak over the threshold, strongest first):
+`area_px` is its nominal disc area at the camera's depth, `partial` says its centre lies within
+one object radius of the image border.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 
 from services.perception import store
 from services.perception.locator import Blob
-from services.perception.readout import read_out
+from services.perception.readout import SEPARATION_RADII, read_out_all
 
 
 class CnnLocator:
@@ -67,13 +68,13 @@ class CnnLocator:
         return self._run(np.ascontiguousarray(rgb)[None])[0]
 
     def locate(self, rgb: np.ndarray) -> list[Blob]:
-        """The target, or nothing when the network's presence is below `threshold`."""
-        reading = read_out(self.maps(rgb))
-        if reading.presence < self.threshold:
-            return []
-        u, v = reading.pixel
+        """The targets in view, surest first; nothing when no presence reaches `threshold`."""
         height, width = rgb.shape[:2]
         r = self.radius_px
-        partial = min(u + 0.5, v + 0.5, width - 0.5 - u, height - 0.5 - v) < r
-        bbox = (int(math.floor(u - r)), int(math.floor(v - r)), int(math.ceil(2 * r)), int(math.ceil(2 * r)))
-        return [Blob(pixel=(u, v), area_px=math.pi * r * r, partial=bool(partial), bbox=bbox)]
+        blobs = []
+        for reading in read_out_all(self.maps(rgb), self.threshold, SEPARATION_RADII * r):
+            u, v = reading.pixel
+            partial = min(u + 0.5, v + 0.5, width - 0.5 - u, height - 0.5 - v) < r
+            bbox = (int(math.floor(u - r)), int(math.floor(v - r)), int(math.ceil(2 * r)), int(math.ceil(2 * r)))
+            blobs.append(Blob(pixel=(u, v), area_px=math.pi * r * r, partial=bool(partial), bbox=bbox))
+        return blobs

@@ -24,6 +24,7 @@ import numpy as np
 
 from services.common.messages import LocatorTrainConfig
 from services.perception import dataset, store
+from services.perception.readout import SEPARATION_RADII
 from services.perception.training import LocatorTraining, calibrate_sets, evaluate, train
 
 log = logging.getLogger(__name__)
@@ -124,6 +125,12 @@ def run(
     return locator_id, {"seconds": float(history["seconds"]), "steps": float(history["steps"]), **metrics}
 
 
+def _radius_px(config: LocatorTrainConfig) -> float:
+    """The objects' radius in the training camera's pixels (what perception's locator uses)."""
+    k = dataset.intrinsics_for(dataset.DatasetConfig(image_size=128))
+    return dataset.SimRobotSettings().object_radius_m * k.fx / k.depth
+
+
 def _cached_name(config: dataset.DatasetConfig) -> str:
     return f"train-{config.target_shape}-{config.scenario}-n{config.n}-s{config.seed}"
 
@@ -142,7 +149,7 @@ def _calibrate(model, config: LocatorTrainConfig, scenes: tuple[str, ...], phase
         rendered += config.n_calibration
         phases.report("calibrating", rendered / n_all, scene=scene)
     started = time.perf_counter()
-    threshold = calibrate_sets(model, sets, MAX_FALSE)
+    threshold = calibrate_sets(model, sets, MAX_FALSE, SEPARATION_RADII * _radius_px(config))
     check = dataset.DatasetConfig(
         n=config.n_check, seed=config.seed + 2_000_003, scenario=config.scenario,
         target_shape=config.target_shape, texture_seeds=CALIBRATION_TEXTURES,

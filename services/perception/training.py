@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from services.perception.cnn import LocatorNet, focal_loss, read_out_batch, targets
+from services.perception.readout import read_out_all
 
 log = logging.getLogger(__name__)
 
@@ -70,21 +71,40 @@ THRESHOLDS = np.round(np.arange(0.3, 0.9501, 0.0125), 4)
 """The presence thresholds `calibrate` tries, lowest first."""
 
 
-def calibrate(model: LocatorNet, images, pixels, visible, max_false: float = 0.005) -> float:
+def false_presence(model: LocatorNet, images, pixels, visible, separation_px: float, batch: int = 256) -> np.ndarray:
+    """Per image, the highest presence of a wrong report (0 if none): a peak the locator would
+    report (`readout.read_out_all`) that is not the target within 4 px, the strongest or not."""
+    floor = float(THRESHOLDS[0])
+    out = np.zeros(len(images))
+    model.eval()
+    with torch.inference_mode():
+        for a in range(0, len(images), batch):
+            maps = model(torch.from_numpy(np.ascontiguousarray(images[a : a + batch]))).numpy()
+            for k, m in enumerate(maps):
+                n = a + k
+                wrong = [
+                    r.presence for r in read_out_all(m, floor, separation_px)
+                    if not (visible[n] and np.hypot(r.pixel[0] - pixels[n][0], r.pixel[1] - pixels[n][1]) <= 4.0)
+                ]
+                out[n] = max(wrong, default=0.0)
+    return out
+
+
+def calibrate(model: LocatorNet, images, pixels, visible, max_false: float = 0.005, separation_px: float = 11.0) -> float:
     """The lowest presence threshold at which at most `max_false` of the images get a false
     report (a target where none is, or in the wrong place)."""
-    return calibrate_sets(model, {"all": (images, pixels, visible)}, max_false)
+    return calibrate_sets(model, {"all": (images, pixels, visible)}, max_false, separation_px)
 
 
-def calibrate_sets(model: LocatorNet, sets: dict, max_false: float = 0.005) -> float:
+def calibrate_sets(model: LocatorNet, sets: dict, max_false: float = 0.005, separation_px: float = 11.0) -> float:
     """The lowest presence threshold at which every set of `sets` (name → images, pixels,
-    visible) has at most `max_false` false reports. One mixed set would let the easy scenes'
-    margin hide a hard one's false reports (or its misses), so each scene kind gets the bound."""
+    visible) has at most `max_false` of its images with a false report. One mixed set would let
+    the easy scenes' margin hide a hard one's false reports (or its misses), so each scene kind
+    gets the bound. `separation_px`: the locator's (`SEPARATION_RADII` object radii)."""
     lowest = float(THRESHOLDS[0])
     for images, pixels, visible in sets.values():
-        found, presence = readings(model, images)
-        right = visible & (np.linalg.norm(found - pixels, axis=1) <= 4.0)
-        ok = [np.mean((presence >= t) & ~right) <= max_false for t in THRESHOLDS]
+        wrong = false_presence(model, images, pixels, visible, separation_px)
+        ok = [np.mean(wrong >= t) <= max_false for t in THRESHOLDS]
         # The lowest threshold from which on the bound holds (false reports fall as it rises).
         bad = [i for i, good in enumerate(ok) if not good]
         index = bad[-1] + 1 if bad else 0

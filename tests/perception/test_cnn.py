@@ -108,23 +108,35 @@ def test_train_without_onnx_exits_2_before_rendering_anything(tmp_path, monkeypa
 
 
 def test_the_threshold_is_the_lowest_at_which_every_scene_kind_keeps_its_false_reports(monkeypatch):
-    # Two held-out sets: on "easy" every report is right; on "hard" 3 of 100 false reports score
-    # 0.6, 0.7 and 0.8. At ≤ 1 % false per set only a threshold above 0.7 leaves "hard" one.
+    # Two held-out sets of 100: on "easy" no false report; on "hard" 3 images have one, of
+    # presence 0.6, 0.7 and 0.8. At ≤ 1 % per set only a threshold above 0.7 leaves one.
     from services.perception import training
 
-    truth = np.zeros((100, 2))
-    easy = (np.full(100, 0.9), np.ones(100, bool))
-    hard_presence = np.full(100, 0.2)
-    hard_presence[:3] = (0.6, 0.7, 0.8)
-    hard = (hard_presence, np.zeros(100, bool))  # nothing in view: any report is false
-    sets = {"easy": ("easy", truth, easy[1]), "hard": ("hard", truth, hard[1])}
-    monkeypatch.setattr(training, "readings", lambda model, images: (truth, easy[0] if images == "easy" else hard[0]))
-    threshold = training.calibrate_sets(None, sets, max_false=0.01)
-    assert 0.7 < threshold <= 0.7125
+    hard = np.zeros(100)
+    hard[:3] = (0.6, 0.7, 0.8)
+    wrong = {"easy": np.zeros(100), "hard": hard}
+    monkeypatch.setattr(training, "false_presence", lambda model, images, pixels, visible, separation: wrong[images])
+    sets = {name: (name, None, None) for name in wrong}
+    assert 0.7 < training.calibrate_sets(None, sets, max_false=0.01) <= 0.7125
     assert training.calibrate_sets(None, {"easy": sets["easy"]}, max_false=0.01) == training.THRESHOLDS[0]
-    # No threshold of the grid keeps a set that bad: the highest the grid allows.
-    monkeypatch.setattr(training, "readings", lambda model, images: (truth, np.full(100, 0.99)))
+    wrong["hard"] = np.full(100, 0.99)  # no threshold of the grid keeps this set: the highest it allows
     assert training.calibrate_sets(None, {"hard": sets["hard"]}, max_false=0.01) == 0.95
+
+
+def test_every_peak_over_the_threshold_is_read_out_once_strongest_first():
+    from services.perception.readout import read_out_all
+
+    maps = np.zeros((3, 32, 32), np.float32)
+    maps[0] = -8.0
+    maps[0, 5, 5], maps[0, 5, 6] = 3.0, 2.0  # one object: its peak and a shoulder
+    maps[0, 5, 8] = 1.0  # a second local maximum 3 cells (12 px) from it: the same object's at 15 px
+    maps[0, 20, 20], maps[1, 20, 20] = 1.5, 0.25  # another object
+    maps[0, 30, 2] = -1.0  # under the threshold
+    found = read_out_all(maps, threshold=0.5, separation_px=11.0)
+    assert [r.pixel for r in found] == [(21.5, 21.5), (82.5, 81.5), (33.5, 21.5)]
+    assert [round(r.presence, 3) for r in found] == [0.953, 0.818, 0.731]
+    assert len(read_out_all(maps, threshold=0.5, separation_px=15.0)) == 2
+    assert read_out_all(maps, threshold=0.99, separation_px=11.0) == []
 
 
 def test_a_camouflaged_texture_colour_is_one_the_texture_is_made_of():
