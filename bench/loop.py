@@ -307,6 +307,7 @@ def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> d
     return {
         "bench": "loop",
         "arm": arm_name,
+        "locator": os.environ.get("PINNBOT_PERCEPTION_LOCATOR", "blob"),
         "stamp": time.time(),
         "machine": machine(load_before),
         "stack_ready_s": round(ready_s, 2),
@@ -327,6 +328,9 @@ def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> d
 
 def _fmt(x: float | None, digits: int = 2) -> str:
     return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+LOCATORS = {"blob": "a colour blob locator", "cnn": "the CNN locator, `PINNBOT_PERCEPTION_LOCATOR=cnn`,"}
 
 
 def markdown(result: dict) -> str:
@@ -383,9 +387,10 @@ def markdown(result: dict) -> str:
     lines += [
         "",
         "End to end runs from the image stamp (render finished) to the joint target put on the bus; the render "
-        "itself is listed apart. The paper's stages are matched by role: its detection is a CNN (ours is a colour "
-        "blob locator on a 128×128 image), its 12 ms bridge is Robot Framework → ROS in the real-time path (ours is "
-        "a Zenoh publication; Robot Framework supervises outside the loop).",
+        "itself is listed apart. The paper's stages are matched by role: its detection is a CNN (ours is "
+        f"{LOCATORS.get(result.get('locator', 'blob'), result.get('locator'))} on a 128×128 image), its 12 ms bridge "
+        "is Robot Framework → ROS in the real-time path (ours is a Zenoh publication; Robot Framework supervises "
+        "outside the loop).",
         "",
         "## Targets",
         "",
