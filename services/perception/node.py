@@ -119,6 +119,7 @@ class PerceptionNode:
         notices = self.session.declare_subscriber(keys.PERCEPTION_LOCATORS, self.on_locator_notice)
         queryable = self.session.declare_queryable(keys.perception_locator(self.robot), self._on_state)
         log.info("perception %s running", self.robot)
+        self.runtime.freeze_startup_heap()
         try:
             stop.wait()
         finally:
