@@ -12,7 +12,8 @@ Sets (`services.perception.dataset` scenarios, seeds and table textures none of 
 
 Per locator and set: detection rate (the target reported within 4 px of its true pixel, over the
 images where it is in view), false positives (something else reported: a wrong place, or a target
-where none is, over all images), pixel error median/p95 of the detections, metric error after
+where none is, over all images; of the first object a locator answers, and of any object it
+answers: the loop goes for the nearest of them), pixel error median/p95 of the detections, metric error after
 back-projection to the table (mm), and latency per frame (median, p99; one thread). For the CNN
 both runtimes are timed (onnxruntime, torch) and the served one is named.
 """
@@ -21,13 +22,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
+import os
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from bench.common import machine
 from services.common.messages import CameraIntrinsics
 from services.perception.camera_model import back_project
 from services.perception.cnn_locator import CnnLocator
@@ -49,12 +51,13 @@ TARGETS = {
 
 def score(locate, images, pixels, visible, positions, k: CameraIntrinsics) -> dict:
     """One locator on one set: rates, errors, latency."""
-    found, latency = [], []
-    for image in images:
+    found, latency, any_wrong = [], [], 0
+    for image, p, seen in zip(images, pixels, visible):
         started = time.perf_counter()
         blobs = locate(image)
         latency.append((time.perf_counter() - started) * 1000.0)
         found.append(blobs[0].pixel if blobs else None)
+        any_wrong += any(not (seen and np.hypot(b.pixel[0] - p[0], b.pixel[1] - p[1]) <= HIT_PX) for b in blobs)
     hits, false, px_err, mm_err = 0, 0, [], []
     for f, p, seen, xy in zip(found, pixels, visible, positions):
         if f is None:
@@ -72,6 +75,7 @@ def score(locate, images, pixels, visible, positions, k: CameraIntrinsics) -> di
         "in_view": n_visible,
         "detection_rate": hits / n_visible if n_visible else None,
         "false_positive_rate": false / len(images),
+        "any_false_rate": any_wrong / len(images),
         "latency_ms_median": float(np.median(latency)),
         "latency_ms_p99": float(np.percentile(latency, 99)),
     }
@@ -87,6 +91,7 @@ def score(locate, images, pixels, visible, positions, k: CameraIntrinsics) -> di
 
 def run(n: int, seed: int, locators_dir: Path) -> dict:
     cv2.setNumThreads(1)
+    load_before = os.getloadavg()
     k = intrinsics_for(DatasetConfig())
     locators = {"blob": Locator().locate}
     cnn = {}
@@ -113,7 +118,7 @@ def run(n: int, seed: int, locators_dir: Path) -> dict:
             "seconds": cnn["onnxruntime"].meta.get("training", {}).get("seconds"),
             "steps": cnn["onnxruntime"].meta.get("training", {}).get("steps"),
         }
-    results["machine"] = f"{platform.processor() or platform.machine()}, shared by other engineers' jobs while measured"
+    results["machine"] = machine(load_before)
     return results
 
 
@@ -128,6 +133,13 @@ def _latency(locator: CnnLocator, frame: np.ndarray, repeats: int = 500) -> dict
     return {"median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99))}
 
 
+def _machine(m) -> str:
+    if isinstance(m, str):  # results written before the load average was recorded
+        return m
+    before, after = m["load_average_1min"]
+    return f"{m['cpus']} cores, {m['platform']}; 1-minute load average before/after: {before} / {after}"
+
+
 def _pct(value) -> str:
     return "–" if value is None else f"{100 * value:.1f} %"
 
@@ -140,9 +152,9 @@ def markdown(results: dict) -> str:
     lines = [
         "# Object locators: colour blob vs CNN (`python -m bench.perception`)",
         "",
-        f"{results['n_per_set']} rendered images per set, seed {results['seed']}; {results['machine']}.",
+        f"{results['n_per_set']} rendered images per set, seed {results['seed']}; {_machine(results['machine'])}.",
         "",
-        "| set | locator | detection | false pos. | px error median / p95 | mm error median / p95 | latency median / p99 (ms) | target (CNN) |",
+        "| set | locator | detection | false pos. (first / any object) | px error median / p95 | mm error median / p95 | latency median / p99 (ms) | target (CNN) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for letter, entry in results["sets"].items():
@@ -151,7 +163,8 @@ def markdown(results: dict) -> str:
                 continue
             r = entry[name]
             lines.append(
-                f"| ({letter}) {entry['scenario']} | {name} | {_pct(r['detection_rate'])} | {_pct(r['false_positive_rate'])} | "
+                f"| ({letter}) {entry['scenario']} | {name} | {_pct(r['detection_rate'])} | "
+                f"{_pct(r['false_positive_rate'])} / {_pct(r.get('any_false_rate'))} | "
                 f"{_num(r.get('px_error_median'))} / {_num(r.get('px_error_p95'))} | "
                 f"{_num(r.get('mm_error_median'))} / {_num(r.get('mm_error_p95'))} | "
                 f"{r['latency_ms_median']:.3f} / {r['latency_ms_p99']:.3f} | {entry['target'] if name == 'cnn' else ''} |"
