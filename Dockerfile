@@ -33,7 +33,7 @@ COPY requirements.txt ./
 # Certificates of a TLS-intercepting proxy, if the build needs them: trusted for this step only
 # (bind-mounted, never in a layer). The directory is empty in git.
 # The image runs the services, not the tests: the requirements from `# test tools` on (the test and
-# offline tools: onnx for the CNN export, zenoh-ros2-sdk for the ROS 2 tests) are left out.
+# offline tools: zenoh-ros2-sdk for the ROS 2 tests) are left out.
 # Left out of the installed packages as well (about 0.4 GB): torch's C++ headers, test binaries
 # and protoc (the services import torch, they compile nothing), pip itself, PyPI's data of
 # pybullet beyond the two arms services/kinematics/urdf.py loads (BUNDLED), and pybullet's gym
@@ -65,7 +65,7 @@ RUN --mount=type=bind,source=deploy/ca-certificates,target=/tmp/extra-ca \
     # Exit 1 when a file does not compile (a few packages ship such test data; pip skips them too).
     python -m compileall -q -j 0 -x '/site-packages/(sympy|mpmath|networkx)/' "$site" >/dev/null || true; \
     # What the services load, loaded once from the slimmed venv: a broken package fails the build.
-    python -c "import torch, numba, zenoh, cv2, onnxruntime, pybullet, fastapi, uvicorn, rosbags, matplotlib; \
+    python -c "import torch, numba, zenoh, cv2, onnx, onnxruntime, pybullet, fastapi, uvicorn, rosbags, matplotlib; \
 torch.ones(3) @ torch.ones(3); numba.njit(lambda x: x + 1)(1); pybullet.disconnect(physicsClientId=pybullet.connect(pybullet.DIRECT))"
 
 # ---- the image: the base, the venv and the code.

@@ -92,6 +92,11 @@ services:
     environment:
       <<: *bus-env
       PINNBOT_PERCEPTION_ROBOT_ID: arm0
+      # The CNN locators that pinn's locator jobs (`POST /train` with `locator`) store on the data
+      # volume; read only here (PINNBOT_PERCEPTION_LOCATOR=cnn serves the current one).
+      PINNBOT_PERCEPTION_DATA_DIR: /data
+    volumes:
+      - pinnbot-data:/data:ro
     healthcheck:
       <<: *liveliness
       test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('perception'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]

@@ -157,6 +157,26 @@ def test_the_pipeline_passes_against_the_containers(stack, tmp_path):
     stack.timings["end_to_end_p99_ms"] = latency["p99"]
 
 
+def test_a_locator_job_trains_in_the_pinn_container_and_perception_reads_it_from_the_volume(stack):
+    """`POST /train` with `locator` in the containers: pinn's worker renders, trains, exports (onnx
+    is in the image) and stores on the data volume; perception's container, which mounts the
+    volume read only, finds it current and checks both files' sha256 on load."""
+    body = {"locator": {"kind": "cnn", "scenario": "objects", "n_images": 200, "seconds": 8, "n_calibration": 30, "n_check": 40}}
+    created = httpx.post(stack.base_url + "/train", json=body, headers=stack.auth, timeout=30)
+    assert created.status_code == 202, created.text
+    job, started = created.json(), time.monotonic()
+    while job["status"] not in ("succeeded", "failed", "cancelled") and time.monotonic() - started < 300:
+        time.sleep(1.0)
+        job = stack.get(f"/train/{job['job_id']}").json()
+    assert job["status"] == "succeeded", job
+    stack.timings["locator_job_s"] = time.monotonic() - started
+    script = ("from pathlib import Path; from services.perception import store; from services.perception.config import PerceptionSettings; "
+              "root = Path(PerceptionSettings().data_dir) / 'locators'; meta, _, _ = store.verified(root); print(store.current(root))")
+    cid = stack.container("perception")["Id"]
+    seen = stack.run(["docker", "exec", cid, "python", "-c", script]).stdout.strip().splitlines()[-1]
+    assert seen == job["model_id"]
+
+
 @pytest.mark.parametrize(("method", "path", "body"), [
     ("POST", "/train", {"epochs": 5}),
     ("POST", "/models/any/deploy?robot_id=arm0", None),

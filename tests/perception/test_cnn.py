@@ -95,8 +95,8 @@ def test_the_service_with_cnn_and_no_stored_locator_exits_2_with_one_line(tmp_pa
 
 
 def test_train_without_onnx_exits_2_before_rendering_anything(tmp_path, monkeypatch, capsys):
-    # The container image leaves onnx out (requirements.txt: an offline tool): the export at the
-    # end of a training would fail, so the command stops first, naming the package.
+    # An environment without onnx (a venv of the services' runtime only): the export at the end of
+    # a training would fail, so the command stops first, naming the package.
     from services.perception import train_cli
     from services.perception.config import PerceptionSettings
 
