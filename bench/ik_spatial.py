@@ -63,6 +63,13 @@ TARGETS = {"solve_rate": 0.999, "median_ms": 0.3, "batch_10k_s": 0.5}
 # only a cap); a third of the budget goes to the local mode. 192 wide, not 256 or 384: one pose's
 # pass over the weights is memory-bound and was most of a solve's time once the refinement was
 # compiled (Panda, one pose: 384×4 with 16 heads 80 µs, 128×3 with 8 heads 21 µs, loaded box).
+BATCH_THREADS = 2  # the batch also runs on this many threads (torch's pass, numba's attempts)
+TWO_STAGE = "pinn two-stage raw"
+LABELS = {
+    "pinn raw": "pinn raw (first stage: the picked head)",
+    TWO_STAGE: "pinn two-stage raw (head → local net; its input: one damped step)",
+    "pinn local raw": "pinn local raw (its input: one damped step)",
+}
 SEED_MODEL = {"hidden": 192, "layers": 3, "heads": 12, "steps": 200_000, "local_share": 1 / 3}
 
 
@@ -169,6 +176,22 @@ def library_solve(ik, library, target, k: int, mid, rng):
     return more
 
 
+def run_batch(solver, chain, targets, q0s, rng_seed: int) -> dict:
+    """`solve_batch` on all poses: a warm-up, then three runs (the median reported)."""
+    solver.solve_batch(targets[:300], None if q0s is None else q0s[:300], rng=np.random.default_rng(0))
+    runs = []
+    for _ in range(3):
+        start = time.perf_counter()
+        batch = solver.solve_batch(targets, q0s, rng=np.random.default_rng(rng_seed))
+        runs.append(time.perf_counter() - start)
+    elapsed = float(np.median(runs))
+    return summarise(
+        chain, targets, batch.q, [],
+        {"batch_s": elapsed, "batch_runs_s": runs, "per_pose_ms": elapsed / len(targets) * 1e3,
+         "threads": solver.batch_threads, "rounds_of_last_run": batch.stats["solved_by_round"]},
+    )  # fmt: skip
+
+
 def run_local(model, q0s, targets, rng_seed: int, log) -> dict:
     """The local mode's question (current joints + a pose ≤ 5 cm / 0.2 rad away): the network
     alone, the network + refinement (single pose and batch), and DLS from the current joints."""
@@ -192,14 +215,7 @@ def run_local(model, q0s, targets, rng_seed: int, log) -> dict:
         chain, targets, np.stack(qs), times, {"first_seed_solved": float(np.mean(np.array(attempts) == 1))}
     )
     log(f"  local pinn+dls: {out['pinn local+dls']['solve_rate']:.4%}, median {out['pinn local+dls']['median_ms']:.3f} ms")
-    runs = []
-    for _ in range(3):
-        start = time.perf_counter()
-        batch = solver.solve_batch(targets, q0s, rng=np.random.default_rng(rng_seed))
-        runs.append(time.perf_counter() - start)
-    out["pinn local+dls batch"] = summarise(
-        chain, targets, batch.q, [], {"batch_s": float(np.median(runs)), "batch_runs_s": runs}
-    )
+    out["pinn local+dls batch"] = run_batch(solver, chain, targets, q0s, rng_seed)
     start = time.perf_counter()
     raw = model.local.predict(q0s, targets)
     out["pinn local raw"] = summarise(chain, targets, raw, [], {"batch_s": time.perf_counter() - start})
@@ -270,28 +286,10 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
         f"  pinn+dls: {out['pinn+dls']['solve_rate']:.4%}, median {out['pinn+dls']['median_ms']:.3f} ms"
     )
 
-    solver.solve_batch(targets[:200], rng=np.random.default_rng(0))  # warm-up
-    runs = []
-    for _ in range(3):  # the first call after the warm-up, and two more: the median is reported
-        start = time.perf_counter()
-        batch = solver.solve_batch(targets, rng=np.random.default_rng(rng_seed))
-        runs.append(time.perf_counter() - start)
-    elapsed = float(np.median(runs))
-    out["pinn+dls batch"] = summarise(
-        chain,
-        targets,
-        batch.q,
-        [],
-        {
-            "batch_s": elapsed,
-            "batch_runs_s": runs,
-            "per_pose_ms": elapsed / len(targets) * 1e3,
-            "rounds": batch.stats["solved_by_round"],
-        },
-    )
-    log(
-        f"  pinn+dls batch: {out['pinn+dls batch']['solve_rate']:.4%} in {elapsed:.3f} s (runs {', '.join(f'{r:.3f}' for r in runs)})"
-    )
+    for threads, label in ((1, "pinn+dls batch"), (BATCH_THREADS, f"pinn+dls batch ({BATCH_THREADS} threads)")):
+        out[label] = run_batch(SpatialSolver(model, batch_threads=threads), chain, targets, None, rng_seed)
+        log(f"  {label}: {out[label]['solve_rate']:.4%} in {out[label]['batch_s']:.3f} s (runs {', '.join(f'{r:.3f}' for r in out[label]['batch_runs_s'])})")
+    out["pinn+dls batch"]["rounds"] = out["pinn+dls batch"].pop("rounds_of_last_run")
 
     start = time.perf_counter()
     seeds, score = model.seeds(targets)
@@ -319,6 +317,13 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
             **per_head,
         },
     )
+
+    if model.local is not None:
+        # the picked head, then the local network once from it: its input includes one damped
+        # least-squares step from the head (a Jacobian-based step, not an iterative solver)
+        start = time.perf_counter()
+        two = model.two_stage(targets)
+        out[TWO_STAGE] = summarise(chain, targets, two, [], {"batch_s": time.perf_counter() - start})
 
     ik = SpatialIK(chain)
     rng = np.random.default_rng(rng_seed)
@@ -528,7 +533,7 @@ def table(solvers: dict) -> list[str]:
         if not s.get("installed", True) or "solve_rate" not in s:
             lines.append(f"| {name} | – | not run: {s.get('error', 'not installed')} | | | | | | | |")
             continue
-        label = f"{name} ({s['version']})" if "version" in s else name
+        label = LABELS.get(name, name) + (f" ({s['version']})" if "version" in s else "")
         lines.append(
             f"| {label} | {s['n']:,} | {s['solve_rate']:.2%} | {_f(s['median_ms'], '.3f')} | {_f(s['mean_ms'], '.3f')} | "
             f"{_f(s['p99_ms'], '.3f')} | {_f(s.get('batch_s'), '.3f')} | {s['position_error_median_m']:.2e} | "
@@ -542,18 +547,27 @@ def target_checks(r: dict) -> list[tuple[str, bool | None, str]]:
     sv, local = r["solvers"], r.get("local", {}).get("solvers", {})
     ours, lib, lm = sv["pinn+dls"], sv["library+dls (no network)"], sv.get("rtb ik_LM", {})
     raw, batch = sv["pinn raw"], sv["pinn+dls batch"]
+    batch_rates = [b["solve_rate"] for name, b in sv.items() if name.startswith("pinn+dls batch")]
     out = [
-        ("solved ≥ 99.9 % (single pose, batch)", min(ours["solve_rate"], batch["solve_rate"]) >= 0.999,
-         f"{ours['solve_rate']:.2%}, {batch['solve_rate']:.2%}"),
+        ("solved ≥ 99.9 % (single pose, batch)", min(ours["solve_rate"], *batch_rates) >= 0.999,
+         f"{ours['solve_rate']:.2%}, {', '.join(f'{v:.2%}' for v in batch_rates)}"),
         ("pinn+dls median ≤ 0.8 × ik_LM's", None if "median_ms" not in lm else ours["median_ms"] <= 0.8 * lm["median_ms"],
          f"{ours['median_ms']:.3f} vs {lm.get('median_ms', float('nan')):.3f} ms (×{ours['median_ms'] / lm['median_ms'] if lm.get('median_ms') else float('nan'):.2f})"),
         ("pinn+dls ≥ 1.5 × faster than library+dls", lib["median_ms"] >= 1.5 * ours["median_ms"],
          f"{lib['median_ms']:.3f} vs {ours['median_ms']:.3f} ms (×{lib['median_ms'] / ours['median_ms']:.2f})"),
-        ("raw global ≤ 10 mm and ≤ 0.05 rad (median, head the score picks)",
+        ("raw global ≤ 10 mm and ≤ 0.05 rad (median), the first stage alone (the head the score picks)",
          raw["position_error_median_m"] <= 0.010 and raw["orientation_error_median_rad"] <= 0.05,
          f"{raw['position_error_median_m'] * 1e3:.1f} mm, {raw['orientation_error_median_rad']:.3f} rad"),
-        ("batch of 10,000 ≤ 0.3 s", batch["batch_s"] <= 0.3 if batch["n"] >= 10_000 else None, f"{batch['batch_s']:.3f} s for {batch['n']:,}"),
     ]  # fmt: skip
+    if TWO_STAGE in sv:
+        two = sv[TWO_STAGE]
+        out.append(("raw global ≤ 10 mm and ≤ 0.05 rad (median), two-stage: the picked head, then the local network once (its input includes one damped least-squares step from the head)",
+                    two["position_error_median_m"] <= 0.010 and two["orientation_error_median_rad"] <= 0.05,
+                    f"{two['position_error_median_m'] * 1e3:.1f} mm, {two['orientation_error_median_rad']:.3f} rad"))  # fmt: skip
+    for name, b in sv.items():
+        if name.startswith("pinn+dls batch"):
+            out.append((f"batch of 10,000 ≤ 0.3 s, {b.get('threads', 1)} thread{'s' if b.get('threads', 1) > 1 else ''}",
+                        b["batch_s"] <= 0.3 if b["n"] >= 10_000 else None, f"{b['batch_s']:.3f} s for {b['n']:,}"))  # fmt: skip
     if "pinn local raw" in local:
         lr = local["pinn local raw"]
         out.append(("raw local ≤ 1 mm (median)", lr["position_error_median_m"] <= 0.001,
@@ -585,7 +599,12 @@ def arm_section(arm: str, r: dict) -> list[str]:
             f"{k}: {p * 1e3:.0f} / {o:.2f} ({w:.0%})"
             for k, (p, o, w) in enumerate(zip(raw["per_head_position_error_median_m"], raw["per_head_orientation_error_median_rad"], raw["per_head_picked"]))
         )
-        + ".",
+        + "."
+        + (f" Two-stage (the picked head, then the local network once from it; that network's input includes one damped "
+           f"least-squares step from the head, a Jacobian-based step, not an iterative solver): "
+           f"{sv[TWO_STAGE]['position_error_median_m'] * 1e3:.1f} mm / {sv[TWO_STAGE]['orientation_error_median_rad']:.3f} rad median "
+           f"(mean {sv[TWO_STAGE]['position_error_mean_m'] * 1e3:.1f} mm), {sv[TWO_STAGE]['batch_s']:.3f} s for {sv[TWO_STAGE]['n']:,} poses."
+           if TWO_STAGE in sv else ""),
         f"First network seed solved {sv['pinn+dls']['first_seed_solved']:.2%} of poses (single-pose path); "
         f"the library's first nearest-pose seeds {sv['library+dls (no network)']['first_seed_solved']:.2%}. "
         f"Batch rounds, poses solved in each (seedK: network head K by score, moreK: library seed K, randomK: restart K): "

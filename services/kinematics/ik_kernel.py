@@ -20,11 +20,14 @@ import math
 import numpy as np
 
 try:  # numba is a pinned dependency; the generated-Python path remains for a venv without it
-    from numba import njit
+    import numba
+    from numba import njit, prange
 
     AVAILABLE = True
 except ImportError:  # pragma: no cover - exercised only without numba
     AVAILABLE = False
+    numba = None
+    prange = range
 
     def njit(*args, **kwargs):
         def wrap(f):
@@ -339,6 +342,31 @@ def refine_many(origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q
         ok[i], ep[i], er[i] = o, p, r
         total += it
     return total
+
+
+@njit(cache=True, parallel=True)
+def refine_many_parallel(origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er):
+    """`refine_many` with the rows spread over numba's threads (each attempt is independent)."""
+    its = np.zeros(targets.shape[0], dtype=np.int64)
+    for i in prange(targets.shape[0]):
+        o, p, r, it = refine(origins, prismatic, tip, lower, upper, targets[i], q0[i], opt, rows, q_out[i])
+        ok[i], ep[i], er[i] = o, p, r
+        its[i] = it
+    return its.sum()
+
+
+def refine_rows(threads, origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er):
+    """`refine_many` on one thread, or `refine_many_parallel` on `threads` of numba's (capped at
+    the CPUs it found); a few hundred rows are not worth the threads' start."""
+    threads = min(int(threads), numba.config.NUMBA_NUM_THREADS)
+    if threads <= 1 or targets.shape[0] < 256:
+        return refine_many(origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er)
+    previous = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        return refine_many_parallel(origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er)
+    finally:
+        numba.set_num_threads(previous)
 
 
 @njit(cache=True)

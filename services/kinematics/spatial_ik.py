@@ -144,11 +144,15 @@ class SpatialIK:
         self.restart_options = replace(
             self.options, max_iterations=min(self.options.max_iterations, 15), stall_resets=0
         )
-        # ... and its first round stops crawling attempts sooner too (Panda: 91 % solved either way)
+        # ... and its first round stops crawling attempts sooner too (Panda, 10,000 poses: 25 → 15
+        # iterations 0.199 → 0.182 s, 91.8 → 91.0 % solved by the first seed, all solved in the end)
         self.first_batch_options = replace(
-            self.options, max_iterations=min(self.options.max_iterations, 25)
+            self.options, max_iterations=min(self.options.max_iterations, 15)
         )
         self.batch_projections = 1  # one pass: further passes cost more rows of work than they save
+        # numba threads for a batch's attempts (1: the caller's thread only; the pinn service
+        # keeps 1, its CPU is shared with the loop's services)
+        self.batch_threads = 1
 
     # ------------------------------------------------------------ forward kinematics
 
@@ -370,8 +374,8 @@ class SpatialIK:
             o, p, t = self._arrays
             q = np.empty((n, self.dof))
             ok, ep, er = np.empty(n, dtype=bool), np.empty(n), np.empty(n)
-            total = ik_kernel.refine_many(
-                o, p, t, self.lower, self.upper, ik_kernel.flat_targets(targets),
+            total = ik_kernel.refine_rows(
+                self.batch_threads, o, p, t, self.lower, self.upper, ik_kernel.flat_targets(targets),
                 np.ascontiguousarray(q0, dtype=float),
                 self._kernel_options(opt, self.projections), self.rows, q, ok, ep, er,
             )  # fmt: skip

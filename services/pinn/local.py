@@ -35,6 +35,8 @@ from services.kinematics.urdf import SerialChain, ZChain
 
 LOCAL_MOVE_M = 0.05
 LOCAL_TURN_RAD = 0.2
+CORRECTION_SCALE = 0.003
+STEP_INPUT_SCALE = 5.0
 STEP_DAMPING = 1e-3  # λ of the feature step (m², rad²): small, the moves are well inside reach
 ARCH_KIND = "spatial_local_mlp"
 
@@ -59,7 +61,15 @@ def pose_error_torch(zchain: ZChain, q: Tensor, pos: Tensor, rot: Tensor) -> tup
 class LocalPinn(nn.Module):
     """q (N, dof) near q0 (N, dof) reaching target poses (pos (N, 3), rot (N, 3, 3))."""
 
-    def __init__(self, chain: SerialChain, hidden: int = 256, layers: int = 3, use_step: bool = True) -> None:
+    def __init__(
+        self,
+        chain: SerialChain,
+        hidden: int = 256,
+        layers: int = 3,
+        use_step: bool = True,
+        correction_scale: float | None = None,
+        step_scale: float = STEP_INPUT_SCALE,
+    ) -> None:
         super().__init__()
         self.chain = chain
         self.zchain = ZChain.of(chain)
@@ -84,11 +94,15 @@ class LocalPinn(nn.Module):
             "e_scale", torch.tensor([1 / LOCAL_MOVE_M] * 3 + [1 / LOCAL_TURN_RAD] * 3), persistent=False
         )
         # rad: with the step the correction is small next to it; without, the whole move
-        self.correction_scale = 0.1 if self.use_step else 0.5
+        if correction_scale is None:
+            correction_scale = CORRECTION_SCALE if self.use_step else 0.5
+        self.correction_scale = float(correction_scale)
+        self.step_scale = float(step_scale)  # the step's input scale (1/rad)
 
     def architecture(self) -> dict:
         return {"kind": ARCH_KIND, "hidden": self.hidden, "layers": self.layers, "activation": "silu",
-                "move_m": LOCAL_MOVE_M, "turn_rad": LOCAL_TURN_RAD, "use_step": self.use_step, "dtype": "float32"}  # fmt: skip
+                "move_m": LOCAL_MOVE_M, "turn_rad": LOCAL_TURN_RAD, "use_step": self.use_step, "dtype": "float32",
+                "correction_scale": self.correction_scale, "step_scale": self.step_scale}  # fmt: skip
 
     def step(self, q0: Tensor, pos: Tensor, rot: Tensor) -> tuple[Tensor, Tensor]:
         """Pose error at q0 (N, 6) and the damped least-squares step from q0 (N, dof)."""
@@ -100,7 +114,7 @@ class LocalPinn(nn.Module):
     def forward(self, q0: Tensor, pos: Tensor, rot: Tensor) -> Tensor:
         if self.use_step:
             e, dq = self.step(q0, pos, rot)
-            extra = [dq]
+            extra = [dq * self.step_scale]
         else:
             p, r = self.zchain.fk_parts(q0)
             e = torch.cat([pos - p, rotvec_torch(rot @ r.transpose(-1, -2))], -1)
@@ -151,13 +165,16 @@ class LocalTrainConfig:
     layers: int = 3
     steps: int = 20_000
     batch: int = 512
-    learning_rate: float = 2e-3
+    # Panda, 120 s each (the correction scale 0.003): 1e-3 1.4 mm raw, 2e-3 0.83 mm, 4e-3 0.64 mm
+    learning_rate: float = 4e-3
     final_learning_rate: float = 1e-5
     orientation_weight: float = 0.5
     seed: int = 0
     time_budget_s: float | None = None
     threads: int = 1
     use_step: bool = True
+    correction_scale: float | None = None
+    step_scale: float = STEP_INPUT_SCALE
 
 
 @dataclass
@@ -180,7 +197,9 @@ def train_local(
     try:
         torch.manual_seed(config.seed)
         gen = torch.Generator().manual_seed(config.seed)
-        model = LocalPinn(chain, config.hidden, config.layers, config.use_step)
+        model = LocalPinn(
+            chain, config.hidden, config.layers, config.use_step, config.correction_scale, config.step_scale
+        )
         opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
         history: list[float] = []
         started = time.perf_counter()

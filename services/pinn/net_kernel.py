@@ -122,7 +122,7 @@ def seed_and_solve(origins, prismatic, tip, lower, upper, target, reach, positio
 
 @njit(cache=True)
 def local_seed(origins, prismatic, tip, lower, upper, mid, half, target, q0, damping, e_scale,
-               corr_scale, w0, b0, ws, bs, w_out, b_out, q_out):  # fmt: skip
+               step_scale, corr_scale, w0, b0, ws, bs, w_out, b_out, q_out):  # fmt: skip
     """The local-mode network (`services.pinn.local.LocalPinn`) for one pose: the damped step
     from q0, the MLP's correction on [scaled q0, sin, cos, scaled pose error, step], clipped."""
     n = q0.shape[0]
@@ -141,7 +141,7 @@ def local_seed(origins, prismatic, tip, lower, upper, mid, half, target, q0, dam
         x[i] = (q[i] - mid[i]) / half[i]
         x[n + i] = math.sin(q[i])
         x[2 * n + i] = math.cos(q[i])
-        x[3 * n + 6 + i] = dq[i]
+        x[3 * n + 6 + i] = dq[i] * step_scale
     for r in range(6):
         x[3 * n + r] = e[r] * e_scale[r]
     out = np.empty(n, dtype=np.float32)

@@ -166,6 +166,15 @@ class SpatialPinn(nn.Module):
         q, score = self(t[..., :3, 3], t[..., :3, :3])
         return q.double().numpy(), score.double().numpy()
 
+    @torch.no_grad()
+    def two_stage(self, targets) -> np.ndarray:
+        """The two-stage raw answer (N, dof) for poses (N, 4, 4): the head the score ranks first,
+        then the local mode once from it (its input includes one damped least-squares step from
+        that head: Jacobian-based, not iterative). The head alone without a local mode."""
+        seeds, score = self.seeds(targets)
+        picked = seeds[np.arange(len(seeds)), np.argmin(score, axis=1)]
+        return picked if self.local is None else self.local.predict(picked, targets)
+
     def numpy_seeder(self) -> NumpySeeder:
         return NumpySeeder(self)
 
@@ -314,7 +323,12 @@ def load_spatial(
         if local:
             if local.get("kind") != LOCAL_KIND:
                 raise ValueError(f"{directory}: architecture.local.kind {local.get('kind')!r} unknown")
-            model.local = LocalPinn(chain, int(local["hidden"]), int(local["layers"]), bool(local["use_step"]))
+            model.local = LocalPinn(
+                chain, int(local["hidden"]), int(local["layers"]), bool(local["use_step"]),
+                # saved before these were settings: the values they had then
+                float(local.get("correction_scale", 0.1 if local["use_step"] else 0.5)),
+                float(local.get("step_scale", 1.0)),
+            )  # fmt: skip
     except (KeyError, TypeError) as exc:
         raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
     checkpoint.unpack(data, meta.get("weights"), model, str(directory))

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import torch
 from torch import nn
 
 from services.kinematics import ik_kernel
@@ -58,7 +59,7 @@ class LocalSeeder:
         o, p, t = self.arrays
         net_kernel.local_seed(
             o, p, t, self.lower, self.upper, self.mid, self.half, target12, q0, STEP_DAMPING,
-            self.e_scale, self.model.correction_scale, *self.packed, q,
+            self.e_scale, self.model.step_scale, self.model.correction_scale, *self.packed, q,
         )  # fmt: skip
         return q
 
@@ -82,6 +83,7 @@ class SpatialSolver:
         library_size: int = 20_000,
         library_seeds: int = 4,
         library_after: int = 1,
+        batch_threads: int = 1,
     ) -> None:
         opts = options or DLSOptions(position_only=model.position_only)
         if opts.position_only != model.position_only:
@@ -94,6 +96,10 @@ class SpatialSolver:
         self.library_seeds = library_seeds
         self.library_after = library_after
         self.local = LocalSeeder(model.local) if model.local is not None else None
+        # threads of a batch (`solve_batch`): torch's for the networks' pass, numba's for the
+        # attempts; 1 keeps a batch on the caller's thread (the pinn service: its CPU is shared)
+        self.batch_threads = max(1, int(batch_threads))
+        self.ik.batch_threads = self.batch_threads
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -107,6 +113,8 @@ class SpatialSolver:
         self.solve(target, mid, restarts=0, rng=np.random.default_rng(0))
         self.solve_near(target, mid, restarts=0, rng=np.random.default_rng(0))
         self.ik.solve_batch(target[None], mid[None], restarts=0)
+        if self.batch_threads > 1:  # the threaded attempts: a batch of their size
+            self.ik.solve_batch(np.repeat(target[None], 256, axis=0), mid[None].repeat(256, axis=0), restarts=0)
 
     def local_seed(self, target: np.ndarray, q_current) -> np.ndarray | None:
         """The local mode's joints for one pose (4, 4) from the current joints, if it has one."""
@@ -267,13 +275,21 @@ class SpatialSolver:
         """Joints for many poses (N, 4, 4): seeds ordered as in `solve` (the current pose, (dof,)
         or (N, dof), first where it is already closer, else last; the library's seeds computed
         only for the poses the first seeds left unsolved), then random restarts. The network runs
-        in torch here: the caller sets torch's threads (the pinn service and the bench use 1)."""
+        in torch here, on `batch_threads` threads (else on the caller's setting)."""
         targets = np.asarray(targets, dtype=float)
         if targets.ndim != 3 or targets.shape[1:] != (4, 4):
             raise ValueError(f"targets: expected (N, 4, 4), got shape {targets.shape}")
         if not np.all(np.isfinite(targets)):
             raise ValueError("targets: poses hold non-finite values")
-        ordered, after = self._batch_seeds(targets, q_current)
+        if self.batch_threads > 1:
+            previous = torch.get_num_threads()
+            torch.set_num_threads(self.batch_threads)
+            try:
+                ordered, after = self._batch_seeds(targets, q_current)
+            finally:
+                torch.set_num_threads(previous)
+        else:
+            ordered, after = self._batch_seeds(targets, q_current)
         library, k = self.library, self.library_seeds
 
         def library_seeds(indices):

@@ -22,7 +22,7 @@ from torch import Tensor
 from services.common.messages import SpatialTraining
 from services.kinematics.spatial_ik import pose_error_norms
 from services.kinematics.urdf import SerialChain, ZChain, bundled_chain
-from services.pinn.local import LocalTrainConfig, train_local
+from services.pinn.local import CORRECTION_SCALE, STEP_INPUT_SCALE, LocalTrainConfig, train_local
 from services.pinn.spatial import SpatialPinn
 
 
@@ -41,8 +41,11 @@ def pose_loss(
     return loss
 
 
-def wta_loss(per_head: Tensor, others_weight: float) -> Tensor:
-    """Relaxed winner-takes-all: the best head's loss, plus `others_weight` × the mean of all."""
+def wta_loss(per_head: Tensor, others_weight: float, root: bool = False) -> Tensor:
+    """Relaxed winner-takes-all: the best head's loss, plus `others_weight` × the mean of all;
+    with `root` of √loss (a pose error's norm, not its square: the median counts, not the tail)."""
+    if root:
+        per_head = (per_head + 1e-12).sqrt()
     best = per_head.min(dim=-1).values
     return best.mean() + others_weight * per_head.mean()
 
@@ -71,6 +74,9 @@ class SpatialTrainConfig:
     others_weight: float = 0.05
     orientation_weight: float = 0.5
     score_weight: float = 0.1
+    # the winner's loss as the pose error's norm, not its square (`wta_loss`): Panda, 240 s
+    # (14,000 steps) each, raw error of the picked head 38.9 mm / 0.045 rad → 33.1 mm / 0.033 rad
+    root_loss: bool = True
     seed: int = 0
     time_budget_s: float | None = None  # stop early (cosine schedule shortened accordingly)
     threads: int = 1
@@ -82,6 +88,11 @@ class SpatialTrainConfig:
     local_layers: int = 3
     local_steps: int | None = None
     local_share: float = 0.25
+    # the local mode's output scale (rad) and its damped step's input scale (1/rad); measured on
+    # the Panda, 120 s each: 0.1 and 1 (the earlier values) 1.5 mm raw, 0.01 and 5 1.0 mm, 0.003
+    # and 5 0.83 mm, 0.001 and 5 1.1 mm (the step alone 1.7 mm): the correction is a few mrad
+    local_correction_scale: float = CORRECTION_SCALE
+    local_step_scale: float = STEP_INPUT_SCALE
 
     def __post_init__(self) -> None:
         for name in ("hidden", "layers", "heads", "steps", "batch", "threads"):
@@ -157,11 +168,13 @@ def train_spatial(
             local_config = LocalTrainConfig(
                 hidden=config.local_hidden, layers=config.local_layers, steps=local_steps,
                 seed=config.seed, threads=config.threads,
+                correction_scale=config.local_correction_scale, step_scale=config.local_step_scale,
                 time_budget_s=budget * config.local_share if budget else None,
             )  # fmt: skip
             local = train_local(local_config, chain, local_progress, progress_every)
             model.local = local.model
             metrics.update(local.metrics)
+            metrics.update(evaluate_two_stage(model, n=2000, seed=config.seed + 1))
         return SpatialTrainResult(model, config, metrics, history)
     finally:
         torch.set_num_threads(previous_threads)
@@ -187,7 +200,7 @@ def _train_global(model: SpatialPinn, config: SpatialTrainConfig, budget, progre
         _, pos, rot = sample_poses(zchain, chain.lower, chain.upper, config.batch, gen)
         q, score = model(pos, rot_of(rot))
         per_head = pose_loss(zchain, q, pos, rot_of(rot), config.orientation_weight)
-        physics = wta_loss(per_head, config.others_weight)
+        physics = wta_loss(per_head, config.others_weight, config.root_loss)
         score_loss = (score - torch.log(per_head.detach() + 1e-8)).pow(2).mean()
         loss = physics + config.score_weight * score_loss
         opt.zero_grad(set_to_none=True)
@@ -224,3 +237,16 @@ def evaluate_seeds(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str
         out["raw_orientation_error_mean_rad"] = float(np.mean(rot_err[rows, ranked]))
         out["raw_best_head_orientation_error_median_rad"] = float(np.median(rot_err[rows, best]))
     return out
+
+
+def evaluate_two_stage(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str, float]:
+    """Raw error of `SpatialPinn.two_stage` (the picked head, then the local mode once) on the
+    poses `evaluate_seeds` uses (m, rad)."""
+    rng = np.random.default_rng(seed)
+    chain = model.chain
+    targets = model.zchain.fk(rng.uniform(chain.lower, chain.upper, (n, chain.dof)))
+    pos, rot = pose_error_norms(targets, model.zchain.fk(model.two_stage(targets)))
+    return {
+        "two_stage_position_error_median_m": float(np.median(pos)),
+        "two_stage_orientation_error_median_rad": float(np.median(rot)),
+    }

@@ -72,3 +72,15 @@ def test_the_kernel_fk_is_the_reference_fk():
     ref = chain.fk(q)
     assert np.abs(poses[:, :3] - ref[:, :3, 3]).max() < 1e-12
     assert np.abs(poses[:, 3:] - ref[:, :3, :3].reshape(-1, 9)).max() < 1e-12
+
+
+def test_the_threaded_batch_attempts_give_the_one_thread_answers():
+    chain = bundled_chain("kuka_iiwa")
+    targets, q0 = problems(chain, 600, seed=13, spread=0.3)  # above the threads' 256-row floor
+    ik = SpatialIK(chain)
+    one = ik._batch_refine(targets, q0)
+    ik.batch_threads = 2
+    two = ik._batch_refine(targets, q0)
+    for a, b in zip(one, two):
+        assert np.array_equal(a, b)  # each row's attempt is independent: the same arithmetic
+    assert one[1].mean() > 0.9

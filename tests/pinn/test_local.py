@@ -93,3 +93,35 @@ def test_progress_runs_once_over_both_phases_and_a_stop_skips_the_local_mode():
     assert result.model.local is not None
     stopped = train_spatial(config, progress=lambda s, _n, _loss: s < 10, progress_every=1)
     assert stopped.model.local is None and stopped.metrics["steps"] == 10
+
+
+def test_two_stage_is_the_local_network_once_from_the_picked_head():
+    model = trained().model
+    rng = np.random.default_rng(5)
+    targets = model.chain.fk(rng.uniform(model.chain.lower, model.chain.upper, (50, model.dof)))
+    seeds, score = model.seeds(targets)
+    picked = seeds[np.arange(50), np.argmin(score, axis=1)]
+    assert np.array_equal(model.two_stage(targets), model.local.predict(picked, targets))
+    assert "two_stage_position_error_median_m" in trained().metrics
+
+
+def test_a_local_mode_saved_before_its_scales_were_settings_loads_with_the_old_ones(tmp_path):
+    from services.pinn.local import LocalPinn
+
+    result = trained()
+    model = result.model
+    old = LocalPinn(model.chain, model.local.hidden, model.local.layers, True, 0.1, 1.0)
+    old.load_state_dict(model.local.state_dict())
+    model.local, kept = old, model.local
+    try:
+        folder = save_spatial(model, tmp_path / "m", result.config, result.metrics)
+    finally:
+        model.local = kept
+    meta = json.loads((folder / "model.json").read_text())
+    del meta["architecture"]["local"]["correction_scale"], meta["architecture"]["local"]["step_scale"]
+    (folder / "model.json").write_text(json.dumps(meta))
+    loaded, _ = load_spatial(folder)
+    assert (loaded.local.correction_scale, loaded.local.step_scale) == (0.1, 1.0)
+    q0, targets = local_problems(model.chain, 10, seed=2)
+    assert np.allclose(loaded.local.predict(q0, targets), old.predict(q0, targets))
+    assert not np.allclose(kept.predict(q0, targets), old.predict(q0, targets))  # the scales matter

@@ -158,6 +158,11 @@ def test_hybrid_solve_refines_network_seeds_within_limits(iiwa, small_model):
         set(batch.stats["solved_by_round"]) >= {"seed0"}
         and sum(batch.stats["solved_by_round"].values()) == batch.ok.sum()
     )
+    # on two threads (torch's pass, numba's attempts): the same answers
+    targets_600 = iiwa.fk(rng.uniform(iiwa.lower, iiwa.upper, (600, 7)))
+    one = solver.solve_batch(targets_600, rng=np.random.default_rng(3))
+    two = SpatialSolver(small_model, batch_threads=2).solve_batch(targets_600, rng=np.random.default_rng(3))
+    assert np.array_equal(one.q, two.q) and one.ok.mean() >= 0.95
     no_library = SpatialSolver(small_model, library_size=0)
     assert no_library.library is None
     assert no_library.solve(targets[0], mid, rng=rng).ok
