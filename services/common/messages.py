@@ -284,7 +284,7 @@ class SpatialTraining(Message):
     heads: int = Field(default=8, ge=1, le=32)
     steps: int = Field(default=5000, ge=1, le=200_000)
     batch: int = Field(default=1024, ge=16, le=16_384)
-    learning_rate: FiniteFloat = Field(default=8e-3, gt=0, le=1)
+    learning_rate: FiniteFloat = Field(default=4e-3, gt=0, le=1)
     time_budget_s: FiniteFloat | None = Field(default=None, gt=0, le=86_400)
     """Stop after this long (the learning-rate schedule shortened to fit)."""
 

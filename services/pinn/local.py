@@ -8,11 +8,15 @@ suffices, unlike the global mode's several.
 Inputs: the current joints (scaled into [−1, 1] by the limits, and their sin/cos), the pose error
 e = (p* − p, log(R* Rᵀ)) from the current tip pose, scaled by the domain's size, and — the
 physics the network builds on — one damped least-squares step dq₀ = Jᵀ(J Jᵀ + λI)⁻¹ e from the
-current joints (the chain's analytic Jacobian, batched in torch). The network outputs the
-correction: q = clamp(q₀ + dq₀ + s · MLP(·)). Trained self-supervised with the FK physics loss
-(pose error of FK(q) against the target, autograd through the chain), no joint labels. Measured on the
-Panda, 120 s of training each (shared 2-core box): with dq₀ 1.2 mm median raw error (the step
-alone: 1.7 mm); a plain MLP without it 19.6 mm: learning J⁺ over the whole joint space to a few
+current joints (the chain's analytic Jacobian, batched in torch), scaled by `STEP_INPUT_SCALE`.
+The network outputs the correction: q = clamp(q₀ + dq₀ + s · MLP(·)), s = `CORRECTION_SCALE`
+(3 mrad: what is left after the step is the step's second-order error, a few mrad; an output
+scale of 0.1 rad made each Adam step move the answer by about that much, and the network
+barely improved on the step). Trained self-supervised with the FK physics loss (pose error of
+FK(q) against the target, autograd through the chain), no joint labels. Measured on the Panda,
+120 s of training each (shared 2-core box): the step alone 1.7 mm median; with the step input and
+s = 0.1 (the earlier setting) 1.5 mm; s = 0.003 with the step scaled ×5 and learning rate 4e-3
+0.64 mm; a plain MLP without the step 19.6 mm: learning J⁺ over the whole joint space to a few
 per cent is much of what the step does exactly.
 
 Training samples: q₀ uniform within the limits, then a target by moving the joints a small random

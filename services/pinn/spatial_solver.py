@@ -12,6 +12,7 @@ torch and the attempts compiled (`ik_kernel.refine_many`).
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -62,6 +63,21 @@ class LocalSeeder:
             self.e_scale, self.model.step_scale, self.model.correction_scale, *self.packed, q,
         )  # fmt: skip
         return q
+
+
+@contextlib.contextmanager
+def _torch_threads(threads: int):
+    """torch on `threads` threads inside the block when above 1 (torch's setting is the
+    process's: left alone otherwise)."""
+    if threads <= 1:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 def _pose12(t12: np.ndarray) -> np.ndarray:
@@ -281,14 +297,7 @@ class SpatialSolver:
             raise ValueError(f"targets: expected (N, 4, 4), got shape {targets.shape}")
         if not np.all(np.isfinite(targets)):
             raise ValueError("targets: poses hold non-finite values")
-        if self.batch_threads > 1:
-            previous = torch.get_num_threads()
-            torch.set_num_threads(self.batch_threads)
-            try:
-                ordered, after = self._batch_seeds(targets, q_current)
-            finally:
-                torch.set_num_threads(previous)
-        else:
+        with _torch_threads(self.batch_threads):
             ordered, after = self._batch_seeds(targets, q_current)
         library, k = self.library, self.library_seeds
 

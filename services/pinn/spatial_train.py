@@ -66,9 +66,10 @@ class SpatialTrainConfig:
     heads: int = _BUS_DEFAULTS.heads
     steps: int = _BUS_DEFAULTS.steps
     batch: int = _BUS_DEFAULTS.batch
-    # Tried on the iiwa (raw error after training, same steps): lr 2e-3 → 4e-3 → 8e-3 lowered it
-    # (9.5 → 5.4 → 4.9 cm); 1.6e-2 raised it again (5.8 cm); batch 2048 lost more to fewer steps
-    # than it gained; 128-wide layers were cheaper but worse (6.5 cm).
+    # Tried on the iiwa with the squared loss (raw error after training, same steps): lr 2e-3 →
+    # 4e-3 → 8e-3 lowered it (9.5 → 5.4 → 4.9 cm); 1.6e-2 raised it again (5.8 cm); 128-wide
+    # layers were cheaper but worse (6.5 cm). With the root loss (Panda, 240 s each, 192×3, 12
+    # heads): 8e-3 33.1 mm, 4e-3 28.2 mm; batch 2048 at 8e-3 31.1 mm (half the steps).
     learning_rate: float = _BUS_DEFAULTS.learning_rate
     final_learning_rate: float = 2e-5
     others_weight: float = 0.05
