@@ -132,7 +132,9 @@ class LocalPinn(nn.Module):
         """numpy in and out: joints (N, dof) float64 for current joints (N, dof), poses (N, 4, 4)."""
         t = torch.as_tensor(np.asarray(targets), dtype=torch.float32)
         q0 = torch.as_tensor(np.asarray(q0), dtype=torch.float32)
-        return self(q0, t[..., :3, 3], t[..., :3, :3]).double().numpy()
+        q = self(q0, t[..., :3, 3], t[..., :3, :3]).double().numpy()
+        # clamped in float32 above: a limit rounded to float32 can lie just outside the float64 one
+        return np.clip(q, self.chain.lower, self.chain.upper)
 
 
 def in_local_domain(pos_err, rot_err) -> np.ndarray:
