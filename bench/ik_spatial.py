@@ -16,7 +16,11 @@ Solvers:
   20,000-sample library of the joint space; then the other heads; then random restarts.
 - `dls (mid seed)`: the same DLS without the network: from the mid-limit pose, then random
   restarts — what the network's seeds are worth.
-- `pinn raw`: the network alone (the head its score ranks first), unrefined.
+  `pinn+dls batch (2 threads)` is the same batch with torch's pass and the attempts on two threads.
+- `pinn raw`: the network alone (the head its score ranks first), unrefined: the first stage.
+- `pinn two-stage raw`: that head, then the local network once from it (`SpatialPinn.two_stage`);
+  unrefined, but the local network's input includes one damped least-squares step from the head
+  (a Jacobian-based step, not an iterative solver), and its label says so.
 - PyBullet `calculateInverseKinematics` (joints reset to mid-limit before each call; default
   20 iterations, and 1000 iterations at residual 1e-10), ikpy (`inverse_kinematics_frame`,
   orientation_mode "all") and the Robotics Toolbox's `ik_LM` (tol = ½·(1e-5)², joint_limits)
@@ -563,7 +567,7 @@ def target_checks(r: dict) -> list[tuple[str, bool | None, str]]:
         two = sv[TWO_STAGE]
         out.append(("raw global ≤ 10 mm and ≤ 0.05 rad (median), two-stage: the picked head, then the local network once (its input includes one damped least-squares step from the head)",
                     two["position_error_median_m"] <= 0.010 and two["orientation_error_median_rad"] <= 0.05,
-                    f"{two['position_error_median_m'] * 1e3:.1f} mm, {two['orientation_error_median_rad']:.3f} rad"))  # fmt: skip
+                    f"{two['position_error_median_m'] * 1e3:.2f} mm, {two['orientation_error_median_rad']:.4f} rad"))  # fmt: skip
     for name, b in sv.items():
         if name.startswith("pinn+dls batch"):
             out.append((f"batch of 10,000 ≤ 0.3 s, {b.get('threads', 1)} thread{'s' if b.get('threads', 1) > 1 else ''}",
@@ -602,7 +606,7 @@ def arm_section(arm: str, r: dict) -> list[str]:
         + "."
         + (f" Two-stage (the picked head, then the local network once from it; that network's input includes one damped "
            f"least-squares step from the head, a Jacobian-based step, not an iterative solver): "
-           f"{sv[TWO_STAGE]['position_error_median_m'] * 1e3:.1f} mm / {sv[TWO_STAGE]['orientation_error_median_rad']:.3f} rad median "
+           f"{sv[TWO_STAGE]['position_error_median_m'] * 1e3:.2f} mm / {sv[TWO_STAGE]['orientation_error_median_rad']:.4f} rad median "
            f"(mean {sv[TWO_STAGE]['position_error_mean_m'] * 1e3:.1f} mm), {sv[TWO_STAGE]['batch_s']:.3f} s for {sv[TWO_STAGE]['n']:,} poses."
            if TWO_STAGE in sv else ""),
         f"First network seed solved {sv['pinn+dls']['first_seed_solved']:.2%} of poses (single-pose path); "
