@@ -8,11 +8,15 @@ suffices, unlike the global mode's several.
 Inputs: the current joints (scaled into [−1, 1] by the limits, and their sin/cos), the pose error
 e = (p* − p, log(R* Rᵀ)) from the current tip pose, scaled by the domain's size, and — the
 physics the network builds on — one damped least-squares step dq₀ = Jᵀ(J Jᵀ + λI)⁻¹ e from the
-current joints (the chain's analytic Jacobian, batched in torch). The network outputs the
-correction: q = clamp(q₀ + dq₀ + s · MLP(·)). Trained self-supervised with the FK physics loss
-(pose error of FK(q) against the target, autograd through the chain), no joint labels. Measured on the
-Panda, 120 s of training each (shared 2-core box): with dq₀ 1.2 mm median raw error (the step
-alone: 1.7 mm); a plain MLP without it 19.6 mm: learning J⁺ over the whole joint space to a few
+current joints (the chain's analytic Jacobian, batched in torch), scaled by `STEP_INPUT_SCALE`.
+The network outputs the correction: q = clamp(q₀ + dq₀ + s · MLP(·)), s = `CORRECTION_SCALE`
+(3 mrad: what is left after the step is the step's second-order error, a few mrad; an output
+scale of 0.1 rad made each Adam step move the answer by about that much, and the network
+barely improved on the step). Trained self-supervised with the FK physics loss (pose error of
+FK(q) against the target, autograd through the chain), no joint labels. Measured on the Panda,
+120 s of training each (shared 2-core box): the step alone 1.7 mm median; with the step input and
+s = 0.1 (the earlier setting) 1.5 mm; s = 0.003 with the step scaled ×5 and learning rate 4e-3
+0.64 mm; a plain MLP without the step 19.6 mm: learning J⁺ over the whole joint space to a few
 per cent is much of what the step does exactly.
 
 Training samples: q₀ uniform within the limits, then a target by moving the joints a small random
@@ -35,6 +39,8 @@ from services.kinematics.urdf import SerialChain, ZChain
 
 LOCAL_MOVE_M = 0.05
 LOCAL_TURN_RAD = 0.2
+CORRECTION_SCALE = 0.003
+STEP_INPUT_SCALE = 5.0
 STEP_DAMPING = 1e-3  # λ of the feature step (m², rad²): small, the moves are well inside reach
 ARCH_KIND = "spatial_local_mlp"
 
@@ -59,7 +65,15 @@ def pose_error_torch(zchain: ZChain, q: Tensor, pos: Tensor, rot: Tensor) -> tup
 class LocalPinn(nn.Module):
     """q (N, dof) near q0 (N, dof) reaching target poses (pos (N, 3), rot (N, 3, 3))."""
 
-    def __init__(self, chain: SerialChain, hidden: int = 256, layers: int = 3, use_step: bool = True) -> None:
+    def __init__(
+        self,
+        chain: SerialChain,
+        hidden: int = 256,
+        layers: int = 3,
+        use_step: bool = True,
+        correction_scale: float | None = None,
+        step_scale: float = STEP_INPUT_SCALE,
+    ) -> None:
         super().__init__()
         self.chain = chain
         self.zchain = ZChain.of(chain)
@@ -84,11 +98,15 @@ class LocalPinn(nn.Module):
             "e_scale", torch.tensor([1 / LOCAL_MOVE_M] * 3 + [1 / LOCAL_TURN_RAD] * 3), persistent=False
         )
         # rad: with the step the correction is small next to it; without, the whole move
-        self.correction_scale = 0.1 if self.use_step else 0.5
+        if correction_scale is None:
+            correction_scale = CORRECTION_SCALE if self.use_step else 0.5
+        self.correction_scale = float(correction_scale)
+        self.step_scale = float(step_scale)  # the step's input scale (1/rad)
 
     def architecture(self) -> dict:
         return {"kind": ARCH_KIND, "hidden": self.hidden, "layers": self.layers, "activation": "silu",
-                "move_m": LOCAL_MOVE_M, "turn_rad": LOCAL_TURN_RAD, "use_step": self.use_step, "dtype": "float32"}  # fmt: skip
+                "move_m": LOCAL_MOVE_M, "turn_rad": LOCAL_TURN_RAD, "use_step": self.use_step, "dtype": "float32",
+                "correction_scale": self.correction_scale, "step_scale": self.step_scale}  # fmt: skip
 
     def step(self, q0: Tensor, pos: Tensor, rot: Tensor) -> tuple[Tensor, Tensor]:
         """Pose error at q0 (N, 6) and the damped least-squares step from q0 (N, dof)."""
@@ -100,7 +118,7 @@ class LocalPinn(nn.Module):
     def forward(self, q0: Tensor, pos: Tensor, rot: Tensor) -> Tensor:
         if self.use_step:
             e, dq = self.step(q0, pos, rot)
-            extra = [dq]
+            extra = [dq * self.step_scale]
         else:
             p, r = self.zchain.fk_parts(q0)
             e = torch.cat([pos - p, rotvec_torch(rot @ r.transpose(-1, -2))], -1)
@@ -114,7 +132,9 @@ class LocalPinn(nn.Module):
         """numpy in and out: joints (N, dof) float64 for current joints (N, dof), poses (N, 4, 4)."""
         t = torch.as_tensor(np.asarray(targets), dtype=torch.float32)
         q0 = torch.as_tensor(np.asarray(q0), dtype=torch.float32)
-        return self(q0, t[..., :3, 3], t[..., :3, :3]).double().numpy()
+        q = self(q0, t[..., :3, 3], t[..., :3, :3]).double().numpy()
+        # clamped in float32 above: a limit rounded to float32 can lie just outside the float64 one
+        return np.clip(q, self.chain.lower, self.chain.upper)
 
 
 def in_local_domain(pos_err, rot_err) -> np.ndarray:
@@ -151,13 +171,16 @@ class LocalTrainConfig:
     layers: int = 3
     steps: int = 20_000
     batch: int = 512
-    learning_rate: float = 2e-3
+    # Panda, 120 s each (the correction scale 0.003): 1e-3 1.4 mm raw, 2e-3 0.83 mm, 4e-3 0.64 mm
+    learning_rate: float = 4e-3
     final_learning_rate: float = 1e-5
     orientation_weight: float = 0.5
     seed: int = 0
     time_budget_s: float | None = None
     threads: int = 1
     use_step: bool = True
+    correction_scale: float | None = None
+    step_scale: float = STEP_INPUT_SCALE
 
 
 @dataclass
@@ -180,7 +203,9 @@ def train_local(
     try:
         torch.manual_seed(config.seed)
         gen = torch.Generator().manual_seed(config.seed)
-        model = LocalPinn(chain, config.hidden, config.layers, config.use_step)
+        model = LocalPinn(
+            chain, config.hidden, config.layers, config.use_step, config.correction_scale, config.step_scale
+        )
         opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
         history: list[float] = []
         started = time.perf_counter()
