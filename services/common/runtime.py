@@ -4,6 +4,7 @@ dropped-message counters, bounded latency samples, and a stop path on SIGINT/SIG
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import signal
 import sys
@@ -105,12 +106,20 @@ class ServiceRuntime:
             log.warning("stats reply failed: %s", exc)
 
 
+SHUTDOWN_STACKS_AFTER_S = 5.0
+"""After a stop signal, the threads' stacks go to stderr if the process has not exited by then."""
+
+
 def stop_event_on_signals() -> threading.Event:
     """An event set by SIGINT or SIGTERM, so that `main` leaves its loop and closes the session."""
     stop = threading.Event()
 
     def _handler(signum: int, _frame: object) -> None:
         log.info("signal %s: stopping", signum)
+        if not stop.is_set():
+            # A process still here some seconds later writes every thread's stack to its log:
+            # where a shutdown hangs (seen once in the suite, not reproduced) says itself.
+            faulthandler.dump_traceback_later(SHUTDOWN_STACKS_AFTER_S, exit=False)
         stop.set()
 
     for sig in (signal.SIGINT, signal.SIGTERM):
