@@ -74,10 +74,6 @@ def worker(endpoint: str, key_list: list[str], seconds: float, rate: float, targ
 
     with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[endpoint])) as session:
         time.sleep(0.3)  # the session's routes
-        # The generator's own start-up heap out of the collector's full passes, as the services'
-        # (services.common.heap): a 50-100 ms pause here would be counted as the server's latency.
-        gc.collect()
-        gc.freeze()
         t0 = time.monotonic()
         n_total = int(seconds * rate)
         for i in range(n_total):
@@ -141,6 +137,10 @@ def offer(endpoint: str, key_list: list[str], seconds: float, rate: float, targe
 def main() -> int:
     if len(sys.argv) == 8 and sys.argv[1] == "--worker":
         endpoint, key_list, seconds, rate, targets, timeout_s = sys.argv[2:8]
+        # The generator process's start-up heap out of the collector's full passes, as the
+        # services' (services.common.heap): a 50-100 ms pause here would count as the server's.
+        gc.collect()
+        gc.freeze()
         print(json.dumps(worker(endpoint, key_list.split(","), float(seconds), float(rate), int(targets), float(timeout_s))))
         return 0
     print(__doc__.strip().splitlines()[0], file=sys.stderr)
