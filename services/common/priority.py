@@ -61,12 +61,17 @@ def realtime(priority: int) -> bool:
     return True
 
 
+def normal_scheduler() -> None:
+    """The calling thread back on the normal scheduler, its nice unchanged (OSError when refused)."""
+    if os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def normal_thread(nice: int = 0) -> None:
     """Back to the normal scheduler for the calling thread, at `nice` (a worker thread of a
     real-time process that serves work which must not preempt the loop: pinn's API thread)."""
     try:
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        normal_scheduler()
         import threading
 
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)

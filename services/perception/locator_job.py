@@ -46,8 +46,26 @@ class Cancelled(Exception):
     """`progress` answered False."""
 
 
+class ProgressThrottle:
+    """When a progress report is worth passing on: at each percent, at each phase's start, and
+    (with `every_s`) at least that often between them. `run` reports every half second, so that
+    a cancel lands within one; its callers show far fewer lines than that."""
+
+    def __init__(self, every_s: float | None = None) -> None:
+        self.every_s = every_s
+        self._fraction, self._at, self._phase = -1.0, 0.0, None
+
+    def __call__(self, fraction: float, info: dict) -> bool:
+        now = time.monotonic()
+        due = (fraction >= self._fraction + 0.01 or info.get("phase") != self._phase
+               or (self.every_s is not None and now - self._at >= self.every_s))
+        if due:
+            self._fraction, self._at, self._phase = fraction, now, info.get("phase")
+        return due
+
+
 def onnx_missing() -> str | None:
-    """Why the export would fail (the container image leaves onnx out), or None."""
+    """Why the export would fail (an environment without the onnx package), or None."""
     if importlib.util.find_spec("onnx") is None:
         return "needs the onnx package (pip install onnx==1.23.2, see requirements.txt) to export the locator"
     return None

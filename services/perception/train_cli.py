@@ -37,8 +37,8 @@ def main(argv: list[str], settings: PerceptionSettings) -> int:
     parser.add_argument("--calibration", type=int, default=default.n_calibration, help="held-out images per scene kind that set the presence threshold")
     parser.add_argument("--check", type=int, default=default.n_check, help="held-out images that check it")
     args = parser.parse_args(argv)
-    # The export at the end needs the onnx package, which the container image leaves out (an
-    # offline tool, requirements.txt): say so now, not after minutes of training.
+    # The export at the end needs the onnx package: without it, say so now, not after minutes
+    # of training.
     missing = locator_job.onnx_missing()
     if missing:
         print(f"python -m services.perception train: {missing}", file=sys.stderr)
@@ -54,12 +54,10 @@ def main(argv: list[str], settings: PerceptionSettings) -> int:
     if os.nice(0) < 10:
         os.nice(10 - os.nice(0))
 
-    shown = {"fraction": -1.0, "phase": None}
+    due = locator_job.ProgressThrottle()
 
     def progress(fraction: float, info: dict) -> None:
-        # One line per percent (the job reports every half second) and at each phase's start.
-        if fraction >= shown["fraction"] + 0.01 or info.get("phase") != shown["phase"]:
-            shown.update(fraction=fraction, phase=info.get("phase"))
+        if due(fraction, info):
             print(json.dumps({"progress": round(fraction, 3), **info}), flush=True)
 
     locator_id, metrics = locator_job.run(

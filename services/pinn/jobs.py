@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.common.messages import JobProgress, JobSubmit
+from services.common.priority import normal_scheduler
 
 log = logging.getLogger(__name__)
 
@@ -403,7 +404,7 @@ def worker_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--nice", type=int, default=10)
     parser.add_argument("--polish", choices=("auto", "lm", "lbfgs", "none"), default=None)
-    parser.add_argument("--locators", type=Path, default=None, help="where a locator job stores its locator")
+    parser.add_argument("--locators", type=Path, required=True, help="where a locator job stores its locator")
     args = parser.parse_args(argv)
 
     # stdout is the event channel: keep library prints off it.
@@ -421,8 +422,7 @@ def worker_main(argv: list[str] | None = None) -> int:
         events.flush()
 
     # A real-time pinn's child inherits SCHED_FIFO: training must never preempt the loop.
-    if os.sched_getscheduler(0) != os.SCHED_OTHER:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    normal_scheduler()
     if args.nice:
         try:
             os.nice(args.nice)
@@ -445,7 +445,7 @@ def worker_main(argv: list[str] | None = None) -> int:
 
     threading.Thread(target=watch_stdin, daemon=True).start()
     if submit.locator is not None:
-        return _train_locator(submit, args.locators or args.registry.parent / "locators", args.threads, emit, cancelled)
+        return _train_locator(submit, args.locators, args.threads, emit, cancelled)
 
     try:
         import torch
@@ -561,14 +561,10 @@ def _train_locator(submit: JobSubmit, root: Path, threads: int, emit, cancelled:
         emit(event="failed", error=f"cannot load the locator trainer: {type(exc).__name__}: {exc}")
         return 1
 
-    shown = {"fraction": -1.0, "at": 0.0, "phase": None}
+    due = locator_job.ProgressThrottle(every_s=2.0)
 
     def progress(fraction: float, info: dict) -> bool:
-        # Asked every half second (so that a cancel lands within one); reported at each percent,
-        # each phase's start, and every 2 s between them.
-        now = time.monotonic()
-        if fraction >= shown["fraction"] + 0.01 or now - shown["at"] >= 2.0 or info.get("phase") != shown["phase"]:
-            shown.update(fraction=fraction, at=now, phase=info.get("phase"))
+        if due(fraction, info):
             loss = info.get("loss")
             emit(event="progress", progress=fraction, epoch=int(info.get("step") or info.get("images") or 0),
                  loss=loss if isinstance(loss, float) else None, phase=info.get("phase"))
