@@ -69,9 +69,9 @@ def _check_limits(body: TrainRequest, settings: GatewaySettings) -> None:
     if body.robot_id not in settings.robots:
         raise field_error("robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(settings.robots)})")
     if body.locator is not None:
-        if body.pinn_fields_set():
-            field = body.pinn_fields_set()[0]
-            raise field_error(field, f"a locator job takes no PINN training fields ({', '.join(body.pinn_fields_set())})", "extra_forbidden")
+        pinn_fields = body.pinn_fields_set()
+        if pinn_fields:
+            raise field_error(pinn_fields[0], f"a locator job takes no PINN training fields ({', '.join(pinn_fields)})", "extra_forbidden")
         return
     if body.epochs > settings.max_epochs:
         raise field_error("epochs", f"must be at most {settings.max_epochs} on this gateway", "less_than_equal")
