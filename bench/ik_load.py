@@ -100,20 +100,26 @@ def worker(endpoint: str, key_list: list[str], seconds: float, rate: float, targ
             "latency": pcts(latencies_ms), "latencies_ms": latencies_ms, "cpu_s": usage.ru_utime + usage.ru_stime}
 
 
+def run_generators(cmd: list[str], count: int, timeout_s: float) -> list[dict]:
+    """`count` generator processes of `cmd`, each in its own process group, run to their end:
+    the JSON line each printed last. Any still running after `timeout_s` is killed by its group."""
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True) for _ in range(count)]
+    try:
+        return [json.loads(p.communicate(timeout=timeout_s)[0].strip().splitlines()[-1]) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(5)
+
+
 def offer(endpoint: str, key_list: list[str], seconds: float, rate: float, targets: int,
           generators: int = 2, timeout_s: float = 1.0) -> dict:
     """`rate` queries/s offered by `generators` processes together; their counts summed, their
     latencies pooled; `within_capacity` as defined above."""
     cmd = [sys.executable, "-m", "bench.ik_load", "--worker", endpoint, ",".join(key_list), str(seconds),
            str(rate / generators), str(targets), str(timeout_s)]
-    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True) for _ in range(generators)]
-    try:
-        outs = [json.loads(p.communicate(timeout=seconds + timeout_s + 60)[0].strip().splitlines()[-1]) for p in procs]
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5)
+    outs = run_generators(cmd, generators, seconds + timeout_s + 60)
     total = {k: sum(o[k] for o in outs) for k in ("offered", "answered", "failed", "shed")}
     latency = pcts([ms for o in outs for ms in o["latencies_ms"]])
     answered_share = total["answered"] / total["offered"] if total["offered"] else 0.0

@@ -29,7 +29,6 @@ import os
 import shutil
 import resource
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -41,7 +40,7 @@ import numpy as np
 
 from bench.common import ask, free_port, machine
 from bench.fleet import _Arm, cpu_between, place_one, process_cpu
-from bench.ik_load import CAPACITY_ANSWERED, CAPACITY_P50_MS, CAPACITY_SENT, offer
+from bench.ik_load import CAPACITY_ANSWERED, CAPACITY_P50_MS, CAPACITY_SENT, offer, run_generators
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import LoopState
@@ -143,14 +142,7 @@ def load(stack: EmbeddedStack, key_list: list[str], seconds: float, threads: int
            str(seconds), str(threads), str(batch)]
     cpu_before = process_cpu(stack)
     t0 = time.monotonic()
-    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True) for _ in range(generators)]
-    try:
-        outs = [json.loads(p.communicate(timeout=seconds + 60)[0].strip().splitlines()[-1]) for p in procs]
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5)
+    outs = run_generators(cmd, generators, seconds + 60)
     window = time.monotonic() - t0
     cores = cpu_between(cpu_before, process_cpu(stack), window)
     cores["generators"] = sum(o["cpu_s"] for o in outs) / window

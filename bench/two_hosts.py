@@ -332,11 +332,12 @@ def main(argv: list[str] | None = None) -> int:
     print(table(one, two, link_info))
     problems = failures(one, two)
     if args.json:
+        machine_info = machine(load_before)
         args.json.write_text(json.dumps({"one_host": one, "two_hosts": two, "rounds": {"one_host": ones, "two_hosts": twos},
                                          "link": link_info, "failures": problems,
-                                         "machine": machine(load_before)}, indent=2))
+                                         "machine": machine_info}, indent=2))
         args.json.with_suffix(".md").write_text(
-            f"# Two hosts (`python -m bench.two_hosts --rounds {args.rounds}`)\n\n{json.dumps(machine(load_before))}\n\n```\n{table(one, two, link_info)}\n```\n"
+            f"# Two hosts (`python -m bench.two_hosts --rounds {args.rounds}`)\n\n{json.dumps(machine_info)}\n\n```\n{table(one, two, link_info)}\n```\n"
             + "".join(f"\nFAIL: {problem}\n" for problem in problems))
     for problem in problems:
         print(f"FAIL: {problem}")
