@@ -151,7 +151,7 @@ def seed_model(arm: str, models_dir: Path, budget_s: float, retrain: bool, log):
     config = SpatialTrainConfig(arm=arm, time_budget_s=budget_s, **SEED_MODEL)
     folder = (
         models_dir
-        / f"{arm}-full-h{config.hidden}x{config.layers}-k{config.heads}-w{int(config.wrist)}-l{int(config.local)}-b{budget_s:.0f}-s{config.seed}"
+        / f"{arm}-full-h{config.hidden}x{config.layers}-k{config.heads}-w{int(config.wrist)}-a{int(config.arm_frame)}-l{int(config.local)}-b{budget_s:.0f}-s{config.seed}"
     )
     if folder.exists() and not retrain:
         try:
@@ -587,7 +587,7 @@ def arm_section(arm: str, r: dict) -> list[str]:
         f"## {arm}",
         "",
         f"Seed model: MLP {arch['layers']}×{arch['hidden']} ({arch['activation']}), {arch['heads']} heads, "
-        f"{'position only' if arch['position_only'] else 'full pose'}{', wrist input' if arch.get('wrist') else ''}; "
+        f"{'position only' if arch['position_only'] else 'full pose'}{', wrist input' if arch.get('wrist') else ''}{', arm-frame inputs' if arch.get('arm_frame') else ''}; "
         f"trained self-supervised (FK physics loss) for {met.get('train_time_s', float('nan')):.0f} s, {int(met.get('steps', 0))} steps"
         + (f", then its local mode for {met['local_train_time_s']:.0f} s, {int(met['local_steps'])} steps" if "local_train_time_s" in met else "")
         + f", 1 thread{' (cached model)' if seed['cached'] else ''}. Reference: {REFERENCES[arm]}.",

@@ -28,6 +28,44 @@ def pack_mlp(trunk_linears, out_weight, out_bias) -> tuple:
     )  # fmt: skip
 
 
+@njit(cache=True)
+def pose_inputs(target, reach, position_only, wrist, wrist_offset, arm_frame, shoulder, x):
+    """The global network's inputs for one pose (target: position, then rotation row-major) into
+    x, as `SpatialPinn.features`: p / reach, R, the wrist point w = p − R·c over reach, then
+    `spatial.arm_frame_inputs` of w about the shoulder."""
+    for a in range(3):
+        x[a] = target[a] / reach
+    if position_only:
+        return
+    for a in range(9):
+        x[3 + a] = target[3 + a]
+    if not wrist:
+        return
+    w = np.empty(3)
+    for a in range(3):
+        s = target[a]
+        for b in range(3):
+            s -= target[3 + 3 * a + b] * wrist_offset[b]
+        w[a] = s
+        x[12 + a] = s / reach
+    if not arm_frame:
+        return
+    vx, vy, vz = w[0] - shoulder[0], w[1] - shoulder[1], w[2] - shoulder[2]
+    rho = math.sqrt(vx * vx + vy * vy + 1e-9)
+    dist = math.sqrt(vx * vx + vy * vy + vz * vz)
+    c, s = vx / rho, vy / rho
+    elev = math.atan2(vz, rho)
+    x[15], x[16], x[17], x[18] = c, s, rho / reach, dist / reach
+    x[19] = (2.0 * dist / reach - 1.0) ** 2
+    x[20], x[21], x[22] = elev, math.sin(elev), math.cos(elev)
+    x[23], x[24] = vz / reach, math.acos(min(max(dist / reach, -1.0), 1.0))
+    for b in range(3):  # Rz(−φ)·R, row-major
+        r0, r1, r2 = target[3 + b], target[6 + b], target[9 + b]
+        x[25 + b] = c * r0 + s * r1
+        x[28 + b] = c * r1 - s * r0
+        x[31 + b] = r2
+
+
 @njit(cache=True, fastmath=True)
 def mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out):
     """out = W_out · h + b_out, h the SiLU MLP trunk of x (w0 (h, in), ws (L−1, h, h)): one
@@ -68,8 +106,8 @@ def squash_heads(out, heads, mid, half, lower, upper, q_out):
 
 @njit(cache=True)
 def seed_and_solve(origins, prismatic, tip, lower, upper, target, reach, position_only,
-                   w0, b0, ws, bs, w_out, b_out, wrist, wrist_offset, heads, mid, half, q_cur, has_current,
-                   opt, rows, first_n, ordered, q_out):  # fmt: skip
+                   w0, b0, ws, bs, w_out, b_out, wrist, wrist_offset, arm_frame, shoulder, heads, mid, half,
+                   q_cur, has_current, opt, rows, first_n, ordered, q_out):  # fmt: skip
     """The single-pose solve's common case in one call: the global network's heads for the
     target (`mlp_silu`, `squash_heads`), ordered by score (lowest predicted loss first) with the
     current joints before them when their error is already below the best head's prediction,
@@ -78,17 +116,7 @@ def seed_and_solve(origins, prismatic, tip, lower, upper, target, reach, positio
     seeds ordered, current first)."""
     n = mid.shape[0]
     x = np.empty(w0.shape[1], dtype=np.float32)
-    for a in range(3):
-        x[a] = target[a] / reach
-    if not position_only:
-        for a in range(9):
-            x[3 + a] = target[3 + a]
-    if wrist:  # p − R·c
-        for a in range(3):
-            s = target[a]
-            for b in range(3):
-                s -= target[3 + 3 * a + b] * wrist_offset[b]
-            x[12 + a] = s / reach
+    pose_inputs(target, reach, position_only, wrist, wrist_offset, arm_frame, shoulder, x)
     out = np.empty(w_out.shape[0], dtype=np.float32)
     mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out)
     raw = np.empty((heads, n))

@@ -1,8 +1,9 @@
 """The spatial PINN: full-pose (or position-only) IK seeds for a URDF arm, and the hybrid solve.
 
 The global mode maps a target pose — tip position scaled by the arm's reach, the nine entries of
-its rotation matrix and the last joint's position (which does not move with the last joint) — to
-K candidate joint configurations (K heads), each mapped into the joint limits by
+its rotation matrix, the last joint's position (which does not move with the last joint) and,
+since the arm-frame inputs, that point seen from the shoulder and the orientation seen from the
+arm's vertical plane (`arm_frame_inputs`) — to K candidate joint configurations (K heads), each mapped into the joint limits by
 q = mid + half_range · tanh(·), and to a score per head (its predicted log physics loss). A
 redundant arm has a whole family of solutions per pose; a single regression head would average
 them into none, so training is winner-takes-all over the heads (`spatial_train`). The local mode
@@ -16,7 +17,7 @@ Saving: `save_spatial` / `load_spatial` write and read one folder with `model.sa
 `model.json` (chain description, architecture with the local mode's, training config, metrics,
 the weights' block of `checkpoint.pack`); loading refuses weights that do not match the JSON
 (`checkpoint.unpack`) or a chain that differs from the one the model was trained on. Models saved
-before the wrist input or the local mode existed load as they were.
+before the wrist or arm-frame inputs or the local mode existed load as they were.
 """
 
 from __future__ import annotations
@@ -64,6 +65,42 @@ def chain_reach(chain: SerialChain) -> float:
     )
 
 
+ARM_FRAME_INPUTS = 19
+
+
+def arm_frame_inputs(wrist: Tensor, rot: Tensor, shoulder: Tensor, reach: float) -> Tensor:
+    """The target seen the way the arm is built (..., 19): the wrist point w (the last joint's
+    position) about the shoulder s (the second joint's position), v = w − s, as the azimuth φ
+    (cos, sin), horizontal radius, distance |v|, (2|v|/reach − 1)², elevation (angle, sin, cos),
+    height and acos(|v|/reach); then the target orientation seen from the arm's vertical plane
+    through w, Rz(−φ)·R (9, row-major).
+
+    Why: the first joint turns the whole arm about the base's z axis, so in that plane's frame
+    the other joints' answer hardly depends on φ, and the elbow's bend is a function of |v| alone;
+    from raw coordinates the MLP had to build both itself. Measured on the Panda (192×3, 12 heads,
+    240 s each, orientation weight 0.1): raw picked-head error 17.5 mm / 0.042 rad without these,
+    13.0 mm / 0.036 rad with the scalars only, 8.9 mm / 0.023 rad with all 19; with only φ's
+    cos, sin, radius, height, distance and the plane-frame orientation 11.7 mm / 0.028 rad.
+    `net_kernel.pose_inputs` computes the same for one pose."""
+    v = wrist - shoulder
+    rho = (v[..., 0] ** 2 + v[..., 1] ** 2 + 1e-9).sqrt()
+    dist = v.norm(dim=-1)
+    c, s = v[..., 0] / rho, v[..., 1] / rho
+    elev = torch.atan2(v[..., 2], rho)
+    r0, r1, r2 = rot[..., 0, :], rot[..., 1, :], rot[..., 2, :]
+    plane = torch.cat([c[..., None] * r0 + s[..., None] * r1, c[..., None] * r1 - s[..., None] * r0, r2], -1)
+    scalars = [c, s, rho / reach, dist / reach, (2.0 * dist / reach - 1.0) ** 2, elev, torch.sin(elev),
+               torch.cos(elev), v[..., 2] / reach, torch.acos((dist / reach).clamp(-1.0, 1.0))]  # fmt: skip
+    return torch.cat([torch.stack(scalars, -1), plane], -1)
+
+
+def shoulder_point(zchain: ZChain) -> np.ndarray:
+    """The second joint's position at the zero configuration (m): on the first joint's axis
+    for both bundled arms, so it does not move with any joint."""
+    _, _, joint_pos, _ = zchain.frames(np.zeros((1, zchain.dof)))
+    return np.asarray(joint_pos[min(1, zchain.dof - 1)][0], dtype=float)
+
+
 class _Tanh(nn.Module):
     """tanh as 2·σ(2x) − 1: the same function, faster than torch.tanh on this CPU."""
 
@@ -87,6 +124,7 @@ class SpatialPinn(nn.Module):
         heads: int = 8,
         position_only: bool = False,
         wrist: bool = True,
+        arm_frame: bool = True,
     ) -> None:
         super().__init__()
         if hidden < 1 or layers < 1 or heads < 1:
@@ -100,9 +138,12 @@ class SpatialPinn(nn.Module):
         # A further input, the last joint's position p − R·c (c constant in the tip frame): it
         # does not move with the last joint, so the first joints' answer depends on it alone.
         self.wrist = bool(wrist) and not self.position_only
+        # and that point and the orientation in the arm's own frame (`arm_frame_inputs`)
+        self.arm_frame = bool(arm_frame) and self.wrist
         tip = self.zchain_tip = ZChain.of(chain).tip
         self.wrist_offset = tip[:3, :3].T @ tip[:3, 3]
         self.reach = chain_reach(chain)
+        self.shoulder = shoulder_point(self.zchain)
         self.dof = chain.dof
         dims = [self.n_inputs] + [self.hidden] * self.layers
         blocks: list[nn.Module] = []
@@ -126,7 +167,9 @@ class SpatialPinn(nn.Module):
 
     @property
     def n_inputs(self) -> int:
-        return 3 if self.position_only else (15 if self.wrist else 12)
+        if self.position_only:
+            return 3
+        return 12 + (3 if self.wrist else 0) + (ARM_FRAME_INPUTS if self.arm_frame else 0)
 
     def architecture(self) -> dict:
         return {
@@ -138,6 +181,7 @@ class SpatialPinn(nn.Module):
             "activation": "silu",
             "inputs": self.n_inputs,
             "wrist": self.wrist,
+            "arm_frame": self.arm_frame,
             "dtype": "float32",
             "local": self.local.architecture() if self.local is not None else None,
         }
@@ -149,7 +193,11 @@ class SpatialPinn(nn.Module):
         parts = [x, rot.reshape(*rot.shape[:-2], 9)]
         if self.wrist:
             c = torch.as_tensor(self.wrist_offset, dtype=pos.dtype)
-            parts.append((pos - (rot @ c)) / self.reach)
+            wrist = pos - rot @ c
+            parts.append(wrist / self.reach)
+            if self.arm_frame:
+                shoulder = torch.as_tensor(self.shoulder, dtype=pos.dtype)
+                parts.append(arm_frame_inputs(wrist, rot, shoulder, self.reach))
         return torch.cat(parts, dim=-1)
 
     def forward(self, pos: Tensor, rot: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -208,6 +256,7 @@ class NumpySeeder:
         self.lower, self.upper = model.chain.lower.astype(float), model.chain.upper.astype(float)
         self.reach = model.reach
         self.wrist, self.wrist_offset = model.wrist, model.wrist_offset.astype(float)
+        self.arm_frame, self.shoulder = model.arm_frame, model.shoulder.astype(float)
         self.position_only = model.position_only
         self.heads, self.dof = model.n_heads, model.dof
         self._x = np.empty(model.n_inputs, dtype=f32)
@@ -220,12 +269,11 @@ class NumpySeeder:
     def __call__(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Seeds (K, dof) float64 and scores (K,) for one pose (4, 4)."""
         x = self._x
-        x[:3] = target[:3, 3]
-        x[:3] /= self.reach
-        if not self.position_only:
-            x[3:12] = target[:3, :3].ravel()
-            if self.wrist:
-                x[12:] = (target[:3, 3] - target[:3, :3] @ self.wrist_offset) / self.reach
+        t12 = np.concatenate([target[:3, 3], target[:3, :3].ravel()])
+        net_kernel.pose_inputs(
+            t12, self.reach, self.position_only, self.wrist, self.wrist_offset, self.arm_frame,
+            self.shoulder, x,
+        )  # fmt: skip
         if self.compiled:
             out = self._out
             net_kernel.mlp_silu(x, *self._packed, out)
@@ -317,7 +365,8 @@ def load_spatial(
             int(arch["layers"]),
             int(arch["heads"]),
             bool(arch["position_only"]),
-            bool(arch.get("wrist", False)),  # models saved before the input existed lack it
+            bool(arch.get("wrist", False)),  # models saved before these inputs existed lack them
+            bool(arch.get("arm_frame", False)),
         )
         local = arch.get("local")
         if local:

@@ -231,7 +231,7 @@ class SpatialSolver:
         o, p, t = ik._arrays
         attempts, ok, ep, er, it, m, lead = net_kernel.seed_and_solve(
             o, p, t, ik.lower, ik.upper, t12, sd.reach, sd.position_only, *sd._packed,
-            sd.wrist, sd.wrist_offset, sd.heads, sd.mid, sd.half, q_cur, has_current,
+            sd.wrist, sd.wrist_offset, sd.arm_frame, sd.shoulder, sd.heads, sd.mid, sd.half, q_cur, has_current,
             ik._kernel_options(ik.options, ik.projections), ik.rows, self.library_after, ordered, q,
         )  # fmt: skip
         if ik.rows == 3:

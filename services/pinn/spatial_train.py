@@ -73,7 +73,11 @@ class SpatialTrainConfig:
     learning_rate: float = _BUS_DEFAULTS.learning_rate
     final_learning_rate: float = 2e-5
     others_weight: float = 0.05
-    orientation_weight: float = 0.5
+    # metres per radian the loss trades (`pose_loss`): the raw error's targets are 10 mm and
+    # 0.05 rad, so position matters more per unit. Panda, 240 s each, arm-frame inputs: 0.2 →
+    # 11.6 mm / 0.022 rad, 0.1 → 8.9 mm / 0.023 rad, 0.05 → 7.2 mm / 0.029 rad (without the
+    # arm-frame inputs 0.5 → 29.0 mm / 0.029 rad, 0.1 → 17.5 mm / 0.042 rad)
+    orientation_weight: float = 0.05
     score_weight: float = 0.1
     # the winner's loss as the pose error's norm, not its square (`wta_loss`): Panda, 240 s
     # (14,000 steps) each, raw error of the picked head 38.9 mm / 0.045 rad → 33.1 mm / 0.033 rad
@@ -84,6 +88,7 @@ class SpatialTrainConfig:
     # The local mode, trained after the global one (full-pose models only): its share of
     # time_budget_s when that is set, else local_steps steps (default: as many as `steps`).
     wrist: bool = True
+    arm_frame: bool = True  # `spatial.arm_frame_inputs` (with `wrist`)
     local: bool = True
     local_hidden: int = 256
     local_layers: int = 3
@@ -144,7 +149,8 @@ def train_spatial(
     try:
         torch.manual_seed(config.seed)
         model = SpatialPinn(
-            chain, config.hidden, config.layers, config.heads, config.position_only, config.wrist
+            chain, config.hidden, config.layers, config.heads, config.position_only, config.wrist,
+            config.arm_frame,
         )
         started = time.perf_counter()
         local_steps = config.local_steps if config.local_steps is not None else config.steps

@@ -75,6 +75,58 @@ def test_outputs_stay_inside_joint_limits_and_numpy_matches_torch(iiwa, small_mo
         assert np.allclose(ns, s, atol=1e-4) and np.allclose(nsc, sc, atol=1e-4)
 
 
+def _rz(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+@pytest.mark.parametrize("arm", ["kuka_iiwa", "franka_panda"])
+def test_arm_frame_inputs_turn_with_the_arm_and_match_the_kernel(arm):
+    """Turning a target about the base's z axis (what the first joint does) changes only the
+    azimuth's cos and sin among the arm-frame inputs, and the compiled single-pose inputs are
+    the training's (torch) ones."""
+    from services.pinn import net_kernel
+
+    chain = bundled_chain(arm)
+    model = SpatialPinn(chain, hidden=16, layers=1, heads=2)
+    assert model.arm_frame and model.n_inputs == 34
+    # the shoulder is on the first joint's axis: a turn about z leaves it where it is
+    assert np.allclose(model.shoulder[:2], 0.0) and model.shoulder[2] > 0.1
+    q = np.random.default_rng(5).uniform(chain.lower, chain.upper, (50, chain.dof))
+    targets = chain.fk(q)
+    turned = np.einsum("ij,njk->nik", _rz(0.7), targets)
+
+    def inputs(poses):
+        t = torch.as_tensor(poses, dtype=torch.float64)
+        return model.features(t[:, :3, 3], t[:, :3, :3]).numpy()
+
+    a, b = inputs(targets), inputs(turned)
+    azimuth = [15, 16]
+    rest = [i for i in range(15, 34) if i not in azimuth]
+    assert np.allclose(a[:, rest], b[:, rest], atol=1e-9)
+    assert not np.allclose(a[:, azimuth], b[:, azimuth], atol=1e-3)
+    x = np.empty(model.n_inputs, dtype=np.float32)
+    for pose, row in zip(targets, a):
+        t12 = np.concatenate([pose[:3, 3], pose[:3, :3].ravel()])
+        net_kernel.pose_inputs(
+            t12, model.reach, False, True, model.wrist_offset, True, model.shoulder, x
+        )
+        assert np.allclose(x, row, atol=1e-5)
+
+
+def test_models_saved_before_the_arm_frame_inputs_load_without_them(tmp_path, iiwa):
+    old = SpatialPinn(iiwa, hidden=16, layers=1, heads=2, arm_frame=False)
+    folder = save_spatial(old, tmp_path / "old")
+    meta = json.loads((folder / "model.json").read_text())
+    del meta["architecture"]["arm_frame"]
+    (folder / "model.json").write_text(json.dumps(meta))
+    loaded, _ = load_spatial(folder)
+    assert not loaded.arm_frame and loaded.n_inputs == 15
+    targets = iiwa.fk(np.random.default_rng(8).uniform(iiwa.lower, iiwa.upper, (4, 7)))
+    assert np.array_equal(loaded.seeds(targets)[0], old.seeds(targets)[0])
+    assert np.allclose(loaded.numpy_seeder()(targets[0])[0], old.seeds(targets[:1])[0][0], atol=1e-4)
+
+
 def test_train_spatial_runs_and_reports_raw_error(iiwa):
     cfg = SpatialTrainConfig(
         arm="kuka_iiwa", hidden=32, layers=2, heads=2, steps=30, batch=128, seed=3
