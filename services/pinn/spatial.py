@@ -3,8 +3,9 @@
 The global mode maps a target pose — tip position scaled by the arm's reach, the nine entries of
 its rotation matrix, the last joint's position (which does not move with the last joint) and,
 since the arm-frame inputs, that point seen from the shoulder and the orientation seen from the
-arm's vertical plane (`arm_frame_inputs`) — to K candidate joint configurations (K heads), each mapped into the joint limits by
-q = mid + half_range · tanh(·), and to a score per head (its predicted log physics loss). A
+arm's vertical plane (`arm_frame_inputs`) — to K candidate joint configurations (K heads), each
+mapped inside the joint limits by q = mid + span · ½(upper − lower) · tanh(·) (`span` < 1 keeps the
+seeds off the limits), and to a score per head (its predicted log physics loss). A
 redundant arm has a whole family of solutions per pose; a single regression head would average
 them into none, so training is winner-takes-all over the heads (`spatial_train`). The local mode
 (`local.LocalPinn`, attribute `local`, optional) answers from the current joints.
@@ -125,8 +126,11 @@ class SpatialPinn(nn.Module):
         position_only: bool = False,
         wrist: bool = True,
         arm_frame: bool = True,
+        span: float = 0.97,
     ) -> None:
         super().__init__()
+        if not 0.0 < span <= 1.0:
+            raise ValueError(f"span must be in (0, 1], got {span!r}")
         if hidden < 1 or layers < 1 or heads < 1:
             raise ValueError(
                 f"hidden, layers and heads must be ≥ 1, got {hidden}, {layers}, {heads}"
@@ -155,9 +159,15 @@ class SpatialPinn(nn.Module):
         self.register_buffer(
             "mid", torch.tensor(chain.mid_pose(), dtype=torch.float32), persistent=False
         )
+        # The heads reach `span` of each joint's range about its middle, never the limits: with
+        # the whole range (span 1) the trained Panda parked joints at their limits (its third
+        # joint in over half of the seeds), where the refinement within the limits has no room:
+        # the first seed solved 90.7 % of poses; with 0.97 94.3 %, and the raw error fell too
+        # (600 s each: 6.1 → 4.7 mm)
+        self.span = float(span)
         self.register_buffer(
             "half_range",
-            torch.tensor(0.5 * (chain.upper - chain.lower), dtype=torch.float32),
+            torch.tensor(self.span * 0.5 * (chain.upper - chain.lower), dtype=torch.float32),
             persistent=False,
         )
         self.squash = _Tanh()
@@ -182,6 +192,7 @@ class SpatialPinn(nn.Module):
             "inputs": self.n_inputs,
             "wrist": self.wrist,
             "arm_frame": self.arm_frame,
+            "span": self.span,
             "dtype": "float32",
             "local": self.local.architecture() if self.local is not None else None,
         }
@@ -252,7 +263,7 @@ class NumpySeeder:
             [model.joints.bias.detach().numpy(), model.score.bias.detach().numpy()]
         ).astype(f32)
         self.mid = model.chain.mid_pose().astype(float)
-        self.half = 0.5 * (model.chain.upper - model.chain.lower)
+        self.half = model.span * 0.5 * (model.chain.upper - model.chain.lower)
         self.lower, self.upper = model.chain.lower.astype(float), model.chain.upper.astype(float)
         self.reach = model.reach
         self.wrist, self.wrist_offset = model.wrist, model.wrist_offset.astype(float)
@@ -367,6 +378,7 @@ def load_spatial(
             bool(arch["position_only"]),
             bool(arch.get("wrist", False)),  # models saved before these inputs existed lack them
             bool(arch.get("arm_frame", False)),
+            float(arch.get("span", 1.0)),
         )
         local = arch.get("local")
         if local:

@@ -89,6 +89,7 @@ class SpatialTrainConfig:
     # time_budget_s when that is set, else local_steps steps (default: as many as `steps`).
     wrist: bool = True
     arm_frame: bool = True  # `spatial.arm_frame_inputs` (with `wrist`)
+    span: float = 0.97  # of each joint's range the heads reach (`SpatialPinn`): off the limits
     local: bool = True
     local_hidden: int = 256
     local_layers: int = 3
@@ -150,7 +151,7 @@ def train_spatial(
         torch.manual_seed(config.seed)
         model = SpatialPinn(
             chain, config.hidden, config.layers, config.heads, config.position_only, config.wrist,
-            config.arm_frame,
+            config.arm_frame, config.span,
         )
         started = time.perf_counter()
         local_steps = config.local_steps if config.local_steps is not None else config.steps

@@ -68,7 +68,15 @@ def test_outputs_stay_inside_joint_limits_and_numpy_matches_torch(iiwa, small_mo
     targets = iiwa.fk(np.random.default_rng(4).uniform(iiwa.lower, iiwa.upper, (20, iiwa.dof)))
     seeds, score = small_model.seeds(targets)
     assert seeds.shape == (20, 3, iiwa.dof) and score.shape == (20, 3)
-    assert np.all(seeds >= iiwa.lower) and np.all(seeds <= iiwa.upper)
+    # inside the limits, and off them: within `span` of each joint's range about its middle
+    half = 0.5 * (iiwa.upper - iiwa.lower)
+    assert np.all(np.abs(seeds - iiwa.mid_pose()) <= small_model.span * half + 1e-6)
+    saturated = SpatialPinn(iiwa, hidden=8, layers=1, heads=2)
+    with torch.no_grad():
+        saturated.joints.bias.fill_(50.0)  # every head pushed as far up as it goes
+    q_up = saturated.seeds(targets[:2])[0]
+    assert np.allclose(q_up, iiwa.mid_pose() + 0.97 * half, atol=1e-5)
+    assert np.allclose(saturated.numpy_seeder()(targets[0])[0], q_up[0], atol=1e-5)
     seeder = small_model.numpy_seeder()
     for t, s, sc in zip(targets, seeds, score):
         ns, nsc = seeder(t)
@@ -114,14 +122,15 @@ def test_arm_frame_inputs_turn_with_the_arm_and_match_the_kernel(arm):
         assert np.allclose(x, row, atol=1e-5)
 
 
-def test_models_saved_before_the_arm_frame_inputs_load_without_them(tmp_path, iiwa):
-    old = SpatialPinn(iiwa, hidden=16, layers=1, heads=2, arm_frame=False)
+def test_models_saved_before_the_arm_frame_inputs_and_span_load_as_they_were(tmp_path, iiwa):
+    # as models were before: no arm-frame inputs, the heads over the whole range
+    old = SpatialPinn(iiwa, hidden=16, layers=1, heads=2, arm_frame=False, span=1.0)
     folder = save_spatial(old, tmp_path / "old")
     meta = json.loads((folder / "model.json").read_text())
-    del meta["architecture"]["arm_frame"]
+    del meta["architecture"]["arm_frame"], meta["architecture"]["span"]
     (folder / "model.json").write_text(json.dumps(meta))
     loaded, _ = load_spatial(folder)
-    assert not loaded.arm_frame and loaded.n_inputs == 15
+    assert not loaded.arm_frame and loaded.n_inputs == 15 and loaded.span == 1.0
     targets = iiwa.fk(np.random.default_rng(8).uniform(iiwa.lower, iiwa.upper, (4, 7)))
     assert np.array_equal(loaded.seeds(targets)[0], old.seeds(targets)[0])
     assert np.allclose(loaded.numpy_seeder()(targets[0])[0], old.seeds(targets[:1])[0][0], atol=1e-4)
