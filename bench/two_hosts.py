@@ -329,7 +329,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench.two_hosts failed: {exc}", file=sys.stderr)
         return 1
     one, two = combine(ones), combine(twos)
-    print(table(one, two, link_info))
+    text = table(one, two, link_info)
+    print(text)
     problems = failures(one, two)
     if args.json:
         machine_info = machine(load_before)
@@ -337,7 +338,7 @@ def main(argv: list[str] | None = None) -> int:
                                          "link": link_info, "failures": problems,
                                          "machine": machine_info}, indent=2))
         args.json.with_suffix(".md").write_text(
-            f"# Two hosts (`python -m bench.two_hosts --rounds {args.rounds}`)\n\n{json.dumps(machine_info)}\n\n```\n{table(one, two, link_info)}\n```\n"
+            f"# Two hosts (`python -m bench.two_hosts --rounds {args.rounds}`)\n\n{json.dumps(machine_info)}\n\n```\n{text}\n```\n"
             + "".join(f"\nFAIL: {problem}\n" for problem in problems))
     for problem in problems:
         print(f"FAIL: {problem}")

@@ -41,16 +41,14 @@ def pose_inputs(target, reach, position_only, wrist, wrist_offset, arm_frame, sh
         x[3 + a] = target[3 + a]
     if not wrist:
         return
-    w = np.empty(3)
-    for a in range(3):
-        s = target[a]
-        for b in range(3):
-            s -= target[3 + 3 * a + b] * wrist_offset[b]
-        w[a] = s
-        x[12 + a] = s / reach
+    c0, c1, c2 = wrist_offset[0], wrist_offset[1], wrist_offset[2]  # w = p − R·c
+    wx = target[0] - (target[3] * c0 + target[4] * c1 + target[5] * c2)
+    wy = target[1] - (target[6] * c0 + target[7] * c1 + target[8] * c2)
+    wz = target[2] - (target[9] * c0 + target[10] * c1 + target[11] * c2)
+    x[12], x[13], x[14] = wx / reach, wy / reach, wz / reach
     if not arm_frame:
         return
-    vx, vy, vz = w[0] - shoulder[0], w[1] - shoulder[1], w[2] - shoulder[2]
+    vx, vy, vz = wx - shoulder[0], wy - shoulder[1], wz - shoulder[2]
     rho = math.sqrt(vx * vx + vy * vy + 1e-9)
     dist = math.sqrt(vx * vx + vy * vy + vz * vz)
     c, s = vx / rho, vy / rho

@@ -165,10 +165,9 @@ class SpatialPinn(nn.Module):
         # the first seed solved 90.7 % of poses; with 0.97 94.3 %, and the raw error fell too
         # (600 s each: 6.1 → 4.7 mm)
         self.span = float(span)
+        self.seed_half_range = self.span * 0.5 * (chain.upper - chain.lower)  # float64, numpy paths
         self.register_buffer(
-            "half_range",
-            torch.tensor(self.span * 0.5 * (chain.upper - chain.lower), dtype=torch.float32),
-            persistent=False,
+            "half_range", torch.tensor(self.seed_half_range, dtype=torch.float32), persistent=False
         )
         self.squash = _Tanh()
         self.model_id: str | None = None
@@ -263,7 +262,7 @@ class NumpySeeder:
             [model.joints.bias.detach().numpy(), model.score.bias.detach().numpy()]
         ).astype(f32)
         self.mid = model.chain.mid_pose().astype(float)
-        self.half = model.span * 0.5 * (model.chain.upper - model.chain.lower)
+        self.half = model.seed_half_range
         self.lower, self.upper = model.chain.lower.astype(float), model.chain.upper.astype(float)
         self.reach = model.reach
         self.wrist, self.wrist_offset = model.wrist, model.wrist_offset.astype(float)
@@ -280,9 +279,8 @@ class NumpySeeder:
     def __call__(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Seeds (K, dof) float64 and scores (K,) for one pose (4, 4)."""
         x = self._x
-        t12 = np.concatenate([target[:3, 3], target[:3, :3].ravel()])
         net_kernel.pose_inputs(
-            t12, self.reach, self.position_only, self.wrist, self.wrist_offset, self.arm_frame,
+            ik_kernel.flat_targets(target[None])[0], self.reach, self.position_only, self.wrist, self.wrist_offset, self.arm_frame,
             self.shoulder, x,
         )  # fmt: skip
         if self.compiled:

@@ -221,13 +221,16 @@ def _train_global(model: SpatialPinn, config: SpatialTrainConfig, budget, progre
     return history, False
 
 
+def evaluation_poses(model: SpatialPinn, n: int, seed: int) -> np.ndarray:
+    """Fresh target poses (n, 4, 4): FK of configurations uniform within the limits."""
+    chain = model.chain
+    return model.zchain.fk(np.random.default_rng(seed).uniform(chain.lower, chain.upper, (n, chain.dof)))
+
+
 def evaluate_seeds(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str, float]:
     """Raw (unrefined) network error on fresh poses from the joint space: of the head the score
     ranks first, and of the best head in hindsight (m, rad)."""
-    rng = np.random.default_rng(seed)
-    chain = model.chain
-    q = rng.uniform(chain.lower, chain.upper, (n, chain.dof))
-    targets = model.zchain.fk(q)
+    targets = evaluation_poses(model, n, seed)
     seeds, score = model.seeds(targets)
     pos_err, rot_err = pose_error_norms(targets[:, None], model.zchain.fk(seeds))
     cost = pos_err**2 + (0.0 if model.position_only else 1.0) * rot_err**2
@@ -250,9 +253,7 @@ def evaluate_seeds(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str
 def evaluate_two_stage(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str, float]:
     """Raw error of `SpatialPinn.two_stage` (the picked head, then the local mode once) on the
     poses `evaluate_seeds` uses (m, rad)."""
-    rng = np.random.default_rng(seed)
-    chain = model.chain
-    targets = model.zchain.fk(rng.uniform(chain.lower, chain.upper, (n, chain.dof)))
+    targets = evaluation_poses(model, n, seed)
     pos, rot = pose_error_norms(targets, model.zchain.fk(model.two_stage(targets)))
     return {
         "two_stage_position_error_median_m": float(np.median(pos)),

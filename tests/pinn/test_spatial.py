@@ -93,6 +93,7 @@ def test_arm_frame_inputs_turn_with_the_arm_and_match_the_kernel(arm):
     """Turning a target about the base's z axis (what the first joint does) changes only the
     azimuth's cos and sin among the arm-frame inputs, and the compiled single-pose inputs are
     the training's (torch) ones."""
+    from services.kinematics.ik_kernel import flat_targets
     from services.pinn import net_kernel
 
     chain = bundled_chain(arm)
@@ -114,8 +115,7 @@ def test_arm_frame_inputs_turn_with_the_arm_and_match_the_kernel(arm):
     assert np.allclose(a[:, rest], b[:, rest], atol=1e-9)
     assert not np.allclose(a[:, azimuth], b[:, azimuth], atol=1e-3)
     x = np.empty(model.n_inputs, dtype=np.float32)
-    for pose, row in zip(targets, a):
-        t12 = np.concatenate([pose[:3, 3], pose[:3, :3].ravel()])
+    for t12, row in zip(flat_targets(targets), a):
         net_kernel.pose_inputs(
             t12, model.reach, False, True, model.wrist_offset, True, model.shoulder, x
         )
