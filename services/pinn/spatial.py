@@ -361,13 +361,19 @@ def load_spatial(
         raise ValueError(f"{directory}: {WEIGHTS} does not match the sha256 in {META}")
     try:
         chain_meta, arch = meta["chain"], meta["architecture"]
-        if arch.get("kind") != ARCH_KIND:
-            raise ValueError(f"{directory}: architecture.kind {arch.get('kind')!r} unknown")
-        chain = chain or bundled_chain(chain_meta["name"])
-        if chain_fingerprint(chain) != chain_meta["fingerprint"]:
-            raise ValueError(
-                f"{directory}: the model was trained on another chain than {chain.name!r}"
-            )
+        kind, local = arch.get("kind"), arch.get("local")
+        local_kind = local.get("kind") if local else LOCAL_KIND
+        name, fingerprint = chain_meta["name"], chain_meta["fingerprint"]
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
+    if kind != ARCH_KIND:
+        raise ValueError(f"{directory}: architecture.kind {kind!r} unknown")
+    if local_kind != LOCAL_KIND:
+        raise ValueError(f"{directory}: architecture.local.kind {local_kind!r} unknown")
+    chain = chain or bundled_chain(name)
+    if chain_fingerprint(chain) != fingerprint:
+        raise ValueError(f"{directory}: the model was trained on another chain than {chain.name!r}")
+    try:  # a value the constructors refuse (a span of 2, a width of "abc") is a malformed JSON too
         model = SpatialPinn(
             chain,
             int(arch["hidden"]),
@@ -378,17 +384,14 @@ def load_spatial(
             bool(arch.get("arm_frame", False)),
             float(arch.get("span", 1.0)),
         )
-        local = arch.get("local")
         if local:
-            if local.get("kind") != LOCAL_KIND:
-                raise ValueError(f"{directory}: architecture.local.kind {local.get('kind')!r} unknown")
             model.local = LocalPinn(
                 chain, int(local["hidden"]), int(local["layers"]), bool(local["use_step"]),
                 # saved before these were settings: the values they had then
                 float(local.get("correction_scale", 0.1 if local["use_step"] else 0.5)),
                 float(local.get("step_scale", 1.0)),
             )  # fmt: skip
-    except (KeyError, TypeError) as exc:
+    except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
     checkpoint.unpack(data, meta.get("weights"), model, str(directory))
     return model, meta

@@ -189,6 +189,14 @@ def test_save_load_round_trip_and_tampering(tmp_path, iiwa, small_model):
     with pytest.raises(ValueError, match="shape"):
         load_spatial(folder)
 
+    for field, value in (("span", 2.0), ("span", "abc"), ("hidden", -1)):
+        folder = save_spatial(small_model, tmp_path / f"bad-{field}-{value}")
+        meta = json.loads((folder / "model.json").read_text())
+        meta["architecture"][field] = value
+        (folder / "model.json").write_text(json.dumps(meta))
+        with pytest.raises(ValueError, match=f"bad-{field}-{value}: model.json malformed"):
+            load_spatial(folder)
+
     folder = save_spatial(small_model, tmp_path / "m3")
     with pytest.raises(ValueError, match="another chain"):
         load_spatial(folder, chain=bundled_chain("franka_panda"))
