@@ -13,7 +13,17 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Discriminator, Field, Tag, TypeAdapter, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    TypeAdapter,
+    field_validator,
+    model_serializer,
+)
 
 
 def _finite(value: float) -> float:
@@ -28,10 +38,15 @@ Joints = Annotated[list[FiniteFloat], Field(min_length=1, max_length=16)]
 Identifier = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
 Point3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 Quaternion = Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]
-ArmName = Literal["planar2r", "kuka_iiwa", "franka_panda"]
-"""The arms pinnbot knows: the paper's planar 2R (built from its link lengths) and the spatial
+NAMED_ARMS = ("planar2r", "kuka_iiwa", "franka_panda")
+"""The arms known by name: the paper's planar 2R (built from its link lengths) and the spatial
 arms bundled with PyBullet (their URDF)."""
-SpatialArmName = Literal["kuka_iiwa", "franka_panda"]
+ArmName = Annotated[str, Field(pattern=r"^(planar2r|kuka_iiwa|franka_panda|urdf-[0-9a-f]{12})$")]
+"""A named arm, or a user's arm from its URDF by its key (`urdf-<hex>`, `services.kinematics.arms`)."""
+SpatialArmName = Annotated[str, Field(pattern=r"^(kuka_iiwa|franka_panda|urdf-[0-9a-f]{12})$")]
+BUNDLED_SPATIAL = ("kuka_iiwa", "franka_panda")
+MAX_URDF_CHARS = 4_000_000
+"""A URDF's text on the bus or in a request (a xacro-expanded industrial arm is ~100 kB)."""
 
 MAX_BATCH = 65_536
 
@@ -254,11 +269,36 @@ class Planar2RSpec(Message):
 
 
 class UrdfSpec(Message):
-    """A spatial arm from its bundled URDF; the PINN learns full-pose IK (or position only)."""
+    """A spatial arm: one PyBullet ships (`name`), or a user's from its URDF text (`urdf`, with
+    `tip_link`: default the chain's single leaf); the PINN learns full-pose IK (or position only).
+    A model trained for it fits every robot whose chain is the same (`services.common.robots`).
+    Empty `urdf` and `tip_link` are left out when it is written (a bundled arm's spec reads as
+    it did before user arms)."""
 
     kind: Literal["urdf"] = "urdf"
-    name: SpatialArmName = "kuka_iiwa"
+    urdf: str = Field("", max_length=MAX_URDF_CHARS)
+    name: str = Field("kuka_iiwa", min_length=1, max_length=128)
+    """A bundled arm's name; with `urdf`, a label (the robot's arm key or the file's name)."""
+    tip_link: str = Field("", max_length=256)
     position_only: bool = False
+
+    @field_validator("name")
+    @classmethod
+    def _named_or_given(cls, name: str, info) -> str:
+        if not info.data.get("urdf") and name not in BUNDLED_SPATIAL:
+            raise ValueError(
+                f"{name!r} is not an arm PyBullet ships ({', '.join(BUNDLED_SPATIAL)}); "
+                "a user's arm comes with its URDF text in `urdf`"
+            )
+        return name
+
+    @model_serializer(mode="wrap")
+    def _without_empty_urdf(self, handler):
+        data = handler(self)
+        for key in ("urdf", "tip_link"):
+            if isinstance(data, dict) and not data.get(key):
+                data.pop(key, None)
+        return data
 
 
 def robot_kind(value: object) -> str:
@@ -511,7 +551,11 @@ class LoopState(Message):
 
 class RobotDescription(Message):
     """`description` answer of each sim_robot (ROS's `robot_description`, in brief): what a model
-    must fit to drive this robot, and what the loop needs to turn its camera into the world."""
+    must fit to drive this robot, and what the loop needs to turn its camera into the world.
+
+    A URDF arm's description carries its URDF, tip and camera mount, from which every other
+    process knows the arm (`services.kinematics.arms.register_described`): the compute host of a
+    two-host set-up has no copy of the file."""
 
     robot: Identifier
     arm: ArmName
@@ -524,6 +568,20 @@ class RobotDescription(Message):
     """Where the arm's base stands in the world (m)."""
     camera: CameraIntrinsics | None = None
     """The end-effector camera's intrinsics at the arm's start pose."""
+    urdf: str = Field("", max_length=MAX_URDF_CHARS)
+    """A user's arm: its URDF text (after xacro); empty for the planar and the bundled arms."""
+    urdf_sha256: str = ""
+    tip_link: str = ""
+    """The spatial arm's tip link (where the camera is mounted, the IK's end effector)."""
+    camera_in_tip: list[Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]] = []
+    """4×4, the camera frame in the tip link's frame (spatial arms)."""
+    chain: dict | None = None
+    """Spatial arms: the chain from the base to the tip (`services.kinematics.urdf_arm.chain_record`:
+    joint names, types, axes, origins, limits), what a model's chain is compared with."""
+    view_height_m: FiniteFloat = 0.0
+    """Spatial arms: how high above an object the loop holds the camera (m); 0: the loop's setting."""
+    object_reach_m: list[FiniteFloat] = []
+    """Spatial arms: [nearest, farthest] distance from the base where objects may be placed (m)."""
 
 
 class SceneEvent(Message):

@@ -4,9 +4,12 @@ gateway's `/readyz` asks it of every deployed model.
 A model records the arm it was trained for (`ModelInfo.robot`: a `Planar2RSpec` or a `UrdfSpec`);
 a robot says what it is in its `RobotDescription`. They fit when
 
-- the arm kinds are the same (planar 2R vs a URDF arm; for URDF arms the same URDF name),
+- the arm families are the same (planar 2R vs a URDF arm);
 - a planar model's link lengths are the robot's within `LENGTH_TOLERANCE_M` (the loop otherwise
-  solves for another arm: issue 14 measured 34 mm short of a reachable object),
+  solves for another arm: issue 14 measured 34 mm short of a reachable object);
+- a spatial model's chain is the robot's: joint types, axes, origins, limits and the tip offset
+  (`urdf_arm.chain_misfit`), not a name: a model trained for a URDF fits every robot built from
+  the same chain, whatever the file or the robot is called;
 - the model covers the robot's joint limits exactly: a planar model answers over the full circle
   of each joint, so a robot with narrower limits gets answers it cannot follow, unless the model
   records limits of its own (`model_limits`); a spatial model is trained within its URDF's limits,
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from functools import lru_cache
 
 from services.common.messages import Planar2RSpec, RobotDescription, UrdfSpec
 
@@ -29,15 +33,35 @@ FULL_CIRCLE = ((-math.pi, math.pi), (-math.pi, math.pi))
 
 
 def model_arm(spec: Planar2RSpec | UrdfSpec) -> str:
-    """The `ArmName` a model's robot spec is for."""
+    """The arm a model's robot spec names: `planar2r`, a bundled arm, or a URDF's label."""
     return spec.name if spec.kind == "urdf" else "planar2r"
 
 
-def _urdf_limits(arm: str) -> list[tuple[float, float]]:
-    from services.kinematics.tool_camera import arm_chain  # parses the URDF: only when asked
+def spec_chain(spec: UrdfSpec):
+    """The chain a spatial spec is for: its own URDF's, or the bundled arm's (a `SerialChain`;
+    `UrdfError`, a ValueError, naming what is wrong with the URDF)."""
+    if spec.urdf:
+        return _parsed_chain(spec.urdf, spec.tip_link)
+    from services.kinematics import arms  # parses the URDF: only when asked
 
-    chain = arm_chain(arm)
-    return list(zip(chain.lower, chain.upper))
+    return arms.get(spec.name).chain
+
+
+@lru_cache(maxsize=16)
+def _parsed_chain(urdf: str, tip: str):
+    from services.kinematics.urdf_arm import parse_urdf_arm
+
+    return parse_urdf_arm(urdf, tip or None).chain
+
+
+def described_chain(description: RobotDescription) -> dict:
+    """The chain record a spatial robot describes (its own, or its bundled arm's)."""
+    if description.chain is not None:
+        return description.chain
+    from services.kinematics import arms
+    from services.kinematics.urdf_arm import chain_record
+
+    return chain_record(arms.get(description.arm).chain)
 
 
 def _limits_misfit(
@@ -65,7 +89,7 @@ def misfit(
     `model_limits`: the joint limits the model records, if it does; by default a planar model's
     are the full circle and a spatial model's its URDF's."""
     arm = model_arm(spec)
-    if arm != description.arm:
+    if (spec.kind == "planar2r") != (description.arm == "planar2r"):
         return f"arm: the model is for {arm}, robot {description.robot} is a {description.arm}"
     if spec.kind == "planar2r":
         robot_lengths = list(description.link_lengths)
@@ -79,7 +103,19 @@ def misfit(
                 )
         limits, whose = (model_limits, "recorded") if model_limits is not None else (FULL_CIRCLE, "the full circle")
     else:
-        limits, whose = (model_limits, "recorded") if model_limits is not None else (_urdf_limits(arm), f"{arm}'s URDF")
+        from services.kinematics.urdf_arm import chain_misfit, chain_record
+
+        try:
+            chain = spec_chain(spec)
+            robot_chain = described_chain(description)
+        except ValueError as exc:
+            return f"chain: {exc}"
+        why = chain_misfit(chain_record(chain), robot_chain)
+        if why is not None:
+            return f"chain: the model is for {arm}, robot {description.robot} ({description.arm}) differs: {why}"
+        limits, whose = (
+            (model_limits, "recorded") if model_limits is not None else (list(zip(chain.lower, chain.upper)), f"{arm}'s URDF")
+        )
     return _limits_misfit(limits, description.joint_limits, description.joint_names, whose)
 
 
@@ -91,4 +127,19 @@ def fitting_spec(description: RobotDescription) -> Planar2RSpec | UrdfSpec:
     """The robot spec a model must be trained for to fit `description` (the bootstrap's)."""
     if description.arm == "planar2r":
         return Planar2RSpec(link_lengths=list(description.link_lengths))
-    return UrdfSpec(name=description.arm)
+    # Fewer than six joints cannot hold every pose: such an arm learns positions.
+    position_only = len(description.joint_names) < 6
+    if description.urdf:
+        return UrdfSpec(name=description.arm, urdf=description.urdf, tip_link=description.tip_link,
+                        position_only=position_only)
+    return UrdfSpec(name=description.arm, position_only=position_only)
+
+
+def know_arm(description: RobotDescription) -> None:
+    """Make a described URDF arm known in this process (`arms.register_described`), so that its
+    images, detections and joint states can be turned into the world here; ValueError when the
+    description's URDF, tip and camera mount are not the arm its key names."""
+    from services.kinematics import arms
+
+    if arms.URDF_KEY.match(description.arm):
+        arms.register_described(description.arm, description.urdf, description.tip_link, description.camera_in_tip)

@@ -33,6 +33,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from services.common import keys
+from services.common.robots import know_arm
 from services.common.replicas import ApiTurns
 from services.common.codec import DropCounter, decode, encode, to_bytes, validation_summary
 from services.common.messages import (
@@ -494,8 +495,14 @@ class BusClient:
         out: dict[str, RobotDescription] = {}
         for ok, raw in self._every_reply(keys.description("*"), None, timeout_s):
             d = decode(RobotDescription, raw, "description", self.drops) if ok else None
-            if d is not None:
-                out[d.robot] = d
+            if d is None:
+                continue
+            try:
+                know_arm(d)  # a URDF arm: its top view and fit checks work from here on
+            except ValueError as exc:
+                self.drops.drop("description", f"robot {d.robot}: {exc}")
+                continue
+            out[d.robot] = d
         with self._lock:
             self._descriptions.update(out)
         return out

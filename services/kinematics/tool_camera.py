@@ -19,71 +19,38 @@ Pure numpy; the robot base is at the world origin (as `services.sim_robot` loads
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 
 import numpy as np
 
-from services.kinematics.urdf import SerialChain, bundled_chain
-
-CAMERA_OFFSET_M = {
-    # link 7's flange ends 0.045 m beyond the tip frame (its visual mesh's extent along the tool axis)
-    "kuka_iiwa": 0.07,
-    # the closed fingertips end 0.112 m beyond the hand frame (0.0584 m joint + 0.0539 m mesh)
-    "franka_panda": 0.13,
-}
-"""Eye beyond the tip frame along the tool axis (m): more than the arm's extent plus the render's
-1 cm near plane."""
-
-CAMERA_ROLL = {
-    # The iiwa's link 7 x axis points back at the base when the arm reaches out with joint 7 at
-    # 0 (the tip's x along the reach needs q7 = π, beyond its ±3.05 rad limit): the camera is
-    # mounted turned by π about the tool axis, so that image up points away from the base there.
-    "kuka_iiwa": math.pi,
-    "franka_panda": 0.0,
-}
-"""Turn of the camera about the tool axis (rad): camera x = Rz(roll) · tip x."""
-
-
-def _camera_in_tip(offset: float, roll: float) -> np.ndarray:
-    c, s = math.cos(roll), math.sin(roll)
-    if abs(c) < 1e-15 or abs(s) < 1e-15:  # cos π = −1 exactly, not −1 + 1e-16 noise
-        c, s = round(c), round(s)
-    t = np.eye(4)
-    # columns: camera x = (c, s, 0), camera y = z × x = (s, −c, 0), camera z = −tip z
-    t[:3, :3] = [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]
-    t[2, 3] = offset
-    return t
-
+from services.kinematics import arms
+from services.kinematics.arms import CAMERA_OFFSET_M, CAMERA_ROLL, camera_mount  # noqa: F401 - re-exported
+from services.kinematics.urdf import SerialChain
 
 CAMERA_IN_TIP: dict[str, np.ndarray] = {
-    arm: _camera_in_tip(offset, CAMERA_ROLL[arm]) for arm, offset in CAMERA_OFFSET_M.items()
+    arm: camera_mount(offset, CAMERA_ROLL[arm]) for arm, offset in CAMERA_OFFSET_M.items()
 }
-"""Per spatial arm, the 4×4 pose of the camera frame in the tip link's frame (`BUNDLED` tips)."""
-
-_TIP_IN_CAMERA = {arm: np.linalg.inv(t) for arm, t in CAMERA_IN_TIP.items()}
+"""Per bundled arm, the 4×4 pose of the camera frame in the tip link's frame (`BUNDLED` tips);
+any arm's, a URDF arm's too, is `arms.get(arm).camera_in_tip`."""
 
 _PARALLEL_EPS = 1e-12
 """A ray whose downward component is below this (per unit length) never meets the table."""
 
 
-@lru_cache(maxsize=None)
 def arm_chain(arm: str) -> SerialChain:
-    """The bundled chain of a spatial arm, parsed once per process."""
-    if arm not in CAMERA_IN_TIP:
-        raise ValueError(f"arm: {arm!r} carries no tool camera; known: {sorted(CAMERA_IN_TIP)}")
-    return bundled_chain(arm)
-
+    """The chain of a spatial arm (`arms.get`: a bundled arm by name, a URDF arm once registered)."""
+    return arms.get(arm).chain
 
 
 def camera_pose(arm: str, q) -> tuple[np.ndarray, np.ndarray]:
     """(eye (3,), rotation (3, 3) whose columns are the camera's x, y, z axes), world frame, at joints q."""
-    chain = arm_chain(arm)
+    model = arms.get(arm)
+    chain = model.chain
     q = np.asarray(q, dtype=float).reshape(-1)
     if q.size != chain.dof:
         raise ValueError(f"q: {arm} has {chain.dof} joints, got {q.size} values")
     if not np.all(np.isfinite(q)):
         raise ValueError("q: joint values must be finite")
-    pose = chain.fk(q) @ CAMERA_IN_TIP[arm]
+    pose = chain.fk(q) @ model.camera_in_tip
     return pose[:3, 3].copy(), pose[:3, :3].copy()
 
 
@@ -161,6 +128,4 @@ def looking_down(eye, yaw: float) -> np.ndarray:
 def tip_pose_for_camera(arm: str, eye, yaw: float) -> np.ndarray:
     """The tip pose (4, 4) that puts the camera eye at `eye` looking straight down, its x axis at
     heading `yaw` (rad, about world z): the IK target for looking down from there."""
-    if arm not in CAMERA_IN_TIP:
-        raise ValueError(f"arm: {arm!r} carries no tool camera; known: {sorted(CAMERA_IN_TIP)}")
-    return looking_down(eye, yaw) @ _TIP_IN_CAMERA[arm]
+    return looking_down(eye, yaw) @ arms.get(arm).tip_in_camera

@@ -200,8 +200,14 @@ def _joint_motion(xp, like, joint: Joint, qi):
 
 def load_chain(urdf: str | Path, tip: str, name: str | None = None) -> SerialChain:
     """The chain from the URDF's root link to `tip`. Raises ValueError on a malformed file."""
-    tree = ET.parse(str(urdf))
-    robot = tree.getroot()
+    robot = ET.parse(str(urdf)).getroot()
+    if tip not in {link.get("name") for link in robot.findall("link")}:
+        raise ValueError(f"link {tip!r} is not in {urdf}")  # checked here too: the message names the file
+    return chain_from_element(robot, tip, name or Path(urdf).stem)
+
+
+def chain_from_element(robot: ET.Element, tip: str, name: str) -> SerialChain:
+    """The chain from the root link of a parsed `<robot>` to `tip`. Raises ValueError on a malformed tree."""
     by_child: dict[str, ET.Element] = {}
     children: set[str] = set()
     links = {link.get("name") for link in robot.findall("link")}
@@ -210,7 +216,7 @@ def load_chain(urdf: str | Path, tip: str, name: str | None = None) -> SerialCha
         by_child[child] = joint
         children.add(child)
     if tip not in links:
-        raise ValueError(f"link {tip!r} is not in {urdf}")
+        raise ValueError(f"link {tip!r} is not in robot {robot.get('name')!r}")
     path = []
     link = tip
     while link in by_child:
@@ -255,7 +261,7 @@ def load_chain(urdf: str | Path, tip: str, name: str | None = None) -> SerialCha
         pending = np.eye(4)
     if not joints:
         raise ValueError(f"no moving joint between {root!r} and {tip!r}")
-    return SerialChain(name=name or Path(urdf).stem, root=root, tip=tip, joints=tuple(joints), tip_offset=pending)
+    return SerialChain(name=name, root=root, tip=tip, joints=tuple(joints), tip_offset=pending)
 
 
 def _axis_basis(axis: np.ndarray) -> np.ndarray:

@@ -245,15 +245,19 @@ class ControlLoop:
         under_camera = tool_camera.table_point(eye, rotation, np.zeros(2), detection.depth)
         view, table_z = (float(under_camera[0]), float(under_camera[1])), float(under_camera[2])
 
+        description = self._describe(robot)
+        height = description.view_height_m if description is not None and description.view_height_m > 0 else self.camera_height_m
+
         def spatial_request(target: tuple[float, float]) -> IKRequest:
-            pose = self._camera_over(detection.arm, rotation, np.array([target[0], target[1], table_z]))
+            pose = self._camera_over(detection.arm, rotation, np.array([target[0], target[1], table_z]), height)
             return IKRequest(robot=robot, poses=[pose], joint_positions=detection.joint_position, trace_id=detection.trace_id)
 
         return objects, view, spatial_request
 
-    def _camera_over(self, arm: str, rotation: np.ndarray, world: np.ndarray) -> Pose:
-        """The tool pose that puts the camera `camera_height_m` straight above `world`, turned as it is now."""
-        goal_eye = np.array([world[0], world[1], world[2] + self.camera_height_m])
+    def _camera_over(self, arm: str, rotation: np.ndarray, world: np.ndarray, height: float) -> Pose:
+        """The tool pose that puts the camera `height` straight above `world`, turned as it is now
+        (the robot's described view height, else `camera_height_m`)."""
+        goal_eye = np.array([world[0], world[1], world[2] + height])
         tip = tool_camera.tip_pose_for_camera(arm, goal_eye, tool_camera.camera_yaw(rotation))
         return Pose.model_construct(position=tip[:3, 3].tolist(), orientation=matrix_quaternion(tip[:3, :3]))
 

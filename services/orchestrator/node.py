@@ -41,6 +41,7 @@ import zenoh
 from pydantic import ValidationError
 
 from services.common import keys, replicas
+from services.common.robots import know_arm
 from services.common.codec import decode, encode, to_bytes, validation_summary
 from services.common.messages import (
     Detection,
@@ -263,7 +264,12 @@ class LoopNode:
         try:
             for reply in self.session.get(keys.description(robot), timeout=1.0):
                 if reply.ok is not None:
-                    return decode(RobotDescription, reply.ok.payload, "description", self.runtime.drops)
+                    description = decode(RobotDescription, reply.ok.payload, "description", self.runtime.drops)
+                    if description is not None:
+                        know_arm(description)
+                    return description
+        except ValueError as exc:  # a URDF arm's description that does not add up: not driven
+            self.runtime.drops.drop("description", f"robot {robot}: {exc}")
         except Exception as exc:  # noqa: BLE001 - a closing session, an absent robot
             log.debug("description of %s: %s", robot, exc)
         return None

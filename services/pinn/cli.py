@@ -2,7 +2,8 @@
 
     train  trains a model from a few inputs (the paper's "assistant": link lengths, line, epochs),
            with a progress bar, stores it in the registry (`<data dir>/models`), prints its metrics
-           and model id, and deploys it for a robot if asked.
+           and model id, and deploys it for a robot if asked. With `--urdf PATH [--tip LINK]` the
+           spatial PINN of any arm instead, the same model a training job over the bus gives.
     infer  answers IK for world targets (`--target x y`, repeatable) or for targets seen by the
            end-effector camera (`--relative x y --joints q1 q2`), as JSON on stdout.
 
@@ -20,7 +21,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from services.common.messages import LineDataset, Planar2RSpec, TrainConfig, WorkspaceDataset
+from services.common.messages import LineDataset, Planar2RSpec, SpatialTraining, TrainConfig, UrdfSpec, WorkspaceDataset
 
 
 def _data_dir_default() -> str:
@@ -53,6 +54,15 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=cfg.seed)
     t.add_argument("--hidden", type=int, default=cfg.hidden)
     t.add_argument("--layers", type=int, default=cfg.layers)
+    u = t.add_argument_group("a spatial arm from its URDF (instead of the planar arm)")
+    spatial = SpatialTraining()
+    u.add_argument("--urdf", type=Path, default=None, help="the arm's URDF or xacro file")
+    u.add_argument("--tip", default="", help="its end-effector link (default: the chain's single leaf)")
+    u.add_argument("--xacro-args", default="", help="a xacro's arguments, name:=value separated by spaces")
+    u.add_argument("--position-only", action="store_true", help="positions only (default for fewer than 6 joints)")
+    u.add_argument("--steps", type=int, default=spatial.steps)
+    u.add_argument("--heads", type=int, default=spatial.heads)
+    u.add_argument("--seconds", type=float, default=None, help="time budget (the schedule shortened to fit)")
     t.add_argument("--out", "--data-dir", dest="data_dir", default=None, help="data dir; the registry is <dir>/models (default $PINNBOT_DATA_DIR or out/data)")
     t.add_argument("--deploy", metavar="ROBOT", default=None, help="deploy the model for this robot id")
     t.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -89,7 +99,66 @@ def _train_config(a: argparse.Namespace) -> TrainConfig:
     )
 
 
+def _urdf_config(a: argparse.Namespace) -> TrainConfig:
+    """The job config for `--urdf`: the file read and checked (UrdfError naming what is wrong)."""
+    from services.common.robots import spec_chain
+    from services.kinematics.urdf_arm import parse_xacro_args, read_urdf_text
+
+    text = read_urdf_text(a.urdf, parse_xacro_args(a.xacro_args) if a.xacro_args else None)
+    spec = UrdfSpec(urdf=text, name=a.urdf.name.split(".")[0] or "arm", tip_link=a.tip)
+    chain = spec_chain(spec)
+    spec = spec.model_copy(update={"tip_link": chain.tip, "position_only": a.position_only or chain.dof < 6})
+    hidden = a.hidden if a.hidden != TrainConfig().hidden else SpatialTraining().hidden
+    layers = a.layers if a.layers != TrainConfig().layers else SpatialTraining().layers
+    spatial = SpatialTraining(hidden=hidden, layers=layers, heads=a.heads, steps=a.steps, time_budget_s=a.seconds)
+    return TrainConfig(robot=spec, spatial=spatial, seed=a.seed)
+
+
+def cmd_train_urdf(a: argparse.Namespace) -> int:
+    config = _urdf_config(a)  # the file checked before paying for the torch import
+
+    from tqdm import tqdm
+
+    from services.common.robots import spec_chain
+    from services.pinn import plots
+    from services.pinn.jobs import spatial_training_config
+    from services.pinn.registry import Registry
+    from services.pinn.spatial import train_spatial
+
+    registry = Registry(Path(a.data_dir or _data_dir_default()) / "models")
+    spatial = spatial_training_config(config, a.threads)
+    chain = spec_chain(config.robot)
+    bar = tqdm(total=spatial.steps, unit="step", file=sys.stderr, dynamic_ncols=True, mininterval=0.2)
+
+    def progress(step: int, steps: int, loss: float) -> bool:
+        bar.total, bar.n = steps, step
+        bar.set_postfix(loss=f"{loss:.3g}", refresh=False)
+        bar.refresh()
+        return True
+
+    try:
+        result = train_spatial(spatial, chain=chain, progress=progress, progress_every=10)
+    finally:
+        bar.close()
+    figures = {} if a.no_plots else {plots.LOSS_PNG: plots.spatial_loss_png(result.loss_history, chain.name, spatial.position_only)}
+    model_id = registry.save_spatial(result, config, figures)
+    if a.deploy:
+        registry.deploy(a.deploy, model_id)
+    _print_metrics(result.metrics)
+    print(f"chain     {chain.name}: {chain.dof} joints, {chain.root} -> {chain.tip}")
+    print(f"model_id  {model_id}" + (f"  (deployed for {a.deploy})" if a.deploy else ""))
+    return 0
+
+
+def _print_metrics(metrics: dict) -> None:
+    width = max((len(k) for k in metrics), default=1)
+    for k, v in sorted(metrics.items()):
+        print(f"{k:<{width}}  {v:.6g}")
+
+
 def cmd_train(a: argparse.Namespace) -> int:
+    if a.urdf is not None:
+        return cmd_train_urdf(a)
     config = _train_config(a)  # validate before paying for the torch import
 
     import torch
@@ -116,9 +185,7 @@ def cmd_train(a: argparse.Namespace) -> int:
     model_id = registry.save(result, config, result.metrics, result.plots)
     if a.deploy:
         registry.deploy(a.deploy, model_id)
-    width = max(len(k) for k in result.metrics)
-    for k, v in sorted(result.metrics.items()):
-        print(f"{k:<{width}}  {v:.6g}")
+    _print_metrics(result.metrics)
     print(f"model_id  {model_id}" + (f"  (deployed for {a.deploy})" if a.deploy else ""))
     return 0
 

@@ -536,7 +536,10 @@ def _train_spatial(submit: JobSubmit, registry_root: Path, threads: int, emit, c
                 emit(event="progress", epoch=step, epochs=steps, loss=loss)
             return not cancelled.is_set()
 
-        result = train_spatial(config, progress=progress, progress_every=1)
+        from services.common.robots import spec_chain
+
+        chain = spec_chain(submit.config.robot)
+        result = train_spatial(config, chain=chain, progress=progress, progress_every=1)
     except Exception as exc:  # noqa: BLE001
         logging.exception("training %s failed", submit.job_id)
         emit(event="failed", error=f"{type(exc).__name__}: {exc}")

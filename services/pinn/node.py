@@ -70,6 +70,7 @@ from services.common.messages import (
 from services.common.priority import normal_thread
 from services.common.runtime import ServiceRuntime
 from services.common.robots import misfit
+from services.kinematics import arms
 from services.pinn import ik_requests, models
 from services.pinn.config import PinnSettings
 from services.pinn.fleet import DescriptionWatcher, FleetBootstrap, bootstrap_config
@@ -156,7 +157,10 @@ class PinnNode:
         known = self.descriptions.poll()
         if self.settings.bootstrap and self.lease.try_acquire():
             self.fleet.round(known)
-            if self.settings.default_robot not in known and not self._serves_its_arm(self.settings.default_robot):
+            # A user's arm is known from its description only: the fleet round trains for it once
+            # that comes (its URDF is in it), not blind from the settings.
+            start_blind = not arms.URDF_KEY.match(self.settings.arm)
+            if start_blind and self.settings.default_robot not in known and not self._serves_its_arm(self.settings.default_robot):
                 self._bootstrap()
         self.descriptions.start()
         self.runtime.announce()  # last: whoever picks this replica by its token finds it serving

@@ -164,12 +164,14 @@ class Registry:
         tmp = self.root / f"{tmp_prefix()}{model_id}"
         tmp.mkdir()
         try:
-            spatial.save_spatial(result.model, tmp, result.config, result.metrics)
+            urdf = config.robot.urdf if isinstance(config.robot, UrdfSpec) else ""
+            spatial.save_spatial(result.model, tmp, result.config, result.metrics, urdf=urdf)
             meta = json.loads((tmp / META).read_text())
             meta["spatial_config"] = meta.pop("config")
+            spec = config.robot if urdf else UrdfSpec(name=result.model.chain.name)
             meta.update(
                 model_id=model_id,
-                robot=UrdfSpec(name=result.model.chain.name, position_only=result.model.position_only).model_dump(mode="json"),
+                robot=spec.model_copy(update={"position_only": result.model.position_only}).model_dump(mode="json"),
                 config=config.model_dump(mode="json"),
             )
             self._land(tmp, model_id, meta, plots)

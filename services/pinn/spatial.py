@@ -306,8 +306,8 @@ class NumpySeeder:
 # ---------------------------------------------------------------------------- save / load
 
 
-def _chain_meta(chain: SerialChain) -> dict:
-    return {
+def _chain_meta(chain: SerialChain, urdf: str = "") -> dict:
+    meta = {
         "name": chain.name,
         "root": chain.root,
         "tip": chain.tip,
@@ -317,6 +317,9 @@ def _chain_meta(chain: SerialChain) -> dict:
         "upper": [float(v) for v in chain.upper],
         "fingerprint": chain_fingerprint(chain),
     }
+    if urdf:  # a user's arm: the chain is rebuilt from its text on load (no file on this host)
+        meta["urdf"] = urdf
+    return meta
 
 
 def save_spatial(
@@ -324,16 +327,18 @@ def save_spatial(
     directory: Path | str,
     config: SpatialTrainConfig | None = None,
     metrics: dict | None = None,
+    urdf: str = "",
 ) -> Path:
     """Write `model.safetensors` + `model.json` into `directory` (created); the JSON last, so a
-    folder with a JSON always has the weights it describes."""
+    folder with a JSON always has the weights it describes. `urdf`: a user's arm's URDF text,
+    kept in the JSON so that the model loads where no file of it is."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     weights, block = checkpoint.pack(model)
     meta = {
         "format": FORMAT,
         "created": time.time(),
-        "chain": _chain_meta(model.chain),
+        "chain": _chain_meta(model.chain, urdf),
         "architecture": model.architecture(),
         "config": asdict(config) if config is not None else None,
         "metrics": {k: float(v) for k, v in (metrics or {}).items()},
@@ -370,7 +375,10 @@ def load_spatial(
         raise ValueError(f"{directory}: architecture.kind {kind!r} unknown")
     if local_kind != LOCAL_KIND:
         raise ValueError(f"{directory}: architecture.local.kind {local_kind!r} unknown")
-    chain = chain or bundled_chain(name)
+    try:
+        chain = chain or _saved_chain(chain_meta, name)
+    except ValueError as exc:
+        raise ValueError(f"{directory}: {META}'s chain cannot be built: {exc}") from exc
     if chain_fingerprint(chain) != fingerprint:
         raise ValueError(f"{directory}: the model was trained on another chain than {chain.name!r}")
     try:  # a value the constructors refuse (a span of 2, a width of "abc") is a malformed JSON too
@@ -395,6 +403,16 @@ def load_spatial(
         raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
     checkpoint.unpack(data, meta.get("weights"), model, str(directory))
     return model, meta
+
+
+def _saved_chain(chain_meta: dict, name: str) -> SerialChain:
+    """The chain a model was saved with: its URDF's (a user's arm), else the bundled arm's."""
+    urdf = chain_meta.get("urdf")
+    if urdf:
+        from services.kinematics.urdf_arm import parse_urdf_arm
+
+        return parse_urdf_arm(urdf, chain_meta.get("tip"), name=name).chain
+    return bundled_chain(name)
 
 
 # Training and the solver live in their own modules; their names stay importable from here. Imported

@@ -3,8 +3,10 @@
 `arm` picks the robot: the paper's planar 2R (`planar2r`, built from `link_lengths`,
 `joint_limits`, `initial_joint_positions`, `camera_height_m` and the PID fields below) or a spatial
 arm bundled with PyBullet (`kuka_iiwa`, `franka_panda`: its URDF's joints and limits, per-arm gains
-in `services.sim_robot.spatial_world`, and the `spatial_*` fields). The camera, timing, watchdog,
-feedforward and table fields apply to every arm."""
+in `services.sim_robot.spatial_world`, and the `spatial_*` fields). `urdf` instead names a user's
+arm by its URDF or xacro file (with `tip_link`, `xacro_args`, `camera_offset_m`): everything else
+about it is derived from the file. The camera, timing, watchdog, feedforward and table fields
+apply to every arm."""
 
 from __future__ import annotations
 
@@ -28,6 +30,15 @@ class SimRobotSettings(ServiceSettings):
     robot_id: Identifier = "arm0"
     arm: ArmName = Field("planar2r", validation_alias=AliasChoices("PINNBOT_SIM_ARM", "PINNBOT_ARM"))
     """Which arm to simulate (shared with pinn as `PINNBOT_ARM`): `planar2r`, `kuka_iiwa` or `franka_panda`."""
+    urdf: str = ""
+    """A user's arm: the path of its URDF or xacro file (`arm` is then ignored: the arm is the
+    file's); `package://` resolved through `PINNBOT_URDF_PACKAGE_PATH` and `ROS_PACKAGE_PATH`."""
+    tip_link: str = ""
+    """The URDF's end-effector link (the camera's mount); empty: the chain's single leaf."""
+    xacro_args: str = ""
+    """A xacro file's arguments, `name:=value` separated by spaces."""
+    camera_offset_m: float = Field(0.05, ge=0.0, le=1.0)
+    """A URDF arm's camera eye beyond its tip frame along the tool axis (m)."""
     link_lengths: Annotated[list[LinkLength], Field(min_length=2, max_length=2)] = [0.5, 0.4]
     joint_limits: Annotated[list[PerJoint], Field(min_length=2, max_length=2)] = [[-math.pi, math.pi], [-math.pi, math.pi]]
     """[[lower, upper] of θ1, [lower, upper] of θ2] (rad)."""
@@ -101,7 +112,7 @@ class SimRobotSettings(ServiceSettings):
         near, far = self.spatial_object_reach_m
         if not 0.0 <= near < far:
             raise ValueError(f"spatial_object_reach_m: need 0 ≤ nearest < farthest, got [{near}, {far}]")
-        if self.arm != "planar2r" and self.spatial_initial_joint_positions:
+        if self.arm != "planar2r" and not self.urdf and self.spatial_initial_joint_positions:
             from services.kinematics.tool_camera import arm_chain  # parses the URDF: only when needed
 
             chain = arm_chain(self.arm)

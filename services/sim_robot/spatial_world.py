@@ -1,4 +1,5 @@
-"""The spatial arms bundled with PyBullet on the table, with a camera on the tool (pure, no Zenoh).
+"""A spatial arm on the table, with a camera on the tool (pure, no Zenoh): one PyBullet ships, or
+a user's from its URDF (`settings.urdf`).
 
     with SpatialArmWorld(SimRobotSettings(arm="kuka_iiwa", watchdog_s=0)) as world:
         world.set_target(q)                  # 7 joint angles (rad)
@@ -11,26 +12,41 @@ axis, beyond the flange (iiwa) or the fingertips (Panda), so nothing of the arm 
 The revolute joints are torque-controlled by the shared `JointPID` plus inverse-dynamics
 feedforward; the Panda's fingers are held closed by position motors.
 
+A user's arm gets nothing written for it: the same computed-torque PID with gains per unit of
+inertia (`derived_tuning`: the URDF's own masses and inertias weight them through PyBullet's mass
+matrix), velocity and effort caps from its limits, and a start pose, view height and object reach
+planned from its chain (`services.kinematics.workspace`). A mesh PyBullet cannot find or read is
+drawn as a primitive, and a link without inertial gets a small default one (`urdf_meshes`; a
+moving link without one is named in a warning).
+
 Everything else — watchdog, scene, render, stepping — is `TableWorld`'s, as for the planar arm.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import tempfile
+import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from services.common.messages import CameraIntrinsics
-from services.kinematics import tool_camera
+from services.kinematics import arms, tool_camera, workspace
 from services.kinematics.urdf import bundled_urdf_path
+from services.kinematics.urdf_arm import parse_xacro_args, read_urdf_text
 from services.sim_robot.camera import NEAR_M, Camera, CameraSpec
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.pid import PIDGains
+from services.sim_robot import urdf_meshes
+from services.sim_robot.urdf_meshes import loadable_urdf
 from services.sim_robot.world import ArmWorld, SceneError, TableWorld
+
+log = logging.getLogger("services.sim_robot")
 
 READY_EYE = (0.55, 0.0, 0.35)
 """The ready pose's camera eye (m): 0.35 m above the table, 0.55 m out along world x, looking
@@ -53,10 +69,15 @@ class ArmTuning:
     ready_pose: tuple[float, ...]
     """Joints (rad) that put the camera at READY_EYE looking straight down (tests verify it)."""
     visual_meshes: tuple[str, str] | None = None
-    """(from, to) substitution of the visual mesh folder (see `_urdf_text`)."""
+    """(from, to) substitution of the visual mesh folder (see `_bundled_urdf_text`)."""
     inertia_from_file: bool = True
     """Take the links' inertia tensors from the URDF; False: PyBullet's estimate from the
     collision shapes (for a URDF whose tensors are placeholders)."""
+    view_height_m: float = 0.35
+    """How high above an object the loop holds the camera (m)."""
+    object_reach_m: tuple[float, float] | None = None
+    """[nearest, farthest] distance from the base where objects may be placed (m); None: the
+    settings' `spatial_object_reach_m` (the bundled arms')."""
 
 
 def _gains(omega: float, max_velocity, max_acceleration, max_effort, zeta: float = 1.0) -> PIDGains:
@@ -107,7 +128,33 @@ TUNING: dict[str, ArmTuning] = {
 }
 
 
-def _urdf_text(arm: str, tuning: ArmTuning) -> str | None:
+DEFAULT_VELOCITY = 2.0
+"""rad/s (m/s for prismatic) where the URDF gives no velocity limit."""
+DEFAULT_EFFORT = 1000.0
+"""N·m (N) where the URDF gives no effort limit."""
+DEFAULT_ACCELERATION = 10.0
+"""rad/s² of the reference profile: the bundled arms' slowest joints' (their data sheets)."""
+
+
+def derived_tuning(chain, plan: workspace.ViewPlan) -> ArmTuning:
+    """A URDF arm's controller and start pose, from its chain and its planned views alone."""
+    def finite_or(value: float, default: float) -> float:
+        return value if math.isfinite(value) and value > 0 else default
+
+    return ArmTuning(
+        gains=_gains(
+            40.0,
+            max_velocity=tuple(finite_or(j.velocity, DEFAULT_VELOCITY) for j in chain.joints),
+            max_acceleration=(DEFAULT_ACCELERATION,) * chain.dof,
+            max_effort=tuple(finite_or(j.effort, DEFAULT_EFFORT) for j in chain.joints),
+        ),
+        ready_pose=plan.ready_pose,
+        view_height_m=plan.view_height_m,
+        object_reach_m=plan.object_reach_m,
+    )
+
+
+def _bundled_urdf_text(arm: str, tuning: ArmTuning) -> str | None:
     """The URDF to load when it must differ from the bundled file (else None): the visual meshes
     substituted, mesh paths made absolute (the text is loaded from a temporary folder)."""
     if tuning.visual_meshes is None:
@@ -119,31 +166,81 @@ def _urdf_text(arm: str, tuning: ArmTuning) -> str | None:
     return text.replace("package://", f"{path.parent}{os.sep}")
 
 
+def _links_without_inertia(text: str, chain) -> list[str]:
+    """The chain's moving links (each joint's child) whose URDF gives no mass and inertia."""
+    robot = ET.fromstring(text)
+    children = {j.get("name"): j.find("child").get("link") for j in robot.findall("joint") if j.find("child") is not None}
+    links = {link.get("name"): link for link in robot.findall("link")}
+    lacking = []
+    for joint in chain.joints:
+        link = links.get(children.get(joint.name, ""))
+        inertial = link.find("inertial") if link is not None else None
+        mass = inertial.find("mass") if inertial is not None else None
+        if inertial is None or mass is None or inertial.find("inertia") is None or float(mass.get("value", 0)) <= 0:
+            lacking.append(children.get(joint.name, joint.name))
+    return lacking
+
+
+def load_urdf_model(settings: SimRobotSettings) -> arms.ArmModel:
+    """The user's arm `settings.urdf` names, registered (`arms`); `UrdfError` naming what is wrong."""
+    path = Path(settings.urdf)
+    text = read_urdf_text(path, parse_xacro_args(settings.xacro_args) if settings.xacro_args else None)
+    return arms.register_urdf(
+        text, settings.tip_link or None, base_dir=path.resolve().parent, camera_offset_m=settings.camera_offset_m
+    )
+
+
 class SpatialArmWorld(TableWorld):
-    """A bundled spatial arm (`settings.arm`), its tool camera, the PID and the objects on the table."""
+    """A spatial arm (a bundled one by `settings.arm`, or `settings.urdf`), its tool camera, the
+    PID and the objects on the table."""
 
     computed_torque = True
 
     def __init__(self, settings: SimRobotSettings) -> None:
-        if settings.arm not in TUNING:
-            raise ValueError(f"arm: {settings.arm!r} is not a spatial arm; known: {sorted(TUNING)}")
-        self.arm_name = settings.arm
-        self.chain = tool_camera.arm_chain(settings.arm)
+        if settings.urdf:
+            self.model = load_urdf_model(settings)
+            self.chain = self.model.chain
+            lacking = _links_without_inertia(self.model.urdf, self.chain)
+            if lacking:
+                log.warning(
+                    "%s: moving links %s have no mass and inertia: simulated with %g kg and %g kg·m²",
+                    settings.urdf, ", ".join(lacking), urdf_meshes.DEFAULT_MASS_KG, urdf_meshes.DEFAULT_INERTIA_KGM2,
+                )
+            self.plan = workspace.plan_views(self.chain, self.model.camera_in_tip)
+            self.tuning = derived_tuning(self.chain, self.plan)
+        elif settings.arm in TUNING:
+            self.model = arms.get(settings.arm)
+            self.chain = self.model.chain
+            self.plan = None
+            self.tuning = TUNING[settings.arm]
+        else:
+            raise ValueError(f"arm: {settings.arm!r} is not a spatial arm; known: {sorted(TUNING)}, or a URDF (urdf)")
+        self.arm_name = self.model.key
         self.joint_names = tuple(self.chain.joint_names)
-        self.tuning = TUNING[settings.arm]
         caps = self.tuning.gains
         gains = replace(
             caps,
             max_velocity=tuple(min(j.velocity, cap) for j, cap in zip(self.chain.joints, caps.max_velocity)),
             max_effort=tuple(min(j.effort, cap) for j, cap in zip(self.chain.joints, caps.max_effort)),
         )
-        self.near_reach, self.far_reach = settings.spatial_object_reach_m
+        self.near_reach, self.far_reach = self.tuning.object_reach_m or settings.spatial_object_reach_m
         super().__init__(settings, gains, self.chain.lower, self.chain.upper)
+
+    def _urdf_to_load(self) -> str | None:
+        """The text PyBullet loads (None: the bundled file as it is)."""
+        if not self.model.urdf:
+            return _bundled_urdf_text(self.arm_name, self.tuning)
+        text, missing = loadable_urdf(self.model.urdf, self.model.base_dir)
+        if missing:
+            log.warning(
+                "%s: meshes not found or not readable, drawn as primitives: %s", self.settings.urdf, ", ".join(missing)
+            )
+        return text
 
     def _load_arm(self) -> None:
         c = self.client
         flags = c.URDF_USE_INERTIA_FROM_FILE if self.tuning.inertia_from_file else 0
-        text = _urdf_text(self.arm_name, self.tuning)
+        text = self._urdf_to_load()
         if text is None:
             self.body = c.loadURDF(str(bundled_urdf_path(self.arm_name)), useFixedBase=True, flags=flags)
         else:
@@ -157,10 +254,13 @@ class SpatialArmWorld(TableWorld):
         links = {info[12].decode(): info[0] for info in infos}
         self.joint_indices = [names[n] for n in self.joint_names]
         self.camera_link = links[self.chain.tip]
-        self.camera_in_link = tool_camera.CAMERA_IN_TIP[self.arm_name]
-        # Every other movable joint (the Panda's fingers) is held at its lower limit (closed).
+        self.camera_in_link = self.model.camera_in_tip
+        # Every other movable joint (a gripper's fingers) is held where the URDF says: at its
+        # lower limit for a bundled arm (the Panda's fingers closed), at zero within its limits
+        # (or as it mimics) for a user's arm.
+        held = self._held_positions()
         self.passive = {
-            info[0]: (float(info[8]), float(info[10]) if info[10] > 0 else 100.0)
+            info[0]: (held.get(info[1].decode(), float(info[8])), float(info[10]) if info[10] > 0 else 100.0)
             for info in infos
             if info[2] != c.JOINT_FIXED and info[0] not in self.joint_indices
         }
@@ -168,6 +268,19 @@ class SpatialArmWorld(TableWorld):
         self.camera = Camera(
             c, CameraSpec(width=s.image_width, height=s.image_height, fov_deg=s.fov_deg, depth=CAMERA_FAR_DEPTH)
         )
+
+    def _held_positions(self) -> dict[str, float]:
+        if not self.model.urdf:
+            return {}
+        from services.kinematics.urdf_arm import parse_urdf_arm
+
+        passive = parse_urdf_arm(self.model.urdf, self.chain.tip).passive
+        hold = {p.name: p.hold for p in passive}
+        for p in passive:
+            if p.mimic is not None:
+                joint, multiplier, offset = p.mimic
+                hold[p.name] = multiplier * hold.get(joint, 0.0) + offset
+        return hold
 
     def _initial_joint_positions(self) -> Sequence[float]:
         return self.settings.spatial_initial_joint_positions or self.tuning.ready_pose
@@ -196,13 +309,13 @@ class SpatialArmWorld(TableWorld):
         if not self.near_reach <= r <= self.far_reach:
             raise SceneError(
                 f"position ({x:g}, {y:g}) is {r:.3g} m from the {self.arm_name}'s base, outside its reach "
-                f"[{self.near_reach:g}, {self.far_reach:g}] m (setting spatial_object_reach_m)",
+                f"[{self.near_reach:.3g}, {self.far_reach:.3g}] m",
                 "position",
             )
 
 
 def world_for(settings: SimRobotSettings) -> TableWorld:
     """The world `settings.arm` names: `ArmWorld` for the planar arm, else `SpatialArmWorld`."""
-    if settings.arm == "planar2r":
+    if settings.arm == "planar2r" and not settings.urdf:
         return ArmWorld(settings)
     return SpatialArmWorld(settings)

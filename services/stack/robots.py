@@ -1,9 +1,13 @@
 """The robots of a stack, as `make up ROBOTS="arm0=planar2r arm1=planar2r:0.3,0.25 arm2=kuka_iiwa"`
-(or the launcher's repeated `--robot ID=ARM[:L1,L2]`) names them. Pure: parsing and the
-per-robot environment of each process, no processes.
+(or the launcher's repeated `--robot ID=ARM[:L1,L2]`) names them, or a user's own arm by its file:
+`ur=path/to/arm.urdf:tool0` (`ID=PATH[:TIP_LINK]`, `.urdf` or `.xacro`; a xacro's arguments after
+`?`, `ur=ur.urdf.xacro:tool0?ur_type:=ur5e,name:=ur`, or in `PINNBOT_SIM_XACRO_ARGS`). A file is
+read and checked here, so a URDF that cannot be used stops the launcher before anything starts.
+Pure: parsing and the per-robot environment of each process, no processes.
 
 Each robot gets a sim_robot and a perception of its own (`PINNBOT_SIM_ROBOT_ID`,
-`PINNBOT_PERCEPTION_ROBOT_ID`, `PINNBOT_SIM_ARM`, `PINNBOT_SIM_LINK_LENGTHS`, and the robot id as
+`PINNBOT_PERCEPTION_ROBOT_ID`, `PINNBOT_SIM_ARM`, `PINNBOT_SIM_LINK_LENGTHS` or `PINNBOT_SIM_URDF`,
+`PINNBOT_SIM_TIP_LINK` and `PINNBOT_SIM_XACRO_ARGS`, and the robot id as
 `PINNBOT_INSTANCE`, so that their liveliness and stats keys do not collide); the orchestrator,
 pinn and the gateway serve them all (`robots_env`).
 """
@@ -12,14 +16,16 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import get_args
+from pathlib import Path
 
-from services.common.messages import ArmName
+from services.common.messages import NAMED_ARMS
 
-ARMS = get_args(ArmName)
+ARMS = NAMED_ARMS
+URDF_SUFFIXES = (".urdf", ".xacro")
 ROBOT_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 PER_ROBOT = ("sim_robot", "perception")
 """The services a stack runs once per robot."""
@@ -29,25 +35,64 @@ PER_ROBOT = ("sim_robot", "perception")
 class RobotSpec:
     robot_id: str
     arm: str = "planar2r"
+    """A named arm, or for a URDF robot its key (`services.kinematics.arms`)."""
     link_lengths: tuple[float, float] | None = None
     """Planar arms only; None: sim_robot's default (0.5 + 0.4 m)."""
+    urdf: str | None = None
+    """A user's arm: its URDF or xacro file (absolute)."""
+    tip_link: str = ""
+    xacro_args: str = ""
 
     def __str__(self) -> str:
+        if self.urdf is not None:
+            tail = (f":{self.tip_link}" if self.tip_link else "") + (f"?{self.xacro_args}" if self.xacro_args else "")
+            return f"{self.robot_id}={self.urdf}{tail}"
         tail = f":{','.join(f'{v:g}' for v in self.link_lengths)}" if self.link_lengths else ""
         return f"{self.robot_id}={self.arm}{tail}"
 
 
+def _is_file_spec(rest: str) -> bool:
+    path = rest.split("?", 1)[0]
+    head, colon, _ = path.rpartition(":")
+    candidate = head if colon and head.lower().endswith(URDF_SUFFIXES) else path
+    return candidate.lower().endswith(URDF_SUFFIXES) or os.sep in candidate
+
+
+def parse_urdf_robot(robot_id: str, rest: str, item: str) -> RobotSpec:
+    """`PATH[:TIP][?XACRO_ARGS]` of a user's arm: the file read and checked (its key computed as
+    sim_robot will: `services.kinematics.arms`), ValueError naming what is wrong."""
+    from services.kinematics import arms
+    from services.kinematics.urdf_arm import parse_xacro_args, read_urdf_text
+
+    path_tip, _, xacro_args = rest.partition("?")
+    path, colon, tip = path_tip.rpartition(":")
+    if not colon or not path.lower().endswith(URDF_SUFFIXES):
+        path, tip = path_tip, ""
+    xacro_args = xacro_args or os.environ.get("PINNBOT_SIM_XACRO_ARGS", "")
+    file = Path(path).expanduser().resolve()
+    try:
+        text = read_urdf_text(file, parse_xacro_args(xacro_args) if xacro_args else None)
+        model = arms.register_urdf(text, tip or None, base_dir=file.parent)
+    except ValueError as exc:
+        raise ValueError(f"robot {item!r}: {exc}") from None
+    return RobotSpec(robot_id, model.key, urdf=str(file), tip_link=model.chain.tip, xacro_args=xacro_args)
+
+
 def parse_robot(text: str) -> RobotSpec:
-    """`ID=ARM[:L1,L2]` → RobotSpec; ValueError naming what is wrong."""
+    """`ID=ARM[:L1,L2]` or `ID=PATH[:TIP_LINK]` → RobotSpec; ValueError naming what is wrong."""
     item = text.strip()
     robot_id, sep, rest = item.partition("=")
     if not sep:
-        raise ValueError(f"robot {item!r}: expected ID=ARM[:L1,L2], e.g. arm1=planar2r:0.3,0.25")
+        raise ValueError(f"robot {item!r}: expected ID=ARM[:L1,L2] or ID=PATH.urdf[:TIP_LINK], e.g. arm1=planar2r:0.3,0.25")
     if not ROBOT_ID.match(robot_id):
         raise ValueError(f"robot {item!r}: id {robot_id!r} must be 1-64 of A-Z a-z 0-9 _ . -")
+    if _is_file_spec(rest):
+        return parse_urdf_robot(robot_id, rest, item)
     arm, colon, lengths = rest.partition(":")
     if arm not in ARMS:
-        raise ValueError(f"robot {item!r}: unknown arm {arm!r}; known: {', '.join(ARMS)}")
+        raise ValueError(
+            f"robot {item!r}: unknown arm {arm!r}; known: {', '.join(ARMS)}, or a URDF file (ID=PATH.urdf[:TIP_LINK])"
+        )
     if not colon:
         return RobotSpec(robot_id, arm)
     if arm != "planar2r":
@@ -82,6 +127,8 @@ def robot_env(robot: RobotSpec) -> dict[str, str]:
     }
     if robot.link_lengths is not None:
         env["PINNBOT_SIM_LINK_LENGTHS"] = json.dumps(list(robot.link_lengths))
+    if robot.urdf is not None:
+        env.update(PINNBOT_SIM_URDF=robot.urdf, PINNBOT_SIM_TIP_LINK=robot.tip_link, PINNBOT_SIM_XACRO_ARGS=robot.xacro_args)
     return env
 
 

@@ -11,6 +11,7 @@ the router link. The teardown removes both projects' containers, networks and vo
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import secrets
 import socket
@@ -29,12 +30,31 @@ LINK_PORT = 7447
 REACH_TOLERANCE_M = 0.002
 
 
-def bridge_gateway() -> str:
-    """The address of this host on the engine's default bridge: reachable from every project's
-    containers, as a robot host's LAN address is from the compute host."""
-    out = subprocess.run(["docker", "network", "inspect", "bridge", "-f", "{{(index .IPAM.Config 0).Gateway}}"],
-                         capture_output=True, text=True, timeout=30, check=True)
-    return out.stdout.strip()
+def bridge_host_address() -> str:
+    """This host's address on the engine's default bridge: reachable from every project's
+    containers, as a robot host's LAN address is from the compute host.
+
+    Read off the bridge's interface (docker0), not the network's IPAM gateway: on an engine's
+    first boot (no docker0 yet, no network store) the default bridge's `IPAM.Config` carries the
+    subnet and no `Gateway` until the daemon restarts (moby/moby#26799), so a fresh CI machine
+    read it empty. The interface has its address from the moment the engine creates it."""
+    inspect = subprocess.run(["docker", "network", "inspect", "bridge"], capture_output=True, text=True,
+                             timeout=30, check=True)
+    bridge = json.loads(inspect.stdout)[0]
+    interface = (bridge.get("Options") or {}).get("com.docker.network.bridge.name", "docker0")
+    shown = subprocess.run(["ip", "-j", "-4", "addr", "show", "dev", interface], capture_output=True, text=True,
+                           timeout=30)
+    candidates = [info["local"] for link in (json.loads(shown.stdout or "[]") if shown.returncode == 0 else [])
+                  for info in link.get("addr_info", []) if info.get("family") == "inet"]
+    candidates += [config["Gateway"] for config in (bridge.get("IPAM") or {}).get("Config") or []
+                   if config.get("Gateway")]
+    for candidate in candidates:
+        address = ipaddress.ip_address(candidate.split("/")[0])
+        if address.version == 4 and not address.is_unspecified and not address.is_loopback:
+            return str(address)
+    pytest.fail(f"the engine's default bridge has no IPv4 host address: interface {interface!r} shows none "
+                f"({shown.stderr.strip() or 'no inet address'}) and the network's IPAM config names no gateway "
+                f"({(bridge.get('IPAM') or {}).get('Config')}); the robot side's router needs one to publish on")
 
 
 class Side(Stack):
@@ -56,7 +76,7 @@ class Side(Stack):
 @pytest.fixture(scope="module")
 def two_hosts():
     OUT.mkdir(parents=True, exist_ok=True)
-    addr = bridge_gateway()
+    addr = bridge_host_address()  # never empty: an empty address would bind every interface below
     with socket.socket() as probe:  # the robot side publishes its router here: fail clearly if taken
         try:
             probe.bind((addr, LINK_PORT))

@@ -2,7 +2,7 @@
 
 Pure numpy. The planar 2R arm from its link lengths (base at the world origin, as sim_robot
 places it); a spatial arm as the top projection (x, y) of its joint frames' origins and its tip,
-from the bundled URDF chain (`services.kinematics`).
+from its URDF chain (`services.kinematics.arms`: a user's arm once its description came).
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from services.kinematics.tool_camera import CAMERA_IN_TIP, arm_chain
+from services.kinematics import arms
+from services.kinematics.tool_camera import arm_chain
 
 
 def planar_points(q: Sequence[float], link_lengths: Sequence[float]) -> list[list[float]]:
@@ -42,7 +43,7 @@ def arm_points(arm: str, q: Sequence[float], link_lengths: Sequence[float] = ())
     """The arm's polyline from base to tip in the top view; ValueError for an unknown arm or wrong q."""
     if arm == "planar2r":
         return planar_points(q, link_lengths)
-    if arm in CAMERA_IN_TIP:
+    if arms.is_spatial(arm):
         return spatial_points(arm, q)
     raise ValueError(f"arm: unknown {arm!r}")
 

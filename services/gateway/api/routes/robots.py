@@ -47,6 +47,14 @@ def list_robots(bus: BusDep) -> RobotListPublic:
     ])
 
 
+@router.get("/{robot_id}", response_model=RobotPublic, responses=responses(404, 422), summary="One robot: its description (a user's arm with its URDF and chain) and its model")
+def read_robot(robot_id: KnownRobot, bus: BusDep) -> RobotPublic:
+    for robot in list_robots(bus).robots:
+        if robot.robot_id == robot_id:
+            return robot
+    raise ApiError(404, f"robot {robot_id!r} has not described itself", field="robot_id")
+
+
 @router.get("/{robot_id}/state", response_model=RobotStatePublic, responses=responses(404, 422, 502, 503))
 def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
     """The scene comes from sim_robot (its errors are the route's); the loop's part from the

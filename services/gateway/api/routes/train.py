@@ -19,7 +19,8 @@ import anyio
 from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
-from services.common.messages import JobSubmit, LocatorTrainConfig
+from services.common.messages import JobSubmit, LocatorTrainConfig, TrainConfig, UrdfSpec
+from services.common.robots import fitting_spec, spec_chain
 from services.gateway.api.deps import Authorized, BusDep, JobIdPath, SettingsDep, StoreDep
 from services.gateway.api.errors import ApiError, field_error, responses
 from services.gateway.api.schemas import PLOT_NAME_PATTERN, JobStatusName, TrainJobList, TrainJobPublic, TrainRequest
@@ -85,6 +86,24 @@ def _check_limits(body: TrainRequest, settings: GatewaySettings) -> None:
         )
 
 
+def _for_the_robots_arm(body: TrainRequest, bus) -> TrainConfig:
+    """The job's config, its robot spec checked: a URDF given in the body must parse (422 naming
+    `robot.urdf` otherwise); with no `robot` given, a spatial robot's job trains for the chain its
+    description carries (a user's arm with its URDF), a planar robot's for the default 2R."""
+    config = body.config()
+    if "robot" not in body.model_fields_set:
+        description = bus.description(body.robot_id)
+        if description is not None and description.arm != "planar2r":
+            config = config.model_copy(update={"robot": fitting_spec(description)})
+        return config
+    if isinstance(config.robot, UrdfSpec) and config.robot.urdf:
+        try:
+            spec_chain(config.robot)
+        except ValueError as exc:
+            raise field_error("robot.urdf", f"the URDF cannot be used: {exc}") from None
+    return config
+
+
 @router.post(
     "",
     status_code=202,
@@ -98,7 +117,7 @@ def create_train_job(body: TrainRequest, response: Response, bus: BusDep, store:
     if len(store.active()) >= MAX_ACTIVE_JOBS:
         raise ApiError(429, f"{MAX_ACTIVE_JOBS} jobs are unfinished already; cancel one or wait", field="body")
     job_id = f"job-{uuid.uuid4().hex[:20]}"
-    config = body.config()
+    config = _for_the_robots_arm(body, bus) if body.locator is None else body.config()
     deploy = body.deploys()
     if body.locator is not None:
         locator = LocatorTrainConfig.model_validate(body.locator.model_dump())
