@@ -43,6 +43,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
+import functools
 import json
 import math
 import platform
@@ -116,13 +117,15 @@ def _version(module: str) -> str | None:
         return None
 
 
-def summarise(chain, targets, q, times_s, extra: dict | None = None) -> dict:
+def summarise(chain, targets, q, times_s, extra: dict | None = None, position_only: bool = False) -> dict:
+    """Solve rate, times and errors of one solver's answers (`position_only`: the orientation is
+    reported, not required)."""
     from services.kinematics.spatial_ik import pose_error_norms
 
     q = np.asarray(q, dtype=float)
     pos, rot = pose_error_norms(targets, chain.fk(q))
     inside = chain.within_limits(q)
-    ok = inside & (pos <= TOL) & (rot <= TOL)
+    ok = inside & (pos <= TOL) & ((rot <= TOL) | position_only)
     times_ms = np.asarray(times_s, dtype=float) * 1e3
     out = {
         "n": len(targets),
@@ -180,7 +183,7 @@ def library_solve(ik, library, target, k: int, mid, rng):
     return more
 
 
-def run_batch(solver, chain, targets, q0s, rng_seed: int) -> dict:
+def run_batch(solver, chain, targets, q0s, rng_seed: int, position_only: bool = False) -> dict:
     """`solve_batch` on all poses: a warm-up, then three runs (the median reported)."""
     solver.solve_batch(targets[:300], None if q0s is None else q0s[:300], rng=np.random.default_rng(0))
     runs = []
@@ -193,6 +196,7 @@ def run_batch(solver, chain, targets, q0s, rng_seed: int) -> dict:
         chain, targets, batch.q, [],
         {"batch_s": elapsed, "batch_runs_s": runs, "per_pose_ms": elapsed / len(targets) * 1e3,
          "threads": solver.batch_threads, "rounds_of_last_run": batch.stats["solved_by_round"]},
+        position_only,
     )  # fmt: skip
 
 
@@ -252,11 +256,17 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
     from services.kinematics.spatial_ik import SpatialIK, pose_error_norms
     from services.pinn.spatial import SpatialSolver
 
+    from services.kinematics.spatial_ik import DLSOptions
+
     torch.set_num_threads(1)
     chain = model.chain
     mid = chain.mid_pose()
     solver = SpatialSolver(model)
     out = {}
+    only = model.position_only
+
+    judge = functools.partial(summarise, position_only=only)  # a position-only model: positions
+
     # The seed library must not hold the answers: it draws from its own random stream.
     overlap = len(
         {row.tobytes() for row in solver.library.q} & {row.tobytes() for row in configurations}
@@ -279,7 +289,7 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
         qs.append(s.q)
         attempts.append(s.attempts)
     attempts = np.array(attempts)
-    out["pinn+dls"] = summarise(
+    out["pinn+dls"] = judge(
         chain,
         targets,
         np.stack(qs),
@@ -291,7 +301,7 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
     )
 
     for threads, label in ((1, "pinn+dls batch"), (BATCH_THREADS, f"pinn+dls batch ({BATCH_THREADS} threads)")):
-        out[label] = run_batch(SpatialSolver(model, batch_threads=threads), chain, targets, None, rng_seed)
+        out[label] = run_batch(SpatialSolver(model, batch_threads=threads), chain, targets, None, rng_seed, only)
         log(f"  {label}: {out[label]['solve_rate']:.4%} in {out[label]['batch_s']:.3f} s (runs {', '.join(f'{r:.3f}' for r in out[label]['batch_runs_s'])})")
     out["pinn+dls batch"]["rounds"] = out["pinn+dls batch"].pop("rounds_of_last_run")
 
@@ -308,7 +318,7 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
         "per_head_orientation_error_median_rad": [float(v) for v in np.median(rot, axis=0)],
         "per_head_picked": [float(v) for v in np.bincount(ranked, minlength=seeds.shape[1]) / len(ranked)],
     }
-    out["pinn raw"] = summarise(
+    out["pinn raw"] = judge(
         chain,
         targets,
         seeds[rows, ranked],
@@ -327,9 +337,9 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
         # least-squares step from the head (a Jacobian-based step, not an iterative solver)
         start = time.perf_counter()
         two = model.two_stage(targets)
-        out[TWO_STAGE] = summarise(chain, targets, two, [], {"batch_s": time.perf_counter() - start})
+        out[TWO_STAGE] = judge(chain, targets, two, [], {"batch_s": time.perf_counter() - start})
 
-    ik = SpatialIK(chain)
+    ik = SpatialIK(chain, DLSOptions(position_only=only))
     rng = np.random.default_rng(rng_seed)
     qs, times = [], []
     for t in targets:
@@ -337,7 +347,7 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
         s = ik.solve(t, [mid], mid, rng=rng)
         times.append(time.perf_counter() - start)
         qs.append(s.q)
-    out["dls (mid seed)"] = summarise(chain, targets, np.stack(qs), times)
+    out["dls (mid seed)"] = judge(chain, targets, np.stack(qs), times)
     log(
         f"  dls (mid seed): {out['dls (mid seed)']['solve_rate']:.4%}, median {out['dls (mid seed)']['median_ms']:.3f} ms"
     )
@@ -352,7 +362,7 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
         times.append(time.perf_counter() - start)
         qs.append(s.q)
         attempts.append(s.attempts)
-    out["library+dls (no network)"] = summarise(
+    out["library+dls (no network)"] = judge(
         chain,
         targets,
         np.stack(qs),
@@ -423,10 +433,9 @@ def _import_benchdeps(benchdeps: Path | None, module: str):
     return importlib.import_module(module), str(benchdeps)
 
 
-def run_ikpy(arm: str, chain, targets, benchdeps, log) -> dict:
+def run_ikpy(urdf: Path, chain, targets, benchdeps, log, position_only: bool = False) -> dict:
+    """ikpy's `inverse_kinematics_frame` from the mid-limit pose, on the chain of `urdf`."""
     import warnings
-
-    from services.kinematics.urdf import bundled_urdf_path
 
     try:
         _import_benchdeps(benchdeps, "ikpy")
@@ -434,12 +443,11 @@ def run_ikpy(arm: str, chain, targets, benchdeps, log) -> dict:
         import ikpy.chain
     except Exception as exc:  # noqa: BLE001 - a missing or broken optional solver is reported, not fatal
         return {"ikpy": {"installed": False, "error": repr(exc)}}
-    path = urdf_joint_path(bundled_urdf_path(arm), chain.tip)
+    path = urdf_joint_path(urdf, chain.tip)
+    arm = chain.name
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        full = ikpy.chain.Chain.from_urdf_file(
-            str(bundled_urdf_path(arm)), base_elements=[chain.root], name=arm
-        )
+        full = ikpy.chain.Chain.from_urdf_file(str(urdf), base_elements=[chain.root], name=arm)
         links = full.links[: 1 + len(path)]
         if [link.name for link in links[1:]] != [name for name, _ in path]:
             return {
@@ -459,7 +467,7 @@ def run_ikpy(arm: str, chain, targets, benchdeps, log) -> dict:
         for t in targets:
             start = time.perf_counter()
             full_q = ik_chain.inverse_kinematics_frame(
-                t, initial_position=initial, orientation_mode="all"
+                t, initial_position=initial, orientation_mode=None if position_only else "all"
             )
             times.append(time.perf_counter() - start)
             qs.append(np.asarray(full_q)[active])
@@ -469,6 +477,7 @@ def run_ikpy(arm: str, chain, targets, benchdeps, log) -> dict:
         np.stack(qs),
         times,
         {"installed": True, "version": getattr(ikpy, "__version__", "?")},
+        position_only,
     )
     log(
         f"  ikpy: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms (n={len(targets)})"
@@ -476,11 +485,12 @@ def run_ikpy(arm: str, chain, targets, benchdeps, log) -> dict:
     return {"ikpy": result}
 
 
-def run_rtb(arm: str, chain, targets, benchdeps, log, q0s=None, label: str = "rtb ik_LM") -> dict:
-    """The Robotics Toolbox's ik_LM from the mid-limit pose, or from `q0s` (N, dof) per pose."""
+def run_rtb(
+    urdf: Path, chain, targets, benchdeps, log, q0s=None, label: str = "rtb ik_LM", position_only: bool = False
+) -> dict:
+    """The Robotics Toolbox's ik_LM on the chain of `urdf` from the mid-limit pose, or from `q0s`
+    (N, dof) per pose (`position_only`: its error weights on the position alone)."""
     import warnings
-
-    from services.kinematics.urdf import bundled_urdf_path
 
     try:
         with warnings.catch_warnings():
@@ -490,29 +500,30 @@ def run_rtb(arm: str, chain, targets, benchdeps, log, q0s=None, label: str = "rt
         return {"rtb ik_LM": {"installed": False, "error": repr(exc)}}
     # The toolbox's URDF loader resolves mesh packages through xacro and fails on the Panda's
     # relative mesh paths; meshes do not change kinematics, so load a copy without them.
-    tree = ET.parse(str(bundled_urdf_path(arm)))
+    tree = ET.parse(str(urdf))
     for link in tree.getroot().findall("link"):
         for tag in ("visual", "collision"):
             for element in link.findall(tag):
                 link.remove(element)
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / f"{arm}.urdf"
+        path = Path(tmp) / f"{chain.name}.urdf"
         tree.write(str(path))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             robot = rtb.Robot.URDF(str(path))
     starts = np.broadcast_to(chain.mid_pose(), (len(targets), chain.dof)) if q0s is None else q0s
+    weights = {"we": np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])} if position_only else {}
     qs, times = [], []
     tol = 0.5 * TOL * TOL  # its tol bounds ½|e|² of the 6-vector error
     for t, q0 in zip(targets, starts):
         start = time.perf_counter()
         sol = robot.ik_LM(
-            t, end=chain.tip, q0=np.array(q0), ilimit=30, slimit=100, tol=tol, joint_limits=True
+            t, end=chain.tip, q0=np.array(q0), ilimit=30, slimit=100, tol=tol, joint_limits=True, **weights
         )
         times.append(time.perf_counter() - start)
         qs.append(np.asarray(sol[0], dtype=float)[: chain.dof])
     result = summarise(
-        chain, targets, np.stack(qs), times, {"installed": True, "version": rtb.__version__}
+        chain, targets, np.stack(qs), times, {"installed": True, "version": rtb.__version__}, position_only
     )
     log(f"  {label}: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms")
     return {label: result}
@@ -718,7 +729,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy
     import torch
 
-    from services.kinematics.urdf import bundled_chain
+    from services.kinematics.urdf import bundled_chain, bundled_urdf_path
 
     def log(msg: str) -> None:
         print(msg, flush=True)
@@ -762,8 +773,8 @@ def main(argv: list[str] | None = None) -> int:
         solvers = run_ours(model, targets, configurations, args.seed + 1, log)
         if not args.no_compare:
             solvers.update(run_pybullet(arm, chain, targets[: args.pybullet_n], log))
-            solvers.update(run_rtb(arm, chain, targets[: args.rtb_n], args.benchdeps, log))
-            solvers.update(run_ikpy(arm, chain, targets[: args.ikpy_n], args.benchdeps, log))
+            solvers.update(run_rtb(bundled_urdf_path(arm), chain, targets[: args.rtb_n], args.benchdeps, log))
+            solvers.update(run_ikpy(bundled_urdf_path(arm), chain, targets[: args.ikpy_n], args.benchdeps, log))
         report["arms"][arm] = {
             "seed_model": {
                 "architecture": model.architecture(),
@@ -779,7 +790,7 @@ def main(argv: list[str] | None = None) -> int:
             local = run_local(model, q0s, local_targets, args.seed + 1, log)
             if not args.no_compare:
                 local.update(
-                    run_rtb(arm, chain, local_targets[: args.rtb_n], args.benchdeps, log, q0s, "rtb ik_LM (from current)")
+                    run_rtb(bundled_urdf_path(arm), chain, local_targets[: args.rtb_n], args.benchdeps, log, q0s, "rtb ik_LM (from current)")
                 )
             report["arms"][arm]["local"] = {"seed": args.seed + 7, "solvers": local}
         for name in ("ikpy", "rtb ik_LM"):

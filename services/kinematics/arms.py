@@ -157,15 +157,17 @@ def register_described(key: str, urdf: str, tip: str, camera_in_tip) -> ArmModel
     key names (ValueError otherwise: the description was altered or made by another version)."""
     if key in BUNDLED:
         return get(key)
+    mount = np.asarray(camera_in_tip, dtype=float)
+    if mount.shape != (4, 4) or not np.all(np.isfinite(mount)):
+        raise ValueError(f"camera_in_tip: expected a finite 4×4 matrix, got shape {mount.shape}")
+    # Checked before the registry is asked: an altered description is refused whether or not
+    # this process knows the arm its key names already.
+    if urdf_key(urdf, tip, mount) != key:
+        raise ValueError(f"arm: {key} is not the key of the URDF, tip and camera mount described with it")
     with _lock:
         known = _known.get(key)
     if known is not None:
         return known
-    mount = np.asarray(camera_in_tip, dtype=float)
-    if mount.shape != (4, 4) or not np.all(np.isfinite(mount)):
-        raise ValueError(f"camera_in_tip: expected a finite 4×4 matrix, got shape {mount.shape}")
-    if urdf_key(urdf, tip, mount) != key:
-        raise ValueError(f"arm: {key} is not the key of the URDF, tip and camera mount described with it")
     from services.kinematics.urdf_arm import parse_urdf_arm
 
     arm = parse_urdf_arm(urdf, tip)

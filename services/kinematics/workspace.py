@@ -96,12 +96,12 @@ def _plan(eye_chain: SerialChain, position_only: bool, rng: np.random.Generator)
         widths = [last - first for first, last in rings]
         # The highest view whose ring is nearly the widest: a higher camera sees more of the table.
         best = next(i for i, w in enumerate(widths) if w >= PREFER_HIGHER * max(widths))
-        first, last = rings[best]
-        if last - first >= 3:
+        first, last = rings[best]  # `last` is one past the run's last reachable radius
+        if last - first >= 4:  # room for a ring one grid step in from each edge
             break
     else:
         return None
-    near, far = float(radii[first + 1]), float(radii[last - 1])
+    near, far = float(radii[first + 1]), float(radii[last - 2])
     height = heights[best]
     middle = (first + last) // 2
     reachable_headings = angles[solved[best, middle]] if solved[best, middle].any() else angles

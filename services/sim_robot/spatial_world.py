@@ -218,10 +218,15 @@ class SpatialArmWorld(TableWorld):
         self.arm_name = self.model.key
         self.joint_names = tuple(self.chain.joint_names)
         caps = self.tuning.gains
+
+        def capped(limit: float, cap: float) -> float:
+            # A limit of 0 (or below) is one the URDF does not give, as `derived_tuning` reads it.
+            return min(limit, cap) if limit > 0 else cap
+
         gains = replace(
             caps,
-            max_velocity=tuple(min(j.velocity, cap) for j, cap in zip(self.chain.joints, caps.max_velocity)),
-            max_effort=tuple(min(j.effort, cap) for j, cap in zip(self.chain.joints, caps.max_effort)),
+            max_velocity=tuple(capped(j.velocity, cap) for j, cap in zip(self.chain.joints, caps.max_velocity)),
+            max_effort=tuple(capped(j.effort, cap) for j, cap in zip(self.chain.joints, caps.max_effort)),
         )
         self.near_reach, self.far_reach = self.tuning.object_reach_m or settings.spatial_object_reach_m
         super().__init__(settings, gains, self.chain.lower, self.chain.upper)
@@ -230,7 +235,9 @@ class SpatialArmWorld(TableWorld):
         """The text PyBullet loads (None: the bundled file as it is)."""
         if not self.model.urdf:
             return _bundled_urdf_text(self.arm_name, self.tuning)
-        text, missing = loadable_urdf(self.model.urdf, self.model.base_dir)
+        # The file's own folder: the registry keeps a key's first registration, which may have
+        # come from a description (no folder) or from the same text in another folder.
+        text, missing = loadable_urdf(self.model.urdf, Path(self.settings.urdf).resolve().parent)
         if missing:
             log.warning(
                 "%s: meshes not found or not readable, drawn as primitives: %s", self.settings.urdf, ", ".join(missing)

@@ -70,9 +70,15 @@ def parse_urdf_robot(robot_id: str, rest: str, item: str) -> RobotSpec:
         path, tip = path_tip, ""
     xacro_args = xacro_args or os.environ.get("PINNBOT_SIM_XACRO_ARGS", "")
     file = Path(path).expanduser().resolve()
+    # sim_robot inherits this environment: its camera mount, part of the key, is read as it reads it.
+    offset = os.environ.get("PINNBOT_SIM_CAMERA_OFFSET_M", "").strip()
+    try:
+        camera_offset_m = float(offset) if offset else arms.DEFAULT_CAMERA_OFFSET_M
+    except ValueError:
+        raise ValueError(f"robot {item!r}: PINNBOT_SIM_CAMERA_OFFSET_M {offset!r} is not a number (m)") from None
     try:
         text = read_urdf_text(file, parse_xacro_args(xacro_args) if xacro_args else None)
-        model = arms.register_urdf(text, tip or None, base_dir=file.parent)
+        model = arms.register_urdf(text, tip or None, base_dir=file.parent, camera_offset_m=camera_offset_m)
     except ValueError as exc:
         raise ValueError(f"robot {item!r}: {exc}") from None
     return RobotSpec(robot_id, model.key, urdf=str(file), tip_link=model.chain.tip, xacro_args=xacro_args)

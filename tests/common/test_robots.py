@@ -1,7 +1,11 @@
 """The fit check: a model fits its robot or the difference is named."""
 
 import math
+import re
 import sys
+from pathlib import Path
+
+import pytest
 
 from services.common.messages import Planar2RSpec, RobotDescription, UrdfSpec
 from services.common.robots import fitting_spec, misfit
@@ -67,3 +71,59 @@ def test_importable_without_torch():
 
     code = "import sys, services.common.robots; sys.exit('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+# ---------------------------------------------------------------- a user's arm from its URDF
+
+SIX_AXIS = Path(__file__).resolve().parents[1] / "data" / "arms" / "six_axis_arm.urdf"
+
+
+@pytest.fixture(scope="module")
+def urdf_robot() -> RobotDescription:
+    """The description a sim_robot gives of the six-axis arm (built from its world)."""
+    from services.sim_robot.config import SimRobotSettings
+    from services.sim_robot.description import describe
+    from services.sim_robot.spatial_world import SpatialArmWorld
+
+    settings = SimRobotSettings(robot_id="ur", urdf=str(SIX_AXIS), tip_link="tool0", watchdog_s=0)
+    with SpatialArmWorld(settings) as world:
+        return describe(settings, world)
+
+
+def test_a_urdf_spec_fits_the_robot_built_from_it(urdf_robot):
+    assert misfit(UrdfSpec(name=urdf_robot.arm, urdf=SIX_AXIS.read_text(), tip_link="tool0"), urdf_robot) is None
+    # Names are not compared: a label of the user's choosing fits too.
+    assert misfit(UrdfSpec(name="my arm", urdf=SIX_AXIS.read_text(), tip_link="tool0"), urdf_robot) is None
+
+
+def test_a_urdf_with_one_axis_changed_is_named_by_its_joint_and_axis(urdf_robot):
+    text = SIX_AXIS.read_text()
+    elbow = re.compile(r'(<joint name="elbow_joint".*?<axis xyz=")0 1 0(")', re.S)
+    changed, count = elbow.subn(r"\g<1>1 0 0\g<2>", text)
+    assert count == 1
+    why = misfit(UrdfSpec(name="changed", urdf=changed, tip_link="tool0"), urdf_robot)
+    assert why is not None and why.startswith("chain:")
+    assert "joints[2] (elbow_joint)" in why and "axis" in why
+    assert "[1, 0, 0] in the model" in why and "[0, 1, 0] on the robot" in why
+
+
+def test_a_urdf_spec_with_another_tip_is_named(urdf_robot):
+    why = misfit(UrdfSpec(name="ee", urdf=SIX_AXIS.read_text(), tip_link="ee_link"), urdf_robot)
+    assert why is not None and why.startswith("chain:") and "tip_offset" in why
+
+
+def test_fitting_spec_of_a_urdf_robot_carries_its_urdf_and_fits(urdf_robot):
+    spec = fitting_spec(urdf_robot)
+    assert isinstance(spec, UrdfSpec)
+    assert spec.urdf == SIX_AXIS.read_text() and spec.tip_link == "tool0" and spec.name == urdf_robot.arm
+    assert not spec.position_only  # six joints: the full pose
+    assert misfit(spec, urdf_robot) is None
+    # Through JSON, as pinn's fleet bootstrap receives it.
+    assert misfit(fitting_spec(RobotDescription.model_validate_json(urdf_robot.model_dump_json())), urdf_robot) is None
+
+
+def test_a_planar_spec_against_a_urdf_robot_names_the_arm(urdf_robot):
+    why = misfit(Planar2RSpec(), urdf_robot)
+    assert why is not None and why.startswith("arm:") and urdf_robot.arm in why and "planar2r" in why
+    why = misfit(UrdfSpec(name=urdf_robot.arm, urdf=SIX_AXIS.read_text(), tip_link="tool0"), planar())
+    assert why is not None and why.startswith("arm:")

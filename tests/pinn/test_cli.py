@@ -75,3 +75,22 @@ def test_main_dispatches_serve_to_the_node_and_the_rest_to_the_cli(monkeypatch) 
     assert entry.main([]) == 0 and entry.main(["serve"]) == 0
     assert entry.main(["infer", "--target", "0.1", "0.2"]) == 0
     assert calls == ["node", "node", ("cli", ["infer", "--target", "0.1", "0.2"])]
+
+
+def test_train_a_spatial_model_from_a_urdf(tmp_path: Path) -> None:
+    urdf = ROOT / "tests" / "data" / "arms" / "six_axis_arm.urdf"
+    out = tmp_path / "data"
+    tiny = ("--steps", "30", "--hidden", "32", "--layers", "2", "--heads", "2", "--no-plots", "--out", str(out))
+    trained = run("train", "--urdf", str(urdf), "--tip", "tool0", *tiny, data_dir=tmp_path / "unused")
+    assert trained.returncode == 0, trained.stderr
+    model_id = [line for line in trained.stdout.splitlines() if line.startswith("model_id")][0].split()[1]
+    assert "6 joints" in trained.stdout and "-> tool0" in trained.stdout
+    meta = json.loads((out / "models" / model_id / "model.json").read_text())
+    assert meta["config"]["robot"]["urdf"] == urdf.read_text(encoding="utf-8")
+    assert meta["config"]["robot"]["tip_link"] == "tool0"
+    assert not (tmp_path / "unused").exists()  # --out, not $PINNBOT_DATA_DIR
+
+    # Two leaves and no tip named: exit 2 naming both, before anything is trained.
+    untipped = run("train", "--urdf", str(urdf), *tiny, data_dir=tmp_path / "unused")
+    assert untipped.returncode == 2, untipped.stderr
+    assert "ee_link" in untipped.stderr and "tool0" in untipped.stderr

@@ -100,7 +100,10 @@ def _for_the_robots_arm(body: TrainRequest, bus) -> TrainConfig:
         try:
             spec_chain(config.robot)
         except ValueError as exc:
-            raise field_error("robot.urdf", f"the URDF cannot be used: {exc}") from None
+            # Located as pydantic locates it in the tagged union (robot, the `urdf` tag, the
+            # field): the error handler drops the tag (`errors.UNION_TAGS`), so the client reads
+            # `robot.urdf`; a bare "robot.urdf" would lose its field as if it were the tag.
+            raise field_error("robot.urdf.urdf", f"the URDF cannot be used: {exc}") from None
     return config
 
 

@@ -1,0 +1,139 @@
+"""A URDF arm's views planned from its own IK: the ready pose looks straight down from the view
+height, the planned ring is reachable looking down at every heading, an arm of five joints is
+planned by the eye's position, and a chain that cannot look down anywhere falls back to it."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.kinematics import arms, tool_camera, workspace
+from services.kinematics.spatial_ik import DLSOptions, SpatialIK
+from services.kinematics.urdf_arm import parse_urdf_arm, random_chain_urdf
+
+ARMS_DIR = Path(__file__).resolve().parents[1] / "data" / "arms"
+COS_1_DEG = math.cos(math.radians(1.0))
+HEADINGS = np.linspace(-math.pi, math.pi, workspace.HEADINGS, endpoint=False)
+FALLBACK_SEED = 3
+"""random_chain_urdf(default_rng(3), 6): its first axis lies along the base's −x, not vertical,
+and its wrist cannot hold the camera level anywhere above the table."""
+
+
+def planned(name: str):
+    model = arms.register_urdf((ARMS_DIR / name).read_text(), "tool0")
+    return model, workspace.plan_views(model.chain, model.camera_in_tip)
+
+
+@pytest.fixture(scope="module")
+def six_axis():
+    return planned("six_axis_arm.urdf")
+
+
+@pytest.fixture(scope="module")
+def five_axis():
+    return planned("five_axis_gripper_arm.urdf")
+
+
+def test_the_ready_pose_looks_straight_down_from_the_view_height(six_axis):
+    model, plan = six_axis
+    assert not plan.position_only and len(plan.ready_pose) == 6
+    q = np.array(plan.ready_pose)
+    assert model.chain.within_limits(q)
+    eye, rotation = tool_camera.camera_pose(model.key, q)
+    assert float(rotation[:, 2] @ [0.0, 0.0, 1.0]) > COS_1_DEG
+    assert eye[2] == pytest.approx(plan.view_height_m, abs=1e-3)
+    assert plan.view_height_m in workspace.HEIGHTS_M
+    # Over the ring's middle, with the reach the random samples saw beyond the ring.
+    near, far = plan.object_reach_m
+    assert 0.0 < near < math.hypot(eye[0], eye[1]) < far < plan.reach_m
+    assert tool_camera.camera_depth(eye, rotation) == pytest.approx(plan.view_height_m, abs=1e-3)
+
+
+def test_every_point_of_the_ring_is_reached_looking_down(six_axis):
+    model, plan = six_axis
+    near, far = plan.object_reach_m
+    assert far - near > 0.1
+    radii = np.linspace(near, far, 4)
+    eyes = [[r * math.cos(a), r * math.sin(a), plan.view_height_m] for r in radii for a in HEADINGS]
+    targets = np.stack([tool_camera.tip_pose_for_camera(model.key, eye, 0.0) for eye in eyes])
+    ik = SpatialIK(model.chain)
+    found = ik.solve_batch(targets, restarts=128, rng=np.random.default_rng(1))
+    assert found.ok.all(), [eyes[i] for i in np.flatnonzero(~found.ok)]
+    for q, eye in zip(found.q, eyes):
+        seen, rotation = tool_camera.camera_pose(model.key, q)
+        assert seen == pytest.approx(eye, abs=1e-4)
+        assert float(rotation[2, 2]) > COS_1_DEG
+        assert model.chain.within_limits(q)
+
+
+@pytest.mark.parametrize("arm", ["six_axis", "five_axis"])
+def test_the_ring_lies_one_grid_step_inside_the_reachable_run(arm, request):
+    """The documented margin: one grid step beyond either edge of the ring is still reached at
+    every heading (the ring does not end where the arm does)."""
+    model, plan = request.getfixturevalue(arm)
+    step = plan.reach_m * 0.95 / (workspace.RING_STEPS - 1)  # the planning grid's radii step
+    near, far = plan.object_reach_m
+    eyes = [[r * math.cos(a), r * math.sin(a), plan.view_height_m] for r in (near - step, far + step) for a in HEADINGS]
+    eye_chain = workspace._eye_chain(model.chain, model.camera_in_tip)
+    ik = SpatialIK(eye_chain, DLSOptions(tol_position=1e-4, tol_orientation=1e-3, position_only=plan.position_only))
+    targets = np.stack([tool_camera.looking_down(e, 0.0) for e in eyes])
+    found = ik.solve_batch(targets, restarts=128, rng=np.random.default_rng(3))
+    assert found.ok.all(), [eyes[i] for i in np.flatnonzero(~found.ok)]
+
+
+def test_the_plan_is_the_same_for_the_same_seed(six_axis):
+    model, plan = six_axis
+    assert workspace.plan_views(model.chain, model.camera_in_tip) == plan
+
+
+def test_five_joints_are_planned_by_the_eye_position_and_still_get_a_ring(five_axis):
+    model, plan = five_axis
+    assert model.chain.dof == 5 and plan.position_only
+    q = np.array(plan.ready_pose)
+    assert len(q) == 5 and model.chain.within_limits(q)
+    eye, _ = tool_camera.camera_pose(model.key, q)
+    assert eye[2] == pytest.approx(plan.view_height_m, abs=1e-3)
+    near, far = plan.object_reach_m
+    assert 0.0 < near < math.hypot(eye[0], eye[1]) < far < plan.reach_m
+    # The ring: the eye is put over every point of it at the view height, at every heading.
+    eyes = np.array([[r * math.cos(a), r * math.sin(a), plan.view_height_m] for r in np.linspace(near, far, 4) for a in HEADINGS])
+    eye_chain = workspace._eye_chain(model.chain, model.camera_in_tip)
+    ik = SpatialIK(eye_chain, DLSOptions(position_only=True))
+    targets = np.stack([tool_camera.looking_down(e, 0.0) for e in eyes])
+    found = ik.solve_batch(targets, restarts=64, rng=np.random.default_rng(2))
+    assert found.ok.all(), eyes[~found.ok]
+
+
+def test_a_chain_whose_first_axis_is_not_vertical_falls_back_to_the_eye_position():
+    """Documented (`plan_views`): an arm that cannot look straight down anywhere is planned by its
+    eye's position alone, as an arm of fewer joints is; it still gets a plan."""
+    chain = parse_urdf_arm(random_chain_urdf(np.random.default_rng(FALLBACK_SEED), 6), "tool0").chain
+    assert abs(chain.joints[0].axis[2]) < 0.1  # the first axis is nearly horizontal
+    mount = arms.camera_mount(arms.DEFAULT_CAMERA_OFFSET_M, 0.0)
+    plan = workspace.plan_views(chain, mount)
+    assert chain.dof == 6 and plan.position_only  # six joints, and yet planned by position
+    documented = " ".join(workspace.__doc__.split())
+    assert "whose wrist never reaches the vertical; such an arm is planned the same way with the position of the eye only" in documented
+    q = np.array(plan.ready_pose)
+    assert chain.within_limits(q)
+    eye = (chain.fk(q) @ mount)[:3, 3]
+    assert eye[2] == pytest.approx(plan.view_height_m, abs=1e-3)
+    near, far = plan.object_reach_m
+    assert 0.0 < near < math.hypot(eye[0], eye[1]) < far
+
+
+def test_a_chain_that_cannot_hold_the_camera_above_the_table_is_a_value_error():
+    """Documented (`plan_views`): ValueError, naming the chain, when the eye cannot be put anywhere."""
+    # One joint turning the tool about its own axis: the eye never leaves the base's z axis.
+    text = """<robot name="spinner">
+      <link name="base_link"/><link name="tool0"/>
+      <joint name="spin" type="revolute">
+        <parent link="base_link"/><child link="tool0"/><origin xyz="0 0 0.3"/>
+        <axis xyz="0 0 1"/><limit lower="-3" upper="3" velocity="1" effort="1"/>
+      </joint>
+    </robot>"""
+    chain = parse_urdf_arm(text, "tool0").chain
+    assert "ValueError when the camera eye cannot be put anywhere above the table" in workspace.plan_views.__doc__
+    with pytest.raises(ValueError, match="chain 'spinner': the camera cannot be held above the table"):
+        workspace.plan_views(chain, arms.camera_mount(0.05, 0.0))

@@ -1,0 +1,206 @@
+"""End to end with a user's arm from its URDF: the real stack with robot `ur`, a six-axis arm no
+code names (tests/data/arms/six_axis_arm.urdf, tip tool0, its meshes missing on purpose). Nothing
+is trained by hand: pinn's fleet bootstrap trains a model from the robot's description alone; the
+gateway describes the robot, the loop brings the camera over each object placed in its view, tool
+pointing down, /infer answers the arm's poses, and POST /train with only the robot id trains for
+the described chain.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.common.messages import RobotDescription
+from services.common.robots import know_arm
+from services.kinematics import arms, tool_camera
+from services.kinematics.rotations import matrix_quaternion
+from services.stack.robots import parse_robot
+from services.stack.stack import EmbeddedStack
+from tests.conftest import free_port, wait_until
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(180)]
+
+ROBOT = "ur"
+URDF = Path(__file__).resolve().parent / "data" / "arms" / "six_axis_arm.urdf"
+URDF_TEXT = URDF.read_text(encoding="utf-8")
+URDF_JOINTS = [j.get("name") for j in ET.fromstring(URDF_TEXT).iter("joint") if j.get("type") != "fixed"]
+REACH_TOL_M = 0.002
+HTTP_TIMEOUT_S = 30
+TINY = {"hidden": 32, "layers": 2, "heads": 2, "steps": 60, "batch": 128}
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e-urdf")
+    env = {
+        "PINNBOT_PINN_BOOTSTRAP_SPATIAL_S": "10",
+        "PINNBOT_PINN_TRAIN_NICE": "0",
+        "PINNBOT_GATEWAY_JOB_POLL_S": "0.5",
+    }
+    robots = [parse_robot(f"{ROBOT}={URDF}:tool0")]
+    with EmbeddedStack(
+        router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=env, robots=robots
+    ) as s:
+        s.wait_ready(timeout=90)
+        yield s
+
+
+@pytest.fixture(scope="module")
+def at_ready(api) -> dict:
+    """The models and jobs as the stack became ready (before any test trains)."""
+    return {"models": api.get("/models").json(), "jobs": api.get("/train").json()}
+
+
+@pytest.fixture(scope="module")
+def described(api) -> dict:
+    """GET /robots/ur, its description's arm registered in this process as the gateway does."""
+    answer = api.get(f"/robots/{ROBOT}")
+    assert answer.status_code == 200, answer.text
+    body = answer.json()
+    description = RobotDescription.model_validate(body["description"])
+    know_arm(description)
+    return body
+
+
+def _description(described: dict) -> RobotDescription:
+    return RobotDescription.model_validate(described["description"])
+
+
+def _joints(api) -> np.ndarray:
+    return np.asarray(api.get(f"/robots/{ROBOT}/state").json()["joint_positions"], dtype=float)
+
+
+def test_the_stack_is_ready_with_a_model_bootstrapped_from_the_description(api, at_ready, described):
+    models, jobs = at_ready["models"], at_ready["jobs"]
+    deployed = models["deployed"].get(ROBOT)
+    assert deployed, models
+    # Nothing trained by hand: the one job is pinn's bootstrap for ur, and its model is deployed.
+    assert [j["job_id"].startswith(f"bootstrap-{ROBOT}-") for j in jobs["jobs"]] == [True], jobs
+    job_id = jobs["jobs"][0]["job_id"]
+    final = wait_until(
+        lambda: (j := api.get(f"/train/{job_id}").json())["status"] not in ("queued", "running") and j,
+        timeout=15, interval=0.25, what="the bootstrap job's end",
+    )
+    assert final["status"] == "succeeded" and final["model_id"] == deployed, final
+    info = {m["model_id"]: m for m in models["models"]}[deployed]
+    assert info["robot"]["kind"] == "urdf"
+    assert info["robot"]["urdf"] == URDF_TEXT and info["robot"]["tip_link"] == "tool0"
+    assert described["model_id"] == deployed and described["model_fits"] is True and described["problem"] is None
+
+
+def test_the_gateway_describes_the_users_arm(api, described):
+    d = _description(described)
+    assert described["robot_id"] == ROBOT and d.robot == ROBOT
+    assert arms.URDF_KEY.match(d.arm), d.arm
+    assert d.urdf == URDF_TEXT
+    assert d.urdf_sha256 == hashlib.sha256(URDF_TEXT.encode()).hexdigest()
+    assert d.tip_link == "tool0"
+    assert d.chain is not None and d.chain["tip"] == "tool0" and len(d.chain["joints"]) == 6
+    assert [j["name"] for j in d.chain["joints"]] == URDF_JOINTS == d.joint_names
+    assert len(d.joint_limits) == 6 and len(d.object_reach_m) == 2 and d.view_height_m > 0
+    # The key is the one of the URDF, tip and camera mount it came with (what a process checks).
+    assert arms.urdf_key(d.urdf, d.tip_link, np.asarray(d.camera_in_tip)) == d.arm
+    listed = {r["robot_id"]: r for r in api.get("/robots").json()["robots"]}
+    assert set(listed) == {ROBOT}
+    assert listed[ROBOT]["description"]["arm"] == d.arm and listed[ROBOT]["model_id"] == described["model_id"]
+
+
+def _eye_error(arm: str, q: np.ndarray, target) -> float:
+    eye, _ = tool_camera.camera_pose(arm, q)
+    return float(np.linalg.norm(eye[:2] - np.asarray(target)))
+
+
+def _place_in_view(api, arm: str, seen) -> dict:
+    """An object where the camera, as it is now, sees camera-frame (x, y) = `seen` on the table."""
+    eye, rotation = tool_camera.camera_pose(arm, _joints(api))
+    world = tool_camera.table_point(eye, rotation, np.asarray(seen), tool_camera.camera_depth(eye, rotation))
+    placed = api.post(f"/robots/{ROBOT}/objects", json={"position": world[:2].tolist()})
+    assert placed.status_code == 201, placed.text
+    return placed.json()
+
+
+def test_the_loop_brings_the_camera_over_each_object_tool_down(api, described):
+    d = _description(described)
+    arm, near, far = d.arm, *d.object_reach_m
+    chain = tool_camera.arm_chain(arm)
+    for seen in ((0.04, -0.03), (-0.05, 0.03)):
+        ee = np.asarray(api.get(f"/robots/{ROBOT}/state").json()["end_effector"][:2])
+        obj = _place_in_view(api, arm, seen)
+        try:
+            target = obj["position"][:2]
+            assert np.linalg.norm(np.asarray(target) - ee) < 0.1  # a few cm from the end effector
+            assert near <= math.hypot(*target) <= far
+            t0 = time.monotonic()
+            wait_until(lambda: _eye_error(arm, _joints(api), target) < REACH_TOL_M, timeout=15, interval=0.05, what="the camera over the object")
+            reached_s = time.monotonic() - t0
+            time.sleep(0.3)  # and it stays there, looking straight down from the described height
+            q = _joints(api)
+            eye, rotation = tool_camera.camera_pose(arm, q)
+            assert _eye_error(arm, q, target) < REACH_TOL_M
+            assert rotation[2, 2] > math.cos(math.radians(2.0))
+            assert abs(eye[2] - d.view_height_m) < 0.005
+            assert chain.within_limits(q, tol=1e-3)
+            assert reached_s < 15
+        finally:
+            api.delete(f"/robots/{ROBOT}/objects/{obj['object_id']}")
+
+    # Beyond the described reach: refused, the message naming the reach.
+    heading = math.atan2(*reversed(api.get(f"/robots/{ROBOT}/state").json()["end_effector"][:2]))
+    r = far + 0.1
+    refused = api.post(f"/robots/{ROBOT}/objects", json={"position": [r * math.cos(heading), r * math.sin(heading)]})
+    assert refused.status_code == 422, refused.text
+    message = str(refused.json())
+    assert "reach" in message and f"{far:.3g}" in message, message
+
+
+def _pose_of(chain, q) -> dict:
+    tip = chain.fk(np.asarray(q))
+    return {"position": tip[:3, 3].tolist(), "orientation": matrix_quaternion(tip[:3, :3])}
+
+
+def test_infer_answers_the_arms_pose_exactly(api, described):
+    chain = tool_camera.arm_chain(_description(described).arm)
+    now = _joints(api)
+    q = now + np.array([0.2, -0.15, 0.25, 0.1, -0.2, 0.3])
+    pose = _pose_of(chain, q)
+    answer = api.post("/infer", json={"robot_id": ROBOT, "pose": pose, "joint_positions": now.tolist()})
+    assert answer.status_code == 200, answer.text
+    body = answer.json()
+    assert body["model_id"] == described["model_id"]
+    assert body["reachable"] and body["position_error_m"] < 1e-5 and body["orientation_error_rad"] < 1e-5
+    reached = chain.fk(np.asarray(body["joint_positions"]))
+    assert np.abs(reached[:3, 3] - pose["position"]).max() < 1e-5
+    assert chain.within_limits(np.asarray(body["joint_positions"]))
+
+
+def test_train_with_only_the_robot_id_trains_for_the_described_chain(api, described):
+    job = api.post("/train", json={"robot_id": ROBOT, "spatial": TINY})
+    assert job.status_code == 202, job.text
+    job_id = job.json()["job_id"]
+    final = wait_until(
+        lambda: (j := api.get(f"/train/{job_id}").json())["status"] in ("succeeded", "failed", "cancelled") and j,
+        timeout=60,
+        interval=0.25,
+        what="the tiny job",
+    )
+    assert final["status"] == "succeeded", final.get("error")
+    models = api.get("/models").json()
+    info = {m["model_id"]: m for m in models["models"]}[final["model_id"]]
+    assert info["robot"]["kind"] == "urdf" and info["robot"]["urdf"] == URDF_TEXT and info["robot"]["tip_link"] == "tool0"
+    assert not info["deployed"] and models["deployed"][ROBOT] == described["model_id"]
+
+    # Bad robots name the field.
+    for robot, field in (
+        ({"kind": "urdf", "urdf": "<robot name='x'><link name='a'/></robot>"}, "robot.urdf"),
+        ({"kind": "urdf", "name": "ur5"}, "robot.name"),
+    ):
+        refused = api.post("/train", json={"robot_id": ROBOT, "robot": robot, "spatial": TINY})
+        assert refused.status_code == 422, (robot, refused.text)
+        assert refused.json()["field"] == field, (robot, refused.json())
