@@ -66,14 +66,21 @@ def solve_poses(solver, poses: Sequence[Pose], current: Sequence[float] | None =
         # One seeded random generator per request: an answer does not depend on earlier ones.
         rng = np.random.default_rng(0)
         answers = [_solve_near(solver, t, q_current, rng) for t in targets]
-        return PoseAnswer(
+        answer = PoseAnswer(
             np.array([a.q for a in answers]),
             np.array([a.ok for a in answers]),
             np.array([a.position_error for a in answers]),
             np.array([a.orientation_error for a in answers]),
         )
-    batch = solver.solve_batch(targets, q_current, rng=np.random.default_rng(0))
-    return PoseAnswer(batch.q, batch.ok, batch.position_error, batch.orientation_error)
+    else:
+        batch = solver.solve_batch(targets, q_current, rng=np.random.default_rng(0))
+        answer = PoseAnswer(batch.q, batch.ok, batch.position_error, batch.orientation_error)
+    if solver.model.position_only:
+        # An arm of fewer than six joints reaches the position; an orientation asked as well is
+        # met only where its residual (reported) is within the tolerance: never a false `solved`.
+        asked = np.array([pose.orientation is not None for pose in poses])
+        answer.solved &= ~asked | (answer.orientation_error_rad <= solver.ik.options.tol_orientation)
+    return answer
 
 
 def _solve_near(solver, target: np.ndarray, q_current: np.ndarray | None, rng: np.random.Generator):

@@ -258,3 +258,31 @@ def test_current_pose_first_when_it_already_reaches_the_target(iiwa, small_model
         np.stack([target, iiwa.fk(-q_now)]), q_now, restarts=4, rng=np.random.default_rng(0)
     )
     assert batch.ok[0] and batch.attempts[0] == 1 and np.linalg.norm(batch.q[0] - q_now) < 0.05
+
+
+def test_a_five_joint_arm_reaches_positions_and_never_claims_an_orientation_it_misses():
+    """An arm of fewer than six joints gets a position-only model; asked for a full pose it
+    answers the position with the orientation's residual reported, `solved` only where that
+    residual is within the tolerance (poses from its own FK: reachable in full)."""
+    from pathlib import Path
+
+    from services.common.messages import Pose
+    from services.kinematics.rotations import matrix_quaternion
+    from services.kinematics.urdf_arm import load_urdf_arm
+    from services.pinn.pose_ik import solve_poses
+
+    chain = load_urdf_arm(Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf", "tool0").chain
+    assert chain.dof == 5
+    torch.manual_seed(0)
+    solver = SpatialSolver(SpatialPinn(chain, hidden=16, layers=1, heads=2, position_only=True), library_size=500)
+    rng = np.random.default_rng(4)
+    reached = chain.fk(rng.uniform(chain.lower, chain.upper, (6, 5)))
+    turned = reached.copy()
+    turned[:, :3, :3] = turned[:, :3, :3] @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # 90° about the tool x
+    positions = solve_poses(solver, [Pose(position=t[:3, 3].tolist()) for t in turned])
+    assert positions.solved.all() and positions.position_error_m.max() <= 1e-5
+    turned_answer = solve_poses(solver, [Pose(position=t[:3, 3].tolist(), orientation=matrix_quaternion(t[:3, :3])) for t in turned])
+    assert turned_answer.position_error_m.max() <= 1e-5
+    missed = turned_answer.orientation_error_rad > 1e-5
+    assert missed.any() and not turned_answer.solved[missed].any()
+    assert np.all(turned_answer.orientation_error_rad[missed] > 0.1)  # the residual is reported, not hidden
