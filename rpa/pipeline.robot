@@ -11,6 +11,10 @@ Documentation       pinnbot's automated workflow, the paper's "assistant" run en
 ...                 ``--variable EPOCHS:2000`` or a file with ``--variablefile rpa/inputs/paper.yaml``.
 ...                 Another robot of the stack: ``--variable ROBOT_ID:arm1`` (its link lengths then come
 ...                 from its description, ``GET /robots``, unless L1 and L2 are given).
+...                 Any arm from its URDF (a stack started with that robot, ``make up ROBOTS="ur=arm.urdf:tool0"``):
+...                 ``--variable URDF:arm.urdf --variable TIP:tool0 --variable ROBOT_ID:ur``: the same tasks, with
+...                 the spatial PINN trained for that arm, checked on its own held-out poses, and the objects
+...                 placed within its reach.
 Library             PinnbotLibrary/    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Library             FleetKeywords.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Suite Setup         Prepare The Run
@@ -45,6 +49,19 @@ ${SEED}                 0
 ${MIN_ACCURACY_PCT}     96.2
 ${MAX_RMSE_DEG}         0.85
 
+# A user's arm (empty: the paper's planar arm): its URDF file and tip link; the spatial PINN's
+# training steps and time budget (s); held-out poses of its own the model must solve (share).
+${URDF}                 ${EMPTY}
+${TIP}                  ${EMPTY}
+${SPATIAL_STEPS}        5000
+${SPATIAL_SECONDS}      120
+${SPATIAL_HIDDEN}       256
+${SPATIAL_LAYERS}       3
+${SPATIAL_HEADS}        8
+${HELD_OUT}             200
+${MIN_SOLVED}           0.99
+${ARC_M}                0.1
+
 # The objects: PLACEMENTS of them, equidistant along the line (POSITION_MARGIN in from each end),
 # one after another; each is reached when the end effector is within TOLERANCE (m) of it and
 # stays there for HOLD. The loop sees only what the end-effector camera sees (about ±0.17 m
@@ -66,19 +83,31 @@ ${SUMMARY_PATH}         ${DEMO_DIR}/summary.json
 *** Tasks ***
 Train A Model From The Assistant's Inputs
     [Documentation]    Submits the training job and follows its progress into the log.
-    ${job_id}=    Start Training
-    ...    l1=${L1}    l2=${L2}    dataset=${DATASET}
-    ...    slope=${SLOPE}    intercept=${INTERCEPT}    x_min=${X_MIN}    x_max=${X_MAX}
-    ...    n_train=${N_TRAIN}    n_eval=${N_EVAL}
-    ...    epochs=${EPOCHS}    physics_weight=${LAMBDA}    learning_rate=${LEARNING_RATE}    seed=${SEED}
-    ...    robot_id=${ROBOT_ID}
+    IF    $URDF
+        ${job_id}=    Start Urdf Training    ${URDF}    tip=${TIP}    robot_id=${ROBOT_ID}
+        ...    steps=${SPATIAL_STEPS}    time_budget_s=${SPATIAL_SECONDS}    hidden=${SPATIAL_HIDDEN}
+        ...    layers=${SPATIAL_LAYERS}    heads=${SPATIAL_HEADS}    seed=${SEED}
+    ELSE
+        ${job_id}=    Start Training
+        ...    l1=${L1}    l2=${L2}    dataset=${DATASET}
+        ...    slope=${SLOPE}    intercept=${INTERCEPT}    x_min=${X_MIN}    x_max=${X_MAX}
+        ...    n_train=${N_TRAIN}    n_eval=${N_EVAL}
+        ...    epochs=${EPOCHS}    physics_weight=${LAMBDA}    learning_rate=${LEARNING_RATE}    seed=${SEED}
+        ...    robot_id=${ROBOT_ID}
+    END
     ${job}=    Wait Until Training Finishes    ${job_id}    timeout=${TRAIN_TIMEOUT}
     Should Be Equal    ${job}[status]    succeeded
 
 Check The Model Against The Paper
-    [Documentation]    The untrained part of the line must meet the paper's accuracy and RMSE.
-    Metric Should Be At Least    accuracy_pct    ${MIN_ACCURACY_PCT}
-    Metric Should Be At Most    rmse_deg    ${MAX_RMSE_DEG}
+    [Documentation]    The untrained part of the line must meet the paper's accuracy and RMSE;
+    ...    a URDF arm's model must solve the arm's own held-out poses.
+    IF    $URDF
+        Model Should Solve Held Out Poses    ${URDF}    tip=${TIP}    count=${HELD_OUT}    minimum=${MIN_SOLVED}
+        ...    robot_id=${ROBOT_ID}
+    ELSE
+        Metric Should Be At Least    accuracy_pct    ${MIN_ACCURACY_PCT}
+        Metric Should Be At Most    rmse_deg    ${MAX_RMSE_DEG}
+    END
     Log Training Plots    save_dir=${DEMO_DIR}
 
 Deploy The Model
@@ -88,9 +117,13 @@ Deploy The Model
 
 Reach Objects One After Another
     [Documentation]    Every placement is tried; the task fails if any object was not reached.
-    @{positions}=    Positions Along Line    ${PLACEMENTS}
-    ...    slope=${SLOPE}    intercept=${INTERCEPT}    x_min=${X_MIN}    x_max=${X_MAX}
-    ...    margin=${POSITION_MARGIN}
+    IF    $URDF
+        @{positions}=    Positions Within Reach    ${PLACEMENTS}    robot_id=${ROBOT_ID}    spread=${ARC_M}
+    ELSE
+        @{positions}=    Positions Along Line    ${PLACEMENTS}
+        ...    slope=${SLOPE}    intercept=${INTERCEPT}    x_min=${X_MIN}    x_max=${X_MAX}
+        ...    margin=${POSITION_MARGIN}
+    END
     @{route}=    Route From End Effector    ${positions}    max_step=${MAX_STEP}    robot_id=${ROBOT_ID}
     FOR    ${position}    IN    @{route}
         Run Keyword And Continue On Failure    Reach Object At    ${position}
@@ -107,6 +140,7 @@ Report The Loop's Latency
 Prepare The Run
     [Documentation]    Waits for the gateway; L1 and L2 left empty become the robot's own link lengths.
     Wait Until Gateway Is Ready    timeout=${READY_TIMEOUT}
+    IF    $URDF    RETURN
     ${lengths}=    Link Lengths Of Robot    ${ROBOT_ID}    ${L1}    ${L2}
     Set Suite Variable    ${L1}    ${lengths}[0]
     Set Suite Variable    ${L2}    ${lengths}[1]

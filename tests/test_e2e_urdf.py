@@ -204,3 +204,36 @@ def test_train_with_only_the_robot_id_trains_for_the_described_chain(api, descri
         refused = api.post("/train", json={"robot_id": ROBOT, "robot": robot, "spatial": TINY})
         assert refused.status_code == 422, (robot, refused.text)
         assert refused.json()["field"] == field, (robot, refused.json())
+
+
+def test_the_rpa_pipeline_runs_for_the_arm_given_as_its_urdf(stack, tmp_path):
+    """`robot --variable URDF:... --variable TIP:tool0 rpa/pipeline.robot`: the paper's automation
+    with the arm as an input: trains for it, checks the model on the arm's own held-out poses,
+    deploys, places objects within its reach and verifies each is reached, and reports."""
+    import json
+    import subprocess
+    import sys
+
+    from services.stack.stack import PROJECT_ROOT
+
+    summary_path = tmp_path / "summary.json"
+    variables = {
+        "BASE_URL": stack.base_url, "ROBOT_ID": ROBOT, "URDF": str(URDF), "TIP": "tool0",
+        "SPATIAL_STEPS": "400", "SPATIAL_SECONDS": "8", "SPATIAL_HIDDEN": "64", "SPATIAL_LAYERS": "2",
+        "SPATIAL_HEADS": "4", "HELD_OUT": "100", "PLACEMENTS": "3", "ARC_M": "0.08",
+        "REACH_TIMEOUT": "20 s", "READY_TIMEOUT": "60 s", "TRAIN_TIMEOUT": "90 s",
+        "DEMO_DIR": str(tmp_path), "SUMMARY_PATH": str(summary_path),
+    }  # fmt: skip
+    cmd = [sys.executable, "-m", "robot", "--rpa", "--outputdir", str(tmp_path / "rpa"), "--consolecolors", "off"]
+    for name, value in variables.items():
+        cmd += ["--variable", f"{name}:{value}"]
+    done = subprocess.run([*cmd, str(PROJECT_ROOT / "rpa" / "pipeline.robot")], cwd=PROJECT_ROOT,
+                          capture_output=True, text=True, timeout=170)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
+    summary = json.loads(summary_path.read_text())
+    assert summary["job_status"] == "succeeded" and summary["deployed_model"] == summary["model_id"]
+    assert summary["training"]["robot"]["kind"] == "urdf" and summary["training"]["robot"]["tip_link"] == "tool0"
+    assert summary["held_out"]["count"] == 100 and summary["held_out"]["solved"] >= 0.99
+    assert summary["placements"] == summary["reached"] >= 3
+    assert summary["max_final_error_m"] <= REACH_TOL_M
+    assert summary["latency_ms"]["end_to_end"]["count"] > 0

@@ -2,7 +2,8 @@
 in a browser.
 
 A package of small keyword components composed the way SeleniumLibrary composes its own
-(robotlibcore's `DynamicCore`): health, training, models, the arm and its table, reporting, and
+(robotlibcore's `DynamicCore`): health, training, a URDF arm's training and checks, models, the
+arm and its table, reporting, and
 the console in a browser, each a class of its own. They share one `LibraryContext` (one HTTP
 client of the gateway and one record of what this run did, from which `Write Summary` builds
 `summary.json`), handed to each at construction: no state lives in class attributes.
@@ -28,6 +29,7 @@ from .health import GatewayKeywords
 from .models import ModelKeywords
 from .report import ReportKeywords
 from .training import TrainingKeywords
+from .urdf_arm import UrdfArmKeywords
 
 __version__ = "0.2.0"
 
@@ -37,7 +39,9 @@ __all__ = [
     "positions_along_line", "reach_plot_png", "route_from",
 ]
 
-COMPONENTS = (GatewayKeywords, TrainingKeywords, ModelKeywords, RobotKeywords, ReportKeywords, ConsoleKeywords)
+COMPONENTS = (
+    GatewayKeywords, TrainingKeywords, UrdfArmKeywords, ModelKeywords, RobotKeywords, ReportKeywords, ConsoleKeywords,
+)
 
 
 @library(scope="SUITE", version=__version__, auto_keywords=False)

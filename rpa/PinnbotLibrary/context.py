@@ -19,6 +19,8 @@ class RunRecord:
     training: dict | None = None
     """The training request as sent."""
     training_seconds: float | None = None
+    held_out: dict | None = None
+    """A URDF arm's model on the arm's own held-out poses (`Model Should Solve Held Out Poses`)."""
     deployed_model: str | None = None
     placements: list[dict] = field(default_factory=list)
     latency: dict[str, dict[str, float]] | None = None

@@ -122,6 +122,7 @@ class ReportKeywords(Component):
             "metrics": job.get("metrics") or {},
             "training": training,
             "training_seconds": self._run.training_seconds,
+            "held_out": self._run.held_out,
             "plots": list(dict.fromkeys(self._run.plots)),
             "elapsed_s": time.time() - self._run.started,
         }
