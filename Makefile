@@ -16,9 +16,13 @@ demo: $(VENV)
 	$(PY) -m services.stack.demo
 
 # Every test tier (pure core, transport on loopback, real processes), the RPA acceptance run and
-# the browser tier (rpa/console.robot in headless Chromium).
+# the browser tier (rpa/console.robot in headless Chromium). On two workers (pytest-xdist), each
+# file on one worker (its module fixtures, one stack, shared by its tests): most of an end-to-end
+# test is waiting on processes, so the two overlap (fresh clone here: 11.5 min on one, 8 on two).
+# TEST_WORKERS=0 runs it in this process, one test after another; the slowest 25 are listed.
+TEST_WORKERS ?= 2
 test: $(VENV) browser-deps
-	$(PY) -m pytest -q --timeout=$(PYTEST_TIMEOUT) tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=25 --timeout=$(PYTEST_TIMEOUT) tests
 
 # The pure-core tier alone: seconds, no processes.
 test-fast: $(VENV)

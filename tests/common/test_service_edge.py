@@ -84,7 +84,9 @@ def test_sigterm_stops_a_service_still_connecting_to_an_absent_router(service, t
         code = proc.wait(10)
         took = time.monotonic() - started
         assert code == 0, log_path.read_text()
-        assert took <= 2.0, f"{service} took {took:.2f} s to stop"
+        # Promptly, not after its connect timeout: the bound leaves room for a loaded machine
+        # (2.13 s seen with the suite on two workers; a service stuck in the wait takes the 10 s).
+        assert took <= 5.0, f"{service} took {took:.2f} s to stop"
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
