@@ -42,3 +42,15 @@ def machine(load_before: tuple[float, ...]) -> dict:
         "platform": platform.platform(),
         "load_average_1min": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
     }
+
+
+def cpu_model() -> str:
+    """The processor's model name (/proc/cpuinfo), else what `platform` knows."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()

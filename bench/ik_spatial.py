@@ -56,6 +56,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.common import cpu_model
+
 RESULTS = Path(__file__).resolve().parent / "results"
 TOL = 1e-5
 LOCAL_MOVE_M, LOCAL_TURN_RAD = 0.05, 0.2  # as services.pinn.local (imported late: torch)
@@ -108,6 +110,11 @@ def urdf_joint_path(urdf: Path, tip: str) -> list[tuple[str, str]]:
         path.append((j.get("name"), j.get("type")))
         link = j.find("parent").get("link")
     return path[::-1]
+
+
+def _child_link(urdf: Path, joint: str) -> str:
+    robot = ET.parse(str(urdf)).getroot()
+    return next(j.find("child").get("link") for j in robot.findall("joint") if j.get("name") == joint)
 
 
 def _version(module: str) -> str | None:
@@ -447,7 +454,10 @@ def run_ikpy(urdf: Path, chain, targets, benchdeps, log, position_only: bool = F
     arm = chain.name
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        full = ikpy.chain.Chain.from_urdf_file(str(urdf), base_elements=[chain.root], name=arm)
+        # The whole path, link and joint by joint: from the root alone ikpy follows the first
+        # child it finds, which on a tree (a second tool frame, fingers) is not the tip's branch.
+        elements = [chain.root] + [name for joint, _ in path for name in (joint, _child_link(urdf, joint))]
+        full = ikpy.chain.Chain.from_urdf_file(str(urdf), base_elements=elements, name=arm)
         links = full.links[: 1 + len(path)]
         if [link.name for link in links[1:]] != [name for name, _ in path]:
             return {
@@ -499,20 +509,30 @@ def run_rtb(
     except Exception as exc:  # noqa: BLE001 - a missing or broken optional solver is reported, not fatal
         return {"rtb ik_LM": {"installed": False, "error": repr(exc)}}
     # The toolbox's URDF loader resolves mesh packages through xacro and fails on the Panda's
-    # relative mesh paths; meshes do not change kinematics, so load a copy without them.
+    # relative mesh paths, and on a <transmission>'s text (xArm6: "could not convert string to
+    # float: 'reduction'"); neither changes kinematics, so it loads a copy without them.
     tree = ET.parse(str(urdf))
-    for link in tree.getroot().findall("link"):
+    root = tree.getroot()
+    for link in root.findall("link"):
         for tag in ("visual", "collision"):
             for element in link.findall(tag):
                 link.remove(element)
+    for transmission in root.findall("transmission"):
+        root.remove(transmission)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"{chain.name}.urdf"
         tree.write(str(path))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             robot = rtb.Robot.URDF(str(path))
+    # Its URDF reader must see the arm we do: FK at a few configurations against the reference.
+    probe = np.random.default_rng(0).uniform(chain.lower, chain.upper, (5, chain.dof))
+    misread = max(float(np.abs(robot.fkine(q, end=chain.tip).A - chain.fk(q)).max()) for q in probe)
+    if misread > 1e-6:
+        return {label: {"installed": True, "version": rtb.__version__,
+                        "error": f"its URDF reader misreads this arm (FK differs from PyBullet's and KDL's by {misread:.3g})"}}
     starts = np.broadcast_to(chain.mid_pose(), (len(targets), chain.dof)) if q0s is None else q0s
-    weights = {"we": np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])} if position_only else {}
+    weights = {"mask": np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])} if position_only else {}
     qs, times = [], []
     tol = 0.5 * TOL * TOL  # its tol bounds ½|e|² of the 6-vector error
     for t, q0 in zip(targets, starts):
@@ -740,7 +760,7 @@ def main(argv: list[str] | None = None) -> int:
         "tolerance": TOL,
         "targets": TARGETS,
         "environment": {
-            "cpu": platform.processor() or platform.machine(),
+            "cpu": cpu_model(),
             "cores": os.cpu_count(),
             "python": platform.python_version(),
             "numpy": numpy.__version__,
@@ -752,15 +772,6 @@ def main(argv: list[str] | None = None) -> int:
         "arms": {},
         "optional_solvers": {},
     }
-    try:
-        with open("/proc/cpuinfo") as f:
-            model_names = [
-                line.split(":", 1)[1].strip() for line in f if line.startswith("model name")
-            ]
-        if model_names:
-            report["environment"]["cpu"] = model_names[0]
-    except OSError:
-        pass
     for arm in args.arms:
         log(f"== {arm}")
         chain = bundled_chain(arm)
@@ -801,20 +812,29 @@ def main(argv: list[str] | None = None) -> int:
                     if s.get("installed")
                     else f"not available ({s.get('error')})"
                 )
-    report["environment"]["load_after"] = [round(v, 2) for v in os.getloadavg()]
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(report, indent=2))
-    args.md.write_text(markdown(report))
-    log(f"wrote {args.json} and {args.md}")
+    write_report(report, args.json, args.md, markdown, log)
     return 0
 
 
-if __name__ == "__main__":
-    rc = main()
+def write_report(report: dict, json_path: Path, md_path: Path, markdown, log) -> None:
+    """The load after the run into the report, then its JSON and its `markdown(report)`."""
+    report["environment"]["load_after"] = [round(v, 2) for v in os.getloadavg()]
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(report, indent=2))
+    md_path.write_text(markdown(report))
+    log(f"wrote {json_path} and {md_path}")
+
+
+def exit_quietly(rc: int) -> None:
+    """Exit with `rc`; past the Robotics Toolbox without its shutdown noise: its nanobind
+    extensions print a page of "leaked instance" warnings at interpreter shutdown (module-level
+    objects outlive the module), and everything is written by now."""
     if "roboticstoolbox" in sys.modules:
-        # Its nanobind extensions print a page of "leaked instance" warnings at interpreter
-        # shutdown (module-level objects outlive the module); everything is written by now.
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(rc)
     sys.exit(rc)
+
+
+if __name__ == "__main__":
+    exit_quietly(main())

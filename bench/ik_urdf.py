@@ -13,7 +13,8 @@ joints or more, positions below — solved by
 - `dls (mid seed)`: the same refinement from the mid-limit pose with no network (what the network
   is worth), and `library+dls (no network)` (nearest-pose seeds from a sampled library);
 - `pinn raw`: the network alone, unrefined;
-- peers, when they import: TRAC-IK (`pytracik`, Speed mode, 5 ms timeout, full poses only),
+- peers, when they import: TRAC-IK (`pytracik`, Speed mode, 5 ms timeout, ε = 1e-5/√3 per axis,
+  the URDF's <limit>s; full poses only),
   the Robotics Toolbox's `ik_LM` and ikpy (`bench/requirements.txt`, `make bench-deps`).
 
 Solved = within the joint limits and within 1e-5 m (and 1e-5 rad for full poses) by the
@@ -27,7 +28,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as bench.ik_spatial: one thread on 2 shared cores
 
 import argparse
-import json
 import platform
 import tempfile
 import time
@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from bench import ik_spatial
+from bench.common import cpu_model
 from bench.ik_spatial import TOL, rotation_to_quaternion, summarise
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -83,14 +84,20 @@ def bootstrap_model(urdf_text: str, tip: str, budget_s: float, log):
 
 
 def run_tracik(urdf_text: str, chain, targets, log) -> dict:
-    """TRAC-IK (pytracik) from the mid-limit pose: Speed mode, its 5 ms timeout, ε = 1e-5."""
+    """TRAC-IK (pytracik) from the mid-limit pose: Speed mode, its 5 ms timeout, ε = 1e-5/√3."""
     try:
         import pytracik
     except Exception as exc:  # noqa: BLE001 - a peer that does not install is reported, not fatal
         return {"trac-ik": {"installed": False, "error": repr(exc)}}
-    solver = pytracik.TRAC_IK(chain.root, chain.tip, urdf_text, 0.005, TOL, pytracik.SolveType.Speed)
+    # Its ε bounds each component of the error (KDL's Equal): TOL/√3 per axis is TOL in norm,
+    # the bench's criterion (with ε = TOL, 16 of 399 answers it called solved were up to 1.4e-5).
+    solver = pytracik.TRAC_IK(chain.root, chain.tip, urdf_text, 0.005, TOL / 3**0.5, pytracik.SolveType.Speed)
     if pytracik.get_num_joints(solver) != chain.dof:
         return {"trac-ik": {"installed": True, "error": f"its chain has {pytracik.get_num_joints(solver)} joints"}}
+    # TRAC-IK takes a joint's <safety_controller> soft limits where there is one (the Panda's
+    # file gives no soft_lower_limit: it read 0 for every lower limit, and solved nothing); every
+    # solver here works within the URDF's <limit>.
+    pytracik.set_joint_limits(solver, [float(v) for v in chain.lower], [float(v) for v in chain.upper])
     mid = chain.mid_pose()
     qs, times = [], []
     for t in targets:
@@ -106,7 +113,7 @@ def run_tracik(urdf_text: str, chain, targets, log) -> dict:
 
 
 def bench_arm(urdf: Path, tip: str | None, args, log) -> dict:
-    from services.kinematics.urdf_arm import read_urdf_text, parse_urdf_arm
+    from services.kinematics.urdf_arm import parse_urdf_arm, read_urdf_text
 
     text = read_urdf_text(urdf)
     arm = parse_urdf_arm(text, tip, base_dir=urdf.parent, name=urdf.name.split(".")[0])
@@ -125,8 +132,12 @@ def bench_arm(urdf: Path, tip: str | None, args, log) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             bare = Path(tmp) / urdf.name.replace(".xacro", "")
             bare.write_text(text)
-            solvers.update(ik_spatial.run_rtb(bare, chain, targets[: args.peer_n], args.benchdeps, log, position_only=only))
-            solvers.update(ik_spatial.run_ikpy(bare, chain, targets[: args.ikpy_n], args.benchdeps, log, position_only=only))
+            for name, run, n in (("rtb ik_LM", ik_spatial.run_rtb, args.peer_n), ("ikpy", ik_spatial.run_ikpy, args.ikpy_n)):
+                try:
+                    solvers.update(run(bare, chain, targets[:n], args.benchdeps, log, position_only=only))
+                except Exception as exc:  # noqa: BLE001 - a peer that fails on this arm is reported, not fatal
+                    log(f"  {name}: failed on this arm: {exc!r}")
+                    solvers[name] = {"installed": True, "error": f"failed on this arm: {exc!r}"}
     return {
         "urdf": str(urdf),
         "tip": chain.tip,
@@ -158,8 +169,8 @@ def goal_checks(solvers: dict, bootstrap_s: float, dof: int) -> list[dict]:
         best_rate = max(p["solve_rate"] for p in peers.values())
         checks.append(("median ≤ 0.8 × the fastest peer's, solved ≥ the best peer's",
                        ours["median_ms"] <= GOALS["vs_fastest_peer"] * fastest["median_ms"] and ours["solve_rate"] >= best_rate,
-                       f"{ours['median_ms']:.3f} vs {name} {fastest['median_ms']:.3f} ms (×{ours['median_ms'] / fastest['median_ms']:.2f}); "
-                       f"{ours['solve_rate']:.2%} vs best peer {best_rate:.2%}"))  # fmt: skip
+                       (f"{ours['median_ms']:.3f} vs {name} {fastest['median_ms']:.3f} ms (×{ours['median_ms'] / fastest['median_ms']:.2f}); "
+                        f"{ours['solve_rate']:.2%} vs best peer {best_rate:.2%}")))  # fmt: skip
     return [{"goal": g, "met": met, "numbers": n} for g, met, n in checks]
 
 
@@ -168,10 +179,10 @@ def markdown(report: dict) -> str:
     lines = [
         "# IK for any arm from its URDF (`python -m bench.ik_urdf`)",
         "",
-        f"{report['n']:,} reachable targets per arm (FK of configurations uniform within the limits, seed {report['seed']}); "
-        f"full poses at six joints or more, positions below. Solved = within the limits and {TOL:g} m ({TOL:g} rad). "
-        f"Machine: {env['cpu']}, {env['cores']} cores (load {env['load_before']} before, {env['load_after']} after); "
-        "times are per target, wall clock, one thread, every solver in the same run.",
+        (f"{report['n']:,} reachable targets per arm (FK of configurations uniform within the limits, seed {report['seed']}); "
+         f"full poses at six joints or more, positions below. Solved = within the limits and {TOL:g} m ({TOL:g} rad). "
+         f"Machine: {env['cpu']}, {env['cores']} cores (load {env['load_before']} before, {env['load_after']} after); "
+         "times are per target, wall clock, one thread, every solver in the same run."),
         "",
     ]
     for r in report["arms"]:
@@ -221,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         "seed": args.seed,
         "goals": GOALS,
         "environment": {
-            "cpu": platform.processor() or platform.machine(),
+            "cpu": cpu_model(),
             "cores": os.cpu_count(),
             "python": platform.python_version(),
             "torch": torch.__version__,
@@ -231,13 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     }
     for urdf, tip in arms:
         report["arms"].append(bench_arm(urdf, tip, args, log))
-    report["environment"]["load_after"] = [round(v, 2) for v in os.getloadavg()]
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(report, indent=2))
-    args.md.write_text(markdown(report))
-    log(f"wrote {args.json} and {args.md}")
+    ik_spatial.write_report(report, args.json, args.md, markdown, log)
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    ik_spatial.exit_quietly(main())

@@ -97,6 +97,12 @@ def urdf_key(urdf: str, tip: str, camera_in_tip: np.ndarray) -> str:
     return "urdf-" + h.hexdigest()[:12]
 
 
+class ArmNotDescribed(LookupError, ValueError):
+    """A URDF arm's key that this process has no description of yet: the robot is known, its
+    arm not (a LookupError: the loop waits for the description; a ValueError for callers that
+    only check input)."""
+
+
 _known: dict[str, ArmModel] = {}
 _lock = threading.Lock()
 
@@ -120,7 +126,7 @@ def get(key: str) -> ArmModel:
     if model is not None:
         return model
     if URDF_KEY.match(key):
-        raise ValueError(f"arm: {key} is a URDF arm this process has not been described yet")
+        raise ArmNotDescribed(f"arm: {key} is a URDF arm this process has not been described yet")
     raise ValueError(f"arm: unknown {key!r}; known: {', '.join(sorted(BUNDLED))} or a URDF arm's urdf-<hex> key")
 
 

@@ -36,6 +36,8 @@ PREFER_HIGHER = 0.8
 """A higher view is taken when its ring is at least this fraction of the widest ring's width."""
 RING_STEPS = 24
 HEADINGS = 8
+LIMIT_ROOM = 0.1
+"""A position-only ready pose keeps this share of every joint's range from its limits."""
 RESTARTS = 24
 """Random restarts per grid point after the mid-limit seed: enough to call a point unreachable."""
 
@@ -128,7 +130,9 @@ def _widest_run(ok: np.ndarray) -> tuple[int, int]:
 
 def _ready_pose(ik: SpatialIK, eye: np.ndarray, rng: np.random.Generator, tries: int = 48) -> np.ndarray | None:
     """Of the solutions for the camera at `eye` looking down, the one farthest from the joint
-    limits (relative to each joint's range) among those whose Jacobian is well conditioned."""
+    limits (relative to each joint's range) among those whose Jacobian is well conditioned. An
+    arm planned by the eye's position alone: the one whose camera looks most nearly down, then
+    the farthest from the limits."""
     target = np.repeat(_targets(eye[None]), tries, axis=0)
     seeds = ik.random_configurations(tries, rng)
     found = ik.solve_batch(target, seeds, restarts=4, rng=rng)
@@ -141,6 +145,11 @@ def _ready_pose(ik: SpatialIK, eye: np.ndarray, rng: np.random.Generator, tries:
         sigma = np.linalg.svd(ik.chain.jacobian(q)[: ik.rows], compute_uv=False)
         conditioned = sigma[-1] / sigma[0] if sigma[0] > 0 else 0.0
         score = margin + (0.0 if conditioned > 0.05 else -1.0)
+        if ik.rows == 3:
+            # Camera z along world +z (looking straight down) first, but never at a limit: the
+            # loop's small moves from there need room on every joint (a base joint at its limit
+            # sent the arm round the other way for the next object, out of the camera's view).
+            score += (10.0 if margin >= LIMIT_ROOM else 0.0) * float(ik.fk(q)[2, 2])
         if score > best_score:
             best, best_score = q, score
     return best

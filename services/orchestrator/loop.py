@@ -202,10 +202,10 @@ class ControlLoop:
         seen = [np.asarray(o.position, dtype=float) for o in detection.objects]
         try:
             objects, view_center, to_request = self._world(detection, q, seen)
+        except LookupError as exc:  # first: a URDF arm not described yet is both (`ArmNotDescribed`)
+            return Step(Outcome.UNDESCRIBED, reason=str(exc))
         except ValueError as exc:
             return Step(Outcome.INVALID, reason=str(exc))
-        except LookupError as exc:
-            return Step(Outcome.UNDESCRIBED, reason=str(exc))
         # Also with nothing in view: the selector then learns that an object it had done is gone.
         with self._lock:
             selector = self._selector(robot)
@@ -247,7 +247,6 @@ class ControlLoop:
 
         description = self._describe(robot)
         height = description.view_height_m if description is not None and description.view_height_m > 0 else self.camera_height_m
-
         def spatial_request(target: tuple[float, float]) -> IKRequest:
             pose = self._camera_over(detection.arm, rotation, np.array([target[0], target[1], table_z]), height)
             return IKRequest(robot=robot, poses=[pose], joint_positions=detection.joint_position, trace_id=detection.trace_id)

@@ -237,3 +237,13 @@ def test_a_spatial_answer_that_missed_the_pose_moves_nothing(rig):
     step = loop.handle(det, received=NOW - 0.008)
     assert step.outcome is Outcome.IK_ERROR and "not reached" in step.reason
     assert not published
+
+
+def test_a_urdf_arm_not_described_yet_is_waited_for_not_dropped_as_malformed(rig):
+    """An image of a user's arm can come before its description: the loop waits (undescribed),
+    it does not count the detection as malformed."""
+    _, ik, published, _, loop, _ = rig
+    det = detection(q=[0.1] * 6).model_copy(update={"arm": "urdf-0123456789ab", "depth": 0.35})
+    step = loop.handle(det, received=NOW - 0.008)
+    assert step.outcome is Outcome.UNDESCRIBED and "not been described" in step.reason
+    assert not ik.requests and not published
