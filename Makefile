@@ -20,12 +20,14 @@ demo: $(VENV)
 # file on one worker (its module fixtures, one stack, shared by its tests): most of an end-to-end
 # test is waiting on processes, so the two overlap (fresh clone here: 11.5 min on one, 8 on two).
 # TEST_WORKERS=0 runs it in this process, one test after another; the slowest 25 are listed.
+# Tests marked `serial` (timing-sensitive failover) run afterwards, alone.
 # The project's bytecode first: with PYTHONDONTWRITEBYTECODE set (as on this machine) every
 # process the suite starts would compile each module it imports anew (0.15-0.2 s of a 1 s start).
 TEST_WORKERS ?= 2
 test: $(VENV) browser-deps
 	$(PY) -m compileall -q -j 0 services bench rpa tests >/dev/null
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=25 --timeout=$(PYTEST_TIMEOUT) tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=25 --timeout=$(PYTEST_TIMEOUT) -m "not serial" tests
+	$(PY) -m pytest -q --durations=5 --timeout=$(PYTEST_TIMEOUT) -m serial tests
 
 # The pure-core tier alone: seconds, no processes.
 test-fast: $(VENV)

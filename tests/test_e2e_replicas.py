@@ -21,7 +21,10 @@ from services.stack.stack import pinn_process
 from tests.bus_helpers import FAULT_STACK_ENV, fault_stack, reach_new_object, try_ask
 from tests.conftest import wait_until
 
-pytestmark = [pytest.mark.e2e, pytest.mark.timeout(400)]
+# serial: a SIGKILLed replica's failover within one missed image, and a deployment reaching the
+# other replica within 5 s, held on a quiet machine and missed with another stack beside them
+# (`make test` runs the rest on two workers first).
+pytestmark = [pytest.mark.e2e, pytest.mark.serial, pytest.mark.timeout(400)]
 
 ENV = {**FAULT_STACK_ENV, "PINNBOT_PINN_FLEET_POLL_S": "0.5"}
 LINE = {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}
