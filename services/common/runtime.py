@@ -118,9 +118,14 @@ def stop_event_on_signals() -> threading.Event:
         log.info("signal %s: stopping", signum)
         if not stop.is_set():
             # A process still here some seconds later writes every thread's stack to its log:
-            # where a shutdown hangs (seen once in the suite, not reproduced) says itself.
+            # where a shutdown hangs says itself.
             faulthandler.dump_traceback_later(SHUTDOWN_STACKS_AFTER_S, exit=False)
-        stop.set()
+        # Set from another thread, never from the handler itself: the handler runs in the main
+        # thread between two bytecodes, and if those are inside `stop.wait()` before it released
+        # the event's (non-reentrant) condition lock, `stop.set()` here waits for that lock
+        # for ever. Seen: a process stuck in `stop.wait()` after SIGTERM, the dump half a second
+        # later showing it there (tests/common/test_shutdown_stacks.py, on a loaded machine).
+        threading.Thread(target=stop.set, name="stop-signal", daemon=True).start()
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _handler)
