@@ -260,10 +260,8 @@ def pose_errors(chain, targets, q):
 def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
     import torch
 
-    from services.kinematics.spatial_ik import SpatialIK, pose_error_norms
+    from services.kinematics.spatial_ik import DLSOptions, SpatialIK, pose_error_norms
     from services.pinn.spatial import SpatialSolver
-
-    from services.kinematics.spatial_ik import DLSOptions
 
     torch.set_num_threads(1)
     chain = model.chain

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as bench.ik_spatial: one thread on 2 shared cores
+os.environ.setdefault(
+    "OPENBLAS_NUM_THREADS", "1"
+)  # as bench.ik_spatial: one thread on 2 shared cores
 
 import argparse
 import platform
@@ -41,7 +43,13 @@ from bench.ik_spatial import TOL, rotation_to_quaternion, summarise
 
 RESULTS = Path(__file__).resolve().parent / "results"
 PROJECT_ARMS = Path(__file__).resolve().parents[1] / "tests" / "data" / "arms"
-GOALS = {"solve_rate": 0.999, "vs_fastest_peer": 0.8, "vs_mid_seed_median": 0.7, "vs_mid_seed_p99": 0.5, "bootstrap_s": 120.0}
+GOALS = {
+    "solve_rate": 0.999,
+    "vs_fastest_peer": 0.8,
+    "vs_mid_seed_median": 0.7,
+    "vs_mid_seed_p99": 0.5,
+    "bootstrap_s": 120.0,
+}
 
 
 def project_arms(out_dir: Path) -> list[tuple[Path, str | None]]:
@@ -60,7 +68,9 @@ def project_arms(out_dir: Path) -> list[tuple[Path, str | None]]:
     out_dir.mkdir(parents=True, exist_ok=True)
     for dof in (4, 6, 7):
         path = out_dir / f"random_chain_{dof}dof.urdf"
-        path.write_text(random_chain_urdf(np.random.default_rng(100 + dof), dof, name=f"random_chain_{dof}dof"))
+        path.write_text(
+            random_chain_urdf(np.random.default_rng(100 + dof), dof, name=f"random_chain_{dof}dof")
+        )
         arms.append((path, None))
     return [(p, t) for p, t in arms if p.is_file()]
 
@@ -91,13 +101,22 @@ def run_tracik(urdf_text: str, chain, targets, log) -> dict:
         return {"trac-ik": {"installed": False, "error": repr(exc)}}
     # Its ε bounds each component of the error (KDL's Equal): TOL/√3 per axis is TOL in norm,
     # the bench's criterion (with ε = TOL, 16 of 399 answers it called solved were up to 1.4e-5).
-    solver = pytracik.TRAC_IK(chain.root, chain.tip, urdf_text, 0.005, TOL / 3**0.5, pytracik.SolveType.Speed)
+    solver = pytracik.TRAC_IK(
+        chain.root, chain.tip, urdf_text, 0.005, TOL / 3**0.5, pytracik.SolveType.Speed
+    )
     if pytracik.get_num_joints(solver) != chain.dof:
-        return {"trac-ik": {"installed": True, "error": f"its chain has {pytracik.get_num_joints(solver)} joints"}}
+        return {
+            "trac-ik": {
+                "installed": True,
+                "error": f"its chain has {pytracik.get_num_joints(solver)} joints",
+            }
+        }
     # TRAC-IK takes a joint's <safety_controller> soft limits where there is one (the Panda's
     # file gives no soft_lower_limit: it read 0 for every lower limit, and solved nothing); every
     # solver here works within the URDF's <limit>.
-    pytracik.set_joint_limits(solver, [float(v) for v in chain.lower], [float(v) for v in chain.upper])
+    pytracik.set_joint_limits(
+        solver, [float(v) for v in chain.lower], [float(v) for v in chain.upper]
+    )
     mid = chain.mid_pose()
     qs, times = [], []
     for t in targets:
@@ -107,7 +126,9 @@ def run_tracik(urdf_text: str, chain, targets, log) -> dict:
         r = pytracik.ik(solver, mid, x, y, z, qx, qy, qz, qw)
         times.append(time.perf_counter() - start)
         qs.append(np.asarray(r[1:], dtype=float) if r[0] >= 0 else mid)
-    result = summarise(chain, targets, np.stack(qs), times, {"installed": True, "version": "pytracik 0.0.3"})
+    result = summarise(
+        chain, targets, np.stack(qs), times, {"installed": True, "version": "pytracik 0.0.3"}
+    )
     log(f"  trac-ik: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms")
     return {"trac-ik": result}
 
@@ -132,9 +153,14 @@ def bench_arm(urdf: Path, tip: str | None, args, log) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             bare = Path(tmp) / urdf.name.replace(".xacro", "")
             bare.write_text(text)
-            for name, run, n in (("rtb ik_LM", ik_spatial.run_rtb, args.peer_n), ("ikpy", ik_spatial.run_ikpy, args.ikpy_n)):
+            for name, run, n in (
+                ("rtb ik_LM", ik_spatial.run_rtb, args.peer_n),
+                ("ikpy", ik_spatial.run_ikpy, args.ikpy_n),
+            ):
                 try:
-                    solvers.update(run(bare, chain, targets[:n], args.benchdeps, log, position_only=only))
+                    solvers.update(
+                        run(bare, chain, targets[:n], args.benchdeps, log, position_only=only)
+                    )
                 except Exception as exc:  # noqa: BLE001 - a peer that fails on this arm is reported, not fatal
                     log(f"  {name}: failed on this arm: {exc!r}")
                     solvers[name] = {"installed": True, "error": f"failed on this arm: {exc!r}"}
@@ -153,7 +179,11 @@ def bench_arm(urdf: Path, tip: str | None, args, log) -> dict:
 def goal_checks(solvers: dict, bootstrap_s: float, dof: int) -> list[dict]:
     """The issue's goals for one arm: (goal, met or None when not measurable, the numbers)."""
     ours, mid = solvers["pinn+dls"], solvers["dls (mid seed)"]
-    peers = {k: v for k, v in solvers.items() if k in ("trac-ik", "rtb ik_LM", "ikpy") and v.get("median_ms")}
+    peers = {
+        k: v
+        for k, v in solvers.items()
+        if k in ("trac-ik", "rtb ik_LM", "ikpy") and v.get("median_ms")
+    }
     checks = [
         ("solved ≥ 99.9 %, none outside the limits", ours["solve_rate"] >= GOALS["solve_rate"] and ours["within_limits"] == 1.0,
          f"{ours['solve_rate']:.2%}, within limits {ours['within_limits']:.2%}"),
@@ -179,10 +209,12 @@ def markdown(report: dict) -> str:
     lines = [
         "# IK for any arm from its URDF (`python -m bench.ik_urdf`)",
         "",
-        (f"{report['n']:,} reachable targets per arm (FK of configurations uniform within the limits, seed {report['seed']}); "
-         f"full poses at six joints or more, positions below. Solved = within the limits and {TOL:g} m ({TOL:g} rad). "
-         f"Machine: {env['cpu']}, {env['cores']} cores (load {env['load_before']} before, {env['load_after']} after); "
-         "times are per target, wall clock, one thread, every solver in the same run."),
+        (
+            f"{report['n']:,} reachable targets per arm (FK of configurations uniform within the limits, seed {report['seed']}); "
+            f"full poses at six joints or more, positions below. Solved = within the limits and {TOL:g} m ({TOL:g} rad). "
+            f"Machine: {env['cpu']}, {env['cores']} cores (load {env['load_before']} before, {env['load_after']} after); "
+            "times are per target, wall clock, one thread, every solver in the same run."
+        ),
         "",
     ]
     for r in report["arms"]:
@@ -203,14 +235,29 @@ def markdown(report: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--urdf", type=Path, action="append", default=[], help="an arm's URDF (repeatable)")
-    parser.add_argument("--tip", action="append", default=[], help="its tip link (one per --urdf, in order)")
-    parser.add_argument("--project-arms", action="store_true", help="every arm the project ships or generates")
+    parser.add_argument(
+        "--urdf", type=Path, action="append", default=[], help="an arm's URDF (repeatable)"
+    )
+    parser.add_argument(
+        "--tip", action="append", default=[], help="its tip link (one per --urdf, in order)"
+    )
+    parser.add_argument(
+        "--project-arms", action="store_true", help="every arm the project ships or generates"
+    )
     parser.add_argument("--n", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--train-budget", type=float, default=60.0, help="the default model's budget (s); the bootstrap's is 60")
-    parser.add_argument("--peer-n", type=int, default=None, help="targets for TRAC-IK and ik_LM (default: all)")
-    parser.add_argument("--ikpy-n", type=int, default=500, help="targets for ikpy (tens of ms each)")
+    parser.add_argument(
+        "--train-budget",
+        type=float,
+        default=60.0,
+        help="the default model's budget (s); the bootstrap's is 60",
+    )
+    parser.add_argument(
+        "--peer-n", type=int, default=None, help="targets for TRAC-IK and ik_LM (default: all)"
+    )
+    parser.add_argument(
+        "--ikpy-n", type=int, default=500, help="targets for ikpy (tens of ms each)"
+    )
     parser.add_argument("--benchdeps", type=Path, default=Path("/tmp/benchdeps"))
     parser.add_argument("--no-compare", action="store_true")
     parser.add_argument("--json", type=Path, default=RESULTS / "ik_urdf.json")

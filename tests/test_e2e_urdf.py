@@ -30,7 +30,9 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(180)]
 ROBOT = "ur"
 URDF = Path(__file__).resolve().parent / "data" / "arms" / "six_axis_arm.urdf"
 URDF_TEXT = URDF.read_text(encoding="utf-8")
-URDF_JOINTS = [j.get("name") for j in ET.fromstring(URDF_TEXT).iter("joint") if j.get("type") != "fixed"]
+URDF_JOINTS = [
+    j.get("name") for j in ET.fromstring(URDF_TEXT).iter("joint") if j.get("type") != "fixed"
+]
 REACH_TOL_M = 0.002
 HTTP_TIMEOUT_S = 30
 TINY = {"hidden": 32, "layers": 2, "heads": 2, "steps": 60, "batch": 128}
@@ -46,7 +48,12 @@ def stack(tmp_path_factory):
     }
     robots = [parse_robot(f"{ROBOT}={URDF}:tool0")]
     with EmbeddedStack(
-        router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=env, robots=robots
+        router_port=free_port(),
+        http_port=free_port(),
+        data_dir=root / "data",
+        log_dir=root / "logs",
+        env=env,
+        robots=robots,
     ) as s:
         s.wait_ready(timeout=90)
         yield s
@@ -77,7 +84,9 @@ def _joints(api) -> np.ndarray:
     return np.asarray(api.get(f"/robots/{ROBOT}/state").json()["joint_positions"], dtype=float)
 
 
-def test_the_stack_is_ready_with_a_model_bootstrapped_from_the_description(api, at_ready, described):
+def test_the_stack_is_ready_with_a_model_bootstrapped_from_the_description(
+    api, at_ready, described
+):
     models, jobs = at_ready["models"], at_ready["jobs"]
     deployed = models["deployed"].get(ROBOT)
     assert deployed, models
@@ -85,14 +94,22 @@ def test_the_stack_is_ready_with_a_model_bootstrapped_from_the_description(api, 
     assert [j["job_id"].startswith(f"bootstrap-{ROBOT}-") for j in jobs["jobs"]] == [True], jobs
     job_id = jobs["jobs"][0]["job_id"]
     final = wait_until(
-        lambda: (j := api.get(f"/train/{job_id}").json())["status"] not in ("queued", "running") and j,
-        timeout=15, interval=0.25, what="the bootstrap job's end",
+        lambda: (
+            (j := api.get(f"/train/{job_id}").json())["status"] not in ("queued", "running") and j
+        ),
+        timeout=15,
+        interval=0.25,
+        what="the bootstrap job's end",
     )
     assert final["status"] == "succeeded" and final["model_id"] == deployed, final
     info = {m["model_id"]: m for m in models["models"]}[deployed]
     assert info["robot"]["kind"] == "urdf"
     assert info["robot"]["urdf"] == URDF_TEXT and info["robot"]["tip_link"] == "tool0"
-    assert described["model_id"] == deployed and described["model_fits"] is True and described["problem"] is None
+    assert (
+        described["model_id"] == deployed
+        and described["model_fits"] is True
+        and described["problem"] is None
+    )
 
 
 def test_the_gateway_describes_the_users_arm(api, described):
@@ -109,7 +126,10 @@ def test_the_gateway_describes_the_users_arm(api, described):
     assert arms.urdf_key(d.urdf, d.tip_link, np.asarray(d.camera_in_tip)) == d.arm
     listed = {r["robot_id"]: r for r in api.get("/robots").json()["robots"]}
     assert set(listed) == {ROBOT}
-    assert listed[ROBOT]["description"]["arm"] == d.arm and listed[ROBOT]["model_id"] == described["model_id"]
+    assert (
+        listed[ROBOT]["description"]["arm"] == d.arm
+        and listed[ROBOT]["model_id"] == described["model_id"]
+    )
 
 
 def _eye_error(arm: str, q: np.ndarray, target) -> float:
@@ -120,7 +140,9 @@ def _eye_error(arm: str, q: np.ndarray, target) -> float:
 def _place_in_view(api, arm: str, seen) -> dict:
     """An object where the camera, as it is now, sees camera-frame (x, y) = `seen` on the table."""
     eye, rotation = tool_camera.camera_pose(arm, _joints(api))
-    world = tool_camera.table_point(eye, rotation, np.asarray(seen), tool_camera.camera_depth(eye, rotation))
+    world = tool_camera.table_point(
+        eye, rotation, np.asarray(seen), tool_camera.camera_depth(eye, rotation)
+    )
     placed = api.post(f"/robots/{ROBOT}/objects", json={"position": world[:2].tolist()})
     assert placed.status_code == 201, placed.text
     return placed.json()
@@ -138,7 +160,12 @@ def test_the_loop_brings_the_camera_over_each_object_tool_down(api, described):
             assert np.linalg.norm(np.asarray(target) - ee) < 0.1  # a few cm from the end effector
             assert near <= math.hypot(*target) <= far
             t0 = time.monotonic()
-            wait_until(lambda: _eye_error(arm, _joints(api), target) < REACH_TOL_M, timeout=15, interval=0.05, what="the camera over the object")
+            wait_until(
+                lambda target=target: _eye_error(arm, _joints(api), target) < REACH_TOL_M,
+                timeout=15,
+                interval=0.05,
+                what="the camera over the object",
+            )
             reached_s = time.monotonic() - t0
             time.sleep(0.3)  # and it stays there, looking straight down from the described height
             q = _joints(api)
@@ -154,7 +181,10 @@ def test_the_loop_brings_the_camera_over_each_object_tool_down(api, described):
     # Beyond the described reach: refused, the message naming the reach.
     heading = math.atan2(*reversed(api.get(f"/robots/{ROBOT}/state").json()["end_effector"][:2]))
     r = far + 0.1
-    refused = api.post(f"/robots/{ROBOT}/objects", json={"position": [r * math.cos(heading), r * math.sin(heading)]})
+    refused = api.post(
+        f"/robots/{ROBOT}/objects",
+        json={"position": [r * math.cos(heading), r * math.sin(heading)]},
+    )
     assert refused.status_code == 422, refused.text
     message = str(refused.json())
     assert "reach" in message and f"{far:.3g}" in message, message
@@ -170,11 +200,17 @@ def test_infer_answers_the_arms_pose_exactly(api, described):
     now = _joints(api)
     q = now + np.array([0.2, -0.15, 0.25, 0.1, -0.2, 0.3])
     pose = _pose_of(chain, q)
-    answer = api.post("/infer", json={"robot_id": ROBOT, "pose": pose, "joint_positions": now.tolist()})
+    answer = api.post(
+        "/infer", json={"robot_id": ROBOT, "pose": pose, "joint_positions": now.tolist()}
+    )
     assert answer.status_code == 200, answer.text
     body = answer.json()
     assert body["model_id"] == described["model_id"]
-    assert body["reachable"] and body["position_error_m"] < 1e-5 and body["orientation_error_rad"] < 1e-5
+    assert (
+        body["reachable"]
+        and body["position_error_m"] < 1e-5
+        and body["orientation_error_rad"] < 1e-5
+    )
     reached = chain.fk(np.asarray(body["joint_positions"]))
     assert np.abs(reached[:3, 3] - pose["position"]).max() < 1e-5
     assert chain.within_limits(np.asarray(body["joint_positions"]))
@@ -185,7 +221,11 @@ def test_train_with_only_the_robot_id_trains_for_the_described_chain(api, descri
     assert job.status_code == 202, job.text
     job_id = job.json()["job_id"]
     final = wait_until(
-        lambda: (j := api.get(f"/train/{job_id}").json())["status"] in ("succeeded", "failed", "cancelled") and j,
+        lambda: (
+            (j := api.get(f"/train/{job_id}").json())["status"]
+            in ("succeeded", "failed", "cancelled")
+            and j
+        ),
         timeout=60,
         interval=0.25,
         what="the tiny job",
@@ -193,7 +233,11 @@ def test_train_with_only_the_robot_id_trains_for_the_described_chain(api, descri
     assert final["status"] == "succeeded", final.get("error")
     models = api.get("/models").json()
     info = {m["model_id"]: m for m in models["models"]}[final["model_id"]]
-    assert info["robot"]["kind"] == "urdf" and info["robot"]["urdf"] == URDF_TEXT and info["robot"]["tip_link"] == "tool0"
+    assert (
+        info["robot"]["kind"] == "urdf"
+        and info["robot"]["urdf"] == URDF_TEXT
+        and info["robot"]["tip_link"] == "tool0"
+    )
     assert not info["deployed"] and models["deployed"][ROBOT] == described["model_id"]
 
     # Bad robots name the field.
@@ -224,15 +268,33 @@ def test_the_rpa_pipeline_runs_for_the_arm_given_as_its_urdf(stack, tmp_path):
         "REACH_TIMEOUT": "20 s", "READY_TIMEOUT": "60 s", "TRAIN_TIMEOUT": "90 s",
         "DEMO_DIR": str(tmp_path), "SUMMARY_PATH": str(summary_path),
     }  # fmt: skip
-    cmd = [sys.executable, "-m", "robot", "--rpa", "--outputdir", str(tmp_path / "rpa"), "--consolecolors", "off"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "robot",
+        "--rpa",
+        "--outputdir",
+        str(tmp_path / "rpa"),
+        "--consolecolors",
+        "off",
+    ]
     for name, value in variables.items():
         cmd += ["--variable", f"{name}:{value}"]
-    done = subprocess.run([*cmd, str(PROJECT_ROOT / "rpa" / "pipeline.robot")], cwd=PROJECT_ROOT,
-                          capture_output=True, text=True, timeout=170)
+    done = subprocess.run(
+        [*cmd, str(PROJECT_ROOT / "rpa" / "pipeline.robot")],
+        cwd=PROJECT_ROOT,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=170,
+    )
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
     summary = json.loads(summary_path.read_text())
     assert summary["job_status"] == "succeeded" and summary["deployed_model"] == summary["model_id"]
-    assert summary["training"]["robot"]["kind"] == "urdf" and summary["training"]["robot"]["tip_link"] == "tool0"
+    assert (
+        summary["training"]["robot"]["kind"] == "urdf"
+        and summary["training"]["robot"]["tip_link"] == "tool0"
+    )
     assert summary["held_out"]["count"] == 100 and summary["held_out"]["solved"] >= 0.99
     assert summary["placements"] == summary["reached"] >= 3
     assert summary["max_final_error_m"] <= REACH_TOL_M

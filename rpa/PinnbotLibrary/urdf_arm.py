@@ -51,13 +51,23 @@ class UrdfArmKeywords(Component):
         path = Path(urdf)
         text = path.read_text()
         chain = _chain(text, tip)
-        spatial: dict[str, Any] = {"steps": int(steps), "hidden": int(hidden), "layers": int(layers), "heads": int(heads)}
+        spatial: dict[str, Any] = {
+            "steps": int(steps),
+            "hidden": int(hidden),
+            "layers": int(layers),
+            "heads": int(heads),
+        }
         if time_budget_s not in (None, ""):
             spatial["time_budget_s"] = float(time_budget_s)
         body = {
             "robot_id": robot_id,
-            "robot": {"kind": "urdf", "urdf": text, "name": path.name.split(".")[0] or "arm",
-                      "tip_link": chain.tip, "position_only": chain.dof < 6},
+            "robot": {
+                "kind": "urdf",
+                "urdf": text,
+                "name": path.name.split(".")[0] or "arm",
+                "tip_link": chain.tip,
+                "position_only": chain.dof < 6,
+            },
             "spatial": spatial,
             "seed": int(seed),
             "deploy": bool(deploy),
@@ -66,42 +76,73 @@ class UrdfArmKeywords(Component):
         job_id = job.get("job_id")
         if not job_id:
             raise GatewayError(f"POST /train answered without a job_id: {job}")
-        self._run.training = {**body, "robot": {**body["robot"], "urdf": f"<{len(text)} characters of {path.name}>"}}
+        self._run.training = {
+            **body,
+            "robot": {**body["robot"], "urdf": f"<{len(text)} characters of {path.name}>"},
+        }
         self._run.job = job
-        logger.info(f"training job {job_id} for {path.name} ({chain.dof} joints, {chain.root} → {chain.tip}): "
-                    f"{json.dumps(spatial)}")
+        logger.info(
+            f"training job {job_id} for {path.name} ({chain.dof} joints, {chain.root} → {chain.tip}): "
+            f"{json.dumps(spatial)}"
+        )
         return job_id
 
     @keyword("Model Should Solve Held Out Poses")
-    def model_should_solve_held_out_poses(self, urdf: str, tip: str = "", count: int = 200, minimum: float = 0.99,
-                                          seed: int = 7, model_id: str | None = None, robot_id: str = "arm0") -> float:
+    def model_should_solve_held_out_poses(
+        self,
+        urdf: str,
+        tip: str = "",
+        count: int = 200,
+        minimum: float = 0.99,
+        seed: int = 7,
+        model_id: str | None = None,
+        robot_id: str = "arm0",
+    ) -> float:
         """Asks the trained model (``model_id``, default this run's) for ``count`` poses of the
         arm's own that training never saw (forward kinematics of random joints within its limits,
         `POST /infer` with ``poses``) and checks that at least ``minimum`` of them are solved:
         reachable, within 1e-5 m (and rad, for a full-pose arm). Returns the solved share."""
         model_id = model_id or (self._run.job or {}).get("model_id")
         if not model_id:
-            raise AssertionError("no model: run `Wait Until Training Finishes` first or give model_id")
+            raise AssertionError(
+                "no model: run `Wait Until Training Finishes` first or give model_id"
+            )
         chain = _chain(Path(urdf).read_text(), tip)
         rng = np.random.default_rng(int(seed))
         poses = chain.fk(rng.uniform(chain.lower, chain.upper, (int(count), chain.dof)))
         position_only = chain.dof < 6
-        body = {"robot_id": robot_id, "model_id": model_id, "poses": [_pose(p, position_only) for p in poses]}
+        body = {
+            "robot_id": robot_id,
+            "model_id": model_id,
+            "poses": [_pose(p, position_only) for p in poses],
+        }
         answer = self._gateway.request("POST", "/infer", json_body=body, expect=(200,)).json()
         reachable = np.asarray(answer.get("reachable") or [], dtype=bool)
         error = np.asarray(answer.get("position_error_m") or [], dtype=float)
         if reachable.size != len(poses):
-            raise AssertionError(f"POST /infer answered {reachable.size} results for {len(poses)} poses")
+            raise AssertionError(
+                f"POST /infer answered {reachable.size} results for {len(poses)} poses"
+            )
         solved = float(np.mean(reachable & (error <= 1e-5)))
-        self._run.held_out = {"count": len(poses), "solved": solved, "position_error_median_m": float(np.median(error))}
-        logger.info(f"model {model_id}: {solved:.1%} of {len(poses)} held-out poses solved "
-                    f"(position error median {np.median(error):.2e} m)")
+        self._run.held_out = {
+            "count": len(poses),
+            "solved": solved,
+            "position_error_median_m": float(np.median(error)),
+        }
+        logger.info(
+            f"model {model_id}: {solved:.1%} of {len(poses)} held-out poses solved "
+            f"(position error median {np.median(error):.2e} m)"
+        )
         if solved < float(minimum):
-            raise AssertionError(f"model {model_id} solved {solved:.1%} of the held-out poses, below {float(minimum):.1%}")
+            raise AssertionError(
+                f"model {model_id} solved {solved:.1%} of the held-out poses, below {float(minimum):.1%}"
+            )
         return solved
 
     @keyword("Positions Within Reach")
-    def positions_within_reach(self, count: int, robot_id: str = "arm0", spread: float = 0.1) -> list:
+    def positions_within_reach(
+        self, count: int, robot_id: str = "arm0", spread: float = 0.1
+    ) -> list:
         """``count`` table positions [x, y] within the arm's reach (its description's
         ``object_reach_m``): on the circle through the camera's current position about the base
         (its radius clipped into the reach), from there along ``spread`` (m) of the arc, so that
@@ -116,8 +157,13 @@ class UrdfArmKeywords(Component):
         radius = min(max(math.hypot(x, y), near + 0.01), far - 0.01)
         heading = math.atan2(y, x)
         step = float(spread) / max(int(count) - 1, 1) / radius
-        positions = [[round(radius * math.cos(heading + k * step), 5), round(radius * math.sin(heading + k * step), 5)]
-                     for k in range(int(count))]
+        positions = [
+            [
+                round(radius * math.cos(heading + k * step), 5),
+                round(radius * math.sin(heading + k * step), 5),
+            ]
+            for k in range(int(count))
+        ]
         logger.info(f"robot {robot_id}: reach [{near:.3f}, {far:.3f}] m; positions {positions}")
         return positions
 

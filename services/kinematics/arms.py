@@ -78,6 +78,8 @@ class ArmModel:
     """A URDF arm's text (after xacro); empty for a bundled arm, whose file every process has."""
     base_dir: Path | None = None
     """Where the URDF's relative paths resolve (sim_robot's file); None for one from the bus."""
+    passive: tuple = ()
+    """A URDF arm's movable joints off the chain (`urdf_arm.PassiveJoint`: fingers, mimics)."""
 
     @cached_property
     def tip_in_camera(self) -> np.ndarray:
@@ -108,7 +110,9 @@ _lock = threading.Lock()
 
 
 def _bundled(name: str) -> ArmModel:
-    return ArmModel(name, bundled_chain(name), camera_mount(CAMERA_OFFSET_M[name], CAMERA_ROLL[name]))
+    return ArmModel(
+        name, bundled_chain(name), camera_mount(CAMERA_OFFSET_M[name], CAMERA_ROLL[name])
+    )
 
 
 def is_spatial(key: str) -> bool:
@@ -127,7 +131,9 @@ def get(key: str) -> ArmModel:
         return model
     if URDF_KEY.match(key):
         raise ArmNotDescribed(f"arm: {key} is a URDF arm this process has not been described yet")
-    raise ValueError(f"arm: unknown {key!r}; known: {', '.join(sorted(BUNDLED))} or a URDF arm's urdf-<hex> key")
+    raise ValueError(
+        f"arm: unknown {key!r}; known: {', '.join(sorted(BUNDLED))} or a URDF arm's urdf-<hex> key"
+    )
 
 
 def register(model: ArmModel) -> ArmModel:
@@ -155,7 +161,7 @@ def register_urdf(
         known = _known.get(key)
     if known is not None:
         return known
-    return register(ArmModel(key, arm.chain, mount, urdf, base_dir))
+    return register(ArmModel(key, arm.chain, mount, urdf, base_dir, arm.passive))
 
 
 def register_described(key: str, urdf: str, tip: str, camera_in_tip) -> ArmModel:
@@ -169,7 +175,9 @@ def register_described(key: str, urdf: str, tip: str, camera_in_tip) -> ArmModel
     # Checked before the registry is asked: an altered description is refused whether or not
     # this process knows the arm its key names already.
     if urdf_key(urdf, tip, mount) != key:
-        raise ValueError(f"arm: {key} is not the key of the URDF, tip and camera mount described with it")
+        raise ValueError(
+            f"arm: {key} is not the key of the URDF, tip and camera mount described with it"
+        )
     with _lock:
         known = _known.get(key)
     if known is not None:
@@ -177,5 +185,4 @@ def register_described(key: str, urdf: str, tip: str, camera_in_tip) -> ArmModel
     from services.kinematics.urdf_arm import parse_urdf_arm
 
     arm = parse_urdf_arm(urdf, tip)
-    return register(ArmModel(key, arm.chain, mount, urdf))
-
+    return register(ArmModel(key, arm.chain, mount, urdf, passive=arm.passive))

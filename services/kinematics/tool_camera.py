@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from services.kinematics import arms
-from services.kinematics.arms import CAMERA_OFFSET_M, CAMERA_ROLL, camera_mount  # noqa: F401 - re-exported
+from services.kinematics.arms import CAMERA_OFFSET_M, CAMERA_ROLL, camera_mount  # re-exported
 from services.kinematics.urdf import SerialChain
 
 CAMERA_IN_TIP: dict[str, np.ndarray] = {

@@ -190,15 +190,23 @@ def _parse_robot(text: str) -> ET.Element:
     return robot
 
 
-def _link_names(robot: ET.Element) -> list[str]:
+def _unique_names(elements: list[ET.Element], tag: str) -> list[str]:
+    """The `name` of each element, in order; UrdfError for a missing or repeated one."""
     names: list[str] = []
-    for index, link in enumerate(robot.findall("link")):
-        name = link.get("name")
+    seen: set[str] = set()
+    for index, element in enumerate(elements):
+        name = element.get("name")
         if not name:
-            raise UrdfError(f"link #{index + 1} has no name attribute")
-        if name in names:
-            raise UrdfError(f"link {name!r} is defined twice")
+            raise UrdfError(f"{tag} #{index + 1} has no name attribute")
+        if name in seen:
+            raise UrdfError(f"{tag} {name!r} is defined twice")
+        seen.add(name)
         names.append(name)
+    return names
+
+
+def _link_names(robot: ET.Element) -> list[str]:
+    names = _unique_names(robot.findall("link"), "link")
     if not names:
         raise UrdfError("the URDF has no <link>")
     return names
@@ -207,14 +215,7 @@ def _link_names(robot: ET.Element) -> list[str]:
 def _joint_elements(robot: ET.Element, links: set[str]) -> list[ET.Element]:
     # Direct children only: <transmission> holds <joint name=...> elements of its own.
     joints = robot.findall("joint")
-    seen: set[str] = set()
-    for index, joint in enumerate(joints):
-        name = joint.get("name")
-        if not name:
-            raise UrdfError(f"joint #{index + 1} has no name attribute")
-        if name in seen:
-            raise UrdfError(f"joint {name!r} is defined twice")
-        seen.add(name)
+    for joint, name in zip(joints, _unique_names(joints, "joint")):
         kind = joint.get("type")
         if kind not in KNOWN_TYPES:
             raise UrdfError(

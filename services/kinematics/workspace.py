@@ -75,12 +75,16 @@ def plan_views(chain: SerialChain, camera_in_tip: np.ndarray, seed: int = 0) -> 
         # vertical) is planned by its eye's position alone, as an arm of fewer joints is.
         plan = _plan(eye_chain, True, rng)
     if plan is None:
-        raise ValueError(f"chain {chain.name!r}: the camera cannot be held above the table anywhere within its reach")
+        raise ValueError(
+            f"chain {chain.name!r}: the camera cannot be held above the table anywhere within its reach"
+        )
     return plan
 
 
 def _plan(eye_chain: SerialChain, position_only: bool, rng: np.random.Generator) -> ViewPlan | None:
-    ik = SpatialIK(eye_chain, DLSOptions(tol_position=1e-4, tol_orientation=1e-3, position_only=position_only))
+    ik = SpatialIK(
+        eye_chain, DLSOptions(tol_position=1e-4, tol_orientation=1e-3, position_only=position_only)
+    )
     samples = ik.fk_batch(ik.random_configurations(4096, rng))[:, :3, 3]
     reach = float(np.max(np.hypot(samples[:, 0], samples[:, 1])))
     if not reach > 0.02:
@@ -88,7 +92,9 @@ def _plan(eye_chain: SerialChain, position_only: bool, rng: np.random.Generator)
     radii = np.linspace(0.05, 1.0, RING_STEPS) * reach
     angles = np.linspace(-math.pi, math.pi, HEADINGS, endpoint=False)
     heights = [h for h in HEIGHTS_M if h < 0.8 * reach] or [0.4 * reach]
-    grid = np.array([[r * math.cos(a), r * math.sin(a), h] for h in heights for r in radii for a in angles])
+    grid = np.array(
+        [[r * math.cos(a), r * math.sin(a), h] for h in heights for r in radii for a in angles]
+    )
     solved = ik.solve_batch(_targets(grid), restarts=RESTARTS, rng=rng).ok
     solved = solved.reshape(len(heights), RING_STEPS, HEADINGS)
     # The widest ring reachable at every heading; failing that, at most headings (an arm whose
@@ -107,12 +113,16 @@ def _plan(eye_chain: SerialChain, position_only: bool, rng: np.random.Generator)
     height = heights[best]
     middle = (first + last) // 2
     reachable_headings = angles[solved[best, middle]] if solved[best, middle].any() else angles
-    heading = float(reachable_headings[np.argmin(np.abs(reachable_headings))])  # along +x where it can
+    heading = float(
+        reachable_headings[np.argmin(np.abs(reachable_headings))]
+    )  # along +x where it can
     eye = np.array([radii[middle] * math.cos(heading), radii[middle] * math.sin(heading), height])
     ready = _ready_pose(ik, eye, rng)
     if ready is None:
         return None
-    return ViewPlan(tuple(float(v) for v in ready), float(height), (near, far), reach, position_only)
+    return ViewPlan(
+        tuple(float(v) for v in ready), float(height), (near, far), reach, position_only
+    )
 
 
 def _widest_run(ok: np.ndarray) -> tuple[int, int]:
@@ -128,7 +138,9 @@ def _widest_run(ok: np.ndarray) -> tuple[int, int]:
     return best
 
 
-def _ready_pose(ik: SpatialIK, eye: np.ndarray, rng: np.random.Generator, tries: int = 48) -> np.ndarray | None:
+def _ready_pose(
+    ik: SpatialIK, eye: np.ndarray, rng: np.random.Generator, tries: int = 48
+) -> np.ndarray | None:
     """Of the solutions for the camera at `eye` looking down, the one farthest from the joint
     limits (relative to each joint's range) among those whose Jacobian is well conditioned. An
     arm planned by the eye's position alone: the one whose camera looks most nearly down, then

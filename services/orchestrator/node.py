@@ -41,7 +41,6 @@ import zenoh
 from pydantic import ValidationError
 
 from services.common import keys, replicas
-from services.common.robots import know_arm
 from services.common.codec import decode, encode, to_bytes, validation_summary
 from services.common.messages import (
     Detection,
@@ -58,6 +57,7 @@ from services.common.messages import (
     StageLatency,
 )
 from services.common.presence import Presence
+from services.common.robots import know_arm
 from services.common.runtime import ServiceRuntime
 from services.orchestrator.config import OrchestratorSettings
 from services.orchestrator.goals import GoalSettings

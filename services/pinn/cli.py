@@ -21,7 +21,14 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from services.common.messages import LineDataset, Planar2RSpec, SpatialTraining, TrainConfig, UrdfSpec, WorkspaceDataset
+from services.common.messages import (
+    LineDataset,
+    Planar2RSpec,
+    SpatialTraining,
+    TrainConfig,
+    UrdfSpec,
+    WorkspaceDataset,
+)
 
 
 def _data_dir_default() -> str:

@@ -39,10 +39,10 @@ from services.common.messages import CameraIntrinsics
 from services.kinematics import arms, tool_camera, workspace
 from services.kinematics.urdf import bundled_urdf_path
 from services.kinematics.urdf_arm import parse_xacro_args, read_urdf_text
+from services.sim_robot import urdf_meshes
 from services.sim_robot.camera import NEAR_M, Camera, CameraSpec
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.pid import PIDGains
-from services.sim_robot import urdf_meshes
 from services.sim_robot.urdf_meshes import loadable_urdf
 from services.sim_robot.world import ArmWorld, SceneError, TableWorld
 
@@ -277,13 +277,8 @@ class SpatialArmWorld(TableWorld):
         )
 
     def _held_positions(self) -> dict[str, float]:
-        if not self.model.urdf:
-            return {}
-        from services.kinematics.urdf_arm import parse_urdf_arm
-
-        passive = parse_urdf_arm(self.model.urdf, self.chain.tip).passive
-        hold = {p.name: p.hold for p in passive}
-        for p in passive:
+        hold = {p.name: p.hold for p in self.model.passive}
+        for p in self.model.passive:
             if p.mimic is not None:
                 joint, multiplier, offset = p.mimic
                 hold[p.name] = multiplier * hold.get(joint, 0.0) + offset

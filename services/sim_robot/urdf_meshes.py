@@ -61,7 +61,9 @@ def _first_child_origins(robot: ET.Element) -> dict[str, np.ndarray]:
             continue
         origin = joint.find("origin")
         xyz = origin.get("xyz") if origin is not None else None
-        origins[parent.get("link")] = np.array([float(v) for v in xyz.split()]) if xyz else np.zeros(3)
+        origins[parent.get("link")] = (
+            np.array([float(v) for v in xyz.split()]) if xyz else np.zeros(3)
+        )
     return origins
 
 
@@ -86,7 +88,9 @@ def _replace_with_primitive(part: ET.Element, towards: np.ndarray) -> None:
     origin.set("xyz", " ".join(f"{v:.9g}" for v in middle))
     origin.set("rpy", f"0 {pitch:.9g} {yaw:.9g}")
     # Shortened by the caps so that the capsule ends at the joint, not a radius beyond it.
-    ET.SubElement(geometry, "capsule", radius=f"{radius:.6g}", length=f"{max(length - 2 * radius, 1e-4):.6g}")
+    ET.SubElement(
+        geometry, "capsule", radius=f"{radius:.6g}", length=f"{max(length - 2 * radius, 1e-4):.6g}"
+    )
 
 
 def _add_default_inertial(link: ET.Element) -> None:

@@ -98,7 +98,7 @@ def test_a_urdf_spec_fits_the_robot_built_from_it(urdf_robot):
 
 def test_a_urdf_with_one_axis_changed_is_named_by_its_joint_and_axis(urdf_robot):
     text = SIX_AXIS.read_text()
-    elbow = re.compile(r'(<joint name="elbow_joint".*?<axis xyz=")0 1 0(")', re.S)
+    elbow = re.compile(r'(<joint name="elbow_joint".*?<axis xyz=")0 1 0(")', re.DOTALL)
     changed, count = elbow.subn(r"\g<1>1 0 0\g<2>", text)
     assert count == 1
     why = misfit(UrdfSpec(name="changed", urdf=changed, tip_link="tool0"), urdf_robot)

@@ -43,7 +43,7 @@ def bridge_host_address() -> str:
     bridge = json.loads(inspect.stdout)[0]
     interface = (bridge.get("Options") or {}).get("com.docker.network.bridge.name", "docker0")
     shown = subprocess.run(["ip", "-j", "-4", "addr", "show", "dev", interface], capture_output=True, text=True,
-                           timeout=30)
+                           timeout=30, check=False)  # a missing interface is judged below
     candidates = [info["local"] for link in (json.loads(shown.stdout or "[]") if shown.returncode == 0 else [])
                   for info in link.get("addr_info", []) if info.get("family") == "inet"]
     candidates += [config["Gateway"] for config in (bridge.get("IPAM") or {}).get("Config") or []

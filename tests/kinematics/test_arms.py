@@ -49,7 +49,9 @@ def test_a_urdf_arm_is_unknown_before_registration_and_known_after():
     text = fresh_text()
     key = arms.urdf_key(text, "tool0", MOUNT)
     assert arms.URDF_KEY.match(key) and arms.is_spatial(key)
-    with pytest.raises(ValueError, match=rf"^arm: {key} is a URDF arm this process has not been described"):
+    with pytest.raises(
+        ValueError, match=rf"^arm: {key} is a URDF arm this process has not been described"
+    ):
         arms.get(key)
     model = arms.register_urdf(text, "tool0", base_dir=SIX_AXIS.parent)
     assert model.key == key and not model.bundled
@@ -81,6 +83,7 @@ def test_the_key_does_not_depend_on_the_process():
         done = subprocess.run(
             [sys.executable, "-c", code, str(SIX_AXIS)],
             cwd=ROOT,
+            check=False,
             capture_output=True,
             text=True,
             timeout=60,
@@ -149,7 +152,11 @@ def test_register_described_of_a_bundled_arm_is_the_bundled_arm():
 def test_the_description_round_trips_through_json():
     text = fresh_text()
     model = arms.register_urdf(text, "tool0")
-    wire = json.loads(json.dumps({"urdf": model.urdf, "tip": model.chain.tip, "mount": model.camera_in_tip.tolist()}))
+    wire = json.loads(
+        json.dumps(
+            {"urdf": model.urdf, "tip": model.chain.tip, "mount": model.camera_in_tip.tolist()}
+        )
+    )
     assert arms.urdf_key(wire["urdf"], wire["tip"], wire["mount"]) == model.key
 
 
@@ -159,7 +166,9 @@ def test_tool_camera_works_for_a_registered_urdf_arm():
     q = np.array([0.3, -1.2, 1.4, -1.8, -1.57, 0.4])
     eye, rotation = tool_camera.camera_pose(arm, q)
     pose = model.chain.fk(q) @ model.camera_in_tip
-    assert eye == pytest.approx(pose[:3, 3], abs=1e-12) and rotation == pytest.approx(pose[:3, :3], abs=1e-12)
+    assert eye == pytest.approx(pose[:3, 3], abs=1e-12) and rotation == pytest.approx(
+        pose[:3, :3], abs=1e-12
+    )
     # The camera on the tool axis, 5 cm beyond the tip frame, looking along it.
     tip = model.chain.fk(q)
     assert eye == pytest.approx(tip[:3, 3] + 0.05 * tip[:3, 2], abs=1e-12)

@@ -74,9 +74,16 @@ def test_the_ring_lies_one_grid_step_inside_the_reachable_run(arm, request):
     model, plan = request.getfixturevalue(arm)
     step = plan.reach_m * 0.95 / (workspace.RING_STEPS - 1)  # the planning grid's radii step
     near, far = plan.object_reach_m
-    eyes = [[r * math.cos(a), r * math.sin(a), plan.view_height_m] for r in (near - step, far + step) for a in HEADINGS]
+    eyes = [
+        [r * math.cos(a), r * math.sin(a), plan.view_height_m]
+        for r in (near - step, far + step)
+        for a in HEADINGS
+    ]
     eye_chain = workspace._eye_chain(model.chain, model.camera_in_tip)
-    ik = SpatialIK(eye_chain, DLSOptions(tol_position=1e-4, tol_orientation=1e-3, position_only=plan.position_only))
+    ik = SpatialIK(
+        eye_chain,
+        DLSOptions(tol_position=1e-4, tol_orientation=1e-3, position_only=plan.position_only),
+    )
     targets = np.stack([tool_camera.looking_down(e, 0.0) for e in eyes])
     found = ik.solve_batch(targets, restarts=128, rng=np.random.default_rng(3))
     assert found.ok.all(), [eyes[i] for i in np.flatnonzero(~found.ok)]
@@ -97,7 +104,13 @@ def test_five_joints_are_planned_by_the_eye_position_and_still_get_a_ring(five_a
     near, far = plan.object_reach_m
     assert 0.0 < near < math.hypot(eye[0], eye[1]) < far < plan.reach_m
     # The ring: the eye is put over every point of it at the view height, at every heading.
-    eyes = np.array([[r * math.cos(a), r * math.sin(a), plan.view_height_m] for r in np.linspace(near, far, 4) for a in HEADINGS])
+    eyes = np.array(
+        [
+            [r * math.cos(a), r * math.sin(a), plan.view_height_m]
+            for r in np.linspace(near, far, 4)
+            for a in HEADINGS
+        ]
+    )
     eye_chain = workspace._eye_chain(model.chain, model.camera_in_tip)
     ik = SpatialIK(eye_chain, DLSOptions(position_only=True))
     targets = np.stack([tool_camera.looking_down(e, 0.0) for e in eyes])
@@ -108,13 +121,18 @@ def test_five_joints_are_planned_by_the_eye_position_and_still_get_a_ring(five_a
 def test_a_chain_whose_first_axis_is_not_vertical_falls_back_to_the_eye_position():
     """Documented (`plan_views`): an arm that cannot look straight down anywhere is planned by its
     eye's position alone, as an arm of fewer joints is; it still gets a plan."""
-    chain = parse_urdf_arm(random_chain_urdf(np.random.default_rng(FALLBACK_SEED), 6), "tool0").chain
+    chain = parse_urdf_arm(
+        random_chain_urdf(np.random.default_rng(FALLBACK_SEED), 6), "tool0"
+    ).chain
     assert abs(chain.joints[0].axis[2]) < 0.1  # the first axis is nearly horizontal
     mount = arms.camera_mount(arms.DEFAULT_CAMERA_OFFSET_M, 0.0)
     plan = workspace.plan_views(chain, mount)
     assert chain.dof == 6 and plan.position_only  # six joints, and yet planned by position
     documented = " ".join(workspace.__doc__.split())
-    assert "whose wrist never reaches the vertical; such an arm is planned the same way with the position of the eye only" in documented
+    assert (
+        "whose wrist never reaches the vertical; such an arm is planned the same way with the position of the eye only"
+        in documented
+    )
     q = np.array(plan.ready_pose)
     assert chain.within_limits(q)
     eye = (chain.fk(q) @ mount)[:3, 3]
@@ -134,6 +152,11 @@ def test_a_chain_that_cannot_hold_the_camera_above_the_table_is_a_value_error():
       </joint>
     </robot>"""
     chain = parse_urdf_arm(text, "tool0").chain
-    assert "ValueError when the camera eye cannot be put anywhere above the table" in workspace.plan_views.__doc__
-    with pytest.raises(ValueError, match="chain 'spinner': the camera cannot be held above the table"):
+    assert (
+        "ValueError when the camera eye cannot be put anywhere above the table"
+        in workspace.plan_views.__doc__
+    )
+    with pytest.raises(
+        ValueError, match="chain 'spinner': the camera cannot be held above the table"
+    ):
         workspace.plan_views(chain, arms.camera_mount(0.05, 0.0))

@@ -83,7 +83,7 @@ def test_train_a_spatial_model_from_a_urdf(tmp_path: Path) -> None:
     tiny = ("--steps", "30", "--hidden", "32", "--layers", "2", "--heads", "2", "--no-plots", "--out", str(out))
     trained = run("train", "--urdf", str(urdf), "--tip", "tool0", *tiny, data_dir=tmp_path / "unused")
     assert trained.returncode == 0, trained.stderr
-    model_id = [line for line in trained.stdout.splitlines() if line.startswith("model_id")][0].split()[1]
+    model_id = next(line for line in trained.stdout.splitlines() if line.startswith("model_id")).split()[1]
     assert "6 joints" in trained.stdout and "-> tool0" in trained.stdout
     meta = json.loads((out / "models" / model_id / "model.json").read_text())
     assert meta["config"]["robot"]["urdf"] == urdf.read_text(encoding="utf-8")

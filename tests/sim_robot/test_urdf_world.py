@@ -42,7 +42,9 @@ def no_package_path(monkeypatch):
 
 
 def warnings_of(caplog) -> list[str]:
-    return [r.getMessage() for r in caplog.records if r.name == LOGGER and r.levelno == logging.WARNING]
+    return [
+        r.getMessage() for r in caplog.records if r.name == LOGGER and r.levelno == logging.WARNING
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -130,7 +132,9 @@ def test_objects_are_placed_within_the_planned_reach_only(six_axis):
         with pytest.raises(SceneError) as refused:
             six_axis.place_object([r, 0.0])
         assert refused.value.field == "position"
-        assert "outside its reach" in str(refused.value) and f"[{near:.3g}, {far:.3g}] m" in str(refused.value)
+        assert "outside its reach" in str(refused.value) and f"[{near:.3g}, {far:.3g}] m" in str(
+            refused.value
+        )
     middle = (near + far) / 2
     placed = six_axis.place_object([middle * math.cos(1.0), middle * math.sin(1.0)])
     assert [o.object_id for o in six_axis.objects()] == [placed.object_id]
@@ -147,7 +151,7 @@ def test_the_camera_renders_with_the_arm_key_in_the_header(six_axis):
     assert header.intrinsics.depth == pytest.approx(six_axis.plan.view_height_m, abs=1e-3)
     assert len(np.unique(rgb.reshape(-1, 3), axis=0)) == 1  # a blank table, none of the arm in view
     # The header's arm turns the image into the world in any process that knows the arm.
-    eye, rotation = tool_camera.camera_pose(header.arm, header.joint_position)
+    eye, _ = tool_camera.camera_pose(header.arm, header.joint_position)
     assert eye == pytest.approx(six_axis.camera_pose()[0], abs=1e-6)
 
 
@@ -173,13 +177,17 @@ def test_the_fingers_are_held_and_the_mimic_finger_as_it_mimics(five_axis):
 
 
 def test_xarm6_loads_with_its_single_leaf_as_tip_and_settles(no_package_path):
-    no_package_path.setenv("ROS_PACKAGE_PATH", str(XARM6.parent))  # its meshes: package://xarm_description
+    no_package_path.setenv(
+        "ROS_PACKAGE_PATH", str(XARM6.parent)
+    )  # its meshes: package://xarm_description
     with world_for(settings(XARM6, tip="")) as world:
         assert world.chain.tip == "link6" and world.dof == 6
         assert world.joint_names == tuple(f"joint{i}" for i in range(1, 7))
         ready = np.array(world.tuning.ready_pose)
         assert world.chain.within_limits(ready)
-        target = np.clip(ready + np.array([0.3, 0.2, -0.2, 0.3, -0.3, 0.4]), world.chain.lower, world.chain.upper)
+        target = np.clip(
+            ready + np.array([0.3, 0.2, -0.2, 0.3, -0.3, 0.4]), world.chain.lower, world.chain.upper
+        )
         world.set_target(target)
         assert world.step_until_settled(tolerance_m=1e-3, timeout_s=3.0) is not None
         assert np.linalg.norm(world.measured_eye() - world.kinematic_eye(target)) <= 1e-3
@@ -187,15 +195,21 @@ def test_xarm6_loads_with_its_single_leaf_as_tip_and_settles(no_package_path):
 
 def test_a_moving_link_without_inertial_loads_and_is_named(tmp_path, caplog):
     text = FIVE_AXIS.read_text()
-    inertial = re.compile(r'(<link name="forearm">\s*)<inertial>.*?</inertial>', re.S)
+    inertial = re.compile(r'(<link name="forearm">\s*)<inertial>.*?</inertial>', re.DOTALL)
     assert len(inertial.findall(text)) == 1
     path = tmp_path / "no_inertial.urdf"
     path.write_text(inertial.sub(r"\1", text))
     caplog.set_level(logging.WARNING, logger=LOGGER)
     with SpatialArmWorld(settings(path)) as world:
         c = world.client
-        forearm = next(j for j in range(c.getNumJoints(world.body)) if c.getJointInfo(world.body, j)[12] == b"forearm")
-        assert c.getDynamicsInfo(world.body, forearm)[0] == pytest.approx(urdf_meshes.DEFAULT_MASS_KG)
+        forearm = next(
+            j
+            for j in range(c.getNumJoints(world.body))
+            if c.getJointInfo(world.body, j)[12] == b"forearm"
+        )
+        assert c.getDynamicsInfo(world.body, forearm)[0] == pytest.approx(
+            urdf_meshes.DEFAULT_MASS_KG
+        )
     warned = [m for m in warnings_of(caplog) if "no mass and inertia" in m]
     assert len(warned) == 1 and "forearm" in warned[0]
     for other in ("upper_arm", "wrist", "hand", "turret"):
@@ -226,14 +240,21 @@ def test_joints_whose_urdf_limits_are_zero_get_the_default_caps(tmp_path):
 def _with_mesh(filename: str) -> str:
     """The five-axis arm with the upper arm's visual drawn from `filename`."""
     text = FIVE_AXIS.read_text()
-    box = '<visual><origin xyz="0 0 0.14"/><geometry><box size="0.05 0.05 0.28"/></geometry></visual>'
+    box = (
+        '<visual><origin xyz="0 0 0.14"/><geometry><box size="0.05 0.05 0.28"/></geometry></visual>'
+    )
     assert text.count(box) == 1
-    return text.replace(box, f'<visual><origin xyz="0 0 0.14"/><geometry><mesh filename="{filename}"/></geometry></visual>')
+    return text.replace(
+        box,
+        f'<visual><origin xyz="0 0 0.14"/><geometry><mesh filename="{filename}"/></geometry></visual>',
+    )
 
 
 def test_a_mesh_of_a_format_pybullet_does_not_read_is_replaced_by_a_primitive(tmp_path, caplog):
     (tmp_path / "meshes").mkdir()
-    (tmp_path / "meshes" / "upper_arm.ply").write_text("ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")
+    (tmp_path / "meshes" / "upper_arm.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 0\nend_header\n"
+    )
     text = _with_mesh("meshes/upper_arm.ply")
     loadable, missing = urdf_meshes.loadable_urdf(text, tmp_path)
     assert missing == ["meshes/upper_arm.ply"]
@@ -248,7 +269,9 @@ def test_a_mesh_of_a_format_pybullet_does_not_read_is_replaced_by_a_primitive(tm
     assert len(warned) == 1 and "meshes/upper_arm.ply" in warned[0]
 
 
-def test_a_mesh_through_pinnbot_package_path_is_kept_with_its_absolute_path(tmp_path, no_package_path, caplog):
+def test_a_mesh_through_pinnbot_package_path_is_kept_with_its_absolute_path(
+    tmp_path, no_package_path, caplog
+):
     mesh = tmp_path / "pkgname" / "meshes" / "x.obj"
     mesh.parent.mkdir(parents=True)
     mesh.write_text(TINY_OBJ)
@@ -279,11 +302,16 @@ def test_meshes_resolve_against_the_file_even_if_the_arm_came_from_the_bus_first
     path = tmp_path / "arm.urdf"
     path.write_text(text)
     mount = arms.camera_mount(arms.DEFAULT_CAMERA_OFFSET_M, 0.0)
-    described = arms.register_described(arms.urdf_key(text, "tool0", mount), text, "tool0", mount.tolist())
+    described = arms.register_described(
+        arms.urdf_key(text, "tool0", mount), text, "tool0", mount.tolist()
+    )
     assert described.base_dir is None
     caplog.set_level(logging.WARNING, logger=LOGGER)
     with SpatialArmWorld(settings(path)) as world:
         assert world.arm_name == described.key
         shapes = world.client.getVisualShapeData(world.body)
-        assert any(str((tmp_path / "meshes" / "upper_arm.obj").resolve()).encode() in shape[4] for shape in shapes)
+        assert any(
+            str((tmp_path / "meshes" / "upper_arm.obj").resolve()).encode() in shape[4]
+            for shape in shapes
+        )
     assert warnings_of(caplog) == []

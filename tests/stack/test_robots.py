@@ -10,7 +10,6 @@ from pathlib import Path
 import pytest
 
 from services.kinematics import arms
-
 from services.orchestrator.config import OrchestratorSettings
 from services.perception.config import PerceptionSettings
 from services.sim_robot.config import SimRobotSettings
@@ -204,6 +203,7 @@ def test_the_launcher_exits_2_on_a_malformed_urdf_before_starting_anything(tmp_p
     done = subprocess.run(
         [sys.executable, "-m", "services.stack", "--robot", f"bad={path}", "--data-dir", str(tmp_path / "data")],
         cwd=ROOT,
+        check=False,
         capture_output=True,
         text=True,
         timeout=60,
