@@ -238,6 +238,10 @@ class IKRequest(Message):
     joint_positions: Joints | None = None
     """The current pose: the frame of relative targets, and the elbow branch (planar) or the
     solution (spatial) to stay near."""
+    aim: bool = False
+    """The poses' orientations are aims: the tool's z axis along the pose's z axis, the rotation
+    about it free (5 constraints, what an arm of 5 joints can meet: a tool camera looking straight
+    down at a point). `orientation_error_rad` is then the angle between the two axes."""
     model_id: Identifier | None = None
     trace_id: str = ""
 

@@ -117,15 +117,26 @@ def fk_jac_ws(origins, prismatic, tip, q, pose, jac, rows, ws):
         ax, ay, az = ja[i, 0], ja[i, 1], ja[i, 2]
         if prismatic[i]:
             jac[0, i], jac[1, i], jac[2, i] = ax, ay, az
-            if rows == 6:
+            if rows >= 5:
                 jac[3, i], jac[4, i], jac[5, i] = 0.0, 0.0, 0.0
             continue
         dx, dy, dz = p[0] - jp[i, 0], p[1] - jp[i, 1], p[2] - jp[i, 2]
         jac[0, i] = ay * dz - az * dy
         jac[1, i] = az * dx - ax * dz
         jac[2, i] = ax * dy - ay * dx
-        if rows == 6:
+        if rows >= 5:
             jac[3, i], jac[4, i], jac[5, i] = ax, ay, az
+
+
+@njit(cache=True)
+def aim_rows(target, jac, n):
+    """The aim's two angular rows (rows = 5) in place of the angular Jacobian rows 3–5: each
+    joint's angular velocity ω along the target's x and y axes. Rotation about the target's z
+    axis leaves the tool's z axis where it is, so it is no error and no row."""
+    for i in range(n):
+        wx, wy, wz = jac[3, i], jac[4, i], jac[5, i]
+        jac[3, i] = target[3] * wx + target[6] * wy + target[9] * wz
+        jac[4, i] = target[4] * wx + target[7] * wy + target[10] * wz
 
 
 @njit(cache=True)
@@ -143,6 +154,18 @@ def pose_err_ws(target, pose, rows, e, m):
     ep = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
     if rows == 3:
         return ep, 0.0
+    if rows == 5:
+        # the aim: w = z × z* turns the tool's z axis onto the target's (|w| = sin θ), scaled to
+        # θ like the full pose's log map, along the target's x and y axes (see `aim_rows`)
+        zx, zy, zz = pose[5], pose[8], pose[11]
+        tx, ty, tz = target[5], target[8], target[11]
+        wx, wy, wz = zy * tz - zz * ty, zz * tx - zx * tz, zx * ty - zy * tx
+        sin_t = math.sqrt(wx * wx + wy * wy + wz * wz)
+        theta = math.atan2(sin_t, zx * tx + zy * ty + zz * tz)
+        k = theta / sin_t if sin_t > 1e-12 else 1.0
+        e[3] = k * (target[3] * wx + target[6] * wy + target[9] * wz)
+        e[4] = k * (target[4] * wx + target[7] * wy + target[10] * wz)
+        return ep, theta
     for a in range(3):
         for b in range(3):  # (R* Rᵀ)[a, b] = Σ_k R*[a, k] R[b, k]
             m[a, b] = (
@@ -240,6 +263,8 @@ def refine(origins, prismatic, tip, lower, upper, target, q0, opt, rows, q_out):
     e = np.empty(6)
     w_fk0 = np.empty((2 * n + 7, 3))
     fk_jac_ws(origins, prismatic, tip, q, pose, jac, rows, w_fk0)
+    if rows == 5:
+        aim_rows(target, jac, n)
     ep, er = pose_err_ws(target, pose, rows, e, np.empty((3, 3)))
     cost = 0.0
     for r in range(rows):
@@ -315,6 +340,8 @@ def refine(origins, prismatic, tip, lower, upper, target, q0, opt, rows, q_out):
         for i in range(n):
             cand[i] = min(max(q[i] + k * dq[i], lower[i]), upper[i])
         fk_jac_ws(origins, prismatic, tip, cand, c_pose, c_jac, rows, w_fk)
+        if rows == 5:
+            aim_rows(target, c_jac, n)
         iterations += 1
         c_ep, c_er = pose_err_ws(target, c_pose, rows, c_e, w_err)
         c_cost = 0.0

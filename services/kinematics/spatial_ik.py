@@ -58,6 +58,10 @@ class DLSOptions:
     tol_position: float = 1e-5  # m
     tol_orientation: float = 1e-5  # rad
     position_only: bool = False
+    # The aim: the position and the tool's z axis along the target's, the rotation about that
+    # axis free (5 constraints: what a 5-joint arm can meet, e.g. a tool camera looking straight
+    # down at a point). Needs the compiled kernel; overrides position_only's three rows.
+    aim: bool = False
     max_iterations: int = 40  # Jacobian evaluations per attempt
     damping: float = 1e-2  # initial λ (added to the diagonal of J Jᵀ, m² / rad²)
     damping_min: float = 1e-12
@@ -110,7 +114,32 @@ class BatchIKSolution:
         return float(np.mean(self.ok)) if len(self.ok) else 0.0
 
 
+def _aim_angle(t12: np.ndarray, p12: np.ndarray) -> np.ndarray:
+    """(N,) angle (rad) between the tool's z axis and the target's, poses in the kernels' flat form."""
+    z, zs = p12[:, [5, 8, 11]], t12[:, [5, 8, 11]]
+    return np.arctan2(np.linalg.norm(np.cross(z, zs), axis=1), np.einsum("ni,ni->n", z, zs))
+
+
+def _aim_error(t12: np.ndarray, p12: np.ndarray) -> np.ndarray:
+    """(N, 5) aim errors as `ik_kernel.pose_err_ws` makes them (rows = 5)."""
+    z, zs = p12[:, [5, 8, 11]], t12[:, [5, 8, 11]]
+    w = np.cross(z, zs)
+    sin_t = np.linalg.norm(w, axis=1)
+    theta = np.arctan2(sin_t, np.einsum("ni,ni->n", z, zs))
+    k = np.where(sin_t > 1e-12, theta / np.maximum(sin_t, 1e-300), 1.0)
+    out = np.empty((len(t12), 5))
+    out[:, :3] = t12[:, :3] - p12[:, :3]
+    out[:, 3] = k * np.einsum("ni,ni->n", t12[:, [3, 6, 9]], w)
+    out[:, 4] = k * np.einsum("ni,ni->n", t12[:, [4, 7, 10]], w)
+    return out
+
+
 # ---------------------------------------------------------------------------- the solver
+
+RESTARTS = 128
+"""Random restarts of one pose after its seeds, as many as a batch's (`solve_batch`): paid only
+by a pose the seeds miss. A random six-joint chain's 10,000 poses from the mid-limit seed: 31
+unsolved with 48, 3 with 128 (8 ms each), 2 with 256 (16 ms)."""
 
 
 class SpatialIK:
@@ -123,10 +152,12 @@ class SpatialIK:
         self.lower = chain.lower.astype(float)
         self.upper = chain.upper.astype(float)
         self.zchain = ZChain.of(chain)
-        self.rows = 3 if self.options.position_only else 6
+        self.rows = 5 if self.options.aim else 3 if self.options.position_only else 6
+        if self.options.aim and not ik_kernel.AVAILABLE:
+            raise ValueError("aim: solving for an aim needs the compiled kernel (numba)")
         self._fk, self._fk_jac, self._solve, self._advance = compile_chain(
             self.zchain,
-            self.rows,
+            6 if self.rows == 5 else self.rows,  # the aim's generated code serves fk only
             [float(v) for v in self.lower],
             [float(v) for v in self.upper],
             self.options.max_step,
@@ -182,6 +213,9 @@ class SpatialIK:
         ex, ey, ez = tx - px, ty - py, tz - pz
         if self.rows == 3:
             return (ex, ey, ez), math.sqrt(ex * ex + ey * ey + ez * ez), 0.0
+        if self.rows == 5:  # as `ik_kernel.pose_err_ws`
+            t, p = np.array([target_flat], dtype=float), np.array([pose], dtype=float)
+            return tuple(_aim_error(t, p)[0]), math.sqrt(ex * ex + ey * ey + ez * ez), float(_aim_angle(t, p)[0])
         # R* Rᵀ, row-major
         wx, wy, wz = _rotvec_scalar(
             a00 * r00 + a01 * r01 + a02 * r02, a00 * r10 + a01 * r11 + a02 * r12, a00 * r20 + a01 * r21 + a02 * r22,
@@ -256,7 +290,7 @@ class SpatialIK:
         seeds=(),
         q_current=None,
         *,
-        restarts: int = 48,
+        restarts: int = RESTARTS,
         solutions: int = 1,
         rng: np.random.Generator | None = None,
     ) -> IKSolution:
@@ -360,6 +394,10 @@ class SpatialIK:
         if self.rows == 3:
             e = targets[:, :3, 3] - pose[:, :3, 3]
             return e, np.sqrt(np.einsum("ni,ni->n", e, e)), np.zeros(len(e))
+        if self.rows == 5:
+            t12, p12 = ik_kernel.flat_targets(targets), ik_kernel.flat_targets(pose)
+            e = _aim_error(t12, p12)
+            return e, np.sqrt(np.einsum("ni,ni->n", e[:, :3], e[:, :3])), _aim_angle(t12, p12)
         e = pose_error(targets, pose)
         ep = np.sqrt(np.einsum("ni,ni->n", e[:, :3], e[:, :3]))
         er = np.sqrt(np.einsum("ni,ni->n", e[:, 3:], e[:, 3:]))
@@ -387,7 +425,7 @@ class SpatialIK:
         targets,
         seeds=None,
         *,
-        restarts: int = 128,
+        restarts: int = RESTARTS,
         width: int = 4,
         row_budget: int = 1024,
         rng: np.random.Generator | None = None,

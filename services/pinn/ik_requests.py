@@ -109,7 +109,7 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float) -> 
     if refusal is not None:
         return refusal
     try:
-        result = solve_poses(solver, request.poses, request.joint_positions)
+        result = solve_poses(solver, request.poses, request.joint_positions, aim=request.aim)
     except PoseRequestError as exc:
         raise BadRequest(str(exc), exc.field) from exc
     return IKResponse.model_construct(

@@ -7,11 +7,47 @@ case of a single-pose solve (network, head order, first attempts) in one call.
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 import numpy as np
 
-from services.kinematics.ik_kernel import dls_step, errors_at, first_converged, fk_jac, njit, pose_err
+from services.kinematics import ik_kernel
+from services.kinematics.ik_kernel import (
+    dls_step,
+    errors_at,
+    first_converged,
+    fk_jac,
+    njit,
+    pose_err,
+)
+
+
+def _drop_stale_cache() -> None:
+    """Remove this module's numba cache when `ik_kernel` changed since it was written.
+
+    numba invalidates a cache when its own source file changes, not when a function it compiled
+    in from another file does: after an edit of `ik_kernel` the cached `seed_and_solve` would
+    still run (and link in) the old `refine`, in every process, until this file changed too."""
+    cache = Path(__file__).with_name("__pycache__")
+    stamp = cache / "net_kernel.ik_kernel.sha256"
+    digest = hashlib.sha256(Path(ik_kernel.__file__).read_bytes()).hexdigest()
+    try:
+        if stamp.read_text() == digest:
+            return
+    except OSError:
+        pass
+    try:
+        cache.mkdir(exist_ok=True)
+        for old in cache.glob("net_kernel.*.nb[ic]"):
+            old.unlink(missing_ok=True)
+        stamp.write_text(digest)
+    except OSError:  # a read-only tree: numba then caches nothing here either
+        pass
+
+
+_drop_stale_cache()
 
 
 def pack_mlp(trunk_linears, out_weight, out_bias) -> tuple:

@@ -30,13 +30,18 @@ class PoseRequestError(ValueError):
         self.field = field
 
 
-def pose_matrices(poses: Sequence[Pose], position_only: bool) -> np.ndarray:
-    """(N, 4, 4) homogeneous poses; a full-pose model needs every orientation."""
+def pose_matrices(poses: Sequence[Pose], position_only: bool, aim: bool = False) -> np.ndarray:
+    """(N, 4, 4) homogeneous poses; a full-pose model, and an aim, need every orientation."""
     out = np.tile(np.eye(4), (len(poses), 1, 1))
     for i, pose in enumerate(poses):
         out[i, :3, 3] = pose.position
         if pose.orientation is not None:
             out[i, :3, :3] = quaternion_matrix(pose.orientation)
+        elif aim:
+            raise PoseRequestError(
+                "an aim is the orientation's z axis: give the orientation (a unit quaternion x, y, z, w)",
+                f"poses.{i}.orientation",
+            )
         elif not position_only:
             raise PoseRequestError(
                 "this model solves full poses: give the orientation (a unit quaternion x, y, z, w)",
@@ -53,15 +58,18 @@ class PoseAnswer:
     orientation_error_rad: np.ndarray  # (N,)
 
 
-def solve_poses(solver, poses: Sequence[Pose], current: Sequence[float] | None = None) -> PoseAnswer:
-    """Joints for each pose with `solver` (a `services.pinn.spatial.SpatialSolver`)."""
+def solve_poses(solver, poses: Sequence[Pose], current: Sequence[float] | None = None, aim: bool = False) -> PoseAnswer:
+    """Joints for each pose with `solver` (a `services.pinn.spatial.SpatialSolver`); with `aim`
+    only each orientation's z axis is met, the rotation about it free (`IKRequest.aim`)."""
+    if aim:
+        solver = solver.aiming()
     dof = solver.ik.dof
     q_current = None
     if current is not None:
         if len(current) != dof:
             raise PoseRequestError(f"the {solver.model.chain.name} arm has {dof} joints, got {len(current)}", "joint_positions")
         q_current = np.asarray(current, dtype=float)
-    targets = pose_matrices(poses, solver.model.position_only)
+    targets = pose_matrices(poses, solver.model.position_only, aim)
     if len(targets) <= SINGLE_POSE_LIMIT:
         # One seeded random generator per request: an answer does not depend on earlier ones.
         rng = np.random.default_rng(0)
@@ -75,7 +83,7 @@ def solve_poses(solver, poses: Sequence[Pose], current: Sequence[float] | None =
     else:
         batch = solver.solve_batch(targets, q_current, rng=np.random.default_rng(0))
         answer = PoseAnswer(batch.q, batch.ok, batch.position_error, batch.orientation_error)
-    if solver.model.position_only:
+    if solver.model.position_only and not aim:
         # An arm of fewer than six joints reaches the position; an orientation asked as well is
         # met only where its residual (reported) is within the tolerance: never a false `solved`.
         asked = np.array([pose.orientation is not None for pose in poses])

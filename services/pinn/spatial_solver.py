@@ -13,7 +13,9 @@ torch and the attempts compiled (`ik_kernel.refine_many`).
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -21,6 +23,7 @@ from torch import nn
 
 from services.kinematics import ik_kernel
 from services.kinematics.spatial_ik import (
+    RESTARTS,
     BatchIKSolution,
     DLSOptions,
     IKSolution,
@@ -132,13 +135,26 @@ class SpatialSolver:
         if self.batch_threads > 1:  # the threaded attempts: a batch of their size
             self.ik.solve_batch(np.repeat(target[None], 256, axis=0), mid[None].repeat(256, axis=0), restarts=0)
 
+    def aiming(self) -> SpatialSolver:
+        """This solver for aims (`DLSOptions.aim`: position and tool axis, the rotation about it
+        free): the same networks, seeds and library, the refinement on the aim's five rows."""
+        if self.ik.rows == 5:
+            return self
+        sibling = self.__dict__.get("_aiming")
+        if sibling is None:  # two threads may both make one: the same solver, no harm
+            sibling = copy.copy(self)
+            sibling.ik = SpatialIK(self.model.chain, replace(self.ik.options, aim=True))
+            sibling.ik.batch_threads = self.batch_threads
+            self._aiming = sibling
+        return sibling
+
     def local_seed(self, target: np.ndarray, q_current) -> np.ndarray | None:
         """The local mode's joints for one pose (4, 4) from the current joints, if it has one."""
         if self.local is None:
             return None
         return self.local(ik_kernel.flat_targets(np.asarray(target, dtype=float)[None])[0], q_current)
 
-    def solve_near(self, target, q_current, *, restarts: int = 48, rng=None) -> IKSolution:
+    def solve_near(self, target, q_current, *, restarts: int = RESTARTS, rng=None) -> IKSolution:
         """Joints for one pose from the current joints (the loop's and `/infer`'s question): the
         local mode's answer first, then the current joints themselves, each refined; only when
         both fail the global path (`solve`, without the current joints: tried already). Near
@@ -153,7 +169,7 @@ class SpatialSolver:
             # where the arm already is the pose, it stays (the network's answer would move it
             # by up to its own error, within tolerance but off the current joints)
             o, p, t = self.ik._arrays
-            _, ep, er = ik_kernel.errors_at(o, p, t, self.ik.lower, self.ik.upper, t12, q0, 6)
+            _, ep, er = ik_kernel.errors_at(o, p, t, self.ik.lower, self.ik.upper, t12, q0, self.ik.rows)
             if not (ep <= self.ik.options.tol_position and er <= self.ik.options.tol_orientation):
                 seeds = [self.local(t12, q0), q0]
         if self.ik.compiled:
@@ -194,7 +210,7 @@ class SpatialSolver:
         target,
         q_current=None,
         *,
-        restarts: int = 48,
+        restarts: int = RESTARTS,
         solutions: int = 1,
         rng: np.random.Generator | None = None,
     ) -> IKSolution:
@@ -285,7 +301,7 @@ class SpatialSolver:
         targets,
         q_current=None,
         *,
-        restarts: int = 128,
+        restarts: int = RESTARTS,
         rng: np.random.Generator | None = None,
     ) -> BatchIKSolution:
         """Joints for many poses (N, 4, 4): seeds ordered as in `solve` (the current pose, (dof,)

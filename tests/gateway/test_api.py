@@ -335,6 +335,7 @@ def test_metrics_are_prometheus_text(api):
         ("/infer", {"targets": []}, "targets"),
         ("/infer", {"target": [0.5, 0.3], "robot_id": "arm9"}, "robot_id"),
         ("/infer", {"target": [0.5, 0.3], "colour": "red"}, "colour"),
+        ("/infer", {"target": [0.5, 0.3], "aim": True}, "aim"),
         ("/robots/arm0/objects", b'{"position": [0.5, 1e400]}', "position.1"),  # 1e400 parses as inf
         ("/infer", b'{"target": [0.5,', "body"),  # not JSON
         ("/robots/arm0/objects", {"position": [0.5, 0.2], "object_id": "../x"}, "object_id"),

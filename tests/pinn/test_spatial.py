@@ -286,3 +286,43 @@ def test_a_five_joint_arm_reaches_positions_and_never_claims_an_orientation_it_m
     missed = turned_answer.orientation_error_rad > 1e-5
     assert missed.any() and not turned_answer.solved[missed].any()
     assert np.all(turned_answer.orientation_error_rad[missed] > 0.1)  # the residual is reported, not hidden
+
+
+def test_five_joint_arm_aims_its_tool_axis_with_the_turn_about_it_free():
+    """An aim (`IKRequest.aim`) asks for the position and the tool's z axis only: a five-joint arm
+    meets it exactly (here turned by random angles about the tool axis, which no five joints can
+    also hold), by both the one-by-one and the batch path, within the limits; the reported error
+    is the angle between the axes, and an aim needs its orientation."""
+    from pathlib import Path
+
+    from services.common.messages import Pose
+    from services.kinematics.rotations import matrix_quaternion
+    from services.kinematics.urdf_arm import load_urdf_arm
+    from services.pinn.pose_ik import PoseRequestError, solve_poses
+
+    chain = load_urdf_arm(Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf", "tool0").chain
+    torch.manual_seed(0)
+    solver = SpatialSolver(SpatialPinn(chain, hidden=16, layers=1, heads=2, position_only=True), library_size=500)
+    rng = np.random.default_rng(5)
+    targets = chain.fk(rng.uniform(chain.lower, chain.upper, (12, 5)))
+    for t in targets:
+        a = rng.uniform(-np.pi, np.pi)
+        t[:3, :3] = t[:3, :3] @ np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+    poses = [Pose(position=t[:3, 3].tolist(), orientation=matrix_quaternion(t[:3, :3])) for t in targets]
+
+    def check(answer, targets):
+        reached = chain.fk(answer.joint_positions)
+        assert answer.solved.all()
+        assert np.abs(reached[:, :3, 3] - targets[:, :3, 3]).max() <= 1e-5
+        angles = np.arccos(np.clip(np.einsum("ni,ni->n", reached[:, :3, 2], targets[:, :3, 2]), -1, 1))
+        np.testing.assert_allclose(answer.orientation_error_rad, angles, atol=1e-6)
+        assert np.all(angles <= 1e-5)
+        assert np.all(answer.joint_positions >= chain.lower) and np.all(answer.joint_positions <= chain.upper)
+
+    check(solve_poses(solver, poses[:4], aim=True), targets[:4])  # the one-by-one path
+    check(solve_poses(solver, poses, aim=True), targets)  # the batch path
+    # the full poses of the same targets are out of a five-joint arm's reach
+    assert not solve_poses(solver, poses).solved.all()
+    with pytest.raises(PoseRequestError) as missing:
+        solve_poses(solver, [Pose(position=targets[0, :3, 3].tolist())], aim=True)
+    assert missing.value.field == "poses.0.orientation"

@@ -10,26 +10,35 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from services.common.messages import (
     DEFAULT_OBJECT_COLOR,
-    Color,
-    ObjectShape,
-    RobotDescription,
     MAX_BATCH,
+    Color,
     Detection,
-    GoalStatus,
-    JointTarget,
     FiniteFloat,
+    GoalStatus,
     Joints,
+    JointTarget,
     LineDataset,
+    LocatorTrainConfig,
     ModelInfo,
+    ObjectShape,
     Planar2RSpec,
     Point2,
     Pose,
+    RobotDescription,
     SpatialTraining,
-    LocatorTrainConfig,
     TrainConfig,
     UrdfSpec,
     WorkspaceDataset,
@@ -188,7 +197,17 @@ class InferRequest(_Strict):
     joint_positions: Joints | None = None
     """The current pose: the frame of relative targets, and the elbow branch (planar) or the
     solution (spatial) to stay near."""
+    aim: bool = False
+    """Spatial poses only: meet each orientation's z axis, the rotation about it free (what an
+    arm of 5 joints can do: point its tool); `orientation_error_rad` is then the axes' angle."""
     model_id: Id | None = None
+
+    @field_validator("aim")
+    @classmethod
+    def _aim_needs_poses(cls, aim: bool, info: ValidationInfo) -> bool:
+        if aim and info.data.get("pose") is None and info.data.get("poses") is None:
+            raise ValueError("an aim is a pose's tool axis: give pose or poses with it")
+        return aim
 
     @model_validator(mode="after")
     def _one_form(self) -> "InferRequest":
@@ -197,6 +216,7 @@ class InferRequest(_Strict):
             raise ValueError(
                 f"give exactly one of {', '.join(TARGET_FORMS)}" + (f" (got {', '.join(given)})" if given else "")
             )
+
         if given[0].startswith("relative") and self.joint_positions is None:
             raise ValueError(f"joint_positions is required with {given[0]}")
         return self

@@ -55,6 +55,7 @@ def create_inference(
         else ([body.relative_target] if body.relative_target is not None else None),
         poses=body.poses if body.poses is not None else ([body.pose] if body.pose is not None else None),
         joint_positions=body.joint_positions,
+        aim=body.aim,
         model_id=body.model_id,
         trace_id=f"http-{time.time_ns()}",
     )
