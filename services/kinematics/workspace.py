@@ -13,10 +13,12 @@ over a grid of points:
   solutions there it is the one farthest from the joint limits whose Jacobian is well conditioned
   (away from singularities).
 
-An arm with fewer than six joints cannot hold the camera level at every point, nor can one whose
-wrist never reaches the vertical; such an arm is planned the same way with the position of the
-eye only (the camera then looks where its joints let it; the perception's back-projection handles
-an oblique view). An arm whose base does not turn all round gets the ring of most headings.
+An arm with fewer than six joints cannot also hold the camera's turn about its axis: it is planned
+with the camera aimed straight down, the turn free (`DLSOptions.aim`), as the loop then drives it.
+Where even that fails, and for an arm whose wrist never reaches the vertical, the arm is planned
+the same way with the position of the eye only (the camera then looks where its joints let it;
+the perception's back-projection handles an oblique view). An arm whose base does not turn all
+round gets the ring of most headings.
 """
 
 from __future__ import annotations
@@ -52,6 +54,9 @@ class ViewPlan:
     reach_m: float
     """The farthest horizontal distance of the camera eye from the base seen over random joints."""
     position_only: bool
+    """Planned by the eye's position alone: the camera looks where the joints let it."""
+    aim: bool = False
+    """Planned with the camera aimed straight down, its turn about its axis free (< 6 joints)."""
 
 
 def _eye_chain(chain: SerialChain, camera_in_tip: np.ndarray) -> SerialChain:
@@ -68,12 +73,9 @@ def plan_views(chain: SerialChain, camera_in_tip: np.ndarray, seed: int = 0) -> 
     """The arm's `ViewPlan`; ValueError when the camera eye cannot be put anywhere above the table."""
     rng = np.random.default_rng(seed)
     eye_chain = _eye_chain(chain, np.asarray(camera_in_tip, dtype=float))
-    position_only = chain.dof < 6
-    plan = _plan(eye_chain, position_only, rng)
-    if plan is None and not position_only:
-        # An arm that cannot look straight down anywhere (a wrist that does not reach the
-        # vertical) is planned by its eye's position alone, as an arm of fewer joints is.
-        plan = _plan(eye_chain, True, rng)
+    # An arm that cannot look straight down anywhere (a wrist that does not reach the vertical)
+    # is planned by its eye's position alone, after its first way fails.
+    plan = _plan(eye_chain, "aim" if chain.dof < 6 else "pose", rng) or _plan(eye_chain, "position", rng)
     if plan is None:
         raise ValueError(
             f"chain {chain.name!r}: the camera cannot be held above the table anywhere within its reach"
@@ -81,10 +83,13 @@ def plan_views(chain: SerialChain, camera_in_tip: np.ndarray, seed: int = 0) -> 
     return plan
 
 
-def _plan(eye_chain: SerialChain, position_only: bool, rng: np.random.Generator) -> ViewPlan | None:
-    ik = SpatialIK(
-        eye_chain, DLSOptions(tol_position=1e-4, tol_orientation=1e-3, position_only=position_only)
+def _plan(eye_chain: SerialChain, mode: str, rng: np.random.Generator) -> ViewPlan | None:
+    """The plan with the camera looking straight down (`mode` "pose"), aimed down with its turn
+    free ("aim"), or by the eye's position alone ("position"); None where it finds no ring."""
+    options = DLSOptions(
+        tol_position=1e-4, tol_orientation=1e-3, position_only=mode == "position", aim=mode == "aim"
     )
+    ik = SpatialIK(eye_chain, options)
     samples = ik.fk_batch(ik.random_configurations(4096, rng))[:, :3, 3]
     reach = float(np.max(np.hypot(samples[:, 0], samples[:, 1])))
     if not reach > 0.02:
@@ -121,7 +126,7 @@ def _plan(eye_chain: SerialChain, position_only: bool, rng: np.random.Generator)
     if ready is None:
         return None
     return ViewPlan(
-        tuple(float(v) for v in ready), float(height), (near, far), reach, position_only
+        tuple(float(v) for v in ready), float(height), (near, far), reach, mode == "position", mode == "aim"
     )
 
 
@@ -154,6 +159,7 @@ def _ready_pose(
     best, best_score = None, -math.inf
     for q in found.q[found.ok]:
         margin = float(np.min(np.minimum(q - ik.lower, ik.upper - q) / span))
+        # (the aim's five rows: the position's and the angular ones across the vertical axis)
         sigma = np.linalg.svd(ik.chain.jacobian(q)[: ik.rows], compute_uv=False)
         conditioned = sigma[-1] / sigma[0] if sigma[0] > 0 else 0.0
         score = margin + (0.0 if conditioned > 0.05 else -1.0)

@@ -247,9 +247,15 @@ class ControlLoop:
 
         description = self._describe(robot)
         height = description.view_height_m if description is not None and description.view_height_m > 0 else self.camera_height_m
+        # Fewer than six joints cannot also hold the camera's turn about its axis: they aim it
+        # (straight down at the point, the image turned as the arm's joints allow).
+        aim = dof < 6
+
         def spatial_request(target: tuple[float, float]) -> IKRequest:
             pose = self._camera_over(detection.arm, rotation, np.array([target[0], target[1], table_z]), height)
-            return IKRequest(robot=robot, poses=[pose], joint_positions=detection.joint_position, trace_id=detection.trace_id)
+            return IKRequest(
+                robot=robot, poses=[pose], joint_positions=detection.joint_position, aim=aim, trace_id=detection.trace_id
+            )
 
         return objects, view, spatial_request
 

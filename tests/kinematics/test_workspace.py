@@ -94,16 +94,17 @@ def test_the_plan_is_the_same_for_the_same_seed(six_axis):
     assert workspace.plan_views(model.chain, model.camera_in_tip) == plan
 
 
-def test_five_joints_are_planned_by_the_eye_position_and_still_get_a_ring(five_axis):
+def test_five_joints_are_planned_with_the_camera_aimed_down_and_get_a_ring(five_axis):
     model, plan = five_axis
-    assert model.chain.dof == 5 and plan.position_only
+    assert model.chain.dof == 5 and plan.aim and not plan.position_only
     q = np.array(plan.ready_pose)
     assert len(q) == 5 and model.chain.within_limits(q)
-    eye, _ = tool_camera.camera_pose(model.key, q)
+    eye, rotation = tool_camera.camera_pose(model.key, q)
     assert eye[2] == pytest.approx(plan.view_height_m, abs=1e-3)
+    assert rotation[2, 2] == pytest.approx(1.0, abs=1e-5)  # the camera looks straight down
     near, far = plan.object_reach_m
     assert 0.0 < near < math.hypot(eye[0], eye[1]) < far < plan.reach_m
-    # The ring: the eye is put over every point of it at the view height, at every heading.
+    # The ring: the camera is aimed down over every point of it at the view height, at every heading.
     eyes = np.array(
         [
             [r * math.cos(a), r * math.sin(a), plan.view_height_m]
@@ -112,7 +113,7 @@ def test_five_joints_are_planned_by_the_eye_position_and_still_get_a_ring(five_a
         ]
     )
     eye_chain = workspace._eye_chain(model.chain, model.camera_in_tip)
-    ik = SpatialIK(eye_chain, DLSOptions(position_only=True))
+    ik = SpatialIK(eye_chain, DLSOptions(aim=True))
     targets = np.stack([tool_camera.looking_down(e, 0.0) for e in eyes])
     found = ik.solve_batch(targets, restarts=64, rng=np.random.default_rng(2))
     assert found.ok.all(), eyes[~found.ok]
@@ -130,7 +131,7 @@ def test_a_chain_whose_first_axis_is_not_vertical_falls_back_to_the_eye_position
     assert chain.dof == 6 and plan.position_only  # six joints, and yet planned by position
     documented = " ".join(workspace.__doc__.split())
     assert (
-        "whose wrist never reaches the vertical; such an arm is planned the same way with the position of the eye only"
+        "whose wrist never reaches the vertical, the arm is planned the same way with the position of the eye only"
         in documented
     )
     q = np.array(plan.ready_pose)

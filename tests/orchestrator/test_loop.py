@@ -207,7 +207,7 @@ def test_a_spatial_arm_gets_the_tool_pose_that_puts_its_camera_over_the_object(r
     world = tool_camera.table_point(eye, rotation, seen, depth)
     assert np.allclose(step.world_target, world[:2]) and abs(world[2]) < 1e-12
     (request,) = ik.requests
-    assert request.targets is None and request.joint_positions == q0.tolist()
+    assert request.targets is None and request.joint_positions == q0.tolist() and not request.aim
     # Reaching the requested pose puts the camera eye 0.35 m straight above the object,
     # looking down, turned as it was (the smallest wrist motion).
     new_eye, new_rotation = tool_camera.camera_pose(arm_name, np.asarray(published[-1].position))
@@ -247,3 +247,49 @@ def test_a_urdf_arm_not_described_yet_is_waited_for_not_dropped_as_malformed(rig
     step = loop.handle(det, received=NOW - 0.008)
     assert step.outcome is Outcome.UNDESCRIBED and "not been described" in step.reason
     assert not ik.requests and not published
+
+
+def test_an_arm_of_five_joints_aims_its_camera_down_at_the_object(rig):
+    """Five joints cannot also hold the camera's turn: the loop asks for an aim (`IKRequest.aim`),
+    and its answer puts the camera straight above the object, looking down, at the view height."""
+    from pathlib import Path
+
+    from services.kinematics import arms, tool_camera, workspace
+    from services.kinematics.rotations import quaternion_matrix
+    from services.kinematics.spatial_ik import DLSOptions, SpatialIK
+
+    text = (Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf").read_text()
+    model = arms.register_urdf(text, "tool0")
+    chain = model.chain
+    assert chain.dof == 5
+    plan = workspace.plan_views(chain, model.camera_in_tip)
+    q0 = np.asarray(plan.ready_pose)
+    eye, rotation = tool_camera.camera_pose(model.key, q0)
+    depth = tool_camera.camera_depth(eye, rotation)
+    _, ik, published, _, _, _ = rig
+    described = RobotDescription(
+        robot="arm0", arm=model.key, joint_names=list(chain.joint_names),
+        joint_limits=np.stack([chain.lower, chain.upper], axis=1).tolist(), view_height_m=plan.view_height_m,
+    )
+    loop = ControlLoop(lambda robot: described, ik, published.append, lambda *_: None, stale_after_s=0.5, clock=lambda: NOW)
+    aiming = SpatialIK(chain, DLSOptions(aim=True))
+    seen = np.array([0.03, 0.02])
+    det = detection(q=q0.tolist()).model_copy(update={"arm": model.key, "depth": depth})
+    det.objects[0].position = seen.tolist()
+
+    def answer(request: IKRequest) -> IKResponse:
+        ik.requests.append(request)
+        goal = np.eye(4)
+        goal[:3, :3], goal[:3, 3] = quaternion_matrix(request.poses[0].orientation), request.poses[0].position
+        found = aiming.solve(goal, [np.asarray(request.joint_positions)], rng=np.random.default_rng(0))
+        return IKResponse(model_id="m1", joint_positions=[found.q.tolist()], reachable=[found.ok])
+
+    loop._ik = answer
+    step = loop.handle(det, received=NOW - 0.008)
+    assert step.outcome is Outcome.PUBLISHED, step.reason
+    (request,) = ik.requests
+    assert request.aim and request.poses[0].orientation is not None
+    world = tool_camera.table_point(eye, rotation, seen, depth)
+    new_eye, new_rotation = tool_camera.camera_pose(model.key, np.asarray(published[-1].position))
+    assert np.allclose(new_eye, [world[0], world[1], plan.view_height_m], atol=1e-5)
+    assert np.allclose(new_rotation[:, 2], [0, 0, 1], atol=1e-5)
