@@ -414,7 +414,9 @@ def resolve_resource(
         for candidate in _package_candidates(package, rest, folders):
             if candidate.is_file():
                 return candidate
-        return None
+        # Then as PyBullet reads it, beside the file: `package://meshes/...` in its own Panda.
+        beside = Path(base_dir) / package / rest if base_dir is not None else None
+        return beside if beside is not None and beside.is_file() else None
     if filename.startswith("file://"):
         path = Path(unquote(urlparse(filename).path))
     else:

@@ -91,12 +91,12 @@ class SimRobotSettings(ServiceSettings):
     texture_seed: int = Field(0, ge=0, le=2**31 - 1)
 
     spatial_initial_joint_positions: list[FiniteFloat] = []
-    """A spatial arm's start pose (rad, one per joint); empty: its ready pose, the tool straight
-    down with the camera eye 0.35 m above the table, 0.55 m out along world x."""
-    spatial_object_reach_m: Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)] = [0.4, 0.75]
-    """[nearest, farthest] distance from a spatial arm's base (m) at which objects may be placed:
-    where both arms can hold the camera straight above them 0.35 m up, at any heading (the
-    iiwa's elbow limit rules out nearer, the Panda's reach farther)."""
+    """A spatial arm's start pose (rad, one per joint); empty: its planned ready pose, the camera
+    looking straight down over the middle of the object ring (`services.kinematics.workspace`)."""
+    spatial_object_reach_m: Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)] | None = None
+    """[nearest, farthest] distance from a spatial arm's base (m) at which objects may be placed;
+    None: the ring the arm's own IK can hold the camera straight above at every heading, planned
+    from its chain (`services.kinematics.workspace`)."""
 
     @model_validator(mode="after")
     def _check(self) -> "SimRobotSettings":
@@ -109,7 +109,7 @@ class SimRobotSettings(ServiceSettings):
         for name in ("max_velocity", "max_acceleration", "max_effort"):
             if any(v <= 0 for v in getattr(self, name)):
                 raise ValueError(f"{name}: limits must be > 0")
-        near, far = self.spatial_object_reach_m
+        near, far = self.spatial_object_reach_m or (0.0, 1.0)
         if not 0.0 <= near < far:
             raise ValueError(f"spatial_object_reach_m: need 0 ≤ nearest < farthest, got [{near}, {far}]")
         if self.arm != "planar2r" and not self.urdf and self.spatial_initial_joint_positions:

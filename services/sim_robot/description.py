@@ -18,16 +18,16 @@ from services.sim_robot.world import TableWorld
 
 def describe(settings: SimRobotSettings, world: TableWorld) -> RobotDescription:
     lower, upper = world.joint_limits
+    model = getattr(world, "model", None)  # a spatial arm's; the planar arm is its link lengths
     description = RobotDescription(
         robot=settings.robot_id,
         arm=world.arm_name,
-        link_lengths=list(settings.link_lengths) if world.arm_name == "planar2r" else [],
+        link_lengths=list(settings.link_lengths) if model is None else [],
         joint_names=list(world.joint_names),
         joint_limits=[[float(lo), float(hi)] for lo, hi in zip(lower, upper)],
         base_position=[0.0, 0.0, 0.0],
         camera=world.intrinsics,
     )
-    model = getattr(world, "model", None)
     if model is None:
         return description
     tuning = world.tuning

@@ -9,10 +9,16 @@ on a link with no child), and the caller logs one warning naming each such file.
 
 A link without `<inertial>` gets `DEFAULT_INERTIAL` (PyBullet's own default is 1 kg with a unit
 inertia tensor: on a massless tool frame such as `tool0` that is a kilogram-metre² hung on the wrist).
+
+A link whose visual mesh file is larger than `HEAVY_VISUAL_BYTES` is drawn from its collision
+geometry, where it has one: the tool camera never sees the arm, and TinyRenderer draws every
+visual triangle for every image (PyBullet's Panda: ~100,000 triangles in 0.7–1 MB files, 22 ms an
+image at 128×128 against 1 ms for its collision meshes, which have the same extents to 0.1 mm).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -27,6 +33,8 @@ PRIMITIVE_RADIUS_M = (0.01, 0.04)
 DEFAULT_MASS_KG = 0.01
 DEFAULT_INERTIA_KGM2 = 1e-6
 """A stand-in capsule's radius: a tenth of its length, within these bounds (m)."""
+HEAVY_VISUAL_BYTES = 512 * 1024
+"""A visual mesh file above this size is drawn from the link's collision geometry instead."""
 
 
 def loadable_urdf(text: str, base_dir: Path | None) -> tuple[str, list[str]]:
@@ -37,6 +45,8 @@ def loadable_urdf(text: str, base_dir: Path | None) -> tuple[str, list[str]]:
     for link in robot.findall("link"):
         if link.find("inertial") is None:
             _add_default_inertial(link)
+        if link.find("collision") is not None and _heavy_visual(link, base_dir):
+            _draw_collisions(link)
         for part in list(link.findall("visual")) + list(link.findall("collision")):
             mesh = part.find("geometry/mesh")
             if mesh is None:
@@ -50,6 +60,28 @@ def loadable_urdf(text: str, base_dir: Path | None) -> tuple[str, list[str]]:
                 missing.append(filename or f"(link {link.get('name')}: a mesh without a filename)")
             _replace_with_primitive(part, child_origin.get(link.get("name"), np.zeros(3)))
     return ET.tostring(robot, encoding="unicode"), missing
+
+
+def _heavy_visual(link: ET.Element, base_dir: Path | None) -> bool:
+    for mesh in link.findall("visual/geometry/mesh"):
+        path = resolve_resource(mesh.get("filename", ""), base_dir) if mesh.get("filename") else None
+        if path is not None and path.stat().st_size > HEAVY_VISUAL_BYTES:
+            return True
+    return False
+
+
+def _draw_collisions(link: ET.Element) -> None:
+    """Replace the link's visuals by copies of its collision elements (their colour kept)."""
+    visuals = link.findall("visual")
+    material = next((m for v in visuals if (m := v.find("material")) is not None), None)
+    for visual in visuals:
+        link.remove(visual)
+    for collision in link.findall("collision"):
+        visual = ET.SubElement(link, "visual")
+        for part in collision:
+            visual.append(copy.deepcopy(part))
+        if material is not None:
+            visual.append(copy.deepcopy(material))
 
 
 def _first_child_origins(robot: ET.Element) -> dict[str, np.ndarray]:

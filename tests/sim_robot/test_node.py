@@ -14,10 +14,10 @@ from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
 from services.common.messages import ImageHeader, JointState, JointTarget, SceneAppearance, SceneObject, SceneState
-from services.kinematics import tool_camera
+from services.kinematics import arms, tool_camera
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.node import run
-from services.sim_robot.spatial_world import TUNING
+from services.sim_robot.spatial_world import planned_views
 from tests.conftest import wait_until
 
 pytestmark = pytest.mark.transport
@@ -183,7 +183,8 @@ def test_a_7_joint_target_moves_the_iiwa_and_a_planar_one_is_dropped(session, cl
     with node_running(client_settings, arm="kuka_iiwa"):
         states, states_sub = collect(session, keys.joint_states("arm0"))
         images, images_sub = collect(session, keys.camera_image("arm0"))
-        goal = (np.array(TUNING["kuka_iiwa"].ready_pose) + np.array([0.4, -0.3, 0.5, 0.4, -0.5, 0.3, 0.6])).tolist()
+        ready = np.array(planned_views(arms.get("kuka_iiwa")).ready_pose)
+        goal = (ready + np.array([0.4, -0.3, 0.5, 0.4, -0.5, 0.3, 0.6])).tolist()
 
         def arrived():
             session.put(keys.joint_targets("arm0"), target(goal))

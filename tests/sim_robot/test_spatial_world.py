@@ -11,7 +11,7 @@ from services.kinematics.spatial_ik import SpatialIK
 from services.perception.camera_model import project
 from services.perception.locator import Locator, detect
 from services.sim_robot.config import SimRobotSettings
-from services.sim_robot.spatial_world import READY_EYE, TUNING, SpatialArmWorld, world_for
+from services.sim_robot.spatial_world import DEFAULT_ACCELERATION, SpatialArmWorld, world_for
 from services.sim_robot.world import ArmWorld, SceneError
 from tests.sim_robot.test_world import settle_time
 
@@ -33,6 +33,10 @@ def ready(world: SpatialArmWorld) -> np.ndarray:
     return np.array(world.tuning.ready_pose)
 
 
+def ready_eye(world: SpatialArmWorld) -> np.ndarray:
+    return world.kinematic_eye(ready(world))
+
+
 def look_down_from(world: SpatialArmWorld, eye, yaw: float) -> np.ndarray:
     """Joints that put the camera at `eye` looking straight down, x at heading `yaw`."""
     solution = SpatialIK(world.chain).solve(
@@ -42,13 +46,17 @@ def look_down_from(world: SpatialArmWorld, eye, yaw: float) -> np.ndarray:
     return solution.q
 
 
-def test_the_ready_pose_looks_straight_down_from_the_ready_eye(world):
+def test_the_ready_pose_is_planned_looking_straight_down_over_the_object_ring(world):
+    """Nothing stored per arm: the start pose is the plan's (`workspace.plan_views`), the camera
+    at the view height over the middle of the ring, looking straight down, image up along +x."""
     world.reset_joints(ready(world))
-    assert world.kinematic_eye(ready(world)) == pytest.approx(READY_EYE, abs=1e-9)
     eye, rotation = world.camera_pose()  # from the simulated links
-    assert eye == pytest.approx(READY_EYE, abs=1e-6)
-    assert rotation[:, 2] == pytest.approx([0, 0, 1], abs=1e-6)
-    assert tool_camera.camera_yaw(rotation) == pytest.approx(0.0, abs=1e-6)  # image up: away from the base
+    assert eye == pytest.approx(ready_eye(world), abs=1e-6)
+    assert eye[2] == pytest.approx(world.tuning.view_height_m, abs=1e-4) and world.tuning.view_height_m > 0.1
+    assert world.near_reach < math.hypot(eye[0], eye[1]) < world.far_reach
+    assert (world.near_reach, world.far_reach) == world.plan.object_reach_m
+    assert rotation[:, 2] == pytest.approx([0, 0, 1], abs=1e-4)
+    assert tool_camera.camera_yaw(rotation) == pytest.approx(0.0, abs=1e-3)  # image up: away from the base
     assert world.chain.within_limits(ready(world))
     assert world.dof == 7 and len(world.joint_names) == 7
 
@@ -58,7 +66,7 @@ def test_a_fresh_world_starts_at_the_ready_pose_holding(world):
         assert fresh.holding
         assert fresh.joint_positions() == pytest.approx(ready(world), abs=1e-12)
         fresh.step(200)  # held there against gravity
-        assert np.linalg.norm(fresh.measured_eye() - np.array(READY_EYE)) < 1e-4
+        assert np.linalg.norm(fresh.measured_eye() - ready_eye(world)) < 1e-4
 
 
 @pytest.mark.parametrize("move", MOVES, ids=["move1", "move2"])
@@ -77,13 +85,17 @@ def test_pid_settles_a_move_on_every_joint_to_1mm_in_1_5s_without_oscillation(wo
     assert np.all(info["peak_effort"] <= np.array(gains.max_effort) + 1e-9), info["peak_effort"]
 
 
-def test_limits_come_from_the_urdf_capped_by_the_arm_table(world):
-    gains, caps = world.pid.gains, TUNING[world.arm_name].gains
+def test_gains_and_limits_come_from_the_urdf_alone(world):
+    """The same gains per unit of inertia for every joint of every arm, and the URDF's own
+    velocity and effort limits (no table of values per arm)."""
+    gains = world.pid.gains
     for j, joint in enumerate(world.chain.joints):
-        assert gains.max_velocity[j] == min(joint.velocity, caps.max_velocity[j])
-        assert gains.max_effort[j] == min(joint.effort, caps.max_effort[j])
-    assert gains.kp == caps.kp and gains.kd == caps.kd and gains.max_acceleration == caps.max_acceleration
+        assert gains.max_velocity[j] == joint.velocity and gains.max_effort[j] == joint.effort
+    assert len(set(gains.kp)) == len(set(gains.kd)) == 1 and gains.kp[0] == 40.0**2
+    assert gains.max_acceleration == (DEFAULT_ACCELERATION,) * world.dof
     assert world.pid.lower == pytest.approx(world.chain.lower) and world.pid.upper == pytest.approx(world.chain.upper)
+    # The Panda's file gives every link the same 0.1 kg·m² tensor: a placeholder, estimated instead.
+    assert world.tuning.inertia_from_file == (world.arm_name == "kuka_iiwa")
 
 
 def test_step_until_settled_answers_the_time_or_none(world):
@@ -124,14 +136,14 @@ def test_joint_state_and_scene_state_describe_the_spatial_arm(world):
     world.reset_joints(ready(world))
     state = world.joint_state()
     assert state.name == world.chain.joint_names and len(state.position) == len(state.effort) == 7
-    assert state.end_effector == pytest.approx(READY_EYE, abs=1e-6)  # the camera eye, xyz
+    assert state.end_effector == pytest.approx(ready_eye(world), abs=1e-6)  # the camera eye, xyz
     placed = world.place_object([0.5, 0.2])
     scene = world.scene_state()
-    assert len(scene.joint_positions) == 7 and scene.end_effector == pytest.approx(READY_EYE[:2], abs=1e-6)
+    assert len(scene.joint_positions) == 7 and scene.end_effector == pytest.approx(ready_eye(world)[:2], abs=1e-6)
     assert scene.link_lengths == [] and [o.object_id for o in scene.objects] == [placed.object_id]
-    for outside in ([0.1, 0.1], [0.8, 0.3]):  # nearer and farther than the camera can look down
+    for r in (world.near_reach - 0.03, world.far_reach + 0.03):  # nearer and farther than the ring
         with pytest.raises(SceneError) as error:
-            world.place_object(outside)
+            world.place_object([r * math.cos(0.4), r * math.sin(0.4)])
         assert error.value.field == "position" and "reach" in str(error.value)
     world.remove_object(placed.object_id)
 
@@ -166,7 +178,7 @@ def test_header_carries_the_arm_and_the_depth_along_the_optical_axis(world):
         assert header.arm == world.arm_name and header.joint_position == pytest.approx(q, abs=1e-9)
         assert rgb.shape == (128, 128, 3)
         assert header.intrinsics.depth == pytest.approx(tool_camera.camera_depth(eye, rotation), abs=1e-12)
-    assert header.intrinsics.depth > 0.352  # the tilted view's axis meets the table farther away
+    assert header.intrinsics.depth > eye[2] + 0.002  # the tilted view's axis meets the table farther away
 
 
 def render_one_object(world: SpatialArmWorld, q, position):
@@ -181,7 +193,7 @@ def render_one_object(world: SpatialArmWorld, q, position):
 
 def test_an_object_below_the_camera_is_seen_where_the_camera_model_projects_it(world):
     q = ready(world)
-    position = np.array([0.6, -0.04])
+    position = ready_eye(world)[:2] + np.array([0.05, -0.04])
     rgb, header = render_one_object(world, q, position)
     eye, rotation = world.camera_pose()
     in_camera = rotation.T @ (np.array([*position, 0.0]) - eye)
@@ -200,8 +212,8 @@ def test_detection_and_table_point_from_the_header_joints_find_the_object_within
     locator = Locator()
     tilted = ready(world) + np.array([0.2, 0.1, -0.1, 0.15, 0.1, -0.2, 0.5])
     cases = [
-        (ready(world), [0.55, 0.0]),
-        (ready(world), [0.62, 0.07]),
+        (ready(world), ready_eye(world)[:2]),
+        (ready(world), ready_eye(world)[:2] + np.array([0.07, 0.07])),
         (look_down_from(world, [0.45 * math.cos(1.0), 0.45 * math.sin(1.0), 0.35], 2.0), None),
         (tilted, None),
     ]

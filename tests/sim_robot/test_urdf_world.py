@@ -315,3 +315,53 @@ def test_meshes_resolve_against_the_file_even_if_the_arm_came_from_the_bus_first
             for shape in shapes
         )
     assert warnings_of(caplog) == []
+
+
+# ---------------------------------------------------------------- the bundled arms' files, as any
+
+PANDA = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+
+
+def test_pybullets_panda_given_as_a_users_urdf_loads_every_mesh_and_renders_light(caplog):
+    """PyBullet's Panda names its meshes `package://meshes/...` (no such package): they resolve
+    beside the file, as PyBullet reads them, so nothing is drawn as a primitive; its visual meshes
+    of 0.7–1 MB are drawn from its collision meshes, and its placeholder inertias (0.1 kg·m² on
+    every link) give way to PyBullet's estimate, each with the one warning that says so."""
+    text, missing = urdf_meshes.loadable_urdf(PANDA.read_text(), PANDA.parent)
+    assert missing == [] and "package://" not in text
+    assert "meshes/visual/link1.obj" not in text and "meshes/collision/link1.obj" in text
+    assert "meshes/visual/finger.obj" in text  # 65 kB: kept
+    caplog.set_level(logging.WARNING, logger=LOGGER)
+    with SpatialArmWorld(settings(PANDA, tip="panda_hand")) as world:
+        assert world.dof == 7 and not world.tuning.inertia_from_file
+        world.reset_joints(world.tuning.ready_pose)
+        world.render()
+        assert world.last_render_ms < 15
+        fingers = [world.client.getJointState(world.body, j)[0] for j in world.passive]
+        assert len(fingers) == 2 and np.all(np.abs(fingers) < 1e-3)  # held closed
+    warned = warnings_of(caplog)
+    assert len(warned) == 1 and "placeholder" in warned[0], warned
+
+
+def test_a_heavy_visual_mesh_is_drawn_from_the_collision_geometry(tmp_path):
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "heavy.obj").write_text(TINY_OBJ + "# padding\n" * 60_000)  # > 512 kB
+    (tmp_path / "meshes" / "light.obj").write_text(TINY_OBJ)
+    ET = urdf_meshes.ET
+
+    def with_visual(filename: str) -> tuple[str, str]:
+        """The five-axis arm with a visual mesh added to its first link that has collisions."""
+        robot = ET.fromstring(FIVE_AXIS.read_text())
+        link = robot.find("link[collision]")
+        geometry = ET.SubElement(ET.SubElement(link, "visual"), "geometry")
+        ET.SubElement(geometry, "mesh", filename=filename)
+        return ET.tostring(robot, encoding="unicode"), link.get("name")
+
+    text, name = with_visual("meshes/heavy.obj")
+    loadable, missing = urdf_meshes.loadable_urdf(text, tmp_path)
+    assert missing == [] and "heavy.obj" not in loadable
+    drawn = ET.fromstring(loadable).find(f"link[@name='{name}']")
+    collisions = [ET.tostring(c.find("geometry")) for c in drawn.findall("collision")]
+    assert [ET.tostring(v.find("geometry")) for v in drawn.findall("visual")] == collisions != []
+    text, _ = with_visual("meshes/light.obj")
+    assert str(tmp_path / "meshes" / "light.obj") in urdf_meshes.loadable_urdf(text, tmp_path)[0]
