@@ -2,6 +2,9 @@
 
     python -m bench.loop --json bench/results/loop.json [--placements 10]
     python -m bench.loop --arm kuka_iiwa        # or franka_panda: bench/results/loop_<arm>.{json,md}
+    python -m bench.loop --urdf tests/data/arms/five_axis_gripper_arm.urdf --tip tool0
+        # a user's arm given as its URDF (or xacro, `--xacro-args "a:=1 b:=2"`):
+        # bench/results/loop_<file stem>.{json,md}
 
 Runs the embedded stack (router + four services as processes, free loopback ports, a fresh data
 dir), places objects one after another in the camera's view, and measures:
@@ -34,13 +37,21 @@ import numpy as np
 from bench.common import ask, free_port, machine
 from services.common import keys
 from services.common.bus import open_session
-from services.common.messages import JointState, SceneObject, SceneState, ServiceStats
+from services.common.messages import (
+    JointState,
+    RobotDescription,
+    SceneObject,
+    SceneState,
+    ServiceStats,
+)
+from services.common.robots import know_arm
 from services.common.settings import ServiceSettings
 from services.kinematics import tool_camera
 from services.kinematics.planar2r import Planar2R
 from services.kinematics.rotations import matrix_quaternion
 from services.orchestrator.latency import percentile
-from services.stack.stack import EmbeddedStack
+from services.stack.robots import RobotSpec, parse_robot
+from services.stack.stack import PROJECT_ROOT, EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ARM = Planar2R()
@@ -48,6 +59,10 @@ SETTLE_TOL_M = 0.001
 SETTLE_HOLD_S = 0.2
 """Settled = within SETTLE_TOL_M for this long without leaving."""
 OBSERVE_S = 2.5
+REACH_MARGIN_M = 0.02
+"""A spatial arm's objects go this far inside its described object ring."""
+URDF_READY_TIMEOUT_S = 300
+"""pinn bootstraps a URDF arm's model from its description alone at first start (~150 s here)."""
 
 PAPER_MS = {
     "detection": 25.0,
@@ -56,16 +71,35 @@ PAPER_MS = {
     "publish": 1.5,
     "end_to_end": 40.5,
 }
-TARGETS = {"end_to_end_p50_ms": 3.0, "end_to_end_p99_ms": 10.0, "ik_rtt_p50_ms": 0.5, "rss_gib": 1.5, "settle_error_m": 0.001, "settle_time_s": 1.0}
+TARGETS = {
+    "end_to_end_p50_ms": 3.0,
+    "end_to_end_p99_ms": 10.0,
+    "ik_rtt_p50_ms": 0.5,
+    "rss_gib": 1.5,
+    "settle_error_m": 0.001,
+    "settle_time_s": 1.0,
+}
 
 
 class ArmView:
     """What the bench needs of an arm: where its end effector is over the table, where a
     camera-frame point lies on the table, where objects may go, and a typical IK request."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, description: RobotDescription | None = None) -> None:
         self.name = name
         self.spatial = name != "planar2r"
+        self.description = description
+        """A URDF arm's (read from the bus once the stack is up; its `arm` is the key)."""
+        self.reach: tuple[float, float] = (
+            tuple(description.object_reach_m) if description is not None else (0.0, math.inf)
+        )
+        """[near, far] of a spatial arm's described object ring (m), set once it is read."""
+
+    @classmethod
+    def described(cls, description: RobotDescription) -> ArmView:
+        """A URDF arm, made known in this process from its description."""
+        know_arm(description)
+        return cls(description.arm, description)
 
     def eye_xy(self, q: np.ndarray) -> np.ndarray:
         if not self.spatial:
@@ -76,22 +110,50 @@ class ArmView:
         if not self.spatial:
             return ARM.camera_to_world(relative, q)
         eye, rotation = tool_camera.camera_pose(self.name, q)
-        return tool_camera.table_point(eye, rotation, relative, tool_camera.camera_depth(eye, rotation))[:2]
+        return tool_camera.table_point(
+            eye, rotation, relative, tool_camera.camera_depth(eye, rotation)
+        )[:2]
 
     def placeable(self, world: np.ndarray) -> bool:
         r = float(np.hypot(*world))
         if not self.spatial:
             return ARM.r_min + 0.05 < r < ARM.r_max - 0.03
-        return 0.42 < r < 0.73  # inside sim_robot's default reach band for spatial arms
+        # the ring the arm's description gives (sim_robot plans it from the chain), a margin in
+        near, far = self.reach
+        return near + REACH_MARGIN_M < r < far - REACH_MARGIN_M
 
     def ik_payload(self, q_ready: np.ndarray | None) -> bytes:
         if not self.spatial:
             return json.dumps({"targets": [[0.45, 0.35]], "joint_positions": [0.3, 0.9]}).encode()
         chain = tool_camera.arm_chain(self.name)
+        q = chain.mid_pose() if q_ready is None else q_ready
+        if self.description is not None:
+            return self._urdf_ik_payload(chain, np.asarray(q, dtype=float))
         goal = tool_camera.tip_pose_for_camera(self.name, [0.5, 0.1, 0.35], 0.2)
         pose = {"position": goal[:3, 3].tolist(), "orientation": matrix_quaternion(goal[:3, :3])}
-        q = chain.mid_pose() if q_ready is None else q_ready
         return json.dumps({"poses": [pose], "joint_positions": np.asarray(q).tolist()}).encode()
+
+    def _urdf_ik_payload(self, chain, q: np.ndarray) -> bytes:
+        """The camera looking straight down from the described view height over a table point
+        in the middle of the described reach, on the ready camera's heading from the base; an
+        arm of fewer than six joints aims (only the tool z axis must be met), as the loop asks."""
+        d = self.description
+        eye, rotation = tool_camera.camera_pose(self.name, q)
+        near, far = d.object_reach_m if len(d.object_reach_m) == 2 else (0.4, 0.75)
+        heading = math.atan2(eye[1], eye[0]) if np.hypot(eye[0], eye[1]) > 1e-6 else 0.0
+        radius = 0.5 * (near + far)
+        height = d.view_height_m if d.view_height_m > 0 else 0.35
+        point = [radius * math.cos(heading), radius * math.sin(heading), height]
+        try:
+            yaw = tool_camera.camera_yaw(rotation)
+        except ValueError:
+            yaw = heading
+        goal = tool_camera.tip_pose_for_camera(self.name, point, yaw)
+        pose = {"position": goal[:3, 3].tolist(), "orientation": matrix_quaternion(goal[:3, :3])}
+        request = {"poses": [pose], "joint_positions": q.tolist()}
+        if chain.dof < 6:
+            request["aim"] = True
+        return json.dumps(request).encode()
 
 
 # ---------------------------------------------------------------- /proc
@@ -177,7 +239,9 @@ class _States:
 def ik_rtt(session, n: int, payload: bytes) -> dict:
     import zenoh
 
-    querier = session.declare_querier(keys.PINN_IK, timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE)
+    querier = session.declare_querier(
+        keys.PINN_IK, timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE
+    )
     times = []
     for i in range(n + 50):
         t0 = time.perf_counter()
@@ -200,7 +264,9 @@ def place_and_settle(session, states: _States, rng: np.random.Generator, arm: Ar
         world = arm.world_of(relative, q)
         if arm.placeable(world):
             break
-    obj = SceneObject.model_validate_json(ask(session, keys.scene("arm0", "place"), {"position": world.tolist()}))
+    obj = SceneObject.model_validate_json(
+        ask(session, keys.scene("arm0", "place"), {"position": world.tolist()})
+    )
     t0 = time.time()
     time.sleep(OBSERVE_S)
     samples = states.since(t0)
@@ -261,38 +327,122 @@ def stage_table(orchestrator: ServiceStats) -> dict:
     out = {}
     for stage, samples in orchestrator.latency_ms.items():
         values = sorted(samples)
-        out[stage] = {"p50_ms": percentile(values, 0.5), "p99_ms": percentile(values, 0.99), "count": len(values)}
+        out[stage] = {
+            "p50_ms": percentile(values, 0.5),
+            "p99_ms": percentile(values, 0.99),
+            "count": len(values),
+        }
     return out
 
 
-def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> dict:
+def urdf_robot(urdf: Path, tip: str = "", xacro_args: str = "") -> RobotSpec:
+    """Robot arm0 of a user's URDF (or xacro) file, as the launcher's `--robot` takes it; the file
+    read and checked here (ValueError naming what is wrong)."""
+    args = ",".join(xacro_args.split())
+    return parse_robot(f"arm0={urdf}" + (f":{tip}" if tip else "") + (f"?{args}" if args else ""))
+
+
+def described_arm(session, robot: RobotSpec) -> tuple[ArmView, RobotDescription]:
+    """The URDF arm as its sim_robot describes it on the bus, made known in this process."""
+    description = RobotDescription.model_validate_json(ask(session, keys.description("arm0")))
+    if description.arm != robot.arm:
+        raise RuntimeError(f"arm0 describes arm {description.arm}, its file gave {robot.arm}")
+    return ArmView.described(description), description
+
+
+def urdf_record(robot: RobotSpec, description: RobotDescription, shown: str) -> dict:
+    return {
+        "path": shown,
+        "file": Path(robot.urdf).name,
+        "tip": description.tip_link,
+        "xacro_args": robot.xacro_args,
+        "joints": len(description.joint_names),
+        "joint_names": description.joint_names,
+        "object_reach_m": description.object_reach_m,
+        "placed_within_m": [
+            description.object_reach_m[0] + REACH_MARGIN_M,
+            description.object_reach_m[1] - REACH_MARGIN_M,
+        ]
+        if len(description.object_reach_m) == 2
+        else None,
+        "view_height_m": description.view_height_m,
+        "aim": len(description.joint_names) < 6,
+    }
+
+
+def run(
+    placements: int,
+    seed: int,
+    rtt_n: int,
+    arm_name: str = "planar2r",
+    robot: RobotSpec | None = None,
+    shown_path: str = "",
+    log_dir: Path | None = None,
+) -> dict:
+    """`robot`: a URDF arm (`urdf_robot`) instead of the named `arm_name`; `log_dir`: where the
+    services' logs stay (default: with the data, deleted after the run)."""
     rng = np.random.default_rng(seed)
     arm = ArmView(arm_name)
     load_before = os.getloadavg()
-    env = {"PINNBOT_ARM": arm_name}
+    # pinn's default bootstrap for a URDF arm (no PINNBOT_PINN_BOOTSTRAP_SPATIAL_S): the bench
+    # measures the model a user's first start serves.
+    env = {} if robot is not None else {"PINNBOT_ARM": arm_name}
+    robots = [robot] if robot is not None else None
+    urdf = None
     with tempfile.TemporaryDirectory(prefix="pinnbot-bench-") as tmp:
         stack = EmbeddedStack(
-            router_port=free_port(), http_port=free_port(), data_dir=Path(tmp) / "data", log_dir=Path(tmp) / "logs", env=env
+            router_port=free_port(),
+            http_port=free_port(),
+            data_dir=Path(tmp) / "data",
+            log_dir=log_dir or Path(tmp) / "logs",
+            env=env,
+            robots=robots,
         )
         with stack:
             t_start = time.monotonic()
-            stack.wait_ready(timeout=180)
+            stack.wait_ready(timeout=180 if robot is None else URDF_READY_TIMEOUT_S)
             ready_s = time.monotonic() - t_start
-            client_settings = ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
+            client_settings = ServiceSettings(
+                zenoh_mode="client", zenoh_connect=[stack.router_endpoint]
+            )
             with open_session(client_settings) as session:
+                if robot is not None:
+                    arm, description = described_arm(session, robot)
+                    arm_name = description.arm
+                    urdf = urdf_record(robot, description, shown_path or robot.urdf)
+                elif arm.spatial:
+                    arm.reach = tuple(
+                        RobotDescription.model_validate_json(
+                            ask(session, keys.description("arm0"))
+                        ).object_reach_m
+                    )
                 states = _States(session)
                 time.sleep(0.5)
-                ready = np.asarray(SceneState.model_validate_json(ask(session, keys.scene("arm0", "state"))).joint_positions)
+                ready = np.asarray(
+                    SceneState.model_validate_json(
+                        ask(session, keys.scene("arm0", "state"))
+                    ).joint_positions
+                )
                 payload = arm.ik_payload(ready)
                 place_and_settle(session, states, rng, arm)  # warm-up (first detections, caches)
                 ask(session, keys.stats("orchestrator", "0"))
                 runs = [place_and_settle(session, states, rng, arm) for _ in range(placements)]
-                orchestrator = ServiceStats.model_validate_json(ask(session, keys.stats("orchestrator", "0")))
-                sim = ServiceStats.model_validate_json(ask(session, keys.stats("sim_robot", "0")))
+                orchestrator = ServiceStats.model_validate_json(
+                    ask(session, keys.stats("orchestrator", "0"))
+                )
+                # A robot the stack is given by spec runs its sim_robot as instance <robot id>.
+                sim_instance = "0" if robot is None else robot.robot_id
+                sim = ServiceStats.model_validate_json(
+                    ask(session, keys.stats("sim_robot", sim_instance))
+                )
                 pinn = ServiceStats.model_validate_json(ask(session, keys.stats("pinn", "0")))
                 rtt_client = ik_rtt(session, rtt_n, payload)
                 states.close()
-            peer_settings = ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
+            peer_settings = ServiceSettings(
+                zenoh_mode="peer",
+                zenoh_connect=[stack.router_endpoint],
+                zenoh_listen=["tcp/127.0.0.1:0"],
+            )
             with open_session(peer_settings) as peer:
                 time.sleep(1.0)  # the direct link to pinn comes up through gossip
                 rtt_peer = ik_rtt(peer, rtt_n, payload)
@@ -302,9 +452,13 @@ def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> d
     for name, stat in (("joint_target_transit", sim), ("ik_solve", pinn)):
         values = sorted(stat.latency_ms.get(name, []))
         if values:
-            stages[name] = {"p50_ms": percentile(values, 0.5), "p99_ms": percentile(values, 0.99), "count": len(values)}
+            stages[name] = {
+                "p50_ms": percentile(values, 0.5),
+                "p99_ms": percentile(values, 0.99),
+                "count": len(values),
+            }
     settled = [r for r in runs if r["settle_time_s"] is not None]
-    return {
+    out = {
         "bench": "loop",
         "arm": arm_name,
         "locator": os.environ.get("PINNBOT_PERCEPTION_LOCATOR", "blob"),
@@ -314,7 +468,9 @@ def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> d
         "placements": runs,
         "settled": f"{len(settled)}/{len(runs)}",
         "settle_time_s_max": max((r["settle_time_s"] for r in settled), default=None),
-        "settled_error_m_max": max((r["settled_error_m"] for r in runs if r["settled_error_m"] is not None), default=None),
+        "settled_error_m_max": max(
+            (r["settled_error_m"] for r in runs if r["settled_error_m"] is not None), default=None
+        ),
         "stages": stages,
         "ik_rtt_client_via_router": rtt_client,
         "ik_rtt_peer_direct": rtt_peer,
@@ -322,15 +478,55 @@ def run(placements: int, seed: int, rtt_n: int, arm_name: str = "planar2r") -> d
         "wake_penalty": wake,
         "targets": TARGETS,
         "paper_ms": PAPER_MS,
-        "counters": {"orchestrator": orchestrator.counters, "sim_robot": {k: v for k, v in sim.counters.items() if k != "joint_states"}},
+        "counters": {
+            "orchestrator": orchestrator.counters,
+            "sim_robot": {k: v for k, v in sim.counters.items() if k != "joint_states"},
+        },
     }
+    if urdf is not None:
+        out["urdf"] = urdf
+        out["counters"]["pinn"] = pinn.counters
+    return out
 
 
 def _fmt(x: float | None, digits: int = 2) -> str:
     return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
-LOCATORS = {"blob": "a colour blob locator", "cnn": "the CNN locator, `PINNBOT_PERCEPTION_LOCATOR=cnn`,"}
+LOCATORS = {
+    "blob": "a colour blob locator",
+    "cnn": "the CNN locator, `PINNBOT_PERCEPTION_LOCATOR=cnn`,",
+}
+
+
+def urdf_command(result: dict) -> str:
+    u = result["urdf"]
+    command = f"python -m bench.loop --urdf {u['path']} --tip {u['tip']}"
+    if u.get("xacro_args"):
+        command += f' --xacro-args "{" ".join(u["xacro_args"].split(","))}"'
+    if len(result["placements"]) != 10:
+        command += f" --placements {len(result['placements'])}"
+    return command
+
+
+def urdf_what(result: dict) -> str:
+    u = result["urdf"]
+    near, far = u["placed_within_m"] or (float("nan"), float("nan"))
+    asks = (
+        f'aims (`"aim": true`: only the tool z axis of the pose is to be met; {u["joints"]} '
+        "joints cannot also hold the camera's turn about its axis)"
+        if u["aim"]
+        else "full tool poses"
+    )
+    return (
+        f"a user's arm given as its URDF, `{u['file']}` ({u['joints']} joints: "
+        f"{', '.join(u['joint_names'])}; tip `{u['tip']}`; key `{result['arm']}`). The end "
+        "effector is the camera eye, brought over each object looking down from "
+        f"{u['view_height_m']:.3g} m, its error measured horizontally; objects are placed "
+        f"{near:.3g}–{far:.3g} m from the base (the described reach, less "
+        f"{REACH_MARGIN_M * 100:g} cm each side); the loop's IK requests are {asks}. The "
+        "model is the one pinn bootstraps from the description at first start (default time)"
+    )
 
 
 def markdown(result: dict) -> str:
@@ -343,7 +539,11 @@ def markdown(result: dict) -> str:
         ("render (sim camera)", "render", "–"),
         ("image transport (sim → perception)", "image_transport", "–"),
         ("object detection (perception)", "detection", f"{PAPER_MS['detection']:g}"),
-        ("bridge: detection → orchestrator", "detection_transport", f"{PAPER_MS['bridge']:g} (RPA bridge, Python → ROS)"),
+        (
+            "bridge: detection → orchestrator",
+            "detection_transport",
+            f"{PAPER_MS['bridge']:g} (RPA bridge, Python → ROS)",
+        ),
         ("orchestrator queue", "queue", "–"),
         ("IK query (Zenoh round trip + PINN solve)", "ik", f"{PAPER_MS['ik']:g} (PINN inference)"),
         ("  of which solve inside pinn", "ik_solve", "–"),
@@ -359,16 +559,20 @@ def markdown(result: dict) -> str:
         else f"the spatial arm `{arm}` (7 joints; the end effector is the camera eye, brought over each object looking down, "
         "its error measured horizontally; IK requests are full tool poses)"
     )
+    if result.get("urdf"):
+        command, what = urdf_command(result), urdf_what(result)
     lines = [
         f"# Closed-loop latency, reach and footprint (`{command}`)",
         "",
         f"Arm: {what}.",
         "",
-        f"Embedded stack: Zenoh router + sim_robot + perception + pinn + orchestrator as processes on "
-        f"{result['machine']['cpus']} cores (Python {result['machine']['python']}); services are Zenoh peers "
-        f"(direct links, routed discovery). Stack ready after {result['stack_ready_s']} s (includes training the default model). "
-        f"1-minute load average before/after the run: {result['machine']['load_average_1min'][0]} / {result['machine']['load_average_1min'][1]} "
-        "(the box is shared: other processes' load shows in the tails).",
+        (
+            f"Embedded stack: Zenoh router + sim_robot + perception + pinn + orchestrator as processes on "
+            f"{result['machine']['cpus']} cores (Python {result['machine']['python']}); services are Zenoh peers "
+            f"(direct links, routed discovery). Stack ready after {result['stack_ready_s']} s (includes training the default model). "
+            f"1-minute load average before/after the run: {result['machine']['load_average_1min'][0]} / {result['machine']['load_average_1min'][1]} "
+            "(the box is shared: other processes' load shows in the tails)."
+        ),
         "",
         "## Per-stage latency (ms) beside the paper's Table 1",
         "",
@@ -377,20 +581,24 @@ def markdown(result: dict) -> str:
     ]
     for label, stage, paper in rows:
         count = st.get(stage, {}).get("count", "–")
-        lines.append(f"| {label} | {cell(stage, 'p50_ms')} | {cell(stage, 'p99_ms')} | {count} | {paper} |")
+        lines.append(
+            f"| {label} | {cell(stage, 'p50_ms')} | {cell(stage, 'p99_ms')} | {count} | {paper} |"
+        )
     e2e = st.get("end_to_end", {})
     c, p = result["ik_rtt_client_via_router"], result["ik_rtt_peer_direct"]
     mem = result["memory"]
-    ok = lambda cond: "✅" if cond else "❌"  # noqa: E731
+    ok = lambda cond: "✅" if cond else "❌"
     settle_max = result["settle_time_s_max"]
     err_max = result["settled_error_m_max"]
     lines += [
         "",
-        "End to end runs from the image stamp (render finished) to the joint target put on the bus; the render "
-        "itself is listed apart. The paper's stages are matched by role: its detection is a CNN (ours is "
-        f"{LOCATORS.get(result.get('locator', 'blob'), result.get('locator'))} on a 128×128 image), its 12 ms bridge "
-        "is Robot Framework → ROS in the real-time path (ours is a Zenoh publication; Robot Framework supervises "
-        "outside the loop).",
+        (
+            "End to end runs from the image stamp (render finished) to the joint target put on the bus; the render "
+            "itself is listed apart. The paper's stages are matched by role: its detection is a CNN (ours is "
+            f"{LOCATORS.get(result.get('locator', 'blob'), result.get('locator'))} on a 128×128 image), its 12 ms bridge "
+            "is Robot Framework → ROS in the real-time path (ours is a Zenoh publication; Robot Framework supervises "
+            "outside the loop)."
+        ),
         "",
         "## Targets",
         "",
@@ -406,22 +614,27 @@ def markdown(result: dict) -> str:
         f"| time to settle (max) | {_fmt(settle_max)} s | ≤ {TARGETS['settle_time_s']:g} s | {ok(settle_max is not None and settle_max <= TARGETS['settle_time_s'])} |",
         f"| settled end-effector error (max of medians) | {_fmt(err_max * 1e3 if err_max is not None else None, 3)} mm | ≤ 1 mm | {ok(err_max is not None and err_max <= TARGETS['settle_error_m'])} |",
         "",
-        "RSS by process (MiB, children included): " + ", ".join(f"{k} {v}" for k, v in mem["rss_mib"].items()),
+        "RSS by process (MiB, children included): "
+        + ", ".join(f"{k} {v}" for k, v in mem["rss_mib"].items()),
         "",
-        "The IK round trip is measured twice: back to back from this process (a warm path: the target "
-        "above), and inside the loop (the `ik` stage), where one query comes per camera frame (30 Hz) and "
-        "both processes wake from idle for it — on this box that wake-up costs about as much again as the "
-        "round trip itself.",
+        (
+            "The IK round trip is measured twice: back to back from this process (a warm path: the target "
+            "above), and inside the loop (the `ik` stage), where one query comes per camera frame (30 Hz) and "
+            "both processes wake from idle for it — on this box that wake-up costs about as much again as the "
+            "round trip itself."
+        ),
         "",
     ]
     wake = result.get("wake_penalty")
     if wake:
         lines += [
-            "Why every stage costs more in the loop than back to back: the served single-target solve in this "
-            f"process took a median {wake['back_to_back_us']:.0f} µs back to back, {wake['after_1ms_sleep_us']:.0f} µs "
-            f"after a 1 ms sleep, {wake['after_5ms_sleep_us']:.0f} µs after 5 ms and {wake['after_33ms_sleep_us']:.0f} µs "
-            "after 33 ms (one camera frame): the same instructions, run by a process that has just woken on a VM "
-            "whose idle vCPUs the host deschedules. Each service of the loop sleeps a frame between images.",
+            (
+                "Why every stage costs more in the loop than back to back: the served single-target solve in this "
+                f"process took a median {wake['back_to_back_us']:.0f} µs back to back, {wake['after_1ms_sleep_us']:.0f} µs "
+                f"after a 1 ms sleep, {wake['after_5ms_sleep_us']:.0f} µs after 5 ms and {wake['after_33ms_sleep_us']:.0f} µs "
+                "after 33 ms (one camera frame): the same instructions, run by a process that has just woken on a VM "
+                "whose idle vCPUs the host deschedules. Each service of the loop sleeps a frame between images."
+            ),
             "",
         ]
     lines += [
@@ -435,24 +648,66 @@ def markdown(result: dict) -> str:
         rel = ", ".join(f"{v:.3f}" for v in r["relative"])
         init = r["initial_error_m"] * 1e3 if r["initial_error_m"] is not None else None
         sett = r["settled_error_m"] * 1e3 if r["settled_error_m"] is not None else None
-        lines.append(f"| {i} | ({obj}) | ({rel}) | {_fmt(init, 1)} | {_fmt(sett, 3)} | {_fmt(r['settle_time_s'])} |")
+        lines.append(
+            f"| {i} | ({obj}) | ({rel}) | {_fmt(init, 1)} | {_fmt(sett, 3)} | {_fmt(r['settle_time_s'])} |"
+        )
     lines.append("")
     return "\n".join(lines)
 
 
+def _shown_path(path: Path) -> str:
+    """The file as the command that reproduces the run names it: relative to the project root
+    when inside it (the bench runs from there)."""
+    try:
+        return str(path.resolve().relative_to(PROJECT_ROOT))
+    except ValueError:
+        return str(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--arm", choices=("planar2r", "kuka_iiwa", "franka_panda"), default="planar2r")
-    parser.add_argument("--json", type=Path, default=None, help="default bench/results/loop[_<arm>].json")
-    parser.add_argument("--md", type=Path, default=None, help="default bench/results/loop[_<arm>].md")
+    parser.add_argument(
+        "--arm", choices=("planar2r", "kuka_iiwa", "franka_panda"), default="planar2r"
+    )
+    parser.add_argument(
+        "--urdf", type=Path, default=None, help="a user's arm: its .urdf or .xacro file (not --arm)"
+    )
+    parser.add_argument(
+        "--tip", default="", help="with --urdf: the tip link (default: the chain's)"
+    )
+    parser.add_argument(
+        "--xacro-args", default="", help='with a .xacro: its arguments, "a:=1 b:=2"'
+    )
+    parser.add_argument(
+        "--json", type=Path, default=None, help="default bench/results/loop[_<arm>].json"
+    )
+    parser.add_argument(
+        "--md", type=Path, default=None, help="default bench/results/loop[_<arm>].md"
+    )
     parser.add_argument("--placements", type=int, default=10)
     parser.add_argument("--rtt-queries", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--log-dir", type=Path, default=None, help="keep the services' logs here (default: deleted)"
+    )
     args = parser.parse_args(argv)
-    stem = "loop" if args.arm == "planar2r" else f"loop_{args.arm}"
+    robot, shown = None, ""
+    if args.urdf is not None:
+        if args.arm != "planar2r":
+            parser.error("--urdf names the arm: give it or --arm, not both")
+        try:
+            robot = urdf_robot(args.urdf, args.tip, args.xacro_args)
+        except ValueError as exc:
+            parser.error(str(exc))
+        shown = _shown_path(Path(robot.urdf))
+        stem = "loop_" + Path(robot.urdf).name.removesuffix(".xacro").removesuffix(".urdf")
+    elif args.tip or args.xacro_args:
+        parser.error("--tip and --xacro-args go with --urdf")
+    else:
+        stem = "loop" if args.arm == "planar2r" else f"loop_{args.arm}"
     args.json = args.json or RESULTS / f"{stem}.json"
     args.md = args.md or RESULTS / f"{stem}.md"
-    result = run(args.placements, args.seed, args.rtt_queries, args.arm)
+    result = run(args.placements, args.seed, args.rtt_queries, args.arm, robot, shown, args.log_dir)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2))
     args.md.parent.mkdir(parents=True, exist_ok=True)
