@@ -404,6 +404,32 @@ def fk_many(origins, prismatic, tip, q, poses):
         fk_jac(origins, prismatic, tip, q[i], poses[i], jac, 0)
 
 
+FLAT_INDEX = np.array([3, 7, 11, 0, 1, 2, 4, 5, 6, 8, 9, 10])
+"""Where a 4×4 pose's ravelled entries go in the kernels' flat layout (position, rotation rows)."""
+
+
+@njit(cache=True)
+def all_finite(values) -> bool:
+    for v in values:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+def checked_flat(target) -> tuple[np.ndarray, np.ndarray]:
+    """(the 4×4 pose as float64, its flat form (12,)), ValueError naming `target` when it is not a
+    4×4 pose of finite values. One pose's check and flattening in about a microsecond: numpy's
+    `np.all(np.isfinite(·))` and the slice copies of `flat_targets` cost ~8 µs here, a third of a
+    served solve."""
+    t = np.asarray(target, dtype=np.float64)
+    if t.shape != (4, 4):
+        raise ValueError(f"target: expected a 4×4 pose, got shape {t.shape}")
+    flat = t.ravel()[FLAT_INDEX]
+    if not all_finite(flat):
+        raise ValueError("target: pose holds non-finite values")
+    return t, flat
+
+
 def flat_targets(targets: np.ndarray) -> np.ndarray:
     """(N, 4, 4) poses as (N, 12): position, then the rotation row-major (the kernels' layout)."""
     t = np.asarray(targets, dtype=np.float64)

@@ -300,10 +300,10 @@ class SpatialIK:
         Stops at the first `solutions` converged attempts and returns the one nearest (Euclidean,
         rad) to `q_current` (the first converged one when `q_current` is None). When none
         converges, the attempt with the lowest error is returned with `ok` False."""
-        target = as_pose(target)
+        target, flat = ik_kernel.checked_flat(target)
         return self.solve_checked(
             target,
-            pose_flat(target),
+            flat if self.compiled else pose_flat(target),
             seeds,
             q_current,
             restarts=restarts,

@@ -95,8 +95,12 @@ def bootstrap_config(spec: Planar2RSpec | UrdfSpec, n_train: int, epochs: int, s
     if spec.kind == "planar2r":
         return TrainConfig(robot=spec, dataset=WorkspaceDataset(n_train=n_train, n_eval=500), epochs=epochs)
     # A spatial network trained for a short time is a rough seed; the DLS refinement (and, in the
-    # loop, the current pose as the first seed) makes the answers exact.
-    return TrainConfig(robot=spec, spatial=SpatialTraining(time_budget_s=spatial_s))
+    # loop, the current pose as the first seed) makes the answers exact. A small one: its seeds
+    # cost less than the refinement iterations they save. Per pose against the refinement from
+    # the mid-limit pose (same run, 60 s budget, 3,000 poses): 256×3 with 8 heads ×1.15–1.28 at
+    # the median on the six-axis arm, xArm6, Panda and five-axis arm; 64×2 with 4 heads
+    # ×0.56–0.76 (p99 ×0.45–0.58), 32×2 ×0.73–0.91.
+    return TrainConfig(robot=spec, spatial=SpatialTraining(time_budget_s=spatial_s, hidden=64, layers=2, heads=4))
 
 
 def query_descriptions(session: zenoh.Session, timeout_s: float, drops: DropCounter | None = None) -> dict[str, RobotDescription]:

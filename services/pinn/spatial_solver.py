@@ -29,7 +29,6 @@ from services.kinematics.spatial_ik import (
     IKSolution,
     SeedLibrary,
     SpatialIK,
-    as_pose,
     pose_flat,
 )
 from services.pinn import net_kernel
@@ -159,11 +158,10 @@ class SpatialSolver:
         local mode's answer first, then the current joints themselves, each refined; only when
         both fail the global path (`solve`, without the current joints: tried already). Near
         the current configuration the answer stays on the arm's branch."""
-        target = as_pose(target)
+        target, t12 = ik_kernel.checked_flat(target)
         q0 = self.ik.clamp(q_current)
         if q0.shape != (self.ik.dof,):
             raise ValueError(f"current: expected {self.ik.dof} joints, got shape {q0.shape}")
-        t12 = ik_kernel.flat_targets(target[None])[0]
         seeds = [q0]
         if self.local is not None:
             # where the arm already is the pose, it stays (the network's answer would move it
@@ -218,9 +216,9 @@ class SpatialSolver:
         after the first `library_after` network seeds (and after the current pose when it leads),
         then random restarts (`SpatialIK.solve`). With `solutions` > 1 the first that many
         converged solutions are collected and the one nearest `q_current` is returned."""
-        target = as_pose(target)
+        target, t12 = ik_kernel.checked_flat(target)
         if solutions == 1 and self.ik.compiled:
-            return self._solve_compiled(target, q_current, restarts, rng)
+            return self._solve_compiled(target, t12, q_current, restarts, rng)
         flat = pose_flat(target)
         seeds, current_first = self._candidates(target, q_current, flat)
         after = self.library_after + int(current_first)
@@ -235,11 +233,10 @@ class SpatialSolver:
             target, flat, then_library(), q_current, restarts=restarts, solutions=solutions, rng=rng
         )
 
-    def _solve_compiled(self, target, q_current, restarts, rng) -> IKSolution:
+    def _solve_compiled(self, target, t12, q_current, restarts, rng) -> IKSolution:
         """`solve` for one solution with the compiled kernels: the first seeds (the current pose
         when it leads, the best-scored head) in one call; the rest only for a pose they miss."""
         ik, sd = self.ik, self.seeder
-        t12 = ik_kernel.flat_targets(target[None])[0]
         has_current = q_current is not None
         q_cur = np.asarray(q_current, dtype=float) if has_current else sd.mid
         ordered = np.empty((sd.heads + 1, ik.dof))
@@ -262,7 +259,7 @@ class SpatialSolver:
         if self.library is not None:
             rest = list(self.library.nearest(target[None], self.library_seeds)[0]) + rest
         more = ik.solve_checked(
-            target, pose_flat(target), rest, q_current, restarts=restarts, solutions=1, rng=rng
+            target, t12, rest, q_current, restarts=restarts, solutions=1, rng=rng
         )
         more.iterations += first.iterations
         more.attempts += first.attempts
