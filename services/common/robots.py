@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from functools import lru_cache
 
 from services.common.messages import Planar2RSpec, RobotDescription, UrdfSpec
+from services.kinematics import arms
 
 LENGTH_TOLERANCE_M = 1e-6
 LIMIT_TOLERANCE_RAD = 1e-6
@@ -42,8 +43,6 @@ def spec_chain(spec: UrdfSpec):
     `UrdfError`, a ValueError, naming what is wrong with the URDF)."""
     if spec.urdf:
         return _parsed_chain(spec.urdf, spec.tip_link)
-    from services.kinematics import arms  # parses the URDF: only when asked
-
     return arms.get(spec.name).chain
 
 
@@ -58,7 +57,6 @@ def described_chain(description: RobotDescription) -> dict:
     """The chain record a spatial robot describes (its own, or its bundled arm's)."""
     if description.chain is not None:
         return description.chain
-    from services.kinematics import arms
     from services.kinematics.urdf_arm import chain_record
 
     return chain_record(arms.get(description.arm).chain)
@@ -89,7 +87,7 @@ def misfit(
     `model_limits`: the joint limits the model records, if it does; by default a planar model's
     are the full circle and a spatial model's its URDF's."""
     arm = model_arm(spec)
-    if (spec.kind == "planar2r") != (description.arm == "planar2r"):
+    if (spec.kind == "planar2r") != arms.is_planar(description.arm):
         return f"arm: the model is for {arm}, robot {description.robot} is a {description.arm}"
     if spec.kind == "planar2r":
         robot_lengths = list(description.link_lengths)
@@ -125,7 +123,7 @@ def _lengths(values: Sequence[float]) -> str:
 
 def fitting_spec(description: RobotDescription) -> Planar2RSpec | UrdfSpec:
     """The robot spec a model must be trained for to fit `description` (the bootstrap's)."""
-    if description.arm == "planar2r":
+    if arms.is_planar(description.arm):
         return Planar2RSpec(link_lengths=list(description.link_lengths))
     # Fewer than six joints cannot hold every pose: such an arm learns positions.
     position_only = len(description.joint_names) < 6
@@ -139,7 +137,6 @@ def know_arm(description: RobotDescription) -> None:
     """Make a described URDF arm known in this process (`arms.register_described`), so that its
     images, detections and joint states can be turned into the world here; ValueError when the
     description's URDF, tip and camera mount are not the arm its key names."""
-    from services.kinematics import arms
 
     if arms.URDF_KEY.match(description.arm):
         arms.register_described(description.arm, description.urdf, description.tip_link, description.camera_in_tip)

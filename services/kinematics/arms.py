@@ -28,6 +28,9 @@ from services.kinematics.urdf import BUNDLED, SerialChain, bundled_chain
 
 URDF_KEY = re.compile(r"^urdf-[0-9a-f]{12}$")
 
+PLANAR = "planar2r"
+"""The paper's planar 2R arm: a model family of its own (two link lengths, not a chain)."""
+
 CAMERA_OFFSET_M = {
     # link 7's flange ends 0.045 m beyond the tip frame (its visual mesh's extent along the tool axis)
     "kuka_iiwa": 0.07,
@@ -113,6 +116,11 @@ def _bundled(name: str) -> ArmModel:
     return ArmModel(
         name, bundled_chain(name), camera_mount(CAMERA_OFFSET_M[name], CAMERA_ROLL[name])
     )
+
+
+def is_planar(key: str) -> bool:
+    """True for the paper's planar 2R arm, the one arm that is not a chain (`PLANAR`)."""
+    return key == PLANAR
 
 
 def is_spatial(key: str) -> bool:

@@ -35,7 +35,7 @@ from enum import Enum
 import numpy as np
 
 from services.common.messages import Detection, IKRequest, IKResponse, JointTarget, Pose, RobotDescription
-from services.kinematics import tool_camera
+from services.kinematics import arms, tool_camera
 from services.kinematics.planar2r import Planar2R
 from services.kinematics.rotations import matrix_quaternion
 from services.orchestrator.goals import GoalSelector, GoalSettings, GoalSnapshot
@@ -152,7 +152,7 @@ class ControlLoop:
     def planar_arm(self, robot: str) -> Planar2R | None:
         """The robot's planar 2R model from its description (None: not described, or not planar)."""
         description = self._describe(robot)
-        if description is None or description.arm != "planar2r" or len(description.link_lengths) != 2:
+        if description is None or not arms.is_planar(description.arm) or len(description.link_lengths) != 2:
             return None
         key = tuple(description.link_lengths)
         arm = self._planar.get(key)
@@ -190,7 +190,7 @@ class ControlLoop:
         self._record(robot, "detection", _ms(detection.detected - detection.received))
         self._record(robot, "detection_transport", _ms(received - detection.detected))
         self._record(robot, "queue", _ms(taken - received))
-        if detection.arm == "planar2r" and len(detection.joint_position) != 2:
+        if arms.is_planar(detection.arm) and len(detection.joint_position) != 2:
             return Step(Outcome.INVALID, reason=f"joint_position: the planar 2R arm has 2 joints, got {len(detection.joint_position)}")
         age = taken - detection.stamp
         if age > self.stale_after_s:
@@ -224,7 +224,7 @@ class ControlLoop:
 
         ValueError for a detection that does not fit its arm; LookupError while the robot is not described."""
         robot = detection.robot
-        if detection.arm == "planar2r":
+        if arms.is_planar(detection.arm):
             arm = self.planar_arm(robot)
             if arm is None:
                 raise LookupError(f"no planar description of robot {robot!r} yet")

@@ -11,6 +11,7 @@ import threading
 from collections import deque
 
 from services.common.messages import ArmName, CameraIntrinsics, ImageHeader, IKRequest, JointState, Pose, RobotDescription
+from services.kinematics import arms
 
 HISTORY = 512
 """Joint states kept to find the one an image was taken at (2.5 s at 200 Hz)."""
@@ -73,7 +74,7 @@ class RosRobot:
 def ik_request(robot: str, arm: ArmName, pose: Pose, current: list[float] | None, trace_id: str) -> IKRequest:
     """A PoseStamped goal as pinnbot's IK query: the planar arm takes the (x, y) of the position
     (world frame), a spatial arm the whole pose; the current joints pick the branch."""
-    if arm == "planar2r":
+    if arms.is_planar(arm):
         return IKRequest(robot=robot, targets=[pose.position[:2]], joint_positions=current, trace_id=trace_id)
     return IKRequest(robot=robot, poses=[pose], joint_positions=current, trace_id=trace_id)
 
@@ -91,7 +92,7 @@ def ros_robot_description(
     return RobotDescription(
         robot=robot.robot,
         arm=robot.arm,
-        link_lengths=list(link_lengths) if robot.arm == "planar2r" else [],
+        link_lengths=list(link_lengths) if arms.is_planar(robot.arm) else [],
         joint_names=list(latest.name),
         joint_limits=limits,
         camera=robot.intrinsics,

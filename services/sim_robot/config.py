@@ -18,6 +18,7 @@ from pydantic_settings import SettingsConfigDict
 
 from services.common.messages import ArmName, FiniteFloat, Identifier, SceneAppearance, TableTexture
 from services.common.settings import ServiceSettings
+from services.kinematics import arms
 
 PerJoint = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
 """One value per revolute joint (θ1, θ2)."""
@@ -112,7 +113,7 @@ class SimRobotSettings(ServiceSettings):
         near, far = self.spatial_object_reach_m or (0.0, 1.0)
         if not 0.0 <= near < far:
             raise ValueError(f"spatial_object_reach_m: need 0 ≤ nearest < farthest, got [{near}, {far}]")
-        if self.arm != "planar2r" and not self.urdf and self.spatial_initial_joint_positions:
+        if not arms.is_planar(self.arm) and not self.urdf and self.spatial_initial_joint_positions:
             from services.kinematics.tool_camera import arm_chain  # parses the URDF: only when needed
 
             chain = arm_chain(self.arm)

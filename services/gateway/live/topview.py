@@ -41,7 +41,7 @@ def spatial_points(arm: str, q: Sequence[float]) -> list[list[float]]:
 
 def arm_points(arm: str, q: Sequence[float], link_lengths: Sequence[float] = ()) -> list[list[float]]:
     """The arm's polyline from base to tip in the top view; ValueError for an unknown arm or wrong q."""
-    if arm == "planar2r":
+    if arms.is_planar(arm):
         return planar_points(q, link_lengths)
     if arms.is_spatial(arm):
         return spatial_points(arm, q)

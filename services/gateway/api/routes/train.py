@@ -25,6 +25,7 @@ from services.gateway.api.deps import Authorized, BusDep, JobIdPath, SettingsDep
 from services.gateway.api.errors import ApiError, field_error, responses
 from services.gateway.api.schemas import PLOT_NAME_PATTERN, JobStatusName, TrainJobList, TrainJobPublic, TrainRequest
 from services.gateway.bus_client import RemoteError, ServiceUnavailable
+from services.kinematics import arms
 from services.gateway.config import GatewaySettings
 from services.gateway.jobstore import JobRecord, JobStore
 
@@ -93,7 +94,7 @@ def _for_the_robots_arm(body: TrainRequest, bus) -> TrainConfig:
     config = body.config()
     if "robot" not in body.model_fields_set:
         description = bus.description(body.robot_id)
-        if description is not None and description.arm != "planar2r":
+        if description is not None and not arms.is_planar(description.arm):
             config = config.model_copy(update={"robot": fitting_spec(description)})
         return config
     if isinstance(config.robot, UrdfSpec) and config.robot.urdf:
