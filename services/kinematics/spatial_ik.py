@@ -282,6 +282,13 @@ class SpatialIK:
         )
 
     def _orientation_error(self, target, q) -> float:
+        """The orientation error at q (within the limits), also where only the position is
+        solved for (reported): compiled, ~1 µs, where the generated FK and numpy's log map took
+        ~40 µs, most of a position-only solve."""
+        if self.compiled:
+            o, p, t = self._arrays
+            t12 = ik_kernel.checked_flat(target)[1]
+            return float(ik_kernel.errors_at(o, p, t, self.lower, self.upper, t12, np.asarray(q, dtype=float), 6)[2])
         return float(pose_error_norms(target, self.fk(q))[1])
 
     def solve(
