@@ -16,9 +16,10 @@ masses and inertias weight them through PyBullet's mass matrix), velocity and ef
 its limits, and a start pose, view height and object reach planned from its chain
 (`services.kinematics.workspace`). Joints off the chain (a gripper's fingers) are held by
 position motors at zero within their limits, or as they mimic. A mesh PyBullet cannot find or
-read is drawn as a primitive, every link is drawn from its collision geometry, a link without
-inertial gets a small default one (`urdf_meshes`; a moving link without one is named in a
-warning), and placeholder inertia tensors (`placeholder_inertia`) give way to PyBullet's estimate.
+read is drawn as a primitive, a visual mesh too heavy to render every frame is drawn from the
+link's collision geometry, a link without inertial gets a small default one (`urdf_meshes`; a
+moving link without one is named in a warning), and placeholder inertia tensors
+(`placeholder_inertia`) give way to PyBullet's estimate.
 
 Everything else — watchdog, scene, render, stepping — is `TableWorld`'s, as for the planar arm.
 """
