@@ -114,14 +114,9 @@ class BatchIKSolution:
         return float(np.mean(self.ok)) if len(self.ok) else 0.0
 
 
-def _aim_angle(t12: np.ndarray, p12: np.ndarray) -> np.ndarray:
-    """(N,) angle (rad) between the tool's z axis and the target's, poses in the kernels' flat form."""
-    z, zs = p12[:, [5, 8, 11]], t12[:, [5, 8, 11]]
-    return np.arctan2(np.linalg.norm(np.cross(z, zs), axis=1), np.einsum("ni,ni->n", z, zs))
-
-
-def _aim_error(t12: np.ndarray, p12: np.ndarray) -> np.ndarray:
-    """(N, 5) aim errors as `ik_kernel.pose_err_ws` makes them (rows = 5)."""
+def _aim_error(t12: np.ndarray, p12: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """((N, 5) aim errors as `ik_kernel.pose_err_ws` makes them (rows = 5), (N,) the angle (rad)
+    between the tool's z axis and the target's), poses in the kernels' flat form."""
     z, zs = p12[:, [5, 8, 11]], t12[:, [5, 8, 11]]
     w = np.cross(z, zs)
     sin_t = np.linalg.norm(w, axis=1)
@@ -131,10 +126,8 @@ def _aim_error(t12: np.ndarray, p12: np.ndarray) -> np.ndarray:
     out[:, :3] = t12[:, :3] - p12[:, :3]
     out[:, 3] = k * np.einsum("ni,ni->n", t12[:, [3, 6, 9]], w)
     out[:, 4] = k * np.einsum("ni,ni->n", t12[:, [4, 7, 10]], w)
-    return out
+    return out, theta
 
-
-# ---------------------------------------------------------------------------- the solver
 
 RESTARTS = 128
 """Random restarts of one pose after its seeds, as many as a batch's (`solve_batch`): paid only
@@ -214,8 +207,8 @@ class SpatialIK:
         if self.rows == 3:
             return (ex, ey, ez), math.sqrt(ex * ex + ey * ey + ez * ez), 0.0
         if self.rows == 5:  # as `ik_kernel.pose_err_ws`
-            t, p = np.array([target_flat], dtype=float), np.array([pose], dtype=float)
-            return tuple(_aim_error(t, p)[0]), math.sqrt(ex * ex + ey * ey + ez * ez), float(_aim_angle(t, p)[0])
+            e, theta = _aim_error(np.array([target_flat], dtype=float), np.array([pose], dtype=float))
+            return tuple(e[0]), math.sqrt(ex * ex + ey * ey + ez * ez), float(theta[0])
         # R* Rᵀ, row-major
         wx, wy, wz = _rotvec_scalar(
             a00 * r00 + a01 * r01 + a02 * r02, a00 * r10 + a01 * r11 + a02 * r12, a00 * r20 + a01 * r21 + a02 * r22,
@@ -402,9 +395,8 @@ class SpatialIK:
             e = targets[:, :3, 3] - pose[:, :3, 3]
             return e, np.sqrt(np.einsum("ni,ni->n", e, e)), np.zeros(len(e))
         if self.rows == 5:
-            t12, p12 = ik_kernel.flat_targets(targets), ik_kernel.flat_targets(pose)
-            e = _aim_error(t12, p12)
-            return e, np.sqrt(np.einsum("ni,ni->n", e[:, :3], e[:, :3])), _aim_angle(t12, p12)
+            e, theta = _aim_error(ik_kernel.flat_targets(targets), ik_kernel.flat_targets(pose))
+            return e, np.sqrt(np.einsum("ni,ni->n", e[:, :3], e[:, :3])), theta
         e = pose_error(targets, pose)
         ep = np.sqrt(np.einsum("ni,ni->n", e[:, :3], e[:, :3]))
         er = np.sqrt(np.einsum("ni,ni->n", e[:, 3:], e[:, 3:]))
