@@ -134,10 +134,10 @@ def _moving_links(robot: ET.Element, chain) -> list[ET.Element | None]:
     return [links.get(children.get(joint.name, "")) for joint in chain.joints]
 
 
-def _links_without_inertia(text: str, chain) -> list[str]:
-    """Names of the chain's moving links whose URDF gives no mass and inertia."""
+def _links_without_inertia(links: list[ET.Element | None], chain) -> list[str]:
+    """Names of the chain's moving links (`_moving_links`) whose URDF gives no mass and inertia."""
     lacking = []
-    for joint, link in zip(chain.joints, _moving_links(ET.fromstring(text), chain)):
+    for joint, link in zip(chain.joints, links):
         inertial = link.find("inertial") if link is not None else None
         mass = inertial.find("mass") if inertial is not None else None
         if inertial is None or mass is None or inertial.find("inertia") is None or float(mass.get("value", 0)) <= 0:
@@ -145,13 +145,13 @@ def _links_without_inertia(text: str, chain) -> list[str]:
     return lacking
 
 
-def placeholder_inertia(text: str, chain) -> bool:
-    """True when every moving link of the chain (three or more) has the same inertia tensor: a
-    file's placeholder, not the arm's. PyBullet's Panda gives each link 0.1 kg·m² about every axis,
+def placeholder_inertia(links: list[ET.Element | None]) -> bool:
+    """True when every moving link of the chain (`_moving_links`, three or more) has the same
+    inertia tensor: a file's placeholder, not the arm's. PyBullet's Panda gives each link 0.1 kg·m² about every axis,
     several times the real arm's (its 12 N·m wrist could not even hold the reference's
     accelerations); PyBullet's estimate from the collision meshes gives 0.0004–0.036 kg·m²."""
     tensors = []
-    for link in _moving_links(ET.fromstring(text), chain):
+    for link in links:
         inertia = link.find("inertial/inertia") if link is not None else None
         if inertia is None:
             return False
@@ -189,13 +189,14 @@ class SpatialArmWorld(TableWorld):
         self.urdf_text = text
         self.chain = self.model.chain
         self.passive_joints = self.model.passive or parse_urdf_arm(text, self.chain.tip, base_dir=self.urdf_source.parent).passive
-        lacking = _links_without_inertia(text, self.chain)
+        moving = _moving_links(ET.fromstring(text), self.chain)  # parsed once for both checks
+        lacking = _links_without_inertia(moving, self.chain)
         if lacking:
             log.warning(
                 "%s: moving links %s have no mass and inertia: simulated with %g kg and %g kg·m²",
                 self.urdf_source, ", ".join(lacking), urdf_meshes.DEFAULT_MASS_KG, urdf_meshes.DEFAULT_INERTIA_KGM2,
             )
-        placeholder = placeholder_inertia(text, self.chain)
+        placeholder = placeholder_inertia(moving)
         if placeholder:
             log.warning("%s: every moving link has the same inertia tensor (a placeholder): PyBullet's estimate "
                         "from the collision shapes is simulated instead", self.urdf_source)  # fmt: skip
