@@ -327,5 +327,8 @@ def test_five_restarts_in_a_row_leave_a_working_loop_and_no_leaked_process(stack
     assert c["detections"] >= c["joint_targets"] == c["loop_published"]
     e2e = orch.latency_ms.get("end_to_end") or []
     assert e2e and all(math.isfinite(v) and 0 <= v < 1000 for v in e2e)
-    assert alive_services(bus) >= set(keys.SERVICES)
+    # Every service's liveliness token is back. One liveliness query can come back empty while
+    # the peer session re-learns its links after the restarts (seen once in CI with the loop
+    # running), so the tokens are awaited rather than taken from a single query.
+    wait_until(lambda: alive_services(bus) >= set(keys.SERVICES), timeout=15, interval=0.3, what="every liveliness token after the restarts")
     assert readyz(api)[0] == 200
