@@ -24,35 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from services.kinematics.urdf import BUNDLED, SerialChain, bundled_chain
+from services.kinematics.urdf import BUNDLED, SerialChain, bundled_chain, bundled_urdf_path
 
 URDF_KEY = re.compile(r"^urdf-[0-9a-f]{12}$")
 
 PLANAR = "planar2r"
 """The paper's planar 2R arm: a model family of its own (two link lengths, not a chain)."""
-
-CAMERA_OFFSET_M = {
-    # link 7's flange ends 0.045 m beyond the tip frame (its visual mesh's extent along the tool axis)
-    "kuka_iiwa": 0.07,
-    # the closed fingertips end 0.112 m beyond the hand frame (0.0584 m joint + 0.0539 m mesh)
-    "franka_panda": 0.13,
-}
-"""Eye beyond the tip frame along the tool axis (m): more than the arm's extent plus the render's
-1 cm near plane."""
-
-CAMERA_ROLL = {
-    # The iiwa's link 7 x axis points back at the base when the arm reaches out with joint 7 at
-    # 0 (the tip's x along the reach needs q7 = π, beyond its ±3.05 rad limit): the camera is
-    # mounted turned by π about the tool axis, so that image up points away from the base there.
-    "kuka_iiwa": math.pi,
-    "franka_panda": 0.0,
-}
-"""Turn of the camera about the tool axis (rad): camera x = Rz(roll) · tip x."""
-
-DEFAULT_CAMERA_OFFSET_M = 0.05
-"""A URDF arm's eye beyond its tip frame along the tool axis (m), unless its settings say: a tool
-flange (`tool0`, REP-199) ends at the tip frame, so 5 cm clears it and the render's near plane."""
-
 
 def camera_mount(offset: float, roll: float) -> np.ndarray:
     """The camera frame in the tip frame (4×4): on the tool axis (tip z) `offset` beyond the tip,
@@ -113,9 +90,12 @@ _lock = threading.Lock()
 
 
 def _bundled(name: str) -> ArmModel:
-    return ArmModel(
-        name, bundled_chain(name), camera_mount(CAMERA_OFFSET_M[name], CAMERA_ROLL[name])
-    )
+    """A bundled arm, its camera mounted as any URDF arm's is by default (`tool_extent`)."""
+    from services.kinematics.tool_extent import camera_offset
+
+    path = bundled_urdf_path(name)
+    offset = camera_offset(path.read_text(), BUNDLED[name][1], path.parent)
+    return ArmModel(name, bundled_chain(name), camera_mount(offset, 0.0))
 
 
 def is_planar(key: str) -> bool:
@@ -155,14 +135,18 @@ def register_urdf(
     tip: str | None = None,
     *,
     base_dir: Path | None = None,
-    camera_offset_m: float = DEFAULT_CAMERA_OFFSET_M,
+    camera_offset_m: float | None = None,
     camera_roll_rad: float = 0.0,
 ) -> ArmModel:
     """Parse a URDF's text (`services.kinematics.urdf_arm`, UrdfError naming what is wrong) and
-    make it known with the camera mounted on its tip."""
+    make it known with the camera mounted on its tip: `camera_offset_m` beyond the tip frame,
+    by default just beyond everything the tip carries (`tool_extent.camera_offset`)."""
+    from services.kinematics.tool_extent import camera_offset
     from services.kinematics.urdf_arm import parse_urdf_arm
 
     arm = parse_urdf_arm(urdf, tip, base_dir=base_dir)
+    if camera_offset_m is None:
+        camera_offset_m = camera_offset(urdf, arm.chain.tip, base_dir)
     mount = camera_mount(camera_offset_m, camera_roll_rad)
     key = urdf_key(urdf, arm.chain.tip, mount)
     with _lock:

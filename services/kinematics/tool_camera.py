@@ -4,10 +4,10 @@ Camera frame convention (the planar arm's, `services.perception.camera_model`): 
 down its own −z axis; its x axis shows as up in the image, its y axis as left. A camera looking
 straight down at the table therefore has its z axis along world +z.
 
-The camera sits on the tool axis (the tip link's z axis, which points out of the flange), a few
-centimetres beyond everything the arm carries, looking along that axis:
+The camera sits on the tool axis (the tip link's z axis, which points out of the flange), just
+beyond everything the arm carries (`tool_extent.camera_offset`), looking along that axis:
 
-    camera z = −tip z,   camera x = tip x turned by `CAMERA_ROLL` about the tool axis,
+    camera z = −tip z,   camera x = tip x (turned by a roll about the tool axis, if one is set),
     camera y = z × x,     eye = tip · (0, 0, offset)
 
 So with the tool pointing straight down the camera looks straight down, and every part of the arm
@@ -23,14 +23,7 @@ import math
 import numpy as np
 
 from services.kinematics import arms
-from services.kinematics.arms import CAMERA_OFFSET_M, CAMERA_ROLL, camera_mount  # re-exported
 from services.kinematics.urdf import SerialChain
-
-CAMERA_IN_TIP: dict[str, np.ndarray] = {
-    arm: camera_mount(offset, CAMERA_ROLL[arm]) for arm, offset in CAMERA_OFFSET_M.items()
-}
-"""Per bundled arm, the 4×4 pose of the camera frame in the tip link's frame (`BUNDLED` tips);
-any arm's, a URDF arm's too, is `arms.get(arm).camera_in_tip`."""
 
 _PARALLEL_EPS = 1e-12
 """A ray whose downward component is below this (per unit length) never meets the table."""

@@ -39,9 +39,20 @@ PREFER_HIGHER = 0.8
 RING_STEPS = 24
 HEADINGS = 8
 LIMIT_ROOM = 0.1
+VIEW_HALF_ANGLE_RAD = math.radians(40.0)
+"""The camera's view cone a ready pose keeps the arm out of (sim_robot's default field of view is
+60°: a margin for a wider one, and for the corners of the image)."""
+ARM_RADIUS_M = 0.06
+"""How far a link's surface may lie from the line through its joint frames."""
+SKELETON_SAMPLES = 12
 """A position-only ready pose keeps this share of every joint's range from its limits."""
 RESTARTS = 24
 """Random restarts per grid point after the mid-limit seed: enough to call a point unreachable."""
+YAW_PROBE_RADII = 8
+YAW_PROBE_RESTARTS = 8
+YAW_PROBE_MARGIN = 1.25
+"""The coarse grid `_view_yaw` compares the two headings of the image on, and by how much more
+of it the image turned round (π) must be reached to be taken."""
 
 
 @dataclass(frozen=True)
@@ -57,6 +68,8 @@ class ViewPlan:
     """Planned by the eye's position alone: the camera looks where the joints let it."""
     aim: bool = False
     """Planned with the camera aimed straight down, its turn about its axis free (< 6 joints)."""
+    view_yaw_rad: float = 0.0
+    """Heading of the image's up (the camera x axis) at the ready pose, world frame: 0 or π."""
 
 
 def _eye_chain(chain: SerialChain, camera_in_tip: np.ndarray) -> SerialChain:
@@ -64,9 +77,9 @@ def _eye_chain(chain: SerialChain, camera_in_tip: np.ndarray) -> SerialChain:
     return replace(chain, tip_offset=chain.tip_offset @ camera_in_tip)
 
 
-def _targets(points: np.ndarray) -> np.ndarray:
-    """Camera poses looking straight down from each eye point (N, 3), image up along +x."""
-    return np.stack([looking_down(p, 0.0) for p in points])
+def _targets(points: np.ndarray, yaw: float = 0.0) -> np.ndarray:
+    """Camera poses looking straight down from each eye point (N, 3), image up at heading `yaw`."""
+    return np.stack([looking_down(p, yaw) for p in points])
 
 
 def plan_views(chain: SerialChain, camera_in_tip: np.ndarray, seed: int = 0) -> ViewPlan:
@@ -75,7 +88,11 @@ def plan_views(chain: SerialChain, camera_in_tip: np.ndarray, seed: int = 0) -> 
     eye_chain = _eye_chain(chain, np.asarray(camera_in_tip, dtype=float))
     # An arm that cannot look straight down anywhere (a wrist that does not reach the vertical)
     # is planned by its eye's position alone, after its first way fails.
-    plan = _plan(eye_chain, "aim" if chain.dof < 6 else "pose", rng) or _plan(eye_chain, "position", rng)
+    if chain.dof < 6:
+        plan = _plan(eye_chain, "aim", rng)
+    else:
+        plan = _plan(eye_chain, "pose", rng, _view_yaw(eye_chain, rng))
+    plan = plan or _plan(eye_chain, "position", rng)
     if plan is None:
         raise ValueError(
             f"chain {chain.name!r}: the camera cannot be held above the table anywhere within its reach"
@@ -83,24 +100,65 @@ def plan_views(chain: SerialChain, camera_in_tip: np.ndarray, seed: int = 0) -> 
     return plan
 
 
-def _plan(eye_chain: SerialChain, mode: str, rng: np.random.Generator) -> ViewPlan | None:
-    """The plan with the camera looking straight down (`mode` "pose"), aimed down with its turn
-    free ("aim"), or by the eye's position alone ("position"); None where it finds no ring."""
+def _ik(eye_chain: SerialChain, mode: str) -> SpatialIK:
     options = DLSOptions(
         tol_position=1e-4, tol_orientation=1e-3, position_only=mode == "position", aim=mode == "aim"
     )
-    ik = SpatialIK(eye_chain, options)
+    return SpatialIK(eye_chain, options)
+
+
+def _reach(ik: SpatialIK, rng: np.random.Generator) -> float:
+    """The farthest horizontal distance of the eye from the base over random joints (m)."""
     samples = ik.fk_batch(ik.random_configurations(4096, rng))[:, :3, 3]
-    reach = float(np.max(np.hypot(samples[:, 0], samples[:, 1])))
+    return float(np.max(np.hypot(samples[:, 0], samples[:, 1])))
+
+
+def _heights(reach: float) -> list[float]:
+    return [h for h in HEIGHTS_M if h < 0.8 * reach] or [0.4 * reach]
+
+
+def _view_yaw(eye_chain: SerialChain, rng: np.random.Generator) -> float:
+    """The heading of the camera's image up (0 or π, world frame) the arm looks down with at more
+    points of a coarse grid: which way round a wrist can turn the camera depends on how the tip
+    frame is mounted (the iiwa's link 7 x axis points back at the base when it reaches out with
+    joint 7 mid-range), and the loop keeps the heading it starts with."""
+    ik = _ik(eye_chain, "pose")
+    reach = _reach(ik, rng)
+    heights = _heights(reach)
+    height = heights[len(heights) // 2]
+    grid = np.array(
+        [
+            [r * math.cos(a), r * math.sin(a), height]
+            for r in np.linspace(0.1, 0.9, YAW_PROBE_RADII) * reach
+            for a in np.linspace(-math.pi, math.pi, HEADINGS, endpoint=False)
+        ]
+    )
+    counts = [
+        int(ik.solve_batch(_targets(grid, yaw), restarts=YAW_PROBE_RESTARTS, rng=rng).ok.sum())
+        for yaw in (0.0, math.pi)
+    ]
+    # Image up along world +x unless the other way round is clearly better: on a near tie the
+    # choice would follow the probe's noise, and with it which way the arm folds at its start.
+    return math.pi if counts[1] > YAW_PROBE_MARGIN * counts[0] else 0.0
+
+
+def _plan(
+    eye_chain: SerialChain, mode: str, rng: np.random.Generator, yaw: float = 0.0
+) -> ViewPlan | None:
+    """The plan with the camera looking straight down (`mode` "pose", image up at heading `yaw`),
+    aimed down with its turn free ("aim"), or by the eye's position alone ("position"); None
+    where it finds no ring."""
+    ik = _ik(eye_chain, mode)
+    reach = _reach(ik, rng)
     if not reach > 0.02:
         return None
     radii = np.linspace(0.05, 1.0, RING_STEPS) * reach
     angles = np.linspace(-math.pi, math.pi, HEADINGS, endpoint=False)
-    heights = [h for h in HEIGHTS_M if h < 0.8 * reach] or [0.4 * reach]
+    heights = _heights(reach)
     grid = np.array(
         [[r * math.cos(a), r * math.sin(a), h] for h in heights for r in radii for a in angles]
     )
-    solved = ik.solve_batch(_targets(grid), restarts=RESTARTS, rng=rng).ok
+    solved = ik.solve_batch(_targets(grid, yaw), restarts=RESTARTS, rng=rng).ok
     solved = solved.reshape(len(heights), RING_STEPS, HEADINGS)
     # The widest ring reachable at every heading; failing that, at most headings (an arm whose
     # base joint does not turn it all round): objects there are reached from the headings it has.
@@ -122,11 +180,17 @@ def _plan(eye_chain: SerialChain, mode: str, rng: np.random.Generator) -> ViewPl
         reachable_headings[np.argmin(np.abs(reachable_headings))]
     )  # along +x where it can
     eye = np.array([radii[middle] * math.cos(heading), radii[middle] * math.sin(heading), height])
-    ready = _ready_pose(ik, eye, rng)
+    ready = _ready_pose(ik, eye, rng, yaw)
     if ready is None:
         return None
     return ViewPlan(
-        tuple(float(v) for v in ready), float(height), (near, far), reach, mode == "position", mode == "aim"
+        tuple(float(v) for v in ready),
+        float(height),
+        (near, far),
+        reach,
+        mode == "position",
+        mode == "aim",
+        yaw if mode == "pose" else 0.0,
     )
 
 
@@ -143,14 +207,32 @@ def _widest_run(ok: np.ndarray) -> tuple[int, int]:
     return best
 
 
+def _in_view(ik: SpatialIK, q: np.ndarray) -> bool:
+    """True when the camera may see the arm: a point of the arm's skeleton (the segments from
+    the base through every joint frame but the last, which the mount clears) within
+    `ARM_RADIUS_M` of the view cone (`VIEW_HALF_ANGLE_RAD` about the optical axis) in front of
+    the camera. An elbow folded down under the camera hides the table from it."""
+    frames, _ = ik.chain.joint_frames(q)
+    joints = np.vstack([np.zeros(3), frames[:-1, :3, 3]])
+    t = np.linspace(0.0, 1.0, SKELETON_SAMPLES)[:, None, None]
+    points = (joints[:-1] + t * (joints[1:] - joints[:-1])).reshape(-1, 3)
+    camera = ik.fk(q)
+    local = (points - camera[:3, 3]) @ camera[:3, :3]  # camera frame: it looks down its −z
+    depth = -local[:, 2]
+    lateral = np.hypot(local[:, 0], local[:, 1])
+    seen = (depth > 0) & (lateral < depth * math.tan(VIEW_HALF_ANGLE_RAD) + ARM_RADIUS_M)
+    return bool(seen.any())
+
+
 def _ready_pose(
-    ik: SpatialIK, eye: np.ndarray, rng: np.random.Generator, tries: int = 48
+    ik: SpatialIK, eye: np.ndarray, rng: np.random.Generator, yaw: float, tries: int = 48
 ) -> np.ndarray | None:
     """Of the solutions for the camera at `eye` looking down, the one farthest from the joint
-    limits (relative to each joint's range) among those whose Jacobian is well conditioned. An
+    limits (relative to each joint's range) among those whose Jacobian is well conditioned and
+    whose arm stays out of the camera's view (`_in_view`). An
     arm planned by the eye's position alone: the one whose camera looks most nearly down, then
     the farthest from the limits."""
-    target = np.repeat(_targets(eye[None]), tries, axis=0)
+    target = np.repeat(_targets(eye[None], yaw), tries, axis=0)
     seeds = ik.random_configurations(tries, rng)
     found = ik.solve_batch(target, seeds, restarts=4, rng=rng)
     if not found.ok.any():
@@ -163,6 +245,8 @@ def _ready_pose(
         sigma = np.linalg.svd(ik.chain.jacobian(q)[: ik.rows], compute_uv=False)
         conditioned = sigma[-1] / sigma[0] if sigma[0] > 0 else 0.0
         score = margin + (0.0 if conditioned > 0.05 else -1.0)
+        if ik.rows != 3 and _in_view(ik, q):
+            score -= 2.0  # the arm before the camera would hide the table from it
         if ik.rows == 3:
             # Camera z along world +z (looking straight down) first, but never at a limit: the
             # loop's small moves from there need room on every joint (a base joint at its limit

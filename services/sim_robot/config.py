@@ -38,8 +38,9 @@ class SimRobotSettings(ServiceSettings):
     """The URDF's end-effector link (the camera's mount); empty: the chain's single leaf."""
     xacro_args: str = ""
     """A xacro file's arguments, `name:=value` separated by spaces."""
-    camera_offset_m: float = Field(0.05, ge=0.0, le=1.0)
-    """A URDF arm's camera eye beyond its tip frame along the tool axis (m)."""
+    camera_offset_m: float | None = Field(None, ge=0.0, le=1.0)
+    """A URDF arm's camera eye beyond its tip frame along the tool axis (m); unset: 2 cm beyond
+    the farthest point of what the tip carries (`services.kinematics.tool_extent`)."""
     link_lengths: Annotated[list[LinkLength], Field(min_length=2, max_length=2)] = [0.5, 0.4]
     joint_limits: Annotated[list[PerJoint], Field(min_length=2, max_length=2)] = [[-math.pi, math.pi], [-math.pi, math.pi]]
     """[[lower, upper] of θ1, [lower, upper] of θ2] (rad)."""

@@ -70,10 +70,11 @@ def parse_urdf_robot(robot_id: str, rest: str, item: str) -> RobotSpec:
         path, tip = path_tip, ""
     xacro_args = xacro_args or os.environ.get("PINNBOT_SIM_XACRO_ARGS", "")
     file = Path(path).expanduser().resolve()
-    # sim_robot inherits this environment: its camera mount, part of the key, is read as it reads it.
+    # sim_robot inherits this environment: its camera mount, part of the key, is read as it reads
+    # it (unset: derived from the tool's geometry, by the same function, from the same file).
     offset = os.environ.get("PINNBOT_SIM_CAMERA_OFFSET_M", "").strip()
     try:
-        camera_offset_m = float(offset) if offset else arms.DEFAULT_CAMERA_OFFSET_M
+        camera_offset_m = float(offset) if offset else None
     except ValueError:
         raise ValueError(f"robot {item!r}: PINNBOT_SIM_CAMERA_OFFSET_M {offset!r} is not a number (m)") from None
     try:

@@ -13,13 +13,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.kinematics import arms, tool_camera
+from services.kinematics import arms, tool_camera, tool_extent
+from services.kinematics.tool_extent import camera_offset
 from services.kinematics.spatial_ik import SpatialIK
+from services.kinematics.urdf import BUNDLED, bundled_urdf_path
 from services.kinematics.urdf_arm import chain_record
 
 ROOT = Path(__file__).resolve().parents[2]
 SIX_AXIS = ROOT / "tests" / "data" / "arms" / "six_axis_arm.urdf"
-MOUNT = arms.camera_mount(arms.DEFAULT_CAMERA_OFFSET_M, 0.0)
+MOUNT = arms.camera_mount(camera_offset(SIX_AXIS.read_text(), "tool0", SIX_AXIS.parent), 0.0)
+"""The six-axis arm's default mount: just beyond what its tool0 carries (`tool_extent`)."""
 
 
 def fresh_text() -> str:
@@ -31,7 +34,10 @@ def test_bundled_arms_are_known_by_name_with_their_camera_mount():
     for name in ("kuka_iiwa", "franka_panda"):
         model = arms.get(name)
         assert model.key == name and model.bundled and model.urdf == ""
-        assert np.array_equal(model.camera_in_tip, tool_camera.CAMERA_IN_TIP[name])
+        # Mounted as any URDF arm is by default: on the tool axis, just beyond what the tip carries.
+        path = bundled_urdf_path(name)
+        offset = tool_extent.camera_offset(path.read_text(), BUNDLED[name][1], path.parent)
+        assert np.array_equal(model.camera_in_tip, arms.camera_mount(offset, 0.0))
         assert model.camera_in_tip @ model.tip_in_camera == pytest.approx(np.eye(4), abs=1e-12)
         assert arms.is_spatial(name)
     assert arms.get("kuka_iiwa") is arms.get("kuka_iiwa")
@@ -97,8 +103,8 @@ def test_the_key_changes_with_the_tip_the_camera_offset_or_one_character():
     text = SIX_AXIS.read_text()
     key = arms.urdf_key(text, "tool0", MOUNT)
     assert arms.urdf_key(text, "ee_link", MOUNT) != key
-    assert arms.urdf_key(text, "tool0", arms.camera_mount(0.06, 0.0)) != key
-    assert arms.urdf_key(text, "tool0", arms.camera_mount(0.05, 0.1)) != key
+    assert arms.urdf_key(text, "tool0", arms.camera_mount(MOUNT[2, 3] + 0.01, 0.0)) != key
+    assert arms.urdf_key(text, "tool0", arms.camera_mount(MOUNT[2, 3], 0.1)) != key
     # One character: the elbow's origin 0.425 -> 0.426.
     assert text.count('xyz="0 -0.1197 0.425"') == 1
     edited = text.replace('xyz="0 -0.1197 0.425"', 'xyz="0 -0.1197 0.426"')
@@ -169,9 +175,10 @@ def test_tool_camera_works_for_a_registered_urdf_arm():
     assert eye == pytest.approx(pose[:3, 3], abs=1e-12) and rotation == pytest.approx(
         pose[:3, :3], abs=1e-12
     )
-    # The camera on the tool axis, 5 cm beyond the tip frame, looking along it.
+    # The camera on the tool axis, 2 cm beyond the stand-ins of the wrist's missing meshes
+    # (a capsule of radius 4 cm, `tool_extent`), looking along it.
     tip = model.chain.fk(q)
-    assert eye == pytest.approx(tip[:3, 3] + 0.05 * tip[:3, 2], abs=1e-12)
+    assert eye == pytest.approx(tip[:3, 3] + 0.06 * tip[:3, 2], abs=1e-9)
     assert rotation[:, 2] == pytest.approx(-tip[:3, 2], abs=1e-12)
     with pytest.raises(ValueError, match=f"q: {arm} has 6 joints, got 5"):
         tool_camera.camera_pose(arm, q[:5])

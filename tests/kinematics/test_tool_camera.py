@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 
+from services.kinematics import arms
 from services.kinematics import tool_camera as tc
+from services.kinematics.tool_extent import CLEARANCE_M
 from services.kinematics.spatial_ik import SpatialIK
 from services.kinematics.urdf import BUNDLED
 
@@ -23,16 +25,29 @@ def looking_down_rotation(yaw: float) -> np.ndarray:
     return tc.looking_down([0, 0, 1], yaw)[:3, :3]
 
 
-def test_every_bundled_arm_has_a_camera_mount_on_its_tool_axis():
-    assert set(tc.CAMERA_IN_TIP) == set(BUNDLED)
-    for arm, mount in tc.CAMERA_IN_TIP.items():
+# What the bundled arms carry beyond their tip frames along the tool axis, read off their meshes
+# by hand: the iiwa's flange ends 0.045 m beyond link 7's frame; the Panda's closed fingertips
+# 0.112 m beyond the hand's (the fingers' joint at 0.0584 m, their mesh 0.0539 m beyond it).
+CARRIED_M = {"kuka_iiwa": 0.045, "franka_panda": 0.112}
+
+
+def mount_of(arm: str) -> np.ndarray:
+    return arms.get(arm).camera_in_tip
+
+
+def offset_of(arm: str) -> float:
+    return float(mount_of(arm)[2, 3])
+
+
+def test_every_bundled_arm_has_its_camera_on_its_tool_axis_just_beyond_what_it_carries():
+    for arm in BUNDLED:
+        mount = mount_of(arm)
         r = mount[:3, :3]
         assert r @ r.T == pytest.approx(np.eye(3), abs=1e-15) and np.linalg.det(r) == pytest.approx(1.0)
         assert mount[3] == pytest.approx([0, 0, 0, 1])
-        # The camera looks along the tool (its −z is the tip's +z) from a few cm beyond the tip.
+        # The camera looks along the tool (its −z is the tip's +z), nothing the tip carries in front.
         assert -r[:, 2] == pytest.approx([0, 0, 1], abs=1e-15)
-        assert mount[:3, 3] == pytest.approx([0, 0, tc.CAMERA_OFFSET_M[arm]])
-        assert 0.03 < tc.CAMERA_OFFSET_M[arm] < 0.2
+        assert mount[:3, 3] == pytest.approx([0, 0, CARRIED_M[arm] + CLEARANCE_M], abs=1e-3)
 
 
 @pytest.mark.parametrize("arm", ARMS)
@@ -40,7 +55,7 @@ def test_tip_pose_for_camera_composed_with_the_mount_is_the_camera_looking_down(
     rng = np.random.default_rng(1)
     for _ in range(20):
         eye, yaw = rng.uniform([-0.8, -0.8, 0.1], [0.8, 0.8, 0.8]), rng.uniform(-math.pi, math.pi)
-        camera = tc.tip_pose_for_camera(arm, eye, yaw) @ tc.CAMERA_IN_TIP[arm]
+        camera = tc.tip_pose_for_camera(arm, eye, yaw) @ mount_of(arm)
         assert camera[:3, 3] == pytest.approx(eye, abs=1e-12)
         assert camera[:3, 2] == pytest.approx([0, 0, 1], abs=1e-12)  # camera z = world +z: looking down
         assert tc.camera_yaw(camera[:3, :3]) == pytest.approx(yaw, abs=1e-12)
@@ -66,11 +81,11 @@ def test_camera_pose_is_the_chains_tip_composed_with_the_mount(arm):
     q = np.random.default_rng(3).uniform(chain.lower, chain.upper)
     eye, rotation = tc.camera_pose(arm, q)
     tip = chain.fk(q)
-    assert eye == pytest.approx(tip[:3, :3] @ tc.CAMERA_IN_TIP[arm][:3, 3] + tip[:3, 3], abs=1e-15)
-    assert rotation == pytest.approx(tip[:3, :3] @ tc.CAMERA_IN_TIP[arm][:3, :3], abs=1e-15)
+    assert eye == pytest.approx(tip[:3, :3] @ mount_of(arm)[:3, 3] + tip[:3, 3], abs=1e-15)
+    assert rotation == pytest.approx(tip[:3, :3] @ mount_of(arm)[:3, :3], abs=1e-15)
     # The eye sits on the tool axis, the offset beyond the tip.
-    assert np.linalg.norm(eye - tip[:3, 3]) == pytest.approx(tc.CAMERA_OFFSET_M[arm])
-    assert np.dot(eye - tip[:3, 3], tip[:3, 2]) == pytest.approx(tc.CAMERA_OFFSET_M[arm])
+    assert np.linalg.norm(eye - tip[:3, 3]) == pytest.approx(offset_of(arm))
+    assert np.dot(eye - tip[:3, 3], tip[:3, 2]) == pytest.approx(offset_of(arm))
 
 
 def test_table_point_looking_straight_down_is_eye_plus_r_times_the_point():

@@ -126,7 +126,7 @@ def test_a_chain_whose_first_axis_is_not_vertical_falls_back_to_the_eye_position
         random_chain_urdf(np.random.default_rng(FALLBACK_SEED), 6), "tool0"
     ).chain
     assert abs(chain.joints[0].axis[2]) < 0.1  # the first axis is nearly horizontal
-    mount = arms.camera_mount(arms.DEFAULT_CAMERA_OFFSET_M, 0.0)
+    mount = arms.camera_mount(0.05, 0.0)
     plan = workspace.plan_views(chain, mount)
     assert chain.dof == 6 and plan.position_only  # six joints, and yet planned by position
     documented = " ".join(workspace.__doc__.split())
@@ -161,3 +161,20 @@ def test_a_chain_that_cannot_hold_the_camera_above_the_table_is_a_value_error():
         ValueError, match="chain 'spinner': the camera cannot be held above the table"
     ):
         workspace.plan_views(chain, arms.camera_mount(0.05, 0.0))
+
+
+def test_the_ready_pose_keeps_the_arm_out_of_the_cameras_view(six_axis):
+    """Documented (`_ready_pose`): of the solutions looking down from the ring's middle, one whose
+    arm stays out of the camera's view cone. The same view with the elbow folded down under the
+    camera (a solution the IK also finds there) is one the camera would see its arm from."""
+    model, plan = six_axis
+    ik = SpatialIK(workspace._eye_chain(model.chain, model.camera_in_tip))
+    ready = np.array(plan.ready_pose)
+    assert not workspace._in_view(ik, ready)
+    elbow_down = np.array([-0.225, -0.031, -1.648, 0.109, -1.571, -1.796])
+    camera = ik.fk(elbow_down)
+    assert camera[:3, 2] == pytest.approx([0, 0, 1], abs=1e-3)  # it looks straight down too
+    elbow = model.chain.joint_frames(elbow_down)[0][2, :3, 3]
+    assert elbow[2] < 0.15 and np.hypot(*(elbow[:2] - camera[:2, 3])) < 0.12  # under the camera
+    assert workspace._in_view(ik, elbow_down)
+    assert plan.view_yaw_rad in (0.0, math.pi)

@@ -48,7 +48,8 @@ def look_down_from(world: SpatialArmWorld, eye, yaw: float) -> np.ndarray:
 
 def test_the_ready_pose_is_planned_looking_straight_down_over_the_object_ring(world):
     """Nothing stored per arm: the start pose is the plan's (`workspace.plan_views`), the camera
-    at the view height over the middle of the ring, looking straight down, image up along +x."""
+    at the view height over the middle of the ring, looking straight down, image up along the
+    heading planned (0 or π: along the reach, or back at the base)."""
     world.reset_joints(ready(world))
     eye, rotation = world.camera_pose()  # from the simulated links
     assert eye == pytest.approx(ready_eye(world), abs=1e-6)
@@ -56,7 +57,9 @@ def test_the_ready_pose_is_planned_looking_straight_down_over_the_object_ring(wo
     assert world.near_reach < math.hypot(eye[0], eye[1]) < world.far_reach
     assert (world.near_reach, world.far_reach) == world.plan.object_reach_m
     assert rotation[:, 2] == pytest.approx([0, 0, 1], abs=1e-4)
-    assert tool_camera.camera_yaw(rotation) == pytest.approx(0.0, abs=1e-3)  # image up: away from the base
+    yaw = world.plan.view_yaw_rad
+    assert yaw in (0.0, math.pi)
+    assert math.cos(tool_camera.camera_yaw(rotation) - yaw) == pytest.approx(1.0, abs=1e-6)
     assert world.chain.within_limits(ready(world))
     assert world.dof == 7 and len(world.joint_names) == 7
 
@@ -71,9 +74,11 @@ def test_a_fresh_world_starts_at_the_ready_pose_holding(world):
 
 @pytest.mark.parametrize("move", MOVES, ids=["move1", "move2"])
 def test_pid_settles_a_move_on_every_joint_to_1mm_in_1_5s_without_oscillation(world, move):
-    target = ready(world) + move
+    # Each joint moves by the move's amount, away from its nearer limit (the ready pose is planned).
+    start = ready(world)
+    target = np.where((start + move <= world.chain.upper) & (start + move >= world.chain.lower), start + move, start - move)
     assert world.chain.within_limits(target)
-    settled, info = settle_time(world, ready(world), target, duration=2.0)
+    settled, info = settle_time(world, start, target, duration=2.0)
     errors = info["errors"]
     print(f"{world.arm_name}: within 1 mm after {settled:.3f} s, final error {info['final_error'] * 1e3:.4f} mm")
     assert settled <= 1.5

@@ -15,6 +15,7 @@ import pybullet_data
 import pytest
 
 from services.kinematics import arms, tool_camera
+from services.kinematics.tool_extent import camera_offset
 from services.sim_robot import spatial_world, urdf_meshes
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.description import describe
@@ -301,7 +302,7 @@ def test_meshes_resolve_against_the_file_even_if_the_arm_came_from_the_bus_first
     text = _with_mesh("meshes/upper_arm.obj") + "<!-- described before it was loaded -->\n"
     path = tmp_path / "arm.urdf"
     path.write_text(text)
-    mount = arms.camera_mount(arms.DEFAULT_CAMERA_OFFSET_M, 0.0)
+    mount = arms.camera_mount(camera_offset(text, "tool0", tmp_path), 0.0)  # as sim_robot mounts it
     described = arms.register_described(
         arms.urdf_key(text, "tool0", mount), text, "tool0", mount.tolist()
     )
