@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 VENV    := .venv/.built
 PYTEST_TIMEOUT ?= 600
 
-.PHONY: demo test test-fast up bench bench-deps soak docs clean browser-deps engine compose-up compose-down compose-clean test-compose
+.PHONY: demo test lint format test-fast up bench bench-deps soak docs clean browser-deps engine compose-up compose-down compose-clean test-compose
 
 $(VENV): requirements.txt
 	python3 -m venv .venv
@@ -24,10 +24,26 @@ demo: $(VENV)
 # The project's bytecode first: with PYTHONDONTWRITEBYTECODE set (as on this machine) every
 # process the suite starts would compile each module it imports anew (0.15-0.2 s of a 1 s start).
 TEST_WORKERS ?= 2
-test: $(VENV) browser-deps
+test: $(VENV) browser-deps lint
 	$(PY) -m compileall -q -j 0 services bench rpa tests >/dev/null
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=25 --timeout=$(PYTEST_TIMEOUT) -m "not serial" tests
 	$(PY) -m pytest -q --durations=5 --timeout=$(PYTEST_TIMEOUT) -m serial tests
+
+# ruff (pinned: its default rules change between releases) over the whole tree: the rules in
+# pyproject.toml, and the formatting `ruff format` gives. `make format` applies both fixes.
+RUFF_VERSION := 0.17.8
+RUFF := .venv/.ruff-$(RUFF_VERSION)
+$(RUFF): $(VENV)
+	.venv/bin/pip install --quiet ruff==$(RUFF_VERSION)
+	touch $(RUFF)
+
+lint: $(RUFF)
+	.venv/bin/ruff check .
+	.venv/bin/ruff format --check .
+
+format: $(RUFF)
+	.venv/bin/ruff check --fix .
+	.venv/bin/ruff format .
 
 # The pure-core tier alone: seconds, no processes.
 test-fast: $(VENV)

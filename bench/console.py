@@ -144,7 +144,7 @@ def screenshot(driver, api: httpx.Client, path: Path, epochs: int = 300) -> None
     # 64 colours (k-means) keep the text readable at a fraction of the size of a true-colour PNG.
     pixels = image.reshape(-1, 3).astype(np.float32)
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 10, 1.0)
-    _, labels, centres = cv2.kmeans(pixels[::7], 64, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
+    _, _labels, centres = cv2.kmeans(pixels[::7], 64, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
     nearest = np.concatenate([np.argmin(((chunk[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
                               for chunk in np.array_split(pixels, 64)])
     quantised = centres.astype(np.uint8)[nearest].reshape(image.shape)
@@ -184,7 +184,7 @@ def summarise(windows: list[dict], loads: list[float], args: argparse.Namespace)
 
 
 def markdown(r: dict) -> str:
-    f = lambda v, d=2: "–" if v is None else f"{v:.{d}f}"  # noqa: E731
+    f = lambda v, d=2: "–" if v is None else f"{v:.{d}f}"
     e50, e99 = r["end_to_end_p50_ms"], r["end_to_end_p99_ms"]
     lines = [
         "# The web console's cost to the loop", "",
@@ -196,9 +196,9 @@ def markdown(r: dict) -> str:
         f"| top-view updates/s in the browser | | {f(r['top_view_updates_per_s'], 1)} |",
     ]
     lines += [f"| CPU of {n} (% of a core) | {f(v['without'], 1)} | {f(v['with'], 1)} |" for n, v in r["cpu_pct"].items()]
-    lines += ["", f"Page load (navigation start → load event): median {r['page_load_s']['median'] * 1e3:.0f} ms, "
+    lines += ["", (f"Page load (navigation start → load event): median {r['page_load_s']['median'] * 1e3:.0f} ms, "
                   f"max {r['page_load_s']['max'] * 1e3:.0f} ms over {len(r['page_load_s']['all'])} loads. "
-                  "Chromium itself runs on the same two cores (its CPU is not in the table)."]
+                  "Chromium itself runs on the same two cores (its CPU is not in the table).")]
     return "\n".join(lines) + "\n"
 
 

@@ -336,11 +336,11 @@ def markdown(result: dict) -> str:
     lines = [
         "# N robots in one stack (`python -m bench.fleet`)",
         "",
-        f"Planar arms (link lengths {', '.join('+'.join(f'{x:g}' for x in g) + ' m' for g in result['geometries'])}), "
+        (f"Planar arms (link lengths {', '.join('+'.join(f'{x:g}' for x in g) + ' m' for g in result['geometries'])}), "
         f"{result['objects_per_robot']} objects each, placed one after another in the camera's view, every robot at the same "
         f"time; reached = settled within 1 mm (sim ground truth) for 0.2 s within {OBJECT_TIMEOUT_S:g} s. "
         f"{m['cpus']} cores, Python {m['python']}; 1-minute load average before/after: {m['load_average_1min'][0]} / "
-        f"{m['load_average_1min'][1]} (the machine is shared with other engineers' work: their load is in 'machine busy').",
+        f"{m['load_average_1min'][1]} (the machine is shared with other engineers' work: their load is in 'machine busy')."),
         "",
         f"Target: {result['target']}.",
         "",
@@ -363,13 +363,13 @@ def markdown(result: dict) -> str:
         )
     lines += [
         "",
-        "CPU per robot is its own sim_robot + perception (utime + stime over the window); orchestrator and pinn serve "
-        "every robot. 'machine busy' is /proc/stat over the same window, everyone's processes included.",
+        ("CPU per robot is its own sim_robot + perception (utime + stime over the window); orchestrator and pinn serve "
+        "every robot. 'machine busy' is /proc/stat over the same window, everyone's processes included."),
         "",
-        f"First N that misses the target: {v['first_failing_n'] or 'none of those run'}. The stack's own CPU grows by "
+        (f"First N that misses the target: {v['first_failing_n'] or 'none of those run'}. The stack's own CPU grows by "
         f"{v['stack_cores_per_robot']:.3f} cores per robot (fit over the N whose sim_robots all kept real time; "
         f"{v['stack_cores_fixed']:.2f} fixed): by itself it "
-        f"would fill the {m['cpus']} cores at N ≈ {v['stack_fills_cores_at_n']}.",
+        f"would fill the {m['cpus']} cores at N ≈ {v['stack_fills_cores_at_n']}."),
         "",
         "## Per robot",
         "",

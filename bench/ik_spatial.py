@@ -579,7 +579,7 @@ def target_checks(r: dict) -> list[tuple[str, bool | None, str]]:
     """(target, met, the numbers) for one arm, from the issue's list."""
     sv, local = r["solvers"], r.get("local", {}).get("solvers", {})
     ours, lib, lm = sv["pinn+dls"], sv["library+dls (no network)"], sv.get("rtb ik_LM", {})
-    raw, batch = sv["pinn raw"], sv["pinn+dls batch"]
+    raw = sv["pinn raw"]
     batch_rates = [b["solve_rate"] for name, b in sv.items() if name.startswith("pinn+dls batch")]
     out = [
         ("solved ≥ 99.9 % (single pose, batch)", min(ours["solve_rate"], *batch_rates) >= 0.999,
@@ -638,10 +638,10 @@ def arm_section(arm: str, r: dict) -> list[str]:
            f"{sv[TWO_STAGE]['position_error_median_m'] * 1e3:.2f} mm / {sv[TWO_STAGE]['orientation_error_median_rad']:.4f} rad median "
            f"(mean {sv[TWO_STAGE]['position_error_mean_m'] * 1e3:.1f} mm), {sv[TWO_STAGE]['batch_s']:.3f} s for {sv[TWO_STAGE]['n']:,} poses."
            if TWO_STAGE in sv else ""),
-        f"First network seed solved {sv['pinn+dls']['first_seed_solved']:.2%} of poses (single-pose path); "
+        (f"First network seed solved {sv['pinn+dls']['first_seed_solved']:.2%} of poses (single-pose path); "
         f"the library's first nearest-pose seeds {sv['library+dls (no network)']['first_seed_solved']:.2%}. "
         f"Batch rounds, poses solved in each (seedK: network head K by score, moreK: library seed K, randomK: restart K): "
-        f"{sv['pinn+dls batch']['rounds']}; batch runs {', '.join(f'{v:.3f}' for v in sv['pinn+dls batch']['batch_runs_s'])} s.",
+        f"{sv['pinn+dls batch']['rounds']}; batch runs {', '.join(f'{v:.3f}' for v in sv['pinn+dls batch']['batch_runs_s'])} s."),
         "",
     ]  # fmt: skip
     if "local" in r:
@@ -650,15 +650,15 @@ def arm_section(arm: str, r: dict) -> list[str]:
         lines += [
             f"### {arm}: local mode (current joints + a pose ≤ {LOCAL_MOVE_M * 100:.0f} cm / {LOCAL_TURN_RAD} rad away)",
             "",
-            f"{lr['n']:,} problems: current joints uniform within the limits, the target a small joint move away "
+            (f"{lr['n']:,} problems: current joints uniform within the limits, the target a small joint move away "
             f"(tool move median {lr['move_median_m'] * 1e3:.1f} mm, turn {lr['turn_median_rad']:.3f} rad). "
-            "Each solver starts at the current joints.",
+            "Each solver starts at the current joints."),
             "",
             *table(loc),
             "",
-            f"Raw local network: {lr['position_error_median_m'] * 1e3:.2f} mm / {lr['orientation_error_median_rad']:.4f} rad median; "
+            (f"Raw local network: {lr['position_error_median_m'] * 1e3:.2f} mm / {lr['orientation_error_median_rad']:.4f} rad median; "
             f"the damped step it is given as an input, alone: {met.get('local_step_only_position_error_median_m', float('nan')) * 1e3:.2f} mm "
-            f"(training-time evaluation, 2000 problems).",
+            f"(training-time evaluation, 2000 problems)."),
             "",
         ]  # fmt: skip
     lines += ["Targets (issue 17):", ""]
@@ -673,13 +673,13 @@ def markdown(report: dict) -> str:
     lines = [
         "# Spatial-arm IK (`python -m bench.ik_spatial`)",
         "",
-        f"{report['n']:,} reachable poses per arm (FK of configurations uniform within the joint limits, seed {report['seed']}), "
+        (f"{report['n']:,} reachable poses per arm (FK of configurations uniform within the joint limits, seed {report['seed']}), "
         f"every solver started at the mid-limit pose. Solved = within the joint limits and within {TOL:g} m and {TOL:g} rad, "
-        "checked with the reference FK. Times are wall clock per pose, failures included.",
+        "checked with the reference FK. Times are wall clock per pose, failures included."),
         "",
-        f"Machine: {env['cpu']}, {env['cores']} cores shared with other work (load average {env['load_before']} before, "
+        (f"Machine: {env['cpu']}, {env['cores']} cores shared with other work (load average {env['load_before']} before, "
         f"{env['load_after']} after); Python {env['python']}, numpy {env['numpy']} (OpenBLAS threads: {env.get('openblas_threads')}), "
-        f"torch {env['torch']} (1 thread), numba {env.get('numba')}.",
+        f"torch {env['torch']} (1 thread), numba {env.get('numba')}."),
         "",
     ]
     for arm, r in report["arms"].items():

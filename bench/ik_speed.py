@@ -129,8 +129,8 @@ def markdown(r: dict) -> str:
     lines = [
         "# Served IK: speed and exactness",
         "",
-        f"`python -m bench.ik_speed --json FILE` — {s['wall_seconds']:.0f} s on {s['machine']['cpus']} shared cores "
-        f"(1-min load average {s['machine']['load_average_1min_at_start']:.1f} at the start), torch {s['machine']['torch']}, one thread.",
+        (f"`python -m bench.ik_speed --json FILE` — {s['wall_seconds']:.0f} s on {s['machine']['cpus']} shared cores "
+        f"(1-min load average {s['machine']['load_average_1min_at_start']:.1f} at the start), torch {s['machine']['torch']}, one thread."),
         "",
         "Targets: " + s["targets"] + ". Solver: network seed, then at most "
         f"{s['solver']['refine_steps']} DLS steps to {s['solver']['tol_m']:g} m; closed form on the same branch if still > 1e-7 m (fallback).",

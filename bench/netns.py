@@ -26,6 +26,7 @@ import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Self
 
 from services.stack.stack import _Process
 
@@ -60,7 +61,7 @@ def entered(netns: str):
 
 def ip(*args: str, netns: str | None = None, check: bool = True) -> subprocess.CompletedProcess:
     cmd = ["ip", *(["-n", netns] if netns else []), *args]
-    done = subprocess.run(cmd, capture_output=True, text=True)
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if check and done.returncode != 0:
         raise NetnsError(f"{' '.join(cmd)}: {done.stderr.strip()}")
     return done
@@ -68,7 +69,7 @@ def ip(*args: str, netns: str | None = None, check: bool = True) -> subprocess.C
 
 def tc(netns: str, *args: str, check: bool = True) -> subprocess.CompletedProcess:
     cmd = ["ip", "netns", "exec", netns, "tc", *args]
-    done = subprocess.run(cmd, capture_output=True, text=True)
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if check and done.returncode != 0:
         raise NetnsError(f"{' '.join(cmd)}: {done.stderr.strip()}")
     return done
@@ -79,13 +80,13 @@ def namespaces_permitted() -> str | None:
     if os.geteuid() != 0:
         return "network namespaces need root (ip netns add); not root here"
     for tool in ("ip", "tc"):
-        if subprocess.run(["which", tool], capture_output=True).returncode != 0:
+        if subprocess.run(["which", tool], capture_output=True, check=False).returncode != 0:
             return f"no `{tool}` command (iproute2)"
     probe = f"pbprobe{os.getpid()}"
-    done = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
+    done = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True, check=False)
     if done.returncode != 0:
         return f"ip netns add is not permitted here: {done.stderr.strip()}"
-    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True, check=False)
     return None
 
 
@@ -149,7 +150,7 @@ class Hosts:
         self.processes: list[NsProcess] = []
         self.links: list[Link] = []
 
-    def __enter__(self) -> "Hosts":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -317,20 +317,20 @@ def markdown(r: dict) -> str:
     lines = [
         "# The paper's results table, re-run by pinnbot",
         "",
-        f"`python -m bench.paper --json FILE` — {r['seeds']} seeds (mean ± std over seeds), "
+        (f"`python -m bench.paper --json FILE` — {r['seeds']} seeds (mean ± std over seeds), "
         f"{s['wall_seconds']:.0f} s wall time on {s['machine']['cpus']} shared cores "
-        f"(1-min load average {s['machine']['load_average_1min_at_start']:.1f} at the start).",
+        f"(1-min load average {s['machine']['load_average_1min_at_start']:.1f} at the start)."),
         "",
         "| method | accuracy, untrained part (paper) | accuracy (pinnbot) | RMSE, untrained part (paper) | RMSE (pinnbot) | end-effector error (pinnbot) | time per IK (paper) | time per IK (pinnbot) |",
         "|---|---|---|---|---|---|---|---|",
-        f"| PINN | 96.2 % ± 0.4 % | {p['accuracy_pct']:.1f} % ± {p['accuracy_std_pct']:.2g} % | 0.85° | {fmt(p['rmse_deg'], p['rmse_std_deg'], 3, '°')} | "
+        (f"| PINN | 96.2 % ± 0.4 % | {p['accuracy_pct']:.1f} % ± {p['accuracy_std_pct']:.2g} % | 0.85° | {fmt(p['rmse_deg'], p['rmse_std_deg'], 3, '°')} | "
         f"{1e3 * p['position_error_m_mean']:.3g} mm (raw network) | 2 ms (RTX 3060) | {inf['torch_forward_ms']:.3g} ms raw (torch), "
-        f"{inf['numpy_forward_ms'] * 1e3:.0f} µs raw (numpy), {inf['served_hybrid_ms'] * 1e3:.0f} µs served exact |",
-        f"| plain FNN (λ = 0) | 91.5 % | {f['accuracy_pct']:.1f} % ± {f['accuracy_std_pct']:.2g} % | 2.1° | {fmt(f['rmse_deg'], f['rmse_std_deg'], 3, '°')} | "
-        f"{1e3 * f['position_error_m_mean']:.3g} mm | — | same network |",
-        f"| iterative Jacobian (eq. 4) | ≈ 99 % (well-conditioned) | {j['accuracy_pct']:.1f} % | — | {j['rmse_deg']:.3g}° | "
+        f"{inf['numpy_forward_ms'] * 1e3:.0f} µs raw (numpy), {inf['served_hybrid_ms'] * 1e3:.0f} µs served exact |"),
+        (f"| plain FNN (λ = 0) | 91.5 % | {f['accuracy_pct']:.1f} % ± {f['accuracy_std_pct']:.2g} % | 2.1° | {fmt(f['rmse_deg'], f['rmse_std_deg'], 3, '°')} | "
+        f"{1e3 * f['position_error_m_mean']:.3g} mm | — | same network |"),
+        (f"| iterative Jacobian (eq. 4) | ≈ 99 % (well-conditioned) | {j['accuracy_pct']:.1f} % | — | {j['rmse_deg']:.3g}° | "
         f"{1e3 * j['position_error_m_mean']:.2g} mm | ≈ 3 ms, 5–6 iterations | {j['time_ms_median']:.3g} ms, "
-        f"{j['iterations_mean']:.1f} iterations (max {j['iterations_max']}) |",
+        f"{j['iterations_mean']:.1f} iterations (max {j['iterations_max']}) |"),
         f"| analytic (eq. 11–14) | exact | {a['accuracy_pct']:.1f} % | — | {a['rmse_deg']:.2g}° | {1e3 * a['position_error_m_mean']:.2g} mm | — | {a['time_ms_median'] * 1e3:.0f} µs |",
         "",
         "| under input noise (RMSE, untrained part) | paper | pinnbot |",
@@ -339,12 +339,12 @@ def markdown(r: dict) -> str:
         f"| plain FNN | 4.5° | {n['fnn_rmse_deg']:.3f}° |",
         f"| floor: exact analytic IK of the same noisy inputs | — | {n['floor_rmse_deg']:.3f}° |",
         "",
-        f"Final training loss: paper 0.6243 (its loss scale is not given); pinnbot {p['loss']:.3g} ± {p['loss_std']:.2g} "
-        "(data MSE in rad² + λ · mean squared FK distance / (l1·l2)).",
-        f"Training time: {p['train_seconds']:.1f} s ± {p['train_seconds_std']:.2g} s per PINN at the table's settings; "
+        (f"Final training loss: paper 0.6243 (its loss scale is not given); pinnbot {p['loss']:.3g} ± {p['loss_std']:.2g} "
+        "(data MSE in rad² + λ · mean squared FK distance / (l1·l2))."),
+        (f"Training time: {p['train_seconds']:.1f} s ± {p['train_seconds_std']:.2g} s per PINN at the table's settings; "
         f"to the paper's accuracy (≤ 0.85°) with {r['fast_training']['epochs']} epochs + {r['fast_training']['polish_iterations']} "
         f"polish iterations: at most {r['fast_training']['train_seconds_max']:.2f} s (worst RMSE {r['fast_training']['rmse_deg_max']:.3f}°), "
-        f"{r['fast_training']['train_seconds_2_threads']:.2f} s with 2 torch threads instead of 1.",
+        f"{r['fast_training']['train_seconds_2_threads']:.2f} s with 2 torch threads instead of 1."),
         "",
     ]
     if "pinn_cartesian" in r:
@@ -364,14 +364,14 @@ def markdown(r: dict) -> str:
         "",
         f"- **Accuracy**: {s['accuracy_definition']}. The paper does not define its own.",
         "- **RMSE**: over both joints and all untrained-part points, wrap-safe, in degrees, against analytic IK on the elbow-up branch (the labels' branch).",
-        f"- **Noise**: {s['noise']}. Units: the paper's σ = 0.5 has no unit; its arm and line are table-top sized, "
-        "so its units are taken as cm (σ = 0.5 m would exceed the arm; 0.5 mm would be below a pixel's footprint).",
+        (f"- **Noise**: {s['noise']}. Units: the paper's σ = 0.5 has no unit; its arm and line are table-top sized, "
+        "so its units are taken as cm (σ = 0.5 m would exceed the arm; 0.5 mm would be below a pixel's footprint)."),
         f"- **Iterative Jacobian**: {s['jacobian']}. Deterministic, hence no std.",
-        f"- **Network**: MLP {s['network']['layers']} × {s['network']['hidden']} tanh, inputs {s['network']['inputs']}; "
-        "outputs (cos, sin) of (β, θ2) with θ1 = atan2(y, x) + β (wrap-safe). The forward pass converts camera → world (eq. 9–10) itself.",
-        f"- **Training**: λ = {s['training']['physics_weight']}, {s['training']['epochs']} full-batch Adam epochs (lr {s['training']['learning_rate']}, cosine decay), "
+        (f"- **Network**: MLP {s['network']['layers']} × {s['network']['hidden']} tanh, inputs {s['network']['inputs']}; "
+        "outputs (cos, sin) of (β, θ2) with θ1 = atan2(y, x) + β (wrap-safe). The forward pass converts camera → world (eq. 9–10) itself."),
+        (f"- **Training**: λ = {s['training']['physics_weight']}, {s['training']['epochs']} full-batch Adam epochs (lr {s['training']['learning_rate']}, cosine decay), "
         f"then {s['training']['polish_iterations']} {s['training']['polish']} iterations on the same loss; "
-        "`--epochs 10000` runs the paper's 10,000 epochs. The FNN is the same network, data and optimiser with λ = 0.",
+        "`--epochs 10000` runs the paper's 10,000 epochs. The FNN is the same network, data and optimiser with λ = 0."),
         "",
         "### Which region each point set covers",
         "",
@@ -383,8 +383,8 @@ def markdown(r: dict) -> str:
         "",
         "## Near singular configurations: what each method answers",
         "",
-        f"Targets along a ray at 0.7 rad; the PINN here is a workspace model ({r['workspace_model']['rmse_deg']:.2f}° raw RMSE over random targets). "
-        "Errors are to the nearest reachable point. `textbook` is eq. 11–14 with no clamping; pinnbot's analytic IK clamps to the workspace.",
+        (f"Targets along a ray at 0.7 rad; the PINN here is a workspace model ({r['workspace_model']['rmse_deg']:.2f}° raw RMSE over random targets). "
+        "Errors are to the nearest reachable point. `textbook` is eq. 11–14 with no clamping; pinnbot's analytic IK clamps to the workspace."),
         "",
         "| target | analytic, textbook | analytic, clamped | Jacobian eq. 4 (pinv) | DLS | PINN raw | PINN served |",
         "|---|---|---|---|---|---|---|",

@@ -17,6 +17,7 @@ Writes `bench/results/rejoin.json` and `bench/results/rejoin.md`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import signal
@@ -62,13 +63,11 @@ class TargetArrivals:
 
 def _object_in_view(session) -> None:
     """An object in view unless the scene has one (a restarted sim starts with an empty table)."""
-    try:
+    with contextlib.suppress(Exception):  # sim not back yet: the caller polls
         for reply in session.get(keys.scene("arm0", "state"), timeout=0.5):
             if reply.ok is not None and not SceneState.model_validate_json(reply.ok.payload.to_bytes()).objects:
                 place_in_view(session)
             return
-    except Exception:  # noqa: BLE001 - sim not back yet: the caller polls
-        pass
 
 
 def recovered_at(arrivals: list[float], t0: float) -> float | None:
@@ -104,9 +103,9 @@ def write_markdown(result: dict, path: Path) -> None:
     lines = [
         "# Rejoin after a freeze (`python -m bench.rejoin`)",
         "",
-        f"{result['date']} on {result['machine']}; {result['cycles']} cycles, each: "
+        (f"{result['date']} on {result['machine']}; {result['cycles']} cycles, each: "
         f"{'router killed and restarted, then ' if result['router_restart'] else ''}every service in turn SIGSTOPped "
-        f"{result['freeze_s']:g} s and resumed; `PINNBOT_STALL_RESTART_S={result['stall_restart_s']:g}`.",
+        f"{result['freeze_s']:g} s and resumed; `PINNBOT_STALL_RESTART_S={result['stall_restart_s']:g}`."),
         "",
         "| service | recovered | time to a running loop (s), per cycle | median (s) |",
         "|---|---:|---|---:|",

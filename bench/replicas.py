@@ -26,8 +26,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import resource
+import shutil
 import signal
 import sys
 import tempfile
@@ -231,17 +231,17 @@ def markdown(result: dict) -> str:
             "## Failover (the loop's replica SIGKILLed)", "",
             "| placements | killed before | killed replica | reached | lost | IK misses | /readyz after the kill |",
             "|---|---|---|---|---|---|---|",
-            f"| {f['placements']} | {f['killed_before_placement']} | {f['killed_replica']} | {f['reached']} | {f['lost']} | "
+            (f"| {f['placements']} | {f['killed_before_placement']} | {f['killed_replica']} | {f['reached']} | {f['lost']} | "
             f"{f['ik_misses']} | {f['readyz_after_kill']['status'] if f['readyz_after_kill'] else '–'} "
-            f"{f['readyz_after_kill']['degraded'] if f['readyz_after_kill'] else ''} |",
+            f"{f['readyz_after_kill']['degraded'] if f['readyz_after_kill'] else ''} |"),
             "",
         ]
     t = result.get("throughput")
     if t:
         lines += ["## IK throughput over Zenoh, open loop (`bench.ik_load`: 2 generator processes, queries on a clock)", "",
-                  f"Within capacity: ≥ {CAPACITY_SENT:.0%} of the offered rate sent on time, ≥ {CAPACITY_ANSWERED:.0%} of it answered, "
+                  (f"Within capacity: ≥ {CAPACITY_SENT:.0%} of the offered rate sent on time, ≥ {CAPACITY_ANSWERED:.0%} of it answered, "
                   f"median latency ≤ {CAPACITY_P50_MS:.0f} ms (past capacity a queue builds). "
-                  "Rates are multiples of one replica's closed-loop rate at the same batch.", ""]
+                  "Rates are multiples of one replica's closed-loop rate at the same batch."), ""]
         for batch in BATCHES:
             one, two = t["open"].get(f"1 | {batch}"), t["open"].get(f"2 | {batch}")
             if not (one and two):
@@ -258,8 +258,8 @@ def markdown(result: dict) -> str:
                                  f"{st['answered_share']:.1%}{mark} | {latency} | "
                                  f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f}, {c.get('generators', 0):.2f} |")
             ratio = two["capacity_per_s"] / one["capacity_per_s"] if one["capacity_per_s"] else float("nan")
-            lines += ["", f"Capacity: one replica {one['capacity_per_s']:.0f} queries/s, two {two['capacity_per_s']:.0f}: "
-                          f"two / one = **{ratio:.2f}×**", ""]
+            lines += ["", (f"Capacity: one replica {one['capacity_per_s']:.0f} queries/s, two {two['capacity_per_s']:.0f}: "
+                          f"two / one = **{ratio:.2f}×**"), ""]
         lines += ["## IK throughput over Zenoh, closed loop (2 generator processes, back-to-back queries)", "",
                   "| mode | targets/query | queries/s | targets/s | failed | cores used (pinn, pinn-1, router, generators) |", "|---|---|---|---|---|---|"]
         for row in t["closed"].values():

@@ -37,9 +37,9 @@ from services.common.codec import encode
 from services.common.messages import JointState, ServiceStats
 from services.common.settings import ServiceSettings
 from services.orchestrator.latency import percentile
-from services.stack.stack import PROJECT_ROOT, EmbeddedStack
 from services.ros2_bridge import ros_keys
 from services.ros2_bridge.wire import JOINT_STATE, Codec
+from services.stack.stack import PROJECT_ROOT, EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SERVICES = ("pinn", "perception", "orchestrator", "ros2_bridge")

@@ -204,17 +204,17 @@ def write_markdown(result: dict, path: Path) -> None:
         "",
         "## The loop: idle against under that HTTP load (its own per-stage latency, `GET /robots/arm0/latency?window_s=`)",
         "",
-        f"Idle: the {result['idle_seconds']:.0f} s before any load; loaded: the {http['seconds']:.0f} s of the HTTP load. "
+        (f"Idle: the {result['idle_seconds']:.0f} s before any load; loaded: the {http['seconds']:.0f} s of the HTTP load. "
         "Image stamp → joint target received by the soak process during the load (one hop more than "
         f"end_to_end): p50 {f(http['loop_end_to_end_observed']['p50_ms'])} ms, p99 {f(http['loop_end_to_end_observed']['p99_ms'])} ms "
-        f"over {http['loop_end_to_end_observed']['count']} targets.",
+        f"over {http['loop_end_to_end_observed']['count']} targets."),
         "",
         "| stage | idle p50 (ms) | idle p99 (ms) | loaded p50 (ms) | loaded p99 (ms) | samples idle / loaded |",
         "|---|---|---|---|---|---|",
         *_stage_rows(result["loop_idle"], result["loop_under_http_load"]),
         "",
-        f"Services alive with unchanged pids at the end: {result['services_survived']}; "
-        f"resident memory of the stack: {result['stack_rss_gib']:.2f} GiB",
+        (f"Services alive with unchanged pids at the end: {result['services_survived']}; "
+        f"resident memory of the stack: {result['stack_rss_gib']:.2f} GiB"),
         "",
     ]
     path.write_text("\n".join(lines))

@@ -41,7 +41,17 @@ from pathlib import Path
 
 from bench.common import machine
 from bench.netns import PROJECT_ROOT, Hosts, Link, NsProcess, entered, namespaces_permitted
-from bench.two_hosts_calc import RELATIVES, combine, ee_error, failures, first_reached, hold_verdict, place_target, resume_verdict, table
+from bench.two_hosts_calc import (
+    RELATIVES,
+    combine,
+    ee_error,
+    failures,
+    first_reached,
+    hold_verdict,
+    place_target,
+    resume_verdict,
+    table,
+)
 
 log = logging.getLogger("bench.two_hosts")
 
@@ -237,7 +247,7 @@ def place_robot_side(site: Site, relative: tuple[float, float]) -> dict:
     target = place_target(site.feed.latest["position"], relative)
     cmd = ["ip", "netns", "exec", site.robot_ns, *_py("-m", "bench.joint_watch", "--connect", site.robot_router,
                                                      "--place", ",".join(f"{v:.6f}" for v in target))]
-    done = subprocess.run(cmd, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=30)
+    done = subprocess.run(cmd, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=30, check=False)
     if done.returncode != 0:
         raise RuntimeError(f"placing from the robot side: {done.stderr[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -319,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
                     ones.append(run_site(hosts, lambda h: start_one_host(h, data_dir, extra, token), args.placements,
                                          args.ready_timeout, args.reach_timeout, None))
             with Hosts(prefix=f"pb{os.getpid()}", log_dir=run_dir / f"two_hosts.{i}") as hosts:
-                start = lambda h: start_two_hosts(h, data_dir, args.delay_ms, args.loss, args.link, extra, token)  # noqa: E731
+                start = lambda h: start_two_hosts(h, data_dir, args.delay_ms, args.loss, args.link, extra, token)
                 twos.append(run_site(hosts, start, args.placements, args.ready_timeout, args.reach_timeout, args.cut_s))
                 link_info = {"kind": hosts.links[0].kind, "delay_ms": args.delay_ms, "loss": args.loss}
     except KeyboardInterrupt:

@@ -127,7 +127,7 @@ def table(one: dict | None, two: dict, link: dict) -> str:
     if crossing in two.get("stage_p50_ms", {}):
         lines.append(f"{crossing} p50 {_ms(one.get('stage_p50_ms', {}).get(crossing))}  {_ms(two['stage_p50_ms'][crossing])}")
     if rounds > 1:
-        per_round = lambda run: ", ".join(f"{v:.2f}" for v in run.get("round_p50s", [])) or "–"  # noqa: E731
+        per_round = lambda run: ", ".join(f"{v:.2f}" for v in run.get("round_p50s", [])) or "–"
         lines.append(f"p50 per round (ms)    one host {per_round(one)}; two hosts {per_round(two)}")
     if one.get("end_to_end", {}).get("p50") is not None and two["end_to_end"].get("p50") is not None:
         budget = latency_budget_ms(one["end_to_end"]["p50"], link["delay_ms"])

@@ -27,14 +27,14 @@ def candidates(site: Path) -> list[Path]:
     for path in sorted(site.rglob("*.so*")):
         if not path.is_file() or path.is_symlink() or any(p.endswith(".libs") for p in path.parts):
             continue
-        sections = subprocess.run(["readelf", "-S", "-W", str(path)], capture_output=True, text=True).stdout
+        sections = subprocess.run(["readelf", "-S", "-W", str(path)], capture_output=True, text=True, check=False).stdout
         if ".symtab" in sections:
             found.append(path)
     return found
 
 
 def loads(path: Path) -> bool:
-    return subprocess.run([sys.executable, "-c", LOAD, str(path)], capture_output=True, timeout=120).returncode == 0
+    return subprocess.run([sys.executable, "-c", LOAD, str(path)], capture_output=True, timeout=120, check=False).returncode == 0
 
 
 def strip_one(path: Path) -> int:
@@ -44,7 +44,7 @@ def strip_one(path: Path) -> int:
     before = path.stat().st_size
     backup = path.with_name(path.name + ".unstripped")
     shutil.copy2(path, backup)
-    done = subprocess.run(["strip", "--strip-unneeded", str(path)], capture_output=True, text=True)
+    done = subprocess.run(["strip", "--strip-unneeded", str(path)], capture_output=True, text=True, check=False)
     if done.returncode != 0 or not loads(path):
         os.replace(backup, path)
         print(f"slim_venv: kept {path} unstripped ({done.stderr.strip() or 'did not load stripped'})")

@@ -25,7 +25,7 @@ from urllib.parse import unquote, urlparse
 
 def pip_config() -> dict[str, list[str]]:
     """`pip config list` → {'find-links': [...], 'extra-index-url': [...]} (env entries included)."""
-    out = subprocess.run([sys.executable, "-m", "pip", "config", "list"], capture_output=True, text=True).stdout
+    out = subprocess.run([sys.executable, "-m", "pip", "config", "list"], capture_output=True, text=True, check=False).stdout
     found: dict[str, list[str]] = {"find-links": [], "extra-index-url": []}
     for line in out.splitlines():
         key, _, value = line.partition("=")

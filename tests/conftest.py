@@ -74,7 +74,7 @@ class ServiceProcess:
         self.module = module
         self.log_path = log_path
         full_env = {**os.environ, "PYTHONPATH": str(ROOT), **env}
-        self._log = open(log_path, "wb")
+        self._log = open(log_path, "wb")  # noqa: SIM115 - the service writes it until stop()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", module, *(args or [])],
             cwd=ROOT,

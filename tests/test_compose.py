@@ -272,7 +272,7 @@ def test_the_liveliness_check_passes_only_while_the_token_is_there(compose, rout
                PINNBOT_ZENOH_CONNECT=router_endpoint)
 
     def check() -> int:
-        return subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, timeout=30, capture_output=True).returncode
+        return subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, timeout=30, capture_output=True, check=False).returncode
 
     assert check() == 1
     token = session.liveliness().declare_token(keys.alive("pinn", "0"))
@@ -313,9 +313,9 @@ def test_the_image_gets_the_cpu_torch_by_default_and_checks_it():
 def test_the_build_certificates_are_mounted_never_copied_nor_committed():
     text = DOCKERFILE.read_text()
     assert "--mount=type=bind,source=deploy/ca-certificates" in text
-    assert not re.search(r"^\s*(COPY|ADD)\s.*ca-certificates", text, re.M)
+    assert not re.search(r"^\s*(COPY|ADD)\s.*ca-certificates", text, re.MULTILINE)
     assert "deploy/ca-certificates/*.crt" in (ROOT / ".gitignore").read_text().split()
-    tracked = subprocess.run(["git", "ls-files", "deploy/ca-certificates"], cwd=ROOT, capture_output=True, text=True).stdout.split()
+    tracked = subprocess.run(["git", "ls-files", "deploy/ca-certificates"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
     assert not [f for f in tracked if f.endswith(".crt")]
 
 
@@ -365,7 +365,7 @@ def test_the_offline_router_check_passes_only_while_a_router_listens(offline, ro
 
     def check(where: str) -> int:
         return subprocess.run([sys.executable, "-c", code.replace("tcp/127.0.0.1:7447", where)], env=env, cwd=ROOT,
-                              timeout=30, capture_output=True).returncode
+                              timeout=30, capture_output=True, check=False).returncode
 
     assert "tcp/127.0.0.1:7447" in code
     assert check(f"tcp/127.0.0.1:{port}") == 0

@@ -56,7 +56,7 @@ def _compose_plugin() -> bool:
     # shorthand flag", not "not a docker command": ask the plugin for its version instead
     if shutil.which("docker") is None:
         return False
-    return subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=30).returncode == 0
+    return subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=30, check=False).returncode == 0
 
 
 def merged_services(override) -> dict:
@@ -65,7 +65,7 @@ def merged_services(override) -> dict:
 
     env = {**os.environ, "PINNBOT_API_TOKEN": "test-token-not-a-secret"}
     result = subprocess.run(["docker", "compose", "-f", "docker-compose.yml", "-f", str(override), "config", "--format", "json"],
-                            cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+                            cwd=ROOT, env=env, capture_output=True, text=True, timeout=60, check=False)
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout)["services"]
 

@@ -64,7 +64,7 @@ def test_the_robot_router_is_published_on_the_given_address_and_the_compute_rout
 def test_docker_compose_merges_each_side_with_the_base_file(side):
     env = {**os.environ, "PINNBOT_API_TOKEN": "test-token-not-a-secret", "PINNBOT_ROBOT_HOST_ADDR": "192.0.2.10"}
     result = subprocess.run(["docker", "compose", "-f", "docker-compose.yml", "-f", str(DEPLOY / f"compose.{side}-host.yml"),
-                             "config", "--format", "json"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+                             "config", "--format", "json"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60, check=False)
     assert result.returncode == 0, result.stderr
     merged = json.loads(result.stdout)["services"]
     assert set(merged) == SIDES[side]
@@ -80,7 +80,7 @@ def test_docker_compose_merges_each_side_with_the_base_file(side):
 @pytest.mark.parametrize("side", SIDES)
 def test_compose_sh_adds_the_sides_file_and_without_a_registry_the_router_that_loads_its_config(side):
     env = {**os.environ, "PINNBOT_HOST_SIDE": side}
-    files = subprocess.run(["deploy/compose.sh", "files"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    files = subprocess.run(["deploy/compose.sh", "files"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60, check=False)
     assert files.returncode == 0, files.stderr
     args = files.stdout.split()
     assert args[:2] == ["-f", "docker-compose.yml"] and f"deploy/compose.{side}-host.yml" in args
@@ -94,6 +94,6 @@ def test_compose_sh_adds_the_sides_file_and_without_a_registry_the_router_that_l
 
 def test_compose_sh_refuses_an_unknown_side_naming_the_variable():
     env = {**os.environ, "PINNBOT_HOST_SIDE": "both"}
-    done = subprocess.run(["deploy/compose.sh", "files"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    done = subprocess.run(["deploy/compose.sh", "files"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60, check=False)
     assert done.returncode == 2
     assert "PINNBOT_HOST_SIDE" in done.stderr and "both" in done.stderr

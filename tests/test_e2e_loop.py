@@ -76,7 +76,7 @@ def test_malformed_payloads_are_dropped_and_counted_while_the_loop_keeps_running
     replies = [r.ok for r in bus.get(keys.PINN_IK, payload=b'{"targets": [[1e999, 0]]}', timeout=5) if r.ok is not None]
     assert replies and json.loads(replies[0].payload.to_bytes())["ok"] is False
     for service in keys.SERVICES:
-        wait_until(lambda: _dropped(bus, service) > before[service], timeout=5, what=f"{service} counting the drop")
+        wait_until(lambda: _dropped(bus, service) > before[service], timeout=5, what=f"{service} counting the drop")  # noqa: B023 - wait_until calls it now
     # Still a closed loop: a new object is reached.
     obj = place_in_view(bus, relative=(-0.05, 0.05))
     try:

@@ -74,7 +74,7 @@ def test_the_spatial_arm_brings_its_camera_over_each_object_tool_down(arm, bus, 
         obj = place_in_view(bus, arm, seen)
         try:
             t0 = time.time()
-            wait_until(lambda: eye_error(arm, states.latest, obj.position) < REACH_TOL_M, timeout=15, what="the camera over the object")
+            wait_until(lambda: eye_error(arm, states.latest, obj.position) < REACH_TOL_M, timeout=15, what="the camera over the object")  # noqa: B023 - wait_until calls it now
             reached_s = time.time() - t0
             time.sleep(0.3)  # and it stays there, looking straight down from the loop's height
             q = np.asarray(states.latest.position)

@@ -231,7 +231,7 @@ def test_hostile_payloads_on_every_key_are_dropped_and_counted(stack, bus, api, 
     for service, kinds in EXPECTED_DROP_KINDS.items():
         for kind in kinds:
             wait_until(
-                lambda: stats(bus, service).dropped.get(kind, 0) > before[service].get(kind, 0),
+                lambda: stats(bus, service).dropped.get(kind, 0) > before[service].get(kind, 0),  # noqa: B023 - wait_until calls it now
                 timeout=10,
                 interval=0.2,
                 what=f"{service} counting drops of {kind}",

@@ -24,7 +24,14 @@ import pytest
 
 from services.common import keys
 from services.common.messages import JobProgress
-from tests.bus_helpers import FAULT_STACK_ENV, ask, children_of, fault_stack, http_status, proc_alive
+from tests.bus_helpers import (
+    FAULT_STACK_ENV,
+    ask,
+    children_of,
+    fault_stack,
+    http_status,
+    proc_alive,
+)
 from tests.conftest import wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]

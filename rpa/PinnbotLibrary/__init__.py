@@ -20,7 +20,13 @@ from robot.api.deco import library
 from robotlibcore import DynamicCore
 
 from .arm import RobotKeywords
-from .charts import finite_or_none, latency_chart_png, latency_table_html, png_img_html, reach_plot_png
+from .charts import (
+    finite_or_none,
+    latency_chart_png,
+    latency_table_html,
+    png_img_html,
+    reach_plot_png,
+)
 from .client import GatewayClient, GatewayError, json_or_text
 from .console import ConsoleKeywords
 from .context import LibraryContext, RunRecord

@@ -14,7 +14,15 @@ from robot.api.deco import keyword
 
 from .client import GatewayError
 from .context import Component
-from .geometry import distance, mm, object_position, parse_point, positions_along_line, route_from, seconds
+from .geometry import (
+    distance,
+    mm,
+    object_position,
+    parse_point,
+    positions_along_line,
+    route_from,
+    seconds,
+)
 
 POLL_INTERVAL_S = 0.05
 """How often `Wait Until Arm Reaches Object` reads the arm's state (20 Hz)."""

@@ -68,7 +68,10 @@ class ConsoleKeywords(Component):
     def _click(self, selector: str, what: str, timeout: timedelta | float = 10.0) -> None:
         """Clicks the element at `selector`, finding it again if the page re-rendered it between
         the find and the click (the objects and models tables are redrawn as the state changes)."""
-        from selenium.common.exceptions import NoSuchElementException, StaleElementReferenceException
+        from selenium.common.exceptions import (
+            NoSuchElementException,
+            StaleElementReferenceException,
+        )
 
         def attempt() -> bool:
             try:

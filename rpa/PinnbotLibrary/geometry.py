@@ -86,6 +86,6 @@ def mm(metres: float) -> str:
     return f"{metres * 1e3:.2f} mm" if math.isfinite(metres) else "unknown"
 
 
-def seconds(timeout: timedelta | float | int) -> float:
+def seconds(timeout: timedelta | float) -> float:
     """Robot Framework's time (a timedelta once converted) or a number, in seconds."""
     return timeout.total_seconds() if isinstance(timeout, timedelta) else float(timeout)

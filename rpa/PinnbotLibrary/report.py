@@ -11,7 +11,13 @@ from urllib.parse import quote
 from robot.api import logger
 from robot.api.deco import keyword
 
-from .charts import finite_or_none, latency_chart_png, latency_table_html, png_img_html, reach_plot_png
+from .charts import (
+    finite_or_none,
+    latency_chart_png,
+    latency_table_html,
+    png_img_html,
+    reach_plot_png,
+)
 from .client import GatewayError
 from .context import Component
 

@@ -183,7 +183,7 @@ class TrainingKeywords(Component):
             return plot
         return f"/models/{quote(model_id, safe='')}/plots/{quote(plot, safe='')}"
 
-    def _follow_events(self, job_id: str, deadline: float, follower: "_ProgressLog") -> None:
+    def _follow_events(self, job_id: str, deadline: float, follower: _ProgressLog) -> None:
         path = f"/train/{quote(job_id, safe='')}/events"
         remaining = max(deadline - time.monotonic(), 1.0)
         timeout = httpx.Timeout(connect=5.0, read=min(remaining, 30.0), write=5.0, pool=5.0)
@@ -209,7 +209,7 @@ class TrainingKeywords(Component):
         except httpx.HTTPError as exc:
             raise _StreamUnavailable(f"{type(exc).__name__}: {exc}") from None
 
-    def _poll_until_terminal(self, job_id: str, deadline: float, follower: "_ProgressLog",
+    def _poll_until_terminal(self, job_id: str, deadline: float, follower: _ProgressLog,
                              timeout: timedelta) -> dict:
         path = f"/train/{quote(job_id, safe='')}"
         job: dict = {}

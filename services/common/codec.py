@@ -63,7 +63,7 @@ def decode(model: type[M], payload: object, kind: str, drops: DropCounter, max_b
     """The message, or None after counting it as dropped under `kind`."""
     try:
         raw = to_bytes(payload)
-    except Exception as exc:  # a payload that cannot even be read
+    except Exception as exc:  # noqa: BLE001 - a payload that cannot even be read
         drops.drop(kind, f"unreadable payload: {exc}")
         return None
     if len(raw) > max_bytes:

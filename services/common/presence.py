@@ -7,9 +7,11 @@ always the processes that can answer now. Used by the loop to pick each robot's 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 from collections.abc import Callable
+from typing import Self
 
 import zenoh
 
@@ -29,7 +31,7 @@ class Presence:
         self._alive: set[str] = set()
         self._subscriber = None
 
-    def __enter__(self) -> "Presence":
+    def __enter__(self) -> Self:
         # history: the tokens declared before this subscriber are delivered too.
         self._subscriber = self.session.liveliness().declare_subscriber(
             keys.alive(self.service, "*"), self._on_sample, history=True
@@ -38,10 +40,8 @@ class Presence:
 
     def __exit__(self, *exc: object) -> None:
         if self._subscriber is not None:
-            try:
+            with contextlib.suppress(Exception):  # the session may already be closing
                 self._subscriber.undeclare()
-            except Exception:  # noqa: BLE001 - the session may already be closing
-                pass
             self._subscriber = None
 
     def alive(self) -> list[str]:
@@ -67,5 +67,5 @@ class Presence:
             if self.on_change is not None:
                 try:
                     self.on_change(now)
-                except Exception:  # noqa: BLE001 - a callback never raises
+                except Exception:  # a callback never raises
                     log.exception("presence callback failed")

@@ -4,6 +4,7 @@ dropped-message counters, bounded latency samples, and a stop path on SIGINT/SIG
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import logging
 import signal
@@ -11,14 +12,13 @@ import sys
 import threading
 import time
 from collections import Counter, deque
-from typing import TypeVar
+from typing import Self, TypeVar
 
 import zenoh
-
-from services.common import keys
 from pydantic import ValidationError
 from pydantic_settings import BaseSettings
 
+from services.common import keys
 from services.common.codec import DropCounter, encode, validation_summary
 from services.common.messages import ServiceStats
 
@@ -50,7 +50,7 @@ class ServiceRuntime:
         self._token: zenoh.LivelinessToken | None = None
         self._stats_queryable: zenoh.Queryable | None = None
 
-    def __enter__(self) -> "ServiceRuntime":
+    def __enter__(self) -> Self:
         self._stats_queryable = self.session.declare_queryable(keys.stats(self.service, self.instance), self._on_stats)
         if self._announce_on_enter:
             self.announce()
@@ -74,10 +74,8 @@ class ServiceRuntime:
     def __exit__(self, *exc: object) -> None:
         for entity in (self._token, self._stats_queryable):
             if entity is not None:
-                try:
+                with contextlib.suppress(Exception):  # session may already be closing
                     entity.undeclare()
-                except Exception:  # noqa: BLE001 - session may already be closing
-                    pass
         self._token = self._stats_queryable = None
 
     def count(self, name: str, n: int = 1) -> None:

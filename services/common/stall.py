@@ -28,7 +28,8 @@ import os
 import sys
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
+from typing import Self
 
 log = logging.getLogger(__name__)
 
@@ -75,14 +76,14 @@ class StallWatch:
 
     # ------------------------------------------------------------ the thread and the restart
 
-    def __enter__(self) -> "StallWatch":
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
         # Also when the service's close raised: a stalled process restarts rather than exits.
         self.restart_if_stalled()
 
-    def start(self) -> "StallWatch":
+    def start(self) -> StallWatch:
         if self.limit_s > 0:
             self._last, self._last_cpu = self.clock(), self.cpu_clock()
             self._thread = threading.Thread(target=self._run, name="stall-watch", daemon=True)

@@ -15,10 +15,15 @@ import threading
 import uvicorn
 
 from services.common.bus import session_unless_stopped
-from services.common.priority import lower_priority
-from services.common.runtime import ServiceRuntime, configure_logging, load_settings, stop_event_on_signals
-from services.common.stall import StallWatch
 from services.common.heap import freeze_when_started
+from services.common.priority import lower_priority
+from services.common.runtime import (
+    ServiceRuntime,
+    configure_logging,
+    load_settings,
+    stop_event_on_signals,
+)
+from services.common.stall import StallWatch
 from services.gateway.api import begin_shutdown, create_app
 from services.gateway.config import GatewaySettings
 

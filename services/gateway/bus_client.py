@@ -22,19 +22,19 @@ says the stack is degraded.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from typing import Self
 
 import zenoh
 from pydantic import BaseModel, ValidationError
 
 from services.common import keys
-from services.common.robots import know_arm
-from services.common.replicas import ApiTurns
 from services.common.codec import DropCounter, decode, encode, to_bytes, validation_summary
 from services.common.messages import (
     DeployRequest,
@@ -55,7 +55,8 @@ from services.common.messages import (
     SceneState,
     ServiceStats,
 )
-from services.common.robots import misfit
+from services.common.replicas import ApiTurns
+from services.common.robots import know_arm, misfit
 from services.gateway.cache import TtlCache
 from services.gateway.config import GatewaySettings
 from services.gateway.jobstore import JobRecord, JobStore
@@ -106,7 +107,7 @@ class RemoteError(Exception):
         self.status = status
 
     @classmethod
-    def from_payload(cls, service: str, payload: bytes) -> "RemoteError":
+    def from_payload(cls, service: str, payload: bytes) -> RemoteError:
         try:
             body = json.loads(payload)
         except ValueError:
@@ -160,7 +161,7 @@ class BusClient:
 
     # ------------------------------------------------------------ lifecycle
 
-    def start(self) -> "BusClient":
+    def start(self) -> BusClient:
         self._liveliness_sub = self.session.liveliness().declare_subscriber(
             keys.alive(), self._on_liveliness, history=True
         )
@@ -176,13 +177,11 @@ class BusClient:
             self._reconciler = None
         for sub in (self._progress_sub, self._liveliness_sub):
             if sub is not None:
-                try:
+                with contextlib.suppress(Exception):  # the session may already be closing
                     sub.undeclare()
-                except Exception:  # noqa: BLE001 - the session may already be closing
-                    pass
         self._progress_sub = self._liveliness_sub = None
 
-    def __enter__(self) -> "BusClient":
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -344,9 +343,11 @@ class BusClient:
         known = self.pinn_jobs()
         adopted = 0
         for progress in known:
-            if self.store.get(progress.job_id) is None:
-                if self.store.apply(progress, robot_id=self.settings.robots[0], adopt=True) is not None:
-                    adopted += 1
+            if (
+                self.store.get(progress.job_id) is None
+                and self.store.apply(progress, robot_id=self.settings.robots[0], adopt=True) is not None
+            ):
+                adopted += 1
         return adopted
 
     def reconcile_once(self) -> list[JobRecord]:

@@ -87,7 +87,7 @@ class GatewaySettings(ServiceSettings):
         return value
 
     @model_validator(mode="after")
-    def _token_beyond_loopback(self) -> "GatewaySettings":
+    def _token_beyond_loopback(self) -> GatewaySettings:
         # An empty token counts as none: `PINNBOT_API_TOKEN=` in a compose file must not open the API.
         if self.api_token is not None and not self.api_token.get_secret_value():
             self.api_token = None

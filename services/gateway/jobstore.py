@@ -19,6 +19,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Self
 
 from services.common.messages import JobProgress
 
@@ -96,7 +97,7 @@ class JobRecord:
         )
 
     @classmethod
-    def _from_row(cls, row: tuple) -> "JobRecord":
+    def _from_row(cls, row: tuple) -> JobRecord:
         job_id, robot_id, created, updated, request, status, progress, epoch, loss, metrics, model_id, error, plots = row
         return cls(
             job_id=job_id,
@@ -142,7 +143,7 @@ class JobStore:
         with self._lock:
             self._db.close()
 
-    def __enter__(self) -> "JobStore":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

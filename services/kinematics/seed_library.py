@@ -20,7 +20,7 @@ class SeedLibrary:
 
     def __init__(
         self,
-        ik: "SpatialIK",  # noqa: F821 - services.kinematics.spatial_ik, only its fk_batch and limits
+        ik: SpatialIK,  # noqa: F821 - services.kinematics.spatial_ik, only its fk_batch and limits
         size: int = 20_000,
         seed: int = DEFAULT_SEED,
         orientation_weight: float = 0.5,

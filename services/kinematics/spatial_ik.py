@@ -49,7 +49,6 @@ from services.kinematics.pose_error import (  # noqa: F401 - re-exported: caller
 from services.kinematics.seed_library import SeedLibrary  # noqa: F401 - re-exported
 from services.kinematics.urdf import SerialChain, ZChain
 
-
 # ---------------------------------------------------------------------------- results and options
 
 

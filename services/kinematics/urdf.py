@@ -148,7 +148,7 @@ class SerialChain:
                 cols.append(_cat(xp, [_cross(xp, z, p_tip - p), z]))
         return stack(xp, cols, axis=-1)
 
-    def zform(self) -> "ZChain":
+    def zform(self) -> ZChain:
         """The same chain in z-form (fast elementwise FK and Jacobian; see `ZChain`)."""
         return ZChain.of(self)
 
@@ -300,7 +300,7 @@ class ZChain:
     tip: np.ndarray  # 4×4: last frame (z-form) → tip link
 
     @classmethod
-    def of(cls, chain: SerialChain) -> "ZChain":
+    def of(cls, chain: SerialChain) -> ZChain:
         origins = []
         prev = np.eye(4)
         for joint in chain.joints:
@@ -393,5 +393,5 @@ def bundled_chain(name: str) -> SerialChain:
     """`kuka_iiwa` or `franka_panda`, from PyBullet's data package."""
     if name not in BUNDLED:
         raise KeyError(f"unknown arm {name!r}; known: {sorted(BUNDLED)}")
-    path, tip = BUNDLED[name]
+    _path, tip = BUNDLED[name]
     return load_chain(bundled_urdf_path(name), tip, name)

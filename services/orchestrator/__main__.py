@@ -12,10 +12,15 @@ import sys
 import threading
 
 from services.common.bus import session_unless_stopped
-from services.common.priority import realtime
-from services.common.runtime import ServiceRuntime, configure_logging, load_settings, stop_event_on_signals
-from services.common.stall import StallWatch
 from services.common.heap import freeze_when_started
+from services.common.priority import realtime
+from services.common.runtime import (
+    ServiceRuntime,
+    configure_logging,
+    load_settings,
+    stop_event_on_signals,
+)
+from services.common.stall import StallWatch
 from services.orchestrator.config import OrchestratorSettings
 from services.orchestrator.node import LoopNode
 

@@ -34,7 +34,14 @@ from enum import Enum
 
 import numpy as np
 
-from services.common.messages import Detection, IKRequest, IKResponse, JointTarget, Pose, RobotDescription
+from services.common.messages import (
+    Detection,
+    IKRequest,
+    IKResponse,
+    JointTarget,
+    Pose,
+    RobotDescription,
+)
 from services.kinematics import arms, tool_camera
 from services.kinematics.planar2r import Planar2R
 from services.kinematics.rotations import matrix_quaternion
@@ -173,7 +180,7 @@ class ControlLoop:
             return pending
         return self.finish(pending, self._ik(pending.request))
 
-    def begin(self, detection: Detection, received: float, taken: float | None = None) -> "Pending | Step":
+    def begin(self, detection: Detection, received: float, taken: float | None = None) -> Pending | Step:
         """The IK request to send for `detection` (a `Pending`), or the `Step` that skips it.
 
         The node may send the request asynchronously and call `finish` from the reply.
@@ -266,7 +273,7 @@ class ControlLoop:
         tip = tool_camera.tip_pose_for_camera(arm, goal_eye, tool_camera.camera_yaw(rotation))
         return Pose.model_construct(position=tip[:3, 3].tolist(), orientation=matrix_quaternion(tip[:3, :3]))
 
-    def finish(self, pending: "Pending", answer: IKResponse | None) -> Step:
+    def finish(self, pending: Pending, answer: IKResponse | None) -> Step:
         """Publish the joint target of an IK answer (None: none came in time)."""
         t_answer = time.perf_counter()
         detection, world_target = pending.detection, pending.world_target

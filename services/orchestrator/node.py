@@ -31,11 +31,13 @@ seen (yet), the shared key `keys.PINN_IK` is asked, which one replica of Zenoh's
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import threading
 import time
 from collections import Counter
+from typing import Self
 
 import zenoh
 from pydantic import ValidationError
@@ -123,7 +125,7 @@ class LoopNode:
             express=True,
         )
 
-    def __enter__(self) -> "LoopNode":
+    def __enter__(self) -> Self:
         self._querier = self._declare_ik_querier(keys.PINN_IK)
         self._pinns.__enter__()
         for robot in self.robots:
@@ -296,7 +298,7 @@ class LoopNode:
                 reason = validation_summary(exc)
                 self.runtime.drops.drop(f"loop_{verb}", reason)
                 _reply_err(query, reason, 422)
-            except Exception as exc:  # noqa: BLE001 - a callback never raises
+            except Exception as exc:  # a callback never raises
                 log.exception("loop/%s query failed", verb)
                 _reply_err(query, f"internal error: {type(exc).__name__}", 500)
 
@@ -319,7 +321,7 @@ class LoopNode:
                 self._account(detection.robot, pending)
                 return
             self._send(pending)
-        except Exception:  # noqa: BLE001 - a callback never raises
+        except Exception:  # a callback never raises
             log.exception("detection callback failed")
             self.runtime.count("loop_errors")
 
@@ -343,7 +345,7 @@ class LoopNode:
             if done.acquire(blocking=False):
                 try:
                     self._account(pending.detection.robot, self.core.finish(pending, answer))
-                except Exception:  # noqa: BLE001
+                except Exception:
                     log.exception("IK reply handling failed")
                     self.runtime.count("loop_errors")
 
@@ -413,14 +415,10 @@ class LoopNode:
 
 
 def _reply_err(query: zenoh.Query, message: str, status: int) -> None:
-    try:
+    with contextlib.suppress(Exception):  # the query may have timed out meanwhile
         query.reply_err(json.dumps({"error": message, "status": status}).encode())
-    except Exception:  # noqa: BLE001 - the query may have timed out meanwhile
-        pass
 
 
 def _undeclare(entity: object) -> None:
-    try:
+    with contextlib.suppress(Exception):  # the session may already be closing
         entity.undeclare()
-    except Exception:  # noqa: BLE001 - the session may already be closing
-        pass

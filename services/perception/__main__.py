@@ -10,11 +10,12 @@ import logging
 import sys
 
 import cv2
+
 from services.common.bus import session_unless_stopped
+from services.common.heap import freeze_when_started
 from services.common.priority import realtime
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
-from services.common.heap import freeze_when_started
 from services.perception.config import PerceptionSettings
 from services.perception.node import locator_for, run
 

@@ -59,7 +59,7 @@ class LocatorNet(nn.Module):
 
 def read_out_batch(maps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(pixels N×2, presence N) of a batch of outputs, differentiable in the offsets only."""
-    n, _, h, w = maps.shape
+    n, _, _h, w = maps.shape
     flat = maps[:, 0].reshape(n, -1)
     peak, index = flat.max(dim=1)
     i, j = index // w, index % w

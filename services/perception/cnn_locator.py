@@ -75,6 +75,6 @@ class CnnLocator:
         for reading in read_out_all(self.maps(rgb), self.threshold, SEPARATION_RADII * r):
             u, v = reading.pixel
             partial = min(u + 0.5, v + 0.5, width - 0.5 - u, height - 0.5 - v) < r
-            bbox = (int(math.floor(u - r)), int(math.floor(v - r)), int(math.ceil(2 * r)), int(math.ceil(2 * r)))
+            bbox = (math.floor(u - r), math.floor(v - r), math.ceil(2 * r), math.ceil(2 * r))
             blobs.append(Blob(pixel=(u, v), area_px=math.pi * r * r, partial=bool(partial), bbox=bbox))
         return blobs

@@ -26,6 +26,7 @@ position: camera-frame (x, y) in metres, and the intrinsics).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import time
@@ -255,7 +256,7 @@ def write(config: DatasetConfig, out: Path, workers: int = 1, progress: Callable
 
         bounds = np.linspace(0, config.n, workers + 1).astype(int)
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            parts = pool.map(_chunk, [(config, int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])])
+            parts = pool.map(_chunk, [(config, int(a), int(b)) for a, b in itertools.pairwise(bounds)])
     images, pixels, visible, positions = (np.concatenate([p[i] for p in parts]) for i in range(4))
     seconds = time.perf_counter() - started
     np.save(out / "images.npy", images)

@@ -11,6 +11,7 @@ stays. `keys.perception_locator(robot)` answers the `LocatorState` (which locato
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -125,10 +126,8 @@ class PerceptionNode:
         finally:
             self._loader.shutdown(wait=False, cancel_futures=True)
             for entity in (subscriber, notices, queryable, self.publisher):
-                try:
+                with contextlib.suppress(Exception):  # the session may be closing
                     entity.undeclare()
-                except Exception:  # noqa: BLE001 - the session may be closing
-                    pass
             self.publisher = None
 
 
@@ -137,7 +136,8 @@ def locator_for(settings: PerceptionSettings, locator_id: str | None = None):
     current one; LookupError when none is stored, ValueError when it does not match its JSON)."""
     if settings.locator == "blob":
         return Locator(settings.colour_range(), settings.min_area_px)
-    from services.perception.cnn_locator import CnnLocator  # torch and onnxruntime: only when needed
+    # torch and onnxruntime: only when needed
+    from services.perception.cnn_locator import CnnLocator
     return CnnLocator(
         settings.locators(),
         threshold=settings.cnn_threshold,

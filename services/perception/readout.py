@@ -50,7 +50,7 @@ def read_out_all(maps: np.ndarray, threshold: float, separation_px: float, max_o
     """Every peak of one 3×h×w output with presence ≥ `threshold`, strongest first, at most
     one per `separation_px` and `max_objects` in all."""
     logits = maps[0]
-    h, w = logits.shape
+    _h, _w = logits.shape
     # Only the few cells over the threshold are looked at (none, on most images of an empty table).
     rows, cols = np.nonzero(logits >= _logit(threshold))
     if rows.size == 0:

@@ -52,7 +52,7 @@ class IKDataset:
     regions: dict[str, str] = field(default_factory=dict)
 
     def tensors(self) -> dict[str, torch.Tensor]:
-        as_t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float64)  # noqa: E731
+        as_t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float64)
         return {
             "train_targets": as_t(self.train_targets),
             "train_elbow": as_t(self.train_elbow),

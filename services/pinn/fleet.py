@@ -163,7 +163,7 @@ class DescriptionWatcher:
                 self._known[robot] = d
             return dict(self._known)
 
-    def start(self) -> "DescriptionWatcher":
+    def start(self) -> DescriptionWatcher:
         self._thread = threading.Thread(target=self._run, name="pinn-descriptions", daemon=True)
         self._thread.start()
         return self
@@ -179,7 +179,7 @@ class DescriptionWatcher:
             known = self.poll()
             try:
                 self.on_round(known)
-            except Exception:  # noqa: BLE001 - keep watching whatever one round did
+            except Exception:  # keep watching whatever one round did
                 log.exception("fleet round failed")
 
 

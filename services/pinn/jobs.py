@@ -39,6 +39,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Self
 
 from services.common.messages import JobProgress, JobSubmit
 from services.common.priority import normal_scheduler
@@ -124,7 +125,7 @@ class JobRunner:
 
     # ------------------------------------------------------------ lifecycle
 
-    def __enter__(self) -> "JobRunner":
+    def __enter__(self) -> Self:
         self.sweep_leftovers()
         self._thread.start()
         return self
@@ -286,7 +287,7 @@ class JobRunner:
                     continue
             try:
                 self._run(job)
-            except Exception as exc:  # noqa: BLE001 - one broken job must not stop the queue
+            except Exception as exc:  # one broken job must not stop the queue
                 log.exception("job %s crashed the runner", job_id)
                 self._update(job, status="failed", error=f"{type(exc).__name__}: {exc}")
 
@@ -473,8 +474,8 @@ def worker_main(argv: list[str] | None = None) -> int:
     except TrainingCancelled:
         emit(event="cancelled")
         return 0
-    except Exception as exc:  # noqa: BLE001
-        logging.exception("training %s failed", submit.job_id)
+    except Exception as exc:
+        log.exception("training %s failed", submit.job_id)
         emit(event="failed", error=f"{type(exc).__name__}: {exc}")
         return 1
 
@@ -493,8 +494,8 @@ def _store(submit: JobSubmit, emit, cancelled: threading.Event, save) -> int:
         return 0
     try:
         model_id, metrics, plot_names = save()
-    except Exception as exc:  # noqa: BLE001
-        logging.exception("saving %s failed", submit.job_id)
+    except Exception as exc:
+        log.exception("saving %s failed", submit.job_id)
         emit(event="failed", error=f"could not save the model: {type(exc).__name__}: {exc}")
         return 1
     emit(event="succeeded", model_id=model_id, metrics=_finite_metrics(metrics), plots=sorted(plot_names))
@@ -540,8 +541,8 @@ def _train_spatial(submit: JobSubmit, registry_root: Path, threads: int, emit, c
 
         chain = spec_chain(submit.config.robot)
         result = train_spatial(config, chain=chain, progress=progress, progress_every=1)
-    except Exception as exc:  # noqa: BLE001
-        logging.exception("training %s failed", submit.job_id)
+    except Exception as exc:
+        log.exception("training %s failed", submit.job_id)
         emit(event="failed", error=f"{type(exc).__name__}: {exc}")
         return 1
 
@@ -577,11 +578,11 @@ def _train_locator(submit: JobSubmit, root: Path, threads: int, emit, cancelled:
         locator_id, metrics = locator_job.run(
             submit.locator, root, root.parent / "locator_sets", make_current=submit.deploy, threads=threads, progress=progress
         )
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         if cancelled.is_set():
             emit(event="cancelled")
             return 0
-        logging.exception("locator job %s failed", submit.job_id)
+        log.exception("locator job %s failed", submit.job_id)
         emit(event="failed", error=f"{type(exc).__name__}: {exc}")
         return 1
     emit(event="succeeded", model_id=locator_id, metrics=_finite_metrics(metrics), plots=[])

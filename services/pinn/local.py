@@ -25,6 +25,7 @@ amount (scaled so that the tool moves at most `LOCAL_MOVE_M` and turns at most `
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -82,7 +83,7 @@ class LocalPinn(nn.Module):
         n_in = 3 * self.dof + 6 + (self.dof if self.use_step else 0)
         dims = [n_in] + [self.hidden] * self.layers
         blocks: list[nn.Module] = []
-        for d_in, d_out in zip(dims[:-1], dims[1:]):
+        for d_in, d_out in itertools.pairwise(dims):
             blocks += [nn.Linear(d_in, d_out), nn.SiLU()]
         self.trunk = nn.Sequential(*blocks)
         self.out = nn.Linear(self.hidden, self.dof)

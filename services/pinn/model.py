@@ -12,12 +12,14 @@ workspace model learns both branches, a line model the one its labels came from.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import torch
 from torch import Tensor, nn
 
 from services.kinematics.planar2r import Planar2R
+
 
 class Tanh(nn.Module):
     """tanh as 2·σ(2x) − 1: the same function, about 3× faster than torch.tanh on this CPU
@@ -74,7 +76,7 @@ class PinnIK(nn.Module):
         self.branches = tuple(int(b) for b in branches)
         dims = [self.n_inputs] + [self.hidden] * self.layers
         blocks: list[nn.Module] = []
-        for d_in, d_out in zip(dims[:-1], dims[1:]):
+        for d_in, d_out in itertools.pairwise(dims):
             blocks += [nn.Linear(d_in, d_out), ACTIVATIONS[activation]()]
         blocks.append(nn.Linear(dims[-1], N_OUTPUTS))
         self.net = nn.Sequential(*blocks)

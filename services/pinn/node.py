@@ -41,6 +41,7 @@ replica it was submitted to; the gateway asks every replica for its status.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import re
@@ -48,12 +49,20 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Self
 
 import zenoh
 from pydantic import BaseModel, ValidationError
 
 from services.common import keys
-from services.common.codec import MAX_JSON_BYTES, decode, encode, error_field, to_bytes, validation_summary
+from services.common.codec import (
+    MAX_JSON_BYTES,
+    decode,
+    encode,
+    error_field,
+    to_bytes,
+    validation_summary,
+)
 from services.common.messages import (
     DeploymentNotice,
     DeployRequest,
@@ -68,8 +77,8 @@ from services.common.messages import (
     UrdfSpec,
 )
 from services.common.priority import normal_thread
-from services.common.runtime import ServiceRuntime
 from services.common.robots import misfit
+from services.common.runtime import ServiceRuntime
 from services.kinematics import arms
 from services.pinn import ik_requests, models
 from services.pinn.config import PinnSettings
@@ -133,7 +142,7 @@ class PinnNode:
 
     # ------------------------------------------------------------ lifecycle
 
-    def __enter__(self) -> "PinnNode":
+    def __enter__(self) -> Self:
         for robot in sorted({self.settings.default_robot, *self.registry.deployments()}):
             self.served.load_deployed(robot)
         self.jobs.__enter__()
@@ -194,16 +203,12 @@ class PinnNode:
 
     def close(self) -> None:
         for q in self._queryables:
-            try:
+            with contextlib.suppress(Exception):  # the session may already be closing
                 q.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
         self._queryables.clear()
         if self._deployment_sub is not None:
-            try:
+            with contextlib.suppress(Exception):  # the session may already be closing
                 self._deployment_sub.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
             self._deployment_sub = None
         self.descriptions.stop()
         self._batch_pool.shutdown(wait=True, cancel_futures=True)
@@ -349,18 +354,14 @@ class PinnNode:
             response = self._answer_ik(raw)
             # express: sent at once, not held back to batch with other messages.
             query.reply(query.key_expr, response.model_dump_json().encode(), express=True, priority=zenoh.Priority.INTERACTIVE_HIGH)
-        except Exception as exc:  # noqa: BLE001 - a callback never raises
+        except Exception as exc:  # a callback never raises
             log.exception("IK reply failed")
-            try:
+            with contextlib.suppress(Exception):  # the query may have ended meanwhile
                 query.reply(query.key_expr, encode(IKResponse(ok=False, error=f"internal error: {type(exc).__name__}")))
-            except Exception:  # noqa: BLE001
-                pass
         finally:
             if drop:  # replied from another thread: end the query now
-                try:
+                with contextlib.suppress(Exception):  # the query may have ended meanwhile
                     query.drop()
-                except Exception:  # noqa: BLE001
-                    pass
 
     def _answer_ik(self, raw: bytes) -> IKResponse:
         self.runtime.count("ik_requests")
@@ -395,12 +396,10 @@ class PinnNode:
                 query.reply(query.key_expr, body)
             except BadRequest as exc:
                 query.reply_err(_error_payload(str(exc), exc.field, exc.status))
-            except Exception as exc:  # noqa: BLE001 - a callback never raises
+            except Exception as exc:  # a callback never raises
                 log.exception("%s failed", query.key_expr)
-                try:
+                with contextlib.suppress(Exception):  # the query may have ended meanwhile
                     query.reply_err(_error_payload(f"internal error: {type(exc).__name__}: {exc}", None, 500))
-                except Exception:  # noqa: BLE001
-                    pass
 
         return callback
 
@@ -449,7 +448,7 @@ class PinnNode:
             if exc.status != 404:  # a well-formed ask for a missing plot is not a malformed message
                 self.runtime.drops.drop("models", f"{exc.field}: {exc}")
             query.reply_err(_error_payload(str(exc), exc.field, exc.status))
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             log.exception("plot failed")
             query.reply_err(_error_payload(f"internal error: {type(exc).__name__}", None, 500))
 
@@ -493,10 +492,8 @@ class PinnNode:
             except Exception as exc:  # noqa: BLE001
                 log.warning("cancel reply failed: %s", exc)
             finally:
-                try:
+                with contextlib.suppress(Exception):  # the query may have ended meanwhile
                     query.drop()
-                except Exception:  # noqa: BLE001
-                    pass
 
         threading.Thread(target=answer, name=f"cancel-{job_id}", daemon=True).start()
 
@@ -524,10 +521,10 @@ def run(settings: PinnSettings, stop: threading.Event) -> int:
 
 
 def main() -> int:
+    from services.common.heap import freeze_when_started
     from services.common.priority import realtime
     from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
     from services.common.stall import StallWatch
-    from services.common.heap import freeze_when_started
 
     settings = load_settings(PinnSettings, "pinn")
     configure_logging(settings.log_level)

@@ -53,7 +53,7 @@ def tmp_prefix(pid: int | None = None) -> str:
 
 
 def new_model_id() -> str:
-    now = dt.datetime.now(dt.timezone.utc)
+    now = dt.datetime.now(dt.UTC)
     return f"m-{now:%Y%m%dT%H%M%S%f}Z-{secrets.token_hex(4)}"
 
 
@@ -97,7 +97,7 @@ def _load_planar(directory: Path, meta: dict) -> PinnIK:
     return model
 
 
-def _load_spatial(directory: Path, meta: dict) -> "spatial.SpatialPinn":
+def _load_spatial(directory: Path, meta: dict) -> spatial.SpatialPinn:
     return spatial.load_spatial(directory)[0]
 
 
@@ -153,7 +153,7 @@ class Registry:
 
     def save_spatial(
         self,
-        result: "spatial.SpatialTrainResult",
+        result: spatial.SpatialTrainResult,
         config: TrainConfig,
         plots: dict[str, bytes] | None = None,
     ) -> str:
@@ -213,7 +213,7 @@ class Registry:
             raise ValueError(f"model {model_id}: model.json names another model ({meta.get('model_id')!r})")
         return meta
 
-    def load(self, model_id: str) -> "models.ArmModel":
+    def load(self, model_id: str) -> models.ArmModel:
         """The model (`PinnIK` or `spatial.SpatialPinn`), by its JSON's format (`LOADERS`)."""
         meta = self.metadata(model_id)
         model = LOADERS[meta["format"]](self._dir(model_id), meta)

@@ -24,6 +24,7 @@ before the wrist or arm-frame inputs or the local mode existed load as they were
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import time
 from dataclasses import asdict
@@ -151,7 +152,7 @@ class SpatialPinn(nn.Module):
         self.dof = chain.dof
         dims = [self.n_inputs] + [self.hidden] * self.layers
         blocks: list[nn.Module] = []
-        for d_in, d_out in zip(dims[:-1], dims[1:]):
+        for d_in, d_out in itertools.pairwise(dims):
             blocks += [nn.Linear(d_in, d_out), nn.SiLU()]
         self.trunk = nn.Sequential(*blocks)
         self.joints = nn.Linear(self.hidden, self.n_heads * self.dof)
@@ -417,8 +418,8 @@ def _saved_chain(chain_meta: dict, name: str) -> SerialChain:
 
 # Training and the solver live in their own modules; their names stay importable from here. Imported
 # last: both import SpatialPinn from this module.
-from services.pinn.spatial_solver import LocalSeeder, SpatialSolver  # noqa: E402, F401
-from services.pinn.spatial_train import (  # noqa: E402, F401
+from services.pinn.spatial_solver import LocalSeeder, SpatialSolver  # noqa: F401
+from services.pinn.spatial_train import (  # noqa: F401
     SpatialTrainConfig,
     SpatialTrainResult,
     evaluate_seeds,

@@ -16,6 +16,7 @@ import contextlib
 import copy
 import math
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -33,6 +34,9 @@ from services.kinematics.spatial_ik import (
 )
 from services.pinn import net_kernel
 from services.pinn.local import STEP_DAMPING, LocalPinn
+
+if TYPE_CHECKING:  # services.pinn.spatial imports this module
+    from services.pinn.spatial import SpatialPinn
 
 
 class LocalSeeder:

@@ -159,8 +159,8 @@ def train_spatial(
         total = config.steps + (local_steps if with_local else 0)
         global_progress = local_progress = None
         if progress is not None:
-            global_progress = lambda s, _n, loss: progress(s, total, loss)  # noqa: E731
-            local_progress = lambda s, _n, loss: progress(config.steps + s, total, loss)  # noqa: E731
+            global_progress = lambda s, _n, loss: progress(s, total, loss)
+            local_progress = lambda s, _n, loss: progress(config.steps + s, total, loss)
         history, stopped = _train_global(model, config, global_budget, global_progress, progress_every)
         model.eval()
         train_time = time.perf_counter() - started

@@ -6,9 +6,9 @@ import logging
 import sys
 
 from services.common.bus import open_session
+from services.common.heap import freeze_when_started
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
-from services.common.heap import freeze_when_started
 from services.ros2_bridge.config import Ros2BridgeSettings
 from services.ros2_bridge.node import run
 

@@ -28,7 +28,7 @@ from services.ros2_bridge.wire import (
 
 def ros_time(codec: Codec, seconds: float) -> Any:
     sec = math.floor(seconds)
-    nanosec = min(int(round((seconds - sec) * 1e9)), 999_999_999)
+    nanosec = min(round((seconds - sec) * 1e9), 999_999_999)
     return codec.types["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=nanosec)
 
 

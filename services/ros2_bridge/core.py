@@ -10,7 +10,15 @@ import math
 import threading
 from collections import deque
 
-from services.common.messages import ArmName, CameraIntrinsics, ImageHeader, IKRequest, JointState, Pose, RobotDescription
+from services.common.messages import (
+    ArmName,
+    CameraIntrinsics,
+    IKRequest,
+    ImageHeader,
+    JointState,
+    Pose,
+    RobotDescription,
+)
 from services.kinematics import arms
 
 HISTORY = 512

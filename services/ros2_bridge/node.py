@@ -17,18 +17,19 @@ dropped and counted under its key's kind in the service stats; callbacks never r
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Self
 
 import zenoh
 
 from services.common import keys
 from services.common.codec import decode, encode, to_bytes
-from services.common.messages import Detection, ImageHeader, IKResponse, JointState, JointTarget
+from services.common.messages import Detection, IKResponse, ImageHeader, JointState, JointTarget
 from services.common.runtime import ServiceRuntime
 from services.ros2_bridge import convert, ros_keys
 from services.ros2_bridge.config import Ros2BridgeSettings
@@ -144,7 +145,7 @@ class Ros2Bridge:
 
     # ------------------------------------------------------------ lifecycle
 
-    def start(self) -> "Ros2Bridge":
+    def start(self) -> Ros2Bridge:
         s = self.s
         self._entities.append(self.session.liveliness().declare_token(ros_keys.node_token(s.domain_id, self.zid, 0, s.node_name, s.namespace)))
         self._querier = self.session.declare_querier(keys.PINN_IK, timeout=s.ik_timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
@@ -167,7 +168,7 @@ class Ros2Bridge:
         _undeclare(self._querier)
         self._querier = None
 
-    def __enter__(self) -> "Ros2Bridge":
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -345,10 +346,8 @@ class Ros2Bridge:
 def _undeclare(entity: Any) -> None:
     if entity is None:
         return
-    try:
+    with contextlib.suppress(Exception):  # the session may be closing
         entity.undeclare()
-    except Exception:  # noqa: BLE001 - the session may be closing
-        pass
 
 
 def run(settings: Ros2BridgeSettings, session: zenoh.Session, stop: threading.Event) -> None:

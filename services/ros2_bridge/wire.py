@@ -16,7 +16,7 @@ from __future__ import annotations
 import hashlib
 import struct
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from typing import Any, Literal
 
 from rosbags.typesys import Stores, get_typestore
@@ -54,7 +54,7 @@ class Attachment:
         return _ATTACHMENT.pack(self.sequence, self.timestamp_ns, GID_LEN) + self.gid
 
     @classmethod
-    def decode(cls, raw: bytes) -> "Attachment":
+    def decode(cls, raw: bytes) -> Attachment:
         if len(raw) < _ATTACHMENT.size:
             raise WireError(f"attachment of {len(raw)} bytes, need at least {_ATTACHMENT.size + GID_LEN}")
         sequence, stamp, gid_len = _ATTACHMENT.unpack_from(raw)
@@ -96,11 +96,11 @@ class Codec:
             raise WireError(f"not a CDR {type_name}: {exc}") from None
 
 
-@lru_cache(maxsize=None)
+@cache
 def _store(distro: str):
     return get_typestore(STORES[distro])
 
 
-@lru_cache(maxsize=None)
+@cache
 def _hash(distro: str, type_name: str) -> str:
     return _store(distro).hash_rihs01(type_name)

@@ -6,10 +6,10 @@ import logging
 import sys
 
 from services.common.bus import session_unless_stopped
+from services.common.heap import freeze_when_started
 from services.common.priority import realtime
 from services.common.runtime import configure_logging, load_settings, stop_event_on_signals
 from services.common.stall import StallWatch
-from services.common.heap import freeze_when_started
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.node import run
 

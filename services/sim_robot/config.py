@@ -101,7 +101,7 @@ class SimRobotSettings(ServiceSettings):
     from its chain (`services.kinematics.workspace`)."""
 
     @model_validator(mode="after")
-    def _check(self) -> "SimRobotSettings":
+    def _check(self) -> SimRobotSettings:
         for j, (lo, hi) in enumerate(self.joint_limits):
             if not lo < hi:
                 raise ValueError(f"joint_limits[{j}]: lower {lo} must be below upper {hi}")
@@ -115,7 +115,9 @@ class SimRobotSettings(ServiceSettings):
         if not 0.0 <= near < far:
             raise ValueError(f"spatial_object_reach_m: need 0 ≤ nearest < farthest, got [{near}, {far}]")
         if not arms.is_planar(self.arm) and not self.urdf and self.spatial_initial_joint_positions:
-            from services.kinematics.tool_camera import arm_chain  # parses the URDF: only when needed
+            from services.kinematics.tool_camera import (
+                arm_chain,  # parses the URDF: only when needed
+            )
 
             chain = arm_chain(self.arm)
             q = self.spatial_initial_joint_positions

@@ -15,6 +15,7 @@ only hand a target over or take the world's lock for a scene query.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import threading
@@ -24,8 +25,14 @@ import zenoh
 from pydantic import ValidationError
 
 from services.common import keys
-from services.common.codec import decode, encode, to_bytes, error_field, validation_summary
-from services.common.messages import JointTarget, PlaceObjectRequest, RemoveObjectRequest, SceneAppearance, SceneEvent
+from services.common.codec import decode, encode, error_field, to_bytes, validation_summary
+from services.common.messages import (
+    JointTarget,
+    PlaceObjectRequest,
+    RemoveObjectRequest,
+    SceneAppearance,
+    SceneEvent,
+)
 from services.common.runtime import ServiceRuntime
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.description import describe
@@ -81,7 +88,7 @@ class SimRobotNode:
         except _BadRequest as exc:
             self.runtime.drops.drop(f"scene_{verb}", str(exc))
             self._reply_error(query, str(exc), exc.field, 422)
-        except Exception as exc:  # noqa: BLE001 - a callback must never raise
+        except Exception as exc:
             log.exception("scene %s failed", verb)
             self._reply_error(query, f"{type(exc).__name__}: {exc}", "", 500)
 
@@ -157,10 +164,8 @@ class SimRobotNode:
             self._loop(stop, js_pub, image_pub)
         finally:
             for entity in (subscriber, *queryables, js_pub, image_pub):
-                try:
+                with contextlib.suppress(Exception):  # the session may be closing
                     entity.undeclare()
-                except Exception:  # noqa: BLE001 - the session may be closing
-                    pass
 
     def _loop(self, stop: threading.Event, js_pub: zenoh.Publisher, image_pub: zenoh.Publisher) -> None:
         s, world = self.settings, self.world

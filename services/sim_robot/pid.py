@@ -53,7 +53,7 @@ def resolve_target(target: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: 
     nearest = q + wrap(target - q)
     out = np.empty_like(nearest)
     for j in range(nearest.size):
-        span_turns = int(math.ceil((upper[j] - lower[j]) / TAU)) + 1
+        span_turns = math.ceil((upper[j] - lower[j]) / TAU) + 1
         candidates = nearest[j] + TAU * np.arange(-span_turns, span_turns + 1)
         inside = candidates[(candidates >= lower[j] - _LIMIT_EPS) & (candidates <= upper[j] + _LIMIT_EPS)]
         if inside.size:

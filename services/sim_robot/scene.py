@@ -26,7 +26,13 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from services.common.messages import DEFAULT_OBJECT_COLOR, ObjectShape, SceneAppearance, SceneObject, TableTexture
+from services.common.messages import (
+    DEFAULT_OBJECT_COLOR,
+    ObjectShape,
+    SceneAppearance,
+    SceneObject,
+    TableTexture,
+)
 
 TEXTURE_PX = 1024
 """Texels of a table texture's side; one texel spans about 5 mm of table, 1.8 px at the default

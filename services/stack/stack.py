@@ -24,6 +24,7 @@ processes named `sim_robot` and `perception`.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
@@ -33,6 +34,7 @@ import time
 import urllib.error
 import urllib.request
 from pathlib import Path
+from typing import Self
 
 from services.common import keys
 from services.stack.robots import PER_ROBOT, RobotSpec, process_name, robot_env, robots_env
@@ -88,7 +90,7 @@ class _Process:
     def start(self) -> None:
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
-            self._log = open(self.log_path, "ab")
+            self._log = open(self.log_path, "ab")  # noqa: SIM115 - the process writes it until close_log()
         out = self._log if self._log is not None else None
         self.proc = subprocess.Popen(
             self.cmd,
@@ -236,14 +238,14 @@ class EmbeddedStack:
 
     # ------------------------------------------------------------ lifecycle
 
-    def __enter__(self) -> "EmbeddedStack":
+    def __enter__(self) -> Self:
         self.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    def start(self, router_last: bool = False) -> "EmbeddedStack":
+    def start(self, router_last: bool = False) -> EmbeddedStack:
         """Start every process; `router_last` starts the services first (they wait for it)."""
         if self._started:
             return self
@@ -263,10 +265,8 @@ class EmbeddedStack:
     def stop(self) -> None:
         """SIGTERM every service group, SIGKILL those alive after the grace period; the router last."""
         if self._session is not None:
-            try:
+            with contextlib.suppress(Exception):  # the session may already be closing
                 self._session.close()
-            except Exception:  # noqa: BLE001
-                pass
             self._session = None
         services = [p for name, p in self._processes.items() if name != ROUTER]
         self._stop_all(services)

@@ -30,7 +30,7 @@ def test_every_service_refuses_bad_settings_with_a_clear_message(service, env, f
         env={"PYTHONPATH": str(ROOT), env: "-3x"},
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=60, check=False,
     )
     assert result.returncode == 2, result.stderr
     # The line names the env var the user set (the field's own name where it has no alias).

@@ -70,7 +70,7 @@ def test_importable_without_torch():
     import subprocess
 
     code = "import sys, services.common.robots; sys.exit('torch' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 
 
 # ---------------------------------------------------------------- a user's arm from its URDF

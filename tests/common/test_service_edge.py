@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -47,7 +48,7 @@ def test_the_gateway_refuses_to_listen_beyond_loopback_without_a_token(token):
     if token is not None:
         env["PINNBOT_API_TOKEN"] = token
     result = subprocess.run(
-        [sys.executable, "-m", "services.gateway"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "services.gateway"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60, check=False
     )
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
@@ -107,7 +108,7 @@ def test_lower_priority_nices_the_process_and_only_its_own_autogroup(own_session
     )
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=ROOT, env={"PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
-        timeout=30, start_new_session=own_session,
+        timeout=30, start_new_session=own_session, check=False,
     )
     assert out.returncode == 0, out.stderr
     nice, _, group = out.stdout.partition("\n")
@@ -121,19 +122,19 @@ def test_lower_priority_nices_the_process_and_only_its_own_autogroup(own_session
 
 
 def test_realtime_covers_later_threads_but_not_a_normal_thread():
-    code = "\n".join([
-        "import os, subprocess, sys, threading",
-        "from services.common.priority import normal_thread, realtime",
-        "print(realtime(5))",
-        "seen = {}",
-        "t = threading.Thread(target=lambda: seen.update(later=os.sched_getscheduler(0))); t.start(); t.join()",
-        "def worker():",
-        "    normal_thread(5)",
-        "    seen.update(normal=os.sched_getscheduler(0), nice=os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))",
-        "t = threading.Thread(target=worker); t.start(); t.join()",
-        "print(os.sched_getscheduler(0) == os.SCHED_FIFO, seen['later'] == os.SCHED_FIFO, seen['normal'] == os.SCHED_OTHER, seen['nice'])",
-    ])
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={"PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=30)
+    code = textwrap.dedent("""\
+        import os, subprocess, sys, threading
+        from services.common.priority import normal_thread, realtime
+        print(realtime(5))
+        seen = {}
+        t = threading.Thread(target=lambda: seen.update(later=os.sched_getscheduler(0))); t.start(); t.join()
+        def worker():
+            normal_thread(5)
+            seen.update(normal=os.sched_getscheduler(0), nice=os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        t = threading.Thread(target=worker); t.start(); t.join()
+        print(os.sched_getscheduler(0) == os.SCHED_FIFO, seen['later'] == os.SCHED_FIFO, seen['normal'] == os.SCHED_OTHER, seen['nice'])
+    """)
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={"PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=30, check=False)
     assert out.returncode == 0, out.stderr
     permitted, checks = out.stdout.splitlines()
     if permitted == "False":

@@ -87,7 +87,7 @@ def test_a_stopped_process_restarts_in_place_after_it_is_resumed(tmp_path):
             stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
         )
     try:
-        lines = lambda: out.read_text().split("\n")  # noqa: E731
+        lines = lambda: out.read_text().split("\n")
         wait_until(lambda: f"run {child.pid}" in lines(), timeout=30, what="the child's first run")
         time.sleep(0.3)
         assert lines().count(f"run {child.pid}") == 1  # no restart while it runs

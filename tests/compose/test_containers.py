@@ -16,7 +16,6 @@ import secrets
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import httpx
 import pytest
@@ -54,7 +53,7 @@ class Stack:
         self.shared: dict[str, object] = {}
 
     def run(self, args: list[str], timeout: float = 600, check: bool = True) -> subprocess.CompletedProcess:
-        done = subprocess.run(args, cwd=ROOT, env=self.env, capture_output=True, text=True, timeout=timeout)
+        done = subprocess.run(args, cwd=ROOT, env=self.env, capture_output=True, text=True, timeout=timeout, check=False)
         if check and done.returncode != 0:
             raise AssertionError(f"{args} exited {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
         return done

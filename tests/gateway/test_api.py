@@ -11,7 +11,6 @@ import http.client
 import json
 import math
 import signal
-import socket
 import threading
 import time
 from contextlib import contextmanager
@@ -455,7 +454,7 @@ def test_open_event_streams_do_not_hold_up_shutdown(stack, tmp_path):
         def follow() -> None:
             with client.stream("GET", "/train/job-local/events") as stream:
                 for line in stream.iter_lines():
-                    lines.append(line)
+                    lines.append(line)  # noqa: PERF402 - read by the main thread as they arrive
 
         reader = threading.Thread(target=follow)
         reader.start()

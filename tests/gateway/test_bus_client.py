@@ -146,7 +146,7 @@ def pinn_session(client_settings):
 
 
 def _gateway(session, store, **fields) -> BusClient:
-    values = dict(job_poll_s=0.1, job_grace_s=1.0, bus_timeout_s=0.5, ready_debounce_s=0.5)
+    values = {"job_poll_s": 0.1, "job_grace_s": 1.0, "bus_timeout_s": 0.5, "ready_debounce_s": 0.5}
     values.update(fields)
     return BusClient(session, store, GatewaySettings(**values))
 

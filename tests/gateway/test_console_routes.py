@@ -9,6 +9,7 @@ import re
 import threading
 import time
 from contextlib import contextmanager
+from typing import Self
 
 import cv2
 import httpx
@@ -18,7 +19,13 @@ import uvicorn
 
 from services.common import keys
 from services.common.bus import open_session
-from services.common.messages import CameraIntrinsics, DetectedObject, Detection, ImageHeader, JointState
+from services.common.messages import (
+    CameraIntrinsics,
+    DetectedObject,
+    Detection,
+    ImageHeader,
+    JointState,
+)
 from services.gateway.api import begin_shutdown, create_app
 from services.gateway.config import GatewaySettings
 from services.gateway.live.frames import MJPEG_BOUNDARY
@@ -88,7 +95,7 @@ class FakeRobot:
                                end_effector=[0.9 * np.cos(q), 0.9 * np.sin(q)])
             self.joints.put(state.model_dump_json().encode())
 
-    def __enter__(self) -> "FakeRobot":
+    def __enter__(self) -> Self:
         for t in self.threads:
             t.start()
         return self

@@ -33,7 +33,7 @@ def robots(client_settings):
         yield
 
 
-def test_readiness_names_each_robot_that_lacks_a_fitting_model(session, client_settings, pinn_session, store, robots):
+def test_readiness_names_each_robot_that_lacks_a_fitting_model(session, client_settings, pinn_session, store, robots):  # noqa: F811 - fixtures from test_bus_client
     with _gateway(session, store, robots=["arm0"]) as gw, StandInPinn(pinn_session) as pinn, open_session(client_settings) as others:
         runtimes = [ServiceRuntime(others, name, "x").__enter__() for name in keys.SERVICES if name != "sim_robot"]
         _reachable(gw)
@@ -48,13 +48,13 @@ def test_readiness_names_each_robot_that_lacks_a_fitting_model(session, client_s
         pinn.models.deployed["arm1"] = "m1"
         assert gw.readiness() == []
         pinn.models.deployed["arm0"] = "m1"
-        assert gw.readiness() == ["model: m1 deployed for robot arm0 does not fit it: "
-                                  "link_lengths[0]: the model is for [0.3, 0.25] m, robot arm0 has [0.5, 0.4] m"]
+        assert gw.readiness() == [("model: m1 deployed for robot arm0 does not fit it: "
+                                  "link_lengths[0]: the model is for [0.3, 0.25] m, robot arm0 has [0.5, 0.4] m")]
         for rt in runtimes:
             rt.__exit__()
 
 
-def test_get_robots_lists_descriptions_and_models(tmp_path, client_settings, pinn_session, robots):
+def test_get_robots_lists_descriptions_and_models(tmp_path, client_settings, pinn_session, robots):  # noqa: F811 - fixtures from test_bus_client
     settings = GatewaySettings(
         zenoh_mode="client", zenoh_connect=client_settings.zenoh_connect, http_port=free_port(),
         data_dir=tmp_path / "data", robots=["arm0", "arm5"],
@@ -67,7 +67,10 @@ def test_get_robots_lists_descriptions_and_models(tmp_path, client_settings, pin
         try:
             with httpx.Client(base_url=f"http://127.0.0.1:{settings.http_port}", timeout=10) as client:
                 def listing():
-                    r = client.get("/robots")
+                    try:
+                        r = client.get("/robots")
+                    except httpx.ConnectError:  # the server thread is not listening yet
+                        return False
                     return r.status_code == 200 and len([x for x in r.json()["robots"] if x["description"]]) == 2 and r.json()
                 body = wait_until(listing, timeout=15, what="GET /robots with both descriptions")
                 # A described robot beyond the gateway's own is served; one nobody describes is not.

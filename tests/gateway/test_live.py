@@ -14,7 +14,13 @@ import pytest
 
 from services.common import keys
 from services.common.codec import DropCounter
-from services.common.messages import CameraIntrinsics, DetectedObject, Detection, ImageHeader, JointState
+from services.common.messages import (
+    CameraIntrinsics,
+    DetectedObject,
+    Detection,
+    ImageHeader,
+    JointState,
+)
 from services.gateway.live.feeds import RobotFeed
 from services.gateway.live.frames import (
     MJPEG_BOUNDARY,

@@ -66,21 +66,21 @@ def test_fuzzed_requests_never_get_a_server_error(base_url):
                     return
                 response = case.call(base_url=base_url, timeout=30)
                 calls += 1
-                if operation.label == "POST /train" and response.status_code == 202:
+                if operation.label == "POST /train" and response.status_code == 202:  # noqa: B023 - exercise() is called below, in this same iteration
                     client.delete(f"/train/{response.json()['job_id']}")
                 try:
                     case.validate_response(response, checks=[not_a_server_error])
                 except AssertionError as exc:
-                    server_errors.append(f"{operation.label} [{mode.value}] {response.status_code}: {str(exc)[:400]}")
-                if mode is GenerationMode.POSITIVE and response.status_code < 300:
+                    server_errors.append(f"{operation.label} [{mode.value}] {response.status_code}: {str(exc)[:400]}")  # noqa: B023 - called in this iteration
+                if mode is GenerationMode.POSITIVE and response.status_code < 300:  # noqa: B023 - called in this iteration
                     try:
                         case.validate_response(response, checks=[response_schema_conformance])
                     except AssertionError as exc:
-                        nonconforming.append(f"{operation.label}: {str(exc)[:400]}")
+                        nonconforming.append(f"{operation.label}: {str(exc)[:400]}")  # noqa: B023 - called in this iteration
 
             try:
                 exercise()
-            except Exception as exc:  # noqa: BLE001 - Unsatisfiable: an operation without inputs to break
+            except Exception as exc:  # Unsatisfiable: an operation without inputs to break
                 if type(exc).__name__ != "Unsatisfiable":
                     raise
     client.close()

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from services.kinematics import arms, tool_camera, tool_extent
-from services.kinematics.tool_extent import camera_offset
 from services.kinematics.spatial_ik import SpatialIK
+from services.kinematics.tool_extent import camera_offset
 from services.kinematics.urdf import BUNDLED, bundled_urdf_path
 from services.kinematics.urdf_arm import chain_record
 

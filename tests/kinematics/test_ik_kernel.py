@@ -30,8 +30,8 @@ def test_the_compiled_attempt_takes_the_steps_of_the_generated_python_one(arm, p
     same = 0
     for t, s in zip(targets, q0):
         flat = pose_flat(t)
-        q, ok, ep, er, it = ik._refine(flat, list(s))
-        q_py, ok_py, ep_py, er_py, it_py = ik._refine_python_reference(flat, list(s))
+        q, ok, _ep, _er, it = ik._refine(flat, list(s))
+        q_py, ok_py, _ep_py, _er_py, it_py = ik._refine_python_reference(flat, list(s))
         same += ok == ok_py and it == it_py and np.allclose(q, q_py, atol=1e-9)
     # floating-point order differs (a loop here, unrolled code there): identical on nearly all
     assert same >= 147
@@ -42,7 +42,7 @@ def test_many_attempts_in_one_call_agree_with_one_by_one_and_reach_the_poses(arm
     chain = bundled_chain(arm)
     ik = SpatialIK(chain)
     targets, q0 = problems(chain, 200, seed=5, spread=0.3)
-    q, ok, ep, er, total = ik._batch_refine(targets, q0)
+    q, ok, _ep, _er, total = ik._batch_refine(targets, q0)
     single = [ik.refine(t, s) for t, s in zip(targets, q0)]
     assert np.array_equal(ok, [s.ok for s in single])
     assert np.allclose(q, [s.q for s in single], atol=1e-12)

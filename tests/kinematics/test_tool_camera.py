@@ -7,8 +7,8 @@ import pytest
 
 from services.kinematics import arms
 from services.kinematics import tool_camera as tc
-from services.kinematics.tool_extent import CLEARANCE_M
 from services.kinematics.spatial_ik import SpatialIK
+from services.kinematics.tool_extent import CLEARANCE_M
 from services.kinematics.urdf import BUNDLED
 
 ARMS = sorted(BUNDLED)

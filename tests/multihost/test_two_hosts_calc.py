@@ -8,7 +8,16 @@ import random
 import numpy as np
 
 from bench.two_hosts_calc import (
-    ARM, MID_REACH_M, combine, failures, first_reached, hold_verdict, latency_budget_ms, place_target, resume_verdict, table,
+    ARM,
+    MID_REACH_M,
+    combine,
+    failures,
+    first_reached,
+    hold_verdict,
+    latency_budget_ms,
+    place_target,
+    resume_verdict,
+    table,
 )
 from bench.wire import Wire
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from services.orchestrator.goals import GoalSelector, GoalSettings
@@ -49,7 +51,7 @@ def test_it_reaches_holds_then_goes_to_the_next_and_never_returns():
     chosen, view, _ = run_arm(selector, objects, frames=120, noise_m=0.0005)
     order = [nearest_object(t, objects) for t in chosen if t is not None]
     # First the nearer, then the other; once there, nothing else to do.
-    firsts = [order[0]] + [b for a, b in zip(order, order[1:]) if a != b]
+    firsts = [order[0]] + [b for a, b in itertools.pairwise(order) if a != b]
     assert firsts == [0, 1], firsts
     # Nothing left: it stays on the last one (centred on it, following it if it moves).
     assert selector.reached == 2 and nearest_object(chosen[-1], objects) == 1
@@ -62,7 +64,7 @@ def test_five_objects_in_view_are_each_reached_once_nearest_first():
     objects = [(0.03, 0.0), (0.09, 0.04), (-0.05, 0.05), (-0.08, -0.06), (0.06, -0.08)]
     chosen, _, _ = run_arm(selector, objects, frames=400, noise_m=0.0005)
     visits = [nearest_object(t, objects) for t in chosen if t is not None]
-    sequence = [visits[0]] + [b for a, b in zip(visits, visits[1:]) if a != b]
+    sequence = [visits[0]] + [b for a, b in itertools.pairwise(visits) if a != b]
     assert sorted(sequence) == [0, 1, 2, 3, 4], sequence  # each once: no return to one done
     assert sequence[0] == 0  # the nearest to where the camera looked first
     assert selector.reached == 5 and selector.snapshot().goal.status == "done"

@@ -7,7 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget, RobotDescription
+from services.common.messages import (
+    DetectedObject,
+    Detection,
+    IKRequest,
+    IKResponse,
+    JointTarget,
+    RobotDescription,
+)
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.latency import LatencyTracker, percentile
 from services.orchestrator.loop import ControlLoop, Outcome
@@ -70,7 +77,7 @@ def rig():
 
 
 def test_a_seen_object_becomes_a_joint_target_reaching_its_world_position(rig):
-    arm, ik, published, tracker, loop, _ = rig
+    arm, ik, published, _tracker, loop, _ = rig
     det = detection()
     step = loop.handle(det, received=NOW - 0.008)
     assert step.outcome is Outcome.PUBLISHED
@@ -115,7 +122,7 @@ def test_a_stale_detection_is_skipped(rig):
 
 
 def test_a_detection_older_than_the_last_acted_on_is_skipped(rig):
-    _, ik, published, _, loop, _ = rig
+    _, _ik, published, _, loop, _ = rig
     assert loop.handle(detection(stamp=NOW - 0.01, trace="new"), received=NOW).outcome is Outcome.PUBLISHED
     step = loop.handle(detection(stamp=NOW - 0.02, trace="old"), received=NOW)
     assert step.outcome is Outcome.OUT_OF_ORDER and [t.trace_id for t in published] == ["new"]
@@ -153,7 +160,7 @@ def test_each_robot_is_converted_with_its_own_geometry_and_waits_for_its_descrip
 
 
 def test_a_detection_with_the_wrong_joint_count_is_invalid(rig):
-    _, ik, published, _, loop, _ = rig
+    _, ik, _published, _, loop, _ = rig
     step = loop.handle(detection(q=(0.1, 0.2, 0.3)), received=NOW)
     assert step.outcome is Outcome.INVALID and "joint_position" in step.reason and not ik.requests
 

@@ -11,7 +11,16 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import DetectedObject, Detection, IKRequest, IKResponse, JointTarget, LoopLatency, LoopState, RobotDescription
+from services.common.messages import (
+    DetectedObject,
+    Detection,
+    IKRequest,
+    IKResponse,
+    JointTarget,
+    LoopLatency,
+    LoopState,
+    RobotDescription,
+)
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.config import OrchestratorSettings
@@ -76,7 +85,7 @@ def test_no_ik_answer_in_time_publishes_nothing_and_is_counted(session, router_e
 
 
 def test_detections_become_joint_targets_over_zenoh(rig, session):
-    loop, runtime, targets = rig
+    _loop, runtime, targets = rig
     det = make_detection("trace-1")
     wait_until(lambda: session.put(keys.detections("arm0"), encode(det)) or targets, timeout=5, what="a joint target")
     target = targets[0]
@@ -101,7 +110,7 @@ def ask(session, key: str, model, payload: bytes | None = None):
 
 
 def test_latency_queryable_answers_over_a_window_and_refuses_a_bad_one(rig, session):
-    loop, runtime, targets = rig
+    _loop, runtime, targets = rig
     wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("w1"))) or targets, timeout=5, what="a target")
     all_time = ask(session, keys.loop("arm0", "latency"), LoopLatency)
     assert all_time.window_s is None and all_time.stages["end_to_end"].count >= 1
@@ -119,7 +128,7 @@ def test_latency_queryable_answers_over_a_window_and_refuses_a_bad_one(rig, sess
 
 
 def test_malformed_detections_are_dropped_and_counted_while_the_loop_keeps_going(rig, session):
-    loop, runtime, targets = rig
+    _loop, runtime, targets = rig
     wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("warm"))) or targets, timeout=5, what="warm-up")
     session.put(keys.detections("arm0"), b"{not json")
     session.put(keys.detections("arm0"), b'{"stamp": 1.0}')
@@ -130,7 +139,7 @@ def test_malformed_detections_are_dropped_and_counted_while_the_loop_keeps_going
 
 
 def test_empty_and_stale_detections_publish_nothing(rig, session):
-    loop, runtime, targets = rig
+    _loop, runtime, targets = rig
     wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("warm"))) or targets, timeout=5, what="warm-up")
     time.sleep(0.3)  # the answers to the other warm-up detections
     n = len(targets)

@@ -87,7 +87,7 @@ def test_no_stored_locator_is_a_lookup_error_naming_the_train_command(tmp_path):
 def test_the_service_with_cnn_and_no_stored_locator_exits_2_with_one_line(tmp_path):
     env = {**os.environ, "PINNBOT_PERCEPTION_LOCATOR": "cnn", "PINNBOT_DATA_DIR": str(tmp_path), "PYTHONPATH": str(ROOT)}
     done = subprocess.run(
-        [sys.executable, "-m", "services.perception"], env=env, capture_output=True, text=True, timeout=60, cwd=ROOT
+        [sys.executable, "-m", "services.perception"], env=env, capture_output=True, text=True, timeout=60, cwd=ROOT, check=False
     )
     assert done.returncode == 2
     lines = [line for line in done.stderr.splitlines() if line.strip() and not line.startswith(("argv", "pybullet"))]

@@ -24,7 +24,7 @@ def test_a_set_is_reproducible_from_its_seed_and_written_loadable(tmp_path):
     other = generate(DatasetConfig(n=6, seed=6, scenario="distractors"))
     assert not np.array_equal(first[0], other[0])
     write(config, tmp_path / "set")
-    images, pixels, visible, positions, intrinsics = load(tmp_path / "set")
+    images, pixels, _visible, _positions, intrinsics = load(tmp_path / "set")
     assert np.array_equal(images, first[0]) and np.array_equal(pixels, first[1]) and intrinsics["width"] == 128
 
 

@@ -18,8 +18,8 @@ import pytest
 from services.common import keys
 from services.common.messages import LocatorState, SceneObject, SceneState
 from services.kinematics.planar2r import Planar2R
-from services.stack.stack import EmbeddedStack
 from services.perception import store
+from services.stack.stack import EmbeddedStack
 from tests.bus_helpers import REACH_TOL_M, ask, ee_error, proc_alive, stats
 from tests.conftest import free_port, wait_until
 

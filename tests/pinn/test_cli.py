@@ -18,7 +18,7 @@ def run(*args: str, data_dir: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "PINNBOT_DATA_DIR": str(data_dir), "OMP_NUM_THREADS": "1"}
     return subprocess.run(
         [sys.executable, "-m", "services.pinn", *args],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120, check=False,
     )
 
 
@@ -30,7 +30,7 @@ def test_train_then_infer(tmp_path: Path) -> None:
         "--deploy", "arm7", data_dir=data_dir,
     )
     assert trained.returncode == 0, trained.stderr
-    model_line = [line for line in trained.stdout.splitlines() if line.startswith("model_id")][0]
+    model_line = next(line for line in trained.stdout.splitlines() if line.startswith("model_id"))
     model_id = model_line.split()[1]
     assert "deployed for arm7" in model_line
     assert "rmse_deg" in trained.stdout and "epoch" in trained.stderr  # metrics; the progress bar

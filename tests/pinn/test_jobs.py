@@ -14,7 +14,13 @@ import pytest
 
 from services.common import keys
 from services.common.bus import open_session
-from services.common.messages import IKResponse, JobProgress, JobSubmit, TrainConfig, WorkspaceDataset
+from services.common.messages import (
+    IKResponse,
+    JobProgress,
+    JobSubmit,
+    TrainConfig,
+    WorkspaceDataset,
+)
 from services.common.runtime import ServiceRuntime
 from services.pinn.config import PinnSettings
 from services.pinn.node import PinnNode, registry_root
@@ -71,7 +77,7 @@ def submit(session, job_id: str, config: TrainConfig, deploy: bool = False):
 
 
 def test_a_job_streams_progress_in_order_deploys_and_ik_keeps_answering(node, session, router_endpoint):
-    pinn, runtime, first_model = node
+    pinn, _runtime, first_model = node
     wait_for_ik(session)
     progress = Progress(session)
     time.sleep(0.3)  # the subscription reaches the router
@@ -120,7 +126,7 @@ def test_a_job_streams_progress_in_order_deploys_and_ik_keeps_answering(node, se
 
 
 def test_cancel_stops_the_running_job_and_the_queue_moves_on(node, session):
-    pinn, runtime, first_model = node
+    pinn, _runtime, first_model = node
     wait_for_ik(session)
     progress = Progress(session)
     time.sleep(0.3)
@@ -156,7 +162,7 @@ def test_cancel_stops_the_running_job_and_the_queue_moves_on(node, session):
 
 
 def test_job_verbs_refuse_bad_requests_with_the_field(node, session):
-    pinn, runtime, _ = node
+    _pinn, runtime, _ = node
     wait_for_ik(session)
     _, err = query(session, keys.pinn_jobs("status"), {"job_id": "nope"})
     assert err["status"] == 404 and err["field"] == "job_id"

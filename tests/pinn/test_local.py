@@ -11,7 +11,13 @@ import pytest
 
 from services.kinematics.spatial_ik import pose_error_norms
 from services.pinn.local import LOCAL_MOVE_M, LOCAL_TURN_RAD, in_local_domain, local_problems
-from services.pinn.spatial import SpatialSolver, SpatialTrainConfig, load_spatial, save_spatial, train_spatial
+from services.pinn.spatial import (
+    SpatialSolver,
+    SpatialTrainConfig,
+    load_spatial,
+    save_spatial,
+    train_spatial,
+)
 
 
 @functools.lru_cache(maxsize=1)

@@ -16,7 +16,13 @@ import pytest
 
 from services.common import keys
 from services.common.bus import open_session
-from services.common.messages import JobProgress, JobSubmit, LocatorState, LocatorTrainConfig, TrainConfig
+from services.common.messages import (
+    JobProgress,
+    JobSubmit,
+    LocatorState,
+    LocatorTrainConfig,
+    TrainConfig,
+)
 from services.common.runtime import ServiceRuntime
 from services.perception import store
 from services.perception.config import PerceptionSettings
@@ -90,7 +96,7 @@ def test_a_locator_job_reports_progress_stores_a_current_locator_and_perception_
     assert final.model_id and final.model_id != first and final.progress == 1.0
     assert {"threshold", "detection_rate", "false_positive_rate", "steps"} <= set(final.metrics)
     seen = progress.by_job["loc-ok"]
-    assert [p.status for p in seen][0] == "queued" and set(p.status for p in seen[1:-1]) == {"running"}
+    assert seen[0].status == "queued" and {p.status for p in seen[1:-1]} == {"running"}
     fractions = [p.progress for p in seen]
     assert fractions == sorted(fractions) and len({round(f, 2) for f in fractions}) >= 10
     # Stored where perception finds it, current, and loadable (hashes checked).

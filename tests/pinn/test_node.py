@@ -13,8 +13,8 @@ import threading
 from pathlib import Path
 
 import numpy as np
-import zenoh
 import pytest
+import zenoh
 
 from services.common import keys
 from services.common.bus import open_session
@@ -91,7 +91,7 @@ def wait_for_ik(session) -> None:
 
 
 def test_ik_single_batch_and_relative_targets(node, session):
-    pinn, runtime, ids = node
+    _pinn, _runtime, ids = node
     wait_for_ik(session)
     single = ik(session, {"targets": [[0.5, 0.3]], "joint_positions": [0.2, 0.9]})
     assert single.ok and single.model_id == ids[0] and single.reachable == [True]
@@ -121,7 +121,7 @@ def test_an_api_batch_does_not_hold_up_the_loops_queries(node, session):
     batch is being solved there, the loop's single queries on `PINN_IK` are answered first."""
     from services.common.messages import MAX_BATCH
 
-    pinn, runtime, ids = node
+    _pinn, _runtime, _ids = node
     wait_for_ik(session)
     assert ik(session, {"targets": [[0.5, 0.3]]}, key=keys.PINN_IK_API).ok
     rng = np.random.default_rng(3)
@@ -167,7 +167,7 @@ def test_the_largest_batch_is_answered_and_a_larger_one_refused(node, session):
     ],
 )
 def test_a_bad_ik_request_answers_ok_false_naming_the_field_and_is_counted(node, session, payload, field):
-    pinn, runtime, _ = node
+    _pinn, runtime, _ = node
     wait_for_ik(session)
     before = runtime.drops.snapshot().get("ik", 0)
     answer = ik(session, payload)
@@ -183,7 +183,7 @@ def test_an_unknown_model_answers_ok_false_naming_it(node, session):
 
 
 def test_models_list_and_hot_deploy(node, session):
-    pinn, runtime, ids = node
+    pinn, _runtime, ids = node
     wait_for_ik(session)
     body, err = query(session, keys.pinn_models("list"))
     listing = ModelList.model_validate_json(body)

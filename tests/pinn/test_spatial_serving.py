@@ -78,7 +78,7 @@ def test_solve_poses_single_and_batch_reach_every_pose_within_limits():
 
     solver = SpatialSolver(_tiny_spatial().model, library_size=2000)
     chain = solver.model.chain
-    q, poses = reachable_poses(chain, 40)
+    _q, poses = reachable_poses(chain, 40)
     for subset in (poses[:3], poses):  # the single-pose path, then the batch path
         assert (len(subset) <= SINGLE_POSE_LIMIT) == (subset is not poses)
         answer = solve_poses(solver, subset, current=chain.mid_pose())
@@ -153,7 +153,7 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
     with open_session(settings) as s, ServiceRuntime(s, "pinn") as runtime, PinnNode(s, runtime, settings) as pinn:
         wait_until(lambda: ik(session, {"targets": [[0.5, 0.3]]}).ok, timeout=10, what="the pinn node")
         submit = JobSubmit(job_id="iiwa-1", robot_id="arm1", config=TINY_SPATIAL, deploy=True)
-        body, err = query(session, keys.pinn_jobs("submit"), submit.model_dump(mode="json"))
+        _body, err = query(session, keys.pinn_jobs("submit"), submit.model_dump(mode="json"))
         assert err is None, err
         final = wait_until(
             lambda: (p := pinn.jobs.status("iiwa-1")).status in ("succeeded", "failed") and p, timeout=90, what="the job"
@@ -163,7 +163,7 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
         assert "raw_position_error_median_m" in final.metrics and final.plots == ["loss.png"]
 
         chain = pinn.served.solver(final.model_id).model.chain
-        q, poses = reachable_poses(chain, 3, seed=7)
+        _q, poses = reachable_poses(chain, 3, seed=7)
         request = {"robot": "arm1", "poses": [p.model_dump() for p in poses], "joint_positions": chain.mid_pose().tolist()}
         answer = ik(session, request)
         assert answer.ok and answer.model_id == final.model_id and all(answer.reachable)

@@ -14,7 +14,19 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import CameraIntrinsics, DetectedObject, Detection, IKRequest, IKResponse, ImageHeader, JointState, JointTarget, Pose, RobotDescription, ServiceStats
+from services.common.messages import (
+    CameraIntrinsics,
+    DetectedObject,
+    Detection,
+    IKRequest,
+    IKResponse,
+    ImageHeader,
+    JointState,
+    JointTarget,
+    Pose,
+    RobotDescription,
+    ServiceStats,
+)
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.ros2_bridge import convert, ros_keys

@@ -8,14 +8,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.ros2_bridge import SERVICES, ros_arm
 from bench.common import ask, free_port
+from bench.ros2_bridge import SERVICES, ros_arm
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import ServiceStats
 from services.kinematics.planar2r import Planar2R
-from services.stack.stack import EmbeddedStack
 from services.ros2_bridge.msgdefs import write_msg_files
+from services.stack.stack import EmbeddedStack
 from tests.bus_helpers import stack_session_settings
 from tests.ros2_bridge.test_e2e_sdk import lines_of, records, router_arg, sdk_peer
 

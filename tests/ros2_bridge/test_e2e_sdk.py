@@ -12,7 +12,6 @@ import json
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +21,9 @@ from services.common import keys
 from services.common.codec import encode
 from services.common.messages import IKRequest, IKResponse, JointState
 from services.kinematics.planar2r import Planar2R
+from services.ros2_bridge.msgdefs import write_msg_files
 from services.ros2_bridge.wire import Codec
 from tests.conftest import wait_until
-from services.ros2_bridge.msgdefs import write_msg_files
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 
@@ -86,7 +85,7 @@ def test_topic_list_shows_the_bridged_topics_with_types(bridge, router_endpoint)
     def listed() -> set[str] | None:
         assert bridge.alive(), bridge.log()
         cmd = [CLI, "--router", router_arg(router_endpoint), "--timeout", "1.5", "--no-daemon", "topic", "list", "-t"]
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=30).stdout
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=30, check=False).stdout
         shown = set(out.splitlines())
         return shown if expected <= shown else None
 
@@ -147,6 +146,6 @@ def test_sdk_goal_is_answered_with_an_ik_solution(bridge, router_endpoint, msgs,
 
 def test_bad_settings_end_the_process_naming_the_field() -> None:
     env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(HERE.parents[1]), "PINNBOT_ROS2_BRIDGE_DOMAIN_ID": "999"}
-    done = subprocess.run([sys.executable, "-m", "services.ros2_bridge"], env=env, capture_output=True, text=True, timeout=60, cwd=HERE.parents[1])
+    done = subprocess.run([sys.executable, "-m", "services.ros2_bridge"], env=env, capture_output=True, text=True, timeout=60, cwd=HERE.parents[1], check=False)
     assert done.returncode == 2
     assert "domain_id" in done.stderr and "Traceback" not in done.stderr

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from services.common.messages import Detection, DetectedObject, JointState, JointTarget
+from services.common.messages import DetectedObject, Detection, JointState, JointTarget
 from services.ros2_bridge import convert, ros_keys
 from services.ros2_bridge.wire import Attachment, Codec, WireError, gid_for
 

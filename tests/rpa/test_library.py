@@ -7,6 +7,7 @@ contract is checked in isolation, including the ways it must fail.
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import json
 import math
 import subprocess
@@ -79,7 +80,7 @@ def test_route_starts_at_the_nearer_end_and_keeps_steps_short():
     stops = [p for p, waypoint in route if not waypoint]
     assert stops == list(reversed(line))
     points = [[0.7, 0.35]] + [p for p, _ in route]
-    steps = [lib_module.distance(a, b) for a, b in zip(points, points[1:])]
+    steps = [lib_module.distance(a, b) for a, b in itertools.pairwise(points)]
     assert max(steps) <= 0.12 + 1e-9
     assert sum(1 for _, waypoint in route if waypoint) == len(route) - 3
     # Already close: no waypoints at all.
@@ -295,7 +296,7 @@ def test_the_token_goes_with_mutating_requests(gateway):
 
 def run_robot(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "robot", "--rpa", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=120, check=False)
 
 
 @pytest.mark.e2e

@@ -13,7 +13,14 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import ImageHeader, JointState, JointTarget, SceneAppearance, SceneObject, SceneState
+from services.common.messages import (
+    ImageHeader,
+    JointState,
+    JointTarget,
+    SceneAppearance,
+    SceneObject,
+    SceneState,
+)
 from services.kinematics import arms, tool_camera
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.node import run

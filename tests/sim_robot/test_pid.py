@@ -11,7 +11,7 @@ LIMITS = (np.array([-math.pi, -math.pi]), np.array([math.pi, math.pi]))
 
 
 def gains(**overrides) -> PIDGains:
-    base = dict(kp=(400.0, 60.0), ki=(1000.0, 150.0), kd=(25.0, 3.0), max_velocity=(4.0, 4.0), max_acceleration=(30.0, 30.0), max_effort=(40.0, 15.0))
+    base = {"kp": (400.0, 60.0), "ki": (1000.0, 150.0), "kd": (25.0, 3.0), "max_velocity": (4.0, 4.0), "max_acceleration": (30.0, 30.0), "max_effort": (40.0, 15.0)}
     return PIDGains(**{**base, **overrides})
 
 

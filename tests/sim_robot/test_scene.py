@@ -17,7 +17,7 @@ Q = np.array([0.4, 1.1])
 def pixel_of(world, offset):
     """Where the camera sees camera-frame (x, y) `offset` on the table: (column, row) indices."""
     u, v = project(np.array(offset), world.intrinsics)
-    return int(round(u)), int(round(v))
+    return round(u), round(v)
 
 
 @pytest.mark.parametrize(

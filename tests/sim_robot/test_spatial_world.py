@@ -166,7 +166,7 @@ def test_the_camera_sees_no_part_of_the_arm(world):
     table = None
     for q in poses:
         world.reset_joints(q)
-        rgb, header = world.render()
+        rgb, _header = world.render()
         colours = np.unique(rgb.reshape(-1, 3), axis=0)
         assert len(colours) == 1, f"{world.arm_name} at {np.round(q, 3)}: something besides the table is in view"
         table = colours[0] if table is None else table

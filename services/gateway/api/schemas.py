@@ -78,7 +78,7 @@ class LineDatasetIn(LineDataset):
     model_config = ConfigDict(extra="forbid")
 
     @model_validator(mode="after")
-    def _x_range(self) -> "LineDatasetIn":
+    def _x_range(self) -> LineDatasetIn:
         if not self.x_min < self.x_max:
             raise ValueError(f"x_max ({self.x_max}) must be greater than x_min ({self.x_min})")
         return self
@@ -210,7 +210,7 @@ class InferRequest(_Strict):
         return aim
 
     @model_validator(mode="after")
-    def _one_form(self) -> "InferRequest":
+    def _one_form(self) -> InferRequest:
         given = [n for n in TARGET_FORMS if getattr(self, n) is not None]
         if len(given) != 1:
             raise ValueError(
@@ -356,8 +356,8 @@ class ErrorPublic(BaseModel):
 __all__ = [
     "ID_PATTERN",
     "PLOT_NAME_PATTERN",
-    "FiniteFloat",
     "ErrorPublic",
+    "FiniteFloat",
     "HealthPublic",
     "InferBatchResponse",
     "InferRequest",

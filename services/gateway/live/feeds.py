@@ -11,6 +11,7 @@ the loop's processes. A bad message is dropped and counted (`camera_image`, `det
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -65,10 +66,8 @@ class Frame:
 def _undeclare(*entities) -> None:
     for entity in entities:
         if entity is not None:
-            try:
+            with contextlib.suppress(Exception):  # the session may already be closing
                 entity.undeclare()
-            except Exception:  # noqa: BLE001 - the session may already be closing
-                pass
 
 
 class RobotFeed:
@@ -201,7 +200,7 @@ class RobotFeed:
         seen = 0
         while not stop.is_set():
             with self._image_ready:
-                self._image_ready.wait_for(lambda: self._image_seq != seen or stop.is_set(), timeout=0.5)
+                self._image_ready.wait_for(lambda: self._image_seq != seen or stop.is_set(), timeout=0.5)  # noqa: B023 - wait_for calls it now
                 if stop.is_set() or self._image is None or self._image_seq == seen:
                     continue
                 seen = self._image_seq

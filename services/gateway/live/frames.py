@@ -45,7 +45,7 @@ def annotate(rgb: np.ndarray, detection: Detection | None, scale: int = 4) -> np
     for i, obj in enumerate(detection.objects):
         # Pixel-index coordinates: the centre of pixel (u, v) is at scale·(u + ½) when upscaled.
         cx, cy = ((np.asarray(obj.pixel, dtype=float) + 0.5) * scale).round().astype(int)
-        radius = max(int(round(np.sqrt(obj.area_px / np.pi) * scale)) + 6, 8)
+        radius = max(round(np.sqrt(obj.area_px / np.pi) * scale) + 6, 8)
         colour = TARGET_BGR if i == 0 else OBJECT_BGR
         cv2.circle(bgr, (int(cx), int(cy)), radius, colour, 2, cv2.LINE_AA)
         if i == 0:

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 
-from services.gateway.api.deps import Authorized, BusDep, ModelIdPath, SettingsDep, PlotNamePath
+from services.gateway.api.deps import Authorized, BusDep, ModelIdPath, PlotNamePath, SettingsDep
 from services.gateway.api.errors import ApiError, responses
 from services.gateway.api.schemas import ID_PATTERN, ModelListPublic, ModelPublic
 from services.gateway.bus_client import RemoteError

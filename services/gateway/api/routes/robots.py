@@ -12,7 +12,6 @@ from fastapi import APIRouter, Query, Response
 from services.common.messages import PlaceObjectRequest
 from services.gateway.api.deps import Authorized, BusDep, KnownRobot, ObjectIdPath
 from services.gateway.api.errors import ApiError, responses
-from services.gateway.bus_client import RemoteError, ServiceUnavailable
 from services.gateway.api.schemas import (
     GoalChooseRequest,
     ObjectPlaceRequest,
@@ -23,6 +22,7 @@ from services.gateway.api.schemas import (
     SceneObjectPublic,
     StageLatency,
 )
+from services.gateway.bus_client import RemoteError, ServiceUnavailable
 
 log = logging.getLogger(__name__)
 

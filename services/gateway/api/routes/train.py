@@ -23,11 +23,17 @@ from services.common.messages import JobSubmit, LocatorTrainConfig, TrainConfig,
 from services.common.robots import fitting_spec, spec_chain
 from services.gateway.api.deps import Authorized, BusDep, JobIdPath, SettingsDep, StoreDep
 from services.gateway.api.errors import ApiError, field_error, responses
-from services.gateway.api.schemas import PLOT_NAME_PATTERN, JobStatusName, TrainJobList, TrainJobPublic, TrainRequest
+from services.gateway.api.schemas import (
+    PLOT_NAME_PATTERN,
+    JobStatusName,
+    TrainJobList,
+    TrainJobPublic,
+    TrainRequest,
+)
 from services.gateway.bus_client import RemoteError, ServiceUnavailable
-from services.kinematics import arms
 from services.gateway.config import GatewaySettings
 from services.gateway.jobstore import JobRecord, JobStore
+from services.kinematics import arms
 
 router = APIRouter(prefix="/train", tags=["train"])
 
@@ -190,13 +196,15 @@ async def _job_events(store: JobStore, job_id: str, after: int, stopping: thread
         version = store.version
         if version != seen_version:
             seen_version = version
-            async for chunk, after in _drain(store, job_id, after):
+            async for chunk, cursor in _drain(store, job_id, after):
+                after = cursor
                 yield chunk
                 last_sent = anyio.current_time()
             record = await anyio.to_thread.run_sync(store.get, job_id)
             if record is None or record.terminal:
                 # The final event is written with the final status: drain once more for it.
-                async for chunk, after in _drain(store, job_id, after):
+                async for chunk, cursor in _drain(store, job_id, after):
+                    after = cursor
                     yield chunk
                 final = {"job_id": job_id, "status": record.status if record else "unknown"}
                 yield _sse("end", json.dumps(final))
