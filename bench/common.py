@@ -31,7 +31,12 @@ def pcts(samples_ms: list[float]) -> dict[str, float | int | None]:
     if not samples_ms:
         return {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
     a = np.asarray(samples_ms)
-    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "count": int(a.size)}
+    return {
+        "p50_ms": float(np.percentile(a, 50)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(a.max()),
+        "count": int(a.size),
+    }
 
 
 def machine(load_before: tuple[float, ...]) -> dict:

@@ -44,15 +44,25 @@ def open_browser():
 
     options = webdriver.ChromeOptions()
     options.binary_location = shutil.which("chromium") or "/usr/bin/chromium"
-    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--disable-gpu", "--window-size=1400,1300"):
+    for arg in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-dev-shm-usage",
+        "--disable-gpu",
+        "--window-size=1400,1300",
+    ):
         options.add_argument(arg)
-    return webdriver.Chrome(options=options, service=Service(shutil.which("chromedriver") or "/usr/bin/chromedriver"))
+    return webdriver.Chrome(
+        options=options, service=Service(shutil.which("chromedriver") or "/usr/bin/chromedriver")
+    )
 
 
 def page_load_s(driver, url: str) -> float:
     driver.get("about:blank")
     driver.get(url)
-    return driver.execute_script("const n = performance.getEntriesByType('navigation')[0]; return n.loadEventEnd / 1000;")
+    return driver.execute_script(
+        "const n = performance.getEntriesByType('navigation')[0]; return n.loadEventEnd / 1000;"
+    )
 
 
 def counters(driver) -> tuple[int, int]:
@@ -78,15 +88,25 @@ def window(api: httpx.Client, stack: EmbeddedStack, seconds: float, driver=None)
         c1 = counters(driver)
         out["camera_fps"] = (c1[0] - c0[0]) / elapsed
         out["top_view_hz"] = (c1[1] - c0[1]) / elapsed
-    out["cpu_pct"] = {name: round(100 * (cpu_seconds(pid) - cpu0[name]) / elapsed, 1) for name, pid in pids.items()}
-    out["latency_ms"] = api.get("/robots/arm0/latency", params={"window_s": seconds}).json()["stages"]
+    out["cpu_pct"] = {
+        name: round(100 * (cpu_seconds(pid) - cpu0[name]) / elapsed, 1)
+        for name, pid in pids.items()
+    }
+    out["latency_ms"] = api.get("/robots/arm0/latency", params={"window_s": seconds}).json()[
+        "stages"
+    ]
     return out
 
 
 def run(args: argparse.Namespace) -> dict:
     root = Path(tempfile.mkdtemp(prefix="bench-console-"))
-    stack = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs",
-                          env=STACK_ENV)
+    stack = EmbeddedStack(
+        router_port=free_port(),
+        http_port=free_port(),
+        data_dir=root / "data",
+        log_dir=root / "logs",
+        env=STACK_ENV,
+    )
     windows, loads = [], []
     with stack, httpx.Client(base_url=stack.base_url, timeout=10) as api:
         stack.wait_ready(timeout=240)
@@ -103,9 +123,12 @@ def run(args: argparse.Namespace) -> dict:
                 driver.get(f"{stack.base_url}/")
                 time.sleep(2.0)  # the streams start
                 windows.append(window(api, stack, args.window, driver))
-                print(f"round {i + 1}: e2e p50 without {windows[-2]['latency_ms']['end_to_end']['p50']:.2f} ms, "
-                      f"with {windows[-1]['latency_ms']['end_to_end']['p50']:.2f} ms; camera "
-                      f"{windows[-1]['camera_fps']:.1f} frames/s", flush=True)
+                print(
+                    f"round {i + 1}: e2e p50 without {windows[-2]['latency_ms']['end_to_end']['p50']:.2f} ms, "
+                    f"with {windows[-1]['latency_ms']['end_to_end']['p50']:.2f} ms; camera "
+                    f"{windows[-1]['camera_fps']:.1f} frames/s",
+                    flush=True,
+                )
             if args.screenshot:
                 screenshot(driver, api, args.screenshot)
         finally:
@@ -127,13 +150,18 @@ def screenshot(driver, api: httpx.Client, path: Path, epochs: int = 300) -> None
     driver.get(f"{api.base_url}/")
     time.sleep(2.0)
     ee = api.get("/robots/arm0/state").json()["end_effector"]
-    api.post("/robots/arm0/objects", json={"position": [ee[0] - 0.1, ee[1] + 0.07]}).raise_for_status()
+    api.post(
+        "/robots/arm0/objects", json={"position": [ee[0] - 0.1, ee[1] + 0.07]}
+    ).raise_for_status()
     epochs_field = driver.find_element("css selector", "#train-form input[name='epochs']")
     epochs_field.clear()
     epochs_field.send_keys(str(epochs))
     driver.find_element("css selector", "#train-start").click()
     deadline = time.monotonic() + 180
-    while driver.execute_script("return document.querySelector('#job-status').dataset.status") != "succeeded":
+    while (
+        driver.execute_script("return document.querySelector('#job-status').dataset.status")
+        != "succeeded"
+    ):
         if time.monotonic() > deadline:
             raise RuntimeError("the screenshot's training job did not succeed in 180 s")
         time.sleep(0.5)
@@ -145,8 +173,12 @@ def screenshot(driver, api: httpx.Client, path: Path, epochs: int = 300) -> None
     pixels = image.reshape(-1, 3).astype(np.float32)
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 10, 1.0)
     _, _labels, centres = cv2.kmeans(pixels[::7], 64, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
-    nearest = np.concatenate([np.argmin(((chunk[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
-                              for chunk in np.array_split(pixels, 64)])
+    nearest = np.concatenate(
+        [
+            np.argmin(((chunk[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
+            for chunk in np.array_split(pixels, 64)
+        ]
+    )
     quantised = centres.astype(np.uint8)[nearest].reshape(image.shape)
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), quantised, [cv2.IMWRITE_PNG_COMPRESSION, 9])
@@ -170,15 +202,27 @@ def summarise(windows: list[dict], loads: list[float], args: argparse.Namespace)
     return {
         "machine": f"{os.cpu_count()} cores, shared with other engineers' builds and tests (loaded)",
         "command": " ".join(["python -m bench.console", *sys.argv[1:]]),
-        "window_s": args.window, "rounds": args.rounds,
-        "page_load_s": {"median": statistics.median(loads), "max": max(loads), "all": [round(v, 3) for v in loads]},
+        "window_s": args.window,
+        "rounds": args.rounds,
+        "page_load_s": {
+            "median": statistics.median(loads),
+            "max": max(loads),
+            "all": [round(v, 3) for v in loads],
+        },
         "camera_fps_in_browser": med(with_console, "camera_fps"),
         "top_view_updates_per_s": med(with_console, "top_view_hz"),
-        "end_to_end_p50_ms": {"without": med(without, "latency_ms", "end_to_end", "p50"),
-                              "with": med(with_console, "latency_ms", "end_to_end", "p50")},
-        "end_to_end_p99_ms": {"without": med(without, "latency_ms", "end_to_end", "p99"),
-                              "with": med(with_console, "latency_ms", "end_to_end", "p99")},
-        "cpu_pct": {n: {"without": med(without, "cpu_pct", n), "with": med(with_console, "cpu_pct", n)} for n in names},
+        "end_to_end_p50_ms": {
+            "without": med(without, "latency_ms", "end_to_end", "p50"),
+            "with": med(with_console, "latency_ms", "end_to_end", "p50"),
+        },
+        "end_to_end_p99_ms": {
+            "without": med(without, "latency_ms", "end_to_end", "p99"),
+            "with": med(with_console, "latency_ms", "end_to_end", "p99"),
+        },
+        "cpu_pct": {
+            n: {"without": med(without, "cpu_pct", n), "with": med(with_console, "cpu_pct", n)}
+            for n in names
+        },
         "windows": windows,
     }
 
@@ -187,31 +231,48 @@ def markdown(r: dict) -> str:
     f = lambda v, d=2: "–" if v is None else f"{v:.{d}f}"
     e50, e99 = r["end_to_end_p50_ms"], r["end_to_end_p99_ms"]
     lines = [
-        "# The web console's cost to the loop", "",
-        f"`{r['command']}` on {r['machine']}; medians of {r['rounds']} windows of {r['window_s']:g} s each way.", "",
-        "| | without the console | with the console streaming |", "| --- | --- | --- |",
+        "# The web console's cost to the loop",
+        "",
+        f"`{r['command']}` on {r['machine']}; medians of {r['rounds']} windows of {r['window_s']:g} s each way.",
+        "",
+        "| | without the console | with the console streaming |",
+        "| --- | --- | --- |",
         f"| loop `end_to_end` p50 (ms) | {f(e50['without'])} | {f(e50['with'])} |",
         f"| loop `end_to_end` p99 (ms) | {f(e99['without'])} | {f(e99['with'])} |",
         f"| camera frames/s drawn in the browser | | {f(r['camera_fps_in_browser'], 1)} |",
         f"| top-view updates/s in the browser | | {f(r['top_view_updates_per_s'], 1)} |",
     ]
-    lines += [f"| CPU of {n} (% of a core) | {f(v['without'], 1)} | {f(v['with'], 1)} |" for n, v in r["cpu_pct"].items()]
-    lines += ["", (f"Page load (navigation start → load event): median {r['page_load_s']['median'] * 1e3:.0f} ms, "
-                  f"max {r['page_load_s']['max'] * 1e3:.0f} ms over {len(r['page_load_s']['all'])} loads. "
-                  "Chromium itself runs on the same two cores (its CPU is not in the table).")]
+    lines += [
+        f"| CPU of {n} (% of a core) | {f(v['without'], 1)} | {f(v['with'], 1)} |"
+        for n, v in r["cpu_pct"].items()
+    ]
+    lines += [
+        "",
+        (
+            f"Page load (navigation start → load event): median {r['page_load_s']['median'] * 1e3:.0f} ms, "
+            f"max {r['page_load_s']['max'] * 1e3:.0f} ms over {len(r['page_load_s']['all'])} loads. "
+            "Chromium itself runs on the same two cores (its CPU is not in the table)."
+        ),
+    ]
     return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--window", type=float, default=10.0, help="seconds per measured window")
-    parser.add_argument("--rounds", type=int, default=3, help="windows without and with the console, alternating")
+    parser.add_argument(
+        "--rounds", type=int, default=3, help="windows without and with the console, alternating"
+    )
     parser.add_argument("--loads", type=int, default=5, help="page loads timed")
     parser.add_argument("--json", type=Path, default=RESULTS / "console.json")
     parser.add_argument("--md", type=Path, default=RESULTS / "console.md")
-    parser.add_argument("--screenshot", type=Path, default=None,
-                        help="also take the README's screenshot there (e.g. docs/console.png); "
-                             "with --rounds 0 only that")
+    parser.add_argument(
+        "--screenshot",
+        type=Path,
+        default=None,
+        help="also take the README's screenshot there (e.g. docs/console.png); "
+        "with --rounds 0 only that",
+    )
     args = parser.parse_args(argv)
     result = run(args)
     if not args.rounds:

@@ -89,7 +89,9 @@ def process_cpu(stack: EmbeddedStack) -> dict[str, dict[int, float]]:
     return {name: {p: _cpu_s(p) for p in _tree(pid)} for name, pid in stack.pids.items()}
 
 
-def cpu_between(before: dict[str, dict[int, float]], after: dict[str, dict[int, float]], window_s: float) -> dict[str, float]:
+def cpu_between(
+    before: dict[str, dict[int, float]], after: dict[str, dict[int, float]], window_s: float
+) -> dict[str, float]:
     """process name → cores used over the window: each pid alive at the end, from its start value
     (0 for a pid born in the window; a child that ended in it is not counted)."""
     return {
@@ -100,7 +102,12 @@ def cpu_between(before: dict[str, dict[int, float]], after: dict[str, dict[int, 
 
 def sim_counters(session, robots: list[RobotSpec]) -> dict[str, dict[str, int]]:
     """robot → its sim_robot's counters (joint_states, images, realtime_skips, ...)."""
-    return {r.robot_id: ServiceStats.model_validate_json(ask(session, keys.stats("sim_robot", r.robot_id))).counters for r in robots}
+    return {
+        r.robot_id: ServiceStats.model_validate_json(
+            ask(session, keys.stats("sim_robot", r.robot_id))
+        ).counters
+        for r in robots
+    }
 
 
 def machine_busy() -> tuple[float, float]:
@@ -137,7 +144,9 @@ class _Arm:
         self._sub.undeclare()
 
 
-def _settled_at(samples: list[tuple[float, np.ndarray]], target: np.ndarray, t0: float) -> float | None:
+def _settled_at(
+    samples: list[tuple[float, np.ndarray]], target: np.ndarray, t0: float
+) -> float | None:
     """Seconds after t0 at which the end effector came within SETTLE_TOL_M and stayed SETTLE_HOLD_S."""
     inside_since = None
     for t, ee in samples:
@@ -160,7 +169,9 @@ def place_one(session, arm: _Arm, rng: np.random.Generator) -> dict:
         world = geometry.camera_to_world(relative, q)
         if geometry.r_min + 0.05 < float(np.hypot(*world)) < geometry.r_max - 0.03:
             break
-    obj = SceneObject.model_validate_json(ask(session, keys.scene(arm.robot, "place"), {"position": world.tolist()}))
+    obj = SceneObject.model_validate_json(
+        ask(session, keys.scene(arm.robot, "place"), {"position": world.tolist()})
+    )
     t0 = time.monotonic()
     target = np.asarray(obj.position)
     settle = None
@@ -171,7 +182,11 @@ def place_one(session, arm: _Arm, rng: np.random.Generator) -> dict:
             break
     tail = [float(np.linalg.norm(ee - target)) for _, ee in arm.since(time.monotonic() - 0.1)]
     ask(session, keys.scene(arm.robot, "remove"), {"object_id": obj.object_id})
-    return {"object": obj.position, "settle_time_s": settle, "final_error_mm": round(1e3 * float(np.median(tail)), 3) if tail else None}
+    return {
+        "object": obj.position,
+        "settle_time_s": settle,
+        "final_error_mm": round(1e3 * float(np.median(tail)), 3) if tail else None,
+    }
 
 
 def drive(session, arm: _Arm, n_objects: int, seed: int, out: dict) -> None:
@@ -189,27 +204,50 @@ def robots_for(n: int, geometries: list[tuple[float, float]]) -> list[RobotSpec]
     return [RobotSpec(f"arm{i}", "planar2r", geometries[i % len(geometries)]) for i in range(n)]
 
 
-def run_size(n: int, n_objects: int, geometries: list[tuple[float, float]], seed_registry: Path | None, workdir: Path) -> dict:
+def run_size(
+    n: int,
+    n_objects: int,
+    geometries: list[tuple[float, float]],
+    seed_registry: Path | None,
+    workdir: Path,
+) -> dict:
     robots = robots_for(n, geometries)
     data = workdir / f"n{n}" / "data"
     if seed_registry is not None and (seed_registry / "deployments.json").exists():
         shutil.copytree(seed_registry, data / "models", ignore=shutil.ignore_patterns(".tmp-*"))
     env = {"PINNBOT_PINN_TRAIN_NICE": "0", "PINNBOT_PINN_FLEET_POLL_S": "1"}
-    stack = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=workdir / f"n{n}" / "logs",
-                          env=env, robots=robots)
+    stack = EmbeddedStack(
+        router_port=free_port(),
+        http_port=free_port(),
+        data_dir=data,
+        log_dir=workdir / f"n{n}" / "logs",
+        env=env,
+        robots=robots,
+    )
     with stack:
         started = time.monotonic()
         stack.wait_ready(timeout=120 + 30 * n)
         ready_s = time.monotonic() - started
         settings = ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
-        with open_session(settings) as session, httpx.Client(base_url=stack.base_url, timeout=30) as api:
-            described = {r["robot_id"]: r["description"] for r in api.get("/robots").json()["robots"]}
-            arms = [_Arm(session, r.robot_id, Planar2R(*described[r.robot_id]["link_lengths"])) for r in robots]
+        with (
+            open_session(settings) as session,
+            httpx.Client(base_url=stack.base_url, timeout=30) as api,
+        ):
+            described = {
+                r["robot_id"]: r["description"] for r in api.get("/robots").json()["robots"]
+            }
+            arms = [
+                _Arm(session, r.robot_id, Planar2R(*described[r.robot_id]["link_lengths"]))
+                for r in robots
+            ]
             time.sleep(1.0)  # the loop's first frames (warm caches) out of the window
             sim0 = sim_counters(session, robots)
             cpu0, machine0, t0 = process_cpu(stack), machine_busy(), time.monotonic()
             placements: dict[str, list[dict]] = {}
-            threads = [threading.Thread(target=drive, args=(session, a, n_objects, 1000 + i, placements)) for i, a in enumerate(arms)]
+            threads = [
+                threading.Thread(target=drive, args=(session, a, n_objects, 1000 + i, placements))
+                for i, a in enumerate(arms)
+            ]
             for t in threads:
                 t.start()
             for t in threads:
@@ -217,7 +255,12 @@ def run_size(n: int, n_objects: int, geometries: list[tuple[float, float]], seed
             window = time.monotonic() - t0
             cpu1, machine1 = process_cpu(stack), machine_busy()
             sim1 = sim_counters(session, robots)
-            latency = {a.robot: api.get(f"/robots/{a.robot}/latency", params={"window_s": round(window + 1, 1)}).json() for a in arms}
+            latency = {
+                a.robot: api.get(
+                    f"/robots/{a.robot}/latency", params={"window_s": round(window + 1, 1)}
+                ).json()
+                for a in arms
+            }
             for a in arms:
                 a.close()
         if seed_registry is not None and not (seed_registry / "deployments.json").exists():
@@ -228,7 +271,10 @@ def run_size(n: int, n_objects: int, geometries: list[tuple[float, float]], seed
     for r in robots:
         runs = placements.get(r.robot_id, [])
         e2e = latency[r.robot_id].get("stages", {}).get("end_to_end", {})
-        rate = {k: (sim1[r.robot_id].get(k, 0) - sim0[r.robot_id].get(k, 0)) for k in ("joint_states", "images", "realtime_skips")}
+        rate = {
+            k: (sim1[r.robot_id].get(k, 0) - sim0[r.robot_id].get(k, 0))
+            for k in ("joint_states", "images", "realtime_skips")
+        }
         per_robot[r.robot_id] = {
             "link_lengths": list(r.link_lengths),
             "end_to_end_p50_ms": e2e.get("p50"),
@@ -236,13 +282,19 @@ def run_size(n: int, n_objects: int, geometries: list[tuple[float, float]], seed
             "end_to_end_count": e2e.get("count"),
             "reached": sum(1 for p in runs if p.get("settle_time_s") is not None),
             "objects": n_objects,
-            "settle_time_s_max": max((p["settle_time_s"] for p in runs if p.get("settle_time_s") is not None), default=None),
+            "settle_time_s_max": max(
+                (p["settle_time_s"] for p in runs if p.get("settle_time_s") is not None),
+                default=None,
+            ),
             # sim_robot keeps wall-clock time at 200 Hz joint states and 30 Hz images while it gets
             # the CPU it needs; a starved one falls behind and skips ahead (realtime_skips).
             "joint_state_hz": round(rate["joint_states"] / window, 1),
             "camera_hz": round(rate["images"] / window, 1),
             "realtime_skips": rate["realtime_skips"],
-            "cpu_cores": round(cpu.get(f"sim_robot.{r.robot_id}", 0.0) + cpu.get(f"perception.{r.robot_id}", 0.0), 3),
+            "cpu_cores": round(
+                cpu.get(f"sim_robot.{r.robot_id}", 0.0) + cpu.get(f"perception.{r.robot_id}", 0.0),
+                3,
+            ),
             "cpu_sim_robot": round(cpu.get(f"sim_robot.{r.robot_id}", 0.0), 3),
             "cpu_perception": round(cpu.get(f"perception.{r.robot_id}", 0.0), 3),
             "placements": runs,
@@ -262,7 +314,11 @@ def run_size(n: int, n_objects: int, geometries: list[tuple[float, float]], seed
 def verdict(sizes: list[dict]) -> dict:
     """Per N: all reached, worst p50 / N = 1's p50, and the first N that fails the target."""
     base = sizes[0]["robots"]
-    base_p50 = float(np.median([r["end_to_end_p50_ms"] for r in base.values() if r["end_to_end_p50_ms"] is not None]))
+    base_p50 = float(
+        np.median(
+            [r["end_to_end_p50_ms"] for r in base.values() if r["end_to_end_p50_ms"] is not None]
+        )
+    )
     rows, first_fail = [], None
     cores = os.cpu_count() or 1
     for s in sizes:
@@ -274,29 +330,56 @@ def verdict(sizes: list[dict]) -> dict:
         reasons = []
         if not all_reached:
             missed = sum(r["objects"] - r["reached"] for r in s["robots"].values())
-            reasons.append(f"{missed} of {sum(r['objects'] for r in s['robots'].values())} objects not settled within 1 mm in {OBJECT_TIMEOUT_S:g} s")
+            reasons.append(
+                f"{missed} of {sum(r['objects'] for r in s['robots'].values())} objects not settled within 1 mm in {OBJECT_TIMEOUT_S:g} s"
+            )
         if ratio is None or ratio > P50_FACTOR:
-            reasons.append(f"worst end_to_end p50 {worst if worst is None else round(worst, 2)} ms = {ratio if ratio is None else round(ratio, 2)} × N = 1's")
+            reasons.append(
+                f"worst end_to_end p50 {worst if worst is None else round(worst, 2)} ms = {ratio if ratio is None else round(ratio, 2)} × N = 1's"
+            )
         cams = [r.get("camera_hz") for r in s["robots"].values() if r.get("camera_hz") is not None]
         if cams and min(cams) < 0.9 * CAMERA_HZ:
-            reasons.append(f"a sim_robot fell behind real time (camera {min(cams):g} Hz of {CAMERA_HZ:g})")
+            reasons.append(
+                f"a sim_robot fell behind real time (camera {min(cams):g} Hz of {CAMERA_HZ:g})"
+            )
         if s["cpu_machine_busy_cores"] >= 0.9 * cores:
-            reasons.append(f"the machine was {s['cpu_machine_busy_cores']:.2f} of {cores} cores busy")
-        rows.append({"n": s["n"], "ok": ok, "worst_p50_ratio": None if ratio is None else round(ratio, 2), "all_reached": all_reached, "reasons": reasons})
+            reasons.append(
+                f"the machine was {s['cpu_machine_busy_cores']:.2f} of {cores} cores busy"
+            )
+        rows.append(
+            {
+                "n": s["n"],
+                "ok": ok,
+                "worst_p50_ratio": None if ratio is None else round(ratio, 2),
+                "all_reached": all_reached,
+                "reasons": reasons,
+            }
+        )
         if not ok and first_fail is None:
             first_fail = s["n"]
     # The stack's own CPU against N (least squares) over the sizes whose sim_robots all kept real
     # time (a starved stack uses less than it needs): what each robot adds, and where the stack
     # alone would fill the machine's cores.
-    fed = [s for s in sizes if all((r.get("camera_hz") or 0) >= 0.9 * CAMERA_HZ for r in s["robots"].values())]
+    fed = [
+        s
+        for s in sizes
+        if all((r.get("camera_hz") or 0) >= 0.9 * CAMERA_HZ for r in s["robots"].values())
+    ]
     fed = fed if len(fed) >= 2 else sizes
     ns = np.array([s["n"] for s in fed], dtype=float)
     stack_cpu = np.array([s["cpu_stack_cores"] for s in fed])
-    slope, intercept = np.polyfit(ns, stack_cpu, 1) if len(ns) >= 2 else (float("nan"), float("nan"))
+    slope, intercept = (
+        np.polyfit(ns, stack_cpu, 1) if len(ns) >= 2 else (float("nan"), float("nan"))
+    )
     full_at = (cores - intercept) / slope if slope > 0 else None
-    return {"base_p50_ms": round(base_p50, 3), "rows": rows, "first_failing_n": first_fail,
-            "stack_cores_per_robot": round(float(slope), 3), "stack_cores_fixed": round(float(intercept), 3),
-            "stack_fills_cores_at_n": None if full_at is None else round(float(full_at), 1)}
+    return {
+        "base_p50_ms": round(base_p50, 3),
+        "rows": rows,
+        "first_failing_n": first_fail,
+        "stack_cores_per_robot": round(float(slope), 3),
+        "stack_cores_fixed": round(float(intercept), 3),
+        "stack_fills_cores_at_n": None if full_at is None else round(float(full_at), 1),
+    }
 
 
 def run(sizes: list[int], n_objects: int, geometries: list[tuple[float, float]]) -> dict:
@@ -308,8 +391,14 @@ def run(sizes: list[int], n_objects: int, geometries: list[tuple[float, float]])
             print(f"N = {n} ...", flush=True)
             results.append(run_size(n, n_objects, geometries, seed, Path(tmp)))
             r = results[-1]
-            print(f"  ready {r['ready_s']} s, stack {r['cpu_stack_cores']} cores, machine {r['cpu_machine_busy_cores']} busy; "
-                  + ", ".join(f"{k}: p50 {v['end_to_end_p50_ms']} ms, {v['reached']}/{v['objects']}" for k, v in r["robots"].items()), flush=True)
+            print(
+                f"  ready {r['ready_s']} s, stack {r['cpu_stack_cores']} cores, machine {r['cpu_machine_busy_cores']} busy; "
+                + ", ".join(
+                    f"{k}: p50 {v['end_to_end_p50_ms']} ms, {v['reached']}/{v['objects']}"
+                    for k, v in r["robots"].items()
+                ),
+                flush=True,
+            )
     return {
         "bench": "fleet",
         "stamp": time.time(),
@@ -336,11 +425,13 @@ def markdown(result: dict) -> str:
     lines = [
         "# N robots in one stack (`python -m bench.fleet`)",
         "",
-        (f"Planar arms (link lengths {', '.join('+'.join(f'{x:g}' for x in g) + ' m' for g in result['geometries'])}), "
-        f"{result['objects_per_robot']} objects each, placed one after another in the camera's view, every robot at the same "
-        f"time; reached = settled within 1 mm (sim ground truth) for 0.2 s within {OBJECT_TIMEOUT_S:g} s. "
-        f"{m['cpus']} cores, Python {m['python']}; 1-minute load average before/after: {m['load_average_1min'][0]} / "
-        f"{m['load_average_1min'][1]} (the machine is shared with other engineers' work: their load is in 'machine busy')."),
+        (
+            f"Planar arms (link lengths {', '.join('+'.join(f'{x:g}' for x in g) + ' m' for g in result['geometries'])}), "
+            f"{result['objects_per_robot']} objects each, placed one after another in the camera's view, every robot at the same "
+            f"time; reached = settled within 1 mm (sim ground truth) for 0.2 s within {OBJECT_TIMEOUT_S:g} s. "
+            f"{m['cpus']} cores, Python {m['python']}; 1-minute load average before/after: {m['load_average_1min'][0]} / "
+            f"{m['load_average_1min'][1]} (the machine is shared with other engineers' work: their load is in 'machine busy')."
+        ),
         "",
         f"Target: {result['target']}.",
         "",
@@ -363,13 +454,17 @@ def markdown(result: dict) -> str:
         )
     lines += [
         "",
-        ("CPU per robot is its own sim_robot + perception (utime + stime over the window); orchestrator and pinn serve "
-        "every robot. 'machine busy' is /proc/stat over the same window, everyone's processes included."),
+        (
+            "CPU per robot is its own sim_robot + perception (utime + stime over the window); orchestrator and pinn serve "
+            "every robot. 'machine busy' is /proc/stat over the same window, everyone's processes included."
+        ),
         "",
-        (f"First N that misses the target: {v['first_failing_n'] or 'none of those run'}. The stack's own CPU grows by "
-        f"{v['stack_cores_per_robot']:.3f} cores per robot (fit over the N whose sim_robots all kept real time; "
-        f"{v['stack_cores_fixed']:.2f} fixed): by itself it "
-        f"would fill the {m['cpus']} cores at N ≈ {v['stack_fills_cores_at_n']}."),
+        (
+            f"First N that misses the target: {v['first_failing_n'] or 'none of those run'}. The stack's own CPU grows by "
+            f"{v['stack_cores_per_robot']:.3f} cores per robot (fit over the N whose sim_robots all kept real time; "
+            f"{v['stack_cores_fixed']:.2f} fixed): by itself it "
+            f"would fill the {m['cpus']} cores at N ≈ {v['stack_fills_cores_at_n']}."
+        ),
         "",
         "## Per robot",
         "",
@@ -399,8 +494,14 @@ def _geometries(text: str) -> list[tuple[float, float]]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="1,2,4,8,12,16", help="robot counts, comma-separated")
-    parser.add_argument("--objects", type=int, default=4, help="objects per robot, one after another")
-    parser.add_argument("--geometries", default="0.5,0.4", help='link lengths the robots cycle through, e.g. "0.5,0.4 0.4,0.35"')
+    parser.add_argument(
+        "--objects", type=int, default=4, help="objects per robot, one after another"
+    )
+    parser.add_argument(
+        "--geometries",
+        default="0.5,0.4",
+        help='link lengths the robots cycle through, e.g. "0.5,0.4 0.4,0.35"',
+    )
     parser.add_argument("--json", type=Path, default=RESULTS / "fleet.json")
     parser.add_argument("--md", type=Path, default=RESULTS / "fleet.md")
     args = parser.parse_args(argv)

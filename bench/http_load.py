@@ -23,7 +23,9 @@ from bench.common import pcts
 from services.common.priority import lower_priority
 
 
-def run(base_url: str, seconds: float, clients: int, robot: str = "arm0", token: str | None = None) -> dict:
+def run(
+    base_url: str, seconds: float, clients: int, robot: str = "arm0", token: str | None = None
+) -> dict:
     import httpx
 
     lock = threading.Lock()
@@ -40,7 +42,10 @@ def run(base_url: str, seconds: float, clients: int, robot: str = "arm0", token:
                 t0 = time.perf_counter()
                 try:
                     if route == "infer":
-                        body = {"robot_id": robot, "target": [float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.1, 0.5))]}
+                        body = {
+                            "robot_id": robot,
+                            "target": [float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.1, 0.5))],
+                        }
                         r = client.post("/infer", json=body)
                     else:
                         r = client.get(f"/robots/{robot}/state")
@@ -80,15 +85,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--robot", default="arm0")
     parser.add_argument("--nice", type=int, default=10, help="the load generator's own niceness")
-    parser.add_argument("--idle-class", action="store_true",
-                        help="run under SCHED_IDLE: only on CPU the rest of the machine leaves over")
+    parser.add_argument(
+        "--idle-class",
+        action="store_true",
+        help="run under SCHED_IDLE: only on CPU the rest of the machine leaves over",
+    )
     args = parser.parse_args(argv)
     lower_priority(args.nice)
     if args.idle_class:
         # Real clients sit on other machines; here 50 client threads at any nice level still
         # outweigh the loop's handful in the scheduler (weights add up per thread).
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    result = run(args.base_url, args.seconds, args.clients, args.robot, os.environ.get("PINNBOT_API_TOKEN"))
+    result = run(
+        args.base_url, args.seconds, args.clients, args.robot, os.environ.get("PINNBOT_API_TOKEN")
+    )
     print(json.dumps(result))
     return 0
 

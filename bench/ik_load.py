@@ -42,7 +42,9 @@ past its capacity a server queues, and the median grows without bound (the p99 o
 2-core machine moves with whatever else runs, so it is reported, not used)."""
 
 
-def worker(endpoint: str, key_list: list[str], seconds: float, rate: float, targets: int, timeout_s: float) -> dict:
+def worker(
+    endpoint: str, key_list: list[str], seconds: float, rate: float, targets: int, timeout_s: float
+) -> dict:
     """Offer `rate` IK queries/s of `targets` targets each for `seconds`, to `key_list` in turn."""
     payload = json.dumps({"robot": "arm0", "targets": [[0.5, 0.3]] * targets}).encode()
     lock = threading.Lock()
@@ -70,7 +72,12 @@ def worker(endpoint: str, key_list: list[str], seconds: float, rate: float, targ
 
         # indirect=False: the callbacks run on the Zenoh thread that got the reply, with no hand-over
         # to a Python thread (a third less of the generator's CPU per query, measured).
-        session.get(key, payload=payload, timeout=timeout_s, handler=zenoh.handlers.Callback(on_reply, on_done, indirect=False))
+        session.get(
+            key,
+            payload=payload,
+            timeout=timeout_s,
+            handler=zenoh.handlers.Callback(on_reply, on_done, indirect=False),
+        )
 
     with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[endpoint])) as session:
         time.sleep(0.3)  # the session's routes
@@ -79,8 +86,12 @@ def worker(endpoint: str, key_list: list[str], seconds: float, rate: float, targ
         for i in range(n_total):
             due = t0 + i / rate
             wait = due - time.monotonic()
-            if wait > 0.0005:  # within half a millisecond a query goes now: sleeping per query costs more CPU than it paces
-                time.sleep(wait)  # and a late one goes at once: the schedule, not the answers, sets the pace
+            if (
+                wait > 0.0005
+            ):  # within half a millisecond a query goes now: sleeping per query costs more CPU than it paces
+                time.sleep(
+                    wait
+                )  # and a late one goes at once: the schedule, not the answers, sets the pace
             counts["offered"] += 1
             with lock:
                 full = counts["in_flight"] >= MAX_IN_FLIGHT
@@ -95,17 +106,27 @@ def worker(endpoint: str, key_list: list[str], seconds: float, rate: float, targ
         while counts["in_flight"] > 0 and time.monotonic() < drain_until:
             time.sleep(0.01)
     usage = resource.getrusage(resource.RUSAGE_SELF)
-    return {**{k: v for k, v in counts.items() if k != "in_flight"}, "sent_for_s": sent_for_s,
-            "answered_for_s": max(last_answer[0] - t0, sent_for_s),
-            "latency": pcts(latencies_ms), "latencies_ms": latencies_ms, "cpu_s": usage.ru_utime + usage.ru_stime}
+    return {
+        **{k: v for k, v in counts.items() if k != "in_flight"},
+        "sent_for_s": sent_for_s,
+        "answered_for_s": max(last_answer[0] - t0, sent_for_s),
+        "latency": pcts(latencies_ms),
+        "latencies_ms": latencies_ms,
+        "cpu_s": usage.ru_utime + usage.ru_stime,
+    }
 
 
 def run_generators(cmd: list[str], count: int, timeout_s: float) -> list[dict]:
     """`count` generator processes of `cmd`, each in its own process group, run to their end:
     the JSON line each printed last. Any still running after `timeout_s` is killed by its group."""
-    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True) for _ in range(count)]
+    procs = [
+        subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True)
+        for _ in range(count)
+    ]
     try:
-        return [json.loads(p.communicate(timeout=timeout_s)[0].strip().splitlines()[-1]) for p in procs]
+        return [
+            json.loads(p.communicate(timeout=timeout_s)[0].strip().splitlines()[-1]) for p in procs
+        ]
     finally:
         for p in procs:
             if p.poll() is None:
@@ -113,12 +134,29 @@ def run_generators(cmd: list[str], count: int, timeout_s: float) -> list[dict]:
                 p.wait(5)
 
 
-def offer(endpoint: str, key_list: list[str], seconds: float, rate: float, targets: int,
-          generators: int = 2, timeout_s: float = 1.0) -> dict:
+def offer(
+    endpoint: str,
+    key_list: list[str],
+    seconds: float,
+    rate: float,
+    targets: int,
+    generators: int = 2,
+    timeout_s: float = 1.0,
+) -> dict:
     """`rate` queries/s offered by `generators` processes together; their counts summed, their
     latencies pooled; `within_capacity` as defined above."""
-    cmd = [sys.executable, "-m", "bench.ik_load", "--worker", endpoint, ",".join(key_list), str(seconds),
-           str(rate / generators), str(targets), str(timeout_s)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "bench.ik_load",
+        "--worker",
+        endpoint,
+        ",".join(key_list),
+        str(seconds),
+        str(rate / generators),
+        str(targets),
+        str(timeout_s),
+    ]
     outs = run_generators(cmd, generators, seconds + timeout_s + 60)
     total = {k: sum(o[k] for o in outs) for k in ("offered", "answered", "failed", "shed")}
     latency = pcts([ms for o in outs for ms in o["latencies_ms"]])
@@ -135,8 +173,11 @@ def offer(endpoint: str, key_list: list[str], seconds: float, rate: float, targe
         **total,
         "latency": latency,
         "generator_cores": sum(o["cpu_s"] for o in outs) / (seconds + 0.3),
-        "within_capacity": (answered_share >= CAPACITY_ANSWERED and sent_per_s >= CAPACITY_SENT * rate
-                            and (latency["p50_ms"] or 1e9) <= CAPACITY_P50_MS),
+        "within_capacity": (
+            answered_share >= CAPACITY_ANSWERED
+            and sent_per_s >= CAPACITY_SENT * rate
+            and (latency["p50_ms"] or 1e9) <= CAPACITY_P50_MS
+        ),
     }
 
 
@@ -147,10 +188,24 @@ def main() -> int:
         # services' (services.common.heap): a 50-100 ms pause here would count as the server's.
         gc.collect()
         gc.freeze()
-        print(json.dumps(worker(endpoint, key_list.split(","), float(seconds), float(rate), int(targets), float(timeout_s))))
+        print(
+            json.dumps(
+                worker(
+                    endpoint,
+                    key_list.split(","),
+                    float(seconds),
+                    float(rate),
+                    int(targets),
+                    float(timeout_s),
+                )
+            )
+        )
         return 0
     print(__doc__.strip().splitlines()[0], file=sys.stderr)
-    print("usage: python -m bench.ik_load --worker <endpoint> <keys> <seconds> <rate> <targets> <timeout_s>", file=sys.stderr)
+    print(
+        "usage: python -m bench.ik_load --worker <endpoint> <keys> <seconds> <rate> <targets> <timeout_s>",
+        file=sys.stderr,
+    )
     return 2
 
 

@@ -114,7 +114,9 @@ def urdf_joint_path(urdf: Path, tip: str) -> list[tuple[str, str]]:
 
 def _child_link(urdf: Path, joint: str) -> str:
     robot = ET.parse(str(urdf)).getroot()
-    return next(j.find("child").get("link") for j in robot.findall("joint") if j.get("name") == joint)
+    return next(
+        j.find("child").get("link") for j in robot.findall("joint") if j.get("name") == joint
+    )
 
 
 def _version(module: str) -> str | None:
@@ -124,7 +126,9 @@ def _version(module: str) -> str | None:
         return None
 
 
-def summarise(chain, targets, q, times_s, extra: dict | None = None, position_only: bool = False) -> dict:
+def summarise(
+    chain, targets, q, times_s, extra: dict | None = None, position_only: bool = False
+) -> dict:
     """Solve rate, times and errors of one solver's answers (`position_only`: the orientation is
     reported, not required)."""
     from services.kinematics.spatial_ik import pose_error_norms
@@ -192,7 +196,9 @@ def library_solve(ik, library, target, k: int, mid, rng):
 
 def run_batch(solver, chain, targets, q0s, rng_seed: int, position_only: bool = False) -> dict:
     """`solve_batch` on all poses: a warm-up, then three runs (the median reported)."""
-    solver.solve_batch(targets[:300], None if q0s is None else q0s[:300], rng=np.random.default_rng(0))
+    solver.solve_batch(
+        targets[:300], None if q0s is None else q0s[:300], rng=np.random.default_rng(0)
+    )
     runs = []
     for _ in range(3):
         start = time.perf_counter()
@@ -227,16 +233,27 @@ def run_local(model, q0s, targets, rng_seed: int, log) -> dict:
         qs.append(s.q)
         attempts.append(s.attempts)
     out["pinn local+dls"] = summarise(
-        chain, targets, np.stack(qs), times, {"first_seed_solved": float(np.mean(np.array(attempts) == 1))}
+        chain,
+        targets,
+        np.stack(qs),
+        times,
+        {"first_seed_solved": float(np.mean(np.array(attempts) == 1))},
     )
-    log(f"  local pinn+dls: {out['pinn local+dls']['solve_rate']:.4%}, median {out['pinn local+dls']['median_ms']:.3f} ms")
+    log(
+        f"  local pinn+dls: {out['pinn local+dls']['solve_rate']:.4%}, median {out['pinn local+dls']['median_ms']:.3f} ms"
+    )
     out["pinn local+dls batch"] = run_batch(solver, chain, targets, q0s, rng_seed)
     start = time.perf_counter()
     raw = model.local.predict(q0s, targets)
-    out["pinn local raw"] = summarise(chain, targets, raw, [], {"batch_s": time.perf_counter() - start})
+    out["pinn local raw"] = summarise(
+        chain, targets, raw, [], {"batch_s": time.perf_counter() - start}
+    )
     start_pos, start_rot = pose_errors(chain, targets, q0s)
     out["pinn local raw"].update(
-        {"move_median_m": float(np.median(start_pos)), "turn_median_rad": float(np.median(start_rot))}
+        {
+            "move_median_m": float(np.median(start_pos)),
+            "turn_median_rad": float(np.median(start_rot)),
+        }
     )
     ik = SpatialIK(chain)
     rng = np.random.default_rng(rng_seed)
@@ -247,7 +264,9 @@ def run_local(model, q0s, targets, rng_seed: int, log) -> dict:
         times.append(time.perf_counter() - start)
         qs.append(s.q)
     out["dls (from current)"] = summarise(chain, targets, np.stack(qs), times)
-    log(f"  local dls from current: {out['dls (from current)']['solve_rate']:.4%}, median {out['dls (from current)']['median_ms']:.3f} ms")
+    log(
+        f"  local dls from current: {out['dls (from current)']['solve_rate']:.4%}, median {out['dls (from current)']['median_ms']:.3f} ms"
+    )
     return out
 
 
@@ -305,9 +324,16 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
         f"  pinn+dls: {out['pinn+dls']['solve_rate']:.4%}, median {out['pinn+dls']['median_ms']:.3f} ms"
     )
 
-    for threads, label in ((1, "pinn+dls batch"), (BATCH_THREADS, f"pinn+dls batch ({BATCH_THREADS} threads)")):
-        out[label] = run_batch(SpatialSolver(model, batch_threads=threads), chain, targets, None, rng_seed, only)
-        log(f"  {label}: {out[label]['solve_rate']:.4%} in {out[label]['batch_s']:.3f} s (runs {', '.join(f'{r:.3f}' for r in out[label]['batch_runs_s'])})")
+    for threads, label in (
+        (1, "pinn+dls batch"),
+        (BATCH_THREADS, f"pinn+dls batch ({BATCH_THREADS} threads)"),
+    ):
+        out[label] = run_batch(
+            SpatialSolver(model, batch_threads=threads), chain, targets, None, rng_seed, only
+        )
+        log(
+            f"  {label}: {out[label]['solve_rate']:.4%} in {out[label]['batch_s']:.3f} s (runs {', '.join(f'{r:.3f}' for r in out[label]['batch_runs_s'])})"
+        )
     out["pinn+dls batch"]["rounds"] = out["pinn+dls batch"].pop("rounds_of_last_run")
 
     start = time.perf_counter()
@@ -321,7 +347,9 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
     per_head = {
         "per_head_position_error_median_m": [float(v) for v in np.median(pos, axis=0)],
         "per_head_orientation_error_median_rad": [float(v) for v in np.median(rot, axis=0)],
-        "per_head_picked": [float(v) for v in np.bincount(ranked, minlength=seeds.shape[1]) / len(ranked)],
+        "per_head_picked": [
+            float(v) for v in np.bincount(ranked, minlength=seeds.shape[1]) / len(ranked)
+        ],
     }
     out["pinn raw"] = judge(
         chain,
@@ -454,7 +482,9 @@ def run_ikpy(urdf: Path, chain, targets, benchdeps, log, position_only: bool = F
         warnings.simplefilter("ignore")
         # The whole path, link and joint by joint: from the root alone ikpy follows the first
         # child it finds, which on a tree (a second tool frame, fingers) is not the tip's branch.
-        elements = [chain.root] + [name for joint, _ in path for name in (joint, _child_link(urdf, joint))]
+        elements = [chain.root] + [
+            name for joint, _ in path for name in (joint, _child_link(urdf, joint))
+        ]
         full = ikpy.chain.Chain.from_urdf_file(str(urdf), base_elements=elements, name=arm)
         links = full.links[: 1 + len(path)]
         if [link.name for link in links[1:]] != [name for name, _ in path]:
@@ -494,7 +524,14 @@ def run_ikpy(urdf: Path, chain, targets, benchdeps, log, position_only: bool = F
 
 
 def run_rtb(
-    urdf: Path, chain, targets, benchdeps, log, q0s=None, label: str = "rtb ik_LM", position_only: bool = False
+    urdf: Path,
+    chain,
+    targets,
+    benchdeps,
+    log,
+    q0s=None,
+    label: str = "rtb ik_LM",
+    position_only: bool = False,
 ) -> dict:
     """The Robotics Toolbox's ik_LM on the chain of `urdf` from the mid-limit pose, or from `q0s`
     (N, dof) per pose (`position_only`: its error weights on the position alone)."""
@@ -527,8 +564,13 @@ def run_rtb(
     probe = np.random.default_rng(0).uniform(chain.lower, chain.upper, (5, chain.dof))
     misread = max(float(np.abs(robot.fkine(q, end=chain.tip).A - chain.fk(q)).max()) for q in probe)
     if misread > 1e-6:
-        return {label: {"installed": True, "version": rtb.__version__,
-                        "error": f"its URDF reader misreads this arm (FK differs from PyBullet's and KDL's by {misread:.3g})"}}
+        return {
+            label: {
+                "installed": True,
+                "version": rtb.__version__,
+                "error": f"its URDF reader misreads this arm (FK differs from PyBullet's and KDL's by {misread:.3g})",
+            }
+        }
     starts = np.broadcast_to(chain.mid_pose(), (len(targets), chain.dof)) if q0s is None else q0s
     weights = {"mask": np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])} if position_only else {}
     qs, times = [], []
@@ -536,12 +578,24 @@ def run_rtb(
     for t, q0 in zip(targets, starts):
         start = time.perf_counter()
         sol = robot.ik_LM(
-            t, end=chain.tip, q0=np.array(q0), ilimit=30, slimit=100, tol=tol, joint_limits=True, **weights
+            t,
+            end=chain.tip,
+            q0=np.array(q0),
+            ilimit=30,
+            slimit=100,
+            tol=tol,
+            joint_limits=True,
+            **weights,
         )
         times.append(time.perf_counter() - start)
         qs.append(np.asarray(sol[0], dtype=float)[: chain.dof])
     result = summarise(
-        chain, targets, np.stack(qs), times, {"installed": True, "version": rtb.__version__}, position_only
+        chain,
+        targets,
+        np.stack(qs),
+        times,
+        {"installed": True, "version": rtb.__version__},
+        position_only,
     )
     log(f"  {label}: {result['solve_rate']:.4%}, median {result['median_ms']:.3f} ms")
     return {label: result}
@@ -564,7 +618,9 @@ def table(solvers: dict) -> list[str]:
     lines = list(HEADER)
     for name, s in solvers.items():
         if not s.get("installed", True) or "solve_rate" not in s:
-            lines.append(f"| {name} | – | not run: {s.get('error', 'not installed')} | | | | | | | |")
+            lines.append(
+                f"| {name} | – | not run: {s.get('error', 'not installed')} | | | | | | | |"
+            )
             continue
         label = LABELS.get(name, name) + (f" ({s['version']})" if "version" in s else "")
         lines.append(
@@ -673,13 +729,17 @@ def markdown(report: dict) -> str:
     lines = [
         "# Spatial-arm IK (`python -m bench.ik_spatial`)",
         "",
-        (f"{report['n']:,} reachable poses per arm (FK of configurations uniform within the joint limits, seed {report['seed']}), "
-        f"every solver started at the mid-limit pose. Solved = within the joint limits and within {TOL:g} m and {TOL:g} rad, "
-        "checked with the reference FK. Times are wall clock per pose, failures included."),
+        (
+            f"{report['n']:,} reachable poses per arm (FK of configurations uniform within the joint limits, seed {report['seed']}), "
+            f"every solver started at the mid-limit pose. Solved = within the joint limits and within {TOL:g} m and {TOL:g} rad, "
+            "checked with the reference FK. Times are wall clock per pose, failures included."
+        ),
         "",
-        (f"Machine: {env['cpu']}, {env['cores']} cores shared with other work (load average {env['load_before']} before, "
-        f"{env['load_after']} after); Python {env['python']}, numpy {env['numpy']} (OpenBLAS threads: {env.get('openblas_threads')}), "
-        f"torch {env['torch']} (1 thread), numba {env.get('numba')}."),
+        (
+            f"Machine: {env['cpu']}, {env['cores']} cores shared with other work (load average {env['load_before']} before, "
+            f"{env['load_after']} after); Python {env['python']}, numpy {env['numpy']} (OpenBLAS threads: {env.get('openblas_threads')}), "
+            f"torch {env['torch']} (1 thread), numba {env.get('numba')}."
+        ),
         "",
     ]
     for arm, r in report["arms"].items():
@@ -782,8 +842,12 @@ def main(argv: list[str] | None = None) -> int:
         solvers = run_ours(model, targets, configurations, args.seed + 1, log)
         if not args.no_compare:
             solvers.update(run_pybullet(arm, chain, targets[: args.pybullet_n], log))
-            solvers.update(run_rtb(bundled_urdf_path(arm), chain, targets[: args.rtb_n], args.benchdeps, log))
-            solvers.update(run_ikpy(bundled_urdf_path(arm), chain, targets[: args.ikpy_n], args.benchdeps, log))
+            solvers.update(
+                run_rtb(bundled_urdf_path(arm), chain, targets[: args.rtb_n], args.benchdeps, log)
+            )
+            solvers.update(
+                run_ikpy(bundled_urdf_path(arm), chain, targets[: args.ikpy_n], args.benchdeps, log)
+            )
         report["arms"][arm] = {
             "seed_model": {
                 "architecture": model.architecture(),
@@ -799,7 +863,15 @@ def main(argv: list[str] | None = None) -> int:
             local = run_local(model, q0s, local_targets, args.seed + 1, log)
             if not args.no_compare:
                 local.update(
-                    run_rtb(bundled_urdf_path(arm), chain, local_targets[: args.rtb_n], args.benchdeps, log, q0s, "rtb ik_LM (from current)")
+                    run_rtb(
+                        bundled_urdf_path(arm),
+                        chain,
+                        local_targets[: args.rtb_n],
+                        args.benchdeps,
+                        log,
+                        q0s,
+                        "rtb ik_LM (from current)",
+                    )
                 )
             report["arms"][arm]["local"] = {"seed": args.seed + 7, "solvers": local}
         for name in ("ikpy", "rtb ik_LM"):

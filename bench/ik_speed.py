@@ -32,9 +32,17 @@ RESULTS = Path(__file__).resolve().parent / "results"
 GEOMETRIES = [(0.5, 0.4), (0.3, 0.7), (0.4, 0.4), (2.0, 1.5)]
 
 
-def model_config(l1: float, l2: float, hidden: int, layers: int, epochs: int, n_train: int) -> TrainConfig:
-    return TrainConfig(robot={"link_lengths": [l1, l2]}, dataset=WorkspaceDataset(n_train=n_train, n_eval=1000),
-                       hidden=hidden, layers=layers, epochs=epochs, seed=0)
+def model_config(
+    l1: float, l2: float, hidden: int, layers: int, epochs: int, n_train: int
+) -> TrainConfig:
+    return TrainConfig(
+        robot={"link_lengths": [l1, l2]},
+        dataset=WorkspaceDataset(n_train=n_train, n_eval=1000),
+        hidden=hidden,
+        layers=layers,
+        epochs=epochs,
+        seed=0,
+    )
 
 
 def exactness(solver: HybridSolver, n: int, rng: np.random.Generator) -> dict:
@@ -55,7 +63,9 @@ def exactness(solver: HybridSolver, n: int, rng: np.random.Generator) -> dict:
     }
 
 
-def speed(solver: HybridSolver, n_single: int, n_batch: int, repeats: int, rng: np.random.Generator) -> dict:
+def speed(
+    solver: HybridSolver, n_single: int, n_batch: int, repeats: int, rng: np.random.Generator
+) -> dict:
     arm = solver.arm
     targets = sample_workspace(arm, n_single, rng, boundary_share=0.1)
     current = rng.uniform(-math.pi, math.pi, (n_single, 2))
@@ -95,13 +105,24 @@ def run(args: argparse.Namespace) -> dict:
         cfg = model_config(l1, l2, args.hidden, args.layers, args.epochs, args.n_train)
         result = train(cfg, make_plots=False)
         solver = HybridSolver(result.model)
-        row = {"l1": l1, "l2": l2, "network": f"{args.layers}×{args.hidden}", "train_seconds": result.metrics["train_seconds"],
-               "raw_rmse_deg": result.metrics["rmse_deg"], **exactness(solver, args.n_error, rng)}
+        row = {
+            "l1": l1,
+            "l2": l2,
+            "network": f"{args.layers}×{args.hidden}",
+            "train_seconds": result.metrics["train_seconds"],
+            "raw_rmse_deg": result.metrics["rmse_deg"],
+            **exactness(solver, args.n_error, rng),
+        }
         out["geometries"].append(row)
-        print(f"{l1}/{l2}: p99 {row['error_p99_m']:.2e} m, max {row['error_max_m']:.2e} m, raw p50 {row['raw_error_p50_m']:.2e} m, "
-              f"fallback {row['fallback_pct']:.3f} %", flush=True)
+        print(
+            f"{l1}/{l2}: p99 {row['error_p99_m']:.2e} m, max {row['error_max_m']:.2e} m, raw p50 {row['raw_error_p50_m']:.2e} m, "
+            f"fallback {row['fallback_pct']:.3f} %",
+            flush=True,
+        )
         if (l1, l2) == GEOMETRIES[0]:
-            out["speed"][f"{args.layers}x{args.hidden}"] = speed(solver, args.n_single, args.n_batch, args.repeats, rng)
+            out["speed"][f"{args.layers}x{args.hidden}"] = speed(
+                solver, args.n_single, args.n_batch, args.repeats, rng
+            )
             print(out["speed"][f"{args.layers}x{args.hidden}"], flush=True)
     # the service's default network size (TrainConfig defaults), default arm: speed and exactness
     default = TrainConfig()
@@ -109,16 +130,25 @@ def run(args: argparse.Namespace) -> dict:
     result = train(cfg, make_plots=False)
     solver = HybridSolver(result.model)
     key = f"{default.layers}x{default.hidden}"
-    out["speed"][key] = {**speed(solver, args.n_single, args.n_batch, args.repeats, rng), **exactness(solver, args.n_error, rng),
-                         "raw_rmse_deg": result.metrics["rmse_deg"], "note": "TrainConfig defaults, 100 epochs, 1000 targets"}
+    out["speed"][key] = {
+        **speed(solver, args.n_single, args.n_batch, args.repeats, rng),
+        **exactness(solver, args.n_error, rng),
+        "raw_rmse_deg": result.metrics["rmse_deg"],
+        "note": "TrainConfig defaults, 100 epochs, 1000 targets",
+    }
     print(key, out["speed"][key], flush=True)
     out["setup"] = {
         "targets": "uniform in area over the annulus, plus 10 % each within 3 % of the reach of r_min and r_max; random current poses",
         "models": f"workspace, {args.n_train} labelled targets, {args.epochs} Adam epochs + L-BFGS polish, seed 0",
         "solver": {"refine_steps": solver.refine_steps, "tol_m": solver.tol},
         "single": "HybridSolver.solve on one (2,) target with a (2,) current pose, in process, wall time per call",
-        "machine": {"python": platform.python_version(), "torch": torch.__version__, "cpus": os.cpu_count(),
-                    "load_average_1min_at_start": args.load_at_start, "torch_threads": 1},
+        "machine": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "cpus": os.cpu_count(),
+            "load_average_1min_at_start": args.load_at_start,
+            "torch_threads": 1,
+        },
         "wall_seconds": time.perf_counter() - started,
     }
     return out
@@ -129,8 +159,10 @@ def markdown(r: dict) -> str:
     lines = [
         "# Served IK: speed and exactness",
         "",
-        (f"`python -m bench.ik_speed --json FILE` — {s['wall_seconds']:.0f} s on {s['machine']['cpus']} shared cores "
-        f"(1-min load average {s['machine']['load_average_1min_at_start']:.1f} at the start), torch {s['machine']['torch']}, one thread."),
+        (
+            f"`python -m bench.ik_speed --json FILE` — {s['wall_seconds']:.0f} s on {s['machine']['cpus']} shared cores "
+            f"(1-min load average {s['machine']['load_average_1min_at_start']:.1f} at the start), torch {s['machine']['torch']}, one thread."
+        ),
         "",
         "Targets: " + s["targets"] + ". Solver: network seed, then at most "
         f"{s['solver']['refine_steps']} DLS steps to {s['solver']['tol_m']:g} m; closed form on the same branch if still > 1e-7 m (fallback).",
@@ -139,8 +171,10 @@ def markdown(r: dict) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for key, v in r["speed"].items():
-        lines.append(f"| {key.replace('x', ' × ')} | {v['single_median_us']:.1f} µs | {v['single_p99_us']:.1f} µs | {v['batch_median_ms']:.1f} ms | "
-                     f"{v['batch_targets_per_s_median'] / 1e6:.2f} M/s | {v['batch_targets_per_s_best'] / 1e6:.2f} M/s | ≤ 50 µs, ≥ 1 M/s |")
+        lines.append(
+            f"| {key.replace('x', ' × ')} | {v['single_median_us']:.1f} µs | {v['single_p99_us']:.1f} µs | {v['batch_median_ms']:.1f} ms | "
+            f"{v['batch_targets_per_s_median'] / 1e6:.2f} M/s | {v['batch_targets_per_s_best'] / 1e6:.2f} M/s | ≤ 50 µs, ≥ 1 M/s |"
+        )
     lines += [
         "",
         "| arm l1 / l2 (m) | network | raw RMSE | served error p50 | p99 | max | raw network error p50 | p99 | fallback | goal |",
@@ -151,14 +185,24 @@ def markdown(r: dict) -> str:
         if "error_p99_m" in v:
             rows.append({"l1": 0.5, "l2": 0.4, "network": key.replace("x", "×"), **v})
     for g in rows:
-        lines.append(f"| {g['l1']} / {g['l2']} | {g['network']} | {g['raw_rmse_deg']:.2f}° | {g['error_p50_m']:.1e} m | {g['error_p99_m']:.1e} m | "
-                     f"{g['error_max_m']:.1e} m | {g['raw_error_p50_m']:.1e} m | {g['raw_error_p99_m']:.1e} m | {g['fallback_pct']:.3f} % | p99 ≤ 1e-6 m |")
-    lines += ["", f"{r['geometries'][0]['n']:,} targets per geometry; errors recomputed from FK of the served angles.", ""]
+        lines.append(
+            f"| {g['l1']} / {g['l2']} | {g['network']} | {g['raw_rmse_deg']:.2f}° | {g['error_p50_m']:.1e} m | {g['error_p99_m']:.1e} m | "
+            f"{g['error_max_m']:.1e} m | {g['raw_error_p50_m']:.1e} m | {g['raw_error_p99_m']:.1e} m | {g['fallback_pct']:.3f} % | p99 ≤ 1e-6 m |"
+        )
+    lines += [
+        "",
+        f"{r['geometries'][0]['n']:,} targets per geometry; errors recomputed from FK of the served angles.",
+        "",
+    ]
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.ik_speed", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m bench.ik_speed",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--json", type=Path, default=RESULTS / "ik_speed.json")
     ap.add_argument("--md", type=Path, default=RESULTS / "ik_speed.md")
     ap.add_argument("--hidden", type=int, default=32)

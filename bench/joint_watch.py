@@ -25,7 +25,11 @@ from services.common.settings import ServiceSettings
 
 def place(connect: str, robot: str, position: list[float]) -> int:
     with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[connect])) as session:
-        for reply in session.get(keys.scene(robot, "place"), payload=json.dumps({"position": position}).encode(), timeout=5.0):
+        for reply in session.get(
+            keys.scene(robot, "place"),
+            payload=json.dumps({"position": position}).encode(),
+            timeout=5.0,
+        ):
             if reply.ok is not None:
                 print(reply.ok.payload.to_bytes().decode(), flush=True)
                 return 0
@@ -35,9 +39,13 @@ def place(connect: str, robot: str, position: list[float]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--connect", required=True, help="the router to connect to, e.g. tcp/10.77.0.1:7447")
+    parser.add_argument(
+        "--connect", required=True, help="the router to connect to, e.g. tcp/10.77.0.1:7447"
+    )
     parser.add_argument("--robot", default=keys.DEFAULT_ROBOT)
-    parser.add_argument("--place", default=None, metavar="X,Y", help="place an object at world (x, y) m and exit")
+    parser.add_argument(
+        "--place", default=None, metavar="X,Y", help="place an object at world (x, y) m and exit"
+    )
     args = parser.parse_args(argv)
     if args.place:
         return place(args.connect, args.robot, [float(v) for v in args.place.split(",")])
@@ -48,12 +56,19 @@ def main(argv: list[str] | None = None) -> int:
             state = JointState.model_validate_json(sample.payload.to_bytes())
         except ValueError:
             return
-        line = {"t": time.time(), "stamp": state.stamp, "position": state.position,
-                "end_effector": state.end_effector, "holding": state.holding}
+        line = {
+            "t": time.time(),
+            "stamp": state.stamp,
+            "position": state.position,
+            "end_effector": state.end_effector,
+            "holding": state.holding,
+        }
         sys.stdout.write(json.dumps(line) + "\n")
         sys.stdout.flush()
 
-    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[args.connect])) as session:
+    with open_session(
+        ServiceSettings(zenoh_mode="client", zenoh_connect=[args.connect])
+    ) as session:
         session.declare_subscriber(keys.joint_states(args.robot), on_state)
         print(json.dumps({"ready": True}), flush=True)
         stop.wait()

@@ -83,7 +83,9 @@ def namespaces_permitted() -> str | None:
         if subprocess.run(["which", tool], capture_output=True, check=False).returncode != 0:
             return f"no `{tool}` command (iproute2)"
     probe = f"pbprobe{os.getpid()}"
-    done = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True, check=False)
+    done = subprocess.run(
+        ["ip", "netns", "add", probe], capture_output=True, text=True, check=False
+    )
     if done.returncode != 0:
         return f"ip netns add is not permitted here: {done.stderr.strip()}"
     subprocess.run(["ip", "netns", "del", probe], capture_output=True, check=False)
@@ -92,7 +94,12 @@ def namespaces_permitted() -> str | None:
 
 def netem_available(netns: str) -> bool:
     """Whether this kernel has sch_netem (tried on `netns`'s loopback, then removed)."""
-    if tc(netns, "qdisc", "add", "dev", "lo", "root", "netem", "delay", "0ms", check=False).returncode != 0:
+    if (
+        tc(
+            netns, "qdisc", "add", "dev", "lo", "root", "netem", "delay", "0ms", check=False
+        ).returncode
+        != 0
+    ):
         return False
     tc(netns, "qdisc", "del", "dev", "lo", "root", check=False)
     return True
@@ -102,7 +109,9 @@ class NsProcess(_Process):
     """A command in a namespace (`ip netns exec`, which execs it: the pid is the command's), in
     its own process group, its output to `log_path` (a fresh file), started at once."""
 
-    def __init__(self, name: str, netns: str, cmd: list[str], env: dict[str, str], log_path: Path) -> None:
+    def __init__(
+        self, name: str, netns: str, cmd: list[str], env: dict[str, str], log_path: Path
+    ) -> None:
         log_path.unlink(missing_ok=True)  # `Hosts` waits for lines in it: none of an earlier run
         super().__init__(name, ["ip", "netns", "exec", netns, *cmd], env, log_path)
         self.netns = netns
@@ -120,12 +129,31 @@ class NsProcess(_Process):
 class Link:
     """The cable between two namespaces: `cut()` drops every frame, `mend()` restores delay and loss."""
 
-    def __init__(self, kind: str, ends: list[tuple[str, str]], delay_ms: float, loss: float, wire: NsProcess | None) -> None:
+    def __init__(
+        self,
+        kind: str,
+        ends: list[tuple[str, str]],
+        delay_ms: float,
+        loss: float,
+        wire: NsProcess | None,
+    ) -> None:
         self.kind, self.ends, self.delay_ms, self.loss, self.wire = kind, ends, delay_ms, loss, wire
 
     def _netem(self, verb: str, loss: float) -> None:
         for netns, dev in self.ends:
-            tc(netns, "qdisc", verb, "dev", dev, "root", "netem", "delay", f"{self.delay_ms}ms", "loss", f"{loss * 100:g}%")
+            tc(
+                netns,
+                "qdisc",
+                verb,
+                "dev",
+                dev,
+                "root",
+                "netem",
+                "delay",
+                f"{self.delay_ms}ms",
+                "loss",
+                f"{loss * 100:g}%",
+            )
 
     def cut(self) -> None:
         if self.kind == "netem":
@@ -163,18 +191,60 @@ class Hosts:
         ip("link", "set", "lo", "up", netns=name)
         return name
 
-    def link(self, ns_a: str, addr_a: str, ns_b: str, addr_b: str, *, delay_ms: float, loss: float, kind: str = "auto") -> Link:
+    def link(
+        self,
+        ns_a: str,
+        addr_a: str,
+        ns_b: str,
+        addr_b: str,
+        *,
+        delay_ms: float,
+        loss: float,
+        kind: str = "auto",
+    ) -> Link:
         """A cable between `ns_a` and `ns_b` with these addresses (CIDR), `delay_ms` one way and
         `loss` per frame on each end; kind "netem", "wire" or "auto" (netem if the kernel has it)."""
         if kind == "auto":
             kind = "netem" if netem_available(ns_a) else "wire"
-        dev_a, dev_b = f"{self.prefix}a{len(self.links)}"[-15:], f"{self.prefix}b{len(self.links)}"[-15:]
+        dev_a, dev_b = (
+            f"{self.prefix}a{len(self.links)}"[-15:],
+            f"{self.prefix}b{len(self.links)}"[-15:],
+        )
         wire = None
         if kind == "netem":
-            ip("link", "add", dev_a, "netns", ns_a, "type", "veth", "peer", "name", dev_b, "netns", ns_b)
+            ip(
+                "link",
+                "add",
+                dev_a,
+                "netns",
+                ns_a,
+                "type",
+                "veth",
+                "peer",
+                "name",
+                dev_b,
+                "netns",
+                ns_b,
+            )
         else:
-            wire = self.start("wire", ns_a, [sys.executable, "-m", "bench.wire", "--a", f"{ns_a}:{dev_a}", "--b", f"{ns_b}:{dev_b}",
-                                             "--delay-ms", str(delay_ms), "--loss", str(loss)], dict(os.environ))
+            wire = self.start(
+                "wire",
+                ns_a,
+                [
+                    sys.executable,
+                    "-m",
+                    "bench.wire",
+                    "--a",
+                    f"{ns_a}:{dev_a}",
+                    "--b",
+                    f"{ns_b}:{dev_b}",
+                    "--delay-ms",
+                    str(delay_ms),
+                    "--loss",
+                    str(loss),
+                ],
+                dict(os.environ),
+            )
             self._wait_for_line(wire, "ready", 15.0)
         for netns, dev, addr in ((ns_a, dev_a, addr_a), (ns_b, dev_b, addr_b)):
             ip("addr", "add", addr, "dev", dev, netns=netns)

@@ -75,7 +75,9 @@ def noisy_metrics(model, data: datasets.IKDataset, rng: np.random.Generator) -> 
         noisy = data.eval_targets + rng.normal(0.0, NOISE_SIGMA_M, data.eval_targets.shape)
         with torch.no_grad():
             tt = torch.as_tensor(noisy)
-            q = model.angles_from_heads(model.heads(tt, torch.as_tensor(data.eval_elbow)), tt).numpy()
+            q = model.angles_from_heads(
+                model.heads(tt, torch.as_tensor(data.eval_elbow)), tt
+            ).numpy()
         pred.append(q[mask] - data.eval_q[mask])
         floor.append(arm.ik_analytic(noisy, 1)[mask] - data.eval_q[mask])
 
@@ -94,7 +96,9 @@ def jacobian_row(arm: Planar2R, data: datasets.IKDataset) -> dict:
     qs, its, conv, times = [], [], [], []
     for p in targets:
         t0 = time.perf_counter()
-        res = solve_iterative(arm, q0, p[None], method="pinv", tol=JACOBIAN_TOL_M, max_iter=JACOBIAN_MAX_ITER)
+        res = solve_iterative(
+            arm, q0, p[None], method="pinv", tol=JACOBIAN_TOL_M, max_iter=JACOBIAN_MAX_ITER
+        )
         times.append(time.perf_counter() - t0)
         qs.append(res.q[0])
         its.append(int(res.iterations[0]))
@@ -135,7 +139,9 @@ def textbook_analytic(arm: Planar2R, p: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         c = (p[..., 0] ** 2 + p[..., 1] ** 2 - arm.l1**2 - arm.l2**2) / (2 * arm.l1 * arm.l2)
         t2 = np.arccos(c)
-        t1 = np.arctan2(p[..., 1], p[..., 0]) - np.arctan2(arm.l2 * np.sin(t2), arm.l1 + arm.l2 * np.cos(t2))
+        t1 = np.arctan2(p[..., 1], p[..., 0]) - np.arctan2(
+            arm.l2 * np.sin(t2), arm.l1 + arm.l2 * np.cos(t2)
+        )
     return np.stack([t1, t2], -1)
 
 
@@ -161,8 +167,19 @@ def singular_table(solver: HybridSolver) -> list[dict]:
         row["analytic_textbook"] = _answer(arm, qt, goal)
         row["analytic_clamped"] = _answer(arm, arm.ik_analytic(p, 1), goal)
         for method in ("pinv", "dls"):
-            res = solve_iterative(arm, q0, goal if method == "dls" else p, method=method, tol=JACOBIAN_TOL_M, max_iter=JACOBIAN_MAX_ITER)
-            row[f"jacobian_{method}"] = {**_answer(arm, res.q, goal), "iterations": int(res.iterations[0]), "converged": bool(res.converged[0])}
+            res = solve_iterative(
+                arm,
+                q0,
+                goal if method == "dls" else p,
+                method=method,
+                tol=JACOBIAN_TOL_M,
+                max_iter=JACOBIAN_MAX_ITER,
+            )
+            row[f"jacobian_{method}"] = {
+                **_answer(arm, res.q, goal),
+                "iterations": int(res.iterations[0]),
+                "converged": bool(res.converged[0]),
+            }
         raw = solver.network_seed(goal, np.array([1.0]))
         row["pinn_raw"] = _answer(arm, raw, goal)
         served = solver.solve(p, np.array(JACOBIAN_HOME))
@@ -186,8 +203,13 @@ def run(args: argparse.Namespace) -> dict:
     arm = Planar2R()
     line = LineDataset()
     base = TrainConfig(
-        dataset=line, physics_weight=0.6, epochs=args.epochs, learning_rate=3e-3,
-        hidden=args.hidden, layers=args.layers, seed=0,
+        dataset=line,
+        physics_weight=0.6,
+        epochs=args.epochs,
+        learning_rate=3e-3,
+        hidden=args.hidden,
+        layers=args.layers,
+        seed=0,
     )
     variants = {"pinn": {}, "fnn": {"physics_weight": 0.0}}
     if not args.no_cartesian:
@@ -200,7 +222,12 @@ def run(args: argparse.Namespace) -> dict:
         for name, update in variants.items():
             cfg = base.model_copy(update={**update, "seed": seed})
             features = "cartesian" if name.endswith("cartesian") else "polar"
-            result = train(cfg, make_plots=(seed == 0 and name == "pinn"), polish_iterations=args.polish, features=features)
+            result = train(
+                cfg,
+                make_plots=(seed == 0 and name == "pinn"),
+                polish_iterations=args.polish,
+                features=features,
+            )
             m = dict(result.metrics)
             noise = noisy_metrics(result.model, result.dataset, np.random.default_rng(1000 + seed))
             m["noise_rmse_deg"] = noise["rmse_deg"]
@@ -208,16 +235,27 @@ def run(args: argparse.Namespace) -> dict:
             per[name].append(m)
             if seed == 0:
                 first_models[name] = result
-            print(f"seed {seed} {name:15s} rmse {m['rmse_deg']:.4f}° (trained part {m['rmse_deg_trained']:.4f}°) "
-                  f"acc {m['accuracy_pct']:.1f}% noise {m['noise_rmse_deg']:.3f}° (floor {m['noise_floor_rmse_deg']:.3f}°) "
-                  f"loss {m['loss']:.3g} {m['train_seconds']:.1f}s", flush=True)
+            print(
+                f"seed {seed} {name:15s} rmse {m['rmse_deg']:.4f}° (trained part {m['rmse_deg_trained']:.4f}°) "
+                f"acc {m['accuracy_pct']:.1f}% noise {m['noise_rmse_deg']:.3f}° (floor {m['noise_floor_rmse_deg']:.3f}°) "
+                f"loss {m['loss']:.3g} {m['train_seconds']:.1f}s",
+                flush=True,
+            )
     data = first_models["pinn"].dataset
 
     def summary(name: str) -> dict:
         rows = per[name]
         out = {}
-        for key in ("rmse_deg", "accuracy_pct", "rmse_deg_trained", "position_error_m_mean", "noise_rmse_deg",
-                    "noise_floor_rmse_deg", "loss", "train_seconds"):
+        for key in (
+            "rmse_deg",
+            "accuracy_pct",
+            "rmse_deg_trained",
+            "position_error_m_mean",
+            "noise_rmse_deg",
+            "noise_floor_rmse_deg",
+            "loss",
+            "train_seconds",
+        ):
             mu, sd = mean_std([r[key] for r in rows])
             out[key] = mu
             out[f"{key}_std"] = sd
@@ -245,7 +283,9 @@ def run(args: argparse.Namespace) -> dict:
     tt = torch.as_tensor(target[None])
     with torch.no_grad():
         torch_med, _ = time_per_call(lambda: model.predict_world(tt), 2000)
-    served_med, served_p99 = time_per_call(lambda: solver.solve(target, np.array(JACOBIAN_HOME)), 5000)
+    served_med, served_p99 = time_per_call(
+        lambda: solver.solve(target, np.array(JACOBIAN_HOME)), 5000
+    )
     np_med, _ = time_per_call(lambda: solver.mlp.forward_one((0.3,), 1), 5000)
     result["inference"] = {
         "torch_forward_ms": 1e3 * torch_med,
@@ -259,7 +299,9 @@ def run(args: argparse.Namespace) -> dict:
     for seed in range(min(3, args.seeds)):
         cfg = base.model_copy(update={"seed": seed, "epochs": args.fast_epochs})
         r = train(cfg, make_plots=False, polish_iterations=args.fast_polish)
-        fast.append({"rmse_deg": r.metrics["rmse_deg"], "train_seconds": r.metrics["train_seconds"]})
+        fast.append(
+            {"rmse_deg": r.metrics["rmse_deg"], "train_seconds": r.metrics["train_seconds"]}
+        )
     result["fast_training"] = {
         "epochs": args.fast_epochs,
         "polish_iterations": args.fast_polish,
@@ -268,14 +310,29 @@ def run(args: argparse.Namespace) -> dict:
         "train_seconds_mean": statistics.fmean(f["train_seconds"] for f in fast),
     }
     # near-singular targets, with a workspace-trained PINN (the line model never saw them)
-    ws = train(TrainConfig(dataset=WorkspaceDataset(n_train=200, n_eval=2000), hidden=args.hidden,
-                           layers=args.layers, epochs=300, seed=0), make_plots=False)
+    ws = train(
+        TrainConfig(
+            dataset=WorkspaceDataset(n_train=200, n_eval=2000),
+            hidden=args.hidden,
+            layers=args.layers,
+            epochs=300,
+            seed=0,
+        ),
+        make_plots=False,
+    )
     result["singular"] = singular_table(HybridSolver(ws.model))
-    result["workspace_model"] = {k: ws.metrics[k] for k in ("rmse_deg", "accuracy_pct", "position_error_m_mean", "train_seconds")}
+    result["workspace_model"] = {
+        k: ws.metrics[k]
+        for k in ("rmse_deg", "accuracy_pct", "position_error_m_mean", "train_seconds")
+    }
 
     # last (it leaves torch's thread pool at 2 for a moment): the same short run with 2 threads
     torch.set_num_threads(2)
-    r2 = train(base.model_copy(update={"epochs": args.fast_epochs}), make_plots=False, polish_iterations=args.fast_polish)
+    r2 = train(
+        base.model_copy(update={"epochs": args.fast_epochs}),
+        make_plots=False,
+        polish_iterations=args.fast_polish,
+    )
     torch.set_num_threads(1)
     result["fast_training"]["train_seconds_2_threads"] = r2.metrics["train_seconds"]
 
@@ -283,19 +340,33 @@ def run(args: argparse.Namespace) -> dict:
         "arm": {"l1": arm.l1, "l2": arm.l2},
         "line": line.model_dump(),
         "regions": data.regions,
-        "network": {"hidden": args.hidden, "layers": args.layers, "activation": "tanh",
-                    "inputs": "polar: (r scaled to [−1, 1], elbow ±1); cartesian: (x/R, y/R, elbow)"},
-        "training": {"physics_weight": 0.6, "epochs": args.epochs, "learning_rate": 3e-3,
-                     "polish": "Levenberg–Marquardt", "polish_iterations": args.polish},
+        "network": {
+            "hidden": args.hidden,
+            "layers": args.layers,
+            "activation": "tanh",
+            "inputs": "polar: (r scaled to [−1, 1], elbow ±1); cartesian: (x/R, y/R, elbow)",
+        },
+        "training": {
+            "physics_weight": 0.6,
+            "epochs": args.epochs,
+            "learning_rate": 3e-3,
+            "polish": "Levenberg–Marquardt",
+            "polish_iterations": args.polish,
+        },
         "accuracy_definition": f"share of evaluation points whose predicted angles put the end effector within "
-                               f"{ACCURACY_TOL_FRACTION:.0%} of the reach (l1 + l2), i.e. "
-                               f"{1e3 * ACCURACY_TOL_FRACTION * arm.r_max:.0f} mm, of the target",
+        f"{ACCURACY_TOL_FRACTION:.0%} of the reach (l1 + l2), i.e. "
+        f"{1e3 * ACCURACY_TOL_FRACTION * arm.r_max:.0f} mm, of the target",
         "noise": f"Gaussian σ = {1e3 * NOISE_SIGMA_M:g} mm on each input coordinate (the paper's 0.5 read as cm), "
-                 f"{NOISE_DRAWS} draws per seed; RMSE against the noise-free true angles",
+        f"{NOISE_DRAWS} draws per seed; RMSE against the noise-free true angles",
         "jacobian": f"eq. 4 (Δθ = J⁺Δx, no damping) from the home pose θ = (0, 90°) to each target, "
-                    f"tolerance {JACOBIAN_TOL_M:g} m, at most {JACOBIAN_MAX_ITER} iterations, one target per call",
-        "machine": {"python": platform.python_version(), "torch": torch.__version__, "cpus": os.cpu_count(),
-                    "load_average_1min_at_start": args.load_at_start, "torch_threads": 1},
+        f"tolerance {JACOBIAN_TOL_M:g} m, at most {JACOBIAN_MAX_ITER} iterations, one target per call",
+        "machine": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "cpus": os.cpu_count(),
+            "load_average_1min_at_start": args.load_at_start,
+            "torch_threads": 1,
+        },
         "wall_seconds": time.perf_counter() - started,
     }
     result["plots"] = sorted(first_models["pinn"].plots)
@@ -317,20 +388,28 @@ def markdown(r: dict) -> str:
     lines = [
         "# The paper's results table, re-run by pinnbot",
         "",
-        (f"`python -m bench.paper --json FILE` — {r['seeds']} seeds (mean ± std over seeds), "
-        f"{s['wall_seconds']:.0f} s wall time on {s['machine']['cpus']} shared cores "
-        f"(1-min load average {s['machine']['load_average_1min_at_start']:.1f} at the start)."),
+        (
+            f"`python -m bench.paper --json FILE` — {r['seeds']} seeds (mean ± std over seeds), "
+            f"{s['wall_seconds']:.0f} s wall time on {s['machine']['cpus']} shared cores "
+            f"(1-min load average {s['machine']['load_average_1min_at_start']:.1f} at the start)."
+        ),
         "",
         "| method | accuracy, untrained part (paper) | accuracy (pinnbot) | RMSE, untrained part (paper) | RMSE (pinnbot) | end-effector error (pinnbot) | time per IK (paper) | time per IK (pinnbot) |",
         "|---|---|---|---|---|---|---|---|",
-        (f"| PINN | 96.2 % ± 0.4 % | {p['accuracy_pct']:.1f} % ± {p['accuracy_std_pct']:.2g} % | 0.85° | {fmt(p['rmse_deg'], p['rmse_std_deg'], 3, '°')} | "
-        f"{1e3 * p['position_error_m_mean']:.3g} mm (raw network) | 2 ms (RTX 3060) | {inf['torch_forward_ms']:.3g} ms raw (torch), "
-        f"{inf['numpy_forward_ms'] * 1e3:.0f} µs raw (numpy), {inf['served_hybrid_ms'] * 1e3:.0f} µs served exact |"),
-        (f"| plain FNN (λ = 0) | 91.5 % | {f['accuracy_pct']:.1f} % ± {f['accuracy_std_pct']:.2g} % | 2.1° | {fmt(f['rmse_deg'], f['rmse_std_deg'], 3, '°')} | "
-        f"{1e3 * f['position_error_m_mean']:.3g} mm | — | same network |"),
-        (f"| iterative Jacobian (eq. 4) | ≈ 99 % (well-conditioned) | {j['accuracy_pct']:.1f} % | — | {j['rmse_deg']:.3g}° | "
-        f"{1e3 * j['position_error_m_mean']:.2g} mm | ≈ 3 ms, 5–6 iterations | {j['time_ms_median']:.3g} ms, "
-        f"{j['iterations_mean']:.1f} iterations (max {j['iterations_max']}) |"),
+        (
+            f"| PINN | 96.2 % ± 0.4 % | {p['accuracy_pct']:.1f} % ± {p['accuracy_std_pct']:.2g} % | 0.85° | {fmt(p['rmse_deg'], p['rmse_std_deg'], 3, '°')} | "
+            f"{1e3 * p['position_error_m_mean']:.3g} mm (raw network) | 2 ms (RTX 3060) | {inf['torch_forward_ms']:.3g} ms raw (torch), "
+            f"{inf['numpy_forward_ms'] * 1e3:.0f} µs raw (numpy), {inf['served_hybrid_ms'] * 1e3:.0f} µs served exact |"
+        ),
+        (
+            f"| plain FNN (λ = 0) | 91.5 % | {f['accuracy_pct']:.1f} % ± {f['accuracy_std_pct']:.2g} % | 2.1° | {fmt(f['rmse_deg'], f['rmse_std_deg'], 3, '°')} | "
+            f"{1e3 * f['position_error_m_mean']:.3g} mm | — | same network |"
+        ),
+        (
+            f"| iterative Jacobian (eq. 4) | ≈ 99 % (well-conditioned) | {j['accuracy_pct']:.1f} % | — | {j['rmse_deg']:.3g}° | "
+            f"{1e3 * j['position_error_m_mean']:.2g} mm | ≈ 3 ms, 5–6 iterations | {j['time_ms_median']:.3g} ms, "
+            f"{j['iterations_mean']:.1f} iterations (max {j['iterations_max']}) |"
+        ),
         f"| analytic (eq. 11–14) | exact | {a['accuracy_pct']:.1f} % | — | {a['rmse_deg']:.2g}° | {1e3 * a['position_error_m_mean']:.2g} mm | — | {a['time_ms_median'] * 1e3:.0f} µs |",
         "",
         "| under input noise (RMSE, untrained part) | paper | pinnbot |",
@@ -339,12 +418,16 @@ def markdown(r: dict) -> str:
         f"| plain FNN | 4.5° | {n['fnn_rmse_deg']:.3f}° |",
         f"| floor: exact analytic IK of the same noisy inputs | — | {n['floor_rmse_deg']:.3f}° |",
         "",
-        (f"Final training loss: paper 0.6243 (its loss scale is not given); pinnbot {p['loss']:.3g} ± {p['loss_std']:.2g} "
-        "(data MSE in rad² + λ · mean squared FK distance / (l1·l2))."),
-        (f"Training time: {p['train_seconds']:.1f} s ± {p['train_seconds_std']:.2g} s per PINN at the table's settings; "
-        f"to the paper's accuracy (≤ 0.85°) with {r['fast_training']['epochs']} epochs + {r['fast_training']['polish_iterations']} "
-        f"polish iterations: at most {r['fast_training']['train_seconds_max']:.2f} s (worst RMSE {r['fast_training']['rmse_deg_max']:.3f}°), "
-        f"{r['fast_training']['train_seconds_2_threads']:.2f} s with 2 torch threads instead of 1."),
+        (
+            f"Final training loss: paper 0.6243 (its loss scale is not given); pinnbot {p['loss']:.3g} ± {p['loss_std']:.2g} "
+            "(data MSE in rad² + λ · mean squared FK distance / (l1·l2))."
+        ),
+        (
+            f"Training time: {p['train_seconds']:.1f} s ± {p['train_seconds_std']:.2g} s per PINN at the table's settings; "
+            f"to the paper's accuracy (≤ 0.85°) with {r['fast_training']['epochs']} epochs + {r['fast_training']['polish_iterations']} "
+            f"polish iterations: at most {r['fast_training']['train_seconds_max']:.2f} s (worst RMSE {r['fast_training']['rmse_deg_max']:.3f}°), "
+            f"{r['fast_training']['train_seconds_2_threads']:.2f} s with 2 torch threads instead of 1."
+        ),
         "",
     ]
     if "pinn_cartesian" in r:
@@ -364,14 +447,20 @@ def markdown(r: dict) -> str:
         "",
         f"- **Accuracy**: {s['accuracy_definition']}. The paper does not define its own.",
         "- **RMSE**: over both joints and all untrained-part points, wrap-safe, in degrees, against analytic IK on the elbow-up branch (the labels' branch).",
-        (f"- **Noise**: {s['noise']}. Units: the paper's σ = 0.5 has no unit; its arm and line are table-top sized, "
-        "so its units are taken as cm (σ = 0.5 m would exceed the arm; 0.5 mm would be below a pixel's footprint)."),
+        (
+            f"- **Noise**: {s['noise']}. Units: the paper's σ = 0.5 has no unit; its arm and line are table-top sized, "
+            "so its units are taken as cm (σ = 0.5 m would exceed the arm; 0.5 mm would be below a pixel's footprint)."
+        ),
         f"- **Iterative Jacobian**: {s['jacobian']}. Deterministic, hence no std.",
-        (f"- **Network**: MLP {s['network']['layers']} × {s['network']['hidden']} tanh, inputs {s['network']['inputs']}; "
-        "outputs (cos, sin) of (β, θ2) with θ1 = atan2(y, x) + β (wrap-safe). The forward pass converts camera → world (eq. 9–10) itself."),
-        (f"- **Training**: λ = {s['training']['physics_weight']}, {s['training']['epochs']} full-batch Adam epochs (lr {s['training']['learning_rate']}, cosine decay), "
-        f"then {s['training']['polish_iterations']} {s['training']['polish']} iterations on the same loss; "
-        "`--epochs 10000` runs the paper's 10,000 epochs. The FNN is the same network, data and optimiser with λ = 0."),
+        (
+            f"- **Network**: MLP {s['network']['layers']} × {s['network']['hidden']} tanh, inputs {s['network']['inputs']}; "
+            "outputs (cos, sin) of (β, θ2) with θ1 = atan2(y, x) + β (wrap-safe). The forward pass converts camera → world (eq. 9–10) itself."
+        ),
+        (
+            f"- **Training**: λ = {s['training']['physics_weight']}, {s['training']['epochs']} full-batch Adam epochs (lr {s['training']['learning_rate']}, cosine decay), "
+            f"then {s['training']['polish_iterations']} {s['training']['polish']} iterations on the same loss; "
+            "`--epochs 10000` runs the paper's 10,000 epochs. The FNN is the same network, data and optimiser with λ = 0."
+        ),
         "",
         "### Which region each point set covers",
         "",
@@ -383,20 +472,25 @@ def markdown(r: dict) -> str:
         "",
         "## Near singular configurations: what each method answers",
         "",
-        (f"Targets along a ray at 0.7 rad; the PINN here is a workspace model ({r['workspace_model']['rmse_deg']:.2f}° raw RMSE over random targets). "
-        "Errors are to the nearest reachable point. `textbook` is eq. 11–14 with no clamping; pinnbot's analytic IK clamps to the workspace."),
+        (
+            f"Targets along a ray at 0.7 rad; the PINN here is a workspace model ({r['workspace_model']['rmse_deg']:.2f}° raw RMSE over random targets). "
+            "Errors are to the nearest reachable point. `textbook` is eq. 11–14 with no clamping; pinnbot's analytic IK clamps to the workspace."
+        ),
         "",
         "| target | analytic, textbook | analytic, clamped | Jacobian eq. 4 (pinv) | DLS | PINN raw | PINN served |",
         "|---|---|---|---|---|---|---|",
     ]
     for row in r["singular"]:
+
         def cell(d: dict, extra: str = "") -> str:
             if not d["finite"]:
                 return "NaN (no answer)"
             return f"{d['error_to_nearest_m']:.2g} m{extra}"
 
         def iterative(d: dict) -> str:
-            return cell(d, f", {d['iterations']} it" + ("" if d["converged"] else ", not converged"))
+            return cell(
+                d, f", {d['iterations']} it" + ("" if d["converged"] else ", not converged")
+            )
 
         served = row["pinn_served"]
         fallback = ", closed-form fallback" if served["fallback"] else ""
@@ -416,18 +510,26 @@ def markdown(r: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.paper", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m bench.paper",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--json", type=Path, default=RESULTS / "paper.json")
     ap.add_argument("--md", type=Path, default=RESULTS / "paper.md")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--epochs", type=int, default=1000, help="Adam epochs (the paper: 10000)")
-    ap.add_argument("--polish", type=int, default=100, help="Levenberg–Marquardt iterations after Adam")
+    ap.add_argument(
+        "--polish", type=int, default=100, help="Levenberg–Marquardt iterations after Adam"
+    )
     ap.add_argument("--hidden", type=int, default=32)
     ap.add_argument("--layers", type=int, default=2)
     ap.add_argument("--fast-epochs", type=int, default=100)
     ap.add_argument("--fast-polish", type=int, default=30)
     ap.add_argument("--no-cartesian", action="store_true", help="skip the Cartesian-input rows")
-    ap.add_argument("--quick", action="store_true", help="3 seeds, 300 epochs, 60 polish iterations")
+    ap.add_argument(
+        "--quick", action="store_true", help="3 seeds, 300 epochs, 60 polish iterations"
+    )
     args = ap.parse_args(argv)
     if args.quick:
         args.seeds, args.epochs, args.polish = 3, 300, 60

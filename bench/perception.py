@@ -37,7 +37,14 @@ from services.perception.dataset import DatasetConfig, generate, intrinsics_for
 from services.perception.locator import Locator
 
 RESULTS = Path(__file__).resolve().parent / "results"
-SETS = {"a": "plain", "b": "light", "c": "distractors", "d": "texture", "e": "partial", "f": "absent"}
+SETS = {
+    "a": "plain",
+    "b": "light",
+    "c": "distractors",
+    "d": "texture",
+    "e": "partial",
+    "f": "absent",
+}
 HIT_PX = 4.0
 TARGETS = {
     "a": "detection ≥ 99.5 %, median ≤ 0.5 px",
@@ -57,7 +64,9 @@ def score(locate, images, pixels, visible, positions, k: CameraIntrinsics) -> di
         blobs = locate(image)
         latency.append((time.perf_counter() - started) * 1000.0)
         found.append(blobs[0].pixel if blobs else None)
-        any_wrong += any(not (seen and np.hypot(b.pixel[0] - p[0], b.pixel[1] - p[1]) <= HIT_PX) for b in blobs)
+        any_wrong += any(
+            not (seen and np.hypot(b.pixel[0] - p[0], b.pixel[1] - p[1]) <= HIT_PX) for b in blobs
+        )
     hits, false, px_err, mm_err = 0, 0, [], []
     for f, p, seen, xy in zip(found, pixels, visible, positions):
         if f is None:
@@ -103,7 +112,9 @@ def run(n: int, seed: int, locators_dir: Path) -> dict:
         print(f"no CNN: {exc}")
     results: dict = {"sets": {}, "n_per_set": n, "seed": seed}
     for letter, scenario in SETS.items():
-        config = DatasetConfig(n=n, seed=seed + ord(letter), scenario=scenario, texture_seeds=(100, 116))
+        config = DatasetConfig(
+            n=n, seed=seed + ord(letter), scenario=scenario, texture_seeds=(100, 116)
+        )
         images, pixels, visible, positions = generate(config)
         results["sets"][letter] = {"scenario": scenario, "target": TARGETS[letter]}
         for name, locate in locators.items():
@@ -184,7 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=500, help="images per set")
     parser.add_argument("--seed", type=int, default=7000)
-    parser.add_argument("--locators", type=Path, default=Path("out/data/locators"), help="stored CNN locators")
+    parser.add_argument(
+        "--locators", type=Path, default=Path("out/data/locators"), help="stored CNN locators"
+    )
     parser.add_argument("--json", type=Path, default=RESULTS / "perception.json")
     parser.add_argument("--md", type=Path, default=RESULTS / "perception.md")
     args = parser.parse_args(argv)

@@ -65,7 +65,10 @@ def _object_in_view(session) -> None:
     """An object in view unless the scene has one (a restarted sim starts with an empty table)."""
     with contextlib.suppress(Exception):  # sim not back yet: the caller polls
         for reply in session.get(keys.scene("arm0", "state"), timeout=0.5):
-            if reply.ok is not None and not SceneState.model_validate_json(reply.ok.payload.to_bytes()).objects:
+            if (
+                reply.ok is not None
+                and not SceneState.model_validate_json(reply.ok.payload.to_bytes()).objects
+            ):
                 place_in_view(session)
             return
 
@@ -85,7 +88,9 @@ def recovered_at(arrivals: list[float], t0: float) -> float | None:
     return None
 
 
-def freeze_and_time(stack, session, targets: TargetArrivals, name: str, freeze_s: float, timeout_s: float) -> float | None:
+def freeze_and_time(
+    stack, session, targets: TargetArrivals, name: str, freeze_s: float, timeout_s: float
+) -> float | None:
     stack.kill(name, signal.SIGSTOP)
     time.sleep(freeze_s)
     stack.kill(name, signal.SIGCONT)
@@ -103,9 +108,11 @@ def write_markdown(result: dict, path: Path) -> None:
     lines = [
         "# Rejoin after a freeze (`python -m bench.rejoin`)",
         "",
-        (f"{result['date']} on {result['machine']}; {result['cycles']} cycles, each: "
-        f"{'router killed and restarted, then ' if result['router_restart'] else ''}every service in turn SIGSTOPped "
-        f"{result['freeze_s']:g} s and resumed; `PINNBOT_STALL_RESTART_S={result['stall_restart_s']:g}`."),
+        (
+            f"{result['date']} on {result['machine']}; {result['cycles']} cycles, each: "
+            f"{'router killed and restarted, then ' if result['router_restart'] else ''}every service in turn SIGSTOPped "
+            f"{result['freeze_s']:g} s and resumed; `PINNBOT_STALL_RESTART_S={result['stall_restart_s']:g}`."
+        ),
         "",
         "| service | recovered | time to a running loop (s), per cycle | median (s) |",
         "|---|---:|---|---:|",
@@ -115,18 +122,30 @@ def write_markdown(result: dict, path: Path) -> None:
         cells = ", ".join("—" if t is None else f"{t:.2f}" for t in times)
         median = f"{statistics.median(ok):.2f}" if ok else "—"
         lines.append(f"| {name} | {len(ok)}/{len(times)} | {cells} | {median} |")
-    lines += ["", "— : the loop did not run again within the timeout (it stays so until a restart).", ""]
+    lines += [
+        "",
+        "— : the loop did not run again within the timeout (it stays so until a restart).",
+        "",
+    ]
     path.write_text("\n".join(lines))
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=3)
-    parser.add_argument("--freeze", type=float, default=12.0, help="seconds each service stays stopped")
-    parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the loop after SIGCONT")
-    parser.add_argument("--services", default=",".join(SERVICES), help="comma-separated, frozen in this order")
+    parser.add_argument(
+        "--freeze", type=float, default=12.0, help="seconds each service stays stopped"
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=30.0, help="seconds to wait for the loop after SIGCONT"
+    )
+    parser.add_argument(
+        "--services", default=",".join(SERVICES), help="comma-separated, frozen in this order"
+    )
     parser.add_argument("--no-router-restart", dest="router_restart", action="store_false")
-    parser.add_argument("--stall-restart-s", type=float, default=5.0, help="the services' PINNBOT_STALL_RESTART_S")
+    parser.add_argument(
+        "--stall-restart-s", type=float, default=5.0, help="the services' PINNBOT_STALL_RESTART_S"
+    )
     parser.add_argument("--json", type=Path, default=RESULTS / "rejoin.json")
     args = parser.parse_args(argv)
     names = [n.strip() for n in args.services.split(",") if n.strip()]
@@ -135,9 +154,19 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory(prefix="pinnbot-rejoin-") as tmp:
         root = Path(tmp)
-        with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=env) as stack:
+        with EmbeddedStack(
+            router_port=free_port(),
+            http_port=free_port(),
+            data_dir=root / "data",
+            log_dir=root / "logs",
+            env=env,
+        ) as stack:
             stack.wait_ready(timeout=240)
-            peer = ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
+            peer = ServiceSettings(
+                zenoh_mode="peer",
+                zenoh_connect=[stack.router_endpoint],
+                zenoh_listen=["tcp/127.0.0.1:0"],
+            )
             with open_session(peer) as session:
                 targets = TargetArrivals(session)
                 place_in_view(session)
@@ -148,9 +177,15 @@ def main(argv: list[str] | None = None) -> int:
                         stack.restart("router")
                         time.sleep(5.0)
                     for name in names:
-                        took = freeze_and_time(stack, session, targets, name, args.freeze, args.timeout)
+                        took = freeze_and_time(
+                            stack, session, targets, name, args.freeze, args.timeout
+                        )
                         times[name].append(took)
-                        print(f"cycle {cycle}: {name} frozen {args.freeze:g} s -> " + ("no loop" if took is None else f"loop again after {took:.2f} s"), flush=True)
+                        print(
+                            f"cycle {cycle}: {name} frozen {args.freeze:g} s -> "
+                            + ("no loop" if took is None else f"loop again after {took:.2f} s"),
+                            flush=True,
+                        )
                 targets.close()
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

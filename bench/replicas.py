@@ -71,10 +71,18 @@ def loop_state(session) -> LoopState:
 
 def failover(workdir: Path, placements: int, kill_at: int, seed: int) -> dict:
     data = workdir / "data"
-    with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=workdir / "logs",
-                       env=STACK_ENV, pinn_replicas=2) as stack:
+    with EmbeddedStack(
+        router_port=free_port(),
+        http_port=free_port(),
+        data_dir=data,
+        log_dir=workdir / "logs",
+        env=STACK_ENV,
+        pinn_replicas=2,
+    ) as stack:
         stack.wait_ready(timeout=240)
-        with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
+        with open_session(
+            ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
+        ) as session:
             arm = _Arm(session, "arm0", Planar2R())
             deadline = time.monotonic() + 10
             while (home := loop_state(session).ik_replica) is None and time.monotonic() < deadline:
@@ -89,7 +97,11 @@ def failover(workdir: Path, placements: int, kill_at: int, seed: int) -> dict:
                 objects.append(place_one(session, arm, rng))
                 if killed_at is not None and ready_after_kill is None:
                     r = httpx.get(f"{stack.base_url}/readyz", timeout=10)
-                    ready_after_kill = {"status": r.status_code, "degraded": r.json().get("degraded"), "missing": r.json().get("missing")}
+                    ready_after_kill = {
+                        "status": r.status_code,
+                        "degraded": r.json().get("degraded"),
+                        "missing": r.json().get("missing"),
+                    }
             after = loop_state(session)
             arm.close()
     reached = sum(1 for o in objects if o.get("settle_time_s") is not None)
@@ -109,7 +121,9 @@ def failover(workdir: Path, placements: int, kill_at: int, seed: int) -> dict:
 # ---------------------------------------------------------------- throughput
 
 
-def load_worker(endpoint: str, targets_keys: list[str], seconds: float, threads: int, batch: int) -> dict:
+def load_worker(
+    endpoint: str, targets_keys: list[str], seconds: float, threads: int, batch: int
+) -> dict:
     """One generator process: `threads` threads sending IK queries back to back."""
     payload = json.dumps({"robot": "arm0", "targets": [[0.5, 0.3]] * batch}).encode()
     counts = [[0, 0] for _ in range(threads)]
@@ -134,12 +148,32 @@ def load_worker(endpoint: str, targets_keys: list[str], seconds: float, threads:
         for w in workers:
             w.join()
     usage = resource.getrusage(resource.RUSAGE_SELF)
-    return {"answered": sum(c[0] for c in counts), "failed": sum(c[1] for c in counts), "cpu_s": usage.ru_utime + usage.ru_stime}
+    return {
+        "answered": sum(c[0] for c in counts),
+        "failed": sum(c[1] for c in counts),
+        "cpu_s": usage.ru_utime + usage.ru_stime,
+    }
 
 
-def load(stack: EmbeddedStack, key_list: list[str], seconds: float, threads: int, batch: int, generators: int = 2) -> dict:
-    cmd = [sys.executable, "-m", "bench.replicas", "--load-worker", stack.router_endpoint, ",".join(key_list),
-           str(seconds), str(threads), str(batch)]
+def load(
+    stack: EmbeddedStack,
+    key_list: list[str],
+    seconds: float,
+    threads: int,
+    batch: int,
+    generators: int = 2,
+) -> dict:
+    cmd = [
+        sys.executable,
+        "-m",
+        "bench.replicas",
+        "--load-worker",
+        stack.router_endpoint,
+        ",".join(key_list),
+        str(seconds),
+        str(threads),
+        str(batch),
+    ]
     cpu_before = process_cpu(stack)
     t0 = time.monotonic()
     outs = run_generators(cmd, generators, seconds + 60)
@@ -164,15 +198,20 @@ def hop_latency(stack: EmbeddedStack, n: int = 2000) -> dict:
     payload = json.dumps({"robot": "arm0", "targets": [[0.5, 0.3]]}).encode()
     out = {}
     for mode in ("client", "peer"):
-        settings = ServiceSettings(zenoh_mode=mode, zenoh_connect=[stack.router_endpoint],
-                                   zenoh_listen=["tcp/127.0.0.1:0"] if mode == "peer" else [])
+        settings = ServiceSettings(
+            zenoh_mode=mode,
+            zenoh_connect=[stack.router_endpoint],
+            zenoh_listen=["tcp/127.0.0.1:0"] if mode == "peer" else [],
+        )
         with open_session(settings) as session:
             time.sleep(1.0)  # the peer's direct link to pinn
             out[mode] = ik_rtt(session, n, payload)
     return out
 
 
-def sweep(stack: EmbeddedStack, key_list: list[str], base_per_s: float, batch: int, seconds: float) -> dict:
+def sweep(
+    stack: EmbeddedStack, key_list: list[str], base_per_s: float, batch: int, seconds: float
+) -> dict:
     """Open-loop offers (`bench.ik_load`) at `LADDER` × `base_per_s`, up to two rates past capacity;
     the capacity is the highest rate answered whole and in time, with the cores each process used."""
     steps = []
@@ -180,14 +219,23 @@ def sweep(stack: EmbeddedStack, key_list: list[str], base_per_s: float, batch: i
         before, t0 = process_cpu(stack), time.monotonic()
         step = offer(stack.router_endpoint, key_list, seconds, base_per_s * factor, batch)
         cores = cpu_between(before, process_cpu(stack), time.monotonic() - t0)
-        step["cores"] = {**{name: round(c, 2) for name, c in cores.items()}, "generators": round(step.pop("generator_cores"), 2)}
+        step["cores"] = {
+            **{name: round(c, 2) for name, c in cores.items()},
+            "generators": round(step.pop("generator_cores"), 2),
+        }
         steps.append(step)
-        print(f"  offered {step['offered_per_s']:.0f}/s: answered {step['answered_per_s']:.0f}/s "
-              f"({step['answered_share']:.1%}), p99 {step['latency']['p99_ms'] or 0:.1f} ms", flush=True)
+        print(
+            f"  offered {step['offered_per_s']:.0f}/s: answered {step['answered_per_s']:.0f}/s "
+            f"({step['answered_share']:.1%}), p99 {step['latency']['p99_ms'] or 0:.1f} ms",
+            flush=True,
+        )
         if len(steps) >= 2 and not any(s["within_capacity"] for s in steps[-2:]):
             break
     within = [s for s in steps if s["within_capacity"]]
-    return {"steps": steps, "capacity_per_s": max((s["offered_per_s"] for s in within), default=0.0)}
+    return {
+        "steps": steps,
+        "capacity_per_s": max((s["offered_per_s"] for s in within), default=0.0),
+    }
 
 
 def throughput(data: Path, workdir: Path, seconds: float, threads: int) -> dict:
@@ -198,8 +246,15 @@ def throughput(data: Path, workdir: Path, seconds: float, threads: int) -> dict:
     for replicas in (1, 2):
         # The first stack trains pinn's default model when the data dir has none (--skip-failover).
         bootstrap = "true" if not (data / "models" / "deployments.json").exists() else "false"
-        with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=workdir / f"logs-{replicas}",
-                           env={**STACK_ENV, "PINNBOT_PINN_BOOTSTRAP": bootstrap}, services=("pinn",), pinn_replicas=replicas) as stack:
+        with EmbeddedStack(
+            router_port=free_port(),
+            http_port=free_port(),
+            data_dir=data,
+            log_dir=workdir / f"logs-{replicas}",
+            env={**STACK_ENV, "PINNBOT_PINN_BOOTSTRAP": bootstrap},
+            services=("pinn",),
+            pinn_replicas=replicas,
+        ) as stack:
             stack.wait_ready(timeout=120)
             if replicas == 1:
                 out["hops"] = hop_latency(stack)
@@ -210,13 +265,23 @@ def throughput(data: Path, workdir: Path, seconds: float, threads: int) -> dict:
             for mode, key_list in modes.items():
                 for batch in BATCHES:
                     print(f"closed loop: {mode}, {batch} target(s)/query ...", flush=True)
-                    row = {"mode": mode, "batch": batch, **load(stack, key_list, seconds, threads, batch)}
+                    row = {
+                        "mode": mode,
+                        "batch": batch,
+                        **load(stack, key_list, seconds, threads, batch),
+                    }
                     out["closed"][f"{mode} | {batch}"] = row
                     base.setdefault(batch, row["queries_per_s"])
             for batch in BATCHES:
-                print(f"open loop: {replicas} replica(s), own keys in turn, {batch} target(s)/query ...", flush=True)
-                out["open"][f"{replicas} | {batch}"] = {"replicas": replicas, "batch": batch,
-                                                        **sweep(stack, own, base[batch], batch, OPEN_SECONDS)}
+                print(
+                    f"open loop: {replicas} replica(s), own keys in turn, {batch} target(s)/query ...",
+                    flush=True,
+                )
+                out["open"][f"{replicas} | {batch}"] = {
+                    "replicas": replicas,
+                    "batch": batch,
+                    **sweep(stack, own, base[batch], batch, OPEN_SECONDS),
+                }
     return out
 
 
@@ -224,71 +289,123 @@ def throughput(data: Path, workdir: Path, seconds: float, threads: int) -> dict:
 
 
 def markdown(result: dict) -> str:
-    lines = ["# pinn replicas", "", f"`python -m bench.replicas` on {result['date']}; {json.dumps(result['machine'])}", ""]
+    lines = [
+        "# pinn replicas",
+        "",
+        f"`python -m bench.replicas` on {result['date']}; {json.dumps(result['machine'])}",
+        "",
+    ]
     f = result.get("failover")
     if f:
         lines += [
-            "## Failover (the loop's replica SIGKILLed)", "",
+            "## Failover (the loop's replica SIGKILLed)",
+            "",
             "| placements | killed before | killed replica | reached | lost | IK misses | /readyz after the kill |",
             "|---|---|---|---|---|---|---|",
-            (f"| {f['placements']} | {f['killed_before_placement']} | {f['killed_replica']} | {f['reached']} | {f['lost']} | "
-            f"{f['ik_misses']} | {f['readyz_after_kill']['status'] if f['readyz_after_kill'] else '–'} "
-            f"{f['readyz_after_kill']['degraded'] if f['readyz_after_kill'] else ''} |"),
+            (
+                f"| {f['placements']} | {f['killed_before_placement']} | {f['killed_replica']} | {f['reached']} | {f['lost']} | "
+                f"{f['ik_misses']} | {f['readyz_after_kill']['status'] if f['readyz_after_kill'] else '–'} "
+                f"{f['readyz_after_kill']['degraded'] if f['readyz_after_kill'] else ''} |"
+            ),
             "",
         ]
     t = result.get("throughput")
     if t:
-        lines += ["## IK throughput over Zenoh, open loop (`bench.ik_load`: 2 generator processes, queries on a clock)", "",
-                  (f"Within capacity: ≥ {CAPACITY_SENT:.0%} of the offered rate sent on time, ≥ {CAPACITY_ANSWERED:.0%} of it answered, "
-                  f"median latency ≤ {CAPACITY_P50_MS:.0f} ms (past capacity a queue builds). "
-                  "Rates are multiples of one replica's closed-loop rate at the same batch."), ""]
+        lines += [
+            "## IK throughput over Zenoh, open loop (`bench.ik_load`: 2 generator processes, queries on a clock)",
+            "",
+            (
+                f"Within capacity: ≥ {CAPACITY_SENT:.0%} of the offered rate sent on time, ≥ {CAPACITY_ANSWERED:.0%} of it answered, "
+                f"median latency ≤ {CAPACITY_P50_MS:.0f} ms (past capacity a queue builds). "
+                "Rates are multiples of one replica's closed-loop rate at the same batch."
+            ),
+            "",
+        ]
         for batch in BATCHES:
             one, two = t["open"].get(f"1 | {batch}"), t["open"].get(f"2 | {batch}")
             if not (one and two):
                 continue
-            lines += [f"### {batch} target(s) per query", "",
-                      "| offered /s | replicas | sent /s | answered /s | answered | p50 / p99 ms | cores (pinn, pinn-1, router, generators) |",
-                      "|---|---|---|---|---|---|---|"]
+            lines += [
+                f"### {batch} target(s) per query",
+                "",
+                "| offered /s | replicas | sent /s | answered /s | answered | p50 / p99 ms | cores (pinn, pinn-1, router, generators) |",
+                "|---|---|---|---|---|---|---|",
+            ]
             for sweep_ in (one, two):
                 for st in sweep_["steps"]:
                     c, lat = st["cores"], st["latency"]
-                    latency = f"{lat['p50_ms']:.1f} / {lat['p99_ms']:.1f}" if lat["p50_ms"] is not None else "–"
+                    latency = (
+                        f"{lat['p50_ms']:.1f} / {lat['p99_ms']:.1f}"
+                        if lat["p50_ms"] is not None
+                        else "–"
+                    )
                     mark = "" if st["within_capacity"] else " (over)"
-                    lines.append(f"| {st['offered_per_s']:.0f} | {sweep_['replicas']} | {st['sent_per_s']:.0f} | {st['answered_per_s']:.0f} | "
-                                 f"{st['answered_share']:.1%}{mark} | {latency} | "
-                                 f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f}, {c.get('generators', 0):.2f} |")
-            ratio = two["capacity_per_s"] / one["capacity_per_s"] if one["capacity_per_s"] else float("nan")
-            lines += ["", (f"Capacity: one replica {one['capacity_per_s']:.0f} queries/s, two {two['capacity_per_s']:.0f}: "
-                          f"two / one = **{ratio:.2f}×**"), ""]
-        lines += ["## IK throughput over Zenoh, closed loop (2 generator processes, back-to-back queries)", "",
-                  "| mode | targets/query | queries/s | targets/s | failed | cores used (pinn, pinn-1, router, generators) |", "|---|---|---|---|---|---|"]
+                    lines.append(
+                        f"| {st['offered_per_s']:.0f} | {sweep_['replicas']} | {st['sent_per_s']:.0f} | {st['answered_per_s']:.0f} | "
+                        f"{st['answered_share']:.1%}{mark} | {latency} | "
+                        f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f}, {c.get('generators', 0):.2f} |"
+                    )
+            ratio = (
+                two["capacity_per_s"] / one["capacity_per_s"]
+                if one["capacity_per_s"]
+                else float("nan")
+            )
+            lines += [
+                "",
+                (
+                    f"Capacity: one replica {one['capacity_per_s']:.0f} queries/s, two {two['capacity_per_s']:.0f}: "
+                    f"two / one = **{ratio:.2f}×**"
+                ),
+                "",
+            ]
+        lines += [
+            "## IK throughput over Zenoh, closed loop (2 generator processes, back-to-back queries)",
+            "",
+            "| mode | targets/query | queries/s | targets/s | failed | cores used (pinn, pinn-1, router, generators) |",
+            "|---|---|---|---|---|---|",
+        ]
         for row in t["closed"].values():
             c = row["cores"]
-            lines.append(f"| {row['mode']} | {row['batch']} | {row['queries_per_s']:.0f} | {row['targets_per_s']:.0f} | {row['failed']} | "
-                         f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f}, {c.get('generators', 0):.2f} |")
+            lines.append(
+                f"| {row['mode']} | {row['batch']} | {row['queries_per_s']:.0f} | {row['targets_per_s']:.0f} | {row['failed']} | "
+                f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f}, {c.get('generators', 0):.2f} |"
+            )
         for batch in BATCHES:
             one = t["closed"].get(f"1 replica, own keys in turn | {batch}")
             two = t["closed"].get(f"2 replicas, own keys in turn | {batch}")
             if one and two and one["queries_per_s"]:
-                lines.append(f"\n{batch} target(s)/query, closed loop: two replicas / one = {two['queries_per_s'] / one['queries_per_s']:.2f}×")
+                lines.append(
+                    f"\n{batch} target(s)/query, closed loop: two replicas / one = {two['queries_per_s'] / one['queries_per_s']:.2f}×"
+                )
         hops = t.get("hops")
         if hops:
-            lines += ["", "## One router hop (sequential single-target IK round trips, one replica)", "",
-                      "| session | p50 (ms) | p99 (ms) |", "|---|---|---|",
-                      f"| client (through the router) | {hops['client']['p50_ms']:.3f} | {hops['client']['p99_ms']:.3f} |",
-                      f"| peer (straight to pinn) | {hops['peer']['p50_ms']:.3f} | {hops['peer']['p99_ms']:.3f} |"]
+            lines += [
+                "",
+                "## One router hop (sequential single-target IK round trips, one replica)",
+                "",
+                "| session | p50 (ms) | p99 (ms) |",
+                "|---|---|---|",
+                f"| client (through the router) | {hops['client']['p50_ms']:.3f} | {hops['client']['p99_ms']:.3f} |",
+                f"| peer (straight to pinn) | {hops['peer']['p50_ms']:.3f} | {hops['peer']['p99_ms']:.3f} |",
+            ]
     return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
     if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--load-worker":
         endpoint, key_list, seconds, threads, batch = sys.argv[2:7]
-        print(json.dumps(load_worker(endpoint, key_list.split(","), float(seconds), int(threads), int(batch))))
+        print(
+            json.dumps(
+                load_worker(endpoint, key_list.split(","), float(seconds), int(threads), int(batch))
+            )
+        )
         return 0
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--placements", type=int, default=20)
     parser.add_argument("--kill-at", type=int, default=10)
-    parser.add_argument("--seconds", type=float, default=8.0, help="each throughput measurement (s)")
+    parser.add_argument(
+        "--seconds", type=float, default=8.0, help="each throughput measurement (s)"
+    )
     parser.add_argument("--threads", type=int, default=16, help="threads per generator process")
     parser.add_argument("--seed", type=int, default=15)
     parser.add_argument("--skip-throughput", action="store_true")
@@ -300,13 +417,25 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(tmp)
         result: dict = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         if not args.skip_failover:
-            print(f"failover: {args.placements} placements, the loop's replica killed before placement {args.kill_at} ...", flush=True)
-            result["failover"] = failover(root / "failover", args.placements, args.kill_at, args.seed)
-            print(json.dumps({k: v for k, v in result["failover"].items() if k != "objects"}), flush=True)
+            print(
+                f"failover: {args.placements} placements, the loop's replica killed before placement {args.kill_at} ...",
+                flush=True,
+            )
+            result["failover"] = failover(
+                root / "failover", args.placements, args.kill_at, args.seed
+            )
+            print(
+                json.dumps({k: v for k, v in result["failover"].items() if k != "objects"}),
+                flush=True,
+            )
         if not args.skip_throughput:
             data = root / "throughput-data"
             if not args.skip_failover:
-                shutil.copytree(root / "failover" / "data" / "models", data / "models", ignore=shutil.ignore_patterns(".tmp-*"))
+                shutil.copytree(
+                    root / "failover" / "data" / "models",
+                    data / "models",
+                    ignore=shutil.ignore_patterns(".tmp-*"),
+                )
             result["throughput"] = throughput(data, root / "throughput", args.seconds, args.threads)
     result["machine"] = machine(load_before)
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -51,9 +51,15 @@ class RosArm:
         self._pending: list[float] | None = None
         self.commands = 0
         self.js_pub = ROS2Publisher("/joint_states", "sensor_msgs/msg/JointState", **common)
-        self.image_pub = ROS2Publisher(f"/{robot}/camera/image_raw", "sensor_msgs/msg/Image", **common)
-        self.info_pub = ROS2Publisher(f"/{robot}/camera/camera_info", "sensor_msgs/msg/CameraInfo", **common)
-        self.sub = ROS2Subscriber(f"/{controller}/commands", "std_msgs/msg/Float64MultiArray", self._on_command, **common)
+        self.image_pub = ROS2Publisher(
+            f"/{robot}/camera/image_raw", "sensor_msgs/msg/Image", **common
+        )
+        self.info_pub = ROS2Publisher(
+            f"/{robot}/camera/camera_info", "sensor_msgs/msg/CameraInfo", **common
+        )
+        self.sub = ROS2Subscriber(
+            f"/{controller}/commands", "std_msgs/msg/Float64MultiArray", self._on_command, **common
+        )
         self.T = self.js_pub.session_mgr.store.types
 
     def _on_command(self, msg) -> None:
@@ -63,14 +69,19 @@ class RosArm:
 
     def _header(self, stamp: float, frame: str):
         sec = math.floor(stamp)
-        t = self.T["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=min(int((stamp - sec) * 1e9), 999_999_999))
+        t = self.T["builtin_interfaces/msg/Time"](
+            sec=int(sec), nanosec=min(int((stamp - sec) * 1e9), 999_999_999)
+        )
         return self.T["std_msgs/msg/Header"](stamp=t, frame_id=frame)
 
     def publish_state(self, stamp: float) -> None:
         state = self.world.joint_state(stamp)
         self.js_pub.publish(
-            header=self._header(stamp, "base"), name=state.name, position=np.asarray(state.position),
-            velocity=np.asarray(state.velocity), effort=np.asarray(state.effort),
+            header=self._header(stamp, "base"),
+            name=state.name,
+            position=np.asarray(state.position),
+            velocity=np.asarray(state.velocity),
+            effort=np.asarray(state.effort),
         )
 
     def publish_image(self) -> None:
@@ -78,14 +89,29 @@ class RosArm:
         i = header.intrinsics
         self.publish_state(header.stamp)  # the pose the image was taken at, at the image's stamp
         h = self._header(header.stamp, f"{self.robot}_camera")
-        roi = self.T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        roi = self.T["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
         self.info_pub.publish(
-            header=h, height=i.height_px, width=i.width, distortion_model="plumb_bob", d=np.zeros(5),
-            k=np.array([i.fx, 0, i.cx, 0, i.fy, i.cy, 0, 0, 1.0]), r=np.eye(3).ravel(),
-            p=np.array([i.fx, 0, i.cx, 0, 0, i.fy, i.cy, 0, 0, 0, 1.0, 0]), binning_x=0, binning_y=0, roi=roi,
+            header=h,
+            height=i.height_px,
+            width=i.width,
+            distortion_model="plumb_bob",
+            d=np.zeros(5),
+            k=np.array([i.fx, 0, i.cx, 0, i.fy, i.cy, 0, 0, 1.0]),
+            r=np.eye(3).ravel(),
+            p=np.array([i.fx, 0, i.cx, 0, 0, i.fy, i.cy, 0, 0, 0, 1.0, 0]),
+            binning_x=0,
+            binning_y=0,
+            roi=roi,
         )
         self.image_pub.publish(
-            header=h, height=i.height_px, width=i.width, encoding="rgb8", is_bigendian=0, step=3 * i.width,
+            header=h,
+            height=i.height_px,
+            width=i.width,
+            encoding="rgb8",
+            is_bigendian=0,
+            step=3 * i.width,
             data=np.ascontiguousarray(rgb, dtype=np.uint8).ravel(),
         )
 
@@ -122,11 +148,15 @@ class RosArm:
         self.world.close()
 
 
-def place_and_reach(arm: RosArm, rng: np.random.Generator, tolerance: float, hold: float, timeout: float) -> dict:
+def place_and_reach(
+    arm: RosArm, rng: np.random.Generator, tolerance: float, hold: float, timeout: float
+) -> dict:
     q = arm.world.joint_positions()
     for _ in range(100):
         radius, angle = rng.uniform(0.04, 0.12), rng.uniform(-math.pi, math.pi)
-        world = ARM.camera_to_world(np.array([radius * math.cos(angle), radius * math.sin(angle)]), q)
+        world = ARM.camera_to_world(
+            np.array([radius * math.cos(angle), radius * math.sin(angle)]), q
+        )
         if ARM.r_min + 0.05 < float(np.hypot(*world)) < ARM.r_max - 0.03:
             break
     obj = arm.world.place_object(world.tolist())
@@ -144,7 +174,9 @@ def place_and_reach(arm: RosArm, rng: np.random.Generator, tolerance: float, hol
             return False
         within_since = within_since or now
         if now - within_since >= hold:
-            record.update(reached=True, seconds=round(within_since - started, 3), final_error_m=error)
+            record.update(
+                reached=True, seconds=round(within_since - started, 3), final_error_m=error
+            )
             return True
         return False
 
@@ -157,22 +189,33 @@ def place_and_reach(arm: RosArm, rng: np.random.Generator, tolerance: float, hol
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--router", required=True, help="the router endpoint, e.g. 127.0.0.1:7447 or tcp/127.0.0.1:7447")
+    p.add_argument(
+        "--router",
+        required=True,
+        help="the router endpoint, e.g. 127.0.0.1:7447 or tcp/127.0.0.1:7447",
+    )
     p.add_argument("--robot", default="arm0")
     p.add_argument("--controller", default="forward_position_controller")
     p.add_argument("--placements", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--tolerance", type=float, default=0.002, help="reached: end effector within this (m) ...")
+    p.add_argument(
+        "--tolerance", type=float, default=0.002, help="reached: end effector within this (m) ..."
+    )
     p.add_argument("--hold", type=float, default=0.2, help="... for this long (s)")
     p.add_argument("--timeout", type=float, default=6.0, help="per object (s)")
-    p.add_argument("--warmup", type=float, default=3.0, help="publish this long before the first object (s)")
+    p.add_argument(
+        "--warmup", type=float, default=3.0, help="publish this long before the first object (s)"
+    )
     args = p.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     with tempfile.TemporaryDirectory(prefix="ros-arm-msgs-") as msgs:
         arm = RosArm(args.router, args.robot, args.controller, write_msg_files(Path(msgs)))
         try:
             arm.run_for(args.warmup)
-            runs = [place_and_reach(arm, rng, args.tolerance, args.hold, args.timeout) for _ in range(args.placements)]
+            runs = [
+                place_and_reach(arm, rng, args.tolerance, args.hold, args.timeout)
+                for _ in range(args.placements)
+            ]
         finally:
             arm.close()
             from zenoh_ros2_sdk import ZenohSession
@@ -180,7 +223,12 @@ def main(argv: list[str] | None = None) -> int:
             if ZenohSession._instance is not None:
                 ZenohSession._instance.close()
     reached = sum(r["reached"] for r in runs)
-    print(json.dumps({"reached": reached, "placements": len(runs), "commands": arm.commands, "runs": runs}), flush=True)
+    print(
+        json.dumps(
+            {"reached": reached, "placements": len(runs), "commands": arm.commands, "runs": runs}
+        ),
+        flush=True,
+    )
     return 0 if reached == len(runs) else 1
 
 

@@ -50,7 +50,9 @@ TARGETS = {"joint_state_p50_ms": 0.5, "reached": "10/10"}
 def joint_state_latency(session: zenoh.Session, samples: int, rate_hz: float = 200.0) -> dict:
     """Publish pinnbot JointStates for the probe robot; time each to its arrival on the ROS key."""
     codec = Codec("jazzy")
-    ros_key = ros_keys.topic_key(0, ros_keys.joint_states(PROBE), JOINT_STATE, codec.type_hash(JOINT_STATE))
+    ros_key = ros_keys.topic_key(
+        0, ros_keys.joint_states(PROBE), JOINT_STATE, codec.type_hash(JOINT_STATE)
+    )
     sent: dict[int, float] = {}
     arrived: dict[int, float] = {}
     lock = threading.Lock()
@@ -65,7 +67,14 @@ def joint_state_latency(session: zenoh.Session, samples: int, rate_hz: float = 2
     pub = session.declare_publisher(keys.joint_states(PROBE), express=True)
     try:
         for i in range(-200, samples):  # the first 200: until the route is up, and warm caches
-            payload = encode(JointState(stamp=time.time(), robot=PROBE, name=["joint1", "joint2"], position=[float(i), 0.5]))
+            payload = encode(
+                JointState(
+                    stamp=time.time(),
+                    robot=PROBE,
+                    name=["joint1", "joint2"],
+                    position=[float(i), 0.5],
+                )
+            )
             sent[i] = time.perf_counter()
             pub.put(payload)
             time.sleep(1.0 / rate_hz)
@@ -93,9 +102,27 @@ def _quantiles(values: list[float]) -> dict:
 
 
 def ros_arm(router: str, placements: int, seed: int) -> dict:
-    cmd = [sys.executable, "-m", "bench.ros2_arm", "--router", router, "--placements", str(placements), "--seed", str(seed)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "bench.ros2_arm",
+        "--router",
+        router,
+        "--placements",
+        str(placements),
+        "--seed",
+        str(seed),
+    ]
     env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
-    proc = subprocess.Popen(cmd, cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd,
+        cwd=PROJECT_ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         out, err = proc.communicate(timeout=60 + placements * 15)
     except subprocess.TimeoutExpired:
@@ -109,22 +136,45 @@ def ros_arm(router: str, placements: int, seed: int) -> dict:
 
 def run(samples: int, placements: int, seed: int) -> dict:
     load_before = os.getloadavg()
-    env = {"PINNBOT_ROS2_BRIDGE_ROBOTS": f"arm0,{PROBE}", "PINNBOT_ROS2_BRIDGE_ROS_ROBOT": "arm0", "PINNBOT_ARM": "planar2r"}
+    env = {
+        "PINNBOT_ROS2_BRIDGE_ROBOTS": f"arm0,{PROBE}",
+        "PINNBOT_ROS2_BRIDGE_ROS_ROBOT": "arm0",
+        "PINNBOT_ARM": "planar2r",
+    }
     with tempfile.TemporaryDirectory(prefix="pinnbot-bench-ros2-") as tmp:
         stack = EmbeddedStack(
-            router_port=free_port(), http_port=free_port(), data_dir=Path(tmp) / "data", log_dir=Path(tmp) / "logs", env=env, services=SERVICES
+            router_port=free_port(),
+            http_port=free_port(),
+            data_dir=Path(tmp) / "data",
+            log_dir=Path(tmp) / "logs",
+            env=env,
+            services=SERVICES,
         )
         with stack:
             t0 = time.monotonic()
             stack.wait_ready(timeout=180)
             ready_s = time.monotonic() - t0
-            peer = ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
+            peer = ServiceSettings(
+                zenoh_mode="peer",
+                zenoh_connect=[stack.router_endpoint],
+                zenoh_listen=["tcp/127.0.0.1:0"],
+            )
             with open_session(peer) as session:
-                time.sleep(1.0)  # the direct link to the bridge comes up through the router's gossip
+                time.sleep(
+                    1.0
+                )  # the direct link to the bridge comes up through the router's gossip
                 latency = joint_state_latency(session, samples)
-                reach = ros_arm(stack.router_endpoint, placements, seed) if placements else {"reached": 0, "placements": 0, "commands": 0, "runs": []}
-                bridge = ServiceStats.model_validate_json(ask(session, keys.stats("ros2_bridge", "0")))
-                orchestrator = ServiceStats.model_validate_json(ask(session, keys.stats("orchestrator", "0")))
+                reach = (
+                    ros_arm(stack.router_endpoint, placements, seed)
+                    if placements
+                    else {"reached": 0, "placements": 0, "commands": 0, "runs": []}
+                )
+                bridge = ServiceStats.model_validate_json(
+                    ask(session, keys.stats("ros2_bridge", "0"))
+                )
+                orchestrator = ServiceStats.model_validate_json(
+                    ask(session, keys.stats("orchestrator", "0"))
+                )
     return {
         "bench": "ros2_bridge",
         "stamp": time.time(),
@@ -132,7 +182,11 @@ def run(samples: int, placements: int, seed: int) -> dict:
         "stack_ready_s": round(ready_s, 2),
         "joint_state_latency": latency,
         "ros_arm": reach,
-        "bridge": {"counters": bridge.counters, "dropped": bridge.dropped, "joint_state_bridge_ms": _quantiles(bridge.latency_ms.get("joint_state_bridge", []))},
+        "bridge": {
+            "counters": bridge.counters,
+            "dropped": bridge.dropped,
+            "joint_state_bridge_ms": _quantiles(bridge.latency_ms.get("joint_state_bridge", [])),
+        },
         "orchestrator_counters": orchestrator.counters,
         "targets": TARGETS,
     }

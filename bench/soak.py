@@ -43,13 +43,19 @@ from services.stack.stack import EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ARM = Planar2R()
-STACK_ENV = {"PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60", "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500", "PINNBOT_PINN_TRAIN_NICE": "0"}
+STACK_ENV = {
+    "PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60",
+    "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500",
+    "PINNBOT_PINN_TRAIN_NICE": "0",
+}
 
 
 def place_in_view(session, relative=(0.06, 0.04)) -> SceneObject:
     scene = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state"), {}))
     world = ARM.camera_to_world(np.asarray(relative), np.asarray(scene.joint_positions))
-    return SceneObject.model_validate_json(ask(session, keys.scene("arm0", "place"), {"position": world.tolist()}))
+    return SceneObject.model_validate_json(
+        ask(session, keys.scene("arm0", "place"), {"position": world.tolist()})
+    )
 
 
 def soak_ik(session, seconds: float, rate_hz: float) -> dict:
@@ -63,7 +69,9 @@ def soak_ik(session, seconds: float, rate_hz: float) -> dict:
 
     rng = np.random.default_rng(0)
     period = 1.0 / rate_hz
-    querier = session.declare_querier(keys.PINN_IK, timeout=1.0, consolidation=zenoh.ConsolidationMode.NONE)
+    querier = session.declare_querier(
+        keys.PINN_IK, timeout=1.0, consolidation=zenoh.ConsolidationMode.NONE
+    )
     lock = threading.Lock()
     rtts: list[float] = []
     counts = {"sent": 0, "errors": 0, "in_flight": 0, "max_in_flight": 0}
@@ -120,12 +128,30 @@ def soak_ik(session, seconds: float, rate_hz: float) -> dict:
         }
 
 
-def soak_http(base_url: str, seconds: float, clients: int, nice: int, idle_class: bool = False) -> dict:
+def soak_http(
+    base_url: str, seconds: float, clients: int, nice: int, idle_class: bool = False
+) -> dict:
     """`bench.http_load` in a process of its own, at `nice` (and SCHED_IDLE if asked): its JSON result."""
     out = subprocess.run(
-        [sys.executable, "-m", "bench.http_load", "--base-url", base_url, "--clients", str(clients),
-         "--seconds", str(seconds), "--nice", str(nice), *(["--idle-class"] if idle_class else [])],
-        cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=seconds + 120, check=True,
+        [
+            sys.executable,
+            "-m",
+            "bench.http_load",
+            "--base-url",
+            base_url,
+            "--clients",
+            str(clients),
+            "--seconds",
+            str(seconds),
+            "--nice",
+            str(nice),
+            *(["--idle-class"] if idle_class else []),
+        ],
+        cwd=Path(__file__).resolve().parents[1],
+        capture_output=True,
+        text=True,
+        timeout=seconds + 120,
+        check=True,
         start_new_session=True,  # a scheduling group of its own, whose nice it lowers (services/common/priority.py)
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -173,7 +199,9 @@ def _stage_rows(idle: dict, loaded: dict) -> list[str]:
     rows = []
     for stage in dict.fromkeys([*idle, *loaded]):
         a, b = idle.get(stage, {}), loaded.get(stage, {})
-        rows.append(f"| {stage} | {f(a.get('p50'))} | {f(a.get('p99'))} | {f(b.get('p50'))} | {f(b.get('p99'))} | {a.get('count', 0)} / {b.get('count', 0)} |")
+        rows.append(
+            f"| {stage} | {f(a.get('p50'))} | {f(a.get('p99'))} | {f(b.get('p50'))} | {f(b.get('p99'))} | {a.get('count', 0)} / {b.get('count', 0)} |"
+        )
     return rows
 
 
@@ -200,21 +228,28 @@ def write_markdown(result: dict, path: Path) -> None:
         "",
         "| route | requests | p50 (ms) | p99 (ms) | max (ms) |",
         "|---|---|---|---|---|",
-        *[f"| {route} | {r['count']} | {f(r['p50_ms'])} | {f(r['p99_ms'])} | {f(r['max_ms'])} |" for route, r in http["routes"].items()],
+        *[
+            f"| {route} | {r['count']} | {f(r['p50_ms'])} | {f(r['p99_ms'])} | {f(r['max_ms'])} |"
+            for route, r in http["routes"].items()
+        ],
         "",
         "## The loop: idle against under that HTTP load (its own per-stage latency, `GET /robots/arm0/latency?window_s=`)",
         "",
-        (f"Idle: the {result['idle_seconds']:.0f} s before any load; loaded: the {http['seconds']:.0f} s of the HTTP load. "
-        "Image stamp → joint target received by the soak process during the load (one hop more than "
-        f"end_to_end): p50 {f(http['loop_end_to_end_observed']['p50_ms'])} ms, p99 {f(http['loop_end_to_end_observed']['p99_ms'])} ms "
-        f"over {http['loop_end_to_end_observed']['count']} targets."),
+        (
+            f"Idle: the {result['idle_seconds']:.0f} s before any load; loaded: the {http['seconds']:.0f} s of the HTTP load. "
+            "Image stamp → joint target received by the soak process during the load (one hop more than "
+            f"end_to_end): p50 {f(http['loop_end_to_end_observed']['p50_ms'])} ms, p99 {f(http['loop_end_to_end_observed']['p99_ms'])} ms "
+            f"over {http['loop_end_to_end_observed']['count']} targets."
+        ),
         "",
         "| stage | idle p50 (ms) | idle p99 (ms) | loaded p50 (ms) | loaded p99 (ms) | samples idle / loaded |",
         "|---|---|---|---|---|---|",
         *_stage_rows(result["loop_idle"], result["loop_under_http_load"]),
         "",
-        (f"Services alive with unchanged pids at the end: {result['services_survived']}; "
-        f"resident memory of the stack: {result['stack_rss_gib']:.2f} GiB"),
+        (
+            f"Services alive with unchanged pids at the end: {result['services_survived']}; "
+            f"resident memory of the stack: {result['stack_rss_gib']:.2f} GiB"
+        ),
         "",
     ]
     path.write_text("\n".join(lines))
@@ -241,46 +276,91 @@ def stack_rss_gib(pids: dict[str, int]) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--idle-seconds", type=float, default=10.0, help="the loop alone before any load (s)")
-    parser.add_argument("--seconds", type=float, default=60.0, help="duration of the IK soak (s); 0 skips it")
+    parser.add_argument(
+        "--idle-seconds", type=float, default=10.0, help="the loop alone before any load (s)"
+    )
+    parser.add_argument(
+        "--seconds", type=float, default=60.0, help="duration of the IK soak (s); 0 skips it"
+    )
     parser.add_argument("--rate", type=float, default=1000.0, help="IK query rate (Hz)")
-    parser.add_argument("--http-seconds", type=float, default=30.0, help="duration of the HTTP soak (s)")
+    parser.add_argument(
+        "--http-seconds", type=float, default=30.0, help="duration of the HTTP soak (s)"
+    )
     parser.add_argument("--clients", type=int, default=50, help="concurrent HTTP clients")
-    parser.add_argument("--load-nice", type=int, default=10, help="niceness of the HTTP load generator")
-    parser.add_argument("--load-idle-class", action="store_true", help="run the HTTP load generator under SCHED_IDLE")
-    parser.add_argument("--pinn-replicas", type=int, default=1, help="pinn processes (2: the API's IK off the loop's replica)")
+    parser.add_argument(
+        "--load-nice", type=int, default=10, help="niceness of the HTTP load generator"
+    )
+    parser.add_argument(
+        "--load-idle-class",
+        action="store_true",
+        help="run the HTTP load generator under SCHED_IDLE",
+    )
+    parser.add_argument(
+        "--pinn-replicas",
+        type=int,
+        default=1,
+        help="pinn processes (2: the API's IK off the loop's replica)",
+    )
     parser.add_argument("--json", type=Path, default=RESULTS / "soak.json")
     args = parser.parse_args(argv)
 
     with tempfile.TemporaryDirectory(prefix="pinnbot-soak-") as tmp:
         root = Path(tmp)
-        with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=STACK_ENV,
-                           pinn_replicas=args.pinn_replicas) as stack:
+        with EmbeddedStack(
+            router_port=free_port(),
+            http_port=free_port(),
+            data_dir=root / "data",
+            log_dir=root / "logs",
+            env=STACK_ENV,
+            pinn_replicas=args.pinn_replicas,
+        ) as stack:
             stack.wait_ready(timeout=240)
             pids = dict(stack.pids)
-            with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
+            with open_session(
+                ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
+            ) as session:
                 place_in_view(session)  # the loop runs during every phase
                 time.sleep(2.0)  # the arm settles over it
                 print(f"the loop idle for {args.idle_seconds:.0f} s ...", flush=True)
                 time.sleep(args.idle_seconds)
                 idle = loop_latency(stack.base_url, args.idle_seconds)
                 rss = stack_rss_gib(pids)
-                ik = {"seconds": 0.0, "target_rate_hz": args.rate, "achieved_rate_hz": 0.0, "errors": 0, **pcts([])}
+                ik = {
+                    "seconds": 0.0,
+                    "target_rate_hz": args.rate,
+                    "achieved_rate_hz": 0.0,
+                    "errors": 0,
+                    **pcts([]),
+                }
                 if args.seconds > 0:
-                    print(f"IK over Zenoh at {args.rate:.0f} Hz for {args.seconds:.0f} s ...", flush=True)
+                    print(
+                        f"IK over Zenoh at {args.rate:.0f} Hz for {args.seconds:.0f} s ...",
+                        flush=True,
+                    )
                     ik = soak_ik(session, args.seconds, args.rate)
                     print(json.dumps(ik), flush=True)
                     time.sleep(1.0)
                 print(f"{args.clients} HTTP clients for {args.http_seconds:.0f} s ...", flush=True)
                 targets = TargetLatency(session)
                 targets.recording = True
-                http = soak_http(stack.base_url, args.http_seconds, args.clients, args.load_nice, args.load_idle_class)
+                http = soak_http(
+                    stack.base_url,
+                    args.http_seconds,
+                    args.clients,
+                    args.load_nice,
+                    args.load_idle_class,
+                )
                 targets.recording = False
                 targets.close()
                 loaded = loop_latency(stack.base_url, http["seconds"])
                 http["loop_end_to_end_observed"] = pcts(targets.samples)
                 print(json.dumps(http), flush=True)
-                print(json.dumps({"idle": idle.get("end_to_end"), "loaded": loaded.get("end_to_end")}), flush=True)
+                print(
+                    json.dumps(
+                        {"idle": idle.get("end_to_end"), "loaded": loaded.get("end_to_end")}
+                    ),
+                    flush=True,
+                )
             survived = dict(stack.pids) == pids
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -116,7 +116,9 @@ class Site:
         if self.token:
             headers["Authorization"] = f"Bearer {self.token}"
         data = None if body is None else json.dumps(body).encode()
-        request = urllib.request.Request(self.base_url + path, data=data, method=method, headers=headers)
+        request = urllib.request.Request(
+            self.base_url + path, data=data, method=method, headers=headers
+        )
         with entered(self.compute_ns):
             try:
                 with urllib.request.urlopen(request, timeout=timeout) as response:
@@ -125,17 +127,27 @@ class Site:
                 return exc.code, json.loads(exc.read() or b"null")
 
 
-def service_env(connect: str, data_dir: Path, http_host: str, extra: dict[str, str]) -> dict[str, str]:
+def service_env(
+    connect: str, data_dir: Path, http_host: str, extra: dict[str, str]
+) -> dict[str, str]:
     """The environment of a service: this one's, the bus and data dir of the run, `extra` over it."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("PINNBOT_ZENOH_")}
-    env.update({
-        "PYTHONPATH": os.pathsep.join(p for p in (str(PROJECT_ROOT), os.environ.get("PYTHONPATH", "")) if p),
-        "PYTHONUNBUFFERED": "1",
-        # Peers listen on their namespace's loopback: they meet the peers of their own host
-        # directly, and everything across the link goes router to router.
-        "PINNBOT_ZENOH_MODE": "peer", "PINNBOT_ZENOH_CONNECT": connect, "PINNBOT_ZENOH_LISTEN": "tcp/127.0.0.1:0",
-        "PINNBOT_DATA_DIR": str(data_dir), "PINNBOT_GATEWAY_HTTP_HOST": http_host, "PINNBOT_GATEWAY_HTTP_PORT": str(HTTP_PORT),
-    })
+    env.update(
+        {
+            "PYTHONPATH": os.pathsep.join(
+                p for p in (str(PROJECT_ROOT), os.environ.get("PYTHONPATH", "")) if p
+            ),
+            "PYTHONUNBUFFERED": "1",
+            # Peers listen on their namespace's loopback: they meet the peers of their own host
+            # directly, and everything across the link goes router to router.
+            "PINNBOT_ZENOH_MODE": "peer",
+            "PINNBOT_ZENOH_CONNECT": connect,
+            "PINNBOT_ZENOH_LISTEN": "tcp/127.0.0.1:0",
+            "PINNBOT_DATA_DIR": str(data_dir),
+            "PINNBOT_GATEWAY_HTTP_HOST": http_host,
+            "PINNBOT_GATEWAY_HTTP_PORT": str(HTTP_PORT),
+        }
+    )
     env.update(extra)
     return env
 
@@ -144,32 +156,108 @@ def _py(*args: str) -> list[str]:
     return [sys.executable, *args]
 
 
-def start_two_hosts(hosts: Hosts, data_dir: Path, delay_ms: float, loss: float, link_kind: str, extra: dict[str, str],
-                    token: str | None = None) -> Site:
+def start_two_hosts(
+    hosts: Hosts,
+    data_dir: Path,
+    delay_ms: float,
+    loss: float,
+    link_kind: str,
+    extra: dict[str, str],
+    token: str | None = None,
+) -> Site:
     robot, compute = hosts.namespace("r"), hosts.namespace("c")
-    link = hosts.link(robot, f"{ROBOT_ADDR}/24", compute, f"{COMPUTE_ADDR}/24", delay_ms=delay_ms, loss=loss, kind=link_kind)
-    robot_router, compute_router = f"tcp/{ROBOT_ADDR}:{ROUTER_PORT}", f"tcp/{COMPUTE_ADDR}:{ROUTER_PORT}"
+    link = hosts.link(
+        robot,
+        f"{ROBOT_ADDR}/24",
+        compute,
+        f"{COMPUTE_ADDR}/24",
+        delay_ms=delay_ms,
+        loss=loss,
+        kind=link_kind,
+    )
+    robot_router, compute_router = (
+        f"tcp/{ROBOT_ADDR}:{ROUTER_PORT}",
+        f"tcp/{COMPUTE_ADDR}:{ROUTER_PORT}",
+    )
     base = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT), PYTHONUNBUFFERED="1")
-    hosts.start("router.robot", robot, _py("-m", "services.stack", "--router-only", "--config", str(DEPLOY / "robot-host.json5"),
-                                           "--listen", robot_router), base)
-    hosts.start("router.compute", compute, _py("-m", "services.stack", "--router-only", "--config", str(DEPLOY / "compute-host.json5"),
-                                               "--listen", compute_router, "--connect", robot_router), base)
+    hosts.start(
+        "router.robot",
+        robot,
+        _py(
+            "-m",
+            "services.stack",
+            "--router-only",
+            "--config",
+            str(DEPLOY / "robot-host.json5"),
+            "--listen",
+            robot_router,
+        ),
+        base,
+    )
+    hosts.start(
+        "router.compute",
+        compute,
+        _py(
+            "-m",
+            "services.stack",
+            "--router-only",
+            "--config",
+            str(DEPLOY / "compute-host.json5"),
+            "--listen",
+            compute_router,
+            "--connect",
+            robot_router,
+        ),
+        base,
+    )
     for name in COMPUTE_SIDE:
-        hosts.start(name, compute, _py("-m", f"services.{name}"), service_env(compute_router, data_dir, COMPUTE_ADDR, extra))
+        hosts.start(
+            name,
+            compute,
+            _py("-m", f"services.{name}"),
+            service_env(compute_router, data_dir, COMPUTE_ADDR, extra),
+        )
     for name in ROBOT_SIDE:
-        hosts.start(name, robot, _py("-m", f"services.{name}"), service_env(robot_router, data_dir, ROBOT_ADDR, extra))
-    watch = hosts.start("joint_watch", robot, _py("-m", "bench.joint_watch", "--connect", robot_router), base)
-    return Site(hosts, compute, f"http://{COMPUTE_ADDR}:{HTTP_PORT}", JointFeed(watch), link, token, robot, robot_router)
+        hosts.start(
+            name,
+            robot,
+            _py("-m", f"services.{name}"),
+            service_env(robot_router, data_dir, ROBOT_ADDR, extra),
+        )
+    watch = hosts.start(
+        "joint_watch", robot, _py("-m", "bench.joint_watch", "--connect", robot_router), base
+    )
+    return Site(
+        hosts,
+        compute,
+        f"http://{COMPUTE_ADDR}:{HTTP_PORT}",
+        JointFeed(watch),
+        link,
+        token,
+        robot,
+        robot_router,
+    )
 
 
-def start_one_host(hosts: Hosts, data_dir: Path, extra: dict[str, str], token: str | None = None) -> Site:
+def start_one_host(
+    hosts: Hosts, data_dir: Path, extra: dict[str, str], token: str | None = None
+) -> Site:
     only = hosts.namespace("s")
     router = f"tcp/127.0.0.1:{ROUTER_PORT}"
     base = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT), PYTHONUNBUFFERED="1")
-    hosts.start("router", only, _py("-m", "services.stack", "--router-only", "--listen", router), base)
+    hosts.start(
+        "router", only, _py("-m", "services.stack", "--router-only", "--listen", router), base
+    )
     for name in COMPUTE_SIDE + ROBOT_SIDE:
-        hosts.start(name, only, _py("-m", f"services.{name}"), service_env(router, data_dir, "127.0.0.1", extra))
-    watch = hosts.start("joint_watch", only, _py("-m", "bench.joint_watch", "--connect", router), base)
+        hosts.start(
+            name,
+            only,
+            _py("-m", f"services.{name}"),
+            service_env(router, data_dir, "127.0.0.1", extra),
+        )
+    watch = hosts.start(
+        "joint_watch", only, _py("-m", "bench.joint_watch", "--connect", router), base
+    )
     return Site(hosts, only, f"http://127.0.0.1:{HTTP_PORT}", JointFeed(watch), None, token)
 
 
@@ -179,7 +267,9 @@ def wait_ready(site: Site, timeout: float) -> None:
     while time.monotonic() < deadline:
         dead = [p for p in site.hosts.processes if not p.alive()]
         if dead:
-            raise RuntimeError(f"{dead[0].name} exited with {dead[0].proc.returncode}:\n{dead[0].tail()}")
+            raise RuntimeError(
+                f"{dead[0].name} exited with {dead[0].proc.returncode}:\n{dead[0].tail()}"
+            )
         try:
             status, body = site.http("GET", "/readyz", timeout=2.0)
             last = f"/readyz {status}: {body.get('missing') if isinstance(body, dict) else body}"
@@ -227,14 +317,24 @@ def run_placements(site: Site, count: int, timeout: float) -> dict:
             reached += 1
             times.append(took)
         else:
-            log.warning("object %s not reached in %.0f s (error %.4f m)", obj["object_id"], timeout, ee_error(site.feed.latest, obj["position"]))
+            log.warning(
+                "object %s not reached in %.0f s (error %.4f m)",
+                obj["object_id"],
+                timeout,
+                ee_error(site.feed.latest, obj["position"]),
+            )
         time.sleep(0.3)  # the loop sees the table empty before the next one
     window = max(1.0, time.time() - started)
     status, latency = site.http("GET", f"/robots/arm0/latency?window_s={window:.1f}")
     stages = (latency or {}).get("stages", {}) if status == 200 else {}
     e2e = stages.get("end_to_end", {})
-    return {"placed": count, "reached": reached, "reach_s": times, "end_to_end": {k: e2e.get(k) for k in ("p50", "p99", "count")},
-            "stage_p50_ms": {stage: v.get("p50") for stage, v in stages.items()}}
+    return {
+        "placed": count,
+        "reached": reached,
+        "reach_s": times,
+        "end_to_end": {k: e2e.get(k) for k in ("p50", "p99", "count")},
+        "stage_p50_ms": {stage: v.get("p50") for stage, v in stages.items()},
+    }
 
 
 def _error_at(states: list[dict], t: float, obj: dict) -> float:
@@ -245,9 +345,23 @@ def _error_at(states: list[dict], t: float, obj: dict) -> float:
 def place_robot_side(site: Site, relative: tuple[float, float]) -> dict:
     """An object placed from the robot's namespace (it reaches sim_robot with the link cut)."""
     target = place_target(site.feed.latest["position"], relative)
-    cmd = ["ip", "netns", "exec", site.robot_ns, *_py("-m", "bench.joint_watch", "--connect", site.robot_router,
-                                                     "--place", ",".join(f"{v:.6f}" for v in target))]
-    done = subprocess.run(cmd, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=30, check=False)
+    cmd = [
+        "ip",
+        "netns",
+        "exec",
+        site.robot_ns,
+        *_py(
+            "-m",
+            "bench.joint_watch",
+            "--connect",
+            site.robot_router,
+            "--place",
+            ",".join(f"{v:.6f}" for v in target),
+        ),
+    ]
+    done = subprocess.run(
+        cmd, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=30, check=False
+    )
     if done.returncode != 0:
         raise RuntimeError(f"placing from the robot side: {done.stderr[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -270,16 +384,27 @@ def run_outage(site: Site, cut_s: float, timeout: float) -> dict:
     site.link.mend()
     wait_reached(site, obj, mend_t, timeout)
     states = list(site.feed.states)
-    result = {"cut_s": round(mend_t - cut_t, 2), "hold": hold_verdict(states, cut_t, mend_t),
-              "resume": resume_verdict(states, mend_t, obj["position"]),
-              "error_at_cut_m": _error_at(states, cut_t, obj), "error_at_mend_m": _error_at(states, mend_t, obj)}
+    result = {
+        "cut_s": round(mend_t - cut_t, 2),
+        "hold": hold_verdict(states, cut_t, mend_t),
+        "resume": resume_verdict(states, mend_t, obj["position"]),
+        "error_at_cut_m": _error_at(states, cut_t, obj),
+        "error_at_mend_m": _error_at(states, mend_t, obj),
+    }
     remove(site, obj)
     time.sleep(0.3)
     result["next"] = run_placements(site, 1, timeout)
     return result
 
 
-def run_site(hosts: Hosts, start, placements: int, ready_timeout: float, reach_timeout: float, cut_s: float | None) -> dict:
+def run_site(
+    hosts: Hosts,
+    start,
+    placements: int,
+    ready_timeout: float,
+    reach_timeout: float,
+    cut_s: float | None,
+) -> dict:
     site = start(hosts)
     try:
         wait_ready(site, ready_timeout)
@@ -287,7 +412,10 @@ def run_site(hosts: Hosts, start, placements: int, ready_timeout: float, reach_t
         if cut_s:
             result["outage"] = run_outage(site, cut_s, reach_timeout)
             result["placed"] += 1 + result["outage"]["next"]["placed"]
-            result["reached"] += int(result["outage"]["resume"]["reached_after_s"] is not None) + result["outage"]["next"]["reached"]
+            result["reached"] += (
+                int(result["outage"]["resume"]["reached_after_s"] is not None)
+                + result["outage"]["next"]["reached"]
+            )
         return result
     finally:
         site.feed.close()
@@ -295,17 +423,43 @@ def run_site(hosts: Hosts, start, placements: int, ready_timeout: float, reach_t
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--placements", type=int, default=5, help="objects placed one at a time before the cut")
+    parser.add_argument(
+        "--placements", type=int, default=5, help="objects placed one at a time before the cut"
+    )
     parser.add_argument("--delay-ms", type=float, default=1.0, help="one-way delay of the link")
-    parser.add_argument("--loss", type=float, default=0.005, help="frame loss each way (0.005 = 0.5 %%)")
-    parser.add_argument("--cut-s", type=float, default=3.0, help="how long the link is cut (0: no cut)")
-    parser.add_argument("--link", choices=("auto", "netem", "wire"), default="auto", help="netem needs sch_netem in the kernel")
-    parser.add_argument("--rounds", type=int, default=1, help="one host then two hosts, this many times (medians across rounds)")
+    parser.add_argument(
+        "--loss", type=float, default=0.005, help="frame loss each way (0.005 = 0.5 %%)"
+    )
+    parser.add_argument(
+        "--cut-s", type=float, default=3.0, help="how long the link is cut (0: no cut)"
+    )
+    parser.add_argument(
+        "--link",
+        choices=("auto", "netem", "wire"),
+        default="auto",
+        help="netem needs sch_netem in the kernel",
+    )
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="one host then two hosts, this many times (medians across rounds)",
+    )
     parser.add_argument("--no-one-host", action="store_true", help="skip the one-host run")
     parser.add_argument("--ready-timeout", type=float, default=180.0)
     parser.add_argument("--reach-timeout", type=float, default=15.0)
-    parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "out" / "two_hosts", help="logs and data of the run")
-    parser.add_argument("--json", type=Path, default=None, help="write the results here too (and the table beside it, .md)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=PROJECT_ROOT / "out" / "two_hosts",
+        help="logs and data of the run",
+    )
+    parser.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        help="write the results here too (and the table beside it, .md)",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     reason = namespaces_permitted()
@@ -326,12 +480,35 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(args.rounds):
             if not args.no_one_host:
                 with Hosts(prefix=f"pb{os.getpid()}o", log_dir=run_dir / f"one_host.{i}") as hosts:
-                    ones.append(run_site(hosts, lambda h: start_one_host(h, data_dir, extra, token), args.placements,
-                                         args.ready_timeout, args.reach_timeout, None))
+                    ones.append(
+                        run_site(
+                            hosts,
+                            lambda h: start_one_host(h, data_dir, extra, token),
+                            args.placements,
+                            args.ready_timeout,
+                            args.reach_timeout,
+                            None,
+                        )
+                    )
             with Hosts(prefix=f"pb{os.getpid()}", log_dir=run_dir / f"two_hosts.{i}") as hosts:
-                start = lambda h: start_two_hosts(h, data_dir, args.delay_ms, args.loss, args.link, extra, token)
-                twos.append(run_site(hosts, start, args.placements, args.ready_timeout, args.reach_timeout, args.cut_s))
-                link_info = {"kind": hosts.links[0].kind, "delay_ms": args.delay_ms, "loss": args.loss}
+                start = lambda h: start_two_hosts(
+                    h, data_dir, args.delay_ms, args.loss, args.link, extra, token
+                )
+                twos.append(
+                    run_site(
+                        hosts,
+                        start,
+                        args.placements,
+                        args.ready_timeout,
+                        args.reach_timeout,
+                        args.cut_s,
+                    )
+                )
+                link_info = {
+                    "kind": hosts.links[0].kind,
+                    "delay_ms": args.delay_ms,
+                    "loss": args.loss,
+                }
     except KeyboardInterrupt:
         print("interrupted: everything set up was removed", file=sys.stderr)
         return 130
@@ -344,12 +521,23 @@ def main(argv: list[str] | None = None) -> int:
     problems = failures(one, two)
     if args.json:
         machine_info = machine(load_before)
-        args.json.write_text(json.dumps({"one_host": one, "two_hosts": two, "rounds": {"one_host": ones, "two_hosts": twos},
-                                         "link": link_info, "failures": problems,
-                                         "machine": machine_info}, indent=2))
+        args.json.write_text(
+            json.dumps(
+                {
+                    "one_host": one,
+                    "two_hosts": two,
+                    "rounds": {"one_host": ones, "two_hosts": twos},
+                    "link": link_info,
+                    "failures": problems,
+                    "machine": machine_info,
+                },
+                indent=2,
+            )
+        )
         args.json.with_suffix(".md").write_text(
             f"# Two hosts (`python -m bench.two_hosts --rounds {args.rounds}`)\n\n{json.dumps(machine_info)}\n\n```\n{text}\n```\n"
-            + "".join(f"\nFAIL: {problem}\n" for problem in problems))
+            + "".join(f"\nFAIL: {problem}\n" for problem in problems)
+        )
     for problem in problems:
         print(f"FAIL: {problem}")
     print(f"logs {run_dir}")

@@ -16,7 +16,14 @@ REACH_TOL_M = 0.002
 MID_REACH_M = 0.65
 HOLD_DRIFT_RAD = 1e-3
 """Held: no joint moves more than this from where the watchdog stopped it, until the link returns."""
-RELATIVES = ((0.06, 0.04), (-0.05, 0.05), (0.05, -0.03), (0.04, 0.06), (-0.06, -0.03), (0.03, -0.06))
+RELATIVES = (
+    (0.06, 0.04),
+    (-0.05, 0.05),
+    (0.05, -0.03),
+    (0.04, 0.06),
+    (-0.06, -0.03),
+    (0.03, -0.06),
+)
 
 
 def place_target(q: list[float], relative: tuple[float, float]) -> list[float]:
@@ -24,7 +31,9 @@ def place_target(q: list[float], relative: tuple[float, float]) -> list[float]:
     one nearest mid-reach, so that a run of placements does not walk the arm to its workspace edge."""
     x, y = relative
     qa = np.asarray(q, dtype=float)
-    candidates = [ARM.camera_to_world(np.asarray(c), qa) for c in ((x, y), (-x, y), (x, -y), (-x, -y))]
+    candidates = [
+        ARM.camera_to_world(np.asarray(c), qa) for c in ((x, y), (-x, y), (x, -y), (-x, -y))
+    ]
     world = min(candidates, key=lambda w: abs(float(np.linalg.norm(w)) - MID_REACH_M))
     return [float(v) for v in world]
 
@@ -55,7 +64,12 @@ def hold_verdict(states: list[dict], cut_t: float, mend_t: float) -> dict:
     after = [s for s in during if s["t"] >= held["t"]]
     drift = max(float(np.max(np.abs(np.asarray(s["position"]) - q0))) for s in after)
     still = all(s["holding"] for s in after)
-    return {"held": drift < HOLD_DRIFT_RAD and still, "hold_after_s": held["t"] - cut_t, "drift_rad": drift, "states": len(during)}
+    return {
+        "held": drift < HOLD_DRIFT_RAD and still,
+        "hold_after_s": held["t"] - cut_t,
+        "drift_rad": drift,
+        "states": len(during),
+    }
 
 
 def resume_verdict(states: list[dict], mend_t: float, target: list[float]) -> dict:
@@ -79,13 +93,36 @@ def combine(runs: list[dict]) -> dict:
     end_to_end p50 and p99 (each round's own are kept), the outages in round order."""
     if not runs:
         return {}
-    stat = {k: [r["end_to_end"].get(k) for r in runs if r["end_to_end"].get(k) is not None] for k in ("p50", "p99")}
+    stat = {
+        k: [r["end_to_end"].get(k) for r in runs if r["end_to_end"].get(k) is not None]
+        for k in ("p50", "p99")
+    }
     return {
-        "placed": sum(r["placed"] for r in runs), "reached": sum(r["reached"] for r in runs), "rounds": len(runs),
+        "placed": sum(r["placed"] for r in runs),
+        "reached": sum(r["reached"] for r in runs),
+        "rounds": len(runs),
         "end_to_end": {k: float(np.median(v)) if v else None for k, v in stat.items()},
-        "round_p50s": stat["p50"], "outages": [r["outage"] for r in runs if r.get("outage")],
-        "stage_p50_ms": {stage: float(np.median([r["stage_p50_ms"][stage] for r in runs if (r.get("stage_p50_ms") or {}).get(stage) is not None]))
-                         for stage in sorted({st for r in runs for st, v in (r.get("stage_p50_ms") or {}).items() if v is not None})},
+        "round_p50s": stat["p50"],
+        "outages": [r["outage"] for r in runs if r.get("outage")],
+        "stage_p50_ms": {
+            stage: float(
+                np.median(
+                    [
+                        r["stage_p50_ms"][stage]
+                        for r in runs
+                        if (r.get("stage_p50_ms") or {}).get(stage) is not None
+                    ]
+                )
+            )
+            for stage in sorted(
+                {
+                    st
+                    for r in runs
+                    for st, v in (r.get("stage_p50_ms") or {}).items()
+                    if v is not None
+                }
+            )
+        },
     }
 
 
@@ -106,7 +143,9 @@ def failures(one: dict, two: dict) -> list[str]:
 
 
 def _ms(value: float | None) -> str:
-    return f"{value:9.2f}" if isinstance(value, (int, float)) and math.isfinite(value) else "        –"
+    return (
+        f"{value:9.2f}" if isinstance(value, (int, float)) and math.isfinite(value) else "        –"
+    )
 
 
 def _s(value: float | None) -> str:
@@ -117,26 +156,45 @@ def table(one: dict | None, two: dict, link: dict) -> str:
     """The lines `python -m bench.two_hosts` prints; `one`, `two`: `combine`d rounds."""
     one = one or {}
     rounds = two.get("rounds", 1)
-    median = f" (median of {rounds} rounds' p50 and p99; one host and two hosts alternate)" if rounds > 1 else ""
-    lines = [f"link: {link['kind']}, {link['delay_ms']:g} ms one way, {link['loss'] * 100:g} % loss per frame each way{median}",
-             "                        one host  two hosts"]
-    lines.append(f"objects reached      {one.get('reached', '–'):>4}/{one.get('placed', '–'):<4} {two['reached']:>4}/{two['placed']:<4}")
+    median = (
+        f" (median of {rounds} rounds' p50 and p99; one host and two hosts alternate)"
+        if rounds > 1
+        else ""
+    )
+    lines = [
+        f"link: {link['kind']}, {link['delay_ms']:g} ms one way, {link['loss'] * 100:g} % loss per frame each way{median}",
+        "                        one host  two hosts",
+    ]
+    lines.append(
+        f"objects reached      {one.get('reached', '–'):>4}/{one.get('placed', '–'):<4} {two['reached']:>4}/{two['placed']:<4}"
+    )
     for stat in ("p50", "p99"):
-        lines.append(f"end_to_end {stat} (ms)  {_ms(one.get('end_to_end', {}).get(stat))}  {_ms(two['end_to_end'].get(stat))}")
+        lines.append(
+            f"end_to_end {stat} (ms)  {_ms(one.get('end_to_end', {}).get(stat))}  {_ms(two['end_to_end'].get(stat))}"
+        )
     crossing = "detection_transport"  # perception (robot side) to the orchestrator (compute side): the stage that crosses
     if crossing in two.get("stage_p50_ms", {}):
-        lines.append(f"{crossing} p50 {_ms(one.get('stage_p50_ms', {}).get(crossing))}  {_ms(two['stage_p50_ms'][crossing])}")
+        lines.append(
+            f"{crossing} p50 {_ms(one.get('stage_p50_ms', {}).get(crossing))}  {_ms(two['stage_p50_ms'][crossing])}"
+        )
     if rounds > 1:
         per_round = lambda run: ", ".join(f"{v:.2f}" for v in run.get("round_p50s", [])) or "–"
         lines.append(f"p50 per round (ms)    one host {per_round(one)}; two hosts {per_round(two)}")
-    if one.get("end_to_end", {}).get("p50") is not None and two["end_to_end"].get("p50") is not None:
+    if (
+        one.get("end_to_end", {}).get("p50") is not None
+        and two["end_to_end"].get("p50") is not None
+    ):
         budget = latency_budget_ms(one["end_to_end"]["p50"], link["delay_ms"])
         verdict = "within" if two["end_to_end"]["p50"] <= budget else "OVER"
-        lines.append(f"two-host p50 budget   one-host p50 + 2 x {link['delay_ms']:g} ms + 1 ms = {budget:.2f} ms: {verdict}")
+        lines.append(
+            f"two-host p50 budget   one-host p50 + 2 x {link['delay_ms']:g} ms + 1 ms = {budget:.2f} ms: {verdict}"
+        )
     for outage in two.get("outages", []):
         hold, resume = outage["hold"], outage["resume"]
         drift = "–" if hold["drift_rad"] is None else f"{hold['drift_rad'] * 1e3:.3f} mrad"
-        lines.append(f"outage {outage['cut_s']:g} s          hold {'yes' if hold['held'] else 'NO'} (holding {_s(hold['hold_after_s'])} after the cut,"
-                     f" drift {drift}, {outage['error_at_mend_m'] * 1e3:.0f} mm from the new object);"
-                     f" driven again {_s(resume['resumed_after_s'])}, reached {_s(resume['reached_after_s'])} after the link returned")
+        lines.append(
+            f"outage {outage['cut_s']:g} s          hold {'yes' if hold['held'] else 'NO'} (holding {_s(hold['hold_after_s'])} after the cut,"
+            f" drift {drift}, {outage['error_at_mend_m'] * 1e3:.0f} mm from the new object);"
+            f" driven again {_s(resume['resumed_after_s'])}, reached {_s(resume['reached_after_s'])} after the link returned"
+        )
     return "\n".join(lines)

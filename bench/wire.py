@@ -116,7 +116,9 @@ def run(wire: Wire, fd_a: int, fd_b: int, stop: list[bool]) -> None:
 def _end(spec: str) -> tuple[str, str]:
     netns, _, dev = spec.partition(":")
     if not netns or not dev or len(dev) > 15:
-        raise argparse.ArgumentTypeError(f"{spec!r}: expected NETNS:DEV (DEV at most 15 characters)")
+        raise argparse.ArgumentTypeError(
+            f"{spec!r}: expected NETNS:DEV (DEV at most 15 characters)"
+        )
     return netns, dev
 
 
@@ -125,7 +127,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--a", type=_end, required=True, metavar="NETNS:DEV")
     parser.add_argument("--b", type=_end, required=True, metavar="NETNS:DEV")
     parser.add_argument("--delay-ms", type=float, default=1.0, help="one-way delay (ms)")
-    parser.add_argument("--loss", type=float, default=0.005, help="drop probability per frame, each way")
+    parser.add_argument(
+        "--loss", type=float, default=0.005, help="drop probability per frame, each way"
+    )
     args = parser.parse_args(argv)
     wire = Wire(delay_s=args.delay_ms / 1e3, loss=args.loss)
     stop = [False]

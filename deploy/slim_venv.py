@@ -27,14 +27,21 @@ def candidates(site: Path) -> list[Path]:
     for path in sorted(site.rglob("*.so*")):
         if not path.is_file() or path.is_symlink() or any(p.endswith(".libs") for p in path.parts):
             continue
-        sections = subprocess.run(["readelf", "-S", "-W", str(path)], capture_output=True, text=True, check=False).stdout
+        sections = subprocess.run(
+            ["readelf", "-S", "-W", str(path)], capture_output=True, text=True, check=False
+        ).stdout
         if ".symtab" in sections:
             found.append(path)
     return found
 
 
 def loads(path: Path) -> bool:
-    return subprocess.run([sys.executable, "-c", LOAD, str(path)], capture_output=True, timeout=120, check=False).returncode == 0
+    return (
+        subprocess.run(
+            [sys.executable, "-c", LOAD, str(path)], capture_output=True, timeout=120, check=False
+        ).returncode
+        == 0
+    )
 
 
 def strip_one(path: Path) -> int:
@@ -44,10 +51,14 @@ def strip_one(path: Path) -> int:
     before = path.stat().st_size
     backup = path.with_name(path.name + ".unstripped")
     shutil.copy2(path, backup)
-    done = subprocess.run(["strip", "--strip-unneeded", str(path)], capture_output=True, text=True, check=False)
+    done = subprocess.run(
+        ["strip", "--strip-unneeded", str(path)], capture_output=True, text=True, check=False
+    )
     if done.returncode != 0 or not loads(path):
         os.replace(backup, path)
-        print(f"slim_venv: kept {path} unstripped ({done.stderr.strip() or 'did not load stripped'})")
+        print(
+            f"slim_venv: kept {path} unstripped ({done.stderr.strip() or 'did not load stripped'})"
+        )
         return 0
     backup.unlink()
     return before - path.stat().st_size
@@ -60,7 +71,9 @@ def main(argv: list[str]) -> int:
     site = Path(argv[0])
     files = candidates(site)
     saved = sum(strip_one(path) for path in files)
-    print(f"slim_venv: {len(files)} shared objects with symbol tables, {saved / 1e6:.0f} MB stripped")
+    print(
+        f"slim_venv: {len(files)} shared objects with symbol tables, {saved / 1e6:.0f} MB stripped"
+    )
     return 0
 
 

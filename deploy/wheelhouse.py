@@ -25,7 +25,9 @@ from urllib.parse import unquote, urlparse
 
 def pip_config() -> dict[str, list[str]]:
     """`pip config list` → {'find-links': [...], 'extra-index-url': [...]} (env entries included)."""
-    out = subprocess.run([sys.executable, "-m", "pip", "config", "list"], capture_output=True, text=True, check=False).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "pip", "config", "list"], capture_output=True, text=True, check=False
+    ).stdout
     found: dict[str, list[str]] = {"find-links": [], "extra-index-url": []}
     for line in out.splitlines():
         key, _, value = line.partition("=")
@@ -38,7 +40,9 @@ def pip_config() -> dict[str, list[str]]:
 
 
 def local_dir(location: str) -> Path | None:
-    path = Path(unquote(urlparse(location).path)) if location.startswith("file:") else Path(location)
+    path = (
+        Path(unquote(urlparse(location).path)) if location.startswith("file:") else Path(location)
+    )
     return path if path.is_absolute() and path.is_dir() else None
 
 
@@ -68,7 +72,9 @@ def main() -> int:
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="pinnbot-wheelhouse."))
     options = layout(pip_config(), root)
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Quiet, directory=str(root)))
+    server = http.server.ThreadingHTTPServer(
+        ("127.0.0.1", 0), functools.partial(Quiet, directory=str(root))
+    )
     base = f"http://127.0.0.1:{server.server_address[1]}"
     print(" ".join(f"{opt} {base}/{rel}" for opt, rel in options), flush=True)
     if args.pidfile:

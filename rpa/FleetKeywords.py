@@ -22,11 +22,18 @@ PAPER_REACH_M = 0.9
 
 @library(scope="GLOBAL", auto_keywords=False)
 class FleetKeywords:
-    def __init__(self, base_url: str = "http://127.0.0.1:8080", api_token: str | None = None, request_timeout: float = 10.0) -> None:
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8080",
+        api_token: str | None = None,
+        request_timeout: float = 10.0,
+    ) -> None:
         headers = {"Accept": "application/json"}
         if api_token:
             headers["Authorization"] = f"Bearer {api_token}"
-        self._client = httpx.Client(base_url=base_url.rstrip("/"), headers=headers, timeout=request_timeout)
+        self._client = httpx.Client(
+            base_url=base_url.rstrip("/"), headers=headers, timeout=request_timeout
+        )
 
     def _robots(self) -> list[dict]:
         try:
@@ -34,7 +41,9 @@ class FleetKeywords:
         except httpx.HTTPError as exc:
             raise AssertionError(f"GET /robots: {type(exc).__name__}: {exc}") from None
         if response.status_code != 200:
-            raise AssertionError(f"GET /robots answered {response.status_code}: {response.text[:500]}")
+            raise AssertionError(
+                f"GET /robots answered {response.status_code}: {response.text[:500]}"
+            )
         return list(response.json().get("robots") or [])
 
     @keyword("Robot Ids")
@@ -42,7 +51,11 @@ class FleetKeywords:
         """The ids `GET /robots` lists (those the gateway serves and those that describe
         themselves); with ``arm``, only the robots whose description names that arm."""
         robots = self._robots()
-        ids = [r["robot_id"] for r in robots if arm is None or (r.get("description") or {}).get("arm") == arm]
+        ids = [
+            r["robot_id"]
+            for r in robots
+            if arm is None or (r.get("description") or {}).get("arm") == arm
+        ]
         logger.info(f"robots{f' ({arm})' if arm else ''}: {', '.join(ids) or 'none'}")
         return ids
 
@@ -52,7 +65,9 @@ class FleetKeywords:
         for r in self._robots():
             if r["robot_id"] == robot_id:
                 if not r.get("description"):
-                    raise AssertionError(f"robot {robot_id} has not described itself (is its sim_robot running?)")
+                    raise AssertionError(
+                        f"robot {robot_id} has not described itself (is its sim_robot running?)"
+                    )
                 return r["description"]
         raise AssertionError(f"GET /robots does not list robot {robot_id}")
 
@@ -63,20 +78,33 @@ class FleetKeywords:
             return [float(l1), float(l2)]
         description = self.robot_description(robot_id)
         if description.get("arm") != "planar2r":
-            raise AssertionError(f"robot {robot_id} is a {description.get('arm')}: no link lengths to train a planar model for")
+            raise AssertionError(
+                f"robot {robot_id} is a {description.get('arm')}: no link lengths to train a planar model for"
+            )
         lengths = [float(v) for v in description["link_lengths"]]
         logger.info(f"robot {robot_id}: link lengths {lengths} m from its description")
         return lengths
 
     @keyword("Line Within Reach")
-    def line_within_reach(self, l1: float, l2: float, slope: float = 0.5, intercept: float = 0.2,
-                          x_min: float = -0.3, x_max: float = 0.6) -> dict:
+    def line_within_reach(
+        self,
+        l1: float,
+        l2: float,
+        slope: float = 0.5,
+        intercept: float = 0.2,
+        x_min: float = -0.3,
+        x_max: float = 0.6,
+    ) -> dict:
         """The line y = ``slope``·x + ``intercept`` on [``x_min``, ``x_max``] (drawn for the paper's
         0.9 m arm) scaled to an arm of reach ``l1`` + ``l2``: the same line in that arm's workspace.
         Returns ``{slope, intercept, x_min, x_max}``."""
         scale = (float(l1) + float(l2)) / PAPER_REACH_M
-        line = {"slope": float(slope), "intercept": float(intercept) * scale,
-                "x_min": float(x_min) * scale, "x_max": float(x_max) * scale}
+        line = {
+            "slope": float(slope),
+            "intercept": float(intercept) * scale,
+            "x_min": float(x_min) * scale,
+            "x_max": float(x_max) * scale,
+        }
         logger.info(f"line for an arm of {float(l1) + float(l2):g} m reach: {line}")
         return line
 

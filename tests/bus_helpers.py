@@ -94,7 +94,11 @@ def stack_session_settings(stack, mode: str = "client") -> ServiceSettings:
     """Settings for a session on `stack`'s router: a client, or a peer ("peer"), which talks to the
     services directly once the router has introduced them and so still hears them while it is down."""
     if mode == "peer":
-        return ServiceSettings(zenoh_mode="peer", zenoh_connect=[stack.router_endpoint], zenoh_listen=["tcp/127.0.0.1:0"])
+        return ServiceSettings(
+            zenoh_mode="peer",
+            zenoh_connect=[stack.router_endpoint],
+            zenoh_listen=["tcp/127.0.0.1:0"],
+        )
     return ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
 
 
@@ -121,7 +125,11 @@ def try_ask(bus, key: str, body: dict | None = None, timeout: float = 2.0) -> by
 
 
 def alive_services(bus) -> set[str]:
-    return {str(r.ok.key_expr).split("/")[2] for r in bus.liveliness().get(keys.alive(), timeout=2) if r.ok}
+    return {
+        str(r.ok.key_expr).split("/")[2]
+        for r in bus.liveliness().get(keys.alive(), timeout=2)
+        if r.ok
+    }
 
 
 def http_status(client, path: str) -> int:
@@ -178,7 +186,9 @@ def place_in_view(bus, relative=(0.06, 0.04), timeout: float = 2.0):
     arm = Planar2R()
     q = np.asarray(scene.joint_positions)
     x, y = relative
-    candidates = [arm.camera_to_world(np.asarray(c), q) for c in ((x, y), (-x, y), (x, -y), (-x, -y))]
+    candidates = [
+        arm.camera_to_world(np.asarray(c), q) for c in ((x, y), (-x, y), (x, -y), (-x, -y))
+    ]
     world = min(candidates, key=lambda w: abs(float(np.linalg.norm(w)) - MID_REACH_M))
     raw = try_ask(bus, keys.scene("arm0", "place"), {"position": world.tolist()}, timeout=timeout)
     return None if raw is None else SceneObject.model_validate_json(raw)
@@ -194,14 +204,26 @@ def reach_new_object(bus, states: JointStates, relative, timeout: float, what: s
     from tests.conftest import wait_until
 
     deadline = time.monotonic() + timeout
-    obj = wait_until(lambda: place_in_view(bus, relative), timeout=timeout, interval=0.2, what=f"placing an object ({what})")
+    obj = wait_until(
+        lambda: place_in_view(bus, relative),
+        timeout=timeout,
+        interval=0.2,
+        what=f"placing an object ({what})",
+    )
     remaining = max(1.0, deadline - time.monotonic())
     try:
-        wait_until(lambda: ee_error(states.latest, obj.position) < REACH_TOL_M, timeout=remaining, interval=0.02, what=f"reach within 2 mm ({what})")
+        wait_until(
+            lambda: ee_error(states.latest, obj.position) < REACH_TOL_M,
+            timeout=remaining,
+            interval=0.02,
+            what=f"reach within 2 mm ({what})",
+        )
     except AssertionError as exc:
         # What the loop thought meanwhile, for the failure's message.
         loop = try_ask(bus, keys.loop("arm0", "state"))
-        raise AssertionError(f"{exc}; object {obj.object_id} at {obj.position}; the loop: {loop[:3000] if loop else 'no answer'}") from None
+        raise AssertionError(
+            f"{exc}; object {obj.object_id} at {obj.position}; the loop: {loop[:3000] if loop else 'no answer'}"
+        ) from None
     return obj
 
 
@@ -236,8 +258,14 @@ def fault_stack(
     data = root / "data"
     if (seed / "deployments.json").exists():
         shutil.copytree(seed, data / "models")
-    stack = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=data, log_dir=root / "logs", env=env,
-                          pinn_replicas=pinn_replicas)
+    stack = EmbeddedStack(
+        router_port=free_port(),
+        http_port=free_port(),
+        data_dir=data,
+        log_dir=root / "logs",
+        env=env,
+        pinn_replicas=pinn_replicas,
+    )
     try:
         stack.start()
         stack.wait_ready(timeout=ready_timeout)
@@ -252,7 +280,13 @@ def fault_stack(
     finally:
         stack.stop()
         if times:
-            print(f"\n{times_title}:", {k: f"median {statistics.median(v):.2f} of {[round(x, 2) for x in v]}" for k, v in times.items()})
+            print(
+                f"\n{times_title}:",
+                {
+                    k: f"median {statistics.median(v):.2f} of {[round(x, 2) for x in v]}"
+                    for k, v in times.items()
+                },
+            )
 
 
 def _stat_fields(pid: int | str) -> list[str] | None:

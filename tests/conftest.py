@@ -34,7 +34,9 @@ def free_port() -> int:
 def router_endpoint() -> Iterator[str]:
     """A Zenoh router inside this test process, on a free loopback port."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(ServiceSettings(zenoh_mode="router", zenoh_listen=[endpoint], zenoh_connect=[]))
+    router = open_session(
+        ServiceSettings(zenoh_mode="router", zenoh_listen=[endpoint], zenoh_connect=[])
+    )
     try:
         yield endpoint
     finally:
@@ -70,7 +72,9 @@ def wait_until(predicate, timeout: float = 10.0, interval: float = 0.02, what: s
 class ServiceProcess:
     """`python -m <module>` in its own process group; stopped with SIGTERM then SIGKILL of that group."""
 
-    def __init__(self, module: str, env: dict[str, str], log_path: Path, args: list[str] | None = None) -> None:
+    def __init__(
+        self, module: str, env: dict[str, str], log_path: Path, args: list[str] | None = None
+    ) -> None:
         self.module = module
         self.log_path = log_path
         full_env = {**os.environ, "PYTHONPATH": str(ROOT), **env}
@@ -120,7 +124,9 @@ def processes(tmp_path: Path) -> Iterator[callable]:
     """Start service processes; all are stopped when the test ends, whatever happened."""
     started: list[ServiceProcess] = []
 
-    def start(module: str, env: dict[str, str] | None = None, args: list[str] | None = None) -> ServiceProcess:
+    def start(
+        module: str, env: dict[str, str] | None = None, args: list[str] | None = None
+    ) -> ServiceProcess:
         name = module.replace(".", "_") + f"_{len(started)}"
         p = ServiceProcess(module, env or {}, tmp_path / f"{name}.log", args)
         started.append(p)
@@ -145,7 +151,9 @@ def bus(request, stack):
     """A session on the router of the module's `stack` (a client unless the module's BUS_MODE says)."""
     from tests.bus_helpers import stack_session_settings
 
-    with open_session(stack_session_settings(stack, getattr(request.module, "BUS_MODE", "client"))) as session:
+    with open_session(
+        stack_session_settings(stack, getattr(request.module, "BUS_MODE", "client"))
+    ) as session:
         yield session
 
 
@@ -155,7 +163,11 @@ def states(request, bus):
     from tests.bus_helpers import JointStates
 
     js = JointStates(bus)
-    wait_until(lambda: js.latest, timeout=getattr(request.module, "JOINT_STATES_TIMEOUT_S", 10), what="joint states")
+    wait_until(
+        lambda: js.latest,
+        timeout=getattr(request.module, "JOINT_STATES_TIMEOUT_S", 10),
+        what="joint states",
+    )
     yield js
     js.close()
 
@@ -167,6 +179,13 @@ def api(request, stack):
 
     from tests.bus_helpers import http_status
 
-    with httpx.Client(base_url=stack.base_url, timeout=getattr(request.module, "HTTP_TIMEOUT_S", 15)) as client:
-        wait_until(lambda: http_status(client, "/readyz") == 200, timeout=60, interval=0.2, what="/readyz 200")
+    with httpx.Client(
+        base_url=stack.base_url, timeout=getattr(request.module, "HTTP_TIMEOUT_S", 15)
+    ) as client:
+        wait_until(
+            lambda: http_status(client, "/readyz") == 200,
+            timeout=60,
+            interval=0.2,
+            what="/readyz 200",
+        )
         yield client

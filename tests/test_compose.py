@@ -31,7 +31,9 @@ DOCKERFILE = ROOT / "Dockerfile"
 SERVICES = ("pinn", "sim_robot", "perception", "orchestrator", "gateway")
 TOKEN = "test-token-not-a-secret"
 
-_VAR = re.compile(r"\$\$|\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?[-?])([^}]*))?\}|\$([A-Za-z_][A-Za-z0-9_]*)")
+_VAR = re.compile(
+    r"\$\$|\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?[-?])([^}]*))?\}|\$([A-Za-z_][A-Za-z0-9_]*)"
+)
 
 
 class MissingVariable(Exception):
@@ -82,8 +84,11 @@ def settings_class(module: str) -> type[ServiceSettings]:
     """The one `ServiceSettings` subclass defined in `<module>.config`."""
     config = importlib.import_module(f"{module}.config")
     classes = [
-        c for _, c in inspect.getmembers(config, inspect.isclass)
-        if issubclass(c, ServiceSettings) and c is not ServiceSettings and c.__module__ == config.__name__
+        c
+        for _, c in inspect.getmembers(config, inspect.isclass)
+        if issubclass(c, ServiceSettings)
+        and c is not ServiceSettings
+        and c.__module__ == config.__name__
     ]
     assert len(classes) == 1, f"{module}.config should define one settings class, has {classes}"
     return classes[0]
@@ -134,8 +139,11 @@ def test_compose_names_the_router_and_the_four_services(compose):
 
 
 def test_the_zenoh_image_matches_the_pinned_python_binding(compose):
-    pins = dict(line.split("==", 1) for line in (ROOT / "requirements.txt").read_text().splitlines()
-                if "==" in line and not line.startswith("#"))
+    pins = dict(
+        line.split("==", 1)
+        for line in (ROOT / "requirements.txt").read_text().splitlines()
+        if "==" in line and not line.startswith("#")
+    )
     assert compose["services"]["zenoh"]["image"] == f"eclipse/zenoh:{pins['eclipse-zenoh'].strip()}"
 
 
@@ -145,7 +153,9 @@ def test_each_service_runs_an_importable_module_from_the_one_image(compose, name
     module = python_module(service["command"])
     assert module == f"services.{name}"
     assert importlib.util.find_spec(module) is not None, f"{module} does not exist"
-    assert importlib.util.find_spec(f"{module}.__main__") is not None, f"`python -m {module}` has no __main__"
+    assert importlib.util.find_spec(f"{module}.__main__") is not None, (
+        f"`python -m {module}` has no __main__"
+    )
     assert service["build"] == "." and service["image"] == "pinnbot:latest"
 
 
@@ -155,7 +165,9 @@ def test_env_names_are_fields_of_the_services_settings(compose, name):
     known = env_names(cls)
     env = service_env(compose, name)
     unknown = sorted(k for k in env if k.upper() not in known)
-    assert not unknown, f"{name}: {unknown} are not settings of {cls.__name__} (known: {sorted(known)})"
+    assert not unknown, (
+        f"{name}: {unknown} are not settings of {cls.__name__} (known: {sorted(known)})"
+    )
     for shared in ("PINNBOT_ZENOH_MODE", "PINNBOT_ZENOH_CONNECT"):
         assert shared in env, f"{name} must set {shared} (no multicast in containers)"
     assert env["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
@@ -173,7 +185,9 @@ def test_each_env_value_sets_its_field(compose, name, clean_env):
     # ... and each one set its own field: what the field holds is what the raw value gives.
     for key, raw in env.items():
         field_name = known[key.upper()]
-        assert getattr(from_env, field_name) == getattr(cls(**{field_name: raw}), field_name), f"{name}: {key}={raw!r} did not set {field_name}"
+        assert getattr(from_env, field_name) == getattr(cls(**{field_name: raw}), field_name), (
+            f"{name}: {key}={raw!r} did not set {field_name}"
+        )
 
 
 # ---------------------------------------------------------------- exposure
@@ -183,11 +197,15 @@ def test_nothing_is_published_beyond_loopback(compose):
     published = {}
     for name, service in compose["services"].items():
         for port in service.get("ports", []):
-            assert isinstance(port, str) and port.startswith("127.0.0.1:"), f"{name} publishes {port!r} beyond localhost"
+            assert isinstance(port, str) and port.startswith("127.0.0.1:"), (
+                f"{name} publishes {port!r} beyond localhost"
+            )
             published[name] = published.get(name, []) + [port]
     assert "127.0.0.1:8080:8080" in published["gateway"]
     assert "orchestrator" not in published, "the loop has no HTTP port"
-    assert all(not p.endswith(":8000") or p == "127.0.0.1:8000:8000" for p in published.get("zenoh", []))
+    assert all(
+        not p.endswith(":8000") or p == "127.0.0.1:8000:8000" for p in published.get("zenoh", [])
+    )
 
 
 def test_the_gateway_listens_on_all_interfaces_only_with_a_token(compose):
@@ -215,15 +233,25 @@ def test_every_container_has_a_health_check_and_waits_for_healthy_dependencies(c
     for name, service in compose["services"].items():
         assert service.get("healthcheck", {}).get("test"), f"{name} has no health check"
         for dependency, condition in (service.get("depends_on") or {}).items():
-            assert condition == {"condition": "service_healthy"}, f"{name} → {dependency}: {condition}"
+            assert condition == {"condition": "service_healthy"}, (
+                f"{name} → {dependency}: {condition}"
+            )
     for name in SERVICES:
         assert "zenoh" in compose["services"][name]["depends_on"]
-    assert set(compose["services"]["gateway"]["depends_on"]) == {"zenoh", "pinn", "sim_robot", "perception", "orchestrator"}
+    assert set(compose["services"]["gateway"]["depends_on"]) == {
+        "zenoh",
+        "pinn",
+        "sim_robot",
+        "perception",
+        "orchestrator",
+    }
 
 
 def test_a_crashed_container_is_restarted(compose):
     for name, service in compose["services"].items():
-        assert service.get("restart") == "unless-stopped", f"{name}: restart {service.get('restart')!r}"
+        assert service.get("restart") == "unless-stopped", (
+            f"{name}: restart {service.get('restart')!r}"
+        )
 
 
 def _health_code(compose: dict, name: str) -> str:
@@ -251,7 +279,9 @@ def test_liveliness_checks_ask_as_clients_not_as_peers(compose, name):
 def test_the_gateway_container_weighs_as_its_nice(compose):
     # nice 5 has the kernel weight 335 of nice 0's 1024; a nice ranks only within the container.
     assert compose["services"]["gateway"]["cpu_shares"] == 335
-    assert all("cpu_shares" not in compose["services"][name] for name in SERVICES if name != "gateway")
+    assert all(
+        "cpu_shares" not in compose["services"][name] for name in SERVICES if name != "gateway"
+    )
 
 
 @pytest.mark.parametrize("name", ("pinn", "sim_robot", "perception", "orchestrator"))
@@ -262,17 +292,30 @@ def test_liveliness_checks_ask_for_their_own_service(compose, name):
 
 
 @pytest.mark.transport
-def test_the_liveliness_check_passes_only_while_the_token_is_there(compose, router_endpoint, session):
+def test_the_liveliness_check_passes_only_while_the_token_is_there(
+    compose, router_endpoint, session
+):
     from services.common import keys
 
     code = _health_code(compose, "pinn")
     env = {k: v for k, v in os.environ.items() if not k.startswith("PINNBOT_")}
     # The container's env (a listening peer): the check makes its own session a client.
-    env.update(PYTHONPATH=str(ROOT), PINNBOT_ZENOH_MODE="peer", PINNBOT_ZENOH_LISTEN="tcp/127.0.0.1:0",
-               PINNBOT_ZENOH_CONNECT=router_endpoint)
+    env.update(
+        PYTHONPATH=str(ROOT),
+        PINNBOT_ZENOH_MODE="peer",
+        PINNBOT_ZENOH_LISTEN="tcp/127.0.0.1:0",
+        PINNBOT_ZENOH_CONNECT=router_endpoint,
+    )
 
     def check() -> int:
-        return subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, timeout=30, capture_output=True, check=False).returncode
+        return subprocess.run(
+            [sys.executable, "-c", code],
+            env=env,
+            cwd=ROOT,
+            timeout=30,
+            capture_output=True,
+            check=False,
+        ).returncode
 
     assert check() == 1
     token = session.liveliness().declare_token(keys.alive("pinn", "0"))
@@ -286,14 +329,23 @@ def test_the_liveliness_check_passes_only_while_the_token_is_there(compose, rout
 
 
 def test_the_dockerfile_builds_the_services_from_requirements():
-    lines = [line.strip() for line in DOCKERFILE.read_text().splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    lines = [
+        line.strip()
+        for line in DOCKERFILE.read_text().splitlines()
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
     # The standard base by default; the offline build passes its Debian image as BASE_IMAGE.
     assert lines[0] == "ARG BASE_IMAGE=python:3.11-slim"
     # Two stages on that base: the venv is installed and slimmed in `build` (with binutils), the
     # image gets the venv alone from it.
-    assert [line for line in lines if line.startswith("FROM ")] == ["FROM ${BASE_IMAGE} AS build", "FROM ${BASE_IMAGE}"]
-    final = lines[lines.index("FROM ${BASE_IMAGE}"):]
-    assert [line for line in final if "--from=" in line] == ["COPY --from=build /opt/venv /opt/venv"]
+    assert [line for line in lines if line.startswith("FROM ")] == [
+        "FROM ${BASE_IMAGE} AS build",
+        "FROM ${BASE_IMAGE}",
+    ]
+    final = lines[lines.index("FROM ${BASE_IMAGE}") :]
+    assert [line for line in final if "--from=" in line] == [
+        "COPY --from=build /opt/venv /opt/venv"
+    ]
     assert not [line for line in final if "apt-get" in line or "binutils" in line]
     text = " ".join(lines)
     assert re.search(r"sed '/\^# test tools/,\$d' requirements\.txt > /tmp/requirements\.txt", text)
@@ -315,13 +367,23 @@ def test_the_build_certificates_are_mounted_never_copied_nor_committed():
     assert "--mount=type=bind,source=deploy/ca-certificates" in text
     assert not re.search(r"^\s*(COPY|ADD)\s.*ca-certificates", text, re.MULTILINE)
     assert "deploy/ca-certificates/*.crt" in (ROOT / ".gitignore").read_text().split()
-    tracked = subprocess.run(["git", "ls-files", "deploy/ca-certificates"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    tracked = subprocess.run(
+        ["git", "ls-files", "deploy/ca-certificates"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
     assert not [f for f in tracked if f.endswith(".crt")]
 
 
 def test_the_published_host_ports_come_from_the_environment():
-    env = {"PINNBOT_API_TOKEN": TOKEN, "PINNBOT_HOST_GATEWAY_PORT": "18080", "PINNBOT_HOST_ROUTER_PORT": "17447",
-           "PINNBOT_HOST_REST_PORT": "18000"}
+    env = {
+        "PINNBOT_API_TOKEN": TOKEN,
+        "PINNBOT_HOST_GATEWAY_PORT": "18080",
+        "PINNBOT_HOST_ROUTER_PORT": "17447",
+        "PINNBOT_HOST_REST_PORT": "18000",
+    }
     services = interpolate(raw_compose(), env)["services"]
     assert services["gateway"]["ports"] == ["127.0.0.1:18080:8080"]
     assert services["zenoh"]["ports"] == ["127.0.0.1:17447:7447", "127.0.0.1:18000:8000"]
@@ -364,8 +426,14 @@ def test_the_offline_router_check_passes_only_while_a_router_listens(offline, ro
     env = {k: v for k, v in os.environ.items() if not k.startswith("PINNBOT_")}
 
     def check(where: str) -> int:
-        return subprocess.run([sys.executable, "-c", code.replace("tcp/127.0.0.1:7447", where)], env=env, cwd=ROOT,
-                              timeout=30, capture_output=True, check=False).returncode
+        return subprocess.run(
+            [sys.executable, "-c", code.replace("tcp/127.0.0.1:7447", where)],
+            env=env,
+            cwd=ROOT,
+            timeout=30,
+            capture_output=True,
+            check=False,
+        ).returncode
 
     assert "tcp/127.0.0.1:7447" in code
     assert check(f"tcp/127.0.0.1:{port}") == 0
@@ -379,11 +447,19 @@ def _readme() -> str:
     return (ROOT / "README.md").read_text()
 
 
-@pytest.mark.parametrize("module", ["services.common.settings", *(f"services.{name}.config" for name in SERVICES)])
+@pytest.mark.parametrize(
+    "module", ["services.common.settings", *(f"services.{name}.config" for name in SERVICES)]
+)
 def test_the_readme_configuration_table_lists_every_setting(module):
     readme = _readme()
-    cls = ServiceSettings if module == "services.common.settings" else settings_class(module.rsplit(".", 1)[0])
-    missing = sorted(env for env in env_names(cls) if env.startswith("PINNBOT_") and f"`{env}`" not in readme)
+    cls = (
+        ServiceSettings
+        if module == "services.common.settings"
+        else settings_class(module.rsplit(".", 1)[0])
+    )
+    missing = sorted(
+        env for env in env_names(cls) if env.startswith("PINNBOT_") and f"`{env}`" not in readme
+    )
     assert not missing, f"README.md lacks {missing}"
     rows = [line for line in readme.splitlines() if line.startswith("| `PINNBOT_")]
     for env, field_name in env_names(cls).items():
@@ -392,7 +468,9 @@ def test_the_readme_configuration_table_lists_every_setting(module):
         if row is None or isinstance(default, bool) or not isinstance(default, (int, float, str)):
             continue  # lists, paths, secrets: written for people, checked by presence above
         cell = row.split("|")[3].strip().strip("`")
-        assert cell == (f"{default:g}" if isinstance(default, float) else str(default)), f"{env}: README default {cell!r}, code {default!r}"
+        assert cell == (f"{default:g}" if isinstance(default, float) else str(default)), (
+            f"{env}: README default {cell!r}, code {default!r}"
+        )
 
 
 def test_the_readme_lists_every_gateway_route():
@@ -404,6 +482,8 @@ def test_the_readme_lists_every_gateway_route():
         router = getattr(module, "router", None)
         for route in getattr(router, "routes", []):
             for method in sorted(getattr(route, "methods", ()) - {"HEAD", "OPTIONS"}):
-                assert f"`{method} {route.path}`" in readme, f"README.md lacks the route {method} {route.path}"
+                assert f"`{method} {route.path}`" in readme, (
+                    f"README.md lacks the route {method} {route.path}"
+                )
                 listed += 1
     assert listed >= 15

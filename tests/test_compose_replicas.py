@@ -27,14 +27,23 @@ def test_the_replica_has_an_instance_of_its_own_and_the_gateway_expects_two(exam
     replica = _load(PinnSettings, services["pinn_1"]["environment"], monkeypatch)
     assert replica.instance == "1"
     assert "keys.alive('pinn', '1')" in " ".join(services["pinn_1"]["healthcheck"]["test"])
-    assert _load(GatewaySettings, services["gateway"]["environment"], monkeypatch).pinn_replicas == 2
+    assert (
+        _load(GatewaySettings, services["gateway"]["environment"], monkeypatch).pinn_replicas == 2
+    )
 
 
-@pytest.mark.skipif(not _compose_plugin(), reason="no docker compose plugin (the container tier installs it)")
+@pytest.mark.skipif(
+    not _compose_plugin(), reason="no docker compose plugin (the container tier installs it)"
+)
 def test_docker_compose_merges_it_with_the_base_file():
     merged = merged_services(EXAMPLE)
     assert merged["pinn_1"]["command"] == ["python", "-m", "services.pinn"]
     assert merged["pinn_1"]["environment"]["PINNBOT_INSTANCE"] == "1"
-    assert merged["pinn_1"]["environment"]["PINNBOT_DATA_DIR"] == merged["pinn"]["environment"]["PINNBOT_DATA_DIR"]
-    assert [v["target"] for v in merged["pinn_1"]["volumes"]] == [v["target"] for v in merged["pinn"]["volumes"]]
+    assert (
+        merged["pinn_1"]["environment"]["PINNBOT_DATA_DIR"]
+        == merged["pinn"]["environment"]["PINNBOT_DATA_DIR"]
+    )
+    assert [v["target"] for v in merged["pinn_1"]["volumes"]] == [
+        v["target"] for v in merged["pinn"]["volumes"]
+    ]
     assert merged["gateway"]["environment"]["PINNBOT_GATEWAY_PINN_REPLICAS"] == "2"

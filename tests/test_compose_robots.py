@@ -38,7 +38,12 @@ def _load(cls: type[ServiceSettings], env: dict, monkeypatch) -> ServiceSettings
 def test_the_second_robot_gets_its_own_sim_and_perception(example, monkeypatch):
     services = example["services"]
     sim = _load(SimRobotSettings, services["sim_robot_arm1"]["environment"], monkeypatch)
-    assert (sim.robot_id, sim.instance, sim.arm, sim.link_lengths) == ("arm1", "arm1", "planar2r", [0.3, 0.25])
+    assert (sim.robot_id, sim.instance, sim.arm, sim.link_lengths) == (
+        "arm1",
+        "arm1",
+        "planar2r",
+        [0.3, 0.25],
+    )
     perception = _load(PerceptionSettings, services["perception_arm1"]["environment"], monkeypatch)
     assert (perception.robot_id, perception.instance) == ("arm1", "arm1")
     assert services["sim_robot_arm1"]["extends"]["service"] == "sim_robot"
@@ -47,8 +52,13 @@ def test_the_second_robot_gets_its_own_sim_and_perception(example, monkeypatch):
 
 def test_the_loop_and_the_gateway_serve_both_robots(example, monkeypatch):
     services = example["services"]
-    assert _load(OrchestratorSettings, services["orchestrator"]["environment"], monkeypatch).robots == ["arm0", "arm1"]
-    assert _load(GatewaySettings, services["gateway"]["environment"], monkeypatch).robots == ["arm0", "arm1"]
+    assert _load(
+        OrchestratorSettings, services["orchestrator"]["environment"], monkeypatch
+    ).robots == ["arm0", "arm1"]
+    assert _load(GatewaySettings, services["gateway"]["environment"], monkeypatch).robots == [
+        "arm0",
+        "arm1",
+    ]
 
 
 def _compose_plugin() -> bool:
@@ -56,7 +66,12 @@ def _compose_plugin() -> bool:
     # shorthand flag", not "not a docker command": ask the plugin for its version instead
     if shutil.which("docker") is None:
         return False
-    return subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=30, check=False).returncode == 0
+    return (
+        subprocess.run(
+            ["docker", "compose", "version"], capture_output=True, timeout=30, check=False
+        ).returncode
+        == 0
+    )
 
 
 def merged_services(override) -> dict:
@@ -64,13 +79,32 @@ def merged_services(override) -> dict:
     import json
 
     env = {**os.environ, "PINNBOT_API_TOKEN": "test-token-not-a-secret"}
-    result = subprocess.run(["docker", "compose", "-f", "docker-compose.yml", "-f", str(override), "config", "--format", "json"],
-                            cwd=ROOT, env=env, capture_output=True, text=True, timeout=60, check=False)
+    result = subprocess.run(
+        [
+            "docker",
+            "compose",
+            "-f",
+            "docker-compose.yml",
+            "-f",
+            str(override),
+            "config",
+            "--format",
+            "json",
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout)["services"]
 
 
-@pytest.mark.skipif(not _compose_plugin(), reason="no docker compose plugin (the container tier installs it)")
+@pytest.mark.skipif(
+    not _compose_plugin(), reason="no docker compose plugin (the container tier installs it)"
+)
 def test_docker_compose_merges_it_with_the_base_file():
     merged = merged_services(EXAMPLE)
     assert merged["sim_robot_arm1"]["command"] == ["python", "-m", "services.sim_robot"]

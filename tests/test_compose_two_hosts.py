@@ -52,48 +52,101 @@ def test_the_router_configs_load_in_zenoh_as_routers_without_multicast(side):
 
 def test_the_robot_router_is_published_on_the_given_address_and_the_compute_router_finds_it_by_name():
     robot, compute = _side("robot"), _side("compute")
-    assert robot["zenoh"]["ports"] == ["${PINNBOT_ROBOT_HOST_ADDR:?set PINNBOT_ROBOT_HOST_ADDR, the address the compute host connects to}:7447:7447"]
+    assert robot["zenoh"]["ports"] == [
+        "${PINNBOT_ROBOT_HOST_ADDR:?set PINNBOT_ROBOT_HOST_ADDR, the address the compute host connects to}:7447:7447"
+    ]
     assert compute["zenoh"]["extra_hosts"][0].startswith("robot-host:${PINNBOT_ROBOT_HOST_ADDR:?")
     # The gateway no longer waits for the robot side's containers, which are not on its host.
     deps = compute["gateway"]["depends_on"]
     assert all(deps[name]["required"] is False for name in ("sim_robot", "perception"))
 
 
-@pytest.mark.skipif(not _compose_plugin(), reason="no docker compose plugin (the container tier installs it)")
+@pytest.mark.skipif(
+    not _compose_plugin(), reason="no docker compose plugin (the container tier installs it)"
+)
 @pytest.mark.parametrize("side", SIDES)
 def test_docker_compose_merges_each_side_with_the_base_file(side):
-    env = {**os.environ, "PINNBOT_API_TOKEN": "test-token-not-a-secret", "PINNBOT_ROBOT_HOST_ADDR": "192.0.2.10"}
-    result = subprocess.run(["docker", "compose", "-f", "docker-compose.yml", "-f", str(DEPLOY / f"compose.{side}-host.yml"),
-                             "config", "--format", "json"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60, check=False)
+    env = {
+        **os.environ,
+        "PINNBOT_API_TOKEN": "test-token-not-a-secret",
+        "PINNBOT_ROBOT_HOST_ADDR": "192.0.2.10",
+    }
+    result = subprocess.run(
+        [
+            "docker",
+            "compose",
+            "-f",
+            "docker-compose.yml",
+            "-f",
+            str(DEPLOY / f"compose.{side}-host.yml"),
+            "config",
+            "--format",
+            "json",
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert result.returncode == 0, result.stderr
     merged = json.loads(result.stdout)["services"]
     assert set(merged) == SIDES[side]
     zenoh = merged["zenoh"]
     assert zenoh["volumes"][0]["source"] == str(DEPLOY / "zenoh" / f"{side}-host.json5")
     if side == "robot":
-        assert {(p["host_ip"], p["target"]) for p in zenoh["ports"]} >= {("127.0.0.1", 7447), ("192.0.2.10", 7447)}
+        assert {(p["host_ip"], p["target"]) for p in zenoh["ports"]} >= {
+            ("127.0.0.1", 7447),
+            ("192.0.2.10", 7447),
+        }
     else:
         assert zenoh["extra_hosts"] == ["robot-host=192.0.2.10"]
         assert merged["gateway"]["environment"]["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
 
 
 @pytest.mark.parametrize("side", SIDES)
-def test_compose_sh_adds_the_sides_file_and_without_a_registry_the_router_that_loads_its_config(side):
+def test_compose_sh_adds_the_sides_file_and_without_a_registry_the_router_that_loads_its_config(
+    side,
+):
     env = {**os.environ, "PINNBOT_HOST_SIDE": side}
-    files = subprocess.run(["deploy/compose.sh", "files"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60, check=False)
+    files = subprocess.run(
+        ["deploy/compose.sh", "files"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert files.returncode == 0, files.stderr
     args = files.stdout.split()
     assert args[:2] == ["-f", "docker-compose.yml"] and f"deploy/compose.{side}-host.yml" in args
     if "docker-compose.offline.yml" in args:
         # After the offline override and the side's file: its router command is the last word.
         assert args[-1] == "deploy/compose.host-router.offline.yml"
-        assert args.index("docker-compose.offline.yml") < args.index(f"deploy/compose.{side}-host.yml")
-        router = yaml.safe_load((DEPLOY / "compose.host-router.offline.yml").read_text())["services"]["zenoh"]
-        assert router["command"][-2:] == ["--config", _side(side)["zenoh"]["volumes"][0].split(":")[1]]
+        assert args.index("docker-compose.offline.yml") < args.index(
+            f"deploy/compose.{side}-host.yml"
+        )
+        router = yaml.safe_load((DEPLOY / "compose.host-router.offline.yml").read_text())[
+            "services"
+        ]["zenoh"]
+        assert router["command"][-2:] == [
+            "--config",
+            _side(side)["zenoh"]["volumes"][0].split(":")[1],
+        ]
 
 
 def test_compose_sh_refuses_an_unknown_side_naming_the_variable():
     env = {**os.environ, "PINNBOT_HOST_SIDE": "both"}
-    done = subprocess.run(["deploy/compose.sh", "files"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60, check=False)
+    done = subprocess.run(
+        ["deploy/compose.sh", "files"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert done.returncode == 2
     assert "PINNBOT_HOST_SIDE" in done.stderr and "both" in done.stderr

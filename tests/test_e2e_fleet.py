@@ -40,8 +40,13 @@ def _seed_registry(root) -> None:
 
     registry = Registry(root)
     for arm in ROBOTS.values():
-        config = TrainConfig(robot=Planar2RSpec(link_lengths=list(arm.link_lengths)),
-                             dataset=WorkspaceDataset(n_train=256, n_eval=64), epochs=30, hidden=16, layers=2)
+        config = TrainConfig(
+            robot=Planar2RSpec(link_lengths=list(arm.link_lengths)),
+            dataset=WorkspaceDataset(n_train=256, n_eval=64),
+            epochs=30,
+            hidden=16,
+            layers=2,
+        )
         result = train(config, make_plots=False, polish_iterations=10)
         registry.save(result, config, result.metrics, {})
 
@@ -51,8 +56,14 @@ def stack(tmp_path_factory):
     root = tmp_path_factory.mktemp("fleet")
     _seed_registry(root / "data" / "models")
     robots = parse_robots(["arm0=planar2r arm1=planar2r:0.3,0.25"])
-    s = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs",
-                      env=ENV, robots=robots)
+    s = EmbeddedStack(
+        router_port=free_port(),
+        http_port=free_port(),
+        data_dir=root / "data",
+        log_dir=root / "logs",
+        env=ENV,
+        robots=robots,
+    )
     with s:
         s.wait_ready(timeout=150)
         yield s
@@ -61,13 +72,20 @@ def stack(tmp_path_factory):
 @pytest.fixture(scope="module")
 def api(stack):
     with httpx.Client(base_url=stack.base_url, timeout=30) as client:
-        wait_until(lambda: client.get("/readyz").status_code == 200, timeout=30, interval=0.3, what="/readyz 200")
+        wait_until(
+            lambda: client.get("/readyz").status_code == 200,
+            timeout=30,
+            interval=0.3,
+            what="/readyz 200",
+        )
         yield client
 
 
 @pytest.fixture(scope="module")
 def bus(stack):
-    with open_session(ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])) as session:
+    with open_session(
+        ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
+    ) as session:
         yield session
 
 
@@ -78,10 +96,14 @@ def test_each_robot_is_described_and_served_by_a_model_of_its_geometry(api):
     assert all(r["model_fits"] for r in robots.values()), robots
     models = api.get("/models").json()
     specs = {m["model_id"]: m["robot"]["link_lengths"] for m in models["models"]}
-    assert specs[models["deployed"]["arm0"]] == [0.5, 0.4] and specs[models["deployed"]["arm1"]] == [0.3, 0.25]
+    assert specs[models["deployed"]["arm0"]] == [0.5, 0.4] and specs[
+        models["deployed"]["arm1"]
+    ] == [0.3, 0.25]
     # arm0's model for arm1: refused, naming the difference, and nothing changes.
     refused = api.post(f"/models/{models['deployed']['arm0']}/deploy", params={"robot_id": "arm1"})
-    assert refused.status_code == 409 and "link_lengths[0]" in refused.json()["detail"], refused.text
+    assert refused.status_code == 409 and "link_lengths[0]" in refused.json()["detail"], (
+        refused.text
+    )
     assert api.get("/models").json() == models
     assert api.get("/readyz").status_code == 200
 
@@ -91,15 +113,22 @@ def _reach(bus, robot: str, relative) -> float:
     effector (sim ground truth) settles within REACH_TOL_M of it."""
     arm = ROBOTS[robot]
     latest: list[JointState] = []
-    sub = bus.declare_subscriber(keys.joint_states(robot), lambda s: latest.append(JointState.model_validate_json(s.payload.to_bytes())))
+    sub = bus.declare_subscriber(
+        keys.joint_states(robot),
+        lambda s: latest.append(JointState.model_validate_json(s.payload.to_bytes())),
+    )
     try:
         scene = SceneState.model_validate_json(ask(bus, keys.scene(robot, "state")))
         world = arm.camera_to_world(np.asarray(relative), np.asarray(scene.joint_positions))
         obj = ask(bus, keys.scene(robot, "place"), {"position": world.tolist()})
         t0 = time.monotonic()
         wait_until(
-            lambda: latest and np.linalg.norm(np.asarray(latest[-1].end_effector[:2]) - world) < REACH_TOL_M,
-            timeout=20, what=f"{robot} within {REACH_TOL_M * 1e3:g} mm of its object",
+            lambda: (
+                latest
+                and np.linalg.norm(np.asarray(latest[-1].end_effector[:2]) - world) < REACH_TOL_M
+            ),
+            timeout=20,
+            what=f"{robot} within {REACH_TOL_M * 1e3:g} mm of its object",
         )
         ask(bus, keys.scene(robot, "remove"), {"object_id": json.loads(obj)["object_id"]})
         return time.monotonic() - t0
@@ -117,7 +146,10 @@ def test_both_arms_reach_objects_at_once(bus, api):
         except BaseException as exc:  # noqa: BLE001 - reported by the main thread
             errors.append(exc)
 
-    threads = [threading.Thread(target=run, args=("arm0", (0.06, 0.04))), threading.Thread(target=run, args=("arm1", (0.05, -0.03)))]
+    threads = [
+        threading.Thread(target=run, args=("arm0", (0.06, 0.04))),
+        threading.Thread(target=run, args=("arm1", (0.05, -0.03))),
+    ]
     for t in threads:
         t.start()
     for t in threads:

@@ -30,7 +30,14 @@ ENV = {**FAULT_STACK_ENV, "PINNBOT_PINN_FLEET_POLL_S": "0.5"}
 LINE = {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}
 TINY_JOB = {"dataset": LINE, "epochs": 40, "hidden": 16, "layers": 2, "deploy": True}
 LONG_JOB = {"dataset": LINE, "epochs": 100_000, "hidden": 16, "layers": 2, "deploy": False}
-PLACEMENTS = [(0.06, 0.04), (-0.05, 0.05), (0.04, -0.06), (-0.06, -0.03), (0.05, 0.05), (-0.04, 0.06)]
+PLACEMENTS = [
+    (0.06, 0.04),
+    (-0.05, 0.05),
+    (0.04, -0.06),
+    (-0.06, -0.03),
+    (0.05, 0.05),
+    (-0.04, 0.06),
+]
 MISSES = ("ik_unavailable", "ik_error")
 
 
@@ -41,7 +48,11 @@ def stack(tmp_path_factory):
 
 
 def loop_home(api) -> str:
-    return wait_until(lambda: api.get("/robots/arm0/state").json().get("ik_replica"), timeout=10, what="the loop's replica")
+    return wait_until(
+        lambda: api.get("/robots/arm0/state").json().get("ik_replica"),
+        timeout=10,
+        what="the loop's replica",
+    )
 
 
 def misses(api) -> int:
@@ -50,7 +61,9 @@ def misses(api) -> int:
 
 
 def replica_answer(bus, instance: str) -> IKResponse | None:
-    raw = try_ask(bus, keys.pinn_replica(instance, keys.PINN_IK), {"robot": "arm0", "targets": [[0.5, 0.3]]})
+    raw = try_ask(
+        bus, keys.pinn_replica(instance, keys.PINN_IK), {"robot": "arm0", "targets": [[0.5, 0.3]]}
+    )
     return None if raw is None else IKResponse.model_validate_json(raw)
 
 
@@ -64,14 +77,23 @@ def replicas_knowing(bus, job_id: str) -> list[str]:
 
 
 def wait_job(api, job_id: str, done, timeout: float = 90):
-    return wait_until(lambda: (j := api.get(f"/train/{job_id}").json()) and done(j) and j, timeout=timeout, interval=0.1, what=f"job {job_id}")
+    return wait_until(
+        lambda: (j := api.get(f"/train/{job_id}").json()) and done(j) and j,
+        timeout=timeout,
+        interval=0.1,
+        what=f"job {job_id}",
+    )
 
 
 def test_both_replicas_serve_and_the_api_stays_off_the_loops_replica(api):
     ready = api.get("/readyz").json()
-    assert ready["ready"] and ready["replicas"]["pinn"] == ["0", "1"] and ready["degraded"] == [], ready
+    assert ready["ready"] and ready["replicas"]["pinn"] == ["0", "1"] and ready["degraded"] == [], (
+        ready
+    )
     home = loop_home(api)
-    served_by = {api.post("/infer", json={"target": [0.5, 0.3]}).json()["replica"] for _ in range(6)}
+    served_by = {
+        api.post("/infer", json={"target": [0.5, 0.3]}).json()["replica"] for _ in range(6)
+    }
     assert served_by == {"0", "1"} - {home}
 
 
@@ -92,11 +114,18 @@ def test_sigkill_of_the_loops_replica_mid_run_loses_no_object(api, stack, bus, s
     ready = api.get("/readyz")
     assert ready.status_code == 200, ready.json()
     assert ready.json()["degraded"] == [f"pinn: 1 of 2 replicas alive ({other})"]
-    print(f"\nloop's replica killed: next {len(PLACEMENTS) - len(PLACEMENTS) // 2} objects reached, "
-          f"{misses(api) - misses_before} IK miss(es), {time.monotonic() - killed_at:.1f} s")
+    print(
+        f"\nloop's replica killed: next {len(PLACEMENTS) - len(PLACEMENTS) // 2} objects reached, "
+        f"{misses(api) - misses_before} IK miss(es), {time.monotonic() - killed_at:.1f} s"
+    )
 
     stack.restart(pinn_process(home))
-    wait_until(lambda: api.get("/readyz").json()["degraded"] == [], timeout=90, interval=0.3, what="the replica to join again")
+    wait_until(
+        lambda: api.get("/readyz").json()["degraded"] == [],
+        timeout=90,
+        interval=0.3,
+        what="the replica to join again",
+    )
     assert loop_home(api) == home  # the same live set, the same home
     reach_new_object(bus, states, (0.05, -0.04), timeout=20, what="after the rejoin")
 
@@ -106,8 +135,14 @@ def test_a_job_runs_on_one_replica_and_its_model_reaches_both(api, bus):
     done = wait_job(api, job_id, lambda j: j["status"] in ("succeeded", "failed", "cancelled"))
     assert done["status"] == "succeeded", done
     assert len(replicas_knowing(bus, job_id)) == 1
-    wait_until(lambda: all((a := replica_answer(bus, i)) is not None and a.model_id == done["model_id"] for i in ("0", "1")),
-               timeout=5, what="both replicas to serve the new model")
+    wait_until(
+        lambda: all(
+            (a := replica_answer(bus, i)) is not None and a.model_id == done["model_id"]
+            for i in ("0", "1")
+        ),
+        timeout=5,
+        what="both replicas to serve the new model",
+    )
 
 
 def test_a_job_whose_replica_dies_is_failed_with_the_reason(api, stack, bus, states):
@@ -120,4 +155,9 @@ def test_a_job_whose_replica_dies_is_failed_with_the_reason(api, stack, bus, sta
     assert failed["status"] == "failed" and "vanished" in failed["error"], failed
     reach_new_object(bus, states, (0.06, 0.04), timeout=20, what="while the job's replica is down")
     stack.restart(pinn_process(runner))
-    wait_until(lambda: api.get("/readyz").json()["degraded"] == [], timeout=90, interval=0.3, what="the replica to join again")
+    wait_until(
+        lambda: api.get("/readyz").json()["degraded"] == [],
+        timeout=90,
+        interval=0.3,
+        what="the replica to join again",
+    )

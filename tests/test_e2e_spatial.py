@@ -45,7 +45,13 @@ def stack(tmp_path_factory, arm):
         "PINNBOT_ORCHESTRATOR_SPATIAL_CAMERA_HEIGHT_M": str(CAMERA_HEIGHT_M),
         "PINNBOT_GATEWAY_JOB_POLL_S": "0.5",
     }
-    with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=root / "data", log_dir=root / "logs", env=env) as s:
+    with EmbeddedStack(
+        router_port=free_port(),
+        http_port=free_port(),
+        data_dir=root / "data",
+        log_dir=root / "logs",
+        env=env,
+    ) as s:
         s.wait_ready(timeout=150)
         yield s
 
@@ -60,8 +66,12 @@ def place_in_view(bus, arm: str, seen=(0.05, -0.04)) -> SceneObject:
     """An object where the camera, as it is now, sees camera-frame (x, y) = `seen` on the table."""
     scene = SceneState.model_validate_json(ask(bus, keys.scene("arm0", "state")))
     eye, rotation = tool_camera.camera_pose(arm, np.asarray(scene.joint_positions))
-    world = tool_camera.table_point(eye, rotation, np.asarray(seen), tool_camera.camera_depth(eye, rotation))
-    return SceneObject.model_validate_json(ask(bus, keys.scene("arm0", "place"), {"position": world[:2].tolist()}))
+    world = tool_camera.table_point(
+        eye, rotation, np.asarray(seen), tool_camera.camera_depth(eye, rotation)
+    )
+    return SceneObject.model_validate_json(
+        ask(bus, keys.scene("arm0", "place"), {"position": world[:2].tolist()})
+    )
 
 
 def remove(bus, obj: SceneObject) -> None:
@@ -74,7 +84,11 @@ def test_the_spatial_arm_brings_its_camera_over_each_object_tool_down(arm, bus, 
         obj = place_in_view(bus, arm, seen)
         try:
             t0 = time.time()
-            wait_until(lambda: eye_error(arm, states.latest, obj.position) < REACH_TOL_M, timeout=15, what="the camera over the object")  # noqa: B023 - wait_until calls it now
+            wait_until(
+                lambda: eye_error(arm, states.latest, obj.position) < REACH_TOL_M,  # noqa: B023 - wait_until calls it now
+                timeout=15,
+                what="the camera over the object",
+            )
             reached_s = time.time() - t0
             time.sleep(0.3)  # and it stays there, looking straight down from the loop's height
             q = np.asarray(states.latest.position)
@@ -103,10 +117,16 @@ def test_the_gateway_trains_and_serves_urdf_arms(arm, stack):
         # The deployed (bootstrap) iiwa model answers a pose for arm0.
         iiwa = tool_camera.arm_chain(arm)
         q = iiwa.mid_pose() + 0.3
-        answer = api.post("/infer", json={"pose": _pose_of(iiwa, q), "joint_positions": iiwa.mid_pose().tolist()})
+        answer = api.post(
+            "/infer", json={"pose": _pose_of(iiwa, q), "joint_positions": iiwa.mid_pose().tolist()}
+        )
         assert answer.status_code == 200, answer.text
         body = answer.json()
-        assert body["reachable"] and body["position_error_m"] < 1e-5 and body["orientation_error_rad"] < 1e-5
+        assert (
+            body["reachable"]
+            and body["position_error_m"] < 1e-5
+            and body["orientation_error_rad"] < 1e-5
+        )
         reached = iiwa.fk(np.asarray(body["joint_positions"]))
         assert np.abs(reached[:3, 3] - _pose_of(iiwa, q)["position"]).max() < 1e-5
 
@@ -115,7 +135,9 @@ def test_the_gateway_trains_and_serves_urdf_arms(arm, stack):
         assert job.status_code in (200, 201, 202), job.text
         job_id = job.json()["job_id"]
         final = wait_until(
-            lambda: (j := api.get(f"/train/{job_id}").json())["status"] in ("succeeded", "failed") and j,
+            lambda: (
+                (j := api.get(f"/train/{job_id}").json())["status"] in ("succeeded", "failed") and j
+            ),
             timeout=120,
             what="the Panda job",
         )
@@ -123,18 +145,28 @@ def test_the_gateway_trains_and_serves_urdf_arms(arm, stack):
         panda = tool_camera.arm_chain("franka_panda")
         rng = np.random.default_rng(5)
         qs = rng.uniform(panda.lower, panda.upper, (20, panda.dof))
-        batch = api.post("/infer", json={"poses": [_pose_of(panda, qi) for qi in qs], "model_id": final["model_id"]})
+        batch = api.post(
+            "/infer",
+            json={"poses": [_pose_of(panda, qi) for qi in qs], "model_id": final["model_id"]},
+        )
         assert batch.status_code == 200, batch.text
         out = batch.json()
         assert out["count"] == 20 and out["model_id"] == final["model_id"]
         assert sum(out["reachable"]) >= 19 and len(out["orientation_error_rad"]) == 20
         models = {m["model_id"]: m for m in api.get("/models").json()["models"]}
-        assert models[final["model_id"]]["robot"] == {"kind": "urdf", "name": "franka_panda", "position_only": False}
+        assert models[final["model_id"]]["robot"] == {
+            "kind": "urdf",
+            "name": "franka_panda",
+            "position_only": False,
+        }
         assert not models[final["model_id"]]["deployed"]
 
         # Bad bodies name the field.
         for bad, field in (
-            ({"pose": {"position": [0.5, 0, 0.4], "orientation": [0, 0, 0, 0]}}, "pose.orientation"),
+            (
+                {"pose": {"position": [0.5, 0, 0.4], "orientation": [0, 0, 0, 0]}},
+                "pose.orientation",
+            ),
             ({"pose": {"position": [0.5, 0, 0.4]}}, "poses.0.orientation"),
             ({"target": [0.5, 0.3]}, "poses"),
             ({"robot": {"kind": "urdf", "name": "ur5"}}, "robot.name"),

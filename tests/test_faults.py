@@ -52,12 +52,24 @@ JOINT_STATES_TIMEOUT_S = 15
 HTTP_TIMEOUT_S = 10
 """For conftest's `states` and `api` fixtures."""
 RECOVERY: dict[str, list[float]] = {}
-TINY_JOB = {"dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}, "epochs": 40, "hidden": 16, "layers": 2, "deploy": False}
+TINY_JOB = {
+    "dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64},
+    "epochs": 40,
+    "hidden": 16,
+    "layers": 2,
+    "deploy": False,
+}
 
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    with fault_stack(tmp_path_factory, "faults", STACK_ENV, times=RECOVERY, times_title="recovery times (restart → reach within 2 mm, s)") as s:
+    with fault_stack(
+        tmp_path_factory,
+        "faults",
+        STACK_ENV,
+        times=RECOVERY,
+        times_title="recovery times (restart → reach within 2 mm, s)",
+    ) as s:
         yield s
 
 
@@ -81,7 +93,11 @@ def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, s
     tracking = place_in_view(bus, (0.05, -0.03))
     assert tracking is not None
     start_error = ee_error(states.latest, tracking.position)
-    wait_until(lambda: ee_error(states.latest, tracking.position) < 0.8 * start_error, timeout=10, what="the arm moving to the object")
+    wait_until(
+        lambda: ee_error(states.latest, tracking.position) < 0.8 * start_error,
+        timeout=10,
+        what="the arm moving to the object",
+    )
     stack.kill(name, signal.SIGKILL)
     wait_until(lambda: not stack.alive(name), timeout=10, what=f"{name} to die")
     assert stack.returncode(name) == -signal.SIGKILL
@@ -95,14 +111,22 @@ def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, s
         )
         assert status == 503 and any(name in m for m in missing), missing
     else:
-        wait_until(lambda: http_status(api, "/healthz") == 0, timeout=10, what="the gateway to be gone")
+        wait_until(
+            lambda: http_status(api, "/healthz") == 0, timeout=10, what="the gateway to be gone"
+        )
         # The loop needs no gateway: the object in view is reached while it is gone.
-        wait_until(lambda: ee_error(states.latest, tracking.position) < 0.002, timeout=15, what="reached without the gateway")
+        wait_until(
+            lambda: ee_error(states.latest, tracking.position) < 0.002,
+            timeout=15,
+            what="reached without the gateway",
+        )
     remove(bus, tracking)
 
     t_restart = time.monotonic()
     stack.restart(name)
-    obj = reach_new_object(bus, states, (-0.05, 0.05), timeout=RECOVERY_BOUND_S + 15, what=f"after restarting {name}")
+    obj = reach_new_object(
+        bus, states, (-0.05, 0.05), timeout=RECOVERY_BOUND_S + 15, what=f"after restarting {name}"
+    )
     recovery_s = time.monotonic() - t_restart
     RECOVERY.setdefault(name, []).append(recovery_s)
     print(f"\n{name}: restart → reach {recovery_s:.2f} s (goal {RECOVERY_GOAL_S} s)")
@@ -110,7 +134,12 @@ def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, s
     assert recovery_s < RECOVERY_BOUND_S
 
     # Ready again, and nobody else was restarted.
-    wait_until(lambda: readyz(api)[0] == 200, timeout=30, interval=0.2, what=f"/readyz 200 after restarting {name}")
+    wait_until(
+        lambda: readyz(api)[0] == 200,
+        timeout=30,
+        interval=0.2,
+        what=f"/readyz 200 after restarting {name}",
+    )
     assert {n: pid for n, pid in stack.pids.items() if n != name} == others_before
     assert alive_services(bus) >= set(keys.SERVICES)
     if name == "gateway":
@@ -118,7 +147,11 @@ def test_a_killed_service_restarts_alone_and_the_loop_resumes(stack, bus, api, s
         jobs_after = api.get("/train").json()["jobs"]
         assert [j["job_id"] for j in jobs_after] == [j["job_id"] for j in jobs_before]
         state = api.get("/robots/arm0/state").json()
-        assert state["loop_available"] and state["last_target"] is not None and state["outcomes"]["published"] > 0
+        assert (
+            state["loop_available"]
+            and state["last_target"] is not None
+            and state["outcomes"]["published"] > 0
+        )
 
 
 # ---------------------------------------------------------------- 2: the router
@@ -147,8 +180,18 @@ def test_a_router_restart_is_survived_by_every_service(stack, bus, api, states, 
     t_restart = time.monotonic()
     t_restart_wall = time.time()
     stack.restart("router")
-    wait_until(lambda: readyz(api)[0] == 200, timeout=40, interval=0.2, what="/readyz 200 after the router restart")
-    wait_until(lambda: alive_services(bus) >= set(keys.SERVICES), timeout=30, interval=0.3, what="every liveliness token back")
+    wait_until(
+        lambda: readyz(api)[0] == 200,
+        timeout=40,
+        interval=0.2,
+        what="/readyz 200 after the router restart",
+    )
+    wait_until(
+        lambda: alive_services(bus) >= set(keys.SERVICES),
+        timeout=30,
+        interval=0.3,
+        what="every liveliness token back",
+    )
     remove(bus, tracked)
     obj = reach_new_object(bus, states, (-0.04, -0.05), timeout=40, what="after the router restart")
     recovery_s = time.monotonic() - t_restart
@@ -167,10 +210,15 @@ def test_a_router_restart_is_survived_by_every_service(stack, bus, api, states, 
     assert worst_mm < 5.0
     assert {n: pid for n, pid in stack.pids.items() if n != "router"} == services_before
     # With nothing in view after the restart the watchdog holds the arm still.
-    held = wait_until(lambda: states.latest.holding and states.latest, timeout=10, what="the watchdog to hold")
+    held = wait_until(
+        lambda: states.latest.holding and states.latest, timeout=10, what="the watchdog to hold"
+    )
     time.sleep(0.3)
     q = np.asarray(held.position)
-    assert max(float(np.max(np.abs(np.asarray(s.position) - q))) for s in states.since(held.stamp)) < 1e-3
+    assert (
+        max(float(np.max(np.abs(np.asarray(s.position) - q))) for s in states.since(held.stamp))
+        < 1e-3
+    )
 
 
 # ---------------------------------------------------------------- 3: hostile payloads
@@ -192,14 +240,20 @@ def test_hostile_payloads_on_every_key_are_dropped_and_counted(stack, bus, api, 
     before = {s: stats(bus, s).dropped for s in keys.SERVICES}
     obj = place_in_view(bus, (0.05, 0.05))  # the loop is tracking while it is attacked
     # A valid header for a 4×4 image: every hostile payload has the wrong size for it.
-    header = ImageHeader(
-        stamp=time.time(),
-        render_started=time.time(),
-        trace_id="hostile",
-        robot="arm0",
-        intrinsics=CameraIntrinsics(width=4, height_px=4, fx=100.0, fy=100.0, cx=2.0, cy=2.0, depth=0.3),
-        joint_position=[0.0, 0.0],
-    ).model_dump_json().encode()
+    header = (
+        ImageHeader(
+            stamp=time.time(),
+            render_started=time.time(),
+            trace_id="hostile",
+            robot="arm0",
+            intrinsics=CameraIntrinsics(
+                width=4, height_px=4, fx=100.0, fy=100.0, cx=2.0, cy=2.0, depth=0.3
+            ),
+            joint_position=[0.0, 0.0],
+        )
+        .model_dump_json()
+        .encode()
+    )
     queryables = [
         keys.PINN_IK,
         keys.PINN_IK_API,
@@ -236,7 +290,9 @@ def test_hostile_payloads_on_every_key_are_dropped_and_counted(stack, bus, api, 
                 interval=0.2,
                 what=f"{service} counting drops of {kind}",
             )
-    print("\ndropped after the hostile payloads:", {s: stats(bus, s).dropped for s in keys.SERVICES})
+    print(
+        "\ndropped after the hostile payloads:", {s: stats(bus, s).dropped for s in keys.SERVICES}
+    )
     assert all(stack.alive(n) for n in pids_before), stack.logs()
     assert dict(stack.pids) == pids_before
     assert alive_services(bus) >= set(keys.SERVICES)
@@ -247,7 +303,9 @@ def test_hostile_payloads_on_every_key_are_dropped_and_counted(stack, bus, api, 
     assert json.loads(ask(bus, keys.pinn_models("list"))).get("deployed", {}).get("arm0")
     remove(bus, obj)
     # And the loop still reaches an object.
-    obj = reach_new_object(bus, states, (-0.06, 0.03), timeout=20, what="after the hostile payloads")
+    obj = reach_new_object(
+        bus, states, (-0.06, 0.03), timeout=20, what="after the hostile payloads"
+    )
     remove(bus, obj)
     assert readyz(api)[0] == 200
     metrics = api.get("/metrics")

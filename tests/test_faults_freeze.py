@@ -62,7 +62,13 @@ TIMES: dict[str, list[float]] = {}
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    with fault_stack(tmp_path_factory, "faults_freeze", FAULT_STACK_ENV, times=TIMES, times_title="freeze/restart times (s)") as s:
+    with fault_stack(
+        tmp_path_factory,
+        "faults_freeze",
+        FAULT_STACK_ENV,
+        times=TIMES,
+        times_title="freeze/restart times (s)",
+    ) as s:
         yield s
 
 
@@ -82,8 +88,14 @@ def _rate(bus, service: str, counter: str, seconds: float) -> float:
 
 def _assert_holding_still(states: JointStates, since_wall: float, what: str) -> None:
     """The watchdog holds the arm within watchdog_s + margin of `since_wall`, and it stays put."""
-    held = wait_until(lambda: (s := states.latest) and s.holding and s.stamp > since_wall and s, timeout=5, what=f"the watchdog to hold ({what})")
-    assert held.stamp - since_wall < WATCHDOG_S + HOLD_MARGIN_S, f"{what}: held {held.stamp - since_wall:.2f} s after targets stopped"
+    held = wait_until(
+        lambda: (s := states.latest) and s.holding and s.stamp > since_wall and s,
+        timeout=5,
+        what=f"the watchdog to hold ({what})",
+    )
+    assert held.stamp - since_wall < WATCHDOG_S + HOLD_MARGIN_S, (
+        f"{what}: held {held.stamp - since_wall:.2f} s after targets stopped"
+    )
     time.sleep(0.3)
     later = states.since(held.stamp)
     assert later and all(s.holding for s in later)
@@ -110,20 +122,26 @@ def _reach_after_sigcont(stack, bus, api, states, name: str, tracked) -> None:
     # (services/common/stall.py): its peers have dropped it, and a Zenoh session thawed after
     # that does not always get its peer links back (the loop stayed broken without this).
     pid = stack.pids[name]
-    wait_until(lambda: "restarting in place" in stack.log(name, 20000), timeout=10, what=f"{name} restarting in place")
+    wait_until(
+        lambda: "restarting in place" in stack.log(name, 20000),
+        timeout=10,
+        what=f"{name} restarting in place",
+    )
     assert stack.pids[name] == pid and stack.alive(name)
     remove(bus, tracked)
     obj = reach_new_object(bus, states, (-0.05, 0.05), timeout=30, what=f"after SIGCONT of {name}")
     TIMES.setdefault(f"{name} SIGCONT → reach", []).append(time.monotonic() - t_cont)
     remove(bus, obj)
-    wait_until(lambda: readyz(api)[0] == 200, timeout=30, interval=0.2, what="/readyz 200 after SIGCONT")
+    wait_until(
+        lambda: readyz(api)[0] == 200, timeout=30, interval=0.2, what="/readyz 200 after SIGCONT"
+    )
 
 
 def _dropped_in_metrics(api) -> dict[str, float]:
     """Dropped messages per service, as /metrics shows them."""
     out: dict[str, float] = {}
     for line in api.get("/metrics").text.splitlines():
-        m = re.match(r'pinnbot_dropped_messages_total\{(.*)\} (\S+)$', line)
+        m = re.match(r"pinnbot_dropped_messages_total\{(.*)\} (\S+)$", line)
         if m:
             service = re.search(r'service="([^"]+)"', m.group(1)).group(1)
             out[service] = out.get(service, 0.0) + float(m.group(2))
@@ -169,7 +187,9 @@ def _spray(bus, stop: threading.Event, sent: dict[str, int], rate_hz: float = 30
         time.sleep(max(0.0, next_at - time.monotonic()))
 
 
-def test_the_loop_keeps_its_rate_under_a_spray_of_hostile_payloads(stack, bus, api, states, targets):
+def test_the_loop_keeps_its_rate_under_a_spray_of_hostile_payloads(
+    stack, bus, api, states, targets
+):
     obj = reach_new_object(bus, states, (0.06, 0.04), timeout=30, what="before the spray")
     camera_hz = _rate(bus, "sim_robot", "images", 2.0)
     assert camera_hz > 10
@@ -189,24 +209,37 @@ def test_the_loop_keeps_its_rate_under_a_spray_of_hostile_payloads(stack, bus, a
         sprayer.join(5)
     target_hz = targets.count_between(t0, t1) / (t1 - t0)
     spray_hz = sent["puts"] / 5.5
-    print(f"\nspray: {sent} (~{spray_hz:.0f} puts/s); camera {camera_hz:.1f} Hz; joint targets under the spray {target_hz:.1f} Hz")
+    print(
+        f"\nspray: {sent} (~{spray_hz:.0f} puts/s); camera {camera_hz:.1f} Hz; joint targets under the spray {target_hz:.1f} Hz"
+    )
     assert spray_hz >= 200
     assert target_hz >= 0.8 * camera_hz
     # The arm stayed on the object it tracks, and nothing died or restarted.
     assert ee_error(states.latest, obj.position) < 0.005
     assert dict(stack.pids) == pids_before and all(stack.alive(n) for n in pids_before)
     dropped_after = wait_until(
-        lambda: (d := _dropped_in_metrics(api)) and all(d.get(s, 0) > dropped_before.get(s, 0) for s in keys.SERVICES) and d,
-        timeout=10, interval=0.3, what="/metrics drop counters rising for every service",
+        lambda: (
+            (d := _dropped_in_metrics(api))
+            and all(d.get(s, 0) > dropped_before.get(s, 0) for s in keys.SERVICES)
+            and d
+        ),
+        timeout=10,
+        interval=0.3,
+        what="/metrics drop counters rising for every service",
     )
-    print("dropped (from /metrics):", {s: dropped_after[s] - dropped_before.get(s, 0) for s in keys.SERVICES})
+    print(
+        "dropped (from /metrics):",
+        {s: dropped_after[s] - dropped_before.get(s, 0) for s in keys.SERVICES},
+    )
     remove(bus, obj)
 
 
 # ---------------------------------------------------------------- 2: the router down
 
 
-def test_with_the_router_down_the_loop_goes_on_peer_to_peer_and_the_watchdog_holds(stack, bus, api, states, targets):
+def test_with_the_router_down_the_loop_goes_on_peer_to_peer_and_the_watchdog_holds(
+    stack, bus, api, states, targets
+):
     # What happens (measured): the services are Zenoh peers that the router introduced to each
     # other, and they keep their direct links when it dies. So while it is down the loop keeps
     # running peer to peer — images, detections, IK queries and joint targets all flow, and a
@@ -222,7 +255,9 @@ def test_with_the_router_down_the_loop_goes_on_peer_to_peer_and_the_watchdog_hol
     try:
         remove(bus, tracked)
         t_place = time.monotonic()
-        obj = reach_new_object(bus, states, (-0.05, 0.05), timeout=10, what="a new object with the router down")
+        obj = reach_new_object(
+            bus, states, (-0.05, 0.05), timeout=10, what="a new object with the router down"
+        )
         TIMES.setdefault("router down: place → reach", []).append(time.monotonic() - t_place)
         n_targets = targets.count_between(t_down, time.time())
         assert n_targets > 0
@@ -234,8 +269,18 @@ def test_with_the_router_down_the_loop_goes_on_peer_to_peer_and_the_watchdog_hol
     finally:
         t_restart = time.monotonic()
         stack.restart("router")
-    wait_until(lambda: alive_services(bus) >= set(keys.SERVICES), timeout=30, interval=0.3, what="every liveliness token")
-    wait_until(lambda: readyz(api)[0] == 200, timeout=40, interval=0.2, what="/readyz 200 after the router restart")
+    wait_until(
+        lambda: alive_services(bus) >= set(keys.SERVICES),
+        timeout=30,
+        interval=0.3,
+        what="every liveliness token",
+    )
+    wait_until(
+        lambda: readyz(api)[0] == 200,
+        timeout=40,
+        interval=0.2,
+        what="/readyz 200 after the router restart",
+    )
     remove(bus, obj)
     obj = reach_new_object(bus, states, (0.05, -0.04), timeout=30, what="after the router restart")
     TIMES.setdefault("router restart → reach", []).append(time.monotonic() - t_restart)
@@ -246,16 +291,22 @@ def test_with_the_router_down_the_loop_goes_on_peer_to_peer_and_the_watchdog_hol
 # ---------------------------------------------------------------- 3: frozen processes
 
 
-def test_a_frozen_pinn_stops_the_targets_and_the_gateway_answers_503(stack, bus, api, states, targets):
+def test_a_frozen_pinn_stops_the_targets_and_the_gateway_answers_503(
+    stack, bus, api, states, targets
+):
     obj = reach_new_object(bus, states, (0.06, 0.04), timeout=30, what="before freezing pinn")
     orch_before = stats(bus, "orchestrator").counters
     with _frozen(stack, "pinn") as t_stop:
         # The loop's IK queries time out: no joint target, and the watchdog holds the arm.
         _assert_holding_still(states, t_stop, "pinn frozen")
-        settle = t_stop + 0.25 + 0.1  # the loop's ik_timeout_s: a query sent just before may still be answered
+        settle = (
+            t_stop + 0.25 + 0.1
+        )  # the loop's ik_timeout_s: a query sent just before may still be answered
         assert targets.count_between(settle, time.time()) == 0
         orch = stats(bus, "orchestrator").counters
-        failed_ik = sum(orch.get(k, 0) - orch_before.get(k, 0) for k in ("loop_ik_unavailable", "loop_ik_error"))
+        failed_ik = sum(
+            orch.get(k, 0) - orch_before.get(k, 0) for k in ("loop_ik_unavailable", "loop_ik_error")
+        )
         assert failed_ik > 0, orch
         # The gateway stays responsive: /healthz at once, /readyz and /infer within their timeouts.
         t = time.monotonic()
@@ -270,7 +321,9 @@ def test_a_frozen_pinn_stops_the_targets_and_the_gateway_answers_503(stack, bus,
         infer_s = time.monotonic() - t
         assert infer.status_code in (503, 504), infer.text
         assert "pinn" in infer.json()["detail"] and infer_s < INFER_TIMEOUT_S + 2.0
-        print(f"\npinn frozen: /readyz {status} in {readyz_s:.2f} s {missing}; /infer {infer.status_code} in {infer_s:.2f} s: {infer.json()}")
+        print(
+            f"\npinn frozen: /readyz {status} in {readyz_s:.2f} s {missing}; /infer {infer.status_code} in {infer_s:.2f} s: {infer.json()}"
+        )
     _reach_after_sigcont(stack, bus, api, states, "pinn", obj)
     assert api.post("/infer", json={"target": [0.5, 0.3]}).status_code == 200
 
@@ -285,7 +338,9 @@ def test_a_frozen_sim_is_reported_and_the_loop_resumes(stack, bus, api, states, 
         t = time.monotonic()
         status, missing = wait_until(
             lambda: (r := readyz(api))[0] == 503 and any("sim_robot" in m for m in r[1]) and r,
-            timeout=20, interval=0.5, what="/readyz naming the frozen sim_robot",
+            timeout=20,
+            interval=0.5,
+            what="/readyz naming the frozen sim_robot",
         )
         reported_s = time.time() - t_stop
         print(f"\nsim frozen: /readyz {status} after {reported_s:.1f} s: {missing}")
@@ -309,16 +364,22 @@ def test_five_restarts_in_a_row_leave_a_working_loop_and_no_leaked_process(stack
         wait_until(lambda: not stack.alive("perception"), timeout=10, what="perception to die")
         t = time.monotonic()
         stack.restart("perception")
-        obj = reach_new_object(bus, states, relative, timeout=30, what=f"after restart {i + 1} of perception")
+        obj = reach_new_object(
+            bus, states, relative, timeout=30, what=f"after restart {i + 1} of perception"
+        )
         TIMES.setdefault("perception restart → reach (5 in a row)", []).append(time.monotonic() - t)
         remove(bus, obj)
     # No leak: every killed pid is gone, and the stack's process groups hold only its own processes.
     assert not [p for p in old_pids if proc_alive(p)]
     assert not processes_in_groups(set(old_pids))
     now = dict(stack.pids)
-    assert {n: p for n, p in now.items() if n != "perception"} == {n: p for n, p in pids_start.items() if n != "perception"}
+    assert {n: p for n, p in now.items() if n != "perception"} == {
+        n: p for n, p in pids_start.items() if n != "perception"
+    }
     in_groups = processes_in_groups(set(now.values()))
-    assert set(in_groups) == set(now.values()), f"processes beyond the stack's own: {in_groups} vs {now}"
+    assert set(in_groups) == set(now.values()), (
+        f"processes beyond the stack's own: {in_groups} vs {now}"
+    )
     # The orchestrator's stats are sane: the loop went on, nothing erred.
     orch = stats(bus, "orchestrator")
     c = orch.counters
@@ -330,5 +391,10 @@ def test_five_restarts_in_a_row_leave_a_working_loop_and_no_leaked_process(stack
     # Every service's liveliness token is back. One liveliness query can come back empty while
     # the peer session re-learns its links after the restarts (seen once in CI with the loop
     # running), so the tokens are awaited rather than taken from a single query.
-    wait_until(lambda: alive_services(bus) >= set(keys.SERVICES), timeout=15, interval=0.3, what="every liveliness token after the restarts")
+    wait_until(
+        lambda: alive_services(bus) >= set(keys.SERVICES),
+        timeout=15,
+        interval=0.3,
+        what="every liveliness token after the restarts",
+    )
     assert readyz(api)[0] == 200

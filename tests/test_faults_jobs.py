@@ -46,7 +46,9 @@ TIMES: dict[str, list[float]] = {}
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    with fault_stack(tmp_path_factory, "faults_jobs", STACK_ENV, times=TIMES, times_title="job fault times (s)") as s:
+    with fault_stack(
+        tmp_path_factory, "faults_jobs", STACK_ENV, times=TIMES, times_title="job fault times (s)"
+    ) as s:
         yield s
 
 
@@ -59,12 +61,20 @@ def _job(api, job_id: str) -> dict | None:
 
 
 def _wait_job(api, job_id: str, done, timeout: float, what: str) -> dict:
-    return wait_until(lambda: (j := _job(api, job_id)) and done(j) and j, timeout=timeout, interval=0.1, what=what)
+    return wait_until(
+        lambda: (j := _job(api, job_id)) and done(j) and j, timeout=timeout, interval=0.1, what=what
+    )
 
 
 def _pinn_jobs(bus) -> dict[str, JobProgress]:
     """pinn's own view of its jobs, over Zenoh (not through the gateway)."""
-    return {p.job_id: p for p in (JobProgress.model_validate(j) for j in json.loads(ask(bus, keys.pinn_jobs("list"), timeout=5)))}
+    return {
+        p.job_id: p
+        for p in (
+            JobProgress.model_validate(j)
+            for j in json.loads(ask(bus, keys.pinn_jobs("list"), timeout=5))
+        )
+    }
 
 
 def _deployed(api, models_dir: Path) -> str:
@@ -100,7 +110,13 @@ def _start_long_job(api, bus) -> tuple[str, dict]:
     submitted = api.post("/train", json=LONG_JOB)
     assert submitted.status_code == 202, submitted.text
     job_id = submitted.json()["job_id"]
-    running = _wait_job(api, job_id, lambda j: j["status"] == "running" and j["epoch"] > 0, timeout=30, what="the job running")
+    running = _wait_job(
+        api,
+        job_id,
+        lambda j: j["status"] == "running" and j["epoch"] > 0,
+        timeout=30,
+        what="the job running",
+    )
     assert _pinn_jobs(bus)[job_id].status == "running"
     return job_id, running
 
@@ -116,14 +132,28 @@ def test_gateway_killed_mid_job_comes_back_with_every_job_truthful(stack, bus, a
     wait_until(lambda: not stack.alive("gateway"), timeout=10, what="the gateway to die")
     wait_until(lambda: http_status(api, "/healthz") == 0, timeout=10, what="HTTP to be gone")
     # The worker runs in pinn, not in the gateway: the job goes on without it.
-    wait_until(lambda: _pinn_jobs(bus)[job_id].epoch > running["epoch"], timeout=10, what="pinn's job moving on")
+    wait_until(
+        lambda: _pinn_jobs(bus)[job_id].epoch > running["epoch"],
+        timeout=10,
+        what="pinn's job moving on",
+    )
     if restart_when == "after_the_job_ended":
         # Its final publication goes to nobody: only the reconciliation can learn the end.
-        wait_until(lambda: _pinn_jobs(bus)[job_id].status in TERMINAL, timeout=120, interval=0.2, what="pinn's job to end")
+        wait_until(
+            lambda: _pinn_jobs(bus)[job_id].status in TERMINAL,
+            timeout=120,
+            interval=0.2,
+            what="pinn's job to end",
+        )
 
     t_restart = time.monotonic()
     stack.restart("gateway")
-    wait_until(lambda: http_status(api, "/healthz") == 200, timeout=30, interval=0.05, what="the gateway back")
+    wait_until(
+        lambda: http_status(api, "/healthz") == 200,
+        timeout=30,
+        interval=0.05,
+        what="the gateway back",
+    )
 
     def truthful() -> bool:
         record, truth = _job(api, job_id), _pinn_jobs(bus)[job_id]
@@ -133,18 +163,28 @@ def test_gateway_killed_mid_job_comes_back_with_every_job_truthful(stack, bus, a
         return truth.status in TERMINAL or record["epoch"] > running["epoch"]
 
     wait_until(truthful, timeout=30, interval=0.05, what="GET /train/{id} to agree with pinn")
-    TIMES.setdefault(f"gateway restart → job status truthful ({restart_when})", []).append(time.monotonic() - t_restart)
+    TIMES.setdefault(f"gateway restart → job status truthful ({restart_when})", []).append(
+        time.monotonic() - t_restart
+    )
 
-    final = _wait_job(api, job_id, lambda j: j["status"] in TERMINAL, timeout=120, what="the job to end")
+    final = _wait_job(
+        api, job_id, lambda j: j["status"] in TERMINAL, timeout=120, what="the job to end"
+    )
     truth = _pinn_jobs(bus)[job_id]
-    assert (final["status"], final["model_id"]) == (truth.status, truth.model_id) == ("succeeded", truth.model_id)
+    assert (
+        (final["status"], final["model_id"])
+        == (truth.status, truth.model_id)
+        == ("succeeded", truth.model_id)
+    )
     assert final["error"] is None and final["progress"] == 1.0 and final["metrics"]
     assert (models_dir / final["model_id"] / "model.json").is_file()
     listed_after = {j["job_id"]: j for j in api.get("/train").json()["jobs"]}
     assert set(listed_before) | {job_id} <= set(listed_after)
     for old_id, old in listed_before.items():
         if old["status"] in TERMINAL:  # a finished job stays exactly as it ended
-            assert {k: listed_after[old_id][k] for k in ("status", "model_id", "error")} == {k: old[k] for k in ("status", "model_id", "error")}
+            assert {k: listed_after[old_id][k] for k in ("status", "model_id", "error")} == {
+                k: old[k] for k in ("status", "model_id", "error")
+            }
     _assert_registry_intact(models_dir)
     # The job did not ask to deploy: the model deployed before still serves.
     assert _deployed(api, models_dir) == deployed_before != final["model_id"]
@@ -168,11 +208,21 @@ def test_pinn_killed_mid_job_fails_the_job_with_the_reason(stack, bus, api):
     assert workers, "pinn runs the job in a worker process"
     stack.kill("pinn", signal.SIGKILL)  # the group: pinn and its worker
     wait_until(lambda: not stack.alive("pinn"), timeout=10, what="pinn to die")
-    wait_until(lambda: not any(proc_alive(w) for w in workers), timeout=10, what="the worker to die with pinn")
+    wait_until(
+        lambda: not any(proc_alive(w) for w in workers),
+        timeout=10,
+        what="the worker to die with pinn",
+    )
 
     t_restart = time.monotonic()
     stack.restart("pinn")
-    failed = _wait_job(api, job_id, lambda j: j["status"] in TERMINAL, timeout=90, what="the job to end after pinn's restart")
+    failed = _wait_job(
+        api,
+        job_id,
+        lambda j: j["status"] in TERMINAL,
+        timeout=90,
+        what="the job to end after pinn's restart",
+    )
     TIMES.setdefault("pinn restart → job failed", []).append(time.monotonic() - t_restart)
     assert failed["status"] == "failed", failed
     assert failed["error"] and "vanished" in failed["error"], failed["error"]
@@ -186,7 +236,12 @@ def test_pinn_killed_mid_job_fails_the_job_with_the_reason(stack, bus, api):
     # And pinn still trains: the job runner is not wedged by the dead worker.
     follow_up = api.post("/train", json={**LONG_JOB, "epochs": 200})
     assert follow_up.status_code == 202, follow_up.text
-    done = _wait_job(api, follow_up.json()["job_id"], lambda j: j["status"] in TERMINAL, timeout=60, what="a new job to end")
+    done = _wait_job(
+        api,
+        follow_up.json()["job_id"],
+        lambda j: j["status"] in TERMINAL,
+        timeout=60,
+        what="a new job to end",
+    )
     assert done["status"] == "succeeded", done
     _assert_registry_intact(models_dir)
-

@@ -14,7 +14,9 @@ from tests.conftest import ROOT
 
 pytestmark = [
     pytest.mark.e2e,  # loads each object in a process of its own
-    pytest.mark.skipif(not (shutil.which("strip") and shutil.which("readelf")), reason="needs binutils"),
+    pytest.mark.skipif(
+        not (shutil.which("strip") and shutil.which("readelf")), reason="needs binutils"
+    ),
 ]
 
 SITE = Path(sysconfig.get_paths()["purelib"])
@@ -22,7 +24,12 @@ LOAD = "import ctypes, sys; ctypes.CDLL(sys.argv[1])"
 
 
 def loads(path: Path) -> bool:
-    return subprocess.run([sys.executable, "-c", LOAD, str(path)], capture_output=True, timeout=60, check=False).returncode == 0
+    return (
+        subprocess.run(
+            [sys.executable, "-c", LOAD, str(path)], capture_output=True, timeout=60, check=False
+        ).returncode
+        == 0
+    )
 
 
 def small_object_with_symbols(probe: Path) -> Path:
@@ -38,7 +45,12 @@ def small_object_with_symbols(probe: Path) -> Path:
 
 
 def has_symtab(path: Path) -> bool:
-    return ".symtab" in subprocess.run(["readelf", "-S", "-W", str(path)], capture_output=True, text=True, check=False).stdout
+    return (
+        ".symtab"
+        in subprocess.run(
+            ["readelf", "-S", "-W", str(path)], capture_output=True, text=True, check=False
+        ).stdout
+    )
 
 
 def test_strips_what_still_loads_and_leaves_vendored_libraries_alone(tmp_path):
@@ -49,8 +61,13 @@ def test_strips_what_still_loads_and_leaves_vendored_libraries_alone(tmp_path):
     ours, vendored = site / "pkg" / source.name, site / "pkg.libs" / source.name
     shutil.copy2(source, ours)
     shutil.copy2(source, vendored)
-    done = subprocess.run([sys.executable, str(ROOT / "deploy" / "slim_venv.py"), str(site)],
-                          capture_output=True, text=True, timeout=120, check=False)
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "deploy" / "slim_venv.py"), str(site)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert done.returncode == 0, done.stderr
     assert "1 shared objects with symbol tables" in done.stdout
     assert not has_symtab(ours) and ours.stat().st_size < source.stat().st_size

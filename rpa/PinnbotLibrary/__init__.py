@@ -40,13 +40,31 @@ from .urdf_arm import UrdfArmKeywords
 __version__ = "0.2.0"
 
 __all__ = [
-    "GatewayClient", "GatewayError", "LibraryContext", "PinnbotLibrary", "RunRecord", "distance", "finite_or_none",
-    "json_or_text", "latency_chart_png", "latency_table_html", "parse_point", "png_img_html",
-    "positions_along_line", "reach_plot_png", "route_from",
+    "GatewayClient",
+    "GatewayError",
+    "LibraryContext",
+    "PinnbotLibrary",
+    "RunRecord",
+    "distance",
+    "finite_or_none",
+    "json_or_text",
+    "latency_chart_png",
+    "latency_table_html",
+    "parse_point",
+    "png_img_html",
+    "positions_along_line",
+    "reach_plot_png",
+    "route_from",
 ]
 
 COMPONENTS = (
-    GatewayKeywords, TrainingKeywords, UrdfArmKeywords, ModelKeywords, RobotKeywords, ReportKeywords, ConsoleKeywords,
+    GatewayKeywords,
+    TrainingKeywords,
+    UrdfArmKeywords,
+    ModelKeywords,
+    RobotKeywords,
+    ReportKeywords,
+    ConsoleKeywords,
 )
 
 
@@ -89,8 +107,12 @@ class PinnbotLibrary(DynamicCore):
     ROBOT_LIBRARY_DOC_FORMAT = "ROBOT"
     ROBOT_LISTENER_API_VERSION = 3
 
-    def __init__(self, base_url: str = "http://127.0.0.1:8080", api_token: str | None = None,
-                 request_timeout: float = 10.0) -> None:
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8080",
+        api_token: str | None = None,
+        request_timeout: float = 10.0,
+    ) -> None:
         """``base_url``: the gateway. ``api_token``: its bearer token, if it runs with one (empty:
         none). ``request_timeout``: seconds for one HTTP request (waits have their own timeouts).
         """

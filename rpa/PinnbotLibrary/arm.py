@@ -30,8 +30,15 @@ POLL_INTERVAL_S = 0.05
 
 class RobotKeywords(Component):
     @keyword("Positions Along Line")
-    def positions_along_line_keyword(self, count: int, slope: float = 0.5, intercept: float = 0.2,
-                                     x_min: float = -0.3, x_max: float = 0.6, margin: float = 0.0) -> list:
+    def positions_along_line_keyword(
+        self,
+        count: int,
+        slope: float = 0.5,
+        intercept: float = 0.2,
+        x_min: float = -0.3,
+        x_max: float = 0.6,
+        margin: float = 0.0,
+    ) -> list:
         """``count`` equidistant positions [x, y] on the line y = ``slope``·x + ``intercept``.
 
         From ``x_min`` + ``margin`` to ``x_max`` − ``margin`` (m), ends included.
@@ -39,7 +46,9 @@ class RobotKeywords(Component):
         return positions_along_line(count, slope, intercept, x_min, x_max, margin)
 
     @keyword("Route From End Effector")
-    def route_from_end_effector(self, positions: list, max_step: float = 0.12, robot_id: str = "arm0") -> list:
+    def route_from_end_effector(
+        self, positions: list, max_step: float = 0.12, robot_id: str = "arm0"
+    ) -> list:
         """The ``positions`` in visiting order from where the end effector is now, with waypoints.
 
         The loop acts only on objects its end-effector camera sees, so consecutive objects must
@@ -54,9 +63,11 @@ class RobotKeywords(Component):
         for point, is_waypoint in route:
             if is_waypoint:
                 self._run.route_waypoints.add(tuple(point))
-        logger.info(f"route from the end effector at ({start[0]:.3f}, {start[1]:.3f}): "
-                    + ", ".join(f"({p[0]:.3f}, {p[1]:.3f}){'*' if w else ''}" for p, w in route)
-                    + " (* waypoint)")
+        logger.info(
+            f"route from the end effector at ({start[0]:.3f}, {start[1]:.3f}): "
+            + ", ".join(f"({p[0]:.3f}, {p[1]:.3f}){'*' if w else ''}" for p, w in route)
+            + " (* waypoint)"
+        )
         return [point for point, _ in route]
 
     @keyword("Robot State")
@@ -69,7 +80,10 @@ class RobotKeywords(Component):
         """Places an object at ``position`` (world x, y in m: a list or ``x, y``); returns its id."""
         point = parse_point(position)
         answer = self._gateway.request(
-            "POST", f"/robots/{quote(robot_id, safe='')}/objects", json_body={"position": point}, expect=(200, 201)
+            "POST",
+            f"/robots/{quote(robot_id, safe='')}/objects",
+            json_body={"position": point},
+            expect=(200, 201),
         ).json()
         object_id = answer.get("object_id")
         if not object_id:
@@ -84,7 +98,9 @@ class RobotKeywords(Component):
     def remove_object(self, object_id: str, robot_id: str = "arm0") -> None:
         """Removes a placed object (`DELETE /robots/{robot_id}/objects/{object_id}`)."""
         self._gateway.request(
-            "DELETE", f"/robots/{quote(robot_id, safe='')}/objects/{quote(object_id, safe='')}", expect=(200, 202, 204)
+            "DELETE",
+            f"/robots/{quote(robot_id, safe='')}/objects/{quote(object_id, safe='')}",
+            expect=(200, 202, 204),
         )
         logger.info(f"object {object_id} removed")
 
@@ -109,9 +125,16 @@ class RobotKeywords(Component):
         deadline = started + seconds(timeout)
         hold_s = seconds(hold)
         path: list[list[float]] = []
-        record = {"object_id": object_id, "position": target,
-                  "waypoint": object_id in self._run.waypoint_objects, "reached": False, "final_error_m": None,
-                  "closest_m": None, "seconds": None, "path": path}
+        record = {
+            "object_id": object_id,
+            "position": target,
+            "waypoint": object_id in self._run.waypoint_objects,
+            "reached": False,
+            "final_error_m": None,
+            "closest_m": None,
+            "seconds": None,
+            "path": path,
+        }
         self._run.placements.append(record)
         within_since: float | None = None
         closest = math.inf
@@ -123,10 +146,14 @@ class RobotKeywords(Component):
                 state = self.robot_state(robot_id)
             except GatewayError as exc:  # a service restarting: keep waiting until the timeout
                 if time.monotonic() > deadline:
-                    record.update(final_error_m=error if math.isfinite(error) else None,
-                                  closest_m=closest if math.isfinite(closest) else None,
-                                  seconds=time.monotonic() - started)
-                    raise AssertionError(f"arm did not reach object {object_id}: no state after {seconds(timeout):g} s: {exc}") from None
+                    record.update(
+                        final_error_m=error if math.isfinite(error) else None,
+                        closest_m=closest if math.isfinite(closest) else None,
+                        seconds=time.monotonic() - started,
+                    )
+                    raise AssertionError(
+                        f"arm did not reach object {object_id}: no state after {seconds(timeout):g} s: {exc}"
+                    ) from None
                 time.sleep(POLL_INTERVAL_S)
                 continue
             if target is None:
@@ -142,15 +169,25 @@ class RobotKeywords(Component):
                 if error <= tolerance:
                     within_since = within_since if within_since is not None else now
                     if now - within_since >= hold_s:
-                        record.update(reached=True, final_error_m=error, closest_m=closest, seconds=now - started)
-                        logger.info(f"object {object_id} reached in {now - started:.2f} s: end effector "
-                                    f"{error * 1e3:.2f} mm from it (tolerance {tolerance * 1e3:.2f} mm)")
+                        record.update(
+                            reached=True,
+                            final_error_m=error,
+                            closest_m=closest,
+                            seconds=now - started,
+                        )
+                        logger.info(
+                            f"object {object_id} reached in {now - started:.2f} s: end effector "
+                            f"{error * 1e3:.2f} mm from it (tolerance {tolerance * 1e3:.2f} mm)"
+                        )
                         return error
                 else:
                     within_since = None
             if now > deadline:
-                record.update(final_error_m=error if math.isfinite(error) else None,
-                              closest_m=closest if math.isfinite(closest) else None, seconds=now - started)
+                record.update(
+                    final_error_m=error if math.isfinite(error) else None,
+                    closest_m=closest if math.isfinite(closest) else None,
+                    seconds=now - started,
+                )
                 where = "unknown" if target is None else f"({target[0]:.4f}, {target[1]:.4f})"
                 raise AssertionError(
                     f"arm did not reach object {object_id} at {where} within {tolerance * 1e3:.2f} mm in {seconds(timeout):g} s: "
@@ -169,6 +206,8 @@ class RobotKeywords(Component):
         reached = sum(1 for p in self._run.placements if p["reached"])
         missed = [p["object_id"] for p in self._run.placements if not p["reached"]]
         if placed < minimum or missed:
-            raise AssertionError(f"all placed objects should be reached (at least {minimum}): placed {placed}, "
-                                 f"reached {reached}" + (f", missed {missed}" if missed else ""))
+            raise AssertionError(
+                f"all placed objects should be reached (at least {minimum}): placed {placed}, "
+                f"reached {reached}" + (f", missed {missed}" if missed else "")
+            )
         return reached

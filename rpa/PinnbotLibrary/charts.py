@@ -94,8 +94,16 @@ def reach_plot_png(placements: list[dict], line: dict | None) -> bytes:
             continue
         marker = "o" if p.get("reached") else "x"
         colour = "tab:gray" if p.get("waypoint") else "tab:red"
-        ax.plot(p["position"][0], p["position"][1], marker, ms=5 if p.get("waypoint") else 8, color=colour)
-        ax.annotate(str(i + 1), p["position"], textcoords="offset points", xytext=(5, 5), fontsize=8)
+        ax.plot(
+            p["position"][0],
+            p["position"][1],
+            marker,
+            ms=5 if p.get("waypoint") else 8,
+            color=colour,
+        )
+        ax.annotate(
+            str(i + 1), p["position"], textcoords="offset points", xytext=(5, 5), fontsize=8
+        )
     ax.plot(0, 0, "ks", ms=6, label="base")
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")

@@ -21,8 +21,16 @@ class GatewayClient:
             headers["Authorization"] = f"Bearer {api_token}"
         self.client = httpx.Client(base_url=self.base_url, headers=headers, timeout=request_timeout)
 
-    def request(self, method: str, path: str, *, json_body: Any = None, params: dict | None = None,
-                expect: tuple[int, ...] = (200,), timeout: float | None = None) -> httpx.Response:
+    def request(
+        self,
+        method: str,
+        path: str,
+        *,
+        json_body: Any = None,
+        params: dict | None = None,
+        expect: tuple[int, ...] = (200,),
+        timeout: float | None = None,
+    ) -> httpx.Response:
         kwargs: dict[str, Any] = {}
         if json_body is not None:
             kwargs["json"] = json_body
@@ -33,7 +41,9 @@ class GatewayClient:
         try:
             response = self.client.request(method, path, **kwargs)
         except httpx.HTTPError as exc:
-            raise GatewayError(f"{method} {self.base_url}{path}: {type(exc).__name__}: {exc}") from None
+            raise GatewayError(
+                f"{method} {self.base_url}{path}: {type(exc).__name__}: {exc}"
+            ) from None
         if response.status_code not in expect:
             raise GatewayError(
                 f"{method} {path} answered {response.status_code} (expected {', '.join(map(str, expect))}): "
@@ -46,7 +56,6 @@ class GatewayClient:
 
     def close(self) -> None:
         self.client.close()
-
 
 
 def json_or_text(response: httpx.Response) -> Any:

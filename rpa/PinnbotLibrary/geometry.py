@@ -10,7 +10,9 @@ from typing import Any
 def parse_point(value: Any, name: str = "position") -> list[float]:
     """`[x, y]`, `(x, y)` or the string `"x, y"` → `[x, y]` as finite floats (metres)."""
     if isinstance(value, str):
-        parts = [p for p in value.replace("[", " ").replace("]", " ").replace(",", " ").split() if p]
+        parts = [
+            p for p in value.replace("[", " ").replace("]", " ").replace(",", " ").split() if p
+        ]
     else:
         try:
             parts = list(value)
@@ -27,8 +29,9 @@ def parse_point(value: Any, name: str = "position") -> list[float]:
     return point
 
 
-def positions_along_line(count: int, slope: float, intercept: float, x_min: float, x_max: float,
-                         margin: float = 0.0) -> list[list[float]]:
+def positions_along_line(
+    count: int, slope: float, intercept: float, x_min: float, x_max: float, margin: float = 0.0
+) -> list[list[float]]:
     """`count` equidistant points (x, m·x + c) from `x_min + margin` to `x_max - margin`."""
     if count < 1:
         raise ValueError(f"count: must be at least 1, got {count}")
@@ -42,7 +45,9 @@ def positions_along_line(count: int, slope: float, intercept: float, x_min: floa
     return [[round(x, 6), round(slope * x + intercept, 6)] for x in xs]
 
 
-def route_from(start: list[float], positions: list[list[float]], max_step: float) -> list[tuple[list[float], bool]]:
+def route_from(
+    start: list[float], positions: list[list[float]], max_step: float
+) -> list[tuple[list[float], bool]]:
     """The positions in the order to visit them from `start`, with waypoints between them.
 
     The camera looks down from the end effector and sees only a patch of the table around it,
@@ -62,8 +67,15 @@ def route_from(start: list[float], positions: list[list[float]], max_step: float
         n = math.ceil(distance(previous, stop) / max_step - 1e-9)
         for i in range(1, n):
             f = i / n
-            route.append(([round(previous[0] + f * (stop[0] - previous[0]), 6),
-                           round(previous[1] + f * (stop[1] - previous[1]), 6)], True))
+            route.append(
+                (
+                    [
+                        round(previous[0] + f * (stop[0] - previous[0]), 6),
+                        round(previous[1] + f * (stop[1] - previous[1]), 6),
+                    ],
+                    True,
+                )
+            )
         route.append((stop, False))
         previous = stop
     return route
@@ -71,7 +83,6 @@ def route_from(start: list[float], positions: list[list[float]], max_step: float
 
 def distance(a: list[float], b: list[float]) -> float:
     return math.hypot(a[0] - b[0], a[1] - b[1])
-
 
 
 def object_position(state: dict, object_id: str) -> list[float] | None:

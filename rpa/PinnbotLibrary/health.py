@@ -41,7 +41,9 @@ class GatewayKeywords(Component):
                 logger.info(f"not ready yet: {answer}")
                 last = answer
             if time.monotonic() > deadline:
-                raise AssertionError(f"gateway {self._gateway.base_url} not ready after {seconds(timeout):g} s: {last}")
+                raise AssertionError(
+                    f"gateway {self._gateway.base_url} not ready after {seconds(timeout):g} s: {last}"
+                )
             time.sleep(JOB_POLL_INTERVAL_S)
 
     @keyword("Gateway Should Be Alive")

@@ -21,7 +21,10 @@ class ModelKeywords(Component):
         """
         model_id = model_id or self._trained_model_id()
         answer = self._gateway.request(
-            "POST", f"/models/{quote(model_id, safe='')}/deploy", params={"robot_id": robot_id}, expect=(200, 201, 202)
+            "POST",
+            f"/models/{quote(model_id, safe='')}/deploy",
+            params={"robot_id": robot_id},
+            expect=(200, 201, 202),
         )
         self._run.deployed_model = model_id
         logger.info(f"model {model_id} deployed for {robot_id}")
@@ -32,9 +35,13 @@ class ModelKeywords(Component):
         """Fails unless `GET /models` says ``model_id`` serves ``robot_id``."""
         model_id = model_id or self._trained_model_id()
         registry = self._gateway.get_json("/models")
-        deployed = (registry.get("deployed") or {}).get(robot_id) if isinstance(registry, dict) else None
+        deployed = (
+            (registry.get("deployed") or {}).get(robot_id) if isinstance(registry, dict) else None
+        )
         if deployed != model_id:
-            raise AssertionError(f"deployed model for {robot_id} should be {model_id}, is {deployed}")
+            raise AssertionError(
+                f"deployed model for {robot_id} should be {model_id}, is {deployed}"
+            )
 
     def _trained_model_id(self) -> str:
         job = self._run.job or {}

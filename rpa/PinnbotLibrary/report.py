@@ -62,7 +62,9 @@ class ReportKeywords(Component):
         latency = latency if latency is not None else (self._run.latency or self.get_latency())
         entry = latency.get(stage)
         if not entry:
-            raise AssertionError(f"latency should include stage {stage!r}; it has {sorted(latency)}")
+            raise AssertionError(
+                f"latency should include stage {stage!r}; it has {sorted(latency)}"
+            )
         for q in ("p50", "p99"):
             value = entry.get(q)
             if not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -90,7 +92,11 @@ class ReportKeywords(Component):
         finals = [p["final_error_m"] for p in placements]
         known = [e for e in finals if e is not None]
         training = self._run.training or {}
-        line = training.get("dataset") if (training.get("dataset") or {}).get("kind") == "line" else None
+        line = (
+            training.get("dataset")
+            if (training.get("dataset") or {}).get("kind") == "line"
+            else None
+        )
         if placements:
             try:
                 png = reach_plot_png(placements, line)

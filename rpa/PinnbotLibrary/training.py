@@ -54,8 +54,13 @@ class TrainingKeywords(Component):
         """
         if dataset == "line":
             data: dict[str, Any] = {
-                "kind": "line", "slope": slope, "intercept": intercept, "x_min": x_min, "x_max": x_max,
-                "n_train": n_train, "n_eval": n_eval,
+                "kind": "line",
+                "slope": slope,
+                "intercept": intercept,
+                "x_min": x_min,
+                "x_max": x_max,
+                "n_train": n_train,
+                "n_eval": n_eval,
             }
         elif dataset == "workspace":
             data = {"kind": "workspace"}
@@ -79,13 +84,16 @@ class TrainingKeywords(Component):
             raise GatewayError(f"POST /train answered without a job_id: {response.text[:500]}")
         self._run.training = body
         self._run.job = job
-        logger.info(f"training job {job_id} submitted ({response.headers.get('location', '')}): "
-                    f"{json.dumps(body)}")
+        logger.info(
+            f"training job {job_id} submitted ({response.headers.get('location', '')}): "
+            f"{json.dumps(body)}"
+        )
         return job_id
 
     @keyword("Wait Until Training Finishes")
-    def wait_until_training_finishes(self, job_id: str | None = None,
-                                     timeout: timedelta = timedelta(minutes=10)) -> dict:
+    def wait_until_training_finishes(
+        self, job_id: str | None = None, timeout: timedelta = timedelta(minutes=10)
+    ) -> dict:
         """Follows a job's progress into the log until it ends; returns the final job.
 
         Reads the job's event stream (`GET /train/{job_id}/events`, server-sent events) and falls
@@ -105,13 +113,19 @@ class TrainingKeywords(Component):
         self._run.job = job
         self._run.training_seconds = time.monotonic() - started
         if job.get("status") != "succeeded":
-            raise AssertionError(f"training job {job_id} {job.get('status')}: {job.get('error') or 'no error given'}")
-        logger.info(f"training job {job_id} succeeded in {self._run.training_seconds:.1f} s: "
-                    f"model {job.get('model_id')}, metrics {json.dumps(job.get('metrics', {}))}")
+            raise AssertionError(
+                f"training job {job_id} {job.get('status')}: {job.get('error') or 'no error given'}"
+            )
+        logger.info(
+            f"training job {job_id} succeeded in {self._run.training_seconds:.1f} s: "
+            f"model {job.get('model_id')}, metrics {json.dumps(job.get('metrics', {}))}"
+        )
         return job
 
     @keyword("Metric Should Be At Least")
-    def metric_should_be_at_least(self, name: str, minimum: float, job: dict | None = None) -> float:
+    def metric_should_be_at_least(
+        self, name: str, minimum: float, job: dict | None = None
+    ) -> float:
         """Fails unless the job's metric ``name`` is ≥ ``minimum``; returns the metric.
 
         ``job`` defaults to the job this run trained last. The pinn service's metrics include
@@ -148,7 +162,9 @@ class TrainingKeywords(Component):
         for url in urls:
             response = self._gateway.request("GET", url, expect=(200,))
             if not response.content.startswith(b"\x89PNG"):
-                raise GatewayError(f"GET {url} did not answer a PNG ({response.headers.get('content-type')})")
+                raise GatewayError(
+                    f"GET {url} did not answer a PNG ({response.headers.get('content-type')})"
+                )
             name = url.rsplit("/", 1)[-1]
             logger.info(png_img_html(response.content, f"{model_id}: {name}"), html=True)
             if save_dir:
@@ -168,14 +184,18 @@ class TrainingKeywords(Component):
     def _finished_job(self) -> dict:
         job = self._run.job
         if not job or job.get("status") != "succeeded":
-            raise AssertionError("no training job of this run has succeeded (see the training task)")
+            raise AssertionError(
+                "no training job of this run has succeeded (see the training task)"
+            )
         return job
 
     def _metric(self, name: str, job: dict | None) -> float:
         job = job or self._finished_job()
         metrics = job.get("metrics") or {}
         if name not in metrics or metrics[name] is None:
-            raise AssertionError(f"job {job.get('job_id')} has no metric {name!r}; it has {sorted(metrics)}")
+            raise AssertionError(
+                f"job {job.get('job_id')} has no metric {name!r}; it has {sorted(metrics)}"
+            )
         return float(metrics[name])
 
     def _plot_url(self, model_id: str, plot: str) -> str:
@@ -188,8 +208,9 @@ class TrainingKeywords(Component):
         remaining = max(deadline - time.monotonic(), 1.0)
         timeout = httpx.Timeout(connect=5.0, read=min(remaining, 30.0), write=5.0, pool=5.0)
         try:
-            with self._gateway.client.stream("GET", path, timeout=timeout,
-                                             headers={"Accept": "text/event-stream"}) as response:
+            with self._gateway.client.stream(
+                "GET", path, timeout=timeout, headers={"Accept": "text/event-stream"}
+            ) as response:
                 if response.status_code != 200:
                     raise _StreamUnavailable(f"{response.status_code}")
                 data: list[str] = []
@@ -209,8 +230,9 @@ class TrainingKeywords(Component):
         except httpx.HTTPError as exc:
             raise _StreamUnavailable(f"{type(exc).__name__}: {exc}") from None
 
-    def _poll_until_terminal(self, job_id: str, deadline: float, follower: _ProgressLog,
-                             timeout: timedelta) -> dict:
+    def _poll_until_terminal(
+        self, job_id: str, deadline: float, follower: _ProgressLog, timeout: timedelta
+    ) -> dict:
         path = f"/train/{quote(job_id, safe='')}"
         job: dict = {}
         while True:
@@ -218,7 +240,9 @@ class TrainingKeywords(Component):
                 job = self._gateway.get_json(path)
             except GatewayError as exc:  # a gateway restarting is not the job failing
                 if time.monotonic() > deadline:
-                    raise AssertionError(f"training job {job_id}: no answer after {seconds(timeout):g} s: {exc}") from None
+                    raise AssertionError(
+                        f"training job {job_id}: no answer after {seconds(timeout):g} s: {exc}"
+                    ) from None
                 logger.debug(f"job {job_id}: {exc}")
                 time.sleep(JOB_POLL_INTERVAL_S)
                 continue
@@ -226,8 +250,10 @@ class TrainingKeywords(Component):
             if job.get("status") in TERMINAL_STATUSES:
                 return job
             if time.monotonic() > deadline:
-                raise AssertionError(f"training job {job_id} still {job.get('status')} after {seconds(timeout):g} s "
-                                     f"(progress {float(job.get('progress') or 0):.0%})")
+                raise AssertionError(
+                    f"training job {job_id} still {job.get('status')} after {seconds(timeout):g} s "
+                    f"(progress {float(job.get('progress') or 0):.0%})"
+                )
             time.sleep(JOB_POLL_INTERVAL_S)
 
 
@@ -251,6 +277,8 @@ class _ProgressLog:
         if status != self.status or bucket > self.bucket:
             loss = job.get("loss")
             loss_text = f", loss {loss:.6g}" if isinstance(loss, (int, float)) else ""
-            logger.info(f"job {self.job_id}: {status}, epoch {job.get('epoch', 0)}, {progress:.0%}{loss_text}")
+            logger.info(
+                f"job {self.job_id}: {status}, epoch {job.get('epoch', 0)}, {progress:.0%}{loss_text}"
+            )
             self.status, self.bucket = status, bucket
         return status in TERMINAL_STATUSES

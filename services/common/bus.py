@@ -39,19 +39,29 @@ def zenoh_config(settings: ServiceSettings) -> zenoh.Config:
     # dialled. What this does not cover, a process thawed after its peers dropped it, is
     # services/common/stall.py's.
     for scouting in ("gossip", "multicast"):
-        conf.insert_json5(f"scouting/{scouting}/autoconnect_strategy", '{ peer: { to_router: "always", to_peer: "greater-zid" } }')
+        conf.insert_json5(
+            f"scouting/{scouting}/autoconnect_strategy",
+            '{ peer: { to_router: "always", to_peer: "greater-zid" } }',
+        )
     return conf
 
 
 def open_session(settings: ServiceSettings) -> zenoh.Session:
     """Open a session; use it as a context manager so that it is closed on every exit path."""
     zenoh.try_init_log_from_env()
-    log.info("zenoh %s connect=%s listen=%s", settings.zenoh_mode, settings.zenoh_connect, settings.zenoh_listen)
+    log.info(
+        "zenoh %s connect=%s listen=%s",
+        settings.zenoh_mode,
+        settings.zenoh_connect,
+        settings.zenoh_listen,
+    )
     return zenoh.open(zenoh_config(settings))
 
 
 @contextmanager
-def session_unless_stopped(settings: ServiceSettings, stop: threading.Event) -> Iterator[zenoh.Session | None]:
+def session_unless_stopped(
+    settings: ServiceSettings, stop: threading.Event
+) -> Iterator[zenoh.Session | None]:
     """The open session, or None when `stop` was set before it opened.
 
     A client waits in `zenoh.open` until its router answers (`connect/timeout_ms: -1`), which may

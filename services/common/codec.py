@@ -48,7 +48,9 @@ class DropCounter:
             self._counts[kind] += 1
             first = self._counts[kind] == 1
         if first:
-            log.warning("dropped a malformed %s message (further ones are only counted): %s", kind, reason)
+            log.warning(
+                "dropped a malformed %s message (further ones are only counted): %s", kind, reason
+            )
 
     def snapshot(self) -> dict[str, int]:
         with self._lock:
@@ -59,7 +61,9 @@ class DropCounter:
             return sum(self._counts.values())
 
 
-def decode(model: type[M], payload: object, kind: str, drops: DropCounter, max_bytes: int = MAX_JSON_BYTES) -> M | None:
+def decode(
+    model: type[M], payload: object, kind: str, drops: DropCounter, max_bytes: int = MAX_JSON_BYTES
+) -> M | None:
     """The message, or None after counting it as dropped under `kind`."""
     try:
         raw = to_bytes(payload)
@@ -93,5 +97,11 @@ def validation_summary(exc: ValidationError, limit: int = 3, whole: str = "body"
     for error in exc.errors(include_input=False)[:limit]:
         where = ".".join(str(p) for p in error["loc"])
         message = error["msg"].removeprefix("Value error, ")
-        parts.append(f"{where}: {message}" if where else message if ": " in message else f"{whole}: {message}")
+        parts.append(
+            f"{where}: {message}"
+            if where
+            else message
+            if ": " in message
+            else f"{whole}: {message}"
+        )
     return "; ".join(parts)

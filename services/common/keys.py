@@ -69,7 +69,7 @@ def pinn_replica(instance: str, key: str) -> str:
     prefix = f"{ROOT}/pinn/"
     if not key.startswith(prefix):
         raise ValueError(f"not a pinn key: {key}")
-    return f"{ROOT}/pinn/replicas/{instance}/{key[len(prefix):]}"
+    return f"{ROOT}/pinn/replicas/{instance}/{key[len(prefix) :]}"
 
 
 def pinn_deployments(robot: str = "*") -> str:

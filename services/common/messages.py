@@ -175,7 +175,11 @@ class SceneAppearance(Message):
     """The light the camera renders with and the table's texture (scene verb `appearance`: an
     empty query answers the current one, a JSON body replaces the fields it names)."""
 
-    light_direction: Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)] = [0.0, 0.0, 1.0]
+    light_direction: Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)] = [
+        0.0,
+        0.0,
+        1.0,
+    ]
     """Towards the light, world frame (normalised by the renderer); must not be zero."""
     light_intensity: FiniteFloat = Field(0.3, ge=0.0, le=2.0)
     """Diffuse coefficient: how much the surfaces facing the light brighten."""
@@ -233,7 +237,9 @@ class IKRequest(Message):
 
     robot: Identifier = "arm0"
     targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
-    relative_targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
+    relative_targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = (
+        None
+    )
     poses: Annotated[list[Pose], Field(min_length=1, max_length=MAX_BATCH)] | None = None
     joint_positions: Joints | None = None
     """The current pose: the frame of relative targets, and the elbow branch (planar) or the
@@ -269,7 +275,9 @@ class IKResponse(Message):
 
 class Planar2RSpec(Message):
     kind: Literal["planar2r"] = "planar2r"
-    link_lengths: Annotated[list[Annotated[FiniteFloat, Field(gt=0.01, le=10.0)]], Field(min_length=2, max_length=2)] = [0.5, 0.4]
+    link_lengths: Annotated[
+        list[Annotated[FiniteFloat, Field(gt=0.01, le=10.0)]], Field(min_length=2, max_length=2)
+    ] = [0.5, 0.4]
 
 
 class UrdfSpec(Message):
@@ -359,7 +367,9 @@ class WorkspaceDataset(Message):
 
 class TrainConfig(Message):
     robot: RobotSpec = Planar2RSpec()
-    dataset: Annotated[LineDataset | WorkspaceDataset, Field(discriminator="kind")] = WorkspaceDataset()
+    dataset: Annotated[LineDataset | WorkspaceDataset, Field(discriminator="kind")] = (
+        WorkspaceDataset()
+    )
     physics_weight: FiniteFloat = Field(default=0.6, ge=0, le=1000)
     epochs: int = Field(default=2_000, ge=1, le=100_000)
     learning_rate: FiniteFloat = Field(default=3e-3, gt=0, le=1)

@@ -23,7 +23,12 @@ log = logging.getLogger(__name__)
 class Presence:
     """Use as a context manager inside the session's: the subscriber is undeclared on exit."""
 
-    def __init__(self, session: zenoh.Session, service: str, on_change: Callable[[list[str]], None] | None = None) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        service: str,
+        on_change: Callable[[list[str]], None] | None = None,
+    ) -> None:
         self.session = session
         self.service = service
         self.on_change = on_change
@@ -53,7 +58,7 @@ class Presence:
         key = str(sample.key_expr)
         if not key.startswith(prefix):
             return
-        instance = key[len(prefix):]
+        instance = key[len(prefix) :]
         with self._lock:
             before = set(self._alive)
             if sample.kind == zenoh.SampleKind.PUT:

@@ -63,7 +63,10 @@ def described_chain(description: RobotDescription) -> dict:
 
 
 def _limits_misfit(
-    model: Sequence[Sequence[float]], robot: Sequence[Sequence[float]], names: Sequence[str], whose: str
+    model: Sequence[Sequence[float]],
+    robot: Sequence[Sequence[float]],
+    names: Sequence[str],
+    whose: str,
 ) -> str | None:
     if len(model) != len(robot):
         return f"joint count: the model has {len(model)} joints, the robot {len(robot)}"
@@ -99,7 +102,11 @@ def misfit(
                     f"link_lengths[{i}]: the model is for {_lengths(spec.link_lengths)} m, "
                     f"robot {description.robot} has {_lengths(robot_lengths)} m"
                 )
-        limits, whose = (model_limits, "recorded") if model_limits is not None else (FULL_CIRCLE, "the full circle")
+        limits, whose = (
+            (model_limits, "recorded")
+            if model_limits is not None
+            else (FULL_CIRCLE, "the full circle")
+        )
     else:
         from services.kinematics.urdf_arm import chain_misfit, chain_record
 
@@ -112,7 +119,9 @@ def misfit(
         if why is not None:
             return f"chain: the model is for {arm}, robot {description.robot} ({description.arm}) differs: {why}"
         limits, whose = (
-            (model_limits, "recorded") if model_limits is not None else (list(zip(chain.lower, chain.upper)), f"{arm}'s URDF")
+            (model_limits, "recorded")
+            if model_limits is not None
+            else (list(zip(chain.lower, chain.upper)), f"{arm}'s URDF")
         )
     return _limits_misfit(limits, description.joint_limits, description.joint_names, whose)
 
@@ -128,8 +137,12 @@ def fitting_spec(description: RobotDescription) -> Planar2RSpec | UrdfSpec:
     # Fewer than six joints cannot hold every pose: such an arm learns positions.
     position_only = len(description.joint_names) < 6
     if description.urdf:
-        return UrdfSpec(name=description.arm, urdf=description.urdf, tip_link=description.tip_link,
-                        position_only=position_only)
+        return UrdfSpec(
+            name=description.arm,
+            urdf=description.urdf,
+            tip_link=description.tip_link,
+            position_only=position_only,
+        )
     return UrdfSpec(name=description.arm, position_only=position_only)
 
 
@@ -139,4 +152,6 @@ def know_arm(description: RobotDescription) -> None:
     description's URDF, tip and camera mount are not the arm its key names."""
 
     if arms.URDF_KEY.match(description.arm):
-        arms.register_described(description.arm, description.urdf, description.tip_link, description.camera_in_tip)
+        arms.register_described(
+            description.arm, description.urdf, description.tip_link, description.camera_in_tip
+        )

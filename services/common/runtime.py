@@ -36,7 +36,9 @@ class ServiceRuntime:
     the session closes.
     """
 
-    def __init__(self, session: zenoh.Session, service: str, instance: str = "0", announce: bool = True) -> None:
+    def __init__(
+        self, session: zenoh.Session, service: str, instance: str = "0", announce: bool = True
+    ) -> None:
         """`announce=False`: the liveliness token waits for `announce()`, for a service whose
         clients pick it by its token and must find its queryables declared (a pinn replica)."""
         self.session = session
@@ -51,7 +53,9 @@ class ServiceRuntime:
         self._stats_queryable: zenoh.Queryable | None = None
 
     def __enter__(self) -> Self:
-        self._stats_queryable = self.session.declare_queryable(keys.stats(self.service, self.instance), self._on_stats)
+        self._stats_queryable = self.session.declare_queryable(
+            keys.stats(self.service, self.instance), self._on_stats
+        )
         if self._announce_on_enter:
             self.announce()
         return self
@@ -68,7 +72,9 @@ class ServiceRuntime:
     def announce(self) -> None:
         """Declare the liveliness token (once)."""
         if self._token is None:
-            self._token = self.session.liveliness().declare_token(keys.alive(self.service, self.instance))
+            self._token = self.session.liveliness().declare_token(
+                keys.alive(self.service, self.instance)
+            )
             log.info("%s/%s alive", self.service, self.instance)
 
     def __exit__(self, *exc: object) -> None:
@@ -137,9 +143,14 @@ def load_settings(cls: type[S], service: str) -> S:
         return cls()
     except ValidationError as exc:
         prefix = cls.model_config.get("env_prefix", "PINNBOT_")
-        print(f"{service}: bad settings ({prefix}*): {validation_summary(exc, limit=10)}", file=sys.stderr)
+        print(
+            f"{service}: bad settings ({prefix}*): {validation_summary(exc, limit=10)}",
+            file=sys.stderr,
+        )
         raise SystemExit(2) from None
 
 
 def configure_logging(level: str = "INFO") -> None:
-    logging.basicConfig(level=level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )

@@ -36,12 +36,16 @@ def _zenoh(name: str) -> AliasChoices:
 class ServiceSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="PINNBOT_", extra="ignore", populate_by_name=True)
 
-    zenoh_mode: Literal["client", "peer", "router"] = Field("client", validation_alias=_zenoh("zenoh_mode"))
+    zenoh_mode: Literal["client", "peer", "router"] = Field(
+        "client", validation_alias=_zenoh("zenoh_mode")
+    )
     zenoh_connect: Annotated[list[str], NoDecode] = Field(
         default_factory=lambda: [DEFAULT_ROUTER], validation_alias=_zenoh("zenoh_connect")
     )
     """Endpoints to connect to, comma-separated in the environment."""
-    zenoh_listen: Annotated[list[str], NoDecode] = Field(default_factory=list, validation_alias=_zenoh("zenoh_listen"))
+    zenoh_listen: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, validation_alias=_zenoh("zenoh_listen")
+    )
     zenoh_multicast: bool = Field(False, validation_alias=_zenoh("zenoh_multicast"))
     """Multicast scouting; off by default (containers and CI carry no multicast)."""
     instance: str = Field("0", validation_alias=_zenoh("instance"))

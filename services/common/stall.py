@@ -67,9 +67,19 @@ class StallWatch:
         now, cpu = self.clock(), self.cpu_clock()
         gap, cpu_gap = now - self._last, cpu - self._last_cpu
         self._last, self._last_cpu = now, cpu
-        if self.limit_s > 0 and self.stalled_s is None and gap >= self.limit_s and cpu_gap < gap / 2:
+        if (
+            self.limit_s > 0
+            and self.stalled_s is None
+            and gap >= self.limit_s
+            and cpu_gap < gap / 2
+        ):
             self.stalled_s = gap
-            log.warning("%s did not run for %.1f s (limit %.1f s): its Zenoh peers may have dropped it; restarting in place", self.name, gap, self.limit_s)
+            log.warning(
+                "%s did not run for %.1f s (limit %.1f s): its Zenoh peers may have dropped it; restarting in place",
+                self.name,
+                gap,
+                self.limit_s,
+            )
             self.stop.set()
             return True
         return False
@@ -98,7 +108,11 @@ class StallWatch:
             if self.stop.is_set():  # an ordinary stop (a signal): nothing to watch any more
                 return
         time.sleep(self.grace_s)
-        log.warning("%s did not close within %.1f s of the stall: restarting anyway", self.name, self.grace_s)
+        log.warning(
+            "%s did not close within %.1f s of the stall: restarting anyway",
+            self.name,
+            self.grace_s,
+        )
         self._exec()
 
     def restart_if_stalled(self) -> None:

@@ -32,13 +32,19 @@ log = logging.getLogger("services.gateway")
 SERVER_STOP_S = 10.0
 
 
-def serve(settings: GatewaySettings, session, runtime: ServiceRuntime, stop: threading.Event) -> int:
+def serve(
+    settings: GatewaySettings, session, runtime: ServiceRuntime, stop: threading.Event
+) -> int:
     app = create_app(settings, session, drops=runtime.drops)
     runtime.freeze_startup_heap()
     server = uvicorn.Server(
         uvicorn.Config(
-            app, host=settings.http_host, port=settings.http_port, log_level=settings.log_level.lower(),
-            access_log=False, lifespan="on",
+            app,
+            host=settings.http_host,
+            port=settings.http_port,
+            log_level=settings.log_level.lower(),
+            access_log=False,
+            lifespan="on",
         )
     )
     # Signals stay with the main thread (stop_event_on_signals); uvicorn skips its own handlers

@@ -99,7 +99,9 @@ class ServiceUnavailable(Exception):
 class RemoteError(Exception):
     """A service answered with an error (`{"error", "field", "status"}` JSON, or plain text)."""
 
-    def __init__(self, service: str, message: str, field: str | None = None, status: int | None = None) -> None:
+    def __init__(
+        self, service: str, message: str, field: str | None = None, status: int | None = None
+    ) -> None:
         super().__init__(message)
         self.service = service
         self.message = message
@@ -165,8 +167,12 @@ class BusClient:
         self._liveliness_sub = self.session.liveliness().declare_subscriber(
             keys.alive(), self._on_liveliness, history=True
         )
-        self._progress_sub = self.session.declare_subscriber(keys.pinn_job_progress("*"), self._on_progress)
-        self._reconciler = threading.Thread(target=self._reconcile_forever, name="job-reconciler", daemon=True)
+        self._progress_sub = self.session.declare_subscriber(
+            keys.pinn_job_progress("*"), self._on_progress
+        )
+        self._reconciler = threading.Thread(
+            target=self._reconcile_forever, name="job-reconciler", daemon=True
+        )
         self._reconciler.start()
         return self
 
@@ -189,7 +195,9 @@ class BusClient:
 
     # ------------------------------------------------------------ queries
 
-    def _query(self, service: str, key: str, message: BaseModel | dict | None, timeout_s: float) -> bytes:
+    def _query(
+        self, service: str, key: str, message: BaseModel | dict | None, timeout_s: float
+    ) -> bytes:
         """The payload of the first answer; `RemoteError` for an error answer, `ServiceUnavailable` for none."""
         if isinstance(message, BaseModel):
             payload = encode(message)
@@ -212,14 +220,19 @@ class BusClient:
             log.warning("query %s failed: %s", key, exc)
         raise ServiceUnavailable(service, key, timeout_s)
 
-    def _every_reply(self, key: str, payload: bytes | None, timeout_s: float) -> Iterator[tuple[bool, bytes]]:
+    def _every_reply(
+        self, key: str, payload: bytes | None, timeout_s: float
+    ) -> Iterator[tuple[bool, bytes]]:
         """(ok, payload) of each reply of every queryable on `key` (every pinn replica, every
         sim_robot, every service), as they come; nothing more once the session fails. Without
         consolidation NONE the replies on one (wildcard) key would be merged into one."""
         try:
             replies = self.session.get(
-                key, payload=payload, timeout=timeout_s,
-                target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                key,
+                payload=payload,
+                timeout=timeout_s,
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
             )
             for reply in replies:
                 if reply.ok is not None:
@@ -229,7 +242,9 @@ class BusClient:
         except Exception as exc:  # noqa: BLE001 - a closed or broken session: nobody answers
             log.warning("query %s failed: %s", key, exc)
 
-    def _query_every(self, service: str, key: str, message: BaseModel, timeout_s: float) -> bytes | None:
+    def _query_every(
+        self, service: str, key: str, message: BaseModel, timeout_s: float
+    ) -> bytes | None:
         """Ask every queryable on `key` (every pinn replica): the first answer; None when every
         one that answered said 404; `RemoteError` for another error; `ServiceUnavailable` for no
         answer at all."""
@@ -262,7 +277,9 @@ class BusClient:
             return model.model_validate_json(raw)
         except ValidationError as exc:
             self.drops.drop(kind, validation_summary(exc))
-            raise RemoteError(service, f"malformed {kind} answer: {validation_summary(exc)}") from exc
+            raise RemoteError(
+                service, f"malformed {kind} answer: {validation_summary(exc)}"
+            ) from exc
 
     # IK ------------------------------------------------------------------
 
@@ -279,7 +296,9 @@ class BusClient:
         with self._lock:
             self._submitting.add(submit.job_id)
         try:
-            raw = self._query("pinn", self._api_key(keys.pinn_jobs("submit")), submit, self.settings.bus_timeout_s)
+            raw = self._query(
+                "pinn", self._api_key(keys.pinn_jobs("submit")), submit, self.settings.bus_timeout_s
+            )
             progress = self._decode("pinn", JobProgress, raw, "job_progress")
             self.store.apply(progress)
             return progress
@@ -289,7 +308,9 @@ class BusClient:
 
     def job_status(self, job_id: str) -> JobProgress | None:
         """What pinn says about the job; None if no pinn replica knows it."""
-        raw = self._query_every("pinn", keys.pinn_jobs("status"), JobQuery(job_id=job_id), self.settings.bus_timeout_s)
+        raw = self._query_every(
+            "pinn", keys.pinn_jobs("status"), JobQuery(job_id=job_id), self.settings.bus_timeout_s
+        )
         if raw is None:
             return None
         return self._decode("pinn", JobProgress, raw, "job_progress")
@@ -297,7 +318,9 @@ class BusClient:
     def cancel_job(self, job_id: str) -> JobProgress | None:
         """Cancel; pinn answers once the worker has stopped (within its grace period of seconds)."""
         raw = self._query_every(
-            "pinn", keys.pinn_jobs("cancel"), JobQuery(job_id=job_id),
+            "pinn",
+            keys.pinn_jobs("cancel"),
+            JobQuery(job_id=job_id),
             self.settings.bus_timeout_s + CANCEL_EXTRA_TIMEOUT_S,
         )
         if raw is None:
@@ -309,7 +332,9 @@ class BusClient:
     def pinn_jobs(self) -> list[JobProgress]:
         """The jobs every pinn replica knows, merged (each job runs on one replica)."""
         timeout = self.settings.bus_timeout_s
-        answers = [raw for ok, raw in self._every_reply(keys.pinn_jobs("list"), None, timeout) if ok]
+        answers = [
+            raw for ok, raw in self._every_reply(keys.pinn_jobs("list"), None, timeout) if ok
+        ]
         if not answers:
             raise ServiceUnavailable("pinn", keys.pinn_jobs("list"), timeout)
         jobs: dict[str, JobProgress] = {}
@@ -345,7 +370,8 @@ class BusClient:
         for progress in known:
             if (
                 self.store.get(progress.job_id) is None
-                and self.store.apply(progress, robot_id=self.settings.robots[0], adopt=True) is not None
+                and self.store.apply(progress, robot_id=self.settings.robots[0], adopt=True)
+                is not None
             ):
                 adopted += 1
         return adopted
@@ -415,7 +441,12 @@ class BusClient:
         while not self._stop.is_set():
             try:
                 for record in self.reconcile_once():
-                    log.info("job %s is now %s%s", record.job_id, record.status, f": {record.error}" if record.error else "")
+                    log.info(
+                        "job %s is now %s%s",
+                        record.job_id,
+                        record.status,
+                        f": {record.error}" if record.error else "",
+                    )
             except Exception as exc:  # noqa: BLE001 - keep tracking whatever happens
                 log.warning("job reconciliation failed: %s", exc)
             self._stop.wait(self.settings.job_poll_s)
@@ -428,14 +459,19 @@ class BusClient:
 
     def deploy_model(self, model_id: str, robot_id: str) -> ModelList:
         raw = self._query(
-            "pinn", keys.pinn_models("deploy"), DeployRequest(model_id=model_id, robot_id=robot_id),
+            "pinn",
+            keys.pinn_models("deploy"),
+            DeployRequest(model_id=model_id, robot_id=robot_id),
             self.settings.bus_timeout_s,
         )
         return self._decode("pinn", ModelList, raw, "model_list")
 
     def model_plot(self, model_id: str, name: str) -> bytes:
         return self._query(
-            "pinn", keys.pinn_models("plot"), {"model_id": model_id, "name": name}, self.settings.bus_timeout_s
+            "pinn",
+            keys.pinn_models("plot"),
+            {"model_id": model_id, "name": name},
+            self.settings.bus_timeout_s,
         )
 
     # scene ---------------------------------------------------------------
@@ -445,12 +481,16 @@ class BusClient:
         never becomes query load on the sim."""
         if cached:
             return self._reads.get(("scene", robot), lambda: self.scene_state(robot))
-        raw = self._query("sim_robot", keys.scene(robot, "state"), None, self.settings.bus_timeout_s)
+        raw = self._query(
+            "sim_robot", keys.scene(robot, "state"), None, self.settings.bus_timeout_s
+        )
         return self._decode("sim_robot", SceneState, raw, "scene_state")
 
     def place_object(self, robot: str, request: PlaceObjectRequest) -> SceneObject:
         try:
-            raw = self._query("sim_robot", keys.scene(robot, "place"), request, self.settings.bus_timeout_s)
+            raw = self._query(
+                "sim_robot", keys.scene(robot, "place"), request, self.settings.bus_timeout_s
+            )
         finally:
             self._reads.invalidate(("scene", robot))
         return self._decode("sim_robot", SceneObject, raw, "scene_object")
@@ -458,7 +498,9 @@ class BusClient:
     def remove_object(self, robot: str, object_id: str) -> SceneObject:
         try:
             raw = self._query(
-                "sim_robot", keys.scene(robot, "remove"), RemoveObjectRequest(object_id=object_id),
+                "sim_robot",
+                keys.scene(robot, "remove"),
+                RemoveObjectRequest(object_id=object_id),
                 self.settings.bus_timeout_s,
             )
         finally:
@@ -469,14 +511,21 @@ class BusClient:
 
     def loop_latency(self, robot: str, window_s: float | None = None) -> LoopLatency:
         raw = self._query(
-            "orchestrator", keys.loop(robot, "latency"), LoopLatencyQuery(window_s=window_s), self.settings.bus_timeout_s
+            "orchestrator",
+            keys.loop(robot, "latency"),
+            LoopLatencyQuery(window_s=window_s),
+            self.settings.bus_timeout_s,
         )
         return self._decode("orchestrator", LoopLatency, raw, "loop_latency")
 
-    def loop_goal(self, robot: str, position: list[float] | None, object_id: str | None) -> LoopState:
+    def loop_goal(
+        self, robot: str, position: list[float] | None, object_id: str | None
+    ) -> LoopState:
         try:
             raw = self._query(
-                "orchestrator", keys.loop(robot, "goal"), GoalRequest(position=position, object_id=object_id),
+                "orchestrator",
+                keys.loop(robot, "goal"),
+                GoalRequest(position=position, object_id=object_id),
                 self.settings.bus_timeout_s,
             )
         finally:
@@ -486,7 +535,9 @@ class BusClient:
     def loop_state(self, robot: str, cached: bool = False) -> LoopState:
         if cached:
             return self._reads.get(("loop", robot), lambda: self.loop_state(robot))
-        raw = self._query("orchestrator", keys.loop(robot, "state"), None, self.settings.bus_timeout_s)
+        raw = self._query(
+            "orchestrator", keys.loop(robot, "state"), None, self.settings.bus_timeout_s
+        )
         return self._decode("orchestrator", LoopState, raw, "loop_state")
 
     # robot descriptions ------------------------------------------------------
@@ -522,7 +573,9 @@ class BusClient:
         answered = self.descriptions()
         with self._lock:
             known = dict(self._descriptions)
-        robots = list(self.settings.robots) + sorted(r for r in answered if r not in self.settings.robots)
+        robots = list(self.settings.robots) + sorted(
+            r for r in answered if r not in self.settings.robots
+        )
         infos = {m.model_id: m for m in models.models} if models is not None else {}
         out = []
         for robot in robots:
@@ -562,7 +615,8 @@ class BusClient:
             for service in keys.SERVICES:
                 p = self._presence.get(service)
                 out[service] = bool(p) and (
-                    bool(p.alive) or any(now - t < self.settings.ready_debounce_s for t in p.gone_at.values())
+                    bool(p.alive)
+                    or any(now - t < self.settings.ready_debounce_s for t in p.gone_at.values())
                 )
         return out
 
@@ -578,7 +632,9 @@ class BusClient:
         try:
             if self.session.is_closed():
                 return False
-            return bool(list(self.session.info.routers_zid()) or list(self.session.info.peers_zid()))
+            return bool(
+                list(self.session.info.routers_zid()) or list(self.session.info.peers_zid())
+            )
         except Exception:  # noqa: BLE001
             return False
 

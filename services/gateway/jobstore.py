@@ -98,7 +98,21 @@ class JobRecord:
 
     @classmethod
     def _from_row(cls, row: tuple) -> JobRecord:
-        job_id, robot_id, created, updated, request, status, progress, epoch, loss, metrics, model_id, error, plots = row
+        (
+            job_id,
+            robot_id,
+            created,
+            updated,
+            request,
+            status,
+            progress,
+            epoch,
+            loss,
+            metrics,
+            model_id,
+            error,
+            plots,
+        ) = row
         return cls(
             job_id=job_id,
             robot_id=robot_id,
@@ -131,7 +145,9 @@ class JobStore:
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._version = 0
-        self._db = sqlite3.connect(str(self.path), check_same_thread=False, isolation_level=None, timeout=10.0)
+        self._db = sqlite3.connect(
+            str(self.path), check_same_thread=False, isolation_level=None, timeout=10.0
+        )
         self._db.execute("PRAGMA journal_mode=WAL")
         # WAL + NORMAL survives a crash of the process (not of the machine) without an fsync per update.
         self._db.execute("PRAGMA synchronous=NORMAL")
@@ -162,16 +178,39 @@ class JobStore:
 
     # ------------------------------------------------------------ writes
 
-    def create(self, job_id: str, robot_id: str, request: dict, now: float | None = None) -> JobRecord:
+    def create(
+        self, job_id: str, robot_id: str, request: dict, now: float | None = None
+    ) -> JobRecord:
         """A new queued job; `KeyError` if the id is taken."""
         now = time.time() if now is None else now
-        record = JobRecord(job_id=job_id, robot_id=robot_id, created=now, updated=now, request=request, status="queued")
+        record = JobRecord(
+            job_id=job_id,
+            robot_id=robot_id,
+            created=now,
+            updated=now,
+            request=request,
+            status="queued",
+        )
         with self._lock:
             try:
                 self._db.execute("BEGIN IMMEDIATE")
                 self._db.execute(
                     f"INSERT INTO jobs ({_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                    (job_id, robot_id, now, now, json.dumps(request), "queued", 0.0, 0, None, "{}", None, None, "[]"),
+                    (
+                        job_id,
+                        robot_id,
+                        now,
+                        now,
+                        json.dumps(request),
+                        "queued",
+                        0.0,
+                        0,
+                        None,
+                        "{}",
+                        None,
+                        None,
+                        "[]",
+                    ),
                 )
                 self._append_event(record.as_progress())
                 self._db.execute("COMMIT")
@@ -181,7 +220,9 @@ class JobStore:
             self._bump()
         return record
 
-    def apply(self, update: JobProgress, robot_id: str = "arm0", adopt: bool = False) -> JobRecord | None:
+    def apply(
+        self, update: JobProgress, robot_id: str = "arm0", adopt: bool = False
+    ) -> JobRecord | None:
         """Merge a progress update; the job as stored afterwards, or None if the job is unknown
         (and not adopted). An unknown job is adopted (recorded) when `adopt` is true: a job the
         pinn service runs that this store never accepted, such as its first-start default model."""
@@ -197,7 +238,21 @@ class JobStore:
                     created = update.stamp or now
                     self._db.execute(
                         f"INSERT INTO jobs ({_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                        (update.job_id, robot_id, created, created, "{}", "queued", 0.0, 0, None, "{}", None, None, "[]"),
+                        (
+                            update.job_id,
+                            robot_id,
+                            created,
+                            created,
+                            "{}",
+                            "queued",
+                            0.0,
+                            0,
+                            None,
+                            "{}",
+                            None,
+                            None,
+                            "[]",
+                        ),
                     )
                     current = self._get(update.job_id)
                 merged, notable = _merge(current, update, now)
@@ -211,7 +266,8 @@ class JobStore:
                 if notable or merged.progress - logged >= EVENT_PROGRESS_STEP:
                     self._append_event(merged.as_progress())
                     self._db.execute(
-                        "UPDATE jobs SET logged_progress = ? WHERE job_id = ?", (merged.progress, merged.job_id)
+                        "UPDATE jobs SET logged_progress = ? WHERE job_id = ?",
+                        (merged.progress, merged.job_id),
                     )
                 self._db.execute("COMMIT")
             except BaseException:
@@ -276,20 +332,33 @@ class JobStore:
     # ------------------------------------------------------------ internals (lock held)
 
     def _get(self, job_id: str) -> JobRecord | None:
-        row = self._db.execute(f"SELECT {_COLUMNS} FROM jobs WHERE job_id = ?", (job_id,)).fetchone()
+        row = self._db.execute(
+            f"SELECT {_COLUMNS} FROM jobs WHERE job_id = ?", (job_id,)
+        ).fetchone()
         return JobRecord._from_row(row) if row else None
 
     def _write(self, r: JobRecord) -> None:
         self._db.execute(
             "UPDATE jobs SET updated=?, status=?, progress=?, epoch=?, loss=?, metrics=?, model_id=?, error=?, plots=?"
             " WHERE job_id=?",
-            (r.updated, r.status, r.progress, r.epoch, r.loss, json.dumps(r.metrics), r.model_id, r.error,
-             json.dumps(r.plots), r.job_id),
+            (
+                r.updated,
+                r.status,
+                r.progress,
+                r.epoch,
+                r.loss,
+                json.dumps(r.metrics),
+                r.model_id,
+                r.error,
+                json.dumps(r.plots),
+                r.job_id,
+            ),
         )
 
     def _append_event(self, progress: JobProgress) -> None:
         self._db.execute(
-            "INSERT INTO job_events (job_id, body) VALUES (?, ?)", (progress.job_id, progress.model_dump_json())
+            "INSERT INTO job_events (job_id, body) VALUES (?, ?)",
+            (progress.job_id, progress.model_dump_json()),
         )
 
     def _bump(self) -> None:
@@ -315,7 +384,9 @@ def _merge(current: JobRecord, update: JobProgress, now: float) -> tuple[JobReco
         status=update.status,
         progress=max(current.progress, min(1.0, max(0.0, update.progress))),
         epoch=max(current.epoch, update.epoch),
-        loss=update.loss if update.loss is not None and math.isfinite(update.loss) else current.loss,
+        loss=update.loss
+        if update.loss is not None and math.isfinite(update.loss)
+        else current.loss,
         # A diverged job may report NaN; JSON cannot carry it, and a number it is not.
         metrics={k: v for k, v in update.metrics.items() if math.isfinite(v)} or current.metrics,
         model_id=update.model_id or current.model_id,

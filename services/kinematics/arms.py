@@ -31,6 +31,7 @@ URDF_KEY = re.compile(r"^urdf-[0-9a-f]{12}$")
 PLANAR = "planar2r"
 """The paper's planar 2R arm: a model family of its own (two link lengths, not a chain)."""
 
+
 def camera_mount(offset: float, roll: float) -> np.ndarray:
     """The camera frame in the tip frame (4×4): on the tool axis (tip z) `offset` beyond the tip,
     looking along it (camera z = −tip z), its x axis the tip's x turned by `roll` about that axis."""

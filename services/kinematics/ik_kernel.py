@@ -37,7 +37,21 @@ except ImportError:  # pragma: no cover - exercised only without numba
 
 
 # Option vector layout (floats, so one array crosses the call boundary instead of ten scalars).
-TOL_P, TOL_R, MAX_IT, LAM0, LAM_MIN, LAM_MAX, LAM_UP, LAM_DOWN, WINDOW, RATIO, RESETS, MAX_STEP, PROJ = range(13)
+(
+    TOL_P,
+    TOL_R,
+    MAX_IT,
+    LAM0,
+    LAM_MIN,
+    LAM_MAX,
+    LAM_UP,
+    LAM_DOWN,
+    WINDOW,
+    RATIO,
+    RESETS,
+    MAX_STEP,
+    PROJ,
+) = range(13)
 
 
 def option_vector(opt, projections: int = 3) -> np.ndarray:
@@ -365,33 +379,45 @@ def refine_many(origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q
     """`refine` for every row of targets (N, 12) and q0 (N, n); returns the iterations summed."""
     total = 0
     for i in range(targets.shape[0]):
-        o, p, r, it = refine(origins, prismatic, tip, lower, upper, targets[i], q0[i], opt, rows, q_out[i])
+        o, p, r, it = refine(
+            origins, prismatic, tip, lower, upper, targets[i], q0[i], opt, rows, q_out[i]
+        )
         ok[i], ep[i], er[i] = o, p, r
         total += it
     return total
 
 
 @njit(cache=True, parallel=True)
-def refine_many_parallel(origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er):
+def refine_many_parallel(
+    origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er
+):
     """`refine_many` with the rows spread over numba's threads (each attempt is independent)."""
     its = np.zeros(targets.shape[0], dtype=np.int64)
     for i in prange(targets.shape[0]):
-        o, p, r, it = refine(origins, prismatic, tip, lower, upper, targets[i], q0[i], opt, rows, q_out[i])
+        o, p, r, it = refine(
+            origins, prismatic, tip, lower, upper, targets[i], q0[i], opt, rows, q_out[i]
+        )
         ok[i], ep[i], er[i] = o, p, r
         its[i] = it
     return its.sum()
 
 
-def refine_rows(threads, origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er):
+def refine_rows(
+    threads, origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er
+):
     """`refine_many` on one thread, or `refine_many_parallel` on `threads` of numba's (capped at
     the CPUs it found); a few hundred rows are not worth the threads' start."""
     threads = min(int(threads), numba.config.NUMBA_NUM_THREADS)
     if threads <= 1 or targets.shape[0] < 256:
-        return refine_many(origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er)
+        return refine_many(
+            origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er
+        )
     previous = numba.get_num_threads()
     numba.set_num_threads(threads)
     try:
-        return refine_many_parallel(origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er)
+        return refine_many_parallel(
+            origins, prismatic, tip, lower, upper, targets, q0, opt, rows, q_out, ok, ep, er
+        )
     finally:
         numba.set_num_threads(previous)
 
@@ -466,7 +492,9 @@ def first_converged(origins, prismatic, tip, lower, upper, target, seeds, opt, r
     best, b_ep, b_er = 1e300, 0.0, 0.0
     iterations = 0
     for k in range(seeds.shape[0]):
-        ok, ep, er, it = refine(origins, prismatic, tip, lower, upper, target, seeds[k], opt, rows, q)
+        ok, ep, er, it = refine(
+            origins, prismatic, tip, lower, upper, target, seeds[k], opt, rows, q
+        )
         iterations += it
         if ok:
             q_out[:] = q

@@ -54,7 +54,13 @@ class Planar2R:
         """End-effector position (..., 2) from joints (..., 2)."""
         xp = namespace(q)
         t1, t12 = q[..., 0], q[..., 0] + q[..., 1]
-        return stack(xp, [self.l1 * xp.cos(t1) + self.l2 * xp.cos(t12), self.l1 * xp.sin(t1) + self.l2 * xp.sin(t12)])
+        return stack(
+            xp,
+            [
+                self.l1 * xp.cos(t1) + self.l2 * xp.cos(t12),
+                self.l1 * xp.sin(t1) + self.l2 * xp.sin(t12),
+            ],
+        )
 
     def elbow(self, q):
         """Elbow position (..., 2)."""
@@ -112,7 +118,9 @@ class Planar2R:
         r2 = p[..., 0] ** 2 + p[..., 1] ** 2
         cos_t2 = clip(xp, (r2 - self.l1**2 - self.l2**2) / (2 * self.l1 * self.l2), -1.0, 1.0)
         t2 = elbow * xp.arccos(cos_t2)
-        t1 = xp.arctan2(p[..., 1], p[..., 0]) - xp.arctan2(self.l2 * xp.sin(t2), self.l1 + self.l2 * xp.cos(t2))
+        t1 = xp.arctan2(p[..., 1], p[..., 0]) - xp.arctan2(
+            self.l2 * xp.sin(t2), self.l1 + self.l2 * xp.cos(t2)
+        )
         return stack(xp, [wrap_angle(t1), t2])
 
     def other_branch(self, q):

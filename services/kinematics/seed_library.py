@@ -35,7 +35,9 @@ class SeedLibrary:
         self.norms = np.einsum("ni,ni->n", self.features, self.features)
         # |f − g|² − |f|² = −2 f·g + |g|²: one matrix product with [f, 1] gives every row's
         # ranking, with no further passes over the distance matrix before the argmin.
-        self._ranking = np.ascontiguousarray(np.concatenate([-2.0 * self.features, self.norms[:, None]], axis=1).T)
+        self._ranking = np.ascontiguousarray(
+            np.concatenate([-2.0 * self.features, self.norms[:, None]], axis=1).T
+        )
 
     def _features(self, poses: np.ndarray) -> np.ndarray:
         if self.position_only:

@@ -206,7 +206,9 @@ class SpatialIK:
         if self.rows == 3:
             return (ex, ey, ez), math.sqrt(ex * ex + ey * ey + ez * ez), 0.0
         if self.rows == 5:  # as `ik_kernel.pose_err_ws`
-            e, theta = _aim_error(np.array([target_flat], dtype=float), np.array([pose], dtype=float))
+            e, theta = _aim_error(
+                np.array([target_flat], dtype=float), np.array([pose], dtype=float)
+            )
             return tuple(e[0]), math.sqrt(ex * ex + ey * ey + ez * ez), float(theta[0])
         # R* Rᵀ, row-major
         wx, wy, wz = _rotvec_scalar(
@@ -280,7 +282,11 @@ class SpatialIK:
         if self.compiled:
             o, p, t = self._arrays
             t12 = ik_kernel.checked_flat(target)[1]
-            return float(ik_kernel.errors_at(o, p, t, self.lower, self.upper, t12, np.asarray(q, dtype=float), 6)[2])
+            return float(
+                ik_kernel.errors_at(
+                    o, p, t, self.lower, self.upper, t12, np.asarray(q, dtype=float), 6
+                )[2]
+            )
         return float(pose_error_norms(target, self.fk(q))[1])
 
     def solve(

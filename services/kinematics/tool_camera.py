@@ -65,7 +65,9 @@ def _ray_to_table(eye: np.ndarray, direction: np.ndarray, table_z: float, what: 
         raise ValueError(f"eye: at z = {eye[2]:.4g} m, not above the table (z = {table_z:g} m)")
     down = -float(direction[2])
     if down <= _PARALLEL_EPS * float(np.linalg.norm(direction)):
-        raise ValueError(f"{what} does not point down at the table (its z component is {direction[2]:.3g})")
+        raise ValueError(
+            f"{what} does not point down at the table (its z component is {direction[2]:.3g})"
+        )
     return (float(eye[2]) - table_z) / down
 
 
@@ -76,7 +78,9 @@ def table_point(eye, rotation, point_cam, depth: float, table_z: float = 0.0) ->
     eye, rotation = _checked_pose(eye, rotation)
     xy = np.asarray(point_cam, dtype=float).reshape(-1)
     if xy.shape != (2,) or not np.all(np.isfinite(xy)):
-        raise ValueError(f"point_cam: expected camera-frame (x, y), 2 finite numbers, got {xy.tolist()}")
+        raise ValueError(
+            f"point_cam: expected camera-frame (x, y), 2 finite numbers, got {xy.tolist()}"
+        )
     if not (math.isfinite(depth) and depth > 0):
         raise ValueError(f"depth: must be finite and > 0, got {depth!r}")
     direction = rotation @ np.array([xy[0], xy[1], -depth])

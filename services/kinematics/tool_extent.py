@@ -66,7 +66,12 @@ def _origin(element: ET.Element | None) -> np.ndarray:
 def _joint_motion(joint: ET.Element, value: float) -> np.ndarray:
     """The joint's own motion at `value` (rad or m) about or along its axis, in its frame."""
     axis_element = joint.find("axis")
-    axis = np.array([float(v) for v in (axis_element.get("xyz") if axis_element is not None else "1 0 0").split()])
+    axis = np.array(
+        [
+            float(v)
+            for v in (axis_element.get("xyz") if axis_element is not None else "1 0 0").split()
+        ]
+    )
     axis = axis / np.linalg.norm(axis)
     motion = np.eye(4)
     if joint.get("type") == "prismatic":
@@ -121,7 +126,9 @@ def _carried_links(robot: ET.Element, tip: str) -> dict[str, np.ndarray]:
                 continue
             child_in_parent = _origin(joint.find("origin"))
             if joint.get("type") in _MOVABLE:
-                child_in_parent = child_in_parent @ _joint_motion(joint, _held_value(joint, by_name))
+                child_in_parent = child_in_parent @ _joint_motion(
+                    joint, _held_value(joint, by_name)
+                )
             elif joint.get("type") != "fixed":
                 continue
             carried[child] = carried[parent] @ child_in_parent
@@ -145,7 +152,9 @@ def _geometry_points(link: ET.Element, robot: ET.Element, base_dir: Path | None)
 
 
 def _box(half: np.ndarray) -> np.ndarray:
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    signs = np.array(
+        [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float
+    )
     return signs * half
 
 
@@ -177,9 +186,16 @@ def _stand_in_points(link: ET.Element, robot: ET.Element) -> np.ndarray:
         parent = joint.find("parent")
         if parent is not None and parent.get("link") == link.get("name"):
             origin = joint.find("origin")
-            towards = np.array([float(v) for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()])
+            towards = np.array(
+                [
+                    float(v)
+                    for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()
+                ]
+            )
             break
-    return np.concatenate([_box(np.full(3, STAND_IN_RADIUS_M)), _box(np.full(3, STAND_IN_RADIUS_M)) + towards])
+    return np.concatenate(
+        [_box(np.full(3, STAND_IN_RADIUS_M)), _box(np.full(3, STAND_IN_RADIUS_M)) + towards]
+    )
 
 
 def mesh_vertices(path: Path) -> np.ndarray | None:

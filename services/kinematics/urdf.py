@@ -57,7 +57,14 @@ def _floats(text: str | None, n: int = 3) -> np.ndarray:
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """URDF fixed-axis roll-pitch-yaw: R = Rz(yaw) · Ry(pitch) · Rx(roll)."""
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
     return np.array(
         [
             [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
@@ -202,7 +209,9 @@ def load_chain(urdf: str | Path, tip: str, name: str | None = None) -> SerialCha
     """The chain from the URDF's root link to `tip`. Raises ValueError on a malformed file."""
     robot = ET.parse(str(urdf)).getroot()
     if tip not in {link.get("name") for link in robot.findall("link")}:
-        raise ValueError(f"link {tip!r} is not in {urdf}")  # checked here too: the message names the file
+        raise ValueError(
+            f"link {tip!r} is not in {urdf}"
+        )  # checked here too: the message names the file
     return chain_from_element(robot, tip, name or Path(urdf).stem)
 
 
@@ -244,8 +253,16 @@ def chain_from_element(robot: ET.Element, tip: str, name: str) -> SerialChain:
         axis = _floats(axis_el.get("xyz")) if axis_el is not None else np.array([1.0, 0.0, 0.0])
         axis = axis / np.linalg.norm(axis)
         limit = element.find("limit")
-        lower = float(limit.get("lower", -math.pi)) if limit is not None and kind != "continuous" else -math.pi
-        upper = float(limit.get("upper", math.pi)) if limit is not None and kind != "continuous" else math.pi
+        lower = (
+            float(limit.get("lower", -math.pi))
+            if limit is not None and kind != "continuous"
+            else -math.pi
+        )
+        upper = (
+            float(limit.get("upper", math.pi))
+            if limit is not None and kind != "continuous"
+            else math.pi
+        )
         joints.append(
             Joint(
                 name=element.get("name"),
@@ -306,9 +323,15 @@ class ZChain:
         for joint in chain.joints:
             b = np.eye(4)
             b[:3, :3] = _axis_basis(joint.axis)
-            origins.append(_snap(prev.T @ joint.origin @ b))  # prev is a rotation: inverse = transpose
+            origins.append(
+                _snap(prev.T @ joint.origin @ b)
+            )  # prev is a rotation: inverse = transpose
             prev = b
-        return cls(tuple(origins), tuple(j.kind == "prismatic" for j in chain.joints), _snap(prev.T @ chain.tip_offset))
+        return cls(
+            tuple(origins),
+            tuple(j.kind == "prismatic" for j in chain.joints),
+            _snap(prev.T @ chain.tip_offset),
+        )
 
     @property
     def dof(self) -> int:
@@ -320,7 +343,11 @@ class ZChain:
         xp = namespace(q)
         zero = q[..., 0:1] * 0.0
         one = zero + 1.0
-        cols = [_cat(xp, [one, zero, zero]), _cat(xp, [zero, one, zero]), _cat(xp, [zero, zero, one])]
+        cols = [
+            _cat(xp, [one, zero, zero]),
+            _cat(xp, [zero, one, zero]),
+            _cat(xp, [zero, zero, one]),
+        ]
         pos = _cat(xp, [zero, zero, zero])
         joint_pos, joint_axis = [], []
         for i, (origin, prismatic) in enumerate(zip(self.origins, self.prismatic)):
@@ -371,7 +398,9 @@ def _apply_constant(pos, cols, t: np.ndarray):
     for j in range(3):
         new_cols.append(_lincomb(cols, t[:3, j]))
     shift = _lincomb(cols, t[:3, 3])
-    return (pos if shift is None else pos + shift), [c if c is not None else cols[0] * 0.0 for c in new_cols]
+    return (pos if shift is None else pos + shift), [
+        c if c is not None else cols[0] * 0.0 for c in new_cols
+    ]
 
 
 def _lincomb(cols, coef):

@@ -31,7 +31,10 @@ def run(settings: OrchestratorSettings, stop: threading.Event) -> int:
     with session_unless_stopped(settings, stop) as session:
         if session is None:
             return 0
-        with ServiceRuntime(session, "orchestrator", settings.instance) as runtime, LoopNode(session, runtime, settings):
+        with (
+            ServiceRuntime(session, "orchestrator", settings.instance) as runtime,
+            LoopNode(session, runtime, settings),
+        ):
             runtime.freeze_startup_heap()
             stop.wait()
     return 0

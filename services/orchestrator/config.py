@@ -15,17 +15,25 @@ def _alias(name: str) -> AliasChoices:
 
 
 class OrchestratorSettings(ServiceSettings):
-    model_config = SettingsConfigDict(env_prefix="PINNBOT_ORCHESTRATOR_", extra="ignore", populate_by_name=True)
+    model_config = SettingsConfigDict(
+        env_prefix="PINNBOT_ORCHESTRATOR_", extra="ignore", populate_by_name=True
+    )
 
-    robots: Annotated[list[str], NoDecode] = Field(default_factory=lambda: ["arm0"], validation_alias=_alias("robots"))
+    robots: Annotated[list[str], NoDecode] = Field(
+        default_factory=lambda: ["arm0"], validation_alias=_alias("robots")
+    )
     """The robots whose detections the loop turns into joint targets (comma-separated in env)."""
     ik_timeout_s: float = Field(0.25, gt=0, le=30, validation_alias=_alias("ik_timeout_s"))
     """How long the loop waits for the pinn service's IK answer before skipping the detection."""
     stale_detection_s: float = Field(0.5, gt=0, le=60, validation_alias=_alias("stale_detection_s"))
     """A detection whose image is older than this is not acted on: the arm has moved since."""
-    spatial_camera_height_m: float = Field(0.35, gt=0.05, le=1.5, validation_alias=_alias("spatial_camera_height_m"))
+    spatial_camera_height_m: float = Field(
+        0.35, gt=0.05, le=1.5, validation_alias=_alias("spatial_camera_height_m")
+    )
     """Spatial arms: how high above an object the loop puts the camera eye (looking down)."""
-    reach_tolerance_m: float = Field(0.002, gt=0, le=0.1, validation_alias=_alias("reach_tolerance_m"))
+    reach_tolerance_m: float = Field(
+        0.002, gt=0, le=0.1, validation_alias=_alias("reach_tolerance_m")
+    )
     """An object counts as reached once the camera's view centre stays this close to it ..."""
     hold_s: float = Field(0.25, ge=0, le=60, validation_alias=_alias("hold_s"))
     """... for this long; then the loop goes for the next object (nearest first)."""

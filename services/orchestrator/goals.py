@@ -117,8 +117,12 @@ class GoalSelector:
         """Go for this object next (it need not be in view yet)."""
         position = (float(position[0]), float(position[1]))
         # Chosen by a person: where the arm has been before does not stand in the way.
-        self._done = [m for m in self._done if _distance(m.position, position) > self.settings.gate_m]
-        self._unreachable = [m for m in self._unreachable if _distance(m.position, position) > self.settings.gate_m]
+        self._done = [
+            m for m in self._done if _distance(m.position, position) > self.settings.gate_m
+        ]
+        self._unreachable = [
+            m for m in self._unreachable if _distance(m.position, position) > self.settings.gate_m
+        ]
         self.goal = Goal(position, since=now, last_seen=now, requested=True, object_id=object_id)
 
     def clear_request(self) -> None:
@@ -138,7 +142,9 @@ class GoalSelector:
 
     # ------------------------------------------------------------ one detection
 
-    def choose(self, objects: list[Point], view_center: Point, now: float, world: str | None = None) -> Point | None:
+    def choose(
+        self, objects: list[Point], view_center: Point, now: float, world: str | None = None
+    ) -> Point | None:
         """The world target to act on for this detection, or None (nothing to go for). `world`
         names the scene the detection comes from; when it changes, nothing remembered holds."""
         s = self.settings
@@ -182,7 +188,9 @@ class GoalSelector:
         else:
             goal.reached_since = None
 
-    def _forget_cleared(self, markers: list[_Marker], objects: list[Point], view_center: Point, now: float) -> None:
+    def _forget_cleared(
+        self, markers: list[_Marker], objects: list[Point], view_center: Point, now: float
+    ) -> None:
         s = self.settings
         for marker in list(markers):
             if any(_distance(o, marker.position) <= s.marker_m for o in objects):

@@ -22,7 +22,16 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-STAGES = ("render", "image_transport", "detection", "detection_transport", "queue", "ik", "publish", "end_to_end")
+STAGES = (
+    "render",
+    "image_transport",
+    "detection",
+    "detection_transport",
+    "queue",
+    "ik",
+    "publish",
+    "end_to_end",
+)
 
 DEFAULT_SAMPLES = 4096
 
@@ -40,7 +49,9 @@ def percentile(sorted_values: list[float], q: float) -> float:
 class LatencyTracker:
     """Thread-safe bounded latency samples (milliseconds) by stage, each with the time it was taken."""
 
-    def __init__(self, max_samples: int = DEFAULT_SAMPLES, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, max_samples: int = DEFAULT_SAMPLES, clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self._max = max_samples
         self._clock = clock
         self._lock = threading.Lock()
@@ -66,9 +77,15 @@ class LatencyTracker:
         count is the total ever seen; with one: over the last `window_s` seconds, count in it."""
         since = -math.inf if window_s is None else self._clock() - window_s
         with self._lock:
-            snapshot = {stage: sorted(ms for t, ms in v if t >= since) for stage, v in self._samples.items()}
-            counts = dict(self._counts) if window_s is None else {k: len(v) for k, v in snapshot.items()}
-        order = [s for s in STAGES if snapshot.get(s)] + sorted(s for s in snapshot if s not in STAGES and snapshot[s])
+            snapshot = {
+                stage: sorted(ms for t, ms in v if t >= since) for stage, v in self._samples.items()
+            }
+            counts = (
+                dict(self._counts) if window_s is None else {k: len(v) for k, v in snapshot.items()}
+            )
+        order = [s for s in STAGES if snapshot.get(s)] + sorted(
+            s for s in snapshot if s not in STAGES and snapshot[s]
+        )
         return {
             stage: {
                 "p50": percentile(snapshot[stage], 0.50),

@@ -136,7 +136,9 @@ class ControlLoop:
         with self._lock:
             return self._selector(robot).snapshot()
 
-    def request_goal(self, robot: str, position: tuple[float, float] | None, object_id: str | None = None) -> GoalSnapshot:
+    def request_goal(
+        self, robot: str, position: tuple[float, float] | None, object_id: str | None = None
+    ) -> GoalSnapshot:
         """Go for the object at `position` next (`None`: back to nearest first)."""
         with self._lock:
             selector = self._selector(robot)
@@ -159,7 +161,11 @@ class ControlLoop:
     def planar_arm(self, robot: str) -> Planar2R | None:
         """The robot's planar 2R model from its description (None: not described, or not planar)."""
         description = self._describe(robot)
-        if description is None or not arms.is_planar(description.arm) or len(description.link_lengths) != 2:
+        if (
+            description is None
+            or not arms.is_planar(description.arm)
+            or len(description.link_lengths) != 2
+        ):
             return None
         key = tuple(description.link_lengths)
         arm = self._planar.get(key)
@@ -180,7 +186,9 @@ class ControlLoop:
             return pending
         return self.finish(pending, self._ik(pending.request))
 
-    def begin(self, detection: Detection, received: float, taken: float | None = None) -> Pending | Step:
+    def begin(
+        self, detection: Detection, received: float, taken: float | None = None
+    ) -> Pending | Step:
         """The IK request to send for `detection` (a `Pending`), or the `Step` that skips it.
 
         The node may send the request asynchronously and call `finish` from the reply.
@@ -198,10 +206,15 @@ class ControlLoop:
         self._record(robot, "detection_transport", _ms(received - detection.detected))
         self._record(robot, "queue", _ms(taken - received))
         if arms.is_planar(detection.arm) and len(detection.joint_position) != 2:
-            return Step(Outcome.INVALID, reason=f"joint_position: the planar 2R arm has 2 joints, got {len(detection.joint_position)}")
+            return Step(
+                Outcome.INVALID,
+                reason=f"joint_position: the planar 2R arm has 2 joints, got {len(detection.joint_position)}",
+            )
         age = taken - detection.stamp
         if age > self.stale_after_s:
-            return Step(Outcome.STALE, reason=f"image is {age:.3f} s old (limit {self.stale_after_s} s)")
+            return Step(
+                Outcome.STALE, reason=f"image is {age:.3f} s old (limit {self.stale_after_s} s)"
+            )
         if detection.stamp <= last_stamp:
             return Step(Outcome.OUT_OF_ORDER, reason="not newer than the last detection acted on")
 
@@ -209,14 +222,18 @@ class ControlLoop:
         seen = [np.asarray(o.position, dtype=float) for o in detection.objects]
         try:
             objects, view_center, to_request = self._world(detection, q, seen)
-        except LookupError as exc:  # first: a URDF arm not described yet is both (`ArmNotDescribed`)
+        except (
+            LookupError
+        ) as exc:  # first: a URDF arm not described yet is both (`ArmNotDescribed`)
             return Step(Outcome.UNDESCRIBED, reason=str(exc))
         except ValueError as exc:
             return Step(Outcome.INVALID, reason=str(exc))
         # Also with nothing in view: the selector then learns that an object it had done is gone.
         with self._lock:
             selector = self._selector(robot)
-            world_target = selector.choose(objects, view_center, detection.stamp, world=_world_of(detection))
+            world_target = selector.choose(
+                objects, view_center, detection.stamp, world=_world_of(detection)
+            )
             requested = selector.goal is not None and selector.goal.requested
         if not detection.objects and not requested:
             # Nothing in view: the goal stays chosen, but nothing moves until it is seen again
@@ -239,39 +256,65 @@ class ControlLoop:
             view = tuple(float(v) for v in arm.camera_to_world(np.zeros(2), q))
 
             def planar_request(target: tuple[float, float]) -> IKRequest:
-                return IKRequest(robot=robot, targets=[list(target)], joint_positions=detection.joint_position, trace_id=detection.trace_id)
+                return IKRequest(
+                    robot=robot,
+                    targets=[list(target)],
+                    joint_positions=detection.joint_position,
+                    trace_id=detection.trace_id,
+                )
 
             return objects, view, planar_request
         if not detection.depth > 0:
-            raise ValueError("depth: a spatial arm's detection needs the depth it was back-projected to")
+            raise ValueError(
+                "depth: a spatial arm's detection needs the depth it was back-projected to"
+            )
         dof = tool_camera.arm_chain(detection.arm).dof
         if len(q) != dof:
-            raise ValueError(f"joint_position: the {detection.arm} arm has {dof} joints, got {len(q)}")
+            raise ValueError(
+                f"joint_position: the {detection.arm} arm has {dof} joints, got {len(q)}"
+            )
         eye, rotation = tool_camera.camera_pose(detection.arm, q)
-        objects = [tuple(float(v) for v in tool_camera.table_point(eye, rotation, p, detection.depth)[:2]) for p in seen]
+        objects = [
+            tuple(float(v) for v in tool_camera.table_point(eye, rotation, p, detection.depth)[:2])
+            for p in seen
+        ]
         under_camera = tool_camera.table_point(eye, rotation, np.zeros(2), detection.depth)
         view, table_z = (float(under_camera[0]), float(under_camera[1])), float(under_camera[2])
 
         description = self._describe(robot)
-        height = description.view_height_m if description is not None and description.view_height_m > 0 else self.camera_height_m
+        height = (
+            description.view_height_m
+            if description is not None and description.view_height_m > 0
+            else self.camera_height_m
+        )
         # Fewer than six joints cannot also hold the camera's turn about its axis: they aim it
         # (straight down at the point, the image turned as the arm's joints allow).
         aim = dof < 6
 
         def spatial_request(target: tuple[float, float]) -> IKRequest:
-            pose = self._camera_over(detection.arm, rotation, np.array([target[0], target[1], table_z]), height)
+            pose = self._camera_over(
+                detection.arm, rotation, np.array([target[0], target[1], table_z]), height
+            )
             return IKRequest(
-                robot=robot, poses=[pose], joint_positions=detection.joint_position, aim=aim, trace_id=detection.trace_id
+                robot=robot,
+                poses=[pose],
+                joint_positions=detection.joint_position,
+                aim=aim,
+                trace_id=detection.trace_id,
             )
 
         return objects, view, spatial_request
 
-    def _camera_over(self, arm: str, rotation: np.ndarray, world: np.ndarray, height: float) -> Pose:
+    def _camera_over(
+        self, arm: str, rotation: np.ndarray, world: np.ndarray, height: float
+    ) -> Pose:
         """The tool pose that puts the camera `height` straight above `world`, turned as it is now
         (the robot's described view height, else `camera_height_m`)."""
         goal_eye = np.array([world[0], world[1], world[2] + height])
         tip = tool_camera.tip_pose_for_camera(arm, goal_eye, tool_camera.camera_yaw(rotation))
-        return Pose.model_construct(position=tip[:3, 3].tolist(), orientation=matrix_quaternion(tip[:3, :3]))
+        return Pose.model_construct(
+            position=tip[:3, 3].tolist(), orientation=matrix_quaternion(tip[:3, :3])
+        )
 
     def finish(self, pending: Pending, answer: IKResponse | None) -> Step:
         """Publish the joint target of an IK answer (None: none came in time)."""
@@ -295,7 +338,11 @@ class ControlLoop:
         with self._lock:
             if detection.stamp <= self._last_acted_stamp.get(robot, float("-inf")):
                 # A newer detection was answered first: this answer is already out of date.
-                return Step(Outcome.OUT_OF_ORDER, world_target, reason="a newer detection was acted on first")
+                return Step(
+                    Outcome.OUT_OF_ORDER,
+                    world_target,
+                    reason="a newer detection was acted on first",
+                )
             self._last_acted_stamp[robot] = detection.stamp
         target = JointTarget(
             stamp=self._clock(),

@@ -77,7 +77,9 @@ REDESCRIBE_EVERY_S = 5.0
 class LoopNode:
     """The orchestrator's loop on the bus. Use as a context manager inside the session's."""
 
-    def __init__(self, session: zenoh.Session, runtime: ServiceRuntime, settings: OrchestratorSettings) -> None:
+    def __init__(
+        self, session: zenoh.Session, runtime: ServiceRuntime, settings: OrchestratorSettings
+    ) -> None:
         self.session = session
         self.runtime = runtime
         self.settings = settings
@@ -96,7 +98,9 @@ class LoopNode:
             stale_after_s=settings.stale_detection_s,
             camera_height_m=settings.spatial_camera_height_m,
             goals=GoalSettings(
-                reach_tolerance_m=settings.reach_tolerance_m, hold_s=settings.hold_s, gate_m=settings.goal_gate_m,
+                reach_tolerance_m=settings.reach_tolerance_m,
+                hold_s=settings.hold_s,
+                gate_m=settings.goal_gate_m,
             ),
         )
         self._querier: zenoh.Querier | None = None
@@ -134,17 +138,34 @@ class LoopNode:
             )
         for robot in self.robots:
             handler = zenoh.handlers.Callback(self._on_detection, indirect=False)
-            self._subscribers.append(self.session.declare_subscriber(keys.detections(robot), handler))
+            self._subscribers.append(
+                self.session.declare_subscriber(keys.detections(robot), handler)
+            )
         for robot in self.robots:
-            self._subscribers.append(self.session.declare_subscriber(keys.scene_events(robot), self._on_scene_event))
+            self._subscribers.append(
+                self.session.declare_subscriber(keys.scene_events(robot), self._on_scene_event)
+            )
         for robot in self.robots:
-            for verb, answer in (("latency", self._latency_answer), ("state", self._state_answer), ("goal", self._goal_answer)):
+            for verb, answer in (
+                ("latency", self._latency_answer),
+                ("state", self._state_answer),
+                ("goal", self._goal_answer),
+            ):
                 self._queryables.append(
-                    self.session.declare_queryable(keys.loop(robot, verb), self._queryable(robot, verb, answer))
+                    self.session.declare_queryable(
+                        keys.loop(robot, verb), self._queryable(robot, verb, answer)
+                    )
                 )
-        self._describer = threading.Thread(target=self._describe_forever, name="describer", daemon=True)
+        self._describer = threading.Thread(
+            target=self._describe_forever, name="describer", daemon=True
+        )
         self._describer.start()
-        log.info("loop running for %s (IK timeout %.3f s, stale after %.3f s)", self.robots, self.settings.ik_timeout_s, self.settings.stale_detection_s)
+        log.info(
+            "loop running for %s (IK timeout %.3f s, stale after %.3f s)",
+            self.robots,
+            self.settings.ik_timeout_s,
+            self.settings.stale_detection_s,
+        )
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -161,7 +182,9 @@ class LoopNode:
         self._subscribers.clear()
         self._pinns.__exit__()
         with self._drained:  # let the queries on their way end (answer or timeout)
-            self._drained.wait_for(lambda: self._in_flight == 0, timeout=self.settings.ik_timeout_s + 1.0)
+            self._drained.wait_for(
+                lambda: self._in_flight == 0, timeout=self.settings.ik_timeout_s + 1.0
+            )
         for pub in self._publishers.values():
             _undeclare(pub)
         self._publishers.clear()
@@ -178,7 +201,9 @@ class LoopNode:
     def _on_replicas(self, alive: list[str]) -> None:
         homes = {robot: replicas.home(robot, alive) for robot in self.robots}
         with self._lock:
-            self._homes = {robot: instance for robot, instance in homes.items() if instance is not None}
+            self._homes = {
+                robot: instance for robot, instance in homes.items() if instance is not None
+            }
         log.info("IK homes: %s", self._homes or "none (the shared key)")
 
     def home_replica(self, robot: str) -> str | None:
@@ -208,7 +233,9 @@ class LoopNode:
     def latency(self, robot: str, window_s: float | None = None) -> LoopLatency:
         summary = self.trackers[robot].summary(window_s)
         return LoopLatency(
-            robot=robot, stamp=time.time(), window_s=window_s,
+            robot=robot,
+            stamp=time.time(),
+            window_s=window_s,
             stages={stage: StageLatency(**values) for stage, values in summary.items()},
         )
 
@@ -225,9 +252,14 @@ class LoopNode:
             last_target=self.core.last_target(robot),
             last_world_target=list(world) if world is not None else None,
             outcomes=outcomes,
-            goal=None if goal is None else GoalStatus(
-                position=list(goal.position), status=goal.status, since=goal.since,
-                requested=goal.requested, object_id=goal.object_id,
+            goal=None
+            if goal is None
+            else GoalStatus(
+                position=list(goal.position),
+                status=goal.status,
+                since=goal.since,
+                requested=goal.requested,
+                object_id=goal.object_id,
             ),
             done=[list(p) for p in goals.done],
             unreachable=[list(p) for p in goals.unreachable],
@@ -240,7 +272,11 @@ class LoopNode:
         request = GoalRequest.model_validate_json(raw or b"{}")
         position = None if request.position is None else (request.position[0], request.position[1])
         self.core.request_goal(robot, position, request.object_id)
-        log.info("goal of %s: %s", robot, "nearest first" if position is None else f"{request.object_id or ''} at {position}")
+        log.info(
+            "goal of %s: %s",
+            robot,
+            "nearest first" if position is None else f"{request.object_id or ''} at {position}",
+        )
         return encode(self.state(robot))
 
     # ------------------------------------------------------------ descriptions (a thread of its own)
@@ -254,7 +290,12 @@ class LoopNode:
                 description = self._ask_description(robot)
                 if description is not None:
                     if self._descriptions.get(robot) != description:
-                        log.info("robot %s: %s %s", robot, description.arm, description.link_lengths or "")
+                        log.info(
+                            "robot %s: %s %s",
+                            robot,
+                            description.arm,
+                            description.link_lengths or "",
+                        )
                     self._descriptions[robot] = description
             if refresh:
                 last_refresh = time.monotonic()
@@ -266,7 +307,9 @@ class LoopNode:
         try:
             for reply in self.session.get(keys.description(robot), timeout=1.0):
                 if reply.ok is not None:
-                    description = decode(RobotDescription, reply.ok.payload, "description", self.runtime.drops)
+                    description = decode(
+                        RobotDescription, reply.ok.payload, "description", self.runtime.drops
+                    )
                     if description is not None:
                         know_arm(description)
                     return description
@@ -313,7 +356,9 @@ class LoopNode:
             if detection is None:
                 return
             if detection.robot not in self._publishers:
-                self.runtime.drops.drop("detections", f"robot: {detection.robot!r} is not one of {self.robots}")
+                self.runtime.drops.drop(
+                    "detections", f"robot: {detection.robot!r} is not one of {self.robots}"
+                )
                 return
             self.runtime.count("detections")
             pending = self.core.begin(detection, received)
@@ -378,7 +423,12 @@ class LoopNode:
         elif step.outcome in (Outcome.IK_ERROR, Outcome.IK_UNAVAILABLE):
             self._ik_errors_logged += 1
             if self._ik_errors_logged == 1 or self._ik_errors_logged % 100 == 0:
-                log.warning("no joint target (%s, %d so far): %s", step.outcome.value, self._ik_errors_logged, step.reason)
+                log.warning(
+                    "no joint target (%s, %d so far): %s",
+                    step.outcome.value,
+                    self._ik_errors_logged,
+                    step.reason,
+                )
 
     # ------------------------------------------------------------ the loop's ports
 

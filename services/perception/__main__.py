@@ -43,7 +43,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"perception: the stored CNN locator is unusable: {exc}", file=sys.stderr)
         return 2
     stop = stop_event_on_signals()
-    with StallWatch(settings.stall_restart_s, stop, name="perception"), session_unless_stopped(settings, stop) as session:
+    with (
+        StallWatch(settings.stall_restart_s, stop, name="perception"),
+        session_unless_stopped(settings, stop) as session,
+    ):
         if session is not None:
             run(settings, session, stop, locator)
     log.info("perception stopped")

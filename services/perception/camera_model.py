@@ -22,7 +22,10 @@ def back_project(pixel, intrinsics: CameraIntrinsics) -> np.ndarray:
     uv = np.asarray(pixel, dtype=float)
     u, v = uv[..., 0], uv[..., 1]
     z = intrinsics.depth
-    return np.stack([-(v - intrinsics.cy) * z / intrinsics.fy, -(u - intrinsics.cx) * z / intrinsics.fx], axis=-1)
+    return np.stack(
+        [-(v - intrinsics.cy) * z / intrinsics.fy, -(u - intrinsics.cx) * z / intrinsics.fx],
+        axis=-1,
+    )
 
 
 def project(position, intrinsics: CameraIntrinsics) -> np.ndarray:
@@ -30,4 +33,6 @@ def project(position, intrinsics: CameraIntrinsics) -> np.ndarray:
     xy = np.asarray(position, dtype=float)
     x, y = xy[..., 0], xy[..., 1]
     z = intrinsics.depth
-    return np.stack([intrinsics.cx - intrinsics.fx * y / z, intrinsics.cy - intrinsics.fy * x / z], axis=-1)
+    return np.stack(
+        [intrinsics.cx - intrinsics.fx * y / z, intrinsics.cy - intrinsics.fy * x / z], axis=-1
+    )

@@ -69,7 +69,9 @@ def read_out_batch(maps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return pixels, torch.sigmoid(peak)
 
 
-def targets(pixels: np.ndarray, visible: np.ndarray, grid: tuple[int, int], sigma_cells: float = 0.8):
+def targets(
+    pixels: np.ndarray, visible: np.ndarray, grid: tuple[int, int], sigma_cells: float = 0.8
+):
     """Training targets of a batch: (gaussian heatmap N×h×w with 1 at the true cell, offsets
     N×2×h×w, offset mask N×h×w over the 3×3 cells around it)."""
     h, w = grid
@@ -92,7 +94,9 @@ def targets(pixels: np.ndarray, visible: np.ndarray, grid: tuple[int, int], sigm
     return heat, offsets, mask
 
 
-def focal_loss(logits: torch.Tensor, heat: torch.Tensor, alpha: float = 2.0, beta: float = 4.0) -> torch.Tensor:
+def focal_loss(
+    logits: torch.Tensor, heat: torch.Tensor, alpha: float = 2.0, beta: float = 4.0
+) -> torch.Tensor:
     """CenterNet's penalty-reduced focal loss, per image (a no-target image is all negatives)."""
     p = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
     positive = heat >= 1.0

@@ -33,7 +33,9 @@ class CnnLocator:
         else:  # no torch in the process
             self.meta, _, onnx = store.verified(Path(root), locator_id)
         self.locator_id = self.meta["locator_id"]
-        self.threshold = threshold if threshold is not None else float(self.meta.get("threshold", 0.5))
+        self.threshold = (
+            threshold if threshold is not None else float(self.meta.get("threshold", 0.5))
+        )
         # The training camera's scale (every planar camera looks from the same depth).
         k = self.meta.get("intrinsics", {"fx": 110.85, "depth": 0.3})
         self.radius_px = object_radius_m * k["fx"] / k["depth"]
@@ -46,7 +48,9 @@ class CnnLocator:
             options.intra_op_num_threads = 1
             options.inter_op_num_threads = 1
             options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
-            self._session = onnxruntime.InferenceSession(onnx, options, providers=["CPUExecutionProvider"])
+            self._session = onnxruntime.InferenceSession(
+                onnx, options, providers=["CPUExecutionProvider"]
+            )
             self._run = lambda batch: self._session.run(None, {"image": batch})[0]
         elif runtime == "torch":
             import torch
@@ -76,5 +80,7 @@ class CnnLocator:
             u, v = reading.pixel
             partial = min(u + 0.5, v + 0.5, width - 0.5 - u, height - 0.5 - v) < r
             bbox = (math.floor(u - r), math.floor(v - r), math.ceil(2 * r), math.ceil(2 * r))
-            blobs.append(Blob(pixel=(u, v), area_px=math.pi * r * r, partial=bool(partial), bbox=bbox))
+            blobs.append(
+                Blob(pixel=(u, v), area_px=math.pi * r * r, partial=bool(partial), bbox=bbox)
+            )
         return blobs

@@ -16,7 +16,9 @@ HueRange = Annotated[list[Annotated[int, Field(ge=0, le=179)]], Field(min_length
 
 
 class PerceptionSettings(ServiceSettings):
-    model_config = SettingsConfigDict(env_prefix="PINNBOT_PERCEPTION_", extra="ignore", populate_by_name=True)
+    model_config = SettingsConfigDict(
+        env_prefix="PINNBOT_PERCEPTION_", extra="ignore", populate_by_name=True
+    )
 
     robot_id: Identifier = "arm0"
     locator: Literal["blob", "cnn"] = "blob"
@@ -24,7 +26,10 @@ class PerceptionSettings(ServiceSettings):
     `<data_dir>/locators/` (`python -m services.perception train` makes it)."""
     target_shape: ObjectShape = "sphere"
     """The shape the CNN is trained to find (the other shapes are distractors)."""
-    data_dir: Path = Field(Path("out/data"), validation_alias=env_alias("PINNBOT_PERCEPTION_", "data_dir", "PINNBOT_DATA_DIR"))
+    data_dir: Path = Field(
+        Path("out/data"),
+        validation_alias=env_alias("PINNBOT_PERCEPTION_", "data_dir", "PINNBOT_DATA_DIR"),
+    )
     """Where the stored locators are (`<data_dir>/locators/`), as the PINN models are."""
     locator_dir: Path | None = None
     """Another folder of stored locators than `<data_dir>/locators/` (e.g. a trained one shared by

@@ -51,7 +51,19 @@ POOL = 4
 bodies for each image would grow PyBullet's tables)."""
 AWAY = [50.0, 50.0, -5.0]
 """Where an unused body waits: far off the table, out of every view."""
-PALETTE = np.array([[1, 0, 0], [0, 0, 1], [0, 1, 0], [1, 1, 0], [1, 0, 1], [0, 1, 1], [1, 0.5, 0], [1, 1, 1], [0.1, 0.1, 0.1]])
+PALETTE = np.array(
+    [
+        [1, 0, 0],
+        [0, 0, 1],
+        [0, 1, 0],
+        [1, 1, 0],
+        [1, 0, 1],
+        [0, 1, 1],
+        [1, 0.5, 0],
+        [1, 1, 1],
+        [0.1, 0.1, 0.1],
+    ]
+)
 """Saturated colours drawn half the time (the rest are any RGB)."""
 PROGRESS_EVERY = 50
 """Images between two calls of `generate`'s progress callback (about 0.6 s)."""
@@ -91,7 +103,10 @@ class SceneSampler:
         self.pool: dict[str, list[tuple[int, list[float], list[float]]]] = {}
         for shape in SHAPES:
             visual, offset, orientation = object_visual(c, shape, radius, [1.0, 0.0, 0.0])
-            bodies = [c.createMultiBody(baseMass=0, baseVisualShapeIndex=visual, basePosition=AWAY) for _ in range(POOL)]
+            bodies = [
+                c.createMultiBody(baseMass=0, baseVisualShapeIndex=visual, basePosition=AWAY)
+                for _ in range(POOL)
+            ]
             self.pool[shape] = [(b, offset, orientation) for b in bodies]
 
     def close(self) -> None:
@@ -107,13 +122,20 @@ class SceneSampler:
         if light:
             tilt, heading = rng.uniform(0, np.radians(70)), rng.uniform(0, 2 * np.pi)
             kw.update(
-                light_direction=[np.sin(tilt) * np.cos(heading), np.sin(tilt) * np.sin(heading), np.cos(tilt)],
+                light_direction=[
+                    np.sin(tilt) * np.cos(heading),
+                    np.sin(tilt) * np.sin(heading),
+                    np.cos(tilt),
+                ],
                 light_intensity=rng.uniform(0.0, 0.9),
                 light_ambient=rng.uniform(0.3, 1.0),
             )
         if texture:
             lo, hi = self.config.texture_seeds
-            kw.update(table_texture=TEXTURES[rng.integers(len(TEXTURES))], texture_seed=int(rng.integers(lo, hi)))
+            kw.update(
+                table_texture=TEXTURES[rng.integers(len(TEXTURES))],
+                texture_seed=int(rng.integers(lo, hi)),
+            )
         return SceneAppearance(**kw)
 
     def _plan(self, rng: np.random.Generator):
@@ -125,7 +147,11 @@ class SceneSampler:
             n_distractors = int(rng.integers(0, 5))
             colour = self._colour(rng) if rng.random() < 0.8 else red
             varied = s == "mixed"
-            appearance = self._appearance(rng, light=varied and rng.random() < 0.6, texture=varied and rng.random() < self.config.textured)
+            appearance = self._appearance(
+                rng,
+                light=varied and rng.random() < 0.6,
+                texture=varied and rng.random() < self.config.textured,
+            )
             if appearance.table_texture != "plain" and rng.random() < self.config.camouflaged:
                 own = texture_colours(appearance.texture_seed)[int(rng.integers(2))]
                 colour = np.clip(own + rng.normal(0.0, 0.05, 3), 0.0, 1.0).tolist()
@@ -142,27 +168,41 @@ class SceneSampler:
             # In every colour, the target's own among them (one in three, and always the first
             # of the `distractors` set): a colour threshold cannot tell them apart.
             same = (s == "distractors" and i == 0) or rng.random() < 0.33
-            distractors.append((others[rng.integers(len(others))], list(colour) if same else self._colour(rng)))
+            distractors.append(
+                (others[rng.integers(len(others))], list(colour) if same else self._colour(rng))
+            )
         return (colour if present else None), distractors, appearance, mode
 
     def _offset(self, rng: np.random.Generator, mode: str) -> np.ndarray:
         """Camera-frame (x, y) of the target: anywhere in view, or its centre near the border."""
         k, r = self.k, self.radius_px
         if mode == "inside":
-            u, v = rng.uniform(-0.5 + r, k.width - 0.5 - r), rng.uniform(-0.5 + r, k.height_px - 0.5 - r)
+            u, v = (
+                rng.uniform(-0.5 + r, k.width - 0.5 - r),
+                rng.uniform(-0.5 + r, k.height_px - 0.5 - r),
+            )
         else:
             along, inset = rng.uniform(-0.5, k.width - 0.5), rng.uniform(-0.5, -0.5 + r)
             side = rng.integers(4)
-            u, v = [(inset, along), (k.width - 1 - inset, along), (along, inset), (along, k.height_px - 1 - inset)][side]
+            u, v = [
+                (inset, along),
+                (k.width - 1 - inset, along),
+                (along, inset),
+                (along, k.height_px - 1 - inset),
+            ][side]
         return back_project([u, v], k)
 
     def _free_spot(self, rng: np.random.Generator, taken: list[np.ndarray]) -> np.ndarray | None:
         """A camera-frame spot in (or just beyond) view at least 3 object radii from the others."""
-        span = back_project([[-0.5 - self.radius_px] * 2, [self.k.width + self.radius_px] * 2], self.k)
+        span = back_project(
+            [[-0.5 - self.radius_px] * 2, [self.k.width + self.radius_px] * 2], self.k
+        )
         lo, hi = span.min(axis=0), span.max(axis=0)
         for _ in range(20):
             spot = rng.uniform(lo, hi)
-            if all(np.linalg.norm(spot - t) >= 3 * self.world.settings.object_radius_m for t in taken):
+            if all(
+                np.linalg.norm(spot - t) >= 3 * self.world.settings.object_radius_m for t in taken
+            ):
                 return spot
         return None
 
@@ -170,7 +210,9 @@ class SceneSampler:
         eye, rotation = self.world.camera_pose()
         down = eye[2]
         # The camera frame's x, y axes on the table plane (the camera looks straight down).
-        return eye + rotation[:, 0] * offset[0] + rotation[:, 1] * offset[1] - np.array([0, 0, down])
+        return (
+            eye + rotation[:, 0] * offset[0] + rotation[:, 1] * offset[1] - np.array([0, 0, down])
+        )
 
     def _put(self, shape: str, slot: int, colour, offset: np.ndarray) -> None:
         body, shift, orientation = self.pool[shape][slot]
@@ -221,7 +263,12 @@ class RenderingCancelled(Exception):
     """`generate`'s progress callback answered False."""
 
 
-def generate(config: DatasetConfig, start: int = 0, stop: int | None = None, progress: Callable[[int, int], bool | None] | None = None):
+def generate(
+    config: DatasetConfig,
+    start: int = 0,
+    stop: int | None = None,
+    progress: Callable[[int, int], bool | None] | None = None,
+):
     """(images N×H×W×3 uint8, pixel N×2, visible N, position N×2) of samples [start, stop).
     `progress(done, total)` is called every `PROGRESS_EVERY` images; False stops the rendering
     (RenderingCancelled)."""
@@ -229,11 +276,19 @@ def generate(config: DatasetConfig, start: int = 0, stop: int | None = None, pro
     sampler = SceneSampler(config)
     size = config.image_size
     images = np.empty((stop - start, size, size, 3), np.uint8)
-    pixels, visible, positions = np.empty((stop - start, 2)), np.empty(stop - start, bool), np.empty((stop - start, 2))
+    pixels, visible, positions = (
+        np.empty((stop - start, 2)),
+        np.empty(stop - start, bool),
+        np.empty((stop - start, 2)),
+    )
     try:
         for j, i in enumerate(range(start, stop)):
             images[j], pixels[j], visible[j], positions[j] = sampler.render(i)
-            if progress is not None and (j + 1) % PROGRESS_EVERY == 0 and progress(j + 1, stop - start) is False:
+            if (
+                progress is not None
+                and (j + 1) % PROGRESS_EVERY == 0
+                and progress(j + 1, stop - start) is False
+            ):
                 raise RenderingCancelled(f"cancelled after {j + 1} images")
     finally:
         sampler.close()
@@ -244,7 +299,12 @@ def _chunk(args):
     return generate(*args)
 
 
-def write(config: DatasetConfig, out: Path, workers: int = 1, progress: Callable[[int, int], bool | None] | None = None) -> dict:
+def write(
+    config: DatasetConfig,
+    out: Path,
+    workers: int = 1,
+    progress: Callable[[int, int], bool | None] | None = None,
+) -> dict:
     """Render the set into `out` (images.npy, labels.npz, config.json); answers the summary.
     `progress`: as `generate`'s (one worker only)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -256,13 +316,26 @@ def write(config: DatasetConfig, out: Path, workers: int = 1, progress: Callable
 
         bounds = np.linspace(0, config.n, workers + 1).astype(int)
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            parts = pool.map(_chunk, [(config, int(a), int(b)) for a, b in itertools.pairwise(bounds)])
+            parts = pool.map(
+                _chunk, [(config, int(a), int(b)) for a, b in itertools.pairwise(bounds)]
+            )
     images, pixels, visible, positions = (np.concatenate([p[i] for p in parts]) for i in range(4))
     seconds = time.perf_counter() - started
     np.save(out / "images.npy", images)
     k = intrinsics_for(config)
-    np.savez(out / "labels.npz", pixel=pixels, visible=visible, position=positions, intrinsics=json.dumps(k.model_dump()))
-    summary = {**asdict(config), "visible": int(visible.sum()), "seconds": round(seconds, 2), "workers": workers}
+    np.savez(
+        out / "labels.npz",
+        pixel=pixels,
+        visible=visible,
+        position=positions,
+        intrinsics=json.dumps(k.model_dump()),
+    )
+    summary = {
+        **asdict(config),
+        "visible": int(visible.sum()),
+        "seconds": round(seconds, 2),
+        "workers": workers,
+    }
     summary["ms_per_image"] = round(1000 * seconds / max(config.n, 1), 3)
     (out / "config.json").write_text(json.dumps(summary, indent=1))
     return summary
@@ -271,18 +344,28 @@ def write(config: DatasetConfig, out: Path, workers: int = 1, progress: Callable
 def intrinsics_for(config: DatasetConfig):
     """The intrinsics of the set's camera (sim_robot's default, at the set's image size)."""
     s = SimRobotSettings()
-    return CameraSpec(config.image_size, config.image_size, s.fov_deg, s.camera_height_m).intrinsics()
+    return CameraSpec(
+        config.image_size, config.image_size, s.fov_deg, s.camera_height_m
+    ).intrinsics()
 
 
 def load(path: Path, mmap: bool = True):
     """(images, pixel, visible, position, intrinsics dict) of a written set."""
     images = np.load(path / "images.npy", mmap_mode="r" if mmap else None)
     labels = np.load(path / "labels.npz")
-    return images, labels["pixel"], labels["visible"], labels["position"], json.loads(str(labels["intrinsics"]))
+    return (
+        images,
+        labels["pixel"],
+        labels["visible"],
+        labels["position"],
+        json.loads(str(labels["intrinsics"])),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.perception.dataset", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m services.perception.dataset", description=__doc__.split("\n")[0]
+    )
     parser.add_argument("--n", type=int, default=20000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scenario", choices=SCENARIOS, default="mixed")
@@ -290,7 +373,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/perception/train"))
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args(argv)
-    config = DatasetConfig(n=args.n, seed=args.seed, scenario=args.scenario, target_shape=args.target_shape)
+    config = DatasetConfig(
+        n=args.n, seed=args.seed, scenario=args.scenario, target_shape=args.target_shape
+    )
     summary = write(config, args.out, args.workers)
     print(json.dumps(summary))
     return 0

@@ -57,7 +57,10 @@ class Locator:
         self.colour = colour or ColourRange()
         self.min_area_px = min_area_px
         self._bounds = [
-            (np.array([lo, self.colour.saturation_min, self.colour.value_min], np.uint8), np.array([hi, 255, 255], np.uint8))
+            (
+                np.array([lo, self.colour.saturation_min, self.colour.value_min], np.uint8),
+                np.array([hi, 255, 255], np.uint8),
+            )
             for lo, hi in self.colour.hue_ranges
         ]
 
@@ -89,7 +92,9 @@ class Locator:
                 continue
             partial = u0 == 0 or v0 == 0 or u0 + w == width or v0 + h == height
             pixel = (u0 + m["m10"] / area, v0 + m["m01"] / area)
-            blobs.append(Blob(pixel=pixel, area_px=float(area), partial=partial, bbox=(u0, v0, w, h)))
+            blobs.append(
+                Blob(pixel=pixel, area_px=float(area), partial=partial, bbox=(u0, v0, w, h))
+            )
         blobs.sort(key=lambda b: (-b.area_px, b.pixel[1], b.pixel[0]))
         return blobs
 
@@ -101,7 +106,9 @@ def image_from_bytes(raw: bytes, width: int, height: int) -> np.ndarray:
     """The H×W×3 uint8 view of raw rgb8 bytes; ValueError when the byte count does not match."""
     expected = width * height * 3
     if len(raw) != expected:
-        raise ValueError(f"payload: {len(raw)} bytes, expected {expected} for {width}×{height} rgb8")
+        raise ValueError(
+            f"payload: {len(raw)} bytes, expected {expected} for {width}×{height} rgb8"
+        )
     return np.frombuffer(raw, dtype=np.uint8).reshape(height, width, 3)
 
 
@@ -109,13 +116,20 @@ def detect(rgb: np.ndarray, header: ImageHeader, locator: Locator, received: flo
     """The Detection of one image: every blob back-projected to camera-frame (x, y) on the table."""
     intrinsics = header.intrinsics
     if rgb.shape != (intrinsics.height_px, intrinsics.width, 3):
-        raise ValueError(f"image: shape {rgb.shape} does not match the header's {intrinsics.width}×{intrinsics.height_px}")
+        raise ValueError(
+            f"image: shape {rgb.shape} does not match the header's {intrinsics.width}×{intrinsics.height_px}"
+        )
     blobs = locator.locate(rgb)
     objects = []
     if blobs:
         positions = back_project(np.array([b.pixel for b in blobs]), intrinsics)
         objects = [
-            DetectedObject(position=positions[i].tolist(), pixel=list(b.pixel), area_px=b.area_px, partial=b.partial)
+            DetectedObject(
+                position=positions[i].tolist(),
+                pixel=list(b.pixel),
+                area_px=b.area_px,
+                partial=b.partial,
+            )
             for i, b in enumerate(blobs)
         ]
     return Detection(

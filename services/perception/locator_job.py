@@ -57,8 +57,11 @@ class ProgressThrottle:
 
     def __call__(self, fraction: float, info: dict) -> bool:
         now = time.monotonic()
-        due = (fraction >= self._fraction + 0.01 or info.get("phase") != self._phase
-               or (self.every_s is not None and now - self._at >= self.every_s))
+        due = (
+            fraction >= self._fraction + 0.01
+            or info.get("phase") != self._phase
+            or (self.every_s is not None and now - self._at >= self.every_s)
+        )
         if due:
             self._fraction, self._at, self._phase = fraction, now, info.get("phase")
         return due
@@ -71,12 +74,19 @@ def onnx_missing() -> str | None:
     return None
 
 
-def training_set(config: dataset.DatasetConfig, cache: Path, progress: Callable[[int, int], bool | None] | None = None) -> Path:
+def training_set(
+    config: dataset.DatasetConfig,
+    cache: Path,
+    progress: Callable[[int, int], bool | None] | None = None,
+) -> Path:
     """The folder of `config`'s rendered set, rendered now unless the cache already holds it."""
     path = cache / _cached_name(config)
     try:
         done = json.loads((path / "config.json").read_text())
-        if all(done.get(k) == (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()):
+        if all(
+            done.get(k) == (list(v) if isinstance(v, tuple) else v)
+            for k, v in asdict(config).items()
+        ):
             return path
     except (OSError, ValueError):
         pass
@@ -95,7 +105,9 @@ class _Phases:
     def report(self, phase: str, fraction: float, **info) -> bool:
         names = list(self.seconds)
         before = sum(self.seconds[name] for name in names[: names.index(phase)])
-        overall = min(1.0, (before + self.seconds[phase] * min(max(fraction, 0.0), 1.0)) / self.total)
+        overall = min(
+            1.0, (before + self.seconds[phase] * min(max(fraction, 0.0), 1.0)) / self.total
+        )
         if self.progress is not None and self.progress(overall, {"phase": phase, **info}) is False:
             raise Cancelled(f"cancelled while {phase}")
         return True
@@ -117,19 +129,36 @@ def run(
     if missing:
         raise RuntimeError(missing)
     shape = config.target_shape
-    train_set = dataset.DatasetConfig(n=config.n_images, seed=config.seed, scenario=config.scenario, target_shape=shape)
+    train_set = dataset.DatasetConfig(
+        n=config.n_images, seed=config.seed, scenario=config.scenario, target_shape=shape
+    )
     scenes = CALIBRATION_SCENES[config.scenario]
     cached = dataset_path is not None or (cache / _cached_name(train_set) / "config.json").exists()
-    phases = _Phases(progress, {
-        "rendering": 0.0 if cached else config.n_images * MS_PER_IMAGE / 1000,
-        "training": config.seconds,
-        "calibrating": (len(scenes) * config.n_calibration + config.n_check) * MS_PER_IMAGE / 1000,
-    })
-    path = dataset_path or training_set(train_set, cache, lambda done, total: phases.report("rendering", done / total, images=done))
+    phases = _Phases(
+        progress,
+        {
+            "rendering": 0.0 if cached else config.n_images * MS_PER_IMAGE / 1000,
+            "training": config.seconds,
+            "calibrating": (len(scenes) * config.n_calibration + config.n_check)
+            * MS_PER_IMAGE
+            / 1000,
+        },
+    )
+    path = dataset_path or training_set(
+        train_set, cache, lambda done, total: phases.report("rendering", done / total, images=done)
+    )
     images, pixels, visible, _, intrinsics = dataset.load(path)
     images = np.ascontiguousarray(images)  # in memory: the batches are random rows
-    training = LocatorTraining(epochs=config.epochs, batch=config.batch, max_seconds=config.seconds, threads=min(threads, 2), seed=config.seed)
-    model, history = train(images, pixels, visible, training, lambda f, info: phases.report("training", f, **info))
+    training = LocatorTraining(
+        epochs=config.epochs,
+        batch=config.batch,
+        max_seconds=config.seconds,
+        threads=min(threads, 2),
+        seed=config.seed,
+    )
+    model, history = train(
+        images, pixels, visible, training, lambda f, info: phases.report("training", f, **info)
+    )
     threshold, metrics = _calibrate(model, config, scenes, phases)
     meta = {
         "target_shape": shape,
@@ -140,7 +169,11 @@ def run(
         "threshold": threshold,
     }
     locator_id = store.save(root, model, meta, int(images.shape[1]), make_current=make_current)
-    return locator_id, {"seconds": float(history["seconds"]), "steps": float(history["steps"]), **metrics}
+    return locator_id, {
+        "seconds": float(history["seconds"]),
+        "steps": float(history["steps"]),
+        **metrics,
+    }
 
 
 def _radius_px(config: LocatorTrainConfig) -> float:
@@ -153,15 +186,20 @@ def _cached_name(config: dataset.DatasetConfig) -> str:
     return f"train-{config.target_shape}-{config.scenario}-n{config.n}-s{config.seed}"
 
 
-def _calibrate(model, config: LocatorTrainConfig, scenes: tuple[str, ...], phases: _Phases) -> tuple[float, dict]:
+def _calibrate(
+    model, config: LocatorTrainConfig, scenes: tuple[str, ...], phases: _Phases
+) -> tuple[float, dict]:
     """(threshold, metrics): the threshold from the per-scene sets, checked on a mixed one."""
     n_all = len(scenes) * config.n_calibration + config.n_check
     rendered = 0
     sets = {}
     for i, scene in enumerate(scenes):
         held_out = dataset.DatasetConfig(
-            n=config.n_calibration, seed=config.seed + 1_000_003 + i, scenario=scene,
-            target_shape=config.target_shape, texture_seeds=CALIBRATION_TEXTURES,
+            n=config.n_calibration,
+            seed=config.seed + 1_000_003 + i,
+            scenario=scene,
+            target_shape=config.target_shape,
+            texture_seeds=CALIBRATION_TEXTURES,
         )
         sets[scene] = dataset.generate(held_out)[:3]
         rendered += config.n_calibration
@@ -169,10 +207,15 @@ def _calibrate(model, config: LocatorTrainConfig, scenes: tuple[str, ...], phase
     started = time.perf_counter()
     threshold = calibrate_sets(model, sets, MAX_FALSE, SEPARATION_RADII * _radius_px(config))
     check = dataset.DatasetConfig(
-        n=config.n_check, seed=config.seed + 2_000_003, scenario=config.scenario,
-        target_shape=config.target_shape, texture_seeds=CALIBRATION_TEXTURES,
+        n=config.n_check,
+        seed=config.seed + 2_000_003,
+        scenario=config.scenario,
+        target_shape=config.target_shape,
+        texture_seeds=CALIBRATION_TEXTURES,
     )
     metrics = {"threshold": threshold, **evaluate(model, *dataset.generate(check)[:3], threshold)}
-    log.info("threshold %.4f (%.1f s); check: %s", threshold, time.perf_counter() - started, metrics)
+    log.info(
+        "threshold %.4f (%.1f s); check: %s", threshold, time.perf_counter() - started, metrics
+    )
     phases.report("calibrating", 1.0)
     return threshold, metrics

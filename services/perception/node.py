@@ -33,7 +33,13 @@ KIND = "camera_image"
 
 
 class PerceptionNode:
-    def __init__(self, settings: PerceptionSettings, session: zenoh.Session, runtime: ServiceRuntime, locator=None) -> None:
+    def __init__(
+        self,
+        settings: PerceptionSettings,
+        session: zenoh.Session,
+        runtime: ServiceRuntime,
+        locator=None,
+    ) -> None:
         self.settings = settings
         self.session = session
         self.runtime = runtime
@@ -56,7 +62,9 @@ class PerceptionNode:
                 self.runtime.count("camera_image_other_robot")
                 return
             try:
-                rgb = image_from_bytes(to_bytes(sample.payload), header.intrinsics.width, header.intrinsics.height_px)
+                rgb = image_from_bytes(
+                    to_bytes(sample.payload), header.intrinsics.width, header.intrinsics.height_px
+                )
             except ValueError as exc:
                 self.runtime.drops.drop(KIND, str(exc))
                 return
@@ -85,7 +93,9 @@ class PerceptionNode:
         try:
             fresh = locator_for(self.settings, locator_id)
         except Exception as exc:  # noqa: BLE001 - a bad locator must not stop the node
-            self.runtime.drops.drop("locators", f"locator {locator_id}: {type(exc).__name__}: {exc}")
+            self.runtime.drops.drop(
+                "locators", f"locator {locator_id}: {type(exc).__name__}: {exc}"
+            )
             log.error("cannot serve locator %s: %s", locator_id, exc)
             return False
         self.locator = fresh  # one assignment: each image reads the attribute once
@@ -118,7 +128,9 @@ class PerceptionNode:
             keys.camera_image(self.robot), zenoh.handlers.Callback(self.on_image, indirect=False)
         )
         notices = self.session.declare_subscriber(keys.PERCEPTION_LOCATORS, self.on_locator_notice)
-        queryable = self.session.declare_queryable(keys.perception_locator(self.robot), self._on_state)
+        queryable = self.session.declare_queryable(
+            keys.perception_locator(self.robot), self._on_state
+        )
         log.info("perception %s running", self.robot)
         self.runtime.freeze_startup_heap()
         try:
@@ -138,6 +150,7 @@ def locator_for(settings: PerceptionSettings, locator_id: str | None = None):
         return Locator(settings.colour_range(), settings.min_area_px)
     # torch and onnxruntime: only when needed
     from services.perception.cnn_locator import CnnLocator
+
     return CnnLocator(
         settings.locators(),
         threshold=settings.cnn_threshold,
@@ -147,7 +160,9 @@ def locator_for(settings: PerceptionSettings, locator_id: str | None = None):
     )
 
 
-def run(settings: PerceptionSettings, session: zenoh.Session, stop: threading.Event, locator=None) -> None:
+def run(
+    settings: PerceptionSettings, session: zenoh.Session, stop: threading.Event, locator=None
+) -> None:
     """The node until `stop` is set."""
     with ServiceRuntime(session, SERVICE, settings.instance) as runtime:
         PerceptionNode(settings, session, runtime, locator).run(stop)

@@ -46,7 +46,9 @@ def _logit(presence: float) -> float:
     return math.log(presence / (1.0 - presence))
 
 
-def read_out_all(maps: np.ndarray, threshold: float, separation_px: float, max_objects: int = 8) -> list[Reading]:
+def read_out_all(
+    maps: np.ndarray, threshold: float, separation_px: float, max_objects: int = 8
+) -> list[Reading]:
     """Every peak of one 3×h×w output with presence ≥ `threshold`, strongest first, at most
     one per `separation_px` and `max_objects` in all."""
     logits = maps[0]

@@ -55,7 +55,13 @@ def export_onnx(model, size: int) -> bytes:
     example = torch.zeros((1, size, size, 3), dtype=torch.uint8)
     model.eval()
     torch.onnx.export(
-        model, (example,), buffer, input_names=["image"], output_names=["maps"], opset_version=17, dynamo=False
+        model,
+        (example,),
+        buffer,
+        input_names=["image"],
+        output_names=["maps"],
+        opset_version=17,
+        dynamo=False,
     )
     return buffer.getvalue()
 
@@ -82,7 +88,10 @@ def save(root: Path, model, meta: dict, image_size: int, make_current: bool = Tr
         "weights": {
             "file": WEIGHTS,
             "sha256": sha256(weights),
-            "tensors": {k: {"shape": list(v.shape), "dtype": DTYPES.get(v.dtype, str(v.dtype))} for k, v in tensors.items()},
+            "tensors": {
+                k: {"shape": list(v.shape), "dtype": DTYPES.get(v.dtype, str(v.dtype))}
+                for k, v in tensors.items()
+            },
         },
         "onnx": {"file": ONNX, "sha256": sha256(onnx)},
     }
@@ -130,7 +139,11 @@ def verified(root: Path, locator_id: str | None = None) -> tuple[dict, bytes, by
         weights, onnx = (folder / WEIGHTS).read_bytes(), (folder / ONNX).read_bytes()
     except (OSError, ValueError) as exc:
         raise ValueError(f"locator {locator_id}: unreadable ({exc})") from exc
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("locator_id") != locator_id:
+    if (
+        not isinstance(meta, dict)
+        or meta.get("format") != FORMAT
+        or meta.get("locator_id") != locator_id
+    ):
         raise ValueError(f"locator {locator_id}: {META} is not a {FORMAT} file for this id")
     if _sha256(weights) != meta["weights"]["sha256"]:
         raise ValueError(f"locator {locator_id}: {WEIGHTS} does not match the sha256 in {META}")
@@ -139,13 +152,17 @@ def verified(root: Path, locator_id: str | None = None) -> tuple[dict, bytes, by
     try:
         arrays = load_numpy(weights)
     except Exception as exc:  # safetensors raises its own error types on a malformed header
-        raise ValueError(f"locator {locator_id}: {WEIGHTS} is not a safetensors file ({exc})") from exc
+        raise ValueError(
+            f"locator {locator_id}: {WEIGHTS} is not a safetensors file ({exc})"
+        ) from exc
     declared = meta["weights"]["tensors"]
     if set(arrays) != set(declared):
         raise ValueError(f"locator {locator_id}: tensor names do not match {META}")
     for name, array in arrays.items():
         if list(array.shape) != list(declared[name]["shape"]):
-            raise ValueError(f"locator {locator_id}: tensor {name} has shape {array.shape}, {META} says {declared[name]['shape']}")
+            raise ValueError(
+                f"locator {locator_id}: tensor {name} has shape {array.shape}, {META} says {declared[name]['shape']}"
+            )
         if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
             raise ValueError(f"locator {locator_id}: tensor {name} holds non-finite values")
     return meta, weights, onnx
@@ -164,7 +181,9 @@ def load(root: Path, locator_id: str | None = None):
         raise ValueError(f"locator {meta['locator_id']}: architecture unreadable ({exc})") from exc
     tensors = load_safetensors(weights)
     want = model.state_dict()
-    if set(tensors) != set(want) or any(tuple(tensors[k].shape) != tuple(v.shape) for k, v in want.items()):
+    if set(tensors) != set(want) or any(
+        tuple(tensors[k].shape) != tuple(v.shape) for k, v in want.items()
+    ):
         raise ValueError(f"locator {meta['locator_id']}: the weights do not fit the architecture")
     model.load_state_dict(tensors, strict=True)
     model.eval()

@@ -61,7 +61,9 @@ def readings(model: LocatorNet, images, batch: int = 256) -> tuple[np.ndarray, n
     found, presence = [], []
     with torch.inference_mode():
         for a in range(0, len(images), batch):
-            p, s = read_out_batch(model(torch.from_numpy(np.ascontiguousarray(images[a : a + batch]))))
+            p, s = read_out_batch(
+                model(torch.from_numpy(np.ascontiguousarray(images[a : a + batch])))
+            )
             found.append(p.numpy())
             presence.append(s.numpy())
     return np.concatenate(found), np.concatenate(presence)
@@ -71,7 +73,9 @@ THRESHOLDS = np.round(np.arange(0.3, 0.9501, 0.0125), 4)
 """The presence thresholds `calibrate` tries, lowest first."""
 
 
-def false_presence(model: LocatorNet, images, pixels, visible, separation_px: float, batch: int = 256) -> np.ndarray:
+def false_presence(
+    model: LocatorNet, images, pixels, visible, separation_px: float, batch: int = 256
+) -> np.ndarray:
     """Per image, the highest presence of a wrong report (0 if none): a peak the locator would
     report (`readout.read_out_all`) that is not the target within 4 px, the strongest or not."""
     floor = float(THRESHOLDS[0])
@@ -83,20 +87,33 @@ def false_presence(model: LocatorNet, images, pixels, visible, separation_px: fl
             for k, m in enumerate(maps):
                 n = a + k
                 wrong = [
-                    r.presence for r in read_out_all(m, floor, separation_px)
-                    if not (visible[n] and np.hypot(r.pixel[0] - pixels[n][0], r.pixel[1] - pixels[n][1]) <= 4.0)
+                    r.presence
+                    for r in read_out_all(m, floor, separation_px)
+                    if not (
+                        visible[n]
+                        and np.hypot(r.pixel[0] - pixels[n][0], r.pixel[1] - pixels[n][1]) <= 4.0
+                    )
                 ]
                 out[n] = max(wrong, default=0.0)
     return out
 
 
-def calibrate(model: LocatorNet, images, pixels, visible, max_false: float = 0.005, separation_px: float = 11.0) -> float:
+def calibrate(
+    model: LocatorNet,
+    images,
+    pixels,
+    visible,
+    max_false: float = 0.005,
+    separation_px: float = 11.0,
+) -> float:
     """The lowest presence threshold at which at most `max_false` of the images get a false
     report (a target where none is, or in the wrong place)."""
     return calibrate_sets(model, {"all": (images, pixels, visible)}, max_false, separation_px)
 
 
-def calibrate_sets(model: LocatorNet, sets: dict, max_false: float = 0.005, separation_px: float = 11.0) -> float:
+def calibrate_sets(
+    model: LocatorNet, sets: dict, max_false: float = 0.005, separation_px: float = 11.0
+) -> float:
     """The lowest presence threshold at which every set of `sets` (name → images, pixels,
     visible) has at most `max_false` of its images with a false report. One mixed set would let
     the easy scenes' margin hide a hard one's false reports (or its misses), so each scene kind
@@ -112,7 +129,9 @@ def calibrate_sets(model: LocatorNet, sets: dict, max_false: float = 0.005, sepa
     return lowest
 
 
-def evaluate(model: LocatorNet, images, pixels, visible, threshold: float = 0.5) -> dict[str, float]:
+def evaluate(
+    model: LocatorNet, images, pixels, visible, threshold: float = 0.5
+) -> dict[str, float]:
     """Detection rate, false positives and pixel error (median, p95) over a labelled set."""
     found, presence = readings(model, images)
     said = presence >= threshold
@@ -120,7 +139,9 @@ def evaluate(model: LocatorNet, images, pixels, visible, threshold: float = 0.5)
     hits = said & visible & (error <= 4.0)
     result = {
         "detection_rate": float(hits.sum() / max(visible.sum(), 1)),
-        "false_positive_rate": float((said & ~(visible & (error <= 4.0))).sum() / max(len(images), 1)),
+        "false_positive_rate": float(
+            (said & ~(visible & (error <= 4.0))).sum() / max(len(images), 1)
+        ),
     }
     if hits.any():
         result["px_error_median"] = float(np.median(error[hits]))
@@ -145,7 +166,9 @@ def train(
     model = LocatorNet(config.widths)
     n = len(images)
     steps_per_epoch = max(n // config.batch, 1)
-    optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    optimiser = torch.optim.AdamW(
+        model.parameters(), lr=config.lr, weight_decay=config.weight_decay
+    )
     started = time.perf_counter()
     history: dict = {"loss": [], "epochs": 0}
     total_steps = config.epochs * steps_per_epoch
@@ -159,7 +182,9 @@ def train(
             for b in range(steps_per_epoch):
                 # The schedule runs on the budget's clock: warm up, then cosine down to 2 %, whether
                 # the steps come fast (an idle machine) or slow (a shared one).
-                fraction = max(step / total_steps, (time.perf_counter() - started) / config.max_seconds)
+                fraction = max(
+                    step / total_steps, (time.perf_counter() - started) / config.max_seconds
+                )
                 if fraction >= 1.0:
                     break
                 for group in optimiser.param_groups:
@@ -169,16 +194,34 @@ def train(
                 step += 1
                 if progress is not None and time.perf_counter() - reported >= PROGRESS_EVERY_S:
                     reported = time.perf_counter()
-                    _report(progress, fraction, {"epoch": epoch + 1, "step": step, "loss": float(np.mean(losses))})
+                    _report(
+                        progress,
+                        fraction,
+                        {"epoch": epoch + 1, "step": step, "loss": float(np.mean(losses))},
+                    )
             if losses:
                 history["loss"].append(float(np.mean(losses)))
                 history["epochs"] = epoch + 1
             elapsed = time.perf_counter() - started
-            log.info("epoch %d: loss %.4f, %d steps, %.0f s", epoch + 1, history["loss"][-1] if losses else float("nan"), step, elapsed)
+            log.info(
+                "epoch %d: loss %.4f, %d steps, %.0f s",
+                epoch + 1,
+                history["loss"][-1] if losses else float("nan"),
+                step,
+                elapsed,
+            )
             done = max(step / total_steps, elapsed / config.max_seconds)
             if progress is not None:
                 reported = time.perf_counter()
-                _report(progress, min(done, 1.0), {"epoch": epoch + 1, "step": step, "loss": history["loss"][-1] if losses else None})
+                _report(
+                    progress,
+                    min(done, 1.0),
+                    {
+                        "epoch": epoch + 1,
+                        "step": step,
+                        "loss": history["loss"][-1] if losses else None,
+                    },
+                )
             if done >= 1.0:
                 break
     finally:
@@ -210,7 +253,10 @@ def crops(images, pixels, visible, index, size: int, on_target: float, rng: np.r
             lo, hi = 0, (extent - size) // 4
             if visible[i] and rng.random() < on_target:
                 c = pixels[i, axis]
-                lo, hi = max(lo, int(np.ceil((c + 0.5 - size) / 4))), min(hi, int(np.floor((c + 0.5) / 4)))
+                lo, hi = (
+                    max(lo, int(np.ceil((c + 0.5 - size) / 4))),
+                    min(hi, int(np.floor((c + 0.5) / 4))),
+                )
             limits.append(4 * int(rng.integers(lo, max(hi, lo) + 1)))
         ox, oy = limits
         out[k] = images[i, oy : oy + size, ox : ox + size]
@@ -223,7 +269,11 @@ def _step(model, optimiser, images, pixels, visible, index, config: LocatorTrain
     batch, px, seen = crops(images, pixels, visible, index, config.crop, config.crop_on_target, rng)
     heat, offsets, mask = targets(px, seen, (batch.shape[1] // 4, batch.shape[2] // 4))
     out = model(torch.from_numpy(batch))
-    heat_t, offsets_t, mask_t = torch.from_numpy(heat), torch.from_numpy(offsets), torch.from_numpy(mask)
+    heat_t, offsets_t, mask_t = (
+        torch.from_numpy(heat),
+        torch.from_numpy(offsets),
+        torch.from_numpy(mask),
+    )
     loss = focal_loss(out[:, 0], heat_t)
     l1 = (torch.abs(out[:, 1:] - offsets_t).sum(dim=1) * mask_t).sum() / mask_t.sum().clamp(min=1.0)
     loss = loss + config.offset_weight * l1

@@ -47,7 +47,9 @@ def pack(module: nn.Module) -> tuple[bytes, dict]:
     block = {
         "file": WEIGHTS,
         "sha256": sha256(data),
-        "tensors": {k: {"shape": list(v.shape), "dtype": DTYPES[v.dtype]} for k, v in tensors.items()},
+        "tensors": {
+            k: {"shape": list(v.shape), "dtype": DTYPES[v.dtype]} for k, v in tensors.items()
+        },
     }
     return data, block
 
@@ -65,12 +67,16 @@ def unpack(data: bytes, block: dict, module: nn.Module, where: str) -> None:
     want = module.state_dict()
     declared = block.get("tensors") or {}
     if set(tensors) != set(want) or set(declared) != set(want):
-        raise ValueError(f"{where}: tensor names {sorted(tensors)} do not match the architecture {sorted(want)}")
+        raise ValueError(
+            f"{where}: tensor names {sorted(tensors)} do not match the architecture {sorted(want)}"
+        )
     for name, ref in want.items():
         got = tensors[name]
         spec = declared[name] if isinstance(declared[name], dict) else {}
         if tuple(got.shape) != tuple(ref.shape) or list(got.shape) != list(spec.get("shape", [])):
-            raise ValueError(f"{where}: tensor {name} has shape {tuple(got.shape)}, expected {tuple(ref.shape)}")
+            raise ValueError(
+                f"{where}: tensor {name} has shape {tuple(got.shape)}, expected {tuple(ref.shape)}"
+            )
         if got.dtype != ref.dtype or spec.get("dtype") != DTYPES.get(ref.dtype):
             raise ValueError(f"{where}: tensor {name} has dtype {got.dtype}, expected {ref.dtype}")
         if not torch.isfinite(got).all():

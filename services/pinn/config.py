@@ -16,9 +16,13 @@ def _alias(name: str, *shared: str) -> AliasChoices:
 
 
 class PinnSettings(ServiceSettings):
-    model_config = SettingsConfigDict(env_prefix="PINNBOT_PINN_", extra="ignore", populate_by_name=True)
+    model_config = SettingsConfigDict(
+        env_prefix="PINNBOT_PINN_", extra="ignore", populate_by_name=True
+    )
 
-    data_dir: Path = Field(Path("out/data"), validation_alias=_alias("data_dir", "PINNBOT_DATA_DIR"))
+    data_dir: Path = Field(
+        Path("out/data"), validation_alias=_alias("data_dir", "PINNBOT_DATA_DIR")
+    )
     """The model registry lives in `<data_dir>/models/`."""
 
     default_robot: str = Field("arm0", validation_alias=_alias("default_robot"))
@@ -27,12 +31,20 @@ class PinnSettings(ServiceSettings):
     is trained for."""
     bootstrap: bool = Field(True, validation_alias=_alias("bootstrap"))
     """Train and deploy a default model for `default_robot` when none is deployed at start."""
-    bootstrap_epochs: int = Field(100, ge=1, le=100_000, validation_alias=_alias("bootstrap_epochs"))
-    bootstrap_n_train: int = Field(1000, ge=2, le=1_000_000, validation_alias=_alias("bootstrap_n_train"))
+    bootstrap_epochs: int = Field(
+        100, ge=1, le=100_000, validation_alias=_alias("bootstrap_epochs")
+    )
+    bootstrap_n_train: int = Field(
+        1000, ge=2, le=1_000_000, validation_alias=_alias("bootstrap_n_train")
+    )
     """The default model is small and quick: the hybrid solver refines its answers anyway."""
-    bootstrap_spatial_s: float = Field(60.0, gt=0, le=3600, validation_alias=_alias("bootstrap_spatial_s"))
+    bootstrap_spatial_s: float = Field(
+        60.0, gt=0, le=3600, validation_alias=_alias("bootstrap_spatial_s")
+    )
     """Training time of a spatial arm's default model (its answers are refined by DLS anyway)."""
-    bootstrap_polish: str = Field("lbfgs", pattern="^(auto|lm|lbfgs|none)$", validation_alias=_alias("bootstrap_polish"))
+    bootstrap_polish: str = Field(
+        "lbfgs", pattern="^(auto|lm|lbfgs|none)$", validation_alias=_alias("bootstrap_polish")
+    )
     fleet_poll_s: float = Field(2.0, gt=0, le=600, validation_alias=_alias("fleet_poll_s"))
     """How often pinn asks the sim_robots for their descriptions (deploy checks, per-robot bootstrap)."""
 

@@ -90,7 +90,9 @@ def line_split_x(spec: LineDataset) -> float:
 
 def line_dataset(spec: LineDataset, arm: Planar2R, seed: int) -> IKDataset:
     if not spec.x_max > spec.x_min:
-        raise ValueError(f"dataset.x_max must exceed dataset.x_min, got {spec.x_min} .. {spec.x_max}")
+        raise ValueError(
+            f"dataset.x_max must exceed dataset.x_min, got {spec.x_min} .. {spec.x_max}"
+        )
     x_split = line_split_x(spec)
     x_train = np.linspace(spec.x_min, x_split, spec.n_train)
     x_eval = np.linspace(spec.x_min, spec.x_max, spec.n_eval)
@@ -135,7 +137,9 @@ def line_dataset(spec: LineDataset, arm: Planar2R, seed: int) -> IKDataset:
     )
 
 
-def _line_collocation(spec: LineDataset, arm: Planar2R, evals: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def _line_collocation(
+    spec: LineDataset, arm: Planar2R, evals: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
     n = spec.n_collocation
     if n == 0:
         return np.zeros((0, 2))
@@ -164,7 +168,9 @@ def _line_collocation(spec: LineDataset, arm: Planar2R, evals: np.ndarray, rng: 
 # ---------------------------------------------------------------- the whole workspace
 
 
-def sample_workspace(arm: Planar2R, n: int, rng: np.random.Generator, boundary_share: float = BOUNDARY_SHARE) -> np.ndarray:
+def sample_workspace(
+    arm: Planar2R, n: int, rng: np.random.Generator, boundary_share: float = BOUNDARY_SHARE
+) -> np.ndarray:
     """Reachable targets: uniform in area, plus `boundary_share` in a thin shell at each boundary."""
     r_lo, r_hi = arm.r_min, arm.r_max
     shell = BOUNDARY_SHELL * arm.r_max
@@ -173,7 +179,9 @@ def sample_workspace(arm: Planar2R, n: int, rng: np.random.Generator, boundary_s
     r_area = np.sqrt(r_lo**2 + u * (r_hi**2 - r_lo**2))
     r_outer = r_hi - shell * u
     r_inner = r_lo + shell * u
-    r = np.where(kind < boundary_share, r_outer, np.where(kind < 2 * boundary_share, r_inner, r_area))
+    r = np.where(
+        kind < boundary_share, r_outer, np.where(kind < 2 * boundary_share, r_inner, r_area)
+    )
     r = np.clip(r, r_lo, r_hi)
     phi = rng.uniform(-math.pi, math.pi, n)
     return np.stack([r * np.cos(phi), r * np.sin(phi)], -1)

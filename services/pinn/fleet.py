@@ -90,26 +90,36 @@ def plan(
     return actions
 
 
-def bootstrap_config(spec: Planar2RSpec | UrdfSpec, n_train: int, epochs: int, spatial_s: float) -> TrainConfig:
+def bootstrap_config(
+    spec: Planar2RSpec | UrdfSpec, n_train: int, epochs: int, spatial_s: float
+) -> TrainConfig:
     """The small default model for `spec`: a planar one for the robot's own link lengths."""
     if spec.kind == "planar2r":
-        return TrainConfig(robot=spec, dataset=WorkspaceDataset(n_train=n_train, n_eval=500), epochs=epochs)
+        return TrainConfig(
+            robot=spec, dataset=WorkspaceDataset(n_train=n_train, n_eval=500), epochs=epochs
+        )
     # A spatial network trained for a short time is a rough seed; the DLS refinement (and, in the
     # loop, the current pose as the first seed) makes the answers exact. A small one: its seeds
     # cost less than the refinement iterations they save. Per pose against the refinement from
     # the mid-limit pose (same run, 60 s budget, 3,000 poses): 256×3 with 8 heads ×1.15–1.28 at
     # the median on the six-axis arm, xArm6, Panda and five-axis arm; 64×2 with 4 heads
     # ×0.56–0.76 (p99 ×0.45–0.58), 32×2 ×0.73–0.91.
-    return TrainConfig(robot=spec, spatial=SpatialTraining(time_budget_s=spatial_s, hidden=64, layers=2, heads=4))
+    return TrainConfig(
+        robot=spec, spatial=SpatialTraining(time_budget_s=spatial_s, hidden=64, layers=2, heads=4)
+    )
 
 
-def query_descriptions(session: zenoh.Session, timeout_s: float, drops: DropCounter | None = None) -> dict[str, RobotDescription]:
+def query_descriptions(
+    session: zenoh.Session, timeout_s: float, drops: DropCounter | None = None
+) -> dict[str, RobotDescription]:
     """robot → description of every sim_robot that answers within `timeout_s`."""
     out: dict[str, RobotDescription] = {}
     # Each sim_robot replies on its own key: without consolidation NONE the replies would merge.
     replies = session.get(
-        keys.description("*"), timeout=timeout_s,
-        target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+        keys.description("*"),
+        timeout=timeout_s,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
     )
     for reply in replies:
         if reply.ok is None:
@@ -159,7 +169,12 @@ class DescriptionWatcher:
         with self._lock:
             for robot, d in heard.items():
                 if self._known.get(robot) != d:
-                    log.info("robot %s: %s%s", robot, d.arm, f" {d.link_lengths}" if d.link_lengths else "")
+                    log.info(
+                        "robot %s: %s%s",
+                        robot,
+                        d.arm,
+                        f" {d.link_lengths}" if d.link_lengths else "",
+                    )
                 self._known[robot] = d
             return dict(self._known)
 
@@ -228,7 +243,14 @@ class FleetBootstrap:
             self.node.deploy(action.robot, action.model_id)
         elif isinstance(action, Train):
             job_id = self.node.train(action.robot, action.spec)
-            log.info("robot %s lacks a fitting model: training one for %s (job %s)", action.robot, action.spec, job_id)
+            log.info(
+                "robot %s lacks a fitting model: training one for %s (job %s)",
+                action.robot,
+                action.spec,
+                job_id,
+            )
         elif self._reported.get(action.robot) != action.reason:
             self._reported[action.robot] = action.reason
-            log.warning("robot %s: no model pinn trains can fit it: %s", action.robot, action.reason)
+            log.warning(
+                "robot %s: no model pinn trains can fit it: %s", action.robot, action.reason
+            )

@@ -31,10 +31,18 @@ def model_for(request: IKRequest, served) -> tuple[str | None, object | None, IK
         try:
             return model_id, served.solver(model_id), None
         except (KeyError, FileNotFoundError, ValueError):
-            return model_id, None, IKResponse(ok=False, error=f"unknown model_id {model_id!r}", model_id=model_id)
+            return (
+                model_id,
+                None,
+                IKResponse(ok=False, error=f"unknown model_id {model_id!r}", model_id=model_id),
+            )
     model_id = served.deployed(request.robot)
     if model_id is None:
-        return None, None, IKResponse(ok=False, error=f"no model deployed for robot {request.robot!r}")
+        return (
+            None,
+            None,
+            IKResponse(ok=False, error=f"no model deployed for robot {request.robot!r}"),
+        )
     return model_id, served.solver(model_id), None
 
 
@@ -45,7 +53,9 @@ WRONG_KIND = {
 """What a request for one kind of arm is told when its model is of the other: (message, field)."""
 
 
-def _model_of_kind(request: IKRequest, served, kind: str) -> tuple[str | None, object | None, IKResponse | None]:
+def _model_of_kind(
+    request: IKRequest, served, kind: str
+) -> tuple[str | None, object | None, IKResponse | None]:
     model_id, solver, refusal = model_for(request, served)
     if refusal is None and solver.kind != kind:
         message, field = WRONG_KIND[kind]
@@ -66,10 +76,15 @@ def answer(request: IKRequest, served, instance: str) -> IKResponse:
     current = None
     if request.joint_positions is not None:
         if len(request.joint_positions) != 2:
-            raise BadRequest(f"the planar 2R arm has 2 joints, got {len(request.joint_positions)}", "joint_positions")
+            raise BadRequest(
+                f"the planar 2R arm has 2 joints, got {len(request.joint_positions)}",
+                "joint_positions",
+            )
         current = np.asarray(request.joint_positions, dtype=float)
     if request.relative_targets is not None and current is None:
-        raise BadRequest("relative_targets need the joint_positions they were seen from", "joint_positions")
+        raise BadRequest(
+            "relative_targets need the joint_positions they were seen from", "joint_positions"
+        )
 
     model_id, solver, refusal = _model_of_kind(request, served, models.PLANAR)
     if refusal is not None:
@@ -79,7 +94,9 @@ def answer(request: IKRequest, served, instance: str) -> IKResponse:
         # No lock: a solve only reads the solver's weights, and a small request must not
         # wait behind a big batch on the other thread.
         if request.relative_targets is not None:
-            result = solver.solve_relative(np.asarray(request.relative_targets, dtype=float), current)
+            result = solver.solve_relative(
+                np.asarray(request.relative_targets, dtype=float), current
+            )
         else:
             result = solver.solve(np.asarray(request.targets, dtype=float), current)
     except ValueError as exc:  # the solver's own checks ("targets: ...", "current: ...")

@@ -106,7 +106,11 @@ class JobRunner:
         locator_root: Path | None = None,
     ) -> None:
         self.registry_root = Path(registry_root)
-        self.locator_root = Path(locator_root) if locator_root is not None else self.registry_root.parent / "locators"
+        self.locator_root = (
+            Path(locator_root)
+            if locator_root is not None
+            else self.registry_root.parent / "locators"
+        )
         """Where locator jobs store their locators (perception's `<data_dir>/locators/`)."""
         self._publish = publish
         self._on_trained = on_trained
@@ -155,7 +159,9 @@ class JobRunner:
 
     # ------------------------------------------------------------ the queryable verbs
 
-    def submit(self, request: JobSubmit, nice: int | None = None, polish: str | None = None) -> JobProgress:
+    def submit(
+        self, request: JobSubmit, nice: int | None = None, polish: str | None = None
+    ) -> JobProgress:
         """Queue a job; `nice` overrides the worker's niceness for it (e.g. 0 for the first model,
         which nothing real-time waits beside), `polish` the trainer's polish method."""
         with self._lock:
@@ -163,7 +169,12 @@ class JobRunner:
                 raise RuntimeError("the job runner is closed")
             if request.job_id in self._jobs:
                 raise JobExists(f"job_id {request.job_id!r} already exists")
-            job = _Job(request, JobProgress(job_id=request.job_id, status="queued", stamp=time.time()), nice=nice, polish=polish)
+            job = _Job(
+                request,
+                JobProgress(job_id=request.job_id, status="queued", stamp=time.time()),
+                nice=nice,
+                polish=polish,
+            )
             self._jobs[request.job_id] = job
             self._forget_old()
             snapshot = job.progress.model_copy()
@@ -188,7 +199,9 @@ class JobRunner:
                 return job.progress.model_copy()
             job.cancel_requested = True
             if job.progress.status == "queued":
-                job.progress = job.progress.model_copy(update={"status": "cancelled", "stamp": time.time()})
+                job.progress = job.progress.model_copy(
+                    update={"status": "cancelled", "stamp": time.time()}
+                )
                 job.done.set()
                 publish = job.progress.model_copy()
             proc = self._proc if self._running_id == job_id else None
@@ -222,7 +235,9 @@ class JobRunner:
         now = time.time()
         mine = tmp_prefix(dead_writer) if dead_writer is not None else None
         try:
-            candidates = [p for p in self.registry_root.iterdir() if p.name.startswith(".tmp-") and p.is_dir()]
+            candidates = [
+                p for p in self.registry_root.iterdir() if p.name.startswith(".tmp-") and p.is_dir()
+            ]
         except OSError:
             return removed
         for path in candidates:
@@ -234,7 +249,11 @@ class JobRunner:
                 shutil.rmtree(path, ignore_errors=True)
                 removed.append(path.name)
         if removed:
-            log.warning("removed %d half-written model folder(s) left by a killed worker: %s", len(removed), removed)
+            log.warning(
+                "removed %d half-written model folder(s) left by a killed worker: %s",
+                len(removed),
+                removed,
+            )
         return removed
 
     # ------------------------------------------------------------ internals
@@ -243,7 +262,9 @@ class JobRunner:
         excess = len(self._jobs) - self._max_kept
         if excess <= 0:
             return
-        for job_id in [j for j, job in self._jobs.items() if job.progress.status in TERMINAL][:excess]:
+        for job_id in [j for j, job in self._jobs.items() if job.progress.status in TERMINAL][
+            :excess
+        ]:
             del self._jobs[job_id]
 
     def _stop_worker(self, proc: subprocess.Popen) -> None:
@@ -255,7 +276,11 @@ class JobRunner:
 
         def kill_if_alive() -> None:
             if proc.poll() is None:
-                log.warning("training worker %s did not stop within %.1f s: killing it", proc.pid, self._grace)
+                log.warning(
+                    "training worker %s did not stop within %.1f s: killing it",
+                    proc.pid,
+                    self._grace,
+                )
                 try:
                     proc.kill()
                 except ProcessLookupError:
@@ -293,20 +318,30 @@ class JobRunner:
 
     def _spawn(self, nice: int, polish: str | None) -> subprocess.Popen:
         env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PROJECT_ROOT), env.get("PYTHONPATH", "")) if p)
+        env["PYTHONPATH"] = os.pathsep.join(
+            p for p in (str(PROJECT_ROOT), env.get("PYTHONPATH", "")) if p
+        )
         cmd = [
-            self._python, "-m", "services.pinn.jobs",
-            "--registry", str(self.registry_root),
-            "--threads", str(self._threads),
-            "--nice", str(nice),
-            "--locators", str(self.locator_root),
+            self._python,
+            "-m",
+            "services.pinn.jobs",
+            "--registry",
+            str(self.registry_root),
+            "--threads",
+            str(self._threads),
+            "--nice",
+            str(nice),
+            "--locators",
+            str(self.locator_root),
         ]
         if polish:
             cmd += ["--polish", polish]
         # The worker stays in the service's process group, so that stopping the group (the
         # launcher's SIGTERM/SIGKILL) reaches it too; it ignores SIGTERM/SIGINT and stops
         # through its stdin (cancel, or EOF when the service is gone).
-        return subprocess.Popen(cmd, cwd=PROJECT_ROOT, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        return subprocess.Popen(
+            cmd, cwd=PROJECT_ROOT, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE
+        )
 
     def _run(self, job: _Job) -> None:
         submit = job.submit
@@ -331,11 +366,21 @@ class JobRunner:
                     epochs = max(1, int(event.get("epochs") or 1))
                     epoch = int(event.get("epoch") or 0)
                     loss = event.get("loss")
-                    loss = float(loss) if isinstance(loss, (int, float)) and math.isfinite(loss) else None
+                    loss = (
+                        float(loss)
+                        if isinstance(loss, (int, float)) and math.isfinite(loss)
+                        else None
+                    )
                     fraction = event.get("progress")
                     if not (isinstance(fraction, (int, float)) and math.isfinite(fraction)):
                         fraction = epoch / epochs
-                    self._update(job, status="running", epoch=epoch, progress=min(1.0, max(0.0, float(fraction))), loss=loss)
+                    self._update(
+                        job,
+                        status="running",
+                        epoch=epoch,
+                        progress=min(1.0, max(0.0, float(fraction))),
+                        loss=loss,
+                    )
                 elif kind in TERMINAL:
                     final = event
         except (BrokenPipeError, OSError) as exc:
@@ -365,7 +410,12 @@ class JobRunner:
                 if self._on_trained is not None:
                     self._on_trained(submit, model_id)
             except Exception as exc:  # noqa: BLE001
-                self._update(job, status="failed", error=f"trained {model_id} but could not deploy it: {exc}", **changes)
+                self._update(
+                    job,
+                    status="failed",
+                    error=f"trained {model_id} but could not deploy it: {exc}",
+                    **changes,
+                )
                 return
             self._update(job, status="succeeded", progress=1.0, error=None, **changes)
         elif kind == "cancelled" or cancelled:
@@ -373,7 +423,9 @@ class JobRunner:
         elif kind == "failed":
             self._update(job, status="failed", error=str(final.get("error") or "training failed"))
         else:
-            self._update(job, status="failed", error=f"training worker exited with code {code} and no result")
+            self._update(
+                job, status="failed", error=f"training worker exited with code {code} and no result"
+            )
 
 
 # ---------------------------------------------------------------- the worker process
@@ -391,7 +443,11 @@ class _Throttle:
     def due(self, step: int, total: int) -> bool:
         now = time.monotonic()
         fraction = step / max(1, total)
-        if fraction + 1e-12 >= self._next_fraction or step >= total or now - self._last >= self.max_gap_s:
+        if (
+            fraction + 1e-12 >= self._next_fraction
+            or step >= total
+            or now - self._last >= self.max_gap_s
+        ):
             while self._next_fraction <= fraction + 1e-12:
                 self._next_fraction += 0.01
             self._last = now
@@ -400,19 +456,26 @@ class _Throttle:
 
 
 def worker_main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="pinnbot training worker (run by the pinn service)")
+    parser = argparse.ArgumentParser(
+        description="pinnbot training worker (run by the pinn service)"
+    )
     parser.add_argument("--registry", type=Path, required=True)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--nice", type=int, default=10)
     parser.add_argument("--polish", choices=("auto", "lm", "lbfgs", "none"), default=None)
-    parser.add_argument("--locators", type=Path, required=True, help="where a locator job stores its locator")
+    parser.add_argument(
+        "--locators", type=Path, required=True, help="where a locator job stores its locator"
+    )
     args = parser.parse_args(argv)
 
     # stdout is the event channel: keep library prints off it.
     events = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
     sys.stdout = sys.stderr
-    logging.basicConfig(level=os.environ.get("PINNBOT_LOG_LEVEL", "INFO").upper(), format="%(asctime)s %(levelname)s worker: %(message)s")
+    logging.basicConfig(
+        level=os.environ.get("PINNBOT_LOG_LEVEL", "INFO").upper(),
+        format="%(asctime)s %(levelname)s worker: %(message)s",
+    )
     # The service decides when its worker stops (cancel or EOF on stdin), so that a job always
     # ends with a reported status rather than a killed worker.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -462,14 +525,25 @@ def worker_main(argv: list[str] | None = None) -> int:
 
     def progress(p) -> bool:
         if throttle.due(p.epoch, p.epochs):
-            emit(event="progress", epoch=p.epoch, epochs=p.epochs, loss=p.loss, data_loss=p.data_loss, physics_loss=p.physics_loss)
+            emit(
+                event="progress",
+                epoch=p.epoch,
+                epochs=p.epochs,
+                loss=p.loss,
+                data_loss=p.data_loss,
+                physics_loss=p.physics_loss,
+            )
         return not cancelled.is_set()
 
     if submit.config.robot.kind == "urdf":
         return _train_spatial(submit, args.registry, args.threads, emit, cancelled)
     try:
         # Called every step (cheap: the losses are computed anyway), so a cancel lands within one.
-        options = {"polish": args.polish} if args.polish and "polish" in inspect.signature(train).parameters else {}
+        options = (
+            {"polish": args.polish}
+            if args.polish and "polish" in inspect.signature(train).parameters
+            else {}
+        )
         result = train(submit.config, progress, progress_every=1, **options)
     except TrainingCancelled:
         emit(event="cancelled")
@@ -498,7 +572,12 @@ def _store(submit: JobSubmit, emit, cancelled: threading.Event, save) -> int:
         log.exception("saving %s failed", submit.job_id)
         emit(event="failed", error=f"could not save the model: {type(exc).__name__}: {exc}")
         return 1
-    emit(event="succeeded", model_id=model_id, metrics=_finite_metrics(metrics), plots=sorted(plot_names))
+    emit(
+        event="succeeded",
+        model_id=model_id,
+        metrics=_finite_metrics(metrics),
+        plots=sorted(plot_names),
+    )
     return 0
 
 
@@ -522,7 +601,9 @@ def spatial_training_config(config, threads: int = 1):
     )
 
 
-def _train_spatial(submit: JobSubmit, registry_root: Path, threads: int, emit, cancelled: threading.Event) -> int:
+def _train_spatial(
+    submit: JobSubmit, registry_root: Path, threads: int, emit, cancelled: threading.Event
+) -> int:
     """The worker's job for a URDF arm: self-supervised spatial PINN training, then the registry."""
     try:
         from services.pinn import plots
@@ -547,13 +628,23 @@ def _train_spatial(submit: JobSubmit, registry_root: Path, threads: int, emit, c
         return 1
 
     def save() -> tuple[str, dict, list[str]]:
-        figures = {plots.LOSS_PNG: plots.spatial_loss_png(result.loss_history, config.arm, config.position_only)}
-        return Registry(registry_root).save_spatial(result, submit.config, figures), result.metrics, list(figures)
+        figures = {
+            plots.LOSS_PNG: plots.spatial_loss_png(
+                result.loss_history, config.arm, config.position_only
+            )
+        }
+        return (
+            Registry(registry_root).save_spatial(result, submit.config, figures),
+            result.metrics,
+            list(figures),
+        )
 
     return _store(submit, emit, cancelled, save)
 
 
-def _train_locator(submit: JobSubmit, root: Path, threads: int, emit, cancelled: threading.Event) -> int:
+def _train_locator(
+    submit: JobSubmit, root: Path, threads: int, emit, cancelled: threading.Event
+) -> int:
     """The worker's job for a CNN locator: `locator_job.run`, stored under `root` (current when
     the job deploys). The rendered training set is cached beside it (`<root>/../locator_sets`)."""
     try:
@@ -570,13 +661,23 @@ def _train_locator(submit: JobSubmit, root: Path, threads: int, emit, cancelled:
     def progress(fraction: float, info: dict) -> bool:
         if due(fraction, info):
             loss = info.get("loss")
-            emit(event="progress", progress=fraction, epoch=int(info.get("step") or info.get("images") or 0),
-                 loss=loss if isinstance(loss, float) else None, phase=info.get("phase"))
+            emit(
+                event="progress",
+                progress=fraction,
+                epoch=int(info.get("step") or info.get("images") or 0),
+                loss=loss if isinstance(loss, float) else None,
+                phase=info.get("phase"),
+            )
         return not cancelled.is_set()
 
     try:
         locator_id, metrics = locator_job.run(
-            submit.locator, root, root.parent / "locator_sets", make_current=submit.deploy, threads=threads, progress=progress
+            submit.locator,
+            root,
+            root.parent / "locator_sets",
+            make_current=submit.deploy,
+            threads=threads,
+            progress=progress,
         )
     except Exception as exc:
         if cancelled.is_set():

@@ -48,11 +48,15 @@ ARCH_KIND = "spatial_local_mlp"
 
 def rotvec_torch(r: Tensor) -> Tensor:
     """log map of rotation matrices (..., 3, 3) → (..., 3); angles well below π (local moves)."""
-    v = torch.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    v = torch.stack(
+        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
+    )
     cos_t = ((r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1.0) * 0.5).clamp(-1.0, 1.0)
     sin_t = 0.5 * v.norm(dim=-1)
     theta = torch.atan2(sin_t, cos_t)
-    k = torch.where(theta < 1e-4, 0.5 + theta * theta / 12.0, theta / (2.0 * sin_t.clamp_min(1e-12)))
+    k = torch.where(
+        theta < 1e-4, 0.5 + theta * theta / 12.0, theta / (2.0 * sin_t.clamp_min(1e-12))
+    )
     return k[..., None] * v
 
 
@@ -96,7 +100,9 @@ class LocalPinn(nn.Module):
         self.register_buffer("mid", 0.5 * (lo + hi), persistent=False)
         self.register_buffer("half_range", 0.5 * (hi - lo), persistent=False)
         self.register_buffer(
-            "e_scale", torch.tensor([1 / LOCAL_MOVE_M] * 3 + [1 / LOCAL_TURN_RAD] * 3), persistent=False
+            "e_scale",
+            torch.tensor([1 / LOCAL_MOVE_M] * 3 + [1 / LOCAL_TURN_RAD] * 3),
+            persistent=False,
         )
         # rad: with the step the correction is small next to it; without, the whole move
         if correction_scale is None:
@@ -124,7 +130,16 @@ class LocalPinn(nn.Module):
             p, r = self.zchain.fk_parts(q0)
             e = torch.cat([pos - p, rotvec_torch(rot @ r.transpose(-1, -2))], -1)
             dq, extra = 0.0, []
-        x = torch.cat([(q0 - self.mid) / self.half_range, torch.sin(q0), torch.cos(q0), e * self.e_scale, *extra], -1)
+        x = torch.cat(
+            [
+                (q0 - self.mid) / self.half_range,
+                torch.sin(q0),
+                torch.cos(q0),
+                e * self.e_scale,
+                *extra,
+            ],
+            -1,
+        )
         q = q0 + dq + self.correction_scale * self.out(self.trunk(x))
         return torch.maximum(torch.minimum(q, self.upper), self.lower)
 
@@ -205,7 +220,12 @@ def train_local(
         torch.manual_seed(config.seed)
         gen = torch.Generator().manual_seed(config.seed)
         model = LocalPinn(
-            chain, config.hidden, config.layers, config.use_step, config.correction_scale, config.step_scale
+            chain,
+            config.hidden,
+            config.layers,
+            config.use_step,
+            config.correction_scale,
+            config.step_scale,
         )
         opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
         history: list[float] = []
@@ -223,7 +243,9 @@ def train_local(
             q0, pos, rot, _ = sample_local(chain, model.zchain, config.batch, gen)
             q = model(q0, pos, rot)
             p, r = model.zchain.fk_parts(q)
-            per = (p - pos).pow(2).sum(-1) + config.orientation_weight * (r - rot).pow(2).sum((-1, -2))
+            per = (p - pos).pow(2).sum(-1) + config.orientation_weight * (r - rot).pow(2).sum(
+                (-1, -2)
+            )
             # the mean of √loss: small errors keep a gradient as large as big ones (a median target)
             loss = (per + 1e-12).sqrt().mean()
             opt.zero_grad(set_to_none=True)
@@ -231,11 +253,17 @@ def train_local(
             opt.step()
             history.append(float(loss.detach()))
             step += 1
-            if progress is not None and step % progress_every == 0 and progress(step, config.steps, history[-1]) is False:
+            if (
+                progress is not None
+                and step % progress_every == 0
+                and progress(step, config.steps, history[-1]) is False
+            ):
                 break
         model.eval()
         metrics = evaluate_local(model, n=2000, seed=config.seed + 1)
-        metrics.update({"local_train_time_s": time.perf_counter() - started, "local_steps": float(step)})
+        metrics.update(
+            {"local_train_time_s": time.perf_counter() - started, "local_steps": float(step)}
+        )
         return LocalTrainResult(model, config, metrics, history)
     finally:
         torch.set_num_threads(previous)

@@ -124,7 +124,11 @@ class PinnIK(nn.Module):
         """The branch each target is answered on: the current pose's, if this model learned it."""
         if current_q is None or len(self.branches) == 1:
             return torch.full((n,), float(self.branches[0]), dtype=like.dtype, device=like.device)
-        current_q = current_q.to(like.dtype).expand(n, 2) if current_q.dim() == 1 else current_q.to(like.dtype)
+        current_q = (
+            current_q.to(like.dtype).expand(n, 2)
+            if current_q.dim() == 1
+            else current_q.to(like.dtype)
+        )
         return elbow_of(current_q)
 
     def features(self, world: Tensor, elbow: Tensor) -> Tensor:

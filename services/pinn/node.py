@@ -93,6 +93,8 @@ log = logging.getLogger(__name__)
 PLOT_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}\.png$")
 INLINE_IK_BYTES = 16 * 1024
 """IK requests up to this size (a few hundred targets) are solved on the receiving Zenoh thread."""
+
+
 def _error_payload(message: str, field: str | None, status: int) -> bytes:
     return json.dumps({"error": message, "field": field, "status": status}).encode()
 
@@ -104,7 +106,9 @@ def registry_root(data_dir: Path) -> Path:
 class PinnNode:
     """Use as a context manager inside the session's and the runtime's."""
 
-    def __init__(self, session: zenoh.Session, runtime: ServiceRuntime, settings: PinnSettings) -> None:
+    def __init__(
+        self, session: zenoh.Session, runtime: ServiceRuntime, settings: PinnSettings
+    ) -> None:
         # torch only here, in the pinn service.
         import torch
 
@@ -121,8 +125,12 @@ class PinnNode:
         self._queryables: list[zenoh.Queryable] = []
         # Under a real-time pinn (PINNBOT_REALTIME_PRIORITY) only the loop's queries, answered on
         # Zenoh's threads, keep the priority: batches and the API's work do not preempt the loop.
-        self._batch_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-batch", initializer=normal_thread)
-        self._api_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ik-api", initializer=normal_thread)
+        self._batch_pool = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="ik-batch", initializer=normal_thread
+        )
+        self._api_pool = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="ik-api", initializer=normal_thread
+        )
         self._sync_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="deploy-sync")
         self._deployment_sub: zenoh.Subscriber | None = None
         self.jobs = JobRunner(
@@ -137,7 +145,10 @@ class PinnNode:
         self.bootstrap_job: str | None = None
         self.fleet = FleetBootstrap(self)
         self.descriptions = DescriptionWatcher(
-            session, self._fleet_round, interval_s=settings.fleet_poll_s, drops=runtime.drops,
+            session,
+            self._fleet_round,
+            interval_s=settings.fleet_poll_s,
+            drops=runtime.drops,
         )
 
     # ------------------------------------------------------------ lifecycle
@@ -146,7 +157,9 @@ class PinnNode:
         for robot in sorted({self.settings.default_robot, *self.registry.deployments()}):
             self.served.load_deployed(robot)
         self.jobs.__enter__()
-        self._deployment_sub = self.session.declare_subscriber(keys.pinn_deployments("*"), self._on_deployment_notice)
+        self._deployment_sub = self.session.declare_subscriber(
+            keys.pinn_deployments("*"), self._on_deployment_notice
+        )
         routes = {
             # Answered on the Zenoh thread that received the query (`indirect=False`).
             keys.PINN_IK: lambda: zenoh.handlers.Callback(self._on_ik, indirect=False),
@@ -162,14 +175,20 @@ class PinnNode:
         for key, handler in routes.items():
             for served_key in (key, keys.pinn_replica(self.instance, key)):
                 callback = handler() if key in (keys.PINN_IK, keys.PINN_IK_API) else handler
-                self._queryables.append(self.session.declare_queryable(served_key, callback, complete=True))
+                self._queryables.append(
+                    self.session.declare_queryable(served_key, callback, complete=True)
+                )
         known = self.descriptions.poll()
         if self.settings.bootstrap and self.lease.try_acquire():
             self.fleet.round(known)
             # A user's arm is known from its description only: the fleet round trains for it once
             # that comes (its URDF is in it), not blind from the settings.
             start_blind = not arms.URDF_KEY.match(self.settings.arm)
-            if start_blind and self.settings.default_robot not in known and not self._serves_its_arm(self.settings.default_robot):
+            if (
+                start_blind
+                and self.settings.default_robot not in known
+                and not self._serves_its_arm(self.settings.default_robot)
+            ):
                 self._bootstrap()
         self.descriptions.start()
         self.runtime.announce()  # last: whoever picks this replica by its token finds it serving
@@ -194,7 +213,14 @@ class PinnNode:
             return False
         arm = models.arm_of_spec(spec)
         if arm != self.settings.arm:
-            log.warning("the model deployed for %s (%s) is for %s, not %s: training one for %s", robot, model_id, arm, self.settings.arm, self.settings.arm)
+            log.warning(
+                "the model deployed for %s (%s) is for %s, not %s: training one for %s",
+                robot,
+                model_id,
+                arm,
+                self.settings.arm,
+                self.settings.arm,
+            )
             return False
         return True
 
@@ -231,16 +257,22 @@ class PinnNode:
             except (KeyError, FileNotFoundError) as exc:
                 raise BadRequest(f"unknown model_id {model_id!r}", "model_id", 404) from exc
             except ValueError as exc:
-                raise BadRequest(f"model {model_id!r} cannot be loaded: {exc}", "model_id", 422) from exc
+                raise BadRequest(
+                    f"model {model_id!r} cannot be loaded: {exc}", "model_id", 422
+                ) from exc
             if why is not None:
                 self.runtime.count("deploys_refused")
-                raise BadRequest(f"model {model_id} does not fit robot {robot_id}: {why}", "model_id", 409)
+                raise BadRequest(
+                    f"model {model_id} does not fit robot {robot_id}: {why}", "model_id", 409
+                )
         try:
             self.served.solver(model_id)
         except (KeyError, FileNotFoundError) as exc:
             raise BadRequest(f"unknown model_id {model_id!r}", "model_id", 404) from exc
         except ValueError as exc:
-            raise BadRequest(f"model {model_id!r} cannot be loaded: {exc}", "model_id", 422) from exc
+            raise BadRequest(
+                f"model {model_id!r} cannot be loaded: {exc}", "model_id", 422
+            ) from exc
         self.registry.deploy(robot_id, model_id)
         self.served.switch(robot_id, model_id)
         self.runtime.count("deploys")
@@ -248,7 +280,11 @@ class PinnNode:
         # Final, so never dropped under congestion: a replica that misses it serves the old model
         # until its next fleet round re-reads the table.
         notice = DeploymentNotice(robot_id=robot_id, model_id=model_id, replica=self.instance)
-        self.session.put(keys.pinn_deployments(robot_id), encode(notice), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.session.put(
+            keys.pinn_deployments(robot_id),
+            encode(notice),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
 
     # ------------------------------------------------------------ the other replicas' deployments
 
@@ -284,7 +320,11 @@ class PinnNode:
             # The worker made it current (`<data_dir>/locators/current.json`): tell perception.
             if submit.deploy:
                 notice = LocatorNotice(locator_id=model_id, job_id=submit.job_id)
-                self.session.put(keys.PERCEPTION_LOCATORS, encode(notice), congestion_control=zenoh.CongestionControl.BLOCK)
+                self.session.put(
+                    keys.PERCEPTION_LOCATORS,
+                    encode(notice),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )
                 self.runtime.count("locators_deployed")
             return
         if submit.deploy:
@@ -305,14 +345,24 @@ class PinnNode:
         s = self.settings
         robot = robot or s.default_robot
         if spec is None:
-            spec = Planar2RSpec() if models.arm_kind(s.arm) == models.PLANAR else UrdfSpec(name=s.arm)
+            spec = (
+                Planar2RSpec() if models.arm_kind(s.arm) == models.PLANAR else UrdfSpec(name=s.arm)
+            )
         job_id = f"bootstrap-{robot}-{time.time_ns() // 1_000_000}"
-        config = bootstrap_config(spec, s.bootstrap_n_train, s.bootstrap_epochs, s.bootstrap_spatial_s)
+        config = bootstrap_config(
+            spec, s.bootstrap_n_train, s.bootstrap_epochs, s.bootstrap_spatial_s
+        )
         # Not niced: until it is done there is no loop to keep real-time. L-BFGS polish: the
         # quickest here, and the hybrid solver refines the network's answers anyway.
-        self.fleet.track(job_id, robot, spec)  # before the submit: a round on the watcher's thread must see it
+        self.fleet.track(
+            job_id, robot, spec
+        )  # before the submit: a round on the watcher's thread must see it
         try:
-            self.jobs.submit(JobSubmit(job_id=job_id, robot_id=robot, config=config, deploy=True), nice=0, polish=self.settings.bootstrap_polish)
+            self.jobs.submit(
+                JobSubmit(job_id=job_id, robot_id=robot, config=config, deploy=True),
+                nice=0,
+                polish=self.settings.bootstrap_polish,
+            )
         except Exception:
             self.fleet.untrack(job_id)
             raise
@@ -353,11 +403,19 @@ class PinnNode:
         try:
             response = self._answer_ik(raw)
             # express: sent at once, not held back to batch with other messages.
-            query.reply(query.key_expr, response.model_dump_json().encode(), express=True, priority=zenoh.Priority.INTERACTIVE_HIGH)
+            query.reply(
+                query.key_expr,
+                response.model_dump_json().encode(),
+                express=True,
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+            )
         except Exception as exc:  # a callback never raises
             log.exception("IK reply failed")
             with contextlib.suppress(Exception):  # the query may have ended meanwhile
-                query.reply(query.key_expr, encode(IKResponse(ok=False, error=f"internal error: {type(exc).__name__}")))
+                query.reply(
+                    query.key_expr,
+                    encode(IKResponse(ok=False, error=f"internal error: {type(exc).__name__}")),
+                )
         finally:
             if drop:  # replied from another thread: end the query now
                 with contextlib.suppress(Exception):  # the query may have ended meanwhile
@@ -399,7 +457,9 @@ class PinnNode:
             except Exception as exc:  # a callback never raises
                 log.exception("%s failed", query.key_expr)
                 with contextlib.suppress(Exception):  # the query may have ended meanwhile
-                    query.reply_err(_error_payload(f"internal error: {type(exc).__name__}: {exc}", None, 500))
+                    query.reply_err(
+                        _error_payload(f"internal error: {type(exc).__name__}: {exc}", None, 500)
+                    )
 
         return callback
 
@@ -426,15 +486,21 @@ class PinnNode:
         try:
             raw = to_bytes(query.payload) or b"{}"
             if len(raw) > MAX_JSON_BYTES:
-                raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body", 413)
+                raise BadRequest(
+                    f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body", 413
+                )
             try:
                 body = json.loads(raw)
             except ValueError as exc:
                 raise BadRequest(f"not JSON: {exc}", "body") from exc
             if not isinstance(body, dict):
-                raise BadRequest("expected {\"model_id\", \"name\"}", "body")
+                raise BadRequest('expected {"model_id", "name"}', "body")
             model_id, name = body.get("model_id"), body.get("name")
-            if not isinstance(model_id, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", model_id) or model_id.strip(".") == "":
+            if (
+                not isinstance(model_id, str)
+                or not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", model_id)
+                or model_id.strip(".") == ""
+            ):
                 raise BadRequest("model_id must be a model id", "model_id")
             if not isinstance(name, str) or not PLOT_NAME.fullmatch(name):
                 raise BadRequest("name must be a plot file name like loss.png", "name")
@@ -502,10 +568,17 @@ class PinnNode:
         # Intermediate progress may be dropped under congestion (the next one supersedes it); the
         # final publication may not, or a subscriber would wait for an end that never comes.
         congestion = zenoh.CongestionControl.BLOCK if final else zenoh.CongestionControl.DROP
-        self.session.put(keys.pinn_job_progress(progress.job_id), encode(progress), congestion_control=congestion)
+        self.session.put(
+            keys.pinn_job_progress(progress.job_id), encode(progress), congestion_control=congestion
+        )
         if final:
             self.runtime.count(f"jobs_{progress.status}")
-            log.info("job %s %s%s", progress.job_id, progress.status, f": {progress.error}" if progress.error else "")
+            log.info(
+                "job %s %s%s",
+                progress.job_id,
+                progress.status,
+                f": {progress.error}" if progress.error else "",
+            )
 
 
 def run(settings: PinnSettings, stop: threading.Event) -> int:
@@ -514,7 +587,10 @@ def run(settings: PinnSettings, stop: threading.Event) -> int:
     with session_unless_stopped(settings, stop) as session:
         if session is None:
             return 0
-        with ServiceRuntime(session, "pinn", settings.instance, announce=False) as runtime, PinnNode(session, runtime, settings):
+        with (
+            ServiceRuntime(session, "pinn", settings.instance, announce=False) as runtime,
+            PinnNode(session, runtime, settings),
+        ):
             runtime.freeze_startup_heap()
             stop.wait()
     return 0
@@ -529,7 +605,9 @@ def main() -> int:
     settings = load_settings(PinnSettings, "pinn")
     configure_logging(settings.log_level)
     freeze_when_started()  # the node freezes its start-up heap once set up (services.common.heap)
-    realtime(settings.realtime_priority)  # the loop's IK; the API and batch threads go back to normal
+    realtime(
+        settings.realtime_priority
+    )  # the loop's IK; the API and batch threads go back to normal
     stop = stop_event_on_signals()
     with StallWatch(settings.stall_restart_s, stop, name="pinn"):
         return run(settings, stop)

@@ -44,11 +44,15 @@ def loss_png(result: TrainResult, config: TrainConfig) -> bytes:
     epochs = int(config.epochs)
     if len(steps) > epochs:
         ax.axvline(epochs, color="grey", ls=":", lw=0.8)
-        label = {"lm": "Levenberg–Marquardt", "lbfgs": "L-BFGS"}.get(getattr(result, "polish", ""), "polish")
+        label = {"lm": "Levenberg–Marquardt", "lbfgs": "L-BFGS"}.get(
+            getattr(result, "polish", ""), "polish"
+        )
         ax.text(epochs, ax.get_ylim()[1], f" {label}", va="top", fontsize=8, color="grey")
     ax.set_xlabel("epoch (then polish iterations)")
     ax.set_ylabel("loss")
-    ax.set_title(f"training loss, λ = {config.physics_weight:g}, final {result.loss_history[-1]:.3g}")
+    ax.set_title(
+        f"training loss, λ = {config.physics_weight:g}, final {result.loss_history[-1]:.3g}"
+    )
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     return _png(fig)
@@ -62,18 +66,36 @@ def predicted_png(result: TrainResult, config: TrainConfig) -> bytes:
     fig = Figure(figsize=(7.0, 4.2), layout="constrained")
     with torch.no_grad():
         tt = torch.as_tensor(data.eval_targets)
-        q = result.model.angles_from_heads(result.model.heads(tt, torch.as_tensor(data.eval_elbow)), tt).numpy()
+        q = result.model.angles_from_heads(
+            result.model.heads(tt, torch.as_tensor(data.eval_elbow)), tt
+        ).numpy()
     if data.kind == "line":
         ax = fig.add_subplot()
         x = data.eval_x
         for j, color in ((0, "C0"), (1, "C1")):
             ax.plot(x, np.degrees(data.eval_q[:, j]), color=color, lw=1.5, label=f"θ{j + 1} actual")
-            ax.plot(x, np.degrees(q[:, j]), color=color, ls="none", marker=".", ms=4, label=f"θ{j + 1} predicted")
+            ax.plot(
+                x,
+                np.degrees(q[:, j]),
+                color=color,
+                ls="none",
+                marker=".",
+                ms=4,
+                label=f"θ{j + 1} predicted",
+            )
         if np.any(data.eval_untrained):
-            ax.axvspan(x[data.eval_untrained].min(), x.max(), color="grey", alpha=0.12, label="untrained part")
+            ax.axvspan(
+                x[data.eval_untrained].min(),
+                x.max(),
+                color="grey",
+                alpha=0.12,
+                label="untrained part",
+            )
         ax.set_xlabel("target x on the line (m)")
         ax.set_ylabel("joint angle (deg)")
-        ax.set_title(f"predicted vs actual, RMSE on the untrained part {result.metrics.get('rmse_deg', math.nan):.3g}°")
+        ax.set_title(
+            f"predicted vs actual, RMSE on the untrained part {result.metrics.get('rmse_deg', math.nan):.3g}°"
+        )
         ax.legend(fontsize=8, ncol=2)
         ax.grid(True, alpha=0.3)
     else:
@@ -85,7 +107,9 @@ def predicted_png(result: TrainResult, config: TrainConfig) -> bytes:
             ax.set_ylabel(f"θ{j + 1} predicted (deg)")
             ax.set_aspect("equal")
             ax.grid(True, alpha=0.3)
-        fig.suptitle(f"predicted vs actual, random workspace targets, RMSE {result.metrics.get('rmse_deg', math.nan):.3g}°")
+        fig.suptitle(
+            f"predicted vs actual, random workspace targets, RMSE {result.metrics.get('rmse_deg', math.nan):.3g}°"
+        )
     return _png(fig)
 
 

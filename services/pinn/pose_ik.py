@@ -58,7 +58,9 @@ class PoseAnswer:
     orientation_error_rad: np.ndarray  # (N,)
 
 
-def solve_poses(solver, poses: Sequence[Pose], current: Sequence[float] | None = None, aim: bool = False) -> PoseAnswer:
+def solve_poses(
+    solver, poses: Sequence[Pose], current: Sequence[float] | None = None, aim: bool = False
+) -> PoseAnswer:
     """Joints for each pose with `solver` (a `services.pinn.spatial.SpatialSolver`); with `aim`
     only each orientation's z axis is met, the rotation about it free (`IKRequest.aim`)."""
     if aim:
@@ -67,7 +69,10 @@ def solve_poses(solver, poses: Sequence[Pose], current: Sequence[float] | None =
     q_current = None
     if current is not None:
         if len(current) != dof:
-            raise PoseRequestError(f"the {solver.model.chain.name} arm has {dof} joints, got {len(current)}", "joint_positions")
+            raise PoseRequestError(
+                f"the {solver.model.chain.name} arm has {dof} joints, got {len(current)}",
+                "joint_positions",
+            )
         q_current = np.asarray(current, dtype=float)
     targets = pose_matrices(poses, solver.model.position_only, aim)
     if len(targets) <= SINGLE_POSE_LIMIT:
@@ -87,7 +92,9 @@ def solve_poses(solver, poses: Sequence[Pose], current: Sequence[float] | None =
         # An arm of fewer than six joints reaches the position; an orientation asked as well is
         # met only where its residual (reported) is within the tolerance: never a false `solved`.
         asked = np.array([pose.orientation is not None for pose in poses])
-        answer.solved &= ~asked | (answer.orientation_error_rad <= solver.ik.options.tol_orientation)
+        answer.solved &= ~asked | (
+            answer.orientation_error_rad <= solver.ik.options.tol_orientation
+        )
     return answer
 
 

@@ -93,7 +93,9 @@ def model_from_meta(meta: dict) -> PinnIK:
 def _load_planar(directory: Path, meta: dict) -> PinnIK:
     where = f"model {directory.name}"
     model = model_from_meta(meta)
-    checkpoint.unpack(checkpoint.read_weights(directory, where), meta.get("weights", {}), model, where)
+    checkpoint.unpack(
+        checkpoint.read_weights(directory, where), meta.get("weights", {}), model, where
+    )
     return model
 
 
@@ -123,7 +125,9 @@ class Registry:
         """Store a model (or a `TrainResult`, whose plots are taken unless `plots` is given)."""
         model: PinnIK = getattr(result_or_model, "model", result_or_model)
         if not isinstance(model, PinnIK):
-            raise TypeError(f"expected a PinnIK or a TrainResult, got {type(result_or_model).__name__}")
+            raise TypeError(
+                f"expected a PinnIK or a TrainResult, got {type(result_or_model).__name__}"
+            )
         if plots is None:
             plots = dict(getattr(result_or_model, "plots", {}) or {})
         weights, block = checkpoint.pack(model)
@@ -134,7 +138,12 @@ class Registry:
             "model_id": model_id,
             "created": time.time(),
             "robot": Planar2RSpec(link_lengths=[arm.l1, arm.l2]).model_dump(mode="json"),
-            "arm": {"kind": "planar2r", "l1": arm.l1, "l2": arm.l2, "joint_limits": [list(p) for p in arm.joint_limits]},
+            "arm": {
+                "kind": "planar2r",
+                "l1": arm.l1,
+                "l2": arm.l2,
+                "joint_limits": [list(p) for p in arm.joint_limits],
+            },
             "architecture": model.architecture(),
             "config": config.model_dump(mode="json"),
             "metrics": {k: float(v) for k, v in metrics.items()},
@@ -171,7 +180,9 @@ class Registry:
             spec = config.robot if urdf else UrdfSpec(name=result.model.chain.name)
             meta.update(
                 model_id=model_id,
-                robot=spec.model_copy(update={"position_only": result.model.position_only}).model_dump(mode="json"),
+                robot=spec.model_copy(
+                    update={"position_only": result.model.position_only}
+                ).model_dump(mode="json"),
                 config=config.model_dump(mode="json"),
             )
             self._land(tmp, model_id, meta, plots)
@@ -210,7 +221,9 @@ class Registry:
         if not isinstance(meta, dict) or meta.get("format") not in FORMATS:
             raise ValueError(f"model {model_id}: model.json is not a {' or '.join(FORMATS)} file")
         if meta.get("model_id") != model_id:
-            raise ValueError(f"model {model_id}: model.json names another model ({meta.get('model_id')!r})")
+            raise ValueError(
+                f"model {model_id}: model.json names another model ({meta.get('model_id')!r})"
+            )
         return meta
 
     def load(self, model_id: str) -> models.ArmModel:
@@ -247,7 +260,11 @@ class Registry:
 
     def plot_path(self, model_id: str, name: str) -> Path:
         meta = self.metadata(model_id)
-        if not isinstance(name, str) or not PLOT_NAME.match(name) or name not in meta.get("plots", []):
+        if (
+            not isinstance(name, str)
+            or not PLOT_NAME.match(name)
+            or name not in meta.get("plots", [])
+        ):
             raise KeyError(f"name: model {model_id} has no plot {name!r}")
         path = self._dir(model_id) / name
         if not path.is_file():
@@ -266,7 +283,11 @@ class Registry:
             return {}
         if not isinstance(table, dict):
             return {}
-        return {k: v for k, v in table.items() if isinstance(k, str) and isinstance(v, str) and MODEL_ID.match(v)}
+        return {
+            k: v
+            for k, v in table.items()
+            if isinstance(k, str) and isinstance(v, str) and MODEL_ID.match(v)
+        }
 
     def deployments(self) -> dict[str, str]:
         """robot id → model id."""

@@ -92,7 +92,12 @@ class ServedModels:
         try:
             self.solver(model_id)
         except Exception as exc:  # noqa: BLE001 - a model this replica cannot load: keep the old one
-            log.error("model %s deployed for %s by another replica cannot be loaded here: %s", model_id, robot, exc)
+            log.error(
+                "model %s deployed for %s by another replica cannot be loaded here: %s",
+                model_id,
+                robot,
+                exc,
+            )
             return False
         self.switch(robot, model_id)
         log.info("serving %s for %s (deployed by another replica)", model_id, robot)
@@ -100,4 +105,6 @@ class ServedModels:
 
     def follow_table(self) -> int:
         """Adopt every deployment of the shared table; how many changed what this process serves."""
-        return sum(self.adopt(robot, model_id) for robot, model_id in self.registry.deployments().items())
+        return sum(
+            self.adopt(robot, model_id) for robot, model_id in self.registry.deployments().items()
+        )

@@ -122,7 +122,9 @@ class NumpyMLP:
                 for w, b in zip(self._wt[:-1], self._bt[:-1]):
                     h = torch.addmm(b, h, w)
                     self._act(h.numpy())
-                torch.addmm(self._bt[-1], h, self._wt[-1], out=torch.from_numpy(out[s : s + BATCH_CHUNK]))
+                torch.addmm(
+                    self._bt[-1], h, self._wt[-1], out=torch.from_numpy(out[s : s + BATCH_CHUNK])
+                )
         return out.astype(np.float64)
 
     @property
@@ -180,9 +182,13 @@ class HybridSolver:
         if current is not None:
             cur = np.asarray(current, dtype=float)
             if cur.shape not in ((2,), (t.shape[0], 2)) or not np.all(np.isfinite(cur)):
-                raise ValueError(f"current: expected finite (2,) or ({t.shape[0]}, 2), got shape {cur.shape}")
+                raise ValueError(
+                    f"current: expected finite (2,) or ({t.shape[0]}, 2), got shape {cur.shape}"
+                )
         if t.shape[0] == 1:
-            return self._solve_one(float(t[0, 0]), float(t[0, 1]), None if cur is None else cur.reshape(-1, 2)[0])
+            return self._solve_one(
+                float(t[0, 0]), float(t[0, 1]), None if cur is None else cur.reshape(-1, 2)[0]
+            )
         return self._solve_batch(t, cur)
 
     def solve_relative(self, relative: np.ndarray, current: np.ndarray) -> SolveResult:
@@ -194,7 +200,9 @@ class HybridSolver:
             raise ValueError(f"relative: expected finite (N, 2), got shape {np.shape(relative)}")
         cur = np.asarray(current, dtype=float)
         if cur.shape not in ((2,), (rel.shape[0], 2)) or not np.all(np.isfinite(cur)):
-            raise ValueError(f"current: expected finite (2,) or ({rel.shape[0]}, 2), got shape {cur.shape}")
+            raise ValueError(
+                f"current: expected finite (2,) or ({rel.shape[0]}, 2), got shape {cur.shape}"
+            )
         world = self.arm.camera_to_world(rel, np.broadcast_to(cur, rel.shape))
         return self.solve(world, cur)
 
@@ -243,7 +251,11 @@ class HybridSolver:
             j12, j22 = -l2 * s12, l2 * c12
             j11, j21 = -l1 * s1 + j12, l1 * co1 + j22
             w = abs(j11 * j22 - j12 * j21)
-            lam2 = DAMPING * DAMPING + extra + (self._lam_max2 * (1.0 - w / self._w0) ** 2 if w < self._w0 else 0.0)
+            lam2 = (
+                DAMPING * DAMPING
+                + extra
+                + (self._lam_max2 * (1.0 - w / self._w0) ** 2 if w < self._w0 else 0.0)
+            )
             a11 = j11 * j11 + j12 * j12 + lam2
             a12 = j11 * j21 + j12 * j22
             a22 = j21 * j21 + j22 * j22 + lam2
@@ -265,9 +277,15 @@ class HybridSolver:
         if c1 is not None:
             shift = 2.0 * math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
             m1, m2 = _wrap(q1 + shift), _wrap(-q2)
-            if _wrap(m1 - c1) ** 2 + _wrap(m2 - c2) ** 2 < _wrap(q1 - c1) ** 2 + _wrap(q2 - c2) ** 2:
+            if (
+                _wrap(m1 - c1) ** 2 + _wrap(m2 - c2) ** 2
+                < _wrap(q1 - c1) ** 2 + _wrap(q2 - c2) ** 2
+            ):
                 q1, q2 = m1, m2
-                err = math.hypot(gx - (l1 * math.cos(q1) + l2 * math.cos(q1 + q2)), gy - (l1 * math.sin(q1) + l2 * math.sin(q1 + q2)))
+                err = math.hypot(
+                    gx - (l1 * math.cos(q1) + l2 * math.cos(q1 + q2)),
+                    gy - (l1 * math.sin(q1) + l2 * math.sin(q1 + q2)),
+                )
         return SolveResult(
             joint_positions=np.array([[q1, q2]]),
             reachable=np.array([reachable]),
@@ -282,7 +300,10 @@ class HybridSolver:
         c = max(-1.0, min(1.0, (x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)))
         q2 = elbow * math.acos(c)
         q1 = _wrap(math.atan2(y, x) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2)))
-        err = math.hypot(x - (l1 * math.cos(q1) + l2 * math.cos(q1 + q2)), y - (l1 * math.sin(q1) + l2 * math.sin(q1 + q2)))
+        err = math.hypot(
+            x - (l1 * math.cos(q1) + l2 * math.cos(q1 + q2)),
+            y - (l1 * math.sin(q1) + l2 * math.sin(q1 + q2)),
+        )
         return q1, _wrap(q2), err
 
     # ------------------------------------------------------------ a batch, vectorised
@@ -294,7 +315,9 @@ class HybridSolver:
 
     def _seed(self, gx: np.ndarray, gy: np.ndarray, r: np.ndarray, elbow: np.ndarray) -> np.ndarray:
         if self.mlp.polar:
-            feats = np.stack([(2.0 * r - self._rmin - self._rmax) / (self._rmax - self._rmin), elbow], -1)
+            feats = np.stack(
+                [(2.0 * r - self._rmin - self._rmax) / (self._rmax - self._rmin), elbow], -1
+            )
         else:
             feats = np.stack([gx / self._rmax, gy / self._rmax, elbow], -1)
         h = self.mlp.forward(feats)
@@ -303,7 +326,9 @@ class HybridSolver:
             q1 += np.arctan2(gy, gx)
         return np.stack([q1, np.arctan2(h[:, 3], h[:, 2])], -1)
 
-    def _refine(self, q: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _refine(
+        self, q: np.ndarray, gx: np.ndarray, gy: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """DLS steps (see SINGULAR_DAMPING) until every target is within `tol` or the steps run
         out; answers the angles, the error, and the network's (raw) error."""
         l1, l2 = self._l1, self._l2
@@ -351,12 +376,26 @@ class HybridSolver:
             nex, ney, nerr = error(tgx, tgy, ns1, nc1, ns12, nc12)
             better = nerr < terr
             if better.all():
-                a1, a2, ts1, tc1, ts12, tc12, tex, tey, terr = n1, n2, ns1, nc1, ns12, nc12, nex, ney, nerr
+                a1, a2, ts1, tc1, ts12, tc12, tex, tey, terr = (
+                    n1,
+                    n2,
+                    ns1,
+                    nc1,
+                    ns12,
+                    nc12,
+                    nex,
+                    ney,
+                    nerr,
+                )
             else:
                 a1, a2 = np.where(better, n1, a1), np.where(better, n2, a2)
                 ts1, tc1 = np.where(better, ns1, ts1), np.where(better, nc1, tc1)
                 ts12, tc12 = np.where(better, ns12, ts12), np.where(better, nc12, tc12)
-                tex, tey, terr = np.where(better, nex, tex), np.where(better, ney, tey), np.where(better, nerr, terr)
+                tex, tey, terr = (
+                    np.where(better, nex, tex),
+                    np.where(better, ney, tey),
+                    np.where(better, nerr, terr),
+                )
                 extra = np.where(better, extra, np.maximum(10.0 * extra, self._reject2))
             done = terr <= tol2
             if done.any():
@@ -364,7 +403,14 @@ class HybridSolver:
                 q1[d], q2[d], err[d] = a1[done], a2[done], terr[done]
                 keep = ~done
                 idx, extra = idx[keep], extra[keep]
-                a1, a2, ts1, tc1, ts12, tc12 = a1[keep], a2[keep], ts1[keep], tc1[keep], ts12[keep], tc12[keep]
+                a1, a2, ts1, tc1, ts12, tc12 = (
+                    a1[keep],
+                    a2[keep],
+                    ts1[keep],
+                    tc1[keep],
+                    ts12[keep],
+                    tc12[keep],
+                )
                 tex, tey, terr, tgx, tgy = tex[keep], tey[keep], terr[keep], tgx[keep], tgy[keep]
         if idx.size:
             q1[idx], q2[idx], err[idx] = a1, a2, terr
@@ -403,7 +449,9 @@ class HybridSolver:
         if cur is not None:
             c = np.broadcast_to(cur, (n, 2))
             mirror = arm.other_branch(q)
-            swap = np.sum(wrap_angle(mirror - c) ** 2, axis=-1) < np.sum(wrap_angle(q - c) ** 2, axis=-1)
+            swap = np.sum(wrap_angle(mirror - c) ** 2, axis=-1) < np.sum(
+                wrap_angle(q - c) ** 2, axis=-1
+            )
             if swap.any():
                 goal = np.stack([gx, gy], -1) if goal is None else goal
                 q[swap] = mirror[swap]

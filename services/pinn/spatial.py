@@ -46,7 +46,6 @@ WEIGHTS = checkpoint.WEIGHTS
 META = checkpoint.META
 
 
-
 def chain_fingerprint(chain: SerialChain) -> str:
     """sha256 over what the model depends on: joint kinds, origins, axes, limits and the tip."""
     h = hashlib.sha256()
@@ -90,7 +89,9 @@ def arm_frame_inputs(wrist: Tensor, rot: Tensor, shoulder: Tensor, reach: float)
     c, s = v[..., 0] / rho, v[..., 1] / rho
     elev = torch.atan2(v[..., 2], rho)
     r0, r1, r2 = rot[..., 0, :], rot[..., 1, :], rot[..., 2, :]
-    plane = torch.cat([c[..., None] * r0 + s[..., None] * r1, c[..., None] * r1 - s[..., None] * r0, r2], -1)
+    plane = torch.cat(
+        [c[..., None] * r0 + s[..., None] * r1, c[..., None] * r1 - s[..., None] * r0, r2], -1
+    )
     scalars = [c, s, rho / reach, dist / reach, (2.0 * dist / reach - 1.0) ** 2, elev, torch.sin(elev),
                torch.cos(elev), v[..., 2] / reach, torch.acos((dist / reach).clamp(-1.0, 1.0))]  # fmt: skip
     return torch.cat([torch.stack(scalars, -1), plane], -1)

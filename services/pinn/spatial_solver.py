@@ -136,7 +136,9 @@ class SpatialSolver:
         self.solve_near(target, mid, restarts=0, rng=np.random.default_rng(0))
         self.ik.solve_batch(target[None], mid[None], restarts=0)
         if self.batch_threads > 1:  # the threaded attempts: a batch of their size
-            self.ik.solve_batch(np.repeat(target[None], 256, axis=0), mid[None].repeat(256, axis=0), restarts=0)
+            self.ik.solve_batch(
+                np.repeat(target[None], 256, axis=0), mid[None].repeat(256, axis=0), restarts=0
+            )
 
     def aiming(self) -> SpatialSolver:
         """This solver for aims (`DLSOptions.aim`: position and tool axis, the rotation about it
@@ -155,7 +157,9 @@ class SpatialSolver:
         """The local mode's joints for one pose (4, 4) from the current joints, if it has one."""
         if self.local is None:
             return None
-        return self.local(ik_kernel.flat_targets(np.asarray(target, dtype=float)[None])[0], q_current)
+        return self.local(
+            ik_kernel.flat_targets(np.asarray(target, dtype=float)[None])[0], q_current
+        )
 
     def solve_near(self, target, q_current, *, restarts: int = RESTARTS, rng=None) -> IKSolution:
         """Joints for one pose from the current joints (the loop's and `/infer`'s question): the
@@ -171,13 +175,17 @@ class SpatialSolver:
             # where the arm already is the pose, it stays (the network's answer would move it
             # by up to its own error, within tolerance but off the current joints)
             o, p, t = self.ik._arrays
-            _, ep, er = ik_kernel.errors_at(o, p, t, self.ik.lower, self.ik.upper, t12, q0, self.ik.rows)
+            _, ep, er = ik_kernel.errors_at(
+                o, p, t, self.ik.lower, self.ik.upper, t12, q0, self.ik.rows
+            )
             if not (ep <= self.ik.options.tol_position and er <= self.ik.options.tol_orientation):
                 seeds = [self.local(t12, q0), q0]
         if self.ik.compiled:
             first = self.ik.first_converged(t12, np.stack(seeds))
         else:
-            first = self.ik.solve_checked(target, pose_flat(target), seeds, None, restarts=0, solutions=1, rng=rng)
+            first = self.ik.solve_checked(
+                target, pose_flat(target), seeds, None, restarts=0, solutions=1, rng=rng
+            )
         if first.ok:
             return first
         more = self.solve(target, None, restarts=restarts, rng=rng)
@@ -283,13 +291,20 @@ class SpatialSolver:
         if q_current is None:
             return ordered, self.library_after
         n = len(targets)
-        current = self.ik.clamp(np.broadcast_to(np.asarray(q_current, dtype=float), (n, self.ik.dof)))
+        current = self.ik.clamp(
+            np.broadcast_to(np.asarray(q_current, dtype=float), (n, self.ik.dof))
+        )
         if self.model.local is not None:
             # current joints given: the local mode's answer, then the current joints, lead
             local = self.model.local.predict(current, targets)
-            return np.concatenate([local[:, None], current[:, None], ordered], axis=1), self.library_after + 2
+            return np.concatenate(
+                [local[:, None], current[:, None], ordered], axis=1
+            ), self.library_after + 2
         e, _, _ = self.ik._batch_error(targets, self.ik.fk_batch(current))
-        first = np.log(np.einsum("ni,ni->n", e, e) + 1e-12) < np.take_along_axis(score, order[:, :1], axis=1)[:, 0]
+        first = (
+            np.log(np.einsum("ni,ni->n", e, e) + 1e-12)
+            < np.take_along_axis(score, order[:, :1], axis=1)[:, 0]
+        )
         ordered = np.where(
             first[:, None, None],
             np.concatenate([current[:, None], ordered], axis=1),

@@ -150,8 +150,14 @@ def train_spatial(
     try:
         torch.manual_seed(config.seed)
         model = SpatialPinn(
-            chain, config.hidden, config.layers, config.heads, config.position_only, config.wrist,
-            config.arm_frame, config.span,
+            chain,
+            config.hidden,
+            config.layers,
+            config.heads,
+            config.position_only,
+            config.wrist,
+            config.arm_frame,
+            config.span,
         )
         started = time.perf_counter()
         local_steps = config.local_steps if config.local_steps is not None else config.steps
@@ -161,7 +167,9 @@ def train_spatial(
         if progress is not None:
             global_progress = lambda s, _n, loss: progress(s, total, loss)
             local_progress = lambda s, _n, loss: progress(config.steps + s, total, loss)
-        history, stopped = _train_global(model, config, global_budget, global_progress, progress_every)
+        history, stopped = _train_global(
+            model, config, global_budget, global_progress, progress_every
+        )
         model.eval()
         train_time = time.perf_counter() - started
         metrics = evaluate_seeds(model, n=2000, seed=config.seed + 1)
@@ -216,7 +224,11 @@ def _train_global(model: SpatialPinn, config: SpatialTrainConfig, budget, progre
         opt.step()
         history.append(float(physics.detach()))
         step = len(history)
-        if progress is not None and step % every == 0 and progress(step, config.steps, history[-1]) is False:
+        if (
+            progress is not None
+            and step % every == 0
+            and progress(step, config.steps, history[-1]) is False
+        ):
             return history, True
     return history, False
 
@@ -224,7 +236,9 @@ def _train_global(model: SpatialPinn, config: SpatialTrainConfig, budget, progre
 def evaluation_poses(model: SpatialPinn, n: int, seed: int) -> np.ndarray:
     """Fresh target poses (n, 4, 4): FK of configurations uniform within the limits."""
     chain = model.chain
-    return model.zchain.fk(np.random.default_rng(seed).uniform(chain.lower, chain.upper, (n, chain.dof)))
+    return model.zchain.fk(
+        np.random.default_rng(seed).uniform(chain.lower, chain.upper, (n, chain.dof))
+    )
 
 
 def evaluate_seeds(model: SpatialPinn, n: int = 2000, seed: int = 1) -> dict[str, float]:

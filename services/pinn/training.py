@@ -72,17 +72,32 @@ class TrainResult:
 
 def arm_of(config: TrainConfig) -> Planar2R:
     if config.robot.kind != "planar2r":
-        raise ValueError(f"robot.kind: train() is for the planar 2R arm; {config.robot.kind!r} arms train with spatial_training_config")
+        raise ValueError(
+            f"robot.kind: train() is for the planar 2R arm; {config.robot.kind!r} arms train with spatial_training_config"
+        )
     l1, l2 = config.robot.link_lengths
     return Planar2R(float(l1), float(l2))
 
 
-def build_model(config: TrainConfig, arm: Planar2R, branches: tuple[int, ...], activation: str = "tanh", features: str = "polar") -> PinnIK:
+def build_model(
+    config: TrainConfig,
+    arm: Planar2R,
+    branches: tuple[int, ...],
+    activation: str = "tanh",
+    features: str = "polar",
+) -> PinnIK:
     # The init draws from its own generator: the same seed gives the same weights whatever else
     # the process did with torch's global RNG before.
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
-        return PinnIK(arm, hidden=config.hidden, layers=config.layers, activation=activation, branches=branches, features=features)
+        return PinnIK(
+            arm,
+            hidden=config.hidden,
+            layers=config.layers,
+            activation=activation,
+            branches=branches,
+            features=features,
+        )
 
 
 POLISH_FLOP_BUDGET = 2e9
@@ -122,11 +137,18 @@ class _Problem:
         n = self.n_lab
         q = self.model.angles_from_heads(self.model.net(self.features), self.x)
         return losses.pinn_loss(
-            self.arm, q[:n], self.q_true, self.x[:n], self.lam,
-            q[n:] if self.use_collocation else None, self.x[n:] if self.use_collocation else None,
+            self.arm,
+            q[:n],
+            self.q_true,
+            self.x[:n],
+            self.lam,
+            q[n:] if self.use_collocation else None,
+            self.x[n:] if self.use_collocation else None,
         )
 
-    def residuals_and_jacobian(self, with_jacobian: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def residuals_and_jacobian(
+        self, with_jacobian: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """r with Σ r² = `loss().total`, and ∂r/∂θ (M × P, θ in `named_parameters` order).
 
         The network's part of the Jacobian is back-propagated by hand, per sample (an MLP makes
@@ -149,7 +171,9 @@ class _Problem:
             out = a @ linears[-1].weight.T + linears[-1].bias
         out = out.detach().requires_grad_(with_jacobian)
         q = model.angles_from_heads(out, self.x)
-        components = [losses.wrapped_difference(q[:n], self.q_true)[:, c] * w_data for c in range(2)]
+        components = [
+            losses.wrapped_difference(q[:n], self.q_true)[:, c] * w_data for c in range(2)
+        ]
         if lam > 0:
             phys = losses.physics_residual(arm, q, self.x) * w_phys
             components += [phys[:, 0], phys[:, 1]]
@@ -161,11 +185,17 @@ class _Problem:
             (d_out,) = torch.autograd.grad(comp.sum(), out, retain_graph=k < len(components) - 1)
             rows = slice(0, n) if comp.shape[0] == n else slice(0, self.n_physics)
             with torch.no_grad():
-                blocks.append(_mlp_param_jacobian(model, linears, [t[rows] for t in acts], [t[rows] for t in pre], d_out[rows]))
+                blocks.append(
+                    _mlp_param_jacobian(
+                        model, linears, [t[rows] for t in acts], [t[rows] for t in pre], d_out[rows]
+                    )
+                )
         return r, torch.cat(blocks)
 
 
-def _mlp_param_jacobian(model: PinnIK, linears: list, acts: list, pre: list, d_out: torch.Tensor) -> torch.Tensor:
+def _mlp_param_jacobian(
+    model: PinnIK, linears: list, acts: list, pre: list, d_out: torch.Tensor
+) -> torch.Tensor:
     """Per-sample ∂(d_out · heads)/∂θ, (N, P): back-propagation kept per sample.
 
     `acts` are the layer inputs (features, then each hidden activation), `pre` the hidden
@@ -227,8 +257,13 @@ def train(
     def report(step: int, terms: losses.LossTerms) -> None:
         if progress is None:
             return
-        p = TrainProgress(min(step, total_steps), total_steps, history[-1] if history else float(terms.total.detach()),
-                          float(terms.data.detach()), float(terms.physics.detach()))
+        p = TrainProgress(
+            min(step, total_steps),
+            total_steps,
+            history[-1] if history else float(terms.total.detach()),
+            float(terms.data.detach()),
+            float(terms.physics.detach()),
+        )
         if progress(p) is False:
             raise TrainingCancelled(f"cancelled at epoch {step} of {total_steps}")
 
@@ -238,15 +273,25 @@ def train(
         opt.zero_grad()
         terms = problem.loss()
         terms.total.backward()
-        opt.step(lr_end + 0.5 * (lr0 - lr_end) * (1 + math.cos(math.pi * (epoch - 1) / max(1, epochs))))
+        opt.step(
+            lr_end + 0.5 * (lr0 - lr_end) * (1 + math.cos(math.pi * (epoch - 1) / max(1, epochs)))
+        )
         record(terms)
         if epoch % every == 0 or epoch == epochs:
             report(epoch, terms)
 
     if polish == "lm" and polish_iterations:
-        _polish_lm(problem, polish_iterations, lambda k, t: (record(t), (epochs + k) % every == 0 and report(epochs + k, t)))
+        _polish_lm(
+            problem,
+            polish_iterations,
+            lambda k, t: (record(t), (epochs + k) % every == 0 and report(epochs + k, t)),
+        )
     elif polish == "lbfgs" and polish_iterations:
-        _polish_lbfgs(problem, polish_iterations, lambda k, t: (record(t), (epochs + k) % every == 0 and report(epochs + k, t)))
+        _polish_lbfgs(
+            problem,
+            polish_iterations,
+            lambda k, t: (record(t), (epochs + k) % every == 0 and report(epochs + k, t)),
+        )
 
     with torch.no_grad():
         terms = problem.loss()
@@ -279,7 +324,12 @@ class _Adam:
     written out because constructing any `torch.optim` optimizer imports torch._dynamo, which
     costs seconds of start-up per training process on this box — more than a whole short run."""
 
-    def __init__(self, params: list[torch.Tensor], betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+    def __init__(
+        self,
+        params: list[torch.Tensor],
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
         self.params = params
         self.b1, self.b2 = betas
         self.eps = eps
@@ -307,8 +357,14 @@ class _Adam:
 def _polish_lbfgs(problem: _Problem, iterations: int, step: Callable) -> None:
     params = list(problem.model.parameters())
     lbfgs = torch.optim.LBFGS(
-        params, lr=1.0, max_iter=iterations, max_eval=iterations, history_size=50,
-        tolerance_grad=1e-14, tolerance_change=1e-16, line_search_fn="strong_wolfe",
+        params,
+        lr=1.0,
+        max_iter=iterations,
+        max_eval=iterations,
+        history_size=50,
+        tolerance_grad=1e-14,
+        tolerance_change=1e-16,
+        line_search_fn="strong_wolfe",
     )
     count = {"n": 0}
 
@@ -356,12 +412,20 @@ def _polish_lm(problem: _Problem, iterations: int, step: Callable) -> None:
                 a = j @ j.T
                 a.diagonal().add_(mu)
                 chol, info = torch.linalg.cholesky_ex(a)
-                delta = -(j.T @ torch.cholesky_solve(r[:, None], chol)[:, 0]) if int(info) == 0 else None
+                delta = (
+                    -(j.T @ torch.cholesky_solve(r[:, None], chol)[:, 0])
+                    if int(info) == 0
+                    else None
+                )
             else:
                 a = j.T @ j
                 a.diagonal().add_(mu)
                 chol, info = torch.linalg.cholesky_ex(a)
-                delta = -torch.cholesky_solve((j.T @ r)[:, None], chol)[:, 0] if int(info) == 0 else None
+                delta = (
+                    -torch.cholesky_solve((j.T @ r)[:, None], chol)[:, 0]
+                    if int(info) == 0
+                    else None
+                )
         accepted = False
         if delta is not None and bool(torch.isfinite(delta).all()):
             put(theta + delta)
@@ -383,7 +447,9 @@ def _polish_lm(problem: _Problem, iterations: int, step: Callable) -> None:
             break
 
 
-def evaluate(model: PinnIK, data: datasets.IKDataset, targets: np.ndarray | None = None) -> dict[str, float]:
+def evaluate(
+    model: PinnIK, data: datasets.IKDataset, targets: np.ndarray | None = None
+) -> dict[str, float]:
     """RMSE (deg), accuracy (%) and end-effector error (m) of the raw network on the eval set.
 
     `targets` replaces the network's inputs (e.g. noisy copies of the evaluation targets); the
@@ -397,7 +463,9 @@ def evaluate(model: PinnIK, data: datasets.IKDataset, targets: np.ndarray | None
     return angle_metrics(model.arm, q, data.eval_q, data.eval_targets, data.eval_untrained)
 
 
-def angle_metrics(arm: Planar2R, q: np.ndarray, q_true: np.ndarray, targets: np.ndarray, untrained: np.ndarray) -> dict[str, float]:
+def angle_metrics(
+    arm: Planar2R, q: np.ndarray, q_true: np.ndarray, targets: np.ndarray, untrained: np.ndarray
+) -> dict[str, float]:
     """RMSE over both joints (deg, wrap-safe), accuracy and end-effector error, by region."""
     err = np.degrees(np.abs(np.remainder(q - q_true + math.pi, 2 * math.pi) - math.pi))
     pos = np.linalg.norm(arm.fk(q) - targets, axis=-1)

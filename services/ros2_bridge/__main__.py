@@ -20,7 +20,10 @@ def main() -> int:
     configure_logging(settings.log_level)
     freeze_when_started()  # the node freezes its start-up heap once set up (services.common.heap)
     stop = stop_event_on_signals()
-    with StallWatch(settings.stall_restart_s, stop, name="ros2_bridge"), open_session(settings) as session:
+    with (
+        StallWatch(settings.stall_restart_s, stop, name="ros2_bridge"),
+        open_session(settings) as session,
+    ):
         run(settings, session, stop)
     log.info("ros2_bridge stopped")
     return 0

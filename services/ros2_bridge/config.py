@@ -16,21 +16,43 @@ from services.common.messages import ArmName, Identifier, Point2
 from services.common.settings import ServiceSettings
 from services.ros2_bridge.wire import Distro
 
-RosName = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")]
+RosName = Annotated[
+    str,
+    Field(
+        min_length=1,
+        max_length=128,
+        pattern=r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$",
+    ),
+]
 """A ROS topic or node name (letters, digits, underscores between slashes)."""
 
 
 class Ros2BridgeSettings(ServiceSettings):
-    model_config = SettingsConfigDict(env_prefix="PINNBOT_ROS2_BRIDGE_", extra="ignore", populate_by_name=True)
+    model_config = SettingsConfigDict(
+        env_prefix="PINNBOT_ROS2_BRIDGE_", extra="ignore", populate_by_name=True
+    )
 
     distro: Distro = "jazzy"
     """Whose type hashes go into the keys: `jazzy`, `kilted`, or `humble` (no hashes)."""
-    domain_id: int = Field(0, ge=0, le=232, validation_alias=AliasChoices("domain_id", "PINNBOT_ROS2_BRIDGE_DOMAIN_ID", "ROS_DOMAIN_ID"))
-    node_name: Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)] = "pinnbot_bridge"
-    namespace: Annotated[str, Field(pattern=r"^/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$")] = "/"
+    domain_id: int = Field(
+        0,
+        ge=0,
+        le=232,
+        validation_alias=AliasChoices(
+            "domain_id", "PINNBOT_ROS2_BRIDGE_DOMAIN_ID", "ROS_DOMAIN_ID"
+        ),
+    )
+    node_name: Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)] = (
+        "pinnbot_bridge"
+    )
+    namespace: Annotated[
+        str, Field(pattern=r"^/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$")
+    ] = "/"
     robots: Annotated[list[Identifier], NoDecode] = ["arm0"]
     """pinnbot's robots shown to ROS: joint states, camera, detections, joint targets, IK goals."""
-    arm: ArmName = Field("planar2r", validation_alias=AliasChoices("arm", "PINNBOT_ROS2_BRIDGE_ARM", "PINNBOT_ARM"))
+    arm: ArmName = Field(
+        "planar2r", validation_alias=AliasChoices("arm", "PINNBOT_ROS2_BRIDGE_ARM", "PINNBOT_ARM")
+    )
     """The arm the IK goals are for (`PINNBOT_ARM`, as pinn and sim_robot read it)."""
     ik_timeout_s: float = Field(1.0, gt=0, le=30)
 
@@ -45,7 +67,9 @@ class Ros2BridgeSettings(ServiceSettings):
     """The controller's joints in its order; joint states are reordered to it (empty: as received)."""
     ros_camera_depth_m: float = Field(0.3, gt=0.01, le=10)
     """The ROS camera's distance to the table plane (CameraInfo does not carry it)."""
-    ros_link_lengths: Annotated[list[Annotated[float, Field(gt=0.01, le=10.0)]], Field(min_length=2, max_length=2)] = [0.5, 0.4]
+    ros_link_lengths: Annotated[
+        list[Annotated[float, Field(gt=0.01, le=10.0)]], Field(min_length=2, max_length=2)
+    ] = [0.5, 0.4]
     """The ROS robot's link lengths (m) in its `description`, when `arm` is `planar2r`."""
     ros_joint_limits: list[Point2] = []
     """[lower, upper] (rad) per joint in its `description`; empty: ±π for each."""

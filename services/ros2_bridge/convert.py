@@ -78,7 +78,9 @@ def detection_points(codec: Codec, detection: Detection) -> list[Any]:
     return [
         codec.types[POINT_STAMPED](
             header=header(codec, detection.stamp, f"{detection.robot}_camera"),
-            point=Point(x=float(obj.position[0]), y=float(obj.position[1]), z=float(detection.depth)),
+            point=Point(
+                x=float(obj.position[0]), y=float(obj.position[1]), z=float(detection.depth)
+            ),
         )
         for obj in detection.objects
     ]
@@ -96,15 +98,23 @@ def joint_trajectory(codec: Codec, target: JointTarget, joint_names: list[str]) 
     )
     return codec.types[JOINT_TRAJECTORY](
         header=header(codec, target.stamp, f"{target.robot}_base"),
-        joint_names=list(joint_names) if len(joint_names) == len(target.position) else default_names(len(target.position)),
+        joint_names=list(joint_names)
+        if len(joint_names) == len(target.position)
+        else default_names(len(target.position)),
         points=[point],
     )
 
 
-def ik_solution(codec: Codec, stamp: float, robot: str, joint_names: list[str], positions: list[float]) -> Any:
+def ik_solution(
+    codec: Codec, stamp: float, robot: str, joint_names: list[str], positions: list[float]
+) -> Any:
     names = joint_names if len(joint_names) == len(positions) else default_names(len(positions))
     return codec.types[JOINT_STATE](
-        header=header(codec, stamp, f"{robot}_base"), name=list(names), position=_f64(positions), velocity=_f64([]), effort=_f64([])
+        header=header(codec, stamp, f"{robot}_base"),
+        name=list(names),
+        position=_f64(positions),
+        velocity=_f64([]),
+        effort=_f64([]),
     )
 
 
@@ -121,7 +131,9 @@ def default_names(n: int) -> list[str]:
 # ---------------------------------------------------------------- into pinnbot
 
 
-def from_joint_state(message: Any, robot: str, order: list[str], end_effector: list[float] | None = None) -> JointState:
+def from_joint_state(
+    message: Any, robot: str, order: list[str], end_effector: list[float] | None = None
+) -> JointState:
     """A ROS JointState as pinnbot's, its joints in `order` when given (the controller's joint
     order; ROS publishers may list joints in any order), else as received. Raises WireError
     (a joint of `order` missing, a non-finite value) and pydantic's ValueError."""
@@ -182,7 +194,15 @@ def intrinsics_from_camera_info(message: Any, depth_m: float) -> CameraIntrinsic
     """The pinhole model from CameraInfo's K (row-major 3x3); `depth_m` is the camera's height
     above the table, which CameraInfo does not carry."""
     k = [float(v) for v in message.k]
-    return CameraIntrinsics(width=int(message.width), height_px=int(message.height), fx=k[0], fy=k[4], cx=k[2], cy=k[5], depth=depth_m)
+    return CameraIntrinsics(
+        width=int(message.width),
+        height_px=int(message.height),
+        fx=k[0],
+        fy=k[4],
+        cx=k[2],
+        cy=k[5],
+        depth=depth_m,
+    )
 
 
 def camera_info(codec: Codec, intrinsics: CameraIntrinsics, stamp: float, frame_id: str) -> Any:
@@ -190,7 +210,9 @@ def camera_info(codec: Codec, intrinsics: CameraIntrinsics, stamp: float, frame_
     i = intrinsics
     k = _f64([i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0])
     p = _f64([i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
-    roi = codec.types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    roi = codec.types["sensor_msgs/msg/RegionOfInterest"](
+        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+    )
     return codec.types[CAMERA_INFO](
         header=header(codec, stamp, frame_id),
         height=i.height_px,
@@ -210,7 +232,9 @@ def pose_stamped(codec: Codec, pose: Pose, stamp: float, frame_id: str) -> Any:
     """For ROS-side tools and tests: a PoseStamped goal."""
     q = pose.orientation or [0.0, 0.0, 0.0, 1.0]
     P = codec.types["geometry_msgs/msg/Pose"](
-        position=codec.types["geometry_msgs/msg/Point"](x=pose.position[0], y=pose.position[1], z=pose.position[2]),
+        position=codec.types["geometry_msgs/msg/Point"](
+            x=pose.position[0], y=pose.position[1], z=pose.position[2]
+        ),
         orientation=codec.types["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
     )
     return codec.types[POSE_STAMPED](header=header(codec, stamp, frame_id), pose=P)

@@ -79,11 +79,15 @@ class RosRobot:
         )
 
 
-def ik_request(robot: str, arm: ArmName, pose: Pose, current: list[float] | None, trace_id: str) -> IKRequest:
+def ik_request(
+    robot: str, arm: ArmName, pose: Pose, current: list[float] | None, trace_id: str
+) -> IKRequest:
     """A PoseStamped goal as pinnbot's IK query: the planar arm takes the (x, y) of the position
     (world frame), a spatial arm the whole pose; the current joints pick the branch."""
     if arms.is_planar(arm):
-        return IKRequest(robot=robot, targets=[pose.position[:2]], joint_positions=current, trace_id=trace_id)
+        return IKRequest(
+            robot=robot, targets=[pose.position[:2]], joint_positions=current, trace_id=trace_id
+        )
     return IKRequest(robot=robot, poses=[pose], joint_positions=current, trace_id=trace_id)
 
 

@@ -25,7 +25,9 @@ TYPES = (
 SEPARATOR = "=" * 80 + "\n"
 
 
-def write_msg_files(root: Path, types: tuple[str, ...] = TYPES, distro: Stores = Stores.ROS2_JAZZY) -> Path:
+def write_msg_files(
+    root: Path, types: tuple[str, ...] = TYPES, distro: Stores = Stores.ROS2_JAZZY
+) -> Path:
     store = get_typestore(distro)
     for type_name in types:
         text = store.generate_msgdef(type_name, ros_version=2)[0]

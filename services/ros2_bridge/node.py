@@ -57,13 +57,17 @@ IK_QUEUE = 8
 class RosPublisher:
     """One ROS publisher: its data key, its MP token, sequence numbers and GID for the attachment."""
 
-    def __init__(self, session: zenoh.Session, codec: Codec, key: str, token: str, express: bool = False) -> None:
+    def __init__(
+        self, session: zenoh.Session, codec: Codec, key: str, token: str, express: bool = False
+    ) -> None:
         self.codec = codec
         self.key = key
         self.gid = gid_for(token)
         self._seq = 0
         self._lock = threading.Lock()
-        self._pub = session.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_CDR, express=express)
+        self._pub = session.declare_publisher(
+            key, encoding=zenoh.Encoding.APPLICATION_CDR, express=express
+        )
         self._token = session.liveliness().declare_token(token)
 
     def put(self, message: Any) -> None:
@@ -79,7 +83,9 @@ class RosPublisher:
 
 
 class Ros2Bridge:
-    def __init__(self, settings: Ros2BridgeSettings, session: zenoh.Session, runtime: ServiceRuntime) -> None:
+    def __init__(
+        self, settings: Ros2BridgeSettings, session: zenoh.Session, runtime: ServiceRuntime
+    ) -> None:
         self.s = settings
         self.session = session
         self.runtime = runtime
@@ -104,20 +110,41 @@ class Ros2Bridge:
     def _token(self, kind: str, topic: str, type_name: str, qos: str) -> str:
         s = self.s
         return ros_keys.endpoint_token(
-            s.domain_id, self.zid, 0, self._next_entity(), kind, s.node_name, topic, type_name,
-            self.codec.type_hash(type_name), qos, namespace=s.namespace,
+            s.domain_id,
+            self.zid,
+            0,
+            self._next_entity(),
+            kind,
+            s.node_name,
+            topic,
+            type_name,
+            self.codec.type_hash(type_name),
+            qos,
+            namespace=s.namespace,
         )
 
     def _key(self, topic: str, type_name: str) -> str:
-        return ros_keys.topic_key(self.s.domain_id, topic, type_name, self.codec.type_hash(type_name))
+        return ros_keys.topic_key(
+            self.s.domain_id, topic, type_name, self.codec.type_hash(type_name)
+        )
 
-    def ros_publisher(self, topic: str, type_name: str, qos: str = ros_keys.QOS_DEFAULT, express: bool = False) -> RosPublisher:
+    def ros_publisher(
+        self, topic: str, type_name: str, qos: str = ros_keys.QOS_DEFAULT, express: bool = False
+    ) -> RosPublisher:
         topic = ros_keys.fully_qualified(self.s.namespace, topic)
-        pub = RosPublisher(self.session, self.codec, self._key(topic, type_name), self._token(ros_keys.PUBLISHER, topic, type_name, qos), express)
+        pub = RosPublisher(
+            self.session,
+            self.codec,
+            self._key(topic, type_name),
+            self._token(ros_keys.PUBLISHER, topic, type_name, qos),
+            express,
+        )
         self._entities.append(pub)
         return pub
 
-    def ros_subscriber(self, topic: str, type_name: str, kind: str, handler: Callable[[Any], None]) -> None:
+    def ros_subscriber(
+        self, topic: str, type_name: str, kind: str, handler: Callable[[Any], None]
+    ) -> None:
         """Subscribe to a ROS topic; `handler` gets the deserialized message. Bad CDR and any
         error of the handler are dropped and counted under `kind`."""
         topic = ros_keys.fully_qualified(self.s.namespace, topic)
@@ -131,31 +158,56 @@ class Ros2Bridge:
             except Exception as exc:  # noqa: BLE001 - a callback must never raise
                 self.runtime.drops.drop(kind, f"{type(exc).__name__}: {exc}")
 
-        self._entities.append(self.session.declare_subscriber(self._key(topic, type_name), zenoh.handlers.Callback(on_sample, indirect=False)))
-        self._entities.append(self.session.liveliness().declare_token(self._token(ros_keys.SUBSCRIPTION, topic, type_name, ros_keys.QOS_DEFAULT)))
+        self._entities.append(
+            self.session.declare_subscriber(
+                self._key(topic, type_name), zenoh.handlers.Callback(on_sample, indirect=False)
+            )
+        )
+        self._entities.append(
+            self.session.liveliness().declare_token(
+                self._token(ros_keys.SUBSCRIPTION, topic, type_name, ros_keys.QOS_DEFAULT)
+            )
+        )
 
-    def pinnbot_subscriber(self, key: str, handler: Callable[[zenoh.Sample], None], kind: str) -> None:
+    def pinnbot_subscriber(
+        self, key: str, handler: Callable[[zenoh.Sample], None], kind: str
+    ) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
             try:
                 handler(sample)
             except Exception as exc:  # noqa: BLE001 - a callback must never raise
                 self.runtime.drops.drop(kind, f"{type(exc).__name__}: {exc}")
 
-        self._entities.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False)))
+        self._entities.append(
+            self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
+        )
 
     # ------------------------------------------------------------ lifecycle
 
     def start(self) -> Ros2Bridge:
         s = self.s
-        self._entities.append(self.session.liveliness().declare_token(ros_keys.node_token(s.domain_id, self.zid, 0, s.node_name, s.namespace)))
-        self._querier = self.session.declare_querier(keys.PINN_IK, timeout=s.ik_timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
+        self._entities.append(
+            self.session.liveliness().declare_token(
+                ros_keys.node_token(s.domain_id, self.zid, 0, s.node_name, s.namespace)
+            )
+        )
+        self._querier = self.session.declare_querier(
+            keys.PINN_IK, timeout=s.ik_timeout_s, consolidation=zenoh.ConsolidationMode.NONE
+        )
         for robot in s.robots:
             self._bridge_out(robot, ros_driven=robot == s.ros_robot)
         if s.ros_robot:
             self._bridge_ros_robot(s.ros_robot)
         self._ik_thread = threading.Thread(target=self._ik_worker, name="ik-goals", daemon=True)
         self._ik_thread.start()
-        log.info("ros2_bridge %s (domain %d, %s) for %s%s", s.node_name, s.domain_id, s.distro, s.robots, f", ROS robot {s.ros_robot}" if s.ros_robot else "")
+        log.info(
+            "ros2_bridge %s (domain %d, %s) for %s%s",
+            s.node_name,
+            s.domain_id,
+            s.distro,
+            s.robots,
+            f", ROS robot {s.ros_robot}" if s.ros_robot else "",
+        )
         return self
 
     def close(self) -> None:
@@ -179,16 +231,39 @@ class Ros2Bridge:
     def _bridge_out(self, robot: str, ros_driven: bool) -> None:
         if not ros_driven:  # a ROS-driven robot's joint states and camera are ROS's already
             js_pub = self.ros_publisher(ros_keys.joint_states(robot), JOINT_STATE, express=True)
-            self.pinnbot_subscriber(keys.joint_states(robot), lambda sample: self._on_joint_state(robot, js_pub, sample), "joint_states")
-            image_pub = self.ros_publisher(ros_keys.camera_image(robot), IMAGE, ros_keys.QOS_SENSOR_DATA, express=True)
-            info_pub = self.ros_publisher(ros_keys.camera_info(robot), CAMERA_INFO, ros_keys.QOS_SENSOR_DATA)
-            self.pinnbot_subscriber(keys.camera_image(robot), lambda sample: self._on_image(robot, image_pub, info_pub, sample), "camera_image")
+            self.pinnbot_subscriber(
+                keys.joint_states(robot),
+                lambda sample: self._on_joint_state(robot, js_pub, sample),
+                "joint_states",
+            )
+            image_pub = self.ros_publisher(
+                ros_keys.camera_image(robot), IMAGE, ros_keys.QOS_SENSOR_DATA, express=True
+            )
+            info_pub = self.ros_publisher(
+                ros_keys.camera_info(robot), CAMERA_INFO, ros_keys.QOS_SENSOR_DATA
+            )
+            self.pinnbot_subscriber(
+                keys.camera_image(robot),
+                lambda sample: self._on_image(robot, image_pub, info_pub, sample),
+                "camera_image",
+            )
         det_pub = self.ros_publisher(ros_keys.detections(robot), POINT_STAMPED)
-        self.pinnbot_subscriber(keys.detections(robot), lambda sample: self._on_detection(det_pub, sample), "detections")
+        self.pinnbot_subscriber(
+            keys.detections(robot), lambda sample: self._on_detection(det_pub, sample), "detections"
+        )
         traj_pub = self.ros_publisher(ros_keys.joint_trajectory(robot), JOINT_TRAJECTORY)
-        self.pinnbot_subscriber(keys.joint_targets(robot), lambda sample: self._on_target(robot, traj_pub, sample), "joint_targets")
+        self.pinnbot_subscriber(
+            keys.joint_targets(robot),
+            lambda sample: self._on_target(robot, traj_pub, sample),
+            "joint_targets",
+        )
         solution_pub = self.ros_publisher(ros_keys.ik_solution(robot), JOINT_STATE)
-        self.ros_subscriber(ros_keys.ik_goal(robot), POSE_STAMPED, "ik_goal", lambda goal: self._on_ik_goal(robot, solution_pub, goal))
+        self.ros_subscriber(
+            ros_keys.ik_goal(robot),
+            POSE_STAMPED,
+            "ik_goal",
+            lambda goal: self._on_ik_goal(robot, solution_pub, goal),
+        )
 
     def _on_joint_state(self, robot: str, pub: RosPublisher, sample: zenoh.Sample) -> None:
         t0 = time.perf_counter()
@@ -205,7 +280,9 @@ class Ros2Bridge:
         # The bridge's own share of the pinnbot → ROS latency (decode, convert, serialize, put).
         self.runtime.record_latency("joint_state_bridge", (time.perf_counter() - t0) * 1e3)
 
-    def _on_image(self, robot: str, pub: RosPublisher, info_pub: RosPublisher, sample: zenoh.Sample) -> None:
+    def _on_image(
+        self, robot: str, pub: RosPublisher, info_pub: RosPublisher, sample: zenoh.Sample
+    ) -> None:
         if sample.attachment is None:
             self.runtime.drops.drop("camera_image", "no ImageHeader attachment")
             return
@@ -214,7 +291,14 @@ class Ros2Bridge:
             return
         i = header.intrinsics
         try:
-            message = convert.image(self.codec, to_bytes(sample.payload), i.width, i.height_px, header.stamp, f"{robot}_camera")
+            message = convert.image(
+                self.codec,
+                to_bytes(sample.payload),
+                i.width,
+                i.height_px,
+                header.stamp,
+                f"{robot}_camera",
+            )
         except WireError as exc:
             self.runtime.drops.drop("camera_image", str(exc))
             return
@@ -274,10 +358,16 @@ class Ros2Bridge:
             break
         if response is None or not response.ok or not response.joint_positions:
             self.runtime.count("ik_failed")
-            log.warning("IK goal for %s not solved: %s", robot, response.error if response else "no answer")
+            log.warning(
+                "IK goal for %s not solved: %s", robot, response.error if response else "no answer"
+            )
             return
         self.runtime.record_latency("ik_goal", (time.perf_counter() - t0) * 1e3)
-        pub.put(convert.ik_solution(self.codec, stamp, robot, self._names(robot), response.joint_positions[0]))
+        pub.put(
+            convert.ik_solution(
+                self.codec, stamp, robot, self._names(robot), response.joint_positions[0]
+            )
+        )
         self.runtime.count("ik_solutions")
 
     def _current_joints(self, robot: str) -> list[float] | None:
@@ -293,7 +383,9 @@ class Ros2Bridge:
         js_pub = self.session.declare_publisher(keys.joint_states(robot))
         image_pub = self.session.declare_publisher(keys.camera_image(robot), express=True)
         self._entities += [js_pub, image_pub]
-        commands = self.ros_publisher(ros_keys.controller_commands(s.ros_controller), FLOAT64_MULTI_ARRAY, express=True)
+        commands = self.ros_publisher(
+            ros_keys.controller_commands(s.ros_controller), FLOAT64_MULTI_ARRAY, express=True
+        )
 
         def on_state(message: Any) -> None:
             state = convert.from_joint_state(message, robot, s.ros_joint_names)
@@ -302,7 +394,9 @@ class Ros2Bridge:
             self.runtime.count("ros_joint_states")
 
         def on_camera_info(message: Any) -> None:
-            self.ros_robot.intrinsics = convert.intrinsics_from_camera_info(message, s.ros_camera_depth_m)
+            self.ros_robot.intrinsics = convert.intrinsics_from_camera_info(
+                message, s.ros_camera_depth_m
+            )
 
         def on_image(message: Any) -> None:
             image = convert.from_image(message)
@@ -310,7 +404,10 @@ class Ros2Bridge:
             if header is None:
                 self.runtime.count("ros_images_before_state_or_info")
                 return
-            if (image.width, image.height) != (header.intrinsics.width, header.intrinsics.height_px):
+            if (image.width, image.height) != (
+                header.intrinsics.width,
+                header.intrinsics.height_px,
+            ):
                 raise WireError(f"image {image.width}x{image.height} does not match its CameraInfo")
             image_pub.put(image.rgb, attachment=encode(header))
             self.runtime.count("ros_images")
@@ -321,24 +418,35 @@ class Ros2Bridge:
                 return
             latest = self.ros_robot.latest
             if latest is not None and len(latest.position) != len(target.position):
-                self.runtime.drops.drop("joint_targets", f"position: the ROS robot has {len(latest.position)} joints, got {len(target.position)}")
+                self.runtime.drops.drop(
+                    "joint_targets",
+                    f"position: the ROS robot has {len(latest.position)} joints, got {len(target.position)}",
+                )
                 return
             commands.put(convert.float64_array(self.codec, target.position))
             self.runtime.count("ros_commands")
 
         def on_description(query: zenoh.Query) -> None:
             try:
-                described = ros_robot_description(self.ros_robot, s.ros_link_lengths, s.ros_joint_limits)
+                described = ros_robot_description(
+                    self.ros_robot, s.ros_link_lengths, s.ros_joint_limits
+                )
                 if described is None:
-                    query.reply_err(b'{"error": "no joint state from the ROS robot yet", "field": "", "status": 503}')
+                    query.reply_err(
+                        b'{"error": "no joint state from the ROS robot yet", "field": "", "status": 503}'
+                    )
                 else:
                     query.reply(query.key_expr, encode(described))
             except Exception as exc:  # noqa: BLE001 - a callback must never raise
                 log.warning("description reply failed: %s", exc)
 
-        self._entities.append(self.session.declare_queryable(keys.description(robot), on_description))
+        self._entities.append(
+            self.session.declare_queryable(keys.description(robot), on_description)
+        )
         self.ros_subscriber(s.ros_joint_states_topic, JOINT_STATE, "ros_joint_states", on_state)
-        self.ros_subscriber(ros_keys.camera_info(robot), CAMERA_INFO, "ros_camera_info", on_camera_info)
+        self.ros_subscriber(
+            ros_keys.camera_info(robot), CAMERA_INFO, "ros_camera_info", on_camera_info
+        )
         self.ros_subscriber(ros_keys.camera_image(robot), IMAGE, "ros_camera_image", on_image)
         self.pinnbot_subscriber(keys.joint_targets(robot), on_target, "joint_targets")
 
@@ -352,6 +460,9 @@ def _undeclare(entity: Any) -> None:
 
 def run(settings: Ros2BridgeSettings, session: zenoh.Session, stop: threading.Event) -> None:
     """The bridge until `stop` is set."""
-    with ServiceRuntime(session, SERVICE, settings.instance) as runtime, Ros2Bridge(settings, session, runtime):
+    with (
+        ServiceRuntime(session, SERVICE, settings.instance) as runtime,
+        Ros2Bridge(settings, session, runtime),
+    ):
         runtime.freeze_startup_heap()
         stop.wait()

@@ -64,7 +64,9 @@ def topic_key(domain_id: int, topic: str, type_name: str, type_hash: str) -> str
     return f"{domain_id}/{topic.strip('/')}/{dds_type(type_name)}/{type_hash}"
 
 
-def node_token(domain_id: int, zid: str, node_id: int, node_name: str, namespace: str = "/", enclave: str = "") -> str:
+def node_token(
+    domain_id: int, zid: str, node_id: int, node_name: str, namespace: str = "/", enclave: str = ""
+) -> str:
     return f"{ADMIN_SPACE}/{domain_id}/{zid}/{node_id}/{node_id}/{NODE}/{mangle(enclave)}/{mangle(namespace)}/{node_name}"
 
 
@@ -95,7 +97,21 @@ def parse_endpoint_token(token: str) -> dict[str, str]:
     parts = token.split("/")
     if len(parts) != 13 or parts[0] != ADMIN_SPACE:
         raise ValueError(f"not an rmw_zenoh endpoint token: {token!r}")
-    names = ("admin", "domain_id", "zid", "node_id", "entity_id", "kind", "enclave", "namespace", "node", "topic", "type", "type_hash", "qos")
+    names = (
+        "admin",
+        "domain_id",
+        "zid",
+        "node_id",
+        "entity_id",
+        "kind",
+        "enclave",
+        "namespace",
+        "node",
+        "topic",
+        "type",
+        "type_hash",
+        "qos",
+    )
     fields = dict(zip(names, parts))
     fields["topic"] = fields["topic"].replace("%", "/")
     fields["type"] = ros_type(fields["type"])

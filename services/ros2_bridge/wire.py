@@ -22,7 +22,11 @@ from typing import Any, Literal
 from rosbags.typesys import Stores, get_typestore
 
 Distro = Literal["humble", "jazzy", "kilted"]
-STORES: dict[str, Stores] = {"humble": Stores.ROS2_HUMBLE, "jazzy": Stores.ROS2_JAZZY, "kilted": Stores.ROS2_KILTED}
+STORES: dict[str, Stores] = {
+    "humble": Stores.ROS2_HUMBLE,
+    "jazzy": Stores.ROS2_JAZZY,
+    "kilted": Stores.ROS2_KILTED,
+}
 NO_TYPE_HASH = "TypeHashNotSupported"
 GID_LEN = 16
 _ATTACHMENT = struct.Struct("<qqB")
@@ -56,7 +60,9 @@ class Attachment:
     @classmethod
     def decode(cls, raw: bytes) -> Attachment:
         if len(raw) < _ATTACHMENT.size:
-            raise WireError(f"attachment of {len(raw)} bytes, need at least {_ATTACHMENT.size + GID_LEN}")
+            raise WireError(
+                f"attachment of {len(raw)} bytes, need at least {_ATTACHMENT.size + GID_LEN}"
+            )
         sequence, stamp, gid_len = _ATTACHMENT.unpack_from(raw)
         if len(raw) != _ATTACHMENT.size + gid_len:
             raise WireError(f"attachment of {len(raw)} bytes does not hold its {gid_len}-byte gid")
@@ -89,7 +95,9 @@ class Codec:
         if len(raw) > MAX_CDR_BYTES:
             raise WireError(f"payload of {len(raw)} bytes exceeds {MAX_CDR_BYTES}")
         if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
-            raise WireError(f"no CDR encapsulation header (got {bytes(raw[:4]).hex() or 'nothing'})")
+            raise WireError(
+                f"no CDR encapsulation header (got {bytes(raw[:4]).hex() or 'nothing'})"
+            )
         try:
             return self.store.deserialize_cdr(raw, type_name)
         except Exception as exc:  # noqa: BLE001 - rosbags raises SerdeError, struct and index errors

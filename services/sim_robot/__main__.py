@@ -24,7 +24,10 @@ def main() -> int:
     # one steps as fast as it can and would hold a core at real-time priority.
     realtime(settings.realtime_priority if settings.realtime else 0)
     stop = stop_event_on_signals()
-    with StallWatch(settings.stall_restart_s, stop, name="sim_robot"), session_unless_stopped(settings, stop) as session:
+    with (
+        StallWatch(settings.stall_restart_s, stop, name="sim_robot"),
+        session_unless_stopped(settings, stop) as session,
+    ):
         if session is not None:
             run(settings, session, stop)
     log.info("sim_robot stopped")

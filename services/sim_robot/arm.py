@@ -57,7 +57,9 @@ class ArmGeometry:
             raise ValueError(f"camera_height must be > 0.02 m, got {self.camera_height}")
         if not (self.tool_length > self.link_thickness / 2 + CAMERA_CLEARANCE):
             # The links' underside must stay above the camera eye (no occlusion).
-            raise ValueError(f"tool_length must exceed {self.link_thickness / 2 + CAMERA_CLEARANCE} m")
+            raise ValueError(
+                f"tool_length must exceed {self.link_thickness / 2 + CAMERA_CLEARANCE} m"
+            )
 
     @property
     def link_plane_height(self) -> float:

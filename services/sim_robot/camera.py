@@ -74,10 +74,14 @@ class Camera:
         forward = -rotation[:, 2]
         up = rotation[:, 0]
         return self.client.computeViewMatrix(
-            cameraEyePosition=eye.tolist(), cameraTargetPosition=(eye + forward).tolist(), cameraUpVector=up.tolist()
+            cameraEyePosition=eye.tolist(),
+            cameraTargetPosition=(eye + forward).tolist(),
+            cameraUpVector=up.tolist(),
         )
 
-    def render(self, eye: np.ndarray, rotation: np.ndarray, light: dict | None = None) -> tuple[np.ndarray, float, float]:
+    def render(
+        self, eye: np.ndarray, rotation: np.ndarray, light: dict | None = None
+    ) -> tuple[np.ndarray, float, float]:
         """(rgb H×W×3 uint8, render_started, render_finished) — stamps are `time.time()`.
         `light`: getCameraImage's light arguments (`services.sim_robot.scene.light_kwargs`)."""
         started = time.time()
@@ -91,5 +95,7 @@ class Camera:
             shadow=0,
             **(light or DEFAULT_LIGHT),
         )
-        rgb = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(self.spec.height, self.spec.width, 4)[:, :, :3])
+        rgb = np.ascontiguousarray(
+            np.asarray(rgba, dtype=np.uint8).reshape(self.spec.height, self.spec.width, 4)[:, :, :3]
+        )
         return rgb, started, time.time()

@@ -26,10 +26,14 @@ LinkLength = Annotated[FiniteFloat, Field(gt=0.01, le=10.0)]
 
 
 class SimRobotSettings(ServiceSettings):
-    model_config = SettingsConfigDict(env_prefix="PINNBOT_SIM_", extra="ignore", populate_by_name=True)
+    model_config = SettingsConfigDict(
+        env_prefix="PINNBOT_SIM_", extra="ignore", populate_by_name=True
+    )
 
     robot_id: Identifier = "arm0"
-    arm: ArmName = Field("planar2r", validation_alias=AliasChoices("PINNBOT_SIM_ARM", "PINNBOT_ARM"))
+    arm: ArmName = Field(
+        "planar2r", validation_alias=AliasChoices("PINNBOT_SIM_ARM", "PINNBOT_ARM")
+    )
     """Which arm to simulate (shared with pinn as `PINNBOT_ARM`): `planar2r`, `kuka_iiwa` or `franka_panda`."""
     urdf: str = ""
     """A user's arm: the path of its URDF or xacro file (`arm` is then ignored: the arm is the
@@ -42,7 +46,10 @@ class SimRobotSettings(ServiceSettings):
     """A URDF arm's camera eye beyond its tip frame along the tool axis (m); unset: 2 cm beyond
     the farthest point of what the tip carries (`services.kinematics.tool_extent`)."""
     link_lengths: Annotated[list[LinkLength], Field(min_length=2, max_length=2)] = [0.5, 0.4]
-    joint_limits: Annotated[list[PerJoint], Field(min_length=2, max_length=2)] = [[-math.pi, math.pi], [-math.pi, math.pi]]
+    joint_limits: Annotated[list[PerJoint], Field(min_length=2, max_length=2)] = [
+        [-math.pi, math.pi],
+        [-math.pi, math.pi],
+    ]
     """[[lower, upper] of θ1, [lower, upper] of θ2] (rad)."""
     initial_joint_positions: PerJoint = [0.0, 1.0]
 
@@ -83,7 +90,11 @@ class SimRobotSettings(ServiceSettings):
     table_half_size_m: float = Field(1.2, gt=0.1, le=10.0)
     """Objects must lie on the table: |x|, |y| ≤ this."""
     max_objects: int = Field(64, ge=1, le=1024)
-    light_direction: Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)] = [0.0, 0.0, 1.0]
+    light_direction: Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)] = [
+        0.0,
+        0.0,
+        1.0,
+    ]
     """Towards the light (world frame); with the two below, the scene's initial `SceneAppearance`."""
     light_intensity: float = Field(0.3, ge=0.0, le=2.0)
     """Diffuse light coefficient."""
@@ -95,7 +106,9 @@ class SimRobotSettings(ServiceSettings):
     spatial_initial_joint_positions: list[FiniteFloat] = []
     """A spatial arm's start pose (rad, one per joint); empty: its planned ready pose, the camera
     looking straight down over the middle of the object ring (`services.kinematics.workspace`)."""
-    spatial_object_reach_m: Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)] | None = None
+    spatial_object_reach_m: (
+        Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)] | None
+    ) = None
     """[nearest, farthest] distance from a spatial arm's base (m) at which objects may be placed;
     None: the ring the arm's own IK can hold the camera straight above at every heading, planned
     from its chain (`services.kinematics.workspace`)."""
@@ -113,7 +126,9 @@ class SimRobotSettings(ServiceSettings):
                 raise ValueError(f"{name}: limits must be > 0")
         near, far = self.spatial_object_reach_m or (0.0, 1.0)
         if not 0.0 <= near < far:
-            raise ValueError(f"spatial_object_reach_m: need 0 ≤ nearest < farthest, got [{near}, {far}]")
+            raise ValueError(
+                f"spatial_object_reach_m: need 0 ≤ nearest < farthest, got [{near}, {far}]"
+            )
         if not arms.is_planar(self.arm) and not self.urdf and self.spatial_initial_joint_positions:
             from services.kinematics.tool_camera import (
                 arm_chain,  # parses the URDF: only when needed
@@ -122,7 +137,9 @@ class SimRobotSettings(ServiceSettings):
             chain = arm_chain(self.arm)
             q = self.spatial_initial_joint_positions
             if len(q) != chain.dof:
-                raise ValueError(f"spatial_initial_joint_positions: {self.arm} has {chain.dof} joints, got {len(q)} values")
+                raise ValueError(
+                    f"spatial_initial_joint_positions: {self.arm} has {chain.dof} joints, got {len(q)} values"
+                )
         self.appearance()  # a zero light direction is refused here, at start
         if self.joint_state_rate_hz > 1.0 / self.sim_dt + 1e-9:
             raise ValueError(

@@ -49,7 +49,13 @@ SCENE_VERBS = ("place", "list", "state", "remove", "appearance")
 
 
 class SimRobotNode:
-    def __init__(self, settings: SimRobotSettings, session: zenoh.Session, world: TableWorld, runtime: ServiceRuntime) -> None:
+    def __init__(
+        self,
+        settings: SimRobotSettings,
+        session: zenoh.Session,
+        world: TableWorld,
+        runtime: ServiceRuntime,
+    ) -> None:
         self.settings = settings
         self.session = session
         self.world = world
@@ -96,7 +102,9 @@ class SimRobotNode:
         if verb == "place":
             request = _parse(PlaceObjectRequest, payload)
             with self.lock:
-                placed = self.world.place_object(request.position, request.object_id, request.shape, request.color)
+                placed = self.world.place_object(
+                    request.position, request.object_id, request.shape, request.color
+                )
             self.runtime.count("objects_placed")
             self._scene_event("placed", placed.object_id, placed.position)
             return encode(placed)
@@ -114,14 +122,22 @@ class SimRobotNode:
                 # The fields the body names replace the current ones; the others stay.
                 current = self.world.appearance.model_dump()
                 update = _parse(SceneAppearance, payload).model_dump(exclude_unset=True)
-                changed = self.world.set_appearance(SceneAppearance.model_validate({**current, **update}))
+                changed = self.world.set_appearance(
+                    SceneAppearance.model_validate({**current, **update})
+                )
             self.runtime.count("appearance_changed")
             return encode(changed)
         with self.lock:  # list, state
             return encode(self.world.scene_state())
 
     def _scene_event(self, event: str, object_id: str, position) -> None:
-        message = SceneEvent(stamp=time.time(), robot=self.robot, event=event, object_id=object_id, position=list(position))
+        message = SceneEvent(
+            stamp=time.time(),
+            robot=self.robot,
+            event=event,
+            object_id=object_id,
+            position=list(position),
+        )
         try:
             self.session.put(keys.scene_events(self.robot), encode(message))
         except Exception as exc:  # noqa: BLE001 - the scene changed all the same
@@ -137,7 +153,9 @@ class SimRobotNode:
     @staticmethod
     def _reply_error(query: zenoh.Query, message: str, field: str, status: int) -> None:
         try:
-            query.reply_err(json.dumps({"error": message, "field": field, "status": status}).encode())
+            query.reply_err(
+                json.dumps({"error": message, "field": field, "status": status}).encode()
+            )
         except Exception as exc:  # noqa: BLE001
             log.warning("scene error reply failed: %s", exc)
 
@@ -148,16 +166,29 @@ class SimRobotNode:
         js_pub = self.session.declare_publisher(keys.joint_states(self.robot))
         # express: sent at once rather than batched, since each image starts a loop cycle.
         image_pub = self.session.declare_publisher(keys.camera_image(self.robot), express=True)
-        subscriber = self.session.declare_subscriber(keys.joint_targets(self.robot), self.on_joint_target)
+        subscriber = self.session.declare_subscriber(
+            keys.joint_targets(self.robot), self.on_joint_target
+        )
         queryables = [
-            self.session.declare_queryable(keys.scene(self.robot, verb), lambda q, verb=verb: self.on_scene(verb, q))
+            self.session.declare_queryable(
+                keys.scene(self.robot, verb), lambda q, verb=verb: self.on_scene(verb, q)
+            )
             for verb in SCENE_VERBS
         ]
         description = encode(describe(s, self.world))
-        queryables.append(self.session.declare_queryable(keys.description(self.robot), lambda q: self._reply(q, description)))
+        queryables.append(
+            self.session.declare_queryable(
+                keys.description(self.robot), lambda q: self._reply(q, description)
+            )
+        )
         log.info(
             "sim_robot %s (%s) running: joint states %g Hz, camera %g Hz %dx%d",
-            self.robot, s.arm, s.joint_state_rate_hz, s.camera_rate_hz, s.image_width, s.image_height,
+            self.robot,
+            s.arm,
+            s.joint_state_rate_hz,
+            s.camera_rate_hz,
+            s.image_width,
+            s.image_height,
         )
         self.runtime.freeze_startup_heap()
         try:
@@ -167,7 +198,9 @@ class SimRobotNode:
                 with contextlib.suppress(Exception):  # the session may be closing
                     entity.undeclare()
 
-    def _loop(self, stop: threading.Event, js_pub: zenoh.Publisher, image_pub: zenoh.Publisher) -> None:
+    def _loop(
+        self, stop: threading.Event, js_pub: zenoh.Publisher, image_pub: zenoh.Publisher
+    ) -> None:
         s, world = self.settings, self.world
         js_period = 1.0 / s.joint_state_rate_hz
         camera_period = 1.0 / s.camera_rate_hz if s.camera_rate_hz > 0 else None
@@ -228,5 +261,8 @@ def _parse(model, payload: bytes):
 
 def run(settings: SimRobotSettings, session: zenoh.Session, stop: threading.Event) -> None:
     """The node until `stop` is set: world, liveliness and stats, publications, subscriptions."""
-    with world_for(settings) as world, ServiceRuntime(session, SERVICE, settings.instance) as runtime:
+    with (
+        world_for(settings) as world,
+        ServiceRuntime(session, SERVICE, settings.instance) as runtime,
+    ):
         SimRobotNode(settings, session, world, runtime).run(stop)

@@ -46,7 +46,9 @@ def wrap(a: np.ndarray) -> np.ndarray:
     return np.remainder(a + math.pi, TAU) - math.pi
 
 
-def resolve_target(target: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+def resolve_target(
+    target: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> np.ndarray:
     """Per joint: the equivalent of `target` (mod 2π) inside [lower, upper] nearest q, else the nearer limit."""
     target, q = np.asarray(target, float), np.asarray(q, float)
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
@@ -55,7 +57,9 @@ def resolve_target(target: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: 
     for j in range(nearest.size):
         span_turns = math.ceil((upper[j] - lower[j]) / TAU) + 1
         candidates = nearest[j] + TAU * np.arange(-span_turns, span_turns + 1)
-        inside = candidates[(candidates >= lower[j] - _LIMIT_EPS) & (candidates <= upper[j] + _LIMIT_EPS)]
+        inside = candidates[
+            (candidates >= lower[j] - _LIMIT_EPS) & (candidates <= upper[j] + _LIMIT_EPS)
+        ]
         if inside.size:
             out[j] = np.clip(inside[np.argmin(np.abs(inside - q[j]))], lower[j], upper[j])
         else:
@@ -185,7 +189,11 @@ class JointPID:
         massless relative motion of two joints whose axes line up (the iiwa's 1 and 3 at q2 = 0),
         which an explicit step of a few ms cannot damp."""
         r, r_dot = self.shaper.update(self.target, dt)
-        ff = feedforward(r, r_dot, self.shaper.r_ddot) if feedforward is not None else np.zeros_like(r)
+        ff = (
+            feedforward(r, r_dot, self.shaper.r_ddot)
+            if feedforward is not None
+            else np.zeros_like(r)
+        )
         g = self.gains
         n = r.size
         e = [float(r[j]) - float(q[j]) for j in range(n)]

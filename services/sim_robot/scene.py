@@ -39,7 +39,9 @@ TEXTURE_PX = 1024
 camera (measured: PyBullet maps a box face's UVs past its size)."""
 
 
-def object_visual(client, shape: ObjectShape, radius: float, color: Sequence[float]) -> tuple[int, list[float], list[float]]:
+def object_visual(
+    client, shape: ObjectShape, radius: float, color: Sequence[float]
+) -> tuple[int, list[float], list[float]]:
     """(visual shape id, base position offset [dx, dy, z], orientation quaternion) of one shape."""
     rgba = [float(color[0]), float(color[1]), float(color[2]), 1.0]
     if shape == "sphere":
@@ -47,10 +49,14 @@ def object_visual(client, shape: ObjectShape, radius: float, color: Sequence[flo
         return visual, [0.0, 0.0, -0.75 * radius], [0.0, 0.0, 0.0, 1.0]
     if shape == "cube":
         half = 0.8 * radius
-        visual = client.createVisualShape(client.GEOM_BOX, halfExtents=[half, half, half], rgbaColor=rgba)
+        visual = client.createVisualShape(
+            client.GEOM_BOX, halfExtents=[half, half, half], rgbaColor=rgba
+        )
         return visual, [0.0, 0.0, 0.5 * radius - half], [0.0, 0.0, 0.0, 1.0]
     if shape == "cylinder":
-        visual = client.createVisualShape(client.GEOM_CYLINDER, radius=0.5 * radius, length=3.0 * radius, rgbaColor=rgba)
+        visual = client.createVisualShape(
+            client.GEOM_CYLINDER, radius=0.5 * radius, length=3.0 * radius, rgbaColor=rgba
+        )
         # The cylinder's axis is its z: turned 90° about x it lies along world y.
         return visual, [0.0, 0.0, 0.0], list(client.getQuaternionFromEuler([np.pi / 2, 0.0, 0.0]))
     raise ValueError(f"shape: unknown shape {shape!r}")
@@ -84,7 +90,9 @@ def texture_image(kind: TableTexture, seed: int, size: int = TEXTURE_PX) -> np.n
         t = smooth[..., None]
         return (a * (1 - t) + b * t).astype(np.uint8)
     elif kind == "wood":
-        rings = np.sin((xx + 12 * np.sin(yy / rng.uniform(16, 60))) / rng.uniform(1.5, 6.0)) * 0.5 + 0.5
+        rings = (
+            np.sin((xx + 12 * np.sin(yy / rng.uniform(16, 60))) / rng.uniform(1.5, 6.0)) * 0.5 + 0.5
+        )
         t = rings[..., None]
         return (a * (1 - t) + b * t).astype(np.uint8)
     else:
@@ -109,7 +117,11 @@ class TextureBank:
     def load(self, image: np.ndarray) -> int:
         path = os.path.join(self._dir.name, f"t{len(self._ids)}_{id(image)}.png")
         # Uncompressed: a 1024² texture compresses for 0.1 s and loads no faster for it.
-        cv2.imwrite(path, cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 0])
+        cv2.imwrite(
+            path,
+            cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR),
+            [cv2.IMWRITE_PNG_COMPRESSION, 0],
+        )
         try:
             return self.client.loadTexture(path)
         finally:
@@ -160,7 +172,9 @@ class TableScene:
             raise SceneError("position must be finite", "position")
         half = self.settings.table_half_size_m
         if abs(x) > half or abs(y) > half:
-            raise SceneError(f"position ({x:g}, {y:g}) is off the table (|x|, |y| ≤ {half:g} m)", "position")
+            raise SceneError(
+                f"position ({x:g}, {y:g}) is off the table (|x|, |y| ≤ {half:g} m)", "position"
+            )
         self._check_placement(x, y)
         if object_id is None:
             object_id = f"obj{next(self._object_ids)}"
@@ -170,7 +184,9 @@ class TableScene:
             raise SceneError(f"object_id {object_id} already exists", "object_id", status=409)
         if len(self._objects) >= self.settings.max_objects:
             limit = self.settings.max_objects
-            raise SceneError(f"the scene already holds the maximum of {limit} objects", "position", status=409)
+            raise SceneError(
+                f"the scene already holds the maximum of {limit} objects", "position", status=409
+            )
         placed = SceneObject(object_id=object_id, position=[x, y], shape=shape, color=list(color))
         visual, offset, orientation = self._visual(placed.shape, placed.color)
         body = self.client.createMultiBody(
@@ -182,11 +198,15 @@ class TableScene:
         self._objects[object_id] = (body, placed)
         return placed
 
-    def _visual(self, shape: ObjectShape, color: Sequence[float]) -> tuple[int, list[float], list[float]]:
+    def _visual(
+        self, shape: ObjectShape, color: Sequence[float]
+    ) -> tuple[int, list[float], list[float]]:
         """One visual shape per (shape, colour), shared by the objects that have them."""
         key = (shape, tuple(float(c) for c in color))
         if key not in self._visuals:
-            self._visuals[key] = object_visual(self.client, shape, self.settings.object_radius_m, color)
+            self._visuals[key] = object_visual(
+                self.client, shape, self.settings.object_radius_m, color
+            )
         return self._visuals[key]
 
     def remove_object(self, object_id: str) -> SceneObject:
@@ -203,7 +223,9 @@ class TableScene:
         """Light the scene and texture the table as `appearance` says; answers it."""
         texture = self._textures.texture_id(appearance.table_texture, appearance.texture_seed)
         # A texture is multiplied by the colour: white, so that the texture's own colours show.
-        self.client.changeVisualShape(self.table_id, -1, textureUniqueId=texture, rgbaColor=[1.0, 1.0, 1.0, 1.0])
+        self.client.changeVisualShape(
+            self.table_id, -1, textureUniqueId=texture, rgbaColor=[1.0, 1.0, 1.0, 1.0]
+        )
         self.appearance = appearance.model_copy(deep=True)
         self._light = light_kwargs(self.appearance)
         return self.appearance

@@ -99,6 +99,7 @@ DEFAULT_ACCELERATION = 10.0
 
 def derived_tuning(chain, plan: workspace.ViewPlan, inertia_from_file: bool = True) -> ArmTuning:
     """An arm's controller and start pose, from its chain and its planned views alone."""
+
     def finite_or(value: float, default: float) -> float:
         return value if math.isfinite(value) and value > 0 else default
 
@@ -129,7 +130,11 @@ def planned_views(model: arms.ArmModel) -> workspace.ViewPlan:
 
 def _moving_links(robot: ET.Element, chain) -> list[ET.Element | None]:
     """The chain's moving links (each joint's child), None where the file has no such link."""
-    children = {j.get("name"): j.find("child").get("link") for j in robot.findall("joint") if j.find("child") is not None}
+    children = {
+        j.get("name"): j.find("child").get("link")
+        for j in robot.findall("joint")
+        if j.find("child") is not None
+    }
     links = {link.get("name"): link for link in robot.findall("link")}
     return [links.get(children.get(joint.name, "")) for joint in chain.joints]
 
@@ -140,7 +145,12 @@ def _links_without_inertia(links: list[ET.Element | None], chain) -> list[str]:
     for joint, link in zip(chain.joints, links):
         inertial = link.find("inertial") if link is not None else None
         mass = inertial.find("mass") if inertial is not None else None
-        if inertial is None or mass is None or inertial.find("inertia") is None or float(mass.get("value", 0)) <= 0:
+        if (
+            inertial is None
+            or mass is None
+            or inertial.find("inertia") is None
+            or float(mass.get("value", 0)) <= 0
+        ):
             lacking.append(link.get("name") if link is not None else joint.name)
     return lacking
 
@@ -155,16 +165,23 @@ def placeholder_inertia(links: list[ET.Element | None]) -> bool:
         inertia = link.find("inertial/inertia") if link is not None else None
         if inertia is None:
             return False
-        tensors.append(tuple(inertia.get(k, "0") for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")))
+        tensors.append(
+            tuple(inertia.get(k, "0") for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"))
+        )
     return len(tensors) >= 3 and len(set(tensors)) == 1
 
 
 def load_urdf_model(settings: SimRobotSettings) -> arms.ArmModel:
     """The user's arm `settings.urdf` names, registered (`arms`); `UrdfError` naming what is wrong."""
     path = Path(settings.urdf)
-    text = read_urdf_text(path, parse_xacro_args(settings.xacro_args) if settings.xacro_args else None)
+    text = read_urdf_text(
+        path, parse_xacro_args(settings.xacro_args) if settings.xacro_args else None
+    )
     return arms.register_urdf(
-        text, settings.tip_link or None, base_dir=path.resolve().parent, camera_offset_m=settings.camera_offset_m
+        text,
+        settings.tip_link or None,
+        base_dir=path.resolve().parent,
+        camera_offset_m=settings.camera_offset_m,
     )
 
 
@@ -185,16 +202,24 @@ class SpatialArmWorld(TableWorld):
             self.urdf_source = bundled_urdf_path(settings.arm)
             text = self.urdf_source.read_text()
         else:
-            raise ValueError(f"arm: {settings.arm!r} is not a spatial arm; known: {sorted(BUNDLED)}, or a URDF (urdf)")
+            raise ValueError(
+                f"arm: {settings.arm!r} is not a spatial arm; known: {sorted(BUNDLED)}, or a URDF (urdf)"
+            )
         self.urdf_text = text
         self.chain = self.model.chain
-        self.passive_joints = self.model.passive or parse_urdf_arm(text, self.chain.tip, base_dir=self.urdf_source.parent).passive
+        self.passive_joints = (
+            self.model.passive
+            or parse_urdf_arm(text, self.chain.tip, base_dir=self.urdf_source.parent).passive
+        )
         moving = _moving_links(ET.fromstring(text), self.chain)  # parsed once for both checks
         lacking = _links_without_inertia(moving, self.chain)
         if lacking:
             log.warning(
                 "%s: moving links %s have no mass and inertia: simulated with %g kg and %g kg·m²",
-                self.urdf_source, ", ".join(lacking), urdf_meshes.DEFAULT_MASS_KG, urdf_meshes.DEFAULT_INERTIA_KGM2,
+                self.urdf_source,
+                ", ".join(lacking),
+                urdf_meshes.DEFAULT_MASS_KG,
+                urdf_meshes.DEFAULT_INERTIA_KGM2,
             )
         placeholder = placeholder_inertia(moving)
         if placeholder:
@@ -204,7 +229,9 @@ class SpatialArmWorld(TableWorld):
         self.tuning = derived_tuning(self.chain, self.plan, inertia_from_file=not placeholder)
         self.arm_name = self.model.key
         self.joint_names = tuple(self.chain.joint_names)
-        self.near_reach, self.far_reach = settings.spatial_object_reach_m or self.tuning.object_reach_m
+        self.near_reach, self.far_reach = (
+            settings.spatial_object_reach_m or self.tuning.object_reach_m
+        )
         super().__init__(settings, self.tuning.gains, self.chain.lower, self.chain.upper)
 
     def _urdf_to_load(self) -> str:
@@ -213,7 +240,11 @@ class SpatialArmWorld(TableWorld):
         or from the same text in another folder), the missing ones drawn as primitives."""
         text, missing = loadable_urdf(self.urdf_text, self.urdf_source.parent)
         if missing:
-            log.warning("%s: meshes not found or not readable, drawn as primitives: %s", self.urdf_source, ", ".join(missing))
+            log.warning(
+                "%s: meshes not found or not readable, drawn as primitives: %s",
+                self.urdf_source,
+                ", ".join(missing),
+            )
         return text
 
     def _load_arm(self) -> None:
@@ -234,13 +265,22 @@ class SpatialArmWorld(TableWorld):
         # as it mimics (the Panda's fingers: closed).
         held = self._held_positions()
         self.passive = {
-            info[0]: (held.get(info[1].decode(), float(info[8])), float(info[10]) if info[10] > 0 else 100.0)
+            info[0]: (
+                held.get(info[1].decode(), float(info[8])),
+                float(info[10]) if info[10] > 0 else 100.0,
+            )
             for info in infos
             if info[2] != c.JOINT_FIXED and info[0] not in self.joint_indices
         }
         s = self.settings
         self.camera = Camera(
-            c, CameraSpec(width=s.image_width, height=s.image_height, fov_deg=s.fov_deg, depth=CAMERA_FAR_DEPTH)
+            c,
+            CameraSpec(
+                width=s.image_width,
+                height=s.image_height,
+                fov_deg=s.fov_deg,
+                depth=CAMERA_FAR_DEPTH,
+            ),
         )
 
     def _held_positions(self) -> dict[str, float]:

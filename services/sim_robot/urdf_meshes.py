@@ -64,7 +64,9 @@ def loadable_urdf(text: str, base_dir: Path | None) -> tuple[str, list[str]]:
 
 def _heavy_visual(link: ET.Element, base_dir: Path | None) -> bool:
     for mesh in link.findall("visual/geometry/mesh"):
-        path = resolve_resource(mesh.get("filename", ""), base_dir) if mesh.get("filename") else None
+        path = (
+            resolve_resource(mesh.get("filename", ""), base_dir) if mesh.get("filename") else None
+        )
         if path is not None and path.stat().st_size > HEAVY_VISUAL_BYTES:
             return True
     return False

@@ -64,7 +64,13 @@ class TableWorld(TableScene):
     computed_torque: bool = False
     """Weight the PID's output by the joint-space mass matrix (see `JointPID.update`)."""
 
-    def __init__(self, settings: SimRobotSettings, gains: PIDGains, lower: Sequence[float], upper: Sequence[float]) -> None:
+    def __init__(
+        self,
+        settings: SimRobotSettings,
+        gains: PIDGains,
+        lower: Sequence[float],
+        upper: Sequence[float],
+    ) -> None:
         self.settings = settings
         s = settings
         self.robot_id = s.robot_id
@@ -78,7 +84,9 @@ class TableWorld(TableScene):
         self._last_target_time = -math.inf
         self._holding = True
         self._objects: dict[str, tuple[int, SceneObject]] = {}
-        self._visuals: dict[tuple[str, tuple[float, ...]], tuple[int, list[float], list[float]]] = {}
+        self._visuals: dict[
+            tuple[str, tuple[float, ...]], tuple[int, list[float], list[float]]
+        ] = {}
         self.appearance = s.appearance()
         self._light = light_kwargs(self.appearance)
         self._object_ids = itertools.count(1)
@@ -118,13 +126,21 @@ class TableWorld(TableScene):
             c.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
         # The default velocity motors would fight the torque commands: switch them off.
         c.setJointMotorControlArray(
-            self.body, self.joint_indices, c.VELOCITY_CONTROL, targetVelocities=[0.0] * self.dof, forces=[0.0] * self.dof
+            self.body,
+            self.joint_indices,
+            c.VELOCITY_CONTROL,
+            targetVelocities=[0.0] * self.dof,
+            forces=[0.0] * self.dof,
         )
         for index, (position, force) in self.passive.items():
-            c.setJointMotorControl2(self.body, index, c.POSITION_CONTROL, targetPosition=position, force=force)
+            c.setJointMotorControl2(
+                self.body, index, c.POSITION_CONTROL, targetPosition=position, force=force
+            )
         # Inverse dynamics takes every movable joint, in the body's order.
         self._movable = [
-            j for j in range(c.getNumJoints(self.body)) if c.getJointInfo(self.body, j)[2] != c.JOINT_FIXED
+            j
+            for j in range(c.getNumJoints(self.body))
+            if c.getJointInfo(self.body, j)[2] != c.JOINT_FIXED
         ]
         self._controlled_slots = [self._movable.index(j) for j in self.joint_indices]
         self._rest = [self.passive.get(j, (0.0, 0.0))[0] for j in self._movable]
@@ -208,7 +224,9 @@ class TableWorld(TableScene):
                 self._feedforward if self.use_feedforward else None,
                 self._mass_matrix if self.computed_torque else None,
             )
-            c.setJointMotorControlArray(self.body, self.joint_indices, c.TORQUE_CONTROL, forces=effort.tolist())
+            c.setJointMotorControlArray(
+                self.body, self.joint_indices, c.TORQUE_CONTROL, forces=effort.tolist()
+            )
             c.stepSimulation()
             self.sim_time += self.dt
 
@@ -225,7 +243,9 @@ class TableWorld(TableScene):
         velocity, acceleration = list(rest), list(rest)
         for j, slot in enumerate(self._controlled_slots):
             velocity[slot], acceleration[slot] = float(r_dot[j]), float(r_ddot[j])
-        tau = self.client.calculateInverseDynamics(self.body, self._all_movable(r), velocity, acceleration)
+        tau = self.client.calculateInverseDynamics(
+            self.body, self._all_movable(r), velocity, acceleration
+        )
         return np.array([tau[slot] for slot in self._controlled_slots])
 
     def _mass_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -248,7 +268,9 @@ class TableWorld(TableScene):
         started = self.sim_time
         while self.sim_time - started < timeout_s:
             self.step()
-            if np.linalg.norm(self.measured_eye() - goal) <= tolerance_m and np.all(np.abs(self.joint_velocities()) < 0.01):
+            if np.linalg.norm(self.measured_eye() - goal) <= tolerance_m and np.all(
+                np.abs(self.joint_velocities()) < 0.01
+            ):
                 return self.sim_time - started
         return None
 
@@ -356,7 +378,9 @@ class ArmWorld(TableWorld):
 
     def __init__(self, settings: SimRobotSettings | None = None) -> None:
         s = settings if settings is not None else SimRobotSettings()
-        self.arm = Planar2R(s.link_lengths[0], s.link_lengths[1], tuple(tuple(lim) for lim in s.joint_limits))
+        self.arm = Planar2R(
+            s.link_lengths[0], s.link_lengths[1], tuple(tuple(lim) for lim in s.joint_limits)
+        )
         self.geometry = ArmGeometry(
             arm=self.arm,
             camera_height=s.camera_height_m,
@@ -371,7 +395,9 @@ class ArmWorld(TableWorld):
             max_acceleration=tuple(s.max_acceleration),
             max_effort=tuple(s.max_effort),
         )
-        super().__init__(s, gains, [lim[0] for lim in s.joint_limits], [lim[1] for lim in s.joint_limits])
+        super().__init__(
+            s, gains, [lim[0] for lim in s.joint_limits], [lim[1] for lim in s.joint_limits]
+        )
 
     def _load_arm(self) -> None:
         c = self.client
@@ -386,8 +412,12 @@ class ArmWorld(TableWorld):
                 useFixedBase=True,
                 flags=c.URDF_USE_INERTIA_FROM_FILE,
             )
-        names = {c.getJointInfo(self.body, j)[1].decode(): j for j in range(c.getNumJoints(self.body))}
-        links = {c.getJointInfo(self.body, j)[12].decode(): j for j in range(c.getNumJoints(self.body))}
+        names = {
+            c.getJointInfo(self.body, j)[1].decode(): j for j in range(c.getNumJoints(self.body))
+        }
+        links = {
+            c.getJointInfo(self.body, j)[12].decode(): j for j in range(c.getNumJoints(self.body))
+        }
         self.joint_indices = [names[n] for n in JOINT_NAMES]
         self.prismatic_index = names[PRISMATIC_JOINT]
         self.camera_link = links[CAMERA_LINK]

@@ -43,13 +43,34 @@ def port_or_free(preferred: int) -> int:
         return s.getsockname()[1]
 
 
-def robot_command(base_url: str, output_dir: Path, demo_dir: Path, variables: list[str] | None = None,
-                  api_token: str | None = None, python: str = sys.executable) -> list[str]:
+def robot_command(
+    base_url: str,
+    output_dir: Path,
+    demo_dir: Path,
+    variables: list[str] | None = None,
+    api_token: str | None = None,
+    python: str = sys.executable,
+) -> list[str]:
     """The Robot Framework run of the pipeline against `base_url`, writing into the given folders."""
-    cmd = [python, "-m", "robot", "--rpa", "--outputdir", str(output_dir), "--consolecolors", "off",
-           # The log opens with the plots, the latency table and the summary shown.
-           "--expandkeywords", "name:Log *", "--expandkeywords", "name:Write Summary",
-           "--variable", f"BASE_URL:{base_url}", "--variable", f"DEMO_DIR:{demo_dir}"]
+    cmd = [
+        python,
+        "-m",
+        "robot",
+        "--rpa",
+        "--outputdir",
+        str(output_dir),
+        "--consolecolors",
+        "off",
+        # The log opens with the plots, the latency table and the summary shown.
+        "--expandkeywords",
+        "name:Log *",
+        "--expandkeywords",
+        "name:Write Summary",
+        "--variable",
+        f"BASE_URL:{base_url}",
+        "--variable",
+        f"DEMO_DIR:{demo_dir}",
+    ]
     if api_token:
         cmd += ["--variable", f"API_TOKEN:{api_token}"]
     for variable in variables or []:
@@ -58,7 +79,9 @@ def robot_command(base_url: str, output_dir: Path, demo_dir: Path, variables: li
 
 
 def _ms(value: object) -> str:
-    return f"{value:8.2f}" if isinstance(value, (int, float)) and math.isfinite(value) else "       –"
+    return (
+        f"{value:8.2f}" if isinstance(value, (int, float)) and math.isfinite(value) else "       –"
+    )
 
 
 def format_summary(summary: dict) -> str:
@@ -68,21 +91,33 @@ def format_summary(summary: dict) -> str:
     if summary.get("model_id"):
         acc, rmse = metrics.get("accuracy_pct"), metrics.get("rmse_deg")
         quality = ", ".join(
-            part for part in (
+            part
+            for part in (
                 f"accuracy {acc:.1f} %" if isinstance(acc, (int, float)) else "",
                 f"RMSE {rmse:.3f}°" if isinstance(rmse, (int, float)) else "",
-            ) if part
+            )
+            if part
         )
         seconds = summary.get("training_seconds")
         took = f" in {seconds:.0f} s" if isinstance(seconds, (int, float)) else ""
-        lines.append(f"model      {summary['model_id']}{took}: {quality} on the untrained part of the line")
+        lines.append(
+            f"model      {summary['model_id']}{took}: {quality} on the untrained part of the line"
+        )
     placements, reached = summary.get("placements", 0), summary.get("reached", 0)
-    on_line = (f" ({summary.get('line_reached', 0)} of {summary.get('line_placements', 0)} on the line,"
-               f" the rest waypoints)") if summary.get("line_placements") != placements else ""
+    on_line = (
+        (
+            f" ({summary.get('line_reached', 0)} of {summary.get('line_placements', 0)} on the line,"
+            f" the rest waypoints)"
+        )
+        if summary.get("line_placements") != placements
+        else ""
+    )
     lines.append(f"objects    {reached} of {placements} reached{on_line}")
     errors = [e for e in summary.get("final_errors_m") or [] if isinstance(e, (int, float))]
     if errors:
-        lines.append(f"final err  max {max(errors) * 1e3:.2f} mm, mean {sum(errors) / len(errors) * 1e3:.2f} mm")
+        lines.append(
+            f"final err  max {max(errors) * 1e3:.2f} mm, mean {sum(errors) / len(errors) * 1e3:.2f} mm"
+        )
     latency = summary.get("latency_ms") or {}
     if latency:
         lines.append("latency    stage                  p50 (ms)  p99 (ms)")
@@ -93,12 +128,25 @@ def format_summary(summary: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "out", help="output root (default out/)")
-    parser.add_argument("--router-port", type=int, default=None, help="default 7447, or a free port if taken")
-    parser.add_argument("--http-port", type=int, default=None, help="default 8080, or a free port if taken")
-    parser.add_argument("--ready-timeout", type=float, default=180.0, help="seconds for the stack to be ready")
-    parser.add_argument("--variable", action="append", default=[], metavar="NAME:VALUE",
-                        help="passed to Robot Framework (e.g. EPOCHS:2000, PLACEMENTS:6)")
+    parser.add_argument(
+        "--out", type=Path, default=PROJECT_ROOT / "out", help="output root (default out/)"
+    )
+    parser.add_argument(
+        "--router-port", type=int, default=None, help="default 7447, or a free port if taken"
+    )
+    parser.add_argument(
+        "--http-port", type=int, default=None, help="default 8080, or a free port if taken"
+    )
+    parser.add_argument(
+        "--ready-timeout", type=float, default=180.0, help="seconds for the stack to be ready"
+    )
+    parser.add_argument(
+        "--variable",
+        action="append",
+        default=[],
+        metavar="NAME:VALUE",
+        help="passed to Robot Framework (e.g. EPOCHS:2000, PLACEMENTS:6)",
+    )
     args = parser.parse_args(argv)
 
     started = time.monotonic()
@@ -109,18 +157,29 @@ def main(argv: list[str] | None = None) -> int:
     demo_dir.mkdir(parents=True)
     router_port = args.router_port or port_or_free(DEFAULT_ROUTER_PORT)
     http_port = args.http_port or port_or_free(DEFAULT_HTTP_PORT)
-    stack = EmbeddedStack(router_port=router_port, http_port=http_port, data_dir=demo_dir / "data",
-                          log_dir=demo_dir / "logs")
-    print(f"pinnbot demo: starting the stack (router tcp/127.0.0.1:{router_port}, gateway {stack.base_url}, "
-          f"logs {demo_dir / 'logs'})", flush=True)
+    stack = EmbeddedStack(
+        router_port=router_port,
+        http_port=http_port,
+        data_dir=demo_dir / "data",
+        log_dir=demo_dir / "logs",
+    )
+    print(
+        f"pinnbot demo: starting the stack (router tcp/127.0.0.1:{router_port}, gateway {stack.base_url}, "
+        f"logs {demo_dir / 'logs'})",
+        flush=True,
+    )
     rc = 1
     try:
         with stack:
             stack.wait_ready(timeout=args.ready_timeout)
-            print(f"stack ready after {time.monotonic() - started:.1f} s; running {PIPELINE.relative_to(PROJECT_ROOT)}",
-                  flush=True)
+            print(
+                f"stack ready after {time.monotonic() - started:.1f} s; running {PIPELINE.relative_to(PROJECT_ROOT)}",
+                flush=True,
+            )
             print(f"web console {stack.base_url}/ (watch the run live)", flush=True)
-            rc = subprocess.call(robot_command(stack.base_url, rpa_dir, demo_dir, args.variable), cwd=PROJECT_ROOT)
+            rc = subprocess.call(
+                robot_command(stack.base_url, rpa_dir, demo_dir, args.variable), cwd=PROJECT_ROOT
+            )
             print("stopping the stack", flush=True)
     except StackError as exc:
         print(f"the stack failed: {exc}", file=sys.stderr)
@@ -136,9 +195,19 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"no summary at {summary_path}")
     print(f"report     {rpa_dir / 'report.html'}  (log: {rpa_dir / 'log.html'})")
-    print(f"summary    {summary_path}; plots {', '.join(sorted(p.name for p in demo_dir.glob('*.png'))) or 'none'}")
-    print(f"{'PASS' if rc == 0 else 'FAIL'} in {time.monotonic() - started:.0f} s" +
-          ("" if rc == 0 else f" (robot exit code {rc}: {rc} task(s) failed)" if rc < 250 else f" (robot exit code {rc})"))
+    print(
+        f"summary    {summary_path}; plots {', '.join(sorted(p.name for p in demo_dir.glob('*.png'))) or 'none'}"
+    )
+    print(
+        f"{'PASS' if rc == 0 else 'FAIL'} in {time.monotonic() - started:.0f} s"
+        + (
+            ""
+            if rc == 0
+            else f" (robot exit code {rc}: {rc} task(s) failed)"
+            if rc < 250
+            else f" (robot exit code {rc})"
+        )
+    )
     return 0 if rc == 0 else 1
 
 

@@ -36,7 +36,9 @@ from services.stack.stack import EmbeddedStack, StackError, services_from_env
 log = logging.getLogger("services.stack")
 
 
-def router_config(listen: list[str] | None, connect: list[str] | None, config_file: Path | None = None):
+def router_config(
+    listen: list[str] | None, connect: list[str] | None, config_file: Path | None = None
+):
     """A router's Zenoh configuration: the file's (mode forced to router) or the project's defaults
     (`services.common.bus.zenoh_config`, multicast scouting off), then the given listen and
     connect endpoints over it. Routers it connects to are retried for ever and never end it."""
@@ -48,7 +50,9 @@ def router_config(listen: list[str] | None, connect: list[str] | None, config_fi
         conf = zenoh.Config.from_file(str(config_file))
         conf.insert_json5("mode", '"router"')
     else:
-        conf = zenoh_config(ServiceSettings(zenoh_mode="router", zenoh_listen=listen or [], zenoh_connect=[]))
+        conf = zenoh_config(
+            ServiceSettings(zenoh_mode="router", zenoh_listen=listen or [], zenoh_connect=[])
+        )
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
@@ -59,13 +63,22 @@ def router_config(listen: list[str] | None, connect: list[str] | None, config_fi
     return conf
 
 
-def run_router(listen: list[str] | None, stop, connect: list[str] | None = None, config_file: Path | None = None) -> int:
+def run_router(
+    listen: list[str] | None,
+    stop,
+    connect: list[str] | None = None,
+    config_file: Path | None = None,
+) -> int:
     import zenoh
 
     zenoh.try_init_log_from_env()
     with zenoh.open(router_config(listen, connect, config_file)):
-        log.info("zenoh router listening on %s, linked to %s%s", ", ".join(listen or ["(the config's)"]),
-                 ", ".join(connect or []) or "no other router", f", config {config_file}" if config_file else "")
+        log.info(
+            "zenoh router listening on %s, linked to %s%s",
+            ", ".join(listen or ["(the config's)"]),
+            ", ".join(connect or []) or "no other router",
+            f", config {config_file}" if config_file else "",
+        )
         stop.wait()
     return 0
 
@@ -94,7 +107,10 @@ def run_stack(args: argparse.Namespace, stop) -> int:
                 if ready:
                     log.info(
                         "ready after %.1f s: router %s, gateway %s, web console %s/ (Ctrl-C stops)",
-                        time.monotonic() - started, stack.router_endpoint, stack.base_url, stack.base_url,
+                        time.monotonic() - started,
+                        stack.router_endpoint,
+                        stack.base_url,
+                        stack.base_url,
                     )
             for name in stack.process_names:
                 if not stack.alive(name) and name not in died_reported:
@@ -108,20 +124,42 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--router-only", action="store_true", help="run only the Zenoh router")
     parser.add_argument("--router-port", type=int, default=7447)
-    parser.add_argument("--listen", action="append", help="router listen endpoint (default tcp/127.0.0.1:<router-port>)")
-    parser.add_argument("--connect", action="append", help="--router-only: another router to link to (repeatable)")
-    parser.add_argument("--config", type=Path, default=None, help="--router-only: a Zenoh JSON5 configuration to start from")
+    parser.add_argument(
+        "--listen",
+        action="append",
+        help="router listen endpoint (default tcp/127.0.0.1:<router-port>)",
+    )
+    parser.add_argument(
+        "--connect", action="append", help="--router-only: another router to link to (repeatable)"
+    )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="--router-only: a Zenoh JSON5 configuration to start from",
+    )
     parser.add_argument("--http-port", type=int, default=8080)
     parser.add_argument("--data-dir", type=Path, default=Path("out/data"))
-    parser.add_argument("--log-dir", type=Path, default=None, help="service logs to files here (default: this terminal)")
+    parser.add_argument(
+        "--log-dir",
+        type=Path,
+        default=None,
+        help="service logs to files here (default: this terminal)",
+    )
     parser.add_argument("--log-level", default="INFO")
     parser.add_argument(
-        "--robot", action="append", default=[], metavar="ID=ARM[:L1,L2]",
+        "--robot",
+        action="append",
+        default=[],
+        metavar="ID=ARM[:L1,L2]",
         help="a robot of the stack (repeat for several), e.g. arm1=planar2r:0.3,0.25 or arm2=kuka_iiwa; "
         "default: one robot, arm0, of PINNBOT_ARM",
     )
     parser.add_argument(
-        "--pinn-replicas", type=int, default=1, metavar="N",
+        "--pinn-replicas",
+        type=int,
+        default=1,
+        metavar="N",
         help="pinn processes sharing the data dir (default 1); the loop and the gateway spread over them",
     )
     args = parser.parse_args(argv)

@@ -45,7 +45,9 @@ class RobotSpec:
 
     def __str__(self) -> str:
         if self.urdf is not None:
-            tail = (f":{self.tip_link}" if self.tip_link else "") + (f"?{self.xacro_args}" if self.xacro_args else "")
+            tail = (f":{self.tip_link}" if self.tip_link else "") + (
+                f"?{self.xacro_args}" if self.xacro_args else ""
+            )
             return f"{self.robot_id}={self.urdf}{tail}"
         tail = f":{','.join(f'{v:g}' for v in self.link_lengths)}" if self.link_lengths else ""
         return f"{self.robot_id}={self.arm}{tail}"
@@ -76,13 +78,19 @@ def parse_urdf_robot(robot_id: str, rest: str, item: str) -> RobotSpec:
     try:
         camera_offset_m = float(offset) if offset else None
     except ValueError:
-        raise ValueError(f"robot {item!r}: PINNBOT_SIM_CAMERA_OFFSET_M {offset!r} is not a number (m)") from None
+        raise ValueError(
+            f"robot {item!r}: PINNBOT_SIM_CAMERA_OFFSET_M {offset!r} is not a number (m)"
+        ) from None
     try:
         text = read_urdf_text(file, parse_xacro_args(xacro_args) if xacro_args else None)
-        model = arms.register_urdf(text, tip or None, base_dir=file.parent, camera_offset_m=camera_offset_m)
+        model = arms.register_urdf(
+            text, tip or None, base_dir=file.parent, camera_offset_m=camera_offset_m
+        )
     except ValueError as exc:
         raise ValueError(f"robot {item!r}: {exc}") from None
-    return RobotSpec(robot_id, model.key, urdf=str(file), tip_link=model.chain.tip, xacro_args=xacro_args)
+    return RobotSpec(
+        robot_id, model.key, urdf=str(file), tip_link=model.chain.tip, xacro_args=xacro_args
+    )
 
 
 def parse_robot(text: str) -> RobotSpec:
@@ -90,7 +98,9 @@ def parse_robot(text: str) -> RobotSpec:
     item = text.strip()
     robot_id, sep, rest = item.partition("=")
     if not sep:
-        raise ValueError(f"robot {item!r}: expected ID=ARM[:L1,L2] or ID=PATH.urdf[:TIP_LINK], e.g. arm1=planar2r:0.3,0.25")
+        raise ValueError(
+            f"robot {item!r}: expected ID=ARM[:L1,L2] or ID=PATH.urdf[:TIP_LINK], e.g. arm1=planar2r:0.3,0.25"
+        )
     if not ROBOT_ID.match(robot_id):
         raise ValueError(f"robot {item!r}: id {robot_id!r} must be 1-64 of A-Z a-z 0-9 _ . -")
     if _is_file_spec(rest):
@@ -107,9 +117,13 @@ def parse_robot(text: str) -> RobotSpec:
     try:
         values = tuple(float(v) for v in lengths.split(","))
     except ValueError:
-        raise ValueError(f"robot {item!r}: link lengths {lengths!r} must be two numbers (m), e.g. 0.3,0.25") from None
+        raise ValueError(
+            f"robot {item!r}: link lengths {lengths!r} must be two numbers (m), e.g. 0.3,0.25"
+        ) from None
     if len(values) != 2 or not all(math.isfinite(v) and 0.01 < v <= 10.0 for v in values):
-        raise ValueError(f"robot {item!r}: link lengths {lengths!r} must be two lengths in (0.01, 10] m")
+        raise ValueError(
+            f"robot {item!r}: link lengths {lengths!r} must be two lengths in (0.01, 10] m"
+        )
     return RobotSpec(robot_id, arm, values)  # type: ignore[arg-type]
 
 
@@ -135,7 +149,11 @@ def robot_env(robot: RobotSpec) -> dict[str, str]:
     if robot.link_lengths is not None:
         env["PINNBOT_SIM_LINK_LENGTHS"] = json.dumps(list(robot.link_lengths))
     if robot.urdf is not None:
-        env.update(PINNBOT_SIM_URDF=robot.urdf, PINNBOT_SIM_TIP_LINK=robot.tip_link, PINNBOT_SIM_XACRO_ARGS=robot.xacro_args)
+        env.update(
+            PINNBOT_SIM_URDF=robot.urdf,
+            PINNBOT_SIM_TIP_LINK=robot.tip_link,
+            PINNBOT_SIM_XACRO_ARGS=robot.xacro_args,
+        )
     return env
 
 

@@ -79,7 +79,9 @@ def services_from_env(env: dict[str, str] | None = None) -> tuple[str, ...]:
 
 
 class _Process:
-    def __init__(self, name: str, cmd: list[str], env: dict[str, str], log_path: Path | None) -> None:
+    def __init__(
+        self, name: str, cmd: list[str], env: dict[str, str], log_path: Path | None
+    ) -> None:
         self.name = name
         self.cmd = cmd
         self.env = env
@@ -165,7 +167,9 @@ class EmbeddedStack:
         self.router_port = router_port
         self.http_port = http_port
         self.data_dir = Path(data_dir).resolve()
-        self.log_dir = None if inherit_output else Path(log_dir or self.data_dir.parent / "logs").resolve()
+        self.log_dir = (
+            None if inherit_output else Path(log_dir or self.data_dir.parent / "logs").resolve()
+        )
         self.robots = list(robots) if robots else None
         self.robot = self.robots[0].robot_id if self.robots else robot
         self.services = tuple(services)
@@ -176,7 +180,9 @@ class EmbeddedStack:
         # The caller's PINNBOT_* settings reach the services (e.g. PINNBOT_API_TOKEN); the bus,
         # the data dir and the port are the stack's own.
         base_env = dict(os.environ)
-        base_env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PROJECT_ROOT), os.environ.get("PYTHONPATH", "")) if p)
+        base_env["PYTHONPATH"] = os.pathsep.join(
+            p for p in (str(PROJECT_ROOT), os.environ.get("PYTHONPATH", "")) if p
+        )
         base_env["PYTHONUNBUFFERED"] = "1"
         for own in ("PINNBOT_ZENOH_MODE", "PINNBOT_ZENOH_CONNECT", "PINNBOT_ZENOH_LISTEN"):
             base_env.pop(own, None)
@@ -198,7 +204,14 @@ class EmbeddedStack:
         self._processes: dict[str, _Process] = {
             ROUTER: _Process(
                 ROUTER,
-                [python, "-m", "services.stack", "--router-only", "--router-port", str(router_port)],
+                [
+                    python,
+                    "-m",
+                    "services.stack",
+                    "--router-only",
+                    "--router-port",
+                    str(router_port),
+                ],
                 base_env,
                 self._log_path(ROUTER),
             )
@@ -210,15 +223,21 @@ class EmbeddedStack:
             elif name in PER_ROBOT:
                 for r in self.robots:
                     pname = process_name(name, r.robot_id)
-                    self._processes[pname] = _Process(pname, cmd, {**service_env, **robot_env(r)}, self._log_path(pname))
+                    self._processes[pname] = _Process(
+                        pname, cmd, {**service_env, **robot_env(r)}, self._log_path(pname)
+                    )
             else:
-                self._processes[name] = _Process(name, cmd, {**service_env, **robots_env(self.robots)}, self._log_path(name))
+                self._processes[name] = _Process(
+                    name, cmd, {**service_env, **robots_env(self.robots)}, self._log_path(name)
+                )
             if name == "pinn":
                 # More replicas of pinn on the same data dir: `pinn-1`, ... (instances 1, ...).
                 first = self._processes["pinn"]
                 for i in range(1, pinn_replicas):
                     pname = pinn_process(str(i))
-                    self._processes[pname] = _Process(pname, cmd, {**first.env, "PINNBOT_INSTANCE": str(i)}, self._log_path(pname))
+                    self._processes[pname] = _Process(
+                        pname, cmd, {**first.env, "PINNBOT_INSTANCE": str(i)}, self._log_path(pname)
+                    )
         self._session = None
         self._started = False
 
@@ -252,14 +271,21 @@ class EmbeddedStack:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self._started = True
         order = [p for n, p in self._processes.items() if n != ROUTER]
-        order = [*order, self._processes[ROUTER]] if router_last else [self._processes[ROUTER], *order]
+        order = (
+            [*order, self._processes[ROUTER]] if router_last else [self._processes[ROUTER], *order]
+        )
         try:
             for process in order:
                 process.start()
         except Exception:
             self.stop()
             raise
-        log.info("embedded stack starting: router %s, gateway %s, data %s", self.router_endpoint, self.base_url, self.data_dir)
+        log.info(
+            "embedded stack starting: router %s, gateway %s, data %s",
+            self.router_endpoint,
+            self.base_url,
+            self.data_dir,
+        )
         return self
 
     def stop(self) -> None:
@@ -279,7 +305,9 @@ class EmbeddedStack:
         deadline = time.monotonic() + self.stop_grace_s
         for p in processes:
             if not p.wait(max(0.0, deadline - time.monotonic())):
-                log.warning("%s did not stop within %.0f s of SIGTERM: SIGKILL", p.name, self.stop_grace_s)
+                log.warning(
+                    "%s did not stop within %.0f s of SIGTERM: SIGKILL", p.name, self.stop_grace_s
+                )
                 p.signal(signal.SIGKILL)
                 p.wait(5.0)
             p.close_log()
@@ -333,7 +361,9 @@ class EmbeddedStack:
             from services.common.bus import zenoh_config
             from services.common.settings import ServiceSettings
 
-            conf = zenoh_config(ServiceSettings(zenoh_mode="client", zenoh_connect=[self.router_endpoint]))
+            conf = zenoh_config(
+                ServiceSettings(zenoh_mode="client", zenoh_connect=[self.router_endpoint])
+            )
             conf.insert_json5("connect/timeout_ms", "2000")
             conf.insert_json5("connect/exit_on_failure", "true")
             self._session = zenoh.open(conf)
@@ -357,11 +387,18 @@ class EmbeddedStack:
         missing = [f"{name} liveliness" for name in self.services if name not in present]
         if self.robots:
             missing += [
-                f"{process_name(name, r.robot_id)} liveliness" for name in self.services if name in PER_ROBOT
-                for r in self.robots if name in present and (name, r.robot_id) not in instances
+                f"{process_name(name, r.robot_id)} liveliness"
+                for name in self.services
+                if name in PER_ROBOT
+                for r in self.robots
+                if name in present and (name, r.robot_id) not in instances
             ]
         if self.pinn_replicas > 1:
-            missing += [f"pinn replica {i} liveliness" for i in range(self.pinn_replicas) if ("pinn", str(i)) not in instances]
+            missing += [
+                f"pinn replica {i} liveliness"
+                for i in range(self.pinn_replicas)
+                if ("pinn", str(i)) not in instances
+            ]
         if "pinn" in present:
             missing += self._models_missing(session)
         if "gateway" in self.services and "gateway" in present:
@@ -390,7 +427,12 @@ class EmbeddedStack:
         robots = [r.robot_id for r in self.robots] if self.robots else [self.robot]
         descriptions = {}
         if self.robots:
-            for reply in session.get(keys.description("*"), timeout=1.0, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE):
+            for reply in session.get(
+                keys.description("*"),
+                timeout=1.0,
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
+            ):
                 if reply.ok is not None:
                     try:
                         d = RobotDescription.model_validate_json(reply.ok.payload.to_bytes())
@@ -424,5 +466,6 @@ class EmbeddedStack:
                 log.info("embedded stack ready")
                 return
             time.sleep(interval)
-        raise StackError(f"stack not ready after {timeout:.0f} s; missing: {', '.join(missing)}\n{self.logs()}")
-
+        raise StackError(
+            f"stack not ready after {timeout:.0f} s; missing: {', '.join(missing)}\n{self.logs()}"
+        )

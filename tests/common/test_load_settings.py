@@ -30,9 +30,12 @@ def test_every_service_refuses_bad_settings_with_a_clear_message(service, env, f
         env={"PYTHONPATH": str(ROOT), env: "-3x"},
         capture_output=True,
         text=True,
-        timeout=60, check=False,
+        timeout=60,
+        check=False,
     )
     assert result.returncode == 2, result.stderr
     # The line names the env var the user set (the field's own name where it has no alias).
-    assert f"{service}: bad settings" in result.stderr and (env in result.stderr or field in result.stderr)
+    assert f"{service}: bad settings" in result.stderr and (
+        env in result.stderr or field in result.stderr
+    )
     assert "Traceback" not in result.stderr

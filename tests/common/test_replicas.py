@@ -16,7 +16,9 @@ def test_no_replica_no_home():
 
 
 def test_every_process_computes_the_same_homes_whatever_the_order():
-    assert {r: home(r, ["0", "1", "2"]) for r in ROBOTS} == {r: home(r, ["2", "0", "1"]) for r in ROBOTS}
+    assert {r: home(r, ["0", "1", "2"]) for r in ROBOTS} == {
+        r: home(r, ["2", "0", "1"]) for r in ROBOTS
+    }
 
 
 def test_homes_spread_over_the_replicas():

@@ -15,13 +15,21 @@ FULL = [[-math.pi, math.pi], [-math.pi, math.pi]]
 
 
 def planar(lengths=(0.5, 0.4), limits=FULL, robot="arm0") -> RobotDescription:
-    return RobotDescription(robot=robot, arm="planar2r", link_lengths=list(lengths), joint_names=["j1", "j2"], joint_limits=limits)
+    return RobotDescription(
+        robot=robot,
+        arm="planar2r",
+        link_lengths=list(lengths),
+        joint_names=["j1", "j2"],
+        joint_limits=limits,
+    )
 
 
 def iiwa(limits=None) -> RobotDescription:
     chain = tool_camera.arm_chain("kuka_iiwa")
     limits = limits or [[lo, hi] for lo, hi in zip(chain.lower, chain.upper)]
-    return RobotDescription(robot="arm2", arm="kuka_iiwa", joint_names=list(chain.joint_names), joint_limits=limits)
+    return RobotDescription(
+        robot="arm2", arm="kuka_iiwa", joint_names=list(chain.joint_names), joint_limits=limits
+    )
 
 
 def test_the_same_planar_geometry_fits():
@@ -31,7 +39,12 @@ def test_the_same_planar_geometry_fits():
 
 def test_other_link_lengths_are_named():
     why = misfit(Planar2RSpec(link_lengths=[0.3, 0.2]), planar())
-    assert why is not None and why.startswith("link_lengths[0]") and "[0.3, 0.2]" in why and "[0.5, 0.4]" in why
+    assert (
+        why is not None
+        and why.startswith("link_lengths[0]")
+        and "[0.3, 0.2]" in why
+        and "[0.5, 0.4]" in why
+    )
     why = misfit(Planar2RSpec(link_lengths=[0.5, 0.41]), planar())
     assert why is not None and why.startswith("link_lengths[1]")
 
@@ -91,9 +104,17 @@ def urdf_robot() -> RobotDescription:
 
 
 def test_a_urdf_spec_fits_the_robot_built_from_it(urdf_robot):
-    assert misfit(UrdfSpec(name=urdf_robot.arm, urdf=SIX_AXIS.read_text(), tip_link="tool0"), urdf_robot) is None
+    assert (
+        misfit(
+            UrdfSpec(name=urdf_robot.arm, urdf=SIX_AXIS.read_text(), tip_link="tool0"), urdf_robot
+        )
+        is None
+    )
     # Names are not compared: a label of the user's choosing fits too.
-    assert misfit(UrdfSpec(name="my arm", urdf=SIX_AXIS.read_text(), tip_link="tool0"), urdf_robot) is None
+    assert (
+        misfit(UrdfSpec(name="my arm", urdf=SIX_AXIS.read_text(), tip_link="tool0"), urdf_robot)
+        is None
+    )
 
 
 def test_a_urdf_with_one_axis_changed_is_named_by_its_joint_and_axis(urdf_robot):
@@ -115,15 +136,29 @@ def test_a_urdf_spec_with_another_tip_is_named(urdf_robot):
 def test_fitting_spec_of_a_urdf_robot_carries_its_urdf_and_fits(urdf_robot):
     spec = fitting_spec(urdf_robot)
     assert isinstance(spec, UrdfSpec)
-    assert spec.urdf == SIX_AXIS.read_text() and spec.tip_link == "tool0" and spec.name == urdf_robot.arm
+    assert (
+        spec.urdf == SIX_AXIS.read_text()
+        and spec.tip_link == "tool0"
+        and spec.name == urdf_robot.arm
+    )
     assert not spec.position_only  # six joints: the full pose
     assert misfit(spec, urdf_robot) is None
     # Through JSON, as pinn's fleet bootstrap receives it.
-    assert misfit(fitting_spec(RobotDescription.model_validate_json(urdf_robot.model_dump_json())), urdf_robot) is None
+    assert (
+        misfit(
+            fitting_spec(RobotDescription.model_validate_json(urdf_robot.model_dump_json())),
+            urdf_robot,
+        )
+        is None
+    )
 
 
 def test_a_planar_spec_against_a_urdf_robot_names_the_arm(urdf_robot):
     why = misfit(Planar2RSpec(), urdf_robot)
-    assert why is not None and why.startswith("arm:") and urdf_robot.arm in why and "planar2r" in why
-    why = misfit(UrdfSpec(name=urdf_robot.arm, urdf=SIX_AXIS.read_text(), tip_link="tool0"), planar())
+    assert (
+        why is not None and why.startswith("arm:") and urdf_robot.arm in why and "planar2r" in why
+    )
+    why = misfit(
+        UrdfSpec(name=urdf_robot.arm, urdf=SIX_AXIS.read_text(), tip_link="tool0"), planar()
+    )
     assert why is not None and why.startswith("arm:")

@@ -20,7 +20,13 @@ from services.pinn.config import PinnSettings
 from services.sim_robot.config import SimRobotSettings
 from tests.conftest import ROOT, free_port
 
-SETTINGS = (SimRobotSettings, PerceptionSettings, PinnSettings, OrchestratorSettings, GatewaySettings)
+SETTINGS = (
+    SimRobotSettings,
+    PerceptionSettings,
+    PinnSettings,
+    OrchestratorSettings,
+    GatewaySettings,
+)
 SERVICES = ("sim_robot", "perception", "pinn", "orchestrator", "gateway")
 
 
@@ -48,11 +54,19 @@ def test_the_gateway_refuses_to_listen_beyond_loopback_without_a_token(token):
     if token is not None:
         env["PINNBOT_API_TOKEN"] = token
     result = subprocess.run(
-        [sys.executable, "-m", "services.gateway"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60, check=False
+        [sys.executable, "-m", "services.gateway"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "api_token" in lines[0] and "PINNBOT_API_TOKEN" in lines[0], result.stderr
+    assert len(lines) == 1 and "api_token" in lines[0] and "PINNBOT_API_TOKEN" in lines[0], (
+        result.stderr
+    )
 
 
 @pytest.mark.e2e
@@ -69,15 +83,21 @@ def test_sigterm_stops_a_service_still_connecting_to_an_absent_router(service, t
     }
     with open(log_path, "wb") as log:
         proc = subprocess.Popen(
-            [sys.executable, "-m", f"services.{service}"], cwd=ROOT, env=env,
-            stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+            [sys.executable, "-m", f"services.{service}"],
+            cwd=ROOT,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
         )
     try:
         deadline = time.monotonic() + 60
         # `open_session` logs the endpoint before it waits for the router: the signal handler is in place.
         while b"zenoh client connect=" not in log_path.read_bytes():
             assert proc.poll() is None, log_path.read_text()
-            assert time.monotonic() < deadline, f"{service} never began to connect:\n{log_path.read_text()}"
+            assert time.monotonic() < deadline, (
+                f"{service} never began to connect:\n{log_path.read_text()}"
+            )
             time.sleep(0.05)
         time.sleep(0.5)  # well inside the wait for the router
         os.killpg(proc.pid, signal.SIGTERM)
@@ -107,8 +127,14 @@ def test_lower_priority_nices_the_process_and_only_its_own_autogroup(own_session
         "print(os.nice(0)); print(open('/proc/self/autogroup').read() or '-')"
     )
     out = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, env={"PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
-        timeout=30, start_new_session=own_session, check=False,
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=30,
+        start_new_session=own_session,
+        check=False,
     )
     assert out.returncode == 0, out.stderr
     nice, _, group = out.stdout.partition("\n")
@@ -134,7 +160,15 @@ def test_realtime_covers_later_threads_but_not_a_normal_thread():
         t = threading.Thread(target=worker); t.start(); t.join()
         print(os.sched_getscheduler(0) == os.SCHED_FIFO, seen['later'] == os.SCHED_FIFO, seen['normal'] == os.SCHED_OTHER, seen['nice'])
     """)
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={"PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=30, check=False)
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
     assert out.returncode == 0, out.stderr
     permitted, checks = out.stdout.splitlines()
     if permitted == "False":

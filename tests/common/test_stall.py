@@ -30,7 +30,11 @@ class FakeClock:
 
 
 def test_a_tick_that_comes_late_by_the_limit_stops_the_service_once():
-    clock, cpu, stop = FakeClock(), FakeClock(1.0), threading.Event()  # cpu: the process's CPU time, not advancing
+    clock, cpu, stop = (
+        FakeClock(),
+        FakeClock(1.0),
+        threading.Event(),
+    )  # cpu: the process's CPU time, not advancing
     watch = StallWatch(5.0, stop, clock=clock, cpu_clock=cpu)
     for _ in range(20):  # ordinary ticks, and a long but sub-limit pause
         clock.now += 0.25
@@ -83,8 +87,12 @@ def test_a_stopped_process_restarts_in_place_after_it_is_resumed(tmp_path):
     out = tmp_path / "child.log"
     with open(out, "wb") as log:
         child = subprocess.Popen(
-            [sys.executable, "-c", CHILD], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-            stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+            [sys.executable, "-c", CHILD],
+            cwd=ROOT,
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
         )
     try:
         lines = lambda: out.read_text().split("\n")
@@ -94,7 +102,11 @@ def test_a_stopped_process_restarts_in_place_after_it_is_resumed(tmp_path):
         os.kill(child.pid, signal.SIGSTOP)
         time.sleep(1.5)
         os.kill(child.pid, signal.SIGCONT)
-        wait_until(lambda: lines().count(f"run {child.pid}") == 2, timeout=30, what="a second run under the same pid")
+        wait_until(
+            lambda: lines().count(f"run {child.pid}") == 2,
+            timeout=30,
+            what="a second run under the same pid",
+        )
         text = out.read_text()
         assert f"closed {child.pid}" in text  # it closed in order first
         assert "child did not run for" in text and "restarting" in text

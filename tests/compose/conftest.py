@@ -9,7 +9,9 @@ import pytest
 
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "compose: builds the image and runs the stack in containers (make test-compose)")
+    config.addinivalue_line(
+        "markers", "compose: builds the image and runs the stack in containers (make test-compose)"
+    )
 
 
 def pytest_collection_modifyitems(config, items):

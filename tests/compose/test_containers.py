@@ -33,7 +33,12 @@ EPOCHS = 300
 class Stack:
     """One compose project: `extra_env` picks what deploy/compose.sh puts in it (a host side)."""
 
-    def __init__(self, project: str = "pbtest", token: str | None = None, extra_env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        project: str = "pbtest",
+        token: str | None = None,
+        extra_env: dict[str, str] | None = None,
+    ) -> None:
         self.project = f"{project}-{os.getpid()}"
         self.token = token or secrets.token_urlsafe(16)
         self.gateway_port, self.router_port, self.rest_port = free_port(), free_port(), free_port()
@@ -52,13 +57,27 @@ class Stack:
         self.timings: dict[str, float] = {}
         self.shared: dict[str, object] = {}
 
-    def run(self, args: list[str], timeout: float = 600, check: bool = True) -> subprocess.CompletedProcess:
-        done = subprocess.run(args, cwd=ROOT, env=self.env, capture_output=True, text=True, timeout=timeout, check=False)
+    def run(
+        self, args: list[str], timeout: float = 600, check: bool = True
+    ) -> subprocess.CompletedProcess:
+        done = subprocess.run(
+            args,
+            cwd=ROOT,
+            env=self.env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            check=False,
+        )
         if check and done.returncode != 0:
-            raise AssertionError(f"{args} exited {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+            raise AssertionError(
+                f"{args} exited {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+            )
         return done
 
-    def compose(self, *args: str, timeout: float = 600, check: bool = True) -> subprocess.CompletedProcess:
+    def compose(
+        self, *args: str, timeout: float = 600, check: bool = True
+    ) -> subprocess.CompletedProcess:
         return self.run(["docker", "compose", *self.files, *args], timeout=timeout, check=check)
 
     def container(self, service: str) -> dict:
@@ -108,9 +127,13 @@ def stack():
     finally:
         logs = s.compose("logs", "--no-color", "--tail", "200", check=False, timeout=60)
         (OUT / "stack.log").write_text(logs.stdout + logs.stderr)
-        s.compose("down", "--volumes", "--remove-orphans", "--timeout", "20", check=False, timeout=120)
+        s.compose(
+            "down", "--volumes", "--remove-orphans", "--timeout", "20", check=False, timeout=120
+        )
         (OUT / "timings.json").write_text(json.dumps(s.timings, indent=2) + "\n")
-        print(f"\ncompose tier timings: {json.dumps({k: round(v, 2) for k, v in s.timings.items()})}")
+        print(
+            f"\ncompose tier timings: {json.dumps({k: round(v, 2) for k, v in s.timings.items()})}"
+        )
 
 
 # ---------------------------------------------------------------- in order: one stack for all
@@ -121,9 +144,14 @@ def test_every_service_is_healthy_and_runs_from_the_one_image(stack):
     for service in SERVICES:
         info = stack.container(service)
         assert info["State"]["Status"] == "running", (service, info["State"])
-        assert info["State"]["Health"]["Status"] == "healthy", (service, info["State"]["Health"]["Log"][-1:])
+        assert info["State"]["Health"]["Status"] == "healthy", (
+            service,
+            info["State"]["Health"]["Log"][-1:],
+        )
         images.add(info["Image"])
-    expected = json.loads(stack.run(["docker", "image", "inspect", "pinnbot:latest"]).stdout)[0]["Id"]
+    expected = json.loads(stack.run(["docker", "image", "inspect", "pinnbot:latest"]).stdout)[0][
+        "Id"
+    ]
     offline = "docker-compose.offline.yml" in stack.files
     project_images = {stack.container(s)["Image"] for s in SERVICES if offline or s != "zenoh"}
     assert project_images == {expected}, "every project service runs the pinnbot:latest image"
@@ -132,11 +160,29 @@ def test_every_service_is_healthy_and_runs_from_the_one_image(stack):
 
 
 def test_the_pipeline_passes_against_the_containers(stack, tmp_path):
-    variables = [f"BASE_URL:{stack.base_url}", f"API_TOKEN:{stack.token}", f"EPOCHS:{EPOCHS}",
-                 f"PLACEMENTS:{PLACEMENTS}", "X_MIN:0.3", "X_MAX:0.5", "REACH_TIMEOUT:20 s",
-                 "READY_TIMEOUT:60 s", "TRAIN_TIMEOUT:120 s", f"DEMO_DIR:{tmp_path / 'demo'}",
-                 f"SUMMARY_PATH:{tmp_path / 'demo' / 'summary.json'}"]
-    args = [sys.executable, "-m", "robot", "--rpa", "--outputdir", str(OUT / "rpa"), "--console", "dotted"]
+    variables = [
+        f"BASE_URL:{stack.base_url}",
+        f"API_TOKEN:{stack.token}",
+        f"EPOCHS:{EPOCHS}",
+        f"PLACEMENTS:{PLACEMENTS}",
+        "X_MIN:0.3",
+        "X_MAX:0.5",
+        "REACH_TIMEOUT:20 s",
+        "READY_TIMEOUT:60 s",
+        "TRAIN_TIMEOUT:120 s",
+        f"DEMO_DIR:{tmp_path / 'demo'}",
+        f"SUMMARY_PATH:{tmp_path / 'demo' / 'summary.json'}",
+    ]
+    args = [
+        sys.executable,
+        "-m",
+        "robot",
+        "--rpa",
+        "--outputdir",
+        str(OUT / "rpa"),
+        "--console",
+        "dotted",
+    ]
     for variable in variables:
         args += ["--variable", variable]
     started = time.monotonic()
@@ -160,34 +206,58 @@ def test_a_locator_job_trains_in_the_pinn_container_and_perception_reads_it_from
     """`POST /train` with `locator` in the containers: pinn's worker renders, trains, exports (onnx
     is in the image) and stores on the data volume; perception's container, which mounts the
     volume read only, finds it current and checks both files' sha256 on load."""
-    body = {"locator": {"kind": "cnn", "scenario": "objects", "n_images": 200, "seconds": 8, "n_calibration": 30, "n_check": 40}}
+    body = {
+        "locator": {
+            "kind": "cnn",
+            "scenario": "objects",
+            "n_images": 200,
+            "seconds": 8,
+            "n_calibration": 30,
+            "n_check": 40,
+        }
+    }
     created = httpx.post(stack.base_url + "/train", json=body, headers=stack.auth, timeout=30)
     assert created.status_code == 202, created.text
     job, started = created.json(), time.monotonic()
-    while job["status"] not in ("succeeded", "failed", "cancelled") and time.monotonic() - started < 300:
+    while (
+        job["status"] not in ("succeeded", "failed", "cancelled")
+        and time.monotonic() - started < 300
+    ):
         time.sleep(1.0)
         job = stack.get(f"/train/{job['job_id']}").json()
     assert job["status"] == "succeeded", job
     stack.timings["locator_job_s"] = time.monotonic() - started
-    script = ("from pathlib import Path; from services.perception import store; from services.perception.config import PerceptionSettings; "
-              "root = Path(PerceptionSettings().data_dir) / 'locators'; meta, _, _ = store.verified(root); print(store.current(root))")
+    script = (
+        "from pathlib import Path; from services.perception import store; from services.perception.config import PerceptionSettings; "
+        "root = Path(PerceptionSettings().data_dir) / 'locators'; meta, _, _ = store.verified(root); print(store.current(root))"
+    )
     cid = stack.container("perception")["Id"]
-    seen = stack.run(["docker", "exec", cid, "python", "-c", script]).stdout.strip().splitlines()[-1]
+    seen = (
+        stack.run(["docker", "exec", cid, "python", "-c", script]).stdout.strip().splitlines()[-1]
+    )
     assert seen == job["model_id"]
 
 
-@pytest.mark.parametrize(("method", "path", "body"), [
-    ("POST", "/train", {"epochs": 5}),
-    ("POST", "/models/any/deploy?robot_id=arm0", None),
-    ("POST", "/robots/arm0/objects", {"position": [0.4, 0.4]}),
-    ("DELETE", "/robots/arm0/objects/any", None),
-    ("DELETE", "/train/any", None),
-])
+@pytest.mark.parametrize(
+    ("method", "path", "body"),
+    [
+        ("POST", "/train", {"epochs": 5}),
+        ("POST", "/models/any/deploy?robot_id=arm0", None),
+        ("POST", "/robots/arm0/objects", {"position": [0.4, 0.4]}),
+        ("DELETE", "/robots/arm0/objects/any", None),
+        ("DELETE", "/train/any", None),
+    ],
+)
 def test_mutating_routes_without_the_token_get_401(stack, method, path, body):
     r = httpx.request(method, stack.base_url + path, json=body, timeout=10)
     assert r.status_code == 401, (method, path, r.status_code, r.text)
-    wrong = httpx.request(method, stack.base_url + path, json=body, timeout=10,
-                          headers={"Authorization": "Bearer not-the-token"})
+    wrong = httpx.request(
+        method,
+        stack.base_url + path,
+        json=body,
+        timeout=10,
+        headers={"Authorization": "Bearer not-the-token"},
+    )
     assert wrong.status_code == 401, (method, path, wrong.status_code)
 
 
@@ -224,7 +294,9 @@ def test_a_crashed_pinn_container_is_restarted_and_ready_within_30_s(stack):
     assert now["State"]["Pid"] != before["State"]["Pid"]
     wait_ready(stack.base_url, deadline - time.monotonic())
     stack.timings["crash_to_ready_s"] = time.monotonic() - killed
-    r = httpx.post(stack.base_url + "/infer", json={"target": [0.4, 0.35]}, headers=stack.auth, timeout=10)
+    r = httpx.post(
+        stack.base_url + "/infer", json={"target": [0.4, 0.35]}, headers=stack.auth, timeout=10
+    )
     assert r.status_code == 200, r.text
 
 

@@ -39,8 +39,16 @@ STACK_ENV = {
     "PINNBOT_GATEWAY_JOB_GRACE_S": "30",
     "PINNBOT_GATEWAY_READY_DEBOUNCE_S": "1",
 }
-TINY_JOB = {"dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}, "epochs": 40, "hidden": 16, "layers": 2}
-LONG_JOB = {"dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64}, "epochs": 100_000}
+TINY_JOB = {
+    "dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64},
+    "epochs": 40,
+    "hidden": 16,
+    "layers": 2,
+}
+LONG_JOB = {
+    "dataset": {"kind": "line", "n_train": 30, "n_eval": 40, "n_collocation": 64},
+    "epochs": 100_000,
+}
 
 
 def module_stack(tmp_path_factory, name: str, env: dict[str, str]):
@@ -58,7 +66,9 @@ def stack(tmp_path_factory):
 @pytest.fixture(scope="module")
 def api(stack):
     with httpx.Client(base_url=stack.base_url, timeout=30) as client:
-        wait_until(lambda: _status(client, "/readyz") == 200, timeout=60, interval=0.2, what="/readyz 200")
+        wait_until(
+            lambda: _status(client, "/readyz") == 200, timeout=60, interval=0.2, what="/readyz 200"
+        )
         yield client
 
 
@@ -70,7 +80,12 @@ def _status(client: httpx.Client, path: str) -> int:
 
 
 def _wait_job(api: httpx.Client, job_id: str, done, timeout: float = 60, what: str = "job state"):
-    return wait_until(lambda: (j := api.get(f"/train/{job_id}").json()) and done(j) and j, timeout=timeout, interval=0.1, what=what)
+    return wait_until(
+        lambda: (j := api.get(f"/train/{job_id}").json()) and done(j) and j,
+        timeout=timeout,
+        interval=0.1,
+        what=what,
+    )
 
 
 def _terminal(job: dict) -> bool:
@@ -111,9 +126,20 @@ def test_health_ready_and_docs(api):
     assert ready.status_code == 200 and ready.json()["missing"] == []
     assert api.get("/docs").status_code == 200
     paths = api.get("/openapi.json").json()["paths"]
-    for path in ("/train", "/train/{job_id}", "/train/{job_id}/events", "/infer", "/models",
-                 "/models/{model_id}/deploy", "/robots/{robot_id}/state", "/robots/{robot_id}/objects",
-                 "/robots/{robot_id}/objects/{object_id}", "/robots/{robot_id}/latency", "/metrics", "/readyz"):
+    for path in (
+        "/train",
+        "/train/{job_id}",
+        "/train/{job_id}/events",
+        "/infer",
+        "/models",
+        "/models/{model_id}/deploy",
+        "/robots/{robot_id}/state",
+        "/robots/{robot_id}/objects",
+        "/robots/{robot_id}/objects/{object_id}",
+        "/robots/{robot_id}/latency",
+        "/metrics",
+        "/readyz",
+    ):
         assert path in paths
 
 
@@ -146,7 +172,10 @@ def test_event_stream_delivers_progress_in_order_and_ends_with_the_job(trained):
     assert epochs == sorted(epochs) and fractions == sorted(fractions)
     assert progress[0]["data"]["status"] == "queued"
     assert "running" in {e["data"]["status"] for e in progress}
-    assert progress[-1]["data"]["status"] == "succeeded" and progress[-1]["data"]["model_id"] == job["model_id"]
+    assert (
+        progress[-1]["data"]["status"] == "succeeded"
+        and progress[-1]["data"]["model_id"] == job["model_id"]
+    )
 
 
 def test_stream_of_a_finished_job_replays_and_ends(api, trained):
@@ -188,7 +217,9 @@ def test_infer_single_relative_and_batch(api):
     assert len(body["joint_positions"]) == 2 and body["reachable"] is True
     assert body["position_error_m"] < 1e-3 and body["raw_position_error_m"] is not None
     assert body["model_id"] and body["elapsed_ms"] > 0
-    relative = api.post("/infer", json={"relative_target": [0.05, 0.0], "joint_positions": [0.3, 0.6]}).json()
+    relative = api.post(
+        "/infer", json={"relative_target": [0.05, 0.0], "joint_positions": [0.3, 0.6]}
+    ).json()
     assert len(relative["joint_positions"]) == 2 and relative["world_target"] is not None
     far = api.post("/infer", json={"target": [3.0, 0.0]}).json()
     assert far["reachable"] is False
@@ -200,14 +231,23 @@ def test_infer_single_relative_and_batch(api):
     walls.sort()
     print(f"single /infer over HTTP: p50 {walls[25]:.1f} ms, max {walls[-1]:.1f} ms")
 
-    targets = [[0.3 + 0.4 * math.cos(a), 0.4 * math.sin(a)] for a in (i * 2 * math.pi / 65_536 for i in range(65_536))]
+    targets = [
+        [0.3 + 0.4 * math.cos(a), 0.4 * math.sin(a)]
+        for a in (i * 2 * math.pi / 65_536 for i in range(65_536))
+    ]
     started = time.perf_counter()
     batch = api.post("/infer", json={"targets": targets}, timeout=60)
     wall_ms = (time.perf_counter() - started) * 1e3
     assert batch.status_code == 200, batch.text[:300]
     out = batch.json()
-    assert out["count"] == 65_536 and len(out["joint_positions"]) == 65_536 and len(out["reachable"]) == 65_536
-    print(f"batch of 65,536 targets: {wall_ms:.0f} ms over HTTP, gateway round trip {out['elapsed_ms']:.0f} ms")
+    assert (
+        out["count"] == 65_536
+        and len(out["joint_positions"]) == 65_536
+        and len(out["reachable"]) == 65_536
+    )
+    print(
+        f"batch of 65,536 targets: {wall_ms:.0f} ms over HTTP, gateway round trip {out['elapsed_ms']:.0f} ms"
+    )
 
 
 def test_hot_deploy_changes_the_model_serving_infer(api, trained):
@@ -236,25 +276,46 @@ def test_robot_state_objects_and_latency(api):
     assert placed.status_code == 201, placed.text
     object_id = placed.json()["object_id"]
     assert placed.headers["location"] == f"/robots/arm0/objects/{object_id}"
-    objects = {o["object_id"]: o["position"] for o in api.get("/robots/arm0/state").json()["objects"]}
+    objects = {
+        o["object_id"]: o["position"] for o in api.get("/robots/arm0/state").json()["objects"]
+    }
     assert objects[object_id] == pytest.approx([0.5, 0.2])
-    detection = wait_until(lambda: api.get("/robots/arm0/state").json()["last_detection"], timeout=20, what="a detection")
+    detection = wait_until(
+        lambda: api.get("/robots/arm0/state").json()["last_detection"],
+        timeout=20,
+        what="a detection",
+    )
     assert detection["robot"] == "arm0"
     removed = api.delete(f"/robots/arm0/objects/{object_id}")
     assert removed.status_code == 200 and removed.json()["object_id"] == object_id
-    assert object_id not in {o["object_id"] for o in api.get("/robots/arm0/state").json()["objects"]}
+    assert object_id not in {
+        o["object_id"] for o in api.get("/robots/arm0/state").json()["objects"]
+    }
     gone = api.delete(f"/robots/arm0/objects/{object_id}")
     assert gone.status_code == 404 and gone.json()["field"] == "object_id"
-    cube = api.post("/robots/arm0/objects", json={"position": [0.9, 0.5], "shape": "cube", "color": [0, 0, 1]})
-    assert cube.status_code == 201 and cube.json()["shape"] == "cube" and cube.json()["color"] == [0, 0, 1]
+    cube = api.post(
+        "/robots/arm0/objects", json={"position": [0.9, 0.5], "shape": "cube", "color": [0, 0, 1]}
+    )
+    assert (
+        cube.status_code == 201
+        and cube.json()["shape"] == "cube"
+        and cube.json()["color"] == [0, 0, 1]
+    )
     listed = {o["object_id"]: o for o in api.get("/robots/arm0/state").json()["objects"]}
     assert listed[cube.json()["object_id"]]["shape"] == "cube"
-    assert api.delete(f"/robots/arm0/objects/{cube.json()['object_id']}").json()["color"] == [0, 0, 1]
+    assert api.delete(f"/robots/arm0/objects/{cube.json()['object_id']}").json()["color"] == [
+        0,
+        0,
+        1,
+    ]
     latency = api.get("/robots/arm0/latency").json()["stages"]
     assert latency and all(s["count"] > 0 for s in latency.values())
     assert latency["render"]["p50"] > 0 and latency["render"]["p99"] >= latency["render"]["p50"]
     windowed = api.get("/robots/arm0/latency", params={"window_s": 2}).json()
-    assert windowed["window_s"] == 2 and 0 < windowed["stages"]["render"]["count"] < latency["render"]["count"]
+    assert (
+        windowed["window_s"] == 2
+        and 0 < windowed["stages"]["render"]["count"] < latency["render"]["count"]
+    )
     refused = api.get("/robots/arm0/latency", params={"window_s": -1})
     assert refused.status_code == 422 and refused.json()["field"] == "window_s"
     assert body["loop_available"] is True and body["outcomes"].get("no_object", 0) >= 0
@@ -293,9 +354,19 @@ def test_metrics_are_prometheus_text(api):
     assert value("pinnbot_jobs", status="succeeded") >= 1
     assert value("pinnbot_ik_calls_total", service="pinn", instance="0") >= 1
     assert value("pinnbot_gateway_ik_calls_total") >= 1
-    render_count = value("pinnbot_stage_latency_seconds_count", service="orchestrator", stage="render")
+    render_count = value(
+        "pinnbot_stage_latency_seconds_count", service="orchestrator", stage="render"
+    )
     assert render_count > 0
-    assert value("pinnbot_stage_latency_seconds_bucket", service="orchestrator", stage="render", le="+Inf") == render_count
+    assert (
+        value(
+            "pinnbot_stage_latency_seconds_bucket",
+            service="orchestrator",
+            stage="render",
+            le="+Inf",
+        )
+        == render_count
+    )
     assert value("pinnbot_service_up", service="perception") == 1.0
     dropped = [k for k in samples if k[0] == "pinnbot_dropped_messages_total"]
     assert all(dict(labels).keys() == {"service", "instance", "kind"} for _, labels in dropped)
@@ -312,8 +383,16 @@ def test_metrics_are_prometheus_text(api):
         ("/train", {"epochs": "many"}, "epochs"),
         ("/train", {"epochz": 10}, "epochz"),
         ("/train", {"learning_rate": -1}, "learning_rate"),
-        ("/train", {"robot": {"kind": "planar2r", "link_lengths": [-0.5, 0.4]}}, "robot.link_lengths.0"),
-        ("/train", {"robot": {"kind": "planar2r", "link_lengths": [50.0, 0.4]}}, "robot.link_lengths.0"),
+        (
+            "/train",
+            {"robot": {"kind": "planar2r", "link_lengths": [-0.5, 0.4]}},
+            "robot.link_lengths.0",
+        ),
+        (
+            "/train",
+            {"robot": {"kind": "planar2r", "link_lengths": [50.0, 0.4]}},
+            "robot.link_lengths.0",
+        ),
         ("/train", {"robot": {"kind": "planar2r", "link_lengths": [0.5]}}, "robot.link_lengths"),
         ("/train", {"dataset": {"kind": "line", "n_train": 10**7}}, "dataset.line.n_train"),
         ("/train", {"dataset": {"kind": "line", "x_min": 0.5, "x_max": 0.1}}, "dataset.line"),
@@ -335,7 +414,11 @@ def test_metrics_are_prometheus_text(api):
         ("/infer", {"target": [0.5, 0.3], "robot_id": "arm9"}, "robot_id"),
         ("/infer", {"target": [0.5, 0.3], "colour": "red"}, "colour"),
         ("/infer", {"target": [0.5, 0.3], "aim": True}, "aim"),
-        ("/robots/arm0/objects", b'{"position": [0.5, 1e400]}', "position.1"),  # 1e400 parses as inf
+        (
+            "/robots/arm0/objects",
+            b'{"position": [0.5, 1e400]}',
+            "position.1",
+        ),  # 1e400 parses as inf
         ("/infer", b'{"target": [0.5,', "body"),  # not JSON
         ("/robots/arm0/objects", {"position": [0.5, 0.2], "object_id": "../x"}, "object_id"),
         ("/robots/arm0/objects", {"position": [0.5, 0.2], "shape": "cone"}, "shape"),
@@ -349,14 +432,24 @@ def test_invalid_bodies_get_422_naming_the_field(api, path, body, field):
         answer = api.post(path, json=body)
     assert answer.status_code == 422, answer.text
     assert answer.json()["field"] == field, answer.json()
-    assert all("input" not in error for error in answer.json()["detail"]), "the input is never echoed"
+    assert all("input" not in error for error in answer.json()["detail"]), (
+        "the input is never echoed"
+    )
 
 
 @pytest.mark.parametrize("literal", [b"NaN", b"Infinity", b"-Infinity"])
 def test_non_finite_numbers_get_422_not_500(api, literal):
-    infer = api.post("/infer", content=b'{"target": [0.5, ' + literal + b"]}", headers={"content-type": "application/json"})
+    infer = api.post(
+        "/infer",
+        content=b'{"target": [0.5, ' + literal + b"]}",
+        headers={"content-type": "application/json"},
+    )
     assert infer.status_code == 422 and infer.json()["field"] == "target.1", infer.text
-    train = api.post("/train", content=b'{"physics_weight": ' + literal + b"}", headers={"content-type": "application/json"})
+    train = api.post(
+        "/train",
+        content=b'{"physics_weight": ' + literal + b"}",
+        headers={"content-type": "application/json"},
+    )
     assert train.status_code == 422 and train.json()["field"] == "physics_weight", train.text
 
 
@@ -398,8 +491,14 @@ def test_unknown_ids_get_404_naming_the_id(api, method, path, field):
 
 
 @pytest.mark.parametrize(
-    "path", ["/train/..", "/train/.hidden", "/models/..%2F..%2Fetc/plots/loss.png", "/models/m/plots/..%2Fmodel.json",
-             "/models/m/plots/model.safetensors"]
+    "path",
+    [
+        "/train/..",
+        "/train/.hidden",
+        "/models/..%2F..%2Fetc/plots/loss.png",
+        "/models/m/plots/..%2Fmodel.json",
+        "/models/m/plots/model.safetensors",
+    ],
 )
 def test_ids_that_look_like_paths_are_refused(api, path):
     # As sent, unresolved: httpx would resolve "/train/.." to "/" (RFC 3986), the web console.
@@ -422,16 +521,25 @@ def inprocess_gateway(stack, tmp_path, **fields):
     """A second gateway app on its own uvicorn server (a thread here) and job store, in front of
     the same stack: (client, app, server thread)."""
     settings = GatewaySettings(
-        zenoh_mode="client", zenoh_connect=[stack.router_endpoint], http_port=free_port(), data_dir=tmp_path / "data",
+        zenoh_mode="client",
+        zenoh_connect=[stack.router_endpoint],
+        http_port=free_port(),
+        data_dir=tmp_path / "data",
         **fields,
     )
     with open_session(settings) as session:
         app = create_app(settings, session)
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=settings.http_port, log_level="warning", lifespan="on"))
+        server = uvicorn.Server(
+            uvicorn.Config(
+                app, host="127.0.0.1", port=settings.http_port, log_level="warning", lifespan="on"
+            )
+        )
         thread = threading.Thread(target=server.run, daemon=True)
         thread.start()
         try:
-            with httpx.Client(base_url=f"http://127.0.0.1:{settings.http_port}", timeout=30) as client:
+            with httpx.Client(
+                base_url=f"http://127.0.0.1:{settings.http_port}", timeout=30
+            ) as client:
                 wait_until(lambda: _status(client, "/healthz") == 200, what="in-process gateway up")
                 yield client, app, server, thread
         finally:
@@ -458,22 +566,35 @@ def test_open_event_streams_do_not_hold_up_shutdown(stack, tmp_path):
 
         reader = threading.Thread(target=follow)
         reader.start()
-        wait_until(lambda: any(line.startswith("event: progress") for line in lines), what="first event")
+        wait_until(
+            lambda: any(line.startswith("event: progress") for line in lines), what="first event"
+        )
         begin_shutdown(app)
         server.should_exit = True
         reader.join(5)
         thread.join(5)
-        assert not reader.is_alive() and not thread.is_alive(), "uvicorn stopped despite the open stream"
+        assert not reader.is_alive() and not thread.is_alive(), (
+            "uvicorn stopped despite the open stream"
+        )
         assert "event: shutdown" in lines
 
 
 def test_mutating_routes_need_the_bearer_token(token_gateway):
     api = token_gateway
-    mutating = [("POST", "/train", TINY_JOB), ("POST", "/infer", {"target": [0.5, 0.3]}),
-                ("POST", "/models/x/deploy", None), ("DELETE", "/train/job-x", None),
-                ("POST", "/robots/arm0/objects", {"position": [0.5, 0.2]}), ("DELETE", "/robots/arm0/objects/x", None)]
+    mutating = [
+        ("POST", "/train", TINY_JOB),
+        ("POST", "/infer", {"target": [0.5, 0.3]}),
+        ("POST", "/models/x/deploy", None),
+        ("DELETE", "/train/job-x", None),
+        ("POST", "/robots/arm0/objects", {"position": [0.5, 0.2]}),
+        ("DELETE", "/robots/arm0/objects/x", None),
+    ]
     for method, path, body in mutating:
-        for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic czNjcmV0LXRva2Vu"}):
+        for headers in (
+            {},
+            {"Authorization": "Bearer wrong"},
+            {"Authorization": "Basic czNjcmV0LXRva2Vu"},
+        ):
             answer = api.request(method, path, json=body, headers=headers)
             assert answer.status_code == 401, (method, path, headers, answer.text)
             assert answer.headers["www-authenticate"] == "Bearer"
@@ -489,15 +610,25 @@ def test_mutating_routes_need_the_bearer_token(token_gateway):
 def test_gateway_restart_mid_job_keeps_every_job_truthful(api, stack, trained):
     before = {j["job_id"]: j["status"] for j in api.get("/train").json()["jobs"]}
     job_id = api.post("/train", json=LONG_JOB).json()["job_id"]
-    running = _wait_job(api, job_id, lambda j: j["status"] == "running" and j["epoch"] > 0, what="running")
+    running = _wait_job(
+        api, job_id, lambda j: j["status"] == "running" and j["epoch"] > 0, what="running"
+    )
     stack.restart("gateway", sig=signal.SIGKILL)  # no chance to say goodbye
-    wait_until(lambda: _status(api, "/healthz") == 200, timeout=60, interval=0.2, what="gateway back")
+    wait_until(
+        lambda: _status(api, "/healthz") == 200, timeout=60, interval=0.2, what="gateway back"
+    )
     after = {j["job_id"]: j["status"] for j in api.get("/train").json()["jobs"]}
     assert set(before) | {job_id} <= set(after)
     assert {k: after[k] for k in before if before[k] in ("succeeded", "failed", "cancelled")} == {
-        k: v for k, v in before.items() if v in ("succeeded", "failed", "cancelled")}
+        k: v for k, v in before.items() if v in ("succeeded", "failed", "cancelled")
+    }
     # The job pinn still runs is tracked again: still running, epochs moving on.
-    tracked = _wait_job(api, job_id, lambda j: j["epoch"] > running["epoch"] and j["status"] == "running", what="tracked again")
+    tracked = _wait_job(
+        api,
+        job_id,
+        lambda j: j["epoch"] > running["epoch"] and j["status"] == "running",
+        what="tracked again",
+    )
     assert tracked["error"] is None
     assert api.delete(f"/train/{job_id}").status_code == 200
     assert _wait_job(api, job_id, _terminal, timeout=20, what="cancelled")["status"] == "cancelled"
@@ -515,7 +646,9 @@ def test_job_whose_worker_vanished_is_failed_with_the_reason(api, stack):
 def test_readyz_names_the_missing_service_then_recovers(api, stack):
     stack.kill("perception", signal.SIGKILL)
     missing = wait_until(
-        lambda: (r := api.get("/readyz")).status_code == 503 and r.json()["missing"], timeout=20, what="503"
+        lambda: (r := api.get("/readyz")).status_code == 503 and r.json()["missing"],
+        timeout=20,
+        what="503",
     )
     assert missing == ["service perception: no liveliness token"]
     stack.restart("perception")
@@ -526,13 +659,23 @@ def test_orchestrator_killed_the_gateway_stays_up_names_it_and_recovers(api, sta
     gateway_pid = stack.pids["gateway"]
     stack.kill("orchestrator", signal.SIGKILL)
     missing = wait_until(
-        lambda: (r := api.get("/readyz")).status_code == 503 and r.json()["missing"], timeout=20, what="503"
+        lambda: (r := api.get("/readyz")).status_code == 503 and r.json()["missing"],
+        timeout=20,
+        what="503",
     )
     assert missing == ["service orchestrator: no liveliness token"]
     state = api.get("/robots/arm0/state")
-    assert state.status_code == 200 and state.json()["loop_available"] is False and state.json()["last_target"] is None
+    assert (
+        state.status_code == 200
+        and state.json()["loop_available"] is False
+        and state.json()["last_target"] is None
+    )
     assert api.get("/robots/arm0/latency").status_code == 503
     assert api.get("/healthz").status_code == 200 and stack.pids["gateway"] == gateway_pid
     stack.restart("orchestrator")
     wait_until(lambda: _status(api, "/readyz") == 200, timeout=60, interval=0.2, what="ready again")
-    wait_until(lambda: api.get("/robots/arm0/state").json()["loop_available"], timeout=20, what="the loop answers again")
+    wait_until(
+        lambda: api.get("/robots/arm0/state").json()["loop_available"],
+        timeout=20,
+        what="the loop answers again",
+    )

@@ -44,7 +44,9 @@ class StandInPinn:
         self.epoch_s = epoch_s
         self.jobs: dict[str, JobProgress] = {}
         self.cancelled: set[str] = set()
-        self.models = ModelList(models=[ModelInfo(model_id="m0", robot=Planar2RSpec())], deployed={"arm0": "m0"})
+        self.models = ModelList(
+            models=[ModelInfo(model_id="m0", robot=Planar2RSpec())], deployed={"arm0": "m0"}
+        )
         self._entities = []
 
     def __enter__(self):
@@ -53,36 +55,73 @@ class StandInPinn:
             q(keys.pinn_jobs("submit"), self._submit),
             q(keys.pinn_jobs("status"), self._status),
             q(keys.pinn_jobs("cancel"), self._cancel),
-            q(keys.pinn_models("list"), lambda query: query.reply(query.key_expr, encode(self.models))),
+            q(
+                keys.pinn_models("list"),
+                lambda query: query.reply(query.key_expr, encode(self.models)),
+            ),
             q(keys.pinn_models("deploy"), self._deploy),
             q(keys.PINN_IK_API, self._ik),
-            q(keys.pinn_jobs("list"), lambda query: query.reply(
-                query.key_expr, json.dumps([j.model_dump(mode="json") for j in self.jobs.values()]).encode())),
+            q(
+                keys.pinn_jobs("list"),
+                lambda query: query.reply(
+                    query.key_expr,
+                    json.dumps([j.model_dump(mode="json") for j in self.jobs.values()]).encode(),
+                ),
+            ),
             q(keys.pinn_models("plot"), self._plot),
         ]
         return self
 
     def _plot(self, query):
         body = json.loads(query.payload.to_bytes())
-        if body["model_id"] in {m.model_id for m in self.models.models} and body["name"] == "loss.png":
+        if (
+            body["model_id"] in {m.model_id for m in self.models.models}
+            and body["name"] == "loss.png"
+        ):
             query.reply(query.key_expr, b"\x89PNG\r\n\x1a\n" + body["model_id"].encode())
         else:
-            query.reply_err(json.dumps({"error": "no such plot", "field": "name", "status": 404}).encode())
+            query.reply_err(
+                json.dumps({"error": "no such plot", "field": "name", "status": 404}).encode()
+            )
 
     def _run(self, submit: JobSubmit) -> None:
         epochs = submit.config.epochs
         for epoch in range(1, epochs + 1):
             time.sleep(self.epoch_s)
             if submit.job_id in self.cancelled:
-                self.publish(JobProgress(job_id=submit.job_id, status="cancelled", epoch=epoch, progress=epoch / epochs))
+                self.publish(
+                    JobProgress(
+                        job_id=submit.job_id,
+                        status="cancelled",
+                        epoch=epoch,
+                        progress=epoch / epochs,
+                    )
+                )
                 return
-            self.publish(JobProgress(job_id=submit.job_id, status="running", epoch=epoch, progress=epoch / epochs, loss=1.0 / epoch))
+            self.publish(
+                JobProgress(
+                    job_id=submit.job_id,
+                    status="running",
+                    epoch=epoch,
+                    progress=epoch / epochs,
+                    loss=1.0 / epoch,
+                )
+            )
         model_id = f"model-{submit.job_id}"
         self.models.models.append(ModelInfo(model_id=model_id, robot=submit.config.robot))
         if submit.deploy:
             self.models.deployed[submit.robot_id] = model_id
-        self.publish(JobProgress(job_id=submit.job_id, status="succeeded", epoch=epochs, progress=1.0, model_id=model_id,
-                                 metrics={"rmse_m": 0.001}, plots=["loss.png"]))
+        self.publish(
+            JobProgress(
+                job_id=submit.job_id,
+                status="succeeded",
+                epoch=epochs,
+                progress=1.0,
+                model_id=model_id,
+                metrics={"rmse_m": 0.001},
+                plots=["loss.png"],
+            )
+        )
 
     def __exit__(self, *exc):
         for e in self._entities:
@@ -98,7 +137,9 @@ class StandInPinn:
     def _status(self, query):
         job = self.jobs.get(JobQuery.model_validate_json(query.payload.to_bytes()).job_id)
         if job is None:
-            query.reply_err(json.dumps({"error": "unknown job_id", "field": "job_id", "status": 404}).encode())
+            query.reply_err(
+                json.dumps({"error": "unknown job_id", "field": "job_id", "status": 404}).encode()
+            )
         else:
             query.reply(query.key_expr, encode(job))
 
@@ -112,7 +153,11 @@ class StandInPinn:
     def _deploy(self, query):
         body = json.loads(query.payload.to_bytes())
         if body["model_id"] not in {m.model_id for m in self.models.models}:
-            query.reply_err(json.dumps({"error": "unknown model_id", "field": "model_id", "status": 404}).encode())
+            query.reply_err(
+                json.dumps(
+                    {"error": "unknown model_id", "field": "model_id", "status": 404}
+                ).encode()
+            )
             return
         self.models.deployed[body.get("robot_id", "arm0")] = body["model_id"]
         query.reply(query.key_expr, encode(self.models))
@@ -120,13 +165,27 @@ class StandInPinn:
     def _ik(self, query):
         req = IKRequest.model_validate_json(query.payload.to_bytes())
         n = len(req.targets or [])
-        if req.model_id is not None and req.model_id not in {m.model_id for m in self.models.models}:
-            query.reply(query.key_expr, encode(IKResponse(ok=False, error=f"unknown model_id {req.model_id!r}")))
+        if req.model_id is not None and req.model_id not in {
+            m.model_id for m in self.models.models
+        }:
+            query.reply(
+                query.key_expr,
+                encode(IKResponse(ok=False, error=f"unknown model_id {req.model_id!r}")),
+            )
             return
         model_id = req.model_id or self.models.deployed.get(req.robot, "")
-        query.reply(query.key_expr, encode(IKResponse(model_id=model_id, joint_positions=[[0.0, 0.0]] * n,
-                                                      reachable=[True] * n, position_error_m=[0.0] * n,
-                                                      raw_position_error_m=[0.0] * n)))
+        query.reply(
+            query.key_expr,
+            encode(
+                IKResponse(
+                    model_id=model_id,
+                    joint_positions=[[0.0, 0.0]] * n,
+                    reachable=[True] * n,
+                    position_error_m=[0.0] * n,
+                    raw_position_error_m=[0.0] * n,
+                )
+            ),
+        )
 
     def publish(self, progress: JobProgress) -> None:
         self.jobs[progress.job_id] = progress
@@ -174,28 +233,47 @@ def test_progress_publications_reach_the_store_in_order(session, pinn_session, s
         gw.submit_job(JobSubmit(job_id="j1", config=_config()))
         time.sleep(0.3)  # the progress subscription propagates through the router
         for epoch in range(1, 11):
-            pinn.publish(JobProgress(job_id="j1", status="running", epoch=epoch, progress=epoch / 10, loss=1 / epoch))
-        pinn.publish(JobProgress(job_id="j1", status="succeeded", epoch=10, progress=1.0, model_id="m1"))
-        done = wait_until(lambda: store.get("j1").status == "succeeded" and store.get("j1"), what="job to succeed")
+            pinn.publish(
+                JobProgress(
+                    job_id="j1", status="running", epoch=epoch, progress=epoch / 10, loss=1 / epoch
+                )
+            )
+        pinn.publish(
+            JobProgress(job_id="j1", status="succeeded", epoch=10, progress=1.0, model_id="m1")
+        )
+        done = wait_until(
+            lambda: store.get("j1").status == "succeeded" and store.get("j1"), what="job to succeed"
+        )
         assert done.model_id == "m1" and done.epoch == 10
         epochs = [e.progress.epoch for e in store.events("j1")]
         assert epochs == sorted(epochs) and epochs[-1] == 10
 
 
-def test_restarted_gateway_fails_vanished_jobs_and_tracks_running_ones(session, pinn_session, store):
+def test_restarted_gateway_fails_vanished_jobs_and_tracks_running_ones(
+    session, pinn_session, store
+):
     before_restart = time.time() - 60  # jobs the previous gateway accepted
     store.create("vanished", "arm0", {}, now=before_restart)
     store.create("running", "arm0", {}, now=before_restart)
     store.apply(JobProgress(job_id="vanished", status="running", epoch=3))
     with StandInPinn(pinn_session) as pinn:
-        pinn.jobs["running"] = JobProgress(job_id="running", status="running", epoch=7, progress=0.7)
+        pinn.jobs["running"] = JobProgress(
+            job_id="running", status="running", epoch=7, progress=0.7
+        )
         with _gateway(session, store):
-            vanished = wait_until(lambda: store.get("vanished").status == "failed" and store.get("vanished"), what="failure")
-            tracked = wait_until(lambda: store.get("running").epoch == 7 and store.get("running"), what="tracking")
+            vanished = wait_until(
+                lambda: store.get("vanished").status == "failed" and store.get("vanished"),
+                what="failure",
+            )
+            tracked = wait_until(
+                lambda: store.get("running").epoch == 7 and store.get("running"), what="tracking"
+            )
             assert "vanished" in vanished.error
             assert tracked.status == "running"
             # A final status whose publication was lost is picked up by the next status poll.
-            pinn.jobs["running"] = JobProgress(job_id="running", status="succeeded", epoch=10, progress=1.0, model_id="m2")
+            pinn.jobs["running"] = JobProgress(
+                job_id="running", status="succeeded", epoch=10, progress=1.0, model_id="m2"
+            )
             wait_until(lambda: store.get("running").status == "succeeded", what="lost final status")
 
 
@@ -205,15 +283,22 @@ def test_unreachable_pinn_fails_jobs_only_after_the_grace_period(session, store)
     with _gateway(session, store, job_grace_s=1.0):
         time.sleep(0.5)
         assert store.get("orphan").status == "queued"
-        failed = wait_until(lambda: store.get("orphan").status == "failed" and store.get("orphan"), what="grace expiry")
+        failed = wait_until(
+            lambda: store.get("orphan").status == "failed" and store.get("orphan"),
+            what="grace expiry",
+        )
     assert time.monotonic() - started >= 1.0
     assert "unreachable" in failed.error
 
 
-def test_readiness_names_what_is_missing_and_debounces_flaps(session, client_settings, pinn_session, store):
+def test_readiness_names_what_is_missing_and_debounces_flaps(
+    session, client_settings, pinn_session, store
+):
     with _gateway(session, store, ready_debounce_s=0.6) as gw:
         missing = gw.readiness()
-        assert any("service pinn" in m for m in missing) and any(m.startswith("model:") for m in missing)
+        assert any("service pinn" in m for m in missing) and any(
+            m.startswith("model:") for m in missing
+        )
         with StandInPinn(pinn_session) as pinn, open_session(client_settings) as others:
             runtimes = [ServiceRuntime(others, name, "0").__enter__() for name in keys.SERVICES]
             wait_until(lambda: gw.readiness() == [], what="ready")
@@ -246,13 +331,17 @@ def test_remote_errors_and_silence_are_told_apart(session, pinn_session, store):
 
 
 def test_stats_of_every_service_are_aggregated(session, client_settings, store):
-    with open_session(client_settings) as other, ServiceRuntime(other, "pinn", "0") as pinn_rt, ServiceRuntime(
-        other, "perception", "1"
-    ) as perception_rt:
+    with (
+        open_session(client_settings) as other,
+        ServiceRuntime(other, "pinn", "0") as pinn_rt,
+        ServiceRuntime(other, "perception", "1") as perception_rt,
+    ):
         pinn_rt.count("ik_requests", 3)
         perception_rt.drops.drop("camera_image", "bad")
         gw = _gateway(session, store)
-        stats = wait_until(lambda: len(gw.service_stats()) == 2 and gw.service_stats(), what="two stats")
+        stats = wait_until(
+            lambda: len(gw.service_stats()) == 2 and gw.service_stats(), what="two stats"
+        )
         by = {(s.service, s.instance): s for s in stats}
         assert by[("pinn", "0")].counters == {"ik_requests": 3}
         assert by[("perception", "1")].dropped == {"camera_image": 1}

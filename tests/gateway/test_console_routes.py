@@ -38,15 +38,26 @@ W = H = 64
 
 @contextmanager
 def gateway(router_endpoint: str, tmp_path, **fields):
-    settings = GatewaySettings(zenoh_mode="client", zenoh_connect=[router_endpoint], http_port=free_port(),
-                               data_dir=tmp_path / "data", **fields)
+    settings = GatewaySettings(
+        zenoh_mode="client",
+        zenoh_connect=[router_endpoint],
+        http_port=free_port(),
+        data_dir=tmp_path / "data",
+        **fields,
+    )
     with open_session(settings) as session:
         app = create_app(settings, session)
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=settings.http_port, log_level="warning", lifespan="on"))
+        server = uvicorn.Server(
+            uvicorn.Config(
+                app, host="127.0.0.1", port=settings.http_port, log_level="warning", lifespan="on"
+            )
+        )
         thread = threading.Thread(target=server.run, daemon=True)
         thread.start()
         try:
-            with httpx.Client(base_url=f"http://127.0.0.1:{settings.http_port}", timeout=10) as client:
+            with httpx.Client(
+                base_url=f"http://127.0.0.1:{settings.http_port}", timeout=10
+            ) as client:
                 wait_until(lambda: _up(client), what="gateway up")
                 yield client, app, server, thread
         finally:
@@ -71,7 +82,10 @@ class FakeRobot:
         self.detections = session.declare_publisher(keys.detections("arm0"))
         self.joints = session.declare_publisher(keys.joint_states("arm0"))
         self.stop = threading.Event()
-        self.threads = [threading.Thread(target=self._images, daemon=True), threading.Thread(target=self._joint_states, daemon=True)]
+        self.threads = [
+            threading.Thread(target=self._images, daemon=True),
+            threading.Thread(target=self._joint_states, daemon=True),
+        ]
 
     def _images(self) -> None:
         rgb = np.full((H, W, 3), 200, np.uint8)
@@ -79,20 +93,38 @@ class FakeRobot:
         intrinsics = CameraIntrinsics(width=W, height_px=H, fx=100, fy=100, cx=32, cy=32, depth=0.3)
         while not self.stop.wait(1 / 30):
             now = time.time()
-            header = ImageHeader(stamp=now, render_started=now, trace_id="t", robot="arm0", joint_position=[0.1, 0.2],
-                                 intrinsics=intrinsics)
+            header = ImageHeader(
+                stamp=now,
+                render_started=now,
+                trace_id="t",
+                robot="arm0",
+                joint_position=[0.1, 0.2],
+                intrinsics=intrinsics,
+            )
             self.camera.put(rgb.tobytes(), attachment=header.model_dump_json().encode())
-            detection = Detection(stamp=now, render_started=now, received=now, detected=now, trace_id="t", robot="arm0",
-                                  joint_position=[0.1, 0.2],
-                                  objects=[DetectedObject(position=[0.01, 0.02], pixel=[20.0, 30.0], area_px=80.0)])
+            detection = Detection(
+                stamp=now,
+                render_started=now,
+                received=now,
+                detected=now,
+                trace_id="t",
+                robot="arm0",
+                joint_position=[0.1, 0.2],
+                objects=[DetectedObject(position=[0.01, 0.02], pixel=[20.0, 30.0], area_px=80.0)],
+            )
             self.detections.put(detection.model_dump_json().encode())
 
     def _joint_states(self) -> None:
         q = 0.0
         while not self.stop.wait(1 / 200):
             q += 0.001
-            state = JointState(stamp=time.time(), robot="arm0", name=["j1", "j2"], position=[q, 0.5],
-                               end_effector=[0.9 * np.cos(q), 0.9 * np.sin(q)])
+            state = JointState(
+                stamp=time.time(),
+                robot="arm0",
+                name=["j1", "j2"],
+                position=[q, 0.5],
+                end_effector=[0.9 * np.cos(q), 0.9 * np.sin(q)],
+            )
             self.joints.put(state.model_dump_json().encode())
 
     def __enter__(self) -> Self:
@@ -108,7 +140,9 @@ class FakeRobot:
             p.undeclare()
 
 
-def test_the_page_and_its_assets_are_served_from_the_package_with_no_outside_url(router_endpoint, tmp_path):
+def test_the_page_and_its_assets_are_served_from_the_package_with_no_outside_url(
+    router_endpoint, tmp_path
+):
     with gateway(router_endpoint, tmp_path) as (client, *_):
         page = client.get("/")
         assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
@@ -118,7 +152,9 @@ def test_the_page_and_its_assets_are_served_from_the_package_with_no_outside_url
         for asset in assets:
             answer = client.get(asset)
             assert answer.status_code == 200 and answer.content
-            assert not re.search(r"https?://", answer.text), f"{asset} must not load anything from outside"
+            assert not re.search(r"https?://", answer.text), (
+                f"{asset} must not load anything from outside"
+            )
         assert not re.search(r"(?:src|href)=\"https?://", page.text)
         assert client.get("/console/../config.py").status_code == 404
         assert client.get("/console/info").json() == {"robots": ["arm0"], "token_required": False}
@@ -135,10 +171,15 @@ def test_the_page_learns_that_a_token_is_needed_and_get_routes_need_none(router_
         assert "Authorization = `Bearer ${token()}`" in script and "?token" not in script
 
 
-def _mjpeg_frames(client: httpx.Client, seconds: float, path: str = "/robots/arm0/camera.mjpeg") -> list[tuple[float, bytes]]:
+def _mjpeg_frames(
+    client: httpx.Client, seconds: float, path: str = "/robots/arm0/camera.mjpeg"
+) -> list[tuple[float, bytes]]:
     frames: list[tuple[float, bytes]] = []
     with client.stream("GET", path, timeout=10) as stream:
-        assert stream.headers["content-type"] == f"multipart/x-mixed-replace; boundary={MJPEG_BOUNDARY}"
+        assert (
+            stream.headers["content-type"]
+            == f"multipart/x-mixed-replace; boundary={MJPEG_BOUNDARY}"
+        )
         buffer = b""
         started = time.monotonic()
         for chunk in stream.iter_bytes():
@@ -147,15 +188,20 @@ def _mjpeg_frames(client: httpx.Client, seconds: float, path: str = "/robots/arm
                 length = int(re.search(rb"Content-Length: (\d+)", buffer[:end]).group(1))
                 if len(buffer) < end + 4 + length + 2:
                     break
-                frames.append((time.monotonic(), buffer[end + 4:end + 4 + length]))
-                buffer = buffer[end + 4 + length + 2:]
+                frames.append((time.monotonic(), buffer[end + 4 : end + 4 + length]))
+                buffer = buffer[end + 4 + length + 2 :]
             if time.monotonic() - started > seconds:
                 break
     return frames
 
 
-def test_the_camera_streams_annotated_jpeg_at_the_cameras_rate_and_only_while_watched(router_endpoint, tmp_path, session):
-    with gateway(router_endpoint, tmp_path, console_camera_scale=4) as (client, app, *_), FakeRobot(session):
+def test_the_camera_streams_annotated_jpeg_at_the_cameras_rate_and_only_while_watched(
+    router_endpoint, tmp_path, session
+):
+    with (
+        gateway(router_endpoint, tmp_path, console_camera_scale=4) as (client, app, *_),
+        FakeRobot(session),
+    ):
         feed = app.state.live["arm0"]
         time.sleep(0.5)
         assert feed.frames_encoded == 0  # nobody watches: nothing encoded
@@ -166,7 +212,7 @@ def test_the_camera_streams_annotated_jpeg_at_the_cameras_rate_and_only_while_wa
         image = cv2.imdecode(np.frombuffer(frames[-1][1], np.uint8), cv2.IMREAD_COLOR)
         assert image.shape == (H * 4, W * 4, 3)
         # The target ring is red around the disc at pixel (20, 30), i.e. (82, 122) upscaled.
-        ring = image[122 - 40:122 + 40, 82 - 40:82 + 40]
+        ring = image[122 - 40 : 122 + 40, 82 - 40 : 82 + 40]
         assert ((ring[..., 2] > 180) & (ring[..., 1] < 80) & (ring[..., 0] < 80)).sum() > 50
         encoded = feed.frames_encoded
         wait_until(lambda: feed.camera.count == 0, timeout=5, what="the watcher gone")
@@ -190,10 +236,18 @@ def _sse_events(client: httpx.Client, seconds: float) -> list[tuple[float, str, 
     return events
 
 
-def test_the_top_view_is_decimated_to_its_rate_with_the_scene_at_a_lower_one(router_endpoint, tmp_path, session):
+def test_the_top_view_is_decimated_to_its_rate_with_the_scene_at_a_lower_one(
+    router_endpoint, tmp_path, session
+):
     import json
 
-    with gateway(router_endpoint, tmp_path, console_events_hz=30, console_scene_hz=2) as (client, *_), FakeRobot(session):
+    with (
+        gateway(router_endpoint, tmp_path, console_events_hz=30, console_scene_hz=2) as (
+            client,
+            *_,
+        ),
+        FakeRobot(session),
+    ):
         events = _sse_events(client, 3.0)
     states = [(t, json.loads(d)) for t, e, d in events if e == "state"]
     scenes = [json.loads(d) for _, e, d in events if e == "scene"]
@@ -201,7 +255,9 @@ def test_the_top_view_is_decimated_to_its_rate_with_the_scene_at_a_lower_one(rou
     assert 20 <= rate <= 33, f"{rate:.1f} updates/s of the 200 Hz joint states"
     last = states[-1][1]
     assert last["arm_kind"] == "planar2r" and len(last["q"]) == 2 and len(last["ee"]) == 2
-    assert last["arm"] is None  # sim_robot is not there to tell the link lengths: no arm drawn, no crash
+    assert (
+        last["arm"] is None
+    )  # sim_robot is not there to tell the link lengths: no arm drawn, no crash
     assert 4 <= len(scenes) <= 8 and len(scenes[-1]["path"]) > 10  # the end effector's recent path
 
 
@@ -222,8 +278,13 @@ def test_shutdown_ends_open_camera_and_top_view_streams_at_once(router_endpoint,
         readers = [threading.Thread(target=camera), threading.Thread(target=events)]
         for reader in readers:
             reader.start()
-        wait_until(lambda: seen["camera"] > 3 and any(x.startswith("event: state") for x in seen["events"]),
-                   timeout=10, what="both streams flowing")
+        wait_until(
+            lambda: (
+                seen["camera"] > 3 and any(x.startswith("event: state") for x in seen["events"])
+            ),
+            timeout=10,
+            what="both streams flowing",
+        )
         stopped = time.monotonic()
         begin_shutdown(app)
         server.should_exit = True

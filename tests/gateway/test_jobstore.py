@@ -11,7 +11,9 @@ from services.common.messages import JobProgress
 from services.gateway.jobstore import JobStore
 
 
-def progress(job_id: str, status: str = "running", epoch: int = 0, p: float = 0.0, **kw) -> JobProgress:
+def progress(
+    job_id: str, status: str = "running", epoch: int = 0, p: float = 0.0, **kw
+) -> JobProgress:
     return JobProgress(job_id=job_id, status=status, epoch=epoch, progress=p, **kw)
 
 
@@ -36,7 +38,13 @@ def test_jobs_are_listed_newest_first_and_survive_reopening(tmp_path):
         jobs = s.list()
         assert [j.job_id for j in jobs] == ["job2", "job1", "job0"]
         job1 = s.get("job1")
-        assert (job1.status, job1.epoch, job1.progress, job1.loss, job1.request) == ("running", 5, 0.5, 0.25, {"epochs": 1})
+        assert (job1.status, job1.epoch, job1.progress, job1.loss, job1.request) == (
+            "running",
+            5,
+            0.5,
+            0.25,
+            {"epochs": 1},
+        )
         assert [j.job_id for j in s.active()] == ["job0", "job1", "job2"]
 
 
@@ -52,11 +60,27 @@ def test_stale_updates_never_rewind_a_job(store):
     store.apply(progress("a", "running", epoch=5, p=0.05))  # older publication arriving late
     store.apply(progress("a", "queued"))
     assert (store.get("a").status, store.get("a").epoch) == ("running", 10)
-    store.apply(progress("a", "succeeded", epoch=100, p=1.0, model_id="m1", metrics={"rmse_m": 0.01}, plots=["loss.png"]))
+    store.apply(
+        progress(
+            "a",
+            "succeeded",
+            epoch=100,
+            p=1.0,
+            model_id="m1",
+            metrics={"rmse_m": 0.01},
+            plots=["loss.png"],
+        )
+    )
     store.apply(progress("a", "running", epoch=99, p=0.99))
     store.mark_failed("a", "too late")
     a = store.get("a")
-    assert (a.status, a.model_id, a.metrics, a.plots, a.error) == ("succeeded", "m1", {"rmse_m": 0.01}, ["loss.png"], None)
+    assert (a.status, a.model_id, a.metrics, a.plots, a.error) == (
+        "succeeded",
+        "m1",
+        {"rmse_m": 0.01},
+        ["loss.png"],
+        None,
+    )
 
 
 def test_mark_failed_records_the_reason_once(store):
@@ -64,7 +88,13 @@ def test_mark_failed_records_the_reason_once(store):
     failed = store.mark_failed("a", "worker vanished")
     assert (failed.status, failed.error) == ("failed", "worker vanished")
     assert store.mark_failed("missing", "x") is None
-    assert store.counts_by_status() == {"queued": 0, "running": 0, "succeeded": 0, "failed": 1, "cancelled": 0}
+    assert store.counts_by_status() == {
+        "queued": 0,
+        "running": 0,
+        "succeeded": 0,
+        "failed": 1,
+        "cancelled": 0,
+    }
 
 
 def test_event_log_is_ordered_and_thins_tiny_steps(store):
@@ -95,7 +125,10 @@ def test_writers_in_threads_and_waiters_wake(store):
     woke = []
     waiter = threading.Thread(target=lambda: woke.append(store.wait_for_change(version, timeout=5)))
     waiter.start()
-    threads = [threading.Thread(target=store.apply, args=(progress("a", "running", epoch=e, p=e / 100),)) for e in range(1, 51)]
+    threads = [
+        threading.Thread(target=store.apply, args=(progress("a", "running", epoch=e, p=e / 100),))
+        for e in range(1, 51)
+    ]
     for t in threads:
         t.start()
     for t in threads + [waiter]:
@@ -107,5 +140,13 @@ def test_writers_in_threads_and_waiters_wake(store):
 def test_non_finite_loss_and_metrics_are_not_stored(store):
     store.create("a", "arm0", {})
     store.apply(progress("a", "running", epoch=1, loss=0.5))
-    job = store.apply(progress("a", "running", epoch=2, loss=float("nan"), metrics={"rmse_deg": float("inf"), "accuracy_pct": 90.0}))
+    job = store.apply(
+        progress(
+            "a",
+            "running",
+            epoch=2,
+            loss=float("nan"),
+            metrics={"rmse_deg": float("inf"), "accuracy_pct": 90.0},
+        )
+    )
     assert job.loss == 0.5 and job.metrics == {"accuracy_pct": 90.0}

@@ -40,16 +40,28 @@ W = H = 32
 
 def detection(pixels: list[tuple[float, float]], arm: str = "planar2r", q=(0.1, 0.2)) -> Detection:
     return Detection(
-        stamp=1.0, render_started=0.99, received=1.001, detected=1.002, trace_id="t", robot="arm0",
-        joint_position=list(q), arm=arm,
+        stamp=1.0,
+        render_started=0.99,
+        received=1.001,
+        detected=1.002,
+        trace_id="t",
+        robot="arm0",
+        joint_position=list(q),
+        arm=arm,
         objects=[DetectedObject(position=[0.0, 0.0], pixel=list(p), area_px=12.0) for p in pixels],
     )
 
 
 def header(stamp: float = 1.0, width: int = W, height: int = H) -> ImageHeader:
     return ImageHeader(
-        stamp=stamp, render_started=stamp - 0.001, trace_id="t", robot="arm0", joint_position=[0.1, 0.2],
-        intrinsics=CameraIntrinsics(width=width, height_px=height, fx=100, fy=100, cx=16, cy=16, depth=0.3),
+        stamp=stamp,
+        render_started=stamp - 0.001,
+        trace_id="t",
+        robot="arm0",
+        joint_position=[0.1, 0.2],
+        intrinsics=CameraIntrinsics(
+            width=width, height_px=height, fx=100, fy=100, cx=16, cy=16, depth=0.3
+        ),
     )
 
 
@@ -68,9 +80,9 @@ def test_annotation_rings_every_object_and_marks_the_target_in_red():
     out = annotate(rgb, detection([(8.0, 8.0), (24.0, 20.0)]), scale=4)
     assert out.shape == (H * 4, W * 4, 3)
     # The target (objects[0]) is ringed red (BGR), the other cyan; the centres stay dark.
-    ring_target = out[int(8.5 * 4) - 9: int(8.5 * 4) + 10, int(8.5 * 4) - 9: int(8.5 * 4) + 10]
+    ring_target = out[int(8.5 * 4) - 9 : int(8.5 * 4) + 10, int(8.5 * 4) - 9 : int(8.5 * 4) + 10]
     assert (ring_target[..., 2] > 200).any() and not (ring_target[..., 0] > 200).any()
-    ring_other = out[int(20.5 * 4) - 9: int(20.5 * 4) + 10, int(24.5 * 4) - 9: int(24.5 * 4) + 10]
+    ring_other = out[int(20.5 * 4) - 9 : int(20.5 * 4) + 10, int(24.5 * 4) - 9 : int(24.5 * 4) + 10]
     assert (ring_other[..., 0] > 200).any()
     assert out[int(20.5 * 4), int(24.5 * 4)].tolist() == [0, 0, 0]
 
@@ -90,7 +102,9 @@ def test_jpeg_decodes_back_to_the_frame_and_the_mjpeg_part_frames_it():
     assert np.abs(back.astype(int) - bgr).max() <= 4
     part = mjpeg_part(jpeg)
     head, body = part.split(b"\r\n\r\n", 1)
-    assert head.startswith(f"--{MJPEG_BOUNDARY}\r\n".encode()) and b"Content-Type: image/jpeg" in head
+    assert (
+        head.startswith(f"--{MJPEG_BOUNDARY}\r\n".encode()) and b"Content-Type: image/jpeg" in head
+    )
     assert f"Content-Length: {len(jpeg)}".encode() in head and body == jpeg + b"\r\n"
 
 
@@ -163,22 +177,36 @@ def _rgb_with_dot() -> bytes:
 def test_the_feed_subscribes_while_watched_encodes_each_image_and_counts_bad_ones(session):
     drops = DropCounter()
     scene_calls = []
-    feed = RobotFeed(session, "arm0", lambda robot: scene_calls.append(robot) or {"link_lengths": [0.5, 0.4]},
-                     drops, scale=2, scene_hz=20)
+    feed = RobotFeed(
+        session,
+        "arm0",
+        lambda robot: scene_calls.append(robot) or {"link_lengths": [0.5, 0.4]},
+        drops,
+        scale=2,
+        scene_hz=20,
+    )
     camera = session.declare_publisher(keys.camera_image("arm0"))
     joints = session.declare_publisher(keys.joint_states("arm0"))
     dets = session.declare_publisher(keys.detections("arm0"))
     try:
         camera.put(_rgb_with_dot(), attachment=header().model_dump_json().encode())
         time.sleep(0.2)
-        assert feed.frames_encoded == 0 and feed.jpeg_after(0) is None  # nobody watches: not even subscribed
+        assert (
+            feed.frames_encoded == 0 and feed.jpeg_after(0) is None
+        )  # nobody watches: not even subscribed
         with feed.camera.watch():
             time.sleep(0.3)  # the subscription reaches the publisher
             dets.put(detection([(11.0, 11.0)]).model_dump_json().encode())
             for i in range(5):
-                camera.put(_rgb_with_dot(), attachment=header(stamp=2.0 + i).model_dump_json().encode())
+                camera.put(
+                    _rgb_with_dot(), attachment=header(stamp=2.0 + i).model_dump_json().encode()
+                )
                 time.sleep(0.05)
-            frame = wait_until(lambda: (f := feed.jpeg_after(0)) and f.stamp == 6.0 and f, timeout=5, what="the last frame")
+            frame = wait_until(
+                lambda: (f := feed.jpeg_after(0)) and f.stamp == 6.0 and f,
+                timeout=5,
+                what="the last frame",
+            )
             image = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_COLOR)
             assert image.shape == (2 * H, 2 * W, 3)
             assert feed.jpeg_after(frame.seq) is None  # each image once
@@ -187,7 +215,11 @@ def test_the_feed_subscribes_while_watched_encodes_each_image_and_counts_bad_one
             camera.put(b"\x00" * 7, attachment=header().model_dump_json().encode())
             camera.put(_rgb_with_dot(), attachment=b"{not json")
             camera.put(_rgb_with_dot())
-            wait_until(lambda: drops.snapshot().get("camera_image", 0) == 3, timeout=5, what="3 dropped images")
+            wait_until(
+                lambda: drops.snapshot().get("camera_image", 0) == 3,
+                timeout=5,
+                what="3 dropped images",
+            )
         camera.put(_rgb_with_dot(), attachment=header(stamp=9.0).model_dump_json().encode())
         time.sleep(0.3)
         assert feed.frames_encoded == encoded and feed.jpeg_after(0) is None  # unsubscribed again
@@ -195,16 +227,30 @@ def test_the_feed_subscribes_while_watched_encodes_each_image_and_counts_bad_one
         with feed.events.watch():
             time.sleep(0.3)
             for i in range(3):
-                state = JointState(stamp=10.0 + i, robot="arm0", name=["j1", "j2"], position=[0.1 * i, 0.2],
-                                   end_effector=[0.5 + 0.1 * i, 0.1])
+                state = JointState(
+                    stamp=10.0 + i,
+                    robot="arm0",
+                    name=["j1", "j2"],
+                    position=[0.1 * i, 0.2],
+                    end_effector=[0.5 + 0.1 * i, 0.1],
+                )
                 joints.put(state.model_dump_json().encode())
                 time.sleep(0.05)
             joints.put(json.dumps({"stamp": "late"}).encode())
-            view = wait_until(lambda: (v := feed.top_view()) and v["stamp"] == 12.0 and v["arm"] and v, timeout=5,
-                              what="the last joint state with the arm drawn")
-            assert view["arm"][-1] == pytest.approx(list(Planar2R(0.5, 0.4).fk(np.array([0.2, 0.2]))))
+            view = wait_until(
+                lambda: (v := feed.top_view()) and v["stamp"] == 12.0 and v["arm"] and v,
+                timeout=5,
+                what="the last joint state with the arm drawn",
+            )
+            assert view["arm"][-1] == pytest.approx(
+                list(Planar2R(0.5, 0.4).fk(np.array([0.2, 0.2])))
+            )
             assert view["ee"] == [0.7, 0.1] and view["arm_kind"] == "planar2r"
-            wait_until(lambda: drops.snapshot().get("joint_state") == 1, timeout=5, what="the bad joint state counted")
+            wait_until(
+                lambda: drops.snapshot().get("joint_state") == 1,
+                timeout=5,
+                what="the bad joint state counted",
+            )
             assert feed.scene()["path"][0] == [0.5, 0.1] and scene_calls
     finally:
         feed.close()

@@ -39,7 +39,12 @@ BUDGET_S = 50.0
 def base_url(tmp_path_factory):
     with module_stack(tmp_path_factory, "fuzz_stack", STACK_ENV) as st:
         with httpx.Client(base_url=st.base_url, timeout=10) as client:
-            wait_until(lambda: client.get("/readyz").status_code == 200, timeout=60, interval=0.2, what="/readyz")
+            wait_until(
+                lambda: client.get("/readyz").status_code == 200,
+                timeout=60,
+                interval=0.2,
+                what="/readyz",
+            )
         yield st.base_url
 
 
@@ -58,8 +63,14 @@ def test_fuzzed_requests_never_get_a_server_error(base_url):
                 examples = EXAMPLES_TRAIN
 
             @given(case=operation.as_strategy(generation_mode=mode))
-            @settings(max_examples=examples, deadline=None, database=None, derandomize=True,
-                      phases=[Phase.explicit, Phase.generate], suppress_health_check=list(HealthCheck))
+            @settings(
+                max_examples=examples,
+                deadline=None,
+                database=None,
+                derandomize=True,
+                phases=[Phase.explicit, Phase.generate],
+                suppress_health_check=list(HealthCheck),
+            )
             def exercise(case):
                 nonlocal calls
                 if time.monotonic() - started > BUDGET_S:
@@ -71,7 +82,9 @@ def test_fuzzed_requests_never_get_a_server_error(base_url):
                 try:
                     case.validate_response(response, checks=[not_a_server_error])
                 except AssertionError as exc:
-                    server_errors.append(f"{operation.label} [{mode.value}] {response.status_code}: {str(exc)[:400]}")  # noqa: B023 - called in this iteration
+                    server_errors.append(
+                        f"{operation.label} [{mode.value}] {response.status_code}: {str(exc)[:400]}"  # noqa: B023 - called in this iteration
+                    )
                 if mode is GenerationMode.POSITIVE and response.status_code < 300:  # noqa: B023 - called in this iteration
                     try:
                         case.validate_response(response, checks=[response_schema_conformance])

@@ -96,8 +96,12 @@ def test_the_aims_error_in_numpy_is_the_kernels():
     o, p, t = ik._arrays
     e, ep, er = ik._batch_error(targets, ik.fk_batch(q0))
     for i in range(len(targets)):
-        cost, k_ep, k_er = ik_kernel.errors_at(o, p, t, ik.lower, ik.upper, ik_kernel.flat_targets(targets[i : i + 1])[0], q0[i], 5)
+        cost, k_ep, k_er = ik_kernel.errors_at(
+            o, p, t, ik.lower, ik.upper, ik_kernel.flat_targets(targets[i : i + 1])[0], q0[i], 5
+        )
         assert e[i] @ e[i] == pytest.approx(cost, rel=1e-9, abs=1e-15)
         assert (ep[i], er[i]) == pytest.approx((k_ep, k_er), rel=1e-9, abs=1e-12)
-        assert ik.flat_cost(pose_flat(targets[i]), q0[i].tolist()) == pytest.approx(cost, rel=1e-9, abs=1e-15)
+        assert ik.flat_cost(pose_flat(targets[i]), q0[i].tolist()) == pytest.approx(
+            cost, rel=1e-9, abs=1e-15
+        )
     assert np.all(er > 0.01)  # the perturbed joints turn the tool axis: the check is not vacuous

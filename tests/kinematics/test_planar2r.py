@@ -61,9 +61,13 @@ def test_camera_transform_round_trip_and_frame() -> None:
     np.testing.assert_allclose(arm.camera_to_world(np.zeros((200, 2)), q), arm.fk(q), atol=1e-15)
     heading = q[:, 0] + q[:, 1]
     ahead = arm.camera_to_world(np.tile([0.1, 0.0], (200, 1)), q) - arm.fk(q)
-    np.testing.assert_allclose(ahead, 0.1 * np.stack([np.cos(heading), np.sin(heading)], -1), atol=1e-14)
+    np.testing.assert_allclose(
+        ahead, 0.1 * np.stack([np.cos(heading), np.sin(heading)], -1), atol=1e-14
+    )
     left = arm.camera_to_world(np.tile([0.0, 0.1], (200, 1)), q) - arm.fk(q)
-    np.testing.assert_allclose(left, 0.1 * np.stack([-np.sin(heading), np.cos(heading)], -1), atol=1e-14)
+    np.testing.assert_allclose(
+        left, 0.1 * np.stack([-np.sin(heading), np.cos(heading)], -1), atol=1e-14
+    )
 
 
 def test_torch_and_numpy_agree() -> None:
@@ -90,17 +94,40 @@ def test_torch_and_numpy_agree() -> None:
         np.testing.assert_allclose(a, b.numpy(), atol=1e-12)
     # the angles themselves, away from the singular radii (where arccos amplifies a rounding of
     # 1e-16 in cos θ2 to 1e-8 in θ2, differently in each library)
-    inside = arm.reachable(p) & (np.abs(arm.radius(p) - arm.r_max) > 1e-3) & (np.abs(arm.radius(p) - arm.r_min) > 1e-3)
+    inside = (
+        arm.reachable(p)
+        & (np.abs(arm.radius(p) - arm.r_max) > 1e-3)
+        & (np.abs(arm.radius(p) - arm.r_min) > 1e-3)
+    )
     for elbow in (1, -1):
-        np.testing.assert_allclose(arm.ik_analytic(p[inside], elbow), arm.ik_analytic(pt[inside], elbow).numpy(), atol=1e-12)
+        np.testing.assert_allclose(
+            arm.ik_analytic(p[inside], elbow),
+            arm.ik_analytic(pt[inside], elbow).numpy(),
+            atol=1e-12,
+        )
 
 
 def test_reachability_and_nearest_reachable_point() -> None:
     arm = Planar2R(0.5, 0.4)
-    pts = np.array([[0.9, 0.0], [0.1, 0.0], [0.5, 0.0], [2.0, 0.0], [0.0, -3.0], [0.05, 0.0], [0.0, 0.0], [0.0, 0.09]])
+    pts = np.array(
+        [
+            [0.9, 0.0],
+            [0.1, 0.0],
+            [0.5, 0.0],
+            [2.0, 0.0],
+            [0.0, -3.0],
+            [0.05, 0.0],
+            [0.0, 0.0],
+            [0.0, 0.09],
+        ]
+    )
     assert arm.reachable(pts).tolist() == [True, True, True, False, False, False, False, False]
     near = arm.nearest_reachable(pts)
-    np.testing.assert_allclose(near, [[0.9, 0], [0.1, 0], [0.5, 0], [0.9, 0], [0, -0.9], [0.1, 0], [0.1, 0], [0, 0.1]], atol=1e-15)
+    np.testing.assert_allclose(
+        near,
+        [[0.9, 0], [0.1, 0], [0.5, 0], [0.9, 0], [0, -0.9], [0.1, 0], [0.1, 0], [0, 0.1]],
+        atol=1e-15,
+    )
     # beyond reach: the answer is the joints of the nearest point, the arm stretched towards it
     q = arm.ik_analytic(np.array([[0.0, -3.0]]), 1)
     assert np.all(np.isfinite(q))
@@ -110,7 +137,10 @@ def test_reachability_and_nearest_reachable_point() -> None:
 def test_dls_step_stays_finite_at_singular_poses_where_pinv_does_not() -> None:
     arm = Planar2R()
     # fully stretched (θ2 = 0) and folded (θ2 = π), asked to move along the degenerate direction
-    for q, target in (([0.2, 0.0], [0.95 * math.cos(0.2), 0.95 * math.sin(0.2)]), ([0.0, math.pi], [0.05, 0.0])):
+    for q, target in (
+        ([0.2, 0.0], [0.95 * math.cos(0.2), 0.95 * math.sin(0.2)]),
+        ([0.0, math.pi], [0.05, 0.0]),
+    ):
         q = np.array([q])
         step = dls_step(arm, q, np.array([target]))
         assert np.all(np.isfinite(step)) and np.linalg.norm(step) < 10.0

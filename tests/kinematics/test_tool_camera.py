@@ -43,7 +43,9 @@ def test_every_bundled_arm_has_its_camera_on_its_tool_axis_just_beyond_what_it_c
     for arm in BUNDLED:
         mount = mount_of(arm)
         r = mount[:3, :3]
-        assert r @ r.T == pytest.approx(np.eye(3), abs=1e-15) and np.linalg.det(r) == pytest.approx(1.0)
+        assert r @ r.T == pytest.approx(np.eye(3), abs=1e-15) and np.linalg.det(r) == pytest.approx(
+            1.0
+        )
         assert mount[3] == pytest.approx([0, 0, 0, 1])
         # The camera looks along the tool (its −z is the tip's +z), nothing the tip carries in front.
         assert -r[:, 2] == pytest.approx([0, 0, 1], abs=1e-15)
@@ -57,7 +59,9 @@ def test_tip_pose_for_camera_composed_with_the_mount_is_the_camera_looking_down(
         eye, yaw = rng.uniform([-0.8, -0.8, 0.1], [0.8, 0.8, 0.8]), rng.uniform(-math.pi, math.pi)
         camera = tc.tip_pose_for_camera(arm, eye, yaw) @ mount_of(arm)
         assert camera[:3, 3] == pytest.approx(eye, abs=1e-12)
-        assert camera[:3, 2] == pytest.approx([0, 0, 1], abs=1e-12)  # camera z = world +z: looking down
+        assert camera[:3, 2] == pytest.approx(
+            [0, 0, 1], abs=1e-12
+        )  # camera z = world +z: looking down
         assert tc.camera_yaw(camera[:3, :3]) == pytest.approx(yaw, abs=1e-12)
         assert tc.camera_depth(eye, camera[:3, :3]) == pytest.approx(eye[2], abs=1e-12)
 
@@ -66,7 +70,11 @@ def test_tip_pose_for_camera_composed_with_the_mount_is_the_camera_looking_down(
 def test_tip_pose_for_camera_then_ik_then_camera_pose_round_trips(arm):
     ik = SpatialIK(tc.arm_chain(arm))
     rng = np.random.default_rng(2)
-    for eye, yaw in (([0.55, 0.0, 0.35], 0.0), ([0.3, 0.45, 0.35], 1.2), ([-0.2, -0.5, 0.45], -2.5)):
+    for eye, yaw in (
+        ([0.55, 0.0, 0.35], 0.0),
+        ([0.3, 0.45, 0.35], 1.2),
+        ([-0.2, -0.5, 0.45], -2.5),
+    ):
         solution = ik.solve(tc.tip_pose_for_camera(arm, eye, yaw), rng=rng)
         assert solution.ok, (arm, eye, yaw, solution.position_error)
         got_eye, rotation = tc.camera_pose(arm, solution.q)
@@ -108,13 +116,19 @@ def test_table_point_inverts_projecting_a_table_point_into_a_tilted_camera():
         eye = np.array([*rng.uniform(-0.5, 0.5, 2), table_z + rng.uniform(0.2, 0.8)])
         depth = tc.camera_depth(eye, rotation, table_z)
         # a table point near the optical axis, as a pinhole camera sees it at that depth
-        point = tc.table_point(eye, rotation, [0.0, 0.0], depth, table_z) + np.array([*rng.uniform(-0.1, 0.1, 2), 0.0])
+        point = tc.table_point(eye, rotation, [0.0, 0.0], depth, table_z) + np.array(
+            [*rng.uniform(-0.1, 0.1, 2), 0.0]
+        )
         in_camera = rotation.T @ (point - eye)
         assert in_camera[2] < 0  # in front of the camera
         seen = in_camera[:2] * depth / -in_camera[2]
-        assert tc.table_point(eye, rotation, seen, depth, table_z) == pytest.approx(point, abs=1e-12)
+        assert tc.table_point(eye, rotation, seen, depth, table_z) == pytest.approx(
+            point, abs=1e-12
+        )
         # Any depth names the same viewing ray.
-        assert tc.table_point(eye, rotation, seen * 2.0, depth * 2.0, table_z) == pytest.approx(point, abs=1e-12)
+        assert tc.table_point(eye, rotation, seen * 2.0, depth * 2.0, table_z) == pytest.approx(
+            point, abs=1e-12
+        )
 
 
 def test_camera_depth_is_along_the_optical_axis():

@@ -126,7 +126,9 @@ def write_mesh(folder: Path, kind: str, vertices: np.ndarray) -> Path:
     elif kind == "stl_ascii":
         path = folder / "tri.stl"
         rows = "\n".join(f"vertex {x} {y} {z}" for x, y, z in vertices)
-        path.write_text(f"solid tri\nfacet normal 0 0 1\nouter loop\n{rows}\nendloop\nendfacet\nendsolid tri\n")
+        path.write_text(
+            f"solid tri\nfacet normal 0 0 1\nouter loop\n{rows}\nendloop\nendfacet\nendsolid tri\n"
+        )
     elif kind == "obj":
         path = folder / "tri.obj"
         rows = "\n".join(f"v {x} {y} {z}" for x, y, z in vertices)

@@ -55,7 +55,9 @@ def test_jacobian_agrees_with_pybullet_to_double_precision(arm):
         _set(bc, body, chain, joint_index, q)
         full_q = [bc.getJointState(body, j)[0] for j in movable]
         zeros = [0.0] * len(movable)
-        jt, jr = bc.calculateJacobian(body, link_index[chain.tip], [0.0, 0.0, 0.0], full_q, zeros, zeros)
+        jt, jr = bc.calculateJacobian(
+            body, link_index[chain.tip], [0.0, 0.0, 0.0], full_q, zeros, zeros
+        )
         ours = chain.jacobian(q)
         cols = [movable.index(joint_index[n]) for n in chain.joint_names]
         assert np.abs(np.array(jt)[:, cols] - ours[:3]).max() < 1e-12
@@ -80,7 +82,9 @@ def test_jacobian_matches_finite_differences_and_torch(arm):
 
 def test_malformed_urdf_is_rejected(tmp_path):
     bad = tmp_path / "bad.urdf"
-    bad.write_text('<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="planar"><parent link="a"/><child link="b"/></joint></robot>')
+    bad.write_text(
+        '<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="planar"><parent link="a"/><child link="b"/></joint></robot>'
+    )
     with pytest.raises(ValueError, match="unsupported type"):
         load_chain(bad, "b")
     with pytest.raises(ValueError, match="not in"):

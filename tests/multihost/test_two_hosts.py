@@ -23,11 +23,17 @@ from tests.stack.test_launcher import _gone
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
 
-TINY_BOOTSTRAP = {"PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60", "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500", "PINNBOT_API_TOKEN": "two-hosts-test"}
+TINY_BOOTSTRAP = {
+    "PINNBOT_PINN_BOOTSTRAP_EPOCHS": "60",
+    "PINNBOT_PINN_BOOTSTRAP_N_TRAIN": "500",
+    "PINNBOT_API_TOKEN": "two-hosts-test",
+}
 
 
 def _namespaces() -> set[str]:
-    listing = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True).stdout
+    listing = subprocess.run(
+        ["ip", "netns", "list"], capture_output=True, text=True, check=True
+    ).stdout
     return {line.split()[0] for line in listing.splitlines() if line.strip()}
 
 
@@ -38,8 +44,15 @@ def test_the_loop_reaches_objects_across_a_lossy_link_and_holds_through_a_cut(tm
     prefix = f"pbt{os.getpid()}"
     pids: dict[str, int] = {}
     with Hosts(prefix=prefix, log_dir=tmp_path / "logs") as hosts:
-        site = start_two_hosts(hosts, tmp_path / "data", delay_ms=1.0, loss=0.005, link_kind="auto",
-                               extra=TINY_BOOTSTRAP, token=TINY_BOOTSTRAP["PINNBOT_API_TOKEN"])
+        site = start_two_hosts(
+            hosts,
+            tmp_path / "data",
+            delay_ms=1.0,
+            loss=0.005,
+            link_kind="auto",
+            extra=TINY_BOOTSTRAP,
+            token=TINY_BOOTSTRAP["PINNBOT_API_TOKEN"],
+        )
         try:
             pids = {p.name: p.pid for p in hosts.processes}
             assert {f"{prefix}r", f"{prefix}c"} <= _namespaces()
@@ -54,7 +67,9 @@ def test_the_loop_reaches_objects_across_a_lossy_link_and_holds_through_a_cut(tm
             assert hold["held"] and hold["drift_rad"] < HOLD_DRIFT_RAD, outage
             # Held away from the object: nothing drove the arm while the link was down.
             assert outage["error_at_mend_m"] > 0.01, outage
-            assert resume["resumed_after_s"] is not None and resume["reached_after_s"] is not None, outage
+            assert (
+                resume["resumed_after_s"] is not None and resume["reached_after_s"] is not None
+            ), outage
             assert outage["next"]["reached"] == 1, outage
         finally:
             site.feed.close()

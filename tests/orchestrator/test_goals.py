@@ -11,8 +11,16 @@ from services.orchestrator.goals import GoalSelector, GoalSettings
 DT = 1 / 30  # one camera frame
 
 
-def run_arm(selector: GoalSelector, objects, view=(0.0, 0.0), frames: int = 200, noise_m: float = 0.0, seed: int = 0,
-            t0: float = 0.0, step_m: float = 0.02):
+def run_arm(
+    selector: GoalSelector,
+    objects,
+    view=(0.0, 0.0),
+    frames: int = 200,
+    noise_m: float = 0.0,
+    seed: int = 0,
+    t0: float = 0.0,
+    step_m: float = 0.02,
+):
     """Frames of an arm whose view centre moves up to `step_m` per frame toward the chosen target;
     (the target of each frame, the final view centre, the time after the last frame)."""
     rng = np.random.default_rng(seed)
@@ -40,7 +48,9 @@ def nearest_object(target, objects) -> int | None:
 def test_it_keeps_its_goal_through_detection_noise_when_two_objects_are_nearly_alike():
     selector = GoalSelector()
     objects = [(0.04, 0.0), (-0.04, 0.0)]  # 4 cm either side of the view centre
-    chosen, _, _ = run_arm(selector, objects, frames=60, noise_m=0.002, step_m=0.0)  # the arm does not move
+    chosen, _, _ = run_arm(
+        selector, objects, frames=60, noise_m=0.002, step_m=0.0
+    )  # the arm does not move
     picks = {nearest_object(t, objects) for t in chosen}
     assert len(picks) == 1, "switched between the two objects"
 
@@ -88,7 +98,9 @@ def test_a_done_object_taken_away_is_forgotten_and_a_new_one_there_is_a_goal():
     spot = (0.02, 0.0)
     _, view, t = run_arm(selector, [spot], frames=40)
     assert selector.snapshot().done == [spot] and selector.reached == 1
-    assert selector.choose([spot], view, t) == spot and selector.snapshot().goal.status == "done"  # stays on it
+    assert (
+        selector.choose([spot], view, t) == spot and selector.snapshot().goal.status == "done"
+    )  # stays on it
     _, view, t = run_arm(selector, [], view=view, frames=20, t0=t)  # taken away (in view, unseen)
     assert selector.snapshot().done == []
     assert selector.choose([spot], view, t) == spot  # placed again: a new goal
@@ -111,7 +123,10 @@ def test_a_chosen_goal_is_driven_to_before_the_camera_sees_it_then_tracked():
 def test_a_goal_not_seen_for_a_while_is_given_up():
     selector = GoalSelector(GoalSettings(lost_after_s=1.0))
     assert selector.choose([(0.05, 0.0)], (0.0, 0.0), 0.0) == (0.05, 0.0)
-    assert selector.choose([], (0.01, 0.0), 0.5) == (0.05, 0.0)  # a missed frame or two: still the goal
+    assert selector.choose([], (0.01, 0.0), 0.5) == (
+        0.05,
+        0.0,
+    )  # a missed frame or two: still the goal
     assert selector.choose([], (0.01, 0.0), 1.2) is None
 
 
@@ -141,7 +156,9 @@ def test_a_new_world_forgets_everything_remembered():
     spot = (0.02, 0.0)
     chosen = []
     for i in range(40):
-        chosen.append(selector.choose([spot], spot if i > 3 else (0.0, 0.0), i * DT, world="arm0-aaaa"))
+        chosen.append(
+            selector.choose([spot], spot if i > 3 else (0.0, 0.0), i * DT, world="arm0-aaaa")
+        )
     assert selector.snapshot().done == [spot]
     # sim_robot started again: an object at the same spot is a new one.
     assert selector.choose([spot], spot, 2.0, world="arm0-bbbb") == spot

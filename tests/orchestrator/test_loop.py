@@ -24,7 +24,10 @@ NOW = 1000.0
 
 def description(link_lengths=(0.5, 0.4), robot="arm0") -> RobotDescription:
     return RobotDescription(
-        robot=robot, arm="planar2r", link_lengths=list(link_lengths), joint_names=["joint1", "joint2"],
+        robot=robot,
+        arm="planar2r",
+        link_lengths=list(link_lengths),
+        joint_names=["joint1", "joint2"],
         joint_limits=[[-math.pi, math.pi], [-math.pi, math.pi]],
     )
 
@@ -33,7 +36,9 @@ def describe_default(robot: str) -> RobotDescription:
     return description(robot=robot)
 
 
-def detection(stamp: float = NOW - 0.010, objects: list[list[float]] | None = None, q=(0.3, 0.8), trace="t1") -> Detection:
+def detection(
+    stamp: float = NOW - 0.010, objects: list[list[float]] | None = None, q=(0.3, 0.8), trace="t1"
+) -> Detection:
     objs = [[0.05, -0.02]] if objects is None else objects
     return Detection(
         stamp=stamp,
@@ -72,7 +77,14 @@ def rig():
     published: list[JointTarget] = []
     tracker = LatencyTracker()
     clock = {"t": NOW}
-    loop = ControlLoop(describe_default, ik, published.append, lambda robot, stage, ms: tracker.record(stage, ms), stale_after_s=0.5, clock=lambda: clock["t"])
+    loop = ControlLoop(
+        describe_default,
+        ik,
+        published.append,
+        lambda robot, stage, ms: tracker.record(stage, ms),
+        stale_after_s=0.5,
+        clock=lambda: clock["t"],
+    )
     return arm, ik, published, tracker, loop, clock
 
 
@@ -97,7 +109,16 @@ def test_latency_of_every_stage_is_recorded_from_the_trace_stamps(rig):
     *_, tracker, loop, _ = rig
     loop.handle(detection(), received=NOW - 0.008, taken=NOW - 0.007)
     summary = tracker.summary()
-    assert list(summary) == ["render", "image_transport", "detection", "detection_transport", "queue", "ik", "publish", "end_to_end"]
+    assert list(summary) == [
+        "render",
+        "image_transport",
+        "detection",
+        "detection_transport",
+        "queue",
+        "ik",
+        "publish",
+        "end_to_end",
+    ]
     assert summary["render"]["p50"] == pytest.approx(2.0)
     assert summary["image_transport"]["p50"] == pytest.approx(0.3)
     assert summary["detection"]["p50"] == pytest.approx(0.8)
@@ -123,7 +144,10 @@ def test_a_stale_detection_is_skipped(rig):
 
 def test_a_detection_older_than_the_last_acted_on_is_skipped(rig):
     _, _ik, published, _, loop, _ = rig
-    assert loop.handle(detection(stamp=NOW - 0.01, trace="new"), received=NOW).outcome is Outcome.PUBLISHED
+    assert (
+        loop.handle(detection(stamp=NOW - 0.01, trace="new"), received=NOW).outcome
+        is Outcome.PUBLISHED
+    )
     step = loop.handle(detection(stamp=NOW - 0.02, trace="old"), received=NOW)
     assert step.outcome is Outcome.OUT_OF_ORDER and [t.trace_id for t in published] == ["new"]
 
@@ -131,7 +155,13 @@ def test_a_detection_older_than_the_last_acted_on_is_skipped(rig):
 def test_no_ik_answer_publishes_nothing(rig):
     arm, _, published, _, _, _ = rig
     for answer, outcome in (("none", Outcome.IK_UNAVAILABLE), ("error", Outcome.IK_ERROR)):
-        loop = ControlLoop(describe_default, FakeIK(arm, answer), published.append, lambda *_: None, clock=lambda: NOW)
+        loop = ControlLoop(
+            describe_default,
+            FakeIK(arm, answer),
+            published.append,
+            lambda *_: None,
+            clock=lambda: NOW,
+        )
         step = loop.handle(detection(), received=NOW)
         assert step.outcome is outcome and not published
     assert "no model deployed" in step.reason
@@ -171,7 +201,9 @@ def test_latency_tracker_percentiles_counts_and_bounds():
         tracker.record("ik", float(ms))
     tracker.record("ik", math.nan)  # never a sample
     s = tracker.summary()["ik"]
-    assert s["p50"] == pytest.approx(50.5) and s["p99"] == pytest.approx(99.01) and s["count"] == 100
+    assert (
+        s["p50"] == pytest.approx(50.5) and s["p99"] == pytest.approx(99.01) and s["count"] == 100
+    )
     for _ in range(100):
         tracker.record("ik", 1000.0)
     s = tracker.summary()["ik"]
@@ -226,7 +258,10 @@ def test_a_spatial_arm_gets_the_tool_pose_that_puts_its_camera_over_the_object(r
 def test_a_spatial_detection_without_its_depth_or_with_the_wrong_joints_is_invalid(rig):
     _, ik, published, _, loop, _ = rig
     q7 = [0.0, 0.5, 0.0, -1.2, 0.0, 1.4, 0.0]
-    for update, field in (({"depth": 0.0}, "depth"), ({"depth": 0.4, "joint_position": q7[:6]}, "joint_position")):
+    for update, field in (
+        ({"depth": 0.0}, "depth"),
+        ({"depth": 0.4, "joint_position": q7[:6]}, "joint_position"),
+    ):
         det = detection(q=q7).model_copy(update={"arm": "kuka_iiwa", **update})
         step = loop.handle(det, received=NOW - 0.008)
         assert step.outcome is Outcome.INVALID and step.reason.startswith(field)
@@ -239,8 +274,12 @@ def test_a_spatial_answer_that_missed_the_pose_moves_nothing(rig):
     _, _, published, _, loop, _ = rig
     q0 = [0.0, 0.539, 0.0, -1.613, 0.0, 0.990, 0.0]
     eye, rotation = tool_camera.camera_pose("kuka_iiwa", q0)
-    det = detection(q=q0).model_copy(update={"arm": "kuka_iiwa", "depth": tool_camera.camera_depth(eye, rotation)})
-    loop._ik = lambda request: IKResponse(model_id="m1", joint_positions=[[0.3] * 7], reachable=[False])
+    det = detection(q=q0).model_copy(
+        update={"arm": "kuka_iiwa", "depth": tool_camera.camera_depth(eye, rotation)}
+    )
+    loop._ik = lambda request: IKResponse(
+        model_id="m1", joint_positions=[[0.3] * 7], reachable=[False]
+    )
     step = loop.handle(det, received=NOW - 0.008)
     assert step.outcome is Outcome.IK_ERROR and "not reached" in step.reason
     assert not published
@@ -275,10 +314,20 @@ def test_an_arm_of_five_joints_aims_its_camera_down_at_the_object(rig):
     depth = tool_camera.camera_depth(eye, rotation)
     _, ik, published, _, _, _ = rig
     described = RobotDescription(
-        robot="arm0", arm=model.key, joint_names=list(chain.joint_names),
-        joint_limits=np.stack([chain.lower, chain.upper], axis=1).tolist(), view_height_m=plan.view_height_m,
+        robot="arm0",
+        arm=model.key,
+        joint_names=list(chain.joint_names),
+        joint_limits=np.stack([chain.lower, chain.upper], axis=1).tolist(),
+        view_height_m=plan.view_height_m,
     )
-    loop = ControlLoop(lambda robot: described, ik, published.append, lambda *_: None, stale_after_s=0.5, clock=lambda: NOW)
+    loop = ControlLoop(
+        lambda robot: described,
+        ik,
+        published.append,
+        lambda *_: None,
+        stale_after_s=0.5,
+        clock=lambda: NOW,
+    )
     aiming = SpatialIK(chain, DLSOptions(aim=True))
     seen = np.array([0.03, 0.02])
     det = detection(q=q0.tolist()).model_copy(update={"arm": model.key, "depth": depth})
@@ -287,8 +336,13 @@ def test_an_arm_of_five_joints_aims_its_camera_down_at_the_object(rig):
     def answer(request: IKRequest) -> IKResponse:
         ik.requests.append(request)
         goal = np.eye(4)
-        goal[:3, :3], goal[:3, 3] = quaternion_matrix(request.poses[0].orientation), request.poses[0].position
-        found = aiming.solve(goal, [np.asarray(request.joint_positions)], rng=np.random.default_rng(0))
+        goal[:3, :3], goal[:3, 3] = (
+            quaternion_matrix(request.poses[0].orientation),
+            request.poses[0].position,
+        )
+        found = aiming.solve(
+            goal, [np.asarray(request.joint_positions)], rng=np.random.default_rng(0)
+        )
         return IKResponse(model_id="m1", joint_positions=[found.q.tolist()], reachable=[found.ok])
 
     loop._ik = answer

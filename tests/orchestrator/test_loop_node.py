@@ -31,7 +31,10 @@ pytestmark = pytest.mark.transport
 
 ARM = Planar2R()
 DESCRIPTION = RobotDescription(
-    robot="arm0", arm="planar2r", link_lengths=[0.5, 0.4], joint_names=["joint1", "joint2"],
+    robot="arm0",
+    arm="planar2r",
+    link_lengths=[0.5, 0.4],
+    joint_names=["joint1", "joint2"],
     joint_limits=[[-np.pi, np.pi], [-np.pi, np.pi]],
 )
 
@@ -39,8 +42,13 @@ DESCRIPTION = RobotDescription(
 def make_detection(trace: str, objects=([0.04, 0.01],), stamp: float | None = None) -> Detection:
     stamp = time.time() if stamp is None else stamp
     return Detection(
-        stamp=stamp, render_started=stamp - 0.001, received=stamp, detected=stamp, trace_id=trace,
-        robot="arm0", joint_position=[0.2, 0.9],
+        stamp=stamp,
+        render_started=stamp - 0.001,
+        received=stamp,
+        detected=stamp,
+        trace_id=trace,
+        robot="arm0",
+        joint_position=[0.2, 0.9],
         objects=[DetectedObject(position=list(o), pixel=[1.0, 1.0], area_px=10.0) for o in objects],
     )
 
@@ -48,18 +56,33 @@ def make_detection(trace: str, objects=([0.04, 0.01],), stamp: float | None = No
 @pytest.fixture
 def rig(session, router_endpoint):
     """A loop node in its own session, a fake IK queryable, and a collector of joint targets."""
+
     def answer(query):
         request = IKRequest.model_validate_json(query.payload.to_bytes())
         q = ARM.ik_analytic(np.asarray(request.targets[0]))
-        query.reply(query.key_expr, encode(IKResponse(model_id="fake", joint_positions=[q.tolist()], reachable=[True])))
+        query.reply(
+            query.key_expr,
+            encode(IKResponse(model_id="fake", joint_positions=[q.tolist()], reachable=[True])),
+        )
 
     ik = session.declare_queryable(keys.PINN_IK, answer)
-    described = session.declare_queryable(keys.description("arm0"), lambda q: q.reply(q.key_expr, encode(DESCRIPTION)))
+    described = session.declare_queryable(
+        keys.description("arm0"), lambda q: q.reply(q.key_expr, encode(DESCRIPTION))
+    )
     targets: list[JointTarget] = []
-    sub = session.declare_subscriber(keys.joint_targets("arm0"), lambda s: targets.append(JointTarget.model_validate_json(s.payload.to_bytes())))
-    settings = OrchestratorSettings(zenoh_connect=[router_endpoint], ik_timeout_s=1.0, stale_detection_s=0.5)
+    sub = session.declare_subscriber(
+        keys.joint_targets("arm0"),
+        lambda s: targets.append(JointTarget.model_validate_json(s.payload.to_bytes())),
+    )
+    settings = OrchestratorSettings(
+        zenoh_connect=[router_endpoint], ik_timeout_s=1.0, stale_detection_s=0.5
+    )
     try:
-        with open_session(settings) as node_session, ServiceRuntime(node_session, "orchestrator") as runtime, LoopNode(node_session, runtime, settings) as loop:
+        with (
+            open_session(settings) as node_session,
+            ServiceRuntime(node_session, "orchestrator") as runtime,
+            LoopNode(node_session, runtime, settings) as loop,
+        ):
             assert loop.wait_described(5.0), "the loop read arm0's description"
             yield loop, runtime, targets
     finally:
@@ -70,14 +93,26 @@ def rig(session, router_endpoint):
 
 def test_no_ik_answer_in_time_publishes_nothing_and_is_counted(session, router_endpoint):
     targets: list[bytes] = []
-    sub = session.declare_subscriber(keys.joint_targets("arm0"), lambda s: targets.append(s.payload.to_bytes()))
-    described = session.declare_queryable(keys.description("arm0"), lambda q: q.reply(q.key_expr, encode(DESCRIPTION)))
+    sub = session.declare_subscriber(
+        keys.joint_targets("arm0"), lambda s: targets.append(s.payload.to_bytes())
+    )
+    described = session.declare_queryable(
+        keys.description("arm0"), lambda q: q.reply(q.key_expr, encode(DESCRIPTION))
+    )
     settings = OrchestratorSettings(zenoh_connect=[router_endpoint], ik_timeout_s=0.2)
-    with open_session(settings) as node_session, ServiceRuntime(node_session, "orchestrator") as runtime, LoopNode(node_session, runtime, settings) as loop:
+    with (
+        open_session(settings) as node_session,
+        ServiceRuntime(node_session, "orchestrator") as runtime,
+        LoopNode(node_session, runtime, settings) as loop,
+    ):
         assert loop.wait_described(5.0)
         wait_until(
-            lambda: session.put(keys.detections("arm0"), encode(make_detection("lonely"))) or runtime.stats().counters.get("loop_ik_unavailable"),
-            timeout=5, what="an IK timeout",
+            lambda: (
+                session.put(keys.detections("arm0"), encode(make_detection("lonely")))
+                or runtime.stats().counters.get("loop_ik_unavailable")
+            ),
+            timeout=5,
+            what="an IK timeout",
         )
     sub.undeclare()
     described.undeclare()
@@ -87,9 +122,17 @@ def test_no_ik_answer_in_time_publishes_nothing_and_is_counted(session, router_e
 def test_detections_become_joint_targets_over_zenoh(rig, session):
     _loop, runtime, targets = rig
     det = make_detection("trace-1")
-    wait_until(lambda: session.put(keys.detections("arm0"), encode(det)) or targets, timeout=5, what="a joint target")
+    wait_until(
+        lambda: session.put(keys.detections("arm0"), encode(det)) or targets,
+        timeout=5,
+        what="a joint target",
+    )
     target = targets[0]
-    assert target.trace_id == "trace-1" and target.image_stamp == det.stamp and target.model_id == "fake"
+    assert (
+        target.trace_id == "trace-1"
+        and target.image_stamp == det.stamp
+        and target.model_id == "fake"
+    )
     world = ARM.camera_to_world(np.array(det.objects[0].position), np.array(det.joint_position))
     assert np.allclose(ARM.fk(np.array(target.position)), world, atol=1e-9)
     state = ask(session, keys.loop("arm0", "state"), LoopState)
@@ -111,43 +154,81 @@ def ask(session, key: str, model, payload: bytes | None = None):
 
 def test_latency_queryable_answers_over_a_window_and_refuses_a_bad_one(rig, session):
     _loop, runtime, targets = rig
-    wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("w1"))) or targets, timeout=5, what="a target")
+    wait_until(
+        lambda: session.put(keys.detections("arm0"), encode(make_detection("w1"))) or targets,
+        timeout=5,
+        what="a target",
+    )
     all_time = ask(session, keys.loop("arm0", "latency"), LoopLatency)
     assert all_time.window_s is None and all_time.stages["end_to_end"].count >= 1
     time.sleep(0.6)  # nothing new for longer than the window
     recent = ask(session, keys.loop("arm0", "latency"), LoopLatency, b'{"window_s": 0.3}')
     assert recent.window_s == 0.3 and "end_to_end" not in recent.stages
     n = len(targets)
-    wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("w2"))) or len(targets) > n, timeout=5, what="another target")
+    wait_until(
+        lambda: (
+            session.put(keys.detections("arm0"), encode(make_detection("w2"))) or len(targets) > n
+        ),
+        timeout=5,
+        what="another target",
+    )
     recent = ask(session, keys.loop("arm0", "latency"), LoopLatency, b'{"window_s": 0.3}')
     assert 1 <= recent.stages["end_to_end"].count < all_time.stages["end_to_end"].count + 5
-    replies = list(session.get(keys.loop("arm0", "latency"), payload=b'{"window_s": -1}', timeout=2.0))
-    assert replies and replies[0].err is not None and b"window_s" in replies[0].err.payload.to_bytes()
+    replies = list(
+        session.get(keys.loop("arm0", "latency"), payload=b'{"window_s": -1}', timeout=2.0)
+    )
+    assert (
+        replies and replies[0].err is not None and b"window_s" in replies[0].err.payload.to_bytes()
+    )
     assert runtime.drops.snapshot().get("loop_latency") == 1
     assert ask(session, keys.loop("arm0", "state"), LoopState).robot == "arm0"  # still serving
 
 
 def test_malformed_detections_are_dropped_and_counted_while_the_loop_keeps_going(rig, session):
     _loop, runtime, targets = rig
-    wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("warm"))) or targets, timeout=5, what="warm-up")
+    wait_until(
+        lambda: session.put(keys.detections("arm0"), encode(make_detection("warm"))) or targets,
+        timeout=5,
+        what="warm-up",
+    )
     session.put(keys.detections("arm0"), b"{not json")
     session.put(keys.detections("arm0"), b'{"stamp": 1.0}')
-    wait_until(lambda: runtime.drops.snapshot().get("detections", 0) >= 2, timeout=5, what="drops counted")
+    wait_until(
+        lambda: runtime.drops.snapshot().get("detections", 0) >= 2, timeout=5, what="drops counted"
+    )
     n = len(targets)
     session.put(keys.detections("arm0"), encode(make_detection("after")))
-    wait_until(lambda: any(t.trace_id == "after" for t in targets[n:]), timeout=5, what="a target after the bad ones")
+    wait_until(
+        lambda: any(t.trace_id == "after" for t in targets[n:]),
+        timeout=5,
+        what="a target after the bad ones",
+    )
 
 
 def test_empty_and_stale_detections_publish_nothing(rig, session):
     _loop, runtime, targets = rig
-    wait_until(lambda: session.put(keys.detections("arm0"), encode(make_detection("warm"))) or targets, timeout=5, what="warm-up")
+    wait_until(
+        lambda: session.put(keys.detections("arm0"), encode(make_detection("warm"))) or targets,
+        timeout=5,
+        what="warm-up",
+    )
     time.sleep(0.3)  # the answers to the other warm-up detections
     n = len(targets)
     session.put(keys.detections("arm0"), encode(make_detection("empty", objects=())))
-    wait_until(lambda: runtime.stats().counters.get("loop_no_object", 0) >= 1, timeout=5, what="empty counted")
+    wait_until(
+        lambda: runtime.stats().counters.get("loop_no_object", 0) >= 1,
+        timeout=5,
+        what="empty counted",
+    )
     session.put(keys.detections("arm0"), encode(make_detection("stale", stamp=time.time() - 5)))
-    wait_until(lambda: runtime.stats().counters.get("loop_stale", 0) >= 1, timeout=5, what="stale counted")
+    wait_until(
+        lambda: runtime.stats().counters.get("loop_stale", 0) >= 1, timeout=5, what="stale counted"
+    )
     state = ask(session, keys.loop("arm0", "state"), LoopState)
-    assert state.last_detection.trace_id == "stale" and state.outcomes["stale"] >= 1 and state.outcomes["no_object"] >= 1
+    assert (
+        state.last_detection.trace_id == "stale"
+        and state.outcomes["stale"] >= 1
+        and state.outcomes["no_object"] >= 1
+    )
     time.sleep(0.1)
     assert len(targets) == n

@@ -37,7 +37,13 @@ def cnn_locators(tmp_path_factory) -> Path:
     held_out = generate(DatasetConfig(n=200, seed=12, scenario="objects"))
     metrics = evaluate(model, *held_out[:3])
     root = tmp_path_factory.mktemp("cnn") / "locators"
-    meta = {"intrinsics": intrinsics_for(QUICK_SET).model_dump(), "training": history, "metrics": metrics}
+    meta = {
+        "intrinsics": intrinsics_for(QUICK_SET).model_dump(),
+        "training": history,
+        "metrics": metrics,
+    }
     store.save(root, model, meta, QUICK_SET.image_size)
-    print(f"quick CNN: rendered {rendered:.0f} s, trained {history['seconds']:.0f} s ({history['steps']} steps): {metrics}")
+    print(
+        f"quick CNN: rendered {rendered:.0f} s, trained {history['seconds']:.0f} s ({history['steps']} steps): {metrics}"
+    )
     return root

@@ -47,11 +47,15 @@ def test_render_locate_back_project_lands_within_1mm(width, height, fov):
                 detection = detect(rgb, header, locator, received=time.time())
                 assert len(detection.objects) == 1, f"pose {q}, offset {offset}"
                 seen = detection.objects[0]
-                world_xy = world.arm.camera_to_world(np.array(seen.position), np.array(detection.joint_position))
+                world_xy = world.arm.camera_to_world(
+                    np.array(seen.position), np.array(detection.joint_position)
+                )
                 errors.append(np.linalg.norm(world_xy - truth))
                 assert seen.position == pytest.approx(offset, abs=1e-3)
     errors = np.array(errors) * 1000
-    print(f"{width}x{height} fov {fov}: back-projection error max {errors.max():.3f} mm, mean {errors.mean():.3f} mm")
+    print(
+        f"{width}x{height} fov {fov}: back-projection error max {errors.max():.3f} mm, mean {errors.mean():.3f} mm"
+    )
     assert errors.max() <= 1.0
 
 
@@ -59,7 +63,9 @@ def test_detection_of_a_rendered_image_is_fast_and_carries_the_image_identity():
     with ArmWorld(SimRobotSettings(watchdog_s=0)) as world:
         world.reset_joints([0.4, 1.1])
         world.place_object(world.arm.camera_to_world(np.array([0.05, -0.03]), np.array([0.4, 1.1])))
-        world.place_object(world.arm.camera_to_world(np.array([-0.3, 0.0]), np.array([0.4, 1.1])))  # out of view
+        world.place_object(
+            world.arm.camera_to_world(np.array([-0.3, 0.0]), np.array([0.4, 1.1]))
+        )  # out of view
         rgb, header = world.render()
         render_ms = world.last_render_ms
     locator = Locator()

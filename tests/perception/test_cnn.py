@@ -24,7 +24,9 @@ def test_readout_is_the_peak_cell_plus_its_offset():
     assert reading.pixel == pytest.approx((STRIDE * 20.25 + 1.5, STRIDE * 9.6 + 1.5))
     assert reading.presence == pytest.approx(1 / (1 + np.exp(-3.0)))
     pixels, presence = read_out_batch(torch.from_numpy(maps[None]))
-    assert pixels[0].tolist() == pytest.approx(reading.pixel) and float(presence[0]) == pytest.approx(reading.presence)
+    assert pixels[0].tolist() == pytest.approx(reading.pixel) and float(
+        presence[0]
+    ) == pytest.approx(reading.presence)
 
 
 def test_targets_read_out_to_the_true_pixel_from_any_of_the_3x3_cells():
@@ -59,7 +61,9 @@ def test_a_stored_locator_loads_and_both_runtimes_answer_the_same(tmp_path):
         want = model(torch.from_numpy(image[None])).numpy()[0]
         assert np.allclose(loaded(torch.from_numpy(image[None])).numpy()[0], want, atol=1e-5)
     onnx, torch_rt = CnnLocator(root), CnnLocator(root, runtime="torch")
-    assert np.allclose(onnx.maps(image), want, atol=1e-3) and np.allclose(torch_rt.maps(image), want, atol=1e-5)
+    assert np.allclose(onnx.maps(image), want, atol=1e-3) and np.allclose(
+        torch_rt.maps(image), want, atol=1e-5
+    )
     assert meta["image_size"] == 128 and onnx.locator_id == locator_id
 
 
@@ -85,12 +89,27 @@ def test_no_stored_locator_is_a_lookup_error_naming_the_train_command(tmp_path):
 
 @pytest.mark.e2e
 def test_the_service_with_cnn_and_no_stored_locator_exits_2_with_one_line(tmp_path):
-    env = {**os.environ, "PINNBOT_PERCEPTION_LOCATOR": "cnn", "PINNBOT_DATA_DIR": str(tmp_path), "PYTHONPATH": str(ROOT)}
+    env = {
+        **os.environ,
+        "PINNBOT_PERCEPTION_LOCATOR": "cnn",
+        "PINNBOT_DATA_DIR": str(tmp_path),
+        "PYTHONPATH": str(ROOT),
+    }
     done = subprocess.run(
-        [sys.executable, "-m", "services.perception"], env=env, capture_output=True, text=True, timeout=60, cwd=ROOT, check=False
+        [sys.executable, "-m", "services.perception"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+        check=False,
     )
     assert done.returncode == 2
-    lines = [line for line in done.stderr.splitlines() if line.strip() and not line.startswith(("argv", "pybullet"))]
+    lines = [
+        line
+        for line in done.stderr.splitlines()
+        if line.strip() and not line.startswith(("argv", "pybullet"))
+    ]
     assert len(lines) == 1 and "python -m services.perception train" in lines[0], done.stderr
 
 
@@ -102,7 +121,10 @@ def test_train_without_onnx_exits_2_before_rendering_anything(tmp_path, monkeypa
 
     monkeypatch.setitem(sys.modules, "onnx", None)
     cache = tmp_path / "cache"
-    assert train_cli.main(["--cache", str(cache), "--n", "10"], PerceptionSettings(data_dir=tmp_path)) == 2
+    assert (
+        train_cli.main(["--cache", str(cache), "--n", "10"], PerceptionSettings(data_dir=tmp_path))
+        == 2
+    )
     assert "onnx" in capsys.readouterr().err
     assert not cache.exists() and not (tmp_path / "locators").exists()
 
@@ -115,11 +137,18 @@ def test_the_threshold_is_the_lowest_at_which_every_scene_kind_keeps_its_false_r
     hard = np.zeros(100)
     hard[:3] = (0.6, 0.7, 0.8)
     wrong = {"easy": np.zeros(100), "hard": hard}
-    monkeypatch.setattr(training, "false_presence", lambda model, images, pixels, visible, separation: wrong[images])
+    monkeypatch.setattr(
+        training, "false_presence", lambda model, images, pixels, visible, separation: wrong[images]
+    )
     sets = {name: (name, None, None) for name in wrong}
     assert 0.7 < training.calibrate_sets(None, sets, max_false=0.01) <= 0.7125
-    assert training.calibrate_sets(None, {"easy": sets["easy"]}, max_false=0.01) == training.THRESHOLDS[0]
-    wrong["hard"] = np.full(100, 0.99)  # no threshold of the grid keeps this set: the highest it allows
+    assert (
+        training.calibrate_sets(None, {"easy": sets["easy"]}, max_false=0.01)
+        == training.THRESHOLDS[0]
+    )
+    wrong["hard"] = np.full(
+        100, 0.99
+    )  # no threshold of the grid keeps this set: the highest it allows
     assert training.calibrate_sets(None, {"hard": sets["hard"]}, max_false=0.01) == 0.95
 
 
@@ -129,7 +158,9 @@ def test_every_peak_over_the_threshold_is_read_out_once_strongest_first():
     maps = np.zeros((3, 32, 32), np.float32)
     maps[0] = -8.0
     maps[0, 5, 5], maps[0, 5, 6] = 3.0, 2.0  # one object: its peak and a shoulder
-    maps[0, 5, 8] = 1.0  # a second local maximum 3 cells (12 px) from it: the same object's at 15 px
+    maps[0, 5, 8] = (
+        1.0  # a second local maximum 3 cells (12 px) from it: the same object's at 15 px
+    )
     maps[0, 20, 20], maps[1, 20, 20] = 1.5, 0.25  # another object
     maps[0, 30, 2] = -1.0  # under the threshold
     found = read_out_all(maps, threshold=0.5, separation_px=11.0)
@@ -144,4 +175,7 @@ def test_a_camouflaged_texture_colour_is_one_the_texture_is_made_of():
 
     image = texture_image("checker", 5, size=64)
     a, b = texture_colours(5)
-    assert {tuple(c) for c in image.reshape(-1, 3)} == {tuple((a * 255).astype(np.uint8)), tuple((b * 255).astype(np.uint8))}
+    assert {tuple(c) for c in image.reshape(-1, 3)} == {
+        tuple((a * 255).astype(np.uint8)),
+        tuple((b * 255).astype(np.uint8)),
+    }

@@ -25,7 +25,11 @@ def test_a_set_is_reproducible_from_its_seed_and_written_loadable(tmp_path):
     assert not np.array_equal(first[0], other[0])
     write(config, tmp_path / "set")
     images, pixels, _visible, _positions, intrinsics = load(tmp_path / "set")
-    assert np.array_equal(images, first[0]) and np.array_equal(pixels, first[1]) and intrinsics["width"] == 128
+    assert (
+        np.array_equal(images, first[0])
+        and np.array_equal(pixels, first[1])
+        and intrinsics["width"] == 128
+    )
 
 
 def test_absent_and_partial_scenarios_label_visibility():

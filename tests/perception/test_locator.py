@@ -19,7 +19,15 @@ def image(width: int = 128, height: int = 128) -> np.ndarray:
 def disc(img: np.ndarray, centre: tuple[float, float], radius: float, colour=(200, 0, 0)) -> None:
     # Drawn at 1/16 pixel precision, so the true centroid is known to subpixel accuracy.
     shift = 4
-    cv2.circle(img, (round(centre[0] * 16), round(centre[1] * 16)), round(radius * 16), colour, -1, lineType=cv2.LINE_8, shift=shift)
+    cv2.circle(
+        img,
+        (round(centre[0] * 16), round(centre[1] * 16)),
+        round(radius * 16),
+        colour,
+        -1,
+        lineType=cv2.LINE_8,
+        shift=shift,
+    )
 
 
 def test_no_object_gives_an_empty_list():
@@ -62,7 +70,9 @@ def test_both_ends_of_the_red_hue_range_are_found_and_specks_are_ignored():
 
 def test_settings_make_the_colour_range_and_reject_bad_bounds():
     s = PerceptionSettings(hue_ranges=[[100, 130]], saturation_min=80)
-    assert s.colour_range() == ColourRange(hue_ranges=((100, 130),), saturation_min=80, value_min=60)
+    assert s.colour_range() == ColourRange(
+        hue_ranges=((100, 130),), saturation_min=80, value_min=60
+    )
     img = image()
     disc(img, (64, 64), 8, colour=(0, 0, 200))  # blue: hue 120
     assert len(Locator(s.colour_range()).locate(img)) == 1

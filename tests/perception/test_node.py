@@ -66,10 +66,14 @@ def rendered():
 def test_a_rendered_image_becomes_a_correct_detection(session, perception_node, rendered):
     rgb, header, truth, arm = rendered
     got = []
-    sub = session.declare_subscriber(keys.detections("arm0"), lambda s: got.append(s.payload.to_bytes()))
+    sub = session.declare_subscriber(
+        keys.detections("arm0"), lambda s: got.append(s.payload.to_bytes())
+    )
     wait_until(lambda: perception_stats(session), what="the perception node")
     wait_until(
-        lambda: session.put(keys.camera_image("arm0"), rgb.tobytes(), attachment=encode(header)) or got,
+        lambda: (
+            session.put(keys.camera_image("arm0"), rgb.tobytes(), attachment=encode(header)) or got
+        ),
         timeout=10,
         interval=0.1,
         what="a detection",
@@ -88,13 +92,22 @@ def test_a_rendered_image_becomes_a_correct_detection(session, perception_node, 
     assert perception_stats(session)["latency_ms"]["detect"]
 
 
-def test_malformed_images_are_dropped_and_counted_and_the_node_keeps_running(session, perception_node, rendered):
+def test_malformed_images_are_dropped_and_counted_and_the_node_keeps_running(
+    session, perception_node, rendered
+):
     rgb, header, _, _ = rendered
     got = []
-    sub = session.declare_subscriber(keys.detections("arm0"), lambda s: got.append(s.payload.to_bytes()))
+    sub = session.declare_subscriber(
+        keys.detections("arm0"), lambda s: got.append(s.payload.to_bytes())
+    )
     key = keys.camera_image("arm0")
     # A first detection proves both routes are up, so that no bad image below is lost in transit.
-    wait_until(lambda: session.put(key, rgb.tobytes(), attachment=encode(header)) or got, timeout=10, interval=0.1, what="a first detection")
+    wait_until(
+        lambda: session.put(key, rgb.tobytes(), attachment=encode(header)) or got,
+        timeout=10,
+        interval=0.1,
+        what="a first detection",
+    )
     time.sleep(0.5)  # the warm-up images still in flight arrive
     before = perception_stats(session)["counters"]["detections"]
     got.clear()
@@ -110,34 +123,61 @@ def test_malformed_images_are_dropped_and_counted_and_the_node_keeps_running(ses
     )
     assert counted["counters"].get("camera_image_other_robot") == 1
     assert counted["counters"]["detections"] == before and got == []
-    wait_until(lambda: session.put(key, rgb.tobytes(), attachment=encode(header)) or got, timeout=5, interval=0.1, what="a detection after the bad images")
+    wait_until(
+        lambda: session.put(key, rgb.tobytes(), attachment=encode(header)) or got,
+        timeout=5,
+        interval=0.1,
+        what="a detection after the bad images",
+    )
     sub.undeclare()
     assert Detection.model_validate_json(got[0]).objects
 
 
 def test_sim_robot_and_perception_see_a_placed_object_together(session, client_settings):
     """Both nodes on the bus: an object placed through the scene queryable shows up in detections."""
-    sim_settings = SimRobotSettings(**{**client_settings.model_dump(), "instance": "t", "camera_rate_hz": 15.0})
+    sim_settings = SimRobotSettings(
+        **{**client_settings.model_dump(), "instance": "t", "camera_rate_hz": 15.0}
+    )
     perception_settings = PerceptionSettings(**{**client_settings.model_dump(), "instance": "t"})
-    sim, perception = start_in_thread(run_sim, sim_settings), start_in_thread(run, perception_settings)
+    sim, perception = (
+        start_in_thread(run_sim, sim_settings),
+        start_in_thread(run, perception_settings),
+    )
     try:
         got = []
-        sub = session.declare_subscriber(keys.detections("arm0"), lambda s: got.append(Detection.model_validate_json(s.payload.to_bytes())))
+        sub = session.declare_subscriber(
+            keys.detections("arm0"),
+            lambda s: got.append(Detection.model_validate_json(s.payload.to_bytes())),
+        )
         wait_until(lambda: got, timeout=10, what="detections of the empty scene")
         assert got[-1].objects == []
         q = np.array(got[-1].joint_position)
         with ArmWorld(SimRobotSettings(watchdog_s=0)) as reference:
             truth = reference.arm.camera_to_world(np.array([-0.05, 0.08]), q)
         replies = wait_until(
-            lambda: [r for r in session.get(keys.scene("arm0", "place"), payload=json.dumps({"position": truth.tolist()}).encode(), timeout=2.0) if r.ok],
+            lambda: [
+                r
+                for r in session.get(
+                    keys.scene("arm0", "place"),
+                    payload=json.dumps({"position": truth.tolist()}).encode(),
+                    timeout=2.0,
+                )
+                if r.ok
+            ],
             what="the place reply",
         )
         assert replies
-        seen = wait_until(lambda: next((d for d in reversed(got) if d.objects), None), timeout=10, what="a detection of the placed object")
+        seen = wait_until(
+            lambda: next((d for d in reversed(got) if d.objects), None),
+            timeout=10,
+            what="a detection of the placed object",
+        )
         sub.undeclare()
         from services.kinematics.planar2r import Planar2R
 
-        world_xy = Planar2R().camera_to_world(np.array(seen.objects[0].position), np.array(seen.joint_position))
+        world_xy = Planar2R().camera_to_world(
+            np.array(seen.objects[0].position), np.array(seen.joint_position)
+        )
         assert np.linalg.norm(world_xy - truth) <= 1e-3
     finally:
         stop_thread(*perception)

@@ -19,7 +19,12 @@ def net() -> nn.Module:
 
 def test_packed_weights_load_back_into_the_same_architecture():
     data, block = checkpoint.pack(net())
-    assert block["sha256"] == checkpoint.sha256(data) and set(block["tensors"]) == {"0.weight", "0.bias", "2.weight", "2.bias"}
+    assert block["sha256"] == checkpoint.sha256(data) and set(block["tensors"]) == {
+        "0.weight",
+        "0.bias",
+        "2.weight",
+        "2.bias",
+    }
     target = nn.Sequential(nn.Linear(3, 4), nn.SiLU(), nn.Linear(4, 2))
     checkpoint.unpack(data, block, target, "here")
     for a, b in zip(net().state_dict().values(), target.state_dict().values()):

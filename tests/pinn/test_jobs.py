@@ -30,7 +30,9 @@ from tests.pinn.test_node import ik, query, tiny_model_ids, wait_for_ik
 pytestmark = pytest.mark.transport
 
 TINY = TrainConfig(dataset=WorkspaceDataset(n_train=256, n_eval=64), epochs=40, hidden=16, layers=2)
-LONG = TrainConfig(dataset=WorkspaceDataset(n_train=256, n_eval=64), epochs=100_000, hidden=16, layers=2)
+LONG = TrainConfig(
+    dataset=WorkspaceDataset(n_train=256, n_eval=64), epochs=100_000, hidden=16, layers=2
+)
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +49,14 @@ def seeded_registry(tmp_path_factory) -> tuple[Path, str]:
 def node(seeded_registry, tmp_path, router_endpoint):
     seed_root, model_id = seeded_registry
     shutil.copytree(seed_root, registry_root(tmp_path))
-    settings = PinnSettings(zenoh_connect=[router_endpoint], data_dir=tmp_path, bootstrap=False, cancel_grace_s=3.0)
-    with open_session(settings) as s, ServiceRuntime(s, "pinn") as runtime, PinnNode(s, runtime, settings) as pinn:
+    settings = PinnSettings(
+        zenoh_connect=[router_endpoint], data_dir=tmp_path, bootstrap=False, cancel_grace_s=3.0
+    )
+    with (
+        open_session(settings) as s,
+        ServiceRuntime(s, "pinn") as runtime,
+        PinnNode(s, runtime, settings) as pinn,
+    ):
         yield pinn, runtime, model_id
 
 
@@ -65,7 +73,9 @@ class Progress:
 
     def final(self, job_id: str) -> JobProgress | None:
         seen = self.by_job.get(job_id, [])
-        return seen[-1] if seen and seen[-1].status in ("succeeded", "failed", "cancelled") else None
+        return (
+            seen[-1] if seen and seen[-1].status in ("succeeded", "failed", "cancelled") else None
+        )
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -76,7 +86,9 @@ def submit(session, job_id: str, config: TrainConfig, deploy: bool = False):
     return query(session, keys.pinn_jobs("submit"), body)
 
 
-def test_a_job_streams_progress_in_order_deploys_and_ik_keeps_answering(node, session, router_endpoint):
+def test_a_job_streams_progress_in_order_deploys_and_ik_keeps_answering(
+    node, session, router_endpoint
+):
     pinn, _runtime, first_model = node
     wait_for_ik(session)
     progress = Progress(session)
@@ -110,9 +122,15 @@ def test_a_job_streams_progress_in_order_deploys_and_ik_keeps_answering(node, se
     assert final.plots and all(name.endswith(".png") for name in final.plots)
     seen = progress.by_job["job-ok"]
     statuses = [p.status for p in seen]
-    assert statuses[0] == "queued" and statuses[-1] == "succeeded" and set(statuses[1:-1]) == {"running"}
+    assert (
+        statuses[0] == "queued"
+        and statuses[-1] == "succeeded"
+        and set(statuses[1:-1]) == {"running"}
+    )
     epochs = [p.epoch for p in seen]
-    assert epochs == sorted(epochs) and len(seen) >= 20  # at least every 1 % (plus the status changes)
+    assert (
+        epochs == sorted(epochs) and len(seen) >= 20
+    )  # at least every 1 % (plus the status changes)
     assert [p.progress for p in seen] == sorted(p.progress for p in seen)
 
     # Deployed on success, hot: the node answers from the new model.
@@ -134,7 +152,11 @@ def test_cancel_stops_the_running_job_and_the_queue_moves_on(node, session):
         assert submit(session, "job-long", LONG)[1] is None
         assert submit(session, "job-next", TINY)[1] is None
         assert submit(session, "job-dropped", TINY)[1] is None
-        wait_until(lambda: any(p.epoch > 0 for p in progress.by_job.get("job-long", [])), timeout=30, what="the long job to train")
+        wait_until(
+            lambda: any(p.epoch > 0 for p in progress.by_job.get("job-long", [])),
+            timeout=30,
+            what="the long job to train",
+        )
         status, _ = query(session, keys.pinn_jobs("status"), {"job_id": "job-next"})
         assert JobProgress.model_validate_json(status).status == "queued"  # one job at a time
 
@@ -145,11 +167,20 @@ def test_cancel_stops_the_running_job_and_the_queue_moves_on(node, session):
         body, err = query(session, keys.pinn_jobs("cancel"), {"job_id": "job-long"}, timeout=10)
         assert err is None and JobProgress.model_validate_json(body).status == "cancelled"
         assert time.monotonic() - t0 < 5
-        assert wait_until(lambda: progress.final("job-long"), timeout=5, what="the final publication").status == "cancelled"
+        assert (
+            wait_until(
+                lambda: progress.final("job-long"), timeout=5, what="the final publication"
+            ).status
+            == "cancelled"
+        )
         assert pinn.deployed("arm0") == first_model  # a cancelled job deploys nothing
 
         # The queue moves on to the next job (and skips the cancelled one).
-        wait_until(lambda: any(p.status == "running" for p in progress.by_job.get("job-next", [])), timeout=30, what="the next job")
+        wait_until(
+            lambda: any(p.status == "running" for p in progress.by_job.get("job-next", [])),
+            timeout=30,
+            what="the next job",
+        )
         body, err = query(session, keys.pinn_jobs("cancel"), {"job_id": "job-next"}, timeout=10)
         assert JobProgress.model_validate_json(body).status == "cancelled"
         assert [p.status for p in progress.by_job["job-dropped"]] == ["queued", "cancelled"]

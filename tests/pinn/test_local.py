@@ -23,7 +23,11 @@ from services.pinn.spatial import (
 @functools.lru_cache(maxsize=1)
 def trained():
     # a few seconds: a tiny global network, the local one for 300 steps
-    return train_spatial(SpatialTrainConfig(arm="franka_panda", hidden=32, layers=2, heads=2, steps=60, batch=256, local_steps=300))
+    return train_spatial(
+        SpatialTrainConfig(
+            arm="franka_panda", hidden=32, layers=2, heads=2, steps=60, batch=256, local_steps=300
+        )
+    )
 
 
 def test_local_problems_stay_within_the_trained_domain():
@@ -39,7 +43,9 @@ def test_the_local_network_alone_lands_within_millimetres_of_the_target():
     m = result.metrics
     # zero-initialised correction: at worst the damped step it is given; training must not undo it
     assert m["local_raw_position_error_median_m"] < 5e-3
-    assert m["local_raw_position_error_median_m"] <= 1.1 * m["local_step_only_position_error_median_m"]
+    assert (
+        m["local_raw_position_error_median_m"] <= 1.1 * m["local_step_only_position_error_median_m"]
+    )
     model = result.model
     q0, targets = local_problems(model.chain, 300, seed=11)
     q = model.local.predict(q0, targets)
@@ -93,8 +99,12 @@ def test_save_and_load_keep_the_local_mode_and_refuse_a_mismatched_one(tmp_path)
 
 def test_progress_runs_once_over_both_phases_and_a_stop_skips_the_local_mode():
     seen = []
-    config = SpatialTrainConfig(arm="kuka_iiwa", hidden=16, layers=1, heads=2, steps=30, batch=64, local_steps=20)
-    result = train_spatial(config, progress=lambda s, n, _loss: seen.append(s / n), progress_every=1)
+    config = SpatialTrainConfig(
+        arm="kuka_iiwa", hidden=16, layers=1, heads=2, steps=30, batch=64, local_steps=20
+    )
+    result = train_spatial(
+        config, progress=lambda s, n, _loss: seen.append(s / n), progress_every=1
+    )
     assert len(seen) == 50 and seen == sorted(seen) and seen[-1] == 1.0
     assert result.model.local is not None
     stopped = train_spatial(config, progress=lambda s, _n, _loss: s < 10, progress_every=1)
@@ -124,7 +134,10 @@ def test_a_local_mode_saved_before_its_scales_were_settings_loads_with_the_old_o
     finally:
         model.local = kept
     meta = json.loads((folder / "model.json").read_text())
-    del meta["architecture"]["local"]["correction_scale"], meta["architecture"]["local"]["step_scale"]
+    del (
+        meta["architecture"]["local"]["correction_scale"],
+        meta["architecture"]["local"]["step_scale"],
+    )
     (folder / "model.json").write_text(json.dumps(meta))
     loaded, _ = load_spatial(folder)
     assert (loaded.local.correction_scale, loaded.local.step_scale) == (0.1, 1.0)

@@ -36,7 +36,9 @@ from tests.pinn.test_node import query
 
 pytestmark = [pytest.mark.transport, pytest.mark.timeout(180)]
 
-TINY = LocatorTrainConfig(scenario="objects", n_images=200, seconds=4.0, n_calibration=20, n_check=20, batch=16)
+TINY = LocatorTrainConfig(
+    scenario="objects", n_images=200, seconds=4.0, n_calibration=20, n_check=20, batch=16
+)
 
 
 def untrained_locator(root: Path) -> str:
@@ -59,18 +61,28 @@ def stack(seeded_registry, seeded_locators, tmp_path, router_endpoint, client_se
     """pinn (jobs) and perception (`locator=cnn`) on one data dir, one router."""
     shutil.copytree(seeded_registry[0], tmp_path / "models")
     shutil.copytree(seeded_locators[0], tmp_path / "locators")
-    settings = PinnSettings(zenoh_connect=[router_endpoint], data_dir=tmp_path, bootstrap=False, cancel_grace_s=3.0)
-    perception = PerceptionSettings(**{**client_settings.model_dump(), "instance": "t"}, locator="cnn", data_dir=tmp_path)
+    settings = PinnSettings(
+        zenoh_connect=[router_endpoint], data_dir=tmp_path, bootstrap=False, cancel_grace_s=3.0
+    )
+    perception = PerceptionSettings(
+        **{**client_settings.model_dump(), "instance": "t"}, locator="cnn", data_dir=tmp_path
+    )
     handles = start_in_thread(run_perception, perception)
     try:
-        with open_session(settings) as s, ServiceRuntime(s, "pinn") as runtime, PinnNode(s, runtime, settings) as pinn:
+        with (
+            open_session(settings) as s,
+            ServiceRuntime(s, "pinn") as runtime,
+            PinnNode(s, runtime, settings) as pinn,
+        ):
             yield pinn, tmp_path
     finally:
         stop_thread(*handles)
 
 
 def submit(session, job_id: str, locator: LocatorTrainConfig, deploy: bool = True):
-    body = JobSubmit(job_id=job_id, config=TrainConfig(), deploy=deploy, locator=locator).model_dump(mode="json")
+    body = JobSubmit(
+        job_id=job_id, config=TrainConfig(), deploy=deploy, locator=locator
+    ).model_dump(mode="json")
     return query(session, keys.pinn_jobs("submit"), body)
 
 
@@ -80,10 +92,15 @@ def locator_state(session) -> LocatorState:
     return LocatorState.model_validate_json(body)
 
 
-def test_a_locator_job_reports_progress_stores_a_current_locator_and_perception_serves_it(stack, session, seeded_locators):
+def test_a_locator_job_reports_progress_stores_a_current_locator_and_perception_serves_it(
+    stack, session, seeded_locators
+):
     _, data_dir = stack
     _, first = seeded_locators
-    assert wait_until(lambda: locator_state(session), what="perception's locator state").locator_id == first
+    assert (
+        wait_until(lambda: locator_state(session), what="perception's locator state").locator_id
+        == first
+    )
     progress = Progress(session)
     time.sleep(0.3)  # the subscription reaches the router
     try:
@@ -101,19 +118,38 @@ def test_a_locator_job_reports_progress_stores_a_current_locator_and_perception_
     assert fractions == sorted(fractions) and len({round(f, 2) for f in fractions}) >= 10
     # Stored where perception finds it, current, and loadable (hashes checked).
     assert store.current(data_dir / "locators") == final.model_id
-    assert store.verified(data_dir / "locators", final.model_id)[0]["metrics"]["threshold"] == final.metrics["threshold"]
+    assert (
+        store.verified(data_dir / "locators", final.model_id)[0]["metrics"]["threshold"]
+        == final.metrics["threshold"]
+    )
     # The running perception took it up from the notice, without a restart.
-    state = wait_until(lambda: (s := locator_state(session)).locator_id == final.model_id and s, timeout=10, what="the new locator served")
-    assert state.kind == "cnn" and state.reloads == 1 and state.threshold == final.metrics["threshold"]
+    state = wait_until(
+        lambda: (s := locator_state(session)).locator_id == final.model_id and s,
+        timeout=10,
+        what="the new locator served",
+    )
+    assert (
+        state.kind == "cnn" and state.reloads == 1 and state.threshold == final.metrics["threshold"]
+    )
 
 
-def test_a_locator_job_without_deploy_stores_it_but_changes_nothing_served(stack, session, seeded_locators):
+def test_a_locator_job_without_deploy_stores_it_but_changes_nothing_served(
+    stack, session, seeded_locators
+):
     _, data_dir = stack
     _, first = seeded_locators
     progress = Progress(session)
     time.sleep(0.3)
     try:
-        assert submit(session, "loc-kept", TINY.model_copy(update={"n_images": 100, "seconds": 1.0}), deploy=False)[1] is None
+        assert (
+            submit(
+                session,
+                "loc-kept",
+                TINY.model_copy(update={"n_images": 100, "seconds": 1.0}),
+                deploy=False,
+            )[1]
+            is None
+        )
         final = wait_until(lambda: progress.final("loc-kept"), timeout=120, what="the job's end")
     finally:
         progress.close()
@@ -130,16 +166,27 @@ def test_a_running_locator_job_is_cancelled_within_the_grace(stack, session, see
     time.sleep(0.3)
     try:
         assert submit(session, "loc-long", TINY.model_copy(update={"seconds": 300.0}))[1] is None
-        wait_until(lambda: any(p.loss is not None for p in progress.by_job.get("loc-long", [])), timeout=60, what="the training")
+        wait_until(
+            lambda: any(p.loss is not None for p in progress.by_job.get("loc-long", [])),
+            timeout=60,
+            what="the training",
+        )
         started = time.monotonic()
         body, err = query(session, keys.pinn_jobs("cancel"), {"job_id": "loc-long"}, timeout=10)
         assert err is None and JobProgress.model_validate_json(body).status == "cancelled"
         assert time.monotonic() - started < 5
-        assert wait_until(lambda: progress.final("loc-long"), timeout=5, what="the final publication").status == "cancelled"
+        assert (
+            wait_until(
+                lambda: progress.final("loc-long"), timeout=5, what="the final publication"
+            ).status
+            == "cancelled"
+        )
     finally:
         progress.close()
     assert store.current(data_dir / "locators") == seeded_locators[1]
-    assert sorted(p.name for p in (data_dir / "locators").iterdir() if p.is_dir()) == [seeded_locators[1]]
+    assert sorted(p.name for p in (data_dir / "locators").iterdir() if p.is_dir()) == [
+        seeded_locators[1]
+    ]
 
 
 def test_a_locator_job_that_cannot_store_fails_with_the_reason(stack, session):
@@ -149,7 +196,10 @@ def test_a_locator_job_that_cannot_store_fails_with_the_reason(stack, session):
     progress = Progress(session)
     time.sleep(0.3)
     try:
-        assert submit(session, "loc-bad", TINY.model_copy(update={"n_images": 64, "seconds": 0.5}))[1] is None
+        assert (
+            submit(session, "loc-bad", TINY.model_copy(update={"n_images": 64, "seconds": 0.5}))[1]
+            is None
+        )
         final = wait_until(lambda: progress.final("loc-bad"), timeout=120, what="the job's end")
     finally:
         progress.close()

@@ -63,7 +63,11 @@ def trained_dir(tmp_path_factory) -> tuple[Path, list[str]]:
 def node(trained_dir, router_endpoint):
     data_dir, ids = trained_dir
     settings = PinnSettings(zenoh_connect=[router_endpoint], data_dir=data_dir, bootstrap=False)
-    with open_session(settings) as s, ServiceRuntime(s, "pinn") as runtime, PinnNode(s, runtime, settings) as pinn:
+    with (
+        open_session(settings) as s,
+        ServiceRuntime(s, "pinn") as runtime,
+        PinnNode(s, runtime, settings) as pinn,
+    ):
         # The registry is shared by the module's tests: each starts from the first model deployed.
         pinn.deploy("arm0", ids[0])
         yield pinn, runtime, ids
@@ -87,7 +91,12 @@ def query(session, key: str, body: dict | None = None, timeout: float = 5.0):
 
 
 def wait_for_ik(session) -> None:
-    wait_until(lambda: [r for r in session.get(keys.PINN_IK, payload=b"{}", timeout=1.0) if r.ok is not None], what="the IK queryable")
+    wait_until(
+        lambda: [
+            r for r in session.get(keys.PINN_IK, payload=b"{}", timeout=1.0) if r.ok is not None
+        ],
+        what="the IK queryable",
+    )
 
 
 def test_ik_single_batch_and_relative_targets(node, session):
@@ -150,7 +159,11 @@ def test_the_largest_batch_is_answered_and_a_larger_one_refused(node, session):
     a = np.linspace(-np.pi, np.pi, MAX_BATCH, endpoint=False)
     targets = np.round(np.stack([0.6 * np.cos(a), 0.6 * np.sin(a)], -1), 6).tolist()
     answer = ik(session, {"targets": targets}, timeout=60)
-    assert answer.ok and len(answer.joint_positions) == MAX_BATCH and max(answer.position_error_m) < 1e-6
+    assert (
+        answer.ok
+        and len(answer.joint_positions) == MAX_BATCH
+        and max(answer.position_error_m) < 1e-6
+    )
     refused = ik(session, {"targets": targets + [[0.5, 0.0]]}, timeout=60)
     assert not refused.ok and "targets" in refused.error
 
@@ -166,7 +179,9 @@ def test_the_largest_batch_is_answered_and_a_larger_one_refused(node, session):
         (b'{"targets": [[0.5, 0.1]], "joint_positions": [0.1, 0.2, 0.3]}', "joint_positions"),
     ],
 )
-def test_a_bad_ik_request_answers_ok_false_naming_the_field_and_is_counted(node, session, payload, field):
+def test_a_bad_ik_request_answers_ok_false_naming_the_field_and_is_counted(
+    node, session, payload, field
+):
     _pinn, runtime, _ = node
     wait_for_ik(session)
     before = runtime.drops.snapshot().get("ik", 0)
@@ -189,7 +204,9 @@ def test_models_list_and_hot_deploy(node, session):
     listing = ModelList.model_validate_json(body)
     assert {m.model_id for m in listing.models} >= set(ids)
     assert listing.deployed == {"arm0": ids[0]}
-    assert [m.deployed for m in listing.models if m.model_id in ids] == [m.model_id == ids[0] for m in listing.models if m.model_id in ids]
+    assert [m.deployed for m in listing.models if m.model_id in ids] == [
+        m.model_id == ids[0] for m in listing.models if m.model_id in ids
+    ]
 
     # Deploy while IK answers keep coming: every answer is from one model or the other, and
     # after the deploy reply every answer is from the new one (no restart).
@@ -213,7 +230,9 @@ def test_models_list_and_hot_deploy(node, session):
     assert set(seen) <= set(ids) and seen[-1] == ids[1]
     assert ik(session, {"targets": [[0.3, 0.4]]}).model_id == ids[1]
 
-    _, err = query(session, keys.pinn_models("deploy"), {"model_id": "missing-1", "robot_id": "arm0"})
+    _, err = query(
+        session, keys.pinn_models("deploy"), {"model_id": "missing-1", "robot_id": "arm0"}
+    )
     assert err["status"] == 404 and err["field"] == "model_id"
     _, err = query(session, keys.pinn_models("deploy"), {"robot_id": "arm0"})
     assert err["status"] == 422 and err["field"] == "model_id"
@@ -224,7 +243,9 @@ def test_plots_are_served_by_name_and_never_by_path(node, session):
     wait_for_ik(session)
     listing = ModelList.model_validate_json(query(session, keys.pinn_models("list"))[0])
     assert any(m.model_id == ids[0] for m in listing.models)
-    png_names = sorted(p.name for p in pinn.registry.plot_path(ids[0], "loss.png").parent.glob("*.png"))
+    png_names = sorted(
+        p.name for p in pinn.registry.plot_path(ids[0], "loss.png").parent.glob("*.png")
+    )
     assert png_names, "the tiny model saved no plot"
     body, err = query(session, keys.pinn_models("plot"), {"model_id": ids[0], "name": png_names[0]})
     assert err is None and body.startswith(b"\x89PNG")
@@ -237,17 +258,37 @@ def test_plots_are_served_by_name_and_never_by_path(node, session):
     assert err["status"] == 422 and err["field"] == "model_id"
 
 
-def test_first_start_with_an_empty_registry_trains_and_deploys_a_default_model(tmp_path, router_endpoint, session):
+def test_first_start_with_an_empty_registry_trains_and_deploys_a_default_model(
+    tmp_path, router_endpoint, session
+):
     settings = PinnSettings(
-        zenoh_connect=[router_endpoint], data_dir=tmp_path, bootstrap=True, bootstrap_epochs=20, bootstrap_n_train=200, train_nice=0
+        zenoh_connect=[router_endpoint],
+        data_dir=tmp_path,
+        bootstrap=True,
+        bootstrap_epochs=20,
+        bootstrap_n_train=200,
+        train_nice=0,
     )
-    with open_session(settings) as s, ServiceRuntime(s, "pinn") as runtime, PinnNode(s, runtime, settings) as pinn:
+    with (
+        open_session(settings) as s,
+        ServiceRuntime(s, "pinn") as runtime,
+        PinnNode(s, runtime, settings) as pinn,
+    ):
         wait_for_ik(session)
         dropped = runtime.drops.snapshot().get("ik", 0)
         first = ik(session, {"targets": [[0.5, 0.3]]})
         assert not first.ok and "no model deployed" in first.error
-        assert runtime.drops.snapshot().get("ik", 0) == dropped  # a refusal, not a malformed request
-        answer = wait_until(lambda: (a := ik(session, {"targets": [[0.5, 0.3]]})).ok and a, timeout=60, what="the default model")
-        assert answer.model_id == pinn.deployed("arm0") and pinn.jobs.status(pinn.bootstrap_job).status == "succeeded"
+        assert (
+            runtime.drops.snapshot().get("ik", 0) == dropped
+        )  # a refusal, not a malformed request
+        answer = wait_until(
+            lambda: (a := ik(session, {"targets": [[0.5, 0.3]]})).ok and a,
+            timeout=60,
+            what="the default model",
+        )
+        assert (
+            answer.model_id == pinn.deployed("arm0")
+            and pinn.jobs.status(pinn.bootstrap_job).status == "succeeded"
+        )
         listing = ModelList.model_validate_json(query(session, keys.pinn_models("list"))[0])
         assert listing.deployed == {"arm0": answer.model_id}

@@ -14,7 +14,9 @@ from services.kinematics.planar2r import Planar2R
 from services.pinn.model import PinnIK
 from services.pinn.registry import Registry
 
-CONFIG = TrainConfig(robot={"link_lengths": [0.6, 0.3]}, dataset=LineDataset(), hidden=16, layers=2, epochs=10)
+CONFIG = TrainConfig(
+    robot={"link_lengths": [0.6, 0.3]}, dataset=LineDataset(), hidden=16, layers=2, epochs=10
+)
 PNG = b"\x89PNG\r\n\x1a\nnot really"
 
 
@@ -39,7 +41,9 @@ def test_round_trip_gives_the_same_model(registry: Registry) -> None:
     assert info.model_id == model_id and info.metrics == {"rmse_deg": 0.05}
     assert info.robot.link_lengths == [0.6, 0.3] and info.config["hidden"] == 16
     assert registry.plot_path(model_id, "loss.png").read_bytes() == PNG
-    assert not [p for p in registry.root.iterdir() if p.name.startswith(".")], "temporary files left behind"
+    assert not [p for p in registry.root.iterdir() if p.name.startswith(".")], (
+        "temporary files left behind"
+    )
 
 
 def test_loading_runs_no_pickle(registry: Registry, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -71,7 +75,9 @@ def test_list_is_newest_first_and_deployments_persist(registry: Registry, tmp_pa
     assert again.deployed("arm0") == ids[1]
 
 
-@pytest.mark.parametrize("bad", ["", "../models", "m-1", "/etc/passwd", "m-20250101T000000000000Z-DEADBEEF", None, 3])
+@pytest.mark.parametrize(
+    "bad", ["", "../models", "m-1", "/etc/passwd", "m-20250101T000000000000Z-DEADBEEF", None, 3]
+)
 def test_ids_are_validated_never_paths(registry: Registry, bad) -> None:
     with pytest.raises(KeyError):
         registry.load(bad)
@@ -117,7 +123,9 @@ def test_weights_that_do_not_match_the_json_are_rejected(registry: Registry) -> 
     model_id = registry.save(make_model(), CONFIG, {})
     other = save({k: v.contiguous() for k, v in make_model(hidden=8).state_dict().items()})
     (registry.root / model_id / "model.safetensors").write_bytes(other)
-    _rewrite_meta(registry, model_id, lambda m: m["weights"].update(sha256=hashlib.sha256(other).hexdigest()))
+    _rewrite_meta(
+        registry, model_id, lambda m: m["weights"].update(sha256=hashlib.sha256(other).hexdigest())
+    )
     with pytest.raises(ValueError, match="shape"):
         registry.load(model_id)
 
@@ -131,13 +139,17 @@ def test_weights_that_do_not_match_the_json_are_rejected(registry: Registry) -> 
     model_id = registry.save(make_model(), CONFIG, {})
     junk = pickle.dumps({"not": "weights"})
     (registry.root / model_id / "model.safetensors").write_bytes(junk)
-    _rewrite_meta(registry, model_id, lambda m: m["weights"].update(sha256=hashlib.sha256(junk).hexdigest()))
+    _rewrite_meta(
+        registry, model_id, lambda m: m["weights"].update(sha256=hashlib.sha256(junk).hexdigest())
+    )
     with pytest.raises(ValueError):
         registry.load(model_id)
 
     # a JSON that is not JSON, or names another model
     model_id = registry.save(make_model(), CONFIG, {})
-    _rewrite_meta(registry, model_id, lambda m: m.update(model_id="m-20250101T000000000000Z-deadbeef"))
+    _rewrite_meta(
+        registry, model_id, lambda m: m.update(model_id="m-20250101T000000000000Z-deadbeef")
+    )
     with pytest.raises(ValueError):
         registry.load(model_id)
     (registry.root / model_id / "model.json").write_text("{not json")
@@ -148,5 +160,7 @@ def test_weights_that_do_not_match_the_json_are_rejected(registry: Registry) -> 
 
 def test_a_half_written_model_is_invisible(registry: Registry) -> None:
     (registry.root / ".tmp-m-20250101T000000000000Z-deadbeef").mkdir()
-    (registry.root / ".tmp-m-20250101T000000000000Z-deadbeef" / "model.safetensors").write_bytes(b"x")
+    (registry.root / ".tmp-m-20250101T000000000000Z-deadbeef" / "model.safetensors").write_bytes(
+        b"x"
+    )
     assert registry.list() == []

@@ -43,7 +43,13 @@ def shared_dir(tmp_path):
 
 
 def start_replica(stack: ExitStack, router: str, data_dir, instance: str) -> PinnNode:
-    settings = PinnSettings(zenoh_connect=[router], data_dir=data_dir, bootstrap=False, instance=instance, fleet_poll_s=0.5)
+    settings = PinnSettings(
+        zenoh_connect=[router],
+        data_dir=data_dir,
+        bootstrap=False,
+        instance=instance,
+        fleet_poll_s=0.5,
+    )
     session = stack.enter_context(open_session(settings))
     runtime = stack.enter_context(ServiceRuntime(session, "pinn", instance, announce=False))
     return stack.enter_context(PinnNode(session, runtime, settings))
@@ -51,10 +57,14 @@ def start_replica(stack: ExitStack, router: str, data_dir, instance: str) -> Pin
 
 def answers(session, key: str, body: dict = TARGET) -> list[IKResponse]:
     replies = session.get(key, payload=json.dumps(body).encode(), timeout=5.0)
-    return [IKResponse.model_validate_json(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+    return [
+        IKResponse.model_validate_json(r.ok.payload.to_bytes()) for r in replies if r.ok is not None
+    ]
 
 
-def test_one_answer_on_the_shared_key_and_each_replica_on_its_own(shared_dir, router_endpoint, session):
+def test_one_answer_on_the_shared_key_and_each_replica_on_its_own(
+    shared_dir, router_endpoint, session
+):
     data_dir, ids = shared_dir
     with ExitStack() as stack:
         start_replica(stack, router_endpoint, data_dir, "a")
@@ -76,7 +86,11 @@ def test_a_deploy_on_one_replica_is_served_by_every_replica(shared_dir, router_e
         a.deploy("arm0", ids[1])
         # The publication: b serves the new model without a restart (well within a fleet round).
         started = time.monotonic()
-        wait_until(lambda: answers(session, keys.pinn_replica("b", keys.PINN_IK))[0].model_id == ids[1], timeout=5, what="b to follow")
+        wait_until(
+            lambda: answers(session, keys.pinn_replica("b", keys.PINN_IK))[0].model_id == ids[1],
+            timeout=5,
+            what="b to follow",
+        )
         assert time.monotonic() - started < 0.5
         assert b.runtime.stats().counters.get("deploys_followed", 0) >= 1
         # A replica that joins later serves what the table says.
@@ -88,8 +102,14 @@ def test_a_missed_publication_is_caught_up_from_the_table(shared_dir, router_end
     data_dir, ids = shared_dir
     with ExitStack() as stack:
         start_replica(stack, router_endpoint, data_dir, "a")
-        Registry(registry_root(data_dir)).deploy("arm0", ids[1])  # written behind a's back: no notice
-        wait_until(lambda: answers(session, keys.pinn_replica("a", keys.PINN_IK))[0].model_id == ids[1], timeout=5, what="a to re-read the table")
+        Registry(registry_root(data_dir)).deploy(
+            "arm0", ids[1]
+        )  # written behind a's back: no notice
+        wait_until(
+            lambda: answers(session, keys.pinn_replica("a", keys.PINN_IK))[0].model_id == ids[1],
+            timeout=5,
+            what="a to re-read the table",
+        )
 
 
 def test_the_token_appears_only_once_the_replica_serves(shared_dir, router_endpoint, session):
@@ -103,16 +123,24 @@ def test_the_token_appears_only_once_the_replica_serves(shared_dir, router_endpo
     def on_token(sample):
         if sample.kind == zenoh.SampleKind.PUT and not first_answers:
             # Not from the callback's own thread: a blocking get there would hold up Zenoh.
-            threading.Thread(target=lambda: first_answers.append(answers(session, keys.pinn_replica("late", keys.PINN_IK)))).start()
+            threading.Thread(
+                target=lambda: first_answers.append(
+                    answers(session, keys.pinn_replica("late", keys.PINN_IK))
+                )
+            ).start()
 
     sub = session.liveliness().declare_subscriber(keys.alive("pinn", "late"), on_token)
     stop = threading.Event()
-    settings = PinnSettings(zenoh_connect=[router_endpoint], data_dir=data_dir, bootstrap=False, instance="late")
+    settings = PinnSettings(
+        zenoh_connect=[router_endpoint], data_dir=data_dir, bootstrap=False, instance="late"
+    )
     service = threading.Thread(target=run, args=(settings, stop))
     service.start()
     try:
         wait_until(lambda: first_answers, timeout=30, what="the token, then an answer")
-        assert first_answers[0] and first_answers[0][0].ok and first_answers[0][0].replica == "late", first_answers
+        assert (
+            first_answers[0] and first_answers[0][0].ok and first_answers[0][0].replica == "late"
+        ), first_answers
     finally:
         stop.set()
         service.join(10)

@@ -24,7 +24,10 @@ def workspace_model(l1: float, l2: float):
     config = TrainConfig(
         robot={"link_lengths": [l1, l2]},
         dataset=WorkspaceDataset(n_train=300, n_eval=200),
-        hidden=16, layers=2, epochs=200, seed=1,
+        hidden=16,
+        layers=2,
+        epochs=200,
+        seed=1,
     )
     return train(config, make_plots=False, polish_iterations=40).model
 
@@ -76,14 +79,20 @@ def test_the_branch_nearest_the_current_pose_is_served(solvers, geometry) -> Non
 def test_single_target_path_answers_like_the_batch_path(solvers) -> None:
     solver = solvers[GEOMETRIES[0]]
     rng = np.random.default_rng(12)
-    targets = np.concatenate([sample_workspace(solver.arm, 200, rng), [[0.9, 0.0], [0.0, 0.1], [2.0, 1.0], [0.0, 0.0]]])
+    targets = np.concatenate(
+        [sample_workspace(solver.arm, 200, rng), [[0.9, 0.0], [0.0, 0.1], [2.0, 1.0], [0.0, 0.0]]]
+    )
     current = rng.uniform(-math.pi, math.pi, (len(targets), 2))
     batch = solver.solve(targets, current)
     for i in range(len(targets)):
         one = solver.solve(targets[i], current[i])
         assert one.joint_positions.shape == (1, 2)
         assert one.reachable[0] == batch.reachable[i]
-        np.testing.assert_allclose(solver.arm.fk(one.joint_positions[0]), solver.arm.fk(batch.joint_positions[i]), atol=2e-7)
+        np.testing.assert_allclose(
+            solver.arm.fk(one.joint_positions[0]),
+            solver.arm.fk(batch.joint_positions[i]),
+            atol=2e-7,
+        )
         assert np.abs(wrap_angle(one.joint_positions[0] - batch.joint_positions[i])).max() < 1e-3
         assert one.position_error_m[0] <= 1e-6
     one = solver.solve(targets[0])
@@ -93,7 +102,9 @@ def test_single_target_path_answers_like_the_batch_path(solvers) -> None:
 def test_unreachable_targets_answer_the_nearest_reachable_point(solvers) -> None:
     solver = solvers[GEOMETRIES[0]]  # l1 = 0.5, l2 = 0.4: reachable 0.1 .. 0.9 m
     arm = solver.arm
-    targets = np.array([[2.0, 0.0], [0.0, -5.0], [0.05, 0.0], [0.0, 0.0], [-0.03, 0.04], [1e6, 1e6]])
+    targets = np.array(
+        [[2.0, 0.0], [0.0, -5.0], [0.05, 0.0], [0.0, 0.0], [-0.03, 0.04], [1e6, 1e6]]
+    )
     for current in (None, np.array([0.3, -1.0])):
         res = solver.solve(targets, current)
         assert not res.reachable.any()
@@ -111,7 +122,14 @@ def test_targets_at_singular_configurations_are_served_exactly(solvers) -> None:
     solver = solvers[GEOMETRIES[0]]
     arm = solver.arm
     angles = np.linspace(-math.pi, math.pi, 7, endpoint=False)
-    radii = [arm.r_max, arm.r_max - 1e-12, arm.r_max - 1e-6, arm.r_min, arm.r_min + 1e-9, arm.r_min + 1e-5]
+    radii = [
+        arm.r_max,
+        arm.r_max - 1e-12,
+        arm.r_max - 1e-6,
+        arm.r_min,
+        arm.r_min + 1e-9,
+        arm.r_min + 1e-5,
+    ]
     targets = np.array([[r * math.cos(a), r * math.sin(a)] for r in radii for a in angles])
     res = solver.solve(targets, np.array([0.1, 0.2]))
     assert res.reachable.all() and np.isfinite(res.joint_positions).all()

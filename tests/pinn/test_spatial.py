@@ -133,7 +133,9 @@ def test_models_saved_before_the_arm_frame_inputs_and_span_load_as_they_were(tmp
     assert not loaded.arm_frame and loaded.n_inputs == 15 and loaded.span == 1.0
     targets = iiwa.fk(np.random.default_rng(8).uniform(iiwa.lower, iiwa.upper, (4, 7)))
     assert np.array_equal(loaded.seeds(targets)[0], old.seeds(targets)[0])
-    assert np.allclose(loaded.numpy_seeder()(targets[0])[0], old.seeds(targets[:1])[0][0], atol=1e-4)
+    assert np.allclose(
+        loaded.numpy_seeder()(targets[0])[0], old.seeds(targets[:1])[0][0], atol=1e-4
+    )
 
 
 def test_train_spatial_runs_and_reports_raw_error(iiwa):
@@ -230,7 +232,9 @@ def test_hybrid_solve_refines_network_seeds_within_limits(iiwa, small_model):
     # on two threads (torch's pass, numba's attempts): the same answers
     targets_600 = iiwa.fk(rng.uniform(iiwa.lower, iiwa.upper, (600, 7)))
     one = solver.solve_batch(targets_600, rng=np.random.default_rng(3))
-    two = SpatialSolver(small_model, batch_threads=2).solve_batch(targets_600, rng=np.random.default_rng(3))
+    two = SpatialSolver(small_model, batch_threads=2).solve_batch(
+        targets_600, rng=np.random.default_rng(3)
+    )
     assert np.array_equal(one.q, two.q) and one.ok.mean() >= 0.95
     no_library = SpatialSolver(small_model, library_size=0)
     assert no_library.library is None
@@ -271,21 +275,35 @@ def test_a_five_joint_arm_reaches_positions_and_never_claims_an_orientation_it_m
     from services.kinematics.urdf_arm import load_urdf_arm
     from services.pinn.pose_ik import solve_poses
 
-    chain = load_urdf_arm(Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf", "tool0").chain
+    chain = load_urdf_arm(
+        Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf", "tool0"
+    ).chain
     assert chain.dof == 5
     torch.manual_seed(0)
-    solver = SpatialSolver(SpatialPinn(chain, hidden=16, layers=1, heads=2, position_only=True), library_size=500)
+    solver = SpatialSolver(
+        SpatialPinn(chain, hidden=16, layers=1, heads=2, position_only=True), library_size=500
+    )
     rng = np.random.default_rng(4)
     reached = chain.fk(rng.uniform(chain.lower, chain.upper, (6, 5)))
     turned = reached.copy()
-    turned[:, :3, :3] = turned[:, :3, :3] @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # 90° about the tool x
+    turned[:, :3, :3] = turned[:, :3, :3] @ np.array(
+        [[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]
+    )  # 90° about the tool x
     positions = solve_poses(solver, [Pose(position=t[:3, 3].tolist()) for t in turned])
     assert positions.solved.all() and positions.position_error_m.max() <= 1e-5
-    turned_answer = solve_poses(solver, [Pose(position=t[:3, 3].tolist(), orientation=matrix_quaternion(t[:3, :3])) for t in turned])
+    turned_answer = solve_poses(
+        solver,
+        [
+            Pose(position=t[:3, 3].tolist(), orientation=matrix_quaternion(t[:3, :3]))
+            for t in turned
+        ],
+    )
     assert turned_answer.position_error_m.max() <= 1e-5
     missed = turned_answer.orientation_error_rad > 1e-5
     assert missed.any() and not turned_answer.solved[missed].any()
-    assert np.all(turned_answer.orientation_error_rad[missed] > 0.1)  # the residual is reported, not hidden
+    assert np.all(
+        turned_answer.orientation_error_rad[missed] > 0.1
+    )  # the residual is reported, not hidden
 
 
 def test_five_joint_arm_aims_its_tool_axis_with_the_turn_about_it_free():
@@ -300,24 +318,36 @@ def test_five_joint_arm_aims_its_tool_axis_with_the_turn_about_it_free():
     from services.kinematics.urdf_arm import load_urdf_arm
     from services.pinn.pose_ik import PoseRequestError, solve_poses
 
-    chain = load_urdf_arm(Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf", "tool0").chain
+    chain = load_urdf_arm(
+        Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf", "tool0"
+    ).chain
     torch.manual_seed(0)
-    solver = SpatialSolver(SpatialPinn(chain, hidden=16, layers=1, heads=2, position_only=True), library_size=500)
+    solver = SpatialSolver(
+        SpatialPinn(chain, hidden=16, layers=1, heads=2, position_only=True), library_size=500
+    )
     rng = np.random.default_rng(5)
     targets = chain.fk(rng.uniform(chain.lower, chain.upper, (12, 5)))
     for t in targets:
         a = rng.uniform(-np.pi, np.pi)
-        t[:3, :3] = t[:3, :3] @ np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
-    poses = [Pose(position=t[:3, 3].tolist(), orientation=matrix_quaternion(t[:3, :3])) for t in targets]
+        t[:3, :3] = t[:3, :3] @ np.array(
+            [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]]
+        )
+    poses = [
+        Pose(position=t[:3, 3].tolist(), orientation=matrix_quaternion(t[:3, :3])) for t in targets
+    ]
 
     def check(answer, targets):
         reached = chain.fk(answer.joint_positions)
         assert answer.solved.all()
         assert np.abs(reached[:, :3, 3] - targets[:, :3, 3]).max() <= 1e-5
-        angles = np.arccos(np.clip(np.einsum("ni,ni->n", reached[:, :3, 2], targets[:, :3, 2]), -1, 1))
+        angles = np.arccos(
+            np.clip(np.einsum("ni,ni->n", reached[:, :3, 2], targets[:, :3, 2]), -1, 1)
+        )
         np.testing.assert_allclose(answer.orientation_error_rad, angles, atol=1e-6)
         assert np.all(angles <= 1e-5)
-        assert np.all(answer.joint_positions >= chain.lower) and np.all(answer.joint_positions <= chain.upper)
+        assert np.all(answer.joint_positions >= chain.lower) and np.all(
+            answer.joint_positions <= chain.upper
+        )
 
     check(solve_poses(solver, poses[:4], aim=True), targets[:4])  # the one-by-one path
     check(solve_poses(solver, poses, aim=True), targets)  # the batch path

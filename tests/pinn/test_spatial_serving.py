@@ -44,7 +44,9 @@ def reachable_poses(chain, n: int, seed: int = 0) -> tuple[np.ndarray, list[Pose
     rng = np.random.default_rng(seed)
     q = rng.uniform(chain.lower, chain.upper, (n, chain.dof))
     tips = chain.fk(q)
-    return q, [Pose(position=t[:3, 3].tolist(), orientation=matrix_quaternion(t[:3, :3])) for t in tips]
+    return q, [
+        Pose(position=t[:3, 3].tolist(), orientation=matrix_quaternion(t[:3, :3])) for t in tips
+    ]
 
 
 def test_the_registry_stores_and_loads_a_spatial_pinn(tmp_path):
@@ -109,7 +111,9 @@ def test_a_small_tool_move_is_a_small_joint_move_on_the_current_branch():
 
     solver = SpatialSolver(_tiny_spatial().model, library_size=0)
     chain = solver.model.chain
-    start = solver.ik.solve(tool_camera.tip_pose_for_camera("kuka_iiwa", [0.55, 0.0, 0.35], 0.0), [chain.mid_pose()]).q
+    start = solver.ik.solve(
+        tool_camera.tip_pose_for_camera("kuka_iiwa", [0.55, 0.0, 0.35], 0.0), [chain.mid_pose()]
+    ).q
     for dx, dy in ((0.03, 0.0), (0.0, -0.04), (-0.05, 0.05)):
         goal = tool_camera.tip_pose_for_camera("kuka_iiwa", [0.55 + dx, dy, 0.35], 0.0)
         pose = Pose(position=goal[:3, 3].tolist(), orientation=matrix_quaternion(goal[:3, :3]))
@@ -144,19 +148,31 @@ def test_pose_messages_refuse_a_quaternion_that_is_not_a_rotation():
 
 
 @pytest.mark.transport
-def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_arm(tmp_path, router_endpoint, session):
+def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_arm(
+    tmp_path, router_endpoint, session
+):
     from services.pinn.registry import Registry
 
     (planar,) = tiny_model_ids(registry_root(tmp_path), 1)
     Registry(registry_root(tmp_path)).deploy("arm0", planar)
-    settings = PinnSettings(zenoh_connect=[router_endpoint], data_dir=tmp_path, bootstrap=False, train_nice=0)
-    with open_session(settings) as s, ServiceRuntime(s, "pinn") as runtime, PinnNode(s, runtime, settings) as pinn:
-        wait_until(lambda: ik(session, {"targets": [[0.5, 0.3]]}).ok, timeout=10, what="the pinn node")
+    settings = PinnSettings(
+        zenoh_connect=[router_endpoint], data_dir=tmp_path, bootstrap=False, train_nice=0
+    )
+    with (
+        open_session(settings) as s,
+        ServiceRuntime(s, "pinn") as runtime,
+        PinnNode(s, runtime, settings) as pinn,
+    ):
+        wait_until(
+            lambda: ik(session, {"targets": [[0.5, 0.3]]}).ok, timeout=10, what="the pinn node"
+        )
         submit = JobSubmit(job_id="iiwa-1", robot_id="arm1", config=TINY_SPATIAL, deploy=True)
         _body, err = query(session, keys.pinn_jobs("submit"), submit.model_dump(mode="json"))
         assert err is None, err
         final = wait_until(
-            lambda: (p := pinn.jobs.status("iiwa-1")).status in ("succeeded", "failed") and p, timeout=90, what="the job"
+            lambda: (p := pinn.jobs.status("iiwa-1")).status in ("succeeded", "failed") and p,
+            timeout=90,
+            what="the job",
         )
         assert final.status == "succeeded", final.error
         assert pinn.deployed("arm1") == final.model_id and pinn.deployed("arm0") == planar
@@ -164,11 +180,20 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
 
         chain = pinn.served.solver(final.model_id).model.chain
         _q, poses = reachable_poses(chain, 3, seed=7)
-        request = {"robot": "arm1", "poses": [p.model_dump() for p in poses], "joint_positions": chain.mid_pose().tolist()}
+        request = {
+            "robot": "arm1",
+            "poses": [p.model_dump() for p in poses],
+            "joint_positions": chain.mid_pose().tolist(),
+        }
         answer = ik(session, request)
         assert answer.ok and answer.model_id == final.model_id and all(answer.reachable)
         assert max(answer.position_error_m) < 1e-5 and max(answer.orientation_error_rad) < 1e-5
-        assert np.abs(chain.fk(np.array(answer.joint_positions))[:, :3, 3] - [p.position for p in poses]).max() < 1e-5
+        assert (
+            np.abs(
+                chain.fk(np.array(answer.joint_positions))[:, :3, 3] - [p.position for p in poses]
+            ).max()
+            < 1e-5
+        )
 
         # Each robot's model answers only its own kind of target, and the refusal names the field.
         dropped = runtime.drops.snapshot().get("ik", 0)
@@ -176,7 +201,10 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
             ({"robot": "arm1", "targets": [[0.5, 0.3]]}, "poses"),
             ({"robot": "arm0", "poses": [poses[0].model_dump()]}, "targets"),
             ({"robot": "arm1", "poses": [{"position": [0.5, 0.0, 0.4]}]}, "poses.0.orientation"),
-            ({"robot": "arm1", "poses": [poses[0].model_dump()], "joint_positions": [0.1, 0.2]}, "joint_positions"),
+            (
+                {"robot": "arm1", "poses": [poses[0].model_dump()], "joint_positions": [0.1, 0.2]},
+                "joint_positions",
+            ),
             ({"robot": "arm1", "poses": [{"position": [0.5, "x", 0.4]}]}, "poses.0.position.1"),
         ]
         for request, field in wrong:
@@ -192,18 +220,33 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
 
 
 @pytest.mark.transport
-def test_a_deployed_model_for_another_arm_is_replaced_by_a_bootstrap_for_this_one(tmp_path, router_endpoint):
+def test_a_deployed_model_for_another_arm_is_replaced_by_a_bootstrap_for_this_one(
+    tmp_path, router_endpoint
+):
     from services.pinn.registry import Registry
 
     (planar,) = tiny_model_ids(registry_root(tmp_path), 1)
     Registry(registry_root(tmp_path)).deploy("arm0", planar)
     settings = PinnSettings(
-        zenoh_connect=[router_endpoint], data_dir=tmp_path, arm="kuka_iiwa", bootstrap=True, bootstrap_spatial_s=2, train_nice=0
+        zenoh_connect=[router_endpoint],
+        data_dir=tmp_path,
+        arm="kuka_iiwa",
+        bootstrap=True,
+        bootstrap_spatial_s=2,
+        train_nice=0,
     )
-    with open_session(settings) as s, ServiceRuntime(s, "pinn") as runtime, PinnNode(s, runtime, settings) as pinn:
+    with (
+        open_session(settings) as s,
+        ServiceRuntime(s, "pinn") as runtime,
+        PinnNode(s, runtime, settings) as pinn,
+    ):
         assert pinn.bootstrap_job is not None
         final = wait_until(
-            lambda: (p := pinn.jobs.status(pinn.bootstrap_job)).status in ("succeeded", "failed") and p, timeout=60, what="the bootstrap"
+            lambda: (
+                (p := pinn.jobs.status(pinn.bootstrap_job)).status in ("succeeded", "failed") and p
+            ),
+            timeout=60,
+            what="the bootstrap",
         )
         assert final.status == "succeeded", final.error
         deployed = pinn.deployed("arm0")

@@ -31,7 +31,9 @@ def pinn_run():
 def test_physics_loss_gradient_autograd_matches_finite_differences() -> None:
     arm = Planar2R(0.5, 0.4)
     rng = np.random.default_rng(0)
-    q = torch.tensor(rng.uniform(-math.pi, math.pi, (7, 2)), dtype=torch.float64, requires_grad=True)
+    q = torch.tensor(
+        rng.uniform(-math.pi, math.pi, (7, 2)), dtype=torch.float64, requires_grad=True
+    )
     targets = torch.tensor(rng.uniform(-0.8, 0.8, (7, 2)), dtype=torch.float64)
     losses.physics_loss(arm, q, targets).backward()
     h = 1e-6
@@ -41,7 +43,10 @@ def test_physics_loss_gradient_autograd_matches_finite_differences() -> None:
             for j in range(2):
                 e = torch.zeros_like(q)
                 e[i, j] = h
-                fd[i, j] = (losses.physics_loss(arm, q + e, targets) - losses.physics_loss(arm, q - e, targets)) / (2 * h)
+                fd[i, j] = (
+                    losses.physics_loss(arm, q + e, targets)
+                    - losses.physics_loss(arm, q - e, targets)
+                ) / (2 * h)
     np.testing.assert_allclose(q.grad.numpy(), fd, atol=1e-8)
 
 
@@ -90,7 +95,9 @@ def test_line_dataset_sets_are_apart_and_cover_what_they_claim() -> None:
     spec = LineDataset()
     data = datasets.build(spec, arm, seed=0)
     x_split = spec.x_min + spec.train_fraction * (spec.x_max - spec.x_min)
-    assert len(data.train_targets) == 30 and data.train_targets[:, 0].max() == pytest.approx(x_split)
+    assert len(data.train_targets) == 30 and data.train_targets[:, 0].max() == pytest.approx(
+        x_split
+    )
     assert len(data.eval_targets) == 100 and data.eval_untrained.sum() == 40
     d = np.linalg.norm(data.collocation_targets[:, None] - data.eval_targets[None], axis=-1)
     assert d.min() >= datasets.MIN_DISTANCE_TO_EVAL
@@ -98,7 +105,10 @@ def test_line_dataset_sets_are_apart_and_cover_what_they_claim() -> None:
     assert (data.collocation_targets[:, 0] > x_split).mean() > 0.3
     normal = np.array([-spec.slope, 1.0]) / math.hypot(spec.slope, 1.0)
     offsets = (data.collocation_targets - [0.0, spec.intercept]) @ normal
-    assert np.abs(offsets).max() <= spec.collocation_band + 1e-12 and np.abs(offsets).max() > 0.5 * spec.collocation_band
+    assert (
+        np.abs(offsets).max() <= spec.collocation_band + 1e-12
+        and np.abs(offsets).max() > 0.5 * spec.collocation_band
+    )
     np.testing.assert_allclose(arm.fk(data.train_q), data.train_targets, atol=1e-12)
     assert set(data.regions) >= {"train", "collocation", "eval", "untrained"}
     with pytest.raises(ValueError, match="dataset"):
@@ -107,7 +117,9 @@ def test_line_dataset_sets_are_apart_and_cover_what_they_claim() -> None:
 
 def test_workspace_dataset_covers_the_singular_regions_and_both_branches() -> None:
     arm = Planar2R(0.5, 0.4)
-    data = datasets.build(WorkspaceDataset(n_train=4000, n_eval=500, n_collocation=100), arm, seed=0)
+    data = datasets.build(
+        WorkspaceDataset(n_train=4000, n_eval=500, n_collocation=100), arm, seed=0
+    )
     r = arm.radius(data.train_targets)
     assert arm.reachable(data.train_targets).all() and arm.reachable(data.eval_targets).all()
     shell = datasets.BOUNDARY_SHELL * arm.r_max
@@ -128,7 +140,11 @@ def test_short_training_beats_the_paper_on_the_untrained_part(pinn_run) -> None:
 
 
 def test_without_the_physics_loss_the_untrained_part_is_much_worse(pinn_run) -> None:
-    fnn = train(SHORT.model_copy(update={"physics_weight": 0.0}), polish_iterations=SHORT_POLISH, make_plots=False)
+    fnn = train(
+        SHORT.model_copy(update={"physics_weight": 0.0}),
+        polish_iterations=SHORT_POLISH,
+        make_plots=False,
+    )
     assert fnn.metrics["rmse_deg_trained"] < 0.1  # it fits what it saw
     assert fnn.metrics["rmse_deg"] > 5 * pinn_run.metrics["rmse_deg"]
 
@@ -147,7 +163,9 @@ def test_training_is_deterministic_for_a_seed_and_reports_progress() -> None:
     for (ka, va), (kb, vb) in zip(a.model.state_dict().items(), b.model.state_dict().items()):
         assert ka == kb and torch.equal(va, vb)
     epochs = [p.epoch for p in seen]
-    assert epochs == sorted(epochs) and epochs[0] == 10 and epochs[-1] == 35 and seen[-1].epochs == 35
+    assert (
+        epochs == sorted(epochs) and epochs[0] == 10 and epochs[-1] == 35 and seen[-1].epochs == 35
+    )
     assert all(math.isfinite(p.loss) and p.loss >= 0 for p in seen)
     c = train(cfg.model_copy(update={"seed": 8}), make_plots=False, polish_iterations=5)
     assert not torch.equal(c.model.net[0].weight, a.model.net[0].weight)

@@ -44,13 +44,22 @@ def main() -> int:
     from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber
     from zenoh_ros2_sdk.message_registry import get_registry
 
-    get_registry(args.msgs)  # the definitions handed over explicitly: the first call sets the folder
+    get_registry(
+        args.msgs
+    )  # the definitions handed over explicitly: the first call sets the folder
     ip, port = args.router.rsplit(":", 1)
     got: queue.Queue = queue.Queue()
     deadline = time.monotonic() + args.timeout
 
     if args.mode == "echo":
-        sub = ROS2Subscriber(args.topic, args.type, got.put, router_ip=ip, router_port=int(port), node_name="sdk_echo")
+        sub = ROS2Subscriber(
+            args.topic,
+            args.type,
+            got.put,
+            router_ip=ip,
+            router_port=int(port),
+            node_name="sdk_echo",
+        )
         print(json.dumps({"ready": True, "type_hash": sub.type_hash}), flush=True)
         n = 0
         while n < args.count and time.monotonic() < deadline:
@@ -63,8 +72,21 @@ def main() -> int:
         sub.close()
         return 0 if n >= args.count else 1
 
-    sub = ROS2Subscriber(f"/{args.robot}/ik_solution", "sensor_msgs/msg/JointState", got.put, router_ip=ip, router_port=int(port), node_name="sdk_ik_client")
-    pub = ROS2Publisher(f"/{args.robot}/ik_goal", "geometry_msgs/msg/PoseStamped", router_ip=ip, router_port=int(port), node_name="sdk_ik_client")
+    sub = ROS2Subscriber(
+        f"/{args.robot}/ik_solution",
+        "sensor_msgs/msg/JointState",
+        got.put,
+        router_ip=ip,
+        router_port=int(port),
+        node_name="sdk_ik_client",
+    )
+    pub = ROS2Publisher(
+        f"/{args.robot}/ik_goal",
+        "geometry_msgs/msg/PoseStamped",
+        router_ip=ip,
+        router_port=int(port),
+        node_name="sdk_ik_client",
+    )
     T = pub.session_mgr.store.types
     stamp = T["builtin_interfaces/msg/Time"](sec=42, nanosec=7)
     header = T["std_msgs/msg/Header"](stamp=stamp, frame_id="world")

@@ -26,7 +26,14 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 def stack(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ros2stack")
     env = {"PINNBOT_ROS2_BRIDGE_ROS_ROBOT": "arm0", "PINNBOT_ARM": "planar2r"}
-    with EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=tmp / "data", log_dir=tmp / "logs", env=env, services=SERVICES) as s:
+    with EmbeddedStack(
+        router_port=free_port(),
+        http_port=free_port(),
+        data_dir=tmp / "data",
+        log_dir=tmp / "logs",
+        env=env,
+        services=SERVICES,
+    ) as s:
         s.wait_ready(timeout=180)
         yield s
 
@@ -37,13 +44,27 @@ def test_the_loop_reaches_objects_with_a_ros_only_arm(stack) -> None:
     assert result["commands"] > 0
     with open_session(stack_session_settings(stack)) as bus:
         bridge = ServiceStats.model_validate_json(ask(bus, keys.stats("ros2_bridge", "0")))
-    assert bridge.counters["ros_images"] > 0 and bridge.counters["ros_commands"] == result["commands"]
+    assert (
+        bridge.counters["ros_images"] > 0 and bridge.counters["ros_commands"] == result["commands"]
+    )
     assert bridge.dropped == {}
 
 
 def test_an_sdk_ik_goal_is_answered_by_pinn(stack, tmp_path) -> None:
     msgs = write_msg_files(tmp_path / "msgs")
-    peer = sdk_peer(["goal", "--router", router_arg(stack.router_endpoint), "--msgs", str(msgs), "--x", "0.45", "--y", "0.35"])
+    peer = sdk_peer(
+        [
+            "goal",
+            "--router",
+            router_arg(stack.router_endpoint),
+            "--msgs",
+            str(msgs),
+            "--x",
+            "0.45",
+            "--y",
+            "0.35",
+        ]
+    )
     got = records(lines_of(peer, timeout=60))
     assert peer.returncode == 0, got
     solution = got[-1]

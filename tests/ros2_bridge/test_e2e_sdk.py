@@ -38,7 +38,14 @@ def msgs(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def bridge(processes, router_endpoint):
-    p = processes("services.ros2_bridge", {"PINNBOT_ZENOH_MODE": "client", "PINNBOT_ZENOH_CONNECT": router_endpoint, "PINNBOT_STALL_RESTART_S": "0"})
+    p = processes(
+        "services.ros2_bridge",
+        {
+            "PINNBOT_ZENOH_MODE": "client",
+            "PINNBOT_ZENOH_CONNECT": router_endpoint,
+            "PINNBOT_STALL_RESTART_S": "0",
+        },
+    )
     return p
 
 
@@ -48,7 +55,11 @@ def router_arg(endpoint: str) -> str:
 
 def sdk_peer(args: list[str]) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, str(HERE / "sdk_peer.py"), *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+        [sys.executable, str(HERE / "sdk_peer.py"), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
     )
 
 
@@ -84,23 +95,54 @@ def test_topic_list_shows_the_bridged_topics_with_types(bridge, router_endpoint)
 
     def listed() -> set[str] | None:
         assert bridge.alive(), bridge.log()
-        cmd = [CLI, "--router", router_arg(router_endpoint), "--timeout", "1.5", "--no-daemon", "topic", "list", "-t"]
+        cmd = [
+            CLI,
+            "--router",
+            router_arg(router_endpoint),
+            "--timeout",
+            "1.5",
+            "--no-daemon",
+            "topic",
+            "list",
+            "-t",
+        ]
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=30, check=False).stdout
         shown = set(out.splitlines())
         return shown if expected <= shown else None
 
-    wait_until(listed, timeout=30, interval=0.5, what="the bridged topics in `zenoh-ros2 topic list -t`")
+    wait_until(
+        listed, timeout=30, interval=0.5, what="the bridged topics in `zenoh-ros2 topic list -t`"
+    )
 
 
-def test_sdk_subscriber_receives_pinnbot_joint_states(bridge, router_endpoint, msgs, session) -> None:
-    peer = sdk_peer(["echo", "--router", router_arg(router_endpoint), "--msgs", str(msgs), "--count", "3", "--timeout", "40"])
+def test_sdk_subscriber_receives_pinnbot_joint_states(
+    bridge, router_endpoint, msgs, session
+) -> None:
+    peer = sdk_peer(
+        [
+            "echo",
+            "--router",
+            router_arg(router_endpoint),
+            "--msgs",
+            str(msgs),
+            "--count",
+            "3",
+            "--timeout",
+            "40",
+        ]
+    )
     stop = threading.Event()
 
     def publish() -> None:  # sim_robot's part: pinnbot JSON joint states at 50 Hz
         i = 0
         while not stop.is_set():
             i += 1
-            state = JointState(stamp=1000.0 + i * 0.02, robot="arm0", name=["joint1", "joint2"], position=[0.1 * i, -0.5])
+            state = JointState(
+                stamp=1000.0 + i * 0.02,
+                robot="arm0",
+                name=["joint1", "joint2"],
+                position=[0.1 * i, -0.5],
+            )
             session.put(keys.joint_states("arm0"), encode(state))
             stop.wait(0.02)
 
@@ -128,11 +170,28 @@ def test_sdk_goal_is_answered_with_an_ik_solution(bridge, router_endpoint, msgs,
         request = IKRequest.model_validate_json(query.payload.to_bytes())
         asked.append(request)
         q = arm.ik_analytic(np.asarray(request.targets[0]))
-        query.reply(query.key_expr, encode(IKResponse(joint_positions=[[float(v) for v in q]], reachable=[True])))
+        query.reply(
+            query.key_expr,
+            encode(IKResponse(joint_positions=[[float(v) for v in q]], reachable=[True])),
+        )
 
     queryable = session.declare_queryable(keys.PINN_IK, answer)
     try:
-        peer = sdk_peer(["goal", "--router", router_arg(router_endpoint), "--msgs", str(msgs), "--x", "0.5", "--y", "0.3", "--timeout", "40"])
+        peer = sdk_peer(
+            [
+                "goal",
+                "--router",
+                router_arg(router_endpoint),
+                "--msgs",
+                str(msgs),
+                "--x",
+                "0.5",
+                "--y",
+                "0.3",
+                "--timeout",
+                "40",
+            ]
+        )
         got = records(lines_of(peer, timeout=60))
     finally:
         queryable.undeclare()
@@ -145,7 +204,19 @@ def test_sdk_goal_is_answered_with_an_ik_solution(bridge, router_endpoint, msgs,
 
 
 def test_bad_settings_end_the_process_naming_the_field() -> None:
-    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(HERE.parents[1]), "PINNBOT_ROS2_BRIDGE_DOMAIN_ID": "999"}
-    done = subprocess.run([sys.executable, "-m", "services.ros2_bridge"], env=env, capture_output=True, text=True, timeout=60, cwd=HERE.parents[1], check=False)
+    env = {
+        "PATH": "/usr/bin:/bin",
+        "PYTHONPATH": str(HERE.parents[1]),
+        "PINNBOT_ROS2_BRIDGE_DOMAIN_ID": "999",
+    }
+    done = subprocess.run(
+        [sys.executable, "-m", "services.ros2_bridge"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=HERE.parents[1],
+        check=False,
+    )
     assert done.returncode == 2
     assert "domain_id" in done.stderr and "Traceback" not in done.stderr

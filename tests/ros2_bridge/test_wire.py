@@ -65,36 +65,87 @@ def test_humble_has_no_type_hashes() -> None:
 
 
 def test_data_keys_are_the_design_documents_examples() -> None:
-    assert ros_keys.topic_key(0, "/chatter", "std_msgs/msg/String", STRING_HASH) == f"0/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}"
+    assert (
+        ros_keys.topic_key(0, "/chatter", "std_msgs/msg/String", STRING_HASH)
+        == f"0/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}"
+    )
     topic = ros_keys.fully_qualified("/robot1", "chatter")
-    assert ros_keys.topic_key(0, topic, "std_msgs/msg/String", STRING_HASH) == f"0/robot1/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}"
+    assert (
+        ros_keys.topic_key(0, topic, "std_msgs/msg/String", STRING_HASH)
+        == f"0/robot1/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}"
+    )
     assert ros_keys.fully_qualified("/robot1", "/chatter") == "/chatter"
 
 
 def test_liveliness_tokens_are_the_design_documents_examples() -> None:
-    assert ros_keys.node_token(2, "aac3178e146ba6f1fc6e6a4085e77f21", 0, "listener") == DOC_LISTENER_NODE
+    assert (
+        ros_keys.node_token(2, "aac3178e146ba6f1fc6e6a4085e77f21", 0, "listener")
+        == DOC_LISTENER_NODE
+    )
     sub = ros_keys.endpoint_token(
-        2, "aac3178e146ba6f1fc6e6a4085e77f21", 0, 10, "MS", "listener", "/chatter", "std_msgs/msg/String", STRING_HASH, "::,10:,:,:,,"
+        2,
+        "aac3178e146ba6f1fc6e6a4085e77f21",
+        0,
+        10,
+        "MS",
+        "listener",
+        "/chatter",
+        "std_msgs/msg/String",
+        STRING_HASH,
+        "::,10:,:,:,,",
     )
     assert sub == DOC_LISTENER_SUB
     pub = ros_keys.endpoint_token(
-        2, "8b20917502ee955ac4476e0266340d5c", 0, 10, "MP", "talker", "/chatter", "std_msgs/msg/String", STRING_HASH, "::,7:,:,:,,"
+        2,
+        "8b20917502ee955ac4476e0266340d5c",
+        0,
+        10,
+        "MP",
+        "talker",
+        "/chatter",
+        "std_msgs/msg/String",
+        STRING_HASH,
+        "::,7:,:,:,,",
     )
     assert pub == DOC_TALKER_PUB
 
 
 def test_tokens_mangle_namespaces_and_nested_topics() -> None:
-    token = ros_keys.endpoint_token(0, "1f", 0, 3, "MP", "pinnbot_bridge", "/arm0/joint_states", "sensor_msgs/msg/JointState", "H", namespace="/lab/cell1")
-    assert token == "@ros2_lv/0/1f/0/3/MP/%/%lab%cell1/pinnbot_bridge/%arm0%joint_states/sensor_msgs::msg::dds_::JointState_/H/::,10:,:,:,,"
+    token = ros_keys.endpoint_token(
+        0,
+        "1f",
+        0,
+        3,
+        "MP",
+        "pinnbot_bridge",
+        "/arm0/joint_states",
+        "sensor_msgs/msg/JointState",
+        "H",
+        namespace="/lab/cell1",
+    )
+    assert (
+        token
+        == "@ros2_lv/0/1f/0/3/MP/%/%lab%cell1/pinnbot_bridge/%arm0%joint_states/sensor_msgs::msg::dds_::JointState_/H/::,10:,:,:,,"
+    )
     fields = ros_keys.parse_endpoint_token(token)
-    assert (fields["topic"], fields["type"], fields["kind"]) == ("/arm0/joint_states", "sensor_msgs/msg/JointState", "MP")
+    assert (fields["topic"], fields["type"], fields["kind"]) == (
+        "/arm0/joint_states",
+        "sensor_msgs/msg/JointState",
+        "MP",
+    )
     with pytest.raises(ValueError):
         ros_keys.endpoint_token(0, "1f", 0, 3, "XX", "n", "/t", "std_msgs/msg/String", "H")
 
 
 def test_dds_type_names_round_trip() -> None:
-    assert ros_keys.dds_type("trajectory_msgs/msg/JointTrajectory") == "trajectory_msgs::msg::dds_::JointTrajectory_"
-    assert ros_keys.ros_type("trajectory_msgs::msg::dds_::JointTrajectory_") == "trajectory_msgs/msg/JointTrajectory"
+    assert (
+        ros_keys.dds_type("trajectory_msgs/msg/JointTrajectory")
+        == "trajectory_msgs::msg::dds_::JointTrajectory_"
+    )
+    assert (
+        ros_keys.ros_type("trajectory_msgs::msg::dds_::JointTrajectory_")
+        == "trajectory_msgs/msg/JointTrajectory"
+    )
     for bad in ("JointState", "sensor_msgs/JointState"):
         with pytest.raises(ValueError):
             ros_keys.dds_type(bad)
@@ -107,12 +158,20 @@ def test_attachment_layout_is_the_design_documents() -> None:
     gid = bytes(range(16))
     raw = Attachment(7, 1_700_000_000_123_456_789, gid).encode()
     # int64 LE sequence, int64 LE ns timestamp, one byte of GID length (16), the GID.
-    assert raw == (7).to_bytes(8, "little") + (1_700_000_000_123_456_789).to_bytes(8, "little") + b"\x10" + gid
+    assert (
+        raw
+        == (7).to_bytes(8, "little")
+        + (1_700_000_000_123_456_789).to_bytes(8, "little")
+        + b"\x10"
+        + gid
+    )
     assert len(raw) == 33
     assert Attachment.decode(raw) == Attachment(7, 1_700_000_000_123_456_789, gid)
 
 
-@pytest.mark.parametrize("raw", [b"", b"\x00" * 16, b"\x00" * 17 + b"\x01" * 3, (b"\x00" * 16) + b"\x10" + b"\x00" * 20])
+@pytest.mark.parametrize(
+    "raw", [b"", b"\x00" * 16, b"\x00" * 17 + b"\x01" * 3, (b"\x00" * 16) + b"\x10" + b"\x00" * 20]
+)
 def test_malformed_attachment_is_an_error(raw: bytes) -> None:
     with pytest.raises(WireError):
         Attachment.decode(raw)
@@ -126,21 +185,37 @@ def test_gid_is_stable_and_per_entity() -> None:
 
 
 def test_joint_state_cdr_reads_back_with_rosbags(codec: Codec, reference) -> None:
-    state = JointState(stamp=1_700_000_000.25, robot="arm0", name=["j1", "j2"], position=[0.5, -1.25], velocity=[0.1, 0.2], effort=[])
+    state = JointState(
+        stamp=1_700_000_000.25,
+        robot="arm0",
+        name=["j1", "j2"],
+        position=[0.5, -1.25],
+        velocity=[0.1, 0.2],
+        effort=[],
+    )
     raw = codec.serialize(convert.joint_state(codec, state))
     assert raw[:4] == b"\x00\x01\x00\x00"  # CDR little-endian encapsulation, no options
     back = reference.deserialize_cdr(raw, "sensor_msgs/msg/JointState")
     assert (back.header.stamp.sec, back.header.stamp.nanosec) == (1_700_000_000, 250_000_000)
     assert back.header.frame_id == "arm0_base"
     assert back.name == ["j1", "j2"]
-    assert back.position.tolist() == [0.5, -1.25] and back.velocity.tolist() == [0.1, 0.2] and back.effort.tolist() == []
+    assert (
+        back.position.tolist() == [0.5, -1.25]
+        and back.velocity.tolist() == [0.1, 0.2]
+        and back.effort.tolist() == []
+    )
 
 
 def test_float64_multi_array_bytes_are_cdr_by_hand(codec: Codec) -> None:
     raw = codec.serialize(convert.float64_array(codec, [1.5, -2.0]))
     # header | layout.dim: uint32 count 0 | layout.data_offset: uint32 0 | data: uint32 count 2,
     # padded to 8 (offsets count from after the header) | two float64 LE.
-    expected = b"\x00\x01\x00\x00" + struct.pack("<III", 0, 0, 2) + b"\x00" * 4 + struct.pack("<dd", 1.5, -2.0)
+    expected = (
+        b"\x00\x01\x00\x00"
+        + struct.pack("<III", 0, 0, 2)
+        + b"\x00" * 4
+        + struct.pack("<dd", 1.5, -2.0)
+    )
     assert raw == expected
 
 
@@ -158,37 +233,73 @@ def test_image_and_camera_info_cdr_read_back(codec: Codec, reference) -> None:
 
 def test_detection_and_trajectory_cdr_read_back(codec: Codec, reference) -> None:
     detection = Detection(
-        stamp=3.0, render_started=2.9, received=3.0, detected=3.01, trace_id="t1", robot="arm0", joint_position=[0.0, 1.0],
-        objects=[DetectedObject(position=[0.01, -0.02], pixel=[60, 70], area_px=30)], depth=0.3,
+        stamp=3.0,
+        render_started=2.9,
+        received=3.0,
+        detected=3.01,
+        trace_id="t1",
+        robot="arm0",
+        joint_position=[0.0, 1.0],
+        objects=[DetectedObject(position=[0.01, -0.02], pixel=[60, 70], area_px=30)],
+        depth=0.3,
     )
     [point] = convert.detection_points(codec, detection)
     back = reference.deserialize_cdr(codec.serialize(point), "geometry_msgs/msg/PointStamped")
-    assert (back.point.x, back.point.y, back.point.z, back.header.frame_id) == (0.01, -0.02, 0.3, "arm0_camera")
+    assert (back.point.x, back.point.y, back.point.z, back.header.frame_id) == (
+        0.01,
+        -0.02,
+        0.3,
+        "arm0_camera",
+    )
     target = JointTarget(stamp=4.0, trace_id="t1", robot="arm0", position=[0.3, 0.4])
-    back = reference.deserialize_cdr(codec.serialize(convert.joint_trajectory(codec, target, ["a", "b"])), "trajectory_msgs/msg/JointTrajectory")
+    back = reference.deserialize_cdr(
+        codec.serialize(convert.joint_trajectory(codec, target, ["a", "b"])),
+        "trajectory_msgs/msg/JointTrajectory",
+    )
     assert back.joint_names == ["a", "b"] and len(back.points) == 1
     assert back.points[0].positions.tolist() == [0.3, 0.4]
     # Without known joint names the trajectory still names every joint.
-    back = reference.deserialize_cdr(codec.serialize(convert.joint_trajectory(codec, target, [])), "trajectory_msgs/msg/JointTrajectory")
+    back = reference.deserialize_cdr(
+        codec.serialize(convert.joint_trajectory(codec, target, [])),
+        "trajectory_msgs/msg/JointTrajectory",
+    )
     assert back.joint_names == ["joint1", "joint2"]
 
 
 def test_ros_messages_built_by_rosbags_convert_into_pinnbot(codec: Codec, reference) -> None:
     T = reference.types
     message = T["sensor_msgs/msg/JointState"](
-        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=5, nanosec=500_000_000), frame_id=""),
-        name=["elbow", "shoulder"], position=np.array([1.0, 2.0]), velocity=np.array([]), effort=np.array([]),
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=5, nanosec=500_000_000), frame_id=""
+        ),
+        name=["elbow", "shoulder"],
+        position=np.array([1.0, 2.0]),
+        velocity=np.array([]),
+        effort=np.array([]),
     )
     raw = bytes(reference.serialize_cdr(message, "sensor_msgs/msg/JointState"))
-    state = convert.from_joint_state(codec.deserialize(raw, "sensor_msgs/msg/JointState"), "arm1", ["shoulder", "elbow"])
-    assert (state.stamp, state.name, state.position, state.robot) == (5.5, ["shoulder", "elbow"], [2.0, 1.0], "arm1")
+    state = convert.from_joint_state(
+        codec.deserialize(raw, "sensor_msgs/msg/JointState"), "arm1", ["shoulder", "elbow"]
+    )
+    assert (state.stamp, state.name, state.position, state.robot) == (
+        5.5,
+        ["shoulder", "elbow"],
+        [2.0, 1.0],
+        "arm1",
+    )
     with pytest.raises(WireError):
         convert.from_joint_state(message, "arm1", ["wrist"])
 
 
 @pytest.mark.parametrize(
     "raw",
-    [b"", b"\x00\x01", b"\x07\x07\x00\x00" + b"\x00" * 40, b"\x00\x01\x00\x00" + b"\xff" * 7, b"\x00\x01\x00\x00" + struct.pack("<I", 10**9)],
+    [
+        b"",
+        b"\x00\x01",
+        b"\x07\x07\x00\x00" + b"\x00" * 40,
+        b"\x00\x01\x00\x00" + b"\xff" * 7,
+        b"\x00\x01\x00\x00" + struct.pack("<I", 10**9),
+    ],
 )
 def test_bad_cdr_is_a_wire_error(codec: Codec, raw: bytes) -> None:
     with pytest.raises(WireError):

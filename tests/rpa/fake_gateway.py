@@ -39,8 +39,14 @@ def tiny_png() -> bytes:
 
 def describe(robot: str, link_lengths: list[float] | None, arm: str = "planar2r") -> dict:
     """A robot description as sim_robot answers it (the fields the keywords read)."""
-    return {"robot": robot, "arm": arm, "link_lengths": link_lengths or [], "joint_names": ["joint1", "joint2"],
-            "joint_limits": [[-math.pi, math.pi], [-math.pi, math.pi]], "base_position": [0.0, 0.0, 0.0]}
+    return {
+        "robot": robot,
+        "arm": arm,
+        "link_lengths": link_lengths or [],
+        "joint_names": ["joint1", "joint2"],
+        "joint_limits": [[-math.pi, math.pi], [-math.pi, math.pi]],
+        "base_position": [0.0, 0.0, 0.0],
+    }
 
 
 @dataclass
@@ -48,7 +54,9 @@ class Script:
     not_ready_for: int = 0
     job_steps: int = 5
     job_outcome: str = "succeeded"
-    metrics: dict = field(default_factory=lambda: {"accuracy_pct": 99.0, "rmse_deg": 0.2, "loss": 1e-4})
+    metrics: dict = field(
+        default_factory=lambda: {"accuracy_pct": 99.0, "rmse_deg": 0.2, "loss": 1e-4}
+    )
     events: bool = True
     """Serve GET /train/{id}/events (else 404, and the library must poll)."""
     approach: float = 0.5
@@ -96,12 +104,17 @@ def make_app(script: Script) -> tuple[FastAPI, FakeState]:
             n = st.job_reads[job_id] = st.job_reads[job_id] + (1 if advance else 0)
             done = n >= script.job_steps
             progress = min(n / script.job_steps, 1.0)
-            view = dict(job, progress=progress, epoch=int(progress * job["epochs"]), loss=1.0 / (1 + n))
+            view = dict(
+                job, progress=progress, epoch=int(progress * job["epochs"]), loss=1.0 / (1 + n)
+            )
             if done:
                 view["status"] = script.job_outcome
                 if script.job_outcome == "succeeded":
-                    view.update(model_id=f"model-{job_id}", metrics=script.metrics,
-                                plots=[f"/models/model-{job_id}/plots/loss.png", "predicted_vs_actual.png"])
+                    view.update(
+                        model_id=f"model-{job_id}",
+                        metrics=script.metrics,
+                        plots=[f"/models/model-{job_id}/plots/loss.png", "predicted_vs_actual.png"],
+                    )
                 else:
                     view["error"] = "diverged: loss is NaN"
             elif n > 0:
@@ -120,13 +133,25 @@ def make_app(script: Script) -> tuple[FastAPI, FakeState]:
         return {"ready": True}
 
     @app.post("/train", status_code=202)
-    async def train(request: Request, response: Response, authorization: str | None = Header(None)) -> dict:
+    async def train(
+        request: Request, response: Response, authorization: str | None = Header(None)
+    ) -> dict:
         check_token(authorization)
         body = await request.json()
         st.train_bodies.append(body)
         job_id = f"job{len(st.jobs) + 1}"
-        st.jobs[job_id] = {"job_id": job_id, "status": "queued", "progress": 0.0, "epoch": 0, "epochs": body["epochs"],
-                           "loss": None, "metrics": {}, "model_id": None, "error": None, "plots": []}
+        st.jobs[job_id] = {
+            "job_id": job_id,
+            "status": "queued",
+            "progress": 0.0,
+            "epoch": 0,
+            "epochs": body["epochs"],
+            "loss": None,
+            "metrics": {},
+            "model_id": None,
+            "error": None,
+            "plots": [],
+        }
         st.job_reads[job_id] = 0
         response.headers["Location"] = f"/train/{job_id}"
         return st.jobs[job_id]
@@ -162,7 +187,9 @@ def make_app(script: Script) -> tuple[FastAPI, FakeState]:
         return {"models": [], "deployed": {"arm0": st.deployed, **st.deployments}}
 
     @app.post("/models/{model_id}/deploy")
-    def deploy(model_id: str, robot_id: str = "arm0", authorization: str | None = Header(None)) -> dict:
+    def deploy(
+        model_id: str, robot_id: str = "arm0", authorization: str | None = Header(None)
+    ) -> dict:
         check_token(authorization)
         if robot_id not in script.robots:
             raise HTTPException(422, f"unknown robot_id {robot_id!r}")
@@ -173,23 +200,35 @@ def make_app(script: Script) -> tuple[FastAPI, FakeState]:
 
     @app.get("/robots")
     def robots() -> dict:
-        return {"robots": [{"robot_id": r, "description": d, "model_id": st.deployments.get(r)} for r, d in script.robots.items()]}
+        return {
+            "robots": [
+                {"robot_id": r, "description": d, "model_id": st.deployments.get(r)}
+                for r, d in script.robots.items()
+            ]
+        }
 
     @app.get("/robots/{robot_id}/state")
     def state(robot_id: str):
         with lock:
             st.state_reads += 1
             if st.state_reads <= script.state_unavailable_for:
-                return JSONResponse({"detail": "sim_robot unreachable", "field": "robot_id"}, status_code=503)
+                return JSONResponse(
+                    {"detail": "sim_robot unreachable", "field": "robot_id"}, status_code=503
+                )
             if st.objects:
                 target = list(st.objects.values())[-1]
                 st.ee = [e + script.approach * (t - e) for e, t in zip(st.ee, target)]
-            return {"joint_positions": [0.0, 0.0], "end_effector": st.ee,
-                    "objects": [{"object_id": k, "position": v} for k, v in st.objects.items()],
-                    "last_detection": None}
+            return {
+                "joint_positions": [0.0, 0.0],
+                "end_effector": st.ee,
+                "objects": [{"object_id": k, "position": v} for k, v in st.objects.items()],
+                "last_detection": None,
+            }
 
     @app.post("/robots/{robot_id}/objects", status_code=201)
-    async def place(robot_id: str, request: Request, authorization: str | None = Header(None)) -> dict:
+    async def place(
+        robot_id: str, request: Request, authorization: str | None = Header(None)
+    ) -> dict:
         check_token(authorization)
         body = await request.json()
         pos = body["position"]
@@ -209,10 +248,14 @@ def make_app(script: Script) -> tuple[FastAPI, FakeState]:
 
     @app.get("/robots/{robot_id}/latency")
     def latency(robot_id: str) -> dict:
-        return {"robot_id": robot_id, "stages": {
-            "detection": {"p50": 3.0, "p99": 6.0, "count": 100},
-            "ik": {"p50": 0.8, "p99": 2.0, "count": 100},
-            "end_to_end": {"p50": 9.5, "p99": 20.0, "count": 100}}}
+        return {
+            "robot_id": robot_id,
+            "stages": {
+                "detection": {"p50": 3.0, "p99": 6.0, "count": 100},
+                "ik": {"p50": 0.8, "p99": 2.0, "count": 100},
+                "end_to_end": {"p50": 9.5, "p99": 20.0, "count": 100},
+            },
+        }
 
     return app, st
 
@@ -220,7 +263,9 @@ def make_app(script: Script) -> tuple[FastAPI, FakeState]:
 @contextmanager
 def serve(app: FastAPI, port: int) -> Iterator[str]:
     """Runs `app` under uvicorn in a thread on 127.0.0.1:`port`; yields the base URL."""
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off"))
+    server = uvicorn.Server(
+        uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off")
+    )
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     deadline = time.monotonic() + 10

@@ -47,8 +47,14 @@ def stack(tmp_path_factory):
 
 
 def run_robot(args: list[str], timeout: float) -> subprocess.CompletedProcess:
-    proc = subprocess.Popen([sys.executable, "-m", "robot", "--rpa", "--consolecolors", "off", *args], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "robot", "--rpa", "--consolecolors", "off", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -65,15 +71,31 @@ def run_robot(args: list[str], timeout: float) -> subprocess.CompletedProcess:
 
 @pytest.mark.timeout(240)
 def test_the_console_task_drives_the_page_in_a_real_browser(stack, tmp_path):
-    result = run_robot(["--outputdir", str(tmp_path), "--variable", f"BASE_URL:{stack.base_url}",
-                        "--variable", f"API_TOKEN:{TOKEN}", "--variable", "EPOCHS:100",
-                        "--variable", "TRAIN_TIMEOUT:100 s", "--variable", "READY_TIMEOUT:60 s",
-                        str(ROOT / "rpa" / "console.robot")], timeout=200)
+    result = run_robot(
+        [
+            "--outputdir",
+            str(tmp_path),
+            "--variable",
+            f"BASE_URL:{stack.base_url}",
+            "--variable",
+            f"API_TOKEN:{TOKEN}",
+            "--variable",
+            "EPOCHS:100",
+            "--variable",
+            "TRAIN_TIMEOUT:100 s",
+            "--variable",
+            "READY_TIMEOUT:60 s",
+            str(ROOT / "rpa" / "console.robot"),
+        ],
+        timeout=200,
+    )
     assert result.returncode == 0, f"{result.stdout[-4000:]}\n{stack.logs(1500)}"
     assert "6 tasks, 6 passed, 0 failed" in result.stdout
 
     output = (tmp_path / "output.xml").read_text()
-    assert output.count("data:image/png;base64,") == STEPS, "a screenshot of each step, embedded in the log"
+    assert output.count("data:image/png;base64,") == STEPS, (
+        "a screenshot of each step, embedded in the log"
+    )
     assert (tmp_path / "log.html").exists() and not list(tmp_path.glob("*.png"))
     load_ms = int(re.search(r"console loaded in (\d+) ms", output).group(1))
     fps = int(re.search(r"the camera shows (\d+) frames/s in the browser", output).group(1))

@@ -10,10 +10,17 @@ from services.stack import demo
 
 
 def test_robot_command_runs_the_pipeline_of_this_python_against_the_stack():
-    cmd = demo.robot_command("http://127.0.0.1:9999", Path("/o/rpa"), Path("/o/demo"), ["EPOCHS:5"], api_token="t")
+    cmd = demo.robot_command(
+        "http://127.0.0.1:9999", Path("/o/rpa"), Path("/o/demo"), ["EPOCHS:5"], api_token="t"
+    )
     assert cmd[:5] == [sys.executable, "-m", "robot", "--rpa", "--outputdir"] and cmd[5] == "/o/rpa"
     pairs = {cmd[i + 1] for i, arg in enumerate(cmd) if arg == "--variable"}
-    assert pairs == {"BASE_URL:http://127.0.0.1:9999", "DEMO_DIR:/o/demo", "API_TOKEN:t", "EPOCHS:5"}
+    assert pairs == {
+        "BASE_URL:http://127.0.0.1:9999",
+        "DEMO_DIR:/o/demo",
+        "API_TOKEN:t",
+        "EPOCHS:5",
+    }
     assert cmd[-1] == str(demo.PIPELINE) and demo.PIPELINE.exists()
 
 
@@ -29,12 +36,22 @@ def test_a_taken_port_is_replaced_by_a_free_one():
 
 
 def test_the_printed_summary_names_reached_objects_errors_and_latency():
-    text = demo.format_summary({
-        "model_id": "m1", "training_seconds": 12.3, "metrics": {"accuracy_pct": 99.5, "rmse_deg": 0.123},
-        "placements": 5, "reached": 4, "line_placements": 3, "line_reached": 3,
-        "final_errors_m": [0.0005, 0.0015, None],
-        "latency_ms": {"ik": {"p50": 1.25, "p99": 4.5}, "end_to_end": {"p50": 3.5, "p99": None}},
-    })
+    text = demo.format_summary(
+        {
+            "model_id": "m1",
+            "training_seconds": 12.3,
+            "metrics": {"accuracy_pct": 99.5, "rmse_deg": 0.123},
+            "placements": 5,
+            "reached": 4,
+            "line_placements": 3,
+            "line_reached": 3,
+            "final_errors_m": [0.0005, 0.0015, None],
+            "latency_ms": {
+                "ik": {"p50": 1.25, "p99": 4.5},
+                "end_to_end": {"p50": 3.5, "p99": None},
+            },
+        }
+    )
     assert "m1 in 12 s: accuracy 99.5 %, RMSE 0.123°" in text
     assert "4 of 5 reached (3 of 3 on the line" in text
     assert "max 1.50 mm, mean 1.00 mm" in text

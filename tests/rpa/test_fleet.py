@@ -23,8 +23,20 @@ ROBOTS = {
 def test_fleet_trains_deploys_and_reaches_for_every_planar_robot(tmp_path):
     app, state = make_app(Script(robots=ROBOTS))
     with serve(app, free_port()) as url:
-        result = run_robot(["--outputdir", str(tmp_path), "--variable", f"BASE_URL:{url}", "--variable", "EPOCHS:50",
-                            "--variable", "PLACEMENTS:2", str(ROOT / "rpa" / "fleet.robot")], ROOT)
+        result = run_robot(
+            [
+                "--outputdir",
+                str(tmp_path),
+                "--variable",
+                f"BASE_URL:{url}",
+                "--variable",
+                "EPOCHS:50",
+                "--variable",
+                "PLACEMENTS:2",
+                str(ROOT / "rpa" / "fleet.robot"),
+            ],
+            ROOT,
+        )
     assert result.returncode == 0, result.stdout[-3000:]
     # One training per planar robot, for its own link lengths, on the line scaled to its reach.
     trained = {b["robot_id"]: b for b in state.train_bodies}
@@ -43,10 +55,28 @@ def test_fleet_trains_deploys_and_reaches_for_every_planar_robot(tmp_path):
 def test_pipeline_takes_the_robots_link_lengths_from_its_description(tmp_path):
     app, state = make_app(Script(robots=ROBOTS))
     with serve(app, free_port()) as url:
-        result = run_robot(["--outputdir", str(tmp_path / "rpa"), "--variable", f"BASE_URL:{url}", "--variable", "ROBOT_ID:arm1",
-                            "--variable", "PLACEMENTS:2", "--variable", "EPOCHS:50", "--variable", "X_MIN:0.1",
-                            "--variable", "X_MAX:0.3", "--variable", f"DEMO_DIR:{tmp_path / 'demo'}",
-                            str(ROOT / "rpa" / "pipeline.robot")], ROOT)
+        result = run_robot(
+            [
+                "--outputdir",
+                str(tmp_path / "rpa"),
+                "--variable",
+                f"BASE_URL:{url}",
+                "--variable",
+                "ROBOT_ID:arm1",
+                "--variable",
+                "PLACEMENTS:2",
+                "--variable",
+                "EPOCHS:50",
+                "--variable",
+                "X_MIN:0.1",
+                "--variable",
+                "X_MAX:0.3",
+                "--variable",
+                f"DEMO_DIR:{tmp_path / 'demo'}",
+                str(ROOT / "rpa" / "pipeline.robot"),
+            ],
+            ROOT,
+        )
     assert result.returncode == 0, result.stdout[-3000:]
     (body,) = state.train_bodies
     assert body["robot_id"] == "arm1" and body["robot"]["link_lengths"] == [0.3, 0.25]
@@ -58,9 +88,33 @@ def test_pipeline_takes_the_robots_link_lengths_from_its_description(tmp_path):
 def test_given_link_lengths_win_over_the_description(tmp_path):
     app, state = make_app(Script(robots=ROBOTS))
     with serve(app, free_port()) as url:
-        result = run_robot(["--outputdir", str(tmp_path / "rpa"), "--variable", f"BASE_URL:{url}", "--variable", "ROBOT_ID:arm1",
-                            "--variable", "L1:0.31", "--variable", "L2:0.26", "--variable", "PLACEMENTS:2", "--variable", "EPOCHS:50",
-                            "--variable", "X_MIN:0.1", "--variable", "X_MAX:0.3", "--variable", f"DEMO_DIR:{tmp_path / 'demo'}",
-                            "--test", "Train A Model From The Assistant's Inputs", str(ROOT / "rpa" / "pipeline.robot")], ROOT)
+        result = run_robot(
+            [
+                "--outputdir",
+                str(tmp_path / "rpa"),
+                "--variable",
+                f"BASE_URL:{url}",
+                "--variable",
+                "ROBOT_ID:arm1",
+                "--variable",
+                "L1:0.31",
+                "--variable",
+                "L2:0.26",
+                "--variable",
+                "PLACEMENTS:2",
+                "--variable",
+                "EPOCHS:50",
+                "--variable",
+                "X_MIN:0.1",
+                "--variable",
+                "X_MAX:0.3",
+                "--variable",
+                f"DEMO_DIR:{tmp_path / 'demo'}",
+                "--test",
+                "Train A Model From The Assistant's Inputs",
+                str(ROOT / "rpa" / "pipeline.robot"),
+            ],
+            ROOT,
+        )
     assert result.returncode == 0, result.stdout[-3000:]
     assert state.train_bodies[0]["robot"]["link_lengths"] == [0.31, 0.26]

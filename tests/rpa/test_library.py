@@ -20,8 +20,11 @@ from tests.conftest import ROOT, free_port
 from tests.rpa.fake_gateway import Script, make_app, serve
 
 # The package as Robot Framework imports it (`Library    PinnbotLibrary/`): by path, under its own name.
-spec = importlib.util.spec_from_file_location("PinnbotLibrary", ROOT / "rpa" / "PinnbotLibrary" / "__init__.py",
-                                              submodule_search_locations=[str(ROOT / "rpa" / "PinnbotLibrary")])
+spec = importlib.util.spec_from_file_location(
+    "PinnbotLibrary",
+    ROOT / "rpa" / "PinnbotLibrary" / "__init__.py",
+    submodule_search_locations=[str(ROOT / "rpa" / "PinnbotLibrary")],
+)
 lib_module = importlib.util.module_from_spec(spec)
 sys.modules["PinnbotLibrary"] = lib_module
 spec.loader.exec_module(lib_module)
@@ -63,7 +66,9 @@ def test_positions_along_line_refuses_no_positions(bad):
         lib_module.positions_along_line(bad, 0.5, 0.2, -0.3, 0.6)
 
 
-@pytest.mark.parametrize("text, point", [("0.3, 0.35", [0.3, 0.35]), ("[0.1,-0.2]", [0.1, -0.2]), ((1, 2), [1.0, 2.0])])
+@pytest.mark.parametrize(
+    "text, point", [("0.3, 0.35", [0.3, 0.35]), ("[0.1,-0.2]", [0.1, -0.2]), ((1, 2), [1.0, 2.0])]
+)
 def test_parse_point_accepts_lists_and_text(text, point):
     assert lib_module.parse_point(text) == point
 
@@ -84,22 +89,29 @@ def test_route_starts_at_the_nearer_end_and_keeps_steps_short():
     assert max(steps) <= 0.12 + 1e-9
     assert sum(1 for _, waypoint in route if waypoint) == len(route) - 3
     # Already close: no waypoints at all.
-    assert lib_module.route_from([0.0, 0.2], [[0.05, 0.2], [0.1, 0.2]], 0.12) == [([0.05, 0.2], False), ([0.1, 0.2], False)]
+    assert lib_module.route_from([0.0, 0.2], [[0.05, 0.2], [0.1, 0.2]], 0.12) == [
+        ([0.05, 0.2], False),
+        ([0.1, 0.2], False),
+    ]
     with pytest.raises(ValueError, match="max_step"):
         lib_module.route_from([0, 0], line, 0)
 
 
 def test_summary_json_has_no_nan():
-    assert lib_module.finite_or_none({"a": [1.0, math.nan], "b": {"c": math.inf}}) == {"a": [1.0, None], "b": {"c": None}}
+    assert lib_module.finite_or_none({"a": [1.0, math.nan], "b": {"c": math.inf}}) == {
+        "a": [1.0, None],
+        "b": {"c": None},
+    }
 
 
 def test_latency_chart_is_a_png():
-    png = lib_module.latency_chart_png({"ik": {"p50": 1.0, "p99": 2.0}, "end_to_end": {"p50": 9.0, "p99": math.nan}})
+    png = lib_module.latency_chart_png(
+        {"ik": {"p50": 1.0, "p99": 2.0}, "end_to_end": {"p50": 9.0, "p99": math.nan}}
+    )
     assert png.startswith(b"\x89PNG")
 
 
 # ---------------------------------------------------------------- against the stand-in gateway
-
 
 
 @pytest.mark.e2e
@@ -128,14 +140,35 @@ def test_wait_until_gateway_is_ready_fails_when_nothing_listens():
 @pytest.mark.e2e
 def test_start_training_sends_the_assistants_inputs(gateway):
     library, state = gateway
-    job_id = library.start_training(l1=0.6, l2=0.3, slope=-1.0, intercept=0.1, x_min=-0.2, x_max=0.5,
-                                    epochs=123, physics_weight=0.4, seed=7)
+    job_id = library.start_training(
+        l1=0.6,
+        l2=0.3,
+        slope=-1.0,
+        intercept=0.1,
+        x_min=-0.2,
+        x_max=0.5,
+        epochs=123,
+        physics_weight=0.4,
+        seed=7,
+    )
     assert job_id == "job1"
     body = state.train_bodies[0]
     assert body["robot"] == {"kind": "planar2r", "link_lengths": [0.6, 0.3]}
-    assert body["dataset"] == {"kind": "line", "slope": -1.0, "intercept": 0.1, "x_min": -0.2, "x_max": 0.5,
-                               "n_train": 30, "n_eval": 100}
-    assert (body["epochs"], body["physics_weight"], body["seed"], body["deploy"]) == (123, 0.4, 7, False)
+    assert body["dataset"] == {
+        "kind": "line",
+        "slope": -1.0,
+        "intercept": 0.1,
+        "x_min": -0.2,
+        "x_max": 0.5,
+        "n_train": 30,
+        "n_eval": 100,
+    }
+    assert (body["epochs"], body["physics_weight"], body["seed"], body["deploy"]) == (
+        123,
+        0.4,
+        7,
+        False,
+    )
     assert "learning_rate" not in body
 
 
@@ -148,7 +181,9 @@ def test_start_training_refuses_an_unknown_dataset(gateway):
 
 
 @pytest.mark.e2e
-@pytest.mark.parametrize("gateway", [Script(events=True), Script(events=False)], indirect=True, ids=["sse", "polling"])
+@pytest.mark.parametrize(
+    "gateway", [Script(events=True), Script(events=False)], indirect=True, ids=["sse", "polling"]
+)
 def test_wait_until_training_finishes_returns_the_final_job(gateway):
     library, _ = gateway
     library.start_training(epochs=50)
@@ -199,7 +234,10 @@ def test_log_training_plots_fetches_pngs_and_saves_them(gateway, tmp_path):
     library.start_training(epochs=50)
     library.wait_until_training_finishes(timeout=10)
     urls = library.log_training_plots(save_dir=str(tmp_path))
-    assert urls == ["/models/model-job1/plots/loss.png", "/models/model-job1/plots/predicted_vs_actual.png"]
+    assert urls == [
+        "/models/model-job1/plots/loss.png",
+        "/models/model-job1/plots/predicted_vs_actual.png",
+    ]
     saved = sorted(p.name for p in tmp_path.iterdir())
     assert saved == ["model-job1_loss.png", "model-job1_predicted_vs_actual.png"]
     assert all((tmp_path / name).read_bytes().startswith(b"\x89PNG") for name in saved)
@@ -258,7 +296,9 @@ def test_write_summary_has_the_contracted_keys(gateway, tmp_path):
     library, _ = gateway
     library.start_training(epochs=50)
     library.wait_until_training_finishes(timeout=10)
-    for position in library.route_from_end_effector(lib_module.positions_along_line(2, 0.5, 0.2, 0.4, 0.6)):
+    for position in library.route_from_end_effector(
+        lib_module.positions_along_line(2, 0.5, 0.2, 0.4, 0.6)
+    ):
         object_id = library.place_object(position)
         library.wait_until_arm_reaches_object(object_id, timeout=5)
         library.remove_object(object_id)
@@ -295,14 +335,29 @@ def test_the_token_goes_with_mutating_requests(gateway):
 
 
 def run_robot(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "robot", "--rpa", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=120, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "robot", "--rpa", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
 
 
 @pytest.mark.e2e
 def test_pipeline_dry_run_parses_with_the_inputs_file(tmp_path):
-    result = run_robot(["--dryrun", "--outputdir", str(tmp_path), "--variablefile",
-                        str(ROOT / "rpa" / "inputs" / "paper.yaml"), str(ROOT / "rpa" / "pipeline.robot")], ROOT)
+    result = run_robot(
+        [
+            "--dryrun",
+            "--outputdir",
+            str(tmp_path),
+            "--variablefile",
+            str(ROOT / "rpa" / "inputs" / "paper.yaml"),
+            str(ROOT / "rpa" / "pipeline.robot"),
+        ],
+        ROOT,
+    )
     assert result.returncode == 0, result.stdout[-3000:]
 
 
@@ -310,17 +365,38 @@ def test_pipeline_dry_run_parses_with_the_inputs_file(tmp_path):
 def test_pipeline_runs_against_the_gateway_contract(tmp_path):
     app, state = make_app(Script(not_ready_for=2))
     with serve(app, free_port()) as url:
-        result = run_robot(["--outputdir", str(tmp_path / "rpa"), "--variable", f"BASE_URL:{url}",
-                            "--variable", "PLACEMENTS:3", "--variable", "EPOCHS:100", "--variable", "X_MIN:0.4",
-                            "--variable", "LEARNING_RATE:0.002",
-                            "--variable", f"DEMO_DIR:{tmp_path / 'demo'}", str(ROOT / "rpa" / "pipeline.robot")], ROOT)
+        result = run_robot(
+            [
+                "--outputdir",
+                str(tmp_path / "rpa"),
+                "--variable",
+                f"BASE_URL:{url}",
+                "--variable",
+                "PLACEMENTS:3",
+                "--variable",
+                "EPOCHS:100",
+                "--variable",
+                "X_MIN:0.4",
+                "--variable",
+                "LEARNING_RATE:0.002",
+                "--variable",
+                f"DEMO_DIR:{tmp_path / 'demo'}",
+                str(ROOT / "rpa" / "pipeline.robot"),
+            ],
+            ROOT,
+        )
     assert result.returncode == 0, result.stdout[-3000:]
     summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
     assert summary["placements"] == summary["reached"] >= 3
     assert summary["line_placements"] == summary["line_reached"] == 3
     assert set(summary["latency_ms"]["end_to_end"]) >= {"p50", "p99"}
     body = state.train_bodies[0]
-    assert (body["epochs"], body["learning_rate"], body["dataset"]["kind"], body["dataset"]["x_min"]) == (100, 0.002, "line", 0.4)
+    assert (
+        body["epochs"],
+        body["learning_rate"],
+        body["dataset"]["kind"],
+        body["dataset"]["x_min"],
+    ) == (100, 0.002, "line", 0.4)
     assert state.deployed == "model-job1"
     assert len(state.removed) == summary["placements"]
     # The two training plots, the latency chart and the reach plot, embedded in the log.

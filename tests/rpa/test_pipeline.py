@@ -38,14 +38,25 @@ def test_the_pipeline_trains_deploys_and_reaches_every_object(tmp_path, capfd):
         "TRAIN_TIMEOUT:90 s",
     ]
     http_port = free_port()
-    args = ["--out", str(tmp_path), "--router-port", str(free_port()), "--http-port", str(http_port),
-            "--ready-timeout", "90"]
+    args = [
+        "--out",
+        str(tmp_path),
+        "--router-port",
+        str(free_port()),
+        "--http-port",
+        str(http_port),
+        "--ready-timeout",
+        "90",
+    ]
     for variable in variables:
         args += ["--variable", variable]
     rc = demo.main(args)
     captured = capfd.readouterr()
     printed = captured.out
-    logs = "\n".join(f"----- {p.name}\n{p.read_text(errors='replace')[-2000:]}" for p in (tmp_path / "demo" / "logs").glob("*.log"))
+    logs = "\n".join(
+        f"----- {p.name}\n{p.read_text(errors='replace')[-2000:]}"
+        for p in (tmp_path / "demo" / "logs").glob("*.log")
+    )
     assert rc == 0, f"{printed[-4000:]}\n{captured.err[-3000:]}\n{logs}"
 
     demo_dir, rpa_dir = tmp_path / "demo", tmp_path / "rpa"
@@ -62,7 +73,9 @@ def test_the_pipeline_trains_deploys_and_reaches_every_object(tmp_path, capfd):
     assert summary["job_status"] == "succeeded"
     assert summary["deployed_model"] == summary["model_id"]
     assert summary["metrics"]["accuracy_pct"] >= 96.2 and summary["metrics"]["rmse_deg"] <= 0.85
-    assert summary["training"]["dataset"]["kind"] == "line" and summary["training"]["epochs"] == EPOCHS
+    assert (
+        summary["training"]["dataset"]["kind"] == "line" and summary["training"]["epochs"] == EPOCHS
+    )
     for name in ("latency.png", "reach.png", f"{summary['model_id']}_loss.png"):
         assert (demo_dir / name).read_bytes().startswith(b"\x89PNG"), name
     assert (rpa_dir / "log.html").exists() and (rpa_dir / "report.html").exists()

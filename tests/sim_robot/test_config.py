@@ -16,7 +16,12 @@ def test_sim_settings_read_their_prefix_and_the_shared_zenoh_env(monkeypatch):
     monkeypatch.setenv("PINNBOT_SIM_REALTIME", "false")
     monkeypatch.setenv("PINNBOT_ZENOH_CONNECT", "tcp/127.0.0.1:7999")
     s = SimRobotSettings()
-    assert (s.robot_id, s.link_lengths, s.watchdog_s, s.realtime) == ("arm3", [0.6, 0.3], 0.25, False)
+    assert (s.robot_id, s.link_lengths, s.watchdog_s, s.realtime) == (
+        "arm3",
+        [0.6, 0.3],
+        0.25,
+        False,
+    )
     assert s.zenoh_connect == ["tcp/127.0.0.1:7999"]
 
 

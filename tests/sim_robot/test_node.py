@@ -33,7 +33,9 @@ pytestmark = pytest.mark.transport
 @contextmanager
 def node_running(client_settings, **overrides):
     """The node in a thread with its own session and stop event; yields its settings."""
-    settings = SimRobotSettings(**{**client_settings.model_dump(), "instance": "t", "camera_rate_hz": 10.0, **overrides})
+    settings = SimRobotSettings(
+        **{**client_settings.model_dump(), "instance": "t", "camera_rate_hz": 10.0, **overrides}
+    )
     stop = threading.Event()
     node_session = open_session(settings)
     thread = threading.Thread(target=run, args=(settings, node_session, stop), daemon=True)
@@ -55,7 +57,9 @@ def sim_node(client_settings):
 
 def collect(session, key: str):
     got: list = []
-    sub = session.declare_subscriber(key, lambda s: got.append((time.monotonic(), s.payload.to_bytes(), s.attachment)))
+    sub = session.declare_subscriber(
+        key, lambda s: got.append((time.monotonic(), s.payload.to_bytes(), s.attachment))
+    )
     return got, sub
 
 
@@ -93,7 +97,11 @@ def test_joint_states_arrive_at_100_hz_or_more(session, sim_node):
     print(f"joint states: {rate:.0f} Hz")
     assert rate >= 100
     state = JointState.model_validate_json(window[-1][1])
-    assert state.robot == "arm0" and state.name == ["joint1", "joint2"] and len(state.end_effector) == 2
+    assert (
+        state.robot == "arm0"
+        and state.name == ["joint1", "joint2"]
+        and len(state.end_effector) == 2
+    )
     assert state.holding  # no target has come yet
     assert state.position == pytest.approx([0.0, 1.0], abs=1e-3)
 
@@ -119,11 +127,19 @@ def test_scene_place_list_remove_and_errors(session, sim_node):
     body, _ = query(session, keys.scene("arm0", "state"))
     state = SceneState.model_validate_json(body)
     assert state.objects[0].position == [0.6, 0.3] and len(state.end_effector) == 2
-    body, err = query(session, keys.scene("arm0", "remove"), json.dumps({"object_id": placed.object_id}).encode())
+    body, err = query(
+        session, keys.scene("arm0", "remove"), json.dumps({"object_id": placed.object_id}).encode()
+    )
     assert err is None and SceneObject.model_validate_json(body).object_id == placed.object_id
-    _, err = query(session, keys.scene("arm0", "remove"), json.dumps({"object_id": placed.object_id}).encode())
+    _, err = query(
+        session, keys.scene("arm0", "remove"), json.dumps({"object_id": placed.object_id}).encode()
+    )
     error = json.loads(err)
-    assert error["status"] == 404 and error["field"] == "object_id" and "unknown object_id" in error["error"]
+    assert (
+        error["status"] == 404
+        and error["field"] == "object_id"
+        and "unknown object_id" in error["error"]
+    )
     _, err = query(session, keys.scene("arm0", "place"), b'{"position": [0.6, NaN]}')
     assert json.loads(err)["field"].startswith("position") and json.loads(err)["status"] == 422
     _, err = query(session, keys.scene("arm0", "place"), b'{"position": [9.0, 0.0]}')
@@ -138,7 +154,9 @@ def test_a_joint_target_moves_the_arm(session, sim_node):
     goal = [0.8, -0.6]
 
     def arrived():
-        session.put(keys.joint_targets("arm0"), target(goal))  # a stream of targets, as the loop sends
+        session.put(
+            keys.joint_targets("arm0"), target(goal)
+        )  # a stream of targets, as the loop sends
         if not got:
             return False
         state = JointState.model_validate_json(got[-1][1])
@@ -146,14 +164,22 @@ def test_a_joint_target_moves_the_arm(session, sim_node):
 
     state = wait_until(arrived, timeout=10, interval=0.05, what="the arm at its target")
     sub.undeclare()
-    planar_fk = [0.5 * math.cos(0.8) + 0.4 * math.cos(0.2), 0.5 * math.sin(0.8) + 0.4 * math.sin(0.2)]
+    planar_fk = [
+        0.5 * math.cos(0.8) + 0.4 * math.cos(0.2),
+        0.5 * math.sin(0.8) + 0.4 * math.sin(0.2),
+    ]
     assert state.end_effector == pytest.approx(planar_fk, abs=1e-3)
 
 
-def test_malformed_and_foreign_targets_are_dropped_and_counted_and_the_node_keeps_running(session, sim_node):
+def test_malformed_and_foreign_targets_are_dropped_and_counted_and_the_node_keeps_running(
+    session, sim_node
+):
     # A first counted target proves the route is up, so that no bad one below is lost in transit.
     wait_until(
-        lambda: session.put(keys.joint_targets("arm0"), target([0.0, 1.0])) or stats(session)["counters"].get("joint_targets"),
+        lambda: (
+            session.put(keys.joint_targets("arm0"), target([0.0, 1.0]))
+            or stats(session)["counters"].get("joint_targets")
+        ),
         interval=0.05,
         what="a first target",
     )
@@ -169,7 +195,11 @@ def test_malformed_and_foreign_targets_are_dropped_and_counted_and_the_node_keep
         session.put(keys.joint_targets("arm0"), payload)
     session.put(keys.joint_targets("arm0"), target([2.0, 0.0], robot="arm1"))
     counted = wait_until(
-        lambda: (s := stats(session))["dropped"].get("joint_targets") == 4 and s["counters"].get("joint_targets_other_robot") == 1 and s,
+        lambda: (
+            (s := stats(session))["dropped"].get("joint_targets") == 4
+            and s["counters"].get("joint_targets_other_robot") == 1
+            and s
+        ),
         timeout=5,
         what="drops counted",
     )
@@ -177,8 +207,15 @@ def test_malformed_and_foreign_targets_are_dropped_and_counted_and_the_node_keep
     # Still alive and still obeying valid targets.
     got, sub = collect(session, keys.joint_states("arm0"))
     wait_until(
-        lambda: session.put(keys.joint_targets("arm0"), target([0.2, 1.2]))
-        or (got and np.allclose(JointState.model_validate_json(got[-1][1]).position, [0.2, 1.2], atol=1e-3)),
+        lambda: (
+            session.put(keys.joint_targets("arm0"), target([0.2, 1.2]))
+            or (
+                got
+                and np.allclose(
+                    JointState.model_validate_json(got[-1][1]).position, [0.2, 1.2], atol=1e-3
+                )
+            )
+        ),
         timeout=10,
         interval=0.05,
         what="a valid target after the bad ones",
@@ -207,29 +244,49 @@ def test_a_7_joint_target_moves_the_iiwa_and_a_planar_one_is_dropped(session, cl
 
         wait_until(lambda: len(images) >= 1, timeout=5, what="a camera image")
         header = ImageHeader.model_validate_json(images[-1][2].to_bytes())
-        assert header.arm == "kuka_iiwa" and len(header.joint_position) == 7 and header.intrinsics.depth > 0
+        assert (
+            header.arm == "kuka_iiwa"
+            and len(header.joint_position) == 7
+            and header.intrinsics.depth > 0
+        )
 
         session.put(keys.joint_targets("arm0"), target([0.1, 0.2]))  # the planar arm's length
-        wait_until(lambda: stats(session)["dropped"].get("joint_targets") == 1, timeout=5, what="the 2-joint target dropped")
+        wait_until(
+            lambda: stats(session)["dropped"].get("joint_targets") == 1,
+            timeout=5,
+            what="the 2-joint target dropped",
+        )
         states_sub.undeclare()
         images_sub.undeclare()
 
 
 @pytest.mark.e2e
-def test_the_real_process_publishes_and_stops_cleanly_on_sigterm(session, router_endpoint, processes):
+def test_the_real_process_publishes_and_stops_cleanly_on_sigterm(
+    session, router_endpoint, processes
+):
     proc = processes(
         "services.sim_robot",
-        env={"PINNBOT_ZENOH_CONNECT": router_endpoint, "PINNBOT_SIM_ROBOT_ID": "arm7", "PINNBOT_SIM_CAMERA_RATE_HZ": "5"},
+        env={
+            "PINNBOT_ZENOH_CONNECT": router_endpoint,
+            "PINNBOT_SIM_ROBOT_ID": "arm7",
+            "PINNBOT_SIM_CAMERA_RATE_HZ": "5",
+        },
     )
     got, sub = collect(session, keys.joint_states("arm7"))
-    wait_until(lambda: len(got) > 20, timeout=20, what=f"joint states from the process; log:\n{proc.log()}")
+    wait_until(
+        lambda: len(got) > 20, timeout=20, what=f"joint states from the process; log:\n{proc.log()}"
+    )
     start = len(got)
     time.sleep(1.0)
     window = got[start:]
     rate = (len(window) - 1) / (window[-1][0] - window[0][0])
     print(f"joint states from the process: {rate:.0f} Hz")
     assert rate >= 100
-    alive = [str(r.ok.key_expr) for r in session.liveliness().get(keys.alive("sim_robot"), timeout=2.0) if r.ok]
+    alive = [
+        str(r.ok.key_expr)
+        for r in session.liveliness().get(keys.alive("sim_robot"), timeout=2.0)
+        if r.ok
+    ]
     assert alive == ["pinnbot/alive/sim_robot/0"]
     proc.signal(signal.SIGTERM)
     proc.proc.wait(10)
@@ -238,19 +295,34 @@ def test_the_real_process_publishes_and_stops_cleanly_on_sigterm(session, router
 
 
 def test_scene_shape_colour_and_appearance_over_the_bus(session, sim_node):
-    body, err = query(session, keys.scene("arm0", "place"), b'{"position": [0.6, 0.3], "shape": "cube", "color": [0, 0, 1]}')
+    body, err = query(
+        session,
+        keys.scene("arm0", "place"),
+        b'{"position": [0.6, 0.3], "shape": "cube", "color": [0, 0, 1]}',
+    )
     assert err is None
     placed = SceneObject.model_validate_json(body)
     assert placed.shape == "cube" and placed.color == [0.0, 0.0, 1.0]
-    _, err = query(session, keys.scene("arm0", "place"), b'{"position": [0.6, 0.3], "color": [0, 2, 1]}')
+    _, err = query(
+        session, keys.scene("arm0", "place"), b'{"position": [0.6, 0.3], "color": [0, 2, 1]}'
+    )
     assert json.loads(err)["field"].startswith("color") and json.loads(err)["status"] == 422
     body, err = query(session, keys.scene("arm0", "appearance"))
     assert err is None and SceneAppearance.model_validate_json(body) == SceneAppearance()
     # A new texture is drawn and loaded in the query (0.1-0.3 s here): more than the default wait.
-    body, err = query(session, keys.scene("arm0", "appearance"), b'{"light_ambient": 0.4, "table_texture": "wood"}', timeout=5.0)
+    body, err = query(
+        session,
+        keys.scene("arm0", "appearance"),
+        b'{"light_ambient": 0.4, "table_texture": "wood"}',
+        timeout=5.0,
+    )
     assert err is None, err
     changed = SceneAppearance.model_validate_json(body)
-    assert changed.light_ambient == 0.4 and changed.table_texture == "wood" and changed.light_intensity == 0.3
+    assert (
+        changed.light_ambient == 0.4
+        and changed.table_texture == "wood"
+        and changed.light_intensity == 0.3
+    )
     _, err = query(session, keys.scene("arm0", "appearance"), b'{"light_direction": [0, 0, 0]}')
     assert json.loads(err)["field"].startswith("light_direction")
     body, _ = query(session, keys.scene("arm0", "state"))

@@ -11,19 +11,30 @@ LIMITS = (np.array([-math.pi, -math.pi]), np.array([math.pi, math.pi]))
 
 
 def gains(**overrides) -> PIDGains:
-    base = {"kp": (400.0, 60.0), "ki": (1000.0, 150.0), "kd": (25.0, 3.0), "max_velocity": (4.0, 4.0), "max_acceleration": (30.0, 30.0), "max_effort": (40.0, 15.0)}
+    base = {
+        "kp": (400.0, 60.0),
+        "ki": (1000.0, 150.0),
+        "kd": (25.0, 3.0),
+        "max_velocity": (4.0, 4.0),
+        "max_acceleration": (30.0, 30.0),
+        "max_effort": (40.0, 15.0),
+    }
     return PIDGains(**{**base, **overrides})
 
 
 def test_target_resolution_is_wrap_aware_inside_the_limits():
     lower, upper = LIMITS
     # 3.5 rad is −2.78 rad: the equivalent inside ±π is tracked, not a clamp to π.
-    assert resolve_target([3.5, -3.5], [0.0, 0.0], lower, upper) == pytest.approx([3.5 - 2 * math.pi, -3.5 + 2 * math.pi])
+    assert resolve_target([3.5, -3.5], [0.0, 0.0], lower, upper) == pytest.approx(
+        [3.5 - 2 * math.pi, -3.5 + 2 * math.pi]
+    )
     # From 3.0 to −3.0 the short way (+0.28 rad) would cross the +π limit: the long way is taken.
     assert resolve_target([-3.0, 0.1], [3.0, 0.0], lower, upper) == pytest.approx([-3.0, 0.1])
     # A joint that may turn more than once goes the short way.
     wide = (np.array([-2 * math.pi, -math.pi]), np.array([2 * math.pi, math.pi]))
-    assert resolve_target([-3.0, 0.0], [3.0, 0.0], *wide) == pytest.approx([-3.0 + 2 * math.pi, 0.0])
+    assert resolve_target([-3.0, 0.0], [3.0, 0.0], *wide) == pytest.approx(
+        [-3.0 + 2 * math.pi, 0.0]
+    )
 
 
 def test_target_without_an_equivalent_inside_the_limits_clamps_to_the_nearer_limit():

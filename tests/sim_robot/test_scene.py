@@ -47,8 +47,14 @@ def test_each_shape_shows_in_its_colour_where_it_lies_and_differs_in_outline():
     outline = {}
     with ArmWorld(SimRobotSettings(watchdog_s=0)) as world:
         world.reset_joints(Q)
-        for shape, colour in (("sphere", [0.0, 0.0, 1.0]), ("cube", [0.0, 1.0, 0.0]), ("cylinder", [1.0, 1.0, 0.0])):
-            placed = world.place_object(world.arm.camera_to_world(np.array([0.03, -0.02]), Q), shape=shape, color=colour)
+        for shape, colour in (
+            ("sphere", [0.0, 0.0, 1.0]),
+            ("cube", [0.0, 1.0, 0.0]),
+            ("cylinder", [1.0, 1.0, 0.0]),
+        ):
+            placed = world.place_object(
+                world.arm.camera_to_world(np.array([0.03, -0.02]), Q), shape=shape, color=colour
+            )
             assert placed.shape == shape and placed.color == colour
             assert [o.shape for o in world.scene_state().objects] == [shape]
             rgb, _ = world.render()
@@ -56,7 +62,9 @@ def test_each_shape_shows_in_its_colour_where_it_lies_and_differs_in_outline():
             u, v = pixel_of(world, [0.03, -0.02])
             centre = rgb[v, u].astype(int)
             expected = (np.array(colour) * 255).astype(int)
-            assert np.abs(centre - expected).max() < 60, f"{shape}: {centre} at its centre, not {expected}"
+            assert np.abs(centre - expected).max() < 60, (
+                f"{shape}: {centre} at its centre, not {expected}"
+            )
             table = np.array([199, 199, 194])
             mask = (np.abs(rgb.astype(int) - table).max(axis=2) > 40).astype(np.uint8)
             points = cv2.findNonZero(mask)
@@ -73,8 +81,12 @@ def test_texture_and_light_change_the_image_and_the_scene_reports_them():
         plain, _ = world.render()
         world.set_appearance(SceneAppearance(table_texture="checker", texture_seed=4))
         checker, _ = world.render()
-        assert checker.reshape(-1, 3).std(axis=0).max() > 20 > plain.reshape(-1, 3).std(axis=0).max()
-        dim = SceneAppearance(light_ambient=0.2, light_intensity=0.2, light_direction=[1.0, 0.0, 1.0])
+        assert (
+            checker.reshape(-1, 3).std(axis=0).max() > 20 > plain.reshape(-1, 3).std(axis=0).max()
+        )
+        dim = SceneAppearance(
+            light_ambient=0.2, light_intensity=0.2, light_direction=[1.0, 0.0, 1.0]
+        )
         world.set_appearance(dim)
         darker, _ = world.render()
         assert darker.mean() < 0.6 * plain.mean()

@@ -40,7 +40,9 @@ def ready_eye(world: SpatialArmWorld) -> np.ndarray:
 def look_down_from(world: SpatialArmWorld, eye, yaw: float) -> np.ndarray:
     """Joints that put the camera at `eye` looking straight down, x at heading `yaw`."""
     solution = SpatialIK(world.chain).solve(
-        tool_camera.tip_pose_for_camera(world.arm_name, eye, yaw), seeds=[ready(world)], rng=np.random.default_rng(0)
+        tool_camera.tip_pose_for_camera(world.arm_name, eye, yaw),
+        seeds=[ready(world)],
+        rng=np.random.default_rng(0),
     )
     assert solution.ok
     return solution.q
@@ -53,7 +55,10 @@ def test_the_ready_pose_is_planned_looking_straight_down_over_the_object_ring(wo
     world.reset_joints(ready(world))
     eye, rotation = world.camera_pose()  # from the simulated links
     assert eye == pytest.approx(ready_eye(world), abs=1e-6)
-    assert eye[2] == pytest.approx(world.tuning.view_height_m, abs=1e-4) and world.tuning.view_height_m > 0.1
+    assert (
+        eye[2] == pytest.approx(world.tuning.view_height_m, abs=1e-4)
+        and world.tuning.view_height_m > 0.1
+    )
     assert world.near_reach < math.hypot(eye[0], eye[1]) < world.far_reach
     assert (world.near_reach, world.far_reach) == world.plan.object_reach_m
     assert rotation[:, 2] == pytest.approx([0, 0, 1], abs=1e-4)
@@ -76,17 +81,28 @@ def test_a_fresh_world_starts_at_the_ready_pose_holding(world):
 def test_pid_settles_a_move_on_every_joint_to_1mm_in_1_5s_without_oscillation(world, move):
     # Each joint moves by the move's amount, away from its nearer limit (the ready pose is planned).
     start = ready(world)
-    target = np.where((start + move <= world.chain.upper) & (start + move >= world.chain.lower), start + move, start - move)
+    target = np.where(
+        (start + move <= world.chain.upper) & (start + move >= world.chain.lower),
+        start + move,
+        start - move,
+    )
     assert world.chain.within_limits(target)
     settled, info = settle_time(world, start, target, duration=2.0)
     errors = info["errors"]
-    print(f"{world.arm_name}: within 1 mm after {settled:.3f} s, final error {info['final_error'] * 1e3:.4f} mm")
+    print(
+        f"{world.arm_name}: within 1 mm after {settled:.3f} s, final error {info['final_error'] * 1e3:.4f} mm"
+    )
     assert settled <= 1.5
     # No oscillation: once within 1 mm it stays there (the first entry is the last), and rests.
-    assert np.all(errors[round(settled / world.dt):] <= 1e-3) and errors[: round(settled / world.dt)].min() > 1e-3
+    assert (
+        np.all(errors[round(settled / world.dt) :] <= 1e-3)
+        and errors[: round(settled / world.dt)].min() > 1e-3
+    )
     assert info["final_error"] < 1e-5 and np.all(np.abs(world.joint_velocities()) < 1e-3)
     gains = world.pid.gains
-    assert np.all(info["peak_velocity"] <= np.array(gains.max_velocity) * 1.02), info["peak_velocity"]
+    assert np.all(info["peak_velocity"] <= np.array(gains.max_velocity) * 1.02), info[
+        "peak_velocity"
+    ]
     assert np.all(info["peak_effort"] <= np.array(gains.max_effort) + 1e-9), info["peak_effort"]
 
 
@@ -98,7 +114,9 @@ def test_gains_and_limits_come_from_the_urdf_alone(world):
         assert gains.max_velocity[j] == joint.velocity and gains.max_effort[j] == joint.effort
     assert len(set(gains.kp)) == len(set(gains.kd)) == 1 and gains.kp[0] == 40.0**2
     assert gains.max_acceleration == (DEFAULT_ACCELERATION,) * world.dof
-    assert world.pid.lower == pytest.approx(world.chain.lower) and world.pid.upper == pytest.approx(world.chain.upper)
+    assert world.pid.lower == pytest.approx(world.chain.lower) and world.pid.upper == pytest.approx(
+        world.chain.upper
+    )
     # The Panda's file gives every link the same 0.1 kg·m² tensor: a placeholder, estimated instead.
     assert world.tuning.inertia_from_file == (world.arm_name == "kuka_iiwa")
 
@@ -125,7 +143,9 @@ def test_watchdog_holds_position_when_targets_stop(world):
         w.step(round(1.0 / w.dt))
         assert w.holding and w.target == pytest.approx(held)
         assert np.all(np.abs(w.joint_positions() - held) < 1e-3)  # stays where it tripped...
-        assert np.abs(w.joint_positions() - (q0 + MOVES[1])).max() > 0.2  # ...far from the stale target
+        assert (
+            np.abs(w.joint_positions() - (q0 + MOVES[1])).max() > 0.2
+        )  # ...far from the stale target
 
 
 def test_bad_joint_targets_raise_naming_the_field(world):
@@ -144,7 +164,9 @@ def test_joint_state_and_scene_state_describe_the_spatial_arm(world):
     assert state.end_effector == pytest.approx(ready_eye(world), abs=1e-6)  # the camera eye, xyz
     placed = world.place_object([0.5, 0.2])
     scene = world.scene_state()
-    assert len(scene.joint_positions) == 7 and scene.end_effector == pytest.approx(ready_eye(world)[:2], abs=1e-6)
+    assert len(scene.joint_positions) == 7 and scene.end_effector == pytest.approx(
+        ready_eye(world)[:2], abs=1e-6
+    )
     assert scene.link_lengths == [] and [o.object_id for o in scene.objects] == [placed.object_id]
     for r in (world.near_reach - 0.03, world.far_reach + 0.03):  # nearer and farther than the ring
         with pytest.raises(SceneError) as error:
@@ -168,7 +190,9 @@ def test_the_camera_sees_no_part_of_the_arm(world):
         world.reset_joints(q)
         rgb, _header = world.render()
         colours = np.unique(rgb.reshape(-1, 3), axis=0)
-        assert len(colours) == 1, f"{world.arm_name} at {np.round(q, 3)}: something besides the table is in view"
+        assert len(colours) == 1, (
+            f"{world.arm_name} at {np.round(q, 3)}: something besides the table is in view"
+        )
         table = colours[0] if table is None else table
         assert np.array_equal(colours[0], table)
     assert world.last_render_ms < 50
@@ -182,8 +206,12 @@ def test_header_carries_the_arm_and_the_depth_along_the_optical_axis(world):
         eye, rotation = world.camera_pose()
         assert header.arm == world.arm_name and header.joint_position == pytest.approx(q, abs=1e-9)
         assert rgb.shape == (128, 128, 3)
-        assert header.intrinsics.depth == pytest.approx(tool_camera.camera_depth(eye, rotation), abs=1e-12)
-    assert header.intrinsics.depth > eye[2] + 0.002  # the tilted view's axis meets the table farther away
+        assert header.intrinsics.depth == pytest.approx(
+            tool_camera.camera_depth(eye, rotation), abs=1e-12
+        )
+    assert (
+        header.intrinsics.depth > eye[2] + 0.002
+    )  # the tilted view's axis meets the table farther away
 
 
 def render_one_object(world: SpatialArmWorld, q, position):
@@ -202,7 +230,9 @@ def test_an_object_below_the_camera_is_seen_where_the_camera_model_projects_it(w
     rgb, header = render_one_object(world, q, position)
     eye, rotation = world.camera_pose()
     in_camera = rotation.T @ (np.array([*position, 0.0]) - eye)
-    assert -in_camera[2] == pytest.approx(header.intrinsics.depth, abs=1e-6)  # looking straight down
+    assert -in_camera[2] == pytest.approx(
+        header.intrinsics.depth, abs=1e-6
+    )  # looking straight down
     expected = project(in_camera[:2], header.intrinsics)
     blobs = Locator().locate(rgb)
     assert len(blobs) == 1
@@ -232,7 +262,9 @@ def test_detection_and_table_point_from_the_header_joints_find_the_object_within
         detection = detect(rgb, header, locator, time.time())
         assert detection.arm == world.arm_name and len(detection.objects) == 1
         eye, rotation = tool_camera.camera_pose(header.arm, header.joint_position)
-        found = tool_camera.table_point(eye, rotation, detection.objects[0].position, detection.depth)
+        found = tool_camera.table_point(
+            eye, rotation, detection.objects[0].position, detection.depth
+        )
         error = np.linalg.norm(found[:2] - np.asarray(position))
         print(f"{world.arm_name}: object at {np.round(position, 3)} found {error * 1e3:.3f} mm off")
         assert error < 2e-3
@@ -240,25 +272,37 @@ def test_detection_and_table_point_from_the_header_joints_find_the_object_within
 
 def test_world_for_picks_the_world_by_arm():
     with world_for(SimRobotSettings(arm="franka_panda")) as panda:
-        assert isinstance(panda, SpatialArmWorld) and panda.arm_name == "franka_panda" and panda.dof == 7
+        assert (
+            isinstance(panda, SpatialArmWorld)
+            and panda.arm_name == "franka_panda"
+            and panda.dof == 7
+        )
         # The fingers are held closed by their motors while the arm moves.
         panda.set_target(ready(panda) + MOVES[0] / 2)
         panda.step(200)
         fingers = [panda.client.getJointState(panda.body, j)[0] for j in panda.passive]
         assert len(fingers) == 2 and np.all(np.abs(fingers) < 1e-3)
     with world_for(SimRobotSettings()) as planar:
-        assert isinstance(planar, ArmWorld) and planar.dof == 2 and planar.render()[1].arm == "planar2r"
+        assert (
+            isinstance(planar, ArmWorld)
+            and planar.dof == 2
+            and planar.render()[1].arm == "planar2r"
+        )
 
 
 def test_spatial_settings_are_validated():
-    with pytest.raises(ValueError, match="spatial_initial_joint_positions: kuka_iiwa has 7 joints, got 2"):
+    with pytest.raises(
+        ValueError, match="spatial_initial_joint_positions: kuka_iiwa has 7 joints, got 2"
+    ):
         SimRobotSettings(arm="kuka_iiwa", spatial_initial_joint_positions=[0.0, 1.0])
     with pytest.raises(ValueError, match="spatial_object_reach_m"):
         SimRobotSettings(spatial_object_reach_m=[0.8, 0.4])
     with pytest.raises(ValueError, match="arm"):
         SimRobotSettings(arm="ur5")
     start = [0.1, 0.5, 0.0, -1.5, 0.0, 1.0, 0.2]
-    with SpatialArmWorld(SimRobotSettings(arm="kuka_iiwa", spatial_initial_joint_positions=start)) as w:
+    with SpatialArmWorld(
+        SimRobotSettings(arm="kuka_iiwa", spatial_initial_joint_positions=start)
+    ) as w:
         assert w.joint_positions() == pytest.approx(start, abs=1e-12)
     with pytest.raises(ValueError, match="arm: 'planar2r' is not a spatial arm"):
         SpatialArmWorld(SimRobotSettings())

@@ -40,7 +40,12 @@ def settle_time(world, q0, target, duration: float = 1.5, tol: float = 1e-3) -> 
         peak_effort = np.maximum(peak_effort, np.abs(world.joint_efforts()))
     outside = np.flatnonzero(errors > tol)
     settled = (outside[-1] + 1) * world.dt if outside.size else 0.0
-    return settled, {"final_error": errors[-1], "errors": errors, "peak_velocity": peak_velocity, "peak_effort": peak_effort}
+    return settled, {
+        "final_error": errors[-1],
+        "errors": errors,
+        "peak_velocity": peak_velocity,
+        "peak_effort": peak_effort,
+    }
 
 
 @pytest.mark.parametrize("q0,target", STEPS)
@@ -69,7 +74,9 @@ def test_low_effort_limit_is_never_exceeded_and_the_arm_still_arrives():
 
 def test_joint_limits_hold_for_targets_beyond_them():
     limits = [[-1.0, 1.0], [-1.5, 1.5]]
-    with ArmWorld(SimRobotSettings(watchdog_s=0, joint_limits=limits, initial_joint_positions=[0.0, 0.5])) as w:
+    with ArmWorld(
+        SimRobotSettings(watchdog_s=0, joint_limits=limits, initial_joint_positions=[0.0, 0.5])
+    ) as w:
         resolved = w.set_target([2.0, -2.5])
         assert resolved == pytest.approx([1.0, -1.5])
         lowest, highest = np.full(2, np.inf), np.full(2, -np.inf)
@@ -77,7 +84,9 @@ def test_joint_limits_hold_for_targets_beyond_them():
             w.step()
             q = w.joint_positions()
             lowest, highest = np.minimum(lowest, q), np.maximum(highest, q)
-        assert np.all(highest <= np.array([1.0, 1.5]) + 2e-3) and np.all(lowest >= np.array([-1.0, -1.5]) - 2e-3)
+        assert np.all(highest <= np.array([1.0, 1.5]) + 2e-3) and np.all(
+            lowest >= np.array([-1.0, -1.5]) - 2e-3
+        )
         assert w.joint_positions() == pytest.approx([1.0, -1.5], abs=1e-3)
 
 
@@ -128,19 +137,26 @@ def test_end_effector_is_the_forward_kinematics_and_the_prismatic_joint_stays_at
     world.set_target([-0.4, 2.0])
     for _ in range(5):
         world.step(40)
-        assert world.end_effector() == pytest.approx(world.arm.fk(world.joint_positions()), abs=1e-6)
+        assert world.end_effector() == pytest.approx(
+            world.arm.fk(world.joint_positions()), abs=1e-6
+        )
         assert abs(world.prismatic_position()) < 1e-4
         eye, rotation = world.camera_pose()
         assert eye[2] == pytest.approx(world.settings.camera_height_m, abs=1e-4)
         heading = world.arm.orientation(world.joint_positions())
-        assert rotation[:, 0] == pytest.approx([math.cos(heading), math.sin(heading), 0.0], abs=1e-6)
+        assert rotation[:, 0] == pytest.approx(
+            [math.cos(heading), math.sin(heading), 0.0], abs=1e-6
+        )
 
 
 def test_scene_place_list_remove_and_errors(world):
     a = world.place_object([0.6, 0.3])
     b = world.place_object([-0.2, 0.5], object_id="cup-1")
     assert b.object_id == "cup-1" and a.object_id != b.object_id
-    assert {o.object_id: o.position for o in world.objects()} == {a.object_id: [0.6, 0.3], "cup-1": [-0.2, 0.5]}
+    assert {o.object_id: o.position for o in world.objects()} == {
+        a.object_id: [0.6, 0.3],
+        "cup-1": [-0.2, 0.5],
+    }
     with pytest.raises(SceneError) as off_table:
         world.place_object([5.0, 0.0])
     assert off_table.value.field == "position" and off_table.value.status == 422
@@ -152,7 +168,10 @@ def test_scene_place_list_remove_and_errors(world):
         world.remove_object("cup-1")
     assert unknown.value.status == 404 and "unknown object_id" in str(unknown.value)
     state = world.scene_state()
-    assert [o.object_id for o in state.objects] == [a.object_id] and state.link_lengths == [0.5, 0.4]
+    assert [o.object_id for o in state.objects] == [a.object_id] and state.link_lengths == [
+        0.5,
+        0.4,
+    ]
     world.remove_object(a.object_id)
 
 
@@ -187,7 +206,12 @@ def test_step_until_settled_answers_the_time_or_none(world):
 
 
 def test_the_arm_is_built_from_its_geometry():
-    settings = SimRobotSettings(watchdog_s=0, link_lengths=[0.7, 0.25], camera_height_m=0.4, initial_joint_positions=[0.3, -0.9])
+    settings = SimRobotSettings(
+        watchdog_s=0,
+        link_lengths=[0.7, 0.25],
+        camera_height_m=0.4,
+        initial_joint_positions=[0.3, -0.9],
+    )
     with ArmWorld(settings) as w:
         assert w.arm.link_lengths == (0.7, 0.25)
         assert w.end_effector() == pytest.approx(w.arm.fk(np.array([0.3, -0.9])), abs=1e-6)

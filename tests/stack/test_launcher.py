@@ -46,7 +46,11 @@ def _gone(pid: int) -> bool:
 
 
 def _ready(session, base_url: str) -> bool:
-    alive = {str(r.ok.key_expr).split("/")[2] for r in session.liveliness().get(keys.alive(), timeout=1.0) if r.ok}
+    alive = {
+        str(r.ok.key_expr).split("/")[2]
+        for r in session.liveliness().get(keys.alive(), timeout=1.0)
+        if r.ok
+    }
     if not alive >= set(keys.SERVICES):
         return False
     models = [r.ok for r in session.get(keys.pinn_models("list"), timeout=2.0) if r.ok]
@@ -70,19 +74,41 @@ def test_make_up_runs_the_stack_until_ctrl_c_and_exits_0(processes, bootstrapped
     launcher = processes(
         "services.stack",
         env=TINY_BOOTSTRAP,
-        args=["--router-port", str(router_port), "--http-port", str(http_port), "--data-dir", str(root / "data"), "--log-dir", str(root / "logs")],
+        args=[
+            "--router-port",
+            str(router_port),
+            "--http-port",
+            str(http_port),
+            "--data-dir",
+            str(root / "data"),
+            "--log-dir",
+            str(root / "logs"),
+        ],
     )
     settings = ServiceSettings(zenoh_mode="client", zenoh_connect=[f"tcp/127.0.0.1:{router_port}"])
     with open_session(settings) as session:
-        wait_until(lambda: not launcher.alive() or _ready(session, f"http://127.0.0.1:{http_port}"), timeout=120, interval=0.5, what="the stack")
+        wait_until(
+            lambda: not launcher.alive() or _ready(session, f"http://127.0.0.1:{http_port}"),
+            timeout=120,
+            interval=0.5,
+            what="the stack",
+        )
         assert launcher.alive(), launcher.log()
         children = _descendants(launcher.pid)
         assert len(children) >= 6  # the router and the five services
-        wait_until(lambda: f"web console http://127.0.0.1:{http_port}/" in launcher.log(), timeout=10,
-                   interval=0.2, what="the console's address printed")
+        wait_until(
+            lambda: f"web console http://127.0.0.1:{http_port}/" in launcher.log(),
+            timeout=10,
+            interval=0.2,
+            what="the console's address printed",
+        )
     launcher.signal(signal.SIGINT)  # what Ctrl-C sends to the foreground process
     assert launcher.proc.wait(30) == 0, launcher.log()
-    wait_until(lambda: all(_gone(pid) for pid in children), timeout=10, what="every process of the stack to end")
+    wait_until(
+        lambda: all(_gone(pid) for pid in children),
+        timeout=10,
+        what="every process of the stack to end",
+    )
     bootstrapped["data"] = root / "data"
 
 
@@ -90,7 +116,12 @@ def test_the_stack_comes_up_when_the_router_starts_last(tmp_path, bootstrapped):
     if "data" not in bootstrapped:
         pytest.skip("needs the data dir (with its default model) of the launcher test")
     shutil.copytree(bootstrapped["data"], tmp_path / "data")
-    stack = EmbeddedStack(router_port=free_port(), http_port=free_port(), data_dir=tmp_path / "data", log_dir=tmp_path / "logs")
+    stack = EmbeddedStack(
+        router_port=free_port(),
+        http_port=free_port(),
+        data_dir=tmp_path / "data",
+        log_dir=tmp_path / "logs",
+    )
     try:
         stack.start(router_last=True)
         stack.wait_ready(timeout=60)

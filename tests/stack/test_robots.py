@@ -22,8 +22,15 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_parse_the_issue_example():
     robots = parse_robots(["arm0=planar2r arm1=planar2r:0.3,0.25 arm2=kuka_iiwa"])
-    assert robots == [RobotSpec("arm0"), RobotSpec("arm1", "planar2r", (0.3, 0.25)), RobotSpec("arm2", "kuka_iiwa")]
-    assert parse_robots(["a=franka_panda", "b=planar2r"]) == [RobotSpec("a", "franka_panda"), RobotSpec("b")]
+    assert robots == [
+        RobotSpec("arm0"),
+        RobotSpec("arm1", "planar2r", (0.3, 0.25)),
+        RobotSpec("arm2", "kuka_iiwa"),
+    ]
+    assert parse_robots(["a=franka_panda", "b=planar2r"]) == [
+        RobotSpec("a", "franka_panda"),
+        RobotSpec("b"),
+    ]
     assert str(robots[1]) == "arm1=planar2r:0.3,0.25"
 
 
@@ -57,26 +64,58 @@ def test_each_service_reads_its_robot_from_the_environment(monkeypatch):
     for key, value in {**robot_env(robots[1])}.items():
         monkeypatch.setenv(key, value)
     sim, perception = SimRobotSettings(), PerceptionSettings()
-    assert (sim.robot_id, sim.arm, sim.link_lengths, sim.instance) == ("arm1", "planar2r", [0.3, 0.25], "arm1")
+    assert (sim.robot_id, sim.arm, sim.link_lengths, sim.instance) == (
+        "arm1",
+        "planar2r",
+        [0.3, 0.25],
+        "arm1",
+    )
     assert (perception.robot_id, perception.instance) == ("arm1", "arm1")
     for key, value in robots_env(robots).items():
         monkeypatch.setenv(key, value)
     assert OrchestratorSettings().robots == ["arm0", "arm1"]
-    assert json.loads(robot_env(parse_robot("x=planar2r:0.5,0.45"))["PINNBOT_SIM_LINK_LENGTHS"]) == [0.5, 0.45]
+    assert json.loads(
+        robot_env(parse_robot("x=planar2r:0.5,0.45"))["PINNBOT_SIM_LINK_LENGTHS"]
+    ) == [0.5, 0.45]
 
 
 def test_a_stack_of_several_robots_runs_one_sim_and_perception_each(tmp_path):
-    stack = EmbeddedStack(router_port=1, http_port=2, data_dir=tmp_path, robots=parse_robots(["arm0=planar2r arm1=kuka_iiwa"]))
+    stack = EmbeddedStack(
+        router_port=1,
+        http_port=2,
+        data_dir=tmp_path,
+        robots=parse_robots(["arm0=planar2r arm1=kuka_iiwa"]),
+    )
     assert stack.process_names == [
-        "router", "pinn", "sim_robot.arm0", "sim_robot.arm1", "perception.arm0", "perception.arm1", "orchestrator", "gateway",
+        "router",
+        "pinn",
+        "sim_robot.arm0",
+        "sim_robot.arm1",
+        "perception.arm0",
+        "perception.arm1",
+        "orchestrator",
+        "gateway",
     ]
-    assert stack._proc("sim_robot") is stack._proc("sim_robot.arm0")  # the plain name is the first robot's
+    assert stack._proc("sim_robot") is stack._proc(
+        "sim_robot.arm0"
+    )  # the plain name is the first robot's
     env = stack._proc("sim_robot.arm1").env
-    assert (env["PINNBOT_SIM_ROBOT_ID"], env["PINNBOT_SIM_ARM"], env["PINNBOT_INSTANCE"]) == ("arm1", "kuka_iiwa", "arm1")
+    assert (env["PINNBOT_SIM_ROBOT_ID"], env["PINNBOT_SIM_ARM"], env["PINNBOT_INSTANCE"]) == (
+        "arm1",
+        "kuka_iiwa",
+        "arm1",
+    )
     assert stack._proc("gateway").env["PINNBOT_GATEWAY_ROBOTS"] == "arm0,arm1"
     assert stack._proc("orchestrator").env["PINNBOT_ORCHESTRATOR_ROBOTS"] == "arm0,arm1"
     single = EmbeddedStack(router_port=1, http_port=2, data_dir=tmp_path)
-    assert single.process_names == ["router", "pinn", "sim_robot", "perception", "orchestrator", "gateway"]
+    assert single.process_names == [
+        "router",
+        "pinn",
+        "sim_robot",
+        "perception",
+        "orchestrator",
+        "gateway",
+    ]
 
 
 # ---------------------------------------------------------------- a user's arm from its URDF
@@ -104,7 +143,12 @@ XACRO = """<?xml version="1.0"?>
 def in_repo(monkeypatch):
     """Relative paths as `make up` gives them, from the repository; no xacro args from outside."""
     monkeypatch.chdir(ROOT)
-    for name in ("PINNBOT_SIM_XACRO_ARGS", "PINNBOT_SIM_CAMERA_OFFSET_M", "PINNBOT_URDF_PACKAGE_PATH", "ROS_PACKAGE_PATH"):
+    for name in (
+        "PINNBOT_SIM_XACRO_ARGS",
+        "PINNBOT_SIM_CAMERA_OFFSET_M",
+        "PINNBOT_URDF_PACKAGE_PATH",
+        "ROS_PACKAGE_PATH",
+    ):
         monkeypatch.delenv(name, raising=False)
     return monkeypatch
 
@@ -124,7 +168,9 @@ def test_a_urdf_robot_is_its_file_tip_and_the_key_sim_robot_computes(in_repo):
     assert robot.urdf == str(ROOT / SIX_AXIS_RELATIVE) and Path(robot.urdf).is_absolute()
     assert robot.tip_link == "tool0" and robot.xacro_args == "" and robot.link_lengths is None
     assert re.fullmatch(r"urdf-[0-9a-f]{12}", robot.arm)
-    with SpatialArmWorld(SimRobotSettings(urdf=robot.urdf, tip_link=robot.tip_link, watchdog_s=0)) as world:
+    with SpatialArmWorld(
+        SimRobotSettings(urdf=robot.urdf, tip_link=robot.tip_link, watchdog_s=0)
+    ) as world:
         assert world.arm_name == robot.arm
     assert str(robot) == f"ur={robot.urdf}:tool0"
     assert parse_robot(str(robot)) == robot
@@ -201,7 +247,15 @@ def test_the_launcher_exits_2_on_a_malformed_urdf_before_starting_anything(tmp_p
     path = malformed(tmp_path)
     started = time.monotonic()
     done = subprocess.run(
-        [sys.executable, "-m", "services.stack", "--robot", f"bad={path}", "--data-dir", str(tmp_path / "data")],
+        [
+            sys.executable,
+            "-m",
+            "services.stack",
+            "--robot",
+            f"bad={path}",
+            "--data-dir",
+            str(tmp_path / "data"),
+        ],
         cwd=ROOT,
         check=False,
         capture_output=True,

@@ -32,7 +32,9 @@ def begin_shutdown(app: FastAPI) -> None:
     app.state.stopping.set()
 
 
-def create_app(settings: GatewaySettings, session: zenoh.Session, drops: DropCounter | None = None) -> FastAPI:
+def create_app(
+    settings: GatewaySettings, session: zenoh.Session, drops: DropCounter | None = None
+) -> FastAPI:
     """The gateway app: `settings` as loaded (the token beyond loopback already checked by
     `GatewaySettings`), an open Zenoh session, and the drop counters of the gateway's
     `ServiceRuntime` (malformed answers it receives are counted there).
@@ -42,9 +44,15 @@ def create_app(settings: GatewaySettings, session: zenoh.Session, drops: DropCou
     """
     store = JobStore(settings.data_dir / "jobs.sqlite")
     bus = BusClient(session, store, settings, drops=drops)
-    feeds = LiveFeeds(session, list(settings.robots), lambda robot: scene_snapshot(bus, robot), bus.drops,
-                      scale=settings.console_camera_scale, jpeg_quality=settings.console_jpeg_quality,
-                      scene_hz=settings.console_scene_hz)
+    feeds = LiveFeeds(
+        session,
+        list(settings.robots),
+        lambda robot: scene_snapshot(bus, robot),
+        bus.drops,
+        scale=settings.console_camera_scale,
+        jpeg_quality=settings.console_jpeg_quality,
+        scene_hz=settings.console_scene_hz,
+    )
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI):

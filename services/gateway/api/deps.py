@@ -32,7 +32,9 @@ BusDep = Annotated[BusClient, Depends(get_bus)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
 SettingsDep = Annotated[GatewaySettings, Depends(get_settings)]
 
-_bearer = HTTPBearer(auto_error=False, description="Required on POST and DELETE routes when PINNBOT_API_TOKEN is set")
+_bearer = HTTPBearer(
+    auto_error=False, description="Required on POST and DELETE routes when PINNBOT_API_TOKEN is set"
+)
 
 
 def require_token(
@@ -43,7 +45,11 @@ def require_token(
     token = settings.token
     if not token:
         return
-    given = credentials.credentials if credentials is not None and credentials.scheme.lower() == "bearer" else ""
+    given = (
+        credentials.credentials
+        if credentials is not None and credentials.scheme.lower() == "bearer"
+        else ""
+    )
     if not hmac.compare_digest(given.encode(), token.encode()):
         raise ApiError(
             401,
@@ -56,21 +62,40 @@ def require_token(
 Authorized = Depends(require_token)
 """Put in a mutating route's `dependencies=[...]`."""
 
-JobIdPath = Annotated[str, Path(min_length=1, max_length=64, pattern=ID_PATTERN, description="A job id from POST /train")]
-ModelIdPath = Annotated[str, Path(min_length=1, max_length=64, pattern=ID_PATTERN, description="A model id from GET /models")]
+JobIdPath = Annotated[
+    str,
+    Path(min_length=1, max_length=64, pattern=ID_PATTERN, description="A job id from POST /train"),
+]
+ModelIdPath = Annotated[
+    str,
+    Path(
+        min_length=1, max_length=64, pattern=ID_PATTERN, description="A model id from GET /models"
+    ),
+]
 ObjectIdPath = Annotated[str, Path(min_length=1, max_length=64, pattern=ID_PATTERN)]
-PlotNamePath = Annotated[str, Path(min_length=5, max_length=68, pattern=PLOT_NAME_PATTERN, description="e.g. loss.png")]
+PlotNamePath = Annotated[
+    str, Path(min_length=5, max_length=68, pattern=PLOT_NAME_PATTERN, description="e.g. loss.png")
+]
 RobotIdPath = Annotated[
     str,
-    Path(min_length=1, max_length=64, pattern=ID_PATTERN, description="e.g. arm0",
-         openapi_examples={"default robot": {"value": "arm0"}}),
+    Path(
+        min_length=1,
+        max_length=64,
+        pattern=ID_PATTERN,
+        description="e.g. arm0",
+        openapi_examples={"default robot": {"value": "arm0"}},
+    ),
 ]
 
 
 def known_robot(robot_id: RobotIdPath, settings: SettingsDep, bus: BusDep) -> str:
     # A robot beyond PINNBOT_GATEWAY_ROBOTS is known once its sim_robot describes itself.
     if robot_id not in settings.robots and bus.description(robot_id) is None:
-        raise ApiError(404, f"unknown robot_id {robot_id!r} (known: {', '.join(settings.robots)})", field="robot_id")
+        raise ApiError(
+            404,
+            f"unknown robot_id {robot_id!r} (known: {', '.join(settings.robots)})",
+            field="robot_id",
+        )
     return robot_id
 
 

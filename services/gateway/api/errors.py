@@ -39,22 +39,32 @@ class SafeJSONResponse(JSONResponse):
 
     def render(self, content: object) -> bytes:
         try:
-            return json.dumps(content, ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode()
+            return json.dumps(
+                content, ensure_ascii=False, allow_nan=False, separators=(",", ":")
+            ).encode()
         except ValueError:
-            return json.dumps(_finite_or_none(content), ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode()
+            return json.dumps(
+                _finite_or_none(content), ensure_ascii=False, allow_nan=False, separators=(",", ":")
+            ).encode()
 
 
 class ApiError(HTTPException):
     """An HTTP error whose body names the field (or path parameter) it is about."""
 
-    def __init__(self, status_code: int, detail: str, field: str | None = None, headers: dict | None = None) -> None:
+    def __init__(
+        self, status_code: int, detail: str, field: str | None = None, headers: dict | None = None
+    ) -> None:
         super().__init__(status_code=status_code, detail=detail, headers=headers)
         self.field = field
 
 
-def field_error(field: str, message: str, kind: str = "value_error", where: str = "body") -> RequestValidationError:
+def field_error(
+    field: str, message: str, kind: str = "value_error", where: str = "body"
+) -> RequestValidationError:
     """A 422 in the same shape as a schema violation, for checks the schema cannot express."""
-    return RequestValidationError([{"loc": (where, *field.split(".")), "msg": message, "type": kind}])
+    return RequestValidationError(
+        [{"loc": (where, *field.split(".")), "msg": message, "type": kind}]
+    )
 
 
 def _safe(value: object) -> object:
@@ -72,7 +82,11 @@ def validation_errors(errors) -> list[dict]:
         loc = list(error.get("loc", ()))
         if error.get("type") == "json_invalid" and len(loc) == 2 and isinstance(loc[1], int):
             # FastAPI puts the character offset where the field would be.
-            error = {**error, "loc": ("body",), "msg": f"{error.get('msg', 'JSON decode error')} at character {loc[1]}"}
+            error = {
+                **error,
+                "loc": ("body",),
+                "msg": f"{error.get('msg', 'JSON decode error')} at character {loc[1]}",
+            }
         item = {
             "loc": [str(p) if not isinstance(p, int) else p for p in error.get("loc", ())],
             "msg": str(error.get("msg", "invalid")),
@@ -103,7 +117,9 @@ def _validation_response(errors: list[dict]) -> JSONResponse:
     first = errors[0] if errors else {"loc": ["body"], "msg": "invalid request"}
     field = _field_of(first["loc"])
     message = "; ".join(f"{_field_of(e['loc'])}: {e['msg']}" for e in errors[:5])
-    return JSONResponse(status_code=422, content={"detail": errors, "field": field, "message": message})
+    return JSONResponse(
+        status_code=422, content={"detail": errors, "field": field, "message": message}
+    )
 
 
 async def _on_request_validation(_request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -135,7 +151,9 @@ async def _on_remote(_request: Request, exc: RemoteError) -> JSONResponse:
 
 async def _on_unexpected(_request: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error: %s", exc)
-    return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})
+    return JSONResponse(
+        status_code=500, content={"detail": f"internal error: {type(exc).__name__}"}
+    )
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -164,7 +182,9 @@ class BodySizeLimit:
                 try:
                     length = int(value)
                 except ValueError:
-                    await self._reject(send, 400, "Content-Length is not a number", "content-length")
+                    await self._reject(
+                        send, 400, "Content-Length is not a number", "content-length"
+                    )
                     return
         if length is not None and length > self.max_bytes:
             await self._too_large(send, length)
@@ -197,14 +217,25 @@ class BodySizeLimit:
 
     async def _too_large(self, send: Send, size: int) -> None:
         await self._reject(
-            send, 413, f"request body of {size}+ bytes exceeds the limit of {self.max_bytes} bytes", "body"
+            send,
+            413,
+            f"request body of {size}+ bytes exceeds the limit of {self.max_bytes} bytes",
+            "body",
         )
 
     @staticmethod
     async def _reject(send: Send, status: int, detail: str, field: str) -> None:
         body = json.dumps({"detail": detail, "field": field}).encode()
-        await send({"type": "http.response.start", "status": status,
-                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+        await send(
+            {
+                "type": "http.response.start",
+                "status": status,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                ],
+            }
+        )
         await send({"type": "http.response.body", "body": body})
 
 

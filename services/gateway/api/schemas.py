@@ -103,8 +103,15 @@ class TrainRequest(TrainConfig):
             "examples": [
                 {
                     "robot": {"kind": "planar2r", "link_lengths": [0.5, 0.4]},
-                    "dataset": {"kind": "line", "slope": 0.5, "intercept": 0.2, "x_min": -0.3, "x_max": 0.6,
-                                "n_train": 30, "n_eval": 100},
+                    "dataset": {
+                        "kind": "line",
+                        "slope": 0.5,
+                        "intercept": 0.2,
+                        "x_min": -0.3,
+                        "x_max": 0.6,
+                        "n_train": 30,
+                        "n_eval": 100,
+                    },
                     "physics_weight": 0.6,
                     "epochs": 2000,
                     "learning_rate": 0.003,
@@ -117,16 +124,21 @@ class TrainRequest(TrainConfig):
     )
 
     robot: Annotated[
-        Annotated[Planar2RSpecIn, Tag("planar2r")] | Annotated[UrdfSpecIn, Tag("urdf")], Discriminator(robot_kind)
+        Annotated[Planar2RSpecIn, Tag("planar2r")] | Annotated[UrdfSpecIn, Tag("urdf")],
+        Discriminator(robot_kind),
     ] = Planar2RSpecIn()
     spatial: SpatialTrainingIn = SpatialTrainingIn()
-    dataset: Annotated[LineDatasetIn | WorkspaceDatasetIn, Field(discriminator="kind")] = WorkspaceDatasetIn()
+    dataset: Annotated[LineDatasetIn | WorkspaceDatasetIn, Field(discriminator="kind")] = (
+        WorkspaceDatasetIn()
+    )
     robot_id: Id = "arm0"
     deploy: bool = False
     locator: LocatorTrainIn | None = None
 
     def config(self) -> TrainConfig:
-        return TrainConfig.model_validate(self.model_dump(exclude={"robot_id", "deploy", "locator"}))
+        return TrainConfig.model_validate(
+            self.model_dump(exclude={"robot_id", "deploy", "locator"})
+        )
 
     def pinn_fields_set(self) -> list[str]:
         """The PINN training fields the client gave (none may come with `locator`)."""
@@ -149,11 +161,14 @@ class TrainJobPublic(BaseModel):
     epoch: int
     loss: float | None = None
     metrics: dict[str, float] = Field(
-        default={}, description="RMSE, accuracy and position errors (m) of the trained model, as the pinn service reports them"
+        default={},
+        description="RMSE, accuracy and position errors (m) of the trained model, as the pinn service reports them",
     )
     model_id: str | None = None
     error: str | None = None
-    plots: list[str] = Field(default=[], description="URLs of the job's plots (`GET /models/{model_id}/plots/{name}`)")
+    plots: list[str] = Field(
+        default=[], description="URLs of the job's plots (`GET /models/{model_id}/plots/{name}`)"
+    )
     created: float
     updated: float
     config: dict = Field(default={}, description="The training request as accepted")
@@ -182,7 +197,10 @@ class InferRequest(_Strict):
             "examples": [
                 {"target": [0.5, 0.3]},
                 {"targets": [[0.5, 0.3], [0.2, 0.6]]},
-                {"robot_id": "arm0", "pose": {"position": [0.55, 0.0, 0.4], "orientation": [1, 0, 0, 0]}},
+                {
+                    "robot_id": "arm0",
+                    "pose": {"position": [0.55, 0.0, 0.4], "orientation": [1, 0, 0, 0]},
+                },
             ]
         },
     )
@@ -191,7 +209,9 @@ class InferRequest(_Strict):
     target: Point2 | None = None
     relative_target: Point2 | None = None
     targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
-    relative_targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
+    relative_targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = (
+        None
+    )
     pose: PoseIn | None = None
     poses: Annotated[list[PoseIn], Field(min_length=1, max_length=MAX_BATCH)] | None = None
     joint_positions: Joints | None = None
@@ -214,7 +234,8 @@ class InferRequest(_Strict):
         given = [n for n in TARGET_FORMS if getattr(self, n) is not None]
         if len(given) != 1:
             raise ValueError(
-                f"give exactly one of {', '.join(TARGET_FORMS)}" + (f" (got {', '.join(given)})" if given else "")
+                f"give exactly one of {', '.join(TARGET_FORMS)}"
+                + (f" (got {', '.join(given)})" if given else "")
             )
 
         if given[0].startswith("relative") and self.joint_positions is None:
@@ -223,7 +244,9 @@ class InferRequest(_Strict):
 
     @property
     def batch(self) -> bool:
-        return self.targets is not None or self.relative_targets is not None or self.poses is not None
+        return (
+            self.targets is not None or self.relative_targets is not None or self.poses is not None
+        )
 
 
 class InferResponse(BaseModel):
@@ -231,9 +254,15 @@ class InferResponse(BaseModel):
 
     joint_positions: list[float]
     reachable: bool
-    position_error_m: float = Field(description="Error of the served (refined) answer against the (nearest reachable) target")
-    raw_position_error_m: float | None = Field(None, description="Error of the network's own answer before refinement (planar arm)")
-    orientation_error_rad: float | None = Field(None, description="Orientation error of the served answer (spatial arms)")
+    position_error_m: float = Field(
+        description="Error of the served (refined) answer against the (nearest reachable) target"
+    )
+    raw_position_error_m: float | None = Field(
+        None, description="Error of the network's own answer before refinement (planar arm)"
+    )
+    orientation_error_rad: float | None = Field(
+        None, description="Orientation error of the served answer (spatial arms)"
+    )
     world_target: list[float] | None = None
     model_id: str
     elapsed_ms: float = Field(description="Gateway round trip (Zenoh query and solve)")
@@ -266,7 +295,9 @@ class ModelPublic(ModelInfo):
 
 class ModelListPublic(BaseModel):
     models: list[ModelPublic]
-    deployed: dict[str, str] = Field(default={}, description="robot id → the model that serves /infer and the loop")
+    deployed: dict[str, str] = Field(
+        default={}, description="robot id → the model that serves /infer and the loop"
+    )
 
 
 # ---------------------------------------------------------------- robots
@@ -276,7 +307,10 @@ class ObjectPlaceRequest(_Strict):
     position: Point2
     """World (x, y) on the table, metres."""
     object_id: Id | None = None
-    shape: ObjectShape = Field("sphere", description="sphere, cube or cylinder; perception's target is PINNBOT_PERCEPTION_TARGET_SHAPE")
+    shape: ObjectShape = Field(
+        "sphere",
+        description="sphere, cube or cylinder; perception's target is PINNBOT_PERCEPTION_TARGET_SHAPE",
+    )
     color: Color = Field(DEFAULT_OBJECT_COLOR, description="[r, g, b], each 0..1")
 
 
@@ -291,24 +325,46 @@ class RobotStatePublic(BaseModel):
     robot_id: str
     joint_positions: list[float]
     end_effector: list[float]
-    objects: list[SceneObjectPublic] = Field(default=[], description="Sim ground truth, world frame (m)")
+    objects: list[SceneObjectPublic] = Field(
+        default=[], description="Sim ground truth, world frame (m)"
+    )
     link_lengths: list[float] = []
     last_detection: Detection | None = None
-    last_target: JointTarget | None = Field(None, description="The loop's last joint target for this robot")
-    last_world_target: list[float] | None = Field(None, description="The world (x, y) the loop last acted on (m)")
-    outcomes: dict[str, int] = Field(default={}, description="How many detections ended in each outcome of the loop")
-    goal: GoalStatus | None = Field(None, description="The object the loop goes for (world, m), and whether it holds it yet")
-    done: list[list[float]] = Field(default=[], description="Where the loop reached and held an object")
-    unreachable: list[list[float]] = Field(default=[], description="Objects the IK called unreachable, skipped")
-    ik_replica: str | None = Field(None, description="The pinn replica the loop asks for this robot's IK")
-    loop_available: bool = Field(True, description="False when the loop did not answer: the loop fields are then empty")
+    last_target: JointTarget | None = Field(
+        None, description="The loop's last joint target for this robot"
+    )
+    last_world_target: list[float] | None = Field(
+        None, description="The world (x, y) the loop last acted on (m)"
+    )
+    outcomes: dict[str, int] = Field(
+        default={}, description="How many detections ended in each outcome of the loop"
+    )
+    goal: GoalStatus | None = Field(
+        None, description="The object the loop goes for (world, m), and whether it holds it yet"
+    )
+    done: list[list[float]] = Field(
+        default=[], description="Where the loop reached and held an object"
+    )
+    unreachable: list[list[float]] = Field(
+        default=[], description="Objects the IK called unreachable, skipped"
+    )
+    ik_replica: str | None = Field(
+        None, description="The pinn replica the loop asks for this robot's IK"
+    )
+    loop_available: bool = Field(
+        True, description="False when the loop did not answer: the loop fields are then empty"
+    )
 
 
 class RobotPublic(BaseModel):
     robot_id: str
-    description: RobotDescription | None = Field(None, description="What its sim_robot says it is; null until it answered")
+    description: RobotDescription | None = Field(
+        None, description="What its sim_robot says it is; null until it answered"
+    )
     model_id: str | None = Field(None, description="The model deployed for it")
-    model_fits: bool | None = Field(None, description="Whether that model fits its description; null when unknown")
+    model_fits: bool | None = Field(
+        None, description="Whether that model fits its description; null when unknown"
+    )
     problem: str | None = Field(None, description="Why it lacks a fitting model, when it does")
 
 
@@ -317,7 +373,9 @@ class RobotListPublic(BaseModel):
 
 
 class GoalChooseRequest(_Strict):
-    object_id: Id = Field(description="An object on the robot's table (GET /robots/{robot_id}/state)")
+    object_id: Id = Field(
+        description="An object on the robot's table (GET /robots/{robot_id}/state)"
+    )
 
 
 class StageLatency(BaseModel):
@@ -328,8 +386,12 @@ class StageLatency(BaseModel):
 
 class RobotLatencyPublic(BaseModel):
     robot_id: str
-    window_s: float | None = Field(None, description="Over the last window_s seconds; null: every sample the loop keeps")
-    stages: dict[str, StageLatency] = Field(description="Per-stage latency of the loop (ms), recent samples")
+    window_s: float | None = Field(
+        None, description="Over the last window_s seconds; null: every sample the loop keeps"
+    )
+    stages: dict[str, StageLatency] = Field(
+        description="Per-stage latency of the loop (ms), recent samples"
+    )
 
 
 # ---------------------------------------------------------------- health
@@ -341,10 +403,16 @@ class HealthPublic(BaseModel):
 
 class ReadinessPublic(BaseModel):
     ready: bool
-    missing: list[str] = Field(description="What keeps the stack from being ready; empty when ready")
+    missing: list[str] = Field(
+        description="What keeps the stack from being ready; empty when ready"
+    )
     services: dict[str, bool] = {}
-    degraded: list[str] = Field([], description="What the stack runs short of while ready (a pinn replica gone)")
-    replicas: dict[str, list[str]] = Field({}, description="service → the instances alive (pinn's replicas)")
+    degraded: list[str] = Field(
+        [], description="What the stack runs short of while ready (a pinn replica gone)"
+    )
+    replicas: dict[str, list[str]] = Field(
+        {}, description="service → the instances alive (pinn's replicas)"
+    )
 
 
 class ErrorPublic(BaseModel):

@@ -73,8 +73,17 @@ def _undeclare(*entities) -> None:
 class RobotFeed:
     """The console's live data of one robot."""
 
-    def __init__(self, session: zenoh.Session, robot: str, scene_poll: Callable[[str], dict],
-                 drops: DropCounter, *, scale: int = 4, jpeg_quality: int = 80, scene_hz: float = 2.0) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        robot: str,
+        scene_poll: Callable[[str], dict],
+        drops: DropCounter,
+        *,
+        scale: int = 4,
+        jpeg_quality: int = 80,
+        scene_hz: float = 2.0,
+    ) -> None:
         self.session, self.robot = session, robot
         self._scene_poll, self.drops = scene_poll, drops
         self.scale, self.jpeg_quality, self.scene_period = scale, jpeg_quality, 1.0 / scene_hz
@@ -200,13 +209,18 @@ class RobotFeed:
         seen = 0
         while not stop.is_set():
             with self._image_ready:
-                self._image_ready.wait_for(lambda: self._image_seq != seen or stop.is_set(), timeout=0.5)  # noqa: B023 - wait_for calls it now
+                self._image_ready.wait_for(
+                    lambda: self._image_seq != seen or stop.is_set(),  # noqa: B023 - wait_for calls it now
+                    timeout=0.5,
+                )
                 if stop.is_set() or self._image is None or self._image_seq == seen:
                     continue
                 seen = self._image_seq
                 (payload, header), detection = self._image, self._detection
             try:
-                rgb = rgb_from_payload(payload, header.intrinsics.width, header.intrinsics.height_px)
+                rgb = rgb_from_payload(
+                    payload, header.intrinsics.width, header.intrinsics.height_px
+                )
                 jpeg = encode_jpeg(annotate(rgb, detection, self.scale), self.jpeg_quality)
             except Exception as exc:  # noqa: BLE001 - one bad frame must not end the stream
                 self.drops.drop("camera_image", f"{type(exc).__name__}: {exc}")
@@ -242,16 +256,30 @@ class RobotFeed:
             joint, detection, scene = self._joint, self._detection, self._scene
         if joint is None:
             return None
-        arm = detection.arm if detection is not None else ("planar2r" if len(joint.position) == 2 else None)
+        arm = (
+            detection.arm
+            if detection is not None
+            else ("planar2r" if len(joint.position) == 2 else None)
+        )
         points = None
         if arm is not None:
             try:
                 points = arm_points(arm, joint.position, scene.get("link_lengths") or ())
             except ValueError:
                 points = None
-        ee = list(joint.end_effector[:2]) if len(joint.end_effector) >= 2 else (points[-1] if points else None)
-        return {"stamp": joint.stamp, "q": list(joint.position), "arm": points, "arm_kind": arm,
-                "ee": ee, "holding": joint.holding}
+        ee = (
+            list(joint.end_effector[:2])
+            if len(joint.end_effector) >= 2
+            else (points[-1] if points else None)
+        )
+        return {
+            "stamp": joint.stamp,
+            "q": list(joint.position),
+            "arm": points,
+            "arm_kind": arm,
+            "ee": ee,
+            "holding": joint.holding,
+        }
 
     def scene(self) -> dict:
         with self._lock:
@@ -261,9 +289,17 @@ class RobotFeed:
 class LiveFeeds:
     """One `RobotFeed` per robot the gateway serves."""
 
-    def __init__(self, session: zenoh.Session, robots: list[str], scene_poll: Callable[[str], dict],
-                 drops: DropCounter, **options) -> None:
-        self.feeds = {robot: RobotFeed(session, robot, scene_poll, drops, **options) for robot in robots}
+    def __init__(
+        self,
+        session: zenoh.Session,
+        robots: list[str],
+        scene_poll: Callable[[str], dict],
+        drops: DropCounter,
+        **options,
+    ) -> None:
+        self.feeds = {
+            robot: RobotFeed(session, robot, scene_poll, drops, **options) for robot in robots
+        }
 
     def __getitem__(self, robot: str) -> RobotFeed:
         return self.feeds[robot]
@@ -277,13 +313,24 @@ def scene_snapshot(bus, robot: str) -> dict:
     """What the top view shows besides the arm, from sim_robot (objects, link lengths) and the loop
     (its current world target, the outcomes); the loop's part is left empty while it does not answer."""
     scene = bus.scene_state(robot)
-    out = {"objects": [{"object_id": o.object_id, "position": list(o.position)} for o in scene.objects],
-           "link_lengths": list(scene.link_lengths), "target": None, "outcomes": {}, "loop_available": False}
+    out = {
+        "objects": [
+            {"object_id": o.object_id, "position": list(o.position)} for o in scene.objects
+        ],
+        "link_lengths": list(scene.link_lengths),
+        "target": None,
+        "outcomes": {},
+        "loop_available": False,
+    }
     try:
         loop = bus.loop_state(robot)
     except Exception as exc:  # noqa: BLE001 - ServiceUnavailable, RemoteError: the loop restarting
         log.debug("loop state of %s: %s", robot, exc)
         return out
     target = loop.last_world_target
-    out.update(target=list(target) if target is not None else None, outcomes=dict(loop.outcomes), loop_available=True)
+    out.update(
+        target=list(target) if target is not None else None,
+        outcomes=dict(loop.outcomes),
+        loop_available=True,
+    )
     return out

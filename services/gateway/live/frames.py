@@ -50,10 +50,22 @@ def annotate(rgb: np.ndarray, detection: Detection | None, scale: int = 4) -> np
         cv2.circle(bgr, (int(cx), int(cy)), radius, colour, 2, cv2.LINE_AA)
         if i == 0:
             arm = radius + 6
-            cv2.line(bgr, (int(cx) - arm, int(cy)), (int(cx) + arm, int(cy)), colour, 1, cv2.LINE_AA)
-            cv2.line(bgr, (int(cx), int(cy) - arm), (int(cx), int(cy) + arm), colour, 1, cv2.LINE_AA)
-            cv2.putText(bgr, "target", (int(cx) + radius + 4, int(cy) - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                        colour, 1, cv2.LINE_AA)
+            cv2.line(
+                bgr, (int(cx) - arm, int(cy)), (int(cx) + arm, int(cy)), colour, 1, cv2.LINE_AA
+            )
+            cv2.line(
+                bgr, (int(cx), int(cy) - arm), (int(cx), int(cy) + arm), colour, 1, cv2.LINE_AA
+            )
+            cv2.putText(
+                bgr,
+                "target",
+                (int(cx) + radius + 4, int(cy) - 4),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.45,
+                colour,
+                1,
+                cv2.LINE_AA,
+            )
     label = f"{len(detection.objects)} object{'s' if len(detection.objects) != 1 else ''}"
     cv2.putText(bgr, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, TEXT_BGR, 1, cv2.LINE_AA)
     return bgr
@@ -68,7 +80,9 @@ def encode_jpeg(bgr: np.ndarray, quality: int = 80) -> bytes:
 
 def mjpeg_part(jpeg: bytes) -> bytes:
     """One part of a `multipart/x-mixed-replace` stream."""
-    head = (f"--{MJPEG_BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n").encode()
+    head = (
+        f"--{MJPEG_BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n"
+    ).encode()
     return head + jpeg + b"\r\n"
 
 
@@ -89,5 +103,7 @@ class Decimator:
             return False
         # From the due time, so that the rate holds when calls come a little late; after a pause
         # (more than a period late) from now, so that the pause is not followed by a burst.
-        self._next = now + self.period if now - self._next > self.period else self._next + self.period
+        self._next = (
+            now + self.period if now - self._next > self.period else self._next + self.period
+        )
         return True

@@ -20,7 +20,9 @@ from services.kinematics.tool_camera import arm_chain
 def planar_points(q: Sequence[float], link_lengths: Sequence[float]) -> list[list[float]]:
     """[base, elbow, end effector] (x, y) of the planar 2R arm at joints q."""
     if len(q) != 2 or len(link_lengths) != 2:
-        raise ValueError(f"joint_position: the planar 2R arm has 2 joints and 2 links, got {len(q)} and {len(link_lengths)}")
+        raise ValueError(
+            f"joint_position: the planar 2R arm has 2 joints and 2 links, got {len(q)} and {len(link_lengths)}"
+        )
     l1, l2 = float(link_lengths[0]), float(link_lengths[1])
     q1, q12 = float(q[0]), float(q[0]) + float(q[1])
     elbow = [l1 * math.cos(q1), l1 * math.sin(q1)]
@@ -39,7 +41,9 @@ def spatial_points(arm: str, q: Sequence[float]) -> list[list[float]]:
     return points
 
 
-def arm_points(arm: str, q: Sequence[float], link_lengths: Sequence[float] = ()) -> list[list[float]]:
+def arm_points(
+    arm: str, q: Sequence[float], link_lengths: Sequence[float] = ()
+) -> list[list[float]]:
     """The arm's polyline from base to tip in the top view; ValueError for an unknown arm or wrong q."""
     if arms.is_planar(arm):
         return planar_points(q, link_lengths)

@@ -26,10 +26,16 @@ class ConsoleInfo(BaseModel):
 
 @router.get("/", include_in_schema=False)
 def read_console() -> FileResponse:
-    return FileResponse(CONSOLE_DIR / "index.html", media_type="text/html", headers={"Cache-Control": "no-cache"})
+    return FileResponse(
+        CONSOLE_DIR / "index.html", media_type="text/html", headers={"Cache-Control": "no-cache"}
+    )
 
 
-@router.get("/console/info", response_model=ConsoleInfo, summary="What the console needs to know: the robots, whether a token is required")
+@router.get(
+    "/console/info",
+    response_model=ConsoleInfo,
+    summary="What the console needs to know: the robots, whether a token is required",
+)
 def read_console_info(settings: SettingsDep) -> ConsoleInfo:
     return ConsoleInfo(robots=list(settings.robots), token_required=settings.token is not None)
 
@@ -38,4 +44,6 @@ def read_console_info(settings: SettingsDep) -> ConsoleInfo:
 def read_console_asset(name: str) -> FileResponse:
     if name not in ASSETS:
         raise ApiError(404, f"no console asset {name!r}", field="name")
-    return FileResponse(CONSOLE_DIR / name, media_type=ASSETS[name], headers={"Cache-Control": "no-cache"})
+    return FileResponse(
+        CONSOLE_DIR / name, media_type=ASSETS[name], headers={"Cache-Control": "no-cache"}
+    )

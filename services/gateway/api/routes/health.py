@@ -19,13 +19,18 @@ async def read_health() -> HealthPublic:
 @router.get(
     "/readyz",
     response_model=ReadinessPublic,
-    responses={503: {"model": ReadinessPublic, "description": "Not ready; `missing` names what is missing"}},
+    responses={
+        503: {"model": ReadinessPublic, "description": "Not ready; `missing` names what is missing"}
+    },
     summary="200 when Zenoh is connected, every service is alive and a model is deployed",
 )
 def read_readiness(bus: BusDep) -> JSONResponse:
     missing = bus.readiness()
     body = ReadinessPublic(
-        ready=not missing, missing=missing, services=bus.services_alive(),
-        degraded=bus.degraded(), replicas={"pinn": bus.pinn_replicas()},
+        ready=not missing,
+        missing=missing,
+        services=bus.services_alive(),
+        degraded=bus.degraded(),
+        replicas={"pinn": bus.pinn_replicas()},
     )
     return JSONResponse(status_code=200 if not missing else 503, content=body.model_dump())

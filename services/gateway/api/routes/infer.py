@@ -21,7 +21,9 @@ _FIELD_PREFIX = re.compile(r"^([A-Za-z_][A-Za-z0-9_.\[\]]*):\s")
 def _reject(error: str) -> ApiError:
     """An IK answer with `ok: false` → the matching 4xx, naming the field when the error does."""
     lowered = error.lower()
-    if "model" in lowered and ("unknown" in lowered or "not found" in lowered or "no such" in lowered):
+    if "model" in lowered and (
+        "unknown" in lowered or "not found" in lowered or "no such" in lowered
+    ):
         return ApiError(404, error, field="model_id")
     match = _FIELD_PREFIX.match(error)
     return ApiError(422, error, field=match.group(1) if match else None)
@@ -45,15 +47,21 @@ def create_inference(
     metrics: Annotated[object, Depends(get_metrics)],
 ) -> InferResponse | Response:
     if body.robot_id not in settings.robots:
-        raise field_error("robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(settings.robots)})")
+        raise field_error(
+            "robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(settings.robots)})"
+        )
     # Built without validating again: every field comes from the validated body.
     request = IKRequest.model_construct(
         robot=body.robot_id,
-        targets=body.targets if body.targets is not None else ([body.target] if body.target is not None else None),
+        targets=body.targets
+        if body.targets is not None
+        else ([body.target] if body.target is not None else None),
         relative_targets=body.relative_targets
         if body.relative_targets is not None
         else ([body.relative_target] if body.relative_target is not None else None),
-        poses=body.poses if body.poses is not None else ([body.pose] if body.pose is not None else None),
+        poses=body.poses
+        if body.poses is not None
+        else ([body.pose] if body.pose is not None else None),
         joint_positions=body.joint_positions,
         aim=body.aim,
         model_id=body.model_id,
@@ -68,8 +76,14 @@ def create_inference(
     if not answer.ok:
         metrics.ik_rejected.inc()
         raise _reject(answer.error or "the pinn service refused the request")
-    if len(answer.joint_positions) != n or len(answer.reachable) != n or len(answer.position_error_m) != n:
-        raise ApiError(502, f"pinn answered {len(answer.joint_positions)} solutions for {n} targets")
+    if (
+        len(answer.joint_positions) != n
+        or len(answer.reachable) != n
+        or len(answer.position_error_m) != n
+    ):
+        raise ApiError(
+            502, f"pinn answered {len(answer.joint_positions)} solutions for {n} targets"
+        )
     if body.batch:
         # The answer was validated as it was decoded; for 65,536 targets, validating it again
         # here (and once more as the response model) would double the time of the call.
@@ -91,8 +105,12 @@ def create_inference(
         joint_positions=answer.joint_positions[0],
         reachable=answer.reachable[0],
         position_error_m=answer.position_error_m[0],
-        raw_position_error_m=answer.raw_position_error_m[0] if answer.raw_position_error_m else None,
-        orientation_error_rad=answer.orientation_error_rad[0] if answer.orientation_error_rad else None,
+        raw_position_error_m=answer.raw_position_error_m[0]
+        if answer.raw_position_error_m
+        else None,
+        orientation_error_rad=answer.orientation_error_rad[0]
+        if answer.orientation_error_rad
+        else None,
         world_target=answer.world_targets[0] if answer.world_targets else None,
         model_id=answer.model_id,
         elapsed_ms=elapsed_ms,

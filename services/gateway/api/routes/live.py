@@ -51,11 +51,16 @@ async def _camera_parts(feed: RobotFeed, stopping: threading.Event):
 async def stream_camera(robot_id: KnownRobot, request: Request) -> StreamingResponse:
     """The robot's camera, each frame annotated (detected objects, the chosen target) and JPEG-encoded
     in the gateway: `multipart/x-mixed-replace`, one part per camera image (30 a second by default)."""
-    return StreamingResponse(_camera_parts(_feed(request, robot_id), request.app.state.stopping),
-                             media_type=MJPEG_MEDIA_TYPE, headers=NO_CACHE)
+    return StreamingResponse(
+        _camera_parts(_feed(request, robot_id), request.app.state.stopping),
+        media_type=MJPEG_MEDIA_TYPE,
+        headers=NO_CACHE,
+    )
 
 
-async def _top_view_events(feed: RobotFeed, stopping: threading.Event, state_hz: float, scene_hz: float):
+async def _top_view_events(
+    feed: RobotFeed, stopping: threading.Event, state_hz: float, scene_hz: float
+):
     with feed.events.watch():
         state_gate, scene_gate = Decimator(state_hz), Decimator(scene_hz)
         last_stamp = None
@@ -83,12 +88,19 @@ async def _top_view_events(feed: RobotFeed, stopping: threading.Event, state_hz:
 
 
 @router.get("/{robot_id}/events", include_in_schema=False)
-async def stream_top_view(robot_id: KnownRobot, request: Request, settings: SettingsDep) -> StreamingResponse:
+async def stream_top_view(
+    robot_id: KnownRobot, request: Request, settings: SettingsDep
+) -> StreamingResponse:
     """Server-Sent Events of the table's top view: `state` (the arm's joints seen from above, the
     end effector, the joints; `console_events_hz` a second) and `scene` (objects, link lengths, the
     loop's current world target and outcomes, the end effector's recent path; `console_scene_hz`)."""
     return StreamingResponse(
-        _top_view_events(_feed(request, robot_id), request.app.state.stopping,
-                         settings.console_events_hz, settings.console_scene_hz),
-        media_type="text/event-stream", headers=NO_CACHE,
+        _top_view_events(
+            _feed(request, robot_id),
+            request.app.state.stopping,
+            settings.console_events_hz,
+            settings.console_scene_hz,
+        ),
+        media_type="text/event-stream",
+        headers=NO_CACHE,
     )

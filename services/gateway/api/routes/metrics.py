@@ -58,13 +58,23 @@ class StackCollector(Collector):
     def _collect(self):
         stats = self.bus.service_stats()
         latency = HistogramMetricFamily(
-            "pinnbot_stage_latency_seconds", "Latency per stage over each service's recent samples", labels=["service", "stage"]
+            "pinnbot_stage_latency_seconds",
+            "Latency per stage over each service's recent samples",
+            labels=["service", "stage"],
         )
         dropped = CounterMetricFamily(
-            "pinnbot_dropped_messages", "Malformed messages dropped, per service and message kind", labels=["service", "instance", "kind"]
+            "pinnbot_dropped_messages",
+            "Malformed messages dropped, per service and message kind",
+            labels=["service", "instance", "kind"],
         )
-        events = CounterMetricFamily("pinnbot_service_events", "Counters each service reports", labels=["service", "instance", "name"])
-        ik_calls = CounterMetricFamily("pinnbot_ik_calls", "IK calls served, per service", labels=["service", "instance"])
+        events = CounterMetricFamily(
+            "pinnbot_service_events",
+            "Counters each service reports",
+            labels=["service", "instance", "name"],
+        )
+        ik_calls = CounterMetricFamily(
+            "pinnbot_ik_calls", "IK calls served, per service", labels=["service", "instance"]
+        )
         for s in stats:
             for stage, samples in sorted(s.latency_ms.items()):
                 buckets, total = _histogram(samples)
@@ -81,7 +91,9 @@ class StackCollector(Collector):
         yield ik_calls
 
         quantiles = GaugeMetricFamily(
-            "pinnbot_loop_latency_quantile_seconds", "The loop's per-stage latency quantiles", labels=["robot", "stage", "quantile"]
+            "pinnbot_loop_latency_quantile_seconds",
+            "The loop's per-stage latency quantiles",
+            labels=["robot", "stage", "quantile"],
         )
         for robot in self.robots:
             try:
@@ -94,12 +106,18 @@ class StackCollector(Collector):
                         quantiles.add_metric([robot, stage, name], value / 1e3)
         yield quantiles
 
-        jobs = GaugeMetricFamily("pinnbot_jobs", "Training jobs in the job store, by status", labels=["status"])
+        jobs = GaugeMetricFamily(
+            "pinnbot_jobs", "Training jobs in the job store, by status", labels=["status"]
+        )
         for status, n in self.store.counts_by_status().items():
             jobs.add_metric([status], float(n))
         yield jobs
 
-        up = GaugeMetricFamily("pinnbot_service_up", "1 while the service's liveliness token is present", labels=["service"])
+        up = GaugeMetricFamily(
+            "pinnbot_service_up",
+            "1 while the service's liveliness token is present",
+            labels=["service"],
+        )
         for service, alive in self.bus.services_alive().items():
             up.add_metric([service], 1.0 if alive else 0.0)
         yield up
@@ -110,9 +128,15 @@ class ApiMetrics:
 
     def __init__(self, bus: BusClient, store: JobStore, robots: list[str]) -> None:
         self.registry = CollectorRegistry(auto_describe=False)
-        self.ik_calls = Counter("pinnbot_gateway_ik_calls", "POST /infer calls answered by pinn", registry=self.registry)
-        self.ik_targets = Counter("pinnbot_gateway_ik_targets", "Targets in POST /infer calls", registry=self.registry)
-        self.ik_rejected = Counter("pinnbot_gateway_ik_rejected", "POST /infer calls pinn refused", registry=self.registry)
+        self.ik_calls = Counter(
+            "pinnbot_gateway_ik_calls", "POST /infer calls answered by pinn", registry=self.registry
+        )
+        self.ik_targets = Counter(
+            "pinnbot_gateway_ik_targets", "Targets in POST /infer calls", registry=self.registry
+        )
+        self.ik_rejected = Counter(
+            "pinnbot_gateway_ik_rejected", "POST /infer calls pinn refused", registry=self.registry
+        )
         self.registry.register(StackCollector(bus, store, robots))
 
     def render(self) -> bytes:
@@ -122,7 +146,9 @@ class ApiMetrics:
 @router.get(
     "/metrics",
     response_class=Response,
-    responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text exposition format"}},
+    responses={
+        200: {"content": {"text/plain": {}}, "description": "Prometheus text exposition format"}
+    },
     summary="Prometheus metrics of the whole stack",
 )
 def read_metrics(request: Request) -> Response:

@@ -23,7 +23,12 @@ def _public(models) -> ModelListPublic:
     )
 
 
-@router.get("", response_model=ModelListPublic, responses=responses(502, 503), summary="The registry and what is deployed")
+@router.get(
+    "",
+    response_model=ModelListPublic,
+    responses=responses(502, 503),
+    summary="The registry and what is deployed",
+)
 def list_models(bus: BusDep) -> ModelListPublic:
     return _public(bus.list_models())
 
@@ -42,7 +47,11 @@ def deploy_model(
     robot_id: Annotated[str, Query(min_length=1, max_length=64, pattern=ID_PATTERN)] = "arm0",
 ) -> ModelListPublic:
     if robot_id not in settings.robots:
-        raise ApiError(422, f"unknown robot_id {robot_id!r} (known: {', '.join(settings.robots)})", field="robot_id")
+        raise ApiError(
+            422,
+            f"unknown robot_id {robot_id!r} (known: {', '.join(settings.robots)})",
+            field="robot_id",
+        )
     try:
         return _public(bus.deploy_model(model_id, robot_id))
     except RemoteError as exc:
@@ -54,7 +63,10 @@ def deploy_model(
 @router.get(
     "/{model_id}/plots/{name}",
     response_class=Response,
-    responses={200: {"content": {"image/png": {}, "image/svg+xml": {}}, "description": "The plot"}, **responses(404, 422, 502, 503)},
+    responses={
+        200: {"content": {"image/png": {}, "image/svg+xml": {}}, "description": "The plot"},
+        **responses(404, 422, 502, 503),
+    },
     summary="A plot of a model (training curves, line tracking, workspace errors)",
 )
 def read_model_plot(model_id: ModelIdPath, name: PlotNamePath, bus: BusDep) -> Response:

@@ -29,7 +29,11 @@ log = logging.getLogger(__name__)
 router = APIRouter(prefix="/robots", tags=["robots"])
 
 
-@router.get("", response_model=RobotListPublic, summary="The robots served and described, each with its description and model")
+@router.get(
+    "",
+    response_model=RobotListPublic,
+    summary="The robots served and described, each with its description and model",
+)
 def list_robots(bus: BusDep) -> RobotListPublic:
     """Every robot of PINNBOT_GATEWAY_ROBOTS and every one whose sim_robot describes itself; the
     model fields are null while pinn does not answer."""
@@ -38,16 +42,28 @@ def list_robots(bus: BusDep) -> RobotListPublic:
     except (ServiceUnavailable, RemoteError) as exc:
         log.debug("models for GET /robots: %s", exc)
         models = None
-    return RobotListPublic(robots=[
-        RobotPublic(
-            robot_id=fit.robot, description=fit.description, model_id=fit.model_id, problem=fit.problem,
-            model_fits=None if models is None or fit.model_id is None or fit.description is None else fit.problem is None,
-        )
-        for fit in bus.fleet(models)
-    ])
+    return RobotListPublic(
+        robots=[
+            RobotPublic(
+                robot_id=fit.robot,
+                description=fit.description,
+                model_id=fit.model_id,
+                problem=fit.problem,
+                model_fits=None
+                if models is None or fit.model_id is None or fit.description is None
+                else fit.problem is None,
+            )
+            for fit in bus.fleet(models)
+        ]
+    )
 
 
-@router.get("/{robot_id}", response_model=RobotPublic, responses=responses(404, 422), summary="One robot: its description (a user's arm with its URDF and chain) and its model")
+@router.get(
+    "/{robot_id}",
+    response_model=RobotPublic,
+    responses=responses(404, 422),
+    summary="One robot: its description (a user's arm with its URDF and chain) and its model",
+)
 def read_robot(robot_id: KnownRobot, bus: BusDep) -> RobotPublic:
     for robot in list_robots(bus).robots:
         if robot.robot_id == robot_id:
@@ -55,7 +71,9 @@ def read_robot(robot_id: KnownRobot, bus: BusDep) -> RobotPublic:
     raise ApiError(404, f"robot {robot_id!r} has not described itself", field="robot_id")
 
 
-@router.get("/{robot_id}/state", response_model=RobotStatePublic, responses=responses(404, 422, 502, 503))
+@router.get(
+    "/{robot_id}/state", response_model=RobotStatePublic, responses=responses(404, 422, 502, 503)
+)
 def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
     """The scene comes from sim_robot (its errors are the route's); the loop's part from the
     orchestrator, and is left empty (`loop_available: false`) while the loop does not answer."""
@@ -91,7 +109,9 @@ def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
     responses=responses(401, 404, 409, 413, 422, 502, 503),
     summary="Place an object on the simulated table (world x, y in m)",
 )
-def create_robot_object(robot_id: KnownRobot, body: ObjectPlaceRequest, bus: BusDep, response: Response) -> SceneObjectPublic:
+def create_robot_object(
+    robot_id: KnownRobot, body: ObjectPlaceRequest, bus: BusDep, response: Response
+) -> SceneObjectPublic:
     placed = bus.place_object(robot_id, PlaceObjectRequest(**body.model_dump()))
     response.headers["Location"] = f"/robots/{robot_id}/objects/{placed.object_id}"
     return SceneObjectPublic(**placed.model_dump())
@@ -104,7 +124,9 @@ def create_robot_object(robot_id: KnownRobot, body: ObjectPlaceRequest, bus: Bus
     responses=responses(401, 404, 422, 502, 503),
     summary="Remove an object from the simulated table; answers the removed object",
 )
-def delete_robot_object(robot_id: KnownRobot, object_id: ObjectIdPath, bus: BusDep) -> SceneObjectPublic:
+def delete_robot_object(
+    robot_id: KnownRobot, object_id: ObjectIdPath, bus: BusDep
+) -> SceneObjectPublic:
     removed = bus.remove_object(robot_id, object_id)
     return SceneObjectPublic(**removed.model_dump())
 
@@ -126,7 +148,9 @@ def _ms_or_none(value: object) -> float | None:
 def read_robot_latency(
     robot_id: KnownRobot,
     bus: BusDep,
-    window_s: Annotated[float | None, Query(gt=0, le=3600, description="Only the last window_s seconds (s)")] = None,
+    window_s: Annotated[
+        float | None, Query(gt=0, le=3600, description="Only the last window_s seconds (s)")
+    ] = None,
 ) -> RobotLatencyPublic:
     latency = bus.loop_latency(robot_id, window_s)
     stages = {
@@ -143,11 +167,15 @@ def read_robot_latency(
     responses=responses(401, 404, 422, 502, 503),
     summary="Go for this object next (instead of the nearest first); answers the robot's state with the new goal",
 )
-def create_robot_goal(robot_id: KnownRobot, body: GoalChooseRequest, bus: BusDep) -> RobotStatePublic:
+def create_robot_goal(
+    robot_id: KnownRobot, body: GoalChooseRequest, bus: BusDep
+) -> RobotStatePublic:
     scene = bus.scene_state(robot_id)
     placed = next((o for o in scene.objects if o.object_id == body.object_id), None)
     if placed is None:
-        raise ApiError(404, f"no object {body.object_id!r} on {robot_id}'s table", field="object_id")
+        raise ApiError(
+            404, f"no object {body.object_id!r} on {robot_id}'s table", field="object_id"
+        )
     bus.loop_goal(robot_id, list(placed.position), placed.object_id)
     return read_robot_state(robot_id, bus)
 

@@ -48,7 +48,11 @@ _PLOT_NAME = re.compile(PLOT_NAME_PATTERN)
 def job_public(record: JobRecord) -> TrainJobPublic:
     plots = []
     if record.model_id:
-        plots = [f"/models/{record.model_id}/plots/{name}" for name in record.plots if _PLOT_NAME.match(name)]
+        plots = [
+            f"/models/{record.model_id}/plots/{name}"
+            for name in record.plots
+            if _PLOT_NAME.match(name)
+        ]
     return TrainJobPublic(
         job_id=record.job_id,
         robot_id=record.robot_id,
@@ -75,14 +79,22 @@ def _job_or_404(store: JobStore, job_id: str) -> JobRecord:
 
 def _check_limits(body: TrainRequest, settings: GatewaySettings) -> None:
     if body.robot_id not in settings.robots:
-        raise field_error("robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(settings.robots)})")
+        raise field_error(
+            "robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(settings.robots)})"
+        )
     if body.locator is not None:
         pinn_fields = body.pinn_fields_set()
         if pinn_fields:
-            raise field_error(pinn_fields[0], f"a locator job takes no PINN training fields ({', '.join(pinn_fields)})", "extra_forbidden")
+            raise field_error(
+                pinn_fields[0],
+                f"a locator job takes no PINN training fields ({', '.join(pinn_fields)})",
+                "extra_forbidden",
+            )
         return
     if body.epochs > settings.max_epochs:
-        raise field_error("epochs", f"must be at most {settings.max_epochs} on this gateway", "less_than_equal")
+        raise field_error(
+            "epochs", f"must be at most {settings.max_epochs} on this gateway", "less_than_equal"
+        )
     dataset = body.dataset
     points = dataset.n_train + dataset.n_eval + getattr(dataset, "n_collocation", 0)
     if points > settings.max_train_points:
@@ -122,10 +134,14 @@ def _for_the_robots_arm(body: TrainRequest, bus) -> TrainConfig:
     responses=responses(401, 413, 422, 429, 503),
     summary="Start a training job in the pinn service (a PINN, or with `locator` a CNN object locator)",
 )
-def create_train_job(body: TrainRequest, response: Response, bus: BusDep, store: StoreDep, settings: SettingsDep) -> TrainJobPublic:
+def create_train_job(
+    body: TrainRequest, response: Response, bus: BusDep, store: StoreDep, settings: SettingsDep
+) -> TrainJobPublic:
     _check_limits(body, settings)
     if len(store.active()) >= MAX_ACTIVE_JOBS:
-        raise ApiError(429, f"{MAX_ACTIVE_JOBS} jobs are unfinished already; cancel one or wait", field="body")
+        raise ApiError(
+            429, f"{MAX_ACTIVE_JOBS} jobs are unfinished already; cancel one or wait", field="body"
+        )
     job_id = f"job-{uuid.uuid4().hex[:20]}"
     config = _for_the_robots_arm(body, bus) if body.locator is None else body.config()
     deploy = body.deploys()
@@ -135,7 +151,9 @@ def create_train_job(body: TrainRequest, response: Response, bus: BusDep, store:
     else:
         locator, request = None, {**config.model_dump(mode="json"), "deploy": deploy}
     store.create(job_id, body.robot_id, request)
-    submit = JobSubmit(job_id=job_id, robot_id=body.robot_id, config=config, deploy=deploy, locator=locator)
+    submit = JobSubmit(
+        job_id=job_id, robot_id=body.robot_id, config=config, deploy=deploy, locator=locator
+    )
     try:
         bus.submit_job(submit)
     except ServiceUnavailable as exc:
@@ -175,7 +193,10 @@ def cancel_train_job(job_id: JobIdPath, bus: BusDep, store: StoreDep) -> TrainJo
     if record.terminal:
         raise ApiError(409, f"job {job_id} has already {record.status}", field="job_id")
     if bus.cancel_job(job_id) is None:
-        store.mark_failed(job_id, "the pinn service no longer knows this job: its worker vanished (pinn restarted?)")
+        store.mark_failed(
+            job_id,
+            "the pinn service no longer knows this job: its worker vanished (pinn restarted?)",
+        )
     return job_public(_job_or_404(store, job_id))
 
 
@@ -184,14 +205,18 @@ def _sse(event: str, data: str, event_id: int | None = None) -> bytes:
     return f"{head}event: {event}\ndata: {data}\n\n".encode()
 
 
-async def _job_events(store: JobStore, job_id: str, after: int, stopping: threading.Event) -> AsyncIterator[bytes]:
+async def _job_events(
+    store: JobStore, job_id: str, after: int, stopping: threading.Event
+) -> AsyncIterator[bytes]:
     """Every logged event after `after`, in order, then `end` once the job has finished (or
     `shutdown` when the gateway stops first: the client may reconnect with Last-Event-ID)."""
     seen_version = -1
     last_sent = anyio.current_time()
     while True:
         if stopping.is_set():
-            yield _sse("shutdown", json.dumps({"job_id": job_id, "reason": "the gateway is stopping"}))
+            yield _sse(
+                "shutdown", json.dumps({"job_id": job_id, "reason": "the gateway is stopping"})
+            )
             return
         version = store.version
         if version != seen_version:
@@ -229,7 +254,10 @@ async def _drain(store: JobStore, job_id: str, after: int) -> AsyncIterator[tupl
     "/{job_id}/events",
     response_class=StreamingResponse,
     responses={
-        200: {"content": {"text/event-stream": {}}, "description": "`progress` events (JobProgress JSON), then one `end`"},
+        200: {
+            "content": {"text/event-stream": {}},
+            "description": "`progress` events (JobProgress JSON), then one `end`",
+        },
         **responses(404, 422),
     },
     summary="Follow a job's progress as Server-Sent Events; the stream ends when the job ends",
