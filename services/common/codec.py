@@ -33,7 +33,7 @@ def to_bytes(payload: object) -> bytes:
         return payload
     if isinstance(payload, str):
         return payload.encode()
-    return payload.to_bytes()  # zenoh.ZBytes
+    return payload.to_bytes()  # type: ignore[attr-defined]  # zenoh.ZBytes
 
 
 class DropCounter:

@@ -34,7 +34,7 @@ class Presence:
         self.on_change = on_change
         self._lock = threading.Lock()
         self._alive: set[str] = set()
-        self._subscriber = None
+        self._subscriber: zenoh.Subscriber | None = None
 
     def __enter__(self) -> Self:
         # history: the tokens declared before this subscriber are delivered too.

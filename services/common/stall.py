@@ -93,7 +93,7 @@ class StallWatch:
         # Also when the service's close raised: a stalled process restarts rather than exits.
         self.restart_if_stalled()
 
-    def start(self) -> StallWatch:
+    def start(self) -> Self:
         if self.limit_s > 0:
             self._last, self._last_cpu = self.clock(), self.cpu_clock()
             self._thread = threading.Thread(target=self._run, name="stall-watch", daemon=True)

@@ -26,10 +26,10 @@ try:  # numba is a pinned dependency; the generated-Python path remains for a ve
     AVAILABLE = True
 except ImportError:  # pragma: no cover - exercised only without numba
     AVAILABLE = False
-    numba = None
-    prange = range
+    numba = None  # type: ignore[assignment]
+    prange = range  # type: ignore[misc]
 
-    def njit(*args, **kwargs):
+    def njit(*args, **kwargs):  # type: ignore[no-redef]
         def wrap(f):
             return f
 

@@ -34,6 +34,5 @@ def matrix_quaternion(r: np.ndarray) -> list[float]:
         q[i] = 0.25 * s
         q[j] = (r[j, i] + r[i, j]) / s
         q[k] = (r[k, i] + r[i, k]) / s
-    q = np.asarray(q)
-    q = q / np.linalg.norm(q)
-    return (q if q[3] >= 0 else -q).tolist()
+    unit = np.asarray(q) / np.linalg.norm(q)
+    return (unit if unit[3] >= 0 else -unit).tolist()

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # spatial_ik imports this module
+    from services.kinematics.spatial_ik import SpatialIK
 
 
 class SeedLibrary:
@@ -20,7 +24,7 @@ class SeedLibrary:
 
     def __init__(
         self,
-        ik: SpatialIK,  # noqa: F821 - services.kinematics.spatial_ik, only its fk_batch and limits
+        ik: SpatialIK,  # only its fk_batch and limits
         size: int = 20_000,
         seed: int = DEFAULT_SEED,
         orientation_weight: float = 0.5,

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.kinematics.urdf import transform
+from services.kinematics.urdf import joint_link, transform
 from services.kinematics.urdf_arm import resolve_resource
 
 CLEARANCE_M = 0.02
@@ -66,12 +66,8 @@ def _origin(element: ET.Element | None) -> np.ndarray:
 def _joint_motion(joint: ET.Element, value: float) -> np.ndarray:
     """The joint's own motion at `value` (rad or m) about or along its axis, in its frame."""
     axis_element = joint.find("axis")
-    axis = np.array(
-        [
-            float(v)
-            for v in (axis_element.get("xyz") if axis_element is not None else "1 0 0").split()
-        ]
-    )
+    axis_text = axis_element.get("xyz", "1 0 0") if axis_element is not None else "1 0 0"
+    axis = np.array([float(v) for v in axis_text.split()])
     axis = axis / np.linalg.norm(axis)
     motion = np.eye(4)
     if joint.get("type") == "prismatic":
@@ -103,15 +99,15 @@ def _held_value(joint: ET.Element, joints: dict[str, ET.Element]) -> float:
 
 def _carried_links(robot: ET.Element, tip: str) -> dict[str, np.ndarray]:
     """Every link rigidly carried by the tip, with its frame in the tip frame (4×4)."""
-    joints = robot.findall("joint")
-    by_name = {j.get("name"): j for j in joints}
-    parent_joint = {j.find("child").get("link"): j for j in joints if j.find("child") is not None}
+    joints = robot.findall("joint")  # a checked URDF (`urdf_arm.parse_urdf_arm`): both ends named
+    by_name = {j.get("name", ""): j for j in joints}
+    parent_joint = {joint_link(j, "child"): j for j in joints}
     # Up from the tip through fixed joints: the links the tip frame is itself fixed to.
     carried = {tip: np.eye(4)}
     link, link_in_tip = tip, np.eye(4)
     while (joint := parent_joint.get(link)) is not None and joint.get("type") == "fixed":
         link_in_tip = link_in_tip @ np.linalg.inv(_origin(joint.find("origin")))
-        link = joint.find("parent").get("link")
+        link = joint_link(joint, "parent")
         carried[link] = link_in_tip
     # Down from every carried link: fixed children, and children off the chain at their hold.
     # The chain itself never continues below the tip, so every child of a carried link is carried.
@@ -119,9 +115,9 @@ def _carried_links(robot: ET.Element, tip: str) -> dict[str, np.ndarray]:
     while frontier:
         parent = frontier.pop()
         for joint in joints:
-            if joint.find("parent") is None or joint.find("parent").get("link") != parent:
+            if joint_link(joint, "parent") != parent:
                 continue
-            child = joint.find("child").get("link")
+            child = joint_link(joint, "child")
             if child in carried:
                 continue
             child_in_parent = _origin(joint.find("origin"))

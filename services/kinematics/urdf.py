@@ -215,13 +215,22 @@ def load_chain(urdf: str | Path, tip: str, name: str | None = None) -> SerialCha
     return chain_from_element(robot, tip, name or Path(urdf).stem)
 
 
+def joint_link(joint: ET.Element, end: str) -> str:
+    """The link a joint's `<parent>` or `<child>` names; ValueError naming the joint if none."""
+    element = joint.find(end)
+    link = element.get("link") if element is not None else None
+    if not link:
+        raise ValueError(f"joint {joint.get('name')!r} has no <{end} link=...>")
+    return link
+
+
 def chain_from_element(robot: ET.Element, tip: str, name: str) -> SerialChain:
     """The chain from the root link of a parsed `<robot>` to `tip`. Raises ValueError on a malformed tree."""
     by_child: dict[str, ET.Element] = {}
     children: set[str] = set()
     links = {link.get("name") for link in robot.findall("link")}
     for joint in robot.findall("joint"):
-        child = joint.find("child").get("link")
+        child = joint_link(joint, "child")
         by_child[child] = joint
         children.add(child)
     if tip not in links:
@@ -231,7 +240,7 @@ def chain_from_element(robot: ET.Element, tip: str, name: str) -> SerialChain:
     while link in by_child:
         joint = by_child[link]
         path.append(joint)
-        link = joint.find("parent").get("link")
+        link = joint_link(joint, "parent")
     root = link
     path.reverse()
 
@@ -265,7 +274,7 @@ def chain_from_element(robot: ET.Element, tip: str, name: str) -> SerialChain:
         )
         joints.append(
             Joint(
-                name=element.get("name"),
+                name=element.get("name", ""),
                 kind=kind,
                 origin=pending @ t,
                 axis=axis,

@@ -231,7 +231,7 @@ def _joint_elements(robot: ET.Element, links: set[str]) -> list[ET.Element]:
 
 
 def _name(joint: ET.Element) -> str:
-    return joint.get("name")
+    return joint.get("name", "")
 
 
 def _end(joint: ET.Element, end: str) -> str | None:
@@ -239,11 +239,19 @@ def _end(joint: ET.Element, end: str) -> str | None:
     return element.get("link") if element is not None else None
 
 
+def _linked(joint: ET.Element, end: str) -> str:
+    """The `end` link of a joint `_joint_elements` has checked (it has both ends)."""
+    link = _end(joint, end)
+    if link is None:
+        raise UrdfError(f"joint {_name(joint)!r} has no <{end} link=...>")
+    return link
+
+
 def _parent_joints(joints: list[ET.Element]) -> dict[str, ET.Element]:
     """Child link -> the one joint that moves it (two would close a loop)."""
     parent_joint: dict[str, ET.Element] = {}
     for joint in joints:
-        child = _end(joint, "child")
+        child = _linked(joint, "child")
         if child in parent_joint:
             raise UrdfError(
                 f"link {child!r} is the child of two joints ({_name(parent_joint[child])!r} and"
@@ -263,7 +271,7 @@ def _refuse_cycles(links: list[str], parent_joint: dict[str, ET.Element]) -> Non
                 cycle = walk[walk.index(link) :]
                 raise UrdfError(f"links {', '.join(map(repr, cycle))} form a cycle of joints")
             walk.append(link)
-            link = _end(parent_joint[link], "parent")
+            link = _linked(parent_joint[link], "parent")
         reaches_root.update(walk)
 
 
@@ -357,7 +365,7 @@ def _path_to(tip: str, parent_joint: dict[str, ET.Element]) -> list[ET.Element]:
     link = tip
     while link in parent_joint:
         path.append(parent_joint[link])
-        link = _end(parent_joint[link], "parent")
+        link = _linked(parent_joint[link], "parent")
     return path[::-1]
 
 
@@ -384,13 +392,13 @@ def _passive(joint: ET.Element) -> PassiveJoint:
     mimic = None
     if mimic_element is not None:
         mimic = (
-            mimic_element.get("joint"),
+            mimic_element.get("joint", ""),
             float(mimic_element.get("multiplier", 1.0)),
             float(mimic_element.get("offset", 0.0)),
         )
     return PassiveJoint(
         name=_name(joint),
-        kind=joint.get("type"),
+        kind=joint.get("type", ""),
         hold=float(np.clip(0.0, lower, upper)),
         mimic=mimic,
     )
