@@ -38,9 +38,8 @@ class Ros2BridgeSettings(ServiceSettings):
         0,
         ge=0,
         le=232,
-        validation_alias=AliasChoices(
-            "domain_id", "PINNBOT_ROS2_BRIDGE_DOMAIN_ID", "ROS_DOMAIN_ID"
-        ),
+        # ROS's own name too; code passes `domain_id=` (populate_by_name), never a bare env name
+        validation_alias=AliasChoices("PINNBOT_ROS2_BRIDGE_DOMAIN_ID", "ROS_DOMAIN_ID"),
     )
     node_name: Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)] = (
         "pinnbot_bridge"
@@ -51,7 +50,7 @@ class Ros2BridgeSettings(ServiceSettings):
     robots: Annotated[list[Identifier], NoDecode] = ["arm0"]
     """pinnbot's robots shown to ROS: joint states, camera, detections, joint targets, IK goals."""
     arm: ArmName = Field(
-        "planar2r", validation_alias=AliasChoices("arm", "PINNBOT_ROS2_BRIDGE_ARM", "PINNBOT_ARM")
+        "planar2r", validation_alias=AliasChoices("PINNBOT_ROS2_BRIDGE_ARM", "PINNBOT_ARM")
     )
     """The arm the IK goals are for (`PINNBOT_ARM`, as pinn and sim_robot read it)."""
     ik_timeout_s: float = Field(1.0, gt=0, le=30)

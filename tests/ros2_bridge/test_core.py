@@ -52,6 +52,17 @@ def test_ik_request_per_arm_kind() -> None:
     assert spatial.poses[0].position == [0.4, 0.2, 0.1] and spatial.targets is None
 
 
+def test_bare_environment_names_are_not_settings(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only `PINNBOT_`-prefixed names and ROS's own `ROS_DOMAIN_ID` are read: a shell's `ARM` or
+    `DOMAIN_ID`, set for something else, must not reconfigure the bridge."""
+    monkeypatch.setenv("DOMAIN_ID", "7")
+    monkeypatch.setenv("ARM", "kuka_iiwa")
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    s = Ros2BridgeSettings()
+    assert (s.domain_id, s.arm) == (0, "planar2r")
+    assert Ros2BridgeSettings(domain_id=3, arm="kuka_iiwa").domain_id == 3  # by field name in code
+
+
 def test_settings_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("ROS_DOMAIN_ID", "7")
     monkeypatch.setenv("PINNBOT_ROS2_BRIDGE_ROBOTS", "arm0,arm1")
