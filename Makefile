@@ -20,11 +20,12 @@ demo: $(VENV)
 # file on one worker (its module fixtures, one stack, shared by its tests): most of an end-to-end
 # test is waiting on processes, so the two overlap (fresh clone here: 11.5 min on one, 8 on two).
 # TEST_WORKERS=0 runs it in this process, one test after another; the slowest 25 are listed.
-# Tests marked `serial` (timing-sensitive failover) run afterwards, alone.
+# Tests marked `serial` (timing-sensitive failover) run afterwards, alone. `docs` first: the site
+# builds with --strict (seconds), and tests/docs builds it again from the code.
 # The project's bytecode first: with PYTHONDONTWRITEBYTECODE set (as on this machine) every
 # process the suite starts would compile each module it imports anew (0.15-0.2 s of a 1 s start).
 TEST_WORKERS ?= 2
-test: $(VENV) browser-deps lint
+test: $(VENV) browser-deps lint docs
 	$(PY) -m compileall -q -j 0 services bench rpa tests >/dev/null
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=25 --timeout=$(PYTEST_TIMEOUT) -m "not serial" tests
 	$(PY) -m pytest -q --durations=5 --timeout=$(PYTEST_TIMEOUT) -m serial tests
@@ -91,9 +92,23 @@ bench: $(BENCH_DEPS)
 soak: $(VENV)
 	$(PY) -m bench.soak
 
-docs: $(VENV)
+# The documentation site (mkdocs.yml, docs/) into out/site/, offline: mkdocs and mkdocs-material
+# (requirements-docs.txt, pinned; not in the images) installed into .venv once; the reference
+# pages (configuration, HTTP API, Zenoh keys) and the keyword library's Libdoc page generated from
+# the code into docs/reference/ (git-ignored) by tools/docs_reference.py; --strict, so a broken
+# link or anchor, or a page missing from the nav, fails the build (and `make test`). The Libdoc
+# page is also copied to out/docs/PinnbotLibrary.html, where it was before the site. Seconds.
+# Not `mkdocs build -q`: it drops the warnings that --strict counts, and a broken link passes.
+DOCS_DEPS := .venv/.docs-$(shell sha256sum requirements-docs.txt | cut -c1-12)
+$(DOCS_DEPS): $(VENV)
+	.venv/bin/pip install --quiet -r requirements-docs.txt
+	touch $(DOCS_DEPS)
+
+docs: $(DOCS_DEPS)
+	$(PY) -m tools.docs_reference docs/reference >/dev/null
+	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs build --strict
 	mkdir -p out/docs
-	$(PY) -m robot.libdoc rpa/PinnbotLibrary/ out/docs/PinnbotLibrary.html
+	cp out/site/reference/PinnbotLibrary.html out/docs/PinnbotLibrary.html
 
 # Debian's chromium and chromium-driver for the browser tier; nothing to do when both are there.
 browser-deps:
