@@ -60,7 +60,7 @@ from bench.common import cpu_model
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TOL = 1e-5
-LOCAL_MOVE_M, LOCAL_TURN_RAD = 0.05, 0.2  # as services.pinn.local (imported late: torch)
+LOCAL_MOVE_M, LOCAL_TURN_RAD = 0.05, 0.2  # as services.pinn.spatial.local (imported late: torch)
 REFERENCES = {
     "kuka_iiwa": "TRAC-IK: 99.84 % in 0.31 ms (published)",
     "franka_panda": "TRAC-IK: 99.70 % in 0.38 ms; IKFlow ≈ 6.8 mm unrefined (published)",
@@ -857,7 +857,7 @@ def main(argv: list[str] | None = None) -> int:
             "solvers": solvers,
         }
         if model.local is not None and not args.no_local:
-            from services.pinn.local import local_problems
+            from services.pinn.spatial.local import local_problems
 
             q0s, local_targets = local_problems(chain, args.n, args.seed + 7)
             local = run_local(model, q0s, local_targets, args.seed + 1, log)

@@ -24,9 +24,7 @@ import numpy as np
 import torch
 
 from services.common.messages import TrainConfig, WorkspaceDataset
-from services.pinn.datasets import sample_workspace
-from services.pinn.solver import HybridSolver
-from services.pinn.training import train
+from services.pinn.planar import HybridSolver, sample_workspace, train
 
 RESULTS = Path(__file__).resolve().parent / "results"
 GEOMETRIES = [(0.5, 0.4), (0.3, 0.7), (0.4, 0.4), (2.0, 1.5)]

@@ -80,8 +80,7 @@ def bootstrap_model(urdf_text: str, tip: str, budget_s: float, log):
     from services.common.messages import UrdfSpec
     from services.common.robots import spec_chain
     from services.pinn.fleet import bootstrap_config
-    from services.pinn.jobs import spatial_training_config
-    from services.pinn.spatial import train_spatial
+    from services.pinn.spatial import spatial_training_config, train_spatial
 
     spec = UrdfSpec(urdf=urdf_text, name="bench", tip_link=tip)
     chain = spec_chain(spec)

@@ -299,8 +299,7 @@ def wake_penalty(samples: int = 60) -> dict:
     import torch
 
     from services.common.messages import TrainConfig, WorkspaceDataset
-    from services.pinn.solver import HybridSolver
-    from services.pinn.training import train
+    from services.pinn.planar import HybridSolver, train
 
     torch.set_num_threads(1)
     config = TrainConfig(dataset=WorkspaceDataset(n_train=300, n_eval=50), epochs=20)

@@ -24,9 +24,13 @@ import torch
 
 from services.common.messages import LineDataset, TrainConfig, WorkspaceDataset
 from services.kinematics.planar2r import Planar2R, solve_iterative, wrap_angle
-from services.pinn import datasets
-from services.pinn.solver import HybridSolver
-from services.pinn.training import ACCURACY_TOL_FRACTION, angle_metrics, train
+from services.pinn.planar import (
+    ACCURACY_TOL_FRACTION,
+    HybridSolver,
+    angle_metrics,
+    datasets,
+    train,
+)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -35,8 +35,8 @@ ENV = {"PINNBOT_PINN_FLEET_POLL_S": "0.5"}
 def _seed_registry(root) -> None:
     """A tiny model for each robot's geometry, none deployed (the hybrid solver refines its answers)."""
     from services.common.messages import Planar2RSpec, TrainConfig, WorkspaceDataset
+    from services.pinn.planar import train
     from services.pinn.registry import Registry
-    from services.pinn.training import train
 
     registry = Registry(root)
     for arm in ROBOTS.values():

@@ -238,10 +238,8 @@ def cmd_train_urdf(a: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from services.common.robots import spec_chain
-    from services.pinn import plots
-    from services.pinn.jobs import spatial_training_config
     from services.pinn.registry import Registry
-    from services.pinn.spatial import train_spatial
+    from services.pinn.spatial import plots, spatial_training_config, train_spatial
 
     registry = Registry(Path(a.data_dir or _data_dir_default()) / "models")
     spatial = spatial_training_config(config, a.threads)
@@ -263,11 +261,7 @@ def cmd_train_urdf(a: argparse.Namespace) -> int:
     figures = (
         {}
         if a.no_plots
-        else {
-            plots.LOSS_PNG: plots.spatial_loss_png(
-                result.loss_history, chain.name, spatial.position_only
-            )
-        }
+        else plots.training_plots(result.loss_history, chain.name, spatial.position_only)
     )
     model_id = registry.save_spatial(result, config, figures)
     if a.deploy:
@@ -292,8 +286,8 @@ def cmd_train(a: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
+    from services.pinn.planar import TrainProgress, train
     from services.pinn.registry import Registry
-    from services.pinn.training import TrainProgress, train
 
     torch.set_num_threads(max(1, a.threads))
     registry = Registry(Path(a.data_dir or _data_dir_default()) / "models")
@@ -329,8 +323,8 @@ def cmd_infer(a: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
+    from services.pinn.planar import HybridSolver
     from services.pinn.registry import Registry
-    from services.pinn.solver import HybridSolver
 
     # One intra-op thread: inference on a tiny MLP gains nothing from more, and the box is shared.
     torch.set_num_threads(1)

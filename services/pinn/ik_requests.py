@@ -1,10 +1,10 @@
 """One IK request to its answer (no Zenoh): the request's checks, the model it asks for, the solve.
 
 `answer(request, served, instance)` is what the pinn node's IK queryables run: a planar model
-answers (x, y) `targets` / `relative_targets`, a spatial one `poses` (`services.pinn.pose_ik`);
-the other kind of target, a malformed combination or the solver's own refusal raise `BadRequest`
-naming the field (the node answers `ok: false` and counts the drop); an unknown `model_id` or no
-model deployed answer `ok: false` saying so.
+answers (x, y) `targets` / `relative_targets`, a spatial one `poses`
+(`services.pinn.spatial.pose_ik`); the other kind of target, a malformed combination or the
+solver's own refusal raise `BadRequest` naming the field (the node answers `ok: false` and counts
+the drop); an unknown `model_id` or no model deployed answer `ok: false` saying so.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from services.common.messages import IKRequest, IKResponse
-from services.pinn import models
+from services.pinn import family
 
 
 class BadRequest(ValueError):
@@ -47,8 +47,8 @@ def model_for(request: IKRequest, served) -> tuple[str | None, object | None, IK
 
 
 WRONG_KIND = {
-    models.PLANAR: ("is for a spatial arm: give poses, not (x, y) targets", "poses"),
-    models.SPATIAL: ("is for the planar 2R arm: give (x, y) targets, not poses", "targets"),
+    family.PLANAR: ("is for a spatial arm: give poses, not (x, y) targets", "poses"),
+    family.SPATIAL: ("is for the planar 2R arm: give (x, y) targets, not poses", "targets"),
 }
 """What a request for one kind of arm is told when its model is of the other: (message, field)."""
 
@@ -86,7 +86,7 @@ def answer(request: IKRequest, served, instance: str) -> IKResponse:
             "relative_targets need the joint_positions they were seen from", "joint_positions"
         )
 
-    model_id, solver, refusal = _model_of_kind(request, served, models.PLANAR)
+    model_id, solver, refusal = _model_of_kind(request, served, family.PLANAR)
     if refusal is not None:
         return refusal
 
@@ -118,11 +118,11 @@ def answer(request: IKRequest, served, instance: str) -> IKResponse:
 
 
 def _answer_poses(request: IKRequest, served, instance: str, started: float) -> IKResponse:
-    from services.pinn.pose_ik import PoseRequestError, solve_poses
+    from services.pinn.spatial.pose_ik import PoseRequestError, solve_poses
 
     if request.targets is not None or request.relative_targets is not None:
         raise BadRequest("give poses, or targets / relative_targets, not both", "poses")
-    model_id, solver, refusal = _model_of_kind(request, served, models.SPATIAL)
+    model_id, solver, refusal = _model_of_kind(request, served, family.SPATIAL)
     if refusal is not None:
         return refusal
     try:

@@ -1,36 +1,22 @@
-"""Training jobs: a queue, one worker process at a time, progress streamed back. No Zenoh here.
+"""Training jobs, the service's side: a queue, one worker process at a time, progress streamed
+back. No Zenoh here.
 
-Training runs in a child process (`python -m services.pinn.jobs`), not in a thread: on two cores
-and under the GIL, a training thread would stall the IK answers the loop waits on. The child is
-niced, uses one torch thread, trains with `services.pinn.training.train`, saves the model through
-the `Registry` (atomic) and writes one JSON event per line on its stdout:
-
-    {"event": "progress", "epoch", "epochs", "loss", "data_loss", "physics_loss"}
-    {"event": "progress", "progress", "epoch", "loss", "phase"}   (a locator job: its own 0..1)
-    {"event": "succeeded", "model_id", "metrics", "plots"}  |  {"event": "failed", "error"}
-    {"event": "cancelled"}
-
-The parent writes the `JobSubmit` as the first line of the child's stdin, and `cancel` as a later
-line; the child then stops at its next progress report (every 1 % of the epochs). A child that
-does not stop within the grace period is killed. A child whose parent
-dies sees its stdin close and stops the same way.
-
-A job with `locator` trains a CNN object locator instead (`services.perception.locator_job`:
-render, train, calibrate) and stores it under `locator_root` (`<data_dir>/locators/`); its
-`model_id` is the locator's id.
+`JobRunner` starts `services.pinn.job_worker` for each job (a child process: see there why, and
+for the lines it reads and writes), writes it the `JobSubmit`, turns its JSON events into
+`JobProgress` (status, epoch, progress, loss, the model id and metrics at the end) and publishes
+each change. `cancel` writes `cancel` to the worker's stdin; a worker that does not stop within
+the grace period is killed. A worker killed mid-save may leave a half-written `.tmp-*` folder in
+the registry: the runner sweeps those (`sweep_leftovers`).
 """
 
 from __future__ import annotations
 
-import argparse
-import inspect
 import json
 import logging
 import math
 import os
 import queue
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -42,7 +28,7 @@ from pathlib import Path
 from typing import Self
 
 from services.common.messages import JobProgress, JobSubmit
-from services.common.priority import normal_scheduler
+from services.pinn import job_worker
 
 log = logging.getLogger(__name__)
 
@@ -67,20 +53,6 @@ class _Job:
     """The worker's niceness for this job (None: the runner's)."""
     polish: str | None = None
     """The trainer's polish for this job ("lm", "lbfgs", "none"; None: the trainer's choice)."""
-
-
-def _finite_metrics(metrics: object) -> dict[str, float]:
-    if not isinstance(metrics, dict):
-        return {}
-    out = {}
-    for key, value in metrics.items():
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            continue
-        if math.isfinite(number):
-            out[str(key)] = number
-    return out
 
 
 class JobRunner:
@@ -321,10 +293,11 @@ class JobRunner:
         env["PYTHONPATH"] = os.pathsep.join(
             p for p in (str(PROJECT_ROOT), env.get("PYTHONPATH", "")) if p
         )
+        # The worker by its module's own name: a move or rename cannot leave a stale path here.
         cmd = [
             self._python,
             "-m",
-            "services.pinn.jobs",
+            job_worker.__name__,
             "--registry",
             str(self.registry_root),
             "--threads",
@@ -403,7 +376,7 @@ class JobRunner:
             model_id = str(final["model_id"])
             changes = {
                 "model_id": model_id,
-                "metrics": _finite_metrics(final.get("metrics")),
+                "metrics": job_worker.finite_metrics(final.get("metrics")),
                 "plots": [str(p) for p in final.get("plots") or []],
             }
             try:
@@ -426,269 +399,3 @@ class JobRunner:
             self._update(
                 job, status="failed", error=f"training worker exited with code {code} and no result"
             )
-
-
-# ---------------------------------------------------------------- the worker process
-
-
-class _Throttle:
-    """Report at every 1 % of the steps (the contract), and at least every `max_gap_s` of wall time
-    between them (long epochs), from a callback called every step (so that cancel is prompt)."""
-
-    def __init__(self, max_gap_s: float = 0.5) -> None:
-        self.max_gap_s = max_gap_s
-        self._next_fraction = 0.0
-        self._last = 0.0
-
-    def due(self, step: int, total: int) -> bool:
-        now = time.monotonic()
-        fraction = step / max(1, total)
-        if (
-            fraction + 1e-12 >= self._next_fraction
-            or step >= total
-            or now - self._last >= self.max_gap_s
-        ):
-            while self._next_fraction <= fraction + 1e-12:
-                self._next_fraction += 0.01
-            self._last = now
-            return True
-        return False
-
-
-def worker_main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description="pinnbot training worker (run by the pinn service)"
-    )
-    parser.add_argument("--registry", type=Path, required=True)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--nice", type=int, default=10)
-    parser.add_argument("--polish", choices=("auto", "lm", "lbfgs", "none"), default=None)
-    parser.add_argument(
-        "--locators", type=Path, required=True, help="where a locator job stores its locator"
-    )
-    args = parser.parse_args(argv)
-
-    # stdout is the event channel: keep library prints off it.
-    events = os.fdopen(os.dup(1), "w", buffering=1)
-    os.dup2(2, 1)
-    sys.stdout = sys.stderr
-    logging.basicConfig(
-        level=os.environ.get("PINNBOT_LOG_LEVEL", "INFO").upper(),
-        format="%(asctime)s %(levelname)s worker: %(message)s",
-    )
-    # The service decides when its worker stops (cancel or EOF on stdin), so that a job always
-    # ends with a reported status rather than a killed worker.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-
-    def emit(**event: object) -> None:
-        events.write(json.dumps(event) + "\n")
-        events.flush()
-
-    # A real-time pinn's child inherits SCHED_FIFO: training must never preempt the loop.
-    normal_scheduler()
-    if args.nice:
-        try:
-            os.nice(args.nice)
-        except OSError:
-            pass
-    line = sys.stdin.readline()
-    try:
-        submit = JobSubmit.model_validate_json(line)
-    except Exception as exc:  # noqa: BLE001
-        emit(event="failed", error=f"bad job: {exc}")
-        return 2
-
-    cancelled = threading.Event()
-
-    def watch_stdin() -> None:
-        for command in sys.stdin:
-            if command.strip() == "cancel":
-                cancelled.set()
-        cancelled.set()  # stdin closed: the parent is gone
-
-    threading.Thread(target=watch_stdin, daemon=True).start()
-    if submit.locator is not None:
-        return _train_locator(submit, args.locators, args.threads, emit, cancelled)
-
-    try:
-        import torch
-
-        torch.set_num_threads(max(1, args.threads))
-        from services.pinn.registry import Registry
-        from services.pinn.training import TrainingCancelled, train
-    except Exception as exc:  # noqa: BLE001
-        emit(event="failed", error=f"cannot load the trainer: {type(exc).__name__}: {exc}")
-        return 1
-
-    throttle = _Throttle()
-
-    def progress(p) -> bool:
-        if throttle.due(p.epoch, p.epochs):
-            emit(
-                event="progress",
-                epoch=p.epoch,
-                epochs=p.epochs,
-                loss=p.loss,
-                data_loss=p.data_loss,
-                physics_loss=p.physics_loss,
-            )
-        return not cancelled.is_set()
-
-    if submit.config.robot.kind == "urdf":
-        return _train_spatial(submit, args.registry, args.threads, emit, cancelled)
-    try:
-        # Called every step (cheap: the losses are computed anyway), so a cancel lands within one.
-        options = (
-            {"polish": args.polish}
-            if args.polish and "polish" in inspect.signature(train).parameters
-            else {}
-        )
-        result = train(submit.config, progress, progress_every=1, **options)
-    except TrainingCancelled:
-        emit(event="cancelled")
-        return 0
-    except Exception as exc:
-        log.exception("training %s failed", submit.job_id)
-        emit(event="failed", error=f"{type(exc).__name__}: {exc}")
-        return 1
-
-    def save() -> tuple[str, dict, list[str]]:
-        model_id = Registry(args.registry).save(result, submit.config, result.metrics, result.plots)
-        return model_id, result.metrics, list(result.plots)
-
-    return _store(submit, emit, cancelled, save)
-
-
-def _store(submit: JobSubmit, emit, cancelled: threading.Event, save) -> int:
-    """After the training: report the cancel, or `save()` (→ model id, metrics, plot names) and
-    report the saved model."""
-    if cancelled.is_set():
-        emit(event="cancelled")
-        return 0
-    try:
-        model_id, metrics, plot_names = save()
-    except Exception as exc:
-        log.exception("saving %s failed", submit.job_id)
-        emit(event="failed", error=f"could not save the model: {type(exc).__name__}: {exc}")
-        return 1
-    emit(
-        event="succeeded",
-        model_id=model_id,
-        metrics=_finite_metrics(metrics),
-        plots=sorted(plot_names),
-    )
-    return 0
-
-
-def spatial_training_config(config, threads: int = 1):
-    """The `spatial.SpatialTrainConfig` of a job's `TrainConfig` for a URDF arm."""
-    from services.pinn.spatial import SpatialTrainConfig
-
-    options = config.spatial
-    return SpatialTrainConfig(
-        arm=config.robot.name,
-        position_only=config.robot.position_only,
-        hidden=options.hidden,
-        layers=options.layers,
-        heads=options.heads,
-        steps=options.steps,
-        batch=options.batch,
-        learning_rate=options.learning_rate,
-        seed=config.seed,
-        time_budget_s=options.time_budget_s,
-        threads=max(1, threads),
-    )
-
-
-def _train_spatial(
-    submit: JobSubmit, registry_root: Path, threads: int, emit, cancelled: threading.Event
-) -> int:
-    """The worker's job for a URDF arm: self-supervised spatial PINN training, then the registry."""
-    try:
-        from services.pinn import plots
-        from services.pinn.registry import Registry
-        from services.pinn.spatial import train_spatial
-
-        config = spatial_training_config(submit.config, threads)
-        throttle = _Throttle()
-
-        def progress(step: int, steps: int, loss: float) -> bool:
-            if throttle.due(step, steps):
-                emit(event="progress", epoch=step, epochs=steps, loss=loss)
-            return not cancelled.is_set()
-
-        from services.common.robots import spec_chain
-
-        chain = spec_chain(submit.config.robot)
-        result = train_spatial(config, chain=chain, progress=progress, progress_every=1)
-    except Exception as exc:
-        log.exception("training %s failed", submit.job_id)
-        emit(event="failed", error=f"{type(exc).__name__}: {exc}")
-        return 1
-
-    def save() -> tuple[str, dict, list[str]]:
-        figures = {
-            plots.LOSS_PNG: plots.spatial_loss_png(
-                result.loss_history, config.arm, config.position_only
-            )
-        }
-        return (
-            Registry(registry_root).save_spatial(result, submit.config, figures),
-            result.metrics,
-            list(figures),
-        )
-
-    return _store(submit, emit, cancelled, save)
-
-
-def _train_locator(
-    submit: JobSubmit, root: Path, threads: int, emit, cancelled: threading.Event
-) -> int:
-    """The worker's job for a CNN locator: `locator_job.run`, stored under `root` (current when
-    the job deploys). The rendered training set is cached beside it (`<root>/../locator_sets`)."""
-    try:
-        import torch
-
-        torch.set_num_threads(max(1, threads))
-        from services.perception import locator_job
-    except Exception as exc:  # noqa: BLE001
-        emit(event="failed", error=f"cannot load the locator trainer: {type(exc).__name__}: {exc}")
-        return 1
-
-    due = locator_job.ProgressThrottle(every_s=2.0)
-
-    def progress(fraction: float, info: dict) -> bool:
-        if due(fraction, info):
-            loss = info.get("loss")
-            emit(
-                event="progress",
-                progress=fraction,
-                epoch=int(info.get("step") or info.get("images") or 0),
-                loss=loss if isinstance(loss, float) else None,
-                phase=info.get("phase"),
-            )
-        return not cancelled.is_set()
-
-    try:
-        locator_id, metrics = locator_job.run(
-            submit.locator,
-            root,
-            root.parent / "locator_sets",
-            make_current=submit.deploy,
-            threads=threads,
-            progress=progress,
-        )
-    except Exception as exc:
-        if cancelled.is_set():
-            emit(event="cancelled")
-            return 0
-        log.exception("locator job %s failed", submit.job_id)
-        emit(event="failed", error=f"{type(exc).__name__}: {exc}")
-        return 1
-    emit(event="succeeded", model_id=locator_id, metrics=_finite_metrics(metrics), plots=[])
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(worker_main())

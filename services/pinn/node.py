@@ -1,19 +1,16 @@
-"""The pinn service on the bus: the IK queryable, the model registry and the training jobs.
+"""The pinn service on the bus: the IK queryables, the model registry and the training jobs.
 
 - `PINN_IK` (the control loop's) and `PINN_IK_API` (everyone else's: the gateway's `POST /infer`):
-  `IKRequest` → `IKResponse`, always a normal reply. A loop query is answered on the Zenoh thread
-  that received it; an API query always on the API worker thread, so that an HTTP batch of
-  65,536 targets never stands between the loop and its answer. A request that does not validate
-  (or names neither `targets` nor `relative_targets`, ...) answers `ok: false` with an `error`
-  naming the field and is counted as dropped (`ik`). An unknown `model_id` answers `ok: false`
-  naming it; before any model is deployed, `ok: false` "no model deployed". A planar model
-  answers (x, y) `targets` / `relative_targets`, a spatial one `poses` (`services.pinn.pose_ik`);
-  the other kind of target is refused naming the field.
-- `pinn_models("list" | "deploy" | "plot")`: the registry. Deploy is hot: the model is loaded
-  before the switch, and the next IK answer comes from it.
-- `pinn_jobs("submit" | "status" | "cancel" | "list")`: training jobs, run one at a time in a
-  worker process (`services.pinn.jobs`), with `JobProgress` publications on
-  `pinn_job_progress(job_id)`.
+  `IKRequest` → `IKResponse`, always a normal reply, answered by `services.pinn.node_ik` (which
+  thread answers) through `services.pinn.ik_requests` (what the answer is). An unknown `model_id`
+  answers `ok: false` naming it; before any model is deployed, `ok: false` "no model deployed". A
+  planar model answers (x, y) `targets` / `relative_targets`, a spatial one `poses`
+  (`services.pinn.spatial.pose_ik`); the other kind of target is refused naming the field.
+- `pinn_models("list" | "deploy" | "plot")` and `pinn_jobs("submit" | "status" | "cancel" |
+  "list")`: the registry and the training jobs (`services.pinn.node_verbs`; the jobs run one at a
+  time in a worker process: `services.pinn.jobs`, `services.pinn.job_worker`), with `JobProgress`
+  publications on `pinn_job_progress(job_id)`. Deploy is hot: the model is loaded before the switch, and the next
+  IK answer comes from it.
 
 Robots describe themselves (`keys.description`, asked by `services.pinn.fleet` at start and every
 `fleet_poll_s`): a deploy of a model that does not fit the robot's description is refused (409
@@ -21,8 +18,6 @@ naming the difference, nothing changed), and every described robot that lacks a 
 one, a fitting model of the registry or a small one trained for its geometry. When the default
 robot has not described itself at start, a small default model is trained and deployed for its arm
 (`arm`, shared as `PINNBOT_ARM`) as before, so that the stack is ready with no manual step.
-
-Errors of the registry and job verbs are `query.reply_err` with `{"error", "field", "status"}`.
 
 What it computes lives beside it, without Zenoh: `services.pinn.ik_requests` (one IK request to
 its answer) and `services.pinn.serving` (which model serves each robot, the loaded solvers).
@@ -42,9 +37,7 @@ replica it was submitted to; the gateway asks every replica for its status.
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
-import re
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -52,51 +45,32 @@ from pathlib import Path
 from typing import Self
 
 import zenoh
-from pydantic import BaseModel, ValidationError
 
 from services.common import keys
-from services.common.codec import (
-    MAX_JSON_BYTES,
-    decode,
-    encode,
-    error_field,
-    to_bytes,
-    validation_summary,
-)
+from services.common.codec import decode, encode
 from services.common.messages import (
     DeploymentNotice,
-    DeployRequest,
-    IKRequest,
-    IKResponse,
     JobProgress,
-    JobQuery,
     JobSubmit,
     LocatorNotice,
     ModelList,
     Planar2RSpec,
     UrdfSpec,
 )
-from services.common.priority import normal_thread
 from services.common.robots import misfit
 from services.common.runtime import ServiceRuntime
 from services.kinematics import arms
-from services.pinn import ik_requests, models
+from services.pinn import family
 from services.pinn.config import PinnSettings
 from services.pinn.fleet import DescriptionWatcher, FleetBootstrap, bootstrap_config
 from services.pinn.ik_requests import BadRequest
-from services.pinn.jobs import JobExists, JobRunner
+from services.pinn.jobs import JobRunner
 from services.pinn.lease import FileLease
+from services.pinn.node_ik import IKQueries
+from services.pinn.node_verbs import NodeVerbs
 from services.pinn.serving import ServedModels
 
 log = logging.getLogger(__name__)
-
-PLOT_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}\.png$")
-INLINE_IK_BYTES = 16 * 1024
-"""IK requests up to this size (a few hundred targets) are solved on the receiving Zenoh thread."""
-
-
-def _error_payload(message: str, field: str | None, status: int) -> bytes:
-    return json.dumps({"error": message, "field": field, "status": status}).encode()
 
 
 def registry_root(data_dir: Path) -> Path:
@@ -123,14 +97,7 @@ class PinnNode:
         self.lease = FileLease(Path(settings.data_dir) / "bootstrap.lock")
         self.served = ServedModels(self.registry)
         self._queryables: list[zenoh.Queryable] = []
-        # Under a real-time pinn (PINNBOT_REALTIME_PRIORITY) only the loop's queries, answered on
-        # Zenoh's threads, keep the priority: batches and the API's work do not preempt the loop.
-        self._batch_pool = ThreadPoolExecutor(
-            max_workers=1, thread_name_prefix="ik-batch", initializer=normal_thread
-        )
-        self._api_pool = ThreadPoolExecutor(
-            max_workers=1, thread_name_prefix="ik-api", initializer=normal_thread
-        )
+        self.ik = IKQueries(self.served, runtime, self.instance)
         self._sync_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="deploy-sync")
         self._deployment_sub: zenoh.Subscriber | None = None
         self.jobs = JobRunner(
@@ -141,6 +108,14 @@ class PinnNode:
             nice=settings.train_nice,
             cancel_grace_s=settings.cancel_grace_s,
             max_jobs_kept=settings.max_jobs_kept,
+        )
+        self.verbs = NodeVerbs(
+            self.registry,
+            self.jobs,
+            runtime,
+            deploy=self.deploy,
+            model_list=self.model_list,
+            cancel_grace_s=settings.cancel_grace_s,
         )
         self.bootstrap_job: str | None = None
         self.fleet = FleetBootstrap(self)
@@ -162,15 +137,9 @@ class PinnNode:
         )
         routes = {
             # Answered on the Zenoh thread that received the query (`indirect=False`).
-            keys.PINN_IK: lambda: zenoh.handlers.Callback(self._on_ik, indirect=False),
-            keys.PINN_IK_API: lambda: zenoh.handlers.Callback(self._on_ik_api, indirect=False),
-            keys.pinn_models("list"): self._wrap(self._models_list),
-            keys.pinn_models("deploy"): self._wrap(self._models_deploy),
-            keys.pinn_models("plot"): self._on_plot,
-            keys.pinn_jobs("submit"): self._wrap(self._jobs_submit),
-            keys.pinn_jobs("status"): self._wrap(self._jobs_status),
-            keys.pinn_jobs("cancel"): self._on_cancel,
-            keys.pinn_jobs("list"): self._wrap(self._jobs_list),
+            keys.PINN_IK: lambda: zenoh.handlers.Callback(self.ik.on_loop, indirect=False),
+            keys.PINN_IK_API: lambda: zenoh.handlers.Callback(self.ik.on_api, indirect=False),
+            **self.verbs.routes(),
         }
         for key, handler in routes.items():
             for served_key in (key, keys.pinn_replica(self.instance, key)):
@@ -211,7 +180,7 @@ class PinnNode:
             spec = self.registry.info(model_id).robot
         except (KeyError, ValueError):
             return False
-        arm = models.arm_of_spec(spec)
+        arm = family.arm_of_spec(spec)
         if arm != self.settings.arm:
             log.warning(
                 "the model deployed for %s (%s) is for %s, not %s: training one for %s",
@@ -237,8 +206,7 @@ class PinnNode:
                 self._deployment_sub.undeclare()
             self._deployment_sub = None
         self.descriptions.stop()
-        self._batch_pool.shutdown(wait=True, cancel_futures=True)
-        self._api_pool.shutdown(wait=True, cancel_futures=True)
+        self.ik.close()
         self._sync_pool.shutdown(wait=True, cancel_futures=True)
         self.jobs.close()
         self.lease.release()
@@ -346,7 +314,7 @@ class PinnNode:
         robot = robot or s.default_robot
         if spec is None:
             spec = (
-                Planar2RSpec() if models.arm_kind(s.arm) == models.PLANAR else UrdfSpec(name=s.arm)
+                Planar2RSpec() if family.arm_kind(s.arm) == family.PLANAR else UrdfSpec(name=s.arm)
             )
         job_id = f"bootstrap-{robot}-{time.time_ns() // 1_000_000}"
         config = bootstrap_config(
@@ -369,199 +337,6 @@ class PinnNode:
         self.bootstrap_job = job_id
         log.info("no model deployed for %s: training the default one (job %s)", robot, job_id)
         return job_id
-
-    # ------------------------------------------------------------ IK
-
-    def _on_ik(self, query: zenoh.Query) -> None:
-        """Runs on the Zenoh thread that received the query (declared `indirect=False`): a small
-        request is answered right here (tens of microseconds, no hand-over to another thread);
-        a big batch goes to the batch thread, so that it does not hold up the network thread."""
-        try:
-            raw = to_bytes(query.payload)
-        except Exception:  # noqa: BLE001
-            raw = b"\xff"  # unreadable: answered as malformed below
-        if len(raw) <= INLINE_IK_BYTES:
-            self._reply_ik(query, raw)
-            return
-        try:
-            self._batch_pool.submit(self._reply_ik, query, raw, True)
-        except RuntimeError:  # the pool is shut down: the node is stopping
-            pass
-
-    def _on_ik_api(self, query: zenoh.Query) -> None:
-        """API queries wait their turn on the API thread, whatever their size."""
-        try:
-            raw = to_bytes(query.payload)
-        except Exception:  # noqa: BLE001
-            raw = b"\xff"
-        try:
-            self._api_pool.submit(self._reply_ik, query, raw, True)
-        except RuntimeError:  # the pool is shut down: the node is stopping
-            pass
-
-    def _reply_ik(self, query: zenoh.Query, raw: bytes, drop: bool = False) -> None:
-        try:
-            response = self._answer_ik(raw)
-            # express: sent at once, not held back to batch with other messages.
-            query.reply(
-                query.key_expr,
-                response.model_dump_json().encode(),
-                express=True,
-                priority=zenoh.Priority.INTERACTIVE_HIGH,
-            )
-        except Exception as exc:  # a callback never raises
-            log.exception("IK reply failed")
-            with contextlib.suppress(Exception):  # the query may have ended meanwhile
-                query.reply(
-                    query.key_expr,
-                    encode(IKResponse(ok=False, error=f"internal error: {type(exc).__name__}")),
-                )
-        finally:
-            if drop:  # replied from another thread: end the query now
-                with contextlib.suppress(Exception):  # the query may have ended meanwhile
-                    query.drop()
-
-    def _answer_ik(self, raw: bytes) -> IKResponse:
-        self.runtime.count("ik_requests")
-        try:
-            if len(raw) > MAX_JSON_BYTES:
-                raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body")
-            request = IKRequest.model_validate_json(raw)
-            response = ik_requests.answer(request, self.served, self.instance)
-        except ValidationError as exc:
-            reason = validation_summary(exc)
-            self.runtime.drops.drop("ik", reason)
-            return IKResponse(ok=False, error=reason)
-        except BadRequest as exc:
-            reason = f"{exc.field}: {exc}"
-            self.runtime.drops.drop("ik", reason)
-            return IKResponse(ok=False, error=reason)
-        if response.ok:
-            self.runtime.count("ik_targets", len(response.joint_positions))
-            self.runtime.record_latency("ik_solve", response.elapsed_ms)
-        else:
-            self.runtime.count("ik_refused")
-        return response
-
-    # ------------------------------------------------------------ registry and job verbs
-
-    def _wrap(self, handler):
-        """A queryable callback: `handler(payload bytes) -> bytes`, errors as reply_err JSON."""
-
-        def callback(query: zenoh.Query) -> None:
-            try:
-                body = handler(to_bytes(query.payload))
-                query.reply(query.key_expr, body)
-            except BadRequest as exc:
-                query.reply_err(_error_payload(str(exc), exc.field, exc.status))
-            except Exception as exc:  # a callback never raises
-                log.exception("%s failed", query.key_expr)
-                with contextlib.suppress(Exception):  # the query may have ended meanwhile
-                    query.reply_err(
-                        _error_payload(f"internal error: {type(exc).__name__}: {exc}", None, 500)
-                    )
-
-        return callback
-
-    def _parse(self, model: type[BaseModel], raw: bytes, kind: str):
-        if len(raw) > MAX_JSON_BYTES:
-            self.runtime.drops.drop(kind, "oversized payload")
-            raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body", 413)
-        try:
-            return model.model_validate_json(raw or b"{}")
-        except ValidationError as exc:
-            reason = validation_summary(exc)
-            self.runtime.drops.drop(kind, reason)
-            raise BadRequest(reason, error_field(exc)) from exc
-
-    def _models_list(self, raw: bytes) -> bytes:
-        return encode(self.model_list())
-
-    def _models_deploy(self, raw: bytes) -> bytes:
-        request = self._parse(DeployRequest, raw, "models")
-        self.deploy(request.robot_id, request.model_id)
-        return encode(self.model_list())
-
-    def _on_plot(self, query: zenoh.Query) -> None:
-        try:
-            raw = to_bytes(query.payload) or b"{}"
-            if len(raw) > MAX_JSON_BYTES:
-                raise BadRequest(
-                    f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body", 413
-                )
-            try:
-                body = json.loads(raw)
-            except ValueError as exc:
-                raise BadRequest(f"not JSON: {exc}", "body") from exc
-            if not isinstance(body, dict):
-                raise BadRequest('expected {"model_id", "name"}', "body")
-            model_id, name = body.get("model_id"), body.get("name")
-            if (
-                not isinstance(model_id, str)
-                or not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", model_id)
-                or model_id.strip(".") == ""
-            ):
-                raise BadRequest("model_id must be a model id", "model_id")
-            if not isinstance(name, str) or not PLOT_NAME.fullmatch(name):
-                raise BadRequest("name must be a plot file name like loss.png", "name")
-            try:
-                path = Path(self.registry.plot_path(model_id, name))
-                data = path.read_bytes()
-            except (KeyError, FileNotFoundError, IsADirectoryError, ValueError) as exc:
-                raise BadRequest(f"no plot {name!r} for model {model_id!r}", "name", 404) from exc
-            query.reply(query.key_expr, data)
-        except BadRequest as exc:
-            if exc.status != 404:  # a well-formed ask for a missing plot is not a malformed message
-                self.runtime.drops.drop("models", f"{exc.field}: {exc}")
-            query.reply_err(_error_payload(str(exc), exc.field, exc.status))
-        except Exception as exc:
-            log.exception("plot failed")
-            query.reply_err(_error_payload(f"internal error: {type(exc).__name__}", None, 500))
-
-    def _jobs_submit(self, raw: bytes) -> bytes:
-        request = self._parse(JobSubmit, raw, "jobs")
-        try:
-            return encode(self.jobs.submit(request))
-        except JobExists as exc:
-            raise BadRequest(str(exc), "job_id", 409) from exc
-
-    def _job_query(self, raw: bytes) -> JobQuery:
-        return self._parse(JobQuery, raw, "jobs")
-
-    def _jobs_status(self, raw: bytes) -> bytes:
-        job_id = self._job_query(raw).job_id
-        try:
-            return encode(self.jobs.status(job_id))
-        except KeyError as exc:
-            raise BadRequest(f"unknown job_id {job_id!r}", "job_id", 404) from exc
-
-    def _jobs_list(self, raw: bytes) -> bytes:
-        return json.dumps([p.model_dump(mode="json") for p in self.jobs.list()]).encode()
-
-    def _on_cancel(self, query: zenoh.Query) -> None:
-        """Cancel, and answer once the job has ended (from a thread: a Zenoh callback must not
-        wait), or as it is after the grace period."""
-        try:
-            job_id = self._job_query(to_bytes(query.payload)).job_id
-            self.jobs.cancel(job_id)
-        except BadRequest as exc:
-            query.reply_err(_error_payload(str(exc), exc.field, exc.status))
-            return
-        except KeyError:
-            query.reply_err(_error_payload(f"unknown job_id {job_id!r}", "job_id", 404))
-            return
-
-        def answer() -> None:
-            try:
-                progress = self.jobs.wait(job_id, self.settings.cancel_grace_s + 1.0)
-                query.reply(query.key_expr, encode(progress))
-            except Exception as exc:  # noqa: BLE001
-                log.warning("cancel reply failed: %s", exc)
-            finally:
-                with contextlib.suppress(Exception):  # the query may have ended meanwhile
-                    query.drop()
-
-        threading.Thread(target=answer, name=f"cancel-{job_id}", daemon=True).start()
 
     def _publish_progress(self, progress: JobProgress) -> None:
         final = progress.status in ("succeeded", "failed", "cancelled")

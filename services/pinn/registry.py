@@ -32,9 +32,9 @@ from pathlib import Path
 
 from services.common.messages import ROBOT_SPEC, ModelInfo, Planar2RSpec, TrainConfig, UrdfSpec
 from services.kinematics.planar2r import Planar2R
-from services.pinn import checkpoint, models, spatial
+from services.pinn import checkpoint, family, spatial
 from services.pinn.checkpoint import write_bytes as _write_bytes
-from services.pinn.model import PinnIK
+from services.pinn.planar import PinnIK
 
 FORMAT = "pinnbot-pinn-ik/1"
 """A planar 2R model; spatial-arm models are `spatial.FORMAT` folders with the same two files."""
@@ -226,7 +226,7 @@ class Registry:
             )
         return meta
 
-    def load(self, model_id: str) -> models.ArmModel:
+    def load(self, model_id: str) -> family.ArmModel:
         """The model (`PinnIK` or `spatial.SpatialPinn`), by its JSON's format (`LOADERS`)."""
         meta = self.metadata(model_id)
         model = LOADERS[meta["format"]](self._dir(model_id), meta)

@@ -13,12 +13,32 @@ import threading
 import time
 from collections import OrderedDict
 
+from services.pinn import family
+
 log = logging.getLogger(__name__)
 
 SOLVER_CACHE = 8
 """Models kept loaded: the deployed ones plus a few asked for by `model_id`."""
 LOOKUP_INTERVAL_S = 1.0
 """A robot with no model deployed is looked up in the registry again at most this often, not per query."""
+
+
+def solver_for(model: family.ArmModel) -> family.ArmSolver:
+    """The solver that serves `model`, by its family (`kind`): planar `HybridSolver`, spatial
+    `SpatialSolver`.
+
+    Here, not a method of the model: a solver is built on its model, so the model's module would
+    have to import the solver's, which imports it (an import circle). The families are imported on
+    the first load, not with this module: they import torch, and importing the node does not."""
+    if model.kind == family.PLANAR:
+        from services.pinn.planar import HybridSolver
+
+        return HybridSolver(model)
+    if model.kind == family.SPATIAL:
+        from services.pinn.spatial import SpatialSolver
+
+        return SpatialSolver(model)
+    raise ValueError(f"model kind {model.kind!r} unknown")
 
 
 class ServedModels:
@@ -67,7 +87,7 @@ class ServedModels:
             if solver is not None:
                 self._solvers.move_to_end(model_id)
                 return solver
-        solver = self.registry.load(model_id).solver()
+        solver = solver_for(self.registry.load(model_id))
         with self._lock:
             self._solvers[model_id] = solver
             pinned = set(self._deployed.values())

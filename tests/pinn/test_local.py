@@ -10,13 +10,18 @@ import numpy as np
 import pytest
 
 from services.kinematics.spatial_ik import pose_error_norms
-from services.pinn.local import LOCAL_MOVE_M, LOCAL_TURN_RAD, in_local_domain, local_problems
 from services.pinn.spatial import (
     SpatialSolver,
     SpatialTrainConfig,
     load_spatial,
     save_spatial,
     train_spatial,
+)
+from services.pinn.spatial.local import (
+    LOCAL_MOVE_M,
+    LOCAL_TURN_RAD,
+    in_local_domain,
+    local_problems,
 )
 
 
@@ -122,7 +127,7 @@ def test_two_stage_is_the_local_network_once_from_the_picked_head():
 
 
 def test_a_local_mode_saved_before_its_scales_were_settings_loads_with_the_old_ones(tmp_path):
-    from services.pinn.local import LocalPinn
+    from services.pinn.spatial.local import LocalPinn
 
     result = trained()
     model = result.model

@@ -34,7 +34,7 @@ TINY = TrainConfig(dataset=WorkspaceDataset(n_train=256, n_eval=64), epochs=30, 
 @functools.lru_cache(maxsize=1)
 def _tiny_result():
     """One tiny training per test process, shared by the pinn test modules (training is the slow part)."""
-    from services.pinn.training import train
+    from services.pinn.planar import train
 
     return train(TINY, make_plots=True, polish_iterations=10)
 

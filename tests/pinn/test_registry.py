@@ -11,7 +11,7 @@ import torch
 
 from services.common.messages import LineDataset, TrainConfig
 from services.kinematics.planar2r import Planar2R
-from services.pinn.model import PinnIK
+from services.pinn.planar import PinnIK
 from services.pinn.registry import Registry
 
 CONFIG = TrainConfig(

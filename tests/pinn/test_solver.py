@@ -10,9 +10,7 @@ import torch
 
 from services.common.messages import LineDataset, TrainConfig, WorkspaceDataset
 from services.kinematics.planar2r import Planar2R, wrap_angle
-from services.pinn.datasets import sample_workspace
-from services.pinn.solver import HybridSolver
-from services.pinn.training import train
+from services.pinn.planar import HybridSolver, sample_workspace, train
 
 # One intra-op thread, as the service runs it: on this shared 2-core box more threads only spin.
 torch.set_num_threads(1)

@@ -94,7 +94,7 @@ def test_arm_frame_inputs_turn_with_the_arm_and_match_the_kernel(arm):
     azimuth's cos and sin among the arm-frame inputs, and the compiled single-pose inputs are
     the training's (torch) ones."""
     from services.kinematics.ik_kernel import flat_targets
-    from services.pinn import net_kernel
+    from services.pinn.spatial import net_kernel
 
     chain = bundled_chain(arm)
     model = SpatialPinn(chain, hidden=16, layers=1, heads=2)
@@ -273,7 +273,7 @@ def test_a_five_joint_arm_reaches_positions_and_never_claims_an_orientation_it_m
     from services.common.messages import Pose
     from services.kinematics.rotations import matrix_quaternion
     from services.kinematics.urdf_arm import load_urdf_arm
-    from services.pinn.pose_ik import solve_poses
+    from services.pinn.spatial.pose_ik import solve_poses
 
     chain = load_urdf_arm(
         Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf", "tool0"
@@ -316,7 +316,7 @@ def test_five_joint_arm_aims_its_tool_axis_with_the_turn_about_it_free():
     from services.common.messages import Pose
     from services.kinematics.rotations import matrix_quaternion
     from services.kinematics.urdf_arm import load_urdf_arm
-    from services.pinn.pose_ik import PoseRequestError, solve_poses
+    from services.pinn.spatial.pose_ik import PoseRequestError, solve_poses
 
     chain = load_urdf_arm(
         Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf", "tool0"

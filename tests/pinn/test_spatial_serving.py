@@ -33,8 +33,7 @@ TINY_SPATIAL = TrainConfig(
 
 @functools.lru_cache(maxsize=1)
 def _tiny_spatial():
-    from services.pinn.jobs import spatial_training_config
-    from services.pinn.spatial import train_spatial
+    from services.pinn.spatial import spatial_training_config, train_spatial
 
     return train_spatial(spatial_training_config(TINY_SPATIAL))
 
@@ -75,8 +74,7 @@ def test_the_registry_stores_and_loads_a_spatial_pinn(tmp_path):
 
 
 def test_solve_poses_single_and_batch_reach_every_pose_within_limits():
-    from services.pinn.pose_ik import SINGLE_POSE_LIMIT, solve_poses
-    from services.pinn.spatial import SpatialSolver
+    from services.pinn.spatial import SINGLE_POSE_LIMIT, SpatialSolver, solve_poses
 
     solver = SpatialSolver(_tiny_spatial().model, library_size=2000)
     chain = solver.model.chain
@@ -93,8 +91,7 @@ def test_solve_poses_single_and_batch_reach_every_pose_within_limits():
 
 
 def test_solve_poses_stays_at_the_current_joints_when_they_already_reach_the_pose():
-    from services.pinn.pose_ik import solve_poses
-    from services.pinn.spatial import SpatialSolver
+    from services.pinn.spatial import SpatialSolver, solve_poses
 
     solver = SpatialSolver(_tiny_spatial().model, library_size=0)
     q, poses = reachable_poses(solver.model.chain, 5, seed=4)
@@ -106,8 +103,7 @@ def test_solve_poses_stays_at_the_current_joints_when_they_already_reach_the_pos
 
 def test_a_small_tool_move_is_a_small_joint_move_on_the_current_branch():
     from services.kinematics import tool_camera
-    from services.pinn.pose_ik import solve_poses
-    from services.pinn.spatial import SpatialSolver
+    from services.pinn.spatial import SpatialSolver, solve_poses
 
     solver = SpatialSolver(_tiny_spatial().model, library_size=0)
     chain = solver.model.chain
@@ -131,8 +127,7 @@ def test_a_small_tool_move_is_a_small_joint_move_on_the_current_branch():
     ],
 )
 def test_solve_poses_refuses_what_it_cannot_take_naming_the_field(poses, current, field):
-    from services.pinn.pose_ik import PoseRequestError, solve_poses
-    from services.pinn.spatial import SpatialSolver
+    from services.pinn.spatial import PoseRequestError, SpatialSolver, solve_poses
 
     with pytest.raises(PoseRequestError) as info:
         solve_poses(SpatialSolver(_tiny_spatial().model, library_size=0), poses, current)

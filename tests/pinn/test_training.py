@@ -10,10 +10,16 @@ import torch
 
 from services.common.messages import LineDataset, TrainConfig, WorkspaceDataset
 from services.kinematics.planar2r import Planar2R
-from services.pinn import datasets, losses
-from services.pinn.model import PinnIK
-from services.pinn.plots import LOSS_PNG, PREDICTED_PNG
-from services.pinn.training import TrainingCancelled, TrainProgress, train
+from services.pinn.planar import (
+    LOSS_PNG,
+    PREDICTED_PNG,
+    PinnIK,
+    TrainingCancelled,
+    TrainProgress,
+    datasets,
+    losses,
+    train,
+)
 
 # One intra-op thread, as the service runs it: on this shared 2-core box more threads only spin.
 torch.set_num_threads(1)
@@ -186,12 +192,12 @@ def test_progress_returning_false_cancels() -> None:
 
 @pytest.mark.parametrize("activation", ["tanh", "silu"])
 def test_the_levenberg_marquardt_jacobian_matches_finite_differences(activation: str) -> None:
-    from services.pinn.training import _Problem, arm_of, build_model
+    from services.pinn.planar import TrainingProblem, arm_of, build_model
 
     cfg = TrainConfig(dataset=LineDataset(n_collocation=8, n_train=5), hidden=5, layers=2)
     arm = arm_of(cfg)
     model = build_model(cfg, arm, (1,), activation)
-    problem = _Problem(model, datasets.build(cfg.dataset, arm, 0), cfg.physics_weight)
+    problem = TrainingProblem(model, datasets.build(cfg.dataset, arm, 0), cfg.physics_weight)
     r, jac = problem.residuals_and_jacobian()
     assert float(r @ r) == pytest.approx(float(problem.loss().total.detach()), rel=1e-12)
     h = 1e-6

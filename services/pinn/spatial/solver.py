@@ -16,7 +16,6 @@ import contextlib
 import copy
 import math
 from dataclasses import replace
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -32,11 +31,10 @@ from services.kinematics.spatial_ik import (
     SpatialIK,
     pose_flat,
 )
-from services.pinn import net_kernel
-from services.pinn.local import STEP_DAMPING, LocalPinn
-
-if TYPE_CHECKING:  # services.pinn.spatial imports this module
-    from services.pinn.spatial import SpatialPinn
+from services.pinn import family
+from services.pinn.spatial import net_kernel
+from services.pinn.spatial.local import STEP_DAMPING, LocalPinn
+from services.pinn.spatial.model import SpatialPinn
 
 
 class LocalSeeder:
@@ -96,7 +94,7 @@ def _pose12(t12: np.ndarray) -> np.ndarray:
 class SpatialSolver:
     """PINN seeds refined by damped least squares within the joint limits."""
 
-    kind = "spatial"  # services.pinn.models.SPATIAL
+    kind = family.SPATIAL
 
     def __init__(
         self,

@@ -1,10 +1,14 @@
 """One shape for both arm families: what the pinn node asks of a model and of its solver.
 
-A model (`PinnIK` for the planar 2R arm, `SpatialPinn` for a URDF arm) has a `kind` and builds
-its `solver()`; a solver has the same `kind` and a `solve`. The node dispatches on `kind`, so a
-request for the other family's targets is refused by name, not by probing for methods. The
-registry reads and writes both through `services.pinn.checkpoint` (safetensors + sha256 + shape
-checks), each family in its own `model.json` format (`LOADERS`).
+A model (`PinnIK` for the planar 2R arm, `SpatialPinn` for a URDF arm) has a `kind`, by which
+`serving.solver_for` builds its solver; a solver has the same `kind` and a `solve`. The node
+dispatches on `kind`, so a request for the other family's targets is refused by name, not by
+probing for methods. The registry reads and writes both through `services.pinn.checkpoint`
+(safetensors + sha256 + shape checks), each family in its own `model.json` format (`LOADERS`).
+
+Named `family` (it was `models.py`, one letter from the planar family's `model.py`): it holds what
+the families (`services.pinn.planar`, `services.pinn.spatial`) share, not a model. It imports
+nothing of either family, so that both can build on it.
 """
 
 from __future__ import annotations
@@ -29,8 +33,6 @@ class ArmSolver(Protocol):
 class ArmModel(Protocol):
     kind: str
     model_id: str | None
-
-    def solver(self) -> ArmSolver: ...
 
 
 def arm_kind(arm: str) -> str:

@@ -61,7 +61,7 @@ class PoseAnswer:
 def solve_poses(
     solver, poses: Sequence[Pose], current: Sequence[float] | None = None, aim: bool = False
 ) -> PoseAnswer:
-    """Joints for each pose with `solver` (a `services.pinn.spatial.SpatialSolver`); with `aim`
+    """Joints for each pose with `solver` (a `solver.SpatialSolver`); with `aim`
     only each orientation's z axis is met, the rotation about it free (`IKRequest.aim`)."""
     if aim:
         solver = solver.aiming()

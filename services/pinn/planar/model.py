@@ -8,6 +8,8 @@ only then asks the network. Angles come out wrap-safe: the last layer gives (cos
 The network's input is the world target scaled by the arm's reach (so one architecture fits any
 link lengths) and the elbow branch to answer on (+1 or −1), taken from the current pose: a
 workspace model learns both branches, a line model the one its labels came from.
+
+It is served by `solver.HybridSolver`, which `services.pinn.serving.solver_for` builds for it.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from services.kinematics.planar2r import Planar2R
+from services.pinn import family
 
 
 class Tanh(nn.Module):
@@ -43,14 +46,8 @@ def elbow_of(q: Tensor) -> Tensor:
 class PinnIK(nn.Module):
     """Joint angles (N, 2) for targets (N, 2); see the module docstring."""
 
-    kind = "planar"  # services.pinn.models.PLANAR
+    kind = family.PLANAR
     arm: Planar2R
-
-    def solver(self):
-        """The solver serving this model (`services.pinn.models.ArmModel`)."""
-        from services.pinn.solver import HybridSolver
-
-        return HybridSolver(self)
 
     def __init__(
         self,

@@ -1,4 +1,4 @@
-"""The spatial PINN: full-pose (or position-only) IK seeds for a URDF arm, and the hybrid solve.
+"""The spatial PINN: full-pose (or position-only) IK seeds for a URDF arm.
 
 The global mode maps a target pose — tip position scaled by the arm's reach, the nine entries of
 its rotation matrix, the last joint's position (which does not move with the last joint) and,
@@ -7,55 +7,29 @@ arm's vertical plane (`arm_frame_inputs`) — to K candidate joint configuration
 mapped inside the joint limits by q = mid + span · ½(upper − lower) · tanh(·) (`span` < 1 keeps the
 seeds off the limits), and to a score per head (its predicted log physics loss). A
 redundant arm has a whole family of solutions per pose; a single regression head would average
-them into none, so training is winner-takes-all over the heads (`spatial_train`). The local mode
+them into none, so training is winner-takes-all over the heads (`training`). The local mode
 (`local.LocalPinn`, attribute `local`, optional) answers from the current joints.
 
-The hybrid solve is `spatial_solver.SpatialSolver`; training is `spatial_train`; both are
-importable from here. The single-pose path runs the network compiled (`NumpySeeder` →
-`net_kernel`, float32), or in numpy without numba; the batch path runs it in torch.
-
-Saving: `save_spatial` / `load_spatial` write and read one folder with `model.safetensors` and
-`model.json` (chain description, architecture with the local mode's, training config, metrics,
-the weights' block of `checkpoint.pack`); loading refuses weights that do not match the JSON
-(`checkpoint.unpack`) or a chain that differs from the one the model was trained on. Models saved
-before the wrist or arm-frame inputs or the local mode existed load as they were.
+The hybrid solve that serves it is `solver.SpatialSolver`; saving and loading, `storage`. The
+single-pose path runs the network compiled (`NumpySeeder` → `net_kernel`, float32), or in numpy
+without numba; the batch path runs it in torch.
 """
 
 from __future__ import annotations
 
-import hashlib
 import itertools
-import json
-import time
-from dataclasses import asdict
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
 from services.kinematics import ik_kernel
-from services.kinematics.urdf import SerialChain, ZChain, bundled_chain
-from services.pinn import checkpoint, net_kernel
-from services.pinn.local import ARCH_KIND as LOCAL_KIND
-from services.pinn.local import LocalPinn
+from services.kinematics.urdf import SerialChain, ZChain
+from services.pinn import family
+from services.pinn.spatial import net_kernel
+from services.pinn.spatial.local import LocalPinn
 
-FORMAT = "pinnbot-spatial-pinn/1"
 ARCH_KIND = "spatial_pinn_mlp"
-WEIGHTS = checkpoint.WEIGHTS
-META = checkpoint.META
-
-
-def chain_fingerprint(chain: SerialChain) -> str:
-    """sha256 over what the model depends on: joint kinds, origins, axes, limits and the tip."""
-    h = hashlib.sha256()
-    for j in chain.joints:
-        h.update(j.kind.encode())
-        h.update(np.round(j.origin, 12).tobytes())
-        h.update(np.round(j.axis, 12).tobytes())
-        h.update(np.round([j.lower, j.upper], 12).tobytes())
-    h.update(np.round(chain.tip_offset, 12).tobytes())
-    return h.hexdigest()
 
 
 def chain_reach(chain: SerialChain) -> float:
@@ -117,7 +91,7 @@ class _Tanh(nn.Module):
 class SpatialPinn(nn.Module):
     """Joint seeds (N, K, dof) and head scores (N, K) for target poses (N, 4, 4)."""
 
-    kind = "spatial"  # services.pinn.models.SPATIAL
+    kind = family.SPATIAL
 
     def __init__(
         self,
@@ -238,10 +212,6 @@ class SpatialPinn(nn.Module):
     def numpy_seeder(self) -> NumpySeeder:
         return NumpySeeder(self)
 
-    def solver(self) -> SpatialSolver:
-        """The solver serving this model (`services.pinn.models.ArmModel`)."""
-        return SpatialSolver(self)
-
 
 class NumpySeeder:
     """The network's forward pass for ONE pose in numpy (the lean single-pose path).
@@ -303,129 +273,3 @@ class NumpySeeder:
         q = self.mid + self.half * np.tanh(raw)
         # tanh of a huge argument is exactly ±1: keep the seed inside the limits regardless
         return np.clip(q, self.lower, self.upper), out[k:].astype(float)
-
-
-# ---------------------------------------------------------------------------- save / load
-
-
-def _chain_meta(chain: SerialChain, urdf: str = "") -> dict:
-    meta = {
-        "name": chain.name,
-        "root": chain.root,
-        "tip": chain.tip,
-        "dof": chain.dof,
-        "joint_names": chain.joint_names,
-        "lower": [float(v) for v in chain.lower],
-        "upper": [float(v) for v in chain.upper],
-        "fingerprint": chain_fingerprint(chain),
-    }
-    if urdf:  # a user's arm: the chain is rebuilt from its text on load (no file on this host)
-        meta["urdf"] = urdf
-    return meta
-
-
-def save_spatial(
-    model: SpatialPinn,
-    directory: Path | str,
-    config: SpatialTrainConfig | None = None,
-    metrics: dict | None = None,
-    urdf: str = "",
-) -> Path:
-    """Write `model.safetensors` + `model.json` into `directory` (created); the JSON last, so a
-    folder with a JSON always has the weights it describes. `urdf`: a user's arm's URDF text,
-    kept in the JSON so that the model loads where no file of it is."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    weights, block = checkpoint.pack(model)
-    meta = {
-        "format": FORMAT,
-        "created": time.time(),
-        "chain": _chain_meta(model.chain, urdf),
-        "architecture": model.architecture(),
-        "config": asdict(config) if config is not None else None,
-        "metrics": {k: float(v) for k, v in (metrics or {}).items()},
-        "weights": block,
-    }
-    checkpoint.write_atomic(directory / WEIGHTS, weights)
-    checkpoint.write_atomic(directory / META, json.dumps(meta, indent=2, sort_keys=True).encode())
-    return directory
-
-
-def load_spatial(
-    directory: Path | str, chain: SerialChain | None = None
-) -> tuple[SpatialPinn, dict]:
-    """The model in `directory` and its JSON; ValueError when anything does not match (weights
-    hash, tensor names, shapes, dtypes, non-finite values, or a chain other than the saved one)."""
-    directory = Path(directory)
-    try:
-        meta = json.loads((directory / META).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{directory}: {META} unreadable ({exc})") from exc
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ValueError(f"{directory}: {META} is not a {FORMAT} file")
-    data = checkpoint.read_weights(directory, str(directory))
-    if checkpoint.sha256(data) != (meta.get("weights") or {}).get("sha256"):
-        raise ValueError(f"{directory}: {WEIGHTS} does not match the sha256 in {META}")
-    try:
-        chain_meta, arch = meta["chain"], meta["architecture"]
-        kind, local = arch.get("kind"), arch.get("local")
-        local_kind = local.get("kind") if local else LOCAL_KIND
-        name, fingerprint = chain_meta["name"], chain_meta["fingerprint"]
-    except (KeyError, TypeError, AttributeError) as exc:
-        raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
-    if kind != ARCH_KIND:
-        raise ValueError(f"{directory}: architecture.kind {kind!r} unknown")
-    if local_kind != LOCAL_KIND:
-        raise ValueError(f"{directory}: architecture.local.kind {local_kind!r} unknown")
-    try:
-        chain = chain or _saved_chain(chain_meta, name)
-    except ValueError as exc:
-        raise ValueError(f"{directory}: {META}'s chain cannot be built: {exc}") from exc
-    if chain_fingerprint(chain) != fingerprint:
-        raise ValueError(f"{directory}: the model was trained on another chain than {chain.name!r}")
-    try:  # a value the constructors refuse (a span of 2, a width of "abc") is a malformed JSON too
-        model = SpatialPinn(
-            chain,
-            int(arch["hidden"]),
-            int(arch["layers"]),
-            int(arch["heads"]),
-            bool(arch["position_only"]),
-            bool(arch.get("wrist", False)),  # models saved before these inputs existed lack them
-            bool(arch.get("arm_frame", False)),
-            float(arch.get("span", 1.0)),
-        )
-        if local:
-            model.local = LocalPinn(
-                chain, int(local["hidden"]), int(local["layers"]), bool(local["use_step"]),
-                # saved before these were settings: the values they had then
-                float(local.get("correction_scale", 0.1 if local["use_step"] else 0.5)),
-                float(local.get("step_scale", 1.0)),
-            )  # fmt: skip
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{directory}: {META} malformed ({exc!r})") from exc
-    checkpoint.unpack(data, meta.get("weights"), model, str(directory))
-    return model, meta
-
-
-def _saved_chain(chain_meta: dict, name: str) -> SerialChain:
-    """The chain a model was saved with: its URDF's (a user's arm), else the bundled arm's."""
-    urdf = chain_meta.get("urdf")
-    if urdf:
-        from services.kinematics.urdf_arm import parse_urdf_arm
-
-        return parse_urdf_arm(urdf, chain_meta.get("tip"), name=name).chain
-    return bundled_chain(name)
-
-
-# Training and the solver live in their own modules; their names stay importable from here. Imported
-# last: both import SpatialPinn from this module.
-from services.pinn.spatial_solver import LocalSeeder, SpatialSolver  # noqa: F401
-from services.pinn.spatial_train import (  # noqa: F401
-    SpatialTrainConfig,
-    SpatialTrainResult,
-    evaluate_seeds,
-    pose_loss,
-    sample_poses,
-    train_spatial,
-    wta_loss,
-)

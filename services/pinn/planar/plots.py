@@ -2,37 +2,22 @@
 
 from __future__ import annotations
 
-import io
 import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from services.pinn.figures import LOSS_PNG, figure_class, png_bytes
+
 if TYPE_CHECKING:  # pragma: no cover
     from services.common.messages import TrainConfig
-    from services.pinn.training import TrainResult
+    from services.pinn.planar.results import TrainResult
 
-LOSS_PNG = "loss.png"
 PREDICTED_PNG = "predicted_vs_actual.png"
 
 
-def _figure():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
-
-    return Figure
-
-
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    return buf.getvalue()
-
-
 def loss_png(result: TrainResult, config: TrainConfig) -> bytes:
-    Figure = _figure()
+    Figure = figure_class()
     fig = Figure(figsize=(6.4, 4.0), layout="constrained")
     ax = fig.add_subplot()
     steps = np.arange(1, len(result.loss_history) + 1)
@@ -55,14 +40,14 @@ def loss_png(result: TrainResult, config: TrainConfig) -> bytes:
     )
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def predicted_png(result: TrainResult, config: TrainConfig) -> bytes:
     import torch
 
     data = result.dataset
-    Figure = _figure()
+    Figure = figure_class()
     fig = Figure(figsize=(7.0, 4.2), layout="constrained")
     with torch.no_grad():
         tt = torch.as_tensor(data.eval_targets)
@@ -110,22 +95,8 @@ def predicted_png(result: TrainResult, config: TrainConfig) -> bytes:
         fig.suptitle(
             f"predicted vs actual, random workspace targets, RMSE {result.metrics.get('rmse_deg', math.nan):.3g}°"
         )
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def training_plots(result: TrainResult, config: TrainConfig) -> dict[str, bytes]:
     return {LOSS_PNG: loss_png(result, config), PREDICTED_PNG: predicted_png(result, config)}
-
-
-def spatial_loss_png(history: list[float], name: str, position_only: bool) -> bytes:
-    """The spatial PINN's physics loss (its winner-takes-all pose error) per training step."""
-    Figure = _figure()
-    fig = Figure(figsize=(6.4, 4.0), layout="constrained")
-    ax = fig.add_subplot()
-    ax.semilogy(np.arange(1, len(history) + 1), history, lw=1.0)
-    ax.set_xlabel("step")
-    ax.set_ylabel("physics loss (pose error of FK(network(pose)))")
-    what = "position" if position_only else "full pose"
-    ax.set_title(f"{name} {what} PINN, final {history[-1]:.3g}" if history else name)
-    ax.grid(True, which="both", alpha=0.3)
-    return _png(fig)

@@ -5,7 +5,7 @@ kinematics (`ZChain`) as targets, and minimises the pose error of FK(network(pos
 pose, with autograd through the same FK. Winner-takes-all over the heads (relaxed: the others
 keep a small weight), so each head settles on its own branch of the redundant arm's solutions;
 the score head learns each head's log loss. Then, for a full-pose model, the local mode
-(`services.pinn.local`) in the rest of the budget.
+(`local`) in the rest of the budget.
 """
 
 from __future__ import annotations
@@ -19,11 +19,16 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from services.common.messages import SpatialTraining
+from services.common.messages import SpatialTraining, TrainConfig
 from services.kinematics.spatial_ik import pose_error_norms
 from services.kinematics.urdf import SerialChain, ZChain, bundled_chain
-from services.pinn.local import CORRECTION_SCALE, STEP_INPUT_SCALE, LocalTrainConfig, train_local
-from services.pinn.spatial import SpatialPinn
+from services.pinn.spatial.local import (
+    CORRECTION_SCALE,
+    STEP_INPUT_SCALE,
+    LocalTrainConfig,
+    train_local,
+)
+from services.pinn.spatial.model import SpatialPinn
 
 
 def pose_loss(
@@ -88,7 +93,7 @@ class SpatialTrainConfig:
     # The local mode, trained after the global one (full-pose models only): its share of
     # time_budget_s when that is set, else local_steps steps (default: as many as `steps`).
     wrist: bool = True
-    arm_frame: bool = True  # `spatial.arm_frame_inputs` (with `wrist`)
+    arm_frame: bool = True  # `model.arm_frame_inputs` (with `wrist`)
     span: float = 0.97  # of each joint's range the heads reach (`SpatialPinn`): off the limits
     local: bool = True
     local_hidden: int = 256
@@ -108,6 +113,25 @@ class SpatialTrainConfig:
         for name in ("learning_rate", "final_learning_rate"):
             if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+
+
+def spatial_training_config(config: TrainConfig, threads: int = 1) -> SpatialTrainConfig:
+    """The `SpatialTrainConfig` of a job's `TrainConfig` for a URDF arm (the training worker's,
+    and the CLI's `train --urdf`: both train the same model)."""
+    options = config.spatial
+    return SpatialTrainConfig(
+        arm=config.robot.name,
+        position_only=config.robot.position_only,
+        hidden=options.hidden,
+        layers=options.layers,
+        heads=options.heads,
+        steps=options.steps,
+        batch=options.batch,
+        learning_rate=options.learning_rate,
+        seed=config.seed,
+        time_budget_s=options.time_budget_s,
+        threads=max(1, threads),
+    )
 
 
 @dataclass
@@ -137,7 +161,7 @@ def train_spatial(
     progress_every: int = 100,
 ) -> SpatialTrainResult:
     """Self-supervised training on poses sampled from the joint space (see the module docstring),
-    then, for a full-pose model with `config.local`, the local mode (`services.pinn.local`).
+    then, for a full-pose model with `config.local`, the local mode (`local.train_local`).
 
     `progress(step, steps, loss)` is called every `progress_every` steps (of each phase);
     returning False stops (the local mode is then not trained)."""

@@ -29,9 +29,13 @@ def _drop_stale_cache() -> None:
 
     numba invalidates a cache when its own source file changes, not when a function it compiled
     in from another file does: after an edit of `ik_kernel` the cached `seed_and_solve` would
-    still run (and link in) the old `refine`, in every process, until this file changed too."""
-    cache = Path(__file__).with_name("__pycache__")
-    stamp = cache / "net_kernel.ik_kernel.sha256"
+    still run (and link in) the old `refine`, in every process, until this file changed too.
+    numba keeps the cache in the `__pycache__` beside the source file, its files named after the
+    file (`<stem>.<function>-<line>.pyXY.nbi/.nbc`): both are taken from `__file__` here, so the
+    guard follows the module wherever it lives."""
+    source = Path(__file__)
+    cache = source.with_name("__pycache__")
+    stamp = cache / f"{source.stem}.ik_kernel.sha256"
     digest = hashlib.sha256(Path(ik_kernel.__file__).read_bytes()).hexdigest()
     try:
         if stamp.read_text() == digest:
@@ -40,7 +44,7 @@ def _drop_stale_cache() -> None:
         pass
     try:
         cache.mkdir(exist_ok=True)
-        for old in cache.glob("net_kernel.*.nb[ic]"):
+        for old in cache.glob(f"{source.stem}.*.nb[ic]"):
             old.unlink(missing_ok=True)
         stamp.write_text(digest)
     except OSError:  # a read-only tree: numba then caches nothing here either
@@ -68,7 +72,7 @@ def pack_mlp(trunk_linears, out_weight, out_bias) -> tuple:
 def pose_inputs(target, reach, position_only, wrist, wrist_offset, arm_frame, shoulder, x):
     """The global network's inputs for one pose (target: position, then rotation row-major) into
     x, as `SpatialPinn.features`: p / reach, R, the wrist point w = p − R·c over reach, then
-    `spatial.arm_frame_inputs` of w about the shoulder."""
+    `model.arm_frame_inputs` of w about the shoulder."""
     for a in range(3):
         x[a] = target[a] / reach
     if position_only:
@@ -185,7 +189,7 @@ def seed_and_solve(origins, prismatic, tip, lower, upper, target, reach, positio
 @njit(cache=True)
 def local_seed(origins, prismatic, tip, lower, upper, mid, half, target, q0, damping, e_scale,
                step_scale, corr_scale, w0, b0, ws, bs, w_out, b_out, q_out):  # fmt: skip
-    """The local-mode network (`services.pinn.local.LocalPinn`) for one pose: the damped step
+    """The local-mode network (`local.LocalPinn`) for one pose: the damped step
     from q0, the MLP's correction on [scaled q0, sin, cos, scaled pose error, step], clipped."""
     n = q0.shape[0]
     q = np.empty(n)

@@ -1,0 +1,126 @@
+"""The pinn node's IK queryables: which thread answers each query, the reply and the counts.
+
+`PINN_IK` (the control loop's) and `PINN_IK_API` (everyone else's: the gateway's `POST /infer`):
+`IKRequest` → `IKResponse`, always a normal reply. A loop query is answered on the Zenoh thread
+that received it; an API query always on the API worker thread, so that an HTTP batch of
+65,536 targets never stands between the loop and its answer. A request that does not validate
+(or names neither `targets` nor `relative_targets`, ...) answers `ok: false` with an `error`
+naming the field and is counted as dropped (`ik`). What the answer is comes from
+`services.pinn.ik_requests` (no Zenoh); this module is the transport around it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from concurrent.futures import ThreadPoolExecutor
+
+import zenoh
+from pydantic import ValidationError
+
+from services.common.codec import MAX_JSON_BYTES, encode, to_bytes, validation_summary
+from services.common.messages import IKRequest, IKResponse
+from services.common.priority import normal_thread
+from services.common.runtime import ServiceRuntime
+from services.pinn import ik_requests
+from services.pinn.ik_requests import BadRequest
+from services.pinn.serving import ServedModels
+
+log = logging.getLogger(__name__)
+
+INLINE_IK_BYTES = 16 * 1024
+"""IK requests up to this size (a few hundred targets) are solved on the receiving Zenoh thread."""
+
+
+class IKQueries:
+    """The callbacks of the two IK queryables (`on_loop`, `on_api`), declared by the node with
+    `indirect=False`; `close` once they are undeclared."""
+
+    def __init__(self, served: ServedModels, runtime: ServiceRuntime, instance: str) -> None:
+        self.served = served
+        self.runtime = runtime
+        self.instance = instance
+        # Under a real-time pinn (PINNBOT_REALTIME_PRIORITY) only the loop's queries, answered on
+        # Zenoh's threads, keep the priority: batches and the API's work do not preempt the loop.
+        self._batch_pool = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="ik-batch", initializer=normal_thread
+        )
+        self._api_pool = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="ik-api", initializer=normal_thread
+        )
+
+    def close(self) -> None:
+        """Finish the answer in progress on each thread; the queued ones are dropped."""
+        self._batch_pool.shutdown(wait=True, cancel_futures=True)
+        self._api_pool.shutdown(wait=True, cancel_futures=True)
+
+    def on_loop(self, query: zenoh.Query) -> None:
+        """Runs on the Zenoh thread that received the query (declared `indirect=False`): a small
+        request is answered right here (tens of microseconds, no hand-over to another thread);
+        a big batch goes to the batch thread, so that it does not hold up the network thread."""
+        try:
+            raw = to_bytes(query.payload)
+        except Exception:  # noqa: BLE001
+            raw = b"\xff"  # unreadable: answered as malformed below
+        if len(raw) <= INLINE_IK_BYTES:
+            self._reply(query, raw)
+            return
+        try:
+            self._batch_pool.submit(self._reply, query, raw, True)
+        except RuntimeError:  # the pool is shut down: the node is stopping
+            pass
+
+    def on_api(self, query: zenoh.Query) -> None:
+        """API queries wait their turn on the API thread, whatever their size."""
+        try:
+            raw = to_bytes(query.payload)
+        except Exception:  # noqa: BLE001
+            raw = b"\xff"
+        try:
+            self._api_pool.submit(self._reply, query, raw, True)
+        except RuntimeError:  # the pool is shut down: the node is stopping
+            pass
+
+    def _reply(self, query: zenoh.Query, raw: bytes, drop: bool = False) -> None:
+        try:
+            response = self.answer(raw)
+            # express: sent at once, not held back to batch with other messages.
+            query.reply(
+                query.key_expr,
+                response.model_dump_json().encode(),
+                express=True,
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+            )
+        except Exception as exc:  # a callback never raises
+            log.exception("IK reply failed")
+            with contextlib.suppress(Exception):  # the query may have ended meanwhile
+                query.reply(
+                    query.key_expr,
+                    encode(IKResponse(ok=False, error=f"internal error: {type(exc).__name__}")),
+                )
+        finally:
+            if drop:  # replied from another thread: end the query now
+                with contextlib.suppress(Exception):  # the query may have ended meanwhile
+                    query.drop()
+
+    def answer(self, raw: bytes) -> IKResponse:
+        self.runtime.count("ik_requests")
+        try:
+            if len(raw) > MAX_JSON_BYTES:
+                raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body")
+            request = IKRequest.model_validate_json(raw)
+            response = ik_requests.answer(request, self.served, self.instance)
+        except ValidationError as exc:
+            reason = validation_summary(exc)
+            self.runtime.drops.drop("ik", reason)
+            return IKResponse(ok=False, error=reason)
+        except BadRequest as exc:
+            reason = f"{exc.field}: {exc}"
+            self.runtime.drops.drop("ik", reason)
+            return IKResponse(ok=False, error=reason)
+        if response.ok:
+            self.runtime.count("ik_targets", len(response.joint_positions))
+            self.runtime.record_latency("ik_solve", response.elapsed_ms)
+        else:
+            self.runtime.count("ik_refused")
+        return response
