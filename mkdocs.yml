@@ -49,11 +49,14 @@ validation:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
-  - Reference:
-      - Configuration: reference/configuration.md
+  - How it fits together: architecture.md
+  - The RPA pipeline: rpa-keywords.md
+  - The HTTP gateway: gateway.md
+  - Configuration: configuration.md
+  - Reference (generated):
+      - Every setting: reference/configuration.md
       - HTTP API: reference/http-api.md
       - Zenoh keys: reference/zenoh-keys.md
-      - RPA keywords: rpa-keywords.md
   - Capabilities:
       - Spatial arms: capabilities/spatial-arms.md
       - Your own robot (URDF): capabilities/urdf.md

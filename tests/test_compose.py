@@ -440,11 +440,12 @@ def test_the_offline_router_check_passes_only_while_a_router_listens(offline, ro
     assert check(f"tcp/127.0.0.1:{free_port()}") == 1
 
 
-# ---------------------------------------------------------------- the README says the same
+# ---------------------------------------------------------------- the docs say the same
 
 
 def _readme() -> str:
-    return (ROOT / "README.md").read_text()
+    """The hand-written configuration and gateway pages (the README keeps only the main routes)."""
+    return "".join((ROOT / "docs" / page).read_text() for page in ("configuration.md", "gateway.md"))
 
 
 @pytest.mark.parametrize(
@@ -460,7 +461,7 @@ def test_the_readme_configuration_table_lists_every_setting(module):
     missing = sorted(
         env for env in env_names(cls) if env.startswith("PINNBOT_") and f"`{env}`" not in readme
     )
-    assert not missing, f"README.md lacks {missing}"
+    assert not missing, f"docs/configuration.md lacks {missing}"
     rows = [line for line in readme.splitlines() if line.startswith("| `PINNBOT_")]
     for env, field_name in env_names(cls).items():
         default = cls.model_fields[field_name].get_default(call_default_factory=True)
@@ -469,7 +470,7 @@ def test_the_readme_configuration_table_lists_every_setting(module):
             continue  # lists, paths, secrets: written for people, checked by presence above
         cell = row.split("|")[3].strip().strip("`")
         assert cell == (f"{default:g}" if isinstance(default, float) else str(default)), (
-            f"{env}: README default {cell!r}, code {default!r}"
+            f"{env}: docs default {cell!r}, code {default!r}"
         )
 
 
@@ -483,7 +484,7 @@ def test_the_readme_lists_every_gateway_route():
         for route in getattr(router, "routes", []):
             for method in sorted(getattr(route, "methods", ()) - {"HEAD", "OPTIONS"}):
                 assert f"`{method} {route.path}`" in readme, (
-                    f"README.md lacks the route {method} {route.path}"
+                    f"docs/gateway.md lacks the route {method} {route.path}"
                 )
                 listed += 1
     assert listed >= 15
