@@ -304,6 +304,14 @@ def test_a_five_joint_arm_reaches_positions_and_never_claims_an_orientation_it_m
     assert np.all(
         turned_answer.orientation_error_rad[missed] > 0.1
     )  # the residual is reported, not hidden
+    # One by one (the compiled single-pose path), the orientation's residual is the true one.
+    for target in turned:
+        single = solver.solve(target, rng=np.random.default_rng(0))
+        assert single.position_error <= 1e-5
+        assert single.orientation_error == pytest.approx(
+            float(pose_error_norms(target, chain.fk(single.q))[1]), abs=1e-9
+        )
+        assert single.orientation_error > 0.1
 
 
 def test_five_joint_arm_aims_its_tool_axis_with_the_turn_about_it_free():

@@ -151,7 +151,8 @@ def seed_and_solve(origins, prismatic, tip, lower, upper, target, reach, positio
     current joints before them when their error is already below the best head's prediction,
     else after them, into `ordered` (heads (+1), n); then attempts from the first `first_n`
     (+1 when the current joints lead). Returns (attempts, ok, pos_err, rot_err, iterations,
-    seeds ordered, current first)."""
+    seeds ordered, current first); rot_err is the full orientation error also where only the
+    position is solved for (rows 3)."""
     n = mid.shape[0]
     x = np.empty(w0.shape[1], dtype=np.float32)
     pose_inputs(target, reach, position_only, wrist, wrist_offset, arm_frame, shoulder, x)
@@ -183,6 +184,8 @@ def seed_and_solve(origins, prismatic, tip, lower, upper, target, reach, positio
     attempts, ok, ep, er, it = first_converged(
         origins, prismatic, tip, lower, upper, target, ordered[:k_first], opt, rows, q_out
     )
+    if rows == 3:  # solved for the position: the orientation's residual is still reported
+        _, _, er = errors_at(origins, prismatic, tip, lower, upper, target, q_out, 6)
     return attempts, ok, ep, er, it, m, lead
 
 

@@ -243,22 +243,40 @@ class SpatialSolver:
             target, flat, then_library(), q_current, restarts=restarts, solutions=solutions, rng=rng
         )
 
+    def _kernel_args(self) -> tuple[tuple, tuple, tuple]:
+        """`seed_and_solve`'s arguments that do not change between poses, gathered once per
+        refinement (`aiming()`'s copy has its own): the chain's arrays and limits, the network's
+        weights and input layout, the refinement's options. Gathering them per call (a property,
+        a dataclass hashed for the options' cache, ~20 attribute reads) cost about a third of a
+        position-only solve."""
+        cached = self.__dict__.get("_kernel_args_for")
+        if cached is None or cached[0] is not self.ik:
+            ik, sd = self.ik, self.seeder
+            chain_args = (*ik._arrays, ik.lower, ik.upper)
+            net_args = (
+                sd.reach, sd.position_only, *sd._packed, sd.wrist, sd.wrist_offset, sd.arm_frame,
+                sd.shoulder, sd.heads, sd.mid, sd.half,
+            )  # fmt: skip
+            solve_args = (
+                ik._kernel_options(ik.options, ik.projections),
+                ik.rows,
+                self.library_after,
+            )
+            cached = self._kernel_args_for = (ik, (chain_args, net_args, solve_args))
+        return cached[1]
+
     def _solve_compiled(self, target, t12, q_current, restarts, rng) -> IKSolution:
         """`solve` for one solution with the compiled kernels: the first seeds (the current pose
         when it leads, the best-scored head) in one call; the rest only for a pose they miss."""
         ik, sd = self.ik, self.seeder
+        chain_args, net_args, solve_args = self._kernel_args()
         has_current = q_current is not None
         q_cur = np.asarray(q_current, dtype=float) if has_current else sd.mid
         ordered = np.empty((sd.heads + 1, ik.dof))
         q = np.empty(ik.dof)
-        o, p, t = ik._arrays
         attempts, ok, ep, er, it, m, lead = net_kernel.seed_and_solve(
-            o, p, t, ik.lower, ik.upper, t12, sd.reach, sd.position_only, *sd._packed,
-            sd.wrist, sd.wrist_offset, sd.arm_frame, sd.shoulder, sd.heads, sd.mid, sd.half, q_cur, has_current,
-            ik._kernel_options(ik.options, ik.projections), ik.rows, self.library_after, ordered, q,
-        )  # fmt: skip
-        if ik.rows == 3:
-            er = ik._orientation_error(target, q)
+            *chain_args, t12, *net_args, q_cur, has_current, *solve_args, ordered, q
+        )
         first = IKSolution(q, bool(ok), ep, er, it, attempts)
         after = self.library_after + int(lead)
         ordered = ordered[:m]
