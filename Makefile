@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 VENV    := .venv/.built
 PYTEST_TIMEOUT ?= 600
 
-.PHONY: demo test lint format test-fast up bench bench-deps soak docs clean browser-deps engine compose-up compose-down compose-clean test-compose
+.PHONY: demo test lint format test-fast up pki bench bench-deps soak docs clean browser-deps engine compose-up compose-down compose-clean test-compose
 
 $(VENV): requirements.txt
 	python3 -m venv .venv
@@ -53,9 +53,19 @@ test-fast: $(VENV)
 # Zenoh router on tcp/127.0.0.1:7447, the five services (gateway on :8080), until Ctrl-C.
 # Several robots: make up ROBOTS="arm0=planar2r arm1=planar2r:0.3,0.25 arm2=kuka_iiwa"
 # Several pinn processes: make up PINN_REPLICAS=2
+# Mutual TLS on the bus: make up TLS_DIR=out/pki (the certificates made first when missing, see
+# `make pki`; the router then on tls/127.0.0.1:7447 with the access rules). Unset: plain TCP.
 PINN_REPLICAS ?= 1
 up: $(VENV)
-	$(PY) -m services.stack $(foreach r,$(ROBOTS),--robot $(r)) --pinn-replicas $(PINN_REPLICAS)
+	$(if $(TLS_DIR),$(PY) -m services.stack.pki $(TLS_DIR) >/dev/null && PINNBOT_ZENOH_TLS_DIR=$(abspath $(TLS_DIR))) $(PY) -m services.stack $(foreach r,$(ROBOTS),--robot $(r)) --pinn-replicas $(PINN_REPLICAS)
+
+# The bus's CA and one key and certificate per identity (router, each service, observer) in
+# TLS_DIR (services/stack/pki.py); what exists and is good is kept. Keys 0600, never in git
+# (out/ is ignored). make pki TLS_DIR=out/pki PKI_ARGS="--rotate" makes all anew;
+# PKI_ARGS="--router-name robot-host" adds a name the other host dials.
+TLS_DIR_DEFAULT := out/pki
+pki: $(VENV)
+	$(PY) -m services.stack.pki $(or $(TLS_DIR),$(TLS_DIR_DEFAULT)) $(PKI_ARGS)
 
 # Containers (README "Containers"): a Docker engine and Compose v2 installed and started if missing
 # (deploy/engine.sh), the image built offline when no registry answers (deploy/compose.sh).

@@ -10,6 +10,9 @@ services:
     image: pinnbot:latest
     pull_policy: never
     command: ["python", "-m", "services.stack", "--router-only", "--listen", "tcp/0.0.0.0:7447"]
+    environment:
+      # 0.0.0.0 in its container, plain TCP: see x-bus-env in docker-compose.yml.
+      PINNBOT_ZENOH_INSECURE: "true"
     ports: !override
       - "127.0.0.1:${PINNBOT_HOST_ROUTER_PORT:-7447}:7447"
     healthcheck:

@@ -12,10 +12,15 @@
 # in the embedded stack (through the router a stage took up to 0.8 ms more here: README, Docker).
 # The env names are the settings fields of services/*/config.py (tests/test_compose.py checks).
 
+# The peers listen on 0.0.0.0 of their container, on plain TCP: a service refuses to listen beyond
+# loopback without TLS (PINNBOT_ZENOH_TLS_DIR) unless PINNBOT_ZENOH_INSECURE says the network is
+# one only pinnbot's containers reach, as this project network is (nothing of it is published but
+# the router's and the gateway's ports, on 127.0.0.1). Mutual TLS here is a later step (issue 28).
 x-bus-env: &bus-env
   PINNBOT_ZENOH_MODE: peer
   PINNBOT_ZENOH_CONNECT: tcp/zenoh:7447
   PINNBOT_ZENOH_LISTEN: tcp/0.0.0.0:0
+  PINNBOT_ZENOH_INSECURE: "true"
   PINNBOT_ZENOH_MULTICAST: "false"
   PINNBOT_LOG_LEVEL: ${PINNBOT_LOG_LEVEL:-INFO}
 

@@ -57,6 +57,7 @@ nav:
       - Every setting: reference/configuration.md
       - HTTP API: reference/http-api.md
       - Zenoh keys: reference/zenoh-keys.md
+      - Access rules: reference/access.md
   - Capabilities:
       - Spatial arms: capabilities/spatial-arms.md
       - Your own robot (URDF): capabilities/urdf.md
@@ -67,5 +68,6 @@ nav:
       - ROS 2 bridge: capabilities/ros2-bridge.md
       - CNN locator: capabilities/cnn-locator.md
       - Reliability: capabilities/reliability.md
+      - Secure bus: capabilities/secure-bus.md
   - Results: results.md
   - How far this design goes: design-limits.md

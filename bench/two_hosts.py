@@ -179,7 +179,12 @@ def start_two_hosts(
         f"tcp/{ROBOT_ADDR}:{ROUTER_PORT}",
         f"tcp/{COMPUTE_ADDR}:{ROUTER_PORT}",
     )
-    base = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT), PYTHONUNBUFFERED="1")
+    # The routers listen on their namespace's address of the link, on plain TCP: allowed beyond
+    # loopback only with PINNBOT_ZENOH_INSECURE (the namespaces reach nothing else). Mutual TLS
+    # across the link is a later step of issue 28.
+    base = dict(
+        os.environ, PYTHONPATH=str(PROJECT_ROOT), PYTHONUNBUFFERED="1", PINNBOT_ZENOH_INSECURE="1"
+    )
     hosts.start(
         "router.robot",
         robot,

@@ -43,6 +43,17 @@ def router_endpoint() -> Iterator[str]:
         router.close()
 
 
+@pytest.fixture(scope="session")
+def pki_dir(tmp_path_factory) -> Path:
+    """A CA and every identity's key and certificate (`services.stack.pki`), made once a session
+    (read only: a test that damages files works on a copy)."""
+    from services.stack.pki import make_pki
+
+    tls_dir = tmp_path_factory.mktemp("pki") / "bus"
+    make_pki(tls_dir)
+    return tls_dir
+
+
 @pytest.fixture
 def client_settings(router_endpoint: str) -> ServiceSettings:
     return ServiceSettings(zenoh_mode="client", zenoh_connect=[router_endpoint])

@@ -691,12 +691,6 @@ def zenoh_keys_page() -> str:
 
 # ---------------------------------------------------------------- writing
 
-PAGES: dict[str, Callable[[], str]] = {
-    "configuration.md": configuration_page,
-    "http-api.md": http_api_page,
-    "zenoh-keys.md": zenoh_keys_page,
-}
-
 
 def write_libdoc(path: Path) -> None:
     """Robot Framework's Libdoc page of `rpa/PinnbotLibrary/` at `path` (one HTML file)."""
@@ -705,6 +699,46 @@ def write_libdoc(path: Path) -> None:
         cwd=ROOT,
         check=True,
     )
+
+
+def access_page() -> str:
+    """Who may do what on the bus with mutual TLS on (`services/common/access.py`'s table, the
+    one the router's and peers' access-control rules are generated from)."""
+    from dataclasses import fields
+
+    from services.common import access
+
+    columns = [f.name for f in fields(access.Grants)]
+    rows = [
+        [f"`{identity}`"]
+        + [", ".join(f"`{k}`" for k in getattr(grants, c)) or "–" for c in columns]
+        for identity, grants in access.TABLE.items()
+    ]
+    return "\n".join(
+        [
+            "# Access rules (generated)",
+            "",
+            paragraphs(access.__doc__ or ""),
+            "",
+            paragraphs(access.Grants.__doc__ or ""),
+            "",
+            table(["identity", *columns], rows),
+            "",
+            (
+                f"The router (`{access.ROUTER}`) forwards what has passed its own check; any other"
+                " certificate's common name matches no subject and is denied everything."
+            ),
+            "",
+        ]
+    )
+
+
+PAGES: dict[str, Callable[[], str]] = {
+    "configuration.md": configuration_page,
+    "http-api.md": http_api_page,
+    "zenoh-keys.md": zenoh_keys_page,
+    "access.md": access_page,
+}
 
 
 def write_pages(out_dir: Path, *, libdoc: bool = True) -> list[Path]:

@@ -19,8 +19,10 @@ from pydantic import ValidationError
 from pydantic_settings import BaseSettings
 
 from services.common import keys
+from services.common.bus import bus_problems
 from services.common.codec import DropCounter, encode, validation_summary
 from services.common.messages import ServiceStats
+from services.common.settings import ServiceSettings
 
 S = TypeVar("S", bound=BaseSettings)
 
@@ -138,9 +140,12 @@ def stop_event_on_signals() -> threading.Event:
 
 def load_settings(cls: type[S], service: str) -> S:
     """`cls()` from the environment; bad settings end the process with exit code 2 and one line
-    on stderr naming each bad field (not a traceback)."""
+    on stderr naming each bad field (not a traceback). The bus settings are checked here too
+    (`services.common.bus.bus_problems`: endpoints, and with TLS the certificate files), so that
+    a service that could never join the bus says why at once instead of retrying for ever; a
+    `ServiceSettings` without its own TLS identity presents the service's kind (`service`)."""
     try:
-        return cls()
+        settings = cls()
     except ValidationError as exc:
         prefix = cls.model_config.get("env_prefix", "PINNBOT_")
         print(
@@ -148,6 +153,16 @@ def load_settings(cls: type[S], service: str) -> S:
             file=sys.stderr,
         )
         raise SystemExit(2) from None
+    if isinstance(settings, ServiceSettings):
+        if settings.zenoh_tls_identity is None:
+            settings.zenoh_tls_identity = service
+        problems = bus_problems(settings)
+        if problems:
+            print(
+                f"{service}: bad settings (PINNBOT_ZENOH_*): {'; '.join(problems)}", file=sys.stderr
+            )
+            raise SystemExit(2)
+    return settings
 
 
 def configure_logging(level: str = "INFO") -> None:

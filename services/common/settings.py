@@ -5,6 +5,7 @@ docker-compose and the embedded launcher set the bus once for all services.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import AliasChoices, Field, field_validator
@@ -48,6 +49,20 @@ class ServiceSettings(BaseSettings):
     )
     zenoh_multicast: bool = Field(False, validation_alias=_zenoh("zenoh_multicast"))
     """Multicast scouting; off by default (containers and CI carry no multicast)."""
+    zenoh_tls_dir: Path | None = Field(None, validation_alias=_zenoh("zenoh_tls_dir"))
+    """A folder of `make pki` (`services.stack.pki`): with it every link is mutual TLS, every
+    endpoint `tls/...`, the session presents `<zenoh_tls_identity>.pem`, and a router or peer
+    applies the access rules (`services.common.access`). Unset (or empty): plain TCP."""
+    zenoh_tls_identity: str | None = Field(
+        None, pattern=r"^[a-z][a-z0-9_]{0,62}$", validation_alias=_zenoh("zenoh_tls_identity")
+    )
+    """Whose certificate the session presents; unset: the service's kind, which
+    `services.common.runtime.load_settings` fills in (sim_robot, pinn, gateway, ...)."""
+    zenoh_insecure: bool = Field(False, validation_alias=_zenoh("zenoh_insecure"))
+    """Listen beyond loopback on plain TCP all the same. Without TLS a service or router asked to
+    listen on another address than 127.0.0.0/8, ::1 or localhost refuses to start; this is for a
+    network that only pinnbot's processes reach (a container network, the two-host bench's
+    namespaces), until those run on TLS too."""
     instance: str = Field("0", validation_alias=_zenoh("instance"))
     log_level: str = Field("INFO", validation_alias=_zenoh("log_level"))
     realtime_priority: int = Field(0, ge=0, le=99, validation_alias=_zenoh("realtime_priority"))
@@ -58,3 +73,9 @@ class ServiceSettings(BaseSettings):
     Under the 7.5 s after which Zenoh peers (10 s lease, keep-alive every 2.5 s) may drop it."""
 
     _split_endpoints = field_validator("zenoh_connect", "zenoh_listen", mode="before")(split_commas)
+
+    @field_validator("zenoh_tls_dir", "zenoh_tls_identity", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, value: object) -> object:
+        # `PINNBOT_ZENOH_TLS_DIR=` in a compose file or a Makefile means no TLS, not the cwd.
+        return None if isinstance(value, str) and not value.strip() else value

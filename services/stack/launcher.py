@@ -17,6 +17,12 @@ A router links to other routers with `--connect tcp/<host>:<port>` (repeatable; 
 in the background, so either side may start first), and `--config deploy/zenoh/robot-host.json5`
 starts from a Zenoh configuration file, which `--listen`/`--connect` then override: see the
 README's "Two hosts".
+
+Mutual TLS: `make up TLS_DIR=out/pki` (`PINNBOT_ZENOH_TLS_DIR`, or `--tls-dir`) makes the
+certificates when missing (`services.stack.pki`) and starts the stack on them: the router on
+tls/127.0.0.1:<router-port> applying the access rules (`services.common.access`), each service
+presenting its own identity. A router asked to listen beyond loopback without TLS refuses to
+start (exit code 2, naming PINNBOT_ZENOH_TLS_DIR) unless PINNBOT_ZENOH_INSECURE=true.
 """
 
 from __future__ import annotations
@@ -28,6 +34,9 @@ import sys
 import time
 from pathlib import Path
 
+from pydantic import ValidationError
+
+from services.common.codec import validation_summary
 from services.common.runtime import configure_logging, stop_event_on_signals
 from services.common.settings import ServiceSettings
 from services.stack.robots import parse_robots
@@ -37,22 +46,48 @@ log = logging.getLogger("services.stack")
 
 
 def router_config(
-    listen: list[str] | None, connect: list[str] | None, config_file: Path | None = None
+    listen: list[str] | None,
+    connect: list[str] | None,
+    config_file: Path | None = None,
+    tls_dir: Path | None = None,
+    insecure: bool = False,
 ):
     """A router's Zenoh configuration: the file's (mode forced to router) or the project's defaults
     (`services.common.bus.zenoh_config`, multicast scouting off), then the given listen and
-    connect endpoints over it. Routers it connects to are retried for ever and never end it."""
+    connect endpoints over it. Routers it connects to are retried for ever and never end it.
+
+    With `tls_dir` (a folder of `make pki`) it is the `router` identity on mutual TLS and applies
+    the access rules (`services.common.access`); every endpoint, the file's too, must be `tls/`.
+    Without, a plain listener beyond loopback is refused unless `insecure`: ValueError naming
+    the setting, as for a service (`services.common.bus.endpoint_problems`)."""
     import zenoh
 
-    from services.common.bus import zenoh_config
+    from services.common.bus import (
+        bus_problems,
+        configured_endpoints,
+        endpoint_problems,
+        insert_tls,
+        zenoh_config,
+    )
 
+    settings = ServiceSettings(
+        zenoh_mode="router",
+        zenoh_listen=listen or [],
+        zenoh_connect=connect or [],
+        zenoh_tls_dir=tls_dir,
+        zenoh_tls_identity="router",
+        zenoh_insecure=insecure,
+    )
     if config_file is not None:
+        problems = [p for p in bus_problems(settings) if p.startswith("zenoh_tls_dir")]
+        if problems:
+            raise ValueError("; ".join(problems))
         conf = zenoh.Config.from_file(str(config_file))
         conf.insert_json5("mode", '"router"')
+        if tls_dir is not None:
+            insert_tls(conf, settings)
     else:
-        conf = zenoh_config(
-            ServiceSettings(zenoh_mode="router", zenoh_listen=listen or [], zenoh_connect=[])
-        )
+        conf = zenoh_config(settings)
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
@@ -60,6 +95,15 @@ def router_config(
     if connect or config_file is not None:
         conf.insert_json5("connect/timeout_ms", "-1")
         conf.insert_json5("connect/exit_on_failure", "false")
+    # What the router will listen on and dial in the end (a file's endpoints included).
+    problems = endpoint_problems(
+        configured_endpoints(conf, "listen/endpoints", "router"),
+        configured_endpoints(conf, "connect/endpoints", "router"),
+        tls=tls_dir is not None,
+        insecure=insecure,
+    )
+    if problems:
+        raise ValueError("; ".join(problems))
     return conf
 
 
@@ -68,16 +112,24 @@ def run_router(
     stop,
     connect: list[str] | None = None,
     config_file: Path | None = None,
+    tls_dir: Path | None = None,
+    insecure: bool = False,
 ) -> int:
     import zenoh
 
     zenoh.try_init_log_from_env()
-    with zenoh.open(router_config(listen, connect, config_file)):
+    try:
+        conf = router_config(listen, connect, config_file, tls_dir, insecure)
+    except ValueError as exc:
+        log.error("router: %s", exc)
+        return 2
+    with zenoh.open(conf):
         log.info(
-            "zenoh router listening on %s, linked to %s%s",
+            "zenoh router listening on %s, linked to %s%s%s",
             ", ".join(listen or ["(the config's)"]),
             ", ".join(connect or []) or "no other router",
             f", config {config_file}" if config_file else "",
+            f", mutual TLS with access rules ({tls_dir})" if tls_dir else "",
         )
         stop.wait()
     return 0
@@ -93,6 +145,7 @@ def run_stack(args: argparse.Namespace, stop) -> int:
         services=services_from_env(),  # PINNBOT_ROS2_BRIDGE=true adds the ROS 2 bridge
         robots=args.robots or None,
         pinn_replicas=args.pinn_replicas,
+        tls_dir=args.tls_dir,
     )
     with stack:
         started = time.monotonic()
@@ -138,6 +191,13 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="--router-only: a Zenoh JSON5 configuration to start from",
     )
+    parser.add_argument(
+        "--tls-dir",
+        type=Path,
+        default=None,
+        help="mutual TLS with the certificates of this folder (`make pki`), the router on "
+        "tls/127.0.0.1:<router-port> with the access rules (default: PINNBOT_ZENOH_TLS_DIR)",
+    )
     parser.add_argument("--http-port", type=int, default=8080)
     parser.add_argument("--data-dir", type=Path, default=Path("out/data"))
     parser.add_argument(
@@ -169,11 +229,32 @@ def main(argv: list[str] | None = None) -> int:
         args.robots = parse_robots(args.robot)
     except ValueError as exc:
         parser.error(str(exc))
+    try:
+        # The bus's own settings of this environment: PINNBOT_ZENOH_TLS_DIR, _INSECURE.
+        bus = ServiceSettings()
+    except ValidationError as exc:
+        print(
+            f"services.stack: bad settings (PINNBOT_ZENOH_*): {validation_summary(exc)}",
+            file=sys.stderr,
+        )
+        return 2
+    if args.tls_dir is None:
+        args.tls_dir = bus.zenoh_tls_dir
     configure_logging(args.log_level)
     stop = stop_event_on_signals()
     if args.router_only:
-        listen = args.listen or (None if args.config else [f"tcp/127.0.0.1:{args.router_port}"])
-        return run_router(listen, stop, connect=args.connect, config_file=args.config)
+        scheme = "tcp" if args.tls_dir is None else "tls"
+        listen = args.listen or (
+            None if args.config else [f"{scheme}/127.0.0.1:{args.router_port}"]
+        )
+        return run_router(
+            listen,
+            stop,
+            connect=args.connect,
+            config_file=args.config,
+            tls_dir=args.tls_dir,
+            insecure=bus.zenoh_insecure,
+        )
     if args.connect or args.config:
         parser.error("--connect and --config go with --router-only")
     try:

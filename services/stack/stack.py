@@ -15,6 +15,10 @@ their own: the router tells each about the others, and they then talk directly, 
 loop's per-hop latency against routing every message through the router (clients). Sessions that
 tests or tools open against `router_endpoint` still work in client mode.
 
+Mutual TLS: `EmbeddedStack(tls_dir=<a folder of make pki>)` runs the router on
+tls/127.0.0.1:<port> with the access rules (`services.common.access`) and every service on tls/
+endpoints presenting its own identity; the stack's own session is the read-only `observer`.
+
 Several robots: `EmbeddedStack(robots=parse_robots(["arm0=planar2r", "arm1=planar2r:0.3,0.25"]))`
 runs a sim_robot and a perception per robot (processes `sim_robot.arm1`, `perception.arm1`, see
 `services.stack.robots`) and one orchestrator, pinn and gateway for all; `kill("sim_robot")` and
@@ -36,7 +40,7 @@ import urllib.request
 from pathlib import Path
 from typing import Self
 
-from services.common import keys
+from services.common import access, keys
 from services.stack.robots import PER_ROBOT, RobotSpec, process_name, robot_env, robots_env
 
 log = logging.getLogger(__name__)
@@ -161,9 +165,11 @@ class EmbeddedStack:
         python: str = sys.executable,
         robots: list[RobotSpec] | None = None,
         pinn_replicas: int = 1,
+        tls_dir: Path | None = None,
     ) -> None:
         if pinn_replicas < 1:
             raise ValueError(f"pinn_replicas: at least 1, got {pinn_replicas}")
+        self.tls_dir = None if tls_dir is None else Path(tls_dir).resolve()
         self.router_port = router_port
         self.http_port = http_port
         self.data_dir = Path(data_dir).resolve()
@@ -175,7 +181,8 @@ class EmbeddedStack:
         self.services = tuple(services)
         self.pinn_replicas = pinn_replicas if "pinn" in self.services else 0
         self.stop_grace_s = stop_grace_s
-        self.router_endpoint = f"tcp/127.0.0.1:{router_port}"
+        scheme = "tcp" if self.tls_dir is None else "tls"
+        self.router_endpoint = f"{scheme}/127.0.0.1:{router_port}"
         self.base_url = f"http://127.0.0.1:{http_port}"
         # The caller's PINNBOT_* settings reach the services (e.g. PINNBOT_API_TOKEN); the bus,
         # the data dir and the port are the stack's own.
@@ -184,8 +191,18 @@ class EmbeddedStack:
             p for p in (str(PROJECT_ROOT), os.environ.get("PYTHONPATH", "")) if p
         )
         base_env["PYTHONUNBUFFERED"] = "1"
-        for own in ("PINNBOT_ZENOH_MODE", "PINNBOT_ZENOH_CONNECT", "PINNBOT_ZENOH_LISTEN"):
+        for own in (
+            "PINNBOT_ZENOH_MODE",
+            "PINNBOT_ZENOH_CONNECT",
+            "PINNBOT_ZENOH_LISTEN",
+            "PINNBOT_ZENOH_TLS_DIR",
+            # each process presents its own kind (load_settings), the router `router`
+            "PINNBOT_ZENOH_TLS_IDENTITY",
+        ):
             base_env.pop(own, None)
+        if self.tls_dir is not None:
+            # The router's process reads it too (`--router-only`): tls/ and the access rules.
+            base_env["PINNBOT_ZENOH_TLS_DIR"] = str(self.tls_dir)
         service_env = {
             **base_env,
             "PINNBOT_ZENOH_MODE": zenoh_mode,
@@ -199,7 +216,7 @@ class EmbeddedStack:
         service_env.setdefault("PINNBOT_REALTIME_PRIORITY", str(LOOP_REALTIME_PRIORITY))
         if zenoh_mode == "peer":
             # Peers listen too, on a loopback port of their own, so that the others reach them directly.
-            service_env["PINNBOT_ZENOH_LISTEN"] = "tcp/127.0.0.1:0"
+            service_env["PINNBOT_ZENOH_LISTEN"] = f"{scheme}/127.0.0.1:0"
         service_env.update(env or {})
         self._processes: dict[str, _Process] = {
             ROUTER: _Process(
@@ -268,6 +285,8 @@ class EmbeddedStack:
         """Start every process; `router_last` starts the services first (they wait for it)."""
         if self._started:
             return self
+        if self.tls_dir is not None:
+            self._check_tls()
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self._started = True
         order = [p for n, p in self._processes.items() if n != ROUTER]
@@ -287,6 +306,19 @@ class EmbeddedStack:
             self.data_dir,
         )
         return self
+
+    def _check_tls(self) -> None:
+        """Every identity the stack runs has its files in `tls_dir` (else each process would exit
+        on its own, naming the file): StackError naming the first bad one."""
+        from services.common.tls import TlsFileError, check_identity
+
+        for identity in (access.ROUTER, *self.services, access.OBSERVER):
+            try:
+                check_identity(self.tls_dir, identity)
+            except TlsFileError as exc:
+                raise StackError(
+                    f"PINNBOT_ZENOH_TLS_DIR: {exc} (make pki TLS_DIR={self.tls_dir})"
+                ) from None
 
     def stop(self) -> None:
         """SIGTERM every service group, SIGKILL those alive after the grace period; the router last."""
@@ -362,7 +394,12 @@ class EmbeddedStack:
             from services.common.settings import ServiceSettings
 
             conf = zenoh_config(
-                ServiceSettings(zenoh_mode="client", zenoh_connect=[self.router_endpoint])
+                ServiceSettings(
+                    zenoh_mode="client",
+                    zenoh_connect=[self.router_endpoint],
+                    zenoh_tls_dir=self.tls_dir,
+                    zenoh_tls_identity=access.OBSERVER,  # it reads only: tokens, models, descriptions
+                )
             )
             conf.insert_json5("connect/timeout_ms", "2000")
             conf.insert_json5("connect/exit_on_failure", "true")

@@ -233,12 +233,14 @@ ASSET_FROM_OUTSIDE = re.compile(
 
 @needs_mkdocs
 def test_mkdocs_build_strict_passes(site_source):
-    config, _docs = site_source
+    config, docs = site_source
     done = build(config)
     assert done.returncode == 0, done.stdout + done.stderr
     site = config.parent / "site"
     pages = nav_pages(yaml.safe_load(config.read_text())["nav"])
-    assert len(pages) == 17 and "reference/configuration.md" in pages
+    # Every page, hand-written and generated, is in the nav once.
+    written = sorted(str(p.relative_to(docs)) for p in docs.rglob("*.md"))
+    assert sorted(pages) == written and "reference/access.md" in pages
     for page in [*pages, "reference/PinnbotLibrary.html", "console.png"]:
         assert (site / re.sub(r"\.md$", ".html", page)).is_file(), page
     assert 'href="reference/PinnbotLibrary.html"' in (site / "rpa-keywords.html").read_text()
@@ -268,3 +270,19 @@ def test_a_broken_link_fails_the_build(site_source, tmp_path):
     (tmp_path / "mkdocs.yml").write_text(yaml.safe_dump(settings, sort_keys=False))
     done = build(tmp_path / "mkdocs.yml")
     assert done.returncode != 0 and "nowhere.md" in done.stdout + done.stderr
+
+
+# ---------------------------------------------------------------- access rules
+
+
+def test_access_page_shows_every_identity_and_grant():
+    from dataclasses import fields
+
+    from services.common import access
+
+    page = ref.access_page()
+    for identity, grants in access.TABLE.items():
+        row = next(line for line in page.splitlines() if line.startswith(f"| `{identity}` |"))
+        for column in (f.name for f in fields(access.Grants)):
+            for key in getattr(grants, column):
+                assert f"`{key}`" in row, f"{identity}: {column} {key} missing"
