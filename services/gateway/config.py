@@ -36,16 +36,14 @@ def is_loopback(host: str) -> bool:
 class GatewaySettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix=PREFIX, extra="ignore", populate_by_name=True)
 
-    robots: Annotated[list[Identifier], NoDecode] = Field(
-        default_factory=lambda: ["arm0"], validation_alias=_alias("robots")
-    )
+    robots: Annotated[list[Identifier], NoDecode] = Field(default_factory=lambda: ["arm0"])
     """The robots the gateway serves (comma-separated in env)."""
-    pinn_replicas: int = Field(1, ge=1, le=64, validation_alias=_alias("pinn_replicas"))
+    pinn_replicas: int = Field(1, ge=1, le=64)
     """How many pinn replicas the stack runs: with fewer alive (at least one), `/readyz` stays 200
     and names the stack degraded."""
-    http_host: str = Field("127.0.0.1", min_length=1, validation_alias=_alias("http_host"))
+    http_host: str = Field("127.0.0.1", min_length=1)
     """Where the HTTP server listens; beyond loopback only with `api_token`."""
-    http_port: int = Field(8080, ge=0, le=65535, validation_alias=_alias("http_port"))
+    http_port: int = Field(8080, ge=0, le=65535)
     api_token: SecretStr | None = Field(
         None, validation_alias=_alias("api_token", "PINNBOT_API_TOKEN")
     )
@@ -54,43 +52,33 @@ class GatewaySettings(ServiceSettings):
         Path("out/data"), validation_alias=_alias("data_dir", "PINNBOT_DATA_DIR")
     )
     """The job store is `<data_dir>/jobs.sqlite`."""
-    nice: int = Field(5, ge=0, le=19, validation_alias=_alias("nice"))
+    nice: int = Field(5, ge=0, le=19)
     """The gateway's CPU niceness: the loop's processes come first when the cores are busy."""
-    max_body_bytes: int = Field(
-        4 * 1024 * 1024, gt=0, le=256 * 1024 * 1024, validation_alias=_alias("max_body_bytes")
-    )
+    max_body_bytes: int = Field(4 * 1024 * 1024, gt=0, le=256 * 1024 * 1024)
     """Larger request bodies get 413."""
-    max_epochs: int = Field(100_000, ge=1, le=100_000, validation_alias=_alias("max_epochs"))
+    max_epochs: int = Field(100_000, ge=1, le=100_000)
     """`POST /train` refuses more epochs than this (the schemathesis run sets 5)."""
-    max_train_points: int = Field(
-        2_000_000, ge=4, le=3_000_000, validation_alias=_alias("max_train_points")
-    )
+    max_train_points: int = Field(2_000_000, ge=4, le=3_000_000)
     """`POST /train` refuses a dataset whose n_train + n_eval + n_collocation exceeds this."""
-    infer_timeout_s: float = Field(5.0, gt=0, le=120, validation_alias=_alias("infer_timeout_s"))
+    infer_timeout_s: float = Field(5.0, gt=0, le=120)
     """How long `POST /infer` waits for the pinn service (plus 50 µs per batch target)."""
-    bus_timeout_s: float = Field(3.0, gt=0, le=60, validation_alias=_alias("bus_timeout_s"))
+    bus_timeout_s: float = Field(3.0, gt=0, le=60)
     """How long the gateway waits for pinn, sim_robot and the loop on jobs, models, scene and state."""
-    read_cache_s: float = Field(0.05, ge=0, le=10, validation_alias=_alias("read_cache_s"))
+    read_cache_s: float = Field(0.05, ge=0, le=10)
     """`GET /robots/{id}/state` is served from reads of sim_robot and the loop at most this old, so
     that HTTP load never becomes query load on the loop's processes; 0: ask every time."""
-    job_grace_s: float = Field(30.0, ge=0, le=3600, validation_alias=_alias("job_grace_s"))
+    job_grace_s: float = Field(30.0, ge=0, le=3600)
     """A job is failed once the pinn service has been unreachable this long."""
-    job_poll_s: float = Field(2.0, gt=0, le=600, validation_alias=_alias("job_poll_s"))
+    job_poll_s: float = Field(2.0, gt=0, le=600)
     """How often the gateway asks pinn about unfinished jobs (catches vanished workers, lost updates)."""
-    ready_debounce_s: float = Field(3.0, ge=0, le=60, validation_alias=_alias("ready_debounce_s"))
+    ready_debounce_s: float = Field(3.0, ge=0, le=60)
     """A liveliness token gone for less than this still counts as present for /readyz."""
-    console_camera_scale: int = Field(
-        4, ge=1, le=8, validation_alias=_alias("console_camera_scale")
-    )
+    console_camera_scale: int = Field(4, ge=1, le=8)
     """The console's camera stream shows each camera pixel as this many pixels a side."""
-    console_jpeg_quality: int = Field(
-        80, ge=10, le=100, validation_alias=_alias("console_jpeg_quality")
-    )
-    console_events_hz: float = Field(
-        30.0, ge=1, le=100, validation_alias=_alias("console_events_hz")
-    )
+    console_jpeg_quality: int = Field(80, ge=10, le=100)
+    console_events_hz: float = Field(30.0, ge=1, le=100)
     """Top-view updates a second on `GET /robots/{robot_id}/events` (of the 200 Hz joint states)."""
-    console_scene_hz: float = Field(2.0, ge=0.1, le=20, validation_alias=_alias("console_scene_hz"))
+    console_scene_hz: float = Field(2.0, ge=0.1, le=20)
     """How often the console's top view asks sim_robot and the loop for the objects and the target."""
 
     _split_list = field_validator("robots", mode="before")(split_commas)

@@ -4,14 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import AliasChoices, Field, field_validator
+from pydantic import Field, field_validator
 from pydantic_settings import NoDecode, SettingsConfigDict
 
-from services.common.settings import ServiceSettings, env_alias, split_commas
-
-
-def _alias(name: str) -> AliasChoices:
-    return env_alias("PINNBOT_ORCHESTRATOR_", name)
+from services.common.settings import ServiceSettings, split_commas
 
 
 class OrchestratorSettings(ServiceSettings):
@@ -19,25 +15,19 @@ class OrchestratorSettings(ServiceSettings):
         env_prefix="PINNBOT_ORCHESTRATOR_", extra="ignore", populate_by_name=True
     )
 
-    robots: Annotated[list[str], NoDecode] = Field(
-        default_factory=lambda: ["arm0"], validation_alias=_alias("robots")
-    )
+    robots: Annotated[list[str], NoDecode] = Field(default_factory=lambda: ["arm0"])
     """The robots whose detections the loop turns into joint targets (comma-separated in env)."""
-    ik_timeout_s: float = Field(0.25, gt=0, le=30, validation_alias=_alias("ik_timeout_s"))
+    ik_timeout_s: float = Field(0.25, gt=0, le=30)
     """How long the loop waits for the pinn service's IK answer before skipping the detection."""
-    stale_detection_s: float = Field(0.5, gt=0, le=60, validation_alias=_alias("stale_detection_s"))
+    stale_detection_s: float = Field(0.5, gt=0, le=60)
     """A detection whose image is older than this is not acted on: the arm has moved since."""
-    spatial_camera_height_m: float = Field(
-        0.35, gt=0.05, le=1.5, validation_alias=_alias("spatial_camera_height_m")
-    )
+    spatial_camera_height_m: float = Field(0.35, gt=0.05, le=1.5)
     """Spatial arms: how high above an object the loop puts the camera eye (looking down)."""
-    reach_tolerance_m: float = Field(
-        0.002, gt=0, le=0.1, validation_alias=_alias("reach_tolerance_m")
-    )
+    reach_tolerance_m: float = Field(0.002, gt=0, le=0.1)
     """An object counts as reached once the camera's view centre stays this close to it ..."""
-    hold_s: float = Field(0.25, ge=0, le=60, validation_alias=_alias("hold_s"))
+    hold_s: float = Field(0.25, ge=0, le=60)
     """... for this long; then the loop goes for the next object (nearest first)."""
-    goal_gate_m: float = Field(0.015, gt=0, le=0.5, validation_alias=_alias("goal_gate_m"))
+    goal_gate_m: float = Field(0.015, gt=0, le=0.5)
     """A detection within this of the goal is the goal from frame to frame (objects closer are one)."""
 
     _split_list = field_validator("robots", mode="before")(split_commas)

@@ -25,35 +25,27 @@ class PinnSettings(ServiceSettings):
     )
     """The model registry lives in `<data_dir>/models/`."""
 
-    default_robot: str = Field("arm0", validation_alias=_alias("default_robot"))
+    default_robot: str = Field("arm0")
     arm: ArmName = Field("planar2r", validation_alias=_alias("arm", "PINNBOT_ARM"))
     """The default robot's arm (shared with sim_robot as `PINNBOT_ARM`): what the bootstrap model
     is trained for."""
-    bootstrap: bool = Field(True, validation_alias=_alias("bootstrap"))
+    bootstrap: bool = Field(True)
     """Train and deploy a default model for `default_robot` when none is deployed at start."""
-    bootstrap_epochs: int = Field(
-        100, ge=1, le=100_000, validation_alias=_alias("bootstrap_epochs")
-    )
-    bootstrap_n_train: int = Field(
-        1000, ge=2, le=1_000_000, validation_alias=_alias("bootstrap_n_train")
-    )
+    bootstrap_epochs: int = Field(100, ge=1, le=100_000)
+    bootstrap_n_train: int = Field(1000, ge=2, le=1_000_000)
     """The default model is small and quick: the hybrid solver refines its answers anyway."""
-    bootstrap_spatial_s: float = Field(
-        60.0, gt=0, le=3600, validation_alias=_alias("bootstrap_spatial_s")
-    )
+    bootstrap_spatial_s: float = Field(60.0, gt=0, le=3600)
     """Training time of a spatial arm's default model (its answers are refined by DLS anyway)."""
-    bootstrap_polish: str = Field(
-        "lbfgs", pattern="^(auto|lm|lbfgs|none)$", validation_alias=_alias("bootstrap_polish")
-    )
-    fleet_poll_s: float = Field(2.0, gt=0, le=600, validation_alias=_alias("fleet_poll_s"))
+    bootstrap_polish: str = Field("lbfgs", pattern="^(auto|lm|lbfgs|none)$")
+    fleet_poll_s: float = Field(2.0, gt=0, le=600)
     """How often pinn asks the sim_robots for their descriptions (deploy checks, per-robot bootstrap)."""
 
-    inference_threads: int = Field(1, ge=1, le=64, validation_alias=_alias("inference_threads"))
+    inference_threads: int = Field(1, ge=1, le=64)
     """torch intra-op threads for IK answers (2 cores shared by five processes)."""
-    train_threads: int = Field(1, ge=1, le=64, validation_alias=_alias("train_threads"))
-    train_nice: int = Field(10, ge=0, le=19, validation_alias=_alias("train_nice"))
+    train_threads: int = Field(1, ge=1, le=64)
+    train_nice: int = Field(10, ge=0, le=19)
     """Niceness of the training worker, so that the real-time loop keeps its core while a job runs."""
-    cancel_grace_s: float = Field(3.0, gt=0, le=60, validation_alias=_alias("cancel_grace_s"))
+    cancel_grace_s: float = Field(3.0, gt=0, le=60)
     """How long a cancelled worker may take to stop between epochs before it is killed."""
-    max_jobs_kept: int = Field(1000, ge=1, validation_alias=_alias("max_jobs_kept"))
+    max_jobs_kept: int = Field(1000, ge=1)
     """Finished jobs remembered for `status`/`list`; the oldest finished are forgotten first."""
