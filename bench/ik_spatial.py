@@ -15,7 +15,8 @@ Solvers:
   order: the network's best-scored head; if that fails, nearest-pose configurations from a
   20,000-sample library of the joint space; then the other heads; then random restarts.
 - `dls (mid seed)`: the same DLS without the network: from the mid-limit pose, then random
-  restarts — what the network's seeds are worth.
+  restarts — what the network's seeds are worth; timed in turn with `pinn+dls`, target by
+  target, so that the machine's drift over the run falls on both alike.
   `pinn+dls batch (2 threads)` is the same batch with torch's pass and the attempts on two threads.
 - `pinn raw`: the network alone (the head its score ranks first), unrefined: the first stage.
 - `pinn two-stage raw`: that head, then the local network once from it (`SpatialPinn.two_stage`);
@@ -276,6 +277,10 @@ def pose_errors(chain, targets, q):
     return pose_error_norms(targets, chain.fk(np.asarray(q, dtype=float)))
 
 
+TURN_BLOCK = 250
+"""Targets timed in a row by one solver before the other takes its turn (`run_ours`)."""
+
+
 def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
     import torch
 
@@ -304,14 +309,36 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
     for t in targets[:50]:
         solver.solve(t, mid, rng=np.random.default_rng(0))
 
-    rng = np.random.default_rng(rng_seed)
+    # pinn+dls and the same refinement from the mid-limit seed, timed in turn, a block of
+    # `TURN_BLOCK` targets each (which goes first alternates): this machine's speed drifts by
+    # tens of per cent over a run, and the ratio of the two is what the goal is about, so both see
+    # the same drift; in blocks, not target by target, so that each runs with its own data in
+    # the caches as a service calling it does (one by one, the iiwa's ratio rose 0.54 -> 0.80).
+    ik = SpatialIK(chain, DLSOptions(position_only=only))
+    for t in targets[:50]:
+        ik.solve(t, [mid], mid, rng=np.random.default_rng(0))
+    rng, mid_rng = np.random.default_rng(rng_seed), np.random.default_rng(rng_seed)
     qs, times, attempts = [], [], []
-    for t in targets:
+    mid_qs, mid_times = [], []
+
+    def ours(t):
         start = time.perf_counter()
         s = solver.solve(t, mid, rng=rng)
         times.append(time.perf_counter() - start)
         qs.append(s.q)
         attempts.append(s.attempts)
+
+    def from_mid(t):
+        start = time.perf_counter()
+        s = ik.solve(t, [mid], mid, rng=mid_rng)
+        mid_times.append(time.perf_counter() - start)
+        mid_qs.append(s.q)
+
+    for i, start_at in enumerate(range(0, len(targets), TURN_BLOCK)):
+        block = targets[start_at : start_at + TURN_BLOCK]
+        for run in (ours, from_mid) if i % 2 == 0 else (from_mid, ours):
+            for t in block:
+                run(t)
     attempts = np.array(attempts)
     out["pinn+dls"] = judge(
         chain,
@@ -372,15 +399,7 @@ def run_ours(model, targets, configurations, rng_seed: int, log) -> dict:
         two = model.two_stage(targets)
         out[TWO_STAGE] = judge(chain, targets, two, [], {"batch_s": time.perf_counter() - start})
 
-    ik = SpatialIK(chain, DLSOptions(position_only=only))
-    rng = np.random.default_rng(rng_seed)
-    qs, times = [], []
-    for t in targets:
-        start = time.perf_counter()
-        s = ik.solve(t, [mid], mid, rng=rng)
-        times.append(time.perf_counter() - start)
-        qs.append(s.q)
-    out["dls (mid seed)"] = judge(chain, targets, np.stack(qs), times)
+    out["dls (mid seed)"] = judge(chain, targets, np.stack(mid_qs), mid_times)
     log(
         f"  dls (mid seed): {out['dls (mid seed)']['solve_rate']:.4%}, median {out['dls (mid seed)']['median_ms']:.3f} ms"
     )
