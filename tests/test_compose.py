@@ -445,7 +445,9 @@ def test_the_offline_router_check_passes_only_while_a_router_listens(offline, ro
 
 def _readme() -> str:
     """The hand-written configuration and gateway pages (the README keeps only the main routes)."""
-    return "".join((ROOT / "docs" / page).read_text() for page in ("configuration.md", "gateway.md"))
+    return "".join(
+        (ROOT / "docs" / page).read_text() for page in ("configuration.md", "gateway.md")
+    )
 
 
 @pytest.mark.parametrize(
