@@ -219,4 +219,5 @@ def test_bad_settings_end_the_process_naming_the_field() -> None:
         check=False,
     )
     assert done.returncode == 2
-    assert "domain_id" in done.stderr and "Traceback" not in done.stderr
+    # named by the variable it was read from
+    assert "PINNBOT_ROS2_BRIDGE_DOMAIN_ID" in done.stderr and "Traceback" not in done.stderr

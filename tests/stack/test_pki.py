@@ -209,7 +209,14 @@ def test_make_pki_and_make_up_with_tls_dir_run_the_module():
     # Dry runs: the recipes, not a venv build.
     def recipe(*args: str) -> str:
         result = subprocess.run(
-            ["make", "-n", *args], cwd=ROOT, capture_output=True, text=True, timeout=30, check=True
+            # --no-print-directory: under another make (CI's `make test`), make -n would end
+            # with "make[1]: Leaving directory ..." instead of the recipe
+            ["make", "-n", "--no-print-directory", *args],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=True,
         )
         return result.stdout.strip().splitlines()[-1]
 
