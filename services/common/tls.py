@@ -187,3 +187,35 @@ def _handshake(client_context: ssl.SSLContext, server_context: ssl.SSLContext) -
         if all(done.values()):
             return client.getpeercert()
     raise ssl.SSLError("the in-memory handshake did not complete")
+
+
+def folder_warnings(
+    tls_dir: Path, now: datetime, within_days: float = EXPIRY_WARNING_DAYS
+) -> list[str]:
+    """What a service reports of a TLS folder (`/readyz`'s `degraded`, the log): each identity's
+    certificate there (and the CA's) that is unusable, expired or expiring within `within_days`,
+    soonest first. A folder shared by the stack (the embedded one, compose) holds every
+    identity's; one copied to a host holds that host's only, and only those are checked."""
+    tls_dir = Path(tls_dir)
+    problems: list[str] = []
+    certificates: list[Certificate] = []
+    try:
+        certificates.append(read_ca(tls_dir))
+    except TlsFileError as exc:
+        return [f"tls: {exc}"]
+    for pem in sorted(tls_dir.glob("*.pem")):
+        if pem.name == CA_FILE:
+            continue
+        try:
+            certificates.append(check_identity(tls_dir, pem.stem))
+        except TlsFileError as exc:  # an expired one fails its check: named as it is
+            problems.append(f"tls: {exc}")
+    for soon in expiring(certificates, now, within_days):
+        c = soon.certificate
+        when = (
+            f"expired {-soon.days_left:.1f} days ago"
+            if soon.days_left < 0
+            else f"expires in {soon.days_left:.1f} days ({c.not_after:%Y-%m-%d})"
+        )
+        problems.append(f"tls: {c.path.name} ({c.common_name}) {when}: make pki --rotate")
+    return problems

@@ -29,12 +29,14 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
 from typing import Self
 
 import zenoh
 from pydantic import BaseModel, ValidationError
 
-from services.common import keys
+from services.common import keys, tls
 from services.common.codec import DropCounter, decode, encode, to_bytes, validation_summary
 from services.common.messages import (
     DeployRequest,
@@ -71,6 +73,9 @@ query's timeout: the service is unavailable (503), not an error of the service (
 CANCEL_EXTRA_TIMEOUT_S = 6.0
 """pinn answers a cancel once the worker has stopped, after up to its `cancel_grace_s` (3 s) + 1 s."""
 
+
+TLS_CHECK_S = 60.0
+"""How often `/readyz` reads the bus's certificates again for their expiry."""
 
 DESCRIPTION_TIMEOUT_S = 0.5
 """How long the gateway waits for the sim_robots' descriptions (each answers in well under 1 ms;
@@ -160,6 +165,7 @@ class BusClient:
         self.started_at = clock()
         self._reads: TtlCache = TtlCache(self.settings.read_cache_s)
         self._api_turns = ApiTurns(self.settings.robots)
+        self._tls_warnings: tuple[float, list[str]] | None = None
 
     # ------------------------------------------------------------ lifecycle
 
@@ -621,12 +627,34 @@ class BusClient:
         return out
 
     def degraded(self) -> list[str]:
-        """What the stack runs short of while still ready (a pinn replica gone)."""
+        """What the stack runs short of while still ready: a pinn replica gone, a certificate of
+        the bus's TLS folder expiring within `tls.EXPIRY_WARNING_DAYS` (or unusable)."""
+        out = []
         alive = self.pinn_replicas()
         expected = self.settings.pinn_replicas
         if 0 < len(alive) < expected:
-            return [f"pinn: {len(alive)} of {expected} replicas alive ({', '.join(alive)})"]
-        return []
+            out.append(f"pinn: {len(alive)} of {expected} replicas alive ({', '.join(alive)})")
+        return out + self._certificate_warnings()
+
+    def _certificate_warnings(self) -> list[str]:
+        """`tls.folder_warnings` of the bus's TLS folder, read at most once a minute (a TLS
+        handshake in memory per identity), each new warning logged once."""
+        tls_dir = self.settings.zenoh_tls_dir
+        if not tls_dir:
+            return []
+        now = self._clock()
+        with self._lock:
+            cached = self._tls_warnings
+            if cached is not None and now - cached[0] < TLS_CHECK_S:
+                return list(cached[1])
+        warnings = tls.folder_warnings(Path(tls_dir), datetime.now(UTC))
+        with self._lock:
+            logged = set(self._tls_warnings[1]) if self._tls_warnings else set()
+            self._tls_warnings = (now, warnings)
+        for warning in warnings:
+            if warning not in logged:
+                log.warning("%s", warning)
+        return list(warnings)
 
     def zenoh_connected(self) -> bool:
         try:

@@ -345,3 +345,21 @@ def test_stats_of_every_service_are_aggregated(session, client_settings, store):
         by = {(s.service, s.instance): s for s in stats}
         assert by[("pinn", "0")].counters == {"ik_requests": 3}
         assert by[("perception", "1")].dropped == {"camera_image": 1}
+
+
+def test_degraded_names_bus_certificates_that_expire_soon(session, store, tmp_path):
+    """With the bus on mutual TLS (`zenoh_tls_dir`), /readyz's `degraded` names a certificate of
+    the folder expiring within 14 days, days ahead (the stack stays ready); none without TLS."""
+    from services.stack.pki import make_pki
+
+    make_pki(tmp_path / "pki", days=5, identities=["gateway"])
+    with _gateway(session, store, zenoh_tls_dir=str(tmp_path / "pki")) as gw:
+        (warning,) = gw.degraded()
+        assert warning.startswith(
+            (
+                "tls: gateway.pem (gateway) expires in 4.9",
+                "tls: gateway.pem (gateway) expires in 5.0",
+            )
+        )
+    with _gateway(session, store) as gw:
+        assert gw.degraded() == []

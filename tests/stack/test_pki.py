@@ -17,6 +17,7 @@ from services.common.tls import (
     TlsFileError,
     check_identity,
     expiring,
+    folder_warnings,
     read_ca,
 )
 from services.stack.pki import IDENTITIES, certificates, main, make_pki
@@ -228,3 +229,26 @@ def test_make_pki_and_make_up_with_tls_dir_run_the_module():
     assert "-m services.stack.pki out/pki" in up
     assert f"PINNBOT_ZENOH_TLS_DIR={ROOT / 'out/pki'} " in up
     assert "PINNBOT_ZENOH_TLS_DIR" not in recipe("up")  # the default stays plain
+
+
+def test_a_folder_reports_what_expires_soon_and_what_is_unusable(tmp_path, pki_dir):
+    """`tls.folder_warnings`, what /readyz reports as degraded: nothing for fresh certificates;
+    each identity whose certificate expires within 14 days, named with the days left; a file that
+    no longer checks out, named."""
+    now = datetime.now(UTC)
+    assert folder_warnings(pki_dir, now) == []
+    soon = tmp_path / "soon"
+    make_pki(soon, days=3, identities=["gateway", "pinn"])
+    warnings = folder_warnings(soon, now)
+    assert len(warnings) == 2 and all(
+        "expires in" in w and "make pki --rotate" in w for w in warnings
+    )
+    assert any("gateway.pem (gateway)" in w for w in warnings)
+    assert any("pinn.pem (pinn)" in w for w in warnings)
+    days = [float(w.split("expires in ")[1].split(" days")[0]) for w in warnings]
+    assert all(2.9 < d <= 3.0 for d in days)
+    (soon / "pinn.key").unlink()
+    assert any("pinn.key: no such file" in w for w in folder_warnings(soon, now))
+    # Seen from later on: expired.
+    later = folder_warnings(soon, now + timedelta(days=5))
+    assert any("gateway.pem (gateway) expired" in w for w in later)
