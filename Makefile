@@ -31,16 +31,19 @@ test: $(VENV) browser-deps lint docs
 	$(PY) -m pytest -q --durations=5 --timeout=$(PYTEST_TIMEOUT) -m serial tests
 
 # ruff (pinned: its default rules change between releases) over the whole tree: the rules in
-# pyproject.toml, and the formatting `ruff format` gives. `make format` applies both fixes.
+# pyproject.toml, and the formatting `ruff format` gives; mypy over the pure cores
+# (services/common, services/kinematics: [tool.mypy]). `make format` applies ruff's fixes.
 RUFF_VERSION := 0.17.8
-RUFF := .venv/.ruff-$(RUFF_VERSION)
+MYPY_VERSION := 2.5.0
+RUFF := .venv/.lint-ruff-$(RUFF_VERSION)-mypy-$(MYPY_VERSION)
 $(RUFF): $(VENV)
-	.venv/bin/pip install --quiet ruff==$(RUFF_VERSION)
+	.venv/bin/pip install --quiet ruff==$(RUFF_VERSION) mypy==$(MYPY_VERSION)
 	touch $(RUFF)
 
 lint: $(RUFF)
 	.venv/bin/ruff check .
 	.venv/bin/ruff format --check .
+	.venv/bin/mypy
 
 format: $(RUFF)
 	.venv/bin/ruff check --fix .

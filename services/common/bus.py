@@ -130,7 +130,7 @@ def bus_problems(settings: ServiceSettings) -> list[str]:
     problems = endpoint_problems(
         listen_endpoints(settings), connect, tls=tls, insecure=settings.zenoh_insecure
     )
-    if tls:
+    if settings.zenoh_tls_dir is not None:
         try:
             check_identity(settings.zenoh_tls_dir, tls_identity(settings))
         except (TlsFileError, ValueError) as exc:
@@ -147,6 +147,8 @@ def bus_problems(settings: ServiceSettings) -> list[str]:
 def insert_tls(conf: zenoh.Config, settings: ServiceSettings) -> None:
     """The TLS link settings (Zenoh 1.x `transport/link/tls/*`) and, for a router or a peer, the
     access rules: the same certificate for both sides of a link, the CA for the other's."""
+    if settings.zenoh_tls_dir is None:
+        raise ValueError("PINNBOT_ZENOH_TLS_DIR: not set, so there is no TLS to configure")
     files = identity_files(settings.zenoh_tls_dir, tls_identity(settings))
     for key, value in (
         ("root_ca_certificate", str(files.ca.resolve())),

@@ -185,7 +185,10 @@ def _handshake(client_context: ssl.SSLContext, server_context: ssl.SSLContext) -
         s_in.write(c_out.read())
         c_in.write(s_out.read())
         if all(done.values()):
-            return client.getpeercert()
+            cert = client.getpeercert()
+            if cert is None:  # verified, so the server did send one
+                raise ssl.SSLError("the in-memory handshake gave no certificate")
+            return cert
     raise ssl.SSLError("the in-memory handshake did not complete")
 
 

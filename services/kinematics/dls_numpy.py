@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -16,7 +17,7 @@ def spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     unrolled over the m ≤ 6 entries, vectorised over N (4× faster than np.linalg.solve's
     per-matrix LU at N = 10,000, m = 6)."""
     m = a.shape[-1]
-    low = [[None] * m for _ in range(m)]
+    low: list[list[Any]] = [[None] * m for _ in range(m)]
     for j in range(m):
         s = a[:, j, j].copy()
         for k in range(j):
@@ -29,13 +30,13 @@ def spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             for k in range(j):
                 s -= low[i][k] * low[j][k]
             low[i][j] = s * inv
-    y = []
+    y: list[np.ndarray] = []
     for i in range(m):
         s = b[:, i].copy()
         for k in range(i):
             s -= low[i][k] * y[k]
         y.append(s / low[i][i])
-    x = [None] * m
+    x: list[Any] = [None] * m
     for i in reversed(range(m)):
         s = y[i]
         for k in range(i + 1, m):

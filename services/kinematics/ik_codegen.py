@@ -12,6 +12,9 @@ import math
 
 from services.kinematics.urdf import ZChain
 
+Term = float | str
+"""A generated expression: a constant folded in, or the text of a Python expression."""
+
 
 class _Emitter:
     """Straight-line code over scalars that are either float constants or variable names."""
@@ -20,7 +23,7 @@ class _Emitter:
         self.lines: list[str] = []
         self.n = 0
 
-    def var(self, expr) -> object:
+    def var(self, expr: Term) -> Term:
         if isinstance(expr, float) or expr.isidentifier():
             return expr
         self.n += 1
@@ -65,9 +68,10 @@ class _Emitter:
 
 def _emit_chain(em: _Emitter, z: ZChain, jacobian: bool, m: int):
     """FK (and Jacobian) of `z`; names of p (3), R (9 row-major), J (m rows × dof, row-major)."""
-    rot = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    pos = [0.0, 0.0, 0.0]
-    joint_pos, joint_axis = [], []
+    rot: list[list[Term]] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    pos: list[Term] = [0.0, 0.0, 0.0]
+    joint_pos: list[list[Term]] = []
+    joint_axis: list[list[Term]] = []
 
     def compose(rot, pos, t):
         # (rot, pos) · t for a constant 4×4 t
@@ -102,9 +106,11 @@ def _emit_chain(em: _Emitter, z: ZChain, jacobian: bool, m: int):
     if not jacobian:
         return pos, flat_rot, None
     n = len(z.origins)
-    jac = [[0.0] * n for _ in range(m)]
+    jac: list[list[Term]] = [[0.0] * n for _ in range(m)]
     for i in range(n):
         a = joint_axis[i]
+        lin: list[Term]
+        ang: list[Term]
         if z.prismatic[i]:
             lin, ang = a, [0.0, 0.0, 0.0]
         else:
@@ -121,7 +127,7 @@ def _emit_chain(em: _Emitter, z: ZChain, jacobian: bool, m: int):
     return pos, flat_rot, [jac[r][i] for r in range(m) for i in range(n)]
 
 
-def _emit_solve(em: _Emitter, m: int, n: int) -> list[str]:
+def _emit_solve(em: _Emitter, m: int, n: int) -> list[Term]:
     """dq = Jᵀ (J Jᵀ + lam·I)⁻¹ e with J given as j{r}_{c}, e as e{r}: Cholesky, unrolled."""
     a = {}
     for r in range(m):
@@ -130,7 +136,7 @@ def _emit_solve(em: _Emitter, m: int, n: int) -> list[str]:
             if r == c:
                 terms.append("lam")
             a[r, c] = em.var("(" + " + ".join(terms) + ")")
-    low = {}
+    low: dict[tuple[int, int], Term] = {}
     for r in range(m):
         for c in range(r + 1):
             s = a[r, c]
@@ -140,13 +146,13 @@ def _emit_solve(em: _Emitter, m: int, n: int) -> list[str]:
                 low[r, r] = em.var(f"sqrt({s})")
             else:
                 low[r, c] = em.var(f"({s})/{low[c, c]}")
-    y = []
+    y: list[Term] = []
     for r in range(m):  # L y = e
         s = f"e{r}"
         for k in range(r):
             s = f"({s} - {low[r, k]}*{y[k]})"
         y.append(em.var(f"({s})/{low[r, r]}"))
-    x = [None] * m
+    x: list[Term] = [0.0] * m  # each set below, last first
     for r in reversed(range(m)):  # Lᵀ x = y
         s = y[r]
         for k in range(r + 1, m):
@@ -188,7 +194,7 @@ def compile_chain(z: ZChain, m: int, lower, upper, max_step: float):
         f"    ({jnames},) = jac",
         f"    ({enames},) = err" if m > 1 else "    (e0,) = err",
         *em.lines,
-        f"    return ({', '.join(dq)},)",
+        f"    return ({', '.join(map(str, dq))},)",
         "",
     ]
     qs = ", ".join(f"q{i}" for i in range(n))
