@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.kinematics.urdf import joint_link, transform
+from services.kinematics.urdf import joint_link, origin_transform
 from services.kinematics.urdf_arm import resolve_resource
 
 CLEARANCE_M = 0.02
@@ -53,14 +53,6 @@ def carried_extent(urdf: str, tip: str, base_dir: Path | None) -> float:
             z = (link_in_tip[:3, :3] @ points.T)[2] + link_in_tip[2, 3]
             top = max(top, float(np.max(z)))
     return top
-
-
-def _origin(element: ET.Element | None) -> np.ndarray:
-    if element is None:
-        return np.eye(4)
-    xyz = np.array([float(v) for v in element.get("xyz", "0 0 0").split()])
-    rpy = np.array([float(v) for v in element.get("rpy", "0 0 0").split()])
-    return transform(xyz, rpy)
 
 
 def _joint_motion(joint: ET.Element, value: float) -> np.ndarray:
@@ -106,7 +98,7 @@ def _carried_links(robot: ET.Element, tip: str) -> dict[str, np.ndarray]:
     carried = {tip: np.eye(4)}
     link, link_in_tip = tip, np.eye(4)
     while (joint := parent_joint.get(link)) is not None and joint.get("type") == "fixed":
-        link_in_tip = link_in_tip @ np.linalg.inv(_origin(joint.find("origin")))
+        link_in_tip = link_in_tip @ np.linalg.inv(origin_transform(joint))
         link = joint_link(joint, "parent")
         carried[link] = link_in_tip
     # Down from every carried link: fixed children, and children off the chain at their hold.
@@ -120,7 +112,7 @@ def _carried_links(robot: ET.Element, tip: str) -> dict[str, np.ndarray]:
             child = joint_link(joint, "child")
             if child in carried:
                 continue
-            child_in_parent = _origin(joint.find("origin"))
+            child_in_parent = origin_transform(joint)
             if joint.get("type") in _MOVABLE:
                 child_in_parent = child_in_parent @ _joint_motion(
                     joint, _held_value(joint, by_name)
@@ -143,7 +135,7 @@ def _geometry_points(link: ET.Element, robot: ET.Element, base_dir: Path | None)
         if local is None:  # drawn as a stand-in capsule, in the link frame (its origin reset)
             yield _stand_in_points(link, robot)
             continue
-        pose = _origin(part.find("origin"))
+        pose = origin_transform(part)
         yield local @ pose[:3, :3].T + pose[:3, 3]
 
 

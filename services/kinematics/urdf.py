@@ -215,6 +215,16 @@ def load_chain(urdf: str | Path, tip: str, name: str | None = None) -> SerialCha
     return chain_from_element(robot, tip, name or Path(urdf).stem)
 
 
+def origin_transform(element: ET.Element) -> np.ndarray:
+    """The 4×4 transform of an element's `<origin xyz rpy>` (a joint's, a visual's); identity
+    where it has none, zeros for an attribute left out."""
+    origin = element.find("origin")
+    return transform(
+        _floats(origin.get("xyz") if origin is not None else None),
+        _floats(origin.get("rpy") if origin is not None else None),
+    )
+
+
 def joint_link(joint: ET.Element, end: str) -> str:
     """The link a joint's `<parent>` or `<child>` names; ValueError naming the joint if none."""
     element = joint.find(end)
@@ -247,11 +257,7 @@ def chain_from_element(robot: ET.Element, tip: str, name: str) -> SerialChain:
     joints: list[Joint] = []
     pending = np.eye(4)  # fixed transforms accumulated since the last moving joint
     for element in path:
-        origin = element.find("origin")
-        t = transform(
-            _floats(origin.get("xyz") if origin is not None else None),
-            _floats(origin.get("rpy") if origin is not None else None),
-        )
+        t = origin_transform(element)
         kind = element.get("type")
         if kind == "fixed":
             pending = pending @ t
