@@ -165,7 +165,8 @@ class BusClient:
         self.started_at = clock()
         self._reads: TtlCache = TtlCache(self.settings.read_cache_s)
         self._api_turns = ApiTurns(self.settings.robots)
-        self._tls_warnings: tuple[float, list[str]] | None = None
+        self._tls_checks: TtlCache = TtlCache(TLS_CHECK_S, clock)
+        self._tls_logged: set[str] = set()
 
     # ------------------------------------------------------------ lifecycle
 
@@ -642,18 +643,14 @@ class BusClient:
         tls_dir = self.settings.zenoh_tls_dir
         if not tls_dir:
             return []
-        now = self._clock()
+        warnings = self._tls_checks.get(
+            "folder", lambda: tls.folder_warnings(Path(tls_dir), datetime.now(UTC))
+        )
         with self._lock:
-            cached = self._tls_warnings
-            if cached is not None and now - cached[0] < TLS_CHECK_S:
-                return list(cached[1])
-        warnings = tls.folder_warnings(Path(tls_dir), datetime.now(UTC))
-        with self._lock:
-            logged = set(self._tls_warnings[1]) if self._tls_warnings else set()
-            self._tls_warnings = (now, warnings)
-        for warning in warnings:
-            if warning not in logged:
-                log.warning("%s", warning)
+            new = [w for w in warnings if w not in self._tls_logged]
+            self._tls_logged.update(new)
+        for warning in new:
+            log.warning("%s", warning)
         return list(warnings)
 
     def zenoh_connected(self) -> bool:
