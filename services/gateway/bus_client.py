@@ -70,8 +70,9 @@ ZENOH_TIMEOUT_REPLY = b"Timeout"
 """The error reply Zenoh itself delivers when a matching queryable did not answer within the
 query's timeout: the service is unavailable (503), not an error of the service (502)."""
 
-CANCEL_EXTRA_TIMEOUT_S = 6.0
-"""pinn answers a cancel once the worker has stopped, after up to its `cancel_grace_s` (3 s) + 1 s."""
+CANCEL_EXTRA_TIMEOUT_S = 10.0
+"""pinn answers a cancel once the worker has stopped, after up to its `cancel_grace_s` (3 s) +
+`node_verbs.CANCEL_REPLY_SLACK_S` (5 s)."""
 
 
 TLS_CHECK_S = 60.0

@@ -379,6 +379,12 @@ class JobRunner:
                 "metrics": job_worker.finite_metrics(final.get("metrics")),
                 "plots": [str(p) for p in final.get("plots") or []],
             }
+            if cancelled:
+                # The worker stored its model before the cancel reached it: the model stays in
+                # the registry (named here, so nothing is hidden), but a cancelled job deploys
+                # nothing and ends as the caller asked.
+                self._update(job, status="cancelled", error=None, **changes)
+                return
             try:
                 if self._on_trained is not None:
                     self._on_trained(submit, model_id)

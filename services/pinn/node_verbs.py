@@ -33,6 +33,9 @@ from services.pinn.jobs import JobExists, JobRunner
 
 log = logging.getLogger(__name__)
 
+CANCEL_REPLY_SLACK_S = 5.0
+"""How long past the kill deadline a cancel's answer waits for the job's end: a killed worker is
+reaped, and its job marked, by the runner's thread, which a loaded machine may schedule late."""
 PLOT_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}\.png$")
 
 
@@ -181,7 +184,7 @@ class NodeVerbs:
 
         def answer() -> None:
             try:
-                progress = self.jobs.wait(job_id, self.cancel_grace_s + 1.0)
+                progress = self.jobs.wait(job_id, self.cancel_grace_s + CANCEL_REPLY_SLACK_S)
                 query.reply(query.key_expr, encode(progress))
             except Exception as exc:  # noqa: BLE001
                 log.warning("cancel reply failed: %s", exc)
