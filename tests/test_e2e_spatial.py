@@ -130,6 +130,19 @@ def test_the_gateway_trains_and_serves_urdf_arms(arm, stack):
         reached = iiwa.fk(np.asarray(body["joint_positions"]))
         assert np.abs(reached[:3, 3] - _pose_of(iiwa, q)["position"]).max() < 1e-5
 
+        # Several solutions: distinct exact ones, best first, the best as the joints.
+        several = api.post(
+            "/infer",
+            json={"pose": _pose_of(iiwa, q), "solutions": 6, "cost": "farthest_from_limits"},
+        )
+        assert several.status_code == 200, several.text
+        body = several.json()
+        assert 2 <= len(body["solutions"]) <= 6 and body["reason"] == ""
+        assert body["solutions"][0] == body["joint_positions"]
+        reached = iiwa.fk(np.asarray(body["solutions"]))
+        assert np.abs(reached[:, :3, 3] - _pose_of(iiwa, q)["position"]).max() < 1e-5
+        assert max(body["solution_position_error_m"]) < 1e-5
+
         # A Panda model trained over HTTP (not deployed) serves poses by its model id.
         job = api.post("/train", json={**TINY_PANDA_JOB, "robot_id": "arm0"})
         assert job.status_code in (200, 201, 202), job.text
@@ -169,6 +182,8 @@ def test_the_gateway_trains_and_serves_urdf_arms(arm, stack):
             ),
             ({"pose": {"position": [0.5, 0, 0.4]}}, "poses.0.orientation"),
             ({"target": [0.5, 0.3]}, "poses"),
+            ({"pose": _pose_of(iiwa, q), "solutions": 0}, "solutions"),
+            ({"pose": _pose_of(iiwa, q), "cost": "cheapest"}, "cost"),
             ({"robot": {"kind": "urdf", "name": "ur5"}}, "robot.name"),
         ):
             path = "/train" if "robot" in bad else "/infer"

@@ -231,6 +231,9 @@ class Pose(Message):
         return [v / norm for v in q]
 
 
+SolutionCost = Literal["nearest", "farthest_from_limits", "manipulability"]
+
+
 class IKRequest(Message):
     """World targets, or camera-frame targets seen from `joint_positions` (paper eq. 9–10), for
     the planar arm; `poses` for a spatial arm."""
@@ -249,6 +252,12 @@ class IKRequest(Message):
     about it free (5 constraints, what an arm of 5 joints can meet: a tool camera looking straight
     down at a point). `orientation_error_rad` is then the angle between the two axes."""
     model_id: Identifier | None = None
+    solutions: int = Field(1, ge=1, le=16)
+    """Spatial arms: up to this many distinct exact solutions per pose (`IKResponse.solutions`),
+    best first by `cost`; `joint_positions` of the answer is the best."""
+    cost: SolutionCost = "nearest"
+    """How solutions are ranked: `nearest` to `joint_positions` (the mid-limit pose without
+    them), `farthest_from_limits`, or `manipulability` (highest first)."""
     trace_id: str = ""
 
 
@@ -265,6 +274,14 @@ class IKResponse(Message):
     orientation_error_rad: list[float] = []
     """Spatial arms: orientation error of the served answer (measured also for position-only)."""
     world_targets: list[list[float]] = []
+    solutions: list[list[list[float]]] = []
+    """With `IKRequest.solutions` > 1: per pose, its distinct solutions, best first (may be
+    fewer than asked, or none when unreachable)."""
+    solution_position_error_m: list[list[float]] = []
+    solution_orientation_error_rad: list[list[float]] = []
+    reason: list[str] = []
+    """With several solutions: per pose, '' when reachable, else why not (`unreachable`,
+    `collision`)."""
     elapsed_ms: float = 0.0
     replica: str = ""
     """The instance of the pinn replica that answered."""

@@ -73,6 +73,12 @@ def answer(request: IKRequest, served, instance: str) -> IKResponse:
         raise BadRequest("give either targets or relative_targets, not both", "targets")
     if request.targets is None and request.relative_targets is None:
         raise BadRequest("targets or relative_targets is required", "targets")
+    if request.solutions > 1:
+        raise BadRequest(
+            "several solutions are for spatial arms' poses (the planar 2R answers its elbow "
+            "branch nearest the current joints)",
+            "solutions",
+        )
     current = None
     if request.joint_positions is not None:
         if len(request.joint_positions) != 2:
@@ -126,10 +132,28 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float) -> 
     if refusal is not None:
         return refusal
     try:
-        result = solve_poses(solver, request.poses, request.joint_positions, aim=request.aim)
+        result = solve_poses(
+            solver,
+            request.poses,
+            request.joint_positions,
+            aim=request.aim,
+            solutions=request.solutions,
+            cost=request.cost,
+        )
     except PoseRequestError as exc:
         raise BadRequest(str(exc), exc.field) from exc
+    several = {}
+    if result.solutions is not None:
+        several = {
+            "solutions": [b.q.tolist() for b in result.solutions],
+            "solution_position_error_m": [b.position_error.tolist() for b in result.solutions],
+            "solution_orientation_error_rad": [
+                b.orientation_error.tolist() for b in result.solutions
+            ],
+            "reason": result.reasons,
+        }
     return IKResponse.model_construct(
+        **several,
         ok=True,
         error="",
         model_id=model_id,

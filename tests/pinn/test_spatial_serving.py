@@ -190,6 +190,15 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
             < 1e-5
         )
 
+        # Several solutions travel on the bus: distinct, exact, the best one as the joints.
+        several = ik(session, {**request, "poses": request["poses"][:2], "solutions": 4})
+        assert several.ok and len(several.solutions) == 2 and several.reason == ["", ""]
+        for i, found in enumerate(several.solutions):
+            assert 1 <= len(found) <= 4 and found[0] == several.joint_positions[i]
+            assert max(several.solution_position_error_m[i]) < 1e-5
+            reached = chain.fk(np.array(found))[:, :3, 3]
+            assert np.abs(reached - poses[i].position).max() < 1e-5
+
         # Each robot's model answers only its own kind of target, and the refusal names the field.
         dropped = runtime.drops.snapshot().get("ik", 0)
         wrong = [
@@ -201,6 +210,9 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
                 "joint_positions",
             ),
             ({"robot": "arm1", "poses": [{"position": [0.5, "x", 0.4]}]}, "poses.0.position.1"),
+            ({"robot": "arm0", "targets": [[0.5, 0.3]], "solutions": 2}, "solutions"),
+            ({"robot": "arm1", "poses": [poses[0].model_dump()], "solutions": 17}, "solutions"),
+            ({"robot": "arm1", "poses": [poses[0].model_dump()], "cost": "cheapest"}, "cost"),
         ]
         for request, field in wrong:
             refused = ik(session, request)

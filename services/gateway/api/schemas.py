@@ -38,6 +38,7 @@ from services.common.messages import (
     Point2,
     Pose,
     RobotDescription,
+    SolutionCost,
     SpatialTraining,
     TrainConfig,
     UrdfSpec,
@@ -221,6 +222,18 @@ class InferRequest(_Strict):
     """Spatial poses only: meet each orientation's z axis, the rotation about it free (what an
     arm of 5 joints can do: point its tool); `orientation_error_rad` is then the axes' angle."""
     model_id: Id | None = None
+    solutions: int = Field(
+        1,
+        ge=1,
+        le=16,
+        description="Spatial poses only: up to this many distinct exact solutions per pose, "
+        "best first by `cost` (`joint_positions` stays the best one)",
+    )
+    cost: SolutionCost = Field(
+        "nearest",
+        description="How several solutions are ranked: `nearest` to `joint_positions` (the "
+        "mid-limit pose without them), `farthest_from_limits` or `manipulability`",
+    )
 
     @field_validator("aim")
     @classmethod
@@ -264,6 +277,14 @@ class InferResponse(BaseModel):
         None, description="Orientation error of the served answer (spatial arms)"
     )
     world_target: list[float] | None = None
+    solutions: list[list[float]] | None = Field(
+        None, description="With `solutions` > 1: the distinct solutions, best first"
+    )
+    solution_position_error_m: list[float] | None = None
+    solution_orientation_error_rad: list[float] | None = None
+    reason: str | None = Field(
+        None, description="With several solutions: why the pose is not reachable, if it is not"
+    )
     model_id: str
     elapsed_ms: float = Field(description="Gateway round trip (Zenoh query and solve)")
     solve_ms: float | None = Field(None, description="Time the pinn service spent")
@@ -279,6 +300,10 @@ class InferBatchResponse(BaseModel):
     raw_position_error_m: list[float] = []
     orientation_error_rad: list[float] = []
     world_targets: list[list[float]] = []
+    solutions: list[list[list[float]]] = []
+    solution_position_error_m: list[list[float]] = []
+    solution_orientation_error_rad: list[list[float]] = []
+    reason: list[str] = []
     model_id: str
     elapsed_ms: float
     solve_ms: float | None = None

@@ -17,9 +17,13 @@ import numpy as np
 
 from services.common.messages import Pose
 from services.kinematics.rotations import quaternion_matrix
+from services.pinn.spatial.branches import Branches, FreeCheck, several
 
 SINGLE_POSE_LIMIT = 8
 """Up to this many poses are solved one by one; more as one batch."""
+MAX_POSES_SEVERAL = 4096
+"""Several solutions are found pose by pose (~0.3–1 ms each): a request asking for them holds at
+most this many poses, so that one request keeps the API's thread a few seconds at most."""
 
 
 class PoseRequestError(ValueError):
@@ -56,15 +60,41 @@ class PoseAnswer:
     solved: np.ndarray  # (N,) bool: within the solver's tolerance
     position_error_m: np.ndarray  # (N,)
     orientation_error_rad: np.ndarray  # (N,)
+    solutions: list[Branches] | None = None
+    """With `solutions` > 1 or collision checking: each pose's distinct solutions, best first."""
+
+    @property
+    def reasons(self) -> list[str]:
+        """Per pose: '' when solved, else why not ('collision', 'unreachable')."""
+        if self.solutions is None:
+            return ["" if ok else "unreachable" for ok in self.solved]
+        return [b.reason for b in self.solutions]
 
 
 def solve_poses(
-    solver, poses: Sequence[Pose], current: Sequence[float] | None = None, aim: bool = False
+    solver,
+    poses: Sequence[Pose],
+    current: Sequence[float] | None = None,
+    aim: bool = False,
+    *,
+    solutions: int = 1,
+    cost: str = "nearest",
+    is_free: FreeCheck | None = None,
 ) -> PoseAnswer:
     """Joints for each pose with `solver` (a `solver.SpatialSolver`); with `aim`
-    only each orientation's z axis is met, the rotation about it free (`IKRequest.aim`)."""
+    only each orientation's z axis is met, the rotation about it free (`IKRequest.aim`).
+
+    With `solutions` > 1, or `is_free` (a collision check: only free solutions count), each
+    pose's distinct solutions too (`branches.several`), best first by `cost`; the answer's
+    joints are then the best of them."""
     if aim:
         solver = solver.aiming()
+    if solutions > 1 and len(poses) > MAX_POSES_SEVERAL:
+        raise PoseRequestError(
+            f"several solutions are solved for at most {MAX_POSES_SEVERAL} poses a request, "
+            f"got {len(poses)}",
+            "solutions",
+        )
     dof = solver.ik.dof
     q_current = None
     if current is not None:
@@ -88,14 +118,54 @@ def solve_poses(
     else:
         batch = solver.solve_batch(targets, q_current, rng=np.random.default_rng(0))
         answer = PoseAnswer(batch.q, batch.ok, batch.position_error, batch.orientation_error)
+    asked = np.array([pose.orientation is not None for pose in poses])
     if solver.model.position_only and not aim:
         # An arm of fewer than six joints reaches the position; an orientation asked as well is
         # met only where its residual (reported) is within the tolerance: never a false `solved`.
-        asked = np.array([pose.orientation is not None for pose in poses])
         answer.solved &= ~asked | (
             answer.orientation_error_rad <= solver.ik.options.tol_orientation
         )
+    if solutions > 1 or is_free is not None:
+        _add_branches(solver, targets, asked, q_current, answer, solutions, cost, is_free, aim)
     return answer
+
+
+def _add_branches(solver, targets, asked, q_current, answer, k, cost, is_free, aim) -> None:
+    """Each pose's distinct (free) solutions into `answer`, and its joints the best of them. A
+    pose whose first solution is already free and only one is asked costs one check."""
+    tol = solver.ik.options.tol_orientation
+    found: list[Branches] = []
+    for i, target in enumerate(targets):
+        if k == 1 and answer.solved[i] and bool(is_free(answer.joint_positions[i : i + 1])[0]):
+            branches = Branches(
+                answer.joint_positions[i : i + 1].copy(),
+                answer.position_error_m[i : i + 1].copy(),
+                answer.orientation_error_rad[i : i + 1].copy(),
+                converged=1,
+                collided=0,
+                attempts=0,
+            )
+        else:
+            branches = several(
+                solver,
+                target,
+                k,
+                q_current=q_current,
+                cost=cost,
+                is_free=is_free,
+                orientation_tol=tol
+                if solver.model.position_only and asked[i] and not aim
+                else None,
+            )
+        found.append(branches)
+        if branches.found:
+            answer.joint_positions[i] = branches.q[0]
+            answer.position_error_m[i] = branches.position_error[0]
+            answer.orientation_error_rad[i] = branches.orientation_error[0]
+            answer.solved[i] = True
+        else:
+            answer.solved[i] = False  # the closest attempt stays as the joints, not reached
+    answer.solutions = found
 
 
 def _solve_near(solver, target: np.ndarray, q_current: np.ndarray | None, rng: np.random.Generator):

@@ -65,6 +65,8 @@ def create_inference(
         joint_positions=body.joint_positions,
         aim=body.aim,
         model_id=body.model_id,
+        solutions=body.solutions,
+        cost=body.cost,
         trace_id=f"http-{time.time_ns()}",
     )
     n = len(request.targets or request.relative_targets or request.poses or [])
@@ -94,6 +96,10 @@ def create_inference(
             raw_position_error_m=answer.raw_position_error_m,
             orientation_error_rad=answer.orientation_error_rad,
             world_targets=answer.world_targets,
+            solutions=answer.solutions,
+            solution_position_error_m=answer.solution_position_error_m,
+            solution_orientation_error_rad=answer.solution_orientation_error_rad,
+            reason=answer.reason,
             model_id=answer.model_id,
             elapsed_ms=elapsed_ms,
             solve_ms=answer.elapsed_ms,
@@ -112,6 +118,14 @@ def create_inference(
         if answer.orientation_error_rad
         else None,
         world_target=answer.world_targets[0] if answer.world_targets else None,
+        solutions=answer.solutions[0] if answer.solutions else None,
+        solution_position_error_m=answer.solution_position_error_m[0]
+        if answer.solution_position_error_m
+        else None,
+        solution_orientation_error_rad=answer.solution_orientation_error_rad[0]
+        if answer.solution_orientation_error_rad
+        else None,
+        reason=answer.reason[0] if answer.reason else None,
         model_id=answer.model_id,
         elapsed_ms=elapsed_ms,
         solve_ms=answer.elapsed_ms,

@@ -1,0 +1,183 @@
+"""Several distinct solutions for one pose: every branch the PINN proposes, refined at once.
+
+The spatial PINN proposes one configuration per head (twelve on the bundled arms), each head
+settled on its own branch of the arm's solutions during training; the single-solution path keeps
+the first that converges. Here all of them are refined in one compiled batch, together with the
+current joints and the seed library's nearest configurations, then random restarts while fewer
+than `k` distinct solutions are found. Converged solutions that collide (`is_free`) are dropped;
+the rest are made distinct (no two closer than `DISTINCT_RAD` on every revolute joint and
+`DISTINCT_M` on every prismatic one, continuous joints compared the short way round) and ordered
+by a named cost. No Zenoh here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import get_args
+
+import numpy as np
+
+from services.common.messages import SolutionCost
+from services.kinematics.pose_error import pose_error_norms
+
+COSTS: tuple[str, ...] = get_args(SolutionCost)
+
+DISTINCT_RAD = 0.2
+"""Two solutions are one when no revolute joint differs by more than this (11°): a redundant arm
+has a continuum of solutions per pose, and without a grain they would all count as distinct."""
+DISTINCT_M = 0.02
+"""The same grain for prismatic joints (m)."""
+LIBRARY_SEEDS = 8
+"""Seed-library configurations (nearest poses) refined beside the network's heads: they add
+branches the heads may not cover, at the cost of one batched attempt each."""
+RESTART_ROUND = 16
+"""Random configurations per round while fewer than `k` distinct solutions are found."""
+
+FreeCheck = Callable[[np.ndarray], np.ndarray]
+"""(M, dof) configurations → (M,) bool: True where the arm collides with nothing."""
+
+
+@dataclass
+class Branches:
+    """The distinct solutions of one pose, best first by the cost asked."""
+
+    q: np.ndarray  # (m, dof), m ≤ k
+    position_error: np.ndarray  # (m,)
+    orientation_error: np.ndarray  # (m,)
+    converged: int  # attempts that reached the pose (before collision and distinctness)
+    collided: int  # of those, how many collide
+    attempts: int
+
+    @property
+    def found(self) -> bool:
+        return len(self.q) > 0
+
+    @property
+    def reason(self) -> str:
+        """'' when solved, 'collision' when every converged branch collides, else 'unreachable'."""
+        if self.found:
+            return ""
+        return "collision" if self.collided else "unreachable"
+
+
+def joint_distance(chain, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-joint |a − b| (..., dof), continuous joints the short way round."""
+    d = np.abs(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))
+    wrap = np.array([j.kind == "continuous" for j in chain.joints])
+    if wrap.any():
+        d[..., wrap] = np.minimum(d[..., wrap], 2 * math.pi - d[..., wrap])
+    return d
+
+
+def _grain(chain) -> np.ndarray:
+    return np.array([DISTINCT_M if j.kind == "prismatic" else DISTINCT_RAD for j in chain.joints])
+
+
+def distinct(chain, q: np.ndarray, order: np.ndarray, k: int) -> list[int]:
+    """Indices of up to `k` rows of q, taken in `order`, none within the grain of one taken."""
+    grain = _grain(chain)
+    kept: list[int] = []
+    for i in order:
+        if all(np.any(joint_distance(chain, q[i], q[j]) > grain) for j in kept):
+            kept.append(int(i))
+            if len(kept) == k:
+                break
+    return kept
+
+
+def costs(ik, q: np.ndarray, cost: str, q_reference: np.ndarray) -> np.ndarray:
+    """(m,) lower is better: distance to `q_reference` (`nearest`), the smallest margin to a
+    limit as a fraction of the joint's range, negated (`farthest_from_limits`: continuous joints
+    have none), or Yoshikawa's manipulability √det(J Jᵀ), negated (`manipulability`)."""
+    chain = ik.chain
+    if cost == "nearest":
+        return np.linalg.norm(joint_distance(chain, q, q_reference), axis=1)
+    if cost == "farthest_from_limits":
+        bounded = np.array([j.kind != "continuous" for j in chain.joints])
+        if not bounded.any():
+            return np.zeros(len(q))
+        lo, hi = ik.lower[bounded], ik.upper[bounded]
+        margin = np.minimum(q[:, bounded] - lo, hi - q[:, bounded]) / (hi - lo)
+        return -margin.min(axis=1)
+    if cost == "manipulability":
+        _, jac = ik._batch_fk_jac(q)
+        gram = jac @ np.swapaxes(jac, 1, 2)
+        return -np.sqrt(np.maximum(np.linalg.det(gram), 0.0))
+    raise ValueError(f"cost: expected one of {', '.join(COSTS)}, got {cost!r}")
+
+
+def several(
+    solver,
+    target: np.ndarray,
+    k: int,
+    *,
+    q_current: np.ndarray | None = None,
+    cost: str = "nearest",
+    is_free: FreeCheck | None = None,
+    restarts: int = 64,
+    orientation_tol: float | None = None,
+    rng: np.random.Generator | None = None,
+) -> Branches:
+    """Up to `k` distinct solutions of `target` (4, 4) with `solver` (a `SpatialSolver`), best
+    first by `cost` (`nearest` to `q_current`, or to the mid-limit pose without it); only
+    collision-free ones with `is_free`. `orientation_tol`: a position-only solver asked for an
+    orientation keeps only solutions that meet it within this (rad)."""
+    if not 1 <= k <= 16:
+        raise ValueError(f"solutions: expected 1 to 16, got {k}")
+    if cost not in COSTS:
+        raise ValueError(f"cost: expected one of {', '.join(COSTS)}, got {cost!r}")
+    ik = solver.ik
+    target = np.asarray(target, dtype=float)
+    seeds = solver.candidates(target, q_current)
+    if solver.library is not None:
+        seeds += list(solver.library.nearest(target[None], LIBRARY_SEEDS)[0])
+    generator = rng if rng is not None else np.random.default_rng(0)
+    reference = ik.clamp(q_current) if q_current is not None else ik.chain.mid_pose()
+
+    found_q: list[np.ndarray] = []
+    found_ep: list[np.ndarray] = []
+    found_er: list[np.ndarray] = []
+    converged = collided = attempts = 0
+    batch = np.asarray(seeds, dtype=float)
+    tried_random = 0
+    while True:
+        q, ok, ep, er, _ = ik._batch_refine(np.repeat(target[None], len(batch), axis=0), batch)
+        attempts += len(batch)
+        if ik.rows == 3:  # the kernel reports none: measured, for the answer and the filter
+            er = pose_error_norms(np.repeat(target[None], len(q), axis=0), ik.fk_batch(q))[1]
+        if orientation_tol is not None:
+            ok = ok & (er <= orientation_tol)
+        q, ep, er = q[ok], ep[ok], er[ok]
+        converged += len(q)
+        if is_free is not None and len(q):
+            free = np.asarray(is_free(q), dtype=bool)
+            collided += int((~free).sum())
+            q, ep, er = q[free], ep[free], er[free]
+        found_q.append(q)
+        found_ep.append(ep)
+        found_er.append(er)
+        all_q = np.concatenate(found_q)
+        if tried_random >= restarts or (
+            len(all_q) >= k and len(distinct(ik.chain, all_q, np.arange(len(all_q)), k)) >= k
+        ):
+            break
+        width = min(RESTART_ROUND, restarts - tried_random)
+        batch = generator.uniform(ik.lower, ik.upper, (width, ik.dof))
+        tried_random += width
+
+    all_ep, all_er = np.concatenate(found_ep), np.concatenate(found_er)
+    if len(all_q):
+        order = np.argsort(costs(ik, all_q, cost, reference), kind="stable")
+        keep = distinct(ik.chain, all_q, order, k)
+    else:
+        keep = []
+    return Branches(
+        all_q[keep].reshape(len(keep), ik.dof),
+        all_ep[keep],
+        all_er[keep],
+        converged,
+        collided,
+        attempts,
+    )
