@@ -110,7 +110,12 @@ R = "*"  # any robot id
 TABLE: dict[str, Grants] = {
     "sim_robot": _with(
         _service("sim_robot"),
-        put=[keys.joint_states(R), keys.camera_image(R), keys.scene_events(R)],
+        put=[
+            keys.joint_states(R),
+            keys.camera_image(R),
+            keys.scene_events(R),
+            keys.obstacles(R),
+        ],
         subscribe=[keys.joint_targets(R)],
         queryable=[keys.scene(R, "*"), keys.description(R)],
     ),
@@ -131,8 +136,9 @@ TABLE: dict[str, Grants] = {
     "pinn": _with(
         _service("pinn"),
         put=[keys.pinn_deployments(R), keys.pinn_job_progress("*"), keys.PERCEPTION_LOCATORS],
-        subscribe=[keys.pinn_deployments(R)],
-        query=[keys.description(R)],  # services.pinn.fleet
+        # the cells' obstacles, for IK that avoids collisions (services.pinn.cells)
+        subscribe=[keys.pinn_deployments(R), keys.obstacles(R)],
+        query=[keys.description(R), keys.scene(R, "obstacles")],  # services.pinn.fleet, cells
         queryable=[*_PINN_SERVED, *(keys.pinn_replica("*", k) for k in _PINN_SERVED)],
     ),
     "gateway": _with(
@@ -179,6 +185,7 @@ TABLE: dict[str, Grants] = {
             keys.detections(R),
             keys.joint_targets(R),
             keys.scene_events(R),
+            keys.obstacles(R),
             keys.pinn_job_progress("*"),
             keys.pinn_deployments(R),
         ],
@@ -187,6 +194,7 @@ TABLE: dict[str, Grants] = {
             keys.alive(),
             keys.scene(R, "state"),
             keys.scene(R, "list"),
+            keys.scene(R, "obstacles"),
             keys.description(R),
             keys.loop(R, "state"),
             keys.loop(R, "latency"),

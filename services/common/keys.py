@@ -29,7 +29,9 @@ def joint_targets(robot: str) -> str:
 
 
 def scene(robot: str, verb: str = "**") -> str:
-    """sim_robot queryable: `scene/place`, `scene/list`, `scene/remove`, `scene/state`."""
+    """sim_robot queryable: `scene/place`, `scene/list`, `scene/remove`, `scene/state`,
+    `scene/appearance`, and the cell's obstacles: `scene/obstacle_add`, `scene/obstacle_remove`,
+    `scene/obstacles`."""
     return f"{ROOT}/robots/{robot}/scene/{verb}"
 
 
@@ -41,6 +43,12 @@ def description(robot: str = "*") -> str:
 def scene_events(robot: str) -> str:
     """sim_robot → orchestrator: `SceneEvent` publications (an object placed or taken away)."""
     return f"{ROOT}/robots/{robot}/scene_events"
+
+
+def obstacles(robot: str = "*") -> str:
+    """sim_robot → pinn, orchestrator, gateway: the robot's `ObstacleSet` on every change (and
+    once at start); the current one is also the scene's `obstacles` verb."""
+    return f"{ROOT}/robots/{robot}/obstacles"
 
 
 def robot_scene_any() -> str:

@@ -21,6 +21,7 @@ from pydantic import (
     Field,
     Tag,
     TypeAdapter,
+    ValidationInfo,
     field_validator,
     model_serializer,
 )
@@ -201,6 +202,76 @@ class RemoveObjectRequest(Message):
     object_id: Identifier
 
 
+ObstacleShape = Literal["box", "sphere", "cylinder"]
+OBSTACLE_DIMENSIONS = {"box": ("size",), "sphere": ("radius",), "cylinder": ("radius", "height")}
+"""The dimensions each shape takes (and no other)."""
+MAX_OBSTACLES = 64
+"""Obstacles one robot's cell holds at most (each costs the collision check of every solution)."""
+Extent = Annotated[float, AfterValidator(_finite), Field(gt=0.0, le=10.0)]
+"""A size in metres: positive, at most 10 m."""
+
+
+def _unit_quaternion(q: list[float] | None) -> list[float] | None:
+    """A quaternion (x, y, z, w) of (nearly) unit norm, normalised; None stays None."""
+    if q is None:
+        return q
+    norm = math.sqrt(sum(v * v for v in q))
+    if not 0.5 < norm < 2.0:
+        raise ValueError(f"must be a unit quaternion (x, y, z, w), its norm is {norm:.3g}")
+    return [v / norm for v in q]
+
+
+class Obstacle(Message):
+    """A fixed obstacle of a robot's cell, in the world frame (a spatial arm's base frame, the
+    table top at z = 0), metres: a `box` of full extents `size`, a `sphere` of `radius`, or a
+    `cylinder` of `radius` and `height` along its own z axis; `position` is its centre,
+    `orientation` (x, y, z, w) turns it (default none). IK asked to avoid collisions keeps the
+    arm off it; sim_robot places it in the simulation."""
+
+    shape: ObstacleShape
+    position: Point3
+    size: Annotated[list[Extent], Field(min_length=3, max_length=3)] | None = Field(
+        None, validate_default=True
+    )
+    radius: Extent | None = Field(None, validate_default=True)
+    height: Extent | None = Field(None, validate_default=True)
+    orientation: Quaternion | None = None
+    obstacle_id: Identifier | None = None
+    """Given by the cell when it is added (`obs<n>`), unless the request names one."""
+
+    @field_validator("size", "radius", "height")
+    @classmethod
+    def _dimension_of_the_shape(cls, value, info: ValidationInfo):
+        shape = info.data.get("shape")
+        if shape is None:  # the shape itself was refused: that error says it
+            return value
+        needed = info.field_name in OBSTACLE_DIMENSIONS[shape]
+        if needed and value is None:
+            raise ValueError(f"a {shape} needs {info.field_name}")
+        if not needed and value is not None:
+            raise ValueError(f"a {shape} has no {info.field_name}")
+        return value
+
+    @field_validator("orientation")
+    @classmethod
+    def _unit(cls, q: list[float] | None) -> list[float] | None:
+        return _unit_quaternion(q)
+
+
+class ObstacleSet(Message):
+    """A robot's obstacles (`obstacles` publication, and the scene's `obstacles` verb), whole:
+    a reader takes the latest. `revision` counts the changes since the simulation started (a
+    restarted one starts again at 0, with none)."""
+
+    robot: Identifier
+    revision: int = Field(0, ge=0)
+    obstacles: Annotated[list[Obstacle], Field(max_length=MAX_OBSTACLES)] = []
+
+
+class RemoveObstacleRequest(Message):
+    obstacle_id: Identifier
+
+
 class SceneState(Message):
     robot: Identifier
     joint_positions: Joints
@@ -208,6 +279,9 @@ class SceneState(Message):
     objects: list[SceneObject] = []
     link_lengths: list[FiniteFloat] = []
     appearance: SceneAppearance = SceneAppearance()
+    obstacles: list[Obstacle] = []
+    arm_contacts: int = 0
+    """Touches of an obstacle by the arm since the simulation started (a lasting one counts once)."""
 
 
 # ---------------------------------------------------------------- IK
@@ -223,12 +297,7 @@ class Pose(Message):
     @field_validator("orientation")
     @classmethod
     def _unit(cls, q: list[float] | None) -> list[float] | None:
-        if q is None:
-            return q
-        norm = math.sqrt(sum(v * v for v in q))
-        if not 0.5 < norm < 2.0:
-            raise ValueError(f"must be a unit quaternion (x, y, z, w), its norm is {norm:.3g}")
-        return [v / norm for v in q]
+        return _unit_quaternion(q)
 
 
 SolutionCost = Literal["nearest", "farthest_from_limits", "manipulability"]

@@ -50,8 +50,11 @@ from services.common.messages import (
     LoopLatencyQuery,
     LoopState,
     ModelList,
+    Obstacle,
+    ObstacleSet,
     PlaceObjectRequest,
     RemoveObjectRequest,
+    RemoveObstacleRequest,
     RobotDescription,
     SceneObject,
     SceneState,
@@ -514,6 +517,36 @@ class BusClient:
         finally:
             self._reads.invalidate(("scene", robot))
         return self._decode("sim_robot", SceneObject, raw, "scene_object")
+
+    def obstacles(self, robot: str) -> ObstacleSet:
+        raw = self._query(
+            "sim_robot", keys.scene(robot, "obstacles"), None, self.settings.bus_timeout_s
+        )
+        return self._decode("sim_robot", ObstacleSet, raw, "obstacles")
+
+    def add_obstacle(self, robot: str, obstacle: Obstacle) -> Obstacle:
+        try:
+            raw = self._query(
+                "sim_robot",
+                keys.scene(robot, "obstacle_add"),
+                obstacle,
+                self.settings.bus_timeout_s,
+            )
+        finally:
+            self._reads.invalidate(("scene", robot))
+        return self._decode("sim_robot", Obstacle, raw, "obstacle")
+
+    def remove_obstacle(self, robot: str, obstacle_id: str) -> Obstacle:
+        try:
+            raw = self._query(
+                "sim_robot",
+                keys.scene(robot, "obstacle_remove"),
+                RemoveObstacleRequest(obstacle_id=obstacle_id),
+                self.settings.bus_timeout_s,
+            )
+        finally:
+            self._reads.invalidate(("scene", robot))
+        return self._decode("sim_robot", Obstacle, raw, "obstacle")
 
     # the loop --------------------------------------------------------------
 

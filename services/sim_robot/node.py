@@ -7,6 +7,8 @@
     scene(robot, place|list|state|remove|appearance)  queryables on the scene's ground truth (and light)
     description(robot)    → its `RobotDescription` (arm, geometry, joint limits, camera)
     scene_events(robot)   ← `SceneEvent` when an object is placed or removed
+    scene(robot, obstacle_add|obstacle_remove|obstacles)  the cell's obstacles (solid bodies)
+    obstacles(robot)      ← the `ObstacleSet` at start and on every change
 
 The simulation runs in the calling thread, paced to the wall clock when `realtime` (sim time then
 tracks wall time, which the watchdog and the publication rates are counted in). Zenoh callbacks
@@ -28,8 +30,10 @@ from services.common import keys
 from services.common.codec import decode, encode, error_field, to_bytes, validation_summary
 from services.common.messages import (
     JointTarget,
+    Obstacle,
     PlaceObjectRequest,
     RemoveObjectRequest,
+    RemoveObstacleRequest,
     SceneAppearance,
     SceneEvent,
 )
@@ -45,7 +49,16 @@ SERVICE = "sim_robot"
 MAX_LAG_S = 0.25
 """A loop further behind the wall clock than this (a stalled machine) skips ahead instead of
 running the backlog at full speed."""
-SCENE_VERBS = ("place", "list", "state", "remove", "appearance")
+SCENE_VERBS = (
+    "place",
+    "list",
+    "state",
+    "remove",
+    "appearance",
+    "obstacle_add",
+    "obstacle_remove",
+    "obstacles",
+)
 
 
 class SimRobotNode:
@@ -115,6 +128,25 @@ class SimRobotNode:
             self.runtime.count("objects_removed")
             self._scene_event("removed", removed.object_id, removed.position)
             return encode(removed)
+        if verb == "obstacle_add":
+            obstacle = _parse(Obstacle, payload)
+            with self.lock:
+                placed = self.world.add_obstacle(obstacle)
+                current = self.world.obstacle_set()
+            self.runtime.count("obstacles_added")
+            self._publish_obstacles(current)
+            return encode(placed)
+        if verb == "obstacle_remove":
+            request = _parse(RemoveObstacleRequest, payload)
+            with self.lock:
+                removed = self.world.remove_obstacle(request.obstacle_id)
+                current = self.world.obstacle_set()
+            self.runtime.count("obstacles_removed")
+            self._publish_obstacles(current)
+            return encode(removed)
+        if verb == "obstacles":
+            with self.lock:
+                return encode(self.world.obstacle_set())
         if verb == "appearance":
             with self.lock:
                 if not payload.strip():
@@ -129,6 +161,12 @@ class SimRobotNode:
             return encode(changed)
         with self.lock:  # list, state
             return encode(self.world.scene_state())
+
+    def _publish_obstacles(self, current) -> None:
+        try:
+            self.session.put(keys.obstacles(self.robot), encode(current))
+        except Exception as exc:  # noqa: BLE001 - the cell changed all the same
+            log.warning("obstacles not published: %s", exc)
 
     def _scene_event(self, event: str, object_id: str, position) -> None:
         message = SceneEvent(
@@ -190,6 +228,8 @@ class SimRobotNode:
             s.image_width,
             s.image_height,
         )
+        # A reader that kept this robot's obstacles from before a restart learns they are gone.
+        self._publish_obstacles(self.world.obstacle_set())
         self.runtime.freeze_startup_heap()
         try:
             self._loop(stop, js_pub, image_pub)
@@ -208,6 +248,7 @@ class SimRobotNode:
         next_image = world.sim_time
         start_wall, start_sim = time.monotonic(), world.sim_time
         was_holding = world.holding
+        counted_contacts = world.arm_contacts
         while not stop.is_set():
             if s.realtime:
                 lag = (time.monotonic() - start_wall) - (world.sim_time - start_sim)
@@ -221,6 +262,11 @@ class SimRobotNode:
             with self.lock:
                 world.step(1)
                 holding = world.holding
+                contacts = world.arm_contacts
+            if contacts != counted_contacts:  # the arm touched an obstacle: it never should
+                self.runtime.count("arm_contacts", contacts - counted_contacts)
+                counted_contacts = contacts
+                log.warning("the arm touched obstacle %s (link %d)", *world.last_contact)
             if holding and not was_holding:
                 self.runtime.count("watchdog_holds")
             was_holding = holding

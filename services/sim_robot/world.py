@@ -42,6 +42,7 @@ from services.kinematics.planar2r import Planar2R
 from services.sim_robot.arm import CAMERA_LINK, JOINT_NAMES, PRISMATIC_JOINT, ArmGeometry, arm_urdf
 from services.sim_robot.camera import Camera, CameraSpec
 from services.sim_robot.config import SimRobotSettings
+from services.sim_robot.obstacles import ObstacleCell
 from services.sim_robot.pid import JointPID, PIDGains
 from services.sim_robot.scene import SceneError, TableScene, TextureBank, light_kwargs  # noqa: F401 - SceneError re-exported
 
@@ -49,7 +50,7 @@ TABLE_COLOR = (0.78, 0.78, 0.76, 1.0)
 TABLE_THICKNESS = 0.02
 
 
-class TableWorld(TableScene):
+class TableWorld(TableScene, ObstacleCell):
     """What every simulated arm shares: its BulletClient, the table and the objects on it, the PID
     with its watchdog stepped at a fixed dt, the end-effector camera and the scene's ground truth.
 
@@ -90,6 +91,7 @@ class TableWorld(TableScene):
         self.appearance = s.appearance()
         self._light = light_kwargs(self.appearance)
         self._object_ids = itertools.count(1)
+        self._init_obstacles()
         self._image_counter = itertools.count(1)
         self._trace_prefix = f"{s.robot_id}-{uuid.uuid4().hex[:8]}"
         self.last_render_ms = 0.0
@@ -229,6 +231,7 @@ class TableWorld(TableScene):
             )
             c.stepSimulation()
             self.sim_time += self.dt
+            self.count_contacts()
 
     def _all_movable(self, q: np.ndarray) -> list[float]:
         """Values for every movable joint: q at the controlled ones, the held positions elsewhere."""
@@ -353,6 +356,8 @@ class TableWorld(TableScene):
             objects=self.objects(),
             link_lengths=self._link_lengths(),
             appearance=self.appearance,
+            obstacles=self.obstacle_set().obstacles,
+            arm_contacts=self.arm_contacts,
         )
 
     # ------------------------------------------------------------ helpers

@@ -136,6 +136,8 @@ def test_health_ready_and_docs(api):
         "/robots/{robot_id}/state",
         "/robots/{robot_id}/objects",
         "/robots/{robot_id}/objects/{object_id}",
+        "/robots/{robot_id}/obstacles",
+        "/robots/{robot_id}/obstacles/{obstacle_id}",
         "/robots/{robot_id}/latency",
         "/metrics",
         "/readyz",
@@ -265,6 +267,39 @@ def test_hot_deploy_changes_the_model_serving_infer(api, trained):
 
 
 # ---------------------------------------------------------------- robots
+
+
+def test_obstacles_are_declared_listed_and_removed_and_bad_ones_name_the_field(api):
+    box = {"shape": "box", "position": [0.9, -0.6, 0.1], "size": [0.1, 0.1, 0.2]}
+    added = api.post("/robots/arm0/obstacles", json=box)
+    assert added.status_code == 201, added.text
+    obstacle_id = added.json()["obstacle_id"]
+    assert added.headers["location"] == f"/robots/arm0/obstacles/{obstacle_id}"
+    listed = api.get("/robots/arm0/obstacles").json()
+    assert [o["obstacle_id"] for o in listed["obstacles"]] == [obstacle_id]
+    assert listed["obstacles"][0]["size"] == [0.1, 0.1, 0.2] and listed["revision"] >= 1
+    state = api.get("/robots/arm0/state").json()  # cached up to read_cache_s: the removal below
+    assert state["arm_contacts"] == 0
+    for bad, field in (
+        ({"shape": "box", "position": [0.9, -0.6, 0.1]}, "size"),
+        ({"shape": "sphere", "position": [0.9, -0.6, 0.1], "radius": 0}, "radius"),
+        ({"shape": "sphere", "position": [0.9, -0.6], "radius": 0.1}, "position"),
+        ({"shape": "cylinder", "position": [0.9, -0.6, 0.1], "radius": 0.1}, "height"),
+        ({"shape": "torus", "position": [0.9, -0.6, 0.1], "radius": 0.1}, "shape"),
+        ({**box, "orientation": [0, 0, 0, 0]}, "orientation"),
+        ({**box, "color": [1, 0, 0]}, "color"),
+        ({**box, "position": [9.0, 0.0, 0.1]}, "position"),
+    ):
+        refused = api.post("/robots/arm0/obstacles", json=bad)
+        assert refused.status_code == 422, (bad, refused.text)
+        assert refused.json()["field"].split(".")[0] == field, (bad, refused.json())
+    taken = api.post("/robots/arm0/obstacles", json={**box, "obstacle_id": obstacle_id})
+    assert taken.status_code == 409 and taken.json()["field"] == "obstacle_id"
+    removed = api.delete(f"/robots/arm0/obstacles/{obstacle_id}")
+    assert removed.status_code == 200 and removed.json()["obstacle_id"] == obstacle_id
+    assert api.get("/robots/arm0/obstacles").json()["obstacles"] == []
+    gone = api.delete(f"/robots/arm0/obstacles/{obstacle_id}")
+    assert gone.status_code == 404 and gone.json()["field"] == "obstacle_id"
 
 
 def test_robot_state_objects_and_latency(api):

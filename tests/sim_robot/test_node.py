@@ -17,6 +17,8 @@ from services.common.messages import (
     ImageHeader,
     JointState,
     JointTarget,
+    Obstacle,
+    ObstacleSet,
     SceneAppearance,
     SceneObject,
     SceneState,
@@ -328,3 +330,44 @@ def test_scene_shape_colour_and_appearance_over_the_bus(session, sim_node):
     body, _ = query(session, keys.scene("arm0", "state"))
     state = SceneState.model_validate_json(body)
     assert state.appearance == changed and state.objects[0].shape == "cube"
+
+
+def test_obstacles_are_added_listed_published_and_removed_over_the_bus(session, sim_node):
+    published, sub = collect(session, keys.obstacles("arm0"))
+    try:
+        box = b'{"shape": "box", "position": [0.6, 0.3, 0.1], "size": [0.1, 0.2, 0.2]}'
+        body, err = query(session, keys.scene("arm0", "obstacle_add"), box)
+        assert err is None
+        added = Obstacle.model_validate_json(body)
+        assert added.obstacle_id == "obs1" and added.size == [0.1, 0.2, 0.2]
+        body, _ = query(session, keys.scene("arm0", "obstacles"))
+        assert ObstacleSet.model_validate_json(body).obstacles == [added]
+        # every change is published whole, the revision counting up
+        latest = wait_until(
+            lambda: published and ObstacleSet.model_validate_json(published[-1][1]),
+            timeout=5,
+            what="the obstacles publication",
+        )
+        assert latest.revision == 1 and latest.obstacles == [added]
+
+        for bad, field in (
+            (b'{"shape": "box", "position": [0.6, 0.3, 0.1]}', "size"),
+            (b'{"shape": "cone", "position": [0.6, 0.3, 0.1], "radius": 0.1}', "shape"),
+            (b'{"shape": "sphere", "position": [0.6, 0.3, 0.1], "radius": -1}', "radius"),
+        ):
+            _, err = query(session, keys.scene("arm0", "obstacle_add"), bad)
+            error = json.loads(err)
+            assert error["status"] == 422 and error["field"] == field, error
+
+        body, err = query(
+            session, keys.scene("arm0", "obstacle_remove"), b'{"obstacle_id": "obs1"}'
+        )
+        assert err is None and Obstacle.model_validate_json(body) == added
+        wait_until(
+            lambda: ObstacleSet.model_validate_json(published[-1][1]).obstacles == [],
+            timeout=5,
+            what="the removal published",
+        )
+        assert stats(session)["dropped"] == {"scene_obstacle_add": 3}
+    finally:
+        sub.undeclare()

@@ -34,6 +34,7 @@ from services.common.messages import (
     LocatorTrainConfig,
     ModelInfo,
     ObjectShape,
+    Obstacle,
     Planar2RSpec,
     Point2,
     Pose,
@@ -346,6 +347,29 @@ class SceneObjectPublic(BaseModel):
     color: list[float] = DEFAULT_OBJECT_COLOR
 
 
+class ObstacleIn(Obstacle):
+    """A fixed obstacle of the robot's cell, world frame (the arm's base frame, the table top at
+    z = 0), metres: `{"shape": "box", "position": [x, y, z], "size": [sx, sy, sz]}` (full
+    extents), `{"shape": "sphere", ..., "radius": r}` or `{"shape": "cylinder", ..., "radius": r,
+    "height": h}` (along its own z), each with an optional `orientation` (x, y, z, w)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"shape": "box", "position": [0.45, 0.0, 0.15], "size": [0.1, 0.3, 0.3]},
+                {"shape": "sphere", "position": [0.3, 0.3, 0.4], "radius": 0.08},
+            ]
+        },
+    )
+
+
+class ObstacleListPublic(BaseModel):
+    robot_id: str
+    revision: int = Field(description="Grows by one with every change of the cell's obstacles")
+    obstacles: list[Obstacle]
+
+
 class RobotStatePublic(BaseModel):
     robot_id: str
     joint_positions: list[float]
@@ -354,6 +378,10 @@ class RobotStatePublic(BaseModel):
         default=[], description="Sim ground truth, world frame (m)"
     )
     link_lengths: list[float] = []
+    obstacles: list[Obstacle] = Field(default=[], description="The cell's obstacles")
+    arm_contacts: int = Field(
+        0, description="Touches of an obstacle by the arm since the simulation started"
+    )
     last_detection: Detection | None = None
     last_target: JointTarget | None = Field(
         None, description="The loop's last joint target for this robot"

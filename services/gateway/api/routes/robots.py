@@ -9,12 +9,14 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 
-from services.common.messages import PlaceObjectRequest
+from services.common.messages import Obstacle, PlaceObjectRequest
 from services.gateway.api.deps import Authorized, BusDep, KnownRobot, ObjectIdPath
 from services.gateway.api.errors import ApiError, responses
 from services.gateway.api.schemas import (
     GoalChooseRequest,
     ObjectPlaceRequest,
+    ObstacleIn,
+    ObstacleListPublic,
     RobotLatencyPublic,
     RobotListPublic,
     RobotPublic,
@@ -89,6 +91,8 @@ def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
         end_effector=scene.end_effector,
         objects=[SceneObjectPublic(**o.model_dump()) for o in scene.objects],
         link_lengths=scene.link_lengths,
+        obstacles=scene.obstacles,
+        arm_contacts=scene.arm_contacts,
         last_detection=loop.last_detection if loop else None,
         last_target=loop.last_target if loop else None,
         last_world_target=loop.last_world_target if loop else None,
@@ -129,6 +133,46 @@ def delete_robot_object(
 ) -> SceneObjectPublic:
     removed = bus.remove_object(robot_id, object_id)
     return SceneObjectPublic(**removed.model_dump())
+
+
+@router.get(
+    "/{robot_id}/obstacles",
+    response_model=ObstacleListPublic,
+    responses=responses(404, 422, 502, 503),
+    summary="The cell's obstacles, which IK asked to avoid collisions keeps the arm off",
+)
+def list_robot_obstacles(robot_id: KnownRobot, bus: BusDep) -> ObstacleListPublic:
+    current = bus.obstacles(robot_id)
+    return ObstacleListPublic(
+        robot_id=robot_id, revision=current.revision, obstacles=current.obstacles
+    )
+
+
+@router.post(
+    "/{robot_id}/obstacles",
+    status_code=201,
+    response_model=Obstacle,
+    dependencies=[Authorized],
+    responses=responses(401, 404, 409, 413, 422, 502, 503),
+    summary="Declare a fixed obstacle (box, sphere or cylinder, world frame, m); answers it with its obstacle_id",
+)
+def create_robot_obstacle(
+    robot_id: KnownRobot, body: ObstacleIn, bus: BusDep, response: Response
+) -> Obstacle:
+    placed = bus.add_obstacle(robot_id, Obstacle(**body.model_dump()))
+    response.headers["Location"] = f"/robots/{robot_id}/obstacles/{placed.obstacle_id}"
+    return placed
+
+
+@router.delete(
+    "/{robot_id}/obstacles/{obstacle_id}",
+    response_model=Obstacle,
+    dependencies=[Authorized],
+    responses=responses(401, 404, 422, 502, 503),
+    summary="Remove an obstacle; answers the removed one",
+)
+def delete_robot_obstacle(robot_id: KnownRobot, obstacle_id: ObjectIdPath, bus: BusDep) -> Obstacle:
+    return bus.remove_obstacle(robot_id, obstacle_id)
 
 
 def _ms_or_none(value: object) -> float | None:
