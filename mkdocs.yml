@@ -69,5 +69,6 @@ nav:
       - CNN locator: capabilities/cnn-locator.md
       - Reliability: capabilities/reliability.md
       - Secure bus: capabilities/secure-bus.md
+      - Python client: capabilities/python-client.md
   - Results: results.md
   - How far this design goes: design-limits.md

@@ -4,8 +4,10 @@
     python -m bench.http_load --base-url http://127.0.0.1:8080 [--clients 50] [--seconds 30] [--nice 10]
 
 Prints one JSON object: requests, errors (non-2xx or transport error, by kind), throughput and
-p50/p99 per route. `bench.soak` runs it as a process of its own at nice 10: real clients sit on
-other machines, and on this 2-core box they must not be what starves the loop.
+p50/p99 per route. Each client is a `pinnbot_client.Client` (clients/python) on a kept-alive
+connection, the token from PINNBOT_API_TOKEN. `bench.soak` runs it as a process of its own at
+nice 10: real clients sit on other machines, and on this 2-core box they must not be what starves
+the loop.
 """
 
 from __future__ import annotations
@@ -26,32 +28,30 @@ from services.common.priority import lower_priority
 def run(
     base_url: str, seconds: float, clients: int, robot: str = "arm0", token: str | None = None
 ) -> dict:
-    import httpx
+    from pinnbot_client import ApiError, Client, PinnbotError
 
     lock = threading.Lock()
     latencies: dict[str, list[float]] = {"state": [], "infer": []}
     errors: dict[str, int] = {}
     stop_at = time.perf_counter() + seconds
-    headers = {"Authorization": f"Bearer {token}"} if token else {}
 
     def worker(i: int) -> None:
         rng = np.random.default_rng(i)
         route = "infer" if i % 2 else "state"
-        with httpx.Client(base_url=base_url, timeout=10.0, headers=headers) as client:
+        with Client(base_url, token=token, timeout=10.0, robot_id=robot) as client:
             while time.perf_counter() < stop_at:
                 t0 = time.perf_counter()
                 try:
                     if route == "infer":
-                        body = {
-                            "robot_id": robot,
-                            "target": [float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.1, 0.5))],
-                        }
-                        r = client.post("/infer", json=body)
+                        client.infer(np.array([rng.uniform(0.2, 0.6), rng.uniform(0.1, 0.5)]))
                     else:
-                        r = client.get(f"/robots/{robot}/state")
-                    err = None if r.status_code == 200 else f"{route}: http {r.status_code}"
-                except httpx.HTTPError as exc:
-                    err = f"{route}: {type(exc).__name__}"
+                        client.robot_state()
+                    err = None
+                except ApiError as exc:
+                    err = f"{route}: http {exc.status}"
+                except PinnbotError as exc:
+                    # A transport error: the kind httpx gave (ReadTimeout, ConnectError, ...).
+                    err = f"{route}: {type(exc.__cause__ or exc).__name__}"
                 dt = (time.perf_counter() - t0) * 1e3
                 with lock:
                     if err is None:
