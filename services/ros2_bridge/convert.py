@@ -15,12 +15,15 @@ import numpy as np
 from services.common.messages import CameraIntrinsics, Detection, JointState, JointTarget, Pose
 from services.ros2_bridge.wire import (
     CAMERA_INFO,
+    CLOCK,
     FLOAT64_MULTI_ARRAY,
     IMAGE,
     JOINT_STATE,
     JOINT_TRAJECTORY,
     POINT_STAMPED,
     POSE_STAMPED,
+    STRING,
+    TF_MESSAGE,
     Codec,
     WireError,
 )
@@ -238,3 +241,39 @@ def pose_stamped(codec: Codec, pose: Pose, stamp: float, frame_id: str) -> Any:
         orientation=codec.types["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
     )
     return codec.types[POSE_STAMPED](header=header(codec, stamp, frame_id), pose=P)
+
+
+# ---------------------------------------------------------------- the robot as ROS sees it
+
+
+def string(codec: Codec, text: str) -> Any:
+    return codec.types[STRING](data=text)
+
+
+def clock(codec: Codec, stamp: float) -> Any:
+    return codec.types[CLOCK](clock=ros_time(codec, stamp))
+
+
+def tf_message(codec: Codec, stamp: float, transforms: list) -> Any:
+    """A TFMessage of `robot_model.Transform`s, all at `stamp`."""
+    T = codec.types
+    Vector3, Quaternion = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+    TransformMsg, Stamped = (
+        T["geometry_msgs/msg/Transform"],
+        T["geometry_msgs/msg/TransformStamped"],
+    )
+    return T[TF_MESSAGE](
+        transforms=[
+            Stamped(
+                header=header(codec, stamp, t.parent),
+                child_frame_id=t.child,
+                transform=TransformMsg(
+                    translation=Vector3(x=t.translation[0], y=t.translation[1], z=t.translation[2]),
+                    rotation=Quaternion(
+                        x=t.rotation[0], y=t.rotation[1], z=t.rotation[2], w=t.rotation[3]
+                    ),
+                ),
+            )
+            for t in transforms
+        ]
+    )

@@ -21,6 +21,9 @@ TYPES = (
     "geometry_msgs/msg/PoseStamped",
     "trajectory_msgs/msg/JointTrajectory",
     "std_msgs/msg/Float64MultiArray",
+    "std_msgs/msg/String",
+    "tf2_msgs/msg/TFMessage",
+    "rosgraph_msgs/msg/Clock",
 )
 SEPARATOR = "=" * 80 + "\n"
 

@@ -1,6 +1,8 @@
 """The bridge node: pinnbot's keys on one side, rmw_zenoh's on the other, on one Zenoh session.
 
-    pinnbot → ROS   joint_states(r)  → /r/joint_states        sensor_msgs/JointState
+    pinnbot → ROS   joint_states(r)  → /r/joint_states        sensor_msgs/JointState (/joint_states
+                                       when the bridge shows one robot); /tf, /clock
+                    description(r)   → /robot_description, /tf_static (`robot_state`)
                     camera_image(r)  → /r/camera/image_raw    sensor_msgs/Image (rgb8)
                                        /r/camera/camera_info  sensor_msgs/CameraInfo (its intrinsics)
                     detections(r)    → /r/detections          geometry_msgs/PointStamped (per object)
@@ -17,7 +19,6 @@ dropped and counted under its key's kind in the service stats; callbacks never r
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import queue
 import threading
@@ -34,6 +35,8 @@ from services.common.runtime import ServiceRuntime
 from services.ros2_bridge import convert, ros_keys
 from services.ros2_bridge.config import Ros2BridgeSettings
 from services.ros2_bridge.core import RosRobot, ik_request, ros_robot_description
+from services.ros2_bridge.publisher import RosPublisher, undeclare
+from services.ros2_bridge.robot_state import RobotState
 from services.ros2_bridge.wire import (
     CAMERA_INFO,
     FLOAT64_MULTI_ARRAY,
@@ -42,44 +45,14 @@ from services.ros2_bridge.wire import (
     JOINT_TRAJECTORY,
     POINT_STAMPED,
     POSE_STAMPED,
-    Attachment,
     Codec,
     WireError,
-    gid_for,
 )
 
 log = logging.getLogger(__name__)
 
 SERVICE = "ros2_bridge"
 IK_QUEUE = 8
-
-
-class RosPublisher:
-    """One ROS publisher: its data key, its MP token, sequence numbers and GID for the attachment."""
-
-    def __init__(
-        self, session: zenoh.Session, codec: Codec, key: str, token: str, express: bool = False
-    ) -> None:
-        self.codec = codec
-        self.key = key
-        self.gid = gid_for(token)
-        self._seq = 0
-        self._lock = threading.Lock()
-        self._pub = session.declare_publisher(
-            key, encoding=zenoh.Encoding.APPLICATION_CDR, express=express
-        )
-        self._token = session.liveliness().declare_token(token)
-
-    def put(self, message: Any) -> None:
-        payload = self.codec.serialize(message)
-        with self._lock:
-            self._seq += 1
-            seq = self._seq
-        self._pub.put(payload, attachment=Attachment(seq, time.time_ns(), self.gid).encode())
-
-    def undeclare(self) -> None:
-        for entity in (self._token, self._pub):
-            _undeclare(entity)
 
 
 class Ros2Bridge:
@@ -100,6 +73,11 @@ class Ros2Bridge:
         self._ik_thread: threading.Thread | None = None
         self._querier: zenoh.Querier | None = None
         self._stop = threading.Event()
+        shown = {*settings.robots, *([settings.ros_robot] if settings.ros_robot else [])}
+        self.one_robot = len(shown) == 1
+        """One robot shown to ROS: its joint states and description at the root (`/joint_states`,
+        `/robot_description`), its tf frames unprefixed."""
+        self.robot_state: RobotState | None = None
 
     # ------------------------------------------------------------ the ROS graph
 
@@ -129,8 +107,15 @@ class Ros2Bridge:
         )
 
     def ros_publisher(
-        self, topic: str, type_name: str, qos: str = ros_keys.QOS_DEFAULT, express: bool = False
+        self,
+        topic: str,
+        type_name: str,
+        qos: str = ros_keys.QOS_DEFAULT,
+        express: bool = False,
+        cache_depth: int | None = None,
     ) -> RosPublisher:
+        """`cache_depth`: a TRANSIENT_LOCAL publisher keeping its last samples for late
+        subscribers (its `qos` must say so: `ros_keys.QOS_LATCHED`)."""
         topic = ros_keys.fully_qualified(self.s.namespace, topic)
         pub = RosPublisher(
             self.session,
@@ -138,6 +123,7 @@ class Ros2Bridge:
             self._key(topic, type_name),
             self._token(ros_keys.PUBLISHER, topic, type_name, qos),
             express,
+            cache_depth,
         )
         self._entities.append(pub)
         return pub
@@ -194,6 +180,7 @@ class Ros2Bridge:
         self._querier = self.session.declare_querier(
             keys.PINN_IK, timeout=s.ik_timeout_s, consolidation=zenoh.ConsolidationMode.NONE
         )
+        self.robot_state = RobotState(self, [r for r in s.robots if r != s.ros_robot]).start()
         for robot in s.robots:
             self._bridge_out(robot, ros_driven=robot == s.ros_robot)
         if s.ros_robot:
@@ -212,12 +199,14 @@ class Ros2Bridge:
 
     def close(self) -> None:
         self._stop.set()
+        if self.robot_state is not None:
+            self.robot_state.close()
         if self._ik_thread is not None:
             self._ik_thread.join(timeout=self.s.ik_timeout_s + 1.0)
         for entity in reversed(self._entities):
-            _undeclare(entity)
+            undeclare(entity)
         self._entities.clear()
-        _undeclare(self._querier)
+        undeclare(self._querier)
         self._querier = None
 
     def __enter__(self) -> Self:
@@ -230,7 +219,9 @@ class Ros2Bridge:
 
     def _bridge_out(self, robot: str, ros_driven: bool) -> None:
         if not ros_driven:  # a ROS-driven robot's joint states and camera are ROS's already
-            js_pub = self.ros_publisher(ros_keys.joint_states(robot), JOINT_STATE, express=True)
+            js_pub = self.ros_publisher(
+                ros_keys.joint_states(robot, self.one_robot), JOINT_STATE, express=True
+            )
             self.pinnbot_subscriber(
                 keys.joint_states(robot),
                 lambda sample: self._on_joint_state(robot, js_pub, sample),
@@ -279,6 +270,7 @@ class Ros2Bridge:
         self.runtime.count("joint_states")
         # The bridge's own share of the pinnbot → ROS latency (decode, convert, serialize, put).
         self.runtime.record_latency("joint_state_bridge", (time.perf_counter() - t0) * 1e3)
+        self.robot_state.on_joint_state(state)  # /tf and /clock, after the joint state went out
 
     def _on_image(
         self, robot: str, pub: RosPublisher, info_pub: RosPublisher, sample: zenoh.Sample
@@ -449,13 +441,6 @@ class Ros2Bridge:
         )
         self.ros_subscriber(ros_keys.camera_image(robot), IMAGE, "ros_camera_image", on_image)
         self.pinnbot_subscriber(keys.joint_targets(robot), on_target, "joint_targets")
-
-
-def _undeclare(entity: Any) -> None:
-    if entity is None:
-        return
-    with contextlib.suppress(Exception):  # the session may be closing
-        entity.undeclare()
 
 
 def run(settings: Ros2BridgeSettings, session: zenoh.Session, stop: threading.Event) -> None:

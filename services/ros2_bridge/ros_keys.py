@@ -23,6 +23,14 @@ keep-last) are written; this is keep-last depth 10, what `ros2 topic echo` and r
 publisher use (the listener example in the design document)."""
 QOS_SENSOR_DATA = "2::,5:,:,:,,"
 """Best effort, depth 5 (rclcpp's sensor-data profile), for the camera images."""
+QOS_LATCHED = ":1:,1:,:,:,,"
+"""Transient local (durability 1), reliable, keep-last 1: what robot_state_publisher gives
+`robot_description` and tf2's static broadcaster `/tf_static` (rmw_zenoh's `qos_to_keyexpr`
+writes the durability since its default is volatile, and depth 1 since its default is 42)."""
+QOS_TF = "::,100:,:,:,,"
+"""Reliable, volatile, keep-last 100: tf2's `DynamicBroadcasterQoS`, for `/tf`."""
+QOS_CLOCK = "2::,1:,:,:,,"
+"""Best effort, keep-last 1: rclcpp's `ClockQoS`, for `/clock`."""
 
 
 def mangle(name: str) -> str:
@@ -121,8 +129,19 @@ def parse_endpoint_token(token: str) -> dict[str, str]:
 # ---------------------------------------------------------------- the ROS names of pinnbot's topics
 
 
-def joint_states(robot: str) -> str:
-    return f"/{robot}/joint_states"
+def joint_states(robot: str, root: bool = False) -> str:
+    """`/<robot>/joint_states`; `/joint_states` (`root`) when the bridge shows one robot."""
+    return "/joint_states" if root else f"/{robot}/joint_states"
+
+
+def robot_description(robot: str, root: bool = False) -> str:
+    """robot_state_publisher's latched URDF topic, namespaced as `joint_states`."""
+    return "/robot_description" if root else f"/{robot}/robot_description"
+
+
+TF = "/tf"
+TF_STATIC = "/tf_static"
+CLOCK = "/clock"
 
 
 def camera_image(robot: str) -> str:

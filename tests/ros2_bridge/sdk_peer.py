@@ -3,8 +3,12 @@ its own process by the end-to-end tests. It reads message definitions from `--ms
 `<package>/msg/<Name>.msg` files the test writes), never from Git, and computes type hashes
 itself from them.
 
-    python tests/ros2_bridge/sdk_peer.py echo --router 127.0.0.1:PORT --msgs DIR --topic /arm0/joint_states --type sensor_msgs/msg/JointState --count 3
+    python tests/ros2_bridge/sdk_peer.py echo --router 127.0.0.1:PORT --msgs DIR --topic /joint_states --type sensor_msgs/msg/JointState --count 3
+    python tests/ros2_bridge/sdk_peer.py echo ... --topic /robot_description --type std_msgs/msg/String --qos ':1:,1:,:,:,,' --count 1
     python tests/ros2_bridge/sdk_peer.py goal --router 127.0.0.1:PORT --msgs DIR --robot arm0 --x 0.5 --y 0.3
+
+With `--qos` a transient-local one, the SDK's subscriber queries the publishers' caches for the
+samples published before it came (its stand-in for rmw_zenoh's advanced subscriber `history`).
 
 Each message received is printed as one JSON line; exit 0 when all came, 1 on timeout.
 """
@@ -19,7 +23,33 @@ import time
 
 
 def _fields(msg) -> dict:
-    out = {"sec": msg.header.stamp.sec, "nanosec": msg.header.stamp.nanosec}
+    out = {}
+    if hasattr(msg, "header"):
+        out = {"sec": msg.header.stamp.sec, "nanosec": msg.header.stamp.nanosec}
+    if isinstance(getattr(msg, "data", None), str):  # std_msgs/String
+        out["data"] = msg.data
+    if hasattr(msg, "clock"):  # rosgraph_msgs/Clock
+        out["clock"] = [msg.clock.sec, msg.clock.nanosec]
+    if hasattr(msg, "transforms"):  # tf2_msgs/TFMessage
+        out["transforms"] = [
+            {
+                "parent": t.header.frame_id,
+                "child": t.child_frame_id,
+                "stamp": [t.header.stamp.sec, t.header.stamp.nanosec],
+                "xyz": [
+                    t.transform.translation.x,
+                    t.transform.translation.y,
+                    t.transform.translation.z,
+                ],
+                "xyzw": [
+                    t.transform.rotation.x,
+                    t.transform.rotation.y,
+                    t.transform.rotation.z,
+                    t.transform.rotation.w,
+                ],
+            }
+            for t in msg.transforms
+        ]
     for name in ("name", "position", "velocity", "effort"):
         if hasattr(msg, name):
             value = getattr(msg, name)
@@ -32,13 +62,14 @@ def main() -> int:
     parser.add_argument("mode", choices=("echo", "goal"))
     parser.add_argument("--router", required=True)
     parser.add_argument("--msgs", required=True)
-    parser.add_argument("--topic", default="/arm0/joint_states")
+    parser.add_argument("--topic", default="/joint_states")
     parser.add_argument("--type", default="sensor_msgs/msg/JointState")
     parser.add_argument("--count", type=int, default=3)
     parser.add_argument("--robot", default="arm0")
     parser.add_argument("--x", type=float, default=0.5)
     parser.add_argument("--y", type=float, default=0.3)
     parser.add_argument("--timeout", type=float, default=20.0)
+    parser.add_argument("--qos", default=None, help="rmw_zenoh's QoS string for the subscriber")
     args = parser.parse_args()
 
     from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber
@@ -59,6 +90,7 @@ def main() -> int:
             router_ip=ip,
             router_port=int(port),
             node_name="sdk_echo",
+            qos=args.qos,
         )
         print(json.dumps({"ready": True, "type_hash": sub.type_hash}), flush=True)
         n = 0

@@ -85,7 +85,11 @@ def records(lines: list[str]) -> list[dict]:
 
 def test_topic_list_shows_the_bridged_topics_with_types(bridge, router_endpoint) -> None:
     expected = {
-        "/arm0/joint_states [sensor_msgs/msg/JointState]",
+        "/joint_states [sensor_msgs/msg/JointState]",  # at the root: the bridge shows one robot
+        "/robot_description [std_msgs/msg/String]",
+        "/tf [tf2_msgs/msg/TFMessage]",
+        "/tf_static [tf2_msgs/msg/TFMessage]",
+        "/clock [rosgraph_msgs/msg/Clock]",
         "/arm0/camera/image_raw [sensor_msgs/msg/Image]",
         "/arm0/detections [geometry_msgs/msg/PointStamped]",
         "/arm0/joint_trajectory [trajectory_msgs/msg/JointTrajectory]",
