@@ -327,6 +327,10 @@ class IKRequest(Message):
     cost: SolutionCost = "nearest"
     """How solutions are ranked: `nearest` to `joint_positions` (the mid-limit pose without
     them), `farthest_from_limits`, or `manipulability` (highest first)."""
+    avoid_collisions: bool = False
+    """Spatial arms: only solutions where the arm touches neither itself, the table nor the
+    robot's obstacles; a pose whose every solution collides is not reachable (`reason`
+    `collision`)."""
     trace_id: str = ""
 
 

@@ -63,16 +63,21 @@ def _model_of_kind(
     return model_id, solver, refusal
 
 
-def answer(request: IKRequest, served, instance: str) -> IKResponse:
-    """The answer to one request (`served`: a `services.pinn.serving.ServedModels`); BadRequest
-    for a malformed one."""
+def answer(request: IKRequest, served, instance: str, cells=None) -> IKResponse:
+    """The answer to one request (`served`: a `services.pinn.serving.ServedModels`; `cells`: a
+    `services.pinn.cells.Cells`, for `avoid_collisions`); BadRequest for a malformed one."""
     started = time.perf_counter()
     if request.poses is not None:
-        return _answer_poses(request, served, instance, started)
+        return _answer_poses(request, served, instance, started, cells)
     if request.targets is not None and request.relative_targets is not None:
         raise BadRequest("give either targets or relative_targets, not both", "targets")
     if request.targets is None and request.relative_targets is None:
         raise BadRequest("targets or relative_targets is required", "targets")
+    if request.avoid_collisions:
+        raise BadRequest(
+            "avoid_collisions is for spatial arms' poses (the planar 2R moves above the table)",
+            "avoid_collisions",
+        )
     if request.solutions > 1:
         raise BadRequest(
             "several solutions are for spatial arms' poses (the planar 2R answers its elbow "
@@ -123,7 +128,7 @@ def answer(request: IKRequest, served, instance: str) -> IKResponse:
     )
 
 
-def _answer_poses(request: IKRequest, served, instance: str, started: float) -> IKResponse:
+def _answer_poses(request: IKRequest, served, instance: str, started: float, cells) -> IKResponse:
     from services.pinn.spatial.pose_ik import PoseRequestError, solve_poses
 
     if request.targets is not None or request.relative_targets is not None:
@@ -131,6 +136,17 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float) -> 
     model_id, solver, refusal = _model_of_kind(request, served, family.SPATIAL)
     if refusal is not None:
         return refusal
+    is_free = None
+    if request.avoid_collisions:
+        if cells is None:
+            raise BadRequest("this pinn keeps no collision cells", "avoid_collisions")
+        try:
+            arm = cells.arm_for(request.robot, solver.model.chain, cells.described(request.robot))
+            is_free = cells.is_free(request.robot, arm)
+        except ValueError as exc:
+            raise BadRequest(
+                str(exc).removeprefix("avoid_collisions: "), "avoid_collisions"
+            ) from exc
     try:
         result = solve_poses(
             solver,
@@ -139,6 +155,7 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float) -> 
             aim=request.aim,
             solutions=request.solutions,
             cost=request.cost,
+            is_free=is_free,
         )
     except PoseRequestError as exc:
         raise BadRequest(str(exc), exc.field) from exc

@@ -54,6 +54,7 @@ from services.common.messages import (
     JobSubmit,
     LocatorNotice,
     ModelList,
+    ObstacleSet,
     Planar2RSpec,
     UrdfSpec,
 )
@@ -61,6 +62,7 @@ from services.common.robots import misfit
 from services.common.runtime import ServiceRuntime
 from services.kinematics import arms
 from services.pinn import family
+from services.pinn.cells import Cells
 from services.pinn.config import PinnSettings
 from services.pinn.fleet import DescriptionWatcher, FleetBootstrap, bootstrap_config
 from services.pinn.ik_requests import BadRequest
@@ -97,7 +99,9 @@ class PinnNode:
         self.lease = FileLease(Path(settings.data_dir) / "bootstrap.lock")
         self.served = ServedModels(self.registry)
         self._queryables: list[zenoh.Queryable] = []
-        self.ik = IKQueries(self.served, runtime, self.instance)
+        self.cells = Cells(describe=lambda robot: self.descriptions.get(robot))
+        self.ik = IKQueries(self.served, runtime, self.instance, self.cells)
+        self._obstacle_sub: zenoh.Subscriber | None = None
         self._sync_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="deploy-sync")
         self._deployment_sub: zenoh.Subscriber | None = None
         self.jobs = JobRunner(
@@ -135,6 +139,14 @@ class PinnNode:
         self._deployment_sub = self.session.declare_subscriber(
             keys.pinn_deployments("*"), self._on_deployment_notice
         )
+        # Each cell's obstacles: every change as published, and at start the sets already there.
+        self._obstacle_sub = self.session.declare_subscriber(
+            keys.obstacles("*"), lambda sample: self._on_obstacles(sample.payload)
+        )
+        self.session.get(
+            keys.scene("*", "obstacles"),
+            lambda reply: reply.ok is not None and self._on_obstacles(reply.ok.payload),
+        )
         routes = {
             # Answered on the Zenoh thread that received the query (`indirect=False`).
             keys.PINN_IK: lambda: zenoh.handlers.Callback(self.ik.on_loop, indirect=False),
@@ -162,6 +174,17 @@ class PinnNode:
         self.descriptions.start()
         self.runtime.announce()  # last: whoever picks this replica by its token finds it serving
         return self
+
+    def _on_obstacles(self, payload) -> None:
+        """A robot's obstacle set (a Zenoh callback): kept for its collision checks, and its
+        arm's collision model built ahead (seconds, once per arm) when it holds any."""
+        obstacles = decode(ObstacleSet, payload, "obstacles", self.runtime.drops)
+        if obstacles is None:
+            return
+        self.cells.update(obstacles)
+        description = self.descriptions.get(obstacles.robot)
+        if obstacles.obstacles and description is not None and arms.is_spatial(description.arm):
+            self.cells.prepare(description.arm)
 
     def _fleet_round(self, known) -> None:
         """Each round of descriptions (the watcher's thread): follow the shared deployment table,
@@ -201,10 +224,11 @@ class PinnNode:
             with contextlib.suppress(Exception):  # the session may already be closing
                 q.undeclare()
         self._queryables.clear()
-        if self._deployment_sub is not None:
-            with contextlib.suppress(Exception):  # the session may already be closing
-                self._deployment_sub.undeclare()
-            self._deployment_sub = None
+        for sub in (self._deployment_sub, self._obstacle_sub):
+            if sub is not None:
+                with contextlib.suppress(Exception):  # the session may already be closing
+                    sub.undeclare()
+        self._deployment_sub = self._obstacle_sub = None
         self.descriptions.stop()
         self.ik.close()
         self._sync_pool.shutdown(wait=True, cancel_futures=True)

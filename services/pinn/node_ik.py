@@ -36,8 +36,11 @@ class IKQueries:
     """The callbacks of the two IK queryables (`on_loop`, `on_api`), declared by the node with
     `indirect=False`; `close` once they are undeclared."""
 
-    def __init__(self, served: ServedModels, runtime: ServiceRuntime, instance: str) -> None:
+    def __init__(
+        self, served: ServedModels, runtime: ServiceRuntime, instance: str, cells=None
+    ) -> None:
         self.served = served
+        self.cells = cells
         self.runtime = runtime
         self.instance = instance
         # Under a real-time pinn (PINNBOT_REALTIME_PRIORITY) only the loop's queries, answered on
@@ -109,7 +112,7 @@ class IKQueries:
             if len(raw) > MAX_JSON_BYTES:
                 raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body")
             request = IKRequest.model_validate_json(raw)
-            response = ik_requests.answer(request, self.served, self.instance)
+            response = ik_requests.answer(request, self.served, self.instance, self.cells)
         except ValidationError as exc:
             reason = validation_summary(exc)
             self.runtime.drops.drop("ik", reason)

@@ -3,6 +3,8 @@ limits, ranked by the cost asked, filtered by a collision check, and the reason 
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -87,10 +89,10 @@ def test_an_unreachable_pose_is_reported_unreachable(solver):
 
 
 def test_continuous_joints_are_compared_the_short_way_round():
-    class Chain:
-        joints = [type("J", (), {"kind": "continuous"})(), type("J", (), {"kind": "revolute"})()]
-
-    d = joint_distance(Chain(), np.array([3.1, 3.1]), np.array([-3.1, -3.1]))
+    chain = SimpleNamespace(
+        joints=[SimpleNamespace(kind="continuous"), SimpleNamespace(kind="revolute")]
+    )
+    d = joint_distance(chain, np.array([3.1, 3.1]), np.array([-3.1, -3.1]))
     assert d[0] == pytest.approx(2 * np.pi - 6.2) and d[1] == pytest.approx(6.2)
 
 

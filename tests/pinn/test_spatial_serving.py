@@ -17,7 +17,15 @@ import pytest
 
 from services.common import keys
 from services.common.bus import open_session
-from services.common.messages import JobSubmit, Pose, SpatialTraining, TrainConfig, UrdfSpec
+from services.common.messages import (
+    JobSubmit,
+    Obstacle,
+    ObstacleSet,
+    Pose,
+    SpatialTraining,
+    TrainConfig,
+    UrdfSpec,
+)
 from services.common.runtime import ServiceRuntime
 from services.kinematics.rotations import matrix_quaternion
 from services.pinn.config import PinnSettings
@@ -199,6 +207,24 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
             reached = chain.fk(np.array(found))[:, :3, 3]
             assert np.abs(reached - poses[i].position).max() < 1e-5
 
+        # Collision-free IK follows the obstacles the robot's cell publishes.
+        inside = {**request, "poses": request["poses"][:1], "avoid_collisions": True}
+        assert ik(session, inside).reason == [""]
+        ball = Obstacle(shape="sphere", position=poses[0].position, radius=0.08, obstacle_id="b")
+        session.put(
+            keys.obstacles("arm1"), ObstacleSet(robot="arm1", obstacles=[ball]).model_dump_json()
+        )
+        blocked = wait_until(
+            lambda: (a := ik(session, inside)).reason == ["collision"] and a,
+            timeout=30,  # the first check builds the iiwa's collision model (seconds)
+            what="the obstacle to block the pose",
+        )
+        assert blocked.ok and blocked.reachable == [False]
+        session.put(keys.obstacles("arm1"), ObstacleSet(robot="arm1").model_dump_json())
+        wait_until(
+            lambda: ik(session, inside).reachable == [True], timeout=10, what="the pose free"
+        )
+
         # Each robot's model answers only its own kind of target, and the refusal names the field.
         dropped = runtime.drops.snapshot().get("ik", 0)
         wrong = [
@@ -213,6 +239,10 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
             ({"robot": "arm0", "targets": [[0.5, 0.3]], "solutions": 2}, "solutions"),
             ({"robot": "arm1", "poses": [poses[0].model_dump()], "solutions": 17}, "solutions"),
             ({"robot": "arm1", "poses": [poses[0].model_dump()], "cost": "cheapest"}, "cost"),
+            (
+                {"robot": "arm0", "targets": [[0.5, 0.3]], "avoid_collisions": True},
+                "avoid_collisions",
+            ),
         ]
         for request, field in wrong:
             refused = ik(session, request)

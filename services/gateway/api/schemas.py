@@ -235,6 +235,11 @@ class InferRequest(_Strict):
         description="How several solutions are ranked: `nearest` to `joint_positions` (the "
         "mid-limit pose without them), `farthest_from_limits` or `manipulability`",
     )
+    avoid_collisions: bool = Field(
+        False,
+        description="Spatial poses only: only solutions where the arm touches neither itself, "
+        "the table nor the robot's obstacles (`reason` `collision` when every one does)",
+    )
 
     @field_validator("aim")
     @classmethod

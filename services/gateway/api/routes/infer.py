@@ -67,6 +67,7 @@ def create_inference(
         model_id=body.model_id,
         solutions=body.solutions,
         cost=body.cost,
+        avoid_collisions=body.avoid_collisions,
         trace_id=f"http-{time.time_ns()}",
     )
     n = len(request.targets or request.relative_targets or request.poses or [])

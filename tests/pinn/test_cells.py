@@ -1,0 +1,132 @@
+"""Collision-free IK: each robot's cell (`services.pinn.cells`) with the real checker
+(`services.kinematics.collision`) behind `solve_poses(..., is_free=...)`: a pose whose nearest
+solution puts the arm through the table gets another branch, a pose inside an obstacle none."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.common.messages import Obstacle, ObstacleSet, Pose, RobotDescription
+from services.kinematics.rotations import matrix_quaternion
+from services.pinn.cells import Cells, scene_of
+from services.pinn.spatial import SpatialSolver, solve_poses
+from tests.pinn.test_spatial_serving import _tiny_spatial
+
+
+@pytest.fixture(scope="module")
+def solver():
+    return SpatialSolver(_tiny_spatial().model, library_size=2000)
+
+
+@pytest.fixture(scope="module")
+def cells():
+    return Cells()
+
+
+def pose_of(chain, q) -> Pose:
+    tip = chain.fk(np.asarray(q))
+    return Pose(position=tip[:3, 3].tolist(), orientation=matrix_quaternion(tip[:3, :3]))
+
+
+def table_crossings(cells, chain, n: int) -> np.ndarray:
+    """Configurations that touch the table and nothing else, the tip 10 cm or more above it:
+    their pose has a branch (the configuration itself) the nearest answer would take, and
+    that collides."""
+    from services.kinematics.collision import CollisionChecker, Scene
+
+    with_table = cells.checker("arm0", "kuka_iiwa")
+    without = CollisionChecker(cells.model("kuka_iiwa"), Scene(table=False))
+    q = np.random.default_rng(3).uniform(chain.lower, chain.upper, (40_000, chain.dof))
+    crossing = ~with_table.free_batch(q) & without.free_batch(q) & (chain.fk(q)[:, 2, 3] > 0.1)
+    assert crossing.sum() >= n  # about 1 in 500 of uniform configurations
+    return q[crossing][:n]
+
+
+def test_a_pose_whose_nearest_branch_hits_the_table_gets_a_free_one(solver, cells):
+    chain = solver.model.chain
+    arm = cells.arm_for("arm0", chain)
+    assert arm == "kuka_iiwa"
+    checker = cells.checker("arm0", arm)
+    crossings = table_crossings(cells, chain, 8)
+    moved = 0
+    for q in crossings:
+        plain = solve_poses(solver, [pose_of(chain, q)], current=q)
+        assert np.abs(plain.joint_positions[0] - q).max() < 1e-4  # the colliding branch itself
+        free = solve_poses(
+            solver, [pose_of(chain, q)], current=q, is_free=cells.is_free("arm0", arm)
+        )
+        if free.solved[0]:
+            moved += 1
+            assert checker.check(free.joint_positions[0]) is None
+            assert free.position_error_m[0] < 1e-5 and free.orientation_error_rad[0] < 1e-5
+            assert free.reasons == [""]
+        else:
+            assert free.reasons == ["collision"]
+    # a tip 10 cm or more above the table is reached without touching it on most of them
+    assert moved >= 6, moved
+
+
+def test_several_free_solutions_are_all_free_and_exact(solver, cells):
+    chain = solver.model.chain
+    checker = cells.checker("arm0", "kuka_iiwa")
+    q = table_crossings(cells, chain, 1)[0]
+    answer = solve_poses(
+        solver, [pose_of(chain, q)], solutions=6, is_free=cells.is_free("arm0", "kuka_iiwa")
+    )
+    (branches,) = answer.solutions
+    assert len(branches.q) >= 2
+    assert all(checker.check(qi) is None for qi in branches.q)
+    assert branches.position_error.max() < 1e-5
+
+
+def test_a_pose_inside_an_obstacle_has_every_branch_colliding(solver):
+    chain = solver.model.chain
+    cells = Cells()
+    q = chain.mid_pose() + 0.2
+    target = pose_of(chain, q)
+    cells.update(
+        ObstacleSet(
+            robot="arm1",
+            revision=1,
+            obstacles=[
+                Obstacle(shape="sphere", position=target.position, radius=0.08, obstacle_id="ball")
+            ],
+        )
+    )
+    answer = solve_poses(solver, [target], current=q, is_free=cells.is_free("arm1", "kuka_iiwa"))
+    assert not answer.solved[0] and answer.reasons == ["collision"]
+    assert answer.solutions[0].collided > 0
+    # the same pose with the obstacle gone is reached again: the checker follows the set
+    cells.update(ObstacleSet(robot="arm1", revision=2, obstacles=[]))
+    again = solve_poses(solver, [target], current=q, is_free=cells.is_free("arm1", "kuka_iiwa"))
+    assert again.solved[0] and again.reasons == [""]
+
+
+def test_obstacles_move_into_the_base_frame_of_a_robot_standing_elsewhere():
+    described = ObstacleSet(
+        robot="arm2",
+        obstacles=[Obstacle(shape="box", position=[1.5, 0.0, 0.2], size=[0.1, 0.1, 0.1])],
+    )
+    scene = scene_of(described, base_position=(1.0, 0.0, 0.1))
+    (box,) = scene.obstacles
+    assert box.position == pytest.approx((0.5, 0.0, 0.1)) and scene.table_z == pytest.approx(-0.1)
+
+
+def test_an_arm_without_a_description_of_its_chain_is_refused_naming_the_field(solver):
+    from services.kinematics.urdf import bundled_chain
+
+    cells = Cells()
+    panda = bundled_chain("franka_panda")
+    description = RobotDescription(robot="arm0", arm="kuka_iiwa", joint_names=[], joint_limits=[])
+    # the robot says it is an iiwa, the model is a Panda's: the Panda's own geometry is used
+    assert cells.arm_for("arm0", panda, description) == "franka_panda"
+    renamed = type(panda)(
+        name="my_arm",
+        root=panda.root,
+        tip=panda.tip,
+        joints=panda.joints,
+        tip_offset=panda.tip_offset,
+    )
+    with pytest.raises(ValueError, match="avoid_collisions"):
+        cells.arm_for("arm0", renamed, None)
