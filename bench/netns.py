@@ -255,6 +255,20 @@ class Hosts:
         self.links.append(link)
         return link
 
+    def root_link(self, netns: str, root_addr: str, ns_addr: str) -> str:
+        """A plain veth pair (no delay, no loss) from this machine's own (root) namespace to
+        `netns`, with these addresses (CIDR): how a process in `netns` reaches a listener of the
+        root namespace, as a host on the same LAN would. Returns the root end's device; both ends
+        go when `netns` is removed (`close`)."""
+        dev_root = f"{self.prefix}h{len(self.links)}"[-15:]
+        dev_ns = f"{self.prefix}n{len(self.links)}"[-15:]
+        ip("link", "add", dev_root, "type", "veth", "peer", "name", dev_ns, "netns", netns)
+        ip("addr", "add", root_addr, "dev", dev_root)
+        ip("link", "set", dev_root, "up")
+        ip("addr", "add", ns_addr, "dev", dev_ns, netns=netns)
+        ip("link", "set", dev_ns, "up", netns=netns)
+        return dev_root
+
     def start(self, name: str, netns: str, cmd: list[str], env: dict[str, str]) -> NsProcess:
         log_dir = self.log_dir or PROJECT_ROOT / "out" / "two_hosts" / self.prefix
         process = NsProcess(name, netns, cmd, env, log_dir / f"{name}.log")

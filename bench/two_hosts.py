@@ -109,6 +109,7 @@ class Site:
     token: str | None = None
     robot_ns: str = ""
     robot_router: str = ""
+    tls_dir: Path | None = None
 
     def http(self, method: str, path: str, body: dict | None = None, timeout: float = 10.0):
         """(status, JSON body) of a request to the gateway, sent from the compute namespace."""
@@ -128,9 +129,14 @@ class Site:
 
 
 def service_env(
-    connect: str, data_dir: Path, http_host: str, extra: dict[str, str]
+    connect: str,
+    data_dir: Path,
+    http_host: str,
+    extra: dict[str, str],
+    tls_dir: Path | None = None,
 ) -> dict[str, str]:
-    """The environment of a service: this one's, the bus and data dir of the run, `extra` over it."""
+    """The environment of a service: this one's, the bus and data dir of the run, `extra` over it;
+    with `tls_dir` on mutual TLS (each presents its own kind's certificate)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("PINNBOT_ZENOH_")}
     env.update(
         {
@@ -142,14 +148,32 @@ def service_env(
             # directly, and everything across the link goes router to router.
             "PINNBOT_ZENOH_MODE": "peer",
             "PINNBOT_ZENOH_CONNECT": connect,
-            "PINNBOT_ZENOH_LISTEN": "tcp/127.0.0.1:0",
+            "PINNBOT_ZENOH_LISTEN": f"{'tcp' if tls_dir is None else 'tls'}/127.0.0.1:0",
             "PINNBOT_DATA_DIR": str(data_dir),
             "PINNBOT_GATEWAY_HTTP_HOST": http_host,
             "PINNBOT_GATEWAY_HTTP_PORT": str(HTTP_PORT),
         }
     )
+    if tls_dir is not None:
+        env["PINNBOT_ZENOH_TLS_DIR"] = str(tls_dir)
     env.update(extra)
     return env
+
+
+def tls_env(env: dict[str, str], tls_dir: Path | None, identity: str) -> dict[str, str]:
+    """`env` for a tool's session (joint_watch) as `identity`, when the run is on TLS."""
+    if tls_dir is None:
+        return env
+    return {**env, "PINNBOT_ZENOH_TLS_DIR": str(tls_dir), "PINNBOT_ZENOH_TLS_IDENTITY": identity}
+
+
+def make_two_host_pki(tls_dir: Path) -> Path:
+    """The CA and identities of a two-host run: the routers' certificate names both addresses
+    (the compute router dials the robot's; each host's services dial their own)."""
+    from services.stack.pki import make_pki
+
+    make_pki(tls_dir, router_names=[ROBOT_ADDR, COMPUTE_ADDR])
+    return tls_dir
 
 
 def _py(*args: str) -> list[str]:
@@ -164,7 +188,10 @@ def start_two_hosts(
     link_kind: str,
     extra: dict[str, str],
     token: str | None = None,
+    tls_dir: Path | None = None,
 ) -> Site:
+    """The two hosts; with `tls_dir` (`make_two_host_pki`) every link is mutual TLS with the
+    access rules (the routers, the services, the watcher as `observer`), plain TCP otherwise."""
     robot, compute = hosts.namespace("r"), hosts.namespace("c")
     link = hosts.link(
         robot,
@@ -175,16 +202,21 @@ def start_two_hosts(
         loss=loss,
         kind=link_kind,
     )
+    scheme = "tcp" if tls_dir is None else "tls"
     robot_router, compute_router = (
-        f"tcp/{ROBOT_ADDR}:{ROUTER_PORT}",
-        f"tcp/{COMPUTE_ADDR}:{ROUTER_PORT}",
+        f"{scheme}/{ROBOT_ADDR}:{ROUTER_PORT}",
+        f"{scheme}/{COMPUTE_ADDR}:{ROUTER_PORT}",
     )
-    # The routers listen on their namespace's address of the link, on plain TCP: allowed beyond
-    # loopback only with PINNBOT_ZENOH_INSECURE (the namespaces reach nothing else). Mutual TLS
-    # across the link is a later step of issue 28.
-    base = dict(
-        os.environ, PYTHONPATH=str(PROJECT_ROOT), PYTHONUNBUFFERED="1", PINNBOT_ZENOH_INSECURE="1"
-    )
+    base = {k: v for k, v in os.environ.items() if not k.startswith("PINNBOT_ZENOH_")} | {
+        "PYTHONPATH": str(PROJECT_ROOT),
+        "PYTHONUNBUFFERED": "1",
+    }
+    if tls_dir is None:
+        # The routers listen on their namespace's address of the link, on plain TCP: allowed
+        # beyond loopback only with PINNBOT_ZENOH_INSECURE (the namespaces reach nothing else).
+        base["PINNBOT_ZENOH_INSECURE"] = "1"
+    else:
+        base["PINNBOT_ZENOH_TLS_DIR"] = str(tls_dir)  # the routers: `router`, with the rules
     hosts.start(
         "router.robot",
         robot,
@@ -220,17 +252,20 @@ def start_two_hosts(
             name,
             compute,
             _py("-m", f"services.{name}"),
-            service_env(compute_router, data_dir, COMPUTE_ADDR, extra),
+            service_env(compute_router, data_dir, COMPUTE_ADDR, extra, tls_dir),
         )
     for name in ROBOT_SIDE:
         hosts.start(
             name,
             robot,
             _py("-m", f"services.{name}"),
-            service_env(robot_router, data_dir, ROBOT_ADDR, extra),
+            service_env(robot_router, data_dir, ROBOT_ADDR, extra, tls_dir),
         )
     watch = hosts.start(
-        "joint_watch", robot, _py("-m", "bench.joint_watch", "--connect", robot_router), base
+        "joint_watch",
+        robot,
+        _py("-m", "bench.joint_watch", "--connect", robot_router),
+        tls_env(base, tls_dir, "observer"),
     )
     return Site(
         hosts,
@@ -241,6 +276,7 @@ def start_two_hosts(
         token,
         robot,
         robot_router,
+        tls_dir,
     )
 
 
@@ -364,8 +400,10 @@ def place_robot_side(site: Site, relative: tuple[float, float]) -> dict:
             ",".join(f"{v:.6f}" for v in target),
         ),
     ]
+    # Placing is the gateway's to do (the access rules): the tool presents its identity.
+    env = tls_env(dict(os.environ), site.tls_dir, "gateway")
     done = subprocess.run(
-        cmd, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=30, check=False
+        cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=30, check=False
     )
     if done.returncode != 0:
         raise RuntimeError(f"placing from the robot side: {done.stderr[-2000:]}")
@@ -426,6 +464,32 @@ def run_site(
         site.feed.close()
 
 
+TLS_P50_BUDGET_MS = 0.3
+"""Issue 28: the two-host end_to_end p50 on mutual TLS within this of plain TCP's, same run."""
+
+
+def tls_comparison(plain: dict, tls: dict) -> str:
+    """The lines comparing the two-host layout on plain TCP and on mutual TLS (`combine`d)."""
+    lines = []
+    for stat in ("p50", "p99"):
+        a, b = plain["end_to_end"].get(stat), tls["end_to_end"].get(stat)
+        if a is None or b is None:
+            lines.append(f"end_to_end {stat}: plain {a}, TLS {b}")
+            continue
+        verdict = ""
+        if stat == "p50":
+            ok = b - a <= TLS_P50_BUDGET_MS
+            verdict = f" (goal: within {TLS_P50_BUDGET_MS} ms: {'yes' if ok else 'NO'})"
+        lines.append(
+            f"two hosts end_to_end {stat}: plain {a:.2f} ms, mutual TLS {b:.2f} ms, "
+            f"TLS - plain {b - a:+.2f} ms{verdict}"
+        )
+    if plain.get("rounds", 1) > 1:
+        per = lambda run: ", ".join(f"{v:.2f}" for v in run.get("round_p50s", []))
+        lines.append(f"p50 per round (ms)    plain {per(plain)}; TLS {per(tls)}")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -451,6 +515,13 @@ def main(argv: list[str] | None = None) -> int:
         help="one host then two hosts, this many times (medians across rounds)",
     )
     parser.add_argument("--no-one-host", action="store_true", help="skip the one-host run")
+    parser.add_argument(
+        "--tls",
+        choices=("off", "on", "both"),
+        default="both",
+        help="the two hosts on plain TCP, on mutual TLS with the access rules, or both in turn "
+        "each round (default; the p50s compared in the same run)",
+    )
     parser.add_argument("--ready-timeout", type=float, default=180.0)
     parser.add_argument("--reach-timeout", type=float, default=15.0)
     parser.add_argument(
@@ -480,7 +551,9 @@ def main(argv: list[str] | None = None) -> int:
     load_before = os.getloadavg()
     run_dir = args.out / f"pb{os.getpid()}"
     data_dir = run_dir / "data"  # shared by both runs: the second finds the bootstrapped model
-    ones, twos, link_info = [], [], {}
+    ones, twos, tlss, link_info = [], [], [], {}
+    layouts = {"off": [None], "on": [True], "both": [None, True]}[args.tls]
+    tls_dir = make_two_host_pki(run_dir / "pki") if True in layouts else None
     try:
         for i in range(args.rounds):
             if not args.no_one_host:
@@ -495,35 +568,54 @@ def main(argv: list[str] | None = None) -> int:
                             None,
                         )
                     )
-            with Hosts(prefix=f"pb{os.getpid()}", log_dir=run_dir / f"two_hosts.{i}") as hosts:
-                start = lambda h: start_two_hosts(
-                    h, data_dir, args.delay_ms, args.loss, args.link, extra, token
-                )
-                twos.append(
-                    run_site(
-                        hosts,
-                        start,
-                        args.placements,
-                        args.ready_timeout,
-                        args.reach_timeout,
-                        args.cut_s,
+            for tls in layouts:
+                name = "two_hosts_tls" if tls else "two_hosts"
+                with Hosts(prefix=f"pb{os.getpid()}", log_dir=run_dir / f"{name}.{i}") as hosts:
+                    start = lambda h, tls=tls: start_two_hosts(
+                        h,
+                        data_dir,
+                        args.delay_ms,
+                        args.loss,
+                        args.link,
+                        extra,
+                        token,
+                        tls_dir if tls else None,
                     )
-                )
-                link_info = {
-                    "kind": hosts.links[0].kind,
-                    "delay_ms": args.delay_ms,
-                    "loss": args.loss,
-                }
+                    (tlss if tls else twos).append(
+                        run_site(
+                            hosts,
+                            start,
+                            args.placements,
+                            args.ready_timeout,
+                            args.reach_timeout,
+                            args.cut_s,
+                        )
+                    )
+                    link_info = {
+                        "kind": hosts.links[0].kind,
+                        "delay_ms": args.delay_ms,
+                        "loss": args.loss,
+                    }
     except KeyboardInterrupt:
         print("interrupted: everything set up was removed", file=sys.stderr)
         return 130
     except RuntimeError as exc:
         print(f"bench.two_hosts failed: {exc}", file=sys.stderr)
         return 1
-    one, two = combine(ones), combine(twos)
-    text = table(one, two, link_info)
+    one, two, two_tls = combine(ones), combine(twos), combine(tlss)
+    parts = []
+    if two:
+        parts.append("plain TCP (PINNBOT_ZENOH_INSECURE)\n" + table(one, two, link_info))
+    if two_tls:
+        parts.append("mutual TLS with the access rules\n" + table(one, two_tls, link_info))
+    if two and two_tls:
+        parts.append(tls_comparison(two, two_tls))
+    text = "\n\n".join(parts)
     print(text)
-    problems = failures(one, two)
+    problems = [
+        *(failures(one, two) if two else []),
+        *(f"TLS: {p}" for p in (failures(one, two_tls) if two_tls else [])),
+    ]
     if args.json:
         machine_info = machine(load_before)
         args.json.write_text(
@@ -531,7 +623,8 @@ def main(argv: list[str] | None = None) -> int:
                 {
                     "one_host": one,
                     "two_hosts": two,
-                    "rounds": {"one_host": ones, "two_hosts": twos},
+                    "two_hosts_tls": two_tls,
+                    "rounds": {"one_host": ones, "two_hosts": twos, "two_hosts_tls": tlss},
                     "link": link_info,
                     "failures": problems,
                     "machine": machine_info,

@@ -166,7 +166,10 @@ class EmbeddedStack:
         robots: list[RobotSpec] | None = None,
         pinn_replicas: int = 1,
         tls_dir: Path | None = None,
+        router_listen: tuple[str, ...] = (),
     ) -> None:
+        """`router_listen`: endpoints the router listens on besides its loopback one (e.g. a
+        veth address another network namespace reaches; off loopback only with `tls_dir`)."""
         if pinn_replicas < 1:
             raise ValueError(f"pinn_replicas: at least 1, got {pinn_replicas}")
         self.tls_dir = None if tls_dir is None else Path(tls_dir).resolve()
@@ -228,6 +231,13 @@ class EmbeddedStack:
                     "--router-only",
                     "--router-port",
                     str(router_port),
+                    *(
+                        arg
+                        for endpoint in (
+                            (self.router_endpoint, *router_listen) if router_listen else ()
+                        )
+                        for arg in ("--listen", endpoint)
+                    ),
                 ],
                 base_env,
                 self._log_path(ROUTER),
