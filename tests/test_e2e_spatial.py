@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from services.common import keys
-from services.common.messages import JointState, SceneObject, SceneState
+from services.common.messages import JointState, Obstacle, SceneObject, SceneState
 from services.kinematics import tool_camera
 from services.kinematics.rotations import matrix_quaternion
 from services.stack.stack import EmbeddedStack
@@ -103,6 +103,34 @@ def test_the_spatial_arm_brings_its_camera_over_each_object_tool_down(arm, bus, 
             remove(bus, obj)
     orch = stats(bus, "orchestrator")
     assert orch.counters.get("joint_targets", 0) > 0 and orch.latency_ms.get("end_to_end")
+
+
+def test_in_a_cell_with_an_obstacle_every_object_is_reached_without_a_touch(
+    arm, bus, states, stack
+):
+    if arm != "kuka_iiwa":
+        pytest.skip("once, on the iiwa stack")
+    pillar = {"shape": "cylinder", "position": [-0.6, -0.6, 0.4], "radius": 0.05, "height": 0.8}
+    added = Obstacle.model_validate_json(ask(bus, keys.scene("arm0", "obstacle_add"), pillar))
+    try:
+        for seen in ((0.05, -0.04), (-0.06, 0.03)):
+            obj = place_in_view(bus, arm, seen)
+            try:
+                wait_until(
+                    lambda: eye_error(arm, states.latest, obj.position) < REACH_TOL_M,  # noqa: B023 - wait_until calls it now
+                    timeout=30,  # the first guarded answer waits for the arm's collision model
+                    what="the camera over the object",
+                )
+            finally:
+                remove(bus, obj)
+        scene = SceneState.model_validate_json(ask(bus, keys.scene("arm0", "state")))
+        assert scene.obstacles == [added] and scene.arm_contacts == 0
+        assert stats(bus, "sim_robot").counters.get("arm_contacts", 0) == 0
+        # pinn built the iiwa's collision model once the cell had an obstacle (the loop's guarded
+        # requests use it; the blocked case is tests/orchestrator/test_loop.py and test_cells.py)
+        assert "collision model of kuka_iiwa" in (stack.log_dir / "pinn.log").read_text()
+    finally:
+        ask(bus, keys.scene("arm0", "obstacle_remove"), {"obstacle_id": added.obstacle_id})
 
 
 def _pose_of(chain, q) -> dict:

@@ -129,8 +129,18 @@ TABLE: dict[str, Grants] = {
         _service("orchestrator"),
         put=[keys.joint_targets(R)],
         # the pinn replicas' tokens: services.common.presence.Presence
-        subscribe=[keys.detections(R), keys.scene_events(R), keys.alive("pinn", "*")],
-        query=[keys.PINN_IK, keys.pinn_replica("*", keys.PINN_IK), keys.description(R)],
+        subscribe=[
+            keys.detections(R),
+            keys.scene_events(R),
+            keys.obstacles(R),
+            keys.alive("pinn", "*"),
+        ],
+        query=[
+            keys.PINN_IK,
+            keys.pinn_replica("*", keys.PINN_IK),
+            keys.description(R),
+            keys.scene(R, "obstacles"),
+        ],
         queryable=[keys.loop(R, "*")],
     ),
     "pinn": _with(

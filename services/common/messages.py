@@ -331,6 +331,9 @@ class IKRequest(Message):
     """Spatial arms: only solutions where the arm touches neither itself, the table nor the
     robot's obstacles; a pose whose every solution collides is not reachable (`reason`
     `collision`)."""
+    check_path: bool = False
+    """With `avoid_collisions`: the straight joint-space way from `joint_positions` to each
+    solution must be free too (what the loop asks before it moves the arm)."""
     trace_id: str = ""
 
 
@@ -644,6 +647,8 @@ class LoopState(Message):
     """Where the loop has reached and held an object (forgotten once the camera sees it gone)."""
     unreachable: list[Point2] = []
     """Objects the IK called unreachable, skipped."""
+    blocked: list[Point2] = []
+    """Of `unreachable`, those where every solution or the way there collides."""
     reached: int = 0
     skipped: int = 0
     ik_replica: str | None = None

@@ -55,6 +55,8 @@ class GoalSettings:
 class _Marker:
     position: Point
     unseen_since: float | None = None
+    blocked: bool = False
+    """An unreachable marker set because every way there collides (`report_reachable`)."""
 
 
 @dataclass
@@ -82,6 +84,8 @@ class GoalSnapshot:
     goal: Goal | None
     done: list[Point] = field(default_factory=list)
     unreachable: list[Point] = field(default_factory=list)
+    blocked: list[Point] = field(default_factory=list)
+    """Of `unreachable`, those skipped because every solution or way there collides."""
     reached: int = 0
     skipped: int = 0
 
@@ -205,8 +209,9 @@ class GoalSelector:
 
     # ------------------------------------------------------------ what IK said
 
-    def report_reachable(self, target: Point, reachable: bool) -> None:
-        """The IK's verdict on `target` (the goal when it was asked)."""
+    def report_reachable(self, target: Point, reachable: bool, blocked: bool = False) -> None:
+        """The IK's verdict on `target` (the goal when it was asked); `blocked`: not reachable
+        because every solution (or the way to it) collides."""
         goal = self.goal
         if goal is None or _distance(goal.position, target) > self.settings.gate_m:
             return
@@ -215,7 +220,7 @@ class GoalSelector:
             return
         goal.unreachable_answers += 1
         if goal.unreachable_answers >= self.settings.unreachable_after:
-            self._unreachable.append(_Marker(goal.position))
+            self._unreachable.append(_Marker(goal.position, blocked=blocked))
             self.skipped += 1
             self.goal = None
 
@@ -224,6 +229,7 @@ class GoalSelector:
             goal=None if self.goal is None else Goal(**vars(self.goal)),
             done=[m.position for m in self._done],
             unreachable=[m.position for m in self._unreachable],
+            blocked=[m.position for m in self._unreachable if m.blocked],
             reached=self.reached,
             skipped=self.skipped,
         )

@@ -49,6 +49,9 @@ from services.orchestrator.goals import GoalSelector, GoalSettings, GoalSnapshot
 
 log = logging.getLogger(__name__)
 
+GUARDED_SOLUTIONS = 4
+"""Branches asked for in a cell with obstacles: the nearest whose way there is free is taken."""
+
 
 class Outcome(str, Enum):
     PUBLISHED = "published"
@@ -62,6 +65,8 @@ class Outcome(str, Enum):
     INVALID = "invalid"
     IK_UNAVAILABLE = "ik_unavailable"
     IK_ERROR = "ik_error"
+    BLOCKED = "blocked"
+    """The pose is reachable but every solution, or the way to it, collides."""
 
 
 @dataclass(frozen=True)
@@ -100,8 +105,14 @@ class ControlLoop:
         clock: Callable[[], float] = time.time,
         camera_height_m: float = 0.35,
         goals: GoalSettings | None = None,
+        has_obstacles: Callable[[str], bool] = lambda robot: False,
     ) -> None:
         self._describe = describe
+        self._has_obstacles = has_obstacles
+        """Whether the robot's cell holds obstacles: its spatial IK requests then ask for
+        solutions whose way there from the image-time joints is free (`avoid_collisions`,
+        `check_path`, a few branches to choose from). Without obstacles the loop asks as it
+        always did: the arm moving on its branch near the table cannot run into itself."""
         self._planar: dict[tuple[float, ...], Planar2R] = {}
         self.goal_settings = goals or GoalSettings()
         self._selectors: dict[str, GoalSelector] = {}
@@ -291,6 +302,8 @@ class ControlLoop:
         # (straight down at the point, the image turned as the arm's joints allow).
         aim = dof < 6
 
+        guarded = self._has_obstacles(robot)
+
         def spatial_request(target: tuple[float, float]) -> IKRequest:
             pose = self._camera_over(
                 detection.arm, rotation, np.array([target[0], target[1], table_z]), height
@@ -300,6 +313,9 @@ class ControlLoop:
                 poses=[pose],
                 joint_positions=detection.joint_position,
                 aim=aim,
+                avoid_collisions=guarded,
+                check_path=guarded,
+                solutions=GUARDED_SOLUTIONS if guarded else 1,
                 trace_id=detection.trace_id,
             )
 
@@ -326,8 +342,11 @@ class ControlLoop:
         if not answer.ok or not answer.joint_positions:
             return Step(Outcome.IK_ERROR, world_target, reason=answer.error or "empty IK answer")
         reachable = bool(answer.reachable[0]) if answer.reachable else True
+        blocked = not reachable and answer.reason[:1] == ["collision"]
         with self._lock:
-            self._selector(robot).report_reachable(world_target, reachable)
+            self._selector(robot).report_reachable(world_target, reachable, blocked)
+        if blocked:
+            return Step(Outcome.BLOCKED, world_target, reason="every way there collides")
         if pending.request.poses is not None and not reachable:
             # A spatial answer that missed the pose is the solver's best effort, which may hold the
             # tool anywhere; the arm stays on its last target instead. (The planar arm's

@@ -54,6 +54,7 @@ from services.common.messages import (
     LoopLatency,
     LoopLatencyQuery,
     LoopState,
+    ObstacleSet,
     RobotDescription,
     SceneEvent,
     StageLatency,
@@ -102,7 +103,10 @@ class LoopNode:
                 hold_s=settings.hold_s,
                 gate_m=settings.goal_gate_m,
             ),
+            has_obstacles=lambda robot: self._obstacles.get(robot, 0) > 0,
         )
+        self._obstacles: dict[str, int] = {}
+        """robot → how many obstacles its cell holds (sim_robot's `obstacles` publications)."""
         self._querier: zenoh.Querier | None = None
         """On the shared key: used while no replica is known."""
         self._replica_queriers: dict[str, zenoh.Querier] = {}
@@ -145,6 +149,14 @@ class LoopNode:
             self._subscribers.append(
                 self.session.declare_subscriber(keys.scene_events(robot), self._on_scene_event)
             )
+            self._subscribers.append(
+                self.session.declare_subscriber(keys.obstacles(robot), self._on_obstacles)
+            )
+        # the sets already there (a restarted orchestrator, a cell declared before it came)
+        self.session.get(
+            keys.scene("*", "obstacles"),
+            lambda reply: reply.ok is not None and self._on_obstacles(reply.ok),
+        )
         for robot in self.robots:
             for verb, answer in (
                 ("latency", self._latency_answer),
@@ -263,6 +275,7 @@ class LoopNode:
             ),
             done=[list(p) for p in goals.done],
             unreachable=[list(p) for p in goals.unreachable],
+            blocked=[list(p) for p in goals.blocked],
             reached=goals.reached,
             skipped=goals.skipped,
             ik_replica=self.home_replica(robot),
@@ -376,6 +389,11 @@ class LoopNode:
             return
         if event.event == "removed":
             self.core.object_removed(event.robot, (event.position[0], event.position[1]))
+
+    def _on_obstacles(self, sample) -> None:
+        current = decode(ObstacleSet, sample.payload, "obstacles", self.runtime.drops)
+        if current is not None and current.robot in self._publishers:
+            self._obstacles[current.robot] = len(current.obstacles)
 
     def _send(self, pending: Pending) -> None:
         querier = self._querier_for(pending.detection.robot) if self._querier is not None else None

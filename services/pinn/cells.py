@@ -171,3 +171,14 @@ class Cells:
     def is_free(self, robot: str, arm: str):
         """`(M, dof) → (M,) bool`: True where `arm`, as `robot`, touches nothing."""
         return self.checker(robot, arm).free_batch
+
+    def path_check(self, robot: str, arm: str, q_start):
+        """`(M, dof) → (M,) bool`: True where the straight joint-space segment from `q_start`
+        to each configuration is free (`CollisionChecker.path_free`, at a step tied to the
+        links' size). From a start that itself touches something every way would count as
+        blocked: the arm could not move at all, so only the ends are checked then."""
+        checker = self.checker(robot, arm)
+        start = np.asarray(q_start, dtype=float)
+        if not checker.free(start):
+            return checker.free_batch
+        return lambda q: np.array([checker.path_free(start, qi) for qi in q], dtype=bool)

@@ -136,13 +136,20 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float, cel
     model_id, solver, refusal = _model_of_kind(request, served, family.SPATIAL)
     if refusal is not None:
         return refusal
-    is_free = None
+    is_free = reach_free = None
+    if request.check_path and not (request.avoid_collisions and request.joint_positions):
+        raise BadRequest(
+            "check_path checks the way from joint_positions: give them, with avoid_collisions",
+            "check_path",
+        )
     if request.avoid_collisions:
         if cells is None:
             raise BadRequest("this pinn keeps no collision cells", "avoid_collisions")
         try:
             arm = cells.arm_for(request.robot, solver.model.chain, cells.described(request.robot))
             is_free = cells.is_free(request.robot, arm)
+            if request.check_path and len(request.joint_positions) == solver.ik.dof:
+                reach_free = cells.path_check(request.robot, arm, request.joint_positions)
         except ValueError as exc:
             raise BadRequest(
                 str(exc).removeprefix("avoid_collisions: "), "avoid_collisions"
@@ -156,6 +163,7 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float, cel
             solutions=request.solutions,
             cost=request.cost,
             is_free=is_free,
+            reach_free=reach_free,
         )
     except PoseRequestError as exc:
         raise BadRequest(str(exc), exc.field) from exc

@@ -354,3 +354,40 @@ def test_an_arm_of_five_joints_aims_its_camera_down_at_the_object(rig):
     new_eye, new_rotation = tool_camera.camera_pose(model.key, np.asarray(published[-1].position))
     assert np.allclose(new_eye, [world[0], world[1], plan.view_height_m], atol=1e-5)
     assert np.allclose(new_rotation[:, 2], [0, 0, 1], atol=1e-5)
+
+
+def test_in_a_cell_with_obstacles_the_loop_asks_for_a_free_way_and_skips_a_blocked_object(rig):
+    from services.kinematics import tool_camera
+
+    _, _, published, _, loop, _ = rig
+    q0 = [0.0, 0.539, 0.0, -1.613, 0.0, 0.990, 0.0]
+    eye, rotation = tool_camera.camera_pose("kuka_iiwa", q0)
+    det = detection(q=q0).model_copy(
+        update={"arm": "kuka_iiwa", "depth": tool_camera.camera_depth(eye, rotation)}
+    )
+    asked: list[IKRequest] = []
+
+    def blocked(request: IKRequest) -> IKResponse:
+        """Reachable, but only by colliding: refused when collisions are to be avoided."""
+        asked.append(request)
+        if not request.avoid_collisions:
+            return IKResponse(model_id="m1", joint_positions=[[0.3] * 7], reachable=[True])
+        return IKResponse(
+            model_id="m1", joint_positions=[[0.3] * 7], reachable=[False], reason=["collision"]
+        )
+
+    loop._ik = blocked
+    # Without obstacles the request is today's: one solution, no collision checks.
+    loop.handle(det, received=NOW - 0.008)
+    assert not asked[-1].avoid_collisions and asked[-1].solutions == 1
+    loop._has_obstacles = lambda robot: robot == "arm0"
+    for k in range(3):  # the selector gives a goal up after `unreachable_after` answers
+        later = det.model_copy(update={"stamp": det.stamp + 0.001 * (k + 1)})
+        step = loop.handle(later, received=NOW - 0.008)
+        assert step.outcome is Outcome.BLOCKED and "collides" in step.reason
+        request = asked[-1]
+        assert request.avoid_collisions and request.check_path and request.solutions > 1
+        assert request.joint_positions == q0  # the way is checked from where the arm is
+    assert len(published) == 1  # only the answer without obstacles moved the arm
+    goals = loop.goals("arm0")
+    assert goals.goal is None and len(goals.blocked) == 1 and goals.blocked == goals.unreachable

@@ -130,3 +130,50 @@ def test_an_arm_without_a_description_of_its_chain_is_refused_naming_the_field(s
     )
     with pytest.raises(ValueError, match="avoid_collisions"):
         cells.arm_for("arm0", renamed, None)
+
+
+def test_the_way_there_is_checked_from_the_current_joints(solver):
+    from services.kinematics.collision import CollisionChecker, Scene
+
+    chain = solver.model.chain
+    cells = Cells()
+    model = cells.model("kuka_iiwa")
+    rng = np.random.default_rng(11)
+    plain = CollisionChecker(model, Scene())
+    # Two free configurations far apart; a ball where the tip passes halfway between them.
+    while True:
+        start, goal = rng.uniform(chain.lower, chain.upper, (2, chain.dof))
+        middle = chain.fk(0.5 * (start + goal))[:3, 3]
+        ends = chain.fk(np.stack([start, goal]))[:, :3, 3]
+        if (
+            plain.free(start)
+            and plain.free(goal)
+            and middle[2] > 0.2
+            and np.linalg.norm(ends - middle, axis=1).min() > 0.25
+        ):
+            break
+    cells.update(
+        ObstacleSet(
+            robot="arm3",
+            obstacles=[Obstacle(shape="sphere", position=middle.tolist(), radius=0.06)],
+        )
+    )
+    checker = cells.checker("arm3", "kuka_iiwa")
+    assert checker.free(start) and checker.free(goal) and not checker.path_free(start, goal)
+    target = pose_of(chain, goal)
+    ends_only = solve_poses(
+        solver, [target], current=goal, is_free=cells.is_free("arm3", "kuka_iiwa")
+    )
+    assert ends_only.solved[0]  # the goal itself is free: without the way, it is the answer
+    answer = solve_poses(
+        solver,
+        [target],
+        current=start,
+        is_free=cells.is_free("arm3", "kuka_iiwa"),
+        reach_free=cells.path_check("arm3", "kuka_iiwa", start),
+    )
+    if answer.solved[0]:
+        assert checker.path_free(start, answer.joint_positions[0])
+        assert np.abs(answer.joint_positions[0] - goal).max() > 1e-3  # not the blocked way
+    else:
+        assert answer.reasons == ["collision"]

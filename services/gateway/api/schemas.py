@@ -406,6 +406,10 @@ class RobotStatePublic(BaseModel):
     unreachable: list[list[float]] = Field(
         default=[], description="Objects the IK called unreachable, skipped"
     )
+    blocked: list[list[float]] = Field(
+        default=[],
+        description="Of unreachable, those where every solution or the way there collides",
+    )
     ik_replica: str | None = Field(
         None, description="The pinn replica the loop asks for this robot's IK"
     )

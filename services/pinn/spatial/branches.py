@@ -116,14 +116,16 @@ def several(
     q_current: np.ndarray | None = None,
     cost: str = "nearest",
     is_free: FreeCheck | None = None,
+    reach_free: FreeCheck | None = None,
     restarts: int = 64,
     orientation_tol: float | None = None,
     rng: np.random.Generator | None = None,
 ) -> Branches:
     """Up to `k` distinct solutions of `target` (4, 4) with `solver` (a `SpatialSolver`), best
     first by `cost` (`nearest` to `q_current`, or to the mid-limit pose without it); only
-    collision-free ones with `is_free`. `orientation_tol`: a position-only solver asked for an
-    orientation keeps only solutions that meet it within this (rad)."""
+    collision-free ones with `is_free`, and whose way there is free with `reach_free` (e.g. the
+    straight joint-space segment from the current joints). `orientation_tol`: a position-only
+    solver asked for an orientation keeps only solutions that meet it within this (rad)."""
     if not 1 <= k <= 16:
         raise ValueError(f"solutions: expected 1 to 16, got {k}")
     if cost not in COSTS:
@@ -151,10 +153,11 @@ def several(
             ok = ok & (er <= orientation_tol)
         q, ep, er = q[ok], ep[ok], er[ok]
         converged += len(q)
-        if is_free is not None and len(q):
-            free = np.asarray(is_free(q), dtype=bool)
-            collided += int((~free).sum())
-            q, ep, er = q[free], ep[free], er[free]
+        for check in (is_free, reach_free):
+            if check is not None and len(q):
+                free = np.asarray(check(q), dtype=bool)
+                collided += int((~free).sum())
+                q, ep, er = q[free], ep[free], er[free]
         found_q.append(q)
         found_ep.append(ep)
         found_er.append(er)

@@ -80,13 +80,15 @@ def solve_poses(
     solutions: int = 1,
     cost: str = "nearest",
     is_free: FreeCheck | None = None,
+    reach_free: FreeCheck | None = None,
 ) -> PoseAnswer:
     """Joints for each pose with `solver` (a `solver.SpatialSolver`); with `aim`
     only each orientation's z axis is met, the rotation about it free (`IKRequest.aim`).
 
     With `solutions` > 1, or `is_free` (a collision check: only free solutions count), each
     pose's distinct solutions too (`branches.several`), best first by `cost`; the answer's
-    joints are then the best of them."""
+    joints are then the best of them. `reach_free` also checks the way to each solution (from
+    the current joints: `Cells.path_check`)."""
     if aim:
         solver = solver.aiming()
     if solutions > 1 and len(poses) > MAX_POSES_SEVERAL:
@@ -125,18 +127,25 @@ def solve_poses(
         answer.solved &= ~asked | (
             answer.orientation_error_rad <= solver.ik.options.tol_orientation
         )
-    if solutions > 1 or is_free is not None:
-        _add_branches(solver, targets, asked, q_current, answer, solutions, cost, is_free, aim)
+    if solutions > 1 or is_free is not None or reach_free is not None:
+        _add_branches(
+            solver, targets, asked, q_current, answer, solutions, cost, (is_free, reach_free), aim
+        )
     return answer
 
 
-def _add_branches(solver, targets, asked, q_current, answer, k, cost, is_free, aim) -> None:
+def _free(checks, q: np.ndarray) -> bool:
+    return all(check is None or bool(check(q[None])[0]) for check in checks)
+
+
+def _add_branches(solver, targets, asked, q_current, answer, k, cost, checks, aim) -> None:
     """Each pose's distinct (free) solutions into `answer`, and its joints the best of them. A
     pose whose first solution is already free and only one is asked costs one check."""
     tol = solver.ik.options.tol_orientation
+    is_free, reach_free = checks
     found: list[Branches] = []
     for i, target in enumerate(targets):
-        if k == 1 and answer.solved[i] and bool(is_free(answer.joint_positions[i : i + 1])[0]):
+        if k == 1 and answer.solved[i] and _free(checks, answer.joint_positions[i]):
             branches = Branches(
                 answer.joint_positions[i : i + 1].copy(),
                 answer.position_error_m[i : i + 1].copy(),
@@ -153,6 +162,7 @@ def _add_branches(solver, targets, asked, q_current, answer, k, cost, is_free, a
                 q_current=q_current,
                 cost=cost,
                 is_free=is_free,
+                reach_free=reach_free,
                 orientation_tol=tol
                 if solver.model.position_only and asked[i] and not aim
                 else None,

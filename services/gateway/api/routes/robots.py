@@ -100,6 +100,7 @@ def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
         goal=loop.goal if loop else None,
         done=loop.done if loop else [],
         unreachable=loop.unreachable if loop else [],
+        blocked=loop.blocked if loop else [],
         ik_replica=loop.ik_replica if loop else None,
         loop_available=loop is not None,
     )
