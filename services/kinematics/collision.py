@@ -8,32 +8,41 @@ numba; no transport, no simulation).
     checker.path_free(q0, q1)   # the straight joint-space segment, checked at `path_steps`
 
 The arm is one rigid body per moving link, each a few capsules that contain its collision
-geometry (`collision_geometry`; fixed and passive children folded in). Obstacles are exact boxes,
-spheres and cylinders (a cylinder is not turned into a capsule); the table is the plane
-z = `Scene.table_z` of the base frame (sim_robot loads the base at the origin, on the table top at
-z = 0), treated as a half space: anything below it is in it.
+geometry, each capsule with the hull piece it bounds (`collision_geometry`; fixed and passive
+children folded in). A capsule that touches something is only a candidate: its hull piece (a few
+vertices' convex hull, grown by a millimetre or so) decides, by GJK against the other piece or
+the obstacle (`collision_kernel.pieces_touch`), or by its lowest vertex against the table.
+Obstacles are exact boxes, spheres and cylinders (a cylinder is not turned into a capsule); the
+table is the plane z = `Scene.table_z` of the base frame (sim_robot loads the base at the
+origin, on the table top at z = 0), treated as a half space: anything below it is in it.
 
 The collision matrix is MoveIt's setup assistant's, by sampling: `samples` configurations drawn
-uniformly within the limits (seeded: the same arm gives the same matrix); a link pair is disabled
-when it is adjacent (parent–child), when it touches in at least `ALWAYS_FRACTION` of the samples
-(the approximation overlaps there by construction) or in none of them (it cannot touch). A link
-that touches the table in at least `ALWAYS_FRACTION` of them (the base, which stands on it) is
-not checked against the table; every other link is. Obstacles are checked against every link.
+uniformly within the limits (seeded: the same arm gives the same matrix), judged on the hull
+pieces; a link pair is disabled when it is adjacent (parent–child), when it touches in at least
+`ALWAYS_FRACTION` of the samples (the approximation overlaps there by construction) or when it
+never comes within `NEVER_CLEARANCE_M` of touching (it cannot touch; the clearance keeps a pair
+that only rarely touches from being disabled for missing the samples). A link that touches the
+table in at least `ALWAYS_FRACTION` of them (the base, which stands on it) is not checked against
+the table; every other link is. Obstacles are checked against every link.
 
-Padding (`CollisionModel`, metres) grows every capsule, for the matrix too, so the matrix stays
-that of the shapes checked. Margin (`CollisionChecker`, metres) is the clearance demanded from
-the table and the obstacles only, so that it never makes links that always sit close collide.
+Padding (`CollisionModel`, metres) grows every capsule and hull piece, for the matrix too, so the
+matrix stays that of the shapes checked. Margin (`CollisionChecker`, metres) is the clearance
+demanded from the table and the obstacles only, so that it never makes links that always sit
+close collide.
 
 Speed (this shared 2-core CPU, one thread, self + table + the five obstacles of
-`collision_bench`; `python -m services.kinematics.collision_bench`): the iiwa (8 capsules,
-4 capsule pairs) 0.7 µs per configuration in a batch, 2.3 µs as a single `free(q)` call (Python's
-call overhead); the Panda (18 capsules, 64 pairs) 1.4 µs and 2.9 µs. Building a model (fitting,
-then 10,000 samples) takes about 0.5–1 s, plus numba's first compilation on a fresh cache.
+`collision_bench`; `python -m services.kinematics.collision_bench`, best of a few runs): the
+iiwa (8 capsules, 4 capsule pairs) about 1.2 µs per configuration in a batch (0.65 µs with the
+capsules alone), the Panda (18 capsules, 74 pairs) about 2.4 µs (1.4 µs); a single `free(q)`
+call adds Python's call overhead (~2 µs). Building a model (fitting the capsules and hull
+pieces, then 10,000 samples) takes about 0.8–1.7 s, plus numba's first compilation on a fresh
+cache.
 
-Fit: every capsule contains its mesh's convex hull (what PyBullet collides), but a capsule is
-looser than a hull: against PyBullet on random configurations (tests/kinematics/test_collision.py)
-no contact was missed, and 45 % (iiwa) / 17 % (Panda) of PyBullet-free configurations were
-called in contact, nearly all of them within 3 cm of contact in PyBullet (the wrist links).
+Fit: against PyBullet on random configurations (tests/kinematics/test_collision.py,
+`CONFIGS` of them) no contact was missed, and about 3 % of the PyBullet-free configurations
+(iiwa and Panda, self + table, with or without five obstacles) were called in contact, nearly
+all by the wrist pair (iiwa link 5–7, Panda link 5–7) within a few millimetres of contact: the
+pieces' radius (the 1 mm margin plus up to ~2 mm of simplification).
 """
 
 from __future__ import annotations
@@ -54,6 +63,8 @@ from services.kinematics.urdf import SerialChain, _axis_basis
 
 ALWAYS_FRACTION = 0.95
 """A pair touching in at least this fraction of the samples is disabled as always touching (MoveIt's default)."""
+NEVER_CLEARANCE_M = 0.01
+"""A pair is disabled as never touching only when it never even comes this close in the samples."""
 DEFAULT_SAMPLES = 10_000
 PATH_STEP_FRACTION = 0.5
 """By default no point of the arm moves more than this fraction of the smallest capsule radius
@@ -238,8 +249,16 @@ class CollisionModel:
         packed = _Packed.of(chain, bodies)
         rng = np.random.default_rng(seed)
         Q = rng.uniform(chain.lower, chain.upper, size=(samples, chain.dof))
-        counts, table = kernel.body_contacts(
-            Q, packed.origins, packed.prismatic, packed.caps, packed.cap_body, len(bodies), 0.0
+        counts, nears, table = kernel.body_contacts(
+            Q,
+            packed.origins,
+            packed.prismatic,
+            packed.caps,
+            packed.cap_body,
+            packed.hull,
+            len(bodies),
+            0.0,
+            NEVER_CLEARANCE_M,
         )
         names = [b.name for b in bodies]
         enabled, disabled, touches = [], {}, {}
@@ -252,7 +271,7 @@ class CollisionModel:
                     disabled[pair] = "adjacent"
                 elif counts[a, b] >= ALWAYS_FRACTION * samples:
                     disabled[pair] = "always"
-                elif counts[a, b] == 0:
+                elif nears[a, b] == 0:
                     disabled[pair] = "never"
                 else:
                     enabled.append(pair)
@@ -298,7 +317,7 @@ class CollisionModel:
 
 
 def _pad(capsule, padding: float):
-    return type(capsule)(capsule.a, capsule.b, capsule.radius + padding)
+    return capsule.grown(padding) if padding else capsule
 
 
 @dataclass(frozen=True)
@@ -309,22 +328,36 @@ class _Packed:
     prismatic: np.ndarray
     caps: np.ndarray
     cap_body: np.ndarray
+    hull: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    """Per capsule its hull piece: vertices (V, 3) in its body's z-form frame, where each
+    capsule's start (m + 1,), radius (m,), and whether the capsule is the shape itself (m,)."""
 
     @classmethod
     def of(cls, chain: SerialChain, bodies: Sequence[Body]) -> _Packed:
         origins, prismatic, _tip = chain_arrays(chain.zform())
-        rows, owner = [], []
+        rows, owner, verts, starts, radii, exact = [], [], [], [0], [], []
         for index, body in enumerate(bodies):
             # z-form frame k = URDF frame k · B_k, so a point p of the link is B_kᵀ p there.
             basis = np.eye(3) if index == 0 else _axis_basis(chain.joints[index - 1].axis)
             for c in body.capsules:
                 rows.append(np.concatenate([basis.T @ c.a, basis.T @ c.b, [c.radius]]))
                 owner.append(index)
+                points, radius = c.piece()
+                verts.append(points @ basis)
+                starts.append(starts[-1] + len(points))
+                radii.append(radius)
+                exact.append(c.hull is None)
         return cls(
             origins,
             prismatic,
             np.ascontiguousarray(np.array(rows, dtype=np.float64).reshape(-1, 7)),
             np.array(owner, dtype=np.int64),
+            (
+                np.ascontiguousarray(np.concatenate(verts or [np.empty((0, 3))]), dtype=np.float64),
+                np.array(starts, dtype=np.int64),
+                np.array(radii, dtype=np.float64),
+                np.array(exact, dtype=np.bool_),
+            ),
         )
 
 
@@ -360,6 +393,7 @@ class CollisionChecker:
             p.prismatic,
             p.caps,
             p.cap_body,
+            p.hull,
             self._pairs,
             self._table_caps,
             float(self.scene.table_z),

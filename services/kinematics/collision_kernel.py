@@ -1,11 +1,16 @@
 """The collision checker's compiled kernels (numba, `cache=True`, like `ik_kernel`): forward
-kinematics of the capsules and their distances to each other, the table plane and obstacles.
+kinematics of the capsules and their distances to each other, the table plane and obstacles,
+then, where a capsule touches, the exact test of the hull piece it bounds (GJK).
 
 Arrays, as `collision.CollisionChecker` packs them (all float64 unless said):
   origins (n, 4, 4), prismatic (n,) bool   the chain's z-form (`ik_kernel.chain_arrays`)
   caps (m, 7)        per capsule a (3), b (3), radius, in its body's z-form frame: body 0 is the
                      base (identity), body k > 0 rides on z-form frame k − 1
   cap_body (m,) int  each capsule's body
+  hull               the tuple (verts (V, 3), vstart (m + 1,) int, hull_radius (m,), exact (m,)
+                     bool): capsule k's hull piece is the hull of verts[vstart[k]:vstart[k+1]]
+                     (its body's z-form frame) grown by hull_radius[k]; exact: the capsule is
+                     the shape itself, no piece to test
   pairs (P, 2) int   the capsule pairs of the enabled link pairs
   table_caps (T,) int  the capsules checked against the table plane z = table_z
   obs (K, OBS_WIDTH) per obstacle: kind, position (3), rotation row-major (9, obstacle → base
@@ -17,7 +22,10 @@ OBSTACLE (capsule i, obstacle j). Touching within `margin` counts as contact.
 Distances are exact: segment–segment (Ericson, Real-Time Collision Detection §5.1.9),
 segment–box by the piecewise-quadratic squared distance between the segment's crossings of the
 box's face planes, segment–cylinder by golden-section search on the point–cylinder distance
-(convex along a line; 48 steps leave an error of 1e-10 of the segment's length).
+(convex along a line; 48 steps leave an error of 1e-10 of the segment's length). Hull pieces by
+GJK on the Minkowski difference (support functions of point sets, boxes, cylinders, sphere
+centres), which answers only "within reach?" and stops as soon as it has a proof either way; it
+calls contact whenever it cannot prove the gap (degenerate or undecided), never the reverse.
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ BOX, SPHERE, CYLINDER = 0, 1, 2
 OBS_WIDTH = 17
 _GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
 _GOLDEN_STEPS = 48
+_GJK_STEPS = 48
 
 
 @njit(cache=True)
@@ -72,9 +81,10 @@ def place(q, origins, prismatic, caps, cap_body, world, frames):
 
 
 @njit(cache=True)
-def segment_segment_d2(px, py, pz, qx, qy, qz, ux, uy, uz, vx, vy, vz):
-    """Squared distance between the segments p–q and u–v. Scalars, not arrays: numba counts
-    references to every array passed into a call, which costs more than this arithmetic."""
+def segment_segment_gap(px, py, pz, qx, qy, qz, ux, uy, uz, vx, vy, vz):
+    """The vector between the nearest points of the segments p–q and u–v (from u–v's to
+    p–q's). Scalars, not arrays: numba counts references to every array passed into a call,
+    which costs more than this arithmetic."""
     d1x, d1y, d1z = qx - px, qy - py, qz - pz
     d2x, d2y, d2z = vx - ux, vy - uy, vz - uz
     rx, ry, rz = px - ux, py - uy, pz - uz
@@ -103,6 +113,13 @@ def segment_segment_d2(px, py, pz, qx, qy, qz, ux, uy, uz, vx, vy, vz):
     x = rx + d1x * s - d2x * t
     y = ry + d1y * s - d2y * t
     z = rz + d1z * s - d2z * t
+    return x, y, z
+
+
+@njit(cache=True)
+def segment_segment_d2(px, py, pz, qx, qy, qz, ux, uy, uz, vx, vy, vz):
+    """Squared distance between the segments p–q and u–v (`segment_segment_gap`)."""
+    x, y, z = segment_segment_gap(px, py, pz, qx, qy, qz, ux, uy, uz, vx, vy, vz)
     return x * x + y * y + z * z
 
 
@@ -121,6 +138,15 @@ def segment_point_d2(px, py, pz, qx, qy, qz, cx, cy, cz):
 def capsule_d2(w, i, k):
     """`segment_segment_d2` of rows i and k of w (m, 6: a, b)."""
     return segment_segment_d2(
+        w[i, 0], w[i, 1], w[i, 2], w[i, 3], w[i, 4], w[i, 5],
+        w[k, 0], w[k, 1], w[k, 2], w[k, 3], w[k, 4], w[k, 5],
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def capsule_gap(w, i, k):
+    """`segment_segment_gap` of rows i and k of w (m, 6: a, b)."""
+    return segment_segment_gap(
         w[i, 0], w[i, 1], w[i, 2], w[i, 3], w[i, 4], w[i, 5],
         w[k, 0], w[k, 1], w[k, 2], w[k, 3], w[k, 4], w[k, 5],
     )  # fmt: skip
@@ -254,13 +280,30 @@ def capsule_hits_obstacle(world, k, r, obs, j, margin, d2, p, d, ts, box):
 
 
 @njit(cache=True)
-def contact_in(world, ws, caps, pairs, table_caps, table_z, obs, margin):
-    """The first contact (kind, i, j) of capsules placed at `world` (m, 6), or (NONE, -1, -1):
-    the table first, then obstacles, then the link pairs (cheapest and likeliest first)."""
+def _lowest(verts, vstart, frames, cap_body, k):
+    """The lowest z (base frame) of hull piece k's vertices."""
+    f = frames[cap_body[k]]
+    low = math.inf
+    for v in range(vstart[k], vstart[k + 1]):
+        z = f[2, 0] * verts[v, 0] + f[2, 1] * verts[v, 1] + f[2, 2] * verts[v, 2] + f[2, 3]
+        low = min(low, z)
+    return low
+
+
+@njit(cache=True)
+def contact_in(world, frames, ws, S, caps, cap_body, hull, pairs, table_caps, table_z, obs, margin):
+    """The first contact (kind, i, j) of capsules placed at `world` (m, 6) on the bodies'
+    `frames`, or (NONE, -1, -1): the table first, then obstacles, then the link pairs (cheapest
+    and likeliest first). Each capsule is a bound: where it touches, its hull piece decides
+    (`pieces_touch`), unless the capsule is the shape itself (`exact`). hull: the tuple
+    (verts, vstart, hull_radius, exact); ws, S: scratch (4, 8) and (9, 3)."""
+    verts, vstart, hrad, exact = hull
     p, d, ts, box = ws[0], ws[1], ws[2], ws[3]
     for t in range(table_caps.shape[0]):
         k = table_caps[t]
-        if min(world[k, 2], world[k, 5]) - caps[k, 6] < table_z + margin:
+        if min(world[k, 2], world[k, 5]) - caps[k, 6] < table_z + margin and (
+            exact[k] or _lowest(verts, vstart, frames, cap_body, k) - hrad[k] < table_z + margin
+        ):
             return TABLE, k, -1
     for j in range(obs.shape[0]):
         for k in range(caps.shape[0]):
@@ -268,91 +311,149 @@ def contact_in(world, ws, caps, pairs, table_caps, table_z, obs, margin):
             if near and capsule_hits_obstacle(
                 world, k, caps[k, 6], obs, j, margin, d2, p, d, ts, box
             ):
-                return OBSTACLE, k, j
+                if exact[k]:
+                    return OBSTACLE, k, j
+                core = obs[j, 13] if int(obs[j, 0]) == SPHERE else 0.0
+                gx, gy, gz = segment_segment_gap(
+                    world[k, 0], world[k, 1], world[k, 2], world[k, 3], world[k, 4], world[k, 5],
+                    obs[j, 1], obs[j, 2], obs[j, 3], obs[j, 1], obs[j, 2], obs[j, 3],
+                )  # fmt: skip
+                reach = hrad[k] + core + margin
+                if pieces_touch(
+                    verts, vstart, frames, cap_body, k, k, obs, j, reach, gx, gy, gz, S
+                ):
+                    return OBSTACLE, k, j
     for p in range(pairs.shape[0]):
         i, k = pairs[p, 0], pairs[p, 1]
         reach = caps[i, 6] + caps[k, 6]
-        if capsule_d2(world, i, k) < reach * reach:
+        gx, gy, gz = capsule_gap(world, i, k)
+        if gx * gx + gy * gy + gz * gz < reach * reach and (
+            (exact[i] and exact[k])
+            or pieces_touch(
+                verts, vstart, frames, cap_body, i, k, obs, -1, hrad[i] + hrad[k], gx, gy, gz, S
+            )
+        ):
             return SELF, i, k
     return NONE, -1, -1
 
 
 @njit(cache=True)
-def first_contact(q, origins, prismatic, caps, cap_body, pairs, table_caps, table_z, obs, margin):
+def first_contact(
+    q, origins, prismatic, caps, cap_body, hull, pairs, table_caps, table_z, obs, margin
+):
     """`contact_in` at the configuration q (dof,)."""
     world = np.empty((caps.shape[0], 6))
     frames = np.empty((origins.shape[0] + 1, 3, 4))
     place(q, origins, prismatic, caps, cap_body, world, frames)
-    return contact_in(world, np.empty((4, 8)), caps, pairs, table_caps, table_z, obs, margin)
+    return contact_in(
+        world, frames, np.empty((4, 8)), np.empty((9, 3)), caps, cap_body, hull, pairs,
+        table_caps, table_z, obs, margin,
+    )  # fmt: skip
 
 
 @njit(cache=True)
-def free_batch(Q, origins, prismatic, caps, cap_body, pairs, table_caps, table_z, obs, margin):
+def free_batch(
+    Q, origins, prismatic, caps, cap_body, hull, pairs, table_caps, table_z, obs, margin
+):
     """Per row of Q (N, dof): True where the configuration is free (one thread)."""
     out = np.empty(Q.shape[0], dtype=np.bool_)
     world = np.empty((caps.shape[0], 6))
     frames = np.empty((origins.shape[0] + 1, 3, 4))
     ws = np.empty((4, 8))
+    S = np.empty((9, 3))
     for n in range(Q.shape[0]):
         place(Q[n], origins, prismatic, caps, cap_body, world, frames)
-        out[n] = contact_in(world, ws, caps, pairs, table_caps, table_z, obs, margin)[0] == NONE
+        kind = contact_in(
+            world, frames, ws, S, caps, cap_body, hull, pairs, table_caps, table_z, obs, margin
+        )[0]
+        out[n] = kind == NONE
     return out
 
 
 @njit(cache=True)
 def first_contact_on_path(
-    q0, q1, steps, origins, prismatic, caps, cap_body, pairs, table_caps, table_z, obs, margin
+    q0, q1, steps, origins, prismatic, caps, cap_body, hull, pairs, table_caps, table_z, obs, margin
 ):
     """The first of q0 + (q1 − q0)·s/steps, s = 0 … steps, in contact: (s, kind, i, j), or
     (-1, NONE, -1, -1) where all are free."""
     world = np.empty((caps.shape[0], 6))
     frames = np.empty((origins.shape[0] + 1, 3, 4))
     ws = np.empty((4, 8))
+    S = np.empty((9, 3))
     q = np.empty(q0.shape[0])
     for s in range(steps + 1):
         u = s / steps if steps > 0 else 0.0
         for i in range(q0.shape[0]):
             q[i] = q0[i] + (q1[i] - q0[i]) * u
         place(q, origins, prismatic, caps, cap_body, world, frames)
-        kind, i, j = contact_in(world, ws, caps, pairs, table_caps, table_z, obs, margin)
+        kind, i, j = contact_in(
+            world, frames, ws, S, caps, cap_body, hull, pairs, table_caps, table_z, obs, margin
+        )
         if kind != NONE:
             return s, kind, i, j
     return -1, NONE, -1, -1
 
 
 @njit(cache=True)
-def body_contacts(Q, origins, prismatic, caps, cap_body, bodies, table_z):
+def body_contacts(Q, origins, prismatic, caps, cap_body, hull, bodies, table_z, grow):
     """For the collision matrix: over the rows of Q, how often each pair of bodies touches
-    (counts (B, B), upper triangle) and how often each body touches the table (B,)."""
+    (counts (B, B), upper triangle), how often they come within `grow` of touching (near, the
+    same), both judged on the hull pieces (adjacent bodies on the capsules alone: they are
+    disabled whatever they do), and how often each body touches the table (B,)."""
+    verts, vstart, hrad, exact = hull
     m = caps.shape[0]
     counts = np.zeros((bodies, bodies), dtype=np.int64)
+    nears = np.zeros((bodies, bodies), dtype=np.int64)
     table = np.zeros(bodies, dtype=np.int64)
     world = np.empty((m, 6))
     frames = np.empty((origins.shape[0] + 1, 3, 4))
     hit = np.zeros((bodies, bodies), dtype=np.bool_)
+    near = np.zeros((bodies, bodies), dtype=np.bool_)
     on_table = np.zeros(bodies, dtype=np.bool_)
+    S = np.empty((9, 3))
+    obs = np.empty((0, OBS_WIDTH))
     for n in range(Q.shape[0]):
         place(Q[n], origins, prismatic, caps, cap_body, world, frames)
         hit[:, :] = False
+        near[:, :] = False
         on_table[:] = False
         for i in range(m):
             bi = cap_body[i]
-            if min(world[i, 2], world[i, 5]) - caps[i, 6] < table_z:
+            if min(world[i, 2], world[i, 5]) - caps[i, 6] < table_z and (
+                exact[i] or _lowest(verts, vstart, frames, cap_body, i) - hrad[i] < table_z
+            ):
                 on_table[bi] = True
             for k in range(i + 1, m):
                 bk = cap_body[k]
-                if bk == bi or hit[min(bi, bk), max(bi, bk)]:
+                lo, hi = min(bi, bk), max(bi, bk)
+                if bk == bi or hit[lo, hi]:
                     continue
-                reach = caps[i, 6] + caps[k, 6]
-                if capsule_d2(world, i, k) < reach * reach:
-                    hit[min(bi, bk), max(bi, bk)] = True
+                reach = caps[i, 6] + caps[k, 6] + grow
+                gx, gy, gz = capsule_gap(world, i, k)
+                gap2 = gx * gx + gy * gy + gz * gz
+                if gap2 >= reach * reach:
+                    continue
+                if hi == lo + 1 or (exact[i] and exact[k]):
+                    near[lo, hi] = True
+                    hit[lo, hi] = gap2 < (reach - grow) ** 2
+                    continue
+                core = hrad[i] + hrad[k]
+                if near[lo, hi] or pieces_touch(
+                    verts, vstart, frames, cap_body, i, k, obs, -1, core + grow, gx, gy, gz, S
+                ):  # fmt: skip
+                    near[lo, hi] = True
+                    hit[lo, hi] = pieces_touch(
+                        verts, vstart, frames, cap_body, i, k, obs, -1, core, gx, gy, gz, S
+                    )  # fmt: skip
         for a in range(bodies):
             if on_table[a]:
                 table[a] += 1
             for b in range(a + 1, bodies):
                 if hit[a, b]:
                     counts[a, b] += 1
-    return counts, table
+                if near[a, b]:
+                    nears[a, b] += 1
+    return counts, nears, table
 
 
 @njit(cache=True)
@@ -453,3 +554,286 @@ def fit_along(points, axis, basis, radii):
                 out[1 + k] = offset + lo * axis[k]
                 out[4 + k] = offset + hi * axis[k]
     return out
+
+
+# ---------------------------------------------------------------- the narrow phase: GJK on hulls
+
+
+@njit(cache=True)
+def _triangle(ax, ay, az, bx, by, bz, cx, cy, cz):
+    """The point of the triangle abc nearest the origin (Ericson §5.1.5) and which of a, b, c
+    (bits 1, 2, 4) span the feature it lies on."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    d1 = -(abx * ax + aby * ay + abz * az)
+    d2 = -(acx * ax + acy * ay + acz * az)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return ax, ay, az, 1
+    d3 = -(abx * bx + aby * by + abz * bz)
+    d4 = -(acx * bx + acy * by + acz * bz)
+    if d3 >= 0.0 and d4 <= d3:
+        return bx, by, bz, 2
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3) if d1 - d3 > 0.0 else 0.0
+        return ax + v * abx, ay + v * aby, az + v * abz, 3
+    d5 = -(abx * cx + aby * cy + abz * cz)
+    d6 = -(acx * cx + acy * cy + acz * cz)
+    if d6 >= 0.0 and d5 <= d6:
+        return cx, cy, cz, 4
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6) if d2 - d6 > 0.0 else 0.0
+        return ax + w * acx, ay + w * acy, az + w * acz, 5
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+        den = (d4 - d3) + (d5 - d6)
+        w = (d4 - d3) / den if den > 0.0 else 0.0
+        return bx + w * (cx - bx), by + w * (cy - by), bz + w * (cz - bz), 6
+    total = va + vb + vc
+    if total <= 1e-300:  # degenerate (a sliver): the nearest of its edges' ends
+        da = ax * ax + ay * ay + az * az
+        db = bx * bx + by * by + bz * bz
+        dc = cx * cx + cy * cy + cz * cz
+        if da <= db and da <= dc:
+            return ax, ay, az, 1
+        return (bx, by, bz, 2) if db <= dc else (cx, cy, cz, 4)
+    v, w = vb / total, vc / total
+    return ax + v * abx + w * acx, ay + v * aby + w * acy, az + v * abz + w * acz, 7
+
+
+@njit(cache=True)
+def _keep(S, n, mask):
+    """Keep the rows k < n of S whose bit k is set in mask, in front; their count."""
+    m = 0
+    for k in range(n):
+        if mask & (1 << k):
+            S[5 + m, 0], S[5 + m, 1], S[5 + m, 2] = S[k, 0], S[k, 1], S[k, 2]
+            m += 1
+    for k in range(m):
+        S[k, 0], S[k, 1], S[k, 2] = S[5 + k, 0], S[5 + k, 1], S[5 + k, 2]
+    return m
+
+
+@njit(cache=True)
+def closest_on_simplex(S, n):
+    """The point nearest the origin of the hull of S[:n] (1 ≤ n ≤ 4; S is (9, 3), rows 5–8
+    scratch); S is cut down to the vertices spanning that point's feature.
+    Returns (x, y, z, kept, inside): inside where the origin is in a full tetrahedron."""
+    if n == 1:
+        return S[0, 0], S[0, 1], S[0, 2], 1, False
+    if n == 2:
+        ax, ay, az = S[0, 0], S[0, 1], S[0, 2]
+        ex, ey, ez = S[1, 0] - ax, S[1, 1] - ay, S[1, 2] - az
+        ee = ex * ex + ey * ey + ez * ez
+        t = -(ax * ex + ay * ey + az * ez) / ee if ee > 1e-300 else 0.0
+        if t <= 0.0:
+            return ax, ay, az, 1, False
+        if t >= 1.0:
+            S[0, 0], S[0, 1], S[0, 2] = S[1, 0], S[1, 1], S[1, 2]
+            return S[0, 0], S[0, 1], S[0, 2], 1, False
+        return ax + t * ex, ay + t * ey, az + t * ez, 2, False
+    if n == 3:
+        x, y, z, mask = _triangle(
+            S[0, 0], S[0, 1], S[0, 2], S[1, 0], S[1, 1], S[1, 2], S[2, 0], S[2, 1], S[2, 2]
+        )
+        return x, y, z, _keep(S, 3, mask), False
+    # A tetrahedron: the origin is inside unless it is beyond one of the faces; the nearest
+    # point is then on one of the faces it is beyond.
+    best, bx, by, bz, bmask = math.inf, 0.0, 0.0, 0.0, 0
+    outside = False
+    for f in range(4):
+        # face (i, j, k), opposite vertex o
+        if f == 0:
+            i, j, k, o = 0, 1, 2, 3
+        elif f == 1:
+            i, j, k, o = 0, 2, 3, 1
+        elif f == 2:
+            i, j, k, o = 0, 3, 1, 2
+        else:
+            i, j, k, o = 1, 3, 2, 0
+        ux, uy, uz = S[j, 0] - S[i, 0], S[j, 1] - S[i, 1], S[j, 2] - S[i, 2]
+        wx, wy, wz = S[k, 0] - S[i, 0], S[k, 1] - S[i, 1], S[k, 2] - S[i, 2]
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        sp = -(S[i, 0] * nx + S[i, 1] * ny + S[i, 2] * nz)
+        so = (S[o, 0] - S[i, 0]) * nx + (S[o, 1] - S[i, 1]) * ny + (S[o, 2] - S[i, 2]) * nz
+        flat = abs(so) <= 1e-14 * (abs(nx) + abs(ny) + abs(nz)) * (
+            abs(S[o, 0] - S[i, 0]) + abs(S[o, 1] - S[i, 1]) + abs(S[o, 2] - S[i, 2])
+        )
+        if sp * so < 0.0 or flat:
+            outside = True
+            x, y, z, mask = _triangle(
+                S[i, 0], S[i, 1], S[i, 2], S[j, 0], S[j, 1], S[j, 2], S[k, 0], S[k, 1], S[k, 2]
+            )
+            d = x * x + y * y + z * z
+            if d < best:
+                best, bx, by, bz = d, x, y, z
+                bmask = 0
+                for bit, row in ((1, i), (2, j), (4, k)):
+                    if mask & bit:
+                        bmask |= 1 << row
+    if not outside:
+        return 0.0, 0.0, 0.0, 4, True
+    return bx, by, bz, _keep(S, 4, bmask), False
+
+
+@njit(cache=True)
+def _support_piece(verts, start, stop, f, dx, dy, dz):
+    """The vertex of verts[start:stop] (in the frame f, 3 × 4) farthest along the base-frame
+    direction d, in the base frame."""
+    lx = f[0, 0] * dx + f[1, 0] * dy + f[2, 0] * dz
+    ly = f[0, 1] * dx + f[1, 1] * dy + f[2, 1] * dz
+    lz = f[0, 2] * dx + f[1, 2] * dy + f[2, 2] * dz
+    best, at = -math.inf, start
+    for v in range(start, stop):
+        s = lx * verts[v, 0] + ly * verts[v, 1] + lz * verts[v, 2]
+        if s > best:
+            best, at = s, v
+    x, y, z = verts[at, 0], verts[at, 1], verts[at, 2]
+    return (
+        f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3],
+        f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3],
+        f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3],
+    )
+
+
+@njit(cache=True)
+def _support_obstacle(obs, j, dx, dy, dz):
+    """The point of obstacle j (its core: a sphere's centre) farthest along d, base frame."""
+    lx = obs[j, 4] * dx + obs[j, 7] * dy + obs[j, 10] * dz
+    ly = obs[j, 5] * dx + obs[j, 8] * dy + obs[j, 11] * dz
+    lz = obs[j, 6] * dx + obs[j, 9] * dy + obs[j, 12] * dz
+    kind = int(obs[j, 0])
+    if kind == SPHERE:
+        return obs[j, 1], obs[j, 2], obs[j, 3]
+    if kind == BOX:
+        px = obs[j, 13] if lx >= 0.0 else -obs[j, 13]
+        py = obs[j, 14] if ly >= 0.0 else -obs[j, 14]
+        pz = obs[j, 15] if lz >= 0.0 else -obs[j, 15]
+    else:
+        radial = math.sqrt(lx * lx + ly * ly)
+        px = obs[j, 13] * lx / radial if radial > 0.0 else 0.0
+        py = obs[j, 13] * ly / radial if radial > 0.0 else 0.0
+        pz = obs[j, 14] if lz >= 0.0 else -obs[j, 14]
+    return (
+        obs[j, 1] + obs[j, 4] * px + obs[j, 5] * py + obs[j, 6] * pz,
+        obs[j, 2] + obs[j, 7] * px + obs[j, 8] * py + obs[j, 9] * pz,
+        obs[j, 3] + obs[j, 10] * px + obs[j, 11] * py + obs[j, 12] * pz,
+    )
+
+
+@njit(cache=True)
+def pieces_touch(verts, vstart, frames, cap_body, i, k, obs, j, reach, gx, gy, gz, S):
+    """Whether hull piece i comes within `reach` of hull piece k (j < 0) or of obstacle j's core
+    (k unused): GJK on their Minkowski difference (Gilbert–Johnson–Keerthi), deciding as soon
+    as either is proved — a point of the difference nearer than `reach` (contact) or a
+    separating direction with a gap over it (free). Undecided after `_GJK_STEPS`: contact.
+    g: a guess at the direction from the other to piece i (their bounds' nearest points)."""
+    fa = frames[cap_body[i]]
+    a0, a1 = vstart[i], vstart[i + 1]
+    fb = frames[cap_body[k]] if j < 0 else frames[0]
+    b0, b1 = (vstart[k], vstart[k + 1]) if j < 0 else (0, 0)
+    r2 = reach * reach
+    vx, vy, vz = gx, gy, gz
+    S[0, 0], S[0, 1], S[0, 2] = gx, gy, gz
+    n = 0  # the guess is no point of the difference: the first step only tests it and starts
+    for _ in range(_GJK_STEPS):
+        vv = vx * vx + vy * vy + vz * vz
+        if n > 0 and vv < r2:
+            return True
+        if vv <= 1e-300:
+            vx, vy, vz, vv = 1.0, 0.0, 0.0, 1.0
+        ax, ay, az = _support_piece(verts, a0, a1, fa, -vx, -vy, -vz)
+        if j < 0:
+            bx, by, bz = _support_piece(verts, b0, b1, fb, vx, vy, vz)
+        else:
+            bx, by, bz = _support_obstacle(obs, j, vx, vy, vz)
+        wx, wy, wz = ax - bx, ay - by, az - bz
+        vw = vx * wx + vy * wy + vz * wz
+        if vw > 0.0 and vw * vw >= r2 * vv:
+            return False  # every point of the difference is farther than reach along v
+        if n == 0:
+            vx, vy, vz = wx, wy, wz
+            S[0, 0], S[0, 1], S[0, 2] = wx, wy, wz
+            n = 1
+            continue
+        if vv - vw <= 1e-12 * vv:
+            return True  # converged within reach's rounding of it: call it contact
+        S[n, 0], S[n, 1], S[n, 2] = wx, wy, wz
+        n += 1
+        vx, vy, vz, n, inside = closest_on_simplex(S, n)
+        if inside:
+            return True
+    return True
+
+
+@njit(cache=True)
+def point_hull_distance(p, points, chosen, count, S):
+    """An upper bound (within 1e-9 relative) on the distance from p to the hull of
+    points[chosen[:count]]: GJK run to convergence."""
+    at = chosen[0]
+    vx, vy, vz = points[at, 0] - p[0], points[at, 1] - p[1], points[at, 2] - p[2]
+    S[0, 0], S[0, 1], S[0, 2] = vx, vy, vz
+    n = 1
+    for _ in range(64):
+        vv = vx * vx + vy * vy + vz * vz
+        if vv <= 1e-24:
+            return 0.0
+        best, at = -math.inf, chosen[0]
+        for c in range(count):
+            q = chosen[c]
+            s = -(vx * points[q, 0] + vy * points[q, 1] + vz * points[q, 2])
+            if s > best:
+                best, at = s, q
+        wx, wy, wz = points[at, 0] - p[0], points[at, 1] - p[1], points[at, 2] - p[2]
+        vw = vx * wx + vy * wy + vz * wz
+        if vv - vw <= 1e-18 * vv + 1e-24:
+            break
+        S[n, 0], S[n, 1], S[n, 2] = wx, wy, wz
+        n += 1
+        vx, vy, vz, n, inside = closest_on_simplex(S, n)
+        if inside:
+            return 0.0
+    return math.sqrt(vx * vx + vy * vy + vz * vz)
+
+
+@njit(cache=True)
+def reduce_points(points, tolerance, most):
+    """A few of the points whose hull, grown by the returned radius (≤ `tolerance` unless `most`
+    points could not reach it), contains the hull of them all: greedily the farthest point from
+    the hull of those chosen so far, from the extremes along x, y and z.
+    Returns (chosen, radius)."""
+    n = points.shape[0]
+    chosen = np.empty(max(most, 6), dtype=np.int64)
+    count = 0
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            at = int(np.argmax(sign * points[:, axis]))
+            seen = False
+            for c in range(count):
+                seen = seen or chosen[c] == at
+            if not seen:
+                chosen[count] = at
+                count += 1
+    alive = np.ones(n, dtype=np.bool_)
+    for c in range(count):
+        alive[chosen[c]] = False
+    S = np.empty((9, 3))
+    dropped = 0.0
+    while True:
+        far, far_d = -1, -1.0
+        for i in range(n):
+            if alive[i]:
+                d = point_hull_distance(points[i], points, chosen, count, S)
+                if d <= tolerance:
+                    alive[i] = False  # its distance only shrinks as the hull grows
+                    dropped = max(dropped, d)
+                elif d > far_d:
+                    far, far_d = i, d
+        if far < 0:
+            return chosen[:count].copy(), dropped
+        if count >= most:
+            return chosen[:count].copy(), max(dropped, far_d)
+        chosen[count] = far
+        count += 1
+        alive[far] = False

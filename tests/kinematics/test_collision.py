@@ -4,9 +4,10 @@
 The reference places the same obstacles as PyBullet bodies and a table box whose top is z = 0,
 and asks `getClosestPoints` (distance 0) for every link pair the checker checks, the table and
 every obstacle. The checker must never call free what PyBullet finds in contact; its false alarms
-(contact called where PyBullet finds none) are measured and bounded: 18 % (Panda) and 45 %
-(iiwa) of the PyBullet-free random configurations when measured, nearly all within 3 cm of
-contact in PyBullet (the capsules are that much fatter than the hulls of some wrist links).
+(contact called where PyBullet finds none) are measured and bounded: 2.3 % (Panda) and 2.9 %
+(iiwa) of the PyBullet-free random configurations when measured (with the capsules alone, before
+their hull pieces decided: 17 % and 45 %), nearly all the wrist pair within a few millimetres of
+contact in PyBullet (the hull pieces' 1 mm margin and simplification).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from services.kinematics.collision import (
     Scene,
 )
 from services.kinematics.collision_bench import FIVE_OBSTACLES
-from services.kinematics.collision_geometry import contains, fit_capsules
+from services.kinematics.collision_geometry import HULL_POINTS, contains, fit_capsules
 from services.kinematics.tool_extent import mesh_vertices
 from services.kinematics.urdf import bundled_urdf_path
 from services.kinematics.urdf_arm import load_urdf_arm
@@ -152,7 +153,8 @@ def _false_alarm_rate(touching, free) -> float:
 # ---------------------------------------------------------------- against PyBullet
 
 
-@pytest.mark.parametrize(("name", "bound"), [("kuka_iiwa", 0.55), ("franka_panda", 0.3)])
+# Measured (seed 5, 300 configurations, five obstacles): iiwa 2.9 %, Panda 2.3 %.
+@pytest.mark.parametrize(("name", "bound"), [("kuka_iiwa", 0.08), ("franka_panda", 0.08)])
 def test_never_calls_free_a_configuration_pybullet_finds_in_contact(name, bound, request):
     model = request.getfixturevalue("iiwa" if name == "kuka_iiwa" else "panda")
     _, touching, free, missed = _compare(
@@ -181,7 +183,8 @@ def test_test_arms_never_called_free_where_pybullet_finds_contact(name):
         path.write_text(text)
         _, touching, free, missed = _compare(model, path, scene, 150, seed=7)
     assert missed == []
-    assert _false_alarm_rate(touching, free) <= 0.6
+    # Measured: 2.0 % (five-axis), 2.0 % (six-axis; its stand-ins are exact capsules).
+    assert _false_alarm_rate(touching, free) <= 0.1
 
 
 def test_pairs_disabled_as_never_touching_never_touch_in_pybullet(panda):
@@ -218,6 +221,17 @@ def test_fitted_capsules_contain_the_meshes_convex_hull(mesh):
     for capsule in capsules:
         inside |= contains(capsule, hull_points, 1e-9)
     assert inside.all()
+    # So do their hull pieces, which decide where the capsules touch.
+    in_piece = np.zeros(len(hull_points), dtype=bool)
+    scratch = np.empty((9, 3))
+    for capsule in capsules:
+        points, radius = capsule.piece()
+        assert len(points) <= HULL_POINTS and radius < 0.01
+        chosen = np.arange(len(points))
+        for n in np.flatnonzero(~in_piece):
+            d = kernel.point_hull_distance(hull_points[n], points, chosen, len(points), scratch)
+            in_piece[n] = d <= radius + 1e-9
+    assert in_piece.all()
 
 
 def test_every_link_of_the_panda_is_folded_into_a_moving_body(panda):

@@ -29,18 +29,30 @@ def pose_of(chain, q) -> Pose:
     return Pose(position=tip[:3, 3].tolist(), orientation=matrix_quaternion(tip[:3, :3]))
 
 
-def table_crossings(cells, chain, n: int) -> np.ndarray:
-    """Configurations that touch the table and nothing else, the tip 10 cm or more above it:
-    their pose has a branch (the configuration itself) the nearest answer would take, and
-    that collides."""
+def table_crossings(solver, cells, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(a configuration through the table, a free solution of the same pose) for `n` poses. The
+    free one is found independently of the solver under test: 256 random seeds refined by the
+    plain damped least squares, checked by the checker."""
     from services.kinematics.collision import CollisionChecker, Scene
 
+    ik, chain = solver.ik, solver.model.chain
     with_table = cells.checker("arm0", "kuka_iiwa")
     without = CollisionChecker(cells.model("kuka_iiwa"), Scene(table=False))
-    q = np.random.default_rng(3).uniform(chain.lower, chain.upper, (40_000, chain.dof))
-    crossing = ~with_table.free_batch(q) & without.free_batch(q) & (chain.fk(q)[:, 2, 3] > 0.1)
-    assert crossing.sum() >= n  # about 1 in 500 of uniform configurations
-    return q[crossing][:n]
+    rng = np.random.default_rng(3)
+    q = rng.uniform(chain.lower, chain.upper, (8000, chain.dof))
+    crossing = q[~with_table.free_batch(q) & without.free_batch(q)]
+    out = []
+    for through in crossing:
+        target = chain.fk(through)
+        seeds = rng.uniform(chain.lower, chain.upper, (256, chain.dof))
+        found, ok, *_ = ik._batch_refine(np.repeat(target[None], len(seeds), axis=0), seeds)
+        found = found[ok]
+        free = found[with_table.free_batch(found)] if len(found) else found
+        if len(free):
+            out.append((through, free[0]))
+            if len(out) == n:
+                return out
+    raise AssertionError(f"only {len(out)} poses with a branch through the table and a free one")
 
 
 def test_a_pose_whose_nearest_branch_hits_the_table_gets_a_free_one(solver, cells):
@@ -48,31 +60,32 @@ def test_a_pose_whose_nearest_branch_hits_the_table_gets_a_free_one(solver, cell
     arm = cells.arm_for("arm0", chain)
     assert arm == "kuka_iiwa"
     checker = cells.checker("arm0", arm)
-    crossings = table_crossings(cells, chain, 8)
+    cases = table_crossings(solver, cells, 6)
     moved = 0
-    for q in crossings:
-        plain = solve_poses(solver, [pose_of(chain, q)], current=q)
-        assert np.abs(plain.joint_positions[0] - q).max() < 1e-4  # the colliding branch itself
-        free = solve_poses(
-            solver, [pose_of(chain, q)], current=q, is_free=cells.is_free("arm0", arm)
-        )
-        if free.solved[0]:
+    for through, _free in cases:
+        pose = pose_of(chain, through)
+        plain = solve_poses(solver, [pose], current=through)
+        assert np.abs(plain.joint_positions[0] - through).max() < 1e-4  # the colliding branch
+        guarded = solve_poses(solver, [pose], current=through, is_free=cells.is_free("arm0", arm))
+        if guarded.solved[0]:
             moved += 1
-            assert checker.check(free.joint_positions[0]) is None
-            assert free.position_error_m[0] < 1e-5 and free.orientation_error_rad[0] < 1e-5
-            assert free.reasons == [""]
+            assert checker.check(guarded.joint_positions[0]) is None
+            assert guarded.position_error_m[0] < 1e-5 and guarded.orientation_error_rad[0] < 1e-5
+            assert guarded.reasons == [""]
         else:
-            assert free.reasons == ["collision"]
-    # a tip 10 cm or more above the table is reached without touching it on most of them
-    assert moved >= 6, moved
+            assert guarded.reasons == ["collision"]
+    # each pose has a free branch (the reference found one): the solver finds one on (nearly) all
+    assert moved >= len(cases) - 1, moved
 
 
 def test_several_free_solutions_are_all_free_and_exact(solver, cells):
     chain = solver.model.chain
     checker = cells.checker("arm0", "kuka_iiwa")
-    q = table_crossings(cells, chain, 1)[0]
+    q = np.random.default_rng(8).uniform(chain.lower, chain.upper, (500, chain.dof))
+    high = q[checker.free_batch(q) & (chain.fk(q)[:, 2, 3] > 0.5)]  # well clear of the table
+    q_free = high[0]
     answer = solve_poses(
-        solver, [pose_of(chain, q)], solutions=6, is_free=cells.is_free("arm0", "kuka_iiwa")
+        solver, [pose_of(chain, q_free)], solutions=6, is_free=cells.is_free("arm0", "kuka_iiwa")
     )
     (branches,) = answer.solutions
     assert len(branches.q) >= 2
