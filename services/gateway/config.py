@@ -56,6 +56,16 @@ class GatewaySettings(ServiceSettings):
     """The gateway's CPU niceness: the loop's processes come first when the cores are busy."""
     max_body_bytes: int = Field(4 * 1024 * 1024, gt=0, le=256 * 1024 * 1024)
     """Larger request bodies get 413."""
+    max_binary_body_bytes: int = Field(192 * 1024 * 1024, gt=0, le=1024 * 1024 * 1024)
+    """Larger Apache Arrow bodies of `POST /infer` get 413: 1,048,576 rows of a 7-joint arm's
+    poses with their seeds are 118 MB."""
+    infer_chunk_rows: int = Field(65_536, ge=1, le=1_048_576)
+    """A binary batch of more rows goes to pinn as chunks of at most this many, on every live pinn
+    replica at once (65,536: measured by `python -m bench.ik_batch`; smaller chunks cost more
+    round trips, larger ones keep a replica busy for longer per chunk and the other idle at the end)."""
+    infer_chunks_in_flight: int = Field(2, ge=1, le=8)
+    """Chunks sent to one pinn replica before its first answer came: with 2, the next chunk is
+    already there when the replica finishes one."""
     max_epochs: int = Field(100_000, ge=1, le=100_000)
     """`POST /train` refuses more epochs than this (the schemathesis run sets 5)."""
     max_train_points: int = Field(2_000_000, ge=4, le=3_000_000)

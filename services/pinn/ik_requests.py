@@ -2,7 +2,8 @@
 
 `answer(request, served, instance)` is what the pinn node's IK queryables run: a planar model
 answers (x, y) `targets` / `relative_targets`, a spatial one `poses`
-(`services.pinn.spatial.pose_ik`); the other kind of target, a malformed combination or the
+(`services.pinn.spatial.pose_ik`); `answer_batch(batch, served, instance)` does the same for a
+binary batch (`services.common.ik_wire`), from its arrays; the other kind of target, a malformed combination or the
 solver's own refusal raise `BadRequest` naming the field (the node answers `ok: false` and counts
 the drop); an unknown `model_id` or no model deployed answer `ok: false` saying so.
 """
@@ -13,6 +14,8 @@ import time
 
 import numpy as np
 
+from services.common import ik_wire
+from services.common.ik_wire import IKBatch, IKBatchAnswer
 from services.common.messages import IKRequest, IKResponse
 from services.pinn import family
 
@@ -191,3 +194,160 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float, cel
         elapsed_ms=(time.perf_counter() - started) * 1e3,
         replica=instance,
     )
+
+
+# ---------------------------------------------------------------- binary batches
+
+
+def _batch_model(ids: IKRequest, served, kind: str):
+    """`_model_of_kind` for a binary batch: the other kind of arm is told by the `z` column."""
+    try:
+        return _model_of_kind(ids, served, kind)
+    except BadRequest as exc:
+        raise BadRequest(
+            f"{exc} (columns x, y for the planar arm; x, y, z and qx, qy, qz, qw for poses)", "z"
+        ) from None
+
+
+def answer_batch(batch: IKBatch, served, instance: str) -> IKBatchAnswer | IKResponse:
+    """The answer to a binary batch (`services.common.ik_wire`): solved straight from its arrays
+    (no per-element Python above `SINGLE_POSE_LIMIT` poses), or the refusal (an unknown model,
+    none deployed) as an `IKResponse`; BadRequest naming the Arrow column (`x`, `qx`, `seed0`,
+    ...) or query parameter (`joint_positions`, `aim`) for a malformed one."""
+    started = time.perf_counter()
+    # The model lookup takes the request's robot and model id only.
+    ids = IKRequest.model_construct(robot=batch.robot, model_id=batch.model_id)
+    if batch.kind in (ik_wire.TARGETS, ik_wire.RELATIVE):
+        if batch.aim:
+            raise BadRequest("an aim is a pose's tool axis: give poses (x, y, z, qx ... qw)", "aim")
+        model_id, solver, refusal = _batch_model(ids, served, family.PLANAR)
+        if refusal is not None:
+            return refusal
+        current = _batch_current(batch, 2, "the planar 2R arm")
+        if batch.kind == ik_wire.RELATIVE and current is None:
+            raise BadRequest(
+                "relative targets need the joint positions they were seen from "
+                "(seed0, seed1 columns, or joint_positions)",
+                "joint_positions",
+            )
+        try:
+            if batch.kind == ik_wire.RELATIVE:
+                result = solver.solve_relative(batch.targets, current)
+            else:
+                result = solver.solve(batch.targets, current)
+        except ValueError as exc:
+            raise BadRequest(str(exc), "x") from exc
+        return IKBatchAnswer(
+            joint_positions=np.asarray(result.joint_positions, dtype=float),
+            reachable=np.asarray(result.reachable, dtype=bool),
+            position_error_m=np.asarray(result.position_error_m, dtype=float),
+            model_id=model_id or "",
+            replica=instance,
+            elapsed_ms=(time.perf_counter() - started) * 1e3,
+        )
+    model_id, solver, refusal = _batch_model(ids, served, family.SPATIAL)
+    if refusal is not None:
+        return refusal
+    answer = _solve_pose_rows(solver, batch)
+    return IKBatchAnswer(
+        joint_positions=answer.joint_positions,
+        reachable=np.asarray(answer.solved, dtype=bool),
+        position_error_m=answer.position_error_m,
+        orientation_error_rad=answer.orientation_error_rad,
+        model_id=model_id or "",
+        replica=instance,
+        elapsed_ms=(time.perf_counter() - started) * 1e3,
+    )
+
+
+def _batch_current(batch: IKBatch, dof: int, arm: str) -> np.ndarray | None:
+    """The joints to stay near: (rows, dof) seeds, (dof,) current, or None; checked against dof."""
+    if batch.seeds is not None:
+        if batch.seeds.shape[1] != dof:
+            given = batch.seeds.shape[1]
+            column = f"seed{min(given, dof)}" if given > dof else f"seed{given}"
+            raise BadRequest(
+                f"{arm} has {dof} joints: give seed0..seed{dof - 1}, got {given} seed columns",
+                column,
+            )
+        return batch.seeds
+    if batch.current is not None:
+        if batch.current.shape != (dof,):
+            raise BadRequest(
+                f"{arm} has {dof} joints, got {batch.current.shape[0]}", "joint_positions"
+            )
+        return batch.current
+    return None
+
+
+def pose_rows_matrices(rows: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) poses from (N, 3) positions or (N, 7) positions and quaternions (x, y, z, w),
+    normalised as `messages.Pose` does (the same arithmetic, so that a pose sent as JSON and as
+    a binary row solves alike); BadRequest naming `qx` for a quaternion far from unit norm."""
+    n = rows.shape[0]
+    out = np.zeros((n, 4, 4))
+    out[:, 0, 0] = out[:, 1, 1] = out[:, 2, 2] = out[:, 3, 3] = 1.0
+    out[:, :3, 3] = rows[:, :3]
+    if rows.shape[1] == 7:
+        x, y, z, w = (rows[:, 3 + i] for i in range(4))
+        norm = np.sqrt(x * x + y * y + z * z + w * w)
+        bad = ~((norm > 0.5) & (norm < 2.0))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise BadRequest(
+                f"row {i}: qx, qy, qz, qw must be a unit quaternion (x, y, z, w), its norm is "
+                f"{norm[i]:.3g}",
+                "qx",
+            )
+        x, y, z, w = x / norm, y / norm, z / norm, w / norm
+        out[:, 0, 0] = 1 - 2 * (y * y + z * z)
+        out[:, 0, 1] = 2 * (x * y - z * w)
+        out[:, 0, 2] = 2 * (x * z + y * w)
+        out[:, 1, 0] = 2 * (x * y + z * w)
+        out[:, 1, 1] = 1 - 2 * (x * x + z * z)
+        out[:, 1, 2] = 2 * (y * z - x * w)
+        out[:, 2, 0] = 2 * (x * z - y * w)
+        out[:, 2, 1] = 2 * (y * z + x * w)
+        out[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
+def _solve_pose_rows(solver, batch: IKBatch):
+    """`pose_ik.solve_poses` for one solution per pose, from the batch's arrays."""
+    from services.pinn.spatial import pose_ik
+
+    has_orientation = batch.kind == ik_wire.POSES
+    if batch.aim:
+        if not has_orientation:
+            raise BadRequest(
+                "an aim is the orientation's z axis: give the qx, qy, qz, qw columns", "qx"
+            )
+        solver = solver.aiming()
+    elif not has_orientation and not solver.model.position_only:
+        raise BadRequest(
+            "this model solves full poses: give the orientation columns qx, qy, qz, qw", "qx"
+        )
+    dof = solver.ik.dof
+    current = _batch_current(batch, dof, f"the {solver.model.chain.name} arm")
+    targets = pose_rows_matrices(batch.targets)
+    rng = np.random.default_rng(0)
+    if len(targets) <= pose_ik.SINGLE_POSE_LIMIT:
+        per_row = current is not None and current.ndim == 2
+        answers = [
+            pose_ik._solve_near(solver, t, current[i] if per_row else current, rng)  # type: ignore[index]
+            for i, t in enumerate(targets)
+        ]
+        answer = pose_ik.PoseAnswer(
+            np.array([a.q for a in answers]),
+            np.array([a.ok for a in answers]),
+            np.array([a.position_error for a in answers]),
+            np.array([a.orientation_error for a in answers]),
+        )
+    else:
+        result = solver.solve_batch(targets, current, rng=rng)
+        answer = pose_ik.PoseAnswer(
+            result.q, result.ok, result.position_error, result.orientation_error
+        )
+    if solver.model.position_only and not batch.aim and has_orientation:
+        answer.solved &= answer.orientation_error_rad <= solver.ik.options.tol_orientation
+    return answer

@@ -7,6 +7,12 @@ that received it; an API query always on the API worker thread, so that an HTTP 
 (or names neither `targets` nor `relative_targets`, ...) answers `ok: false` with an `error`
 naming the field and is counted as dropped (`ik`). What the answer is comes from
 `services.pinn.ik_requests` (no Zenoh); this module is the transport around it.
+
+Binary batches (`services.common.ik_wire`, what the gateway sends for an Arrow `POST /infer`)
+come on `PINN_IK_API` too, told apart by their first bytes (`ik_wire.MAGIC`): decoded into numpy
+views of the payload, solved from those arrays (`ik_requests.answer_batch`) and answered in the
+same binary format; a refused one answers the usual `IKResponse` JSON (`ok: false`, the error
+naming the column). The loop's `PINN_IK` takes JSON only.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 import zenoh
 from pydantic import ValidationError
 
+from services.common import ik_wire
 from services.common.codec import MAX_JSON_BYTES, encode, to_bytes, validation_summary
 from services.common.messages import IKRequest, IKResponse
 from services.common.priority import normal_thread
@@ -80,17 +87,19 @@ class IKQueries:
         except Exception:  # noqa: BLE001
             raw = b"\xff"
         try:
-            self._api_pool.submit(self._reply, query, raw, True)
+            self._api_pool.submit(self._reply, query, raw, True, True)
         except RuntimeError:  # the pool is shut down: the node is stopping
             pass
 
-    def _reply(self, query: zenoh.Query, raw: bytes, drop: bool = False) -> None:
+    def _reply(self, query: zenoh.Query, raw: bytes, drop: bool = False, api: bool = False) -> None:
         try:
-            response = self.answer(raw)
+            # Binary batches on the API key only: a loop query is JSON whatever it starts with.
+            binary = api and ik_wire.is_wire(raw)
+            response = self.answer_binary(raw) if binary else self.answer(raw)
             # express: sent at once, not held back to batch with other messages.
             query.reply(
                 query.key_expr,
-                response.model_dump_json().encode(),
+                response if isinstance(response, bytes) else response.model_dump_json().encode(),
                 express=True,
                 priority=zenoh.Priority.INTERACTIVE_HIGH,
             )
@@ -127,3 +136,25 @@ class IKQueries:
         else:
             self.runtime.count("ik_refused")
         return response
+
+    def answer_binary(self, raw: bytes) -> bytes | IKResponse:
+        """A binary batch's answer (`ik_wire` bytes), or the refusal as an `IKResponse`."""
+        self.runtime.count("ik_requests")
+        self.runtime.count("ik_binary_requests")
+        try:
+            batch = ik_wire.decode_request(raw)
+            response = ik_requests.answer_batch(batch, self.served, self.instance)
+        except ik_wire.WireError as exc:
+            reason = f"{exc.field}: {exc}" if not str(exc).startswith(f"{exc.field}:") else str(exc)
+            self.runtime.drops.drop("ik", reason)
+            return IKResponse(ok=False, error=reason)
+        except BadRequest as exc:
+            reason = f"{exc.field}: {exc}"
+            self.runtime.drops.drop("ik", reason)
+            return IKResponse(ok=False, error=reason)
+        if isinstance(response, IKResponse):
+            self.runtime.count("ik_refused")
+            return response
+        self.runtime.count("ik_targets", response.rows)
+        self.runtime.record_latency("ik_solve", response.elapsed_ms)
+        return ik_wire.encode_answer(response)

@@ -128,10 +128,11 @@ def test_the_token_is_sent_as_a_bearer_header_and_without_it_the_gateway_refuses
 
 
 def test_a_batch_over_the_split_size_comes_back_whole_and_in_order(client):
-    n = MAX_BATCH + 4_464  # 70,000: two requests at the gateway's limit
+    n = MAX_BATCH + 4_464  # 70,000: two JSON requests at the gateway's limit
     targets = in_reach(n, seed=4)
 
-    result = client.infer(targets)
+    with Client(client.url, token=TOKEN, timeout=60, arrow=False) as json_only:
+        result = json_only.infer(targets)
 
     assert result.requests == 2
     assert result.joint_positions.shape == (n, 2)
@@ -142,10 +143,15 @@ def test_a_batch_over_the_split_size_comes_back_whole_and_in_order(client):
     assert np.allclose(result.world_targets, targets)
 
     # The same targets in 7 requests of 10,000: the same joints, row for row.
-    with Client(client.url, token=TOKEN, max_batch=10_000, timeout=60) as small:
+    with Client(client.url, token=TOKEN, max_batch=10_000, timeout=60, arrow=False) as small:
         again = small.infer(targets)
     assert again.requests == 7
     assert np.array_equal(again.joint_positions, result.joint_positions)
+
+    # With pyarrow (here) the client sends it as one Arrow request: the same joints.
+    arrowed = client.infer(targets)
+    assert arrowed.requests == 1
+    assert np.array_equal(arrowed.joint_positions, result.joint_positions)
 
 
 def test_train_returns_a_job_that_reads_back_and_waits_until_done(client):

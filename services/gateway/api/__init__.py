@@ -84,7 +84,11 @@ def create_app(
     app.state.stopping = threading.Event()
     app.state.metrics = metrics.ApiMetrics(bus, store, settings.robots)
     install_error_handlers(app)
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(
+        BodySizeLimit,
+        max_bytes=settings.max_body_bytes,
+        binary_max_bytes=settings.max_binary_body_bytes,
+    )
     for module in (health, train, infer, models, robots, metrics, console, live):
         app.include_router(module.router)
     return app

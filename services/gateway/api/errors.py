@@ -165,18 +165,27 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(Exception, _on_unexpected)
 
 
-class BodySizeLimit:
-    """Answers 413 to a request body over `max_bytes`, announced (Content-Length) or streamed."""
+ARROW_STREAM = b"application/vnd.apache.arrow.stream"
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+
+class BodySizeLimit:
+    """Answers 413 to a request body over `max_bytes`, announced (Content-Length) or streamed;
+    an Apache Arrow body (`POST /infer`'s binary batches) over `binary_max_bytes`."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int, binary_max_bytes: int | None = None) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.binary_max_bytes = binary_max_bytes or max_bytes
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
         length = None
+        max_bytes = self.max_bytes
+        for name, value in scope.get("headers", ()):
+            if name == b"content-type" and value.split(b";", 1)[0].strip().lower() == ARROW_STREAM:
+                max_bytes = self.binary_max_bytes
         for name, value in scope.get("headers", ()):
             if name == b"content-length":
                 try:
@@ -186,8 +195,8 @@ class BodySizeLimit:
                         send, 400, "Content-Length is not a number", "content-length"
                     )
                     return
-        if length is not None and length > self.max_bytes:
-            await self._too_large(send, length)
+        if length is not None and length > max_bytes:
+            await self._too_large(send, length, max_bytes)
             return
         if length is not None or scope.get("method") in ("GET", "HEAD", "OPTIONS"):
             await self.app(scope, receive, send)
@@ -201,8 +210,8 @@ class BodySizeLimit:
                 buffered.append(message)
                 break
             size += len(message.get("body", b""))
-            if size > self.max_bytes:
-                await self._too_large(send, size)
+            if size > max_bytes:
+                await self._too_large(send, size, max_bytes)
                 return
             buffered.append(message)
             if not message.get("more_body", False):
@@ -215,11 +224,11 @@ class BodySizeLimit:
 
         await self.app(scope, replay, send)
 
-    async def _too_large(self, send: Send, size: int) -> None:
+    async def _too_large(self, send: Send, size: int, max_bytes: int) -> None:
         await self._reject(
             send,
             413,
-            f"request body of {size}+ bytes exceeds the limit of {self.max_bytes} bytes",
+            f"request body of {size}+ bytes exceeds the limit of {max_bytes} bytes",
             "body",
         )
 

@@ -9,7 +9,14 @@ with Client("http://127.0.0.1:8080", token="...") as client:
     result.reachable        # (2,) bool
 """
 
-from pinnbot_client.client import MAX_BATCH, MAX_BODY_BYTES, Client, __version__
+from pinnbot_client.client import (
+    ARROW_MIN_ROWS,
+    MAX_ARROW_ROWS,
+    MAX_BATCH,
+    MAX_BODY_BYTES,
+    Client,
+    __version__,
+)
 from pinnbot_client.errors import (
     ApiError,
     BadGateway,
@@ -31,6 +38,8 @@ from pinnbot_client.errors import (
 from pinnbot_client.results import IKResult, Job, Model, Models, Readiness, Robot, SceneObject
 
 __all__ = [
+    "ARROW_MIN_ROWS",
+    "MAX_ARROW_ROWS",
     "MAX_BATCH",
     "MAX_BODY_BYTES",
     "ApiError",

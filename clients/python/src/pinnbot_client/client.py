@@ -1,12 +1,16 @@
-"""`Client`: the pinnbot gateway over HTTP (JSON), on one kept-alive `httpx.Client`.
+"""`Client`: the pinnbot gateway over HTTP (JSON, and Apache Arrow for big batches), on one
+kept-alive `httpx.Client`.
 
     with Client("http://127.0.0.1:8080", token=os.environ.get("PINNBOT_API_TOKEN")) as client:
         result = client.infer(np.array([[0.5, 0.3], [0.2, 0.6]]))
 
-A batch larger than the gateway takes in one request (65,536 targets, and its body limit of
-4 MiB: about 30,000 poses) is sent as several requests, in order, and the answers joined; the
-requests after the first name the model that answered the first, so that a deploy in between
-cannot mix two models in one result.
+A batch of at least `arrow_min_rows` (4,096) targets goes as an Arrow IPC stream when `pyarrow`
+is importable (`pip install pinnbot-client[arrow]`): raw float64 columns both ways, up to
+1,048,576 rows a request; a smaller one, or any without pyarrow, as JSON. A batch larger than the
+gateway takes in one request (JSON: 65,536 targets, and its body limit of 4 MiB: about 30,000
+poses) is sent as several requests, in order, and the answers joined; the requests after the
+first name the model that answered the first, so that a deploy in between cannot mix two models
+in one result.
 """
 
 from __future__ import annotations
@@ -39,6 +43,24 @@ MAX_BATCH = 65_536
 """Targets the gateway takes in one JSON request (services/common/messages.py MAX_BATCH)."""
 MAX_BODY_BYTES = 4 * 1024 * 1024
 """The gateway's default request body limit (PINNBOT_GATEWAY_MAX_BODY_BYTES)."""
+MAX_ARROW_ROWS = 1_048_576
+"""Rows the gateway takes in one Arrow request."""
+ARROW_MIN_ROWS = 4096
+"""Batches from this many rows go as Arrow (when pyarrow is importable)."""
+ARROW_STREAM = "application/vnd.apache.arrow.stream"
+_ARROW_COLUMNS = {2: ("x", "y"), 3: ("x", "y", "z"), 7: ("x", "y", "z", "qx", "qy", "qz", "qw")}
+
+
+def _pyarrow() -> Any:
+    """The pyarrow module, or None when it is not installed."""
+    try:
+        import pyarrow
+        import pyarrow.ipc
+    except ImportError:
+        return None
+    return pyarrow
+
+
 DEFAULT_TIMEOUT_S = 30.0
 
 _BATCH_INDEX = re.compile(r"^(targets|relative_targets|poses)([.\[])(\d+)")
@@ -77,8 +99,11 @@ class Client:
     `token` is sent as `Authorization: Bearer <token>` (the gateway's PINNBOT_API_TOKEN; every
     POST and DELETE needs it when the gateway has one). `timeout` (s, or an `httpx.Timeout`)
     bounds each request; `robot_id` is the robot of calls that do not name one. `max_batch` and
-    `max_body_bytes` are where a batch is split (the gateway's limits). `transport`, `headers`:
-    passed to the `httpx.Client` (e.g. `httpx.HTTPTransport(retries=2)`), reachable as `.http`.
+    `max_body_bytes` are where a JSON batch is split (the gateway's limits), `max_arrow_rows`
+    an Arrow one. `arrow`: None (default) sends batches of at least `arrow_min_rows` targets as
+    Arrow when pyarrow is importable, True always (ImportError without pyarrow), False never.
+    `transport`, `headers`: passed to the `httpx.Client` (e.g.
+    `httpx.HTTPTransport(retries=2)`), reachable as `.http`.
     """
 
     def __init__(
@@ -92,7 +117,17 @@ class Client:
         max_body_bytes: int = MAX_BODY_BYTES,
         transport: httpx.BaseTransport | None = None,
         headers: Mapping[str, str] | None = None,
+        arrow: bool | None = None,
+        arrow_min_rows: int = ARROW_MIN_ROWS,
+        max_arrow_rows: int = MAX_ARROW_ROWS,
     ) -> None:
+        if arrow and _pyarrow() is None:
+            raise ImportError("arrow=True needs pyarrow: pip install 'pinnbot-client[arrow]'")
+        if max_arrow_rows < 1:
+            raise ValueError(f"max_arrow_rows: at least 1, got {max_arrow_rows}")
+        self.arrow = arrow
+        self.arrow_min_rows = arrow_min_rows
+        self.max_arrow_rows = max_arrow_rows
         if max_batch < 1:
             raise ValueError(f"max_batch: at least 1, got {max_batch}")
         if max_body_bytes < 1024:
@@ -139,13 +174,16 @@ class Client:
         content: bytes | None = None,
         params: Mapping[str, Any] | None = None,
         ok: tuple[int, ...] = (),
+        content_type: str = "application/json",
     ) -> httpx.Response:
         """One request; the response if its status is 2xx (or in `ok`), else the ApiError for it."""
         headers = None
         if json_body is not None:
             content = _encode(json_body)
         if content is not None:
-            headers = {"Content-Type": "application/json"}
+            headers = {"Content-Type": content_type}
+            if content_type == ARROW_STREAM:
+                headers["Accept"] = ARROW_STREAM
         try:
             response = self.http.request(
                 method, path, content=content, params=params, headers=headers
@@ -248,9 +286,11 @@ class Client:
             base["aim"] = True
 
         started = time.perf_counter()
-        answers: list[dict[str, Any]] = []
         if model_id is not None:
             base["model_id"] = model_id
+        if self._uses_arrow(rows.shape[0]):
+            return self._infer_arrow(rows, relative, base, started)
+        answers: list[dict[str, Any]] = []
         # `_chunks` encodes each request when it is asked for the next: the model of the first
         # answer, put in `base`, goes into every request after it.
         for offset, n, body in self._chunks(rows, form, base):
@@ -271,6 +311,65 @@ class Client:
                 base["model_id"] = answer["model_id"]
             answers.append(answer)
         return _join(answers, (time.perf_counter() - started) * 1e3)
+
+    def _uses_arrow(self, n: int) -> bool:
+        if self.arrow is False:
+            return False
+        return not (self.arrow is None and (n < self.arrow_min_rows or _pyarrow() is None))
+
+    def _infer_arrow(
+        self, rows: np.ndarray, relative: bool, base: dict[str, Any], started: float
+    ) -> IKResult:
+        """`infer` as Arrow requests of at most `max_arrow_rows` rows each."""
+        pa = _pyarrow()
+        params: dict[str, str] = {"robot_id": base["robot_id"]}
+        if "joint_positions" in base:
+            params["joint_positions"] = ",".join(repr(float(v)) for v in base["joint_positions"])
+        if base.get("aim"):
+            params["aim"] = "true"
+        if relative:
+            params["relative"] = "true"
+        if "model_id" in base:
+            params["model_id"] = base["model_id"]
+        names = _ARROW_COLUMNS[rows.shape[1]]
+        parts: list[dict[str, Any]] = []
+        for offset in range(0, rows.shape[0], self.max_arrow_rows):
+            chunk = rows[offset : offset + self.max_arrow_rows]
+            columns = np.ascontiguousarray(chunk.T)
+            table = pa.Table.from_arrays([pa.array(c) for c in columns], names=list(names))
+            sink = pa.BufferOutputStream()
+            with pa.ipc.new_stream(sink, table.schema) as writer:
+                writer.write_table(table)
+            try:
+                response = self._send(
+                    "POST",
+                    "/infer",
+                    content=sink.getvalue().to_pybytes(),
+                    params=params,
+                    content_type=ARROW_STREAM,
+                )
+            except ApiError as exc:
+                raise _shift_row(exc, offset) from None
+            part = _arrow_answer(pa, response, chunk.shape[0], self.url)
+            if "model_id" not in params and part["model_id"]:
+                params["model_id"] = part["model_id"]
+            parts.append(part)
+        world = rows.copy() if rows.shape[1] == 2 and not relative else None
+        solve = [p["solve_ms"] for p in parts if p["solve_ms"] is not None]
+        return IKResult(
+            joint_positions=_cat([p["q"] for p in parts]),
+            reachable=_cat([p["reachable"] for p in parts]),
+            position_error_m=_cat([p["position_error_m"] for p in parts]),
+            orientation_error_rad=None
+            if any(p["orientation_error_rad"] is None for p in parts)
+            else _cat([p["orientation_error_rad"] for p in parts]),
+            raw_position_error_m=None,
+            world_targets=world,
+            model_id=parts[0]["model_id"],
+            elapsed_ms=(time.perf_counter() - started) * 1e3,
+            solve_ms=float(sum(solve)) if solve else None,
+            requests=len(parts),
+        )
 
     def _chunks(
         self, rows: np.ndarray, form: str, base: Mapping[str, Any]
@@ -395,6 +494,67 @@ def _optional(answers: list[dict[str, Any]], key: str, n: int) -> np.ndarray | N
     if sum(len(p) for p in parts) != n:
         raise PinnbotError(f"the gateway gave {key} for some requests of the batch only")
     return np.asarray([x for p in parts for x in p], dtype=np.float64)
+
+
+def _cat(parts: list[np.ndarray]) -> np.ndarray:
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+_ROW = re.compile(r"\brow (\d+)")
+
+
+def _shift_row(error: ApiError, offset: int) -> ApiError:
+    """A 422 about row i of a later Arrow request of a split batch names row offset + i."""
+    if not offset or not _ROW.search(error.message):
+        return error
+    message = _ROW.sub(lambda m: f"row {int(m.group(1)) + offset}", error.message, count=1)
+    return type(error)(
+        error.status,
+        message,
+        field=error.field,
+        detail=error.detail,
+        body=error.body,
+        method=error.method,
+        url=error.url,
+    )
+
+
+def _arrow_answer(pa: Any, response: httpx.Response, n: int, url: str) -> dict[str, Any]:
+    """The columns of one Arrow answer as numpy arrays, with its metadata."""
+    kind = response.headers.get("content-type", "")
+    try:
+        if not kind.startswith(ARROW_STREAM):
+            raise ValueError(f"the gateway answered {kind!r}, not Arrow")
+        table = pa.ipc.open_stream(response.content).read_all()
+        meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
+        names = table.column_names
+        dof = sum(1 for c in names if c.startswith("q") and c[1:].isdigit())
+        if table.num_rows != n or dof == 0:
+            raise ValueError(f"{table.num_rows} rows of {dof} joints for {n} targets")
+
+        def column(name: str, dtype: Any) -> np.ndarray:
+            return np.asarray(table.column(name).to_numpy(), dtype=dtype)
+
+        q = np.empty((n, dof))
+        for i in range(dof):
+            q[:, i] = column(f"q{i}", np.float64)
+        return {
+            "q": q,
+            "reachable": column("reachable", bool),
+            "position_error_m": column("position_error_m", np.float64),
+            "orientation_error_rad": column("orientation_error_rad", np.float64)
+            if "orientation_error_rad" in names
+            else None,
+            "model_id": meta.get("model_id", ""),
+            "solve_ms": float(meta["solve_ms"]) if "solve_ms" in meta else None,
+        }
+    except (ValueError, KeyError, pa.ArrowException) as exc:
+        raise BadGateway(
+            response.status_code,
+            f"unusable Arrow answer: {exc}",
+            method="POST",
+            url=url + "/infer",
+        ) from exc
 
 
 def _join(answers: list[dict[str, Any]], elapsed_ms: float) -> IKResult:
