@@ -70,5 +70,6 @@ nav:
       - Reliability: capabilities/reliability.md
       - Secure bus: capabilities/secure-bus.md
       - Python client: capabilities/python-client.md
+      - Collision-free IK: capabilities/collision-free-ik.md
   - Results: results.md
   - How far this design goes: design-limits.md
