@@ -50,18 +50,40 @@ def _ros_topic(topic: str) -> str:
 
 # The ROS side of the bridge (services/ros2_bridge/ros_keys.py), robots as `*`. A robot only ROS
 # drives uses the settings' topics; these are their defaults (`Ros2BridgeSettings`): other
-# names need adding here.
-_ROS_OUT = [
+# names (a namespace, a ROS robot's topics, another TRAJECTORY_CONTROLLER) need adding here.
+_FJT = "joint_trajectory_controller/follow_joint_trajectory/_action"
+"""The trajectory action's services and topics (`/<controller>/follow_joint_trajectory/_action/
+...`), at the root with one robot bridged, under `/<robot>` with several."""
+_ROS_LATCHED = [
     _ros_topic(t)
     for t in (
-        "/*/joint_states",
-        "/*/camera/image_raw",
-        "/*/camera/camera_info",
-        "/*/detections",
-        "/*/joint_trajectory",
-        "/*/ik_solution",
-        "/forward_position_controller/commands",
+        "/robot_description",
+        "/*/robot_description",
+        "/tf_static",
+        f"/{_FJT}/status",
+        f"/*/{_FJT}/status",
     )
+]
+"""TRANSIENT_LOCAL topics: Zenoh advanced publishers (`services/ros2_bridge/publisher.py`)."""
+_ROS_OUT = [
+    *_ROS_LATCHED,
+    *(
+        _ros_topic(t)
+        for t in (
+            "/joint_states",
+            "/*/joint_states",
+            "/tf",
+            "/clock",
+            "/*/camera/image_raw",
+            "/*/camera/camera_info",
+            "/*/detections",
+            "/*/joint_trajectory",
+            "/*/ik_solution",
+            f"/{_FJT}/feedback",
+            f"/*/{_FJT}/feedback",
+            "/forward_position_controller/commands",
+        )
+    ),
 ]
 _ROS_IN = [
     _ros_topic(t)
@@ -72,6 +94,22 @@ _ROS_IN = [
         "/*/camera/camera_info",
     )
 ]
+_ROS_SERVED = [
+    _ros_topic(t)
+    for t in (
+        "/compute_ik",
+        *(
+            f"{ns}/{_FJT}/{verb}"
+            for ns in ("", "/*")
+            for verb in ("send_goal", "cancel_goal", "get_result")
+        ),
+    )
+]
+"""The bridge's ROS services (queryables, `services/ros2_bridge/service.py`)."""
+_ADV = [f"{k}/@adv/**" for k in _ROS_LATCHED]
+"""An advanced publisher's own keys (zenoh-ext, `<key>/@adv/pub/<zid>/<eid>/...`, a verbatim
+chunk no `**` of the data key reaches): its cache's queryable, its liveliness token (publisher
+detection) and the heartbeat it puts for sample-miss detection."""
 
 _PINN_SERVED = (keys.PINN_IK, keys.PINN_IK_API, keys.pinn_models("*"), keys.pinn_jobs("*"))
 
@@ -174,8 +212,10 @@ TABLE: dict[str, Grants] = {
     ),
     "ros2_bridge": _with(
         _service("ros2_bridge"),
-        # joint states and camera of a robot only ROS drives, and the ROS topics it feeds
-        put=[keys.joint_states(R), keys.camera_image(R), *_ROS_OUT],
+        # joint states and camera of a robot only ROS drives, the ROS topics it feeds, and the
+        # joint targets of a FollowJointTrajectory goal (services/ros2_bridge/action.py: only
+        # while nobody else, the loop, publishes the robot's, unless TRAJECTORY_OVERRIDE)
+        put=[keys.joint_states(R), keys.camera_image(R), keys.joint_targets(R), *_ROS_OUT, *_ADV],
         subscribe=[
             keys.joint_states(R),
             keys.camera_image(R),
@@ -183,9 +223,11 @@ TABLE: dict[str, Grants] = {
             keys.joint_targets(R),
             *_ROS_IN,
         ],
-        query=[keys.PINN_IK],
-        queryable=[keys.description(R)],
-        liveliness=[ROS_ADMIN],
+        # IK goals (`ik`), /compute_ik (`ik_api`), each robot's URDF (robot_state.py)
+        query=[keys.PINN_IK, keys.PINN_IK_API, keys.description(R)],
+        # a ROS robot's description, the ROS services, the latched topics' caches
+        queryable=[keys.description(R), *_ROS_SERVED, *_ADV],
+        liveliness=[ROS_ADMIN, *_ADV],
     ),
     OBSERVER: _grants(
         subscribe=[

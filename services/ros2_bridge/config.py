@@ -54,6 +54,19 @@ class Ros2BridgeSettings(ServiceSettings):
     )
     """The arm the IK goals are for (`PINNBOT_ARM`, as pinn and sim_robot read it)."""
     ik_timeout_s: float = Field(1.0, gt=0, le=30)
+    """How long pinn has for an IK goal, and for a `/compute_ik` request that sets no timeout."""
+    compute_ik: bool = True
+    """Serve `/compute_ik` (moveit_msgs/srv/GetPositionIK) for the robots shown."""
+    trajectory_controller: Annotated[
+        str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)
+    ] = "joint_trajectory_controller"
+    """Whose `follow_joint_trajectory` action the bridge serves for each robot sim_robot runs."""
+    trajectory_action: bool = True
+    trajectory_override: bool = False
+    """Let a trajectory goal drive a robot whose joint targets someone else (the loop) publishes:
+    off, such a goal is rejected, and a running one aborted when they start."""
+    trajectory_idle_s: float = Field(1.0, gt=0, le=60)
+    """A robot is the loop's while its last foreign joint target is younger than this."""
 
     ros_robot: Identifier | None = None
     """A robot that only ROS drives, in place of sim_robot (off when unset): its joint states come

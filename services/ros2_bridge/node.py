@@ -8,6 +8,8 @@
                     detections(r)    → /r/detections          geometry_msgs/PointStamped (per object)
                     joint_targets(r) → /r/joint_trajectory    trajectory_msgs/JointTrajectory (1 point)
     ROS → pinnbot   /r/ik_goal PoseStamped → pinnbot/pinn/ik → /r/ik_solution JointState
+                    /compute_ik GetPositionIK → pinnbot/pinn/ik_api (`compute_ik`)
+                    /<controller>/follow_joint_trajectory → joint_targets(r) (`action`)
     ROS robot       ros_joint_states_topic → joint_states(R); /R/camera/image_raw + camera_info →
                     camera_image(R); joint_targets(R) → /<controller>/commands Float64MultiArray;
                     description(R) answered as sim_robot answers it
@@ -33,6 +35,8 @@ from services.common.codec import decode, encode, to_bytes
 from services.common.messages import Detection, IKResponse, ImageHeader, JointState, JointTarget
 from services.common.runtime import ServiceRuntime
 from services.ros2_bridge import convert, ros_keys
+from services.ros2_bridge.action import start_actions
+from services.ros2_bridge.compute_ik import ComputeIK
 from services.ros2_bridge.config import Ros2BridgeSettings
 from services.ros2_bridge.core import RosRobot, ik_request, ros_robot_description
 from services.ros2_bridge.publisher import RosPublisher, undeclare
@@ -78,6 +82,7 @@ class Ros2Bridge:
         """One robot shown to ROS: its joint states and description at the root (`/joint_states`,
         `/robot_description`), its tf frames unprefixed."""
         self.robot_state: RobotState | None = None
+        self.actions: dict = {}  # robot → its `action.TrajectoryAction`
 
     # ------------------------------------------------------------ the ROS graph
 
@@ -185,6 +190,8 @@ class Ros2Bridge:
             self._bridge_out(robot, ros_driven=robot == s.ros_robot)
         if s.ros_robot:
             self._bridge_ros_robot(s.ros_robot)
+        ComputeIK(self, [r for r in s.robots if r != s.ros_robot]).start()
+        self.actions = start_actions(self)
         self._ik_thread = threading.Thread(target=self._ik_worker, name="ik-goals", daemon=True)
         self._ik_thread.start()
         log.info(

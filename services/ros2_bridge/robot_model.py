@@ -68,6 +68,8 @@ class TreeJoint:
     axis: Vector
     hold: float  # the value when the joint state does not name it
     mimic: tuple[str, float, float] | None  # (joint, multiplier, offset)
+    limits: tuple[float, float, float] = (-math.inf, math.inf, 0.0)
+    """lower, upper, velocity (URDF `<limit>`; ±inf, 0 when not limited)."""
 
 
 @dataclass(frozen=True)
@@ -154,6 +156,9 @@ def _tree_joint(element: ET.Element) -> TreeJoint:
     limit = element.find("limit")
     lower = float(limit.get("lower", 0.0)) if limit is not None else 0.0
     upper = float(limit.get("upper", 0.0)) if limit is not None else 0.0
+    velocity = float(limit.get("velocity", 0.0)) if limit is not None else 0.0
+    bounded = kind in ("revolute", "prismatic") and limit is not None and lower <= upper
+    limits = (lower, upper, velocity) if bounded else (-math.inf, math.inf, velocity)
     hold = (
         min(max(0.0, lower), upper) if kind in ("revolute", "prismatic") and lower <= upper else 0.0
     )
@@ -176,6 +181,7 @@ def _tree_joint(element: ET.Element) -> TreeJoint:
         axis=tuple(float(v) for v in axis),
         hold=hold,
         mimic=mimic,
+        limits=limits,
     )
 
 
@@ -275,6 +281,11 @@ class RobotModel:
     tree: LinkTree
     prefix: str
     base: Transform  # world → prefixed root
+    joint_names: tuple[str, ...] = ()
+    """The IK chain's joints, as the description (and the joint states) name them."""
+    tip: str = ""
+    """The IK's end-effector link (unprefixed): the description's `tip_link`; for the planar
+    arm the tool (its point is the one the planar IK places)."""
 
     @classmethod
     def of(cls, description: RobotDescription, several: bool) -> RobotModel | None:
@@ -285,11 +296,22 @@ class RobotModel:
         prefix = frame_prefix(description.robot, several)
         base = base_in_world(description)
         base = Transform(base.parent, prefix + tree.root, base.translation, base.rotation)
-        return cls(description.robot, text, tree, prefix, base)
+        names = tuple(description.joint_names)
+        return cls(description.robot, text, tree, prefix, base, names, _tip(tree, description))
 
     @property
     def movable_names(self) -> frozenset[str]:
         return frozenset(j.name for j in self.tree.movable)
+
+    @property
+    def root(self) -> str:
+        """The root link's frame (prefixed)."""
+        return self.prefix + self.tree.root
+
+    def chain_joints(self) -> list[TreeJoint]:
+        """The IK chain's joints, in `joint_names` order (those the URDF has)."""
+        by_name = {j.name: j for j in self.tree.joints}
+        return [by_name[n] for n in self.joint_names if n in by_name]
 
     def static_transforms(self) -> list[Transform]:
         own = self.tree.static_transforms(self.prefix)
@@ -299,3 +321,17 @@ class RobotModel:
 
     def transforms(self, names: list[str], positions: list[float]) -> list[Transform]:
         return self.tree.transforms(dict(zip(names, positions)), self.prefix)
+
+
+def _tip(tree: LinkTree, description: RobotDescription) -> str:
+    if description.tip_link:
+        return description.tip_link
+    by_name = {j.name: j for j in tree.joints}
+    last = by_name.get(description.joint_names[-1]) if description.joint_names else None
+    if last is None:
+        return ""
+    if arms.is_planar(description.arm):  # the tool slide's child: the planar IK's point
+        after = [j for j in tree.joints if j.parent == last.child]
+        if after:
+            return after[0].child
+    return last.child

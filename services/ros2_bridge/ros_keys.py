@@ -16,6 +16,7 @@ from __future__ import annotations
 
 ADMIN_SPACE = "@ros2_lv"
 NODE, PUBLISHER, SUBSCRIPTION = "NN", "MP", "MS"
+SERVICE_SERVER, SERVICE_CLIENT = "SS", "SC"
 
 QOS_DEFAULT = "::,10:,:,:,,"
 """rmw_zenoh's compact QoS: only fields that differ from the rmw default (reliable, volatile,
@@ -31,6 +32,10 @@ QOS_TF = "::,100:,:,:,,"
 """Reliable, volatile, keep-last 100: tf2's `DynamicBroadcasterQoS`, for `/tf`."""
 QOS_CLOCK = "2::,1:,:,:,,"
 """Best effort, keep-last 1: rclcpp's `ClockQoS`, for `/clock`."""
+QOS_SERVICE = "::,10:,:,:,,"
+"""rmw's `services_default` (reliable, volatile, keep-last 10): a service's `SS` token (the
+`add_two_ints` server's in rmw_zenoh's design document), and the action's services and
+feedback. An action's `status` is QOS_LATCHED (rcl_action's status QoS: transient local, depth 1)."""
 
 
 def mangle(name: str) -> str:
@@ -166,6 +171,22 @@ def ik_goal(robot: str) -> str:
 
 def ik_solution(robot: str) -> str:
     return f"/{robot}/ik_solution"
+
+
+def follow_joint_trajectory(robot: str, controller: str, root: bool = False) -> str:
+    """A joint_trajectory_controller's action: `/<controller>/follow_joint_trajectory`, under
+    `/<robot>` when the bridge shows several robots."""
+    action = f"/{controller.strip('/')}/follow_joint_trajectory"
+    return action if root else f"/{robot}{action}"
+
+
+ACTION_SERVICES = ("send_goal", "cancel_goal", "get_result")
+ACTION_TOPICS = ("feedback", "status")
+
+
+def action_part(action: str, part: str) -> str:
+    """rcl_action's names for an action's services and topics: `<action>/_action/<part>`."""
+    return f"{action}/_action/{part}"
 
 
 def controller_commands(controller: str) -> str:

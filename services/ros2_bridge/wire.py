@@ -7,8 +7,13 @@ int64 source timestamp in ns since the UNIX epoch (little-endian), one byte with
 (16), the GID's 16 bytes.
 
 Type hashes are REP-2011's RIHS01, computed by `rosbags` from the message definitions of the
-distribution's type store (`Typestore.hash_rihs01`); Humble predates type hashes, and rmw_zenoh
-writes `TypeHashNotSupported` in its keys instead.
+distribution's type store (`interfaces.rihs01`); Humble predates type hashes, and rmw_zenoh
+writes `TypeHashNotSupported` in its keys instead. The store also holds the services and actions
+of `services/ros2_bridge/msgs/` (`interfaces.register_folder`), which rosbags does not ship.
+
+Services (rmw_zenoh `rmw_service_data.cpp`, `rmw_client_data.cpp`): a request is a query on the
+service's key with the client's attachment (its sequence number, timestamp and GID); the reply
+carries the same sequence number and GID, with the server's timestamp.
 """
 
 from __future__ import annotations
@@ -43,6 +48,10 @@ FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
 STRING = "std_msgs/msg/String"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 CLOCK = "rosgraph_msgs/msg/Clock"
+GET_POSITION_IK = "moveit_msgs/srv/GetPositionIK"
+FOLLOW_JOINT_TRAJECTORY = "control_msgs/action/FollowJointTrajectory"
+CANCEL_GOAL = "action_msgs/srv/CancelGoal"
+GOAL_STATUS_ARRAY = "action_msgs/msg/GoalStatusArray"
 
 
 class WireError(ValueError):
@@ -109,9 +118,15 @@ class Codec:
 
 @cache
 def _store(distro: str):
-    return get_typestore(STORES[distro])
+    from services.ros2_bridge.interfaces import register_folder
+
+    store = get_typestore(STORES[distro])
+    register_folder(store)
+    return store
 
 
 @cache
 def _hash(distro: str, type_name: str) -> str:
-    return _store(distro).hash_rihs01(type_name)
+    from services.ros2_bridge.interfaces import rihs01
+
+    return rihs01(_store(distro), type_name)

@@ -86,9 +86,10 @@ def test_every_key_the_services_use_is_in_the_table():
 @pytest.mark.parametrize(
     "column, key, who",
     [
-        # Only the loop moves the arm; only the sim (or the bridge, for a robot ROS drives)
-        # says where it is and what it sees.
-        ("put", keys.joint_targets("arm0"), {"orchestrator"}),
+        # Only the loop (and the ROS 2 bridge's trajectory action, which refuses while the loop
+        # drives) moves the arm; only the sim (or the bridge, for a robot ROS drives) says where
+        # it is and what it sees.
+        ("put", keys.joint_targets("arm0"), {"orchestrator", "ros2_bridge"}),
         ("put", keys.joint_states("arm0"), {"sim_robot", "ros2_bridge"}),
         ("put", keys.camera_image("arm1"), {"sim_robot", "ros2_bridge"}),
         ("put", keys.detections("arm0"), {"perception"}),
@@ -111,7 +112,7 @@ def test_every_key_the_services_use_is_in_the_table():
         ("query", keys.scene("arm0", "state"), {"gateway", OBSERVER}),
         ("query", keys.PINN_IK, {"orchestrator", "ros2_bridge"}),
         ("query", keys.pinn_replica("0", keys.PINN_IK), {"orchestrator"}),
-        ("query", keys.description(), {"orchestrator", "pinn", "gateway", OBSERVER}),
+        ("query", keys.description(), {"orchestrator", "pinn", "gateway", "ros2_bridge", OBSERVER}),
         ("queryable", keys.scene("arm0", "place"), {"sim_robot"}),
         ("queryable", keys.PINN_IK, {"pinn"}),
         ("queryable", keys.pinn_replica("2", keys.pinn_models("deploy")), {"pinn"}),

@@ -6,6 +6,7 @@ itself from them.
     python tests/ros2_bridge/sdk_peer.py echo --router 127.0.0.1:PORT --msgs DIR --topic /joint_states --type sensor_msgs/msg/JointState --count 3
     python tests/ros2_bridge/sdk_peer.py echo ... --topic /robot_description --type std_msgs/msg/String --qos ':1:,1:,:,:,,' --count 1
     python tests/ros2_bridge/sdk_peer.py goal --router 127.0.0.1:PORT --msgs DIR --robot arm0 --x 0.5 --y 0.3
+    python tests/ros2_bridge/sdk_peer.py compute_ik --router 127.0.0.1:PORT --msgs DIR --robot arm0 --x 0.5 --y 0.3
 
 With `--qos` a transient-local one, the SDK's subscriber queries the publishers' caches for the
 samples published before it came (its stand-in for rmw_zenoh's advanced subscriber `history`).
@@ -59,7 +60,7 @@ def _fields(msg) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser()
-    parser.add_argument("mode", choices=("echo", "goal"))
+    parser.add_argument("mode", choices=("echo", "goal", "compute_ik"))
     parser.add_argument("--router", required=True)
     parser.add_argument("--msgs", required=True)
     parser.add_argument("--topic", default="/joint_states")
@@ -70,6 +71,7 @@ def main() -> int:
     parser.add_argument("--y", type=float, default=0.3)
     parser.add_argument("--timeout", type=float, default=20.0)
     parser.add_argument("--qos", default=None, help="rmw_zenoh's QoS string for the subscriber")
+    parser.add_argument("--type-hash", default=None, help="the service's, not the SDK's own")
     args = parser.parse_args()
 
     from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber
@@ -103,6 +105,9 @@ def main() -> int:
             n += 1
         sub.close()
         return 0 if n >= args.count else 1
+
+    if args.mode == "compute_ik":
+        return _compute_ik(args, ip, int(port), deadline)
 
     sub = ROS2Subscriber(
         f"/{args.robot}/ik_solution",
@@ -140,6 +145,91 @@ def main() -> int:
     pub.close()
     sub.close()
     return 0 if ok else 1
+
+
+def _compute_ik(args, ip: str, port: int, deadline: float) -> int:
+    """`/compute_ik` called with the SDK's service client (its own type hash, from the .srv)."""
+    from zenoh_ros2_sdk import ROS2ServiceClient
+    from zenoh_ros2_sdk.message_registry import get_registry
+    from zenoh_ros2_sdk.utils import compute_service_type_hash, load_dependencies_recursive
+
+    request, response = (
+        get_registry().get_srv_file_path("moveit_msgs/srv/GetPositionIK").read_text().split("---")
+    )
+    deps = {
+        **load_dependencies_recursive(
+            "moveit_msgs/srv/GetPositionIK_Request", request, get_registry()
+        ),
+        **load_dependencies_recursive(
+            "moveit_msgs/srv/GetPositionIK_Response", response, get_registry()
+        ),
+    }
+    own = compute_service_type_hash("moveit_msgs/srv/GetPositionIK", request, response, deps)
+    client = ROS2ServiceClient(
+        "/compute_ik",
+        "moveit_msgs/srv/GetPositionIK",
+        router_ip=ip,
+        router_port=port,
+        node_name="sdk_compute_ik",
+        timeout=3.0,
+        type_hash=args.type_hash,
+    )
+    print(
+        json.dumps(
+            {"ready": True, "type_hash": client.type_hash, "own_hash": own, "key": client.keyexpr}
+        ),
+        flush=True,
+    )
+    T = client.session_mgr.store.types
+    store = client.session_mgr.store
+
+    def zero(type_name: str, **fields):
+        # every field a default: the SDK's classes take them all
+        import numpy as np
+
+        values = {}
+        for name, (kind, rest) in store.fielddefs[type_name][1]:
+            if name in fields:
+                values[name] = fields[name]
+            elif kind.name == "NAME":
+                values[name] = zero(rest)
+            elif kind.name == "BASE":
+                values[name] = "" if rest[0] == "string" else (False if rest[0] == "bool" else 0)
+            else:
+                inner = rest[0]
+                n = rest[1] if kind.name == "ARRAY" else 0
+                values[name] = np.zeros(n) if inner[0].name == "BASE" else []
+        return T[type_name](**values)
+
+    pose = zero(
+        "geometry_msgs/msg/PoseStamped",
+        header=zero("std_msgs/msg/Header", frame_id="world"),
+        pose=zero(
+            "geometry_msgs/msg/Pose",
+            position=T["geometry_msgs/msg/Point"](x=args.x, y=args.y, z=0.0),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        ),
+    )
+    ik = zero("moveit_msgs/msg/PositionIKRequest", group_name=args.robot, pose_stamped=pose)
+    while time.monotonic() < deadline:
+        response = client.call(ik_request=ik)
+        if response is None:
+            continue  # not discovered yet
+        state = response.solution.joint_state
+        print(
+            json.dumps(
+                {
+                    "val": int(response.error_code.val),
+                    "name": list(state.name),
+                    "position": [float(v) for v in state.position],
+                }
+            ),
+            flush=True,
+        )
+        client.close()
+        return 0
+    client.close()
+    return 1
 
 
 def _run() -> int:

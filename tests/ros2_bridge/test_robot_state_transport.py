@@ -167,7 +167,9 @@ def test_a_late_subscriber_gets_robot_description_through_the_cache(
         if r.ok is not None and "/MP/" in str(r.ok.key_expr)
     ]
     latched = {t["topic"]: t["qos"] for t in tokens if t["qos"] == ros_keys.QOS_LATCHED}
-    assert set(latched) == {"/robot_description", "/tf_static"}
+    # and the trajectory action's status, TRANSIENT_LOCAL as rcl_action's status QoS
+    status = "/joint_trajectory_controller/follow_joint_trajectory/_action/status"
+    assert set(latched) == {"/robot_description", "/tf_static", status}
 
 
 def test_a_late_subscriber_gets_tf_static_with_the_world_and_fixed_joints(

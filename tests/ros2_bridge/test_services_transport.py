@@ -1,0 +1,266 @@
+"""`/compute_ik` and `follow_joint_trajectory` on real Zenoh sessions (an in-process router),
+called as rmw_zenoh_cpp's client calls a service (`ros_client.py`): the bridge in this process;
+for IK a real pinn node (in this process, a tiny model, as tests/pinn trains it; the sim's
+`description` played by this test's session), for trajectories the real sim_robot process (the
+planar arm in PyBullet)."""
+
+from __future__ import annotations
+
+import queue
+import time
+
+import numpy as np
+import pytest
+
+from services.common import keys
+from services.common.bus import open_session
+from services.common.codec import encode
+from services.common.messages import JointState, ServiceStats
+from services.common.runtime import ServiceRuntime
+from services.kinematics.planar2r import Planar2R
+from services.ros2_bridge import compute_ik
+from services.ros2_bridge.interfaces import default
+from services.ros2_bridge.wire import GET_POSITION_IK, Codec
+from tests.conftest import wait_until
+from tests.ros2_bridge.ros_client import ActionClient, ServiceClient
+from tests.ros2_bridge.test_robot_state_transport import description, start_bridge
+
+pytestmark = [pytest.mark.transport, pytest.mark.timeout(180)]
+
+CODEC = Codec("jazzy")
+ACTION = "/joint_trajectory_controller/follow_joint_trajectory"
+
+
+@pytest.fixture
+def pinn(router_endpoint, tmp_path):
+    from services.pinn.config import PinnSettings
+    from services.pinn.node import PinnNode, registry_root
+    from services.pinn.registry import Registry
+    from tests.pinn.test_node import tiny_model_ids
+
+    (model,) = tiny_model_ids(registry_root(tmp_path), 1)
+    Registry(registry_root(tmp_path)).deploy("arm0", model)
+    settings = PinnSettings(zenoh_connect=[router_endpoint], data_dir=tmp_path, bootstrap=False)
+    with (
+        open_session(settings) as s,
+        ServiceRuntime(s, "pinn") as runtime,
+        PinnNode(s, runtime, settings) as node,
+    ):
+        node.deploy("arm0", model)
+        yield node
+
+
+@pytest.fixture
+def bridge(router_endpoint):
+    bridge, stop = start_bridge(router_endpoint, ["arm0"])
+    yield bridge
+    stop()
+
+
+def ik_call(client: ServiceClient, x: float, y: float, group="arm0", frame="world"):
+    s = CODEC.store
+    ik = default(s, "moveit_msgs/msg/PositionIKRequest", group_name=group)
+    ik.pose_stamped.header.frame_id = frame
+    ik.pose_stamped.pose.position.x, ik.pose_stamped.pose.position.y = x, y
+    ik.pose_stamped.pose.orientation.w = 1.0
+    ik.timeout.sec = 5
+    return client.call(client.request(ik_request=ik))
+
+
+def stats(session) -> ServiceStats:
+    reply = next(iter(session.get(keys.stats("ros2_bridge", "0"), timeout=2)))
+    return ServiceStats.model_validate_json(reply.ok.payload.to_bytes())
+
+
+def test_compute_ik_is_answered_by_pinn(pinn, bridge, session) -> None:
+    described = description()  # sim_robot's answer, played by this session
+    session.declare_queryable(
+        keys.description("arm0"), lambda q: q.reply(q.key_expr, encode(described))
+    )
+    assert bridge.robot_state.wait_described(["arm0"], timeout=10)
+    tokens = [
+        str(r.ok.key_expr)
+        for r in session.liveliness().get("@ros2_lv/0/**", timeout=1.0)
+        if r.ok is not None and "/SS/" in str(r.ok.key_expr)
+    ]
+    (token,) = [t for t in tokens if "%compute_ik/" in t]
+    assert token.endswith(
+        f"/moveit_msgs::srv::dds_::GetPositionIK_/{CODEC.type_hash(GET_POSITION_IK)}/::,10:,:,:,,"
+    )
+    client = ServiceClient(session, CODEC, "/compute_ik", GET_POSITION_IK)
+    answer = wait_until(lambda: _try(ik_call, client, 0.45, 0.35), timeout=20, what="IK")
+    assert answer.error_code.val == compute_ik.SUCCESS, answer.error_code.message
+    state = answer.solution.joint_state
+    assert list(state.name) == ["joint1", "joint2"]
+    assert np.linalg.norm(Planar2R().fk(np.asarray(state.position)) - [0.45, 0.35]) < 1e-3
+    # the arm's name is its group too (one robot), and its base frame a frame
+    assert ik_call(client, 0.3, -0.4, "planar2r", "base_link").error_code.val == 1
+
+    bad = ik_call(client, 0.45, 0.35, group="manipulator")
+    assert (
+        bad.error_code.val == compute_ik.INVALID_GROUP_NAME
+        and len(bad.solution.joint_state.name) == 0
+    )
+    far = ik_call(client, 2.0, 0.0)
+    assert far.error_code.val == compute_ik.NO_IK_SOLUTION
+    assert (
+        ik_call(client, 0.4, 0.0, frame="map").error_code.val == compute_ik.FRAME_TRANSFORM_FAILURE
+    )
+
+    client.send(raw=b"\x00\x01\x00\x00garbage")  # malformed CDR: dropped, counted, bridge up
+    wait_until(lambda: stats(session).dropped.get("compute_ik"), what="the drop counted")
+    assert ik_call(client, 0.45, 0.35).error_code.val == compute_ik.SUCCESS
+
+
+# ---------------------------------------------------------------- trajectories on the real sim
+
+
+@pytest.fixture
+def arm(processes, router_endpoint, session):
+    """sim_robot (the planar arm) as a process, the bridge here; joint states collected."""
+    env = {
+        "PINNBOT_ZENOH_MODE": "client",
+        "PINNBOT_ZENOH_CONNECT": router_endpoint,
+        "PINNBOT_STALL_RESTART_S": "0",
+        "PINNBOT_SIM_CAMERA_RATE_HZ": "1",
+    }
+    sim_process = processes("services.sim_robot", env)
+    states: list[JointState] = []
+    session.declare_subscriber(
+        keys.joint_states("arm0"),
+        lambda s: states.append(JointState.model_validate_json(s.payload.to_bytes())),
+    )
+    bridge, stop = start_bridge(f"{router_endpoint}", ["arm0"])
+    try:
+        wait_until(
+            lambda: bridge.robot_state.wait_described(["arm0"], 0.5) and len(states) > 10,
+            timeout=60,
+            interval=0.5,
+            what=f"the sim described and moving:\n{sim_process.log()}",
+        )
+        yield bridge, states, ActionClient(session, CODEC, ACTION)
+    finally:
+        stop()
+
+
+def test_a_trajectory_moves_the_sim_arm_through_its_points(arm) -> None:
+    _, states, client = arm
+    start = np.asarray(states[-1].position)
+    points = [(0.5, start + [0.2, -0.1]), (1.0, [0.6, 0.4]), (1.5, [0.9, 0.9]), (2.0, [0.5, 1.2])]
+    goal = client.goal(["joint1", "joint2"], [(t, list(p)) for t, p in points])
+    gid, _ = wait_until(lambda: _accepted(client, goal), timeout=20, what="goal accepted")
+    began = time.time()
+    body, _, _ = client.result(gid).get(timeout=15)
+    assert body.status == 4 and body.result.error_code == 0, body.result.error_string  # SUCCEEDED
+    final = np.asarray(states[-1].position)
+    assert np.max(np.abs(final - [0.5, 1.2])) <= 0.02
+    # followed the points: at each point's time the arm was near it
+    for t, p in points[1:]:
+        near = min(states, key=lambda s: abs(s.stamp - (began + t)))
+        assert np.max(np.abs(np.asarray(near.position) - p)) < 0.15, (t, near.position, p)
+    feedback = client.feedback.get(timeout=1)
+    assert list(feedback.feedback.joint_names) == ["joint1", "joint2"]
+    assert bytes(feedback.goal_id.uuid) == bytes(gid.uuid)
+    seen = wait_until(
+        lambda: [s.status for s in _last(client.status).status_list], what="the status"
+    )
+    assert seen[-1] == 4, seen
+
+
+def test_a_cancel_stops_the_arm_where_it_is_and_a_new_goal_preempts(arm) -> None:
+    _, states, client = arm
+    q0 = list(states[-1].position)
+    far = client.goal(["joint1", "joint2"], [(4.0, [q0[0] + 2.0, q0[1]])])
+    gid, _ = wait_until(lambda: _accepted(client, far), timeout=20, what="goal accepted")
+    results = client.result(gid)
+    time.sleep(1.0)
+    cancel = client.cancel_goal(gid)
+    assert cancel.return_code == 0 and len(cancel.goals_canceling) == 1
+    body, _, _ = results.get(timeout=5)
+    assert body.status == 5 and body.result.error_code == 0  # CANCELED
+    time.sleep(0.5)
+    stopped = states[-1].position[0]
+    assert q0[0] + 0.2 < stopped < q0[0] + 1.5  # part of the way: about a quarter
+    time.sleep(0.5)
+    assert abs(states[-1].position[0] - stopped) < 0.01  # and stays there
+
+    slow = client.goal(["joint1"], [(4.0, [stopped - 1.0])])
+    first, _ = wait_until(lambda: _accepted(client, slow), timeout=5, what="goal accepted")
+    first_result = client.result(first)
+    second, _ = _accepted(client, client.goal(["joint1"], [(1.0, [stopped])]))
+    body, _, _ = first_result.get(timeout=5)
+    assert body.status == 6 and "pre-empted" in body.result.error_string  # ABORTED
+    body, _, _ = client.result(second).get(timeout=10)
+    assert body.status == 4, body.result.error_string
+
+    bad = client.goal(["joint1", "elbow"], [(1.0, [0.0, 0.0])])
+    gid, _ = _accepted(client, bad)
+    body, _, _ = client.result(gid).get(timeout=5)
+    assert body.status == 6 and body.result.error_code == -2  # INVALID_JOINTS
+
+
+def test_a_robot_the_loop_drives_rejects_goals(arm, session) -> None:
+    from services.common.messages import JointTarget
+
+    bridge, states, client = arm
+    q = list(states[-1].position)
+    for _ in range(3):  # the loop's targets
+        target = JointTarget(stamp=time.time(), trace_id="loop-1", robot="arm0", position=q)
+        session.put(keys.joint_targets("arm0"), encode(target))
+        time.sleep(0.05)
+    wait_until(lambda: bridge.actions["arm0"]._driven_by_others(), what="the loop seen")
+    _, sent = client.send(client.goal(["joint1"], [(1.0, [q[0]])]))
+    assert not sent.accepted
+
+
+def _try(call, *args):
+    try:
+        return call(*args)
+    except queue.Empty:  # the service not discovered yet
+        return None
+
+
+def _accepted(client: ActionClient, goal):
+    try:
+        gid, sent = client.send(goal)
+    except queue.Empty:  # the services not discovered yet
+        return None
+    assert sent.accepted
+    return gid, sent
+
+
+def _last(q):
+    item = q.get(timeout=2)
+    while not q.empty():
+        item = q.get_nowait()
+    return item
+
+
+def test_zenoh_ros2_sdks_service_client_calls_compute_ik(pinn, bridge, session, tmp_path) -> None:
+    """An rmw_zenoh client nobody here wrote: its key, its attachment, its CDR; the answer pinn's.
+
+    Its own type hash for GetPositionIK is not ROS 2's: zenoh-ros2-sdk 0.1.8's msg parser reads
+    a bounded sequence of numbers (`float64[<=3] dimensions` of shape_msgs/SolidPrimitive, which
+    the request pulls in through RobotState's collision objects) as a type named
+    `float64[<=3]`; rosbags and rosidl read it as FIELD_TYPE_FLOAT64_BOUNDED_SEQUENCE (107),
+    capacity 3. So the client is handed the service's hash (what `ros2 service list -t` and the
+    SS token say). Its request type also needs the .srv's own-package names written out
+    (`msgdefs.qualified`): it resolves `PositionIKRequest` to `moveit_msgs/srv/msg/...`."""
+    from services.ros2_bridge.msgdefs import write_msg_files
+    from tests.ros2_bridge.test_e2e_sdk import lines_of, records, router_arg, sdk_peer
+
+    described = description()
+    session.declare_queryable(
+        keys.description("arm0"), lambda q: q.reply(q.key_expr, encode(described))
+    )
+    assert bridge.robot_state.wait_described(["arm0"], timeout=10)
+    msgs = write_msg_files(tmp_path / "msgs")
+    router = router_arg(bridge.s.zenoh_connect[0])
+    args = ["compute_ik", "--router", router, "--msgs", str(msgs), "--x", "0.45", "--y", "0.35"]
+    peer = sdk_peer([*args, "--type-hash", CODEC.type_hash(GET_POSITION_IK)])
+    lines = lines_of(peer, timeout=60)
+    got = records(lines)
+    assert peer.returncode == 0, (lines[-30:], stats(session))
+    assert got[0]["own_hash"] != CODEC.type_hash(GET_POSITION_IK)  # the SDK's bug, above
+    assert got[-1]["val"] == compute_ik.SUCCESS and got[-1]["name"] == ["joint1", "joint2"]
+    assert np.linalg.norm(Planar2R().fk(np.asarray(got[-1]["position"])) - [0.45, 0.35]) < 1e-3
