@@ -76,7 +76,8 @@ engine:
 	deploy/engine.sh up >/dev/null
 
 # The stack in containers, every service healthy; needs PINNBOT_API_TOKEN. Down keeps the volume.
-compose-up: engine
+# The bus is mutual TLS: the certificates are made in out/pki (PINNBOT_TLS_DIR) when missing.
+compose-up: engine $(VENV)
 	deploy/compose.sh up
 
 compose-down:

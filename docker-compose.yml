@@ -1,6 +1,7 @@
 # pinnbot in containers: the Eclipse Zenoh router and the five services, one image for all five.
 #
-#   PINNBOT_API_TOKEN=<a secret> docker compose up --build
+#   PINNBOT_API_TOKEN=<a secret> make compose-up      # the bus's certificates first, when missing
+#   = deploy/compose.sh pki && PINNBOT_API_TOKEN=<a secret> docker compose up --build
 #   PINNBOT_ARM=kuka_iiwa PINNBOT_API_TOKEN=<a secret> docker compose up   # a spatial arm
 #   robot --rpa --outputdir out/rpa --variable API_TOKEN:<the secret> rpa/pipeline.robot
 #
@@ -11,16 +12,23 @@
 # where the others listen and the loop's messages then go from container to container directly, as
 # in the embedded stack (through the router a stage took up to 0.8 ms more here: README, Docker).
 # The env names are the settings fields of services/*/config.py (tests/test_compose.py checks).
-
-# The peers listen on 0.0.0.0 of their container, on plain TCP: a service refuses to listen beyond
-# loopback without TLS (PINNBOT_ZENOH_TLS_DIR) unless PINNBOT_ZENOH_INSECURE says the network is
-# one only pinnbot's containers reach, as this project network is (nothing of it is published but
-# the router's and the gateway's ports, on 127.0.0.1). Mutual TLS here is a later step (issue 28).
+#
+# The bus is mutual TLS with the access rules (services/common/access.py), as `make up TLS_DIR=`:
+# every link, the router's and each peer's, asks for a certificate of the bus CA, and each process
+# may do only what its certificate's identity may. The certificates are made on the host, never in
+# the image: `python -m services.stack.pki ${PINNBOT_TLS_DIR:-out/pki} --compose`, which
+# `make compose-up` (deploy/compose.sh) runs when they are missing (it keeps what exists). Each
+# container gets, read only under /run/secrets/pinnbot-tls (PINNBOT_ZENOH_TLS_DIR), ca.pem, its own
+# identity's certificate and key (a service presents its kind: pinn, sim_robot, ...) and the
+# read-only `observer`'s for its health check; never another service's key, never the CA's key.
+# The keys are 0600 on the host: deploy/compose.sh gives those the containers read to their user
+# (uid 1000, the image's `pinnbot`). Each peer listens on its compose service name
+# (tls/<service>:0), which its certificate carries (`--compose`): the others dial that name and
+# check it. Plain TCP instead (a network only pinnbot reaches): deploy/compose.plain-tcp.yml.
 x-bus-env: &bus-env
   PINNBOT_ZENOH_MODE: peer
-  PINNBOT_ZENOH_CONNECT: tcp/zenoh:7447
-  PINNBOT_ZENOH_LISTEN: tcp/0.0.0.0:0
-  PINNBOT_ZENOH_INSECURE: "true"
+  PINNBOT_ZENOH_CONNECT: tls/zenoh:7447
+  PINNBOT_ZENOH_TLS_DIR: /run/secrets/pinnbot-tls
   PINNBOT_ZENOH_MULTICAST: "false"
   PINNBOT_LOG_LEVEL: ${PINNBOT_LOG_LEVEL:-INFO}
 
@@ -37,8 +45,8 @@ x-service: &service
       condition: service_healthy
 
 # A service is healthy while its liveliness token (pinnbot/alive/<service>/<instance>) is on the bus.
-# The check asks as a client (a peer would join the mesh for a second), at nice 19: in its
-# container's CPU group it yields to the service it checks.
+# The check asks as a client (a peer would join the mesh for a second) with the read-only
+# observer's certificate, at nice 19: in its container's CPU group it yields to the service it checks.
 x-liveliness: &liveliness
   # Each check is a Python process with a Zenoh session (about 0.3 s of CPU): every 10 s, not more.
   interval: 10s
@@ -52,9 +60,17 @@ services:
     image: eclipse/zenoh:${ZENOH_VERSION:-1.10.2}
     init: true
     restart: unless-stopped
-    command: ["--rest-http-port=8000"]
+    # tls/0.0.0.0:7447 with client certificates required, the `router` identity, the access rules:
+    # the configuration `pki --compose` writes beside the certificates (no secret in it).
+    command: ["-c", "/etc/zenoh/pinnbot.json5", "--rest-http-port=8000"]
+    configs:
+      - {source: zenohd, target: /etc/zenoh/pinnbot.json5}
+    secrets:
+      - {source: tls_ca, target: /run/secrets/pinnbot-tls/ca.pem}
+      - {source: tls_router_pem, target: /run/secrets/pinnbot-tls/router.pem}
+      - {source: tls_router_key, target: /run/secrets/pinnbot-tls/router.key}
     ports:
-      - "127.0.0.1:${PINNBOT_HOST_ROUTER_PORT:-7447}:7447"   # tools on the host (bench, zenoh clients) reach the bus here
+      - "127.0.0.1:${PINNBOT_HOST_ROUTER_PORT:-7447}:7447"   # tools on the host reach the bus here, on TLS with a certificate (observer)
       - "127.0.0.1:${PINNBOT_HOST_REST_PORT:-8000}:8000"     # the router's REST/admin API: never beyond localhost
     healthcheck:
       test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/*/router"]
@@ -66,8 +82,15 @@ services:
   pinn:
     <<: *service
     command: ["python", "-m", "services.pinn"]
+    secrets:
+      - {source: tls_ca, target: /run/secrets/pinnbot-tls/ca.pem}
+      - {source: tls_pinn_pem, target: /run/secrets/pinnbot-tls/pinn.pem}
+      - {source: tls_pinn_key, target: /run/secrets/pinnbot-tls/pinn.key}
+      - {source: tls_observer_pem, target: /run/secrets/pinnbot-tls/observer.pem}
+      - {source: tls_observer_key, target: /run/secrets/pinnbot-tls/observer.key}
     environment:
       <<: *bus-env
+      PINNBOT_ZENOH_LISTEN: tls/pinn:0
       PINNBOT_DATA_DIR: /data
       PINNBOT_PINN_BOOTSTRAP: "true"
       PINNBOT_ARM: ${PINNBOT_ARM:-planar2r}
@@ -78,24 +101,38 @@ services:
       <<: *liveliness
       # The first start trains the default model before the service declares itself alive.
       start_period: 120s
-      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('pinn'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[], zenoh_tls_identity='observer')); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('pinn'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
 
   sim_robot:
     <<: *service
     command: ["python", "-m", "services.sim_robot"]
+    secrets:
+      - {source: tls_ca, target: /run/secrets/pinnbot-tls/ca.pem}
+      - {source: tls_sim_robot_pem, target: /run/secrets/pinnbot-tls/sim_robot.pem}
+      - {source: tls_sim_robot_key, target: /run/secrets/pinnbot-tls/sim_robot.key}
+      - {source: tls_observer_pem, target: /run/secrets/pinnbot-tls/observer.pem}
+      - {source: tls_observer_key, target: /run/secrets/pinnbot-tls/observer.key}
     environment:
       <<: *bus-env
+      PINNBOT_ZENOH_LISTEN: tls/sim_robot:0
       PINNBOT_SIM_ROBOT_ID: arm0
       PINNBOT_ARM: ${PINNBOT_ARM:-planar2r}
     healthcheck:
       <<: *liveliness
-      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('sim_robot'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[], zenoh_tls_identity='observer')); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('sim_robot'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
 
   perception:
     <<: *service
     command: ["python", "-m", "services.perception"]
+    secrets:
+      - {source: tls_ca, target: /run/secrets/pinnbot-tls/ca.pem}
+      - {source: tls_perception_pem, target: /run/secrets/pinnbot-tls/perception.pem}
+      - {source: tls_perception_key, target: /run/secrets/pinnbot-tls/perception.key}
+      - {source: tls_observer_pem, target: /run/secrets/pinnbot-tls/observer.pem}
+      - {source: tls_observer_key, target: /run/secrets/pinnbot-tls/observer.key}
     environment:
       <<: *bus-env
+      PINNBOT_ZENOH_LISTEN: tls/perception:0
       PINNBOT_PERCEPTION_ROBOT_ID: arm0
       # The CNN locators that pinn's locator jobs (`POST /train` with `locator`) store on the data
       # volume; read only here (PINNBOT_PERCEPTION_LOCATOR=cnn serves the current one).
@@ -104,26 +141,38 @@ services:
       - pinnbot-data:/data:ro
     healthcheck:
       <<: *liveliness
-      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('perception'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[], zenoh_tls_identity='observer')); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('perception'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
 
   orchestrator:
     <<: *service
     command: ["python", "-m", "services.orchestrator"]
+    secrets:
+      - {source: tls_ca, target: /run/secrets/pinnbot-tls/ca.pem}
+      - {source: tls_orchestrator_pem, target: /run/secrets/pinnbot-tls/orchestrator.pem}
+      - {source: tls_orchestrator_key, target: /run/secrets/pinnbot-tls/orchestrator.key}
+      - {source: tls_observer_pem, target: /run/secrets/pinnbot-tls/observer.pem}
+      - {source: tls_observer_key, target: /run/secrets/pinnbot-tls/observer.key}
     environment:
       <<: *bus-env
+      PINNBOT_ZENOH_LISTEN: tls/orchestrator:0
       PINNBOT_ORCHESTRATOR_ROBOTS: arm0
     healthcheck:
       <<: *liveliness
-      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[])); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('orchestrator'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
+      test: ["CMD", "nice", "-n", "19", "python", "-c", "import sys; from services.common import bus, keys, settings; s = bus.open_session(settings.ServiceSettings(zenoh_mode='client', zenoh_listen=[], zenoh_tls_identity='observer')); ok = any(r.ok is not None for r in s.liveliness().get(keys.alive('orchestrator'), timeout=3.0)); s.close(); sys.exit(0 if ok else 1)"]
 
   gateway:
     <<: *service
     command: ["python", "-m", "services.gateway"]
+    secrets:
+      - {source: tls_ca, target: /run/secrets/pinnbot-tls/ca.pem}
+      - {source: tls_gateway_pem, target: /run/secrets/pinnbot-tls/gateway.pem}
+      - {source: tls_gateway_key, target: /run/secrets/pinnbot-tls/gateway.key}
     # The weight of nice 5 (335 against 1024), which the gateway sets itself (PINNBOT_GATEWAY_NICE):
     # a nice ranks a process within its container's CPU group only, this ranks the container.
     cpu_shares: 335
     environment:
       <<: *bus-env
+      PINNBOT_ZENOH_LISTEN: tls/gateway:0
       PINNBOT_DATA_DIR: /data
       PINNBOT_GATEWAY_ROBOTS: arm0
       PINNBOT_GATEWAY_HTTP_HOST: 0.0.0.0
@@ -154,3 +203,41 @@ services:
 volumes:
   # The model registry (<data_dir>/models/) and the job store (<data_dir>/jobs.sqlite).
   pinnbot-data:
+
+# The router's configuration (`pki --compose`; the compute host's replaces it: deploy/compose.compute-host.yml).
+configs:
+  zenohd:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/zenohd.json5
+
+# The bus's files on the host (`pki --compose`), each mounted read only where a service needs it.
+secrets:
+  tls_ca:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/ca.pem
+  tls_router_pem:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/router.pem
+  tls_router_key:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/router.key
+  tls_pinn_pem:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/pinn.pem
+  tls_pinn_key:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/pinn.key
+  tls_sim_robot_pem:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/sim_robot.pem
+  tls_sim_robot_key:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/sim_robot.key
+  tls_perception_pem:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/perception.pem
+  tls_perception_key:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/perception.key
+  tls_orchestrator_pem:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/orchestrator.pem
+  tls_orchestrator_key:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/orchestrator.key
+  tls_gateway_pem:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/gateway.pem
+  tls_gateway_key:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/gateway.key
+  tls_observer_pem:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/observer.pem
+  tls_observer_key:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/observer.key

@@ -2,19 +2,20 @@
 # robot host's, pinn, the orchestrator and the gateway; sim_robot and perception run on the robot
 # host (deploy/compose.robot-host.yml).
 #
-#   PINNBOT_ROBOT_HOST_ADDR=<the robot host's address> PINNBOT_API_TOKEN=<a secret> \
-#     docker compose -f docker-compose.yml -f deploy/compose.compute-host.yml up -d
+#   PINNBOT_HOST_SIDE=compute PINNBOT_ROBOT_HOST_ADDR=<the robot host's address> PINNBOT_API_TOKEN=<a secret> \
+#     deploy/compose.sh up
+#   = docker compose -f docker-compose.yml [-f docker-compose.offline.yml] -f deploy/compose.compute-host.yml up -d
 #
 # Outbound TCP 7447 to the robot host; nothing inbound but the gateway's 8080, which the base file
 # publishes on 127.0.0.1 (reach it through a reverse proxy or an SSH tunnel). The router starts
-# from deploy/zenoh/compute-host.json5, which connects to `robot-host:7447`; the name is mapped
-# to PINNBOT_ROBOT_HOST_ADDR here.
+# from zenohd-compute.json5 of the `pki --compose` folder (the same folder as the robot host's:
+# one CA), which is the base file's configuration and a link to tls/robot-host:7447, retried for
+# ever; the name is mapped to PINNBOT_ROBOT_HOST_ADDR here and is in the router's certificate.
 
 services:
   zenoh:
-    command: ["-c", "/etc/zenoh/pinnbot.json5", "--rest-http-port=8000"]
-    volumes:
-      - ./deploy/zenoh/compute-host.json5:/etc/zenoh/pinnbot.json5:ro   # paths are the first file's folder's
+    configs:
+      - {source: zenohd_compute, target: /etc/zenoh/pinnbot.json5}   # replaces the base file's
     extra_hosts:
       - "robot-host:${PINNBOT_ROBOT_HOST_ADDR:?set PINNBOT_ROBOT_HOST_ADDR, the robot host's address}"
 
@@ -32,3 +33,7 @@ services:
       perception:
         condition: service_healthy
         required: false
+
+configs:
+  zenohd_compute:
+    file: ${PINNBOT_TLS_DIR:-./out/pki}/zenohd-compute.json5

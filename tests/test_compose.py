@@ -170,7 +170,7 @@ def test_env_names_are_fields_of_the_services_settings(compose, name):
     )
     for shared in ("PINNBOT_ZENOH_MODE", "PINNBOT_ZENOH_CONNECT"):
         assert shared in env, f"{name} must set {shared} (no multicast in containers)"
-    assert env["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
+    assert env["PINNBOT_ZENOH_CONNECT"] == "tls/zenoh:7447"
 
 
 @pytest.mark.parametrize("name", SERVICES)
@@ -182,6 +182,7 @@ def test_each_env_value_sets_its_field(compose, name, clean_env):
     for key, raw in env.items():
         clean_env.setenv(key, raw)
     from_env = cls()
+    assert from_env.zenoh_tls_dir is not None and not from_env.zenoh_insecure, name
     # ... and each one set its own field: what the field holds is what the raw value gives.
     for key, raw in env.items():
         field_name = known[key.upper()]
@@ -262,18 +263,109 @@ def _health_code(compose: dict, name: str) -> str:
 
 
 def test_the_services_are_peers_that_reach_each_other_directly(compose):
-    # As in the embedded stack: each listens in its own container, the router tells the others.
+    # As in the embedded stack: each listens in its own container, the router tells the others;
+    # on its service name, which the others dial and find in its certificate (`pki --compose`).
+    from services.stack.pki import COMPOSE_NAMES
+
     for name in SERVICES:
         env = service_env(compose, name)
         assert env["PINNBOT_ZENOH_MODE"] == "peer", name
-        assert env["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
-        assert env["PINNBOT_ZENOH_LISTEN"] == "tcp/0.0.0.0:0"
+        assert env["PINNBOT_ZENOH_CONNECT"] == "tls/zenoh:7447"
+        assert env["PINNBOT_ZENOH_LISTEN"] == f"tls/{name}:0"
+        assert name in COMPOSE_NAMES[name]
+    assert "zenoh" in COMPOSE_NAMES["router"]
 
 
 @pytest.mark.parametrize("name", ("pinn", "sim_robot", "perception", "orchestrator"))
 def test_liveliness_checks_ask_as_clients_not_as_peers(compose, name):
-    # The service's env makes a session a listening peer; the check's must not join the mesh.
-    assert "ServiceSettings(zenoh_mode='client', zenoh_listen=[])" in _health_code(compose, name)
+    # The service's env makes a session a listening peer; the check's must not join the mesh, and
+    # presents the read-only observer's certificate (a service's own may not ask for tokens).
+    assert (
+        "ServiceSettings(zenoh_mode='client', zenoh_listen=[], zenoh_tls_identity='observer')"
+        in _health_code(compose, name)
+    )
+
+
+# ---------------------------------------------------------------- mutual TLS by default
+
+TLS_MOUNT = "/run/secrets/pinnbot-tls"
+
+
+def _mounted(compose: dict, name: str) -> dict[str, str]:
+    """target file name → secret, of a service's certificate secrets."""
+    secrets = compose["services"][name].get("secrets") or []
+    return {s["target"].rsplit("/", 1)[1]: s["source"] for s in secrets}
+
+
+def test_no_service_is_on_plain_tcp_by_default(compose):
+    for name, service in compose["services"].items():
+        env = service.get("environment") or {}
+        assert "PINNBOT_ZENOH_INSECURE" not in env, name
+        for key in ("PINNBOT_ZENOH_CONNECT", "PINNBOT_ZENOH_LISTEN"):
+            assert not str(env.get(key, "tls/")).startswith("tcp/"), (name, key)
+    assert "PINNBOT_ZENOH_INSECURE" not in raw_compose()["x-bus-env"]
+
+
+@pytest.mark.parametrize("name", SERVICES)
+def test_each_service_gets_the_ca_and_its_own_identity_and_no_other_key(compose, name):
+    mounted = _mounted(compose, name)
+    assert all(
+        s["target"].startswith(TLS_MOUNT + "/") for s in compose["services"][name]["secrets"]
+    )
+    own = {"ca.pem": "tls_ca", f"{name}.pem": f"tls_{name}_pem", f"{name}.key": f"tls_{name}_key"}
+    # The liveliness checks present the observer's (reads only); the gateway's is HTTP.
+    if name != "gateway":
+        own |= {"observer.pem": "tls_observer_pem", "observer.key": "tls_observer_key"}
+    assert mounted == own
+    assert service_env(compose, name)["PINNBOT_ZENOH_TLS_DIR"] == TLS_MOUNT
+
+
+def test_the_router_gets_its_identity_and_the_configuration_pki_writes(compose):
+    router = compose["services"]["zenoh"]
+    assert _mounted(compose, "zenoh") == {
+        "ca.pem": "tls_ca",
+        "router.pem": "tls_router_pem",
+        "router.key": "tls_router_key",
+    }
+    assert router["configs"] == [{"source": "zenohd", "target": "/etc/zenoh/pinnbot.json5"}]
+    assert compose["configs"]["zenohd"]["file"] == "./out/pki/zenohd.json5"
+    assert router["command"][:2] == ["-c", "/etc/zenoh/pinnbot.json5"]
+    # Every secret is a file of the one folder (PINNBOT_TLS_DIR, default ./out/pki), none the CA's key.
+    files = {name: s["file"] for name, s in compose["secrets"].items()}
+    assert all(f.startswith("./out/pki/") for f in files.values()), files
+    assert "./out/pki/ca.key" not in files.values()
+    moved = interpolate(raw_compose(), {"PINNBOT_API_TOKEN": TOKEN, "PINNBOT_TLS_DIR": "/srv/pki"})
+    assert moved["secrets"]["tls_pinn_key"]["file"] == "/srv/pki/pinn.key"
+
+
+def test_the_router_configuration_is_mutual_tls_with_the_access_rules(tmp_path):
+    """What `pki --compose` writes for zenohd (and the offline Python router) loads in Zenoh as
+    the router identity on tls/0.0.0.0:7447 at the mount, with the rules of the access table."""
+    import json
+
+    import zenoh
+
+    from services.common.access import acl_config
+    from services.stack.pki import write_router_configs
+
+    written = {p.name: p for p in write_router_configs(tmp_path)}
+    assert set(written) == {"zenohd.json5", "zenohd-compute.json5"}
+    for name, path in written.items():
+        conf = zenoh.Config.from_file(str(path))
+        assert json.loads(conf.get_json("mode")) == "router"
+        assert json.loads(conf.get_json("listen/endpoints")) == ["tls/0.0.0.0:7447"]
+        assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+        tls = json.loads(conf.get_json("transport/link/tls"))
+        assert tls["enable_mtls"] is True
+        assert tls["root_ca_certificate"] == f"{TLS_MOUNT}/ca.pem"
+        assert tls["listen_private_key"] == tls["connect_private_key"] == f"{TLS_MOUNT}/router.key"
+        assert json.loads(conf.get_json("access_control")) == json.loads(
+            zenoh.Config.from_json5(json.dumps({"access_control": acl_config()})).get_json(
+                "access_control"
+            )
+        )
+        connect = json.loads(conf.get_json("connect/endpoints"))
+        assert connect == (["tls/robot-host:7447"] if name == "zenohd-compute.json5" else [])
 
 
 def test_the_gateway_container_weighs_as_its_nice(compose):
@@ -412,7 +504,9 @@ def test_the_offline_router_runs_the_python_router_from_the_project_image(offlin
     assert router["image"] == "pinnbot:latest" and router["pull_policy"] == "never"
     command = router["command"]
     assert python_module(command) == "services.stack" and "--router-only" in command
-    assert command[command.index("--listen") + 1] == "tcp/0.0.0.0:7447"
+    # zenohd's configuration (mounted by the base file), as the router identity on mutual TLS.
+    assert command[command.index("--config") + 1] == "/etc/zenoh/pinnbot.json5"
+    assert router["environment"] == {"PINNBOT_ZENOH_TLS_DIR": TLS_MOUNT}
     assert router["ports"] == ["127.0.0.1:7447:7447"]  # no REST plugin in the Python router
     assert set(offline["services"]) <= {"zenoh", *SERVICES}
     assert all(s.get("pull_policy") == "never" for s in offline["services"].values())
@@ -420,24 +514,83 @@ def test_the_offline_router_runs_the_python_router_from_the_project_image(offlin
 
 
 @pytest.mark.transport
-def test_the_offline_router_check_passes_only_while_a_router_listens(offline, router_endpoint):
+def test_the_offline_router_check_passes_only_while_a_router_listens(offline, pki_dir):
+    import zenoh
+
+    from services.stack.launcher import router_config
+
     code = offline["services"]["zenoh"]["healthcheck"]["test"][3]
-    port = router_endpoint.rsplit(":", 1)[1]
+    assert "/127.0.0.1:7447" in code
     env = {k: v for k, v in os.environ.items() if not k.startswith("PINNBOT_")}
 
-    def check(where: str) -> int:
+    def check(port: int, tls_dir: object = pki_dir) -> int:
         return subprocess.run(
-            [sys.executable, "-c", code.replace("tcp/127.0.0.1:7447", where)],
-            env=env,
+            [sys.executable, "-c", code.replace("/127.0.0.1:7447", f"/127.0.0.1:{port}")],
+            env={**env, "PYTHONPATH": str(ROOT), "PINNBOT_ZENOH_TLS_DIR": str(tls_dir)},
             cwd=ROOT,
             timeout=30,
             capture_output=True,
             check=False,
         ).returncode
 
-    assert "tcp/127.0.0.1:7447" in code
-    assert check(f"tcp/127.0.0.1:{port}") == 0
-    assert check(f"tcp/127.0.0.1:{free_port()}") == 1
+    port = free_port()
+    with zenoh.open(router_config([f"tls/127.0.0.1:{port}"], None, tls_dir=pki_dir)):
+        assert check(port) == 0
+        assert check(port, "") == 1  # plain TCP to a TLS router: refused
+    assert check(free_port()) == 1
+
+
+def test_the_plain_tcp_opt_out_puts_the_bus_back_on_tcp_without_certificates():
+    """deploy/compose.plain-tcp.yml: every service on tcp/ with PINNBOT_ZENOH_INSECURE and no TLS
+    folder, no secret mounted; the offline router's twin listens on tcp/0.0.0.0:7447."""
+    plain = yaml.load(
+        (ROOT / "deploy" / "compose.plain-tcp.yml").read_text(), Loader=_ComposeLoader
+    )
+    for name in SERVICES:
+        env = plain["services"][name]["environment"]
+        assert env["PINNBOT_ZENOH_TLS_DIR"] == "" and env["PINNBOT_ZENOH_INSECURE"] == "true"
+        assert env["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
+        assert plain["services"][name]["secrets"] is None  # !reset
+        settings = ServiceSettings(
+            **{k.removeprefix("PINNBOT_").lower(): v for k, v in env.items()}
+        )
+        assert settings.zenoh_tls_dir is None and settings.zenoh_insecure
+    assert "--listen=tcp/0.0.0.0:7447" in plain["services"]["zenoh"]["command"]
+    offline_plain = yaml.safe_load((ROOT / "deploy" / "compose.plain-tcp.offline.yml").read_text())
+    router = offline_plain["services"]["zenoh"]
+    assert router["command"][-2:] == ["--listen", "tcp/0.0.0.0:7447"]
+    assert router["environment"]["PINNBOT_ZENOH_INSECURE"] == "true"
+
+
+@pytest.mark.parametrize("plain", ["", "1"])
+def test_compose_sh_adds_the_opt_out_only_when_asked(plain):
+    env = {**os.environ, "PINNBOT_BUS_PLAIN_TCP": plain}
+    env.pop("PINNBOT_HOST_SIDE", None)
+    args = subprocess.run(
+        ["deploy/compose.sh", "files"], cwd=ROOT, env=env, capture_output=True, text=True,
+        timeout=60, check=True,
+    ).stdout.split()  # fmt: skip
+    assert ("deploy/compose.plain-tcp.yml" in args) is (plain == "1")
+    if plain and "docker-compose.offline.yml" in args:
+        # Before the offline override (whose build secret it must not reset), its twin after.
+        assert args.index("deploy/compose.plain-tcp.yml") < args.index("docker-compose.offline.yml")
+        assert args[-1] == "deploy/compose.plain-tcp.offline.yml"
+
+
+def test_compose_sh_hands_the_keys_to_the_images_user():
+    """The keys are 0600; deploy/compose.sh gives those the containers read to the image's uid."""
+    script = (ROOT / "deploy" / "compose.sh").read_text()
+    uid = re.search(r"useradd [^\n]*--uid (\d+) pinnbot", DOCKERFILE.read_text()).group(1)
+    assert f"CONTAINER_UID=${{PINNBOT_CONTAINER_UID:-{uid}}}" in script
+    keys_line = re.search(r'CONTAINER_KEYS="([^"]+)"', script).group(1).split()
+    mounted = {
+        s["source"].removeprefix("tls_").removesuffix("_key")
+        for service in raw_compose()["services"].values()
+        for s in service.get("secrets") or []
+        if s["source"].endswith("_key")
+    }
+    assert set(keys_line) == mounted and "ca" not in keys_line
+    assert "services.stack.pki" in script and "--compose" in script
 
 
 # ---------------------------------------------------------------- the docs say the same

@@ -26,6 +26,10 @@ def test_the_replica_has_an_instance_of_its_own_and_the_gateway_expects_two(exam
     assert services["pinn_1"]["extends"]["service"] == "pinn"
     replica = _load(PinnSettings, services["pinn_1"]["environment"], monkeypatch)
     assert replica.instance == "1"
+    # It listens on its own service name, which pinn's certificate carries (`pki --compose`).
+    from services.stack.pki import COMPOSE_NAMES
+
+    assert replica.zenoh_listen == ["tls/pinn_1:0"] and "pinn_1" in COMPOSE_NAMES["pinn"]
     assert "keys.alive('pinn', '1')" in " ".join(services["pinn_1"]["healthcheck"]["test"])
     assert (
         _load(GatewaySettings, services["gateway"]["environment"], monkeypatch).pinn_replicas == 2
@@ -47,3 +51,4 @@ def test_docker_compose_merges_it_with_the_base_file():
         v["target"] for v in merged["pinn"]["volumes"]
     ]
     assert merged["gateway"]["environment"]["PINNBOT_GATEWAY_PINN_REPLICAS"] == "2"
+    assert merged["pinn_1"]["secrets"] == merged["pinn"]["secrets"]

@@ -50,6 +50,18 @@ def test_the_second_robot_gets_its_own_sim_and_perception(example, monkeypatch):
     assert "'sim_robot', 'arm1'" in " ".join(services["sim_robot_arm1"]["healthcheck"]["test"])
 
 
+def test_each_added_peer_listens_on_its_service_name_which_its_certificate_carries(example):
+    """Mutual TLS: the others dial a peer by the name it listens on and check it against its
+    certificate, which `pki --compose` makes with these names (the identity is the kind)."""
+    from services.stack.pki import COMPOSE_NAMES
+
+    for name, identity in (("sim_robot_arm1", "sim_robot"), ("perception_arm1", "perception")):
+        service = example["services"][name]
+        assert service["environment"]["PINNBOT_ZENOH_LISTEN"] == f"tls/{name}:0"
+        assert name in COMPOSE_NAMES[identity]
+        assert "zenoh_tls_identity='observer'" in " ".join(service["healthcheck"]["test"])
+
+
 def test_the_loop_and_the_gateway_serve_both_robots(example, monkeypatch):
     services = example["services"]
     assert _load(
@@ -108,5 +120,9 @@ def merged_services(override) -> dict:
 def test_docker_compose_merges_it_with_the_base_file():
     merged = merged_services(EXAMPLE)
     assert merged["sim_robot_arm1"]["command"] == ["python", "-m", "services.sim_robot"]
-    assert merged["sim_robot_arm1"]["environment"]["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
+    assert merged["sim_robot_arm1"]["environment"]["PINNBOT_ZENOH_CONNECT"] == "tls/zenoh:7447"
+    # extends brings the base service's certificates: the kind's identity, the observer's.
+    assert {s["source"] for s in merged["sim_robot_arm1"]["secrets"]} == {
+        s["source"] for s in merged["sim_robot"]["secrets"]
+    }
     assert merged["gateway"]["environment"]["PINNBOT_GATEWAY_ROBOTS"] == "arm0,arm1"

@@ -1,8 +1,10 @@
 """deploy/compose.robot-host.yml and deploy/compose.compute-host.yml, the two-host pattern over
-docker-compose.yml: each side starts its half of the services, its router from its
-deploy/zenoh configuration (which Zenoh loads), the robot router published on the address the
-compute host reaches, the compute router linked to it by name. Checked without a Docker engine
-(and with `docker compose config` where the Compose plugin is installed)."""
+docker-compose.yml: each side starts its half of the services, its router on mutual TLS from the
+configuration `pki --compose` writes (the compute side's linked to tls/robot-host:7447), the robot
+router published on the address the compute host reaches, the compute router finding it by name,
+which the router's certificate carries. deploy/zenoh/<side>-host.json5 stay the bare hosts'
+(`python -m services.stack --router-only --config`, bench.two_hosts). Checked without a Docker
+engine (and with `docker compose config` where the Compose plugin is installed)."""
 
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import pytest
 import yaml
 
 from tests.conftest import ROOT
+from tests.test_compose import _ComposeLoader
 from tests.test_compose_robots import _compose_plugin
 
 DEPLOY = ROOT / "deploy"
@@ -33,9 +36,26 @@ def test_each_side_leaves_the_other_sides_services_to_a_profile(side):
     services = _side(side)
     other = set(BASE) - SIDES[side]
     assert {name for name, s in services.items() if s.get("profiles")} == other
-    config = services["zenoh"]["volumes"][0].split(":")
-    assert config[0] == f"./deploy/zenoh/{side}-host.json5" and (ROOT / config[0]).exists()
-    assert services["zenoh"]["command"][:2] == ["-c", config[1]]
+    # The router: the base file's (zenohd.json5, mutual TLS); the compute side's links on.
+    target = BASE["zenoh"]["configs"][0]["target"]
+    assert BASE["zenoh"]["command"][:2] == ["-c", target]
+    if side == "compute":
+        assert services["zenoh"]["configs"] == [{"source": "zenohd_compute", "target": target}]
+        file = yaml.safe_load((DEPLOY / "compose.compute-host.yml").read_text())["configs"]
+        assert (
+            file["zenohd_compute"]["file"] == "${PINNBOT_TLS_DIR:-./out/pki}/zenohd-compute.json5"
+        )
+    else:
+        assert "configs" not in services["zenoh"] and "command" not in services["zenoh"]
+
+
+def test_the_compute_routers_certificate_names_are_what_the_other_side_dials():
+    from services.stack.pki import COMPOSE_NAMES, router_configs
+
+    compute = router_configs()["zenohd-compute.json5"]
+    dialled = [e.split("/", 1)[1].rsplit(":", 1)[0] for e in compute["connect"]["endpoints"]]
+    assert dialled == ["robot-host"] and "robot-host" in COMPOSE_NAMES["router"]
+    assert _side("compute")["zenoh"]["extra_hosts"][0].startswith("robot-host:")
 
 
 @pytest.mark.parametrize("side", SIDES)
@@ -94,7 +114,13 @@ def test_docker_compose_merges_each_side_with_the_base_file(side):
     merged = json.loads(result.stdout)["services"]
     assert set(merged) == SIDES[side]
     zenoh = merged["zenoh"]
-    assert zenoh["volumes"][0]["source"] == str(DEPLOY / "zenoh" / f"{side}-host.json5")
+    config = "zenohd-compute.json5" if side == "compute" else "zenohd.json5"
+    assert [c["target"] for c in zenoh["configs"]] == ["/etc/zenoh/pinnbot.json5"]
+    source = json.loads(result.stdout)["configs"][zenoh["configs"][0]["source"]]
+    assert source["file"] == str(ROOT / "out" / "pki" / config)
+    assert {s["target"] for s in zenoh["secrets"]} == {
+        f"/run/secrets/pinnbot-tls/{f}" for f in ("ca.pem", "router.pem", "router.key")
+    }
     if side == "robot":
         assert {(p["host_ip"], p["target"]) for p in zenoh["ports"]} >= {
             ("127.0.0.1", 7447),
@@ -102,14 +128,13 @@ def test_docker_compose_merges_each_side_with_the_base_file(side):
         }
     else:
         assert zenoh["extra_hosts"] == ["robot-host=192.0.2.10"]
-        assert merged["gateway"]["environment"]["PINNBOT_ZENOH_CONNECT"] == "tcp/zenoh:7447"
+        assert merged["gateway"]["environment"]["PINNBOT_ZENOH_CONNECT"] == "tls/zenoh:7447"
 
 
 @pytest.mark.parametrize("side", SIDES)
-def test_compose_sh_adds_the_sides_file_and_without_a_registry_the_router_that_loads_its_config(
-    side,
-):
+def test_compose_sh_adds_the_sides_file_last(side):
     env = {**os.environ, "PINNBOT_HOST_SIDE": side}
+    env.pop("PINNBOT_BUS_PLAIN_TCP", None)
     files = subprocess.run(
         ["deploy/compose.sh", "files"],
         cwd=ROOT,
@@ -121,20 +146,25 @@ def test_compose_sh_adds_the_sides_file_and_without_a_registry_the_router_that_l
     )
     assert files.returncode == 0, files.stderr
     args = files.stdout.split()
-    assert args[:2] == ["-f", "docker-compose.yml"] and f"deploy/compose.{side}-host.yml" in args
+    assert (
+        args[:2] == ["-f", "docker-compose.yml"] and args[-1] == f"deploy/compose.{side}-host.yml"
+    )
+    # The offline router (if any) loads the mounted configuration, whichever side's it is.
     if "docker-compose.offline.yml" in args:
-        # After the offline override and the side's file: its router command is the last word.
-        assert args[-1] == "deploy/compose.host-router.offline.yml"
-        assert args.index("docker-compose.offline.yml") < args.index(
-            f"deploy/compose.{side}-host.yml"
+        offline = yaml.load(
+            (ROOT / "docker-compose.offline.yml").read_text(), Loader=_ComposeLoader
         )
-        router = yaml.safe_load((DEPLOY / "compose.host-router.offline.yml").read_text())[
-            "services"
-        ]["zenoh"]
-        assert router["command"][-2:] == [
-            "--config",
-            _side(side)["zenoh"]["volumes"][0].split(":")[1],
-        ]
+        command = offline["services"]["zenoh"]["command"]
+        assert command[command.index("--config") + 1] == BASE["zenoh"]["configs"][0]["target"]
+
+
+def test_the_plain_tcp_opt_out_is_refused_across_two_hosts():
+    env = {**os.environ, "PINNBOT_HOST_SIDE": "robot", "PINNBOT_BUS_PLAIN_TCP": "1"}
+    done = subprocess.run(
+        ["deploy/compose.sh", "files"], cwd=ROOT, env=env, capture_output=True, text=True,
+        timeout=60, check=False,
+    )  # fmt: skip
+    assert done.returncode == 2 and "PINNBOT_BUS_PLAIN_TCP" in done.stderr
 
 
 def test_compose_sh_refuses_an_unknown_side_naming_the_variable():

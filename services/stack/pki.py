@@ -8,7 +8,14 @@ Each certificate's common name is its identity: the access rules (`services.comm
 by it. The router's names are `localhost`, `127.0.0.1` and each `--router-name` (the names the
 other host dials); the services' are the two loopback ones too, since in the embedded stack they
 are peers that dial each other on 127.0.0.1 and check the name. The observer, which never
-listens, has none. Keys are P-256 (ECDSA), written 0600 in a folder 0700; certificates 0644.
+listens, has none. `--name IDENTITY=NAME` adds a name to any identity's certificate.
+Keys are P-256 (ECDSA), written 0600 in a folder 0700; certificates 0644.
+
+`--compose` is the folder of the Compose deployment (`deploy/compose.sh up` runs it): the names
+the containers dial (`COMPOSE_NAMES`: the router as `zenoh` and, across two hosts, `robot-host`;
+each service peer by its compose service name, which it listens on) and the two routers'
+configurations `zenohd.json5` and `zenohd-compute.json5` (`router_configs`: mutual TLS with the
+files at `CONTAINER_TLS_DIR`, the access rules; written anew each run, they hold no secret).
 
 Re-running keeps every file that is still good (a matching pair, signed by the CA, in date, the
 names asked for) and makes the rest anew; a new CA makes every identity anew. `--rotate` makes
@@ -31,7 +38,7 @@ import ssl
 import subprocess
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -54,6 +61,24 @@ CA_NAME = "pinnbot bus CA"
 LOOPBACK_NAMES = ("localhost", "127.0.0.1")
 IDENTITY = re.compile(r"[a-z][a-z0-9_]{0,62}")
 """An identity's name, as `ServiceSettings.zenoh_tls_identity` takes it (a file name, a CN)."""
+
+CONTAINER_TLS_DIR = "/run/secrets/pinnbot-tls"
+"""Where the compose files mount the folder's files in each container (`PINNBOT_ZENOH_TLS_DIR`)."""
+COMPOSE_NAMES: dict[str, tuple[str, ...]] = {
+    ROUTER: ("zenoh", "robot-host"),
+    "sim_robot": ("sim_robot", "sim_robot_arm1"),
+    "perception": ("perception", "perception_arm1"),
+    "pinn": ("pinn", "pinn_1"),
+    "orchestrator": ("orchestrator",),
+    "gateway": ("gateway",),
+}
+"""The names the containers dial, per identity (`--compose`): the router by its compose service
+`zenoh` (and by `robot-host` from the compute host: deploy/compose.compute-host.yml), each service
+by its compose service name, which its peer listens on (`tls/<name>:0`, so that the others dial
+that name and check it): docker-compose.yml's and the deploy/compose.*.example.yml ones. Another
+robot's or replica's name: `--name sim_robot=sim_robot_arm2`."""
+ROUTER_LISTEN = "tls/0.0.0.0:7447"
+ROBOT_HOST_ROUTER = "tls/robot-host:7447"
 
 _REQ_CONFIG = """\
 [req]
@@ -88,13 +113,89 @@ class Outcome:
     """Why it was made ("rotate", "new", the problem with the old file) or "kept"."""
 
 
-def names_for(identity: str, router_names: Sequence[str] = ()) -> tuple[str, ...]:
-    """The subjectAltNames of an identity's certificate."""
+def names_for(
+    identity: str, router_names: Sequence[str] = (), extra: Sequence[str] = ()
+) -> tuple[str, ...]:
+    """The subjectAltNames of an identity's certificate (`extra`: `--name` and `--compose`'s)."""
     if identity == OBSERVER:
-        return ()
-    if identity == ROUTER:
-        return tuple(dict.fromkeys([*LOOPBACK_NAMES, *router_names]))
-    return LOOPBACK_NAMES
+        base: tuple[str, ...] = ()
+    elif identity == ROUTER:
+        base = (*LOOPBACK_NAMES, *router_names)
+    else:
+        base = LOOPBACK_NAMES
+    return tuple(dict.fromkeys([*base, *extra]))
+
+
+def parse_names(
+    specs: Sequence[str], identities: Sequence[str] = IDENTITIES
+) -> dict[str, list[str]]:
+    """`--name IDENTITY=NAME` (repeatable) → identity → its extra names."""
+    names: dict[str, list[str]] = {}
+    for spec in specs:
+        identity, sep, name = spec.partition("=")
+        identity = identity.strip()
+        if not sep or identity not in identities:
+            raise ValueError(
+                f"--name: IDENTITY=NAME with IDENTITY one of {', '.join(identities)}, got {spec!r}"
+            )
+        names.setdefault(identity, []).append(_check_name(name, "--name"))
+    return names
+
+
+def router_configs(
+    container_dir: str = CONTAINER_TLS_DIR, listen: str = ROUTER_LISTEN
+) -> dict[str, dict]:
+    """The Zenoh configurations of the compose routers, file name → config: `zenohd.json5` (one
+    host, or the robot host's) and `zenohd-compute.json5` (the compute host's, linked to
+    `robot-host`). Mutual TLS as the `router` identity with the files at `container_dir`, and
+    the access rules (`services.common.access.acl_config`): what `services.common.bus.insert_tls`
+    gives the Python router, for `zenohd -c` (the eclipse/zenoh image) as well."""
+    from services.common.access import acl_config
+
+    tls = {
+        "root_ca_certificate": f"{container_dir}/ca.pem",
+        "listen_certificate": f"{container_dir}/{ROUTER}.pem",
+        "listen_private_key": f"{container_dir}/{ROUTER}.key",
+        "connect_certificate": f"{container_dir}/{ROUTER}.pem",
+        "connect_private_key": f"{container_dir}/{ROUTER}.key",
+        "enable_mtls": True,
+    }
+    one = {
+        "mode": "router",
+        "listen": {"endpoints": [listen]},
+        "scouting": {
+            "multicast": {"enabled": False},
+            "gossip": {"enabled": True, "multihop": False},
+        },
+        "transport": {"link": {"tls": tls}},
+        "access_control": acl_config(),
+    }
+    compute = {
+        **one,
+        # Routers retry for ever and do not exit while the robot host's is unreachable.
+        "connect": {"endpoints": [ROBOT_HOST_ROUTER], "timeout_ms": -1, "exit_on_failure": False},
+    }
+    return {"zenohd.json5": one, "zenohd-compute.json5": compute}
+
+
+def write_router_configs(tls_dir: Path) -> list[Path]:
+    """`router_configs` into `tls_dir` (0644: no secret in them), each replaced whole."""
+    import json
+
+    written = []
+    for name, config in router_configs().items():
+        path = Path(tls_dir) / name
+        tmp = path.with_name(f".{name}.tmp")
+        tmp.write_text(
+            "// Made by `python -m services.stack.pki DIR --compose`: the compose router's Zenoh\n"
+            "// configuration (mutual TLS, the access rules of services/common/access.py).\n"
+            "// Made anew at every run: edit the code, not this file.\n"
+            + json.dumps(config, indent=2)
+            + "\n"
+        )
+        _install(tmp, path, 0o644)
+        written.append(path)
+    return written
 
 
 def _san(names: Sequence[str]) -> str:
@@ -107,10 +208,10 @@ def _san(names: Sequence[str]) -> str:
     return ", ".join(parts)
 
 
-def _check_name(name: str) -> str:
+def _check_name(name: str, option: str = "--router-name") -> str:
     name = name.strip()
     if not name or any(c in name for c in " ,/\\\n\t=") or len(name) > 253:
-        raise ValueError(f"--router-name: not a host name or address: {name!r}")
+        raise ValueError(f"{option}: not a host name or address: {name!r}")
     return name
 
 
@@ -216,11 +317,14 @@ def make_pki(
     days: int = DEFAULT_DAYS,
     router_names: Sequence[str] = (),
     identities: Sequence[str] = IDENTITIES,
+    names: Mapping[str, Sequence[str]] | None = None,
 ) -> list[Outcome]:
-    """Make what is missing or no good in `tls_dir` (everything with `rotate`); what was done."""
+    """Make what is missing or no good in `tls_dir` (everything with `rotate`); what was done.
+    `names`: identity → extra names of its certificate (`--name`, `COMPOSE_NAMES`)."""
     if days < 1:
         raise ValueError(f"--days: at least 1, got {days}")
     router_names = [_check_name(n) for n in router_names]
+    extra = {i: [_check_name(n, "--name") for n in ns] for i, ns in (names or {}).items()}
     for identity in identities:
         if not IDENTITY.fullmatch(identity):
             raise ValueError(f"identity: lower-case letters, digits and _ only, got {identity!r}")
@@ -238,16 +342,16 @@ def make_pki(
                 _make_ca(tls_dir, work, max(CA_DAYS, days))
             outcomes.append(Outcome("ca", ca_reason is not None, ca_reason or "kept"))
             for identity in identities:
-                names = names_for(identity, router_names)
+                sans = names_for(identity, router_names, extra.get(identity, ()))
                 reason = (
                     "rotate"
                     if rotate
                     else "new CA"
                     if ca_reason is not None
-                    else _identity_problem(tls_dir, identity, names)
+                    else _identity_problem(tls_dir, identity, sans)
                 )
                 if reason is not None:
-                    _make_identity(tls_dir, work, identity, names, days)
+                    _make_identity(tls_dir, work, identity, sans, days)
                 outcomes.append(Outcome(identity, reason is not None, reason or "kept"))
     finally:
         os.umask(old_umask)
@@ -274,6 +378,19 @@ def main(argv: list[str] | None = None) -> int:
         help="another name or address of the router's certificate (repeatable)",
     )
     parser.add_argument(
+        "--name",
+        action="append",
+        default=[],
+        metavar="IDENTITY=NAME",
+        help="another name or address of an identity's certificate (repeatable)",
+    )
+    parser.add_argument(
+        "--compose",
+        action="store_true",
+        help="the Compose deployment's folder: the names the containers dial (COMPOSE_NAMES) "
+        "and the routers' zenohd.json5, zenohd-compute.json5",
+    )
+    parser.add_argument(
         "--warn-days",
         type=float,
         default=EXPIRY_WARNING_DAYS,
@@ -281,10 +398,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     try:
+        names = parse_names(args.name)
+        if args.compose:
+            for identity, compose_names in COMPOSE_NAMES.items():
+                names[identity] = [*compose_names, *names.get(identity, [])]
         outcomes = make_pki(
-            args.dir, rotate=args.rotate, days=args.days, router_names=args.router_name
+            args.dir,
+            rotate=args.rotate,
+            days=args.days,
+            router_names=args.router_name,
+            names=names,
         )
         certs = certificates(args.dir)
+        configs = write_router_configs(args.dir) if args.compose else []
     except (ValueError, PkiError) as exc:
         print(f"pki: {exc}", file=sys.stderr)
         return 1
@@ -296,6 +422,8 @@ def main(argv: list[str] | None = None) -> int:
     for e in soon:
         print(f"warning: {e.describe()}", file=sys.stderr)
     print(f"{args.dir}: ca.pem and {len(IDENTITIES)} identities ({', '.join(IDENTITIES)})")
+    for path in configs:
+        print(f"{path}: the compose router's configuration")
     return 1 if any(e.expired for e in soon) else 0
 
 

@@ -1,10 +1,12 @@
 """The stack in containers, for real: `make test-compose` (deploy/engine.sh starts an engine if none).
 
 One compose project of its own (`-p pbtest-<pid>`, free host ports, a random token): the image is
-built by `deploy/compose.sh` (offline when no registry answers), `up --wait` brings every service
-to healthy, then against the containers: the RPA pipeline with the token, mutating routes without
-it, the port bindings, a killed pinn container brought back by its restart policy, and the trained
-model surviving `down` + `up`. The teardown removes the project's containers, network and volume
+built by `deploy/compose.sh` (offline when no registry answers), the bus's certificates made by
+`deploy/compose.sh pki` in out/compose/pki, `up --wait` brings every service to healthy on mutual
+TLS, then against the containers: the RPA pipeline with the token, mutating routes without it, the
+port bindings, each container's certificate mounts, a plain TCP client refused by the router's
+published port while a client with a certificate reads the bus, a killed pinn container brought
+back by its restart policy, and the trained model surviving `down` + `up`. The teardown removes the project's containers, network and volume
 (the image stays, as the build cache of the next run). Timings go to out/compose/timings.json.
 """
 
@@ -25,6 +27,9 @@ from tests.conftest import ROOT, free_port
 pytestmark = [pytest.mark.compose, pytest.mark.e2e]
 
 OUT = ROOT / "out" / "compose"
+TLS_DIR = OUT / "pki"
+"""The tier's own `pki --compose` folder (deploy/compose.sh pki), shared by its projects: one CA."""
+CONTAINER_TLS_DIR = "/run/secrets/pinnbot-tls"
 SERVICES = ("zenoh", "pinn", "sim_robot", "perception", "orchestrator", "gateway")
 PLACEMENTS = 3
 EPOCHS = 300
@@ -50,6 +55,7 @@ class Stack:
             "PINNBOT_HOST_ROUTER_PORT": str(self.router_port),
             "PINNBOT_HOST_REST_PORT": str(self.rest_port),
             "BUILD_LOG": str(OUT / "build.log"),
+            "PINNBOT_TLS_DIR": str(TLS_DIR),
             **(extra_env or {}),
         }
         self.base_url = f"http://127.0.0.1:{self.gateway_port}"
@@ -122,6 +128,7 @@ def stack():
         started = time.monotonic()
         s.run(["deploy/compose.sh", "build"], timeout=900)
         s.timings["build_s"] = time.monotonic() - started
+        s.run(["deploy/compose.sh", "pki"], timeout=120)
         s.timings["up_to_ready_s"] = s.up_until_ready()
         yield s
     finally:
@@ -273,6 +280,98 @@ def test_only_the_gateway_and_the_router_are_published_and_on_loopback_only(stac
     assert set(published) == {"gateway", "zenoh"}, published
     assert {b["HostPort"] for b in published["gateway"]} == {str(stack.gateway_port)}
     assert str(stack.router_port) in {b["HostPort"] for b in published["zenoh"]}
+
+
+def test_the_bus_is_mutual_tls_with_each_containers_own_identity_mounted_read_only(stack):
+    """Each container holds ca.pem, its own identity's pair and (the liveliness checks) the
+    observer's, read only; never another service's key nor the CA's; none is in the image."""
+    offline = "docker-compose.offline.yml" in stack.files
+    for service in SERVICES:
+        info = stack.container(service)
+        mounts = {
+            m["Destination"]: m
+            for m in info["Mounts"]
+            if m["Destination"].startswith(CONTAINER_TLS_DIR)
+        }
+        identity = "router" if service == "zenoh" else service
+        expected = {"ca.pem", f"{identity}.pem", f"{identity}.key"}
+        if service not in ("zenoh", "gateway"):
+            expected |= {"observer.pem", "observer.key"}
+        assert {d.rsplit("/", 1)[1] for d in mounts} == expected, (service, sorted(mounts))
+        assert all(not m["RW"] for m in mounts.values()), service
+        env = dict(e.split("=", 1) for e in info["Config"]["Env"])
+        if service != "zenoh" or offline:
+            assert env["PINNBOT_ZENOH_TLS_DIR"] == CONTAINER_TLS_DIR, service
+            assert "PINNBOT_ZENOH_INSECURE" not in env, service
+        if service != "zenoh":
+            assert env["PINNBOT_ZENOH_CONNECT"] == "tls/zenoh:7447"
+            assert env["PINNBOT_ZENOH_LISTEN"] == f"tls/{service}:0"
+    # The key the container presents: readable by its user (uid 1000), by nobody else.
+    cid = stack.container("pinn")["Id"]
+    script = (
+        f"id -u; stat -c '%u %a' {CONTAINER_TLS_DIR}/pinn.key; "
+        "find / -xdev \\( -name ca.key -o -name '*.key' -path '*pki*' \\) 2>/dev/null | head -1"
+    )
+    seen = stack.run(["docker", "exec", cid, "sh", "-c", script]).stdout.split("\n")
+    assert seen[0] == "1000" and seen[1] == "1000 600", seen
+    assert not seen[2].strip(), f"a key in the image: {seen[2]}"
+
+
+def test_a_plain_tcp_client_from_the_host_is_refused_while_a_certified_one_reads_the_bus(stack):
+    """The router's published port (127.0.0.1 on the host) speaks mutual TLS only: a plain TCP
+    Zenoh session does not open and raw bytes get no Zenoh answer; a session with the observer's
+    certificate of the tier's CA sees every service's liveliness token."""
+    import socket
+
+    import zenoh
+
+    from services.common import bus, keys
+    from services.common.settings import ServiceSettings
+
+    plain = zenoh.Config()
+    for key, value in (
+        ("mode", '"client"'),
+        ("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{stack.router_port}"])),
+        ("connect/timeout_ms", "3000"),
+        ("connect/exit_on_failure", "true"),
+        ("scouting/multicast/enabled", "false"),
+    ):
+        plain.insert_json5(key, value)
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(plain).close()
+    # Below Zenoh: the listener answers a plain byte stream with a TLS alert (or nothing) and
+    # closes; a Zenoh InitAck would start with its frame length, then 0x01 / 0x21.
+    with socket.create_connection(("127.0.0.1", stack.router_port), timeout=5) as raw:
+        raw.sendall(b"\x10\x00\x01\x00" + b"\x00" * 16)
+        answer = b""
+        try:
+            while chunk := raw.recv(4096):
+                answer += chunk
+        except (TimeoutError, ConnectionResetError):
+            pass
+    assert not answer or answer[0] == 0x15, f"the router answered plain TCP: {answer[:32]!r}"
+    certified = ServiceSettings(
+        zenoh_mode="client",
+        zenoh_connect=[f"tls/127.0.0.1:{stack.router_port}"],
+        zenoh_tls_dir=TLS_DIR,
+        zenoh_tls_identity="observer",
+    )
+    session = bus.open_session(certified)
+    try:
+        deadline, alive = time.monotonic() + 15, set()
+        while time.monotonic() < deadline:
+            alive = {
+                str(r.ok.key_expr).split("/")[2]
+                for r in session.liveliness().get(keys.alive(), timeout=3.0)
+                if r.ok is not None
+            }
+            if alive >= {"pinn", "sim_robot", "perception", "orchestrator", "gateway"}:
+                break
+            time.sleep(0.5)
+        assert alive >= {"pinn", "sim_robot", "perception", "orchestrator", "gateway"}, alive
+    finally:
+        session.close()
+    assert stack.get("/readyz").status_code == 200  # the stack went on meanwhile
 
 
 def test_a_crashed_pinn_container_is_restarted_and_ready_within_30_s(stack):

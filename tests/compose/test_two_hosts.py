@@ -4,7 +4,8 @@ deploy/compose.compute-host.yml started as two compose projects on this engine, 
 
 Each project has its own network, so the two sides reach each other only as two hosts would: the
 robot side publishes its router on an address of the host (the engine's bridge gateway here, a
-LAN address on real hosts), and the compute side's router links to it by the name `robot-host`.
+LAN address on real hosts), and the compute side's router links to it by the name `robot-host`,
+on mutual TLS with the certificates of one `pki --compose` folder.
 Then the compute side's gateway sees the robot side's services and the loop reaches objects across
 the router link. The teardown removes both projects' containers, networks and volumes.
 """
@@ -26,7 +27,7 @@ from tests.compose.test_containers import OUT, Stack, wait_ready
 pytestmark = [pytest.mark.compose, pytest.mark.e2e]
 
 LINK_PORT = 7447
-"""The router link's port, as deploy/zenoh/compute-host.json5 connects to it."""
+"""The router link's port, as zenohd-compute.json5 (`pki --compose`) connects to it."""
 REACH_TOLERANCE_M = 0.002
 
 
@@ -118,6 +119,9 @@ def two_hosts():
         robot.run(
             ["deploy/compose.sh", "build"], timeout=900
         )  # the tier's image, from the build cache
+        # One `pki --compose` folder for both sides, as the two hosts share one (one CA); the
+        # robot router's certificate carries `robot-host`, the name the compute router dials.
+        robot.run(["deploy/compose.sh", "pki"], timeout=120)
         started = time.monotonic()
         robot.compose("up", "-d", "--no-build", "--wait", "--wait-timeout", "180", timeout=240)
         compute.compose("up", "-d", "--no-build", "--wait", "--wait-timeout", "240", timeout=300)

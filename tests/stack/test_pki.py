@@ -252,3 +252,51 @@ def test_a_folder_reports_what_expires_soon_and_what_is_unusable(tmp_path, pki_d
     # Seen from later on: expired.
     later = folder_warnings(soon, now + timedelta(days=5))
     assert any("gateway.pem (gateway) expired" in w for w in later)
+
+
+# ---------------------------------------------------------------- names, and the compose folder
+
+
+def test_name_adds_a_name_to_any_identitys_certificate_and_a_rerun_with_it_keeps_it(tmp_path):
+    tls_dir = tmp_path / "pki"
+    make_pki(tls_dir, names={"sim_robot": ["sim_robot_arm2"], "observer": ["tools"]})
+    assert set(check_identity(tls_dir, "sim_robot").names) == {
+        "localhost",
+        "127.0.0.1",
+        "sim_robot_arm2",
+    }
+    assert check_identity(tls_dir, "observer").names == ("tools",)
+    again = {o.identity: o.made for o in make_pki(tls_dir, names={"sim_robot": ["sim_robot_arm2"]})}
+    assert not any(again.values()), again
+    # A name asked for that the certificate lacks: that identity alone is made anew.
+    outcomes = {o.identity: o for o in make_pki(tls_dir, names={"pinn": ["pinn_7"]})}
+    assert {i for i, o in outcomes.items() if o.made} == {"pinn"}
+    assert "lacks the names pinn_7" in outcomes["pinn"].reason
+
+
+def test_name_is_identity_equals_name_of_a_known_identity(tmp_path, capsys):
+    assert main([str(tmp_path / "a"), "--name", "nobody=x"]) == 1
+    assert "--name: IDENTITY=NAME" in capsys.readouterr().err
+    assert main([str(tmp_path / "b"), "--name", "pinn=two words"]) == 1
+    assert "--name: not a host name" in capsys.readouterr().err
+
+
+def test_compose_adds_the_names_the_containers_dial_and_writes_the_router_configs(tmp_path):
+    from services.stack.pki import COMPOSE_NAMES
+
+    tls_dir = tmp_path / "pki"
+    assert main([str(tls_dir), "--compose", "--name", "sim_robot=sim_robot_arm2"]) == 0
+    for identity, names in COMPOSE_NAMES.items():
+        assert set(names) <= set(check_identity(tls_dir, identity).names), identity
+    assert "sim_robot_arm2" in check_identity(tls_dir, "sim_robot").names
+    assert {"zenoh", "robot-host", "localhost", "127.0.0.1"} <= set(
+        check_identity(tls_dir, "router").names
+    )
+    for name in ("zenohd.json5", "zenohd-compute.json5"):
+        assert _mode(tls_dir / name) == 0o644  # no secret in it
+    assert not [p for p in tls_dir.iterdir() if p.name.startswith(".")], "temporary files left"
+    # A re-run keeps the certificates and writes the configurations anew (from the code).
+    before = _contents(tls_dir)
+    (tls_dir / "zenohd.json5").write_text("{}")
+    assert main([str(tls_dir), "--compose", "--name", "sim_robot=sim_robot_arm2"]) == 0
+    assert _contents(tls_dir) == before
