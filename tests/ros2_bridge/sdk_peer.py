@@ -7,11 +7,20 @@ itself from them.
     python tests/ros2_bridge/sdk_peer.py echo ... --topic /robot_description --type std_msgs/msg/String --qos ':1:,1:,:,:,,' --count 1
     python tests/ros2_bridge/sdk_peer.py goal --router 127.0.0.1:PORT --msgs DIR --robot arm0 --x 0.5 --y 0.3
     python tests/ros2_bridge/sdk_peer.py compute_ik --router 127.0.0.1:PORT --msgs DIR --robot arm0 --x 0.5 --y 0.3
+    python tests/ros2_bridge/sdk_peer.py list --router 127.0.0.1:PORT --msgs DIR --count 20
+    python tests/ros2_bridge/sdk_peer.py graph --router 127.0.0.1:PORT --msgs DIR --count 20
 
 With `--qos` a transient-local one, the SDK's subscriber queries the publishers' caches for the
 samples published before it came (its stand-in for rmw_zenoh's advanced subscriber `history`).
 
 Each message received is printed as one JSON line; exit 0 when all came, 1 on timeout.
+
+`list` is the SDK's `ros2 topic list` / `ros2 service list` (`get_topic_names_and_types`: one
+liveliness query per entity kind), `--count` times in a row on one session; `graph` is what
+rmw_zenoh's graph cache does instead (`rmw_context_impl_s.cpp`): one liveliness subscriber with
+history on `@ros2_lv/<domain>/**`, the graph the tokens alive, `--count` snapshots
+`--interval` apart. Each listing is one JSON line `{"topics": [...], "services": [...]}`
+(`name [type]`, hidden names left out as `ros2 topic list` does).
 """
 
 from __future__ import annotations
@@ -60,7 +69,7 @@ def _fields(msg) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser()
-    parser.add_argument("mode", choices=("echo", "goal", "compute_ik"))
+    parser.add_argument("mode", choices=("echo", "goal", "compute_ik", "list", "graph"))
     parser.add_argument("--router", required=True)
     parser.add_argument("--msgs", required=True)
     parser.add_argument("--topic", default="/joint_states")
@@ -72,7 +81,12 @@ def main() -> int:
     parser.add_argument("--timeout", type=float, default=20.0)
     parser.add_argument("--qos", default=None, help="rmw_zenoh's QoS string for the subscriber")
     parser.add_argument("--type-hash", default=None, help="the service's, not the SDK's own")
+    parser.add_argument("--domain-id", type=int, default=0)
+    parser.add_argument("--list-timeout", type=float, default=2.0, help="the SDK's, per query")
+    parser.add_argument("--interval", type=float, default=0.25, help="between graph snapshots")
     args = parser.parse_args()
+    if args.mode in ("list", "graph"):
+        return _listings(args)
 
     from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber
     from zenoh_ros2_sdk.message_registry import get_registry
@@ -230,6 +244,69 @@ def _compute_ik(args, ip: str, port: int, deadline: float) -> int:
         return 0
     client.close()
     return 1
+
+
+def _listing(parsed: list[dict]) -> dict:
+    """`name [type]` of the topics (MP, MS) and services (SS, SC) in SDK-parsed tokens."""
+    from zenoh_ros2_sdk.utils import dds_to_ros_type
+
+    out: dict[str, set[str]] = {"topics": set(), "services": set()}
+    for p in parsed:
+        name = p["qualified_name"]
+        if not name or name == "/" or name.startswith("/_"):
+            continue
+        kind = "topics" if p["kind"] in ("MP", "MS") else "services"
+        out[kind].add(f"{name} [{dds_to_ros_type(p['dds_type'])}]")
+    return {k: sorted(v) for k, v in out.items()}
+
+
+def _listings(args) -> int:
+    """`list`: the SDK's one-shot listing; `graph`: rmw_zenoh's graph cache (see the docstring)."""
+    from zenoh_ros2_sdk import ZenohSession, get_service_names_and_types, get_topic_names_and_types
+    from zenoh_ros2_sdk.discovery import _parse_liveliness_keyexpr
+
+    ip, port = args.router.rsplit(":", 1)
+    if args.mode == "list":
+        for _ in range(args.count):
+            t0 = time.monotonic()
+            kw = {"domain_id": args.domain_id, "router_ip": ip, "router_port": int(port)}
+            topics = get_topic_names_and_types(timeout=args.list_timeout, **kw)
+            services = get_service_names_and_types(timeout=args.list_timeout, **kw)
+            listing = {
+                "topics": sorted(f"{n} [{', '.join(t)}]" for n, t in topics),
+                "services": sorted(f"{n} [{', '.join(t)}]" for n, t in services),
+                "s": round(time.monotonic() - t0, 3),
+            }
+            print(json.dumps(listing), flush=True)
+        return 0
+
+    import threading
+
+    import zenoh
+
+    alive: set[str] = set()
+    lock = threading.Lock()
+
+    def on_token(sample: zenoh.Sample) -> None:
+        with lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                alive.add(str(sample.key_expr))
+            else:
+                alive.discard(str(sample.key_expr))
+
+    session = ZenohSession.get_instance(ip, int(port))
+    sub = session.liveliness.declare_subscriber(
+        f"@ros2_lv/{args.domain_id}/**", on_token, history=True
+    )
+    time.sleep(args.interval)
+    for _ in range(args.count):
+        with lock:
+            tokens = list(alive)
+        parsed = [p for p in map(_parse_liveliness_keyexpr, tokens) if p is not None]
+        print(json.dumps({**_listing(parsed), "tokens": len(tokens)}), flush=True)
+        time.sleep(args.interval)
+    sub.undeclare()
+    return 0
 
 
 def _run() -> int:
