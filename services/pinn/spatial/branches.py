@@ -2,9 +2,9 @@
 
 The spatial PINN proposes one configuration per head (twelve on the bundled arms), each head
 settled on its own branch of the arm's solutions during training; the single-solution path keeps
-the first that converges. Here all of them are refined in one compiled batch, together with the
-current joints and the seed library's nearest configurations, then random restarts while fewer
-than `k` distinct solutions are found. Converged solutions that collide (`is_free`) are dropped;
+the first that converges. Here all of them are refined in one compiled batch, with the current
+joints; while fewer than `k` distinct solutions are found, the seed library's nearest
+configurations next, then random restarts. Converged solutions that collide (`is_free`) are dropped;
 the rest are made distinct (no two closer than `DISTINCT_RAD` on every revolute joint and
 `DISTINCT_M` on every prismatic one, continuous joints compared the short way round) and ordered
 by a named cost. No Zenoh here.
@@ -132,9 +132,11 @@ def several(
         raise ValueError(f"cost: expected one of {', '.join(COSTS)}, got {cost!r}")
     ik = solver.ik
     target = np.asarray(target, dtype=float)
-    seeds = solver.candidates(target, q_current)
+    # Rounds of attempts, each only while fewer than k distinct solutions are found: the
+    # network's heads (and the current joints), then the library's nearest configurations.
+    rounds = [np.asarray(solver.candidates(target, q_current), dtype=float)]
     if solver.library is not None:
-        seeds += list(solver.library.nearest(target[None], LIBRARY_SEEDS)[0])
+        rounds.append(solver.library.nearest(target[None], LIBRARY_SEEDS)[0])
     generator = rng if rng is not None else np.random.default_rng(0)
     reference = ik.clamp(q_current) if q_current is not None else ik.chain.mid_pose()
 
@@ -142,7 +144,7 @@ def several(
     found_ep: list[np.ndarray] = []
     found_er: list[np.ndarray] = []
     converged = collided = attempts = 0
-    batch = np.asarray(seeds, dtype=float)
+    batch = rounds.pop(0)
     tried_random = 0
     while True:
         q, ok, ep, er, _ = ik._batch_refine(np.repeat(target[None], len(batch), axis=0), batch)
@@ -162,9 +164,12 @@ def several(
         found_ep.append(ep)
         found_er.append(er)
         all_q = np.concatenate(found_q)
-        if tried_random >= restarts or (
-            len(all_q) >= k and len(distinct(ik.chain, all_q, np.arange(len(all_q)), k)) >= k
-        ):
+        if len(all_q) >= k and len(distinct(ik.chain, all_q, np.arange(len(all_q)), k)) >= k:
+            break
+        if rounds:
+            batch = rounds.pop(0)
+            continue
+        if tried_random >= restarts:
             break
         width = min(RESTART_ROUND, restarts - tried_random)
         batch = generator.uniform(ik.lower, ik.upper, (width, ik.dof))

@@ -138,6 +138,18 @@ def _free(checks, q: np.ndarray) -> bool:
     return all(check is None or bool(check(q[None])[0]) for check in checks)
 
 
+def _answer_as_branch(answer: PoseAnswer, i: int, tried: Branches | None = None) -> Branches:
+    """Pose i's single-solution answer as its one branch (after the branches `tried`, if any)."""
+    return Branches(
+        answer.joint_positions[i : i + 1].copy(),
+        answer.position_error_m[i : i + 1].copy(),
+        answer.orientation_error_rad[i : i + 1].copy(),
+        converged=1 + (tried.converged if tried else 0),
+        collided=tried.collided if tried else 0,
+        attempts=tried.attempts if tried else 0,
+    )
+
+
 def _add_branches(solver, targets, asked, q_current, answer, k, cost, checks, aim) -> None:
     """Each pose's distinct (free) solutions into `answer`, and its joints the best of them. A
     pose whose first solution is already free and only one is asked costs one check."""
@@ -145,15 +157,9 @@ def _add_branches(solver, targets, asked, q_current, answer, k, cost, checks, ai
     is_free, reach_free = checks
     found: list[Branches] = []
     for i, target in enumerate(targets):
-        if k == 1 and answer.solved[i] and _free(checks, answer.joint_positions[i]):
-            branches = Branches(
-                answer.joint_positions[i : i + 1].copy(),
-                answer.position_error_m[i : i + 1].copy(),
-                answer.orientation_error_rad[i : i + 1].copy(),
-                converged=1,
-                collided=0,
-                attempts=0,
-            )
+        answered_free = bool(answer.solved[i]) and _free(checks, answer.joint_positions[i])
+        if k == 1 and answered_free:
+            branches = _answer_as_branch(answer, i)
         else:
             branches = several(
                 solver,
@@ -167,6 +173,9 @@ def _add_branches(solver, targets, asked, q_current, answer, k, cost, checks, ai
                 if solver.model.position_only and asked[i] and not aim
                 else None,
             )
+            if not branches.found and answered_free:
+                # the single-solution path (more restarts) reached it where the branches did not
+                branches = _answer_as_branch(answer, i, branches)
         found.append(branches)
         if branches.found:
             answer.joint_positions[i] = branches.q[0]
