@@ -11,12 +11,10 @@ take tens of microseconds, `put` does not wait (congestion control: drop).
 At most `MAX_IN_FLIGHT` IK queries are outstanding; a detection that arrives beyond that is
 skipped (counted as `detections_superseded`): a newer image will follow within a frame.
 
-What the gateway shows about the loop it asks over the bus, never in process:
-`loop(robot, "latency")` answers the per-stage latency (`LoopLatencyQuery` → `LoopLatency`, over
-the last `window_s` seconds if asked), `loop(robot, "state")` the last detection, target, goal and
-outcome counters (`LoopState`), `loop(robot, "goal")` takes a chosen goal (`GoalRequest`). They
-are answered from a worker thread of their own (`indirect=True`), off the threads that carry
-detections and IK answers.
+What the gateway shows about the loop it asks over the bus, never in process: the
+`loop(robot, "latency" | "state" | "goal")` queryables, answered by
+`services.orchestrator.node_queries` from a worker thread of their own (`indirect=True`), off the
+threads that carry detections and IK answers.
 
 Each robot's geometry comes from its `RobotDescription` (`keys.description(robot)`, answered by its
 sim_robot): a thread asks for the descriptions it lacks every `DESCRIBE_EVERY_S` and refreshes the
@@ -32,7 +30,6 @@ seen (yet), the shared key `keys.PINN_IK` is asked, which one replica of Zenoh's
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import threading
 import time
@@ -40,24 +37,17 @@ from collections import Counter
 from typing import Self
 
 import zenoh
-from pydantic import ValidationError
 
 from services.common import keys, replicas
-from services.common.codec import decode, encode, to_bytes, validation_summary
+from services.common.codec import decode
 from services.common.messages import (
     Detection,
-    GoalRequest,
-    GoalStatus,
     IKRequest,
     IKResponse,
     JointTarget,
-    LoopLatency,
-    LoopLatencyQuery,
-    LoopState,
     ObstacleSet,
     RobotDescription,
     SceneEvent,
-    StageLatency,
 )
 from services.common.presence import Presence
 from services.common.robots import know_arm
@@ -66,6 +56,7 @@ from services.orchestrator.config import OrchestratorSettings
 from services.orchestrator.goals import GoalSettings
 from services.orchestrator.latency import LatencyTracker
 from services.orchestrator.loop import ControlLoop, Outcome, Pending, Step
+from services.orchestrator.node_queries import LoopQueries
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +104,13 @@ class LoopNode:
         self._homes: dict[str, str] = {}
         """robot → the instance of its home pinn replica (recomputed when a replica comes or goes)."""
         self._pinns = Presence(session, "pinn", self._on_replicas)
+        self.queries = LoopQueries(
+            self.core,
+            self.trackers,
+            runtime,
+            outcomes=self._outcome_counts,
+            ik_replica=self.home_replica,
+        )
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
         self._queryables: list[zenoh.Queryable] = []
@@ -135,7 +133,7 @@ class LoopNode:
 
     def __enter__(self) -> Self:
         self._querier = self._declare_ik_querier(keys.PINN_IK)
-        self._pinns.__enter__()
+        self._pinns.start()
         for robot in self.robots:
             self._publishers[robot] = self.session.declare_publisher(
                 keys.joint_targets(robot), express=True, priority=zenoh.Priority.INTERACTIVE_HIGH
@@ -158,16 +156,8 @@ class LoopNode:
             lambda reply: reply.ok is not None and self._on_obstacles(reply.ok),
         )
         for robot in self.robots:
-            for verb, answer in (
-                ("latency", self._latency_answer),
-                ("state", self._state_answer),
-                ("goal", self._goal_answer),
-            ):
-                self._queryables.append(
-                    self.session.declare_queryable(
-                        keys.loop(robot, verb), self._queryable(robot, verb, answer)
-                    )
-                )
+            for key, callback in self.queries.routes(robot):
+                self._queryables.append(self.session.declare_queryable(key, callback))
         self._describer = threading.Thread(
             target=self._describe_forever, name="describer", daemon=True
         )
@@ -192,7 +182,7 @@ class LoopNode:
             _undeclare(entity)
         self._queryables.clear()
         self._subscribers.clear()
-        self._pinns.__exit__()
+        self._pinns.stop()
         with self._drained:  # let the queries on their way end (answer or timeout)
             self._drained.wait_for(
                 lambda: self._in_flight == 0, timeout=self.settings.ik_timeout_s + 1.0
@@ -210,7 +200,7 @@ class LoopNode:
 
     # ------------------------------------------------------------ pinn replicas
 
-    def _on_replicas(self, alive: list[str]) -> None:
+    def _on_replicas(self, service: str, alive: list[str]) -> None:
         homes = {robot: replicas.home(robot, alive) for robot in self.robots}
         with self._lock:
             self._homes = {
@@ -239,58 +229,6 @@ class LoopNode:
                 _undeclare(querier)
             querier = kept
         return querier
-
-    # ------------------------------------------------------------ what the gateway asks (loop/latency, loop/state)
-
-    def latency(self, robot: str, window_s: float | None = None) -> LoopLatency:
-        summary = self.trackers[robot].summary(window_s)
-        return LoopLatency(
-            robot=robot,
-            stamp=time.time(),
-            window_s=window_s,
-            stages={stage: StageLatency(**values) for stage, values in summary.items()},
-        )
-
-    def state(self, robot: str) -> LoopState:
-        world = self.core.last_world_target(robot)
-        goals = self.core.goals(robot)
-        with self._lock:
-            outcomes = dict(self._outcomes[robot])
-        goal = goals.goal
-        return LoopState(
-            robot=robot,
-            stamp=time.time(),
-            last_detection=self.core.last_detection(robot),
-            last_target=self.core.last_target(robot),
-            last_world_target=list(world) if world is not None else None,
-            outcomes=outcomes,
-            goal=None
-            if goal is None
-            else GoalStatus(
-                position=list(goal.position),
-                status=goal.status,
-                since=goal.since,
-                requested=goal.requested,
-                object_id=goal.object_id,
-            ),
-            done=[list(p) for p in goals.done],
-            unreachable=[list(p) for p in goals.unreachable],
-            blocked=[list(p) for p in goals.blocked],
-            reached=goals.reached,
-            skipped=goals.skipped,
-            ik_replica=self.home_replica(robot),
-        )
-
-    def _goal_answer(self, robot: str, raw: bytes) -> bytes:
-        request = GoalRequest.model_validate_json(raw or b"{}")
-        position = None if request.position is None else (request.position[0], request.position[1])
-        self.core.request_goal(robot, position, request.object_id)
-        log.info(
-            "goal of %s: %s",
-            robot,
-            "nearest first" if position is None else f"{request.object_id or ''} at {position}",
-        )
-        return encode(self.state(robot))
 
     # ------------------------------------------------------------ descriptions (a thread of its own)
 
@@ -335,30 +273,6 @@ class LoopNode:
     def wait_described(self, timeout: float) -> bool:
         """Every robot's description is known (for tests and tools)."""
         return self._described.wait(timeout)
-
-    def _latency_answer(self, robot: str, raw: bytes) -> bytes:
-        query = LoopLatencyQuery.model_validate_json(raw) if raw.strip() else LoopLatencyQuery()
-        return encode(self.latency(robot, query.window_s))
-
-    def _state_answer(self, robot: str, raw: bytes) -> bytes:
-        return encode(self.state(robot))
-
-    def _queryable(self, robot: str, verb: str, answer):
-        """A queryable callback: a bad query is answered with an error naming the field, and counted."""
-
-        def callback(query: zenoh.Query) -> None:
-            try:
-                raw = to_bytes(query.payload) if query.payload is not None else b""
-                query.reply(query.key_expr, answer(robot, raw))
-            except ValidationError as exc:
-                reason = validation_summary(exc)
-                self.runtime.drops.drop(f"loop_{verb}", reason)
-                _reply_err(query, reason, 422)
-            except Exception as exc:  # a callback never raises
-                log.exception("loop/%s query failed", verb)
-                _reply_err(query, f"internal error: {type(exc).__name__}", 500)
-
-        return callback
 
     # ------------------------------------------------------------ callbacks (Zenoh threads; never block)
 
@@ -448,6 +362,11 @@ class LoopNode:
                     step.reason,
                 )
 
+    def _outcome_counts(self, robot: str) -> dict[str, int]:
+        """A copy of the robot's outcome counters (for `LoopState`)."""
+        with self._lock:
+            return dict(self._outcomes[robot])
+
     # ------------------------------------------------------------ the loop's ports
 
     def _record(self, robot: str, stage: str, ms: float) -> None:
@@ -480,11 +399,6 @@ class LoopNode:
         publisher = self._publishers[target.robot]
         publisher.put(target.model_dump_json().encode())
         self.runtime.count("joint_targets")
-
-
-def _reply_err(query: zenoh.Query, message: str, status: int) -> None:
-    with contextlib.suppress(Exception):  # the query may have timed out meanwhile
-        query.reply_err(json.dumps({"error": message, "status": status}).encode())
 
 
 def _undeclare(entity: object) -> None:

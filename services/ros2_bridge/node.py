@@ -12,7 +12,7 @@
                     /<controller>/follow_joint_trajectory → joint_targets(r) (`action`)
     ROS robot       ros_joint_states_topic → joint_states(R); /R/camera/image_raw + camera_info →
                     camera_image(R); joint_targets(R) → /<controller>/commands Float64MultiArray;
-                    description(R) answered as sim_robot answers it
+                    description(R) answered as sim_robot answers it (`ros_driven`)
 
 Every ROS endpoint has its rmw_zenoh liveliness token (and the node its own), so `ros2 node list`
 and `ros2 topic list` show them. A sample that does not decode (bad CDR, bad JSON, wrong sizes) is
@@ -38,12 +38,12 @@ from services.ros2_bridge import convert, ros_keys
 from services.ros2_bridge.action import start_actions
 from services.ros2_bridge.compute_ik import ComputeIK
 from services.ros2_bridge.config import Ros2BridgeSettings
-from services.ros2_bridge.core import RosRobot, ik_request, ros_robot_description
+from services.ros2_bridge.core import RosRobot, ik_request
 from services.ros2_bridge.publisher import RosPublisher, undeclare
 from services.ros2_bridge.robot_state import RobotState
+from services.ros2_bridge.ros_driven import bridge_ros_robot
 from services.ros2_bridge.wire import (
     CAMERA_INFO,
-    FLOAT64_MULTI_ARRAY,
     IMAGE,
     JOINT_STATE,
     JOINT_TRAJECTORY,
@@ -189,7 +189,7 @@ class Ros2Bridge:
         for robot in s.robots:
             self._bridge_out(robot, ros_driven=robot == s.ros_robot)
         if s.ros_robot:
-            self._bridge_ros_robot(s.ros_robot)
+            bridge_ros_robot(self, s.ros_robot)
         ComputeIK(self, [r for r in s.robots if r != s.ros_robot]).start()
         self.actions = start_actions(self)
         self._ik_thread = threading.Thread(target=self._ik_worker, name="ik-goals", daemon=True)
@@ -374,80 +374,6 @@ class Ros2Bridge:
             latest = self.ros_robot.latest
             return list(latest.position) if latest else None
         return self._current.get(robot)
-
-    # ------------------------------------------------------------ a robot only ROS drives
-
-    def _bridge_ros_robot(self, robot: str) -> None:
-        s = self.s
-        js_pub = self.session.declare_publisher(keys.joint_states(robot))
-        image_pub = self.session.declare_publisher(keys.camera_image(robot), express=True)
-        self._entities += [js_pub, image_pub]
-        commands = self.ros_publisher(
-            ros_keys.controller_commands(s.ros_controller), FLOAT64_MULTI_ARRAY, express=True
-        )
-
-        def on_state(message: Any) -> None:
-            state = convert.from_joint_state(message, robot, s.ros_joint_names)
-            self.ros_robot.add_state(state)
-            js_pub.put(encode(state))
-            self.runtime.count("ros_joint_states")
-
-        def on_camera_info(message: Any) -> None:
-            self.ros_robot.intrinsics = convert.intrinsics_from_camera_info(
-                message, s.ros_camera_depth_m
-            )
-
-        def on_image(message: Any) -> None:
-            image = convert.from_image(message)
-            header = self.ros_robot.image_header(image.stamp)
-            if header is None:
-                self.runtime.count("ros_images_before_state_or_info")
-                return
-            if (image.width, image.height) != (
-                header.intrinsics.width,
-                header.intrinsics.height_px,
-            ):
-                raise WireError(f"image {image.width}x{image.height} does not match its CameraInfo")
-            image_pub.put(image.rgb, attachment=encode(header))
-            self.runtime.count("ros_images")
-
-        def on_target(sample: zenoh.Sample) -> None:
-            target = decode(JointTarget, sample.payload, "joint_targets", self.runtime.drops)
-            if target is None:
-                return
-            latest = self.ros_robot.latest
-            if latest is not None and len(latest.position) != len(target.position):
-                self.runtime.drops.drop(
-                    "joint_targets",
-                    f"position: the ROS robot has {len(latest.position)} joints, got {len(target.position)}",
-                )
-                return
-            commands.put(convert.float64_array(self.codec, target.position))
-            self.runtime.count("ros_commands")
-
-        def on_description(query: zenoh.Query) -> None:
-            try:
-                described = ros_robot_description(
-                    self.ros_robot, s.ros_link_lengths, s.ros_joint_limits
-                )
-                if described is None:
-                    query.reply_err(
-                        b'{"error": "no joint state from the ROS robot yet", "field": "", "status": 503}'
-                    )
-                else:
-                    query.reply(query.key_expr, encode(described))
-            except Exception as exc:  # noqa: BLE001 - a callback must never raise
-                log.warning("description reply failed: %s", exc)
-
-        self._entities.append(
-            self.session.declare_queryable(keys.description(robot), on_description)
-        )
-        self.ros_subscriber(s.ros_joint_states_topic, JOINT_STATE, "ros_joint_states", on_state)
-        self.ros_subscriber(
-            ros_keys.camera_info(robot), CAMERA_INFO, "ros_camera_info", on_camera_info
-        )
-        self.ros_subscriber(ros_keys.camera_image(robot), IMAGE, "ros_camera_image", on_image)
-        self.pinnbot_subscriber(keys.joint_targets(robot), on_target, "joint_targets")
 
 
 def run(settings: Ros2BridgeSettings, session: zenoh.Session, stop: threading.Event) -> None:

@@ -25,7 +25,8 @@ from services.common.messages import (
     TrainConfig,
 )
 from services.common.runtime import ServiceRuntime
-from services.gateway.bus_client import BusClient, RemoteError, ServiceUnavailable
+from services.gateway.bus_client import BusClient
+from services.gateway.bus_query import RemoteError, ServiceUnavailable
 from services.gateway.config import GatewaySettings
 from services.gateway.jobstore import JobStore
 from tests.conftest import wait_until

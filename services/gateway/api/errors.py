@@ -18,7 +18,7 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from services.gateway.bus_client import RemoteError, ServiceUnavailable
+from services.gateway.bus_query import RemoteError, ServiceUnavailable
 
 log = logging.getLogger(__name__)
 

@@ -29,8 +29,9 @@ from services.gateway import arrow_ik
 from services.gateway.api.deps import Authorized, BusDep, SettingsDep
 from services.gateway.api.errors import ApiError, field_error, responses
 from services.gateway.api.schemas import InferBatchResponse, InferRequest, InferResponse
-from services.gateway.bus_client import BusClient, IKRefused
+from services.gateway.bus_client import BusClient
 from services.gateway.config import GatewaySettings
+from services.gateway.ik_client import IKRefused
 
 
 class _ArrowRoute(APIRoute):

@@ -17,7 +17,8 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, g
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily
 from prometheus_client.registry import Collector
 
-from services.gateway.bus_client import BusClient, RemoteError, ServiceUnavailable
+from services.gateway.bus_client import BusClient
+from services.gateway.bus_query import RemoteError, ServiceUnavailable
 from services.gateway.jobstore import JobStore
 
 log = logging.getLogger(__name__)

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Response
 from services.gateway.api.deps import Authorized, BusDep, ModelIdPath, PlotNamePath, SettingsDep
 from services.gateway.api.errors import ApiError, responses
 from services.gateway.api.schemas import ID_PATTERN, ModelListPublic, ModelPublic
-from services.gateway.bus_client import RemoteError
+from services.gateway.bus_query import RemoteError
 
 router = APIRouter(prefix="/models", tags=["models"])
 

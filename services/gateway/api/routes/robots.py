@@ -24,7 +24,7 @@ from services.gateway.api.schemas import (
     SceneObjectPublic,
     StageLatency,
 )
-from services.gateway.bus_client import RemoteError, ServiceUnavailable
+from services.gateway.bus_query import RemoteError, ServiceUnavailable
 
 log = logging.getLogger(__name__)
 

@@ -30,7 +30,7 @@ from services.gateway.api.schemas import (
     TrainJobPublic,
     TrainRequest,
 )
-from services.gateway.bus_client import RemoteError, ServiceUnavailable
+from services.gateway.bus_query import RemoteError, ServiceUnavailable
 from services.gateway.config import GatewaySettings
 from services.gateway.jobstore import JobRecord, JobStore
 from services.kinematics import arms
