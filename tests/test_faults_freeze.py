@@ -51,7 +51,10 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 
 WATCHDOG_S = 0.5
 """sim_robot's default `watchdog_s`."""
-HOLD_MARGIN_S = 0.5
+HOLD_MARGIN_S = 1.5
+"""Beyond `watchdog_s`: the sim paces itself to the wall clock, and on the suite's two workers
+beside another stack and a browser its hold came 1.44 s after the targets stopped (CI,
+2026-12-21; 0.5-0.8 s on a quiet machine). Still far from an arm left moving on a stale target."""
 BUS_MODE = "peer"
 JOINT_STATES_TIMEOUT_S = 15
 """For conftest's `bus` and `states` fixtures."""

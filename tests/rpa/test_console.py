@@ -82,6 +82,10 @@ def test_the_console_task_drives_the_page_in_a_real_browser(stack, tmp_path):
             "--variable",
             "EPOCHS:100",
             "--variable",
+            # The task's own bound is 1 s (what `python -m bench.console` measures, alone); here
+            # another stack and the suite's other worker share the two cores (1.06 s seen in CI).
+            "MAX_LOAD_S:2.0",
+            "--variable",
             "TRAIN_TIMEOUT:100 s",
             "--variable",
             "READY_TIMEOUT:60 s",
