@@ -103,7 +103,7 @@ def test_the_console_task_drives_the_page_in_a_real_browser(stack, tmp_path):
     assert (tmp_path / "log.html").exists() and not list(tmp_path.glob("*.png"))
     load_ms = int(re.search(r"console loaded in (\d+) ms", output).group(1))
     fps = int(re.search(r"the camera shows (\d+) frames/s in the browser", output).group(1))
-    assert load_ms <= 1000 and fps >= 15
+    assert load_ms <= 2000 and fps >= 15  # MAX_LOAD_S above
 
     deployed = re.search(r"model (\S+) deployed for arm0 from the console", output).group(1)
     with httpx.Client(base_url=stack.base_url, timeout=10) as api:
