@@ -177,6 +177,9 @@ class Hosts:
         self.namespaces: list[str] = []
         self.processes: list[NsProcess] = []
         self.links: list[Link] = []
+        self.root_links: list[str] = []
+        """Root-namespace ends of `root_link` pairs, deleted by `close` (not left to the kernel,
+        which removes a pair after its namespace goes, but not at once)."""
 
     def __enter__(self) -> Self:
         return self
@@ -260,9 +263,10 @@ class Hosts:
         `netns`, with these addresses (CIDR): how a process in `netns` reaches a listener of the
         root namespace, as a host on the same LAN would. Returns the root end's device; both ends
         go when `netns` is removed (`close`)."""
-        dev_root = f"{self.prefix}h{len(self.links)}"[-15:]
-        dev_ns = f"{self.prefix}n{len(self.links)}"[-15:]
+        dev_root = f"{self.prefix}h{len(self.root_links)}"[-15:]
+        dev_ns = f"{self.prefix}n{len(self.root_links)}"[-15:]
         ip("link", "add", dev_root, "type", "veth", "peer", "name", dev_ns, "netns", netns)
+        self.root_links.append(dev_root)
         ip("addr", "add", root_addr, "dev", dev_root)
         ip("link", "set", dev_root, "up")
         ip("addr", "add", ns_addr, "dev", dev_ns, netns=netns)
@@ -295,6 +299,9 @@ class Hosts:
             except Exception as exc:  # noqa: BLE001 - the rest must still go
                 log.warning("stopping %s: %s", process.name, exc)
         self.processes.clear()
+        for dev in reversed(self.root_links):  # deleting one end deletes the pair, at once
+            ip("link", "del", dev, check=False)
+        self.root_links.clear()
         for netns in reversed(self.namespaces):
             ip("netns", "del", netns, check=False)
         self.namespaces.clear()

@@ -86,8 +86,13 @@ def submit(session, job_id: str, locator: LocatorTrainConfig, deploy: bool = Tru
     return query(session, keys.pinn_jobs("submit"), body)
 
 
-def locator_state(session) -> LocatorState:
-    body, err = query(session, keys.perception_locator("arm0"))
+def locator_state(session) -> LocatorState | None:
+    """Perception's locator state; None while its queryable does not answer yet (a loaded
+    machine can take longer than one query's timeout to start it: the callers poll)."""
+    try:
+        body, err = query(session, keys.perception_locator("arm0"))
+    except AssertionError:  # no reply
+        return None
     assert err is None, err
     return LocatorState.model_validate_json(body)
 
@@ -124,7 +129,7 @@ def test_a_locator_job_reports_progress_stores_a_current_locator_and_perception_
     )
     # The running perception took it up from the notice, without a restart.
     state = wait_until(
-        lambda: (s := locator_state(session)).locator_id == final.model_id and s,
+        lambda: (s := locator_state(session)) is not None and s.locator_id == final.model_id and s,
         timeout=10,
         what="the new locator served",
     )
