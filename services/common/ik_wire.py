@@ -141,6 +141,15 @@ class IKBatchAnswer:
         return int(self.joint_positions.shape[0])
 
 
+def quaternion_norms(rows: np.ndarray) -> tuple[np.ndarray, int | None]:
+    """The norms of the quaternions (x, y, z, w) in `rows` (N, 4), and the first row whose norm
+    is no unit's (outside 0.5–2, as `messages.Pose` refuses), None when every row is one."""
+    x, y, z, w = (rows[:, i] for i in range(4))
+    norm = np.sqrt(x * x + y * y + z * z + w * w)
+    bad = ~((norm > 0.5) & (norm < 2.0))
+    return norm, (int(np.argmax(bad)) if bad.any() else None)
+
+
 def is_wire(raw: bytes) -> bool:
     """The payload is (meant as) a binary batch: it starts with `MAGIC`."""
     return raw[:4] == MAGIC

@@ -314,11 +314,8 @@ def decode_body(
     if kind == ik_wire.POSES:
         # Normalised here as the JSON body's `Pose` is (and again by pinn, as a JSON request's
         # poses are once more when pinn validates them): a pose solves alike in both forms.
-        x, y, z, w = (targets[:, 3 + i] for i in range(4))
-        norm = np.sqrt(x * x + y * y + z * z + w * w)
-        bad = ~((norm > 0.5) & (norm < 2.0))
-        if bad.any():
-            row = int(np.argmax(bad))
+        norm, row = ik_wire.quaternion_norms(targets[:, 3:7])
+        if row is not None:
             raise ArrowRefusal(
                 f"qx: row {row}: qx, qy, qz, qw must be a unit quaternion (x, y, z, w), its norm "
                 f"is {norm[row]:.3g}",

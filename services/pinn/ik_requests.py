@@ -289,17 +289,14 @@ def pose_rows_matrices(rows: np.ndarray) -> np.ndarray:
     out[:, 0, 0] = out[:, 1, 1] = out[:, 2, 2] = out[:, 3, 3] = 1.0
     out[:, :3, 3] = rows[:, :3]
     if rows.shape[1] == 7:
-        x, y, z, w = (rows[:, 3 + i] for i in range(4))
-        norm = np.sqrt(x * x + y * y + z * z + w * w)
-        bad = ~((norm > 0.5) & (norm < 2.0))
-        if bad.any():
-            i = int(np.argmax(bad))
+        norm, i = ik_wire.quaternion_norms(rows[:, 3:7])
+        if i is not None:
             raise BadRequest(
                 f"row {i}: qx, qy, qz, qw must be a unit quaternion (x, y, z, w), its norm is "
                 f"{norm[i]:.3g}",
                 "qx",
             )
-        x, y, z, w = x / norm, y / norm, z / norm, w / norm
+        x, y, z, w = (rows[:, 3 + k] / norm for k in range(4))
         out[:, 0, 0] = 1 - 2 * (y * y + z * z)
         out[:, 0, 1] = 2 * (x * y - z * w)
         out[:, 0, 2] = 2 * (x * z + y * w)
