@@ -1,9 +1,10 @@
 *** Settings ***
 Documentation       The web console, driven as a person would drive it, in a real (headless) Chromium:
 ...                 open it, watch the camera and the table, click the table to place an object and
-...                 see the arm reach it (checked against ``GET /robots/{id}/state`` too), try a bad
-...                 input, train a model from the form while its loss curve is drawn, and deploy it
-...                 from the models list. Each step puts a screenshot into the log.
+...                 see the arm reach it (checked against ``GET /robots/{id}/state`` too), see an
+...                 obstacle declared through the API drawn on the table and gone once removed, try a
+...                 bad input, train a model from the form while its loss curve is drawn, and deploy
+...                 it from the models list. Each step puts a screenshot into the log.
 ...
 ...                 Run against a stack started by ``make up``:
 ...                 ``robot --rpa --outputdir out/console rpa/console.robot``
@@ -11,6 +12,7 @@ Documentation       The web console, driven as a person would drive it, in a rea
 ...                 when the gateway runs with ``PINNBOT_API_TOKEN``).
 Library             SeleniumLibrary    timeout=10 s    screenshot_root_directory=EMBED
 Library             PinnbotLibrary/    base_url=${BASE_URL}    api_token=${API_TOKEN}
+Library             ObstacleKeywords.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Suite Setup         Wait Until Gateway Is Ready    timeout=${READY_TIMEOUT}
 Suite Teardown      Close Console
 
@@ -31,6 +33,11 @@ ${OBJECT_DX}            -0.06
 ${OBJECT_DY}            0.04
 ${TOLERANCE}            0.002
 ${REACH_TIMEOUT}        30 s
+
+# The obstacle: a box turned 30° about z, where the planar arm (0.9 m reach) cannot touch it.
+${OBSTACLE_AT}          -0.7, -0.7, 0.05
+${OBSTACLE_SIZE}        0.06, 0.06, 0.1
+${OBSTACLE_TURN}        0, 0, 0.258819, 0.965926
 
 # The training typed into the form (the paper's arm and line; few epochs for a quick run).
 ${EPOCHS}               300
@@ -64,6 +71,20 @@ Place An Object With A Click And See It Reached
     Console Latency Should Include Stage    end_to_end
     Capture Console Step    object ${object_id} reached
     Remove Object From Console    ${object_id}
+
+See Obstacles Drawn Live On The Table
+    [Documentation]    An obstacle declared through the API (not the page) is drawn on the table
+    ...                (its footprint in the obstacle colour), listed and counted in the robot's
+    ...                state line; removed through the API, it is gone from all three.
+    ${obstacle_id}=    Declare Obstacle    box    position=${OBSTACLE_AT}    size=${OBSTACLE_SIZE}
+    ...    orientation=${OBSTACLE_TURN}    robot_id=${ROBOT_ID}
+    Wait Until Console Draws Obstacle    ${obstacle_id}
+    Console State Should Show    obstacles=1    blocked=0
+    Capture Console Step    obstacle ${obstacle_id} drawn on the table
+    Remove Obstacle    ${obstacle_id}    robot_id=${ROBOT_ID}
+    Wait Until Console Shows No Obstacle    ${obstacle_id}
+    Console State Should Show    obstacles=0
+    Capture Console Step    obstacle ${obstacle_id} removed
 
 Bad Input Shows The API's Message Next To The Field
     [Documentation]    The form sends what was typed; the API's 422 is shown beside the field.

@@ -1,10 +1,13 @@
 """The console's routes on a real uvicorn server in front of a real Zenoh router, the test playing
 sim_robot and perception (it publishes camera images, detections and joint states): the page and
 its assets, the MJPEG camera (annotated JPEG parts at the camera's rate), the top view's SSE
-(decimated from 200 Hz to the configured rate), and shutdown ending both streams at once."""
+(decimated from 200 Hz to the configured rate), and shutdown ending both streams at once. Then
+real sim_robots (PyBullet DIRECT, a planar and a spatial arm) with the loop's state played by the
+test: each robot's obstacles and blocked objects reach its own top view, live."""
 
 from __future__ import annotations
 
+import math
 import re
 import threading
 import time
@@ -25,11 +28,14 @@ from services.common.messages import (
     Detection,
     ImageHeader,
     JointState,
+    Obstacle,
 )
 from services.gateway.api import begin_shutdown, create_app
 from services.gateway.config import GatewaySettings
 from services.gateway.live.frames import MJPEG_BOUNDARY
+from services.gateway.live.topview import obstacle_footprint
 from tests.conftest import free_port, wait_until
+from tests.gateway.console_cell import SceneEvents, cell
 
 pytestmark = pytest.mark.transport
 
@@ -148,7 +154,11 @@ def test_the_page_and_its_assets_are_served_from_the_package_with_no_outside_url
         assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
         assert '<canvas id="camera"' in page.text and '<canvas id="table"' in page.text
         assets = re.findall(r'(?:src|href)="(/console/[^"]+)"', page.text)
-        assert sorted(assets) == ["/console/console.css", "/console/console.js"]
+        assert sorted(assets) == [
+            "/console/console.css",
+            "/console/console.js",
+            "/console/table.js",
+        ]
         for asset in assets:
             answer = client.get(asset)
             assert answer.status_code == 200 and answer.content
@@ -294,3 +304,72 @@ def test_shutdown_ends_open_camera_and_top_view_streams_at_once(router_endpoint,
         assert not any(r.is_alive() for r in readers) and not thread.is_alive()
         assert time.monotonic() - stopped < 2.0, "the streams held up the shutdown"
         assert "event: shutdown" in seen["events"]
+
+
+# ---------------------------------------------------------------- obstacles and blocked objects
+
+
+def _ids(scene: dict) -> list[str]:
+    return [o["obstacle_id"] for o in scene.get("obstacles", [])]
+
+
+SCENE_HZ = 2.0
+LIVE_S = 2 / SCENE_HZ + 0.5
+"""A change reaches an open top view within two scene periods (the feed's poll, then the
+stream's own gate), and some slack for the sim's answer."""
+
+
+def test_each_robots_top_view_gets_its_obstacles_and_blocked_objects_live(
+    router_endpoint, tmp_path, client_settings, session
+):
+    with (
+        cell(client_settings, session) as loop,
+        gateway(router_endpoint, tmp_path, robots=["arm0", "arm1"], console_scene_hz=SCENE_HZ) as (
+            client,
+            *_,
+        ),
+        SceneEvents(str(client.base_url), "arm0") as arm0,
+        SceneEvents(str(client.base_url), "arm1") as arm1,
+    ):
+        arm0.first(lambda s: s.get("loop_available"), after=0)
+        arm1.first(lambda s: s.get("loop_available"), after=0)
+
+        turned = [0.0, 0.0, math.sin(math.pi / 12), math.cos(math.pi / 12)]  # 30° about z
+        box = {"shape": "box", "position": [0.5, -0.3, 0.1], "size": [0.1, 0.2, 0.2]}
+        added = client.post("/robots/arm1/obstacles", json={**box, "orientation": turned})
+        assert added.status_code == 201, added.text
+        box_id, posted = added.json()["obstacle_id"], time.monotonic()
+        seen, scene = arm1.first(lambda s: _ids(s) == [box_id], after=posted)
+        assert seen - posted <= LIVE_S, f"{seen - posted:.2f} s to the open top view"
+        footprint = scene["obstacles"][0]
+        assert footprint == obstacle_footprint(Obstacle(**added.json()))
+        assert footprint["kind"] == "polygon" and len(footprint["points"]) == 4
+
+        sphere = {"shape": "sphere", "position": [-0.4, 0.4, 0.1], "radius": 0.05}
+        added = client.post("/robots/arm0/obstacles", json=sphere)
+        assert added.status_code == 201, added.text
+        sphere_id, posted = added.json()["obstacle_id"], time.monotonic()
+        _, scene = arm0.first(lambda s: _ids(s) == [sphere_id], after=posted)
+        assert scene["obstacles"][0]["kind"] == "circle"
+        assert scene["obstacles"][0]["centre"] == [-0.4, 0.4]
+        # Each robot its own cell (whose ids are its own: both may be obs1): the planar arm's top
+        # view never showed the iiwa's box, nor the iiwa's the sphere.
+        assert all(o["shape"] == "sphere" for _, s in arm0.scenes for o in s.get("obstacles", []))
+        assert all(o["shape"] == "box" for _, s in arm1.scenes for o in s.get("obstacles", []))
+
+        placed = client.post("/robots/arm1/objects", json={"position": [0.4, 0.2]})
+        assert placed.status_code == 201, placed.text
+        loop.blocked["arm1"] = [[0.4, 0.2]]
+        changed = time.monotonic()
+        seen, scene = arm1.first(lambda s: s["blocked"] == [[0.4, 0.2]], after=changed)
+        assert seen - changed <= LIVE_S
+        assert [o["position"] for o in scene["objects"]] == [[0.4, 0.2]]
+        assert scene["unreachable"] == [[0.4, 0.2]] and _ids(scene) == [box_id]
+        assert arm0.first(lambda s: True, after=seen)[1]["blocked"] == []
+
+        removed = client.delete(f"/robots/arm1/obstacles/{box_id}")
+        assert removed.status_code == 200, removed.text
+        deleted = time.monotonic()
+        seen, scene = arm1.first(lambda s: _ids(s) == [], after=deleted)
+        assert seen - deleted <= LIVE_S and scene["blocked"] == [[0.4, 0.2]]
+        assert _ids(arm0.first(lambda s: True, after=seen)[1]) == [sphere_id]

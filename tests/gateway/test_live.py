@@ -20,8 +20,13 @@ from services.common.messages import (
     Detection,
     ImageHeader,
     JointState,
+    LoopState,
+    Obstacle,
+    SceneObject,
+    SceneState,
 )
-from services.gateway.live.feeds import RobotFeed
+from services.gateway.bus_query import ServiceUnavailable
+from services.gateway.live.feeds import RobotFeed, scene_snapshot
 from services.gateway.live.frames import (
     MJPEG_BOUNDARY,
     Decimator,
@@ -30,7 +35,7 @@ from services.gateway.live.frames import (
     mjpeg_part,
     rgb_from_payload,
 )
-from services.gateway.live.topview import Trail, arm_points
+from services.gateway.live.topview import Trail, arm_points, obstacle_footprint
 from services.kinematics.planar2r import Planar2R
 from services.kinematics.tool_camera import arm_chain
 from tests.conftest import wait_until
@@ -162,6 +167,174 @@ def test_the_trail_keeps_points_that_moved_and_only_the_newest():
     trail.add(0.04, 0.0)
     trail.add(0.06, 0.0)
     assert trail.as_list() == [[0.02, 0.0], [0.04, 0.0], [0.06, 0.0]]
+
+
+# ---------------------------------------------------------------- obstacles seen from above
+
+
+def _yaw(angle: float) -> list[float]:
+    return [0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2)]
+
+
+def _about(axis: str, angle: float) -> list[float]:
+    q = [0.0, 0.0, 0.0, math.cos(angle / 2)]
+    q["xyz".index(axis)] = math.sin(angle / 2)
+    return q
+
+
+def _signed_area(points) -> float:
+    return 0.5 * sum(
+        x0 * y1 - x1 * y0
+        for (x0, y0), (x1, y1) in zip(points, points[1:] + points[:1], strict=True)
+    )
+
+
+def test_an_upright_box_is_its_rectangle_turned_by_its_yaw_counter_clockwise():
+    box = Obstacle(
+        shape="box",
+        position=[0.4, -0.2, 0.15],
+        size=[0.2, 0.1, 0.3],
+        orientation=_yaw(math.radians(30)),
+        obstacle_id="obs1",
+    )
+    footprint = obstacle_footprint(box)
+    assert footprint["kind"] == "polygon" and footprint["obstacle_id"] == "obs1"
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    # Hand-turned corners: (±0.1, ±0.05) by 30°, about the centre.
+    expected = sorted(
+        (round(0.4 + c * dx - s * dy, 6), round(-0.2 + s * dx + c * dy, 6))
+        for dx in (-0.1, 0.1)
+        for dy in (-0.05, 0.05)
+    )
+    assert sorted((round(x, 6), round(y, 6)) for x, y in footprint["points"]) == expected
+    assert _signed_area(footprint["points"]) == pytest.approx(0.2 * 0.1)  # > 0: counter-clockwise
+    assert footprint["z"] == pytest.approx([0.0, 0.3])
+    assert footprint["position"] == [0.4, -0.2, 0.15] and footprint["size"] == [0.2, 0.1, 0.3]
+
+
+def test_a_box_on_its_side_shows_another_face_and_a_tilted_one_its_outline():
+    side = obstacle_footprint(
+        Obstacle(
+            shape="box",
+            position=[0.0, 0.5, 0.2],
+            size=[0.2, 0.1, 0.4],
+            orientation=_about("x", math.pi / 2),
+        )
+    )
+    xs, ys = zip(*side["points"], strict=True)
+    # Turned about x: its 0.4 m height now lies along y, its 0.1 m depth stands up.
+    assert (min(xs), max(xs)) == pytest.approx((-0.1, 0.1))
+    assert (min(ys), max(ys)) == pytest.approx((0.3, 0.7))
+    assert side["z"] == pytest.approx([0.15, 0.25])
+    cube = obstacle_footprint(
+        Obstacle(
+            shape="box",
+            position=[0.0, 0.0, 0.5],
+            size=[0.2, 0.2, 0.2],
+            orientation=_about("x", math.pi / 4),
+        )
+    )
+    assert len(cube["points"]) == 4  # tilted about x only: still a rectangle from above...
+    xs, ys = zip(*cube["points"], strict=True)
+    assert max(ys) == pytest.approx(0.1 * math.sqrt(2))  # ... widened to its diagonal
+    corner = obstacle_footprint(
+        Obstacle(
+            shape="box",
+            position=[0.0, 0.0, 0.5],
+            size=[0.2, 0.2, 0.2],
+            orientation=[0.2798, 0.3647, 0.1159, 0.8805],  # on a corner: a hexagon
+        )
+    )
+    assert len(corner["points"]) == 6 and _signed_area(corner["points"]) > 0
+
+
+def test_spheres_and_upright_cylinders_are_circles_and_a_lying_cylinder_its_rectangle():
+    sphere = obstacle_footprint(Obstacle(shape="sphere", position=[0.3, 0.1, 0.2], radius=0.05))
+    assert sphere["kind"] == "circle" and sphere["centre"] == [0.3, 0.1]
+    assert sphere["radius"] == 0.05 and sphere["z"] == pytest.approx([0.15, 0.25])
+    upright = obstacle_footprint(
+        Obstacle(
+            shape="cylinder",
+            position=[-0.3, 0.1, 0.2],
+            radius=0.04,
+            height=0.4,
+            orientation=_yaw(1.0),  # a turn about its own axis changes nothing seen from above
+        )
+    )
+    assert upright["kind"] == "circle" and upright["centre"] == [-0.3, 0.1]
+    assert upright["radius"] == 0.04 and upright["z"] == pytest.approx([0.0, 0.4])
+    lying = obstacle_footprint(
+        Obstacle(
+            shape="cylinder",
+            position=[0.0, 0.0, 0.1],
+            radius=0.05,
+            height=0.4,
+            orientation=_about("y", math.pi / 2),
+        )
+    )
+    assert lying["kind"] == "polygon" and lying["height"] == 0.4
+    xs, ys = zip(*lying["points"], strict=True)
+    assert (min(xs), max(xs)) == pytest.approx((-0.2, 0.2))
+    assert (min(ys), max(ys)) == pytest.approx((-0.05, 0.05))
+    assert lying["z"] == pytest.approx([0.05, 0.15])
+    leaning = obstacle_footprint(
+        Obstacle(
+            shape="cylinder",
+            position=[0.0, 0.0, 0.5],
+            radius=0.05,
+            height=0.4,
+            orientation=_about("y", math.pi / 6),
+        )
+    )
+    # Its top rim's highest point: h/2·cos 30° + r·sin 30° above the centre.
+    top = 0.2 * math.cos(math.pi / 6) + 0.05 * math.sin(math.pi / 6)
+    assert leaning["z"] == pytest.approx([0.5 - top, 0.5 + top])
+    xs, _ = zip(*leaning["points"], strict=True)
+    assert max(xs) == pytest.approx(0.2 * math.sin(math.pi / 6) + 0.05 * math.cos(math.pi / 6))
+
+
+class _Bus:
+    """What `scene_snapshot` asks of the gateway's bus client: a scene, and a loop state or the
+    loop's absence."""
+
+    def __init__(self, scene: SceneState, loop: LoopState | None) -> None:
+        self.scene, self.loop = scene, loop
+
+    def scene_state(self, robot: str) -> SceneState:
+        return self.scene
+
+    def loop_state(self, robot: str) -> LoopState:
+        if self.loop is None:
+            raise ServiceUnavailable("orchestrator", "loop/state", 3.0)
+        return self.loop
+
+
+def test_the_scene_carries_the_obstacles_footprints_and_what_the_loop_found_blocked():
+    box = Obstacle(shape="box", position=[0.5, 0.0, 0.1], size=[0.1, 0.2, 0.2], obstacle_id="obs1")
+    scene = SceneState(
+        robot="arm1",
+        joint_positions=[0.0] * 7,
+        end_effector=[0.4, 0.0],
+        objects=[SceneObject(object_id="obj1", position=[0.5, 0.0])],
+        obstacles=[box],
+        arm_contacts=2,
+    )
+    loop = LoopState(
+        robot="arm1",
+        stamp=1.0,
+        done=[[0.1, 0.2]],
+        unreachable=[[0.5, 0.0], [0.9, 0.9]],
+        blocked=[[0.5, 0.0]],
+    )
+    out = scene_snapshot(_Bus(scene, loop), "arm1")
+    assert out["obstacles"] == [obstacle_footprint(box)] and out["arm_contacts"] == 2
+    assert out["blocked"] == [[0.5, 0.0]] and out["unreachable"] == [[0.5, 0.0], [0.9, 0.9]]
+    assert out["done"] == [[0.1, 0.2]] and out["loop_available"]
+    json.dumps(out)  # what the SSE sends
+    alone = scene_snapshot(_Bus(scene, None), "arm1")
+    # The loop restarting: the sim's obstacles still drawn, nothing said blocked.
+    assert alone["obstacles"] == out["obstacles"] and alone["blocked"] == []
+    assert not alone["loop_available"]
 
 
 # ---------------------------------------------------------------- the feed on a real session

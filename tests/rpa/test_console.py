@@ -3,10 +3,16 @@ chromium and chromium-driver, `make browser-deps`) against the real embedded sta
 wants a token (so the page must ask for it and send it).
 
 Checked: every task passed (the console loaded within 1 s, the camera showed ≥ 15 frames/s and the
-top view ≥ 20 updates/s in the browser, a click placed an object the arm reached, a bad input got
-the API's message beside its field, a job trained from the form with its curve drawn, its model
-deployed from the page), a screenshot of each step in the log, and the model the page deployed is
-the one `GET /models` names. The robot run and its browser are one process group, stopped as one.
+top view ≥ 20 updates/s in the browser, a click placed an object the arm reached, an obstacle
+declared through the API was drawn on the table and gone once removed, a bad input got the API's
+message beside its field, a job trained from the form with its curve drawn, its model deployed
+from the page), a screenshot of each step in the log, and the model the page deployed is the one
+`GET /models` names. The robot run and its browser are one process group, stopped as one.
+
+The embedded stack's arm is the planar one, which is never blocked (the loop avoids collisions for
+spatial arms only), so the blocked mark is checked by a second test, in the same browser with the
+same keywords (`rpa/ObstacleKeywords.py`), against real sim_robots of a planar and a spatial arm
+whose loop state the test plays.
 """
 
 from __future__ import annotations
@@ -17,12 +23,13 @@ import shutil
 import signal
 import subprocess
 import sys
+from contextlib import contextmanager
 
 import httpx
 import pytest
 
 from tests.bus_helpers import fault_stack
-from tests.conftest import ROOT
+from tests.conftest import ROOT, wait_until
 
 pytestmark = pytest.mark.e2e
 
@@ -34,8 +41,9 @@ STACK_ENV = {
     # Not niced: on a busy 2-core machine a niced worker starves and the form's job takes minutes.
     "PINNBOT_PINN_TRAIN_NICE": "0",
 }
-STEPS = 7
-"""Screenshots console.robot puts into its log: opened, live, placed, reached, 422, trained, deployed."""
+STEPS = 9
+"""Screenshots console.robot puts into its log: opened, live, placed, reached, obstacle drawn,
+obstacle removed, 422, trained, deployed."""
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +102,7 @@ def test_the_console_task_drives_the_page_in_a_real_browser(stack, tmp_path):
         timeout=200,
     )
     assert result.returncode == 0, f"{result.stdout[-4000:]}\n{stack.logs(1500)}"
-    assert "6 tasks, 6 passed, 0 failed" in result.stdout
+    assert "7 tasks, 7 passed, 0 failed" in result.stdout
 
     output = (tmp_path / "output.xml").read_text()
     assert output.count("data:image/png;base64,") == STEPS, (
@@ -115,3 +123,84 @@ def test_the_console_task_drives_the_page_in_a_real_browser(stack, tmp_path):
         assert config["epochs"] == 100 and config["physics_weight"] == 0.6
         assert config["robot"]["link_lengths"] == [0.5, 0.4] and config["dataset"]["kind"] == "line"
         assert api.get("/robots/arm0/state").json()["objects"] == [], "the page removed its object"
+
+        assert api.get("/robots/arm0/obstacles").json()["obstacles"] == [], "the task removed it"
+
+
+@contextmanager
+def chromium():
+    """Headless Chromium as the console keywords open it, driven from this test."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    from rpa.PinnbotLibrary.console import CHROMIUM_ARGS, find_browser
+
+    browser, driver_path = find_browser()
+    options = webdriver.ChromeOptions()
+    options.binary_location = browser
+    for arg in CHROMIUM_ARGS:
+        options.add_argument(arg)
+    driver = webdriver.Chrome(options=options, service=Service(driver_path))
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+@pytest.mark.timeout(120)
+def test_the_page_draws_each_robots_obstacles_and_marks_its_blocked_objects(
+    router_endpoint, tmp_path, client_settings, session
+):
+    from selenium.webdriver.support.ui import Select
+
+    from rpa.ObstacleKeywords import ObstacleKeywords
+    from tests.gateway.console_cell import cell
+    from tests.gateway.test_console_routes import gateway
+
+    with (
+        cell(client_settings, session) as loop,
+        gateway(router_endpoint, tmp_path, robots=["arm0", "arm1"]) as (client, *_),
+        chromium() as driver,
+    ):
+        page = ObstacleKeywords(base_url=str(client.base_url), driver=lambda: driver)
+        driver.get(f"{client.base_url}/")
+        wait_until(
+            lambda: driver.execute_script("return document.body.dataset.ready === 'true'"),
+            what="the page started",
+        )
+        legend = driver.execute_script(
+            "return [...document.querySelectorAll('#legend li')].map(li => li.dataset.legend)"
+        )
+        assert {"obstacle", "blocked"} <= set(legend)
+
+        # The planar arm0 (the page opens on it): a box turned 30°, drawn, then removed from the
+        # page's list (the page's DELETE).
+        turned = "0, 0, 0.258819, 0.965926"
+        box = page.declare_obstacle(
+            "box", "-0.5, 0.4, 0.05", size="0.12, 0.08, 0.1", orientation=turned
+        )
+        assert page.wait_until_console_draws_obstacle(box) >= 0.6
+        page.console_state_should_show(obstacles=1, blocked=0, loop=True)
+        page.remove_obstacle_from_console(box)
+        page.wait_until_console_shows_no_obstacle(box)
+        page.console_state_should_show(obstacles=0)
+        assert client.get("/robots/arm0/obstacles").json()["obstacles"] == []
+
+        # The spatial arm1: its own cell, its object blocked, its obstacle removed through the
+        # API (not the page), which the open page must follow.
+        Select(driver.find_element("css selector", "#robot")).select_by_value("arm1")
+        cylinder = page.declare_obstacle(
+            "cylinder", "-0.5, -0.5, 0.2", radius=0.08, height=0.4, robot_id="arm1"
+        )
+        assert page.wait_until_console_draws_obstacle(cylinder) >= 0.6
+        placed = client.post("/robots/arm1/objects", json={"position": [0.3, -0.4]})
+        assert placed.status_code == 201, placed.text
+        loop.blocked["arm1"] = [[0.3, -0.4]]
+        blocked = page.wait_until_console_marks_blocked(
+            [0.3, -0.4], object_id=placed.json()["object_id"]
+        )
+        assert blocked == 1
+        assert "1 blocked" in driver.find_element("css selector", "#robot-state").text
+        page.remove_obstacle(cylinder, robot_id="arm1")
+        page.wait_until_console_shows_no_obstacle(cylinder)
+        page.console_state_should_show(obstacles=0, blocked=1)

@@ -6,10 +6,12 @@
 const REACHED_M = 0.002;          // an object counts as reached with the end effector this close
 const TOKEN_KEY = "pinnbot.token"; // the token lives in this tab's sessionStorage, never in a URL
 const $ = (sel) => document.querySelector(sel);
+const BLOCKED_M = 0.02;           // the loop marks where its camera saw the object, mm from it; 2 cm keeps neighbours apart
+const emptyScene = () => ({ objects: [], link_lengths: [], obstacles: [], target: null, blocked: [], path: [] });
 
 const app = {
   robot: "arm0", tokenRequired: false, view: null,
-  scene: { objects: [], link_lengths: [], target: null, path: [] },
+  scene: emptyScene(),
   frames: 0, updates: 0, camera: null, events: null, job: null, loss: [], jobEvents: null,
 };
 window.pinnbot = app;  // for the RPA task and for a curious person at the browser's console
@@ -113,73 +115,21 @@ function startEvents() {
     $("#table").dataset.updates = String(app.updates);
     requestAnimationFrame(drawTable);
   });
-  source.addEventListener("scene", (e) => { app.scene = JSON.parse(e.data); renderObjects(); });
+  source.addEventListener("scene", (e) => { app.scene = JSON.parse(e.data); renderScene(); });
   app.events = source;
 }
 
-function extent() {
-  const sum = (app.scene.link_lengths || []).reduce((a, b) => a + b, 0);
-  return (sum > 0 ? sum : 1.0) * 1.15;
-}
-
-// World (x, y) in m ↔ canvas pixels; the base sits at the canvas centre, +y up.
-function worldToCanvas(x, y) {
-  const c = $("#table"), s = c.width / 2 / extent();
-  return [c.width / 2 + x * s, c.height / 2 - y * s];
-}
-function canvasToWorld(px, py) {
-  const c = $("#table"), s = c.width / 2 / extent();
-  return [(px - c.width / 2) / s, (c.height / 2 - py) / s];
-}
+// table.js draws the table; these are for the RPA task and for a curious person at the console.
 app.worldToCanvas = worldToCanvas;
 app.canvasToWorld = canvasToWorld;
-
-function drawTable() {
-  const c = $("#table"), ctx = c.getContext("2d");
-  ctx.clearRect(0, 0, c.width, c.height);
-  const s = c.width / 2 / extent(), [ox, oy] = worldToCanvas(0, 0);
-  ctx.strokeStyle = "#e4e4e4"; ctx.lineWidth = 1;
-  for (let g = -Math.floor(extent() * 10); g <= extent() * 10; g++) {  // a 0.1 m grid
-    ctx.beginPath(); ctx.moveTo(ox + g * 0.1 * s, 0); ctx.lineTo(ox + g * 0.1 * s, c.height); ctx.stroke();
-    ctx.beginPath(); ctx.moveTo(0, oy - g * 0.1 * s); ctx.lineTo(c.width, oy - g * 0.1 * s); ctx.stroke();
-  }
-  const sum = (app.scene.link_lengths || []).reduce((a, b) => a + b, 0);
-  if (sum > 0) { ctx.strokeStyle = "#bbb"; ctx.setLineDash([4, 4]); ctx.beginPath(); ctx.arc(ox, oy, sum * s, 0, 2 * Math.PI); ctx.stroke(); ctx.setLineDash([]); }
-  const path = app.scene.path || [];
-  if (path.length > 1) {
-    ctx.strokeStyle = "#3b82f6"; ctx.lineWidth = 1.5; ctx.beginPath();
-    path.forEach(([x, y], i) => { const [px, py] = worldToCanvas(x, y); i ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
-    ctx.stroke();
-  }
-  for (const obj of app.scene.objects || []) {
-    const [px, py] = worldToCanvas(obj.position[0], obj.position[1]);
-    ctx.fillStyle = reached(obj) ? "#1f8a4c" : "#f59e0b";
-    ctx.beginPath(); ctx.arc(px, py, 7, 0, 2 * Math.PI); ctx.fill();
-  }
-  if (app.scene.target) {
-    const [tx, ty] = worldToCanvas(app.scene.target[0], app.scene.target[1]);
-    ctx.strokeStyle = "#c0392b"; ctx.lineWidth = 2; ctx.beginPath();
-    ctx.moveTo(tx - 9, ty); ctx.lineTo(tx + 9, ty); ctx.moveTo(tx, ty - 9); ctx.lineTo(tx, ty + 9); ctx.stroke();
-  }
-  const arm = app.view && app.view.arm;
-  if (arm && arm.length > 1) {
-    ctx.strokeStyle = "#1d2430"; ctx.lineWidth = 6; ctx.lineCap = "round"; ctx.beginPath();
-    arm.forEach(([x, y], i) => { const [px, py] = worldToCanvas(x, y); i ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
-    ctx.stroke();
-    ctx.fillStyle = "#6b7480";
-    for (const [x, y] of arm) { const [px, py] = worldToCanvas(x, y); ctx.beginPath(); ctx.arc(px, py, 4, 0, 2 * Math.PI); ctx.fill(); }
-  }
-  if (app.view && app.view.ee) {
-    const [ex, ey] = worldToCanvas(app.view.ee[0], app.view.ee[1]);
-    ctx.strokeStyle = "#3b82f6"; ctx.lineWidth = 2; ctx.beginPath(); ctx.arc(ex, ey, 5, 0, 2 * Math.PI); ctx.stroke();
-  }
-}
+app.colours = COLOURS;
 
 function distanceTo(obj) {
   const ee = app.view && app.view.ee;
   return ee ? Math.hypot(ee[0] - obj.position[0], ee[1] - obj.position[1]) : Infinity;
 }
 const reached = (obj) => distanceTo(obj) <= REACHED_M;
+const blocked = (obj) => (app.scene.blocked || []).some(([x, y]) => Math.hypot(x - obj.position[0], y - obj.position[1]) <= BLOCKED_M);
 
 function renderObjects() {
   const body = $("#objects tbody");
@@ -187,14 +137,54 @@ function renderObjects() {
     const row = document.createElement("tr"), d = distanceTo(obj);
     row.dataset.objectId = obj.object_id;
     row.dataset.reached = String(reached(obj));
-    if (reached(obj)) row.className = "reached";
+    row.dataset.blocked = String(blocked(obj));
+    row.className = reached(obj) ? "reached" : blocked(obj) ? "blocked" : "";
     row.innerHTML = `<td>${obj.object_id}</td><td>${obj.position[0].toFixed(3)}, ${obj.position[1].toFixed(3)}</td>` +
-      `<td>${Number.isFinite(d) ? (d * 1000).toFixed(1) + " mm" : "–"}${reached(obj) ? " reached" : ""}</td>` +
+      `<td>${Number.isFinite(d) ? (d * 1000).toFixed(1) + " mm" : "–"}${reached(obj) ? " reached" : blocked(obj) ? " blocked" : ""}</td>` +
       `<td><button class="remove">remove</button></td>`;
     row.querySelector("button").onclick = () => removeObject(obj.object_id);
     return row;
   }));
   drawTable();
+}
+
+const metres = (v) => `${(v * 1000).toFixed(0)} mm`;
+function dimensions(o) {
+  if (o.shape === "box") return o.size.map(metres).join(" × ");
+  return o.shape === "sphere" ? `r ${metres(o.radius)}` : `r ${metres(o.radius)}, h ${metres(o.height)}`;
+}
+
+function renderObstacles() {
+  const obstacles = app.scene.obstacles || [];
+  $("#obstacles").hidden = obstacles.length === 0;
+  $("#obstacles tbody").replaceChildren(...obstacles.map((o) => {
+    const row = document.createElement("tr"), [x, y] = o.position;
+    row.dataset.obstacleId = o.obstacle_id;
+    row.innerHTML = `<td>${o.obstacle_id}</td><td>${o.shape} ${dimensions(o)}</td>` +
+      `<td>${x.toFixed(3)}, ${y.toFixed(3)}</td><td>${o.z[0].toFixed(3)} – ${o.z[1].toFixed(3)}</td>` +
+      `<td><button class="remove">remove</button></td>`;
+    row.querySelector("button").onclick = () => removeObstacle(o.obstacle_id);
+    return row;
+  }));
+}
+
+// Counts, not lists: the table already shows where each of them is.
+function renderLoopState() {
+  const sc = app.scene, panel = $("#robot-state");
+  const counts = { done: (sc.done || []).length, unreachable: (sc.unreachable || []).length,
+    blocked: (sc.blocked || []).length, obstacles: (sc.obstacles || []).length, contacts: sc.arm_contacts || 0 };
+  for (const [key, n] of Object.entries(counts)) panel.dataset[key] = String(n);
+  panel.dataset.loop = String(Boolean(sc.loop_available));
+  panel.textContent = (sc.loop_available ? `loop: ${counts.done} reached, ${counts.unreachable} unreachable, ` +
+    `${counts.blocked} blocked` : "loop: not answering") + ` · ${counts.obstacles} obstacles, ${counts.contacts} arm contacts`;
+}
+
+function renderScene() { renderObstacles(); renderLoopState(); renderObjects(); }
+
+async function removeObstacle(obstacleId) {
+  const answer = await api("DELETE", robotPath(`/obstacles/${encodeURIComponent(obstacleId)}`));
+  $("#place-error").textContent = answer.ok ? "" : errorText(answer.data);
+  if (answer.ok) { app.scene.obstacles = app.scene.obstacles.filter((o) => o.obstacle_id !== obstacleId); renderScene(); }
 }
 
 async function placeObject(event) {
@@ -364,7 +354,7 @@ function rates() {
 function selectRobot(robot) {
   app.robot = robot;
   if (app.camera) app.camera.abort();
-  app.view = null; app.scene = { objects: [], link_lengths: [], target: null, path: [] };
+  app.view = null; app.scene = emptyScene(); renderScene();
   runCamera(robot);
   startEvents();
   pollLatency(); refreshModels();
@@ -377,6 +367,7 @@ async function start() {
   $("#robot").onchange = (e) => selectRobot(e.target.value);
   $("#table").addEventListener("click", placeObject);
   $("#train-form").addEventListener("submit", startTraining);
+  renderLegend();
   selectRobot(info.robots[0]);
   pollReady(); rates();
   setInterval(pollLatency, 1000); setInterval(pollReady, 2000); setInterval(refreshModels, 5000);

@@ -25,7 +25,7 @@ from services.common import keys
 from services.common.codec import DropCounter, decode, to_bytes
 from services.common.messages import Detection, ImageHeader, JointState
 from services.gateway.live.frames import Decimator, annotate, encode_jpeg, rgb_from_payload
-from services.gateway.live.topview import Trail, arm_points
+from services.gateway.live.topview import Trail, arm_points, obstacle_footprint
 
 log = logging.getLogger(__name__)
 
@@ -310,16 +310,23 @@ class LiveFeeds:
 
 
 def scene_snapshot(bus, robot: str) -> dict:
-    """What the top view shows besides the arm, from sim_robot (objects, link lengths) and the loop
-    (its current world target, the outcomes); the loop's part is left empty while it does not answer."""
+    """What the top view shows besides the arm, from sim_robot (objects, link lengths, the
+    obstacles' footprints, the arm's contacts with them) and the loop (its current world target,
+    the outcomes, where it reached, gave up and was blocked); the loop's part is left empty while
+    it does not answer."""
     scene = bus.scene_state(robot)
     out = {
         "objects": [
             {"object_id": o.object_id, "position": list(o.position)} for o in scene.objects
         ],
         "link_lengths": list(scene.link_lengths),
+        "obstacles": [obstacle_footprint(o) for o in scene.obstacles],
+        "arm_contacts": scene.arm_contacts,
         "target": None,
         "outcomes": {},
+        "done": [],
+        "unreachable": [],
+        "blocked": [],
         "loop_available": False,
     }
     try:
@@ -331,6 +338,9 @@ def scene_snapshot(bus, robot: str) -> dict:
     out.update(
         target=list(target) if target is not None else None,
         outcomes=dict(loop.outcomes),
+        done=[list(p) for p in loop.done],
+        unreachable=[list(p) for p in loop.unreachable],
+        blocked=[list(p) for p in loop.blocked],
         loop_available=True,
     )
     return out

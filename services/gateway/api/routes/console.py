@@ -15,7 +15,7 @@ from services.gateway.api.errors import ApiError
 router = APIRouter(tags=["console"])
 
 CONSOLE_DIR = Path(__file__).resolve().parents[2] / "console"
-ASSETS = {"console.js": "text/javascript", "console.css": "text/css"}
+ASSETS = {"console.js": "text/javascript", "table.js": "text/javascript", "console.css": "text/css"}
 
 
 class ConsoleInfo(BaseModel):
