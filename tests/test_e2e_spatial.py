@@ -171,6 +171,19 @@ def test_the_gateway_trains_and_serves_urdf_arms(arm, stack):
         assert np.abs(reached[:, :3, 3] - _pose_of(iiwa, q)["position"]).max() < 1e-5
         assert max(body["solution_position_error_m"]) < 1e-5
 
+        # The way there checked too: from the joints the arm holds, a free straight path.
+        guarded = api.post(
+            "/infer",
+            json={
+                "pose": _pose_of(iiwa, q),
+                "joint_positions": iiwa.mid_pose().tolist(),
+                "avoid_collisions": True,
+                "check_path": True,
+            },
+        )
+        assert guarded.status_code == 200, guarded.text
+        assert guarded.json()["reachable"] and guarded.json()["position_error_m"] < 1e-5
+
         # A Panda model trained over HTTP (not deployed) serves poses by its model id.
         job = api.post("/train", json={**TINY_PANDA_JOB, "robot_id": "arm0"})
         assert job.status_code in (200, 201, 202), job.text
@@ -212,6 +225,10 @@ def test_the_gateway_trains_and_serves_urdf_arms(arm, stack):
             ({"target": [0.5, 0.3]}, "poses"),
             ({"pose": _pose_of(iiwa, q), "solutions": 0}, "solutions"),
             ({"pose": _pose_of(iiwa, q), "cost": "cheapest"}, "cost"),
+            (
+                {"pose": _pose_of(iiwa, q), "avoid_collisions": True, "check_path": True},
+                "check_path",
+            ),
             ({"robot": {"kind": "urdf", "name": "ur5"}}, "robot.name"),
         ):
             path = "/train" if "robot" in bad else "/infer"

@@ -13,12 +13,22 @@ nothing of either family, so that both can build on it.
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Protocol, get_args, runtime_checkable
+
+from services.common.messages import SolutionCost
 
 PLANAR = "planar"
 SPATIAL = "spatial"
 PLANAR_ARM = "planar2r"
 """The arm name (`PINNBOT_ARM`) of the planar family; every other name is a bundled URDF arm."""
+
+COSTS: tuple[str, ...] = get_args(SolutionCost)
+"""How several solutions of one target may be ranked (`IKRequest.cost`), in both families."""
+DISTINCT_RAD = 0.2
+"""Two solutions are one when no revolute joint differs by more than this (11°): a redundant arm
+has a continuum of solutions per pose, and without a grain they would all count as distinct."""
+DISTINCT_M = 0.02
+"""The same grain for prismatic joints (m)."""
 
 
 @runtime_checkable

@@ -81,12 +81,6 @@ def answer(request: IKRequest, served, instance: str, cells=None) -> IKResponse:
             "avoid_collisions is for spatial arms' poses (the planar 2R moves above the table)",
             "avoid_collisions",
         )
-    if request.solutions > 1:
-        raise BadRequest(
-            "several solutions are for spatial arms' poses (the planar 2R answers its elbow "
-            "branch nearest the current joints)",
-            "solutions",
-        )
     current = None
     if request.joint_positions is not None:
         if len(request.joint_positions) != 2:
@@ -117,18 +111,48 @@ def answer(request: IKRequest, served, instance: str, cells=None) -> IKResponse:
         where = str(exc).split(":", 1)[0]
         field = {"current": "joint_positions", "relative": "relative_targets"}.get(where, "targets")
         raise BadRequest(str(exc), field) from exc
+    joint_positions = np.asarray(result.joint_positions, dtype=float)
+    position_error = np.asarray(result.position_error_m, dtype=float)
+    several = {}
+    if request.solutions > 1:
+        several, joint_positions, position_error = _both_elbows(
+            request, solver, result, joint_positions, position_error, current
+        )
     return IKResponse.model_construct(
+        **several,
         ok=True,
         error="",
         model_id=model_id,
-        joint_positions=np.asarray(result.joint_positions, dtype=float).tolist(),
+        joint_positions=joint_positions.tolist(),
         reachable=np.asarray(result.reachable, dtype=bool).tolist(),
-        position_error_m=np.asarray(result.position_error_m, dtype=float).tolist(),
+        position_error_m=position_error.tolist(),
         raw_position_error_m=np.asarray(result.raw_position_error_m, dtype=float).tolist(),
         world_targets=np.asarray(result.world_targets, dtype=float).tolist(),
         elapsed_ms=(time.perf_counter() - started) * 1e3,
         replica=instance,
     )
+
+
+def _both_elbows(request: IKRequest, solver, result, joint_positions, position_error, current):
+    """The planar answer's `solutions` fields, and joint_positions / errors made the best of
+    them (`cost` may rank the mirror first)."""
+    from services.pinn.planar.branches import both_branches
+
+    reachable = np.asarray(result.reachable, dtype=bool)
+    goals = np.asarray(result.world_targets, dtype=float)
+    found = both_branches(
+        solver.arm, joint_positions, goals, reachable, request.solutions, request.cost, current
+    )
+    for i in np.flatnonzero(reachable):
+        joint_positions[i] = found.q[i][0]
+        position_error[i] = found.position_error_m[i][0]
+    several = {
+        "solutions": found.q,
+        "solution_position_error_m": found.position_error_m,
+        "solution_orientation_error_rad": [],
+        "reason": found.reasons,
+    }
+    return several, joint_positions, position_error
 
 
 def _answer_poses(request: IKRequest, served, instance: str, started: float, cells) -> IKResponse:

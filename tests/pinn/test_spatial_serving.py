@@ -27,6 +27,7 @@ from services.common.messages import (
     UrdfSpec,
 )
 from services.common.runtime import ServiceRuntime
+from services.kinematics.planar2r import Planar2R
 from services.kinematics.rotations import matrix_quaternion
 from services.pinn.config import PinnSettings
 from services.pinn.node import PinnNode, registry_root
@@ -207,6 +208,23 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
             reached = chain.fk(np.array(found))[:, :3, 3]
             assert np.abs(reached - poses[i].position).max() < 1e-5
 
+        # The planar arm answers both its elbows, the one nearer its joints first.
+        elbows = ik(
+            session,
+            {
+                "robot": "arm0",
+                "targets": [[0.5, 0.3], [2.0, 0.0]],
+                "joint_positions": [0.1, 0.5],
+                "solutions": 2,
+            },
+        )
+        assert elbows.ok and elbows.reason == ["", "unreachable"] and elbows.solutions[1] == []
+        (near, far) = elbows.solutions[0]
+        assert near == elbows.joint_positions[0] and near[1] > 0 > far[1]
+        reached = Planar2R().fk(np.array([near, far]))
+        assert np.abs(reached - [0.5, 0.3]).max() < 1e-6
+        assert max(elbows.solution_position_error_m[0]) < 1e-6
+
         # Collision-free IK follows the obstacles the robot's cell publishes.
         inside = {**request, "poses": request["poses"][:1], "avoid_collisions": True}
         assert ik(session, inside).reason == [""]
@@ -236,7 +254,6 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
                 "joint_positions",
             ),
             ({"robot": "arm1", "poses": [{"position": [0.5, "x", 0.4]}]}, "poses.0.position.1"),
-            ({"robot": "arm0", "targets": [[0.5, 0.3]], "solutions": 2}, "solutions"),
             ({"robot": "arm1", "poses": [poses[0].model_dump()], "solutions": 17}, "solutions"),
             ({"robot": "arm1", "poses": [poses[0].model_dump()], "cost": "cheapest"}, "cost"),
             (

@@ -227,8 +227,8 @@ class InferRequest(_Strict):
         1,
         ge=1,
         le=16,
-        description="Spatial poses only: up to this many distinct exact solutions per pose, "
-        "best first by `cost` (`joint_positions` stays the best one)",
+        description="Up to this many distinct exact solutions per target, best first by "
+        "`cost` (`joint_positions` stays the best one); the planar 2R has two, its elbows",
     )
     cost: SolutionCost = Field(
         "nearest",
@@ -240,6 +240,12 @@ class InferRequest(_Strict):
         description="Spatial poses only: only solutions where the arm touches neither itself, "
         "the table nor the robot's obstacles (`reason` `collision` when every one does)",
     )
+    check_path: bool = Field(
+        False,
+        description="With `avoid_collisions` and `joint_positions`: the straight joint-space "
+        "way from `joint_positions` to each solution must be free too (what the loop asks "
+        "before it moves the arm)",
+    )
 
     @field_validator("aim")
     @classmethod
@@ -247,6 +253,17 @@ class InferRequest(_Strict):
         if aim and info.data.get("pose") is None and info.data.get("poses") is None:
             raise ValueError("an aim is a pose's tool axis: give pose or poses with it")
         return aim
+
+    @field_validator("check_path")
+    @classmethod
+    def _check_path_needs_a_start(cls, check_path: bool, info: ValidationInfo) -> bool:
+        if check_path and not (
+            info.data.get("avoid_collisions") and info.data.get("joint_positions") is not None
+        ):
+            raise ValueError(
+                "check_path checks the way from joint_positions: give them, with avoid_collisions"
+            )
+        return check_path
 
     @model_validator(mode="after")
     def _one_form(self) -> InferRequest:

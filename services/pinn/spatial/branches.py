@@ -15,20 +15,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import get_args
 
 import numpy as np
 
-from services.common.messages import SolutionCost
 from services.kinematics.pose_error import pose_error_norms
+from services.pinn.family import COSTS, DISTINCT_M, DISTINCT_RAD
 
-COSTS: tuple[str, ...] = get_args(SolutionCost)
-
-DISTINCT_RAD = 0.2
-"""Two solutions are one when no revolute joint differs by more than this (11°): a redundant arm
-has a continuum of solutions per pose, and without a grain they would all count as distinct."""
-DISTINCT_M = 0.02
-"""The same grain for prismatic joints (m)."""
 LIBRARY_SEEDS = 8
 """Seed-library configurations (nearest poses) refined beside the network's heads: they add
 branches the heads may not cover, at the cost of one batched attempt each."""

@@ -131,6 +131,7 @@ def create_inference(
         solutions=body.solutions,
         cost=body.cost,
         avoid_collisions=body.avoid_collisions,
+        check_path=body.check_path,
         trace_id=f"http-{time.time_ns()}",
     )
     n = len(request.targets or request.relative_targets or request.poses or [])
