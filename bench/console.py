@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import httpx
+from pinnbot_client import Client
 
 from bench.common import free_port
 from services.stack.stack import EmbeddedStack
@@ -69,14 +69,12 @@ def counters(driver) -> tuple[int, int]:
     return tuple(driver.execute_script("return [window.pinnbot.frames, window.pinnbot.updates]"))
 
 
-def place_object_near_end_effector(api: httpx.Client) -> str:
-    ee = api.get("/robots/arm0/state").json()["end_effector"]
-    answer = api.post("/robots/arm0/objects", json={"position": [ee[0] - 0.05, ee[1] + 0.03]})
-    answer.raise_for_status()
-    return answer.json()["object_id"]
+def place_object_near_end_effector(api: Client) -> str:
+    ee = api.robot_state()["end_effector"]
+    return api.place_object([ee[0] - 0.05, ee[1] + 0.03]).object_id
 
 
-def window(api: httpx.Client, stack: EmbeddedStack, seconds: float, driver=None) -> dict:
+def window(api: Client, stack: EmbeddedStack, seconds: float, driver=None) -> dict:
     """One measured window: the loop's latency over it, CPU per process, the page's rates."""
     pids = {name: pid for name, pid in stack.pids.items()}
     cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
@@ -92,9 +90,7 @@ def window(api: httpx.Client, stack: EmbeddedStack, seconds: float, driver=None)
         name: round(100 * (cpu_seconds(pid) - cpu0[name]) / elapsed, 1)
         for name, pid in pids.items()
     }
-    out["latency_ms"] = api.get("/robots/arm0/latency", params={"window_s": seconds}).json()[
-        "stages"
-    ]
+    out["latency_ms"] = api.latency(window_s=seconds).stages
     return out
 
 
@@ -108,7 +104,7 @@ def run(args: argparse.Namespace) -> dict:
         env=STACK_ENV,
     )
     windows, loads = [], []
-    with stack, httpx.Client(base_url=stack.base_url, timeout=10) as api:
+    with stack, Client(stack.base_url, timeout=10) as api:
         stack.wait_ready(timeout=240)
         place_object_near_end_effector(api)
         time.sleep(3.0)  # the arm reaches it; from then on the loop acts on every image
@@ -137,22 +133,20 @@ def run(args: argparse.Namespace) -> dict:
     return summarise(windows, loads, args) if args.rounds else {}
 
 
-def screenshot(driver, api: httpx.Client, path: Path, epochs: int = 300) -> None:
+def screenshot(driver, api: Client, path: Path, epochs: int = 300) -> None:
     """The README's picture: the console while the arm moves to an object placed a little away
     (its path drawn), a short training started from the form and its curve drawn; written with 64
     colours (small)."""
     import cv2
     import numpy as np
 
-    for obj in api.get("/robots/arm0/state").json()["objects"]:
-        api.delete(f"/robots/arm0/objects/{obj['object_id']}")
+    for obj in api.robot_state()["objects"]:
+        api.remove_object(obj["object_id"])
     driver.set_window_size(1400, 1450)
-    driver.get(f"{api.base_url}/")
+    driver.get(f"{api.url}/")
     time.sleep(2.0)
-    ee = api.get("/robots/arm0/state").json()["end_effector"]
-    api.post(
-        "/robots/arm0/objects", json={"position": [ee[0] - 0.1, ee[1] + 0.07]}
-    ).raise_for_status()
+    ee = api.robot_state()["end_effector"]
+    api.place_object([ee[0] - 0.1, ee[1] + 0.07])
     epochs_field = driver.find_element("css selector", "#train-form input[name='epochs']")
     epochs_field.clear()
     epochs_field.send_keys(str(epochs))

@@ -32,8 +32,8 @@ import threading
 import time
 from pathlib import Path
 
-import httpx
 import numpy as np
+from pinnbot_client import Client
 
 from bench.common import ask, free_port
 from services.common import keys
@@ -231,11 +231,9 @@ def run_size(
         settings = ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
         with (
             open_session(settings) as session,
-            httpx.Client(base_url=stack.base_url, timeout=30) as api,
+            Client(stack.base_url, timeout=30) as api,
         ):
-            described = {
-                r["robot_id"]: r["description"] for r in api.get("/robots").json()["robots"]
-            }
+            described = {r.robot_id: r.description for r in api.robots()}
             arms = [
                 _Arm(session, r.robot_id, Planar2R(*described[r.robot_id]["link_lengths"]))
                 for r in robots
@@ -256,10 +254,7 @@ def run_size(
             cpu1, machine1 = process_cpu(stack), machine_busy()
             sim1 = sim_counters(session, robots)
             latency = {
-                a.robot: api.get(
-                    f"/robots/{a.robot}/latency", params={"window_s": round(window + 1, 1)}
-                ).json()
-                for a in arms
+                a.robot: api.latency(a.robot, window_s=round(window + 1, 1)).stages for a in arms
             }
             for a in arms:
                 a.close()
@@ -270,7 +265,7 @@ def run_size(
     per_robot = {}
     for r in robots:
         runs = placements.get(r.robot_id, [])
-        e2e = latency[r.robot_id].get("stages", {}).get("end_to_end", {})
+        e2e = latency[r.robot_id].get("end_to_end", {})
         rate = {
             k: (sim1[r.robot_id].get(k, 0) - sim0[r.robot_id].get(k, 0))
             for k in ("joint_states", "images", "realtime_skips")

@@ -4,10 +4,12 @@
 
 Starts an embedded stack for the planar arm (and then one for the KUKA iiwa), and times, each the
 median of `--repeats` calls on a kept-alive connection, encoding and decoding on the client side
-included:
+included: `POST /infer` through `pinnbot_client.Client.infer` (`arrow=True` for Arrow,
+`arrow=False` for JSON), against the same solve in this process (`ik_requests.answer_batch` on
+the model the stack serves, loaded from its registry):
 
-- 65,536 planar targets: `POST /infer` JSON, `POST /infer` Arrow, and the same solve in this
-  process (`ik_requests.answer_batch` on the model the stack serves, loaded from its registry);
+- 65,536 planar targets: JSON, Arrow, and Arrow written by hand (the reference the client's own
+  encoding is measured against: issue 29 asks the client within 10 % of it), and in process;
 - 1,048,576 planar targets: Arrow (chunked by the gateway over the pinn replicas) and in process;
 - 10,000 spatial poses (7 joints): JSON, Arrow and in process.
 
@@ -30,6 +32,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pyarrow as pa
+from pinnbot_client import Client
 from pyarrow import ipc
 
 from services.common import ik_wire
@@ -59,6 +62,7 @@ def arrow_body(columns: dict[str, np.ndarray]) -> bytes:
 
 
 def post_arrow(http: httpx.Client, columns: dict[str, np.ndarray]) -> np.ndarray:
+    """A hand-written Arrow request: the reference of the client's own encoding."""
     response = http.post(
         "/infer", content=arrow_body(columns), headers={"content-type": ARROW, "accept": ARROW}
     )
@@ -68,12 +72,12 @@ def post_arrow(http: httpx.Client, columns: dict[str, np.ndarray]) -> np.ndarray
     return np.stack([table.column(f"q{i}").to_numpy() for i in range(dof)], axis=1)
 
 
-def post_json(http: httpx.Client, body: dict) -> np.ndarray:
-    response = http.post(
-        "/infer", content=json.dumps(body).encode(), headers={"content-type": "application/json"}
+def clients(stack):
+    """(Arrow client, JSON client) of the stack's gateway."""
+    return (
+        Client(stack.base_url, timeout=300, arrow=True),
+        Client(stack.base_url, timeout=300, arrow=False),
     )
-    response.raise_for_status()
-    return np.asarray(response.json()["joint_positions"])
 
 
 def served(stack):
@@ -99,7 +103,8 @@ def planar(stack, repeats: int) -> list[dict]:
     rng = np.random.default_rng(0)
     models = served(stack)
     rows = []
-    with httpx.Client(base_url=stack.base_url, timeout=300) as http:
+    arrow, json_only = clients(stack)
+    with arrow, json_only, httpx.Client(base_url=stack.base_url, timeout=300) as http:
         for n in (65_536, 1_048_576):
             angle = rng.uniform(-np.pi, np.pi, n)
             radius = rng.uniform(arm.r_min + 0.02, arm.r_max - 0.02, n)
@@ -113,14 +118,18 @@ def planar(stack, repeats: int) -> list[dict]:
                 repeats,
             )
             rows.append(row(f"planar {n} in process", n, solve_s, None))
-            arrow_s, q_arrow = timed(
-                lambda t=targets: post_arrow(http, {"x": t[:, 0], "y": t[:, 1]}), repeats
-            )
+            arrow_s, q_arrow = timed(lambda t=targets: arrow.infer(t).joint_positions, repeats)
             assert np.allclose(q_arrow, q_in, atol=1e-9), "Arrow answered other joints"
             rows.append(row(f"planar {n} HTTP Arrow", n, arrow_s, solve_s))
             if n <= 65_536:
+                hand_s, q_hand = timed(
+                    lambda t=targets: post_arrow(http, {"x": t[:, 0], "y": t[:, 1]}), repeats
+                )
+                assert np.array_equal(q_hand, q_arrow), "the client's Arrow differs from by hand"
+                rows.append(row(f"planar {n} HTTP Arrow by hand", n, hand_s, solve_s))
+                rows[-2]["ratio_to_hand_written"] = arrow_s / hand_s
                 json_s, q_json = timed(
-                    lambda t=targets: post_json(http, {"targets": t.tolist()}), repeats
+                    lambda t=targets: json_only.infer(t).joint_positions, repeats
                 )
                 assert np.allclose(q_json, q_in, atol=1e-9), "JSON answered other joints"
                 rows.append(row(f"planar {n} HTTP JSON", n, json_s, solve_s))
@@ -138,9 +147,9 @@ def spatial(stack, repeats: int, n: int = 10_000) -> list[dict]:
     q = rng.uniform(solver.ik.lower, solver.ik.upper, (n, solver.ik.dof))
     poses = solver.ik.fk_batch(q)
     rows7 = np.array([[*p[:3, 3], *matrix_quaternion(p[:3, :3])] for p in poses])
-    names = ("x", "y", "z", "qx", "qy", "qz", "qw")
     out = []
-    with httpx.Client(base_url=stack.base_url, timeout=300) as http:
+    arrow, json_only = clients(stack)
+    with arrow, json_only:
         solve_s, _ = timed(
             lambda: (
                 ik_requests.answer_batch(IKBatch(ik_wire.POSES, rows7), models, "b").joint_positions
@@ -148,14 +157,9 @@ def spatial(stack, repeats: int, n: int = 10_000) -> list[dict]:
             repeats,
         )
         out.append(row(f"spatial {n} in process", n, solve_s, None))
-        arrow_s, q_arrow = timed(
-            lambda: post_arrow(http, {k: rows7[:, i] for i, k in enumerate(names)}), repeats
-        )
+        arrow_s, q_arrow = timed(lambda: arrow.infer(rows7).joint_positions, repeats)
         out.append(row(f"spatial {n} HTTP Arrow", n, arrow_s, solve_s))
-        body = {
-            "poses": [{"position": r[:3], "orientation": r[3:]} for r in rows7.tolist()],
-        }
-        json_s, q_json = timed(lambda: post_json(http, body), repeats)
+        json_s, q_json = timed(lambda: json_only.infer(rows7).joint_positions, repeats)
         out.append(row(f"spatial {n} HTTP JSON", n, json_s, solve_s))
         same = float(np.mean(np.all(np.isclose(q_arrow, q_json, atol=1e-9), axis=1)))
         out[-1]["rows_equal_to_arrow"] = same
@@ -200,6 +204,15 @@ def markdown(result: dict) -> str:
         lines.append(
             f"| {r['case']} | {r['targets']:,} | {r['seconds']:.3f} | {r['targets_per_s']:,.0f} | {ratio} |"
         )
+    lines += [
+        "",
+        "HTTP rows through `pinnbot_client` (its encoding and decoding included); "
+        + ", ".join(
+            f"{r['case']}: ×{r['ratio_to_hand_written']:.2f} of the request by hand"
+            for r in result["rows"]
+            if "ratio_to_hand_written" in r
+        ),
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -233,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     for r in rows:
         ratio = f"  ×{r['ratio_to_solver']:.2f} of in-process" if "ratio_to_solver" in r else ""
+        if "ratio_to_hand_written" in r:
+            ratio += f", ×{r['ratio_to_hand_written']:.2f} of by hand"
         print(f"{r['case']:<32} {r['seconds'] * 1e3:9.1f} ms {r['targets_per_s']:12,.0f}/s{ratio}")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2))

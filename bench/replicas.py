@@ -35,8 +35,8 @@ import threading
 import time
 from pathlib import Path
 
-import httpx
 import numpy as np
+from pinnbot_client import Client
 
 from bench.common import ask, free_port, machine
 from bench.fleet import _Arm, cpu_between, place_one, process_cpu
@@ -96,11 +96,12 @@ def failover(workdir: Path, placements: int, kill_at: int, seed: int) -> dict:
                     killed_at = time.monotonic()
                 objects.append(place_one(session, arm, rng))
                 if killed_at is not None and ready_after_kill is None:
-                    r = httpx.get(f"{stack.base_url}/readyz", timeout=10)
+                    with Client(stack.base_url, timeout=10) as api:
+                        r = api.ready()
                     ready_after_kill = {
-                        "status": r.status_code,
-                        "degraded": r.json().get("degraded"),
-                        "missing": r.json().get("missing"),
+                        "status": 200 if r.ready else 503,  # /readyz answers 200 exactly when ready
+                        "degraded": r.degraded,
+                        "missing": r.missing,
                     }
             after = loop_state(session)
             arm.close()

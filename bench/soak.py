@@ -184,12 +184,10 @@ class TargetLatency:
 
 
 def loop_latency(base_url: str, window_s: float | None = None) -> dict:
-    import httpx
+    from pinnbot_client import Client
 
-    params = {"window_s": window_s} if window_s else None
-    r = httpx.get(f"{base_url}/robots/arm0/latency", params=params, timeout=10)
-    r.raise_for_status()
-    return r.json().get("stages", {})
+    with Client(base_url, timeout=10) as api:
+        return api.latency("arm0", window_s=window_s or None).stages
 
 
 def _stage_rows(idle: dict, loaded: dict) -> list[str]:

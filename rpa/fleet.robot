@@ -8,7 +8,6 @@ Documentation       The train → deploy → reach flow of ``pipeline.robot`` fo
 ...
 ...                 ``robot --rpa --outputdir out/rpa-fleet rpa/fleet.robot`` against ``make up ROBOTS="..."``.
 Library             PinnbotLibrary/    base_url=${BASE_URL}    api_token=${API_TOKEN}
-Library             FleetKeywords.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Suite Setup         Wait Until Gateway Is Ready    timeout=${READY_TIMEOUT}
 
 

@@ -16,7 +16,6 @@ Documentation       pinnbot's automated workflow, the paper's "assistant" run en
 ...                 the spatial PINN trained for that arm, checked on its own held-out poses, and the objects
 ...                 placed within its reach.
 Library             PinnbotLibrary/    base_url=${BASE_URL}    api_token=${API_TOKEN}
-Library             FleetKeywords.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Suite Setup         Prepare The Run
 Suite Teardown      Write Summary    ${SUMMARY_PATH}    robot_id=${ROBOT_ID}
 

@@ -1,14 +1,21 @@
 """End to end with a spatial arm (the KUKA iiwa, `PINNBOT_ARM=kuka_iiwa`): `POST /infer` with an
 Arrow body of tool poses answers the joints of the JSON request of the same poses (each alone,
 and with one current pose for all, or as an aim), with `orientation_error_rad`; a model that
-solves full poses refuses positions without orientation naming `qx`."""
+solves full poses refuses positions without orientation naming `qx`.
+
+The Arrow requests are written by hand (the gateway's binary contract: its columns, the seed
+columns, the 422s); the JSON ones they are checked against go through the client (`arrow=False`).
+"""
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 import httpx
 import numpy as np
 import pyarrow as pa
 import pytest
+from pinnbot_client import Client, IKResult
 from pyarrow import ipc
 
 from services.kinematics.rotations import matrix_quaternion
@@ -38,6 +45,12 @@ def stack(tmp_path_factory):
     ) as s:
         s.wait_ready(timeout=150)
         yield s
+
+
+@pytest.fixture(scope="module")
+def json_client(stack) -> Iterator[Client]:
+    with Client(stack.base_url, timeout=120, arrow=False) as client:
+        yield client
 
 
 @pytest.fixture(scope="module")
@@ -76,27 +89,21 @@ def joints(table: pa.Table) -> np.ndarray:
     return np.stack([table.column(f"q{i}").to_numpy() for i in range(7)], axis=1)
 
 
-def as_json(rows: np.ndarray) -> list[dict]:
-    return [{"position": r[:3], "orientation": r[3:]} for r in rows.tolist()]
-
-
 @pytest.mark.parametrize("n", [5, 300])  # the one-by-one path (≤ 8 poses) and the batch path
-def test_arrow_poses_answer_the_joints_of_the_json_request(stack, poses, n):
+def test_arrow_poses_answer_the_joints_of_the_json_request(stack, json_client, poses, n):
     rows = poses[:n]
-    expected = httpx.post(
-        f"{stack.base_url}/infer", json={"poses": as_json(rows)}, timeout=120
-    ).json()
+    expected: IKResult = json_client.infer(rows)
     table = table_of(post_arrow(stack, {k: rows[:, i] for i, k in enumerate(NAMES)}))
     assert table.column_names[-3:] == ["reachable", "position_error_m", "orientation_error_rad"]
-    assert np.array_equal(joints(table), np.asarray(expected["joint_positions"]))
-    assert table.column("reachable").to_pylist() == expected["reachable"]
+    assert np.array_equal(joints(table), expected.joint_positions)
+    assert table.column("reachable").to_pylist() == expected.reachable.tolist()
     assert np.array_equal(
-        table.column("orientation_error_rad").to_numpy(), expected["orientation_error_rad"]
+        table.column("orientation_error_rad").to_numpy(), expected.orientation_error_rad
     )
-    assert np.mean(expected["reachable"]) > 0.9
+    assert np.mean(expected.reachable) > 0.9
 
 
-def test_one_current_pose_and_an_aim_as_in_json(stack, poses):
+def test_one_current_pose_and_an_aim_as_in_json(stack, json_client, poses):
     rows = poses[:40]
     current = [0.1, 0.4, -0.2, -1.2, 0.1, 0.8, 0.0]
     columns = {k: rows[:, i] for i, k in enumerate(NAMES)}
@@ -104,11 +111,9 @@ def test_one_current_pose_and_an_aim_as_in_json(stack, poses):
         ({"joint_positions": current}, {"joint_positions": ",".join(map(str, current))}),
         ({"aim": True}, {"aim": "true"}),
     ):
-        expected = httpx.post(
-            f"{stack.base_url}/infer", json={"poses": as_json(rows), **extra}, timeout=120
-        ).json()
+        expected = json_client.infer(rows, **extra)
         table = table_of(post_arrow(stack, columns, params))
-        assert np.array_equal(joints(table), np.asarray(expected["joint_positions"])), params
+        assert np.array_equal(joints(table), expected.joint_positions), params
     seeds = {f"seed{j}": np.full(40, v) for j, v in enumerate(current)}
     seeded = table_of(post_arrow(stack, {**columns, **seeds}))
     by_query = table_of(

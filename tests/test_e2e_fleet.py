@@ -12,9 +12,9 @@ import json
 import threading
 import time
 
-import httpx
 import numpy as np
 import pytest
+from pinnbot_client import Client, Conflict
 
 from services.common import keys
 from services.common.bus import open_session
@@ -71,13 +71,8 @@ def stack(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def api(stack):
-    with httpx.Client(base_url=stack.base_url, timeout=30) as client:
-        wait_until(
-            lambda: client.get("/readyz").status_code == 200,
-            timeout=30,
-            interval=0.3,
-            what="/readyz 200",
-        )
+    with Client(stack.base_url, timeout=30) as client:
+        client.wait_ready(timeout=30, interval=0.3)
         yield client
 
 
@@ -90,22 +85,20 @@ def bus(stack):
 
 
 def test_each_robot_is_described_and_served_by_a_model_of_its_geometry(api):
-    robots = {r["robot_id"]: r for r in api.get("/robots").json()["robots"]}
+    robots = {r.robot_id: r for r in api.robots()}
     assert set(robots) == {"arm0", "arm1"}
-    assert robots["arm1"]["description"]["link_lengths"] == [0.3, 0.25]
-    assert all(r["model_fits"] for r in robots.values()), robots
-    models = api.get("/models").json()
-    specs = {m["model_id"]: m["robot"]["link_lengths"] for m in models["models"]}
-    assert specs[models["deployed"]["arm0"]] == [0.5, 0.4] and specs[
-        models["deployed"]["arm1"]
-    ] == [0.3, 0.25]
+    assert robots["arm1"].description["link_lengths"] == [0.3, 0.25]
+    assert all(r.model_fits for r in robots.values()), robots
+    models = api.models()
+    specs = {m.model_id: m.robot["link_lengths"] for m in models.models}
+    assert specs[models.deployed["arm0"]] == [0.5, 0.4]
+    assert specs[models.deployed["arm1"]] == [0.3, 0.25]
     # arm0's model for arm1: refused, naming the difference, and nothing changes.
-    refused = api.post(f"/models/{models['deployed']['arm0']}/deploy", params={"robot_id": "arm1"})
-    assert refused.status_code == 409 and "link_lengths[0]" in refused.json()["detail"], (
-        refused.text
-    )
-    assert api.get("/models").json() == models
-    assert api.get("/readyz").status_code == 200
+    with pytest.raises(Conflict) as refused:
+        api.deploy(models.deployed["arm0"], robot_id="arm1")
+    assert "link_lengths[0]" in refused.value.message, refused.value
+    assert api.models() == models
+    assert api.ready().ready
 
 
 def _reach(bus, robot: str, relative) -> float:

@@ -12,10 +12,12 @@ import hashlib
 import math
 import time
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
+from pinnbot_client import Client, Robot, SceneObject, ValidationError
 
 from services.common.messages import RobotDescription
 from services.common.robots import know_arm
@@ -60,61 +62,55 @@ def stack(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def at_ready(api) -> dict:
-    """The models and jobs as the stack became ready (before any test trains)."""
-    return {"models": api.get("/models").json(), "jobs": api.get("/train").json()}
+def api(stack) -> Iterator[Client]:
+    """The client of the stack's gateway (robot `ur` by default), once /readyz answers 200."""
+    with Client(stack.base_url, timeout=HTTP_TIMEOUT_S, robot_id=ROBOT) as client:
+        client.wait_ready(timeout=60, interval=0.2)
+        yield client
 
 
 @pytest.fixture(scope="module")
-def described(api) -> dict:
+def at_ready(api) -> dict:
+    """The models and jobs as the stack became ready (before any test trains)."""
+    return {"models": api.models(), "jobs": api.jobs()}
+
+
+@pytest.fixture(scope="module")
+def described(api) -> Robot:
     """GET /robots/ur, its description's arm registered in this process as the gateway does."""
-    answer = api.get(f"/robots/{ROBOT}")
-    assert answer.status_code == 200, answer.text
-    body = answer.json()
-    description = RobotDescription.model_validate(body["description"])
-    know_arm(description)
-    return body
+    robot = api.robot(ROBOT)
+    know_arm(RobotDescription.model_validate(robot.description))
+    return robot
 
 
-def _description(described: dict) -> RobotDescription:
-    return RobotDescription.model_validate(described["description"])
+def _description(described: Robot) -> RobotDescription:
+    return RobotDescription.model_validate(described.description)
 
 
 def _joints(api) -> np.ndarray:
-    return np.asarray(api.get(f"/robots/{ROBOT}/state").json()["joint_positions"], dtype=float)
+    return np.asarray(api.robot_state()["joint_positions"], dtype=float)
 
 
 def test_the_stack_is_ready_with_a_model_bootstrapped_from_the_description(
     api, at_ready, described
 ):
     models, jobs = at_ready["models"], at_ready["jobs"]
-    deployed = models["deployed"].get(ROBOT)
+    deployed = models.deployed.get(ROBOT)
     assert deployed, models
     # Nothing trained by hand: the one job is pinn's bootstrap for ur, and its model is deployed.
-    assert [j["job_id"].startswith(f"bootstrap-{ROBOT}-") for j in jobs["jobs"]] == [True], jobs
-    job_id = jobs["jobs"][0]["job_id"]
-    final = wait_until(
-        lambda: (
-            (j := api.get(f"/train/{job_id}").json())["status"] not in ("queued", "running") and j
-        ),
-        timeout=15,
-        interval=0.25,
-        what="the bootstrap job's end",
-    )
-    assert final["status"] == "succeeded" and final["model_id"] == deployed, final
-    info = {m["model_id"]: m for m in models["models"]}[deployed]
-    assert info["robot"]["kind"] == "urdf"
-    assert info["robot"]["urdf"] == URDF_TEXT and info["robot"]["tip_link"] == "tool0"
-    assert (
-        described["model_id"] == deployed
-        and described["model_fits"] is True
-        and described["problem"] is None
-    )
+    assert [j.job_id.startswith(f"bootstrap-{ROBOT}-") for j in jobs] == [True], jobs
+    final = jobs[0].wait(timeout=15, poll_s=0.25, raise_on_failure=False)
+    assert final.status == "succeeded" and final.model_id == deployed, final
+    info = models[deployed]
+    assert info.robot["kind"] == "urdf"
+    assert info.robot["urdf"] == URDF_TEXT and info.robot["tip_link"] == "tool0"
+    assert described.model_id == deployed
+    assert described.model_fits is True and described.problem is None
 
 
 def test_the_gateway_describes_the_users_arm(api, described):
     d = _description(described)
-    assert described["robot_id"] == ROBOT and d.robot == ROBOT
+    assert described.robot_id == ROBOT and d.robot == ROBOT
     assert arms.URDF_KEY.match(d.arm), d.arm
     assert d.urdf == URDF_TEXT
     assert d.urdf_sha256 == hashlib.sha256(URDF_TEXT.encode()).hexdigest()
@@ -124,12 +120,9 @@ def test_the_gateway_describes_the_users_arm(api, described):
     assert len(d.joint_limits) == 6 and len(d.object_reach_m) == 2 and d.view_height_m > 0
     # The key is the one of the URDF, tip and camera mount it came with (what a process checks).
     assert arms.urdf_key(d.urdf, d.tip_link, np.asarray(d.camera_in_tip)) == d.arm
-    listed = {r["robot_id"]: r for r in api.get("/robots").json()["robots"]}
+    listed = {r.robot_id: r for r in api.robots()}
     assert set(listed) == {ROBOT}
-    assert (
-        listed[ROBOT]["description"]["arm"] == d.arm
-        and listed[ROBOT]["model_id"] == described["model_id"]
-    )
+    assert listed[ROBOT].arm == d.arm and listed[ROBOT].model_id == described.model_id
 
 
 def _eye_error(arm: str, q: np.ndarray, target) -> float:
@@ -137,15 +130,13 @@ def _eye_error(arm: str, q: np.ndarray, target) -> float:
     return float(np.linalg.norm(eye[:2] - np.asarray(target)))
 
 
-def _place_in_view(api, arm: str, seen) -> dict:
+def _place_in_view(api, arm: str, seen) -> SceneObject:
     """An object where the camera, as it is now, sees camera-frame (x, y) = `seen` on the table."""
     eye, rotation = tool_camera.camera_pose(arm, _joints(api))
     world = tool_camera.table_point(
         eye, rotation, np.asarray(seen), tool_camera.camera_depth(eye, rotation)
     )
-    placed = api.post(f"/robots/{ROBOT}/objects", json={"position": world[:2].tolist()})
-    assert placed.status_code == 201, placed.text
-    return placed.json()
+    return api.place_object(world[:2])
 
 
 def test_the_loop_brings_the_camera_over_each_object_tool_down(api, described):
@@ -153,10 +144,10 @@ def test_the_loop_brings_the_camera_over_each_object_tool_down(api, described):
     arm, near, far = d.arm, *d.object_reach_m
     chain = tool_camera.arm_chain(arm)
     for seen in ((0.04, -0.03), (-0.05, 0.03)):
-        ee = np.asarray(api.get(f"/robots/{ROBOT}/state").json()["end_effector"][:2])
+        ee = np.asarray(api.robot_state()["end_effector"][:2])
         obj = _place_in_view(api, arm, seen)
         try:
-            target = obj["position"][:2]
+            target = obj.position[:2]
             assert np.linalg.norm(np.asarray(target) - ee) < 0.1  # a few cm from the end effector
             assert near <= math.hypot(*target) <= far
             t0 = time.monotonic()
@@ -176,23 +167,21 @@ def test_the_loop_brings_the_camera_over_each_object_tool_down(api, described):
             assert chain.within_limits(q, tol=1e-3)
             assert reached_s < 15
         finally:
-            api.delete(f"/robots/{ROBOT}/objects/{obj['object_id']}")
+            api.remove_object(obj.object_id)
 
     # Beyond the described reach: refused, the message naming the reach.
-    heading = math.atan2(*reversed(api.get(f"/robots/{ROBOT}/state").json()["end_effector"][:2]))
+    heading = math.atan2(*reversed(api.robot_state()["end_effector"][:2]))
     r = far + 0.1
-    refused = api.post(
-        f"/robots/{ROBOT}/objects",
-        json={"position": [r * math.cos(heading), r * math.sin(heading)]},
-    )
-    assert refused.status_code == 422, refused.text
-    message = str(refused.json())
+    with pytest.raises(ValidationError) as refused:
+        api.place_object([r * math.cos(heading), r * math.sin(heading)])
+    message = str(refused.value.body)
     assert "reach" in message and f"{far:.3g}" in message, message
 
 
-def _pose_of(chain, q) -> dict:
+def _pose_of(chain, q) -> np.ndarray:
+    """(x, y, z, qx, qy, qz, qw) of the tool at joints `q`."""
     tip = chain.fk(np.asarray(q))
-    return {"position": tip[:3, 3].tolist(), "orientation": matrix_quaternion(tip[:3, :3])}
+    return np.array([*tip[:3, 3], *matrix_quaternion(tip[:3, :3])])
 
 
 def test_infer_answers_the_arms_pose_exactly(api, described):
@@ -200,54 +189,33 @@ def test_infer_answers_the_arms_pose_exactly(api, described):
     now = _joints(api)
     q = now + np.array([0.2, -0.15, 0.25, 0.1, -0.2, 0.3])
     pose = _pose_of(chain, q)
-    answer = api.post(
-        "/infer", json={"robot_id": ROBOT, "pose": pose, "joint_positions": now.tolist()}
-    )
-    assert answer.status_code == 200, answer.text
-    body = answer.json()
-    assert body["model_id"] == described["model_id"]
-    assert (
-        body["reachable"]
-        and body["position_error_m"] < 1e-5
-        and body["orientation_error_rad"] < 1e-5
-    )
-    reached = chain.fk(np.asarray(body["joint_positions"]))
-    assert np.abs(reached[:3, 3] - pose["position"]).max() < 1e-5
-    assert chain.within_limits(np.asarray(body["joint_positions"]))
+    answer = api.infer(pose, joint_positions=now)
+    assert answer.model_id == described.model_id
+    assert answer.reachable[0] and answer.position_error_m[0] < 1e-5
+    assert answer.orientation_error_rad[0] < 1e-5
+    reached = chain.fk(answer.joint_positions[0])
+    assert np.abs(reached[:3, 3] - pose[:3]).max() < 1e-5
+    assert chain.within_limits(answer.joint_positions[0])
 
 
 def test_train_with_only_the_robot_id_trains_for_the_described_chain(api, described):
-    job = api.post("/train", json={"robot_id": ROBOT, "spatial": TINY})
-    assert job.status_code == 202, job.text
-    job_id = job.json()["job_id"]
-    final = wait_until(
-        lambda: (
-            (j := api.get(f"/train/{job_id}").json())["status"]
-            in ("succeeded", "failed", "cancelled")
-            and j
-        ),
-        timeout=60,
-        interval=0.25,
-        what="the tiny job",
-    )
-    assert final["status"] == "succeeded", final.get("error")
-    models = api.get("/models").json()
-    info = {m["model_id"]: m for m in models["models"]}[final["model_id"]]
-    assert (
-        info["robot"]["kind"] == "urdf"
-        and info["robot"]["urdf"] == URDF_TEXT
-        and info["robot"]["tip_link"] == "tool0"
-    )
-    assert not info["deployed"] and models["deployed"][ROBOT] == described["model_id"]
+    job = api.train(robot_id=ROBOT, spatial=TINY)
+    final = job.wait(timeout=60, poll_s=0.25, raise_on_failure=False)
+    assert final.status == "succeeded", final.error
+    models = api.models()
+    info = models[final.model_id]
+    assert info.robot["kind"] == "urdf" and info.robot["urdf"] == URDF_TEXT
+    assert info.robot["tip_link"] == "tool0"
+    assert not info.deployed and models.deployed[ROBOT] == described.model_id
 
     # Bad robots name the field.
     for robot, field in (
         ({"kind": "urdf", "urdf": "<robot name='x'><link name='a'/></robot>"}, "robot.urdf"),
         ({"kind": "urdf", "name": "ur5"}, "robot.name"),
     ):
-        refused = api.post("/train", json={"robot_id": ROBOT, "robot": robot, "spatial": TINY})
-        assert refused.status_code == 422, (robot, refused.text)
-        assert refused.json()["field"] == field, (robot, refused.json())
+        with pytest.raises(ValidationError) as refused:
+            api.train(robot_id=ROBOT, robot=robot, spatial=TINY)
+        assert refused.value.field == field, (robot, refused.value.body)
 
 
 def test_the_rpa_pipeline_runs_for_the_arm_given_as_its_urdf(stack, tmp_path):

@@ -3,9 +3,9 @@ in a browser.
 
 A package of small keyword components composed the way SeleniumLibrary composes its own
 (robotlibcore's `DynamicCore`): health, training, a URDF arm's training and checks, models, the
-arm and its table, reporting, and
-the console in a browser, each a class of its own. They share one `LibraryContext` (one HTTP
-client of the gateway and one record of what this run did, from which `Write Summary` builds
+arm and its table, the robots of a fleet, reporting, and the console in a browser, each a class
+of its own. They share one `LibraryContext` (one client of the gateway, `pinnbot_client.Client`
+from clients/python, and one record of what this run did, from which `Write Summary` builds
 `summary.json`), handed to each at construction: no state lives in class attributes.
 
 Robot Framework imports the package by path (`Library    PinnbotLibrary/`), and `make docs` runs
@@ -27,9 +27,10 @@ from .charts import (
     png_img_html,
     reach_plot_png,
 )
-from .client import GatewayClient, GatewayError, json_or_text
+from .client import GatewayClient, GatewayError
 from .console import ConsoleKeywords
 from .context import LibraryContext, RunRecord
+from .fleet import FleetKeywords
 from .geometry import distance, parse_point, positions_along_line, route_from
 from .health import GatewayKeywords
 from .models import ModelKeywords
@@ -47,7 +48,6 @@ __all__ = [
     "RunRecord",
     "distance",
     "finite_or_none",
-    "json_or_text",
     "latency_chart_png",
     "latency_table_html",
     "parse_point",
@@ -63,6 +63,7 @@ COMPONENTS = (
     UrdfArmKeywords,
     ModelKeywords,
     RobotKeywords,
+    FleetKeywords,
     ReportKeywords,
     ConsoleKeywords,
 )
@@ -76,7 +77,9 @@ class PinnbotLibrary(DynamicCore):
     sending ``Authorization: Bearer <api_token>`` when a token is given (the gateway requires it
     on mutating routes when it was started with ``PINNBOT_API_TOKEN``). It keeps a record of
     what the run did (the training job, the deployed model, every placement and its outcome, the
-    latency) so that `Write Summary` can write ``summary.json``.
+    latency) so that `Write Summary` can write ``summary.json``. `Robot Ids`, `Robot Description`
+    and `Link Lengths Of Robot` read the robots the gateway knows (``GET /robots``), for a run
+    over every robot of a fleet (see ``rpa/fleet.robot``).
 
     Units are SI: positions and tolerances in metres, angles in radians; latency in
     milliseconds. Waiting keywords are named ``Wait Until ...`` and take a ``timeout`` in Robot
@@ -118,11 +121,11 @@ class PinnbotLibrary(DynamicCore):
         """
         self._ctx = LibraryContext(GatewayClient(base_url, api_token or None, request_timeout))
         self._gateway, self._run = self._ctx.client, self._ctx.run
-        # httpx logs every request at INFO, which Robot Framework would put into the log: the
-        # arm's state alone is read 20 times a second while waiting.
+        # httpx (under pinnbot_client) logs every request at INFO, which Robot Framework would
+        # put into the log: the arm's state alone is read 20 times a second while waiting.
         logging.getLogger("httpx").setLevel(logging.WARNING)
         DynamicCore.__init__(self, [component(self._ctx) for component in COMPONENTS])
-        # The library is its own listener, so that its HTTP client closes with the suite.
+        # The library is its own listener, so that its client closes with the suite.
         self.ROBOT_LIBRARY_LISTENER = self
 
     def close(self) -> None:

@@ -7,7 +7,6 @@ import math
 import time
 from datetime import timedelta
 from typing import Any
-from urllib.parse import quote
 
 from robot.api import logger
 from robot.api.deco import keyword
@@ -73,21 +72,15 @@ class RobotKeywords(Component):
     @keyword("Robot State")
     def robot_state(self, robot_id: str = "arm0") -> dict:
         """`GET /robots/{robot_id}/state`: joint positions, end effector, objects, last detection."""
-        return self._gateway.get_json(f"/robots/{quote(robot_id, safe='')}/state")
+        with self._gateway.errors():
+            return self._api.robot_state(robot_id)
 
     @keyword("Place Object")
     def place_object(self, position: Any, robot_id: str = "arm0") -> str:
         """Places an object at ``position`` (world x, y in m: a list or ``x, y``); returns its id."""
         point = parse_point(position)
-        answer = self._gateway.request(
-            "POST",
-            f"/robots/{quote(robot_id, safe='')}/objects",
-            json_body={"position": point},
-            expect=(200, 201),
-        ).json()
-        object_id = answer.get("object_id")
-        if not object_id:
-            raise GatewayError(f"placing an object answered without object_id: {answer}")
+        with self._gateway.errors():
+            object_id = self._api.place_object(point, robot_id=robot_id).object_id
         self._run.objects[object_id] = point
         if tuple(point) in self._run.route_waypoints:
             self._run.waypoint_objects.add(object_id)
@@ -97,11 +90,8 @@ class RobotKeywords(Component):
     @keyword("Remove Object")
     def remove_object(self, object_id: str, robot_id: str = "arm0") -> None:
         """Removes a placed object (`DELETE /robots/{robot_id}/objects/{object_id}`)."""
-        self._gateway.request(
-            "DELETE",
-            f"/robots/{quote(robot_id, safe='')}/objects/{quote(object_id, safe='')}",
-            expect=(200, 202, 204),
-        )
+        with self._gateway.errors():
+            self._api.remove_object(object_id, robot_id=robot_id)
         logger.info(f"object {object_id} removed")
 
     @keyword("Wait Until Arm Reaches Object")

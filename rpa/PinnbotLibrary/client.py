@@ -1,10 +1,14 @@
-"""The library's one HTTP client of the gateway."""
+"""The library's one client of the gateway: a `pinnbot_client.Client` (clients/python), and the
+keywords' failure for what it raises."""
 
 from __future__ import annotations
 
-from typing import Any
+import json
+from collections.abc import Iterator
+from contextlib import contextmanager
+from urllib.parse import urlsplit
 
-import httpx
+from pinnbot_client import ApiError, Client, PinnbotError
 
 
 class GatewayError(AssertionError):
@@ -12,54 +16,34 @@ class GatewayError(AssertionError):
 
 
 class GatewayClient:
-    """One httpx client for the gateway; the bearer token (if any) goes with every request."""
+    """The gateway as the keywords see it: `api`, one `pinnbot_client.Client` (a kept-alive
+    connection; the bearer token, if any, with every request), and `errors()`, around its calls."""
 
     def __init__(self, base_url: str, api_token: str | None, request_timeout: float) -> None:
         self.base_url = base_url.rstrip("/")
-        headers = {"Accept": "application/json"}
-        if api_token:
-            headers["Authorization"] = f"Bearer {api_token}"
-        self.client = httpx.Client(base_url=self.base_url, headers=headers, timeout=request_timeout)
+        self.api = Client(self.base_url, api_token or None, timeout=request_timeout)
 
-    def request(
-        self,
-        method: str,
-        path: str,
-        *,
-        json_body: Any = None,
-        params: dict | None = None,
-        expect: tuple[int, ...] = (200,),
-        timeout: float | None = None,
-    ) -> httpx.Response:
-        kwargs: dict[str, Any] = {}
-        if json_body is not None:
-            kwargs["json"] = json_body
-        if params is not None:
-            kwargs["params"] = params
-        if timeout is not None:
-            kwargs["timeout"] = timeout
+    @contextmanager
+    def errors(self) -> Iterator[None]:
+        """The client's errors as `GatewayError`: `GET /robots/arm0/state answered 503: {...}`
+        for an error status (the gateway's answer as it sent it), the client's own message
+        (method, URL, e.g. `ConnectError`) when there was no answer."""
         try:
-            response = self.client.request(method, path, **kwargs)
-        except httpx.HTTPError as exc:
-            raise GatewayError(
-                f"{method} {self.base_url}{path}: {type(exc).__name__}: {exc}"
-            ) from None
-        if response.status_code not in expect:
-            raise GatewayError(
-                f"{method} {path} answered {response.status_code} (expected {', '.join(map(str, expect))}): "
-                f"{response.text[:500]}"
-            )
-        return response
-
-    def get_json(self, path: str, **kwargs: Any) -> Any:
-        return self.request("GET", path, **kwargs).json()
+            yield
+        except ApiError as exc:
+            raise GatewayError(answered(exc)) from None
+        except PinnbotError as exc:
+            raise GatewayError(str(exc)) from None
 
     def close(self) -> None:
-        self.client.close()
+        self.api.close()
 
 
-def json_or_text(response: httpx.Response) -> Any:
-    try:
-        return response.json()
-    except ValueError:
-        return response.text
+def answered(exc: ApiError) -> str:
+    """`<method> <path> answered <status>: <body>` of an error answer."""
+    if exc.body is None:
+        text = exc.message
+    else:
+        # As the gateway (Starlette's JSONResponse) wrote it: compact, not ASCII-escaped.
+        text = json.dumps(exc.body, separators=(",", ":"), ensure_ascii=False)
+    return f"{exc.method} {urlsplit(exc.url).path} answered {exc.status}: {text[:500]}"

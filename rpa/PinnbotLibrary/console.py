@@ -13,7 +13,6 @@ import shutil
 import time
 from datetime import timedelta
 from typing import Any
-from urllib.parse import quote
 
 from robot.api import logger
 from robot.api.deco import keyword
@@ -247,7 +246,8 @@ class ConsoleKeywords(Component):
             lambda: self._js("return document.querySelector(arguments[0]) !== null", selector),
             timeout,
         )
-        state = self._gateway.get_json(f"/robots/{quote(robot_id, safe='')}/state")
+        with self._gateway.errors():
+            state = self._api.robot_state(robot_id)
         target = next(
             (o["position"] for o in state.get("objects") or [] if o.get("object_id") == object_id),
             None,
@@ -350,7 +350,8 @@ class ConsoleKeywords(Component):
 
         got = self._wait(f"the job {status} with its loss curve", shown, timeout)
         job_id = self._js("return window.pinnbot.job.job_id")
-        job = self._gateway.get_json(f"/train/{quote(job_id, safe='')}")
+        with self._gateway.errors():
+            job = self._api.job(job_id).body
         if job.get("status") != status:
             raise ConsoleError(
                 f"the console shows job {job_id} {status}, the API says {job.get('status')}"
@@ -388,7 +389,8 @@ class ConsoleKeywords(Component):
             ),
             timeout,
         )
-        deployed = (self._gateway.get_json("/models").get("deployed") or {}).get(robot_id)
+        with self._gateway.errors():
+            deployed = self._api.models().deployed.get(robot_id)
         if deployed != model_id:
             raise ConsoleError(
                 f"the console shows {model_id} deployed, GET /models says {deployed}"

@@ -1,5 +1,5 @@
-"""What the components of the library share: one HTTP client and one record of the run, held by
-a `LibraryContext` that the library hands to each component (SeleniumLibrary's `ContextAware`
+"""What the components of the library share: one client of the gateway and one record of the run,
+held by a `LibraryContext` that the library hands to each component (SeleniumLibrary's `ContextAware`
 pattern). Nothing is shared through class attributes: two library instances share nothing."""
 
 from __future__ import annotations
@@ -42,9 +42,11 @@ class LibraryContext:
 
 
 class Component:
-    """Base of the keyword components: the context's client and run, as instance attributes."""
+    """Base of the keyword components: the context's client and run, as instance attributes
+    (`_api`: the `pinnbot_client.Client` itself, called within `self._gateway.errors()`)."""
 
     def __init__(self, ctx: LibraryContext) -> None:
         self.ctx = ctx
         self._gateway = ctx.client
+        self._api = ctx.client.api
         self._run = ctx.run

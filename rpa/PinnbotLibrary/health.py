@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import time
 from datetime import timedelta
 
-import httpx
+from pinnbot_client import ApiError, PinnbotError
 from robot.api import logger
 from robot.api.deco import keyword
 
-from .client import json_or_text
+from .client import answered
 from .context import Component
 from .geometry import seconds
 
@@ -30,13 +31,16 @@ class GatewayKeywords(Component):
         last = None
         while True:
             try:
-                response = self._gateway.client.get("/readyz", timeout=5.0)
-                answer = f"{response.status_code} {response.text[:500]}"
-                if response.status_code == 200:
-                    logger.info(f"gateway ready: {response.text[:500]}")
-                    return json_or_text(response)
-            except httpx.HTTPError as exc:
-                answer = f"{type(exc).__name__}: {exc}"
+                readiness = self._api.ready()  # a 503 (not ready) is an answer, not an error
+                text = json.dumps(readiness.body, separators=(",", ":"), ensure_ascii=False)
+                answer = f"{200 if readiness.ready else 503} {text[:500]}"
+                if readiness.ready:
+                    logger.info(f"gateway ready: {text[:500]}")
+                    return readiness.body
+            except ApiError as exc:
+                answer = answered(exc)
+            except PinnbotError as exc:  # no answer (refused, reset, timed out): not ready yet
+                answer = str(exc)
             if answer != last:
                 logger.info(f"not ready yet: {answer}")
                 last = answer
@@ -49,4 +53,5 @@ class GatewayKeywords(Component):
     @keyword("Gateway Should Be Alive")
     def gateway_should_be_alive(self) -> None:
         """Fails unless `GET /healthz` answers 200."""
-        self._gateway.request("GET", "/healthz")
+        with self._gateway.errors():
+            self._api.health()

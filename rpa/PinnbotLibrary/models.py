@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-from urllib.parse import quote
-
 from robot.api import logger
 from robot.api.deco import keyword
 
-from .client import json_or_text
 from .context import Component
 
 
@@ -20,24 +17,18 @@ class ModelKeywords(Component):
         `/infer` and the loop.
         """
         model_id = model_id or self._trained_model_id()
-        answer = self._gateway.request(
-            "POST",
-            f"/models/{quote(model_id, safe='')}/deploy",
-            params={"robot_id": robot_id},
-            expect=(200, 201, 202),
-        )
+        with self._gateway.errors():
+            answer = self._api.deploy(model_id, robot_id)
         self._run.deployed_model = model_id
         logger.info(f"model {model_id} deployed for {robot_id}")
-        return json_or_text(answer)
+        return answer.body
 
     @keyword("Deployed Model Should Be")
     def deployed_model_should_be(self, model_id: str | None = None, robot_id: str = "arm0") -> None:
         """Fails unless `GET /models` says ``model_id`` serves ``robot_id``."""
         model_id = model_id or self._trained_model_id()
-        registry = self._gateway.get_json("/models")
-        deployed = (
-            (registry.get("deployed") or {}).get(robot_id) if isinstance(registry, dict) else None
-        )
+        with self._gateway.errors():
+            deployed = self._api.models().deployed.get(robot_id)
         if deployed != model_id:
             raise AssertionError(
                 f"deployed model for {robot_id} should be {model_id}, is {deployed}"

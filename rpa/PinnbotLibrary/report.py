@@ -6,7 +6,6 @@ import json
 import math
 import time
 from pathlib import Path
-from urllib.parse import quote
 
 from robot.api import logger
 from robot.api.deco import keyword
@@ -29,11 +28,8 @@ class ReportKeywords(Component):
 
         The gateway answers ``{"robot_id": ..., "stages": {stage: ...}}``; this returns the stages.
         """
-        latency = self._gateway.get_json(f"/robots/{quote(robot_id, safe='')}/latency")
-        if isinstance(latency, dict) and isinstance(latency.get("stages"), dict):
-            latency = latency["stages"]
-        if not isinstance(latency, dict):
-            raise GatewayError(f"latency should be an object of stages, got {latency!r}"[:300])
+        with self._gateway.errors():
+            latency = self._api.latency(robot_id).stages
         self._run.latency = latency
         return latency
 

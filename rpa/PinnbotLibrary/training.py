@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import json
+import re
 import time
+from contextlib import closing
 from datetime import timedelta
 from pathlib import Path
 from typing import Any
-from urllib.parse import quote
+from urllib.parse import quote, unquote
 
-import httpx
+from pinnbot_client import PinnbotError
 from robot.api import logger
 from robot.api.deco import keyword
 
@@ -22,6 +24,8 @@ TERMINAL_STATUSES = ("succeeded", "failed", "cancelled")
 JOB_POLL_INTERVAL_S = 0.5
 PROGRESS_LOG_STEP = 0.1
 """A training job's progress goes into the log at every tenth of its epochs (and status change)."""
+PLOT_ROUTE = re.compile(r"^(?:[a-z]+://[^/]+)?/models/([^/]+)/plots/([^/?#]+)$")
+"""A plot URL as a job lists it (`/models/{model_id}/plots/{name}`, or absolute)."""
 
 
 class TrainingKeywords(Component):
@@ -77,18 +81,13 @@ class TrainingKeywords(Component):
         }
         if learning_rate is not None:
             body["learning_rate"] = learning_rate
-        response = self._gateway.request("POST", "/train", json_body=body, expect=(201, 202))
-        job = response.json()
-        job_id = job.get("job_id")
-        if not job_id:
-            raise GatewayError(f"POST /train answered without a job_id: {response.text[:500]}")
+        config = {k: v for k, v in body.items() if k not in ("robot_id", "deploy")}
+        with self._gateway.errors():
+            job = self._api.train(robot_id=robot_id, deploy=deploy, **config)
         self._run.training = body
-        self._run.job = job
-        logger.info(
-            f"training job {job_id} submitted ({response.headers.get('location', '')}): "
-            f"{json.dumps(body)}"
-        )
-        return job_id
+        self._run.job = job.body
+        logger.info(f"training job {job.job_id} submitted: {json.dumps(body)}")
+        return job.job_id
 
     @keyword("Wait Until Training Finishes")
     def wait_until_training_finishes(
@@ -160,17 +159,20 @@ class TrainingKeywords(Component):
         if not urls:
             raise AssertionError(f"training job {job.get('job_id')} lists no plots")
         for url in urls:
-            response = self._gateway.request("GET", url, expect=(200,))
-            if not response.content.startswith(b"\x89PNG"):
-                raise GatewayError(
-                    f"GET {url} did not answer a PNG ({response.headers.get('content-type')})"
-                )
-            name = url.rsplit("/", 1)[-1]
-            logger.info(png_img_html(response.content, f"{model_id}: {name}"), html=True)
+            route = PLOT_ROUTE.match(url)
+            if route:
+                plot_model, name = unquote(route[1]), unquote(route[2])
+            else:  # some other URL: its last segment, of the job's model
+                plot_model, name = model_id, url.rsplit("/", 1)[-1]
+            with self._gateway.errors():
+                png = self._api.plot(plot_model, name)
+            if not png.startswith(b"\x89PNG"):
+                raise GatewayError(f"GET {url} did not answer a PNG (it starts {png[:16]!r})")
+            logger.info(png_img_html(png, f"{model_id}: {name}"), html=True)
             if save_dir:
                 path = Path(save_dir) / f"{model_id}_{name}"
                 path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_bytes(response.content)
+                path.write_bytes(png)
                 self._run.plots.append(str(path))
         return urls
 
@@ -204,40 +206,25 @@ class TrainingKeywords(Component):
         return f"/models/{quote(model_id, safe='')}/plots/{quote(plot, safe='')}"
 
     def _follow_events(self, job_id: str, deadline: float, follower: _ProgressLog) -> None:
-        path = f"/train/{quote(job_id, safe='')}/events"
         remaining = max(deadline - time.monotonic(), 1.0)
-        timeout = httpx.Timeout(connect=5.0, read=min(remaining, 30.0), write=5.0, pool=5.0)
+        events = self._api.job_events(job_id, read_timeout=min(remaining, 30.0))
         try:
-            with self._gateway.client.stream(
-                "GET", path, timeout=timeout, headers={"Accept": "text/event-stream"}
-            ) as response:
-                if response.status_code != 200:
-                    raise _StreamUnavailable(f"{response.status_code}")
-                data: list[str] = []
-                for line in response.iter_lines():
-                    if line.startswith("data:"):
-                        data.append(line[5:].strip())
-                    elif line == "" and data:
-                        try:
-                            event = json.loads("\n".join(data))
-                        except ValueError:
-                            event = None
-                        data = []
-                        if isinstance(event, dict) and follower.update(event):
-                            return
-                    if time.monotonic() > deadline:
+            # closing: the stream ends here, not whenever the generator is collected.
+            with closing(events):
+                for event in events:
+                    if follower.update(event) or time.monotonic() > deadline:
                         return
-        except httpx.HTTPError as exc:
-            raise _StreamUnavailable(f"{type(exc).__name__}: {exc}") from None
+        except PinnbotError as exc:  # no stream (404: an older gateway), or it broke off
+            raise _StreamUnavailable(str(exc)) from None
 
     def _poll_until_terminal(
         self, job_id: str, deadline: float, follower: _ProgressLog, timeout: timedelta
     ) -> dict:
-        path = f"/train/{quote(job_id, safe='')}"
         job: dict = {}
         while True:
             try:
-                job = self._gateway.get_json(path)
+                with self._gateway.errors():
+                    job = self._api.job(job_id).body
             except GatewayError as exc:  # a gateway restarting is not the job failing
                 if time.monotonic() > deadline:
                     raise AssertionError(

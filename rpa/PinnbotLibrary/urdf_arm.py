@@ -12,13 +12,11 @@ import json
 import math
 from pathlib import Path
 from typing import Any
-from urllib.parse import quote
 
 import numpy as np
 from robot.api import logger
 from robot.api.deco import keyword
 
-from .client import GatewayError
 from .context import Component
 
 
@@ -59,28 +57,26 @@ class UrdfArmKeywords(Component):
         }
         if time_budget_s not in (None, ""):
             spatial["time_budget_s"] = float(time_budget_s)
-        body = {
+        robot = {
+            "kind": "urdf",
+            "urdf": text,
+            "name": path.name.split(".")[0] or "arm",
+            "tip_link": chain.tip,
+            "position_only": chain.dof < 6,
+        }
+        with self._gateway.errors():
+            job = self._api.train(
+                robot_id=robot_id, deploy=bool(deploy), robot=robot, spatial=spatial, seed=int(seed)
+            )
+        job_id = job.job_id
+        self._run.training = {
             "robot_id": robot_id,
-            "robot": {
-                "kind": "urdf",
-                "urdf": text,
-                "name": path.name.split(".")[0] or "arm",
-                "tip_link": chain.tip,
-                "position_only": chain.dof < 6,
-            },
+            "robot": {**robot, "urdf": f"<{len(text)} characters of {path.name}>"},
             "spatial": spatial,
             "seed": int(seed),
             "deploy": bool(deploy),
         }
-        job = self._gateway.request("POST", "/train", json_body=body, expect=(201, 202)).json()
-        job_id = job.get("job_id")
-        if not job_id:
-            raise GatewayError(f"POST /train answered without a job_id: {job}")
-        self._run.training = {
-            **body,
-            "robot": {**body["robot"], "urdf": f"<{len(text)} characters of {path.name}>"},
-        }
-        self._run.job = job
+        self._run.job = job.body
         logger.info(
             f"training job {job_id} for {path.name} ({chain.dof} joints, {chain.root} → {chain.tip}): "
             f"{json.dumps(spatial)}"
@@ -110,19 +106,10 @@ class UrdfArmKeywords(Component):
         chain = _chain(Path(urdf).read_text(), tip)
         rng = np.random.default_rng(int(seed))
         poses = chain.fk(rng.uniform(chain.lower, chain.upper, (int(count), chain.dof)))
-        position_only = chain.dof < 6
-        body = {
-            "robot_id": robot_id,
-            "model_id": model_id,
-            "poses": [_pose(p, position_only) for p in poses],
-        }
-        answer = self._gateway.request("POST", "/infer", json_body=body, expect=(200,)).json()
-        reachable = np.asarray(answer.get("reachable") or [], dtype=bool)
-        error = np.asarray(answer.get("position_error_m") or [], dtype=float)
-        if reachable.size != len(poses):
-            raise AssertionError(
-                f"POST /infer answered {reachable.size} results for {len(poses)} poses"
-            )
+        rows = np.array([_pose(p, chain.dof < 6) for p in poses])
+        with self._gateway.errors():  # the client checks that every pose has its answer
+            answer = self._api.infer(rows, robot_id=robot_id, model_id=model_id)
+        reachable, error = answer.reachable, answer.position_error_m
         solved = float(np.mean(reachable & (error <= 1e-5)))
         self._run.held_out = {
             "count": len(poses),
@@ -151,7 +138,8 @@ class UrdfArmKeywords(Component):
         reach = description.get("object_reach_m") or []
         if len(reach) != 2:
             raise AssertionError(f"robot {robot_id} describes no object reach: not a spatial arm?")
-        state = self._gateway.get_json(f"/robots/{quote(robot_id, safe='')}/state")
+        with self._gateway.errors():
+            state = self._api.robot_state(robot_id)
         x, y = (float(v) for v in state["end_effector"][:2])
         near, far = (float(v) for v in reach)
         radius = min(max(math.hypot(x, y), near + 0.01), far - 0.01)
@@ -168,16 +156,16 @@ class UrdfArmKeywords(Component):
         return positions
 
     def _description(self, robot_id: str) -> dict:
-        robot = self._gateway.get_json(f"/robots/{quote(robot_id, safe='')}")
-        if not robot.get("description"):
+        with self._gateway.errors():
+            robot = self._api.robot(robot_id)
+        if not robot.description:
             raise AssertionError(f"robot {robot_id} has not described itself")
-        return robot["description"]
+        return robot.description
 
 
-def _pose(tip: np.ndarray, position_only: bool) -> dict:
+def _pose(tip: np.ndarray, position_only: bool) -> list[float]:
+    """The tool's (x, y, z), and (x, y, z, w) of its orientation for a full-pose arm."""
     from services.kinematics.rotations import matrix_quaternion
 
-    pose: dict[str, Any] = {"position": [float(v) for v in tip[:3, 3]]}
-    if not position_only:
-        pose["orientation"] = matrix_quaternion(tip[:3, :3])
-    return pose
+    position = [float(v) for v in tip[:3, 3]]
+    return position if position_only else [*position, *matrix_quaternion(tip[:3, :3])]

@@ -2,8 +2,8 @@
 (its own uvicorn process) and the stack behind it, with a bearer token configured.
 
 The stack is `tests.bus_helpers.fault_stack` (free ports, a fresh data dir seeded from the
-session's registry of pinn's default model). One test without a gateway: a batch of poses over
-the body limit, split on a mock transport.
+session's registry of pinn's default model). Without a gateway, on a mock transport: a batch of
+poses over the body limit, split; a job's event stream read through its keep-alives.
 """
 
 from __future__ import annotations
@@ -19,7 +19,10 @@ from pinnbot_client import (
     MAX_BATCH,
     ApiError,
     Client,
+    Conflict,
     Job,
+    NotFound,
+    Obstacle,
     Unauthorized,
     ValidationError,
 )
@@ -44,6 +47,7 @@ TINY_JOB = {
     "hidden": 16,
     "layers": 2,
 }
+LONG_JOB = {"dataset": {"kind": "line", "n_train": 30, "n_eval": 40}, "epochs": 100_000}
 ARM = Planar2R()
 
 
@@ -173,6 +177,82 @@ def test_train_returns_a_job_that_reads_back_and_waits_until_done(client):
     assert "100%" in bar.getvalue() and "succeeded" in bar.getvalue()
     # Nothing was deployed: the robot is still served by the model it had.
     assert client.robot("arm0").model_id != done.model_id
+    assert done.body["job_id"] == done.job_id and done.body["config"] == done.config
+
+    # The job's event stream, replayed to its end now that it has finished.
+    events = list(client.job_events(done.job_id, read_timeout=30))
+    assert len(events) >= 2 and events[0]["status"] == "queued"
+    assert events[-1]["status"] == "succeeded" and events[-1]["model_id"] == done.model_id
+    assert [e["epoch"] for e in events] == sorted(e["epoch"] for e in events)
+
+    # Its plots, by the names the job lists.
+    assert done.plots
+    for url in done.plots:
+        assert client.plot(done.model_id, url.rsplit("/", 1)[-1]).startswith(b"\x89PNG")
+    with pytest.raises(NotFound) as caught:
+        client.plot(done.model_id, "no-such-plot.png")
+    assert caught.value.field == "name"
+    with pytest.raises(NotFound):
+        list(client.job_events("job-doesnotexist"))
+
+
+def test_a_running_job_is_cancelled_once(client):
+    job = client.train(**LONG_JOB)
+    cancelled = job.cancel()
+    assert cancelled.job_id == job.job_id
+    final = cancelled.wait(timeout=60, poll_s=0.2, raise_on_failure=False)
+    assert final.status == "cancelled"
+    with pytest.raises(Conflict) as caught:
+        client.cancel(job.job_id)
+    assert caught.value.field == "job_id"
+
+
+def test_health_readiness_state_objects_and_latency(client):
+    assert client.health() is True
+    ready = client.ready()
+    assert ready.ready and ready.missing == [] and ready.body["ready"] is True
+    state = client.robot_state()
+    assert len(state["joint_positions"]) == 2 and len(state["end_effector"]) == 2
+
+    placed = client.place_object([0.5, 0.2], shape="cube", color=(0.0, 0.0, 1.0))
+    assert placed.position == pytest.approx((0.5, 0.2)) and placed.shape == "cube"
+    listed = {o["object_id"] for o in client.robot_state()["objects"]}
+    assert placed.object_id in listed
+    assert client.remove_object(placed.object_id).object_id == placed.object_id
+    with pytest.raises(NotFound) as caught:
+        client.remove_object(placed.object_id)
+    assert caught.value.field == "object_id"
+
+    latency = client.latency()
+    assert latency.robot_id == "arm0" and latency.window_s is None
+    assert latency.stages and all(s["count"] > 0 for s in latency.stages.values())
+    windowed = client.latency(window_s=2)
+    assert windowed.window_s == 2
+    with pytest.raises(ValidationError) as caught:
+        client.latency(window_s=-1)
+    assert caught.value.field == "window_s"
+
+
+def test_obstacles_are_declared_listed_and_removed(client):
+    # Far outside the planar arm's 0.9 m reach: the loop is not disturbed.
+    box = client.add_obstacle(
+        "box", [0.9, -0.6, 0.1], size=np.array([0.1, 0.1, 0.2]), orientation=[0, 0, 0, 1]
+    )
+    try:
+        assert isinstance(box, Obstacle) and box.obstacle_id and box.shape == "box"
+        assert box.size == (0.1, 0.1, 0.2) and box.radius is None
+        assert [o.obstacle_id for o in client.obstacles()] == [box.obstacle_id]
+        with pytest.raises(Conflict) as caught:
+            client.add_obstacle("sphere", [0.9, 0.6, 0.1], radius=0.1, obstacle_id=box.obstacle_id)
+        assert caught.value.field == "obstacle_id"
+        with pytest.raises(ValidationError) as caught:
+            client.add_obstacle("cylinder", [0.9, 0.6, 0.1], radius=0.1)
+        assert caught.value.field.split(".")[0] == "height"
+    finally:
+        removed = client.remove_obstacle(box.obstacle_id)
+    assert removed.obstacle_id == box.obstacle_id and client.obstacles() == []
+    with pytest.raises(NotFound):
+        client.remove_obstacle(box.obstacle_id)
 
 
 def test_poses_over_the_body_limit_are_split_to_fit_and_joined_in_order():
@@ -219,3 +299,25 @@ def test_poses_over_the_body_limit_are_split_to_fit_and_joined_in_order():
     assert result.orientation_error_rad is not None and result.orientation_error_rad.shape == (
         2_000,
     )
+
+
+def test_the_event_stream_is_read_through_keep_alives_to_its_end():
+    stream = (
+        b": keep-alive\n\n"
+        b'id: 1\nevent: progress\ndata: {"job_id": "j", "status": "queued"}\n\n'
+        b": keep-alive\n\n"
+        b'id: 2\nevent: progress\ndata: {"job_id": "j", "status": "succeeded"}\n\n'
+        b'event: end\ndata: {"job_id": "j", "status": "succeeded"}\n\n'
+        b'event: progress\ndata: {"after": "the end"}\n\n'
+    )
+    seen: list[httpx.Request] = []
+
+    def gateway(request: httpx.Request) -> httpx.Response:
+        seen.append(request)
+        return httpx.Response(200, content=stream, headers={"content-type": "text/event-stream"})
+
+    with Client("http://gateway.invalid", transport=httpx.MockTransport(gateway)) as client:
+        events = list(client.job_events("j"))
+    assert [e["status"] for e in events] == ["queued", "succeeded"]
+    assert seen[0].url.path == "/train/j/events"
+    assert seen[0].headers["accept"] == "text/event-stream"

@@ -1,6 +1,9 @@
 """End to end: the HTTP gateway, its own process on a real uvicorn server, with the real router,
 pinn, sim_robot, perception and orchestrator behind it (one embedded stack for the module).
 
+The gateway's contract (statuses, headers, bodies, the event stream's format) is checked on raw
+HTTP (`api`); what a test only sets up or waits for goes through the Python client (`client`).
+
 The fault tests (restarts of the gateway, pinn and the orchestrator, a service gone for /readyz)
 come last, in file order, so that the others see a quiet stack.
 """
@@ -18,6 +21,7 @@ from contextlib import contextmanager
 import httpx
 import pytest
 import uvicorn
+from pinnbot_client import Client, Job
 from prometheus_client.parser import text_string_to_metric_families
 
 from services.common.bus import open_session
@@ -72,6 +76,13 @@ def api(stack):
         yield client
 
 
+@pytest.fixture(scope="module")
+def client(stack, api):
+    """The Python client on the same gateway (ready: `api` waited for it)."""
+    with Client(stack.base_url, timeout=30) as c:
+        yield c
+
+
 def _status(client: httpx.Client, path: str) -> int:
     try:
         return client.get(path).status_code
@@ -79,17 +90,17 @@ def _status(client: httpx.Client, path: str) -> int:
         return 0
 
 
-def _wait_job(api: httpx.Client, job_id: str, done, timeout: float = 60, what: str = "job state"):
+def _wait_job(client: Client, job_id: str, done, timeout: float = 60, what: str = "job state"):
     return wait_until(
-        lambda: (j := api.get(f"/train/{job_id}").json()) and done(j) and j,
+        lambda: (j := client.job(job_id)) and done(j) and j,
         timeout=timeout,
         interval=0.1,
         what=what,
     )
 
 
-def _terminal(job: dict) -> bool:
-    return job["status"] in ("succeeded", "failed", "cancelled")
+def _terminal(job: Job) -> bool:
+    return job.done
 
 
 @pytest.fixture(scope="module")
@@ -187,24 +198,24 @@ def test_stream_of_a_finished_job_replays_and_ends(api, trained):
     assert text.rstrip().endswith('"status": "succeeded"}')
 
 
-def test_jobs_are_listed_newest_first(api, trained):
-    second = api.post("/train", json=TINY_JOB).json()["job_id"]
+def test_jobs_are_listed_newest_first(api, client, trained):
+    second = client.train(**TINY_JOB).job_id
     jobs = api.get("/train").json()["jobs"]
     ids = [j["job_id"] for j in jobs]
     assert ids[0] == second and trained[0]["job_id"] in ids
     created = [j["created"] for j in jobs]
     assert created == sorted(created, reverse=True)
     assert api.delete(f"/train/{second}").status_code in (200, 409)
-    _wait_job(api, second, _terminal, what="second job to end")
+    _wait_job(client, second, _terminal, what="second job to end")
 
 
-def test_cancel_stops_a_running_job(api):
-    job_id = api.post("/train", json=LONG_JOB).json()["job_id"]
-    _wait_job(api, job_id, lambda j: j["status"] == "running", what="running")
+def test_cancel_stops_a_running_job(api, client):
+    job_id = client.train(**LONG_JOB).job_id
+    _wait_job(client, job_id, lambda j: j.status == "running", what="running")
     cancelled = api.delete(f"/train/{job_id}")
     assert cancelled.status_code == 200
-    final = _wait_job(api, job_id, _terminal, timeout=20, what="cancelled")
-    assert final["status"] == "cancelled"
+    final = _wait_job(client, job_id, _terminal, timeout=20, what="cancelled")
+    assert final.status == "cancelled"
     again = api.delete(f"/train/{job_id}")
     assert again.status_code == 409 and again.json()["field"] == "job_id"
 
@@ -252,18 +263,17 @@ def test_infer_single_relative_and_batch(api):
     )
 
 
-def test_hot_deploy_changes_the_model_serving_infer(api, trained):
+def test_hot_deploy_changes_the_model_serving_infer(client, trained):
     new_model = trained[0]["model_id"]
-    before = api.get("/models").json()
-    old_model = before["deployed"]["arm0"]
-    assert new_model != old_model and new_model in {m["model_id"] for m in before["models"]}
-    assert api.post("/infer", json={"target": [0.5, 0.3]}).json()["model_id"] == old_model
-    deployed = api.post(f"/models/{new_model}/deploy")
-    assert deployed.status_code == 200 and deployed.json()["deployed"]["arm0"] == new_model
-    assert api.post("/infer", json={"target": [0.5, 0.3]}).json()["model_id"] == new_model
-    pinned = api.post("/infer", json={"target": [0.5, 0.3], "model_id": old_model}).json()
-    assert pinned["model_id"] == old_model
-    assert api.post(f"/models/{old_model}/deploy").json()["deployed"]["arm0"] == old_model
+    before = client.models()
+    old_model = before.deployed["arm0"]
+    assert new_model != old_model and new_model in {m.model_id for m in before.models}
+    target = [0.5, 0.3]
+    assert client.infer(target).model_id == old_model
+    assert client.deploy(new_model).deployed["arm0"] == new_model
+    assert client.infer(target).model_id == new_model
+    assert client.infer(target, model_id=old_model).model_id == old_model
+    assert client.deploy(old_model).deployed["arm0"] == old_model
 
 
 # ---------------------------------------------------------------- robots
@@ -374,8 +384,8 @@ def test_a_chosen_goal_is_taken_by_the_loop_and_shown_in_the_state(api):
         api.delete(f"/robots/arm0/objects/{placed['object_id']}")
 
 
-def test_metrics_are_prometheus_text(api):
-    api.post("/infer", json={"target": [0.5, 0.3]})
+def test_metrics_are_prometheus_text(api, client):
+    client.infer([0.5, 0.3])
     answer = api.get("/metrics")
     assert answer.status_code == 200 and answer.headers["content-type"].startswith("text/plain")
     samples = {}
@@ -642,11 +652,11 @@ def test_mutating_routes_need_the_bearer_token(token_gateway):
 # ---------------------------------------------------------------- faults (last)
 
 
-def test_gateway_restart_mid_job_keeps_every_job_truthful(api, stack, trained):
+def test_gateway_restart_mid_job_keeps_every_job_truthful(api, client, stack, trained):
     before = {j["job_id"]: j["status"] for j in api.get("/train").json()["jobs"]}
-    job_id = api.post("/train", json=LONG_JOB).json()["job_id"]
+    job_id = client.train(**LONG_JOB).job_id
     running = _wait_job(
-        api, job_id, lambda j: j["status"] == "running" and j["epoch"] > 0, what="running"
+        client, job_id, lambda j: j.status == "running" and j.epoch > 0, what="running"
     )
     stack.restart("gateway", sig=signal.SIGKILL)  # no chance to say goodbye
     wait_until(
@@ -659,22 +669,22 @@ def test_gateway_restart_mid_job_keeps_every_job_truthful(api, stack, trained):
     }
     # The job pinn still runs is tracked again: still running, epochs moving on.
     tracked = _wait_job(
-        api,
+        client,
         job_id,
-        lambda j: j["epoch"] > running["epoch"] and j["status"] == "running",
+        lambda j: j.epoch > running.epoch and j.status == "running",
         what="tracked again",
     )
-    assert tracked["error"] is None
+    assert tracked.error is None
     assert api.delete(f"/train/{job_id}").status_code == 200
-    assert _wait_job(api, job_id, _terminal, timeout=20, what="cancelled")["status"] == "cancelled"
+    assert _wait_job(client, job_id, _terminal, timeout=20, what="cancelled").status == "cancelled"
 
 
-def test_job_whose_worker_vanished_is_failed_with_the_reason(api, stack):
-    job_id = api.post("/train", json=LONG_JOB).json()["job_id"]
-    _wait_job(api, job_id, lambda j: j["status"] == "running", what="running")
+def test_job_whose_worker_vanished_is_failed_with_the_reason(client, stack):
+    job_id = client.train(**LONG_JOB).job_id
+    _wait_job(client, job_id, lambda j: j.status == "running", what="running")
     stack.restart("pinn", sig=signal.SIGKILL)
-    failed = _wait_job(api, job_id, _terminal, timeout=60, what="failed after pinn restart")
-    assert failed["status"] == "failed" and "vanished" in failed["error"]
+    failed = _wait_job(client, job_id, _terminal, timeout=60, what="failed after pinn restart")
+    assert failed.status == "failed" and "vanished" in failed.error
     stack.wait_ready(timeout=90)
 
 

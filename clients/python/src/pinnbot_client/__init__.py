@@ -35,7 +35,17 @@ from pinnbot_client.errors import (
     Unauthorized,
     ValidationError,
 )
-from pinnbot_client.results import IKResult, Job, Model, Models, Readiness, Robot, SceneObject
+from pinnbot_client.results import (
+    IKResult,
+    Job,
+    Latency,
+    Model,
+    Models,
+    Obstacle,
+    Readiness,
+    Robot,
+    SceneObject,
+)
 
 __all__ = [
     "ARROW_MIN_ROWS",
@@ -51,10 +61,12 @@ __all__ = [
     "Job",
     "JobFailed",
     "JobTimeout",
+    "Latency",
     "Model",
     "Models",
     "NotFound",
     "NotReady",
+    "Obstacle",
     "PayloadTooLarge",
     "PinnbotError",
     "Readiness",

@@ -16,9 +16,8 @@ in one result.
 from __future__ import annotations
 
 import json
-import re
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from types import TracebackType
 from typing import Any, Self
 from urllib.parse import quote
@@ -26,16 +25,26 @@ from urllib.parse import quote
 import httpx
 import numpy as np
 
+from pinnbot_client import ik
 from pinnbot_client.errors import (
     ApiError,
     BadGateway,
     NotReady,
-    PinnbotError,
     RequestTimeout,
     TransportError,
     error_for,
 )
-from pinnbot_client.results import IKResult, Job, Models, Readiness, Robot, SceneObject
+from pinnbot_client.ik import ARROW_STREAM
+from pinnbot_client.results import (
+    IKResult,
+    Job,
+    Latency,
+    Models,
+    Obstacle,
+    Readiness,
+    Robot,
+    SceneObject,
+)
 
 __version__ = "0.1.0"
 
@@ -47,50 +56,16 @@ MAX_ARROW_ROWS = 1_048_576
 """Rows the gateway takes in one Arrow request."""
 ARROW_MIN_ROWS = 4096
 """Batches from this many rows go as Arrow (when pyarrow is importable)."""
-ARROW_STREAM = "application/vnd.apache.arrow.stream"
-_ARROW_COLUMNS = {2: ("x", "y"), 3: ("x", "y", "z"), 7: ("x", "y", "z", "qx", "qy", "qz", "qw")}
-
-
-def _pyarrow() -> Any:
-    """The pyarrow module, or None when it is not installed."""
-    try:
-        import pyarrow
-        import pyarrow.ipc
-    except ImportError:
-        return None
-    return pyarrow
-
 
 DEFAULT_TIMEOUT_S = 30.0
-
-_BATCH_INDEX = re.compile(r"^(targets|relative_targets|poses)([.\[])(\d+)")
 
 
 def _path(*parts: str) -> str:
     return "/" + "/".join(quote(p, safe="") for p in parts)
 
 
-def _encode(body: Mapping[str, Any]) -> bytes:
-    # NaN and Infinity go out as such: the gateway reads them and answers a 422 naming the field.
-    return json.dumps(body, separators=(",", ":")).encode()
-
-
-def _shift_field(error: ApiError, offset: int) -> ApiError:
-    """A 422 about element i of a later request of a split batch names element offset + i."""
-    match = _BATCH_INDEX.match(error.field or "") if offset else None
-    if match is None or error.field is None:
-        return error
-    index = int(match.group(3)) + offset
-    field = f"{match.group(1)}{match.group(2)}{index}{error.field[match.end() :]}"
-    return type(error)(
-        error.status,
-        error.message.replace(f"{error.field}:", f"{field}:"),
-        field=field,
-        detail=error.detail,
-        body=error.body,
-        method=error.method,
-        url=error.url,
-    )
+def _floats(values: Iterable[Any]) -> list[float]:
+    return [float(v) for v in np.asarray(values, dtype=np.float64).ravel()]
 
 
 class Client:
@@ -121,7 +96,7 @@ class Client:
         arrow_min_rows: int = ARROW_MIN_ROWS,
         max_arrow_rows: int = MAX_ARROW_ROWS,
     ) -> None:
-        if arrow and _pyarrow() is None:
+        if arrow and ik.pyarrow_module() is None:
             raise ImportError("arrow=True needs pyarrow: pip install 'pinnbot-client[arrow]'")
         if max_arrow_rows < 1:
             raise ValueError(f"max_arrow_rows: at least 1, got {max_arrow_rows}")
@@ -179,7 +154,7 @@ class Client:
         """One request; the response if its status is 2xx (or in `ok`), else the ApiError for it."""
         headers = None
         if json_body is not None:
-            content = _encode(json_body)
+            content = ik.encode_json(json_body)
         if content is not None:
             headers = {"Content-Type": content_type}
             if content_type == ARROW_STREAM:
@@ -194,11 +169,15 @@ class Client:
             raise TransportError(f"{method} {self.url}{path}: {type(exc).__name__}: {exc}") from exc
         if response.is_success or response.status_code in ok:
             return response
+        raise self._error(response, method, path)
+
+    def _error(self, response: httpx.Response, method: str, path: str) -> ApiError:
+        """The ApiError for an answer with an error status (its body read)."""
         try:
             body: Any = response.json()
         except ValueError:
             body = None
-        raise error_for(
+        return error_for(
             response.status_code, body, text=response.text, method=method, url=self.url + path
         )
 
@@ -262,132 +241,15 @@ class Client:
         or the spatial solution). `aim=True` (poses): meet each orientation's z axis only.
         `model_id`: a registry model instead of the robot's deployed one.
         """
-        rows = np.asarray(targets, dtype=np.float64)
-        if rows.ndim == 1:
-            rows = rows.reshape(1, -1)
-        if rows.ndim != 2 or rows.shape[1] not in (2, 3, 7):
-            raise ValueError(
-                f"targets: expected shape (N, 2), (N, 3) or (N, 7), got {np.shape(targets)}"
-            )
-        if rows.shape[0] == 0:
-            raise ValueError("targets: no rows")
-        width = rows.shape[1]
-        if relative and width != 2:
-            raise ValueError(f"relative targets are (N, 2) in the camera frame, got (N, {width})")
-        if relative and joint_positions is None:
-            raise ValueError("relative targets need joint_positions (the pose they are seen from)")
-        if aim and width == 2:
-            raise ValueError("aim is for spatial poses: give (N, 3) or (N, 7) targets")
-        form = "relative_targets" if relative else ("targets" if width == 2 else "poses")
-        base: dict[str, Any] = {"robot_id": robot_id or self.robot_id}
-        if joint_positions is not None:
-            base["joint_positions"] = np.asarray(joint_positions, dtype=np.float64).tolist()
-        if aim:
-            base["aim"] = True
-
-        started = time.perf_counter()
-        if model_id is not None:
-            base["model_id"] = model_id
-        if self._uses_arrow(rows.shape[0]):
-            return self._infer_arrow(rows, relative, base, started)
-        answers: list[dict[str, Any]] = []
-        # `_chunks` encodes each request when it is asked for the next: the model of the first
-        # answer, put in `base`, goes into every request after it.
-        for offset, n, body in self._chunks(rows, form, base):
-            try:
-                answer = self._json("POST", "/infer", content=body)
-            except ApiError as exc:
-                raise _shift_field(exc, offset) from None
-            if answer.get("count", n) != n or len(answer.get("joint_positions", ())) != n:
-                raise BadGateway(
-                    200,
-                    f"the gateway answered {len(answer.get('joint_positions', ()))} solutions "
-                    f"for {n} targets (rows {offset}..{offset + n - 1})",
-                    body=answer,
-                    method="POST",
-                    url=self.url + "/infer",
-                )
-            if "model_id" not in base and answer.get("model_id"):
-                base["model_id"] = answer["model_id"]
-            answers.append(answer)
-        return _join(answers, (time.perf_counter() - started) * 1e3)
-
-    def _uses_arrow(self, n: int) -> bool:
-        if self.arrow is False:
-            return False
-        return not (self.arrow is None and (n < self.arrow_min_rows or _pyarrow() is None))
-
-    def _infer_arrow(
-        self, rows: np.ndarray, relative: bool, base: dict[str, Any], started: float
-    ) -> IKResult:
-        """`infer` as Arrow requests of at most `max_arrow_rows` rows each."""
-        pa = _pyarrow()
-        params: dict[str, str] = {"robot_id": base["robot_id"]}
-        if "joint_positions" in base:
-            params["joint_positions"] = ",".join(repr(float(v)) for v in base["joint_positions"])
-        if base.get("aim"):
-            params["aim"] = "true"
-        if relative:
-            params["relative"] = "true"
-        if "model_id" in base:
-            params["model_id"] = base["model_id"]
-        names = _ARROW_COLUMNS[rows.shape[1]]
-        parts: list[dict[str, Any]] = []
-        for offset in range(0, rows.shape[0], self.max_arrow_rows):
-            chunk = rows[offset : offset + self.max_arrow_rows]
-            columns = np.ascontiguousarray(chunk.T)
-            table = pa.Table.from_arrays([pa.array(c) for c in columns], names=list(names))
-            sink = pa.BufferOutputStream()
-            with pa.ipc.new_stream(sink, table.schema) as writer:
-                writer.write_table(table)
-            try:
-                response = self._send(
-                    "POST",
-                    "/infer",
-                    content=sink.getvalue().to_pybytes(),
-                    params=params,
-                    content_type=ARROW_STREAM,
-                )
-            except ApiError as exc:
-                raise _shift_row(exc, offset) from None
-            part = _arrow_answer(pa, response, chunk.shape[0], self.url)
-            if "model_id" not in params and part["model_id"]:
-                params["model_id"] = part["model_id"]
-            parts.append(part)
-        world = rows.copy() if rows.shape[1] == 2 and not relative else None
-        solve = [p["solve_ms"] for p in parts if p["solve_ms"] is not None]
-        return IKResult(
-            joint_positions=_cat([p["q"] for p in parts]),
-            reachable=_cat([p["reachable"] for p in parts]),
-            position_error_m=_cat([p["position_error_m"] for p in parts]),
-            orientation_error_rad=None
-            if any(p["orientation_error_rad"] is None for p in parts)
-            else _cat([p["orientation_error_rad"] for p in parts]),
-            raw_position_error_m=None,
-            world_targets=world,
-            model_id=parts[0]["model_id"],
-            elapsed_ms=(time.perf_counter() - started) * 1e3,
-            solve_ms=float(sum(solve)) if solve else None,
-            requests=len(parts),
+        return ik.infer(
+            self,
+            targets,
+            robot_id=robot_id,
+            model_id=model_id,
+            joint_positions=joint_positions,
+            relative=relative,
+            aim=aim,
         )
-
-    def _chunks(
-        self, rows: np.ndarray, form: str, base: Mapping[str, Any]
-    ) -> Iterator[tuple[int, int, bytes]]:
-        """(offset, rows, encoded body) of each request: at most `max_batch` rows and
-        `max_body_bytes` bytes (the rows per request shrunk to fit when a body is over)."""
-        per_request = self.max_batch
-        offset = 0
-        total = rows.shape[0]
-        while offset < total:
-            n = min(per_request, total - offset)
-            body = _encode({**base, form: _rows_json(rows[offset : offset + n], form)})
-            while len(body) > self.max_body_bytes and n > 1:
-                n = max(1, min(n - 1, int(n * self.max_body_bytes / len(body) * 0.95)))
-                body = _encode({**base, form: _rows_json(rows[offset : offset + n], form)})
-            per_request = n
-            yield offset, n, body
-            offset += n
 
     # ------------------------------------------------------------ training
 
@@ -417,6 +279,33 @@ class Client:
         """`DELETE /train/{job_id}`: cancel a queued or running job (Conflict if it has ended)."""
         return Job.from_json(self._json("DELETE", _path("train", job_id)), self)
 
+    def job_events(
+        self, job_id: str, *, read_timeout: float | None = None
+    ) -> Iterator[dict[str, Any]]:
+        """`GET /train/{job_id}/events` (server-sent events): the job's progress records as the
+        gateway logged them (`status`, `progress`, `epoch`, `loss`, `metrics`, `model_id`, ...),
+        from its first, until the job has ended or the gateway stops (then read the job, or
+        follow again). NotFound for an unknown id. `read_timeout` (s): how long to wait for each
+        next line (the gateway sends a keep-alive every 15 s while nothing happens); default the
+        client's timeout."""
+        path = _path("train", job_id, "events")
+        headers = {"Accept": "text/event-stream"}
+        timeout = (
+            self.http.timeout
+            if read_timeout is None
+            else httpx.Timeout(self.http.timeout.connect, read=read_timeout)
+        )
+        try:
+            with self.http.stream("GET", path, headers=headers, timeout=timeout) as response:
+                if not response.is_success:
+                    response.read()
+                    raise self._error(response, "GET", path)
+                yield from _progress_events(response.iter_lines())
+        except httpx.TimeoutException as exc:
+            raise RequestTimeout(f"GET {self.url}{path}: no event in time ({exc})") from exc
+        except httpx.HTTPError as exc:
+            raise TransportError(f"GET {self.url}{path}: {type(exc).__name__}: {exc}") from exc
+
     # ------------------------------------------------------------ models
 
     def models(self) -> Models:
@@ -433,6 +322,11 @@ class Client:
                 params={"robot_id": robot_id or self.robot_id},
             )
         )
+
+    def plot(self, model_id: str, name: str) -> bytes:
+        """`GET /models/{model_id}/plots/{name}`: the image (PNG or SVG, as `name` ends; a job's
+        `plots` lists its model's); NotFound when the model has no such plot."""
+        return self._send("GET", _path("models", model_id, "plots", name)).content
 
     # ------------------------------------------------------------ robots
 
@@ -477,102 +371,75 @@ class Client:
         path = _path("robots", robot_id or self.robot_id, "objects", object_id)
         return SceneObject.from_json(self._json("DELETE", path))
 
+    def obstacles(self, robot_id: str | None = None) -> list[Obstacle]:
+        """`GET /robots/{robot_id}/obstacles`: the cell's fixed obstacles."""
+        body = self._json("GET", _path("robots", robot_id or self.robot_id, "obstacles"))
+        return [Obstacle.from_json(o) for o in body.get("obstacles", [])]
 
-def _rows_json(rows: np.ndarray, form: str) -> list[Any]:
-    if form != "poses":
-        listed: list[Any] = rows.tolist()
-        return listed
-    if rows.shape[1] == 3:
-        return [{"position": r} for r in rows.tolist()]
-    return [{"position": r[:3], "orientation": r[3:]} for r in rows.tolist()]
+    def add_obstacle(
+        self,
+        shape: str,
+        position: np.ndarray | Any,
+        *,
+        size: np.ndarray | Any | None = None,
+        radius: float | None = None,
+        height: float | None = None,
+        orientation: np.ndarray | Any | None = None,
+        obstacle_id: str | None = None,
+        robot_id: str | None = None,
+    ) -> Obstacle:
+        """`POST /robots/{robot_id}/obstacles`: a `box` (full extents `size`), `sphere` (`radius`)
+        or `cylinder` (`radius`, `height` along its z) centred at world `position` (x, y, z, m),
+        turned by `orientation` (x, y, z, w); the obstacle with its id. IK asked to avoid
+        collisions keeps the arm off it. ValidationError naming the field of a bad one, Conflict
+        for an `obstacle_id` taken."""
+        body: dict[str, Any] = {"shape": shape, "position": _floats(position)}
+        for key, vector in (("size", size), ("orientation", orientation)):
+            if vector is not None:
+                body[key] = _floats(vector)
+        for key, value in (("radius", radius), ("height", height)):
+            if value is not None:
+                body[key] = float(value)
+        if obstacle_id is not None:
+            body["obstacle_id"] = obstacle_id
+        path = _path("robots", robot_id or self.robot_id, "obstacles")
+        return Obstacle.from_json(self._json("POST", path, json_body=body))
 
+    def remove_obstacle(self, obstacle_id: str, *, robot_id: str | None = None) -> Obstacle:
+        """`DELETE /robots/{robot_id}/obstacles/{obstacle_id}`: the removed obstacle."""
+        path = _path("robots", robot_id or self.robot_id, "obstacles", obstacle_id)
+        return Obstacle.from_json(self._json("DELETE", path))
 
-def _optional(answers: list[dict[str, Any]], key: str, n: int) -> np.ndarray | None:
-    parts = [a.get(key) or [] for a in answers]
-    if not any(parts):
-        return None
-    if sum(len(p) for p in parts) != n:
-        raise PinnbotError(f"the gateway gave {key} for some requests of the batch only")
-    return np.asarray([x for p in parts for x in p], dtype=np.float64)
-
-
-def _cat(parts: list[np.ndarray]) -> np.ndarray:
-    return parts[0] if len(parts) == 1 else np.concatenate(parts)
-
-
-_ROW = re.compile(r"\brow (\d+)")
-
-
-def _shift_row(error: ApiError, offset: int) -> ApiError:
-    """A 422 about row i of a later Arrow request of a split batch names row offset + i."""
-    if not offset or not _ROW.search(error.message):
-        return error
-    message = _ROW.sub(lambda m: f"row {int(m.group(1)) + offset}", error.message, count=1)
-    return type(error)(
-        error.status,
-        message,
-        field=error.field,
-        detail=error.detail,
-        body=error.body,
-        method=error.method,
-        url=error.url,
-    )
-
-
-def _arrow_answer(pa: Any, response: httpx.Response, n: int, url: str) -> dict[str, Any]:
-    """The columns of one Arrow answer as numpy arrays, with its metadata."""
-    kind = response.headers.get("content-type", "")
-    try:
-        if not kind.startswith(ARROW_STREAM):
-            raise ValueError(f"the gateway answered {kind!r}, not Arrow")
-        table = pa.ipc.open_stream(response.content).read_all()
-        meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
-        names = table.column_names
-        dof = sum(1 for c in names if c.startswith("q") and c[1:].isdigit())
-        if table.num_rows != n or dof == 0:
-            raise ValueError(f"{table.num_rows} rows of {dof} joints for {n} targets")
-
-        def column(name: str, dtype: Any) -> np.ndarray:
-            return np.asarray(table.column(name).to_numpy(), dtype=dtype)
-
-        q = np.empty((n, dof))
-        for i in range(dof):
-            q[:, i] = column(f"q{i}", np.float64)
-        return {
-            "q": q,
-            "reachable": column("reachable", bool),
-            "position_error_m": column("position_error_m", np.float64),
-            "orientation_error_rad": column("orientation_error_rad", np.float64)
-            if "orientation_error_rad" in names
-            else None,
-            "model_id": meta.get("model_id", ""),
-            "solve_ms": float(meta["solve_ms"]) if "solve_ms" in meta else None,
-        }
-    except (ValueError, KeyError, pa.ArrowException) as exc:
-        raise BadGateway(
-            response.status_code,
-            f"unusable Arrow answer: {exc}",
-            method="POST",
-            url=url + "/infer",
-        ) from exc
+    def latency(self, robot_id: str | None = None, *, window_s: float | None = None) -> Latency:
+        """`GET /robots/{robot_id}/latency`: the loop's latency per stage (ms), over the last
+        `window_s` seconds if given."""
+        params = None if window_s is None else {"window_s": window_s}
+        path = _path("robots", robot_id or self.robot_id, "latency")
+        return Latency.from_json(self._json("GET", path, params=params))
 
 
-def _join(answers: list[dict[str, Any]], elapsed_ms: float) -> IKResult:
-    q = [np.asarray(a["joint_positions"], dtype=np.float64) for a in answers]
-    joints = q[0] if len(q) == 1 else np.concatenate(q, axis=0)
-    n = joints.shape[0]
-    reachable = np.concatenate([np.asarray(a["reachable"], dtype=bool) for a in answers])
-    error = np.concatenate([np.asarray(a["position_error_m"], dtype=np.float64) for a in answers])
-    solve = [a["solve_ms"] for a in answers if a.get("solve_ms") is not None]
-    return IKResult(
-        joint_positions=joints,
-        reachable=reachable,
-        position_error_m=error,
-        orientation_error_rad=_optional(answers, "orientation_error_rad", n),
-        raw_position_error_m=_optional(answers, "raw_position_error_m", n),
-        world_targets=_optional(answers, "world_targets", n),
-        model_id=answers[0]["model_id"],
-        elapsed_ms=elapsed_ms,
-        solve_ms=float(sum(solve)) if solve else None,
-        requests=len(answers),
-    )
+def _progress_events(lines: Iterator[str]) -> Iterator[dict[str, Any]]:
+    """The data of each `progress` event of a job's event stream, up to its `end` (or
+    `shutdown`) event."""
+    event, data = "message", []
+    for line in lines:
+        if line.startswith(":"):  # a keep-alive comment
+            continue
+        if line:
+            name, _, value = line.partition(":")
+            value = value.removeprefix(" ")
+            if name == "event":
+                event = value
+            elif name == "data":
+                data.append(value)
+            continue
+        if event in ("end", "shutdown"):
+            return
+        if data and event == "progress":
+            try:
+                record = json.loads("\n".join(data))
+            except ValueError:
+                record = None
+            if isinstance(record, dict):
+                yield record
+        event, data = "message", []

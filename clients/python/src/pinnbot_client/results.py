@@ -68,6 +68,8 @@ class Readiness:
     services: dict[str, bool] = field(default_factory=dict)
     degraded: list[str] = field(default_factory=list)
     replicas: dict[str, list[str]] = field(default_factory=dict)
+    body: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    """The answer as the gateway sent it (fields this client does not model included)."""
 
     @classmethod
     def from_json(cls, body: dict[str, Any]) -> Readiness:
@@ -77,6 +79,7 @@ class Readiness:
             services=dict(body.get("services", {})),
             degraded=list(body.get("degraded", [])),
             replicas={k: list(v) for k, v in body.get("replicas", {}).items()},
+            body=body,
         )
 
 
@@ -140,12 +143,15 @@ class Models:
 
     models: list[Model]
     deployed: dict[str, str]
+    body: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    """The answer as the gateway sent it."""
 
     @classmethod
     def from_json(cls, body: dict[str, Any]) -> Models:
         return cls(
             models=[Model.from_json(m) for m in body.get("models", [])],
             deployed=dict(body.get("deployed", {})),
+            body=body,
         )
 
     def __getitem__(self, model_id: str) -> Model:
@@ -175,6 +181,55 @@ class SceneObject:
 
 
 @dataclass(frozen=True)
+class Obstacle:
+    """A fixed obstacle of a robot's cell, world frame (m): a `box` of full extents `size`, a
+    `sphere` of `radius`, a `cylinder` of `radius` and `height`; `orientation` (x, y, z, w) or
+    None."""
+
+    obstacle_id: str
+    shape: str
+    position: tuple[float, ...]
+    size: tuple[float, ...] | None
+    radius: float | None
+    height: float | None
+    orientation: tuple[float, ...] | None
+
+    @classmethod
+    def from_json(cls, body: dict[str, Any]) -> Obstacle:
+        def values(key: str) -> tuple[float, ...] | None:
+            return None if body.get(key) is None else tuple(body[key])
+
+        return cls(
+            obstacle_id=body["obstacle_id"],
+            shape=body["shape"],
+            position=tuple(body["position"]),
+            size=values("size"),
+            radius=body.get("radius"),
+            height=body.get("height"),
+            orientation=values("orientation"),
+        )
+
+
+@dataclass(frozen=True)
+class Latency:
+    """`GET /robots/{robot_id}/latency`: the control loop's latency per stage (`end_to_end`,
+    `detection`, `ik`, ...), each `{"p50": ms, "p99": ms, "count": n}` (p50 and p99 None before a
+    sample), over the last `window_s` seconds (None: every sample the loop keeps)."""
+
+    robot_id: str
+    window_s: float | None
+    stages: dict[str, dict[str, Any]]
+
+    @classmethod
+    def from_json(cls, body: dict[str, Any]) -> Latency:
+        return cls(
+            robot_id=body.get("robot_id", ""),
+            window_s=body.get("window_s"),
+            stages={k: dict(v) for k, v in (body.get("stages") or {}).items()},
+        )
+
+
+@dataclass(frozen=True)
 class Job:
     """A training job as `GET /train/{job_id}` shows it; `refresh()` reads it again, `wait()`
     until it ends."""
@@ -194,6 +249,8 @@ class Job:
     created: float
     updated: float
     config: dict[str, Any]
+    body: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    """The record as the gateway sent it (fields this client does not model included)."""
     _client: Client | None = field(default=None, repr=False, compare=False)
 
     @classmethod
@@ -212,6 +269,7 @@ class Job:
             created=float(body.get("created", 0.0)),
             updated=float(body.get("updated", 0.0)),
             config=dict(body.get("config", {})),
+            body=body,
             _client=client,
         )
 

@@ -1,61 +1,34 @@
-"""Robot Framework keywords for several robots: which robots the gateway knows (`GET /robots`), their
+"""Keywords for several robots: which robots the gateway knows (`GET /robots`), their
 descriptions, their link lengths, and the paper's line scaled to an arm's reach.
 
-    Library    FleetKeywords.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
-
-A library of its own beside `PinnbotLibrary.py` (which drives one robot's train → deploy → reach):
-`rpa/fleet.robot` runs that flow for every robot listed, and `rpa/pipeline.robot` takes its link
-lengths from the robot's description when none are given.
+`rpa/fleet.robot` runs the train → deploy → reach flow for every robot listed, and
+`rpa/pipeline.robot` takes its link lengths from the robot's description when none are given.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import httpx
+from pinnbot_client import Robot
 from robot.api import logger
-from robot.api.deco import keyword, library
+from robot.api.deco import keyword
+
+from .context import Component
 
 PAPER_REACH_M = 0.9
 """The paper's arm (0.5 + 0.4 m), whose workspace the default line was drawn in."""
 
 
-@library(scope="GLOBAL", auto_keywords=False)
-class FleetKeywords:
-    def __init__(
-        self,
-        base_url: str = "http://127.0.0.1:8080",
-        api_token: str | None = None,
-        request_timeout: float = 10.0,
-    ) -> None:
-        headers = {"Accept": "application/json"}
-        if api_token:
-            headers["Authorization"] = f"Bearer {api_token}"
-        self._client = httpx.Client(
-            base_url=base_url.rstrip("/"), headers=headers, timeout=request_timeout
-        )
-
-    def _robots(self) -> list[dict]:
-        try:
-            response = self._client.get("/robots")
-        except httpx.HTTPError as exc:
-            raise AssertionError(f"GET /robots: {type(exc).__name__}: {exc}") from None
-        if response.status_code != 200:
-            raise AssertionError(
-                f"GET /robots answered {response.status_code}: {response.text[:500]}"
-            )
-        return list(response.json().get("robots") or [])
+class FleetKeywords(Component):
+    def _robots(self) -> list[Robot]:
+        with self._gateway.errors():
+            return self._api.robots()
 
     @keyword("Robot Ids")
     def robot_ids(self, arm: str | None = None) -> list[str]:
         """The ids `GET /robots` lists (those the gateway serves and those that describe
         themselves); with ``arm``, only the robots whose description names that arm."""
-        robots = self._robots()
-        ids = [
-            r["robot_id"]
-            for r in robots
-            if arm is None or (r.get("description") or {}).get("arm") == arm
-        ]
+        ids = [r.robot_id for r in self._robots() if arm is None or r.arm == arm]
         logger.info(f"robots{f' ({arm})' if arm else ''}: {', '.join(ids) or 'none'}")
         return ids
 
@@ -63,12 +36,12 @@ class FleetKeywords:
     def robot_description(self, robot_id: str) -> dict:
         """The description of ``robot_id`` from `GET /robots`; fails if it has none (yet)."""
         for r in self._robots():
-            if r["robot_id"] == robot_id:
-                if not r.get("description"):
+            if r.robot_id == robot_id:
+                if not r.description:
                     raise AssertionError(
                         f"robot {robot_id} has not described itself (is its sim_robot running?)"
                     )
-                return r["description"]
+                return r.description
         raise AssertionError(f"GET /robots does not list robot {robot_id}")
 
     @keyword("Link Lengths Of Robot")
@@ -107,6 +80,3 @@ class FleetKeywords:
         }
         logger.info(f"line for an arm of {float(l1) + float(l2):g} m reach: {line}")
         return line
-
-    def close(self) -> None:
-        self._client.close()
