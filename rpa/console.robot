@@ -12,7 +12,6 @@ Documentation       The web console, driven as a person would drive it, in a rea
 ...                 when the gateway runs with ``PINNBOT_API_TOKEN``).
 Library             SeleniumLibrary    timeout=10 s    screenshot_root_directory=EMBED
 Library             PinnbotLibrary/    base_url=${BASE_URL}    api_token=${API_TOKEN}
-Library             ObstacleKeywords.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
 Suite Setup         Wait Until Gateway Is Ready    timeout=${READY_TIMEOUT}
 Suite Teardown      Close Console
 

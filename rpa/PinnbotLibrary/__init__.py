@@ -34,6 +34,7 @@ from .fleet import FleetKeywords
 from .geometry import distance, parse_point, positions_along_line, route_from
 from .health import GatewayKeywords
 from .models import ModelKeywords
+from .obstacles import ObstacleKeywords
 from .report import ReportKeywords
 from .training import TrainingKeywords
 from .urdf_arm import UrdfArmKeywords
@@ -66,6 +67,7 @@ COMPONENTS = (
     FleetKeywords,
     ReportKeywords,
     ConsoleKeywords,
+    ObstacleKeywords,
 )
 
 

@@ -11,7 +11,7 @@ from the page), a screenshot of each step in the log, and the model the page dep
 
 The embedded stack's arm is the planar one, which is never blocked (the loop avoids collisions for
 spatial arms only), so the blocked mark is checked by a second test, in the same browser with the
-same keywords (`rpa/ObstacleKeywords.py`), against real sim_robots of a planar and a spatial arm
+same keywords (`rpa/PinnbotLibrary/obstacles.py`), against real sim_robots of a planar and a spatial arm
 whose loop state the test plays.
 """
 
@@ -23,7 +23,7 @@ import shutil
 import signal
 import subprocess
 import sys
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 
 import httpx
 import pytest
@@ -153,7 +153,9 @@ def test_the_page_draws_each_robots_obstacles_and_marks_its_blocked_objects(
 ):
     from selenium.webdriver.support.ui import Select
 
-    from rpa.ObstacleKeywords import ObstacleKeywords
+    from rpa.PinnbotLibrary.client import GatewayClient
+    from rpa.PinnbotLibrary.context import LibraryContext
+    from rpa.PinnbotLibrary.obstacles import ObstacleKeywords
     from tests.gateway.console_cell import cell
     from tests.gateway.test_console_routes import gateway
 
@@ -161,8 +163,9 @@ def test_the_page_draws_each_robots_obstacles_and_marks_its_blocked_objects(
         cell(client_settings, session) as loop,
         gateway(router_endpoint, tmp_path, robots=["arm0", "arm1"]) as (client, *_),
         chromium() as driver,
+        closing(GatewayClient(str(client.base_url), None, 10.0)) as api,
     ):
-        page = ObstacleKeywords(base_url=str(client.base_url), driver=lambda: driver)
+        page = ObstacleKeywords(LibraryContext(api), driver=lambda: driver)
         driver.get(f"{client.base_url}/")
         wait_until(
             lambda: driver.execute_script("return document.body.dataset.ready === 'true'"),

@@ -1,15 +1,12 @@
-"""Robot Framework keywords for a cell's obstacles: declare and remove them through the API
-(`POST`/`DELETE /robots/{id}/obstacles`, by the Python client `pinnbot_client`) and check what the
-console draws of them, and of the objects the loop reports blocked, by the pixels of its top view.
+"""Keywords: a cell's obstacles — declare and remove them through the API (`POST`/`DELETE
+/robots/{id}/obstacles`) and check what the console draws of them, and of the objects the loop
+reports blocked, by the pixels of its top view.
 
-    Library    SeleniumLibrary
-    Library    ObstacleKeywords.py    base_url=${BASE_URL}    api_token=${API_TOKEN}
-
-A library of its own beside `PinnbotLibrary` (which drives the console's other panels). The
-checks read the canvas: each kind of mark has a colour of its own (`window.pinnbot.colours`), so
-an obstacle is drawn where its footprint's inner points have the obstacle colour, and gone when
-none has. Outside Robot (a pytest with its own Selenium driver) pass `driver`, a callable that
-returns the WebDriver.
+The checks read the canvas: each kind of mark has a colour of its own (`window.pinnbot.colours`),
+so an obstacle is drawn where its footprint's inner points have the obstacle colour, and gone
+when none has. The browser is SeleniumLibrary's (the suite imports it beside this library);
+outside Robot (a pytest with its own Selenium driver) pass `driver`, a callable that returns the
+WebDriver.
 """
 
 from __future__ import annotations
@@ -19,9 +16,10 @@ from collections.abc import Callable
 from datetime import timedelta
 from typing import Any
 
-from pinnbot_client import Client
 from robot.api import logger
-from robot.api.deco import keyword, library
+from robot.api.deco import keyword
+
+from .context import Component, LibraryContext
 
 POLL_S = 0.1
 COLOUR_TOLERANCE = 3
@@ -90,16 +88,9 @@ def _seconds(timeout: timedelta | float | str) -> float:
     return float(str(timeout).removesuffix("s").strip())
 
 
-@library(scope="GLOBAL", auto_keywords=False)
-class ObstacleKeywords:
-    def __init__(
-        self,
-        base_url: str = "http://127.0.0.1:8080",
-        api_token: str | None = None,
-        request_timeout: float = 10.0,
-        driver: Callable[[], Any] | None = None,
-    ) -> None:
-        self._api = Client(base_url, api_token or None, timeout=request_timeout)
+class ObstacleKeywords(Component):
+    def __init__(self, ctx: LibraryContext, driver: Callable[[], Any] | None = None) -> None:
+        super().__init__(ctx)
         self._driver_source = driver
         self._footprints: dict[str, dict] = {}
         """obstacle id → its footprint as the page last drew it (to check it gone after)."""
@@ -143,22 +134,24 @@ class ObstacleKeywords:
         """``POST /robots/{robot_id}/obstacles``: a ``box`` of full extents ``size`` (m), a ``sphere``
         of ``radius``, a ``cylinder`` of ``radius`` and ``height``, centred at ``position``
         (x, y, z, m), optionally turned by ``orientation`` (x, y, z, w). Returns its obstacle id."""
-        placed = self._api.add_obstacle(
-            shape,
-            _numbers(position, "position", 3),
-            size=_numbers(size, "size", 3),
-            radius=None if radius in (None, "") else float(radius),
-            height=None if height in (None, "") else float(height),
-            orientation=_numbers(orientation, "orientation", 4),
-            robot_id=robot_id,
-        )
+        with self._gateway.errors():
+            placed = self._api.add_obstacle(
+                shape,
+                _numbers(position, "position", 3),
+                size=_numbers(size, "size", 3),
+                radius=None if radius in (None, "") else float(radius),
+                height=None if height in (None, "") else float(height),
+                orientation=_numbers(orientation, "orientation", 4),
+                robot_id=robot_id,
+            )
         logger.info(f"obstacle {placed.obstacle_id} declared for {robot_id}: {placed}")
         return placed.obstacle_id
 
     @keyword("Remove Obstacle")
     def remove_obstacle(self, obstacle_id: str, robot_id: str = "arm0") -> None:
         """``DELETE /robots/{robot_id}/obstacles/{obstacle_id}``."""
-        self._api.remove_obstacle(obstacle_id, robot_id=robot_id)
+        with self._gateway.errors():
+            self._api.remove_obstacle(obstacle_id, robot_id=robot_id)
         logger.info(f"obstacle {obstacle_id} of {robot_id} removed")
 
     @keyword("Remove Obstacle From Console")
