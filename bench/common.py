@@ -59,3 +59,10 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def md_table(headers: list[str], rows: list[list[str]]) -> str:
+    """A Markdown table: one header row, one row per list, cells as given (already formatted)."""
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)

@@ -59,6 +59,8 @@ SETTLE_TOL_M = 0.001
 SETTLE_HOLD_S = 0.2
 """Settled = within SETTLE_TOL_M for this long without leaving."""
 OBSERVE_S = 2.5
+IDLE_WINDOW_S = 5.0
+"""How long the stack's CPU is measured with nothing in view, before the first placement."""
 REACH_MARGIN_M = 0.02
 """A spatial arm's objects go this far inside its described object ring."""
 URDF_READY_TIMEOUT_S = 300
@@ -194,6 +196,30 @@ def _maps_torch(pid: int) -> bool:
         return "libtorch" in Path(f"/proc/{pid}/maps").read_text()
     except OSError:
         return False
+
+
+def _cpu_ticks(pid: int) -> int:
+    """utime + stime of one process (clock ticks), 0 when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0
+    return int(fields[11]) + int(fields[12])
+
+
+def idle_cpu(stack: EmbeddedStack, seconds: float) -> dict:
+    """The CPU the stack spends with nothing in view (the camera running, the loop idle): per
+    service and in total, as a percentage of one core, over `seconds`."""
+
+    def ticks() -> dict[str, int]:
+        return {name: sum(_cpu_ticks(p) for p in _tree(pid)) for name, pid in stack.pids.items()}
+
+    before, t0 = ticks(), time.monotonic()
+    time.sleep(seconds)
+    after, elapsed = ticks(), time.monotonic() - t0
+    hz = os.sysconf("SC_CLK_TCK")
+    per = {n: round(100.0 * (after[n] - before.get(n, 0)) / hz / elapsed, 1) for n in after}
+    return {"window_s": round(elapsed, 2), "percent_of_one_core": per, "total": sum(per.values())}
 
 
 def footprint(stack: EmbeddedStack) -> dict:
@@ -377,15 +403,20 @@ def run(
     robot: RobotSpec | None = None,
     shown_path: str = "",
     log_dir: Path | None = None,
+    extra_env: dict[str, str] | None = None,
+    idle_s: float = IDLE_WINDOW_S,
 ) -> dict:
     """`robot`: a URDF arm (`urdf_robot`) instead of the named `arm_name`; `log_dir`: where the
-    services' logs stay (default: with the data, deleted after the run)."""
+    services' logs stay (default: with the data, deleted after the run); `extra_env`: more
+    environment for the stack's processes (`bench.loop_ab` compares two); `idle_s`: how long the
+    idle CPU is measured (0: not)."""
     rng = np.random.default_rng(seed)
     arm = ArmView(arm_name)
     load_before = os.getloadavg()
     # pinn's default bootstrap for a URDF arm (no PINNBOT_PINN_BOOTSTRAP_SPATIAL_S): the bench
     # measures the model a user's first start serves.
     env = {} if robot is not None else {"PINNBOT_ARM": arm_name}
+    env.update(extra_env or {})
     robots = [robot] if robot is not None else None
     urdf = None
     with tempfile.TemporaryDirectory(prefix="pinnbot-bench-") as tmp:
@@ -417,6 +448,7 @@ def run(
                     )
                 states = _States(session)
                 time.sleep(0.5)
+                idle = idle_cpu(stack, idle_s) if idle_s > 0 else None
                 ready = np.asarray(
                     SceneState.model_validate_json(
                         ask(session, keys.scene("arm0", "state"))
@@ -474,6 +506,7 @@ def run(
         "ik_rtt_client_via_router": rtt_client,
         "ik_rtt_peer_direct": rtt_peer,
         "memory": mem,
+        "idle_cpu": idle,
         "wake_penalty": wake,
         "targets": TARGETS,
         "paper_ms": PAPER_MS,
@@ -616,6 +649,17 @@ def markdown(result: dict) -> str:
         "RSS by process (MiB, children included): "
         + ", ".join(f"{k} {v}" for k, v in mem["rss_mib"].items()),
         "",
+    ]
+    idle = result.get("idle_cpu")
+    if idle:
+        lines += [
+            f"Idle CPU (nothing in view, the camera running, {idle['window_s']:g} s): "
+            f"{idle['total']:.1f} % of one core in all, "
+            + ", ".join(f"{k} {v}" for k, v in idle["percent_of_one_core"].items())
+            + ".",
+            "",
+        ]
+    lines += [
         (
             "The IK round trip is measured twice: back to back from this process (a warm path: the target "
             "above), and inside the loop (the `ik` stage), where one query comes per camera frame (30 Hz) and "
