@@ -172,6 +172,7 @@ TABLE: dict[str, Grants] = {
             keys.scene_events(R),
             keys.obstacles(R),
             keys.alive("pinn", "*"),
+            keys.held_by(R),  # the bridge's trajectory holds: the loop yields
         ],
         query=[
             keys.PINN_IK,
@@ -213,8 +214,8 @@ TABLE: dict[str, Grants] = {
     "ros2_bridge": _with(
         _service("ros2_bridge"),
         # joint states and camera of a robot only ROS drives, the ROS topics it feeds, and the
-        # joint targets of a FollowJointTrajectory goal (services/ros2_bridge/action.py: only
-        # while nobody else, the loop, publishes the robot's, unless TRAJECTORY_OVERRIDE)
+        # joint targets of a FollowJointTrajectory goal (services/ros2_bridge/action.py: while
+        # its `held_by` token holds the loop off)
         put=[keys.joint_states(R), keys.camera_image(R), keys.joint_targets(R), *_ROS_OUT, *_ADV],
         subscribe=[
             keys.joint_states(R),
@@ -227,7 +228,7 @@ TABLE: dict[str, Grants] = {
         query=[keys.PINN_IK, keys.PINN_IK_API, keys.description(R)],
         # a ROS robot's description, the ROS services, the latched topics' caches
         queryable=[keys.description(R), *_ROS_SERVED, *_ADV],
-        liveliness=[ROS_ADMIN, *_ADV],
+        liveliness=[ROS_ADMIN, *_ADV, keys.held_by(R, "ros_trajectory")],
     ),
     OBSERVER: _grants(
         subscribe=[
@@ -240,10 +241,12 @@ TABLE: dict[str, Grants] = {
             keys.obstacles(R),
             keys.pinn_job_progress("*"),
             keys.pinn_deployments(R),
+            keys.held_by(R),
         ],
         # reads only: not scene place/remove, loop goal, models deploy, jobs submit/cancel, IK
         query=[
             keys.alive(),
+            keys.held_by(R),
             keys.scene(R, "state"),
             keys.scene(R, "list"),
             keys.scene(R, "obstacles"),

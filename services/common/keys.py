@@ -61,6 +61,14 @@ def loop(robot: str, verb: str) -> str:
     return f"{ROOT}/robots/{robot}/loop/{verb}"
 
 
+def held_by(robot: str = "*", holder: str = "*", hold_id: str = "*") -> str:
+    """Liveliness token of a driver that holds the robot in the loop's stead (the ROS 2 bridge,
+    holder `ros_trajectory`, one token per running FollowJointTrajectory goal, `hold_id` the
+    goal's id): while one is present the orchestrator publishes no joint targets for the robot.
+    A token goes with its session, so a holder that dies releases the robot by itself."""
+    return f"{ROOT}/robots/{robot}/held_by/{holder}/{hold_id}"
+
+
 PINN_IK = f"{ROOT}/pinn/ik"
 """pinn queryable for the control loop: `IKRequest` → `IKResponse`, answered on the receiving thread."""
 

@@ -653,6 +653,9 @@ class LoopState(Message):
     skipped: int = 0
     ik_replica: str | None = None
     """The pinn replica the loop asks for this robot's IK (None: the shared key)."""
+    held_by: str | None = None
+    """Who drives the robot in the loop's stead (`ros_trajectory`: a ROS 2 trajectory goal,
+    `keys.held_by`); meanwhile the loop skips its detections (outcome `held`). None: the loop."""
 
 
 # ---------------------------------------------------------------- robot descriptions

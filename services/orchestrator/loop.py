@@ -21,6 +21,11 @@ A detection is not acted on when it leaves nothing to go for (nothing seen, or e
 already done: the sim's watchdog then holds the arm), when its image is older than
 `stale_after_s`, when it is not newer than the last one acted on, or while the robot's description
 (its geometry) is not known yet.
+
+While another driver holds the robot (`hold`: the ROS 2 bridge runs a trajectory goal on it,
+`keys.held_by`) the loop yields: its detections are skipped (`HELD`), and an IK answer that comes
+in after the hold began publishes nothing, so that two publishers never fight over the arm's
+targets. Once every hold is released the next detection is acted on as before.
 """
 
 from __future__ import annotations
@@ -67,6 +72,8 @@ class Outcome(str, Enum):
     IK_ERROR = "ik_error"
     BLOCKED = "blocked"
     """The pose is reachable but every solution, or the way to it, collides."""
+    HELD = "held"
+    """Another driver holds the robot (a ROS trajectory): the loop publishes nothing for it."""
 
 
 @dataclass(frozen=True)
@@ -128,6 +135,8 @@ class ControlLoop:
         self._last_detection: dict[str, Detection] = {}
         self._last_target: dict[str, JointTarget] = {}
         self._last_world: dict[str, tuple[float, float]] = {}
+        self._holds: dict[str, dict[str, str]] = {}
+        """robot → hold id → holder; the robot is held while any is left."""
 
     # ------------------------------------------------------------ what the gateway reads (over loop/state)
 
@@ -142,6 +151,21 @@ class ControlLoop:
     def last_world_target(self, robot: str) -> tuple[float, float] | None:
         with self._lock:
             return self._last_world.get(robot)
+
+    def hold(self, robot: str, hold_id: str, holder: str) -> None:
+        """`holder` drives the robot from now until `release(robot, hold_id)`."""
+        with self._lock:
+            self._holds.setdefault(robot, {})[hold_id] = holder
+
+    def release(self, robot: str, hold_id: str) -> None:
+        with self._lock:
+            self._holds.get(robot, {}).pop(hold_id, None)
+
+    def held_by(self, robot: str) -> str | None:
+        """The holder of the robot (the first to take it of those holding it), None: the loop drives."""
+        with self._lock:
+            holders = self._holds.get(robot)
+            return next(iter(holders.values())) if holders else None
 
     def goals(self, robot: str) -> GoalSnapshot:
         with self._lock:
@@ -216,6 +240,9 @@ class ControlLoop:
         self._record(robot, "detection", _ms(detection.detected - detection.received))
         self._record(robot, "detection_transport", _ms(received - detection.detected))
         self._record(robot, "queue", _ms(taken - received))
+        holder = self.held_by(robot)
+        if holder is not None:
+            return Step(Outcome.HELD, reason=f"held by {holder}")
         if arms.is_planar(detection.arm) and len(detection.joint_position) != 2:
             return Step(
                 Outcome.INVALID,
@@ -337,6 +364,9 @@ class ControlLoop:
         t_answer = time.perf_counter()
         detection, world_target = pending.detection, pending.world_target
         robot = detection.robot
+        holder = self.held_by(robot)
+        if holder is not None:  # the hold began while the IK was asked
+            return Step(Outcome.HELD, world_target, reason=f"held by {holder}")
         if answer is None:
             return Step(Outcome.IK_UNAVAILABLE, world_target, reason="no IK answer in time")
         if not answer.ok or not answer.joint_positions:

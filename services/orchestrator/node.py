@@ -25,6 +25,11 @@ With several pinn replicas, each robot's IK queries go to its home replica
 replica dies its token goes, the robot's next query goes to the next replica, and the query that
 was on its way ends unanswered (one IK miss, the next frame is answered). With no replica token
 seen (yet), the shared key `keys.PINN_IK` is asked, which one replica of Zenoh's choosing answers.
+
+A robot is held while a `keys.held_by` liveliness token of it is present (the ROS 2 bridge's, one
+per running trajectory goal): the core then yields (`ControlLoop.hold`). A liveliness subscriber
+with history sees the tokens declared before it (a restarted orchestrator), and a holder that
+dies takes its token with it, so a crashed bridge never leaves the loop held.
 """
 
 from __future__ import annotations
@@ -138,6 +143,12 @@ class LoopNode:
             self._publishers[robot] = self.session.declare_publisher(
                 keys.joint_targets(robot), express=True, priority=zenoh.Priority.INTERACTIVE_HIGH
             )
+        # Before the detections: a hold already in force is known before the first one.
+        self._subscribers.append(
+            self.session.liveliness().declare_subscriber(
+                keys.held_by(), self._on_hold, history=True
+            )
+        )
         for robot in self.robots:
             handler = zenoh.handlers.Callback(self._on_detection, indirect=False)
             self._subscribers.append(
@@ -303,6 +314,21 @@ class LoopNode:
             return
         if event.event == "removed":
             self.core.object_removed(event.robot, (event.position[0], event.position[1]))
+
+    def _on_hold(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        parts = key.split("/")  # <root>/robots/<robot>/held_by/<holder>/<hold id>
+        if len(parts) != 6 or parts[2] not in self._publishers:
+            return
+        robot, holder = parts[2], parts[4]
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.core.hold(robot, key, holder)
+        else:
+            self.core.release(robot, key)
+        self.runtime.count("holds" if sample.kind == zenoh.SampleKind.PUT else "releases")
+        log.info(
+            "robot %s: %s", robot, f"held by {holder}" if self.core.held_by(robot) else "the loop's"
+        )
 
     def _on_obstacles(self, sample) -> None:
         current = decode(ObstacleSet, sample.payload, "obstacles", self.runtime.drops)

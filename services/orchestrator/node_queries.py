@@ -2,7 +2,8 @@
 
 - `loop(robot, "latency")`: the per-stage latency (`LoopLatencyQuery` → `LoopLatency`, over the
   last `window_s` seconds if asked);
-- `loop(robot, "state")`: the last detection, target, goal and outcome counters (`LoopState`);
+- `loop(robot, "state")`: the last detection, target, goal, outcome counters and who holds the
+  robot in the loop's stead, if anyone (`LoopState`);
 - `loop(robot, "goal")`: takes a chosen goal (`GoalRequest`), answers the state after it.
 
 `LoopNode` declares them with its other entities; Zenoh answers them from a worker thread of
@@ -105,6 +106,7 @@ class LoopQueries:
             reached=goals.reached,
             skipped=goals.skipped,
             ik_replica=self._ik_replica(robot),
+            held_by=self.core.held_by(robot),
         )
 
     def _goal_answer(self, robot: str, raw: bytes) -> bytes:

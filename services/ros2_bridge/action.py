@@ -18,15 +18,23 @@ robot's `joint_targets` (sim_robot's controller follows it), feedback says desir
 joint states) and error. The result: SUCCESSFUL once the arm is within the goal tolerance after
 the last point's time (within `goal_time_tolerance`, else GOAL_TOLERANCE_VIOLATED); a goal the
 robot cannot follow is accepted and aborted at once with INVALID_JOINTS or INVALID_GOAL (so the
-client reads why); PATH_TOLERANCE_VIOLATED when a path tolerance is exceeded, or when someone
-else starts publishing the robot's joint targets (the loop) while the goal runs. One goal at a
-time: a new one pre-empts the running one (aborted, INVALID_GOAL, "pre-empted"). A cancel stops
-the arm where it is (its actual position becomes the target; CANCELED, SUCCESSFUL).
+client reads why); PATH_TOLERANCE_VIOLATED when a path tolerance is exceeded, or when another
+publisher keeps publishing the robot's joint targets through the goal's hold (below). One goal
+at a time: a new one pre-empts the running one (aborted, INVALID_GOAL, "pre-empted"). A cancel
+stops the arm where it is (its actual position becomes the target; CANCELED, SUCCESSFUL).
 
-Who drives: the loop (orchestrator) publishes a robot's joint targets; a goal is *rejected*
-while anyone but this action has published one for the robot within `TRAJECTORY_IDLE_S`
-(1 s), unless `TRAJECTORY_OVERRIDE=true`. A robot only ROS drives (`ROS_ROBOT`) gets no action:
-its own controller has one.
+Who drives: the loop (orchestrator) publishes a robot's joint targets, and yields to a goal. From
+acceptance until it ends (succeeded, aborted, pre-empted, cancelled) a goal holds its robot: a
+liveliness token `keys.held_by(robot, "ros_trajectory", <goal id>)`, which the orchestrator
+watches; while one is present it publishes no joint targets for the robot, skips its detections
+(outcome `held`) and says `held_by: "ros_trajectory"` in its `LoopState`. A pre-empting goal
+declares its token before the old one's goes, so the hold has no gap; a bridge that dies takes
+its tokens with it, and the loop resumes by itself. A joint target not this action's that comes
+more than `HOLD_GRACE_S` after the hold began is from a publisher that does not hold off (a tool,
+a loop that knows no holds): the goal is aborted, and new goals are *rejected* until that
+publisher has been quiet for `TRAJECTORY_IDLE_S` (1 s), unless `TRAJECTORY_OVERRIDE=true` (then
+both drive, and the sim follows whichever target came last). A robot only ROS drives
+(`ROS_ROBOT`) gets no action: its own controller has one.
 """
 
 from __future__ import annotations
@@ -58,6 +66,10 @@ PERIOD_S = 0.01
 FEEDBACK_EVERY = 5  # periods: 20 Hz
 KEEP_FINISHED = 16
 TRACE = "ros-fjt-"
+HOLDER = "ros_trajectory"
+HOLD_GRACE_S = 0.25
+"""After a hold begins, how long a foreign joint target still counts as the loop's last (sent
+before the loop saw the token, or on its way) rather than a publisher that does not hold off."""
 
 # action_msgs/msg/GoalStatus
 UNKNOWN, ACCEPTED, EXECUTING, CANCELING, SUCCEEDED, CANCELED, ABORTED = range(7)
@@ -75,6 +87,8 @@ class Goal:
     waiting: list[Request] = field(default_factory=list)
     started: float = 0.0
     cancel: bool = False
+    hold: Any = None
+    """Its `keys.held_by` liveliness token while it runs."""
 
 
 class TrajectoryAction:
@@ -85,7 +99,10 @@ class TrajectoryAction:
         self._lock = threading.Lock()
         self._goals: dict[bytes, Goal] = {}
         self._active: Goal | None = None
-        self._foreign_at = -float("inf")
+        self._held_since: float | None = None
+        """monotonic: when the current hold began (None: no goal runs)."""
+        self._defied_at = -float("inf")
+        """monotonic: the last foreign joint target that came through a hold."""
         self._targets = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -115,16 +132,29 @@ class TrajectoryAction:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
+        active = self._active
+        if active is not None:
+            _undeclare(active)
 
     # ------------------------------------------------------------ the robot
 
     def _on_target(self, sample: zenoh.Sample) -> None:
         target = decode(JointTarget, sample.payload, "joint_targets", self.bridge.runtime.drops)
-        if target is not None and not target.trace_id.startswith(TRACE):
-            self._foreign_at = time.monotonic()
+        if target is None or target.trace_id.startswith(TRACE):
+            return
+        now, since = time.monotonic(), self._held_since
+        if since is not None and now - since > HOLD_GRACE_S:
+            self._defied_at = now
+            self.bridge.runtime.count("fjt_targets_through_hold")
 
     def _driven_by_others(self) -> bool:
-        return time.monotonic() - self._foreign_at < self.bridge.s.trajectory_idle_s
+        """A publisher that does not hold off published through a hold, lately."""
+        return time.monotonic() - self._defied_at < self.bridge.s.trajectory_idle_s
+
+    def _hold(self, gid: bytes) -> Any:
+        return self.bridge.session.liveliness().declare_token(
+            keys.held_by(self.robot, HOLDER, gid.hex())
+        )
 
     def _joints(self) -> tuple[list[trajectory.Joint], list[float] | None]:
         """The chain's joints (URDF limits) and where they are now, in the chain's order."""
@@ -154,7 +184,9 @@ class TrajectoryAction:
         gid = bytes(np.asarray(message.goal_id.uuid, dtype=np.uint8))
         if self._driven_by_others() and not b.s.trajectory_override:
             b.runtime.count("fjt_rejected_driven")
-            log.warning("goal for %s rejected: the loop drives it", self.robot)
+            log.warning(
+                "goal for %s rejected: a publisher that does not hold off drives it", self.robot
+            )
             request.reply(
                 request.service.response(accepted=False, stamp=convert.ros_time(b.codec, 0))
             )
@@ -186,12 +218,16 @@ class TrajectoryAction:
         )
         now = time.time()
         new = Goal(gid, now)
+        if isinstance(planned, trajectory.Plan):
+            new.hold = self._hold(gid)  # before its first target, and before the old one's goes
         with self._lock:
             old = self._active
             self._goals[gid] = new
             if isinstance(planned, trajectory.Plan):
                 new.plan, new.status, new.started = planned, EXECUTING, time.monotonic()
                 self._active = new
+                if self._held_since is None:
+                    self._held_since = new.started
         request.reply(request.service.response(accepted=True, stamp=convert.ros_time(b.codec, now)))
         b.runtime.count("fjt_goals")
         if old is not None and isinstance(planned, trajectory.Plan):
@@ -264,12 +300,12 @@ class TrajectoryAction:
                 self._publish_target(actual)  # stop where it is
             self._finish(goal, CANCELED, trajectory.SUCCESSFUL, "canceled")
             return
-        if self._driven_by_others() and not self.bridge.s.trajectory_override:
+        if self._defied_at > goal.started and not self.bridge.s.trajectory_override:
             self._finish(
                 goal,
                 ABORTED,
                 trajectory.PATH_TOLERANCE_VIOLATED,
-                f"another publisher drives {self.robot}",
+                f"another publisher drives {self.robot} and does not hold off",
             )
             return
         t = time.monotonic() - goal.started
@@ -302,10 +338,12 @@ class TrajectoryAction:
             goal.status, goal.result = status, (code, text)
             if self._active is goal:
                 self._active = None
+                self._held_since = None
             waiting, goal.waiting = goal.waiting, []
             finished = [g for g in self._goals.values() if g.result is not None]
             for old in finished[:-KEEP_FINISHED]:
                 del self._goals[old.id]
+        _undeclare(goal)  # the loop may drive again (unless a pre-empting goal holds on)
         self.bridge.runtime.count(f"fjt_{('succeeded', 'canceled', 'aborted')[status - SUCCEEDED]}")
         if text:
             log.info("goal of %s: status %d, error %d: %s", self.robot, status, code, text)
@@ -373,6 +411,15 @@ class TrajectoryAction:
             uuid=np.frombuffer(goal.id, dtype=np.uint8).copy(),
         )
         return default(store, f"{FJT}_FeedbackMessage", goal_id=uuid, feedback=feedback)
+
+
+def _undeclare(goal: Goal) -> None:
+    token, goal.hold = goal.hold, None
+    if token is not None:
+        try:
+            token.undeclare()
+        except Exception:  # noqa: BLE001, S110 - the session may be closing
+            pass
 
 
 def _duration(codec: Any, seconds: float) -> Any:

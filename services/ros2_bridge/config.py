@@ -63,10 +63,11 @@ class Ros2BridgeSettings(ServiceSettings):
     """Whose `follow_joint_trajectory` action the bridge serves for each robot sim_robot runs."""
     trajectory_action: bool = True
     trajectory_override: bool = False
-    """Let a trajectory goal drive a robot whose joint targets someone else (the loop) publishes:
-    off, such a goal is rejected, and a running one aborted when they start."""
+    """Let a trajectory goal run while another publisher keeps publishing the robot's joint
+    targets through the goal's hold (one that does not hold off, unlike the loop): off, the goal
+    is aborted, and new goals are rejected for `trajectory_idle_s`."""
     trajectory_idle_s: float = Field(1.0, gt=0, le=60)
-    """A robot is the loop's while its last foreign joint target is younger than this."""
+    """How long after a joint target that came through a hold new goals are rejected."""
 
     ros_robot: Identifier | None = None
     """A robot that only ROS drives, in place of sim_robot (off when unset): its joint states come

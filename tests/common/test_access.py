@@ -86,9 +86,9 @@ def test_every_key_the_services_use_is_in_the_table():
 @pytest.mark.parametrize(
     "column, key, who",
     [
-        # Only the loop (and the ROS 2 bridge's trajectory action, which refuses while the loop
-        # drives) moves the arm; only the sim (or the bridge, for a robot ROS drives) says where
-        # it is and what it sees.
+        # Only the loop (and the ROS 2 bridge's trajectory action, which holds the loop off
+        # meanwhile) moves the arm; only the sim (or the bridge, for a robot ROS drives) says
+        # where it is and what it sees.
         ("put", keys.joint_targets("arm0"), {"orchestrator", "ros2_bridge"}),
         ("put", keys.joint_states("arm0"), {"sim_robot", "ros2_bridge"}),
         ("put", keys.camera_image("arm1"), {"sim_robot", "ros2_bridge"}),
@@ -118,6 +118,9 @@ def test_every_key_the_services_use_is_in_the_table():
         ("queryable", keys.pinn_replica("2", keys.pinn_models("deploy")), {"pinn"}),
         ("queryable", keys.loop("arm0", "goal"), {"orchestrator"}),
         ("queryable", keys.description("arm0"), {"sim_robot", "ros2_bridge"}),
+        ("liveliness", keys.held_by("arm0", "ros_trajectory", "9f2c"), {"ros2_bridge"}),
+        ("liveliness", keys.held_by("arm0", "gateway", "1"), set()),
+        ("subscribe", keys.held_by("arm0", "ros_trajectory", "9f2c"), {"orchestrator", OBSERVER}),
         ("liveliness", keys.alive("pinn", "0"), {"pinn"}),
         ("liveliness", keys.alive("gateway", "0"), {"gateway"}),
     ],

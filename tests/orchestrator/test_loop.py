@@ -17,7 +17,7 @@ from services.common.messages import (
 )
 from services.kinematics.planar2r import Planar2R
 from services.orchestrator.latency import LatencyTracker, percentile
-from services.orchestrator.loop import ControlLoop, Outcome
+from services.orchestrator.loop import ControlLoop, Outcome, Pending
 
 NOW = 1000.0
 
@@ -391,3 +391,39 @@ def test_in_a_cell_with_obstacles_the_loop_asks_for_a_free_way_and_skips_a_block
     assert len(published) == 1  # only the answer without obstacles moved the arm
     goals = loop.goals("arm0")
     assert goals.goal is None and len(goals.blocked) == 1 and goals.blocked == goals.unreachable
+
+
+# ---------------------------------------------------------------- holds (a ROS trajectory drives)
+
+
+def test_a_held_robot_gets_no_target_and_the_loop_resumes_once_every_hold_is_released(rig):
+    _, ik, published, _, loop, _ = rig
+    a, b = "pinnbot/robots/arm0/held_by/ros_trajectory/g1", "pinnbot/robots/arm0/held_by/x/g2"
+    loop.hold("arm0", a, "ros_trajectory")
+    assert loop.held_by("arm0") == "ros_trajectory" and loop.held_by("arm1") is None
+    step = loop.handle(detection(stamp=NOW - 0.03), received=NOW)
+    assert step.outcome is Outcome.HELD and step.reason == "held by ros_trajectory"
+    assert not ik.requests and not published
+    assert loop.last_detection("arm0").stamp == NOW - 0.03  # seen, not acted on
+    # A pre-empting goal's hold comes before the old one goes: still held, no gap.
+    loop.hold("arm0", b, "x")
+    loop.release("arm0", a)
+    assert loop.handle(detection(stamp=NOW - 0.02), received=NOW).outcome is Outcome.HELD
+    assert loop.held_by("arm0") == "x"
+    loop.release("arm0", b)
+    loop.release("arm0", b)  # twice: nothing more to release
+    assert loop.held_by("arm0") is None
+    step = loop.handle(detection(stamp=NOW - 0.01), received=NOW)
+    assert step.outcome is Outcome.PUBLISHED and len(published) == 1
+
+
+def test_an_ik_answer_that_comes_after_the_hold_began_publishes_nothing(rig):
+    _, ik, published, _, loop, _ = rig
+    pending = loop.begin(detection(), received=NOW)
+    assert isinstance(pending, Pending)  # the IK request is on its way
+    loop.hold("arm0", "h", "ros_trajectory")
+    step = loop.finish(pending, ik(pending.request))
+    assert step.outcome is Outcome.HELD and step.world_target == pending.world_target
+    assert not published and loop.last_target("arm0") is None
+    loop.release("arm0", "h")
+    assert loop.handle(detection(stamp=NOW - 0.005), received=NOW).outcome is Outcome.PUBLISHED

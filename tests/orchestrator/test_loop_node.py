@@ -232,3 +232,35 @@ def test_empty_and_stale_detections_publish_nothing(rig, session):
     )
     time.sleep(0.1)
     assert len(targets) == n
+
+
+def test_a_held_by_token_holds_the_loop_off_until_it_goes_even_with_its_session(
+    rig, session, client_settings
+):
+    """The bridge's hold as the node sees it: a liveliness token, taken back by undeclaring it
+    or by the holder's session ending (a crashed bridge)."""
+    _loop, runtime, targets = rig
+
+    def state() -> LoopState:
+        return ask(session, keys.loop("arm0", "state"), LoopState)
+
+    def detect(trace: str) -> None:
+        session.put(keys.detections("arm0"), encode(make_detection(trace)))
+
+    token = session.liveliness().declare_token(keys.held_by("arm0", "ros_trajectory", "g1"))
+    wait_until(lambda: state().held_by == "ros_trajectory", timeout=5, what="the hold seen")
+    for i in range(5):
+        detect(f"held-{i}")
+        time.sleep(0.02)
+    wait_until(lambda: state().outcomes.get("held", 0) >= 5, timeout=5, what="held, counted")
+    assert not targets and runtime.stats().counters["loop_held"] >= 5
+    token.undeclare()
+    wait_until(lambda: state().held_by is None, timeout=5, what="the release seen")
+    wait_until(lambda: detect("free") or targets, timeout=5, what="the loop driving again")
+
+    holder = open_session(client_settings)  # a bridge that then dies: its session ends
+    kept = holder.liveliness().declare_token(keys.held_by("arm0", "ros_trajectory", "g2"))
+    wait_until(lambda: state().held_by == "ros_trajectory", timeout=5, what="held again")
+    holder.close()  # the token not undeclared
+    wait_until(lambda: state().held_by is None, timeout=5, what="released by the session's end")
+    del kept

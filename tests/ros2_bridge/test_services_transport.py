@@ -199,18 +199,71 @@ def test_a_cancel_stops_the_arm_where_it_is_and_a_new_goal_preempts(arm) -> None
     assert body.status == 6 and body.result.error_code == -2  # INVALID_JOINTS
 
 
-def test_a_robot_the_loop_drives_rejects_goals(arm, session) -> None:
+def _holds(session) -> list[str]:
+    return [
+        str(r.ok.key_expr)
+        for r in session.liveliness().get(keys.held_by("arm0"), timeout=1.0)
+        if r.ok is not None
+    ]
+
+
+def test_a_goal_holds_the_robot_while_it_runs_though_the_loop_drove_it(arm, session) -> None:
+    """The loop's targets just before do not refuse the goal: the loop yields to its hold."""
     from services.common.messages import JointTarget
 
-    bridge, states, client = arm
+    _, states, client = arm
     q = list(states[-1].position)
     for _ in range(3):  # the loop's targets
         target = JointTarget(stamp=time.time(), trace_id="loop-1", robot="arm0", position=q)
         session.put(keys.joint_targets("arm0"), encode(target))
         time.sleep(0.05)
-    wait_until(lambda: bridge.actions["arm0"]._driven_by_others(), what="the loop seen")
-    _, sent = client.send(client.goal(["joint1"], [(1.0, [q[0]])]))
-    assert not sent.accepted
+    assert not _holds(session)
+    gid, _ = wait_until(
+        lambda: _accepted(client, client.goal(["joint1"], [(1.5, [q[0] + 0.3])])),
+        timeout=20,
+        what="goal accepted",
+    )
+    results = client.result(gid)
+    (hold,) = _holds(session)
+    assert hold == keys.held_by("arm0", "ros_trajectory", bytes(gid.uuid).hex())
+    body, _, _ = results.get(timeout=10)
+    assert body.status == 4, body.result.error_string  # SUCCEEDED
+    wait_until(lambda: not _holds(session), timeout=5, what="the hold withdrawn")
+
+
+def test_a_publisher_that_does_not_hold_off_aborts_the_goal_and_is_refused(arm, session) -> None:
+    import threading
+
+    from services.common.messages import JointTarget
+
+    _, states, client = arm
+    q = list(states[-1].position)
+    stop = threading.Event()
+
+    def tool() -> None:  # knows no holds: keeps the arm where it was
+        while not stop.is_set():
+            target = JointTarget(stamp=time.time(), trace_id="tool-1", robot="arm0", position=q)
+            session.put(keys.joint_targets("arm0"), encode(target))
+            stop.wait(0.05)
+
+    thread = threading.Thread(target=tool, daemon=True)
+    thread.start()
+    try:
+        gid, _ = wait_until(
+            lambda: _accepted(client, client.goal(["joint1"], [(3.0, [q[0] + 0.5])])),
+            timeout=20,
+            what="goal accepted",
+        )
+        body, _, _ = client.result(gid).get(timeout=10)
+        assert body.status == 6 and body.result.error_code == -4  # ABORTED, PATH_TOLERANCE
+        assert "does not hold off" in body.result.error_string
+        _, sent = client.send(client.goal(["joint1"], [(1.0, [q[0]])]))
+        assert not sent.accepted
+        assert not _holds(session)
+        assert stats(session).counters["fjt_rejected_driven"] >= 1
+    finally:
+        stop.set()
+        thread.join()
 
 
 def _try(call, *args):
