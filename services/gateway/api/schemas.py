@@ -430,6 +430,11 @@ class RobotStatePublic(BaseModel):
     ik_replica: str | None = Field(
         None, description="The pinn replica the loop asks for this robot's IK"
     )
+    held_by: str | None = Field(
+        None,
+        description="Who drives the robot instead of the loop (`ros_trajectory`: a ROS 2 "
+        "FollowJointTrajectory goal runs; the loop skips its detections as `held`); null: the loop",
+    )
     loop_available: bool = Field(
         True, description="False when the loop did not answer: the loop fields are then empty"
     )

@@ -8,7 +8,6 @@ import math
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
-from pydantic import Field
 
 from services.common.messages import Obstacle, PlaceObjectRequest
 from services.gateway.api.deps import Authorized, BusDep, KnownRobot, ObjectIdPath
@@ -30,17 +29,6 @@ from services.gateway.bus_query import RemoteError, ServiceUnavailable
 log = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/robots", tags=["robots"])
-
-
-class RobotStateHeldPublic(RobotStatePublic):
-    """A robot's state with who holds it in the loop's stead (here until `RobotStatePublic` in
-    schemas.py carries the field itself)."""
-
-    held_by: str | None = Field(
-        None,
-        description="Who drives the robot instead of the loop (`ros_trajectory`: a ROS 2 "
-        "FollowJointTrajectory goal runs; the loop skips its detections as `held`); null: the loop",
-    )
 
 
 @router.get(
@@ -87,10 +75,10 @@ def read_robot(robot_id: KnownRobot, bus: BusDep) -> RobotPublic:
 
 @router.get(
     "/{robot_id}/state",
-    response_model=RobotStateHeldPublic,
+    response_model=RobotStatePublic,
     responses=responses(404, 422, 502, 503),
 )
-def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStateHeldPublic:
+def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStatePublic:
     """The scene comes from sim_robot (its errors are the route's); the loop's part from the
     orchestrator, and is left empty (`loop_available: false`) while the loop does not answer."""
     scene = bus.scene_state(robot_id, cached=True)
@@ -99,7 +87,7 @@ def read_robot_state(robot_id: KnownRobot, bus: BusDep) -> RobotStateHeldPublic:
     except (ServiceUnavailable, RemoteError) as exc:
         log.debug("loop state of %s: %s", robot_id, exc)
         loop = None
-    return RobotStateHeldPublic(
+    return RobotStatePublic(
         robot_id=robot_id,
         joint_positions=scene.joint_positions,
         end_effector=scene.end_effector,
