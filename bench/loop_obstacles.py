@@ -14,7 +14,10 @@ does with each:
 - **missed**: neither within `TIMEOUT_S`.
 
 At the end the simulator's count of arm contacts with obstacles (`SceneState.arm_contacts`, a
-PyBullet contact query every step) must be 0. Writes `bench/results/loop_obstacles_<arm>.{json,md}`.
+PyBullet contact query every step) must be 0. `--baseline` runs the same cell again (same
+seed: the same obstacles, objects drawn the same way) with the loop ignoring them
+(`PINNBOT_ORCHESTRATOR_AVOID_COLLISIONS=false`), to show what the guard keeps the arm from.
+Writes `bench/results/loop_obstacles_<arm>.{json,md}`.
 """
 
 from __future__ import annotations
@@ -135,17 +138,21 @@ def watch(session, states: _States, arm: ArmView, obj: SceneObject) -> dict:
     return {"outcome": "missed", "after_s": None, "error_m": None}
 
 
-def run(arm_name: str, n_objects: int, n_obstacles: int, seed: int) -> dict:
+def run(arm_name: str, n_objects: int, n_obstacles: int, seed: int, guarded: bool = True) -> dict:
+    """One run; `guarded` false: the loop ignores the obstacles (the baseline)."""
     rng = np.random.default_rng(seed)
     arm = ArmView(arm_name)
     load_before = os.getloadavg()
+    env = {"PINNBOT_ARM": arm_name}
+    if not guarded:
+        env["PINNBOT_ORCHESTRATOR_AVOID_COLLISIONS"] = "false"
     with tempfile.TemporaryDirectory(prefix="pinnbot-bench-") as tmp:
         stack = EmbeddedStack(
             router_port=free_port(),
             http_port=free_port(),
             data_dir=Path(tmp) / "data",
             log_dir=Path(tmp) / "logs",
-            env={"PINNBOT_ARM": arm_name},
+            env=env,
         )
         with stack:
             stack.wait_ready(timeout=300)
@@ -178,6 +185,7 @@ def run(arm_name: str, n_objects: int, n_obstacles: int, seed: int) -> dict:
     return {
         "bench": "loop_obstacles",
         "arm": arm_name,
+        "guarded": guarded,
         "seed": seed,
         "stamp": time.time(),
         "machine": machine(load_before),
@@ -189,7 +197,7 @@ def run(arm_name: str, n_objects: int, n_obstacles: int, seed: int) -> dict:
     }
 
 
-def markdown(r: dict) -> str:
+def markdown(r: dict, baseline: dict | None = None) -> str:
     n = len(r["objects"])
     reachable = n - r["blocked"]
     after = [o["after_s"] for o in r["objects"] if o["outcome"] == "reached"]
@@ -237,6 +245,16 @@ def markdown(r: dict) -> str:
         + ".",
         "",
     ]
+    if baseline is not None:
+        lines += [
+            (
+                "The same cell (same seed, objects drawn the same way) with the loop ignoring the obstacles "
+                "(`PINNBOT_ORCHESTRATOR_AVOID_COLLISIONS=false`, `--baseline`): "
+                f"{baseline['reached']}/{len(baseline['objects'])} reached, "
+                f"{baseline['arm_contacts']} arm contacts with obstacles."
+            ),
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -250,15 +268,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--objects", type=int, default=10)
     parser.add_argument("--obstacles", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--baseline", action="store_true", help="also run the loop ignoring the obstacles"
+    )
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--md", type=Path, default=None)
     args = parser.parse_args(argv)
     result = run(args.arm, args.objects, args.obstacles, args.seed)
+    baseline = None
+    if args.baseline:
+        baseline = run(args.arm, args.objects, args.obstacles, args.seed, guarded=False)
+        result["baseline"] = baseline
     json_path = args.json or RESULTS / f"loop_obstacles_{args.arm}.json"
     md_path = args.md or RESULTS / f"loop_obstacles_{args.arm}.md"
     json_path.write_text(json.dumps(result, indent=2))
-    md_path.write_text(markdown(result))
-    print(markdown(result))
+    md_path.write_text(markdown(result, baseline))
+    print(markdown(result, baseline))
     met = result["missed"] == 0 and result["arm_contacts"] == 0 and result["reached"] > 0
     return 0 if met else 1
 

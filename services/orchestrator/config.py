@@ -29,5 +29,9 @@ class OrchestratorSettings(ServiceSettings):
     """... for this long; then the loop goes for the next object (nearest first)."""
     goal_gate_m: float = Field(0.015, gt=0, le=0.5)
     """A detection within this of the goal is the goal from frame to frame (objects closer are one)."""
+    avoid_collisions: bool = True
+    """In a cell with obstacles, ask for solutions that touch nothing and whose straight
+    joint-space way there is free; false: ignore the cell's obstacles (the baseline
+    `bench.loop_obstacles --baseline` compares against)."""
 
     _split_list = field_validator("robots", mode="before")(split_commas)

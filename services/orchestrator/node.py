@@ -99,7 +99,9 @@ class LoopNode:
                 hold_s=settings.hold_s,
                 gate_m=settings.goal_gate_m,
             ),
-            has_obstacles=lambda robot: self._obstacles.get(robot, 0) > 0,
+            has_obstacles=lambda robot: (
+                settings.avoid_collisions and self._obstacles.get(robot, 0) > 0
+            ),
         )
         self._obstacles: dict[str, int] = {}
         """robot → how many obstacles its cell holds (sim_robot's `obstacles` publications)."""

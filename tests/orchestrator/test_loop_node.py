@@ -19,6 +19,8 @@ from services.common.messages import (
     JointTarget,
     LoopLatency,
     LoopState,
+    Obstacle,
+    ObstacleSet,
     RobotDescription,
 )
 from services.common.runtime import ServiceRuntime
@@ -264,3 +266,35 @@ def test_a_held_by_token_holds_the_loop_off_until_it_goes_even_with_its_session(
     holder.close()  # the token not undeclared
     wait_until(lambda: state().held_by is None, timeout=5, what="released by the session's end")
     del kept
+
+
+@pytest.mark.parametrize("avoid_collisions", [True, False])
+def test_the_cells_obstacles_guard_the_loops_requests_unless_told_to_ignore_them(
+    session, router_endpoint, avoid_collisions
+):
+    """sim_robot's obstacle sets on the bus make the loop ask for collision-free ways (the core's
+    `has_obstacles`); `avoid_collisions=false` (the bench's baseline) leaves them unguarded."""
+    settings = OrchestratorSettings(
+        zenoh_connect=[router_endpoint], avoid_collisions=avoid_collisions
+    )
+    pillar = Obstacle(shape="cylinder", position=[0.5, 0.2, 0.2], radius=0.03, height=0.4)
+    with (
+        open_session(settings) as node_session,
+        ServiceRuntime(node_session, "orchestrator") as runtime,
+        LoopNode(node_session, runtime, settings) as loop,
+    ):
+        assert not loop.core._has_obstacles("arm0")
+        publisher = session.declare_publisher(keys.obstacles("arm0"))
+        wait_until(
+            lambda: (
+                publisher.put(encode(ObstacleSet(robot="arm0", obstacles=[pillar])))
+                or loop._obstacles.get("arm0") == 1
+            ),
+            timeout=5,
+            what="the obstacle set read",
+        )
+        assert loop.core._has_obstacles("arm0") is avoid_collisions
+        publisher.put(encode(ObstacleSet(robot="arm0")))
+        wait_until(lambda: loop._obstacles.get("arm0") == 0, timeout=5, what="the cell emptied")
+        assert not loop.core._has_obstacles("arm0")
+        publisher.undeclare()
