@@ -41,7 +41,8 @@ TRACIK_BUDGET_S = 0.020
 def make_cell(chain, model, rng, count: int = 5):
     """Five obstacles in the arm's reach (0.25–0.8 m out, 0–0.9 m up), none touching the
     mid-limit pose."""
-    from services.kinematics.collision import CollisionChecker, Obstacle, Scene
+    from services.kinematics.collision import CollisionChecker, Scene
+    from services.kinematics.collision_scene import Obstacle
 
     mid = chain.mid_pose()
     obstacles: list = []

@@ -185,7 +185,7 @@ def seed_model(arm: str, models_dir: Path, budget_s: float, retrain: bool, log):
 def library_solve(ik, library, target, k: int, mid, rng):
     """The seed library alone: its k nearest-pose seeds through the same compiled refinement as
     the network's (one call), then random restarts."""
-    from services.kinematics.ik_kernel import flat_targets
+    from services.kinematics.kernel_layout import flat_targets
 
     first = ik.first_converged(flat_targets(target[None])[0], library.nearest(target[None], k)[0])
     if first.ok:

@@ -56,7 +56,7 @@ def project_arms(out_dir: Path) -> list[tuple[Path, str | None]]:
     """(URDF, tip) of every arm the project ships for its tests or generates, and PyBullet's xArm6."""
     import pybullet_data
 
-    from services.kinematics.urdf_arm import random_chain_urdf
+    from services.kinematics.random_arm import random_chain_urdf
 
     arms: list[tuple[Path, str | None]] = [
         (PROJECT_ARMS / "six_axis_arm.urdf", "tool0"),
@@ -133,7 +133,8 @@ def run_tracik(urdf_text: str, chain, targets, log) -> dict:
 
 
 def bench_arm(urdf: Path, tip: str | None, args, log) -> dict:
-    from services.kinematics.urdf_arm import parse_urdf_arm, read_urdf_text
+    from services.kinematics.urdf_arm import parse_urdf_arm
+    from services.kinematics.urdf_files import read_urdf_text
 
     text = read_urdf_text(urdf)
     arm = parse_urdf_arm(text, tip, base_dir=urdf.parent, name=urdf.name.split(".")[0])

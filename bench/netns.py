@@ -28,7 +28,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Self
 
-from services.stack.stack import _Process
+from services.stack.process import StackProcess
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +105,7 @@ def netem_available(netns: str) -> bool:
     return True
 
 
-class NsProcess(_Process):
+class NsProcess(StackProcess):
     """A command in a namespace (`ip netns exec`, which execs it: the pid is the command's), in
     its own process group, its output to `log_path` (a fresh file), started at once."""
 

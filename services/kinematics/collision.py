@@ -11,10 +11,11 @@ The arm is one rigid body per moving link, each a few capsules that contain its 
 geometry, each capsule with the hull piece it bounds (`collision_geometry`; fixed and passive
 children folded in). A capsule that touches something is only a candidate: its hull piece (a few
 vertices' convex hull, grown by a millimetre or so) decides, by GJK against the other piece or
-the obstacle (`collision_kernel.pieces_touch`), or by its lowest vertex against the table.
-Obstacles are exact boxes, spheres and cylinders (a cylinder is not turned into a capsule); the
-table is the plane z = `Scene.table_z` of the base frame (sim_robot loads the base at the
-origin, on the table top at z = 0), treated as a half space: anything below it is in it.
+the obstacle (`collision_gjk.pieces_touch`), or by its lowest vertex against the table.
+Obstacles (`collision_scene`) are exact boxes, spheres and cylinders (a cylinder is not turned
+into a capsule); the table is the plane z = `Scene.table_z` of the base frame (sim_robot loads
+the base at the origin, on the table top at z = 0), treated as a half space: anything below it
+is in it.
 
 The collision matrix is MoveIt's setup assistant's, by sampling: `samples` configurations drawn
 uniformly within the limits (seeded: the same arm gives the same matrix), judged on the hull
@@ -52,13 +53,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 
 from services.kinematics import collision_kernel as kernel
 from services.kinematics.collision_geometry import Body, arm_bodies
-from services.kinematics.ik_kernel import chain_arrays
+from services.kinematics.collision_scene import OBS_WIDTH, Contact, Scene
+from services.kinematics.kernel_layout import chain_arrays
 from services.kinematics.urdf import SerialChain, _axis_basis
 
 ALWAYS_FRACTION = 0.95
@@ -69,138 +70,6 @@ DEFAULT_SAMPLES = 10_000
 PATH_STEP_FRACTION = 0.5
 """By default no point of the arm moves more than this fraction of the smallest capsule radius
 between two checks of a path."""
-Shape = Literal["box", "sphere", "cylinder"]
-
-
-# ---------------------------------------------------------------- obstacles and scene
-
-
-def _finite(values, name: str, count: int) -> tuple[float, ...]:
-    try:
-        array = np.asarray(values, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected {count} numbers, got {values!r}") from exc
-    if array.shape != (count,) or not np.all(np.isfinite(array)):
-        raise ValueError(f"{name}: expected {count} finite numbers, got {values!r}")
-    return tuple(float(v) for v in array)
-
-
-def _positive(value, name: str) -> float:
-    if value is None or not (
-        isinstance(value, (int, float)) and math.isfinite(value) and value > 0
-    ):
-        raise ValueError(f"{name}: expected a positive number of metres, got {value!r}")
-    return float(value)
-
-
-@dataclass(frozen=True)
-class Obstacle:
-    """A box (`size`: full extents), sphere (`radius`) or cylinder (`radius`, `height`, along its
-    local z) at `position`, turned by `orientation` (quaternion x, y, z, w), in the base frame
-    (metres). ValueError naming the field for anything else."""
-
-    id: str
-    shape: Shape
-    position: tuple[float, float, float]
-    size: tuple[float, float, float] | None = None
-    radius: float | None = None
-    height: float | None = None
-    orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
-
-    def __post_init__(self) -> None:
-        set_ = object.__setattr__
-        if self.shape not in ("box", "sphere", "cylinder"):
-            raise ValueError(f"shape: expected box, sphere or cylinder, got {self.shape!r}")
-        set_(self, "position", _finite(self.position, "position", 3))
-        quaternion = np.array(_finite(self.orientation, "orientation", 4))
-        norm = float(np.linalg.norm(quaternion))
-        if norm < 1e-9:
-            raise ValueError("orientation: the quaternion is zero")
-        set_(self, "orientation", tuple(float(v) for v in quaternion / norm))
-        if self.shape == "box":
-            size = _finite(self.size, "size", 3)
-            for k, v in enumerate(size):
-                _positive(v, f"size[{k}]")
-            set_(self, "size", size)
-        else:
-            set_(self, "radius", _positive(self.radius, "radius"))
-        if self.shape == "cylinder":
-            set_(self, "height", _positive(self.height, "height"))
-
-    @classmethod
-    def box(cls, id: str, position, size, orientation=(0.0, 0.0, 0.0, 1.0)) -> Obstacle:
-        return cls(id, "box", position, size=size, orientation=orientation)
-
-    @classmethod
-    def sphere(cls, id: str, position, radius: float) -> Obstacle:
-        return cls(id, "sphere", position, radius=radius)
-
-    @classmethod
-    def cylinder(cls, id: str, position, radius: float, height: float, orientation=(0.0, 0.0, 0.0, 1.0)) -> Obstacle:  # fmt: skip
-        return cls(id, "cylinder", position, radius=radius, height=height, orientation=orientation)
-
-    @classmethod
-    def from_dict(cls, id: str, data: dict) -> Obstacle:
-        """From the API's form: `{"shape": "box", "position": [...], "size": [...]}` etc."""
-        return cls(
-            id,
-            data.get("shape"),  # type: ignore[arg-type]  # checked in __post_init__
-            data.get("position"),  # type: ignore[arg-type]
-            size=data.get("size"),
-            radius=data.get("radius"),
-            height=data.get("height"),
-            orientation=data.get("orientation") or (0.0, 0.0, 0.0, 1.0),
-        )
-
-    def rotation(self) -> np.ndarray:
-        x, y, z, w = self.orientation
-        return np.array(
-            [
-                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-            ]
-        )
-
-    def row(self) -> np.ndarray:
-        """The kernel's row (`collision_kernel.OBS_WIDTH`)."""
-        if self.shape == "box":
-            assert self.size is not None
-            kind, dims = kernel.BOX, np.array(self.size) / 2
-            bound = float(np.linalg.norm(dims))
-        elif self.shape == "sphere":
-            assert self.radius is not None
-            kind, dims, bound = kernel.SPHERE, np.array([self.radius, 0.0, 0.0]), self.radius
-        else:
-            assert self.radius is not None and self.height is not None
-            kind, dims = kernel.CYLINDER, np.array([self.radius, self.height / 2, 0.0])
-            bound = math.hypot(self.radius, self.height / 2)
-        return np.concatenate(
-            [[float(kind)], self.position, self.rotation().reshape(-1), dims, [bound]]
-        )
-
-
-@dataclass(frozen=True)
-class Scene:
-    """What the arm must not touch besides itself: the table plane and the obstacles."""
-
-    obstacles: tuple[Obstacle, ...] = ()
-    table: bool = True
-    table_z: float = 0.0
-
-    def __post_init__(self) -> None:
-        ids = [o.id for o in self.obstacles]
-        if len(set(ids)) != len(ids):
-            raise ValueError(f"obstacles: ids must be unique, got {ids}")
-
-
-@dataclass(frozen=True)
-class Contact:
-    """What touches: `link` and `other` — another link (kind "self"), "table", or an obstacle's id."""
-
-    kind: Literal["self", "table", "obstacle"]
-    link: str
-    other: str
 
 
 # ---------------------------------------------------------------- the arm's model
@@ -386,7 +255,7 @@ class CollisionChecker:
         on_table = [index[n] for n in model.table_links] if self.scene.table else []
         self._table_caps = np.flatnonzero(np.isin(p.cap_body, on_table)).astype(np.int64)
         self._obs = np.array([o.row() for o in self.scene.obstacles], dtype=np.float64).reshape(
-            -1, kernel.OBS_WIDTH
+            -1, OBS_WIDTH
         )
         self._args = (
             p.origins,

@@ -12,7 +12,8 @@ import time
 import numpy as np
 
 from services.kinematics import arms
-from services.kinematics.collision import CollisionChecker, CollisionModel, Obstacle, Scene
+from services.kinematics.collision import CollisionChecker, CollisionModel
+from services.kinematics.collision_scene import Obstacle, Scene
 
 FIVE_OBSTACLES = (
     Obstacle.box("box", [0.5, 0.2, 0.3], [0.2, 0.3, 0.2]),

@@ -26,7 +26,7 @@ Hull pieces. A capsule is only a bound: a box, a cylinder or a mesh part also ca
 it bounds, as a hull piece — at most `HULL_POINTS` of the part's points whose convex hull, grown
 by a radius (≈ `HULL_TOLERANCE_M`, more where the points run out), contains the part's hull
 (`hull_piece`: greedily the point farthest from the hull so far, distances by GJK). The checker
-tests the capsules first and, where two touch, their hull pieces (`collision_kernel.pieces_touch`);
+tests the capsules first and, where two touch, their hull pieces (`collision_gjk.pieces_touch`);
 this is what cut the false alarms of the capsules alone — 45 % (iiwa) and 17 % (Panda) of the
 PyBullet-free configurations with five obstacles — to about 3 %.
 
@@ -44,10 +44,10 @@ from pathlib import Path
 
 import numpy as np
 
-from services.kinematics.collision_kernel import fit_along, plane_section, reduce_points
+from services.kinematics.collision_fit import fit_along, plane_section, reduce_points
 from services.kinematics.tool_extent import _held_value, _joint_motion, mesh_vertices
 from services.kinematics.urdf import SerialChain, joint_link, origin_transform
-from services.kinematics.urdf_arm import resolve_resource
+from services.kinematics.urdf_files import resolve_resource
 
 FIT_MARGIN_M = 0.001
 """Grown onto every fitted radius: Bullet's default URDF collision margin (`gUrdfDefaultCollisionMargin`)."""
@@ -130,7 +130,7 @@ def _perpendicular_basis(axis: np.ndarray) -> np.ndarray:
 
 
 def _fit_along(points: np.ndarray, axis: np.ndarray) -> Capsule:
-    """The smallest-volume capsule along `axis` containing `points` (`collision_kernel.fit_along`)."""
+    """The smallest-volume capsule along `axis` containing `points` (`collision_fit.fit_along`)."""
     fit = fit_along(points, axis, _perpendicular_basis(axis), FIT_RADII)
     return Capsule(fit[1:4].copy(), fit[4:7].copy(), float(fit[7]))
 
@@ -154,7 +154,7 @@ def fit_capsule(points: np.ndarray) -> Capsule:
 
 def _split(points: np.ndarray, axis: np.ndarray, cut: float) -> tuple[np.ndarray, np.ndarray]:
     """The points on either side of the plane axis·x = cut, each with the hull's exact section
-    at the plane (`collision_kernel.plane_section`): the two parts' hulls are then the two halves
+    at the plane (`collision_fit.plane_section`): the two parts' hulls are then the two halves
     of the whole hull, and capsules containing them contain it."""
     t = points @ axis
     low, high = points[t <= cut], points[t > cut]
@@ -188,7 +188,7 @@ def _best_cut(points: np.ndarray, one: Capsule) -> tuple[np.ndarray, float, floa
 
 def hull_piece(points: np.ndarray) -> tuple[np.ndarray, float]:
     """A few of the points (at most `HULL_POINTS`) and a radius (about `HULL_TOLERANCE_M`) whose
-    grown hull contains the hull of them all (`collision_kernel.reduce_points`)."""
+    grown hull contains the hull of them all (`collision_fit.reduce_points`)."""
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     chosen, radius = reduce_points(points, HULL_TOLERANCE_M, HULL_POINTS)
     return points[chosen].copy(), float(radius)

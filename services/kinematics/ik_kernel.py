@@ -1,14 +1,12 @@
 """The damped-least-squares attempt compiled with numba: one pose, or many in one call.
 
-The same algorithm as `SpatialIK._refine` (see `spatial_ik`'s docstring: LM on the world-frame
-pose error, limit projection, step cap, stall window with one λ reset), over the chain's z-form
-(`ZChain`: constant origins, each joint about or along its frame's z axis) given as arrays. A
-compiled attempt costs about a microsecond per iteration where the generated straight-line
-Python costs tens: with the network's seeds a pose takes 2–5 iterations, so the Python-level
-call overhead, not the arithmetic, is what is left (profiled on the iiwa: 0.11 ms of a 0.16 ms
-solve was in `_fk_jac`, `_solve` and `_error`).
+The one implementation of `SpatialIK`'s attempt (see `spatial_ik`'s docstring: LM on the
+world-frame pose error, limit projection, step cap, stall window with one λ reset), over the
+chain's z-form (`ZChain`: constant origins, each joint about or along its frame's z axis) given as
+arrays (`kernel_layout`). An attempt costs about a microsecond per iteration: with the network's
+seeds a pose takes 2–5 iterations, so the Python-level call overhead, not the arithmetic, is what
+is left of a single-pose solve. numba is a pinned dependency (requirements.txt).
 
-`AVAILABLE` is False when numba does not import; `SpatialIK` then keeps its generated code.
 The first call of each function compiles it (a few seconds; cached on disk next to this file by
 numba's `cache=True`, so later processes load it).
 """
@@ -17,24 +15,9 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
-
-try:  # numba is a pinned dependency; the generated-Python path remains for a venv without it
-    import numba
-    from numba import njit, prange
-
-    AVAILABLE = True
-except ImportError:  # pragma: no cover - exercised only without numba
-    AVAILABLE = False
-    numba = None  # type: ignore[assignment]
-    prange = range  # type: ignore[misc]
-
-    def njit(*args, **kwargs):  # type: ignore[no-redef]
-        def wrap(f):
-            return f
-
-        return wrap(args[0]) if args and callable(args[0]) else wrap
-
+from numba import njit, prange
 
 # Option vector layout (floats, so one array crosses the call boundary instead of ten scalars).
 (
@@ -64,15 +47,6 @@ def option_vector(opt, projections: int = 3) -> np.ndarray:
         ],
         dtype=np.float64,
     )  # fmt: skip
-
-
-def chain_arrays(zchain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(origins (n, 4, 4), prismatic (n,) bool, tip (4, 4)) of a `ZChain`."""
-    return (
-        np.ascontiguousarray(np.stack(zchain.origins), dtype=np.float64),
-        np.array(zchain.prismatic, dtype=np.bool_),
-        np.ascontiguousarray(zchain.tip, dtype=np.float64),
-    )
 
 
 @njit(cache=True)
@@ -428,41 +402,6 @@ def fk_many(origins, prismatic, tip, q, poses):
     jac = np.empty((6, q.shape[1]))
     for i in range(q.shape[0]):
         fk_jac(origins, prismatic, tip, q[i], poses[i], jac, 0)
-
-
-FLAT_INDEX = np.array([3, 7, 11, 0, 1, 2, 4, 5, 6, 8, 9, 10])
-"""Where a 4×4 pose's ravelled entries go in the kernels' flat layout (position, rotation rows)."""
-
-
-@njit(cache=True)
-def all_finite(values) -> bool:
-    for v in values:
-        if not math.isfinite(v):
-            return False
-    return True
-
-
-def checked_flat(target) -> tuple[np.ndarray, np.ndarray]:
-    """(the 4×4 pose as float64, its flat form (12,)), ValueError naming `target` when it is not a
-    4×4 pose of finite values. One pose's check and flattening in about a microsecond: numpy's
-    `np.all(np.isfinite(·))` and the slice copies of `flat_targets` cost ~8 µs here, a third of a
-    served solve."""
-    t = np.asarray(target, dtype=np.float64)
-    if t.shape != (4, 4):
-        raise ValueError(f"target: expected a 4×4 pose, got shape {t.shape}")
-    flat = t.ravel()[FLAT_INDEX]
-    if not all_finite(flat):
-        raise ValueError("target: pose holds non-finite values")
-    return t, flat
-
-
-def flat_targets(targets: np.ndarray) -> np.ndarray:
-    """(N, 4, 4) poses as (N, 12): position, then the rotation row-major (the kernels' layout)."""
-    t = np.asarray(targets, dtype=np.float64)
-    out = np.empty((len(t), 12))
-    out[:, :3] = t[:, :3, 3]
-    out[:, 3:] = t[:, :3, :3].reshape(-1, 9)
-    return out
 
 
 @njit(cache=True)

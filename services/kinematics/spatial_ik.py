@@ -1,13 +1,10 @@
 """Inverse kinematics of a spatial serial chain: damped least squares within joint limits.
 
-Two paths over the same algorithm, both numpy/`math` only (no torch, no transport):
+Each attempt runs in the compiled kernel (`ik_kernel`, numba; no torch, no transport):
 
-- `SpatialIK.solve` — one pose. The per-call overhead of numpy on 6×7 arrays would dominate, so
-  the chain's forward kinematics, geometric Jacobian and the 6×6 damped normal-equation solve are
-  generated once per chain as straight-line Python over floats (`_compile`): constant transforms
-  folded in, zero and unit factors dropped, no loops and no arrays inside an iteration.
-- `SpatialIK.solve_batch` — many poses at once, vectorised numpy over the poses still unsolved
-  (an active set that shrinks as poses converge).
+- `SpatialIK.solve` — one pose: attempts from its seeds in order, then random restarts.
+- `SpatialIK.solve_batch` — many poses at once, in rounds over the poses still unsolved (each
+  round one kernel call over every pose's attempts of that round).
 
 The step is Levenberg–Marquardt on the pose error e = (p* − p, log(R* Rᵀ)) in the world frame:
 dq = Jᵀ (J Jᵀ + λ I)⁻¹ e. λ shrinks after a step that lowers |e|² and grows (the step is retried)
@@ -28,18 +25,15 @@ the geometric Jacobian. Position-only solving drops the three angular rows.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
-from services.kinematics import dls_numpy, ik_kernel
-from services.kinematics.dls_numpy import spd_solve  # noqa: F401 - re-exported
-from services.kinematics.ik_codegen import compile_chain
+from services.kinematics import ik_kernel
+from services.kinematics.dls_options import BatchIKSolution, DLSOptions, IKSolution
+from services.kinematics.kernel_layout import chain_arrays, checked_flat, flat_targets
 from services.kinematics.pose_error import (  # noqa: F401 - re-exported: callers import them from here
-    _log_near_pi,
     _pose_of,
-    _rotvec_scalar,
     as_pose,
     pose_error,
     pose_error_norms,
@@ -48,69 +42,6 @@ from services.kinematics.pose_error import (  # noqa: F401 - re-exported: caller
 )
 from services.kinematics.seed_library import SeedLibrary  # noqa: F401 - re-exported
 from services.kinematics.urdf import SerialChain, ZChain
-
-# ---------------------------------------------------------------------------- results and options
-
-
-@dataclass(frozen=True)
-class DLSOptions:
-    tol_position: float = 1e-5  # m
-    tol_orientation: float = 1e-5  # rad
-    position_only: bool = False
-    # The aim: the position and the tool's z axis along the target's, the rotation about that
-    # axis free (5 constraints: what a 5-joint arm can meet, e.g. a tool camera looking straight
-    # down at a point). Needs the compiled kernel; overrides position_only's three rows.
-    aim: bool = False
-    max_iterations: int = 40  # Jacobian evaluations per attempt
-    damping: float = 1e-2  # initial λ (added to the diagonal of J Jᵀ, m² / rad²)
-    damping_min: float = 1e-12
-    damping_max: float = 1e2  # past this the attempt has stalled
-    damping_up: float = 5.0
-    damping_down: float = 0.1
-    # An attempt whose squared error has not fallen below stall_ratio × what it was stall_window
-    # Jacobian evaluations ago has settled in a local minimum (typically against a joint limit):
-    # a restart from another seed is cheaper than crawling on.
-    stall_window: int = 8
-    stall_ratio: float = 0.5
-    # On the first such stall (or λ past damping_max) λ is reset to `damping` and the attempt goes
-    # on from where it is: a λ grown large while crawling along a limit is often all that holds it.
-    stall_resets: int = 1
-    max_step: float = 1.0  # rad (m for prismatic joints): longer steps are scaled down to this
-
-    def __post_init__(self) -> None:
-        for name in ("tol_position", "tol_orientation", "damping", "damping_min", "damping_max"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive and finite, got {value!r}")
-        if self.max_iterations < 1:
-            raise ValueError(f"max_iterations must be ≥ 1, got {self.max_iterations!r}")
-        if not (self.damping_up > 1 and 0 < self.damping_down < 1):
-            raise ValueError("damping_up must be > 1 and damping_down in (0, 1)")
-
-
-@dataclass
-class IKSolution:
-    q: np.ndarray  # (dof,), within the joint limits
-    ok: bool  # errors within tolerance
-    position_error: float  # m
-    orientation_error: float  # rad, measured (also when solving for position only)
-    iterations: int  # Jacobian evaluations over all attempts
-    attempts: int  # seeds and restarts tried
-
-
-@dataclass
-class BatchIKSolution:
-    q: np.ndarray  # (N, dof)
-    ok: np.ndarray  # (N,) bool
-    position_error: np.ndarray  # (N,)
-    orientation_error: np.ndarray  # (N,)
-    attempts: np.ndarray  # (N,) int
-    iterations: int = 0  # batched Jacobian evaluations (over the active set)
-    stats: dict = field(default_factory=dict)
-
-    @property
-    def solve_rate(self) -> float:
-        return float(np.mean(self.ok)) if len(self.ok) else 0.0
 
 
 def _aim_error(t12: np.ndarray, p12: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -145,25 +76,12 @@ class SpatialIK:
         self.upper = chain.upper.astype(float)
         self.zchain = ZChain.of(chain)
         self.rows = 5 if self.options.aim else 3 if self.options.position_only else 6
-        if self.options.aim and not ik_kernel.AVAILABLE:
-            raise ValueError("aim: solving for an aim needs the compiled kernel (numba)")
-        self._fk, self._fk_jac, self._solve, self._advance = compile_chain(
-            self.zchain,
-            6 if self.rows == 5 else self.rows,  # the aim's generated code serves fk only
-            [float(v) for v in self.lower],
-            [float(v) for v in self.upper],
-            self.options.max_step,
-        )
-        self._lo = [float(v) for v in self.lower]
-        self._hi = [float(v) for v in self.upper]
-        # The compiled attempt (`ik_kernel`), when numba imports: same algorithm, ~10× faster.
-        self.compiled = ik_kernel.AVAILABLE
-        self._arrays = ik_kernel.chain_arrays(self.zchain)
+        self._arrays = chain_arrays(self.zchain)
         self._kopt: dict = {}
         self.projections = 3  # passes of the limit projection per step
         # The batch's later rounds hold the hard poses, whose attempts mostly fail: there an
-        # attempt is cut shorter (a batched iteration waits for its slowest row) and more random
-        # restarts run instead (Panda, 10,000 poses: 0.55 → 0.40 s at the same solve rate).
+        # attempt is cut shorter and more random restarts run instead (Panda, 10,000 poses:
+        # 0.55 → 0.40 s at the same solve rate).
         self.restart_options = replace(
             self.options, max_iterations=min(self.options.max_iterations, 15), stall_resets=0
         )
@@ -172,7 +90,6 @@ class SpatialIK:
         self.first_batch_options = replace(
             self.options, max_iterations=min(self.options.max_iterations, 15)
         )
-        self.batch_projections = 1  # one pass: further passes cost more rows of work than they save
         # numba threads for a batch's attempts (1: the caller's thread only; the pinn service
         # keeps 1, its CPU is shared with the loop's services)
         self.batch_threads = 1
@@ -180,12 +97,13 @@ class SpatialIK:
     # ------------------------------------------------------------ forward kinematics
 
     def fk(self, q) -> np.ndarray:
-        """Tip pose (4, 4) of one configuration (the generated code; agrees with `chain.fk`)."""
-        v = self._fk(*(float(x) for x in q))
-        out = np.eye(4)
-        out[:3, 3] = v[:3]
-        out[:3, :3] = np.reshape(v[3:], (3, 3))
-        return out
+        """Tip pose (4, 4) of one configuration (the kernel's FK; agrees with `chain.fk`)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.dof,):
+            raise ValueError(f"q: expected {self.dof} joint values, got shape {q.shape}")
+        flat = np.empty((1, 12))
+        ik_kernel.fk_many(*self._arrays, q[None], flat)
+        return _pose_of(flat[0])
 
     def fk_batch(self, q) -> np.ndarray:
         """Tip poses (N, 4, 4) of configurations (N, dof), vectorised."""
@@ -199,33 +117,6 @@ class SpatialIK:
 
     # ------------------------------------------------------------ one pose
 
-    def _error(self, target_flat, pose):
-        px, py, pz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = pose
-        tx, ty, tz, a00, a01, a02, a10, a11, a12, a20, a21, a22 = target_flat
-        ex, ey, ez = tx - px, ty - py, tz - pz
-        if self.rows == 3:
-            return (ex, ey, ez), math.sqrt(ex * ex + ey * ey + ez * ez), 0.0
-        if self.rows == 5:  # as `ik_kernel.pose_err_ws`
-            e, theta = _aim_error(
-                np.array([target_flat], dtype=float), np.array([pose], dtype=float)
-            )
-            return tuple(e[0]), math.sqrt(ex * ex + ey * ey + ez * ez), float(theta[0])
-        # R* Rᵀ, row-major
-        wx, wy, wz = _rotvec_scalar(
-            a00 * r00 + a01 * r01 + a02 * r02, a00 * r10 + a01 * r11 + a02 * r12, a00 * r20 + a01 * r21 + a02 * r22,
-            a10 * r00 + a11 * r01 + a12 * r02, a10 * r10 + a11 * r11 + a12 * r12, a10 * r20 + a11 * r21 + a12 * r22,
-            a20 * r00 + a21 * r01 + a22 * r02, a20 * r10 + a21 * r11 + a22 * r12, a20 * r20 + a21 * r21 + a22 * r22,
-        )  # fmt: skip
-        return (
-            (ex, ey, ez, wx, wy, wz),
-            math.sqrt(ex * ex + ey * ey + ez * ez),
-            math.sqrt(wx * wx + wy * wy + wz * wz),
-        )
-
-    def _refine_python_reference(self, target_flat, q0):
-        """The generated-Python attempt, whatever `compiled` says (the kernels' reference)."""
-        return dls_numpy.refine_python(self, target_flat, q0)
-
     def _kernel_options(self, opt: DLSOptions, projections: int) -> np.ndarray:
         key = (opt, projections)
         vec = self._kopt.get(key)
@@ -234,21 +125,19 @@ class SpatialIK:
         return vec
 
     def _refine(self, target_flat, q0):
-        """One LM attempt from q0 (a list, clamped here): (q, ok, pos_err, rot_err, iterations)."""
-        if self.compiled:
-            q = np.empty(self.dof)
-            o, p, t = self._arrays
-            ok, ep, er, it = ik_kernel.refine(
-                o, p, t, self.lower, self.upper, np.asarray(target_flat, dtype=float),
-                np.asarray(q0, dtype=float), self._kernel_options(self.options, self.projections),
-                self.rows, q,
-            )  # fmt: skip
-            return q, ok, ep, er, it
-        return dls_numpy.refine_python(self, target_flat, q0)
+        """One LM attempt from q0 (clamped here): (q, ok, pos_err, rot_err, iterations)."""
+        q = np.empty(self.dof)
+        o, p, t = self._arrays
+        ok, ep, er, it = ik_kernel.refine(
+            o, p, t, self.lower, self.upper, np.asarray(target_flat, dtype=float),
+            np.asarray(q0, dtype=float), self._kernel_options(self.options, self.projections),
+            self.rows, q,
+        )  # fmt: skip
+        return q, ok, ep, er, it
 
     def first_converged(self, target12: np.ndarray, seeds: np.ndarray) -> IKSolution:
-        """Attempts (compiled) from `seeds` (K, dof) in order until one converges, for a target in
-        `ik_kernel.flat_targets` form; the lowest-error attempt with `ok` False if none does."""
+        """Attempts from `seeds` (K, dof) in order until one converges, for a target in
+        `kernel_layout.flat_targets` form; the lowest-error attempt with `ok` False if none does."""
         q = np.empty(self.dof)
         o, p, t = self._arrays
         attempts, ok, ep, er, it = ik_kernel.first_converged(
@@ -261,33 +150,27 @@ class SpatialIK:
 
     def seed_cost(self, target, q) -> float:
         """|e|² of the pose error at q (clamped), the quantity the steps lower (m² + rad²)."""
-        target = as_pose(target)
-        return self.flat_cost(
-            pose_flat(target),
-            [min(max(float(v), lo), hi) for v, lo, hi in zip(q, self._lo, self._hi)],
-        )
+        return self.flat_cost(pose_flat(as_pose(target)), q)
 
     def refine(self, target, q0) -> IKSolution:
         """One attempt from `q0` (clamped into the limits first)."""
         target = as_pose(target)
-        q, ok, ep, er, it = self._refine(pose_flat(target), [float(v) for v in q0])
+        q, ok, ep, er, it = self._refine(pose_flat(target), q0)
         return IKSolution(
             np.array(q), ok, ep, self._orientation_error(target, q) if self.rows == 3 else er, it, 1
         )
 
     def _orientation_error(self, target, q) -> float:
         """The orientation error at q (within the limits), also where only the position is
-        solved for (reported): compiled, ~1 µs, where the generated FK and numpy's log map took
-        ~40 µs, most of a position-only solve."""
-        if self.compiled:
-            o, p, t = self._arrays
-            t12 = ik_kernel.checked_flat(target)[1]
-            return float(
-                ik_kernel.errors_at(
-                    o, p, t, self.lower, self.upper, t12, np.asarray(q, dtype=float), 6
-                )[2]
-            )
-        return float(pose_error_norms(target, self.fk(q))[1])
+        solved for (reported): compiled, ~1 µs, where numpy's FK and log map took ~40 µs, most
+        of a position-only solve."""
+        o, p, t = self._arrays
+        t12 = checked_flat(target)[1]
+        return float(
+            ik_kernel.errors_at(
+                o, p, t, self.lower, self.upper, t12, np.asarray(q, dtype=float), 6
+            )[2]
+        )
 
     def solve(
         self,
@@ -305,10 +188,10 @@ class SpatialIK:
         Stops at the first `solutions` converged attempts and returns the one nearest (Euclidean,
         rad) to `q_current` (the first converged one when `q_current` is None). When none
         converges, the attempt with the lowest error is returned with `ok` False."""
-        target, flat = ik_kernel.checked_flat(target)
+        target, flat = checked_flat(target)
         return self.solve_checked(
             target,
-            flat if self.compiled else pose_flat(target),
+            flat,
             seeds,
             q_current,
             restarts=restarts,
@@ -319,8 +202,9 @@ class SpatialIK:
     def solve_checked(
         self, target, flat, seeds, q_current, *, restarts: int, solutions: int, rng
     ) -> IKSolution:
-        """`solve` for a target already validated, with its `pose_flat` (callers that also use
-        the flat form, like the PINN's hybrid solve, skip a second validation)."""
+        """`solve` for a target already validated, with its flat form (`pose_flat` or
+        `kernel_layout.checked_flat`'s; callers that also use the flat form, like the PINN's
+        hybrid solve, skip a second validation)."""
         current = None if q_current is None else [float(v) for v in q_current]
         found: list[tuple] = []
         best = None
@@ -333,7 +217,7 @@ class SpatialIK:
                 yield generator.uniform(self.lower, self.upper)
 
         for seed in attempts_from():
-            q, ok, ep, er, it = self._refine(flat, [float(v) for v in seed])
+            q, ok, ep, er, it = self._refine(flat, seed)
             iterations += it
             attempts += 1
             if ok:
@@ -359,9 +243,14 @@ class SpatialIK:
         return IKSolution(np.array(q), ok, ep, er, iterations, attempts)
 
     def flat_cost(self, flat, q) -> float:
-        """|e|² at q (a sequence within the limits) for a target in `pose_flat` form."""
-        e, _, _ = self._error(flat, self._fk(*q))
-        return sum(v * v for v in e)
+        """|e|² at q (clamped into the limits) for a target in flat form (`pose_flat`)."""
+        o, p, t = self._arrays
+        return float(
+            ik_kernel.errors_at(
+                o, p, t, self.lower, self.upper, np.asarray(flat, dtype=float),
+                np.asarray(q, dtype=float), self.rows,
+            )[0]
+        )  # fmt: skip
 
     # ------------------------------------------------------------ many poses
 
@@ -400,7 +289,7 @@ class SpatialIK:
             e = targets[:, :3, 3] - pose[:, :3, 3]
             return e, np.sqrt(np.einsum("ni,ni->n", e, e)), np.zeros(len(e))
         if self.rows == 5:
-            e, theta = _aim_error(ik_kernel.flat_targets(targets), ik_kernel.flat_targets(pose))
+            e, theta = _aim_error(flat_targets(targets), flat_targets(pose))
             return e, np.sqrt(np.einsum("ni,ni->n", e[:, :3], e[:, :3])), theta
         e = pose_error(targets, pose)
         ep = np.sqrt(np.einsum("ni,ni->n", e[:, :3], e[:, :3]))
@@ -408,21 +297,19 @@ class SpatialIK:
         return e, ep, er
 
     def _batch_refine(self, targets: np.ndarray, q0: np.ndarray, opt: DLSOptions | None = None):
-        """One LM attempt for every row (vectorised over the rows still active: converged,
-        stalled or exhausted rows leave). Returns q, ok, pos_err, rot_err, batched iterations."""
+        """One LM attempt for every row, in one kernel call (on `batch_threads` of numba's).
+        Returns q, ok, pos_err, rot_err, and the iterations summed over the rows."""
         opt = opt or self.options
         n = len(targets)
-        if self.compiled:
-            o, p, t = self._arrays
-            q = np.empty((n, self.dof))
-            ok, ep, er = np.empty(n, dtype=bool), np.empty(n), np.empty(n)
-            total = ik_kernel.refine_rows(
-                self.batch_threads, o, p, t, self.lower, self.upper, ik_kernel.flat_targets(targets),
-                np.ascontiguousarray(q0, dtype=float),
-                self._kernel_options(opt, self.projections), self.rows, q, ok, ep, er,
-            )  # fmt: skip
-            return q, ok, ep, er, total
-        return dls_numpy.batch_refine(self, targets, q0, opt)
+        o, p, t = self._arrays
+        q = np.empty((n, self.dof))
+        ok, ep, er = np.empty(n, dtype=bool), np.empty(n), np.empty(n)
+        total = ik_kernel.refine_rows(
+            self.batch_threads, o, p, t, self.lower, self.upper, flat_targets(targets),
+            np.ascontiguousarray(q0, dtype=float),
+            self._kernel_options(opt, self.projections), self.rows, q, ok, ep, er,
+        )  # fmt: skip
+        return q, ok, ep, er, total
 
     def solve_batch(
         self,
@@ -442,9 +329,9 @@ class SpatialIK:
         first; default: the mid-limit pose): the first seed of every pose, then for the poses still
         unsolved the next seeds, several at once, and so on; then uniformly random configurations,
         several at once, until `restarts` of them were tried. A round tries at least `width` seeds
-        per pose (random ones) and as many more as keep it within `row_budget` attempts: a batched
-        iteration costs about the same for a few rows as for a few thousand, so the last hard
-        poses get many restarts in one round rather than one round each. Of the attempts of one
+        per pose (random ones) and as many more as keep it within `row_budget` attempts: a round
+        has a fixed cost (the kernel call and the numpy around it), so the last hard poses get
+        many restarts in one round rather than one round each. Of the attempts of one
         round the first converged in order is kept, so preference holds within a round too.
 
         `more_seeds(indices) -> (len(indices), K2, dof)`, when given, is asked once, when the

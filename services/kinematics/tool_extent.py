@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from services.kinematics.urdf import joint_link, origin_transform
-from services.kinematics.urdf_arm import resolve_resource
+from services.kinematics.urdf_files import resolve_resource
 
 CLEARANCE_M = 0.02
 """Eye beyond the farthest carried point: the render's 1 cm near plane, and 1 cm to spare."""

@@ -12,21 +12,18 @@ the bus (`UrdfArm.key`): two processes that load the same text agree on the arm 
 comparing files.
 
 `chain_record` / `chain_misfit` let a model trained on one chain be checked against a robot's
-description; `random_chain_urdf` makes arms for tests and benchmarks. Pure: numpy and
-xml.etree only (the `xacro` package is imported when a xacro is read). Metres and radians.
+description. Reading files (xacro, `package://` meshes) is `urdf_files`'s; random arms for tests
+and benchmarks are `random_arm`'s. Pure: numpy and xml.etree only. Metres and radians.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-import os
-import re
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from urllib.parse import unquote, urlparse
 
 import numpy as np
 
@@ -37,7 +34,6 @@ KNOWN_TYPES = (*MOVABLE, "fixed", "floating", "planar")
 LIMITED = ("revolute", "prismatic")  # the URDF spec requires a <limit> for these
 LIMIT_ATTRIBUTES = ("lower", "upper", "velocity", "effort")
 MAX_LISTED = 20  # names listed in one message before it is cut with "…"
-PACKAGE_PATH_VARIABLES = ("PINNBOT_URDF_PACKAGE_PATH", "ROS_PACKAGE_PATH")
 
 
 class UrdfError(ValueError):
@@ -73,80 +69,6 @@ class UrdfArm:
     @property
     def tip(self) -> str:
         return self.chain.tip
-
-
-# ---------------------------------------------------------------- reading files
-
-
-def read_urdf_text(path: str | Path, xacro_args: Mapping[str, str] | None = None) -> str:
-    """The URDF text of a .urdf file, or of a xacro after processing it with `xacro_args`."""
-    path = Path(path)
-    if not path.is_file():
-        raise UrdfError(f"no URDF file at {path}")
-    text = path.read_text(encoding="utf-8")
-    if not _is_xacro(path, text):
-        return text
-    return _run_xacro(path, xacro_args or {})
-
-
-def _is_xacro(path: Path, text: str) -> bool:
-    if path.suffix == ".xacro":
-        return True
-    # Some xacros are saved as .urdf; they declare the namespace and then use it.
-    if "xmlns:xacro" not in text:
-        return False
-    if "${" in text or "$(" in text:
-        return True
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError:
-        return False  # let parse_urdf_arm report the XML error on the text itself
-    return any(_namespace(element.tag).endswith("xacro") for element in root.iter())
-
-
-def _namespace(tag) -> str:
-    return tag[1:].split("}", 1)[0] if isinstance(tag, str) and tag.startswith("{") else ""
-
-
-def _run_xacro(path: Path, xacro_args: Mapping[str, str]) -> str:
-    try:
-        import xacro
-    except ImportError as exc:
-        raise UrdfError(f"{path} is a xacro, and the xacro package is not installed") from exc
-    try:
-        # Always pass mappings: xacro keeps its args in module state between calls.
-        document = xacro.process_file(str(path), mappings=dict(xacro_args))
-    except Exception as exc:  # xacro raises its own, XML and evaluation errors alike
-        raise UrdfError(f"xacro failed on {path}: {exc}") from exc
-    return document.toprettyxml(indent="  ")
-
-
-def parse_xacro_args(text: str) -> dict[str, str]:
-    """`"a:=1 b:=two"` or `"a=1,b=two"` -> {"a": "1", "b": "two"}."""
-    args: dict[str, str] = {}
-    for item in re.split(r"[,\s]+", text.strip()):
-        if not item:
-            continue
-        separator = ":=" if ":=" in item else "="
-        key, found, value = item.partition(separator)
-        if not found or not re.fullmatch(r"[A-Za-z_][\w.\-/]*", key):
-            raise UrdfError(f"xacro argument {item!r} is not NAME:=VALUE (or NAME=VALUE)")
-        args[key] = value
-    return args
-
-
-def load_urdf_arm(
-    path: str | Path, tip: str | None = None, xacro_args: Mapping[str, str] | None = None
-) -> UrdfArm:
-    """The arm of a .urdf or .xacro file; relative mesh paths resolve against its folder."""
-    path = Path(path)
-    text = read_urdf_text(path, xacro_args)
-    return parse_urdf_arm(text, tip, base_dir=path.resolve().parent, name=_file_stem(path))
-
-
-def _file_stem(path: Path) -> str:
-    """The name without .urdf / .xacro: arm.urdf.xacro, arm.urdf and arm.xacro are all "arm"."""
-    return path.name.removesuffix(".xacro").removesuffix(".urdf")
 
 
 # ---------------------------------------------------------------- parsing and checking
@@ -409,53 +331,6 @@ def _listing(names: Sequence[str]) -> str:
     return shown + (", …" if len(names) > MAX_LISTED else "")
 
 
-# ---------------------------------------------------------------- resources (meshes)
-
-
-def resolve_resource(
-    filename: str, base_dir: Path | None, package_path: Sequence[str] | None = None
-) -> Path | None:
-    """The file a URDF's `filename` (mesh, texture) names, or None if there is none."""
-    if filename.startswith("package://"):
-        package, _, rest = filename[len("package://") :].partition("/")
-        folders = _package_folders() if package_path is None else [f for f in package_path if f]
-        for candidate in _package_candidates(package, rest, folders):
-            if candidate.is_file():
-                return candidate
-        # Then as PyBullet reads it, beside the file: `package://meshes/...` in its own Panda.
-        beside = Path(base_dir) / package / rest if base_dir is not None else None
-        return beside if beside is not None and beside.is_file() else None
-    if filename.startswith("file://"):
-        path = Path(unquote(urlparse(filename).path))
-    else:
-        path = Path(filename)
-        if not path.is_absolute():
-            if base_dir is None:
-                return None  # text from elsewhere: nothing to resolve a relative path against
-            path = Path(base_dir) / path
-    return path if path.is_file() else None
-
-
-def _package_folders() -> list[str]:
-    """Read now, not at import: a test or launcher may set the variables after."""
-    folders: list[str] = []
-    for variable in PACKAGE_PATH_VARIABLES:
-        folders += [f for f in os.environ.get(variable, "").split(":") if f]
-    return folders
-
-
-def _package_candidates(package: str, rest: str, folders: Sequence[str]):
-    for folder in map(Path, folders):
-        yield folder / package / rest
-        if folder.name == package:  # ROS_PACKAGE_PATH entries are often the package itself
-            yield folder / rest
-        # A workspace (ws/src/pkg, ws/src/repo/pkg): only folders that are ROS packages.
-        for pattern in (f"*/{package}", f"*/*/{package}"):
-            for found in sorted(folder.glob(pattern)):
-                if (found / "package.xml").is_file():
-                    yield found / rest
-
-
 # ---------------------------------------------------------------- comparing chains
 
 
@@ -524,128 +399,3 @@ def _fmt(values: np.ndarray) -> str:
     if values.ndim == 0:
         return f"{float(values):.6g}"
     return "[" + ", ".join(_fmt(v) for v in values) + "]"
-
-
-# ---------------------------------------------------------------- generated arms
-
-
-def random_chain_urdf(
-    rng: np.random.Generator, dof: int, *, prismatic: int = 0, name: str = "random_arm"
-) -> str:
-    """A random serial arm for tests and benchmarks: `dof` movable joints from "base_link"
-    through "link_1".."link_<dof>" to a fixed "tool0" leaf, `prismatic` of them sliding."""
-    if dof < 1 or not 0 <= prismatic <= dof:
-        raise ValueError(
-            f"need dof >= 1 and 0 <= prismatic <= dof, got dof={dof}, prismatic={prismatic}"
-        )
-    sliding = {int(i) for i in rng.choice(dof, size=prismatic, replace=False)}
-    robot = ET.Element("robot", name=name)
-    _add_link(robot, "base_link", rng)
-    parent = "base_link"
-    for index in range(dof):
-        child = f"link_{index + 1}"
-        _add_link(robot, child, rng)
-        kind = "prismatic" if index in sliding else "revolute"
-        joint = _add_joint(
-            robot, f"joint_{index + 1}", kind, parent, child, *_random_origin(rng, index)
-        )
-        ET.SubElement(joint, "axis", xyz=_numbers(_random_axis(rng)))
-        ET.SubElement(joint, "limit", _random_limits(rng, kind, index))
-        parent = child
-    _add_link(robot, "tool0", rng, size=0.02)
-    tool_offset = np.array([0.0, 0.0, rng.uniform(0.02, 0.12)])
-    _add_joint(robot, "tool0_joint", "fixed", parent, "tool0", tool_offset, np.zeros(3))
-    ET.indent(robot)
-    return ET.tostring(robot, encoding="unicode") + "\n"
-
-
-def _add_joint(robot, name, kind, parent, child, xyz, rpy) -> ET.Element:
-    joint = ET.SubElement(robot, "joint", name=name, type=kind)
-    ET.SubElement(joint, "parent", link=parent)
-    ET.SubElement(joint, "child", link=child)
-    ET.SubElement(joint, "origin", xyz=_numbers(xyz), rpy=_numbers(rpy))
-    return joint
-
-
-def _random_origin(rng: np.random.Generator, index: int) -> tuple[np.ndarray, np.ndarray]:
-    """Where joint `index` sits in its parent link: 0.05..0.35 m on, mostly along the link's z."""
-    length = rng.uniform(0.05, 0.35)
-    if index == 0:
-        return np.array([0.0, 0.0, length]), np.zeros(3)  # on the base's z: the arm stands on it
-    direction = np.array([rng.normal(0.0, 0.3), rng.normal(0.0, 0.3), 1.0])
-    # Quarter turns, as real arms alternate their axes; most links keep their frame.
-    rpy = rng.choice([0.0, math.pi / 2, -math.pi / 2], size=3, p=[0.6, 0.2, 0.2])
-    return length * direction / np.linalg.norm(direction), rpy
-
-
-def _random_axis(rng: np.random.Generator) -> np.ndarray:
-    """A unit axis near one of the link's own axes (exactly on it a third of the time)."""
-    while True:
-        axis = np.zeros(3)
-        axis[rng.integers(3)] = rng.choice([-1.0, 1.0])
-        axis += rng.normal(0.0, rng.choice([0.0, 0.1, 0.3]), 3)
-        norm = np.linalg.norm(axis)
-        if norm > 0.5:  # noise can all but cancel the axis; draw again rather than divide by ~0
-            return axis / norm
-
-
-def _random_limits(rng: np.random.Generator, kind: str, index: int) -> dict[str, str]:
-    if kind == "prismatic":
-        lower, upper = 0.0, rng.uniform(0.1, 0.3)
-        velocity = rng.uniform(0.2, 1.0)  # m/s
-    else:
-        width = rng.uniform(2.0, 2 * math.pi - 0.2)
-        lower = rng.uniform(-math.pi + 0.05, math.pi - 0.05 - width)  # inside (-pi, pi)
-        upper = lower + width
-        velocity = rng.uniform(1.0, 3.0)  # rad/s
-    effort = 300.0 * 0.6**index * rng.uniform(0.5, 1.0)  # joints near the base carry the most
-    return {
-        "lower": _number(lower),
-        "upper": _number(upper),
-        "velocity": _number(velocity),
-        "effort": _number(effort),
-    }
-
-
-def _add_link(
-    robot: ET.Element, name: str, rng: np.random.Generator, size: float | None = None
-) -> None:
-    """A link with a cylinder or box body, the same for visual and collision, and its inertia."""
-    link = ET.SubElement(robot, "link", name=name)
-    mass = rng.uniform(0.3, 4.0) if size is None else 0.05
-    if size is None and rng.random() < 0.5:
-        radius, length = rng.uniform(0.03, 0.06), rng.uniform(0.05, 0.3)
-        shape = ("cylinder", {"radius": _number(radius), "length": _number(length)})
-        across = mass * (3 * radius**2 + length**2) / 12
-        inertia = (across, across, mass * radius**2 / 2)
-    else:
-        sides = np.full(3, size) if size is not None else rng.uniform(0.04, 0.2, 3)
-        shape = ("box", {"size": _numbers(sides)})
-        x, y, z = sides**2
-        inertia = (mass * (y + z) / 12, mass * (x + z) / 12, mass * (x + y) / 12)
-    inertial = ET.SubElement(link, "inertial")
-    ET.SubElement(inertial, "origin", xyz="0 0 0", rpy="0 0 0")
-    ET.SubElement(inertial, "mass", value=_number(mass))
-    ixx, iyy, izz = inertia
-    ET.SubElement(
-        inertial,
-        "inertia",
-        ixx=_number(ixx),
-        ixy="0",
-        ixz="0",
-        iyy=_number(iyy),
-        iyz="0",
-        izz=_number(izz),
-    )
-    for part in ("visual", "collision"):
-        element = ET.SubElement(link, part)
-        ET.SubElement(element, "origin", xyz="0 0 0", rpy="0 0 0")
-        ET.SubElement(ET.SubElement(element, "geometry"), shape[0], shape[1])
-
-
-def _number(value: float) -> str:
-    return repr(float(value))  # shortest text that reads back as the same double
-
-
-def _numbers(values) -> str:
-    return " ".join(_number(v) for v in values)

@@ -40,8 +40,8 @@ from services.common.messages import ObjectShape, SceneAppearance
 from services.perception.camera_model import back_project, project
 from services.sim_robot.camera import CameraSpec
 from services.sim_robot.config import SimRobotSettings
+from services.sim_robot.planar_world import ArmWorld
 from services.sim_robot.scene import object_visual, texture_colours
-from services.sim_robot.world import ArmWorld
 
 SHAPES: tuple[ObjectShape, ...] = ("sphere", "cube", "cylinder")
 SCENARIOS = ("mixed", "objects", "plain", "light", "distractors", "texture", "partial", "absent")

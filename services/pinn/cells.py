@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 
 def scene_of(obstacles: ObstacleSet | None, base_position=(0.0, 0.0, 0.0)) -> Scene:
     """The collision scene of a robot's obstacles (world frame) in its base frame."""
-    from services.kinematics.collision import Obstacle, Scene
+    from services.kinematics.collision_scene import Obstacle, Scene
 
     base = np.asarray(base_position, dtype=float)
     if obstacles is None:

@@ -216,7 +216,7 @@ def _train_config(a: argparse.Namespace) -> TrainConfig:
 def _urdf_config(a: argparse.Namespace) -> TrainConfig:
     """The job config for `--urdf`: the file read and checked (UrdfError naming what is wrong)."""
     from services.common.robots import spec_chain
-    from services.kinematics.urdf_arm import parse_xacro_args, read_urdf_text
+    from services.kinematics.urdf_files import parse_xacro_args, read_urdf_text
 
     text = read_urdf_text(a.urdf, parse_xacro_args(a.xacro_args) if a.xacro_args else None)
     spec = UrdfSpec(urdf=text, name=a.urdf.name.split(".")[0] or "arm", tip_link=a.tip)

@@ -40,13 +40,15 @@ import numpy as np
 from services.common.messages import CameraIntrinsics
 from services.kinematics import arms, tool_camera, workspace
 from services.kinematics.urdf import BUNDLED, bundled_urdf_path
-from services.kinematics.urdf_arm import parse_urdf_arm, parse_xacro_args, read_urdf_text
+from services.kinematics.urdf_arm import parse_urdf_arm
+from services.kinematics.urdf_files import parse_xacro_args, read_urdf_text
 from services.sim_robot import urdf_meshes
 from services.sim_robot.camera import NEAR_M, Camera, CameraSpec
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.pid import PIDGains
+from services.sim_robot.planar_world import ArmWorld
 from services.sim_robot.urdf_meshes import loadable_urdf
-from services.sim_robot.world import ArmWorld, SceneError, TableWorld
+from services.sim_robot.world import SceneError, TableWorld
 
 log = logging.getLogger("services.sim_robot")
 

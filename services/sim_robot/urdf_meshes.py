@@ -2,7 +2,7 @@
 
 PyBullet resolves a mesh's filename relative to the file it loads and knows nothing of
 `package://`: the text it is given has every mesh resolved to an absolute path
-(`urdf_arm.resolve_resource`: the URDF's folder, `PINNBOT_URDF_PACKAGE_PATH`, `ROS_PACKAGE_PATH`).
+(`urdf_files.resolve_resource`: the URDF's folder, `PINNBOT_URDF_PACKAGE_PATH`, `ROS_PACKAGE_PATH`).
 A mesh that cannot be found, or is of a format PyBullet does not read, never fails the robot: that
 geometry is drawn as a capsule from the link's frame to its first child joint's origin (a sphere
 on a link with no child), and the caller logs one warning naming each such file.
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.kinematics.urdf_arm import resolve_resource
+from services.kinematics.urdf_files import resolve_resource
 
 READABLE = {".obj", ".stl", ".dae"}
 """The mesh formats PyBullet's URDF loader reads."""

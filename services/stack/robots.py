@@ -64,7 +64,7 @@ def parse_urdf_robot(robot_id: str, rest: str, item: str) -> RobotSpec:
     """`PATH[:TIP][?XACRO_ARGS]` of a user's arm: the file read and checked (its key computed as
     sim_robot will: `services.kinematics.arms`), ValueError naming what is wrong."""
     from services.kinematics import arms
-    from services.kinematics.urdf_arm import parse_xacro_args, read_urdf_text
+    from services.kinematics.urdf_files import parse_xacro_args, read_urdf_text
 
     path_tip, _, xacro_args = rest.partition("?")
     path, colon, tip = path_tip.rpartition(":")

@@ -7,8 +7,9 @@
 The router is a Python Zenoh session in router mode in its own process
 (`python -m services.stack --router-only`), so that a fault test can kill and
 restart it like any service. Each service is `python -m services.<name>` in its own process group
-(`start_new_session=True`); `stop()` sends SIGTERM to every group, then SIGKILL to those still
+(`process.StackProcess`); `stop()` sends SIGTERM to every group, then SIGKILL to those still
 alive after the grace period, the router last so that the services can close their sessions.
+`wait_ready` polls the bus until every service is there (`readiness`).
 
 The services run as Zenoh peers that connect to the router and listen on a loopback port of
 their own: the router tells each about the others, and they then talk directly, which halves the
@@ -32,20 +33,17 @@ import contextlib
 import logging
 import os
 import signal
-import subprocess
 import sys
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 from typing import Self
 
 from services.common import access, keys
+from services.stack import readiness
+from services.stack.process import PROJECT_ROOT, StackProcess
 from services.stack.robots import PER_ROBOT, RobotSpec, process_name, robot_env, robots_env
 
 log = logging.getLogger(__name__)
-
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
 SERVICES = ("pinn", "sim_robot", "perception", "orchestrator", "gateway")
 """Start order: pinn first, it is the slowest to be ready (torch, and the first model)."""
 ROUTER = "router"
@@ -80,70 +78,6 @@ def services_from_env(env: dict[str, str] | None = None) -> tuple[str, ...]:
         if value in _TRUE:
             chosen.append(service)
     return tuple(chosen)
-
-
-class _Process:
-    def __init__(
-        self, name: str, cmd: list[str], env: dict[str, str], log_path: Path | None
-    ) -> None:
-        self.name = name
-        self.cmd = cmd
-        self.env = env
-        self.log_path = log_path
-        self.proc: subprocess.Popen | None = None
-        self._log = None
-
-    def start(self) -> None:
-        if self.log_path is not None:
-            self.log_path.parent.mkdir(parents=True, exist_ok=True)
-            self._log = open(self.log_path, "ab")  # noqa: SIM115 - the process writes it until close_log()
-        out = self._log if self._log is not None else None
-        self.proc = subprocess.Popen(
-            self.cmd,
-            cwd=PROJECT_ROOT,
-            env=self.env,
-            stdin=subprocess.DEVNULL,
-            stdout=out,
-            stderr=subprocess.STDOUT if out is not None else None,
-            start_new_session=True,
-        )
-
-    @property
-    def pid(self) -> int | None:
-        return self.proc.pid if self.proc is not None else None
-
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def signal(self, sig: int) -> None:
-        if self.alive():
-            try:
-                os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                pass
-
-    def wait(self, timeout: float) -> bool:
-        """True if the process has ended within `timeout`."""
-        if self.proc is None:
-            return True
-        try:
-            self.proc.wait(timeout)
-            return True
-        except subprocess.TimeoutExpired:
-            return False
-
-    def close_log(self) -> None:
-        if self._log is not None:
-            self._log.close()
-            self._log = None
-
-    def tail(self, chars: int = 4000) -> str:
-        if self.log_path is None:
-            return ""
-        try:
-            return self.log_path.read_text(errors="replace")[-chars:]
-        except OSError:
-            return ""
 
 
 class EmbeddedStack:
@@ -221,8 +155,8 @@ class EmbeddedStack:
             # Peers listen too, on a loopback port of their own, so that the others reach them directly.
             service_env["PINNBOT_ZENOH_LISTEN"] = f"{scheme}/127.0.0.1:0"
         service_env.update(env or {})
-        self._processes: dict[str, _Process] = {
-            ROUTER: _Process(
+        self._processes: dict[str, StackProcess] = {
+            ROUTER: StackProcess(
                 ROUTER,
                 [
                     python,
@@ -246,15 +180,17 @@ class EmbeddedStack:
         for name in self.services:
             cmd = [python, "-m", f"services.{name}"]
             if not self.robots:
-                self._processes[name] = _Process(name, cmd, dict(service_env), self._log_path(name))
+                self._processes[name] = StackProcess(
+                    name, cmd, dict(service_env), self._log_path(name)
+                )
             elif name in PER_ROBOT:
                 for r in self.robots:
                     pname = process_name(name, r.robot_id)
-                    self._processes[pname] = _Process(
+                    self._processes[pname] = StackProcess(
                         pname, cmd, {**service_env, **robot_env(r)}, self._log_path(pname)
                     )
             else:
-                self._processes[name] = _Process(
+                self._processes[name] = StackProcess(
                     name, cmd, {**service_env, **robots_env(self.robots)}, self._log_path(name)
                 )
             if name == "pinn":
@@ -262,13 +198,13 @@ class EmbeddedStack:
                 first = self._processes["pinn"]
                 for i in range(1, pinn_replicas):
                     pname = pinn_process(str(i))
-                    self._processes[pname] = _Process(
+                    self._processes[pname] = StackProcess(
                         pname, cmd, {**first.env, "PINNBOT_INSTANCE": str(i)}, self._log_path(pname)
                     )
         self._session = None
         self._started = False
 
-    def _proc(self, name: str) -> _Process:
+    def _proc(self, name: str) -> StackProcess:
         """The process `name`; a per-robot service's plain name is the first robot's."""
         if name not in self._processes and name in PER_ROBOT and self.robots:
             name = process_name(name, self.robot)
@@ -341,7 +277,7 @@ class EmbeddedStack:
         self._stop_all([self._processes[ROUTER]])
         self._started = False
 
-    def _stop_all(self, processes: list[_Process]) -> None:
+    def _stop_all(self, processes: list[StackProcess]) -> None:
         for p in processes:
             p.signal(signal.SIGTERM)
         deadline = time.monotonic() + self.stop_grace_s
@@ -422,81 +358,15 @@ class EmbeddedStack:
                 raise StackError(f"{name} exited with code {p.proc.returncode}\n{p.tail()}")
 
     def missing(self) -> list[str]:
-        """What keeps the stack from being ready (empty when ready)."""
-        session = self.session
-        present, instances = set(), set()
-        for reply in session.liveliness().get(keys.alive(), timeout=1.0):
-            if reply.ok is not None:
-                parts = str(reply.ok.key_expr).split("/")
-                if len(parts) >= 4:
-                    present.add(parts[2])
-                    instances.add((parts[2], "/".join(parts[3:])))
-        missing = [f"{name} liveliness" for name in self.services if name not in present]
-        if self.robots:
-            missing += [
-                f"{process_name(name, r.robot_id)} liveliness"
-                for name in self.services
-                if name in PER_ROBOT
-                for r in self.robots
-                if name in present and (name, r.robot_id) not in instances
-            ]
-        if self.pinn_replicas > 1:
-            missing += [
-                f"pinn replica {i} liveliness"
-                for i in range(self.pinn_replicas)
-                if ("pinn", str(i)) not in instances
-            ]
-        if "pinn" in present:
-            missing += self._models_missing(session)
-        if "gateway" in self.services and "gateway" in present:
-            try:
-                with urllib.request.urlopen(f"{self.base_url}/healthz", timeout=1.0) as response:
-                    if response.status != 200:
-                        missing.append(f"gateway /healthz ({response.status})")
-            except (urllib.error.URLError, OSError) as exc:
-                missing.append(f"gateway /healthz ({exc})")
-        return missing
-
-    def _models_missing(self, session) -> list[str]:
-        """Each robot without a deployed model, or (several robots) without one that fits it."""
-        import zenoh
-
-        from services.common.messages import ModelList, RobotDescription
-        from services.common.robots import misfit
-
-        listing = ModelList()
-        for reply in session.get(keys.pinn_models("list"), timeout=2.0):
-            if reply.ok is not None:
-                try:
-                    listing = ModelList.model_validate_json(reply.ok.payload.to_bytes())
-                except ValueError:
-                    pass
-        robots = [r.robot_id for r in self.robots] if self.robots else [self.robot]
-        descriptions = {}
-        if self.robots:
-            for reply in session.get(
-                keys.description("*"),
-                timeout=1.0,
-                target=zenoh.QueryTarget.ALL,
-                consolidation=zenoh.ConsolidationMode.NONE,
-            ):
-                if reply.ok is not None:
-                    try:
-                        d = RobotDescription.model_validate_json(reply.ok.payload.to_bytes())
-                        descriptions[d.robot] = d
-                    except ValueError:
-                        pass
-        infos = {m.model_id: m for m in listing.models}
-        missing = []
-        for robot in robots:
-            model_id = listing.deployed.get(robot)
-            if not model_id:
-                missing.append(f"a model deployed for {robot}")
-            elif self.robots and (robot not in descriptions or model_id not in infos):
-                missing.append(f"the description of {robot} and its model")
-            elif self.robots and misfit(infos[model_id].robot, descriptions[robot]) is not None:
-                missing.append(f"a model that fits {robot}")
-        return missing
+        """What keeps the stack from being ready (empty when ready; `readiness.missing`)."""
+        return readiness.missing(
+            self.session,
+            services=self.services,
+            robots=self.robots,
+            robot=self.robot,
+            pinn_replicas=self.pinn_replicas,
+            base_url=self.base_url,
+        )
 
     def wait_ready(self, timeout: float = 120.0, interval: float = 0.25) -> None:
         """Until every service's liveliness token is present and a model is deployed for the robot

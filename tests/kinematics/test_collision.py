@@ -21,20 +21,14 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from services.kinematics import arms
-from services.kinematics import collision_kernel as kernel
-from services.kinematics.collision import (
-    CollisionChecker,
-    CollisionModel,
-    Contact,
-    Obstacle,
-    Scene,
-)
+from services.kinematics import arms, collision_distance, collision_gjk, collision_kernel
+from services.kinematics.collision import CollisionChecker, CollisionModel
 from services.kinematics.collision_bench import FIVE_OBSTACLES
 from services.kinematics.collision_geometry import HULL_POINTS, contains, fit_capsules
+from services.kinematics.collision_scene import Contact, Obstacle, Scene
 from services.kinematics.tool_extent import mesh_vertices
 from services.kinematics.urdf import bundled_urdf_path
-from services.kinematics.urdf_arm import load_urdf_arm
+from services.kinematics.urdf_files import load_urdf_arm
 from services.sim_robot.urdf_meshes import loadable_urdf
 
 ARMS_DIR = Path(__file__).resolve().parents[1] / "data" / "arms"
@@ -229,7 +223,9 @@ def test_fitted_capsules_contain_the_meshes_convex_hull(mesh):
         assert len(points) <= HULL_POINTS and radius < 0.01
         chosen = np.arange(len(points))
         for n in np.flatnonzero(~in_piece):
-            d = kernel.point_hull_distance(hull_points[n], points, chosen, len(points), scratch)
+            d = collision_gjk.point_hull_distance(
+                hull_points[n], points, chosen, len(points), scratch
+            )
             in_piece[n] = d <= radius + 1e-9
     assert in_piece.all()
 
@@ -350,7 +346,7 @@ def test_path_steps_keep_every_capsule_point_within_the_step(panda):
         world = np.empty((len(qs), p.caps.shape[0], 6))
         frames = np.empty((8, 3, 4))
         for k, q in enumerate(qs):
-            kernel.place(q, p.origins, p.prismatic, p.caps, p.cap_body, world[k], frames)
+            collision_kernel.place(q, p.origins, p.prismatic, p.caps, p.cap_body, world[k], frames)
         moved = np.linalg.norm(world[4:] - world[:-4], axis=-1) if steps else 0
         assert np.max(moved) <= checker.path_step * (1 + 1e-9)
 
@@ -367,7 +363,7 @@ def test_segment_distances_match_dense_sampling():
         half = rng.uniform(0.02, 0.2, size=3)
         outside = np.maximum(np.abs(segment) - half, 0.0)
         box = float(np.min(np.linalg.norm(outside, axis=1)))
-        got = math.sqrt(kernel.segment_box_d2(a, b - a, half, np.empty(8)))
+        got = math.sqrt(collision_distance.segment_box_d2(a, b - a, half, np.empty(8)))
         assert got == pytest.approx(box, abs=2e-4)
         radial = np.maximum(np.linalg.norm(segment[:, :2], axis=1) - half[0], 0.0)
         axial = np.maximum(np.abs(segment[:, 2]) - half[2], 0.0)
@@ -375,12 +371,12 @@ def test_segment_distances_match_dense_sampling():
         # The search stops once the answer to "closer than `stop`?" is known: ask that.
         for stop in (0.01, 0.05, 0.1, 0.2):
             if abs(cylinder - stop) > 2e-4:
-                got = kernel.segment_cylinder_distance(a, b - a, half[0], half[2], stop)
+                got = collision_distance.segment_cylinder_distance(a, b - a, half[0], half[2], stop)
                 assert (got < stop) == (cylinder < stop)
         c, d = rng.uniform(-0.4, 0.4, size=(2, 3))
         other = c + np.linspace(0, 1, 4001)[:, None] * (d - c)
         dense = min(float(np.min(np.linalg.norm(other - p, axis=1))) for p in segment[::20])
-        got = math.sqrt(kernel.segment_segment_d2(*a, *b, *c, *d))
+        got = math.sqrt(collision_distance.segment_segment_d2(*a, *b, *c, *d))
         assert got <= dense + 1e-12 and got == pytest.approx(dense, abs=2e-3)
 
 

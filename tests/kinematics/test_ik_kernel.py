@@ -1,5 +1,5 @@
-"""The compiled DLS attempt (`ik_kernel`) against the generated-Python one it replaced, and the
-no-numba fallback still solving: the same algorithm must give the same answers."""
+"""The compiled DLS attempt (`ik_kernel`) against the numpy oracle (`dls_oracle`): the same
+algorithm must give the same answers."""
 
 from __future__ import annotations
 
@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from services.kinematics import ik_kernel
+from services.kinematics.kernel_layout import chain_arrays, flat_targets
 from services.kinematics.spatial_ik import DLSOptions, SpatialIK, pose_error_norms, pose_flat
 from services.kinematics.urdf import bundled_chain
+from tests.kinematics import dls_oracle
 
 ARMS = ["kuka_iiwa", "franka_panda"]
 
@@ -22,18 +24,17 @@ def problems(chain, n: int, seed: int, spread: float):
 
 @pytest.mark.parametrize("arm", ARMS)
 @pytest.mark.parametrize("position_only", [False, True])
-def test_the_compiled_attempt_takes_the_steps_of_the_generated_python_one(arm, position_only):
+def test_the_compiled_attempt_takes_the_steps_of_the_numpy_oracle(arm, position_only):
     chain = bundled_chain(arm)
     ik = SpatialIK(chain, DLSOptions(position_only=position_only))
-    assert ik.compiled
     targets, q0 = problems(chain, 150, seed=3, spread=0.5)
+    q_np, ok_np, _ep, _er, it_np = dls_oracle.batch_refine(ik, targets, q0)
     same = 0
-    for t, s in zip(targets, q0):
-        flat = pose_flat(t)
-        q, ok, _ep, _er, it = ik._refine(flat, list(s))
-        q_py, ok_py, _ep_py, _er_py, it_py = ik._refine_python_reference(flat, list(s))
-        same += ok == ok_py and it == it_py and np.allclose(q, q_py, atol=1e-9)
-    # floating-point order differs (a loop here, unrolled code there): identical on nearly all
+    for t, s, q_o, ok_o, it_o in zip(targets, q0, q_np, ok_np, it_np):
+        q, ok, _ep, _er, it = ik._refine(pose_flat(t), s)
+        same += ok == ok_o and it == it_o and np.allclose(q, q_o, atol=1e-9)
+    # floating-point order differs (scalar loops here, numpy's vectorised passes there):
+    # identical on nearly all
     assert same >= 147
 
 
@@ -52,23 +53,11 @@ def test_many_attempts_in_one_call_agree_with_one_by_one_and_reach_the_poses(arm
     assert pos.max() <= 1e-5 and rot.max() <= 1e-5 and chain.within_limits(q).all()
 
 
-def test_without_numba_the_fallback_solves_the_same_poses():
-    chain = bundled_chain("franka_panda")
-    targets, _ = problems(chain, 60, seed=9, spread=0.0)
-    compiled = SpatialIK(chain).solve_batch(targets, rng=np.random.default_rng(1))
-    ik = SpatialIK(chain)
-    ik.compiled = False  # what a venv without numba runs
-    fallback = ik.solve_batch(targets, rng=np.random.default_rng(1))
-    assert compiled.ok.all() and fallback.ok.all()
-    single = [ik.solve(t, [chain.mid_pose()], rng=np.random.default_rng(2)) for t in targets[:10]]
-    assert all(s.ok for s in single)
-
-
 def test_the_kernel_fk_is_the_reference_fk():
     chain = bundled_chain("kuka_iiwa")
     q = np.random.default_rng(0).uniform(chain.lower, chain.upper, (50, chain.dof))
     poses = np.empty((50, 12))
-    ik_kernel.fk_many(*ik_kernel.chain_arrays(SpatialIK(chain).zchain), q, poses)
+    ik_kernel.fk_many(*chain_arrays(SpatialIK(chain).zchain), q, poses)
     ref = chain.fk(q)
     assert np.abs(poses[:, :3] - ref[:, :3, 3]).max() < 1e-12
     assert np.abs(poses[:, 3:] - ref[:, :3, :3].reshape(-1, 9)).max() < 1e-12
@@ -97,7 +86,7 @@ def test_the_aims_error_in_numpy_is_the_kernels():
     e, ep, er = ik._batch_error(targets, ik.fk_batch(q0))
     for i in range(len(targets)):
         cost, k_ep, k_er = ik_kernel.errors_at(
-            o, p, t, ik.lower, ik.upper, ik_kernel.flat_targets(targets[i : i + 1])[0], q0[i], 5
+            o, p, t, ik.lower, ik.upper, flat_targets(targets[i : i + 1])[0], q0[i], 5
         )
         assert e[i] @ e[i] == pytest.approx(cost, rel=1e-9, abs=1e-15)
         assert (ep[i], er[i]) == pytest.approx((k_ep, k_er), rel=1e-9, abs=1e-12)

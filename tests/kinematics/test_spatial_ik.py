@@ -1,7 +1,7 @@
 """Spatial IK (damped least squares within joint limits) and the URDF chains' FK against PyBullet.
 
 PyBullet runs in DIRECT mode, one BulletClient per arm. Every solution is checked with the
-reference FK (`SerialChain.fk`, 4×4 products), not with the solver's own generated code.
+reference FK (`SerialChain.fk`, 4×4 products), not with the solver's own compiled kernel.
 """
 
 import math
@@ -12,6 +12,8 @@ import pytest
 import torch
 from pybullet_utils.bullet_client import BulletClient
 
+from services.kinematics import ik_kernel
+from services.kinematics.kernel_layout import flat_targets
 from services.kinematics.spatial_ik import (
     DLSOptions,
     SeedLibrary,
@@ -23,6 +25,13 @@ from services.kinematics.spatial_ik import (
 from services.kinematics.urdf import bundled_chain, bundled_urdf_path, rpy_matrix
 
 ARMS = ["kuka_iiwa", "franka_panda"]
+
+
+def kernel_jacobian(ik: SpatialIK, q) -> np.ndarray:
+    """The compiled kernel's geometric Jacobian (6, dof) at q."""
+    pose12, jac = np.empty(12), np.empty((6, ik.dof))
+    ik_kernel.fk_jac(*ik._arrays, np.asarray(q, dtype=float), pose12, jac, 6)
+    return jac
 
 
 def axis_angle(axis, angle):
@@ -48,7 +57,7 @@ def solver(request):
 
 @pytest.mark.parametrize("name", ARMS)
 def test_fk_agrees_with_pybullet_to_1e9(name):
-    """Reference FK, z-form FK (numpy and torch) and the solver's generated FK against PyBullet's
+    """Reference FK, z-form FK (numpy and torch) and the solver's compiled FK against PyBullet's
     double-precision link state: the inertial frame (getLinkState 0, 1) composed with the inverse
     local inertial frame (2, 3). PyBullet's own composed link frame (4, 5) is single precision."""
     chain = bundled_chain(name)
@@ -91,8 +100,7 @@ def test_zform_matches_reference_fk_and_jacobian_batched(name):
     assert np.abs(z.jacobian(q) - chain.jacobian(q)).max() < 1e-13
     ik = SpatialIK(chain)
     assert np.abs(ik.fk_batch(q) - chain.fk(q)).max() < 1e-13
-    _, jac = ik._fk_jac(*q[0])
-    assert np.abs(np.reshape(jac, (6, chain.dof)) - chain.jacobian(q[0])).max() < 1e-13
+    assert np.abs(kernel_jacobian(ik, q[0]) - chain.jacobian(q[0])).max() < 1e-13
     qt = torch.tensor(q, requires_grad=True)
     pos, rot = z.fk_parts(qt)
     (pos.sum() + rot.sum()).backward()
@@ -136,8 +144,9 @@ def test_scalar_error_matches_vectorised(solver):
     q = np.random.default_rng(13).uniform(chain.lower, chain.upper, (20, chain.dof))
     targets = chain.fk(q[::-1])
     for t, qi in zip(targets, q):
-        flat = (*t[:3, 3], *t[:3, :3].ravel())
-        e, ep, er = solver._error(flat, solver._fk(*qi))
+        target12, pose12 = flat_targets(np.stack([t, solver.fk(qi)]))
+        e = np.empty(6)
+        ep, er = ik_kernel.pose_err(target12, pose12, 6, e)
         ref = pose_error(t, chain.fk(qi))
         assert np.allclose(e, ref, atol=1e-12)
         assert (
@@ -337,8 +346,7 @@ def test_zform_and_generated_code_handle_any_axis_and_prismatic_joints(tmp_path)
     assert np.abs(z.jacobian(q) - chain.jacobian(q)).max() < 1e-13
     for qi in q[:5]:
         assert np.abs(ik.fk(qi) - chain.fk(qi)).max() < 1e-13
-        _, jac = ik._fk_jac(*qi)
-        assert np.abs(np.reshape(jac, (6, chain.dof)) - chain.jacobian(qi)).max() < 1e-13
+        assert np.abs(kernel_jacobian(ik, qi) - chain.jacobian(qi)).max() < 1e-13
     # and it solves: a 5-joint chain reaches the position of reachable poses
     pos_ik = SpatialIK(chain, DLSOptions(position_only=True))
     rng = np.random.default_rng(15)

@@ -13,16 +13,18 @@ import pybullet_data
 import pytest
 from pybullet_utils.bullet_client import BulletClient
 
+from services.kinematics.random_arm import random_chain_urdf
 from services.kinematics.urdf import bundled_chain, bundled_urdf_path, load_chain
 from services.kinematics.urdf_arm import (
     PassiveJoint,
     UrdfError,
     chain_misfit,
     chain_record,
-    load_urdf_arm,
     parse_urdf_arm,
+)
+from services.kinematics.urdf_files import (
+    load_urdf_arm,
     parse_xacro_args,
-    random_chain_urdf,
     read_urdf_text,
     resolve_resource,
 )

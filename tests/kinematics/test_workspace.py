@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from services.kinematics import arms, tool_camera, workspace
+from services.kinematics.random_arm import random_chain_urdf
 from services.kinematics.spatial_ik import DLSOptions, SpatialIK
-from services.kinematics.urdf_arm import parse_urdf_arm, random_chain_urdf
+from services.kinematics.urdf_arm import parse_urdf_arm
 
 ARMS_DIR = Path(__file__).resolve().parents[1] / "data" / "arms"
 COS_1_DEG = math.cos(math.radians(1.0))

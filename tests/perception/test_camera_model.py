@@ -14,7 +14,7 @@ from services.common.messages import CameraIntrinsics
 from services.perception.camera_model import back_project, project
 from services.perception.locator import Locator, detect
 from services.sim_robot.config import SimRobotSettings
-from services.sim_robot.world import ArmWorld
+from services.sim_robot.planar_world import ArmWorld
 
 POSES = [[0.0, 1.0], [0.8, -1.4], [-2.5, 2.2], [2.9, 0.4], [-1.0, -0.3]]
 OFFSETS = [[0.0, 0.0], [0.1, 0.0], [0.0, -0.1], [-0.12, 0.09], [0.07, 0.13], [-0.05, -0.14]]

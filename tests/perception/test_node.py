@@ -15,7 +15,7 @@ from services.perception.config import PerceptionSettings
 from services.perception.node import run
 from services.sim_robot.config import SimRobotSettings
 from services.sim_robot.node import run as run_sim
-from services.sim_robot.world import ArmWorld
+from services.sim_robot.planar_world import ArmWorld
 from tests.conftest import wait_until
 
 pytestmark = pytest.mark.transport

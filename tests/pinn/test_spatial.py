@@ -93,7 +93,7 @@ def test_arm_frame_inputs_turn_with_the_arm_and_match_the_kernel(arm):
     """Turning a target about the base's z axis (what the first joint does) changes only the
     azimuth's cos and sin among the arm-frame inputs, and the compiled single-pose inputs are
     the training's (torch) ones."""
-    from services.kinematics.ik_kernel import flat_targets
+    from services.kinematics.kernel_layout import flat_targets
     from services.pinn.spatial import net_kernel
 
     chain = bundled_chain(arm)
@@ -272,7 +272,7 @@ def test_a_five_joint_arm_reaches_positions_and_never_claims_an_orientation_it_m
 
     from services.common.messages import Pose
     from services.kinematics.rotations import matrix_quaternion
-    from services.kinematics.urdf_arm import load_urdf_arm
+    from services.kinematics.urdf_files import load_urdf_arm
     from services.pinn.spatial.pose_ik import solve_poses
 
     chain = load_urdf_arm(
@@ -323,7 +323,7 @@ def test_five_joint_arm_aims_its_tool_axis_with_the_turn_about_it_free():
 
     from services.common.messages import Pose
     from services.kinematics.rotations import matrix_quaternion
-    from services.kinematics.urdf_arm import load_urdf_arm
+    from services.kinematics.urdf_files import load_urdf_arm
     from services.pinn.spatial.pose_ik import PoseRequestError, solve_poses
 
     chain = load_urdf_arm(

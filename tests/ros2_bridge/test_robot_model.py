@@ -14,7 +14,8 @@ from rosbags.typesys import Stores, get_typestore
 from services.common.messages import CameraIntrinsics, RobotDescription
 from services.kinematics import arms
 from services.kinematics.planar2r import Planar2R
-from services.kinematics.urdf_arm import parse_urdf_arm, random_chain_urdf
+from services.kinematics.random_arm import random_chain_urdf
+from services.kinematics.urdf_arm import parse_urdf_arm
 from services.ros2_bridge import convert, ros_keys
 from services.ros2_bridge.robot_model import (
     WORLD,

@@ -8,8 +8,8 @@ from pydantic import ValidationError
 from services.common.messages import PlaceObjectRequest, SceneAppearance
 from services.perception.camera_model import project
 from services.sim_robot.config import SimRobotSettings
+from services.sim_robot.planar_world import ArmWorld
 from services.sim_robot.scene import texture_image
-from services.sim_robot.world import ArmWorld
 
 Q = np.array([0.4, 1.1])
 

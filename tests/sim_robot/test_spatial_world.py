@@ -11,8 +11,9 @@ from services.kinematics.spatial_ik import SpatialIK
 from services.perception.camera_model import project
 from services.perception.locator import Locator, detect
 from services.sim_robot.config import SimRobotSettings
+from services.sim_robot.planar_world import ArmWorld
 from services.sim_robot.spatial_world import DEFAULT_ACCELERATION, SpatialArmWorld, world_for
-from services.sim_robot.world import ArmWorld, SceneError
+from services.sim_robot.world import SceneError
 from tests.sim_robot.test_world import settle_time
 
 ARMS = ("kuka_iiwa", "franka_panda")

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from services.sim_robot.config import SimRobotSettings
-from services.sim_robot.world import ArmWorld, SceneError
+from services.sim_robot.planar_world import ArmWorld
+from services.sim_robot.world import SceneError
 
 STEPS = [
     ([0.0, 1.0], [0.5, 1.5]),

@@ -11,8 +11,8 @@ them into none, so training is winner-takes-all over the heads (`training`). The
 (`local.LocalPinn`, attribute `local`, optional) answers from the current joints.
 
 The hybrid solve that serves it is `solver.SpatialSolver`; saving and loading, `storage`. The
-single-pose path runs the network compiled (`NumpySeeder` → `net_kernel`, float32), or in numpy
-without numba; the batch path runs it in torch.
+single-pose path runs the network compiled (`NumpySeeder` → `net_kernel`, float32); the batch
+path runs it in torch.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from services.kinematics import ik_kernel
+from services.kinematics.kernel_layout import flat_targets
 from services.kinematics.urdf import SerialChain, ZChain
 from services.pinn import family
 from services.pinn.spatial import net_kernel
@@ -214,7 +214,7 @@ class SpatialPinn(nn.Module):
 
 
 class NumpySeeder:
-    """The network's forward pass for ONE pose in numpy (the lean single-pose path).
+    """The network's forward pass for ONE pose, compiled (`net_kernel`: the lean single-pose path).
 
     float32 (the weights' own precision): a 256×256 matrix-vector product is memory bound here,
     and half the bytes is nearly half the time; the seeds' last digits do not matter."""
@@ -244,32 +244,17 @@ class NumpySeeder:
         self._x = np.empty(model.n_inputs, dtype=f32)
         self._out = np.empty(len(self.b_out), dtype=f32)
         # the trunk packed for the compiled pass: first layer, then the square ones stacked
-        self.compiled = ik_kernel.AVAILABLE
-        if self.compiled:
-            self._packed = net_kernel.pack_mlp(self.weights, self.w_out, self.b_out)
+        self._packed = net_kernel.pack_mlp(self.weights, self.w_out, self.b_out)
 
     def __call__(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Seeds (K, dof) float64 and scores (K,) for one pose (4, 4)."""
         x = self._x
         net_kernel.pose_inputs(
-            ik_kernel.flat_targets(target[None])[0], self.reach, self.position_only, self.wrist, self.wrist_offset, self.arm_frame,
+            flat_targets(target[None])[0], self.reach, self.position_only, self.wrist, self.wrist_offset, self.arm_frame,
             self.shoulder, x,
         )  # fmt: skip
-        if self.compiled:
-            out = self._out
-            net_kernel.mlp_silu(x, *self._packed, out)
-            q = np.empty((self.heads, self.dof))
-            net_kernel.squash_heads(out, self.heads, self.mid, self.half, self.lower, self.upper, q)
-            return q, out[self.heads * self.dof :].astype(float)
-        else:
-            for w, b in self.weights:
-                z = w @ x
-                z += b
-                x = z / (1.0 + np.exp(-z))
-            out = self.w_out @ x
-            out += self.b_out
-        k = self.heads * self.dof
-        raw = out[:k].reshape(self.heads, self.dof).astype(float)
-        q = self.mid + self.half * np.tanh(raw)
-        # tanh of a huge argument is exactly ±1: keep the seed inside the limits regardless
-        return np.clip(q, self.lower, self.upper), out[k:].astype(float)
+        out = self._out
+        net_kernel.mlp_silu(x, *self._packed, out)
+        q = np.empty((self.heads, self.dof))
+        net_kernel.squash_heads(out, self.heads, self.mid, self.half, self.lower, self.upper, q)
+        return q, out[self.heads * self.dof :].astype(float)

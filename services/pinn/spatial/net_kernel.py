@@ -7,9 +7,7 @@ case of a single-pose solve (network, head order, first attempts) in one call.
 
 from __future__ import annotations
 
-import hashlib
 import math
-from pathlib import Path
 
 import numpy as np
 
@@ -22,36 +20,11 @@ from services.kinematics.ik_kernel import (
     njit,
     pose_err,
 )
+from services.kinematics.kernel_cache import drop_stale_cache
 
-
-def _drop_stale_cache() -> None:
-    """Remove this module's numba cache when `ik_kernel` changed since it was written.
-
-    numba invalidates a cache when its own source file changes, not when a function it compiled
-    in from another file does: after an edit of `ik_kernel` the cached `seed_and_solve` would
-    still run (and link in) the old `refine`, in every process, until this file changed too.
-    numba keeps the cache in the `__pycache__` beside the source file, its files named after the
-    file (`<stem>.<function>-<line>.pyXY.nbi/.nbc`): both are taken from `__file__` here, so the
-    guard follows the module wherever it lives."""
-    source = Path(__file__)
-    cache = source.with_name("__pycache__")
-    stamp = cache / f"{source.stem}.ik_kernel.sha256"
-    digest = hashlib.sha256(Path(ik_kernel.__file__).read_bytes()).hexdigest()
-    try:
-        if stamp.read_text() == digest:
-            return
-    except OSError:
-        pass
-    try:
-        cache.mkdir(exist_ok=True)
-        for old in cache.glob(f"{source.stem}.*.nb[ic]"):
-            old.unlink(missing_ok=True)
-        stamp.write_text(digest)
-    except OSError:  # a read-only tree: numba then caches nothing here either
-        pass
-
-
-_drop_stale_cache()
+# numba's cache of this module goes stale when `ik_kernel` changes (`kernel_cache` says why): after
+# an edit of it the cached `seed_and_solve` would still run the old `refine`.
+drop_stale_cache(__file__, ik_kernel.__file__)
 
 
 def pack_mlp(trunk_linears, out_weight, out_bias) -> tuple:

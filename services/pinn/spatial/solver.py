@@ -22,6 +22,7 @@ import torch
 from torch import nn
 
 from services.kinematics import ik_kernel
+from services.kinematics.kernel_layout import chain_arrays, checked_flat, flat_targets
 from services.kinematics.spatial_ik import (
     RESTARTS,
     BatchIKSolution,
@@ -38,17 +39,18 @@ from services.pinn.spatial.model import SpatialPinn
 
 
 class LocalSeeder:
-    """The local mode for ONE pose, compiled (`ik_kernel.local_seed`); torch without numba."""
+    """The local mode for ONE pose: compiled (`net_kernel.local_seed`) when it takes the step
+    input (`use_step`), else in torch."""
 
     def __init__(self, local: LocalPinn) -> None:
         self.model = local
         ik_chain = local.chain
-        self.arrays = ik_kernel.chain_arrays(local.zchain)
+        self.arrays = chain_arrays(local.zchain)
         self.lower, self.upper = ik_chain.lower.astype(float), ik_chain.upper.astype(float)
         self.mid = 0.5 * (self.lower + self.upper)
         self.half = 0.5 * (self.upper - self.lower)
         self.e_scale = local.e_scale.double().numpy()
-        self.compiled = ik_kernel.AVAILABLE and local.use_step
+        self.compiled = local.use_step
         linears = [m for m in local.trunk if isinstance(m, nn.Linear)]
         self.packed = net_kernel.pack_mlp(
             [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears],
@@ -125,9 +127,7 @@ class SpatialSolver:
     def _warm_up(self) -> None:
         """Run every compiled path once, here at load, not in the first request: numba compiles
         a kernel on its first call (tens of seconds in a fresh clone on this box, cached on disk
-        after that; loading the cache ~1–2 s a process). A no-op without numba."""
-        if not self.ik.compiled:
-            return
+        after that; loading the cache ~1–2 s a process)."""
         mid = self.model.chain.mid_pose()
         target = self.ik.fk(self.ik.clamp(mid + 0.05))  # not at mid: solve_near runs its network
         self.solve(target, mid, restarts=0, rng=np.random.default_rng(0))
@@ -155,16 +155,14 @@ class SpatialSolver:
         """The local mode's joints for one pose (4, 4) from the current joints, if it has one."""
         if self.local is None:
             return None
-        return self.local(
-            ik_kernel.flat_targets(np.asarray(target, dtype=float)[None])[0], q_current
-        )
+        return self.local(flat_targets(np.asarray(target, dtype=float)[None])[0], q_current)
 
     def solve_near(self, target, q_current, *, restarts: int = RESTARTS, rng=None) -> IKSolution:
         """Joints for one pose from the current joints (the loop's and `/infer`'s question): the
         local mode's answer first, then the current joints themselves, each refined; only when
         both fail the global path (`solve`, without the current joints: tried already). Near
         the current configuration the answer stays on the arm's branch."""
-        target, t12 = ik_kernel.checked_flat(target)
+        target, t12 = checked_flat(target)
         q0 = self.ik.clamp(q_current)
         if q0.shape != (self.ik.dof,):
             raise ValueError(f"current: expected {self.ik.dof} joints, got shape {q0.shape}")
@@ -178,12 +176,7 @@ class SpatialSolver:
             )
             if not (ep <= self.ik.options.tol_position and er <= self.ik.options.tol_orientation):
                 seeds = [self.local(t12, q0), q0]
-        if self.ik.compiled:
-            first = self.ik.first_converged(t12, np.stack(seeds))
-        else:
-            first = self.ik.solve_checked(
-                target, pose_flat(target), seeds, None, restarts=0, solutions=1, rng=rng
-            )
+        first = self.ik.first_converged(t12, np.stack(seeds))
         if first.ok:
             return first
         more = self.solve(target, None, restarts=restarts, rng=rng)
@@ -226,8 +219,8 @@ class SpatialSolver:
         after the first `library_after` network seeds (and after the current pose when it leads),
         then random restarts (`SpatialIK.solve`). With `solutions` > 1 the first that many
         converged solutions are collected and the one nearest `q_current` is returned."""
-        target, t12 = ik_kernel.checked_flat(target)
-        if solutions == 1 and self.ik.compiled:
+        target, t12 = checked_flat(target)
+        if solutions == 1:
             return self._solve_compiled(target, t12, q_current, restarts, rng)
         flat = pose_flat(target)
         seeds, current_first = self._candidates(target, q_current, flat)
