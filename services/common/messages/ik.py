@@ -1,0 +1,95 @@
+"""IK on the bus: a pose, the request (targets, poses, several solutions, collision checks) and its
+answer."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, field_validator
+
+from services.common.messages.base import (
+    MAX_BATCH,
+    Identifier,
+    Joints,
+    Message,
+    Point2,
+    Point3,
+    Quaternion,
+    unit_quaternion,
+)
+
+
+class Pose(Message):
+    """A tool pose for a spatial arm (geometry_msgs/Pose): world position (m) and orientation as
+    a unit quaternion (x, y, z, w). Without `orientation` only the position is solved for."""
+
+    position: Point3
+    orientation: Quaternion | None = None
+
+    @field_validator("orientation")
+    @classmethod
+    def _unit(cls, q: list[float] | None) -> list[float] | None:
+        return unit_quaternion(q)
+
+
+SolutionCost = Literal["nearest", "farthest_from_limits", "manipulability"]
+
+
+class IKRequest(Message):
+    """World targets, or camera-frame targets seen from `joint_positions` (paper eq. 9–10), for
+    the planar arm; `poses` for a spatial arm."""
+
+    robot: Identifier = "arm0"
+    targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = None
+    relative_targets: Annotated[list[Point2], Field(min_length=1, max_length=MAX_BATCH)] | None = (
+        None
+    )
+    poses: Annotated[list[Pose], Field(min_length=1, max_length=MAX_BATCH)] | None = None
+    joint_positions: Joints | None = None
+    """The current pose: the frame of relative targets, and the elbow branch (planar) or the
+    solution (spatial) to stay near."""
+    aim: bool = False
+    """The poses' orientations are aims: the tool's z axis along the pose's z axis, the rotation
+    about it free (5 constraints, what an arm of 5 joints can meet: a tool camera looking straight
+    down at a point). `orientation_error_rad` is then the angle between the two axes."""
+    model_id: Identifier | None = None
+    solutions: int = Field(1, ge=1, le=16)
+    """Up to this many distinct exact solutions per target (`IKResponse.solutions`), best first by
+    `cost`; `joint_positions` of the answer is the best (the planar 2R has two: its elbows)."""
+    cost: SolutionCost = "nearest"
+    """How solutions are ranked: `nearest` to `joint_positions` (the mid-limit pose without
+    them), `farthest_from_limits`, or `manipulability` (highest first)."""
+    avoid_collisions: bool = False
+    """Spatial arms: only solutions where the arm touches neither itself, the table nor the
+    robot's obstacles; a pose whose every solution collides is not reachable (`reason`
+    `collision`)."""
+    check_path: bool = False
+    """With `avoid_collisions`: the straight joint-space way from `joint_positions` to each
+    solution must be free too (what the loop asks before it moves the arm)."""
+    trace_id: str = ""
+
+
+class IKResponse(Message):
+    ok: bool = True
+    error: str = ""
+    model_id: str = ""
+    joint_positions: list[list[float]] = []
+    reachable: list[bool] = []
+    position_error_m: list[float] = []
+    """Error of the served (refined) answer against the (nearest reachable) target."""
+    raw_position_error_m: list[float] = []
+    """Error of the network's own answer before refinement."""
+    orientation_error_rad: list[float] = []
+    """Spatial arms: orientation error of the served answer (measured also for position-only)."""
+    world_targets: list[list[float]] = []
+    solutions: list[list[list[float]]] = []
+    """With `IKRequest.solutions` > 1: per pose, its distinct solutions, best first (may be
+    fewer than asked, or none when unreachable)."""
+    solution_position_error_m: list[list[float]] = []
+    solution_orientation_error_rad: list[list[float]] = []
+    reason: list[str] = []
+    """With several solutions: per pose, '' when reachable, else why not (`unreachable`,
+    `collision`)."""
+    elapsed_ms: float = 0.0
+    replica: str = ""
+    """The instance of the pinn replica that answered."""
