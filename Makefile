@@ -70,7 +70,7 @@ TLS_DIR_DEFAULT := out/pki
 pki: $(VENV)
 	$(PY) -m services.stack.pki $(or $(TLS_DIR),$(TLS_DIR_DEFAULT)) $(PKI_ARGS)
 
-# Containers (README "Containers"): a Docker engine and Compose v2 installed and started if missing
+# Containers (docs/capabilities/containers.md): a Docker engine and Compose v2 installed and started if missing
 # (deploy/engine.sh), the image built offline when no registry answers (deploy/compose.sh).
 engine:
 	deploy/engine.sh up >/dev/null

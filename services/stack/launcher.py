@@ -117,7 +117,12 @@ def run_router(
 ) -> int:
     import zenoh
 
+    from services.common.bus import use_runtime
+    from services.common.settings import ServiceSettings
+
     zenoh.try_init_log_from_env()
+    # The router's pools as the services' (PINNBOT_ZENOH_RUNTIME, `ONE_RUNTIME` by default).
+    use_runtime(ServiceSettings().zenoh_runtime)
     try:
         conf = router_config(listen, connect, config_file, tls_dir, insecure)
     except ValueError as exc:
@@ -211,9 +216,10 @@ def main(argv: list[str] | None = None) -> int:
         "--robot",
         action="append",
         default=[],
-        metavar="ID=ARM[:L1,L2]",
-        help="a robot of the stack (repeat for several), e.g. arm1=planar2r:0.3,0.25 or arm2=kuka_iiwa; "
-        "default: one robot, arm0, of PINNBOT_ARM",
+        metavar="ID=ARM[:L1,L2] | ID=PATH[:TIP][?XACRO_ARGS]",
+        help="a robot of the stack (repeat for several), e.g. arm1=planar2r:0.3,0.25, "
+        "arm2=kuka_iiwa or ur=path/to/arm.urdf:tool0 (a .urdf or .xacro; xacro arguments "
+        "comma-separated after ?); default: one robot, arm0, of PINNBOT_ARM",
     )
     parser.add_argument(
         "--pinn-replicas",
