@@ -1,5 +1,5 @@
 """What the stack benchmarks share: a free loopback port, the first answer of a Zenoh query,
-latency percentiles, and the description of the machine a run was on."""
+latency percentiles, the description of the machine a run was on, and Markdown tables."""
 
 from __future__ import annotations
 
@@ -61,8 +61,16 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def md_table(headers: list[str], rows: list[list[str]]) -> str:
-    """A Markdown table: one header row, one row per list, cells as given (already formatted)."""
-    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+def md_table(headers: list[str], rows: list[list], align: list[str] | None = None) -> str:
+    """A Markdown table: one header row, the separator, one row per list, cells as given (already
+    formatted; anything else is str()-ed). `align` gives each column "left" (`---`, the default for
+    all when None) or "right" (`---:`, for columns of numbers)."""
+    marks = {"left": "---|", "right": "---:|"}
+    if align is not None and len(align) != len(headers):
+        raise ValueError(f"{len(align)} alignments for {len(headers)} columns")
+    lines = [
+        "| " + " | ".join(headers) + " |",
+        "|" + "".join(marks[a] for a in align or ["left"] * len(headers)),
+    ]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from pinnbot_client import Client
 
-from bench.common import free_port
+from bench.common import free_port, md_table
 from services.stack.stack import EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -229,18 +229,19 @@ def markdown(r: dict) -> str:
         "",
         f"`{r['command']}` on {r['machine']}; medians of {r['rounds']} windows of {r['window_s']:g} s each way.",
         "",
-        "| | without the console | with the console streaming |",
-        "| --- | --- | --- |",
-        f"| loop `end_to_end` p50 (ms) | {f(e50['without'])} | {f(e50['with'])} |",
-        f"| loop `end_to_end` p99 (ms) | {f(e99['without'])} | {f(e99['with'])} |",
-        f"| camera frames/s drawn in the browser | | {f(r['camera_fps_in_browser'], 1)} |",
-        f"| top-view updates/s in the browser | | {f(r['top_view_updates_per_s'], 1)} |",
-    ]
-    lines += [
-        f"| CPU of {n} (% of a core) | {f(v['without'], 1)} | {f(v['with'], 1)} |"
-        for n, v in r["cpu_pct"].items()
-    ]
-    lines += [
+        md_table(
+            ["", "without the console", "with the console streaming"],
+            [
+                ["loop `end_to_end` p50 (ms)", f(e50["without"]), f(e50["with"])],
+                ["loop `end_to_end` p99 (ms)", f(e99["without"]), f(e99["with"])],
+                ["camera frames/s drawn in the browser", "", f(r["camera_fps_in_browser"], 1)],
+                ["top-view updates/s in the browser", "", f(r["top_view_updates_per_s"], 1)],
+            ]
+            + [
+                [f"CPU of {n} (% of a core)", f(v["without"], 1), f(v["with"], 1)]
+                for n, v in r["cpu_pct"].items()
+            ],
+        ),
         "",
         (
             f"Page load (navigation start → load event): median {r['page_load_s']['median'] * 1e3:.0f} ms, "

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from pinnbot_client import Client
 
-from bench.common import ask, free_port
+from bench.common import ask, free_port, md_table
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import JointState, SceneObject, SceneState, ServiceStats
@@ -430,9 +430,8 @@ def markdown(result: dict) -> str:
         "",
         f"Target: {result['target']}.",
         "",
-        "| N | ready (s) | end_to_end p50 median / worst (ms) | worst p99 (ms) | worst p50 / N=1 | reached | slowest camera (Hz) | CPU per robot (cores) | orchestrator | pinn | stack | machine busy | |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
+    sizes = []
     for s, row in zip(result["sizes"], v["rows"]):
         robots = s["robots"].values()
         p50 = [r["end_to_end_p50_ms"] for r in robots if r["end_to_end_p50_ms"] is not None]
@@ -441,13 +440,21 @@ def markdown(result: dict) -> str:
         total = sum(r["objects"] for r in robots)
         cpu = float(np.median([r["cpu_cores"] for r in robots]))
         cams = [r.get("camera_hz") for r in robots if r.get("camera_hz") is not None]
-        lines.append(
-            f"| {s['n']} | {s['ready_s']} | {_f(float(np.median(p50)) if p50 else None)} / {_f(max(p50) if p50 else None)} | "
-            f"{_f(max(p99) if p99 else None)} | {_f(row['worst_p50_ratio'])} | {reached}/{total} | {_f(min(cams) if cams else None, 1)} | {cpu:.2f} | "
-            f"{s['cpu_shared_cores']['orchestrator']:.2f} | {s['cpu_shared_cores']['pinn']:.2f} | {s['cpu_stack_cores']:.2f} | "
-            f"{s['cpu_machine_busy_cores']:.2f} | {'✅' if row['ok'] else '❌ ' + '; '.join(row['reasons'])} |"
+        cores = [cpu, s["cpu_shared_cores"]["orchestrator"], s["cpu_shared_cores"]["pinn"]]
+        cores += [s["cpu_stack_cores"], s["cpu_machine_busy_cores"]]
+        sizes.append(
+            [s["n"], s["ready_s"]]
+            + [f"{_f(float(np.median(p50)) if p50 else None)} / {_f(max(p50) if p50 else None)}"]
+            + [_f(max(p99) if p99 else None), _f(row["worst_p50_ratio"]), f"{reached}/{total}"]
+            + [_f(min(cams) if cams else None, 1)]
+            + [f"{c:.2f}" for c in cores]
+            + ["✅" if row["ok"] else "❌ " + "; ".join(row["reasons"])]
         )
+    head = ["N", "ready (s)", "end_to_end p50 median / worst (ms)", "worst p99 (ms)"]
+    head += ["worst p50 / N=1", "reached", "slowest camera (Hz)", "CPU per robot (cores)"]
+    head += ["orchestrator", "pinn", "stack", "machine busy", ""]
     lines += [
+        md_table(head, sizes, align=["right"] * 12 + ["left"]),
         "",
         (
             "CPU per robot is its own sim_robot + perception (utime + stime over the window); orchestrator and pinn serve "
@@ -463,18 +470,25 @@ def markdown(result: dict) -> str:
         "",
         "## Per robot",
         "",
-        "| N | robot | link lengths (m) | end_to_end p50 / p99 (ms) | samples | reached | slowest settle (s) | CPU sim / perception (cores) | joint states / camera (Hz) | realtime skips |",
-        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        md_table(
+            ["N", "robot", "link lengths (m)", "end_to_end p50 / p99 (ms)", "samples", "reached"]
+            + ["slowest settle (s)", "CPU sim / perception (cores)", "joint states / camera (Hz)"]
+            + ["realtime skips"],
+            [
+                [s["n"], robot, "+".join(f"{x:g}" for x in r["link_lengths"])]
+                + [f"{_f(r['end_to_end_p50_ms'])} / {_f(r['end_to_end_p99_ms'])}"]
+                + [r["end_to_end_count"], f"{r['reached']}/{r['objects']}"]
+                + [_f(r["settle_time_s_max"])]
+                + [f"{r['cpu_sim_robot']:.2f} / {r['cpu_perception']:.2f}"]
+                + [f"{r.get('joint_state_hz', '–')} / {r.get('camera_hz', '–')}"]
+                + [r.get("realtime_skips", "–")]
+                for s in result["sizes"]
+                for robot, r in s["robots"].items()
+            ],
+            align=["right", "left", "left"] + ["right"] * 7,
+        ),
+        "",
     ]
-    for s in result["sizes"]:
-        for robot, r in s["robots"].items():
-            lines.append(
-                f"| {s['n']} | {robot} | {'+'.join(f'{x:g}' for x in r['link_lengths'])} | {_f(r['end_to_end_p50_ms'])} / "
-                f"{_f(r['end_to_end_p99_ms'])} | {r['end_to_end_count']} | {r['reached']}/{r['objects']} | "
-                f"{_f(r['settle_time_s_max'])} | {r['cpu_sim_robot']:.2f} / {r['cpu_perception']:.2f} | "
-                f"{r.get('joint_state_hz', '–')} / {r.get('camera_hz', '–')} | {r.get('realtime_skips', '–')} |"
-            )
-    lines.append("")
     return "\n".join(lines)
 
 

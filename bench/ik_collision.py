@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import cpu_model, machine
+from bench.common import cpu_model, machine, md_table
 from bench.ik_spatial import rotation_to_quaternion, seed_model, write_report
 
 RESULTS = Path(__file__).parent / "results"
@@ -223,25 +223,25 @@ def markdown(report: dict) -> str:
         "Poses of random collision-free configurations among five obstacles and the table;",
         "solved = within 1e-5 m / 1e-5 rad and free by the same checker.",
         "",
-        (
-            "| arm | ours k=1 solved | k=1 median | ours k=8 solved | k=8 median | distinct (k=8) "
-            "| TRAC-IK + rejection solved | its median | coverage of dense reference |"
-        ),
-        "|---|---|---|---|---|---|---|---|---|",
     ]
+    rows = []
     for arm, r in report["arms"].items():
         t = r["trac_ik_rejection"]
         trac = (
-            (f"{t['solved']:.2%}", f"{t['median_ms']:.3f} ms") if t.get("installed") else ("—", "—")
+            [f"{t['solved']:.2%}", f"{t['median_ms']:.3f} ms"] if t.get("installed") else ["—"] * 2
         )
         cov = r["reference"]["coverage_of_min8"]
-        lines.append(
-            f"| {arm} | {r['ours_k1']['solved']:.2%} | {r['ours_k1']['median_ms']:.3f} ms "
-            f"| {r['ours_k8']['solved']:.2%} | {r['ours_k8']['median_ms']:.3f} ms "
-            f"| {r['ours_k8']['distinct_median']:.0f} | {trac[0]} | {trac[1]} "
-            f"| {'—' if cov is None else f'{cov:.1%}'} |"
+        one, eight = r["ours_k1"], r["ours_k8"]
+        rows.append(
+            [arm, f"{one['solved']:.2%}", f"{one['median_ms']:.3f} ms", f"{eight['solved']:.2%}"]
+            + [f"{eight['median_ms']:.3f} ms", f"{eight['distinct_median']:.0f}", *trac]
+            + ["—" if cov is None else f"{cov:.1%}"]
         )
+    head = ["arm", "ours k=1 solved", "k=1 median", "ours k=8 solved", "k=8 median"]
+    head += ["distinct (k=8)", "TRAC-IK + rejection solved", "its median"]
+    head += ["coverage of dense reference"]
     lines += [
+        md_table(head, rows),
         "",
         (
             f"TRAC-IK's budget per pose: {report['settings']['tracik_budget_ms']:.0f} ms (Speed mode, "

@@ -57,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import cpu_model
+from bench.common import cpu_model, md_table
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TOL = 1e-5
@@ -623,10 +623,8 @@ def run_rtb(
 # ---------------------------------------------------------------------------- report
 
 
-HEADER = (
-    "| solver | n | solved | median ms | mean ms | p99 ms | batch s | pos err median (m) | rot err median (rad) | within limits |",
-    "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-)
+HEADER = ["solver", "n", "solved", "median ms", "mean ms", "p99 ms", "batch s"]
+HEADER += ["pos err median (m)", "rot err median (rad)", "within limits"]
 
 
 def _f(v, fmt):
@@ -634,20 +632,19 @@ def _f(v, fmt):
 
 
 def table(solvers: dict) -> list[str]:
-    lines = list(HEADER)
+    rows = []
     for name, s in solvers.items():
         if not s.get("installed", True) or "solve_rate" not in s:
-            lines.append(
-                f"| {name} | – | not run: {s.get('error', 'not installed')} | | | | | | | |"
-            )
+            rows.append([name, "–", f"not run: {s.get('error', 'not installed')}"] + [""] * 7)
             continue
         label = LABELS.get(name, name) + (f" ({s['version']})" if "version" in s else "")
-        lines.append(
-            f"| {label} | {s['n']:,} | {s['solve_rate']:.2%} | {_f(s['median_ms'], '.3f')} | {_f(s['mean_ms'], '.3f')} | "
-            f"{_f(s['p99_ms'], '.3f')} | {_f(s.get('batch_s'), '.3f')} | {s['position_error_median_m']:.2e} | "
-            f"{s['orientation_error_median_rad']:.2e} | {s['within_limits']:.2%} |"
+        times = [_f(s[k], ".3f") for k in ("median_ms", "mean_ms", "p99_ms")]
+        rows.append(
+            [label, f"{s['n']:,}", f"{s['solve_rate']:.2%}", *times, _f(s.get("batch_s"), ".3f")]
+            + [f"{s['position_error_median_m']:.2e}", f"{s['orientation_error_median_rad']:.2e}"]
+            + [f"{s['within_limits']:.2%}"]
         )
-    return lines
+    return md_table(HEADER, rows, align=["left"] + ["right"] * 9).split("\n")
 
 
 def target_checks(r: dict) -> list[tuple[str, bool | None, str]]:

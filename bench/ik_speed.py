@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bench.common import md_table
 from services.common.messages import TrainConfig, WorkspaceDataset
 from services.pinn.planar import HybridSolver, sample_workspace, train
 
@@ -165,29 +166,32 @@ def markdown(r: dict) -> str:
         "Targets: " + s["targets"] + ". Solver: network seed, then at most "
         f"{s['solver']['refine_steps']} DLS steps to {s['solver']['tol_m']:g} m; closed form on the same branch if still > 1e-7 m (fallback).",
         "",
-        "| network | single IK median | single IK p99 | batch of 65,536 (median) | throughput (median) | throughput (best) | goal |",
-        "|---|---|---|---|---|---|---|",
     ]
-    for key, v in r["speed"].items():
-        lines.append(
-            f"| {key.replace('x', ' × ')} | {v['single_median_us']:.1f} µs | {v['single_p99_us']:.1f} µs | {v['batch_median_ms']:.1f} ms | "
-            f"{v['batch_targets_per_s_median'] / 1e6:.2f} M/s | {v['batch_targets_per_s_best'] / 1e6:.2f} M/s | ≤ 50 µs, ≥ 1 M/s |"
-        )
-    lines += [
-        "",
-        "| arm l1 / l2 (m) | network | raw RMSE | served error p50 | p99 | max | raw network error p50 | p99 | fallback | goal |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+    speed = [
+        [key.replace("x", " × "), f"{v['single_median_us']:.1f} µs", f"{v['single_p99_us']:.1f} µs"]
+        + [f"{v['batch_median_ms']:.1f} ms", f"{v['batch_targets_per_s_median'] / 1e6:.2f} M/s"]
+        + [f"{v['batch_targets_per_s_best'] / 1e6:.2f} M/s", "≤ 50 µs, ≥ 1 M/s"]
+        for key, v in r["speed"].items()
     ]
-    rows = list(r["geometries"])
+    head = ["network", "single IK median", "single IK p99", "batch of 65,536 (median)"]
+    head += ["throughput (median)", "throughput (best)", "goal"]
+    geometries = list(r["geometries"])
     for key, v in r["speed"].items():
         if "error_p99_m" in v:
-            rows.append({"l1": 0.5, "l2": 0.4, "network": key.replace("x", "×"), **v})
-    for g in rows:
-        lines.append(
-            f"| {g['l1']} / {g['l2']} | {g['network']} | {g['raw_rmse_deg']:.2f}° | {g['error_p50_m']:.1e} m | {g['error_p99_m']:.1e} m | "
-            f"{g['error_max_m']:.1e} m | {g['raw_error_p50_m']:.1e} m | {g['raw_error_p99_m']:.1e} m | {g['fallback_pct']:.3f} % | p99 ≤ 1e-6 m |"
-        )
+            geometries.append({"l1": 0.5, "l2": 0.4, "network": key.replace("x", "×"), **v})
+    errors = [
+        [f"{g['l1']} / {g['l2']}", g["network"], f"{g['raw_rmse_deg']:.2f}°"]
+        + [f"{g[k]:.1e} m" for k in ("error_p50_m", "error_p99_m", "error_max_m")]
+        + [f"{g[k]:.1e} m" for k in ("raw_error_p50_m", "raw_error_p99_m")]
+        + [f"{g['fallback_pct']:.3f} %", "p99 ≤ 1e-6 m"]
+        for g in geometries
+    ]
+    errors_head = ["arm l1 / l2 (m)", "network", "raw RMSE", "served error p50", "p99", "max"]
+    errors_head += ["raw network error p50", "p99", "fallback", "goal"]
     lines += [
+        md_table(head, speed),
+        "",
+        md_table(errors_head, errors),
         "",
         f"{r['geometries'][0]['n']:,} targets per geometry; errors recomputed from FK of the served angles.",
         "",

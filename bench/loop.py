@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import ask, free_port, machine
+from bench.common import ask, free_port, machine, md_table
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import (
@@ -608,20 +608,33 @@ def markdown(result: dict) -> str:
         "",
         "## Per-stage latency (ms) beside the paper's Table 1",
         "",
-        "| stage | pinnbot p50 | pinnbot p99 | samples | paper |",
-        "|---|---:|---:|---:|---|",
+        md_table(
+            ["stage", "pinnbot p50", "pinnbot p99", "samples", "paper"],
+            [
+                [label, cell(stage, "p50_ms"), cell(stage, "p99_ms")]
+                + [st.get(stage, {}).get("count", "–"), paper]
+                for label, stage, paper in rows
+            ],
+            align=["left", "right", "right", "right", "left"],
+        ),
     ]
-    for label, stage, paper in rows:
-        count = st.get(stage, {}).get("count", "–")
-        lines.append(
-            f"| {label} | {cell(stage, 'p50_ms')} | {cell(stage, 'p99_ms')} | {count} | {paper} |"
-        )
     e2e = st.get("end_to_end", {})
     c, p = result["ik_rtt_client_via_router"], result["ik_rtt_peer_direct"]
     mem = result["memory"]
     ok = lambda cond: "✅" if cond else "❌"
     settle_max = result["settle_time_s_max"]
     err_max = result["settled_error_m_max"]
+    targets = [
+        ["end to end p50", f"{_fmt(e2e.get('p50_ms'))} ms", f"≤ {TARGETS['end_to_end_p50_ms']:g} ms", ok((e2e.get("p50_ms") or 1e9) <= TARGETS["end_to_end_p50_ms"])],
+        ["end to end p99", f"{_fmt(e2e.get('p99_ms'))} ms", f"≤ {TARGETS['end_to_end_p99_ms']:g} ms", ok((e2e.get("p99_ms") or 1e9) <= TARGETS["end_to_end_p99_ms"])],
+        ["IK query RTT p50, peer (direct, as the loop)", f"{_fmt(p['p50_ms'], 3)} ms (p99 {_fmt(p['p99_ms'], 3)})", f"≤ {TARGETS['ik_rtt_p50_ms']:g} ms", ok(p["p50_ms"] <= TARGETS["ik_rtt_p50_ms"])],
+        ["IK query RTT p50, client via the router", f"{_fmt(c['p50_ms'], 3)} ms (p99 {_fmt(c['p99_ms'], 3)})", "–", ""],
+        ["resident memory of the stack", f"{mem['rss_total_gib']:.3f} GiB", f"≤ {TARGETS['rss_gib']:g} GiB", ok(mem["rss_total_gib"] <= TARGETS["rss_gib"])],
+        ["torch loaded only in pinn", ", ".join(mem["torch_loaded_in"]) or "none", "pinn", ok(mem["only_pinn_has_torch"])],
+        ["placements settled within 1 mm", result["settled"], "all", ok(result["settled"].split("/")[0] == result["settled"].split("/")[1])],
+        ["time to settle (max)", f"{_fmt(settle_max)} s", f"≤ {TARGETS['settle_time_s']:g} s", ok(settle_max is not None and settle_max <= TARGETS["settle_time_s"])],
+        ["settled end-effector error (max of medians)", f"{_fmt(err_max * 1e3 if err_max is not None else None, 3)} mm", "≤ 1 mm", ok(err_max is not None and err_max <= TARGETS["settle_error_m"])],
+    ]  # fmt: skip
     lines += [
         "",
         (
@@ -634,17 +647,11 @@ def markdown(result: dict) -> str:
         "",
         "## Targets",
         "",
-        "| quantity | measured | target | |",
-        "|---|---:|---:|---|",
-        f"| end to end p50 | {_fmt(e2e.get('p50_ms'))} ms | ≤ {TARGETS['end_to_end_p50_ms']:g} ms | {ok((e2e.get('p50_ms') or 1e9) <= TARGETS['end_to_end_p50_ms'])} |",
-        f"| end to end p99 | {_fmt(e2e.get('p99_ms'))} ms | ≤ {TARGETS['end_to_end_p99_ms']:g} ms | {ok((e2e.get('p99_ms') or 1e9) <= TARGETS['end_to_end_p99_ms'])} |",
-        f"| IK query RTT p50, peer (direct, as the loop) | {_fmt(p['p50_ms'], 3)} ms (p99 {_fmt(p['p99_ms'], 3)}) | ≤ {TARGETS['ik_rtt_p50_ms']:g} ms | {ok(p['p50_ms'] <= TARGETS['ik_rtt_p50_ms'])} |",
-        f"| IK query RTT p50, client via the router | {_fmt(c['p50_ms'], 3)} ms (p99 {_fmt(c['p99_ms'], 3)}) | – | |",
-        f"| resident memory of the stack | {mem['rss_total_gib']:.3f} GiB | ≤ {TARGETS['rss_gib']:g} GiB | {ok(mem['rss_total_gib'] <= TARGETS['rss_gib'])} |",
-        f"| torch loaded only in pinn | {', '.join(mem['torch_loaded_in']) or 'none'} | pinn | {ok(mem['only_pinn_has_torch'])} |",
-        f"| placements settled within 1 mm | {result['settled']} | all | {ok(result['settled'].split('/')[0] == result['settled'].split('/')[1])} |",
-        f"| time to settle (max) | {_fmt(settle_max)} s | ≤ {TARGETS['settle_time_s']:g} s | {ok(settle_max is not None and settle_max <= TARGETS['settle_time_s'])} |",
-        f"| settled end-effector error (max of medians) | {_fmt(err_max * 1e3 if err_max is not None else None, 3)} mm | ≤ 1 mm | {ok(err_max is not None and err_max <= TARGETS['settle_error_m'])} |",
+        md_table(
+            ["quantity", "measured", "target", ""],
+            targets,
+            align=["left", "right", "right", "left"],
+        ),
         "",
         "RSS by process (MiB, children included): "
         + ", ".join(f"{k} {v}" for k, v in mem["rss_mib"].items()),
@@ -680,21 +687,19 @@ def markdown(result: dict) -> str:
             ),
             "",
         ]
-    lines += [
-        "## Placements",
-        "",
-        "| # | object (m) | seen at (camera, m) | initial error (mm) | settled error (mm) | time to settle (s) |",
-        "|---:|---|---|---:|---:|---:|",
-    ]
+    placements = []
     for i, r in enumerate(result["placements"], 1):
         obj = ", ".join(f"{v:.3f}" for v in r["object"])
         rel = ", ".join(f"{v:.3f}" for v in r["relative"])
         init = r["initial_error_m"] * 1e3 if r["initial_error_m"] is not None else None
         sett = r["settled_error_m"] * 1e3 if r["settled_error_m"] is not None else None
-        lines.append(
-            f"| {i} | ({obj}) | ({rel}) | {_fmt(init, 1)} | {_fmt(sett, 3)} | {_fmt(r['settle_time_s'])} |"
+        placements.append(
+            [i, f"({obj})", f"({rel})", _fmt(init, 1), _fmt(sett, 3), _fmt(r["settle_time_s"])]
         )
-    lines.append("")
+    head = ["#", "object (m)", "seen at (camera, m)", "initial error (mm)", "settled error (mm)"]
+    head += ["time to settle (s)"]
+    align = ["right", "left", "left"] + ["right"] * 3
+    lines += ["## Placements", "", md_table(head, placements, align=align), ""]
     return "\n".join(lines)
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bench.common import md_table
 from services.common.messages import LineDataset, TrainConfig, WorkspaceDataset
 from services.kinematics.planar2r import Planar2R, solve_iterative, wrap_angle
 from services.pinn.planar import (
@@ -389,6 +390,27 @@ def markdown(r: dict) -> str:
     s = r["setup"]
     p, f, j, a, n = r["pinn"], r["fnn"], r["jacobian"], r["analytic"], r["noise"]
     inf = r["inference"]
+    methods_head = [
+        "method", "accuracy, untrained part (paper)", "accuracy (pinnbot)", "RMSE, untrained part (paper)",
+        "RMSE (pinnbot)", "end-effector error (pinnbot)", "time per IK (paper)", "time per IK (pinnbot)",
+    ]  # fmt: skip
+    methods = [
+        ["PINN", "96.2 % ± 0.4 %", f"{p['accuracy_pct']:.1f} % ± {p['accuracy_std_pct']:.2g} %",
+            "0.85°", fmt(p["rmse_deg"], p["rmse_std_deg"], 3, "°"),
+            f"{1e3 * p['position_error_m_mean']:.3g} mm (raw network)", "2 ms (RTX 3060)",
+            (f"{inf['torch_forward_ms']:.3g} ms raw (torch), {inf['numpy_forward_ms'] * 1e3:.0f} µs raw (numpy), "
+             f"{inf['served_hybrid_ms'] * 1e3:.0f} µs served exact")],
+        ["plain FNN (λ = 0)", "91.5 %", f"{f['accuracy_pct']:.1f} % ± {f['accuracy_std_pct']:.2g} %",
+            "2.1°", fmt(f["rmse_deg"], f["rmse_std_deg"], 3, "°"),
+            f"{1e3 * f['position_error_m_mean']:.3g} mm", "—", "same network"],
+        ["iterative Jacobian (eq. 4)", "≈ 99 % (well-conditioned)", f"{j['accuracy_pct']:.1f} %",
+            "—", f"{j['rmse_deg']:.3g}°",
+            f"{1e3 * j['position_error_m_mean']:.2g} mm", "≈ 3 ms, 5–6 iterations",
+            f"{j['time_ms_median']:.3g} ms, {j['iterations_mean']:.1f} iterations (max {j['iterations_max']})"],
+        ["analytic (eq. 11–14)", "exact", f"{a['accuracy_pct']:.1f} %",
+            "—", f"{a['rmse_deg']:.2g}°",
+            f"{1e3 * a['position_error_m_mean']:.2g} mm", "—", f"{a['time_ms_median'] * 1e3:.0f} µs"],
+    ]  # fmt: skip
     lines = [
         "# The paper's results table, re-run by pinnbot",
         "",
@@ -398,29 +420,20 @@ def markdown(r: dict) -> str:
             f"(1-min load average {s['machine']['load_average_1min_at_start']:.1f} at the start)."
         ),
         "",
-        "| method | accuracy, untrained part (paper) | accuracy (pinnbot) | RMSE, untrained part (paper) | RMSE (pinnbot) | end-effector error (pinnbot) | time per IK (paper) | time per IK (pinnbot) |",
-        "|---|---|---|---|---|---|---|---|",
-        (
-            f"| PINN | 96.2 % ± 0.4 % | {p['accuracy_pct']:.1f} % ± {p['accuracy_std_pct']:.2g} % | 0.85° | {fmt(p['rmse_deg'], p['rmse_std_deg'], 3, '°')} | "
-            f"{1e3 * p['position_error_m_mean']:.3g} mm (raw network) | 2 ms (RTX 3060) | {inf['torch_forward_ms']:.3g} ms raw (torch), "
-            f"{inf['numpy_forward_ms'] * 1e3:.0f} µs raw (numpy), {inf['served_hybrid_ms'] * 1e3:.0f} µs served exact |"
-        ),
-        (
-            f"| plain FNN (λ = 0) | 91.5 % | {f['accuracy_pct']:.1f} % ± {f['accuracy_std_pct']:.2g} % | 2.1° | {fmt(f['rmse_deg'], f['rmse_std_deg'], 3, '°')} | "
-            f"{1e3 * f['position_error_m_mean']:.3g} mm | — | same network |"
-        ),
-        (
-            f"| iterative Jacobian (eq. 4) | ≈ 99 % (well-conditioned) | {j['accuracy_pct']:.1f} % | — | {j['rmse_deg']:.3g}° | "
-            f"{1e3 * j['position_error_m_mean']:.2g} mm | ≈ 3 ms, 5–6 iterations | {j['time_ms_median']:.3g} ms, "
-            f"{j['iterations_mean']:.1f} iterations (max {j['iterations_max']}) |"
-        ),
-        f"| analytic (eq. 11–14) | exact | {a['accuracy_pct']:.1f} % | — | {a['rmse_deg']:.2g}° | {1e3 * a['position_error_m_mean']:.2g} mm | — | {a['time_ms_median'] * 1e3:.0f} µs |",
+        md_table(methods_head, methods),
         "",
-        "| under input noise (RMSE, untrained part) | paper | pinnbot |",
-        "|---|---|---|",
-        f"| PINN | 1.5° | {n['pinn_rmse_deg']:.3f}° ({n['pinn_over_floor']:.3f} × floor) |",
-        f"| plain FNN | 4.5° | {n['fnn_rmse_deg']:.3f}° |",
-        f"| floor: exact analytic IK of the same noisy inputs | — | {n['floor_rmse_deg']:.3f}° |",
+        md_table(
+            ["under input noise (RMSE, untrained part)", "paper", "pinnbot"],
+            [
+                ["PINN", "1.5°", f"{n['pinn_rmse_deg']:.3f}° ({n['pinn_over_floor']:.3f} × floor)"],
+                ["plain FNN", "4.5°", f"{n['fnn_rmse_deg']:.3f}°"],
+                [
+                    "floor: exact analytic IK of the same noisy inputs",
+                    "—",
+                    f"{n['floor_rmse_deg']:.3f}°",
+                ],
+            ],
+        ),
         "",
         (
             f"Final training loss: paper 0.6243 (its loss scale is not given); pinnbot {p['loss']:.3g} ± {p['loss_std']:.2g} "
@@ -436,14 +449,21 @@ def markdown(r: dict) -> str:
     ]
     if "pinn_cartesian" in r:
         pc, fc = r["pinn_cartesian"], r["fnn_cartesian"]
+        cartesian = [
+            [label, acc, fmt(m["rmse_deg"], m["rmse_std_deg"], 3, "°"), f"{m['rmse_deg_trained']:.3g}°", f"{m['noise_rmse_deg']:.3f}°"]
+            for label, m, acc in (
+                ("PINN, polar input (the table above)", p, f"{p['accuracy_pct']:.1f} %"),
+                ("PINN, Cartesian input", pc, f"{pc['accuracy_pct']:.1f} % ± {pc['accuracy_std_pct']:.2g} %"),
+                ("FNN, Cartesian input", fc, f"{fc['accuracy_pct']:.1f} % ± {fc['accuracy_std_pct']:.2g} %"),
+            )
+        ]  # fmt: skip
         lines += [
             "The same, with the network fed Cartesian (x, y) instead of the polar input (rotation-equivariant by construction):",
             "",
-            "| method | accuracy | RMSE, untrained part | RMSE, trained part | under noise |",
-            "|---|---|---|---|---|",
-            f"| PINN, polar input (the table above) | {p['accuracy_pct']:.1f} % | {fmt(p['rmse_deg'], p['rmse_std_deg'], 3, '°')} | {p['rmse_deg_trained']:.3g}° | {p['noise_rmse_deg']:.3f}° |",
-            f"| PINN, Cartesian input | {pc['accuracy_pct']:.1f} % ± {pc['accuracy_std_pct']:.2g} % | {fmt(pc['rmse_deg'], pc['rmse_std_deg'], 3, '°')} | {pc['rmse_deg_trained']:.3g}° | {pc['noise_rmse_deg']:.3f}° |",
-            f"| FNN, Cartesian input | {fc['accuracy_pct']:.1f} % ± {fc['accuracy_std_pct']:.2g} % | {fmt(fc['rmse_deg'], fc['rmse_std_deg'], 3, '°')} | {fc['rmse_deg_trained']:.3g}° | {fc['noise_rmse_deg']:.3f}° |",
+            md_table(
+                ["method", "accuracy", "RMSE, untrained part", "RMSE, trained part", "under noise"],
+                cartesian,
+            ),
             "",
         ]
     lines += [
@@ -481,9 +501,8 @@ def markdown(r: dict) -> str:
             "Errors are to the nearest reachable point. `textbook` is eq. 11–14 with no clamping; pinnbot's analytic IK clamps to the workspace."
         ),
         "",
-        "| target | analytic, textbook | analytic, clamped | Jacobian eq. 4 (pinv) | DLS | PINN raw | PINN served |",
-        "|---|---|---|---|---|---|---|",
     ]
+    singular = []
     for row in r["singular"]:
 
         def cell(d: dict, extra: str = "") -> str:
@@ -498,12 +517,16 @@ def markdown(r: dict) -> str:
 
         served = row["pinn_served"]
         fallback = ", closed-form fallback" if served["fallback"] else ""
-        lines.append(
-            f"| {row['case']} | {cell(row['analytic_textbook'])} | {cell(row['analytic_clamped'])} | "
-            f"{iterative(row['jacobian_pinv'])} | {iterative(row['jacobian_dls'])} | {cell(row['pinn_raw'])} | "
-            f"{cell(served)}, reachable: {str(served['reachable']).lower()}{fallback} |"
+        served_cell = f"{cell(served)}, reachable: {str(served['reachable']).lower()}{fallback}"
+        singular.append(
+            [row["case"], cell(row["analytic_textbook"]), cell(row["analytic_clamped"])]
+            + [iterative(row["jacobian_pinv"]), iterative(row["jacobian_dls"])]
+            + [cell(row["pinn_raw"]), served_cell]
         )
+    singular_head = ["target", "analytic, textbook", "analytic, clamped", "Jacobian eq. 4 (pinv)"]
+    singular_head += ["DLS", "PINN raw", "PINN served"]
     lines += [
+        md_table(singular_head, singular),
         "",
         "The Jacobian method is given the raw target (beyond reach it cannot converge); DLS is given the nearest reachable point.",
         "",

@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from bench.common import machine
+from bench.common import machine, md_table
 from services.common.messages import CameraIntrinsics
 from services.perception.camera_model import back_project
 from services.perception.cnn_locator import CnnLocator
@@ -165,21 +165,25 @@ def markdown(results: dict) -> str:
         "",
         f"{results['n_per_set']} rendered images per set, seed {results['seed']}; {_machine(results['machine'])}.",
         "",
-        "| set | locator | detection | false pos. (first / any object) | px error median / p95 | mm error median / p95 | latency median / p99 (ms) | target (CNN) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
+    rows = []
     for letter, entry in results["sets"].items():
         for name in ("blob", "cnn"):
             if name not in entry:
                 continue
             r = entry[name]
-            lines.append(
-                f"| ({letter}) {entry['scenario']} | {name} | {_pct(r['detection_rate'])} | "
-                f"{_pct(r['false_positive_rate'])} / {_pct(r.get('any_false_rate'))} | "
-                f"{_num(r.get('px_error_median'))} / {_num(r.get('px_error_p95'))} | "
-                f"{_num(r.get('mm_error_median'))} / {_num(r.get('mm_error_p95'))} | "
-                f"{r['latency_ms_median']:.3f} / {r['latency_ms_p99']:.3f} | {entry['target'] if name == 'cnn' else ''} |"
+            rows.append(
+                [f"({letter}) {entry['scenario']}", name, _pct(r["detection_rate"])]
+                + [f"{_pct(r['false_positive_rate'])} / {_pct(r.get('any_false_rate'))}"]
+                + [f"{_num(r.get('px_error_median'))} / {_num(r.get('px_error_p95'))}"]
+                + [f"{_num(r.get('mm_error_median'))} / {_num(r.get('mm_error_p95'))}"]
+                + [f"{r['latency_ms_median']:.3f} / {r['latency_ms_p99']:.3f}"]
+                + [entry["target"] if name == "cnn" else ""]
             )
+    head = ["set", "locator", "detection", "false pos. (first / any object)"]
+    head += ["px error median / p95", "mm error median / p95", "latency median / p99 (ms)"]
+    head += ["target (CNN)"]
+    lines.append(md_table(head, rows))
     if "cnn_runtime" in results:
         lines += ["", "CNN inference on one 128×128 frame, one thread:", ""]
         for runtime, t in results["cnn_runtime"].items():

@@ -27,7 +27,7 @@ import threading
 import time
 from pathlib import Path
 
-from bench.common import free_port
+from bench.common import free_port, md_table
 from bench.soak import STACK_ENV, place_in_view
 from services.common import keys
 from services.common.bus import open_session
@@ -114,15 +114,16 @@ def write_markdown(result: dict, path: Path) -> None:
             f"{result['freeze_s']:g} s and resumed; `PINNBOT_STALL_RESTART_S={result['stall_restart_s']:g}`."
         ),
         "",
-        "| service | recovered | time to a running loop (s), per cycle | median (s) |",
-        "|---|---:|---|---:|",
     ]
+    rows = []
     for name, times in result["services"].items():
         ok = [t for t in times if t is not None]
         cells = ", ".join("—" if t is None else f"{t:.2f}" for t in times)
         median = f"{statistics.median(ok):.2f}" if ok else "—"
-        lines.append(f"| {name} | {len(ok)}/{len(times)} | {cells} | {median} |")
+        rows.append([name, f"{len(ok)}/{len(times)}", cells, median])
+    head = ["service", "recovered", "time to a running loop (s), per cycle", "median (s)"]
     lines += [
+        md_table(head, rows, align=["left", "right", "left", "right"]),
         "",
         "— : the loop did not run again within the timeout (it stays so until a restart).",
         "",

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 from pinnbot_client import Client
 
-from bench.common import ask, free_port, machine
+from bench.common import ask, free_port, machine, md_table
 from bench.fleet import _Arm, cpu_between, place_one, process_cpu
 from bench.ik_load import CAPACITY_ANSWERED, CAPACITY_P50_MS, CAPACITY_SENT, offer, run_generators
 from services.common import keys
@@ -289,6 +289,11 @@ def throughput(data: Path, workdir: Path, seconds: float, threads: int) -> dict:
 # ---------------------------------------------------------------- report
 
 
+def _cores(c: dict) -> str:
+    """The tables' last cell: cores used by pinn, pinn-1, the router and the generators."""
+    return ", ".join(f"{c.get(name, 0):.2f}" for name in ("pinn", "pinn-1", "router", "generators"))
+
+
 def markdown(result: dict) -> str:
     lines = [
         "# pinn replicas",
@@ -298,18 +303,17 @@ def markdown(result: dict) -> str:
     ]
     f = result.get("failover")
     if f:
-        lines += [
-            "## Failover (the loop's replica SIGKILLed)",
-            "",
-            "| placements | killed before | killed replica | reached | lost | IK misses | /readyz after the kill |",
-            "|---|---|---|---|---|---|---|",
-            (
-                f"| {f['placements']} | {f['killed_before_placement']} | {f['killed_replica']} | {f['reached']} | {f['lost']} | "
-                f"{f['ik_misses']} | {f['readyz_after_kill']['status'] if f['readyz_after_kill'] else '–'} "
-                f"{f['readyz_after_kill']['degraded'] if f['readyz_after_kill'] else ''} |"
-            ),
-            "",
+        readyz = f["readyz_after_kill"]
+        cells = [
+            f[k] for k in ("placements", "killed_before_placement", "killed_replica", "reached")
         ]
+        cells += [f["lost"], f["ik_misses"]]
+        cells.append(
+            f"{readyz['status'] if readyz else '–'} {readyz['degraded'] if readyz else ''}"
+        )
+        head = ["placements", "killed before", "killed replica", "reached", "lost", "IK misses"]
+        head += ["/readyz after the kill"]
+        lines += ["## Failover (the loop's replica SIGKILLed)", "", md_table(head, [cells]), ""]
     t = result.get("throughput")
     if t:
         lines += [
@@ -329,9 +333,8 @@ def markdown(result: dict) -> str:
             lines += [
                 f"### {batch} target(s) per query",
                 "",
-                "| offered /s | replicas | sent /s | answered /s | answered | p50 / p99 ms | cores (pinn, pinn-1, router, generators) |",
-                "|---|---|---|---|---|---|---|",
             ]
+            steps = []
             for sweep_ in (one, two):
                 for st in sweep_["steps"]:
                     c, lat = st["cores"], st["latency"]
@@ -341,11 +344,14 @@ def markdown(result: dict) -> str:
                         else "–"
                     )
                     mark = "" if st["within_capacity"] else " (over)"
-                    lines.append(
-                        f"| {st['offered_per_s']:.0f} | {sweep_['replicas']} | {st['sent_per_s']:.0f} | {st['answered_per_s']:.0f} | "
-                        f"{st['answered_share']:.1%}{mark} | {latency} | "
-                        f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f}, {c.get('generators', 0):.2f} |"
+                    steps.append(
+                        [f"{st['offered_per_s']:.0f}", sweep_["replicas"]]
+                        + [f"{st['sent_per_s']:.0f}", f"{st['answered_per_s']:.0f}"]
+                        + [f"{st['answered_share']:.1%}{mark}", latency, _cores(c)]
                     )
+            head = ["offered /s", "replicas", "sent /s", "answered /s", "answered", "p50 / p99 ms"]
+            head += ["cores (pinn, pinn-1, router, generators)"]
+            lines.append(md_table(head, steps))
             ratio = (
                 two["capacity_per_s"] / one["capacity_per_s"]
                 if one["capacity_per_s"]
@@ -359,18 +365,18 @@ def markdown(result: dict) -> str:
                 ),
                 "",
             ]
+        closed = [
+            [row["mode"], row["batch"], f"{row['queries_per_s']:.0f}"]
+            + [f"{row['targets_per_s']:.0f}", row["failed"], _cores(row["cores"])]
+            for row in t["closed"].values()
+        ]
+        head = ["mode", "targets/query", "queries/s", "targets/s", "failed"]
+        head += ["cores used (pinn, pinn-1, router, generators)"]
         lines += [
             "## IK throughput over Zenoh, closed loop (2 generator processes, back-to-back queries)",
             "",
-            "| mode | targets/query | queries/s | targets/s | failed | cores used (pinn, pinn-1, router, generators) |",
-            "|---|---|---|---|---|---|",
+            md_table(head, closed),
         ]
-        for row in t["closed"].values():
-            c = row["cores"]
-            lines.append(
-                f"| {row['mode']} | {row['batch']} | {row['queries_per_s']:.0f} | {row['targets_per_s']:.0f} | {row['failed']} | "
-                f"{c.get('pinn', 0):.2f}, {c.get('pinn-1', 0):.2f}, {c.get('router', 0):.2f}, {c.get('generators', 0):.2f} |"
-            )
         for batch in BATCHES:
             one = t["closed"].get(f"1 replica, own keys in turn | {batch}")
             two = t["closed"].get(f"2 replicas, own keys in turn | {batch}")
@@ -384,10 +390,16 @@ def markdown(result: dict) -> str:
                 "",
                 "## One router hop (sequential single-target IK round trips, one replica)",
                 "",
-                "| session | p50 (ms) | p99 (ms) |",
-                "|---|---|---|",
-                f"| client (through the router) | {hops['client']['p50_ms']:.3f} | {hops['client']['p99_ms']:.3f} |",
-                f"| peer (straight to pinn) | {hops['peer']['p50_ms']:.3f} | {hops['peer']['p99_ms']:.3f} |",
+                md_table(
+                    ["session", "p50 (ms)", "p99 (ms)"],
+                    [
+                        [label, f"{hops[k]['p50_ms']:.3f}", f"{hops[k]['p99_ms']:.3f}"]
+                        for k, label in (
+                            ("client", "client (through the router)"),
+                            ("peer", "peer (straight to pinn)"),
+                        )
+                    ],
+                ),
             ]
     return "\n".join(lines) + "\n"
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import zenoh
 
-from bench.common import ask, free_port, machine
+from bench.common import ask, free_port, machine, md_table
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
@@ -194,19 +194,20 @@ def run(samples: int, placements: int, seed: int) -> dict:
 
 def markdown(result: dict) -> str:
     lat, arm = result["joint_state_latency"], result["ros_arm"]
+    rows = [
+        ["JointState pinnbot key → ROS key, p50", f"{lat['p50_ms']:.3f} ms", "≤ 0.5 ms"],
+        ["same, p90 / p99", f"{lat['p90_ms']:.3f} / {lat['p99_ms']:.3f} ms", ""],
+        ["received", f"{lat['received']}/{lat['n']}", ""],
+        ["ROS-only arm: objects reached", f"{arm['reached']}/{arm['placements']}", "10/10"],
+        ["its commands received (Float64MultiArray)", arm["commands"], ""],
+    ]
     return "\n".join(
         [
             "# ROS 2 bridge (`python -m bench.ros2_bridge`)",
             "",
             f"Machine: {result['machine']['cpus']} CPUs, load {result['machine']['load_average_1min']} (1-min, before/after).",
             "",
-            "| measure | value | target |",
-            "|---|---|---|",
-            f"| JointState pinnbot key → ROS key, p50 | {lat['p50_ms']:.3f} ms | ≤ 0.5 ms |",
-            f"| same, p90 / p99 | {lat['p90_ms']:.3f} / {lat['p99_ms']:.3f} ms | |",
-            f"| received | {lat['received']}/{lat['n']} | |",
-            f"| ROS-only arm: objects reached | {arm['reached']}/{arm['placements']} | 10/10 |",
-            f"| its commands received (Float64MultiArray) | {arm['commands']} | |",
+            md_table(["measure", "value", "target"], rows),
             "",
         ]
     )

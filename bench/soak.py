@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import ask, free_port, pcts
+from bench.common import ask, free_port, md_table, pcts
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import SceneObject, SceneState
@@ -190,7 +190,7 @@ def loop_latency(base_url: str, window_s: float | None = None) -> dict:
         return api.latency("arm0", window_s=window_s or None).stages
 
 
-def _stage_rows(idle: dict, loaded: dict) -> list[str]:
+def _stage_rows(idle: dict, loaded: dict) -> list[list[str]]:
     def f(v) -> str:
         return "n/a" if v is None else f"{v:.2f}"
 
@@ -198,7 +198,8 @@ def _stage_rows(idle: dict, loaded: dict) -> list[str]:
     for stage in dict.fromkeys([*idle, *loaded]):
         a, b = idle.get(stage, {}), loaded.get(stage, {})
         rows.append(
-            f"| {stage} | {f(a.get('p50'))} | {f(a.get('p99'))} | {f(b.get('p50'))} | {f(b.get('p99'))} | {a.get('count', 0)} / {b.get('count', 0)} |"
+            [stage, f(a.get("p50")), f(a.get("p99")), f(b.get("p50")), f(b.get("p99"))]
+            + [f"{a.get('count', 0)} / {b.get('count', 0)}"]
         )
     return rows
 
@@ -216,20 +217,26 @@ def write_markdown(result: dict, path: Path) -> None:
         "",
         f"## IK over Zenoh at {ik['target_rate_hz']:.0f} Hz for {ik['seconds']:.0f} s",
         "",
-        "| achieved rate (Hz) | queries | errors | most in flight | p50 (ms) | p99 (ms) | max (ms) |",
-        "|---|---|---|---|---|---|---|",
-        f"| {ik['achieved_rate_hz']:.0f} | {ik['count'] + ik['errors']} | {ik['errors']} | {ik.get('max_in_flight', 1)} | {f(ik['p50_ms'])} | {f(ik['p99_ms'])} | {f(ik['max_ms'])} |",
+        md_table(
+            ["achieved rate (Hz)", "queries", "errors", "most in flight", "p50 (ms)", "p99 (ms)"]
+            + ["max (ms)"],
+            [
+                [f"{ik['achieved_rate_hz']:.0f}", ik["count"] + ik["errors"], ik["errors"]]
+                + [ik.get("max_in_flight", 1), f(ik["p50_ms"]), f(ik["p99_ms"]), f(ik["max_ms"])]
+            ],
+        ),
         "",
         f"## HTTP: {http['clients']} concurrent clients for {http['seconds']:.0f} s (half GET /robots/arm0/state, half POST /infer; the load generator at nice {result['load_nice']})",
         "",
         f"{http['requests']} requests, {http['throughput_rps']:.0f} req/s, {http['errors']} errors {http['error_kinds'] or ''}",
         "",
-        "| route | requests | p50 (ms) | p99 (ms) | max (ms) |",
-        "|---|---|---|---|---|",
-        *[
-            f"| {route} | {r['count']} | {f(r['p50_ms'])} | {f(r['p99_ms'])} | {f(r['max_ms'])} |"
-            for route, r in http["routes"].items()
-        ],
+        md_table(
+            ["route", "requests", "p50 (ms)", "p99 (ms)", "max (ms)"],
+            [
+                [route, r["count"], f(r["p50_ms"]), f(r["p99_ms"]), f(r["max_ms"])]
+                for route, r in http["routes"].items()
+            ],
+        ),
         "",
         "## The loop: idle against under that HTTP load (its own per-stage latency, `GET /robots/arm0/latency?window_s=`)",
         "",
@@ -240,9 +247,11 @@ def write_markdown(result: dict, path: Path) -> None:
             f"over {http['loop_end_to_end_observed']['count']} targets."
         ),
         "",
-        "| stage | idle p50 (ms) | idle p99 (ms) | loaded p50 (ms) | loaded p99 (ms) | samples idle / loaded |",
-        "|---|---|---|---|---|---|",
-        *_stage_rows(result["loop_idle"], result["loop_under_http_load"]),
+        md_table(
+            ["stage", "idle p50 (ms)", "idle p99 (ms)", "loaded p50 (ms)", "loaded p99 (ms)"]
+            + ["samples idle / loaded"],
+            _stage_rows(result["loop_idle"], result["loop_under_http_load"]),
+        ),
         "",
         (
             f"Services alive with unchanged pids at the end: {result['services_survived']}; "
