@@ -199,12 +199,13 @@ def _maps_torch(pid: int) -> bool:
 
 
 def _cpu_ticks(pid: int) -> int:
-    """utime + stime of one process (clock ticks), 0 when it is gone."""
+    """utime + stime of one process and of its children it has reaped (cutime + cstime: a
+    training worker that ends within the window keeps its share), clock ticks; 0 when gone."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
         return 0
-    return int(fields[11]) + int(fields[12])
+    return sum(int(f) for f in fields[11:15])
 
 
 def idle_cpu(stack: EmbeddedStack, seconds: float) -> dict:
