@@ -41,13 +41,16 @@ def parse_env(items: list[str]) -> dict[str, str]:
     return env
 
 
-def compare(a_env: dict, b_env: dict, rounds: int, placements: int, arm: str) -> dict:
+def compare(
+    a_env: dict, b_env: dict, rounds: int, placements: int, arm: str, log_dir: Path | None = None
+) -> dict:
     runs: dict[str, list[dict]] = {"A": [], "B": []}
     for i in range(rounds):
         order = ("A", "B") if i % 2 == 0 else ("B", "A")
         for side in order:
             env = a_env if side == "A" else b_env
-            result = loop.run(placements, i, 200, arm, extra_env=env)
+            logs = None if log_dir is None else log_dir / f"round{i + 1}_{side}"
+            result = loop.run(placements, i, 200, arm, log_dir=logs, extra_env=env)
             runs[side].append(result)
             print(
                 f"round {i + 1} {side}: e2e p50 {FIGURES['end to end p50 (ms)'](result):.2f} ms, "
@@ -119,12 +122,15 @@ def main(argv: list[str] | None = None) -> int:
         "--arm", choices=("planar2r", "kuka_iiwa", "franka_panda"), default="planar2r"
     )
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument(
+        "--log-dir", type=Path, default=None, help="keep each run's service logs under it"
+    )
     args = parser.parse_args(argv)
     try:
         a_env, b_env = parse_env(args.a), parse_env(args.b)
     except ValueError as exc:
         parser.error(str(exc))
-    result = compare(a_env, b_env, args.rounds, args.placements, args.arm)
+    result = compare(a_env, b_env, args.rounds, args.placements, args.arm, args.log_dir)
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     print(markdown(result))

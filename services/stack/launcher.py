@@ -117,12 +117,7 @@ def run_router(
 ) -> int:
     import zenoh
 
-    from services.common.bus import use_runtime
-    from services.common.settings import ServiceSettings
-
     zenoh.try_init_log_from_env()
-    # The router's pools as the services' (PINNBOT_ZENOH_RUNTIME, `ONE_RUNTIME` by default).
-    use_runtime(ServiceSettings().zenoh_runtime)
     try:
         conf = router_config(listen, connect, config_file, tls_dir, insecure)
     except ValueError as exc:
