@@ -51,9 +51,11 @@ def scene_of(obstacles: ObstacleSet | None, base_position=(0.0, 0.0, 0.0)) -> Sc
 class Cells:
     """Obstacles by robot, collision models by arm, checkers by (robot, arm, revision)."""
 
-    def __init__(self, describe=None) -> None:
-        """`describe(robot) -> RobotDescription | None`: the node's descriptions."""
+    def __init__(self, describe=None, path_clearance_m: float = 0.0) -> None:
+        """`describe(robot) -> RobotDescription | None`: the node's descriptions;
+        `path_clearance_m`: the clearance from the table and obstacles that `path_check` keeps."""
         self._describe = describe
+        self.path_clearance_m = float(path_clearance_m)
         self._lock = threading.Lock()
         self._obstacles: dict[str, ObstacleSet] = {}
         self._updates: dict[str, int] = {}
@@ -61,7 +63,7 @@ class Cells:
         sim starts its revisions again)."""
         self._models: dict[str, CollisionModel] = {}
         self._building: dict[str, threading.Event] = {}
-        self._checkers: dict[tuple[str, str], tuple[object, CollisionChecker]] = {}
+        self._checkers: dict[tuple[str, str, float], tuple[object, CollisionChecker]] = {}
 
     def update(self, obstacles: ObstacleSet) -> None:
         """The robot's obstacles are now these (the latest publication wins)."""
@@ -133,21 +135,22 @@ class Cells:
 
         threading.Thread(target=build, name=f"collision-{arm}", daemon=True).start()
 
-    def checker(self, robot: str, arm: str) -> CollisionChecker:
-        """The checker for `robot` driven as `arm`: self, table and the robot's obstacles."""
+    def checker(self, robot: str, arm: str, margin: float = 0.0) -> CollisionChecker:
+        """The checker for `robot` driven as `arm`: self, table and the robot's obstacles, kept
+        `margin` (m) away from the last two."""
         description = self.described(robot)
         base = tuple(description.base_position) if description is not None else (0.0, 0.0, 0.0)
         with self._lock:
             obstacles = self._obstacles.get(robot)
             key = (self._updates.get(robot, 0), base)
-            cached = self._checkers.get((robot, arm))
+            cached = self._checkers.get((robot, arm, margin))
             if cached is not None and cached[0] == key:
                 return cached[1]
         from services.kinematics.collision import CollisionChecker
 
-        checker = CollisionChecker(self.model(arm), scene_of(obstacles, base))
+        checker = CollisionChecker(self.model(arm), scene_of(obstacles, base), margin)
         with self._lock:
-            self._checkers[(robot, arm)] = (key, checker)
+            self._checkers[(robot, arm, margin)] = (key, checker)
         return checker
 
     def arm_for(self, robot: str, chain, description=None) -> str:
@@ -176,8 +179,12 @@ class Cells:
         """`(M, dof) → (M,) bool`: True where the straight joint-space segment from `q_start`
         to each configuration is free (`CollisionChecker.path_free`, at a step tied to the
         links' size). From a start that itself touches something every way would count as
-        blocked: the arm could not move at all, so only the ends are checked then."""
-        checker = self.checker(robot, arm)
+        blocked: the arm could not move at all, so only the ends are checked then.
+
+        The way keeps `path_clearance_m` from the table and obstacles: the arm's controller
+        follows the straight segment only approximately (a computed-torque PID toward targets
+        that come as the camera sees), so the checked way needs room for the real one."""
+        checker = self.checker(robot, arm, self.path_clearance_m)
         start = np.asarray(q_start, dtype=float)
         if not checker.free(start):
             return checker.free_batch

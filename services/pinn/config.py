@@ -49,3 +49,7 @@ class PinnSettings(ServiceSettings):
     """How long a cancelled worker may take to stop between epochs before it is killed."""
     max_jobs_kept: int = Field(1000, ge=1)
     """Finished jobs remembered for `status`/`list`; the oldest finished are forgotten first."""
+    path_clearance_m: float = Field(0.01, ge=0, le=0.2)
+    """With `check_path` (the loop's guarded requests): how far the straight joint-space way to a
+    solution stays from the table and the cell's obstacles. The arm's controller follows that way
+    only approximately; `avoid_collisions` alone keeps no clearance (a solution is free or not)."""

@@ -99,7 +99,10 @@ class PinnNode:
         self.lease = FileLease(Path(settings.data_dir) / "bootstrap.lock")
         self.served = ServedModels(self.registry)
         self._queryables: list[zenoh.Queryable] = []
-        self.cells = Cells(describe=lambda robot: self.descriptions.get(robot))
+        self.cells = Cells(
+            describe=lambda robot: self.descriptions.get(robot),
+            path_clearance_m=settings.path_clearance_m,
+        )
         self.ik = IKQueries(self.served, runtime, self.instance, self.cells)
         self._obstacle_sub: zenoh.Subscriber | None = None
         self._sync_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="deploy-sync")

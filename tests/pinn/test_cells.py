@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from services.common.messages import Obstacle, ObstacleSet, Pose, RobotDescription
+from services.kinematics import arms
+from services.kinematics.collision import CollisionChecker, Scene
 from services.kinematics.rotations import matrix_quaternion
 from services.pinn.cells import Cells, scene_of
 from services.pinn.spatial import SpatialSolver, solve_poses
@@ -190,3 +192,34 @@ def test_the_way_there_is_checked_from_the_current_joints(solver):
         assert np.abs(answer.joint_positions[0] - goal).max() > 1e-3  # not the blocked way
     else:
         assert answer.reasons == ["collision"]
+
+
+def test_the_way_checked_for_the_loop_keeps_its_clearance_from_obstacles():
+    """`check_path`'s way keeps `path_clearance_m` from obstacles (the controller follows it only
+    approximately); `avoid_collisions` alone takes a solution that clears them by less."""
+    cells = Cells(path_clearance_m=0.02)
+    chain = arms.get("kuka_iiwa").chain
+    q = chain.mid_pose() + 0.3
+    above = chain.fk(q)[:3, 3] + [0.0, 0.0, 0.25]
+    plain = CollisionChecker(cells.model("kuka_iiwa"), Scene())
+    assert plain.free(q)
+
+    def ball(radius: float) -> ObstacleSet:
+        sphere = Obstacle(shape="sphere", position=above.tolist(), radius=radius)
+        return ObstacleSet(robot="arm5", obstacles=[sphere])
+
+    touching, clear = 0.30, 0.01  # the ball's radius where it touches the arm, and where not
+    for _ in range(30):
+        middle = 0.5 * (touching + clear)
+        cells.update(ball(middle))
+        if cells.checker("arm5", "kuka_iiwa").free(q):
+            clear = middle
+        else:
+            touching = middle
+    near = ball(clear - 0.005)  # 5 mm off the arm
+    cells.update(near)
+    assert cells.is_free("arm5", "kuka_iiwa")(q[None])[0]
+    assert not cells.path_check("arm5", "kuka_iiwa", q)(q[None])[0]
+    no_clearance = Cells()
+    no_clearance.update(near)
+    assert no_clearance.path_check("arm5", "kuka_iiwa", q)(q[None])[0]
