@@ -138,12 +138,22 @@ def watch(session, states: _States, arm: ArmView, obj: SceneObject) -> dict:
     return {"outcome": "missed", "after_s": None, "error_m": None}
 
 
-def run(arm_name: str, n_objects: int, n_obstacles: int, seed: int, guarded: bool = True) -> dict:
-    """One run; `guarded` false: the loop ignores the obstacles (the baseline)."""
+def run(
+    arm_name: str,
+    n_objects: int,
+    n_obstacles: int,
+    seed: int,
+    guarded: bool = True,
+    clearance_m: float | None = None,
+) -> dict:
+    """One run; `guarded` false: the loop ignores the obstacles (the baseline); `clearance_m`:
+    pinn's `path_clearance_m` (None: its default)."""
     rng = np.random.default_rng(seed)
     arm = ArmView(arm_name)
     load_before = os.getloadavg()
     env = {"PINNBOT_ARM": arm_name}
+    if clearance_m is not None:
+        env["PINNBOT_PINN_PATH_CLEARANCE_M"] = str(clearance_m)
     if not guarded:
         env["PINNBOT_ORCHESTRATOR_AVOID_COLLISIONS"] = "false"
     with tempfile.TemporaryDirectory(prefix="pinnbot-bench-") as tmp:
@@ -175,9 +185,11 @@ def run(arm_name: str, n_objects: int, n_obstacles: int, seed: int, guarded: boo
                 runs = []
                 for _ in range(n_objects):
                     obj = place_clear(session, arm, declared, rng)
-                    runs.append({"object": obj.position, **watch(session, states, arm, obj)})
+                    outcome = watch(session, states, arm, obj)
                     ask(session, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
                     time.sleep(0.3)  # the loop sees it gone before the next one appears
+                    now = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state")))
+                    runs.append({"object": obj.position, **outcome, "contacts": now.arm_contacts})
                 scene = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state")))
                 loop = LoopState.model_validate_json(ask(session, keys.loop("arm0", "state")))
                 states.close()
@@ -186,6 +198,7 @@ def run(arm_name: str, n_objects: int, n_obstacles: int, seed: int, guarded: boo
         "bench": "loop_obstacles",
         "arm": arm_name,
         "guarded": guarded,
+        "path_clearance_m": clearance_m,
         "seed": seed,
         "stamp": time.time(),
         "machine": machine(load_before),
@@ -208,7 +221,14 @@ def markdown(r: dict, baseline: dict | None = None) -> str:
             f"`python -m bench.loop_obstacles --arm {r['arm']} --objects {n} "
             f"--obstacles {len(r['obstacles'])} --seed {r['seed']}`; {r['machine']['cpus']} CPUs, "
             f"load {r['machine']['load_average_1min'][0]} before, "
-            f"{r['machine']['load_average_1min'][1]} after."
+            f"{r['machine']['load_average_1min'][1]} after; the way to each solution checked "
+            "with "
+            + (
+                f"{r['path_clearance_m'] * 100:g} cm"
+                if r.get("path_clearance_m") is not None
+                else "pinn's default clearance (`PINNBOT_PINN_PATH_CLEARANCE_M`, 1 cm)"
+            )
+            + " from the obstacles and the table."
         ),
         "",
         md_table(
@@ -271,10 +291,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--baseline", action="store_true", help="also run the loop ignoring the obstacles"
     )
+    parser.add_argument(
+        "--clearance", type=float, default=None, help="pinn's path clearance, m (default its own)"
+    )
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--md", type=Path, default=None)
     args = parser.parse_args(argv)
-    result = run(args.arm, args.objects, args.obstacles, args.seed)
+    result = run(args.arm, args.objects, args.obstacles, args.seed, clearance_m=args.clearance)
     baseline = None
     if args.baseline:
         baseline = run(args.arm, args.objects, args.obstacles, args.seed, guarded=False)
