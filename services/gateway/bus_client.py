@@ -5,7 +5,8 @@ keeps the job store truthful is `services.gateway.job_tracker`; which services a
 `services.common.presence.Presence` over every service's liveliness tokens.
 
 Calls are blocking (a Zenoh query with a timeout); the routes call them from sync handlers, which
-FastAPI runs in its thread pool.
+FastAPI runs in its thread pool. `ik_async` is awaited instead, by `POST /infer` for a few targets:
+no thread of the pool between the request and its answer.
 
 pinn replicas: `POST /infer` and new training jobs go to a replica with the fewest robots at home
 (`services.common.replicas.ApiTurns`, over the replicas whose liveliness tokens are present), so
@@ -123,6 +124,7 @@ class BusClient:
     def stop(self) -> None:
         self.jobs.stop()
         self.presence.stop()
+        self.queries.close()
 
     def __enter__(self) -> Self:
         return self.start()
@@ -145,6 +147,9 @@ class BusClient:
 
     def ik(self, request: IKRequest, timeout_s: float | None = None) -> IKResponse:
         return self.ik_client.solve(request, timeout_s)
+
+    async def ik_async(self, request: IKRequest, timeout_s: float | None = None) -> IKResponse:
+        return await self.ik_client.solve_async(request, timeout_s)
 
     def ik_batch(self, batch: IKBatch) -> IKBatchResult:
         """A binary batch solved by pinn (`IKClient.solve_batch`)."""

@@ -61,7 +61,7 @@ class GatewaySettings(ServiceSettings):
     poses with their seeds are 118 MB."""
     infer_chunk_rows: int = Field(65_536, ge=1, le=1_048_576)
     """A binary batch of more rows goes to pinn as chunks of at most this many, on every live pinn
-    replica at once (65,536: measured by `python -m bench.ik_batch`; smaller chunks cost more
+    replica at once (65,536: measured by `python -m bench.http_batch`; smaller chunks cost more
     round trips, larger ones keep a replica busy for longer per chunk and the other idle at the end)."""
     infer_chunks_in_flight: int = Field(2, ge=1, le=8)
     """Chunks sent to one pinn replica before its first answer came: with 2, the next chunk is

@@ -5,6 +5,7 @@ replica when they are large (`services.gateway.ik_chunks`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -70,11 +71,27 @@ class IKClient:
         self._api_key = api_key
 
     def solve(self, request: IKRequest, timeout_s: float | None = None) -> IKResponse:
+        raw = self.queries.query(
+            "pinn", self._api_key(keys.PINN_IK_API), request, self._timeout(request, timeout_s)
+        )
+        return self.queries.decode("pinn", IKResponse, raw, "ik_response")
+
+    async def solve_async(self, request: IKRequest, timeout_s: float | None = None) -> IKResponse:
+        """`solve` awaited on the event loop (`BusQueries.query_async`): for small requests,
+        whose encoding and decoding take microseconds."""
+        # Rounded up to 0.1 s: `query_async` keeps one querier per key and timeout.
+        timeout = math.ceil(self._timeout(request, timeout_s) * 10) / 10
+        raw = await self.queries.query_async(
+            "pinn", self._api_key(keys.PINN_IK_API), request, timeout
+        )
+        return self.queries.decode("pinn", IKResponse, raw, "ik_response")
+
+    def _timeout(self, request: IKRequest, timeout_s: float | None) -> float:
+        if timeout_s is not None:
+            return timeout_s
         n = len(request.targets or request.relative_targets or [])
         # A full batch of 65,536 targets takes the pinn service a while longer than one target.
-        timeout = timeout_s if timeout_s is not None else self.settings.infer_timeout_s + n / 20_000
-        raw = self.queries.query("pinn", self._api_key(keys.PINN_IK_API), request, timeout)
-        return self.queries.decode("pinn", IKResponse, raw, "ik_response")
+        return self.settings.infer_timeout_s + n / 20_000
 
     def solve_batch(self, batch: IKBatch) -> IKBatchResult:
         """A binary batch (`services.common.ik_wire`) solved by pinn: one message up to

@@ -4,6 +4,7 @@ debounce, error mapping, stats aggregation."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import threading
 import time
@@ -329,6 +330,42 @@ def test_remote_errors_and_silence_are_told_apart(session, pinn_session, store):
         assert gw.job_status("unknown") is None
         answer = gw.ik(IKRequest(targets=[[0.5, 0.1], [0.1, 0.5]]))
         assert answer.reachable == [True, True]
+
+
+def test_an_awaited_query_answers_and_fails_as_the_blocking_one(session, pinn_session, store):
+    """`query_async` (what `POST /infer` awaits for a few targets): the same answer, the same
+    RemoteError, ServiceUnavailable for no queryable and for one that never answers; a querier
+    declared once per key and timeout, undeclared by `close`."""
+    gw = _gateway(session, store)
+    queries = gw.queries
+
+    async def ask(key: str, message, timeout_s: float = 0.5) -> bytes:
+        return await queries.query_async("pinn", key, message, timeout_s)
+
+    with pytest.raises(ServiceUnavailable):
+        asyncio.run(ask(keys.pinn_models("list"), None))
+    silent_key = "pinnbot/test/silent"
+    silent = pinn_session.declare_queryable(silent_key, lambda query: None)
+    with StandInPinn(pinn_session):
+        _reachable(gw)
+        request = IKRequest(targets=[[0.5, 0.1]])
+        assert asyncio.run(ask(keys.PINN_IK_API, request)) == queries.query(
+            "pinn", keys.PINN_IK_API, request, 0.5
+        )
+        answer = asyncio.run(gw.ik_async(IKRequest(targets=[[0.5, 0.1], [0.1, 0.5]])))
+        assert answer.reachable == [True, True] and answer.model_id == "m0"
+        with pytest.raises(RemoteError) as err:
+            asyncio.run(ask(keys.pinn_models("deploy"), {"model_id": "nope"}))
+        assert err.value.status == 404 and err.value.field == "model_id"
+        started = time.monotonic()
+        with pytest.raises(ServiceUnavailable):
+            asyncio.run(ask(silent_key, None, 0.3))
+        assert time.monotonic() - started < 1.2  # Zenoh's own timeout, not the guard's
+    silent.undeclare()
+    # one per key and timeout: list, ik_api at 0.5 s and (ik_async's) at 5.1 s, deploy, silent
+    assert len(queries._queriers) == 5
+    queries.close()
+    assert not queries._queriers
 
 
 def test_stats_of_every_service_are_aggregated(session, client_settings, store):

@@ -148,6 +148,33 @@ def test_a_batch_of_many_chunks_is_solved_on_both_replicas_in_order(api):
     assert np.allclose(q[: 3 * CHUNK], expected["joint_positions"], rtol=0, atol=1e-12)
 
 
+def test_single_targets_are_answered_while_a_big_batch_is_in_flight(stack, api):
+    """A single target is asked and answered on the gateway's event loop (and at Zenoh's
+    interactive priority): a batch of many chunks in flight on the same links holds it up
+    neither there nor in Zenoh's queue."""
+    n = 120 * CHUNK
+    targets = in_reach(n, seed=4)
+    body = arrow_body({"x": targets[:, 0], "y": targets[:, 1]})
+    out: dict = {}
+
+    def call() -> None:
+        with httpx.Client(base_url=stack.base_url, timeout=120) as other:
+            out["batch"] = post_arrow(other, body)
+
+    caller = threading.Thread(target=call)
+    caller.start()
+    during = []
+    while caller.is_alive() and len(during) < 200:
+        single = api.post("/infer", json={"target": [0.5, 0.3]})
+        assert single.status_code == 200, single.text
+        if caller.is_alive():
+            during.append(single.json()["elapsed_ms"])
+    caller.join(120)
+    assert joints(read(out["batch"])).shape == (n, 2)
+    assert during, "the batch was answered before any single target"
+    print(f"{len(during)} single targets during the batch, bus p50 {np.median(during):.1f} ms")
+
+
 def _ragged() -> bytes:
     """A stream whose `y` has 4 values in a record batch of 5 rows."""
     body = arrow_body({"x": np.arange(5.0) / 10, "y": np.arange(5.0) / 10})

@@ -11,6 +11,7 @@ import torch
 from services.common.messages import LineDataset, TrainConfig, WorkspaceDataset
 from services.kinematics.planar2r import Planar2R, wrap_angle
 from services.pinn.planar import HybridSolver, sample_workspace, train
+from services.pinn.planar.solver import BLOCK_ROWS
 
 # One intra-op thread, as the service runs it: on this shared 2-core box more threads only spin.
 torch.set_num_threads(1)
@@ -147,6 +148,32 @@ def test_relative_targets_go_through_the_camera_transform(solvers) -> None:
     np.testing.assert_allclose(a.world_targets, world, atol=1e-15)
     one = solver.solve_relative(relative[0], current)
     np.testing.assert_allclose(one.world_targets[0], world[0], atol=1e-15)
+
+
+def test_a_batch_solved_in_blocks_answers_bit_for_bit_the_whole_solve(solvers) -> None:
+    """`BLOCK_ROWS` (a speed-up of big batches) changes no bit of any answer: reachable, singular
+    and unreachable targets (clamped goals), closed-form fallbacks (one refinement step leaves
+    many), with no current pose, one for all and one per row, over a batch whose last block is
+    short."""
+    model = solvers[GEOMETRIES[0]].model
+    arm = model.arm
+    rng = np.random.default_rng(14)
+    n = 2 * BLOCK_ROWS + 777
+    targets = sample_workspace(arm, n, rng, boundary_share=0.2)
+    far = rng.choice(n, 300, replace=False)
+    targets[far] *= rng.choice([0.01, 3.0], (300, 1))  # inside r_min, beyond r_max
+    targets[:4] = [[arm.r_max, 0.0], [0.0, arm.r_min], [0.0, 0.0], [1e6, 1e6]]
+    for steps in (8, 1):
+        blocked, whole = HybridSolver(model, steps), HybridSolver(model, steps)
+        whole.block_rows = n
+        for current in (None, np.array([0.3, -1.0]), rng.uniform(-math.pi, math.pi, (n, 2))):
+            a, b = blocked.solve(targets, current), whole.solve(targets, current)
+            assert a.joint_positions.shape == (n, 2)
+            for field in ("joint_positions", "reachable", "position_error_m",
+                          "raw_position_error_m", "world_targets", "fallback"):  # fmt: skip
+                np.testing.assert_array_equal(getattr(a, field), getattr(b, field), field)
+        assert not a.reachable.all() and a.reachable.any()
+    assert a.fallback.any()
 
 
 def test_a_single_branch_line_model_still_serves_the_nearest_branch(line_solver) -> None:

@@ -16,15 +16,17 @@ from services.gateway.config import GatewaySettings
 from services.gateway.jobstore import JobStore
 
 
-def get_bus(request: Request) -> BusClient:
+# `async def`, though they only read app.state: FastAPI runs a plain `def` dependency in its
+# thread pool, a hand-off and a wake-up each way per dependency and request.
+async def get_bus(request: Request) -> BusClient:
     return request.app.state.bus
 
 
-def get_store(request: Request) -> JobStore:
+async def get_store(request: Request) -> JobStore:
     return request.app.state.store
 
 
-def get_settings(request: Request) -> GatewaySettings:
+async def get_settings(request: Request) -> GatewaySettings:
     return request.app.state.settings
 
 
@@ -37,7 +39,7 @@ _bearer = HTTPBearer(
 )
 
 
-def require_token(
+async def require_token(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:

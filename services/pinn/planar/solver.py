@@ -15,9 +15,10 @@ unreachable target is answered for the nearest reachable point, with `reachable`
 Speed: the network runs on weights copied out of the torch module once. A single target runs in
 plain Python floats and a numpy mat-vec per layer (no torch call, no array per DLS step): ≈20 µs.
 A batch runs the products through `torch.addmm` and everything else in numpy (see
-`numpy_mlp.NumpyMLP.forward` for why). Callers hold torch to one intra-op thread
-(`torch.set_num_threads(1)`; the node, the CLI and the benchmarks do): the deployment box has
-2 cores shared by five processes, and extra threads only spin there.
+`numpy_mlp.NumpyMLP.forward` for why), in blocks of `BLOCK_ROWS` rows. Callers hold torch to one
+intra-op thread (`torch.set_num_threads(1)`; the node, the CLI and the benchmarks do): the
+deployment box has 2 cores shared by five processes, and extra threads only spin there (measured:
+a benchmark process left at torch's default of 2 solved 1,048,576 targets in 4.2 s, not 0.7 s).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 from services.kinematics.planar2r import Planar2R, wrap_angle
 from services.pinn import family
 from services.pinn.planar.model import PinnIK
-from services.pinn.planar.numpy_mlp import NumpyMLP
+from services.pinn.planar.numpy_mlp import BATCH_CHUNK, NumpyMLP
 
 ACCEPT_TOL_M = 1e-7
 """A refined answer farther than this from its (nearest reachable) target is replaced by the
@@ -43,6 +44,13 @@ SINGULAR_DAMPING = 1e-4
 answer: the heavy damping that keeps a far start safe stalls convergence at the boundary
 (measured: 70 % of near-boundary targets still > 1e-7 m after 8 steps with `dls_step`'s 0.05,
 none with 1e-4). A step that raises the error is undone and that target's damping raised."""
+BLOCK_ROWS = BATCH_CHUNK
+"""A batch of more rows is solved in blocks of this many, one after the other: each block's
+temporaries (some forty arrays of a row each) then stay in the cache instead of streaming through
+memory. Measured (one torch thread, whole and blocked taking turns, load 2.6): 1,048,576 targets
+0.77 → 0.47 s, 65,536 targets 44 → 31 ms. The network's own chunk (`numpy_mlp.BATCH_CHUNK`), so
+that it sees the same chunks of rows as unblocked, and the rest is row by row: the answers are the
+same bit for bit."""
 REJECT_DAMPING = 1e-6
 """λ² (as a share of reach²) added after a rejected step, ×10 per further rejection."""
 TAU = 2.0 * math.pi
@@ -64,6 +72,16 @@ class SolveResult:
     """(N,) the closed-form answer replaced the refined one (see the module docstring)."""
 
 
+_RESULT_FIELDS = (
+    "joint_positions",
+    "reachable",
+    "position_error_m",
+    "raw_position_error_m",
+    "world_targets",
+    "fallback",
+)
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % TAU - math.pi
 
@@ -81,6 +99,7 @@ class HybridSolver:
         self.refine_steps = int(refine_steps)
         self.tol = float(tol)
         self.model_id: str = str(getattr(model, "model_id", "") or "")
+        self.block_rows = BLOCK_ROWS
         self.mlp = NumpyMLP(model)
         self.branches = tuple(model.branches)
         arm = self.arm
@@ -341,6 +360,19 @@ class HybridSolver:
         return np.stack([q1, q2], -1), np.sqrt(err), raw_err
 
     def _solve_batch(self, t: np.ndarray, cur: np.ndarray | None) -> SolveResult:
+        n, block = t.shape[0], self.block_rows
+        if n <= block:
+            return self._solve_block(t, cur)
+        per_row = cur is not None and cur.ndim == 2
+        parts = [
+            self._solve_block(t[s : s + block], cur[s : s + block] if per_row else cur)
+            for s in range(0, n, block)
+        ]
+        return SolveResult(
+            **{f: np.concatenate([getattr(p, f) for p in parts]) for f in _RESULT_FIELDS}
+        )
+
+    def _solve_block(self, t: np.ndarray, cur: np.ndarray | None) -> SolveResult:
         arm = self.arm
         n = t.shape[0]
         r = np.hypot(t[:, 0], t[:, 1])

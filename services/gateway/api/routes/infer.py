@@ -7,6 +7,14 @@ route of its own on the same path (`_ArrowRoute` matches only that content type)
 as raw arrays (`services.common.ik_wire`) in chunks over the live replicas
 (`BusClient.ik_batch`) and answered in Arrow (or JSON with `Accept: application/json`). A JSON
 batch asked with `Accept: application/vnd.apache.arrow.stream` is answered in Arrow too.
+
+The JSON route is `async def`: a request of up to `INLINE_ROWS` targets (one target, the common
+case) is asked, awaited and answered on the event loop (`BusClient.ik_async`), with no thread of
+the pool in between and no response model validated again (the answer was validated as pinn's
+`IKResponse`). Measured, an old and a new gateway on one stack taking turns every 100 calls: a
+single target's p50 1.90 → 1.47 ms at load 2 (2.4 → 1.7 ms at load 5), the gateway's CPU 0.95 →
+0.60 ms a call. Larger JSON batches are encoded, sent and decoded on the pool, so that the loop
+keeps serving other requests meanwhile.
 """
 
 from __future__ import annotations
@@ -24,7 +32,7 @@ from starlette.routing import Match
 from starlette.types import Scope
 
 from services.common.ik_wire import IKBatchAnswer
-from services.common.messages import IKRequest
+from services.common.messages import IKRequest, IKResponse
 from services.gateway import arrow_ik
 from services.gateway.api.deps import Authorized, BusDep, SettingsDep
 from services.gateway.api.errors import ApiError, field_error, responses
@@ -83,8 +91,15 @@ def _reject(error: str) -> ApiError:
     return ApiError(422, error, field=match.group(1) if match else None)
 
 
-def get_metrics(request: Request):
+async def get_metrics(request: Request):
     return request.app.state.metrics
+
+
+INLINE_ROWS = 64
+"""A JSON request of up to this many targets is asked and answered on the event loop
+(`BusClient.ik_async`: its encoding and decoding take microseconds), with no hand-off to the
+thread pool and back, which cost most of a single target's time over HTTP; a larger one is encoded,
+sent and decoded on a thread of the pool, so that a batch of 65,536 never holds up the loop."""
 
 
 @router.post(
@@ -102,19 +117,45 @@ def get_metrics(request: Request):
     "`model_id`, `count`, `elapsed_ms`, `solve_ms`, `replica`, `chunks`.",
     openapi_extra=_ARROW_DOC,
 )
-def create_inference(
-    body: InferRequest,
-    http: Request,
-    bus: BusDep,
-    settings: SettingsDep,
-    metrics: Annotated[object, Depends(get_metrics)],
-) -> InferResponse | Response:
+async def create_inference(body: InferRequest, http: Request) -> InferResponse | Response:
+    # The app's state read here rather than injected: each dependency FastAPI solves costs tens
+    # of microseconds per call, a tenth of a single target's time in the gateway.
+    state = http.app.state
+    bus: BusClient = state.bus
+    settings: GatewaySettings = state.settings
+    metrics = state.metrics
     if body.robot_id not in settings.robots:
         raise field_error(
             "robot_id", f"unknown robot {body.robot_id!r} (known: {', '.join(settings.robots)})"
         )
+    request = _ik_request(body)
+    n = len(request.targets or request.relative_targets or request.poses or [])
+    inline = n <= INLINE_ROWS
+    started = time.perf_counter()
+    answer = await bus.ik_async(request) if inline else await run_in_threadpool(bus.ik, request)
+    elapsed_ms = (time.perf_counter() - started) * 1e3
+    metrics.ik_calls.inc()
+    metrics.ik_targets.inc(n)
+    if not answer.ok:
+        metrics.ik_rejected.inc()
+        raise _reject(answer.error or "the pinn service refused the request")
+    if (
+        len(answer.joint_positions) != n
+        or len(answer.reachable) != n
+        or len(answer.position_error_m) != n
+    ):
+        raise ApiError(
+            502, f"pinn answered {len(answer.joint_positions)} solutions for {n} targets"
+        )
+    accept = http.headers.get("accept")
+    if inline:
+        return _json_answer(body, answer, n, elapsed_ms, accept)
+    return await run_in_threadpool(_json_answer, body, answer, n, elapsed_ms, accept)
+
+
+def _ik_request(body: InferRequest) -> IKRequest:
     # Built without validating again: every field comes from the validated body.
-    request = IKRequest.model_construct(
+    return IKRequest.model_construct(
         robot=body.robot_id,
         targets=body.targets
         if body.targets is not None
@@ -134,24 +175,15 @@ def create_inference(
         check_path=body.check_path,
         trace_id=f"http-{time.time_ns()}",
     )
-    n = len(request.targets or request.relative_targets or request.poses or [])
-    started = time.perf_counter()
-    answer = bus.ik(request)
-    elapsed_ms = (time.perf_counter() - started) * 1e3
-    metrics.ik_calls.inc()
-    metrics.ik_targets.inc(n)
-    if not answer.ok:
-        metrics.ik_rejected.inc()
-        raise _reject(answer.error or "the pinn service refused the request")
-    if (
-        len(answer.joint_positions) != n
-        or len(answer.reachable) != n
-        or len(answer.position_error_m) != n
-    ):
-        raise ApiError(
-            502, f"pinn answered {len(answer.joint_positions)} solutions for {n} targets"
-        )
-    if body.batch and arrow_ik.wants_arrow(http.headers.get("accept"), default=False):
+
+
+def _json_answer(
+    body: InferRequest, answer: IKResponse, n: int, elapsed_ms: float, accept: str | None
+) -> Response:
+    """The answer of a JSON request, as the response's bytes. Every model is built without
+    validating: the answer was validated as it was decoded, and for 65,536 targets validating it
+    again (and once more as the response model) would double the time of the call."""
+    if body.batch and arrow_ik.wants_arrow(accept, default=False):
         orientation = answer.orientation_error_rad
         arrow = IKBatchAnswer(
             joint_positions=np.asarray(answer.joint_positions, dtype=float).reshape(n, -1),
@@ -162,9 +194,7 @@ def create_inference(
         meta = _arrow_metadata(answer.model_id, n, elapsed_ms, answer.elapsed_ms, answer.replica, 1)
         return Response(arrow_ik.encode_answer(arrow, meta), media_type=arrow_ik.ARROW_STREAM)
     if body.batch:
-        # The answer was validated as it was decoded; for 65,536 targets, validating it again
-        # here (and once more as the response model) would double the time of the call.
-        batch = InferBatchResponse.model_construct(
+        out: InferResponse | InferBatchResponse = InferBatchResponse.model_construct(
             joint_positions=answer.joint_positions,
             reachable=answer.reachable,
             position_error_m=answer.position_error_m,
@@ -181,31 +211,28 @@ def create_inference(
             replica=answer.replica or None,
             count=n,
         )
-        return Response(content=batch.model_dump_json(), media_type="application/json")
-    return InferResponse(
-        joint_positions=answer.joint_positions[0],
-        reachable=answer.reachable[0],
-        position_error_m=answer.position_error_m[0],
-        raw_position_error_m=answer.raw_position_error_m[0]
-        if answer.raw_position_error_m
-        else None,
-        orientation_error_rad=answer.orientation_error_rad[0]
-        if answer.orientation_error_rad
-        else None,
-        world_target=answer.world_targets[0] if answer.world_targets else None,
-        solutions=answer.solutions[0] if answer.solutions else None,
-        solution_position_error_m=answer.solution_position_error_m[0]
-        if answer.solution_position_error_m
-        else None,
-        solution_orientation_error_rad=answer.solution_orientation_error_rad[0]
-        if answer.solution_orientation_error_rad
-        else None,
-        reason=answer.reason[0] if answer.reason else None,
-        model_id=answer.model_id,
-        elapsed_ms=elapsed_ms,
-        solve_ms=answer.elapsed_ms,
-        replica=answer.replica or None,
-    )
+    else:
+        out = InferResponse.model_construct(
+            joint_positions=answer.joint_positions[0],
+            reachable=answer.reachable[0],
+            position_error_m=answer.position_error_m[0],
+            raw_position_error_m=_first(answer.raw_position_error_m),
+            orientation_error_rad=_first(answer.orientation_error_rad),
+            world_target=_first(answer.world_targets),
+            solutions=_first(answer.solutions),
+            solution_position_error_m=_first(answer.solution_position_error_m),
+            solution_orientation_error_rad=_first(answer.solution_orientation_error_rad),
+            reason=_first(answer.reason),
+            model_id=answer.model_id,
+            elapsed_ms=elapsed_ms,
+            solve_ms=answer.elapsed_ms,
+            replica=answer.replica or None,
+        )
+    return Response(content=out.model_dump_json(), media_type="application/json")
+
+
+def _first(values: list | None):
+    return values[0] if values else None
 
 
 def _arrow_metadata(
