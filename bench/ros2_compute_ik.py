@@ -18,8 +18,10 @@ building the request to the decoded response:
   key, ALL_COMPLETE, no consolidation, the 33-byte attachment, rosbags' CDR), on a peer session.
 
 A call succeeds when the answer is SUCCESS and the solution's forward kinematics puts the tip
-within 1 mm and 0.01 rad of the pose. The bridge's own share (request decoded → pinn asked and
-answered → reply) is its `compute_ik` latency, pinn's solve its `ik_solve`.
+within 1 mm and 0.01 rad of the pose. From the bridge's stats: its whole handling (the query in,
+before its CDR is decoded → the reply sent) is `compute_ik`, the part of it spent waiting for pinn
+(asked on `ik_api` → answered) `compute_ik_pinn`, the rest, its own work, `compute_ik_own`; pinn's
+solve is pinn's `ik_solve`.
 """
 
 from __future__ import annotations
@@ -218,7 +220,14 @@ def measure(client: Any, poses: list[np.ndarray]) -> dict:
 
 def _quantiles(values: list[float]) -> dict:
     values = sorted(values)
-    return {"p50_ms": percentile(values, 0.5), "n": len(values)} if values else {}
+    if not values:
+        return {}
+    return {
+        "p50_ms": percentile(values, 0.5),
+        "p90_ms": percentile(values, 0.9),
+        "p99_ms": percentile(values, 0.99),
+        "n": len(values),
+    }
 
 
 def run(
@@ -261,8 +270,13 @@ def run(
                     client.close()
             settings = ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
             with open_session(settings) as bus:
-                bridge = ServiceStats.model_validate_json(ask(bus, keys.stats("ros2_bridge", "0")))
-                pinn = ServiceStats.model_validate_json(ask(bus, keys.stats("pinn", "0")))
+                # a long timeout: right after zenoh-ros2-sdk's session closes, the first query to
+                # the bridge has been seen to wait ~6 s on this machine (old and new handling alike)
+                stats = {
+                    s: ask(bus, keys.stats(s, "0"), timeout=30) for s in ("ros2_bridge", "pinn")
+                }
+                bridge = ServiceStats.model_validate_json(stats["ros2_bridge"])
+                pinn = ServiceStats.model_validate_json(stats["pinn"])
     return {
         "bench": "ros2_compute_ik",
         "stamp": time.time(),
@@ -273,6 +287,8 @@ def run(
         "stack_ready_s": round(ready_s, 1),
         "clients": measured,
         "bridge_compute_ik_ms": _quantiles(bridge.latency_ms.get("compute_ik", [])),
+        "bridge_pinn_round_trip_ms": _quantiles(bridge.latency_ms.get("compute_ik_pinn", [])),
+        "bridge_own_ms": _quantiles(bridge.latency_ms.get("compute_ik_own", [])),
         "pinn_ik_solve_ms": _quantiles(pinn.latency_ms.get("ik_solve", [])),
         "goal_p50_ms": GOAL_P50_MS,
     }
@@ -306,16 +322,25 @@ def markdown(result: dict) -> str:
     lines.append(
         md_table(["client", "calls", "p50", "p90", "p99", "success", "goal p50 ≤ 1 ms"], rows)
     )
-    bridge, pinn = result["bridge_compute_ik_ms"], result["pinn_ik_solve_ms"]
-    lines += [
-        "",
+    nan = float("nan")
+    inside = [
+        ("the bridge's whole handling (query in → reply out)", result["bridge_compute_ik_ms"]),
         (
-            f"Inside: the bridge's own handling (decode → pinn's answer → reply) p50 "
-            f"{bridge.get('p50_ms', float('nan')):.3f} ms; pinn's solve p50 "
-            f"{pinn.get('p50_ms', float('nan')):.3f} ms."
+            "of which waiting for pinn (asked on `ik_api` → answered)",
+            result["bridge_pinn_round_trip_ms"],
         ),
-        "",
+        (
+            "of which the bridge's own work (decode, resolve, encode, reply)",
+            result["bridge_own_ms"],
+        ),
+        ("pinn's solve", result["pinn_ik_solve_ms"]),
     ]
+    rows = [
+        [what, *(f"{q.get(k, nan):.3f} ms" for k in ("p50_ms", "p90_ms", "p99_ms"))]
+        for what, q in inside
+    ]
+    lines += ["", "Inside, on successful calls of both clients:", ""]
+    lines += [md_table(["", "p50", "p90", "p99"], rows), ""]
     return "\n".join(lines)
 
 

@@ -34,11 +34,13 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import zenoh
 
 from services.common import keys
 from services.common.codec import encode, to_bytes
@@ -46,6 +48,7 @@ from services.common.messages import IKRequest, IKResponse, Pose
 from services.kinematics import arms
 from services.ros2_bridge import convert
 from services.ros2_bridge.interfaces import default
+from services.ros2_bridge.publisher import undeclare
 from services.ros2_bridge.robot_model import WORLD, RobotModel
 from services.ros2_bridge.service import Request, declare_service
 from services.ros2_bridge.wire import GET_POSITION_IK, JOINT_STATE
@@ -56,6 +59,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 SERVICE_NAME = "compute_ik"
+QUERIERS = 8
+"""Distinct request timeouts that get a querier of their own (each declared once)."""
 
 # moveit_msgs/msg/MoveItErrorCodes (ros2 branch)
 SUCCESS = 1
@@ -151,6 +156,29 @@ def _seed(
     return seed if all(math.isfinite(v) for v in seed) else current
 
 
+def _ask(timeout_s: float) -> dict:
+    """How the bridge asks pinn: no consolidation (the answer handed over as it arrives),
+    express (sent at once, not batched); at the default priority, below the loop's IK queries."""
+    return {
+        "timeout": timeout_s,
+        "consolidation": zenoh.ConsolidationMode.NONE,
+        "express": True,
+    }
+
+
+def _parsed(reply: zenoh.Reply) -> IKResponse | None:
+    """pinn's answer in a reply; None for Zenoh's `Timeout` (pinn did not answer in time)."""
+    if reply.ok is not None:
+        try:
+            return IKResponse.model_validate_json(to_bytes(reply.ok.payload))
+        except ValueError as exc:
+            return IKResponse(ok=False, error=f"unreadable IK answer: {exc}")
+    error = to_bytes(reply.err.payload)
+    if error == b"Timeout":
+        return None
+    return IKResponse(ok=False, error=error.decode(errors="replace")[:200])
+
+
 def outcome(response: IKResponse | None) -> tuple[int, str, list[float] | None]:
     """(error code, message, joints) of pinn's answer (None: none came in time)."""
     if response is None:
@@ -164,49 +192,98 @@ def outcome(response: IKResponse | None) -> tuple[int, str, list[float] | None]:
 
 
 class ComputeIK:
+    """The service's handler, run on the Zenoh thread that received the request (`workers=0`):
+    it resolves the request, asks pinn with a reply callback and returns; the ROS reply goes out
+    from the callback that gets pinn's answer (or its end: no answer, TIMED_OUT). No thread
+    between ROS's query and pinn's, none between pinn's answer and the reply: each hand-over
+    cost a wake-up of another thread, more than the work itself under load."""
+
     def __init__(self, bridge: Ros2Bridge, robots: list[str]) -> None:
         self.bridge = bridge
         self.robots = list(robots)
+        self._queriers: dict[float, zenoh.Querier] = {}
+        self._lock = threading.Lock()
 
     def start(self) -> ComputeIK:
         if self.robots and self.bridge.s.compute_ik:
+            self.bridge._entities.append(self)  # before the service: undeclared after it
+            self._querier(self.bridge.s.ik_timeout_s)
             declare_service(
-                self.bridge, SERVICE_NAME, GET_POSITION_IK, self.handle, "compute_ik", workers=2
+                self.bridge,
+                SERVICE_NAME,
+                GET_POSITION_IK,
+                self.handle,
+                "compute_ik",
+                workers=0,
+                express=True,  # no sample of the bridge has to reach the client before this reply
             )
         return self
 
-    def handle(self, request: Request) -> None:
-        request.reply(self.answer(request.message))
+    def undeclare(self) -> None:
+        with self._lock:
+            queriers, self._queriers = list(self._queriers.values()), {}
+        for querier in queriers:
+            undeclare(querier)
 
-    def answer(self, message: Any) -> Any:
+    def _querier(self, timeout_s: float) -> zenoh.Querier | None:
+        """The querier for pinn's API with this timeout (a querier's is fixed), declared once;
+        None past `QUERIERS` distinct timeouts (those ask with `session.get`)."""
+        key = round(timeout_s, 3)
+        with self._lock:
+            querier = self._queriers.get(key)
+            if querier is None and len(self._queriers) < QUERIERS:
+                querier = self.bridge.session.declare_querier(keys.PINN_IK_API, **_ask(key))
+                self._queriers[key] = querier
+            return querier
+
+    def handle(self, request: Request) -> None:
         b = self.bridge
-        t0 = time.perf_counter()
-        models = {r: b.robot_state.model(r) if b.robot_state else None for r in self.robots}
-        currents = {r: b._current_joints(r) for r in self.robots}
-        resolved = resolve(message, models, b.s.arm, b.one_robot, currents, b.s.ik_timeout_s)
+        resolved = resolve(
+            request.message,
+            {r: b.robot_state.model(r) if b.robot_state else None for r in self.robots},
+            b.s.arm,
+            b.one_robot,
+            {r: b._current_joints(r) for r in self.robots},
+            b.s.ik_timeout_s,
+        )
         if isinstance(resolved, Refused):
             b.runtime.count(f"compute_ik_{resolved.code}")
-            return self._response(resolved.code, resolved.message)
-        answer = None
+            request.reply(self._response(resolved.code, resolved.message))
+            return
+        done = threading.Lock()  # pinn's first reply or the query's end, whichever comes first
+        asked = time.perf_counter()
+
+        def finish(answer: IKResponse | None) -> None:
+            if not done.acquire(blocking=False):
+                return
+            try:
+                answered = time.perf_counter()
+                code, text, joints = outcome(answer)
+                names = list(resolved.model.joint_names) if joints is not None else []
+                request.reply(self._response(code, text, names, joints or []))
+                b.runtime.count(f"compute_ik_{code}")
+                if code == SUCCESS:  # the bridge's whole handling, pinn's part, and the rest
+                    total = time.perf_counter() - request.received
+                    b.runtime.record_latency("compute_ik", total * 1e3)
+                    b.runtime.record_latency("compute_ik_pinn", (answered - asked) * 1e3)
+                    b.runtime.record_latency("compute_ik_own", (total - answered + asked) * 1e3)
+            except Exception as exc:  # noqa: BLE001 - a Zenoh callback never raises
+                b.runtime.drops.drop("compute_ik", f"{type(exc).__name__}: {exc}")
+
+        payload = encode(resolved.request)
+        querier = self._querier(resolved.timeout_s)
+        handler = zenoh.handlers.Callback(
+            lambda reply: finish(_parsed(reply)), lambda: finish(None), indirect=False
+        )
         try:
-            for reply in b.session.get(
-                keys.PINN_IK_API, payload=encode(resolved.request), timeout=resolved.timeout_s
-            ):
-                if reply.ok is not None:
-                    answer = IKResponse.model_validate_json(to_bytes(reply.ok.payload))
-                else:
-                    answer = IKResponse(
-                        ok=False, error=to_bytes(reply.err.payload).decode(errors="replace")
-                    )
-                break
-        except Exception as exc:  # noqa: BLE001 - a closing session, a bad answer
-            answer = IKResponse(ok=False, error=f"{type(exc).__name__}: {exc}")
-        code, text, joints = outcome(answer)
-        b.runtime.count(f"compute_ik_{code}")
-        if code == SUCCESS:
-            b.runtime.record_latency("compute_ik", (time.perf_counter() - t0) * 1e3)
-        names = list(resolved.model.joint_names)
-        return self._response(code, text, names if joints is not None else [], joints or [])
+            if querier is not None:
+                querier.get(handler, payload=payload)
+            else:
+                b.session.get(
+                    keys.PINN_IK_API, handler, payload=payload, **_ask(resolved.timeout_s)
+                )
+        except Exception as exc:  # noqa: BLE001 - a closing session
+            finish(IKResponse(ok=False, error=f"{type(exc).__name__}: {exc}"))
 
     def _response(self, code: int, text: str, names: list[str] | None = None, joints=()) -> Any:
         codec = self.bridge.codec

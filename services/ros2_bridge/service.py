@@ -10,8 +10,15 @@ rmw_service_data.cpp`, `rmw_client_data.cpp`):
             sequence number and the client's GID and the server's timestamp
 
 A request that does not decode (bad CDR, no attachment) is dropped and counted under the
-service's kind; the client then waits for nothing, as rmw_zenoh's server leaves it. Requests are
-handled on the bridge's worker threads (`workers`), never on Zenoh's: a handler may query pinnbot.
+service's kind; the client then waits for nothing, as rmw_zenoh's server leaves it.
+
+Which thread handles a request: with `workers` ≥ 1, the bridge's worker threads (a queue between
+Zenoh's thread and them), for handlers that block (an action's `send_goal` waits on the robot's
+executor). With `workers=0`, the Zenoh thread that received the query, straight after decoding it
+(no hand-over: `/compute_ik`, whose every hand-over between threads cost more than its work). Such
+a handler must not block on Zenoh (a `session.get` waited on from a Zenoh thread can deadlock the
+session): it asks with a reply callback and replies from that callback. The query stays open until
+`Request.reply` (Zenoh finalizes a query once its last reference is dropped), from any thread.
 """
 
 from __future__ import annotations
@@ -38,18 +45,24 @@ class Request:
     """A request taken: its message, and the one reply it gets (from any thread, once)."""
 
     def __init__(
-        self, service: RosService, query: zenoh.Query, message: Any, attachment: Attachment
+        self,
+        service: RosService,
+        query: zenoh.Query,
+        message: Any,
+        attachment: Attachment,
+        received: float = 0.0,
     ):
         self.service = service
+        self.received = received
+        """perf_counter when the query came in, before its CDR was decoded."""
         self.query = query
         self.message = message
         self.attachment = attachment
-        self._replied = False
+        self._once = threading.Lock()  # the first reply wins, whichever thread sends it
 
     def reply(self, response: Any) -> None:
-        if self._replied:
+        if not self._once.acquire(blocking=False):
             return
-        self._replied = True
         s = self.service
         a = Attachment(self.attachment.sequence, time.time_ns(), self.attachment.gid)
         try:
@@ -58,6 +71,7 @@ class Request:
                 s.codec.serialize(response),
                 encoding=zenoh.Encoding.APPLICATION_CDR,
                 attachment=a.encode(),
+                express=s.express,
             )
         except Exception as exc:  # noqa: BLE001 - the client may be gone, the session closing
             log.debug("reply on %s failed: %s", s.key, exc)
@@ -66,7 +80,8 @@ class Request:
 
 
 class RosService:
-    """`handler(request)` must call `request.reply(...)` (now or later, from any thread)."""
+    """`handler(request)` must call `request.reply(...)` (now or later, from any thread);
+    `workers=0`: it runs on Zenoh's receiving thread and must not block (module docstring)."""
 
     def __init__(
         self,
@@ -77,18 +92,23 @@ class RosService:
         handler: Callable[[Request], None],
         kind: str,
         workers: int = 1,
+        express: bool = False,
     ) -> None:
-        """On `bridge`'s session and codec; bad requests counted in its runtime's drops."""
+        """On `bridge`'s session and codec; bad requests counted in its runtime's drops.
+        `express`: replies sent at once, not batched, so they may overtake the bridge's samples
+        sent before them (an action's result must not pass its status: not for actions)."""
         session: zenoh.Session = bridge.session
         self.codec: Codec = bridge.codec
         self.key = key
         self.kind = kind
+        self.express = express
         self.request_type = f"{service_type}_Request"
         self.response_type = f"{service_type}_Response"
         self._handler = handler
         self._drop = bridge.runtime.drops.drop
         self._queue: queue.Queue = queue.Queue(maxsize=QUEUE)
         self._stop = threading.Event()
+        self._inline = workers == 0
         self._threads = [
             threading.Thread(target=self._work, name=f"srv-{kind}-{i}", daemon=True)
             for i in range(workers)
@@ -104,6 +124,7 @@ class RosService:
         return self.codec.types[self.response_type](**fields)
 
     def _on_query(self, query: zenoh.Query) -> None:
+        received = time.perf_counter()
         try:
             if query.attachment is None:
                 raise WireError("request without rmw_zenoh's attachment")
@@ -114,8 +135,12 @@ class RosService:
         except (WireError, ValueError) as exc:
             self._drop(self.kind, str(exc))
             return
+        request = Request(self, query, message, attachment, received)
+        if self._inline:
+            self._handle(request)
+            return
         try:
-            self._queue.put_nowait(Request(self, query, message, attachment))
+            self._queue.put_nowait(request)
         except queue.Full:
             self._drop(self.kind, "busy: request queue full")
 
@@ -125,11 +150,14 @@ class RosService:
                 request = self._queue.get(timeout=0.2)
             except queue.Empty:
                 continue
-            try:
-                self._handler(request)
-            except Exception as exc:
-                self._drop(self.kind, f"{type(exc).__name__}: {exc}")
-                log.warning("%s handler failed", self.kind, exc_info=True)
+            self._handle(request)
+
+    def _handle(self, request: Request) -> None:
+        try:
+            self._handler(request)
+        except Exception as exc:  # a Zenoh callback never raises, a worker never ends
+            self._drop(self.kind, f"{type(exc).__name__}: {exc}")
+            log.warning("%s handler failed", self.kind, exc_info=True)
 
     def undeclare(self) -> None:
         self._stop.set()
@@ -149,13 +177,13 @@ def declare_service(
     handler: Callable[[Request], None],
     kind: str,
     workers: int = 1,
+    express: bool = False,
 ) -> RosService:
     """A ROS service server of `bridge` (`name` relative to its namespace, or absolute), its
     `SS` token among the bridge's entities."""
     name = ros_keys.fully_qualified(bridge.s.namespace, name)
     token = bridge._token(ros_keys.SERVICE_SERVER, name, service_type, ros_keys.QOS_SERVICE)
-    srv = RosService(
-        bridge, service_type, bridge._key(name, service_type), token, handler, kind, workers
-    )
+    key = bridge._key(name, service_type)
+    srv = RosService(bridge, service_type, key, token, handler, kind, workers, express)
     bridge._entities.append(srv)
     return srv

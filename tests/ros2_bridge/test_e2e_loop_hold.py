@@ -22,7 +22,10 @@ from tests.bus_helpers import FAULT_STACK_ENV, ask, reach_new_object, remove
 from tests.conftest import free_port, wait_until
 from tests.ros2_bridge.ros_client import ActionClient
 
-pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
+# Serial (alone, after the parallel tier): the hold reaches the orchestrator as a liveliness token,
+# and on a loaded machine it may arrive after the bridge's 0.25 s grace (HOLD_GRACE_S), when a loop
+# target would count as published during the hold.
+pytestmark = [pytest.mark.e2e, pytest.mark.serial, pytest.mark.timeout(240)]
 
 ACTION = "/joint_trajectory_controller/follow_joint_trajectory"  # one robot bridged: at the root
 JOINTS = ["joint1", "joint2"]

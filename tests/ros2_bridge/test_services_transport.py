@@ -15,7 +15,7 @@ import pytest
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
-from services.common.messages import JointState, ServiceStats
+from services.common.messages import IKResponse, JointState, ServiceStats
 from services.common.runtime import ServiceRuntime
 from services.kinematics.planar2r import Planar2R
 from services.ros2_bridge import compute_ik
@@ -57,13 +57,13 @@ def bridge(router_endpoint):
     stop()
 
 
-def ik_call(client: ServiceClient, x: float, y: float, group="arm0", frame="world"):
+def ik_call(client: ServiceClient, x: float, y: float, group="arm0", frame="world", timeout_s=5.0):
     s = CODEC.store
     ik = default(s, "moveit_msgs/msg/PositionIKRequest", group_name=group)
     ik.pose_stamped.header.frame_id = frame
     ik.pose_stamped.pose.position.x, ik.pose_stamped.pose.position.y = x, y
     ik.pose_stamped.pose.orientation.w = 1.0
-    ik.timeout.sec = 5
+    ik.timeout.sec, ik.timeout.nanosec = int(timeout_s), round(timeout_s % 1 * 1e9)
     return client.call(client.request(ik_request=ik))
 
 
@@ -110,6 +110,55 @@ def test_compute_ik_is_answered_by_pinn(pinn, bridge, session) -> None:
     client.send(raw=b"\x00\x01\x00\x00garbage")  # malformed CDR: dropped, counted, bridge up
     wait_until(lambda: stats(session).dropped.get("compute_ik"), what="the drop counted")
     assert ik_call(client, 0.45, 0.35).error_code.val == compute_ik.SUCCESS
+
+
+def test_compute_ik_times_out_when_pinn_does_not_answer(bridge, session) -> None:
+    """The handler runs on Zenoh's thread and never waits there: a pinn that holds the query
+    (Zenoh's `Timeout` at the request's timeout) and no pinn at all are TIMED_OUT; a pinn error
+    reply is FAILURE; requests with more distinct timeouts than the bridge keeps queriers for
+    are answered all the same (asked with `session.get`), each on its own clock."""
+    described = description()
+    session.declare_queryable(
+        keys.description("arm0"), lambda q: q.reply(q.key_expr, encode(described))
+    )
+    assert bridge.robot_state.wait_described(["arm0"], timeout=10)
+    client = ServiceClient(session, CODEC, "/compute_ik", GET_POSITION_IK)
+    # no pinn: the query ends without a reply
+    answer = wait_until(lambda: _try(ik_call, client, 0.45, 0.35), timeout=20, what="IK")
+    assert answer.error_code.val == compute_ik.TIMED_OUT, answer.error_code.message
+
+    held: list = []
+    mode = {"now": "hold"}
+
+    def pinn(query) -> None:  # a stand-in on pinn's API key
+        if mode["now"] == "hold":
+            held.append(query)  # kept alive: no reply, the query stays open
+        elif mode["now"] == "error":
+            query.reply_err(b"pinn is restarting")
+        else:
+            query.reply(query.key_expr, encode(IKResponse(joint_positions=[[0.1, 0.2]])))
+
+    fake = session.declare_queryable(keys.PINN_IK_API, pinn)
+    try:
+        wait_until(lambda: ik_call(client, 0.45, 0.35, timeout_s=0.3) and held, what="pinn asked")
+        t0 = time.monotonic()
+        answer = ik_call(client, 0.45, 0.35, timeout_s=0.3)
+        assert answer.error_code.val == compute_ik.TIMED_OUT, answer.error_code.message
+        assert 0.25 <= time.monotonic() - t0 < 2.0  # the request's own timeout, not the default
+
+        mode["now"] = "error"
+        answer = ik_call(client, 0.45, 0.35)
+        assert answer.error_code.val == compute_ik.FAILURE
+        assert "restarting" in answer.error_code.message
+
+        mode["now"] = "answer"
+        for i in range(compute_ik.QUERIERS + 3):  # past the queriers kept: session.get
+            answer = ik_call(client, 0.45, 0.35, timeout_s=1.0 + i * 0.01)
+            assert answer.error_code.val == compute_ik.SUCCESS, (i, answer.error_code.message)
+            assert list(answer.solution.joint_state.position) == [0.1, 0.2]
+    finally:
+        fake.undeclare()
+        held.clear()
 
 
 # ---------------------------------------------------------------- trajectories on the real sim
