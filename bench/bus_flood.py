@@ -387,7 +387,11 @@ async def _flood(endpoint: str, creds: Path, seconds: float, concurrency: int, s
                 asyncio.open_connection(host, port, ssl=contexts[kind], server_hostname=host), 2.0
             )
         try:
-            data = await asyncio.wait_for(reader.read(64), 2.0)
+            # TLS 1.3 finishes the client's handshake before the server has checked the client's
+            # certificate: its refusal (an alert) follows, late when the router is busy with a
+            # flood (each refused handshake pauses its listener 100 ms). So a TLS link gets 5 s
+            # for that verdict (under the router's 10 s accept timeout), a plain one 2 s.
+            data = await asyncio.wait_for(reader.read(64), 2.0 if kind == "plain" else 5.0)
             return "refused" if not data or data[:1] == b"\x15" else "answered"
         except TimeoutError:
             # TLS: the handshake was done and the link kept (accepted); plain: the kernel took

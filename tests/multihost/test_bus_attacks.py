@@ -38,7 +38,9 @@ from tests.bus_helpers import REACH_TOL_M, JointStates, ee_error, stats, try_ask
 from tests.conftest import wait_until
 from tests.stack.test_launcher import _gone
 
-pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
+# Serial (alone, after the parallel tier): the flood is judged by how soon the router refuses
+# each handshake, which a loaded machine delays.
+pytestmark = [pytest.mark.e2e, pytest.mark.serial, pytest.mark.timeout(240)]
 
 ROBOT = keys.DEFAULT_ROBOT
 STILL_RAD = 1e-6
