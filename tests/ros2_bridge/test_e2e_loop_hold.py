@@ -23,8 +23,7 @@ from tests.conftest import free_port, wait_until
 from tests.ros2_bridge.ros_client import ActionClient
 
 # Serial (alone, after the parallel tier): the hold reaches the orchestrator as a liveliness token,
-# and on a loaded machine it may arrive after the bridge's 0.25 s grace (HOLD_GRACE_S), when a loop
-# target would count as published during the hold.
+# and on a loaded machine it may arrive after the bridge's 0.25 s grace (HOLD_GRACE_S).
 pytestmark = [pytest.mark.e2e, pytest.mark.serial, pytest.mark.timeout(240)]
 
 ACTION = "/joint_trajectory_controller/follow_joint_trajectory"  # one robot bridged: at the root
@@ -108,7 +107,6 @@ def test_the_loop_holds_off_while_a_ros_trajectory_runs_and_resumes_after(
     assert shown["held_by"] == "ros_trajectory"
 
     body, _, _ = results.get(timeout=15)
-    done_at = time.monotonic()
     assert body.status == 4 and body.result.error_code == 0, body.result.error_string  # SUCCEEDED
 
     # The arm followed the points (the sim's joint state nearest each point's time), and ended
@@ -122,8 +120,10 @@ def test_the_loop_holds_off_while_a_ros_trajectory_runs_and_resumes_after(
     final = np.asarray(states.latest.position)
     assert np.max(np.abs(final - points[-1][1])) <= 0.01, (final, points[-1])
 
-    # Meanwhile the loop published nothing, and counted the detections it skipped.
-    assert not targets.loops(accepted_at + HOLD_GRACE_S, done_at)
+    # While the trajectory ran (to its last point's time) the loop published nothing, and counted
+    # the detections it skipped. Not up to the result's arrival: the bridge releases the hold as
+    # the goal ends, and the loop may move the arm again before the result reaches this client.
+    assert not targets.loops(accepted_at + HOLD_GRACE_S, accepted_at + OFFSETS[-1][0])
     after = wait_until(
         lambda: (s := loop_state(bus)).held_by is None and s, timeout=2, what="the hold released"
     )
