@@ -120,10 +120,16 @@ def test_the_loop_holds_off_while_a_ros_trajectory_runs_and_resumes_after(
     final = np.asarray(states.latest.position)
     assert np.max(np.abs(final - points[-1][1])) <= 0.01, (final, points[-1])
 
-    # While the trajectory ran (to its last point's time) the loop published nothing, and counted
-    # the detections it skipped. Not up to the result's arrival: the bridge releases the hold as
-    # the goal ends, and the loop may move the arm again before the result reaches this client.
-    assert not targets.loops(accepted_at + HOLD_GRACE_S, accepted_at + OFFSETS[-1][0])
+    # While the trajectory ran the loop published nothing, and counted the detections it skipped.
+    # The window keeps a quarter second from each end beyond the bridge's grace: the token reaches
+    # the orchestrator some time after the goal starts, the goal may start before its acceptance
+    # reaches this client, and the bridge releases the hold as the goal ends, before the result
+    # arrives here. (One loop target near an end was seen in about one run of five.)
+    settle = 0.25
+    during = targets.loops(
+        accepted_at + HOLD_GRACE_S + settle, accepted_at + OFFSETS[-1][0] - settle
+    )
+    assert not during, [(round(at - accepted_at, 3), t) for at, t in targets.seen if t in during]
     after = wait_until(
         lambda: (s := loop_state(bus)).held_by is None and s, timeout=2, what="the hold released"
     )
