@@ -210,9 +210,9 @@ def test_a_trajectory_moves_the_sim_arm_through_its_points(arm) -> None:
     feedback = client.feedback.get(timeout=1)
     assert list(feedback.feedback.joint_names) == ["joint1", "joint2"]
     assert bytes(feedback.goal_id.uuid) == bytes(gid.uuid)
-    seen = wait_until(
-        lambda: [s.status for s in _last(client.status).status_list], what="the status"
-    )
+    # The status topic and the result travel apart (a publication, a query's reply), so the
+    # SUCCEEDED status may reach the client just after the result: the latest one must say so.
+    seen = _statuses_until(client.status, lambda statuses: statuses[-1:] == [4])
     assert seen[-1] == 4, seen
 
 
@@ -329,6 +329,19 @@ def _accepted(client: ActionClient, goal):
         return None
     assert sent.accepted
     return gid, sent
+
+
+def _statuses_until(q, done, timeout: float = 5.0) -> list[int]:
+    """The goal statuses of the latest status message, read until `done` holds for them or
+    `timeout` passes (then the latest, for the assertion to show)."""
+    deadline = time.monotonic() + timeout
+    seen = [s.status for s in _last(q).status_list]
+    while not done(seen) and time.monotonic() < deadline:
+        try:
+            seen = [s.status for s in q.get(timeout=0.1).status_list]
+        except queue.Empty:
+            continue
+    return seen
 
 
 def _last(q):
