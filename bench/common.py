@@ -1,18 +1,65 @@
-"""What the stack benchmarks share: a free loopback port, the first answer of a Zenoh query,
-latency percentiles, the description of the machine a run was on, and Markdown tables."""
+"""What the stack benchmarks share: a free loopback port, a throwaway embedded stack, the first
+answer of a Zenoh query, latency percentiles, the description of the machine a run was on, and
+Markdown tables."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
 import socket
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from services.stack.stack import EmbeddedStack
 
 
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def temp_stack(
+    prefix: str,
+    env: dict[str, str] | None = None,
+    *,
+    log_dir: Path | None = None,
+    **kwargs,
+) -> Iterator[EmbeddedStack]:
+    """An embedded stack of its own for one run: free loopback ports for the router and the
+    gateway, its data in a temporary directory (`prefix`), its logs there too unless `log_dir`
+    keeps them elsewhere; `env` and `kwargs` (robots, services, pinn_replicas, ...) go to
+    `EmbeddedStack`. Yields it started; on the way out, whatever happened, it is stopped (its own
+    `stop`: every process group SIGTERM, SIGKILL after the grace period) and the directory removed.
+
+    It exists because seven benches wrote this block out by hand, and one copy (bench.console)
+    removed its directory only when the run succeeded. Readiness stays with the caller: the
+    timeouts differ, and several benches time it from the start. Benches whose stacks share a
+    data dir or put more in it (fleet, replicas, ros2_commands, ros2_compute_ik) build their own.
+    """
+    # Imported here: the light benches and their tests import bench.common too, and the stack's
+    # module takes ~0.3 s to import.
+    from services.stack.stack import EmbeddedStack
+
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        root = Path(tmp)
+        stack = EmbeddedStack(
+            router_port=free_port(),
+            http_port=free_port(),
+            data_dir=root / "data",
+            log_dir=log_dir or root / "logs",
+            env=env,
+            **kwargs,
+        )
+        # start() stops what it started when a process fails to start; __exit__ stops the rest.
+        with stack:
+            yield stack
 
 
 def ask(session, key: str, body: dict | None = None, timeout: float = 5.0) -> bytes:

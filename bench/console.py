@@ -19,13 +19,12 @@ import os
 import shutil
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 from pinnbot_client import Client
 
-from bench.common import free_port, md_table
+from bench.common import md_table, temp_stack
 from services.stack.stack import EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -95,16 +94,11 @@ def window(api: Client, stack: EmbeddedStack, seconds: float, driver=None) -> di
 
 
 def run(args: argparse.Namespace) -> dict:
-    root = Path(tempfile.mkdtemp(prefix="bench-console-"))
-    stack = EmbeddedStack(
-        router_port=free_port(),
-        http_port=free_port(),
-        data_dir=root / "data",
-        log_dir=root / "logs",
-        env=STACK_ENV,
-    )
     windows, loads = [], []
-    with stack, Client(stack.base_url, timeout=10) as api:
+    with (
+        temp_stack("bench-console-", STACK_ENV) as stack,
+        Client(stack.base_url, timeout=10) as api,
+    ):
         stack.wait_ready(timeout=240)
         place_object_near_end_effector(api)
         time.sleep(3.0)  # the arm reaches it; from then on the loop acts on every image
@@ -129,7 +123,6 @@ def run(args: argparse.Namespace) -> dict:
                 screenshot(driver, api, args.screenshot)
         finally:
             driver.quit()
-    shutil.rmtree(root, ignore_errors=True)
     return summarise(windows, loads, args) if args.rounds else {}
 
 

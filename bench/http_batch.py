@@ -30,7 +30,6 @@ import json
 import os
 import statistics
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -42,7 +41,7 @@ import pyarrow as pa
 from pinnbot_client import Client
 from pyarrow import ipc
 
-from bench.common import cpu_model, free_port, machine, md_table, pcts
+from bench.common import cpu_model, machine, md_table, pcts, temp_stack
 from services.common import ik_wire
 from services.common.ik_wire import IKBatch
 
@@ -263,19 +262,6 @@ def wait_deployed(models, robot: str = "arm0", timeout: float = 60) -> str:
     raise RuntimeError("no model deployed")
 
 
-def stack_for(root: Path, env: dict[str, str], replicas: int):
-    from services.stack.stack import EmbeddedStack
-
-    return EmbeddedStack(
-        router_port=free_port(),
-        http_port=free_port(),
-        data_dir=root / "data",
-        log_dir=root / "logs",
-        env=env,
-        pinn_replicas=replicas,
-    )
-
-
 def gateway_runtime(stack) -> dict[str, bool]:
     """Whether the gateway's process has uvloop's and httptools' extensions loaded."""
     try:
@@ -386,19 +372,18 @@ def main(argv: list[str] | None = None) -> int:
     }
     rows: list[dict] = []
     runtime: dict[str, bool] = {}
-    with tempfile.TemporaryDirectory(prefix="http-batch-") as tmp:
-        for replicas in (int(r) for r in args.pinn_replicas.split(",")):
-            root = Path(tmp) / f"planar-{replicas}"
-            with stack_for(root, base_env, replicas) as stack:
-                stack.wait_ready(timeout=300)
-                runtime = gateway_runtime(stack)
-                rows += planar(stack, args.repeats, replicas)
-                rows += single(stack, args.single, replicas)
-        if not args.no_spatial:
-            env = {**base_env, "PINNBOT_ARM": "kuka_iiwa", "PINNBOT_PINN_BOOTSTRAP_SPATIAL_S": "20"}
-            with stack_for(Path(tmp) / "spatial", env, replicas) as stack:
-                stack.wait_ready(timeout=300)
-                rows += spatial(stack, args.repeats)
+    for replicas in (int(r) for r in args.pinn_replicas.split(",")):
+        prefix = f"http-batch-planar-{replicas}-"
+        with temp_stack(prefix, base_env, pinn_replicas=replicas) as stack:
+            stack.wait_ready(timeout=300)
+            runtime = gateway_runtime(stack)
+            rows += planar(stack, args.repeats, replicas)
+            rows += single(stack, args.single, replicas)
+    if not args.no_spatial:
+        env = {**base_env, "PINNBOT_ARM": "kuka_iiwa", "PINNBOT_PINN_BOOTSTRAP_SPATIAL_S": "20"}
+        with temp_stack("http-batch-spatial-", env, pinn_replicas=replicas) as stack:
+            stack.wait_ready(timeout=300)
+            rows += spatial(stack, args.repeats)
     result = {
         "machine": machine(load_before),
         "cpu": cpu_model(),

@@ -27,14 +27,13 @@ import json
 import math
 import os
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.common import ask, free_port, machine, md_table
+from bench.common import ask, machine, md_table, temp_stack
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import (
@@ -420,65 +419,56 @@ def run(
     env.update(extra_env or {})
     robots = [robot] if robot is not None else None
     urdf = None
-    with tempfile.TemporaryDirectory(prefix="pinnbot-bench-") as tmp:
-        stack = EmbeddedStack(
-            router_port=free_port(),
-            http_port=free_port(),
-            data_dir=Path(tmp) / "data",
-            log_dir=log_dir or Path(tmp) / "logs",
-            env=env,
-            robots=robots,
+    with temp_stack("pinnbot-bench-", env, log_dir=log_dir, robots=robots) as stack:
+        t_start = time.monotonic()
+        stack.wait_ready(timeout=180 if robot is None else URDF_READY_TIMEOUT_S)
+        ready_s = time.monotonic() - t_start
+        client_settings = ServiceSettings(
+            zenoh_mode="client", zenoh_connect=[stack.router_endpoint]
         )
-        with stack:
-            t_start = time.monotonic()
-            stack.wait_ready(timeout=180 if robot is None else URDF_READY_TIMEOUT_S)
-            ready_s = time.monotonic() - t_start
-            client_settings = ServiceSettings(
-                zenoh_mode="client", zenoh_connect=[stack.router_endpoint]
-            )
-            with open_session(client_settings) as session:
-                if robot is not None:
-                    arm, description = described_arm(session, robot)
-                    arm_name = description.arm
-                    urdf = urdf_record(robot, description, shown_path or robot.urdf)
-                elif arm.spatial:
-                    arm.reach = tuple(
-                        RobotDescription.model_validate_json(
-                            ask(session, keys.description("arm0"))
-                        ).object_reach_m
-                    )
-                states = _States(session)
-                time.sleep(0.5)
-                idle = idle_cpu(stack, idle_s) if idle_s > 0 else None
-                ready = np.asarray(
-                    SceneState.model_validate_json(
-                        ask(session, keys.scene("arm0", "state"))
-                    ).joint_positions
+        with open_session(client_settings) as session:
+            if robot is not None:
+                arm, description = described_arm(session, robot)
+                arm_name = description.arm
+                urdf = urdf_record(robot, description, shown_path or robot.urdf)
+            elif arm.spatial:
+                arm.reach = tuple(
+                    RobotDescription.model_validate_json(
+                        ask(session, keys.description("arm0"))
+                    ).object_reach_m
                 )
-                payload = arm.ik_payload(ready)
-                place_and_settle(session, states, rng, arm)  # warm-up (first detections, caches)
+            states = _States(session)
+            time.sleep(0.5)
+            idle = idle_cpu(stack, idle_s) if idle_s > 0 else None
+            ready = np.asarray(
+                SceneState.model_validate_json(
+                    ask(session, keys.scene("arm0", "state"))
+                ).joint_positions
+            )
+            payload = arm.ik_payload(ready)
+            place_and_settle(session, states, rng, arm)  # warm-up (first detections, caches)
+            ask(session, keys.stats("orchestrator", "0"))
+            runs = [place_and_settle(session, states, rng, arm) for _ in range(placements)]
+            orchestrator = ServiceStats.model_validate_json(
                 ask(session, keys.stats("orchestrator", "0"))
-                runs = [place_and_settle(session, states, rng, arm) for _ in range(placements)]
-                orchestrator = ServiceStats.model_validate_json(
-                    ask(session, keys.stats("orchestrator", "0"))
-                )
-                # A robot the stack is given by spec runs its sim_robot as instance <robot id>.
-                sim_instance = "0" if robot is None else robot.robot_id
-                sim = ServiceStats.model_validate_json(
-                    ask(session, keys.stats("sim_robot", sim_instance))
-                )
-                pinn = ServiceStats.model_validate_json(ask(session, keys.stats("pinn", "0")))
-                rtt_client = ik_rtt(session, rtt_n, payload)
-                states.close()
-            peer_settings = ServiceSettings(
-                zenoh_mode="peer",
-                zenoh_connect=[stack.router_endpoint],
-                zenoh_listen=["tcp/127.0.0.1:0"],
             )
-            with open_session(peer_settings) as peer:
-                time.sleep(1.0)  # the direct link to pinn comes up through gossip
-                rtt_peer = ik_rtt(peer, rtt_n, payload)
-            mem = footprint(stack)
+            # A robot the stack is given by spec runs its sim_robot as instance <robot id>.
+            sim_instance = "0" if robot is None else robot.robot_id
+            sim = ServiceStats.model_validate_json(
+                ask(session, keys.stats("sim_robot", sim_instance))
+            )
+            pinn = ServiceStats.model_validate_json(ask(session, keys.stats("pinn", "0")))
+            rtt_client = ik_rtt(session, rtt_n, payload)
+            states.close()
+        peer_settings = ServiceSettings(
+            zenoh_mode="peer",
+            zenoh_connect=[stack.router_endpoint],
+            zenoh_listen=["tcp/127.0.0.1:0"],
+        )
+        with open_session(peer_settings) as peer:
+            time.sleep(1.0)  # the direct link to pinn comes up through gossip
+            rtt_peer = ik_rtt(peer, rtt_n, payload)
+        mem = footprint(stack)
     wake = wake_penalty() if arm_name == "planar2r" else None
     stages = stage_table(orchestrator)
     for name, stat in (("joint_target_transit", sim), ("ik_solve", pinn)):

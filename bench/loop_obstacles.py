@@ -27,19 +27,17 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.common import ask, free_port, machine, md_table
+from bench.common import ask, machine, md_table, temp_stack
 from bench.loop import ArmView, _States
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import LoopState, Obstacle, RobotDescription, SceneObject, SceneState
 from services.common.settings import ServiceSettings
-from services.stack.stack import EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
 REACH_TOL_M = 0.002
@@ -156,43 +154,33 @@ def run(
         env["PINNBOT_PINN_PATH_CLEARANCE_M"] = str(clearance_m)
     if not guarded:
         env["PINNBOT_ORCHESTRATOR_AVOID_COLLISIONS"] = "false"
-    with tempfile.TemporaryDirectory(prefix="pinnbot-bench-") as tmp:
-        stack = EmbeddedStack(
-            router_port=free_port(),
-            http_port=free_port(),
-            data_dir=Path(tmp) / "data",
-            log_dir=Path(tmp) / "logs",
-            env=env,
-        )
-        with stack:
-            stack.wait_ready(timeout=300)
-            settings = ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
-            with open_session(settings) as session:
-                description = RobotDescription.model_validate_json(
-                    ask(session, keys.description("arm0"))
-                )
-                arm.reach = tuple(description.object_reach_m)
-                states = _States(session)
-                time.sleep(0.5)
-                scene = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state")))
-                centre = arm.world_of(np.zeros(2), np.asarray(scene.joint_positions))
-                declared = [
-                    Obstacle.model_validate_json(
-                        ask(session, keys.scene("arm0", "obstacle_add"), body)
-                    )
-                    for body in obstacles_around(centre, arm, n_obstacles, rng)
-                ]
-                runs = []
-                for _ in range(n_objects):
-                    obj = place_clear(session, arm, declared, rng)
-                    outcome = watch(session, states, arm, obj)
-                    ask(session, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
-                    time.sleep(0.3)  # the loop sees it gone before the next one appears
-                    now = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state")))
-                    runs.append({"object": obj.position, **outcome, "contacts": now.arm_contacts})
-                scene = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state")))
-                loop = LoopState.model_validate_json(ask(session, keys.loop("arm0", "state")))
-                states.close()
+    with temp_stack("pinnbot-bench-", env) as stack:
+        stack.wait_ready(timeout=300)
+        settings = ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
+        with open_session(settings) as session:
+            description = RobotDescription.model_validate_json(
+                ask(session, keys.description("arm0"))
+            )
+            arm.reach = tuple(description.object_reach_m)
+            states = _States(session)
+            time.sleep(0.5)
+            scene = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state")))
+            centre = arm.world_of(np.zeros(2), np.asarray(scene.joint_positions))
+            declared = [
+                Obstacle.model_validate_json(ask(session, keys.scene("arm0", "obstacle_add"), body))
+                for body in obstacles_around(centre, arm, n_obstacles, rng)
+            ]
+            runs = []
+            for _ in range(n_objects):
+                obj = place_clear(session, arm, declared, rng)
+                outcome = watch(session, states, arm, obj)
+                ask(session, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
+                time.sleep(0.3)  # the loop sees it gone before the next one appears
+                now = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state")))
+                runs.append({"object": obj.position, **outcome, "contacts": now.arm_contacts})
+            scene = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state")))
+            loop = LoopState.model_validate_json(ask(session, keys.loop("arm0", "state")))
+            states.close()
     counts = {k: sum(r["outcome"] == k for r in runs) for k in ("reached", "blocked", "missed")}
     return {
         "bench": "loop_obstacles",

@@ -22,18 +22,17 @@ import json
 import platform
 import signal
 import statistics
-import tempfile
 import threading
 import time
 from pathlib import Path
 
-from bench.common import free_port, md_table
+from bench.common import md_table, temp_stack
 from bench.soak import STACK_ENV, place_in_view
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import SceneState
 from services.common.settings import ServiceSettings
-from services.stack.stack import SERVICES, EmbeddedStack
+from services.stack.stack import SERVICES
 
 RESULTS = Path(__file__).resolve().parent / "results"
 STEADY_S = 2.0
@@ -153,41 +152,31 @@ def main(argv: list[str] | None = None) -> int:
     times: dict[str, list[float | None]] = {n: [] for n in names}
     env = {**STACK_ENV, "PINNBOT_STALL_RESTART_S": str(args.stall_restart_s)}
 
-    with tempfile.TemporaryDirectory(prefix="pinnbot-rejoin-") as tmp:
-        root = Path(tmp)
-        with EmbeddedStack(
-            router_port=free_port(),
-            http_port=free_port(),
-            data_dir=root / "data",
-            log_dir=root / "logs",
-            env=env,
-        ) as stack:
-            stack.wait_ready(timeout=240)
-            peer = ServiceSettings(
-                zenoh_mode="peer",
-                zenoh_connect=[stack.router_endpoint],
-                zenoh_listen=["tcp/127.0.0.1:0"],
-            )
-            with open_session(peer) as session:
-                targets = TargetArrivals(session)
-                place_in_view(session)
-                for cycle in range(args.cycles):
-                    if args.router_restart:
-                        stack.kill("router", signal.SIGKILL)
-                        time.sleep(1.5)
-                        stack.restart("router")
-                        time.sleep(5.0)
-                    for name in names:
-                        took = freeze_and_time(
-                            stack, session, targets, name, args.freeze, args.timeout
-                        )
-                        times[name].append(took)
-                        print(
-                            f"cycle {cycle}: {name} frozen {args.freeze:g} s -> "
-                            + ("no loop" if took is None else f"loop again after {took:.2f} s"),
-                            flush=True,
-                        )
-                targets.close()
+    with temp_stack("pinnbot-rejoin-", env) as stack:
+        stack.wait_ready(timeout=240)
+        peer = ServiceSettings(
+            zenoh_mode="peer",
+            zenoh_connect=[stack.router_endpoint],
+            zenoh_listen=["tcp/127.0.0.1:0"],
+        )
+        with open_session(peer) as session:
+            targets = TargetArrivals(session)
+            place_in_view(session)
+            for cycle in range(args.cycles):
+                if args.router_restart:
+                    stack.kill("router", signal.SIGKILL)
+                    time.sleep(1.5)
+                    stack.restart("router")
+                    time.sleep(5.0)
+                for name in names:
+                    took = freeze_and_time(stack, session, targets, name, args.freeze, args.timeout)
+                    times[name].append(took)
+                    print(
+                        f"cycle {cycle}: {name} frozen {args.freeze:g} s -> "
+                        + ("no loop" if took is None else f"loop again after {took:.2f} s"),
+                        flush=True,
+                    )
+            targets.close()
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",

@@ -23,14 +23,13 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
 
 import zenoh
 
-from bench.common import ask, free_port, machine, md_table
+from bench.common import ask, machine, md_table, temp_stack
 from services.common import keys
 from services.common.bus import open_session
 from services.common.codec import encode
@@ -39,7 +38,7 @@ from services.common.settings import ServiceSettings
 from services.orchestrator.latency import percentile
 from services.ros2_bridge import ros_keys
 from services.ros2_bridge.wire import JOINT_STATE, Codec
-from services.stack.stack import PROJECT_ROOT, EmbeddedStack
+from services.stack.stack import PROJECT_ROOT
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SERVICES = ("pinn", "perception", "orchestrator", "ros2_bridge")
@@ -141,40 +140,27 @@ def run(samples: int, placements: int, seed: int) -> dict:
         "PINNBOT_ROS2_BRIDGE_ROS_ROBOT": "arm0",
         "PINNBOT_ARM": "planar2r",
     }
-    with tempfile.TemporaryDirectory(prefix="pinnbot-bench-ros2-") as tmp:
-        stack = EmbeddedStack(
-            router_port=free_port(),
-            http_port=free_port(),
-            data_dir=Path(tmp) / "data",
-            log_dir=Path(tmp) / "logs",
-            env=env,
-            services=SERVICES,
+    with temp_stack("pinnbot-bench-ros2-", env, services=SERVICES) as stack:
+        t0 = time.monotonic()
+        stack.wait_ready(timeout=180)
+        ready_s = time.monotonic() - t0
+        peer = ServiceSettings(
+            zenoh_mode="peer",
+            zenoh_connect=[stack.router_endpoint],
+            zenoh_listen=["tcp/127.0.0.1:0"],
         )
-        with stack:
-            t0 = time.monotonic()
-            stack.wait_ready(timeout=180)
-            ready_s = time.monotonic() - t0
-            peer = ServiceSettings(
-                zenoh_mode="peer",
-                zenoh_connect=[stack.router_endpoint],
-                zenoh_listen=["tcp/127.0.0.1:0"],
+        with open_session(peer) as session:
+            time.sleep(1.0)  # the direct link to the bridge comes up through the router's gossip
+            latency = joint_state_latency(session, samples)
+            reach = (
+                ros_arm(stack.router_endpoint, placements, seed)
+                if placements
+                else {"reached": 0, "placements": 0, "commands": 0, "runs": []}
             )
-            with open_session(peer) as session:
-                time.sleep(
-                    1.0
-                )  # the direct link to the bridge comes up through the router's gossip
-                latency = joint_state_latency(session, samples)
-                reach = (
-                    ros_arm(stack.router_endpoint, placements, seed)
-                    if placements
-                    else {"reached": 0, "placements": 0, "commands": 0, "runs": []}
-                )
-                bridge = ServiceStats.model_validate_json(
-                    ask(session, keys.stats("ros2_bridge", "0"))
-                )
-                orchestrator = ServiceStats.model_validate_json(
-                    ask(session, keys.stats("orchestrator", "0"))
-                )
+            bridge = ServiceStats.model_validate_json(ask(session, keys.stats("ros2_bridge", "0")))
+            orchestrator = ServiceStats.model_validate_json(
+                ask(session, keys.stats("orchestrator", "0"))
+            )
     return {
         "bench": "ros2_bridge",
         "stamp": time.time(),

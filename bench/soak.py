@@ -26,20 +26,18 @@ import json
 import platform
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.common import ask, free_port, md_table, pcts
+from bench.common import ask, md_table, pcts, temp_stack
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import SceneObject, SceneState
 from services.common.settings import ServiceSettings
 from services.kinematics.planar2r import Planar2R
-from services.stack.stack import EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ARM = Planar2R()
@@ -311,64 +309,53 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=RESULTS / "soak.json")
     args = parser.parse_args(argv)
 
-    with tempfile.TemporaryDirectory(prefix="pinnbot-soak-") as tmp:
-        root = Path(tmp)
-        with EmbeddedStack(
-            router_port=free_port(),
-            http_port=free_port(),
-            data_dir=root / "data",
-            log_dir=root / "logs",
-            env=STACK_ENV,
-            pinn_replicas=args.pinn_replicas,
-        ) as stack:
-            stack.wait_ready(timeout=240)
-            pids = dict(stack.pids)
-            with open_session(
-                ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
-            ) as session:
-                place_in_view(session)  # the loop runs during every phase
-                time.sleep(2.0)  # the arm settles over it
-                print(f"the loop idle for {args.idle_seconds:.0f} s ...", flush=True)
-                time.sleep(args.idle_seconds)
-                idle = loop_latency(stack.base_url, args.idle_seconds)
-                rss = stack_rss_gib(pids)
-                ik = {
-                    "seconds": 0.0,
-                    "target_rate_hz": args.rate,
-                    "achieved_rate_hz": 0.0,
-                    "errors": 0,
-                    **pcts([]),
-                }
-                if args.seconds > 0:
-                    print(
-                        f"IK over Zenoh at {args.rate:.0f} Hz for {args.seconds:.0f} s ...",
-                        flush=True,
-                    )
-                    ik = soak_ik(session, args.seconds, args.rate)
-                    print(json.dumps(ik), flush=True)
-                    time.sleep(1.0)
-                print(f"{args.clients} HTTP clients for {args.http_seconds:.0f} s ...", flush=True)
-                targets = TargetLatency(session)
-                targets.recording = True
-                http = soak_http(
-                    stack.base_url,
-                    args.http_seconds,
-                    args.clients,
-                    args.load_nice,
-                    args.load_idle_class,
-                )
-                targets.recording = False
-                targets.close()
-                loaded = loop_latency(stack.base_url, http["seconds"])
-                http["loop_end_to_end_observed"] = pcts(targets.samples)
-                print(json.dumps(http), flush=True)
+    with temp_stack("pinnbot-soak-", STACK_ENV, pinn_replicas=args.pinn_replicas) as stack:
+        stack.wait_ready(timeout=240)
+        pids = dict(stack.pids)
+        with open_session(
+            ServiceSettings(zenoh_mode="client", zenoh_connect=[stack.router_endpoint])
+        ) as session:
+            place_in_view(session)  # the loop runs during every phase
+            time.sleep(2.0)  # the arm settles over it
+            print(f"the loop idle for {args.idle_seconds:.0f} s ...", flush=True)
+            time.sleep(args.idle_seconds)
+            idle = loop_latency(stack.base_url, args.idle_seconds)
+            rss = stack_rss_gib(pids)
+            ik = {
+                "seconds": 0.0,
+                "target_rate_hz": args.rate,
+                "achieved_rate_hz": 0.0,
+                "errors": 0,
+                **pcts([]),
+            }
+            if args.seconds > 0:
                 print(
-                    json.dumps(
-                        {"idle": idle.get("end_to_end"), "loaded": loaded.get("end_to_end")}
-                    ),
+                    f"IK over Zenoh at {args.rate:.0f} Hz for {args.seconds:.0f} s ...",
                     flush=True,
                 )
-            survived = dict(stack.pids) == pids
+                ik = soak_ik(session, args.seconds, args.rate)
+                print(json.dumps(ik), flush=True)
+                time.sleep(1.0)
+            print(f"{args.clients} HTTP clients for {args.http_seconds:.0f} s ...", flush=True)
+            targets = TargetLatency(session)
+            targets.recording = True
+            http = soak_http(
+                stack.base_url,
+                args.http_seconds,
+                args.clients,
+                args.load_nice,
+                args.load_idle_class,
+            )
+            targets.recording = False
+            targets.close()
+            loaded = loop_latency(stack.base_url, http["seconds"])
+            http["loop_end_to_end_observed"] = pcts(targets.samples)
+            print(json.dumps(http), flush=True)
+            print(
+                json.dumps({"idle": idle.get("end_to_end"), "loaded": loaded.get("end_to_end")}),
+                flush=True,
+            )
+        survived = dict(stack.pids) == pids
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
