@@ -223,8 +223,8 @@ def test_hybrid_solve_refines_network_seeds_within_limits(iiwa, small_model):
     assert p.max() <= 1e-5 and r.max() <= 1e-5
     batch = solver.solve_batch(targets, rng=rng)
     assert batch.solve_rate >= 0.95 and np.all(batch.position_error[batch.ok] <= 1e-5)
-    # the untrained network's first seed rarely converges: the library's nearest-pose seeds,
-    # tried next, solve most poses at once
+    # the untrained network's first seed rarely converges: the other heads, then the library's
+    # nearest-pose seeds, solve the rest
     assert (
         set(batch.stats["solved_by_round"]) >= {"seed0"}
         and sum(batch.stats["solved_by_round"].values()) == batch.ok.sum()
@@ -239,6 +239,64 @@ def test_hybrid_solve_refines_network_seeds_within_limits(iiwa, small_model):
     no_library = SpatialSolver(small_model, library_size=0)
     assert no_library.library is None
     assert no_library.solve(targets[0], mid, rng=rng).ok
+
+
+def test_every_head_is_tried_in_the_compiled_call_before_the_library(iiwa, small_model):
+    """A pose the best-scored head misses is solved by the next heads in the same compiled
+    call: the library's nearest-pose lookup (~50 µs, Python's attempts after it) only when every
+    head has missed."""
+    solver = SpatialSolver(small_model)
+    looked_up = []
+    nearest = solver.library.nearest
+    solver.library.nearest = lambda targets, k: looked_up.append(k) or nearest(targets, k)
+    rng = np.random.default_rng(11)
+    targets = iiwa.fk(rng.uniform(iiwa.lower, iiwa.upper, (60, 7)))
+    by_heads = 0
+    for target in targets:
+        before = len(looked_up)
+        s = solver.solve(target, None, rng=rng)
+        if s.ok and s.attempts <= small_model.n_heads:
+            by_heads += s.attempts > 1
+            assert len(looked_up) == before, "the library was asked before the heads ran out"
+        elif s.attempts > small_model.n_heads:
+            assert len(looked_up) == before + 1
+    assert by_heads >= 1  # the case this is about occurred: a later head solved a pose
+
+
+def test_the_packed_compiled_call_answers_as_the_one_with_every_argument(iiwa, small_model):
+    """`seed_and_solve_packed` (three buffers, views taken inside) gives bit for bit what
+    `seed_and_solve` gives with its 28 arguments, and refuses a target that is not finite."""
+    from services.kinematics.kernel_layout import checked_flat
+    from services.pinn.spatial import net_kernel
+
+    solver = SpatialSolver(small_model)
+    ik, sd = solver.ik, solver.seeder
+    args = (
+        (*ik._arrays, ik.lower, ik.upper),
+        (sd.reach, sd.position_only, *sd._packed, sd.wrist, sd.wrist_offset, sd.arm_frame,
+         sd.shoulder, sd.heads, sd.mid, sd.half),
+        (ik._kernel_options(ik.options, ik.projections), ik.rows, 2),
+    )  # fmt: skip
+    packed = net_kernel.pack_seed_and_solve(*args)
+    rng = np.random.default_rng(5)
+    q_now = iiwa.mid_pose()
+    for target in iiwa.fk(rng.uniform(iiwa.lower, iiwa.upper, (40, 7))):
+        _, flat = checked_flat(target)
+        ordered_a, q_a = np.empty((sd.heads + 1, 7)), np.empty(7)
+        ordered_b, q_b, flat_b = np.empty((sd.heads + 1, 7)), np.empty(7), np.empty(12)
+        a = net_kernel.seed_and_solve(
+            *args[0], flat, *args[1], q_now, True, *args[2], ordered_a, q_a
+        )
+        b = net_kernel.seed_and_solve_packed(*packed, target, q_now, True, ordered_b, q_b, flat_b)
+        assert a == b and np.array_equal(q_a, q_b) and np.array_equal(flat, flat_b)
+        assert np.array_equal(ordered_a[: a[5]], ordered_b[: b[5]])
+    bad = iiwa.fk(q_now)
+    bad[1, 3] = np.nan
+    assert (
+        net_kernel.seed_and_solve_packed(*packed, bad, q_now, True, ordered_b, q_b, flat_b)[0] < 0
+    )
+    with pytest.raises(ValueError, match="target"):
+        solver.solve(bad, q_now)
 
 
 def test_current_pose_first_when_it_already_reaches_the_target(iiwa, small_model):

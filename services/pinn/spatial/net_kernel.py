@@ -77,6 +77,24 @@ def pose_inputs(target, reach, position_only, wrist, wrist_offset, arm_frame, sh
         x[31 + b] = r2
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def silu(v):
+    """v · σ(v), without libm's exp (a call per activation was ~40 % of a 64×2 pass):
+    e^−v = (e^(−v/64))^64, the inner one by its Taylor series to u⁹ on |u| ≤ 0.47 (relative
+    error ~1e-10, ~1e-8 after the six squarings), v clamped to ±30 where σ is 0 or 1 to float32's
+    precision. Within 2 ulp of torch's SiLU."""
+    u = min(max(-np.float64(v), -30.0), 30.0) * (1.0 / 64.0)
+    e = 1.0 + u * (1.0 + u * (1 / 2 + u * (1 / 6 + u * (1 / 24 + u * (1 / 120 + u * (
+        1 / 720 + u * (1 / 5040 + u * (1 / 40320 + u * (1 / 362880)))))))))  # fmt: skip
+    e *= e
+    e *= e
+    e *= e
+    e *= e
+    e *= e
+    e *= e
+    return v / (1.0 + e)
+
+
 @njit(cache=True, fastmath=True)
 def mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out):
     """out = W_out · h + b_out, h the SiLU MLP trunk of x (w0 (h, in), ws (L−1, h, h)): one
@@ -88,14 +106,14 @@ def mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out):
         s = b0[i]
         for k in range(x.shape[0]):
             s += w0[i, k] * x[k]
-        h[i] = s / (1.0 + math.exp(-s))
+        h[i] = silu(s)
     for layer in range(ws.shape[0]):
         w = ws[layer]
         for i in range(hdim):
             s = bs[layer, i]
             for k in range(hdim):
                 s += w[i, k] * h[k]
-            g[i] = s / (1.0 + math.exp(-s))
+            g[i] = silu(s)
         h, g = g, h
     for i in range(w_out.shape[0]):
         s = b_out[i]
@@ -190,3 +208,84 @@ def local_seed(origins, prismatic, tip, lower, upper, mid, half, target, q0, dam
     mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out)
     for i in range(n):
         q_out[i] = min(max(q[i] + dq[i] + corr_scale * out[i], lower[i]), upper[i])
+
+
+# ---------------------------------------------------------------- one call, few arguments
+#
+# numba's dispatcher types and unboxes every argument of every call, ~0.1 µs each here: the 28
+# of `seed_and_solve` cost ~2.7 µs of a served solve of ~12 (the whole refinement of a good seed
+# is ~4 µs). `pack_seed_and_solve` gathers the 23 that do not change between poses into three
+# buffers once per solver; `seed_and_solve_packed` takes views of them (no copies) and also
+# flattens and checks the 4×4 target, which cost ~1 µs more in numpy.
+
+META_FIELDS = ("n", "hidden", "inputs", "layers", "outputs", "heads", "rows", "first_n",
+               "position_only", "wrist", "arm_frame", "options")  # fmt: skip
+"""The int64 buffer's head: sizes and flags, then `prismatic` (n)."""
+
+
+def pack_seed_and_solve(chain_args: tuple, net_args: tuple, solve_args: tuple) -> tuple:
+    """(f64, f32, i64) buffers for `seed_and_solve_packed` from `seed_and_solve`'s constant
+    arguments, in its order: (origins, prismatic, tip, lower, upper), (reach, position_only,
+    w0, b0, ws, bs, w_out, b_out, wrist, wrist_offset, arm_frame, shoulder, heads, mid, half),
+    (opt, rows, first_n)."""
+    origins, prismatic, tip, lower, upper = chain_args
+    (reach, position_only, w0, b0, ws, bs, w_out, b_out,
+     wrist, wrist_offset, arm_frame, shoulder, heads, mid, half) = net_args  # fmt: skip
+    opt, rows, first_n = solve_args
+    n, (hidden, inputs), layers, outputs = len(mid), w0.shape, ws.shape[0], w_out.shape[0]
+    f64 = np.concatenate(
+        [np.ravel(a).astype(np.float64) for a in
+         (origins, tip, lower, upper, wrist_offset, shoulder, mid, half, opt, [reach])]
+    )  # fmt: skip
+    f32 = np.concatenate([np.ravel(a).astype(np.float32) for a in (w0, b0, ws, bs, w_out, b_out)])
+    meta = [n, hidden, inputs, layers, outputs, heads, rows, first_n,
+            position_only, wrist, arm_frame, len(opt)]  # fmt: skip
+    i64 = np.array([*meta, *np.asarray(prismatic, dtype=np.int64)], dtype=np.int64)
+    return f64, f32, i64
+
+
+@njit(cache=True)
+def seed_and_solve_packed(f64, f32, i64, target, q_cur, has_current, ordered, q_out, flat):
+    """`seed_and_solve` with its constants from `pack_seed_and_solve`'s buffers, for a 4×4
+    `target`: its flat form (position, rotation rows) goes into `flat` (12,). Returns
+    `seed_and_solve`'s tuple, or attempts −1 (nothing tried) when the target is not finite."""
+    for r in range(3):
+        flat[r] = target[r, 3]
+        for c in range(3):
+            flat[3 + 3 * r + c] = target[r, c]
+    for v in flat:
+        if not math.isfinite(v):
+            return -1, False, 0.0, 0.0, 0, 0, False
+    n, hidden, inputs, layers, outputs = i64[0], i64[1], i64[2], i64[3], i64[4]
+    heads, rows, first_n, n_opt = i64[5], i64[6], i64[7], i64[11]
+    p = 0
+    origins = f64[p : p + 16 * n].reshape((n, 4, 4))
+    p += 16 * n
+    tip = f64[p : p + 16].reshape((4, 4))
+    p += 16
+    lower, upper = f64[p : p + n], f64[p + n : p + 2 * n]
+    p += 2 * n
+    wrist_offset, shoulder = f64[p : p + 3], f64[p + 3 : p + 6]
+    p += 6
+    mid, half = f64[p : p + n], f64[p + n : p + 2 * n]
+    p += 2 * n
+    opt = f64[p : p + n_opt]
+    reach = f64[p + n_opt]
+    p = 0
+    w0 = f32[p : p + hidden * inputs].reshape((hidden, inputs))
+    p += hidden * inputs
+    b0 = f32[p : p + hidden]
+    p += hidden
+    ws = f32[p : p + layers * hidden * hidden].reshape((layers, hidden, hidden))
+    p += layers * hidden * hidden
+    bs = f32[p : p + layers * hidden].reshape((layers, hidden))
+    p += layers * hidden
+    w_out = f32[p : p + outputs * hidden].reshape((outputs, hidden))
+    p += outputs * hidden
+    b_out = f32[p : p + outputs]
+    prismatic = i64[len(META_FIELDS) : len(META_FIELDS) + n] != 0
+    return seed_and_solve(
+        origins, prismatic, tip, lower, upper, flat, reach, i64[8] != 0,
+        w0, b0, ws, bs, w_out, b_out, i64[9] != 0, wrist_offset, i64[10] != 0, shoulder, heads,
+        mid, half, q_cur, has_current, opt, rows, first_n, ordered, q_out,
+    )  # fmt: skip

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
+import threading
 from dataclasses import replace
 
 import numpy as np
@@ -93,6 +94,14 @@ def _pose12(t12: np.ndarray) -> np.ndarray:
     return out
 
 
+SEED_DAMPING = 1e-4
+"""λ the compiled first pass starts from (the refinement's default: 1e-2, for seeds far from the
+answer). The network's heads and the current joints are near it (2–4 cm), where the undamped
+Gauss–Newton step is the right one: 6–21 % fewer Jacobian evaluations a pose on the project's
+arms (mean over 3,000 poses), none solved fewer. The fallback's library and random seeds keep
+the default: from the mid-limit pose λ = 1e-4 took more evaluations, not fewer."""
+
+
 class SpatialSolver:
     """PINN seeds refined by damped least squares within the joint limits."""
 
@@ -104,7 +113,7 @@ class SpatialSolver:
         options: DLSOptions | None = None,
         library_size: int = 20_000,
         library_seeds: int = 4,
-        library_after: int = 1,
+        library_after: int | None = None,
         batch_threads: int = 1,
     ) -> None:
         opts = options or DLSOptions(position_only=model.position_only)
@@ -116,7 +125,14 @@ class SpatialSolver:
         self.seeder = model.numpy_seeder()
         self.library = SeedLibrary(self.ik, library_size) if library_size else None
         self.library_seeds = library_seeds
-        self.library_after = library_after
+        # The library's seeds come after this many of the network's (None: after every head).
+        # All of them first, in the compiled call: a hard pose's second head costs ~1 µs an
+        # iteration there, the library's nearest-pose lookup and Python's attempts ~0.1 ms. On
+        # the iiwa's default model (3,000 poses, same run) the p99 fell ×0.75 → ×0.31 against
+        # the refinement from the mid-limit pose; the median did not move (one head solves 99 %).
+        self.library_after = self.seeder.heads if library_after is None else library_after
+        self.seed_damping = SEED_DAMPING
+        self._local = threading.local()
         self.local = LocalSeeder(model.local) if model.local is not None else None
         # threads of a batch (`solve_batch`): torch's for the networks' pass, numba's for the
         # attempts; 1 keeps a batch on the caller's thread (the pinn service: its CPU is shared)
@@ -219,9 +235,9 @@ class SpatialSolver:
         after the first `library_after` network seeds (and after the current pose when it leads),
         then random restarts (`SpatialIK.solve`). With `solutions` > 1 the first that many
         converged solutions are collected and the one nearest `q_current` is returned."""
-        target, t12 = checked_flat(target)
         if solutions == 1:
-            return self._solve_compiled(target, t12, q_current, restarts, rng)
+            return self._solve_compiled(target, q_current, restarts, rng)
+        target, _ = checked_flat(target)
         flat = pose_flat(target)
         seeds, current_first = self._candidates(target, q_current, flat)
         after = self.library_after + int(current_first)
@@ -236,12 +252,13 @@ class SpatialSolver:
             target, flat, then_library(), q_current, restarts=restarts, solutions=solutions, rng=rng
         )
 
-    def _kernel_args(self) -> tuple[tuple, tuple, tuple]:
-        """`seed_and_solve`'s arguments that do not change between poses, gathered once per
-        refinement (`aiming()`'s copy has its own): the chain's arrays and limits, the network's
-        weights and input layout, the refinement's options. Gathering them per call (a property,
-        a dataclass hashed for the options' cache, ~20 attribute reads) cost about a third of a
-        position-only solve."""
+    def _kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`seed_and_solve`'s arguments that do not change between poses, packed once per
+        refinement (`aiming()`'s copy has its own) into `seed_and_solve_packed`'s three buffers:
+        the chain's arrays and limits, the network's weights and input layout, the refinement's
+        options. Gathered per call (a property, a dataclass hashed for the options' cache, ~20
+        attribute reads) they cost about a third of a position-only solve, and passed one by one
+        numba's unboxing of the 23 another ~2 µs."""
         cached = self.__dict__.get("_kernel_args_for")
         if cached is None or cached[0] is not self.ik:
             ik, sd = self.ik, self.seeder
@@ -250,33 +267,52 @@ class SpatialSolver:
                 sd.reach, sd.position_only, *sd._packed, sd.wrist, sd.wrist_offset, sd.arm_frame,
                 sd.shoulder, sd.heads, sd.mid, sd.half,
             )  # fmt: skip
-            solve_args = (
-                ik._kernel_options(ik.options, ik.projections),
-                ik.rows,
-                self.library_after,
+            near = replace(
+                ik.options,
+                damping=min(ik.options.damping, self.seed_damping),
             )
-            cached = self._kernel_args_for = (ik, (chain_args, net_args, solve_args))
+            solve_args = (ik._kernel_options(near, ik.projections), ik.rows, self.library_after)
+            packed = net_kernel.pack_seed_and_solve(chain_args, net_args, solve_args)
+            cached = self._kernel_args_for = (ik, packed)
         return cached[1]
 
-    def _solve_compiled(self, target, t12, q_current, restarts, rng) -> IKSolution:
+    def _scratch(self) -> tuple[np.ndarray, np.ndarray]:
+        """This thread's buffers for the compiled call's ordered seeds and flat target: reused,
+        because three allocations a call were ~5 % of a served solve (the solver is shared by
+        the service's threads, hence one pair per thread)."""
+        local = self._local
+        try:
+            return local.ordered, local.flat
+        except AttributeError:
+            local.ordered = np.empty((self.seeder.heads + 1, self.ik.dof))
+            local.flat = np.empty(12)
+            return local.ordered, local.flat
+
+    def _solve_compiled(self, target, q_current, restarts, rng) -> IKSolution:
         """`solve` for one solution with the compiled kernels: the first seeds (the current pose
-        when it leads, the best-scored head) in one call; the rest only for a pose they miss."""
+        when it leads, the network's heads best-scored first) in one call; the rest only for a
+        pose they miss."""
         ik, sd = self.ik, self.seeder
-        chain_args, net_args, solve_args = self._kernel_args()
+        target = np.ascontiguousarray(target, dtype=np.float64)  # the kernel's C layout
+        if target.shape != (4, 4):
+            raise ValueError(f"target: expected a 4×4 pose, got shape {target.shape}")
         has_current = q_current is not None
         q_cur = np.asarray(q_current, dtype=float) if has_current else sd.mid
-        ordered = np.empty((sd.heads + 1, ik.dof))
+        ordered, t12 = self._scratch()
         q = np.empty(ik.dof)
-        attempts, ok, ep, er, it, m, lead = net_kernel.seed_and_solve(
-            *chain_args, t12, *net_args, q_cur, has_current, *solve_args, ordered, q
+        attempts, ok, ep, er, it, m, lead = net_kernel.seed_and_solve_packed(
+            *self._kernel_args(), target, q_cur, has_current, ordered, q, t12
         )
+        if attempts < 0:
+            raise ValueError("target: pose holds non-finite values")
         first = IKSolution(q, bool(ok), ep, er, it, attempts)
         after = self.library_after + int(lead)
         ordered = ordered[:m]
         if first.ok or (self.library is None and after >= len(ordered) and not restarts):
             return first
         # a hard pose: the library's nearest-pose seeds, the other heads, then random restarts
-        rest = list(ordered[after:])
+        t12 = t12.copy()
+        rest = list(ordered[after:].copy())
         if self.library is not None:
             rest = list(self.library.nearest(target[None], self.library_seeds)[0]) + rest
         more = ik.solve_checked(
