@@ -103,9 +103,12 @@ def bootstrap_config(
     # cost less than the refinement iterations they save. Per pose against the refinement from
     # the mid-limit pose (same run, 60 s budget, 3,000 poses): 256×3 with 8 heads ×1.15–1.28 at
     # the median on the six-axis arm, xArm6, Panda and five-axis arm; 64×2 with 4 heads
-    # ×0.56–0.76 (p99 ×0.45–0.58), 32×2 ×0.73–0.91.
+    # ×0.56–0.76 (p99 ×0.45–0.58), 32×2 ×0.73–0.91. Eight heads, since the compiled solve
+    # computes a head's joints only when it tries it: at the median +0.01 on that ratio, at the
+    # p99 the Panda's ×0.74 → ×0.34 and the six-axis arm's ×0.48 → ×0.34 (4,000 poses), because
+    # fewer poses are left to the library's lookup (~0.1 ms) when every head has missed.
     return TrainConfig(
-        robot=spec, spatial=SpatialTraining(time_budget_s=spatial_s, hidden=64, layers=2, heads=4)
+        robot=spec, spatial=SpatialTraining(time_budget_s=spatial_s, hidden=64, layers=2, heads=8)
     )
 
 

@@ -289,7 +289,13 @@ def test_the_packed_compiled_call_answers_as_the_one_with_every_argument(iiwa, s
         )
         b = net_kernel.seed_and_solve_packed(*packed, target, q_now, True, ordered_b, q_b, flat_b)
         assert a == b and np.array_equal(q_a, q_b) and np.array_equal(flat, flat_b)
-        assert np.array_equal(ordered_a[: a[5]], ordered_b[: b[5]])
+        filled = a[0] if a[1] else a[5]  # rows tried, or all of them after a miss
+        assert np.array_equal(ordered_a[:filled], ordered_b[:filled])
+        # the rows are the seeder's heads best-scored first, the current joints before or after
+        heads, scores = sd(target)
+        by_score = list(heads[np.argsort(scores)])
+        rows = [q_now, *by_score] if a[6] else [*by_score, q_now]
+        assert np.allclose(ordered_b[:filled], np.stack(rows)[:filled], atol=1e-6)
     bad = iiwa.fk(q_now)
     bad[1, 3] = np.nan
     assert (

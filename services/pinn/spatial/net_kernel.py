@@ -15,10 +15,10 @@ from services.kinematics import ik_kernel
 from services.kinematics.ik_kernel import (
     dls_step,
     errors_at,
-    first_converged,
     fk_jac,
     njit,
     pose_err,
+    refine,
 )
 from services.kinematics.kernel_cache import drop_stale_cache
 
@@ -96,9 +96,8 @@ def silu(v):
 
 
 @njit(cache=True, fastmath=True)
-def mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out):
-    """out = W_out · h + b_out, h the SiLU MLP trunk of x (w0 (h, in), ws (L−1, h, h)): one
-    pose's network pass in one call (float32; numpy's per-operation overhead was most of it)."""
+def mlp_trunk(x, w0, b0, ws, bs):
+    """h, the SiLU MLP trunk of x (w0 (h, in), ws (L−1, h, h)), float32."""
     hdim = w0.shape[0]
     h = np.empty(hdim, dtype=np.float32)
     g = np.empty(hdim, dtype=np.float32)
@@ -115,11 +114,34 @@ def mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out):
                 s += w[i, k] * h[k]
             g[i] = silu(s)
         h, g = g, h
+    return h
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def output_row(h, w_out, b_out, i):
+    """Output i of the network's last layer, from the trunk's h."""
+    s = b_out[i]
+    for k in range(h.shape[0]):
+        s += w_out[i, k] * h[k]
+    return s
+
+
+@njit(cache=True, fastmath=True)
+def mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out):
+    """out = W_out · h + b_out, h the SiLU MLP trunk of x: one pose's whole network pass in one
+    call (float32; numpy's per-operation overhead was most of it)."""
+    h = mlp_trunk(x, w0, b0, ws, bs)
     for i in range(w_out.shape[0]):
-        s = b_out[i]
-        for k in range(hdim):
-            s += w_out[i, k] * h[k]
-        out[i] = s
+        out[i] = output_row(h, w_out, b_out, i)
+
+
+@njit(cache=True)
+def squash_head(h, w_out, b_out, k, mid, half, lower, upper, q_out):
+    """Head k's joints (its n outputs) into the limits, as `squash_heads`, into q_out (n,)."""
+    n = mid.shape[0]
+    for i in range(n):
+        v = mid[i] + half[i] * math.tanh(output_row(h, w_out, b_out, k * n + i))
+        q_out[i] = min(max(v, lower[i]), upper[i])
 
 
 @njit(cache=True)
@@ -138,46 +160,65 @@ def seed_and_solve(origins, prismatic, tip, lower, upper, target, reach, positio
                    w0, b0, ws, bs, w_out, b_out, wrist, wrist_offset, arm_frame, shoulder, heads, mid, half,
                    q_cur, has_current, opt, rows, first_n, ordered, q_out):  # fmt: skip
     """The single-pose solve's common case in one call: the global network's heads for the
-    target (`mlp_silu`, `squash_heads`), ordered by score (lowest predicted loss first) with the
-    current joints before them when their error is already below the best head's prediction,
-    else after them, into `ordered` (heads (+1), n); then attempts from the first `first_n`
-    (+1 when the current joints lead). Returns (attempts, ok, pos_err, rot_err, iterations,
-    seeds ordered, current first); rot_err is the full orientation error also where only the
-    position is solved for (rows 3)."""
+    target, ordered by score (lowest predicted loss first) with the current joints before them
+    when their error is already below the best head's prediction, else after them, into
+    `ordered` (heads (+1), n); then attempts from the first `first_n` (+1 when the current joints
+    lead), first converged wins. Returns (attempts, ok, pos_err, rot_err, iterations, seeds
+    ordered, current first); rot_err is the full orientation error also where only the position
+    is solved for (rows 3).
+
+    A head's joints are computed when it is tried (the scores first, one output each): a pose
+    the best head solves, nine in ten, pays for one head's outputs and tanh, not for all of
+    them, so that more heads (fewer poses left to the library) cost the common case little.
+    Rows not tried are filled in before a miss returns, for the caller's next attempts."""
     n = mid.shape[0]
     x = np.empty(w0.shape[1], dtype=np.float32)
     pose_inputs(target, reach, position_only, wrist, wrist_offset, arm_frame, shoulder, x)
-    out = np.empty(w_out.shape[0], dtype=np.float32)
-    mlp_silu(x, w0, b0, ws, bs, w_out, b_out, out)
-    raw = np.empty((heads, n))
-    squash_heads(out, heads, mid, half, lower, upper, raw)
+    h = mlp_trunk(x, w0, b0, ws, bs)
     score = np.empty(heads)
     for k in range(heads):
-        score[k] = out[heads * n + k]
+        score[k] = output_row(h, w_out, b_out, heads * n + k)
     order = np.argsort(score)
     lead = False
     if has_current:
         cost, _, _ = errors_at(origins, prismatic, tip, lower, upper, target, q_cur, rows)
         lead = math.log(cost + 1e-12) < score[order[0]]
-    m = 0
-    if lead:
+    m = heads + (1 if has_current else 0)
+    first_head = 1 if lead else 0  # the row of the best head
+    current_row = 0 if lead else heads
+    if has_current:
         for i in range(n):
-            ordered[0, i] = min(max(q_cur[i], lower[i]), upper[i])
-        m = 1
-    for k in range(heads):
-        ordered[m + k, :] = raw[order[k]]
-    m += heads
-    if has_current and not lead:
-        for i in range(n):
-            ordered[m, i] = min(max(q_cur[i], lower[i]), upper[i])
-        m += 1
+            ordered[current_row, i] = min(max(q_cur[i], lower[i]), upper[i])
     k_first = min(first_n + (1 if lead else 0), m)
-    attempts, ok, ep, er, it = first_converged(
-        origins, prismatic, tip, lower, upper, target, ordered[:k_first], opt, rows, q_out
-    )
+    q = np.empty(n)
+    best, b_ep, b_er = 1e300, 0.0, 0.0
+    iterations = 0
+    attempts = 0
+    ok = False
+    for r in range(k_first):
+        if not (has_current and r == current_row):
+            squash_head(h, w_out, b_out, order[r - first_head], mid, half, lower, upper, ordered[r])
+        o, ep, er, it = refine(
+            origins, prismatic, tip, lower, upper, target, ordered[r], opt, rows, q
+        )
+        iterations += it
+        attempts += 1
+        if o:
+            q_out[:] = q
+            ok, b_ep, b_er = True, ep, er
+            break
+        if ep + er < best:
+            best, b_ep, b_er = ep + er, ep, er
+            q_out[:] = q
+    if not ok:  # the rows the caller tries next
+        for r in range(k_first, m):
+            if not (has_current and r == current_row):
+                squash_head(
+                    h, w_out, b_out, order[r - first_head], mid, half, lower, upper, ordered[r]
+                )
     if rows == 3:  # solved for the position: the orientation's residual is still reported
-        _, _, er = errors_at(origins, prismatic, tip, lower, upper, target, q_out, 6)
-    return attempts, ok, ep, er, it, m, lead
+        _, _, b_er = errors_at(origins, prismatic, tip, lower, upper, target, q_out, 6)
+    return attempts, ok, b_ep, b_er, iterations, m, lead
 
 
 @njit(cache=True)

@@ -306,9 +306,11 @@ class SpatialSolver:
         if attempts < 0:
             raise ValueError("target: pose holds non-finite values")
         first = IKSolution(q, bool(ok), ep, er, it, attempts)
+        if ok:
+            return first
         after = self.library_after + int(lead)
         ordered = ordered[:m]
-        if first.ok or (self.library is None and after >= len(ordered) and not restarts):
+        if self.library is None and after >= len(ordered) and not restarts:
             return first
         # a hard pose: the library's nearest-pose seeds, the other heads, then random restarts
         t12 = t12.copy()
