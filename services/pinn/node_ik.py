@@ -2,7 +2,8 @@
 
 `PINN_IK` (the control loop's) and `PINN_IK_API` (everyone else's: the gateway's `POST /infer`):
 `IKRequest` → `IKResponse`, always a normal reply. A loop query is answered on the Zenoh thread
-that received it; an API query always on the API worker thread, so that an HTTP batch of
+that received it; so is a small API query (`INLINE_API_BYTES`: one pose from `POST /infer` or
+ROS's `/compute_ik`), and a bigger one on the API worker thread, so that an HTTP batch of
 65,536 targets never stands between the loop and its answer. A request that does not validate
 (or names neither `targets` nor `relative_targets`, ...) answers `ok: false` with an `error`
 naming the field and is counted as dropped (`ik`). What the answer is comes from
@@ -37,6 +38,13 @@ log = logging.getLogger(__name__)
 
 INLINE_IK_BYTES = 16 * 1024
 """IK requests up to this size (a few hundred targets) are solved on the receiving Zenoh thread."""
+
+INLINE_API_BYTES = 2 * 1024
+"""API requests (JSON) up to this size — a few targets: what one `POST /infer` or `/compute_ik` of
+a single pose sends — are answered on the receiving Zenoh thread too, like the loop's. Handing
+them to the API thread cost more than their solve: 0.5 ms on a quiet machine, 1.5 ms at load 7,
+against a solve of 0.1–0.4 ms. A request this small costs what a loop request costs, so it
+cannot stand between the loop and its answer for longer than another loop request would."""
 
 
 class IKQueries:
@@ -81,11 +89,16 @@ class IKQueries:
             pass
 
     def on_api(self, query: zenoh.Query) -> None:
-        """API queries wait their turn on the API thread, whatever their size."""
+        """A small JSON query is answered here, on the Zenoh thread; the rest (batches, binary
+        ones whatever their size) wait their turn on the API thread."""
         try:
             raw = to_bytes(query.payload)
         except Exception:  # noqa: BLE001
             raw = b"\xff"
+        if len(raw) <= INLINE_API_BYTES and not ik_wire.is_wire(raw):
+            self.runtime.count("ik_api_inline")
+            self._reply(query, raw, api=True)
+            return
         try:
             self._api_pool.submit(self._reply, query, raw, True, True)
         except RuntimeError:  # the pool is shut down: the node is stopping

@@ -126,8 +126,9 @@ def test_ik_single_batch_and_relative_targets(node, session):
 
 
 def test_an_api_batch_does_not_hold_up_the_loops_queries(node, session):
-    """The gateway's `/infer` asks `PINN_IK_API`, answered on a thread of its own: while a full
-    batch is being solved there, the loop's single queries on `PINN_IK` are answered first."""
+    """The gateway's `/infer` asks `PINN_IK_API`, whose batches are answered on a thread of their
+    own: while a full batch is being solved there, the loop's single queries on `PINN_IK`, and
+    a single-target one on `PINN_IK_API`, are answered first."""
     from services.common.messages import MAX_BATCH
 
     _pinn, _runtime, _ids = node
@@ -148,8 +149,12 @@ def test_an_api_batch_does_not_hold_up_the_loops_queries(node, session):
     for _ in range(5):
         assert ik(session, {"targets": [[0.4, 0.2]]}).ok
         order.append("loop")
+    # a single-target API query (POST /infer of one target) is answered on Zenoh's thread too:
+    # it does not queue behind the batch on the API thread either
+    assert ik(session, {"targets": [[0.4, 0.2]]}, key=keys.PINN_IK_API).ok
+    order.append("api")
     assert batch_done.wait(60), "the batch was answered"
-    assert order[:5] == ["loop"] * 5, order
+    assert order[:6] == ["loop"] * 5 + ["api"], order
 
 
 def test_the_largest_batch_is_answered_and_a_larger_one_refused(node, session):
