@@ -103,7 +103,9 @@ class PinnNode:
             describe=lambda robot: self.descriptions.get(robot),
             path_clearance_m=settings.path_clearance_m,
         )
-        self.ik = IKQueries(self.served, runtime, self.instance, self.cells)
+        self.ik = IKQueries(
+            self.served, runtime, self.instance, self.cells, settings.inline_api_bytes
+        )
         self._obstacle_sub: zenoh.Subscriber | None = None
         self._sync_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="deploy-sync")
         self._deployment_sub: zenoh.Subscriber | None = None

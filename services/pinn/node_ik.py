@@ -40,11 +40,12 @@ INLINE_IK_BYTES = 16 * 1024
 """IK requests up to this size (a few hundred targets) are solved on the receiving Zenoh thread."""
 
 INLINE_API_BYTES = 2 * 1024
-"""API requests (JSON) up to this size — a few targets: what one `POST /infer` or `/compute_ik` of
-a single pose sends — are answered on the receiving Zenoh thread too, like the loop's. Handing
-them to the API thread cost more than their solve: 0.5 ms on a quiet machine, 1.5 ms at load 7,
-against a solve of 0.1–0.4 ms. A request this small costs what a loop request costs, so it
-cannot stand between the loop and its answer for longer than another loop request would."""
+"""API requests (JSON) up to this size (`PinnSettings.inline_api_bytes`) — a few targets: what one
+`POST /infer` or `/compute_ik` of a single pose sends — are answered on the receiving Zenoh thread
+too, like the loop's. Handing them to the API thread cost more than their solve: 0.5 ms on a
+quiet machine, 1.5 ms at load 7, against a solve of 0.1–0.4 ms. A request this small costs what a
+loop request costs, so it cannot stand between the loop and its answer for longer than another
+loop request would."""
 
 
 class IKQueries:
@@ -52,9 +53,15 @@ class IKQueries:
     `indirect=False`; `close` once they are undeclared."""
 
     def __init__(
-        self, served: ServedModels, runtime: ServiceRuntime, instance: str, cells=None
+        self,
+        served: ServedModels,
+        runtime: ServiceRuntime,
+        instance: str,
+        cells=None,
+        inline_api_bytes: int = INLINE_API_BYTES,
     ) -> None:
         self.served = served
+        self.inline_api_bytes = inline_api_bytes
         self.cells = cells
         self.runtime = runtime
         self.instance = instance
@@ -95,7 +102,7 @@ class IKQueries:
             raw = to_bytes(query.payload)
         except Exception:  # noqa: BLE001
             raw = b"\xff"
-        if len(raw) <= INLINE_API_BYTES and not ik_wire.is_wire(raw):
+        if len(raw) <= self.inline_api_bytes and not ik_wire.is_wire(raw):
             self.runtime.count("ik_api_inline")
             self._reply(query, raw, api=True)
             return
