@@ -361,9 +361,16 @@ def test_each_robots_top_view_gets_its_obstacles_and_blocked_objects_live(
         assert placed.status_code == 201, placed.text
         loop.blocked["arm1"] = [[0.4, 0.2]]
         changed = time.monotonic()
-        seen, scene = arm1.first(lambda s: s["blocked"] == [[0.4, 0.2]], after=changed)
+        # The objects come from the sim and the blocked list from the loop, each read at the
+        # scene's rate: the first scene with the one may still lack the other.
+        seen, scene = arm1.first(
+            lambda s: (
+                s["blocked"] == [[0.4, 0.2]]
+                and [o["position"] for o in s["objects"]] == [[0.4, 0.2]]
+            ),
+            after=changed,
+        )
         assert seen - changed <= LIVE_S
-        assert [o["position"] for o in scene["objects"]] == [[0.4, 0.2]]
         assert scene["unreachable"] == [[0.4, 0.2]] and _ids(scene) == [box_id]
         assert arm0.first(lambda s: True, after=seen)[1]["blocked"] == []
 

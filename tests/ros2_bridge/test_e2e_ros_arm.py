@@ -44,9 +44,11 @@ def test_the_loop_reaches_objects_with_a_ros_only_arm(stack) -> None:
     assert result["commands"] > 0
     with open_session(stack_session_settings(stack)) as bus:
         bridge = ServiceStats.model_validate_json(ask(bus, keys.stats("ros2_bridge", "0")))
-    assert (
-        bridge.counters["ros_images"] > 0 and bridge.counters["ros_commands"] == result["commands"]
-    )
+    # Every command the arm received came through the bridge; the bridge may have sent a few
+    # more that were on their way when the arm closed its subscriber (the loop still had the
+    # last images' detections in hand).
+    in_flight = bridge.counters["ros_commands"] - result["commands"]
+    assert bridge.counters["ros_images"] > 0 and 0 <= in_flight <= 5, (bridge.counters, result)
     assert bridge.dropped == {}
 
 
