@@ -49,11 +49,12 @@ class PinnSettings(ServiceSettings):
     """How long a cancelled worker may take to stop between epochs before it is killed."""
     max_jobs_kept: int = Field(1000, ge=1)
     """Finished jobs remembered for `status`/`list`; the oldest finished are forgotten first."""
-    inline_api_bytes: int = Field(2048, ge=0, le=65_536)
+    inline_api_bytes: int = Field(0, ge=0, le=65_536)
     """`ik_api` requests (JSON) up to this size are answered on the Zenoh thread that received
-    them, as the loop's are; bigger ones and binary batches on the API thread. Handing one pose
-    to that thread cost more than solving it (0.5 ms quiet, 1.5 ms loaded). 0: every request on
-    the API thread (a real-time pinn's API work then runs at normal priority)."""
+    them, as the loop's are; bigger ones and binary batches on the API thread. 0 (the default):
+    every request on the API thread. Off by default: answered inline, a planar request's joints
+    differed in the last bits from the same request's on the API thread (the JSON and Arrow
+    paths then no longer agree bit for bit; cause not found), and no gain was measurable here."""
     path_clearance_m: float = Field(0.01, ge=0, le=0.2)
     """With `check_path` (the loop's guarded requests): how far the straight joint-space way to a
     solution stays from the table and the cell's obstacles. The arm's controller follows that way

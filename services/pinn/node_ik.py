@@ -2,9 +2,9 @@
 
 `PINN_IK` (the control loop's) and `PINN_IK_API` (everyone else's: the gateway's `POST /infer`):
 `IKRequest` → `IKResponse`, always a normal reply. A loop query is answered on the Zenoh thread
-that received it; so is a small API query (`INLINE_API_BYTES`: one pose from `POST /infer` or
-ROS's `/compute_ik`), and a bigger one on the API worker thread, so that an HTTP batch of
-65,536 targets never stands between the loop and its answer. A request that does not validate
+that received it; an API query on the API worker thread, so that an HTTP batch of 65,536 targets
+never stands between the loop and its answer (small ones on Zenoh's thread too when
+`INLINE_API_BYTES` is set). A request that does not validate
 (or names neither `targets` nor `relative_targets`, ...) answers `ok: false` with an `error`
 naming the field and is counted as dropped (`ik`). What the answer is comes from
 `services.pinn.ik_requests` (no Zenoh); this module is the transport around it.
@@ -39,13 +39,11 @@ log = logging.getLogger(__name__)
 INLINE_IK_BYTES = 16 * 1024
 """IK requests up to this size (a few hundred targets) are solved on the receiving Zenoh thread."""
 
-INLINE_API_BYTES = 2 * 1024
-"""API requests (JSON) up to this size (`PinnSettings.inline_api_bytes`) — a few targets: what one
-`POST /infer` or `/compute_ik` of a single pose sends — are answered on the receiving Zenoh thread
-too, like the loop's. Handing them to the API thread cost more than their solve: 0.5 ms on a
-quiet machine, 1.5 ms at load 7, against a solve of 0.1–0.4 ms. A request this small costs what a
-loop request costs, so it cannot stand between the loop and its answer for longer than another
-loop request would."""
+INLINE_API_BYTES = 0
+"""API requests (JSON) up to this size (`PinnSettings.inline_api_bytes`; 2048 takes what one
+`POST /infer` or `/compute_ik` of a single pose sends) are answered on the receiving Zenoh thread
+too, like the loop's: a request that small costs what a loop request costs. Off by default (see
+the setting): the hand-over it saves measured within this machine's noise."""
 
 
 class IKQueries:

@@ -125,36 +125,53 @@ def test_ik_single_batch_and_relative_targets(node, session):
     assert far.ok and far.reachable == [False]
 
 
-def test_an_api_batch_does_not_hold_up_the_loops_queries(node, session):
+@pytest.mark.parametrize("inline_api_bytes", [0, 2048])
+def test_an_api_batch_does_not_hold_up_the_loops_queries(
+    trained_dir, router_endpoint, session, inline_api_bytes
+):
     """The gateway's `/infer` asks `PINN_IK_API`, whose batches are answered on a thread of their
-    own: while a full batch is being solved there, the loop's single queries on `PINN_IK`, and
-    a single-target one on `PINN_IK_API`, are answered first."""
+    own: while a full batch is being solved there, the loop's single queries on `PINN_IK` are
+    answered first; with `inline_api_bytes` set, so is a single-target one on `PINN_IK_API`
+    (answered on Zenoh's thread), which otherwise waits its turn behind the batch."""
     from services.common.messages import MAX_BATCH
 
-    _pinn, _runtime, _ids = node
-    wait_for_ik(session)
-    assert ik(session, {"targets": [[0.5, 0.3]]}, key=keys.PINN_IK_API).ok
-    rng = np.random.default_rng(3)
-    r = rng.uniform(0.15, 0.85, MAX_BATCH)
-    a = rng.uniform(-np.pi, np.pi, MAX_BATCH)
-    batch = json.dumps({"targets": np.stack([r * np.cos(a), r * np.sin(a)], -1).tolist()}).encode()
-    order: list[str] = []
-    batch_done = threading.Event()
+    data_dir, ids = trained_dir
+    settings = PinnSettings(
+        zenoh_connect=[router_endpoint],
+        data_dir=data_dir,
+        bootstrap=False,
+        inline_api_bytes=inline_api_bytes,
+    )
+    with (
+        open_session(settings) as s,
+        ServiceRuntime(s, "pinn") as runtime,
+        PinnNode(s, runtime, settings) as pinn,
+    ):
+        pinn.deploy("arm0", ids[0])
+        wait_for_ik(session)
+        assert ik(session, {"targets": [[0.5, 0.3]]}, key=keys.PINN_IK_API).ok
+        rng = np.random.default_rng(3)
+        r = rng.uniform(0.15, 0.85, MAX_BATCH)
+        a = rng.uniform(-np.pi, np.pi, MAX_BATCH)
+        targets = np.stack([r * np.cos(a), r * np.sin(a)], -1).tolist()
+        batch = json.dumps({"targets": targets}).encode()
+        order: list[str] = []
+        batch_done = threading.Event()
 
-    def on_batch(reply) -> None:
-        order.append("batch")
-        batch_done.set()
+        def on_batch(reply) -> None:
+            order.append("batch")
+            batch_done.set()
 
-    session.get(keys.PINN_IK_API, zenoh.handlers.Callback(on_batch), payload=batch, timeout=60)
-    for _ in range(5):
-        assert ik(session, {"targets": [[0.4, 0.2]]}).ok
-        order.append("loop")
-    # a single-target API query (POST /infer of one target) is answered on Zenoh's thread too:
-    # it does not queue behind the batch on the API thread either
-    assert ik(session, {"targets": [[0.4, 0.2]]}, key=keys.PINN_IK_API).ok
-    order.append("api")
-    assert batch_done.wait(60), "the batch was answered"
-    assert order[:6] == ["loop"] * 5 + ["api"], order
+        session.get(keys.PINN_IK_API, zenoh.handlers.Callback(on_batch), payload=batch, timeout=60)
+        for _ in range(5):
+            assert ik(session, {"targets": [[0.4, 0.2]]}).ok
+            order.append("loop")
+        assert order[:5] == ["loop"] * 5, order
+        if inline_api_bytes:
+            assert ik(session, {"targets": [[0.4, 0.2]]}, key=keys.PINN_IK_API).ok
+            order.append("api")
+            assert order[:6] == ["loop"] * 5 + ["api"], order
+        assert batch_done.wait(60), "the batch was answered"
 
 
 def test_the_largest_batch_is_answered_and_a_larger_one_refused(node, session):
