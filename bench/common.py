@@ -38,10 +38,10 @@ def temp_stack(
     `EmbeddedStack`. Yields it started; on the way out, whatever happened, it is stopped (its own
     `stop`: every process group SIGTERM, SIGKILL after the grace period) and the directory removed.
 
-    It exists because seven benches wrote this block out by hand, and one copy (bench.console)
+    It exists because nine benches wrote this block out by hand, and one copy (bench.console)
     removed its directory only when the run succeeded. Readiness stays with the caller: the
-    timeouts differ, and several benches time it from the start. Benches whose stacks share a
-    data dir or put more in it (fleet, replicas, ros2_commands, ros2_compute_ik) build their own.
+    timeouts differ, and several benches time it from the start. Benches whose stacks share or
+    pre-seed a data dir (fleet, replicas) build their own.
     """
     # Imported here: the light benches and their tests import bench.common too, and the stack's
     # module takes ~0.3 s to import.

@@ -36,13 +36,12 @@ from typing import Any
 import numpy as np
 import yaml
 
-from bench.common import free_port
+from bench.common import temp_stack
 from services.common.bus import open_session
 from services.common.settings import ServiceSettings
 from services.ros2_bridge.interfaces import default
 from services.ros2_bridge.msgdefs import write_msg_files
 from services.ros2_bridge.wire import FOLLOW_JOINT_TRAJECTORY, GET_POSITION_IK, JOINT_STATE, Codec
-from services.stack.stack import EmbeddedStack
 
 SERVICES = ("pinn", "sim_robot", "ros2_bridge")
 ACTION = "/joint_trajectory_controller/follow_joint_trajectory"
@@ -258,17 +257,11 @@ def send_goal(router: str) -> tuple[str, int]:
 
 def run() -> str:
     sections = []
-    with tempfile.TemporaryDirectory(prefix="pinnbot-ros2-commands-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="pinnbot-ros2-commands-msgs-") as tmp:
         from zenoh_ros2_sdk.message_registry import get_registry
 
         get_registry(str(write_msg_files(Path(tmp) / "msgs")))  # the SDK's definitions
-        with EmbeddedStack(
-            router_port=free_port(),
-            http_port=free_port(),
-            data_dir=Path(tmp) / "data",
-            log_dir=Path(tmp) / "logs",
-            services=SERVICES,
-        ) as stack:
+        with temp_stack("pinnbot-ros2-commands-stack-", services=SERVICES) as stack:
             stack.wait_ready(timeout=300)
             router = stack.router_endpoint
             try:

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import ask, free_port, machine, md_table
+from bench.common import ask, machine, md_table, temp_stack
 from services.common import keys
 from services.common.bus import open_session
 from services.common.messages import ServiceStats
@@ -48,7 +48,6 @@ from services.orchestrator.latency import percentile
 from services.ros2_bridge import ros_keys
 from services.ros2_bridge.interfaces import default
 from services.ros2_bridge.wire import GET_POSITION_IK, Attachment, Codec
-from services.stack.stack import EmbeddedStack
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ARM = "kuka_iiwa"
@@ -243,18 +242,11 @@ def run(
     if camera_hz is not None:  # nothing here looks at the images: their render only takes a core
         env["PINNBOT_SIM_CAMERA_RATE_HZ"] = str(camera_hz)
     measured = {}
-    with tempfile.TemporaryDirectory(prefix="pinnbot-bench-compute-ik-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="pinnbot-bench-compute-ik-msgs-") as tmp:
         from services.ros2_bridge.msgdefs import write_msg_files
 
         msgs = write_msg_files(Path(tmp) / "msgs")
-        with EmbeddedStack(
-            router_port=free_port(),
-            http_port=free_port(),
-            data_dir=Path(tmp) / "data",
-            log_dir=Path(tmp) / "logs",
-            env=env,
-            services=SERVICES,
-        ) as stack:
+        with temp_stack("pinnbot-bench-compute-ik-", env, services=SERVICES) as stack:
             t0 = time.monotonic()
             stack.wait_ready(timeout=300)
             ready_s = time.monotonic() - t0

@@ -4,7 +4,7 @@
 `IKRequest` → `IKResponse`, always a normal reply. A loop query is answered on the Zenoh thread
 that received it; an API query on the API worker thread, so that an HTTP batch of 65,536 targets
 never stands between the loop and its answer (small ones on Zenoh's thread too when
-`INLINE_API_BYTES` is set). A request that does not validate
+`PinnSettings.inline_api_bytes` is set). A request that does not validate
 (or names neither `targets` nor `relative_targets`, ...) answers `ok: false` with an `error`
 naming the field and is counted as dropped (`ik`). What the answer is comes from
 `services.pinn.ik_requests` (no Zenoh); this module is the transport around it.
@@ -39,12 +39,6 @@ log = logging.getLogger(__name__)
 INLINE_IK_BYTES = 16 * 1024
 """IK requests up to this size (a few hundred targets) are solved on the receiving Zenoh thread."""
 
-INLINE_API_BYTES = 0
-"""API requests (JSON) up to this size (`PinnSettings.inline_api_bytes`; 2048 takes what one
-`POST /infer` or `/compute_ik` of a single pose sends) are answered on the receiving Zenoh thread
-too, like the loop's: a request that small costs what a loop request costs. Off by default (see
-the setting): the hand-over it saves measured within this machine's noise."""
-
 
 class IKQueries:
     """The callbacks of the two IK queryables (`on_loop`, `on_api`), declared by the node with
@@ -56,7 +50,7 @@ class IKQueries:
         runtime: ServiceRuntime,
         instance: str,
         cells=None,
-        inline_api_bytes: int = INLINE_API_BYTES,
+        inline_api_bytes: int = 0,
     ) -> None:
         self.served = served
         self.inline_api_bytes = inline_api_bytes

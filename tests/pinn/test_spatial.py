@@ -269,14 +269,9 @@ def test_the_packed_compiled_call_answers_as_the_one_with_every_argument(iiwa, s
     from services.kinematics.kernel_layout import checked_flat
     from services.pinn.spatial import net_kernel
 
-    solver = SpatialSolver(small_model)
-    ik, sd = solver.ik, solver.seeder
-    args = (
-        (*ik._arrays, ik.lower, ik.upper),
-        (sd.reach, sd.position_only, *sd._packed, sd.wrist, sd.wrist_offset, sd.arm_frame,
-         sd.shoulder, sd.heads, sd.mid, sd.half),
-        (ik._kernel_options(ik.options, ik.projections), ik.rows, 2),
-    )  # fmt: skip
+    solver = SpatialSolver(small_model, library_after=2)  # the later heads only filled in
+    sd = solver.seeder
+    args = solver.kernel_arg_groups()
     packed = net_kernel.pack_seed_and_solve(*args)
     rng = np.random.default_rng(5)
     q_now = iiwa.mid_pose()

@@ -195,9 +195,13 @@ def seed_and_solve(origins, prismatic, tip, lower, upper, target, reach, positio
     iterations = 0
     attempts = 0
     ok = False
-    for r in range(k_first):
+    for r in range(m):
+        if ok:  # the rows after a hit are not needed: left as they are
+            break
         if not (has_current and r == current_row):
             squash_head(h, w_out, b_out, order[r - first_head], mid, half, lower, upper, ordered[r])
+        if r >= k_first:  # filled only, for the caller's next attempts
+            continue
         o, ep, er, it = refine(
             origins, prismatic, tip, lower, upper, target, ordered[r], opt, rows, q
         )
@@ -206,16 +210,9 @@ def seed_and_solve(origins, prismatic, tip, lower, upper, target, reach, positio
         if o:
             q_out[:] = q
             ok, b_ep, b_er = True, ep, er
-            break
-        if ep + er < best:
+        elif ep + er < best:
             best, b_ep, b_er = ep + er, ep, er
             q_out[:] = q
-    if not ok:  # the rows the caller tries next
-        for r in range(k_first, m):
-            if not (has_current and r == current_row):
-                squash_head(
-                    h, w_out, b_out, order[r - first_head], mid, half, lower, upper, ordered[r]
-                )
     if rows == 3:  # solved for the position: the orientation's residual is still reported
         _, _, b_er = errors_at(origins, prismatic, tip, lower, upper, target, q_out, 6)
     return attempts, ok, b_ep, b_er, iterations, m, lead

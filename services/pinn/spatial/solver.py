@@ -131,7 +131,6 @@ class SpatialSolver:
         # the iiwa's default model (3,000 poses, same run) the p99 fell ×0.75 → ×0.31 against
         # the refinement from the mid-limit pose; the median did not move (one head solves 99 %).
         self.library_after = self.seeder.heads if library_after is None else library_after
-        self.seed_damping = SEED_DAMPING
         self._local = threading.local()
         self.local = LocalSeeder(model.local) if model.local is not None else None
         # threads of a batch (`solve_batch`): torch's for the networks' pass, numba's for the
@@ -252,28 +251,29 @@ class SpatialSolver:
             target, flat, then_library(), q_current, restarts=restarts, solutions=solutions, rng=rng
         )
 
+    def kernel_arg_groups(self) -> tuple[tuple, tuple, tuple]:
+        """`seed_and_solve`'s arguments that do not change between poses, in its three groups:
+        the chain's arrays and limits, the network's weights and input layout, the first pass's
+        refinement options (λ from `SEED_DAMPING`), rows and library_after."""
+        ik, sd = self.ik, self.seeder
+        chain_args = (*ik._arrays, ik.lower, ik.upper)
+        net_args = (
+            sd.reach, sd.position_only, *sd._packed, sd.wrist, sd.wrist_offset, sd.arm_frame,
+            sd.shoulder, sd.heads, sd.mid, sd.half,
+        )  # fmt: skip
+        near = replace(ik.options, damping=min(ik.options.damping, SEED_DAMPING))
+        solve_args = (ik._kernel_options(near, ik.projections), ik.rows, self.library_after)
+        return chain_args, net_args, solve_args
+
     def _kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """`seed_and_solve`'s arguments that do not change between poses, packed once per
-        refinement (`aiming()`'s copy has its own) into `seed_and_solve_packed`'s three buffers:
-        the chain's arrays and limits, the network's weights and input layout, the refinement's
-        options. Gathered per call (a property, a dataclass hashed for the options' cache, ~20
-        attribute reads) they cost about a third of a position-only solve, and passed one by one
-        numba's unboxing of the 23 another ~2 µs."""
+        """`kernel_arg_groups` packed once per refinement (`aiming()`'s copy has its own) into
+        `seed_and_solve_packed`'s three buffers. Gathered per call (a property, a dataclass hashed
+        for the options' cache, ~20 attribute reads) they cost about a third of a position-only
+        solve, and passed one by one numba's unboxing of the 23 another ~2 µs."""
         cached = self.__dict__.get("_kernel_args_for")
         if cached is None or cached[0] is not self.ik:
-            ik, sd = self.ik, self.seeder
-            chain_args = (*ik._arrays, ik.lower, ik.upper)
-            net_args = (
-                sd.reach, sd.position_only, *sd._packed, sd.wrist, sd.wrist_offset, sd.arm_frame,
-                sd.shoulder, sd.heads, sd.mid, sd.half,
-            )  # fmt: skip
-            near = replace(
-                ik.options,
-                damping=min(ik.options.damping, self.seed_damping),
-            )
-            solve_args = (ik._kernel_options(near, ik.projections), ik.rows, self.library_after)
-            packed = net_kernel.pack_seed_and_solve(chain_args, net_args, solve_args)
-            cached = self._kernel_args_for = (ik, packed)
+            packed = net_kernel.pack_seed_and_solve(*self.kernel_arg_groups())
+            cached = self._kernel_args_for = (self.ik, packed)
         return cached[1]
 
     def _scratch(self) -> tuple[np.ndarray, np.ndarray]:
