@@ -72,9 +72,11 @@ PAPER_MS = {
     "publish": 1.5,
     "end_to_end": 40.5,
 }
+# The loop's goals of issue 30 (idle, on this kind of machine); the back-to-back RTT's of issue 1.
 TARGETS = {
-    "end_to_end_p50_ms": 3.0,
-    "end_to_end_p99_ms": 10.0,
+    "end_to_end_p50_ms": 2.5,
+    "end_to_end_p99_ms": 6.0,
+    "ik_in_loop_p50_ms": 0.5,
     "ik_rtt_p50_ms": 0.5,
     "rss_gib": 1.5,
     "settle_error_m": 0.001,
@@ -552,6 +554,21 @@ def urdf_what(result: dict) -> str:
     )
 
 
+def ik_in_loop_row(stages: dict) -> list[str]:
+    """The IK's share of the loop: query sent → joint target on the bus when pinn publishes it
+    (`ik_target`), else the round trip the orchestrator publishes after (`ik` + `publish`)."""
+    goal = TARGETS["ik_in_loop_p50_ms"]
+    if "ik_target" in stages:
+        label, p50 = (
+            "IK in the loop p50 (query sent → pinn's target on the bus)",
+            stages["ik_target"]["p50_ms"],
+        )
+    else:
+        label = "IK in the loop p50 (round trip + the orchestrator's publish)"
+        p50 = stages.get("ik", {}).get("p50_ms", 1e9) + stages.get("publish", {}).get("p50_ms", 0.0)
+    return [label, f"{_fmt(p50)} ms", f"≤ {goal:g} ms", "✅" if p50 <= goal else "❌"]
+
+
 def markdown(result: dict) -> str:
     st = result["stages"]
 
@@ -570,8 +587,13 @@ def markdown(result: dict) -> str:
         ("orchestrator queue", "queue", "–"),
         ("IK query (Zenoh round trip + PINN solve)", "ik", f"{PAPER_MS['ik']:g} (PINN inference)"),
         ("  of which solve inside pinn", "ik_solve", "–"),
-        ("publish joint target", "publish", f"{PAPER_MS['publish']:g} (ROS publish to servo)"),
-        ("joint target transit (orchestrator → sim)", "joint_target_transit", "–"),
+        ("IK query sent → joint target on the bus (pinn publishes it)", "ik_target", "–"),
+        (
+            "publish joint target (by the orchestrator)",
+            "publish",
+            f"{PAPER_MS['publish']:g} (ROS publish to servo)",
+        ),
+        ("joint target transit (pinn or orchestrator → sim)", "joint_target_transit", "–"),
         ("**end to end (image → joint target)**", "end_to_end", f"**{PAPER_MS['end_to_end']:g}**"),
     ]
     arm = result.get("arm", "planar2r")
@@ -618,6 +640,7 @@ def markdown(result: dict) -> str:
     targets = [
         ["end to end p50", f"{_fmt(e2e.get('p50_ms'))} ms", f"≤ {TARGETS['end_to_end_p50_ms']:g} ms", ok((e2e.get("p50_ms") or 1e9) <= TARGETS["end_to_end_p50_ms"])],
         ["end to end p99", f"{_fmt(e2e.get('p99_ms'))} ms", f"≤ {TARGETS['end_to_end_p99_ms']:g} ms", ok((e2e.get("p99_ms") or 1e9) <= TARGETS["end_to_end_p99_ms"])],
+        ik_in_loop_row(st),
         ["IK query RTT p50, peer (direct, as the loop)", f"{_fmt(p['p50_ms'], 3)} ms (p99 {_fmt(p['p99_ms'], 3)})", f"≤ {TARGETS['ik_rtt_p50_ms']:g} ms", ok(p["p50_ms"] <= TARGETS["ik_rtt_p50_ms"])],
         ["IK query RTT p50, client via the router", f"{_fmt(c['p50_ms'], 3)} ms (p99 {_fmt(c['p99_ms'], 3)})", "–", ""],
         ["resident memory of the stack", f"{mem['rss_total_gib']:.3f} GiB", f"≤ {TARGETS['rss_gib']:g} GiB", ok(mem["rss_total_gib"] <= TARGETS["rss_gib"])],

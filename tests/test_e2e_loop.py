@@ -69,6 +69,9 @@ def test_the_arm_reaches_an_object_placed_in_view(bus, states):
         assert reached_s < 10
         orch = stats(bus, "orchestrator")
         assert orch.counters.get("joint_targets", 0) > 0 and orch.latency_ms.get("end_to_end")
+        # pinn put them on the bus itself (`publish_target`, the default), not the orchestrator.
+        assert stats(bus, "pinn").counters.get("loop_targets", 0) > 0
+        assert orch.latency_ms.get("ik_target") and not orch.latency_ms.get("publish")
         # And it stays there (the loop keeps it centred).
         time.sleep(0.3)
         assert ee_error(states.latest, obj.position) < REACH_TOL_M

@@ -184,9 +184,16 @@ TABLE: dict[str, Grants] = {
     ),
     "pinn": _with(
         _service("pinn"),
-        put=[keys.pinn_deployments(R), keys.pinn_job_progress("*"), keys.PERCEPTION_LOCATORS],
-        # the cells' obstacles, for IK that avoids collisions (services.pinn.cells)
-        subscribe=[keys.pinn_deployments(R), keys.obstacles(R)],
+        # the loop's joint targets, published before the IK reply (services.pinn.node_targets)
+        put=[
+            keys.pinn_deployments(R),
+            keys.pinn_job_progress("*"),
+            keys.PERCEPTION_LOCATORS,
+            keys.joint_targets(R),
+        ],
+        # the cells' obstacles, for IK that avoids collisions (services.pinn.cells); the holds,
+        # under which it publishes no loop target
+        subscribe=[keys.pinn_deployments(R), keys.obstacles(R), keys.held_by(R)],
         query=[keys.description(R), keys.scene(R, "obstacles")],  # services.pinn.fleet, cells
         queryable=[*_PINN_SERVED, *(keys.pinn_replica("*", k) for k in _PINN_SERVED)],
     ),

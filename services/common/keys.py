@@ -24,7 +24,8 @@ def detections(robot: str) -> str:
 
 
 def joint_targets(robot: str) -> str:
-    """orchestrator → sim_robot: `JointTarget` publications."""
+    """orchestrator or pinn (the loop's, `IKRequest.publish_target`), the ROS 2 bridge (a
+    trajectory's) → sim_robot: `JointTarget` publications."""
     return f"{ROOT}/robots/{robot}/joint_targets"
 
 
@@ -67,6 +68,14 @@ def held_by(robot: str = "*", holder: str = "*", hold_id: str = "*") -> str:
     goal's id): while one is present the orchestrator publishes no joint targets for the robot.
     A token goes with its session, so a holder that dies releases the robot by itself."""
     return f"{ROOT}/robots/{robot}/held_by/{holder}/{hold_id}"
+
+
+def parse_held_by(key: str) -> tuple[str, str] | None:
+    """(robot, holder) of a `held_by` token's key, None for any other key."""
+    parts = key.split("/")  # <root>/robots/<robot>/held_by/<holder>/<hold id>
+    if len(parts) != 6 or parts[0] != ROOT or parts[1] != "robots" or parts[3] != "held_by":
+        return None
+    return parts[2], parts[4]
 
 
 PINN_IK = f"{ROOT}/pinn/ik"

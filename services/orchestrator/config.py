@@ -34,4 +34,9 @@ class OrchestratorSettings(ServiceSettings):
     joint-space way there is free; false: ignore the cell's obstacles (the baseline
     `bench.loop_obstacles --baseline` compares against)."""
 
+    direct_targets: bool = True
+    """Ask pinn to publish each joint target itself, before its reply (one hop and one wake-up
+    fewer between the image and the arm's target); false: the orchestrator publishes it from
+    the reply (the A/B `bench.loop` compares)."""
+
     _split_list = field_validator("robots", mode="before")(split_commas)

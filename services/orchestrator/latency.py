@@ -10,8 +10,9 @@ The stages follow one camera image through the loop (stamps from `ImageHeader`/`
 | detection_transport | detection done → the orchestrator received it |
 | queue | the orchestrator received it → the loop took it up |
 | ik | IK query sent → answer received (Zenoh round trip + solve) |
-| publish | answer received → joint target put on the bus |
-| end_to_end | image stamp → joint target put on the bus |
+| ik_target | IK query sent → pinn put the joint target on the bus (direct targets) |
+| publish | answer received → joint target put on the bus (the orchestrator publishing it) |
+| end_to_end | image stamp → joint target put on the bus (by pinn or by the orchestrator) |
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ STAGES = (
     "detection_transport",
     "queue",
     "ik",
+    "ik_target",
     "publish",
     "end_to_end",
 )

@@ -26,6 +26,12 @@ While another driver holds the robot (`hold`: the ROS 2 bridge runs a trajectory
 `keys.held_by`) the loop yields: its detections are skipped (`HELD`), and an IK answer that comes
 in after the hold began publishes nothing, so that two publishers never fight over the arm's
 targets. Once every hold is released the next detection is acted on as before.
+
+With `direct_targets` (the node's default) the request asks pinn to publish the joint target
+itself before it replies (`IKRequest.publish_target`), under the same rule
+(`services.common.loop_targets`): the target reaches sim_robot without coming back through this
+process first. `finish` then records and remembers what pinn published; it publishes a target
+itself only when pinn did not and could not say why (a pinn that publishes no targets).
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from enum import Enum
 
 import numpy as np
 
+from services.common import loop_targets
 from services.common.messages import (
     Detection,
     IKRequest,
@@ -113,8 +120,13 @@ class ControlLoop:
         camera_height_m: float = 0.35,
         goals: GoalSettings | None = None,
         has_obstacles: Callable[[str], bool] = lambda robot: False,
+        direct_targets: bool = False,
     ) -> None:
         self._describe = describe
+        self.direct_targets = direct_targets
+        """Ask pinn to publish each joint target itself (`IKRequest.publish_target`): `finish`
+        then only accounts for it, and publishes one only when pinn could not (a pinn that
+        publishes no targets)."""
         self._has_obstacles = has_obstacles
         """Whether the robot's cell holds obstacles: its spatial IK requests then ask for
         solutions whose way there from the image-time joints is free (`avoid_collisions`,
@@ -279,7 +291,9 @@ class ControlLoop:
             return Step(Outcome.NO_OBJECT)
         if world_target is None:
             return Step(Outcome.NO_GOAL)
-        return Pending(detection, world_target, to_request(world_target), time.perf_counter())
+        return Pending(
+            detection, world_target, to_request(world_target), time.perf_counter(), self._clock()
+        )
 
     def _world(self, detection: Detection, q: np.ndarray, seen: list[np.ndarray]):
         """(each object's world (x, y), the point the camera looks at, world target → IK request).
@@ -290,8 +304,10 @@ class ControlLoop:
             arm = self.planar_arm(robot)
             if arm is None:
                 raise LookupError(f"no planar description of robot {robot!r} yet")
-            objects = [tuple(float(v) for v in arm.camera_to_world(p, q)) for p in seen]
-            view = tuple(float(v) for v in arm.camera_to_world(np.zeros(2), q))
+            # every object and the view centre (the camera frame's origin) in one call
+            world = arm.camera_to_world(np.array([*seen, np.zeros(2)]), q).tolist()
+            objects = [(x, y) for x, y in world[:-1]]
+            view = (world[-1][0], world[-1][1])
 
             def planar_request(target: tuple[float, float]) -> IKRequest:
                 return IKRequest(
@@ -299,6 +315,8 @@ class ControlLoop:
                     targets=[list(target)],
                     joint_positions=detection.joint_position,
                     trace_id=detection.trace_id,
+                    publish_target=self.direct_targets,
+                    image_stamp=detection.stamp,
                 )
 
             return objects, view, planar_request
@@ -344,6 +362,8 @@ class ControlLoop:
                 check_path=guarded,
                 solutions=GUARDED_SOLUTIONS if guarded else 1,
                 trace_id=detection.trace_id,
+                publish_target=self.direct_targets,
+                image_stamp=detection.stamp,
             )
 
         return objects, view, spatial_request
@@ -360,30 +380,35 @@ class ControlLoop:
         )
 
     def finish(self, pending: Pending, answer: IKResponse | None) -> Step:
-        """Publish the joint target of an IK answer (None: none came in time)."""
+        """Publish the joint target of an IK answer (None: none came in time), or account for
+        the one pinn published itself (`IKRequest.publish_target`)."""
         t_answer = time.perf_counter()
         detection, world_target = pending.detection, pending.world_target
         robot = detection.robot
+        published = None if answer is None else answer.published_stamp
         holder = self.held_by(robot)
-        if holder is not None:  # the hold began while the IK was asked
+        if holder is not None and published is None:  # the hold began while the IK was asked
             return Step(Outcome.HELD, world_target, reason=f"held by {holder}")
         if answer is None:
             return Step(Outcome.IK_UNAVAILABLE, world_target, reason="no IK answer in time")
-        if not answer.ok or not answer.joint_positions:
+        why = loop_targets.withheld(pending.request, answer)
+        if why == loop_targets.ERROR:
             return Step(Outcome.IK_ERROR, world_target, reason=answer.error or "empty IK answer")
-        reachable = bool(answer.reachable[0]) if answer.reachable else True
-        blocked = not reachable and answer.reason[:1] == ["collision"]
         with self._lock:
-            self._selector(robot).report_reachable(world_target, reachable, blocked)
-        if blocked:
+            self._selector(robot).report_reachable(
+                world_target, loop_targets.reachable(answer), why == loop_targets.BLOCKED
+            )
+        if why == loop_targets.BLOCKED:
             return Step(Outcome.BLOCKED, world_target, reason="every way there collides")
-        if pending.request.poses is not None and not reachable:
-            # A spatial answer that missed the pose is the solver's best effort, which may hold the
-            # tool anywhere; the arm stays on its last target instead. (The planar arm's
-            # unreachable answer is the nearest reachable point: still worth moving to, until the
-            # selector gives the goal up.)
+        if why == loop_targets.UNREACHED:
             return Step(Outcome.IK_ERROR, world_target, reason="the pose was not reached")
         self._record(robot, "ik", _ms(t_answer - pending.sent))
+        if published is not None:
+            return self._published_by_pinn(pending, answer, published)
+        if answer.withheld in (loop_targets.HELD, loop_targets.OUT_OF_ORDER):
+            outcome = Outcome.HELD if answer.withheld == loop_targets.HELD else Outcome.OUT_OF_ORDER
+            return Step(outcome, world_target, reason=f"pinn withheld it: {answer.withheld}")
+        # Not asked of pinn, or asked of one that publishes no targets: published from here.
         with self._lock:
             if detection.stamp <= self._last_acted_stamp.get(robot, float("-inf")):
                 # A newer detection was answered first: this answer is already out of date.
@@ -393,14 +418,7 @@ class ControlLoop:
                     reason="a newer detection was acted on first",
                 )
             self._last_acted_stamp[robot] = detection.stamp
-        target = JointTarget(
-            stamp=self._clock(),
-            trace_id=detection.trace_id,
-            robot=robot,
-            position=answer.joint_positions[0],
-            model_id=answer.model_id,
-            image_stamp=detection.stamp,
-        )
+        target = loop_targets.joint_target(pending.request, answer, self._clock())
         self._publish(target)
         t_done = time.perf_counter()
         published = self._clock()
@@ -410,6 +428,20 @@ class ControlLoop:
             self._last_target[robot] = target
             self._last_world[robot] = world_target
         return Step(Outcome.PUBLISHED, world_target, target)
+
+    def _published_by_pinn(self, pending: Pending, answer: IKResponse, published: float) -> Step:
+        """The bookkeeping of a target pinn put on the bus at `published` (its clock)."""
+        detection, robot = pending.detection, pending.detection.robot
+        target = loop_targets.joint_target(pending.request, answer, published)
+        self._record(robot, "ik_target", _ms(published - pending.sent_clock))
+        self._record(robot, "end_to_end", _ms(published - detection.stamp))
+        with self._lock:
+            # pinn published in image order; replies may still come out of it.
+            if detection.stamp > self._last_acted_stamp.get(robot, float("-inf")):
+                self._last_acted_stamp[robot] = detection.stamp
+                self._last_target[robot] = target
+                self._last_world[robot] = pending.world_target
+        return Step(Outcome.PUBLISHED, pending.world_target, target)
 
 
 def _world_of(detection: Detection) -> str:
@@ -427,3 +459,5 @@ class Pending:
     request: IKRequest
     sent: float
     """`time.perf_counter()` when the request was made."""
+    sent_clock: float = 0.0
+    """The loop's clock (`time.time()`) then: pinn's `published_stamp` is on the same scale."""

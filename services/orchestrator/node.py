@@ -3,7 +3,9 @@
 The loop runs on Zenoh's own threads, with no Python thread in between: the detection callback
 (declared `indirect=False`, so it runs on the thread that received the sample) decodes the
 detection, lets the core decide (`ControlLoop.begin`) and sends the IK query without waiting;
-the reply callback (also direct) lets the core publish the joint target (`ControlLoop.finish`).
+pinn puts the joint target on the bus before it replies (`direct_targets`, the default), and the
+reply callback (also direct) lets the core account for it (`ControlLoop.finish`), or publish the
+target itself when pinn did not.
 On a two-core box every hand-over between threads costs a wake-up (0.1–0.5 ms when the machine
 is busy), which is most of the loop's budget. Nothing here blocks: decoding and the core's work
 take tens of microseconds, `put` does not wait (congestion control: drop).
@@ -99,6 +101,7 @@ class LoopNode:
                 hold_s=settings.hold_s,
                 gate_m=settings.goal_gate_m,
             ),
+            direct_targets=settings.direct_targets,
             has_obstacles=lambda robot: (
                 settings.avoid_collisions and self._obstacles.get(robot, 0) > 0
             ),
@@ -319,10 +322,10 @@ class LoopNode:
 
     def _on_hold(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        parts = key.split("/")  # <root>/robots/<robot>/held_by/<holder>/<hold id>
-        if len(parts) != 6 or parts[2] not in self._publishers:
+        parsed = keys.parse_held_by(key)
+        if parsed is None or parsed[0] not in self._publishers:
             return
-        robot, holder = parts[2], parts[4]
+        robot, holder = parsed
         if sample.kind == zenoh.SampleKind.PUT:
             self.core.hold(robot, key, holder)
         else:
@@ -376,6 +379,8 @@ class LoopNode:
 
     def _account(self, robot: str, step: Step) -> None:
         self.runtime.count(f"loop_{step.outcome.value}")
+        if step.outcome is Outcome.PUBLISHED:  # by this process or, asked to, by pinn
+            self.runtime.count("joint_targets")
         with self._lock:
             self._outcomes[robot][step.outcome.value] += 1
         if step.outcome is Outcome.INVALID:
@@ -426,7 +431,6 @@ class LoopNode:
     def _publish(self, target: JointTarget) -> None:
         publisher = self._publishers[target.robot]
         publisher.put(target.model_dump_json().encode())
-        self.runtime.count("joint_targets")
 
 
 def _undeclare(entity: object) -> None:

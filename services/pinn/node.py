@@ -69,6 +69,7 @@ from services.pinn.ik_requests import BadRequest
 from services.pinn.jobs import JobRunner
 from services.pinn.lease import FileLease
 from services.pinn.node_ik import IKQueries
+from services.pinn.node_targets import TargetPublisher
 from services.pinn.node_verbs import NodeVerbs
 from services.pinn.serving import ServedModels
 
@@ -103,8 +104,14 @@ class PinnNode:
             describe=lambda robot: self.descriptions.get(robot),
             path_clearance_m=settings.path_clearance_m,
         )
+        self.targets = TargetPublisher(session, runtime)
         self.ik = IKQueries(
-            self.served, runtime, self.instance, self.cells, settings.inline_api_bytes
+            self.served,
+            runtime,
+            self.instance,
+            self.cells,
+            settings.inline_api_bytes,
+            targets=self.targets,
         )
         self._obstacle_sub: zenoh.Subscriber | None = None
         self._sync_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="deploy-sync")
@@ -236,6 +243,7 @@ class PinnNode:
         self._deployment_sub = self._obstacle_sub = None
         self.descriptions.stop()
         self.ik.close()
+        self.targets.close()
         self._sync_pool.shutdown(wait=True, cancel_futures=True)
         self.jobs.close()
         self.lease.release()

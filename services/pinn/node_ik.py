@@ -7,7 +7,9 @@ never stands between the loop and its answer (small ones on Zenoh's thread too w
 `PinnSettings.inline_api_bytes` is set). A request that does not validate
 (or names neither `targets` nor `relative_targets`, ...) answers `ok: false` with an `error`
 naming the field and is counted as dropped (`ik`). What the answer is comes from
-`services.pinn.ik_requests` (no Zenoh); this module is the transport around it.
+`services.pinn.ik_requests` (no Zenoh); this module is the transport around it. A loop query
+that asks for it (`IKRequest.publish_target`) has its joint target put on the bus before the
+reply (`services.pinn.node_targets`).
 
 Binary batches (`services.common.ik_wire`, what the gateway sends for an Arrow `POST /infer`)
 come on `PINN_IK_API` too, told apart by their first bytes (`ik_wire.MAGIC`): decoded into numpy
@@ -25,13 +27,14 @@ from concurrent.futures import ThreadPoolExecutor
 import zenoh
 from pydantic import ValidationError
 
-from services.common import ik_wire
+from services.common import ik_wire, loop_targets
 from services.common.codec import MAX_JSON_BYTES, encode, to_bytes, validation_summary
 from services.common.messages import IKRequest, IKResponse
 from services.common.priority import normal_thread
 from services.common.runtime import ServiceRuntime
 from services.pinn import ik_requests
 from services.pinn.ik_requests import BadRequest
+from services.pinn.node_targets import TargetPublisher
 from services.pinn.serving import ServedModels
 
 log = logging.getLogger(__name__)
@@ -51,8 +54,12 @@ class IKQueries:
         instance: str,
         cells=None,
         inline_api_bytes: int = 0,
+        targets: TargetPublisher | None = None,
     ) -> None:
         self.served = served
+        self.targets = targets
+        """Publishes the loop's joint targets it asks for (`IKRequest.publish_target`); None:
+        none are (the answer says `withheld: unpublished`)."""
         self.inline_api_bytes = inline_api_bytes
         self.cells = cells
         self.runtime = runtime
@@ -107,7 +114,7 @@ class IKQueries:
         try:
             # Binary batches on the API key only: a loop query is JSON whatever it starts with.
             binary = api and ik_wire.is_wire(raw)
-            response = self.answer_binary(raw) if binary else self.answer(raw)
+            response = self.answer_binary(raw) if binary else self.answer(raw, loop=not api)
             # express: sent at once, not held back to batch with other messages.
             query.reply(
                 query.key_expr,
@@ -127,7 +134,9 @@ class IKQueries:
                 with contextlib.suppress(Exception):  # the query may have ended meanwhile
                     query.drop()
 
-    def answer(self, raw: bytes) -> IKResponse:
+    def answer(self, raw: bytes, loop: bool = False) -> IKResponse:
+        """The answer to a JSON request; on the loop's key (`loop`) its joint target published
+        first when the request asks for it."""
         self.runtime.count("ik_requests")
         try:
             if len(raw) > MAX_JSON_BYTES:
@@ -147,6 +156,11 @@ class IKQueries:
             self.runtime.record_latency("ik_solve", response.elapsed_ms)
         else:
             self.runtime.count("ik_refused")
+        if loop and request.publish_target:
+            if self.targets is None:
+                response.withheld = loop_targets.UNPUBLISHED
+            else:
+                self.targets.publish(request, response)
         return response
 
     def answer_binary(self, raw: bytes) -> bytes | IKResponse:

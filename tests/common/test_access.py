@@ -15,7 +15,7 @@ from services.common.access import OBSERVER, ROUTER, TABLE, acl_config, allowed,
 from tests.conftest import ROOT
 
 COLUMNS = ("put", "subscribe", "query", "queryable", "liveliness")
-NOT_KEYS = {"ROOT", "DEFAULT_ROBOT", "SERVICES"}
+NOT_KEYS = {"ROOT", "DEFAULT_ROBOT", "SERVICES", "parse_held_by"}
 _USE = re.compile(r"(?<![\w.])keys\.([A-Za-z_]\w*)(\(\))?")
 
 
@@ -86,10 +86,11 @@ def test_every_key_the_services_use_is_in_the_table():
 @pytest.mark.parametrize(
     "column, key, who",
     [
-        # Only the loop (and the ROS 2 bridge's trajectory action, which holds the loop off
-        # meanwhile) moves the arm; only the sim (or the bridge, for a robot ROS drives) says
+        # Only the loop (the orchestrator, or pinn when the loop asks it to publish the target
+        # before its reply) and the ROS 2 bridge's trajectory action (which holds the loop off
+        # meanwhile) move the arm; only the sim (or the bridge, for a robot ROS drives) says
         # where it is and what it sees.
-        ("put", keys.joint_targets("arm0"), {"orchestrator", "ros2_bridge"}),
+        ("put", keys.joint_targets("arm0"), {"orchestrator", "pinn", "ros2_bridge"}),
         ("put", keys.joint_states("arm0"), {"sim_robot", "ros2_bridge"}),
         ("put", keys.camera_image("arm1"), {"sim_robot", "ros2_bridge"}),
         ("put", keys.detections("arm0"), {"perception"}),
@@ -120,7 +121,11 @@ def test_every_key_the_services_use_is_in_the_table():
         ("queryable", keys.description("arm0"), {"sim_robot", "ros2_bridge"}),
         ("liveliness", keys.held_by("arm0", "ros_trajectory", "9f2c"), {"ros2_bridge"}),
         ("liveliness", keys.held_by("arm0", "gateway", "1"), set()),
-        ("subscribe", keys.held_by("arm0", "ros_trajectory", "9f2c"), {"orchestrator", OBSERVER}),
+        (
+            "subscribe",
+            keys.held_by("arm0", "ros_trajectory", "9f2c"),
+            {"orchestrator", "pinn", OBSERVER},
+        ),
         ("liveliness", keys.alive("pinn", "0"), {"pinn"}),
         ("liveliness", keys.alive("gateway", "0"), {"gateway"}),
     ],

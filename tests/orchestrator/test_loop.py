@@ -427,3 +427,104 @@ def test_an_ik_answer_that_comes_after_the_hold_began_publishes_nothing(rig):
     assert not published and loop.last_target("arm0") is None
     loop.release("arm0", "h")
     assert loop.handle(detection(stamp=NOW - 0.005), received=NOW).outcome is Outcome.PUBLISHED
+
+
+class PinnPublishes(FakeIK):
+    """A pinn that publishes the loop's target itself (`publish_target`): onto `bus`, stamped
+    `published_at`, unless it withholds it (`withheld`)."""
+
+    def __init__(self, arm: Planar2R, bus: list[JointTarget], withheld: str = "") -> None:
+        super().__init__(arm)
+        self.bus = bus
+        self.withheld = withheld
+        self.published_at = NOW + 0.0005
+
+    def __call__(self, request: IKRequest) -> IKResponse | None:
+        answer = super().__call__(request)
+        assert answer is not None and request.publish_target
+        if self.withheld:
+            answer.withheld = self.withheld
+        else:
+            answer.published_stamp = self.published_at
+            self.bus.append(JointTarget(**_target_fields(request, answer, self.published_at)))
+        return answer
+
+
+def _target_fields(request: IKRequest, answer: IKResponse, stamp: float) -> dict:
+    return {
+        "stamp": stamp,
+        "trace_id": request.trace_id,
+        "robot": request.robot,
+        "position": answer.joint_positions[0],
+        "model_id": answer.model_id,
+        "image_stamp": request.image_stamp,
+    }
+
+
+def direct_rig(withheld: str = "", silent: bool = False):
+    """(pinn, its targets, the loop's targets, tracker, loop); `silent`: a pinn from before
+    `publish_target`, which neither publishes nor says why not."""
+    arm = Planar2R()
+    by_pinn: list[JointTarget] = []
+    by_loop: list[JointTarget] = []
+    tracker = LatencyTracker()
+    ik = FakeIK(arm) if silent else PinnPublishes(arm, by_pinn, withheld)
+    loop = ControlLoop(
+        describe_default,
+        ik,
+        by_loop.append,
+        lambda robot, stage, ms: tracker.record(stage, ms),
+        clock=lambda: NOW,
+        direct_targets=True,
+    )
+    return ik, by_pinn, by_loop, tracker, loop
+
+
+def test_with_direct_targets_pinn_publishes_and_the_loop_only_accounts_for_it():
+    ik, by_pinn, by_loop, tracker, loop = direct_rig()
+    det = detection()
+    step = loop.handle(det, received=NOW - 0.008)
+    (request,) = ik.requests
+    assert request.publish_target and request.image_stamp == det.stamp and request.trace_id == "t1"
+    assert by_loop == [] and len(by_pinn) == 1
+    assert step.outcome is Outcome.PUBLISHED and step.target == by_pinn[0]
+    assert loop.last_target("arm0") == by_pinn[0]
+    summary = tracker.summary()
+    assert summary["end_to_end"]["p50"] == pytest.approx((ik.published_at - det.stamp) * 1e3)
+    assert summary["ik_target"]["p50"] == pytest.approx(0.5)  # sent at NOW, out at NOW + 0.5 ms
+    assert "publish" not in summary  # nothing published from the loop's process
+
+
+@pytest.mark.parametrize(
+    "withheld, outcome", [("held", Outcome.HELD), ("out_of_order", Outcome.OUT_OF_ORDER)]
+)
+def test_a_target_pinn_withheld_is_not_published_by_the_loop_either(withheld, outcome):
+    _ik, by_pinn, by_loop, _tracker, loop = direct_rig(withheld)
+    step = loop.handle(detection(), received=NOW - 0.008)
+    assert step.outcome is outcome and withheld in step.reason
+    assert by_pinn == [] and by_loop == [] and loop.last_target("arm0") is None
+
+
+@pytest.mark.parametrize("silent", [False, True])
+def test_a_pinn_that_publishes_no_targets_leaves_it_to_the_loop(silent):
+    _ik, by_pinn, by_loop, _tracker, loop = direct_rig("unpublished", silent=silent)
+    det = detection()
+    step = loop.handle(det, received=NOW - 0.008)
+    assert step.outcome is Outcome.PUBLISHED and by_pinn == []
+    assert by_loop == [step.target] and step.target.image_stamp == det.stamp
+
+
+def test_the_rule_of_what_the_loop_acts_on():
+    from services.common import loop_targets
+
+    planar = IKRequest(targets=[[0.5, 0.3]])
+    spatial = IKRequest(poses=[{"position": [0.4, 0.0, 0.3]}])
+    ok = IKResponse(joint_positions=[[0.1, 0.2]], reachable=[True])
+    missed = IKResponse(joint_positions=[[0.1, 0.2]], reachable=[False], reason=["unreachable"])
+    collides = IKResponse(joint_positions=[[0.1, 0.2]], reachable=[False], reason=["collision"])
+    assert loop_targets.withheld(planar, ok) is None
+    assert loop_targets.withheld(planar, missed) is None  # the nearest reachable point
+    assert loop_targets.withheld(spatial, missed) == loop_targets.UNREACHED
+    assert loop_targets.withheld(spatial, collides) == loop_targets.BLOCKED
+    assert loop_targets.withheld(planar, IKResponse(ok=False, error="x")) == loop_targets.ERROR
+    assert loop_targets.withheld(planar, IKResponse()) == loop_targets.ERROR

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from services.common.messages.base import (
     MAX_BATCH,
+    FiniteFloat,
     Identifier,
     Joints,
     Message,
@@ -67,6 +68,28 @@ class IKRequest(Message):
     """With `avoid_collisions`: the straight joint-space way from `joint_positions` to each
     solution must be free too (what the loop asks before it moves the arm)."""
     trace_id: str = ""
+    publish_target: bool = False
+    """The loop's: pinn puts the answer's joint target on `keys.joint_targets(robot)` itself,
+    before it replies, when the loop would act on it (`services.common.loop_targets`): one hop
+    and one wake-up fewer than the orchestrator publishing it from the reply. Needs `trace_id`,
+    `image_stamp` and a single target or pose; honoured on `keys.PINN_IK` only."""
+    image_stamp: FiniteFloat = 0.0
+    """With `publish_target`: the stamp of the image the request comes from (the target's
+    `image_stamp`; pinn publishes no target older than one it already published)."""
+
+    @model_validator(mode="after")
+    def _publishable(self) -> IKRequest:
+        if self.publish_target:
+            if not self.trace_id:
+                raise ValueError("trace_id: publish_target needs the detection's trace id")
+            if not self.image_stamp > 0:
+                raise ValueError("image_stamp: publish_target needs the image's stamp (> 0)")
+            count = len(self.targets or self.relative_targets or self.poses or [])
+            if count != 1:
+                raise ValueError(
+                    f"publish_target: the loop's request has one target or pose, got {count}"
+                )
+        return self
 
 
 class IKResponse(Message):
@@ -93,3 +116,9 @@ class IKResponse(Message):
     elapsed_ms: float = 0.0
     replica: str = ""
     """The instance of the pinn replica that answered."""
+    published_stamp: FiniteFloat | None = None
+    """With `IKRequest.publish_target`: when pinn put the joint target on the bus (its
+    `JointTarget.stamp`, `time.time()`); None when it did not, `withheld` says why."""
+    withheld: str = ""
+    """With `IKRequest.publish_target` and no target published: why (`error`, `blocked`,
+    `unreached`, `held`, `out_of_order`, `unpublished`: this pinn publishes no targets)."""
