@@ -81,6 +81,28 @@ def test_solve_near_reaches_the_pose_with_a_small_joint_move_and_stays_where_it_
     assert np.array_equal(s.q, q0[0]) and s.attempts == 1
 
 
+def test_solve_near_asks_the_local_mode_only_for_a_move_within_its_domain():
+    solver = SpatialSolver(trained().model, library_size=500)
+    chain = solver.model.chain
+    asked = []
+    local = solver.local
+    solver.local = lambda t12, q: asked.append(q) or local(t12, q)
+    q0, near = local_problems(chain, 5, seed=21)
+    for t, q in zip(near, q0):
+        assert solver.solve_near(t, q, rng=np.random.default_rng(0)).ok
+    assert len(asked) == 5
+    rng = np.random.default_rng(22)
+    far_q = rng.uniform(chain.lower, chain.upper, (5, chain.dof))
+    far = chain.fk(rng.uniform(chain.lower, chain.upper, (5, chain.dof)))
+    move, turn = pose_error_norms(far, chain.fk(far_q))
+    assert not in_local_domain(move, turn).any()
+    for t, q in zip(far, far_q):
+        s = solver.solve_near(t, q, rng=np.random.default_rng(0))
+        pos, rot = pose_error_norms(t, chain.fk(s.q))
+        assert s.ok and pos <= 1e-5 and rot <= 1e-5
+    assert len(asked) == 5  # not once more
+
+
 def test_the_batch_with_current_joints_tries_the_local_answer_first():
     solver = SpatialSolver(trained().model, library_size=500)
     q0, targets = local_problems(solver.model.chain, 200, seed=12)

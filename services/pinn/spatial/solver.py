@@ -35,7 +35,7 @@ from services.kinematics.spatial_ik import (
 )
 from services.pinn import family
 from services.pinn.spatial import net_kernel
-from services.pinn.spatial.local import STEP_DAMPING, LocalPinn
+from services.pinn.spatial.local import STEP_DAMPING, LocalPinn, in_local_domain
 from services.pinn.spatial.model import SpatialPinn
 
 
@@ -174,9 +174,10 @@ class SpatialSolver:
 
     def solve_near(self, target, q_current, *, restarts: int = RESTARTS, rng=None) -> IKSolution:
         """Joints for one pose from the current joints (the loop's and `/infer`'s question): the
-        local mode's answer first, then the current joints themselves, each refined; only when
-        both fail the global path (`solve`, without the current joints: tried already). Near
-        the current configuration the answer stays on the arm's branch."""
+        local mode's answer first when the pose is within its domain of the current one (a tool
+        move ≤ 5 cm, a turn ≤ 0.2 rad: `in_local_domain`), then the current joints themselves,
+        each refined; only when those fail the global path (`solve`, without the current joints:
+        tried already). Near the current configuration the answer stays on the arm's branch."""
         target, t12 = checked_flat(target)
         q0 = self.ik.clamp(q_current)
         if q0.shape != (self.ik.dof,):
@@ -189,7 +190,11 @@ class SpatialSolver:
             _, ep, er = ik_kernel.errors_at(
                 o, p, t, self.ik.lower, self.ik.upper, t12, q0, self.ik.rows
             )
-            if not (ep <= self.ik.options.tol_position and er <= self.ik.options.tol_orientation):
+            there = ep <= self.ik.options.tol_position and er <= self.ik.options.tol_orientation
+            # Only for a move it was trained on: beyond that its answer is rarely a better seed
+            # than the current joints, and a refinement that fails costs the most. (Far seeds,
+            # iiwa, Panda, six-axis: median ×0.59–0.67, p90 ×0.57–0.62; near ones unchanged.)
+            if not there and in_local_domain(ep, er):
                 seeds = [self.local(t12, q0), q0]
         first = self.ik.first_converged(t12, np.stack(seeds))
         if first.ok:
