@@ -65,7 +65,8 @@ def loop(robot: str, verb: str) -> str:
 def held_by(robot: str = "*", holder: str = "*", hold_id: str = "*") -> str:
     """Liveliness token of a driver that holds the robot in the loop's stead (the ROS 2 bridge,
     holder `ros_trajectory`, one token per running FollowJointTrajectory goal, `hold_id` the
-    goal's id): while one is present the orchestrator publishes no joint targets for the robot.
+    goal's id): while one is present the loop (the orchestrator, and pinn publishing for it)
+    publishes no joint targets for the robot.
     A token goes with its session, so a holder that dies releases the robot by itself."""
     return f"{ROOT}/robots/{robot}/held_by/{holder}/{hold_id}"
 

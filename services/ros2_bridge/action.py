@@ -23,10 +23,11 @@ publisher keeps publishing the robot's joint targets through the goal's hold (be
 at a time: a new one pre-empts the running one (aborted, INVALID_GOAL, "pre-empted"). A cancel
 stops the arm where it is (its actual position becomes the target; CANCELED, SUCCESSFUL).
 
-Who drives: the loop (orchestrator) publishes a robot's joint targets, and yields to a goal. From
-acceptance until it ends (succeeded, aborted, pre-empted, cancelled) a goal holds its robot: a
-liveliness token `keys.held_by(robot, "ros_trajectory", <goal id>)`, which the orchestrator
-watches; while one is present it publishes no joint targets for the robot, skips its detections
+Who drives: the loop (the orchestrator, or pinn for it) publishes a robot's joint targets, and
+yields to a goal. From acceptance until it ends (succeeded, aborted, pre-empted, cancelled) a
+goal holds its robot: a liveliness token `keys.held_by(robot, "ros_trajectory", <goal id>)`,
+which the orchestrator and pinn watch; while one is present the loop publishes no joint targets
+for the robot, skips its detections
 (outcome `held`) and says `held_by: "ros_trajectory"` in its `LoopState`. A pre-empting goal
 declares its token before the old one's goes, so the hold has no gap; a bridge that dies takes
 its tokens with it, and the loop resumes by itself. A joint target not this action's that comes

@@ -86,7 +86,7 @@ class Detection(Message):
 
 class JointTarget(Message):
     stamp: FiniteFloat
-    """When the orchestrator published it."""
+    """When it was published (by the orchestrator, or by pinn for the loop: `publish_target`)."""
     trace_id: Identifier
     robot: Identifier
     position: Joints
