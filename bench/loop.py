@@ -473,7 +473,11 @@ def run(
         mem = footprint(stack)
     wake = wake_penalty() if arm_name == "planar2r" else None
     stages = stage_table(orchestrator)
-    for name, stat in (("joint_target_transit", sim), ("ik_solve", pinn)):
+    for name, stat in (
+        ("joint_target_transit", sim),
+        ("ik_solve", pinn),
+        ("loop_target_out", pinn),
+    ):
         values = sorted(stat.latency_ms.get(name, []))
         if values:
             stages[name] = {
@@ -588,6 +592,7 @@ def markdown(result: dict) -> str:
         ("IK query (Zenoh round trip + PINN solve)", "ik", f"{PAPER_MS['ik']:g} (PINN inference)"),
         ("  of which solve inside pinn", "ik_solve", "–"),
         ("IK query sent → joint target on the bus (pinn publishes it)", "ik_target", "–"),
+        ("  of which inside pinn (query in → target out)", "loop_target_out", "–"),
         (
             "publish joint target (by the orchestrator)",
             "publish",

@@ -576,13 +576,17 @@ def http_api_page(schema: dict[str, Any] | None = None) -> str:
 
 
 def key_functions() -> list[tuple[str, Callable[..., str]]]:
-    """The public functions `services/common/keys.py` defines, in source order."""
+    """The public functions `services/common/keys.py` defines that make a key (they return a
+    `str`; not its parsers), in source order."""
     from services.common import keys
 
     found = [
         (name, obj)
         for name, obj in vars(keys).items()
-        if inspect.isfunction(obj) and obj.__module__ == keys.__name__ and not name.startswith("_")
+        if inspect.isfunction(obj)
+        and obj.__module__ == keys.__name__
+        and not name.startswith("_")
+        and inspect.signature(obj).return_annotation in (str, "str")
     ]
     return sorted(found, key=lambda item: item[1].__code__.co_firstlineno)
 

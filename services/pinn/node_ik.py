@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import zenoh
@@ -82,12 +83,13 @@ class IKQueries:
         """Runs on the Zenoh thread that received the query (declared `indirect=False`): a small
         request is answered right here (tens of microseconds, no hand-over to another thread);
         a big batch goes to the batch thread, so that it does not hold up the network thread."""
+        received = time.perf_counter()
         try:
             raw = to_bytes(query.payload)
         except Exception:  # noqa: BLE001
             raw = b"\xff"  # unreadable: answered as malformed below
         if len(raw) <= INLINE_IK_BYTES:
-            self._reply(query, raw)
+            self._reply(query, raw, received=received)
             return
         try:
             self._batch_pool.submit(self._reply, query, raw, True)
@@ -110,11 +112,22 @@ class IKQueries:
         except RuntimeError:  # the pool is shut down: the node is stopping
             pass
 
-    def _reply(self, query: zenoh.Query, raw: bytes, drop: bool = False, api: bool = False) -> None:
+    def _reply(
+        self,
+        query: zenoh.Query,
+        raw: bytes,
+        drop: bool = False,
+        api: bool = False,
+        received: float | None = None,
+    ) -> None:
         try:
             # Binary batches on the API key only: a loop query is JSON whatever it starts with.
             binary = api and ik_wire.is_wire(raw)
-            response = self.answer_binary(raw) if binary else self.answer(raw, loop=not api)
+            response = (
+                self.answer_binary(raw)
+                if binary
+                else self.answer(raw, loop=not api, received=received)
+            )
             # express: sent at once, not held back to batch with other messages.
             query.reply(
                 query.key_expr,
@@ -134,9 +147,9 @@ class IKQueries:
                 with contextlib.suppress(Exception):  # the query may have ended meanwhile
                     query.drop()
 
-    def answer(self, raw: bytes, loop: bool = False) -> IKResponse:
+    def answer(self, raw: bytes, loop: bool = False, received: float | None = None) -> IKResponse:
         """The answer to a JSON request; on the loop's key (`loop`) its joint target published
-        first when the request asks for it."""
+        first when the request asks for it (`received`: `perf_counter()` when the query came)."""
         self.runtime.count("ik_requests")
         try:
             if len(raw) > MAX_JSON_BYTES:
@@ -160,7 +173,7 @@ class IKQueries:
             if self.targets is None:
                 response.withheld = loop_targets.UNPUBLISHED
             else:
-                self.targets.publish(request, response)
+                self.targets.publish(request, response, received)
         return response
 
     def answer_binary(self, raw: bytes) -> bytes | IKResponse:

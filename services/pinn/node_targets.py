@@ -70,9 +70,13 @@ class TargetPublisher:
             else:
                 tokens.discard(key)
 
-    def publish(self, request: IKRequest, response: IKResponse) -> None:
+    def publish(
+        self, request: IKRequest, response: IKResponse, received: float | None = None
+    ) -> None:
         """Put the target of `response` for `request` on the bus, unless the loop would not act
-        on it; either way say so in `response` (`published_stamp` or `withheld`)."""
+        on it; either way say so in `response` (`published_stamp` or `withheld`). With
+        `received` (`perf_counter()` when the query came) the time from there to the put is
+        recorded as the latency `loop_target_out`."""
         why = loop_targets.withheld(request, response)
         if why is None and self.held(request.robot):
             why = loop_targets.HELD
@@ -91,6 +95,8 @@ class TargetPublisher:
         self._publisher(request.robot).put(target.model_dump_json().encode())
         response.published_stamp = stamp
         self.runtime.count("loop_targets")
+        if received is not None:
+            self.runtime.record_latency("loop_target_out", (time.perf_counter() - received) * 1e3)
 
     def _publisher(self, robot: str) -> zenoh.Publisher:
         with self._lock:

@@ -167,9 +167,12 @@ def test_keys_page_lists_every_public_key_function():
     functions = [
         name
         for name, fn in inspect.getmembers(keys, inspect.isfunction)
-        if fn.__module__ == keys.__name__ and not name.startswith("_")
+        if fn.__module__ == keys.__name__
+        and not name.startswith("_")
+        and inspect.signature(fn).return_annotation in (str, "str")  # not the parsers
     ]
     assert {"joint_states", "scene", "pinn_replica", "alive"} <= set(functions)
+    assert "parse_held_by" not in functions
     rows = sections(page)["Key functions"]
     for name in functions:
         assert f"| `{name}(" in rows, f"{name} missing"

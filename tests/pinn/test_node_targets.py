@@ -77,7 +77,7 @@ def targets(session, request):
 
 
 def test_the_loops_target_is_published_before_the_reply(node, session, targets):  # noqa: F811
-    pinn, _runtime, ids = node
+    pinn, runtime, ids = node
     robot, seen = targets
     wait_for_ik(session)
     pinn.deploy(robot, ids[0])
@@ -90,6 +90,8 @@ def test_the_loops_target_is_published_before_the_reply(node, session, targets):
     assert target.image_stamp == request["image_stamp"] and target.model_id == ids[0]
     assert target.position == answer.joint_positions[0]
     assert np.linalg.norm(ARM.fk(np.array(target.position)) - [0.5, 0.3]) < 1e-6
+    # the time from the query's arrival to the put, for the loop's benchmark
+    assert runtime.stats().latency_ms.get("loop_target_out")
 
 
 def test_no_target_for_an_older_image_than_the_last_published(node, session, targets):  # noqa: F811
