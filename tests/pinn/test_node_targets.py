@@ -48,7 +48,6 @@ class Targets:
             keys.joint_targets(robot),
             lambda s: self.received.put(JointTarget.model_validate_json(s.payload.to_bytes())),
         )
-        time.sleep(0.2)  # the subscription reaches pinn through the router
 
     def get(self, timeout: float = 5.0) -> JointTarget:
         return self.received.get(timeout=timeout)
@@ -69,18 +68,26 @@ class Targets:
 
 
 @pytest.fixture
-def targets(session, request):
-    robot = f"direct{next(_robots)}"  # a robot of its own: no last image from another test
+def targets(node, session):  # noqa: F811
+    """(robot, its targets): a robot of its own (no last image from another test) with the first
+    model deployed, once a target of it has been seen: the subscription has reached pinn, so
+    that a check that none comes means something."""
+    pinn, _runtime, ids = node
+    robot = f"direct{next(_robots)}"
+    wait_for_ik(session)
+    pinn.deploy(robot, ids[0])
     seen = Targets(session, robot)
+    deadline = time.monotonic() + 10.0
+    while ik(session, loop_request(robot)).published_stamp is None or seen.none_within(0.2):
+        assert time.monotonic() < deadline, "no target of the robot ever seen"
+    seen.drain()
     yield robot, seen
     seen.close()
 
 
 def test_the_loops_target_is_published_before_the_reply(node, session, targets):  # noqa: F811
-    pinn, runtime, ids = node
+    _pinn, runtime, ids = node
     robot, seen = targets
-    wait_for_ik(session)
-    pinn.deploy(robot, ids[0])
     request = loop_request(robot)
     answer = ik(session, request)
     assert answer.ok and answer.withheld == "" and answer.published_stamp is not None
@@ -95,10 +102,7 @@ def test_the_loops_target_is_published_before_the_reply(node, session, targets):
 
 
 def test_no_target_for_an_older_image_than_the_last_published(node, session, targets):  # noqa: F811
-    pinn, _runtime, ids = node
     robot, seen = targets
-    wait_for_ik(session)
-    pinn.deploy(robot, ids[0])
     newer = loop_request(robot)
     assert ik(session, newer).published_stamp is not None
     seen.get()
@@ -108,10 +112,7 @@ def test_no_target_for_an_older_image_than_the_last_published(node, session, tar
 
 
 def test_no_target_for_a_held_robot_until_the_hold_ends(node, session, targets):  # noqa: F811
-    pinn, _runtime, ids = node
     robot, seen = targets
-    wait_for_ik(session)
-    pinn.deploy(robot, ids[0])
     token = session.liveliness().declare_token(keys.held_by(robot, "ros_trajectory", "g1"))
     try:
         deadline = time.monotonic() + 5.0  # the token reaches pinn through the router
@@ -133,20 +134,15 @@ def test_no_target_for_a_held_robot_until_the_hold_ends(node, session, targets):
 
 
 def test_no_target_for_an_answer_the_loop_would_not_act_on(node, session, targets):  # noqa: F811
-    _pinn, _runtime, _ids = node
     robot, seen = targets
-    wait_for_ik(session)
-    # No model for this robot: the answer is an error, and nothing moves.
-    refused = ik(session, loop_request(robot))
+    # A model that does not exist: the answer is an error, and nothing moves.
+    refused = ik(session, {**loop_request(robot), "model_id": "no-such-model"})
     assert not refused.ok and refused.withheld == "error" and refused.published_stamp is None
     assert seen.none_within(0.3)
 
 
 def test_the_api_key_never_publishes_a_target(node, session, targets):  # noqa: F811
-    pinn, _runtime, ids = node
     robot, seen = targets
-    wait_for_ik(session)
-    pinn.deploy(robot, ids[0])
     answer = ik(session, loop_request(robot), key=keys.PINN_IK_API)
     assert answer.ok and answer.published_stamp is None and answer.withheld == ""
     assert seen.none_within(0.3)
@@ -169,7 +165,6 @@ def test_a_publish_request_without_what_it_needs_is_refused_naming_it(
 ):
     _pinn, runtime, _ids = node
     robot, seen = targets
-    wait_for_ik(session)
     before = runtime.drops.snapshot().get("ik", 0)
     answer = ik(session, {**loop_request(robot), **change})
     assert not answer.ok and field in answer.error
