@@ -363,6 +363,10 @@ def attack_observer(endpoint: str, tls: dict, hold_s: float) -> dict:
     return out
 
 
+TLS_VERDICT_S = 11.0
+"""How long a flood's TLS link waits for the router's verdict: past its 10 s accept timeout."""
+
+
 async def _flood(endpoint: str, creds: Path, seconds: float, concurrency: int, stalled: int):
     _, host, port = _split(endpoint)
     loop = asyncio.get_running_loop()
@@ -389,9 +393,13 @@ async def _flood(endpoint: str, creds: Path, seconds: float, concurrency: int, s
         try:
             # TLS 1.3 finishes the client's handshake before the server has checked the client's
             # certificate: its refusal (an alert) follows, late when the router is busy with a
-            # flood (each refused handshake pauses its listener 100 ms). So a TLS link gets 5 s
-            # for that verdict (under the router's 10 s accept timeout), a plain one 2 s.
-            data = await asyncio.wait_for(reader.read(64), 2.0 if kind == "plain" else 5.0)
+            # flood (each refused handshake pauses its listener 100 ms; on a slow day the verdict
+            # took over 5 s for 11 of 73 links). So a TLS link waits for that verdict past the
+            # router's 10 s accept timeout, after which no undecided link is left open: one
+            # still open then was accepted. A plain one gets 2 s.
+            data = await asyncio.wait_for(
+                reader.read(64), 2.0 if kind == "plain" else TLS_VERDICT_S
+            )
             return "refused" if not data or data[:1] == b"\x15" else "answered"
         except TimeoutError:
             # TLS: the handshake was done and the link kept (accepted); plain: the kernel took

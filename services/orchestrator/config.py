@@ -34,6 +34,10 @@ class OrchestratorSettings(ServiceSettings):
     joint-space way there is free; false: ignore the cell's obstacles (the baseline
     `bench.loop_obstacles --baseline` compares against)."""
 
+    suspect_after_s: float = Field(0.02, gt=0, le=1.0)
+    """With several pinn replicas: a home replica that has left a query unanswered this long is
+    passed over for the robot's next choice until it answers (a dead one is seen gone only once
+    its link is seen closed; a frame's answer is due within milliseconds)."""
     direct_targets: bool = True
     """Ask pinn to publish each joint target itself, before its reply (one hop and one wake-up
     fewer between the image and the arm's target); false: the orchestrator publishes it from

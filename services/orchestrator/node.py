@@ -25,7 +25,9 @@ known ones every `REDESCRIBE_EVERY_S` (a sim_robot may come back as another arm)
 With several pinn replicas, each robot's IK queries go to its home replica
 (`services.common.replicas.home` over the replicas whose liveliness tokens are present): when that
 replica dies its token goes, the robot's next query goes to the next replica, and the query that
-was on its way ends unanswered (one IK miss, the next frame is answered). With no replica token
+was on its way ends unanswered (one IK miss, the next frame is answered). Zenoh sees a dead
+replica's link close within 10 ms to a quarter second here, so a home that has left a query
+unanswered for `suspect_after_s` is passed over before that (`_querier_for`). With no replica token
 seen (yet), the shared key `keys.PINN_IK` is asked, which one replica of Zenoh's choosing answers.
 
 A robot is held while a `keys.held_by` liveliness token of it is present (the ROS 2 bridge's, one
@@ -37,6 +39,7 @@ dies takes its token with it, so a crashed bridge never leaves the loop held.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
 import threading
 import time
@@ -113,6 +116,11 @@ class LoopNode:
         self._replica_queriers: dict[str, zenoh.Querier] = {}
         self._homes: dict[str, str] = {}
         """robot → the instance of its home pinn replica (recomputed when a replica comes or goes)."""
+        self._alive: list[str] = []
+        self._unanswered: dict[str, dict[int, float]] = {}
+        """instance → its queries on their way (id → `time.monotonic()` sent): a replica whose
+        oldest is older than `settings.suspect_after_s` is passed over (`_querier_for`)."""
+        self._query_ids = itertools.count()
         self._pinns = Presence(session, "pinn", self._on_replicas)
         self.queries = LoopQueries(
             self.core,
@@ -219,6 +227,7 @@ class LoopNode:
     def _on_replicas(self, service: str, alive: list[str]) -> None:
         homes = {robot: replicas.home(robot, alive) for robot in self.robots}
         with self._lock:
+            self._alive = list(alive)
             self._homes = {
                 robot: instance for robot, instance in homes.items() if instance is not None
             }
@@ -228,13 +237,25 @@ class LoopNode:
         with self._lock:
             return self._homes.get(robot)
 
-    def _querier_for(self, robot: str) -> zenoh.Querier | None:
-        """The querier on the robot's home replica (declared the first time it is needed), else
-        the shared key's."""
+    def _querier_for(self, robot: str) -> tuple[zenoh.Querier | None, str | None]:
+        """(the querier on the robot's replica, its instance), else the shared key's (None).
+
+        The replica is the robot's home, unless the home has left a query unanswered for longer
+        than `settings.suspect_after_s`: then the robot's next choice among the others. A replica
+        that died is known to be gone only once Zenoh has seen its link close (its liveliness
+        token goes), which took from 10 ms to a quarter second here; every query sent to it
+        meanwhile is lost, where a frame's answer is due within milliseconds. A merely slow home
+        is passed over the same way, for as long as it is behind."""
+        now = time.monotonic()
         with self._lock:
             instance = self._homes.get(robot)
             if instance is None:
-                return self._querier
+                return self._querier, None
+            oldest = min(self._unanswered.get(instance, {}).values(), default=now)
+            if now - oldest > self.settings.suspect_after_s:
+                fallback = replicas.home(robot, [i for i in self._alive if i != instance])
+                if fallback is not None:
+                    instance = fallback
             querier = self._replica_queriers.get(instance)
         if querier is None:
             querier = self._declare_ik_querier(keys.pinn_replica(instance, keys.PINN_IK))
@@ -244,7 +265,7 @@ class LoopNode:
             if kept is not querier:
                 _undeclare(querier)
             querier = kept
-        return querier
+        return querier, instance
 
     # ------------------------------------------------------------ descriptions (a thread of its own)
 
@@ -341,16 +362,26 @@ class LoopNode:
             self._obstacles[current.robot] = len(current.obstacles)
 
     def _send(self, pending: Pending) -> None:
-        querier = self._querier_for(pending.detection.robot) if self._querier is not None else None
+        querier, instance = (
+            self._querier_for(pending.detection.robot)
+            if self._querier is not None
+            else (None, None)
+        )
+        query_id = next(self._query_ids)
         with self._lock:
             if querier is None or self._in_flight >= MAX_IN_FLIGHT:
                 self.runtime.count("detections_superseded")
                 return
             self._in_flight += 1
+            if instance is not None:
+                self._unanswered.setdefault(instance, {})[query_id] = time.monotonic()
         done = threading.Lock()  # first reply or the end of the query, whichever comes first
 
         def finish(answer: IKResponse | None) -> None:
             if done.acquire(blocking=False):
+                if instance is not None:
+                    with self._lock:
+                        self._unanswered.get(instance, {}).pop(query_id, None)
                 try:
                     self._account(pending.detection.robot, self.core.finish(pending, answer))
                 except Exception:
@@ -421,7 +452,7 @@ class LoopNode:
 
     def _ik(self, request: IKRequest) -> IKResponse | None:
         """The blocking form (`ControlLoop.handle`), for callers outside the Zenoh callbacks."""
-        querier = self._querier_for(request.robot) if self._querier is not None else None
+        querier = self._querier_for(request.robot)[0] if self._querier is not None else None
         if querier is None:
             return None
         for reply in querier.get(payload=request.model_dump_json(exclude_none=True).encode()):

@@ -1,7 +1,9 @@
 """The sim_robot node: wires Zenoh keys to the world `settings.arm` names (`world_for`).
 
     joint_targets(robot)  → the controller's target (malformed, wrong-length or non-finite ones are
-                            dropped and counted; a target for another robot is ignored)
+                            dropped and counted; a target for another robot is ignored, and one
+                            from an older camera image than the last taken is counted
+                            `joint_targets_out_of_date` and not taken)
     joint_states(robot)   ← JointState at `joint_state_rate_hz`
     camera_image(robot)   ← raw rgb8 bytes + ImageHeader attachment at `camera_rate_hz`
     scene(robot, place|list|state|remove|appearance)  queryables on the scene's ground truth (and light)
@@ -78,6 +80,10 @@ class SimRobotNode:
         """Guards the world: the loop steps it, scene queries change it."""
         self._pending_target: list[float] | None = None
         self._pending_lock = threading.Lock()
+        self._last_image_stamp = float("-inf")
+        """The image stamp of the last loop target taken: the loop's targets may come from more
+        than one process (pinn replicas publish them, `IKRequest.publish_target`), and one from an
+        older image than the last taken is out of date."""
 
     # ------------------------------------------------------------ callbacks (Zenoh threads)
 
@@ -94,6 +100,11 @@ class SimRobotNode:
             self.runtime.drops.drop("joint_targets", reason)
             return
         with self._pending_lock:
+            if 0 < target.image_stamp < self._last_image_stamp:
+                self.runtime.count("joint_targets_out_of_date")
+                return
+            if target.image_stamp > 0:
+                self._last_image_stamp = target.image_stamp
             self._pending_target = list(target.position)
         self.runtime.count("joint_targets")
         self.runtime.record_latency("joint_target_transit", (received - target.stamp) * 1000.0)

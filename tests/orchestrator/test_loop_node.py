@@ -298,3 +298,75 @@ def test_the_cells_obstacles_guard_the_loops_requests_unless_told_to_ignore_them
         wait_until(lambda: loop._obstacles.get("arm0") == 0, timeout=5, what="the cell emptied")
         assert not loop.core._has_obstacles("arm0")
         publisher.undeclare()
+
+
+def test_a_home_replica_that_leaves_a_query_unanswered_is_passed_over(session, router_endpoint):
+    """Two fake pinn replicas (tokens and queryables of their own): the robot's home holds every
+    query it gets, as a replica that died and whose link is not seen closed yet. After the first
+    query is older than `suspect_after_s`, the next detections go to the other replica, and the
+    robot keeps getting its targets; once the held query ends, the home is asked again."""
+    from services.common import replicas
+
+    home = replicas.home("arm0", ["0", "1"])
+    other = ({"0", "1"} - {home}).pop()
+    asked: dict[str, int] = {"0": 0, "1": 0}
+    held: list = []
+
+    def replica(instance: str):
+        def answer(query):
+            asked[instance] += 1
+            if instance == home:
+                held.append(query)  # never answered: the query ends at the loop's timeout
+                return
+            request = IKRequest.model_validate_json(query.payload.to_bytes())
+            q = ARM.ik_analytic(np.asarray(request.targets[0]))
+            query.reply(
+                query.key_expr,
+                encode(IKResponse(model_id=f"r{instance}", joint_positions=[q.tolist()])),
+            )
+
+        return answer
+
+    entities = [session.liveliness().declare_token(keys.alive("pinn", i)) for i in ("0", "1")]
+    entities += [
+        session.declare_queryable(keys.pinn_replica(i, keys.PINN_IK), replica(i))
+        for i in ("0", "1")
+    ]
+    entities.append(
+        session.declare_queryable(
+            keys.description("arm0"), lambda q: q.reply(q.key_expr, encode(DESCRIPTION))
+        )
+    )
+    targets: list[JointTarget] = []
+    entities.append(
+        session.declare_subscriber(
+            keys.joint_targets("arm0"),
+            lambda s: targets.append(JointTarget.model_validate_json(s.payload.to_bytes())),
+        )
+    )
+    # the default suspect_after_s (20 ms): passed over by the next frame, 33 ms later
+    settings = OrchestratorSettings(zenoh_connect=[router_endpoint], ik_timeout_s=0.6)
+    try:
+        with (
+            open_session(settings) as node_session,
+            ServiceRuntime(node_session, "orchestrator") as runtime,
+            LoopNode(node_session, runtime, settings) as loop,
+        ):
+            assert loop.wait_described(5.0)
+            wait_until(lambda: loop.home_replica("arm0") == home, what="the home replica")
+            for n in range(12):  # 0.4 s of detections at 30 Hz: within the held query's life
+                session.put(keys.detections("arm0"), encode(make_detection(f"t{n}")))
+                time.sleep(1 / 30)
+            wait_until(lambda: len(targets) >= 8, timeout=3, what="targets from the other")
+            assert asked[home] == 1, asked  # the first; the rest passed it over
+            assert {t.model_id for t in targets} == {f"r{other}"}
+            wait_until(
+                lambda: runtime.stats().counters.get("loop_ik_unavailable") == 1,
+                timeout=3,
+                what="the held query ended, counted as the one miss",
+            )
+            session.put(keys.detections("arm0"), encode(make_detection("after")))
+            wait_until(lambda: asked[home] == 2, timeout=3, what="the home asked again")
+    finally:
+        for entity in entities:
+            entity.undeclare()

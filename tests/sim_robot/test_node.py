@@ -84,8 +84,16 @@ def stats(session, instance: str = "t") -> dict:
     return json.loads(body)
 
 
-def target(position, robot: str = "arm0") -> bytes:
-    return encode(JointTarget(stamp=time.time(), trace_id="t1", robot=robot, position=position))
+def target(position, robot: str = "arm0", image_stamp: float = 0.0) -> bytes:
+    return encode(
+        JointTarget(
+            stamp=time.time(),
+            trace_id="t1",
+            robot=robot,
+            position=position,
+            image_stamp=image_stamp,
+        )
+    )
 
 
 def test_joint_states_arrive_at_100_hz_or_more(session, sim_node):
@@ -221,6 +229,44 @@ def test_malformed_and_foreign_targets_are_dropped_and_counted_and_the_node_keep
         timeout=10,
         interval=0.05,
         what="a valid target after the bad ones",
+    )
+    sub.undeclare()
+
+
+def test_a_loop_target_from_an_older_image_than_the_last_taken_is_not_taken(session, sim_node):
+    # Two pinn replicas may each publish loop targets: one from an older image comes too late.
+    base = time.time() + 1000.0  # newer than any image a test before this one stamped
+    got, sub = collect(session, keys.joint_states("arm0"))
+
+    def at(position) -> bool:
+        return bool(got) and np.allclose(
+            JointState.model_validate_json(got[-1][1]).position, position, atol=1e-3
+        )
+
+    wait_until(
+        lambda: (
+            session.put(keys.joint_targets("arm0"), target([0.3, 0.3], image_stamp=base))
+            or at([0.3, 0.3])
+        ),
+        timeout=10,
+        interval=0.05,
+        what="the arm at the newer image's target",
+    )
+    time.sleep(0.3)  # the targets still in flight arrive
+    session.put(keys.joint_targets("arm0"), target([1.1, -0.4], image_stamp=base - 0.5))
+    wait_until(
+        lambda: stats(session)["counters"].get("joint_targets_out_of_date") == 1,
+        timeout=5,
+        what="the older one counted",
+    )
+    time.sleep(0.3)
+    assert at([0.3, 0.3])  # it stayed on the newer one
+    # A target not from the camera (a trajectory's, image_stamp 0) is always taken.
+    wait_until(
+        lambda: session.put(keys.joint_targets("arm0"), target([0.6, 0.2])) or at([0.6, 0.2]),
+        timeout=10,
+        interval=0.05,
+        what="the trajectory's target",
     )
     sub.undeclare()
 
