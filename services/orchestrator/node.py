@@ -405,6 +405,8 @@ class LoopNode:
         except Exception:
             with self._drained:
                 self._in_flight -= 1
+                if instance is not None:  # never sent: it must not mark the replica behind
+                    self._unanswered.get(instance, {}).pop(query_id, None)
                 self._drained.notify_all()
             raise
 
