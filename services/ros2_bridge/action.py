@@ -29,8 +29,10 @@ goal holds its robot: a liveliness token `keys.held_by(robot, "ros_trajectory", 
 which the orchestrator and pinn watch; while one is present the loop publishes no joint targets
 for the robot, skips its detections
 (outcome `held`) and says `held_by: "ros_trajectory"` in its `LoopState`. A pre-empting goal
-declares its token before the old one's goes, so the hold has no gap; a bridge that dies takes
-its tokens with it, and the loop resumes by itself. A joint target not this action's that comes
+declares its token before the old one's goes, so the hold has no gap; a loop target already on
+its way when the goal began is not taken (sim_robot takes no loop target from an image taken
+before the last of the goal's targets arrived: `joint_targets_superseded`); a bridge that dies
+takes its tokens with it, and the loop resumes by itself. A joint target not this action's that comes
 more than `HOLD_GRACE_S` after the hold began is from a publisher that does not hold off (a tool,
 a loop that knows no holds): the goal is aborted, and new goals are *rejected* until that
 publisher has been quiet for `TRAJECTORY_IDLE_S` (1 s), unless `TRAJECTORY_OVERRIDE=true` (then

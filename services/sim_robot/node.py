@@ -3,7 +3,9 @@
     joint_targets(robot)  → the controller's target (malformed, wrong-length or non-finite ones are
                             dropped and counted; a target for another robot is ignored, and one
                             from an older camera image than the last taken is counted
-                            `joint_targets_out_of_date` and not taken)
+                            `joint_targets_out_of_date` and not taken; so is one from an image
+                            taken before the last target not from the camera arrived, counted
+                            `joint_targets_superseded`)
     joint_states(robot)   ← JointState at `joint_state_rate_hz`
     camera_image(robot)   ← raw rgb8 bytes + ImageHeader attachment at `camera_rate_hz`
     scene(robot, place|list|state|remove|appearance)  queryables on the scene's ground truth (and light)
@@ -84,6 +86,11 @@ class SimRobotNode:
         """The image stamp of the last loop target taken: the loop's targets may come from more
         than one process (pinn replicas publish them, `IKRequest.publish_target`), and one from an
         older image than the last taken is out of date."""
+        self._last_command_at = float("-inf")
+        """time.time() (this process's clock, as the images' stamps) when the last target not from
+        the camera arrived (image_stamp 0: a ROS trajectory's, a tool's). A loop target decided
+        from an image taken before it is superseded: it was on its way when a trajectory began
+        and the loop had not yet seen the trajectory's hold."""
 
     # ------------------------------------------------------------ callbacks (Zenoh threads)
 
@@ -103,8 +110,13 @@ class SimRobotNode:
             if 0 < target.image_stamp < self._last_image_stamp:
                 self.runtime.count("joint_targets_out_of_date")
                 return
+            if 0 < target.image_stamp < self._last_command_at:
+                self.runtime.count("joint_targets_superseded")
+                return
             if target.image_stamp > 0:
                 self._last_image_stamp = target.image_stamp
+            else:
+                self._last_command_at = received
             self._pending_target = list(target.position)
         self.runtime.count("joint_targets")
         self.runtime.record_latency("joint_target_transit", (received - target.stamp) * 1000.0)

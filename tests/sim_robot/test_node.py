@@ -271,6 +271,45 @@ def test_a_loop_target_from_an_older_image_than_the_last_taken_is_not_taken(sess
     sub.undeclare()
 
 
+def test_a_loop_target_from_an_image_before_the_last_command_is_superseded(session, sim_node):
+    # A ROS trajectory's first point (image_stamp 0) can meet a loop target already on its way:
+    # the loop decided it from an image taken before the trajectory began, and must not win.
+    got, sub = collect(session, keys.joint_states("arm0"))
+
+    def at(position) -> bool:
+        return bool(got) and np.allclose(
+            JointState.model_validate_json(got[-1][1]).position, position, atol=1e-3
+        )
+
+    wait_until(
+        lambda: session.put(keys.joint_targets("arm0"), target([0.6, 0.2])) or at([0.6, 0.2]),
+        timeout=10,
+        interval=0.05,
+        what="the arm at the trajectory's target",
+    )
+    before = time.time() - 1.0  # an image from before the trajectory's targets arrived
+    session.put(keys.joint_targets("arm0"), target([1.1, -0.4], image_stamp=before))
+    wait_until(
+        lambda: stats(session)["counters"].get("joint_targets_superseded") == 1,
+        timeout=5,
+        what="the loop's late target counted superseded",
+    )
+    time.sleep(0.3)
+    assert at([0.6, 0.2])  # the trajectory's target stayed
+    assert stats(session)["counters"].get("joint_targets_out_of_date", 0) == 0
+    # An image taken after the trajectory's last target is the loop's again to act on.
+    wait_until(
+        lambda: (
+            session.put(keys.joint_targets("arm0"), target([0.3, 0.3], image_stamp=time.time()))
+            or at([0.3, 0.3])
+        ),
+        timeout=10,
+        interval=0.05,
+        what="the arm at a target from a later image",
+    )
+    sub.undeclare()
+
+
 def test_a_7_joint_target_moves_the_iiwa_and_a_planar_one_is_dropped(session, client_settings):
     with node_running(client_settings, arm="kuka_iiwa"):
         states, states_sub = collect(session, keys.joint_states("arm0"))
