@@ -50,17 +50,20 @@ class SeedLibrary:
             [poses[:, :3, 3], self.weight * poses[:, :3, :3].reshape(-1, 9)], axis=1
         )
 
-    def nearest(self, targets: np.ndarray, k: int = 4) -> np.ndarray:
-        """(M, k, dof): the k library configurations nearest each target (M, 4, 4), nearest first."""
+    def nearest(self, targets: np.ndarray, k: int = 4, rows: int | None = None) -> np.ndarray:
+        """(M, k, dof): the k library configurations nearest each target (M, 4, 4), nearest first;
+        among the first `rows` only when given (the configurations are drawn independently, so
+        any prefix is itself a uniform library: a smaller one to scan)."""
         f = self._features(np.asarray(targets, dtype=float).reshape(-1, 4, 4)).astype(np.float32)
         f = np.concatenate([f, np.ones((len(f), 1), np.float32)], axis=1)
-        k = min(k, len(self.q))
+        ranking = self._ranking if rows is None else self._ranking[:, : max(1, rows)]
+        k = min(k, ranking.shape[1])
         idx = np.empty((len(f), k), dtype=np.intp)
         for start in range(0, len(f), self.CHUNK):  # bounded distance matrices (≤ 5 MB)
-            d = f[start : start + self.CHUNK] @ self._ranking
-            rows = np.arange(len(d))
+            d = f[start : start + self.CHUNK] @ ranking
+            at = np.arange(len(d))
             # k passes of argmin: for small k ~50× faster than np.argpartition here
             for j in range(k):
-                idx[start + rows, j] = best = np.argmin(d, axis=1)
-                d[rows, best] = np.inf
+                idx[start + at, j] = best = np.argmin(d, axis=1)
+                d[at, best] = np.inf
         return self.q[idx]

@@ -283,6 +283,23 @@ def test_seed_library_returns_the_nearest_configurations_first():
     )
 
 
+def test_seed_library_scans_only_its_first_rows_when_asked():
+    # One pose's lookup scans a prefix of the library (a uniform library of its own, smaller).
+    chain = bundled_chain("franka_panda")
+    library = SeedLibrary(SpatialIK(chain), size=2000, seed=3)
+    target = chain.fk(library.q[1500])  # its own configuration: beyond the prefix
+    full = library.nearest(target[None], 3)
+    assert np.array_equal(full[0, 0], library.q[1500])
+    prefix = library.nearest(target[None], 3, rows=500)
+    assert prefix.shape == (1, 3, chain.dof)
+    rows = [int(np.flatnonzero((library.q == q).all(axis=1))[0]) for q in prefix[0]]
+    assert all(r < 500 for r in rows)
+    # ... the nearest of those 500, in the library's metric
+    p, r = pose_error_norms(target, chain.fk(library.q[:500]))
+    cost = p**2 + 2 * 0.5 * (2 - 2 * np.cos(r))
+    assert rows == [int(i) for i in np.argsort(cost)[:3]]
+
+
 def test_more_seeds_are_asked_once_for_the_unsolved_poses_only():
     chain = bundled_chain("kuka_iiwa")
     ik = SpatialIK(

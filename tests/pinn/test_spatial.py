@@ -248,7 +248,9 @@ def test_every_head_is_tried_in_the_compiled_call_before_the_library(iiwa, small
     solver = SpatialSolver(small_model)
     looked_up = []
     nearest = solver.library.nearest
-    solver.library.nearest = lambda targets, k: looked_up.append(k) or nearest(targets, k)
+    solver.library.nearest = lambda targets, k, rows=None: (
+        looked_up.append(k) or nearest(targets, k, rows)
+    )
     rng = np.random.default_rng(11)
     targets = iiwa.fk(rng.uniform(iiwa.lower, iiwa.upper, (60, 7)))
     by_heads = 0

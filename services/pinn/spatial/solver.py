@@ -1,13 +1,14 @@
 """The hybrid solve: the spatial PINN's seeds refined by damped least squares within the limits.
 
-Seed order (`SpatialSolver.solve`): the head its score ranks first (the current pose before it
-when the current pose's error is already below the head's predicted one, else after all heads);
-when that fails — a hard pose, near limits or singularities — the configurations of the nearest
-poses in a `SeedLibrary` (20,000 configurations sampled from the joint space); then the other
-heads; then uniformly random configurations. With the current joints (`solve_near`, the loop's
-question) the local mode's answer leads, then the current joints. The single-pose path runs the
-networks and the first attempts compiled (`net_kernel`); the batch path runs the networks in
-torch and the attempts compiled (`ik_kernel.refine_many`).
+Seed order (`SpatialSolver.solve`): the network's heads, best-scored first (the current pose
+before them when its error is already below the best head's predicted one); when every head
+fails — a hard pose, near limits or singularities — the configurations of the nearest poses in
+a `SeedLibrary` (20,000 configurations sampled from the joint space; one pose's lookup scans
+the first 4,096), the current pose if it did not lead, then uniformly random configurations.
+The heads' attempts give up sooner than the others (`SEED_STALL_WINDOW`). With the current
+joints (`solve_near`, the loop's question) the local mode's answer leads, then the current
+joints. The single-pose path runs the networks and the first attempts compiled (`net_kernel`);
+the batch path runs the networks in torch and the attempts compiled (`ik_kernel.refine_many`).
 """
 
 from __future__ import annotations
@@ -100,6 +101,21 @@ answer). The network's heads and the current joints are near it (2–4 cm), wher
 Gauss–Newton step is the right one: 6–21 % fewer Jacobian evaluations a pose on the project's
 arms (mean over 3,000 poses), none solved fewer. The fallback's library and random seeds keep
 the default: from the mid-limit pose λ = 1e-4 took more evaluations, not fewer."""
+
+
+SEED_STALL_WINDOW = 5
+"""The compiled first pass's stall rule (`DLSOptions.stall_window`, with no λ reset): an attempt
+from a network seed whose squared error has not halved in 5 Jacobian evaluations is given up
+for the next seed. A head that converges does so in ~8 (p90 17 on the xArm6's later heads);
+one that fails ran 18–30 evaluations under the refinement's default (8, one reset), which the
+library's and the random seeds keep: from the mid-limit pose the tighter rule solved fewer.
+Hard poses' evaluations fell ×0.6 (xArm6, random 7-joint chain; 3,000 poses)."""
+
+SINGLE_LIBRARY_ROWS = 4096
+"""How many of the library's configurations one pose's lookup scans (`SeedLibrary.nearest`'s
+`rows`; a batch scans all). A single lookup comes after every head has missed, with the
+library's 1 MB of features out of the cache: 0.25 ms of a hard pose's ~0.5 in context (64 µs
+back to back); over 4,096 rows 0.10 ms, the seeds slightly farther."""
 
 
 class SpatialSolver:
@@ -249,7 +265,9 @@ class SpatialSolver:
         def then_library():
             yield from seeds[:after]
             if self.library is not None:  # reached only when those seeds failed: a hard pose
-                yield from self.library.nearest(target[None], self.library_seeds)[0]
+                yield from self.library.nearest(
+                    target[None], self.library_seeds, SINGLE_LIBRARY_ROWS
+                )[0]
             yield from seeds[after:]
 
         return self.ik.solve_checked(
@@ -259,14 +277,20 @@ class SpatialSolver:
     def kernel_arg_groups(self) -> tuple[tuple, tuple, tuple]:
         """`seed_and_solve`'s arguments that do not change between poses, in its three groups:
         the chain's arrays and limits, the network's weights and input layout, the first pass's
-        refinement options (λ from `SEED_DAMPING`), rows and library_after."""
+        refinement options (λ from `SEED_DAMPING`, the stall rule `SEED_STALL_WINDOW`), rows and
+        library_after."""
         ik, sd = self.ik, self.seeder
         chain_args = (*ik._arrays, ik.lower, ik.upper)
         net_args = (
             sd.reach, sd.position_only, *sd._packed, sd.wrist, sd.wrist_offset, sd.arm_frame,
             sd.shoulder, sd.heads, sd.mid, sd.half,
         )  # fmt: skip
-        near = replace(ik.options, damping=min(ik.options.damping, SEED_DAMPING))
+        near = replace(
+            ik.options,
+            damping=min(ik.options.damping, SEED_DAMPING),
+            stall_window=min(ik.options.stall_window, SEED_STALL_WINDOW),
+            stall_resets=0,
+        )
         solve_args = (ik._kernel_options(near, ik.projections), ik.rows, self.library_after)
         return chain_args, net_args, solve_args
 
@@ -321,7 +345,10 @@ class SpatialSolver:
         t12 = t12.copy()
         rest = list(ordered[after:].copy())
         if self.library is not None:
-            rest = list(self.library.nearest(target[None], self.library_seeds)[0]) + rest
+            rest = (
+                list(self.library.nearest(target[None], self.library_seeds, SINGLE_LIBRARY_ROWS)[0])
+                + rest
+            )
         more = ik.solve_checked(
             target, t12, rest, q_current, restarts=restarts, solutions=1, rng=rng
         )
