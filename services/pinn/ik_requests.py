@@ -10,6 +10,7 @@ the drop); an unknown `model_id` or no model deployed answer `ok: false` saying 
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -98,6 +99,8 @@ def answer(request: IKRequest, served, instance: str, cells=None) -> IKResponse:
     if refusal is not None:
         return refusal
 
+    if request.targets is not None and len(request.targets) == 1 and request.solutions == 1:
+        return _answer_point(request, solver, model_id, instance, started)
     try:
         # No lock: a solve only reads the solver's weights, and a small request must not
         # wait behind a big batch on the other thread.
@@ -128,6 +131,34 @@ def answer(request: IKRequest, served, instance: str, cells=None) -> IKResponse:
         position_error_m=position_error.tolist(),
         raw_position_error_m=np.asarray(result.raw_position_error_m, dtype=float).tolist(),
         world_targets=np.asarray(result.world_targets, dtype=float).tolist(),
+        elapsed_ms=(time.perf_counter() - started) * 1e3,
+        replica=instance,
+    )
+
+
+def _answer_point(request: IKRequest, solver, model_id, instance: str, started: float):
+    """One world target (the loop's question, and `/infer`'s commonest) in plain floats through
+    the compiled single-target solve: no array is made on the way in or out, which after a
+    frame's sleep cost more than the solve (module `services.pinn.planar.kernel`)."""
+    x, y = (float(v) for v in request.targets[0])
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise BadRequest("targets: must be finite numbers", "targets")
+    current = None
+    if request.joint_positions is not None:
+        c1, c2 = (float(v) for v in request.joint_positions)
+        if not (math.isfinite(c1) and math.isfinite(c2)):
+            raise BadRequest("current: expected finite joint positions", "joint_positions")
+        current = (c1, c2)
+    q1, q2, err, raw_err, _, reachable = solver.solve_point(x, y, current)
+    return IKResponse.model_construct(
+        ok=True,
+        error="",
+        model_id=model_id,
+        joint_positions=[[q1, q2]],
+        reachable=[reachable],
+        position_error_m=[err],
+        raw_position_error_m=[raw_err],
+        world_targets=[[x, y]],
         elapsed_ms=(time.perf_counter() - started) * 1e3,
         replica=instance,
     )

@@ -12,8 +12,9 @@ branch instead (counted in `SolveResult.fallback`; bench/results/ik_speed.md mea
 ≤ 0.02 % of random targets), so no reachable target is ever served worse than 1e-7 m. An
 unreachable target is answered for the nearest reachable point, with `reachable` false.
 
-Speed: the network runs on weights copied out of the torch module once. A single target runs in
-plain Python floats and a numpy mat-vec per layer (no torch call, no array per DLS step): ≈20 µs.
+Speed: the network runs on weights copied out of the torch module once. A single target runs
+compiled (`kernel.solve_one`: network, refinement and branch in one numba call, ≈5 µs; the same
+steps interpreted took ≈27 µs warm and ≈280 µs after the loop's frame of sleep).
 A batch runs the products through `torch.addmm` and everything else in numpy (see
 `numpy_mlp.NumpyMLP.forward` for why), in blocks of `BLOCK_ROWS` rows. Callers hold torch to one
 intra-op thread (`torch.set_num_threads(1)`; the node, the CLI and the benchmarks do): the
@@ -30,6 +31,7 @@ import numpy as np
 
 from services.kinematics.planar2r import Planar2R, wrap_angle
 from services.pinn import family
+from services.pinn.planar import kernel
 from services.pinn.planar.model import PinnIK
 from services.pinn.planar.numpy_mlp import BATCH_CHUNK, NumpyMLP
 
@@ -109,6 +111,8 @@ class HybridSolver:
         self._w0 = 0.05 * arm.l1 * arm.l2
         self._lam_max2 = (SINGULAR_DAMPING * arm.r_max) ** 2
         self._reject2 = REJECT_DAMPING * arm.r_max**2
+        self._kernel_args = self._pack_kernel()
+        self.solve_point(0.5 * (self._rmin + self._rmax), 0.0)  # compiles (or loads) the kernel
 
     # ------------------------------------------------------------ public
 
@@ -149,7 +153,46 @@ class HybridSolver:
         world = self.arm.camera_to_world(rel, np.broadcast_to(cur, rel.shape))
         return self.solve(world, cur)
 
-    # ------------------------------------------------------------ one target, plain floats
+    # ------------------------------------------------------------ one target, compiled
+
+    def _pack_kernel(self) -> tuple:
+        """`kernel.solve_one`'s parameters and the network's layers as float64 arrays: the first
+        layer (hidden, inputs + elbow), the hidden ones stacked (layers − 1, hidden, hidden), the
+        output layer (4, hidden)."""
+        p = np.zeros(kernel.N_PARAMS)
+        p[kernel.L1], p[kernel.L2] = self._l1, self._l2
+        p[kernel.R_MIN], p[kernel.R_MAX] = self._rmin, self._rmax
+        p[kernel.W0], p[kernel.LAM_MAX2], p[kernel.REJECT2] = (
+            self._w0,
+            self._lam_max2,
+            self._reject2,
+        )
+        p[kernel.TOL], p[kernel.STEPS] = self.tol, self.refine_steps
+        p[kernel.DAMPING2], p[kernel.ACCEPT] = DAMPING * DAMPING, ACCEPT_TOL_M
+        p[kernel.POLAR] = float(self.mlp.polar)
+        p[kernel.SILU] = float(self.mlp.activation != "tanh")
+        w, b = self.mlp.weights, self.mlp.biases
+        hdim = w[0].shape[0]
+        hidden_w = np.ascontiguousarray(
+            np.stack(w[1:-1]) if len(w) > 2 else np.zeros((0, hdim, hdim))
+        )
+        hidden_b = np.ascontiguousarray(np.stack(b[1:-1]) if len(b) > 2 else np.zeros((0, hdim)))
+        return (p, np.ascontiguousarray(w[0]), b[0].copy(), hidden_w, hidden_b,
+                np.ascontiguousarray(w[-1]), b[-1].copy())  # fmt: skip
+
+    def solve_point(
+        self, x: float, y: float, current: tuple[float, float] | None = None
+    ) -> tuple[float, float, float, float, bool, bool]:
+        """One world target in plain floats, compiled (`kernel.solve_one`): (q1, q2, position
+        error, the network's raw error, fallback, reachable); `current` picks the elbow. The
+        caller checks that the values are finite."""
+        c1, c2 = current if current is not None else (0.0, 0.0)
+        elbow = self._elbow_for(None if current is None else c2)
+        # floats whatever the caller passed: an int would compile the kernel again (seconds)
+        return kernel.solve_one(
+            *self._kernel_args,
+            float(x), float(y), current is not None, float(c1), float(c2), float(elbow),
+        )  # fmt: skip
 
     def _elbow_for(self, q2_current: float | None) -> int:
         if q2_current is None or len(self.branches) == 1:
@@ -157,78 +200,9 @@ class HybridSolver:
         return 1 if _wrap(q2_current) >= 0 else -1
 
     def _solve_one(self, x: float, y: float, cur: np.ndarray | None) -> SolveResult:
-        l1, l2 = self._l1, self._l2
-        r = math.hypot(x, y)
-        reachable = (self._rmin - 1e-12) <= r <= (self._rmax + 1e-12)
-        gx, gy = x, y
-        if not reachable or r > self._rmax or r < self._rmin:
-            rc = min(max(r, self._rmin), self._rmax)
-            if r > 1e-15:
-                gx, gy = x / r * rc, y / r * rc
-            else:
-                gx, gy = rc, 0.0
-            r = rc
-        c1 = c2 = None
-        if cur is not None:
-            c1, c2 = float(cur[0]), float(cur[1])
-        elbow = self._elbow_for(c2)
-        # network seed
-        phi = math.atan2(gy, gx)
-        if self.mlp.polar:
-            feats = ((2.0 * r - self._rmin - self._rmax) / (self._rmax - self._rmin),)
-        else:
-            feats = (gx / self._rmax, gy / self._rmax)
-        h = self.mlp.forward_one(feats, elbow)
-        q1 = math.atan2(h[1], h[0]) + (phi if self.mlp.polar else 0.0)
-        q2 = math.atan2(h[3], h[2])
-        ex = gx - (l1 * math.cos(q1) + l2 * math.cos(q1 + q2))
-        ey = gy - (l1 * math.sin(q1) + l2 * math.sin(q1 + q2))
-        raw_err = err = math.hypot(ex, ey)
-        # DLS refinement (see SINGULAR_DAMPING)
-        extra = 0.0
-        for _ in range(self.refine_steps):
-            if err <= self.tol:
-                break
-            s1, co1 = math.sin(q1), math.cos(q1)
-            s12, c12 = math.sin(q1 + q2), math.cos(q1 + q2)
-            j12, j22 = -l2 * s12, l2 * c12
-            j11, j21 = -l1 * s1 + j12, l1 * co1 + j22
-            w = abs(j11 * j22 - j12 * j21)
-            lam2 = (
-                DAMPING * DAMPING
-                + extra
-                + (self._lam_max2 * (1.0 - w / self._w0) ** 2 if w < self._w0 else 0.0)
-            )
-            a11 = j11 * j11 + j12 * j12 + lam2
-            a12 = j11 * j21 + j12 * j22
-            a22 = j21 * j21 + j22 * j22 + lam2
-            det = a11 * a22 - a12 * a12
-            y0 = (a22 * ex - a12 * ey) / det
-            y1 = (a11 * ey - a12 * ex) / det
-            n1, n2 = q1 + j11 * y0 + j21 * y1, q2 + j12 * y0 + j22 * y1
-            nx = gx - (l1 * math.cos(n1) + l2 * math.cos(n1 + n2))
-            ny = gy - (l1 * math.sin(n1) + l2 * math.sin(n1 + n2))
-            n_err = math.hypot(nx, ny)
-            if n_err < err:
-                q1, q2, ex, ey, err = n1, n2, nx, ny, n_err
-            else:
-                extra = max(10.0 * extra, self._reject2)
-        q1, q2 = _wrap(q1), _wrap(q2)
-        fallback = not (err <= ACCEPT_TOL_M)
-        if fallback:
-            q1, q2, err = self._closed_form_one(gx, gy, 1 if q2 >= 0 else -1)
-        if c1 is not None:
-            shift = 2.0 * math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
-            m1, m2 = _wrap(q1 + shift), _wrap(-q2)
-            if (
-                _wrap(m1 - c1) ** 2 + _wrap(m2 - c2) ** 2
-                < _wrap(q1 - c1) ** 2 + _wrap(q2 - c2) ** 2
-            ):
-                q1, q2 = m1, m2
-                err = math.hypot(
-                    gx - (l1 * math.cos(q1) + l2 * math.cos(q1 + q2)),
-                    gy - (l1 * math.sin(q1) + l2 * math.sin(q1 + q2)),
-                )
+        q1, q2, err, raw_err, fallback, reachable = self.solve_point(
+            x, y, None if cur is None else (float(cur[0]), float(cur[1]))
+        )
         return SolveResult(
             joint_positions=np.array([[q1, q2]]),
             reachable=np.array([reachable]),
@@ -237,17 +211,6 @@ class HybridSolver:
             world_targets=np.array([[x, y]]),
             fallback=np.array([fallback]),
         )
-
-    def _closed_form_one(self, x: float, y: float, elbow: int) -> tuple[float, float, float]:
-        l1, l2 = self._l1, self._l2
-        c = max(-1.0, min(1.0, (x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)))
-        q2 = elbow * math.acos(c)
-        q1 = _wrap(math.atan2(y, x) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2)))
-        err = math.hypot(
-            x - (l1 * math.cos(q1) + l2 * math.cos(q1 + q2)),
-            y - (l1 * math.sin(q1) + l2 * math.sin(q1 + q2)),
-        )
-        return q1, _wrap(q2), err
 
     # ------------------------------------------------------------ a batch, vectorised
 

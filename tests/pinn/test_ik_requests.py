@@ -1,0 +1,81 @@
+"""pinn's answer to an IK request: one planar target through the compiled path, as in a batch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from services.common.messages import IKRequest, IKResponse, TrainConfig, WorkspaceDataset
+from services.pinn import ik_requests
+from services.pinn.planar import HybridSolver, train
+
+torch.set_num_threads(1)
+
+
+class OneModel:
+    """The registry's side of `ServedModels` (not what these tests are about): one model, deployed
+    for arm0."""
+
+    def __init__(self, solver) -> None:
+        self._solver = solver
+
+    def deployed(self, robot: str) -> str | None:
+        return "m1" if robot == "arm0" else None
+
+    def solver(self, model_id: str):
+        if model_id != "m1":
+            raise KeyError(model_id)
+        return self._solver
+
+
+@pytest.fixture(scope="module")
+def served() -> OneModel:
+    config = TrainConfig(
+        dataset=WorkspaceDataset(n_train=300, n_eval=200), hidden=16, layers=2, epochs=200, seed=1
+    )
+    return OneModel(HybridSolver(train(config, make_plots=False, polish_iterations=40).model))
+
+
+@pytest.mark.parametrize("current", [None, [0.4, -1.1], [-2.0, 2.5]])
+def test_one_target_is_answered_as_the_same_target_in_a_batch(served, current) -> None:
+    arm = served.solver("m1").arm
+    other = [0.3, 0.2]
+    for target in ([0.5, 0.3], [0.2, -0.6], [arm.r_max, 0.0], [2.0, 1.0], [0.0, 0.0]):
+        one = ik_requests.answer(
+            IKRequest(robot="arm0", targets=[target], joint_positions=current), served, "r0"
+        )
+        two = ik_requests.answer(
+            IKRequest(robot="arm0", targets=[target, other], joint_positions=current), served, "r0"
+        )
+        # what goes on the bus reads back as the same answer
+        one = IKResponse.model_validate_json(one.model_dump_json())
+        assert one.ok and one.model_id == "m1" and one.replica == "r0"
+        assert one.reachable == two.reachable[:1]
+        assert one.world_targets == [target]
+        np.testing.assert_allclose(
+            arm.fk(np.asarray(one.joint_positions[0])),
+            arm.fk(np.asarray(two.joint_positions[0])),
+            atol=2e-7,
+        )
+        assert abs(one.position_error_m[0] - two.position_error_m[0]) <= 2e-7
+        if one.reachable[0]:
+            assert one.position_error_m[0] <= 1e-6
+        if current is not None:  # the same elbow as the batch chose, nearest the current pose
+            assert np.sign(one.joint_positions[0][1]) == np.sign(two.joint_positions[0][1])
+
+
+def test_a_target_for_another_robot_or_model_is_refused_on_the_one_target_path(served) -> None:
+    answer = ik_requests.answer(IKRequest(robot="arm1", targets=[[0.5, 0.3]]), served, "r0")
+    assert not answer.ok and "no model deployed" in answer.error
+    answer = ik_requests.answer(
+        IKRequest(robot="arm0", targets=[[0.5, 0.3]], model_id="m9"), served, "r0"
+    )
+    assert not answer.ok and "unknown model_id" in answer.error
+    with pytest.raises(ik_requests.BadRequest) as refused:
+        ik_requests.answer(
+            IKRequest(robot="arm0", targets=[[0.5, 0.3]], joint_positions=[0.1, 0.2, 0.3]),
+            served,
+            "r0",
+        )
+    assert refused.value.field == "joint_positions"
