@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from services.kinematics.spatial_ik import pose_error_norms
+from services.kinematics.spatial_ik import DLSOptions, pose_error_norms
 from services.kinematics.urdf import bundled_chain
 from services.pinn.spatial import (
     SpatialPinn,
@@ -425,3 +425,34 @@ def test_five_joint_arm_aims_its_tool_axis_with_the_turn_about_it_free():
     with pytest.raises(PoseRequestError) as missing:
         solve_poses(solver, [Pose(position=targets[0, :3, 3].tolist())], aim=True)
     assert missing.value.field == "poses.0.orientation"
+
+
+def test_a_requests_restarts_draw_as_a_fresh_seeded_generator_whatever_came_before():
+    """Each request's random restarts start from seed 0 (`pose_ik.SeededOnFirstDraw`, made only
+    when a restart is drawn): the same request gets the same joints after any other, and the
+    joints a generator made up front would give."""
+    from services.common.messages import Pose
+    from services.kinematics.rotations import matrix_quaternion
+    from services.pinn.spatial.pose_ik import _solve_near, pose_matrices, solve_poses
+
+    chain = bundled_chain("kuka_iiwa")
+    torch.manual_seed(0)
+    # three iterations an attempt: the head's and the library's seeds miss, restarts are drawn
+    solver = SpatialSolver(
+        SpatialPinn(chain, hidden=8, layers=1, heads=1),
+        DLSOptions(max_iterations=3),
+        library_size=20,
+    )
+    rng = np.random.default_rng(6)
+    targets = chain.fk(rng.uniform(chain.lower, chain.upper, (4, chain.dof)))
+    poses = [
+        Pose(position=t[:3, 3].tolist(), orientation=matrix_quaternion(t[:3, :3])) for t in targets
+    ]
+    first = solve_poses(solver, poses[:1])
+    solve_poses(solver, poses[1:])  # another request in between
+    again = solve_poses(solver, poses[:1])
+    np.testing.assert_array_equal(first.joint_positions, again.joint_positions)
+    target = pose_matrices(poses[:1], position_only=False)[0]  # as the request carries it
+    eager = _solve_near(solver, target, None, np.random.default_rng(0))
+    np.testing.assert_array_equal(first.joint_positions[0], eager.q)
+    assert eager.attempts > solver.seeder.heads + solver.library_seeds  # restarts were drawn

@@ -2,7 +2,7 @@
 configurations and their errors out, through a `SpatialSolver` (PINN seeds refined by damped
 least squares within the joint limits). No Zenoh here.
 
-A few poses are solved one by one (the single-pose path: numpy network, about 0.1–0.2 ms each),
+A few poses are solved one by one (the single-pose path: compiled, ~15 µs a pose when warm),
 each first from the current joints when given (a loop's next target is a small move: the answer
 must stay on the arm's current branch); more go through the vectorised batch path, where the
 current joints are tried first only where they are already closer than the network's best guess.
@@ -34,9 +34,28 @@ class PoseRequestError(ValueError):
         self.field = field
 
 
+class SeededOnFirstDraw:
+    """`np.random.default_rng(seed)` for a request's random restarts, made when first drawn
+    from: every request's restarts start from the same seed whatever came before, and the many
+    requests that need no restart do not pay for the generator (~13 µs, most of a served pose's
+    solve; many times that after a frame's sleep)."""
+
+    __slots__ = ("_rng", "_seed")
+
+    def __init__(self, seed: int) -> None:
+        self._seed = seed
+        self._rng: np.random.Generator | None = None
+
+    def uniform(self, low, high, size=None):
+        if self._rng is None:
+            self._rng = np.random.default_rng(self._seed)
+        return self._rng.uniform(low, high, size)
+
+
 def pose_matrices(poses: Sequence[Pose], position_only: bool, aim: bool = False) -> np.ndarray:
     """(N, 4, 4) homogeneous poses; a full-pose model, and an aim, need every orientation."""
-    out = np.tile(np.eye(4), (len(poses), 1, 1))
+    out = np.empty((len(poses), 4, 4))
+    out[:] = np.eye(4)  # (np.tile's copy costs ~5 µs, a served pose's solve ~15)
     for i, pose in enumerate(poses):
         out[i, :3, 3] = pose.position
         if pose.orientation is not None:
@@ -109,7 +128,7 @@ def solve_poses(
     targets = pose_matrices(poses, solver.model.position_only, aim)
     if len(targets) <= SINGLE_POSE_LIMIT:
         # One seeded random generator per request: an answer does not depend on earlier ones.
-        rng = np.random.default_rng(0)
+        rng = SeededOnFirstDraw(0)
         answers = [_solve_near(solver, t, q_current, rng) for t in targets]
         answer = PoseAnswer(
             np.array([a.q for a in answers]),
@@ -187,7 +206,7 @@ def _add_branches(solver, targets, asked, q_current, answer, k, cost, checks, ai
     answer.solutions = found
 
 
-def _solve_near(solver, target: np.ndarray, q_current: np.ndarray | None, rng: np.random.Generator):
+def _solve_near(solver, target: np.ndarray, q_current: np.ndarray | None, rng: SeededOnFirstDraw):
     """One pose, starting from the current joints when given: a redundant arm has a family of
     solutions per pose, and damped least squares from where the arm is finds one near it (small
     steps of least norm), where a network head may pick another branch of the family and send
