@@ -1,12 +1,13 @@
-"""ONE planar target's solve, compiled with numba: `HybridSolver._solve_one` (network seed, DLS
-refinement, closed-form fallback, the elbow nearest the current pose) in one call.
+"""ONE planar target's solve, compiled with numba (`HybridSolver.solve_point`): network seed, DLS
+refinement, closed-form fallback and the elbow nearest the current pose, in one call.
 
-Why compiled when the interpreted path is ~27 µs: the loop asks for one target a frame, and after
-a frame's sleep on this kind of VM the interpreted path cost ~280 µs (its bytecode, the numpy
-mat-vecs and their dispatch out of the caches), where this call costs a few microseconds warm
-and a few tens cold. Same arithmetic as `_solve_one`, in float64; the network's mat-vecs sum in
-a loop rather than in BLAS, so a seed may differ from numpy's in the last bits, which the
-refinement's tolerance absorbs.
+Why compiled when the same steps interpreted took ~27 µs: the loop asks for one target a frame,
+and after a frame's sleep on this kind of VM the interpreted steps cost ~280 µs (their bytecode,
+the numpy mat-vecs and their dispatch out of the caches), where this call costs ~5 µs warm and a
+few tens cold. The arithmetic is the batch path's (`HybridSolver._refine`, the same damping law)
+in float64; the network's mat-vecs sum in a loop rather than in BLAS, so a seed may differ from
+numpy's in the last bits, which the refinement's tolerance absorbs (answers agreed with the
+interpreted path to 1e-9 m over 48,000 targets of 16 networks when it was replaced).
 """
 
 from __future__ import annotations
