@@ -46,6 +46,7 @@ from enum import Enum
 import numpy as np
 
 from services.common import loop_targets
+from services.common.holds import Holds
 from services.common.messages import (
     Detection,
     IKRequest,
@@ -147,8 +148,8 @@ class ControlLoop:
         self._last_detection: dict[str, Detection] = {}
         self._last_target: dict[str, JointTarget] = {}
         self._last_world: dict[str, tuple[float, float]] = {}
-        self._holds: dict[str, dict[str, str]] = {}
-        """robot → hold id → holder; the robot is held while any is left."""
+        self.holds = Holds()
+        """Who holds each robot (the `held_by` tokens, applied by the node)."""
 
     # ------------------------------------------------------------ what the gateway reads (over loop/state)
 
@@ -166,18 +167,14 @@ class ControlLoop:
 
     def hold(self, robot: str, hold_id: str, holder: str) -> None:
         """`holder` drives the robot from now until `release(robot, hold_id)`."""
-        with self._lock:
-            self._holds.setdefault(robot, {})[hold_id] = holder
+        self.holds.hold(robot, hold_id, holder)
 
     def release(self, robot: str, hold_id: str) -> None:
-        with self._lock:
-            self._holds.get(robot, {}).pop(hold_id, None)
+        self.holds.release(robot, hold_id)
 
     def held_by(self, robot: str) -> str | None:
         """The holder of the robot (the first to take it of those holding it), None: the loop drives."""
-        with self._lock:
-            holders = self._holds.get(robot)
-            return next(iter(holders.values())) if holders else None
+        return self.holds.holder(robot)
 
     def goals(self, robot: str) -> GoalSnapshot:
         with self._lock:

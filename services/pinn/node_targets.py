@@ -26,6 +26,7 @@ import time
 import zenoh
 
 from services.common import keys, loop_targets
+from services.common.holds import Holds
 from services.common.messages import IKRequest, IKResponse
 from services.common.runtime import ServiceRuntime
 
@@ -39,8 +40,7 @@ class TargetPublisher:
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._last_image: dict[str, float] = {}
-        self._holds: dict[str, set[str]] = {}
-        """robot → the keys of the tokens holding it."""
+        self._holds = Holds()
         self._hold_sub = session.liveliness().declare_subscriber(
             keys.held_by(), self._on_hold, history=True
         )
@@ -54,21 +54,10 @@ class TargetPublisher:
                 entity.undeclare()
 
     def held(self, robot: str) -> bool:
-        with self._lock:
-            return bool(self._holds.get(robot))
+        return self._holds.holder(robot) is not None
 
     def _on_hold(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        parsed = keys.parse_held_by(key)
-        if parsed is None:
-            return
-        robot = parsed[0]
-        with self._lock:
-            tokens = self._holds.setdefault(robot, set())
-            if sample.kind == zenoh.SampleKind.PUT:
-                tokens.add(key)
-            else:
-                tokens.discard(key)
+        self._holds.apply(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
     def publish(
         self, request: IKRequest, response: IKResponse, received: float | None = None
