@@ -6,9 +6,10 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, Field, ValidationInfo, field_validator
+from pydantic import Field, ValidationInfo, field_validator
 
 from services.common.messages.base import (
+    FINITE,
     FiniteFloat,
     Identifier,
     Joints,
@@ -16,13 +17,12 @@ from services.common.messages.base import (
     Point2,
     Point3,
     Quaternion,
-    finite,
     unit_quaternion,
 )
 
 ObjectShape = Literal["sphere", "cube", "cylinder"]
 """What an object on the table is (`services.sim_robot.scene` says how each is built)."""
-UnitFloat = Annotated[float, AfterValidator(finite), Field(ge=0.0, le=1.0)]
+UnitFloat = Annotated[float, FINITE, Field(ge=0.0, le=1.0)]
 Color = Annotated[list[UnitFloat], Field(min_length=3, max_length=3)]
 """[r, g, b], each 0..1."""
 DEFAULT_OBJECT_COLOR = [1.0, 0.0, 0.0]
@@ -80,7 +80,7 @@ OBSTACLE_DIMENSIONS = {"box": ("size",), "sphere": ("radius",), "cylinder": ("ra
 """The dimensions each shape takes (and no other)."""
 MAX_OBSTACLES = 64
 """Obstacles one robot's cell holds at most (each costs the collision check of every solution)."""
-Extent = Annotated[float, AfterValidator(finite), Field(gt=0.0, le=10.0)]
+Extent = Annotated[float, FINITE, Field(gt=0.0, le=10.0)]
 """A size in metres: positive, at most 10 m."""
 
 
