@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 FINITE = Field(allow_inf_nan=False)
 """A float that must be finite, checked inside pydantic-core (error `finite_number`, "Input should
 be a finite number"): no Python call per number, which a Python validator cost on every float of
-every message (a loop request parsed 16 % faster)."""
+every message (a 7-joint JointState parses 11–23 % faster, a loop IKRequest 0–10 %)."""
 
 FiniteFloat = Annotated[float, FINITE]
 Point2 = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
