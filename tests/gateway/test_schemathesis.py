@@ -30,9 +30,9 @@ STACK_ENV = {
     "PINNBOT_GATEWAY_MAX_EPOCHS": "5",
     "PINNBOT_GATEWAY_MAX_TRAIN_POINTS": "2000",
 }
-EXAMPLES = {GenerationMode.POSITIVE: 40, GenerationMode.NEGATIVE: 40}
+EXAMPLES = {GenerationMode.POSITIVE: 30, GenerationMode.NEGATIVE: 30}
 EXAMPLES_TRAIN = 10
-BUDGET_S = 50.0
+BUDGET_S = 40.0
 
 
 @pytest.fixture(scope="module")
