@@ -192,8 +192,14 @@ TABLE: dict[str, Grants] = {
             keys.joint_targets(R),
         ],
         # the cells' obstacles, for IK that avoids collisions (services.pinn.cells); the holds,
-        # under which it publishes no loop target
-        subscribe=[keys.pinn_deployments(R), keys.obstacles(R), keys.held_by(R)],
+        # under which it publishes no loop target; the detections, each of which cues a
+        # rehearsal of the loop's IK query that follows it (services.pinn.warm)
+        subscribe=[
+            keys.pinn_deployments(R),
+            keys.obstacles(R),
+            keys.held_by(R),
+            keys.detections(R),
+        ],
         query=[keys.description(R), keys.scene(R, "obstacles")],  # services.pinn.fleet, cells
         queryable=[*_PINN_SERVED, *(keys.pinn_replica("*", k) for k in _PINN_SERVED)],
     ),

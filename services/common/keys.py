@@ -23,6 +23,12 @@ def detections(robot: str) -> str:
     return f"{ROOT}/robots/{robot}/detections"
 
 
+def robot_of(key: str) -> str | None:
+    """The robot of a `<root>/robots/<robot>/...` key, None for any other key."""
+    parts = key.split("/")
+    return parts[2] if len(parts) > 3 and parts[0] == ROOT and parts[1] == "robots" else None
+
+
 def joint_targets(robot: str) -> str:
     """orchestrator or pinn (the loop's, `IKRequest.publish_target`), the ROS 2 bridge (a
     trajectory's) → sim_robot: `JointTarget` publications."""

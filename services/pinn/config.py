@@ -55,6 +55,12 @@ class PinnSettings(ServiceSettings):
     every request on the API thread. Off by default: answered inline, a planar request's joints
     differed in the last bits from the same request's on the API thread (the JSON and Arrow
     paths then no longer agree bit for bit; cause not found), and no gain was measurable here."""
+    rehearse_loop: bool = Field(True)
+    """On each detection of a robot the loop is asking about, rehearse its last loop query (the
+    IK query follows the detection within a millisecond and meets warm caches:
+    `services.pinn.warm`, where the gain is measured)."""
+    rehearse_max_solve_ms: float = Field(0.5, gt=0, le=100)
+    """Loop requests whose solve took longer than this are not rehearsed."""
     path_clearance_m: float = Field(0.01, ge=0, le=0.2)
     """With `check_path` (the loop's guarded requests): how far the straight joint-space way to a
     solution stays from the table and the cell's obstacles. The arm's controller follows that way

@@ -112,7 +112,11 @@ class PinnNode:
             self.cells,
             settings.inline_api_bytes,
             targets=self.targets,
+            rehearse_max_solve_ms=settings.rehearse_max_solve_ms
+            if settings.rehearse_loop
+            else None,
         )
+        self._detection_sub: zenoh.Subscriber | None = None
         self._obstacle_sub: zenoh.Subscriber | None = None
         self._sync_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="deploy-sync")
         self._deployment_sub: zenoh.Subscriber | None = None
@@ -159,6 +163,16 @@ class PinnNode:
             keys.scene("*", "obstacles"),
             lambda reply: reply.ok is not None and self._on_obstacles(reply.ok.payload),
         )
+        if self.ik.warmer is not None:
+            # The loop's IK query follows each detection: rehearsed on the thread that brings it.
+            warmer = self.ik.warmer
+            self._detection_sub = self.session.declare_subscriber(
+                keys.detections("*"),
+                zenoh.handlers.Callback(
+                    lambda sample: warmer.cue(keys.robot_of(str(sample.key_expr)) or ""),
+                    indirect=False,
+                ),
+            )
         routes = {
             # Answered on the Zenoh thread that received the query (`indirect=False`).
             keys.PINN_IK: lambda: zenoh.handlers.Callback(self.ik.on_loop, indirect=False),
@@ -236,11 +250,11 @@ class PinnNode:
             with contextlib.suppress(Exception):  # the session may already be closing
                 q.undeclare()
         self._queryables.clear()
-        for sub in (self._deployment_sub, self._obstacle_sub):
+        for sub in (self._deployment_sub, self._obstacle_sub, self._detection_sub):
             if sub is not None:
                 with contextlib.suppress(Exception):  # the session may already be closing
                     sub.undeclare()
-        self._deployment_sub = self._obstacle_sub = None
+        self._deployment_sub = self._obstacle_sub = self._detection_sub = None
         self.descriptions.stop()
         self.ik.close()
         self.targets.close()

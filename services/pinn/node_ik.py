@@ -9,7 +9,9 @@ never stands between the loop and its answer (small ones on Zenoh's thread too w
 naming the field and is counted as dropped (`ik`). What the answer is comes from
 `services.pinn.ik_requests` (no Zenoh); this module is the transport around it. A loop query
 that asks for it (`IKRequest.publish_target`) has its joint target put on the bus before the
-reply (`services.pinn.node_targets`).
+reply (`services.pinn.node_targets`). Each small loop query is also remembered, after its
+reply, by `services.pinn.warm.LoopWarmer`: when the robot's next detection is published, the
+node rehearses it (`rehearse`), so that the query that follows meets warm caches.
 
 Binary batches (`services.common.ik_wire`, what the gateway sends for an Arrow `POST /infer`)
 come on `PINN_IK_API` too, told apart by their first bytes (`ik_wire.MAGIC`): decoded into numpy
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -37,6 +40,7 @@ from services.pinn import ik_requests
 from services.pinn.ik_requests import BadRequest
 from services.pinn.node_targets import TargetPublisher
 from services.pinn.serving import ServedModels
+from services.pinn.warm import LoopWarmer
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +60,7 @@ class IKQueries:
         cells=None,
         inline_api_bytes: int = 0,
         targets: TargetPublisher | None = None,
+        rehearse_max_solve_ms: float | None = None,
     ) -> None:
         self.served = served
         self.targets = targets
@@ -73,6 +78,15 @@ class IKQueries:
         self._api_pool = ThreadPoolExecutor(
             max_workers=1, thread_name_prefix="ik-api", initializer=normal_thread
         )
+        self._answered = threading.local()
+        """(robot, solve ms or None) of the loop query this thread answered last."""
+        self.warmer = (
+            LoopWarmer(self.rehearse, rehearse_max_solve_ms)
+            if rehearse_max_solve_ms is not None
+            else None
+        )
+        """Rehearses a robot's last loop query when its next detection is published (the node
+        feeds it the detections); None: no rehearsals."""
 
     def close(self) -> None:
         """Finish the answer in progress on each thread; the queued ones are dropped."""
@@ -89,7 +103,11 @@ class IKQueries:
         except Exception:  # noqa: BLE001
             raw = b"\xff"  # unreadable: answered as malformed below
         if len(raw) <= INLINE_IK_BYTES:
+            self._answered.last = None
             self._reply(query, raw, received=received)
+            last = self._answered.last
+            if self.warmer is not None and last is not None:  # after the reply: off its path
+                self.warmer.arrived(last[0], raw, received, last[1])
             return
         try:
             self._batch_pool.submit(self._reply, query, raw, True)
@@ -169,12 +187,26 @@ class IKQueries:
             self.runtime.record_latency("ik_solve", response.elapsed_ms)
         else:
             self.runtime.count("ik_refused")
+        if loop:
+            cheap = response.ok and not request.avoid_collisions
+            self._answered.last = (request.robot, response.elapsed_ms if cheap else None)
         if loop and request.publish_target:
             if self.targets is None:
                 response.withheld = loop_targets.UNPUBLISHED
             else:
                 self.targets.publish(request, response, received)
         return response
+
+    def rehearse(self, raw: bytes) -> None:
+        """The loop's answer to `raw` (a request answered before) with nothing published,
+        counted or remembered: what `LoopWarmer` runs so that the next query meets warm caches.
+        Only the rehearsals themselves are counted (`ik_rehearsals`)."""
+        self.runtime.count("ik_rehearsals")
+        request = IKRequest.model_validate_json(raw)
+        response = ik_requests.answer(request, self.served, self.instance, self.cells)
+        if request.publish_target and self.targets is not None:
+            self.targets.rehearse(request, response)
+        response.model_dump_json().encode()
 
     def answer_binary(self, raw: bytes) -> bytes | IKResponse:
         """A binary batch's answer (`ik_wire` bytes), or the refusal as an `IKResponse`."""

@@ -87,6 +87,13 @@ class TargetPublisher:
         if received is not None:
             self.runtime.record_latency("loop_target_out", (time.perf_counter() - received) * 1e3)
 
+    def rehearse(self, request: IKRequest, response: IKResponse) -> None:
+        """What `publish` runs up to the put, with nothing put or remembered
+        (`services.pinn.warm`)."""
+        loop_targets.withheld(request, response)
+        self.held(request.robot)
+        loop_targets.joint_target(request, response, time.time()).model_dump_json().encode()
+
     def _publisher(self, robot: str) -> zenoh.Publisher:
         with self._lock:
             publisher = self._publishers.get(robot)

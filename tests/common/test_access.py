@@ -15,7 +15,7 @@ from services.common.access import OBSERVER, ROUTER, TABLE, acl_config, allowed,
 from tests.conftest import ROOT
 
 COLUMNS = ("put", "subscribe", "query", "queryable", "liveliness")
-NOT_KEYS = {"ROOT", "DEFAULT_ROBOT", "SERVICES", "parse_held_by"}
+NOT_KEYS = {"ROOT", "DEFAULT_ROBOT", "SERVICES", "parse_held_by", "robot_of"}
 _USE = re.compile(r"(?<![\w.])keys\.([A-Za-z_]\w*)(\(\))?")
 
 

@@ -170,3 +170,39 @@ def test_a_publish_request_without_what_it_needs_is_refused_naming_it(
     assert not answer.ok and field in answer.error
     assert runtime.drops.snapshot().get("ik", 0) == before + 1
     assert seen.none_within(0.2)
+
+
+def test_a_detection_after_a_loop_query_rehearses_it_and_publishes_nothing(
+    node,  # noqa: F811
+    session,
+    targets,
+):
+    """The detection that precedes the loop's next query cues a rehearsal of the last one
+    (`services.pinn.warm`), which publishes, counts and remembers nothing: one target per query,
+    the request count up by the queries only, the next query answered and published as ever."""
+    _pinn, runtime, _ids = node
+    robot, seen = targets
+    before = runtime.stats().counters
+    queries = 0
+    # A detection cues a rehearsal within 0.1 s of the robot's last query: on a loaded machine
+    # the first try may come later than that.
+    while runtime.stats().counters.get("ik_rehearsals", 0) == before.get("ik_rehearsals", 0):
+        assert queries < 5, "no rehearsal after five queries, each followed by a detection"
+        assert ik(session, loop_request(robot)).published_stamp is not None
+        queries += 1
+        session.put(keys.detections(robot), b"{}")
+        session.put(keys.detections("no-such-robot"), b"{}")  # nothing to rehearse for it
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline and runtime.stats().counters.get(
+            "ik_rehearsals", 0
+        ) == before.get("ik_rehearsals", 0):
+            time.sleep(0.01)
+    after = runtime.stats().counters
+    assert after["ik_rehearsals"] - before.get("ik_rehearsals", 0) == 1
+    assert after["ik_requests"] - before["ik_requests"] == queries
+    assert after["loop_targets"] - before["loop_targets"] == queries
+    for _ in range(queries):
+        seen.get()
+    assert seen.none_within(0.3), "a rehearsal published a target"
+    answer = ik(session, loop_request(robot))
+    assert answer.published_stamp is not None and seen.get().stamp == answer.published_stamp
