@@ -36,6 +36,12 @@ from collections.abc import Callable
 CUE_RECENT_S = 0.1
 """A detection cues a rehearsal only for a robot the loop asked about within this (s): three
 frames after the object left the view the rehearsals stop."""
+STILL_WARM_S = 0.005
+"""Nor when a query came less than this ago (s): queries that close (a client at 1 kHz) keep the
+path warm themselves, and a rehearsal would only take a turn from them. Not a measured gain:
+under `bench.soak`'s 1 kHz queries, at its capacity on a slow day, two runs with rehearsals had
+a p50 of 5.2 and 7.3 ms, two without 4.2 and 2.9, and one with this rule (so no rehearsal
+there at all) 13.7 ms."""
 
 
 class LoopWarmer:
@@ -66,10 +72,10 @@ class LoopWarmer:
     def cue(self, robot: str) -> None:
         """A detection for `robot` was published: its loop query follows within a millisecond,
         so the last one is rehearsed here and now, if the loop has been asking for the robot
-        and that request was cheap."""
+        (but not so recently that the path is still warm) and that request was cheap."""
         with self._lock:
             at, raw = self._last.get(robot, (None, None))
-        if raw is None or at is None or self._clock() - at > CUE_RECENT_S:
+        if raw is None or at is None or not STILL_WARM_S <= self._clock() - at <= CUE_RECENT_S:
             return
         with contextlib.suppress(Exception):  # a rehearsal never fails the caller
             self._rehearse(raw)

@@ -184,12 +184,13 @@ def test_a_detection_after_a_loop_query_rehearses_it_and_publishes_nothing(
     robot, seen = targets
     before = runtime.stats().counters
     queries = 0
-    # A detection cues a rehearsal within 0.1 s of the robot's last query: on a loaded machine
-    # the first try may come later than that.
+    # A detection cues a rehearsal from 5 ms to 0.1 s after the robot's last query: on a loaded
+    # machine the first try may come later than that.
     while runtime.stats().counters.get("ik_rehearsals", 0) == before.get("ik_rehearsals", 0):
         assert queries < 5, "no rehearsal after five queries, each followed by a detection"
         assert ik(session, loop_request(robot)).published_stamp is not None
         queries += 1
+        time.sleep(0.02)  # as a camera's next frame: the path has had time to go cold
         session.put(keys.detections(robot), b"{}")
         session.put(keys.detections("no-such-robot"), b"{}")  # nothing to rehearse for it
         deadline = time.monotonic() + 1.0
