@@ -19,7 +19,8 @@ def camera_image(robot: str) -> str:
 
 
 def detections(robot: str) -> str:
-    """perception → orchestrator: `Detection` publications, one per image."""
+    """perception → orchestrator (the loop) and pinn (each cues a rehearsal of the loop's IK
+    query, `services.pinn.warm`): `Detection` publications, one per image."""
     return f"{ROOT}/robots/{robot}/detections"
 
 
