@@ -192,6 +192,10 @@ def arm(processes, router_endpoint, session):
         stop()
 
 
+LAG_S = 0.3
+"""How far behind (or ahead of) a trajectory's timing the sim's arm may be in a test."""
+
+
 def test_a_trajectory_moves_the_sim_arm_through_its_points(arm) -> None:
     _, states, client = arm
     start = np.asarray(states[-1].position)
@@ -203,10 +207,18 @@ def test_a_trajectory_moves_the_sim_arm_through_its_points(arm) -> None:
     assert body.status == 4 and body.result.error_code == 0, body.result.error_string  # SUCCEEDED
     final = np.asarray(states[-1].position)
     assert np.max(np.abs(final - [0.5, 1.2])) <= 0.02
-    # followed the points: at each point's time the arm was near it
+    # Followed the points: at each point's time the arm was on the way through them, within
+    # LAG_S of where the trajectory puts it then. Not closer in time: on a loaded machine the
+    # sim's steps fall behind the wall clock (0.2 s seen in CI, a render taking 58 ms). How
+    # closely it follows on a machine that keeps up: the serial tier's test_e2e_loop_hold.py.
+    times = [0.0] + [t for t, _ in points]
+    path = np.array([start] + [p for _, p in points], dtype=float)
     for t, p in points[1:]:
         near = min(states, key=lambda s: abs(s.stamp - (began + t)))
-        assert np.max(np.abs(np.asarray(near.position) - p)) < 0.15, (t, near.position, p)
+        around = np.linspace(max(0.0, t - LAG_S), min(times[-1], t + LAG_S), 61)
+        expected = np.stack([np.interp(around, times, path[:, j]) for j in range(2)], axis=1)
+        off = np.min(np.max(np.abs(expected - np.asarray(near.position)), axis=1))
+        assert off < 0.15, (t, near.position, p, off)
     feedback = client.feedback.get(timeout=1)
     assert list(feedback.feedback.joint_names) == ["joint1", "joint2"]
     assert bytes(feedback.goal_id.uuid) == bytes(gid.uuid)
