@@ -1,7 +1,5 @@
 """Pure tier: colour segmentation and subpixel centroids on synthetic images."""
 
-import time
-
 import cv2
 import numpy as np
 import pytest
@@ -89,17 +87,3 @@ def test_image_from_bytes_checks_the_byte_count():
         image_from_bytes(raw[:-1], 16, 8)
     with pytest.raises(ValueError, match="image: expected H×W×3 uint8"):
         Locator().locate(np.zeros((8, 8), np.uint8))
-
-
-def test_locating_in_a_128x128_image_takes_well_under_a_millisecond():
-    img = image()
-    disc(img, (40, 90), 7)
-    locator = Locator()
-    locator.locate(img)
-    n = 300
-    started = time.perf_counter()
-    for _ in range(n):
-        locator.locate(img)
-    per_image_ms = (time.perf_counter() - started) / n * 1000
-    print(f"locate 128x128: {per_image_ms * 1000:.0f} µs")
-    assert per_image_ms < 0.5

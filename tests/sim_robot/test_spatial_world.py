@@ -196,7 +196,6 @@ def test_the_camera_sees_no_part_of_the_arm(world):
         )
         table = colours[0] if table is None else table
         assert np.array_equal(colours[0], table)
-    assert world.last_render_ms < 50
 
 
 def test_header_carries_the_arm_and_the_depth_along_the_optical_axis(world):

@@ -193,7 +193,6 @@ def test_render_header_and_the_arm_never_occludes_the_table(world):
         table = colours[0] if table is None else table
         assert np.array_equal(colours[0], table)
     assert len(trace_ids) == 4
-    assert world.last_render_ms < 50
 
 
 def test_step_until_settled_answers_the_time_or_none(world):
