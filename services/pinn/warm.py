@@ -13,7 +13,8 @@ spinning before the query: 441 µs), nor did the guest's halt polling
 The moment to rehearse is known without guessing: perception publishes a detection, the
 orchestrator turns it into the IK query, and that query reaches pinn about half a millisecond
 later. So pinn subscribes to the detections too, and on each one for a robot the loop has been
-asking about (a query within `CUE_RECENT_S`) it runs the robot's last loop request once, right on
+asking about (its last query between `STILL_WARM_S` and `CUE_RECENT_S` ago) it runs the robot's
+last loop request once, right on
 the Zenoh thread that delivered the detection: the same parse, solve and target JSON, with
 nothing published, counted or remembered (`IKQueries.rehearse`). Only requests whose solve was
 cheap (`max_solve_ms`) are rehearsed: there the cold start is most of the cost.
