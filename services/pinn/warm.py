@@ -14,10 +14,10 @@ The moment to rehearse is known without guessing: perception publishes a detecti
 orchestrator turns it into the IK query, and that query reaches pinn about half a millisecond
 later. So pinn subscribes to the detections too, and on each one for a robot the loop has been
 asking about (its last query between `STILL_WARM_S` and `CUE_RECENT_S` ago) it runs the robot's
-last loop request once, right on
-the Zenoh thread that delivered the detection: the same parse, solve and target JSON, with
-nothing published, counted or remembered (`IKQueries.rehearse`). Only requests whose solve was
-cheap (`max_solve_ms`) are rehearsed: there the cold start is most of the cost.
+last loop request once, right on the Zenoh thread that delivered the detection: the same parse,
+solve and target JSON, with nothing published, counted or remembered (`IKQueries.rehearse`).
+Only requests whose solve was cheap (`max_solve_ms`) are rehearsed: there the cold start is most
+of the cost.
 
 Measured with `bench.loop` (planar arm, 7 alternated runs of each, medians): the query sent →
 pinn's target on the bus 0.82 → 0.64 ms, pinn's own part 0.44 → 0.29 ms, end to end p50 2.75 →
