@@ -64,6 +64,11 @@ RESTARTS = 128
 by a pose the seeds miss. A random six-joint chain's 10,000 poses from the mid-limit seed: 31
 unsolved with 48, 3 with 128 (8 ms each), 2 with 256 (16 ms)."""
 
+RESTART_CHUNK = 8
+"""A single-pose solve's random restarts are drawn and tried this many at a time, in one compiled
+call (`solve_flat`): a Python-level call per attempt cost ~3–5 µs of an attempt's ~25–45 µs. Few
+enough that a pose the first restarts solve does not pay for drawing many."""
+
 
 class SpatialIK:
     """Damped least squares IK for one `SerialChain`, within its joint limits."""
@@ -205,6 +210,13 @@ class SpatialIK:
         """`solve` for a target already validated, with its flat form (`pose_flat` or
         `kernel_layout.checked_flat`'s; callers that also use the flat form, like the PINN's
         hybrid solve, skip a second validation)."""
+        if solutions == 1:  # the first converged: no need to compare solutions in Python
+            seeds = np.asarray(list(seeds), dtype=float)
+            if seeds.size == 0:
+                seeds = seeds.reshape(0, self.dof)
+            if seeds.ndim != 2 or seeds.shape[1] != self.dof:
+                raise ValueError(f"seeds: expected rows of {self.dof} joints, got {seeds.shape}")
+            return self.solve_flat(np.asarray(flat, dtype=float), seeds, restarts, rng)
         current = None if q_current is None else [float(v) for v in q_current]
         found: list[tuple] = []
         best = None
@@ -241,6 +253,41 @@ class SpatialIK:
         if self.rows == 3:
             er = self._orientation_error(target, q)
         return IKSolution(np.array(q), ok, ep, er, iterations, attempts)
+
+    def solve_flat(self, target12: np.ndarray, seeds: np.ndarray, restarts: int, rng) -> IKSolution:
+        """The first converged attempt for a target in flat form: from `seeds` (K, dof) in
+        order, then up to `restarts` uniformly random configurations (`RESTART_CHUNK` drawn at a
+        time from `rng`), each group in one compiled call (`first_converged`); when none
+        converges, the lowest-error attempt with `ok` False."""
+        best: IKSolution | None = None
+        best_cost = np.inf
+        iterations = attempts = 0
+        group, left = seeds, restarts
+        generator = rng
+        while True:
+            if len(group):
+                s = self.first_converged(target12, group)
+                iterations += s.iterations
+                attempts += s.attempts
+                if s.ok:
+                    best = s
+                    break
+                # ranked by the error solved for (a position-only solve reports the
+                # orientation's too, which it does not try to lower)
+                cost = s.position_error + (s.orientation_error if self.rows != 3 else 0.0)
+                if cost < best_cost:
+                    best, best_cost = s, cost
+            if left <= 0:
+                break
+            if generator is None:
+                generator = np.random.default_rng()
+            m = min(RESTART_CHUNK, left)
+            left -= m
+            group = generator.uniform(self.lower, self.upper, (m, self.dof))
+        if best is None:
+            raise ValueError("seeds: nothing to start from (no seeds and restarts = 0)")
+        best.iterations, best.attempts = iterations, attempts
+        return best
 
     def flat_cost(self, flat, q) -> float:
         """|e|² at q (clamped into the limits) for a target in flat form (`pose_flat`)."""

@@ -232,6 +232,41 @@ def test_solution_nearest_the_current_pose_is_chosen():
     assert nearest.attempts == 2
 
 
+def test_one_solution_is_the_first_converged_of_the_seeds_then_the_restarts_in_order():
+    """`solve` for one solution tries the seeds, then restarts drawn `RESTART_CHUNK` at a time
+    from the generator, in that order, and answers the first that converges: what one attempt
+    after another from the same configurations answers."""
+    from services.kinematics.spatial_ik import RESTART_CHUNK
+
+    chain = bundled_chain("kuka_iiwa")
+    ik = SpatialIK(chain, DLSOptions(max_iterations=6))  # most attempts fail: restarts run
+    target = chain.fk(np.array([2.5, 1.8, -2.5, -1.9, 2.6, 1.9, -2.8]))  # near the limits
+    seeds = [chain.lower * 0.9, chain.upper * 0.9]
+    solved = ik.solve(target, seeds, restarts=40, rng=np.random.default_rng(1))
+    draws = np.random.default_rng(1)
+    tried = list(seeds)
+    for _ in range(40 // RESTART_CHUNK):
+        tried += list(draws.uniform(ik.lower, ik.upper, (RESTART_CHUNK, ik.dof)))
+    flat = flat_targets(target[None])[0]
+    for k, q0 in enumerate(tried, start=1):
+        q, ok, _, _, _ = ik._refine(flat, q0)
+        if ok:
+            break
+    assert ok, "no attempt of the 42 converged: the target is too hard for this test"
+    assert k > len(seeds) + RESTART_CHUNK  # restarts were drawn, more than one group
+    assert solved.ok and solved.attempts == k
+    np.testing.assert_array_equal(solved.q, q)
+    # nothing converges: the lowest-error attempt, every attempt counted
+    missed = ik.solve(target, seeds, restarts=3, rng=np.random.default_rng(1))
+    assert not missed.ok and missed.attempts == 5
+    errors = [ik._refine(flat, q0)[2] + ik._refine(flat, q0)[3] for q0 in tried[:5]]
+    assert missed.position_error + missed.orientation_error == pytest.approx(min(errors))
+    with pytest.raises(ValueError, match="seeds"):
+        ik.solve(target, [], restarts=0)
+    with pytest.raises(ValueError, match="seeds"):
+        ik.solve(target, [np.zeros(3)], restarts=0)  # a seed of the wrong length
+
+
 def test_position_only_reaches_position_and_leaves_orientation():
     chain = bundled_chain("franka_panda")
     ik = SpatialIK(chain, DLSOptions(position_only=True))
@@ -281,6 +316,20 @@ def test_seed_library_returns_the_nearest_configurations_first():
     assert not np.allclose(
         default.q[0], np.random.default_rng(0).uniform(chain.lower, chain.upper, chain.dof)
     )
+
+
+def test_seed_library_looks_up_one_target_as_it_looks_up_many():
+    # Up to ONE_BY_ONE targets go through the compiled single-target pass, more through matrix
+    # products: the same configurations, in the same order.
+    chain = bundled_chain("kuka_iiwa")
+    library = SeedLibrary(SpatialIK(chain), size=5000, seed=4)
+    rng = np.random.default_rng(2)
+    targets = chain.fk(rng.uniform(chain.lower, chain.upper, (40, chain.dof)))
+    assert len(targets) > library.ONE_BY_ONE
+    many = library.nearest(targets, 16, rows=3000)
+    one_by_one = np.stack([library.nearest(t[None], 16, rows=3000)[0] for t in targets])
+    np.testing.assert_array_equal(one_by_one, many)
+    assert library.nearest(targets[:1], 50_000).shape == (1, 5000, chain.dof)  # k capped
 
 
 def test_seed_library_scans_only_its_first_rows_when_asked():

@@ -3,8 +3,8 @@
 Seed order (`SpatialSolver.solve`): the network's heads, best-scored first (the current pose
 before them when its error is already below the best head's predicted one); when every head
 fails — a hard pose, near limits or singularities — the configurations of the nearest poses in
-a `SeedLibrary` (20,000 configurations sampled from the joint space; one pose's lookup scans
-the first 4,096), the current pose if it did not lead, then uniformly random configurations.
+a `SeedLibrary` (20,000 configurations sampled from the joint space; one pose's lookup finds
+the 16 nearest among the first 4,096), the current pose if it did not lead, then uniformly random configurations.
 The heads' attempts give up sooner than the others (`SEED_STALL_WINDOW`). With the current
 joints (`solve_near`, the loop's question) the local mode's answer leads, then the current
 joints. The single-pose path runs the networks and the first attempts compiled (`net_kernel`);
@@ -114,8 +114,9 @@ Hard poses' evaluations fell ×0.6 (xArm6, random 7-joint chain; 3,000 poses).""
 SINGLE_LIBRARY_ROWS = 4096
 """How many of the library's configurations one pose's lookup scans (`SeedLibrary.nearest`'s
 `rows`; a batch scans all). A single lookup comes after every head has missed, with the
-library's 1 MB of features out of the cache: 0.25 ms of a hard pose's ~0.5 in context (64 µs
-back to back); over 4,096 rows 0.10 ms, the seeds slightly farther."""
+library's 1 MB of features out of the cache. In numpy that was 0.25 ms of a hard pose's ~0.5 in
+context, 0.10 ms over 4,096 rows; compiled (`seed_library.nearest_rows`) 4,096 rows take ~20 µs in
+context and all 20,000 ~70 µs, with no lower p99 for the farther seeds (random six-joint chain)."""
 
 
 class SpatialSolver:
@@ -128,7 +129,7 @@ class SpatialSolver:
         model: SpatialPinn,
         options: DLSOptions | None = None,
         library_size: int = 20_000,
-        library_seeds: int = 4,
+        library_seeds: int = 16,
         library_after: int | None = None,
         batch_threads: int = 1,
     ) -> None:
@@ -140,6 +141,10 @@ class SpatialSolver:
         self.ik = SpatialIK(model.chain, opts)
         self.seeder = model.numpy_seeder()
         self.library = SeedLibrary(self.ik, library_size) if library_size else None
+        # 16 nearest-pose seeds before the random restarts (4 until the lookup was compiled, when
+        # 16 cost ~95 µs to find): a random six-joint chain's 10,000 poses (same model, same
+        # run) p99 0.53 → 0.34 ms, ×0.59 → ×0.42 against the refinement from the mid-limit
+        # pose; the xArm6's, the random 7-joint chain's and the six-axis arm's within ±0.03.
         self.library_seeds = library_seeds
         # The library's seeds come after this many of the network's (None: after every head).
         # All of them first, in the compiled call: a hard pose's second head costs ~1 µs an
