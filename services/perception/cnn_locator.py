@@ -66,6 +66,13 @@ class CnnLocator:
         else:
             raise ValueError(f"runtime: onnxruntime or torch, not {runtime!r}")
 
+    oversized = 0
+    """As `Locator.oversized`, always 0: the network was trained to tell the objects from the rest
+    of the scene, so no blob is left out for its size (`largest_area_px`)."""
+
+    def largest_area_px(self, intrinsics) -> float:
+        return math.inf
+
     def maps(self, rgb: np.ndarray) -> np.ndarray:
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise ValueError(f"image: expected H×W×3 uint8, got {rgb.shape} {rgb.dtype}")

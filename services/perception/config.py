@@ -41,7 +41,9 @@ class PerceptionSettings(ServiceSettings):
     cnn_runtime: Literal["onnxruntime", "torch"] = "onnxruntime"
     """onnxruntime ran the network 2-3× faster than torch on this CPU (bench.perception)."""
     object_radius_m: float = Field(0.02, gt=0.002, le=0.2)
-    """The objects' radius (sim_robot's `object_radius_m`): the CNN's nominal area and partial flag."""
+    """The objects' radius (sim_robot's `object_radius_m`): the CNN's nominal area and partial flag,
+    and the blob locator's largest object (a blob above `locator.OVERSIZE_AREA` times its area
+    seen from the camera's depth is not one, e.g. a link of the arm in the object's colour)."""
     hue_ranges: Annotated[list[HueRange], Field(min_length=1, max_length=8)] = [[0, 10], [170, 179]]
     """OpenCV hue bounds (0..179) of the object colour, JSON in the environment; red wraps, so two."""
     saturation_min: int = Field(120, ge=0, le=255)

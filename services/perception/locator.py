@@ -2,6 +2,9 @@
 
 Defined answers: no object → an empty list; several → all of them, largest first; an object cut
 by the image border → reported with `partial=True` (its centroid is the visible part's, so biased).
+Given the objects' size (`Locator(object_radius_m=...)`), a blob of the colour far larger than an
+object can look from the camera's depth is not one (`OVERSIZE_AREA`): a part of the arm itself in
+that colour, as the xArm6's red links are in view when it looks down near its base.
 
 Each blob is an outer contour of the colour mask; its centroid is the ratio of first to zeroth
 image moments (m10/m00, m01/m00) over the blob's pixels (the contour's filled interior, less any
@@ -13,6 +16,7 @@ answers the same numbers, took 110 µs on a 128×128 image here.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -52,10 +56,27 @@ class Blob:
     """(u, v, width, height) in pixels."""
 
 
+OVERSIZE_AREA = 4.0
+"""A blob above this many times an object's area as seen straight down from the camera's depth
+(π (r fx / depth)(r fy / depth); the largest of the scene's shapes covers about that much) is not
+an object. The margin covers an object nearer the camera in an oblique view (twice as large
+across). Taken for an object, such a blob — the arm's own link — would be the loop's next goal
+once the real one is reached, and the camera would chase the arm that carries it."""
+
+
 class Locator:
-    def __init__(self, colour: ColourRange | None = None, min_area_px: float = 4.0) -> None:
+    def __init__(
+        self,
+        colour: ColourRange | None = None,
+        min_area_px: float = 4.0,
+        object_radius_m: float | None = None,
+    ) -> None:
         self.colour = colour or ColourRange()
         self.min_area_px = min_area_px
+        self.object_radius_m = object_radius_m
+        """The objects' radius (m), for `OVERSIZE_AREA`; None: blobs of any size are objects."""
+        self.oversized = 0
+        """Blobs left out by `detect` for their size, since this locator was made."""
         self._bounds = [
             (
                 np.array([lo, self.colour.saturation_min, self.colour.value_min], np.uint8),
@@ -74,6 +95,13 @@ class Locator:
         for lo, hi in self._bounds[1:]:
             mask |= cv2.inRange(hsv, lo, hi)
         return mask
+
+    def largest_area_px(self, intrinsics) -> float:
+        """The area above which a blob is not an object, for a camera with these intrinsics."""
+        if self.object_radius_m is None:
+            return math.inf
+        r = self.object_radius_m / intrinsics.depth
+        return OVERSIZE_AREA * math.pi * (r * intrinsics.fx) * (r * intrinsics.fy)
 
     def locate(self, rgb: np.ndarray) -> list[Blob]:
         """Every blob of at least `min_area_px` pixels, largest first."""
@@ -120,6 +148,10 @@ def detect(rgb: np.ndarray, header: ImageHeader, locator: Locator, received: flo
             f"image: shape {rgb.shape} does not match the header's {intrinsics.width}×{intrinsics.height_px}"
         )
     blobs = locator.locate(rgb)
+    if blobs and blobs[0].area_px > (largest := locator.largest_area_px(intrinsics)):
+        kept = [b for b in blobs if b.area_px <= largest]
+        locator.oversized += len(blobs) - len(kept)
+        blobs = kept
     objects = []
     if blobs:
         positions = back_project(np.array([b.pixel for b in blobs]), intrinsics)

@@ -69,8 +69,11 @@ class PerceptionNode:
                 self.runtime.drops.drop(KIND, str(exc))
                 return
             started = time.perf_counter()
+            oversized = self.locator.oversized
             detection = detect(rgb, header, self.locator, received)
             detect_ms = (time.perf_counter() - started) * 1000.0
+            if self.locator.oversized != oversized:
+                self.runtime.count("blobs_oversized", self.locator.oversized - oversized)
             if self.publisher is not None:
                 self.publisher.put(encode(detection))
             self.runtime.count("detections")
@@ -147,7 +150,7 @@ def locator_for(settings: PerceptionSettings, locator_id: str | None = None):
     """The locator `settings.locator` names; for `cnn` the stored one `locator_id` (default: the
     current one; LookupError when none is stored, ValueError when it does not match its JSON)."""
     if settings.locator == "blob":
-        return Locator(settings.colour_range(), settings.min_area_px)
+        return Locator(settings.colour_range(), settings.min_area_px, settings.object_radius_m)
     # torch and onnxruntime: only when needed
     from services.perception.cnn_locator import CnnLocator
 

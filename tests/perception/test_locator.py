@@ -4,8 +4,15 @@ import cv2
 import numpy as np
 import pytest
 
+from services.common.messages import CameraIntrinsics, ImageHeader
 from services.perception.config import PerceptionSettings
-from services.perception.locator import ColourRange, Locator, image_from_bytes
+from services.perception.locator import (
+    OVERSIZE_AREA,
+    ColourRange,
+    Locator,
+    detect,
+    image_from_bytes,
+)
 
 TABLE = (198, 198, 194)
 
@@ -55,6 +62,36 @@ def test_partly_visible_object_is_reported_as_partial():
     blobs = Locator().locate(img)
     assert [b.partial for b in blobs] == [False, True]
     assert blobs[1].pixel[0] > 2.0  # the visible part's centroid lies inside the image
+
+
+def test_a_blob_far_larger_than_an_object_can_look_is_not_one():
+    # 110 px focal length at 0.35 m: a 2 cm object is a disc of ~6.3 px radius (126 px).
+    k = CameraIntrinsics(width=128, height_px=128, fx=110.0, fy=110.0, cx=63.5, cy=63.5, depth=0.35)
+    header = ImageHeader(
+        stamp=1.0,
+        render_started=0.99,
+        trace_id="t1",
+        robot="arm0",
+        joint_position=[0.0],
+        intrinsics=k,
+    )
+    img = image()
+    disc(img, (40.0, 40.0), 6.3)  # the object
+    disc(img, (60.0, 64.0), 6.3 * 1.9)  # nearer the camera in an oblique view: still an object
+    cv2.rectangle(img, (80, 70), (127, 127), (217, 48, 54), -1)  # an arm's red link, 48 × 58 px
+    sized = Locator(object_radius_m=0.02)
+    assert sized.largest_area_px(k) == pytest.approx(
+        OVERSIZE_AREA * np.pi * (0.02 * 110 / 0.35) ** 2
+    )
+    found = detect(img, header, sized, received=1.0)
+    assert [o.pixel for o in found.objects] == [
+        pytest.approx([60.0, 64.0], abs=0.2),
+        pytest.approx([40.0, 40.0], abs=0.2),
+    ]
+    assert sized.oversized == 1
+    # Without the objects' size every blob of the colour is one, the link the largest.
+    unsized = detect(img, header, Locator(), received=1.0)
+    assert len(unsized.objects) == 3 and unsized.objects[0].partial
 
 
 def test_both_ends_of_the_red_hue_range_are_found_and_specks_are_ignored():

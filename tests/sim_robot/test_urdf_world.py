@@ -194,6 +194,27 @@ def test_xarm6_loads_with_its_single_leaf_as_tip_and_settles(no_package_path):
         assert np.linalg.norm(world.measured_eye() - world.kinematic_eye(target)) <= 1e-3
 
 
+def test_the_xarm6s_red_link_in_view_is_not_taken_for_the_object(no_package_path):
+    # Looking down at an object 0.10 m from its base, the xArm6 has a red link of its own in
+    # view (its file's "Red" material, in the locator's hue range); a detection that counted it
+    # gave the loop a next goal once the object was reached, and the camera chased the arm.
+    from services.perception.locator import Locator, detect
+
+    with world_for(settings(XARM6, tip="")) as world:
+        placed = world.place_object([0.0675, 0.0786])
+        world.reset_joints(np.array([0.86, -1.61, -0.21, 0.0, 1.81, 0.86]))  # the camera over it
+        rgb, header = world.render()
+        sized = detect(rgb, header, Locator(object_radius_m=world.settings.object_radius_m), 0.0)
+        unsized = detect(rgb, header, Locator(), 0.0)
+        eye, rotation = world.camera_pose()
+    assert len(unsized.objects) >= 2  # the link is in view, in the object's colour
+    assert len(sized.objects) == 1
+    seen = tool_camera.table_point(
+        eye, rotation, sized.objects[0].position, header.intrinsics.depth
+    )
+    assert np.hypot(*(seen[:2] - np.asarray(placed.position[:2]))) < 0.005
+
+
 def test_a_moving_link_without_inertial_loads_and_is_named(tmp_path, caplog):
     text = FIVE_AXIS.read_text()
     inertial = re.compile(r'(<link name="forearm">\s*)<inertial>.*?</inertial>', re.DOTALL)
