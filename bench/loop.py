@@ -49,6 +49,7 @@ from services.kinematics import tool_camera
 from services.kinematics.planar2r import Planar2R
 from services.kinematics.rotations import matrix_quaternion
 from services.orchestrator.latency import percentile
+from services.sim_robot.config import SimRobotSettings
 from services.stack.robots import RobotSpec, parse_robot
 from services.stack.stack import PROJECT_ROOT, EmbeddedStack
 
@@ -62,6 +63,10 @@ IDLE_WINDOW_S = 5.0
 """How long the stack's CPU is measured with nothing in view, before the first placement."""
 REACH_MARGIN_M = 0.02
 """A spatial arm's objects go this far inside its described object ring."""
+PLACE_NEAREST_M, PLACE_FARTHEST_M = 0.04, 0.12
+"""How far from the camera's view centre an object is placed (m; at most `PLACE_IN_VIEW` of the
+view's half width, for a camera that looks from low)."""
+PLACE_IN_VIEW = 0.8
 URDF_READY_TIMEOUT_S = 300
 """pinn bootstraps a URDF arm's model from its description alone at first start (~150 s here)."""
 
@@ -116,6 +121,15 @@ class ArmView:
         return tool_camera.table_point(
             eye, rotation, relative, tool_camera.camera_depth(eye, rotation)
         )[:2]
+
+    def view_half_width(self, q: np.ndarray) -> float:
+        """Half the width of the table a spatial arm's camera sees at joints q (m; the sim's
+        default field of view): an object placed farther from the view centre is out of view."""
+        if not self.spatial:
+            return math.inf
+        eye, rotation = tool_camera.camera_pose(self.name, q)
+        depth = tool_camera.camera_depth(eye, rotation)
+        return depth * math.tan(math.radians(SimRobotSettings().fov_deg) / 2)
 
     def placeable(self, world: np.ndarray) -> bool:
         r = float(np.hypot(*world))
@@ -286,8 +300,12 @@ def ik_rtt(session, n: int, payload: bytes) -> dict:
 def place_and_settle(session, states: _States, rng: np.random.Generator, arm: ArmView) -> dict:
     scene = SceneState.model_validate_json(ask(session, keys.scene("arm0", "state")))
     q = np.asarray(scene.joint_positions)
+    # 4-12 cm from the view centre, within the view: an arm planned to look from low (a random
+    # 7-joint chain: 9 cm, ±5 cm of table in view) gets its objects nearer the centre
+    farthest = min(PLACE_FARTHEST_M, PLACE_IN_VIEW * arm.view_half_width(q))
+    nearest = min(PLACE_NEAREST_M, farthest / 3)
     for _ in range(100):
-        radius, angle = rng.uniform(0.04, 0.12), rng.uniform(-math.pi, math.pi)
+        radius, angle = rng.uniform(nearest, farthest), rng.uniform(-math.pi, math.pi)
         relative = np.array([radius * math.cos(angle), radius * math.sin(angle)])
         world = arm.world_of(relative, q)
         if arm.placeable(world):
