@@ -148,6 +148,9 @@ class ControlLoop:
         self._last_detection: dict[str, Detection] = {}
         self._last_target: dict[str, JointTarget] = {}
         self._last_world: dict[str, tuple[float, float]] = {}
+        self._aiming: set[str] = set()
+        """Robots of six joints or more driven with aims since a full camera pose of theirs was out
+        of reach (`aiming`)."""
         self.holds = Holds()
         """Who holds each robot (the `held_by` tokens, applied by the node)."""
 
@@ -164,6 +167,17 @@ class ControlLoop:
     def last_world_target(self, robot: str) -> tuple[float, float] | None:
         with self._lock:
             return self._last_world.get(robot)
+
+    def aiming(self, robot: str) -> bool:
+        """Whether the loop asks this robot's IK for aims (the camera's axis straight down over
+        the object, its turn about the axis free) rather than full camera poses: an arm of fewer
+        than six joints always; one of six or more once pinn has answered a full pose of the
+        loop's out of reach. The loop keeps the camera turned as it is from frame to frame, so
+        the turn drifts, and an arm whose wrist reaches only some turns at a point (a random
+        6-joint chain: reachable at one turn, not at another 0.4 rad away, inside its planned
+        ring) then meets poses it cannot hold, which the aim's free turn reaches."""
+        with self._lock:
+            return robot in self._aiming
 
     def hold(self, robot: str, hold_id: str, holder: str) -> None:
         """`holder` drives the robot from now until `release(robot, hold_id)`."""
@@ -341,8 +355,9 @@ class ControlLoop:
             else self.camera_height_m
         )
         # Fewer than six joints cannot also hold the camera's turn about its axis: they aim it
-        # (straight down at the point, the image turned as the arm's joints allow).
-        aim = dof < 6
+        # (straight down at the point, the image turned as the arm's joints allow); so does an
+        # arm whose full pose was out of reach once (`aiming`).
+        aim = dof < 6 or self.aiming(robot)
 
         guarded = self._has_obstacles(robot)
 
@@ -398,6 +413,20 @@ class ControlLoop:
         if why == loop_targets.BLOCKED:
             return Step(Outcome.BLOCKED, world_target, reason="every way there collides")
         if why == loop_targets.UNREACHED:
+            request = pending.request
+            if request.poses and not request.aim and not request.avoid_collisions:
+                with self._lock:
+                    first = robot not in self._aiming
+                    self._aiming.add(robot)
+                if first:
+                    log.info(
+                        "robot %s: a full camera pose out of reach; aiming from now on "
+                        "(the camera's turn about its axis free)",
+                        robot,
+                    )
+                return Step(
+                    Outcome.IK_ERROR, world_target, reason="the pose was not reached: aiming"
+                )
             return Step(Outcome.IK_ERROR, world_target, reason="the pose was not reached")
         self._record(robot, "ik", _ms(t_answer - pending.sent))
         if published is not None:

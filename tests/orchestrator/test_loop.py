@@ -268,7 +268,7 @@ def test_a_spatial_detection_without_its_depth_or_with_the_wrong_joints_is_inval
     assert not ik.requests and not published
 
 
-def test_a_spatial_answer_that_missed_the_pose_moves_nothing(rig):
+def test_a_spatial_answer_that_missed_the_pose_moves_nothing_and_the_loop_aims_from_then_on(rig):
     from services.kinematics import tool_camera
 
     _, _, published, _, loop, _ = rig
@@ -277,12 +277,24 @@ def test_a_spatial_answer_that_missed_the_pose_moves_nothing(rig):
     det = detection(q=q0).model_copy(
         update={"arm": "kuka_iiwa", "depth": tool_camera.camera_depth(eye, rotation)}
     )
-    loop._ik = lambda request: IKResponse(
-        model_id="m1", joint_positions=[[0.3] * 7], reachable=[False]
-    )
+    asked: list[IKRequest] = []
+
+    def missed(request: IKRequest) -> IKResponse:
+        asked.append(request)
+        return IKResponse(model_id="m1", joint_positions=[[0.3] * 7], reachable=[False])
+
+    loop._ik = missed
+    assert not loop.aiming("arm0")
     step = loop.handle(det, received=NOW - 0.008)
     assert step.outcome is Outcome.IK_ERROR and "not reached" in step.reason
     assert not published
+    # A full camera pose out of reach: from then on the loop asks for aims (the turn free),
+    # which an arm whose wrist holds only some turns at a point can meet.
+    assert not asked[0].aim and loop.aiming("arm0")
+    later = det.model_copy(update={"stamp": det.stamp + 0.033, "trace_id": "t2"})
+    loop.handle(later, received=NOW - 0.008 + 0.033)
+    assert asked[1].aim and asked[1].poses[0].orientation is not None
+    assert not loop.aiming("arm1")  # another robot's requests are its own
 
 
 def test_a_urdf_arm_not_described_yet_is_waited_for_not_dropped_as_malformed(rig):
