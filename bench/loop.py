@@ -310,6 +310,13 @@ def place_and_settle(session, states: _States, rng: np.random.Generator, arm: Ar
         world = arm.world_of(relative, q)
         if arm.placeable(world):
             break
+    else:  # e.g. a camera that looks past the arm's reach (an arm planned by position only)
+        near, far = arm.reach
+        raise RuntimeError(
+            f"no point {nearest:.3g}-{farthest:.3g} m from the camera's view centre lies "
+            f"{near + REACH_MARGIN_M:.3g}-{far - REACH_MARGIN_M:.3g} m from the base, where "
+            "objects are reached: the camera does not look at the table within the arm's reach"
+        )
     obj = SceneObject.model_validate_json(
         ask(session, keys.scene("arm0", "place"), {"position": world.tolist()})
     )
