@@ -78,8 +78,12 @@ class ConsoleKeywords(Component):
             time.sleep(POLL_S)
 
     def _click(self, selector: str, what: str, timeout: timedelta | float = 10.0) -> None:
-        """Clicks the element at `selector`, finding it again if the page re-rendered it between
-        the find and the click (the objects and models tables are redrawn as the state changes)."""
+        """Clicks the element at `selector`. When the page re-rendered it between the find and
+        the click (the objects and models tables are redrawn as the state changes: the objects'
+        on every view update, up to 30 times a second), it is found and clicked again inside
+        the page, in one step (no redraw can come between). A CI run failed with the object's
+        remove button not clicked within 10 s, most likely so: under load a find and a click
+        through the driver can take longer than a redraw, try after try."""
         from selenium.common.exceptions import (
             NoSuchElementException,
             StaleElementReferenceException,
@@ -89,8 +93,16 @@ class ConsoleKeywords(Component):
             try:
                 self._driver.find_element("css selector", selector).click()
                 return True
-            except (StaleElementReferenceException, NoSuchElementException):
+            except NoSuchElementException:
                 return False
+            except StaleElementReferenceException:
+                return bool(
+                    self._js(
+                        "const e = document.querySelector(arguments[0]);"
+                        " if (e) { e.click(); } return e !== null;",
+                        selector,
+                    )
+                )
 
         self._wait(what, attempt, timeout)
 
