@@ -13,7 +13,8 @@ dir), places objects one after another in the camera's view, and measures:
 - the IK query round trip over Zenoh from this process (client via the router, and as a peer
   talking to the pinn service directly, which is how the orchestrator reaches it);
 - for each placement, the settled end-effector error and the time to settle (within 1 mm); for a
-  spatial arm the end effector is the camera eye, brought over the object (its horizontal error);
+  spatial arm the end effector is the camera's view centre (where its optical axis meets the
+  table), brought onto the object;
 - the resident memory of the whole stack (sum of RSS of its processes and their children);
 - that only the pinn process (and its training worker) mapped libtorch.
 
@@ -109,10 +110,12 @@ class ArmView:
         know_arm(description)
         return cls(description.arm, description)
 
-    def eye_xy(self, q: np.ndarray) -> np.ndarray:
+    def view_xy(self, q: np.ndarray) -> np.ndarray:
+        """Where the loop has brought the arm: the planar arm's end effector; the table point a
+        spatial arm's camera centres (its optical axis meets the table there)."""
         if not self.spatial:
             return ARM.fk(q)
-        return tool_camera.camera_pose(self.name, q)[0][:2]
+        return self.world_of(np.zeros(2), q)
 
     def world_of(self, relative: np.ndarray, q: np.ndarray) -> np.ndarray:
         if not self.spatial:
@@ -160,12 +163,12 @@ class ArmView:
         heading = math.atan2(eye[1], eye[0]) if np.hypot(eye[0], eye[1]) > 1e-6 else 0.0
         radius = 0.5 * (near + far)
         height = d.view_height_m if d.view_height_m > 0 else 0.35
-        point = [radius * math.cos(heading), radius * math.sin(heading), height]
+        point = [radius * math.cos(heading), radius * math.sin(heading), 0.0]
         try:
             yaw = tool_camera.camera_yaw(rotation)
         except ValueError:
             yaw = heading
-        goal = tool_camera.tip_pose_for_camera(self.name, point, yaw)
+        goal = tool_camera.tip_pose_viewing(self.name, point, height, d.view_tilt_rad, yaw)
         pose = {"position": goal[:3, 3].tolist(), "orientation": matrix_quaternion(goal[:3, :3])}
         request = {"poses": [pose], "joint_positions": q.tolist()}
         if chain.dof < 6:
@@ -326,7 +329,7 @@ def place_and_settle(session, states: _States, rng: np.random.Generator, arm: Ar
     ask(session, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
     target = np.asarray(obj.position)
     times = np.array([t - t0 for t, _ in samples])
-    errors = np.array([float(np.linalg.norm(arm.eye_xy(p) - target)) for _, p in samples])
+    errors = np.array([float(np.linalg.norm(arm.view_xy(p) - target)) for _, p in samples])
     settle = None
     for i in range(len(times)):
         window = (times >= times[i]) & (times <= times[i] + SETTLE_HOLD_S)
@@ -418,6 +421,7 @@ def urdf_record(robot: RobotSpec, description: RobotDescription, shown: str) -> 
         if len(description.object_reach_m) == 2
         else None,
         "view_height_m": description.view_height_m,
+        "view_tilt_rad": description.view_tilt_rad,
         "aim": len(description.joint_names) < 6,
     }
 
@@ -575,12 +579,19 @@ def urdf_what(result: dict) -> str:
     return (
         f"a user's arm given as its URDF, `{u['file']}` ({u['joints']} joints: "
         f"{', '.join(u['joint_names'])}; tip `{u['tip']}`; key `{result['arm']}`). The end "
-        "effector is the camera eye, brought over each object looking down from "
-        f"{u['view_height_m']:.3g} m, its error measured horizontally; objects are placed "
+        "effector is the camera's view centre, brought onto each object viewed from "
+        f"{u['view_height_m']:.3g} m above it, {_looking(u.get('view_tilt_rad', 0.0))}; "
+        "objects are placed "
         f"{near:.3g}–{far:.3g} m from the base (the described reach, less "
         f"{REACH_MARGIN_M * 100:g} cm each side); the loop's IK requests are {asks}. The "
         "model is the one pinn bootstraps from the description at first start (default time)"
     )
+
+
+def _looking(tilt: float) -> str:
+    if tilt <= 0:
+        return "looking straight down"
+    return f"looking {math.degrees(tilt):.0f}° off the vertical, away from the base"
 
 
 def ik_in_loop_row(stages: dict) -> list[str]:
@@ -631,8 +642,8 @@ def markdown(result: dict) -> str:
     what = (
         "the paper's planar 2R arm"
         if arm == "planar2r"
-        else f"the spatial arm `{arm}` (7 joints; the end effector is the camera eye, brought over each object looking down, "
-        "its error measured horizontally; IK requests are full tool poses)"
+        else f"the spatial arm `{arm}` (7 joints; the end effector is the camera's view centre, brought onto each "
+        "object looking straight down; IK requests are full tool poses)"
     )
     if result.get("urdf"):
         command, what = urdf_command(result), urdf_what(result)

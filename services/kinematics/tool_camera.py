@@ -122,6 +122,63 @@ def looking_down(eye, yaw: float) -> np.ndarray:
     return pose
 
 
+def lean_centre(chain: SerialChain) -> tuple[float, float]:
+    """Where a tilted view leans away from (x, y, m): where the chain's first joint's axis meets
+    the table when that joint is a revolute about the vertical (an arm that turns on its base),
+    else the base's origin. An arm of five joints or fewer points its tool only within the
+    vertical plane through that axis: a view leaning away from anywhere else is out of its reach."""
+    joint = chain.joints[0]
+    frame = chain.joint_frames(np.zeros(chain.dof))[0][0]
+    axis = frame[:3, :3] @ np.asarray(joint.axis, dtype=float)
+    if joint.kind == "prismatic" or np.hypot(axis[0], axis[1]) > 1e-3 * np.linalg.norm(axis):
+        return (0.0, 0.0)
+    return (float(frame[0, 3]), float(frame[1, 3]))
+
+
+def viewing(
+    point, height: float, tilt: float, yaw: float, centre: tuple[float, float] = (0.0, 0.0)
+) -> np.ndarray:
+    """The 4×4 camera pose whose optical axis meets the table at `point` from `height` above it,
+    tilted `tilt` (rad) from straight down and leaning away from `centre` (the base's turning
+    axis, `lean_centre`): the eye stands `height · tan(tilt)` nearer `centre` than `point` and
+    looks outward and down at it. The image
+    up (camera x) is `looking_down`'s at heading `yaw`, turned with the tilt about the horizontal
+    axis across the heading of `point` from the base. At tilt 0 this is `looking_down` over
+    `point` (its z plus `height`), exactly.
+
+    An arm whose wrist cannot turn its tool straight down high enough above the table to see it
+    (a small five-joint arm, its camera at the fingertips) views its objects obliquely."""
+    point = np.asarray(point, dtype=float).reshape(-1)
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise ValueError(f"point: expected 3 finite numbers, got {point.tolist()}")
+    if not (math.isfinite(height) and height > 0):
+        raise ValueError(f"height: must be a positive number of metres, got {height!r}")
+    if not (math.isfinite(tilt) and 0.0 <= tilt < math.pi / 2):
+        raise ValueError(f"tilt: must be within [0, π/2) rad, got {tilt!r}")
+    eye = point + np.array([0.0, 0.0, height])
+    if tilt == 0.0:
+        return looking_down(eye, yaw)
+    outward = point[:2] - np.asarray(centre, dtype=float)
+    length = float(np.hypot(*outward))
+    radial = outward / length if length > 1e-9 else np.array([1.0, 0.0])
+    eye[:2] -= height * math.tan(tilt) * radial
+    pose = looking_down(eye, yaw)
+    # Rodrigues about a = (−u_y, u_x, 0) by −tilt: camera z = cos·(world z) − sin·(u, 0).
+    axis = np.array([-radial[1], radial[0], 0.0])
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    turn = np.eye(3) - math.sin(tilt) * k + (1.0 - math.cos(tilt)) * (k @ k)
+    pose[:3, :3] = turn @ pose[:3, :3]
+    return pose
+
+
+def tip_pose_viewing(arm: str, point, height: float, tilt: float, yaw: float) -> np.ndarray:
+    """The tip pose (4, 4) that puts the camera where `viewing` says: the IK target for viewing
+    table point `point` from `height` at `tilt`, leaning away from the arm's `lean_centre`."""
+    model = arms.get(arm)
+    centre = lean_centre(model.chain) if tilt > 0 else (0.0, 0.0)
+    return viewing(point, height, tilt, yaw, centre) @ model.tip_in_camera
+
+
 def tip_pose_for_camera(arm: str, eye, yaw: float) -> np.ndarray:
     """The tip pose (4, 4) that puts the camera eye at `eye` looking straight down, its x axis at
     heading `yaw` (rad, about world z): the IK target for looking down from there."""

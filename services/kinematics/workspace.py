@@ -14,7 +14,10 @@ over a grid of points:
   (away from singularities).
 
 An arm with fewer than six joints cannot also hold the camera's turn about its axis: it is planned
-with the camera aimed straight down, the turn free (`DLSOptions.aim`), as the loop then drives it.
+with the camera aimed straight down, the turn free (`DLSOptions.aim`), as the loop then drives it;
+where that view stands too near the table (a small arm whose camera is at its fingertips looks
+straight down only from a few centimetres up), aimed obliquely, leaning away from the base
+(`TILTS_RAD`, `tool_camera.viewing`), the ring then the ring of the points it views.
 Where even that fails, and for an arm whose wrist never reaches the vertical, the arm is planned
 the same way with the position of the eye only (the camera then looks where its joints let it;
 the perception's back-projection handles an oblique view). An arm whose base does not turn all
@@ -29,7 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from services.kinematics.spatial_ik import DLSOptions, SpatialIK
-from services.kinematics.tool_camera import looking_down
+from services.kinematics.tool_camera import lean_centre, viewing
 from services.kinematics.urdf import SerialChain
 
 HEIGHTS_M = (0.35, 0.3, 0.25, 0.2, 0.15, 0.12, 0.09)
@@ -48,6 +51,13 @@ SKELETON_SAMPLES = 12
 """A position-only ready pose keeps this share of every joint's range from its limits."""
 RESTARTS = 24
 """Random restarts per grid point after the mid-limit seed: enough to call a point unreachable."""
+TILTS_RAD = (0.0, math.radians(15.0), math.radians(30.0), math.radians(45.0))
+"""The views an aiming arm is planned with, in this order: straight down first, then leaning
+away from the base (`tool_camera.viewing`). 45° keeps the top of a 60° image below the horizon."""
+GOOD_VIEW_DEPTH_M = 0.2
+"""An aiming plan whose camera stands this far from the table along its optical axis is taken
+at the first tilt that has it; failing that, the tilt whose view stands farthest is (a camera
+a few centimetres above the table sees too little of it to find an object on)."""
 YAW_PROBE_RADII = 8
 YAW_PROBE_RESTARTS = 8
 YAW_PROBE_MARGIN = 1.25
@@ -70,6 +80,14 @@ class ViewPlan:
     """Planned with the camera aimed straight down, its turn about its axis free (< 6 joints)."""
     view_yaw_rad: float = 0.0
     """Heading of the image's up (the camera x axis) at the ready pose, world frame: 0 or π."""
+    view_tilt_rad: float = 0.0
+    """How far from straight down the camera looks at an object, leaning away from the base
+    (`tool_camera.viewing`); `view_height_m` is then the eye's height above the object."""
+
+    @property
+    def view_depth_m(self) -> float:
+        """How far the camera stands from the object along its optical axis (m)."""
+        return self.view_height_m / math.cos(self.view_tilt_rad)
 
 
 def _eye_chain(chain: SerialChain, camera_in_tip: np.ndarray) -> SerialChain:
@@ -77,9 +95,13 @@ def _eye_chain(chain: SerialChain, camera_in_tip: np.ndarray) -> SerialChain:
     return replace(chain, tip_offset=chain.tip_offset @ camera_in_tip)
 
 
-def _targets(points: np.ndarray, yaw: float = 0.0) -> np.ndarray:
-    """Camera poses looking straight down from each eye point (N, 3), image up at heading `yaw`."""
-    return np.stack([looking_down(p, yaw) for p in points])
+def _targets(
+    points: np.ndarray, yaw: float = 0.0, tilt: float = 0.0, centre=(0.0, 0.0)
+) -> np.ndarray:
+    """Camera poses viewing each table point (x, y) from height z (N, 3), image up at heading
+    `yaw`: straight down from (x, y, z) at tilt 0, else leaning away from `centre`
+    (`tool_camera.viewing`)."""
+    return np.stack([viewing((p[0], p[1], 0.0), p[2], tilt, yaw, centre) for p in points])
 
 
 def plan_views(chain: SerialChain, camera_in_tip: np.ndarray, seed: int = 0) -> ViewPlan:
@@ -89,7 +111,7 @@ def plan_views(chain: SerialChain, camera_in_tip: np.ndarray, seed: int = 0) -> 
     # An arm that cannot look straight down anywhere (a wrist that does not reach the vertical)
     # is planned by its eye's position alone, after its first way fails.
     if chain.dof < 6:
-        plan = _plan(eye_chain, "aim", rng)
+        plan = _aiming_plan(eye_chain, rng)
     else:
         plan = _plan(eye_chain, "pose", rng, _view_yaw(eye_chain, rng))
     plan = plan or _plan(eye_chain, "position", rng)
@@ -98,6 +120,21 @@ def plan_views(chain: SerialChain, camera_in_tip: np.ndarray, seed: int = 0) -> 
             f"chain {chain.name!r}: the camera cannot be held above the table anywhere within its reach"
         )
     return plan
+
+
+def _aiming_plan(eye_chain: SerialChain, rng: np.random.Generator) -> ViewPlan | None:
+    """The aiming plan at the first of `TILTS_RAD` whose view stands `GOOD_VIEW_DEPTH_M` from
+    the table, else at the tilt whose view stands farthest (None: no tilt has a ring)."""
+    best = None
+    for tilt in TILTS_RAD:
+        plan = _plan(eye_chain, "aim", rng, tilt=tilt)
+        if plan is None:
+            continue
+        if plan.view_depth_m >= GOOD_VIEW_DEPTH_M:
+            return plan
+        if best is None or plan.view_depth_m > best.view_depth_m:
+            best = plan
+    return best
 
 
 def _ik(eye_chain: SerialChain, mode: str) -> SpatialIK:
@@ -143,11 +180,15 @@ def _view_yaw(eye_chain: SerialChain, rng: np.random.Generator) -> float:
 
 
 def _plan(
-    eye_chain: SerialChain, mode: str, rng: np.random.Generator, yaw: float = 0.0
+    eye_chain: SerialChain,
+    mode: str,
+    rng: np.random.Generator,
+    yaw: float = 0.0,
+    tilt: float = 0.0,
 ) -> ViewPlan | None:
     """The plan with the camera looking straight down (`mode` "pose", image up at heading `yaw`),
-    aimed down with its turn free ("aim"), or by the eye's position alone ("position"); None
-    where it finds no ring."""
+    aimed with its turn free ("aim"; straight down, or at `tilt`, the ring then that of the
+    points viewed), or by the eye's position alone ("position"); None where it finds no ring."""
     ik = _ik(eye_chain, mode)
     reach = _reach(ik, rng)
     if not reach > 0.02:
@@ -158,7 +199,8 @@ def _plan(
     grid = np.array(
         [[r * math.cos(a), r * math.sin(a), h] for h in heights for r in radii for a in angles]
     )
-    solved = ik.solve_batch(_targets(grid, yaw), restarts=RESTARTS, rng=rng).ok
+    centre = lean_centre(eye_chain)
+    solved = ik.solve_batch(_targets(grid, yaw, tilt, centre), restarts=RESTARTS, rng=rng).ok
     solved = solved.reshape(len(heights), RING_STEPS, HEADINGS)
     # The widest ring reachable at every heading; failing that, at most headings (an arm whose
     # base joint does not turn it all round): objects there are reached from the headings it has.
@@ -179,8 +221,8 @@ def _plan(
     heading = float(
         reachable_headings[np.argmin(np.abs(reachable_headings))]
     )  # along +x where it can
-    eye = np.array([radii[middle] * math.cos(heading), radii[middle] * math.sin(heading), height])
-    ready = _ready_pose(ik, eye, rng, yaw)
+    view = np.array([radii[middle] * math.cos(heading), radii[middle] * math.sin(heading), height])
+    ready = _ready_pose(ik, view, rng, yaw, tilt, centre)
     if ready is None:
         return None
     return ViewPlan(
@@ -191,6 +233,7 @@ def _plan(
         mode == "position",
         mode == "aim",
         yaw if mode == "pose" else 0.0,
+        tilt,
     )
 
 
@@ -225,14 +268,21 @@ def _in_view(ik: SpatialIK, q: np.ndarray) -> bool:
 
 
 def _ready_pose(
-    ik: SpatialIK, eye: np.ndarray, rng: np.random.Generator, yaw: float, tries: int = 48
+    ik: SpatialIK,
+    view: np.ndarray,
+    rng: np.random.Generator,
+    yaw: float,
+    tilt: float = 0.0,
+    centre=(0.0, 0.0),
+    tries: int = 48,
 ) -> np.ndarray | None:
-    """Of the solutions for the camera at `eye` looking down, the one farthest from the joint
+    """Of the solutions for the camera viewing `view` (a table point and the height, `_targets`),
+    the one farthest from the joint
     limits (relative to each joint's range) among those whose Jacobian is well conditioned and
     whose arm stays out of the camera's view (`_in_view`). An
     arm planned by the eye's position alone: the one whose camera looks most nearly down, then
     the farthest from the limits."""
-    target = np.repeat(_targets(eye[None], yaw), tries, axis=0)
+    target = np.repeat(_targets(view[None], yaw, tilt, centre), tries, axis=0)
     seeds = ik.random_configurations(tries, rng)
     found = ik.solve_batch(target, seeds, restarts=4, rng=rng)
     if not found.ok.any():

@@ -354,6 +354,7 @@ class ControlLoop:
             if description is not None and description.view_height_m > 0
             else self.camera_height_m
         )
+        tilt = description.view_tilt_rad if description is not None else 0.0
         # Fewer than six joints cannot also hold the camera's turn about its axis: they aim it
         # (straight down at the point, the image turned as the arm's joints allow); so does an
         # arm whose full pose was out of reach once (`aiming`).
@@ -362,8 +363,8 @@ class ControlLoop:
         guarded = self._has_obstacles(robot)
 
         def spatial_request(target: tuple[float, float]) -> IKRequest:
-            pose = self._camera_over(
-                detection.arm, rotation, np.array([target[0], target[1], table_z]), height
+            pose = self._camera_viewing(
+                detection.arm, rotation, np.array([target[0], target[1], table_z]), height, tilt
             )
             return IKRequest(
                 robot=robot,
@@ -380,13 +381,15 @@ class ControlLoop:
 
         return objects, view, spatial_request
 
-    def _camera_over(
-        self, arm: str, rotation: np.ndarray, world: np.ndarray, height: float
+    def _camera_viewing(
+        self, arm: str, rotation: np.ndarray, world: np.ndarray, height: float, tilt: float
     ) -> Pose:
-        """The tool pose that puts the camera `height` straight above `world`, turned as it is now
-        (the robot's described view height, else `camera_height_m`)."""
-        goal_eye = np.array([world[0], world[1], world[2] + height])
-        tip = tool_camera.tip_pose_for_camera(arm, goal_eye, tool_camera.camera_yaw(rotation))
+        """The tool pose that puts the camera `height` above `world` looking at it, straight down
+        or at the robot's described `tilt` (`tool_camera.viewing`), turned as it is now (the
+        robot's described view height, else `camera_height_m`)."""
+        tip = tool_camera.tip_pose_viewing(
+            arm, world, height, tilt, tool_camera.camera_yaw(rotation)
+        )
         return Pose.model_construct(
             position=tip[:3, 3].tolist(), orientation=matrix_quaternion(tip[:3, :3])
         )

@@ -39,6 +39,7 @@ def describe(settings: SimRobotSettings, world: TableWorld) -> RobotDescription:
             "camera_in_tip": [[float(v) for v in row] for row in model.camera_in_tip],
             "chain": chain_record(model.chain),
             "view_height_m": float(tuning.view_height_m),
+            "view_tilt_rad": float(tuning.view_tilt_rad),
             "object_reach_m": [float(world.near_reach), float(world.far_reach)],
         }
     )

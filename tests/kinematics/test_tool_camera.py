@@ -184,3 +184,65 @@ def test_rays_that_miss_the_table_and_bad_inputs_raise_naming_the_field():
         tc.camera_pose("franka_panda", [0.0] * 6 + [float("nan")])
     with pytest.raises(ValueError, match="yaw"):
         tc.tip_pose_for_camera("kuka_iiwa", eye, float("nan"))
+
+
+# ---------------------------------------------------------------- tilted views
+
+
+def test_viewing_straight_down_is_looking_down_over_the_point():
+    pose = tc.viewing([0.4, -0.2, 0.0], 0.3, 0.0, 0.7)
+    assert np.array_equal(pose, tc.looking_down([0.4, -0.2, 0.3], 0.7))
+
+
+@pytest.mark.parametrize("tilt_deg", [15.0, 30.0, 45.0])
+@pytest.mark.parametrize("centre", [(0.0, 0.0), (0.04, -0.01)])
+def test_a_tilted_view_meets_the_table_at_the_point_leaning_away_from_the_centre(tilt_deg, centre):
+    tilt, height = math.radians(tilt_deg), 0.15
+    for point in ([0.35, 0.0, 0.0], [0.1, 0.3, 0.0], [-0.2, -0.25, 0.02]):
+        pose = tc.viewing(point, height, tilt, 0.4, centre)
+        rotation, eye = pose[:3, :3], pose[:3, 3]
+        assert np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-12)
+        assert np.linalg.det(rotation) == pytest.approx(1.0)
+        assert eye[2] - point[2] == pytest.approx(height)
+        assert rotation[2, 2] == pytest.approx(math.cos(tilt))  # the optical axis, tilt off down
+        depth = tc.camera_depth(eye, rotation, table_z=point[2])
+        assert depth == pytest.approx(height / math.cos(tilt))
+        seen = tc.table_point(eye, rotation, [0.0, 0.0], depth, table_z=point[2])
+        assert np.allclose(seen, point, atol=1e-12)
+        # The eye on the line from the centre to the point, nearer the centre by h·tan(tilt).
+        outward = np.asarray(point[:2]) - centre
+        towards_eye = eye[:2] - centre
+        assert outward[0] * towards_eye[1] - outward[1] * towards_eye[0] == pytest.approx(0.0)
+        assert np.hypot(*outward) - np.hypot(*towards_eye) == pytest.approx(height * math.tan(tilt))
+
+
+def test_a_view_is_refused_naming_what_is_wrong():
+    for kwargs, field in (
+        ({"tilt": -0.1}, "tilt"),
+        ({"tilt": math.pi / 2}, "tilt"),
+        ({"tilt": float("nan")}, "tilt"),
+        ({"height": 0.0}, "height"),
+        ({"height": float("inf")}, "height"),
+        ({"point": [0.3, float("nan"), 0.0]}, "point"),
+    ):
+        args = {"point": [0.3, 0.1, 0.0], "height": 0.2, "tilt": 0.3, "yaw": 0.0, **kwargs}
+        with pytest.raises(ValueError, match=f"^{field}:"):
+            tc.viewing(**args)
+
+
+def test_the_lean_centre_is_where_a_vertical_base_axis_meets_the_table():
+    from pathlib import Path
+
+    from services.kinematics.random_arm import random_chain_urdf
+    from services.kinematics.urdf_arm import parse_urdf_arm
+
+    arms_dir = Path(__file__).resolve().parents[1] / "data" / "arms"
+    # The desk arm's pan turns about a vertical axis 4 cm in front of its base, its frame written
+    # upside down with π rounded to 3.14159 (the axis then 2.7e-6 off the vertical).
+    desk = parse_urdf_arm((arms_dir / "desk_arm_5dof.urdf").read_text()).chain
+    assert tc.lean_centre(desk) == pytest.approx((0.04, 0.0), abs=1e-9)
+    six = parse_urdf_arm((arms_dir / "six_axis_arm.urdf").read_text(), "tool0").chain
+    assert tc.lean_centre(six) == pytest.approx((0.0, 0.0), abs=1e-12)
+    # random_chain_urdf(default_rng(3), 6): its first axis lies along the base's −x.
+    tipped = parse_urdf_arm(random_chain_urdf(np.random.default_rng(3), 6)).chain
+    assert tc.lean_centre(tipped) == (0.0, 0.0)

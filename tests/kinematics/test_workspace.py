@@ -1,6 +1,7 @@
 """A URDF arm's views planned from its own IK: the ready pose looks straight down from the view
 height, the planned ring is reachable looking down at every heading, an arm of five joints is
-planned by the eye's position, and a chain that cannot look down anywhere falls back to it."""
+planned with its camera aimed (obliquely where straight down it sees only from a few centimetres
+up), and a chain that cannot look down anywhere falls back to the eye's position."""
 
 import math
 from pathlib import Path
@@ -179,3 +180,46 @@ def test_the_ready_pose_keeps_the_arm_out_of_the_cameras_view(six_axis):
     assert elbow[2] < 0.15 and np.hypot(*(elbow[:2] - camera[:2, 3])) < 0.12  # under the camera
     assert workspace._in_view(ik, elbow_down)
     assert plan.view_yaw_rad in (0.0, math.pi)
+
+
+def test_an_arm_that_looks_down_only_near_the_table_views_its_ring_obliquely():
+    """The desk arm points its gripper straight down only a few centimetres above the table: it
+    is planned at a tilt of `TILTS_RAD`, leaning away from its pan axis, and every point of the
+    ring is viewed so from the view height at every heading its pan turns to."""
+    model = arms.register_urdf((ARMS_DIR / "desk_arm_5dof.urdf").read_text(), None)
+    eye_chain = workspace._eye_chain(model.chain, model.camera_in_tip)
+    straight_down = workspace._plan(eye_chain, "aim", np.random.default_rng(0))
+    assert straight_down is None or straight_down.view_depth_m < workspace.GOOD_VIEW_DEPTH_M
+    plan = workspace.plan_views(model.chain, model.camera_in_tip)
+    assert plan.aim and not plan.position_only
+    assert plan.view_tilt_rad in workspace.TILTS_RAD and plan.view_tilt_rad > 0
+    if straight_down is not None:
+        assert plan.view_depth_m > straight_down.view_depth_m
+    # The ready pose views a point of the ring at the tilt, from the view height.
+    q = np.array(plan.ready_pose)
+    assert model.chain.within_limits(q)
+    eye, rotation = tool_camera.camera_pose(model.key, q)
+    assert eye[2] == pytest.approx(plan.view_height_m, abs=1e-3)
+    assert rotation[2, 2] == pytest.approx(math.cos(plan.view_tilt_rad), abs=1e-3)
+    viewed = tool_camera.table_point(
+        eye, rotation, [0.0, 0.0], tool_camera.camera_depth(eye, rotation)
+    )
+    near, far = plan.object_reach_m
+    assert near < math.hypot(viewed[0], viewed[1]) < far
+    # The ring, at every heading within the pan's ±1.9 rad.
+    centre = tool_camera.lean_centre(model.chain)
+    points = [
+        (r * math.cos(a), r * math.sin(a), 0.0)
+        for r in np.linspace(near, far, 4)
+        for a in HEADINGS
+        if abs(a) < 1.9
+    ]
+    targets = np.stack(
+        [
+            tool_camera.viewing(p, plan.view_height_m, plan.view_tilt_rad, 0.0, centre)
+            for p in points
+        ]
+    )
+    ik = SpatialIK(eye_chain, DLSOptions(aim=True))
+    found = ik.solve_batch(targets, restarts=64, rng=np.random.default_rng(2))
+    assert len(points) == 20 and found.ok.all(), np.array(points)[~found.ok]

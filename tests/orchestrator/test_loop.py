@@ -307,17 +307,22 @@ def test_a_urdf_arm_not_described_yet_is_waited_for_not_dropped_as_malformed(rig
     assert not ik.requests and not published
 
 
-def test_an_arm_of_five_joints_aims_its_camera_down_at_the_object(rig):
+@pytest.mark.parametrize(
+    ("urdf", "tip"), [("five_axis_gripper_arm.urdf", "tool0"), ("desk_arm_5dof.urdf", None)]
+)
+def test_an_arm_of_five_joints_aims_its_camera_at_the_object_from_its_view(rig, urdf, tip):
     """Five joints cannot also hold the camera's turn: the loop asks for an aim (`IKRequest.aim`),
-    and its answer puts the camera straight above the object, looking down, at the view height."""
+    and its answer puts the camera's optical axis on the object from the view height: straight
+    down (the five-axis arm), or at the described tilt, leaning away from the base (the desk arm,
+    which looks straight down only from a few centimetres up)."""
     from pathlib import Path
 
     from services.kinematics import arms, tool_camera, workspace
     from services.kinematics.rotations import quaternion_matrix
     from services.kinematics.spatial_ik import DLSOptions, SpatialIK
 
-    text = (Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf").read_text()
-    model = arms.register_urdf(text, "tool0")
+    text = (Path(__file__).parents[1] / "data" / "arms" / urdf).read_text()
+    model = arms.register_urdf(text, tip)
     chain = model.chain
     assert chain.dof == 5
     plan = workspace.plan_views(chain, model.camera_in_tip)
@@ -331,7 +336,9 @@ def test_an_arm_of_five_joints_aims_its_camera_down_at_the_object(rig):
         joint_names=list(chain.joint_names),
         joint_limits=np.stack([chain.lower, chain.upper], axis=1).tolist(),
         view_height_m=plan.view_height_m,
+        view_tilt_rad=plan.view_tilt_rad,
     )
+    assert (plan.view_tilt_rad > 0) == (urdf == "desk_arm_5dof.urdf")
     loop = ControlLoop(
         lambda robot: described,
         ik,
@@ -364,8 +371,16 @@ def test_an_arm_of_five_joints_aims_its_camera_down_at_the_object(rig):
     assert request.aim and request.poses[0].orientation is not None
     world = tool_camera.table_point(eye, rotation, seen, depth)
     new_eye, new_rotation = tool_camera.camera_pose(model.key, np.asarray(published[-1].position))
-    assert np.allclose(new_eye, [world[0], world[1], plan.view_height_m], atol=1e-5)
-    assert np.allclose(new_rotation[:, 2], [0, 0, 1], atol=1e-5)
+    assert new_eye[2] == pytest.approx(plan.view_height_m, abs=1e-5)
+    assert new_rotation[2, 2] == pytest.approx(math.cos(plan.view_tilt_rad), abs=1e-5)
+    new_depth = tool_camera.camera_depth(new_eye, new_rotation)
+    centre = tool_camera.table_point(new_eye, new_rotation, np.zeros(2), new_depth)
+    assert np.allclose(centre[:2], world[:2], atol=1e-4)
+    # The eye stands between the object and the base's turning axis (nearer it by h·tan tilt).
+    lean = np.asarray(tool_camera.lean_centre(chain))
+    assert np.hypot(*(world[:2] - lean)) - np.hypot(*(new_eye[:2] - lean)) == pytest.approx(
+        plan.view_height_m * math.tan(plan.view_tilt_rad), abs=1e-4
+    )
 
 
 def test_in_a_cell_with_obstacles_the_loop_asks_for_a_free_way_and_skips_a_blocked_object(rig):

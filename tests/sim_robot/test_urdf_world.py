@@ -25,6 +25,7 @@ from services.sim_robot.world import SceneError
 ARMS_DIR = Path(__file__).resolve().parents[1] / "data" / "arms"
 SIX_AXIS = ARMS_DIR / "six_axis_arm.urdf"
 FIVE_AXIS = ARMS_DIR / "five_axis_gripper_arm.urdf"
+DESK_ARM = ARMS_DIR / "desk_arm_5dof.urdf"
 XARM6 = Path(pybullet_data.getDataPath()) / "xarm" / "xarm6_robot.urdf"
 LOGGER = "services.sim_robot"
 TINY_OBJ = "v 0 0 0\nv 0.02 0 0\nv 0 0.02 0\nv 0 0 0.02\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
@@ -95,6 +96,7 @@ def test_the_description_carries_the_urdf_and_its_plan(six_axis):
     assert d.chain is not None and len(d.chain["joints"]) == 6 and d.chain["tip"] == "tool0"
     assert [j["name"] for j in d.chain["joints"]] == d.joint_names == list(six_axis.joint_names)
     assert d.view_height_m > 0 and d.view_height_m == six_axis.plan.view_height_m
+    assert d.view_tilt_rad == 0.0  # it looks straight down
     near, far = d.object_reach_m
     assert 0 <= near < far
     assert d.link_lengths == [] and len(d.joint_limits) == 6
@@ -106,6 +108,21 @@ def test_the_world_starts_at_the_planned_ready_pose_looking_down(six_axis):
     assert eye[2] == pytest.approx(six_axis.plan.view_height_m, abs=1e-3)
     assert rotation[:, 2] @ [0, 0, 1] > math.cos(math.radians(1.0))
     assert eye == pytest.approx(six_axis.kinematic_eye(six_axis.joint_positions()), abs=1e-6)
+
+
+def test_an_arm_that_views_obliquely_starts_so_and_says_so_in_its_description():
+    """The desk arm sees the table from a useful height only obliquely (`workspace.TILTS_RAD`):
+    it starts with its camera tilted as planned, and its description carries the tilt the loop
+    then holds."""
+    with SpatialArmWorld(settings(DESK_ARM, tip="")) as world:
+        d = describe(world.settings, world)
+        assert d.view_tilt_rad == world.plan.view_tilt_rad > 0
+        world.reset_joints(world.tuning.ready_pose)
+        eye, rotation = world.camera_pose()  # from the simulated links
+        assert eye[2] == pytest.approx(d.view_height_m, abs=1e-3)
+        assert rotation[2, 2] == pytest.approx(math.cos(d.view_tilt_rad), abs=1e-3)
+        _, header = world.render()
+        assert header.intrinsics.depth == pytest.approx(world.plan.view_depth_m, abs=2e-3)
 
 
 # ---------------------------------------------------------------- moving

@@ -50,5 +50,8 @@ class RobotDescription(Message):
     joint names, types, axes, origins, limits), what a model's chain is compared with."""
     view_height_m: FiniteFloat = 0.0
     """Spatial arms: how high above an object the loop holds the camera (m); 0: the loop's setting."""
+    view_tilt_rad: Annotated[float, Field(ge=0.0, lt=1.5)] = 0.0
+    """Spatial arms: how far from straight down the camera views an object, leaning away from
+    the base (rad; `tool_camera.viewing`)."""
     object_reach_m: list[FiniteFloat] = []
     """Spatial arms: [nearest, farthest] distance from the base where objects may be placed (m)."""
