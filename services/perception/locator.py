@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from services.common.messages import DetectedObject, Detection, ImageHeader
-from services.perception.camera_model import back_project
+from services.perception.camera_model import back_project, outline_centroid
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,8 @@ class Blob:
     """The blob touches the image border."""
     bbox: tuple[int, int, int, int]
     """(u, v, width, height) in pixels."""
+    outline: np.ndarray | None = field(default=None, compare=False, repr=False)
+    """(K, 2) pixels (u, v) of its outer contour, where the locator traced one."""
 
 
 OVERSIZE_AREA = 4.0
@@ -121,7 +123,13 @@ class Locator:
             partial = u0 == 0 or v0 == 0 or u0 + w == width or v0 + h == height
             pixel = (u0 + m["m10"] / area, v0 + m["m01"] / area)
             blobs.append(
-                Blob(pixel=pixel, area_px=float(area), partial=partial, bbox=(u0, v0, w, h))
+                Blob(
+                    pixel=pixel,
+                    area_px=float(area),
+                    partial=partial,
+                    bbox=(u0, v0, w, h),
+                    outline=contour[:, 0, :],
+                )
             )
         blobs.sort(key=lambda b: (-b.area_px, b.pixel[1], b.pixel[0]))
         return blobs
@@ -155,6 +163,13 @@ def detect(rgb: np.ndarray, header: ImageHeader, locator: Locator, received: flo
     objects = []
     if blobs:
         positions = back_project(np.array([b.pixel for b in blobs]), intrinsics)
+        for i, blob in enumerate(blobs):
+            # An oblique view: the centroid on the table, not the image's (`outline_centroid`);
+            # a blob cut by the image border has no whole outline to take it from.
+            if blob.outline is not None and not blob.partial:
+                on_table = outline_centroid(blob.outline, intrinsics)
+                if on_table is not None:
+                    positions[i] = on_table
         objects = [
             DetectedObject(
                 position=positions[i].tolist(),

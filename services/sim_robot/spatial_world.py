@@ -316,7 +316,8 @@ class SpatialArmWorld(TableWorld):
             # Not looking at the table: any positive depth gives the same viewing rays (what
             # `tool_camera.table_point` uses), so the eye's height stands in.
             depth = max(float(eye[2]), NEAR_M)
-        return self.intrinsics.model_copy(update={"depth": depth})
+        normal = [float(v) for v in rotation[2, :]]  # world +z in the camera frame
+        return self.intrinsics.model_copy(update={"depth": depth, "table_normal": normal})
 
     def _check_placement(self, x: float, y: float) -> None:
         r = math.hypot(x, y)

@@ -124,3 +124,77 @@ def test_image_from_bytes_checks_the_byte_count():
         image_from_bytes(raw[:-1], 16, 8)
     with pytest.raises(ValueError, match="image: expected H×W×3 uint8"):
         Locator().locate(np.zeros((8, 8), np.uint8))
+
+
+# ---------------------------------------------------------------- an oblique view
+
+
+def _oblique_disc_image(tilt_deg: float, centre_world=(0.4, 0.05), radius=0.02):
+    """A flat red disc on the table as a camera 0.12 m above it sees it, its optical axis on the
+    disc's centre, `tilt_deg` off the vertical (`tool_camera.viewing`): drawn as the polygon of
+    256 rim points projected into the image at 1/16 pixel. (image, header, eye, rotation)."""
+    from services.kinematics import tool_camera
+
+    pose = tool_camera.viewing([*centre_world, 0.0], 0.12, np.radians(tilt_deg), 0.0)
+    eye, rotation = pose[:3, 3], pose[:3, :3]
+    depth = tool_camera.camera_depth(eye, rotation)
+    intrinsics = CameraIntrinsics(
+        width=128,
+        height_px=128,
+        fx=110.85,
+        fy=110.85,
+        cx=63.5,
+        cy=63.5,
+        depth=depth,
+        table_normal=rotation[2, :].tolist(),
+    )
+    angles = np.linspace(0.0, 2 * np.pi, 256, endpoint=False)
+    rim = np.column_stack(
+        [
+            centre_world[0] + radius * np.cos(angles),
+            centre_world[1] + radius * np.sin(angles),
+            np.zeros_like(angles),
+        ]
+    )
+    cam = (rim - eye) @ rotation  # camera frame: x up in the image, y left, looking down −z
+    point_cam = cam[:, :2] * (depth / -cam[:, 2:3])
+    u = intrinsics.cx - intrinsics.fx * point_cam[:, 1] / depth
+    v = intrinsics.cy - intrinsics.fy * point_cam[:, 0] / depth
+    img = image()
+    polygon = np.round(np.column_stack([u, v]) * 16).astype(np.int32)
+    cv2.fillPoly(img, [polygon], (200, 0, 0), lineType=cv2.LINE_8, shift=4)
+    header = ImageHeader(
+        stamp=1.0,
+        render_started=0.99,
+        trace_id="t",
+        robot="arm0",
+        intrinsics=intrinsics,
+        joint_position=[0.0] * 5,
+        arm="kuka_iiwa",
+    )
+    return img, header, eye, rotation
+
+
+@pytest.mark.parametrize("tilt_deg", [30.0, 45.0])
+def test_an_oblique_view_reports_the_flat_objects_centre_on_the_table(tilt_deg):
+    """Seen obliquely a flat disc's near half looks larger than its far half: its image centroid
+    lies about a millimetre short of its centre. With the table's normal in the header the
+    detection takes the centroid on the table (`outline_centroid`)."""
+    from services.kinematics import tool_camera
+
+    img, header, eye, rotation = _oblique_disc_image(tilt_deg)
+    depth = header.intrinsics.depth
+
+    def on_table(detection) -> np.ndarray:
+        (found,) = detection.objects
+        return tool_camera.table_point(eye, rotation, found.position, depth)[:2]
+
+    corrected = on_table(detect(img, header, Locator(), received=1.0))
+    upright = header.model_copy(
+        update={"intrinsics": header.intrinsics.model_copy(update={"table_normal": None})}
+    )
+    image_centroid = on_table(detect(img, upright, Locator(), received=1.0))
+    # 1.4 mm (30°) and 1.8 mm (45°) short from the image centroid; 0.1 and 0.17 mm from the
+    # table's, what is left being the outline's pixels.
+    assert np.hypot(*(image_centroid - [0.4, 0.05])) > 1e-3
+    assert np.hypot(*(corrected - [0.4, 0.05])) < 2.5e-4

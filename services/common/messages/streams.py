@@ -3,7 +3,7 @@ targets."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field
 
@@ -25,7 +25,7 @@ class JointState(Message):
 
 
 class CameraIntrinsics(Message):
-    """Pinhole model; the camera looks straight down at the table from `height` metres."""
+    """Pinhole model of a camera looking at the table: straight down, or as `table_normal` says."""
 
     width: int = Field(gt=0, le=4096)
     height_px: int = Field(gt=0, le=4096)
@@ -34,7 +34,10 @@ class CameraIntrinsics(Message):
     cx: FiniteFloat
     cy: FiniteFloat
     depth: FiniteFloat = Field(gt=0)
-    """Distance from the camera to the table plane (m)."""
+    """Distance from the camera to the table plane (m), along its optical axis."""
+    table_normal: Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)] | None = None
+    """The table's upward normal in the camera frame (unit), for a camera that does not look
+    straight down at it (a spatial arm's, `tool_camera`); None: straight down, (0, 0, 1)."""
 
 
 class ImageHeader(Message):
