@@ -14,6 +14,8 @@ A link whose visual mesh file is larger than `HEAVY_VISUAL_BYTES` is drawn from 
 geometry, where it has one: the tool camera never sees the arm, and TinyRenderer draws every
 visual triangle for every image (PyBullet's Panda: ~100,000 triangles in 0.7–1 MB files, 22 ms an
 image at 128×128 against 1 ms for its collision meshes, which have the same extents to 0.1 mm).
+A visual that is still a heavy STL then (a CAD export whose collisions are its visuals) is drawn
+from a lighter copy (`mesh_lod`); physics keeps the file's own meshes.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from services.kinematics.urdf_files import resolve_resource
+from services.sim_robot.mesh_lod import lighter_mesh
 
 READABLE = {".obj", ".stl", ".dae"}
 """The mesh formats PyBullet's URDF loader reads."""
@@ -54,12 +57,23 @@ def loadable_urdf(text: str, base_dir: Path | None) -> tuple[str, list[str]]:
             filename = mesh.get("filename", "")
             path = resolve_resource(filename, base_dir) if filename else None
             if path is not None and path.suffix.lower() in READABLE:
-                mesh.set("filename", str(path))
+                mesh.set("filename", str(_drawn(path) if part.tag == "visual" else path))
                 continue
             if filename not in missing:
                 missing.append(filename or f"(link {link.get('name')}: a mesh without a filename)")
             _replace_with_primitive(part, child_origin.get(link.get("name"), np.zeros(3)))
     return ET.tostring(robot, encoding="unicode"), missing
+
+
+def _drawn(path: Path) -> Path:
+    """The mesh file the camera draws for a visual: a lighter copy of a heavy STL
+    (`mesh_lod`), else the file itself (and the file itself where the copy cannot be made)."""
+    if path.suffix.lower() != ".stl" or path.stat().st_size <= HEAVY_VISUAL_BYTES:
+        return path
+    try:
+        return lighter_mesh(path)
+    except (OSError, ValueError):
+        return path
 
 
 def _heavy_visual(link: ET.Element, base_dir: Path | None) -> bool:
