@@ -4,6 +4,8 @@
 `urdf_arm` checks URDF text, wherever it came from (a file, the bus, a test); this module is the
 file system's side: reading (xacro run when the file is one), and resolving a URDF's
 `filename` through the URDF's folder, `PINNBOT_URDF_PACKAGE_PATH` and `ROS_PACKAGE_PATH`.
+A xacro's `$(find PKG)` is resolved through the same folders (`package_folder`), so a vendor's
+description package (ur_description, kortex_description, ...) works with no ROS installed.
 """
 
 from __future__ import annotations
@@ -53,14 +55,46 @@ def _namespace(tag) -> str:
 def _run_xacro(path: Path, xacro_args: Mapping[str, str]) -> str:
     try:
         import xacro
+        import xacro.substitution_args as substitution
     except ImportError as exc:
         raise UrdfError(f"{path} is a xacro, and the xacro package is not installed") from exc
+    ament_find = substitution._eval_find
+
+    def find(package: str) -> str:
+        # xacro's own `find` asks ament's index, which a machine without ROS does not have.
+        folder = package_folder(package)
+        if folder is not None:
+            return str(folder)
+        try:
+            return ament_find(package)
+        except Exception as exc:
+            raise UrdfError(
+                f"$(find {package}): no folder {package!r} in PINNBOT_URDF_PACKAGE_PATH or "
+                "ROS_PACKAGE_PATH (folders separated by ':'), nor an installed ROS package"
+            ) from exc
+
+    substitution._eval_find = find
     try:
         # Always pass mappings: xacro keeps its args in module state between calls.
         document = xacro.process_file(str(path), mappings=dict(xacro_args))
+    except UrdfError:
+        raise
     except Exception as exc:  # xacro raises its own, XML and evaluation errors alike
-        raise UrdfError(f"xacro failed on {path}: {exc}") from exc
+        cause = exc.__cause__ if isinstance(exc.__cause__, UrdfError) else exc
+        raise UrdfError(f"xacro failed on {path}: {cause}") from exc
+    finally:
+        substitution._eval_find = ament_find
     return document.toprettyxml(indent="  ")
+
+
+def package_folder(package: str, package_path: Sequence[str] | None = None) -> Path | None:
+    """The folder of ROS package `package` in the package path (`PINNBOT_URDF_PACKAGE_PATH`,
+    then `ROS_PACKAGE_PATH`), as `package://` finds it; None where there is none."""
+    folders = _package_folders() if package_path is None else [f for f in package_path if f]
+    for candidate in _package_candidates(package, "", folders):
+        if candidate.is_dir():
+            return candidate
+    return None
 
 
 def parse_xacro_args(text: str) -> dict[str, str]:

@@ -223,10 +223,7 @@ def test_random_chain_is_deterministic_and_every_link_has_a_body():
 
 # ---------------------------------------------------------------- xacro
 
-XACRO = """<?xml version="1.0"?>
-<robot name="two_link" xmlns:xacro="http://www.ros.org/wiki/xacro">
-  <xacro:arg name="l1" default="0.3"/>
-  <xacro:macro name="segment" params="n parent z">
+SEGMENT = """  <xacro:macro name="segment" params="n parent z">
     <link name="link${n}"/>
     <joint name="joint${n}" type="revolute">
       <parent link="${parent}"/>
@@ -236,11 +233,19 @@ XACRO = """<?xml version="1.0"?>
       <limit lower="-1.5" upper="1.5" velocity="1" effort="10"/>
     </joint>
   </xacro:macro>
-  <link name="base"/>
+"""
+XACRO = (
+    """<?xml version="1.0"?>
+<robot name="two_link" xmlns:xacro="http://www.ros.org/wiki/xacro">
+  <xacro:arg name="l1" default="0.3"/>
+"""
+    + SEGMENT
+    + """  <link name="base"/>
   <xacro:segment n="1" parent="base" z="0.1"/>
   <xacro:segment n="2" parent="link1" z="$(arg l1)"/>
 </robot>
 """
+)
 
 
 def test_xacro_macro_and_arg(tmp_path):
@@ -273,6 +278,44 @@ def test_xacro_failure_and_missing_file_are_urdf_errors(tmp_path):
     missing = tmp_path / "nowhere.urdf"
     with pytest.raises(UrdfError, match="nowhere.urdf"):
         load_urdf_arm(missing)
+
+
+SEGMENT_MACRO = (
+    '<?xml version="1.0"?>\n<robot xmlns:xacro="http://www.ros.org/wiki/xacro">\n'
+    + SEGMENT
+    + "</robot>\n"
+)
+
+
+def test_a_xacro_finds_its_description_package_through_the_package_path(tmp_path, monkeypatch):
+    """A vendor's xacro includes its macros with `$(find its_description)`: found in
+    PINNBOT_URDF_PACKAGE_PATH (a workspace's src/ folder here) with no ROS installed; a package
+    that is nowhere is a UrdfError naming it and the variable."""
+    package = tmp_path / "ws" / "src" / "my_arm_description"
+    (package / "urdf").mkdir(parents=True)
+    (package / "package.xml").write_text("<package><name>my_arm_description</name></package>")
+    (package / "urdf" / "segment.xacro").write_text(SEGMENT_MACRO)
+    top = tmp_path / "cell.urdf.xacro"
+    top.write_text(
+        """<?xml version="1.0"?>
+<robot name="cell" xmlns:xacro="http://www.ros.org/wiki/xacro">
+  <xacro:include filename="$(find my_arm_description)/urdf/segment.xacro"/>
+  <link name="base"/>
+  <xacro:segment n="1" parent="base" z="0.1"/>
+  <xacro:segment n="2" parent="link1" z="0.3"/>
+</robot>
+"""
+    )
+    monkeypatch.delenv("ROS_PACKAGE_PATH", raising=False)
+    monkeypatch.delenv("PINNBOT_URDF_PACKAGE_PATH", raising=False)
+    with pytest.raises(
+        UrdfError, match=r"\$\(find my_arm_description\).*PINNBOT_URDF_PACKAGE_PATH"
+    ):
+        read_urdf_text(top)
+    monkeypatch.setenv("PINNBOT_URDF_PACKAGE_PATH", f"/nowhere:{tmp_path / 'ws'}")
+    arm = load_urdf_arm(top)
+    assert arm.chain.dof == 2 and arm.tip == "link2"
+    assert arm.chain.joints[1].origin[2, 3] == pytest.approx(0.3)
 
 
 @pytest.mark.parametrize(
