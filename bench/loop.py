@@ -168,6 +168,15 @@ class ArmView:
             yaw = tool_camera.camera_yaw(rotation)
         except ValueError:
             yaw = heading
+        if d.look_distance_m > 0:  # as the loop asks an arm that aims its camera nowhere
+            mount = np.asarray(d.camera_in_tip, dtype=float)
+            return json.dumps(
+                {
+                    "poses": [{"position": point}],
+                    "joint_positions": q.tolist(),
+                    "tool_point_m": tool_camera.look_point(mount, d.look_distance_m).tolist(),
+                }
+            ).encode()
         goal = tool_camera.tip_pose_viewing(self.name, point, height, d.view_tilt_rad, yaw)
         pose = {"position": goal[:3, 3].tolist(), "orientation": matrix_quaternion(goal[:3, :3])}
         request = {"poses": [pose], "joint_positions": q.tolist()}
@@ -422,6 +431,7 @@ def urdf_record(robot: RobotSpec, description: RobotDescription, shown: str) -> 
         else None,
         "view_height_m": description.view_height_m,
         "view_tilt_rad": description.view_tilt_rad,
+        "look_distance_m": description.look_distance_m,
         "aim": len(description.joint_names) < 6,
     }
 
@@ -576,11 +586,16 @@ def urdf_what(result: dict) -> str:
         if u["aim"]
         else "full tool poses"
     )
+    if u.get("look_distance_m", 0.0) > 0:
+        asks = (
+            f"positions of the point {u['look_distance_m']:.3g} m along the camera's optical axis "
+            f'(`"tool_point_m"`: {u["joints"]} joints aim the camera at nothing; it looks at '
+            "each object from that far, from whatever side the joints allow)"
+        )
     return (
         f"a user's arm given as its URDF, `{u['file']}` ({u['joints']} joints: "
         f"{', '.join(u['joint_names'])}; tip `{u['tip']}`; key `{result['arm']}`). The end "
-        "effector is the camera's view centre, brought onto each object viewed from "
-        f"{u['view_height_m']:.3g} m above it, {_looking(u.get('view_tilt_rad', 0.0))}; "
+        f"effector is the camera's view centre, brought onto each object {_viewed(u)}; "
         "objects are placed "
         f"{near:.3g}–{far:.3g} m from the base (the described reach, less "
         f"{REACH_MARGIN_M * 100:g} cm each side); the loop's IK requests are {asks}. The "
@@ -588,10 +603,16 @@ def urdf_what(result: dict) -> str:
     )
 
 
-def _looking(tilt: float) -> str:
+def _viewed(u: dict) -> str:
+    look, tilt = u.get("look_distance_m", 0.0), u.get("view_tilt_rad", 0.0)
+    if look > 0:
+        return f"viewed from {look:.3g} m along the optical axis"
     if tilt <= 0:
-        return "looking straight down"
-    return f"looking {math.degrees(tilt):.0f}° off the vertical, away from the base"
+        return f"viewed from {u['view_height_m']:.3g} m above it, looking straight down"
+    return (
+        f"viewed from {u['view_height_m']:.3g} m above it, looking {math.degrees(tilt):.0f}° "
+        "off the vertical, away from the base"
+    )
 
 
 def ik_in_loop_row(stages: dict) -> list[str]:

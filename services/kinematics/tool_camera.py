@@ -122,6 +122,17 @@ def looking_down(eye, yaw: float) -> np.ndarray:
     return pose
 
 
+def look_point(camera_in_tip: np.ndarray, distance: float) -> np.ndarray:
+    """The point (3,) of the tip link's frame that lies `distance` along the camera's optical
+    axis: put on an object by an arm's position IK (`IKRequest.tool_point_m`), it makes the
+    camera look at the object from that distance, from whatever side the joints allow. What an
+    arm that can aim its camera at nothing (four joints) is driven by."""
+    if not (math.isfinite(distance) and distance > 0):
+        raise ValueError(f"distance: must be a positive number of metres, got {distance!r}")
+    mount = np.asarray(camera_in_tip, dtype=float)
+    return mount[:3, 3] - distance * mount[:3, 2]  # the camera looks down its −z
+
+
 def lean_centre(chain: SerialChain) -> tuple[float, float]:
     """Where a tilted view leans away from (x, y, m): where the chain's first joint's axis meets
     the table when that joint is a revolute about the vertical (an arm that turns on its base),

@@ -18,10 +18,14 @@ with the camera aimed straight down, the turn free (`DLSOptions.aim`), as the lo
 where that view stands too near the table (a small arm whose camera is at its fingertips looks
 straight down only from a few centimetres up), aimed obliquely, leaning away from the base
 (`TILTS_RAD`, `tool_camera.viewing`), the ring then the ring of the points it views.
-Where even that fails, and for an arm whose wrist never reaches the vertical, the arm is planned
-the same way with the position of the eye only (the camera then looks where its joints let it;
-the perception's back-projection handles an oblique view). An arm whose base does not turn all
-round gets the ring of most headings.
+Where even that fails (four joints aim the camera at nothing), and for an arm whose wrist never
+reaches the vertical, the arm is planned by looking at points: the point a distance along the
+camera's optical axis (`LOOK_DISTANCES_M`) is put on each table point by position IK
+(`tool_camera.look_point`), a point counting where a solution looks down at it from above the
+table, from whatever side the joints allow (the perception's back-projection handles an oblique
+view; the loop then asks the same, `IKRequest.tool_point_m`). Only an arm that cannot look at the
+table so anywhere is planned by the position of its eye alone. An arm whose base does not turn
+all round gets the ring of most headings.
 """
 
 from __future__ import annotations
@@ -58,6 +62,14 @@ GOOD_VIEW_DEPTH_M = 0.2
 """An aiming plan whose camera stands this far from the table along its optical axis is taken
 at the first tilt that has it; failing that, the tilt whose view stands farthest is (a camera
 a few centimetres above the table sees too little of it to find an object on)."""
+LOOK_DISTANCES_M = (0.35, 0.3, 0.25, 0.2, 0.15)
+"""How far along its optical axis an arm that can aim its camera nowhere (four joints; a wrist
+that never turns the tool down) looks at an object, preferred in this order when rings tie."""
+LOOK_DOWN_MIN = 0.5
+"""Such a view counts where its optical axis points at least 30° below the horizontal (the
+downward part of its direction); flatter, a 60° image would see past the table's far side."""
+LOOK_EYE_ABOVE_M = 0.03
+LOOK_ROUNDS = 3
 YAW_PROBE_RADII = 8
 YAW_PROBE_RESTARTS = 8
 YAW_PROBE_MARGIN = 1.25
@@ -83,6 +95,10 @@ class ViewPlan:
     view_tilt_rad: float = 0.0
     """How far from straight down the camera looks at an object, leaning away from the base
     (`tool_camera.viewing`); `view_height_m` is then the eye's height above the object."""
+    look_distance_m: float = 0.0
+    """> 0: an arm that aims its camera nowhere looks at an object from this far along its
+    optical axis (`tool_camera.look_point`, position IK), from whatever side its joints allow;
+    `view_height_m` is then the eye's height at the ready pose."""
 
     @property
     def view_depth_m(self) -> float:
@@ -114,7 +130,7 @@ def plan_views(chain: SerialChain, camera_in_tip: np.ndarray, seed: int = 0) -> 
         plan = _aiming_plan(eye_chain, rng)
     else:
         plan = _plan(eye_chain, "pose", rng, _view_yaw(eye_chain, rng))
-    plan = plan or _plan(eye_chain, "position", rng)
+    plan = plan or _look_plan(eye_chain, rng) or _plan(eye_chain, "position", rng)
     if plan is None:
         raise ValueError(
             f"chain {chain.name!r}: the camera cannot be held above the table anywhere within its reach"
@@ -202,26 +218,12 @@ def _plan(
     centre = lean_centre(eye_chain)
     solved = ik.solve_batch(_targets(grid, yaw, tilt, centre), restarts=RESTARTS, rng=rng).ok
     solved = solved.reshape(len(heights), RING_STEPS, HEADINGS)
-    # The widest ring reachable at every heading; failing that, at most headings (an arm whose
-    # base joint does not turn it all round): objects there are reached from the headings it has.
-    for needed in range(HEADINGS, 0, -1):
-        rings = [_widest_run(solved[i].sum(axis=1) >= needed) for i in range(len(heights))]
-        widths = [last - first for first, last in rings]
-        # The highest view whose ring is nearly the widest: a higher camera sees more of the table.
-        best = next(i for i, w in enumerate(widths) if w >= PREFER_HIGHER * max(widths))
-        first, last = rings[best]  # `last` is one past the run's last reachable radius
-        if last - first >= 4:  # room for a ring one grid step in from each edge
-            break
-    else:
+    ring = _choose_ring(solved, radii, angles)
+    if ring is None:
         return None
-    near, far = float(radii[first + 1]), float(radii[last - 2])
+    best, (near, far), (x, y) = ring
     height = heights[best]
-    middle = (first + last) // 2
-    reachable_headings = angles[solved[best, middle]] if solved[best, middle].any() else angles
-    heading = float(
-        reachable_headings[np.argmin(np.abs(reachable_headings))]
-    )  # along +x where it can
-    view = np.array([radii[middle] * math.cos(heading), radii[middle] * math.sin(heading), height])
+    view = np.array([x, y, height])
     ready = _ready_pose(ik, view, rng, yaw, tilt, centre)
     if ready is None:
         return None
@@ -235,6 +237,115 @@ def _plan(
         yaw if mode == "pose" else 0.0,
         tilt,
     )
+
+
+def _choose_ring(
+    solved: np.ndarray, radii: np.ndarray, angles: np.ndarray
+) -> tuple[int, tuple[float, float], tuple[float, float]] | None:
+    """Of `solved` (views, radii, headings: reached), (the view's index, the ring's [near, far],
+    the table point (x, y) the ready pose looks at); None where no view has a ring."""
+    # The widest ring reachable at every heading; failing that, at most headings (an arm whose
+    # base joint does not turn it all round): objects there are reached from the headings it has.
+    for needed in range(solved.shape[2], 0, -1):
+        rings = [_widest_run(solved[i].sum(axis=1) >= needed) for i in range(len(solved))]
+        widths = [last - first for first, last in rings]
+        # The highest view whose ring is nearly the widest: a higher camera sees more of the table.
+        best = next(i for i, w in enumerate(widths) if w >= PREFER_HIGHER * max(widths))
+        first, last = rings[best]  # `last` is one past the run's last reachable radius
+        if last - first >= 4:  # room for a ring one grid step in from each edge
+            break
+    else:
+        return None
+    middle = (first + last) // 2
+    reachable_headings = angles[solved[best, middle]] if solved[best, middle].any() else angles
+    heading = float(
+        reachable_headings[np.argmin(np.abs(reachable_headings))]
+    )  # along +x where it can
+    point = (float(radii[middle] * math.cos(heading)), float(radii[middle] * math.sin(heading)))
+    return best, (float(radii[first + 1]), float(radii[last - 2])), point
+
+
+def _look_ik(eye_chain: SerialChain, distance: float) -> SpatialIK:
+    """Position IK of the point `distance` along the camera's optical axis (`look_point`)."""
+    offset = np.eye(4)
+    offset[2, 3] = -distance  # the eye chain's tip is the camera, which looks down its −z
+    look_chain = replace(eye_chain, tip_offset=eye_chain.tip_offset @ offset)
+    return SpatialIK(look_chain, DLSOptions(tol_position=1e-4, position_only=True))
+
+
+def _looking_down(eye_ik: SpatialIK, q: np.ndarray) -> np.ndarray:
+    """(N,) True where the camera at joints q (N, dof) looks down at the table
+    (`LOOK_DOWN_MIN`) from above it (`LOOK_EYE_ABOVE_M`)."""
+    cameras = eye_ik.fk_batch(np.atleast_2d(q))
+    return (cameras[:, 2, 2] >= LOOK_DOWN_MIN) & (cameras[:, 2, 3] >= LOOK_EYE_ABOVE_M)
+
+
+def _look_plan(eye_chain: SerialChain, rng: np.random.Generator) -> ViewPlan | None:
+    """The plan of an arm that can aim its camera nowhere: the point `distance` along its optical
+    axis put on each table point by position IK (`LOOK_DISTANCES_M`), a point counted where a
+    solution looks down at it (`_looking_down`; `LOOK_ROUNDS` tries of the restarts); None where
+    no distance has a ring."""
+    eye_ik = _ik(eye_chain, "position")
+    reach = _reach(eye_ik, rng)
+    if not reach > 0.02:
+        return None
+    radii = np.linspace(0.05, 1.0, RING_STEPS) * reach
+    angles = np.linspace(-math.pi, math.pi, HEADINGS, endpoint=False)
+    targets = np.repeat(np.eye(4)[None], RING_STEPS * HEADINGS, axis=0)
+    targets[:, 0, 3] = np.outer(radii, np.cos(angles)).ravel()
+    targets[:, 1, 3] = np.outer(radii, np.sin(angles)).ravel()
+    targets[:, 2, 3] = 0.0
+    solved = np.zeros((len(LOOK_DISTANCES_M), RING_STEPS * HEADINGS), dtype=bool)
+    for i, distance in enumerate(LOOK_DISTANCES_M):
+        ik = _look_ik(eye_chain, distance)
+        for _ in range(LOOK_ROUNDS):  # a point's first solution may look sideways: try again
+            todo = np.flatnonzero(~solved[i])
+            if len(todo) == 0:
+                break
+            found = ik.solve_batch(targets[todo], restarts=RESTARTS, rng=rng)
+            solved[i, todo] = found.ok & _looking_down(eye_ik, found.q)
+    ring = _choose_ring(solved.reshape(-1, RING_STEPS, HEADINGS), radii, angles)
+    if ring is None:
+        return None
+    best, (near, far), point = ring
+    distance = LOOK_DISTANCES_M[best]
+    ready = _looking_ready_pose(eye_ik, _look_ik(eye_chain, distance), point, rng)
+    if ready is None:
+        return None
+    height = float(eye_ik.fk(ready)[2, 3])
+    return ViewPlan(
+        tuple(float(v) for v in ready),
+        height,
+        (near, far),
+        reach,
+        position_only=True,
+        look_distance_m=distance,
+    )
+
+
+def _looking_ready_pose(
+    eye_ik: SpatialIK, look_ik: SpatialIK, point, rng: np.random.Generator, tries: int = 48
+) -> np.ndarray | None:
+    """Of the solutions that look down at table point (x, y), the one whose camera looks most
+    nearly straight down, with room from every joint's limits (`LIMIT_ROOM`) and the arm out of
+    the camera's view first."""
+    target = np.repeat(np.eye(4)[None], tries, axis=0)
+    target[:, 0, 3], target[:, 1, 3], target[:, 2, 3] = point[0], point[1], 0.0
+    seeds = look_ik.random_configurations(tries, rng)
+    found = look_ik.solve_batch(target, seeds, restarts=4, rng=rng)
+    usable = found.ok & _looking_down(eye_ik, found.q)
+    if not usable.any():
+        return None
+    span = eye_ik.upper - eye_ik.lower
+    best, best_score = None, -math.inf
+    for q in found.q[usable]:
+        margin = float(np.min(np.minimum(q - eye_ik.lower, eye_ik.upper - q) / span))
+        score = float(eye_ik.fk(q)[2, 2]) + (1.0 if margin >= LIMIT_ROOM else margin)
+        if _in_view(eye_ik, q):
+            score -= 2.0
+        if score > best_score:
+            best, best_score = q, score
+    return best
 
 
 def _widest_run(ok: np.ndarray) -> tuple[int, int]:

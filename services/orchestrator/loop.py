@@ -355,6 +355,7 @@ class ControlLoop:
             else self.camera_height_m
         )
         tilt = description.view_tilt_rad if description is not None else 0.0
+        look = description.look_distance_m if description is not None else 0.0
         # Fewer than six joints cannot also hold the camera's turn about its axis: they aim it
         # (straight down at the point, the image turned as the arm's joints allow); so does an
         # arm whose full pose was out of reach once (`aiming`).
@@ -363,14 +364,23 @@ class ControlLoop:
         guarded = self._has_obstacles(robot)
 
         def spatial_request(target: tuple[float, float]) -> IKRequest:
-            pose = self._camera_viewing(
-                detection.arm, rotation, np.array([target[0], target[1], table_z]), height, tilt
-            )
+            tool_point = None
+            if look > 0:
+                # An arm that aims its camera nowhere: the point `look` along its optical axis
+                # on the object, the camera then looking at it from whatever side it can.
+                mount = arms.get(detection.arm).camera_in_tip
+                tool_point = tool_camera.look_point(mount, look).tolist()
+                pose = Pose.model_construct(position=[target[0], target[1], table_z])
+            else:
+                pose = self._camera_viewing(
+                    detection.arm, rotation, np.array([target[0], target[1], table_z]), height, tilt
+                )
             return IKRequest(
                 robot=robot,
                 poses=[pose],
                 joint_positions=detection.joint_position,
-                aim=aim,
+                tool_point_m=tool_point,
+                aim=aim and tool_point is None,
                 avoid_collisions=guarded,
                 check_path=guarded,
                 solutions=GUARDED_SOLUTIONS if guarded else 1,
@@ -417,7 +427,8 @@ class ControlLoop:
             return Step(Outcome.BLOCKED, world_target, reason="every way there collides")
         if why == loop_targets.UNREACHED:
             request = pending.request
-            if request.poses and not request.aim and not request.avoid_collisions:
+            full_pose = request.tool_point_m is None and not request.aim
+            if request.poses and full_pose and not request.avoid_collisions:
                 with self._lock:
                     first = robot not in self._aiming
                     self._aiming.add(robot)

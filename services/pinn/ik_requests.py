@@ -222,6 +222,7 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float, cel
             cost=request.cost,
             is_free=is_free,
             reach_free=reach_free,
+            tool_point=request.tool_point_m,
         )
     except PoseRequestError as exc:
         raise BadRequest(str(exc), exc.field) from exc

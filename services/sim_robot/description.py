@@ -40,6 +40,7 @@ def describe(settings: SimRobotSettings, world: TableWorld) -> RobotDescription:
             "chain": chain_record(model.chain),
             "view_height_m": float(tuning.view_height_m),
             "view_tilt_rad": float(tuning.view_tilt_rad),
+            "look_distance_m": float(tuning.look_distance_m),
             "object_reach_m": [float(world.near_reach), float(world.far_reach)],
         }
     )

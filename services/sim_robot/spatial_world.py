@@ -74,6 +74,8 @@ class ArmTuning:
     """How high above an object the loop holds the camera (m)."""
     view_tilt_rad: float
     """How far from straight down the loop views an object (rad; `workspace.ViewPlan`)."""
+    look_distance_m: float
+    """> 0: the loop looks at an object from this far along the optical axis (m)."""
     object_reach_m: tuple[float, float]
     """[nearest, farthest] distance from the base where objects may be placed (m)."""
     inertia_from_file: bool = True
@@ -117,6 +119,7 @@ def derived_tuning(chain, plan: workspace.ViewPlan, inertia_from_file: bool = Tr
         ready_pose=plan.ready_pose,
         view_height_m=plan.view_height_m,
         view_tilt_rad=plan.view_tilt_rad,
+        look_distance_m=plan.look_distance_m,
         object_reach_m=plan.object_reach_m,
         inertia_from_file=inertia_from_file,
     )

@@ -246,3 +246,17 @@ def test_the_lean_centre_is_where_a_vertical_base_axis_meets_the_table():
     # random_chain_urdf(default_rng(3), 6): its first axis lies along the base's −x.
     tipped = parse_urdf_arm(random_chain_urdf(np.random.default_rng(3), 6)).chain
     assert tc.lean_centre(tipped) == (0.0, 0.0)
+
+
+def test_the_look_point_lies_the_distance_along_the_optical_axis():
+    mount = arms.camera_mount(0.05, 0.7)
+    point = tc.look_point(mount, 0.3)
+    # The camera looks down its −z, which the mount turns along the tip's +z.
+    assert np.allclose(point, [0.0, 0.0, 0.35])
+    tilted = np.eye(4)
+    tilted[:3, :3] = rotation_about([1, 0, 0], 0.4)
+    tilted[:3, 3] = [0.01, 0.0, 0.02]
+    assert np.allclose(tc.look_point(tilted, 0.2), tilted[:3, 3] - 0.2 * tilted[:3, 2], atol=1e-15)
+    for bad in (0.0, -0.1, float("nan")):
+        with pytest.raises(ValueError, match="^distance:"):
+            tc.look_point(mount, bad)

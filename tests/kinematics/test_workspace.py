@@ -121,27 +121,38 @@ def test_five_joints_are_planned_with_the_camera_aimed_down_and_get_a_ring(five_
     assert found.ok.all(), eyes[~found.ok]
 
 
-def test_a_chain_whose_first_axis_is_not_vertical_falls_back_to_the_eye_position():
-    """Documented (`plan_views`): an arm that cannot look straight down anywhere is planned by its
-    eye's position alone, as an arm of fewer joints is; it still gets a plan."""
-    chain = parse_urdf_arm(
-        random_chain_urdf(np.random.default_rng(FALLBACK_SEED), 6), "tool0"
-    ).chain
-    assert abs(chain.joints[0].axis[2]) < 0.1  # the first axis is nearly horizontal
-    mount = arms.camera_mount(0.05, 0.0)
+@pytest.mark.parametrize("arm", ["tipped six-joint chain", "random four-joint chain"])
+def test_an_arm_that_aims_its_camera_nowhere_is_planned_looking_at_points(arm):
+    """Documented (`plan_views`): an arm that cannot look straight down anywhere (a six-joint
+    chain whose first axis is nearly horizontal) or aim its camera at all (four joints) is planned
+    by position IK of the point `look_distance_m` along its optical axis: its ready pose looks
+    down at a table point of its ring from that far, from above the table."""
+    if arm == "random four-joint chain":  # bench.ik_urdf's: random_chain_urdf(rng(104), 4)
+        text = random_chain_urdf(np.random.default_rng(104), 4, name="random_chain_4dof")
+        model = arms.register_urdf(text, None)
+        chain, mount = model.chain, model.camera_in_tip
+    else:
+        chain = parse_urdf_arm(
+            random_chain_urdf(np.random.default_rng(FALLBACK_SEED), 6), "tool0"
+        ).chain
+        assert abs(chain.joints[0].axis[2]) < 0.1  # the first axis is nearly horizontal
+        mount = arms.camera_mount(0.05, 0.0)
     plan = workspace.plan_views(chain, mount)
-    assert chain.dof == 6 and plan.position_only  # six joints, and yet planned by position
+    assert plan.position_only and plan.look_distance_m in workspace.LOOK_DISTANCES_M
     documented = " ".join(workspace.__doc__.split())
-    assert (
-        "whose wrist never reaches the vertical, the arm is planned the same way with the position of the eye only"
-        in documented
-    )
+    assert "the arm is planned by looking at points" in documented
     q = np.array(plan.ready_pose)
     assert chain.within_limits(q)
-    eye = (chain.fk(q) @ mount)[:3, 3]
-    assert eye[2] == pytest.approx(plan.view_height_m, abs=1e-3)
+    camera = chain.fk(q) @ mount
+    assert camera[2, 2] >= workspace.LOOK_DOWN_MIN and camera[2, 3] == pytest.approx(
+        plan.view_height_m, abs=1e-9
+    )
+    looked_at = camera[:3, 3] - plan.look_distance_m * camera[:3, 2]
+    assert looked_at[2] == pytest.approx(0.0, abs=2e-4)
     near, far = plan.object_reach_m
-    assert 0.0 < near < math.hypot(eye[0], eye[1]) < far
+    assert 0.0 < near < math.hypot(looked_at[0], looked_at[1]) < far
+    tip_point = tool_camera.look_point(mount, plan.look_distance_m)
+    assert np.allclose(chain.fk(q)[:3, :3] @ tip_point + chain.fk(q)[:3, 3], looked_at)
 
 
 def test_a_chain_that_cannot_hold_the_camera_above_the_table_is_a_value_error():

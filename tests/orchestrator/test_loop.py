@@ -307,6 +307,35 @@ def test_a_urdf_arm_not_described_yet_is_waited_for_not_dropped_as_malformed(rig
     assert not ik.requests and not published
 
 
+def planned_loop(model, ik, published):
+    """(the plan, the ready joints, the camera's depth there, a loop) for a URDF arm described
+    with its planned views, as sim_robot describes it."""
+    from services.kinematics import tool_camera, workspace
+
+    chain = model.chain
+    plan = workspace.plan_views(chain, model.camera_in_tip)
+    q0 = np.asarray(plan.ready_pose)
+    eye, rotation = tool_camera.camera_pose(model.key, q0)
+    described = RobotDescription(
+        robot="arm0",
+        arm=model.key,
+        joint_names=list(chain.joint_names),
+        joint_limits=np.stack([chain.lower, chain.upper], axis=1).tolist(),
+        view_height_m=plan.view_height_m,
+        view_tilt_rad=plan.view_tilt_rad,
+        look_distance_m=plan.look_distance_m,
+    )
+    loop = ControlLoop(
+        lambda robot: described,
+        ik,
+        published.append,
+        lambda *_: None,
+        stale_after_s=0.5,
+        clock=lambda: NOW,
+    )
+    return plan, q0, tool_camera.camera_depth(eye, rotation), loop
+
+
 @pytest.mark.parametrize(
     ("urdf", "tip"), [("five_axis_gripper_arm.urdf", "tool0"), ("desk_arm_5dof.urdf", None)]
 )
@@ -317,7 +346,7 @@ def test_an_arm_of_five_joints_aims_its_camera_at_the_object_from_its_view(rig, 
     which looks straight down only from a few centimetres up)."""
     from pathlib import Path
 
-    from services.kinematics import arms, tool_camera, workspace
+    from services.kinematics import arms, tool_camera
     from services.kinematics.rotations import quaternion_matrix
     from services.kinematics.spatial_ik import DLSOptions, SpatialIK
 
@@ -325,28 +354,10 @@ def test_an_arm_of_five_joints_aims_its_camera_at_the_object_from_its_view(rig, 
     model = arms.register_urdf(text, tip)
     chain = model.chain
     assert chain.dof == 5
-    plan = workspace.plan_views(chain, model.camera_in_tip)
-    q0 = np.asarray(plan.ready_pose)
-    eye, rotation = tool_camera.camera_pose(model.key, q0)
-    depth = tool_camera.camera_depth(eye, rotation)
     _, ik, published, _, _, _ = rig
-    described = RobotDescription(
-        robot="arm0",
-        arm=model.key,
-        joint_names=list(chain.joint_names),
-        joint_limits=np.stack([chain.lower, chain.upper], axis=1).tolist(),
-        view_height_m=plan.view_height_m,
-        view_tilt_rad=plan.view_tilt_rad,
-    )
+    plan, q0, depth, loop = planned_loop(model, ik, published)
+    eye, rotation = tool_camera.camera_pose(model.key, q0)
     assert (plan.view_tilt_rad > 0) == (urdf == "desk_arm_5dof.urdf")
-    loop = ControlLoop(
-        lambda robot: described,
-        ik,
-        published.append,
-        lambda *_: None,
-        stale_after_s=0.5,
-        clock=lambda: NOW,
-    )
     aiming = SpatialIK(chain, DLSOptions(aim=True))
     seen = np.array([0.03, 0.02])
     det = detection(q=q0.tolist()).model_copy(update={"arm": model.key, "depth": depth})
@@ -381,6 +392,56 @@ def test_an_arm_of_five_joints_aims_its_camera_at_the_object_from_its_view(rig, 
     assert np.hypot(*(world[:2] - lean)) - np.hypot(*(new_eye[:2] - lean)) == pytest.approx(
         plan.view_height_m * math.tan(plan.view_tilt_rad), abs=1e-4
     )
+
+
+def test_an_arm_that_aims_its_camera_nowhere_asks_for_its_look_point_on_the_object(rig):
+    """A four-joint arm is described with a look distance (`workspace` plans it looking at
+    points): the loop asks for the position of the point that far along its optical axis
+    (`IKRequest.tool_point_m`), set on the object; the answer's camera looks at the object."""
+    from dataclasses import replace
+
+    from services.kinematics import arms, tool_camera
+    from services.kinematics.random_arm import random_chain_urdf
+    from services.kinematics.spatial_ik import DLSOptions, SpatialIK
+
+    text = random_chain_urdf(np.random.default_rng(104), 4, name="random_chain_4dof")
+    model = arms.register_urdf(text, None)
+    chain = model.chain
+    _, ik, published, _, _, _ = rig
+    plan, q0, depth, loop = planned_loop(model, ik, published)
+    assert plan.look_distance_m > 0
+    eye, rotation = tool_camera.camera_pose(model.key, q0)
+    point = tool_camera.look_point(model.camera_in_tip, plan.look_distance_m)
+    offset = np.eye(4)
+    offset[:3, 3] = point
+    looking = SpatialIK(
+        replace(chain, tip_offset=chain.tip_offset @ offset), DLSOptions(position_only=True)
+    )
+    seen = np.array([0.01, -0.01])
+    det = detection(q=q0.tolist()).model_copy(update={"arm": model.key, "depth": depth})
+    det.objects[0].position = seen.tolist()
+
+    def answer(request: IKRequest) -> IKResponse:
+        ik.requests.append(request)
+        goal = np.eye(4)
+        goal[:3, 3] = request.poses[0].position
+        found = looking.solve(goal, [np.asarray(request.joint_positions)])
+        return IKResponse(model_id="m1", joint_positions=[found.q.tolist()], reachable=[found.ok])
+
+    loop._ik = answer
+    step = loop.handle(det, received=NOW - 0.008)
+    assert step.outcome is Outcome.PUBLISHED, step.reason
+    (request,) = ik.requests
+    world = tool_camera.table_point(eye, rotation, seen, depth)
+    assert not request.aim and request.poses[0].orientation is None
+    assert np.allclose(request.tool_point_m, point) and np.allclose(
+        request.poses[0].position, world
+    )
+    new_eye, new_rotation = tool_camera.camera_pose(model.key, np.asarray(published[-1].position))
+    centre = tool_camera.table_point(
+        new_eye, new_rotation, np.zeros(2), tool_camera.camera_depth(new_eye, new_rotation)
+    )
+    assert np.allclose(centre, world, atol=1e-4)
 
 
 def test_in_a_cell_with_obstacles_the_loop_asks_for_a_free_way_and_skips_a_blocked_object(rig):

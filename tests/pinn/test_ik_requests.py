@@ -79,3 +79,27 @@ def test_a_target_for_another_robot_or_model_is_refused_on_the_one_target_path(s
             "r0",
         )
     assert refused.value.field == "joint_positions"
+
+
+def test_a_tool_point_is_refused_without_poses_with_an_aim_or_beyond_2_m() -> None:
+    from pydantic import ValidationError
+
+    pose = {"position": [0.4, 0.1, 0.0]}
+    ok = IKRequest.model_validate({"poses": [pose], "tool_point_m": [0.0, 0.0, 0.3]})
+    assert ok.tool_point_m == [0.0, 0.0, 0.3]
+    for body, says in (
+        ({"targets": [[0.4, 0.1]], "tool_point_m": [0.0, 0.0, 0.3]}, "for spatial poses"),
+        (
+            {
+                "poses": [{**pose, "orientation": [0, 0, 0, 1]}],
+                "aim": True,
+                "tool_point_m": [0.0, 0.0, 0.3],
+            },
+            "not an aim",
+        ),
+        ({"poses": [pose], "tool_point_m": [0.0, 0.0, 2.5]}, "at most 2 m"),
+        ({"poses": [pose], "tool_point_m": [0.0, 0.3]}, "tool_point_m"),
+        ({"poses": [pose], "tool_point_m": [0.0, float("nan"), 0.3]}, "tool_point_m"),
+    ):
+        with pytest.raises(ValidationError, match=f"(?s)tool_point_m.*{says}|{says}"):
+            IKRequest.model_validate(body)

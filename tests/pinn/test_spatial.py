@@ -427,6 +427,57 @@ def test_five_joint_arm_aims_its_tool_axis_with_the_turn_about_it_free():
     assert missing.value.field == "poses.0.orientation"
 
 
+@pytest.mark.parametrize("position_only", [True, False])
+def test_a_tool_points_position_is_solved_with_the_chain_extended_to_it(position_only):
+    """`tool_point` (`IKRequest.tool_point_m`) asks for the position of a point fixed in the tip
+    frame, not the tip's: met within 1e-5 m from the current joints (the loop's question) and
+    from none, by the one-by-one and the batch paths, whatever the model's kind; orientations
+    given are not asked. Siblings are kept per point, at most `MAX_TOOL_POINTS`."""
+    from pathlib import Path
+
+    from services.common.messages import Pose
+    from services.kinematics.urdf_files import load_urdf_arm
+    from services.pinn.spatial import solver as solver_module
+    from services.pinn.spatial.pose_ik import solve_poses
+
+    chain = load_urdf_arm(
+        Path(__file__).parents[1] / "data" / "arms" / "five_axis_gripper_arm.urdf", "tool0"
+    ).chain
+    torch.manual_seed(0)
+    solver = SpatialSolver(
+        SpatialPinn(chain, hidden=16, layers=1, heads=2, position_only=position_only),
+        library_size=500,
+    )
+    point = np.array([0.0, 0.02, 0.25])  # a camera's view point, 25 cm out along the tool
+    rng = np.random.default_rng(6)
+    q_true = rng.uniform(chain.lower, chain.upper, (10, 5))
+    tips = chain.fk(q_true)
+    goals = tips[:, :3, :3] @ point + tips[:, :3, 3]
+    poses = [Pose(position=g.tolist(), orientation=[0.0, 0.0, 0.0, 1.0]) for g in goals]
+
+    def check(answer):
+        reached = chain.fk(answer.joint_positions)
+        at = reached[:, :3, :3] @ point + reached[:, :3, 3]
+        assert answer.solved.all()
+        assert np.abs(at - goals[: len(at)]).max() <= 1e-5
+        assert np.abs(answer.position_error_m).max() <= 1e-5
+        assert np.all(answer.joint_positions >= chain.lower - 1e-12)
+        assert np.all(answer.joint_positions <= chain.upper + 1e-12)
+
+    near = q_true[0] + 0.05
+    check(solve_poses(solver, poses[:1], near.tolist(), tool_point=point.tolist()))
+    check(solve_poses(solver, poses[:3], tool_point=point.tolist()))  # one by one
+    check(solve_poses(solver, poses, tool_point=point.tolist()))  # the batch path
+    # It is the point that is put there, not the tip (0.25 m from it along the tool).
+    answer = solve_poses(solver, poses[:3], tool_point=point.tolist())
+    tips_at = chain.fk(answer.joint_positions)[:, :3, 3]
+    assert np.linalg.norm(tips_at - goals[:3], axis=1) == pytest.approx([0.2508] * 3, abs=1e-3)
+    assert solver.pointing(point) is solver.pointing(point.tolist())
+    for k in range(solver_module.MAX_TOOL_POINTS + 1):
+        solver.pointing([0.0, 0.0, 0.1 + 0.01 * k])
+    assert len(solver._pointing) <= solver_module.MAX_TOOL_POINTS
+
+
 def test_a_requests_restarts_draw_as_a_fresh_seeded_generator_whatever_came_before():
     """Each request's random restarts start from seed 0 (`pose_ik.SeededOnFirstDraw`, made only
     when a restart is drawn): the same request gets the same joints after any other, and the

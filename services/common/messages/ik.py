@@ -53,6 +53,11 @@ class IKRequest(Message):
     """The poses' orientations are aims: the tool's z axis along the pose's z axis, the rotation
     about it free (5 constraints, what an arm of 5 joints can meet: a tool camera looking straight
     down at a point). `orientation_error_rad` is then the angle between the two axes."""
+    tool_point_m: Point3 | None = None
+    """Spatial arms: the poses' positions are of this point fixed in the tip link's frame (m),
+    not of the tip's origin, and their orientations are not asked: a position of 3 constraints
+    (the loop's for an arm that cannot aim its camera: the point on its optical axis at the view
+    distance, set on the object, makes the camera look at it from that distance)."""
     model_id: Identifier | None = None
     solutions: int = Field(1, ge=1, le=16)
     """Up to this many distinct exact solutions per target (`IKResponse.solutions`), best first by
@@ -76,6 +81,17 @@ class IKRequest(Message):
     image_stamp: FiniteFloat = 0.0
     """With `publish_target`: the stamp of the image the request comes from (the target's
     `image_stamp`; pinn publishes no target older than one it already published)."""
+
+    @model_validator(mode="after")
+    def _tool_point(self) -> IKRequest:
+        if self.tool_point_m is not None:
+            if not self.poses:
+                raise ValueError("tool_point_m: a point of the tool is asked for spatial poses")
+            if self.aim:
+                raise ValueError("tool_point_m: a tool point's position is not an aim")
+            if sum(v * v for v in self.tool_point_m) > 4.0:
+                raise ValueError("tool_point_m: at most 2 m from the tip")
+        return self
 
     @model_validator(mode="after")
     def _publishable(self) -> IKRequest:

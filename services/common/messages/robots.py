@@ -53,5 +53,8 @@ class RobotDescription(Message):
     view_tilt_rad: Annotated[float, Field(ge=0.0, lt=1.5)] = 0.0
     """Spatial arms: how far from straight down the camera views an object, leaning away from
     the base (rad; `tool_camera.viewing`)."""
+    look_distance_m: Annotated[float, Field(ge=0.0, le=2.0)] = 0.0
+    """Spatial arms that aim their camera nowhere (four joints): the loop puts the point this far
+    along the optical axis on the object (`tool_camera.look_point`); 0: it does not."""
     object_reach_m: list[FiniteFloat] = []
     """Spatial arms: [nearest, farthest] distance from the base where objects may be placed (m)."""

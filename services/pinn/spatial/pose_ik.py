@@ -100,9 +100,11 @@ def solve_poses(
     cost: str = "nearest",
     is_free: FreeCheck | None = None,
     reach_free: FreeCheck | None = None,
+    tool_point: Sequence[float] | None = None,
 ) -> PoseAnswer:
     """Joints for each pose with `solver` (a `solver.SpatialSolver`); with `aim`
-    only each orientation's z axis is met, the rotation about it free (`IKRequest.aim`).
+    only each orientation's z axis is met, the rotation about it free (`IKRequest.aim`); with
+    `tool_point` only each position, of that point of the tool (`IKRequest.tool_point_m`).
 
     With `solutions` > 1, or `is_free` (a collision check: only free solutions count), each
     pose's distinct solutions too (`branches.several`), best first by `cost`; the answer's
@@ -110,6 +112,10 @@ def solve_poses(
     the current joints: `Cells.path_check`)."""
     if aim:
         solver = solver.aiming()
+    position_only = solver.model.position_only
+    if tool_point is not None:
+        solver, position_only = solver.pointing(tool_point), True
+        poses = [pose.model_copy(update={"orientation": None}) for pose in poses]
     if solutions > 1 and len(poses) > MAX_POSES_SEVERAL:
         raise PoseRequestError(
             f"several solutions are solved for at most {MAX_POSES_SEVERAL} poses a request, "
@@ -125,7 +131,7 @@ def solve_poses(
                 "joint_positions",
             )
         q_current = np.asarray(current, dtype=float)
-    targets = pose_matrices(poses, solver.model.position_only, aim)
+    targets = pose_matrices(poses, position_only, aim)
     if len(targets) <= SINGLE_POSE_LIMIT:
         # One seeded random generator per request: an answer does not depend on earlier ones.
         rng = SeededOnFirstDraw(0)

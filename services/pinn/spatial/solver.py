@@ -111,6 +111,8 @@ one that fails ran 18–30 evaluations under the refinement's default (8, one re
 library's and the random seeds keep: from the mid-limit pose the tighter rule solved fewer.
 Hard poses' evaluations fell ×0.6 (xArm6, random 7-joint chain; 3,000 poses)."""
 
+MAX_TOOL_POINTS = 16
+"""Tool points (`pointing`) a solver keeps a refinement for; the loop asks one per robot."""
 SINGLE_LIBRARY_ROWS = 4096
 """How many of the library's configurations one pose's lookup scans (`SeedLibrary.nearest`'s
 `rows`; a batch scans all). A single lookup comes after every head has missed, with the
@@ -185,6 +187,28 @@ class SpatialSolver:
             sibling.ik = SpatialIK(self.model.chain, replace(self.ik.options, aim=True))
             sibling.ik.batch_threads = self.batch_threads
             self._aiming = sibling
+        return sibling
+
+    def pointing(self, point) -> SpatialSolver:
+        """This solver for the position of `point` (3, m), fixed in the tip's frame
+        (`IKRequest.tool_point_m`): the refinement on the chain whose tip is that point, position
+        only; the networks and library seed it as for the tip (the current joints first, as the
+        loop asks, are what it is refined from)."""
+        key = tuple(round(float(v), 9) for v in point)
+        siblings = self.__dict__.setdefault("_pointing", {})
+        sibling = siblings.get(key)
+        if sibling is None:  # two threads may both make one: the same solver, no harm
+            offset = np.eye(4)
+            offset[:3, 3] = key
+            chain = replace(self.model.chain, tip_offset=self.model.chain.tip_offset @ offset)
+            sibling = copy.copy(self)
+            sibling.__dict__.pop("_pointing", None)
+            sibling.__dict__.pop("_aiming", None)
+            sibling.ik = SpatialIK(chain, replace(self.ik.options, position_only=True, aim=False))
+            sibling.ik.batch_threads = self.batch_threads
+            if len(siblings) >= MAX_TOOL_POINTS:  # a client sending a new point each call
+                siblings.clear()
+            siblings[key] = sibling
         return sibling
 
     def local_seed(self, target: np.ndarray, q_current) -> np.ndarray | None:
