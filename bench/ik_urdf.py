@@ -1,6 +1,6 @@
 """IK for any arm from its URDF: pinnbot's PINN + refinement against the tools people use.
 
-    python -m bench.ik_urdf --urdf PATH [--tip LINK] [--n 10000] [--json FILE]
+    python -m bench.ik_urdf --urdf PATH [--tip LINK] [--xacro-args "a:=1"] [--n 10000] [--json FILE]
     python -m bench.ik_urdf --project-arms      every arm the project ships or generates
 
 For one arm (no code or constant written for it): the default model a first start trains for it
@@ -134,9 +134,9 @@ def run_tracik(urdf_text: str, chain, targets, log) -> dict:
 
 def bench_arm(urdf: Path, tip: str | None, args, log) -> dict:
     from services.kinematics.urdf_arm import parse_urdf_arm
-    from services.kinematics.urdf_files import read_urdf_text
+    from services.kinematics.urdf_files import parse_xacro_args, read_urdf_text
 
-    text = read_urdf_text(urdf)
+    text = read_urdf_text(urdf, parse_xacro_args(args.xacro_args))
     arm = parse_urdf_arm(text, tip, base_dir=urdf.parent, name=urdf.name.split(".")[0])
     chain = arm.chain
     log(f"== {chain.name}: {chain.dof} joints, {chain.root} -> {chain.tip}")
@@ -243,6 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--project-arms", action="store_true", help="every arm the project ships or generates"
+    )
+    parser.add_argument(
+        "--xacro-args", default="", help='with .xacro files: their arguments, "a:=1 b:=2"'
     )
     parser.add_argument("--n", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=0)
