@@ -19,6 +19,13 @@ def quaternion_matrix(q: Sequence[float]) -> np.ndarray:
     )
 
 
+def rotation_about(axis: Sequence[float], angle: float) -> np.ndarray:
+    """Rotation matrix by `angle` (rad) about the unit vector `axis` (Rodrigues' formula)."""
+    x, y, z = (float(v) for v in axis)
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
 def matrix_quaternion(r: np.ndarray) -> list[float]:
     """The unit quaternion (x, y, z, w) of a rotation matrix (w ≥ 0)."""
     r = np.asarray(r, dtype=float)

@@ -18,11 +18,13 @@ Pure numpy; the robot base is at the world origin (as `services.sim_robot` loads
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 
 from services.kinematics import arms
+from services.kinematics.rotations import rotation_about
 from services.kinematics.urdf import SerialChain
 
 _PARALLEL_EPS = 1e-12
@@ -174,20 +176,23 @@ def viewing(
     radial = outward / length if length > 1e-9 else np.array([1.0, 0.0])
     eye[:2] -= height * math.tan(tilt) * radial
     pose = looking_down(eye, yaw)
-    # Rodrigues about a = (−u_y, u_x, 0) by −tilt: camera z = cos·(world z) − sin·(u, 0).
-    axis = np.array([-radial[1], radial[0], 0.0])
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    turn = np.eye(3) - math.sin(tilt) * k + (1.0 - math.cos(tilt)) * (k @ k)
-    pose[:3, :3] = turn @ pose[:3, :3]
+    # About the horizontal a = (−u_y, u_x, 0) by −tilt: camera z = cos·(world z) − sin·(u, 0).
+    pose[:3, :3] = rotation_about((-radial[1], radial[0], 0.0), -tilt) @ pose[:3, :3]
     return pose
 
 
 def tip_pose_viewing(arm: str, point, height: float, tilt: float, yaw: float) -> np.ndarray:
     """The tip pose (4, 4) that puts the camera where `viewing` says: the IK target for viewing
     table point `point` from `height` at `tilt`, leaning away from the arm's `lean_centre`."""
-    model = arms.get(arm)
-    centre = lean_centre(model.chain) if tilt > 0 else (0.0, 0.0)
-    return viewing(point, height, tilt, yaw, centre) @ model.tip_in_camera
+    centre = _arm_lean_centre(arm) if tilt > 0 else (0.0, 0.0)
+    return viewing(point, height, tilt, yaw, centre) @ arms.get(arm).tip_in_camera
+
+
+@functools.lru_cache(maxsize=64)
+def _arm_lean_centre(arm: str) -> tuple[float, float]:
+    """`lean_centre` of an arm by its key, once: the loop asks for a tilted view every frame, and
+    a key's chain never changes (its URDF's hash is in it)."""
+    return lean_centre(arms.get(arm).chain)
 
 
 def tip_pose_for_camera(arm: str, eye, yaw: float) -> np.ndarray:

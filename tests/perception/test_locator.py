@@ -21,6 +21,12 @@ def image(width: int = 128, height: int = 128) -> np.ndarray:
     return np.full((height, width, 3), TABLE, np.uint8)
 
 
+def image_header(intrinsics: CameraIntrinsics, **fields) -> ImageHeader:
+    """An image's header at stamp 1.0 for arm0 (joints [0.0] unless given)."""
+    values = {"stamp": 1.0, "render_started": 0.99, "trace_id": "t1", "robot": "arm0"}
+    return ImageHeader(**{"joint_position": [0.0], **values, **fields}, intrinsics=intrinsics)
+
+
 def disc(img: np.ndarray, centre: tuple[float, float], radius: float, colour=(200, 0, 0)) -> None:
     # Drawn at 1/16 pixel precision, so the true centroid is known to subpixel accuracy.
     shift = 4
@@ -67,14 +73,7 @@ def test_partly_visible_object_is_reported_as_partial():
 def test_a_blob_far_larger_than_an_object_can_look_is_not_one():
     # 110 px focal length at 0.35 m: a 2 cm object is a disc of ~6.3 px radius (126 px).
     k = CameraIntrinsics(width=128, height_px=128, fx=110.0, fy=110.0, cx=63.5, cy=63.5, depth=0.35)
-    header = ImageHeader(
-        stamp=1.0,
-        render_started=0.99,
-        trace_id="t1",
-        robot="arm0",
-        joint_position=[0.0],
-        intrinsics=k,
-    )
+    header = image_header(k)
     img = image()
     disc(img, (40.0, 40.0), 6.3)  # the object
     disc(img, (60.0, 64.0), 6.3 * 1.9)  # nearer the camera in an oblique view: still an object
@@ -163,15 +162,7 @@ def _oblique_disc_image(tilt_deg: float, centre_world=(0.4, 0.05), radius=0.02):
     img = image()
     polygon = np.round(np.column_stack([u, v]) * 16).astype(np.int32)
     cv2.fillPoly(img, [polygon], (200, 0, 0), lineType=cv2.LINE_8, shift=4)
-    header = ImageHeader(
-        stamp=1.0,
-        render_started=0.99,
-        trace_id="t",
-        robot="arm0",
-        intrinsics=intrinsics,
-        joint_position=[0.0] * 5,
-        arm="kuka_iiwa",
-    )
+    header = image_header(intrinsics, joint_position=[0.0] * 5, arm="kuka_iiwa")
     return img, header, eye, rotation
 
 

@@ -183,10 +183,8 @@ class SpatialSolver:
             return self
         sibling = self.__dict__.get("_aiming")
         if sibling is None:  # two threads may both make one: the same solver, no harm
-            sibling = copy.copy(self)
-            sibling.ik = SpatialIK(self.model.chain, replace(self.ik.options, aim=True))
-            sibling.ik.batch_threads = self.batch_threads
-            self._aiming = sibling
+            ik = SpatialIK(self.model.chain, replace(self.ik.options, aim=True))
+            sibling = self._aiming = self._sibling(ik)
         return sibling
 
     def pointing(self, point) -> SpatialSolver:
@@ -201,14 +199,21 @@ class SpatialSolver:
             offset = np.eye(4)
             offset[:3, 3] = key
             chain = replace(self.model.chain, tip_offset=self.model.chain.tip_offset @ offset)
-            sibling = copy.copy(self)
-            sibling.__dict__.pop("_pointing", None)
-            sibling.__dict__.pop("_aiming", None)
-            sibling.ik = SpatialIK(chain, replace(self.ik.options, position_only=True, aim=False))
-            sibling.ik.batch_threads = self.batch_threads
+            options = replace(self.ik.options, position_only=True, aim=False)
+            sibling = self._sibling(SpatialIK(chain, options))
             if len(siblings) >= MAX_TOOL_POINTS:  # a client sending a new point each call
                 siblings.clear()
             siblings[key] = sibling
+        return sibling
+
+    def _sibling(self, ik: SpatialIK) -> SpatialSolver:
+        """This solver refining with `ik` instead: the same networks, seeds and library, none of
+        its siblings (`aiming`, `pointing`) and its own packed kernel arguments."""
+        sibling = copy.copy(self)
+        for name in ("_aiming", "_pointing"):
+            sibling.__dict__.pop(name, None)
+        sibling.ik = ik
+        ik.batch_threads = self.batch_threads
         return sibling
 
     def local_seed(self, target: np.ndarray, q_current) -> np.ndarray | None:
