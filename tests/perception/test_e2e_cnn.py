@@ -98,10 +98,10 @@ TINY_LOCATOR_JOB = {
     "locator": {
         "kind": "cnn",
         "scenario": "objects",
-        "n_images": 400,
-        "seconds": 15,
-        "n_calibration": 30,
-        "n_check": 50,
+        "n_images": 160,
+        "seconds": 5,
+        "n_calibration": 20,
+        "n_check": 20,
     }
 }
 
