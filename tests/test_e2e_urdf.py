@@ -15,6 +15,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 from pinnbot_client import Client, Robot, SceneObject, ValidationError
@@ -196,6 +197,28 @@ def test_infer_answers_the_arms_pose_exactly(api, described):
     reached = chain.fk(answer.joint_positions[0])
     assert np.abs(reached[:3, 3] - pose[:3]).max() < 1e-5
     assert chain.within_limits(answer.joint_positions[0])
+
+
+def test_infer_avoids_collisions_for_an_arm_known_from_its_description(stack, api, described):
+    """Collision-free IK for the user's arm: pinn has no file of it, and takes its collision
+    geometry from the description's URDF (it was refused as an arm "not described" before)."""
+    chain = tool_camera.arm_chain(_description(described).arm)
+    now = _joints(api)
+    pose = _pose_of(chain, now + np.array([0.1, -0.1, 0.15, 0.05, -0.1, 0.2]))
+    body = {
+        "robot_id": ROBOT,
+        "poses": [{"position": pose[:3].tolist(), "orientation": pose[3:].tolist()}],
+        "joint_positions": now.tolist(),
+        "avoid_collisions": True,
+        "check_path": True,
+    }
+    with httpx.Client(base_url=stack.base_url, timeout=HTTP_TIMEOUT_S) as http:
+        response = http.post("/infer", json=body)
+    assert response.status_code == 200, response.text
+    answer = response.json()
+    assert answer["reachable"] == [True] and answer["position_error_m"][0] < 1e-5
+    reached = chain.fk(np.asarray(answer["joint_positions"][0]))
+    assert np.abs(reached[:3, 3] - pose[:3]).max() < 1e-5
 
 
 def test_train_with_only_the_robot_id_trains_for_the_described_chain(api, described):

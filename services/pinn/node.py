@@ -58,7 +58,7 @@ from services.common.messages import (
     Planar2RSpec,
     UrdfSpec,
 )
-from services.common.robots import misfit
+from services.common.robots import know_arm, misfit
 from services.common.runtime import ServiceRuntime
 from services.kinematics import arms
 from services.pinn import family
@@ -186,6 +186,7 @@ class PinnNode:
                     self.session.declare_queryable(served_key, callback, complete=True)
                 )
         known = self.descriptions.poll()
+        self._know_arms(known)
         if self.settings.bootstrap and self.lease.try_acquire():
             self.fleet.round(known)
             # A user's arm is known from its description only: the fleet round trains for it once
@@ -212,9 +213,21 @@ class PinnNode:
         if obstacles.obstacles and description is not None and arms.is_spatial(description.arm):
             self.cells.prepare(description.arm)
 
+    def _know_arms(self, known) -> None:
+        """Make each described URDF arm known in this process (`know_arm`): a robot's collision
+        geometry (`avoid_collisions`, `Cells.arm_for`) is its description's arm. A description
+        that does not add up is dropped and counted."""
+        for robot, description in known.items():
+            try:
+                know_arm(description)
+            except ValueError as exc:
+                self.runtime.drops.drop("description", f"robot {robot}: {exc}")
+
     def _fleet_round(self, known) -> None:
-        """Each round of descriptions (the watcher's thread): follow the shared deployment table,
-        and, on the replica holding the bootstrap lease, give every robot a fitting model."""
+        """Each round of descriptions (the watcher's thread): make their arms known, follow the
+        shared deployment table, and, on the replica holding the bootstrap lease, give every
+        robot a fitting model."""
+        self._know_arms(known)
         self._sync_deployments()
         if self.settings.bootstrap and self.lease.try_acquire():
             self.fleet.round(known)
