@@ -117,6 +117,14 @@ class ArmView:
             return ARM.fk(q)
         return self.world_of(np.zeros(2), q)
 
+    def view_error(self, q: np.ndarray, target: np.ndarray) -> float:
+        """How far `view_xy` is from `target` (m); inf where the camera does not look at the
+        table at all (an arm that looks from whatever side it can may turn it away)."""
+        try:
+            return float(np.linalg.norm(self.view_xy(q) - target))
+        except ValueError:
+            return math.inf
+
     def world_of(self, relative: np.ndarray, q: np.ndarray) -> np.ndarray:
         if not self.spatial:
             return ARM.camera_to_world(relative, q)
@@ -319,7 +327,10 @@ def place_and_settle(session, states: _States, rng: np.random.Generator, arm: Ar
     for _ in range(100):
         radius, angle = rng.uniform(nearest, farthest), rng.uniform(-math.pi, math.pi)
         relative = np.array([radius * math.cos(angle), radius * math.sin(angle)])
-        world = arm.world_of(relative, q)
+        try:
+            world = arm.world_of(relative, q)
+        except ValueError:  # that point's ray misses the table: the camera looks past it
+            continue
         if arm.placeable(world):
             break
     else:  # e.g. a camera that looks past the arm's reach (an arm planned by position only)
@@ -338,7 +349,7 @@ def place_and_settle(session, states: _States, rng: np.random.Generator, arm: Ar
     ask(session, keys.scene("arm0", "remove"), {"object_id": obj.object_id})
     target = np.asarray(obj.position)
     times = np.array([t - t0 for t, _ in samples])
-    errors = np.array([float(np.linalg.norm(arm.view_xy(p) - target)) for _, p in samples])
+    errors = np.array([arm.view_error(p, target) for _, p in samples])
     settle = None
     for i in range(len(times)):
         window = (times >= times[i]) & (times <= times[i] + SETTLE_HOLD_S)
@@ -349,6 +360,8 @@ def place_and_settle(session, states: _States, rng: np.random.Generator, arm: Ar
     return {
         "object": obj.position,
         "relative": relative.tolist(),
+        "joints_at_placement": q.tolist(),
+        "joints_at_end": np.asarray(samples[-1][1]).tolist() if samples else None,
         "initial_error_m": float(errors[0]) if len(errors) else None,
         "settled_error_m": float(np.median(tail)) if len(tail) else None,
         "settled_error_max_m": float(np.max(tail)) if len(tail) else None,
@@ -489,7 +502,13 @@ def run(
             payload = arm.ik_payload(ready)
             place_and_settle(session, states, rng, arm)  # warm-up (first detections, caches)
             ask(session, keys.stats("orchestrator", "0"))
-            runs = [place_and_settle(session, states, rng, arm) for _ in range(placements)]
+            runs, stopped = [], None
+            for _ in range(placements):
+                try:
+                    runs.append(place_and_settle(session, states, rng, arm))
+                except RuntimeError as exc:  # the camera left the table: no placement is in view
+                    stopped = str(exc)
+                    break
             orchestrator = ServiceStats.model_validate_json(
                 ask(session, keys.stats("orchestrator", "0"))
             )
@@ -533,7 +552,8 @@ def run(
         "machine": machine(load_before),
         "stack_ready_s": round(ready_s, 2),
         "placements": runs,
-        "settled": f"{len(settled)}/{len(runs)}",
+        "settled": f"{len(settled)}/{placements}",
+        "stopped": stopped,
         "settle_time_s_max": max((r["settle_time_s"] for r in settled), default=None),
         "settled_error_m_max": max(
             (r["settled_error_m"] for r in runs if r["settled_error_m"] is not None), default=None
@@ -776,6 +796,8 @@ def markdown(result: dict) -> str:
     head += ["time to settle (s)"]
     align = ["right", "left", "left"] + ["right"] * 3
     lines += ["## Placements", "", md_table(head, placements, align=align), ""]
+    if result.get("stopped"):
+        lines += [f"Stopped after {len(placements)}: {result['stopped']}.", ""]
     return "\n".join(lines)
 
 

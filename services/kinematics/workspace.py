@@ -22,7 +22,7 @@ Where even that fails (four joints aim the camera at nothing), and for an arm wh
 reaches the vertical, the arm is planned by looking at points: the point a distance along the
 camera's optical axis (`LOOK_DISTANCES_M`) is put on each table point by position IK
 (`tool_camera.look_point`), a point counting where a solution looks down at it from above the
-table, from whatever side the joints allow (the perception's back-projection handles an oblique
+table with the arm's own links out of the view, from whatever side the joints allow (the perception's back-projection handles an oblique
 view; the loop then asks the same, `IKRequest.tool_point_m`). Only an arm that cannot look at the
 table so anywhere is planned by the position of its eye alone. An arm whose base does not turn
 all round gets the ring of most headings.
@@ -280,11 +280,22 @@ def _looking_down(eye_ik: SpatialIK, q: np.ndarray) -> np.ndarray:
     return (cameras[:, 2, 2] >= LOOK_DOWN_MIN) & (cameras[:, 2, 3] >= LOOK_EYE_ABOVE_M)
 
 
+def _clear_look(eye_ik: SpatialIK, ok: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(N,) True where solution q (N, dof) was found (`ok`), looks down at the table
+    (`_looking_down`) and keeps the arm out of the camera's view (`_in_view`)."""
+    usable = ok & _looking_down(eye_ik, q)
+    for i in np.flatnonzero(usable):
+        usable[i] = not _in_view(eye_ik, q[i])
+    return usable
+
+
 def _look_plan(eye_chain: SerialChain, rng: np.random.Generator) -> ViewPlan | None:
     """The plan of an arm that can aim its camera nowhere: the point `distance` along its optical
     axis put on each table point by position IK (`LOOK_DISTANCES_M`), a point counted where a
-    solution looks down at it (`_looking_down`; `LOOK_ROUNDS` tries of the restarts); None where
-    no distance has a ring."""
+    solution looks down at it with the arm out of the view (`_clear_look`; `LOOK_ROUNDS` tries
+    of the restarts); None where no distance has a ring. Such an arm looks at points near its
+    base over its own links where it can: a random four-joint chain's ring sat 6-15 cm from its
+    base with its first link across the image, hiding the objects placed there."""
     eye_ik = _ik(eye_chain, "position")
     reach = _reach(eye_ik, rng)
     if not reach > 0.02:
@@ -303,7 +314,7 @@ def _look_plan(eye_chain: SerialChain, rng: np.random.Generator) -> ViewPlan | N
             if len(todo) == 0:
                 break
             found = ik.solve_batch(targets[todo], restarts=RESTARTS, rng=rng)
-            solved[i, todo] = found.ok & _looking_down(eye_ik, found.q)
+            solved[i, todo] = _clear_look(eye_ik, found.ok, found.q)
     ring = _choose_ring(solved.reshape(-1, RING_STEPS, HEADINGS), radii, angles)
     if ring is None:
         return None
@@ -326,14 +337,14 @@ def _look_plan(eye_chain: SerialChain, rng: np.random.Generator) -> ViewPlan | N
 def _looking_ready_pose(
     eye_ik: SpatialIK, look_ik: SpatialIK, point, rng: np.random.Generator, tries: int = 48
 ) -> np.ndarray | None:
-    """Of the solutions that look down at table point (x, y), the one whose camera looks most
-    nearly straight down, with room from every joint's limits (`LIMIT_ROOM`) and the arm out of
-    the camera's view first."""
+    """Of the solutions that look down at table point (x, y) with the arm out of the camera's
+    view (`_clear_look`), the one whose camera looks most nearly straight down, with room from
+    every joint's limits (`LIMIT_ROOM`) first."""
     target = np.repeat(np.eye(4)[None], tries, axis=0)
     target[:, 0, 3], target[:, 1, 3], target[:, 2, 3] = point[0], point[1], 0.0
     seeds = look_ik.random_configurations(tries, rng)
     found = look_ik.solve_batch(target, seeds, restarts=4, rng=rng)
-    usable = found.ok & _looking_down(eye_ik, found.q)
+    usable = _clear_look(eye_ik, found.ok, found.q)
     if not usable.any():
         return None
     span = eye_ik.upper - eye_ik.lower
@@ -341,8 +352,6 @@ def _looking_ready_pose(
     for q in found.q[usable]:
         margin = float(np.min(np.minimum(q - eye_ik.lower, eye_ik.upper - q) / span))
         score = float(eye_ik.fk(q)[2, 2]) + (1.0 if margin >= LIMIT_ROOM else margin)
-        if _in_view(eye_ik, q):
-            score -= 2.0
         if score > best_score:
             best, best_score = q, score
     return best

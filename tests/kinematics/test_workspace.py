@@ -126,7 +126,7 @@ def test_an_arm_that_aims_its_camera_nowhere_is_planned_looking_at_points(arm):
     """Documented (`plan_views`): an arm that cannot look straight down anywhere (a six-joint
     chain whose first axis is nearly horizontal) or aim its camera at all (four joints) is planned
     by position IK of the point `look_distance_m` along its optical axis: its ready pose looks
-    down at a table point of its ring from that far, from above the table."""
+    down at a table point of its ring from that far, from above the table, its arm out of view."""
     if arm == "random four-joint chain":  # bench.ik_urdf's: random_chain_urdf(rng(104), 4)
         text = random_chain_urdf(np.random.default_rng(104), 4, name="random_chain_4dof")
         model = arms.register_urdf(text, None)
@@ -150,7 +150,12 @@ def test_an_arm_that_aims_its_camera_nowhere_is_planned_looking_at_points(arm):
     looked_at = camera[:3, 3] - plan.look_distance_m * camera[:3, 2]
     assert looked_at[2] == pytest.approx(0.0, abs=2e-4)
     near, far = plan.object_reach_m
-    assert 0.0 < near < math.hypot(looked_at[0], looked_at[1]) < far
+    # (a ring of the least width has its middle at its far edge)
+    assert 0.0 < near < math.hypot(looked_at[0], looked_at[1]) <= far + 1e-6
+    # Its own links out of the view: looking at points near its base over its first link, the
+    # random four-joint chain hid the objects placed there.
+    eye_chain = workspace._eye_chain(chain, mount)
+    assert not workspace._in_view(SpatialIK(eye_chain, DLSOptions(position_only=True)), q)
     tip_point = tool_camera.look_point(mount, plan.look_distance_m)
     assert np.allclose(chain.fk(q)[:3, :3] @ tip_point + chain.fk(q)[:3, 3], looked_at)
 
