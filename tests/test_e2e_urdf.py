@@ -221,6 +221,34 @@ def test_infer_avoids_collisions_for_an_arm_known_from_its_description(stack, ap
     assert np.abs(reached[:3, 3] - pose[:3]).max() < 1e-5
 
 
+def test_infer_puts_a_point_of_the_tool_on_a_position(stack, api, described):
+    """`tool_point_m`: the position of a point fixed in the tip's frame (10 cm along its z, a
+    fingertip), its orientation free; asked without a pose it is a 422 naming the field."""
+    chain = tool_camera.arm_chain(_description(described).arm)
+    now = _joints(api)
+    point = np.array([0.0, 0.0, 0.1])
+    tip = chain.fk(now + np.array([-0.15, 0.1, -0.2, 0.15, 0.1, -0.25]))
+    target = tip[:3, :3] @ point + tip[:3, 3]
+    body = {
+        "robot_id": ROBOT,
+        "pose": {"position": target.tolist()},
+        "joint_positions": now.tolist(),
+        "tool_point_m": point.tolist(),
+    }
+    with httpx.Client(base_url=stack.base_url, timeout=HTTP_TIMEOUT_S) as http:
+        response = http.post("/infer", json=body)
+        wrong = http.post(
+            "/infer", json={"robot_id": ROBOT, "target": [0.3, 0.2], "tool_point_m": [0, 0, 0.1]}
+        )
+    assert response.status_code == 200, response.text
+    answer = response.json()
+    assert answer["reachable"] and answer["position_error_m"] < 1e-5
+    reached = chain.fk(np.asarray(answer["joint_positions"]))
+    assert np.abs(reached[:3, :3] @ point + reached[:3, 3] - target).max() < 1e-5
+    assert chain.within_limits(answer["joint_positions"])
+    assert wrong.status_code == 422 and wrong.json()["field"] == "tool_point_m", wrong.text
+
+
 def test_train_with_only_the_robot_id_trains_for_the_described_chain(api, described):
     job = api.train(robot_id=ROBOT, spatial=TINY)
     final = job.wait(timeout=60, poll_s=0.25, raise_on_failure=False)

@@ -168,6 +168,7 @@ def _ik_request(body: InferRequest) -> IKRequest:
         else ([body.pose] if body.pose is not None else None),
         joint_positions=body.joint_positions,
         aim=body.aim,
+        tool_point_m=body.tool_point_m,
         model_id=body.model_id,
         solutions=body.solutions,
         cost=body.cost,

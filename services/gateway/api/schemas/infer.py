@@ -6,7 +6,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from services.common.messages import MAX_BATCH, Joints, Point2, SolutionCost
+from services.common.messages import MAX_BATCH, Joints, Point2, Point3, SolutionCost
 from services.gateway.api.schemas.common import Id, StrictBody
 from services.gateway.api.schemas.training import PoseIn
 
@@ -48,6 +48,12 @@ class InferRequest(StrictBody):
     aim: bool = False
     """Spatial poses only: meet each orientation's z axis, the rotation about it free (what an
     arm of 5 joints can do: point its tool); `orientation_error_rad` is then the axes' angle."""
+    tool_point_m: Point3 | None = Field(
+        None,
+        description="Spatial poses only: the poses' positions are of this point fixed in the "
+        "tip link's frame (m), e.g. a fingertip or a point on a camera's axis, and their "
+        "orientations are not asked (what an arm of 4 joints can meet)",
+    )
     model_id: Id | None = None
     solutions: int = Field(
         1,
@@ -79,6 +85,15 @@ class InferRequest(StrictBody):
         if aim and info.data.get("pose") is None and info.data.get("poses") is None:
             raise ValueError("an aim is a pose's tool axis: give pose or poses with it")
         return aim
+
+    @field_validator("tool_point_m")
+    @classmethod
+    def _tool_point_needs_poses(cls, point, info: ValidationInfo):
+        if point is not None and info.data.get("pose") is None and info.data.get("poses") is None:
+            raise ValueError("a tool point is reached at a pose's position: give pose or poses")
+        if point is not None and info.data.get("aim"):
+            raise ValueError("a tool point is a position: give it or aim, not both")
+        return point
 
     @field_validator("check_path")
     @classmethod
