@@ -322,7 +322,10 @@ def place_and_settle(session, states: _States, rng: np.random.Generator, arm: Ar
     q = np.asarray(scene.joint_positions)
     # 4-12 cm from the view centre, within the view: an arm planned to look from low (a random
     # 7-joint chain: 9 cm, ±5 cm of table in view) gets its objects nearer the centre
-    farthest = min(PLACE_FARTHEST_M, PLACE_IN_VIEW * arm.view_half_width(q))
+    try:
+        farthest = min(PLACE_FARTHEST_M, PLACE_IN_VIEW * arm.view_half_width(q))
+    except ValueError as exc:  # the optical axis points away from the table
+        raise RuntimeError(f"the camera does not look at the table: {exc}") from None
     nearest = min(PLACE_NEAREST_M, farthest / 3)
     for _ in range(100):
         radius, angle = rng.uniform(nearest, farthest), rng.uniform(-math.pi, math.pi)
