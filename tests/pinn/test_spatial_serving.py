@@ -227,14 +227,15 @@ def test_a_urdf_job_trains_deploys_and_the_node_serves_poses_next_to_the_planar_
 
         # Collision-free IK follows the obstacles the robot's cell publishes.
         inside = {**request, "poses": request["poses"][:1], "avoid_collisions": True}
-        assert ik(session, inside).reason == [""]
+        # The first check builds the iiwa's collision model (seconds; over 5 under the suite's load)
+        assert ik(session, inside, timeout=30).reason == [""]
         ball = Obstacle(shape="sphere", position=poses[0].position, radius=0.08, obstacle_id="b")
         session.put(
             keys.obstacles("arm1"), ObstacleSet(robot="arm1", obstacles=[ball]).model_dump_json()
         )
         blocked = wait_until(
             lambda: (a := ik(session, inside)).reason == ["collision"] and a,
-            timeout=30,  # the first check builds the iiwa's collision model (seconds)
+            timeout=30,
             what="the obstacle to block the pose",
         )
         assert blocked.ok and blocked.reachable == [False]
