@@ -273,11 +273,18 @@ def _look_ik(eye_chain: SerialChain, distance: float) -> SpatialIK:
     return SpatialIK(look_chain, DLSOptions(tol_position=1e-4, position_only=True))
 
 
+def looks_down(eye: np.ndarray, optical_z: np.ndarray) -> np.ndarray:
+    """True where a camera at `eye` (..., 3; base frame, the table at z = 0) whose optical axis
+    has the vertical part `optical_z` (...,) looks down at the table (`LOOK_DOWN_MIN`) from above
+    it (`LOOK_EYE_ABOVE_M`): how a look plan counts a view, and the loop a look's answer."""
+    eye = np.asarray(eye, dtype=float)
+    return (-np.asarray(optical_z) >= LOOK_DOWN_MIN) & (eye[..., 2] >= LOOK_EYE_ABOVE_M)
+
+
 def _looking_down(eye_ik: SpatialIK, q: np.ndarray) -> np.ndarray:
-    """(N,) True where the camera at joints q (N, dof) looks down at the table
-    (`LOOK_DOWN_MIN`) from above it (`LOOK_EYE_ABOVE_M`)."""
+    """(N,) `looks_down` of the camera at joints q (N, dof); it looks down its −z."""
     cameras = eye_ik.fk_batch(np.atleast_2d(q))
-    return (cameras[:, 2, 2] >= LOOK_DOWN_MIN) & (cameras[:, 2, 3] >= LOOK_EYE_ABOVE_M)
+    return looks_down(cameras[:, :3, 3], -cameras[:, 2, 2])
 
 
 def _clear_look(eye_ik: SpatialIK, ok: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -86,9 +86,9 @@ class Outcome(str, Enum):
 
 def looks_at_table(arm: str, q) -> bool:
     """Whether the camera of `arm` at joints `q` looks down at the table from above it, as a
-    look plan counts a view (`workspace.LOOK_DOWN_MIN`, `LOOK_EYE_ABOVE_M`)."""
+    look plan counts a view (`workspace.looks_down`)."""
     eye, rotation = tool_camera.camera_pose(arm, np.asarray(q, dtype=float))
-    return bool(rotation[2, 2] >= workspace.LOOK_DOWN_MIN and eye[2] >= workspace.LOOK_EYE_ABOVE_M)
+    return bool(workspace.looks_down(eye, -rotation[2, 2]))
 
 
 @dataclass(frozen=True)
