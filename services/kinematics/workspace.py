@@ -22,9 +22,10 @@ Where even that fails (four joints aim the camera at nothing), and for an arm wh
 reaches the vertical, the arm is planned by looking at points: the point a distance along the
 camera's optical axis (`LOOK_DISTANCES_M`) is put on each table point by position IK
 (`tool_camera.look_point`), a point counting where a solution looks down at it from above the
-table with the arm's own links out of the view, from whatever side the joints allow (the perception's back-projection handles an oblique
-view; the loop then asks the same, `IKRequest.tool_point_m`). Only an arm that cannot look at the
-table so anywhere is planned by the position of its eye alone. An arm whose base does not turn
+table with the arm's own links out of the view, from whatever side the joints allow (the
+perception's back-projection handles an oblique view; the loop then asks the same,
+`IKRequest.tool_point_m`). Only an arm that cannot look at the table so anywhere is planned by
+the position of its eye alone. An arm whose base does not turn
 all round gets the ring of most headings.
 """
 
