@@ -164,8 +164,9 @@ QUERYABLES = [
 
 
 def _spray(bus, stop: threading.Event, sent: dict[str, int], rate_hz: float = 300.0) -> None:
-    """Hostile puts on every subscribed key at ~`rate_hz` in all, a hostile query on a queryable
-    every 20 puts, and the 9 MB payload once a second."""
+    """Hostile puts on every subscribed key at ~`rate_hz` in all, and the 9 MB payload once a
+    second. The hostile queries go from their own thread (`_spray_queries`): a query waits for
+    its reply, and under a loaded CI machine those waits had held the puts to 76 a second."""
     put_keys = [keys.detections("arm0"), keys.joint_targets("arm0"), keys.camera_image("arm0")]
     period = 1.0 / rate_hz
     i = 0
@@ -177,10 +178,6 @@ def _spray(bus, stop: threading.Event, sent: dict[str, int], rate_hz: float = 30
         attachment = (payload[:64] or b"{") if key == keys.camera_image("arm0") and i % 2 else None
         bus.put(key, payload, attachment=attachment)
         sent["puts"] += 1
-        if i % 20 == 0:
-            for _ in bus.get(QUERYABLES[(i // 20) % len(QUERYABLES)], payload=payload, timeout=1):
-                pass
-            sent["queries"] += 1
         if time.monotonic() >= next_huge:
             bus.put(put_keys[(i // 7) % len(put_keys)], HUGE_JSON)
             sent["huge"] += 1
@@ -188,6 +185,18 @@ def _spray(bus, stop: threading.Event, sent: dict[str, int], rate_hz: float = 30
         i += 1
         next_at += period
         time.sleep(max(0.0, next_at - time.monotonic()))
+
+
+def _spray_queries(bus, stop: threading.Event, sent: dict[str, int], rate_hz: float = 15.0) -> None:
+    """A hostile query on each queryable in turn at ~`rate_hz`, each waiting for its reply."""
+    i = 0
+    while not stop.is_set():
+        payload = SMALL_HOSTILE[i % len(SMALL_HOSTILE)]
+        for _ in bus.get(QUERYABLES[i % len(QUERYABLES)], payload=payload, timeout=1):
+            pass
+        sent["queries"] += 1
+        i += 1
+        stop.wait(1.0 / rate_hz)
 
 
 def test_the_loop_keeps_its_rate_under_a_spray_of_hostile_payloads(
@@ -200,8 +209,12 @@ def test_the_loop_keeps_its_rate_under_a_spray_of_hostile_payloads(
     pids_before = dict(stack.pids)
 
     stop, sent = threading.Event(), {"puts": 0, "queries": 0, "huge": 0}
-    sprayer = threading.Thread(target=_spray, args=(bus, stop, sent), daemon=True)
-    sprayer.start()
+    sprayers = [
+        threading.Thread(target=spray, args=(bus, stop, sent), daemon=True)
+        for spray in (_spray, _spray_queries)
+    ]
+    for sprayer in sprayers:
+        sprayer.start()
     try:
         time.sleep(0.5)  # the spray under way
         t0 = time.time()
@@ -209,13 +222,14 @@ def test_the_loop_keeps_its_rate_under_a_spray_of_hostile_payloads(
         t1 = time.time()
     finally:
         stop.set()
-        sprayer.join(5)
+        for sprayer in sprayers:
+            sprayer.join(5)
     target_hz = targets.count_between(t0, t1) / (t1 - t0)
     spray_hz = sent["puts"] / 5.5
     print(
         f"\nspray: {sent} (~{spray_hz:.0f} puts/s); camera {camera_hz:.1f} Hz; joint targets under the spray {target_hz:.1f} Hz"
     )
-    assert spray_hz >= 200
+    assert spray_hz >= 200 and sent["queries"] >= 5
     assert target_hz >= 0.8 * camera_hz
     # The arm stayed on the object it tracks, and nothing died or restarted.
     assert ee_error(states.latest, obj.position) < 0.005
