@@ -22,7 +22,7 @@ from pinnbot_client import Client, Robot, SceneObject, ValidationError
 
 from services.common.messages import RobotDescription
 from services.common.robots import know_arm
-from services.kinematics import arms, tool_camera
+from services.kinematics import arms, tool_camera, workspace
 from services.kinematics.rotations import matrix_quaternion
 from services.stack.robots import parse_robot
 from services.stack.stack import EmbeddedStack
@@ -247,6 +247,40 @@ def test_infer_puts_a_point_of_the_tool_on_a_position(stack, api, described):
     assert np.abs(reached[:3, :3] @ point + reached[:3, 3] - target).max() < 1e-5
     assert chain.within_limits(answer["joint_positions"])
     assert wrong.status_code == 422 and wrong.json()["field"] == "tool_point_m", wrong.text
+
+
+def test_infer_keeps_a_look_on_the_table_with_look_down(stack, api, described):
+    """`look_down` with the camera's look point (`tool_camera.look_point`) set on a table point
+    in view: the answer puts that point there with the camera (the description's mount) looking
+    down at the table from above; asked without a tool point it is a 422 naming the field."""
+    description = _description(described)
+    chain = tool_camera.arm_chain(description.arm)
+    mount = np.asarray(description.camera_in_tip)
+    now = _joints(api)
+    eye, rotation = tool_camera.camera_pose(description.arm, now)
+    table = tool_camera.table_point(
+        eye, rotation, np.array([0.03, -0.02]), tool_camera.camera_depth(eye, rotation)
+    )
+    point = tool_camera.look_point(mount, 0.25)
+    body = {
+        "robot_id": ROBOT,
+        "pose": {"position": table.tolist()},
+        "joint_positions": now.tolist(),
+        "tool_point_m": point.tolist(),
+        "look_down": True,
+    }
+    with httpx.Client(base_url=stack.base_url, timeout=HTTP_TIMEOUT_S) as http:
+        response = http.post("/infer", json=body)
+        wrong = http.post("/infer", json={**body, "tool_point_m": None})
+    assert response.status_code == 200, response.text
+    answer = response.json()
+    assert answer["reachable"], answer
+    q = np.asarray(answer["joint_positions"])
+    reached = chain.fk(q)
+    assert np.abs(reached[:3, :3] @ point + reached[:3, 3] - table).max() < 1e-5
+    new_eye, new_rotation = tool_camera.camera_pose(description.arm, q)
+    assert workspace.looks_down(new_eye, -new_rotation[2, 2])
+    assert wrong.status_code == 422 and wrong.json()["field"] == "look_down", wrong.text
 
 
 def test_train_with_only_the_robot_id_trains_for_the_described_chain(api, described):

@@ -114,6 +114,20 @@ class SpatialIK:
         """Tip poses (N, 4, 4) of configurations (N, dof), vectorised."""
         return self._batch_fk_jac(np.asarray(q, dtype=float), jacobian=False)[0]
 
+    def fk_few(self, q) -> np.ndarray:
+        """`fk_batch` through the compiled kernel, one configuration after another: ~1 µs each
+        where `fk_batch` costs ~80 µs and more with the count, so the faster below a few hundred."""
+        q = np.ascontiguousarray(q, dtype=float)
+        if q.ndim != 2 or q.shape[1] != self.dof:
+            raise ValueError(f"q: expected (N, {self.dof}) joint values, got shape {q.shape}")
+        flat = np.empty((len(q), 12))
+        ik_kernel.fk_many(*self._arrays, q, flat)
+        out = np.zeros((len(q), 4, 4))
+        out[:, :3, 3] = flat[:, :3]
+        out[:, :3, :3] = flat[:, 3:].reshape(-1, 3, 3)
+        out[:, 3, 3] = 1.0
+        return out
+
     def clamp(self, q) -> np.ndarray:
         return np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
 

@@ -55,7 +55,7 @@ from services.common.messages import (
     Pose,
     RobotDescription,
 )
-from services.kinematics import arms, tool_camera, workspace
+from services.kinematics import arms, tool_camera
 from services.kinematics.planar2r import Planar2R
 from services.kinematics.rotations import matrix_quaternion
 from services.orchestrator.goals import GoalSelector, GoalSettings, GoalSnapshot
@@ -82,13 +82,6 @@ class Outcome(str, Enum):
     """The pose is reachable but every solution, or the way to it, collides."""
     HELD = "held"
     """Another driver holds the robot (a ROS trajectory): the loop publishes nothing for it."""
-
-
-def looks_at_table(arm: str, q) -> bool:
-    """Whether the camera of `arm` at joints `q` looks down at the table from above it, as a
-    look plan counts a view (`workspace.looks_down`)."""
-    eye, rotation = tool_camera.camera_pose(arm, np.asarray(q, dtype=float))
-    return bool(workspace.looks_down(eye, -rotation[2, 2]))
 
 
 @dataclass(frozen=True)
@@ -387,13 +380,15 @@ class ControlLoop:
                 poses=[pose],
                 joint_positions=detection.joint_position,
                 tool_point_m=tool_point,
+                # pinn keeps a look's camera on the table: four joints leave one to spare, and
+                # an exact answer may face the horizon or put the camera under the table
+                look_down=tool_point is not None,
                 aim=aim and tool_point is None,
                 avoid_collisions=guarded,
                 check_path=guarded,
                 solutions=GUARDED_SOLUTIONS if guarded else 1,
                 trace_id=detection.trace_id,
-                # A look's answer is checked here before the arm moves (`looks_at_table`).
-                publish_target=self.direct_targets and tool_point is None,
+                publish_target=self.direct_targets,
                 image_stamp=detection.stamp,
             )
 
@@ -427,23 +422,9 @@ class ControlLoop:
         why = loop_targets.withheld(pending.request, answer)
         if why == loop_targets.ERROR:
             return Step(Outcome.IK_ERROR, world_target, reason=answer.error or "empty IK answer")
-        # A look leaves an arm of four joints one to spare: pinn's answer may put the camera
-        # anywhere on the sphere about the object, under the table or facing the horizon (seen
-        # twice in seven runs of the random four-joint chain). Such an answer is not acted on.
-        looks_away = (
-            why is None
-            and pending.request.tool_point_m is not None
-            and not looks_at_table(detection.arm, answer.joint_positions[0])
-        )
         with self._lock:
             self._selector(robot).report_reachable(
-                world_target,
-                loop_targets.reachable(answer) and not looks_away,
-                why == loop_targets.BLOCKED,
-            )
-        if looks_away:
-            return Step(
-                Outcome.IK_ERROR, world_target, reason="the answer turns the camera from the table"
+                world_target, loop_targets.reachable(answer), why == loop_targets.BLOCKED
             )
         if why == loop_targets.BLOCKED:
             return Step(Outcome.BLOCKED, world_target, reason="every way there collides")
@@ -463,7 +444,11 @@ class ControlLoop:
                 return Step(
                     Outcome.IK_ERROR, world_target, reason="the pose was not reached: aiming"
                 )
-            return Step(Outcome.IK_ERROR, world_target, reason="the pose was not reached")
+            if answer.reason[:1] == ["out_of_view"]:
+                reason = "every answer turns the camera from the table"
+            else:
+                reason = "the pose was not reached"
+            return Step(Outcome.IK_ERROR, world_target, reason=reason)
         self._record(robot, "ik", _ms(t_answer - pending.sent))
         if published is not None:
             return self._published_by_pinn(pending, answer, published)

@@ -186,8 +186,18 @@ def _both_elbows(request: IKRequest, solver, result, joint_positions, position_e
     return several, joint_positions, position_error
 
 
+def _camera_mount(request: IKRequest, cells) -> list[list[float]]:
+    """The camera mount (4×4 in the tip's frame) that `request.robot` described, for `look_down`."""
+    description = cells.described(request.robot) if cells is not None else None
+    if description is None or not description.camera_in_tip:
+        raise BadRequest(
+            f"robot {request.robot!r} has not described its camera: no view to keep", "look_down"
+        )
+    return description.camera_in_tip
+
+
 def _answer_poses(request: IKRequest, served, instance: str, started: float, cells) -> IKResponse:
-    from services.pinn.spatial.pose_ik import PoseRequestError, solve_poses
+    from services.pinn.spatial.pose_ik import PoseRequestError, camera_looks_down, solve_poses
 
     if request.targets is not None or request.relative_targets is not None:
         raise BadRequest("give poses, or targets / relative_targets, not both", "poses")
@@ -213,6 +223,12 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float, cel
                 str(exc).removeprefix("avoid_collisions: "), "avoid_collisions"
             ) from exc
     try:
+        looks = None
+        if request.look_down:
+            start = request.joint_positions
+            if start is not None and len(start) != solver.ik.dof:
+                start = None  # solve_poses refuses it, naming joint_positions
+            looks = camera_looks_down(solver, _camera_mount(request, cells), start)
         result = solve_poses(
             solver,
             request.poses,
@@ -223,6 +239,7 @@ def _answer_poses(request: IKRequest, served, instance: str, started: float, cel
             is_free=is_free,
             reach_free=reach_free,
             tool_point=request.tool_point_m,
+            looks=looks,
         )
     except PoseRequestError as exc:
         raise BadRequest(str(exc), exc.field) from exc

@@ -444,14 +444,14 @@ def test_an_arm_that_aims_its_camera_nowhere_asks_for_its_look_point_on_the_obje
     assert np.allclose(centre, world, atol=1e-4)
 
 
-def test_a_look_answer_that_turns_the_camera_from_the_table_is_not_acted_on(rig):
+def test_a_look_asks_pinn_to_keep_the_camera_on_the_table_and_publish(rig):
     """A look leaves four joints one to spare: an exact answer may face the camera to the horizon
-    or put it under the table. The loop checks a look's answer itself (pinn is not asked to
-    publish it) and does not move the arm on one whose camera would not look down at the table
-    from above (`looks_at_table`); the goal counts as unreached."""
+    or put it under the table. The loop asks pinn to keep only answers whose camera looks down
+    at the table (`IKRequest.look_down`, checked where the solutions are searched) and, as for
+    any request, to publish the target itself; an answer with no such solution (`out_of_view`)
+    is not acted on, and the goal counts as unreached."""
     from services.kinematics import arms
     from services.kinematics.random_arm import random_chain_urdf
-    from services.orchestrator.loop import looks_at_table
 
     model = arms.register_urdf(
         random_chain_urdf(np.random.default_rng(104), 4, name="random_chain_4dof"), None
@@ -459,15 +459,16 @@ def test_a_look_answer_that_turns_the_camera_from_the_table_is_not_acted_on(rig)
     _, ik, published, _, _, _ = rig
     _, q0, depth, loop = planned_loop(model, ik, published)
     loop.direct_targets = True
-    samples = model.chain.lower + np.random.default_rng(5).random((200, 4)) * (
-        model.chain.upper - model.chain.lower
-    )
-    away = next(q for q in samples if not looks_at_table(model.key, q))
-    assert looks_at_table(model.key, q0)
 
     def answer(request: IKRequest) -> IKResponse:
         ik.requests.append(request)
-        return IKResponse(model_id="m1", joint_positions=[away.tolist()], reachable=[True])
+        return IKResponse(
+            model_id="m1",
+            joint_positions=[q0.tolist()],
+            reachable=[False],
+            reason=["out_of_view"],
+            withheld="unreached",
+        )
 
     loop._ik = answer
     det = detection(q=q0.tolist()).model_copy(update={"arm": model.key, "depth": depth})
@@ -476,7 +477,8 @@ def test_a_look_answer_that_turns_the_camera_from_the_table_is_not_acted_on(rig)
     assert step.outcome is Outcome.IK_ERROR and "from the table" in step.reason
     assert not published
     (request,) = ik.requests
-    assert request.tool_point_m is not None and not request.publish_target
+    assert request.tool_point_m is not None and request.look_down and request.publish_target
+    assert loop._selector(det.robot).goal.unreachable_answers == 1
 
 
 def test_in_a_cell_with_obstacles_the_loop_asks_for_a_free_way_and_skips_a_blocked_object(rig):

@@ -82,6 +82,7 @@ def test_a_target_for_another_robot_or_model_is_refused_on_the_one_target_path(s
 
 
 def test_a_tool_point_is_refused_without_poses_with_an_aim_or_beyond_2_m() -> None:
+    """... and `look_down` without a tool point."""
     from pydantic import ValidationError
 
     pose = {"position": [0.4, 0.1, 0.0]}
@@ -100,6 +101,53 @@ def test_a_tool_point_is_refused_without_poses_with_an_aim_or_beyond_2_m() -> No
         ({"poses": [pose], "tool_point_m": [0.0, 0.0, 2.5]}, "at most 2 m"),
         ({"poses": [pose], "tool_point_m": [0.0, 0.3]}, "tool_point_m"),
         ({"poses": [pose], "tool_point_m": [0.0, float("nan"), 0.3]}, "tool_point_m"),
+        ({"poses": [pose], "look_down": True}, "give tool_point_m"),
     ):
         with pytest.raises(ValidationError, match=f"(?s)tool_point_m.*{says}|{says}"):
             IKRequest.model_validate(body)
+
+
+def test_a_look_down_request_checks_the_view_of_the_camera_the_robot_described() -> None:
+    """`look_down` takes the camera mount from the robot's description (`Cells.described`): the
+    answer's camera looks down at the table; a robot that described no camera is refused naming
+    `look_down`."""
+    from services.common.messages import RobotDescription
+    from services.kinematics import arms, tool_camera
+    from services.kinematics.random_arm import random_chain_urdf
+    from services.pinn.cells import Cells
+    from services.pinn.spatial import SpatialPinn, SpatialSolver
+    from services.pinn.spatial.pose_ik import camera_looks_down
+
+    model = arms.register_urdf(
+        random_chain_urdf(np.random.default_rng(104), 4, name="random_chain_4dof"), None
+    )
+    torch.manual_seed(0)
+    solver = SpatialSolver(
+        SpatialPinn(model.chain, hidden=16, layers=1, heads=2, position_only=True),
+        library_size=300,
+    )
+    mount = np.asarray(model.camera_in_tip)
+    described = RobotDescription.model_construct(camera_in_tip=mount.tolist())
+    cells = Cells(describe=lambda robot: described if robot == "arm0" else None)
+    # A table point whose plain answer turns the camera from the table (searched for: the
+    # request must have something to mend). No joint_positions: no way from them is checked.
+    rng = np.random.default_rng(0)
+    looks = camera_looks_down(solver, mount)
+    point = tool_camera.look_point(mount, 0.3).tolist()
+    for _ in range(100):
+        radius, heading = rng.uniform(0.3, 0.5), rng.uniform(-np.pi, np.pi)
+        body = {
+            "poses": [{"position": [radius * np.cos(heading), radius * np.sin(heading), 0.0]}],
+            "tool_point_m": point,
+        }
+        plain = ik_requests.answer(IKRequest.model_validate(body), OneModel(solver), "r0")
+        if plain.reachable[0] and not looks(np.asarray(plain.joint_positions))[0]:
+            break
+    else:
+        pytest.fail("no table point's answer turned the camera away")
+    request = IKRequest.model_validate({**body, "look_down": True})
+    kept = ik_requests.answer(request, OneModel(solver), "r0", cells)
+    assert kept.reachable == [True] and looks(np.asarray(kept.joint_positions))[0]
+    with pytest.raises(ik_requests.BadRequest) as refused:
+        ik_requests.answer(request, OneModel(solver), "r0")
+    assert refused.value.field == "look_down" and "camera" in str(refused.value)

@@ -507,3 +507,68 @@ def test_a_requests_restarts_draw_as_a_fresh_seeded_generator_whatever_came_befo
     eager = _solve_near(solver, target, None, np.random.default_rng(0))
     np.testing.assert_array_equal(first.joint_positions[0], eager.q)
     assert eager.attempts > solver.seeder.heads + solver.library_seeds  # restarts were drawn
+
+
+def test_a_look_keeps_the_camera_looking_down_at_the_table():
+    """A look (`IKRequest.look_down`: the point on the camera's axis put on a table point) leaves
+    the four-joint chain one joint to spare: from many seeds the plain answer meets the point
+    with the camera facing the horizon or under the table. With the view check every such answer
+    is replaced by one whose camera looks down from above (`workspace.looks_down`), the point
+    still met within 1e-5 m; a point the camera can look at only from under the table is not
+    reachable, for `out_of_view`."""
+    from services.common.messages import Pose
+    from services.kinematics import arms, tool_camera
+    from services.kinematics.random_arm import random_chain_urdf
+    from services.kinematics.workspace import LOOK_EYE_ABOVE_M
+    from services.pinn.spatial.pose_ik import camera_looks_down, solve_poses
+
+    model = arms.register_urdf(
+        random_chain_urdf(np.random.default_rng(104), 4, name="random_chain_4dof"), None
+    )
+    chain = model.chain
+    torch.manual_seed(0)
+    solver = SpatialSolver(
+        SpatialPinn(chain, hidden=16, layers=1, heads=2, position_only=True), library_size=500
+    )
+    distance = 0.3
+    point = tool_camera.look_point(model.camera_in_tip, distance)
+    looks = camera_looks_down(solver, model.camera_in_tip)
+    rng = np.random.default_rng(0)
+    turned_away = 0
+    for _ in range(40):
+        seed = rng.uniform(chain.lower, chain.upper).tolist()
+        radius, heading = rng.uniform(0.3, 0.5), rng.uniform(-np.pi, np.pi)
+        pose = [Pose(position=[radius * np.cos(heading), radius * np.sin(heading), 0.0])]
+        plain = solve_poses(solver, pose, seed, tool_point=point.tolist())
+        if not plain.solved[0] or looks(plain.joint_positions)[0]:
+            continue
+        turned_away += 1
+        kept = solve_poses(solver, pose, seed, tool_point=point.tolist(), looks=looks)
+        assert kept.solved[0] and looks(kept.joint_positions)[0]
+        tip = chain.fk(kept.joint_positions[0])
+        assert np.linalg.norm(tip[:3, :3] @ point + tip[:3, 3] - pose[0].position) <= 1e-5
+    assert turned_away >= 5  # the check had answers to mend
+
+    # A point reached only with the camera below the table's top: the eye is `distance` above
+    # it at most.
+    q = rng.uniform(chain.lower, chain.upper, (4000, 4))
+    tips = chain.fk(q)
+    at = np.einsum("nij,j->ni", tips[:, :3, :3], point) + tips[:, :3, 3]
+    low = at[at[:, 2] < LOOK_EYE_ABOVE_M - distance - 0.02]
+    assert len(low)
+    pose = [Pose(position=low[0].tolist())]
+    assert solve_poses(solver, pose, tool_point=point.tolist()).solved[0]
+    kept = solve_poses(solver, pose, tool_point=point.tolist(), looks=looks)
+    assert not kept.solved[0] and kept.reasons == ["out_of_view"]
+
+    # From the current joints the way there must keep the view too: two configurations that
+    # both look down, with the straight way between them sweeping the camera past it.
+    views = rng.uniform(chain.lower, chain.upper, (400, 4))
+    views = views[looks(views)]
+    pairs = (
+        (a, b) for a in views[:40] for b in views[:40] if not looks(np.linspace(a, b, 9)).all()
+    )
+    start, end = next(pairs)
+    from_start = camera_looks_down(solver, model.camera_in_tip, start)
+    assert looks(end[None])[0] and not from_start(end[None])[0]
+    assert from_start(start + 0.01 * (end - start))[0]  # a small step keeps it

@@ -58,6 +58,14 @@ class IKRequest(Message):
     not of the tip's origin, and their orientations are not asked: a position of 3 constraints
     (the loop's for an arm that cannot aim its camera: the point on its optical axis at the view
     distance, set on the object, makes the camera look at it from that distance)."""
+    look_down: bool = False
+    """With `tool_point_m` on the camera's optical axis (the loop's look): only solutions whose
+    camera (the robot's described mount) looks down at the table from above it count
+    (`workspace.looks_down`, as a look plan counts a view). Such a point leaves an arm of four
+    joints one to spare, and an exact answer may face the camera to the horizon or put it under
+    the table; a pose whose every solution does is not reachable (`reason` `out_of_view`). With
+    `joint_positions` the straight joint-space way from there must keep the view too (the arm
+    follows about that way, and a camera sweeping past the horizon loses the object)."""
     model_id: Identifier | None = None
     solutions: int = Field(1, ge=1, le=16)
     """Up to this many distinct exact solutions per target (`IKResponse.solutions`), best first by
@@ -91,6 +99,8 @@ class IKRequest(Message):
                 raise ValueError("tool_point_m: a tool point's position is not an aim")
             if sum(v * v for v in self.tool_point_m) > 4.0:
                 raise ValueError("tool_point_m: at most 2 m from the tip")
+        elif self.look_down:
+            raise ValueError("look_down: a look is a point on the camera's axis: give tool_point_m")
         return self
 
     @model_validator(mode="after")
@@ -127,8 +137,8 @@ class IKResponse(Message):
     solution_position_error_m: list[list[float]] = []
     solution_orientation_error_rad: list[list[float]] = []
     reason: list[str] = []
-    """With several solutions: per pose, '' when reachable, else why not (`unreachable`,
-    `collision`)."""
+    """With several solutions or checks: per pose, '' when reachable, else why not
+    (`unreachable`, `collision`, `out_of_view`: `IKRequest.look_down`)."""
     elapsed_ms: float = 0.0
     replica: str = ""
     """The instance of the pinn replica that answered."""

@@ -28,7 +28,8 @@ RESTART_ROUND = 16
 """Random configurations per round while fewer than `k` distinct solutions are found."""
 
 FreeCheck = Callable[[np.ndarray], np.ndarray]
-"""(M, dof) configurations → (M,) bool: True where the arm collides with nothing."""
+"""(M, dof) configurations → (M,) bool: True where the arm collides with nothing (or, for a
+`looks` check, where its camera looks at the table: `IKRequest.look_down`)."""
 
 
 @dataclass
@@ -38,9 +39,10 @@ class Branches:
     q: np.ndarray  # (m, dof), m ≤ k
     position_error: np.ndarray  # (m,)
     orientation_error: np.ndarray  # (m,)
-    converged: int  # attempts that reached the pose (before collision and distinctness)
-    collided: int  # of those, how many collide
+    converged: int  # attempts that reached the pose (before the checks and distinctness)
+    collided: int  # of those that pass the view check, how many collide
     attempts: int
+    turned_away: int = 0  # of the converged, how many fail the view check (`looks`)
 
     @property
     def found(self) -> bool:
@@ -48,10 +50,14 @@ class Branches:
 
     @property
     def reason(self) -> str:
-        """'' when solved, 'collision' when every converged branch collides, else 'unreachable'."""
+        """'' when solved, 'collision' when every converged branch that keeps the view collides,
+        'out_of_view' when every converged branch turns the camera from the table, else
+        'unreachable'."""
         if self.found:
             return ""
-        return "collision" if self.collided else "unreachable"
+        if self.collided:
+            return "collision"
+        return "out_of_view" if self.turned_away else "unreachable"
 
 
 def joint_distance(chain, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -109,6 +115,7 @@ def several(
     cost: str = "nearest",
     is_free: FreeCheck | None = None,
     reach_free: FreeCheck | None = None,
+    looks: FreeCheck | None = None,
     restarts: int = 64,
     orientation_tol: float | None = None,
     rng: np.random.Generator | None = None,
@@ -116,8 +123,10 @@ def several(
     """Up to `k` distinct solutions of `target` (4, 4) with `solver` (a `SpatialSolver`), best
     first by `cost` (`nearest` to `q_current`, or to the mid-limit pose without it); only
     collision-free ones with `is_free`, and whose way there is free with `reach_free` (e.g. the
-    straight joint-space segment from the current joints). `orientation_tol`: a position-only
-    solver asked for an orientation keeps only solutions that meet it within this (rad)."""
+    straight joint-space segment from the current joints); only those whose camera looks at the
+    table with `looks` (checked first: it costs a forward kinematics, a collision check more).
+    `orientation_tol`: a position-only solver asked for an orientation keeps only solutions that
+    meet it within this (rad)."""
     if not 1 <= k <= 16:
         raise ValueError(f"solutions: expected 1 to 16, got {k}")
     if cost not in COSTS:
@@ -135,7 +144,7 @@ def several(
     found_q: list[np.ndarray] = []
     found_ep: list[np.ndarray] = []
     found_er: list[np.ndarray] = []
-    converged = collided = attempts = 0
+    converged = collided = turned_away = attempts = 0
     batch = rounds.pop(0)
     tried_random = 0
     while True:
@@ -147,6 +156,10 @@ def several(
             ok = ok & (er <= orientation_tol)
         q, ep, er = q[ok], ep[ok], er[ok]
         converged += len(q)
+        if looks is not None and len(q):
+            keeps_view = np.asarray(looks(q), dtype=bool)
+            turned_away += int((~keeps_view).sum())
+            q, ep, er = q[keeps_view], ep[keeps_view], er[keeps_view]
         for check in (is_free, reach_free):
             if check is not None and len(q):
                 free = np.asarray(check(q), dtype=bool)
@@ -180,4 +193,5 @@ def several(
         converged,
         collided,
         attempts,
+        turned_away,
     )

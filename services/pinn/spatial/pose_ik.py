@@ -17,8 +17,12 @@ import numpy as np
 
 from services.common.messages import Pose
 from services.kinematics.rotations import quaternion_matrix
+from services.kinematics.workspace import looks_down
 from services.pinn.spatial.branches import Branches, FreeCheck, several
 
+VIEW_PATH_STEPS = 8
+"""Points of the way from the current joints that a look's view check tests (the last the
+answer itself): at the loop's moves of a few centimetres, ~1 cm of the camera's travel apart."""
 SINGLE_POSE_LIMIT = 8
 """Up to this many poses are solved one by one; more as one batch."""
 MAX_POSES_SEVERAL = 4096
@@ -84,10 +88,42 @@ class PoseAnswer:
 
     @property
     def reasons(self) -> list[str]:
-        """Per pose: '' when solved, else why not ('collision', 'unreachable')."""
+        """Per pose: '' when solved, else why not ('collision', 'out_of_view', 'unreachable')."""
         if self.solutions is None:
             return ["" if ok else "unreachable" for ok in self.solved]
         return [b.reason for b in self.solutions]
+
+
+def camera_looks_down(solver, camera_in_tip, start=None) -> FreeCheck:
+    """`(M, dof) → (M,) bool`: True where the camera mounted at `camera_in_tip` (4×4, in the tip
+    link's frame) on `solver`'s arm looks down at the table from above it (`looks_down`, the
+    base frame's z = 0 the table): the check of `IKRequest.look_down`. With `start` (the
+    current joints) the straight joint-space way from there must keep that view at each of
+    `VIEW_PATH_STEPS` points too: the arm follows about that way, and a camera that sweeps past
+    the horizon on it loses the object, no target comes, and the watchdog holds the arm there."""
+    mount = np.asarray(camera_in_tip, dtype=float)
+    if mount.shape != (4, 4) or not np.all(np.isfinite(mount)):
+        raise PoseRequestError("the robot's camera mount is not a finite 4×4 pose", "look_down")
+    ik = solver.ik
+    fractions = None
+    if start is not None:
+        start = ik.clamp(np.asarray(start, dtype=float))
+        fractions = np.arange(1, VIEW_PATH_STEPS + 1)[:, None] / VIEW_PATH_STEPS
+
+    def at(q: np.ndarray) -> np.ndarray:
+        # the compiled FK: a check tests at most a few hundred configurations (`several`'s
+        # rounds, each point of their way), where it is the faster (128: 78 µs, the batch 116)
+        cameras = ik.fk_few(q) @ mount
+        return looks_down(cameras[:, :3, 3], -cameras[:, 2, 2])  # it looks down its −z
+
+    def looks(q: np.ndarray) -> np.ndarray:
+        q = np.atleast_2d(q)
+        if fractions is None or not len(q):
+            return at(q)
+        way = start + fractions[None] * (q - start)[:, None]  # (M, steps, dof)
+        return at(way.reshape(-1, q.shape[1])).reshape(len(q), -1).all(axis=1)
+
+    return looks
 
 
 def solve_poses(
@@ -101,6 +137,7 @@ def solve_poses(
     is_free: FreeCheck | None = None,
     reach_free: FreeCheck | None = None,
     tool_point: Sequence[float] | None = None,
+    looks: FreeCheck | None = None,
 ) -> PoseAnswer:
     """Joints for each pose with `solver` (a `solver.SpatialSolver`); with `aim`
     only each orientation's z axis is met, the rotation about it free (`IKRequest.aim`); with
@@ -109,7 +146,9 @@ def solve_poses(
     With `solutions` > 1, or `is_free` (a collision check: only free solutions count), each
     pose's distinct solutions too (`branches.several`), best first by `cost`; the answer's
     joints are then the best of them. `reach_free` also checks the way to each solution (from
-    the current joints: `Cells.path_check`)."""
+    the current joints: `Cells.path_check`). `looks` (with `tool_point`: `IKRequest.look_down`)
+    keeps only solutions whose camera looks down at the table; an answer that does not is
+    searched past as one that collides is."""
     if aim:
         solver = solver.aiming()
     position_only = solver.model.position_only
@@ -152,10 +191,9 @@ def solve_poses(
         answer.solved &= ~asked | (
             answer.orientation_error_rad <= solver.ik.options.tol_orientation
         )
-    if solutions > 1 or is_free is not None or reach_free is not None:
-        _add_branches(
-            solver, targets, asked, q_current, answer, solutions, cost, (is_free, reach_free), aim
-        )
+    checks = (looks, is_free, reach_free)
+    if solutions > 1 or any(check is not None for check in checks):
+        _add_branches(solver, targets, asked, q_current, answer, solutions, cost, checks, aim)
     return answer
 
 
@@ -172,6 +210,7 @@ def _answer_as_branch(answer: PoseAnswer, i: int, tried: Branches | None = None)
         converged=1 + (tried.converged if tried else 0),
         collided=tried.collided if tried else 0,
         attempts=tried.attempts if tried else 0,
+        turned_away=tried.turned_away if tried else 0,
     )
 
 
@@ -179,7 +218,7 @@ def _add_branches(solver, targets, asked, q_current, answer, k, cost, checks, ai
     """Each pose's distinct (free) solutions into `answer`, and its joints the best of them. A
     pose whose first solution is already free and only one is asked costs one check."""
     tol = solver.ik.options.tol_orientation
-    is_free, reach_free = checks
+    looks, is_free, reach_free = checks
     found: list[Branches] = []
     for i, target in enumerate(targets):
         answered_free = bool(answer.solved[i]) and _free(checks, answer.joint_positions[i])
@@ -194,6 +233,7 @@ def _add_branches(solver, targets, asked, q_current, answer, k, cost, checks, ai
                 cost=cost,
                 is_free=is_free,
                 reach_free=reach_free,
+                looks=looks,
                 orientation_tol=tol
                 if solver.model.position_only and asked[i] and not aim
                 else None,

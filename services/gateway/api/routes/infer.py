@@ -169,6 +169,7 @@ def _ik_request(body: InferRequest) -> IKRequest:
         joint_positions=body.joint_positions,
         aim=body.aim,
         tool_point_m=body.tool_point_m,
+        look_down=body.look_down,
         model_id=body.model_id,
         solutions=body.solutions,
         cost=body.cost,

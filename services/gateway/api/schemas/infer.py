@@ -54,6 +54,12 @@ class InferRequest(StrictBody):
         "tip link's frame (m), e.g. a fingertip or a point on a camera's axis, and their "
         "orientations are not asked (what an arm of 4 joints can meet)",
     )
+    look_down: bool = Field(
+        False,
+        description="With `tool_point_m` on the camera's optical axis: only solutions whose "
+        "camera (the robot's described mount) looks down at the table from above it, at least "
+        "30° below the horizontal (`reason` `out_of_view` when none does)",
+    )
     model_id: Id | None = None
     solutions: int = Field(
         1,
@@ -94,6 +100,13 @@ class InferRequest(StrictBody):
         if point is not None and info.data.get("aim"):
             raise ValueError("a tool point is a position: give it or aim, not both")
         return point
+
+    @field_validator("look_down")
+    @classmethod
+    def _look_down_needs_a_tool_point(cls, look_down: bool, info: ValidationInfo) -> bool:
+        if look_down and info.data.get("tool_point_m") is None:
+            raise ValueError("a look is a point on the camera's axis: give tool_point_m with it")
+        return look_down
 
     @field_validator("check_path")
     @classmethod
