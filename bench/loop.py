@@ -46,7 +46,7 @@ from services.common.messages import (
 )
 from services.common.robots import know_arm
 from services.common.settings import ServiceSettings
-from services.kinematics import tool_camera
+from services.kinematics import tool_camera, workspace
 from services.kinematics.planar2r import Planar2R
 from services.kinematics.rotations import matrix_quaternion
 from services.orchestrator.latency import percentile
@@ -148,7 +148,11 @@ class ArmView:
             return ARM.r_min + 0.05 < r < ARM.r_max - 0.03
         # the ring the arm's description gives (sim_robot plans it from the chain), a margin in
         near, far = self.reach
-        return near + REACH_MARGIN_M < r < far - REACH_MARGIN_M
+        headings = self.description.object_headings_rad if self.description else []
+        arc = (headings[0], headings[1]) if len(headings) == 2 else None
+        return near + REACH_MARGIN_M < r < far - REACH_MARGIN_M and workspace.within_headings(
+            arc, float(world[0]), float(world[1])
+        )
 
     def ik_payload(self, q_ready: np.ndarray | None) -> bytes:
         if not self.spatial:

@@ -26,7 +26,8 @@ table with the arm's own links out of the view, from whatever side the joints al
 perception's back-projection handles an oblique view; the loop then asks the same,
 `IKRequest.tool_point_m`). Only an arm that cannot look at the table so anywhere is planned by
 the position of its eye alone. An arm whose base does not turn
-all round gets the ring of most headings.
+all round gets the ring of most headings, and objects only within the arc its pan turns the
+ready view through (`ViewPlan.object_headings_rad`).
 """
 
 from __future__ import annotations
@@ -100,6 +101,11 @@ class ViewPlan:
     """> 0: an arm that aims its camera nowhere looks at an object from this far along its
     optical axis (`tool_camera.look_point`, position IK), from whatever side its joints allow;
     `view_height_m` is then the eye's height at the ready pose."""
+    object_headings_rad: tuple[float, float] | None = None
+    """The arc of headings about the base (from, to: counter-clockwise from `from`, rad in
+    [−π, π)) at which the ring is reached, for an arm whose pan (a first joint turning about the
+    vertical) has less than a full turn and whose ring the grid did not find at every heading
+    (`_base_arc`); None: all round, as far as the plan knows (`within_headings`)."""
 
     @property
     def view_depth_m(self) -> float:
@@ -222,7 +228,7 @@ def _plan(
     ring = _choose_ring(solved, radii, angles)
     if ring is None:
         return None
-    best, (near, far), (x, y) = ring
+    best, (near, far), (x, y), all_round = ring
     height = heights[best]
     view = np.array([x, y, height])
     ready = _ready_pose(ik, view, rng, yaw, tilt, centre)
@@ -237,14 +243,51 @@ def _plan(
         mode == "aim",
         yaw if mode == "pose" else 0.0,
         tilt,
+        object_headings_rad=None if all_round else _base_arc(eye_chain, ready, (x, y)),
     )
+
+
+def within_headings(headings: tuple[float, float] | None, x: float, y: float) -> bool:
+    """Whether table point (x, y) lies in the arc of headings `headings` about the base
+    (`ViewPlan.object_headings_rad`; None: all round)."""
+    if headings is None:
+        return True
+    start, end = headings
+    width = (end - start) % (2 * math.pi)
+    return (math.atan2(y, x) - start) % (2 * math.pi) <= width + 1e-9
+
+
+def _wrapped(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _base_arc(chain: SerialChain, ready: np.ndarray, point) -> tuple[float, float] | None:
+    """The headings about the base that the ready pose's view of table point `point` turns
+    through on the first joint's range, for an arm whose first joint is a revolute about the
+    vertical with less than a full turn (a desk arm's pan); None for any other arm. The arm
+    turns rigidly about that axis, so the ring's every point is reached over that arc; beyond it
+    only another branch could (reaching back over its own base), which the grid did not find."""
+    joint = chain.joints[0]
+    if joint.kind != "revolute" or not joint.upper - joint.lower < 2 * math.pi - 1e-6:
+        return None
+    frame = chain.joint_frames(np.asarray(ready, dtype=float))[0][0]
+    axis = frame[:3, :3] @ np.asarray(joint.axis, dtype=float)
+    if np.hypot(axis[0], axis[1]) > 1e-3 * np.linalg.norm(axis):
+        return None
+    turns = math.copysign(1.0, float(axis[2]))  # an axis along −z turns the heading the other way
+    heading = math.atan2(point[1], point[0])
+    ends = sorted(
+        heading + turns * (limit - float(ready[0])) for limit in (joint.lower, joint.upper)
+    )
+    return (_wrapped(ends[0]), _wrapped(ends[1]))
 
 
 def _choose_ring(
     solved: np.ndarray, radii: np.ndarray, angles: np.ndarray
-) -> tuple[int, tuple[float, float], tuple[float, float]] | None:
+) -> tuple[int, tuple[float, float], tuple[float, float], bool] | None:
     """Of `solved` (views, radii, headings: reached), (the view's index, the ring's [near, far],
-    the table point (x, y) the ready pose looks at); None where no view has a ring."""
+    the table point (x, y) the ready pose looks at, whether it is reached at every heading);
+    None where no view has a ring."""
     # The widest ring reachable at every heading; failing that, at most headings (an arm whose
     # base joint does not turn it all round): objects there are reached from the headings it has.
     for needed in range(solved.shape[2], 0, -1):
@@ -263,7 +306,8 @@ def _choose_ring(
         reachable_headings[np.argmin(np.abs(reachable_headings))]
     )  # along +x where it can
     point = (float(radii[middle] * math.cos(heading)), float(radii[middle] * math.sin(heading)))
-    return best, (float(radii[first + 1]), float(radii[last - 2])), point
+    all_round = needed == solved.shape[2]
+    return best, (float(radii[first + 1]), float(radii[last - 2])), point, all_round
 
 
 def _look_ik(eye_chain: SerialChain, distance: float) -> SpatialIK:
@@ -326,7 +370,7 @@ def _look_plan(eye_chain: SerialChain, rng: np.random.Generator) -> ViewPlan | N
     ring = _choose_ring(solved.reshape(-1, RING_STEPS, HEADINGS), radii, angles)
     if ring is None:
         return None
-    best, (near, far), point = ring
+    best, (near, far), point, all_round = ring
     distance = LOOK_DISTANCES_M[best]
     ready = _looking_ready_pose(eye_ik, _look_ik(eye_chain, distance), point, rng)
     if ready is None:
@@ -339,6 +383,7 @@ def _look_plan(eye_chain: SerialChain, rng: np.random.Generator) -> ViewPlan | N
         reach,
         position_only=True,
         look_distance_m=distance,
+        object_headings_rad=None if all_round else _base_arc(eye_chain, ready, point),
     )
 
 

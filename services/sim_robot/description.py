@@ -42,5 +42,6 @@ def describe(settings: SimRobotSettings, world: TableWorld) -> RobotDescription:
             "view_tilt_rad": float(tuning.view_tilt_rad),
             "look_distance_m": float(tuning.look_distance_m),
             "object_reach_m": [float(world.near_reach), float(world.far_reach)],
+            "object_headings_rad": [float(a) for a in world.object_headings or ()],
         }
     )

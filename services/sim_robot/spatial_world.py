@@ -78,6 +78,8 @@ class ArmTuning:
     """> 0: the loop looks at an object from this far along the optical axis (m)."""
     object_reach_m: tuple[float, float]
     """[nearest, farthest] distance from the base where objects may be placed (m)."""
+    object_headings_rad: tuple[float, float] | None = None
+    """The arc of headings about the base where objects may be placed; None: all round."""
     inertia_from_file: bool = True
     """Take the links' inertia tensors from the URDF; False: PyBullet's estimate from the
     collision shapes (a URDF whose tensors are placeholders, `placeholder_inertia`)."""
@@ -121,6 +123,7 @@ def derived_tuning(chain, plan: workspace.ViewPlan, inertia_from_file: bool = Tr
         view_tilt_rad=plan.view_tilt_rad,
         look_distance_m=plan.look_distance_m,
         object_reach_m=plan.object_reach_m,
+        object_headings_rad=plan.object_headings_rad,
         inertia_from_file=inertia_from_file,
     )
 
@@ -240,6 +243,7 @@ class SpatialArmWorld(TableWorld):
         self.near_reach, self.far_reach = (
             settings.spatial_object_reach_m or self.tuning.object_reach_m
         )
+        self.object_headings = self.tuning.object_headings_rad
         super().__init__(settings, self.tuning.gains, self.chain.lower, self.chain.upper)
 
     def _urdf_to_load(self) -> str:
@@ -328,6 +332,14 @@ class SpatialArmWorld(TableWorld):
             raise SceneError(
                 f"position ({x:g}, {y:g}) is {r:.3g} m from the {self.arm_name}'s base, outside its reach "
                 f"[{self.near_reach:.3g}, {self.far_reach:.3g}] m",
+                "position",
+            )
+        if not workspace.within_headings(self.object_headings, x, y):
+            start, end = (math.degrees(a) for a in self.object_headings)
+            raise SceneError(
+                f"position ({x:g}, {y:g}) is at {math.degrees(math.atan2(y, x)):.0f}° about the "
+                f"{self.arm_name}'s base, outside the headings it reaches its ring at "
+                f"[{start:.0f}°, {end:.0f}°] (counter-clockwise)",
                 "position",
             )
 

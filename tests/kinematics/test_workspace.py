@@ -239,3 +239,39 @@ def test_an_arm_that_looks_down_only_near_the_table_views_its_ring_obliquely():
     ik = SpatialIK(eye_chain, DLSOptions(aim=True))
     found = ik.solve_batch(targets, restarts=64, rng=np.random.default_rng(2))
     assert len(points) == 20 and found.ok.all(), np.array(points)[~found.ok]
+    # Its pan does not turn it all round: objects go within the arc its ±1.9 rad turn the ready
+    # view through, not behind it.
+    assert plan.object_headings_rad is not None
+    start, end = plan.object_headings_rad
+    assert -1.9 - 1e-4 <= start < 0 < end <= 1.9 + 1e-4
+    assert workspace.within_headings(plan.object_headings_rad, *viewed[:2])
+    assert not workspace.within_headings(plan.object_headings_rad, -0.3, 0.0)
+
+
+def test_the_headings_arc_is_the_ready_view_turned_through_the_pans_range():
+    """`_base_arc`: an arm whose first joint turns about the vertical with less than a full turn
+    reaches the ready view's ring point over the headings that joint turns it through; an arm
+    turning all round, or whose first axis is not vertical, gets none (all round)."""
+    model = arms.register_urdf((ARMS_DIR / "desk_arm_5dof.urdf").read_text(), None)
+    chain = model.chain
+    ready = np.zeros(chain.dof)
+    ready[0] = 0.4
+    point = (0.3 * math.cos(0.4), 0.3 * math.sin(0.4))  # the view turns with the pan
+    arc = workspace._base_arc(chain, ready, point)
+    assert arc == pytest.approx((chain.lower[0], chain.upper[0]))
+    assert workspace.within_headings(arc, math.cos(1.8), math.sin(1.8))
+    assert not workspace.within_headings(arc, math.cos(2.0), math.sin(2.0))
+    assert not workspace.within_headings(arc, -1.0, 0.0)
+    assert workspace.within_headings(None, -1.0, -1.0)
+    # A full turn: no arc.
+    from dataclasses import replace
+
+    full = replace(
+        chain,
+        joints=(replace(chain.joints[0], lower=-math.pi, upper=math.pi), *chain.joints[1:]),
+    )
+    assert workspace._base_arc(full, ready, point) is None
+    iiwa = arms.get("kuka_iiwa").chain  # ±170°, but the ring reached all round: the plan's
+    assert (
+        workspace.plan_views(iiwa, arms.get("kuka_iiwa").camera_in_tip).object_headings_rad is None
+    )

@@ -117,6 +117,14 @@ def test_an_arm_that_views_obliquely_starts_so_and_says_so_in_its_description():
     with SpatialArmWorld(settings(DESK_ARM, tip="")) as world:
         d = describe(world.settings, world)
         assert d.view_tilt_rad == world.plan.view_tilt_rad > 0
+        # Its pan turns ±1.9 rad: a placement behind it is refused, naming the headings.
+        assert tuple(d.object_headings_rad) == world.plan.object_headings_rad
+        middle = sum(d.object_reach_m) / 2
+        with pytest.raises(SceneError) as refused:
+            world.place_object([-middle, 0.0])
+        assert refused.value.field == "position" and "outside the headings" in str(refused.value)
+        placed = world.place_object([middle, 0.0])
+        world.remove_object(placed.object_id)
         world.reset_joints(world.tuning.ready_pose)
         eye, rotation = world.camera_pose()  # from the simulated links
         assert eye[2] == pytest.approx(d.view_height_m, abs=1e-3)

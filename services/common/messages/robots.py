@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from services.common.messages.base import (
     MAX_URDF_CHARS,
@@ -58,3 +58,14 @@ class RobotDescription(Message):
     along the optical axis on the object (`tool_camera.look_point`); 0: it does not."""
     object_reach_m: list[FiniteFloat] = []
     """Spatial arms: [nearest, farthest] distance from the base where objects may be placed (m)."""
+    object_headings_rad: Annotated[list[FiniteFloat], Field(max_length=2)] = []
+    """Spatial arms whose base does not turn them all round: [from, to], the arc of headings
+    about the base (counter-clockwise from `from`, rad) where objects may be placed; empty: all
+    round (`workspace.within_headings`)."""
+
+    @field_validator("object_headings_rad")
+    @classmethod
+    def _an_arc(cls, headings: list[float]) -> list[float]:
+        if len(headings) == 1:
+            raise ValueError("object_headings_rad: an arc is [from, to], or empty for all round")
+        return headings
