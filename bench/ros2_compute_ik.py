@@ -2,7 +2,10 @@
 for a 7-joint arm (issue 27's goal: p50 ≤ 1 ms).
 
     python -m bench.ros2_compute_ik [--calls 500] [--client sdk|wire|both] [--seed 0]
-                                    [--json bench/results/ros2_compute_ik.json]
+                                    [--host bridge|pinn] [--json bench/results/ros2_compute_ik.json]
+
+`--host`: which process serves `/compute_ik` (`PINNBOT_ROS2_BRIDGE_COMPUTE_IK_HOST`): the bridge,
+asking pinn over the bus (the default), or pinn itself (`services/pinn/ros_compute_ik.py`).
 
 Runs the embedded stack's router, pinn, sim_robot (the KUKA iiwa, PyBullet DIRECT) and the ROS 2
 bridge as processes on free loopback ports with a fresh data dir (pinn bootstraps its model for
@@ -235,10 +238,12 @@ def run(
     seed: int,
     settle_s: float = 10.0,
     camera_hz: float | None = None,
+    host: str = "bridge",
 ) -> dict:
     load_before = os.getloadavg()
     poses = reachable_poses(calls, seed)
     env = {"PINNBOT_ARM": ARM}  # pinn's own bootstrap: the model a user's first stack serves
+    env["PINNBOT_ROS2_BRIDGE_COMPUTE_IK_HOST"] = host
     if camera_hz is not None:  # nothing here looks at the images: their render only takes a core
         env["PINNBOT_SIM_CAMERA_RATE_HZ"] = str(camera_hz)
     measured = {}
@@ -267,14 +272,20 @@ def run(
                 stats = {
                     s: ask(bus, keys.stats(s, "0"), timeout=30) for s in ("ros2_bridge", "pinn")
                 }
-                bridge = ServiceStats.model_validate_json(stats["ros2_bridge"])
                 pinn = ServiceStats.model_validate_json(stats["pinn"])
+                # the service's own figures are the process's that hosts it
+                bridge = (
+                    pinn
+                    if host == "pinn"
+                    else ServiceStats.model_validate_json(stats["ros2_bridge"])
+                )
     return {
         "bench": "ros2_compute_ik",
         "stamp": time.time(),
         "machine": machine(load_before),
         "load_average_at_start": [round(v, 2) for v in load_at_start],
         "arm": ARM,
+        "host": host,
         "camera_hz": camera_hz if camera_hz is not None else "the stack's (30)",
         "stack_ready_s": round(ready_s, 1),
         "clients": measured,
@@ -292,7 +303,9 @@ def markdown(result: dict) -> str:
         "# `/compute_ik` round trip (`python -m bench.ros2_compute_ik`)",
         "",
         (
-            f"{result['arm']} (7 joints), pinn answering, sim camera {result['camera_hz']} Hz; "
+            f"{result['arm']} (7 joints), pinn answering, `/compute_ik` served by "
+            f"{'pinn itself' if result.get('host') == 'pinn' else 'the bridge'} "
+            f"(`--host {result.get('host', 'bridge')}`), sim camera {result['camera_hz']} Hz; "
             f"{m['cpus']} CPUs, 1-min load "
             f"{m['load_average_1min']} (before / after), {result['load_average_at_start']} "
             "(1, 5, 15 min) when the calls began."
@@ -316,13 +329,13 @@ def markdown(result: dict) -> str:
     )
     nan = float("nan")
     inside = [
-        ("the bridge's whole handling (query in → reply out)", result["bridge_compute_ik_ms"]),
+        ("the service's whole handling (query in → reply out)", result["bridge_compute_ik_ms"]),
         (
-            "of which waiting for pinn (asked on `ik_api` → answered)",
+            "of which pinn's answer (the bridge: asked on `ik_api` → answered; pinn: its solver)",
             result["bridge_pinn_round_trip_ms"],
         ),
         (
-            "of which the bridge's own work (decode, resolve, encode, reply)",
+            "of which the service's own work (decode, resolve, encode, reply)",
             result["bridge_own_ms"],
         ),
         ("pinn's solve", result["pinn_ik_solve_ms"]),
@@ -343,10 +356,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--settle", type=float, default=10.0, help="s between ready and the calls")
     p.add_argument("--camera-hz", type=float, default=None, help="sim_robot's camera rate")
-    p.add_argument("--json", type=Path, default=RESULTS / "ros2_compute_ik.json")
+    p.add_argument(
+        "--host",
+        choices=("bridge", "pinn"),
+        default="bridge",
+        help="which process serves /compute_ik (PINNBOT_ROS2_BRIDGE_COMPUTE_IK_HOST)",
+    )
+    p.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        help="default bench/results/ros2_compute_ik.json (ros2_compute_ik_pinn.json with --host pinn)",
+    )
     args = p.parse_args(argv)
     clients = ["sdk", "wire"] if args.client == "both" else [args.client]
-    result = run(max(args.calls, WARMUP + 1), clients, args.seed, args.settle, args.camera_hz)
+    if args.json is None:
+        args.json = RESULTS / (
+            "ros2_compute_ik_pinn.json" if args.host == "pinn" else "ros2_compute_ik.json"
+        )
+    result = run(
+        max(args.calls, WARMUP + 1), clients, args.seed, args.settle, args.camera_hz, args.host
+    )
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2) + "\n")
     args.json.with_suffix(".md").write_text(markdown(result))

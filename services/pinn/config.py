@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import AliasChoices, Field
 from pydantic_settings import SettingsConfigDict
@@ -29,6 +30,13 @@ class PinnSettings(ServiceSettings):
     arm: ArmName = Field("planar2r", validation_alias=_alias("arm", "PINNBOT_ARM"))
     """The default robot's arm (shared with sim_robot as `PINNBOT_ARM`): what the bootstrap model
     is trained for."""
+    ros2_compute_ik_host: Literal["bridge", "pinn"] = Field(
+        "bridge",
+        validation_alias=_alias("ros2_compute_ik_host", "PINNBOT_ROS2_BRIDGE_COMPUTE_IK_HOST"),
+    )
+    """The ROS 2 bridge's `compute_ik_host`, read here too: `pinn` makes the replica holding
+    the bootstrap lease serve `/compute_ik` itself (`services.pinn.ros_compute_ik`, one hop
+    fewer than through the bridge), with the bridge's ROS names (`PINNBOT_ROS2_BRIDGE_*`)."""
     bootstrap: bool = Field(True)
     """Train and deploy a default model for `default_robot` when none is deployed at start."""
     bootstrap_epochs: int = Field(100, ge=1, le=100_000)

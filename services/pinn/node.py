@@ -98,6 +98,8 @@ class PinnNode:
         self.instance = runtime.instance
         self.registry = Registry(registry_root(settings.data_dir))
         self.lease = FileLease(Path(settings.data_dir) / "bootstrap.lock")
+        self._compute_ik = None
+        """`/compute_ik` served here (`_host_compute_ik`); False: asked for, but not possible."""
         self.served = ServedModels(self.registry)
         self._queryables: list[zenoh.Queryable] = []
         self.cells = Cells(
@@ -187,6 +189,7 @@ class PinnNode:
                 )
         known = self.descriptions.poll()
         self._know_arms(known)
+        self._host_compute_ik()
         if self.settings.bootstrap and self.lease.try_acquire():
             self.fleet.round(known)
             # A user's arm is known from its description only: the fleet round trains for it once
@@ -223,11 +226,38 @@ class PinnNode:
             except ValueError as exc:
                 self.runtime.drops.drop("description", f"robot {robot}: {exc}")
 
+    def _host_compute_ik(self) -> None:
+        """With `ros2_compute_ik_host` `pinn`: serve `/compute_ik` from this process once it
+        holds the bootstrap lease (one replica answers: a ROS client takes every reply), so a
+        replica taking the lease over from a dead one takes the service over too."""
+        if (
+            self.settings.ros2_compute_ik_host != "pinn"
+            or self._compute_ik is not None
+            or not self.lease.try_acquire()
+        ):
+            return
+        from services.pinn.ros_compute_ik import PinnComputeIK
+        from services.ros2_bridge.config import Ros2BridgeSettings
+
+        try:
+            ros = Ros2BridgeSettings()  # the bridge's ROS names, from the same environment
+        except ValueError as exc:
+            log.error("/compute_ik not hosted: the ROS 2 bridge's settings are invalid: %s", exc)
+            self._compute_ik = False
+            return
+        if not ros.compute_ik:
+            self._compute_ik = False
+            return
+        self._compute_ik = PinnComputeIK(
+            ros, self.session, self.runtime, self.ik.answer_request, self.descriptions.get
+        ).start()
+
     def _fleet_round(self, known) -> None:
         """Each round of descriptions (the watcher's thread): make their arms known, follow the
         shared deployment table, and, on the replica holding the bootstrap lease, give every
         robot a fitting model."""
         self._know_arms(known)
+        self._host_compute_ik()
         self._sync_deployments()
         if self.settings.bootstrap and self.lease.try_acquire():
             self.fleet.round(known)
@@ -269,6 +299,8 @@ class PinnNode:
                     sub.undeclare()
         self._deployment_sub = self._obstacle_sub = self._detection_sub = None
         self.descriptions.stop()
+        if self._compute_ik:
+            self._compute_ik.close()
         self.ik.close()
         self.targets.close()
         self._sync_pool.shutdown(wait=True, cancel_futures=True)

@@ -173,7 +173,6 @@ class IKQueries:
             if len(raw) > MAX_JSON_BYTES:
                 raise BadRequest(f"payload of {len(raw)} bytes exceeds {MAX_JSON_BYTES}", "body")
             request = IKRequest.model_validate_json(raw)
-            response = ik_requests.answer(request, self.served, self.instance, self.cells)
         except ValidationError as exc:
             reason = validation_summary(exc)
             self.runtime.drops.drop("ik", reason)
@@ -182,11 +181,9 @@ class IKQueries:
             reason = f"{exc.field}: {exc}"
             self.runtime.drops.drop("ik", reason)
             return IKResponse(ok=False, error=reason)
-        if response.ok:
-            self.runtime.count("ik_targets", len(response.joint_positions))
-            self.runtime.record_latency("ik_solve", response.elapsed_ms)
-        else:
-            self.runtime.count("ik_refused")
+        response, refused = self._solve(request)
+        if refused:  # a malformed request: nothing to publish for
+            return response
         if loop:
             cheap = response.ok and not request.avoid_collisions
             self._answered.last = (request.robot, response.elapsed_ms if cheap else None)
@@ -196,6 +193,27 @@ class IKQueries:
             else:
                 self.targets.publish(request, response, received)
         return response
+
+    def answer_request(self, request: IKRequest) -> IKResponse:
+        """The answer to a request decoded already, counted as a bus request is: what the
+        `/compute_ik` pinn hosts asks (`services.pinn.ros_compute_ik`), no bus between."""
+        self.runtime.count("ik_requests")
+        return self._solve(request)[0]
+
+    def _solve(self, request: IKRequest) -> tuple[IKResponse, bool]:
+        """(the answer, whether the request was malformed: dropped and counted, `ok: false`)."""
+        try:
+            response = ik_requests.answer(request, self.served, self.instance, self.cells)
+        except BadRequest as exc:
+            reason = f"{exc.field}: {exc}"
+            self.runtime.drops.drop("ik", reason)
+            return IKResponse(ok=False, error=reason), True
+        if response.ok:
+            self.runtime.count("ik_targets", len(response.joint_positions))
+            self.runtime.record_latency("ik_solve", response.elapsed_ms)
+        else:
+            self.runtime.count("ik_refused")
+        return response, False
 
     def rehearse(self, raw: bytes) -> None:
         """The loop's answer to `raw` (a request answered before) with nothing published,

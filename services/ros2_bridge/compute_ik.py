@@ -1,5 +1,7 @@
 """`/compute_ik` (`moveit_msgs/srv/GetPositionIK`, the service MoveIt's move_group offers),
-answered by pinn's IK over the bus (`pinnbot/pinn/ik_api`, the key for everything but the loop).
+answered by pinn's IK over the bus (`pinnbot/pinn/ik_api`, the key for everything but the loop),
+or, hosted in pinn's own process (`compute_ik_host` `pinn`: `services.pinn.ros_compute_ik`), by
+its solver there with no bus between (the host's `local_ik`).
 
 The request, read as MoveIt's kinematics service reads it:
 
@@ -207,7 +209,8 @@ class ComputeIK:
     def start(self) -> ComputeIK:
         if self.robots and self.bridge.s.compute_ik:
             self.bridge._entities.append(self)  # before the service: undeclared after it
-            self._querier(self.bridge.s.ik_timeout_s)
+            if getattr(self.bridge, "local_ik", None) is None:
+                self._querier(self.bridge.s.ik_timeout_s)
             declare_service(
                 self.bridge,
                 SERVICE_NAME,
@@ -270,6 +273,14 @@ class ComputeIK:
             except Exception as exc:  # noqa: BLE001 - a Zenoh callback never raises
                 b.runtime.drops.drop("compute_ik", f"{type(exc).__name__}: {exc}")
 
+        local = getattr(b, "local_ik", None)
+        if local is not None:  # hosted in pinn's process: its solver, no bus between
+            try:
+                answer = local(resolved.request)
+            except Exception as exc:  # noqa: BLE001 - a callback never raises
+                answer = IKResponse(ok=False, error=f"{type(exc).__name__}: {exc}")
+            finish(answer)
+            return
         payload = encode(resolved.request)
         querier = self._querier(resolved.timeout_s)
         handler = zenoh.handlers.Callback(

@@ -7,7 +7,7 @@ to one router; `PINNBOT_ZENOH_CONNECT`) and speaks ROS 2's wire format for the `
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import AliasChoices, Field, field_validator
 from pydantic_settings import NoDecode, SettingsConfigDict
@@ -57,6 +57,10 @@ class Ros2BridgeSettings(ServiceSettings):
     """How long pinn has for an IK goal, and for a `/compute_ik` request that sets no timeout."""
     compute_ik: bool = True
     """Serve `/compute_ik` (moveit_msgs/srv/GetPositionIK) for the robots shown."""
+    compute_ik_host: Literal["bridge", "pinn"] = "bridge"
+    """Which process answers `/compute_ik`: the bridge, asking pinn over the bus, or pinn itself
+    (`services.pinn.ros_compute_ik`, as the ROS node `<node_name>_ik`; pinn reads this setting
+    too): one hop fewer, the bridge then serves no `/compute_ik` of its own."""
     trajectory_controller: Annotated[
         str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)
     ] = "joint_trajectory_controller"

@@ -190,7 +190,8 @@ class Ros2Bridge:
             self._bridge_out(robot, ros_driven=robot == s.ros_robot)
         if s.ros_robot:
             bridge_ros_robot(self, s.ros_robot)
-        ComputeIK(self, [r for r in s.robots if r != s.ros_robot]).start()
+        if s.compute_ik_host == "bridge":  # else pinn serves it (services.pinn.ros_compute_ik)
+            ComputeIK(self, [r for r in s.robots if r != s.ros_robot]).start()
         self.actions = start_actions(self)
         self._ik_thread = threading.Thread(target=self._ik_worker, name="ik-goals", daemon=True)
         self._ik_thread.start()

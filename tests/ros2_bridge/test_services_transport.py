@@ -112,6 +112,86 @@ def test_compute_ik_is_answered_by_pinn(pinn, bridge, session) -> None:
     assert ik_call(client, 0.45, 0.35).error_code.val == compute_ik.SUCCESS
 
 
+def test_compute_ik_hosted_in_pinn_answers_once_and_the_bridge_offers_none(
+    router_endpoint, tmp_path, session, monkeypatch
+) -> None:
+    """`compute_ik_host` `pinn` (`PINNBOT_ROS2_BRIDGE_COMPUTE_IK_HOST`, read by both): pinn's
+    process serves `/compute_ik` as the ROS node `pinnbot_bridge_ik`, its solver called with no
+    bus between; the bridge serves none, so a call gets exactly one reply; bad CDR is dropped
+    and counted in pinn's stats, pinn answering on."""
+    from services.pinn.config import PinnSettings
+    from services.pinn.node import PinnNode, registry_root
+    from services.pinn.registry import Registry
+    from tests.pinn.test_node import tiny_model_ids
+
+    monkeypatch.setenv("PINNBOT_ROS2_BRIDGE_COMPUTE_IK_HOST", "pinn")
+    # sim_robot's answer, played by this session; the tiny model's full circle, so that it fits
+    described = description().model_copy(update={"joint_limits": [[-np.pi, np.pi]] * 2})
+    session.declare_queryable(
+        keys.description("*"),
+        lambda q: q.reply(keys.description("arm0"), encode(described)),
+    )
+    (model,) = tiny_model_ids(registry_root(tmp_path), 1)
+    Registry(registry_root(tmp_path)).deploy("arm0", model)
+    settings = PinnSettings(zenoh_connect=[router_endpoint], data_dir=tmp_path, bootstrap=False)
+    assert settings.ros2_compute_ik_host == "pinn"
+    bridge, stop_bridge = start_bridge(router_endpoint, ["arm0"])
+    try:
+        assert bridge.s.compute_ik_host == "pinn"
+        with (
+            open_session(settings) as s,
+            ServiceRuntime(s, "pinn") as runtime,
+            PinnNode(s, runtime, settings) as node,
+        ):
+            node.deploy("arm0", model)
+            tokens = wait_until(
+                lambda: [
+                    str(r.ok.key_expr)
+                    for r in session.liveliness().get("@ros2_lv/0/**", timeout=1.0)
+                    if r.ok is not None and "/SS/" in str(r.ok.key_expr)
+                    if "%compute_ik/" in str(r.ok.key_expr)
+                ],
+                timeout=10,
+                what="the /compute_ik token",
+            )
+            (token,) = tokens  # pinn's, none of the bridge's
+            assert "/pinnbot_bridge_ik/" in token
+            client = ServiceClient(session, CODEC, "/compute_ik", GET_POSITION_IK)
+            answer = wait_until(lambda: _try(ik_call, client, 0.45, 0.35), timeout=20, what="IK")
+            assert answer.error_code.val == compute_ik.SUCCESS, answer.error_code.message
+            assert answer.error_code.source == "pinnbot_bridge_ik"
+            state = answer.solution.joint_state
+            assert list(state.name) == ["joint1", "joint2"]
+            assert np.linalg.norm(Planar2R().fk(np.asarray(state.position)) - [0.45, 0.35]) < 1e-3
+            replies = client.send(client.request(ik_request=_ik(0.4, 0.3)))
+            replies.get(timeout=10)
+            time.sleep(0.5)
+            assert replies.empty()  # one reply: the bridge did not answer as well
+            assert ik_call(client, 2.0, 0.0).error_code.val == compute_ik.NO_IK_SOLUTION
+
+            client.send(raw=b"\x00\x01\x00\x00garbage")  # dropped, counted, pinn answering on
+            wait_until(
+                lambda: _pinn_stats(session).dropped.get("compute_ik"), what="the drop counted"
+            )
+            assert ik_call(client, 0.45, 0.35).error_code.val == compute_ik.SUCCESS
+    finally:
+        stop_bridge()
+
+
+def _ik(x: float, y: float):
+    ik = default(CODEC.store, "moveit_msgs/msg/PositionIKRequest", group_name="arm0")
+    ik.pose_stamped.header.frame_id = "world"
+    ik.pose_stamped.pose.position.x, ik.pose_stamped.pose.position.y = x, y
+    ik.pose_stamped.pose.orientation.w = 1.0
+    ik.timeout.sec = 5
+    return ik
+
+
+def _pinn_stats(session) -> ServiceStats:
+    reply = next(iter(session.get(keys.stats("pinn", "0"), timeout=2)))
+    return ServiceStats.model_validate_json(reply.ok.payload.to_bytes())
+
+
 def test_compute_ik_times_out_when_pinn_does_not_answer(bridge, session) -> None:
     """The handler runs on Zenoh's thread and never waits there: a pinn that holds the query
     (Zenoh's `Timeout` at the request's timeout) and no pinn at all are TIMED_OUT; a pinn error
