@@ -56,6 +56,7 @@ from services.common.messages import (
     ModelList,
     ObstacleSet,
     Planar2RSpec,
+    RobotDescription,
     UrdfSpec,
 )
 from services.common.robots import know_arm, misfit
@@ -98,6 +99,8 @@ class PinnNode:
         self.instance = runtime.instance
         self.registry = Registry(registry_root(settings.data_dir))
         self.lease = FileLease(Path(settings.data_dir) / "bootstrap.lock")
+        self._arms_known: dict[str, RobotDescription] = {}
+        """Per robot, the description whose arm `_know_arms` made known last."""
         self._compute_ik = None
         """`/compute_ik` served here (`_host_compute_ik`); False: asked for, but not possible."""
         self.served = ServedModels(self.registry)
@@ -219,12 +222,18 @@ class PinnNode:
     def _know_arms(self, known) -> None:
         """Make each described URDF arm known in this process (`know_arm`): a robot's collision
         geometry (`avoid_collisions`, `Cells.arm_for`) is its description's arm. A description
-        that does not add up is dropped and counted."""
+        that does not add up is dropped and counted. One already made known is not checked
+        again: the watcher keeps a description's object until it changes, and checking it hashes
+        its URDF, every round (2 s) for every robot."""
         for robot, description in known.items():
+            if self._arms_known.get(robot) is description:
+                continue
             try:
                 know_arm(description)
             except ValueError as exc:
                 self.runtime.drops.drop("description", f"robot {robot}: {exc}")
+            else:
+                self._arms_known[robot] = description
 
     def _host_compute_ik(self) -> None:
         """With `ros2_compute_ik_host` `pinn`: serve `/compute_ik` from this process once it

@@ -209,7 +209,7 @@ class ComputeIK:
     def start(self) -> ComputeIK:
         if self.robots and self.bridge.s.compute_ik:
             self.bridge._entities.append(self)  # before the service: undeclared after it
-            if getattr(self.bridge, "local_ik", None) is None:
+            if self.bridge.local_ik is None:
                 self._querier(self.bridge.s.ik_timeout_s)
             declare_service(
                 self.bridge,
@@ -273,7 +273,7 @@ class ComputeIK:
             except Exception as exc:  # noqa: BLE001 - a Zenoh callback never raises
                 b.runtime.drops.drop("compute_ik", f"{type(exc).__name__}: {exc}")
 
-        local = getattr(b, "local_ik", None)
+        local = b.local_ik
         if local is not None:  # hosted in pinn's process: its solver, no bus between
             try:
                 answer = local(resolved.request)

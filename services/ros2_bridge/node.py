@@ -32,7 +32,14 @@ import zenoh
 
 from services.common import keys
 from services.common.codec import decode, encode, to_bytes
-from services.common.messages import Detection, IKResponse, ImageHeader, JointState, JointTarget
+from services.common.messages import (
+    Detection,
+    IKRequest,
+    IKResponse,
+    ImageHeader,
+    JointState,
+    JointTarget,
+)
 from services.common.runtime import ServiceRuntime
 from services.ros2_bridge import convert, ros_keys
 from services.ros2_bridge.action import start_actions
@@ -83,6 +90,9 @@ class Ros2Bridge:
         `/robot_description`), its tf frames unprefixed."""
         self.robot_state: RobotState | None = None
         self.actions: dict = {}  # robot → its `action.TrajectoryAction`
+        self.local_ik: Callable[[IKRequest], IKResponse] | None = None
+        """pinn's solver, where `/compute_ik` runs in pinn's process (`services.pinn.
+        ros_compute_ik`); None here: the bridge asks pinn over the bus."""
 
     # ------------------------------------------------------------ the ROS graph
 
