@@ -26,20 +26,13 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, Self
+from typing import TYPE_CHECKING, Any, Self
 
 import zenoh
 
 from services.common import keys
 from services.common.codec import decode, encode, to_bytes
-from services.common.messages import (
-    Detection,
-    IKRequest,
-    IKResponse,
-    ImageHeader,
-    JointState,
-    JointTarget,
-)
+from services.common.messages import Detection, IKResponse, ImageHeader, JointState, JointTarget
 from services.common.runtime import ServiceRuntime
 from services.ros2_bridge import convert, ros_keys
 from services.ros2_bridge.action import start_actions
@@ -59,6 +52,9 @@ from services.ros2_bridge.wire import (
     Codec,
     WireError,
 )
+
+if TYPE_CHECKING:
+    from services.common.messages import IKRequest
 
 log = logging.getLogger(__name__)
 

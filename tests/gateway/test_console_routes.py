@@ -258,6 +258,13 @@ def test_the_top_view_is_decimated_to_its_rate_with_the_scene_at_a_lower_one(
         ),
         FakeRobot(session),
     ):
+        # Measured once the joint states flow: in one CI run none reached the gateway within
+        # the first 3 s (the suite's load), and the rate had no samples to be taken from.
+        wait_until(
+            lambda: any(e == "state" for _, e, _ in _sse_events(client, 0.5)),
+            timeout=20,
+            what="the first top-view state",
+        )
         events = _sse_events(client, 3.0)
     states = [(t, json.loads(d)) for t, e, d in events if e == "state"]
     scenes = [json.loads(d) for _, e, d in events if e == "scene"]
